@@ -1,0 +1,131 @@
+"""Terrain and the compliant wheel-ground contact model (thesis §2.3).
+
+The ground is one plane ``n·P = ρ`` (unit normal n, offset ρ in m; eq. 2.8) or a piecewise set
+of planes over rectangular x-y regions, each contact point using the plane under it. The
+contact law itself runs compiled in :func:`ssmm_core.kernels.contact_forces`:
+
+* normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9);
+* tangential force from a deformation state u per point (spatial_v2 semantics, DESIGN.md):
+  sticking ``f_t = -sqrt(-δ)(Kt u + Dt u̇)`` with ``u̇`` the tangential point velocity; past
+  the friction cone ``|f_t| = μ N`` with ``u̇`` chosen so the spring-damper gives that force;
+  out of contact ``u̇ = -(Kt/Dt) u``.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import kernels
+from .dynamics import check_base_state, tree_arrays
+from .model import Model
+
+#: tolerance on |n| - 1 accepted as a unit normal
+UNIT_TOLERANCE = 1e-6
+
+
+def check_plane(normal, offset, normalise=False):
+    """(n, ρ) of a plane as floats; ValueError for a zero, non-finite or (unless ``normalise``)
+    non-unit normal. With ``normalise`` the plane n·P = ρ is rescaled to a unit normal."""
+    n = np.asarray(normal, dtype=float).reshape(-1)
+    if n.shape != (3,) or not np.all(np.isfinite(n)):
+        raise ValueError(f"terrain normal must be 3 finite numbers, got {normal!r}")
+    if not np.isfinite(offset):
+        raise ValueError(f"terrain offset must be finite, got {offset!r}")
+    length = np.linalg.norm(n)
+    if length < 1e-9:
+        raise ValueError(f"terrain normal {n.tolist()} is zero")
+    if abs(length - 1.0) > UNIT_TOLERANCE and not normalise:
+        raise ValueError(f"terrain normal {n.tolist()} is not a unit vector (|n| = {length:.6g})")
+    return n / length, float(offset) / length
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Terrain:
+    """Ground made of planes. ``planes`` rows: ``nx ny nz rho xmin xmax ymin ymax`` (m); row 0 is
+    the default plane (its region is ignored); a later row applies where its region contains the
+    point's x-y position, the last such row winning."""
+
+    planes: np.ndarray
+
+    @classmethod
+    def flat(cls, normal=(0.0, 0.0, 1.0), offset=0.0, normalise=False) -> "Terrain":
+        """One plane everywhere: ``n·P = offset``."""
+        n, rho = check_plane(normal, offset, normalise)
+        return cls(np.array([[*n, rho, -np.inf, np.inf, -np.inf, np.inf]]))
+
+    @classmethod
+    def piecewise(cls, default, regions=()) -> "Terrain":
+        """``default = (normal, offset)``; ``regions = [((xmin, xmax, ymin, ymax), normal, offset), ...]``."""
+        rows = [[*check_plane(*default)[0], check_plane(*default)[1], -np.inf, np.inf, -np.inf, np.inf]]
+        for box, normal, offset in regions:
+            xmin, xmax, ymin, ymax = (float(v) for v in box)
+            if not (xmin < xmax and ymin < ymax):
+                raise ValueError(f"terrain region {box!r} must have xmin < xmax and ymin < ymax")
+            n, rho = check_plane(normal, offset)
+            rows.append([*n, rho, xmin, xmax, ymin, ymax])
+        return cls(np.array(rows))
+
+    def __post_init__(self):
+        planes = np.ascontiguousarray(self.planes, dtype=float)
+        if planes.ndim != 2 or planes.shape[1] != 8 or len(planes) == 0:
+            raise ValueError("Terrain.planes must have shape (n, 8)")
+        planes.setflags(write=False)
+        object.__setattr__(self, "planes", planes)
+
+    def height(self, x, y):
+        """Ground height (m) under (x, y), for planes that are not vertical."""
+        j = kernels.select_plane(self.planes, float(x), float(y))
+        nx, ny, nz, rho = self.planes[j, :4]
+        return (rho - nx * x - ny * y) / nz
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactState:
+    """Contact outputs at one instant, all in F0: ``position`` (NC, 3) m, ``force`` (NC, 3) N,
+    ``normal_force`` (NC,) N, ``in_contact`` and ``slipping`` (NC,) bool; ``sets`` maps a contact
+    set name (``"base"``, ``"wheel[1]"`` ... , ``"arm_tip"``) to its point indices."""
+
+    position: np.ndarray
+    force: np.ndarray
+    normal_force: np.ndarray
+    in_contact: np.ndarray
+    slipping: np.ndarray
+    sets: dict
+
+    def set_force(self, name):
+        """Summed force (3,) N of one contact set, F0."""
+        return self.force[self.sets[name]].sum(axis=0)
+
+    def set_normal_force(self, name):
+        """Summed normal force (N) of one contact set."""
+        return float(self.normal_force[self.sets[name]].sum())
+
+    @property
+    def total_normal_force(self):
+        return float(self.normal_force.sum())
+
+    @property
+    def n_active(self):
+        return int(self.in_contact.sum())
+
+
+def contact_state_from_work(model: Model, work: kernels.Work) -> ContactState:
+    """Copy the per-point outputs of the last derivative evaluation into a ContactState."""
+    state = work.cp_state
+    return ContactState(work.cp_pos_world.copy(), work.cp_force.copy(), work.cp_normal.copy(),
+                        state > 0, state == 2, dict(model.contact_sets))
+
+
+def evaluate_contacts(model: Model, x, q, qd, u, terrain: Terrain):
+    """Contact forces at a state: ``(ContactState, f_ext, u_dot)`` where ``f_ext`` (NB, 6) are
+    the spatial contact forces per body in body coordinates and ``u_dot`` the deformation rate."""
+    nj, nc = model.n_joints, model.n_contact_points
+    x = check_base_state(x)
+    tree = tree_arrays(model)
+    work = kernels.make_work(model.n_bodies, nc)
+    u = np.ascontiguousarray(u, dtype=float).reshape(3 * nc)
+    u_dot = np.zeros(3 * nc)
+    kernels.kinematics(tree, x, np.asarray(q, float), np.asarray(qd, float), work)
+    kernels.contact_forces(tree, terrain.planes, u, work, u_dot)
+    return contact_state_from_work(model, work), work.fext.copy(), u_dot

@@ -1,0 +1,319 @@
+"""Kinematic-tree model of a skid-steer mobile manipulator (thesis ch. 2.2, table 2.5).
+
+A :class:`Model` is data, built once and never mutated while simulating (the Model/Data split
+of Pinocchio): parent array, joint types, joint-location transforms ``Xtree``, spatial
+inertias, contact point sets, joint friction and contact parameters.
+
+Body numbering is 0-based: body 0 is the floating base (thesis body 1), bodies 1-4 the wheels
+front-right, rear-right, front-left, rear-left (thesis bodies 2-5), then the arm links (thesis
+body 6 on). ``parent[i]`` is the 0-based parent of body i, ``-1`` for the base (thesis λ(i) - 1).
+Joint j (j = 0 .. n_joints-1) is the joint of body j + 1.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from importlib import resources
+from types import MappingProxyType
+
+import numpy as np
+
+from . import spatial
+
+#: joint type names accepted in ``Model.joint_type`` for non-base bodies -> (kind, axis)
+JOINT_TYPES = {
+    "Rx": (0, 0), "Ry": (0, 1), "Rz": (0, 2),
+    "Px": (1, 0), "Py": (1, 1), "Pz": (1, 2),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactParams:
+    """Compliant-ground constants (thesis §2.3.1, eq. 2.9 and 2.12).
+
+    K: normal stiffness (N/m^1.5); D: normal damping (N s/m^1.5); mu: Coulomb friction (-);
+    Kt, Dt: tangential stiffness and damping (same units; default K and D, as spatial_v2).
+    """
+
+    K: float = 1.0e6
+    D: float = 1000.0
+    mu: float = 0.8
+    Kt: float | None = None
+    Dt: float | None = None
+
+    def __post_init__(self):
+        for name in ("K", "D", "mu", "Kt", "Dt"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            _check_finite(name, value)
+            if value < 0 or (value == 0 and name != "mu"):
+                kind = "non-negative" if name == "mu" else "positive"
+                raise ValueError(f"contact parameter {name} must be {kind}, got {value!r}")
+        object.__setattr__(self, "Kt", self.K if self.Kt is None else float(self.Kt))
+        object.__setattr__(self, "Dt", self.D if self.Dt is None else float(self.Dt))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Model:
+    """A kinematic tree with a floating base and contact points.
+
+    Attributes (NB bodies, NC contact points):
+        name: machine name.
+        body_names: (NB,) names.
+        parent: (NB,) int, 0-based parent body, -1 for the base.
+        joint_type: (NB,) str, "floating" for body 0, one of JOINT_TYPES otherwise.
+        Xtree: (NB, 6, 6) joint-location Plücker transforms X_T(i) from parent to joint frame.
+        inertia: (NB, 6, 6) spatial inertias in body coordinates (kg, kg m, kg m^2).
+        gravity: (3,) gravitational acceleration in F0 (m/s^2).
+        joint_friction: (NB-1,) viscous friction c of eq. 3.1 per joint (N m s/rad or N s/m).
+        contact_body: (NC,) int body of each contact point.
+        contact_points: (NC, 3) contact point positions in their body's coordinates (m).
+        contact_sets: name -> index array into the contact points (e.g. "base", "wheel[1]").
+        contact: ContactParams.
+        wheel_bodies: body indices of the wheels (joint order), wheel_radius in m.
+        arm_bodies: body indices of the arm links.
+        x0, q0: default initial base state (13) and joint positions (NB-1).
+    """
+
+    name: str
+    body_names: tuple
+    parent: np.ndarray
+    joint_type: tuple
+    Xtree: np.ndarray
+    inertia: np.ndarray
+    gravity: np.ndarray
+    joint_friction: np.ndarray
+    contact_body: np.ndarray
+    contact_points: np.ndarray
+    contact_sets: MappingProxyType
+    contact: ContactParams
+    wheel_bodies: tuple = ()
+    wheel_radius: float = 0.0
+    arm_bodies: tuple = ()
+    x0: np.ndarray = None
+    q0: np.ndarray = None
+
+    def __post_init__(self):
+        _validate(self)
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    @property
+    def n_bodies(self) -> int:
+        return len(self.parent)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.parent) - 1
+
+    @property
+    def n_contact_points(self) -> int:
+        return len(self.contact_body)
+
+    @property
+    def total_mass(self) -> float:
+        return float(sum(I[3, 3] for I in self.inertia))
+
+    def replace(self, **changes) -> "Model":
+        """A new validated model with some fields changed (the model itself is immutable)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _check_finite(name, value):
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def _validate(m: Model):
+    nb = len(m.parent)
+    if nb < 1:
+        raise ValueError("a model needs at least the floating base")
+    if m.joint_type[0] != "floating" or m.parent[0] != -1:
+        raise ValueError("body 0 must be the floating base with parent -1")
+    for i in range(1, nb):
+        if not 0 <= m.parent[i] < i:
+            raise ValueError(
+                f"parent[{i}] = {m.parent[i]}: parents must be numbered before their children")
+        if m.joint_type[i] not in JOINT_TYPES:
+            raise ValueError(f"joint_type[{i}] = {m.joint_type[i]!r}: expected one of {sorted(JOINT_TYPES)}")
+    shapes = {"Xtree": (nb, 6, 6), "inertia": (nb, 6, 6), "gravity": (3,),
+              "joint_friction": (nb - 1,), "contact_points": (len(m.contact_body), 3)}
+    for name, shape in shapes.items():
+        value = getattr(m, name)
+        if value.shape != shape:
+            raise ValueError(f"{name} has shape {value.shape}, expected {shape}")
+        _check_finite(name, value)
+    for i in range(nb):
+        I = m.inertia[i]
+        if not np.allclose(I, I.T, atol=1e-9 * max(1.0, np.abs(I).max())):
+            raise ValueError(f"inertia of body {i} ({m.body_names[i]}) is not symmetric")
+        if I[3, 3] <= 0:
+            raise ValueError(f"mass of body {i} ({m.body_names[i]}) must be positive, got {I[3, 3]!r}")
+        if np.linalg.eigvalsh(I).min() <= 0:
+            raise ValueError(f"inertia of body {i} ({m.body_names[i]}) is not positive definite")
+        E = m.Xtree[i, :3, :3]
+        if not np.allclose(E @ E.T, np.eye(3), atol=1e-9):
+            raise ValueError(f"Xtree[{i}] does not hold a rotation")
+    if np.any(m.joint_friction < 0):
+        j = int(np.argmin(m.joint_friction))
+        raise ValueError(f"joint_friction[{j}] = {m.joint_friction[j]!r} must be >= 0")
+    if len(m.contact_body) and (m.contact_body.min() < 0 or m.contact_body.max() >= nb):
+        raise ValueError("contact_body refers to a body that does not exist")
+    if m.x0 is not None and m.x0.shape != (13,):
+        raise ValueError(f"x0 has shape {m.x0.shape}, expected (13,)")
+    if m.q0 is not None and m.q0.shape != (nb - 1,):
+        raise ValueError(f"q0 has shape {m.q0.shape}, expected ({nb - 1},)")
+
+
+# --------------------------------------------------------------------------- machine builders
+
+def load_parameters(path=None) -> dict:
+    """The parameter dictionary of a machine file (TOML); default: the shipped Cat 262C file."""
+    if path is None:
+        text = resources.files("ssmm_core").joinpath("data/cat262c.toml").read_text()
+    else:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    return tomllib.loads(text)
+
+
+def _positive(name, value, minimum=0.0):
+    _check_finite(name, value)
+    if not value > minimum:
+        raise ValueError(f"{name} must be > {minimum}, got {value!r}")
+    return float(value)
+
+
+def cylinder_inertia(mass, radius, length, axis):
+    """Rotational inertia (kg m^2) of a solid cylinder about its centre, symmetry axis ``axis``."""
+    I = np.full(3, mass * (3 * radius**2 + length**2) / 12.0)
+    I[axis] = mass * radius**2 / 2.0
+    return np.diag(I)
+
+
+def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
+                    contact=None, wheel_friction=None, arm_friction=None) -> Model:
+    """Build a machine from a parameter dictionary (the layout of ``data/cat262c.toml``).
+
+    n_contact_points: N_cp on each wheel rim (>= 3; default from the file).
+    load_mass: bucket load (kg) as a point mass at the arm tip, inertia included.
+    contact: ContactParams overriding the file; wheel_friction, arm_friction (N m s/rad).
+    """
+    base, wheels, arm, cpar, init = (params[k] for k in ("base", "wheels", "arm", "contact", "initial"))
+    ncp = cpar.get("contact_points_per_wheel", 32) if n_contact_points is None else n_contact_points
+    if int(ncp) != ncp or ncp < 3:
+        raise ValueError(f"n_contact_points must be an integer >= 3, got {ncp!r}")
+    ncp = int(ncp)
+    _check_finite("load_mass", load_mass)
+    if load_mass < 0:
+        raise ValueError(f"load_mass must be >= 0, got {load_mass!r}")
+
+    names, parent, jtype, Xtree, inertia = ["base"], [-1], ["floating"], [np.eye(6)], []
+    a, b, c = base["size"]
+    m1 = _positive("base.mass", base["mass"])
+    inertia.append(spatial.mcI(m1, base["com"], m1 * np.diag([b*b + c*c, a*a + c*c, a*a + b*b]) / 12.0))
+
+    R = _positive("wheels.radius", wheels["radius"])
+    w = _positive("wheels.width", wheels["width"])
+    mw = np.pi * R**2 * w * _positive("wheels.density", wheels["density"])
+    for wname, pos in zip(wheels["names"], wheels["positions"]):
+        names.append(f"wheel_{wname}")
+        parent.append(0)
+        jtype.append("Ry")
+        Xtree.append(spatial.xlt(pos))
+        inertia.append(spatial.mcI(mw, np.zeros(3), cylinder_inertia(mw, R, w, axis=1)))
+
+    sigma = _positive("arm.radius", arm["radius"])
+    lengths, masses, axes = arm["lengths"], arm["masses"], arm["axes"]
+    if not len(lengths) == len(masses) == len(axes) == len(init["arm_angles"]):
+        raise ValueError("arm.lengths, arm.masses, arm.axes and initial.arm_angles must have one entry per link")
+    for k, (l, m, ax) in enumerate(zip(lengths, masses, axes)):
+        l, m = _positive(f"arm.lengths[{k}]", l), _positive(f"arm.masses[{k}]", m)
+        names.append(f"arm_link{k + 1}")
+        parent.append(0 if k == 0 else len(parent) - 1)
+        jtype.append("R" + ax)
+        if k == 0:
+            Xtree.append(spatial.roty(np.radians(arm["joint_pitch"])) @ spatial.xlt(arm["joint_position"]))
+        else:
+            Xtree.append(spatial.xlt([lengths[k - 1], 0.0, 0.0]))
+        I = spatial.mcI(m, [l / 2, 0.0, 0.0], cylinder_inertia(m, sigma, l, axis=0))
+        if k == len(lengths) - 1 and load_mass > 0:
+            I = I + spatial.mcI(load_mass, [l, 0.0, 0.0], np.zeros((3, 3)))
+        inertia.append(I)
+
+    n_wheels, nb = len(wheels["positions"]), len(parent)
+    cp_body, cp_pts, sets = [], [], {}
+
+    def add_set(set_name, body, pts):
+        start = len(cp_body)
+        cp_body.extend([body] * len(pts))
+        cp_pts.extend(pts)
+        sets[set_name] = np.arange(start, len(cp_body))
+
+    add_set("base", 0, [[x, y, z] for z in base["contact_z"] for y in base["contact_y"] for x in base["contact_x"]])
+    ang = np.arange(ncp) * 2 * np.pi / ncp
+    rim = np.column_stack([R * np.sin(ang), np.full(ncp, wheels["contact_y"]), R * np.cos(ang)])
+    for k in range(n_wheels):
+        add_set(f"wheel[{k + 1}]", 1 + k, np.vstack([rim, np.zeros((1, 3))]))
+    add_set("arm_tip", nb - 1, [[lengths[-1], 0.0, 0.0]])
+
+    wf = wheels["viscous_friction"] if wheel_friction is None else wheel_friction
+    af = arm["viscous_friction"] if arm_friction is None else arm_friction
+    friction = np.array([wf] * n_wheels + [af] * len(lengths), dtype=float)
+
+    rpy = np.radians(init["base_rpy"])
+    p = _quat_from_rpy(rpy)
+    x0 = np.concatenate([p, init["base_position"], np.zeros(6)])
+    q0 = np.concatenate([np.zeros(n_wheels), np.radians(init["arm_angles"])])
+
+    if contact is None:
+        contact = ContactParams(cpar["K"], cpar["D"], cpar["mu"], cpar.get("Kt"), cpar.get("Dt"))
+    return Model(
+        name=params.get("name", "machine"),
+        body_names=tuple(names), parent=np.array(parent, dtype=np.int64), joint_type=tuple(jtype),
+        Xtree=np.array(Xtree), inertia=np.array(inertia), gravity=np.array(params["gravity"], dtype=float),
+        joint_friction=friction, contact_body=np.array(cp_body, dtype=np.int64),
+        contact_points=np.array(cp_pts, dtype=float).reshape(-1, 3),
+        contact_sets=MappingProxyType(sets), contact=contact,
+        wheel_bodies=tuple(range(1, 1 + n_wheels)), wheel_radius=R,
+        arm_bodies=tuple(range(1 + n_wheels, nb)), x0=x0, q0=q0,
+    )
+
+
+def _quat_from_rpy(rpy):
+    """Quaternion (scalar first, world-to-body E = rq(p)) of z-y-x roll, pitch, yaw (rad)."""
+    r, p, y = rpy
+    qz = spatial.quat_from_axis_angle([0, 0, 1], y)
+    qy = spatial.quat_from_axis_angle([0, 1, 0], p)
+    qx = spatial.quat_from_axis_angle([1, 0, 0], r)
+    return _quat_mul(_quat_mul(qz, qy), qx)
+
+
+def _quat_mul(a, b):
+    a0, av, b0, bv = a[0], a[1:], b[0], b[1:]
+    return np.concatenate([[a0 * b0 - av @ bv], a0 * bv + b0 * av + np.cross(av, bv)])
+
+
+def cat262c(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
+    """The Cat 262C of thesis table 3.1 / appendix A.3 (parameters in ``data/cat262c.toml``).
+
+    n_contact_points: contact points on each wheel rim (32, 64, 128 ...), plus one at the centre.
+    load_mass: bucket load (kg) at the arm tip (the thesis's loaded case is 400 kg).
+    overrides: ``contact=ContactParams(...)``, ``wheel_friction=``, ``arm_friction=`` (N m s/rad).
+    """
+    return from_parameters(load_parameters(), n_contact_points, load_mass, **overrides)
+
+
+def three_link_arm_machine(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
+    """The Cat 262C base with its 3.3 m arm split into three revolute-y links (table 2.5's N-DOF
+    arm): shows that nothing in the core assumes a one-link arm."""
+    params = load_parameters()
+    arm = dict(params["arm"])
+    arm.update(lengths=[1.5, 1.1, 0.7], masses=[470.0, 345.0, 219.0], axes=["y", "y", "y"])
+    params = dict(params, arm=arm, initial=dict(params["initial"], arm_angles=[-30.0, 10.0, 5.0]))
+    params["name"] = "Cat 262C base, 3-link arm"
+    return from_parameters(params, n_contact_points, load_mass, **overrides)

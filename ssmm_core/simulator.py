@@ -1,0 +1,144 @@
+"""Fixed-step RK4 integration of the full SSMM state (thesis §3.3 flowchart).
+
+:class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
+:mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
+``dt`` in equal internal steps no longer than ``h``: a ``dt`` that is not a multiple of ``h`` is
+split into ``ceil(dt/h)`` equal steps. The whole loop runs compiled.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kernels
+from .contact import ContactState, Terrain, contact_state_from_work
+from .dynamics import check_base_state, check_vector, tree_arrays
+from .model import Model
+from .spatial import rpy_from_E, rq
+
+
+class SimulationError(RuntimeError):
+    """The state became non-finite; the simulator keeps the state from before the call."""
+
+
+def state_size(model: Model) -> int:
+    """Length of the full state: 13 + 2 n_joints + 3 n_contact_points."""
+    return 13 + 2 * model.n_joints + 3 * model.n_contact_points
+
+
+def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
+    """Full state from base state and joint positions/velocities (defaults: the model's
+    ``x0``/``q0``, joints at rest), with zero ground deformation."""
+    nj = model.n_joints
+    x = check_base_state(model.x0 if x is None else x)
+    q = check_vector("q", model.q0 if q is None else q, nj)
+    qd = check_vector("qd", np.zeros(nj) if qd is None else qd, nj)
+    return np.concatenate([x, q, qd, np.zeros(3 * model.n_contact_points)])
+
+
+class Simulator:
+    """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, read it, set
+    it through :meth:`set_state`), ``h`` (internal step, s)."""
+
+    def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None):
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"internal step h must be a positive number of seconds, got {h!r}")
+        self.model = model
+        self.h = float(h)
+        self.terrain = Terrain.flat() if terrain is None else terrain
+        self._tree = tree_arrays(model)
+        self._work = kernels.make_work(model.n_bodies, model.n_contact_points)
+        n = state_size(model)
+        self._k = [np.zeros(n) for _ in range(5)]
+        self._ydot = np.zeros(n)
+        self.t = 0.0
+        self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
+        self._tau = np.zeros(model.n_joints)
+
+    # -- state --------------------------------------------------------------------------
+    def get_state(self):
+        """A copy of everything needed to continue bit-identically: (t, y, terrain planes)."""
+        return self.t, self.y.copy(), self.terrain
+
+    def set_state(self, state):
+        t, y, terrain = state
+        self.t, self.y, self.terrain = float(t), check_vector("y", y, len(self.y)).copy(), terrain
+
+    def set_terrain(self, terrain: Terrain):
+        self.terrain = terrain
+
+    # -- integration --------------------------------------------------------------------
+    def advance(self, dt: float, tau) -> None:
+        """Integrate ``dt`` seconds with joint torques ``tau`` (one per joint, N m) held constant.
+        Raises ValueError for a bad step or torque, SimulationError if the state blows up."""
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"step size must be a positive number of seconds, got {dt!r}")
+        self._tau[:] = check_vector("tau", tau, self.model.n_joints)
+        n = max(1, math.ceil(dt / self.h - 1e-9))
+        y = self.y.copy()
+        k1, k2, k3, k4, ytmp = self._k
+        done = kernels.rk4_advance(self._tree, self.terrain.planes, y, self._tau, dt / n, n,
+                                   self._work, k1, k2, k3, k4, ytmp)
+        if done < n:
+            raise SimulationError(
+                f"state became non-finite at t = {self.t + done * dt / n:.6g} s "
+                f"(internal step {dt / n:.3g} s): reduce the step or check the inputs")
+        self.y = y
+        self.t += dt
+
+    def derivative(self, tau=None, y=None) -> np.ndarray:
+        """ydot at the current (or given) state; also refreshes :meth:`contacts`."""
+        tau = self._tau if tau is None else check_vector("tau", tau, self.model.n_joints)
+        y = self.y if y is None else check_vector("y", y, len(self.y))
+        kernels.derivative(self._tree, self.terrain.planes, y, tau, self._work, self._ydot)
+        return self._ydot.copy()
+
+    # -- outputs ------------------------------------------------------------------------
+    def contacts(self) -> ContactState:
+        """Contact forces at the current state (evaluates the derivative once)."""
+        self.derivative()
+        return contact_state_from_work(self.model, self._work)
+
+    @property
+    def x(self):
+        return self.y[:13]
+
+    @property
+    def q(self):
+        return self.y[13:13 + self.model.n_joints]
+
+    @property
+    def qd(self):
+        nj = self.model.n_joints
+        return self.y[13 + nj:13 + 2 * nj]
+
+    def base_pose(self):
+        """(E, position, roll-pitch-yaw): world-to-base rotation, F1 origin in F0 (m), rad."""
+        E = rq(self.y[:4])
+        return E, self.y[4:7].copy(), rpy_from_E(E)
+
+
+def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e-3,
+        terrain: Terrain | None = None, y0=None):
+    """Simulate ``t_end`` seconds; ``torques(t, sim)`` gives the joint torques held over each
+    output interval ``dt_out``. Returns ``(t, Y)``: output times and states (rows)."""
+    sim = Simulator(model, terrain, h, y0)
+    n_out = int(round(t_end / dt_out))
+    ts, ys = [0.0], [sim.y.copy()]
+    for k in range(n_out):
+        sim.advance(dt_out, torques(sim.t, sim))
+        ts.append(sim.t)
+        ys.append(sim.y.copy())
+    return np.array(ts), np.array(ys)
+
+
+def convergence(model: Model, t_end: float, torques, h: float = 1e-3, dt_out: float = 0.01,
+                terrain: Terrain | None = None, y0=None):
+    """Step-size convergence check: run with ``h`` and ``h/2`` and return the largest absolute
+    difference of base position (m) and of joint positions (rad) over the run."""
+    _, ya = run(model, t_end, torques, dt_out, h, terrain, y0)
+    _, yb = run(model, t_end, torques, dt_out, h / 2, terrain, y0)
+    nj = model.n_joints
+    return {"position": float(np.abs(ya[:, 4:7] - yb[:, 4:7]).max()),
+            "joints": float(np.abs(ya[:, 13:13 + nj] - yb[:, 13:13 + nj]).max())}
