@@ -1,0 +1,133 @@
+"""The compliant contact law (thesis §2.3.1, eqs. 2.8-2.12, spatial_v2 semantics)."""
+import numpy as np
+import pytest
+
+from conftest import block_model, free_model
+from ssmm_core import simulator
+from ssmm_core.contact import Terrain, check_plane, evaluate_contacts
+from ssmm_core.model import ContactParams
+from ssmm_core.spatial import quat_from_axis_angle, rq
+
+K, D, MU = 1e6, 1000.0, 0.8
+
+
+def _block_state(block, z, v=(0.0, 0.0, 0.0), u=None):
+    x = np.r_[1.0, 0, 0, 0, 0, 0, z, 0, 0, 0, v]
+    u = np.zeros(3 * block.n_contact_points) if u is None else u
+    return x, u
+
+
+def test_normal_force_law_eq_2_9():
+    block = block_model()
+    depth, rate = 0.004, -0.05  # penetrating 4 mm, moving down at 5 cm/s
+    x, u = _block_state(block, 0.2 - depth, v=(0, 0, rate))
+    cs, fext, _ = evaluate_contacts(block, x, [], [], u, Terrain.flat())
+    expected = np.sqrt(depth) * (K * depth - D * rate)
+    assert np.allclose(cs.normal_force, expected) and cs.in_contact.all()
+    assert np.allclose(cs.force[:, 2], expected) and not cs.slipping.any()
+    # the spatial force on the block is the sum of the point forces about its origin
+    assert np.isclose(fext[0, 5], 4 * expected) and np.allclose(fext[0, :3], 0, atol=1e-9)
+
+
+def test_no_force_when_the_damper_would_pull():
+    block = block_model()
+    x, u = _block_state(block, 0.2 - 1e-4, v=(0, 0, 1.0))  # leaving fast: N formula negative
+    cs, fext, _ = evaluate_contacts(block, x, [], [], u, Terrain.flat())
+    assert (cs.normal_force == 0).all() and not cs.in_contact.any() and np.allclose(fext, 0)
+
+
+def test_slipping_point_is_on_the_friction_cone():
+    block = block_model()
+    depth = 0.01
+    x, u = _block_state(block, 0.2 - depth, v=(20.0, 5.0, 0.0))
+    cs, _, u_dot = evaluate_contacts(block, x, [], [], u, Terrain.flat())
+    ft = cs.force[:, :2]
+    assert cs.slipping.all()
+    assert np.allclose(np.linalg.norm(ft, axis=1), MU * cs.normal_force)
+    assert np.allclose(ft / np.linalg.norm(ft, axis=1)[:, None], -np.array([20.0, 5.0]) / np.hypot(20, 5))
+    # u_dot makes the spring-damper reproduce exactly the cone force
+    ud = u_dot.reshape(-1, 3)
+    assert np.allclose(-np.sqrt(depth) * (K * u.reshape(-1, 3) + D * ud)[:, :2], ft)
+
+
+def test_sticking_point_follows_the_ground_velocity():
+    block = block_model()
+    x, u = _block_state(block, 0.2 - 0.01, v=(0.1, 0.0, 0.0))
+    u = np.tile([1e-4, 0.0, 0.0], 4)
+    cs, _, u_dot = evaluate_contacts(block, x, [], [], u, Terrain.flat())
+    assert cs.in_contact.all() and not cs.slipping.any()
+    assert np.allclose(u_dot.reshape(-1, 3), [0.1, 0, 0])
+    assert np.allclose(cs.force[:, 0], -0.1 * (K * 1e-4 + D * 0.1))
+
+
+def test_out_of_contact_deformation_decays_with_rate_K_over_D():
+    block = free_model(block_model()).replace(contact_body=np.zeros(4, np.int64),
+                                              contact_points=block_model().contact_points,
+                                              contact_sets={"base": np.arange(4)},
+                                              contact=ContactParams(K=2e6, D=1000.0))
+    x, _ = _block_state(block, 1.0)
+    u0 = np.tile([3e-3, -1e-3, 0.0], 4)
+    y0 = np.concatenate([x, u0])
+    cs, _, u_dot = evaluate_contacts(block, x, [], [], u0, Terrain.flat())
+    assert not cs.in_contact.any() and np.allclose(u_dot, -2000.0 * u0)
+    sim = simulator.Simulator(block, h=1e-5, y0=y0)
+    sim.advance(1e-3, [])
+    assert np.allclose(sim.y[13:], u0 * np.exp(-2.0), rtol=1e-6)
+
+
+def _slide_on_incline(angle_deg, t_end=2.0):
+    alpha = np.radians(angle_deg)
+    block = block_model()
+    n = np.array([np.sin(alpha), 0.0, np.cos(alpha)])
+    x = np.r_[quat_from_axis_angle([0, 1, 0], alpha), n * 0.2, np.zeros(6)]
+    sim = simulator.Simulator(block, Terrain.flat(n, 0.0), h=5e-4, y0=np.r_[x, np.zeros(12)])
+    downhill = np.array([np.cos(alpha), 0.0, -np.sin(alpha)])
+    speeds = []
+    for _ in range(int(t_end / 0.01)):
+        sim.advance(0.01, [])
+        speeds.append(downhill @ (rq(sim.y[:4]).T @ sim.y[10:13]))
+    return sim, downhill, np.array(speeds)
+
+
+def test_block_sticks_below_the_friction_angle():
+    sim, downhill, speeds = _slide_on_incline(30.0, t_end=5.0)  # tan 30° = 0.58 < μ
+    settled = downhill @ sim.y[4:7]
+    assert abs(settled) < 1e-2  # a few mm while landing, then a decaying elastic oscillation
+    for _ in range(100):
+        sim.advance(0.01, [])
+    assert abs(downhill @ sim.y[4:7] - settled) < 1e-5 and abs(speeds[-1]) < 1e-3
+    cs = sim.contacts()
+    assert cs.in_contact.all() and not cs.slipping.any()
+
+
+def test_block_slides_above_the_friction_angle():
+    alpha = np.radians(45.0)
+    sim, downhill, speeds = _slide_on_incline(45.0, t_end=3.0)  # tan 45° = 1 > μ
+    t = 0.01 * np.arange(1, len(speeds) + 1)
+    accel = np.polyfit(t[50:], speeds[50:], 1)[0]  # a fit averages the light normal bouncing
+    assert accel == pytest.approx(9.81 * (np.sin(alpha) - MU * np.cos(alpha)), rel=0.01)
+    assert sim.contacts().slipping.all()
+
+
+def test_piecewise_terrain_uses_the_plane_under_each_point():
+    step = Terrain.piecewise(((0, 0, 1), 0.0), [((5.0, np.inf, -np.inf, np.inf), (0, 0, 1), 0.2)])
+    assert step.height(4.9, 0.0) == 0.0 and step.height(5.0, 0.0) == pytest.approx(0.2)
+    block = block_model(size=(1.0, 0.6, 0.4))
+    for x_pos, in_contact in ((6.0, True), (4.0, False)):
+        x = np.r_[1.0, 0, 0, 0, x_pos, 0, 0.39, np.zeros(6)]
+        cs, _, _ = evaluate_contacts(block, x, [], [], np.zeros(12), step)
+        assert cs.in_contact.all() == in_contact and cs.in_contact.any() == in_contact
+
+
+@pytest.mark.parametrize("normal, offset, message", [
+    ((0, 0, 0), 0.0, "is zero"), ((0, 0, 2), 0.0, "not a unit vector"), ((0, np.nan, 1), 0.0, "finite"),
+    ((0, 0, 1), np.inf, "offset must be finite"),
+])
+def test_bad_terrain_is_rejected(normal, offset, message):
+    with pytest.raises(ValueError, match=message):
+        Terrain.flat(normal, offset)
+
+
+def test_non_unit_normal_can_be_normalised():
+    n, rho = check_plane((0, 0, 2), 1.0, normalise=True)
+    assert np.allclose(n, [0, 0, 1]) and rho == 0.5

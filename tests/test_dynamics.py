@@ -1,0 +1,163 @@
+"""Rigid-body dynamics: ABA against RNEA, CRBA, Pinocchio, the thesis's closed form and the
+conservation laws."""
+import numpy as np
+import pytest
+
+from conftest import free_model, random_state
+from ssmm_core import dynamics as dyn
+from ssmm_core import spatial as sp
+from ssmm_core import simulator
+
+MACHINES = ["cat", "three_link"]
+
+
+@pytest.fixture(params=MACHINES)
+def machine(request):
+    return request.getfixturevalue(request.param)
+
+
+@pytest.mark.parametrize("with_forces", [False, True])
+def test_aba_rnea_round_trip(machine, with_forces):
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        tau = 500 * rng.normal(size=machine.n_joints)
+        fext = 1e3 * rng.normal(size=(machine.n_bodies, 6)) if with_forces else None
+        a_base, qdd = dyn.forward_dynamics(machine, x, q, qd, tau, fext)
+        f_base, tau_back = dyn.inverse_dynamics(machine, x, q, qd, a_base, qdd, fext)
+        scale = np.abs(tau).max() + (np.abs(fext).max() if with_forces else 0) + machine.total_mass * 9.81
+        assert np.abs(tau_back - tau).max() < 1e-9 * scale
+        assert np.abs(f_base).max() < 1e-9 * scale
+
+
+@pytest.mark.parametrize("with_forces", [False, True])
+def test_aba_matches_crba(machine, with_forces):
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        tau = 500 * rng.normal(size=machine.n_joints)
+        fext = 1e3 * rng.normal(size=(machine.n_bodies, 6)) if with_forces else None
+        a_base, qdd = dyn.forward_dynamics(machine, x, q, qd, tau, fext)
+        H = dyn.mass_matrix(machine, q)
+        assert np.allclose(H, H.T) and np.linalg.eigvalsh(H).min() > 0
+        C = dyn.bias_forces(machine, x, q, qd, fext)
+        expected = np.linalg.solve(H, np.concatenate([np.zeros(6), tau]) - C)
+        got = np.concatenate([a_base, qdd])
+        assert np.abs(got - expected).max() < 1e-9 * max(1.0, np.abs(expected).max())
+
+
+@pytest.mark.parametrize("with_forces", [False, True])
+def test_aba_matches_pinocchio(machine, with_forces):
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm = interop.to_pinocchio(machine)
+    pd = pm.createData()
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        tau = 500 * rng.normal(size=machine.n_joints)
+        fext = 1e3 * rng.normal(size=(machine.n_bodies, 6)) if with_forces else np.zeros((machine.n_bodies, 6))
+        a_base, qdd = dyn.forward_dynamics(machine, x, q, qd, tau, fext)
+        q_pin, v_pin = interop.pinocchio_state(x, q, qd)
+        ddq = pin.aba(pm, pd, q_pin, v_pin, np.concatenate([np.zeros(6), tau]), interop.pinocchio_forces(fext))
+        a_pin, qdd_pin = interop.from_pinocchio_acceleration(ddq)
+        scale = max(1.0, np.abs(ddq).max())
+        assert np.abs(a_base - a_pin).max() < 1e-9 * scale
+        assert np.abs(qdd - qdd_pin).max() < 1e-9 * scale
+
+
+def test_base_alone_matches_eq_2_38():
+    """A lone floating base with diagonal inertia: eq. 2.38 plus gravity (eq. 2.39)."""
+    from conftest import block_model
+
+    m = free_model(block_model(mass=2389.0, size=(3.0, 1.6, 1.2)), gravity=(0, 0, -9.81))
+    rng = np.random.default_rng(3)
+    Ixx, Iyy, Izz = np.diag(m.inertia[0][:3, :3])
+    m1 = m.inertia[0][3, 3]
+    for _ in range(10):
+        x, _, _ = random_state(m, rng)
+        wx, wy, wz, vx, vy, vz = x[7:13]
+        fext = 1e3 * rng.normal(size=6)
+        f_grav = np.concatenate([np.zeros(3), sp.rq(x[:4]) @ (m1 * m.gravity)])
+        n = fext + f_grav
+        expected = np.array([
+            (wz * Iyy * wy - wy * Izz * wz) / Ixx + n[0] / Ixx,
+            (wx * Izz * wz - wz * Ixx * wx) / Iyy + n[1] / Iyy,
+            (wy * Ixx * wx - wx * Iyy * wy) / Izz + n[2] / Izz,
+            wz * vy - wy * vz + n[3] / m1,
+            wx * vz - wz * vx + n[4] / m1,
+            wy * vx - wx * vy + n[5] / m1,
+        ])
+        a_base, qdd = dyn.forward_dynamics(m, x, [], [], [], fext[None])
+        assert qdd.shape == (0,)
+        assert np.allclose(a_base, expected, rtol=1e-12, atol=1e-12)
+
+
+def _world_momentum(model, sim):
+    """Total spatial momentum in F0: sum of 0X_i* I_i v_i."""
+    sim.derivative()
+    w = sim._work
+    h = np.zeros(6)
+    for i in range(model.n_bodies):
+        X_i0 = sp.plux(w.E0[i], w.p0[i])
+        h += X_i0.T @ (model.inertia[i] @ w.v[i])
+    return h
+
+
+def _energy(model, sim):
+    sim.derivative()
+    w = sim._work
+    kinetic = sum(0.5 * w.v[i] @ model.inertia[i] @ w.v[i] for i in range(model.n_bodies))
+    potential = 0.0
+    for i in range(model.n_bodies):
+        I = model.inertia[i]
+        com = np.array([I[2, 4], I[0, 5], I[1, 3]]) / I[3, 3]
+        potential -= I[3, 3] * model.gravity @ (w.p0[i] + w.E0[i].T @ com)
+    return kinetic + potential
+
+
+def _tumbling_state(model, rng):
+    x, q, qd = random_state(model, rng, scale=2.0)
+    return simulator.initial_state(model, x, q, qd)
+
+
+def test_free_floating_conserves_momentum(machine):
+    m = free_model(machine)
+    sim = simulator.Simulator(m, h=1e-3, y0=_tumbling_state(m, np.random.default_rng(5)))
+    h0 = _world_momentum(m, sim)
+    for _ in range(200):
+        sim.advance(0.01, np.zeros(m.n_joints))
+    assert np.abs(_world_momentum(m, sim) - h0).max() < 1e-6 * np.abs(h0).max()
+
+
+def test_energy_conserved_with_gravity_and_drift_shrinks_with_h(machine):
+    m = free_model(machine, gravity=(0, 0, -9.81))
+    y0 = _tumbling_state(m, np.random.default_rng(6))
+    drifts = []
+    for h in (4e-3, 2e-3):
+        sim = simulator.Simulator(m, h=h, y0=y0)
+        e0 = _energy(m, sim)
+        for _ in range(100):
+            sim.advance(0.02, np.zeros(m.n_joints))
+        drifts.append(abs(_energy(m, sim) - e0) / abs(e0))
+    assert drifts[0] < 1e-4
+    assert drifts[1] < drifts[0] / 8  # RK4: error ~ h^4 (16x); allow margin
+
+
+@pytest.mark.parametrize("name, value", [("x", np.r_[np.nan, np.zeros(12)]), ("q", [0, 0, np.inf, 0, 0]),
+                                         ("tau", [0, 0, 0, 0, np.nan])])
+def test_non_finite_input_is_rejected(cat, name, value):
+    args = dict(x=cat.x0, q=cat.q0, qd=np.zeros(5), tau=np.zeros(5))
+    args[name] = value
+    with pytest.raises(ValueError, match=rf"{name}\[\d\] is not finite"):
+        dyn.forward_dynamics(cat, **args)
+
+
+def test_wrong_sizes_are_rejected(cat):
+    with pytest.raises(ValueError, match="tau must have 5 entries"):
+        dyn.forward_dynamics(cat, cat.x0, cat.q0, np.zeros(5), np.zeros(4))
+    with pytest.raises(ValueError, match="f_ext must have shape"):
+        dyn.forward_dynamics(cat, cat.x0, cat.q0, np.zeros(5), np.zeros(5), np.zeros((5, 6)))
+    with pytest.raises(ValueError, match="quaternion"):
+        dyn.forward_dynamics(cat, np.zeros(13), cat.q0, np.zeros(5), np.zeros(5))

@@ -1,0 +1,161 @@
+"""Integration of the Cat 262C on the ground: static rest, skid-steer kinematics, convergence,
+bad input and blow-up handling."""
+import numpy as np
+import pytest
+
+from ssmm_core import model as M
+from ssmm_core import simulator
+from ssmm_core.contact import Terrain
+from ssmm_core.spatial import rq
+
+G = 9.81
+
+
+def arm_pd(sim, q_ref, kp=5e4, kd=1.5e4):
+    """Joint torques: wheels free, the arm held near q_ref by a PD (tests only)."""
+    tau = np.zeros(sim.model.n_joints)
+    for b in sim.model.arm_bodies:
+        j = b - 1
+        tau[j] = kp * (q_ref[j] - sim.q[j]) - kd * sim.qd[j]
+    return tau
+
+
+def settle(model, seconds, wheel_torque=(0.0, 0.0, 0.0, 0.0), dt=0.01):
+    sim = simulator.Simulator(model)
+    for _ in range(int(round(seconds / dt))):
+        tau = arm_pd(sim, model.q0)
+        tau[:4] = wheel_torque
+        sim.advance(dt, tau)
+    return sim
+
+
+@pytest.mark.parametrize("ncp", [32, 128])
+def test_static_rest_normal_force_equals_weight(ncp):
+    model = M.cat262c(n_contact_points=ncp)
+    sim = settle(model, 12.0)
+    cs = sim.contacts()
+    weight = model.total_mass * G
+    assert cs.total_normal_force == pytest.approx(weight, rel=1e-3)
+    wheels = [cs.set_normal_force(f"wheel[{k}]") for k in range(1, 5)]
+    assert sum(wheels) == pytest.approx(cs.total_normal_force)  # the machine stands on its wheels
+    # rear wheels (arm counterweight at the back) carry more than the front ones (§4.2: about twice)
+    assert wheels[1] > 1.5 * wheels[0] and wheels[3] > 1.5 * wheels[2]
+    # penetration consistent with the force law: N = K (-δ)^1.5 at rest (flat ground z = 0)
+    active = cs.in_contact
+    depth = -cs.position[active, 2]
+    assert np.allclose(cs.normal_force[active], model.contact.K * depth**1.5, rtol=0.02, atol=20.0)
+
+
+def wheel_centre_velocities(sim):
+    """Velocities (F1 coordinates) of the four wheel centres, from their contact points."""
+    sim.contacts()
+    E = rq(sim.y[:4])
+    centres = [sim.model.contact_sets[f"wheel[{k}]"][-1] for k in range(1, 5)]
+    return np.array([E @ sim._work.cp_vel_world[c] for c in centres])
+
+
+def test_skid_steer_kinematic_constraints_in_a_turn():
+    model = M.cat262c()
+    sim = settle(model, 1.0)
+    turning = []
+    for k in range(200):  # in-place turn: right wheels back, left wheels forward -> clockwise
+        tau = arm_pd(sim, model.q0)
+        tau[:4] = [-1800.0, -1800.0, 1800.0, 1800.0]
+        sim.advance(0.01, tau)
+        if k % 20 == 19:
+            v = wheel_centre_velocities(sim)
+            wz = sim.y[9]
+            turning.append(wz)
+            assert np.isclose(v[0, 0], v[1, 0], atol=1e-9) and np.isclose(v[2, 0], v[3, 0], atol=1e-9)  # eq. 2.24
+            assert np.isclose(v[0, 1], v[2, 1], atol=1e-9) and np.isclose(v[1, 1], v[3, 1], atol=1e-9)  # eq. 2.25
+            # eq. 2.27: the sides differ by the yaw rate times the distance between the wheel
+            # frames (1.475 m); the small rest is the roll and pitch rate times the axle height
+            assert v[2, 0] - v[0, 0] == pytest.approx(-1.475 * wz, abs=0.02 * abs(wz) + 1e-3)
+    assert np.mean(turning[3:]) < -0.1  # it really turns (to the right, clockwise seen from above)
+
+
+def test_convergence_h_vs_half_h():
+    model = M.cat262c()
+
+    def torques(t, sim):
+        tau = arm_pd(sim, model.q0)
+        tau[:4] = 600.0 if t > 0.5 else 0.0
+        return tau
+
+    diff = simulator.convergence(model, 3.0, torques, h=1e-3, dt_out=0.01)
+    assert diff["position"] < 1e-3 and diff["joints"] < 1e-2
+
+
+def test_step_not_a_multiple_of_h():
+    model = M.cat262c()
+    a, b = simulator.Simulator(model, h=1e-3), simulator.Simulator(model, h=1e-3)
+    for _ in range(100):
+        a.advance(0.0025, np.zeros(5))  # three internal steps of 0.833 ms
+    for _ in range(250):
+        b.advance(0.001, np.zeros(5))
+    assert a.t == pytest.approx(b.t)
+    assert np.abs(a.y[4:7] - b.y[4:7]).max() < 1e-4
+
+
+def test_state_save_restore_is_bit_identical():
+    model = M.cat262c()
+    sim = simulator.Simulator(model)
+    for _ in range(50):
+        sim.advance(0.01, [0, 0, 0, 0, 1e4])
+    saved = sim.get_state()
+    sim.advance(0.01, [500, 500, 500, 500, 1e4])
+    first = sim.y.copy()
+    sim.set_state(saved)
+    sim.advance(0.01, [500, 500, 500, 500, 1e4])
+    assert np.array_equal(sim.y, first)
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda s: s.advance(0.01, [0, 0, np.nan, 0, 0]), r"tau\[2\] is not finite"),
+    (lambda s: s.advance(0.0, np.zeros(5)), "step size must be a positive"),
+    (lambda s: s.advance(-1e-3, np.zeros(5)), "step size must be a positive"),
+    (lambda s: s.advance(0.01, np.zeros(4)), "tau must have 5 entries"),
+])
+def test_bad_step_input(call, message):
+    sim = simulator.Simulator(M.cat262c())
+    before = sim.y.copy()
+    with pytest.raises(ValueError, match=message):
+        call(sim)
+    assert np.array_equal(sim.y, before) and sim.t == 0.0
+
+
+def test_bad_construction():
+    model = M.cat262c()
+    with pytest.raises(ValueError, match="internal step"):
+        simulator.Simulator(model, h=0.0)
+    with pytest.raises(ValueError, match=r"y0\[3\] is not finite"):
+        y0 = simulator.initial_state(model)
+        y0[3] = np.inf
+        simulator.Simulator(model, y0=y0)
+    with pytest.raises(ValueError, match=r"x\[0\] is not finite"):
+        simulator.initial_state(model, x=np.r_[np.nan, np.zeros(12)])
+
+
+def test_blow_up_is_reported_and_state_kept():
+    model = M.cat262c()
+    y0 = simulator.initial_state(model)
+    y0[7:10] = 1e200  # absurd spin: the velocity-product terms overflow
+    sim = simulator.Simulator(model, y0=y0)
+    with pytest.raises(simulator.SimulationError, match="non-finite"):
+        sim.advance(0.01, np.zeros(5))
+    assert np.array_equal(sim.y, y0) and sim.t == 0.0
+
+
+def test_machine_rolls_down_a_slope():
+    alpha = np.radians(10.0)
+    n = np.array([np.sin(alpha), 0.0, np.cos(alpha)])  # the ground falls towards +x
+    model = M.cat262c()
+    sim = simulator.Simulator(model, Terrain.flat(n, 0.0))
+    normal = []
+    for k in range(400):
+        sim.advance(0.01, arm_pd(sim, model.q0))
+        if k >= 200:
+            normal.append(sim.contacts().total_normal_force)
+    # wheels are free (viscous friction only): it rolls downhill, the slope carrying m g cos α
+    assert sim.y[4] > 0.2 and sim.y[10] > 0.1
+    assert np.mean(normal) == pytest.approx(model.total_mass * G * np.cos(alpha), rel=0.01)
