@@ -129,3 +129,22 @@ def evaluate_contacts(model: Model, x, q, qd, u, terrain: Terrain):
     kernels.kinematics(tree, x, np.asarray(q, float), np.asarray(qd, float), work)
     kernels.contact_forces(tree, terrain.planes, u, work, u_dot)
     return contact_state_from_work(model, work), work.fext.copy(), u_dot
+
+
+def load_terrain(path) -> Terrain:
+    """A piecewise terrain from a TOML file: ``[[plane]]`` tables with ``normal`` (3 numbers),
+    ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
+    ymin, ymax]`` (m). Errors name the file and the plane."""
+    import tomllib
+
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    planes = data.get("plane")
+    if not planes:
+        raise ValueError(f"{path}: no [[plane]] tables")
+    try:
+        default = (planes[0]["normal"], planes[0]["offset"])
+        regions = [(p["region"], p["normal"], p["offset"]) for p in planes[1:]]
+        return Terrain.piecewise(default, regions)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: bad [[plane]] entry: {exc}") from exc

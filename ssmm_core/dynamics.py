@@ -23,6 +23,7 @@ from . import kernels, spatial
 from .model import JOINT_TYPES, Model
 
 _ARRAYS: "weakref.WeakKeyDictionary[Model, kernels.TreeArrays]" = weakref.WeakKeyDictionary()
+_PACKED: "weakref.WeakKeyDictionary[Model, tuple]" = weakref.WeakKeyDictionary()
 
 
 def tree_arrays(model: Model) -> kernels.TreeArrays:
@@ -45,6 +46,16 @@ def tree_arrays(model: Model) -> kernels.TreeArrays:
         )
         _ARRAYS[model] = arrays
     return arrays
+
+
+def packed_tree(model: Model):
+    """(tf, ti, tree): the model packed for the compiled entry points, and the TreeArrays of
+    views into those buffers (built once per model)."""
+    packed = _PACKED.get(model)
+    if packed is None:
+        tf, ti = kernels.pack_tree(tree_arrays(model))
+        packed = _PACKED[model] = (tf, ti, kernels.tree_views(tf, ti))
+    return packed
 
 
 def check_vector(name, value, size):

@@ -41,13 +41,107 @@ cp_pos_world/cp_vel_world/cp_force (NC,3) in F0, cp_normal (NC,) N, cp_state (NC
 0 free, 1 sticking, 2 slipping."""
 
 
+# Packing. numba's dispatch cost grows with the number of arrays a call unboxes (~0.2 µs each:
+# ~7 µs for a TreeArrays plus a Work). Entry points called once per step from Python therefore
+# take the model as one float and one int array (tf, ti) and the workspace likewise (wf, wi),
+# and rebuild the namedtuples of views inside compiled code. The view functions below are the
+# single definition of both layouts; Python fills and reads the buffers through the same views.
+
+def tree_sizes(nb: int, nc: int):
+    """(float, int) buffer lengths of a packed tree with nb bodies and nc contact points."""
+    return 8 + nb * 48 + (nb - 1) + nc * 3, 2 + 3 * nb + nc
+
+
+def work_sizes(nb: int, nc: int):
+    """(float, int) buffer lengths of a packed workspace."""
+    return nb * 98 + 3 * 36 + nc * 10, nc
+
+
+@njit(**JIT)
+def tree_views(tf, ti):
+    """TreeArrays of views into the packed buffers (layout: ti = [nb, nc, parent, jkind,
+    jaxis, cp_body]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia, friction, cp_pos])."""
+    nb, nc = ti[0], ti[1]
+    o = 8
+    Etree = tf[o:o + 9 * nb].reshape((nb, 3, 3))
+    o += 9 * nb
+    rtree = tf[o:o + 3 * nb].reshape((nb, 3))
+    o += 3 * nb
+    inertia = tf[o:o + 36 * nb].reshape((nb, 6, 6))
+    o += 36 * nb
+    friction = tf[o:o + nb - 1]
+    o += nb - 1
+    cp_pos = tf[o:o + 3 * nc].reshape((nc, 3))
+    return TreeArrays(ti[2:2 + nb], ti[2 + nb:2 + 2 * nb], ti[2 + 2 * nb:2 + 3 * nb], Etree, rtree,
+                      inertia, tf[5:8], friction, ti[2 + 3 * nb:2 + 3 * nb + nc], cp_pos,
+                      tf[0], tf[1], tf[2], tf[3], tf[4])
+
+
+@njit(**JIT)
+def work_views(wf, wi, nb, nc):
+    """Work of views into the packed workspace buffers."""
+    o = 0
+    Eup = wf[o:o + 9 * nb].reshape((nb, 3, 3))
+    o += 9 * nb
+    rup = wf[o:o + 3 * nb].reshape((nb, 3))
+    o += 3 * nb
+    E0 = wf[o:o + 9 * nb].reshape((nb, 3, 3))
+    o += 9 * nb
+    p0 = wf[o:o + 3 * nb].reshape((nb, 3))
+    o += 3 * nb
+    v = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    c = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    IA = wf[o:o + 36 * nb].reshape((nb, 6, 6))
+    o += 36 * nb
+    pA = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    a = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    U = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    d = wf[o:o + nb]
+    o += nb
+    u = wf[o:o + nb]
+    o += nb
+    fext = wf[o:o + 6 * nb].reshape((nb, 6))
+    o += 6 * nb
+    X = wf[o:o + 36].reshape((6, 6))
+    T = wf[o + 36:o + 72].reshape((6, 6))
+    L = wf[o + 72:o + 108].reshape((6, 6))
+    o += 108
+    cp_pos_world = wf[o:o + 3 * nc].reshape((nc, 3))
+    cp_vel_world = wf[o + 3 * nc:o + 6 * nc].reshape((nc, 3))
+    cp_force = wf[o + 6 * nc:o + 9 * nc].reshape((nc, 3))
+    cp_normal = wf[o + 9 * nc:o + 10 * nc]
+    return Work(Eup, rup, E0, p0, v, c, IA, pA, a, U, d, u, fext, X, T, L,
+                cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc])
+
+
+def make_packed_work(nb: int, nc: int):
+    """(wf, wi, work): zeroed workspace buffers and the Work of views into them."""
+    nf, ni = work_sizes(nb, nc)
+    wf, wi = np.zeros(nf), np.zeros(ni, dtype=np.int64)
+    return wf, wi, work_views(wf, wi, nb, nc)
+
+
 def make_work(nb: int, nc: int) -> Work:
-    """Allocate the scratch space for a tree of ``nb`` bodies and ``nc`` contact points."""
-    z = np.zeros
-    return Work(z((nb, 3, 3)), z((nb, 3)), z((nb, 3, 3)), z((nb, 3)), z((nb, 6)), z((nb, 6)),
-                z((nb, 6, 6)), z((nb, 6)), z((nb, 6)), z((nb, 6)), z(nb), z(nb), z((nb, 6)),
-                z((6, 6)), z((6, 6)), z((6, 6)),
-                z((nc, 3)), z((nc, 3)), z((nc, 3)), z(nc), np.zeros(nc, dtype=np.int64))
+    """Scratch space for a tree of ``nb`` bodies and ``nc`` contact points."""
+    return make_packed_work(nb, nc)[2]
+
+
+def pack_tree(tree: TreeArrays):
+    """(tf, ti): the packed form of a TreeArrays (see :func:`tree_views`)."""
+    nb, nc = tree.parent.shape[0], tree.cp_body.shape[0]
+    nf, ni = tree_sizes(nb, nc)
+    tf, ti = np.zeros(nf), np.zeros(ni, dtype=np.int64)
+    ti[0], ti[1] = nb, nc
+    tf[0:5] = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt
+    for name, view in zip(TreeArrays._fields, tree_views(tf, ti)):
+        if isinstance(view, np.ndarray):
+            view[...] = getattr(tree, name)
+    return tf, ti
 
 
 # ----------------------------------------------------------------------------- 3D helpers
@@ -484,3 +578,21 @@ def rk4_advance(tree, terrain, y, tau, h, n_steps, w, k1, k2, k3, k4, ytmp):
         for i in range(4):
             y[i] /= nrm
     return n_steps
+
+
+# ----------------------------------------------------------------------------- packed entry points
+
+@njit(**JIT)
+def derivative_packed(tf, ti, terrain, y, tau, wf, wi, ydot):
+    """:func:`derivative` on packed buffers (one cheap dispatch from Python)."""
+    tree = tree_views(tf, ti)
+    derivative(tree, terrain, y, tau, work_views(wf, wi, ti[0], ti[1]), ydot)
+
+
+@njit(**JIT)
+def rk4_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
+    """:func:`rk4_advance` on packed buffers; ``scratch`` is (5, len(y))."""
+    tree = tree_views(tf, ti)
+    w = work_views(wf, wi, ti[0], ti[1])
+    return rk4_advance(tree, terrain, y, tau, h, n_steps, w, scratch[0], scratch[1], scratch[2],
+                       scratch[3], scratch[4])

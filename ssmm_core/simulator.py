@@ -13,7 +13,7 @@ import numpy as np
 
 from . import kernels
 from .contact import ContactState, Terrain, contact_state_from_work
-from .dynamics import check_base_state, check_vector, tree_arrays
+from .dynamics import check_base_state, check_vector, packed_tree
 from .model import Model
 from .spatial import rpy_from_E, rq
 
@@ -47,10 +47,10 @@ class Simulator:
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain
-        self._tree = tree_arrays(model)
-        self._work = kernels.make_work(model.n_bodies, model.n_contact_points)
+        self._tf, self._ti, self._tree = packed_tree(model)
+        self._wf, self._wi, self._work = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
         n = state_size(model)
-        self._k = [np.zeros(n) for _ in range(5)]
+        self._scratch = np.zeros((5, n))
         self._ydot = np.zeros(n)
         self.t = 0.0
         self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
@@ -77,9 +77,8 @@ class Simulator:
         self._tau[:] = check_vector("tau", tau, self.model.n_joints)
         n = max(1, math.ceil(dt / self.h - 1e-9))
         y = self.y.copy()
-        k1, k2, k3, k4, ytmp = self._k
-        done = kernels.rk4_advance(self._tree, self.terrain.planes, y, self._tau, dt / n, n,
-                                   self._work, k1, k2, k3, k4, ytmp)
+        done = kernels.rk4_advance_packed(self._tf, self._ti, self.terrain.planes, y, self._tau,
+                                          dt / n, n, self._wf, self._wi, self._scratch)
         if done < n:
             raise SimulationError(
                 f"state became non-finite at t = {self.t + done * dt / n:.6g} s "
@@ -91,13 +90,16 @@ class Simulator:
         """ydot at the current (or given) state; also refreshes :meth:`contacts`."""
         tau = self._tau if tau is None else check_vector("tau", tau, self.model.n_joints)
         y = self.y if y is None else check_vector("y", y, len(self.y))
-        kernels.derivative(self._tree, self.terrain.planes, y, tau, self._work, self._ydot)
+        kernels.derivative_packed(self._tf, self._ti, self.terrain.planes, y, tau, self._wf, self._wi,
+                                  self._ydot)
         return self._ydot.copy()
 
     # -- outputs ------------------------------------------------------------------------
-    def contacts(self) -> ContactState:
-        """Contact forces at the current state (evaluates the derivative once)."""
-        self.derivative()
+    def contacts(self, refresh: bool = True) -> ContactState:
+        """Contact forces at the current state (evaluates the derivative once; with
+        ``refresh=False`` those of the last :meth:`derivative` call)."""
+        if refresh:
+            self.derivative()
         return contact_state_from_work(self.model, self._work)
 
     @property

@@ -161,3 +161,24 @@ def test_wrong_sizes_are_rejected(cat):
         dyn.forward_dynamics(cat, cat.x0, cat.q0, np.zeros(5), np.zeros(5), np.zeros((5, 6)))
     with pytest.raises(ValueError, match="quaternion"):
         dyn.forward_dynamics(cat, np.zeros(13), cat.q0, np.zeros(5), np.zeros(5))
+
+
+@pytest.mark.parametrize("nb, nc", [(1, 0), (6, 141), (8, 525)])
+def test_packed_buffers_are_exactly_covered_by_their_views(nb, nc):
+    """The compiled code does not bounds-check: the views must tile the buffers exactly."""
+    from ssmm_core import kernels
+
+    wf, wi, work = kernels.make_packed_work(nb, nc)
+    assert sum(v.size for v in work) == wf.size + wi.size
+    for view in work:
+        assert view.size == 0 or np.shares_memory(view, wf) or np.shares_memory(view, wi)
+    nf, ni = kernels.tree_sizes(nb, nc)
+    tree = kernels.tree_views(np.zeros(nf), np.r_[nb, nc, np.zeros(ni - 2, np.int64)])
+    assert sum(np.size(v) for v in tree) == nf + ni - 2  # ti[0:2] hold nb, nc
+
+
+def test_packed_tree_round_trip(cat):
+    tf, ti, tree = dyn.packed_tree(cat)
+    ref = dyn.tree_arrays(cat)
+    for name in ref._fields:
+        assert np.array_equal(getattr(tree, name), getattr(ref, name)), name

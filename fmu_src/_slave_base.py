@@ -1,0 +1,207 @@
+"""Common base of the SSMM pythonfmu slaves: safe FMI calls, checked steps, full FMU state.
+
+Bundled next to each FMU script in the FMU's ``resources`` folder (pythonfmu puts that folder
+on ``sys.path``). What it guarantees for every SSMM FMU:
+
+* No Python exception reaches pythonfmu's C++ wrapper (it would turn into fmi2Fatal and leave
+  a dead instance): getters, setters, initialisation and steps catch, log an error naming the
+  variable, and return an error status (a failed ``do_step`` is fmi2Discard: the state and the
+  outputs of the previous step are kept).
+* ``canGetAndSetFMUstate`` / ``canSerializeFMUstate`` cover the whole internal state: the
+  subclass's :meth:`internal_state` / :meth:`restore_internal_state` (JSON-able data; Python's
+  float repr round-trips exactly, so a restored FMU continues bit-identically).
+* ``ssmm_core`` is imported from the copy bundled in the FMU (see :func:`import_core`).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+_INTERNAL = "__ssmm_internal_state__"
+
+
+def _cache_root() -> Path:
+    if os.environ.get("SSMM_CACHE_DIR"):
+        return Path(os.environ["SSMM_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
+
+
+def import_core(resources: str | None):
+    """Import the ``ssmm_core`` bundled in ``resources``.
+
+    An FMU is extracted to a new folder on every run, and numba keys its compile cache on the
+    source path: importing from the extraction folder would recompile (seconds) each time. So
+    the bundled package is first copied, once per content hash, to a per-user cache folder
+    (``$SSMM_CACHE_DIR`` or ``~/.cache/ssmm``) and imported from there; numba's cache next to
+    it then survives. If that folder is not writable, the package is imported in place. If the
+    process already imported ``ssmm_core`` (a host that uses it too), that module is used.
+    """
+    if "ssmm_core" in sys.modules or not resources:
+        import ssmm_core
+        return ssmm_core
+    src = Path(resources) / "ssmm_core"
+    digest = hashlib.sha256()
+    for f in sorted(src.rglob("*")):
+        if f.is_file() and "__pycache__" not in f.parts:
+            digest.update(str(f.relative_to(src)).encode())
+            digest.update(f.read_bytes())
+    where = Path(resources)
+    try:
+        target = _cache_root() / f"core-{digest.hexdigest()[:16]}"
+        if not (target / "ssmm_core").is_dir():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(dir=target.parent))
+            shutil.copytree(src, staging / "ssmm_core", ignore=shutil.ignore_patterns("__pycache__"))
+            try:
+                staging.rename(target)  # atomic: concurrent instances see all or nothing
+            except OSError:
+                shutil.rmtree(staging, ignore_errors=True)  # another instance won the race
+        where = target
+    except OSError:
+        pass
+    sys.path.insert(0, str(where))
+    import ssmm_core
+    return ssmm_core
+
+
+class SsmmSlave(Fmi2Slave):
+    """Base class: variables live in ``self.values`` (name -> value); subclasses register them
+    with :meth:`add`, implement :meth:`initialise` and :meth:`step`, and expose their internal
+    state through :meth:`internal_state` / :meth:`restore_internal_state`."""
+
+    FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.values: dict = {}
+        self.failure: str | None = None  # set when initialisation failed: steps are refused
+
+    # -- variables ---------------------------------------------------------------------------
+    def add(self, name, causality, description, start=0.0, kind=Real, variability=None):
+        """Register a variable stored in ``self.values[name]``."""
+        self.values[name] = start
+        if variability is None:
+            variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
+                causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
+        setter = None if causality == Fmi2Causality.output else self._setter(name, kind)
+        self.register_variable(kind(name, causality=causality, variability=variability,
+                                    description=description, getter=lambda: self.values[name],
+                                    setter=setter), nested=False)
+
+    def _setter(self, name, kind):
+        convert = {Real: float, Integer: int, String: str}[kind]
+
+        def set_(value):
+            self.values[name] = convert(value)
+        return set_
+
+    def error(self, message):
+        self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
+
+    def _guard(self, what, call, fallback):
+        try:
+            return call()
+        except Exception as exc:  # noqa: BLE001 - nothing may reach the C++ wrapper
+            self.error(f"{what}: {exc}")
+            return fallback
+
+    def get_real(self, vrs):
+        return self._guard("get_real", lambda: super(SsmmSlave, self).get_real(vrs), [math.nan] * len(vrs))
+
+    def get_integer(self, vrs):
+        return self._guard("get_integer", lambda: super(SsmmSlave, self).get_integer(vrs), [0] * len(vrs))
+
+    def get_string(self, vrs):
+        return self._guard("get_string", lambda: super(SsmmSlave, self).get_string(vrs), [""] * len(vrs))
+
+    def set_real(self, vrs, values):
+        self._guard("set_real", lambda: super(SsmmSlave, self).set_real(vrs, values), None)
+
+    def set_integer(self, vrs, values):
+        self._guard("set_integer", lambda: super(SsmmSlave, self).set_integer(vrs, values), None)
+
+    def set_string(self, vrs, values):
+        self._guard("set_string", lambda: super(SsmmSlave, self).set_string(vrs, values), None)
+
+    def finite_inputs(self, names):
+        """The message naming the first non-finite variable among ``names``, or None."""
+        for name in names:
+            value = self.values[name]
+            if not math.isfinite(value):
+                return f"input '{name}' is not finite ({value!r})"
+        return None
+
+    # -- life cycle --------------------------------------------------------------------------
+    def exit_initialization_mode(self):
+        try:
+            self.initialise()
+            self.failure = None
+        except Exception as exc:  # noqa: BLE001
+            self.failure = f"initialisation failed: {exc}"
+            self.error(f"{self.failure}; every step will be refused until the FMU is reset")
+
+    def do_step(self, current_time, step_size):
+        try:
+            if self.failure:
+                self.error(f"do_step(t={current_time!r}) refused: {self.failure}")
+                return False
+            if not (math.isfinite(step_size) and step_size > 0):
+                self.error(f"do_step(t={current_time!r}): communication step size must be positive "
+                           f"and finite, got {step_size!r}; step discarded, state kept")
+                return False
+            problem = self.step(current_time, step_size)
+            if problem:
+                self.error(f"do_step(t={current_time!r}): {problem}; step discarded, state kept")
+                return False
+            return True
+        except Exception as exc:  # noqa: BLE001
+            self.error(f"do_step(t={current_time!r}) failed: {exc}\n{traceback.format_exc()}")
+            return False
+
+    def initialise(self):
+        """Build the internal state from the parameters (raise ValueError naming a bad one)."""
+
+    def step(self, current_time, step_size):
+        """Advance; return None on success or a message naming the offending variable."""
+        raise NotImplementedError
+
+    def internal_state(self):
+        """JSON-able internal state beyond the variables."""
+        return None
+
+    def restore_internal_state(self, state):
+        pass
+
+    # -- FMU state ---------------------------------------------------------------------------
+    def _get_fmu_state(self):
+        return self._guard("get FMU state", lambda: {
+            "values": dict(self.values), "failure": self.failure, _INTERNAL: self.internal_state()}, {})
+
+    def _set_fmu_state(self, state):
+        def restore():
+            values = state["values"]
+            missing = set(self.values) - set(values)
+            if missing:
+                raise ValueError(f"state lacks variables {sorted(missing)}")
+            self.restore_internal_state(state[_INTERNAL])
+            self.values.update(values)
+            self.failure = state["failure"]
+        self._guard("set FMU state (state unchanged)", restore, None)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return json.dumps(state).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        return json.loads(state.decode("utf-8"))

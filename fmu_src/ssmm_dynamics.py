@@ -1,0 +1,151 @@
+"""FMU: the SSMM plant (thesis ch. 2-3): floating-base ABA, compliant terrain contact, RK4.
+
+Thin pythonfmu wrapper around ``ssmm_core.plant``: inputs are the wheel and arm torques and the
+terrain plane, parameters configure the machine, outputs are those of
+``ssmm_core.plant.plant_outputs`` (evaluated at the end of each step: no direct feedthrough).
+The plant integrates internally with fixed RK4 steps of ``internal_step`` (a communication
+step that is not a multiple is split into equal steps no longer than it).
+"""
+import math
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # the bundled base module
+from _slave_base import SsmmSlave, import_core  # noqa: E402
+from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
+
+_here = os.path.dirname(os.path.abspath(__file__))
+import_core(_here if os.path.isdir(os.path.join(_here, "ssmm_core")) else None)
+from ssmm_core import plant  # noqa: E402
+from ssmm_core.contact import load_terrain  # noqa: E402
+from ssmm_core.model import cat262c  # noqa: E402
+from ssmm_core.simulator import SimulationError  # noqa: E402
+
+_MACHINE = cat262c()
+_N_ARM = len(_MACHINE.arm_bodies)
+_OUTPUTS = plant.output_names(_MACHINE)
+_WHEELS = ("front-right", "rear-right", "front-left", "rear-left")
+
+_TORQUES = [f"wheel[{k}].torque" for k in range(1, 5)] + [f"arm[{k}].torque" for k in range(1, _N_ARM + 1)]
+_TERRAIN = ["terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
+_PARAMETERS = {  # name -> (unit, start, description, PlantParameters field)
+    "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
+    "contact.K": ("N/m1.5", 1.0e6, "Ground normal stiffness K of eq. 2.9", "K"),
+    "contact.D": ("N.s/m1.5", 1000.0, "Ground normal damping D of eq. 2.9", "D"),
+    "contact.mu": ("1", 0.8, "Coulomb friction coefficient of the ground", "mu"),
+    "contact.Kt": ("N/m1.5", 0.0, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
+    "contact.Dt": ("N.s/m1.5", 0.0, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
+    "wheel.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[0]),
+                       "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
+    "arm.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[-1]),
+                     "Viscous friction of the arm joints", "arm_friction"),
+    "internal_step": ("s", 1e-3, "Internal fixed RK4 step of the plant", "step"),
+}
+_INITIAL = {  # name -> (unit, start, description)
+    "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0"),
+    "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0"),
+    "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95)"),
+    "initial.roll": ("rad", 0.0, "Initial roll of the base"),
+    "initial.pitch": ("rad", 0.0, "Initial pitch of the base"),
+    "initial.yaw": ("rad", 0.0, "Initial yaw of the base"),
+    **{f"initial.arm[{k + 1}].angle": ("rad", float(_MACHINE.q0[b - 1]), f"Initial angle of arm joint {k + 1}")
+       for k, b in enumerate(_MACHINE.arm_bodies)},
+}
+
+
+def _output_description(name):
+    part, _, quantity = name.partition(".")
+    if part.startswith("wheel["):
+        return f"{quantity.replace('_', ' ')} of the {_WHEELS[int(part[6]) - 1]} wheel"
+    return f"{part} {quantity.replace('_', ' ').replace('.', ' ')}".strip()
+
+
+class SsmmDynamics(SsmmSlave):
+    """Skid-steer mobile manipulator plant (Cat 262C by default)."""
+
+    description = "SSMM plant: spatial-vector floating-base dynamics with compliant terrain contact"
+
+    FMI_UNITS = {**{n: "N.m" for n in _TORQUES}, "terrain.normal.x": "1", "terrain.normal.y": "1",
+                 "terrain.normal.z": "1", "terrain.offset": "m",
+                 **{n: v[0] for n, v in _PARAMETERS.items()}, **{n: v[0] for n, v in _INITIAL.items()},
+                 **{n: plant.output_unit(n) for n in _OUTPUTS if plant.output_unit(n)}}
+    FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _OUTPUTS}  # outputs are step results
+    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 1e-3}
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.sim = None
+        self._terrain_file = None
+        for name in _TORQUES:
+            self.add(name, Fmi2Causality.input, f"Applied torque of joint {name.split('.')[0]}")
+        for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):
+            what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
+                f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
+            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start)
+        self.add("contact_points_per_wheel", Fmi2Causality.parameter,
+                 "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", 32, Integer)
+        for name, (_, start, descr, _) in _PARAMETERS.items():
+            self.add(name, Fmi2Causality.parameter, descr, start)
+        for name, (_, start, descr) in _INITIAL.items():
+            self.add(name, Fmi2Causality.parameter, descr, start)
+        self.add("parameter_file", Fmi2Causality.parameter, "Machine parameter file (TOML); empty: built-in Cat 262C", "", String)
+        self.add("terrain_file", Fmi2Causality.parameter,
+                 "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", String)
+        for name in _OUTPUTS:
+            self.add(name, Fmi2Causality.output, _output_description(name),
+                     0 if plant.output_unit(name) is None else 0.0,
+                     Integer if plant.output_unit(name) is None else Real)
+
+    # -- life cycle --------------------------------------------------------------------------
+    def initialise(self):
+        v = self.values
+        p = plant.PlantParameters(
+            n_contact_points=v["contact_points_per_wheel"],
+            **{field: v[name] for name, (_, _, _, field) in _PARAMETERS.items()},
+            initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
+            initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
+            initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, _N_ARM + 1)),
+            parameter_file=v["parameter_file"] or None)
+        self._terrain_file = load_terrain(v["terrain_file"]) if v["terrain_file"] else None
+        sim = plant.build_simulator(p, self._terrain_file or self._input_terrain())
+        if len(sim.model.arm_bodies) != _N_ARM or len(sim.model.wheel_bodies) != 4:
+            raise ValueError(f"parameter_file describes {len(sim.model.arm_bodies)} arm joints and "
+                             f"{len(sim.model.wheel_bodies)} wheels; this FMU has {_N_ARM} and 4")
+        self.sim = sim
+        self._outputs = plant.PlantOutputs(sim)
+        self.values.update(self._outputs.as_dict())
+
+    def _input_terrain(self):
+        n = [self.values[name] for name in _TERRAIN[:3]]
+        try:
+            return plant.terrain_from_inputs(n, self.values["terrain.offset"])
+        except ValueError as exc:
+            raise ValueError(f"input 'terrain.normal' {exc}") from None
+
+    def step(self, current_time, step_size):
+        problem = self.finite_inputs(_TORQUES + _TERRAIN)
+        if problem:
+            return problem
+        try:
+            self.sim.set_terrain(self._terrain_file or self._input_terrain())
+        except ValueError as exc:
+            return str(exc)
+        try:
+            self.sim.advance(step_size, [self.values[n] for n in _TORQUES])
+        except SimulationError as exc:
+            return f"plant {exc}"
+        self.values.update(self._outputs.as_dict())
+        return None
+
+    # -- FMU state ---------------------------------------------------------------------------
+    def internal_state(self):
+        if self.sim is None:
+            return None
+        t, y, terrain = self.sim.get_state()
+        return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist()}
+
+    def restore_internal_state(self, state):
+        if state is None:
+            return
+        from ssmm_core.contact import Terrain
+        self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))

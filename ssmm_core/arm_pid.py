@@ -1,0 +1,172 @@
+"""Arm joint PID controller of the thesis (§3.2.3, eq. 3.2). Pure Python, no FMI, no numba.
+
+Control law (eq. 3.2), with e = q_ref - q::
+
+    tau = Kp e + Kd de/dt + Ki integral(e dt) - c qd
+
+* ``de/dt = -qd``: the reference is held constant between controller updates (zero-order
+  hold), so the error rate is minus the measured joint rate. Using the measured rate (not a
+  finite difference of e) also avoids the derivative kick of a reference step.
+* ``c`` is the arm viscous-friction term of eq. 3.2. Its default is 0 because the plant
+  (ssmm_core's arm joint) already models the joint friction; set it only for a plant without it.
+* Thesis gains: ``Kp = (l/2) m_arm g + l m_load g`` (the torque that holds the loaded arm
+  horizontal), ``Kd = 0.5 Kp T``, ``Ki = Kp / (2 T)`` (Ziegler-Nichols style), T the dead time.
+
+Default dead time ``T = 1.0 s`` (the thesis gives no number). Why not 0.1 s: for the rigid arm,
+``J qdd = tau - c_joint qd - gravity``, the closed loop ``J s^3 + (Kd + c) s^2 + Kp s + Ki`` is
+stable only if ``(Kd + c) Kp > J Ki``; with the thesis gains and c = 0 that is ``Kp T^2 > J``,
+i.e. ``T > sqrt(J / Kp)`` ≈ 0.47 s unloaded (J ≈ 3760 kg m^2 about the joint, Kp ≈ 16.7 kN m/rad)
+and ≈ 0.52 s with 400 kg at the tip (J ≈ 8120, Kp ≈ 29.7 kN m/rad). T = 0.1 s is unstable
+(closed-loop poles at +1.0 ± 2.9j even with the 500 N m s/rad joint friction). T = 1.0 s gives a damping ratio of ≈ 0.46 unloaded and
+≈ 0.37 loaded (with the 500 N m s/rad joint friction of the Cat 262C data) and an integral
+settling of a few seconds, consistent with the loose arm of thesis fig. 4.14 (≈ 0.5° sag while
+the base accelerates).
+
+Saturation and anti-windup: the output is clipped to ``±torque_limit``. Anti-windup is
+conditional integration (clamping): over a step the integral is frozen when the unclipped output
+is beyond the limit and the error would push it further out (``sign(e) == sign(excess)``, valid
+because Ki ≥ 0); in addition ``|Ki * integral|`` is clamped to ``torque_limit``.
+
+State: a plain float array ``[integral]`` (rad s), created by :meth:`ArmPid.initial_state`;
+:meth:`ArmPid.step` returns a new array and never mutates its input.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+#: gravity (m/s^2), DESIGN.md
+G = 9.81
+#: default dead time T of the gain rule (s): see module docstring
+DEAD_TIME = 1.0
+#: default symmetric torque limit (N m): about 1.7 x the torque holding the loaded arm horizontal
+TORQUE_LIMIT = 50_000.0
+#: Cat 262C arm (thesis Table 3.1, appendix A.3)
+ARM_LENGTH = 3.3
+ARM_MASS = 1034.0
+
+
+def _finite(name: str, value) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x!r}")
+    return x
+
+
+def _nonneg(name: str, value) -> float:
+    x = _finite(name, value)
+    if x < 0.0:
+        raise ValueError(f"{name} must be non-negative, got {x!r}")
+    return x
+
+
+def _positive(name: str, value) -> float:
+    x = _finite(name, value)
+    if x <= 0.0:
+        raise ValueError(f"{name} must be positive, got {x!r}")
+    return x
+
+
+def pid_gains(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0, dead_time=DEAD_TIME, g=G):
+    """Thesis gains ``(Kp, Kd, Ki)`` of §3.2.3.
+
+    ``Kp = (l/2) m_arm g + l m_load g`` (N m/rad), ``Kd = 0.5 Kp T`` (N m s/rad),
+    ``Ki = Kp / (2 T)`` (N m/(rad s)). Raises ValueError naming the offending argument for
+    non-finite values, ``arm_length <= 0``, negative masses, zero total mass, ``dead_time <= 0``
+    or ``g <= 0``.
+    """
+    l = _positive("arm_length", arm_length)
+    m_arm = _nonneg("arm_mass", arm_mass)
+    m_load = _nonneg("load_mass", load_mass)
+    T = _positive("dead_time", dead_time)
+    g = _positive("g", g)
+    if m_arm + m_load <= 0.0:
+        raise ValueError("arm_mass + load_mass must be positive (Kp would be zero)")
+    kp = 0.5 * l * m_arm * g + l * m_load * g
+    return kp, 0.5 * kp * T, kp / (2.0 * T)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmPid:
+    """PID of eq. 3.2 with output saturation and conditional-integration anti-windup.
+
+    Kp (N m/rad), Kd (N m s/rad), Ki (N m/(rad s)), c (N m s/rad, eq. 3.2 friction term, default
+    0: see module docstring), torque_limit (N m, symmetric, > 0, ``math.inf`` for none).
+    """
+
+    Kp: float
+    Kd: float
+    Ki: float
+    c: float = 0.0
+    torque_limit: float = TORQUE_LIMIT
+
+    def __post_init__(self):
+        for name in ("Kp", "Kd", "Ki", "c"):
+            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+        lim = float(self.torque_limit)
+        if math.isnan(lim) or lim <= 0.0:
+            raise ValueError(f"torque_limit must be positive, got {lim!r}")
+        object.__setattr__(self, "torque_limit", lim)
+
+    @classmethod
+    def from_thesis(cls, arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0,
+                    dead_time=DEAD_TIME, g=G, c=0.0, torque_limit=TORQUE_LIMIT) -> "ArmPid":
+        """Controller with the thesis gains :func:`pid_gains`."""
+        kp, kd, ki = pid_gains(arm_length, arm_mass, load_mass, dead_time, g)
+        return cls(kp, kd, ki, c, torque_limit)
+
+    def initial_state(self, torque=0.0) -> np.ndarray:
+        """State ``[integral]`` whose integral term alone gives ``torque`` (bumpless start).
+
+        With Ki = 0 the integral is 0 whatever ``torque``.
+        """
+        tau0 = _finite("torque", torque)
+        if abs(tau0) > self.torque_limit:
+            raise ValueError(f"initial torque {tau0!r} exceeds torque_limit {self.torque_limit!r}")
+        return np.array([tau0 / self.Ki if self.Ki > 0.0 else 0.0])
+
+    def _unclipped(self, integral, q_ref, q, qd):
+        e = q_ref - q
+        return e, self.Kp * e - (self.Kd + self.c) * qd + self.Ki * integral
+
+    def torque(self, state, q_ref, q, qd) -> float:
+        """Saturated output torque (N m) for the current state and inputs (direct feedthrough)."""
+        integral = self._check_state(state)
+        q_ref, q, qd = _finite("q_ref", q_ref), _finite("q", q), _finite("qd", qd)
+        _, u = self._unclipped(integral, q_ref, q, qd)
+        return min(max(u, -self.torque_limit), self.torque_limit)
+
+    def step(self, state, q_ref, q, qd, dt):
+        """One controller update over ``dt`` seconds with inputs held constant.
+
+        Returns ``(tau, new_state)``: ``tau`` is the saturated torque for the inputs at the
+        start of the step (to be applied over the step), ``new_state`` the state at its end
+        (integral advanced by ``e dt`` unless anti-windup freezes it). Raises ValueError for
+        non-finite inputs/state or ``dt < 0``.
+        """
+        integral = self._check_state(state)
+        q_ref, q, qd = _finite("q_ref", q_ref), _finite("q", q), _finite("qd", qd)
+        dt = _finite("dt", dt)
+        if dt < 0.0:
+            raise ValueError(f"dt must be non-negative, got {dt!r}")
+        e, u = self._unclipped(integral, q_ref, q, qd)
+        lim = self.torque_limit
+        tau = min(max(u, -lim), lim)
+        winding = (u > lim and e > 0.0) or (u < -lim and e < 0.0)
+        if not winding and self.Ki > 0.0:
+            integral += e * dt
+            i_max = lim / self.Ki
+            integral = min(max(integral, -i_max), i_max)
+        return tau, np.array([integral])
+
+    @staticmethod
+    def _check_state(state) -> float:
+        s = np.asarray(state, dtype=float)
+        if s.shape != (1,):
+            raise ValueError(f"PID state must have shape (1,), got {s.shape}")
+        return _finite("state[0] (integral)", s[0])

@@ -1,0 +1,421 @@
+"""Drivetrain and arm-PID FMUs: build, validate, simulate, multi-instance, FMU state, bad input."""
+import json
+import math
+import subprocess
+import sys
+import textwrap
+import zipfile
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,  # noqa: E402
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE)
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from harness import build  # noqa: E402
+from ssmm_core import arm_pid, drivetrain  # noqa: E402
+
+TMAX = 1976.4
+UP, DOWN = TMAX / 0.2, TMAX / 0.1
+WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
+KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0)
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fmus")
+    paths = {
+        "drivetrain": build.build_fmu(build.FMU_SRC / "ssmm_drivetrain.py", out),
+        "pid": build.build_fmu(build.FMU_SRC / "ssmm_arm_pid.py", out),
+    }
+    info = {}
+    for key, path in paths.items():
+        md = read_model_description(str(path))
+        unzip = extract(str(path), unzipdir=str(out / f"{key}_x"))
+        info[key] = {"path": path, "md": md, "dir": unzip,
+                     "vr": {v.name: v.valueReference for v in md.modelVariables}}
+    return info
+
+
+class Instance:
+    """An FMU2Slave with a capturing logger."""
+
+    def __init__(self, fmu, name, params=None, booleans=None):
+        self.md, self.vr = fmu["md"], fmu["vr"]
+        self.messages = []
+
+        def log(env, instance, status, category, message):
+            self.messages.append((status, message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        self._cb = cb  # keep alive
+        self.f = FMU2Slave(guid=self.md.guid, unzipDirectory=fmu["dir"],
+                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.f.instantiate(callbacks=cb, loggingOn=True)
+        self.f.setupExperiment(startTime=0.0)
+        self.f.enterInitializationMode()
+        for k, v in (params or {}).items():
+            self.set(k, v)
+        for k, v in (booleans or {}).items():
+            self.f.setBoolean([self.vr[k]], [v])
+        self.f.exitInitializationMode()
+        self.t = 0.0
+
+    def set(self, name, value):
+        self.f.setReal([self.vr[name]], [float(value)])
+
+    def get(self, *names):
+        return self.f.getReal([self.vr[n] for n in names])
+
+    def step(self, h):
+        self.f.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
+        self.t += h
+
+    def errors(self):
+        return [m for s, m in self.messages if s >= 2]
+
+    def close(self):
+        self.f.terminate()
+        self.f.freeInstance()
+
+
+# ---- model description ------------------------------------------------------------------
+def test_validate_fmu_reports_no_problems(fmus):
+    for key in ("drivetrain", "pid"):
+        assert validate_fmu(str(fmus[key]["path"])) == []
+
+
+def test_model_description_complete(fmus):
+    for key in ("drivetrain", "pid"):
+        md = fmus[key]["md"]
+        units = {u.name for u in md.unitDefinitions}
+        for v in md.modelVariables:
+            assert v.description, v.name
+            if v.type == "Real":
+                assert v.unit in units, v.name
+        assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+        assert md.author and md.version and md.license and md.copyright
+        assert "harness.build" in md.generationTool
+        assert md.defaultExperiment is not None and md.defaultExperiment.stepSize
+        assert md.initialUnknowns
+        with zipfile.ZipFile(fmus[key]["path"]) as zf:
+            names = set(zf.namelist())
+            assert "documentation/index.html" in names
+            assert "resources/ssmm_core/drivetrain.py" in names
+            assert "resources/ssmm_core/arm_pid.py" in names
+            assert not any(n.endswith((".nbi", ".nbc", ".pyc")) for n in names)
+            req = zf.read("resources/requirements.txt").decode().split()
+            assert {r.split(">")[0] for r in req} == {"numpy", "scipy", "numba"}
+    nm = {u.name: u for u in fmus["pid"]["md"].unitDefinitions}
+    torque = nm["N.m"].baseUnit
+    assert (torque.kg, torque.m, torque.s) == (1, 2, -2)
+    # true dependencies: the ramp has no direct feedthrough, the PID torque has
+    dt_out = {u.variable.name: u.dependencies for u in fmus["drivetrain"]["md"].outputs}
+    assert set(dt_out) == set(WHEELS) and all(d == [] for d in dt_out.values())
+    (pid_out,) = fmus["pid"]["md"].outputs
+    assert pid_out.variable.name == "torque"
+    assert sorted(v.name for v in pid_out.dependencies) == ["angle", "rate", "reference"]
+
+
+# ---- simulate_fmu, each FMU alone -------------------------------------------------------
+def test_simulate_drivetrain_ramp_and_map(fmus):
+    # accelerator 0.3 straight from t = 0; in-place turn from t = 1.0 (switch between samples)
+    names = ["time", "joystick.accelerator", "joystick.linear", "joystick.turn"]
+    rows = [(0.0, 0.3, 1.0, 0.0), (0.995, 0.3, 1.0, 0.0), (0.995, 0.3, 0.0, 1.0), (2.0, 0.3, 0.0, 1.0)]
+    signals = np.array(rows, dtype=[(n, float) for n in names])
+    res = simulate_fmu(str(fmus["drivetrain"]["path"]), start_time=0.0, stop_time=1.5,
+                       output_interval=0.01, input=signals, output=WHEELS)
+
+    def at(t, name):
+        i = int(np.argmin(np.abs(res["time"] - t)))
+        assert abs(res["time"][i] - t) < 1e-9
+        return res[name][i]
+
+    assert at(0.0, "wheel[1].torque") == 0.0
+    assert at(0.03, "wheel[1].torque") == pytest.approx(0.03 * UP, rel=1e-9)   # 296.46
+    for t in (0.06, 0.5, 0.99):
+        for w in WHEELS:
+            assert at(t, w) == pytest.approx(592.92, rel=1e-12)
+    t_turn = 1976.4 * 0.3 * 85 / 30                                              # 1679.94
+    # fmpy steps to the input event at t0 = 0.995 (variable communication step), so the
+    # turn ramp starts there, between output samples
+    t0 = 0.995
+    # right pair: falls 592.92 -> 0 at 19764 N m/s (0.03 s), then rises to -1679.94 (0.17 s)
+    assert at(1.01, "wheel[1].torque") == pytest.approx(592.92 - (1.01 - t0) * DOWN, rel=1e-9)
+    assert at(1.13, "wheel[1].torque") == pytest.approx(-(1.13 - t0 - 0.03) * UP, rel=1e-9)
+    assert at(1.19, "wheel[2].torque") > -t_turn
+    assert at(1.2, "wheel[2].torque") == pytest.approx(-t_turn, rel=1e-12)
+    # left pair: rises 592.92 -> 1679.94 at 9882 N m/s (0.11 s)
+    assert at(1.05, "wheel[3].torque") == pytest.approx(592.92 + (1.05 - t0) * UP, rel=1e-9)
+    assert at(1.10, "wheel[4].torque") < t_turn
+    assert at(1.11, "wheel[4].torque") == pytest.approx(t_turn, rel=1e-12)
+    assert at(1.5, "wheel[3].torque") == pytest.approx(t_turn, rel=1e-12)
+
+
+def test_simulate_pid_alone(fmus):
+    names = ["time", "reference", "angle", "rate"]
+    signals = np.array([(0.0, 0.1, 0.0, 0.0), (2.0, 0.1, 0.0, 0.0)], dtype=[(n, float) for n in names])
+    res = simulate_fmu(str(fmus["pid"]["path"]), start_time=0.0, stop_time=1.0,
+                       output_interval=0.01, input=signals, output=["torque"])
+    # e = 0.1 held: tau(t) = Kp e + Ki e t (the integral of the held error is exact)
+    np.testing.assert_allclose(res["torque"], KP * 0.1 + KI * 0.1 * res["time"], rtol=1e-9)
+    # loaded, with the derivative term: tau = Kp e - Kd rate + Ki e t
+    kp, kd, ki = arm_pid.pid_gains(3.3, 1034.0, 400.0, 0.5)
+    signals = np.array([(0.0, 0.0, -0.05, 0.2), (2.0, 0.0, -0.05, 0.2)], dtype=[(n, float) for n in names])
+    res = simulate_fmu(str(fmus["pid"]["path"]), start_time=0.0, stop_time=0.5, output_interval=0.05,
+                       input=signals, output=["torque"],
+                       start_values={"load_mass": 400.0, "dead_time": 0.5})
+    np.testing.assert_allclose(res["torque"], kp * 0.05 - kd * 0.2 + ki * 0.05 * res["time"], rtol=1e-9)
+
+
+# ---- several instances in one process ----------------------------------------------------
+def test_both_fmus_and_two_instances_side_by_side(fmus):
+    a = Instance(fmus["drivetrain"], "drive_a")
+    b = Instance(fmus["drivetrain"], "drive_b", params={"rise_time": 0.4})
+    p = Instance(fmus["pid"], "pid")
+    try:
+        a.set("joystick.accelerator", 0.3); a.set("joystick.linear", 1.0)
+        b.set("joystick.accelerator", 0.4); b.set("joystick.turn", -1.0)
+        p.set("reference", 0.2)
+        core_a = drivetrain.Drivetrain()
+        core_b = drivetrain.Drivetrain(rise_time=0.4)
+        sa, sb = core_a.initial_state(), core_b.initial_state()
+        for _ in range(30):
+            a.step(0.005); b.step(0.005); p.step(0.005)
+            sa = core_a.step(sa, 0.3, 1.0, 0.0, 0.005)
+            sb = core_b.step(sb, 0.4, 0.0, -1.0, 0.005)
+            np.testing.assert_allclose(a.get(*WHEELS), sa, rtol=1e-12)
+            np.testing.assert_allclose(b.get(*WHEELS), sb, rtol=1e-12)
+        assert p.get("torque")[0] == pytest.approx(KP * 0.2 + KI * 0.2 * 0.15, rel=1e-9)
+        assert sb[0] > 0 > sb[2]   # b turns: right pair forward, left pair backward
+    finally:
+        for inst in (a, b, p):
+            inst.close()
+
+
+# ---- FMU state -----------------------------------------------------------------------------
+def _drive_profile(inst, n0):
+    out = []
+    for k in range(25):
+        inst.set("joystick.linear", math.sin(0.3 * (n0 + k)))
+        inst.set("joystick.turn", 0.5 * math.cos(0.2 * (n0 + k)))
+        inst.step(0.013)
+        out.append(inst.get(*WHEELS))
+    return out
+
+
+def _pid_profile(inst, n0):
+    out = []
+    for k in range(25):
+        inst.set("angle", 0.1 * math.sin(0.3 * (n0 + k)))
+        inst.set("rate", 0.05 * math.cos(0.3 * (n0 + k)))
+        inst.step(0.02)
+        out.append(inst.get("torque"))
+    return out
+
+
+@pytest.mark.parametrize("key, profile, setup", [
+    ("drivetrain", _drive_profile, {"joystick.accelerator": 0.4}),
+    ("pid", _pid_profile, {"reference": -0.25}),
+])
+def test_get_set_and_serialize_state(fmus, key, profile, setup):
+    inst = Instance(fmus[key], f"{key}_state")
+    other = Instance(fmus[key], f"{key}_other")
+    try:
+        for k, v in setup.items():
+            inst.set(k, v)
+        profile(inst, 0)
+        t_saved = inst.t
+        state = inst.f.getFMUstate()
+        blob = inst.f.serializeFMUstate(state)
+        json.loads(blob.decode("utf-8"))  # serialised state is plain JSON
+        first = profile(inst, 100)
+
+        inst.f.setFMUstate(state)          # restore and repeat
+        inst.t = t_saved
+        assert profile(inst, 100) == first
+
+        restored = inst.f.deSerializeFMUstate(blob)   # deserialise into the same instance
+        inst.f.setFMUstate(restored)
+        inst.t = t_saved
+        assert profile(inst, 100) == first
+        inst.f.freeFMUstate(restored)
+
+        restored = other.f.deSerializeFMUstate(blob)  # ... and into another instance
+        other.f.setFMUstate(restored)
+        other.t = t_saved
+        assert profile(other, 100) == first
+        other.f.freeFMUstate(restored)
+        inst.f.freeFMUstate(state)
+        assert inst.errors() == [] and other.errors() == []
+    finally:
+        inst.close()
+        other.close()
+
+
+# ---- bad input -------------------------------------------------------------------------------
+def _expect_rejected(inst, h, word):
+    before = inst.errors()
+    with pytest.raises(FMICallException) as exc:
+        inst.f.doStep(currentCommunicationPoint=inst.t, communicationStepSize=h)
+    assert exc.value.status in (2, 3)  # fmi2Discard / fmi2Error, never fmi2Fatal
+    new = inst.errors()[len(before):]
+    assert new and word in new[-1], new
+
+
+def test_bad_inputs_drivetrain(fmus):
+    inst = Instance(fmus["drivetrain"], "drive_bad")
+    try:
+        inst.set("joystick.accelerator", 0.3); inst.set("joystick.linear", 1.0)
+        inst.step(0.01)
+        good = inst.get(*WHEELS)
+        inst.set("joystick.turn", math.nan)
+        _expect_rejected(inst, 0.01, "joystick.turn")
+        assert inst.get(*WHEELS) == good
+        inst.set("joystick.turn", math.inf)
+        _expect_rejected(inst, 0.01, "joystick.turn")
+        inst.set("joystick.turn", 0.0)
+        _expect_rejected(inst, 0.0, "step size")
+        _expect_rejected(inst, -0.01, "step size")
+        assert inst.get(*WHEELS) == good
+        inst.step(0.01)                                   # recovers with valid input
+        assert inst.get("wheel[1].torque")[0] == pytest.approx(0.02 * UP)
+    finally:
+        inst.close()
+    bad = Instance(fmus["drivetrain"], "drive_badparam", params={"fall_time": -0.1})
+    try:
+        assert any("fall_time" in m for m in bad.errors())   # reported at initialisation
+        _expect_rejected(bad, 0.01, "fall_time")
+        assert bad.get(*WHEELS) == [0.0] * 4
+    finally:
+        bad.close()
+
+
+def test_bad_inputs_pid(fmus):
+    inst = Instance(fmus["pid"], "pid_bad")
+    try:
+        inst.set("reference", 0.1)
+        inst.step(0.1)
+        good = inst.get("torque")
+        inst.set("angle", math.nan)
+        _expect_rejected(inst, 0.1, "angle")
+        assert inst.get("torque") == good                # output of the last valid step kept
+        inst.set("angle", 0.0)
+        assert inst.get("torque") == good
+        _expect_rejected(inst, 0.0, "step size")
+        _expect_rejected(inst, -1.0, "step size")
+        inst.step(0.1)
+        assert inst.get("torque")[0] == pytest.approx(KP * 0.1 + KI * 0.1 * 0.2, rel=1e-9)
+    finally:
+        inst.close()
+    bad = Instance(fmus["pid"], "pid_badparam", params={"dead_time": -0.5, "reference": 0.1})
+    try:
+        assert any("dead_time" in m for m in bad.errors())
+        _expect_rejected(bad, 0.01, "dead_time")
+        assert math.isfinite(bad.get("torque")[0])
+    finally:
+        bad.close()
+    # the process is alive and FMUs still work after all of the above
+    ok = Instance(fmus["pid"], "pid_after")
+    try:
+        ok.set("reference", 0.1)
+        ok.step(0.5)
+        assert ok.get("torque")[0] == pytest.approx(KP * 0.1 + KI * 0.1 * 0.5, rel=1e-9)
+    finally:
+        ok.close()
+
+
+# ---- the FMU carries its own ssmm_core -------------------------------------------------------
+def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
+    script = textwrap.dedent(f"""
+        import sys, numpy as np
+        from fmpy import simulate_fmu
+        assert "ssmm_core" not in sys.modules
+        res = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,
+                           start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0}})
+        print(sys.modules["ssmm_core"].__file__)
+        print(res["wheel[1].torque"][-1])
+    """)
+    run = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    core_file, torque = run.stdout.split()[-2:]
+    assert "/resources/ssmm_core/" in core_file and not core_file.startswith(str(build.REPO))
+    assert float(torque) == pytest.approx(592.92)
+
+
+# ---- build errors ----------------------------------------------------------------------------
+def test_build_errors_are_clear(tmp_path):
+    with pytest.raises(build.BuildError, match="ssmm_nonexistent"):
+        build.find_scripts(["nonexistent"])
+    broken = tmp_path / "ssmm_broken.py"
+    broken.write_text("import this_module_does_not_exist\n")
+    with pytest.raises(build.BuildError, match="ssmm_broken.py.*this_module_does_not_exist"):
+        build.build_fmu(broken, tmp_path)
+    empty = tmp_path / "ssmm_empty.py"
+    empty.write_text("x = 1\n")
+    with pytest.raises(build.BuildError, match="Fmi2Slave"):
+        build.build_fmu(empty, tmp_path)
+    nounit = tmp_path / "ssmm_nounit.py"
+    nounit.write_text(textwrap.dedent('''
+        from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+        class SsmmNoUnit(Fmi2Slave):
+            FMI_UNITS = {}
+            FMI_OUTPUT_DEPENDENCIES = {"y": []}
+
+            def __init__(self, **kwargs):
+                super().__init__(**kwargs)
+                self.y = 0.0
+                self.register_variable(Real("y", causality=Fmi2Causality.output, description="y"))
+
+            def do_step(self, t, h):
+                return True
+    '''))
+    with pytest.raises(build.BuildError, match="'y' has no unit"):
+        build.build_fmu(nounit, tmp_path)
+    assert not (tmp_path / "SsmmNoUnit.fmu").exists()
+
+
+def test_helper_modules_next_to_script_are_bundled(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "_ssmm_test_base.py").write_text(textwrap.dedent('''
+        from pythonfmu import Fmi2Slave
+
+        class Base(Fmi2Slave):
+            def do_step(self, t, h):
+                self.y += h
+                return True
+    '''))
+    (src / "ssmm_helper_user.py").write_text(textwrap.dedent('''
+        from pythonfmu import Fmi2Causality, Real
+        from _ssmm_test_base import Base
+
+        class SsmmHelperUser(Base):
+            FMI_UNITS = {"y": "s"}
+            FMI_OUTPUT_DEPENDENCIES = {"y": []}
+
+            def __init__(self, **kwargs):
+                super().__init__(**kwargs)
+                self.y = 0.0
+                self.register_variable(Real("y", causality=Fmi2Causality.output,
+                                            description="elapsed time"))
+    '''))
+    fmu = build.build_fmu(src / "ssmm_helper_user.py", tmp_path / "out")
+    with zipfile.ZipFile(fmu) as zf:
+        assert "resources/_ssmm_test_base.py" in zf.namelist()
+    assert "_ssmm_test_base" not in sys.modules      # the build left no stray module behind
+    res = simulate_fmu(str(fmu), stop_time=0.5, output_interval=0.1)
+    assert res["y"][-1] == pytest.approx(0.5)
+    assert "/resources/" in sys.modules["_ssmm_test_base"].__file__
