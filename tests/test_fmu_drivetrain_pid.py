@@ -14,11 +14,9 @@ pytest.importorskip("pythonfmu")
 
 from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,  # noqa: E402
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                       fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu  # noqa: E402
 
+from fmu_helpers import Instance, fmus  # noqa: E402,F401 (fixture)
 from harness import build  # noqa: E402
 from ssmm_core import arm_pid, drivetrain  # noqa: E402
 
@@ -26,67 +24,6 @@ TMAX = 1976.4
 UP, DOWN = TMAX / 0.2, TMAX / 0.1
 WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
 KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0)
-
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    paths = {
-        "drivetrain": build.build_fmu(build.FMU_SRC / "ssmm_drivetrain.py", out),
-        "pid": build.build_fmu(build.FMU_SRC / "ssmm_arm_pid.py", out),
-    }
-    info = {}
-    for key, path in paths.items():
-        md = read_model_description(str(path))
-        unzip = extract(str(path), unzipdir=str(out / f"{key}_x"))
-        info[key] = {"path": path, "md": md, "dir": unzip,
-                     "vr": {v.name: v.valueReference for v in md.modelVariables}}
-    return info
-
-
-class Instance:
-    """An FMU2Slave with a capturing logger."""
-
-    def __init__(self, fmu, name, params=None, booleans=None):
-        self.md, self.vr = fmu["md"], fmu["vr"]
-        self.messages = []
-
-        def log(env, instance, status, category, message):
-            self.messages.append((status, message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        self._cb = cb  # keep alive
-        self.f = FMU2Slave(guid=self.md.guid, unzipDirectory=fmu["dir"],
-                           modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.f.instantiate(callbacks=cb, loggingOn=True)
-        self.f.setupExperiment(startTime=0.0)
-        self.f.enterInitializationMode()
-        for k, v in (params or {}).items():
-            self.set(k, v)
-        for k, v in (booleans or {}).items():
-            self.f.setBoolean([self.vr[k]], [v])
-        self.f.exitInitializationMode()
-        self.t = 0.0
-
-    def set(self, name, value):
-        self.f.setReal([self.vr[name]], [float(value)])
-
-    def get(self, *names):
-        return self.f.getReal([self.vr[n] for n in names])
-
-    def step(self, h):
-        self.f.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
-        self.t += h
-
-    def errors(self):
-        return [m for s, m in self.messages if s >= 2]
-
-    def close(self):
-        self.f.terminate()
-        self.f.freeInstance()
 
 
 # ---- model description ------------------------------------------------------------------
