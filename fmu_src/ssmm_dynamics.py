@@ -76,6 +76,7 @@ class SsmmDynamics(SsmmSlave):
         super().__init__(**kwargs)
         self.sim = None
         self._terrain_file = None
+        self._plane, self._terrain = None, None  # last terrain inputs and the Terrain made of them
         for name in _TORQUES:
             self.add(name, Fmi2Causality.input, f"Applied torque of joint {name.split('.')[0]}")
         for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):
@@ -116,11 +117,14 @@ class SsmmDynamics(SsmmSlave):
         self.values.update(self._outputs.as_dict())
 
     def _input_terrain(self):
-        n = [self.values[name] for name in _TERRAIN[:3]]
-        try:
-            return plant.terrain_from_inputs(n, self.values["terrain.offset"])
-        except ValueError as exc:
-            raise ValueError(f"input 'terrain.normal' {exc}") from None
+        plane = tuple(self.values[name] for name in _TERRAIN)
+        if plane != self._plane:  # rebuild (and re-check) only when the inputs change
+            try:
+                self._terrain = plant.terrain_from_inputs(plane[:3], plane[3])
+            except ValueError as exc:
+                raise ValueError(f"input 'terrain.normal' {exc}") from None
+            self._plane = plane
+        return self._terrain
 
     def step(self, current_time, step_size):
         problem = self.finite_inputs(_TORQUES + _TERRAIN)

@@ -1,0 +1,79 @@
+"""A scenario run with ``ssmm_core`` alone: the same drivetrain, PID and plant, the same
+communication step and Jacobi update order as the FMU master, without the FMI layer.
+
+Used as the speed baseline of the co-simulation (``python -m harness.bench``) and to record what
+the FMUs do not output (per-contact-point normal forces, fig. 4.8).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ssmm_core import arm_pid, drivetrain, plant
+from ssmm_core.contact import Terrain
+
+from .experiment import arm_holding_torque
+from .scenario import Scenario
+
+
+def _terrain(scenario: Scenario) -> Terrain:
+    if scenario.terrain_planes:
+        default, *regions = scenario.terrain_planes
+        return Terrain.piecewise(default[:2], [(r, n, o) for n, o, r in regions])
+    return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
+
+
+def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=False):
+    """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time" and the plant
+    output names to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
+    ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N."""
+    step = step or scenario.step
+    params = plant.PlantParameters(n_contact_points=contact_points, load_mass=scenario.load_mass,
+                                   initial_arm_angles=(scenario.arm_reference,))
+    for name, value in scenario.plant.items():  # FMU parameter names -> PlantParameters fields
+        field = {"contact.K": "K", "contact.D": "D", "contact.mu": "mu", "contact.Kt": "Kt", "contact.Dt": "Dt",
+                 "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
+                 "internal_step": "step"}.get(name)
+        if field is None:
+            raise ValueError(f"core run: plant parameter {name!r} is not supported")
+        setattr(params, field, value)
+    sim = plant.build_simulator(params, _terrain(scenario))
+    outputs = plant.PlantOutputs(sim)
+    drive = drivetrain.Drivetrain()
+    pid = arm_pid.ArmPid.from_thesis(load_mass=scenario.load_mass, **{
+        k: v for k, v in scenario.pid.items() if k in ("dead_time", "arm_length", "arm_mass")})
+    ramp = drive.initial_state()
+    pid_state = pid.initial_state(arm_holding_torque(scenario.load_mass, scenario.arm_reference))
+    wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in range(1, 5)]
+    n_steps = int(round(scenario.duration / step))
+    every = max(1, int(round(scenario.record_interval / step)))
+    rows, contacts, times = [outputs.values().copy()], [], [0.0]
+    tau = np.zeros(sim.model.n_joints)
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        t = k * step
+        u = scenario.inputs_at(t)
+        y = outputs.values()  # outputs at t feed the controllers (Jacobi, as the FMU master)
+        q, qd = y[outputs.names.index("arm[1].angle")], y[outputs.names.index("arm[1].rate")]
+        tau[:4] = ramp
+        tau[4], pid_state = pid.step(pid_state, u["arm.reference"], q, qd, step)
+        ramp = drive.step(ramp, u["joystick.accelerator"], u["joystick.linear"], u["joystick.turn"], step)
+        sim.advance(step, tau)
+        if (k + 1) % every == 0:
+            rows.append(outputs.values().copy())
+            times.append((k + 1) * step)
+            if record_contacts:
+                contacts.append([sim._work.cp_normal[idx] for idx in wheel_sets])
+    wall = time.perf_counter() - t0
+    data = {"time": np.array(times), **dict(zip(outputs.names, np.array(rows).T))}
+    extra = {"wall_time": wall}
+    if record_contacts:
+        extra["contact_normal"] = np.array(contacts)
+    return data, extra
+
+
+def save_contacts(path: Path, data, extra):
+    """Write the per-contact-point normal forces of a core run (``contact_points.npz``)."""
+    np.savez_compressed(path, time=data["time"][1:], normal_force=extra["contact_normal"])
