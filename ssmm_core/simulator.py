@@ -44,6 +44,11 @@ class Simulator:
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None):
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"internal step h must be a positive number of seconds, got {h!r}")
+        # RK4 is stable for the tangential relaxation u' = -(Kt/Dt) u only while h Kt/Dt < 2.78
+        rate = model.contact.Kt / model.contact.Dt
+        if h * rate > 2.5:
+            raise ValueError(f"internal step h = {h:g} s is too large for the ground's tangential relaxation "
+                             f"rate Kt/Dt = {rate:g} 1/s: use h <= {2.5 / rate:.3g} s (or a larger Dt)")
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain

@@ -1,0 +1,75 @@
+"""Co-simulation benchmark: ``python -m harness.bench [--scenario straight] [--no-startup]``.
+
+Prints, measured side by side in one run: wall time and real-time factor of a scenario at 32
+contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step) and
+with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio, and
+the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
+compile cache.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+from . import core_run, experiment
+from .scenario import load_scenario
+
+STARTUP = textwrap.dedent("""
+    import time
+    t0 = time.perf_counter()
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    path = {path!r}
+    md = read_model_description(path)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="plant")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    t1 = time.perf_counter()
+    fmu.doStep(0.0, 1e-3)
+    print(t1 - t0, time.perf_counter() - t1)
+""")
+
+
+def startup(fmu_path: Path):
+    """[(instantiate+initialise s, first step s)] for a cold then a warm cache, fresh processes."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, SSMM_CACHE_DIR=cache)
+        runs = []
+        for _ in range(2):
+            out = subprocess.run([sys.executable, "-c", STARTUP.format(path=str(fmu_path))], env=env,
+                                 capture_output=True, text=True, check=True)
+            runs.append(tuple(float(v) for v in out.stdout.split()[-2:]))
+        return runs
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="straight")
+    p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR))
+    p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
+    args = p.parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    with tempfile.TemporaryDirectory() as tmp:
+        fmi = experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)
+    _, extra = core_run.run_core(scenario, 32)
+    core_wall = extra["wall_time"]
+    print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, 1 ms step")
+    print(f"  three-FMU co-simulation: {fmi.wall_time:6.2f} s wall, {fmi.real_time_factor:5.1f}x real time")
+    print(f"  ssmm_core alone:         {core_wall:6.2f} s wall, {scenario.duration / core_wall:5.1f}x real time")
+    print(f"  FMI layer overhead: {100 * (fmi.wall_time / core_wall - 1):.0f} % over the core alone")
+    if not args.no_startup:
+        (cold, cold_step), (warm, warm_step) = startup(Path(args.fmus) / "SsmmDynamics.fmu")
+        print(f"  dynamics FMU start-up, fresh process: cold cache {cold:.2f} s (+ first step {cold_step:.2f} s), "
+              f"warm cache {warm:.2f} s (+ first step {warm_step:.3f} s)")
+
+
+if __name__ == "__main__":
+    main()

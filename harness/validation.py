@@ -1,0 +1,28 @@
+"""``ssmm validate``: run the thesis's experiments through the FMUs and write the report."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import core_run, experiment, report
+from .scenario import load_scenario
+
+#: run folder -> (scenario, contact points per wheel)
+VALIDATION_RUNS = {
+    "straight": ("straight", 32), "straight_cp64": ("straight", 64), "straight_cp128": ("straight", 128),
+    "turn": ("turn", 32), "straight_loaded": ("straight_loaded", 32), "turn_loaded": ("turn_loaded", 32),
+    "circle": ("circle", 32),
+}
+
+
+def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True) -> Path:
+    """Run every validation experiment into ``out_dir/<run>`` and write ``out_dir/report.html``.
+    The straight run also records per-contact-point forces with ssmm_core (fig. 4.8: the FMU
+    outputs wheel sums only)."""
+    out_dir = Path(out_dir)
+    for run, (name, n_cp) in VALIDATION_RUNS.items():
+        scenario = load_scenario(name)
+        experiment.run_scenario(scenario, out_dir / run, fmu_dir, n_cp, progress=progress)
+        if run == "straight":
+            data, extra = core_run.run_core(scenario, n_cp, record_contacts=True)
+            core_run.save_contacts(out_dir / run / "contact_points.npz", data, extra)
+    return report.write_report(out_dir)

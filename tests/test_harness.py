@@ -1,0 +1,113 @@
+"""Harness: scenario files, the fmpy master, step convergence, regression against references, CLI."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+
+from harness import experiment, regress  # noqa: E402
+from harness.master import RunError  # noqa: E402
+from harness.scenario import ScenarioError, list_scenarios, load_scenario  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    from harness import build
+    out = tmp_path_factory.mktemp("fmus")
+    build.build_all(out)
+    return out
+
+
+def test_shipped_scenarios_load():
+    names = list_scenarios()
+    for expected in ("straight", "turn", "straight_loaded", "turn_loaded", "circle", "slope", "step", "custom_joystick"):
+        assert expected in names
+    s = load_scenario("straight")
+    assert s.duration == 14.0 and s.load_mass == 0.0 and s.arm_reference == pytest.approx(np.radians(-30))
+    # thesis example 1: Instants [-7 0.5 0.9 5.1 5.3 6.5] + 7, Values [0 0 1 1 0 0], Linear 1, Accelerator 0.3
+    assert s.inputs_at(7.4)["joystick.linear"] == 0.0 and s.inputs_at(8.0)["joystick.linear"] == 1.0
+    assert s.inputs_at(7.7)["joystick.linear"] == pytest.approx(0.5)
+    assert s.inputs_at(3.0)["joystick.accelerator"] == 0.3
+    assert load_scenario("turn_loaded").load_mass == 400.0
+    assert load_scenario("step").terrain_planes[1][1] == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("text, line, message", [
+    ('duration = "14 s"\nspeed = 3\n', 2, "unknown key 'speed'"),
+    ('duration = "14 kg"\n', 1, "wrong unit 'kg'"),
+    ('duration = "14 s"\n[joystick]\ninstants = [0, 1]\nvalues = [0, 1]\naccelerator = 2.0\n', 5, "accelerator must stay within"),
+    ('duration = -1\n', 1, "duration must be positive"),
+    ('duration = 5\n[arm]\nreference = "30 m"\n', 3, "wrong unit 'm'"),
+    ('duration = 5\n[joystick]\ninstants = [0, 2, 1]\nvalues = [0, 1, 1]\n', 3, "instants must increase"),
+    ('duration = 5\n[load]\nmass = "-3 kg"\n', 3, "load mass must be >= 0"),
+])
+def test_scenario_errors_name_file_and_line(tmp_path, text, line, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=message) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path}:{line}:")
+
+
+def _short(name="straight", duration=3.0):
+    s = load_scenario(name)
+    s.duration = duration
+    s.joystick["linear"] = (np.array([0.0, 0.5, 0.9, 10.0]), np.array([0.0, 0.0, 1.0, 1.0]))
+    return s
+
+
+def test_master_streams_results(fmu_dir, tmp_path):
+    res = experiment.run_scenario(_short(), tmp_path, fmu_dir, progress=False)
+    data = regress.read_csv(res.csv)
+    assert data["time"][0] == 0.0 and data["time"][-1] == pytest.approx(3.0)
+    assert np.all(np.diff(data["time"]) > 0) and len(data) == 601
+    v = data["plant.base.velocity_world.x"]
+    assert v[-1] > 0.5  # it drives
+    assert (tmp_path / "run.json").exists() and (tmp_path / "scenario.toml").exists()
+    header = res.csv.read_text().splitlines()[0]
+    assert header.startswith('"time","joystick.accelerator"')
+
+
+def test_failure_keeps_results_up_to_the_failure(fmu_dir, tmp_path):
+    s = _short(duration=2.0)
+    inputs_at = s.inputs_at
+
+    def broken(t):  # the terrain normal becomes zero at t = 1 s: the plant refuses the step
+        u = inputs_at(t)
+        if t >= 1.0:
+            u["terrain.normal.z"] = 0.0
+        return u
+
+    s.inputs_at = broken
+    with pytest.raises(RunError, match="plant failed at t = 1.0000 s.*terrain.normal") as info:
+        experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)
+    assert info.value.t_failed == pytest.approx(1.0)
+    data = regress.read_csv(tmp_path / "results.csv")
+    assert data["time"][-1] == pytest.approx(1.0)
+
+
+def test_communication_step_convergence(fmu_dir, tmp_path):
+    s = _short(duration=3.0)
+    a = regress.read_csv(experiment.run_scenario(s, tmp_path / "a", fmu_dir, step=1e-3, progress=False).csv)
+    b = regress.read_csv(experiment.run_scenario(s, tmp_path / "b", fmu_dir, step=5e-4, progress=False).csv)
+    keys = [k for k in regress.KEY_SIGNALS]
+    ref = np.array(list(zip(b["time"], *(b[k] for k in keys))), dtype=[("time", float)] + [(k, float) for k in keys])
+    assert [row for row in regress.compare(a, ref) if row[1] > 0] == []
+
+
+def test_fmu_outputs_match_the_references(fmu_dir):
+    """`ssmm regress`: the thesis scenarios against tests/reference (see harness/regress.py)."""
+    assert regress.REFERENCE_DIR.is_dir(), "no references: run `ssmm regress --update`"
+    assert regress.check_all(fmu_dir) == {}
+
+
+def test_cli_help_and_list():
+    out = subprocess.run([sys.executable, "-m", "harness.cli", "--help"], capture_output=True, text=True, check=True)
+    for command in ("build", "run", "list", "report", "regress", "validate"):
+        assert command in out.stdout
+    out = subprocess.run([sys.executable, "-m", "harness.cli", "list"], capture_output=True, text=True, check=True)
+    assert "straight" in out.stdout and "thesis example 1" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "harness.cli", "run", "no_such_scenario"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "no scenario 'no_such_scenario'" in bad.stderr
