@@ -24,7 +24,7 @@ import tempfile
 import traceback
 from pathlib import Path
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 _INTERNAL = "__ssmm_internal_state__"
@@ -87,22 +87,25 @@ class SsmmSlave(Fmi2Slave):
         self.failure: str | None = None  # set when initialisation failed: steps are refused
 
     # -- variables ---------------------------------------------------------------------------
-    def add(self, name, causality, description, start=0.0, kind=Real, variability=None):
-        """Register a variable stored in ``self.values[name]``."""
+    def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None):
+        """Register a variable stored in ``self.values[name]``; ``on_set()`` runs after each set
+        (e.g. to recompute an output with direct feedthrough)."""
         self.values[name] = start
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
-        setter = None if causality == Fmi2Causality.output else self._setter(name, kind)
+        setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set)
         self.register_variable(kind(name, causality=causality, variability=variability,
                                     description=description, getter=lambda: self.values[name],
                                     setter=setter), nested=False)
 
-    def _setter(self, name, kind):
-        convert = {Real: float, Integer: int, String: str}[kind]
+    def _setter(self, name, kind, on_set):
+        convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]
 
         def set_(value):
             self.values[name] = convert(value)
+            if on_set:
+                on_set()
         return set_
 
     def error(self, message):
@@ -121,6 +124,9 @@ class SsmmSlave(Fmi2Slave):
     def get_integer(self, vrs):
         return self._guard("get_integer", lambda: super(SsmmSlave, self).get_integer(vrs), [0] * len(vrs))
 
+    def get_boolean(self, vrs):
+        return self._guard("get_boolean", lambda: super(SsmmSlave, self).get_boolean(vrs), [False] * len(vrs))
+
     def get_string(self, vrs):
         return self._guard("get_string", lambda: super(SsmmSlave, self).get_string(vrs), [""] * len(vrs))
 
@@ -129,6 +135,9 @@ class SsmmSlave(Fmi2Slave):
 
     def set_integer(self, vrs, values):
         self._guard("set_integer", lambda: super(SsmmSlave, self).set_integer(vrs, values), None)
+
+    def set_boolean(self, vrs, values):
+        self._guard("set_boolean", lambda: super(SsmmSlave, self).set_boolean(vrs, values), None)
 
     def set_string(self, vrs, values):
         self._guard("set_string", lambda: super(SsmmSlave, self).set_string(vrs, values), None)
@@ -193,8 +202,13 @@ class SsmmSlave(Fmi2Slave):
             missing = set(self.values) - set(values)
             if missing:
                 raise ValueError(f"state lacks variables {sorted(missing)}")
-            self.restore_internal_state(state[_INTERNAL])
-            self.values.update(values)
+            old = dict(self.values)
+            self.values.update(values)  # first: restore_internal_state may rebuild from parameters
+            try:
+                self.restore_internal_state(state[_INTERNAL])
+            except Exception:
+                self.values.update(old)
+                raise
             self.failure = state["failure"]
         self._guard("set FMU state (state unchanged)", restore, None)
 

@@ -7,6 +7,9 @@ exported SSP reproduces a run): at each communication point t
 2. every connection copies its source output (value at t) to its target input;
 3. every component steps from t to t + step, in the system's component order.
 
+At t = 0 step 2 is repeated until the connection values settle, so that outputs with direct
+feedthrough (the PID torque) start from the other components' initial outputs.
+
 Results stream to ``results.csv`` (fmi-cross-check style: ``"time"`` first, quoted names
 ``component.variable``) as the run goes, flushed every recorded second of simulated time, so a
 run that fails at t = 9 s keeps everything up to 9 s.
@@ -190,17 +193,27 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                     rec_values[slots] = instances[comp].fmu.getReal(vrs)
                 writer.writerow([t] + [sys_in[n] for n in system.inputs] + rec_values.tolist())
 
+            def exchange():
+                for comp, (vrs, slots) in sources.items():
+                    conn_values[slots] = instances[comp].fmu.getReal(vrs)
+                for comp, (vrs, slots) in targets.items():
+                    instances[comp].fmu.setReal(vrs, conn_values[slots].tolist())
+
             for k in range(n_steps):
                 t = k * system.step
                 sys_in = scenario.inputs_at(t)
                 in_values = [sys_in[name] for _, name in input_targets]
                 for comp, (vrs, slots) in inputs.items():
                     instances[comp].fmu.setReal(vrs, [in_values[s] for s in slots])
-                for comp, (vrs, slots) in sources.items():
-                    conn_values[slots] = instances[comp].fmu.getReal(vrs)
-                for comp, (vrs, slots) in targets.items():
-                    instances[comp].fmu.setReal(vrs, conn_values[slots].tolist())
+                exchange()
                 if k == 0:
+                    # consistent initial values: an output with direct feedthrough (the PID torque)
+                    # must see the other components' initial outputs, not the inputs' start values
+                    for _ in system.components:
+                        before = conn_values.copy()
+                        exchange()
+                        if np.array_equal(before, conn_values):
+                            break
                     write_row(0.0, sys_in)
                 for inst in order:
                     try:

@@ -46,7 +46,7 @@ class Simulator:
             raise ValueError(f"internal step h must be a positive number of seconds, got {h!r}")
         # RK4 is stable for the tangential relaxation u' = -(Kt/Dt) u only while h Kt/Dt < 2.78
         rate = model.contact.Kt / model.contact.Dt
-        if h * rate > 2.5:
+        if model.n_contact_points and h * rate > 2.5:
             raise ValueError(f"internal step h = {h:g} s is too large for the ground's tangential relaxation "
                              f"rate Kt/Dt = {rate:g} 1/s: use h <= {2.5 / rate:.3g} s (or a larger Dt)")
         self.model = model

@@ -1,6 +1,7 @@
 """Drivetrain and arm-PID FMUs: build, validate, simulate, multi-instance, FMU state, bad input."""
 import json
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -283,11 +284,13 @@ def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
         print(sys.modules["ssmm_core"].__file__)
         print(res["wheel[1].torque"][-1])
     """)
+    # the bundled core is imported from its per-user cache copy (_slave_base.import_core)
+    cache = tmp_path / "cache"
     run = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=60, env=dict(os.environ, SSMM_CACHE_DIR=str(cache)))
     assert run.returncode == 0, run.stderr
     core_file, torque = run.stdout.split()[-2:]
-    assert "/resources/ssmm_core/" in core_file and not core_file.startswith(str(build.REPO))
+    assert core_file.startswith(str(cache)) and not core_file.startswith(str(build.REPO))
     assert float(torque) == pytest.approx(592.92)
 
 

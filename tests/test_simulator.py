@@ -159,3 +159,10 @@ def test_machine_rolls_down_a_slope():
     # wheels are free (viscous friction only): it rolls downhill, the slope carrying m g cos α
     assert sim.y[4] > 0.2 and sim.y[10] > 0.1
     assert np.mean(normal) == pytest.approx(model.total_mass * G * np.cos(alpha), rel=0.01)
+
+
+def test_internal_step_too_large_for_the_ground_is_refused():
+    stiff = M.cat262c(contact=M.ContactParams(K=1e7, D=1000.0))  # Kt/Dt = 1e4 1/s
+    with pytest.raises(ValueError, match=r"too large .* use h <= 0.00025"):
+        simulator.Simulator(stiff, h=1e-3)
+    simulator.Simulator(stiff, h=2.5e-4)

@@ -1,0 +1,362 @@
+"""Figures of a run and of a validation set, after the thesis's chapter 4 (figs. 4.2-4.14).
+
+``plot_run(run_dir)`` draws what fits one run folder (written by ``harness.experiment.run_scenario``);
+``plot_validation(set_dir, out_dir)`` overlays runs of a validation folder (``ssmm validate``).
+The analysis helpers here (windows of steady motion, wheel-centre velocities, spectra) are shared
+with :mod:`harness.report`, so the figures and the validation table use the same numbers.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+P = "plant."  #: prefix of the plant outputs in results.csv
+WHEELS = ("front right", "rear right", "front left", "rear left")  #: wheel k = 1..4
+DEFAULT_CP = 32  #: contact points per wheel when run.json does not say
+
+
+# ---------------------------------------------------------------------------------------------
+# loading and analysis
+
+def _read_csv(path: Path) -> dict:
+    with open(path, newline="") as fh:
+        names = next(csv.reader(fh))
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError:  # a run that failed mid-row: keep the complete rows
+        data = np.genfromtxt(path, delimiter=",", skip_header=1, invalid_raise=False, ndmin=2)
+        data = data[~np.isnan(data).any(axis=1)]
+    return {name: data[:, i] for i, name in enumerate(names)}
+
+
+def load_run(run_dir) -> dict:
+    """One run folder as a dict: every results.csv column by its name (``"time"``,
+    ``"plant.base.position.x"``...) plus ``"meta"`` (run.json, {} if absent), ``"dir"``, ``"name"``
+    (the folder name), ``"n_cp"`` (contact points per wheel), ``"load_mass"`` and ``"contacts"``
+    (contact_points.npz as ``{"time", "normal_force"}`` or None)."""
+    run_dir = Path(run_dir)
+    run = _read_csv(run_dir / "results.csv")
+    meta_path = run_dir / "run.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
+    run.update(meta=meta, dir=run_dir, name=run_dir.name,
+               n_cp=int(plant.get("contact_points_per_wheel", DEFAULT_CP)),
+               load_mass=float(meta.get("load_mass", plant.get("load_mass", 0.0)) or 0.0), contacts=None)
+    npz = run_dir / "contact_points.npz"
+    if npz.exists():
+        with np.load(npz) as z:
+            n = min(len(z["time"]), len(z["normal_force"]))
+            run["contacts"] = {"time": z["time"][:n], "normal_force": z["normal_force"][:n]}
+    return run
+
+
+@lru_cache(maxsize=4)
+def machine(load_mass=0.0) -> dict:
+    """Geometry of the Cat 262C from ssmm_core: wheel joint positions in F1 (4, 3), wheel radius,
+    total mass, g, weight, arm length and mass (first link)."""
+    from ssmm_core import spatial
+    from ssmm_core.model import cat262c, load_parameters
+
+    m = cat262c(load_mass=load_mass)
+    params = load_parameters()
+    g = float(-params["gravity"][2])
+    r_wheels = np.array([spatial.plux_parts(m.Xtree[k])[1] for k in range(1, 5)])
+    return {"r_wheels": r_wheels, "wheel_radius": float(m.wheel_radius), "total_mass": float(m.total_mass),
+            "g": g, "weight": float(m.total_mass) * g, "arm_length": float(params["arm"]["lengths"][0]),
+            "arm_mass": float(params["arm"]["masses"][0]), "arm_pitch": np.radians(params["arm"]["joint_pitch"])}
+
+
+def held_segments(t, x, min_hold=0.0):
+    """(t_start, t_end) of the stretches where ``x`` is constant and nonzero for > min_hold s."""
+    x = np.asarray(x)
+    breaks = np.flatnonzero(np.abs(np.diff(x)) > 1e-9) + 1
+    starts, ends = np.r_[0, breaks], np.r_[breaks, len(x)] - 1
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, ends)
+            if abs(x[a]) > 1e-12 and t[b] - t[a] > min_hold]
+
+
+def steady_window(run, channels=("joystick.linear", "joystick.turn"), settle=1.0):
+    """The longest stretch with a joystick command held constant and nonzero, minus its first
+    ``settle`` seconds (the machine reaching its speed); None if there is none longer than settle."""
+    segs = [s for c in channels if c in run for s in held_segments(run["time"], run[c], settle)]
+    if not segs:
+        return None
+    t0, t1 = max(segs, key=lambda s: s[1] - s[0])
+    return (t0 + settle, t1)
+
+
+def motion_start(run, channels=("joystick.linear", "joystick.turn")):
+    """First time a joystick command is nonzero (None if never)."""
+    t = run["time"]
+    on = np.zeros(len(t), bool)
+    for c in channels:
+        if c in run:
+            on |= np.abs(run[c]) > 1e-12
+    return float(t[np.argmax(on)]) if on.any() else None
+
+
+def rest_window(run, length=2.0):
+    """The last ``length`` s of the settling period before the joystick moves (at most its later half)."""
+    t_on = motion_start(run)
+    t_end = float(run["time"][-1]) if t_on is None else t_on
+    return (max(t_end - length, 0.5 * t_end), t_end)
+
+
+def in_window(run, window):
+    t = run["time"]
+    return (t >= window[0]) & (t <= window[1])
+
+
+def yaw_rate(run):
+    """Turning rate about the world vertical (rad/s)."""
+    for name in (P + "base.omega_world.z", P + "imu.yaw_rate", P + "base.omega.z"):
+        if name in run:
+            return run[name]
+    raise KeyError("no yaw-rate column")
+
+
+def speed(run):
+    """Horizontal speed of the F1 origin (m/s)."""
+    return np.hypot(run[P + "base.velocity_world.x"], run[P + "base.velocity_world.y"])
+
+
+def wheel_centre_velocities(run, r_wheels=None):
+    """Velocity (n, 4, 3) of each wheel centre in F1 from rigid-body kinematics, v + ω × r_k
+    (thesis eqs. 2.24-2.25), from ``plant.base.velocity.*`` and ``plant.base.omega.*``."""
+    r = machine()["r_wheels"] if r_wheels is None else np.asarray(r_wheels)
+    v = np.stack([run[P + f"base.velocity.{a}"] for a in "xyz"], axis=1)
+    w = np.stack([run[P + f"base.omega.{a}"] for a in "xyz"], axis=1)
+    return v[:, None, :] + np.cross(w[:, None, :], r[None, :, :])
+
+
+def spectrum(t, x):
+    """Single-sided amplitude spectrum of x (mean removed, Hann window, zero-padded 8x):
+    (frequency in Hz, amplitude in the unit of x; a sine of amplitude A shows a peak ≈ A)."""
+    x = np.asarray(x, float) - np.mean(x)
+    n = len(x)
+    if n < 4:
+        return np.zeros(1), np.zeros(1)
+    dt = (t[-1] - t[0]) / (n - 1)
+    w = np.hanning(n)
+    nfft = 1 << int(np.ceil(np.log2(8 * n)))
+    amp = 2.0 * np.abs(np.fft.rfft(x * w, nfft)) / w.sum()
+    return np.fft.rfftfreq(nfft, dt), amp
+
+
+def peak_frequency(freq, amp, band):
+    """Frequency (Hz) of the largest amplitude within band = (f_lo, f_hi)."""
+    sel = (freq >= band[0]) & (freq <= band[1])
+    return float(freq[sel][np.argmax(amp[sel])]) if sel.any() else None
+
+
+def bump_frequency(v, n_cp, radius=None):
+    """Contact-point bumping frequency v·N_cp/(2πr) (Hz) of a wheel rolling at v (thesis §4.2)."""
+    return v * n_cp / (2 * np.pi * (machine()["wheel_radius"] if radius is None else radius))
+
+
+# ---------------------------------------------------------------------------------------------
+# figures
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out_dir, name, paths):
+    path = Path(out_dir) / name
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    _plt().close(fig)
+    paths.append(path)
+
+
+def _loaded(run):
+    return run["load_mass"] > 0
+
+
+def _fig_position(run, out, paths):
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+    t = run["time"]
+    a1.plot(t, run[P + "base.position.x"], "r")
+    a1.set_ylabel("position x (m)")
+    a2.plot(t, run[P + "base.velocity_world.x"], "r")
+    a2.set_ylabel("velocity x (m/s)")
+    a2.set_xlabel("time (s)")
+    a1.set_title(f"{'Fig. 4.4' if _loaded(run) else 'Fig. 4.2'}: straight-line motion ({run['name']})")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_2_position_velocity.png", paths)
+
+
+def _fig_turn_rate(run, out, paths):
+    fig, ax = _plt().subplots(figsize=(7, 3.5))
+    ax.plot(run["time"], np.degrees(yaw_rate(run)), "r")
+    ax.set(xlabel="time (s)", ylabel="turning rate (deg/s)",
+           title=f"{'Fig. 4.5' if _loaded(run) else 'Fig. 4.3'}: turning rate ({run['name']})")
+    ax.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_3_turn_rate.png", paths)
+
+
+def _fig_wheel_normals(run, out, paths):
+    fig, ax = _plt().subplots(figsize=(7, 4))
+    for k, label in enumerate(WHEELS, 1):
+        ax.plot(run["time"], run[P + f"wheel[{k}].normal_force"], label=f"wheel {k} ({label})", lw=0.8)
+    ax.set(xlabel="time (s)", ylabel="normal force (N)", title=f"Fig. 4.9: wheel normal forces ({run['name']})")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_9_wheel_normal_forces.png", paths)
+
+
+def _fig_contact_points(run, out, paths):
+    c = run["contacts"]
+    t, f = c["time"], c["normal_force"][:, 0, :]  # wheel 1: front right
+    win = steady_window(run)
+    if win is not None:  # a 1 s segment of the steady motion, as in fig. 4.8
+        sel = (t >= win[0]) & (t <= min(win[1], win[0] + 1.0))
+        t, f = t[sel], f[sel]
+    fig, ax = _plt().subplots(figsize=(7, 4))
+    ax.plot(t, f[:, :-1], lw=0.7)
+    ax.plot(t, f[:, -1], "k--", lw=0.8, label="wheel centre point")
+    ax.set(xlabel="time (s)", ylabel="contact point normal force (N)",
+           title=f"Fig. 4.8: contact points of the front-right wheel ({f.shape[1] - 1} CPs, {run['name']})")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_8_contact_points.png", paths)
+
+
+def _normal_force_axes(runs, window_of):
+    """Total normal force (fig. 4.10) and its FFT (fig. 4.11) of several runs, overlaid."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6.5))
+    for run in runs:
+        sel = in_window(run, window_of(run))
+        t, f = run["time"][sel], run[P + "contact.total_normal_force"][sel]
+        label = f"{run['n_cp']} CPs"
+        a1.plot(t, f, lw=0.8, label=label)
+        freq, amp = spectrum(t, f)
+        line, = a2.plot(freq, amp, lw=0.8, label=label)
+        v, what = float(np.mean(speed(run)[sel])), "v"
+        if v < 0.05:  # turning in place: the wheels roll at their rim speed, not the base speed
+            v, what = float(np.mean([np.abs(run[P + f"wheel[{k}].rate"][sel]) for k in range(1, 5)])
+                            * machine()["wheel_radius"]), "r·|q̇|"
+        fb = bump_frequency(v, run["n_cp"])
+        a2.axvline(fb, color=line.get_color(), ls=":", lw=1)
+        a2.annotate(f"{what}·N/(2πr) = {fb:.1f} Hz", (fb, 0.9), xycoords=("data", "axes fraction"), fontsize=7,
+                    rotation=90, ha="right", va="top", color=line.get_color())
+    a1.axhline(machine(runs[0]["load_mass"])["weight"], color="k", ls="--", lw=1, label="weight m·g")
+    a1.set(xlabel="time (s)", ylabel="total normal force (N)", title="Fig. 4.10: total normal force (steady motion)")
+    a2.set(xlabel="frequency (Hz)", ylabel="amplitude (N)", xlim=(0, 60), title="Fig. 4.11: total normal force FFT")
+    for a in (a1, a2):
+        a.legend(fontsize=8)
+        a.grid(True, alpha=0.3)
+    return fig
+
+
+def _fig_total_normal(run, out, paths):
+    fig = _normal_force_axes([run], steady_window)
+    _save(fig, out, "fig4_10_11_total_normal_force.png", paths)
+
+
+def _fig_wheel_velocities(run, out, paths):
+    plt = _plt()
+    vel = wheel_centre_velocities(run)
+    r = machine()["wheel_radius"]
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    for k, label in enumerate(WHEELS):
+        line, = a1.plot(run["time"], vel[:, k, 0], lw=1, label=f"v{k + 2}x centre ({label})")
+        a1.plot(run["time"], r * run[P + f"wheel[{k + 1}].rate"], ls=":", lw=0.8, color=line.get_color())
+        a2.plot(run["time"], vel[:, k, 1], lw=1, label=f"v{k + 2}y ({label})")
+    a1.plot([], [], "k:", label="rim speed r·q̇ (dotted)")
+    a1.set(ylabel="longitudinal velocity (m/s)", title=f"Fig. 4.12: wheel longitudinal velocities in F1 ({run['name']})")
+    a2.set(xlabel="time (s)", ylabel="lateral velocity (m/s)", title="Fig. 4.13: wheel lateral velocities in F1")
+    for a in (a1, a2):
+        a.legend(fontsize=7, ncol=2)
+        a.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_12_13_wheel_velocities.png", paths)
+
+
+def _fig_arm(run, out, paths):
+    plt = _plt()
+    t = run["time"]
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
+    axes[0].plot(t, np.degrees(run[P + "arm[1].angle"]), "r", label="joint angle q")
+    if "arm.reference" in run:
+        axes[0].plot(t, np.degrees(run["arm.reference"]), "k--", lw=0.8, label="reference")
+    axes[0].set_ylabel("arm angle (deg)")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(t, np.degrees(run[P + "arm[1].rate"]), "r")
+    axes[1].set_ylabel("arm rate (deg/s)")
+    axes[2].plot(t, run["pid.torque"] / 1e3, "r")
+    axes[2].set(ylabel="arm torque (kN·m)", xlabel="time (s)")
+    axes[0].set_title(f"Fig. 4.14: arm closed-loop response ({run['name']})")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+    _save(fig, out, "fig4_14_arm.png", paths)
+
+
+def plot_run(run_dir, out_dir=None) -> list[Path]:
+    """Write the PNG figures that fit one run into out_dir (default: the run folder)."""
+    run = load_run(run_dir)
+    out = Path(out_dir) if out_dir is not None else Path(run_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    moves = lambda c: c in run and np.any(np.abs(run[c]) > 1e-12)  # noqa: E731
+    if moves("joystick.linear") or not moves("joystick.turn"):
+        _fig_position(run, out, paths)
+    if moves("joystick.turn"):
+        _fig_turn_rate(run, out, paths)
+    _fig_wheel_normals(run, out, paths)
+    if run["contacts"] is not None:
+        _fig_contact_points(run, out, paths)
+    if steady_window(run) is not None:
+        _fig_total_normal(run, out, paths)
+    _fig_wheel_velocities(run, out, paths)
+    if P + "arm[1].angle" in run and "pid.torque" in run:
+        _fig_arm(run, out, paths)
+    return paths
+
+
+def _runs_present(set_dir, names):
+    return [load_run(Path(set_dir) / n) for n in names if (Path(set_dir) / n / "results.csv").exists()]
+
+
+def _fig_compare(runs, column, scale, ylabel, title, out, name, paths):
+    fig, ax = _plt().subplots(figsize=(7, 3.5))
+    for run in runs:
+        ax.plot(run["time"], scale(run[column] if isinstance(column, str) else column(run)), lw=1,
+                label=f"{run['name']} ({run['load_mass']:g} kg)")
+    ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    _save(fig, out, name, paths)
+
+
+def plot_validation(set_dir, out_dir) -> list[Path]:
+    """Figures comparing the runs of a validation folder: total normal force and its FFT for
+    32/64/128 contact points (figs. 4.10/4.11), and unloaded vs loaded position and turn rate."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    cps = [r for r in _runs_present(set_dir, ("straight", "straight_cp64", "straight_cp128"))
+           if steady_window(r) is not None]
+    if cps:
+        fig = _normal_force_axes(cps, steady_window)
+        _save(fig, out, "fig4_10_11_contact_points_compare.png", paths)
+    straight = _runs_present(set_dir, ("straight", "straight_loaded"))
+    if straight:
+        _fig_compare(straight, P + "base.position.x", lambda x: x, "position x (m)",
+                     "Figs. 4.2/4.4: straight line, unloaded vs 400 kg", out, "fig4_2_4_compare.png", paths)
+    turns = _runs_present(set_dir, ("turn", "turn_loaded"))
+    if turns:
+        _fig_compare(turns, yaw_rate, np.degrees, "turning rate (deg/s)",
+                     "Figs. 4.3/4.5: in-place turn, unloaded vs 400 kg", out, "fig4_3_5_compare.png", paths)
+    return paths

@@ -1,0 +1,366 @@
+"""Validation report: the thesis's chapter-4 numbers against numbers computed from the runs.
+
+``validation_rows(set_dir)`` computes the table (DESIGN.md "Validation targets") from the run
+folders in ``set_dir`` (``straight``, ``straight_cp64``, ``straight_cp128``, ``turn``,
+``turn_loaded``, ``straight_loaded``, ``circle``); ``write_report(set_dir)`` writes it as HTML with
+the figures of :mod:`harness.plots`; ``report_single_run(run_dir)`` does the same for one run.
+Every simulated number is computed here from results.csv; only the thesis values are constants.
+"""
+from __future__ import annotations
+
+import dataclasses
+import html
+from pathlib import Path
+
+import numpy as np
+
+from . import plots
+from .plots import P
+
+#: Thesis values (Aguilera-Marinovic 2014, chapter 4; DESIGN.md "Validation targets"):
+#: key -> (text shown in the report, number compared against or None, unit).
+THESIS = {
+    "speed": ("≈ 1 m/s (§4.1, fig. 4.2)", 1.0, "m/s"),
+    "distance": ("≈ 4 m (§4.1, fig. 4.2)", 4.0, "m"),
+    "turn": ("37 ± 2 °/s (§4.1, fig. 4.3)", 37.0, "deg/s"),
+    "turn_loaded": ("27 ± 2 °/s (§4.1, fig. 4.5)", 27.0, "deg/s"),
+    "turn_change": ("≈ −10 °/s (37 → 27, §4.1)", -10.0, "deg/s"),
+    "weight": ("35451.4 N; mean 35429.1 N (§4.2, fig. 4.10)", 35451.4, "N"),
+    "normal_bound": {32: 0.3, 64: 0.3, 128: 0.1},  # % off the weight (§4.2: < 0.3 % n=32, < 0.1 % n=128)
+    "bump": ("v·N/(2πr): 11.32 / 22.64 / 45.28 Hz at 1 m/s; FFT peaks 11.7 / 23.4 / 46.8 Hz (§4.2, fig. 4.11)",
+             None, "Hz"),
+    "arm_mode": ("≈ 3 Hz arm-controller mode (§4.2, fig. 4.11)", 3.0, "Hz"),
+    "rear_front": ("rear ≈ 2 × front (§4.2, fig. 4.9)", 2.0, "-"),
+    "outer_inner": ("outer wheels higher when turning (§4.2, fig. 4.9)", 1.0, "-"),
+    "sag": ("≈ 0.5° (−14° → −14.5°, §4.4, fig. 4.14)", 0.5, "deg"),
+    "arm_torque": ("(l/2)·cos θ·m·g ≈ 16.16 kN·m at −14.5°; simulated 16.14 kN·m (§4.4)", 16.16, "kN·m"),
+    "kinematics": ("equal: v2x = v3x, v4x = v5x, v2y = v4y, v3y = v5y (eqs. 2.24-2.25, §4.3)", 0.0, "m/s"),
+}
+
+#: Acceptance bands used for the ok column (the thesis gives ± only for the turn rates).
+TOLERANCE = {"speed": 0.10, "distance": 0.10, "turn": 2.0, "turn_change": 4.0, "bump": 0.10,
+             "rear_front": (1.6, 2.4), "sag": (0.25, 1.0), "arm_torque": 0.02, "kinematics": 1e-6}
+
+#: how to produce a missing run (validation folder name -> command)
+PRODUCE = {"straight": "ssmm run straight", "straight_cp64": "ssmm run straight --contact-points 64",
+           "straight_cp128": "ssmm run straight --contact-points 128", "turn": "ssmm run turn",
+           "turn_loaded": "ssmm run turn_loaded", "straight_loaded": "ssmm run straight_loaded",
+           "circle": "ssmm run circle"}
+CP_RUNS = {32: "straight", 64: "straight_cp64", 128: "straight_cp128"}
+
+
+@dataclasses.dataclass
+class Row:
+    what: str
+    thesis: str
+    simulated: float | None
+    unit: str
+    difference: object = ""
+    ok: bool | None = None
+    note: str = ""
+
+
+def _missing(what, key, unit, *runs):
+    names = ", ".join(f"'{r}' ({PRODUCE.get(r, 'ssmm run ' + r)} --out <set>/{r})" for r in runs)
+    return Row(what, THESIS[key][0], None, unit, "", None, f"run not present: {names}")
+
+
+def _within(value, ref, rel):
+    return bool(abs(value - ref) <= rel * abs(ref))
+
+
+# ---------------------------------------------------------------------------------------------
+# the rows (each takes {run name: loaded run})
+
+def _straight_rows(runs):
+    if "straight" not in runs:
+        return [_missing("straight line, unloaded: steady speed", "speed", "m/s", "straight"),
+                _missing("straight line, unloaded: distance travelled", "distance", "m", "straight")]
+    run = runs["straight"]
+    win = plots.steady_window(run, ("joystick.linear",))
+    v = float(np.mean(run[P + "base.velocity_world.x"][plots.in_window(run, win)]))
+    t_on = plots.motion_start(run, ("joystick.linear",))
+    x = run[P + "base.position.x"]
+    d = float(x[-1] - x[np.searchsorted(run["time"], t_on)])
+    rows = [Row("straight line, unloaded: steady speed", THESIS["speed"][0], v, "m/s", v - 1.0,
+                _within(v, 1.0, TOLERANCE["speed"]), f"mean base.velocity_world.x, t = {win[0]:.2f}-{win[1]:.2f} s"),
+            Row("straight line, unloaded: distance travelled", THESIS["distance"][0], d, "m", d - 4.0,
+                _within(d, 4.0, TOLERANCE["distance"]), f"final x minus x at joystick start (t = {t_on:.2f} s)")]
+    if "straight_loaded" in runs:
+        lr = runs["straight_loaded"]
+        lw = plots.steady_window(lr, ("joystick.linear",))
+        vl = float(np.mean(lr[P + "base.velocity_world.x"][plots.in_window(lr, lw)]))
+        rows.append(Row("straight line, 400 kg: steady speed", "slightly below unloaded (fig. 4.4)", vl, "m/s",
+                        vl - v, bool(vl <= v), "difference: loaded − unloaded"))
+    return rows
+
+
+def _turn_rate(run):
+    win = plots.steady_window(run, ("joystick.turn",), settle=1.5)
+    w = plots.yaw_rate(run)[plots.in_window(run, win)]
+    return float(np.degrees(np.mean(np.abs(w)))), win
+
+
+def _turn_rows(runs):
+    rows, rates = [], {}
+    for name, key, label in (("turn", "turn", "unloaded"), ("turn_loaded", "turn_loaded", "400 kg")):
+        what = f"in-place turn rate, {label}"
+        if name not in runs:
+            rows.append(_missing(what, key, "deg/s", name))
+            continue
+        rates[name], win = _turn_rate(runs[name])
+        ref = THESIS[key][1]
+        rows.append(Row(what, THESIS[key][0], rates[name], "deg/s", rates[name] - ref,
+                        bool(abs(rates[name] - ref) <= TOLERANCE["turn"]),
+                        f"mean |yaw rate|, t = {win[0]:.2f}-{win[1]:.2f} s"))
+    what = "turn rate change with 400 kg (loaded − unloaded)"
+    if len(rates) < 2:
+        rows.append(_missing(what, "turn_change", "deg/s", *[n for n in ("turn", "turn_loaded") if n not in rates]))
+    else:
+        dd = rates["turn_loaded"] - rates["turn"]
+        rows.append(Row(what, THESIS["turn_change"][0], dd, "deg/s", dd + 10.0,
+                        bool(abs(dd + 10.0) <= TOLERANCE["turn_change"])))
+    return rows
+
+
+def _steady_force(run):
+    win = plots.steady_window(run, ("joystick.linear",))
+    sel = plots.in_window(run, win)
+    return run["time"][sel], run[P + "contact.total_normal_force"][sel], float(np.mean(plots.speed(run)[sel]))
+
+
+def _normal_force_rows(runs):
+    rows, ripple = [], {}
+    for n_cp, name in CP_RUNS.items():
+        what = f"total normal force in motion, {n_cp} CPs: mean vs weight"
+        bound = THESIS["normal_bound"][n_cp]
+        if name not in runs:
+            rows.append(dataclasses.replace(_missing(what, "weight", "N", name),
+                                            thesis=f"{THESIS['weight'][0]}; < {bound} % off"))
+            continue
+        _, f, _ = _steady_force(runs[name])
+        weight = plots.machine(runs[name]["load_mass"])["weight"]
+        rel = 100.0 * (np.mean(f) - weight) / weight
+        ripple[n_cp] = float(np.std(f))
+        rows.append(Row(what, f"{THESIS['weight'][0]}; < {bound} % off", float(np.mean(f)), "N",
+                        f"{rel:+.3f} %", bool(abs(rel) < bound),
+                        f"weight m·g = {weight:.1f} N (ssmm_core model); ripple std {ripple[n_cp]:.0f} N"
+                        + ("; thesis gives no bound for 64 CPs, the 32-CP bound is used" if n_cp == 64 else "")))
+    prev = None
+    for n_cp in CP_RUNS:
+        if n_cp in ripple:
+            ok = None if prev is None else bool(ripple[n_cp] < ripple[prev])
+            rows.append(Row(f"total normal force ripple (std), {n_cp} CPs", "falls as CPs rise (fig. 4.10)",
+                            ripple[n_cp], "N", "" if prev is None else ripple[n_cp] - ripple[prev], ok,
+                            "" if prev is None else f"difference to {prev} CPs"))
+            prev = n_cp
+    return rows
+
+
+def _bump_rows(runs):
+    rows = []
+    for n_cp, name in CP_RUNS.items():
+        what = f"contact bumping frequency, {n_cp} CPs: FFT peak (5-60 Hz)"
+        if name not in runs:
+            rows.append(_missing(what, "bump", "Hz", name))
+            continue
+        t, f, v = _steady_force(runs[name])
+        n = runs[name]["n_cp"]
+        freq, amp = plots.spectrum(t, f)
+        peak = plots.peak_frequency(freq, amp, (5.0, 60.0))
+        expected = plots.bump_frequency(v, n)
+        rows.append(Row(what, THESIS["bump"][0], peak, "Hz", f"{peak - expected:+.2f} Hz vs v·N/(2πr) = {expected:.2f} Hz",
+                        _within(peak, expected, TOLERANCE["bump"]), f"v = {v:.3f} m/s (mean in window), N = {n}"))
+        if n_cp == 32:
+            low = plots.peak_frequency(freq, amp, (1.0, 5.0))
+            rows.append(Row("total normal force: low-frequency (arm) peak, 1-5 Hz", THESIS["arm_mode"][0], low,
+                            "Hz", low - 3.0, None, "informational"))
+    return rows
+
+
+def _load_rows(runs):
+    rows = []
+    if "straight" not in runs:
+        rows.append(_missing("load distribution at rest: rear / front normal force", "rear_front", "-", "straight"))
+    else:
+        run = runs["straight"]
+        win = plots.rest_window(run)
+        sel = plots.in_window(run, win)
+        nf = {k: float(np.mean(run[P + f"wheel[{k}].normal_force"][sel])) for k in range(1, 5)}
+        ratio = (nf[2] + nf[4]) / (nf[1] + nf[3])
+        lo, hi = TOLERANCE["rear_front"]
+        rows.append(Row("load distribution at rest: rear / front normal force", THESIS["rear_front"][0], ratio, "-",
+                        ratio - 2.0, bool(lo <= ratio <= hi),
+                        f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s"))
+    for name in ("turn", "circle"):
+        what = f"load distribution when turning ({name}): outer / inner side normal force"
+        if name not in runs:
+            if name == "turn":
+                rows.append(_missing(what, "outer_inner", "-", name))
+            continue
+        run = runs[name]
+        win = plots.steady_window(run, settle=1.5)
+        sel = plots.in_window(run, win)
+        right = np.mean(run[P + "wheel[1].normal_force"][sel] + run[P + "wheel[2].normal_force"][sel])
+        left = np.mean(run[P + "wheel[3].normal_force"][sel] + run[P + "wheel[4].normal_force"][sel])
+        clockwise = np.mean(plots.yaw_rate(run)[sel]) < 0  # turning right: the left side is outer
+        outer, inner = (left, right) if clockwise else (right, left)
+        rows.append(Row(what, THESIS["outer_inner"][0], float(outer / inner), "-", float(outer / inner - 1.0),
+                        bool(outer > inner), f"turning {'right' if clockwise else 'left'}: outer = "
+                        f"{'left (wheels 3, 4)' if clockwise else 'right (wheels 1, 2)'}, t = {win[0]:.2f}-{win[1]:.2f} s"))
+    return rows
+
+
+def _arm_rows(runs):
+    if "straight" not in runs:
+        return [_missing("arm sag while the base accelerates", "sag", "deg", "straight"),
+                _missing("arm holding torque at rest", "arm_torque", "kN·m", "straight")]
+    run = runs["straight"]
+    t, q, ref = run["time"], run[P + "arm[1].angle"], run["arm.reference"]
+    t_on = plots.motion_start(run, ("joystick.linear",))
+    win = plots.steady_window(run, ("joystick.linear",))
+    v = run[P + "base.velocity_world.x"]
+    v_ss = float(np.mean(v[plots.in_window(run, win)]))
+    after = (t >= t_on) & (v >= 0.95 * v_ss)
+    t_reach = float(t[np.argmax(after)]) if after.any() else win[0]
+    acc = (t >= t_on) & (t <= t_reach)
+    sag = float(np.degrees(np.max(np.abs(q[acc] - ref[acc]))))
+    lo, hi = TOLERANCE["sag"]
+    rows = [Row("arm sag while the base accelerates", THESIS["sag"][0], sag, "deg", sag - 0.5, bool(lo <= sag <= hi),
+                f"max |q − q_ref|, t = {t_on:.2f}-{t_reach:.2f} s (until 95 % of the steady speed)")]
+    rest = plots.in_window(run, plots.rest_window(run))
+    mach = plots.machine(run["load_mass"])
+    theta = -(float(np.mean(q[rest])) + mach["arm_pitch"])
+    l, g = mach["arm_length"], mach["g"]
+    expected = np.cos(theta) * g * (0.5 * l * mach["arm_mass"] + l * run["load_mass"]) / 1e3
+    tau = float(np.mean(np.abs(run["pid.torque"][rest]))) / 1e3
+    rows.append(Row("arm holding torque at rest, mean |pid.torque|", THESIS["arm_torque"][0], tau, "kN·m",
+                    f"{100 * (tau - expected) / expected:+.2f} % vs formula",
+                    _within(tau, expected, TOLERANCE["arm_torque"]),
+                    f"formula at the run's elevation θ = {np.degrees(theta):.2f}°: {expected:.2f} kN·m"))
+    return rows
+
+
+def _kinematics_rows(runs):
+    what = "wheel-centre kinematics in the turn: max |v2x−v3x|, |v4x−v5x|, |v2y−v4y|, |v3y−v5y|"
+    if "turn" not in runs:
+        return [_missing(what, "kinematics", "m/s", "turn")]
+    vel = plots.wheel_centre_velocities(runs["turn"])
+    dev = max(np.max(np.abs(vel[:, 0, 0] - vel[:, 1, 0])), np.max(np.abs(vel[:, 2, 0] - vel[:, 3, 0])),
+              np.max(np.abs(vel[:, 0, 1] - vel[:, 2, 1])), np.max(np.abs(vel[:, 1, 1] - vel[:, 3, 1])))
+    return [Row(what, THESIS["kinematics"][0], float(dev), "m/s", float(dev), bool(dev < TOLERANCE["kinematics"]),
+                "v + ω × r_k from plant.base.velocity.* and plant.base.omega.*")]
+
+
+ROW_GROUPS = (_straight_rows, _turn_rows, _normal_force_rows, _bump_rows, _load_rows, _arm_rows, _kinematics_rows)
+
+
+def load_set(set_dir) -> dict:
+    """{folder name: loaded run} for every run folder (with results.csv) in set_dir."""
+    set_dir = Path(set_dir)
+    return {d.name: plots.load_run(d) for d in sorted(set_dir.iterdir()) if (d / "results.csv").exists()}
+
+
+def rows_for(runs) -> list[Row]:
+    """The table rows for {validation name: loaded run}; a group that cannot be computed from its
+    runs (a run cut short, no steady motion) gives one row saying why."""
+    rows = []
+    for group in ROW_GROUPS:
+        try:
+            rows += group(runs)
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            name = group.__name__.strip("_").replace("_rows", "")
+            rows.append(Row(f"{name} rows", "", None, "", "", None, f"could not compute: {type(exc).__name__}: {exc}"))
+    return rows
+
+
+def validation_rows(set_dir) -> list[Row]:
+    """The validation table, computed from the run folders in set_dir."""
+    return rows_for(load_set(set_dir))
+
+
+# ---------------------------------------------------------------------------------------------
+# HTML
+
+def _fmt(x):
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.1f}"
+    return html.escape(str(x))
+
+
+def _table(rows):
+    ok = {True: '<td class="ok">✓</td>', False: '<td class="bad">✗</td>', None: "<td>–</td>"}
+    lines = ["<table><tr><th>what</th><th>thesis</th><th>simulated</th><th>unit</th><th>difference</th>"
+             "<th>ok</th><th>note</th></tr>"]
+    for r in rows:
+        lines.append(f"<tr><td>{html.escape(r.what)}</td><td>{html.escape(r.thesis)}</td><td>{_fmt(r.simulated)}</td>"
+                     f"<td>{html.escape(r.unit)}</td><td>{_fmt(r.difference)}</td>{ok[r.ok]}"
+                     f"<td>{html.escape(r.note)}</td></tr>")
+    return "\n".join(lines + ["</table>"])
+
+
+def _meta_table(runs):
+    lines = ["<table><tr><th>run</th><th>scenario</th><th>description</th><th>contact points</th>"
+             "<th>load (kg)</th><th>duration (s)</th><th>wall time (s)</th><th>real-time factor</th></tr>"]
+    for name, run in runs.items():
+        m = run["meta"]
+        lines.append(f"<tr><td>{html.escape(name)}</td><td>{_fmt(m.get('scenario'))}</td><td>{_fmt(m.get('description'))}</td>"
+                     f"<td>{run['n_cp']}</td><td>{run['load_mass']:g}</td><td>{_fmt(m.get('duration'))}</td>"
+                     f"<td>{_fmt(m.get('wall_time'))}</td><td>{_fmt(m.get('real_time_factor'))}</td></tr>")
+    return "\n".join(lines + ["</table>"])
+
+
+STYLE = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;margin:1em 0}"
+         "td,th{border:1px solid #bbb;padding:3px 6px;font-size:90%}.ok{color:green}.bad{color:#c00}"
+         "img{max-width:48%;margin:2px}")
+
+
+def _html(title, rows, runs, images, base):
+    imgs = "\n".join(f'<img src="{html.escape(Path(p).relative_to(base).as_posix())}" alt="{html.escape(Path(p).stem)}">'
+                     for p in images)
+    n_ok = sum(r.ok is True for r in rows)
+    n_judged = sum(r.ok is not None for r in rows)
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>"
+            "<p>Every simulated number is computed from the results.csv of the runs in this folder "
+            "(<code>harness.report</code>); the thesis column quotes Aguilera-Marinovic (2014), chapter 4. "
+            f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.report.TOLERANCE</code>.</p>"
+            f"<h2>Thesis values and simulation</h2>{_table(rows)}<h2>Runs</h2>{_meta_table(runs)}"
+            f"<h2>Figures</h2>{imgs}</body></html>")
+
+
+def write_report(set_dir, out=None) -> Path:
+    """Write the validation report of a folder of runs (default: set_dir/report.html), with the
+    figures in set_dir/plots/. Works with any subset of the runs."""
+    set_dir = Path(set_dir)
+    out = Path(out) if out is not None else set_dir / "report.html"
+    runs = load_set(set_dir)
+    plot_dir = set_dir / "plots"
+    images = plots.plot_validation(set_dir, plot_dir) if runs else []
+    for name in runs:
+        images += plots.plot_run(set_dir / name, plot_dir / name)
+    base = out.parent.resolve()
+    images = [Path(p).resolve() for p in images]
+    out.write_text(_html("SSMM validation against the thesis (chapter 4)", rows_for(runs), runs, images, base))
+    return out
+
+
+def _validation_name(run) -> str:
+    """The validation-folder name a single run stands for (e.g. straight with 64 CPs -> straight_cp64)."""
+    name = run["meta"].get("scenario", run["name"])
+    return f"{name}_cp{run['n_cp']}" if name == "straight" and run["n_cp"] != 32 else name
+
+
+def report_single_run(run_dir) -> Path:
+    """Write run_dir/report.html for one run: its figures and the table rows it supports."""
+    run_dir = Path(run_dir)
+    run = plots.load_run(run_dir)
+    runs = {_validation_name(run): run}
+    rows = [r for r in rows_for(runs) if r.simulated is not None]
+    images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
+    out = run_dir / "report.html"
+    out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
+                         images, run_dir.resolve()))
+    return out
