@@ -177,6 +177,13 @@ class SsmmSlave(Fmi2Slave):
             self.error(f"do_step(t={current_time!r}) failed: {exc}\n{traceback.format_exc()}")
             return False
 
+    def terminate(self):
+        self._guard("terminate", self.release, None)
+
+    def release(self):
+        """Drop large internal objects at fmi2Terminate (the instance itself may be kept alive
+        by reference cycles until the host's interpreter shuts down)."""
+
     def initialise(self):
         """Build the internal state from the parameters (raise ValueError naming a bad one)."""
 

@@ -141,6 +141,9 @@ class SsmmDynamics(SsmmSlave):
         self.values.update(self._outputs.as_dict())
         return None
 
+    def release(self):
+        self.sim = self._outputs = None
+
     # -- FMU state ---------------------------------------------------------------------------
     def internal_state(self):
         if self.sim is None:

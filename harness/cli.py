@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -136,11 +137,29 @@ def parser():
 
 def main(argv=None):
     args = parser().parse_args(argv)
+    code = 0
     try:
         args.func(args)
     except ScenarioError as exc:
-        raise SystemExit(f"error: {exc}") from None
-    return 0
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except SystemExit as exc:
+        if isinstance(exc.code, str):
+            print(exc.code, file=sys.stderr)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except Exception as exc:  # noqa: BLE001 - a clear one-line error, not a traceback
+        from .master import RunError
+        if not isinstance(exc, (RunError, OSError, ValueError)):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    if "fmpy" in sys.modules:
+        # the FMUs ran in this process: leave without the interpreter teardown, which pythonfmu
+        # 0.7 can crash (README "Known issues"); every result file is closed by now
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

@@ -4,9 +4,9 @@
 quoted names), ``<scenario>_in.csv`` (the system inputs) and ``<scenario>_ref.opt`` (start,
 stop, step). ``ssmm regress --update`` regenerates them from fresh three-FMU runs;
 ``ssmm regress`` re-runs each scenario and checks every key signal against a band around the
-reference (``fmpy.util.validate_signal``: the reference's min/max over ±``BAND_SAMPLES``
-samples of 1000, widened by ``BAND_HEIGHT`` of the signal's range), printing which signals left
-the band and by how much.
+reference (``fmpy.util.validate_signal``: the reference's min/max over ``BAND_SAMPLES`` samples of
+a grid through the reference's samples and their midpoints, widened by ``BAND_HEIGHT`` of the signal's range), at the
+reference's sample times, printing which signals left the band and by how much.
 """
 from __future__ import annotations
 
@@ -72,11 +72,15 @@ def compare(result, reference) -> list[tuple]:
     from fmpy.util import validate_signal
 
     out = []
+    t = reference["time"]  # compare at the reference's samples: both runs share the time grid
     for name in reference.dtype.names[1:]:
-        t_band, lo, hi, outside = validate_signal(result["time"], result[name], reference["time"].copy(),
-                                                  reference[name], dx=BAND_SAMPLES, dy=BAND_HEIGHT)
-        lo_i, hi_i = np.interp(result["time"], t_band, lo), np.interp(result["time"], t_band, hi)
-        excess = np.maximum(lo_i - result[name], result[name] - hi_i)
+        y = np.interp(t, result["time"], result[name])
+        # a band grid holding every (uniform) reference sample and one point between two, so that
+        # a sharp peak of the reference lies inside its own band
+        t_band, lo, hi, outside = validate_signal(t, y, t.copy(), reference[name], num=2 * len(t) - 1,
+                                                  dx=BAND_SAMPLES, dy=BAND_HEIGHT)
+        lo_i, hi_i = np.interp(t, t_band, lo), np.interp(t, t_band, hi)
+        excess = np.maximum(lo_i - y, y - hi_i)
         out.append((name, float(outside.mean()), float(max(excess[outside].max(), 0.0)) if outside.any() else 0.0))
     return out
 

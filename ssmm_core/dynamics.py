@@ -54,7 +54,7 @@ def packed_tree(model: Model):
     packed = _PACKED.get(model)
     if packed is None:
         tf, ti = kernels.pack_tree(tree_arrays(model))
-        packed = _PACKED[model] = (tf, ti, kernels.tree_views(tf, ti))
+        packed = _PACKED[model] = (tf, ti, kernels.packed_tree_views(tf, ti))
     return packed
 
 

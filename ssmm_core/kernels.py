@@ -119,11 +119,33 @@ def work_views(wf, wi, nb, nc):
                 cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc])
 
 
+def _numpy_views(views, buffers):
+    """The same views as plain numpy views of ``buffers``.
+
+    Arrays returned by compiled code are owned by numba's runtime; such arrays held by an
+    object that lives until interpreter shutdown (an FMU instance in a reference cycle) were
+    seen to corrupt the heap at exit. So Python keeps plain numpy views, located by address."""
+    out = []
+    for view in views:
+        if not isinstance(view, np.ndarray):
+            out.append(view)
+            continue
+        for buf in buffers:
+            start = view.ctypes.data - buf.ctypes.data
+            if view.dtype == buf.dtype and 0 <= start <= buf.nbytes - view.nbytes:
+                n = start // buf.itemsize
+                out.append(buf[n:n + view.size].reshape(view.shape))
+                break
+        else:
+            raise AssertionError("a view outside its buffers")
+    return type(views)(*out)
+
+
 def make_packed_work(nb: int, nc: int):
     """(wf, wi, work): zeroed workspace buffers and the Work of views into them."""
     nf, ni = work_sizes(nb, nc)
     wf, wi = np.zeros(nf), np.zeros(ni, dtype=np.int64)
-    return wf, wi, work_views(wf, wi, nb, nc)
+    return wf, wi, _numpy_views(work_views(wf, wi, nb, nc), (wf, wi))
 
 
 def make_work(nb: int, nc: int) -> Work:
@@ -138,10 +160,15 @@ def pack_tree(tree: TreeArrays):
     tf, ti = np.zeros(nf), np.zeros(ni, dtype=np.int64)
     ti[0], ti[1] = nb, nc
     tf[0:5] = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt
-    for name, view in zip(TreeArrays._fields, tree_views(tf, ti)):
+    for name, view in zip(TreeArrays._fields, packed_tree_views(tf, ti)):
         if isinstance(view, np.ndarray):
             view[...] = getattr(tree, name)
     return tf, ti
+
+
+def packed_tree_views(tf, ti) -> TreeArrays:
+    """TreeArrays of plain numpy views into packed tree buffers (see :func:`_numpy_views`)."""
+    return _numpy_views(tree_views(tf, ti), (tf, ti))
 
 
 # ----------------------------------------------------------------------------- 3D helpers

@@ -171,7 +171,7 @@ def test_packed_buffers_are_exactly_covered_by_their_views(nb, nc):
     wf, wi, work = kernels.make_packed_work(nb, nc)
     assert sum(v.size for v in work) == wf.size + wi.size
     for view in work:
-        assert view.size == 0 or np.shares_memory(view, wf) or np.shares_memory(view, wi)
+        assert view.base is wf or view.base is wi  # plain numpy views, not numba-owned arrays
     nf, ni = kernels.tree_sizes(nb, nc)
     tree = kernels.tree_views(np.zeros(nf), np.r_[nb, nc, np.zeros(ni - 2, np.int64)])
     assert sum(np.size(v) for v in tree) == nf + ni - 2  # ti[0:2] hold nb, nc
