@@ -87,16 +87,18 @@ class SsmmSlave(Fmi2Slave):
         self.failure: str | None = None  # set when initialisation failed: steps are refused
 
     # -- variables ---------------------------------------------------------------------------
-    def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None):
+    def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
+            getter=None):
         """Register a variable stored in ``self.values[name]``; ``on_set()`` runs after each set
-        (e.g. to recompute an output with direct feedthrough)."""
+        (e.g. to recompute an output with direct feedthrough); ``getter`` replaces the plain read
+        of ``self.values[name]`` (e.g. an output computed only when asked for)."""
         self.values[name] = start
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
         setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set)
         self.register_variable(kind(name, causality=causality, variability=variability,
-                                    description=description, getter=lambda: self.values[name],
+                                    description=description, getter=getter or (lambda: self.values[name]),
                                     setter=setter), nested=False)
 
     def _setter(self, name, kind, on_set):
@@ -199,7 +201,11 @@ class SsmmSlave(Fmi2Slave):
         pass
 
     # -- FMU state ---------------------------------------------------------------------------
+    def refresh(self):
+        """Bring ``self.values`` up to date (outputs computed lazily) before a state is saved."""
+
     def _get_fmu_state(self):
+        self._guard("refresh before saving the FMU state", self.refresh, None)
         return self._guard("get FMU state", lambda: {
             "values": dict(self.values), "failure": self.failure, _INTERNAL: self.internal_state()}, {})
 

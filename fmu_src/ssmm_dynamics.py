@@ -3,8 +3,9 @@
 Thin pythonfmu wrapper around ``ssmm_core.plant``: inputs are the wheel and arm torques and the
 terrain plane, parameters configure the machine, outputs are those of
 ``ssmm_core.plant.plant_outputs`` (evaluated at the end of each step: no direct feedthrough).
-The plant integrates internally with fixed RK4 steps of ``internal_step`` (a communication
-step that is not a multiple is split into equal steps no longer than it).
+The plant integrates internally with fixed steps of ``internal_step`` (RK4 or semi-implicit
+Euler, parameter ``integrator``; a communication step that is not a multiple is split into
+equal steps no longer than it).
 """
 import math
 import os
@@ -89,13 +90,25 @@ class SsmmDynamics(SsmmSlave):
             self.add(name, Fmi2Causality.parameter, descr, start)
         for name, (_, start, descr) in _INITIAL.items():
             self.add(name, Fmi2Causality.parameter, descr, start)
+        self.add("integrator", Fmi2Causality.parameter,
+                 "Internal integrator: rk4 (classical Runge-Kutta, 4 evaluations a step) or euler "
+                 "(semi-implicit Euler, 1 evaluation a step: about 3x faster, first order)", "rk4", String)
         self.add("parameter_file", Fmi2Causality.parameter, "Machine parameter file (TOML); empty: built-in Cat 262C", "", String)
         self.add("terrain_file", Fmi2Causality.parameter,
                  "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", String)
+        self._stale = False  # outputs are computed when first asked for after a step
+        nj = _MACHINE.n_joints
+        joints = {f"{g}[{k}].{q}": 13 + b - 1 + (nj if q == "rate" else 0)  # index in the state y
+                  for g, bodies in (("wheel", _MACHINE.wheel_bodies), ("arm", _MACHINE.arm_bodies))
+                  for k, b in enumerate(bodies, 1) for q in ("angle", "rate")}
         for name in _OUTPUTS:
+            if name in joints:  # read from the state directly: the master asks for these every step
+                getter = self._joint_getter(name, joints[name])
+            else:
+                getter = self._output_getter(name)
             self.add(name, Fmi2Causality.output, _output_description(name),
                      0 if plant.output_unit(name) is None else 0.0,
-                     Integer if plant.output_unit(name) is None else Real)
+                     Integer if plant.output_unit(name) is None else Real, getter=getter)
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):
@@ -106,7 +119,7 @@ class SsmmDynamics(SsmmSlave):
             initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
             initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
             initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, _N_ARM + 1)),
-            parameter_file=v["parameter_file"] or None)
+            parameter_file=v["parameter_file"] or None, integrator=v["integrator"])
         self._terrain_file = load_terrain(v["terrain_file"]) if v["terrain_file"] else None
         sim = plant.build_simulator(p, self._terrain_file or self._input_terrain())
         if len(sim.model.arm_bodies) != _N_ARM or len(sim.model.wheel_bodies) != 4:
@@ -115,6 +128,22 @@ class SsmmDynamics(SsmmSlave):
         self.sim = sim
         self._outputs = plant.PlantOutputs(sim)
         self.values.update(self._outputs.as_dict())
+
+    def _output_getter(self, name):
+        def get():
+            self.refresh()
+            return self.values[name]
+        return get
+
+    def _joint_getter(self, name, index):
+        def get():
+            return float(self.sim.y[index]) if self.sim is not None else self.values[name]
+        return get
+
+    def refresh(self):
+        if self._stale and self._outputs is not None:
+            self.values.update(self._outputs.as_dict())
+            self._stale = False
 
     def _input_terrain(self):
         plane = tuple(self.values[name] for name in _TERRAIN)
@@ -138,7 +167,7 @@ class SsmmDynamics(SsmmSlave):
             self.sim.advance(step_size, [self.values[n] for n in _TORQUES])
         except SimulationError as exc:
             return f"plant {exc}"
-        self.values.update(self._outputs.as_dict())
+        self._stale = True
         return None
 
     def release(self):
@@ -156,3 +185,4 @@ class SsmmDynamics(SsmmSlave):
             return
         from ssmm_core.contact import Terrain
         self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))
+        self._stale = False  # the restored outputs were refreshed when the state was saved

@@ -57,14 +57,18 @@ def main(argv=None):
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
-    with tempfile.TemporaryDirectory() as tmp:
-        fmi = experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)
-    _, extra = core_run.run_core(scenario, 32)
-    core_wall = extra["wall_time"]
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, 1 ms step")
-    print(f"  three-FMU co-simulation: {fmi.wall_time:6.2f} s wall, {fmi.real_time_factor:5.1f}x real time")
-    print(f"  ssmm_core alone:         {core_wall:6.2f} s wall, {scenario.duration / core_wall:5.1f}x real time")
-    print(f"  FMI layer overhead: {100 * (fmi.wall_time / core_wall - 1):.0f} % over the core alone")
+    for integrator in ("rk4", "euler"):
+        scenario.plant["integrator"] = integrator
+        with tempfile.TemporaryDirectory() as tmp:
+            experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
+            fmi = experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)
+        _, extra = core_run.run_core(scenario, 32)
+        core_wall = extra["wall_time"]
+        print(f"  {integrator:5s} three-FMU co-simulation: {fmi.wall_time:6.2f} s wall, "
+              f"{fmi.real_time_factor:5.1f}x real time")
+        print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
+              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer +{100 * (fmi.wall_time / core_wall - 1):.0f} %")
     if not args.no_startup:
         (cold, cold_step), (warm, warm_step) = startup(Path(args.fmus) / "SsmmDynamics.fmu")
         print(f"  dynamics FMU start-up, fresh process: cold cache {cold:.2f} s (+ first step {cold_step:.2f} s), "

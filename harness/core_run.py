@@ -35,7 +35,7 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
     for name, value in scenario.plant.items():  # FMU parameter names -> PlantParameters fields
         field = {"contact.K": "K", "contact.D": "D", "contact.mu": "mu", "contact.Kt": "Kt", "contact.Dt": "Dt",
                  "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
-                 "internal_step": "step"}.get(name)
+                 "internal_step": "step", "integrator": "integrator"}.get(name)
         if field is None:
             raise ValueError(f"core run: plant parameter {name!r} is not supported")
         setattr(params, field, value)
@@ -51,15 +51,18 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
     every = max(1, int(round(scenario.record_interval / step)))
     rows, contacts, times = [outputs.values().copy()], [], [0.0]
     tau = np.zeros(sim.model.n_joints)
+    table = scenario.inputs_on(np.arange(n_steps) * step)
+    u_rows = np.column_stack([table[n] for n in ("arm.reference", "joystick.accelerator", "joystick.linear",
+                                                 "joystick.turn")]).tolist()
+    arm = sim.model.arm_bodies[0] - 1
+    q_index, qd_index = 13 + arm, 13 + sim.model.n_joints + arm
     t0 = time.perf_counter()
     for k in range(n_steps):
-        t = k * step
-        u = scenario.inputs_at(t)
-        y = outputs.values()  # outputs at t feed the controllers (Jacobi, as the FMU master)
-        q, qd = y[outputs.names.index("arm[1].angle")], y[outputs.names.index("arm[1].rate")]
+        reference, accelerator, linear, turn = u_rows[k]
+        y = sim.y  # the state at t feeds the controllers (Jacobi, as the FMU master)
         tau[:4] = ramp
-        tau[4], pid_state = pid.step(pid_state, u["arm.reference"], q, qd, step)
-        ramp = drive.step(ramp, u["joystick.accelerator"], u["joystick.linear"], u["joystick.turn"], step)
+        tau[4], pid_state = pid.step(pid_state, reference, y[q_index], y[qd_index], step)
+        ramp = drive.step(ramp, accelerator, linear, turn, step)
         sim.advance(step, tau)
         if (k + 1) % every == 0:
             rows.append(outputs.values().copy())

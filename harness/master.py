@@ -126,7 +126,7 @@ class _Instance:
                   "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}.get(kind)
         if setter is None:
             raise RunError(f"component {self.name!r} has no variable {name!r}")
-        convert = {"Real": float, "Integer": int, "Boolean": bool, "String": lambda s: str(s).encode()}[kind]
+        convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind]
         setter([self.vr(name)], [convert(value)])
 
     def errors(self):
@@ -137,6 +137,15 @@ class _Instance:
             self.fmu.terminate()
         finally:
             self.fmu.freeInstance()
+
+
+def _set_changed(fmu, vrs, values, sent):
+    """fmu.setReal(vrs, values) unless exactly these values were the last ones set (FMU inputs
+    keep their values: re-sending them only costs time)."""
+    key = (id(fmu), tuple(vrs))
+    if sent.get(key) != values:
+        fmu.setReal(vrs, values)
+        sent[key] = values
 
 
 def _group(pairs, instances):
@@ -180,6 +189,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         every = max(1, int(round(scenario.record_interval / system.step)))
         bar = Progress(scenario.duration, scenario.name, progress)
         conn_values = np.zeros(len(system.connections))
+        sent = {}  # last values set per (component, value references): unchanged inputs are not re-sent
         rec_values = np.zeros(len(record))
         order = [instances[c.name] for c in system.components]
         csv_path = out_dir / "results.csv"
@@ -188,23 +198,29 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             writer = csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC)
             writer.writerow(header)
 
-            def write_row(t, sys_in):
+            times = np.arange(n_steps + 1) * system.step
+            table = scenario.inputs_on(times)
+            input_rows = np.column_stack([table[name] for name in system.inputs]).tolist()
+            in_columns = {name: k for k, name in enumerate(system.inputs)}
+            feed = [in_columns[name] for _, name in input_targets]
+
+            def write_row(k):
                 for comp, (vrs, slots) in recorded.items():
                     rec_values[slots] = instances[comp].fmu.getReal(vrs)
-                writer.writerow([t] + [sys_in[n] for n in system.inputs] + rec_values.tolist())
+                writer.writerow([times[k]] + input_rows[k] + rec_values.tolist())
 
             def exchange():
                 for comp, (vrs, slots) in sources.items():
                     conn_values[slots] = instances[comp].fmu.getReal(vrs)
                 for comp, (vrs, slots) in targets.items():
-                    instances[comp].fmu.setReal(vrs, conn_values[slots].tolist())
+                    _set_changed(instances[comp].fmu, vrs, conn_values[slots].tolist(), sent)
 
             for k in range(n_steps):
-                t = k * system.step
-                sys_in = scenario.inputs_at(t)
-                in_values = [sys_in[name] for _, name in input_targets]
+                t = times[k]
+                row = input_rows[k]
+                in_values = [row[c] for c in feed]
                 for comp, (vrs, slots) in inputs.items():
-                    instances[comp].fmu.setReal(vrs, [in_values[s] for s in slots])
+                    _set_changed(instances[comp].fmu, vrs, [in_values[s] for s in slots], sent)
                 exchange()
                 if k == 0:
                     # consistent initial values: an output with direct feedthrough (the PID torque)
@@ -214,7 +230,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                         exchange()
                         if np.array_equal(before, conn_values):
                             break
-                    write_row(0.0, sys_in)
+                    write_row(0)
                 for inst in order:
                     try:
                         inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=system.step)
@@ -222,7 +238,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                         detail = "; ".join(inst.errors()[-3:]) or str(exc)
                         raise RunError(f"{inst.name} failed at t = {t:.4f} s: {detail}", t) from None
                 if (k + 1) % every == 0:
-                    write_row((k + 1) * system.step, scenario.inputs_at((k + 1) * system.step))
+                    write_row(k + 1)
                     if (k + 1) % (every * max(1, int(round(1.0 / scenario.record_interval)))) == 0:
                         fh.flush()
                 bar.update((k + 1) * system.step)

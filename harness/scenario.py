@@ -64,11 +64,17 @@ class Scenario:
 
     def inputs_at(self, t: float) -> dict:
         """System input values (harness.system.SSMM_INPUTS names) at time t."""
-        out = {f"joystick.{ch}": float(np.interp(t, *self.joystick[ch])) for ch in ("accelerator", "linear", "turn")}
-        out["arm.reference"] = self.arm_reference
+        return {name: float(values[0]) for name, values in self.inputs_on(np.array([t])).items()}
+
+    def inputs_on(self, times) -> dict:
+        """System input values at an array of times: name -> array (one interpolation per
+        signal for a whole run, instead of one per step)."""
+        times = np.asarray(times, dtype=float)
+        out = {f"joystick.{ch}": np.interp(times, *self.joystick[ch]) for ch in ("accelerator", "linear", "turn")}
+        out["arm.reference"] = np.full(times.shape, self.arm_reference)
         for axis, value in zip("xyz", self.terrain_normal):
-            out[f"terrain.normal.{axis}"] = float(value)
-        out["terrain.offset"] = self.terrain_offset
+            out[f"terrain.normal.{axis}"] = np.full(times.shape, float(value))
+        out["terrain.offset"] = np.full(times.shape, self.terrain_offset)
         return out
 
 

@@ -404,7 +404,7 @@ def _fmpy_fixes(initial_inputs, record):
         variable = component.variables[name]
         vr = [variable.valueReference]
         if variable.type == "String":
-            component.fmu.setString(vr, [str(value).encode("utf-8")])
+            component.fmu.setString(vr, [str(value)])  # fmpy encodes
         elif variable.type == "Boolean":
             component.fmu.setBoolean(vr, [_parse_bool(value) if isinstance(value, str) else bool(value)])
         else:

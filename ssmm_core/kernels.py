@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-JIT = dict(cache=True, nogil=True, error_model="numpy")
+JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
 
 TreeArrays = collections.namedtuple(
     "TreeArrays",
@@ -623,3 +623,50 @@ def rk4_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
     w = work_views(wf, wi, ti[0], ti[1])
     return rk4_advance(tree, terrain, y, tau, h, n_steps, w, scratch[0], scratch[1], scratch[2],
                        scratch[3], scratch[4])
+
+
+@njit(**JIT)
+def euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot):
+    """Advance ``y`` by ``n_steps`` semi-implicit (symplectic) Euler steps: one derivative
+    evaluation per step; velocities first, then positions with the new velocities (base pose,
+    joint angles), ground deformation explicitly. First order, but energy-stable for the stiff
+    contact springs. Returns the number of steps done (see :func:`rk4_advance`)."""
+    nj = tree.parent.shape[0] - 1
+    n = y.shape[0]
+    for step in range(n_steps):
+        derivative(tree, terrain, y, tau, w, ydot)
+        for i in range(7, 13):
+            y[i] += h * ydot[i]
+        for j in range(nj):
+            y[13 + nj + j] += h * ydot[13 + nj + j]
+            y[13 + j] += h * y[13 + nj + j]
+        for i in range(13 + 2 * nj, n):
+            y[i] += h * ydot[i]
+        # pose from the new velocities: quaternion rate and E^T v re-evaluated at them
+        p0, p1, p2, p3 = y[0], y[1], y[2], y[3]
+        w0, w1, w2 = y[7], y[8], y[9]
+        E = w.E0[0]
+        for k in range(3):
+            y[4 + k] += h * (E[0, k] * y[10] + E[1, k] * y[11] + E[2, k] * y[12])
+        y[0] += h * 0.5 * (-p1 * w0 - p2 * w1 - p3 * w2)
+        y[1] += h * 0.5 * (p0 * w0 - p3 * w1 + p2 * w2)
+        y[2] += h * 0.5 * (p3 * w0 + p0 * w1 - p1 * w2)
+        y[3] += h * 0.5 * (-p2 * w0 + p1 * w1 + p0 * w2)
+        finite = True
+        for i in range(n):
+            if not math.isfinite(y[i]):
+                finite = False
+        if not finite:
+            return step
+        nrm = math.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
+        for i in range(4):
+            y[i] /= nrm
+    return n_steps
+
+
+@njit(**JIT)
+def euler_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
+    """:func:`euler_advance` on packed buffers."""
+    tree = tree_views(tf, ti)
+    w = work_views(wf, wi, ti[0], ti[1])
+    return euler_advance(tree, terrain, y, tau, h, n_steps, w, scratch[0])

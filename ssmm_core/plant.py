@@ -28,7 +28,8 @@ class PlantParameters:
     n_contact_points: per wheel rim (>= 3). load_mass: bucket load (kg).
     K (N/m^1.5), D (N s/m^1.5), mu (-), Kt, Dt (0 or None: equal to K, D): ground contact.
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
-    step: internal RK4 step (s). initial_position (m), initial_rpy (rad), initial_arm_angles
+    step: internal integration step (s); integrator: "rk4" or "euler" (semi-implicit, one
+    derivative evaluation a step). initial_position (m), initial_rpy (rad), initial_arm_angles
     (rad, one per arm joint; None: from the file). parameter_file: machine TOML (None: built-in).
     """
 
@@ -42,6 +43,7 @@ class PlantParameters:
     wheel_friction: float | None = None
     arm_friction: float | None = None
     step: float = 1e-3
+    integrator: str = "rk4"
     initial_position: tuple = (0.0, 0.0, 0.95)
     initial_rpy: tuple = (0.0, 0.0, 0.0)
     initial_arm_angles: tuple | None = None
@@ -62,7 +64,7 @@ def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simul
         if len(p.initial_arm_angles) != len(arm):
             raise ValueError(f"initial_arm_angles needs {len(arm)} entries, got {len(p.initial_arm_angles)}")
         q[arm] = p.initial_arm_angles
-    return Simulator(model, terrain, p.step, initial_state(model, x, q))
+    return Simulator(model, terrain, p.step, initial_state(model, x, q), p.integrator)
 
 
 def output_names(model) -> list[str]:

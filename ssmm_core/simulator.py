@@ -1,4 +1,6 @@
-"""Fixed-step RK4 integration of the full SSMM state (thesis §3.3 flowchart).
+"""Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): classical RK4
+(default, four derivative evaluations a step) or semi-implicit Euler (one evaluation a step,
+first order; for speed, see ``python -m ssmm_core.bench``).
 
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
@@ -41,14 +43,22 @@ class Simulator:
     """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, read it, set
     it through :meth:`set_state`), ``h`` (internal step, s)."""
 
-    def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None):
+    #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step)
+    INTEGRATORS = {"rk4": (kernels.rk4_advance_packed, 4), "euler": (kernels.euler_advance_packed, 1)}
+
+    def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,
+                 integrator: str = "rk4"):
+        if integrator not in self.INTEGRATORS:
+            raise ValueError(f"integrator must be one of {sorted(self.INTEGRATORS)}, got {integrator!r}")
+        self.integrator = integrator
+        self._advance = self.INTEGRATORS[integrator][0]
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"internal step h must be a positive number of seconds, got {h!r}")
-        # RK4 is stable for the tangential relaxation u' = -(Kt/Dt) u only while h Kt/Dt < 2.78
-        rate = model.contact.Kt / model.contact.Dt
-        if model.n_contact_points and h * rate > 2.5:
+        # the tangential relaxation u' = -(Kt/Dt) u is stable only while h Kt/Dt < 2.78 (RK4), 2 (Euler)
+        rate, limit = model.contact.Kt / model.contact.Dt, {"rk4": 2.5, "euler": 1.8}[integrator]
+        if model.n_contact_points and h * rate > limit:
             raise ValueError(f"internal step h = {h:g} s is too large for the ground's tangential relaxation "
-                             f"rate Kt/Dt = {rate:g} 1/s: use h <= {2.5 / rate:.3g} s (or a larger Dt)")
+                             f"rate Kt/Dt = {rate:g} 1/s: use h <= {limit / rate:.3g} s (or a larger Dt)")
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain
@@ -82,8 +92,8 @@ class Simulator:
         self._tau[:] = check_vector("tau", tau, self.model.n_joints)
         n = max(1, math.ceil(dt / self.h - 1e-9))
         y = self.y.copy()
-        done = kernels.rk4_advance_packed(self._tf, self._ti, self.terrain.planes, y, self._tau,
-                                          dt / n, n, self._wf, self._wi, self._scratch)
+        done = self._advance(self._tf, self._ti, self.terrain.planes, y, self._tau, dt / n, n,
+                             self._wf, self._wi, self._scratch)
         if done < n:
             raise SimulationError(
                 f"state became non-finite at t = {self.t + done * dt / n:.6g} s "
@@ -127,10 +137,10 @@ class Simulator:
 
 
 def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e-3,
-        terrain: Terrain | None = None, y0=None):
+        terrain: Terrain | None = None, y0=None, integrator: str = "rk4"):
     """Simulate ``t_end`` seconds; ``torques(t, sim)`` gives the joint torques held over each
     output interval ``dt_out``. Returns ``(t, Y)``: output times and states (rows)."""
-    sim = Simulator(model, terrain, h, y0)
+    sim = Simulator(model, terrain, h, y0, integrator)
     n_out = int(round(t_end / dt_out))
     ts, ys = [0.0], [sim.y.copy()]
     for k in range(n_out):
@@ -141,11 +151,11 @@ def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e
 
 
 def convergence(model: Model, t_end: float, torques, h: float = 1e-3, dt_out: float = 0.01,
-                terrain: Terrain | None = None, y0=None):
+                terrain: Terrain | None = None, y0=None, integrator: str = "rk4"):
     """Step-size convergence check: run with ``h`` and ``h/2`` and return the largest absolute
     difference of base position (m) and of joint positions (rad) over the run."""
-    _, ya = run(model, t_end, torques, dt_out, h, terrain, y0)
-    _, yb = run(model, t_end, torques, dt_out, h / 2, terrain, y0)
+    _, ya = run(model, t_end, torques, dt_out, h, terrain, y0, integrator)
+    _, yb = run(model, t_end, torques, dt_out, h / 2, terrain, y0, integrator)
     nj = model.n_joints
     return {"position": float(np.abs(ya[:, 4:7] - yb[:, 4:7]).max()),
             "joints": float(np.abs(ya[:, 13:13 + nj] - yb[:, 13:13 + nj]).max())}

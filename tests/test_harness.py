@@ -72,15 +72,14 @@ def test_master_streams_results(fmu_dir, tmp_path):
 
 def test_failure_keeps_results_up_to_the_failure(fmu_dir, tmp_path):
     s = _short(duration=2.0)
-    inputs_at = s.inputs_at
+    inputs_on = s.inputs_on
 
-    def broken(t):  # the terrain normal becomes zero at t = 1 s: the plant refuses the step
-        u = inputs_at(t)
-        if t >= 1.0:
-            u["terrain.normal.z"] = 0.0
+    def broken(times):  # the terrain normal becomes zero at t = 1 s: the plant refuses the step
+        u = inputs_on(times)
+        u["terrain.normal.z"] = np.where(times >= 1.0 - 1e-12, 0.0, u["terrain.normal.z"])
         return u
 
-    s.inputs_at = broken
+    s.inputs_on = broken
     with pytest.raises(RunError, match="plant failed at t = 1.0000 s.*terrain.normal") as info:
         experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)
     assert info.value.t_failed == pytest.approx(1.0)
@@ -111,3 +110,22 @@ def test_cli_help_and_list():
     assert "straight" in out.stdout and "thesis example 1" in out.stdout
     bad = subprocess.run([sys.executable, "-m", "harness.cli", "run", "no_such_scenario"], capture_output=True, text=True)
     assert bad.returncode != 0 and "no scenario 'no_such_scenario'" in bad.stderr
+
+
+def test_piecewise_terrain_scenario_runs_through_the_fmus(fmu_dir, tmp_path):
+    """The step scenario passes its terrain to the plant as a file (a String parameter)."""
+    s = load_scenario("step")
+    s.duration = 0.5
+    res = experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)
+    assert (tmp_path / "terrain.toml").exists()
+    data = regress.read_csv(res.csv)
+    assert data["plant.contact.total_normal_force"][-1] > 0
+
+
+def test_euler_integrator_parameter(fmu_dir, tmp_path):
+    s = _short(duration=2.0)
+    a = regress.read_csv(experiment.run_scenario(s, tmp_path / "rk4", fmu_dir, progress=False).csv)
+    s.plant["integrator"] = "euler"
+    b = regress.read_csv(experiment.run_scenario(s, tmp_path / "euler", fmu_dir, progress=False).csv)
+    assert np.abs(a["plant.base.position.x"] - b["plant.base.position.x"]).max() < 5e-3
+    assert not np.array_equal(a["plant.base.position.x"], b["plant.base.position.x"])

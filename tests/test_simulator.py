@@ -166,3 +166,20 @@ def test_internal_step_too_large_for_the_ground_is_refused():
     with pytest.raises(ValueError, match=r"too large .* use h <= 0.00025"):
         simulator.Simulator(stiff, h=1e-3)
     simulator.Simulator(stiff, h=2.5e-4)
+
+
+def test_semi_implicit_euler_converges_and_agrees_with_rk4():
+    model = M.cat262c()
+
+    def torques(t, sim):
+        tau = arm_pd(sim, model.q0)
+        tau[:4] = [600.0, 600.0, 900.0, 900.0] if t > 0.5 else 0.0
+        return tau
+
+    diff = simulator.convergence(model, 3.0, torques, h=1e-3, dt_out=0.01, integrator="euler")
+    assert diff["position"] < 2e-3 and diff["joints"] < 2e-2
+    _, y_rk4 = simulator.run(model, 3.0, torques, 0.01, 1e-3)
+    _, y_euler = simulator.run(model, 3.0, torques, 0.01, 1e-3, integrator="euler")
+    assert np.abs(y_rk4[:, 4:7] - y_euler[:, 4:7]).max() < 5e-3
+    with pytest.raises(ValueError, match="integrator must be one of"):
+        simulator.Simulator(model, integrator="rk45")
