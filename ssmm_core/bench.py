@@ -116,9 +116,10 @@ def compile_cost():
         return run(), run()
 
 
-def real_time_factor(step, t_end=10.0):
-    """Simulated seconds per wall second of a straight-line run, advancing ``step`` s a call."""
-    sim = Simulator(cat262c())
+def real_time_factor(step, t_end=10.0, integrator="rk4"):
+    """Simulated seconds per wall second of a straight-line run, advancing ``step`` s a call
+    (constant torques; the arm locked by a large joint friction so that it holds still)."""
+    sim = Simulator(cat262c(arm_friction=1e6), integrator=integrator)
     sim.advance(step, STRAIGHT_TORQUES)  # compile outside the timing
     n = int(round(t_end / step))
     t0 = time.perf_counter()
@@ -145,10 +146,11 @@ def main(argv=None):
     if not args.quick:
         cold, warm = compile_cost()
         print(f"import + first step, fresh process: cold cache {cold:.1f} s, warm cache {warm:.2f} s")
-    for step in (1e-3, 1e-2):
-        rtf, dist = real_time_factor(step, 2.0 if args.quick else 10.0)
-        print(f"straight run, RK4 h = 1 ms, advance({step * 1e3:g} ms) per call: "
-              f"real-time factor {rtf:.1f} (distance {dist:.2f} m)")
+    for integrator in ("rk4", "euler"):
+        for step in (1e-3, 1e-2):
+            rtf, dist = real_time_factor(step, 2.0 if args.quick else 10.0, integrator)
+            print(f"straight run, {integrator} h = 1 ms, advance({step * 1e3:g} ms) per call: "
+                  f"real-time factor {rtf:.1f} (distance {dist:.2f} m)")
 
 
 if __name__ == "__main__":
