@@ -76,6 +76,23 @@ class Progress:
         self.stream.flush()
 
 
+def capturing_callbacks(messages: list):
+    """fmi2 callbacks whose logger appends ``(status, message)`` to ``messages`` (keep the
+    returned object alive as long as the FMU instance)."""
+    import fmpy
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+    def log(env, instance, status, category, message):
+        messages.append((status, message.decode("utf-8", "replace")))
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(log)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    return cb
+
+
 class _Instance:
     """One component: an instantiated FMU2Slave with its variables and captured log."""
 
@@ -101,19 +118,8 @@ class _Instance:
         self.fmu.exitInitializationMode()
 
     def _callbacks(self):
-        import fmpy
-        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-
-        def log(env, instance, status, category, message):
-            self.messages.append((status, message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        self._cb = cb  # keep the callbacks alive as long as the FMU
-        return cb
+        self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
+        return self._cb
 
     def vr(self, name):
         if name not in self.vars:

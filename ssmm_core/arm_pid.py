@@ -37,6 +37,8 @@ import math
 
 import numpy as np
 
+from .checks import finite as _finite, nonneg as _nonneg, positive as _positive
+
 #: gravity (m/s^2), DESIGN.md
 G = 9.81
 #: default dead time T of the gain rule (s): see module docstring
@@ -46,30 +48,6 @@ TORQUE_LIMIT = 50_000.0
 #: Cat 262C arm (thesis Table 3.1, appendix A.3)
 ARM_LENGTH = 3.3
 ARM_MASS = 1034.0
-
-
-def _finite(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x!r}")
-    return x
-
-
-def _nonneg(name: str, value) -> float:
-    x = _finite(name, value)
-    if x < 0.0:
-        raise ValueError(f"{name} must be non-negative, got {x!r}")
-    return x
-
-
-def _positive(name: str, value) -> float:
-    x = _finite(name, value)
-    if x <= 0.0:
-        raise ValueError(f"{name} must be positive, got {x!r}")
-    return x
 
 
 def pid_gains(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0, dead_time=DEAD_TIME, g=G):

@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from .checks import finite as _finite, positive as _positive
+
 #: maximum torque per wheel (N m), authors' follow-up model files
 T_MAX = 1976.4
 #: turn gain of the joystick map (85/30), authors' follow-up model files
@@ -36,23 +38,6 @@ WHEELS = ("front_right", "rear_right", "front_left", "rear_left")
 #: index of the wheels driven by T_right and by T_left
 RIGHT = (0, 1)
 LEFT = (2, 3)
-
-
-def _finite(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite, got {x!r}")
-    return x
-
-
-def _positive(name: str, value) -> float:
-    x = _finite(name, value)
-    if x <= 0.0:
-        raise ValueError(f"{name} must be positive, got {x!r}")
-    return x
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

@@ -18,7 +18,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from . import spatial
+from . import checks, spatial
 
 #: joint type names accepted in ``Model.joint_type`` for non-base bodies -> (kind, axis)
 JOINT_TYPES = {
@@ -181,13 +181,6 @@ def load_parameters(path=None) -> dict:
     return tomllib.loads(text)
 
 
-def _positive(name, value, minimum=0.0):
-    _check_finite(name, value)
-    if not value > minimum:
-        raise ValueError(f"{name} must be > {minimum}, got {value!r}")
-    return float(value)
-
-
 def cylinder_inertia(mass, radius, length, axis):
     """Rotational inertia (kg m^2) of a solid cylinder about its centre, symmetry axis ``axis``."""
     I = np.full(3, mass * (3 * radius**2 + length**2) / 12.0)
@@ -214,12 +207,12 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
 
     names, parent, jtype, Xtree, inertia = ["base"], [-1], ["floating"], [np.eye(6)], []
     a, b, c = base["size"]
-    m1 = _positive("base.mass", base["mass"])
+    m1 = checks.positive("base.mass", base["mass"])
     inertia.append(spatial.mcI(m1, base["com"], m1 * np.diag([b*b + c*c, a*a + c*c, a*a + b*b]) / 12.0))
 
-    R = _positive("wheels.radius", wheels["radius"])
-    w = _positive("wheels.width", wheels["width"])
-    mw = np.pi * R**2 * w * _positive("wheels.density", wheels["density"])
+    R = checks.positive("wheels.radius", wheels["radius"])
+    w = checks.positive("wheels.width", wheels["width"])
+    mw = np.pi * R**2 * w * checks.positive("wheels.density", wheels["density"])
     for wname, pos in zip(wheels["names"], wheels["positions"]):
         names.append(f"wheel_{wname}")
         parent.append(0)
@@ -227,12 +220,12 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
         Xtree.append(spatial.xlt(pos))
         inertia.append(spatial.mcI(mw, np.zeros(3), cylinder_inertia(mw, R, w, axis=1)))
 
-    sigma = _positive("arm.radius", arm["radius"])
+    sigma = checks.positive("arm.radius", arm["radius"])
     lengths, masses, axes = arm["lengths"], arm["masses"], arm["axes"]
     if not len(lengths) == len(masses) == len(axes) == len(init["arm_angles"]):
         raise ValueError("arm.lengths, arm.masses, arm.axes and initial.arm_angles must have one entry per link")
     for k, (l, m, ax) in enumerate(zip(lengths, masses, axes)):
-        l, m = _positive(f"arm.lengths[{k}]", l), _positive(f"arm.masses[{k}]", m)
+        l, m = checks.positive(f"arm.lengths[{k}]", l), checks.positive(f"arm.masses[{k}]", m)
         names.append(f"arm_link{k + 1}")
         parent.append(0 if k == 0 else len(parent) - 1)
         jtype.append("R" + ax)

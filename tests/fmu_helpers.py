@@ -1,12 +1,11 @@
 """Shared FMU test fixtures: the three FMUs built fresh once per session, and an instance
 wrapper around fmpy's FMU2Slave that captures the FMU's log messages."""
-import fmpy
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.fmi2 import FMU2Slave
 
 from harness import build
+from harness.master import capturing_callbacks
 
 SCRIPTS = {"drivetrain": "ssmm_drivetrain.py", "pid": "ssmm_arm_pid.py", "dynamics": "ssmm_dynamics.py"}
 
@@ -30,15 +29,7 @@ class Instance:
     def __init__(self, fmu, name, params=None, booleans=None, integers=None):
         self.md, self.vr = fmu["md"], fmu["vr"]
         self.messages = []
-
-        def log(env, instance, status, category, message):
-            self.messages.append((status, message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        self._cb = cb  # keep alive
+        cb = self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
         self.f = FMU2Slave(guid=self.md.guid, unzipDirectory=fmu["dir"],
                            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
         self.f.instantiate(callbacks=cb, loggingOn=True)
