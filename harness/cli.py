@@ -6,6 +6,7 @@
     ssmm validate                    all thesis experiments + the validation report
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
+    ssmm sweep straight --set plant.contact.mu=0.6,0.8    a parameter grid on Dask
 """
 from __future__ import annotations
 
@@ -90,6 +91,27 @@ def cmd_regress(args):
     raise SystemExit(1 if failures else 0)
 
 
+def cmd_sweep(args):
+    from . import sweep
+
+    parameters = {}
+    for text in args.set:
+        name, values = sweep.parse_set(text)
+        if name in parameters:
+            raise SystemExit(f"error: --set {name} given twice")
+        parameters[name] = values
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else DEFAULT_RESULTS / f"{scenario.name}_sweep"
+    if not args.scheduler:
+        _ensure_fmus(Path(args.fmus), args.rebuild)
+    rows = sweep.sweep(args.scenario, parameters, out, Path(args.fmus), scheduler=args.scheduler,
+                       n_workers=args.workers, duration=args.duration)
+    failed = sum(1 for row in rows if row["error"])
+    print(f"{len(rows)} points, {failed} failed -> {out / 'sweep.csv'}")
+    if failed:
+        raise SystemExit(1)
+
+
 def parser():
     p = argparse.ArgumentParser(prog="ssmm", description="SSMM co-simulation: skid-steer mobile manipulator "
                                 "FMUs (dynamics, drivetrain, arm PID) and the thesis's experiments.",
@@ -132,6 +154,22 @@ def parser():
     g.add_argument("--fmus", **fmus)
     g.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     g.set_defaults(func=cmd_regress)
+
+    sw = sub.add_parser("sweep", help="run a parameter grid of a scenario on Dask (sweep.csv of metrics)",
+                        description="Run every combination of the --set values of SCENARIO, one three-FMU run "
+                        "per point, on a local Dask cluster (or the scheduler at --scheduler); write "
+                        "OUT/<index>/results.csv and OUT/sweep.csv (parameters, metrics, wall time, error).")
+    sw.add_argument("scenario", help="scenario name or .toml file")
+    sw.add_argument("--set", action="append", required=True, metavar="NAME=V1,V2,...",
+                    help="a parameter and its values: component.variable (plant.contact.mu, pid.dead_time, "
+                    "drivetrain.<var>) or load_mass; repeat for a grid")
+    sw.add_argument("--out", help="results folder (default: results/<scenario>_sweep)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a LocalCluster)")
+    sw.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes (default 2)")
+    sw.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    sw.add_argument("--fmus", **fmus)
+    sw.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    sw.set_defaults(func=cmd_sweep)
     return p
 
 
