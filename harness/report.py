@@ -193,20 +193,28 @@ def _load_rows(runs):
                         ratio - 2.0, bool(lo <= ratio <= hi),
                         f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s"))
     for name in ("turn", "circle"):
-        what = f"load distribution when turning ({name}): outer / inner side normal force"
+        what = f"load transfer when turning ({name}): outer / inner side normal force, relative to rest"
         if name not in runs:
             if name == "turn":
                 rows.append(_missing(what, "outer_inner", "-", name))
             continue
         run = runs[name]
         win = plots.steady_window(run, settle=1.5)
-        sel = plots.in_window(run, win)
-        right = np.mean(run[P + "wheel[1].normal_force"][sel] + run[P + "wheel[2].normal_force"][sel])
-        left = np.mean(run[P + "wheel[3].normal_force"][sel] + run[P + "wheel[4].normal_force"][sel])
-        clockwise = np.mean(plots.yaw_rate(run)[sel]) < 0  # turning right: the left side is outer
-        outer, inner = (left, right) if clockwise else (right, left)
-        rows.append(Row(what, THESIS["outer_inner"][0], float(outer / inner), "-", float(outer / inner - 1.0),
-                        bool(outer > inner), f"turning {'right' if clockwise else 'left'}: outer = "
+        clockwise = np.mean(plots.yaw_rate(run)[plots.in_window(run, win)]) < 0  # turning right: left is outer
+
+        def outer_over_inner(window):
+            sel = plots.in_window(run, window)
+            right = np.mean(run[P + "wheel[1].normal_force"][sel] + run[P + "wheel[2].normal_force"][sel])
+            left = np.mean(run[P + "wheel[3].normal_force"][sel] + run[P + "wheel[4].normal_force"][sel])
+            return float(left / right if clockwise else right / left)
+
+        # the model's rim contact points all lie at +w/2 of their wheel frame (appendix A.3), so the
+        # sides differ already at rest: the load transfer of the turn is measured against rest
+        turning, rest = outer_over_inner(win), outer_over_inner(plots.rest_window(run))
+        transfer = turning / rest
+        rows.append(Row(what, THESIS["outer_inner"][0], transfer, "-", transfer - 1.0, bool(transfer > 1.0),
+                        f"(outer/inner turning) / (outer/inner at rest) = {turning:.3f} / {rest:.3f}; turning "
+                        f"{'right' if clockwise else 'left'}: outer = "
                         f"{'left (wheels 3, 4)' if clockwise else 'right (wheels 1, 2)'}, t = {win[0]:.2f}-{win[1]:.2f} s"))
     return rows
 

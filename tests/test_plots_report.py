@@ -97,7 +97,7 @@ def straight_values(n_cp=32, amplitude=300.0):
 
 def turn_values(rate_deg, load=0.0):
     """In-place turn: joystick.turn full 1.9-11.9 s, yaw rate rate_deg (deg/s) on 1.9-11.9 s; the
-    left wheels carry 1.2 × the right ones."""
+    left wheels carry as much as the right ones at rest and 1.2 × as much while turning."""
     W = weight(load)
     w = lambda t: np.where((t >= 1.9) & (t <= 11.9), rate_deg * DEG, 0.0)  # noqa: E731
     return {"joystick.turn": lambda t: ramp(t, 1.5, 1.9, 11.9, 12.1),
@@ -105,7 +105,8 @@ def turn_values(rate_deg, load=0.0):
             "plant.base.velocity.y": lambda t: 0.01 * np.sin(t),
             "plant.base.omega.x": lambda t: 0.02 * np.cos(3 * t),
             "plant.wheel[1].normal_force": W / 4.4, "plant.wheel[2].normal_force": W / 4.4,
-            "plant.wheel[3].normal_force": 1.2 * W / 4.4, "plant.wheel[4].normal_force": 1.2 * W / 4.4}
+            "plant.wheel[3].normal_force": lambda t: np.where((t >= 1.9) & (t <= 11.9), 1.2, 1.0) * W / 4.4,
+            "plant.wheel[4].normal_force": lambda t: np.where((t >= 1.9) & (t <= 11.9), 1.2, 1.0) * W / 4.4}
 
 
 @pytest.fixture(scope="module")
