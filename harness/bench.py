@@ -1,7 +1,8 @@
 """Co-simulation benchmark: ``python -m harness.bench [--scenario straight] [--no-startup]``.
 
 Prints, measured side by side in one run: wall time and real-time factor of a scenario at 32
-contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step) and
+contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step or
+``--step``; the plant sub-steps at 1 ms) for both plant integrators, and
 with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio, and
 the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
 compile cache.
@@ -54,16 +55,19 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="straight")
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR))
+    p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
-    print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, 1 ms step")
+    scenario.step = args.step
+    print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
+          f"{args.step * 1e3:g} ms communication step, 1 ms internal step")
     for integrator in ("rk4", "euler"):
         scenario.plant["integrator"] = integrator
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
             fmi = experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)
-        _, extra = core_run.run_core(scenario, 32)
+        _, extra = core_run.run_core(scenario, 32, step=args.step)
         core_wall = extra["wall_time"]
         print(f"  {integrator:5s} three-FMU co-simulation: {fmi.wall_time:6.2f} s wall, "
               f"{fmi.real_time_factor:5.1f}x real time")
@@ -77,3 +81,5 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+    from .master import exit_without_teardown
+    exit_without_teardown(0)

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -191,12 +190,9 @@ def main(argv=None):
             raise
         print(f"error: {exc}", file=sys.stderr)
         code = 1
-    if "fmpy" in sys.modules:
-        # the FMUs ran in this process: leave without the interpreter teardown, which pythonfmu
-        # 0.7 can crash (README "Known issues"); every result file is closed by now
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+    if "fmpy" in sys.modules:  # the FMUs ran in this process; every result file is closed by now
+        from .master import exit_without_teardown
+        exit_without_teardown(code)
     return code
 
 

@@ -31,6 +31,21 @@ from .scenario import Scenario
 from .system import System
 
 
+def exit_without_teardown(code=0):
+    """Leave the process now, flushed, skipping the interpreter's teardown: after the plant FMU
+    ran in a process, pythonfmu 0.7 can crash that teardown (README "Known issues"). Call it once
+    every result file is closed."""
+    import logging
+    import os
+
+    try:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code)
+
+
 class RunError(RuntimeError):
     """A co-simulation stopped early; the results up to ``t_failed`` are on disk."""
 

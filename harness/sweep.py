@@ -16,7 +16,7 @@ must then see ``fmu_dir`` and ``out_dir`` at the same paths).
 
 A worker process that ran the FMUs can crash in the interpreter's teardown (pythonfmu 0.7, see
 ``harness.cli.main``). A point's result is returned before its worker ever exits, and a worker
-that ran a point leaves with ``os._exit`` at interpreter exit (:func:`_exit_without_teardown`),
+that ran a point leaves with ``os._exit`` at interpreter exit (:func:`harness.master.exit_without_teardown`),
 so closing the cluster neither hangs nor reports dead workers.
 """
 from __future__ import annotations
@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .experiment import DEFAULT_FMU_DIR
+from .master import exit_without_teardown
 
 COMPONENTS = ("plant", "pid", "drivetrain")
 #: parameter names without a component that set a Scenario field instead
@@ -145,25 +146,12 @@ DEFAULT_METRICS = {"final_x": final_x, "mean_vx": mean_vx, "mean_abs_yaw_rate_de
 _EXIT_HOOKED = False
 
 
-def _exit_without_teardown():
-    """atexit: leave the worker process without the interpreter teardown that pythonfmu 0.7 can
-    crash (the results went back to the client long before)."""
-    import logging
-
-    try:
-        logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
-    finally:
-        os._exit(0)
-
-
 def _hook_exit():
     global _EXIT_HOOKED
     if not _EXIT_HOOKED:
         # registered after distributed's own handlers, so it runs first (atexit is LIFO): the
         # worker has closed by then, the process only has its teardown left
-        atexit.register(_exit_without_teardown)
+        atexit.register(exit_without_teardown)
         _EXIT_HOOKED = True
 
 
