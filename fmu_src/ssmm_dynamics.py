@@ -75,7 +75,7 @@ class SsmmDynamics(SsmmSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.sim = None
+        self.sim = self._outputs = None  # built by initialise() from the parameters
         self._terrain_file = None
         self._plane, self._terrain = None, None  # last terrain inputs and the Terrain made of them
         for name in _TORQUES:

@@ -47,12 +47,12 @@ fmpy's SSP support (fmpy 0.3.x, ``fmpy.ssp``) and what :func:`run_ssp` does abou
   accumulation may add one step); no ``try/finally``: an error leaves FMU instances and
   extracted folders behind.
 * After these pythonfmu FMUs ran through ``simulate_ssp`` in a process, the interpreter exit
-  aborts now and then (glibc "corrupted double-linked list", exit status 134, about 1 in 3;
-  not seen with :mod:`harness.master`; not caused by the callbacks, the library unloading or
-  the Integer output, which were tried). ``tests/test_ssp.py`` therefore runs ``run_ssp`` in
-  a child process that saves its results and leaves with ``os._exit``.
+  aborts now and then (glibc "corrupted double-linked list", exit status 134): the pythonfmu
+  teardown problem of README "Known issues", seen with :mod:`harness.master` too.
+  ``tests/test_ssp.py`` runs ``run_ssp`` in a child process that saves its results and leaves
+  with ``os._exit``.
 
-:func:`run_ssp` runs ``fmpy.ssp.simulate_ssp`` itself in one of three ``mode`` s:
+:func:`run_ssp` runs ``fmpy.ssp.simulate_ssp`` itself in one of two ``mode`` s:
 
 ``"fmpy"``
     plain ``simulate_ssp`` (only ``parameter_set`` and ``input`` passed), its array returned as
