@@ -35,7 +35,9 @@ STARTUP = textwrap.dedent("""
     fmu.exitInitializationMode()
     t1 = time.perf_counter()
     fmu.doStep(0.0, 1e-3)
-    print(t1 - t0, time.perf_counter() - t1)
+    print(t1 - t0, time.perf_counter() - t1, flush=True)
+    import os
+    os._exit(0)  # pythonfmu's teardown can abort (README "Known issues")
 """)
 
 

@@ -282,7 +282,9 @@ def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
         res = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,
                            start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0}})
         print(sys.modules["ssmm_core"].__file__)
-        print(res["wheel[1].torque"][-1])
+        print(res["wheel[1].torque"][-1], flush=True)
+        import os
+        os._exit(0)  # pythonfmu's teardown can abort (README "Known issues")
     """)
     # the bundled core is imported from its per-user cache copy (_slave_base.import_core)
     cache = tmp_path / "cache"
