@@ -214,10 +214,8 @@ def _fill_X(E, r, X):
             X[i, j] = E[i, j]
             X[i + 3, j + 3] = E[i, j]
             X[i, j + 3] = 0.0
-        # row i of -E r×: -(E[i,:] × ... ) ; (r×)[:, j] columns
-        e0, e1, e2 = E[i, 0], E[i, 1], E[i, 2]
-        # (E r×)[i, :] = E[i,:] @ skew(r) = (r × E[i,:]) componentwise with sign: a^T [r]x = (a × r)^T
-        c0, c1, c2 = _cross(e0, e1, e2, r[0], r[1], r[2])
+        # row i of E r× is a^T [r]× = (a × r)^T with a = E[i, :]
+        c0, c1, c2 = _cross(E[i, 0], E[i, 1], E[i, 2], r[0], r[1], r[2])
         X[i + 3, 0] = -c0
         X[i + 3, 1] = -c1
         X[i + 3, 2] = -c2
