@@ -4,9 +4,12 @@ Bundled next to each FMU script in the FMU's ``resources`` folder (pythonfmu put
 on ``sys.path``). What it guarantees for every SSMM FMU:
 
 * No Python exception reaches pythonfmu's C++ wrapper (it would turn into fmi2Fatal and leave
-  a dead instance): getters, setters, initialisation and steps catch, log an error naming the
-  variable, and return an error status (a failed ``do_step`` is fmi2Discard: the state and the
-  outputs of the previous step are kept).
+  a dead instance): getters, setters, initialisation and steps catch and log an error (status
+  fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
+  outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
+  get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
+* ``get_real`` / ``set_real`` take a fast path (one dict lookup per value reference) and run
+  each ``on_set`` hook once per call, after all its values are in.
 * ``canGetAndSetFMUstate`` / ``canSerializeFMUstate`` cover the whole internal state: the
   subclass's :meth:`internal_state` / :meth:`restore_internal_state` (JSON-able data; Python's
   float repr round-trips exactly, so a restored FMU continues bit-identically).
@@ -85,6 +88,10 @@ class SsmmSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.values: dict = {}
         self.failure: str | None = None  # set when initialisation failed: steps are refused
+        # fast paths of get_real / set_real (called every communication step): value reference
+        # -> getter, and -> (name, on_set) for the settable Real variables
+        self._real_getters: dict = {}
+        self._real_setters: dict = {}
 
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
@@ -97,9 +104,14 @@ class SsmmSlave(Fmi2Slave):
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
         setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set)
-        self.register_variable(kind(name, causality=causality, variability=variability,
-                                    description=description, getter=getter or (lambda: self.values[name]),
-                                    setter=setter), nested=False)
+        getter = getter or (lambda: self.values[name])
+        var = kind(name, causality=causality, variability=variability, description=description,
+                   getter=getter, setter=setter)
+        self.register_variable(var, nested=False)
+        if kind is Real:
+            self._real_getters[var.value_reference] = getter
+            if setter is not None:
+                self._real_setters[var.value_reference] = (name, on_set)
 
     def _setter(self, name, kind, on_set):
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]
@@ -121,7 +133,10 @@ class SsmmSlave(Fmi2Slave):
             return fallback
 
     def get_real(self, vrs):
-        return self._guard("get_real", lambda: super(SsmmSlave, self).get_real(vrs), [math.nan] * len(vrs))
+        try:
+            return [float(self._real_getters[vr]()) for vr in vrs]
+        except Exception:  # noqa: BLE001 - the checked path below names the problem
+            return self._guard("get_real", lambda: super(SsmmSlave, self).get_real(vrs), [math.nan] * len(vrs))
 
     def get_integer(self, vrs):
         return self._guard("get_integer", lambda: super(SsmmSlave, self).get_integer(vrs), [0] * len(vrs))
@@ -133,7 +148,18 @@ class SsmmSlave(Fmi2Slave):
         return self._guard("get_string", lambda: super(SsmmSlave, self).get_string(vrs), [""] * len(vrs))
 
     def set_real(self, vrs, values):
-        self._guard("set_real", lambda: super(SsmmSlave, self).set_real(vrs, values), None)
+        try:
+            targets = [self._real_setters[vr] for vr in vrs]
+        except (KeyError, TypeError):  # not a settable Real: the checked path names it
+            self._guard("set_real", lambda: super(SsmmSlave, self).set_real(vrs, values), None)
+            return
+        callbacks = []  # each on_set once, after all the values are in (e.g. a PID's angle and rate)
+        for (name, on_set), value in zip(targets, values):
+            self.values[name] = float(value)
+            if on_set is not None and on_set not in callbacks:
+                callbacks.append(on_set)
+        for on_set in callbacks:
+            self._guard("set_real", on_set, None)
 
     def set_integer(self, vrs, values):
         self._guard("set_integer", lambda: super(SsmmSlave, self).set_integer(vrs, values), None)

@@ -100,11 +100,10 @@ class SsmmArmPid(SsmmSlave):
     def _refresh(self):
         """Recompute the output from the current inputs; keep the last value if impossible."""
         try:
-            if self.finite_inputs(_INPUTS) is None:
-                ctrl = self._ctrl or self._controller()
-                v = self.values
-                v["torque"] = float(ctrl.torque(self._state(ctrl), v["reference"], v["angle"], v["rate"]))
-        except Exception:  # noqa: BLE001  (reported by initialise / step, not by a setter)
+            ctrl = self._ctrl or self._controller()
+            v = self.values
+            v["torque"] = float(ctrl.torque(self._state(ctrl), v["reference"], v["angle"], v["rate"]))
+        except Exception:  # noqa: BLE001  (non-finite inputs: reported by step, not by a setter)
             pass
 
     def initialise(self):

@@ -76,7 +76,7 @@ class SsmmDrivetrain(SsmmSlave):
         if problem:
             return problem
         # the outputs are the ramp state: no internal state beyond the variables
-        ramp = self._drivetrain.step([self.values[n] for n in _WHEELS],
-                                  *(self.values[n] for n in _INPUTS), step_size)
-        self.values.update(zip(_WHEELS, map(float, ramp)))
+        v = self.values
+        ramp = self._drivetrain.step([v[n] for n in _WHEELS], *(v[n] for n in _INPUTS), step_size)
+        v.update(zip(_WHEELS, ramp.tolist()))
         return None

@@ -156,15 +156,16 @@ class SsmmDynamics(SsmmSlave):
         return self._terrain
 
     def step(self, current_time, step_size):
-        problem = self.finite_inputs(_TORQUES + _TERRAIN)
-        if problem:
-            return problem
+        v = self.values
+        tau = [v[n] for n in _TORQUES]
+        if not all(map(math.isfinite, tau)) or not all(math.isfinite(v[n]) for n in _TERRAIN):
+            return self.finite_inputs(_TORQUES + _TERRAIN)
         try:
             self.sim.set_terrain(self._terrain_file or self._input_terrain())
         except ValueError as exc:
             return str(exc)
         try:
-            self.sim.advance(step_size, [self.values[n] for n in _TORQUES])
+            self.sim.advance(step_size, tau)
         except SimulationError as exc:
             return f"plant {exc}"
         self._stale = True

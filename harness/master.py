@@ -131,6 +131,7 @@ class _Instance:
         for name, value in component.parameters.items():
             self.set_value(name, value)
         self.fmu.exitInitializationMode()
+        self._raw_functions()
 
     def _callbacks(self):
         self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
@@ -150,6 +151,31 @@ class _Instance:
         convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind]
         setter([self.vr(name)], [convert(value)])
 
+    def _raw_functions(self):
+        """Own ctypes bindings of the three calls the master makes every step (fmpy's wrappers
+        allocate and check on each call); their status is checked by the caller."""
+        from ctypes import POINTER, c_double, c_int, c_size_t, c_uint, c_void_p
+
+        def bind(name, *argtypes):
+            fn = self.fmu.dll[name]  # a new function object: fmpy's own binding is untouched
+            fn.argtypes, fn.restype = argtypes, c_int
+            return fn
+
+        self.raw_get_real = bind("fmi2GetReal", c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double))
+        self.raw_set_real = bind("fmi2SetReal", c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double))
+        self.raw_do_step = bind("fmi2DoStep", c_void_p, c_double, c_double, c_int)
+
+    def do_step(self, t, step):
+        """fmi2DoStep from ``t`` over ``step`` s; RunError with the FMU's messages if it fails."""
+        status = self.raw_do_step(self.fmu.component, t, step, 1)
+        if status > 1:  # fmi2Warning
+            detail = "; ".join(self.errors()[-3:]) or f"fmi2DoStep returned status {status}"
+            raise RunError(f"{self.name} failed at t = {t:.4f} s: {detail}", t)
+
+    def fail(self, call, status):
+        detail = "; ".join(self.errors()[-3:]) or f"status {status}"
+        raise RunError(f"{self.name}: {call} failed: {detail}")
+
     def errors(self):
         return [m for status, m in self.messages if status >= 2]
 
@@ -160,23 +186,45 @@ class _Instance:
             self.fmu.freeInstance()
 
 
-def _set_changed(fmu, vrs, values, sent):
-    """fmu.setReal(vrs, values) unless exactly these values were the last ones set (FMU inputs
-    keep their values: re-sending them only costs time)."""
-    key = (id(fmu), tuple(vrs))
-    if sent.get(key) != values:
-        fmu.setReal(vrs, values)
-        sent[key] = values
+class _RealPort:
+    """A fixed list of Real variables of one component, read with one fmi2GetReal or written
+    with one fmi2SetReal on buffers allocated once (fmpy's ``getReal``/``setReal`` build ctypes
+    arrays on every call, and the master makes several such calls every communication step).
+    ``set`` skips a call whose values are exactly the last ones set: FMU inputs keep their
+    values, re-sending them only costs time."""
+
+    def __init__(self, inst, vrs):
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self.inst, self.n = inst, len(vrs)
+        self._vr = (fmi2ValueReference * self.n)(*vrs)
+        self._val = (fmi2Real * self.n)()
+        self._last = None
+
+    def get(self) -> list:
+        status = self.inst.raw_get_real(self.inst.fmu.component, self._vr, self.n, self._val)
+        if status > 1:  # fmi2Warning
+            self.inst.fail("fmi2GetReal", status)
+        return self._val[:]
+
+    def set(self, values: list):
+        if values == self._last:
+            return
+        self._val[:] = values
+        status = self.inst.raw_set_real(self.inst.fmu.component, self._vr, self.n, self._val)
+        if status > 1:
+            self.inst.fail("fmi2SetReal", status)
+        self._last = values
 
 
-def _group(pairs, instances):
-    """{component: (value references, slots)} for a list of (component, variable) -> slot."""
+def _ports(pairs, instances):
+    """[(port, slots)] for a list of (component, variable) -> slot, one port per component."""
     groups = {}
     for slot, (comp, var) in enumerate(pairs):
         vrs, slots = groups.setdefault(comp, ([], []))
         vrs.append(instances[comp].vr(var))
         slots.append(slot)
-    return groups
+    return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
 
 
 def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True) -> RunResult:
@@ -189,7 +237,6 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     out_dir.mkdir(parents=True, exist_ok=True)
     unzip_root = Path(tempfile.mkdtemp(prefix="ssmm_run_"))
     instances = {}
-    t = 0.0
     try:
         for comp in system.components:
             instances[comp.name] = _Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
@@ -197,21 +244,23 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             if inst.errors():
                 raise RunError(f"{inst.name}: " + "; ".join(inst.errors()))
         input_targets = [(target, name) for name, (_, targets) in system.inputs.items() for target in targets]
-        inputs = _group([tgt for tgt, _ in input_targets], instances)
-        sources = _group([c.source for c in system.connections], instances)
-        targets = _group([c.target for c in system.connections], instances)
+        inputs = _ports([tgt for tgt, _ in input_targets], instances)
+        sources = _ports([c.source for c in system.connections], instances)
+        targets = _ports([c.target for c in system.connections], instances)
+        # the connection values, in the order the source ports deliver them
+        source_order = [slot for _, slots in sources for slot in slots]
+        targets = [(port, [source_order.index(s) for s in slots]) for port, slots in targets]
         if record is None:
             record = [(c.name, v.name) for c in system.components for v in instances[c.name].md.modelVariables
                       if v.causality == "output" and v.type == "Real"]
-        recorded = _group(record, instances)
+        recorded = _ports(record, instances)
+        record_order = np.argsort([slot for _, slots in recorded for slot in slots]).tolist()
         header = ["time"] + list(system.inputs) + [f"{c}.{v}" for c, v in record]
 
         n_steps = int(round(scenario.duration / system.step))
         every = max(1, int(round(scenario.record_interval / system.step)))
+        flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))
         bar = Progress(scenario.duration, scenario.name, progress)
-        conn_values = np.zeros(len(system.connections))
-        sent = {}  # last values set per (component, value references): unchanged inputs are not re-sent
-        rec_values = np.zeros(len(record))
         order = [instances[c.name] for c in system.components]
         csv_path = out_dir / "results.csv"
         t0 = time.perf_counter()
@@ -219,50 +268,46 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             writer = csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC)
             writer.writerow(header)
 
-            times = np.arange(n_steps + 1) * system.step
-            table = scenario.inputs_on(times)
+            times = (np.arange(n_steps + 1) * system.step).tolist()
+            table = scenario.inputs_on(np.asarray(times))
             input_rows = np.column_stack([table[name] for name in system.inputs]).tolist()
             in_columns = {name: k for k, name in enumerate(system.inputs)}
-            feed = [in_columns[name] for _, name in input_targets]
+            feeds = [(port, [in_columns[input_targets[s][1]] for s in slots]) for port, slots in inputs]
 
             def write_row(k):
-                for comp, (vrs, slots) in recorded.items():
-                    rec_values[slots] = instances[comp].fmu.getReal(vrs)
-                writer.writerow([times[k]] + input_rows[k] + rec_values.tolist())
+                values = [v for port, _ in recorded for v in port.get()]
+                writer.writerow([times[k]] + input_rows[k] + [values[i] for i in record_order])
 
             def exchange():
-                for comp, (vrs, slots) in sources.items():
-                    conn_values[slots] = instances[comp].fmu.getReal(vrs)
-                for comp, (vrs, slots) in targets.items():
-                    _set_changed(instances[comp].fmu, vrs, conn_values[slots].tolist(), sent)
+                values = [v for port, _ in sources for v in port.get()]
+                for port, picks in targets:
+                    port.set([values[i] for i in picks])
+                return values
 
+            # the scenario's inputs are piecewise: set them only at the steps where they change
+            changed = [k == 0 or input_rows[k] != input_rows[k - 1] for k in range(n_steps)]
             for k in range(n_steps):
                 t = times[k]
-                row = input_rows[k]
-                in_values = [row[c] for c in feed]
-                for comp, (vrs, slots) in inputs.items():
-                    _set_changed(instances[comp].fmu, vrs, [in_values[s] for s in slots], sent)
-                exchange()
+                if changed[k]:
+                    row = input_rows[k]
+                    for port, columns in feeds:
+                        port.set([row[c] for c in columns])
+                values = exchange()
                 if k == 0:
                     # consistent initial values: an output with direct feedthrough (the PID torque)
                     # must see the other components' initial outputs, not the inputs' start values
                     for _ in system.components:
-                        before = conn_values.copy()
-                        exchange()
-                        if np.array_equal(before, conn_values):
+                        before, values = values, exchange()
+                        if values == before:
                             break
                     write_row(0)
                 for inst in order:
-                    try:
-                        inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=system.step)
-                    except Exception as exc:  # fmpy raises on a non-OK status
-                        detail = "; ".join(inst.errors()[-3:]) or str(exc)
-                        raise RunError(f"{inst.name} failed at t = {t:.4f} s: {detail}", t) from None
+                    inst.do_step(t, system.step)
                 if (k + 1) % every == 0:
                     write_row(k + 1)
-                    if (k + 1) % (every * max(1, int(round(1.0 / scenario.record_interval)))) == 0:
+                    if (k + 1) % flush_every == 0:
                         fh.flush()
-                bar.update((k + 1) * system.step)
+                    bar.update(times[k + 1])
         wall = time.perf_counter() - t0
         bar.update(scenario.duration, final=True)
         result = RunResult(out_dir, csv_path, wall, scenario.duration / wall, n_steps)

@@ -144,7 +144,10 @@ class ArmPid:
 
     @staticmethod
     def _check_state(state) -> float:
-        s = np.asarray(state, dtype=float)
-        if s.shape != (1,):
-            raise ValueError(f"PID state must have shape (1,), got {s.shape}")
-        return _finite("state[0] (integral)", s[0])
+        try:
+            (integral,) = state  # a 1-entry array or sequence (no numpy call: runs every step)
+        except (TypeError, ValueError):
+            integral = None
+        if integral is None or isinstance(integral, (np.ndarray, list, tuple)):
+            raise ValueError(f"PID state must have shape (1,), got {np.shape(state)}")
+        return _finite("state[0] (integral)", integral)

@@ -158,21 +158,28 @@ class TorqueRamp:
         Raises ValueError for non-finite state/command entries, a shape mismatch or ``dt < 0``
         (``dt == 0`` returns a copy of the state).
         """
-        y = np.asarray(state, dtype=float)
-        u = np.asarray(command, dtype=float)
-        if y.ndim != 1 or u.shape != y.shape:
-            raise ValueError(f"command shape {u.shape} does not match state shape {y.shape}")
-        for name, arr in (("state", y), ("command", u)):
-            bad = np.flatnonzero(~np.isfinite(arr))
-            if bad.size:
-                raise ValueError(f"{name}[{bad[0]}] must be finite, got {arr[bad[0]]!r}")
+        y, u = _finite_list("state", state), _finite_list("command", command)
+        if len(u) != len(y):
+            raise ValueError(f"command shape ({len(u)},) does not match state shape ({len(y)},)")
         dt = _finite("dt", dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
-        out = np.empty_like(y)
-        for i in range(y.size):
-            out[i] = ramp_scalar(float(y[i]), float(u[i]), dt, self.rise_rate, self.fall_rate)
-        return out
+        rise, fall = self.rise_rate, self.fall_rate
+        return np.array([ramp_scalar(a, b, dt, rise, fall) for a, b in zip(y, u)])
+
+
+def _finite_list(name, values) -> list:
+    """``values`` (1-D) as a list of floats; ValueError naming the first non-finite entry.
+    Python floats, not numpy: the ramp runs every communication step on four scalars."""
+    try:
+        out = [float(v) for v in (values.tolist() if isinstance(values, np.ndarray) else values)]
+    except TypeError:
+        raise ValueError(f"{name} must be a one-dimensional sequence of numbers, "
+                         f"got shape {np.shape(values)}") from None
+    if not all(map(math.isfinite, out)):
+        i = next(i for i, v in enumerate(out) if not math.isfinite(v))
+        raise ValueError(f"{name}[{i}] must be finite, got {out[i]!r}")
+    return out
 
 
 class Drivetrain:
@@ -193,4 +200,5 @@ class Drivetrain:
         return wheel_commands(accelerator, linear, turn, self.t_max)
 
     def step(self, state, accelerator, linear, turn, dt) -> np.ndarray:
-        return self.ramp.step(state, self.command(accelerator, linear, turn), dt)
+        t_right, t_left = joystick_torques(accelerator, linear, turn, self.t_max)
+        return self.ramp.step(state, (t_right, t_right, t_left, t_left), dt)

@@ -70,6 +70,7 @@ class Simulator:
         self.t = 0.0
         self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
         self._tau = np.zeros(model.n_joints)
+        self._tau_spare = np.zeros(model.n_joints)
 
     # -- state --------------------------------------------------------------------------
     def get_state(self):
@@ -87,9 +88,9 @@ class Simulator:
     def advance(self, dt: float, tau) -> None:
         """Integrate ``dt`` seconds with joint torques ``tau`` (one per joint, N m) held constant.
         Raises ValueError for a bad step or torque, SimulationError if the state blows up."""
-        if not (np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, (float, int, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"step size must be a positive number of seconds, got {dt!r}")
-        self._tau[:] = check_vector("tau", tau, self.model.n_joints)
+        self._set_torques(tau)
         n = max(1, math.ceil(dt / self.h - 1e-9))
         y = self.y.copy()
         done = self._advance(self._tf, self._ti, self.terrain.planes, y, self._tau, dt / n, n,
@@ -100,6 +101,22 @@ class Simulator:
                 f"(internal step {dt / n:.3g} s): reduce the step or check the inputs")
         self.y = y
         self.t += dt
+
+    def _set_torques(self, tau):
+        """Make ``tau`` the held torques. The cheap check runs first (this is called every
+        communication step) into a spare buffer, so a refused ``tau`` leaves the last torques;
+        the full check and its message only when the cheap one fails."""
+        spare = self._tau_spare
+        try:
+            ok = len(tau) == len(spare)
+            if ok:
+                spare[:] = tau
+                ok = math.isfinite(spare.sum())
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            spare[:] = check_vector("tau", tau, self.model.n_joints)
+        self._tau, self._tau_spare = spare, self._tau
 
     def derivative(self, tau=None, y=None) -> np.ndarray:
         """ydot at the current (or given) state; also refreshes :meth:`contacts`."""

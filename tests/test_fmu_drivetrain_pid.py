@@ -273,6 +273,28 @@ def test_bad_inputs_pid(fmus):
         ok.close()
 
 
+def test_pid_inputs_set_together_and_wrong_references(fmus):
+    """One fmi2SetReal of several inputs gives the torque of all of them (the direct feedthrough
+    is recomputed after the last value); setting an output or reading an unknown reference logs
+    an error naming it (pythonfmu 0.7 can only fail such a call as fmi2Fatal, which would kill
+    the instance), reads NaN, and the instance keeps working."""
+    inst = Instance(fmus["pid"], "pid_batch")
+    try:
+        vr = inst.vr
+        inst.f.setReal([vr["reference"], vr["angle"], vr["rate"]], [0.3, 0.1, -0.05])
+        expected = KP * 0.2 + KD * 0.05  # e = 0.2 rad, de/dt = 0.05 rad/s, integral 0
+        assert inst.get("torque")[0] == pytest.approx(expected, rel=1e-12)
+        inst.f.setReal([vr["torque"]], [1.0])
+        assert any("set_real" in m for m in inst.errors())
+        assert math.isnan(inst.f.getReal([10_000])[0])
+        assert any("get_real" in m and "10000" in m for m in inst.errors())
+        assert inst.get("torque")[0] == pytest.approx(expected, rel=1e-12)
+        inst.step(0.1)
+        assert inst.get("torque")[0] == pytest.approx(expected + KI * 0.2 * 0.1, rel=1e-12)
+    finally:
+        inst.close()
+
+
 # ---- the FMU carries its own ssmm_core -------------------------------------------------------
 def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
     script = textwrap.dedent(f"""

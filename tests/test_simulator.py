@@ -115,13 +115,19 @@ def test_state_save_restore_is_bit_identical():
     (lambda s: s.advance(0.0, np.zeros(5)), "step size must be a positive"),
     (lambda s: s.advance(-1e-3, np.zeros(5)), "step size must be a positive"),
     (lambda s: s.advance(0.01, np.zeros(4)), "tau must have 5 entries"),
+    (lambda s: s.advance(0.01, 5.0), "tau must have 5 entries"),
+    (lambda s: s.advance(0.01, np.array([0, 0, 0, 0, -np.inf])), r"tau\[4\] is not finite"),
+    (lambda s: s.advance(np.inf, np.zeros(5)), "step size must be a positive"),
+    (lambda s: s.advance("1e-3", np.zeros(5)), "step size must be a positive"),
 ])
 def test_bad_step_input(call, message):
     sim = simulator.Simulator(M.cat262c())
-    before = sim.y.copy()
+    sim.advance(1e-3, [1.0, 2.0, 3.0, 4.0, 5.0])
+    before, t = sim.y.copy(), sim.t
     with pytest.raises(ValueError, match=message):
         call(sim)
-    assert np.array_equal(sim.y, before) and sim.t == 0.0
+    assert np.array_equal(sim.y, before) and sim.t == t
+    assert np.array_equal(sim._tau, [1.0, 2.0, 3.0, 4.0, 5.0])  # the last torques are kept
 
 
 def test_bad_construction():
