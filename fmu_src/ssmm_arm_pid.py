@@ -53,8 +53,8 @@ class SsmmArmPid(SsmmSlave):
     Kd, Ki are ignored; otherwise Kp, Kd, Ki are used as given. The output is clipped to
     +-torque_limit, with conditional-integration anti-windup. initial_torque presets the
     integral so that the controller starts holding that torque (bumpless start against gravity).
-    The default dead time 1 s keeps the loop on the rigid Cat 262C arm stable (0.1 s is not):
-    see ssmm_core.arm_pid.
+    The default dead time 2 s is calibrated on the arm sag of thesis fig. 4.14 and keeps the loop
+    on the rigid Cat 262C arm stable (0.1 s is not): see ssmm_core.arm_pid.
     """
 
     description = "SSMM arm joint PID controller (thesis §3.2.3, eq. 3.2)"

@@ -31,11 +31,11 @@ _TORQUES = [f"wheel[{k}].torque" for k in range(1, 5)] + [f"arm[{k}].torque" for
 _TERRAIN = ["terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
 _PARAMETERS = {  # name -> (unit, start, description, PlantParameters field)
     "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
-    "contact.K": ("N/m1.5", 1.0e6, "Ground normal stiffness K of eq. 2.9", "K"),
-    "contact.D": ("N.s/m1.5", 1000.0, "Ground normal damping D of eq. 2.9", "D"),
-    "contact.mu": ("1", 0.8, "Coulomb friction coefficient of the ground", "mu"),
-    "contact.Kt": ("N/m1.5", 0.0, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
-    "contact.Dt": ("N.s/m1.5", 0.0, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
+    "contact.K": ("N/m1.5", _MACHINE.contact.K, "Ground normal stiffness K of eq. 2.9", "K"),
+    "contact.D": ("N.s/m1.5", _MACHINE.contact.D, "Ground normal damping D of eq. 2.9", "D"),
+    "contact.mu": ("1", _MACHINE.contact.mu, "Coulomb friction coefficient of the ground", "mu"),
+    "contact.Kt": ("N/m1.5", _MACHINE.contact.Kt, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
+    "contact.Dt": ("N.s/m1.5", _MACHINE.contact.Dt, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
     "wheel.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[0]),
                        "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
     "arm.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[-1]),

@@ -26,8 +26,9 @@ def _terrain(scenario: Scenario) -> Terrain:
 
 
 def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=False):
-    """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time" and the plant
-    output names to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
+    """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time", the plant
+    output names and "pid.torque" (N m, the torque applied over the step that starts at each
+    record time) to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
     ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N."""
     step = step or scenario.step
     params = plant.PlantParameters(n_contact_points=contact_points, load_mass=scenario.load_mass,
@@ -50,6 +51,7 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
     n_steps = int(round(scenario.duration / step))
     every = max(1, int(round(scenario.record_interval / step)))
     rows, contacts, times = [outputs.values().copy()], [], [0.0]
+    pid_torque = []
     tau = np.zeros(sim.model.n_joints)
     table = scenario.inputs_on(np.arange(n_steps) * step)
     u_rows = np.column_stack([table[n] for n in ("arm.reference", "joystick.accelerator", "joystick.linear",
@@ -62,6 +64,8 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
         y = sim.y  # the state at t feeds the controllers (Jacobi, as the FMU master)
         tau[:4] = ramp
         tau[4], pid_state = pid.step(pid_state, reference, y[q_index], y[qd_index], step)
+        if k % every == 0:
+            pid_torque.append(tau[4])
         ramp = drive.step(ramp, accelerator, linear, turn, step)
         sim.advance(step, tau)
         if (k + 1) % every == 0:
@@ -71,6 +75,9 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
                 contacts.append([sim._work.cp_normal[idx] for idx in wheel_sets])
     wall = time.perf_counter() - t0
     data = {"time": np.array(times), **dict(zip(outputs.names, np.array(rows).T))}
+    # the last record time starts no step: its torque is the controller's output there
+    pid_torque.append(pid.torque(pid_state, *u_rows[-1][:1], sim.y[q_index], sim.y[qd_index]))
+    data["pid.torque"] = np.array(pid_torque[:len(times)])
     extra = {"wall_time": wall}
     if record_contacts:
         extra["contact_normal"] = np.array(contacts)

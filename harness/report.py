@@ -192,10 +192,10 @@ def _load_rows(runs):
         rows.append(Row("load distribution at rest: rear / front normal force", THESIS["rear_front"][0], ratio, "-",
                         ratio - 2.0, bool(lo <= ratio <= hi),
                         f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s"))
-    for name in ("turn", "circle"):
+    for name in ("circle", "turn"):
         what = f"load transfer when turning ({name}): outer / inner side normal force, relative to rest"
         if name not in runs:
-            if name == "turn":
+            if name == "circle":
                 rows.append(_missing(what, "outer_inner", "-", name))
             continue
         run = runs[name]
@@ -212,7 +212,11 @@ def _load_rows(runs):
         # sides differ already at rest: the load transfer of the turn is measured against rest
         turning, rest = outer_over_inner(win), outer_over_inner(plots.rest_window(run))
         transfer = turning / rest
-        rows.append(Row(what, THESIS["outer_inner"][0], transfer, "-", transfer - 1.0, bool(transfer > 1.0),
+        # the thesis's claim is the centrifugal roll of a turn along an arc (fig. 4.9); an in-place
+        # turn has no centrifugal acceleration, so that row is shown, not judged
+        arc = name == "circle"
+        rows.append(Row(what, THESIS["outer_inner"][0] if arc else "— (in-place: no centrifugal load transfer)",
+                        transfer, "-", transfer - 1.0, bool(transfer > 1.0) if arc else None,
                         f"(outer/inner turning) / (outer/inner at rest) = {turning:.3f} / {rest:.3f}; turning "
                         f"{'right' if clockwise else 'left'}: outer = "
                         f"{'left (wheels 3, 4)' if clockwise else 'right (wheels 1, 2)'}, t = {win[0]:.2f}-{win[1]:.2f} s"))

@@ -12,15 +12,18 @@ Control law (eq. 3.2), with e = q_ref - q::
 * Thesis gains: ``Kp = (l/2) m_arm g + l m_load g`` (the torque that holds the loaded arm
   horizontal), ``Kd = 0.5 Kp T``, ``Ki = Kp / (2 T)`` (Ziegler-Nichols style), T the dead time.
 
-Default dead time ``T = 1.0 s`` (the thesis gives no number). Why not 0.1 s: for the rigid arm,
-``J qdd = tau - c_joint qd - gravity``, the closed loop ``J s^3 + (Kd + c) s^2 + Kp s + Ki`` is
-stable only if ``(Kd + c) Kp > J Ki``; with the thesis gains and c = 0 that is ``Kp T^2 > J``,
-i.e. ``T > sqrt(J / Kp)`` ≈ 0.47 s unloaded (J ≈ 3760 kg m^2 about the joint, Kp ≈ 16.7 kN m/rad)
-and ≈ 0.52 s with 400 kg at the tip (J ≈ 8120, Kp ≈ 29.7 kN m/rad). T = 0.1 s is unstable
-(closed-loop poles at +1.0 ± 2.9j even with the 500 N m s/rad joint friction). T = 1.0 s gives a damping ratio of ≈ 0.46 unloaded and
-≈ 0.37 loaded (with the 500 N m s/rad joint friction of the Cat 262C data) and an integral
-settling of a few seconds, consistent with the loose arm of thesis fig. 4.14 (≈ 0.5° sag while
-the base accelerates).
+Default dead time ``T = 2.0 s`` (the thesis gives no number), calibrated on the arm sag of thesis
+fig. 4.14 (≈ 0.5° while the base accelerates in the straight run): ``python -m harness.calibrate
+T=1 T=1.5 T=2 T=3`` measures 1.29°, 1.04°, 0.87°, 0.69° (the larger Kd = 0.5 Kp T holds the arm
+stiffer against the base's acceleration). T = 2 s is the shortest in the report's 0.25-1° band;
+longer ones sag less but make Ki = Kp/(2T) so small that a reference step takes tens of seconds.
+Stability bounds T from below: for the rigid arm, ``J qdd = tau - c_joint qd - gravity``, the
+closed loop ``J s^3 + (Kd + c) s^2 + Kp s + Ki`` is stable only if ``(Kd + c) Kp > J Ki``; with
+the thesis gains and c = 0 that is ``Kp T^2 > J``, i.e. ``T > sqrt(J / Kp)`` ≈ 0.47 s unloaded
+(J ≈ 3760 kg m^2 about the joint, Kp ≈ 16.7 kN m/rad) and ≈ 0.52 s with 400 kg at the tip
+(J ≈ 8120, Kp ≈ 29.7 kN m/rad). T = 0.1 s is unstable (closed-loop poles at +1.0 ± 2.9j even with
+the 500 N m s/rad joint friction); T = 1 s is underdamped (damping ratio ≈ 0.46 unloaded, 0.37
+loaded); T = 2 s has real poles (-3.4, -0.83, -0.40 1/s unloaded; -2.3, -1.0, -0.39 loaded).
 
 Saturation and anti-windup: the output is clipped to ``±torque_limit``. Anti-windup is
 conditional integration (clamping): over a step the integral is frozen when the unclipped output
@@ -42,7 +45,7 @@ from .checks import finite as _finite, nonneg as _nonneg, positive as _positive
 #: gravity (m/s^2), DESIGN.md
 G = 9.81
 #: default dead time T of the gain rule (s): see module docstring
-DEAD_TIME = 1.0
+DEAD_TIME = 2.0
 #: default symmetric torque limit (N m): about 1.7 x the torque holding the loaded arm horizontal
 TORQUE_LIMIT = 50_000.0
 #: Cat 262C arm (thesis Table 3.1, appendix A.3)

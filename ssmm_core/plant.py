@@ -26,7 +26,8 @@ class PlantParameters:
     """Parameters of the plant (defaults: the Cat 262C of ``data/cat262c.toml``).
 
     n_contact_points: per wheel rim (>= 3). load_mass: bucket load (kg).
-    K (N/m^1.5), D (N s/m^1.5), mu (-), Kt, Dt (0 or None: equal to K, D): ground contact.
+    K (N/m^1.5), D (N s/m^1.5), mu (-), Kt, Dt: ground contact (None: the parameter file's
+    value; Kt or Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
     step: internal integration step (s); integrator: "rk4" or "euler" (semi-implicit, one
     derivative evaluation a step). initial_position (m), initial_rpy (rad), initial_arm_angles
@@ -35,9 +36,9 @@ class PlantParameters:
 
     n_contact_points: int = 32
     load_mass: float = 0.0
-    K: float = 1.0e6
-    D: float = 1000.0
-    mu: float = 0.8
+    K: float | None = None
+    D: float | None = None
+    mu: float | None = None
     Kt: float | None = None
     Dt: float | None = None
     wheel_friction: float | None = None
@@ -53,7 +54,7 @@ class PlantParameters:
 def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simulator:
     """A simulator for the parameters; ValueError naming the parameter if one is invalid."""
     params = load_parameters(p.parameter_file or None)
-    contact = ContactParams(p.K, p.D, p.mu, p.Kt or None, p.Dt or None)
+    contact = contact_parameters(params["contact"], p)
     model = from_parameters(params, p.n_contact_points, p.load_mass, contact=contact,
                             wheel_friction=p.wheel_friction, arm_friction=p.arm_friction)
     x = np.concatenate([_quat_from_rpy(np.asarray(p.initial_rpy, float)),
@@ -65,6 +66,16 @@ def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simul
             raise ValueError(f"initial_arm_angles needs {len(arm)} entries, got {len(p.initial_arm_angles)}")
         q[arm] = p.initial_arm_angles
     return Simulator(model, terrain, p.step, initial_state(model, x, q), p.integrator)
+
+
+def contact_parameters(file_contact: dict, p: PlantParameters) -> ContactParams:
+    """The contact constants: those set in ``p``, the others from the parameter file's
+    ``[contact]`` table; a tangential constant of 0 means "equal to the normal one"."""
+    def pick(name):
+        value = getattr(p, name)
+        return file_contact.get(name) if value is None else value
+    K, D, mu, Kt, Dt = (pick(n) for n in ("K", "D", "mu", "Kt", "Dt"))
+    return ContactParams(K, D, mu, Kt or None, Dt or None)
 
 
 def output_names(model) -> list[str]:

@@ -17,9 +17,23 @@ def test_thesis_gains_formula():
     assert kp == pytest.approx(29686.041, abs=1e-6) and kp == pytest.approx(kp_hand, rel=1e-15)
     assert kd == pytest.approx(0.5 * kp_hand * 0.25, rel=1e-15)
     assert ki == pytest.approx(kp_hand / (2 * 0.25), rel=1e-15)
-    kp0, kd0, ki0 = arm_pid.pid_gains(3.3, 1034.0, 0.0)  # default dead time 1 s
-    assert arm_pid.DEAD_TIME == 1.0
+    kp0, kd0, ki0 = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0)
     assert (kp0, kd0, ki0) == pytest.approx((16736.841, 8368.4205, 8368.4205))
+
+
+@pytest.mark.parametrize("load_mass", [0.0, 400.0])
+def test_default_dead_time_is_stable_on_the_rigid_arm(load_mass):
+    # Routh for J s^3 + (Kd + c) s^2 + Kp s + Ki with c = 0: stable iff Kp T^2 > J; J of the arm
+    # (and load) about its joint from the Cat 262C model, not from the PID module
+    from ssmm_core.model import cat262c
+    from ssmm_core.dynamics import mass_matrix
+    model = cat262c(load_mass=load_mass)
+    arm = model.arm_bodies[0] - 1
+    J = mass_matrix(model, model.q0)[6 + arm, 6 + arm]
+    kp, kd, ki = arm_pid.pid_gains(load_mass=load_mass)
+    assert kd * kp > J * ki
+    assert kp * arm_pid.DEAD_TIME ** 2 > 2 * J  # with margin
+    assert np.all(np.roots([J, kd, kp, ki]).real < 0)
 
 
 @pytest.mark.parametrize("kwargs, name", [
@@ -90,7 +104,9 @@ def _hold(pid, q_ref, q0, t_end, dt=1e-3, load=0.0):
 def test_pid_holds_arm_at_reference(load):
     pid = arm_pid.ArmPid.from_thesis(load_mass=load)
     q_ref = math.radians(-14.5)
-    q, qd, tau, _, qs = _hold(pid, q_ref, math.radians(-30.0), 25.0, load=load)
+    # no integral preset: the integral builds the whole gravity torque (the error decays at ≈ 0.25 1/s
+    # without joint friction at the default dead time), so give it 60 s
+    q, qd, tau, _, qs = _hold(pid, q_ref, math.radians(-30.0), 60.0, load=load)
     assert abs(q - q_ref) < 1e-4 and abs(qd) < 1e-3
     # steady torque = gravity torque; unloaded: (l/2) cos(14.5 deg) m g = 16.2 kN m (thesis)
     expected = G * (M * L / 2 + load * L) * math.cos(q_ref)

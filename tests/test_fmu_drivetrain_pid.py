@@ -24,7 +24,7 @@ from ssmm_core import arm_pid, drivetrain  # noqa: E402
 TMAX = 1976.4
 UP, DOWN = TMAX / 0.2, TMAX / 0.1
 WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
-KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0)
+KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, arm_pid.DEAD_TIME)  # the FMU default
 
 
 # ---- model description ------------------------------------------------------------------

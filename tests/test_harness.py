@@ -129,3 +129,26 @@ def test_euler_integrator_parameter(fmu_dir, tmp_path):
     b = regress.read_csv(experiment.run_scenario(s, tmp_path / "euler", fmu_dir, progress=False).csv)
     assert np.abs(a["plant.base.position.x"] - b["plant.base.position.x"]).max() < 5e-3
     assert not np.array_equal(a["plant.base.position.x"], b["plant.base.position.x"])
+
+
+def test_calibration_settings_are_parsed_or_refused():
+    from harness import calibrate
+    assert calibrate.parse_setting("Kt=1e5, Dt=1.2e4,T=2") == {
+        "plant": {"contact.Kt": 1e5, "contact.Dt": 1.2e4}, "pid": {"dead_time": 2.0}}
+    assert calibrate.parse_setting("") == {"plant": {}, "pid": {}}
+    for bad, message in (("Kx=1", "KEY one of"), ("mu", "KEY=VALUE"), ("mu=high", "not a number")):
+        with pytest.raises(ValueError, match=message):
+            calibrate.parse_setting(bad)
+
+
+def test_calibrated_contact_reproduces_the_thesis_turn_rates():
+    """The parameter file's mu, Kt, Dt give the thesis's in-place turn rates, 37 +- 2 deg/s
+    unloaded and 27 +- 2 deg/s with 400 kg (§4.1), with ssmm_core alone; with the stiff
+    spatial_v2 default (Kt = K, Dt = D) and mu = 0.8 the loaded machine stalls."""
+    from harness import calibrate
+    rows = {r.what: r for r in calibrate.scan_rows(calibrate.parse_setting(""))}
+    unloaded, loaded = rows["in-place turn rate, unloaded"], rows["in-place turn rate, 400 kg"]
+    assert unloaded.simulated == pytest.approx(37.0, abs=2.0)
+    assert loaded.simulated == pytest.approx(27.0, abs=2.0)
+    stiff = {r.what: r for r in calibrate.scan_rows(calibrate.parse_setting("mu=0.8,Kt=1e6,Dt=1000"))}
+    assert stiff["in-place turn rate, 400 kg"].simulated < 5.0

@@ -117,6 +117,7 @@ def full_set(tmp_path_factory):
     write_run(root / "straight_cp128", 14.0, straight_values(128, 75.0), "straight", n_cp=128)
     write_run(root / "turn", 13.0, turn_values(-37.0), "turn")
     write_run(root / "turn_loaded", 13.0, turn_values(-27.0, 400.0), "turn_loaded", load=400.0)
+    write_run(root / "circle", 13.0, turn_values(-30.0), "circle")  # an arc: judged for load transfer
     return root
 
 
@@ -179,8 +180,10 @@ def test_rows_recover_synthetic_values(full_set):
     assert find(rows, "ripple (std), 64").ok and find(rows, "ripple (std), 128").ok
     rf = find(rows, "rear / front")
     assert rf.simulated == pytest.approx(2.0, rel=1e-12) and rf.ok
-    oi = find(rows, "outer / inner")
+    oi = find(rows, "turning (circle): outer / inner")
     assert oi.simulated == pytest.approx(1.2, rel=1e-12) and oi.ok and "left" in oi.note
+    in_place = find(rows, "turning (turn): outer / inner")  # no centrifugal load: shown, not judged
+    assert in_place.simulated == pytest.approx(1.2, rel=1e-12) and in_place.ok is None
     sag = find(rows, "arm sag")
     assert sag.simulated == pytest.approx(0.5, abs=1e-9) and sag.ok
     tau = find(rows, "holding torque")

@@ -1,0 +1,84 @@
+"""Calibration scan of the plant's open parameters against the validation table.
+
+``python -m harness.calibrate "Kt=1e5,Dt=1.2e4" "mu=0.6" ...`` runs, for each setting, the
+straight, in-place turn, loaded in-place turn and circle scenarios with ``ssmm_core`` alone (the same
+drivetrain, PID and plant as the FMUs, a few seconds per setting) and prints the validation rows
+of those runs (``harness.report``: speed, distance, turn rates, load distribution): the numbers behind the values chosen in
+``ssmm_core/data/cat262c.toml``. Keys: K, D, mu, Kt, Dt (contact), c and c_arm (wheel and arm viscous friction), T (PID dead time).
+An empty setting ("") is the parameter file as it is.
+"""
+from __future__ import annotations
+
+import argparse
+
+from . import core_run, report
+from .plots import P
+from .scenario import load_scenario
+
+#: setting key -> (scenario table, FMU parameter name)
+KEYS = {"K": ("plant", "contact.K"), "D": ("plant", "contact.D"), "mu": ("plant", "contact.mu"),
+        "Kt": ("plant", "contact.Kt"), "Dt": ("plant", "contact.Dt"), "c": ("plant", "wheel.friction"),
+        "c_arm": ("plant", "arm.friction"), "T": ("pid", "dead_time")}
+#: the validation runs the scan needs: report name -> scenario
+RUNS = {"straight": "straight", "turn": "turn", "turn_loaded": "turn_loaded", "circle": "circle"}
+
+
+def parse_setting(text: str) -> dict:
+    """``"Kt=1e5,T=2"`` -> {"plant": {"contact.Kt": 1e5}, "pid": {"dead_time": 2.0}}; ValueError
+    naming a bad item."""
+    out = {"plant": {}, "pid": {}}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or key not in KEYS:
+            raise ValueError(f"setting {item!r}: expected KEY=VALUE with KEY one of {', '.join(KEYS)}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise ValueError(f"setting {item!r}: {value!r} is not a number") from None
+        table, name = KEYS[key]
+        out[table][name] = number
+    return out
+
+
+def core_runs(setting: dict, integrator="rk4", contact_points=32) -> dict:
+    """{report name: run} of the scan's scenarios (``setting`` as from :func:`parse_setting`),
+    in the layout ``harness.report`` reads."""
+    runs = {}
+    for name, scenario_name in RUNS.items():
+        scenario = load_scenario(scenario_name)
+        scenario.plant.update(setting.get("plant", {}), integrator=integrator)
+        scenario.pid.update(setting.get("pid", {}))
+        data, _ = core_run.run_core(scenario, contact_points)
+        run = {"time": data["time"], "load_mass": scenario.load_mass,
+               **{(k if k.startswith("pid.") else P + k): v for k, v in data.items() if k != "time"}}
+        run.update(scenario.inputs_on(data["time"]))
+        runs[name] = run
+    return runs
+
+
+def scan_rows(setting: dict, integrator="rk4") -> list:
+    runs = core_runs(setting, integrator)
+    return (report._straight_rows(runs)[:2] + report._turn_rows(runs) + report._load_rows(runs)
+            + report._arm_rows(runs))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                epilog="Example: python -m harness.calibrate '' 'Kt=1e6,Dt=1000' 'Kt=1e5,Dt=1.2e4'")
+    p.add_argument("settings", nargs="+", help='comma-separated KEY=VALUE, e.g. "Kt=1e5,Dt=1.2e4"')
+    p.add_argument("--integrator", default="rk4", choices=("rk4", "euler"))
+    args = p.parse_args(argv)
+    try:
+        settings = [(s, parse_setting(s)) for s in args.settings]
+    except ValueError as exc:
+        p.error(str(exc))
+    for text, params in settings:
+        print(f"== {text or '(parameter file)'}", flush=True)
+        for row in scan_rows(params, args.integrator):
+            value = "—" if row.simulated is None else f"{row.simulated:.3g}"
+            verdict = {True: "ok", False: "off", None: ""}[row.ok]
+            print(f"   {row.what:50s} {value:>7s} {row.unit:6s} {verdict:3s}  thesis {row.thesis}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
