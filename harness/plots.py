@@ -70,6 +70,37 @@ def machine(load_mass=0.0) -> dict:
             "arm_mass": float(params["arm"]["masses"][0]), "arm_pitch": np.radians(params["arm"]["joint_pitch"])}
 
 
+def static_rear_front(arm_angle, load_mass=0.0):
+    """Rear / front axle load ratio of the Cat 262C at rest by statics, independent of the
+    simulation: the lever rule on the centres of mass (in F1) of the base and the arm (at
+    ``arm_angle`` rad, with ``load_mass`` kg at its tip) between the front and rear wheel
+    axles, plus each wheel's own weight on its axle."""
+    from ssmm_core import spatial
+    from ssmm_core.dynamics import link_transforms
+    from ssmm_core.model import cat262c
+
+    m = cat262c(load_mass=load_mass)
+    q = m.q0.copy()
+    q[m.arm_bodies[0] - 1] = arm_angle
+    Xup = link_transforms(m, np.r_[1.0, np.zeros(12)], q)
+    X1 = [np.eye(6)] + [None] * (m.n_bodies - 1)  # F1 -> body i
+    axle_x = sorted({float(spatial.plux_parts(m.Xtree[b])[1][0]) for b in m.wheel_bodies})
+    x_rear, x_front = axle_x[0], axle_x[-1]
+    front = rear = 0.0
+    for i in range(m.n_bodies):
+        if i:
+            X1[i] = Xup[i] @ X1[m.parent[i]]
+        I = m.inertia[i]
+        mass = I[5, 5]
+        C = I[:3, 3:] / mass  # skew(c), c the centre of mass in body coordinates
+        E, r = spatial.plux_parts(X1[i])
+        x = float((r + E.T @ np.array([C[2, 1], C[0, 2], C[1, 0]]))[0])
+        share = (x - x_rear) / (x_front - x_rear)
+        front += mass * share
+        rear += mass * (1.0 - share)
+    return rear / front
+
+
 def held_segments(t, x, min_hold=0.0):
     """(t_start, t_end) of the stretches where ``x`` is constant and nonzero for > min_hold s."""
     x = np.asarray(x)

@@ -37,8 +37,10 @@ THESIS = {
     "kinematics": ("equal: v2x = v3x, v4x = v5x, v2y = v4y, v3y = v5y (eqs. 2.24-2.25, §4.3)", 0.0, "m/s"),
 }
 
-#: Acceptance bands used for the ok column (the thesis gives ± only for the turn rates).
-TOLERANCE = {"speed": 0.10, "distance": 0.10, "turn": 2.0, "turn_change": 4.0, "bump": 0.10,
+#: Acceptance bands used for the ok column (the thesis gives ± only for the turn rates). Distance:
+#: ±25 %, because §4.1 puts the mismatch of the final displacements down to a ±1 s difference in
+#: the manually issued stop command (±1 m at 1 m/s over ≈ 4 m).
+TOLERANCE = {"speed": 0.10, "distance": 0.25, "turn": 2.0, "turn_change": 4.0, "bump": 0.10,
              "rear_front": (1.6, 2.4), "sag": (0.25, 1.0), "arm_torque": 0.02, "kinematics": 1e-6}
 
 #: how to produce a missing run (validation folder name -> command)
@@ -85,7 +87,9 @@ def _straight_rows(runs):
     rows = [Row("straight line, unloaded: steady speed", THESIS["speed"][0], v, "m/s", v - 1.0,
                 _within(v, 1.0, TOLERANCE["speed"]), f"mean base.velocity_world.x, t = {win[0]:.2f}-{win[1]:.2f} s"),
             Row("straight line, unloaded: distance travelled", THESIS["distance"][0], d, "m", d - 4.0,
-                _within(d, 4.0, TOLERANCE["distance"]), f"final x minus x at joystick start (t = {t_on:.2f} s)")]
+                _within(d, 4.0, TOLERANCE["distance"]),
+                f"final x minus x at joystick start (t = {t_on:.2f} s); band ±25 %: the thesis ascribes "
+                f"±1 s of the stop command (±1 m) to manual triggering (§4.1)")]
     if "straight_loaded" in runs:
         lr = runs["straight_loaded"]
         lw = plots.steady_window(lr, ("joystick.linear",))
@@ -189,9 +193,11 @@ def _load_rows(runs):
         nf = {k: float(np.mean(run[P + f"wheel[{k}].normal_force"][sel])) for k in range(1, 5)}
         ratio = (nf[2] + nf[4]) / (nf[1] + nf[3])
         lo, hi = TOLERANCE["rear_front"]
+        statics = plots.static_rear_front(float(np.mean(run[P + "arm[1].angle"][sel])), run["load_mass"])
         rows.append(Row("load distribution at rest: rear / front normal force", THESIS["rear_front"][0], ratio, "-",
                         ratio - 2.0, bool(lo <= ratio <= hi),
-                        f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s"))
+                        f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s; statics of the "
+                        f"appendix A.3 masses and positions on rigid ground give {statics:.2f}"))
     for name in ("circle", "turn"):
         what = f"load transfer when turning ({name}): outer / inner side normal force, relative to rest"
         if name not in runs:

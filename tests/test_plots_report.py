@@ -237,3 +237,16 @@ def test_report_single_run(tmp_path):
     assert out == run_dir / "report.html"
     assert "in-place turn rate, unloaded" in text and "run not present" not in text
     assert '<img src="fig4_3_turn_rate.png"' in text and (run_dir / "fig4_3_turn_rate.png").exists()
+
+
+def test_static_rear_front_is_the_lever_rule():
+    # appendix A.3 by hand: base 2389 kg at x = 0; arm 1034 kg, its centre 1.65 m from the joint
+    # at x = -1.2 m, the arm 15° off horizontal at q = -30° (Xtree pitch 15°); axles at x = 1.0
+    # (front) and -0.2 (rear); each wheel's 47.7 kg on its own axle
+    wheel = math.pi * 0.45 ** 2 * 0.25 * 300.0
+    x_arm = -1.2 + 1.65 * math.cos(math.radians(15.0))
+    front = 2389.0 * 0.2 / 1.2 + 1034.0 * (x_arm + 0.2) / 1.2 + 2 * wheel
+    rear = 2389.0 + 1034.0 + 4 * wheel - front
+    assert plots.static_rear_front(math.radians(-30.0)) == pytest.approx(rear / front, rel=1e-9)
+    # 400 kg at the tip (3.3 m along the arm) moves load to the front axle
+    assert plots.static_rear_front(math.radians(-30.0), 400.0) < 0.6 * (rear / front)
