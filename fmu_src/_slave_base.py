@@ -96,9 +96,10 @@ class SsmmSlave(Fmi2Slave):
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
             getter=None):
-        """Register a variable stored in ``self.values[name]``; ``on_set()`` runs after each set
-        (e.g. to recompute an output with direct feedthrough); ``getter`` replaces the plain read
-        of ``self.values[name]`` (e.g. an output computed only when asked for)."""
+        """Register a variable stored in ``self.values[name]`` and return its value reference;
+        ``on_set()`` runs after each set (e.g. to mark an output with direct feedthrough out of
+        date); ``getter`` replaces the plain read of ``self.values[name]`` (e.g. an output
+        computed only when asked for)."""
         self.values[name] = start
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
@@ -112,6 +113,7 @@ class SsmmSlave(Fmi2Slave):
             self._real_getters[var.value_reference] = getter
             if setter is not None:
                 self._real_setters[var.value_reference] = (name, on_set)
+        return var.value_reference
 
     def _setter(self, name, kind, on_set):
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]

@@ -4,8 +4,8 @@ Thin pythonfmu wrapper: all computation is ``ssmm_core.arm_pid``. Built by
 ``python -m harness.build``, which bundles ``ssmm_core`` into the FMU's resources folder and
 post-processes modelDescription.xml from the ``FMI_*`` class attributes below.
 
-The torque output has direct feedthrough from reference, angle and rate: it is recomputed
-whenever an input is set, from the inputs and the integral state. ``do_step`` advances the
+The torque output has direct feedthrough from reference, angle and rate: it is computed from
+the inputs and the integral state when it is read after an input was set or a step was taken. ``do_step`` advances the
 integral over the step with the inputs held (zero-order hold). Safe FMI calls, checked steps
 and the FMU state come from ``_slave_base.SsmmSlave``: invalid parameters are reported at
 initialisation and every step is then refused; a non-finite input or step size discards the
@@ -69,9 +69,11 @@ class SsmmArmPid(SsmmSlave):
         super().__init__(**kwargs)
         self._integral = None  # None until preset from initial_torque at initialisation
         self._ctrl = None  # the ArmPid of the (fixed) parameters, built at initialisation
+        self._stale = True  # the torque output is computed when first read after a change
         for name, (_, descr) in _INPUTS.items():
-            self.add(name, Fmi2Causality.input, descr, on_set=self._refresh)
-        self.add("torque", Fmi2Causality.output, "Arm joint torque command (saturated PID output)")
+            self.add(name, Fmi2Causality.input, descr, on_set=self._mark_stale)
+        self.add("torque", Fmi2Causality.output, "Arm joint torque command (saturated PID output)",
+                 getter=self._torque)
         self.add("use_thesis_gains", Fmi2Causality.parameter,
                  "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki parameters",
                  True, Boolean)
@@ -97,19 +99,31 @@ class SsmmArmPid(SsmmSlave):
             return ctrl.initial_state(self.values["initial_torque"])
         return [self._integral]
 
-    def _refresh(self):
-        """Recompute the output from the current inputs; keep the last value if impossible."""
+    def _mark_stale(self):
+        self._stale = True
+
+    def _torque(self):
+        self.refresh()
+        return self.values["torque"]
+
+    def refresh(self):
+        """Recompute the output from the current inputs and integral if they changed since it
+        was last computed; keep the last value if impossible (non-finite inputs are reported
+        by the step, not by a read)."""
+        if not self._stale:
+            return
         try:
             ctrl = self._ctrl or self._controller()
             v = self.values
             v["torque"] = float(ctrl.torque(self._state(ctrl), v["reference"], v["angle"], v["rate"]))
-        except Exception:  # noqa: BLE001  (non-finite inputs: reported by step, not by a setter)
+            self._stale = False
+        except Exception:  # noqa: BLE001
             pass
 
     def initialise(self):
         self._ctrl = self._controller()
         self._integral = float(self._state(self._ctrl)[0])
-        self._refresh()
+        self._stale = True
 
     def step(self, current_time, step_size):
         problem = self.finite_inputs(_INPUTS)
@@ -119,7 +133,7 @@ class SsmmArmPid(SsmmSlave):
         v = self.values
         _, new = ctrl.step(self._state(ctrl), v["reference"], v["angle"], v["rate"], step_size)
         self._integral = float(new[0])
-        self._refresh()
+        self._stale = True
         return None
 
     def internal_state(self):
@@ -128,3 +142,4 @@ class SsmmArmPid(SsmmSlave):
     def restore_internal_state(self, state):
         self._integral = state
         self._ctrl = self._controller()  # the restored parameters
+        self._stale = False  # the restored torque was refreshed when the state was saved

@@ -67,16 +67,23 @@ class SsmmDrivetrain(SsmmSlave):
 
     def initialise(self):
         self._drivetrain = self._drive()  # ValueError names a non-finite or non-positive parameter
+        self._settled = None  # joystick inputs whose command the ramp has reached
 
     def restore_internal_state(self, state):
         self._drivetrain = self._drive()  # the restored parameters
+        self._settled = None
 
     def step(self, current_time, step_size):
+        v = self.values
+        joystick = tuple(v[n] for n in _INPUTS)
+        if joystick == self._settled:
+            return None  # the ramp sits on the command of unchanged inputs: outputs unchanged
         problem = self.finite_inputs(_INPUTS)
         if problem:
             return problem
         # the outputs are the ramp state: no internal state beyond the variables
-        v = self.values
-        ramp = self._drivetrain.step([v[n] for n in _WHEELS], *(v[n] for n in _INPUTS), step_size)
-        v.update(zip(_WHEELS, ramp.tolist()))
+        torques = [v[n] for n in _WHEELS]
+        ramp = self._drivetrain.step(torques, *joystick, step_size).tolist()
+        v.update(zip(_WHEELS, ramp))
+        self._settled = joystick if ramp == torques else None
         return None

@@ -101,14 +101,16 @@ class SsmmDynamics(SsmmSlave):
         joints = {f"{g}[{k}].{q}": 13 + b - 1 + (nj if q == "rate" else 0)  # index in the state y
                   for g, bodies in (("wheel", _MACHINE.wheel_bodies), ("arm", _MACHINE.arm_bodies))
                   for k, b in enumerate(bodies, 1) for q in ("angle", "rate")}
+        self._lazy = set()  # value references of the outputs computed by refresh()
         for name in _OUTPUTS:
-            if name in joints:  # read from the state directly: the master asks for these every step
-                getter = self._joint_getter(name, joints[name])
-            else:
-                getter = self._output_getter(name)
-            self.add(name, Fmi2Causality.output, _output_description(name),
-                     0 if plant.output_unit(name) is None else 0.0,
-                     Integer if plant.output_unit(name) is None else Real, getter=getter)
+            # joint angles and rates are read from the state (the master asks for them every step);
+            # the others from self.values, brought up to date by get_real / get_integer (refresh)
+            getter = self._joint_getter(name, joints[name]) if name in joints else None
+            vr = self.add(name, Fmi2Causality.output, _output_description(name),
+                          0 if plant.output_unit(name) is None else 0.0,
+                          Integer if plant.output_unit(name) is None else Real, getter=getter)
+            if getter is None:
+                self._lazy.add(vr)
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):
@@ -129,11 +131,18 @@ class SsmmDynamics(SsmmSlave):
         self._outputs = plant.PlantOutputs(sim)
         self.values.update(self._outputs.as_dict())
 
-    def _output_getter(self, name):
-        def get():
-            self.refresh()
-            return self.values[name]
-        return get
+    def _refresh_for(self, vrs):
+        """Compute the outputs once per get call, and only if one of them is asked for."""
+        if self._stale and not self._lazy.isdisjoint(vrs):
+            self._guard("computing the outputs", self.refresh, None)
+
+    def get_real(self, vrs):
+        self._refresh_for(vrs)
+        return super().get_real(vrs)
+
+    def get_integer(self, vrs):
+        self._refresh_for(vrs)
+        return super().get_integer(vrs)
 
     def _joint_getter(self, name, index):
         def get():

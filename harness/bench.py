@@ -1,6 +1,7 @@
 """Co-simulation benchmark: ``python -m harness.bench [--scenario straight] [--no-startup]``.
 
-Prints, measured side by side in one run: wall time and real-time factor of a scenario at 32
+Prints, measured side by side in one run (interleaved, best of ``--repeat``): wall time and
+real-time factor of a scenario at 32
 contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step or
 ``--step``; the plant sub-steps at 1 ms) for both plant integrators, and
 with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio, and
@@ -58,23 +59,27 @@ def main(argv=None):
     p.add_argument("--scenario", default="straight")
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR))
     p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="runs of each, interleaved; the best wall time of each is reported (default 3)")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
-          f"{args.step * 1e3:g} ms communication step, 1 ms internal step")
+          f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
     for integrator in ("rk4", "euler"):
         scenario.plant["integrator"] = integrator
+        fmi_walls, core_walls = [], []
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
-            fmi = experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)
-        _, extra = core_run.run_core(scenario, 32, step=args.step)
-        core_wall = extra["wall_time"]
-        print(f"  {integrator:5s} three-FMU co-simulation: {fmi.wall_time:6.2f} s wall, "
-              f"{fmi.real_time_factor:5.1f}x real time")
+            for _ in range(max(1, args.repeat)):  # interleaved: both see the same machine load
+                fmi_walls.append(experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False).wall_time)
+                core_walls.append(core_run.run_core(scenario, 32, step=args.step)[1]["wall_time"])
+        fmi_wall, core_wall = min(fmi_walls), min(core_walls)
+        print(f"  {integrator:5s} three-FMU co-simulation: {fmi_wall:6.2f} s wall, "
+              f"{scenario.duration / fmi_wall:5.1f}x real time")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
-              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer +{100 * (fmi.wall_time / core_wall - 1):.0f} %")
+              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer +{100 * (fmi_wall / core_wall - 1):.0f} %")
     if not args.no_startup:
         (cold, cold_step), (warm, warm_step) = startup(Path(args.fmus) / "SsmmDynamics.fmu")
         print(f"  dynamics FMU start-up, fresh process: cold cache {cold:.2f} s (+ first step {cold_step:.2f} s), "

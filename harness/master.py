@@ -11,7 +11,7 @@ At t = 0 step 2 is repeated until the connection values settle, so that outputs 
 feedthrough (the PID torque) start from the other components' initial outputs.
 
 Results stream to ``results.csv`` (fmi-cross-check style: ``"time"`` first, quoted names
-``component.variable``) as the run goes, flushed every recorded second of simulated time, so a
+``component.variable``, numbers with 12 significant digits) as the run goes, flushed every recorded second of simulated time, so a
 run that fails at t = 9 s keeps everything up to 9 s.
 """
 from __future__ import annotations
@@ -274,14 +274,25 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             in_columns = {name: k for k, name in enumerate(system.inputs)}
             feeds = [(port, [in_columns[input_targets[s][1]] for s in slots]) for port, slots in inputs]
 
+            # numbers with 12 significant digits through one format string: csv.writer's
+            # float formatting costs several times more, and a row is written every few steps
+            row_format = ",".join(["%.12g"] * len(header)) + "\n"
+
             def write_row(k):
                 values = [v for port, _ in recorded for v in port.get()]
-                writer.writerow([times[k]] + input_rows[k] + [values[i] for i in record_order])
+                fh.write(row_format % (times[k], *input_rows[k], *[values[i] for i in record_order]))
+
+            source_gets = [port.get for port, _ in sources]
+            target_sets = [(port.set, picks) for port, picks in targets]
+            steps = [inst.do_step for inst in order]
+            step = system.step
 
             def exchange():
-                values = [v for port, _ in sources for v in port.get()]
-                for port, picks in targets:
-                    port.set([values[i] for i in picks])
+                values = []
+                for get in source_gets:
+                    values += get()
+                for set_, picks in target_sets:
+                    set_([values[i] for i in picks])
                 return values
 
             # the scenario's inputs are piecewise: set them only at the steps where they change
@@ -301,8 +312,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                         if values == before:
                             break
                     write_row(0)
-                for inst in order:
-                    inst.do_step(t, system.step)
+                for do_step in steps:
+                    do_step(t, step)
                 if (k + 1) % every == 0:
                     write_row(k + 1)
                     if (k + 1) % flush_every == 0:
