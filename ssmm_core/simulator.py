@@ -111,8 +111,8 @@ class Simulator:
             ok = len(tau) == len(spare)
             if ok:
                 spare[:] = tau
-                ok = math.isfinite(spare.sum())
-        except (TypeError, ValueError):
+                ok = math.isfinite(math.fsum(tau) if isinstance(tau, list) else spare.sum())
+        except (TypeError, ValueError, OverflowError):
             ok = False
         if not ok:
             spare[:] = check_vector("tau", tau, self.model.n_joints)

@@ -116,6 +116,8 @@ def test_state_save_restore_is_bit_identical():
     (lambda s: s.advance(-1e-3, np.zeros(5)), "step size must be a positive"),
     (lambda s: s.advance(0.01, np.zeros(4)), "tau must have 5 entries"),
     (lambda s: s.advance(0.01, 5.0), "tau must have 5 entries"),
+    (lambda s: s.advance(0.01, [np.inf, -np.inf, 0, 0, 0]), r"tau\[0\] is not finite"),
+    (lambda s: s.advance(0.01, [1e308, 1e308, 0, 0, np.nan]), r"tau\[4\] is not finite"),
     (lambda s: s.advance(0.01, np.array([0, 0, 0, 0, -np.inf])), r"tau\[4\] is not finite"),
     (lambda s: s.advance(np.inf, np.zeros(5)), "step size must be a positive"),
     (lambda s: s.advance("1e-3", np.zeros(5)), "step size must be a positive"),
