@@ -5,8 +5,8 @@ Thin pythonfmu wrapper: all computation is ``ssmm_core.arm_pid``. Built by
 post-processes modelDescription.xml from the ``FMI_*`` class attributes below.
 
 The torque output has direct feedthrough from reference, angle and rate: it is computed from
-the inputs and the integral state when it is read after an input was set or a step was taken. ``do_step`` advances the
-integral over the step with the inputs held (zero-order hold). Safe FMI calls, checked steps
+the inputs and the integral state when it is read after an input was set or a step was taken.
+``do_step`` advances the integral over the step with the inputs held (zero-order hold). Safe FMI calls, checked steps
 and the FMU state come from ``_slave_base.SsmmSlave``: invalid parameters are reported at
 initialisation and every step is then refused; a non-finite input or step size discards the
 step (integral and torque kept).

@@ -76,7 +76,7 @@ def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=F
     wall = time.perf_counter() - t0
     data = {"time": np.array(times), **dict(zip(outputs.names, np.array(rows).T))}
     # the last record time starts no step: its torque is the controller's output there
-    pid_torque.append(pid.torque(pid_state, *u_rows[-1][:1], sim.y[q_index], sim.y[qd_index]))
+    pid_torque.append(pid.torque(pid_state, u_rows[-1][0], sim.y[q_index], sim.y[qd_index]))
     data["pid.torque"] = np.array(pid_torque[:len(times)])
     extra = {"wall_time": wall}
     if record_contacts:

@@ -11,8 +11,11 @@ At t = 0 step 2 is repeated until the connection values settle, so that outputs 
 feedthrough (the PID torque) start from the other components' initial outputs.
 
 Results stream to ``results.csv`` (fmi-cross-check style: ``"time"`` first, quoted names
-``component.variable``, numbers with 12 significant digits) as the run goes, flushed every recorded second of simulated time, so a
-run that fails at t = 9 s keeps everything up to 9 s.
+``component.variable``, numbers with 12 significant digits) as the run goes, flushed every
+recorded second of simulated time, so a run that fails at t = 9 s keeps everything up to 9 s.
+
+The per-step calls (fmi2GetReal, fmi2SetReal, fmi2DoStep) go through ctypes bindings of our own
+on buffers allocated once (:class:`_RealPort`); the FMUs are still fmpy ``FMU2Slave`` instances.
 """
 from __future__ import annotations
 
