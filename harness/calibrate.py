@@ -63,10 +63,13 @@ def scan_rows(setting: dict, integrator="rk4") -> list:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                epilog="Example: python -m harness.calibrate '' 'Kt=1e6,Dt=1000' 'Kt=1e5,Dt=1.2e4'")
-    p.add_argument("settings", nargs="+", help='comma-separated KEY=VALUE, e.g. "Kt=1e5,Dt=1.2e4"')
-    p.add_argument("--integrator", default="rk4", choices=("rk4", "euler"))
+    p = argparse.ArgumentParser(prog="python -m harness.calibrate", description=__doc__.splitlines()[0],
+                                epilog="Example: python -m harness.calibrate '' 'mu=0.8,Kt=1e6,Dt=1000' 'T=1'")
+    p.add_argument("settings", nargs="+",
+                   help='one scan point each: comma-separated KEY=VALUE over the parameter file, KEY one of '
+                        f'{", ".join(KEYS)} (e.g. "mu=1.0,Kt=6e4,Dt=1.5e4"; "" for the file as it is)')
+    p.add_argument("--integrator", default="rk4", choices=("rk4", "euler"),
+                   help="plant integrator (default rk4, as the FMU)")
     args = p.parse_args(argv)
     try:
         settings = [(s, parse_setting(s)) for s in args.settings]
