@@ -8,8 +8,8 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
   outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
   get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
-* ``get_real`` / ``set_real`` take a fast path (one dict lookup per value reference) and run
-  each ``on_set`` hook once per call, after all its values are in.
+* ``get_real`` / ``set_real`` take a fast path (a read plan per list of value references, one
+  dict lookup per value) and run each ``on_set`` hook once per call, after all its values are in.
 * ``canGetAndSetFMUstate`` / ``canSerializeFMUstate`` cover the whole internal state: the
   subclass's :meth:`internal_state` / :meth:`restore_internal_state` (JSON-able data; Python's
   float repr round-trips exactly, so a restored FMU continues bit-identically).
@@ -89,9 +89,11 @@ class SsmmSlave(Fmi2Slave):
         self.values: dict = {}
         self.failure: str | None = None  # set when initialisation failed: steps are refused
         # fast paths of get_real / set_real (called every communication step): value reference
-        # -> getter, and -> (name, on_set) for the settable Real variables
+        # -> the name in self.values (plain variables) or the getter, and -> (name, on_set) for
+        # the settable Real variables; read plans per list of references asked for
         self._real_getters: dict = {}
         self._real_setters: dict = {}
+        self._read_plans: dict = {}
 
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
@@ -105,12 +107,12 @@ class SsmmSlave(Fmi2Slave):
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
         setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set)
-        getter = getter or (lambda: self.values[name])
+        read = getter or name  # a plain variable is read from self.values by name
         var = kind(name, causality=causality, variability=variability, description=description,
-                   getter=getter, setter=setter)
+                   getter=getter or (lambda: self.values[name]), setter=setter)
         self.register_variable(var, nested=False)
         if kind is Real:
-            self._real_getters[var.value_reference] = getter
+            self._real_getters[var.value_reference] = read
             if setter is not None:
                 self._real_setters[var.value_reference] = (name, on_set)
         return var.value_reference
@@ -136,7 +138,14 @@ class SsmmSlave(Fmi2Slave):
 
     def get_real(self, vrs):
         try:
-            return [float(self._real_getters[vr]()) for vr in vrs]
+            key = tuple(vrs)
+            plan = self._read_plans.get(key)
+            if plan is None:
+                plan = [self._real_getters[vr] for vr in vrs]
+                if len(self._read_plans) < 64:  # a master asks for the same few lists every step
+                    self._read_plans[key] = plan
+            values = self.values
+            return [values[r] if r.__class__ is str else float(r()) for r in plan]  # stored as floats
         except Exception:  # noqa: BLE001 - the checked path below names the problem
             return self._guard("get_real", lambda: super(SsmmSlave, self).get_real(vrs), [math.nan] * len(vrs))
 

@@ -129,7 +129,7 @@ class SsmmDynamics(SsmmSlave):
                              f"{len(sim.model.wheel_bodies)} wheels; this FMU has {_N_ARM} and 4")
         self.sim = sim
         self._outputs = plant.PlantOutputs(sim)
-        self.values.update(self._outputs.as_dict())
+        self._outputs.update(self.values)
 
     def _refresh_for(self, vrs):
         """Compute the outputs once per get call, and only if one of them is asked for."""
@@ -151,7 +151,7 @@ class SsmmDynamics(SsmmSlave):
 
     def refresh(self):
         if self._stale and self._outputs is not None:
-            self.values.update(self._outputs.as_dict())
+            self._outputs.update(self.values)
             self._stale = False
 
     def _input_terrain(self):

@@ -138,11 +138,14 @@ class PlantOutputs:
                         sim._ydot, self._joints, self._n_wheels, self._ranges, self._out)
         return self._out
 
+    def update(self, target: dict) -> dict:
+        """Write the outputs into ``target`` (name -> float; the active-point count as int)."""
+        target.update(zip(self.names, self.values().tolist()))
+        target["contact.active_points"] = int(target["contact.active_points"])
+        return target
+
     def as_dict(self) -> dict:
-        values = self.values().tolist()
-        out = dict(zip(self.names, values))
-        out["contact.active_points"] = int(out["contact.active_points"])
-        return out
+        return self.update({})
 
 
 def plant_outputs(sim: Simulator) -> dict:
