@@ -66,8 +66,12 @@ def test_master_streams_results(fmu_dir, tmp_path):
     v = data["plant.base.velocity_world.x"]
     assert v[-1] > 0.5  # it drives
     assert (tmp_path / "run.json").exists() and (tmp_path / "scenario.toml").exists()
-    header = res.csv.read_text().splitlines()[0]
-    assert header.startswith('"time","joystick.accelerator"')
+    lines = res.csv.read_text().splitlines()
+    assert lines[0].startswith('"time","joystick.accelerator"')
+    assert {len(line.split(",")) for line in lines} == {len(lines[0].split(","))}
+    # numbers carry 12 significant digits: the inputs come back as the scenario gave them
+    np.testing.assert_allclose(data["arm.reference"], np.radians(-30.0), rtol=1e-11, atol=0)
+    assert np.all(data["joystick.accelerator"] == 0.3)
 
 
 def test_failure_keeps_results_up_to_the_failure(fmu_dir, tmp_path):
