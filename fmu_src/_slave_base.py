@@ -13,68 +13,19 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
 * ``canGetAndSetFMUstate`` / ``canSerializeFMUstate`` cover the whole internal state: the
   subclass's :meth:`internal_state` / :meth:`restore_internal_state` (JSON-able data; Python's
   float repr round-trips exactly, so a restored FMU continues bit-identically).
-* ``ssmm_core`` is imported from the copy bundled in the FMU (see :func:`import_core`).
+* The FMU's environment and its own bundled ``ssmm_core`` are set up before this module is
+  imported (``_fmu_bundle``).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import os
-import shutil
-import sys
-import tempfile
 import traceback
-from pathlib import Path
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 _INTERNAL = "__ssmm_internal_state__"
-
-
-def _cache_root() -> Path:
-    if os.environ.get("SSMM_CACHE_DIR"):
-        return Path(os.environ["SSMM_CACHE_DIR"])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
-
-
-def import_core(resources: str | None):
-    """Import the ``ssmm_core`` bundled in ``resources``.
-
-    An FMU is extracted to a new folder on every run, and numba keys its compile cache on the
-    source path: importing from the extraction folder would recompile (seconds) each time. So
-    the bundled package is first copied, once per content hash, to a per-user cache folder
-    (``$SSMM_CACHE_DIR`` or ``~/.cache/ssmm``) and imported from there; numba's cache next to
-    it then survives. If that folder is not writable, the package is imported in place. If the
-    process already imported ``ssmm_core`` (a host that uses it too), that module is used.
-    """
-    if "ssmm_core" in sys.modules or not resources:
-        import ssmm_core
-        return ssmm_core
-    src = Path(resources) / "ssmm_core"
-    digest = hashlib.sha256()
-    for f in sorted(src.rglob("*")):
-        if f.is_file() and "__pycache__" not in f.parts:
-            digest.update(str(f.relative_to(src)).encode())
-            digest.update(f.read_bytes())
-    where = Path(resources)
-    try:
-        target = _cache_root() / f"core-{digest.hexdigest()[:16]}"
-        if not (target / "ssmm_core").is_dir():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            staging = Path(tempfile.mkdtemp(dir=target.parent))
-            shutil.copytree(src, staging / "ssmm_core", ignore=shutil.ignore_patterns("__pycache__"))
-            try:
-                staging.rename(target)  # atomic: concurrent instances see all or nothing
-            except OSError:
-                shutil.rmtree(staging, ignore_errors=True)  # another instance won the race
-        where = target
-    except OSError:
-        pass
-    sys.path.insert(0, str(where))
-    import ssmm_core
-    return ssmm_core
 
 
 class SsmmSlave(Fmi2Slave):

@@ -15,13 +15,14 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # the bundled base module
-from _slave_base import SsmmSlave, import_core  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # this FMU's resources folder
+from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs before any other import
+
+_bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
+SsmmSlave = _bundle.slave_base().SsmmSlave
 from pythonfmu import Boolean, Fmi2Causality  # noqa: E402
 
-_here = os.path.dirname(os.path.abspath(__file__))
-import_core(_here if os.path.isdir(os.path.join(_here, "ssmm_core")) else None)
-from ssmm_core import arm_pid  # noqa: E402
+arm_pid = _bundle.core("arm_pid")
 
 _INPUTS = {  # name -> (unit, description)
     "reference": ("rad", "Reference angle of the arm joint"),

@@ -10,13 +10,14 @@ then refused; a non-finite input or step size discards the step (ramp state kept
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # the bundled base module
-from _slave_base import SsmmSlave, import_core  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # this FMU's resources folder
+from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs before any other import
+
+_bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
+SsmmSlave = _bundle.slave_base().SsmmSlave
 from pythonfmu import Fmi2Causality  # noqa: E402
 
-_here = os.path.dirname(os.path.abspath(__file__))
-import_core(_here if os.path.isdir(os.path.join(_here, "ssmm_core")) else None)
-from ssmm_core import drivetrain  # noqa: E402
+drivetrain = _bundle.core("drivetrain")
 
 _INPUTS = {
     "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque",

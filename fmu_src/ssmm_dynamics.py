@@ -11,16 +11,18 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # the bundled base module
-from _slave_base import SsmmSlave, import_core  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # this FMU's resources folder
+from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs before any other import
+
+_bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
+SsmmSlave = _bundle.slave_base().SsmmSlave
 from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 
-_here = os.path.dirname(os.path.abspath(__file__))
-import_core(_here if os.path.isdir(os.path.join(_here, "ssmm_core")) else None)
-from ssmm_core import plant  # noqa: E402
-from ssmm_core.contact import load_terrain  # noqa: E402
-from ssmm_core.model import cat262c  # noqa: E402
-from ssmm_core.simulator import SimulationError  # noqa: E402
+plant = _bundle.core("plant")
+_contact = _bundle.core("contact")
+load_terrain, Terrain = _contact.load_terrain, _contact.Terrain
+cat262c = _bundle.core("model").cat262c
+SimulationError = _bundle.core("simulator").SimulationError
 
 _MACHINE = cat262c()
 _N_ARM = len(_MACHINE.arm_bodies)
@@ -193,6 +195,5 @@ class SsmmDynamics(SsmmSlave):
     def restore_internal_state(self, state):
         if state is None:
             return
-        from ssmm_core.contact import Terrain
         self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))
         self._stale = False  # the restored outputs were refreshed when the state was saved

@@ -37,8 +37,6 @@ STARTUP = textwrap.dedent("""
     t1 = time.perf_counter()
     fmu.doStep(0.0, 1e-3)
     print(t1 - t0, time.perf_counter() - t1, flush=True)
-    import os
-    os._exit(0)  # pythonfmu's teardown can abort (README "Known issues")
 """)
 
 
@@ -88,5 +86,3 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
-    from .master import exit_without_teardown
-    exit_without_teardown(0)

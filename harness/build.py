@@ -13,15 +13,20 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
 3. post-processes modelDescription.xml with :mod:`harness.fmi_description` from the slave's
    ``FMI_*`` class attributes (units, dependencies, initial unknowns, default experiment,
    capabilities, metadata) and adds ``documentation/index.html``;
-4. runs ``fmpy.validation.validate_fmu`` and fails on any problem.
+4. installs the native loader (:mod:`harness.native`: the FMU then loads in C/C++ hosts too)
+   and ``resources/ssmm_fmu.json``, the manifest ``fmu_src/_fmu_bundle.py`` reads: the digest
+   of the bundled Python code (its private import name) and the Python it was built with;
+5. runs ``fmpy.validation.validate_fmu`` and fails on any problem.
 
 ``names`` on the command line select scripts: ``drivetrain``, ``ssmm_drivetrain`` or a path.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import inspect
+import json
 import shutil
 import sys
 import tempfile
@@ -29,7 +34,7 @@ from pathlib import Path
 
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
-from . import fmi_description
+from . import fmi_description, native
 
 REPO = Path(__file__).resolve().parents[1]
 FMU_SRC = REPO / "fmu_src"
@@ -159,21 +164,62 @@ def _build(script: Path, out_dir: Path) -> Path:
     if meta.attributes.get("version") == fmi_description.DEFAULT_META["version"]:
         meta.attributes["version"] = version
     meta.generation_tool = f"ssmm harness.build {version}"
+    python = native.python_record()
+    try:
+        loader = native.compile_loader(python)
+    except native.LoaderError as exc:
+        raise BuildError(f"{script.name}: {exc}") from exc
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="ssmm_fmu_") as tmp:
         project_files = _stage(Path(tmp), script)
+        digest = _digest([script, *project_files])
         try:
             fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=project_files,
                                        **meta.options)
         except Exception as exc:  # noqa: BLE001
             raise BuildError(f"{script.name}: pythonfmu build failed: {exc!r}") from exc
     fmu = Path(fmu)
+    identifier = _model_identifier(fmu)
+    manifest = {"model_identifier": identifier, "digest": digest, "loader": loader is not None,
+                "python": python, "generation_tool": meta.generation_tool}
+    extra = {"resources/ssmm_fmu.json": json.dumps(manifest, indent=1).encode()}
+    rename = {}
+    if loader is not None:
+        binary = f"binaries/linux64/{identifier}.so"
+        rename[binary] = f"binaries/linux64/{native.WRAPPER_NAME}"
+        extra[binary] = loader
+    else:
+        print(f"warning: {script.name}: no C compiler (cc, gcc, clang, $CC or 'pip install ziglang'): "
+              f"{fmu.name} keeps pythonfmu's binary and loads only in Python hosts such as fmpy",
+              file=sys.stderr)
+    if not python["libpython"]:
+        print(f"warning: this Python has no shared libpython: {fmu.name} runs in C/C++ hosts only "
+              "with SSMM_LIBPYTHON set to a libpython of the same version", file=sys.stderr)
     try:
-        fmi_description.postprocess_fmu(fmu, meta)
+        fmi_description.postprocess_fmu(fmu, meta, extra=extra, rename=rename)
     except fmi_description.DescriptionError as exc:
         fmu.unlink(missing_ok=True)
         raise BuildError(f"{script.name}: {exc}") from exc
     return fmu
+
+
+def _digest(paths) -> str:
+    """16 hex digits of the SHA-256 of the bundled Python code (files and their names)."""
+    h = hashlib.sha256()
+    for path in paths:
+        path = Path(path)
+        files = sorted(path.rglob("*")) if path.is_dir() else [path]
+        for f in files:
+            if f.is_file() and f.suffix == ".py":
+                h.update(str(f.relative_to(path.parent)).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _model_identifier(fmu: Path) -> str:
+    from fmpy import read_model_description
+
+    return read_model_description(str(fmu)).coSimulation.modelIdentifier
 
 
 def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Path]:

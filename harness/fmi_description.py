@@ -321,30 +321,42 @@ td,th{{border:1px solid #ccc;padding:2px 6px;text-align:left;vertical-align:top}
 <table><tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th><th>start</th><th>description</th></tr>
 {''.join(rows)}</table>
 <h2>Co-simulation capabilities</h2><ul>{caps}</ul>
-<p>Runs in the host's Python (pythonfmu): install the packages of
-<code>resources/requirements.txt</code>, e.g. with <code>pythonfmu deploy</code>.</p>
+<h2>Running it</h2>
+<p>The model runs in CPython (pythonfmu) with the packages of <code>resources/requirements.txt</code>
+(e.g. <code>pythonfmu deploy -f FMU</code>). In a host that is not a Python process the native
+loader <code>binaries/linux64/&lt;model&gt;.so</code> opens the libpython recorded in
+<code>resources/ssmm_fmu.json</code> (override: <code>SSMM_LIBPYTHON</code>=path of
+libpython3.X.so.1.0) and finds the packages in the build environment recorded there (override:
+<code>SSMM_FMU_SITE_PACKAGES</code>=site-packages folders separated by ':'). What is missing is
+reported on stderr and through the FMI logger.</p>
 </body></html>
 """
 
 
-def postprocess_fmu(fmu_path, meta: FmuMeta, generation_tool_suffix: str = "") -> Path:
-    """Rewrite ``modelDescription.xml`` and add ``documentation/index.html`` in an FMU file."""
+def postprocess_fmu(fmu_path, meta: FmuMeta, generation_tool_suffix: str = "", extra=None,
+                    rename=None) -> Path:
+    """Rewrite ``modelDescription.xml`` and add ``documentation/index.html`` in an FMU file;
+    ``rename`` moves entries (old -> new name), ``extra`` adds or replaces entries (name -> bytes)."""
     fmu_path = Path(fmu_path)
+    extra, rename = dict(extra or {}), dict(rename or {})
     with zipfile.ZipFile(fmu_path) as zf:
         entries = [(info, zf.read(info)) for info in zf.infolist()]
     md = [data for info, data in entries if info.filename == "modelDescription.xml"]
     if not md:
         raise DescriptionError(f"{fmu_path} has no modelDescription.xml")
     new_md = postprocess_xml(md[0], meta, generation_tool_suffix)
-    doc = documentation_html(new_md, meta).encode("utf-8")
+    extra["modelDescription.xml"] = new_md
+    extra["documentation/index.html"] = documentation_html(new_md, meta).encode("utf-8")
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
         for info, data in entries:
-            if info.filename in ("modelDescription.xml", "documentation/index.html") or info.is_dir():
+            name = rename.get(info.filename, info.filename)
+            if info.is_dir() or (name in extra and name == info.filename):
                 continue
+            info.filename = name
             info.compress_type = zipfile.ZIP_DEFLATED
             out.writestr(info, data)
-        out.writestr("modelDescription.xml", new_md)
-        out.writestr("documentation/index.html", doc)
+        for name, data in extra.items():
+            out.writestr(name, data)
     fmu_path.write_bytes(buf.getvalue())
     return fmu_path

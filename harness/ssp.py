@@ -46,11 +46,6 @@ fmpy's SSP support (fmpy 0.3.x, ``fmpy.ssp``) and what :func:`run_ssp` does abou
   its end; the loop runs ``while time < stop_time`` with ``time += step_size`` (floating
   accumulation may add one step); no ``try/finally``: an error leaves FMU instances and
   extracted folders behind.
-* After these pythonfmu FMUs ran through ``simulate_ssp`` in a process, the interpreter exit
-  aborts now and then (glibc "corrupted double-linked list", exit status 134): the pythonfmu
-  teardown problem of README "Known issues", seen with :mod:`harness.master` too.
-  ``tests/test_ssp.py`` runs ``run_ssp`` in a child process that saves its results and leaves
-  with ``os._exit``.
 
 :func:`run_ssp` runs ``fmpy.ssp.simulate_ssp`` itself in one of two ``mode`` s:
 

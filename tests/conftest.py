@@ -42,26 +42,3 @@ def block_model(mass=100.0, size=(1.0, 0.6, 0.4), contact=None):
         gravity=np.array([0.0, 0.0, -9.81]), joint_friction=np.zeros(0),
         contact_body=np.zeros(4, np.int64), contact_points=corners, contact_sets={"base": np.arange(4)},
         contact=contact or M.ContactParams(), x0=np.r_[1.0, 0, 0, 0, 0, 0, c / 2, np.zeros(6)], q0=np.zeros(0))
-
-
-# pythonfmu 0.7 + the dynamics FMU: after the FMU has run in a process, the interpreter's own
-# shutdown aborts now and then with glibc "corrupted double-linked list" (exit status 134), after
-# every test has finished and been reported (seen with fmpy.simulate_fmu, fmpy.ssp and our master
-# alike; not with ssmm_core alone; see README "Known issues"). So that such a teardown crash
-# cannot turn a passing run into a failing one, the session leaves with its real exit status
-# without running the interpreter's teardown.
-_EXIT_STATUS = {}
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT_STATUS["status"] = int(exitstatus)
-
-
-def pytest_unconfigure(config):
-    import os
-    import sys
-
-    if "status" in _EXIT_STATUS and "fmpy" in sys.modules:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS["status"])

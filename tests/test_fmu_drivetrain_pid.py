@@ -303,12 +303,11 @@ def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
         assert "ssmm_core" not in sys.modules
         res = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,
                            start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0}})
-        print(sys.modules["ssmm_core"].__file__)
+        assert "ssmm_core" not in sys.modules  # the FMU's core has a private name (_fmu_bundle)
+        print([m for n, m in sys.modules.items() if n.startswith("ssmm_core_")][0].__file__)
         print(res["wheel[1].torque"][-1], flush=True)
-        import os
-        os._exit(0)  # pythonfmu's teardown can abort (README "Known issues")
     """)
-    # the bundled core is imported from its per-user cache copy (_slave_base.import_core)
+    # the bundled core is imported from its per-user cache copy (_fmu_bundle)
     cache = tmp_path / "cache"
     run = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
                          text=True, timeout=60, env=dict(os.environ, SSMM_CACHE_DIR=str(cache)))

@@ -210,9 +210,8 @@ def test_fresh_process_imports_the_core_from_the_per_user_cache(fmus, tmp_path):
         import json, sys
         from fmpy import simulate_fmu
         simulate_fmu({str(fmus["dynamics"]["path"])!r}, stop_time=0.01, step_size=1e-3)
-        print(json.dumps(sys.modules["ssmm_core"].__file__), flush=True)
-        from harness.master import exit_without_teardown
-        exit_without_teardown(0)  # pythonfmu's teardown can abort (README "Known issues")
+        core = [m for name, m in sys.modules.items() if name.startswith("ssmm_core_")]
+        print(json.dumps(core[0].__file__), flush=True)  # the FMU's own copy, under its private name
     """)
     env = dict(os.environ, SSMM_CACHE_DIR=str(cache))
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)

@@ -60,10 +60,8 @@ def master(fmu_dir, scenario, tmp_path_factory):
     return np.genfromtxt(out / "results.csv", delimiter=",", names=True, deletechars="")
 
 
-#: fmpy.ssp runs go to a child process: after FMUs were run through fmpy.ssp.simulate_ssp in a
-#: process, its interpreter exit aborts now and then ("corrupted double-linked list", rc 134,
-#: about 1 run in 3; harness.master in-process: not seen). The child saves the results and
-#: leaves with os._exit, skipping the faulty teardown.
+#: fmpy.ssp runs go to a child process that saves its results (fmpy's runner leaves extracted
+#: folders and instances behind when a run fails) and then exits as usual.
 _CHILD = """
 import os, pickle, sys, tempfile
 sys.path.insert(0, os.getcwd())
@@ -81,8 +79,6 @@ except Exception as exc:
     res["fmpy_error"] = f"{type(exc).__name__}: {exc}"
 with open(out, "wb") as fh:
     pickle.dump(res, fh)
-sys.stdout.flush(); sys.stderr.flush()
-os._exit(0)
 """
 
 

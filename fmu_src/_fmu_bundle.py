@@ -1,0 +1,201 @@
+"""What an SSMM FMU script runs first: its Python environment, then its own code.
+
+Bundled beside each FMU script in the FMU's ``resources`` folder, with ``ssmm_fmu.json``, the
+manifest ``harness.build`` writes (``MANIFEST`` below). Standard library only: nothing else may
+be importable yet. :class:`Bundle` does three things, in this order:
+
+1. **Environment.** An FMU in a C/C++ host (fmusim, ecos, a Modelica or Simulink tool) runs in
+   an interpreter the host's process embeds, which sees only its installation's own
+   site-packages, not the (virtual) environment the FMU was built in. The build environment's
+   site-packages folders (recorded in the manifest) are put first on ``sys.path`` when the
+   interpreter is embedded and of the recorded Python version, so the packages the FMU was
+   built with are found; ``$SSMM_FMU_SITE_PACKAGES`` (folders separated by ``os.pathsep``)
+   replaces the recorded list in any host. In a Python host the host's own environment is used,
+   with the recorded folders only as a fallback for a missing package. A package that still
+   cannot be imported is reported (stderr and the exception pythonfmu logs through the FMI
+   logger) naming the module, the interpreter and what to set.
+2. **Own code.** The bundled ``ssmm_core`` and ``_slave_base`` are imported under private names
+   (``ssmm_core_<digest>``): an FMU always runs the physics it was built with, never a
+   ``ssmm_core`` the host has imported, and two FMU versions can share a process. The package is
+   first copied once per digest to ``$SSMM_CACHE_DIR`` (default ``~/.cache/ssmm``) so numba's
+   compile cache, which is keyed on the source path, survives the FMU's extraction to a new
+   folder; if that folder is not writable the package is imported in place.
+3. **Exit.** In an FMU built without the native loader (no C compiler at build time; such an FMU
+   loads only in Python hosts), pythonfmu 0.7's wrapper writes to freed memory at process exit
+   (see ``native/fmi2_loader.c``, which fixes this in every host); here an ``atexit`` handler
+   calls the wrapper's ``finalizePythonInterpreter`` while its state is still valid.
+
+Run from the source tree (no manifest: ``harness.build`` importing the script), the repository's
+``ssmm_core`` and ``_slave_base`` are used. This module itself is imported by its plain name, so
+in a process with several SSMM FMUs the first one's copy serves all (as with the ``pythonfmu``
+package pythonfmu bundles): what it does is driven by each FMU's own manifest.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+MANIFEST = "ssmm_fmu.json"
+#: the packages the FMU scripts import (top-level module names)
+REQUIRED = ("numpy", "scipy", "numba")  # pythonfmu travels in the FMU's resources
+_finalizers: dict = {}  # wrapper binary path -> its finalizePythonInterpreter, registered at exit
+
+
+class Bundle:
+    """This FMU's environment and code, set up from ``script``'s folder (see the module doc)."""
+
+    def __init__(self, script: str):
+        self.here = Path(script).resolve().parent
+        manifest = self.here / MANIFEST
+        self.manifest = json.loads(manifest.read_text()) if manifest.is_file() else None
+        if self.manifest is None:
+            return
+        _prepare_environment(self.manifest)
+        if not self.manifest.get("loader"):
+            _finalize_at_exit(self.here, self.manifest.get("model_identifier", ""))
+
+    def core(self, module: str):
+        """The bundled ``ssmm_core.<module>``."""
+        if self.manifest is None:
+            return importlib.import_module(f"ssmm_core.{module}")
+        digest = self.manifest["digest"]
+        return self._reporting(lambda: importlib.import_module(
+            f"{_private_package(self.here / 'ssmm_core', f'ssmm_core_{digest}', digest)}.{module}"))
+
+    def slave_base(self):
+        """The bundled ``_slave_base`` module."""
+        if self.manifest is None:
+            sys.path.insert(0, str(self.here))
+            return importlib.import_module("_slave_base")
+        name = f"_slave_base_{self.manifest['digest']}"
+        return self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
+
+    def _reporting(self, load):
+        """``load()``; a dependency that fails to import is reported (stderr, FMI log) by name."""
+        try:
+            return load()
+        except ImportError as exc:
+            if not exc.name:
+                raise
+            raise ImportError(_missing_message(self.manifest, exc.name), name=exc.name) from exc
+
+
+# -- 1. environment --------------------------------------------------------------------------
+def _embedded() -> bool:
+    """True when the process is not a Python program (the interpreter is embedded in a host)."""
+    try:
+        return os.path.realpath("/proc/self/exe") != os.path.realpath(sys.executable or "/")
+    except OSError:
+        return False
+
+
+def _prepare_environment(manifest: dict):
+    python = manifest.get("python", {})
+    chosen = os.environ.get("SSMM_FMU_SITE_PACKAGES")
+    same_python = python.get("version") == f"{sys.version_info[0]}.{sys.version_info[1]}"
+    if chosen:
+        _put_first([d for d in chosen.split(os.pathsep) if d])
+    elif same_python and _embedded():
+        _put_first(python.get("site_packages", []))
+    missing = [m for m in REQUIRED if importlib.util.find_spec(m) is None]
+    if missing and same_python and not chosen:  # a Python host without them: the build's as fallback
+        sys.path.extend(d for d in python.get("site_packages", []) if d not in sys.path)
+        importlib.invalidate_caches()
+        missing = [m for m in REQUIRED if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ImportError(_missing_message(manifest, missing[0]), name=missing[0])
+
+
+def _put_first(folders):
+    """Put ``folders`` (existing ones, with their .pth files processed) at the front of sys.path."""
+    import site
+
+    before = list(sys.path)
+    for folder in folders:
+        if os.path.isdir(folder):
+            site.addsitedir(folder)
+    added = [p for p in sys.path if p not in before]
+    sys.path[:] = added + before
+    importlib.invalidate_caches()
+
+
+def _missing_message(manifest: dict, module: str) -> str:
+    python = manifest.get("python", {})
+    message = (
+        f"{manifest.get('model_identifier', 'SSMM')} FMU: Python module '{module}' not found. The "
+        f"FMU runs in the Python {sys.version.split()[0]} of this process (prefix {sys.prefix}, "
+        f"executable {sys.executable or '?'}), which searched {os.pathsep.join(sys.path)}. It needs "
+        f"{', '.join(REQUIRED)} (resources/requirements.txt); it was built with Python "
+        f"{python.get('version', '?')} at {python.get('prefix', '?')}. Install them into this Python "
+        "('pythonfmu deploy -f <fmu>') or set SSMM_FMU_SITE_PACKAGES to the site-packages folder(s) "
+        "of an environment of the same Python version that has them.")
+    print(message, file=sys.stderr, flush=True)
+    return message
+
+
+# -- 2. own code -----------------------------------------------------------------------------
+def _cache_root() -> Path:
+    if os.environ.get("SSMM_CACHE_DIR"):
+        return Path(os.environ["SSMM_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
+
+
+def _cached_copy(src: Path, digest: str) -> Path:
+    """``src`` copied once per digest into the user cache (atomic rename); ``src`` if unwritable."""
+    try:
+        target = _cache_root() / f"core-{digest}" / src.name
+        if not target.is_dir():
+            target.parent.parent.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(dir=target.parent.parent))
+            shutil.copytree(src, staging / src.name, ignore=shutil.ignore_patterns("__pycache__"))
+            try:
+                staging.rename(target.parent)  # concurrent instances see all or nothing
+            except OSError:
+                shutil.rmtree(staging, ignore_errors=True)  # another instance won the race
+        return target if target.is_dir() else src
+    except OSError:
+        return src
+
+
+def _private_package(src: Path, name: str, digest: str) -> str:
+    if name not in sys.modules:
+        folder = _cached_copy(src, digest)
+        _execute(importlib.util.spec_from_file_location(
+            name, folder / "__init__.py", submodule_search_locations=[str(folder)]), name)
+    return name
+
+
+def _private_module(path: Path, name: str):
+    if name not in sys.modules:
+        _execute(importlib.util.spec_from_file_location(name, path), name)
+    return sys.modules[name]
+
+
+def _execute(spec, name):
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # before executing: the package's relative imports look it up
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+# -- 3. exit ---------------------------------------------------------------------------------
+def _finalize_at_exit(resources: Path, model_identifier: str):
+    import atexit
+    import ctypes
+
+    binary = resources.parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    if sys.platform.startswith("linux") and binary.is_file():
+        finalize = getattr(ctypes.CDLL(str(binary)), "finalizePythonInterpreter", None)
+        if finalize is not None and str(binary) not in _finalizers:
+            _finalizers[str(binary)] = finalize
+            atexit.register(finalize)
