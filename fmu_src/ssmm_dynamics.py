@@ -20,7 +20,7 @@ from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 
 plant = _bundle.core("plant")
 _contact = _bundle.core("contact")
-load_terrain, Terrain = _contact.load_terrain, _contact.Terrain
+load_terrain, parse_terrain, Terrain = _contact.load_terrain, _contact.parse_terrain, _contact.Terrain
 cat262c = _bundle.core("model").cat262c
 SimulationError = _bundle.core("simulator").SimulationError
 
@@ -98,6 +98,9 @@ class SsmmDynamics(SsmmSlave):
         self.add("parameter_file", Fmi2Causality.parameter, "Machine parameter file (TOML); empty: built-in Cat 262C", "", String)
         self.add("terrain_file", Fmi2Causality.parameter,
                  "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", String)
+        self.add("terrain", Fmi2Causality.parameter,
+                 "Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
+                 "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", "", String)
         self._stale = False  # outputs are computed when first asked for after a step
         nj = _MACHINE.n_joints
         joints = {f"{g}[{k}].{q}": 13 + b - 1 + (nj if q == "rate" else 0)  # index in the state y
@@ -124,7 +127,8 @@ class SsmmDynamics(SsmmSlave):
             initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
             initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, _N_ARM + 1)),
             parameter_file=v["parameter_file"] or None, integrator=v["integrator"])
-        self._terrain_file = load_terrain(v["terrain_file"]) if v["terrain_file"] else None
+        self._terrain_file = (parse_terrain(v["terrain"], "parameter 'terrain'") if v["terrain"] else
+                              load_terrain(v["terrain_file"]) if v["terrain_file"] else None)
         sim = plant.build_simulator(p, self._terrain_file or self._input_terrain())
         if len(sim.model.arm_bodies) != _N_ARM or len(sim.model.wheel_bodies) != 4:
             raise ValueError(f"parameter_file describes {len(sim.model.arm_bodies)} arm joints and "

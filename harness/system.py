@@ -12,7 +12,8 @@ from __future__ import annotations
 import dataclasses
 
 #: FMU file of each component kind (as written by ``python -m harness.build``)
-FMU_FILES = {"plant": "SsmmDynamics.fmu", "drivetrain": "SsmmDrivetrain.fmu", "pid": "SsmmArmPid.fmu"}
+FMU_FILES = {"plant": "SsmmDynamics.fmu", "drivetrain": "SsmmDrivetrain.fmu", "pid": "SsmmArmPid.fmu",
+             "signals": "SsmmSignals.fmu"}  # signals: the scenario's inputs in an exported SSP
 
 
 @dataclasses.dataclass(frozen=True)

@@ -132,19 +132,27 @@ def evaluate_contacts(model: Model, x, q, qd, u, terrain: Terrain):
 
 
 def load_terrain(path) -> Terrain:
-    """A piecewise terrain from a TOML file: ``[[plane]]`` tables with ``normal`` (3 numbers),
+    """A piecewise terrain from a TOML file (the format of :func:`parse_terrain`)."""
+    with open(path, "rb") as fh:
+        return parse_terrain(fh.read().decode("utf-8"), str(path))
+
+
+def parse_terrain(text: str, source: str = "terrain") -> Terrain:
+    """A piecewise terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
-    ymin, ymax]`` (m). Errors name the file and the plane."""
+    ymin, ymax]`` (m). Errors name ``source`` and the plane."""
     import tomllib
 
-    with open(path, "rb") as fh:
-        data = tomllib.load(fh)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{source}: not TOML ({exc})") from exc
     planes = data.get("plane")
     if not planes:
-        raise ValueError(f"{path}: no [[plane]] tables")
+        raise ValueError(f"{source}: no [[plane]] tables")
     try:
         default = (planes[0]["normal"], planes[0]["offset"])
         regions = [(p["region"], p["normal"], p["offset"]) for p in planes[1:]]
         return Terrain.piecewise(default, regions)
     except (KeyError, ValueError, TypeError) as exc:
-        raise ValueError(f"{path}: bad [[plane]] entry: {exc}") from exc
+        raise ValueError(f"{source}: bad [[plane]] entry: {exc}") from exc

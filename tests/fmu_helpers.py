@@ -1,5 +1,12 @@
-"""Shared FMU test fixtures: the three FMUs built fresh once per session, and an instance
-wrapper around fmpy's FMU2Slave that captures the FMU's log messages."""
+"""Shared FMU test fixtures: the FMUs built fresh once per session, the independent FMI hosts
+(fmusim, the ecos CLI), and an instance wrapper around fmpy's FMU2Slave that captures the FMU's
+log messages."""
+import os
+import shutil
+import stat
+import subprocess
+from pathlib import Path
+
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
@@ -7,7 +14,9 @@ from fmpy.fmi2 import FMU2Slave
 from harness import build
 from harness.master import capturing_callbacks
 
-SCRIPTS = {"drivetrain": "ssmm_drivetrain.py", "pid": "ssmm_arm_pid.py", "dynamics": "ssmm_dynamics.py"}
+SCRIPTS = {"drivetrain": "ssmm_drivetrain.py", "pid": "ssmm_arm_pid.py", "dynamics": "ssmm_dynamics.py",
+           "signals": "ssmm_signals.py"}
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="session")
@@ -21,6 +30,36 @@ def fmus(tmp_path_factory):
         info[key] = {"path": path, "md": md, "dir": unzip,
                      "vr": {v.name: v.valueReference for v in md.modelVariables}}
     return info
+
+
+def _tool(path_or_none, what):
+    if path_or_none:
+        return path_or_none
+    if os.environ.get("CI"):
+        pytest.fail(f"{what} is missing on CI (.ci/run installs it)")
+    pytest.skip(f"{what} is not installed here")
+
+
+@pytest.fixture(scope="session")
+def fmusim():
+    path = Path(os.environ.get("SSMM_FMUSIM", REPO.parent / "shared" / "tools" / "fmusim" / "fmusim"))
+    return _tool(str(path) if path.is_file() else shutil.which("fmusim"), "fmusim (set SSMM_FMUSIM)")
+
+
+@pytest.fixture(scope="session")
+def ecos(tmp_path_factory):
+    """The ecos CLI of the ecospy wheel (shipped without the executable bit: copied, chmod'ed)."""
+    try:
+        import ecospy
+    except ImportError:
+        return _tool(None, "ecospy (pip install ecospy)")
+    binary = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    exe = tmp_path_factory.mktemp("ecos") / "ecos"
+    shutil.copy(binary, exe)
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    probe = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
+    return _tool(str(exe) if probe.returncode == 0 else None,
+                 f"a runnable ecos CLI (needs Debian libtbb12): {probe.stderr.strip()[:200]}")
 
 
 class Instance:

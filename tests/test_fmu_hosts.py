@@ -27,9 +27,8 @@ import pytest
 from fmpy import simulate_fmu
 from fmpy.util import read_csv, write_csv
 
-from fmu_helpers import fmus  # noqa: F401 - session fixture
+from fmu_helpers import REPO, ecos, fmus, fmusim  # noqa: F401 - session fixtures
 
-REPO = Path(__file__).resolve().parents[1]
 STOP, STEP = 0.3, 0.01  # s: 30 communication steps (the plant sub-steps at 1 ms)
 
 #: per FMU: inputs as (time, value) breakpoints, linear in between (both hosts interpolate alike)
@@ -43,36 +42,6 @@ INPUTS = {
                  **{f"wheel[{k}].torque": [(0, 0.0), (0.1, -593.0), (STOP, -593.0)] for k in (3, 4)},
                  "arm[1].torque": [(0, 15000.0), (STOP, 16500.0)]},
 }
-
-
-def _tool(path_or_none, what):
-    if path_or_none:
-        return path_or_none
-    if os.environ.get("CI"):
-        pytest.fail(f"{what} is missing on CI (.ci/run installs it)")
-    pytest.skip(f"{what} is not installed here")
-
-
-@pytest.fixture(scope="session")
-def fmusim():
-    path = Path(os.environ.get("SSMM_FMUSIM", REPO.parent / "shared" / "tools" / "fmusim" / "fmusim"))
-    return _tool(str(path) if path.is_file() else shutil.which("fmusim"), "fmusim (set SSMM_FMUSIM)")
-
-
-@pytest.fixture(scope="session")
-def ecos(tmp_path_factory):
-    """The ecos CLI of the ecospy wheel (shipped without the executable bit: copied, chmod'ed)."""
-    try:
-        import ecospy
-    except ImportError:
-        return _tool(None, "ecospy (pip install ecospy)")
-    binary = Path(ecospy.__file__).parent / "binaries" / "ecos"
-    exe = tmp_path_factory.mktemp("ecos") / "ecos"
-    shutil.copy(binary, exe)
-    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
-    probe = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
-    return _tool(str(exe) if probe.returncode == 0 else None,
-                 f"a runnable ecos CLI (needs Debian libtbb12): {probe.stderr.strip()[:200]}")
 
 
 def _input_table(key, times):

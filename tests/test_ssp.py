@@ -1,219 +1,232 @@
-"""SSP export (harness.ssp): archive layout, SSP 1.0 schema, fmpy's reader, and a run of the
-archive with fmpy.ssp.simulate_ssp against our master (harness.master).
+"""The self-contained SSP archive of a scenario (harness.ssp, ``ssmm export-ssp``).
 
-The scenario is "straight" cut to 2.5 s, with the joystick driving from 0.5 s (the shipped
-profile only starts at 7.5 s), so the comparison covers the arm settling and the start of the
-drive. Mode "outputs" (connectors start from the consistent initial values, as our master
-does) agrees with our master to round-off (1e-9 relative asserted); plain fmpy (mode "fmpy")
-fails at the first step. The fmpy.ssp runs happen in a child process
-(see _CHILD).
+Kinds of check:
+
+* independent tools: the archive of the straight, in-place turn and slope scenarios runs
+  unchanged in OSP libcosim (libcosimpy), in Ecos (its Python API and its ``ecos`` CLI) and in
+  our master, and all agree with our master on the key signals of the regression
+  (harness.regress.KEY_SIGNALS) within the regression band over the whole run;
+* independent schema: the SSD validates against the SSP 1.0 XSDs fmpy ships;
+* self-consistency (guards against change): our master on the archive gives the numbers of the
+  ordinary run with system inputs (the signal FMU plays exactly the scenario's inputs);
+* the archive holds no absolute path and runs after being copied elsewhere; fmpy's own
+  ``simulate_ssp`` fails at the first step for the reason the module documents.
 """
-import math
-import pickle
+import csv
+import shutil
 import subprocess
-import sys
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy.ssp.ssd import Component, read_ssd
 
-from harness import build, ssp
-from harness.experiment import system_for
-from harness.master import run_system
+from fmu_helpers import ecos, fmus  # noqa: F401 - session fixtures
+from harness import cli, regress, ssp
+from harness.experiment import run_scenario
 from harness.scenario import load_scenario
-from harness.system import FMU_FILES, SSMM_INPUTS, ssmm_system
 
-DURATION = 2.5
-FMUS = sorted(FMU_FILES.values())
-
-
-def short_straight():
-    sc = load_scenario("straight")
-    sc.duration = DURATION
-    sc.joystick["linear"] = (np.array([0.0, 0.5, 0.9, 10.0]), np.array([0.0, 0.0, 1.0, 1.0]))
-    return sc
+TOOL_SCENARIOS = ("straight", "turn", "slope")
+SAMPLE = regress.REFERENCE_INTERVAL  # s between compared samples
 
 
 @pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ssp_fmus")
-    build.build_all(out)
+def fmu_dir(fmus):  # noqa: F811
+    return fmus["dynamics"]["path"].parent
+
+
+@pytest.fixture(scope="module")
+def archives(fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ssp")
+    return {name: ssp.export_scenario_ssp(load_scenario(name), fmu_dir, out / f"{name}.ssp")
+            for name in (*TOOL_SCENARIOS, "step")}
+
+
+@pytest.fixture(scope="module")
+def master_runs(archives, tmp_path_factory):
+    """Our master on each archive, sampled every SAMPLE s: the reference of the tool checks."""
+    runs = {}
+    for name in TOOL_SCENARIOS:
+        out = tmp_path_factory.mktemp(f"master_{name}")
+        ssp.run_ssp(archives[name], out)
+        data = regress.read_csv(out / "results.csv")
+        every = int(round(SAMPLE / 0.005))
+        runs[name] = data[::every][["time", *regress.KEY_SIGNALS]]
+    return runs
+
+
+def _band_failures(result, reference):
+    return [(s, frac, excess) for s, frac, excess in regress.compare(result, reference) if frac > 0]
+
+
+def _table(times, columns: dict):
+    out = np.zeros(len(times), dtype=[("time", float)] + [(n, float) for n in columns])
+    out["time"] = times
+    for n, v in columns.items():
+        out[n] = v
     return out
 
 
-@pytest.fixture(scope="module")
-def scenario():
-    return short_straight()
+# -- the archive ----------------------------------------------------------------------------
+def test_archive_is_self_contained_and_valid(archives, fmu_dir):
+    for name, path in archives.items():
+        ssp.validate_ssd(path)  # SSP 1.0 SSD schema + each inline ssv:ParameterSet
+        root = ssp._ssd_root(path)
+        system = root.find("ssd:System", ssp.NS)
+        assert system.find("ssd:Connectors", ssp.NS) is None  # nothing at the system boundary
+        for c in system.iterfind("ssd:Connections/ssd:Connection", ssp.NS):
+            assert c.get("startElement") and c.get("endElement")
+        for connector in root.iterfind(".//ssd:Component/ssd:Connectors/ssd:Connector", ssp.NS):
+            real = connector.find("ssc:Real", ssp.NS)
+            assert real is None or real.get("unit"), connector.get("name")  # units on every Real
+        sets = root.findall(".//ssv:ParameterSet", ssp.NS)
+        assert sets and {s.get("name") for s in sets} == {ssp.PARAMETER_SET}
+        experiment = ssp.default_experiment(path)
+        assert experiment == {"start": 0.0, "stop": load_scenario(name).duration, "step": 0.001}
+        fixed = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
+                          "osp:FixedStepAlgorithm", ssp.NS)
+        assert float(fixed.get("baseStepSize")) == 0.001
+        with zipfile.ZipFile(path) as zf:
+            text = zf.read(ssp.SSD_NAME).decode()
+            assert sorted(zf.namelist()) == [ssp.SSD_NAME] + sorted(
+                f"resources/{f}" for f in ("SsmmArmPid.fmu", "SsmmDrivetrain.fmu", "SsmmDynamics.fmu", "SsmmSignals.fmu"))
+        assert 'xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations"' in text.split(">")[1]
+        assert str(fmu_dir) not in text and str(path.parent) not in text and "terrain_file" not in text
+        assert not any(v.startswith("/") for v in (p.get("value", "") for p in root.iter()))
+    params, _ = ssp.read_ssp(archives["step"])
+    assert "[[plane]]" in params.component("plant").parameters["terrain"]  # the terrain as text
 
 
-@pytest.fixture(scope="module")
-def archive(fmu_dir, scenario, tmp_path_factory):
-    return ssp.export_scenario_ssp(scenario, fmu_dir, tmp_path_factory.mktemp("ssp") / "straight.ssp")
+def test_archive_runs_after_being_copied(archives, tmp_path):
+    copy = tmp_path / "elsewhere" / "moved.ssp"
+    copy.parent.mkdir()
+    shutil.copy(archives["step"], copy)
+    result = ssp.run_ssp(copy, tmp_path / "run", stop_time=0.2)
+    data = regress.read_csv(result.csv)
+    assert data["time"][-1] == pytest.approx(0.2)
+    assert np.all(np.isfinite(data["plant.contact.total_normal_force"]))
 
 
-@pytest.fixture(scope="module")
-def master(fmu_dir, scenario, tmp_path_factory):
-    out = tmp_path_factory.mktemp("master")
-    run_system(system_for(scenario, out), scenario, fmu_dir, out, progress=False)
-    return np.genfromtxt(out / "results.csv", delimiter=",", names=True, deletechars="")
+def test_master_on_the_archive_equals_the_ordinary_run(archives, fmu_dir, master_runs, tmp_path):
+    """Self-consistency: the signal FMU plays the scenario's inputs exactly."""
+    run_scenario(load_scenario("turn"), tmp_path, fmu_dir, progress=False)
+    direct = regress.read_csv(tmp_path / "results.csv")
+    ours = master_runs["turn"]
+    for s in regress.KEY_SIGNALS:
+        np.testing.assert_allclose(ours[s], np.interp(ours["time"], direct["time"], direct[s]),
+                                   rtol=1e-9, atol=1e-9, err_msg=s)
 
 
-#: fmpy.ssp runs go to a child process that saves its results (fmpy's runner leaves extracted
-#: folders and instances behind when a run fails) and then exits as usual.
-_CHILD = """
-import os, pickle, sys, tempfile
-sys.path.insert(0, os.getcwd())
-import tests.test_ssp as t
-from harness import ssp
-archive, out = sys.argv[1], sys.argv[2]
-tempfile.tempdir = os.path.dirname(out)  # fmpy leaves its extractions behind when a run fails
-sc = t.short_straight()
-res = {m: ssp.run_ssp(archive, sc, mode=m) for m in ("outputs",)}
-short = t.short_straight(); short.duration = 0.01
-try:
-    ssp.run_ssp(archive, short, stop_time=short.duration, mode="fmpy")
-    res["fmpy_error"] = None
-except Exception as exc:
-    res["fmpy_error"] = f"{type(exc).__name__}: {exc}"
-with open(out, "wb") as fh:
-    pickle.dump(res, fh)
-"""
+def test_fmpys_simulate_ssp_fails_at_the_first_step(archives):
+    """fmpy starts every connector at 0: the plant refuses the terrain normal (0, 0, 0)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    with pytest.raises(Exception, match="status 2"):
+        simulate_ssp(str(archives["straight"]), stop_time=0.01, step_size=0.001)
 
 
-@pytest.fixture(scope="module")
-def fmpy_runs(archive, tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmpy_runs") / "runs.pkl"
-    root = Path(__file__).resolve().parents[1]
-    proc = subprocess.run([sys.executable, "-c", _CHILD, str(archive), str(out)], cwd=root,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0 and out.exists(), proc.stdout[-2000:] + proc.stderr[-4000:]
-    with open(out, "rb") as fh:
-        return pickle.load(fh)
+def test_read_ssp_refuses_what_it_cannot_run(tmp_path, fmu_dir):
+    bad = tmp_path / "bad.ssp"
+    bad.write_text("not a zip")
+    with pytest.raises(ssp.SspError, match="not an SSP archive"):
+        ssp.read_ssp(bad)
+    from harness.system import ssmm_system
+    with pytest.raises(ssp.SspError, match="inputs at its boundary"):
+        ssp.export_ssp(ssmm_system(), fmu_dir, tmp_path / "open.ssp")
 
 
-@pytest.fixture(scope="module")
-def fmpy_run(fmpy_runs):
-    return fmpy_runs["outputs"]
+def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "straight.ssp"
+    assert cli.main(["export-ssp", "straight", "--out", str(out), "--fmus", str(fmu_dir)]) == 0
+    ssp.validate_ssd(out)
+    assert str(out) in capsys.readouterr().out
 
 
-def test_archive_layout(archive, fmu_dir):
-    with zipfile.ZipFile(archive) as zf:
-        assert sorted(zf.namelist()) == ["SystemStructure.ssd"] + [f"resources/{f}" for f in FMUS]
-        for f in FMUS:
-            assert zf.read(f"resources/{f}") == (fmu_dir / f).read_bytes()
-        ssd = zf.read("SystemStructure.ssd").decode()
-    for prefix, uri in ssp.NS.items():
-        assert f'xmlns:{prefix}="{uri}"' in ssd
-    assert 'version="1.0"' in ssd
+# -- independent SSP tools ------------------------------------------------------------------
+def _component_variable(signal):
+    return signal.split(".", 1)
 
 
-def test_ssd_validates_and_fmpy_reads_it(archive, scenario, tmp_path):
-    ssp.validate_ssd(archive)  # SSD schema + each inline ssv:ParameterSet
-    ssd = read_ssd(str(archive), validate=True)
-    system = system_for(scenario, tmp_path)
-    top = ssd.system
-    assert [(c.name, c.kind) for c in top.connectors] == [(n, "input") for n in SSMM_INPUTS]
-    comps = {c.name: c for c in top.elements}
-    assert all(isinstance(c, Component) for c in comps.values())
-    assert list(comps) == [c.name for c in system.components]
-    for c in system.components:
-        assert comps[c.name].source == f"resources/{c.fmu}"
-        assert comps[c.name].type == "application/x-fmu-sharedlibrary"
-    # every connected variable is a connector of the right kind
-    kinds = {(e.name, c.name): c.kind for e in comps.values() for c in e.connectors}
-    for conn in system.connections:
-        assert kinds[conn.source] == "output" and kinds[conn.target] == "input"
-    for _, targets in SSMM_INPUTS.values():
-        assert all(kinds[t] == "input" for t in targets)
-    got = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in top.connections}
-    want = {(None, n, *t) for n, (_, ts) in SSMM_INPUTS.items() for t in ts}
-    want |= {(*c.source, *c.target) for c in system.connections}
-    assert got == want
-    assert {u.name for u in ssd.units} >= {"1", "rad", "rad/s", "m", "N.m"}
-    # parameter bindings: fmpy parses them (simulate_ssp ignores them: run_ssp passes them on)
-    params = {p.name: p.value for p in ssp.ssp_parameter_set(archive).parameters}
-    assert params == {f"{c.name}.{k}": v for c in system.components for k, v in c.parameters.items()}
-    assert ssp.default_experiment(archive) == {"start": 0.0, "stop": DURATION, "step": scenario.step}
+def _libcosim_run(path, stop):
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    execution = CosimExecution.from_ssp_file(str(path))  # the step from the OSP annotation
+    slaves = {s.name.decode(): s.index for s in execution.slave_infos()}
+    refs = {}
+    observer = CosimObserver.create_time_series(buffer_size=int(round(stop / 0.001)) + 10)
+    execution.add_observer(observer)
+    for signal in regress.KEY_SIGNALS:
+        comp, var = _component_variable(signal)
+        refs[signal] = (slaves[comp], {v.name.decode(): v.reference
+                                       for v in execution.slave_variables(slaves[comp])}[var])
+        observer.start_time_series(*refs[signal], CosimVariableType.REAL)
+    assert execution.simulate_until(int(round(stop * 1e9)))
+    columns, times = {}, None
+    for signal, (slave, ref) in refs.items():
+        t_ns, _, values = observer.time_series_real_samples(slave, ref, from_step=0, sample_count=10**6)
+        columns[signal], times = values, np.array(t_ns) * 1e-9
+    return _table(times, columns)
 
 
-def test_parameter_types_and_errors(fmu_dir, tmp_path):
-    system = ssmm_system(plant={"contact_points_per_wheel": 16, "parameter_file": "", "contact.K": 2e6},
-                         pid={"use_thesis_gains": False, "Kp": 1000.0})
-    path = ssp.export_ssp(system, fmu_dir, tmp_path / "typed.ssp", all_outputs=False)
-    text = zipfile.ZipFile(path).read("SystemStructure.ssd").decode()
-    assert '<ssv:Parameter name="contact_points_per_wheel"><ssv:Integer value="16"/>' in text
-    assert '<ssv:Parameter name="parameter_file"><ssv:String value=""/>' in text
-    assert '<ssv:Parameter name="use_thesis_gains"><ssv:Boolean value="false"/>' in text
-    # N/m1.5 has no SI base unit: the value is written without a unit reference
-    assert '<ssv:Parameter name="contact.K"><ssv:Real value="2000000.0"/>' in text
-    params = {p.name: p.value for p in ssp.ssp_parameter_set(path).parameters}
-    assert params["pid.use_thesis_gains"] is False and params["plant.contact_points_per_wheel"] == 16
-    assert params["plant.parameter_file"] == "" and params["pid.Kp"] == 1000.0
-    # all_outputs=False: only the connected outputs are connectors
-    plant = {c.name: c for c in read_ssd(str(path)).system.elements}["plant"]
-    assert {c.name for c in plant.connectors if c.kind == "output"} == {"arm[1].angle", "arm[1].rate"}
-    with pytest.raises(ssp.SspError, match="no parameter 'nope'"):
-        ssp.export_ssp(ssmm_system(pid={"nope": 1.0}), fmu_dir, tmp_path / "bad.ssp")
-    with pytest.raises(ssp.SspError, match="does not exist"):
-        ssp.export_ssp(ssmm_system(), tmp_path, tmp_path / "none.ssp")
+def _ecos_api_run(path, stop):
+    from ecospy import EcosSimulation
+
+    sim = EcosSimulation(step_size=0.001, ssp_path=str(path))
+    try:
+        sim.init(parameter_set=ssp.PARAMETER_SET)
+        rows = []
+        while sim.get_time() < stop - 1e-9:
+            rows.append([sim.get_time()] + [sim.get_real("::".join(_component_variable(s)))
+                                            for s in regress.KEY_SIGNALS])
+            sim.step(int(round(SAMPLE / 0.001)))
+        sim.terminate()
+    finally:
+        sim.free()
+    data = np.array(rows)
+    return _table(data[:, 0], {s: data[:, k + 1] for k, s in enumerate(regress.KEY_SIGNALS)})
 
 
-def test_scenario_with_terrain_planes(fmu_dir, tmp_path):
-    sc = load_scenario("step")
-    assert sc.terrain_planes
-    path = ssp.export_scenario_ssp(sc, fmu_dir, tmp_path / "out" / "step.ssp")
-    terrain = tmp_path / "out" / "terrain.toml"
-    assert terrain.exists()
-    params = {p.name: p.value for p in ssp.ssp_parameter_set(path).parameters}
-    assert params["plant.terrain_file"] == str(terrain.resolve())  # absolute: see the docstring
-    assert zipfile.ZipFile(path).read("resources/terrain.toml") == terrain.read_bytes()
-    ssp.validate_ssd(path)
+def _ecos_cli_run(ecos, path, stop, folder):
+    config = folder / "csv.xml"
+    components = {}
+    for s in regress.KEY_SIGNALS:
+        comp, var = _component_variable(s)
+        components.setdefault(comp, []).append(var)
+    body = "".join(f'<ecos:component name="{c}">' + "".join(f'<ecos:variable name="{v}"/>' for v in vs)
+                   + "</ecos:component>" for c, vs in components.items())
+    config.write_text('<?xml version="1.0" encoding="UTF-8"?><ecos:CsvConfig xmlns:ecos='
+                      '"http://github.com/Ecos-platform/libecos/resources/schema/CsvConfig" decimationFactor='
+                      f'"{int(round(SAMPLE / 0.001))}"><ecos:components>{body}</ecos:components></ecos:CsvConfig>')
+    run = subprocess.run([ecos, "simulate", "--path", str(path), "--stopTime", repr(stop), "--stepSize", "0.001",
+                          "--parameterSet", ssp.PARAMETER_SET, "--csvConfig", str(config)],
+                         capture_output=True, text=True, timeout=900, cwd=folder)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    with open(folder / f"{path.stem}.csv", newline="") as fh:
+        header, *rows = list(csv.reader(fh, skipinitialspace=True))
+    names = {f"{h.split('::')[0]}.{h.split('::')[1].rsplit('[', 1)[0]}": i for i, h in enumerate(header) if "::" in h}
+    data = np.array([[float(x) for x in row] for row in rows])
+    return _table(data[:, header.index("time")], {s: data[:, names[s]] for s in regress.KEY_SIGNALS})
 
 
-def _compare(result, master, field):
-    """Max |fmpy - master| of a field, the fmpy result interpolated at the master's times."""
-    return float(np.max(np.abs(np.interp(master["time"], result["time"], result[field]) - master[field])))
-
-
-def test_run_reproduces_master(fmpy_run, master, scenario):
-    r = fmpy_run
-    n = int(round(DURATION / scenario.step))
-    assert len(r) == n + 1
-    np.testing.assert_allclose(r["time"], np.arange(n + 1) * scenario.step, rtol=0, atol=1e-12)
-    # fields are connector paths: <system input> and <component>.<variable>
-    assert "joystick.linear" in r.dtype.names and "plant.base.position.x" in r.dtype.names
-    assert ssp.connector_key("plant", "arm[1].angle") == "plant.arm[1].angle"
-    # a meaningful run: the arm settles near its reference and the machine drives off
-    assert r["plant.base.position.x"][-1] > 0.5
-    assert abs(r["plant.arm[1].angle"][-1] - scenario.arm_reference) < 0.1
-    assert np.all(np.isfinite(r["plant.base.position.z"]))
-    common = [f for f in master.dtype.names if f in r.dtype.names and f != "time"]
-    assert len(common) > 50
-    worst = {f: _compare(r, master, f) for f in common}
-    scale = {f: max(1.0, float(np.max(np.abs(master[f])))) for f in common}
-    bad = {f: d for f, d in worst.items() if d > 1e-9 * scale[f]}
-    assert not bad, f"fmpy.ssp and harness.master differ: {bad}"
-
-
-def test_plain_fmpy_fails_at_first_step(fmpy_runs):
-    """fmpy's own initialisation (every connector 0.0) feeds the plant the terrain normal
-    (0, 0, 0), which it refuses: why run_ssp initialises the connectors."""
-    assert fmpy_runs["fmpy_error"] is not None
-    assert "fmi2DoStep" in fmpy_runs["fmpy_error"] and "discard" in fmpy_runs["fmpy_error"]
-
-
-def test_run_ssp_rejects_missing_inputs_and_bad_mode(archive, scenario):
-    with pytest.raises(ssp.SspError, match="mode"):
-        ssp.run_ssp(archive, scenario, mode="jacobi")
-
-    class NoTerrain:
-        step, duration = scenario.step, 0.01
-
-        def inputs_at(self, t):
-            return {k: v for k, v in scenario.inputs_at(t).items() if not k.startswith("terrain")}
-
-    with pytest.raises(ssp.SspError, match="terrain.normal.x"):
-        ssp.run_ssp(archive, NoTerrain())
-    assert math.isclose(ssp.default_experiment(archive)["stop"], DURATION)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TOOL_SCENARIOS)
+@pytest.mark.parametrize("tool", ["libcosim", "ecos-api", "ecos-cli"])
+def test_independent_tools_agree_with_our_master(tool, name, archives, master_runs, request, tmp_path):
+    """libcosim and Ecos run the unchanged archive; the key signals stay in the regression band
+    of our master's run over the whole scenario."""
+    path, stop = archives[name], load_scenario(name).duration
+    if tool == "libcosim":
+        pytest.importorskip("libcosimpy")
+        result = _libcosim_run(path, stop)
+    elif tool == "ecos-api":
+        pytest.importorskip("ecospy")
+        result = _ecos_api_run(path, stop)
+    else:
+        result = _ecos_cli_run(request.getfixturevalue("ecos"), path, stop, tmp_path)
+    reference = master_runs[name]
+    assert result["time"][-1] >= stop - 2 * SAMPLE
+    reference = reference[reference["time"] <= result["time"][-1] + 1e-9]
+    assert not _band_failures(result, reference)

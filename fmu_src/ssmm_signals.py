@@ -1,0 +1,73 @@
+"""FMU: the scenario's signals (joystick, arm reference, terrain plane) for a self-contained system.
+
+Thin pythonfmu wrapper around ``ssmm_core.signals``: the String parameter ``signals`` holds every
+signal as breakpoints (JSON ``{"joystick.linear": [[t, value], ...], ...}``, linear in between,
+constant outside); the outputs play them. An exported SSP (``ssmm export-ssp``) wires these
+outputs to the drivetrain, the PID and the plant, so the archive has no inputs left at the
+system boundary and runs unchanged in any SSP tool. An output the parameter does not name keeps
+its start value (joystick and arm reference 0, terrain: the plane z = 0).
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # this FMU's resources folder
+from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs before any other import
+
+_bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
+SsmmSlave = _bundle.slave_base().SsmmSlave
+from pythonfmu import Fmi2Causality, String  # noqa: E402
+
+signals = _bundle.core("signals")
+
+_OUTPUTS = {  # name -> (unit, start, description)
+    "joystick.accelerator": ("1", 0.0, "Accelerator (throttle) of the joystick, 0..1"),
+    "joystick.linear": ("1", 0.0, "Forward/backward joystick deflection, -1..1"),
+    "joystick.turn": ("1", 0.0, "Turn joystick deflection, -1..1 (positive: left wheels forward)"),
+    "arm.reference": ("rad", 0.0, "Reference angle of the arm joint"),
+    "terrain.normal.x": ("1", 0.0, "x component of the ground plane normal"),
+    "terrain.normal.y": ("1", 0.0, "y component of the ground plane normal"),
+    "terrain.normal.z": ("1", 1.0, "z component of the ground plane normal"),
+    "terrain.offset": ("m", 0.0, "Offset rho of the ground plane n.P = rho"),
+}
+
+
+class SsmmSignals(SsmmSlave):
+    """Scenario signals: breakpoints in, their values at the communication points out.
+
+    At initialisation the outputs are the signals at the start time; after a step from t to
+    t + h they are the signals at t + h (no inputs, no internal state besides the time)."""
+
+    description = "SSMM scenario signals: joystick, arm reference and terrain plane from breakpoints"
+
+    FMI_UNITS = {n: v[0] for n, v in _OUTPUTS.items()}
+    FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _OUTPUTS}
+    FMI_INITIAL_DEPENDENCIES = {n: ["signals"] for n in _OUTPUTS}
+    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 0.001}
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for name, (_, start, descr) in _OUTPUTS.items():
+            self.add(name, Fmi2Causality.output, descr, start)
+        self.add("signals", Fmi2Causality.parameter,
+                 'Breakpoints of each output, JSON {"name": [[t, value], ...]} (s, output unit); '
+                 "linear in between, constant outside", "{}", String)
+        self._signals = None
+        self._start = 0.0
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start = float(start_time or 0.0)
+
+    def initialise(self):
+        self._signals = signals.Signals.from_json(self.values["signals"])
+        unknown = sorted(set(self._signals.names) - set(_OUTPUTS))
+        if unknown:
+            raise ValueError(f"parameter 'signals' names {unknown}, which are not outputs of this FMU "
+                             f"(outputs: {', '.join(_OUTPUTS)})")
+        self.values.update(self._signals.at(self._start))
+
+    def restore_internal_state(self, state):
+        self._signals = signals.Signals.from_json(self.values["signals"])
+
+    def step(self, current_time, step_size):
+        self.values.update(self._signals.at(current_time + step_size))
+        return None

@@ -1,0 +1,60 @@
+"""Time signals given by breakpoints: what a scenario feeds the machine (joystick, arm reference,
+terrain plane), played by the scenario-signal FMU.
+
+A signal is a list of ``(t, value)`` breakpoints with increasing (or repeated) t: linear in
+between, constant before the first and after the last, as ``numpy.interp`` evaluates it (so the
+FMU and a run without it give the same numbers). A set of named signals serialises to one JSON
+text, the FMU's ``signals`` parameter::
+
+    {"joystick.linear": [[0, 0], [2, 0], [2.4, 1]], "arm.reference": [[0, -0.5236]]}
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+
+class Signals:
+    """Named breakpoint signals; ``at(t)`` gives every value at time t (s)."""
+
+    def __init__(self, signals: dict):
+        self._tables = {}
+        for name, points in signals.items():
+            t, v = _breakpoints(name, points)
+            self._tables[name] = (t, v)
+
+    @property
+    def names(self) -> list:
+        return list(self._tables)
+
+    def at(self, t: float) -> dict:
+        return {name: float(np.interp(t, tv[0], tv[1])) for name, tv in self._tables.items()}
+
+    def to_json(self) -> str:
+        return json.dumps({n: [[float(a), float(b)] for a, b in zip(*tv)] for n, tv in self._tables.items()})
+
+    @classmethod
+    def from_json(cls, text: str) -> "Signals":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"signals: not JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise ValueError("signals: expected a JSON object {name: [[t, value], ...]}")
+        return cls(data)
+
+
+def _breakpoints(name, points):
+    try:
+        array = np.array(points, dtype=float).reshape(-1, 2)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"signal {name!r}: expected [[t, value], ...], got {points!r}") from exc
+    if len(array) == 0:
+        raise ValueError(f"signal {name!r} has no breakpoints")
+    if not all(math.isfinite(x) for x in array.ravel()):
+        raise ValueError(f"signal {name!r}: breakpoints must be finite numbers")
+    if np.any(np.diff(array[:, 0]) < 0):
+        raise ValueError(f"signal {name!r}: breakpoint times must not decrease")
+    return array[:, 0].copy(), array[:, 1].copy()
