@@ -42,7 +42,7 @@ import numpy as np
 
 from .checks import finite as _finite, nonneg as _nonneg, positive as _positive
 
-#: gravity (m/s^2), DESIGN.md
+#: gravity (m/s^2), docs/conventions.md
 G = 9.81
 #: default dead time T of the gain rule (s): see module docstring
 DEAD_TIME = 2.0

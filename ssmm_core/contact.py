@@ -5,7 +5,7 @@ of planes over rectangular x-y regions, each contact point using the plane under
 contact law itself runs compiled in :func:`ssmm_core.kernels.contact_forces`:
 
 * normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9);
-* tangential force from a deformation state u per point (spatial_v2 semantics, DESIGN.md):
+* tangential force from a deformation state u per point (spatial_v2 semantics, docs/conventions.md):
   sticking ``f_t = -sqrt(-δ)(Kt u + Dt u̇)`` with ``u̇`` the tangential point velocity; past
   the friction cone ``|f_t| = μ N`` with ``u̇`` chosen so the spring-damper gives that force;
   out of contact ``u̇ = -(Kt/Dt) u``.

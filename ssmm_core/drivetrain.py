@@ -4,7 +4,7 @@ Pure Python, no FMI, no numba. Two pieces:
 
 * :func:`joystick_torques` maps the operator joystick (accelerator, linear, turn) to the torque
   command of the right and left wheel pairs, exactly as the authors' follow-up model files do
-  (``shared/DESIGN.md``, "Reference facts").
+  (``docs/conventions.md``, "Reference facts").
 * :class:`TorqueRamp` rate-limits each wheel's torque command, reproducing the measured
   0.2 s acceleration / 0.1 s deceleration periods of §3.2.1. Its state is a plain numpy array
   (the current ramped torque of every wheel) that callers own, save and restore.
@@ -47,7 +47,7 @@ def _clip(x: float, lo: float, hi: float) -> float:
 def joystick_torques(accelerator, linear, turn, t_max=T_MAX) -> tuple[float, float]:
     """Joystick to wheel-pair torque command ``(T_right, T_left)`` in N m.
 
-    The rule (authors' follow-up model files, DESIGN.md):
+    The rule (authors' follow-up model files, docs/conventions.md):
 
     1. saturate: accelerator to [0, 1]; linear, turn to [-1, 1] (module docstring);
     2. if ``|linear| + |turn| > 1`` both are divided by that sum;

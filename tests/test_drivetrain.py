@@ -1,4 +1,4 @@
-"""Joystick map and torque ramp (ssmm_core.drivetrain) against DESIGN.md's reference facts."""
+"""Joystick map and torque ramp (ssmm_core.drivetrain) against the reference facts of docs/conventions.md."""
 import math
 
 import numpy as np
@@ -9,7 +9,7 @@ from ssmm_core import drivetrain as dt
 TMAX = 1976.4
 
 
-# ---- joystick map: expected values computed by hand from the DESIGN.md rule ---------------
+# ---- joystick map: expected values computed by hand from the rule in docs/conventions.md ---------------
 def test_straight_accelerator_03_gives_592_92_per_wheel():
     right, left = dt.joystick_torques(0.3, 1.0, 0.0)
     assert right == pytest.approx(592.92, abs=1e-9)

@@ -1,4 +1,4 @@
-"""The kinematic tree and the Cat 262C (table 3.1, appendix A.3, DESIGN.md reference facts)."""
+"""The kinematic tree and the Cat 262C (table 3.1, appendix A.3, docs/conventions.md reference facts)."""
 import numpy as np
 import pytest
 
