@@ -4,8 +4,9 @@ Prints, from one run on this machine (compare ratios, not absolute figures, acro
 
 * µs per derivative evaluation (kinematics + ABA + every contact point) for N_cp = 32, 64,
   128, called in a compiled loop (as the integrator does) and once per Python call;
-* Pinocchio's ``aba`` on the same tree from Python (the baseline; skipped if not installed)
-  and the numpy reference (CRBA + RNEA + solve);
+* ``dynamics.aba(model, data, ...)`` and Pinocchio's ``aba`` on the same tree from Python,
+  side by side with their ratio (the baseline; skipped if Pinocchio is not installed), and the
+  numpy reference (CRBA + RNEA + solve);
 * numba's first-call cost with an empty compile cache and with a warm one (fresh processes);
 * the real-time factor of a 10 s straight-line run with plain torques, stepping 1 ms and 10 ms.
 """
@@ -87,6 +88,16 @@ def pinocchio_cost(n=20000):
     return _best_of(lambda: [pin.aba(pm, pd, q, v, tau) for _ in range(n)]) / n * 1e6
 
 
+def model_data_aba_cost(n=20000):
+    """µs per ``dynamics.aba(model, data, x, q, qd, tau)`` call from Python (Cat 262C, the
+    state of :func:`pinocchio_cost`): the Pinocchio-shaped API, one compiled dispatch a call."""
+    model = cat262c()
+    data = dynamics.Data(model)
+    x, q, qd, tau = model.x0.copy(), model.q0.copy(), np.zeros(5), np.zeros(5)
+    dynamics.aba(model, data, x, q, qd, tau)  # compile outside the timing
+    return _best_of(lambda: [dynamics.aba(model, data, x, q, qd, tau) for _ in range(n)]) / n * 1e6
+
+
 def numpy_reference_cost(n=200):
     """µs per forward-dynamics solve with the numpy CRBA + RNEA references (no contact)."""
     model = cat262c()
@@ -139,9 +150,11 @@ def main(argv=None):
     for n_cp in (32, 64, 128):
         compiled, python, active, total = derivative_cost(n_cp, n)
         print(f"{n_cp:>6} {total:>7} {active:>7} {compiled:>12.2f} µs {python:>10.2f} µs")
+    ours = model_data_aba_cost(n)
     pin = pinocchio_cost(n)
-    print(f"Pinocchio aba (bare ABA, no contact), python call: "
-          + (f"{pin:.2f} µs" if pin is not None else "not installed"))
+    print(f"ssmm_core aba(model, data, ...) (bare ABA, no contact), python call: {ours:.2f} µs")
+    print(f"Pinocchio aba (bare ABA, no contact), python call:                 "
+          + (f"{pin:.2f} µs (ours / Pinocchio: {ours / pin:.2f})" if pin is not None else "not installed"))
     print(f"numpy reference CRBA+RNEA solve (no contact):      {numpy_reference_cost():.1f} µs")
     if not args.quick:
         cold, warm = compile_cost()

@@ -92,6 +92,57 @@ def _external_forces(model, f_ext):
     return np.ascontiguousarray(f)
 
 
+class Data:
+    """The workspace of one model, as Pinocchio's ``Data``: ``data = Data(model)`` once, then
+    :func:`aba` (model, data, ...) as often as needed, without allocation. Holds the packed
+    buffers of the compiled kernels and the results of the last call: ``a_base`` (6, base
+    spatial acceleration in F1, gravity included) and ``qdd`` (nj, rad/s^2), views into ``out``."""
+
+    def __init__(self, model: Model):
+        tf, ti, _ = packed_tree(model)
+        nf, ni = kernels.work_sizes(model.n_bodies, model.n_contact_points)
+        self.model = model
+        self.fb = np.concatenate([tf, np.zeros(nf + 13)])  # tree, workspace, normalised x
+        self.ib = np.concatenate([np.array([tf.size, ti.size], np.int64), ti, np.zeros(ni, np.int64)])
+        self.out = np.zeros(6 + model.n_joints)
+        self.a_base, self.qdd = self.out[:6], self.out[6:]
+        self.shapes = ((13,), (model.n_joints,), (model.n_joints,), (model.n_joints,))
+
+
+def _as_input(name, value, shape, check_finite):
+    """``value`` as a float64 C-contiguous array of ``shape`` (ValueError naming it if not)."""
+    arr = np.ascontiguousarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if check_finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}[{np.flatnonzero(~np.isfinite(arr.ravel()))[0]}] is not finite")
+    return arr
+
+
+def aba(model: Model, data: Data, x, q, qd, tau, f_ext=None, check_finite=False):
+    """Floating-base ABA into ``data``, Pinocchio's ``aba(model, data, q, v, tau)`` shape:
+    returns ``(data.a_base, data.qdd)`` for the base state ``x`` (13; the quaternion is
+    normalised), joint positions, velocities and applied torques (nj each: wheels, then arm)
+    and optional external forces ``f_ext`` ((n_bodies, 6), body coordinates). No friction and
+    no contact (the simulator adds those). Shapes are always checked (a wrong one would make
+    the compiled code read past an array); finiteness on request (``check_finite``). The
+    returned arrays are overwritten by the next call with ``data``."""
+    if data.model is not model:
+        raise ValueError("data was made for another model: use Data(model)")
+    s, nj = data.shapes[0], data.shapes[1]
+    # the fast path: arrays of the right shapes (numba itself checks type and dtype)
+    if check_finite or not (x.__class__ is np.ndarray and q.__class__ is np.ndarray and qd.__class__ is np.ndarray
+                            and tau.__class__ is np.ndarray and x.shape == s and q.shape == nj
+                            and qd.shape == nj and tau.shape == nj):
+        x, q, qd, tau = (_as_input(n, a, shape, check_finite)
+                         for n, a, shape in zip(("x", "q", "qd", "tau"), (x, q, qd, tau), data.shapes))
+    if f_ext is not None:
+        f_ext = _as_input("f_ext", f_ext, (model.n_bodies, 6), check_finite)
+    if not kernels.aba_data(data.fb, data.ib, x, q, qd, tau, f_ext, data.out):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    return data.a_base, data.qdd
+
+
 def forward_dynamics(model: Model, x, q, qd, tau, f_ext=None):
     """Floating-base ABA: ``(a_base, qdd)`` for the applied joint torques ``tau`` and external
     forces ``f_ext`` exactly as given (no friction, no contact: the simulator adds those).

@@ -668,3 +668,32 @@ def euler_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
     tree = tree_views(tf, ti)
     w = work_views(wf, wi, ti[0], ti[1])
     return euler_advance(tree, terrain, y, tau, h, n_steps, w, scratch[0])
+
+
+# ----------------------------------------------------------------------------- Model/Data entry
+
+@njit(**JIT)
+def aba_data(fb, ib, x, q, qd, tau, f_ext, out):
+    """Kinematics + ABA on the buffers of one ``dynamics.Data`` (a single dispatch from Python).
+
+    fb = [tree floats (ib[0]), workspace floats, 13 for the normalised base state];
+    ib = [len(tree floats), len(tree ints), tree ints, workspace ints]. ``f_ext``: (nb, 6) body
+    forces or None. Writes out = [a_base (6), qdd (nj)]; returns False (nothing written) for a
+    zero quaternion."""
+    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3])
+    if n == 0.0:
+        return False
+    ntf, nti = ib[0], ib[1]
+    ti = ib[2:2 + nti]
+    nb, nc = ti[0], ti[1]
+    tree = tree_views(fb[:ntf], ti)
+    xs = fb[fb.shape[0] - 13:]
+    w = work_views(fb[ntf:fb.shape[0] - 13], ib[2 + nti:], nb, nc)
+    for k in range(13):
+        xs[k] = x[k] / n if k < 4 else x[k]
+    kinematics(tree, xs, q, qd, w)
+    for i in range(nb):
+        for k in range(6):
+            w.fext[i, k] = 0.0 if f_ext is None else f_ext[i, k]
+    aba(tree, tau, w, out[6:], out[:6])
+    return True

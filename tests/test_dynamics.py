@@ -67,6 +67,53 @@ def test_aba_matches_pinocchio(machine, with_forces):
         assert np.abs(qdd - qdd_pin).max() < 1e-9 * scale
 
 
+@pytest.mark.parametrize("with_forces", [False, True])
+def test_model_data_aba_matches_pinocchio(machine, with_forces):
+    """aba(model, data, ...) against Pinocchio (independent) and forward_dynamics (the same
+    kernels; the quaternion is normalised in another order: round-off), one Data reused."""
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
+    pd = pm.createData()
+    rng = np.random.default_rng(14)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        x[:4] *= 3.0  # a quaternion that is not unit: normalised, as forward_dynamics does
+        tau = 500 * rng.normal(size=machine.n_joints)
+        fext = 1e3 * rng.normal(size=(machine.n_bodies, 6)) if with_forces else None
+        a_base, qdd = dyn.aba(machine, data, x, q, qd, tau, fext)
+        ref_a, ref_qdd = dyn.forward_dynamics(machine, x, q, qd, tau, fext)
+        np.testing.assert_allclose(np.r_[a_base, qdd], np.r_[ref_a, ref_qdd], rtol=1e-12, atol=1e-12)
+        q_pin, v_pin = interop.pinocchio_state(x, q, qd)
+        forces = interop.pinocchio_forces(fext if with_forces else np.zeros((machine.n_bodies, 6)))
+        ddq = pin.aba(pm, pd, q_pin, v_pin, np.concatenate([np.zeros(6), tau]), forces)
+        a_pin, qdd_pin = interop.from_pinocchio_acceleration(ddq)
+        scale = max(1.0, np.abs(ddq).max())
+        assert np.abs(a_base - a_pin).max() < 1e-9 * scale
+        assert np.abs(qdd - qdd_pin).max() < 1e-9 * scale
+
+
+def test_model_data_aba_refuses_bad_input(cat, three_link):
+    data = dyn.Data(cat)
+    x, q = cat.x0, cat.q0
+    z = np.zeros(cat.n_joints)
+    a, qdd = dyn.aba(cat, data, list(x), list(q), [0.0] * 5, [0.0] * 5)  # sequences are converted
+    assert a.shape == (6,) and qdd.shape == (5,)
+    with pytest.raises(ValueError, match=r"q must have shape \(5,\)"):
+        dyn.aba(cat, data, x, q[:4], z, z)
+    with pytest.raises(ValueError, match=r"f_ext must have shape"):
+        dyn.aba(cat, data, x, q, z, z, np.zeros((2, 6)))
+    with pytest.raises(ValueError, match="another model"):
+        dyn.aba(three_link, data, x, q, z, z)
+    with pytest.raises(ValueError, match="quaternion"):
+        dyn.aba(cat, data, np.r_[np.zeros(4), x[4:]], q, z, z)
+    bad = z.copy()
+    bad[2] = np.nan
+    with pytest.raises(ValueError, match=r"tau\[2\] is not finite"):
+        dyn.aba(cat, data, x, q, z, bad, check_finite=True)
+
+
 def test_base_alone_matches_eq_2_38():
     """A lone floating base with diagonal inertia: eq. 2.38 plus gravity (eq. 2.39)."""
     from conftest import block_model
