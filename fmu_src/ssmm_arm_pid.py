@@ -11,7 +11,6 @@ and the FMU state come from ``_slave_base.SsmmSlave``: invalid parameters are re
 initialisation and every step is then refused; a non-finite input or step size discards the
 step (integral and torque kept).
 """
-import math
 import os
 import sys
 
@@ -29,21 +28,7 @@ _INPUTS = {  # name -> (unit, description)
     "angle": ("rad", "Measured angle of the arm joint"),
     "rate": ("rad/s", "Measured angular rate of the arm joint"),
 }
-_KP, _KD, _KI = arm_pid.pid_gains(arm_pid.ARM_LENGTH, arm_pid.ARM_MASS, 0.0, arm_pid.DEAD_TIME, arm_pid.G)
-_PARAMETERS = {  # name -> (unit, start, description)
-    "arm_length": ("m", arm_pid.ARM_LENGTH, "Arm length l (thesis gain rule)"),
-    "arm_mass": ("kg", arm_pid.ARM_MASS, "Arm mass m_arm (thesis gain rule)"),
-    "load_mass": ("kg", 0.0, "Load mass at the arm tip m_load (thesis gain rule; 400 kg in the loaded tests)"),
-    "dead_time": ("s", arm_pid.DEAD_TIME,
-                  "Dead time T of the gain rule Kd = 0.5 Kp T, Ki = Kp/(2T); must be positive"),
-    "g": ("m/s2", arm_pid.G, "Gravitational acceleration (thesis gain rule)"),
-    "Kp": ("N.m/rad", _KP, "Proportional gain, used only when use_thesis_gains is false"),
-    "Kd": ("N.m.s/rad", _KD, "Derivative gain, used only when use_thesis_gains is false"),
-    "Ki": ("N.m/(rad.s)", _KI, "Integral gain, used only when use_thesis_gains is false"),
-    "friction": ("N.m.s/rad", 0.0, "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)"),
-    "torque_limit": ("N.m", arm_pid.TORQUE_LIMIT, "Symmetric limit of the output torque"),
-    "initial_torque": ("N.m", 0.0, "Torque the integral term holds at the start (integral preset)"),
-}
+_PARAMETERS = arm_pid.FMU_PARAMETERS  # name -> (unit, start, description)
 
 
 class SsmmArmPid(SsmmSlave):
@@ -83,17 +68,7 @@ class SsmmArmPid(SsmmSlave):
 
     def _controller(self):
         """The ArmPid for the current parameters; ValueError names the offending parameter."""
-        v = self.values
-        for name in _PARAMETERS:  # also those the chosen gain rule ignores
-            if not math.isfinite(v[name]):
-                raise ValueError(f"parameter '{name}' must be finite, got {v[name]!r}")
-        if v["dead_time"] <= 0.0:
-            raise ValueError(f"parameter 'dead_time' must be positive, got {v['dead_time']!r}")
-        if v["use_thesis_gains"]:
-            return arm_pid.ArmPid.from_thesis(
-                v["arm_length"], v["arm_mass"], v["load_mass"], v["dead_time"], v["g"],
-                c=v["friction"], torque_limit=v["torque_limit"])
-        return arm_pid.ArmPid(v["Kp"], v["Kd"], v["Ki"], v["friction"], v["torque_limit"])
+        return arm_pid.pid_from_parameters(self.values)[0]
 
     def _state(self, ctrl):
         if self._integral is None:

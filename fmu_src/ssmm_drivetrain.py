@@ -25,13 +25,7 @@ _INPUTS = {
     "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward)",
 }
 _WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
-_PARAMETERS = {  # name -> (unit, start, description)
-    "t_max": ("N.m", drivetrain.T_MAX, "Maximum torque per wheel Tmax; also the ramp full scale"),
-    "rise_time": ("s", drivetrain.RISE_TIME,
-                  "Ramp time from 0 to t_max while the torque magnitude grows (thesis 0.2 s)"),
-    "fall_time": ("s", drivetrain.FALL_TIME,
-                  "Ramp time from t_max to 0 while the torque magnitude shrinks (thesis 0.1 s)"),
-}
+_PARAMETERS = drivetrain.FMU_PARAMETERS  # name -> (unit, start, description)
 
 
 class SsmmDrivetrain(SsmmSlave):
@@ -64,7 +58,7 @@ class SsmmDrivetrain(SsmmSlave):
             self.add(name, Fmi2Causality.parameter, descr, start)
 
     def _drive(self):
-        return drivetrain.Drivetrain(*(self.values[n] for n in _PARAMETERS))
+        return drivetrain.drivetrain_from_parameters(self.values)
 
     def initialise(self):
         self._drivetrain = self._drive()  # ValueError names a non-finite or non-positive parameter

@@ -19,8 +19,7 @@ SsmmSlave = _bundle.slave_base().SsmmSlave
 from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 
 plant = _bundle.core("plant")
-_contact = _bundle.core("contact")
-load_terrain, parse_terrain, Terrain = _contact.load_terrain, _contact.parse_terrain, _contact.Terrain
+Terrain = _bundle.core("contact").Terrain
 cat262c = _bundle.core("model").cat262c
 SimulationError = _bundle.core("simulator").SimulationError
 
@@ -31,29 +30,7 @@ _WHEELS = ("front-right", "rear-right", "front-left", "rear-left")
 
 _TORQUES = [f"wheel[{k}].torque" for k in range(1, 5)] + [f"arm[{k}].torque" for k in range(1, _N_ARM + 1)]
 _TERRAIN = ["terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
-_PARAMETERS = {  # name -> (unit, start, description, PlantParameters field)
-    "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
-    "contact.K": ("N/m1.5", _MACHINE.contact.K, "Ground normal stiffness K of eq. 2.9", "K"),
-    "contact.D": ("N.s/m1.5", _MACHINE.contact.D, "Ground normal damping D of eq. 2.9", "D"),
-    "contact.mu": ("1", _MACHINE.contact.mu, "Coulomb friction coefficient of the ground", "mu"),
-    "contact.Kt": ("N/m1.5", _MACHINE.contact.Kt, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
-    "contact.Dt": ("N.s/m1.5", _MACHINE.contact.Dt, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
-    "wheel.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[0]),
-                       "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
-    "arm.friction": ("N.m.s/rad", float(_MACHINE.joint_friction[-1]),
-                     "Viscous friction of the arm joints", "arm_friction"),
-    "internal_step": ("s", 1e-3, "Internal fixed RK4 step of the plant", "step"),
-}
-_INITIAL = {  # name -> (unit, start, description)
-    "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0"),
-    "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0"),
-    "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95)"),
-    "initial.roll": ("rad", 0.0, "Initial roll of the base"),
-    "initial.pitch": ("rad", 0.0, "Initial pitch of the base"),
-    "initial.yaw": ("rad", 0.0, "Initial yaw of the base"),
-    **{f"initial.arm[{k + 1}].angle": ("rad", float(_MACHINE.q0[b - 1]), f"Initial angle of arm joint {k + 1}")
-       for k, b in enumerate(_MACHINE.arm_bodies)},
-}
+_PARAMETERS = plant.fmu_parameters(_MACHINE)  # name -> (unit, start, description, field)
 
 
 def _output_description(name):
@@ -70,7 +47,7 @@ class SsmmDynamics(SsmmSlave):
 
     FMI_UNITS = {**{n: "N.m" for n in _TORQUES}, "terrain.normal.x": "1", "terrain.normal.y": "1",
                  "terrain.normal.z": "1", "terrain.offset": "m",
-                 **{n: v[0] for n, v in _PARAMETERS.items()}, **{n: v[0] for n, v in _INITIAL.items()},
+                 **{n: v[0] for n, v in _PARAMETERS.items()},
                  **{n: plant.output_unit(n) for n in _OUTPUTS if plant.output_unit(n)}}
     FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _OUTPUTS}  # outputs are step results
     FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 1e-3}
@@ -89,8 +66,6 @@ class SsmmDynamics(SsmmSlave):
         self.add("contact_points_per_wheel", Fmi2Causality.parameter,
                  "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", 32, Integer)
         for name, (_, start, descr, _) in _PARAMETERS.items():
-            self.add(name, Fmi2Causality.parameter, descr, start)
-        for name, (_, start, descr) in _INITIAL.items():
             self.add(name, Fmi2Causality.parameter, descr, start)
         self.add("integrator", Fmi2Causality.parameter,
                  "Internal integrator: rk4 (classical Runge-Kutta, 4 evaluations a step) or euler "
@@ -119,16 +94,8 @@ class SsmmDynamics(SsmmSlave):
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):
-        v = self.values
-        p = plant.PlantParameters(
-            n_contact_points=v["contact_points_per_wheel"],
-            **{field: v[name] for name, (_, _, _, field) in _PARAMETERS.items()},
-            initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
-            initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
-            initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, _N_ARM + 1)),
-            parameter_file=v["parameter_file"] or None, integrator=v["integrator"])
-        self._terrain_file = (parse_terrain(v["terrain"], "parameter 'terrain'") if v["terrain"] else
-                              load_terrain(v["terrain_file"]) if v["terrain_file"] else None)
+        p = plant.parameters_from_values(self.values, _MACHINE)
+        self._terrain_file = plant.terrain_from_values(self.values)
         sim = plant.build_simulator(p, self._terrain_file or self._input_terrain())
         if len(sim.model.arm_bodies) != _N_ARM or len(sim.model.wheel_bodies) != 4:
             raise ValueError(f"parameter_file describes {len(sim.model.arm_bodies)} arm joints and "

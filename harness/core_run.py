@@ -6,6 +6,7 @@ the FMUs do not output (per-contact-point normal forces, fig. 4.8).
 """
 from __future__ import annotations
 
+import tempfile
 import time
 from pathlib import Path
 
@@ -13,40 +14,36 @@ import numpy as np
 
 from ssmm_core import arm_pid, drivetrain, plant
 from ssmm_core.contact import Terrain
+from ssmm_core.model import cat262c
 
-from .experiment import arm_holding_torque
+from .experiment import system_for
 from .scenario import Scenario
 
 
 def _terrain(scenario: Scenario) -> Terrain:
-    if scenario.terrain_planes:
-        default, *regions = scenario.terrain_planes
-        return Terrain.piecewise(default[:2], [(r, n, o) for n, o, r in regions])
     return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
 
 
-def run_core(scenario: Scenario, contact_points=32, step=None, record_contacts=False):
+def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts=False):
     """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time", the plant
     output names and "pid.torque" (N m, the torque applied over the step that starts at each
     record time) to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
-    ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N."""
-    step = step or scenario.step
-    params = plant.PlantParameters(n_contact_points=contact_points, load_mass=scenario.load_mass,
-                                   initial_arm_angles=(scenario.arm_reference,))
-    for name, value in scenario.plant.items():  # FMU parameter names -> PlantParameters fields
-        field = {"contact.K": "K", "contact.D": "D", "contact.mu": "mu", "contact.Kt": "Kt", "contact.Dt": "Dt",
-                 "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
-                 "internal_step": "step", "integrator": "integrator"}.get(name)
-        if field is None:
-            raise ValueError(f"core run: plant parameter {name!r} is not supported")
-        setattr(params, field, value)
-    sim = plant.build_simulator(params, _terrain(scenario))
+    ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N.
+
+    The components are those of the FMU run (:func:`harness.experiment.system_for`, the same
+    parameter values, read by the same ``ssmm_core`` constructors the FMUs use), so every
+    override of the scenario or the command line reaches both runs."""
+    with tempfile.TemporaryDirectory(prefix="ssmm_core_run_") as tmp:
+        system = system_for(scenario, tmp, contact_points, step)
+        values = {c.name: dict(c.parameters) for c in system.components}
+        machine = cat262c()
+        params = plant.parameters_from_values(values["plant"], machine)
+        sim = plant.build_simulator(params, plant.terrain_from_values(values["plant"]) or _terrain(scenario))
+    step = system.step
     outputs = plant.PlantOutputs(sim)
-    drive = drivetrain.Drivetrain()
-    pid = arm_pid.ArmPid.from_thesis(load_mass=scenario.load_mass, **{
-        k: v for k, v in scenario.pid.items() if k in ("dead_time", "arm_length", "arm_mass")})
+    drive = drivetrain.drivetrain_from_parameters(values["drivetrain"])
+    pid, pid_state = arm_pid.pid_from_parameters(values["pid"])
     ramp = drive.initial_state()
-    pid_state = pid.initial_state(arm_holding_torque(scenario.load_mass, scenario.arm_reference))
     wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in range(1, 5)]
     n_steps = int(round(scenario.duration / step))
     every = max(1, int(round(scenario.record_interval / step)))

@@ -154,3 +154,38 @@ class ArmPid:
         if integral is None or isinstance(integral, (np.ndarray, list, tuple)):
             raise ValueError(f"PID state must have shape (1,), got {np.shape(state)}")
         return _finite("state[0] (integral)", integral)
+
+
+_KP, _KD, _KI = pid_gains(ARM_LENGTH, ARM_MASS, 0.0, DEAD_TIME, G)
+#: the PID FMU's Real parameters, declared once: name -> (unit, default, description); plus the
+#: Boolean ``use_thesis_gains`` (default true)
+FMU_PARAMETERS = {
+    "arm_length": ("m", ARM_LENGTH, "Arm length l (thesis gain rule)"),
+    "arm_mass": ("kg", ARM_MASS, "Arm mass m_arm (thesis gain rule)"),
+    "load_mass": ("kg", 0.0, "Load mass at the arm tip m_load (thesis gain rule; 400 kg in the loaded tests)"),
+    "dead_time": ("s", DEAD_TIME, "Dead time T of the gain rule Kd = 0.5 Kp T, Ki = Kp/(2T); must be positive"),
+    "g": ("m/s2", G, "Gravitational acceleration (thesis gain rule)"),
+    "Kp": ("N.m/rad", _KP, "Proportional gain, used only when use_thesis_gains is false"),
+    "Kd": ("N.m.s/rad", _KD, "Derivative gain, used only when use_thesis_gains is false"),
+    "Ki": ("N.m/(rad.s)", _KI, "Integral gain, used only when use_thesis_gains is false"),
+    "friction": ("N.m.s/rad", 0.0, "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)"),
+    "torque_limit": ("N.m", TORQUE_LIMIT, "Symmetric limit of the output torque"),
+    "initial_torque": ("N.m", 0.0, "Torque the integral term holds at the start (integral preset)"),
+}
+
+
+def pid_from_parameters(values: dict):
+    """``(ArmPid, initial state)`` of FMU parameter values (names of :data:`FMU_PARAMETERS` and
+    ``use_thesis_gains``; missing ones take their default); ValueError naming a bad one."""
+    v = {name: values.get(name, default) for name, (_, default, _) in FMU_PARAMETERS.items()}
+    for name, value in v.items():  # also those the chosen gain rule ignores
+        if not math.isfinite(value):
+            raise ValueError(f"parameter '{name}' must be finite, got {value!r}")
+    if v["dead_time"] <= 0.0:
+        raise ValueError(f"parameter 'dead_time' must be positive, got {v['dead_time']!r}")
+    if values.get("use_thesis_gains", True):
+        ctrl = ArmPid.from_thesis(v["arm_length"], v["arm_mass"], v["load_mass"], v["dead_time"], v["g"],
+                                  c=v["friction"], torque_limit=v["torque_limit"])
+    else:
+        ctrl = ArmPid(v["Kp"], v["Kd"], v["Ki"], v["friction"], v["torque_limit"])
+    return ctrl, ctrl.initial_state(v["initial_torque"])

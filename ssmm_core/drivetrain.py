@@ -202,3 +202,18 @@ class Drivetrain:
     def step(self, state, accelerator, linear, turn, dt) -> np.ndarray:
         t_right, t_left = joystick_torques(accelerator, linear, turn, self.t_max)
         return self.ramp.step(state, (t_right, t_right, t_left, t_left), dt)
+
+
+#: the drivetrain FMU's parameters, declared once: name -> (unit, default, description)
+FMU_PARAMETERS = {
+    "t_max": ("N.m", T_MAX, "Maximum torque per wheel Tmax; also the ramp full scale"),
+    "rise_time": ("s", RISE_TIME, "Ramp time from 0 to t_max while the torque magnitude grows (thesis 0.2 s)"),
+    "fall_time": ("s", FALL_TIME, "Ramp time from t_max to 0 while the torque magnitude shrinks (thesis 0.1 s)"),
+}
+
+
+def drivetrain_from_parameters(values: dict) -> Drivetrain:
+    """The Drivetrain of FMU parameter values (names of :data:`FMU_PARAMETERS`; missing ones take
+    their default); ValueError naming a non-finite or non-positive one."""
+    v = {name: values.get(name, default) for name, (_, default, _) in FMU_PARAMETERS.items()}
+    return Drivetrain(v["t_max"], v["rise_time"], v["fall_time"])

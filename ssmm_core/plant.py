@@ -51,6 +51,62 @@ class PlantParameters:
     parameter_file: str | None = None
 
 
+def fmu_parameters(machine) -> dict:
+    """The plant FMU's Real parameters for ``machine`` (its defaults), declared once:
+    name -> (unit, default, description, PlantParameters field or None). The Integer
+    ``contact_points_per_wheel`` and the Strings ``integrator``, ``parameter_file``,
+    ``terrain_file``, ``terrain`` complete them (see :func:`parameters_from_values`)."""
+    c = machine.contact
+    table = {
+        "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
+        "contact.K": ("N/m1.5", c.K, "Ground normal stiffness K of eq. 2.9", "K"),
+        "contact.D": ("N.s/m1.5", c.D, "Ground normal damping D of eq. 2.9", "D"),
+        "contact.mu": ("1", c.mu, "Coulomb friction coefficient of the ground", "mu"),
+        "contact.Kt": ("N/m1.5", c.Kt, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
+        "contact.Dt": ("N.s/m1.5", c.Dt, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
+        "wheel.friction": ("N.m.s/rad", float(machine.joint_friction[0]),
+                           "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
+        "arm.friction": ("N.m.s/rad", float(machine.joint_friction[-1]),
+                         "Viscous friction of the arm joints", "arm_friction"),
+        "internal_step": ("s", 1e-3, "Internal fixed RK4 step of the plant", "step"),
+        "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0", None),
+        "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0", None),
+        "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95)", None),
+        "initial.roll": ("rad", 0.0, "Initial roll of the base", None),
+        "initial.pitch": ("rad", 0.0, "Initial pitch of the base", None),
+        "initial.yaw": ("rad", 0.0, "Initial yaw of the base", None),
+    }
+    for k, b in enumerate(machine.arm_bodies, 1):
+        table[f"initial.arm[{k}].angle"] = ("rad", float(machine.q0[b - 1]), f"Initial angle of arm joint {k}", None)
+    return table
+
+
+def parameters_from_values(values: dict, machine) -> PlantParameters:
+    """The PlantParameters of plant FMU parameter values (missing ones take the defaults of
+    :func:`fmu_parameters` for ``machine``)."""
+    table = fmu_parameters(machine)
+    v = {name: values.get(name, spec[1]) for name, spec in table.items()}
+    return PlantParameters(
+        n_contact_points=int(values.get("contact_points_per_wheel", 32)),
+        **{spec[3]: v[name] for name, spec in table.items() if spec[3]},
+        initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
+        initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
+        initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
+        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", "rk4"))
+
+
+def terrain_from_values(values: dict) -> Terrain | None:
+    """The piecewise terrain the plant FMU parameters give (``terrain`` text, else
+    ``terrain_file``), or None: the terrain inputs then define the plane."""
+    from .contact import load_terrain, parse_terrain
+
+    if values.get("terrain"):
+        return parse_terrain(values["terrain"], "parameter 'terrain'")
+    if values.get("terrain_file"):
+        return load_terrain(values["terrain_file"])
+    return None
+
+
 def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simulator:
     """A simulator for the parameters; ValueError naming the parameter if one is invalid."""
     params = load_parameters(p.parameter_file or None)
