@@ -5,8 +5,10 @@
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm validate                    all thesis experiments + the validation report
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
+    ssmm animate RUN_DIR             watch a run: a 3-D page (three.js), or --format mp4|gif
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
     ssmm sweep straight --set plant.contact.mu=0.6,0.8    a parameter grid on Dask
+    ssmm export-ssp straight         a self-contained SSP archive of a scenario (libcosim, Ecos)
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import sys
 from pathlib import Path
 
 from .experiment import DEFAULT_FMU_DIR
-from .scenario import ScenarioError, list_scenarios, load_scenario
+from .scenario import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
 
 DEFAULT_RESULTS = Path("results")
 
@@ -42,14 +44,29 @@ def cmd_list(args):
         print(f"{name:18s} {scenario.duration:5.1f} s  {scenario.description}")
 
 
+def _version():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ssmm")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def cmd_run(args):
     from . import experiment
 
     scenario = load_scenario(args.scenario)
+    if args.step is not None:
+        set_value(scenario, "step", args.step, f"--step {args.step}")
+    if args.contact_points is not None:
+        set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
+                  f"--contact-points {args.contact_points}")
+    check_scenario(scenario)  # everything before a folder is made or an FMU built
     out = Path(args.out) if args.out else DEFAULT_RESULTS / scenario.name
     fmu_dir = Path(args.fmus)
     _ensure_fmus(fmu_dir, args.rebuild)
-    result = experiment.run_scenario(scenario, out, fmu_dir, args.contact_points, args.step)
+    result = experiment.run_scenario(scenario, out, fmu_dir)
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.1f} s "
           f"({result.real_time_factor:.1f}x real time) -> {result.csv}")
     if not args.no_plots:
@@ -73,9 +90,21 @@ def cmd_report(args):
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
-        raise SystemExit(f"error: {run_dir} is not a folder")
+        raise ScenarioError(f"{run_dir}: no such folder (give a folder written by 'ssmm run' or 'ssmm validate')")
     single = (run_dir / "results.csv").exists()
     print(report.report_single_run(run_dir) if single else report.write_report(run_dir))
+
+
+def cmd_animate(args):
+    from . import animate
+
+    run_dir = Path(args.run_dir)
+    path = animate.animate(run_dir, args.format, fps=args.fps, size=args.size, speed=args.speed, out=args.out,
+                           arrows=args.arrows)
+    print(path)
+    if (run_dir / "report.html").exists():  # the report embeds the poster frame and links the animation
+        from . import report
+        print(report.report_single_run(run_dir))
 
 
 def cmd_regress(args):
@@ -97,75 +126,140 @@ def cmd_sweep(args):
     for text in args.set:
         name, values = sweep.parse_set(text)
         if name in parameters:
-            raise SystemExit(f"error: --set {name} given twice")
+            raise ScenarioError(f"--set {name}: given twice (give every value in one --set {name}=V1,V2,...)")
         parameters[name] = values
-    scenario = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else DEFAULT_RESULTS / f"{scenario.name}_sweep"
-    if not args.scheduler:
-        _ensure_fmus(Path(args.fmus), args.rebuild)
+    if args.workers < 1:
+        raise ScenarioError(f"--workers {args.workers}: must be at least 1")
+    # every point checked before the FMUs are built or a Dask cluster starts
+    points = sweep.check_grid(args.scenario, parameters, args.duration)
+    out = args.out or str(DEFAULT_RESULTS / f"{points[0].name}_sweep")
+    _ensure_fmus(Path(args.fmus), args.rebuild)  # the client sends them to the workers
     rows = sweep.sweep(args.scenario, parameters, out, Path(args.fmus), scheduler=args.scheduler,
                        n_workers=args.workers, duration=args.duration)
     failed = sum(1 for row in rows if row["error"])
-    print(f"{len(rows)} points, {failed} failed -> {out / 'sweep.csv'}")
+    print(f"{len(rows)} points, {failed} failed -> {sweep.join(out, 'sweep.csv')}")
     if failed:
         raise SystemExit(1)
+
+
+def cmd_export_ssp(args):
+    from . import ssp
+
+    scenario = load_scenario(args.scenario)
+    if args.contact_points is not None:
+        set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
+                  f"--contact-points {args.contact_points}")
+    check_scenario(scenario)
+    fmu_dir = Path(args.fmus)
+    _ensure_fmus(fmu_dir, args.rebuild)
+    out = Path(args.out) if args.out else fmu_dir / f"{scenario.name}.ssp"
+    print(ssp.export_scenario_ssp(scenario, fmu_dir, out))
 
 
 def parser():
     p = argparse.ArgumentParser(prog="ssmm", description="SSMM co-simulation: skid-steer mobile manipulator "
                                 "FMUs (dynamics, drivetrain, arm PID) and the thesis's experiments.",
-                                epilog="Start with: ssmm run straight   (builds the FMUs if needed)",
+                                epilog="Start with: ssmm run straight   (builds the FMUs if needed). Exit status: "
+                                "0 done, 1 a run failed, 2 bad input, 130 interrupted (Ctrl-C).",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     fmus = dict(default=str(DEFAULT_FMU_DIR), help="folder of the FMUs (default: the project's build/)")
 
-    b = sub.add_parser("build", help="build the three FMUs from fmu_src/ and validate them")
+    b = sub.add_parser("build", help="build the FMUs from fmu_src/ and validate them",
+                       description="Build the plant, drivetrain, arm-PID and scenario-signal FMUs from fmu_src/ (pythonfmu, "
+                       "with ssmm_core bundled) into OUT and validate each with fmpy.")
     b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="output folder (default: build/)")
     b.set_defaults(func=cmd_build)
 
-    sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=cmd_list)
+    sub.add_parser("list", help="list the shipped scenarios",
+                   description="List the shipped scenarios (name, duration, description); any of them, or a "
+                   ".toml file of your own, is a SCENARIO for 'ssmm run' and 'ssmm sweep'.").set_defaults(func=cmd_list)
 
     r = sub.add_parser("run", help="co-simulate a scenario through the three FMUs",
                        description="Run SCENARIO (a shipped name, see 'ssmm list', or a .toml file) through the "
                        "three-FMU co-simulation; write results.csv, run.json, PNG plots and report.html.")
     r.add_argument("scenario", help="scenario name or .toml file")
     r.add_argument("--out", help="results folder (default: results/<scenario>)")
-    r.add_argument("--contact-points", type=int, metavar="N", help="contact points per wheel (default 32)")
-    r.add_argument("--step", type=float, metavar="S", help="communication step in s (default: the scenario's, 1 ms)")
+    r.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default 32; at least 8 "
+                   "for the Cat 262C: fewer make a polygon the machine rocks on)")
+    r.add_argument("--step", metavar="S", help="communication step, s or with a unit ('0.5 ms') "
+                   "(default: the scenario's, 1 ms)")
     r.add_argument("--no-plots", action="store_true", help="write only the CSV and run.json")
     r.add_argument("--fmus", **fmus)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     r.set_defaults(func=cmd_run)
 
-    v = sub.add_parser("validate", help="run all thesis experiments and write the validation report")
+    v = sub.add_parser("validate", help="run all thesis experiments and write the validation report",
+                       description="Run the thesis's experiments (straight with 32, 64 and 128 contact points per "
+                       "wheel, turns, loaded runs, circle) into OUT/<run> and write OUT/report.html comparing "
+                       "them with the thesis's chapter-4 numbers.")
     v.add_argument("--out", default=str(DEFAULT_RESULTS / "validation"), help="folder for the runs and report")
     v.add_argument("--fmus", **fmus)
     v.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     v.set_defaults(func=cmd_validate)
 
-    rp = sub.add_parser("report", help="write report.html for a run folder or a validation folder")
+    rp = sub.add_parser("report", help="write report.html for a run folder or a validation folder",
+                        description="(Re)write report.html of RUN_DIR: one run (a folder with results.csv) or a "
+                        "folder of runs such as 'ssmm validate' writes.")
     rp.add_argument("run_dir", help="a folder written by 'ssmm run' or 'ssmm validate'")
     rp.set_defaults(func=cmd_report)
 
-    g = sub.add_parser("regress", help="compare fresh FMU runs with the reference results in tests/reference")
+    a = sub.add_parser("animate", help="watch a run: a 3-D interactive page, or an mp4 / gif video",
+                       description="Draw the run in RUN_DIR in 3-D: the machine (base, wheels with a spoke, arm, "
+                       "bucket), the terrain, the contact points in contact coloured by their normal force, a "
+                       "camera that follows the base, and time, speed, yaw rate and arm angle. html: one "
+                       "self-contained page (three.js inline; play/pause, time slider, speed, orbit camera); "
+                       "mp4 and gif: a video rendered headless (matplotlib; mp4 needs ffmpeg). Writes "
+                       "RUN_DIR/animation.<format> and animation_poster.png, and refreshes report.html.")
+    a.add_argument("run_dir", help="a folder written by 'ssmm run'")
+    a.add_argument("--format", default="html", choices=("html", "mp4", "gif"), help="default html")
+    a.add_argument("--fps", type=float, metavar="N", help="frames per second (default: mp4 25, gif 12; html: "
+                   "50 recorded states per simulated second)")
+    a.add_argument("--size", metavar="WxH", help="video frame size in pixels (default: mp4 960x540, gif 640x360)")
+    a.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="playback speed: simulated seconds per second (default 1)")
+    a.add_argument("--arrows", action="store_true", help="draw the contact normal forces as arrows (video)")
+    a.add_argument("--out", metavar="FILE", help="output file (default: RUN_DIR/animation.<format>)")
+    a.set_defaults(func=cmd_animate)
+
+    g = sub.add_parser("regress", help="compare fresh FMU runs with the reference results in tests/reference",
+                       description="Run the reference scenarios through the FMUs and compare their key signals "
+                       "with tests/reference (fmi-cross-check style); exit 1 if one differs. --update "
+                       "regenerates the references.")
     g.add_argument("names", nargs="*", help="scenarios to check (default: all references)")
     g.add_argument("--update", action="store_true", help="regenerate the reference results instead")
     g.add_argument("--fmus", **fmus)
     g.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     g.set_defaults(func=cmd_regress)
 
+    e = sub.add_parser("export-ssp", help="write a self-contained SSP archive of a scenario",
+                       description="Write SCENARIO as one SSP 1.0 archive: the plant, drivetrain, arm-PID and "
+                       "scenario-signal FMUs, their parameter values (parameter set 'default') and the terrain, "
+                       "with no input left at the system boundary, so that it runs unchanged in SSP tools "
+                       "(OSP libcosim, Ecos: '--parameterSet default').")
+    e.add_argument("scenario", help="scenario name or .toml file")
+    e.add_argument("--out", metavar="FILE", help="archive to write (default: <fmus>/<scenario>.ssp)")
+    e.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default 32)")
+    e.add_argument("--fmus", **fmus)
+    e.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    e.set_defaults(func=cmd_export_ssp)
+
     sw = sub.add_parser("sweep", help="run a parameter grid of a scenario on Dask (sweep.csv of metrics)",
                         description="Run every combination of the --set values of SCENARIO, one three-FMU run "
                         "per point, on a local Dask cluster (or the scheduler at --scheduler); write "
-                        "OUT/<index>/results.csv and OUT/sweep.csv (parameters, metrics, wall time, error).")
+                        "OUT/<index>/results.csv and OUT/sweep.csv (parameters, metrics, wall time, error; grid "
+                        "order). Every point is checked before the cluster starts; the results come back to "
+                        "this machine (or to the fsspec URL OUT); the same command again resumes an "
+                        "interrupted sweep, reusing finished points.")
     sw.add_argument("scenario", help="scenario name or .toml file")
     sw.add_argument("--set", action="append", required=True, metavar="NAME=V1,V2,...",
                     help="a parameter and its values: component.variable (plant.contact.mu, pid.dead_time, "
                     "drivetrain.<var>) or load_mass; repeat for a grid")
-    sw.add_argument("--out", help="results folder (default: results/<scenario>_sweep)")
+    sw.add_argument("--out", help="results folder or fsspec URL (default: results/<scenario>_sweep)")
     sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a LocalCluster)")
     sw.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes (default 2)")
-    sw.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    sw.add_argument("--duration", metavar="S", help="override the scenario's duration (s, or with a unit)")
     sw.add_argument("--fmus", **fmus)
     sw.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     sw.set_defaults(func=cmd_sweep)
@@ -177,9 +271,12 @@ def main(argv=None):
     code = 0
     try:
         args.func(args)
-    except ScenarioError as exc:
+    except ScenarioError as exc:  # bad input: refused before anything ran
         print(f"error: {exc}", file=sys.stderr)
         code = 2
+    except KeyboardInterrupt as exc:  # Ctrl-C; a run stops at a communication point (master.Interrupted)
+        print(f"interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
+        code = 130
     except SystemExit as exc:
         if isinstance(exc.code, str):
             print(exc.code, file=sys.stderr)
@@ -190,9 +287,6 @@ def main(argv=None):
             raise
         print(f"error: {exc}", file=sys.stderr)
         code = 1
-    if "fmpy" in sys.modules:  # the FMUs ran in this process; every result file is closed by now
-        from .master import exit_without_teardown
-        exit_without_teardown(code)
     return code
 
 

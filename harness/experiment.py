@@ -1,6 +1,7 @@
 """From a scenario to a configured system and a run (the ``ssmm run`` command)."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -9,10 +10,11 @@ from ssmm_core import dynamics
 from ssmm_core.model import cat262c
 
 from .master import RunResult, run_system
-from .scenario import Scenario
+from .scenario import Scenario, check_scenario, set_value
 from .system import System, ssmm_system
 
 DEFAULT_FMU_DIR = Path(__file__).resolve().parents[1] / "build"
+DEFAULT_CONTACT_POINTS = 32  # per wheel, the plant FMU's default (ssmm_core.plant.PlantParameters)
 
 
 def arm_holding_torque(load_mass=0.0, arm_angle=None) -> float:
@@ -40,25 +42,44 @@ def write_terrain_file(planes, path: Path) -> Path:
 
 
 def system_for(scenario: Scenario, out_dir, contact_points=None, step=None) -> System:
-    """The SSMM system configured for a scenario (load, terrain, arm start, overrides)."""
+    """The SSMM system configured for a scenario (load, terrain, arm start, overrides);
+    ``contact_points`` and ``step`` (a command line's) win over the scenario's."""
     plant = {"load_mass": scenario.load_mass, "initial.arm[1].angle": scenario.arm_reference}
-    if contact_points is not None:
-        plant["contact_points_per_wheel"] = int(contact_points)
     if scenario.terrain_planes:
         plant["terrain_file"] = str(write_terrain_file(scenario.terrain_planes, Path(out_dir) / "terrain.toml"))
     plant.update(scenario.plant)
+    if contact_points is not None:
+        plant["contact_points_per_wheel"] = int(contact_points)
     pid = {"load_mass": scenario.load_mass,
            "initial_torque": arm_holding_torque(scenario.load_mass, scenario.arm_reference)}
     pid.update(scenario.pid)
     return ssmm_system(plant, dict(scenario.drivetrain), pid, step or scenario.step)
 
 
+#: files of a run folder that a new run replaces: a failed or interrupted run must not leave
+#: an earlier run's run.json or report claiming success next to its results.csv
+STALE = ("run.json", "report.html", "results.csv", "terrain.toml")
+
+
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,
                  step=None, progress=True) -> RunResult:
-    """Run one scenario through the three-FMU co-simulation into ``out_dir``."""
+    """Run one scenario through the three-FMU co-simulation into ``out_dir``. The values are
+    checked first (:func:`harness.scenario.check_scenario`, ScenarioError before anything runs);
+    the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
+    run at the next communication point (:class:`harness.master.Interrupted`)."""
+    checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where))
+    if contact_points is not None:
+        set_value(checked, "plant.contact_points_per_wheel", contact_points, "contact_points")
+    if step is not None:
+        set_value(checked, "step", step, "step")
+    check_scenario(checked)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for name in STALE:
+        (out_dir / name).unlink(missing_ok=True)
     system = system_for(scenario, out_dir, contact_points, step)
-    if scenario.source:
-        (out_dir / "scenario.toml").write_text(Path(scenario.source).read_text())
-    return run_system(system, scenario, fmu_dir, out_dir, progress=progress)
+    if scenario.text or scenario.source:
+        (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text())
+    n_cp = system.component("plant").parameters.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
+    return run_system(system, scenario, fmu_dir, out_dir, progress=progress,
+                      label=f"{scenario.name} ({n_cp} contact points/wheel)")

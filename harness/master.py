@@ -23,8 +23,10 @@ import csv
 import dataclasses
 import json
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,27 +36,49 @@ from .scenario import Scenario
 from .system import System
 
 
-def exit_without_teardown(code=0):
-    """Leave the process now, flushed, skipping the interpreter's teardown: after the plant FMU
-    ran in a process, pythonfmu 0.7 can crash that teardown (README "Known issues"). Call it once
-    every result file is closed."""
-    import logging
-    import os
-
-    try:
-        logging.shutdown()
-        sys.stdout.flush()
-        sys.stderr.flush()
-    finally:
-        os._exit(code)
-
-
 class RunError(RuntimeError):
     """A co-simulation stopped early; the results up to ``t_failed`` are on disk."""
 
     def __init__(self, message, t_failed=None):
         super().__init__(message)
         self.t_failed = t_failed
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a run at the communication point ``t_stopped`` (s); results.csv holds
+    every row up to it and run.json says ``"status": "interrupted"``."""
+
+    def __init__(self, message, t_stopped, csv_path):
+        super().__init__(message)
+        self.t_stopped, self.csv = t_stopped, csv_path
+
+
+class _StopOnInterrupt:
+    """While installed, Ctrl-C (SIGINT) asks the run to stop at the next communication point
+    instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
+    (pythonfmu turns it into fmi2Fatal and the run fails). A second Ctrl-C interrupts at once.
+    Signal handlers live in the main thread: elsewhere (a Dask worker thread) it does nothing."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def install(self):
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # e.g. started in the background
+            self._old = signal.signal(signal.SIGINT, self._handle) or signal.default_int_handler
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            self.restore()
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 @dataclasses.dataclass
@@ -230,16 +254,21 @@ def _ports(pairs, instances):
     return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
 
 
-def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True) -> RunResult:
+def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True,
+               label=None) -> RunResult:
     """Co-simulate ``system`` under ``scenario``; write ``out_dir/results.csv`` and ``run.json``.
 
     record: (component, variable) pairs to record (default: every Real output, plus the
-    system inputs). Raises RunError (results so far kept) if a component fails.
+    system inputs). label: of the progress line (default: the scenario's name). Raises RunError
+    (results so far kept, run.json "status": "failed") if a component fails, and Interrupted
+    after Ctrl-C (the run stops at the next communication point, see :class:`_StopOnInterrupt`).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     unzip_root = Path(tempfile.mkdtemp(prefix="ssmm_run_"))
     instances = {}
+    stop = _StopOnInterrupt().install()
+    stopped_at = None  # the step index the run stopped at after Ctrl-C
     try:
         for comp in system.components:
             instances[comp.name] = _Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
@@ -263,7 +292,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         n_steps = int(round(scenario.duration / system.step))
         every = max(1, int(round(scenario.record_interval / system.step)))
         flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))
-        bar = Progress(scenario.duration, scenario.name, progress)
+        bar = Progress(scenario.duration, label or scenario.name, progress)
         order = [instances[c.name] for c in system.components]
         csv_path = out_dir / "results.csv"
         t0 = time.perf_counter()
@@ -273,7 +302,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
 
             times = (np.arange(n_steps + 1) * system.step).tolist()
             table = scenario.inputs_on(np.asarray(times))
-            input_rows = np.column_stack([table[name] for name in system.inputs]).tolist()
+            input_rows = (np.column_stack([table[name] for name in system.inputs]).tolist() if system.inputs
+                          else [[]] * len(times))  # a self-contained system (an SSP archive)
             in_columns = {name: k for k, name in enumerate(system.inputs)}
             feeds = [(port, [in_columns[input_targets[s][1]] for s in slots]) for port, slots in inputs]
 
@@ -322,12 +352,28 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                     if (k + 1) % flush_every == 0:
                         fh.flush()
                     bar.update(times[k + 1])
+                if stop.requested:  # Ctrl-C: end on this communication point, its row written
+                    if (k + 1) % every:
+                        write_row(k + 1)
+                    stopped_at = k + 1
+                    break
         wall = time.perf_counter() - t0
+        if stopped_at is not None:
+            t_stop = times[stopped_at]
+            bar.update(t_stop, final=True)
+            result = RunResult(out_dir, csv_path, wall, t_stop / max(wall, 1e-9), stopped_at)
+            _write_metadata(out_dir, system, scenario, result, status="interrupted", t_end=t_stop)
+            raise Interrupted(f"{scenario.name} stopped at t = {t_stop:.3f} s; {csv_path} is complete up to "
+                              "then, run.json marked interrupted", t_stop, csv_path)
         bar.update(scenario.duration, final=True)
         result = RunResult(out_dir, csv_path, wall, scenario.duration / wall, n_steps)
         _write_metadata(out_dir, system, scenario, result)
         return result
+    except RunError as exc:
+        _write_metadata(out_dir, system, scenario, None, status="failed", error=str(exc), t_failed=exc.t_failed)
+        raise
     finally:
+        stop.restore()
         for inst in instances.values():
             try:
                 inst.close()
@@ -336,13 +382,17 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         shutil.rmtree(unzip_root, ignore_errors=True)
 
 
-def _write_metadata(out_dir, system, scenario, result):
+def _write_metadata(out_dir, system, scenario, result, status="complete", **extra):
+    """run.json: the run's settings, its status ("complete", "interrupted", "failed") and
+    timing (result None: a failed run)."""
     meta = {
+        "status": status, **extra,
         "scenario": scenario.name, "description": scenario.description,
         "source": str(scenario.source) if scenario.source else None,
         "duration": scenario.duration, "communication_step": system.step,
         "record_interval": scenario.record_interval, "load_mass": scenario.load_mass,
         "components": {c.name: {"fmu": c.fmu, "parameters": c.parameters} for c in system.components},
-        "wall_time": result.wall_time, "real_time_factor": result.real_time_factor,
+        "wall_time": result.wall_time if result else None,
+        "real_time_factor": result.real_time_factor if result else None,
     }
     (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str))

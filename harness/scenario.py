@@ -1,14 +1,25 @@
-"""Scenario files: the thesis's experiments (appendix A.3 examples 1-5) and user scenarios.
+"""Scenario files (the thesis's experiments, appendix A.3 examples 1-5, and user scenarios) and
+the one validation path of every value a user gives.
 
 A scenario is a TOML file (see ``harness/scenarios/*.toml`` and README "Writing a scenario").
 Quantities are a number in SI units or a string ``"value unit"`` (``"-30 deg"``, ``"5 ms"``).
-Every error (unknown key, wrong unit, impossible value) raises :class:`ScenarioError` naming the
-file and the line.
+
+Every value from a user goes through the same checks, before anything runs: scenario keys and
+``[plant]`` / ``[pid]`` / ``[drivetrain]`` parameters (:func:`load_scenario`), command-line flags
+(``ssmm run --step``, ``--contact-points``, ``ssmm sweep --duration``) and sweep grid values
+(``--set``), through :func:`set_value`. Units are read by :func:`to_si`; the type and range of
+each value come from :data:`SETTINGS` and :data:`PARAMETERS` (the FMU parameters, declared once
+here; ``tests/test_bad_input.py`` checks them against the FMUs' model descriptions); the checks
+that involve several values (step within the duration, enough contact points per wheel) are
+:func:`check_scenario`. Every error raises :class:`ScenarioError` ``"where: message"``, where is
+``file:line`` or the flag, and the message gives the allowed range.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
+import numbers
 import re
 import tomllib
 from importlib import resources
@@ -23,17 +34,216 @@ UNITS = {"s": ("s", 1.0), "ms": ("s", 1e-3), "min": ("s", 60.0),
          "rad": ("rad", 1.0), "deg": ("rad", math.pi / 180),
          "kg": ("kg", 1.0), "t": ("kg", 1000.0),
          "m": ("m", 1.0), "cm": ("m", 1e-2), "mm": ("m", 1e-3),
-         "N.m": ("N.m", 1.0), "N.m.s/rad": ("N.m.s/rad", 1.0)}
+         "m/s2": ("m/s2", 1.0),
+         "N.m": ("N.m", 1.0), "kN.m": ("N.m", 1e3), "N.m.s/rad": ("N.m.s/rad", 1.0),
+         "N.m/rad": ("N.m/rad", 1.0), "N.m/(rad.s)": ("N.m/(rad.s)", 1.0),
+         "N/m1.5": ("N/m1.5", 1.0), "kN/m1.5": ("N/m1.5", 1e3), "N.s/m1.5": ("N.s/m1.5", 1.0)}
 
 #: key -> SI unit of the quantity ("1": dimensionless, plain numbers only)
 _TOP = {"name": str, "description": str, "duration": "s", "step": "s", "record_interval": "s"}
 _JOYSTICK = {"instants": "s", "offset": "s", "values": "1", "accelerator": "1", "linear": "1", "turn": "1"}
 _CHANNEL = {"instants": "s", "values": "1"}
 _TABLES = {"joystick", "arm", "load", "terrain", "plant", "pid", "drivetrain"}
+COMPONENTS = ("plant", "pid", "drivetrain")
+
+MIN_STEP = 1e-5  # s: below, a run is only slower (the plant integrates internally at 1 ms)
+MAX_STEPS = 10_000_000  # communication steps of one run (the master tabulates the inputs)
+MAX_CONTACT_POINTS = 4096  # per wheel: the contact cost grows with N; the thesis uses 32-128
 
 
 class ScenarioError(ValueError):
-    """A scenario file is invalid; ``str()`` is ``file:line: message``."""
+    """A value the user gave is invalid (a scenario file, a flag, a sweep grid);
+    ``str()`` is ``where: message`` (where: ``file:line`` or the flag)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """What a value may be. kind: "real" (a quantity in SI ``unit``; "1": a plain number),
+    "int", "bool", "choice" (one of ``choices``), "file" (an existing file; "" for none) or
+    "text" (a string, checked by :func:`check_scenario` where it has a format).
+    Reals and ints lie within ``lo``..``hi``; ``open`` names the excluded ends ("lo", "hi",
+    "both")."""
+
+    kind: str = "real"
+    unit: str = "1"
+    lo: float = -math.inf
+    hi: float = math.inf
+    open: str = ""
+    choices: tuple = ()
+
+
+_POSITIVE = dict(lo=0.0, open="lo")
+_NONNEG = dict(lo=0.0)
+_TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is singular at +-90 deg
+
+#: scenario settings that flags and sweeps can override (Scenario field -> Param)
+SETTINGS = {"duration": Param(unit="s", **_POSITIVE), "step": Param(unit="s", lo=MIN_STEP),
+            "record_interval": Param(unit="s", **_POSITIVE), "load_mass": Param(unit="kg", **_NONNEG)}
+
+#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (fmu_src/*.py);
+#: contact_points_per_wheel's range depends on the machine and the ground (check_scenario)
+PARAMETERS = {
+    "plant": {
+        "load_mass": Param(unit="kg", **_NONNEG),
+        "contact.K": Param(unit="N/m1.5", **_POSITIVE), "contact.D": Param(unit="N.s/m1.5", **_NONNEG),
+        "contact.mu": Param(**_NONNEG),
+        "contact.Kt": Param(unit="N/m1.5", **_NONNEG), "contact.Dt": Param(unit="N.s/m1.5", **_NONNEG),
+        "wheel.friction": Param(unit="N.m.s/rad", **_NONNEG), "arm.friction": Param(unit="N.m.s/rad", **_NONNEG),
+        "internal_step": Param(unit="s", lo=MIN_STEP),
+        "initial.position.x": Param(unit="m"), "initial.position.y": Param(unit="m"),
+        "initial.position.z": Param(unit="m"),
+        "initial.roll": Param(unit="rad", **_TILT), "initial.pitch": Param(unit="rad", **_TILT),
+        "initial.yaw": Param(unit="rad"), "initial.arm[1].angle": Param(unit="rad"),
+        "contact_points_per_wheel": Param("int"),
+        "integrator": Param("choice", choices=("rk4", "euler")),
+        "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
+    },
+    "pid": {
+        "arm_length": Param(unit="m", **_POSITIVE), "arm_mass": Param(unit="kg", **_POSITIVE),
+        "load_mass": Param(unit="kg", **_NONNEG), "dead_time": Param(unit="s", **_POSITIVE),
+        "g": Param(unit="m/s2", **_POSITIVE), "Kp": Param(unit="N.m/rad", **_NONNEG),
+        "Kd": Param(unit="N.m.s/rad", **_NONNEG), "Ki": Param(unit="N.m/(rad.s)", **_NONNEG),
+        "friction": Param(unit="N.m.s/rad", **_NONNEG), "torque_limit": Param(unit="N.m", **_POSITIVE),
+        "initial_torque": Param(unit="N.m"), "use_thesis_gains": Param("bool"),
+    },
+    "drivetrain": {
+        "t_max": Param(unit="N.m", **_POSITIVE), "rise_time": Param(unit="s", **_POSITIVE),
+        "fall_time": Param(unit="s", **_POSITIVE),
+    },
+}
+
+
+def to_si(value, unit: str, label: str) -> float:
+    """A finite number in SI ``unit`` from a number or a ``"value unit"`` string (a plain number
+    string is SI); ValueError naming ``label`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, str)):
+        raise ValueError(f"{label} must be a number or a 'value unit' string, got {value!r}")
+    if isinstance(value, str):
+        m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf(?:inity)?|nan)\s*(\S*)\s*",
+                         value, re.IGNORECASE)
+        if not m:
+            raise ValueError(f"{label} = {value!r}: expected a number or 'value unit', e.g. '14 s'")
+        number, given = m.groups()
+        factor = 1.0
+        if given:
+            if given not in UNITS or UNITS[given][0] != unit:
+                ok = [u for u, (si, _) in UNITS.items() if si == unit] or ["none (a plain number)"]
+                raise ValueError(f"{label} = {value!r}: wrong unit {given!r}, expected one of {', '.join(ok)}")
+            factor = UNITS[given][1]
+        value = float(number) * factor
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{label} must be finite, got {value!r}")
+    return value
+
+
+def _num(x) -> str:
+    return f"{x:.6g}"
+
+
+def range_text(p: Param) -> str:
+    """The allowed range of a real or int parameter, in words ("positive", "in [0, 1] m")."""
+    unit = "" if p.unit == "1" or p.kind != "real" else f" {p.unit}"
+    lo_open, hi_open = p.open in ("lo", "both"), p.open in ("hi", "both")
+    if math.isinf(p.hi):
+        if math.isinf(p.lo):
+            return "finite"
+        if p.lo == 0:
+            return "positive" if lo_open else ">= 0"
+        return f"{'>' if lo_open else '>='} {_num(p.lo)}{unit}"
+    text = f"in {'(' if lo_open else '['}{_num(p.lo)}, {_num(p.hi)}{')' if hi_open else ']'}{unit}"
+    if p.unit == "rad":
+        text += f" ({_num(math.degrees(p.lo))} to {_num(math.degrees(p.hi))} deg)"
+    return text
+
+
+def check_value(label: str, value, p: Param, base: Path | None = None):
+    """``value`` converted as ``p`` says (float, int, bool, str); ValueError naming ``label``
+    and the allowed values otherwise. base: the folder relative file names are looked up in
+    first (the scenario file's)."""
+    if p.kind == "bool":
+        if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+            return value.strip().lower() == "true"
+        if not isinstance(value, bool):
+            raise ValueError(f"{label} must be true or false, got {value!r}")
+        return value
+    if p.kind == "choice":
+        if value not in p.choices:
+            raise ValueError(f"{label} must be one of {', '.join(map(repr, p.choices))}, got {value!r}")
+        return value
+    if p.kind == "file":
+        return _existing_file(label, value, base)
+    if p.kind == "text":
+        if not isinstance(value, str):
+            raise ValueError(f"{label} must be a string, got {value!r}")
+        return value
+    x = to_si(value, p.unit, label)
+    if p.kind == "int":
+        if x != int(x):
+            raise ValueError(f"{label} must be a whole number, got {value!r}")
+        x = int(x)
+    lo_open, hi_open = p.open in ("lo", "both"), p.open in ("hi", "both")
+    if x < p.lo or x > p.hi or (lo_open and x == p.lo) or (hi_open and x == p.hi):
+        unit = "" if p.unit == "1" or p.kind != "real" else f" {p.unit}"
+        raise ValueError(f"{label} must be {range_text(p)}, got {_num(x)}{unit}")
+    return x
+
+
+def _existing_file(label, value, base):
+    if not isinstance(value, str):
+        raise ValueError(f"{label} must be a file name (a string), got {value!r}")
+    if value == "":
+        return ""
+    path = Path(value).expanduser()
+    if not path.is_absolute() and base is not None and (base / path).exists():
+        path = base / path
+    if not path.is_file():
+        raise ValueError(f"{label} = {value!r}: no such file")
+    return str(path.resolve())
+
+
+def parameter(component: str, variable: str) -> Param:
+    """The Param of ``component.variable``; ValueError naming the allowed names otherwise."""
+    if component not in PARAMETERS:
+        raise ValueError(f"unknown component {component!r} (one of {', '.join(COMPONENTS)})")
+    table = PARAMETERS[component]
+    if variable not in table:
+        close = difflib.get_close_matches(variable, table, n=3)
+        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+        raise ValueError(f"{component} has no parameter {variable!r}{hint}; its parameters: {', '.join(table)}")
+    return table[variable]
+
+
+def set_value(scenario, name: str, value, where: str):
+    """Check one value given for a loaded scenario and set it: a :data:`SETTINGS` name
+    (duration, step, record_interval, load_mass) or ``component.variable`` (plant.contact.mu).
+    ``where`` names the place in errors ("--step", "--set plant.contact.mu=0.7"); the cross
+    checks of :func:`check_scenario` are left to the caller (once every value is in)."""
+    try:
+        if name in SETTINGS:
+            setattr(scenario, name, check_value(name, value, SETTINGS[name]))
+        else:
+            component, dot, variable = name.partition(".")
+            if not dot:
+                raise ValueError(f"unknown setting {name!r}: expected component.variable with component one of "
+                                 f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SETTINGS)}")
+            getattr(scenario, component)[variable] = check_value(name, value, parameter(component, variable))
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    scenario.where[name] = where
+    return scenario
+
+
+def min_contact_points(K: float, weight: float, radius: float) -> tuple[int, float]:
+    """Fewest rim points per wheel (and the static sinkage, m) for which the polygonal wheel
+    still rolls like a wheel: between two points the hub drops by the polygon's sag
+    R (1 - cos(pi/N)); that must not exceed the static sinkage d = (F/K)^(2/3) of one rim point
+    carrying a wheel's share F = weight/4 (eq. 2.9 at rest), or the machine rocks from point to
+    point instead of rolling (N = 3 sits on an edge, the base 0.26 m low, and does not move)."""
+    sink = (weight / 4.0 / K) ** (2.0 / 3.0)
+    if sink >= radius:
+        return 3, sink
+    return max(3, math.ceil(math.pi / math.acos(1.0 - sink / radius) - 1e-9)), sink
 
 
 @dataclasses.dataclass
@@ -43,7 +253,9 @@ class Scenario:
     joystick: channel ("accelerator", "linear", "turn") -> (instants, values) breakpoints of a
     piecewise-linear signal (held constant outside). terrain_planes: None for one plane
     (terrain_normal, terrain_offset), else ``[(normal, offset, region or None), ...]``.
-    plant, pid, drivetrain: FMU parameter overrides (variable name -> value).
+    plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked).
+    where: value name ("step", "plant.contact.mu") -> where it was given ("file:line", "--step"),
+    for the errors of :func:`check_scenario`. text: the scenario file's text.
     """
 
     name: str
@@ -61,6 +273,8 @@ class Scenario:
     pid: dict
     drivetrain: dict
     source: Path | None = None
+    where: dict = dataclasses.field(default_factory=dict)
+    text: str = ""
 
     def inputs_at(self, t: float) -> dict:
         """System input values (harness.system.SSMM_INPUTS names) at time t."""
@@ -78,63 +292,146 @@ class Scenario:
         return out
 
 
+def _blame(scenario, *names) -> str:
+    """Where the first of ``names`` given on the command line, else in the file, was set."""
+    given = [scenario.where[n] for n in names if n in scenario.where]
+    flags = [w for w in given if w.startswith("--")]
+    return (flags or given or [str(scenario.source or "scenario")])[0]
+
+
+def check_scenario(scenario) -> None:
+    """The checks that involve several values of a scenario (with its command-line and sweep
+    values set): the step within the duration and the record interval, the number of steps,
+    the machine and terrain files, and enough contact points per wheel (:func:`min_contact_points`).
+    ScenarioError naming where the offending value was given."""
+    s = scenario
+
+    def require(cond, names, message):
+        if not cond:
+            raise ScenarioError(f"{_blame(s, *names)}: {message}")
+
+    require(s.step <= s.duration, ("step", "duration"),
+            f"step must be in [{_num(MIN_STEP)}, {_num(s.duration)}] s (at most the duration), got {_num(s.step)} s")
+    require(s.step <= s.record_interval, ("step", "record_interval"),
+            f"step must be at most the record_interval ({_num(s.record_interval)} s), got {_num(s.step)} s")
+    require(s.record_interval <= s.duration, ("record_interval", "duration"),
+            f"record_interval must be at most the duration ({_num(s.duration)} s), got {_num(s.record_interval)} s")
+    require(s.duration / s.step <= MAX_STEPS, ("step", "duration"),
+            f"duration / step = {s.duration / s.step:.3g} communication steps; at most {MAX_STEPS:.0e} per run")
+    for component in COMPONENTS:  # again: a scenario may have been changed in code since
+        for key, value in getattr(s, component).items():
+            name = f"{component}.{key}"
+            try:
+                check_value(name, value, parameter(component, key))
+            except ValueError as exc:
+                require(False, (name,), str(exc))
+    machine = _machine(s, require)
+    n = s.plant.get("contact_points_per_wheel", machine["n_cp"])
+    n_min, sink = min_contact_points(machine["K"], machine["weight"], machine["radius"])
+    drop = f", {1e3 * machine['radius'] * (1 - math.cos(math.pi / n)):.0f} mm at N = {n}" if n >= 3 else ""
+    require(n_min <= n <= MAX_CONTACT_POINTS, ("plant.contact_points_per_wheel",),
+            f"contact points per wheel must be in [{n_min}, {MAX_CONTACT_POINTS}], got {n}: a wheel of N rim "
+            f"points is a polygon whose hub drops by R(1 - cos(pi/N)) between points (R = {machine['radius']:g} m"
+            f"{drop}); below N = {n_min} that exceeds the static sinkage of the ground under one wheel "
+            f"({1e3 * sink:.0f} mm: weight/4 = {machine['weight'] / 4:.0f} N on one point, "
+            f"K = {machine['K']:g} N/m^1.5), and the machine rocks from point to point instead of rolling"
+            if n < n_min else f"contact points per wheel must be at most {MAX_CONTACT_POINTS} (the cost of a "
+            f"step grows with N; the thesis uses 32-128), got {n}")
+    from ssmm_core import contact
+
+    for key, parse in (("terrain_file", contact.load_terrain), ("terrain", contact.parse_terrain)):
+        if s.plant.get(key):
+            try:
+                parse(s.plant[key])
+            except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
+                require(False, (f"plant.{key}",), f"plant.{key}: {exc}")
+
+
+def _machine(s, require) -> dict:
+    """Weight (N), wheel radius (m), ground stiffness K and default contact points of the
+    scenario's machine (the built-in Cat 262C or plant.parameter_file, plus the load)."""
+    from ssmm_core.model import from_parameters, load_parameters
+
+    try:
+        params = load_parameters(s.plant.get("parameter_file") or None)
+        model = from_parameters(params, 32, s.plant.get("load_mass", s.load_mass))
+    except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
+        require(False, ("plant.parameter_file",), f"plant.parameter_file: not a usable machine file: {exc}")
+    g = float(np.linalg.norm(params.get("gravity", (0.0, 0.0, -9.81))))
+    return {"weight": model.total_mass * g, "radius": model.wheel_radius,
+            "K": s.plant.get("contact.K", model.contact.K),
+            "n_cp": int(params.get("contact", {}).get("contact_points_per_wheel", 32))}
+
+
 class _Reader:
     """Reads values from the parsed TOML and reports errors with file and line."""
 
     def __init__(self, path: Path, text: str):
         self.path, self.lines = path, text.splitlines()
+        self.nth = {}  # array of tables -> the entry being read ([[terrain.plane]] k)
 
     def line_of(self, table, key=None):
-        """Line of ``key`` in ``[table]`` (or of the table header); 1 if not found."""
+        """Line of ``key`` in ``[table]`` (or of the table header); 1 if not found. A dotted
+        key (``contact.mu``) matches quoted or not."""
         in_table = table is None
+        key_re = r'"?\s*\.\s*"?'.join(re.escape(part) for part in key.split(".")) if key else None
+        headers = 0
         for n, line in enumerate(self.lines, 1):
-            stripped = line.strip()
+            stripped = line.split("#")[0].strip()
             if stripped.startswith("["):
                 in_table = stripped.strip("[]").strip() == table
+                if in_table:
+                    headers += 1
+                    in_table = headers == self.nth.get(table, 0) + 1
                 if in_table and key is None:
                     return n
-            elif in_table and key and re.match(rf"{re.escape(key)}\s*=", stripped):
+            elif in_table and key and re.match(rf'"?{key_re}"?\s*=', stripped):
                 return n
         if table and "." in table:  # an inline table: point at its key in the parent table
             parent, _, child = table.rpartition(".")
             return self.line_of(parent, child)
         return 1 if key is None or table is None else self.line_of(table)
 
+    def where(self, table, key):
+        return f"{self.path}:{self.line_of(table, key)}"
+
     def fail(self, table, key, message):
-        raise ScenarioError(f"{self.path}:{self.line_of(table, key)}: {message}")
+        raise ScenarioError(f"{self.where(table, key)}: {message}")
 
     def check_keys(self, table, data, allowed):
+        if not isinstance(data, dict):
+            self.fail(None, table, f"{table} must be a table ([{table}]), got {data!r}")
         for key in data:
             if key not in allowed:
                 where = f"[{table}]" if table else "the top level"
-                self.fail(table, key, f"unknown key {key!r} in {where} (allowed: {', '.join(sorted(allowed))})")
+                close = difflib.get_close_matches(key, allowed, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                self.fail(table, key, f"unknown key {key!r} in {where}{hint} (allowed: {', '.join(sorted(allowed))})")
+
+    def checked(self, table, key, value, p: Param, label=None):
+        """``value`` through :func:`check_value`, errors at the key's line."""
+        try:
+            return check_value(label or (f"{table}.{key}" if table else key), value, p, self.path.parent)
+        except ValueError as exc:
+            self.fail(table, key, str(exc))
 
     def quantity(self, table, key, value, unit):
         """A number in SI ``unit`` from a number or a "value unit" string."""
-        label = f"{table}.{key}" if table else key
-        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-            self.fail(table, key, f"{label} must be a number or a 'value unit' string, got {value!r}")
-        if isinstance(value, str):
-            m = re.fullmatch(r"\s*([-+0-9.eE]+)\s*([A-Za-z./0-9]+)\s*", value)
-            if not m:
-                self.fail(table, key, f"{label} = {value!r}: expected 'value unit', e.g. '14 s'")
-            number, given = m.groups()
-            if given not in UNITS or UNITS[given][0] != unit:
-                ok = [u for u, (si, _) in UNITS.items() if si == unit] or ["none (a plain number)"]
-                self.fail(table, key, f"{label} = {value!r}: wrong unit {given!r}, expected one of {', '.join(ok)}")
-            try:
-                value = float(number) * UNITS[given][1]
-            except ValueError:
-                self.fail(table, key, f"{label} = {value!r}: {number!r} is not a number")
-        value = float(value)
-        if not math.isfinite(value):
-            self.fail(table, key, f"{label} must be finite, got {value!r}")
-        return value
+        return self.checked(table, key, value, Param(unit=unit))
 
     def array(self, table, key, value, unit):
         if not isinstance(value, list) or not value:
-            self.fail(table, key, f"{table}.{key} must be a non-empty list")
+            self.fail(table, key, f"{table}.{key} must be a non-empty list, got {value!r}")
         return np.array([self.quantity(table, key, v, unit) for v in value])
+
+    def normal(self, table, key, value, label):
+        """A terrain normal: 3 finite numbers, not all zero, the ground facing up (z > 0)."""
+        if not isinstance(value, list) or len(value) != 3:
+            self.fail(table, key, f"{label} must be a list of 3 numbers [x, y, z], got {value!r}")
+        n = tuple(self.quantity(table, key, v, "1") for v in value)
+        self.require(np.linalg.norm(n) > 0, table, key, f"{label} must not be zero, got {value!r}")
+        self.require(n[2] > 0, table, key, f"{label} must point up out of the ground (z > 0), got {value!r}")
+        return n
 
     def require(self, cond, table, key, message):
         if not cond:
@@ -142,6 +439,8 @@ class _Reader:
 
 
 def _profile(r, table, data, offset):
+    for key in ("instants", "values"):
+        r.require(key in data, table, None, f"[{table}] needs both instants and values (missing {key})")
     instants = r.array(table, "instants", data["instants"], "s") + offset
     values = r.array(table, "values", data["values"], "1")
     r.require(len(instants) == len(values), table, "values",
@@ -150,30 +449,53 @@ def _profile(r, table, data, offset):
     return instants, values
 
 
-def load_scenario(path) -> Scenario:
-    """Load and validate a scenario file (a path, or the name of a shipped scenario)."""
-    path = find_scenario(path)
-    text = path.read_text()
-    r = _Reader(path, text)
+def _flatten(data, prefix=""):
+    """``{"contact": {"mu": 0.7}}`` (an unquoted dotted key) -> ``{"contact.mu": 0.7}``."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _read(path: Path) -> tuple[str, dict]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file: {exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: {exc}") from None
+        m = re.search(r"\(at line (\d+), column (\d+)\)", str(exc))
+        line = m.group(1) if m else len(text.splitlines()) or 1
+        message = re.sub(r"\s*\(at .*\)$", "", str(exc))
+        raise ScenarioError(f"{path}:{line}: not valid TOML: {message}"
+                            + (f" (column {m.group(2)})" if m else " (at the end of the file)")) from None
+    if not data:
+        raise ScenarioError(f"{path}:1: the scenario file is empty (see 'ssmm list' for examples)")
+    return text, data
+
+
+def load_scenario(path) -> Scenario:
+    """Load and validate a scenario file (a path, or the name of a shipped scenario)."""
+    path = find_scenario(path)
+    text, data = _read(path)
+    r = _Reader(path, text)
     r.check_keys(None, data, set(_TOP) | _TABLES)
     for key, kind in _TOP.items():
         if kind is str and key in data and not isinstance(data[key], str):
-            r.fail(None, key, f"{key} must be a string")
-    duration = r.quantity(None, "duration", data.get("duration", 10.0), "s")
-    step = r.quantity(None, "step", data.get("step", 1e-3), "s")
-    record = r.quantity(None, "record_interval", data.get("record_interval", 5e-3), "s")
-    r.require(duration > 0, None, "duration", f"duration must be positive, got {duration} s")
-    r.require(0 < step <= duration, None, "step", f"step must be in (0, duration], got {step} s")
-    r.require(record >= step, None, "record_interval", f"record_interval ({record} s) must be >= step ({step} s)")
+            r.fail(None, key, f"{key} must be a string, got {data[key]!r}")
+    settings = {key: r.checked(None, key, data.get(key, default), SETTINGS[key])
+                for key, default in (("duration", 10.0), ("step", 1e-3), ("record_interval", 5e-3))}
+    where = {key: r.where(None, key) for key in settings if key in data}
 
     js = data.get("joystick", {})
     r.check_keys("joystick", js, set(_JOYSTICK) | {"accelerator", "linear", "turn"})
     offset = r.quantity("joystick", "offset", js.get("offset", 0.0), "s")
-    base = _profile(r, "joystick", js, offset) if "instants" in js else (np.array([0.0]), np.array([1.0]))
+    base = _profile(r, "joystick", js, offset) if "instants" in js or "values" in js else \
+        (np.array([0.0]), np.array([1.0]))
     joystick = {}
     for ch, lo in (("accelerator", 0.0), ("linear", -1.0), ("turn", -1.0)):
         spec = js.get(ch, 0.0)
@@ -193,54 +515,72 @@ def load_scenario(path) -> Scenario:
     arm_reference = r.quantity("arm", "reference", arm.get("reference", "-30 deg"), "rad")
     load = data.get("load", {})
     r.check_keys("load", load, {"mass"})
-    load_mass = r.quantity("load", "mass", load.get("mass", 0.0), "kg")
-    r.require(load_mass >= 0, "load", "mass", f"load mass must be >= 0, got {load_mass} kg")
+    load_mass = r.checked("load", "mass", load.get("mass", 0.0), SETTINGS["load_mass"], "load mass")
+    if "mass" in load:
+        where["load_mass"] = r.where("load", "mass")
 
     terrain = data.get("terrain", {})
     r.check_keys("terrain", terrain, {"normal", "offset", "plane"})
-    normal = tuple(float(v) for v in terrain.get("normal", (0.0, 0.0, 1.0)))
-    r.require(len(normal) == 3 and np.linalg.norm(normal) > 0, "terrain", "normal",
-              f"terrain normal must be 3 numbers, not all zero, got {terrain.get('normal')!r}")
+    normal = r.normal("terrain", "normal", terrain.get("normal", [0.0, 0.0, 1.0]), "terrain normal")
     t_offset = r.quantity("terrain", "offset", terrain.get("offset", 0.0), "m")
-    planes = None
-    if "plane" in terrain:
-        planes = []
-        for k, p in enumerate(terrain["plane"]):
-            r.check_keys("terrain.plane", p, {"normal", "offset", "region"})
-            n = tuple(float(v) for v in p.get("normal", (0, 0, 1)))
-            r.require(len(n) == 3 and np.linalg.norm(n) > 0, "terrain.plane", "normal",
-                      f"terrain plane {k + 1}: normal must be 3 numbers, not all zero")
-            region = p.get("region")
-            r.require((region is None) == (k == 0), "terrain.plane", "region",
-                      f"terrain plane {k + 1}: the first plane is the default (no region), later ones need a region")
-            if region is not None:
-                region = [r.quantity("terrain.plane", "region", v, "m") for v in region]
-                r.require(len(region) == 4 and region[0] < region[1] and region[2] < region[3],
-                          "terrain.plane", "region", f"terrain plane {k + 1}: region = [xmin, xmax, ymin, ymax]")
-            planes.append((n, r.quantity("terrain.plane", "offset", p.get("offset", 0.0), "m"), region))
+    planes = _planes(r, terrain["plane"]) if "plane" in terrain else None
 
     sections = {}
-    for table in ("plant", "pid", "drivetrain"):
+    for table in COMPONENTS:
         params = data.get(table, {})
-        for key, value in params.items():
-            r.require(isinstance(value, (int, float, str, bool)), table, key,
-                      f"{table}.{key} must be a number, string or boolean")
-        sections[table] = dict(params)
-    return Scenario(name=data.get("name", path.stem), description=data.get("description", ""),
-                    duration=duration, step=step, record_interval=record, joystick=joystick,
-                    arm_reference=arm_reference, load_mass=load_mass, terrain_normal=normal,
-                    terrain_offset=t_offset, terrain_planes=planes, source=path, **sections)
+        r.check_keys(table, params, set(params))  # a table, not a value
+        sections[table] = {}
+        for key, value in _flatten(params).items():
+            try:
+                p = parameter(table, key)
+            except ValueError as exc:
+                r.fail(table, key, str(exc))
+            sections[table][key] = r.checked(table, key, value, p)
+            where[f"{table}.{key}"] = r.where(table, key)
+    scenario = Scenario(name=data.get("name", path.stem), description=data.get("description", ""),
+                        joystick=joystick, arm_reference=arm_reference, load_mass=load_mass,
+                        terrain_normal=normal, terrain_offset=t_offset, terrain_planes=planes, source=path,
+                        where=where, text=text, **settings, **sections)
+    check_scenario(scenario)
+    return scenario
+
+
+def _planes(r, tables) -> list:
+    """The [[terrain.plane]] tables: [(normal, offset, region or None), ...]."""
+    if not isinstance(tables, list) or not tables or not all(isinstance(p, dict) for p in tables):
+        r.fail("terrain", "plane", "terrain.plane must be [[terrain.plane]] tables (normal, offset, region)")
+    planes = []
+    for k, p in enumerate(tables):
+        r.nth["terrain.plane"] = k
+        r.check_keys("terrain.plane", p, {"normal", "offset", "region"})
+        n = r.normal("terrain.plane", "normal", p.get("normal", [0, 0, 1]), f"terrain plane {k + 1}: normal")
+        region = p.get("region")
+        r.require((region is None) == (k == 0), "terrain.plane", "region",
+                  f"terrain plane {k + 1}: the first plane is the default (no region), later ones need a region")
+        if region is not None:
+            r.require(isinstance(region, list) and len(region) == 4, "terrain.plane", "region",
+                      f"terrain plane {k + 1}: region = [xmin, xmax, ymin, ymax], got {region!r}")
+            region = [r.quantity("terrain.plane", "region", v, "m") for v in region]
+            r.require(region[0] < region[1] and region[2] < region[3], "terrain.plane", "region",
+                      f"terrain plane {k + 1}: region = [xmin, xmax, ymin, ymax] needs xmin < xmax and ymin < ymax")
+        planes.append((n, r.quantity("terrain.plane", "offset", p.get("offset", 0.0), "m"), region))
+    return planes
 
 
 def find_scenario(name_or_path) -> Path:
     """The file of a scenario given as a path or as the name of a shipped scenario."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
+    if p.suffix == ".toml" and p.is_file():
         return p
+    if p.suffix == ".toml" and p.exists():
+        raise ScenarioError(f"{p}: not a file")
     shipped = SCENARIO_DIR / f"{name_or_path}.toml"
-    if shipped.exists():
+    if p.suffix != ".toml" and shipped.exists():
         return shipped
-    raise ScenarioError(f"no scenario {name_or_path!r}: not a file, and not one of {', '.join(list_scenarios())}")
+    what = "no such file" if p.suffix == ".toml" else "not a file, and not"
+    raise ScenarioError(f"no scenario {str(name_or_path)!r}: {what} one of {', '.join(list_scenarios())}"
+                        if p.suffix != ".toml" else f"no scenario {str(name_or_path)!r}: no such file "
+                        f"(shipped scenarios: {', '.join(list_scenarios())})")
 
 
 def list_scenarios() -> list[str]:

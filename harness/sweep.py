@@ -2,31 +2,39 @@
 
     sweep("straight", {"plant.contact.mu": [0.6, 0.7, 0.8], "load_mass": [0, 400]}, "results/mu")
 
-runs the 6 points of the grid (``itertools.product``) into ``results/mu/<index>/`` and writes
-``results/mu/sweep.csv`` (one row per point, as the points finish). A parameter name is
-``component.variable``: split on the first dot into the component (``plant``, ``pid``,
-``drivetrain``) and the FMU variable (``plant.contact.mu``, ``pid.dead_time``,
-``plant.wheel.friction``); the special name ``load_mass`` sets the scenario's load, and thus both
-the plant's and the PID's.
+runs the 6 points of the grid (``itertools.product``) and writes ``results/mu/<index>/`` (the
+run's results.csv, run.json, scenario.toml and ``point.json``) and ``results/mu/sweep.csv`` (one
+row per point, in grid order). A parameter name is ``component.variable``: split on the first dot
+into the component (``plant``, ``pid``, ``drivetrain``) and the FMU parameter (``plant.contact.mu``,
+``pid.dead_time``, ``plant.wheel.friction``); the special name ``load_mass`` sets the scenario's
+load, and thus both the plant's and the PID's. Values may carry units (``pid.dead_time=500 ms``).
 
-The points run on a Dask cluster: a ``LocalCluster`` of ``n_workers`` single-threaded worker
+Every point is checked (:func:`check_grid`, the checks of :mod:`harness.scenario`) before a Dask
+cluster starts. The points run on a ``LocalCluster`` of ``n_workers`` single-threaded worker
 *processes* (the FMUs run in-process in pythonfmu and must not share a process concurrently),
-created and closed by :func:`sweep`, or any running Dask scheduler given by address (its workers
-must then see ``fmu_dir`` and ``out_dir`` at the same paths).
+created and closed by :func:`sweep`, or on any running Dask scheduler given by address. The
+workers need no shared disk: the client sends them the FMUs and the checked scenario, each point
+runs in a temporary folder of its worker, and the worker returns the run's files with its
+metrics; the client writes them into ``out_dir``, a local folder or any fsspec URL.
 
-A worker process that ran the FMUs can crash in the interpreter's teardown (pythonfmu 0.7, see
-``harness.cli.main``). A point's result is returned before its worker ever exits, and a worker
-that ran a point leaves with ``os._exit`` at interpreter exit (:func:`harness.master.exit_without_teardown`),
-so closing the cluster neither hangs nor reports dead workers.
+Finished points are kept: ``<index>/point.json`` is written last, once a point's files are all
+in, with a key of the scenario text, the duration and the point's values. Running the same sweep
+again (after Ctrl-C, a crash, or a point whose worker died for good) reuses every finished point
+and runs the others; a worker killed mid-run is replaced by Dask, which runs its point again.
 """
 from __future__ import annotations
 
 import atexit
+import copy
 import csv
+import hashlib
+import io
 import itertools
+import json
 import math
-import os
+import shutil
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -34,24 +42,31 @@ from pathlib import Path
 import numpy as np
 
 from .experiment import DEFAULT_FMU_DIR
-from .master import exit_without_teardown
+from .scenario import COMPONENTS, ScenarioError, check_scenario, load_scenario, parameter, set_value
+from .system import FMU_FILES
 
-COMPONENTS = ("plant", "pid", "drivetrain")
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
 WINDOW = 0.2  # the last fraction of the run that the mean metrics average over
+RUN_FILES = ("results.csv", "run.json", "scenario.toml", "terrain.toml")  # what a point sends back
+MARKER = "point.json"
 
 
 # --- parameters and the grid -------------------------------------------------------------------
 
 def parse_name(name: str) -> tuple[str | None, str]:
-    """``"plant.contact.mu"`` -> ``("plant", "contact.mu")``; ``"load_mass"`` -> ``(None, "load_mass")``."""
+    """``"plant.contact.mu"`` -> ``("plant", "contact.mu")``; ``"load_mass"`` -> ``(None, "load_mass")``.
+    ScenarioError if the name is not a parameter of :data:`harness.scenario.PARAMETERS`."""
     if name in SCENARIO_FIELDS:
         return None, name
     component, dot, variable = name.partition(".")
     if not dot or not variable or component not in COMPONENTS:
-        raise ValueError(f"sweep parameter {name!r}: expected component.variable with component one of "
-                         f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SCENARIO_FIELDS)}")
+        raise ScenarioError(f"--set {name}: expected component.variable with component one of "
+                            f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SCENARIO_FIELDS)}")
+    try:
+        parameter(component, variable)
+    except ValueError as exc:
+        raise ScenarioError(f"--set {name}: {exc}") from None
     return component, variable
 
 
@@ -62,25 +77,42 @@ def grid(parameters: dict) -> list[dict]:
         parse_name(name)
         values = parameters[name]
         if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
-            raise ValueError(f"sweep parameter {name!r}: expected a list of values, got {values!r}")
+            raise ScenarioError(f"--set {name}: expected a list of values, got {values!r}")
         if len(list(values)) == 0:
-            raise ValueError(f"sweep parameter {name!r}: no values")
+            raise ScenarioError(f"--set {name}: no values")
     return [dict(zip(names, combo)) for combo in itertools.product(*(list(parameters[n]) for n in names))]
 
 
 def apply_point(scenario, point: dict):
-    """Set the values of one grid point on a loaded scenario (in place); returns the scenario."""
+    """Check and set the values of one grid point on a loaded scenario (in place); returns the
+    scenario. ScenarioError names the ``--set`` value."""
     for name, value in point.items():
-        component, variable = parse_name(name)
-        if component is None:
-            setattr(scenario, variable, float(value))
-        else:
-            getattr(scenario, component)[variable] = value
+        parse_name(name)
+        set_value(scenario, name, value, f"--set {name}={value}")
     return scenario
 
 
+def check_grid(scenario_name, parameters: dict, duration=None) -> list:
+    """The scenario of every grid point, each value and each point's combination checked
+    (:func:`harness.scenario.check_scenario`); ScenarioError before anything runs. A
+    ``plant.terrain_file`` travels as its text (``plant.terrain``): a worker may not see the
+    client's files (``plant.parameter_file`` must exist on the workers at the same path)."""
+    base = load_scenario(scenario_name)
+    if duration is not None:
+        set_value(base, "duration", duration, f"--duration {duration}")
+    if base.plant.get("terrain_file"):
+        base.plant.setdefault("terrain", Path(base.plant.pop("terrain_file")).read_text())
+    scenarios = []
+    for point in grid(parameters):
+        scenario = apply_point(copy.deepcopy(base), point)
+        check_scenario(scenario)
+        scenarios.append(scenario)
+    return scenarios
+
+
 def parse_values(text: str) -> list:
-    """``"0.6,0.7,0.8"`` -> ``[0.6, 0.7, 0.8]`` (numbers as float, true/false as bool, else str)."""
+    """``"0.6,0.7,0.8"`` -> ``[0.6, 0.7, 0.8]`` (numbers as float, true/false as bool, else str:
+    ``"500 ms"`` stays a string, read with its unit when the point is checked)."""
     out = []
     for item in text.split(","):
         item = item.strip()
@@ -101,11 +133,11 @@ def parse_set(text: str) -> tuple[str, list]:
     name, eq, values = text.partition("=")
     name = name.strip()
     if not eq or not name:
-        raise ValueError(f"--set {text!r}: expected NAME=VALUE[,VALUE...], e.g. plant.contact.mu=0.6,0.8")
+        raise ScenarioError(f"--set {text!r}: expected NAME=VALUE[,VALUE...], e.g. plant.contact.mu=0.6,0.8")
     parse_name(name)
     vals = parse_values(values)
     if not vals:
-        raise ValueError(f"--set {text!r}: no values")
+        raise ScenarioError(f"--set {text!r}: no values")
     return name, vals
 
 
@@ -143,45 +175,106 @@ DEFAULT_METRICS = {"final_x": final_x, "mean_vx": mean_vx, "mean_abs_yaw_rate_de
 
 # --- one point (runs on a worker) ---------------------------------------------------------------
 
-_EXIT_HOOKED = False
+_FMU_FOLDERS = {}  # digest of the FMUs sent -> their folder on this worker
 
 
-def _hook_exit():
-    global _EXIT_HOOKED
-    if not _EXIT_HOOKED:
-        # registered after distributed's own handlers, so it runs first (atexit is LIFO): the
-        # worker has closed by then, the process only has its teardown left
-        atexit.register(exit_without_teardown)
-        _EXIT_HOOKED = True
+def _fmu_folder(fmus) -> Path:
+    """A folder with the FMUs: ``fmus`` itself (a path), or ``{file name: bytes}`` as the
+    client sent them, written once per worker process."""
+    if not isinstance(fmus, dict):
+        return Path(fmus)
+    digest = hashlib.sha256(b"".join(fmus[name] for name in sorted(fmus))).hexdigest()[:16]
+    if digest not in _FMU_FOLDERS:
+        folder = Path(tempfile.mkdtemp(prefix=f"ssmm_fmus_{digest}_"))
+        for name, data in fmus.items():
+            (folder / name).write_bytes(data)
+        atexit.register(shutil.rmtree, folder, True)  # when the worker process ends
+        _FMU_FOLDERS[digest] = folder
+    return _FMU_FOLDERS[digest]
 
 
-def run_point(index, point, scenario_path, out_dir, fmu_dir, metrics=None, duration=None,
-              in_worker=True) -> dict:
-    """Run one grid point into ``out_dir/<index>``; never raises: a failure is the ``error`` entry."""
+def run_point(index, scenario, fmus, metrics=None) -> dict:
+    """Run one checked grid point (``scenario``, from :func:`check_grid`) in a temporary folder;
+    return ``{"row": metrics row, "files": {name: bytes}}`` (the run's files). Never raises: a
+    failure is the row's ``error`` entry. fmus: an FMU folder or ``{file name: bytes}``."""
     from .experiment import run_scenario
     from .regress import read_csv
-    from .scenario import load_scenario
 
     metrics = DEFAULT_METRICS if metrics is None else metrics
-    run_dir = Path(out_dir) / str(index)
-    row = {"index": index, **point, **{m: math.nan for m in metrics},
-           "wall_time": math.nan, "run_dir": str(run_dir), "error": ""}
+    row = {"index": index, **{m: math.nan for m in metrics}, "wall_time": math.nan, "error": ""}
+    files = {}
     t0 = time.perf_counter()
+    run_dir = Path(tempfile.mkdtemp(prefix=f"ssmm_point{index}_"))
     try:
-        scenario = load_scenario(scenario_path)
-        if duration is not None:
-            scenario.duration = float(duration)
-        apply_point(scenario, point)
-        if in_worker:
-            _hook_exit()  # before the FMUs load: from now on this process must not tear down
-        run_scenario(scenario, run_dir, fmu_dir, progress=False)
+        run_scenario(scenario, run_dir, _fmu_folder(fmus), progress=False)
         data = read_csv(run_dir / "results.csv")
         for name, fn in metrics.items():
             row[name] = float(fn(data))
     except Exception as exc:  # noqa: BLE001 - a failing point is a row of the sweep, not its end
         row["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        files = {name: (run_dir / name).read_bytes() for name in RUN_FILES if (run_dir / name).exists()}
+        shutil.rmtree(run_dir, ignore_errors=True)
     row["wall_time"] = time.perf_counter() - t0
-    return row
+    return {"row": row, "files": files}
+
+
+# --- where the results go (a folder or an fsspec URL) --------------------------------------------
+
+def join(out, *parts) -> str:
+    """``out`` (a folder or URL) joined with ``parts`` by "/"."""
+    return "/".join([str(out).rstrip("/"), *map(str, parts)])
+
+
+def _storage(out_dir):
+    """(fsspec filesystem, root) of a folder or URL; a local folder as its absolute path."""
+    from fsspec.core import url_to_fs
+
+    out = str(out_dir)
+    if "://" not in out:
+        out = str(Path(out).resolve())
+    fs, _ = url_to_fs(out)
+    return fs, out
+
+
+def _point_key(scenario, point, metric_names) -> str:
+    """What a finished point must match to be reused: the scenario text, duration, values and
+    the metrics asked for."""
+    text = json.dumps([scenario.text, scenario.duration, sorted((k, repr(v)) for k, v in point.items()),
+                       list(metric_names)])
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _finished(fs, root, index, key):
+    """The row of a finished point with this key, or None."""
+    marker = join(root, index, MARKER)
+    try:
+        if fs.exists(marker):
+            stored = json.loads(fs.cat_file(marker))
+            if stored.get("key") == key and not stored["row"].get("error"):
+                return stored["row"]
+    except (OSError, ValueError, KeyError):
+        pass  # unreadable: run the point again
+    return None
+
+
+def _store(fs, root, index, result, key):
+    """Write a point's files, then its marker (last: a point is finished once that is in)."""
+    folder = join(root, index)
+    fs.makedirs(folder, exist_ok=True)
+    for name, data in result["files"].items():
+        fs.pipe_file(join(folder, name), data)
+    if not result["row"]["error"]:
+        fs.pipe_file(join(folder, MARKER), json.dumps({"key": key, "row": result["row"]}, indent=1).encode())
+
+
+def _write_table(fs, root, rows, columns):
+    """sweep.csv: the rows so far, in grid order."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows[i] for i in sorted(rows))
+    fs.pipe_file(join(root, "sweep.csv"), buf.getvalue().encode())
 
 
 # --- the sweep (client side) ---------------------------------------------------------------------
@@ -208,74 +301,94 @@ def _close(client, cluster, timeout=20):
             print(f"sweep: closing {type(thing).__name__}: {type(exc).__name__}: {exc}", file=sys.stderr)
 
 
+def _connect(scheduler, n_workers):
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    with warnings.catch_warnings():  # the scheduler's HTTP port falls back to a free one
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
 def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, scheduler=None, n_workers=2,
           metrics=None, duration=None, progress=True) -> list[dict]:
     """Run the full grid of ``parameters`` (name -> list of values) of a scenario on Dask.
 
-    scenario_name: a shipped scenario name or a .toml file. metrics: name -> function of the
-    results.csv array (default :data:`DEFAULT_METRICS`). duration: override of the scenario's
-    duration (s). scheduler: a Dask scheduler address (else a LocalCluster of ``n_workers``
-    processes, one thread each). Returns one dict per point in grid order: ``index``, the
-    parameter values, the metrics (NaN on failure), ``wall_time`` (s, on the worker), ``run_dir``
-    and ``error`` ("" if the point ran). ``out_dir/sweep.csv`` gets a row per point as it finishes.
+    scenario_name: a shipped scenario name or a .toml file. out_dir: a folder or an fsspec URL.
+    metrics: name -> function of the results.csv array (default :data:`DEFAULT_METRICS`).
+    duration: override of the scenario's duration (s, or "value unit"). scheduler: a Dask
+    scheduler address (else a LocalCluster of ``n_workers`` processes, one thread each).
+    Returns one dict per point in grid order: ``index``, the parameter values, the metrics (NaN
+    on failure), ``wall_time`` (s, on the worker), ``run_dir`` and ``error`` ("" if the point
+    ran); ``out_dir/sweep.csv`` is rewritten, in grid order, as each point finishes. Points
+    finished by an earlier call with the same scenario and values are reused, not run again.
+    ScenarioError (before any cluster starts) if a value is invalid; KeyboardInterrupt after
+    Ctrl-C, with every finished point kept.
     """
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
 
-    from .scenario import find_scenario
-
+    scenarios = check_grid(scenario_name, parameters, duration)
     points = grid(parameters)
     names = list(parameters)
     metrics = DEFAULT_METRICS if metrics is None else dict(metrics)
     metric_names = list(metrics)
-    scenario_path = str(find_scenario(scenario_name).resolve())  # a ScenarioError here, not on a worker
-    out_dir = Path(out_dir).resolve()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fmu_dir = str(Path(fmu_dir).resolve())
     columns = ["index", *names, *metric_names, "wall_time", "run_dir", "error"]
+    fs, root = _storage(out_dir)
+    fs.makedirs(root, exist_ok=True)
     n = len(points)
     say = (lambda msg: print(msg, flush=True)) if progress else (lambda msg: None)
+    keys = [_point_key(s, p, metric_names) for s, p in zip(scenarios, points)]
 
-    cluster = client = None
-    results = {}
+    rows = {}
+    for i in range(n):
+        row = _finished(fs, root, i, keys[i])
+        if row is not None:
+            rows[i] = {**row, **points[i], "index": i, "run_dir": join(root, i)}
+    pending = [i for i in range(n) if i not in rows]
+    _write_table(fs, root, rows, columns)
+    if rows:
+        say(f"sweep {scenarios[0].name}: reusing {len(rows)} finished point(s) of {n} in {root}")
+    if not pending:
+        return [rows[i] for i in range(n)]
+
+    fmus = {name: (Path(fmu_dir) / name).read_bytes() for name in FMU_FILES.values()}
+    client = cluster = None
     try:
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            with warnings.catch_warnings():  # the scheduler's HTTP port falls back to a free one
-                warnings.filterwarnings("ignore", message="Port .* is already in use")
-                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
-            client = Client(cluster)
-        say(f"sweep {Path(scenario_path).stem}: {n} points on {client.scheduler.address}")
-        futures = client.map(run_point, range(n), points, scenario_path=scenario_path, out_dir=str(out_dir),
-                             fmu_dir=fmu_dir, metrics=metrics, duration=duration, pure=False)
-        index_of = {f.key: i for i, f in enumerate(futures)}
-        with open(out_dir / "sweep.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
-            writer.writeheader()
-            fh.flush()
-            for future in as_completed(futures):
-                i = index_of[future.key]
-                try:
-                    row = future.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the worker died
-                    row = {"index": i, **points[i], **{m: math.nan for m in metric_names},
-                           "wall_time": math.nan, "run_dir": str(out_dir / str(i)),
-                           "error": f"{type(exc).__name__}: {exc}"}
-                results[i] = row
-                writer.writerow(row)
-                fh.flush()
-                say(f"{len(results)}/{n} done: {_summary(row, names, metric_names)}")
-                future.release()
+        client, cluster = _connect(scheduler, n_workers)
+        say(f"sweep {scenarios[0].name}: {len(pending)} point(s) to run on {client.scheduler.address}")
+        fmus = client.scatter([fmus], broadcast=True)[0]  # once per worker, not once per point
+        futures = client.map(run_point, pending, [scenarios[i] for i in pending], fmus=fmus, metrics=metrics,
+                             pure=False)
+        index_of = {f.key: i for i, f in zip(pending, futures)}
+        for future in as_completed(futures):
+            i = index_of[future.key]
+            try:
+                result = future.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: its worker died, again and again
+                result = {"row": {"index": i, **{m: math.nan for m in metric_names}, "wall_time": math.nan,
+                                  "error": f"{type(exc).__name__}: {exc}"}, "files": {}}
+            _store(fs, root, i, result, keys[i])
+            rows[i] = {**result["row"], **points[i], "index": i, "run_dir": join(root, i)}
+            _write_table(fs, root, rows, columns)
+            say(f"{len(rows)}/{n} done: {_summary(rows[i], names, metric_names)}")
+            future.release()
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(f"sweep stopped with {len(rows)} of {n} points done in {root}; "
+                                "the same command again runs the others") from None
     finally:
         _close(client, cluster)
-    return [results[i] for i in range(n)]
+    return [rows[i] for i in range(n)]
 
 
 def read_sweep(path) -> list[dict]:
-    """``sweep.csv`` back as a list of dicts (numbers as float, ``error`` and ``run_dir`` as str)."""
+    """``sweep.csv`` (a path or fsspec URL) back as a list of dicts (numbers as float, ``error``
+    and ``run_dir`` as str)."""
+    import fsspec
+
     rows = []
-    with open(path, newline="") as fh:
+    with fsspec.open(str(path), "r", newline="") as fh:
         for raw in csv.DictReader(fh):
             row = {}
             for key, value in raw.items():

@@ -1,12 +1,23 @@
 """Parameter sweeps on Dask (harness.sweep): grid expansion and names without a cluster, then
-short sweeps of the three FMUs on a 2-worker LocalCluster."""
+short sweeps of the three FMUs on a 2-worker LocalCluster: results in grid order, back on the
+client (an fsspec memory:// URL no worker can write to), a killed worker and a rerun losing
+nothing and recomputing nothing finished."""
+import contextlib
+import glob
+import io
 import math
+import os
+import signal
+import tempfile
+import threading
+import time
 
+import numpy as np
 import pytest
 
 from harness import build, sweep
 from harness.experiment import system_for
-from harness.scenario import load_scenario
+from harness.scenario import ScenarioError, load_scenario
 
 
 # --- no cluster -------------------------------------------------------------------------------
@@ -16,9 +27,9 @@ def test_parse_name():
     assert sweep.parse_name("plant.wheel.friction") == ("plant", "wheel.friction")
     assert sweep.parse_name("plant.load_mass") == ("plant", "load_mass")
     assert sweep.parse_name("pid.dead_time") == ("pid", "dead_time")
-    assert sweep.parse_name("drivetrain.ramp") == ("drivetrain", "ramp")
+    assert sweep.parse_name("drivetrain.rise_time") == ("drivetrain", "rise_time")
     assert sweep.parse_name("load_mass") == (None, "load_mass")
-    for bad in ("mu", "arm.friction", "plant.", "plant", ".mu", ""):
+    for bad in ("mu", "arm.friction", "plant.", "plant", ".mu", "", "drivetrain.ramp", "plant.bogus"):
         with pytest.raises(ValueError):
             sweep.parse_name(bad)
 
@@ -40,7 +51,8 @@ def test_parse_set():
     assert sweep.parse_set("plant.contact.mu=0.6,0.7,0.8") == ("plant.contact.mu", [0.6, 0.7, 0.8])
     assert sweep.parse_set("load_mass=0,400") == ("load_mass", [0.0, 400.0])
     assert sweep.parse_set("plant.integrator=rk4, euler") == ("plant.integrator", ["rk4", "euler"])
-    assert sweep.parse_set("plant.flag=true,False") == ("plant.flag", [True, False])
+    assert sweep.parse_set("pid.use_thesis_gains=true,False") == ("pid.use_thesis_gains", [True, False])
+    assert sweep.parse_set("pid.dead_time=500 ms,2") == ("pid.dead_time", ["500 ms", 2.0])
     for bad in ("plant.contact.mu", "plant.contact.mu=", "=0.6", "nope.x=1"):
         with pytest.raises(ValueError):
             sweep.parse_set(bad)
@@ -54,6 +66,17 @@ def test_apply_point_sets_the_fmu_overrides_and_the_load(tmp_path):
     params = {c.name: c.parameters for c in system_for(scenario, tmp_path).components}
     assert params["plant"]["contact.mu"] == 0.7 and params["plant"]["load_mass"] == 400.0
     assert params["pid"]["dead_time"] == 0.02 and params["pid"]["load_mass"] == 400.0
+
+
+def test_check_grid_sends_a_terrain_file_as_text(tmp_path):
+    """Workers need not see the client's disk: the grid's scenarios carry the terrain itself."""
+    ground = tmp_path / "ground.toml"
+    ground.write_text("[[plane]]\nnormal = [0, 0, 1]\noffset = 0.1\n")
+    path = tmp_path / "s.toml"
+    path.write_text('duration = "1 s"\n[plant]\nterrain_file = "ground.toml"\n')
+    scenarios = sweep.check_grid(path, {"load_mass": [0, "0.4 t"]}, duration="500 ms")
+    assert [s.load_mass for s in scenarios] == [0.0, 400.0] and scenarios[0].duration == 0.5
+    assert scenarios[1].plant == {"terrain": ground.read_text()}
 
 
 def test_default_metrics_on_a_synthetic_run():
@@ -82,46 +105,154 @@ def fmu_dir(tmp_path_factory):
     return out
 
 
-def test_sweep_on_a_local_cluster(fmu_dir, tmp_path, capfd):
-    rows = sweep.sweep("straight", {"plant.contact.mu": [0.6, 0.8]}, tmp_path, fmu_dir, n_workers=2, duration=1.0)
-    out, err = capfd.readouterr()
+DURATION = 0.5  # s simulated per point: the tests are about the sweep, not the machine
+GRID = {"plant.contact.mu": [0.6, 0.8]}
+
+
+@pytest.fixture(scope="module")
+def calm(fmu_dir, tmp_path_factory):
+    """An undisturbed 2-point sweep: (rows, folder, what it printed, what its workers wrote
+    to stderr)."""
+    out = tmp_path_factory.mktemp("calm")
+    with tempfile.TemporaryFile("w+") as err, contextlib.redirect_stdout(io.StringIO()) as said:
+        saved = os.dup(2)
+        os.dup2(err.fileno(), 2)  # the workers inherit this process's stderr
+        try:
+            rows = sweep.sweep("straight", GRID, out, fmu_dir, n_workers=2, duration=DURATION)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        err.seek(0)
+        return rows, out, said.getvalue(), err.read()
+
+
+def test_sweep_on_a_local_cluster(calm):
+    rows, folder, out, err = calm
     assert [r["plant.contact.mu"] for r in rows] == [0.6, 0.8]
     for k, row in enumerate(rows):
         assert row["error"] == "", row["error"]
-        assert row["index"] == k and row["run_dir"] == str(tmp_path / str(k))
-        assert (tmp_path / str(k) / "results.csv").exists()
+        assert row["index"] == k and row["run_dir"] == str(folder / str(k))
+        for name in ("results.csv", "run.json", "scenario.toml", "point.json"):
+            assert (folder / str(k) / name).exists(), name
         for name in sweep.DEFAULT_METRICS:
             assert math.isfinite(row[name]), (name, row)
         assert row["mean_normal_force"] > 0 and row["wall_time"] > 0
     assert "1/2 done: plant.contact.mu=" in out and "2/2 done:" in out
     # the workers left without pythonfmu's teardown crash (they inherit our stderr)
     assert "corrupted" not in err and "double free" not in err
-    written = sweep.read_sweep(tmp_path / "sweep.csv")
-    assert sorted(r["plant.contact.mu"] for r in written) == [0.6, 0.8]
+    written = sweep.read_sweep(folder / "sweep.csv")
+    assert [r["plant.contact.mu"] for r in written] == [0.6, 0.8]  # grid order
     assert list(written[0]) == ["index", "plant.contact.mu", *sweep.DEFAULT_METRICS, "wall_time", "run_dir", "error"]
-    by_index = {r["index"]: r for r in written}
-    assert by_index[1]["final_x"] == pytest.approx(rows[1]["final_x"])
+    assert written[1]["final_x"] == pytest.approx(rows[1]["final_x"], rel=1e-12)
 
 
-def test_a_failing_point_is_an_error_row_and_the_sweep_goes_on(fmu_dir, tmp_path):
-    from fmpy import read_model_description
-
-    md = read_model_description(str(fmu_dir / "SsmmDynamics.fmu"))
-    k_default = float(next(v.start for v in md.modelVariables if v.name == "contact.K"))
-    rows = sweep.sweep("straight", {"plant.contact.K": [-1.0, k_default]}, tmp_path, fmu_dir, n_workers=2,
-                       duration=0.2, progress=False)
-    assert [r["plant.contact.K"] for r in rows] == [-1.0, k_default]
-    bad, good = rows
-    assert "RunError" in bad["error"] and "K must be positive" in bad["error"]
-    assert all(math.isnan(bad[m]) for m in sweep.DEFAULT_METRICS)
-    assert good["error"] == "" and all(math.isfinite(good[m]) for m in sweep.DEFAULT_METRICS)
-    written = {r["index"]: r for r in sweep.read_sweep(tmp_path / "sweep.csv")}
-    assert len(written) == 2 and "K must be positive" in written[0]["error"] and written[1]["error"] == ""
+def _fails_when_loaded(data):
+    """A metric that fails for the loaded point: its arm holding torque, (l/2) m_arm g cos + l m_load g cos,
+    is about 28 kN m against 16 kN m unloaded."""
+    if abs(data["pid.torque"][0]) > 22000.0:
+        raise ValueError("no metric here")
+    return 1.0
 
 
-def test_run_point_reports_an_unknown_variable(fmu_dir, tmp_path):
-    """The task function itself (here in-process, no cluster) never raises."""
-    row = sweep.run_point(0, {"pid.no_such_variable": 1.0}, "straight", tmp_path, fmu_dir, duration=0.05,
-                          in_worker=False)
-    assert "no variable 'no_such_variable'" in row["error"]
-    assert row["pid.no_such_variable"] == 1.0 and math.isnan(row["final_x"])
+def test_a_failing_point_is_an_error_row_and_the_results_reach_the_client(fmu_dir):
+    """Into a memory:// URL of this process, which no worker can write to: every file arrives
+    through the client."""
+    from fsspec.core import url_to_fs
+
+    rows = sweep.sweep("straight", {"load_mass": [0.0, "400 kg"]}, "memory://failing", fmu_dir, n_workers=2,
+                       duration=0.2, metrics={"final_x": sweep.final_x, "odd": _fails_when_loaded}, progress=False)
+    assert [r["load_mass"] for r in rows] == [0.0, "400 kg"]
+    good, bad = rows
+    assert good["error"] == "" and good["odd"] == 1.0
+    assert "ValueError: no metric here" in bad["error"] and math.isnan(bad["odd"])
+    fs, _ = url_to_fs("memory://failing")
+    assert fs.exists("memory://failing/0/point.json") and not fs.exists("memory://failing/1/point.json")
+    assert fs.cat_file("memory://failing/1/results.csv").startswith(b'"time",')  # kept for a look
+    written = sweep.read_sweep("memory://failing/sweep.csv")
+    assert [r["index"] for r in written] == [0, 1] and "no metric here" in written[1]["error"]
+
+
+def test_bad_points_are_refused_before_a_cluster_starts(tmp_path, monkeypatch):
+    def no_cluster(*args):
+        raise AssertionError("a cluster was started")
+
+    monkeypatch.setattr(sweep, "_connect", no_cluster)
+    for grid, words in (({"pid.no_such_variable": [1.0]}, "--set pid.no_such_variable: pid has no parameter"),
+                        ({"plant.contact.K": [1e6, -1.0]}, "--set plant.contact.K=-1.0: plant.contact.K must be positive"),
+                        ({"plant.contact_points_per_wheel": [32, 4]}, "contact points per wheel must be in [8,")):
+        with pytest.raises(ScenarioError) as info:
+            sweep.sweep("straight", grid, tmp_path / "out", tmp_path, duration=0.1)
+        assert words in str(info.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_run_point_returns_the_files_and_never_raises(fmu_dir, tmp_path):
+    """The task function itself (here in-process, no cluster): a failure is the row's error, not
+    an exception (here a value set in code past the checks, which run_scenario checks again),
+    and a good point returns its files."""
+    scenario = load_scenario("straight")
+    scenario.duration = 0.05
+    scenario.plant["contact.K"] = -1.0
+    result = sweep.run_point(0, scenario, str(fmu_dir))
+    assert "ScenarioError" in result["row"]["error"] and "contact.K must be positive" in result["row"]["error"]
+    assert math.isnan(result["row"]["final_x"]) and result["files"] == {}
+    del scenario.plant["contact.K"]
+    result = sweep.run_point(1, scenario, str(fmu_dir))
+    assert result["row"]["error"] == "" and result["files"]["results.csv"].count(b"\n") == 12  # header, 0, 5, ..., 50 ms
+
+
+def _kill_a_busy_worker(client, pids, done, since):
+    """Kill (SIGKILL) one worker process while it is inside a point's co-simulation (a
+    results.csv, opened once the FMUs are in, exists in a worker's temporary point folder)."""
+    pattern = os.path.join(tempfile.gettempdir(), "ssmm_point*_*", "results.csv")
+    while not done.is_set():
+        running = [p for p in glob.glob(pattern) if os.path.getmtime(p) >= since]
+        busy = [addr for addr, keys in client.processing().items() if keys] if running else []
+        if busy:
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            done.killed = busy[0]
+            return
+        time.sleep(0.05)
+
+
+def test_a_killed_worker_and_a_rerun_lose_nothing_and_recompute_nothing(calm, fmu_dir, tmp_path, monkeypatch):
+    """Against the undisturbed sweep: the same metrics, bit for bit (the runs are deterministic)."""
+    from distributed import Client, LocalCluster
+
+    grid, calm = GRID, calm[0]
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    try:
+        pids = client.run(os.getpid)
+        done = threading.Event()
+        done.killed = None
+        killer = threading.Thread(target=_kill_a_busy_worker, args=(client, pids, done, time.time() - 1),
+                                  daemon=True)
+        killer.start()
+        rows = sweep.sweep("straight", grid, tmp_path, fmu_dir, scheduler=cluster.scheduler_address,
+                           duration=DURATION, progress=False)
+        done.set()
+        killer.join()
+        assert done.killed is not None, "no worker was killed mid-run"
+        assert [r["index"] for r in sweep.read_sweep(tmp_path / "sweep.csv")] == [0, 1]  # each point once
+        for row, ref in zip(rows, calm):
+            assert row["error"] == "", row["error"]
+            for name in sweep.DEFAULT_METRICS:
+                assert row[name] == ref[name], (name, row, ref)  # bit-identical: the same deterministic run
+
+        # the same command again: every point finished, nothing runs (no cluster is even asked)
+        stamps = [os.stat(tmp_path / str(k) / "results.csv").st_mtime_ns for k in range(2)]
+        monkeypatch.setattr(sweep, "_connect", lambda *a: (_ for _ in ()).throw(AssertionError("ran again")))
+        again = sweep.sweep("straight", grid, tmp_path, fmu_dir, duration=DURATION, progress=False)
+        assert [r["final_x"] for r in again] == [r["final_x"] for r in rows]
+        monkeypatch.undo()
+        # an interrupted sweep (point 1 never finished): a rerun runs point 1 only
+        (tmp_path / "1" / "point.json").unlink()
+        resumed = sweep.sweep("straight", grid, tmp_path, fmu_dir, scheduler=cluster.scheduler_address,
+                              duration=DURATION, progress=False)
+        assert os.stat(tmp_path / "0" / "results.csv").st_mtime_ns == stamps[0]
+        assert os.stat(tmp_path / "1" / "results.csv").st_mtime_ns != stamps[1]
+        assert resumed[1]["final_x"] == rows[1]["final_x"] and resumed[0] == again[0]
+    finally:
+        client.close()
+        cluster.close()
