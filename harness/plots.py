@@ -334,12 +334,32 @@ def _fig_arm(run, out, paths):
     _save(fig, out, "fig4_14_arm.png", paths)
 
 
+def _fig_trajectory(run, out, paths):
+    """The path of the base frame origin over the ground (m), start and end marked, the heading
+    (base yaw) drawn once a second."""
+    x, y = run[P + "base.position.x"], run[P + "base.position.y"]
+    fig, ax = _plt().subplots(figsize=(6, 5))
+    ax.plot(x, y, "b", lw=1.2, label="base (F1 origin)")
+    ax.plot(x[0], y[0], "go", label=f"start, t = {run['time'][0]:g} s")
+    ax.plot(x[-1], y[-1], "rs", label=f"end, t = {run['time'][-1]:g} s")
+    if P + "base.yaw" in run:
+        every = np.searchsorted(run["time"], np.arange(run["time"][0], run["time"][-1], 1.0))
+        yaw = run[P + "base.yaw"][every]
+        ax.quiver(x[every], y[every], np.cos(yaw), np.sin(yaw), color="0.4", width=0.004, label="heading, every 1 s")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"x–y trajectory ({run['name']})")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    _save(fig, out, "trajectory_xy.png", paths)
+
+
 def plot_run(run_dir, out_dir=None) -> list[Path]:
     """Write the PNG figures that fit one run into out_dir (default: the run folder)."""
     run = load_run(run_dir)
     out = Path(out_dir) if out_dir is not None else Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
+    _fig_trajectory(run, out, paths)
     moves = lambda c: c in run and np.any(np.abs(run[c]) > 1e-12)  # noqa: E731
     if moves("joystick.linear") or not moves("joystick.turn"):
         _fig_position(run, out, paths)

@@ -1,6 +1,6 @@
 """Validation report: the thesis's chapter-4 numbers against numbers computed from the runs.
 
-``validation_rows(set_dir)`` computes the table (DESIGN.md "Validation targets") from the run
+``validation_rows(set_dir)`` computes the table (docs/conventions.md, "Validation targets") from the run
 folders in ``set_dir`` (``straight``, ``straight_cp64``, ``straight_cp128``, ``turn``,
 ``turn_loaded``, ``straight_loaded``, ``circle``); ``write_report(set_dir)`` writes it as HTML with
 the figures of :mod:`harness.plots`; ``report_single_run(run_dir)`` does the same for one run.
@@ -17,7 +17,7 @@ import numpy as np
 from . import plots
 from .plots import P
 
-#: Thesis values (Aguilera-Marinovic 2014, chapter 4; DESIGN.md "Validation targets"):
+#: Thesis values (Aguilera-Marinovic 2014, chapter 4; docs/conventions.md, "Validation targets"):
 #: key -> (text shown in the report, number compared against or None, unit).
 THESIS = {
     "speed": ("≈ 1 m/s (§4.1, fig. 4.2)", 1.0, "m/s"),
@@ -335,7 +335,7 @@ STYLE = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-
          "img{max-width:48%;margin:2px}")
 
 
-def _html(title, rows, runs, images, base):
+def _html(title, rows, runs, images, base, extra=""):
     imgs = "\n".join(f'<img src="{html.escape(Path(p).relative_to(base).as_posix())}" alt="{html.escape(Path(p).stem)}">'
                      for p in images)
     n_ok = sum(r.ok is True for r in rows)
@@ -346,7 +346,7 @@ def _html(title, rows, runs, images, base):
             "(<code>harness.report</code>); the thesis column quotes Aguilera-Marinovic (2014), chapter 4. "
             f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.report.TOLERANCE</code>.</p>"
             f"<h2>Thesis values and simulation</h2>{_table(rows)}<h2>Runs</h2>{_meta_table(runs)}"
-            f"<h2>Figures</h2>{imgs}</body></html>")
+            f"{extra}<h2>Figures</h2>{imgs}</body></html>")
 
 
 def write_report(set_dir, out=None) -> Path:
@@ -355,6 +355,10 @@ def write_report(set_dir, out=None) -> Path:
     set_dir = Path(set_dir)
     out = Path(out) if out is not None else set_dir / "report.html"
     runs = load_set(set_dir)
+    if not runs:  # a report of nothing would read "0 of 0 judged rows" as if it were one
+        from .scenario import ScenarioError
+        raise ScenarioError(f"{set_dir}: no runs in this folder (no results.csv in it or in its sub-folders); "
+                            "give a folder written by 'ssmm run' or 'ssmm validate'")
     plot_dir = set_dir / "plots"
     images = plots.plot_validation(set_dir, plot_dir) if runs else []
     for name in runs:
@@ -379,6 +383,8 @@ def report_single_run(run_dir) -> Path:
     rows = [r for r in rows_for(runs) if r.simulated is not None]
     images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
     out = run_dir / "report.html"
+    from .animate import report_section
+
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
-                         images, run_dir.resolve()))
+                         images, run_dir.resolve(), report_section(run_dir)))
     return out
