@@ -32,18 +32,27 @@ def fmus(tmp_path_factory):
     return info
 
 
+@pytest.fixture(scope="session")
+def fmu_dir(fmus):
+    """The folder of the session's freshly built FMUs (every fmu_src/ssmm_*.py)."""
+    return fmus["dynamics"]["path"].parent
+
+
 def _tool(path_or_none, what):
+    """The tool's path, else a skip saying what is missing (a failure under CI, which has it)."""
     if path_or_none:
         return path_or_none
     if os.environ.get("CI"):
-        pytest.fail(f"{what} is missing on CI (.ci/run installs it)")
+        pytest.fail(f"{what} is missing on CI")
     pytest.skip(f"{what} is not installed here")
 
 
 @pytest.fixture(scope="session")
 def fmusim():
     path = Path(os.environ.get("SSMM_FMUSIM", REPO.parent / "shared" / "tools" / "fmusim" / "fmusim"))
-    return _tool(str(path) if path.is_file() else shutil.which("fmusim"), "fmusim (set SSMM_FMUSIM)")
+    return _tool(str(path) if path.is_file() else shutil.which("fmusim"),
+                 "fmusim (the reference FMI importer: on PATH, at ../shared/tools/fmusim/fmusim beside "
+                 "the repository, or at $SSMM_FMUSIM)")
 
 
 @pytest.fixture(scope="session")
@@ -52,14 +61,15 @@ def ecos(tmp_path_factory):
     try:
         import ecospy
     except ImportError:
-        return _tool(None, "ecospy (pip install ecospy)")
+        return _tool(None, "ecospy (pip install ecospy; .ci/run installs it)")
     binary = Path(ecospy.__file__).parent / "binaries" / "ecos"
     exe = tmp_path_factory.mktemp("ecos") / "ecos"
     shutil.copy(binary, exe)
     exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
     probe = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
     return _tool(str(exe) if probe.returncode == 0 else None,
-                 f"a runnable ecos CLI (needs Debian libtbb12): {probe.stderr.strip()[:200]}")
+                 f"a runnable ecos CLI (needs Debian libtbb12, which .ci/run installs): "
+                 f"{probe.stderr.strip()[:200]}")
 
 
 class Instance:

@@ -15,6 +15,7 @@ import pytest
 
 from harness import cli, scenario
 from harness.scenario import ScenarioError, load_scenario, min_contact_points
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 GOOD = 'duration = "2 s"\n[joystick]\ninstants = [0, 1]\nvalues = [0, 1]\nlinear = 1.0\n'
 
@@ -198,16 +199,6 @@ def test_good_values_with_units_are_accepted(tmp_path):
     with pytest.raises(ScenarioError, match=r"^--step 20 s: step must be in \[1e-05, 2\] s"):
         scenario.set_value(s, "step", "20 s", "--step 20 s")
         scenario.check_scenario(s)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    pytest.importorskip("fmpy")
-    from harness import build
-
-    out = tmp_path_factory.mktemp("fmus")
-    build.build_all(out)
-    return out
 
 
 def test_parameter_table_matches_the_fmus(fmu_dir):

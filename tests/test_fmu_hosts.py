@@ -14,20 +14,17 @@ Where fmusim or ecos are missing the tests skip saying so, except under CI (``CI
 they fail: CI installs both.
 """
 import os
-import shutil
-import stat
 import subprocess
 import sys
 import textwrap
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
 from fmpy.util import read_csv, write_csv
 
-from fmu_helpers import REPO, ecos, fmus, fmusim  # noqa: F401 - session fixtures
+from fmu_helpers import ecos, fmus, fmusim  # noqa: F401 - session fixtures
 
 STOP, STEP = 0.3, 0.01  # s: 30 communication steps (the plant sub-steps at 1 ms)
 

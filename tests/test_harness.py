@@ -10,14 +10,7 @@ pytest.importorskip("fmpy")
 from harness import experiment, regress  # noqa: E402
 from harness.master import RunError  # noqa: E402
 from harness.scenario import ScenarioError, list_scenarios, load_scenario  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    from harness import build
-    out = tmp_path_factory.mktemp("fmus")
-    build.build_all(out)
-    return out
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 
 def test_shipped_scenarios_load():

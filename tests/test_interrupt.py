@@ -12,17 +12,9 @@ import time
 import pytest
 
 from harness import cli, master, report
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 pytest.importorskip("fmpy")
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    from harness import build
-
-    out = tmp_path_factory.mktemp("fmus")
-    build.build_all(out)
-    return out
 
 
 def _rows(csv_path):

@@ -20,18 +20,13 @@ import zipfile
 import numpy as np
 import pytest
 
-from fmu_helpers import ecos, fmus  # noqa: F401 - session fixtures
+from fmu_helpers import ecos, fmu_dir, fmus  # noqa: F401 - session fixtures
 from harness import cli, regress, ssp
 from harness.experiment import run_scenario
 from harness.scenario import load_scenario
 
 TOOL_SCENARIOS = ("straight", "turn", "slope")
 SAMPLE = regress.REFERENCE_INTERVAL  # s between compared samples
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(fmus):  # noqa: F811
-    return fmus["dynamics"]["path"].parent
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,10 @@ import time
 import numpy as np
 import pytest
 
-from harness import build, sweep
+from harness import sweep
 from harness.experiment import system_for
 from harness.scenario import ScenarioError, load_scenario
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 
 # --- no cluster -------------------------------------------------------------------------------
@@ -97,13 +98,6 @@ def test_default_metrics_on_a_synthetic_run():
 
 
 # --- on a LocalCluster ------------------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep_fmus")
-    build.build_all(out)
-    return out
-
 
 DURATION = 0.5  # s simulated per point: the tests are about the sweep, not the machine
 GRID = {"plant.contact.mu": [0.6, 0.8]}
