@@ -73,27 +73,18 @@ def test_spatial_functions_match_numeric_at_random_numbers():
 
 
 def test_bad_input_is_rejected():
+    """Change-detector: user mistakes give a ValueError that says what is wrong."""
     with pytest.raises(ValueError, match="6 entries"):
         S.crm([1, 2, 3])
     with pytest.raises(ValueError, match="cannot make"):
         S.from_model(M.cat262c(), symbolic=("colour",))
+    with pytest.raises(ValueError, match="the base first"):
+        S.sub_model(M.cat262c(), [5])
     with pytest.raises(ValueError, match="parents must come before"):
         S.SymbolicTree((-1, 1), ("floating", "Ry"), (sp.eye(6),) * 2, (sp.eye(6),) * 2, [0, 0, 0])
 
 
 # ------------------------------------------------------------------------ symbolic ABA
-
-def _sub_model(model, bodies):
-    """The tree of some bodies of a model (the base first), without contact points."""
-    idx = list(bodies)
-    parent = [-1] + [idx.index(model.parent[i]) for i in idx[1:]]
-    return model.replace(
-        body_names=tuple(model.body_names[i] for i in idx), parent=np.array(parent),
-        joint_type=tuple(model.joint_type[i] for i in idx), Xtree=model.Xtree[idx],
-        inertia=model.inertia[idx], joint_friction=np.zeros(len(idx) - 1),
-        contact_body=np.zeros(0, np.int64), contact_points=np.zeros((0, 3)), contact_sets={},
-        wheel_bodies=(), arm_bodies=(), x0=None, q0=None)
-
 
 def _random_parameters(model, rng):
     """The model with random masses, centres of mass, inertias, joint positions and gravity."""
@@ -130,13 +121,13 @@ def _check_against_numeric(models, f, values_of, rng, n_states=4):
                 assert np.abs(got - want).max() < 1e-10 * max(1.0, np.abs(want).max())
 
 
-@pytest.mark.parametrize("bodies", [[0], [0, 5]], ids=["base", "base+arm"])
+@pytest.mark.parametrize("bodies", [[0], pytest.param([0, 5], marks=pytest.mark.slow)], ids=["base", "base+arm"])
 def test_symbolic_aba_with_symbolic_parameters_matches_numeric_and_pinocchio(cat, bodies):
     """Independent references: the ABA built with every parameter (masses, centres of mass,
     inertias, joint positions, gravity) and the whole state symbolic, evaluated at random
     parameters and states, equals the numeric ABA and Pinocchio to 1e-10."""
     rng = np.random.default_rng(22)
-    model = _sub_model(cat, bodies)
+    model = S.sub_model(cat, bodies)
     tree, values = S.from_model(model, S.SYMBOLIC_DATA)
     st, program = S.state_symbols(model.n_bodies), S.Program()
     a, qdd = S.aba(tree, st.x, st.q, st.qd, st.tau, st.f_ext, program=program)
@@ -146,11 +137,12 @@ def test_symbolic_aba_with_symbolic_parameters_matches_numeric_and_pinocchio(cat
     _check_against_numeric(models, f, lambda m: [S.from_model(m, S.SYMBOLIC_DATA)[1][s] for s in names], rng)
 
 
+@pytest.mark.slow
 def test_explicit_base_equations_match_numeric(cat):
     """Independent reference: the explicit (not program-form) base equations, all symbolic,
     and the program form expanded back to explicit expressions, equal the numeric ABA."""
     rng = np.random.default_rng(23)
-    model = _sub_model(cat, [0])
+    model = S.sub_model(cat, [0])
     tree, values = S.from_model(model, S.SYMBOLIC_DATA)
     st = S.state_symbols(1)
     a, qdd = S.aba(tree, st.x, st.q, st.qd, st.tau, st.f_ext)
@@ -161,7 +153,6 @@ def test_explicit_base_equations_match_numeric(cat):
         _check_against_numeric([model], lambda *args: f(*args[:5]), lambda m: (), rng)
 
 
-@pytest.mark.slow
 def test_symbolic_aba_of_full_cat262c_matches_numeric_and_pinocchio(cat):
     """Independent references: the full tree (base, 4 wheels, arm) with the Cat 262C's numbers
     and a symbolic state, compiled from its program form, equals the numeric ABA and Pinocchio."""
@@ -170,11 +161,12 @@ def test_symbolic_aba_of_full_cat262c_matches_numeric_and_pinocchio(cat):
     st, program = S.state_symbols(cat.n_bodies), S.Program()
     a, qdd = S.aba(tree, st.x, st.q, st.qd, st.tau, st.f_ext, program=program)
     f = S.lambdify_aba(a, qdd, st, program=program)
-    model = _sub_model(cat, range(cat.n_bodies))
+    model = S.sub_model(cat, range(cat.n_bodies))
     _check_against_numeric([model], lambda *args: f(*args[:5]), lambda m: (), np.random.default_rng(24))
 
 
 def test_budget_stops_between_steps(cat):
+    """The time budget stops a derivation with BudgetExceeded (not a hang)."""
     tree, _ = S.from_model(cat)
     st = S.state_symbols(cat.n_bodies)
     with pytest.raises(S.BudgetExceeded, match="time budget"):
@@ -188,6 +180,7 @@ def _zero(expr, angles=()):
     return all(S.trig_cancel(e, angles) == 0 for e in entries)
 
 
+@pytest.mark.slow
 def test_floating_base_equations_2_31_to_2_38_and_aircraft():
     """Analytic: the derived floating-base terms equal eqs. 2.31, 2.34, 2.35 and 2.38 as
     printed, and the base acceleration equals the aircraft body-axis equations (Cook 2007)."""
@@ -241,7 +234,8 @@ def test_arm_inertia_transform_and_velocity_2_42_to_2_46():
     eq_2_46 = sp.Matrix([wy * Izz1 * wz - wz * Iyy1 * wy, wz * Ixx1 * wx - wx * Izz1 * wz,
                          wx * Iyy1 * wy - wy * Ixx1 * wx, wy * m1 * vz - wz * m1 * vy,
                          wz * m1 * vx - wx * m1 * vz, wx * m1 * vy - wy * m1 * vx])
-    assert _zero(steps["pA"][0] - eq_2_46)  # f1c: the base's bias force without f_ext
+    f1c = S.crf(s["v_1"]) * tree.inertia[0] * s["v_1"]  # the base's velocity-product force
+    assert _zero(f1c - eq_2_46)
 
 
 @pytest.mark.slow
