@@ -43,7 +43,7 @@ import numpy as np
 
 from .experiment import DEFAULT_FMU_DIR
 from .scenario import COMPONENTS, ScenarioError, check_scenario, load_scenario, parameter, set_value
-from .system import FMU_FILES
+from .system import ssmm_system
 
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
@@ -353,7 +353,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     if not pending:
         return [rows[i] for i in range(n)]
 
-    fmus = {name: (Path(fmu_dir) / name).read_bytes() for name in FMU_FILES.values()}
+    fmus = {c.fmu: (Path(fmu_dir) / c.fmu).read_bytes() for c in ssmm_system().components}  # what a point runs
     client = cluster = None
     try:
         client, cluster = _connect(scheduler, n_workers)
