@@ -63,6 +63,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
+    from .cli import _ensure_fmus
+
+    _ensure_fmus(Path(args.fmus))  # as 'ssmm run': build the FMUs that are missing
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
     for integrator in ("rk4", "euler"):
