@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import block_model, free_model
+from model_helpers import block_model, free_model
 from ssmm_core import simulator
 from ssmm_core.contact import Terrain, check_plane, evaluate_contacts
 from ssmm_core.model import ContactParams

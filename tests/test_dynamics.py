@@ -3,7 +3,7 @@ conservation laws."""
 import numpy as np
 import pytest
 
-from conftest import free_model, random_state
+from model_helpers import free_model, random_state
 from ssmm_core import dynamics as dyn
 from ssmm_core import spatial as sp
 from ssmm_core import simulator
@@ -116,7 +116,7 @@ def test_model_data_aba_refuses_bad_input(cat, three_link):
 
 def test_base_alone_matches_eq_2_38():
     """A lone floating base with diagonal inertia: eq. 2.38 plus gravity (eq. 2.39)."""
-    from conftest import block_model
+    from model_helpers import block_model
 
     m = free_model(block_model(mass=2389.0, size=(3.0, 1.6, 1.2)), gravity=(0, 0, -9.81))
     rng = np.random.default_rng(3)

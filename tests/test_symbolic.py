@@ -5,7 +5,7 @@ import pytest
 
 sp = pytest.importorskip("sympy")
 
-from conftest import random_state  # noqa: E402
+from model_helpers import random_state  # noqa: E402
 from ssmm_core import dynamics as dyn  # noqa: E402
 from ssmm_core import model as M  # noqa: E402
 from ssmm_core import spatial as nsp  # noqa: E402
