@@ -21,7 +21,8 @@ from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 plant = _bundle.core("plant")
 Terrain = _bundle.core("contact").Terrain
 cat262c = _bundle.core("model").cat262c
-SimulationError = _bundle.core("simulator").SimulationError
+_simulator = _bundle.core("simulator")
+SimulationError, StateLayout = _simulator.SimulationError, _simulator.StateLayout
 
 _MACHINE = cat262c()
 _N_ARM = len(_MACHINE.arm_bodies)
@@ -77,8 +78,8 @@ class SsmmDynamics(SsmmSlave):
                  "Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
                  "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", "", String)
         self._stale = False  # outputs are computed when first asked for after a step
-        nj = _MACHINE.n_joints
-        joints = {f"{g}[{k}].{q}": 13 + b - 1 + (nj if q == "rate" else 0)  # index in the state y
+        layout = StateLayout(_MACHINE)
+        joints = {f"{g}[{k}].{q}": layout.joint(b) if q == "angle" else layout.joint_rate(b)  # index in y
                   for g, bodies in (("wheel", _MACHINE.wheel_bodies), ("arm", _MACHINE.arm_bodies))
                   for k, b in enumerate(bodies, 1) for q in ("angle", "rate")}
         self._lazy = set()  # value references of the outputs computed by refresh()

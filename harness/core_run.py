@@ -53,8 +53,8 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     table = scenario.inputs_on(np.arange(n_steps) * step)
     u_rows = np.column_stack([table[n] for n in ("arm.reference", "joystick.accelerator", "joystick.linear",
                                                  "joystick.turn")]).tolist()
-    arm = sim.model.arm_bodies[0] - 1
-    q_index, qd_index = 13 + arm, 13 + sim.model.n_joints + arm
+    arm = sim.model.arm_bodies[0]
+    q_index, qd_index = sim.layout.joint(arm), sim.layout.joint_rate(arm)
     t0 = time.perf_counter()
     for k in range(n_steps):
         reference, accelerator, linear, turn = u_rows[k]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .model import JOINT_TYPES, Model
+from .simulator import StateLayout
 from .spatial import plux_parts
 
 
@@ -45,9 +46,10 @@ def to_pinocchio(model: Model):
 
 def pinocchio_state(x, q, qd):
     """(q_pin, v_pin) for our base state ``x`` (13) and joint positions/velocities."""
-    p = np.asarray(x[:4]) / np.linalg.norm(x[:4])
-    q_pin = np.concatenate([x[4:7], p[1:4], p[:1], q])
-    v_pin = np.concatenate([x[10:13], x[7:10], qd])
+    s = StateLayout
+    p = np.asarray(x[s.quaternion]) / np.linalg.norm(x[s.quaternion])
+    q_pin = np.concatenate([x[s.position], p[1:4], p[:1], q])
+    v_pin = np.concatenate([x[s.velocity], x[s.omega], qd])
     return q_pin, v_pin
 
 

@@ -5,7 +5,8 @@ Everything here is numba ``njit`` and allocation-free: the model arrives as a
 ``ssmm_core.dynamics``. Transforms are kept as (E, r) pairs, ``X = rot(E) xlt(r)``, as in
 :mod:`ssmm_core.spatial`, whose numpy functions are the readable reference for each formula.
 
-Full state layout ``y`` (docs/conventions.md, "State layout"):
+Full state layout ``y`` (docs/conventions.md, "State layout"; ``simulator.StateLayout`` names the
+slices for Python code, the kernels index them directly):
     y[0:4]   base quaternion p (scalar first, E = rq(p) maps F0 to F1 coordinates)
     y[4:7]   position of the F1 origin in F0 (m)
     y[7:10]  base angular velocity in F1 (rad/s)

@@ -24,9 +24,32 @@ class SimulationError(RuntimeError):
     """The state became non-finite; the simulator keeps the state from before the call."""
 
 
+class StateLayout:
+    """Where each quantity sits in the full state ``y`` of a model (docs/conventions.md, "State
+    layout"; the compiled kernels use the same layout): slices ``quaternion`` (4, scalar first),
+    ``position`` (3, m, F0), ``omega`` (3, rad/s, F1), ``velocity`` (3, m/s, F1), ``base`` (all 13),
+    ``q`` and ``qd`` (n_joints each), ``deformation`` (3 per contact point, m, F0); ``size``."""
+
+    quaternion, position, omega, velocity, base = slice(0, 4), slice(4, 7), slice(7, 10), slice(10, 13), slice(0, 13)
+
+    def __init__(self, model: Model):
+        nj, nc = model.n_joints, model.n_contact_points
+        self.q, self.qd = slice(13, 13 + nj), slice(13 + nj, 13 + 2 * nj)
+        self.deformation = slice(13 + 2 * nj, 13 + 2 * nj + 3 * nc)
+        self.size = 13 + 2 * nj + 3 * nc
+
+    def joint(self, body: int) -> int:
+        """Index in y of the position of the joint of ``body`` (1, 2, ...; 0 is the base)."""
+        return self.q.start + body - 1
+
+    def joint_rate(self, body: int) -> int:
+        """Index in y of the velocity of the joint of ``body``."""
+        return self.qd.start + body - 1
+
+
 def state_size(model: Model) -> int:
     """Length of the full state: 13 + 2 n_joints + 3 n_contact_points."""
-    return 13 + 2 * model.n_joints + 3 * model.n_contact_points
+    return StateLayout(model).size
 
 
 def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
@@ -41,7 +64,8 @@ def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
 
 class Simulator:
     """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, read it, set
-    it through :meth:`set_state`), ``h`` (internal step, s)."""
+    it through :meth:`set_state`; where what is: ``layout``, a :class:`StateLayout`), ``h``
+    (internal step, s)."""
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step)
     INTEGRATORS = {"rk4": (kernels.rk4_advance_packed, 4), "euler": (kernels.euler_advance_packed, 1)}
@@ -64,7 +88,8 @@ class Simulator:
         self.terrain = Terrain.flat() if terrain is None else terrain
         self._tf, self._ti, self._tree = packed_tree(model)
         self._wf, self._wi, self._work = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
-        n = state_size(model)
+        self.layout = StateLayout(model)
+        n = self.layout.size
         self._scratch = np.zeros((5, n))
         self._ydot = np.zeros(n)
         self.t = 0.0
@@ -136,21 +161,20 @@ class Simulator:
 
     @property
     def x(self):
-        return self.y[:13]
+        return self.y[self.layout.base]
 
     @property
     def q(self):
-        return self.y[13:13 + self.model.n_joints]
+        return self.y[self.layout.q]
 
     @property
     def qd(self):
-        nj = self.model.n_joints
-        return self.y[13 + nj:13 + 2 * nj]
+        return self.y[self.layout.qd]
 
     def base_pose(self):
         """(E, position, roll-pitch-yaw): world-to-base rotation, F1 origin in F0 (m), rad."""
-        E = rq(self.y[:4])
-        return E, self.y[4:7].copy(), rpy_from_E(E)
+        E = rq(self.y[self.layout.quaternion])
+        return E, self.y[self.layout.position].copy(), rpy_from_E(E)
 
 
 def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e-3,
@@ -173,6 +197,6 @@ def convergence(model: Model, t_end: float, torques, h: float = 1e-3, dt_out: fl
     difference of base position (m) and of joint positions (rad) over the run."""
     _, ya = run(model, t_end, torques, dt_out, h, terrain, y0, integrator)
     _, yb = run(model, t_end, torques, dt_out, h / 2, terrain, y0, integrator)
-    nj = model.n_joints
-    return {"position": float(np.abs(ya[:, 4:7] - yb[:, 4:7]).max()),
-            "joints": float(np.abs(ya[:, 13:13 + nj] - yb[:, 13:13 + nj]).max())}
+    s = StateLayout(model)
+    return {"position": float(np.abs(ya[:, s.position] - yb[:, s.position]).max()),
+            "joints": float(np.abs(ya[:, s.q] - yb[:, s.q]).max())}

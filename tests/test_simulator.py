@@ -191,3 +191,20 @@ def test_semi_implicit_euler_converges_and_agrees_with_rk4():
     assert np.abs(y_rk4[:, 4:7] - y_euler[:, 4:7]).max() < 5e-3
     with pytest.raises(ValueError, match="integrator must be one of"):
         simulator.Simulator(model, integrator="rk45")
+
+
+def test_state_layout_is_the_kernels_layout(cat):
+    """Change-detector between the declared layout and the compiled derivative: dq/dt = qd,
+    d(position)/dt = E^T v (the F1 velocity turned into F0), and the sizes agree."""
+    sim = simulator.Simulator(cat)
+    s = sim.layout
+    rng = np.random.default_rng(5)
+    y = sim.y.copy()
+    y[s.qd] = rng.normal(size=cat.n_joints)
+    y[s.velocity] = rng.normal(size=3)
+    ydot = sim.derivative(np.zeros(cat.n_joints), y)
+    assert s.size == len(sim.y) == simulator.state_size(cat) == s.deformation.stop
+    np.testing.assert_array_equal(ydot[s.q], y[s.qd])
+    np.testing.assert_allclose(ydot[s.position], rq(y[s.quaternion]).T @ y[s.velocity], rtol=1e-12, atol=1e-12)
+    arm = cat.arm_bodies[0]
+    assert sim.q[arm - 1] == sim.y[s.joint(arm)] and sim.qd[arm - 1] == sim.y[s.joint_rate(arm)]
