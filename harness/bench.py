@@ -7,6 +7,12 @@ contact points through the three-FMU co-simulation (fmpy master, 1 ms communicat
 with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio, and
 the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
 compile cache.
+
+``python -m harness.bench --integrators [NAME ...]`` prints instead an accuracy study
+of the plant integrators, FMU-free (``harness.core_run.run_core``): for each thesis scenario the
+largest difference of base x, y (m) and yaw (rad) from a converged reference (RK4 at a 0.125 ms
+internal step) for each candidate (integrator, internal step), against its cost (derivative
+evaluations per simulated second and wall time).
 """
 from __future__ import annotations
 
@@ -17,6 +23,8 @@ import sys
 import tempfile
 import textwrap
 from pathlib import Path
+
+import numpy as np
 
 from . import core_run, experiment
 from .scenario import load_scenario
@@ -52,6 +60,37 @@ def startup(fmu_path: Path):
         return runs
 
 
+#: thesis scenarios of the integrator study; (integrator, internal step s) candidates and reference
+THESIS_SCENARIOS = ("straight", "straight_loaded", "turn", "turn_loaded", "circle")
+CANDIDATES = (("rk4", 1e-3), ("rk4", 5e-4), ("euler", 1e-3), ("euler", 5e-4), ("euler", 2.5e-4))
+REFERENCE = ("rk4", 1.25e-4)
+STUDY_SIGNALS = ("base.position.x", "base.position.y", "base.yaw")
+
+
+def _core_run(name, integrator, internal_step):
+    """(outputs, wall s) of an FMU-free run of scenario ``name`` at a 1 ms communication step."""
+    scenario = load_scenario(name)
+    scenario.plant["integrator"], scenario.plant["internal_step"] = integrator, internal_step
+    outputs, extra = core_run.run_core(scenario, 32, step=1e-3)
+    return outputs, extra["wall_time"]
+
+
+def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
+    """Print, per scenario and candidate, max |Δ| of x, y, yaw from the reference and the cost."""
+    evaluations = {"rk4": 4, "euler": 1}
+    print(f"Integrator accuracy: max |difference| from {REFERENCE[0]} at h = {REFERENCE[1] * 1e3:g} ms "
+          "(FMU-free runs, 1 ms communication step, 32 contact points per wheel)")
+    print(f"{'scenario':<16} {'integrator':<10} {'h (ms)':>7} {'x (m)':>10} {'y (m)':>10} {'yaw (rad)':>10} "
+          f"{'deriv./s':>9} {'wall (s)':>9}")
+    for name in names:
+        reference, _ = _core_run(name, *REFERENCE)
+        for integrator, h in candidates:
+            outputs, wall = _core_run(name, integrator, h)
+            errors = [np.abs(outputs[s] - reference[s]).max() for s in STUDY_SIGNALS]
+            print(f"{name:<16} {integrator:<10} {h * 1e3:>7g} {errors[0]:>10.2e} {errors[1]:>10.2e} "
+                  f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="straight")
@@ -60,7 +99,13 @@ def main(argv=None):
     p.add_argument("--repeat", type=int, default=3,
                    help="runs of each, interleaved; the best wall time of each is reported (default 3)")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
+    p.add_argument("--integrators", nargs="*", metavar="SCENARIO",
+                   help="only the integrator accuracy study (FMU-free), on these scenarios "
+                        f"(default: {' '.join(THESIS_SCENARIOS)})")
     args = p.parse_args(argv)
+    if args.integrators is not None:
+        integrator_study(args.integrators or THESIS_SCENARIOS)
+        return
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
     from .cli import _ensure_fmus

@@ -1,18 +1,30 @@
-"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick]``.
+"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling]``.
 
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
-* µs per derivative evaluation (kinematics + ABA + every contact point) for N_cp = 32, 64,
-  128, called in a compiled loop (as the integrator does) and once per Python call;
+* µs per derivative evaluation for N_cp = 32, 64, 128 in a compiled loop (as the integrator
+  calls it), side by side: the plain path (every contact point evaluated, dense 6x6 ABA: bit
+  for bit the results of the code before the speed-ups) and the default one (contact bounded
+  per group of points, block ABA), with kinematics, contact and ABA timed alone; and once per
+  Python call;
 * ``dynamics.aba(model, data, ...)`` and Pinocchio's ``aba`` on the same tree from Python,
   side by side with their ratio (the baseline; skipped if Pinocchio is not installed), and the
   numpy reference (CRBA + RNEA + solve);
 * numba's first-call cost with an empty compile cache and with a warm one (fresh processes);
 * the real-time factor of a 10 s straight-line run with plain torques, stepping 1 ms and 10 ms.
+
+``--peers`` runs instead the comparison with the peers, in one process: the straight job (2 s
+rest, 5 s at 593 N m per wheel, 1 s rest; 1 ms steps from a Python loop) with MuJoCo's
+``mj_step`` on the machine written from the same parameter file (:mod:`ssmm_core.mujoco_model`)
+and with ``Simulator.advance(0.001)``, and Pinocchio's ``aba`` beside ``dynamics.aba``; each
+figure and the ratios (``pip install -e ".[bench]"`` for mujoco and pin). ``--scaling`` prints
+the cost per derivative against contact points per wheel (16 to 256) for the Cat 262C and the
+3-link-arm machine.
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import subprocess
 import sys
@@ -24,25 +36,45 @@ import numpy as np
 from numba import njit
 
 from . import dynamics, kernels
-from .model import cat262c
+from .model import cat262c, three_link_arm_machine
 from .simulator import Simulator
 
 
 
-def _straight_torques():
-    """593 N m per wheel (accelerator 0.3, straight) and the static arm-holding torque (RNEA)."""
-    model = cat262c()
-    _, hold = dynamics.inverse_dynamics(model, model.x0, model.q0, np.zeros(5), np.zeros(6), np.zeros(5))
-    return np.array([593.0, 593.0, 593.0, 593.0, hold[4]])
+def straight_torques(model):
+    """593 N m per wheel (accelerator 0.3, straight) and the static arm-holding torques (RNEA)."""
+    nj = model.n_joints
+    _, hold = dynamics.inverse_dynamics(model, model.x0, model.q0, np.zeros(nj), np.zeros(6), np.zeros(nj))
+    return np.r_[[593.0] * len(model.wheel_bodies), hold[len(model.wheel_bodies):]]
 
 
-STRAIGHT_TORQUES = _straight_torques()
+STRAIGHT_TORQUES = straight_torques(cat262c())
+
+
+#: the parts of the derivative :func:`_repeat` times, by number
+PARTS = ("kinematics", "contact, every point", "contact, bounded", "ABA, dense", "ABA, blocks",
+         "derivative, plain", "derivative, default")
 
 
 @njit(**kernels.JIT)
-def _repeat_derivative(n, tree, terrain, y, tau, work, ydot):
+def _repeat(n, part, tree, terrain, y, tau, w, ydot):
+    """Run ``PARTS[part]`` n times (the contact and ABA parts after one kinematics call)."""
+    nj = tree.parent.shape[0] - 1
+    x, q, qd = y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj]
+    kernels.kinematics(tree, x, q, qd, w)
     for _ in range(n):
-        kernels.derivative(tree, terrain, y, tau, work, ydot)
+        if part == 0:
+            kernels.kinematics(tree, x, q, qd, w)
+        elif part == 1:
+            kernels.contact_forces(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
+        elif part == 2:
+            kernels.contact_forces_bounded(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
+        elif part == 3:
+            kernels.aba_dense(tree, tau, w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+        elif part == 4:
+            kernels.aba(tree, tau, w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+        else:
+            kernels._derivative(tree, terrain, y, tau, w, ydot, part == 6, part == 6)
 
 
 def _best_of(fn, repeats=5):
@@ -54,22 +86,48 @@ def _best_of(fn, repeats=5):
     return best
 
 
-def _settled_simulator(n_cp):
-    sim = Simulator(cat262c(n_contact_points=n_cp))
+def _settled_simulator(n_cp, machine=cat262c):
+    sim = Simulator(machine(n_contact_points=n_cp))
+    tau = straight_torques(sim.model)
     for _ in range(100):
-        sim.advance(0.01, STRAIGHT_TORQUES)
+        sim.advance(0.01, tau)
     return sim
 
 
+def part_costs(sim, parts=range(len(PARTS)), n=20000, repeats=5):
+    """µs per call of each part (index into PARTS) at the simulator's state, compiled loop;
+    the parts are timed in turn within each repeat, the best of the repeats kept."""
+    args = (sim._tree, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model), sim._work,
+            np.zeros_like(sim.y))  # the tree and work namedtuples are views of the packed buffers
+    best = dict.fromkeys(parts, np.inf)
+    for part in parts:
+        _repeat(1, part, *args)
+    for _ in range(repeats):
+        for part in parts:
+            t0 = time.perf_counter()
+            _repeat(n, part, *args)
+            best[part] = min(best[part], (time.perf_counter() - t0) / n * 1e6)
+    return best
+
+
 def derivative_cost(n_cp, n=20000):
-    """(µs per compiled-loop call, µs per Python call) of the full derivative."""
+    """(µs per part, µs per Python call of Simulator.derivative, active points, points)."""
     sim = _settled_simulator(n_cp)
-    args = (sim._tree, sim.terrain.planes, sim.y.copy(), STRAIGHT_TORQUES, sim._work, np.zeros_like(sim.y))
-    # the tree and work namedtuples are views of the simulator's packed buffers
-    _repeat_derivative(1, *args)
-    compiled = _best_of(lambda: _repeat_derivative(n, *args)) / n * 1e6
+    parts = part_costs(sim, n=n)
     python = _best_of(lambda: [sim.derivative() for _ in range(n // 10)]) / (n // 10) * 1e6
-    return compiled, python, int(sim.contacts().n_active), sim.model.n_contact_points
+    return parts, python, int(sim.contacts().n_active), sim.model.n_contact_points
+
+
+def scaling_table(n=5000, counts=(16, 32, 64, 128, 256)):
+    """Rows (machine, N_cp per wheel, points, points in contact, µs plain, µs default)."""
+    rows = []
+    for machine in (cat262c, three_link_arm_machine):
+        for n_cp in counts:
+            sim = _settled_simulator(n_cp, machine)
+            cost = part_costs(sim, (5, 6), n=n)
+            rows.append((sim.model.name, n_cp, sim.model.n_contact_points, int(sim.contacts().n_active),
+                         cost[5], cost[6]))
+    return rows
 
 
 def pinocchio_cost(n=20000):
@@ -140,16 +198,105 @@ def real_time_factor(step, t_end=10.0, integrator="rk4"):
     return t_end / wall, float(np.hypot(*sim.y[4:6]))
 
 
+#: the straight job of the peer comparison: (duration s, wheel torques on?)
+STRAIGHT_JOB = ((2.0, False), (5.0, True), (1.0, False))
+
+
+def _job_torques(model, step):
+    """The torques of each 1 ms step of STRAIGHT_JOB (rows), wheels then arm."""
+    drive, rest = straight_torques(model), straight_torques(model)
+    rest[:len(model.wheel_bodies)] = 0.0
+    return np.vstack([np.tile(drive if on else rest, (int(round(t / step)), 1)) for t, on in STRAIGHT_JOB])
+
+
+def ours_straight_job(model, integrator=None, step=1e-3):
+    """(real-time factor, distance m) of the straight job with Simulator.advance(step)."""
+    sim = Simulator(model) if integrator is None else Simulator(model, integrator=integrator)
+    torques = [list(row) for row in _job_torques(model, step)]
+    Simulator(model, integrator=sim.integrator).advance(step, torques[0])  # compile outside the timing
+    t0 = time.perf_counter()
+    for tau in torques:
+        sim.advance(step, tau)
+    return sim.t / (time.perf_counter() - t0), float(np.hypot(*sim.y[4:6]))
+
+
+def mujoco_straight_job(model, step=1e-3):
+    """(real-time factor, distance m) of the straight job with mujoco.mj_step, or None."""
+    try:
+        import mujoco
+    except ImportError:
+        return None
+    from .mujoco_model import mjcf
+
+    m = mujoco.MjModel.from_xml_string(mjcf(model=model, timestep=step))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    torques = _job_torques(model, step)
+    t0 = time.perf_counter()
+    for tau in torques:
+        d.ctrl[:] = tau
+        mujoco.mj_step(m, d)
+    return d.time / (time.perf_counter() - t0), float(np.hypot(*d.qpos[:2]))
+
+
+def peers(n=20000):
+    """Print the comparison with MuJoCo and Pinocchio (see the module docstring)."""
+    model = cat262c(arm_friction=1e6)  # the arm held by its static torque and a stiff damper
+    print("Straight job (2 s rest, 5 s at 593 N m per wheel, 1 s rest), 1 ms steps from a Python loop")
+    theirs = mujoco_straight_job(model)
+    if theirs is None:
+        print("  MuJoCo: not installed (pip install mujoco)")
+    else:
+        import mujoco
+
+        print(f"  MuJoCo {mujoco.__version__} mj_step:{'':26} real-time factor {theirs[0]:7.1f} "
+              f"(distance {theirs[1]:.2f} m)")
+    default = inspect.signature(Simulator).parameters["integrator"].default
+    for integrator in [None] + sorted(set(Simulator.INTEGRATORS) - {default}):
+        label = f"default ({default})" if integrator is None else integrator
+        rtf, dist = ours_straight_job(model, integrator)
+        ratio = f", ours / MuJoCo {rtf / theirs[0]:.2f}" if theirs else ""
+        print(f"  ssmm_core Simulator.advance(0.001), {label:<15}: real-time factor {rtf:7.1f} "
+              f"(distance {dist:.2f} m){ratio}")
+    ours, pin = model_data_aba_cost(n), pinocchio_cost(n)
+    print(f"Bare ABA from Python (Cat 262C, no contact): ssmm_core dynamics.aba {ours:.2f} µs, Pinocchio aba "
+          + (f"{pin:.2f} µs, ours / Pinocchio {ours / pin:.2f}" if pin is not None else "not installed (pip install pin)"))
+
+
+def print_scaling(n):
+    print("Cost per derivative (compiled loop) against contact points per wheel")
+    print(f"{'machine':<26} {'N_cp':>5} {'points':>7} {'active':>7} {'plain':>10} {'default':>10} {'ratio':>6}")
+    for name, n_cp, total, active, plain, default in scaling_table(n):
+        print(f"{name:<26} {n_cp:>5} {total:>7} {active:>7} {plain:>7.2f} µs {default:>7.2f} µs "
+              f"{plain / default:>6.1f}")
+
+
+def print_derivative_costs(n):
+    print("Derivative, compiled loop, µs: plain = every contact point + dense ABA (bit for bit the "
+          "results before the speed-ups), default = bounded contact + block ABA")
+    print(f"{'N_cp':>6} {'points':>7} {'active':>7} {'kinem.':>7} {'contact all/bounded':>20} "
+          f"{'ABA dense/blocks':>17} {'plain':>7} {'default':>8} {'ratio':>6} {'python call':>12}")
+    for n_cp in (32, 64, 128):
+        c, python, active, total = derivative_cost(n_cp, n)
+        print(f"{n_cp:>6} {total:>7} {active:>7} {c[0]:>7.2f} {c[1]:>10.2f} / {c[2]:<7.2f} "
+              f"{c[3]:>8.2f} / {c[4]:<6.2f} {c[5]:>7.2f} {c[6]:>8.2f} {c[5] / c[6]:>6.1f} {python:>9.2f} µs")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, no compile-cost runs")
+    parser.add_argument("--peers", action="store_true", help="only the comparison with MuJoCo and Pinocchio")
+    parser.add_argument("--scaling", action="store_true", help="only the table against contact points per wheel")
     args = parser.parse_args(argv)
     n = 2000 if args.quick else 20000
     print("SSMM core benchmark (one core; best of 5)")
-    print(f"{'N_cp':>6} {'points':>7} {'active':>7} {'compiled loop':>15} {'python call':>13}")
-    for n_cp in (32, 64, 128):
-        compiled, python, active, total = derivative_cost(n_cp, n)
-        print(f"{n_cp:>6} {total:>7} {active:>7} {compiled:>12.2f} µs {python:>10.2f} µs")
+    if args.peers or args.scaling:
+        if args.peers:
+            peers(n)
+        if args.scaling:
+            print_scaling(n // 4)
+        return
+    print_derivative_costs(n)
     ours = model_data_aba_cost(n)
     pin = pinocchio_cost(n)
     print(f"ssmm_core aba(model, data, ...) (bare ABA, no contact), python call: {ours:.2f} µs")

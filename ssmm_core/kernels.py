@@ -25,21 +25,67 @@ from numba import njit
 
 JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
 
-TreeArrays = collections.namedtuple(
+_TreeFields = collections.namedtuple(
     "TreeArrays",
-    "parent jkind jaxis Etree rtree inertia gravity friction cp_body cp_pos K D mu Kt Dt",
+    "parent jkind jaxis Etree rtree inertia gravity friction cp_body cp_pos K D mu Kt Dt "
+    "cp_sphere cp_group_end",
 )
-TreeArrays.__doc__ = """Model data in numba-friendly form (see ssmm_core.dynamics.tree_arrays).
-jkind: -1 floating base, 0 revolute, 1 prismatic; jaxis: 0/1/2 for x/y/z."""
+
+
+class TreeArrays(_TreeFields):
+    """Model data in numba-friendly form (see ssmm_core.dynamics.tree_arrays).
+    jkind: -1 floating base, 0 revolute, 1 prismatic; jaxis: 0/1/2 for x/y/z.
+    cp_sphere (NC, 4), cp_group_end (NC,): the contact points in groups of consecutive points
+    on one body; for point j, the sphere (centre in body coordinates, radius; m) that holds its
+    group and the index after the group's last point (the bound of
+    :func:`contact_forces_bounded`). Derived from cp_body and cp_pos when not given."""
+
+    __slots__ = ()
+
+    def __new__(cls, parent, jkind, jaxis, Etree, rtree, inertia, gravity, friction, cp_body, cp_pos,
+                K, D, mu, Kt, Dt, cp_sphere=None, cp_group_end=None):
+        if cp_sphere is None or cp_group_end is None:
+            cp_sphere, cp_group_end = contact_groups(cp_body, cp_pos)
+        return super().__new__(cls, parent, jkind, jaxis, Etree, rtree, inertia, gravity, friction,
+                               cp_body, cp_pos, K, D, mu, Kt, Dt, cp_sphere, cp_group_end)
+
+
+def contact_groups(cp_body, cp_pos):
+    """(cp_sphere, cp_group_end) of :class:`TreeArrays`. Each run of consecutive points on one
+    body (n points) is cut into groups of about sqrt(n) (at least 4), so that the bound costs
+    O(sqrt(n)) per body and only the groups near the ground are tested point by point; the
+    sphere is centred on the bounding box of the group's points (consecutive rim points are
+    neighbours on the rim, so the groups of a wheel are arcs)."""
+    cp_body = np.asarray(cp_body)
+    cp_pos = np.asarray(cp_pos, dtype=float).reshape(-1, 3)
+    nc = len(cp_body)
+    sphere, end = np.zeros((nc, 4)), np.zeros(nc, dtype=np.int64)
+    cuts = [0] + [j for j in range(1, nc) if cp_body[j] != cp_body[j - 1]] + [nc]
+    for start, stop in zip(cuts[:-1], cuts[1:]):
+        size = max(4, int(round(np.sqrt(stop - start))))
+        for g in range(start, stop, size):
+            pts = cp_pos[g:min(g + size, stop)]
+            centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+            sphere[g:g + len(pts), :3] = centre
+            sphere[g:g + len(pts), 3] = np.sqrt(((pts - centre) ** 2).sum(axis=1)).max()
+            end[g:g + len(pts)] = g + len(pts)
+    return sphere, end
+
 
 Work = collections.namedtuple(
     "Work",
     "Eup rup E0 p0 v c IA pA a U d u fext X T L "
-    "cp_pos_world cp_vel_world cp_force cp_normal cp_state",
+    "cp_pos_world cp_vel_world cp_force cp_normal cp_state planes",
 )
 Work.__doc__ = """Per-evaluation scratch and results of the last derivative evaluation:
 cp_pos_world/cp_vel_world/cp_force (NC,3) in F0, cp_normal (NC,) N, cp_state (NC,) int:
-0 free, 1 sticking, 2 slipping."""
+0 free, 1 sticking, 2 slipping. cp_force, cp_normal and cp_state are complete after every
+evaluation; cp_pos_world and cp_vel_world only after :func:`contact_forces` (and
+:func:`derivative_full`): :func:`derivative` leaves them unchanged for points it proved clear
+of the ground. planes: (MAX_PLANES, 4) scratch of :func:`contact_forces_bounded`."""
+
+#: most terrain planes near one body that the contact bound handles (more: every point evaluated)
+MAX_PLANES = 8
 
 
 # Packing. numba's dispatch cost grows with the number of arrays a call unboxes (~0.2 µs each:
@@ -50,18 +96,19 @@ cp_pos_world/cp_vel_world/cp_force (NC,3) in F0, cp_normal (NC,) N, cp_state (NC
 
 def tree_sizes(nb: int, nc: int):
     """(float, int) buffer lengths of a packed tree with nb bodies and nc contact points."""
-    return 8 + nb * 48 + (nb - 1) + nc * 3, 2 + 3 * nb + nc
+    return 8 + nb * 48 + (nb - 1) + nc * 7, 2 + 3 * nb + 2 * nc
 
 
 def work_sizes(nb: int, nc: int):
     """(float, int) buffer lengths of a packed workspace."""
-    return nb * 98 + 3 * 36 + nc * 10, nc
+    return nb * 98 + 3 * 36 + nc * 10 + 4 * MAX_PLANES, nc
 
 
 @njit(**JIT)
 def tree_views(tf, ti):
     """TreeArrays of views into the packed buffers (layout: ti = [nb, nc, parent, jkind,
-    jaxis, cp_body]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia, friction, cp_pos])."""
+    jaxis, cp_body, cp_group_end]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia,
+    friction, cp_pos, cp_sphere])."""
     nb, nc = ti[0], ti[1]
     o = 8
     Etree = tf[o:o + 9 * nb].reshape((nb, 3, 3))
@@ -73,9 +120,12 @@ def tree_views(tf, ti):
     friction = tf[o:o + nb - 1]
     o += nb - 1
     cp_pos = tf[o:o + 3 * nc].reshape((nc, 3))
-    return TreeArrays(ti[2:2 + nb], ti[2 + nb:2 + 2 * nb], ti[2 + 2 * nb:2 + 3 * nb], Etree, rtree,
-                      inertia, tf[5:8], friction, ti[2 + 3 * nb:2 + 3 * nb + nc], cp_pos,
-                      tf[0], tf[1], tf[2], tf[3], tf[4])
+    o += 3 * nc
+    cp_sphere = tf[o:o + 4 * nc].reshape((nc, 4))
+    oi = 2 + 3 * nb
+    return TreeArrays(ti[2:2 + nb], ti[2 + nb:2 + 2 * nb], ti[2 + 2 * nb:oi], Etree, rtree,
+                      inertia, tf[5:8], friction, ti[oi:oi + nc], cp_pos,
+                      tf[0], tf[1], tf[2], tf[3], tf[4], cp_sphere, ti[oi + nc:oi + 2 * nc])
 
 
 @njit(**JIT)
@@ -116,8 +166,10 @@ def work_views(wf, wi, nb, nc):
     cp_vel_world = wf[o + 3 * nc:o + 6 * nc].reshape((nc, 3))
     cp_force = wf[o + 6 * nc:o + 9 * nc].reshape((nc, 3))
     cp_normal = wf[o + 9 * nc:o + 10 * nc]
+    o += 10 * nc
+    planes = wf[o:o + 4 * MAX_PLANES].reshape((MAX_PLANES, 4))
     return Work(Eup, rup, E0, p0, v, c, IA, pA, a, U, d, u, fext, X, T, L,
-                cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc])
+                cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc], planes)
 
 
 def _numpy_views(views, buffers):
@@ -372,6 +424,58 @@ def _solve_spd6(A, b, L, out):
         out[i] = s / L[i, i]
 
 
+@njit(inline="always", **JIT)
+def _add_congruence_dense(E, r, I, X, T, IP):
+    """IP += X^T I X for X = rot(E) xlt(r), with the dense 6x6 X (X, T: scratch)."""
+    _fill_X(E, r, X)
+    for r_ in range(6):
+        for c_ in range(6):
+            s = 0.0
+            for m in range(6):
+                s += I[r_, m] * X[m, c_]
+            T[r_, c_] = s
+    for r_ in range(6):
+        for c_ in range(r_, 6):
+            s = 0.0
+            for m in range(6):
+                s += X[m, r_] * T[m, c_]
+            IP[r_, c_] += s
+            if c_ != r_:
+                IP[c_, r_] += s
+
+
+@njit(inline="always", **JIT)
+def _add_congruence(E, r, I, T, S, IP):
+    """IP += X^T I X for X = rot(E) xlt(r) and a symmetric I, by 3x3 blocks (the plux form of
+    Featherstone's RBDA §2.8 / table 2.5; T, S: 6x6 scratch).
+
+    With rot(E)^T I rot(E) = [[A, B], [B^T, M]] (A = E^T I_11 E, B = E^T I_12 E, M = E^T I_22 E)
+    and xlt(r) = [[1, 0], [-r×, 1]]: X^T I X = [[A + r× Y^T + (r× B^T)^T, Y], [Y^T, M]] with
+    Y = B + r× M: about 220 multiplications instead of the dense form's 340."""
+    for ro, co, dr, dc in ((0, 0, 0, 0), (0, 3, 0, 3), (3, 3, 3, 3)):
+        for a in range(3):  # S = I_block E
+            for b in range(3):
+                S[a, b] = I[ro + a, co] * E[0, b] + I[ro + a, co + 1] * E[1, b] + I[ro + a, co + 2] * E[2, b]
+        for a in range(3):  # T_block = E^T S
+            for b in range(3):
+                T[dr + a, dc + b] = E[0, a] * S[0, b] + E[1, a] * S[1, b] + E[2, a] * S[2, b]
+    r0, r1, r2 = r[0], r[1], r[2]
+    for c in range(3):  # Y[:, c] = B[:, c] + r × M[:, c], added to the off-diagonal blocks
+        x0, x1, x2 = _cross(r0, r1, r2, T[3, 3 + c], T[4, 3 + c], T[5, 3 + c])
+        S[0, c], S[1, c], S[2, c] = T[0, 3 + c] + x0, T[1, 3 + c] + x1, T[2, 3 + c] + x2
+        for a in range(3):
+            IP[a, 3 + c] += S[a, c]
+            IP[3 + c, a] += S[a, c]
+            IP[3 + a, 3 + c] += T[3 + a, 3 + c]
+    for c in range(3):  # P[:, c] = r × Y[c, :], column c of r× Y^T
+        S[3, c], S[4, c], S[5, c] = _cross(r0, r1, r2, S[c, 0], S[c, 1], S[c, 2])
+    for a in range(3):
+        q0, q1, q2 = _cross(r0, r1, r2, T[a, 3], T[a, 4], T[a, 5])  # row a of (r× B^T)^T
+        IP[a, 0] += T[a, 0] + S[3 + a, 0] + q0
+        IP[a, 1] += T[a, 1] + S[3 + a, 1] + q1
+        IP[a, 2] += T[a, 2] + S[3 + a, 2] + q2
+
+
 @njit(**JIT)
 def aba(tree, tau, w, qdd, a_base):
     """Floating-base Articulated Body Algorithm (Featherstone ch. 9, thesis §2.5).
@@ -379,7 +483,19 @@ def aba(tree, tau, w, qdd, a_base):
     Needs ``kinematics`` first and the external spatial forces in ``w.fext`` (body coordinates).
     Writes the joint accelerations ``qdd`` and the base spatial acceleration ``a_base`` (F1
     coordinates, gravity included). Gravity enters as a fictitious acceleration of the world,
-    so the recursion itself runs without it (spatial_v2's FDfb does the same)."""
+    so the recursion itself runs without it (spatial_v2's FDfb does the same). The articulated
+    inertias pass to the parents by 3x3 blocks (:func:`_add_congruence`)."""
+    _aba(tree, tau, w, qdd, a_base, True)
+
+
+@njit(**JIT)
+def aba_dense(tree, tau, w, qdd, a_base):
+    """:func:`aba` with dense 6x6 transform products: the reference of the block form."""
+    _aba(tree, tau, w, qdd, a_base, False)
+
+
+@njit(inline="always", **JIT)
+def _aba(tree, tau, w, qdd, a_base, blocked):
     nb = tree.parent.shape[0]
     for i in range(nb):
         for r_ in range(6):
@@ -399,31 +515,27 @@ def aba(tree, tau, w, qdd, a_base):
         w.u[i] = u
         # articulated inertia and bias force passed to the parent: Ia = IA - U U^T / d,
         # pa = pA + Ia c + U u / d
-        for r_ in range(6):
-            for c_ in range(6):
-                IA[r_, c_] -= U[r_] * U[c_] / d
+        if blocked:  # one division, and the upper triangle of the symmetric Ia mirrored
+            dinv = 1.0 / d
+            for r_ in range(6):
+                Ur = U[r_] * dinv
+                for c_ in range(r_, 6):
+                    IA[r_, c_] -= Ur * U[c_]
+                    IA[c_, r_] = IA[r_, c_]
+        else:
+            for r_ in range(6):
+                for c_ in range(6):
+                    IA[r_, c_] -= U[r_] * U[c_] / d
         ci = w.c[i]
         for r_ in range(6):
             s = 0.0
             for c_ in range(6):
                 s += IA[r_, c_] * ci[c_]
             pA[r_] += s + U[r_] * u / d
-        _fill_X(w.Eup[i], w.rup[i], X)
-        for r_ in range(6):
-            for c_ in range(6):
-                s = 0.0
-                for m in range(6):
-                    s += IA[r_, m] * X[m, c_]
-                T[r_, c_] = s
-        IP = w.IA[p]
-        for r_ in range(6):
-            for c_ in range(r_, 6):
-                s = 0.0
-                for m in range(6):
-                    s += X[m, r_] * T[m, c_]
-                IP[r_, c_] += s
-                if c_ != r_:
-                    IP[c_, r_] += s
+        if blocked:
+            _add_congruence(w.Eup[i], w.rup[i], IA, T, w.L, w.IA[p])
+        else:
+            _add_congruence_dense(w.Eup[i], w.rup[i], IA, X, T, w.IA[p])
         _apply_XT_force(w.Eup[i], w.rup[i], pA, w.pA[p])
     # base: IA a = -pA
     for r_ in range(6):
@@ -466,75 +578,174 @@ def contact_forces(tree, terrain, u_def, w, u_dot):
 
     Needs ``kinematics`` first. Adds each point's force to ``w.fext`` of its body (body
     coordinates), fills the per-point outputs of ``w`` and writes the deformation rates."""
+    _contact_forces(tree, terrain, u_def, w, u_dot, False)
+
+
+@njit(**JIT)
+def contact_forces_bounded(tree, terrain, u_def, w, u_dot):
+    """:func:`contact_forces` with a cost that grows with the points near the ground.
+
+    For each group of points (``tree.cp_sphere``), the terrain planes that may reach its
+    bounding sphere are found first; a point above every one of them by more than a round-off
+    margin is free (its force is exactly zero): only its outputs and deformation rate are
+    written, not its position and velocity. The results equal those of :func:`contact_forces`
+    to round-off (the free rate ``-(Kt/Dt) u`` is summed in one term instead of two)."""
+    _contact_forces(tree, terrain, u_def, w, u_dot, True)
+
+
+@njit(inline="always", **JIT)
+def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
     K, D, mu, Kt, Dt = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt
     relax = Kt / Dt
-    for j in range(tree.cp_body.shape[0]):
-        b = tree.cp_body[j]
-        E, vb = w.E0[b], w.v[b]
-        r0, r1, r2 = tree.cp_pos[j, 0], tree.cp_pos[j, 1], tree.cp_pos[j, 2]
-        # point velocity in body coordinates: v_O + w × r
-        c0, c1, c2 = _cross(vb[0], vb[1], vb[2], r0, r1, r2)
-        b0, b1, b2 = vb[3] + c0, vb[4] + c1, vb[5] + c2
-        P = w.cp_pos_world[j]
-        V = w.cp_vel_world[j]
-        for k in range(3):
-            P[k] = w.p0[b, k] + E[0, k] * r0 + E[1, k] * r1 + E[2, k] * r2
-            V[k] = E[0, k] * b0 + E[1, k] * b1 + E[2, k] * b2
-        pl = select_plane(terrain, P[0], P[1])
-        n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
-        ui = u_def[3 * j:3 * j + 3]
-        un = n0 * ui[0] + n1 * ui[1] + n2 * ui[2]
-        t0, t1, t2 = ui[0] - un * n0, ui[1] - un * n1, ui[2] - un * n2  # tangential part
-        delta = n0 * P[0] + n1 * P[1] + n2 * P[2] - rho
-        N = sq = ddelta = 0.0
-        if delta < 0.0:
-            sq = math.sqrt(-delta)
-            ddelta = n0 * V[0] + n1 * V[1] + n2 * V[2]
-            N = sq * (-K * delta - D * ddelta)
-        F = w.cp_force[j]
-        if N > 0.0:
-            vt0, vt1, vt2 = V[0] - ddelta * n0, V[1] - ddelta * n1, V[2] - ddelta * n2
-            f0 = -sq * (Kt * t0 + Dt * vt0)
-            f1 = -sq * (Kt * t1 + Dt * vt1)
-            f2 = -sq * (Kt * t2 + Dt * vt2)
-            fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-            limit = mu * N
-            if fs > limit:
-                s = limit / fs
-                f0, f1, f2 = f0 * s, f1 * s, f2 * s
-                # rate that makes the spring-damper reproduce exactly the cone force
-                u_dot[3 * j] = -(f0 / sq + Kt * t0) / Dt
-                u_dot[3 * j + 1] = -(f1 / sq + Kt * t1) / Dt
-                u_dot[3 * j + 2] = -(f2 / sq + Kt * t2) / Dt
-                w.cp_state[j] = 2
+    # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
+    # views): an array fetched or a view made inside the loop costs reference counting on
+    # every iteration, evaluated point or not
+    E, vb, p0, planes, fe = w.E0, w.v, w.p0, w.planes, w.fext
+    cp_body, cp_pos, sphere, group_end = tree.cp_body, tree.cp_pos, tree.cp_sphere, tree.cp_group_end
+    cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
+        w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
+    nc = cp_body.shape[0]
+    start = 0
+    while start < nc:  # over the groups of points (bounded), or all points as one group
+        end, n_planes = nc, -1
+        if bounded:
+            end = group_end[start]
+            n_planes = _planes_near_group(E, p0, sphere, terrain, planes, cp_body[start], start)
+        if n_planes == 0:  # the whole group is clear of the ground
+            _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, start, end)
+            start = end
+            continue
+        for j in range(start, end):
+            b = cp_body[j]
+            if n_planes > 0 and _clear_of_planes(planes, n_planes, cp_pos, j):
+                _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, j, j + 1)
+                continue
+            r0, r1, r2 = cp_pos[j, 0], cp_pos[j, 1], cp_pos[j, 2]
+            # point velocity in body coordinates: v_O + w × r
+            c0, c1, c2 = _cross(vb[b, 0], vb[b, 1], vb[b, 2], r0, r1, r2)
+            b0, b1, b2 = vb[b, 3] + c0, vb[b, 4] + c1, vb[b, 5] + c2
+            P0 = p0[b, 0] + E[b, 0, 0] * r0 + E[b, 1, 0] * r1 + E[b, 2, 0] * r2
+            P1 = p0[b, 1] + E[b, 0, 1] * r0 + E[b, 1, 1] * r1 + E[b, 2, 1] * r2
+            P2 = p0[b, 2] + E[b, 0, 2] * r0 + E[b, 1, 2] * r1 + E[b, 2, 2] * r2
+            V0 = E[b, 0, 0] * b0 + E[b, 1, 0] * b1 + E[b, 2, 0] * b2
+            V1 = E[b, 0, 1] * b0 + E[b, 1, 1] * b1 + E[b, 2, 1] * b2
+            V2 = E[b, 0, 2] * b0 + E[b, 1, 2] * b1 + E[b, 2, 2] * b2
+            cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
+            cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
+            pl = select_plane(terrain, P0, P1)
+            n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+            u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
+            un = n0 * u0 + n1 * u1 + n2 * u2
+            t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
+            delta = n0 * P0 + n1 * P1 + n2 * P2 - rho
+            N = sq = ddelta = 0.0
+            if delta < 0.0:
+                sq = math.sqrt(-delta)
+                ddelta = n0 * V0 + n1 * V1 + n2 * V2
+                N = sq * (-K * delta - D * ddelta)
+            F0 = F1 = F2 = 0.0
+            if N > 0.0:
+                vt0, vt1, vt2 = V0 - ddelta * n0, V1 - ddelta * n1, V2 - ddelta * n2
+                f0 = -sq * (Kt * t0 + Dt * vt0)
+                f1 = -sq * (Kt * t1 + Dt * vt1)
+                f2 = -sq * (Kt * t2 + Dt * vt2)
+                fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+                limit = mu * N
+                if fs > limit:
+                    s = limit / fs
+                    f0, f1, f2 = f0 * s, f1 * s, f2 * s
+                    # rate that makes the spring-damper reproduce exactly the cone force
+                    u_dot[3 * j] = -(f0 / sq + Kt * t0) / Dt
+                    u_dot[3 * j + 1] = -(f1 / sq + Kt * t1) / Dt
+                    u_dot[3 * j + 2] = -(f2 / sq + Kt * t2) / Dt
+                    cp_state[j] = 2
+                else:
+                    u_dot[3 * j], u_dot[3 * j + 1], u_dot[3 * j + 2] = vt0, vt1, vt2
+                    cp_state[j] = 1
+                F0, F1, F2 = N * n0 + f0, N * n1 + f1, N * n2 + f2
             else:
-                u_dot[3 * j], u_dot[3 * j + 1], u_dot[3 * j + 2] = vt0, vt1, vt2
-                w.cp_state[j] = 1
-            F[0], F[1], F[2] = N * n0 + f0, N * n1 + f1, N * n2 + f2
-        else:
-            N = 0.0
-            u_dot[3 * j] = -relax * t0
-            u_dot[3 * j + 1] = -relax * t1
-            u_dot[3 * j + 2] = -relax * t2
-            F[0] = F[1] = F[2] = 0.0
-            w.cp_state[j] = 0
-        # a normal component of u (left by a change of plane) relaxes too
-        u_dot[3 * j] -= relax * un * n0
-        u_dot[3 * j + 1] -= relax * un * n1
-        u_dot[3 * j + 2] -= relax * un * n2
-        w.cp_normal[j] = N
-        if N > 0.0:
-            fb0 = E[0, 0] * F[0] + E[0, 1] * F[1] + E[0, 2] * F[2]
-            fb1 = E[1, 0] * F[0] + E[1, 1] * F[1] + E[1, 2] * F[2]
-            fb2 = E[2, 0] * F[0] + E[2, 1] * F[1] + E[2, 2] * F[2]
-            m0, m1, m2 = _cross(r0, r1, r2, fb0, fb1, fb2)
-            fe = w.fext[b]
-            fe[0] += m0
-            fe[1] += m1
-            fe[2] += m2
-            fe[3] += fb0
-            fe[4] += fb1
-            fe[5] += fb2
+                N = 0.0
+                u_dot[3 * j] = -relax * t0
+                u_dot[3 * j + 1] = -relax * t1
+                u_dot[3 * j + 2] = -relax * t2
+                cp_state[j] = 0
+            cp_force[j, 0], cp_force[j, 1], cp_force[j, 2] = F0, F1, F2
+            # a normal component of u (left by a change of plane) relaxes too
+            u_dot[3 * j] -= relax * un * n0
+            u_dot[3 * j + 1] -= relax * un * n1
+            u_dot[3 * j + 2] -= relax * un * n2
+            cp_normal[j] = N
+            if N > 0.0:
+                fb0 = E[b, 0, 0] * F0 + E[b, 0, 1] * F1 + E[b, 0, 2] * F2
+                fb1 = E[b, 1, 0] * F0 + E[b, 1, 1] * F1 + E[b, 1, 2] * F2
+                fb2 = E[b, 2, 0] * F0 + E[b, 2, 1] * F1 + E[b, 2, 2] * F2
+                m0, m1, m2 = _cross(r0, r1, r2, fb0, fb1, fb2)
+                fe[b, 0] += m0
+                fe[b, 1] += m1
+                fe[b, 2] += m2
+                fe[b, 3] += fb0
+                fe[b, 4] += fb1
+                fe[b, 5] += fb2
+        start = end
+
+
+@njit(inline="always", **JIT)  # inlined: passing the namedtuples costs more than the body
+def _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
+    """Write into ``planes`` the terrain planes that may touch a point of the group of point
+    ``j`` (on body ``b``), as rows (m, s) in body coordinates: a point r is clear of the plane
+    if m·r + s > 0 (s includes the round-off margin). Returns their number, or -1 if there are
+    more than MAX_PLANES (then every point is evaluated).
+
+    A point's plane is row 0 or a region holding the point (:func:`select_plane`), so only
+    row 0 and the regions that overlap the x-y box of the group's sphere are candidates; of
+    those, the planes the sphere is clear of are dropped."""
+    E, p = E0[b], p0[b]  # (E0, p0 of the Work, cp_sphere of the TreeArrays)
+    c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
+    C0 = p[0] + E[0, 0] * c0 + E[1, 0] * c1 + E[2, 0] * c2
+    C1 = p[1] + E[0, 1] * c0 + E[1, 1] * c1 + E[2, 1] * c2
+    C2 = p[2] + E[0, 2] * c0 + E[1, 2] * c1 + E[2, 2] * c2
+    # round-off of a point's distance, computed as in _contact_forces, is far below this (m)
+    scale = 1.0 + abs(p[0]) + abs(p[1]) + abs(p[2]) + R
+    reach = R + 1e-9 * scale
+    n = 0
+    for pl in range(terrain.shape[0]):
+        if pl > 0 and not (C0 + reach >= terrain[pl, 4] and C0 - reach < terrain[pl, 5]
+                           and C1 + reach >= terrain[pl, 6] and C1 - reach < terrain[pl, 7]):
+            continue
+        n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+        norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        margin = 1e-9 * (scale + abs(rho)) * (1.0 + norm)
+        s = n0 * p[0] + n1 * p[1] + n2 * p[2] - rho - margin
+        m0 = E[0, 0] * n0 + E[0, 1] * n1 + E[0, 2] * n2  # E n: the normal in body coordinates
+        m1 = E[1, 0] * n0 + E[1, 1] * n1 + E[1, 2] * n2
+        m2 = E[2, 0] * n0 + E[2, 1] * n1 + E[2, 2] * n2
+        if m0 * c0 + m1 * c1 + m2 * c2 + s - norm * R > 0.0:
+            continue  # the whole sphere is above this plane (false for NaN: kept)
+        if n == MAX_PLANES:
+            return -1
+        planes[n, 0], planes[n, 1], planes[n, 2], planes[n, 3] = m0, m1, m2, s
+        n += 1
+    return n
+
+
+@njit(inline="always", **JIT)
+def _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, start, end):
+    """Outputs of points start..end-1, clear of the ground: no force; u relaxes."""
+    for j in range(start, end):
+        cp_force[j, 0] = cp_force[j, 1] = cp_force[j, 2] = 0.0
+        cp_normal[j] = 0.0
+        cp_state[j] = 0
+    for k in range(3 * start, 3 * end):
+        u_dot[k] = -relax * u_def[k]
+
+
+@njit(inline="always", **JIT)
+def _clear_of_planes(planes, n, r, j):
+    """True if the body point r[j] is above each of the first n rows of ``planes``."""
+    for k in range(n):
+        if not planes[k, 0] * r[j, 0] + planes[k, 1] * r[j, 1] + planes[k, 2] * r[j, 2] + planes[k, 3] > 0.0:
+            return False
+    return True
 
 
 # ----------------------------------------------------------------------------- derivative
@@ -543,7 +754,23 @@ def contact_forces(tree, terrain, u_def, w, u_dot):
 def derivative(tree, terrain, y, tau, w, ydot):
     """ydot = f(y): rigid-body dynamics with joint viscous friction (eq. 3.1) and terrain contact.
 
-    ``tau`` holds the applied joint torques (one per joint); friction ``-c qd`` is added here."""
+    ``tau`` holds the applied joint torques (one per joint); friction ``-c qd`` is added here.
+    Contact through :func:`contact_forces_bounded`: the points proved clear of the ground cost
+    almost nothing and keep their last ``w.cp_pos_world`` and ``w.cp_vel_world``."""
+    _derivative(tree, terrain, y, tau, w, ydot, True, True)
+
+
+@njit(**JIT)
+def derivative_full(tree, terrain, y, tau, w, ydot):
+    """:func:`derivative` evaluating the contact law at every point (:func:`contact_forces`):
+    the same ydot to round-off, and the world position and velocity of every point in ``w``."""
+    _derivative(tree, terrain, y, tau, w, ydot, False, True)
+
+
+@njit(inline="always", **JIT)
+def _derivative(tree, terrain, y, tau, w, ydot, bounded, blocked):
+    """The derivative; ``bounded``: contact_forces_bounded (else every point), ``blocked``:
+    the block-form ABA (else aba_dense). Both False: the plain path, for the benchmark."""
     nb = tree.parent.shape[0]
     nj = nb - 1
     x = y[0:13]
@@ -553,11 +780,14 @@ def derivative(tree, terrain, y, tau, w, ydot):
     for i in range(nb):
         for k in range(6):
             w.fext[i, k] = 0.0
-    contact_forces(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
+    if bounded:
+        contact_forces_bounded(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
+    else:
+        contact_forces(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
     taueff = ydot[13:13 + nj]  # the q-rate slot holds the net joint torque until ABA is done
     for j in range(nj):
         taueff[j] = tau[j] - tree.friction[j] * qd[j]
-    aba(tree, taueff, w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    _aba(tree, taueff, w, ydot[13 + nj:13 + 2 * nj], ydot[7:13], blocked)
     for j in range(nj):
         ydot[13 + j] = qd[j]
     # quaternion rate with norm stabilisation (spatial.quat_rate)
@@ -610,9 +840,10 @@ def rk4_advance(tree, terrain, y, tau, h, n_steps, w, k1, k2, k3, k4, ytmp):
 
 @njit(**JIT)
 def derivative_packed(tf, ti, terrain, y, tau, wf, wi, ydot):
-    """:func:`derivative` on packed buffers (one cheap dispatch from Python)."""
+    """:func:`derivative_full` on packed buffers (one cheap dispatch from Python): a call from
+    Python refreshes every per-point output, positions and velocities included."""
     tree = tree_views(tf, ti)
-    derivative(tree, terrain, y, tau, work_views(wf, wi, ti[0], ti[1]), ydot)
+    derivative_full(tree, terrain, y, tau, work_views(wf, wi, ti[0], ti[1]), ydot)
 
 
 @njit(**JIT)

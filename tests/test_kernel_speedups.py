@@ -1,0 +1,168 @@
+"""The speed-ups of the compiled derivative give the results of the plain paths.
+
+The block-form ABA is checked against the dense one (and, in test_dynamics, against
+Pinocchio). The bounded contact (:func:`kernels.contact_forces_bounded`, used by :func:`kernels.derivative`)
+is checked against the path that evaluates the contact law at every point
+(:func:`kernels.derivative_full`), on states with wheels in, out of and just at contact, on
+flat and piecewise terrain."""
+import numpy as np
+import pytest
+
+from ssmm_core import kernels, simulator, spatial
+from ssmm_core import model as M
+from ssmm_core.contact import Terrain
+from ssmm_core.dynamics import packed_tree
+from model_helpers import block_model, random_state
+
+RAMP = Terrain.piecewise(((0, 0, 1), 0.0), [((1.5, 6.0, -5.0, 5.0), (-np.sin(0.2), 0, np.cos(0.2)), -0.3),
+                                            ((-4.0, -0.5, -5.0, 0.0), (0, 0, 1), 0.12)])
+# more planes near one group of points than the bound handles (kernels.MAX_PLANES): all evaluated
+STRIPS = Terrain.piecewise(((0, 0, 1), 0.0), [((x, x + 0.4, -5.0, 5.0), (0, 0, 1), 0.01 * (k % 3))
+                                              for k, x in enumerate(np.arange(-3.0, 3.0, 0.04))])
+
+
+def _both(model, terrain, y, tau=None):
+    """(ydot, per-point outputs, points left unevaluated) of the bounded and of the full
+    derivative at y; world positions are pre-set to NaN to see which points were skipped."""
+    tf, ti, tree = packed_tree(model)
+    tau = np.zeros(model.n_joints) if tau is None else tau
+    out = []
+    for fn in (kernels.derivative, kernels.derivative_full):
+        _, _, w = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
+        w.cp_pos_world[:] = np.nan
+        ydot = np.zeros_like(y)
+        fn(tree, terrain.planes, y, tau, w, ydot)
+        skipped = np.isnan(w.cp_pos_world[:, 0])
+        out.append((ydot, w.cp_force.copy(), w.cp_normal.copy(), w.cp_state.copy(), skipped))
+    return out
+
+
+def _assert_same(bounded, full):
+    yb, fb, nb, sb, _ = bounded
+    yf, ff, nf, sf, skipped_full = full
+    assert not skipped_full.any()
+    scale = max(1.0, np.abs(yf).max())
+    np.testing.assert_allclose(yb, yf, rtol=1e-13, atol=1e-13 * scale)
+    np.testing.assert_array_equal(sb, sf)
+    np.testing.assert_array_equal(nb, nf)
+    np.testing.assert_array_equal(fb, ff)
+
+
+def _state(model, rng, height, tilt, u_scale=1e-3):
+    """A state of the machine at a given base height (m) and random tilt (rad), random
+    velocities, joint angles and ground deformations."""
+    p = rng.normal(scale=tilt, size=4)
+    p[0] = 1.0
+    p /= np.linalg.norm(p)
+    x = np.concatenate([p, [rng.normal(), rng.normal(), height], rng.normal(scale=0.5, size=6)])
+    q = np.r_[rng.uniform(-np.pi, np.pi, 4), model.q0[4:] + rng.normal(scale=0.2, size=model.n_joints - 4)]
+    qd = rng.normal(size=model.n_joints)
+    y = simulator.initial_state(model, x, q, qd)
+    y[simulator.StateLayout(model).size - 3 * model.n_contact_points:] = rng.normal(
+        scale=u_scale, size=3 * model.n_contact_points)
+    return y
+
+
+@pytest.mark.parametrize("ncp", [32, 128])
+@pytest.mark.parametrize("terrain", [Terrain.flat(), Terrain.flat((0.1, -0.2, 1.0), 0.05, normalise=True), RAMP,
+                                     STRIPS], ids=["flat", "tilted", "piecewise", "many planes"])
+def test_bounded_derivative_equals_the_full_one(ncp, terrain):
+    """Independent reference: the full path (every point evaluated). Random states from
+    lifted (every wheel free) to sunk (most points in contact), with non-zero deformations on
+    free points (their relaxation rate is the one output a skipped point still computes)."""
+    model = M.cat262c(n_contact_points=ncp)
+    rng = np.random.default_rng(ncp)
+    seen = {"skipped": 0, "in contact": 0}
+    for height in (3.0, 1.2, 0.95, 0.92, 0.9, 0.85, 0.6):
+        for _ in range(3):
+            y = _state(model, rng, height, tilt=0.15)
+            bounded, full = _both(model, terrain, y, rng.normal(scale=500.0, size=model.n_joints))
+            _assert_same(bounded, full)
+            seen["skipped"] += bounded[4].sum()
+            seen["in contact"] += (full[3] > 0).sum()
+            assert not (bounded[4] & (full[3] > 0)).any()  # no point in contact was skipped
+    assert seen["skipped"] > 0 and seen["in contact"] > 0  # both kinds of state were visited
+
+
+def test_a_lifted_machine_evaluates_no_point_and_a_grazing_point_is_evaluated():
+    """Change-detector of the bound itself: lifted, every point is skipped; lowered until its
+    lowest rim point is 1e-12 m in the ground, that point is in contact in both paths."""
+    model = M.cat262c()
+    y = simulator.initial_state(model, np.r_[1.0, 0, 0, 0, 0, 0, 3.0, np.zeros(6)])
+    bounded, full = _both(model, Terrain.flat(), y)
+    _assert_same(bounded, full)
+    assert bounded[4].all()
+    tf, ti, tree = packed_tree(model)
+    _, _, w = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
+    kernels.derivative_full(tree, Terrain.flat().planes, y, np.zeros(model.n_joints), w, np.zeros_like(y))
+    for gap in (-1e-12, 1e-12):
+        yg = y.copy()
+        yg[6] -= w.cp_pos_world[:, 2].min() - gap
+        bounded, full = _both(model, Terrain.flat(), yg)
+        _assert_same(bounded, full)
+        assert (full[3] > 0).any() == (gap < 0)
+
+
+def test_bounded_path_in_a_run_matches_the_full_path():
+    """Independent reference: the full derivative driven by the same RK4 loop in Python, over
+    a drop onto the ground and a drive-off (contacts made and broken)."""
+    model = M.cat262c()
+    sim = simulator.Simulator(model)
+    tau = np.r_[[593.0] * 4, 0.0]
+    y = sim.y.copy()
+    h = 1e-3
+    for step in range(300):
+        sim.advance(h, tau)
+        k = []
+        for c, base in ((0.0, None), (0.5, 0), (0.5, 1), (1.0, 2)):
+            yi = y if base is None else y + c * h * k[base]
+            k.append(sim.derivative(tau, yi))
+        y = y + h / 6 * (k[0] + 2 * k[1] + 2 * k[2] + k[3])
+        y[:4] /= np.linalg.norm(y[:4])
+    np.testing.assert_allclose(sim.y, y, rtol=1e-9, atol=1e-10)
+
+
+def test_contact_groups_hold_their_points():
+    """Analytic: every group is a run of consecutive points on one body, and its sphere holds
+    each of them."""
+    for model in (M.cat262c(), M.cat262c(n_contact_points=256), block_model()):
+        tree = packed_tree(model)[2]
+        j = 0
+        while j < model.n_contact_points:
+            end = tree.cp_group_end[j]
+            assert j < end <= model.n_contact_points
+            assert np.all(tree.cp_body[j:end] == tree.cp_body[j])
+            assert np.all(tree.cp_group_end[j:end] == end)
+            centre, radius = tree.cp_sphere[j, :3], tree.cp_sphere[j, 3]
+            assert np.all(tree.cp_sphere[j:end] == tree.cp_sphere[j])
+            assert np.all(np.linalg.norm(tree.cp_pos[j:end] - centre, axis=1) <= radius + 1e-15)
+            j = end
+
+
+@pytest.mark.parametrize("machine", [M.cat262c, M.three_link_arm_machine])
+def test_block_form_aba_equals_the_dense_one(machine):
+    """Independent reference: the ABA with dense 6x6 transform products (aba_dense), and
+    X^T I X itself against numpy, on random states with random external forces."""
+    model = machine()
+    tree = packed_tree(model)[2]
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, q, qd = random_state(model, rng, scale=2.0)
+        tau = rng.normal(scale=100.0, size=model.n_joints)
+        results = []
+        for aba in (kernels.aba, kernels.aba_dense):
+            w = kernels.make_work(model.n_bodies, 0)
+            kernels.kinematics(tree, x, q, qd, w)
+            w.fext[:] = rng.normal(scale=50.0, size=(model.n_bodies, 6)) if not results else fext
+            fext = w.fext.copy()
+            qdd, a_base = np.zeros(model.n_joints), np.zeros(6)
+            aba(tree, tau, w, qdd, a_base)
+            results.append(np.r_[a_base, qdd])
+        np.testing.assert_allclose(results[0], results[1], rtol=1e-11, atol=1e-11 * np.abs(results[1]).max())
+    E, r = rng.normal(size=(3, 3)), rng.normal(size=3)
+    E = np.linalg.qr(E)[0]
+    A = rng.normal(size=(6, 6))
+    I, IP = A @ A.T, rng.normal(size=(6, 6))
+    expected = IP + spatial.plux(E, r).T @ I @ spatial.plux(E, r)
+    kernels._add_congruence(E, r, I, np.zeros((6, 6)), np.zeros((6, 6)), IP)
+    np.testing.assert_allclose(IP, expected, rtol=1e-12, atol=1e-12)
