@@ -21,8 +21,9 @@ FMI_OUTPUT_DEPENDENCIES when the FMU has Real variables / outputs)::
                                             # exponents, optional "factor", "offset", "display"
         FMI_META = {"author": ..., "version": ..., "license": ..., "copyright": ...}
 
-Unit names are those of :data:`UNIT_DEFINITIONS` (SI base-unit exponents, Modelica-style
-names: ``N.m``, ``rad/s``, ``m/s2``, ``1`` for dimensionless ...) plus ``FMI_UNIT_DEFINITIONS``.
+Unit names are those of :data:`UNIT_DEFINITIONS` (the SI units of :mod:`ssmm_core.units`,
+Modelica-style names: ``N.m``, ``rad/s``, ``m/s2``, ``1`` for dimensionless ...) plus
+``FMI_UNIT_DEFINITIONS``.
 The post-processor is strict: a Real variable without unit, an undeclared output, an unknown
 variable name in a dependency list or a variable without description raises
 :class:`DescriptionError` (so a description cannot silently lose information).
@@ -35,48 +36,24 @@ from __future__ import annotations
 import dataclasses
 import html
 import io
-import math
 import zipfile
 from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
+
+from ssmm_core import units
 
 __all__ = [
     "UNIT_DEFINITIONS", "DescriptionError", "FmuMeta", "meta_from_class", "postprocess_xml",
     "documentation_html", "postprocess_fmu", "DEFAULT_META",
 ]
 
-_DEG = 180.0 / math.pi
-
 #: unit name -> {"kg"|"m"|"s"|"A"|"K"|"mol"|"cd"|"rad": integer exponent, "factor", "offset",
-#: "display": {display unit name: factor}}; {"base": None} for a name-only unit (no BaseUnit)
+#: "display": {display unit name: factor}}; {"base": None} for a name-only unit (no BaseUnit).
+#: Built from the project's unit registry (:mod:`ssmm_core.units`).
 UNIT_DEFINITIONS: dict[str, dict] = {
-    "1": {},
-    "s": {"s": 1},
-    "m": {"m": 1},
-    "kg": {"kg": 1},
-    "rad": {"rad": 1, "display": {"deg": _DEG}},
-    "rad/s": {"rad": 1, "s": -1, "display": {"deg/s": _DEG}},
-    "rad/s2": {"rad": 1, "s": -2, "display": {"deg/s2": _DEG}},
-    "rad.s": {"rad": 1, "s": 1},
-    "m/s": {"m": 1, "s": -1},
-    "m/s2": {"m": 1, "s": -2},
-    "N": {"kg": 1, "m": 1, "s": -2},
-    "N.m": {"kg": 1, "m": 2, "s": -2},
-    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
-    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
-    "N.m/(rad.s)": {"kg": 1, "m": 2, "s": -3, "rad": -1},
-    "N/m": {"kg": 1, "s": -2},
-    "N.s/m": {"kg": 1, "s": -1},
-    "kg.m2": {"kg": 1, "m": 2},
-    "kg/m3": {"kg": 1, "m": -3},
-    "W": {"kg": 1, "m": 2, "s": -3},
-    "Hz": {"s": -1},
-    # compliant-contact constants: m^1.5 has no integer SI exponent, so these units carry a
-    # name only (FMI 2.0 allows a Unit without BaseUnit)
-    "N/m1.5": {"base": None},
-    "N.s/m1.5": {"base": None},
-}
+    name: {"base": None} if base is None else {**base, **({"display": d} if (d := units.display_units(name)) else {})}
+    for name, base in units.SI.items()}
 _BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 #: root attributes used when the slave class does not set them

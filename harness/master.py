@@ -254,6 +254,17 @@ def _ports(pairs, instances):
     return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
 
 
+def csv_columns(system: System, descriptions: dict, record=None):
+    """``(record, header)``: the (component, variable) pairs a run records (default: every Real
+    output of each component, in its model description's order) and the results.csv header:
+    "time", the system inputs, then "component.variable" of each recorded output.
+    descriptions: component name -> its fmpy ModelDescription."""
+    if record is None:
+        record = [(c.name, v.name) for c in system.components for v in descriptions[c.name].modelVariables
+                  if v.causality == "output" and v.type == "Real"]
+    return record, ["time"] + list(system.inputs) + [f"{c}.{v}" for c, v in record]
+
+
 def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True,
                label=None) -> RunResult:
     """Co-simulate ``system`` under ``scenario``; write ``out_dir/results.csv`` and ``run.json``.
@@ -282,12 +293,9 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         # the connection values, in the order the source ports deliver them
         source_order = [slot for _, slots in sources for slot in slots]
         targets = [(port, [source_order.index(s) for s in slots]) for port, slots in targets]
-        if record is None:
-            record = [(c.name, v.name) for c in system.components for v in instances[c.name].md.modelVariables
-                      if v.causality == "output" and v.type == "Real"]
+        record, header = csv_columns(system, {n: inst.md for n, inst in instances.items()}, record)
         recorded = _ports(record, instances)
         record_order = np.argsort([slot for _, slots in recorded for slot in slots]).tolist()
-        header = ["time"] + list(system.inputs) + [f"{c}.{v}" for c, v in record]
 
         n_steps = int(round(scenario.duration / system.step))
         every = max(1, int(round(scenario.record_interval / system.step)))

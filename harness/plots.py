@@ -7,12 +7,13 @@ with :mod:`harness.report`, so the figures and the validation table use the same
 """
 from __future__ import annotations
 
-import csv
 import json
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+from .results import read_csv
 
 P = "plant."  #: prefix of the plant outputs in results.csv
 WHEELS = ("front right", "rear right", "front left", "rear left")  #: wheel k = 1..4
@@ -22,24 +23,14 @@ DEFAULT_CP = 32  #: contact points per wheel when run.json does not say
 # ---------------------------------------------------------------------------------------------
 # loading and analysis
 
-def _read_csv(path: Path) -> dict:
-    with open(path, newline="") as fh:
-        names = next(csv.reader(fh))
-    try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except ValueError:  # a run that failed mid-row: keep the complete rows
-        data = np.genfromtxt(path, delimiter=",", skip_header=1, invalid_raise=False, ndmin=2)
-        data = data[~np.isnan(data).any(axis=1)]
-    return {name: data[:, i] for i, name in enumerate(names)}
-
-
 def load_run(run_dir) -> dict:
     """One run folder as a dict: every results.csv column by its name (``"time"``,
     ``"plant.base.position.x"``...) plus ``"meta"`` (run.json, {} if absent), ``"dir"``, ``"name"``
     (the folder name), ``"n_cp"`` (contact points per wheel), ``"load_mass"`` and ``"contacts"``
     (contact_points.npz as ``{"time", "normal_force"}`` or None)."""
     run_dir = Path(run_dir)
-    run = _read_csv(run_dir / "results.csv")
+    data = read_csv(run_dir / "results.csv")
+    run = {name: data[name] for name in data.dtype.names}
     meta_path = run_dir / "run.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
