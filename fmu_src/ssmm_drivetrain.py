@@ -1,11 +1,13 @@
-"""FMU: hydrostatic drivetrain of the SSMM (joystick -> four ramped wheel torques).
+"""FMU: hydrostatic drivetrain of the SSMM (joystick and wheel speeds -> four wheel torques).
 
-Thin pythonfmu wrapper: all computation is ``ssmm_core.drivetrain`` (joystick map of the authors'
-follow-up model files, torque ramp of thesis §3.2.1). Built by ``python -m harness.build``, which
-bundles ``ssmm_core`` into the FMU's resources folder and post-processes modelDescription.xml from
+Thin pythonfmu wrapper: all computation is ``ssmm_core.drivetrain``. The String parameter
+``model`` selects ``hydrostatic`` (default: speed-controlled motors, ramped speed command,
+torque limit; it reads the wheel rates) or ``torque`` (the thesis's joystick torque map and torque
+ramp; the wheel rates are not used). Built by ``python -m harness.build``, which bundles
+``ssmm_core`` into the FMU's resources folder and post-processes modelDescription.xml from
 the ``FMI_*`` class attributes below. Safe FMI calls, checked steps and the FMU state come from
 ``_slave_base.SsmmSlave``: invalid parameters are reported at initialisation and every step is
-then refused; a non-finite input or step size discards the step (ramp state kept).
+then refused; a non-finite input or step size discards the step (state kept).
 """
 import os
 import sys
@@ -15,35 +17,38 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
-from pythonfmu import Fmi2Causality  # noqa: E402
+import numpy as np  # noqa: E402
+from pythonfmu import Fmi2Causality, String  # noqa: E402
 
 drivetrain = _bundle.core("drivetrain")
 
-_INPUTS = {
-    "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque",
+_WHEEL_NAMES = ("front-right", "rear-right", "front-left", "rear-left")
+_JOYSTICK = {
+    "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque or speed",
     "joystick.linear": "Forward/backward joystick deflection, -1..1 (positive forward)",
     "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward)",
 }
+_RATES = {f"wheel[{k}].rate": f"Angular velocity of the {w} wheel joint (the plant's output; hydrostatic model)"
+          for k, w in enumerate(_WHEEL_NAMES, 1)}
+_INPUTS = {**_JOYSTICK, **_RATES}
 _WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
 _PARAMETERS = drivetrain.FMU_PARAMETERS  # name -> (unit, start, description)
 
 
 class SsmmDrivetrain(SsmmSlave):
-    """Skid-steer hydrostatic drivetrain: joystick map and torque ramp.
+    """Skid-steer hydrostatic drivetrain: joystick (and wheel speeds) to wheel torques.
 
     Inputs joystick.accelerator (0..1), joystick.linear and joystick.turn (-1..1; finite values
-    outside are saturated). Outputs the ramped torque of the four wheels in the order
-    front-right, rear-right, front-left, rear-left (right pair T_lin - T_turn, left pair
-    T_lin + T_turn). The outputs are the ramp state: they do not depend directly on the inputs
-    (no direct feedthrough); a command held over a step moves them with slope t_max/rise_time
-    while their magnitude grows and t_max/fall_time while it shrinks, exactly for any step size.
+    outside are saturated) and the four wheel rates (rad/s). Outputs the torque of the four
+    wheels in the order front-right, rear-right, front-left, rear-left. The outputs are the
+    state after the last step (no direct feedthrough): a step samples the inputs at its start.
     """
 
-    description = "SSMM hydrostatic drivetrain: joystick map and torque ramp (thesis §3.2.1)"
+    description = "SSMM hydrostatic drivetrain: speed-controlled motors or the thesis's torque map (§3.2.1)"
 
-    FMI_UNITS = {**{n: "1" for n in _INPUTS}, **{n: "N.m" for n in _WHEELS},
-                 **{n: v[0] for n, v in _PARAMETERS.items()}}
-    #: the ramp has no direct feedthrough; its initial state is 0 (depends on nothing)
+    FMI_UNITS = {**{n: "1" for n in _JOYSTICK}, **{n: "rad/s" for n in _RATES},
+                 **{n: "N.m" for n in _WHEELS}, **{n: v[0] for n, v in _PARAMETERS.items()}}
+    #: outputs are the state after a step; the initial state is 0 (depends on nothing)
     FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _WHEELS}
     FMI_INITIAL_DEPENDENCIES = {n: [] for n in _WHEELS}
     FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 0.001}
@@ -52,33 +57,42 @@ class SsmmDrivetrain(SsmmSlave):
         super().__init__(**kwargs)
         for name, descr in _INPUTS.items():
             self.add(name, Fmi2Causality.input, descr)
-        for name, wheel in zip(_WHEELS, ("front-right", "rear-right", "front-left", "rear-left")):
-            self.add(name, Fmi2Causality.output, f"Ramped drive torque command of the {wheel} wheel")
+        for name, wheel in zip(_WHEELS, _WHEEL_NAMES):
+            self.add(name, Fmi2Causality.output, f"Drive torque of the {wheel} wheel")
+        self.add("model", Fmi2Causality.parameter,
+                 "Drivetrain model: " + "; ".join(f"{k}: {v}" for k, v in drivetrain.MODELS.items()),
+                 drivetrain.DEFAULT_MODEL, String)
         for name, (_, start, descr) in _PARAMETERS.items():
             self.add(name, Fmi2Causality.parameter, descr, start)
+        self._state = None
 
     def _drive(self):
         return drivetrain.drivetrain_from_parameters(self.values)
 
     def initialise(self):
-        self._drivetrain = self._drive()  # ValueError names a non-finite or non-positive parameter
-        self._settled = None  # joystick inputs whose command the ramp has reached
+        self._drivetrain = self._drive()  # ValueError names a bad model or parameter
+        self._state = self._drivetrain.initial_state()
+        self._settled = None  # torque model: joystick inputs whose command the ramp has reached
+
+    def internal_state(self):
+        return None if self._state is None else self._state.tolist()
 
     def restore_internal_state(self, state):
         self._drivetrain = self._drive()  # the restored parameters
+        self._state = None if state is None else np.array(state, dtype=float)
         self._settled = None
 
     def step(self, current_time, step_size):
         v = self.values
-        joystick = tuple(v[n] for n in _INPUTS)
+        joystick = tuple(v[n] for n in _JOYSTICK)
         if joystick == self._settled:
-            return None  # the ramp sits on the command of unchanged inputs: outputs unchanged
+            return None  # torque model on the command of unchanged inputs: outputs unchanged
         problem = self.finite_inputs(_INPUTS)
         if problem:
             return problem
-        # the outputs are the ramp state: no internal state beyond the variables
-        torques = [v[n] for n in _WHEELS]
-        ramp = self._drivetrain.step(torques, *joystick, step_size).tolist()
-        v.update(zip(_WHEELS, ramp))
-        self._settled = joystick if ramp == torques else None
+        before = self._state
+        self._state = self._drivetrain.step(before, *joystick, step_size, [v[n] for n in _RATES])
+        v.update(zip(_WHEELS, self._drivetrain.torques(self._state).tolist()))
+        torque_model = isinstance(self._drivetrain, drivetrain.Drivetrain)
+        self._settled = joystick if torque_model and (self._state == before).all() else None
         return None

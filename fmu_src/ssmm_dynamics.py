@@ -2,7 +2,7 @@
 
 Thin pythonfmu wrapper around ``ssmm_core.plant``: inputs are the wheel and arm torques and the
 terrain plane, parameters configure the machine, outputs are those of
-``ssmm_core.plant.plant_outputs`` (evaluated at the end of each step: no direct feedthrough).
+``ssmm_core.plant.output_table`` (evaluated at the end of each step: no direct feedthrough).
 The plant integrates internally with fixed steps of ``internal_step`` (RK4 or semi-implicit
 Euler, parameter ``integrator``; a communication step that is not a multiple is split into
 equal steps no longer than it).
@@ -22,23 +22,21 @@ plant = _bundle.core("plant")
 Terrain = _bundle.core("contact").Terrain
 cat262c = _bundle.core("model").cat262c
 _simulator = _bundle.core("simulator")
-SimulationError, StateLayout = _simulator.SimulationError, _simulator.StateLayout
+SimulationError = _simulator.SimulationError
 
 _MACHINE = cat262c()
 _N_ARM = len(_MACHINE.arm_bodies)
-_OUTPUTS = plant.output_names(_MACHINE)
-_WHEELS = ("front-right", "rear-right", "front-left", "rear-left")
+_OUTPUTS = plant.output_table(_MACHINE)  # name, unit, description, slot, FMI type of each output
 
 _TORQUES = [f"wheel[{k}].torque" for k in range(1, 5)] + [f"arm[{k}].torque" for k in range(1, _N_ARM + 1)]
 _TERRAIN = ["terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
-_PARAMETERS = plant.fmu_parameters(_MACHINE)  # name -> (unit, start, description, field)
+_PARAMETERS = plant.fmu_parameters(_MACHINE)
+_FORCE_PARTS = ("force", "contact.", "imu.specific_force")
 
 
-def _output_description(name):
-    part, _, quantity = name.partition(".")
-    if part.startswith("wheel["):
-        return f"{quantity.replace('_', ' ')} of the {_WHEELS[int(part[6]) - 1]} wheel"
-    return f"{part} {quantity.replace('_', ' ').replace('.', ' ')}".strip()
+def _ON_TERRAIN(name):
+    """Whether an output depends on the terrain inputs at the same instant (contact forces)."""
+    return any(part in name for part in _FORCE_PARTS)  # name -> (unit, start, description, field)
 
 
 class SsmmDynamics(SsmmSlave):
@@ -49,8 +47,10 @@ class SsmmDynamics(SsmmSlave):
     FMI_UNITS = {**{n: "N.m" for n in _TORQUES}, "terrain.normal.x": "1", "terrain.normal.y": "1",
                  "terrain.normal.z": "1", "terrain.offset": "m",
                  **{n: v[0] for n, v in _PARAMETERS.items()},
-                 **{n: plant.output_unit(n) for n in _OUTPUTS if plant.output_unit(n)}}
-    FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _OUTPUTS}  # outputs are step results
+                 **{o.name: o.unit for o in _OUTPUTS if o.kind == "Real"}}
+    #: outputs are step results, except that the contact forces (and the specific force they
+    #: cause) at an instant depend on the terrain plane given for that instant (direct feedthrough)
+    FMI_OUTPUT_DEPENDENCIES = {o.name: (list(_TERRAIN) if _ON_TERRAIN(o.name) else []) for o in _OUTPUTS}
     FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 1e-3}
 
     def __init__(self, **kwargs):
@@ -63,7 +63,7 @@ class SsmmDynamics(SsmmSlave):
         for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):
             what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
                 f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
-            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start)
+            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start, on_set=self._terrain_set)
         self.add("contact_points_per_wheel", Fmi2Causality.parameter,
                  "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", 32, Integer)
         for name, (_, start, descr, _) in _PARAMETERS.items():
@@ -72,24 +72,24 @@ class SsmmDynamics(SsmmSlave):
                  "Internal integrator: rk4 (classical Runge-Kutta, 4 evaluations a step) or euler "
                  "(semi-implicit Euler, 1 evaluation a step: about 3x faster, first order)", "rk4", String)
         self.add("parameter_file", Fmi2Causality.parameter, "Machine parameter file (TOML); empty: built-in Cat 262C", "", String)
+        self.add("contact_layout", Fmi2Causality.parameter,
+                 "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "
+                 "thesis-script (y = +w/2 on every wheel, as appendix A.3 writes it); empty: the parameter file's",
+                 "", String)
         self.add("terrain_file", Fmi2Causality.parameter,
                  "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", String)
         self.add("terrain", Fmi2Causality.parameter,
                  "Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
                  "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", "", String)
         self._stale = False  # outputs are computed when first asked for after a step
-        layout = StateLayout(_MACHINE)
-        joints = {f"{g}[{k}].{q}": layout.joint(b) if q == "angle" else layout.joint_rate(b)  # index in y
-                  for g, bodies in (("wheel", _MACHINE.wheel_bodies), ("arm", _MACHINE.arm_bodies))
-                  for k, b in enumerate(bodies, 1) for q in ("angle", "rate")}
+        joints = plant.state_outputs(_MACHINE)  # output name -> index in y
         self._lazy = set()  # value references of the outputs computed by refresh()
-        for name in _OUTPUTS:
+        for o in _OUTPUTS:
             # joint angles and rates are read from the state (the master asks for them every step);
             # the others from self.values, brought up to date by get_real / get_integer (refresh)
-            getter = self._joint_getter(name, joints[name]) if name in joints else None
-            vr = self.add(name, Fmi2Causality.output, _output_description(name),
-                          0 if plant.output_unit(name) is None else 0.0,
-                          Integer if plant.output_unit(name) is None else Real, getter=getter)
+            getter = self._joint_getter(o.name, joints[o.name]) if o.name in joints else None
+            kind, start = (Integer, 0) if o.kind == "Integer" else (Real, 0.0)
+            vr = self.add(o.name, Fmi2Causality.output, o.description, start, kind, getter=getter)
             if getter is None:
                 self._lazy.add(vr)
 
@@ -123,8 +123,13 @@ class SsmmDynamics(SsmmSlave):
             return float(self.sim.y[index]) if self.sim is not None else self.values[name]
         return get
 
+    def _terrain_set(self):
+        self._stale = True  # the contact outputs at this instant follow the new plane (refresh)
+
     def refresh(self):
         if self._stale and self._outputs is not None:
+            if self._terrain_file is None:  # the plane the inputs give now
+                self.sim.set_terrain(self._input_terrain())
             self._outputs.update(self.values)
             self._stale = False
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ssmm_core import dynamics, kernels
-from ssmm_core.contact import Terrain, load_terrain
+from ssmm_core.contact import Terrain, load_terrain, parse_terrain
 from ssmm_core.model import from_parameters, load_parameters
 from ssmm_core.plant import PlantParameters, contact_parameters
 
@@ -97,9 +97,13 @@ def run_model(meta: dict):
 
 
 def run_terrain(run: dict) -> Terrain:
-    """The run's terrain: its terrain.toml (piecewise planes), else the plane of the terrain
+    """The run's terrain: the plant's ``terrain`` text (run.json) or ``terrain_file``, else a
+    terrain.toml beside the results (runs of earlier versions), else the plane of the terrain
     inputs in results.csv (first row), else level ground z = 0."""
-    path = run["dir"] / "terrain.toml"
+    plant = run.get("meta", {}).get("components", {}).get("plant", {}).get("parameters", {})
+    if plant.get("terrain"):
+        return parse_terrain(plant["terrain"], f"{run['dir'] / 'run.json'}: plant parameter 'terrain'")
+    path = Path(plant["terrain_file"]) if plant.get("terrain_file") else run["dir"] / "terrain.toml"
     if path.exists():
         return load_terrain(path)
     normal = [run.get(f"terrain.normal.{a}") for a in "xyz"]

@@ -204,13 +204,16 @@ def _build(script: Path, out_dir: Path) -> Path:
 
 
 def _digest(paths) -> str:
-    """16 hex digits of the SHA-256 of the bundled Python code (files and their names)."""
+    """16 hex digits of the SHA-256 of the bundled code and data (files and their names; not
+    compiled caches). The data count: the FMU's copy of ``ssmm_core`` is cached per digest
+    (``_fmu_bundle``), so an edited parameter file must give another digest, or the FMU would
+    run the cached copy's old parameters."""
     h = hashlib.sha256()
     for path in paths:
         path = Path(path)
         files = sorted(path.rglob("*")) if path.is_dir() else [path]
         for f in files:
-            if f.is_file() and f.suffix == ".py":
+            if f.is_file() and "__pycache__" not in f.parts and f.suffix not in (".pyc", ".nbi", ".nbc"):
                 h.update(str(f.relative_to(path.parent)).encode())
                 h.update(f.read_bytes())
     return h.hexdigest()[:16]

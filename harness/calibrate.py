@@ -4,7 +4,8 @@
 straight, in-place turn, loaded in-place turn and circle scenarios with ``ssmm_core`` alone (the same
 drivetrain, PID and plant as the FMUs, a few seconds per setting) and prints the validation rows
 of those runs (``harness.report``: speed, distance, turn rates, load distribution): the numbers behind the values chosen in
-``ssmm_core/data/cat262c.toml``. Keys: K, D, mu, Kt, Dt (contact), c and c_arm (wheel and arm viscous friction), T (PID dead time).
+``ssmm_core/data/cat262c.toml``. Keys: K, D, mu, Kt, Dt (contact), c and c_arm (wheel and arm viscous friction), T (PID dead time),
+turn_gain, Kp_drive, Ki_drive (hydrostatic drive). ``--configuration thesis-script`` scans over that configuration.
 An empty setting ("") is the parameter file as it is.
 """
 from __future__ import annotations
@@ -12,13 +13,16 @@ from __future__ import annotations
 import argparse
 
 from . import core_run, report
+from .experiment import CONFIGURATIONS, with_configuration
 from .plots import P
 from .scenario import load_scenario
 
 #: setting key -> (scenario table, FMU parameter name)
 KEYS = {"K": ("plant", "contact.K"), "D": ("plant", "contact.D"), "mu": ("plant", "contact.mu"),
         "Kt": ("plant", "contact.Kt"), "Dt": ("plant", "contact.Dt"), "c": ("plant", "wheel.friction"),
-        "c_arm": ("plant", "arm.friction"), "T": ("pid", "dead_time")}
+        "c_arm": ("plant", "arm.friction"), "T": ("pid", "dead_time"),
+        "turn_gain": ("drivetrain", "turn_gain"), "Kp_drive": ("drivetrain", "speed_gain"),
+        "Ki_drive": ("drivetrain", "integral_gain")}
 #: the validation runs the scan needs: report name -> scenario
 RUNS = {"straight": "straight", "turn": "turn", "turn_loaded": "turn_loaded", "circle": "circle"}
 
@@ -26,7 +30,7 @@ RUNS = {"straight": "straight", "turn": "turn", "turn_loaded": "turn_loaded", "c
 def parse_setting(text: str) -> dict:
     """``"Kt=1e5,T=2"`` -> {"plant": {"contact.Kt": 1e5}, "pid": {"dead_time": 2.0}}; ValueError
     naming a bad item."""
-    out = {"plant": {}, "pid": {}}
+    out = {"plant": {}, "pid": {}, "drivetrain": {}}
     for item in filter(None, (s.strip() for s in text.split(","))):
         key, sep, value = (part.strip() for part in item.partition("="))
         if not sep or key not in KEYS:
@@ -40,14 +44,15 @@ def parse_setting(text: str) -> dict:
     return out
 
 
-def core_runs(setting: dict, integrator="rk4", contact_points=32) -> dict:
+def core_runs(setting: dict, integrator="rk4", contact_points=32, configuration="default") -> dict:
     """{report name: run} of the scan's scenarios (``setting`` as from :func:`parse_setting`),
     in the layout ``harness.report`` reads."""
     runs = {}
     for name, scenario_name in RUNS.items():
-        scenario = load_scenario(scenario_name)
+        scenario = with_configuration(load_scenario(scenario_name), configuration)
         scenario.plant.update(setting.get("plant", {}), integrator=integrator)
         scenario.pid.update(setting.get("pid", {}))
+        scenario.drivetrain.update(setting.get("drivetrain", {}))
         data, _ = core_run.run_core(scenario, contact_points)
         run = {"time": data["time"], "load_mass": scenario.load_mass,
                **{(k if k.startswith("pid.") else P + k): v for k, v in data.items() if k != "time"}}
@@ -56,10 +61,10 @@ def core_runs(setting: dict, integrator="rk4", contact_points=32) -> dict:
     return runs
 
 
-def scan_rows(setting: dict, integrator="rk4") -> list:
-    runs = core_runs(setting, integrator)
+def scan_rows(setting: dict, integrator="rk4", configuration="default") -> list:
+    runs = core_runs(setting, integrator, configuration=configuration)
     return (report._straight_rows(runs)[:2] + report._turn_rows(runs) + report._load_rows(runs)
-            + report._arm_rows(runs))
+            + report._arm_rows(runs) + report._kinematics_rows(runs))
 
 
 def main(argv=None):
@@ -70,6 +75,8 @@ def main(argv=None):
                         f'{", ".join(KEYS)} (e.g. "mu=1.0,Kt=6e4,Dt=1.5e4"; "" for the file as it is)')
     p.add_argument("--integrator", default="rk4", choices=("rk4", "euler"),
                    help="plant integrator (default rk4, as the FMU)")
+    p.add_argument("--configuration", default="default", choices=tuple(CONFIGURATIONS),
+                   help="named configuration of the parameter file the settings apply over")
     args = p.parse_args(argv)
     try:
         settings = [(s, parse_setting(s)) for s in args.settings]
@@ -77,7 +84,7 @@ def main(argv=None):
         p.error(str(exc))
     for text, params in settings:
         print(f"== {text or '(parameter file)'}", flush=True)
-        for row in scan_rows(params, args.integrator):
+        for row in scan_rows(params, args.integrator, args.configuration):
             value = "—" if row.simulated is None else f"{row.simulated:.3g}"
             verdict = {True: "ok", False: "off", None: ""}[row.ok]
             print(f"   {row.what:50s} {value:>7s} {row.unit:6s} {verdict:3s}  thesis {row.thesis}", flush=True)

@@ -4,6 +4,7 @@
     ssmm list                        the shipped scenarios
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm validate                    all thesis experiments + the validation report
+    ssmm calibrate | bench | bench-core   the studies (each with its own --help)
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm animate RUN_DIR             watch a run: a 3-D page (three.js), or --format mp4|gif
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
@@ -13,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
@@ -56,7 +58,7 @@ def _version():
 def cmd_run(args):
     from . import experiment
 
-    scenario = load_scenario(args.scenario)
+    scenario = experiment.with_configuration(load_scenario(args.scenario), args.configuration)
     if args.step is not None:
         set_value(scenario, "step", args.step, f"--step {args.step}")
     if args.contact_points is not None:
@@ -82,7 +84,8 @@ def cmd_validate(args):
 
     out = Path(args.out)
     _ensure_fmus(Path(args.fmus), args.rebuild)
-    print(validation.run_validation(out, Path(args.fmus)))
+    configurations = args.configuration or list(validation.experiment.CONFIGURATIONS)
+    print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
 
 
 def cmd_report(args):
@@ -185,6 +188,9 @@ def parser():
                    "for the Cat 262C: fewer make a polygon the machine rocks on)")
     r.add_argument("--step", metavar="S", help="communication step, s or with a unit ('0.5 ms') "
                    "(default: the scenario's, 1 ms)")
+    r.add_argument("--configuration", default="default", metavar="NAME",
+                   help="a named configuration of the parameter file: default (symmetric contact, hydrostatic "
+                   "drive) or thesis-script (the appendix script's contact layout and the thesis's torque model)")
     r.add_argument("--no-plots", action="store_true", help="write only the CSV and run.json")
     r.add_argument("--fmus", **fmus)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
@@ -193,8 +199,11 @@ def parser():
     v = sub.add_parser("validate", help="run all thesis experiments and write the validation report",
                        description="Run the thesis's experiments (straight with 32, 64 and 128 contact points per "
                        "wheel, turns, loaded runs, circle) into OUT/<run> and write OUT/report.html comparing "
-                       "them with the thesis's chapter-4 numbers.")
+                       "them with the thesis's chapter-4 numbers; each other named configuration (thesis-script) "
+                       "into OUT/<configuration>/<run>, side by side in the report.")
     v.add_argument("--out", default=str(DEFAULT_RESULTS / "validation"), help="folder for the runs and report")
+    v.add_argument("--configuration", action="append", metavar="NAME",
+                   help="run only this configuration (repeatable; default: all of them)")
     v.add_argument("--fmus", **fmus)
     v.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     v.set_defaults(func=cmd_validate)
@@ -263,6 +272,17 @@ def parser():
     sw.add_argument("--fmus", **fmus)
     sw.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     sw.set_defaults(func=cmd_sweep)
+
+    # studies with their own argument parsers: `ssmm NAME --help` is theirs
+    for name, module, text in (
+            ("calibrate", "harness.calibrate", "scan the open parameters against the validation rows (ssmm_core alone)"),
+            ("bench", "harness.bench", "time the three-FMU co-simulation against ssmm_core alone"),
+            ("bench-core", "ssmm_core.bench", "time the physics core (derivative, aba, real-time factor; --peers)")):
+        c = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0",
+                           description=f"{text[0].upper()}{text[1:]}: the arguments go to python -m {module} "
+                           f"(ssmm {name} --help lists them).")
+        c.add_argument("args", nargs=argparse.REMAINDER)
+        c.set_defaults(func=lambda a, module=module: importlib.import_module(module).main(a.args))
     return p
 
 

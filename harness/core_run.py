@@ -1,5 +1,6 @@
 """A scenario run with ``ssmm_core`` alone: the same drivetrain, PID and plant, the same
-communication step and Jacobi update order as the FMU master, without the FMI layer.
+communication step and Jacobi update order as the FMU master (each controller sees the plant
+one communication step late, exactly as there), without the FMI layer.
 
 Used as the speed baseline of the co-simulation (``python -m harness.bench``) and to record what
 the FMUs do not output (per-contact-point normal forces, fig. 4.8).
@@ -43,7 +44,8 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     outputs = plant.PlantOutputs(sim)
     drive = drivetrain.drivetrain_from_parameters(values["drivetrain"])
     pid, pid_state = arm_pid.pid_from_parameters(values["pid"])
-    ramp = drive.initial_state()
+    drive_state = drive.initial_state()
+    wheel_rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
     wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in range(1, 5)]
     n_steps = int(round(scenario.duration / step))
     every = max(1, int(round(scenario.record_interval / step)))
@@ -56,14 +58,19 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     arm = sim.model.arm_bodies[0]
     q_index, qd_index = sim.layout.joint(arm), sim.layout.joint_rate(arm)
     t0 = time.perf_counter()
+    seen = (sim.y[q_index], sim.y[qd_index])  # the arm state the PID's inputs hold (master: set at t = 0)
     for k in range(n_steps):
         reference, accelerator, linear, turn = u_rows[k]
         y = sim.y  # the state at t feeds the controllers (Jacobi, as the FMU master)
-        tau[:4] = ramp
-        tau[4], pid_state = pid.step(pid_state, reference, y[q_index], y[qd_index], step)
+        tau[:4] = drive.torques(drive_state)  # computed by the last step: held over this one
+        # the master reads the PID's direct-feedthrough torque before it passes the new arm state
+        # on: the torque applied over [t, t + step] sees the arm at t - step (at t = 0 it settles)
+        tau[4] = pid.torque(pid_state, reference, *seen)
+        seen = (y[q_index], y[qd_index])
+        _, pid_state = pid.step(pid_state, reference, *seen, step)
         if k % every == 0:
             pid_torque.append(tau[4])
-        ramp = drive.step(ramp, accelerator, linear, turn, step)
+        drive_state = drive.step(drive_state, accelerator, linear, turn, step, y[wheel_rates])
         sim.advance(step, tau)
         if (k + 1) % every == 0:
             rows.append(outputs.values().copy())
@@ -72,8 +79,9 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
                 contacts.append([sim._work.cp_normal[idx] for idx in wheel_sets])
     wall = time.perf_counter() - t0
     data = {"time": np.array(times), **dict(zip(outputs.names, np.array(rows).T))}
-    # the last record time starts no step: its torque is the controller's output there
-    pid_torque.append(pid.torque(pid_state, u_rows[-1][0], sim.y[q_index], sim.y[qd_index]))
+    # the last record time starts no step: its torque is the controller's output there, on the
+    # inputs it was last given (as the master records it)
+    pid_torque.append(pid.torque(pid_state, u_rows[-1][0], *seen))
     data["pid.torque"] = np.array(pid_torque[:len(times)])
     extra = {"wall_time": wall}
     if record_contacts:

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from ssmm_core import dynamics
-from ssmm_core.model import cat262c
+from ssmm_core.contact import terrain_text
+from ssmm_core.model import cat262c, load_parameters
 
 from .master import RunResult, run_system
-from .scenario import Scenario, check_scenario, set_value
+from .scenario import Scenario, ScenarioError, check_scenario, set_value
 from .system import System, ssmm_system
 
 DEFAULT_FMU_DIR = Path(__file__).resolve().parents[1] / "build"
@@ -29,24 +30,32 @@ def arm_holding_torque(load_mass=0.0, arm_angle=None) -> float:
     return float(tau[-1])
 
 
-def write_terrain_file(planes, path: Path) -> Path:
-    """Write scenario terrain planes in the format of ``ssmm_core.contact.load_terrain``."""
-    lines = []
-    for normal, offset, region in planes:
-        lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]", f"offset = {offset!r}"]
-        if region is not None:
-            lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
-        lines.append("")
-    path.write_text("\n".join(lines))
-    return path
+#: named configurations of the machine (``[configurations.*]`` of the parameter file):
+#: name -> {component: {FMU parameter: value}}; "default" is the parameter file itself
+CONFIGURATIONS = {"default": {}, **load_parameters().get("configurations", {})}
+
+
+def with_configuration(scenario: Scenario, name: str) -> Scenario:
+    """A copy of the scenario under a named configuration: its overrides fill the component
+    tables where the scenario sets nothing (the scenario's own values win); ScenarioError
+    listing the names for an unknown one."""
+    if name not in CONFIGURATIONS:
+        raise ScenarioError(f"--configuration: unknown configuration {name!r}; one of {', '.join(CONFIGURATIONS)}")
+    out = dataclasses.replace(scenario, plant=dict(scenario.plant), pid=dict(scenario.pid),
+                              drivetrain=dict(scenario.drivetrain), where=dict(scenario.where))
+    for component, values in CONFIGURATIONS[name].items():
+        for variable, value in values.items():
+            if variable not in getattr(out, component):
+                set_value(out, f"{component}.{variable}", value, f"configuration {name}")
+    return out
 
 
 def system_for(scenario: Scenario, out_dir, contact_points=None, step=None) -> System:
     """The SSMM system configured for a scenario (load, terrain, arm start, overrides);
     ``contact_points`` and ``step`` (a command line's) win over the scenario's."""
     plant = {"load_mass": scenario.load_mass, "initial.arm[1].angle": scenario.arm_reference}
-    if scenario.terrain_planes:
-        plant["terrain_file"] = str(write_terrain_file(scenario.terrain_planes, Path(out_dir) / "terrain.toml"))
+    if scenario.terrain_planes:  # as text: the system (and an SSP of it) needs no file
+        plant["terrain"] = terrain_text(scenario.terrain_planes)
     plant.update(scenario.plant)
     if contact_points is not None:
         plant["contact_points_per_wheel"] = int(contact_points)
@@ -58,7 +67,7 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None) -> S
 
 #: files of a run folder that a new run replaces: a failed or interrupted run must not leave
 #: an earlier run's run.json or report claiming success next to its results.csv
-STALE = ("run.json", "report.html", "results.csv", "terrain.toml")
+STALE = ("run.json", "report.html", "results.csv", "terrain.toml")  # terrain.toml: earlier versions
 
 
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,

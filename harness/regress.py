@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import experiment
+from .results import read_csv  # also read as regress.read_csv by the sweep and the tests
 from .scenario import load_scenario
 
 REFERENCE_DIR = Path(__file__).resolve().parents[1] / "tests" / "reference"
@@ -27,11 +28,7 @@ KEY_SIGNALS = ("plant.base.position.x", "plant.base.position.y", "plant.base.yaw
 INPUT_SIGNALS = ("joystick.accelerator", "joystick.linear", "joystick.turn", "arm.reference")
 REFERENCE_INTERVAL = 0.02  # s between reference samples
 BAND_SAMPLES, BAND_HEIGHT = 20, 0.02
-
-
-def read_csv(path) -> np.ndarray:
-    """A results/reference CSV as a structured array (names exactly as in the header)."""
-    return np.genfromtxt(path, delimiter=",", names=True, deletechars="", dtype=float)
+ABS_FLOOR = 1e-9  #: SI units: an excess below it is round-off, not a difference
 
 
 def _write_csv(path, columns: dict):
@@ -81,6 +78,9 @@ def compare(result, reference) -> list[tuple]:
                                                   dx=BAND_SAMPLES, dy=BAND_HEIGHT)
         lo_i, hi_i = np.interp(t, t_band, lo), np.interp(t, t_band, hi)
         excess = np.maximum(lo_i - y, y - hi_i)
+        # a signal that is zero up to round-off in both runs (the sideways drift of a symmetric
+        # machine, ~1e-17 m) has a band of its own round-off: below ABS_FLOOR is no difference
+        outside = outside & (excess > ABS_FLOOR)
         out.append((name, float(outside.mean()), float(max(excess[outside].max(), 0.0)) if outside.any() else 0.0))
     return out
 

@@ -34,14 +34,14 @@ THESIS = {
     "outer_inner": ("outer wheels higher when turning (§4.2, fig. 4.9)", 1.0, "-"),
     "sag": ("≈ 0.5° (−14° → −14.5°, §4.4, fig. 4.14)", 0.5, "deg"),
     "arm_torque": ("(l/2)·cos θ·m·g ≈ 16.16 kN·m at −14.5°; simulated 16.14 kN·m (§4.4)", 16.16, "kN·m"),
-    "kinematics": ("equal: v2x = v3x, v4x = v5x, v2y = v4y, v3y = v5y (eqs. 2.24-2.25, §4.3)", 0.0, "m/s"),
+    "kinematics": ("equal on each side (eq. 2.24, fig. 4.12, §4.3)", 0.0, "m/s"),
 }
 
 #: Acceptance bands used for the ok column (the thesis gives ± only for the turn rates). Distance:
 #: ±25 %, because §4.1 puts the mismatch of the final displacements down to a ±1 s difference in
 #: the manually issued stop command (±1 m at 1 m/s over ≈ 4 m).
 TOLERANCE = {"speed": 0.10, "distance": 0.25, "turn": 2.0, "turn_change": 4.0, "bump": 0.10,
-             "rear_front": (1.6, 2.4), "sag": (0.25, 1.0), "arm_torque": 0.02, "kinematics": 1e-6}
+             "rear_front": (1.6, 2.4), "sag": (0.25, 1.0), "arm_torque": 0.02, "kinematics": 0.05}
 
 #: how to produce a missing run (validation folder name -> command)
 PRODUCE = {"straight": "ssmm run straight", "straight_cp64": "ssmm run straight --contact-points 64",
@@ -199,7 +199,7 @@ def _load_rows(runs):
                         f"(N2 + N4)/(N1 + N3), straight run, t = {win[0]:.2f}-{win[1]:.2f} s; statics of the "
                         f"appendix A.3 masses and positions on rigid ground give {statics:.2f}"))
     for name in ("circle", "turn"):
-        what = f"load transfer when turning ({name}): outer / inner side normal force, relative to rest"
+        what = f"load transfer when turning ({name}): outer / inner side normal force"
         if name not in runs:
             if name == "circle":
                 rows.append(_missing(what, "outer_inner", "-", name))
@@ -214,16 +214,16 @@ def _load_rows(runs):
             left = np.mean(run[P + "wheel[3].normal_force"][sel] + run[P + "wheel[4].normal_force"][sel])
             return float(left / right if clockwise else right / left)
 
-        # the model's rim contact points all lie at +w/2 of their wheel frame (appendix A.3), so the
-        # sides differ already at rest: the load transfer of the turn is measured against rest
+        # judged in absolute terms (a symmetric machine has outer/inner = 1 at rest); the ratio
+        # to rest is shown too, for a machine that is not (the thesis-script contact layout)
         turning, rest = outer_over_inner(win), outer_over_inner(plots.rest_window(run))
-        transfer = turning / rest
         # the thesis's claim is the centrifugal roll of a turn along an arc (fig. 4.9); an in-place
         # turn has no centrifugal acceleration, so that row is shown, not judged
         arc = name == "circle"
-        rows.append(Row(what, THESIS["outer_inner"][0] if arc else "— (in-place: no centrifugal load transfer)",
-                        transfer, "-", transfer - 1.0, bool(transfer > 1.0) if arc else None,
-                        f"(outer/inner turning) / (outer/inner at rest) = {turning:.3f} / {rest:.3f}; turning "
+        rows.append(Row(what.replace(", relative to rest", ""),
+                        THESIS["outer_inner"][0] if arc else "— (in-place: no centrifugal load transfer)",
+                        turning, "-", turning - 1.0, bool(turning > 1.0) if arc else None,
+                        f"outer/inner turning {turning:.4f}, at rest {rest:.4f} (ratio {turning / rest:.4f}); turning "
                         f"{'right' if clockwise else 'left'}: outer = "
                         f"{'left (wheels 3, 4)' if clockwise else 'right (wheels 1, 2)'}, t = {win[0]:.2f}-{win[1]:.2f} s"))
     return rows
@@ -260,14 +260,29 @@ def _arm_rows(runs):
 
 
 def _kinematics_rows(runs):
-    what = "wheel-centre kinematics in the turn: max |v2x−v3x|, |v4x−v5x|, |v2y−v4y|, |v3y−v5y|"
+    """Eq. 2.24 and fig. 4.12: the wheels of one side roll at the same longitudinal speed. The
+    wheel surface speeds r·q̇ come from the plant's wheel rates (the plant integrates them from the
+    contact forces: nothing forces them equal), compared front against rear on each side while
+    the machine turns steadily. The wheel-centre velocities v + ω × r are equal by construction
+    (rigid base) and shown, not judged."""
+    what = "wheel surface speed r·q̇ in the turn, front vs rear per side: max |r(q̇1 − q̇2)|, |r(q̇3 − q̇4)|"
     if "turn" not in runs:
         return [_missing(what, "kinematics", "m/s", "turn")]
-    vel = plots.wheel_centre_velocities(runs["turn"])
-    dev = max(np.max(np.abs(vel[:, 0, 0] - vel[:, 1, 0])), np.max(np.abs(vel[:, 2, 0] - vel[:, 3, 0])),
-              np.max(np.abs(vel[:, 0, 1] - vel[:, 2, 1])), np.max(np.abs(vel[:, 1, 1] - vel[:, 3, 1])))
-    return [Row(what, THESIS["kinematics"][0], float(dev), "m/s", float(dev), bool(dev < TOLERANCE["kinematics"]),
-                "v + ω × r_k from plant.base.velocity.* and plant.base.omega.*")]
+    run = runs["turn"]
+    r = plots.machine(run["load_mass"])["wheel_radius"]
+    sel = plots.in_window(run, plots.steady_window(run, ("joystick.turn",), settle=1.5))
+    rate = {k: run[P + f"wheel[{k}].rate"][sel] for k in range(1, 5)}
+    dev = float(r * max(np.max(np.abs(rate[1] - rate[2])), np.max(np.abs(rate[3] - rate[4]))))
+    surface = float(r * np.mean([np.mean(np.abs(rate[k])) for k in rate]))
+    band = TOLERANCE["kinematics"] * surface
+    rows = [Row(what, THESIS["kinematics"][0], dev, "m/s", dev, bool(dev <= band),
+                f"steady turn; band {100 * TOLERANCE['kinematics']:.0f} % of the mean surface speed {surface:.3f} m/s")]
+    vel = plots.wheel_centre_velocities(run)
+    centre = max(np.max(np.abs(vel[:, 0, 0] - vel[:, 1, 0])), np.max(np.abs(vel[:, 2, 0] - vel[:, 3, 0])),
+                 np.max(np.abs(vel[:, 0, 1] - vel[:, 2, 1])), np.max(np.abs(vel[:, 1, 1] - vel[:, 3, 1])))
+    rows.append(Row("wheel-centre velocities v + ω × r (eqs. 2.24-2.25)", "equal (rigid base)", float(centre), "m/s",
+                    float(centre), None, "true by construction of a rigid base: shown, not judged"))
+    return rows
 
 
 ROW_GROUPS = (_straight_rows, _turn_rows, _normal_force_rows, _bump_rows, _load_rows, _arm_rows, _kinematics_rows)
@@ -303,9 +318,17 @@ def validation_rows(set_dir) -> list[Row]:
 def _fmt(x):
     if x is None:
         return "—"
-    if isinstance(x, float):
-        return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.1f}"
+    if isinstance(x, float):  # six digits: a 20 N difference on a 35 kN force must show
+        return f"{x:.6g}" if abs(x) < 1e5 else f"{x:.1f}"
     return html.escape(str(x))
+
+
+def _fmt_difference(r):
+    """A difference with its unit: numbers take the row's unit, text carries its own."""
+    if isinstance(r.difference, (int, float)) and not isinstance(r.difference, bool):
+        unit = "" if r.unit in ("-", "") else f" {r.unit}"
+        return html.escape(f"{r.difference:+.4g}{unit}")
+    return _fmt(r.difference)
 
 
 def _table(rows):
@@ -314,7 +337,7 @@ def _table(rows):
              "<th>ok</th><th>note</th></tr>"]
     for r in rows:
         lines.append(f"<tr><td>{html.escape(r.what)}</td><td>{html.escape(r.thesis)}</td><td>{_fmt(r.simulated)}</td>"
-                     f"<td>{html.escape(r.unit)}</td><td>{_fmt(r.difference)}</td>{ok[r.ok]}"
+                     f"<td>{html.escape(r.unit)}</td><td>{_fmt_difference(r)}</td>{ok[r.ok]}"
                      f"<td>{html.escape(r.note)}</td></tr>")
     return "\n".join(lines + ["</table>"])
 
@@ -365,8 +388,30 @@ def write_report(set_dir, out=None) -> Path:
         images += plots.plot_run(set_dir / name, plot_dir / name)
     base = out.parent.resolve()
     images = [Path(p).resolve() for p in images]
-    out.write_text(_html("SSMM validation against the thesis (chapter 4)", rows_for(runs), runs, images, base))
+    rows = rows_for(runs)
+    out.write_text(_html("SSMM validation against the thesis (chapter 4)", rows, runs, images, base,
+                         _configurations_section(set_dir, rows)))
     return out
+
+
+def _configurations_section(set_dir, rows) -> str:
+    """The rows of every configuration folder (``set_dir/<configuration>/<run>``, as ``ssmm
+    validate`` writes them) beside the default's; "" if there is none."""
+    others = {d.name: rows_for(load_set(d)) for d in sorted(Path(set_dir).iterdir())
+              if d.is_dir() and any((d / run / "results.csv").exists() for run in PRODUCE)}
+    if not others:
+        return ""
+    ok = {True: "✓", False: "✗", None: "–"}
+    head = "".join(f"<th>{html.escape(n)}</th><th>ok</th>" for n in others)
+    lines = ["<h2>Configurations side by side</h2><p>default: the parameter file (mid-plane contact points, "
+             "hydrostatic drive); the others: <code>[configurations.*]</code> of the parameter file.</p>",
+             f"<table><tr><th>what</th><th>thesis</th><th>unit</th><th>default</th><th>ok</th>{head}</tr>"]
+    for i, r in enumerate(rows):
+        cells = "".join(f"<td>{_fmt(o[i].simulated)}</td><td>{ok[o[i].ok]}</td>" if i < len(o) and o[i].what == r.what
+                        else "<td>—</td><td>–</td>" for o in others.values())
+        lines.append(f"<tr><td>{html.escape(r.what)}</td><td>{html.escape(r.thesis)}</td><td>{html.escape(r.unit)}</td>"
+                     f"<td>{_fmt(r.simulated)}</td><td>{ok[r.ok]}</td>{cells}</tr>")
+    return "\n".join(lines + ["</table>"])
 
 
 def _validation_name(run) -> str:

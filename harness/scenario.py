@@ -27,17 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ssmm_core import units
+from ssmm_core.drivetrain import MODELS as DRIVETRAIN_MODELS
+from ssmm_core.model import CONTACT_LAYOUTS
+
 SCENARIO_DIR = Path(str(resources.files("harness").joinpath("scenarios")))
 
-#: unit name -> (SI unit, factor to SI)
-UNITS = {"s": ("s", 1.0), "ms": ("s", 1e-3), "min": ("s", 60.0),
-         "rad": ("rad", 1.0), "deg": ("rad", math.pi / 180),
-         "kg": ("kg", 1.0), "t": ("kg", 1000.0),
-         "m": ("m", 1.0), "cm": ("m", 1e-2), "mm": ("m", 1e-3),
-         "m/s2": ("m/s2", 1.0),
-         "N.m": ("N.m", 1.0), "kN.m": ("N.m", 1e3), "N.m.s/rad": ("N.m.s/rad", 1.0),
-         "N.m/rad": ("N.m/rad", 1.0), "N.m/(rad.s)": ("N.m/(rad.s)", 1.0),
-         "N/m1.5": ("N/m1.5", 1.0), "kN/m1.5": ("N/m1.5", 1e3), "N.s/m1.5": ("N.s/m1.5", 1.0)}
+#: unit name -> (SI unit, factor to SI): the registry's units (``ssmm_core.units``); "1" is not
+#: one (a dimensionless value is a plain number)
+UNITS = {u: units.to_si_factor(u) for u in (*units.SI, *units.SCALED) if u != "1"}
 
 #: key -> SI unit of the quantity ("1": dimensionless, plain numbers only)
 _TOP = {"name": str, "description": str, "duration": "s", "step": "s", "record_interval": "s"}
@@ -97,6 +95,7 @@ PARAMETERS = {
         "contact_points_per_wheel": Param("int"),
         "integrator": Param("choice", choices=("rk4", "euler")),
         "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
+        "contact_layout": Param("choice", choices=tuple(CONTACT_LAYOUTS)),
     },
     "pid": {
         "arm_length": Param(unit="m", **_POSITIVE), "arm_mass": Param(unit="kg", **_POSITIVE),
@@ -109,6 +108,11 @@ PARAMETERS = {
     "drivetrain": {
         "t_max": Param(unit="N.m", **_POSITIVE), "rise_time": Param(unit="s", **_POSITIVE),
         "fall_time": Param(unit="s", **_POSITIVE),
+        "model": Param("choice", choices=tuple(DRIVETRAIN_MODELS)),
+        "top_speed": Param(unit="m/s", **_POSITIVE), "wheel_radius": Param(unit="m", **_POSITIVE),
+        "turn_gain": Param(**_NONNEG), "speed_gain": Param(unit="N.m.s/rad", **_NONNEG),
+        "integral_gain": Param(unit="N.m/rad", **_NONNEG), "chain_gain": Param(unit="N.m.s/rad", **_NONNEG),
+        "chain_stiffness": Param(unit="N.m/rad", **_NONNEG),
     },
 }
 

@@ -48,7 +48,7 @@ from .system import ssmm_system
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
 WINDOW = 0.2  # the last fraction of the run that the mean metrics average over
-RUN_FILES = ("results.csv", "run.json", "scenario.toml", "terrain.toml")  # what a point sends back
+RUN_FILES = ("results.csv", "run.json", "scenario.toml")  # what a point sends back
 MARKER = "point.json"
 
 

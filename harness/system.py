@@ -3,7 +3,7 @@
 One :class:`System` drives the fmpy master (:mod:`harness.master`) and is exported as an SSP
 archive (:mod:`harness.ssp`). :func:`ssmm_system` builds the thesis's system (fig. 3.3):
 
-    joystick ──> drivetrain ──(4 wheel torques)──> plant
+    joystick ──> drivetrain ──(4 wheel torques)──> plant ──(4 wheel rates)──> drivetrain
     arm reference ──> pid ──(arm torque)──> plant ──(arm angle, rate)──> pid
     terrain plane ──> plant
 """
@@ -80,6 +80,8 @@ def ssmm_system(plant=None, drivetrain=None, pid=None, step=1e-3) -> System:
     )
     connections = tuple(Connection(("drivetrain", f"wheel[{k}].torque"), ("plant", f"wheel[{k}].torque"))
                         for k in range(1, 5))
+    connections += tuple(Connection(("plant", f"wheel[{k}].rate"), ("drivetrain", f"wheel[{k}].rate"))
+                         for k in range(1, 5))  # the hydrostatic drive's speed loop
     connections += (
         Connection(("pid", "torque"), ("plant", "arm[1].torque")),
         Connection(("plant", "arm[1].angle"), ("pid", "angle")),

@@ -14,15 +14,19 @@ VALIDATION_RUNS = {
 }
 
 
-def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True) -> Path:
-    """Run every validation experiment into ``out_dir/<run>`` and write ``out_dir/report.html``.
-    The straight run also records per-contact-point forces with ssmm_core (fig. 4.8: the FMU
-    outputs wheel sums only)."""
+def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True,
+                   configurations=tuple(experiment.CONFIGURATIONS)) -> Path:
+    """Run every validation experiment into ``out_dir/<run>`` (the default configuration) and
+    ``out_dir/<configuration>/<run>`` (each other named configuration), and write
+    ``out_dir/report.html`` with the configurations side by side. The straight run also records
+    per-contact-point forces with ssmm_core (fig. 4.8: the FMU outputs wheel sums only)."""
     out_dir = Path(out_dir)
-    for run, (name, n_cp) in VALIDATION_RUNS.items():
-        scenario = load_scenario(name)
-        experiment.run_scenario(scenario, out_dir / run, fmu_dir, n_cp, progress=progress)
-        if run == "straight":
-            data, extra = core_run.run_core(scenario, n_cp, record_contacts=True)
-            core_run.save_contacts(out_dir / run / "contact_points.npz", data, extra)
+    for config in configurations:
+        set_dir = out_dir if config == "default" else out_dir / config
+        for run, (name, n_cp) in VALIDATION_RUNS.items():
+            scenario = experiment.with_configuration(load_scenario(name), config)
+            experiment.run_scenario(scenario, set_dir / run, fmu_dir, n_cp, progress=progress)
+            if run == "straight" and config == "default":
+                data, extra = core_run.run_core(scenario, n_cp, record_contacts=True)
+                core_run.save_contacts(set_dir / run / "contact_points.npz", data, extra)
     return report.write_report(out_dir)

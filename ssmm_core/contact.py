@@ -131,6 +131,20 @@ def evaluate_contacts(model: Model, x, q, qd, u, terrain: Terrain):
     return contact_state_from_work(model, work), work.fext.copy(), u_dot
 
 
+def terrain_text(planes) -> str:
+    """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
+    (the first is the default plane): one serialisation of a terrain, for a file or the plant
+    FMU's String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
+    lines = []
+    for normal, offset, region in planes:
+        lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
+                  f"offset = {float(offset)!r}"]
+        if region is not None:
+            lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def load_terrain(path) -> Terrain:
     """A piecewise terrain from a TOML file (the format of :func:`parse_terrain`)."""
     with open(path, "rb") as fh:

@@ -1,13 +1,22 @@
-"""Hydrostatic drivetrain of the Cat 262C: joystick map and torque ramp (thesis §3.2.1).
+"""Hydrostatic drivetrain of the Cat 262C (thesis §3.2.1, fig. 3.2): two models.
 
-Pure Python, no FMI, no numba. Two pieces:
+Pure Python, no FMI, no numba. The models (``[drivetrain] model`` in ``data/cat262c.toml``):
 
-* :func:`joystick_torques` maps the operator joystick (accelerator, linear, turn) to the torque
-  command of the right and left wheel pairs, exactly as the authors' follow-up model files do
-  (``docs/conventions.md``, "Reference facts").
-* :class:`TorqueRamp` rate-limits each wheel's torque command, reproducing the measured
-  0.2 s acceleration / 0.1 s deceleration periods of §3.2.1. Its state is a plain numpy array
-  (the current ramped torque of every wheel) that callers own, save and restore.
+* ``"hydrostatic"`` (default), :class:`HydrostaticDrive`: the joystick sets each side's wheel
+  speed (:func:`side_fractions`, scaled by the accelerator and the top speed), ramped at the
+  measured 0.2 s up / 0.1 s down of §3.2.1; each wheel's hydraulic motor tracks it with a
+  speed loop (proportional + integral, torque limited to Tmax). It reaches its speed in about
+  0.2 s, stops in 0.1-0.2 s and holds the machine on a slope at neutral, as the real drive does.
+* ``"torque"``, :class:`Drivetrain`: the thesis's torque model. :func:`joystick_torques` maps the
+  joystick to the torque of the right and left wheel pairs, exactly as the authors' follow-up
+  model files do (``docs/conventions.md``, "Reference facts"), and :class:`TorqueRamp`
+  rate-limits each wheel's torque; the viscous c of eq. 3.1 is the plant's wheel friction.
+  At neutral the torque is zero: the machine coasts, and rolls down a slope.
+
+Both have the same interface: ``initial_state()``, ``step(state, accelerator, linear, turn, dt,
+wheel_rates)`` (a new state; the wheel rates at the start of the step, rad/s, are used by the
+hydrostatic drive only) and ``torques(state)`` (the four wheel torques, N m). The state is a plain
+numpy array that callers own, save and restore.
 
 Wheel order (fixed convention): front-right, rear-right, front-left, rear-left. The right pair
 gets ``T_right``, the left pair ``T_left``.
@@ -24,15 +33,20 @@ import math
 import numpy as np
 
 from .checks import finite as _finite, positive as _positive
+from .model import load_parameters
 
+_FILE = load_parameters()["drivetrain"]
+#: the drivetrain models: name -> what it is
+MODELS = {"hydrostatic": "speed-controlled hydraulic motors (joystick -> ramped wheel speed, PI, torque limit)",
+          "torque": "the thesis's torque model (joystick -> ramped torque; viscous c in the wheel joints)"}
 #: maximum torque per wheel (N m), authors' follow-up model files
-T_MAX = 1976.4
-#: turn gain of the joystick map (85/30), authors' follow-up model files
+T_MAX = float(_FILE["t_max"])
+#: turn gain of the joystick torque map (85/30), authors' follow-up model files
 TURN_GAIN = 85.0 / 30.0
-#: time to ramp from 0 to full scale when the torque magnitude rises (s), thesis §3.2.1
-RISE_TIME = 0.2
-#: time to ramp from full scale to 0 when the torque magnitude falls (s), thesis §3.2.1
-FALL_TIME = 0.1
+#: time to ramp from 0 to full scale when the magnitude rises (s), thesis §3.2.1
+RISE_TIME = float(_FILE["rise_time"])
+#: time to ramp from full scale to 0 when the magnitude falls (s), thesis §3.2.1
+FALL_TIME = float(_FILE["fall_time"])
 #: number of wheels and their order
 WHEELS = ("front_right", "rear_right", "front_left", "rear_left")
 #: index of the wheels driven by T_right and by T_left
@@ -183,7 +197,7 @@ def _finite_list(name, values) -> list:
 
 
 class Drivetrain:
-    """Joystick map followed by the torque ramp: the whole hydrostatic drivetrain.
+    """The thesis's torque model: joystick map followed by the torque ramp.
 
     ``step(state, accelerator, linear, turn, dt)`` returns the new ramped wheel torques
     (state = the ramp state, a plain array of 4 torques in wheel order).
@@ -199,21 +213,161 @@ class Drivetrain:
     def command(self, accelerator, linear, turn) -> np.ndarray:
         return wheel_commands(accelerator, linear, turn, self.t_max)
 
-    def step(self, state, accelerator, linear, turn, dt) -> np.ndarray:
+    def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
+        """The ramped torques after ``dt`` (``wheel_rates`` unused: a torque source)."""
         t_right, t_left = joystick_torques(accelerator, linear, turn, self.t_max)
         return self.ramp.step(state, (t_right, t_right, t_left, t_left), dt)
 
+    def torques(self, state) -> np.ndarray:
+        """The four wheel torques (N m) of a state: the ramp state itself."""
+        return np.asarray(state, dtype=float)
 
-#: the drivetrain FMU's parameters, declared once: name -> (unit, default, description)
+
+def side_fractions(linear, turn, turn_gain) -> tuple[float, float]:
+    """Joystick to the speed fractions ``(right, left)`` of the hydrostatic drive, in [-1, 1].
+
+    linear, turn saturated to [-1, 1] and divided by ``|linear| + |turn|`` if that exceeds 1 (as
+    :func:`joystick_torques`); right = linear - turn_gain * turn, left = linear + turn_gain * turn,
+    both divided by the larger magnitude if it exceeds 1 (the pump's full stroke). Positive turn
+    drives the left side faster: a right turn, as in the torque map.
+    """
+    lin = _clip(_finite("linear", linear), -1.0, 1.0)
+    trn = _clip(_finite("turn", turn), -1.0, 1.0)
+    s = abs(lin) + abs(trn)
+    if s > 1.0:
+        lin, trn = lin / s, trn / s
+    right, left = lin - turn_gain * trn, lin + turn_gain * trn
+    m = max(abs(right), abs(left))
+    return (right / m, left / m) if m > 1.0 else (right, left)
+
+
+class HydrostaticDrive:
+    """Speed-controlled hydraulic motors (thesis fig. 3.2: engine, pump, servovalves, motors),
+    one per side, each driving its side's two wheels through chains (as on the Cat 262C).
+
+    Per side, the joystick sets a speed fraction (:func:`side_fractions`) that the pump's stroke
+    follows at a limited rate: 0 to full in ``rise_time``, full to 0 in ``fall_time`` (the
+    velocity ramping of §3.2.1). The wheel speed command is ``w_cmd = top_speed / wheel_radius *
+    accelerator * fraction`` (rad/s). The side's motor tracks it on the mean rate of its wheels,
+
+        T_side = clip(2 (speed_gain * e + integral), -2 t_max, 2 t_max),  e = w_cmd - mean(w),
+        d(integral)/dt = integral_gain * e  (held while T_side saturates in e's direction),
+
+    and the chain shares it between the wheels as a stiff, damped coupling of their rates,
+    ``chain = chain_gain * (w_rear - w_front) + chain_spring``, ``d(chain_spring)/dt =
+    chain_stiffness * (w_rear - w_front)``: front ``T_side / 2 + chain``, rear ``T_side / 2 - chain``.
+    A discrete controller sampled at the start of each step on the wheel rates ``w`` it is given
+    (in a co-simulation, the plant's outputs at that instant): the torques a step computes are
+    held over the next step, so each gain times the step over the wheel inertia (4.83 kg m^2)
+    must stay well below 1.
+
+    State (plain array, 10 entries): [fraction right, fraction left, integral right, integral
+    left (N m), chain spring right, chain spring left (N m), torque x 4 (N m)], wheels in the
+    order front-right, rear-right, front-left, rear-left.
+    """
+
+    def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, top_speed=None,
+                 wheel_radius=None, turn_gain=None, speed_gain=None, integral_gain=None,
+                 chain_gain=None, chain_stiffness=None):
+        pick = _file_default
+        self.t_max = _positive("t_max", t_max)
+        self.rise_rate = 1.0 / _positive("rise_time", rise_time)
+        self.fall_rate = 1.0 / _positive("fall_time", fall_time)
+        self.top_speed = _positive("top_speed", pick("top_speed", top_speed))
+        self.wheel_radius = _positive("wheel_radius", pick("wheel_radius", wheel_radius))
+        self.turn_gain = _nonnegative("turn_gain", pick("turn_gain", turn_gain))
+        self.speed_gain = _nonnegative("speed_gain", pick("speed_gain", speed_gain))
+        self.integral_gain = _nonnegative("integral_gain", pick("integral_gain", integral_gain))
+        self.chain_gain = _nonnegative("chain_gain", pick("chain_gain", chain_gain))
+        self.chain_stiffness = _nonnegative("chain_stiffness", pick("chain_stiffness", chain_stiffness))
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(6 + len(WHEELS))
+
+    def torques(self, state) -> np.ndarray:
+        return np.asarray(state, dtype=float)[6:10]
+
+    def speed_commands(self, state, accelerator) -> list:
+        """Wheel speed commands (rad/s) of a state's ramped fractions at ``accelerator``."""
+        scale = self.top_speed / self.wheel_radius * _clip(_finite("accelerator", accelerator), 0.0, 1.0)
+        f_right, f_left = float(state[0]) * scale, float(state[1]) * scale
+        return [f_right, f_right, f_left, f_left]
+
+    def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
+        """The state after ``dt`` seconds: the loop sampled on ``wheel_rates`` (rad/s, 4)."""
+        x = _finite_list("state", state)
+        if len(x) != 10:
+            raise ValueError(f"state must have 10 entries, got {len(x)}")
+        if wheel_rates is None:
+            raise ValueError("the hydrostatic drive needs the wheel rates (rad/s)")
+        w = _finite_list("wheel_rates", wheel_rates)
+        if len(w) != 4:
+            raise ValueError(f"wheel_rates must have 4 entries, got {len(w)}")
+        dt = _finite("dt", dt)
+        if dt < 0.0:
+            raise ValueError(f"dt must be non-negative, got {dt!r}")
+        target = side_fractions(linear, turn, self.turn_gain)
+        fractions = [ramp_scalar(f, u, dt, self.rise_rate, self.fall_rate) for f, u in zip(x[:2], target)]
+        commands = self.speed_commands(fractions, accelerator)
+        integral, spring, torque = x[2:4], x[4:6], [0.0] * 4
+        for side, (front, rear) in enumerate((RIGHT, LEFT)):
+            integral[side], t_side = self._motor(integral[side], commands[front] - 0.5 * (w[front] + w[rear]), dt)
+            slip = w[rear] - w[front]
+            spring[side] = _clip(spring[side] + self.chain_stiffness * slip * dt, -2 * self.t_max, 2 * self.t_max)
+            chain = self.chain_gain * slip + spring[side]
+            torque[front], torque[rear] = 0.5 * t_side + chain, 0.5 * t_side - chain
+        return np.array(fractions + integral + spring + torque)
+
+    def _motor(self, integral, e, dt):
+        """One side's motor: (new integral, side torque) for the speed error ``e`` (rad/s)."""
+        limit = 2.0 * self.t_max
+        i_new = _clip(integral + self.integral_gain * e * dt, -self.t_max, self.t_max)
+        u = 2.0 * (self.speed_gain * e + i_new)
+        if abs(u) > limit and (u > 0) == (e > 0):  # saturated: do not wind up further
+            i_new = integral
+            u = 2.0 * (self.speed_gain * e + i_new)
+        return i_new, _clip(u, -limit, limit)
+
+
+def _file_default(name, value):
+    """``value``, or the parameter file's default of a drivetrain quantity."""
+    if value is not None:
+        return value
+    return load_parameters()["wheels"]["radius"] if name == "wheel_radius" else _FILE[name]
+
+
+def _nonnegative(name, value) -> float:
+    value = _finite(name, value)
+    if value < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+#: the drivetrain FMU's Real parameters, declared once: name -> (unit, default, description);
+#: the String parameter ``model`` (:data:`MODELS`) selects the model
 FMU_PARAMETERS = {
-    "t_max": ("N.m", T_MAX, "Maximum torque per wheel Tmax; also the ramp full scale"),
-    "rise_time": ("s", RISE_TIME, "Ramp time from 0 to t_max while the torque magnitude grows (thesis 0.2 s)"),
-    "fall_time": ("s", FALL_TIME, "Ramp time from t_max to 0 while the torque magnitude shrinks (thesis 0.1 s)"),
+    "t_max": ("N.m", T_MAX, "Maximum torque per wheel Tmax; also the torque ramp's full scale"),
+    "rise_time": ("s", RISE_TIME, "Ramp time from 0 to full scale while the magnitude grows (thesis 0.2 s)"),
+    "fall_time": ("s", FALL_TIME, "Ramp time from full scale to 0 while the magnitude shrinks (thesis 0.1 s)"),
+    "top_speed": ("m/s", float(_FILE["top_speed"]), "Hydrostatic: ground speed at accelerator 1, straight"),
+    "wheel_radius": ("m", float(load_parameters()["wheels"]["radius"]),
+                     "Hydrostatic: wheel radius converting top_speed to a wheel speed"),
+    "turn_gain": ("1", float(_FILE["turn_gain"]), "Hydrostatic: side speed fraction per unit turn deflection"),
+    "speed_gain": ("N.m.s/rad", float(_FILE["speed_gain"]), "Hydrostatic: proportional gain of each motor's speed loop, per wheel"),
+    "integral_gain": ("N.m/rad", float(_FILE["integral_gain"]), "Hydrostatic: integral gain of each motor's speed loop"),
+    "chain_gain": ("N.m.s/rad", float(_FILE["chain_gain"]), "Hydrostatic: damping of the chain coupling a side's wheels"),
+    "chain_stiffness": ("N.m/rad", float(_FILE["chain_stiffness"]), "Hydrostatic: stiffness of the chain coupling a side's wheels"),
 }
+DEFAULT_MODEL = str(_FILE["model"])
 
 
-def drivetrain_from_parameters(values: dict) -> Drivetrain:
-    """The Drivetrain of FMU parameter values (names of :data:`FMU_PARAMETERS`; missing ones take
-    their default); ValueError naming a non-finite or non-positive one."""
+def drivetrain_from_parameters(values: dict):
+    """The drivetrain of FMU parameter values (names of :data:`FMU_PARAMETERS` and ``model``;
+    missing ones take their default); ValueError naming an unknown model or a bad value."""
     v = {name: values.get(name, default) for name, (_, default, _) in FMU_PARAMETERS.items()}
-    return Drivetrain(v["t_max"], v["rise_time"], v["fall_time"])
+    model = values.get("model") or DEFAULT_MODEL
+    if model == "torque":
+        return Drivetrain(v["t_max"], v["rise_time"], v["fall_time"])
+    if model == "hydrostatic":
+        return HydrostaticDrive(**v)
+    raise ValueError(f"drivetrain model must be one of {', '.join(map(repr, MODELS))}, got {model!r}")

@@ -188,13 +188,27 @@ def cylinder_inertia(mass, radius, length, axis):
     return np.diag(I)
 
 
+#: where the rim contact points lie across the tyre: layout name -> y in the wheel frame as a
+#: fraction of the wheel width (data/cat262c.toml explains the choice)
+CONTACT_LAYOUTS = {"mid-plane": 0.0, "thesis-script": 0.5}
+
+
+def rim_offset(layout: str, width: float) -> float:
+    """y (m) of the rim contact points in the wheel frame for a contact layout; ValueError
+    listing the layouts for an unknown name."""
+    if layout not in CONTACT_LAYOUTS:
+        raise ValueError(f"contact_layout must be one of {', '.join(map(repr, CONTACT_LAYOUTS))}, got {layout!r}")
+    return CONTACT_LAYOUTS[layout] * width
+
+
 def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
-                    contact=None, wheel_friction=None, arm_friction=None) -> Model:
+                    contact=None, wheel_friction=None, arm_friction=None, contact_layout=None) -> Model:
     """Build a machine from a parameter dictionary (the layout of ``data/cat262c.toml``).
 
     n_contact_points: N_cp on each wheel rim (>= 3; default from the file).
     load_mass: bucket load (kg) as a point mass at the arm tip, inertia included.
     contact: ContactParams overriding the file; wheel_friction, arm_friction (N m s/rad).
+    contact_layout: "mid-plane" or "thesis-script" (:data:`CONTACT_LAYOUTS`; None: the file's).
     """
     base, wheels, arm, cpar, init = (params[k] for k in ("base", "wheels", "arm", "contact", "initial"))
     ncp = cpar.get("contact_points_per_wheel", 32) if n_contact_points is None else n_contact_points
@@ -249,7 +263,8 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
 
     add_set("base", 0, [[x, y, z] for z in base["contact_z"] for y in base["contact_y"] for x in base["contact_x"]])
     ang = np.arange(ncp) * 2 * np.pi / ncp
-    rim = np.column_stack([R * np.sin(ang), np.full(ncp, wheels["contact_y"]), R * np.cos(ang)])
+    layout = wheels.get("contact_layout", "mid-plane") if contact_layout is None else contact_layout
+    rim = np.column_stack([R * np.sin(ang), np.full(ncp, rim_offset(layout, w)), R * np.cos(ang)])
     for k in range(n_wheels):
         add_set(f"wheel[{k + 1}]", 1 + k, np.vstack([rim, np.zeros((1, 3))]))
     add_set("arm_tip", nb - 1, [[lengths[-1], 0.0, 0.0]])
@@ -296,7 +311,8 @@ def cat262c(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
 
     n_contact_points: contact points on each wheel rim (32, 64, 128 ...), plus one at the centre.
     load_mass: bucket load (kg) at the arm tip (the thesis's loaded case is 400 kg).
-    overrides: ``contact=ContactParams(...)``, ``wheel_friction=``, ``arm_friction=`` (N m s/rad).
+    overrides: ``contact=ContactParams(...)``, ``wheel_friction=``, ``arm_friction=`` (N m s/rad),
+    ``contact_layout="thesis-script"`` (the appendix script's rim points at y = +w/2).
     """
     return from_parameters(load_parameters(), n_contact_points, load_mass, **overrides)
 

@@ -2,8 +2,9 @@
 
 Everything the dynamics FMU computes is here, so a direct ``ssmm_core`` run and the FMU give
 the same numbers. :class:`PlantParameters` holds the FMU parameters; :func:`build_simulator`
-turns them into a :class:`~ssmm_core.simulator.Simulator`; :func:`plant_outputs` computes the
-named outputs (the FMU's output variables) from the simulator's current state.
+turns them into a :class:`~ssmm_core.simulator.Simulator`; :func:`output_table` declares the
+outputs (name, unit, description, slot, FMI type: the FMU's output variables and the results.csv
+columns) and :class:`PlantOutputs` computes them from the simulator's current state.
 """
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ from numba import njit
 from . import kernels
 
 from .contact import Terrain
+from .drivetrain import WHEELS
 from .model import ContactParams, _quat_from_rpy, from_parameters, load_parameters
-from .simulator import Simulator, initial_state
-from .spatial import rpy_from_E, rq
+from .simulator import Simulator, StateLayout, initial_state
 
 
 @dataclasses.dataclass
@@ -32,6 +33,7 @@ class PlantParameters:
     step: internal integration step (s); integrator: "rk4" or "euler" (semi-implicit, one
     derivative evaluation a step). initial_position (m), initial_rpy (rad), initial_arm_angles
     (rad, one per arm joint; None: from the file). parameter_file: machine TOML (None: built-in).
+    contact_layout: "mid-plane" or "thesis-script" (``model.CONTACT_LAYOUTS``; None: the file's).
     """
 
     n_contact_points: int = 32
@@ -49,6 +51,7 @@ class PlantParameters:
     initial_rpy: tuple = (0.0, 0.0, 0.0)
     initial_arm_angles: tuple | None = None
     parameter_file: str | None = None
+    contact_layout: str | None = None
 
 
 def fmu_parameters(machine) -> dict:
@@ -92,7 +95,8 @@ def parameters_from_values(values: dict, machine) -> PlantParameters:
         initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
         initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
         initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
-        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", "rk4"))
+        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", "rk4"),
+        contact_layout=values.get("contact_layout") or None)
 
 
 def terrain_from_values(values: dict) -> Terrain | None:
@@ -112,7 +116,8 @@ def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simul
     params = load_parameters(p.parameter_file or None)
     contact = contact_parameters(params["contact"], p)
     model = from_parameters(params, p.n_contact_points, p.load_mass, contact=contact,
-                            wheel_friction=p.wheel_friction, arm_friction=p.arm_friction)
+                            wheel_friction=p.wheel_friction, arm_friction=p.arm_friction,
+                            contact_layout=p.contact_layout)
     x = np.concatenate([_quat_from_rpy(np.asarray(p.initial_rpy, float)),
                         np.asarray(p.initial_position, float), np.zeros(6)])
     q = model.q0.copy()
@@ -134,70 +139,146 @@ def contact_parameters(file_contact: dict, p: PlantParameters) -> ContactParams:
     return ContactParams(K, D, mu, Kt or None, Dt or None)
 
 
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """One plant output: FMU variable ``name``, ``unit`` (``ssmm_core.units``; an FMI 2.0 Integer
+    carries none), ``description``, ``slot`` (its index in :meth:`PlantOutputs.values`), ``kind``
+    (FMI type, "Real" or "Integer") and ``group`` (the :data:`OUTPUT_GROUPS` row it comes from)."""
+
+    name: str
+    unit: str
+    description: str
+    slot: int
+    kind: str = "Real"
+    group: str = ""
+
+
+#: The plant outputs, declared once: (group, what ``{i}`` runs over, rows of (name pattern, unit,
+#: description[, FMI type])). Placeholders: ``{i}`` the 1-based index, ``{a}`` the axis,
+#: ``{wheel}`` the wheel's position. A group expands index-major (wheel[1].angle, wheel[1].rate,
+#: wheel[2].angle ...) into consecutive slots, the groups in this order. The FMU's variables,
+#: the results.csv columns and the kernel's slots all come from :func:`output_table`; the kernel
+#: finds each group's first slot by the group's name, so rows can be reordered freely.
+OUTPUT_GROUPS = (
+    ("quaternion", "quaternion", [
+        ("base.quaternion[{i}]", "1",
+         "Base orientation quaternion p (scalar first; E = rq(p) maps F0 to F1), component {i}")]),
+    ("position", "axis", [("base.position.{a}", "m", "{a} of the base frame F1 origin in F0")]),
+    ("rpy", None, [("base.roll", "rad", "Roll of the base (F1 to F0 rotation rotz(yaw) roty(pitch) rotx(roll))"),
+                   ("base.pitch", "rad", "Pitch of the base"),
+                   ("base.yaw", "rad", "Yaw (heading) of the base")]),
+    ("omega", "axis", [("base.omega.{a}", "rad/s", "{a} component of the base angular velocity, in F1")]),
+    ("velocity", "axis", [("base.velocity.{a}", "m/s", "{a} component of the F1 origin's velocity, in F1")]),
+    ("omega_world", "axis", [("base.omega_world.{a}", "rad/s", "{a} component of the base angular velocity, in F0")]),
+    ("velocity_world", "axis", [
+        ("base.velocity_world.{a}", "m/s", "{a} component of the F1 origin's velocity, in F0")]),
+    ("wheel_joint", "wheel", [("wheel[{i}].angle", "rad", "Joint angle of the {wheel} wheel"),
+                              ("wheel[{i}].rate", "rad/s", "Joint rate of the {wheel} wheel")]),
+    ("arm_joint", "arm", [("arm[{i}].angle", "rad", "Angle of arm joint {i}"),
+                          ("arm[{i}].rate", "rad/s", "Rate of arm joint {i}")]),
+    ("wheel_force", "wheel", [
+        ("wheel[{i}].normal_force", "N", "Summed contact normal force of the {wheel} wheel"),
+        ("wheel[{i}].longitudinal_force", "N", "Summed contact force of the {wheel} wheel along the base's x axis"),
+        ("wheel[{i}].lateral_force", "N", "Summed contact force of the {wheel} wheel along the base's y axis")]),
+    ("contact", None, [("contact.total_normal_force", "N", "Sum of the normal forces of all contact points"),
+                       ("contact.active_points", "1", "Number of contact points in contact", "Integer")]),
+    ("base_force", "axis", [
+        ("base_corners.force.{a}", "N", "{a} of the summed contact force on the base box corners, in F0")]),
+    ("tip_force", "axis", [("arm_tip.force.{a}", "N", "{a} of the contact force at the arm tip, in F0")]),
+    ("imu_force", "axis", [("imu.specific_force.{a}", "m/s2",
+                            "IMU specific force (acceleration minus gravity) of the F1 origin, {a} in F1")]),
+    ("imu", None, [("imu.yaw_rate", "rad/s", "IMU yaw rate: base angular velocity about the z axis of F1"),
+                   ("imu.roll", "rad", "IMU roll (equal to base.roll)"),
+                   ("imu.pitch", "rad", "IMU pitch (equal to base.pitch)")]),
+)
+
+
+def output_table(model) -> list[Output]:
+    """The plant outputs of ``model``: :data:`OUTPUT_GROUPS` expanded over its wheels and arm
+    joints, in slot order."""
+    n_wheels, n_arm = len(model.wheel_bodies), len(model.arm_bodies)
+    over = {None: [{}], "quaternion": [{"i": i} for i in range(1, 5)], "axis": [{"a": a} for a in "xyz"],
+            "wheel": [{"i": k, "wheel": _wheel_position(k, n_wheels)} for k in range(1, n_wheels + 1)],
+            "arm": [{"i": k} for k in range(1, n_arm + 1)]}
+    table = []
+    for group, index, rows in OUTPUT_GROUPS:
+        for fields in over[index]:
+            for name, unit, description, *kind in rows:
+                table.append(Output(name.format(**fields), unit, description.format(**fields), len(table),
+                                    *kind, group=group))
+    return table
+
+
+def _wheel_position(k, n_wheels):
+    return WHEELS[k - 1].replace("_", "-") if n_wheels == len(WHEELS) else f"number {k}"
+
+
 def output_names(model) -> list[str]:
-    """Names of the plant outputs of a model, in the order of :func:`plant_outputs`."""
-    names = [f"base.quaternion[{k}]" for k in range(1, 5)]
-    names += [f"base.position.{a}" for a in "xyz"] + ["base.roll", "base.pitch", "base.yaw"]
-    for quantity in ("omega", "velocity", "omega_world", "velocity_world"):
-        names += [f"base.{quantity}.{a}" for a in "xyz"]
-    for group, bodies in (("wheel", model.wheel_bodies), ("arm", model.arm_bodies)):
-        for n in range(1, len(bodies) + 1):
-            names += [f"{group}[{n}].angle", f"{group}[{n}].rate"]
-    for n in range(1, len(model.wheel_bodies) + 1):
-        names += [f"wheel[{n}].normal_force", f"wheel[{n}].longitudinal_force", f"wheel[{n}].lateral_force"]
-    names += ["contact.total_normal_force", "contact.active_points"]
-    names += [f"{label}.force.{a}" for label in ("base_corners", "arm_tip") for a in "xyz"]
-    names += [f"imu.specific_force.{a}" for a in "xyz"] + ["imu.yaw_rate", "imu.roll", "imu.pitch"]
-    return names
+    """Names of the plant outputs of a model, in slot order (:func:`output_table`)."""
+    return [o.name for o in output_table(model)]
 
 
-#: output name fragment -> unit, first match wins (``None``: an Integer output)
-_UNIT_RULES = (("quaternion", "1"), ("position", "m"), ("omega", "rad/s"), ("velocity", "m/s"),
-               ("yaw_rate", "rad/s"), ("rate", "rad/s"), ("angle", "rad"), ("roll", "rad"),
-               ("pitch", "rad"), ("yaw", "rad"), ("specific_force", "m/s2"), ("force", "N"),
-               ("active_points", None))
+def state_outputs(model) -> dict[str, int]:
+    """The outputs that are entries of the state y (joint angles and rates): name -> index in y
+    (the FMU reads them without the kernel)."""
+    layout, table, found = StateLayout(model), output_table(model), {}
+    for group, bodies in (("wheel_joint", model.wheel_bodies), ("arm_joint", model.arm_bodies)):
+        names = [o.name for o in table if o.group == group]
+        for angle, rate, body in zip(names[0::2], names[1::2], bodies):
+            found[angle], found[rate] = layout.joint(body), layout.joint_rate(body)
+    return found
 
 
-def output_unit(name: str):
-    """Unit of a plant output (Modelica-style unit string, None for a count)."""
-    for fragment, unit in _UNIT_RULES:
-        if fragment in name:
-            return unit
-    raise KeyError(f"no unit rule for output {name!r}")
+#: the table groups :func:`_outputs_kernel` writes, in the order of its ``starts`` argument
+_KERNEL_GROUPS = ("quaternion", "position", "rpy", "omega", "velocity", "omega_world", "velocity_world",
+                  "wheel_joint", "arm_joint", "wheel_force", "contact", "base_force", "tip_force",
+                  "imu_force", "imu")
 
 
 class PlantOutputs:
-    """Computes the plant outputs of a simulator into one array (compiled, ~1 µs): ``values()``
-    after each step; ``names`` gives the order. Units: quaternion (1), m, rad, rad/s, m/s, N;
-    IMU channels as the thesis's sensor (Crossbow IMU, §4): specific force at the base origin in
-    F1 (m/s^2), yaw rate (rad/s), roll and pitch (rad). Per-wheel longitudinal and lateral
+    """Computes the plant outputs of a simulator into one array (one compiled call, mostly a
+    derivative evaluation for the forces and the IMU): ``values()``
+    after each step; ``table`` (:func:`output_table`) gives each slot's name, unit and meaning.
+    IMU channels as the thesis's sensor (Crossbow IMU, §4). Per-wheel longitudinal and lateral
     forces are the wheel's summed contact force along the base's x and y axes."""
 
     def __init__(self, sim: Simulator):
         model = sim.model
         self.sim = sim
-        self.names = output_names(model)
+        self.table = output_table(model)
+        self.names = [o.name for o in self.table]
+        starts = {}
+        for o in self.table:
+            starts.setdefault(o.group, o.slot)
+        if set(starts) != set(_KERNEL_GROUPS):
+            raise ValueError(f"output groups {sorted(set(starts) ^ set(_KERNEL_GROUPS))} are in the table "
+                             "or in the kernel, not in both")
+        self._starts = tuple(starts[g] for g in _KERNEL_GROUPS)
+        self._integers = [o.name for o in self.table if o.kind == "Integer"]
         sets = [model.contact_sets[f"wheel[{n}]"] for n in range(1, len(model.wheel_bodies) + 1)]
         sets += [model.contact_sets["base"], model.contact_sets["arm_tip"]]
         for idx in sets:
             if len(idx) and not np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
                 raise ValueError("contact sets must be contiguous ranges of contact points")
         self._ranges = np.array([[i[0], i[-1] + 1] if len(i) else [0, 0] for i in sets], dtype=np.int64)
-        self._joints = np.array([b - 1 for b in model.wheel_bodies + model.arm_bodies], dtype=np.int64)
+        bodies = model.wheel_bodies + model.arm_bodies
+        self._q = np.array([sim.layout.joint(b) for b in bodies], dtype=np.int64)
+        self._qd = np.array([sim.layout.joint_rate(b) for b in bodies], dtype=np.int64)
         self._n_wheels = len(model.wheel_bodies)
-        self._out = np.zeros(len(self.names))
+        self._out = np.zeros(len(self.table))
 
     def values(self) -> np.ndarray:
-        """Outputs at the simulator's current state, in the order of ``names`` (a view)."""
+        """Outputs at the simulator's current state, in slot order (a view)."""
         sim = self.sim
         _outputs_kernel(sim._tf, sim._ti, sim.terrain.planes, sim.y, sim._tau, sim._wf, sim._wi,
-                        sim._ydot, self._joints, self._n_wheels, self._ranges, self._out)
+                        sim._ydot, self._q, self._qd, self._n_wheels, self._ranges, self._starts, self._out)
         return self._out
 
     def update(self, target: dict) -> dict:
-        """Write the outputs into ``target`` (name -> float; the active-point count as int)."""
+        """Write the outputs into ``target`` (name -> float; Integer outputs as int)."""
         target.update(zip(self.names, self.values().tolist()))
-        target["contact.active_points"] = int(target["contact.active_points"])
+        for name in self._integers:
+            target[name] = int(target[name])
         return target
 
     def as_dict(self) -> dict:
@@ -217,35 +298,39 @@ def _rotate(E, v, transpose, k):
 
 
 @njit(**kernels.JIT)
-def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, joints, n_wheels, ranges, out):
+def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, q_index, qd_index, n_wheels, ranges, starts, out):
+    # starts: the first slot of each output group, in the order of _KERNEL_GROUPS
+    (quaternion, position, rpy, omega_b, velocity_b, omega_w, velocity_w, wheel_joint, arm_joint,
+     wheel_force, contact, base_force, tip_force, imu_force, imu) = starts
     tree = kernels.tree_views(tf, ti)
     work = kernels.work_views(wf, wi, ti[0], ti[1])
     kernels.derivative(tree, terrain, y, tau, work, ydot)
-    gravity, nj = tree.gravity, tree.parent.shape[0] - 1
+    gravity = tree.gravity
     E = work.E0[0]
     omega, vel = y[7:10], y[10:13]
-    for k in range(7):
-        out[k] = y[k]
+    for k in range(4):
+        out[quaternion + k] = y[k]
     # roll-pitch-yaw of the body-to-world rotation R = E^T (spatial.rpy_from_E)
-    out[7] = math.atan2(E[1, 2], E[2, 2])
-    out[8] = -math.asin(min(1.0, max(-1.0, E[0, 2])))
-    out[9] = math.atan2(E[0, 1], E[0, 0])
+    roll = math.atan2(E[1, 2], E[2, 2])
+    pitch = -math.asin(min(1.0, max(-1.0, E[0, 2])))
+    out[rpy], out[rpy + 1], out[rpy + 2] = roll, pitch, math.atan2(E[0, 1], E[0, 0])
     for k in range(3):
-        out[10 + k] = omega[k]
-        out[13 + k] = vel[k]
-        out[16 + k] = _rotate(E, omega, True, k)
-        out[19 + k] = _rotate(E, vel, True, k)
-    i = 22
-    for j in joints:
-        out[i] = y[13 + j]
-        out[i + 1] = y[13 + nj + j]
-        i += 2
+        out[position + k] = y[4 + k]
+        out[omega_b + k] = omega[k]
+        out[velocity_b + k] = vel[k]
+        out[omega_w + k] = _rotate(E, omega, True, k)
+        out[velocity_w + k] = _rotate(E, vel, True, k)
+    for n in range(q_index.shape[0]):  # wheel joints, then arm joints: (angle, rate) each
+        i = wheel_joint + 2 * n if n < n_wheels else arm_joint + 2 * (n - n_wheels)
+        out[i] = y[q_index[n]]
+        out[i + 1] = y[qd_index[n]]
     total, active = 0.0, 0
     for c in range(work.cp_normal.shape[0]):
         total += work.cp_normal[c]
         active += work.cp_state[c] > 0
+    out[contact], out[contact + 1] = total, active
     f = np.zeros(3)
-    for s in range(ranges.shape[0]):
+    for s in range(ranges.shape[0]):  # the wheels' contact sets, then the base's, the arm tip's
         f[:] = 0.0
         normal = 0.0
         for c in range(ranges[s, 0], ranges[s, 1]):
@@ -253,28 +338,22 @@ def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, joints, n_wheels, ran
             for k in range(3):
                 f[k] += work.cp_force[c, k]
         if s < n_wheels:
+            i = wheel_force + 3 * s
             out[i] = normal
             out[i + 1] = _rotate(E, f, False, 0)
             out[i + 2] = _rotate(E, f, False, 1)
-            i += 3
         else:
-            if s == n_wheels:
-                out[i] = total
-                out[i + 1] = active
-                i += 2
+            i = base_force if s == n_wheels else tip_force
             for k in range(3):
                 out[i + k] = f[k]
-            i += 3
     # accelerometer: classical acceleration of the F1 origin minus gravity, in F1
     c0 = omega[1] * vel[2] - omega[2] * vel[1]
     c1 = omega[2] * vel[0] - omega[0] * vel[2]
     c2 = omega[0] * vel[1] - omega[1] * vel[0]
-    out[i] = ydot[10] + c0 - _rotate(E, gravity, False, 0)
-    out[i + 1] = ydot[11] + c1 - _rotate(E, gravity, False, 1)
-    out[i + 2] = ydot[12] + c2 - _rotate(E, gravity, False, 2)
-    out[i + 3] = omega[2]
-    out[i + 4] = out[7]
-    out[i + 5] = out[8]
+    out[imu_force] = ydot[10] + c0 - _rotate(E, gravity, False, 0)
+    out[imu_force + 1] = ydot[11] + c1 - _rotate(E, gravity, False, 1)
+    out[imu_force + 2] = ydot[12] + c2 - _rotate(E, gravity, False, 2)
+    out[imu], out[imu + 1], out[imu + 2] = omega[2], roll, pitch
 
 
 def terrain_from_inputs(normal, offset) -> Terrain:

@@ -75,7 +75,7 @@ def ecos(tmp_path_factory):
 class Instance:
     """An FMU2Slave with a capturing logger."""
 
-    def __init__(self, fmu, name, params=None, booleans=None, integers=None):
+    def __init__(self, fmu, name, params=None, booleans=None, integers=None, strings=None):
         self.md, self.vr = fmu["md"], fmu["vr"]
         self.messages = []
         cb = self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
@@ -90,6 +90,8 @@ class Instance:
             self.f.setBoolean([self.vr[k]], [v])
         for k, v in (integers or {}).items():
             self.f.setInteger([self.vr[k]], [v])
+        for k, v in (strings or {}).items():
+            self.f.setString([self.vr[k]], [v])
         self.f.exitInitializationMode()
         self.t = 0.0
 

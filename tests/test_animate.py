@@ -12,7 +12,7 @@ import pytest
 
 from harness import animate, cli, plots, report
 from harness.core_run import run_core
-from harness.experiment import write_terrain_file
+from ssmm_core.contact import terrain_text
 from harness.scenario import load_scenario
 from ssmm_core import dynamics, spatial
 from ssmm_core.model import _quat_from_rpy, cat262c, load_parameters
@@ -28,14 +28,17 @@ CANVAS = (800, 450)  #: the page's canvas in the Chromium tests (its size= optio
 
 
 def write_results(out, columns, meta, terrain_planes=None):
-    """A results folder as ``ssmm run`` writes it: results.csv (time first), run.json, terrain.toml."""
+    """A results folder as ``ssmm run`` writes it: results.csv (time first), run.json (with the
+    plant's ``terrain`` text parameter for piecewise planes)."""
     out.mkdir(parents=True, exist_ok=True)
     names = list(columns)
     with open(out / "results.csv", "w") as fh:
         fh.write(",".join(f'"{n}"' for n in names) + "\n")
         np.savetxt(fh, np.column_stack([columns[n] for n in names]), fmt="%.12g", delimiter=",")
     if terrain_planes:
-        write_terrain_file(terrain_planes, out / "terrain.toml")
+        meta = json.loads(json.dumps(meta))
+        plant = meta.setdefault("components", {}).setdefault("plant", {}).setdefault("parameters", {})
+        plant["terrain"] = terrain_text(terrain_planes)
     (out / "run.json").write_text(json.dumps(meta))
     return out
 

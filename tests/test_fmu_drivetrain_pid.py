@@ -72,7 +72,7 @@ def test_simulate_drivetrain_ramp_and_map(fmus):
     rows = [(0.0, 0.3, 1.0, 0.0), (0.995, 0.3, 1.0, 0.0), (0.995, 0.3, 0.0, 1.0), (2.0, 0.3, 0.0, 1.0)]
     signals = np.array(rows, dtype=[(n, float) for n in names])
     res = simulate_fmu(str(fmus["drivetrain"]["path"]), start_time=0.0, stop_time=1.5,
-                       output_interval=0.01, input=signals, output=WHEELS)
+                       output_interval=0.01, input=signals, output=WHEELS, start_values={"model": "torque"})
 
     def at(t, name):
         i = int(np.argmin(np.abs(res["time"] - t)))
@@ -118,8 +118,9 @@ def test_simulate_pid_alone(fmus):
 
 # ---- several instances in one process ----------------------------------------------------
 def test_both_fmus_and_two_instances_side_by_side(fmus):
-    a = Instance(fmus["drivetrain"], "drive_a")
-    b = Instance(fmus["drivetrain"], "drive_b", params={"rise_time": 0.4})
+    torque = {"model": "torque"}
+    a = Instance(fmus["drivetrain"], "drive_a", strings=torque)
+    b = Instance(fmus["drivetrain"], "drive_b", params={"rise_time": 0.4}, strings=torque)
     p = Instance(fmus["pid"], "pid")
     try:
         a.set("joystick.accelerator", 0.3); a.set("joystick.linear", 1.0)
@@ -139,6 +140,37 @@ def test_both_fmus_and_two_instances_side_by_side(fmus):
     finally:
         for inst in (a, b, p):
             inst.close()
+
+
+def test_hydrostatic_drivetrain_fmu_matches_core(fmus):
+    """The default (hydrostatic) model: the FMU's torques after each step equal those of
+    ssmm_core.drivetrain.HydrostaticDrive fed the same joystick and wheel rates (self-consistency:
+    one code path with and without FMI); the outputs are the state after the step (no direct
+    feedthrough: setting the rates changes nothing until the next step)."""
+    inst = Instance(fmus["drivetrain"], "drive_hydro")
+    core = drivetrain.drivetrain_from_parameters({})
+    assert isinstance(core, drivetrain.HydrostaticDrive)
+    state = core.initial_state()
+    rates = [0.0] * 4
+    try:
+        inst.set("joystick.accelerator", 0.3); inst.set("joystick.linear", 1.0)
+        for k in range(200):
+            rates = [0.9 * r + 0.01 * k for r in rates]  # some plant
+            for j, r in enumerate(rates, 1):
+                inst.set(f"wheel[{j}].rate", r)
+            before = inst.get(*WHEELS)
+            assert before == pytest.approx(core.torques(state).tolist(), rel=1e-12, abs=1e-9)
+            inst.step(0.001)
+            state = core.step(state, 0.3, 1.0, 0.0, 0.001, rates)
+        np.testing.assert_allclose(inst.get(*WHEELS), core.torques(state), rtol=1e-12)
+        assert inst.errors() == []
+    finally:
+        inst.close()
+    bad = Instance(fmus["drivetrain"], "drive_badmodel", strings={"model": "electric"})
+    try:
+        assert any("drivetrain model must be one of" in m for m in bad.errors())
+    finally:
+        bad.close()
 
 
 # ---- FMU state -----------------------------------------------------------------------------
@@ -212,7 +244,7 @@ def _expect_rejected(inst, h, word):
 
 
 def test_bad_inputs_drivetrain(fmus):
-    inst = Instance(fmus["drivetrain"], "drive_bad")
+    inst = Instance(fmus["drivetrain"], "drive_bad", strings={"model": "torque"})
     try:
         inst.set("joystick.accelerator", 0.3); inst.set("joystick.linear", 1.0)
         inst.step(0.01)
@@ -302,7 +334,7 @@ def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
         from fmpy import simulate_fmu
         assert "ssmm_core" not in sys.modules
         res = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,
-                           start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0}})
+                           start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0, "model": "torque"}})
         assert "ssmm_core" not in sys.modules  # the FMU's core has a private name (_fmu_bundle)
         print([m for n, m in sys.modules.items() if n.startswith("ssmm_core_")][0].__file__)
         print(res["wheel[1].torque"][-1], flush=True)

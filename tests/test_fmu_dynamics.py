@@ -41,7 +41,13 @@ def test_model_description(fmus):
         assert expected in names
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
     assert [o.variable.name for o in md.outputs] == plant.output_names(MODEL)
-    assert all(o.dependencies == [] for o in md.outputs)  # outputs are step results
+    # outputs are step results; the contact forces (and the specific force) at an instant also
+    # depend on the terrain plane given for it
+    terrain = ["terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
+    deps = {o.variable.name: sorted(v.name for v in o.dependencies) for o in md.outputs}
+    assert deps["wheel[3].normal_force"] == deps["contact.total_normal_force"] == sorted(terrain)
+    assert deps["imu.specific_force.z"] == sorted(terrain)
+    assert deps["base.position.x"] == deps["wheel[1].rate"] == deps["imu.yaw_rate"] == []
 
 
 def test_settles_on_flat_ground_with_weight_as_normal_force(fmus):

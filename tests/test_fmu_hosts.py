@@ -299,3 +299,22 @@ def test_built_fmu_has_the_loader_and_its_manifest(fmus):  # noqa: F811
     assert manifest["loader"] is True and manifest["model_identifier"] == "SsmmDynamics"
     assert manifest["python"]["version"] == f"{sys.version_info[0]}.{sys.version_info[1]}"
     assert sys.prefix == manifest["python"]["prefix"] and len(manifest["digest"]) == 16
+
+
+def test_bundle_digest_covers_the_parameter_file(tmp_path):
+    """The FMU's copy of ssmm_core is cached per digest (_fmu_bundle): an edit of a data file
+    (the parameter file) must change the digest, or a rebuilt FMU would run the cached copy's
+    old parameters. Compiled caches do not count. (Found when a parameter edit reached the
+    FMU-free runner but not the FMUs.)"""
+    from harness import build
+
+    pkg = tmp_path / "ssmm_core"
+    (pkg / "data").mkdir(parents=True)
+    (pkg / "__pycache__").mkdir()
+    (pkg / "model.py").write_text("X = 1\n")
+    (pkg / "data" / "cat262c.toml").write_text("mu = 0.55\n")
+    before = build._digest([pkg])
+    (pkg / "__pycache__" / "model.cpython-311.pyc").write_bytes(b"\0")
+    assert build._digest([pkg]) == before
+    (pkg / "data" / "cat262c.toml").write_text("mu = 0.65\n")
+    assert build._digest([pkg]) != before

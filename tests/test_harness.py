@@ -1,4 +1,5 @@
 """Harness: scenario files, the fmpy master, step convergence, regression against references, CLI."""
+import json
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ from harness import experiment, regress  # noqa: E402
 from harness.master import RunError  # noqa: E402
 from harness.scenario import ScenarioError, list_scenarios, load_scenario  # noqa: E402
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
+from ssmm_core.contact import parse_terrain  # noqa: E402
 
 
 def test_shipped_scenarios_load():
@@ -110,11 +112,15 @@ def test_cli_help_and_list():
 
 
 def test_piecewise_terrain_scenario_runs_through_the_fmus(fmu_dir, tmp_path):
-    """The step scenario passes its terrain to the plant as a file (a String parameter)."""
+    """The step scenario passes its terrain to the plant as text (the String parameter
+    ``terrain``, one serialisation: ssmm_core.contact.terrain_text), no file."""
     s = load_scenario("step")
     s.duration = 0.5
     res = experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)
-    assert (tmp_path / "terrain.toml").exists()
+    assert not (tmp_path / "terrain.toml").exists()
+    text = json.loads((tmp_path / "run.json").read_text())["components"]["plant"]["parameters"]["terrain"]
+    planes = parse_terrain(text).planes
+    assert len(planes) == len(s.terrain_planes) and planes[1, 3] == pytest.approx(0.05)  # offset 5 cm
     data = regress.read_csv(res.csv)
     assert data["plant.contact.total_normal_force"][-1] > 0
 
@@ -130,9 +136,10 @@ def test_euler_integrator_parameter(fmu_dir, tmp_path):
 
 def test_calibration_settings_are_parsed_or_refused():
     from harness import calibrate
-    assert calibrate.parse_setting("Kt=1e5, Dt=1.2e4,T=2") == {
-        "plant": {"contact.Kt": 1e5, "contact.Dt": 1.2e4}, "pid": {"dead_time": 2.0}}
-    assert calibrate.parse_setting("") == {"plant": {}, "pid": {}}
+    assert calibrate.parse_setting("Kt=1e5, Dt=1.2e4,T=2,turn_gain=0.6") == {
+        "plant": {"contact.Kt": 1e5, "contact.Dt": 1.2e4}, "pid": {"dead_time": 2.0},
+        "drivetrain": {"turn_gain": 0.6}}
+    assert calibrate.parse_setting("") == {"plant": {}, "pid": {}, "drivetrain": {}}
     for bad, message in (("Kx=1", "KEY one of"), ("mu", "KEY=VALUE"), ("mu=high", "not a number")):
         with pytest.raises(ValueError, match=message):
             calibrate.parse_setting(bad)

@@ -106,7 +106,12 @@ def turn_values(rate_deg, load=0.0):
             "plant.base.omega.x": lambda t: 0.02 * np.cos(3 * t),
             "plant.wheel[1].normal_force": W / 4.4, "plant.wheel[2].normal_force": W / 4.4,
             "plant.wheel[3].normal_force": lambda t: np.where((t >= 1.9) & (t <= 11.9), 1.2, 1.0) * W / 4.4,
-            "plant.wheel[4].normal_force": lambda t: np.where((t >= 1.9) & (t <= 11.9), 1.2, 1.0) * W / 4.4}
+            "plant.wheel[4].normal_force": lambda t: np.where((t >= 1.9) & (t <= 11.9), 1.2, 1.0) * W / 4.4,
+            # right wheels backward, left forward, equal on each side (eq. 2.24)
+            "plant.wheel[1].rate": lambda t: -2.0 * ramp(t, 1.5, 1.9, 11.9, 12.1),
+            "plant.wheel[2].rate": lambda t: -2.0 * ramp(t, 1.5, 1.9, 11.9, 12.1),
+            "plant.wheel[3].rate": lambda t: 2.0 * ramp(t, 1.5, 1.9, 11.9, 12.1),
+            "plant.wheel[4].rate": lambda t: 2.0 * ramp(t, 1.5, 1.9, 11.9, 12.1)}
 
 
 @pytest.fixture(scope="module")
@@ -188,8 +193,20 @@ def test_rows_recover_synthetic_values(full_set):
     assert sag.simulated == pytest.approx(0.5, abs=1e-9) and sag.ok
     tau = find(rows, "holding torque")
     assert tau.simulated == pytest.approx(0.5 * 3.3 * math.cos(15 * DEG) * 1034 * G / 1e3, rel=1e-9) and tau.ok
-    kin = find(rows, "kinematics")
+    kin = find(rows, "wheel surface speed")
     assert kin.simulated < 1e-12 and kin.ok
+    centre = find(rows, "wheel-centre velocities")  # true by construction: shown, not judged
+    assert centre.ok is None
+
+
+def test_wheel_kinematics_row_fails_on_wrong_wheel_speeds(tmp_path):
+    """A deliberately broken run (the rear-right wheel 10 % slower than the front-right one in the
+    turn) fails the wheel-kinematics row: the row can fail."""
+    values = turn_values(-37.0)
+    values["plant.wheel[2].rate"] = lambda t: -1.8 * ramp(t, 1.5, 1.9, 11.9, 12.1)
+    write_run(tmp_path / "turn", 13.0, values, "turn")
+    kin = find(report.validation_rows(tmp_path), "wheel surface speed")
+    assert kin.simulated == pytest.approx(0.45 * 0.2, rel=1e-6) and kin.ok is False
 
 
 def test_missing_runs_give_empty_rows(tmp_path):
