@@ -204,15 +204,29 @@ def _loaded(run):
     return run["load_mass"] > 0
 
 
+def _command_time(run):
+    """(t - t_command, x label): times from the joystick command, as the thesis's figures start
+    at the manoeuvre; plain time if the run has no command."""
+    t0 = motion_start(run)
+    if t0 is None:
+        return run["time"], "time (s)"
+    return run["time"] - t0, f"time from the joystick command (s; command at t = {t0:.2f} s)"
+
+
+def _wheel_label(k):
+    """Wheel k = 1..4 as the legends and the report name it (thesis body k + 1)."""
+    return f"wheel {k} ({WHEELS[k - 1]}, body {k + 1})"
+
+
 def _fig_position(run, out, paths):
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
-    t = run["time"]
+    t, xlabel = _command_time(run)
     a1.plot(t, run[P + "base.position.x"], "r")
     a1.set_ylabel("position x (m)")
     a2.plot(t, run[P + "base.velocity_world.x"], "r")
     a2.set_ylabel("velocity x (m/s)")
-    a2.set_xlabel("time (s)")
+    a2.set_xlabel(xlabel)
     a1.set_title(f"{'Fig. 4.4' if _loaded(run) else 'Fig. 4.2'}: straight-line motion ({run['name']})")
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
@@ -220,18 +234,22 @@ def _fig_position(run, out, paths):
 
 
 def _fig_turn_rate(run, out, paths):
-    fig, ax = _plt().subplots(figsize=(7, 3.5))
-    ax.plot(run["time"], np.degrees(yaw_rate(run)), "r")
-    ax.set(xlabel="time (s)", ylabel="turning rate (deg/s)",
-           title=f"{'Fig. 4.5' if _loaded(run) else 'Fig. 4.3'}: turning rate ({run['name']})")
-    ax.grid(True, alpha=0.3)
+    fig, (a1, a2) = _plt().subplots(2, 1, sharex=True, figsize=(7, 5))
+    t, xlabel = _command_time(run)
+    a1.plot(t, np.degrees(np.unwrap(run[P + "base.yaw"])), "r")
+    a1.set(ylabel="heading (yaw, deg)",
+           title=f"{'Fig. 4.5' if _loaded(run) else 'Fig. 4.3'}: heading and turning rate ({run['name']})")
+    a2.plot(t, np.degrees(yaw_rate(run)), "r")
+    a2.set(xlabel=xlabel, ylabel="turning rate (deg/s)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
     _save(fig, out, "fig4_3_turn_rate.png", paths)
 
 
 def _fig_wheel_normals(run, out, paths):
     fig, ax = _plt().subplots(figsize=(7, 4))
     for k, label in enumerate(WHEELS, 1):
-        ax.plot(run["time"], run[P + f"wheel[{k}].normal_force"], label=f"wheel {k} ({label})", lw=0.8)
+        ax.plot(run["time"], run[P + f"wheel[{k}].normal_force"], label=_wheel_label(k), lw=0.8)
     ax.set(xlabel="time (s)", ylabel="normal force (N)", title=f"Fig. 4.9: wheel normal forces ({run['name']})")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
@@ -293,10 +311,10 @@ def _fig_wheel_velocities(run, out, paths):
     vel = wheel_centre_velocities(run)
     r = machine()["wheel_radius"]
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
-    for k, label in enumerate(WHEELS):
-        line, = a1.plot(run["time"], vel[:, k, 0], lw=1, label=f"v{k + 2}x centre ({label})")
+    for k in range(len(WHEELS)):
+        line, = a1.plot(run["time"], vel[:, k, 0], lw=1, label=f"{_wheel_label(k + 1)}: centre")
         a1.plot(run["time"], r * run[P + f"wheel[{k + 1}].rate"], ls=":", lw=0.8, color=line.get_color())
-        a2.plot(run["time"], vel[:, k, 1], lw=1, label=f"v{k + 2}y ({label})")
+        a2.plot(run["time"], vel[:, k, 1], lw=1, label=_wheel_label(k + 1))
     a1.plot([], [], "k:", label="rim speed r·q̇ (dotted)")
     a1.set(ylabel="longitudinal velocity (m/s)", title=f"Fig. 4.12: wheel longitudinal velocities in F1 ({run['name']})")
     a2.set(xlabel="time (s)", ylabel="lateral velocity (m/s)", title="Fig. 4.13: wheel lateral velocities in F1")
@@ -307,18 +325,27 @@ def _fig_wheel_velocities(run, out, paths):
 
 
 def _fig_arm(run, out, paths):
+    """Fig. 4.14: the base velocity, the arm's elevation above the horizon (joint angle + joint
+    pitch + base pitch, the thesis's -14 -> -14.5 deg) and its joint angle, the joint rate and
+    the PID torque, from the joystick command."""
     plt = _plt()
-    t = run["time"]
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
-    axes[0].plot(t, np.degrees(run[P + "arm[1].angle"]), "r", label="joint angle q")
+    t, xlabel = _command_time(run)
+    pitch = machine(run["load_mass"])["arm_pitch"]
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(7, 9))
+    axes[0].plot(t, run[P + "base.velocity_world.x"], "r")
+    axes[0].set_ylabel("base velocity x (m/s)")
+    q = run[P + "arm[1].angle"]
+    elevation = q + pitch + run.get(P + "base.pitch", 0.0)
+    axes[1].plot(t, np.degrees(elevation), "r", label="elevation above the horizon (q + 15° + base pitch)")
+    axes[1].plot(t, np.degrees(q), "b", lw=0.8, label="joint angle q")
     if "arm.reference" in run:
-        axes[0].plot(t, np.degrees(run["arm.reference"]), "k--", lw=0.8, label="reference")
-    axes[0].set_ylabel("arm angle (deg)")
-    axes[0].legend(fontsize=8)
-    axes[1].plot(t, np.degrees(run[P + "arm[1].rate"]), "r")
-    axes[1].set_ylabel("arm rate (deg/s)")
-    axes[2].plot(t, run["pid.torque"] / 1e3, "r")
-    axes[2].set(ylabel="arm torque (kN·m)", xlabel="time (s)")
+        axes[1].plot(t, np.degrees(run["arm.reference"]), "k--", lw=0.8, label="joint reference")
+    axes[1].set_ylabel("arm (deg)")
+    axes[1].legend(fontsize=7)
+    axes[2].plot(t, np.degrees(run[P + "arm[1].rate"]), "r")
+    axes[2].set_ylabel("arm rate (deg/s)")
+    axes[3].plot(t, run["pid.torque"] / 1e3, "r")
+    axes[3].set(ylabel="arm torque (kN·m)", xlabel=xlabel)
     axes[0].set_title(f"Fig. 4.14: arm closed-loop response ({run['name']})")
     for a in axes:
         a.grid(True, alpha=0.3)
