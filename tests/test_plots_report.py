@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from harness import plots, report
+from ssmm_core.model import cat262c
+from ssmm_core.plant import output_table
 
 DT = 0.005
 G = 9.81
@@ -18,15 +20,7 @@ DEG = math.pi / 180
 # the columns of results.csv as harness.master writes them
 INPUTS = ["joystick.accelerator", "joystick.linear", "joystick.turn", "arm.reference",
           "terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
-PLANT = (["base.quaternion[%d]" % i for i in range(1, 5)]
-         + [f"base.position.{a}" for a in "xyz"] + ["base.roll", "base.pitch", "base.yaw"]
-         + [f"base.{q}.{a}" for q in ("omega", "velocity", "omega_world", "velocity_world") for a in "xyz"]
-         + [f"wheel[{k}].{q}" for k in range(1, 5) for q in ("angle", "rate")]
-         + ["arm[1].angle", "arm[1].rate"]
-         + [f"wheel[{k}].{q}" for k in range(1, 5) for q in ("normal_force", "longitudinal_force", "lateral_force")]
-         + ["contact.total_normal_force"]
-         + [f"{b}.force.{a}" for b in ("base_corners", "arm_tip") for a in "xyz"]
-         + [f"imu.specific_force.{a}" for a in "xyz"] + ["imu.yaw_rate", "imu.roll", "imu.pitch"])
+PLANT = [o.name for o in output_table(cat262c()) if o.kind == "Real"]  # the one output table
 COLUMNS = (["time"] + INPUTS + [f"drivetrain.wheel[{k}].torque" for k in range(1, 5)] + ["pid.torque"]
            + ["plant." + c for c in PLANT])
 
