@@ -327,6 +327,8 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     ScenarioError (before any cluster starts) if a value is invalid; KeyboardInterrupt after
     Ctrl-C, with every finished point kept.
     """
+    from concurrent.futures import CancelledError
+
     from distributed import as_completed
 
     scenarios = check_grid(scenario_name, parameters, duration)
@@ -358,15 +360,25 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     try:
         client, cluster = _connect(scheduler, n_workers)
         say(f"sweep {scenarios[0].name}: {len(pending)} point(s) to run on {client.scheduler.address}")
-        fmus = client.scatter([fmus], broadcast=True)[0]  # once per worker, not once per point
-        futures = client.map(run_point, pending, [scenarios[i] for i in pending], fmus=fmus, metrics=metrics,
+        scattered = client.scatter([fmus], broadcast=True)[0]  # once per worker, not once per point
+        futures = client.map(run_point, pending, [scenarios[i] for i in pending], fmus=scattered, metrics=metrics,
                              pure=False)
         index_of = {f.key: i for i, f in zip(pending, futures)}
-        for future in as_completed(futures):
+        resubmitted = set()
+        running = as_completed(futures)
+        for future in running:
             i = index_of[future.key]
             try:
                 result = future.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: its worker died, again and again
+                if isinstance(exc, CancelledError) and i not in resubmitted:
+                    # the scheduler dropped the task with a dead worker's copy of the FMUs ("already
+                    # forgotten"): run the point again once, with the FMUs sent along
+                    resubmitted.add(i)
+                    retry = client.submit(run_point, i, scenarios[i], fmus=fmus, metrics=metrics, pure=False)
+                    index_of[retry.key] = i
+                    running.add(retry)
+                    continue
                 result = {"row": {"index": i, **{m: math.nan for m in metric_names}, "wall_time": math.nan,
                                   "error": f"{type(exc).__name__}: {exc}"}, "files": {}}
             _store(fs, root, i, result, keys[i])

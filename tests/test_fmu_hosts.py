@@ -202,7 +202,7 @@ def test_host_ssmm_core_does_not_replace_the_bundled_one(fmus, tmp_path):  # noq
         assert ssmm_core.STUB
         from fmpy import simulate_fmu
         d = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,
-                         start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0}})
+                         start_values={{"joystick.accelerator": 0.3, "joystick.linear": 1.0, "model": "torque"}})
         p = simulate_fmu({str(fmus["dynamics"]["path"])!r}, stop_time=0.02, output_interval=0.01)
         print(repr(float(d["wheel[1].torque"][-1])), repr(float(p["contact.total_normal_force"][-1])))
         print(sorted(m for m in sys.modules if m.startswith("ssmm_core")))
@@ -280,7 +280,7 @@ def test_build_without_a_c_compiler_keeps_pythonfmus_binary(tmp_path, monkeypatc
     assert "binaries/linux64/SsmmDrivetrain.so" in names
     assert f"binaries/linux64/{native.WRAPPER_NAME}" not in names and manifest["loader"] is False
     res = simulate_fmu(str(fmu), stop_time=0.1, output_interval=0.01,
-                       start_values={"joystick.accelerator": 0.3, "joystick.linear": 1.0})
+                       start_values={"joystick.accelerator": 0.3, "joystick.linear": 1.0, "model": "torque"})
     assert res["wheel[1].torque"][-1] == pytest.approx(592.92)
 
 

@@ -33,7 +33,7 @@ def test_contact_points(ncp):
     assert m.n_contact_points == 8 + 4 * (ncp + 1) + 1
     rim = m.contact_points[m.contact_sets["wheel[1]"]]
     assert np.allclose(np.linalg.norm(rim[:-1, [0, 2]], axis=1), 0.45) and np.allclose(rim[-1], 0)
-    assert np.allclose(rim[:-1, 1], 0.125)
+    assert np.allclose(rim[:-1, 1], 0.0)  # mid-plane (default); thesis-script: +w/2 (test_fidelity)
     tip = m.contact_sets["arm_tip"]
     assert m.contact_body[tip].tolist() == [5] and np.allclose(m.contact_points[tip], [[3.3, 0, 0]])
     base = m.contact_points[m.contact_sets["base"]]
