@@ -164,7 +164,7 @@ def test_straight_run_goes_straight_ramps_and_stops(tmp_path):
     travelled (at 1 m/s the torque model coasts 0.75 m), and the machine does not roll away: its
     mean position over the last second within 10 cm of where the wheels stopped.
 
-    Why 0.5 s and not the issue's 0.3 s: measured 0.39 s, the 0.2 s of the speed command's ramp
+    Why 0.5 s and not the issue's 0.3 s: measured about 0.4 s, the 0.2 s of the speed command's ramp
     plus the machine's lag behind it. When it accelerates the rear-heavy machine lifts its front
     wheels (a front wheel carries 3.8 kN at rest), so all the traction comes from the rear wheels'
     compliant contact, which needs slip to build up force, under the drive's torque limit.
@@ -175,7 +175,8 @@ def test_straight_run_goes_straight_ramps_and_stops(tmp_path):
     where its wheels stopped. A stiffer hold (integral gain 2e5) settles within 4 cm but makes the
     drive sustain a 1.5 Hz pitch oscillation while cruising (normal-force ripple 1.4 kN instead
     of 0.23 kN), so the softer one is the default. The first time the surface
-    speed falls below 0.01 m/s depends on the rim polygon's phase at the stop (0.14-0.39 s)."""
+    speed falls below 0.01 m/s depends on the rim polygon's phase at the stop (0.14-0.39 s in the
+    runs behind the calibration, 0.27 s with the defaults)."""
     on, off = 1.0, 6.5
     d = _step_run(tmp_path, on=on, off=off, duration=9.0)
     v_ss, t90, surface, _, x = _speed_metrics(d, on, off)
