@@ -27,7 +27,8 @@ def load_run(run_dir) -> dict:
     """One run folder as a dict: every results.csv column by its name (``"time"``,
     ``"plant.base.position.x"``...) plus ``"meta"`` (run.json, {} if absent), ``"dir"``, ``"name"``
     (the folder name), ``"n_cp"`` (contact points per wheel), ``"load_mass"`` and ``"contacts"``
-    (contact_points.npz as ``{"time", "normal_force"}`` or None)."""
+    (contact_points.npz as ``{"time", "normal_force"}`` or None) and ``"contacts_left_turn"`` (the
+    same of contact_points_left_turn.npz, the mirrored turn ``ssmm validate`` records, or None)."""
     run_dir = Path(run_dir)
     data = read_csv(run_dir / "results.csv")
     run = {name: data[name] for name in data.dtype.names}
@@ -36,12 +37,13 @@ def load_run(run_dir) -> dict:
     plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
     run.update(meta=meta, dir=run_dir, name=run_dir.name,
                n_cp=int(plant.get("contact_points_per_wheel", DEFAULT_CP)),
-               load_mass=float(meta.get("load_mass", plant.get("load_mass", 0.0)) or 0.0), contacts=None)
-    npz = run_dir / "contact_points.npz"
-    if npz.exists():
-        with np.load(npz) as z:
-            n = min(len(z["time"]), len(z["normal_force"]))
-            run["contacts"] = {"time": z["time"][:n], "normal_force": z["normal_force"][:n]}
+               load_mass=float(meta.get("load_mass", plant.get("load_mass", 0.0)) or 0.0))
+    for key, file in (("contacts", "contact_points.npz"), ("contacts_left_turn", "contact_points_left_turn.npz")):
+        run[key] = None
+        if (run_dir / file).exists():
+            with np.load(run_dir / file) as z:
+                n = min(len(z["time"]), len(z["normal_force"]))
+                run[key] = {"time": z["time"][:n], "normal_force": z["normal_force"][:n]}
     return run
 
 
@@ -256,6 +258,24 @@ def _fig_wheel_normals(run, out, paths):
     _save(fig, out, "fig4_9_wheel_normal_forces.png", paths)
 
 
+def _fig_left_turn_contacts(run, out, paths):
+    """Fig. 4.9 as the thesis draws it: the normal force of every contact point of each wheel
+    while the machine turns left in place (the mirrored turn, recorded with ssmm_core)."""
+    c = run["contacts_left_turn"]
+    t, f = c["time"], c["normal_force"]
+    fig, axes = _plt().subplots(2, 2, sharex=True, sharey=True, figsize=(9, 6))
+    for k, ax in zip((3, 1, 4, 2), axes.flat):  # left wheels (the inner ones here) in the left column
+        ax.plot(t, f[:, k - 1, :-1], lw=0.5)
+        ax.set_title(_wheel_label(k), fontsize=9)
+        ax.grid(True, alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("time (s)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("contact point normal force (N)")
+    fig.suptitle(f"Fig. 4.9: contact-point normal forces, in-place turn to the left ({f.shape[2] - 1} CPs/wheel)")
+    _save(fig, out, "fig4_9_left_turn_contact_points.png", paths)
+
+
 def _fig_contact_points(run, out, paths):
     c = run["contacts"]
     t, f = c["time"], c["normal_force"][:, 0, :]  # wheel 1: front right
@@ -386,6 +406,8 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     _fig_wheel_normals(run, out, paths)
     if run["contacts"] is not None:
         _fig_contact_points(run, out, paths)
+    if run["contacts_left_turn"] is not None:
+        _fig_left_turn_contacts(run, out, paths)
     if steady_window(run) is not None:
         _fig_total_normal(run, out, paths)
     _fig_wheel_velocities(run, out, paths)

@@ -1,6 +1,7 @@
 """``ssmm validate``: run the thesis's experiments through the FMUs and write the report."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from . import core_run, experiment, report
@@ -12,6 +13,13 @@ VALIDATION_RUNS = {
     "turn": ("turn", 32), "straight_loaded": ("straight_loaded", 32), "turn_loaded": ("turn_loaded", 32),
     "circle": ("circle", 32),
 }
+
+
+def left_turn(scenario):
+    """The scenario with its turn deflection mirrored (an in-place turn to the left)."""
+    instants, values = scenario.joystick["turn"]
+    return dataclasses.replace(scenario, name=f"{scenario.name}_left",
+                               joystick={**scenario.joystick, "turn": (instants, -values)})
 
 
 def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True,
@@ -29,4 +37,7 @@ def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True,
             if run == "straight" and config == "default":
                 data, extra = core_run.run_core(scenario, n_cp, record_contacts=True)
                 core_run.save_contacts(set_dir / run / "contact_points.npz", data, extra)
+            if run == "turn" and config == "default":  # fig. 4.9: the same turn to the left
+                data, extra = core_run.run_core(left_turn(scenario), n_cp, record_contacts=True)
+                core_run.save_contacts(set_dir / run / "contact_points_left_turn.npz", data, extra)
     return report.write_report(out_dir)

@@ -225,6 +225,24 @@ def test_plot_run_writes_figures(full_set, tmp_path):
     assert all(p.exists() and p.stat().st_size > 1000 for p in paths)
     turn = {p.name for p in plots.plot_run(full_set / "turn", tmp_path / "t")}
     assert "fig4_3_turn_rate.png" in turn and "fig4_8_contact_points.png" not in turn
+    assert "fig4_9_left_turn_contact_points.png" not in turn
+
+
+def test_left_turn_contact_points_figure(tmp_path):
+    """ssmm validate records the turn mirrored to the left (validation.left_turn) with per-point
+    forces; a run folder with that file gets the per-contact-point fig. 4.9."""
+    from harness import validation
+    from harness.scenario import load_scenario
+
+    turn = load_scenario("turn")
+    left = validation.left_turn(turn)
+    assert np.array_equal(left.joystick["turn"][1], -turn.joystick["turn"][1])
+    assert np.array_equal(left.joystick["linear"][1], turn.joystick["linear"][1])
+    run = write_run(tmp_path / "turn", 13.0, turn_values(37.0), "turn")
+    t = np.arange(1, 100) * DT
+    np.savez_compressed(run / "contact_points_left_turn.npz", time=t, normal_force=np.ones((len(t), 4, 33)))
+    names = {p.name for p in plots.plot_run(run, tmp_path / "p")}
+    assert "fig4_9_left_turn_contact_points.png" in names
 
 
 def test_write_report_html(tmp_path):
