@@ -35,7 +35,9 @@ import numpy as np
 from .checks import finite as _finite, positive as _positive
 from .model import load_parameters
 
-_FILE = load_parameters()["drivetrain"]
+_PARAMS = load_parameters()  # read once: the drivetrain's defaults and the wheel radius
+_FILE = _PARAMS["drivetrain"]
+_WHEEL_RADIUS = float(_PARAMS["wheels"]["radius"])
 #: the drivetrain models: name -> what it is
 MODELS = {"hydrostatic": "speed-controlled hydraulic motors (joystick -> ramped wheel speed, PI, torque limit)",
           "torque": "the thesis's torque model (joystick -> ramped torque; viscous c in the wheel joints)"}
@@ -333,7 +335,7 @@ def _file_default(name, value):
     """``value``, or the parameter file's default of a drivetrain quantity."""
     if value is not None:
         return value
-    return load_parameters()["wheels"]["radius"] if name == "wheel_radius" else _FILE[name]
+    return _WHEEL_RADIUS if name == "wheel_radius" else _FILE[name]
 
 
 def _nonnegative(name, value) -> float:
@@ -350,7 +352,7 @@ FMU_PARAMETERS = {
     "rise_time": ("s", RISE_TIME, "Ramp time from 0 to full scale while the magnitude grows (thesis 0.2 s)"),
     "fall_time": ("s", FALL_TIME, "Ramp time from full scale to 0 while the magnitude shrinks (thesis 0.1 s)"),
     "top_speed": ("m/s", float(_FILE["top_speed"]), "Hydrostatic: ground speed at accelerator 1, straight"),
-    "wheel_radius": ("m", float(load_parameters()["wheels"]["radius"]),
+    "wheel_radius": ("m", _WHEEL_RADIUS,
                      "Hydrostatic: wheel radius converting top_speed to a wheel speed"),
     "turn_gain": ("1", float(_FILE["turn_gain"]), "Hydrostatic: side speed fraction per unit turn deflection"),
     "speed_gain": ("N.m.s/rad", float(_FILE["speed_gain"]), "Hydrostatic: proportional gain of each motor's speed loop, per wheel"),
