@@ -1,7 +1,7 @@
 """What an SSMM FMU script runs first: its Python environment, then its own code.
 
 Bundled beside each FMU script in the FMU's ``resources`` folder, with ``ssmm_fmu.json``, the
-manifest ``harness.build`` writes (``MANIFEST`` below). Standard library only: nothing else may
+manifest ``harness.fmu.build`` writes (``MANIFEST`` below). Standard library only: nothing else may
 be importable yet. :class:`Bundle` does three things, in this order:
 
 1. **Environment.** An FMU in a C/C++ host (fmusim, ecos, a Modelica or Simulink tool) runs in
@@ -25,7 +25,7 @@ be importable yet. :class:`Bundle` does three things, in this order:
    (see ``native/fmi2_loader.c``, which fixes this in every host); here an ``atexit`` handler
    calls the wrapper's ``finalizePythonInterpreter`` while its state is still valid.
 
-Run from the source tree (no manifest: ``harness.build`` importing the script), the repository's
+Run from the source tree (no manifest: ``harness.fmu.build`` importing the script), the repository's
 ``ssmm_core`` and ``_slave_base`` are used. This module itself is imported by its plain name, so
 in a process with several SSMM FMUs the first one's copy serves all (as with the ``pythonfmu``
 package pythonfmu bundles): what it does is driven by each FMU's own manifest.
@@ -69,12 +69,15 @@ class Bundle:
             f"{_private_package(self.here / 'ssmm_core', f'ssmm_core_{digest}', digest)}.{module}"))
 
     def slave_base(self):
-        """The bundled ``_slave_base`` module."""
+        """The bundled ``_slave_base`` module, its ``SsmmSlave.UNITS`` the bundled unit registry."""
         if self.manifest is None:
             sys.path.insert(0, str(self.here))
-            return importlib.import_module("_slave_base")
-        name = f"_slave_base_{self.manifest['digest']}"
-        return self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
+            base = importlib.import_module("_slave_base")
+        else:
+            name = f"_slave_base_{self.manifest['digest']}"
+            base = self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
+        base.SsmmSlave.UNITS = self.core("units")
+        return base
 
     def _reporting(self, load):
         """``load()``; a dependency that fails to import is reported (stderr, FMI log) by name."""

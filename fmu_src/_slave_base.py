@@ -15,6 +15,9 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   float repr round-trips exactly, so a restored FMU continues bit-identically).
 * The FMU's environment and its own bundled ``ssmm_core`` are set up before this module is
   imported (``_fmu_bundle``).
+* Each variable declares its unit and, for an output, the inputs it depends on where it is
+  registered (:meth:`SsmmSlave.add`); :meth:`SsmmSlave.to_xml`, which pythonfmu calls when it
+  builds the FMU, writes them into modelDescription.xml (``_model_description``).
 """
 from __future__ import annotations
 
@@ -22,7 +25,8 @@ import json
 import math
 import traceback
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer,
+                       Real, String)
 from pythonfmu.enums import Fmi2Status
 
 _INTERNAL = "__ssmm_internal_state__"
@@ -33,11 +37,20 @@ class SsmmSlave(Fmi2Slave):
     with :meth:`add`, implement :meth:`initialise` and :meth:`step`, and expose their internal
     state through :meth:`internal_state` / :meth:`restore_internal_state`."""
 
+    #: capability flags beyond pythonfmu's defaults (``harness.fmu.build`` passes them to pythonfmu)
     FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+    #: this FMU's ``ssmm_core.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
+    UNITS = None
+    # model-description attributes pythonfmu's to_xml reads from the class
+    author = "SSMM co-simulation developers"
+    license = "BSD-3-Clause"
+    copyright = "Copyright (c) SSMM co-simulation developers"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.values: dict = {}
+        self._declared: dict = {}  # name -> (unit, depends_on, initial_depends_on), for to_xml
         self.failure: str | None = None  # set when initialisation failed: steps are refused
         # fast paths of get_real / set_real (called every communication step): value reference
         # -> the name in self.values (plain variables) or the getter, and -> (name, on_set) for
@@ -48,11 +61,18 @@ class SsmmSlave(Fmi2Slave):
 
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
-            getter=None):
+            getter=None, unit=None, depends_on=None, initial_depends_on=None):
         """Register a variable stored in ``self.values[name]`` and return its value reference;
         ``on_set()`` runs after each set (e.g. to mark an output with direct feedthrough out of
         date); ``getter`` replaces the plain read of ``self.values[name]`` (e.g. an output
-        computed only when asked for)."""
+        computed only when asked for).
+
+        For the model description: ``unit`` (every Real; a name of ``ssmm_core.units``),
+        ``depends_on`` (every output: the inputs it depends on at the same instant, [] for
+        none) and ``initial_depends_on`` (an initial unknown: the inputs and parameters its
+        initial value depends on; None: all of them)."""
+        self._declared[name] = (unit, None if depends_on is None else tuple(depends_on),
+                                None if initial_depends_on is None else tuple(initial_depends_on))
         self.values[name] = start
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
@@ -67,6 +87,19 @@ class SsmmSlave(Fmi2Slave):
             if setter is not None:
                 self._real_setters[var.value_reference] = (name, on_set)
         return var.value_reference
+
+    def to_xml(self, model_options=None):
+        """pythonfmu's model description completed from the declarations of :meth:`add` (units,
+        unit definitions, output and initial dependencies) and the FMU manifest (version,
+        generation tool); DescriptionError names every incomplete variable."""
+        import _model_description as md  # only when building: never imported by a running FMU
+
+        if self.UNITS is None:
+            raise md.DescriptionError(f"{type(self).__name__}: no unit registry (SsmmSlave.UNITS is "
+                                      "set by _fmu_bundle.Bundle.slave_base)")
+        root = super().to_xml({**self.FMI_OPTIONS, **(model_options or {})})
+        return md.complete(root, self._declared, md.unit_definitions(self.UNITS),
+                           md.manifest(self.resources))
 
     def _setter(self, name, kind, on_set):
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]

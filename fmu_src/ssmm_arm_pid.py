@@ -1,8 +1,8 @@
 """FMU: arm joint PID controller of the SSMM (thesis §3.2.3, eq. 3.2).
 
 Thin pythonfmu wrapper: all computation is ``ssmm_core.arm_pid``. Built by
-``python -m harness.build``, which bundles ``ssmm_core`` into the FMU's resources folder and
-post-processes modelDescription.xml from the ``FMI_*`` class attributes below.
+``ssmm build``, which bundles ``ssmm_core`` into the FMU's resources folder; each variable's
+unit and dependencies are declared where it is registered (``SsmmSlave.add``).
 
 The torque output has direct feedthrough from reference, angle and rate: it is computed from
 the inputs and the integral state when it is read after an input was set or a step was taken.
@@ -45,26 +45,21 @@ class SsmmArmPid(SsmmSlave):
 
     description = "SSMM arm joint PID controller (thesis §3.2.3, eq. 3.2)"
 
-    FMI_UNITS = {**{n: v[0] for n, v in _INPUTS.items()}, "torque": "N.m",
-                 **{n: v[0] for n, v in _PARAMETERS.items()}}
-    FMI_OUTPUT_DEPENDENCIES = {"torque": list(_INPUTS)}
-    FMI_INITIAL_DEPENDENCIES = {"torque": [*_INPUTS, "use_thesis_gains", *_PARAMETERS]}
-    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 0.001}
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._integral = None  # None until preset from initial_torque at initialisation
         self._ctrl = None  # the ArmPid of the (fixed) parameters, built at initialisation
         self._stale = True  # the torque output is computed when first read after a change
-        for name, (_, descr) in _INPUTS.items():
-            self.add(name, Fmi2Causality.input, descr, on_set=self._mark_stale)
+        for name, (unit, descr) in _INPUTS.items():
+            self.add(name, Fmi2Causality.input, descr, on_set=self._mark_stale, unit=unit)
         self.add("torque", Fmi2Causality.output, "Arm joint torque command (saturated PID output)",
-                 getter=self._torque)
+                 getter=self._torque, unit="N.m", depends_on=_INPUTS,  # direct feedthrough
+                 initial_depends_on=[*_INPUTS, "use_thesis_gains", *_PARAMETERS])
         self.add("use_thesis_gains", Fmi2Causality.parameter,
                  "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki parameters",
                  True, Boolean)
-        for name, (_, start, descr) in _PARAMETERS.items():
-            self.add(name, Fmi2Causality.parameter, descr, start)
+        for name, (unit, start, descr) in _PARAMETERS.items():
+            self.add(name, Fmi2Causality.parameter, descr, start, unit=unit)
 
     def _controller(self):
         """The ArmPid for the current parameters; ValueError names the offending parameter."""

@@ -3,11 +3,11 @@
 Thin pythonfmu wrapper: all computation is ``ssmm_core.drivetrain``. The String parameter
 ``model`` selects ``hydrostatic`` (default: speed-controlled motors, ramped speed command,
 torque limit; it reads the wheel rates) or ``torque`` (the thesis's joystick torque map and torque
-ramp; the wheel rates are not used). Built by ``python -m harness.build``, which bundles
-``ssmm_core`` into the FMU's resources folder and post-processes modelDescription.xml from
-the ``FMI_*`` class attributes below. Safe FMI calls, checked steps and the FMU state come from
-``_slave_base.SsmmSlave``: invalid parameters are reported at initialisation and every step is
-then refused; a non-finite input or step size discards the step (state kept).
+ramp; the wheel rates are not used). Built by ``ssmm build``, which bundles
+``ssmm_core`` into the FMU's resources folder; each variable's unit and dependencies are
+declared where it is registered (``SsmmSlave.add``). Safe FMI calls, checked steps and the FMU
+state come from ``_slave_base.SsmmSlave``: invalid parameters are reported at initialisation
+and every step is then refused; a non-finite input or step size discards the step (state kept).
 """
 import os
 import sys
@@ -46,24 +46,18 @@ class SsmmDrivetrain(SsmmSlave):
 
     description = "SSMM hydrostatic drivetrain: speed-controlled motors or the thesis's torque map (§3.2.1)"
 
-    FMI_UNITS = {**{n: "1" for n in _JOYSTICK}, **{n: "rad/s" for n in _RATES},
-                 **{n: "N.m" for n in _WHEELS}, **{n: v[0] for n, v in _PARAMETERS.items()}}
-    #: outputs are the state after a step; the initial state is 0 (depends on nothing)
-    FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _WHEELS}
-    FMI_INITIAL_DEPENDENCIES = {n: [] for n in _WHEELS}
-    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 0.001}
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         for name, descr in _INPUTS.items():
-            self.add(name, Fmi2Causality.input, descr)
-        for name, wheel in zip(_WHEELS, _WHEEL_NAMES):
-            self.add(name, Fmi2Causality.output, f"Drive torque of the {wheel} wheel")
+            self.add(name, Fmi2Causality.input, descr, unit="1" if name in _JOYSTICK else "rad/s")
+        for name, wheel in zip(_WHEELS, _WHEEL_NAMES):  # the state after a step; initially 0
+            self.add(name, Fmi2Causality.output, f"Drive torque of the {wheel} wheel", unit="N.m",
+                     depends_on=[], initial_depends_on=[])
         self.add("model", Fmi2Causality.parameter,
                  "Drivetrain model: " + "; ".join(f"{k}: {v}" for k, v in drivetrain.MODELS.items()),
                  drivetrain.DEFAULT_MODEL, String)
-        for name, (_, start, descr) in _PARAMETERS.items():
-            self.add(name, Fmi2Causality.parameter, descr, start)
+        for name, (unit, start, descr) in _PARAMETERS.items():
+            self.add(name, Fmi2Causality.parameter, descr, start, unit=unit)
         self._state = None
 
     def _drive(self):

@@ -44,30 +44,22 @@ class SsmmDynamics(SsmmSlave):
 
     description = "SSMM plant: spatial-vector floating-base dynamics with compliant terrain contact"
 
-    FMI_UNITS = {**{n: "N.m" for n in _TORQUES}, "terrain.normal.x": "1", "terrain.normal.y": "1",
-                 "terrain.normal.z": "1", "terrain.offset": "m",
-                 **{n: v[0] for n, v in _PARAMETERS.items()},
-                 **{o.name: o.unit for o in _OUTPUTS if o.kind == "Real"}}
-    #: outputs are step results, except that the contact forces (and the specific force they
-    #: cause) at an instant depend on the terrain plane given for that instant (direct feedthrough)
-    FMI_OUTPUT_DEPENDENCIES = {o.name: (list(_TERRAIN) if _ON_TERRAIN(o.name) else []) for o in _OUTPUTS}
-    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 1e-3}
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.sim = self._outputs = None  # built by initialise() from the parameters
         self._terrain_file = None
         self._plane, self._terrain = None, None  # last terrain inputs and the Terrain made of them
         for name in _TORQUES:
-            self.add(name, Fmi2Causality.input, f"Applied torque of joint {name.split('.')[0]}")
+            self.add(name, Fmi2Causality.input, f"Applied torque of joint {name.split('.')[0]}", unit="N.m")
         for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):
             what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
                 f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
-            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start, on_set=self._terrain_set)
+            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start, on_set=self._terrain_set,
+                     unit="m" if name.endswith("offset") else "1")
         self.add("contact_points_per_wheel", Fmi2Causality.parameter,
                  "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", 32, Integer)
-        for name, (_, start, descr, _) in _PARAMETERS.items():
-            self.add(name, Fmi2Causality.parameter, descr, start)
+        for name, (unit, start, descr, _) in _PARAMETERS.items():
+            self.add(name, Fmi2Causality.parameter, descr, start, unit=unit)
         self.add("integrator", Fmi2Causality.parameter,
                  "Internal integrator: rk4 (classical Runge-Kutta, 4 evaluations a step) or euler "
                  "(semi-implicit Euler, 1 evaluation a step: about 3x faster, first order)", "rk4", String)
@@ -89,7 +81,11 @@ class SsmmDynamics(SsmmSlave):
             # the others from self.values, brought up to date by get_real / get_integer (refresh)
             getter = self._joint_getter(o.name, joints[o.name]) if o.name in joints else None
             kind, start = (Integer, 0) if o.kind == "Integer" else (Real, 0.0)
-            vr = self.add(o.name, Fmi2Causality.output, o.description, start, kind, getter=getter)
+            # step results, except that the contact forces (and the specific force they cause) at
+            # an instant depend on the terrain plane given for that instant (direct feedthrough)
+            vr = self.add(o.name, Fmi2Causality.output, o.description, start, kind, getter=getter,
+                          unit=o.unit if kind is Real else None,
+                          depends_on=_TERRAIN if _ON_TERRAIN(o.name) else [])
             if getter is None:
                 self._lazy.add(vr)
 

@@ -39,15 +39,11 @@ class SsmmSignals(SsmmSlave):
 
     description = "SSMM scenario signals: joystick, arm reference and terrain plane from breakpoints"
 
-    FMI_UNITS = {n: v[0] for n, v in _OUTPUTS.items()}
-    FMI_OUTPUT_DEPENDENCIES = {n: [] for n in _OUTPUTS}
-    FMI_INITIAL_DEPENDENCIES = {n: ["signals"] for n in _OUTPUTS}
-    FMI_DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 10.0, "stepSize": 0.001}
-
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        for name, (_, start, descr) in _OUTPUTS.items():
-            self.add(name, Fmi2Causality.output, descr, start)
+        for name, (unit, start, descr) in _OUTPUTS.items():  # no inputs; initially: the signals
+            self.add(name, Fmi2Causality.output, descr, start, unit=unit, depends_on=[],
+                     initial_depends_on=["signals"])
         self.add("signals", Fmi2Causality.parameter,
                  'Breakpoints of each output, JSON {"name": [[t, value], ...]} (s, output unit); '
                  "linear in between, constant outside", "{}", String)

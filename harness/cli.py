@@ -18,26 +18,26 @@ import importlib
 import sys
 from pathlib import Path
 
-from .experiment import DEFAULT_FMU_DIR
-from .scenario import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
+from harness.cosim.experiment import DEFAULT_FMU_DIR
+from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
 
 DEFAULT_RESULTS = Path("results")
 
 
-def _ensure_fmus(fmu_dir: Path, rebuild=False):
-    from . import build
-    from .system import FMU_FILES
+def _ensure_fmus(fmu_dir, rebuild=False):
+    from harness.cosim.experiment import ensure_fmus
 
-    if rebuild or not all((fmu_dir / f).exists() for f in FMU_FILES.values()):
-        print(f"building the FMUs into {fmu_dir} ...", file=sys.stderr)
-        build.build_all(fmu_dir)
+    ensure_fmus(fmu_dir, rebuild)
 
 
 def cmd_build(args):
-    from . import build
+    from harness.fmu import build
 
-    for fmu in build.build_all(args.out):
-        print(fmu)
+    try:
+        for fmu in build.build_all(args.out, args.names, validate=not args.no_validate):
+            print(fmu)
+    except build.BuildError as exc:
+        raise SystemExit(f"error: {exc}") from None
 
 
 def cmd_list(args):
@@ -56,7 +56,7 @@ def _version():
 
 
 def cmd_run(args):
-    from . import experiment
+    from harness.cosim import experiment
 
     scenario = experiment.with_configuration(load_scenario(args.scenario), args.configuration)
     if args.step is not None:
@@ -72,7 +72,7 @@ def cmd_run(args):
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.1f} s "
           f"({result.real_time_factor:.1f}x real time) -> {result.csv}")
     if not args.no_plots:
-        from . import plots, report
+        from harness.results import plots, report
 
         for png in plots.plot_run(out):
             print(png)
@@ -80,7 +80,7 @@ def cmd_run(args):
 
 
 def cmd_validate(args):
-    from . import validation
+    from harness.studies import validation
 
     out = Path(args.out)
     _ensure_fmus(Path(args.fmus), args.rebuild)
@@ -89,7 +89,7 @@ def cmd_validate(args):
 
 
 def cmd_report(args):
-    from . import report
+    from harness.results import report
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
@@ -99,19 +99,19 @@ def cmd_report(args):
 
 
 def cmd_animate(args):
-    from . import animate
+    from harness.results import animate
 
     run_dir = Path(args.run_dir)
     path = animate.animate(run_dir, args.format, fps=args.fps, size=args.size, speed=args.speed, out=args.out,
                            arrows=args.arrows)
     print(path)
     if (run_dir / "report.html").exists():  # the report embeds the poster frame and links the animation
-        from . import report
+        from harness.results import report
         print(report.report_single_run(run_dir))
 
 
 def cmd_regress(args):
-    from . import regress
+    from harness.studies import regress
 
     _ensure_fmus(Path(args.fmus), args.rebuild)
     if args.update:
@@ -123,7 +123,7 @@ def cmd_regress(args):
 
 
 def cmd_sweep(args):
-    from . import sweep
+    from harness.studies import sweep
 
     parameters = {}
     for text in args.set:
@@ -146,7 +146,7 @@ def cmd_sweep(args):
 
 
 def cmd_export_ssp(args):
-    from . import ssp
+    from harness.cosim import ssp
 
     scenario = load_scenario(args.scenario)
     if args.contact_points is not None:
@@ -173,6 +173,8 @@ def parser():
                        description="Build the plant, drivetrain, arm-PID and scenario-signal FMUs from fmu_src/ (pythonfmu, "
                        "with ssmm_core bundled) into OUT and validate each with fmpy.")
     b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="output folder (default: build/)")
+    b.add_argument("--no-validate", action="store_true", help="skip fmpy validation")
+    b.add_argument("names", nargs="*", help="FMUs to build, e.g. dynamics (default: every fmu_src/ssmm_*.py)")
     b.set_defaults(func=cmd_build)
 
     sub.add_parser("list", help="list the shipped scenarios",
@@ -275,11 +277,12 @@ def parser():
 
     # studies with their own argument parsers: `ssmm NAME --help` is theirs
     for name, module, text in (
-            ("calibrate", "harness.calibrate", "scan the open parameters against the validation rows (ssmm_core alone)"),
-            ("bench", "harness.bench", "time the three-FMU co-simulation against ssmm_core alone"),
-            ("bench-core", "ssmm_core.bench", "time the physics core (derivative, aba, real-time factor; --peers)")):
+            ("calibrate", "harness.studies.calibrate", "scan the open parameters against the validation rows (ssmm_core alone)"),
+            ("bench", "harness.studies.bench", "time the three-FMU co-simulation against ssmm_core alone"),
+            ("bench-core", "ssmm_core.bench", "time the physics core (derivative, aba, real-time factor; --peers)"),
+            ("bench-symbolic", "ssmm_core.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.symbolic)")):
         c = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0",
-                           description=f"{text[0].upper()}{text[1:]}: the arguments go to python -m {module} "
+                           description=f"{text[0].upper()}{text[1:]}: the arguments go to {module} "
                            f"(ssmm {name} --help lists them).")
         c.add_argument("args", nargs=argparse.REMAINDER)
         c.set_defaults(func=lambda a, module=module: importlib.import_module(module).main(a.args))
@@ -302,7 +305,7 @@ def main(argv=None):
             print(exc.code, file=sys.stderr)
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except Exception as exc:  # noqa: BLE001 - a clear one-line error, not a traceback
-        from .master import RunError
+        from harness.cosim.master import RunError
         if not isinstance(exc, (RunError, OSError, ValueError)):
             raise
         print(f"error: {exc}", file=sys.stderr)

@@ -13,7 +13,7 @@ Control law (eq. 3.2), with e = q_ref - q::
   horizontal), ``Kd = 0.5 Kp T``, ``Ki = Kp / (2 T)`` (Ziegler-Nichols style), T the dead time.
 
 Default dead time ``T = 2.0 s`` (the thesis gives no number), calibrated on the arm sag of thesis
-fig. 4.14 (≈ 0.5° while the base accelerates in the straight run): ``python -m harness.calibrate
+fig. 4.14 (≈ 0.5° while the base accelerates in the straight run): ``ssmm calibrate
 T=1 T=1.5 T=2 T=3`` measures 1.29°, 1.04°, 0.87°, 0.69° (the larger Kd = 0.5 Kp T holds the arm
 stiffer against the base's acceleration). T = 2 s is the shortest in the report's 0.25-1° band;
 longer ones sag less but make Ki = Kp/(2T) so small that a reference step takes tens of seconds.

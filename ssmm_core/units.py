@@ -1,6 +1,7 @@
 """The units the project knows, declared once: read by the scenario parser
-(``harness.scenario.to_si``: ``"-30 deg"`` -> rad) and the FMU model-description writer
-(``harness.fmi_description``: ``<Unit>``, ``<BaseUnit>``, ``<DisplayUnit>``).
+(``harness.scenarios.to_si``: ``"-30 deg"`` -> rad) and the FMU model-description writer
+(``fmu_src/_model_description.py``, given the FMU's bundled copy as ``SsmmSlave.UNITS``:
+``<Unit>``, ``<BaseUnit>``, ``<DisplayUnit>``).
 
 Names are Modelica-style (``N.m``, ``rad/s``, ``m/s2``, ``1`` for dimensionless), the spelling
 FMI 2.0 tools expect. Every quantity in the code is in one of the :data:`SI` units; the

@@ -11,8 +11,8 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from harness import build
-from harness.master import capturing_callbacks
+from harness.fmu import build
+from harness.cosim.master import capturing_callbacks
 
 SCRIPTS = {"drivetrain": "ssmm_drivetrain.py", "pid": "ssmm_arm_pid.py", "dynamics": "ssmm_dynamics.py",
            "signals": "ssmm_signals.py"}

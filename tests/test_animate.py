@@ -10,13 +10,13 @@ import subprocess
 import numpy as np
 import pytest
 
-from harness import animate, cli, plots, report
-from harness.core_run import run_core
+from harness.results import animate, plots, report
+from harness import cli
+from harness.cosim.core_run import run_core
 from ssmm_core.contact import terrain_text
-from harness.scenario import load_scenario
+from harness.scenarios import load_scenario
 from ssmm_core import dynamics, spatial
 from ssmm_core.model import _quat_from_rpy, cat262c, load_parameters
-from ssmm_core.plant import output_names
 
 PARAMS = load_parameters()
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
@@ -50,7 +50,7 @@ def core_run_folder(out, scenario, duration):
     sc.duration = duration
     data, _ = run_core(sc)
     columns = {"time": data["time"], **sc.inputs_on(data["time"]),
-               **{f"plant.{n}": data[n] for n in output_names(cat262c())}, "pid.torque": data["pid.torque"]}
+               **{n: v for n, v in data.items() if n != "time"}}
     meta = {"scenario": sc.name, "description": sc.description, "duration": duration, "load_mass": sc.load_mass,
             "components": {"plant": {"parameters": {"contact_points_per_wheel": 32}}}}
     return write_results(out, columns, meta, sc.terrain_planes)

@@ -1,9 +1,9 @@
 """Bad input is refused before anything runs, with a message naming the place (file:line or the
-flag) and exit status 2, and no results folder claims success (harness.scenario's one validation
+flag) and exit status 2, and no results folder claims success (harness.scenarios's one validation
 path, through ``ssmm`` = harness.cli.main).
 
 Each case is an independent check: the expected place and wording come from the issue's cases
-and the allowed ranges of harness.scenario, not from running the code. The contact-point bound
+and the allowed ranges of harness.scenarios, not from running the code. The contact-point bound
 is checked against the polygon/sinkage arithmetic done here by hand.
 """
 import json
@@ -13,8 +13,8 @@ import sys
 
 import pytest
 
-from harness import cli, scenario
-from harness.scenario import ScenarioError, load_scenario, min_contact_points
+from harness import cli, scenarios as scenario
+from harness.scenarios import ScenarioError, load_scenario, min_contact_points
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 GOOD = 'duration = "2 s"\n[joystick]\ninstants = [0, 1]\nvalues = [0, 1]\nlinear = 1.0\n'
@@ -203,10 +203,10 @@ def test_good_values_with_units_are_accepted(tmp_path):
 
 def test_parameter_table_matches_the_fmus(fmu_dir):
     """Change-detector against the FMUs: every parameter of each model description is in
-    harness.scenario.PARAMETERS with the same unit and type, and nothing else is."""
+    harness.scenarios.PARAMETERS with the same unit and type, and nothing else is."""
     from fmpy import read_model_description
 
-    from harness.system import FMU_FILES
+    from harness.cosim.system import FMU_FILES
 
     kinds = {"Real": "real", "Integer": "int", "Boolean": "bool", "String": ("choice", "file", "text")}
     for component in scenario.COMPONENTS:

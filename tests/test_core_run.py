@@ -1,10 +1,10 @@
-"""The FMU-free runner (harness.core_run) and the FMU co-simulation run the same system.
+"""The FMU-free runner (harness.cosim.core_run) and the FMU co-simulation run the same system.
 
-Both are built from :func:`harness.experiment.system_for`, and the FMUs and the core runner read
+Both are built from :func:`harness.cosim.experiment.system_for`, and the FMUs and the core runner read
 the parameter values with the same ``ssmm_core`` constructors (``plant.parameters_from_values``,
 ``drivetrain.drivetrain_from_parameters``, ``arm_pid.pid_from_parameters``), so every override
 reaches both. Checked on every shipped scenario and on one with drivetrain and PID overrides:
-the key signals of the regression (harness.regress) stay in the regression band of the FMU run.
+the key signals of the regression (harness.studies.regress) stay in the regression band of the FMU run.
 A self-consistency check (one code path with and without FMI), not an independent one.
 """
 import dataclasses
@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from fmu_helpers import fmus  # noqa: F401 - session fixture
-from harness import core_run, regress
-from harness.experiment import run_scenario
-from harness.scenario import list_scenarios, load_scenario
+from harness.cosim import core_run
+from harness.studies import regress
+from harness.cosim.experiment import run_scenario
+from harness.scenarios import list_scenarios, load_scenario
 
 
 def _overridden():
@@ -31,8 +32,7 @@ CASES["turn_overrides"] = _overridden
 
 
 def _as_results(core):
-    return np.rec.fromarrays([core["time"], *[core[s.split(".", 1)[1]] if s.startswith("plant.") else core[s]
-                                              for s in regress.KEY_SIGNALS if not s.startswith("drivetrain.")]],
+    return np.rec.fromarrays([core["time"], *[core[s] for s in regress.KEY_SIGNALS if not s.startswith("drivetrain.")]],
                              names=["time", *[s for s in regress.KEY_SIGNALS if not s.startswith("drivetrain.")]])
 
 
@@ -51,4 +51,4 @@ def test_core_run_agrees_with_the_fmu_run(case, fmus, tmp_path):  # noqa: F811
     assert not outside, outside
     if case == "turn_overrides":  # the overrides changed the run: they reached both runners
         plain, _ = core_run.run_core(load_scenario("turn"))
-        assert abs(plain["base.yaw"][-1] - core["base.yaw"][-1]) > 0.05
+        assert abs(plain["plant.base.yaw"][-1] - core["plant.base.yaw"][-1]) > 0.05

@@ -7,13 +7,13 @@ Kinds of check:
 * the hydrostatic drive's unit tests: analytic (ramp slopes, saturation, anti-windup by hand);
 * the drive's step response, stop, slope hold and spring-back: physical requirements of a
   hydrostatic drive (thresholds from the issue and from the machine's torque limit, explained
-  where they differ), on FMU-free runs of the same system the FMUs run (harness.core_run).
+  where they differ), on FMU-free runs of the same system the FMUs run (harness.cosim.core_run).
 """
 import numpy as np
 import pytest
 
-from harness.core_run import run_core
-from harness.scenario import load_scenario
+from harness.cosim.core_run import run_core
+from harness.scenarios import load_scenario
 from ssmm_core import drivetrain
 from ssmm_core.model import cat262c, load_parameters
 
@@ -51,7 +51,7 @@ def _rest_loads(tmp_path, contact_layout):
     extra = f'[plant]\ncontact_layout = "{contact_layout}"\n'
     d = _step_run(tmp_path, linear=0.0, duration=4.0, extra=extra)
     sel = d["time"] > 3.0
-    return np.array([np.mean(d[f"wheel[{k}].normal_force"][sel]) for k in range(1, 5)])
+    return np.array([np.mean(d[f"plant.wheel[{k}].normal_force"][sel]) for k in range(1, 5)])
 
 
 @pytest.mark.slow
@@ -147,11 +147,11 @@ def test_drivetrain_models_selected_by_parameter():
 # -- whole-machine behaviour (FMU-free runs of the co-simulated system) -----------------------------
 
 def _speed_metrics(d, on, off):
-    t, vx, x = d["time"], d["base.velocity_world.x"], d["base.position.x"]
+    t, vx, x = d["time"], d["plant.base.velocity_world.x"], d["plant.base.position.x"]
     v_ss = float(np.mean(vx[(t > off - 1.0) & (t < off)]))
     moving = (t > on) & (vx >= 0.9 * v_ss)
     t90 = float(t[np.argmax(moving)] - on)
-    surface = 0.45 * np.mean([d[f"wheel[{k}].rate"] for k in range(1, 5)], axis=0)
+    surface = 0.45 * np.mean([d[f"plant.wheel[{k}].rate"] for k in range(1, 5)], axis=0)
     late = t >= off + 0.3
     return v_ss, t90, surface, late, x
 
@@ -182,8 +182,8 @@ def test_straight_run_goes_straight_ramps_and_stops(tmp_path):
     v_ss, t90, surface, _, x = _speed_metrics(d, on, off)
     t = d["time"]
     assert x[-1] - x[0] > 4.0
-    assert abs(d["base.position.y"][-1]) < 0.01
-    assert abs(np.degrees(d["base.yaw"][-1])) < 0.1
+    assert abs(d["plant.base.position.y"][-1]) < 0.01
+    assert abs(np.degrees(d["plant.base.yaw"][-1])) < 0.1
     assert 0.9 < v_ss < 1.1  # fig. 4.2: about 1 m/s
     assert t90 <= 0.5
     after = t >= off
@@ -211,7 +211,7 @@ def test_slope_hold_at_neutral(tmp_path):
     creep = {}
     for model in ("hydrostatic", "torque"):
         d = _step_run(tmp_path, linear=0.0, duration=5.0, extra=SLOPE, drivetrain_model=model)
-        t, x = d["time"], d["base.position.x"]
+        t, x = d["time"], d["plant.base.position.x"]
         i3 = np.searchsorted(t, 3.0)
         creep[model] = (x[-1] - x[i3]) / (t[-1] - t[i3])
     assert abs(creep["hydrostatic"]) < 0.01
@@ -226,8 +226,8 @@ def test_in_place_turns_symmetric_without_spring_back(tmp_path):
     rate, spring = {}, {}
     for turn in (1.0, -1.0):
         d = _step_run(tmp_path, linear=0.0, turn=turn, on=1.0, off=4.0, duration=6.0)
-        t, yaw = d["time"], np.degrees(d["base.yaw"])
-        yr = np.degrees(d["base.omega_world.z"])
+        t, yaw = d["time"], np.degrees(d["plant.base.yaw"])
+        yr = np.degrees(d["plant.base.omega_world.z"])
         rate[turn] = float(np.mean(yr[(t > 3.0) & (t < 4.0)]))
         after = yaw[t > 4.0]
         extreme = after.max() if rate[turn] > 0 else after.min()

@@ -18,7 +18,7 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_helpers import Instance, fmus  # noqa: E402,F401 (fixture)
-from harness import build  # noqa: E402
+from harness.fmu import build  # noqa: E402
 from ssmm_core import arm_pid, drivetrain  # noqa: E402
 
 TMAX = 1976.4
@@ -43,7 +43,7 @@ def test_model_description_complete(fmus):
                 assert v.unit in units, v.name
         assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
         assert md.author and md.version and md.license and md.copyright
-        assert "harness.build" in md.generationTool
+        assert "harness.fmu.build" in md.generationTool
         assert md.defaultExperiment is not None and md.defaultExperiment.stepSize
         assert md.initialUnknowns
         with zipfile.ZipFile(fmus[key]["path"]) as zf:
@@ -351,6 +351,8 @@ def test_fmu_uses_bundled_ssmm_core_in_fresh_process(fmus, tmp_path):
 
 # ---- build errors ----------------------------------------------------------------------------
 def test_build_errors_are_clear(tmp_path):
+    """Bad-input checks: a missing or broken script, a class that is not an SsmmSlave and every
+    kind of incomplete declaration each give a BuildError naming the script and the variable."""
     with pytest.raises(build.BuildError, match="ssmm_nonexistent"):
         build.find_scripts(["nonexistent"])
     broken = tmp_path / "ssmm_broken.py"
@@ -361,51 +363,80 @@ def test_build_errors_are_clear(tmp_path):
     empty.write_text("x = 1\n")
     with pytest.raises(build.BuildError, match="Fmi2Slave"):
         build.build_fmu(empty, tmp_path)
-    nounit = tmp_path / "ssmm_nounit.py"
-    nounit.write_text(textwrap.dedent('''
-        from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+    plain = tmp_path / "ssmm_plain.py"
+    plain.write_text(textwrap.dedent('''
+        from pythonfmu import Fmi2Slave
 
-        class SsmmNoUnit(Fmi2Slave):
-            FMI_UNITS = {}
-            FMI_OUTPUT_DEPENDENCIES = {"y": []}
-
-            def __init__(self, **kwargs):
-                super().__init__(**kwargs)
-                self.y = 0.0
-                self.register_variable(Real("y", causality=Fmi2Causality.output, description="y"))
-
+        class SsmmPlain(Fmi2Slave):
             def do_step(self, t, h):
                 return True
     '''))
-    with pytest.raises(build.BuildError, match="'y' has no unit"):
-        build.build_fmu(nounit, tmp_path)
-    assert not (tmp_path / "SsmmNoUnit.fmu").exists()
+    with pytest.raises(build.BuildError, match="SsmmPlain does not derive from SsmmSlave"):
+        build.build_fmu(plain, tmp_path)
+    # what the variables declare at registration (SsmmSlave.add) is checked by SsmmSlave.to_xml
+    _copy_slave_helpers(tmp_path)
+    undeclared = tmp_path / "ssmm_undeclared.py"
+    undeclared.write_text(textwrap.dedent('''
+        import os
+        import sys
+
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from _fmu_bundle import Bundle
+        SsmmSlave = Bundle(__file__).slave_base().SsmmSlave
+        from pythonfmu import Fmi2Causality
+
+        class SsmmUndeclared(SsmmSlave):
+            def __init__(self, **kwargs):
+                super().__init__(**kwargs)
+                self.add("u", Fmi2Causality.input, "an input in an unknown unit", unit="furlong")
+                self.add("y", Fmi2Causality.output, "no unit", depends_on=["z"])
+                self.add("w", Fmi2Causality.output, "no dependencies", unit="s")
+                self.add("k", Fmi2Causality.parameter, "a parameter", unit="s", depends_on=["u"])
+
+            def step(self, t, h):
+                return None
+    '''))
+    with pytest.raises(build.BuildError) as err:
+        build.build_fmu(undeclared, tmp_path)
+    message = str(err.value)
+    for problem in ("ssmm_undeclared.py", "unit 'furlong' of 'u'", "Real variable 'y' has no unit",
+                    "output 'y' depends on 'z', which is not an input",
+                    "output 'w' declares no dependencies", "'k' declares depends_on but is not an output"):
+        assert problem in message
+    assert not (tmp_path / "SsmmUndeclared.fmu").exists()
+
+
+def _copy_slave_helpers(folder):
+    """The helper modules of fmu_src (SsmmSlave and the start-up) copied into ``folder``."""
+    for helper in build.helper_modules(build.FMU_SRC / "ssmm_signals.py"):
+        (folder / helper.name).write_bytes(helper.read_bytes())
 
 
 def test_helper_modules_next_to_script_are_bundled(tmp_path):
     src = tmp_path / "src"
     src.mkdir()
+    _copy_slave_helpers(src)
     (src / "_ssmm_test_base.py").write_text(textwrap.dedent('''
-        from pythonfmu import Fmi2Slave
-
-        class Base(Fmi2Slave):
-            def do_step(self, t, h):
-                self.y += h
-                return True
+        def advance(y, h):
+            return y + h
     '''))
     (src / "ssmm_helper_user.py").write_text(textwrap.dedent('''
-        from pythonfmu import Fmi2Causality, Real
-        from _ssmm_test_base import Base
+        import os
+        import sys
 
-        class SsmmHelperUser(Base):
-            FMI_UNITS = {"y": "s"}
-            FMI_OUTPUT_DEPENDENCIES = {"y": []}
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from _fmu_bundle import Bundle
+        SsmmSlave = Bundle(__file__).slave_base().SsmmSlave
+        from pythonfmu import Fmi2Causality
+        from _ssmm_test_base import advance
 
+        class SsmmHelperUser(SsmmSlave):
             def __init__(self, **kwargs):
                 super().__init__(**kwargs)
-                self.y = 0.0
-                self.register_variable(Real("y", causality=Fmi2Causality.output,
-                                            description="elapsed time"))
+                self.add("y", Fmi2Causality.output, "elapsed time", unit="s", depends_on=[])
+
+            def step(self, t, h):
+                self.values["y"] = advance(self.values["y"], h)
     '''))
     fmu = build.build_fmu(src / "ssmm_helper_user.py", tmp_path / "out")
     with zipfile.ZipFile(fmu) as zf:

@@ -269,7 +269,7 @@ def test_build_without_a_c_compiler_keeps_pythonfmus_binary(tmp_path, monkeypatc
     import json
     import zipfile
 
-    from harness import build, native
+    from harness.fmu import build, native
 
     monkeypatch.setattr(native, "find_compiler", lambda: None)
     fmu = build.build_fmu(build.FMU_SRC / "ssmm_drivetrain.py", tmp_path)
@@ -290,7 +290,7 @@ def test_built_fmu_has_the_loader_and_its_manifest(fmus):  # noqa: F811
     import json
     import zipfile
 
-    from harness import native
+    from harness.fmu import native
 
     with zipfile.ZipFile(fmus["dynamics"]["path"]) as z:
         names = set(z.namelist())
@@ -306,7 +306,7 @@ def test_bundle_digest_covers_the_parameter_file(tmp_path):
     (the parameter file) must change the digest, or a rebuilt FMU would run the cached copy's
     old parameters. Compiled caches do not count. (Found when a parameter edit reached the
     FMU-free runner but not the FMUs.)"""
-    from harness import build
+    from harness.fmu import build
 
     pkg = tmp_path / "ssmm_core"
     (pkg / "data").mkdir(parents=True)

@@ -8,9 +8,10 @@ import pytest
 
 pytest.importorskip("fmpy")
 
-from harness import experiment, regress  # noqa: E402
-from harness.master import RunError  # noqa: E402
-from harness.scenario import ScenarioError, list_scenarios, load_scenario  # noqa: E402
+from harness.cosim import experiment
+from harness.studies import regress  # noqa: E402
+from harness.cosim.master import RunError  # noqa: E402
+from harness.scenarios import ScenarioError, list_scenarios, load_scenario  # noqa: E402
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 from ssmm_core.contact import parse_terrain  # noqa: E402
 
@@ -96,7 +97,7 @@ def test_communication_step_convergence(fmu_dir, tmp_path):
 
 
 def test_fmu_outputs_match_the_references(fmu_dir):
-    """`ssmm regress`: the thesis scenarios against tests/reference (see harness/regress.py)."""
+    """`ssmm regress`: the thesis scenarios against tests/reference (see harness/studies/regress.py)."""
     assert regress.REFERENCE_DIR.is_dir(), "no references: run `ssmm regress --update`"
     assert regress.check_all(fmu_dir) == {}
 
@@ -135,7 +136,7 @@ def test_euler_integrator_parameter(fmu_dir, tmp_path):
 
 
 def test_calibration_settings_are_parsed_or_refused():
-    from harness import calibrate
+    from harness.studies import calibrate
     assert calibrate.parse_setting("Kt=1e5, Dt=1.2e4,T=2,turn_gain=0.6") == {
         "plant": {"contact.Kt": 1e5, "contact.Dt": 1.2e4}, "pid": {"dead_time": 2.0},
         "drivetrain": {"turn_gain": 0.6}}
@@ -149,7 +150,7 @@ def test_calibrated_contact_reproduces_the_thesis_turn_rates():
     """The parameter file's mu, Kt, Dt give the thesis's in-place turn rates, 37 +- 2 deg/s
     unloaded and 27 +- 2 deg/s with 400 kg (§4.1), with ssmm_core alone; with the stiff
     spatial_v2 default (Kt = K, Dt = D) and mu = 0.8 the loaded machine stalls."""
-    from harness import calibrate
+    from harness.studies import calibrate
     rows = {r.what: r for r in calibrate.scan_rows(calibrate.parse_setting(""))}
     unloaded, loaded = rows["in-place turn rate, unloaded"], rows["in-place turn rate, 400 kg"]
     assert unloaded.simulated == pytest.approx(37.0, abs=2.0)

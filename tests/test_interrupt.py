@@ -1,5 +1,5 @@
 """Ctrl-C: a run stops at the next communication point with results.csv complete up to it,
-run.json marked interrupted, one line said and exit status 130 (harness.master._StopOnInterrupt,
+run.json marked interrupted, one line said and exit status 130 (harness.cosim.master._StopOnInterrupt,
 harness.cli.main). Independent checks: the signal is a real SIGINT to a real `ssmm run`; the
 rows are checked against the header and the scenario's communication step."""
 import json
@@ -11,7 +11,9 @@ import time
 
 import pytest
 
-from harness import cli, master, report
+from harness import cli
+from harness.cosim import master
+from harness.results import report
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 pytest.importorskip("fmpy")

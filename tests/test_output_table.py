@@ -20,10 +20,11 @@ from fmpy import read_model_description  # noqa: E402
 from pythonfmu.builder import get_model_description  # noqa: E402
 
 from fmu_helpers import fmu_dir, fmus  # noqa: E402,F401 (fixtures)
-from harness import build, experiment, fmi_description, master  # noqa: E402
+from harness.fmu import build  # noqa: E402
+from harness.cosim import experiment, master  # noqa: E402
 from harness.results import read_csv  # noqa: E402
-from harness.scenario import load_scenario  # noqa: E402
-from harness.system import ssmm_system  # noqa: E402
+from harness.scenarios import load_scenario  # noqa: E402
+from harness.cosim.system import ssmm_system  # noqa: E402
 from ssmm_core import dynamics, model as core_model, plant, units  # noqa: E402
 from ssmm_core.model import cat262c, three_link_arm_machine  # noqa: E402
 from ssmm_core.simulator import Simulator, initial_state  # noqa: E402
@@ -146,15 +147,15 @@ def test_kernel_contact_slots_at_rest():
 
 def _three_link_fmu_description(monkeypatch, tmp_path):
     """The plant FMU's model description for the three-link machine, produced in this process
-    the way ``harness.build`` does (pythonfmu's own ``get_model_description`` of the FMU class,
-    then our post-processor) with the FMU script's machine swapped: the shipped FMU is built for
-    the one-link Cat 262C."""
+    the way pythonfmu does when ``harness.fmu.build`` builds the FMU (its ``get_model_description``
+    of the FMU class: ``SsmmSlave.to_xml``) with the FMU script's machine swapped: the shipped FMU
+    is built for the one-link Cat 262C."""
     monkeypatch.setattr(core_model, "cat262c", three_link_arm_machine)
     script = build.FMU_SRC / "ssmm_dynamics.py"
-    cls, doc = build.load_slave_class(script)
+    cls, _ = build.load_slave_class(script)
     _, xml = get_model_description(script, "_ssmm_three_link_dynamics", cls.__name__)
     path = tmp_path / "modelDescription.xml"
-    path.write_bytes(fmi_description.postprocess_xml(ET.tostring(xml), fmi_description.meta_from_class(cls, doc)))
+    path.write_bytes(ET.tostring(xml, encoding="utf-8"))
     return read_model_description(str(path))
 
 

@@ -1,4 +1,4 @@
-"""harness.plots and harness.report on synthetic run folders whose analytic values are known."""
+"""harness.results.plots and harness.results.report on synthetic run folders whose analytic values are known."""
 import csv
 import html
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import plots, report
+from harness.results import plots, report
 from ssmm_core.model import cat262c
 from ssmm_core.plant import output_table
 
@@ -17,7 +17,7 @@ G = 9.81
 R_WHEEL = 0.45
 DEG = math.pi / 180
 
-# the columns of results.csv as harness.master writes them
+# the columns of results.csv as harness.cosim.master writes them
 INPUTS = ["joystick.accelerator", "joystick.linear", "joystick.turn", "arm.reference",
           "terrain.normal.x", "terrain.normal.y", "terrain.normal.z", "terrain.offset"]
 PLANT = [o.name for o in output_table(cat262c()) if o.kind == "Real"]  # the one output table
@@ -231,8 +231,8 @@ def test_plot_run_writes_figures(full_set, tmp_path):
 def test_left_turn_contact_points_figure(tmp_path):
     """ssmm validate records the turn mirrored to the left (validation.left_turn) with per-point
     forces; a run folder with that file gets the per-contact-point fig. 4.9."""
-    from harness import validation
-    from harness.scenario import load_scenario
+    from harness.studies import validation
+    from harness.scenarios import load_scenario
 
     turn = load_scenario("turn")
     left = validation.left_turn(turn)

@@ -1,11 +1,11 @@
-"""The self-contained SSP archive of a scenario (harness.ssp, ``ssmm export-ssp``).
+"""The self-contained SSP archive of a scenario (harness.cosim.ssp, ``ssmm export-ssp``).
 
 Kinds of check:
 
 * independent tools: the archive of the straight, in-place turn and slope scenarios runs
   unchanged in OSP libcosim (libcosimpy), in Ecos (its Python API and its ``ecos`` CLI) and in
   our master, and all agree with our master on the key signals of the regression
-  (harness.regress.KEY_SIGNALS) within the regression band over the whole run;
+  (harness.studies.regress.KEY_SIGNALS) within the regression band over the whole run;
 * independent schema: the SSD validates against the SSP 1.0 XSDs fmpy ships;
 * self-consistency (guards against change): our master on the archive gives the numbers of the
   ordinary run with system inputs (the signal FMU plays exactly the scenario's inputs);
@@ -21,9 +21,11 @@ import numpy as np
 import pytest
 
 from fmu_helpers import ecos, fmu_dir, fmus  # noqa: F401 - session fixtures
-from harness import cli, regress, ssp
-from harness.experiment import run_scenario
-from harness.scenario import load_scenario
+from harness import cli
+from harness.studies import regress
+from harness.cosim import ssp
+from harness.cosim.experiment import run_scenario
+from harness.scenarios import load_scenario
 
 TOOL_SCENARIOS = ("straight", "turn", "slope")
 SAMPLE = regress.REFERENCE_INTERVAL  # s between compared samples
@@ -124,7 +126,7 @@ def test_read_ssp_refuses_what_it_cannot_run(tmp_path, fmu_dir):
     bad.write_text("not a zip")
     with pytest.raises(ssp.SspError, match="not an SSP archive"):
         ssp.read_ssp(bad)
-    from harness.system import ssmm_system
+    from harness.cosim.system import ssmm_system
     with pytest.raises(ssp.SspError, match="inputs at its boundary"):
         ssp.export_ssp(ssmm_system(), fmu_dir, tmp_path / "open.ssp")
 

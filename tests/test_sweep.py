@@ -1,4 +1,4 @@
-"""Parameter sweeps on Dask (harness.sweep): grid expansion and names without a cluster, then
+"""Parameter sweeps on Dask (harness.studies.sweep): grid expansion and names without a cluster, then
 short sweeps of the three FMUs on a 2-worker LocalCluster: results in grid order, back on the
 client (an fsspec memory:// URL no worker can write to), a killed worker and a rerun losing
 nothing and recomputing nothing finished."""
@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from harness import sweep
-from harness.experiment import system_for
-from harness.scenario import ScenarioError, load_scenario
+from harness.studies import sweep
+from harness.cosim.experiment import system_for
+from harness.scenarios import ScenarioError, load_scenario
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 

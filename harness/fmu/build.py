@@ -1,4 +1,4 @@
-"""Build the SSMM FMUs: ``python -m harness.build [--out build] [names...]``.
+"""Build the SSMM FMUs (the command is ``ssmm build [--out build] [--no-validate] [names...]``).
 
 Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For each script
 :func:`build_fmu`
@@ -6,45 +6,49 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
 1. imports the script and finds its slave class (clear :class:`BuildError` if it is missing,
    broken or ambiguous);
 2. stages a clean copy of the ``ssmm_core`` package (no caches), a ``requirements.txt``
-   (numpy, scipy, numba: what ``pythonfmu deploy`` installs) and the private helper modules
-   ``_*.py`` next to the script (e.g. ``fmu_src/_slave_base.py``), and builds the FMU with
-   ``pythonfmu.builder.FmuBuilder.build_FMU``; all of them end up in the FMU's ``resources``
-   folder (on ``sys.path`` when the FMU runs), where the slave script imports them from;
-3. post-processes modelDescription.xml with :mod:`harness.fmi_description` from the slave's
-   ``FMI_*`` class attributes (units, dependencies, initial unknowns, default experiment,
-   capabilities, metadata) and adds ``documentation/index.html``;
-4. installs the native loader (:mod:`harness.native`: the FMU then loads in C/C++ hosts too)
-   and ``resources/ssmm_fmu.json``, the manifest ``fmu_src/_fmu_bundle.py`` reads: the digest
-   of the bundled Python code (its private import name) and the Python it was built with;
-5. runs ``fmpy.validation.validate_fmu`` and fails on any problem.
+   (numpy, scipy, numba: what ``pythonfmu deploy`` installs), the private helper modules
+   ``_*.py`` next to the script (e.g. ``fmu_src/_slave_base.py``) and ``ssmm_fmu.json``, the
+   manifest ``fmu_src/_fmu_bundle.py`` reads (the digest of the bundled Python code, its
+   private import name; the Python it was built with; version and generation tool); all of
+   them end up in the FMU's ``resources`` folder (on ``sys.path`` when the FMU runs);
+3. writes ``documentation/index.html`` (:mod:`harness.fmu.description`) from the model
+   description of an instance of the slave: ``SsmmSlave.to_xml`` completes pythonfmu's with
+   the units and dependencies each variable declared when it was registered, and names every
+   incomplete variable (a :class:`BuildError` here);
+4. builds the FMU with ``pythonfmu.builder.FmuBuilder.build_FMU`` (which writes the model
+   description from the same ``to_xml``, and the slave's ``FMI_OPTIONS`` capability flags);
+5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too);
+6. runs ``fmpy.validation.validate_fmu`` and fails on any problem.
 
 ``names`` on the command line select scripts: ``drivetrain``, ``ssmm_drivetrain`` or a path.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import importlib.util
 import inspect
+import io
 import json
 import shutil
 import sys
 import tempfile
+import zipfile
 from pathlib import Path
 
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
-from . import fmi_description, native
+from harness.fmu import description, native
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FMU_SRC = REPO / "fmu_src"
 CORE_DIR = Path(ssmm_core.__file__).resolve().parent
 DEFAULT_OUT = REPO / "build"
 #: runtime requirements written to resources/requirements.txt (read by ``pythonfmu deploy``)
 REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.58")
+MANIFEST = "ssmm_fmu.json"  # the name fmu_src/_fmu_bundle.py reads
 
 __all__ = ["BuildError", "build_fmu", "build_all", "find_scripts", "helper_modules",
-           "load_slave_class", "main"]
+           "load_slave_class"]
 
 
 class BuildError(RuntimeError):
@@ -55,8 +59,8 @@ def _project_version() -> str:
     try:
         from importlib.metadata import version
         return version("ssmm")
-    except Exception:  # noqa: BLE001
-        return fmi_description.DEFAULT_META["version"]
+    except Exception:  # noqa: BLE001 - not installed: run from the source tree
+        return "0.1.0"
 
 
 def find_scripts(names=None) -> list[Path]:
@@ -116,13 +120,17 @@ def helper_modules(script: Path) -> list[Path]:
                   if not p.name.startswith("__") and p.resolve() != Path(script).resolve())
 
 
-def _stage(tmp: Path, script: Path) -> list[Path]:
+def _stage(tmp: Path, script: Path, manifest: dict) -> list[Path]:
+    """Stage the project files of ``script``'s FMU in ``tmp``; the manifest gets the digest of
+    the others (the manifest itself is not part of it)."""
     core = tmp / "ssmm_core"
     shutil.copytree(CORE_DIR, core, ignore=shutil.ignore_patterns(
         "__pycache__", "*.pyc", "*.nbi", "*.nbc", "*.so.tmp"))
     req = tmp / "requirements.txt"
     req.write_text("\n".join(REQUIREMENTS) + "\n")
-    return [core, req, *helper_modules(script)]
+    files = [core, req, *helper_modules(script)]
+    (tmp / MANIFEST).write_text(json.dumps({**manifest, "digest": _digest([script, *files])}, indent=1))
+    return [*files, tmp / MANIFEST]
 
 
 def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True) -> Path:
@@ -138,12 +146,13 @@ def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True) -> Path:
         fmu = _build(script, Path(out_dir))
     finally:
         # pythonfmu imports the script by its bare name and prepends paths: undo both (and drop
-        # helper modules first imported here), so an FMU loaded later in this process imports
-        # its own resources copy
+        # helper modules and the staged copy's private ssmm_core_<digest>, _slave_base_<digest>
+        # first imported here), so an FMU loaded later in this process imports its own resources copy
         sys.path[:] = saved_path
         private = {script.stem, *(h.stem for h in helper_modules(script))}
         for name in set(sys.modules) - saved_modules:
-            if name.split(".")[0] in private:
+            top = name.split(".")[0]
+            if top in private or top.startswith(("ssmm_core_", "_slave_base_")):
                 del sys.modules[name]
     if validate:
         from fmpy.validation import validate_fmu
@@ -158,36 +167,37 @@ def _build(script: Path, out_dir: Path) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     cls, module_doc = load_slave_class(script)
-    meta = fmi_description.meta_from_class(cls, module_doc)
+    if not any(base.__name__ == "SsmmSlave" for base in cls.__mro__):
+        raise BuildError(f"{script.name}: {cls.__name__} does not derive from SsmmSlave "
+                         "(fmu_src/_slave_base.py), whose to_xml writes the units and dependencies")
     version = _project_version()
-    meta.attributes.setdefault("version", version)
-    if meta.attributes.get("version") == fmi_description.DEFAULT_META["version"]:
-        meta.attributes["version"] = version
-    meta.generation_tool = f"ssmm harness.build {version}"
     python = native.python_record()
     try:
         loader = native.compile_loader(python)
     except native.LoaderError as exc:
         raise BuildError(f"{script.name}: {exc}") from exc
+    manifest = {"model_identifier": cls.__name__,  # pythonfmu's modelIdentifier is the class name
+                "loader": loader is not None, "python": python, "version": version,
+                "generation_tool": f"ssmm harness.fmu.build {version}"}
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="ssmm_fmu_") as tmp:
-        project_files = _stage(Path(tmp), script)
-        digest = _digest([script, *project_files])
+        project_files = _stage(Path(tmp), script, manifest)
+        docs = Path(tmp, "documentation")
+        docs.mkdir()
+        try:  # the model description as pythonfmu will write it: strict, names what is missing
+            xml = cls(instance_name="documentation", resources=tmp).to_xml()
+        except Exception as exc:  # noqa: BLE001
+            raise BuildError(f"{script.name}: {exc}") from exc
+        (docs / "index.html").write_text(description.documentation_html(
+            xml, description.documentation_text(cls, module_doc)), encoding="utf-8")
         try:
-            fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=project_files,
-                                       **meta.options)
+            fmu = Path(FmuBuilder.build_FMU(script, dest=out_dir, project_files=project_files,
+                                            documentation_folder=docs,
+                                            **getattr(cls, "FMI_OPTIONS", {})))
         except Exception as exc:  # noqa: BLE001
             raise BuildError(f"{script.name}: pythonfmu build failed: {exc!r}") from exc
-    fmu = Path(fmu)
-    identifier = _model_identifier(fmu)
-    manifest = {"model_identifier": identifier, "digest": digest, "loader": loader is not None,
-                "python": python, "generation_tool": meta.generation_tool}
-    extra = {"resources/ssmm_fmu.json": json.dumps(manifest, indent=1).encode()}
-    rename = {}
     if loader is not None:
-        binary = f"binaries/linux64/{identifier}.so"
-        rename[binary] = f"binaries/linux64/{native.WRAPPER_NAME}"
-        extra[binary] = loader
+        _install_loader(fmu, cls.__name__, loader)
     else:
         print(f"warning: {script.name}: no C compiler (cc, gcc, clang, $CC or 'pip install ziglang'): "
               f"{fmu.name} keeps pythonfmu's binary and loads only in Python hosts such as fmpy",
@@ -195,12 +205,25 @@ def _build(script: Path, out_dir: Path) -> Path:
     if not python["libpython"]:
         print(f"warning: this Python has no shared libpython: {fmu.name} runs in C/C++ hosts only "
               "with SSMM_LIBPYTHON set to a libpython of the same version", file=sys.stderr)
-    try:
-        fmi_description.postprocess_fmu(fmu, meta, extra=extra, rename=rename)
-    except fmi_description.DescriptionError as exc:
-        fmu.unlink(missing_ok=True)
-        raise BuildError(f"{script.name}: {exc}") from exc
     return fmu
+
+
+def _install_loader(fmu: Path, identifier: str, loader: bytes):
+    """Put the native loader where pythonfmu put its wrapper binary, and the wrapper beside it
+    under the name the loader opens. The one edit of the finished archive: pythonfmu has no
+    hook to choose the binary it packs."""
+    binary = f"binaries/linux64/{identifier}.so"
+    with zipfile.ZipFile(fmu) as zf:
+        entries = [(info, zf.read(info)) for info in zf.infolist()]
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
+        for info, data in entries:
+            if info.filename == binary:
+                info.filename = f"binaries/linux64/{native.WRAPPER_NAME}"
+            info.compress_type = zipfile.ZIP_DEFLATED  # pythonfmu stores its entries uncompressed
+            out.writestr(info, data)
+        out.writestr(binary, loader)
+    fmu.write_bytes(buf.getvalue())
 
 
 def _digest(paths) -> str:
@@ -219,12 +242,6 @@ def _digest(paths) -> str:
     return h.hexdigest()[:16]
 
 
-def _model_identifier(fmu: Path) -> str:
-    from fmpy import read_model_description
-
-    return read_model_description(str(fmu)).coSimulation.modelIdentifier
-
-
 def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``); return the .fmu paths.
 
@@ -241,22 +258,3 @@ def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Pa
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))
     return built
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m harness.build", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default: build/)")
-    parser.add_argument("--no-validate", action="store_true", help="skip fmpy validation")
-    parser.add_argument("names", nargs="*", help="FMUs to build (default: every fmu_src/ssmm_*.py)")
-    args = parser.parse_args(argv)
-    try:
-        for fmu in build_all(args.out, args.names, validate=not args.no_validate):
-            print(fmu)
-    except BuildError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

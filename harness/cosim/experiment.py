@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,11 +11,11 @@ from ssmm_core import dynamics
 from ssmm_core.contact import terrain_text
 from ssmm_core.model import cat262c, load_parameters
 
-from .master import RunResult, run_system
-from .scenario import Scenario, ScenarioError, check_scenario, set_value
-from .system import System, ssmm_system
+from harness.cosim.master import RunResult, run_system
+from harness.cosim.system import FMU_FILES, System, ssmm_system
+from harness.scenarios import Scenario, ScenarioError, check_scenario, set_value
 
-DEFAULT_FMU_DIR = Path(__file__).resolve().parents[1] / "build"
+DEFAULT_FMU_DIR = Path(__file__).resolve().parents[2] / "build"
 DEFAULT_CONTACT_POINTS = 32  # per wheel, the plant FMU's default (ssmm_core.plant.PlantParameters)
 
 
@@ -50,6 +51,16 @@ def with_configuration(scenario: Scenario, name: str) -> Scenario:
     return out
 
 
+def ensure_fmus(fmu_dir=DEFAULT_FMU_DIR, rebuild=False):
+    """Build the FMUs into ``fmu_dir`` if one is missing (or all, with ``rebuild``)."""
+    from harness.fmu import build
+
+    fmu_dir = Path(fmu_dir)
+    if rebuild or not all((fmu_dir / f).exists() for f in FMU_FILES.values()):
+        print(f"building the FMUs into {fmu_dir} ...", file=sys.stderr)
+        build.build_all(fmu_dir)
+
+
 def system_for(scenario: Scenario, out_dir, contact_points=None, step=None) -> System:
     """The SSMM system configured for a scenario (load, terrain, arm start, overrides);
     ``contact_points`` and ``step`` (a command line's) win over the scenario's."""
@@ -73,9 +84,9 @@ STALE = ("run.json", "report.html", "results.csv", "terrain.toml")  # terrain.to
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,
                  step=None, progress=True) -> RunResult:
     """Run one scenario through the three-FMU co-simulation into ``out_dir``. The values are
-    checked first (:func:`harness.scenario.check_scenario`, ScenarioError before anything runs);
+    checked first (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs);
     the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
-    run at the next communication point (:class:`harness.master.Interrupted`)."""
+    run at the next communication point (:class:`harness.cosim.master.Interrupted`)."""
     checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where))
     if contact_points is not None:
         set_value(checked, "plant.contact_points_per_wheel", contact_points, "contact_points")

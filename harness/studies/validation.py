@@ -4,8 +4,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from . import core_run, experiment, report
-from .scenario import load_scenario
+from harness.cosim import core_run, experiment
+from harness.results import report
+from harness.scenarios import load_scenario
 
 #: run folder -> (scenario, contact points per wheel)
 VALIDATION_RUNS = {

@@ -31,7 +31,7 @@ from ssmm_core import units
 from ssmm_core.drivetrain import MODELS as DRIVETRAIN_MODELS
 from ssmm_core.model import CONTACT_LAYOUTS
 
-SCENARIO_DIR = Path(str(resources.files("harness").joinpath("scenarios")))
+SCENARIO_DIR = Path(str(resources.files("harness.scenarios")))
 
 #: unit name -> (SI unit, factor to SI): the registry's units (``ssmm_core.units``); "1" is not
 #: one (a dimensionless value is a plain number)
@@ -281,7 +281,7 @@ class Scenario:
     text: str = ""
 
     def inputs_at(self, t: float) -> dict:
-        """System input values (harness.system.SSMM_INPUTS names) at time t."""
+        """System input values (harness.cosim.system.SSMM_INPUTS names) at time t."""
         return {name: float(values[0]) for name, values in self.inputs_on(np.array([t])).items()}
 
     def inputs_on(self, times) -> dict:

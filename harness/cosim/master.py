@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import Scenario
-from .system import System
+from harness.scenarios import Scenario
+from harness.cosim.system import System
 
 
 class RunError(RuntimeError):
@@ -135,7 +135,7 @@ def capturing_callbacks(messages: list):
     return cb
 
 
-class _Instance:
+class Instance:
     """One component: an instantiated FMU2Slave with its variables and captured log."""
 
     def __init__(self, component, fmu_dir: Path, unzip_root: Path, start, stop):
@@ -282,7 +282,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     stopped_at = None  # the step index the run stopped at after Ctrl-C
     try:
         for comp in system.components:
-            instances[comp.name] = _Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
+            instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
         for inst in instances.values():
             if inst.errors():
                 raise RunError(f"{inst.name}: " + "; ".join(inst.errors()))

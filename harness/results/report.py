@@ -3,7 +3,7 @@
 ``validation_rows(set_dir)`` computes the table (docs/conventions.md, "Validation targets") from the run
 folders in ``set_dir`` (``straight``, ``straight_cp64``, ``straight_cp128``, ``turn``,
 ``turn_loaded``, ``straight_loaded``, ``circle``); ``write_report(set_dir)`` writes it as HTML with
-the figures of :mod:`harness.plots`; ``report_single_run(run_dir)`` does the same for one run.
+the figures of :mod:`harness.results.plots`; ``report_single_run(run_dir)`` does the same for one run.
 Every simulated number is computed here from results.csv; only the thesis values are constants.
 """
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import plots
-from .plots import P
+from harness.results import plots
+from harness.results.plots import P
 
 #: Thesis values (Aguilera-Marinovic 2014, chapter 4; docs/conventions.md, "Validation targets"):
 #: key -> (text shown in the report, number compared against or None, unit).
@@ -366,8 +366,8 @@ def _html(title, rows, runs, images, base, extra=""):
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>"
             "<p>Every simulated number is computed from the results.csv of the runs in this folder "
-            "(<code>harness.report</code>); the thesis column quotes Aguilera-Marinovic (2014), chapter 4. "
-            f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.report.TOLERANCE</code>.</p>"
+            "(<code>harness.results.report</code>); the thesis column quotes Aguilera-Marinovic (2014), chapter 4. "
+            f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.results.report.TOLERANCE</code>.</p>"
             f"<h2>Thesis values and simulation</h2>{_table(rows)}<h2>Runs</h2>{_meta_table(runs)}"
             f"{extra}<h2>Figures</h2>{imgs}</body></html>")
 
@@ -379,7 +379,7 @@ def write_report(set_dir, out=None) -> Path:
     out = Path(out) if out is not None else set_dir / "report.html"
     runs = load_set(set_dir)
     if not runs:  # a report of nothing would read "0 of 0 judged rows" as if it were one
-        from .scenario import ScenarioError
+        from harness.scenarios import ScenarioError
         raise ScenarioError(f"{set_dir}: no runs in this folder (no results.csv in it or in its sub-folders); "
                             "give a folder written by 'ssmm run' or 'ssmm validate'")
     plot_dir = set_dir / "plots"
@@ -428,7 +428,7 @@ def report_single_run(run_dir) -> Path:
     rows = [r for r in rows_for(runs) if r.simulated is not None]
     images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
     out = run_dir / "report.html"
-    from .animate import report_section
+    from harness.results.animate import report_section
 
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
                          images, run_dir.resolve(), report_section(run_dir)))

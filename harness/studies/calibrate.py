@@ -1,9 +1,9 @@
 """Calibration scan of the plant's open parameters against the validation table.
 
-``python -m harness.calibrate "Kt=1e5,Dt=1.2e4" "mu=0.6" ...`` runs, for each setting, the
+``ssmm calibrate "Kt=1e5,Dt=1.2e4" "mu=0.6" ...`` runs, for each setting, the
 straight, in-place turn, loaded in-place turn and circle scenarios with ``ssmm_core`` alone (the same
 drivetrain, PID and plant as the FMUs, a few seconds per setting) and prints the validation rows
-of those runs (``harness.report``: speed, distance, turn rates, load distribution): the numbers behind the values chosen in
+of those runs (``harness.results.report``: speed, distance, turn rates, load distribution): the numbers behind the values chosen in
 ``ssmm_core/data/cat262c.toml``. Keys: K, D, mu, Kt, Dt (contact), c and c_arm (wheel and arm viscous friction), T (PID dead time),
 turn_gain, Kp_drive, Ki_drive (hydrostatic drive). ``--configuration thesis-script`` scans over that configuration.
 An empty setting ("") is the parameter file as it is.
@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 
-from . import core_run, report
-from .experiment import CONFIGURATIONS, with_configuration
-from .plots import P
-from .scenario import load_scenario
+from harness.cosim import core_run
+from harness.results import report
+from harness.cosim.experiment import CONFIGURATIONS, with_configuration
+from harness.scenarios import load_scenario
 
 #: setting key -> (scenario table, FMU parameter name)
 KEYS = {"K": ("plant", "contact.K"), "D": ("plant", "contact.D"), "mu": ("plant", "contact.mu"),
@@ -46,7 +46,7 @@ def parse_setting(text: str) -> dict:
 
 def core_runs(setting: dict, integrator="rk4", contact_points=32, configuration="default") -> dict:
     """{report name: run} of the scan's scenarios (``setting`` as from :func:`parse_setting`),
-    in the layout ``harness.report`` reads."""
+    in the layout ``harness.results.report`` reads."""
     runs = {}
     for name, scenario_name in RUNS.items():
         scenario = with_configuration(load_scenario(scenario_name), configuration)
@@ -55,7 +55,7 @@ def core_runs(setting: dict, integrator="rk4", contact_points=32, configuration=
         scenario.drivetrain.update(setting.get("drivetrain", {}))
         data, _ = core_run.run_core(scenario, contact_points)
         run = {"time": data["time"], "load_mass": scenario.load_mass,
-               **{(k if k.startswith("pid.") else P + k): v for k, v in data.items() if k != "time"}}
+               **{k: v for k, v in data.items() if k != "time"}}
         run.update(scenario.inputs_on(data["time"]))
         runs[name] = run
     return runs
@@ -68,8 +68,8 @@ def scan_rows(setting: dict, integrator="rk4", configuration="default") -> list:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m harness.calibrate", description=__doc__.splitlines()[0],
-                                epilog="Example: python -m harness.calibrate '' 'mu=0.8,Kt=1e6,Dt=1000' 'T=1'")
+    p = argparse.ArgumentParser(prog="ssmm calibrate", description=__doc__.splitlines()[0],
+                                epilog="Example: ssmm calibrate '' 'mu=0.8,Kt=1e6,Dt=1000' 'T=1'")
     p.add_argument("settings", nargs="+",
                    help='one scan point each: comma-separated KEY=VALUE over the parameter file, KEY one of '
                         f'{", ".join(KEYS)} (e.g. "mu=1.0,Kt=6e4,Dt=1.5e4"; "" for the file as it is)')

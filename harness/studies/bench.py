@@ -1,4 +1,4 @@
-"""Co-simulation benchmark: ``python -m harness.bench [--scenario straight] [--no-startup]``.
+"""Co-simulation benchmark: ``ssmm bench [--scenario straight] [--no-startup]``.
 
 Prints, measured side by side in one run (interleaved, best of ``--repeat``): wall time and
 real-time factor of a scenario at 32
@@ -8,8 +8,8 @@ with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), t
 the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
 compile cache.
 
-``python -m harness.bench --integrators [NAME ...]`` prints instead an accuracy study
-of the plant integrators, FMU-free (``harness.core_run.run_core``): for each thesis scenario the
+``ssmm bench --integrators [NAME ...]`` prints instead an accuracy study
+of the plant integrators, FMU-free (``harness.cosim.core_run.run_core``): for each thesis scenario the
 largest difference of base x, y (m) and yaw (rad) from a converged reference (RK4 at a 0.125 ms
 internal step) for each candidate (integrator, internal step), against its cost (derivative
 evaluations per simulated second and wall time).
@@ -22,12 +22,13 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
 
-from . import core_run, experiment
-from .scenario import load_scenario
+from harness.cosim import core_run, experiment
+from harness.scenarios import load_scenario
 
 STARTUP = textwrap.dedent("""
     import time
@@ -64,7 +65,7 @@ def startup(fmu_path: Path):
 THESIS_SCENARIOS = ("straight", "straight_loaded", "turn", "turn_loaded", "circle")
 CANDIDATES = (("rk4", 1e-3), ("rk4", 5e-4), ("euler", 1e-3), ("euler", 5e-4), ("euler", 2.5e-4))
 REFERENCE = ("rk4", 1.25e-4)
-STUDY_SIGNALS = ("base.position.x", "base.position.y", "base.yaw")
+STUDY_SIGNALS = ("plant.base.position.x", "plant.base.position.y", "plant.base.yaw")
 
 
 def _core_run(name, integrator, internal_step):
@@ -91,6 +92,117 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
                   f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
 
 
+def _us_per_call(call, n) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        call()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def _ctypes_call():
+    """A ctypes call of a C function copying one double, bound as the master binds fmi2GetReal:
+    the cost of crossing from Python into C, without pythonfmu's way back into Python."""
+    import ctypes
+
+    memmove = ctypes.CDLL(None).memmove
+    memmove.argtypes, memmove.restype = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t), ctypes.c_void_p
+    src, dst = (ctypes.c_double * 1)(1.0), (ctypes.c_double * 1)()
+    return lambda: (memmove(dst, src, 8), dst[:])
+
+
+def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
+    """Where the µs of one communication step go, FMUs against ``ssmm_core`` alone, cruising
+    at the scenario's joystick values at its mid-time: rows ``(what, FMU µs, ssmm_core µs)``,
+    each measured over ``n`` steps (None: no counterpart). The floor row is one fmi2GetReal of
+    a single variable: pythonfmu's C++ -> Python dispatch and fmpy's ctypes call, paid by every
+    fmi2 call whatever the model does."""
+    from harness.cosim.master import Instance, _ports
+
+    c = core_run.core_components(scenario, contact_points)
+    system, step = c.system, c.system.step
+    inputs = scenario.inputs_on(np.array([scenario.duration / 2]))
+    with tempfile.TemporaryDirectory(prefix="ssmm_bench_") as unzip:
+        inst = {comp.name: Instance(comp, fmu_dir, Path(unzip), 0.0, 1e9) for comp in system.components}
+        try:
+            for name, (_, targets) in system.inputs.items():
+                for comp, var in targets:
+                    inst[comp].set_value(var, float(inputs[name][0]))
+            sources = _ports([cn.source for cn in system.connections], inst)
+            targets = _ports([cn.target for cn in system.connections], inst)
+            order = [slot for _, slots in sources for slot in slots]
+            picks = [(port, [order.index(s) for s in slots]) for port, slots in targets]
+            t = [0.0]
+
+            def exchange():
+                values = [v for port, _ in sources for v in port.get()]
+                for port, pick in picks:
+                    port.set([values[i] for i in pick])
+
+            def full_step():
+                exchange()
+                for comp in system.components:
+                    inst[comp.name].do_step(t[0], step)
+                t[0] += step
+
+            for _ in range(settle):
+                full_step()
+            rows = [("communication step, all", _us_per_call(full_step, n), None)]
+            rows.append(("  connections: fmi2GetReal/SetReal", _us_per_call(exchange, n), None))
+            for comp in system.components:
+                def one(comp=comp):
+                    inst[comp.name].do_step(t[0], step)
+                    t[0] += step
+                rows.append((f"  {comp.name}: fmi2DoStep", _us_per_call(one, n), None))
+            floor = _ports([(system.components[-1].name, next(iter(
+                v.name for v in inst[system.components[-1].name].md.modelVariables if v.causality == "output")))], inst)[0][0]
+            rows.append(("floor: one fmi2GetReal of 1 variable", _us_per_call(floor.get, n), None))
+            rows.append(("  of which a ctypes call into C (fmpy's part)", _us_per_call(_ctypes_call(), n), None))
+        finally:
+            for i in inst.values():
+                i.close()
+    # the same work in ssmm_core, on the same kind of state (cruising after the settle steps)
+    sim, drive, pid = c.sim, c.drive, c.pid
+    tau = np.zeros(sim.model.n_joints)
+    joystick = [float(inputs[k][0]) for k in ("joystick.accelerator", "joystick.linear", "joystick.turn")]
+    rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
+    arm = sim.model.arm_bodies[0]
+    state = {"drive": c.drive_state, "pid": c.pid_state}
+
+    def core_plant():
+        sim.advance(step, tau)
+        c.outputs.values()
+
+    def core_drive():
+        state["drive"] = drive.step(state["drive"], *joystick, step, sim.y[rates])
+        tau[:4] = drive.torques(state["drive"])
+
+    def core_pid():
+        reference, angle, rate = float(inputs["arm.reference"][0]), sim.y[sim.layout.joint(arm)], sim.y[sim.layout.joint_rate(arm)]
+        tau[4] = pid.torque(state["pid"], reference, angle, rate)
+        _, state["pid"] = pid.step(state["pid"], reference, angle, rate, step)
+
+    def core_step():
+        core_pid()
+        core_drive()
+        core_plant()
+
+    for _ in range(settle):
+        core_step()
+    core = {"communication step, all": _us_per_call(core_step, n), "  plant: fmi2DoStep": _us_per_call(core_plant, n),
+            "  drivetrain: fmi2DoStep": _us_per_call(core_drive, n), "  pid: fmi2DoStep": _us_per_call(core_pid, n)}
+    return [(what, fmu, core.get(what)) for what, fmu, _ in rows]
+
+
+def print_breakdown(scenario, fmu_dir, contact_points=32):
+    rows = breakdown(scenario, fmu_dir, contact_points)
+    print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
+          "points per wheel, cruising), µs per step:")
+    print(f"  {'':<40} {'FMUs':>9} {'ssmm_core':>10} {'FMI layer':>10}")
+    for what, fmu, core in rows:
+        extra = f"{core:>10.1f} {fmu - core:>+10.1f}" if core is not None else ""
+        print(f"  {what:<40} {fmu:>9.1f} {extra}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="straight")
@@ -102,15 +214,18 @@ def main(argv=None):
     p.add_argument("--integrators", nargs="*", metavar="SCENARIO",
                    help="only the integrator accuracy study (FMU-free), on these scenarios "
                         f"(default: {' '.join(THESIS_SCENARIOS)})")
+    p.add_argument("--breakdown", action="store_true",
+                   help="only where the µs of one communication step go, each FMU against ssmm_core alone")
     args = p.parse_args(argv)
     if args.integrators is not None:
         integrator_study(args.integrators or THESIS_SCENARIOS)
         return
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
-    from .cli import _ensure_fmus
-
-    _ensure_fmus(Path(args.fmus))  # as 'ssmm run': build the FMUs that are missing
+    experiment.ensure_fmus(args.fmus)  # as 'ssmm run': build the FMUs that are missing
+    if args.breakdown:
+        print_breakdown(scenario, Path(args.fmus))
+        return
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
     for integrator in ("rk4", "euler"):

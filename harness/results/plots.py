@@ -1,9 +1,9 @@
 """Figures of a run and of a validation set, after the thesis's chapter 4 (figs. 4.2-4.14).
 
-``plot_run(run_dir)`` draws what fits one run folder (written by ``harness.experiment.run_scenario``);
+``plot_run(run_dir)`` draws what fits one run folder (written by ``harness.cosim.experiment.run_scenario``);
 ``plot_validation(set_dir, out_dir)`` overlays runs of a validation folder (``ssmm validate``).
 The analysis helpers here (windows of steady motion, wheel-centre velocities, spectra) are shared
-with :mod:`harness.report`, so the figures and the validation table use the same numbers.
+with :mod:`harness.results.report`, so the figures and the validation table use the same numbers.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import read_csv
+from harness.results import read_csv
 
 P = "plant."  #: prefix of the plant outputs in results.csv
 WHEELS = ("front right", "rear right", "front left", "rear left")  #: wheel k = 1..4

@@ -1,5 +1,5 @@
-"""Reading the results CSV files: ``results.csv`` of a run (:mod:`harness.master`) and the
-regression references (:mod:`harness.regress`), both in the fmi-cross-check layout: a header of
+"""Reading the results CSV files: ``results.csv`` of a run (:mod:`harness.cosim.master`) and the
+regression references (:mod:`harness.studies.regress`), both in the fmi-cross-check layout: a header of
 quoted names (``"time"``, ``"plant.base.position.x"``, ...), then one row of numbers per
 recorded instant.
 

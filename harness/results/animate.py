@@ -10,7 +10,7 @@ its time (no interpolation: every pose drawn is one the simulation reached).
 
 The video is drawn by matplotlib's 3-D axes (Agg, no display) and encoded by ffmpeg (mp4; gif
 through ffmpeg's palette filter, or Pillow where ffmpeg is absent). The page embeds three.js
-(``harness/assets/three-ssmm.min.js``) and the scene data, so it opens with no network.
+(``harness/results/assets/three-ssmm.min.js``) and the scene data, so it opens with no network.
 """
 from __future__ import annotations
 
@@ -29,9 +29,9 @@ from ssmm_core.contact import Terrain, load_terrain, parse_terrain
 from ssmm_core.model import from_parameters, load_parameters
 from ssmm_core.plant import PlantParameters, contact_parameters
 
-from . import plots
-from .master import Progress
-from .scenario import ScenarioError
+from harness.results import plots
+from harness.cosim.master import Progress
+from harness.scenarios import ScenarioError
 
 P = plots.P
 FORMATS = ("html", "mp4", "gif")
@@ -513,8 +513,8 @@ def page_data(scene: Scene, speed=1.0) -> dict:
 
 
 def asset_text(name) -> str:
-    """The text of a file in harness/assets (the page template, three.js)."""
-    return resources.files("harness").joinpath("assets", name).read_text(encoding="utf-8")
+    """The text of a file in harness/results/assets (the page template, three.js)."""
+    return resources.files("harness.results").joinpath("assets", name).read_text(encoding="utf-8")
 
 
 def write_page(scene: Scene, path, speed=1.0) -> Path:
@@ -524,7 +524,7 @@ def write_page(scene: Scene, path, speed=1.0) -> Path:
     for marker, text in (("/*THREE_JS*/", asset_text("three-ssmm.min.js")), ("__SCENE_JSON__", data),
                          ("__TITLE__", html.escape(f"SSMM run {scene.name}"))):
         if marker not in page:
-            raise AssertionError(f"harness/assets/animate.html lacks the marker {marker}")
+            raise AssertionError(f"harness/results/assets/animate.html lacks the marker {marker}")
         page = page.replace(marker, text, 1)
     path = Path(path)
     path.write_text(page, encoding="utf-8")

@@ -22,9 +22,9 @@ CLI, ``EcosSimulation.init(parameter_set="default")``), hence one shared name. f
 after the first step, so the plant's first step sees the terrain normal (0, 0, 0) and refuses
 it (fmi2Discard), and it ignores parameter bindings.
 
-:func:`read_ssp` turns an archive back into a :class:`harness.system.System` (components,
+:func:`read_ssp` turns an archive back into a :class:`harness.cosim.system.System` (components,
 parameters of the shared set, connections) and its experiment; :func:`run_ssp` runs that system
-with :mod:`harness.master`. The SSD is written and read with lxml and validated against the SSP
+with :mod:`harness.cosim.master`. The SSD is written and read with lxml and validated against the SSP
 1.0 schemas fmpy ships (:func:`validate_ssd`).
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from .system import FMU_FILES, Component, Connection, System
+from harness.cosim.system import FMU_FILES, Component, Connection, System
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -45,7 +45,7 @@ NS = {
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
 #: type of our ssc:Annotation that keeps the communication step (SSP 1.0 has no field for it)
-ANNOTATION_TYPE = "org.ssmm.harness.experiment"
+ANNOTATION_TYPE = "org.ssmm.harness.cosim.experiment"
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
 #: the name of every component's parameter set (Ecos applies a set only by name)
 PARAMETER_SET = "default"
@@ -92,7 +92,7 @@ def self_contained(system: System, scenario) -> System:
 
 def export_scenario_ssp(scenario, fmu_dir, out_path, contact_points=None) -> Path:
     """The self-contained archive of ``scenario`` at ``out_path`` (stop time: its duration)."""
-    from .experiment import system_for
+    from harness.cosim.experiment import system_for
 
     with tempfile.TemporaryDirectory(prefix="ssmm_ssp_") as tmp:
         system = self_contained(system_for(scenario, tmp, contact_points), scenario)
@@ -164,7 +164,7 @@ def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, na
 
     if system.inputs:
         raise SspError(f"the system has inputs at its boundary ({', '.join(system.inputs)}): "
-                       "export a self-contained system (harness.ssp.self_contained)")
+                       "export a self-contained system (harness.cosim.ssp.self_contained)")
     fmu_dir, path = Path(fmu_dir), Path(path)
     variables, units = {}, {}
     for comp in system.components:
@@ -193,7 +193,7 @@ def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, na
         used[comp] |= {v.name for v in vs.values() if v.causality == "output" and v.type != "String"}
 
     root = etree.Element(_q("ssd:SystemStructureDescription"), nsmap=NS, version="1.0", name=name,
-                         generationTool="ssmm harness.ssp",
+                         generationTool="ssmm harness.cosim.ssp",
                          generationDateAndTime=datetime.datetime.now(datetime.timezone.utc)
                          .replace(microsecond=0).isoformat().replace("+00:00", "Z"))
     ssd_system = etree.SubElement(root, _q("ssd:System"), name=name,
@@ -313,7 +313,7 @@ _CONVERT = {"Real": float, "Integer": int, "Boolean": _parse_bool, "String": str
 
 
 def read_ssp(path, parameter_set=PARAMETER_SET):
-    """The :class:`harness.system.System` of an archive written by :func:`export_ssp` (its
+    """The :class:`harness.cosim.system.System` of an archive written by :func:`export_ssp` (its
     components with the values of the named parameter set, its connections, its step) and
     its :func:`default_experiment`."""
     root = _ssd_root(path)
@@ -345,10 +345,10 @@ def read_ssp(path, parameter_set=PARAMETER_SET):
 
 
 def run_ssp(path, out_dir, stop_time=None, progress=False, parameter_set=PARAMETER_SET):
-    """Run an archive with :mod:`harness.master` into ``out_dir`` (results.csv, run.json);
+    """Run an archive with :mod:`harness.cosim.master` into ``out_dir`` (results.csv, run.json);
     stop time: the archive's unless given. Returns the master's RunResult."""
-    from .master import run_system
-    from .scenario import Scenario
+    from harness.cosim.master import run_system
+    from harness.scenarios import Scenario
 
     import numpy as np
 

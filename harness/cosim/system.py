@@ -1,7 +1,7 @@
 """The co-simulated system as data: components, connections, system inputs, communication step.
 
-One :class:`System` drives the fmpy master (:mod:`harness.master`) and is exported as an SSP
-archive (:mod:`harness.ssp`). :func:`ssmm_system` builds the thesis's system (fig. 3.3):
+One :class:`System` drives the fmpy master (:mod:`harness.cosim.master`) and is exported as an SSP
+archive (:mod:`harness.cosim.ssp`). :func:`ssmm_system` builds the thesis's system (fig. 3.3):
 
     joystick ──> drivetrain ──(4 wheel torques)──> plant ──(4 wheel rates)──> drivetrain
     arm reference ──> pid ──(arm torque)──> plant ──(arm angle, rate)──> pid
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
-#: FMU file of each component kind (as written by ``python -m harness.build``)
+#: FMU file of each component kind (as written by ``ssmm build``)
 FMU_FILES = {"plant": "SsmmDynamics.fmu", "drivetrain": "SsmmDrivetrain.fmu", "pid": "SsmmArmPid.fmu",
              "signals": "SsmmSignals.fmu"}  # signals: the scenario's inputs in an exported SSP
 
@@ -72,7 +72,7 @@ SSMM_INPUTS = {
 
 def ssmm_system(plant=None, drivetrain=None, pid=None, step=1e-3) -> System:
     """The thesis's system; ``plant``, ``drivetrain``, ``pid`` are parameter dicts of the FMUs.
-    Update order: drivetrain, pid, plant (see :mod:`harness.master`)."""
+    Update order: drivetrain, pid, plant (see :mod:`harness.cosim.master`)."""
     components = (
         Component("drivetrain", FMU_FILES["drivetrain"], dict(drivetrain or {})),
         Component("pid", FMU_FILES["pid"], dict(pid or {})),

@@ -1,7 +1,7 @@
 """The native part of an SSMM FMU: its loader binary and the record of the Python it runs in.
 
 pythonfmu's Linux binary embeds CPython but is not linked against libpython, so it loads only
-inside a Python process. ``harness.build`` therefore ships it in the FMU as
+inside a Python process. ``harness.fmu.build`` therefore ships it in the FMU as
 ``binaries/linux64/libpythonfmu-export.so`` and puts a small loader of its own
 (``fmu_src/native/fmi2_loader.c``, compiled here) at ``binaries/linux64/<model>.so``: the loader
 brings libpython into the process's global scope, loads the wrapper and forwards the fmi2 calls
@@ -26,7 +26,7 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-LOADER_SOURCE = Path(__file__).resolve().parents[1] / "fmu_src" / "native" / "fmi2_loader.c"
+LOADER_SOURCE = Path(__file__).resolve().parents[2] / "fmu_src" / "native" / "fmi2_loader.c"
 #: the name pythonfmu's own binary gets inside the FMU (the loader opens it by this name)
 WRAPPER_NAME = "libpythonfmu-export.so"
 

@@ -9,7 +9,7 @@ into the component (``plant``, ``pid``, ``drivetrain``) and the FMU parameter (`
 ``pid.dead_time``, ``plant.wheel.friction``); the special name ``load_mass`` sets the scenario's
 load, and thus both the plant's and the PID's. Values may carry units (``pid.dead_time=500 ms``).
 
-Every point is checked (:func:`check_grid`, the checks of :mod:`harness.scenario`) before a Dask
+Every point is checked (:func:`check_grid`, the checks of :mod:`harness.scenarios`) before a Dask
 cluster starts. The points run on a ``LocalCluster`` of ``n_workers`` single-threaded worker
 *processes* (the FMUs run in-process in pythonfmu and must not share a process concurrently),
 created and closed by :func:`sweep`, or on any running Dask scheduler given by address. The
@@ -41,9 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import DEFAULT_FMU_DIR
-from .scenario import COMPONENTS, ScenarioError, check_scenario, load_scenario, parameter, set_value
-from .system import ssmm_system
+from harness.cosim.experiment import DEFAULT_FMU_DIR
+from harness.scenarios import COMPONENTS, ScenarioError, check_scenario, load_scenario, parameter, set_value
+from harness.cosim.system import ssmm_system
 
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
@@ -56,7 +56,7 @@ MARKER = "point.json"
 
 def parse_name(name: str) -> tuple[str | None, str]:
     """``"plant.contact.mu"`` -> ``("plant", "contact.mu")``; ``"load_mass"`` -> ``(None, "load_mass")``.
-    ScenarioError if the name is not a parameter of :data:`harness.scenario.PARAMETERS`."""
+    ScenarioError if the name is not a parameter of :data:`harness.scenarios.PARAMETERS`."""
     if name in SCENARIO_FIELDS:
         return None, name
     component, dot, variable = name.partition(".")
@@ -94,7 +94,7 @@ def apply_point(scenario, point: dict):
 
 def check_grid(scenario_name, parameters: dict, duration=None) -> list:
     """The scenario of every grid point, each value and each point's combination checked
-    (:func:`harness.scenario.check_scenario`); ScenarioError before anything runs. A
+    (:func:`harness.scenarios.check_scenario`); ScenarioError before anything runs. A
     ``plant.terrain_file`` travels as its text (``plant.terrain``): a worker may not see the
     client's files (``plant.parameter_file`` must exist on the workers at the same path)."""
     base = load_scenario(scenario_name)
@@ -168,7 +168,7 @@ def mean_normal_force(data) -> float:
     return float(np.mean(data["plant.contact.total_normal_force"]))
 
 
-#: metric name -> function of the results.csv structured array (harness.regress.read_csv)
+#: metric name -> function of the results.csv structured array (harness.studies.regress.read_csv)
 DEFAULT_METRICS = {"final_x": final_x, "mean_vx": mean_vx, "mean_abs_yaw_rate_deg_s": mean_abs_yaw_rate,
                    "mean_normal_force": mean_normal_force}
 
@@ -197,8 +197,8 @@ def run_point(index, scenario, fmus, metrics=None) -> dict:
     """Run one checked grid point (``scenario``, from :func:`check_grid`) in a temporary folder;
     return ``{"row": metrics row, "files": {name: bytes}}`` (the run's files). Never raises: a
     failure is the row's ``error`` entry. fmus: an FMU folder or ``{file name: bytes}``."""
-    from .experiment import run_scenario
-    from .regress import read_csv
+    from harness.cosim.experiment import run_scenario
+    from harness.studies.regress import read_csv
 
     metrics = DEFAULT_METRICS if metrics is None else metrics
     row = {"index": index, **{m: math.nan for m in metrics}, "wall_time": math.nan, "error": ""}

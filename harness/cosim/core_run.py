@@ -2,11 +2,12 @@
 communication step and Jacobi update order as the FMU master (each controller sees the plant
 one communication step late, exactly as there), without the FMI layer.
 
-Used as the speed baseline of the co-simulation (``python -m harness.bench``) and to record what
+Used as the speed baseline of the co-simulation (``ssmm bench``) and to record what
 the FMUs do not output (per-contact-point normal forces, fig. 4.8).
 """
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -16,35 +17,55 @@ import numpy as np
 from ssmm_core import arm_pid, drivetrain, plant
 from ssmm_core.contact import Terrain
 from ssmm_core.model import cat262c
+from ssmm_core.simulator import Simulator
 
-from .experiment import system_for
-from .scenario import Scenario
+from harness.cosim.experiment import system_for
+from harness.cosim.system import System
+from harness.scenarios import Scenario
 
 
 def _terrain(scenario: Scenario) -> Terrain:
     return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
 
 
-def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts=False):
-    """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time", the plant
-    output names and "pid.torque" (N m, the torque applied over the step that starts at each
-    record time) to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
-    ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N.
+@dataclasses.dataclass
+class CoreComponents:
+    """The components of a scenario's system as ``ssmm_core`` objects: the plant's Simulator
+    and output evaluator, the drivetrain and the arm PID with their initial states."""
 
-    The components are those of the FMU run (:func:`harness.experiment.system_for`, the same
+    system: System
+    sim: Simulator
+    outputs: plant.PlantOutputs
+    drive: object  # drivetrain.Drivetrain or drivetrain.HydrostaticDrive
+    drive_state: object
+    pid: arm_pid.ArmPid
+    pid_state: object
+
+
+def core_components(scenario: Scenario, contact_points=None, step=None) -> CoreComponents:
+    """Build the system of the FMU run (:func:`harness.cosim.experiment.system_for`: the same
     parameter values, read by the same ``ssmm_core`` constructors the FMUs use), so every
     override of the scenario or the command line reaches both runs."""
     with tempfile.TemporaryDirectory(prefix="ssmm_core_run_") as tmp:
         system = system_for(scenario, tmp, contact_points, step)
-        values = {c.name: dict(c.parameters) for c in system.components}
-        machine = cat262c()
-        params = plant.parameters_from_values(values["plant"], machine)
-        sim = plant.build_simulator(params, plant.terrain_from_values(values["plant"]) or _terrain(scenario))
-    step = system.step
-    outputs = plant.PlantOutputs(sim)
+    values = {c.name: dict(c.parameters) for c in system.components}
+    params = plant.parameters_from_values(values["plant"], cat262c())
+    sim = plant.build_simulator(params, plant.terrain_from_values(values["plant"]) or _terrain(scenario))
     drive = drivetrain.drivetrain_from_parameters(values["drivetrain"])
     pid, pid_state = arm_pid.pid_from_parameters(values["pid"])
-    drive_state = drive.initial_state()
+    return CoreComponents(system, sim, plant.PlantOutputs(sim), drive, drive.initial_state(), pid, pid_state)
+
+
+def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts=False):
+    """Run the scenario; returns ``(outputs, extra)``: ``outputs`` maps "time", the plant
+    outputs under their column names in the FMU run's results.csv ("plant.base.position.x", ...)
+    and "pid.torque" (N m, the torque applied over the step that starts at each
+    record time) to arrays at the record interval; ``extra`` holds "wall_time" (s) and, with
+    ``record_contacts``, "contact_normal" (n_records, 4 wheels, N_cp + 1) in N, at the record
+    times. The components are those of :func:`core_components`."""
+    c = core_components(scenario, contact_points, step)
+    sim, outputs, drive, drive_state, pid, pid_state = c.sim, c.outputs, c.drive, c.drive_state, c.pid, c.pid_state
+    step = c.system.step
     wheel_rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
     wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in range(1, 5)]
     n_steps = int(round(scenario.duration / step))
@@ -76,9 +97,10 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
             rows.append(outputs.values().copy())
             times.append((k + 1) * step)
             if record_contacts:
-                contacts.append([sim._work.cp_normal[idx] for idx in wheel_sets])
+                normal = sim.contacts().normal_force  # at the recorded state
+                contacts.append([normal[idx] for idx in wheel_sets])
     wall = time.perf_counter() - t0
-    data = {"time": np.array(times), **dict(zip(outputs.names, np.array(rows).T))}
+    data = {"time": np.array(times), **dict(zip((f"plant.{n}" for n in outputs.names), np.array(rows).T))}
     # the last record time starts no step: its torque is the controller's output there, on the
     # inputs it was last given (as the master records it)
     pid_torque.append(pid.torque(pid_state, u_rows[-1][0], *seen))

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import experiment
-from .results import read_csv  # also read as regress.read_csv by the sweep and the tests
-from .scenario import load_scenario
+from harness.cosim import experiment
+from harness.results import read_csv  # also read as regress.read_csv by the sweep and the tests
+from harness.scenarios import load_scenario
 
-REFERENCE_DIR = Path(__file__).resolve().parents[1] / "tests" / "reference"
+REFERENCE_DIR = Path(__file__).resolve().parents[2] / "tests" / "reference"
 SCENARIOS = ("straight", "turn", "straight_loaded", "turn_loaded", "circle")
 KEY_SIGNALS = ("plant.base.position.x", "plant.base.position.y", "plant.base.yaw", "plant.base.velocity_world.x",
                "plant.arm[1].angle", "pid.torque", "plant.contact.total_normal_force",
