@@ -19,7 +19,7 @@ import weakref
 
 import numpy as np
 
-from . import kernels, spatial
+from . import inverse_kernels, kernels, spatial
 from .model import JOINT_TYPES, Model
 
 _ARRAYS: "weakref.WeakKeyDictionary[Model, kernels.TreeArrays]" = weakref.WeakKeyDictionary()
@@ -94,9 +94,11 @@ def _external_forces(model, f_ext):
 
 class Data:
     """The workspace of one model, as Pinocchio's ``Data``: ``data = Data(model)`` once, then
-    :func:`aba` (model, data, ...) as often as needed, without allocation. Holds the packed
-    buffers of the compiled kernels and the results of the last call: ``a_base`` (6, base
-    spatial acceleration in F1, gravity included) and ``qdd`` (nj, rad/s^2), views into ``out``."""
+    :func:`aba`, :func:`rnea`, :func:`crba` (model, data, ...) as often as needed, without
+    allocation. Holds the packed buffers of the compiled kernels and the results of the last
+    call of each: ``a_base`` (6, base spatial acceleration in F1, gravity included) and ``qdd``
+    (nj, rad/s^2) of :func:`aba`; ``f_base`` (6, N m and N, F1) and ``tau`` (nj) of
+    :func:`rnea`; ``M`` ((6 + nj) square) of :func:`crba`."""
 
     def __init__(self, model: Model):
         tf, ti, _ = packed_tree(model)
@@ -106,6 +108,9 @@ class Data:
         self.ib = np.concatenate([np.array([tf.size, ti.size], np.int64), ti, np.zeros(ni, np.int64)])
         self.out = np.zeros(6 + model.n_joints)
         self.a_base, self.qdd = self.out[:6], self.out[6:]
+        self.id_out = np.zeros(6 + model.n_joints)  # rnea: [f_base; tau]
+        self.f_base, self.tau = self.id_out[:6], self.id_out[6:]
+        self.M = np.zeros((6 + model.n_joints, 6 + model.n_joints))  # crba
         self.shapes = ((13,), (model.n_joints,), (model.n_joints,), (model.n_joints,))
 
 
@@ -127,8 +132,7 @@ def aba(model: Model, data: Data, x, q, qd, tau, f_ext=None, check_finite=False)
     no contact (the simulator adds those). Shapes are always checked (a wrong one would make
     the compiled code read past an array); finiteness on request (``check_finite``). The
     returned arrays are overwritten by the next call with ``data``."""
-    if data.model is not model:
-        raise ValueError("data was made for another model: use Data(model)")
+    _check_data(model, data)
     s, nj = data.shapes[0], data.shapes[1]
     # the fast path: arrays of the right shapes (numba itself checks type and dtype)
     if check_finite or not (x.__class__ is np.ndarray and q.__class__ is np.ndarray and qd.__class__ is np.ndarray
@@ -141,6 +145,40 @@ def aba(model: Model, data: Data, x, q, qd, tau, f_ext=None, check_finite=False)
     if not kernels.aba_data(data.fb, data.ib, x, q, qd, tau, f_ext, data.out):
         raise ValueError("x[0:4] (base quaternion) is zero")
     return data.a_base, data.qdd
+
+
+def _check_data(model, data):
+    if data.model is not model:
+        raise ValueError("data was made for another model: use Data(model)")
+
+
+def rnea(model: Model, data: Data, x, q, qd, a_base, qdd, f_ext=None, check_finite=False):
+    """Floating-base RNEA into ``data`` (Pinocchio's ``rnea(model, data, q, v, a)``): returns
+    ``(data.f_base, data.tau)``, the spatial force on the base (F1; zero for an acceleration
+    the free base can have) and the joint torques that give the base acceleration ``a_base``
+    (6, F1, gravity included, as :func:`aba` returns it) and joint accelerations ``qdd`` at
+    ``x``, ``q``, ``qd``, with external forces ``f_ext`` ((n_bodies, 6), body coordinates).
+    Checks as :func:`aba`; the returned arrays are overwritten by the next call."""
+    _check_data(model, data)
+    nj = model.n_joints
+    x, q, qd, a_base, qdd = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(
+        ("x", "q", "qd", "a_base", "qdd"), (x, q, qd, a_base, qdd), ((13,), (nj,), (nj,), (6,), (nj,))))
+    if f_ext is not None:
+        f_ext = _as_input("f_ext", f_ext, (model.n_bodies, 6), check_finite)
+    if not inverse_kernels.rnea_data(data.fb, data.ib, x, q, qd, a_base, qdd, f_ext, data.id_out):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    return data.f_base, data.tau
+
+
+def crba(model: Model, data: Data, q, check_finite=False):
+    """CRBA into ``data`` (Pinocchio's ``crba(model, data, q)``): returns ``data.M``, the
+    (6 + nj) square joint-space inertia matrix for the generalized accelerations
+    ``[a_base (F1); qdd]`` (kg, kg m, kg m^2), so that ``M @ [a_base; qdd] + C = [0; tau]``
+    (:func:`bias_forces`). Overwritten by the next call."""
+    _check_data(model, data)
+    q = _as_input("q", q, (model.n_joints,), check_finite)
+    inverse_kernels.crba_data(data.fb, data.ib, q, data.M)
+    return data.M
 
 
 def forward_dynamics(model: Model, x, q, qd, tau, f_ext=None):

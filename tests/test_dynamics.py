@@ -229,3 +229,73 @@ def test_packed_tree_round_trip(cat):
     ref = dyn.tree_arrays(cat)
     for name in ref._fields:
         assert np.array_equal(getattr(tree, name), getattr(ref, name)), name
+
+
+def _to_pinocchio_acceleration(a_base, qdd):
+    """Pinocchio's ddq (base linear, angular, joints) of our (a_base, qdd)."""
+    return np.concatenate([a_base[3:6], a_base[0:3], qdd])
+
+
+@pytest.mark.parametrize("with_forces", [False, True])
+def test_model_data_rnea_inverts_aba_and_matches_pinocchio(machine, with_forces):
+    """rnea(model, data, ...) of aba's accelerations gives back the torques and no base force
+    (round trip between two algorithms), and equals pinocchio.rnea (independent) and the numpy
+    reference inverse_dynamics."""
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
+    pd = pm.createData()
+    rng = np.random.default_rng(15)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        tau = 500 * rng.normal(size=machine.n_joints)
+        fext = 1e3 * rng.normal(size=(machine.n_bodies, 6)) if with_forces else None
+        a_base, qdd = (v.copy() for v in dyn.aba(machine, data, x, q, qd, tau, fext))
+        f_base, tau_back = dyn.rnea(machine, data, x, q, qd, a_base, qdd, fext)
+        scale = np.abs(tau).max() + (np.abs(fext).max() if with_forces else 0) + machine.total_mass * 9.81
+        assert np.abs(tau_back - tau).max() < 1e-9 * scale
+        assert np.abs(f_base).max() < 1e-9 * scale
+        # an acceleration the free base cannot have: a base force appears, as in Pinocchio
+        a_other = a_base + rng.normal(size=6)
+        f_base, tau_other = (v.copy() for v in dyn.rnea(machine, data, x, q, qd, a_other, qdd, fext))
+        ref_f, ref_tau = dyn.inverse_dynamics(machine, x, q, qd, a_other, qdd, fext)
+        np.testing.assert_allclose(np.r_[f_base, tau_other], np.r_[ref_f, ref_tau], rtol=1e-10, atol=1e-9 * scale)
+        q_pin, v_pin = interop.pinocchio_state(x, q, qd)
+        forces = interop.pinocchio_forces(fext if with_forces else np.zeros((machine.n_bodies, 6)))
+        t_pin = pin.rnea(pm, pd, q_pin, v_pin, _to_pinocchio_acceleration(a_other, qdd), forces)
+        assert np.abs(np.r_[t_pin[3:6], t_pin[0:3]] - f_base).max() < 1e-9 * scale
+        assert np.abs(t_pin[6:] - tau_other).max() < 1e-9 * scale
+
+
+def test_model_data_crba_matches_pinocchio_and_the_reference(machine):
+    """crba(model, data, q) against pinocchio.crba (independent; upper triangle, base linear
+    part first) and the numpy reference mass_matrix; symmetric positive definite."""
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
+    pd = pm.createData()
+    order = [3, 4, 5, 0, 1, 2, *range(6, 6 + machine.n_joints)]  # ours: angular part first
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        M = dyn.crba(machine, data, q).copy()
+        np.testing.assert_allclose(M, dyn.mass_matrix(machine, q), rtol=1e-12, atol=1e-9)
+        assert np.allclose(M, M.T) and np.linalg.eigvalsh(M).min() > 0
+        upper = np.triu(pin.crba(pm, pd, interop.pinocchio_state(x, q, qd)[0]))
+        M_pin = upper + upper.T - np.diag(np.diag(upper))
+        assert np.abs(M_pin[np.ix_(order, order)] - M).max() < 1e-9 * np.abs(M).max()
+
+
+def test_model_data_rnea_crba_refuse_bad_input(cat, three_link):
+    data = dyn.Data(cat)
+    x, q, z = cat.x0, cat.q0, np.zeros(cat.n_joints)
+    with pytest.raises(ValueError, match=r"a_base must have shape \(6,\)"):
+        dyn.rnea(cat, data, x, q, z, np.zeros(5), z)
+    with pytest.raises(ValueError, match="another model"):
+        dyn.crba(three_link, data, q)
+    with pytest.raises(ValueError, match="quaternion"):
+        dyn.rnea(cat, data, np.r_[np.zeros(4), x[4:]], q, z, np.zeros(6), z)
+    with pytest.raises(ValueError, match=r"q\[1\] is not finite"):
+        dyn.crba(cat, data, np.r_[0.0, np.inf, 0.0, 0.0, 0.0], check_finite=True)

@@ -1,0 +1,111 @@
+"""Compiled RNEA and CRBA on the buffers of one ``dynamics.Data`` (the Model/Data entry points
+:func:`ssmm_core.dynamics.rnea` and :func:`ssmm_core.dynamics.crba`).
+
+The same algorithms as the numpy references ``dynamics.inverse_dynamics`` and
+``dynamics.mass_matrix`` (Featherstone, RBDA §5.3 and §6.2), on the kinematics, transform and
+inertia helpers of :mod:`ssmm_core.kernels` (transforms as (E, r) pairs, body coordinates).
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .kernels import (JIT, _add_congruence, _apply_X_motion, _apply_XT_force, _bias_force, kinematics,
+                      tree_views, work_views)
+
+
+@njit(**JIT)
+def _views(fb, ib):
+    """(tree, work, xs): the tree and workspace of a Data's buffers and its 13 spare floats."""
+    ntf, nti = ib[0], ib[1]
+    ti = ib[2:2 + nti]
+    tree = tree_views(fb[:ntf], ti)
+    w = work_views(fb[ntf:fb.shape[0] - 13], ib[2 + nti:], ti[0], ti[1])
+    return tree, w, fb[fb.shape[0] - 13:]
+
+
+@njit(inline="always", **JIT)
+def _axis(tree, i):
+    """Index in a spatial vector of body i's joint axis (S_i is that unit vector)."""
+    return tree.jaxis[i] + 3 * tree.jkind[i]
+
+
+@njit(**JIT)
+def rnea_data(fb, ib, x, q, qd, a_base, qdd, f_ext, out):
+    """RNEA: out = [f_base (6), tau (nj)] for the base acceleration ``a_base`` (F1, gravity
+    included) and joint accelerations ``qdd``; False (nothing written) for a zero quaternion."""
+    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3])
+    if n == 0.0:
+        return False
+    tree, w, xs = _views(fb, ib)
+    for k in range(13):
+        xs[k] = x[k] / n if k < 4 else x[k]
+    kinematics(tree, xs, q, qd, w)
+    a, f, E0, g = w.a, w.pA, w.E0[0], tree.gravity
+    for k in range(3):  # a_0 = a_base - a_gravity, a_gravity = [0; E g]
+        a[0, k] = a_base[k]
+        a[0, 3 + k] = a_base[3 + k] - (E0[k, 0] * g[0] + E0[k, 1] * g[1] + E0[k, 2] * g[2])
+    nb = tree.parent.shape[0]
+    for i in range(1, nb):
+        _apply_X_motion(w.Eup[i], w.rup[i], a[tree.parent[i]], a[i])
+        a[i, _axis(tree, i)] += qdd[i - 1]
+        for k in range(6):
+            a[i, k] += w.c[i, k]
+    for i in range(nb):  # f_i = I a + v x* I v - f_ext
+        for k in range(6):
+            w.fext[i, k] = 0.0 if f_ext is None else f_ext[i, k]
+        _bias_force(tree.inertia[i], w.v[i], w.fext[i], f[i])
+        for r in range(6):
+            s = 0.0
+            for m in range(6):
+                s += tree.inertia[i, r, m] * a[i, m]
+            f[i, r] += s
+    for i in range(nb - 1, 0, -1):
+        out[5 + i] = f[i, _axis(tree, i)]
+        _apply_XT_force(w.Eup[i], w.rup[i], f[i], f[tree.parent[i]])
+    for k in range(6):
+        out[k] = f[0, k]
+    return True
+
+
+@njit(**JIT)
+def crba_data(fb, ib, q, M):
+    """CRBA: M = H(q), the (6 + nj) square joint-space inertia matrix for the generalized
+    accelerations [a_base (F1); qdd] (independent of the base pose)."""
+    tree, w, xs = _views(fb, ib)
+    nb = tree.parent.shape[0]
+    for k in range(13):
+        xs[k] = 1.0 if k == 0 else 0.0
+    zero = w.d  # nb zeros: the joint rates (the transforms need only q)
+    for i in range(nb):
+        zero[i] = 0.0
+    kinematics(tree, xs, q, zero[:nb - 1], w)
+    Ic, F, G = w.IA, w.U, w.pA
+    for i in range(nb):
+        for r in range(6):
+            for c in range(6):
+                Ic[i, r, c] = tree.inertia[i, r, c]
+    for i in range(nb - 1, 0, -1):
+        _add_congruence(w.Eup[i], w.rup[i], Ic[i], w.T, w.L, Ic[tree.parent[i]])
+    for r in range(6):
+        for c in range(6):
+            M[r, c] = Ic[0, r, c]
+    for i in range(1, nb):
+        si = _axis(tree, i)
+        for k in range(6):  # F = Ic_i S_i
+            F[i, k] = Ic[i, k, si]
+        M[5 + i, 5 + i] = F[i, si]
+        j = i
+        while True:
+            for k in range(6):
+                G[i, k] = 0.0
+            _apply_XT_force(w.Eup[j], w.rup[j], F[i], G[i])  # F = X_j^T F
+            for k in range(6):
+                F[i, k] = G[i, k]
+            j = tree.parent[j]
+            if j == 0:
+                break
+            M[5 + i, 5 + j] = M[5 + j, 5 + i] = F[i, _axis(tree, j)]
+        for k in range(6):
+            M[k, 5 + i] = M[5 + i, k] = F[i, k]
