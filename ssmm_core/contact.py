@@ -17,7 +17,8 @@ import dataclasses
 import numpy as np
 
 from . import kernels
-from .dynamics import check_base_state, tree_arrays
+from . import data_kernels
+from .dynamics import Data, _as_input, _check_data, check_base_state
 from .model import Model
 
 #: tolerance on |n| - 1 accepted as a unit normal
@@ -117,18 +118,28 @@ def contact_state_from_work(model: Model, work: kernels.Work) -> ContactState:
                         state > 0, state == 2, dict(model.contact_sets))
 
 
+def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, check_finite=False):
+    """Every contact point's force at a state, into ``data`` (the Model/Data form of
+    :func:`evaluate_contacts`): returns ``(contacts, f_ext, u_dot)``, a :class:`ContactState`
+    (copies), the contact forces per body ((nb, 6), body coordinates: the ``f_ext`` of
+    :func:`ssmm_core.dynamics.aba`) and the deformation rate (3 per point, m/s), the last two
+    views of ``data`` overwritten by the next call. ``u``: the tangential deformations (3 per
+    point, F0, m). Checks as :func:`~ssmm_core.dynamics.aba`."""
+    _check_data(model, data)
+    nj, nc = model.n_joints, model.n_contact_points
+    x, q, qd, u = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(
+        ("x", "q", "qd", "u"), (x, q, qd, np.reshape(u, -1)), ((13,), (nj,), (nj,), (3 * nc,))))
+    if not data_kernels.contact_data(data.fb, data.ib, terrain.planes, x, q, qd, u, data.u_dot):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
+
+
 def evaluate_contacts(model: Model, x, q, qd, u, terrain: Terrain):
     """Contact forces at a state: ``(ContactState, f_ext, u_dot)`` where ``f_ext`` (NB, 6) are
-    the spatial contact forces per body in body coordinates and ``u_dot`` the deformation rate."""
-    nj, nc = model.n_joints, model.n_contact_points
-    x = check_base_state(x)
-    tree = tree_arrays(model)
-    work = kernels.make_work(model.n_bodies, nc)
-    u = np.ascontiguousarray(u, dtype=float).reshape(3 * nc)
-    u_dot = np.zeros(3 * nc)
-    kernels.kinematics(tree, x, np.asarray(q, float), np.asarray(qd, float), work)
-    kernels.contact_forces(tree, terrain.planes, u, work, u_dot)
-    return contact_state_from_work(model, work), work.fext.copy(), u_dot
+    the spatial contact forces per body in body coordinates and ``u_dot`` the deformation rate
+    (:func:`contact_forces` on a Data of its own; the arrays are the caller's)."""
+    contacts, f_ext, u_dot = contact_forces(model, Data(model), check_base_state(x), q, qd, u, terrain)
+    return contacts, f_ext.copy(), u_dot.copy()
 
 
 def terrain_text(planes) -> str:

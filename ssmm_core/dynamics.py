@@ -19,7 +19,7 @@ import weakref
 
 import numpy as np
 
-from . import inverse_kernels, kernels, spatial
+from . import data_kernels, kernels, spatial
 from .model import JOINT_TYPES, Model
 
 _ARRAYS: "weakref.WeakKeyDictionary[Model, kernels.TreeArrays]" = weakref.WeakKeyDictionary()
@@ -98,7 +98,10 @@ class Data:
     allocation. Holds the packed buffers of the compiled kernels and the results of the last
     call of each: ``a_base`` (6, base spatial acceleration in F1, gravity included) and ``qdd``
     (nj, rad/s^2) of :func:`aba`; ``f_base`` (6, N m and N, F1) and ``tau`` (nj) of
-    :func:`rnea`; ``M`` ((6 + nj) square) of :func:`crba`."""
+    :func:`rnea`; ``M`` ((6 + nj) square) of :func:`crba`; the workspace ``work`` (a
+    ``kernels.Work`` of views: body poses ``E0``, ``p0``, velocities ``v`` after
+    :func:`kinematics`; per-point contact outputs and ``fext`` after
+    :func:`ssmm_core.contact.contact_forces`, with ``u_dot``)."""
 
     def __init__(self, model: Model):
         tf, ti, _ = packed_tree(model)
@@ -111,6 +114,11 @@ class Data:
         self.id_out = np.zeros(6 + model.n_joints)  # rnea: [f_base; tau]
         self.f_base, self.tau = self.id_out[:6], self.id_out[6:]
         self.M = np.zeros((6 + model.n_joints, 6 + model.n_joints))  # crba
+        # the workspace as numpy views (kinematics, contact_forces read their results there)
+        ntf, nti = tf.size, ti.size
+        self.work = kernels._numpy_views(kernels.work_views(self.fb[ntf:ntf + nf], self.ib[2 + nti:],
+                                                            model.n_bodies, model.n_contact_points), (self.fb, self.ib))
+        self.u_dot = np.zeros(3 * model.n_contact_points)  # contact_forces
         self.shapes = ((13,), (model.n_joints,), (model.n_joints,), (model.n_joints,))
 
 
@@ -165,7 +173,7 @@ def rnea(model: Model, data: Data, x, q, qd, a_base, qdd, f_ext=None, check_fini
         ("x", "q", "qd", "a_base", "qdd"), (x, q, qd, a_base, qdd), ((13,), (nj,), (nj,), (6,), (nj,))))
     if f_ext is not None:
         f_ext = _as_input("f_ext", f_ext, (model.n_bodies, 6), check_finite)
-    if not inverse_kernels.rnea_data(data.fb, data.ib, x, q, qd, a_base, qdd, f_ext, data.id_out):
+    if not data_kernels.rnea_data(data.fb, data.ib, x, q, qd, a_base, qdd, f_ext, data.id_out):
         raise ValueError("x[0:4] (base quaternion) is zero")
     return data.f_base, data.tau
 
@@ -177,8 +185,23 @@ def crba(model: Model, data: Data, q, check_finite=False):
     (:func:`bias_forces`). Overwritten by the next call."""
     _check_data(model, data)
     q = _as_input("q", q, (model.n_joints,), check_finite)
-    inverse_kernels.crba_data(data.fb, data.ib, q, data.M)
+    data_kernels.crba_data(data.fb, data.ib, q, data.M)
     return data.M
+
+
+def kinematics(model: Model, data: Data, x, q, qd, check_finite=False):
+    """Forward kinematics into ``data`` (Pinocchio's ``forwardKinematics(model, data, q, v)``):
+    returns ``(E0, p0, v)``, views of ``data.work``: each body's rotation (nb, 3, 3; maps F0 to
+    body coordinates), origin in F0 (nb, 3; m) and spatial velocity in body coordinates (nb, 6;
+    rad/s, m/s). Checks as :func:`aba`; overwritten by the next call with ``data``."""
+    _check_data(model, data)
+    nj = model.n_joints
+    x, q, qd = (_as_input(n, a, shape, check_finite)
+                for n, a, shape in zip(("x", "q", "qd"), (x, q, qd), ((13,), (nj,), (nj,))))
+    if not data_kernels.kinematics_data(data.fb, data.ib, x, q, qd):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    w = data.work
+    return w.E0, w.p0, w.v
 
 
 def forward_dynamics(model: Model, x, q, qd, tau, f_ext=None):

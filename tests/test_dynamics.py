@@ -299,3 +299,53 @@ def test_model_data_rnea_crba_refuse_bad_input(cat, three_link):
         dyn.rnea(cat, data, np.r_[np.zeros(4), x[4:]], q, z, np.zeros(6), z)
     with pytest.raises(ValueError, match=r"q\[1\] is not finite"):
         dyn.crba(cat, data, np.r_[0.0, np.inf, 0.0, 0.0, 0.0], check_finite=True)
+
+
+def test_model_data_kinematics_matches_pinocchio(machine):
+    """kinematics(model, data, ...): body rotations, origins and spatial velocities against
+    pinocchio.forwardKinematics (independent: oMi, v of joint i + 1 = our body i)."""
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
+    pd = pm.createData()
+    rng = np.random.default_rng(17)
+    for _ in range(20):
+        x, q, qd = random_state(machine, rng)
+        E0, p0, v = dyn.kinematics(machine, data, x, q, qd)
+        pin.forwardKinematics(pm, pd, *interop.pinocchio_state(x, q, qd))
+        for i in range(machine.n_bodies):
+            placement, velocity = pd.oMi[i + 1], pd.v[i + 1]
+            assert np.abs(E0[i] - placement.rotation.T).max() < 1e-12
+            assert np.abs(p0[i] - placement.translation).max() < 1e-9
+            assert np.abs(v[i] - np.r_[velocity.angular, velocity.linear]).max() < 1e-9 * max(1, np.abs(v).max())
+
+
+def test_model_data_contact_forces_reuse_data(cat):
+    """contact_forces(model, data, ...) with one Data reused gives each state's own forces (a
+    fresh Data's), and aba driven by its f_ext gives the accelerations of the simulator's
+    compiled derivative (another code path: the integrators' kernel) on a machine in contact."""
+    from ssmm_core.contact import Terrain, contact_forces
+
+    data = dyn.Data(cat)
+    sim = simulator.Simulator(cat, Terrain.flat(), h=1e-3)
+    hold = dyn.rnea(cat, data, cat.x0, cat.q0, np.zeros(5), np.zeros(6), np.zeros(5))[1][4]
+    tau = np.r_[300.0, 300.0, -200.0, -200.0, hold]
+    for _ in range(1500):  # on the ground, turning
+        sim.advance(1e-3, tau)
+    s = sim.layout
+    state = tuple(sim.y[k].copy() for k in (s.base, s.q, s.qd, s.deformation))
+    contacts, f_ext, u_dot = contact_forces(cat, data, *state, Terrain.flat())
+    assert contacts.n_active > 4
+    first = (contacts.normal_force.copy(), f_ext.copy(), u_dot.copy())
+    contact_forces(cat, data, cat.x0, cat.q0, np.zeros(5), np.zeros(3 * cat.n_contact_points), Terrain.flat())
+    again = contact_forces(cat, data, *state, Terrain.flat())
+    fresh = contact_forces(cat, dyn.Data(cat), *state, Terrain.flat())
+    for a, b, c in zip(first, (again[0].normal_force, again[1], again[2]), (fresh[0].normal_force, fresh[1], fresh[2])):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    ydot = sim.derivative(tau)
+    a_base, qdd = dyn.aba(cat, data, state[0], state[1], state[2], tau - cat.joint_friction * state[2], first[1])
+    scale = np.abs(ydot[7:13]).max() + np.abs(qdd).max()
+    assert np.abs(a_base - ydot[7:13]).max() < 1e-9 * scale
+    assert np.abs(qdd - ydot[s.qd]).max() < 1e-9 * scale
+    assert np.abs(first[2] - ydot[s.deformation]).max() < 1e-12

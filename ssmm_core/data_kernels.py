@@ -1,5 +1,7 @@
-"""Compiled RNEA and CRBA on the buffers of one ``dynamics.Data`` (the Model/Data entry points
-:func:`ssmm_core.dynamics.rnea` and :func:`ssmm_core.dynamics.crba`).
+"""Compiled entry points on the buffers of one ``dynamics.Data``: RNEA, CRBA, kinematics and
+contact forces (:func:`ssmm_core.dynamics.rnea`, :func:`~ssmm_core.dynamics.crba`,
+:func:`~ssmm_core.dynamics.kinematics`, :func:`ssmm_core.contact.contact_forces`; ``aba_data`` is
+in :mod:`ssmm_core.kernels`), each one dispatch from Python.
 
 The same algorithms as the numpy references ``dynamics.inverse_dynamics`` and
 ``dynamics.mass_matrix`` (Featherstone, RBDA §5.3 and §6.2), on the kinematics, transform and
@@ -11,8 +13,8 @@ import math
 
 from numba import njit
 
-from .kernels import (JIT, _add_congruence, _apply_X_motion, _apply_XT_force, _bias_force, kinematics,
-                      tree_views, work_views)
+from .kernels import (JIT, _add_congruence, _apply_X_motion, _apply_XT_force, _bias_force, contact_forces,
+                      kinematics, tree_views, work_views)
 
 
 @njit(**JIT)
@@ -25,6 +27,40 @@ def _views(fb, ib):
     return tree, w, fb[fb.shape[0] - 13:]
 
 
+@njit(**JIT)
+def _normalised_kinematics(fb, ib, x, q, qd):
+    """(tree, work) after the kinematics at ``x`` (quaternion normalised), or None for a zero
+    quaternion."""
+    tree, w, xs = _views(fb, ib)
+    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3])
+    if n == 0.0:
+        return False, tree, w
+    for k in range(13):
+        xs[k] = x[k] / n if k < 4 else x[k]
+    kinematics(tree, xs, q, qd, w)
+    return True, tree, w
+
+
+@njit(**JIT)
+def kinematics_data(fb, ib, x, q, qd):
+    """Body poses and velocities into the workspace (E0, p0, v); False for a zero quaternion."""
+    return _normalised_kinematics(fb, ib, x, q, qd)[0]
+
+
+@njit(**JIT)
+def contact_data(fb, ib, terrain, x, q, qd, u, u_dot):
+    """Kinematics, then every contact point's force: the workspace's per-point outputs and
+    ``fext`` (the contact forces per body), and ``u_dot``; False for a zero quaternion."""
+    ok, tree, w = _normalised_kinematics(fb, ib, x, q, qd)
+    if not ok:
+        return False
+    for i in range(w.fext.shape[0]):
+        for k in range(6):
+            w.fext[i, k] = 0.0
+    contact_forces(tree, terrain, u, w, u_dot)
+    return True
+
+
 @njit(inline="always", **JIT)
 def _axis(tree, i):
     """Index in a spatial vector of body i's joint axis (S_i is that unit vector)."""
@@ -35,13 +71,9 @@ def _axis(tree, i):
 def rnea_data(fb, ib, x, q, qd, a_base, qdd, f_ext, out):
     """RNEA: out = [f_base (6), tau (nj)] for the base acceleration ``a_base`` (F1, gravity
     included) and joint accelerations ``qdd``; False (nothing written) for a zero quaternion."""
-    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3])
-    if n == 0.0:
+    ok, tree, w = _normalised_kinematics(fb, ib, x, q, qd)
+    if not ok:
         return False
-    tree, w, xs = _views(fb, ib)
-    for k in range(13):
-        xs[k] = x[k] / n if k < 4 else x[k]
-    kinematics(tree, xs, q, qd, w)
     a, f, E0, g = w.a, w.pA, w.E0[0], tree.gravity
     for k in range(3):  # a_0 = a_base - a_gravity, a_gravity = [0; E g]
         a[0, k] = a_base[k]
