@@ -16,6 +16,15 @@ def machine(request):
     return request.getfixturevalue(request.param)
 
 
+def _with_pinocchio(machine):
+    """(pinocchio, interop, its model and data, our Data) for one machine; skips without it."""
+    pin = pytest.importorskip("pinocchio")
+    from ssmm_core import interop
+
+    pm = interop.to_pinocchio(machine)
+    return pin, interop, pm, pm.createData(), dyn.Data(machine)
+
+
 @pytest.mark.parametrize("with_forces", [False, True])
 def test_aba_rnea_round_trip(machine, with_forces):
     rng = np.random.default_rng(11)
@@ -71,11 +80,7 @@ def test_aba_matches_pinocchio(machine, with_forces):
 def test_model_data_aba_matches_pinocchio(machine, with_forces):
     """aba(model, data, ...) against Pinocchio (independent) and forward_dynamics (the same
     kernels; the quaternion is normalised in another order: round-off), one Data reused."""
-    pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
-
-    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
-    pd = pm.createData()
+    pin, interop, pm, pd, data = _with_pinocchio(machine)
     rng = np.random.default_rng(14)
     for _ in range(20):
         x, q, qd = random_state(machine, rng)
@@ -241,11 +246,7 @@ def test_model_data_rnea_inverts_aba_and_matches_pinocchio(machine, with_forces)
     """rnea(model, data, ...) of aba's accelerations gives back the torques and no base force
     (round trip between two algorithms), and equals pinocchio.rnea (independent) and the numpy
     reference inverse_dynamics."""
-    pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
-
-    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
-    pd = pm.createData()
+    pin, interop, pm, pd, data = _with_pinocchio(machine)
     rng = np.random.default_rng(15)
     for _ in range(20):
         x, q, qd = random_state(machine, rng)
@@ -271,11 +272,7 @@ def test_model_data_rnea_inverts_aba_and_matches_pinocchio(machine, with_forces)
 def test_model_data_crba_matches_pinocchio_and_the_reference(machine):
     """crba(model, data, q) against pinocchio.crba (independent; upper triangle, base linear
     part first) and the numpy reference mass_matrix; symmetric positive definite."""
-    pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
-
-    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
-    pd = pm.createData()
+    pin, interop, pm, pd, data = _with_pinocchio(machine)
     order = [3, 4, 5, 0, 1, 2, *range(6, 6 + machine.n_joints)]  # ours: angular part first
     rng = np.random.default_rng(16)
     for _ in range(20):
@@ -304,11 +301,7 @@ def test_model_data_rnea_crba_refuse_bad_input(cat, three_link):
 def test_model_data_kinematics_matches_pinocchio(machine):
     """kinematics(model, data, ...): body rotations, origins and spatial velocities against
     pinocchio.forwardKinematics (independent: oMi, v of joint i + 1 = our body i)."""
-    pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
-
-    pm, data = interop.to_pinocchio(machine), dyn.Data(machine)
-    pd = pm.createData()
+    pin, interop, pm, pd, data = _with_pinocchio(machine)
     rng = np.random.default_rng(17)
     for _ in range(20):
         x, q, qd = random_state(machine, rng)
