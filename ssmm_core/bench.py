@@ -1,4 +1,4 @@
-"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling]``.
+"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling] [--overhead]``.
 
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
@@ -19,7 +19,9 @@ rest, 5 s at 593 N m per wheel, 1 s rest; 1 ms steps from a Python loop) with Mu
 and with ``Simulator.advance(0.001)``, and Pinocchio's ``aba`` beside ``dynamics.aba``; each
 figure and the ratios (``pip install -e ".[bench]"`` for mujoco and pin). ``--scaling`` prints
 the cost per derivative against contact points per wheel (16 to 256) for the Cat 262C and the
-3-link-arm machine.
+3-link-arm machine. ``--overhead`` prints where the µs of one ``Simulator.advance(0.001, tau)``
+call go: the compiled entry point (its dispatch, timed as an empty compiled function of the
+same arguments; the derivative evaluations; the rest of the step) and the Python side.
 """
 from __future__ import annotations
 
@@ -57,8 +59,11 @@ PARTS = ("kinematics", "contact, every point", "contact, bounded", "ABA, dense",
 
 
 @njit(**kernels.JIT)
-def _repeat(n, part, tree, terrain, y, tau, w, ydot):
-    """Run ``PARTS[part]`` n times (the contact and ABA parts after one kinematics call)."""
+def _repeat(n, part, tf, ti, wf, wi, terrain, y, tau, ydot):
+    """Run ``PARTS[part]`` n times (the contact and ABA parts after one kinematics call), on
+    views of the packed buffers as the Simulator's entry points make them."""
+    tree = kernels.tree_views(tf, ti)
+    w = kernels.work_views(wf, wi, ti[0], ti[1])
     nj = tree.parent.shape[0] - 1
     x, q, qd = y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj]
     kernels.kinematics(tree, x, q, qd, w)
@@ -97,8 +102,8 @@ def _settled_simulator(n_cp, machine=cat262c):
 def part_costs(sim, parts=range(len(PARTS)), n=20000, repeats=5):
     """µs per call of each part (index into PARTS) at the simulator's state, compiled loop;
     the parts are timed in turn within each repeat, the best of the repeats kept."""
-    args = (sim._tree, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model), sim._work,
-            np.zeros_like(sim.y))  # the tree and work namedtuples are views of the packed buffers
+    args = (sim._tf, sim._ti, sim._wf, sim._wi, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model),
+            np.zeros_like(sim.y))
     best = dict.fromkeys(parts, np.inf)
     for part in parts:
         _repeat(1, part, *args)
@@ -239,11 +244,22 @@ def mujoco_straight_job(model, step=1e-3):
     return d.time / (time.perf_counter() - t0), float(np.hypot(*d.qpos[:2]))
 
 
-def peers(n=20000):
-    """Print the comparison with MuJoCo and Pinocchio (see the module docstring)."""
+def peers(n=20000, rounds=3):
+    """Print the comparison with MuJoCo and Pinocchio (see the module docstring). The runners
+    take turns over ``rounds`` rounds and each keeps its best run, so that a change of the
+    machine's load in the middle favours none of them."""
     model = cat262c(arm_friction=1e6)  # the arm held by its static torque and a stiff damper
-    print("Straight job (2 s rest, 5 s at 593 N m per wheel, 1 s rest), 1 ms steps from a Python loop")
-    theirs = mujoco_straight_job(model)
+    default = inspect.signature(Simulator).parameters["integrator"].default
+    ours = [None] + sorted(set(Simulator.INTEGRATORS) - {default})
+    best = {}
+    for _ in range(rounds):
+        for runner in ["mujoco"] + ours:
+            result = mujoco_straight_job(model) if runner == "mujoco" else ours_straight_job(model, runner)
+            if result is not None and result[0] > best.get(runner, (0.0,))[0]:
+                best[runner] = result
+    print(f"Straight job (2 s rest, 5 s at 593 N m per wheel, 1 s rest), 1 ms steps from a Python loop "
+          f"(best of {rounds} alternating runs)")
+    theirs = best.get("mujoco")
     if theirs is None:
         print("  MuJoCo: not installed (pip install mujoco)")
     else:
@@ -251,16 +267,65 @@ def peers(n=20000):
 
         print(f"  MuJoCo {mujoco.__version__} mj_step:{'':26} real-time factor {theirs[0]:7.1f} "
               f"(distance {theirs[1]:.2f} m)")
-    default = inspect.signature(Simulator).parameters["integrator"].default
-    for integrator in [None] + sorted(set(Simulator.INTEGRATORS) - {default}):
+    for integrator in ours:
         label = f"default ({default})" if integrator is None else integrator
-        rtf, dist = ours_straight_job(model, integrator)
+        rtf, dist = best[integrator]
         ratio = f", ours / MuJoCo {rtf / theirs[0]:.2f}" if theirs else ""
         print(f"  ssmm_core Simulator.advance(0.001), {label:<15}: real-time factor {rtf:7.1f} "
               f"(distance {dist:.2f} m){ratio}")
-    ours, pin = model_data_aba_cost(n), pinocchio_cost(n)
-    print(f"Bare ABA from Python (Cat 262C, no contact): ssmm_core dynamics.aba {ours:.2f} µs, Pinocchio aba "
-          + (f"{pin:.2f} µs, ours / Pinocchio {ours / pin:.2f}" if pin is not None else "not installed (pip install pin)"))
+    aba, pin = model_data_aba_cost(n), pinocchio_cost(n)
+    print(f"Bare ABA from Python (Cat 262C, no contact): ssmm_core dynamics.aba {aba:.2f} µs, Pinocchio aba "
+          + (f"{pin:.2f} µs, ours / Pinocchio {aba / pin:.2f}" if pin is not None else "not installed (pip install pin)"))
+
+
+@njit(**kernels.JIT)
+def _empty_entry(fb, ib, terrain, y, dt):
+    """Does nothing, with the signature of the Simulator's compiled entry: its dispatch cost."""
+    return 0
+
+
+def advance_overhead(integrator, n=1000, repeats=25):
+    """Where the µs of one ``Simulator.advance(0.001, tau)`` call go (tau a list, as the plant
+    FMU gives it), at a settled state of the Cat 262C, each call from that same state: dict of
+    µs per call. The timers take turns within each repeat; the best of the repeats is kept."""
+    sim = _settled_simulator(32)
+    sim = Simulator(sim.model, y0=sim.y, integrator=integrator)
+    tau, dt = list(straight_torques(sim.model)), 1e-3
+    sim.advance(dt, tau)
+    y0, y = sim.y.copy(), sim.y
+    args = (sim._fb, sim._ib, sim.terrain.planes, y, dt)
+    _empty_entry(*args)
+    timers = {"whole call": lambda: sim.advance(dt, tau), "compiled entry": lambda: sim._advance(*args),
+              "dispatch": lambda: _empty_entry(*args), "torque copy": lambda: sim._pack_tau(sim._tau_in, 0, *tau),
+              "state reset": lambda: None}
+    best = dict.fromkeys(timers, np.inf)
+    for _ in range(repeats):
+        for key, fn in timers.items():
+            t0 = time.perf_counter()
+            for _ in range(n):
+                y[:] = y0  # every call from the same state (the reset timed alone, and subtracted)
+                fn()
+            best[key] = min(best[key], (time.perf_counter() - t0) / n * 1e6)
+    cost = {key: best[key] - best["state reset"] for key in timers}
+    cost["derivatives"] = Simulator.INTEGRATORS[integrator][1] * part_costs(sim, (6,), n=5 * n)[6]
+    cost["integrator rest"] = cost["compiled entry"] - cost["dispatch"] - cost["derivatives"]
+    cost["python side"] = cost["whole call"] - cost["compiled entry"]
+    return cost
+
+
+def print_overhead(n):
+    print("One Simulator.advance(0.001, tau) call from Python (Cat 262C, 32 points per wheel, tau a list), µs")
+    rows = (("whole call", "whole call"),
+            ("compiled entry", "  compiled entry point (its dispatch and the integration)"),
+            ("dispatch", "    dispatch: an empty compiled function of the same arguments"),
+            ("derivatives", "    derivative evaluations (their cost in a compiled loop)"),
+            ("integrator rest", "    the rest: views, state copies, integrator updates"),
+            ("python side", "  Python side: step and torque checks, torque copy, t"),
+            ("torque copy", "    of which the torque copy into the buffer"))
+    costs = {integrator: advance_overhead(integrator, max(100, n // 5)) for integrator in ("euler", "rk4")}
+    print(f"{'':64} {'euler':>7} {'rk4':>7}")
+    for key, label in rows:
+        print(f"{label:<64} {costs['euler'][key]:>7.2f} {costs['rk4'][key]:>7.2f}")
 
 
 def print_scaling(n):
@@ -287,12 +352,16 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, no compile-cost runs")
     parser.add_argument("--peers", action="store_true", help="only the comparison with MuJoCo and Pinocchio")
     parser.add_argument("--scaling", action="store_true", help="only the table against contact points per wheel")
+    parser.add_argument("--overhead", action="store_true",
+                        help="only where the µs of one Simulator.advance(0.001) call go")
     args = parser.parse_args(argv)
     n = 2000 if args.quick else 20000
     print("SSMM core benchmark (one core; best of 5)")
-    if args.peers or args.scaling:
+    if args.peers or args.scaling or args.overhead:
         if args.peers:
             peers(n)
+        if args.overhead:
+            print_overhead(n // 4)
         if args.scaling:
             print_scaling(n // 4)
         return

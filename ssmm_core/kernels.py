@@ -22,6 +22,10 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils, types
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
 
@@ -91,8 +95,50 @@ MAX_PLANES = 8
 # Packing. numba's dispatch cost grows with the number of arrays a call unboxes (~0.2 µs each:
 # ~7 µs for a TreeArrays plus a Work). Entry points called once per step from Python therefore
 # take the model as one float and one int array (tf, ti) and the workspace likewise (wf, wi),
-# and rebuild the namedtuples of views inside compiled code. The view functions below are the
-# single definition of both layouts; Python fills and reads the buffers through the same views.
+# and rebuild the namedtuples of views inside compiled code (inlined, with :func:`_view`: free).
+# The view functions below are the single definition of both layouts; Python fills and reads
+# the buffers through the same views, made plain numpy views by :func:`_numpy_views`.
+
+@intrinsic
+def _as_shape(typingctx, buf, shape):
+    """``buf`` (1-d, C-contiguous) as an array of ``shape`` (a tuple of ints whose product is
+    ``len(buf)``; :func:`_view` checks it), without ``reshape``'s run-time call (~60 ns a view,
+    2 µs for the views of one packed call) and without a reference to ``buf``'s memory: the
+    views and the views taken of them then cost no reference counting (an atomic operation
+    each, hundreds per derivative). Such a view is valid while ``buf`` lives: for the duration
+    of the compiled call that received ``buf``. Returned to Python, it owns nothing: Python
+    code takes its views of the buffers with :func:`_numpy_views`."""
+    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
+            and isinstance(shape, types.BaseTuple) and len(shape) > 0
+            and all(isinstance(t, types.Integer) for t in shape)):
+        return None
+    result = buf.copy(ndim=len(shape), layout="C")
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, args[0])
+        dims = [context.cast(builder, d, t, types.intp)
+                for d, t in zip(cgutils.unpack_tuple(builder, args[1]), sig.args[1])]
+        strides = [src.itemsize]
+        for d in dims[:0:-1]:
+            strides.insert(0, builder.mul(strides[0], d))
+        out = make_array(result)(context, builder)
+        populate_array(out, data=src.data, shape=dims, strides=strides, itemsize=src.itemsize,
+                       meminfo=None, parent=src.parent)
+        return impl_ret_borrowed(context, builder, result, out._getvalue())
+
+    return result(buf, shape), codegen
+
+
+@njit(inline="always", **JIT)
+def _view(buf, o, shape):
+    """buf[o:o + prod(shape)] as an array of ``shape`` (C order)."""
+    n = 1
+    for s in shape:
+        n *= s
+    if o < 0 or o + n > buf.shape[0]:
+        raise IndexError("packed view outside its buffer")
+    return _as_shape(buf[o:o + n], shape)
+
 
 def tree_sizes(nb: int, nc: int):
     """(float, int) buffer lengths of a packed tree with nb bodies and nc contact points."""
@@ -104,70 +150,70 @@ def work_sizes(nb: int, nc: int):
     return nb * 98 + 3 * 36 + nc * 10 + 4 * MAX_PLANES, nc
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)  # inlined: the views then cost no reference counting
 def tree_views(tf, ti):
     """TreeArrays of views into the packed buffers (layout: ti = [nb, nc, parent, jkind,
     jaxis, cp_body, cp_group_end]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia,
     friction, cp_pos, cp_sphere])."""
     nb, nc = ti[0], ti[1]
     o = 8
-    Etree = tf[o:o + 9 * nb].reshape((nb, 3, 3))
+    Etree = _view(tf, o, (nb, 3, 3))
     o += 9 * nb
-    rtree = tf[o:o + 3 * nb].reshape((nb, 3))
+    rtree = _view(tf, o, (nb, 3))
     o += 3 * nb
-    inertia = tf[o:o + 36 * nb].reshape((nb, 6, 6))
+    inertia = _view(tf, o, (nb, 6, 6))
     o += 36 * nb
     friction = tf[o:o + nb - 1]
     o += nb - 1
-    cp_pos = tf[o:o + 3 * nc].reshape((nc, 3))
+    cp_pos = _view(tf, o, (nc, 3))
     o += 3 * nc
-    cp_sphere = tf[o:o + 4 * nc].reshape((nc, 4))
+    cp_sphere = _view(tf, o, (nc, 4))
     oi = 2 + 3 * nb
     return TreeArrays(ti[2:2 + nb], ti[2 + nb:2 + 2 * nb], ti[2 + 2 * nb:oi], Etree, rtree,
                       inertia, tf[5:8], friction, ti[oi:oi + nc], cp_pos,
                       tf[0], tf[1], tf[2], tf[3], tf[4], cp_sphere, ti[oi + nc:oi + 2 * nc])
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def work_views(wf, wi, nb, nc):
     """Work of views into the packed workspace buffers."""
     o = 0
-    Eup = wf[o:o + 9 * nb].reshape((nb, 3, 3))
+    Eup = _view(wf, o, (nb, 3, 3))
     o += 9 * nb
-    rup = wf[o:o + 3 * nb].reshape((nb, 3))
+    rup = _view(wf, o, (nb, 3))
     o += 3 * nb
-    E0 = wf[o:o + 9 * nb].reshape((nb, 3, 3))
+    E0 = _view(wf, o, (nb, 3, 3))
     o += 9 * nb
-    p0 = wf[o:o + 3 * nb].reshape((nb, 3))
+    p0 = _view(wf, o, (nb, 3))
     o += 3 * nb
-    v = wf[o:o + 6 * nb].reshape((nb, 6))
+    v = _view(wf, o, (nb, 6))
     o += 6 * nb
-    c = wf[o:o + 6 * nb].reshape((nb, 6))
+    c = _view(wf, o, (nb, 6))
     o += 6 * nb
-    IA = wf[o:o + 36 * nb].reshape((nb, 6, 6))
+    IA = _view(wf, o, (nb, 6, 6))
     o += 36 * nb
-    pA = wf[o:o + 6 * nb].reshape((nb, 6))
+    pA = _view(wf, o, (nb, 6))
     o += 6 * nb
-    a = wf[o:o + 6 * nb].reshape((nb, 6))
+    a = _view(wf, o, (nb, 6))
     o += 6 * nb
-    U = wf[o:o + 6 * nb].reshape((nb, 6))
+    U = _view(wf, o, (nb, 6))
     o += 6 * nb
     d = wf[o:o + nb]
     o += nb
     u = wf[o:o + nb]
     o += nb
-    fext = wf[o:o + 6 * nb].reshape((nb, 6))
+    fext = _view(wf, o, (nb, 6))
     o += 6 * nb
-    X = wf[o:o + 36].reshape((6, 6))
-    T = wf[o + 36:o + 72].reshape((6, 6))
-    L = wf[o + 72:o + 108].reshape((6, 6))
+    X = _view(wf, o, (6, 6))
+    T = _view(wf, o + 36, (6, 6))
+    L = _view(wf, o + 72, (6, 6))
     o += 108
-    cp_pos_world = wf[o:o + 3 * nc].reshape((nc, 3))
-    cp_vel_world = wf[o + 3 * nc:o + 6 * nc].reshape((nc, 3))
-    cp_force = wf[o + 6 * nc:o + 9 * nc].reshape((nc, 3))
+    cp_pos_world = _view(wf, o, (nc, 3))
+    cp_vel_world = _view(wf, o + 3 * nc, (nc, 3))
+    cp_force = _view(wf, o + 6 * nc, (nc, 3))
     cp_normal = wf[o + 9 * nc:o + 10 * nc]
     o += 10 * nc
-    planes = wf[o:o + 4 * MAX_PLANES].reshape((MAX_PLANES, 4))
+    planes = _view(wf, o, (MAX_PLANES, 4))
     return Work(Eup, rup, E0, p0, v, c, IA, pA, a, U, d, u, fext, X, T, L,
                 cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc], planes)
 
@@ -175,9 +221,10 @@ def work_views(wf, wi, nb, nc):
 def _numpy_views(views, buffers):
     """The same views as plain numpy views of ``buffers``.
 
-    Arrays returned by compiled code are owned by numba's runtime; such arrays held by an
-    object that lives until interpreter shutdown (an FMU instance in a reference cycle) were
-    seen to corrupt the heap at exit. So Python keeps plain numpy views, located by address."""
+    Arrays returned by compiled code are owned by numba's runtime (or, made by :func:`_view`,
+    by nothing); such arrays held by an object that lives until interpreter shutdown (an FMU
+    instance in a reference cycle) were seen to corrupt the heap at exit. So Python keeps plain
+    numpy views, located by address."""
     out = []
     for view in views:
         if not isinstance(view, np.ndarray):
@@ -804,6 +851,29 @@ def _derivative(tree, terrain, y, tau, w, ydot, bounded, blocked):
         ydot[4 + k] = E[0, k] * y[10] + E[1, k] * y[11] + E[2, k] * y[12]
 
 
+#: state entries smaller than this are set to zero after each step (see :func:`_finite_flushed`)
+TINY = 1e-150
+
+
+@njit(inline="always", **JIT)
+def _finite_flushed(y):
+    """True if every entry of ``y`` is finite; entries below TINY in magnitude set to zero.
+
+    They carry no physics, but left alone they end as subnormal numbers, on which the
+    processor spends ~100 times longer per operation: the deformation of a point off the
+    ground decays by (1 - h Kt/Dt) a step and, rounded, stops at the smallest subnormal
+    (5e-324 m) for good; tens of such points made a step several times slower. Above
+    sqrt(smallest normal), so that a product of two entries is not subnormal either."""
+    finite = True
+    for i in range(y.shape[0]):
+        v = y[i]
+        if not math.isfinite(v):
+            finite = False
+        elif abs(v) < TINY:
+            y[i] = 0.0
+    return finite
+
+
 @njit(**JIT)
 def rk4_advance(tree, terrain, y, tau, h, n_steps, w, k1, k2, k3, k4, ytmp):
     """Advance ``y`` in place by ``n_steps`` fixed RK4 steps of ``h`` seconds with constant
@@ -821,12 +891,9 @@ def rk4_advance(tree, terrain, y, tau, h, n_steps, w, k1, k2, k3, k4, ytmp):
         for i in range(n):
             ytmp[i] = y[i] + h * k3[i]
         derivative(tree, terrain, ytmp, tau, w, k4)
-        finite = True
         for i in range(n):
             ytmp[i] = y[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            if not math.isfinite(ytmp[i]):
-                finite = False
-        if not finite:
+        if not _finite_flushed(ytmp):
             return step
         nrm = math.sqrt(ytmp[0] ** 2 + ytmp[1] ** 2 + ytmp[2] ** 2 + ytmp[3] ** 2)
         for i in range(n):
@@ -882,11 +949,7 @@ def euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot):
         y[1] += h * 0.5 * (p0 * w0 - p3 * w1 + p2 * w2)
         y[2] += h * 0.5 * (p3 * w0 + p0 * w1 - p1 * w2)
         y[3] += h * 0.5 * (-p2 * w0 + p1 * w1 + p0 * w2)
-        finite = True
-        for i in range(n):
-            if not math.isfinite(y[i]):
-                finite = False
-        if not finite:
+        if not _finite_flushed(y):
             return step
         nrm = math.sqrt(y[0] ** 2 + y[1] ** 2 + y[2] ** 2 + y[3] ** 2)
         for i in range(4):
@@ -900,6 +963,89 @@ def euler_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
     tree = tree_views(tf, ti)
     w = work_views(wf, wi, ti[0], ti[1])
     return euler_advance(tree, terrain, y, tau, h, n_steps, w, scratch[0])
+
+
+# ----------------------------------------------------------------------------- Simulator entry
+
+# One Simulator.advance call from Python is one dispatch of four arrays and a float: the
+# packed tree, the workspace, the integrator's scratch, the torques and the step length all
+# live in one float buffer ``fb`` and one int buffer ``ib`` (layout: :func:`sim_offsets`), so
+# the dispatch unboxes two arrays for them, not ten.
+
+#: ib = [len(tree floats), len(tree ints), len(work floats), len(y), n_joints, tree ints, work ints]
+SIM_HEADER = 5
+#: status codes of :func:`rk4_advance_sim` / :func:`euler_advance_sim`
+SIM_OK, SIM_BAD_TORQUE, SIM_NOT_FINITE = 0, 1, 2
+
+
+@njit(**JIT)
+def sim_offsets(ib):
+    """Offsets in ``fb`` of (work floats, scratch (6, len(y)), torques given, torques held,
+    [h, steps done, steps asked]); the tree floats start at 0."""
+    ntf, nwf, n, nj = ib[0], ib[2], ib[3], ib[4]
+    work = ntf
+    scratch = work + nwf
+    tau_in = scratch + 6 * n
+    tau = tau_in + nj
+    return work, scratch, tau_in, tau, tau + nj
+
+
+def make_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
+    """(fb, ib) of a Simulator: the packed tree (tf, ti) copied in, zeroed work and scratch, the
+    internal step ``h`` (s) stored; ``n`` is the state size."""
+    nwf, nwi = work_sizes(nb, nc)
+    ib = np.zeros(SIM_HEADER + len(ti) + nwi, dtype=np.int64)
+    ib[:SIM_HEADER] = len(tf), len(ti), nwf, n, nb - 1
+    ib[SIM_HEADER:SIM_HEADER + len(ti)] = ti
+    fb = np.zeros(sim_offsets(ib)[-1] + 3)
+    fb[:len(tf)] = tf
+    fb[-3] = h
+    return fb, ib
+
+
+@njit(inline="always", **JIT)
+def _advance_sim(fb, ib, terrain, y, dt, rk4):
+    """Hold the torques given (fb) if all finite, advance a copy of ``y`` by ``dt`` s in
+    ceil(dt/h) equal steps and write it back only if it stayed finite. Returns a status code."""
+    ntf, nti, n, nj = ib[0], ib[1], ib[3], ib[4]
+    o_work, o_scratch, o_tau_in, o_tau, o_tail = sim_offsets(ib)
+    for j in range(nj):
+        if not math.isfinite(fb[o_tau_in + j]):
+            return SIM_BAD_TORQUE
+    tau = fb[o_tau:o_tau + nj]
+    for j in range(nj):
+        tau[j] = fb[o_tau_in + j]
+    steps = max(1, math.ceil(dt / fb[o_tail] - 1e-9))
+    h = dt / steps
+    ti = ib[SIM_HEADER:SIM_HEADER + nti]
+    tree = tree_views(fb[:ntf], ti)
+    w = work_views(fb[o_work:o_scratch], ib[SIM_HEADER + nti:], ti[0], ti[1])
+    s = _view(fb, o_scratch, (6, n))
+    yw = s[5]
+    for i in range(n):
+        yw[i] = y[i]
+    if rk4:
+        done = rk4_advance(tree, terrain, yw, tau, h, steps, w, s[0], s[1], s[2], s[3], s[4])
+    else:
+        done = euler_advance(tree, terrain, yw, tau, h, steps, w, s[0])
+    if done < steps:
+        fb[o_tail + 1], fb[o_tail + 2] = done, steps
+        return SIM_NOT_FINITE
+    for i in range(n):
+        y[i] = yw[i]
+    return SIM_OK
+
+
+@njit(**JIT)
+def rk4_advance_sim(fb, ib, terrain, y, dt):
+    """Simulator.advance with RK4 on the buffers of :func:`make_sim_buffers`."""
+    return _advance_sim(fb, ib, terrain, y, dt, True)
+
+
+@njit(**JIT)
+def euler_advance_sim(fb, ib, terrain, y, dt):
+    """Simulator.advance with semi-implicit Euler on the buffers of :func:`make_sim_buffers`."""
+    return _advance_sim(fb, ib, terrain, y, dt, False)
 
 
 # ----------------------------------------------------------------------------- Model/Data entry

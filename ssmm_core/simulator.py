@@ -5,11 +5,14 @@ first order; for speed, see ``python -m ssmm_core.bench``).
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
 ``dt`` in equal internal steps no longer than ``h``: a ``dt`` that is not a multiple of ``h`` is
-split into ``ceil(dt/h)`` equal steps. The whole loop runs compiled.
+split into ``ceil(dt/h)`` equal steps. The whole loop runs compiled, in one call on two
+buffers (:func:`kernels.make_sim_buffers`); ``y`` is updated in place, and only if the new
+state is finite.
 """
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -22,6 +25,13 @@ from .spatial import rpy_from_E, rq
 
 class SimulationError(RuntimeError):
     """The state became non-finite; the simulator keeps the state from before the call."""
+
+
+def _step_size(dt) -> float:
+    """``dt`` as a float number of seconds; ValueError unless a positive finite number."""
+    if not (isinstance(dt, (float, int, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"step size must be a positive number of seconds, got {dt!r}")
+    return float(dt)
 
 
 class StateLayout:
@@ -63,12 +73,12 @@ def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
 
 
 class Simulator:
-    """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, read it, set
-    it through :meth:`set_state`; where what is: ``layout``, a :class:`StateLayout`), ``h``
-    (internal step, s)."""
+    """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, updated in
+    place by :meth:`advance`: read it, copy it to keep it, set it through :meth:`set_state`;
+    where what is: ``layout``, a :class:`StateLayout`), ``h`` (internal step, s)."""
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step)
-    INTEGRATORS = {"rk4": (kernels.rk4_advance_packed, 4), "euler": (kernels.euler_advance_packed, 1)}
+    INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1)}
 
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,
                  integrator: str = "rk4"):
@@ -86,16 +96,22 @@ class Simulator:
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain
-        self._tf, self._ti, self._tree = packed_tree(model)
-        self._wf, self._wi, self._work = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
         self.layout = StateLayout(model)
-        n = self.layout.size
-        self._scratch = np.zeros((5, n))
+        n, nj, nb, nc = self.layout.size, model.n_joints, model.n_bodies, model.n_contact_points
+        tf, ti, _ = packed_tree(model)
+        self._fb, self._ib = kernels.make_sim_buffers(tf, ti, nb, nc, n, self.h)
+        # plain numpy views of the buffers, for the Python side and the other kernels
+        work, scratch, tau_in, tau, _ = kernels.sim_offsets(self._ib)
+        self._tf, self._wf = self._fb[:len(tf)], self._fb[work:scratch]
+        ints = kernels.SIM_HEADER + len(ti)
+        self._ti, self._wi = self._ib[kernels.SIM_HEADER:ints], self._ib[ints:]
+        self._tree = kernels.packed_tree_views(self._tf, self._ti)
+        self._work = kernels._numpy_views(kernels.work_views(self._wf, self._wi, nb, nc), (self._wf, self._wi))
+        self._tau_in, self._tau = self._fb[tau_in:tau_in + nj], self._fb[tau:tau + nj]
+        self._pack_tau = struct.Struct(f"{nj}d").pack_into
         self._ydot = np.zeros(n)
         self.t = 0.0
         self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
-        self._tau = np.zeros(model.n_joints)
-        self._tau_spare = np.zeros(model.n_joints)
 
     # -- state --------------------------------------------------------------------------
     def get_state(self):
@@ -112,36 +128,37 @@ class Simulator:
     # -- integration --------------------------------------------------------------------
     def advance(self, dt: float, tau) -> None:
         """Integrate ``dt`` seconds with joint torques ``tau`` (one per joint, N m) held constant.
-        Raises ValueError for a bad step or torque, SimulationError if the state blows up."""
-        if not (isinstance(dt, (float, int, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"step size must be a positive number of seconds, got {dt!r}")
-        self._set_torques(tau)
-        n = max(1, math.ceil(dt / self.h - 1e-9))
-        y = self.y.copy()
-        done = self._advance(self._tf, self._ti, self.terrain.planes, y, self._tau, dt / n, n,
-                             self._wf, self._wi, self._scratch)
-        if done < n:
-            raise SimulationError(
-                f"state became non-finite at t = {self.t + done * dt / n:.6g} s "
-                f"(internal step {dt / n:.3g} s): reduce the step or check the inputs")
-        self.y = y
+        ``y`` is updated in place (copy it to keep a state). Raises ValueError for a bad step or
+        torque (the state and the held torques unchanged), SimulationError if the state blows
+        up (the state from before the call kept).
+
+        The fast path (a float ``dt``, a list or array ``tau`` of finite numbers) is one
+        compiled call; the checks with messages run only when it refuses its inputs."""
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = _step_size(dt)
+        try:
+            if type(tau) is list:
+                self._pack_tau(self._tau_in, 0, *tau)  # the cheapest copy of a list of floats
+            elif len(tau) == len(self._tau_in):
+                self._tau_in[:] = tau
+            else:
+                raise ValueError
+        except (struct.error, TypeError, ValueError, OverflowError):
+            self._tau_in[:] = check_vector("tau", tau, self.model.n_joints)
+        status = self._advance(self._fb, self._ib, self.terrain.planes, self.y, dt)
+        if status:
+            self._refused(status, dt, tau)
         self.t += dt
 
-    def _set_torques(self, tau):
-        """Make ``tau`` the held torques. The cheap check runs first (this is called every
-        communication step) into a spare buffer, so a refused ``tau`` leaves the last torques;
-        the full check and its message only when the cheap one fails."""
-        spare = self._tau_spare
-        try:
-            ok = len(tau) == len(spare)
-            if ok:
-                spare[:] = tau
-                ok = math.isfinite(math.fsum(tau) if isinstance(tau, list) else spare.sum())
-        except (TypeError, ValueError, OverflowError):
-            ok = False
-        if not ok:
-            spare[:] = check_vector("tau", tau, self.model.n_joints)
-        self._tau, self._tau_spare = spare, self._tau
+    def _refused(self, status, dt, tau):
+        """Raise the error for a status of the compiled entry point (kernels.SIM_*)."""
+        if status == kernels.SIM_BAD_TORQUE:
+            check_vector("tau", tau, self.model.n_joints)  # raises, naming the entry
+            raise ValueError(f"tau must be finite, got {tau!r}")
+        done, steps = self._fb[-2:]
+        raise SimulationError(
+            f"state became non-finite at t = {self.t + done * dt / steps:.6g} s "
+            f"(internal step {dt / steps:.3g} s): reduce the step or check the inputs")
 
     def derivative(self, tau=None, y=None) -> np.ndarray:
         """ydot at the current (or given) state; also refreshes :meth:`contacts`."""

@@ -166,3 +166,33 @@ def test_block_form_aba_equals_the_dense_one(machine):
     expected = IP + spatial.plux(E, r).T @ I @ spatial.plux(E, r)
     kernels._add_congruence(E, r, I, np.zeros((6, 6)), np.zeros((6, 6)), IP)
     np.testing.assert_allclose(IP, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_simulator_entry_equals_the_packed_entry_points(integrator):
+    """Independent reference: the packed entry points of separate buffers
+    (rk4_advance_packed / euler_advance_packed), driven from Python with a copy of y, give bit
+    for bit the states of Simulator.advance on its single float and int buffers."""
+    model = M.cat262c()
+    sim = simulator.Simulator(model, integrator=integrator)
+    tf, ti, _ = packed_tree(model)
+    wf, wi, _ = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
+    scratch = np.zeros((5, len(sim.y)))
+    entry = {"rk4": kernels.rk4_advance_packed, "euler": kernels.euler_advance_packed}[integrator]
+    y = sim.y.copy()
+    for step in range(200):
+        tau = np.r_[[593.0] * 4, 8000.0 + step]
+        sim.advance(2.5e-3, tau)  # three internal steps of 2.5/3 ms
+        assert entry(tf, ti, sim.terrain.planes, y, tau, 2.5e-3 / 3, 3, wf, wi, scratch) == 3
+        assert np.array_equal(sim.y, y)
+
+
+def test_packed_views_are_the_reshaped_slices():
+    """Independent reference: numpy's reshape of the same slices; a view that would reach past
+    its buffer is refused."""
+    buf = np.arange(40.0)
+    for o, shape in ((0, (40,)), (3, (2, 3, 4)), (10, (5, 6)), (40, (0, 3))):
+        view = kernels._view(buf, o, shape)
+        np.testing.assert_array_equal(view, buf[o:o + int(np.prod(shape))].reshape(shape))
+    with pytest.raises(IndexError):
+        kernels._view(buf, 30, (3, 4))

@@ -208,3 +208,59 @@ def test_state_layout_is_the_kernels_layout(cat):
     np.testing.assert_allclose(ydot[s.position], rq(y[s.quaternion]).T @ y[s.velocity], rtol=1e-12, atol=1e-12)
     arm = cat.arm_bodies[0]
     assert sim.q[arm - 1] == sim.y[s.joint(arm)] and sim.qd[arm - 1] == sim.y[s.joint_rate(arm)]
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_torques_and_step_of_any_accepted_type_give_the_same_step(integrator):
+    """Change-detector of the fast path of advance (a list copied with struct, an array
+    assigned, anything else through check_vector): every accepted form of the same torques and
+    step gives bit for bit the state of the plain form (a float step, a float array)."""
+    model = M.cat262c()
+    tau = [593.0, 593.0, -200.0, 0.0, 12000.0]
+    forms = [(1e-3, np.array(tau)), (1e-3, tau), (1e-3, tuple(tau)), (np.float64(1e-3), tau),
+             (1e-3, np.array(tau, dtype=np.float32).astype(float)), (1e-3, np.array(tau).reshape(5, 1))]
+    ints = [593, 593, -200, 0, 12000]
+    results = []
+    for dt, t in forms + [(1e-3, ints), (1e-3, np.array(ints))]:
+        sim = simulator.Simulator(model, integrator=integrator)
+        for _ in range(3):
+            sim.advance(dt, t)
+        results.append((sim.y.copy(), sim._tau.copy(), sim.t))
+    for y, held, t in results[1:]:
+        assert np.array_equal(y, results[0][0]) and np.array_equal(held, tau) and t == results[0][2]
+    sim = simulator.Simulator(model, integrator=integrator)
+    sim.advance(1, tau)  # an integer step: one second in 1000 internal steps
+    assert sim.t == 1.0 and np.isfinite(sim.y).all()
+
+
+def test_advance_updates_the_state_in_place_and_only_on_success():
+    """Change-detector of the documented semantics: ``y`` is the same array after a step (the
+    views ``x``, ``q``, ``qd`` follow it); a refused or failed step leaves it untouched."""
+    model = M.cat262c()
+    sim = simulator.Simulator(model)
+    y, q = sim.y, sim.q
+    sim.advance(1e-3, np.zeros(5))
+    assert sim.y is y and np.shares_memory(q, sim.y)
+    before = y.copy()
+    with pytest.raises(ValueError):
+        sim.advance(1e-3, [0.0, 0.0, 0.0, 0.0, np.nan])
+    assert np.array_equal(sim.y, before)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_decayed_deformations_flush_to_zero_not_to_subnormals(integrator):
+    """Analytic: a point off the ground relaxes u by (1 - h Kt/Dt) = 0.6 a step; in floating
+    point that decay stops at the smallest subnormal, 5e-324 (0.6 of it rounds back to it), so
+    without the flush (kernels.TINY) such entries stay subnormal for ever and every operation
+    on them is slow. After the wheels have lifted and rested, no state entry is subnormal."""
+    u = np.nextafter(0.0, 1.0)
+    assert u + 1e-3 * (-400.0 * u) == u  # the premise, with Kt/Dt = 400 1/s and h = 1 ms
+    model = M.cat262c()
+    assert model.contact.Kt / model.contact.Dt == 400.0
+    sim = simulator.Simulator(model, integrator=integrator)
+    for k in range(30):  # 1 s driving (rim points leave the ground deformed), 2 s at rest
+        tau = arm_pd(sim, model.q0)
+        tau[:4] = 593.0 if k < 10 else 0.0
+        sim.advance(0.1, tau)
+    tiny = np.finfo(float).tiny
+    assert not np.any((sim.y != 0.0) & (np.abs(sim.y) < tiny))
