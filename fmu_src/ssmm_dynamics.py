@@ -1,10 +1,10 @@
-"""FMU: the SSMM plant (thesis ch. 2-3): floating-base ABA, compliant terrain contact, RK4.
+"""FMU: the SSMM plant (thesis ch. 2-3): floating-base ABA, compliant terrain contact, fixed-step integration.
 
 Thin pythonfmu wrapper around ``ssmm_core.plant``: inputs are the wheel and arm torques and the
 terrain plane, parameters configure the machine, outputs are those of
 ``ssmm_core.plant.output_table`` (evaluated at the end of each step: no direct feedthrough).
-The plant integrates internally with fixed steps of ``internal_step`` (RK4 or semi-implicit
-Euler, parameter ``integrator``; a communication step that is not a multiple is split into
+The plant integrates internally with fixed steps of ``internal_step`` (semi-implicit Euler, the
+default, or RK4: parameter ``integrator``; a communication step that is not a multiple is split into
 equal steps no longer than it).
 """
 import math
@@ -61,8 +61,8 @@ class SsmmDynamics(SsmmSlave):
         for name, (unit, start, descr, _) in _PARAMETERS.items():
             self.add(name, Fmi2Causality.parameter, descr, start, unit=unit)
         self.add("integrator", Fmi2Causality.parameter,
-                 "Internal integrator: rk4 (classical Runge-Kutta, 4 evaluations a step) or euler "
-                 "(semi-implicit Euler, 1 evaluation a step: about 3x faster, first order)", "rk4", String)
+                 "Internal integrator: euler (semi-implicit Euler, 1 evaluation a step, first order; the "
+                 "default) or rk4 (classical Runge-Kutta, 4 evaluations a step)", _simulator.DEFAULT_INTEGRATOR, String)
         self.add("parameter_file", Fmi2Causality.parameter, "Machine parameter file (TOML); empty: built-in Cat 262C", "", String)
         self.add("contact_layout", Fmi2Causality.parameter,
                  "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "

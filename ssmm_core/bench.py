@@ -102,7 +102,8 @@ def _settled_simulator(n_cp, machine=cat262c):
 def part_costs(sim, parts=range(len(PARTS)), n=20000, repeats=5):
     """µs per call of each part (index into PARTS) at the simulator's state, compiled loop;
     the parts are timed in turn within each repeat, the best of the repeats kept."""
-    args = (sim._tf, sim._ti, sim._wf, sim._wi, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model),
+    b = sim.packed
+    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model),
             np.zeros_like(sim.y))
     best = dict.fromkeys(parts, np.inf)
     for part in parts:

@@ -186,15 +186,18 @@ class TorqueRamp:
 
 def _finite_list(name, values) -> list:
     """``values`` (1-D) as a list of floats; ValueError naming the first non-finite entry.
-    Python floats, not numpy: the ramp runs every communication step on four scalars."""
+    Python floats, not numpy: the ramp runs every communication step on four scalars (one sum
+    checks them all; the entries are looked at one by one only when it is not finite)."""
     try:
-        out = [float(v) for v in (values.tolist() if isinstance(values, np.ndarray) else values)]
+        out = values.tolist() if values.__class__ is np.ndarray else [float(v) for v in values]
+        total = sum(out)
     except TypeError:
         raise ValueError(f"{name} must be a one-dimensional sequence of numbers, "
                          f"got shape {np.shape(values)}") from None
-    if not all(map(math.isfinite, out)):
-        i = next(i for i, v in enumerate(out) if not math.isfinite(v))
-        raise ValueError(f"{name}[{i}] must be finite, got {out[i]!r}")
+    if not math.isfinite(total):  # a non-finite entry, or finite ones whose sum overflows
+        for i, v in enumerate(out):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}[{i}] must be finite, got {v!r}")
     return out
 
 

@@ -19,7 +19,7 @@ from . import kernels
 from .contact import Terrain
 from .drivetrain import WHEELS
 from .model import ContactParams, _quat_from_rpy, from_parameters, load_parameters
-from .simulator import Simulator, StateLayout, initial_state
+from .simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initial_state
 
 
 @dataclasses.dataclass
@@ -30,8 +30,8 @@ class PlantParameters:
     K (N/m^1.5), D (N s/m^1.5), mu (-), Kt, Dt: ground contact (None: the parameter file's
     value; Kt or Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
-    step: internal integration step (s); integrator: "rk4" or "euler" (semi-implicit, one
-    derivative evaluation a step). initial_position (m), initial_rpy (rad), initial_arm_angles
+    step: internal integration step (s); integrator: "euler" (semi-implicit, one derivative
+    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m), initial_rpy (rad), initial_arm_angles
     (rad, one per arm joint; None: from the file). parameter_file: machine TOML (None: built-in).
     contact_layout: "mid-plane" or "thesis-script" (``model.CONTACT_LAYOUTS``; None: the file's).
     """
@@ -46,7 +46,7 @@ class PlantParameters:
     wheel_friction: float | None = None
     arm_friction: float | None = None
     step: float = 1e-3
-    integrator: str = "rk4"
+    integrator: str = DEFAULT_INTEGRATOR
     initial_position: tuple = (0.0, 0.0, 0.95)
     initial_rpy: tuple = (0.0, 0.0, 0.0)
     initial_arm_angles: tuple | None = None
@@ -71,7 +71,7 @@ def fmu_parameters(machine) -> dict:
                            "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
         "arm.friction": ("N.m.s/rad", float(machine.joint_friction[-1]),
                          "Viscous friction of the arm joints", "arm_friction"),
-        "internal_step": ("s", 1e-3, "Internal fixed RK4 step of the plant", "step"),
+        "internal_step": ("s", 1e-3, "Internal fixed step of the plant's integrator", "step"),
         "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0", None),
         "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0", None),
         "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95)", None),
@@ -95,7 +95,7 @@ def parameters_from_values(values: dict, machine) -> PlantParameters:
         initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
         initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
         initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
-        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", "rk4"),
+        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", DEFAULT_INTEGRATOR),
         contact_layout=values.get("contact_layout") or None)
 
 
@@ -269,9 +269,9 @@ class PlantOutputs:
 
     def values(self) -> np.ndarray:
         """Outputs at the simulator's current state, in slot order (a view)."""
-        sim = self.sim
-        _outputs_kernel(sim._tf, sim._ti, sim.terrain.planes, sim.y, sim._tau, sim._wf, sim._wi,
-                        sim._ydot, self._q, self._qd, self._n_wheels, self._ranges, self._starts, self._out)
+        sim, b = self.sim, self.sim.packed
+        _outputs_kernel(b.tree_f, b.tree_i, sim.terrain.planes, sim.y, b.tau, b.work_f, b.work_i,
+                        b.ydot, self._q, self._qd, self._n_wheels, self._ranges, self._starts, self._out)
         return self._out
 
     def update(self, target: dict) -> dict:

@@ -1,6 +1,6 @@
-"""Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): classical RK4
-(default, four derivative evaluations a step) or semi-implicit Euler (one evaluation a step,
-first order; for speed, see ``python -m ssmm_core.bench``).
+"""Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): semi-implicit Euler
+(the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order) or
+classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.bench``).
 
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
@@ -11,6 +11,7 @@ state is finite.
 """
 from __future__ import annotations
 
+import collections
 import math
 import struct
 
@@ -21,6 +22,19 @@ from .contact import ContactState, Terrain, contact_state_from_work
 from .dynamics import check_base_state, check_vector, packed_tree
 from .model import Model
 from .spatial import rpy_from_E, rq
+
+
+#: The default integrator, chosen on accuracy against cost (``ssmm bench --integrators``, the
+#: README's "Benchmarks"): at a 1 ms step semi-implicit Euler stays within 8e-4 m and 1e-3 rad
+#: of a converged RK4 (0.125 ms) on every thesis scenario, far inside the regression band, with
+#: a quarter of RK4's derivative evaluations; the thesis's validation rows agree to 3 digits.
+DEFAULT_INTEGRATOR = "euler"
+
+
+#: What compiled code that evaluates at a simulator's state reads (``Simulator.packed``, views):
+#: the packed tree (tree_f, tree_i) and workspace (work_f, work_i) of ``kernels``, the held
+#: torques ``tau`` (N m), the last derivative ``ydot`` and the workspace as a ``kernels.Work``.
+PackedBuffers = collections.namedtuple("PackedBuffers", "tree_f tree_i work_f work_i tau ydot work")
 
 
 class SimulationError(RuntimeError):
@@ -75,13 +89,14 @@ def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
 class Simulator:
     """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, updated in
     place by :meth:`advance`: read it, copy it to keep it, set it through :meth:`set_state`;
-    where what is: ``layout``, a :class:`StateLayout`), ``h`` (internal step, s)."""
+    where what is: ``layout``, a :class:`StateLayout`), ``h`` (internal step, s), ``packed``
+    (:data:`PackedBuffers`, for compiled code evaluating at the state, e.g. the plant outputs)."""
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step)
     INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1)}
 
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,
-                 integrator: str = "rk4"):
+                 integrator: str = DEFAULT_INTEGRATOR):
         if integrator not in self.INTEGRATORS:
             raise ValueError(f"integrator must be one of {sorted(self.INTEGRATORS)}, got {integrator!r}")
         self.integrator = integrator
@@ -110,6 +125,7 @@ class Simulator:
         self._tau_in, self._tau = self._fb[tau_in:tau_in + nj], self._fb[tau:tau + nj]
         self._pack_tau = struct.Struct(f"{nj}d").pack_into
         self._ydot = np.zeros(n)
+        self.packed = PackedBuffers(self._tf, self._ti, self._wf, self._wi, self._tau, self._ydot, self._work)
         self.t = 0.0
         self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
 
@@ -195,7 +211,7 @@ class Simulator:
 
 
 def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e-3,
-        terrain: Terrain | None = None, y0=None, integrator: str = "rk4"):
+        terrain: Terrain | None = None, y0=None, integrator: str = DEFAULT_INTEGRATOR):
     """Simulate ``t_end`` seconds; ``torques(t, sim)`` gives the joint torques held over each
     output interval ``dt_out``. Returns ``(t, Y)``: output times and states (rows)."""
     sim = Simulator(model, terrain, h, y0, integrator)
@@ -209,7 +225,7 @@ def run(model: Model, t_end: float, torques, dt_out: float = 0.01, h: float = 1e
 
 
 def convergence(model: Model, t_end: float, torques, h: float = 1e-3, dt_out: float = 0.01,
-                terrain: Terrain | None = None, y0=None, integrator: str = "rk4"):
+                terrain: Terrain | None = None, y0=None, integrator: str = DEFAULT_INTEGRATOR):
     """Step-size convergence check: run with ``h`` and ``h/2`` and return the largest absolute
     difference of base position (m) and of joint positions (rad) over the run."""
     _, ya = run(model, t_end, torques, dt_out, h, terrain, y0, integrator)

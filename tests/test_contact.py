@@ -70,7 +70,7 @@ def test_out_of_contact_deformation_decays_with_rate_K_over_D():
     y0 = np.concatenate([x, u0])
     cs, _, u_dot = evaluate_contacts(block, x, [], [], u0, Terrain.flat())
     assert not cs.in_contact.any() and np.allclose(u_dot, -2000.0 * u0)
-    sim = simulator.Simulator(block, h=1e-5, y0=y0)
+    sim = simulator.Simulator(block, h=1e-5, y0=y0, integrator="rk4")  # RK4: the exact decay to 1e-6
     sim.advance(1e-3, [])
     assert np.allclose(sim.y[13:], u0 * np.exp(-2.0), rtol=1e-6)
 

@@ -149,7 +149,7 @@ def test_base_alone_matches_eq_2_38():
 def _world_momentum(model, sim):
     """Total spatial momentum in F0: sum of 0X_i* I_i v_i."""
     sim.derivative()
-    w = sim._work
+    w = sim.packed.work
     h = np.zeros(6)
     for i in range(model.n_bodies):
         X_i0 = sp.plux(w.E0[i], w.p0[i])
@@ -159,7 +159,7 @@ def _world_momentum(model, sim):
 
 def _energy(model, sim):
     sim.derivative()
-    w = sim._work
+    w = sim.packed.work
     kinetic = sum(0.5 * w.v[i] @ model.inertia[i] @ w.v[i] for i in range(model.n_bodies))
     potential = 0.0
     for i in range(model.n_bodies):
@@ -176,7 +176,7 @@ def _tumbling_state(model, rng):
 
 def test_free_floating_conserves_momentum(machine):
     m = free_model(machine)
-    sim = simulator.Simulator(m, h=1e-3, y0=_tumbling_state(m, np.random.default_rng(5)))
+    sim = simulator.Simulator(m, h=1e-3, y0=_tumbling_state(m, np.random.default_rng(5)), integrator="rk4")
     h0 = _world_momentum(m, sim)
     for _ in range(200):
         sim.advance(0.01, np.zeros(m.n_joints))
@@ -188,7 +188,7 @@ def test_energy_conserved_with_gravity_and_drift_shrinks_with_h(machine):
     y0 = _tumbling_state(m, np.random.default_rng(6))
     drifts = []
     for h in (4e-3, 2e-3):
-        sim = simulator.Simulator(m, h=h, y0=y0)
+        sim = simulator.Simulator(m, h=h, y0=y0, integrator="rk4")
         e0 = _energy(m, sim)
         for _ in range(100):
             sim.advance(0.02, np.zeros(m.n_joints))

@@ -126,8 +126,11 @@ def test_piecewise_terrain_scenario_runs_through_the_fmus(fmu_dir, tmp_path):
     assert data["plant.contact.total_normal_force"][-1] > 0
 
 
-def test_euler_integrator_parameter(fmu_dir, tmp_path):
+def test_integrator_parameter(fmu_dir, tmp_path):
+    """The plant's integrator parameter reaches the FMU: RK4 and the default (Euler) differ,
+    by less than the integrators' accuracy study allows."""
     s = _short(duration=2.0)
+    s.plant["integrator"] = "rk4"
     a = regress.read_csv(experiment.run_scenario(s, tmp_path / "rk4", fmu_dir, progress=False).csv)
     s.plant["integrator"] = "euler"
     b = regress.read_csv(experiment.run_scenario(s, tmp_path / "euler", fmu_dir, progress=False).csv)

@@ -107,7 +107,7 @@ def test_bounded_path_in_a_run_matches_the_full_path():
     """Independent reference: the full derivative driven by the same RK4 loop in Python, over
     a drop onto the ground and a drive-off (contacts made and broken)."""
     model = M.cat262c()
-    sim = simulator.Simulator(model)
+    sim = simulator.Simulator(model, integrator="rk4")
     tau = np.r_[[593.0] * 4, 0.0]
     y = sim.y.copy()
     h = 1e-3

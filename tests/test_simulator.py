@@ -51,7 +51,7 @@ def wheel_centre_velocities(sim):
     sim.contacts()
     E = rq(sim.y[:4])
     centres = [sim.model.contact_sets[f"wheel[{k}]"][-1] for k in range(1, 5)]
-    return np.array([E @ sim._work.cp_vel_world[c] for c in centres])
+    return np.array([E @ sim.packed.work.cp_vel_world[c] for c in centres])
 
 
 def test_skid_steer_kinematic_constraints_in_a_turn():
@@ -172,8 +172,10 @@ def test_machine_rolls_down_a_slope():
 def test_internal_step_too_large_for_the_ground_is_refused():
     stiff = M.cat262c(contact=M.ContactParams(K=1e7, D=1000.0))  # Kt/Dt = 1e4 1/s
     with pytest.raises(ValueError, match=r"too large .* use h <= 0.00025"):
-        simulator.Simulator(stiff, h=1e-3)
-    simulator.Simulator(stiff, h=2.5e-4)
+        simulator.Simulator(stiff, h=1e-3, integrator="rk4")
+    simulator.Simulator(stiff, h=2.5e-4, integrator="rk4")
+    with pytest.raises(ValueError, match=r"too large .* use h <= 0.00018"):  # Euler's limit: 1.8 Dt/Kt
+        simulator.Simulator(stiff, h=2.5e-4, integrator="euler")
 
 
 def test_semi_implicit_euler_converges_and_agrees_with_rk4():
@@ -186,7 +188,7 @@ def test_semi_implicit_euler_converges_and_agrees_with_rk4():
 
     diff = simulator.convergence(model, 3.0, torques, h=1e-3, dt_out=0.01, integrator="euler")
     assert diff["position"] < 2e-3 and diff["joints"] < 2e-2
-    _, y_rk4 = simulator.run(model, 3.0, torques, 0.01, 1e-3)
+    _, y_rk4 = simulator.run(model, 3.0, torques, 0.01, 1e-3, integrator="rk4")
     _, y_euler = simulator.run(model, 3.0, torques, 0.01, 1e-3, integrator="euler")
     assert np.abs(y_rk4[:, 4:7] - y_euler[:, 4:7]).max() < 5e-3
     with pytest.raises(ValueError, match="integrator must be one of"):

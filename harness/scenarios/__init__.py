@@ -30,6 +30,7 @@ import numpy as np
 from ssmm_core import units
 from ssmm_core.drivetrain import MODELS as DRIVETRAIN_MODELS
 from ssmm_core.model import CONTACT_LAYOUTS
+from ssmm_core.simulator import Simulator
 
 SCENARIO_DIR = Path(str(resources.files("harness.scenarios")))
 
@@ -93,7 +94,7 @@ PARAMETERS = {
         "initial.roll": Param(unit="rad", **_TILT), "initial.pitch": Param(unit="rad", **_TILT),
         "initial.yaw": Param(unit="rad"), "initial.arm[1].angle": Param(unit="rad"),
         "contact_points_per_wheel": Param("int"),
-        "integrator": Param("choice", choices=("rk4", "euler")),
+        "integrator": Param("choice", choices=tuple(Simulator.INTEGRATORS)),
         "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
         "contact_layout": Param("choice", choices=tuple(CONTACT_LAYOUTS)),
     },

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssmm_core.simulator import Simulator
 from harness.cosim import core_run, experiment
 from harness.scenarios import load_scenario
 
@@ -78,7 +79,7 @@ def _core_run(name, integrator, internal_step):
 
 def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
     """Print, per scenario and candidate, max |Δ| of x, y, yaw from the reference and the cost."""
-    evaluations = {"rk4": 4, "euler": 1}
+    evaluations = {name: spec[1] for name, spec in Simulator.INTEGRATORS.items()}
     print(f"Integrator accuracy: max |difference| from {REFERENCE[0]} at h = {REFERENCE[1] * 1e3:g} ms "
           "(FMU-free runs, 1 ms communication step, 32 contact points per wheel)")
     print(f"{'scenario':<16} {'integrator':<10} {'h (ms)':>7} {'x (m)':>10} {'y (m)':>10} {'yaw (rad)':>10} "
@@ -228,7 +229,7 @@ def main(argv=None):
         return
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
-    for integrator in ("rk4", "euler"):
+    for integrator in Simulator.INTEGRATORS:
         scenario.plant["integrator"] = integrator
         fmi_walls, core_walls = [], []
         with tempfile.TemporaryDirectory() as tmp:

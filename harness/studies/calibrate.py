@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 
+from ssmm_core.simulator import DEFAULT_INTEGRATOR, Simulator
+
 from harness.cosim import core_run
 from harness.results import report
 from harness.cosim.experiment import CONFIGURATIONS, with_configuration
@@ -44,13 +46,13 @@ def parse_setting(text: str) -> dict:
     return out
 
 
-def core_runs(setting: dict, integrator="rk4", contact_points=32, configuration="default") -> dict:
+def core_runs(setting: dict, integrator=None, contact_points=32, configuration="default") -> dict:
     """{report name: run} of the scan's scenarios (``setting`` as from :func:`parse_setting`),
     in the layout ``harness.results.report`` reads."""
     runs = {}
     for name, scenario_name in RUNS.items():
         scenario = with_configuration(load_scenario(scenario_name), configuration)
-        scenario.plant.update(setting.get("plant", {}), integrator=integrator)
+        scenario.plant.update(setting.get("plant", {}), **({"integrator": integrator} if integrator else {}))
         scenario.pid.update(setting.get("pid", {}))
         scenario.drivetrain.update(setting.get("drivetrain", {}))
         data, _ = core_run.run_core(scenario, contact_points)
@@ -61,7 +63,7 @@ def core_runs(setting: dict, integrator="rk4", contact_points=32, configuration=
     return runs
 
 
-def scan_rows(setting: dict, integrator="rk4", configuration="default") -> list:
+def scan_rows(setting: dict, integrator=None, configuration="default") -> list:
     runs = core_runs(setting, integrator, configuration=configuration)
     return (report._straight_rows(runs)[:2] + report._turn_rows(runs) + report._load_rows(runs)
             + report._arm_rows(runs) + report._kinematics_rows(runs))
@@ -73,8 +75,8 @@ def main(argv=None):
     p.add_argument("settings", nargs="+",
                    help='one scan point each: comma-separated KEY=VALUE over the parameter file, KEY one of '
                         f'{", ".join(KEYS)} (e.g. "mu=1.0,Kt=6e4,Dt=1.5e4"; "" for the file as it is)')
-    p.add_argument("--integrator", default="rk4", choices=("rk4", "euler"),
-                   help="plant integrator (default rk4, as the FMU)")
+    p.add_argument("--integrator", default=DEFAULT_INTEGRATOR, choices=tuple(Simulator.INTEGRATORS),
+                   help=f"plant integrator (default {DEFAULT_INTEGRATOR}, as the FMU)")
     p.add_argument("--configuration", default="default", choices=tuple(CONFIGURATIONS),
                    help="named configuration of the parameter file the settings apply over")
     args = p.parse_args(argv)
