@@ -12,3 +12,12 @@ def cat():
 @pytest.fixture(scope="session")
 def three_link():
     return M.three_link_arm_machine(load_mass=400.0)
+
+
+def pytest_collection_modifyitems(items):
+    """A test that needs the FMUs (the session fixtures ``fmus``, ``fmu_dir`` of fmu_helpers)
+    is slow: building them takes tens of seconds before the first such test runs. So
+    ``-m "not slow"`` is the physics and the harness logic alone."""
+    for item in items:
+        if {"fmus", "fmu_dir"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
