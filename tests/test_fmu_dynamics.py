@@ -178,10 +178,15 @@ def test_non_positive_step_and_blow_up(fmus):
     _drive(inst, 10)
     before = inst.get("base.position.z")
     assert _status_of_step(inst, 0.0) != "ok" and _status_of_step(inst, -1e-3) != "ok"
-    inst.set("arm[1].torque", 1e300)  # finite but absurd: the state overflows
-    assert _status_of_step(inst) != "ok"
+    inst.set("arm[1].torque", 1e300)  # finite but absurd: the state overflows within a few steps
+    for _ in range(3):  # (one RK4 step overflows; Euler's first step is still finite)
+        before = inst.get("base.position.z")
+        status = _status_of_step(inst)
+        if status != "ok":
+            break
+    assert status != "ok"
     assert any("non-finite" in m for m in inst.errors())
-    assert inst.get("base.position.z") == before
+    assert inst.get("base.position.z") == before  # the refused step kept the state
     inst.close()
 
 
