@@ -111,17 +111,27 @@ def _ctypes_call():
     return lambda: (memmove(dst, src, 8), dst[:])
 
 
+def _timed(parts: dict, key, call, *args):
+    """call(*args), adding its wall time (s) to parts[key]."""
+    t0 = time.perf_counter()
+    out = call(*args)
+    parts[key] = parts.get(key, 0.0) + time.perf_counter() - t0
+    return out
+
+
 def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
     """Where the µs of one communication step go, FMUs against ``ssmm_core`` alone, cruising
-    at the scenario's joystick values at its mid-time: rows ``(what, FMU µs, ssmm_core µs)``,
-    each measured over ``n`` steps (None: no counterpart). The floor row is one fmi2GetReal of
-    a single variable: pythonfmu's C++ -> Python dispatch and fmpy's ctypes call, paid by every
-    fmi2 call whatever the model does."""
+    at the scenario's joystick values at its mid-time. Every part is timed inside complete
+    steps (an FMU computes some outputs only when they are read, so parts timed alone would
+    miss that work): ``(fmu, core)``, dicts of part -> µs per step over ``n`` steps, and the
+    floor: one fmi2GetReal of a single variable (pythonfmu's C++ -> Python dispatch and fmpy's
+    ctypes call, paid by every fmi2 call whatever the model does) and a bare ctypes call."""
     from harness.cosim.master import Instance, _ports
 
     c = core_run.core_components(scenario, contact_points)
     system, step = c.system, c.system.step
     inputs = scenario.inputs_on(np.array([scenario.duration / 2]))
+    fmu, floor = {}, {}
     with tempfile.TemporaryDirectory(prefix="ssmm_bench_") as unzip:
         inst = {comp.name: Instance(comp, fmu_dir, Path(unzip), 0.0, 1e9) for comp in system.components}
         try:
@@ -132,76 +142,83 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
             targets = _ports([cn.target for cn in system.connections], inst)
             order = [slot for _, slots in sources for slot in slots]
             picks = [(port, [order.index(s) for s in slots]) for port, slots in targets]
-            t = [0.0]
+            steps = [(comp.name, inst[comp.name].do_step) for comp in system.components]
 
-            def exchange():
-                values = [v for port, _ in sources for v in port.get()]
+            def full_step(t, parts):
+                values = []
+                for port, _ in sources:
+                    values += _timed(parts, f"{port.inst.name}: fmi2GetReal (outputs)", port.get)
                 for port, pick in picks:
-                    port.set([values[i] for i in pick])
+                    _timed(parts, f"{port.inst.name}: fmi2SetReal (inputs)", port.set, [values[i] for i in pick])
+                for name, do_step in steps:
+                    _timed(parts, f"{name}: fmi2DoStep", do_step, t, step)
 
-            def full_step():
-                exchange()
-                for comp in system.components:
-                    inst[comp.name].do_step(t[0], step)
-                t[0] += step
-
-            for _ in range(settle):
-                full_step()
-            rows = [("communication step, all", _us_per_call(full_step, n), None)]
-            rows.append(("  connections: fmi2GetReal/SetReal", _us_per_call(exchange, n), None))
-            for comp in system.components:
-                def one(comp=comp):
-                    inst[comp.name].do_step(t[0], step)
-                    t[0] += step
-                rows.append((f"  {comp.name}: fmi2DoStep", _us_per_call(one, n), None))
-            floor = _ports([(system.components[-1].name, next(iter(
-                v.name for v in inst[system.components[-1].name].md.modelVariables if v.causality == "output")))], inst)[0][0]
-            rows.append(("floor: one fmi2GetReal of 1 variable", _us_per_call(floor.get, n), None))
-            rows.append(("  of which a ctypes call into C (fmpy's part)", _us_per_call(_ctypes_call(), n), None))
+            for k in range(settle):
+                full_step(k * step, {})
+            t0 = time.perf_counter()
+            for k in range(settle, settle + n):
+                full_step(k * step, fmu)
+            fmu = {"whole step": time.perf_counter() - t0, **fmu}
+            probe = _ports([(system.components[-1].name, next(
+                v.name for v in inst[system.components[-1].name].md.modelVariables if v.causality == "output"))],
+                inst)[0][0]
+            floor["one fmi2GetReal of 1 variable"] = _us_per_call(probe.get, n)
+            floor["  of which a bare ctypes call into C"] = _us_per_call(_ctypes_call(), n)
         finally:
             for i in inst.values():
                 i.close()
-    # the same work in ssmm_core, on the same kind of state (cruising after the settle steps)
-    sim, drive, pid = c.sim, c.drive, c.pid
+    return ({k: v / n * 1e6 for k, v in fmu.items()}, _core_parts(c, inputs, n, settle), floor)
+
+
+def _core_parts(c, inputs, n, settle) -> dict:
+    """µs per step of the same work in ssmm_core, timed inside complete steps as the FMUs'."""
+    sim, drive, pid, step = c.sim, c.drive, c.pid, c.system.step
     tau = np.zeros(sim.model.n_joints)
     joystick = [float(inputs[k][0]) for k in ("joystick.accelerator", "joystick.linear", "joystick.turn")]
+    reference = float(inputs["arm.reference"][0])
     rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
     arm = sim.model.arm_bodies[0]
+    q_index, qd_index = sim.layout.joint(arm), sim.layout.joint_rate(arm)
     state = {"drive": c.drive_state, "pid": c.pid_state}
 
-    def core_plant():
-        sim.advance(step, tau)
-        c.outputs.values()
-
-    def core_drive():
+    def drive_step():
         state["drive"] = drive.step(state["drive"], *joystick, step, sim.y[rates])
         tau[:4] = drive.torques(state["drive"])
 
-    def core_pid():
-        reference, angle, rate = float(inputs["arm.reference"][0]), sim.y[sim.layout.joint(arm)], sim.y[sim.layout.joint_rate(arm)]
+    def pid_step():
+        angle, rate = sim.y[q_index], sim.y[qd_index]
         tau[4] = pid.torque(state["pid"], reference, angle, rate)
-        _, state["pid"] = pid.step(state["pid"], reference, angle, rate, step)
+        state["pid"] = pid.step(state["pid"], reference, angle, rate, step)[1]
 
-    def core_step():
-        core_pid()
-        core_drive()
-        core_plant()
+    def full_step(parts):
+        _timed(parts, "pid: step", pid_step)
+        _timed(parts, "drivetrain: step", drive_step)
+        _timed(parts, "plant: advance", sim.advance, step, tau)
+        _timed(parts, "plant: outputs", c.outputs.values)
 
     for _ in range(settle):
-        core_step()
-    core = {"communication step, all": _us_per_call(core_step, n), "  plant: fmi2DoStep": _us_per_call(core_plant, n),
-            "  drivetrain: fmi2DoStep": _us_per_call(core_drive, n), "  pid: fmi2DoStep": _us_per_call(core_pid, n)}
-    return [(what, fmu, core.get(what)) for what, fmu, _ in rows]
+        full_step({})
+    parts = {}
+    t0 = time.perf_counter()
+    for _ in range(n):
+        full_step(parts)
+    return {k: v / n * 1e6 for k, v in {"whole step": time.perf_counter() - t0, **parts}.items()}
 
 
 def print_breakdown(scenario, fmu_dir, contact_points=32):
-    rows = breakdown(scenario, fmu_dir, contact_points)
+    fmu, core, floor = breakdown(scenario, fmu_dir, contact_points)
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
-          "points per wheel, cruising), µs per step:")
-    print(f"  {'':<40} {'FMUs':>9} {'ssmm_core':>10} {'FMI layer':>10}")
-    for what, fmu, core in rows:
-        extra = f"{core:>10.1f} {fmu - core:>+10.1f}" if core is not None else ""
-        print(f"  {what:<40} {fmu:>9.1f} {extra}")
+          "points per wheel, cruising), µs per step, each part timed inside complete steps:")
+    for title, parts in (("three-FMU co-simulation", fmu), ("ssmm_core alone, the same work", core)):
+        print(f"  {title}:")
+        for what, us in parts.items():
+            print(f"    {what:<44} {us:8.1f}")
+        print(f"    {'(timers and loop: whole step - parts)':<44} {parts['whole step'] - sum(list(parts.values())[1:]):8.1f}")
+    print(f"  FMI layer: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
+          f"({100 * (fmu['whole step'] / core['whole step'] - 1):+.0f} %)")
+    print("  floor of every fmi2 call:")
+    for what, us in floor.items():
+        print(f"    {what:<44} {us:8.1f}")
 
 
 def main(argv=None):
