@@ -175,6 +175,7 @@ def test_mp4_and_gif_have_one_frame_per_step(step_run, tmp_path):
     assert (step_run / animate.POSTER).exists()
 
 
+@pytest.mark.slow
 def test_cli_animate_html_report_and_trajectory(step_run, tmp_path, capsys):
     """Change-detector on the command: a page that loads nothing from outside with one frame per
     0.05 s of the 5 s run, the poster linked from the report, the x-y trajectory figure among the

@@ -149,6 +149,7 @@ def test_calibration_settings_are_parsed_or_refused():
             calibrate.parse_setting(bad)
 
 
+@pytest.mark.slow
 def test_calibrated_contact_reproduces_the_thesis_turn_rates():
     """The parameter file's mu, Kt, Dt give the thesis's in-place turn rates, 37 +- 2 deg/s
     unloaded and 27 +- 2 deg/s with 400 kg (§4.1), with ssmm_core alone; with the stiff

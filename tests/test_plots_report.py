@@ -216,6 +216,7 @@ def test_missing_runs_give_empty_rows(tmp_path):
     assert all(r.simulated is None for r in report.validation_rows(empty))
 
 
+@pytest.mark.slow
 def test_plot_run_writes_figures(full_set, tmp_path):
     paths = plots.plot_run(full_set / "straight", tmp_path / "p")
     names = {p.name for p in paths}
@@ -228,6 +229,7 @@ def test_plot_run_writes_figures(full_set, tmp_path):
     assert "fig4_9_left_turn_contact_points.png" not in turn
 
 
+@pytest.mark.slow
 def test_left_turn_contact_points_figure(tmp_path):
     """ssmm validate records the turn mirrored to the left (validation.left_turn) with per-point
     forces; a run folder with that file gets the per-contact-point fig. 4.9."""
@@ -245,6 +247,7 @@ def test_left_turn_contact_points_figure(tmp_path):
     assert "fig4_9_left_turn_contact_points.png" in names
 
 
+@pytest.mark.slow
 def test_write_report_html(tmp_path):
     write_run(tmp_path / "straight", 14.0, straight_values(), "straight", contacts=True)
     write_run(tmp_path / "turn", 13.0, turn_values(-37.0), "turn")
