@@ -1,4 +1,5 @@
-"""Arm joint PID controller of the thesis (§3.2.3, eq. 3.2). Pure Python, no FMI, no numba.
+"""Arm joint PID controller of the thesis (§3.2.3, eq. 3.2). No FMI: one compiled kernel per
+update (numba, no fastmath: IEEE results, the operations of the readable Python it replaced).
 
 Control law (eq. 3.2), with e = q_ref - q::
 
@@ -31,7 +32,10 @@ is beyond the limit and the error would push it further out (``sign(e) == sign(e
 because Ki ≥ 0); in addition ``|Ki * integral|`` is clamped to ``torque_limit``.
 
 State: a plain float array ``[integral]`` (rad s), created by :meth:`ArmPid.initial_state`;
-:meth:`ArmPid.step` returns a new array and never mutates its input.
+:meth:`ArmPid.step` returns a new array and never mutates its input. The FMU's allocation-free
+entry points are :meth:`ArmPid.advance` (the state in place; a status instead of an exception)
+and :meth:`ArmPid.output` (the torque; NaN for a non-finite input), on a float64 ``inputs``
+array ordered as :data:`INPUT_NAMES`.
 """
 from __future__ import annotations
 
@@ -39,6 +43,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import njit
 
 from .checks import finite as _finite, nonneg as _nonneg, positive as _positive
 
@@ -51,6 +56,38 @@ TORQUE_LIMIT = 50_000.0
 #: Cat 262C arm (thesis Table 3.1, appendix A.3)
 ARM_LENGTH = 3.3
 ARM_MASS = 1034.0
+#: numba options of the kernels: those of ``kernels.JIT`` (a test checks they agree), not
+#: imported from there because the PID FMU does not need the dynamics kernels' import
+JIT = dict(cache=True, error_model="numpy")
+#: the entries of the ``inputs`` array of :meth:`ArmPid.advance` and :meth:`ArmPid.output`:
+#: reference angle, measured angle (rad), measured rate (rad/s); status k + 1 names entry k
+INPUT_NAMES = ("q_ref", "q", "qd")
+#: :meth:`ArmPid.advance` statuses other than 0 (done) and k + 1 (``inputs[k]`` is not finite)
+BAD_DT, BAD_STATE, BAD_SHAPE = -1, -2, -3
+# the parameter array of the kernels
+_I_KP, _I_KD, _I_KI, _I_C, _I_LIMIT = range(5)
+_FLOAT64 = np.dtype(float)
+
+
+def _finite_all(names, *values) -> list:
+    """``values`` as floats, ValueError naming the first that is not a finite number: the
+    checks of :func:`checks.finite` in order, preceded by one sum of them all (every step)."""
+    try:
+        out = [float(v) for v in values]
+        if math.isfinite(sum(out)):  # not finite: a non-finite value, or a sum that overflows
+            return out
+    except (TypeError, ValueError):
+        pass
+    return [_finite(name, v) for name, v in zip(names, values)]
+
+
+def status_message(status: int) -> str:
+    """What a nonzero status of :meth:`ArmPid.advance` means, naming the input."""
+    if 1 <= status <= len(INPUT_NAMES):
+        return f"input {INPUT_NAMES[status - 1]} is not finite"
+    return {BAD_DT: "dt must be finite and non-negative", BAD_STATE: "the state is not finite",
+            BAD_SHAPE: f"state (1,) or inputs ({len(INPUT_NAMES)},) has the wrong shape",
+            0: "done"}.get(status, f"unknown status {status}")
 
 
 def pid_gains(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0, dead_time=DEAD_TIME, g=G):
@@ -72,6 +109,71 @@ def pid_gains(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0, dead_time
     return kp, 0.5 * kp * T, kp / (2.0 * T)
 
 
+@njit(**JIT)
+def _saturate(u, lim):
+    """``min(max(u, -lim), lim)`` with Python's comparisons (the same result for NaN)."""
+    v = -lim if -lim > u else u
+    return lim if lim < v else v
+
+
+@njit(**JIT)
+def _law(p, integral, q_ref, q, qd):
+    """(error, unclipped torque) of eq. 3.2."""
+    e = q_ref - q
+    return e, p[_I_KP] * e - (p[_I_KD] + p[_I_C]) * qd + p[_I_KI] * integral
+
+
+@njit(**JIT)
+def _torque(p, integral, q_ref, q, qd):
+    """Saturated torque (N m) of :meth:`ArmPid.torque`."""
+    return _saturate(_law(p, integral, q_ref, q, qd)[1], p[_I_LIMIT])
+
+
+@njit(**JIT)
+def _update(p, integral, q_ref, q, qd, dt):
+    """(torque at the start of the step, integral at its end): see :meth:`ArmPid.step`."""
+    e, u = _law(p, integral, q_ref, q, qd)
+    lim = p[_I_LIMIT]
+    tau = _saturate(u, lim)
+    winding = (u > lim and e > 0.0) or (u < -lim and e < 0.0)
+    if not winding and p[_I_KI] > 0.0:
+        integral += e * dt
+        integral = _saturate(integral, lim / p[_I_KI])
+    return tau, integral
+
+
+@njit(**JIT)
+def _refusal(state, inputs, dt):
+    """The status ``advance`` refuses a step with (0: none): shapes, inputs, dt, then state."""
+    if state.shape[0] != 1 or inputs.shape[0] != 3:
+        return BAD_SHAPE
+    for k in range(3):
+        if not math.isfinite(inputs[k]):
+            return k + 1
+    if not (math.isfinite(dt) and dt >= 0.0):
+        return BAD_DT
+    if not math.isfinite(state[0]):
+        return BAD_STATE
+    return 0
+
+
+@njit(**JIT)
+def _advance(p, state, inputs, dt):
+    """:meth:`ArmPid.advance`: status, ``state`` (1,) in place."""
+    status = _refusal(state, inputs, dt)
+    if status == 0:
+        state[0] = _update(p, state[0], inputs[0], inputs[1], inputs[2], dt)[1]
+    return status
+
+
+@njit(**JIT)
+def _output(p, state, inputs):
+    """:meth:`ArmPid.output`: the torque (N m), NaN where ``advance`` would refuse the step."""
+    if _refusal(state, inputs, 0.0) != 0:
+        return math.nan
+    return _torque(p, state[0], inputs[0], inputs[1], inputs[2])
+
+
 @dataclasses.dataclass(frozen=True)
 class ArmPid:
     """PID of eq. 3.2 with output saturation and conditional-integration anti-windup.
@@ -85,6 +187,8 @@ class ArmPid:
     Ki: float
     c: float = 0.0
     torque_limit: float = TORQUE_LIMIT
+    #: the gains and limit as the read-only float64 array of the kernels (derived: not compared)
+    _params: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         for name in ("Kp", "Kd", "Ki", "c"):
@@ -93,6 +197,9 @@ class ArmPid:
         if math.isnan(lim) or lim <= 0.0:
             raise ValueError(f"torque_limit must be positive, got {lim!r}")
         object.__setattr__(self, "torque_limit", lim)
+        params = np.array([self.Kp, self.Kd, self.Ki, self.c, lim])
+        params.setflags(write=False)
+        object.__setattr__(self, "_params", params)
 
     @classmethod
     def from_thesis(cls, arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0,
@@ -111,16 +218,11 @@ class ArmPid:
             raise ValueError(f"initial torque {tau0!r} exceeds torque_limit {self.torque_limit!r}")
         return np.array([tau0 / self.Ki if self.Ki > 0.0 else 0.0])
 
-    def _unclipped(self, integral, q_ref, q, qd):
-        e = q_ref - q
-        return e, self.Kp * e - (self.Kd + self.c) * qd + self.Ki * integral
-
     def torque(self, state, q_ref, q, qd) -> float:
         """Saturated output torque (N m) for the current state and inputs (direct feedthrough)."""
         integral = self._check_state(state)
-        q_ref, q, qd = _finite("q_ref", q_ref), _finite("q", q), _finite("qd", qd)
-        _, u = self._unclipped(integral, q_ref, q, qd)
-        return min(max(u, -self.torque_limit), self.torque_limit)
+        q_ref, q, qd = _finite_all(("q_ref", "q", "qd"), q_ref, q, qd)
+        return _torque(self._params, integral, q_ref, q, qd)
 
     def step(self, state, q_ref, q, qd, dt):
         """One controller update over ``dt`` seconds with inputs held constant.
@@ -131,22 +233,29 @@ class ArmPid:
         non-finite inputs/state or ``dt < 0``.
         """
         integral = self._check_state(state)
-        q_ref, q, qd = _finite("q_ref", q_ref), _finite("q", q), _finite("qd", qd)
-        dt = _finite("dt", dt)
+        q_ref, q, qd, dt = _finite_all(("q_ref", "q", "qd", "dt"), q_ref, q, qd, dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
-        e, u = self._unclipped(integral, q_ref, q, qd)
-        lim = self.torque_limit
-        tau = min(max(u, -lim), lim)
-        winding = (u > lim and e > 0.0) or (u < -lim and e < 0.0)
-        if not winding and self.Ki > 0.0:
-            integral += e * dt
-            i_max = lim / self.Ki
-            integral = min(max(integral, -i_max), i_max)
+        tau, integral = _update(self._params, integral, q_ref, q, qd, dt)
         return tau, np.array([integral])
+
+    def advance(self, state, inputs, dt) -> int:
+        """:meth:`step` in place, allocation-free: ``state`` float64 (1,) (the integral) updated,
+        ``inputs`` float64 (3,) as :data:`INPUT_NAMES`, dt in s. Returns 0, or the status of a
+        refused step (:func:`status_message`) with ``state`` unchanged. The torque of the step
+        is :meth:`output` of the state and inputs before it."""
+        return _advance(self._params, state, inputs, dt)
+
+    def output(self, state, inputs) -> float:
+        """:meth:`torque` (N m) of ``state`` (1,) and ``inputs`` (3,) float64 arrays as
+        :meth:`advance` takes them; NaN (no exception) when an input or the state is not
+        finite or a shape is wrong, the status :meth:`advance` would refuse the step with."""
+        return _output(self._params, state, inputs)
 
     @staticmethod
     def _check_state(state) -> float:
+        if state.__class__ is np.ndarray and state.shape == (1,) and state.dtype is _FLOAT64:
+            return _finite("state[0] (integral)", state.item())  # the usual state, quickly
         try:
             (integral,) = state  # a 1-entry array or sequence (no numpy call: runs every step)
         except (TypeError, ValueError):

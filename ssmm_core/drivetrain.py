@@ -1,6 +1,9 @@
 """Hydrostatic drivetrain of the Cat 262C (thesis §3.2.1, fig. 3.2): two models.
 
-Pure Python, no FMI, no numba. The models (``[drivetrain] model`` in ``data/cat262c.toml``):
+No FMI. Each model's step is one compiled kernel (numba, no fastmath: IEEE results, the same
+operations in the same order as the readable Python they replaced), reached either through
+``step`` (checks every argument, returns a new state) or through ``advance`` (allocation-free,
+for the FMU's 1 ms steps). The models (``[drivetrain] model`` in ``data/cat262c.toml``):
 
 * ``"hydrostatic"`` (default), :class:`HydrostaticDrive`: the joystick sets each side's wheel
   speed (:func:`side_fractions`, scaled by the accelerator and the top speed), ramped at the
@@ -16,21 +19,27 @@ Pure Python, no FMI, no numba. The models (``[drivetrain] model`` in ``data/cat2
 Both have the same interface: ``initial_state()``, ``step(state, accelerator, linear, turn, dt,
 wheel_rates)`` (a new state; the wheel rates at the start of the step, rad/s, are used by the
 hydrostatic drive only) and ``torques(state)`` (the four wheel torques, N m). The state is a plain
-numpy array that callers own, save and restore.
+numpy array that callers own, save and restore. ``advance(state, inputs, dt, torques)`` is the
+same step in place: ``inputs`` is a float64 array ordered as :data:`INPUT_NAMES`, ``torques`` a
+float64 array (4,) it writes; it returns a status (0: done; see :func:`status_message`). The
+models are immutable after construction: their parameters are packed once into a float64 array
+for the kernels.
 
 Wheel order (fixed convention): front-right, rear-right, front-left, rear-left. The right pair
 gets ``T_right``, the left pair ``T_left``.
 
 Input policy (chosen and fixed): a non-finite input raises :class:`ValueError` naming the
-variable; finite inputs outside their range are *saturated* like a physical joystick:
-``accelerator`` is clipped to [0, 1], ``linear`` and ``turn`` to [-1, 1]. Clipping (rather than
-raising) keeps interpolated or slightly noisy co-simulation inputs (1.0000000001) usable.
+variable (``advance`` refuses the step instead, with a status naming it); finite inputs outside
+their range are *saturated* like a physical joystick: ``accelerator`` is clipped to [0, 1],
+``linear`` and ``turn`` to [-1, 1]. Clipping (rather than raising) keeps interpolated or slightly
+noisy co-simulation inputs (1.0000000001) usable.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from numba import njit
 
 from .checks import finite as _finite, positive as _positive
 from .model import load_parameters
@@ -56,8 +65,51 @@ RIGHT = (0, 1)
 LEFT = (2, 3)
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
+#: numba options of every kernel here: those of ``kernels.JIT`` (a test checks they agree), not
+#: imported from there because the drivetrain FMU does not need the dynamics kernels' import
+JIT = dict(cache=True, error_model="numpy")
+#: the entries of ``advance``'s ``inputs`` array, in order: status k + 1 names entry k
+INPUT_NAMES = ("accelerator", "linear", "turn",
+               "wheel_rates[0]", "wheel_rates[1]", "wheel_rates[2]", "wheel_rates[3]")
+#: ``advance`` statuses other than 0 (done) and k + 1 (``inputs[k]`` is not finite)
+BAD_DT, BAD_STATE, BAD_SHAPE = -1, -2, -3
+
+
+def status_message(status: int) -> str:
+    """What a nonzero status of ``advance`` means, naming the input (:data:`INPUT_NAMES`)."""
+    if 1 <= status <= len(INPUT_NAMES):
+        return f"input {INPUT_NAMES[status - 1]} is not finite"
+    return {BAD_DT: "dt must be finite and non-negative", BAD_STATE: "the state is not finite",
+            BAD_SHAPE: f"state, inputs ({len(INPUT_NAMES)},) or torques (4,) has the wrong shape",
+            0: "done"}.get(status, f"unknown status {status}")
+
+
+@njit(**JIT)
+def _clip(x, lo, hi):
     return lo if x < lo else hi if x > hi else x
+
+
+@njit(**JIT)
+def _joystick(acc, lin, trn, t_max):
+    """(T_right, T_left) of :func:`joystick_torques` for finite inputs and t_max > 0."""
+    acc = _clip(acc, 0.0, 1.0)
+    lin = _clip(lin, -1.0, 1.0)
+    trn = _clip(trn, -1.0, 1.0)
+    s = abs(lin) + abs(trn)
+    if s > 1.0:
+        lin /= s
+        trn /= s
+    t_lin = t_max * acc * lin
+    t_turn = t_max * acc * TURN_GAIN * trn
+    cap = t_max * abs(trn)
+    if abs(t_turn) > cap:
+        t_turn = math.copysign(cap, t_turn)
+    total = abs(t_lin) + abs(t_turn)
+    if total > t_max:
+        k = t_max / total
+        t_lin *= k
+        t_turn *= k
+    return t_lin - t_turn, t_lin + t_turn
 
 
 def joystick_torques(accelerator, linear, turn, t_max=T_MAX) -> tuple[float, float]:
@@ -77,26 +129,9 @@ def joystick_torques(accelerator, linear, turn, t_max=T_MAX) -> tuple[float, flo
     and positive torque driving forward, the machine turns right (clockwise seen from above).
     Raises ValueError for a non-finite input or a non-positive ``t_max``.
     """
-    acc = _clip(_finite("accelerator", accelerator), 0.0, 1.0)
-    lin = _clip(_finite("linear", linear), -1.0, 1.0)
-    trn = _clip(_finite("turn", turn), -1.0, 1.0)
-    t_max = _positive("t_max", t_max)
-
-    s = abs(lin) + abs(trn)
-    if s > 1.0:
-        lin /= s
-        trn /= s
-    t_lin = t_max * acc * lin
-    t_turn = t_max * acc * TURN_GAIN * trn
-    cap = t_max * abs(trn)
-    if abs(t_turn) > cap:
-        t_turn = math.copysign(cap, t_turn)
-    total = abs(t_lin) + abs(t_turn)
-    if total > t_max:
-        k = t_max / total
-        t_lin *= k
-        t_turn *= k
-    return t_lin - t_turn, t_lin + t_turn
+    acc, lin = _finite("accelerator", accelerator), _finite("linear", linear)
+    trn, t_max = _finite("turn", turn), _positive("t_max", t_max)
+    return _joystick(acc, lin, trn, t_max)
 
 
 def wheel_commands(accelerator, linear, turn, t_max=T_MAX) -> np.ndarray:
@@ -105,13 +140,9 @@ def wheel_commands(accelerator, linear, turn, t_max=T_MAX) -> np.ndarray:
     return np.array([t_right, t_right, t_left, t_left], dtype=float)
 
 
-def ramp_scalar(y: float, u: float, dt: float, rise_rate: float, fall_rate: float) -> float:
-    """Exact rate-limited move of one torque ``y`` toward the command ``u`` over ``dt`` seconds.
-
-    The path is piecewise linear: while ``|y|`` decreases (moving toward zero, including the part
-    of a sign reversal before zero) the slope is ``fall_rate``; while ``|y|`` increases (away from
-    zero) it is ``rise_rate`` (both N m/s, positive). ``u`` is held constant during ``dt``.
-    """
+@njit(**JIT)
+def _ramp(y, u, dt, rise_rate, fall_rate):
+    """:func:`ramp_scalar`, compiled."""
     if y == u or dt <= 0.0:
         return u if y == u else y
     if y * u < 0.0 or abs(u) < abs(y):
@@ -129,6 +160,23 @@ def ramp_scalar(y: float, u: float, dt: float, rise_rate: float, fall_rate: floa
     if dt < t_rise:
         return y + math.copysign(rise_rate * dt, u - y)
     return u
+
+
+def ramp_scalar(y: float, u: float, dt: float, rise_rate: float, fall_rate: float) -> float:
+    """Exact rate-limited move of one torque ``y`` toward the command ``u`` over ``dt`` seconds.
+
+    The path is piecewise linear: while ``|y|`` decreases (moving toward zero, including the part
+    of a sign reversal before zero) the slope is ``fall_rate``; while ``|y|`` increases (away from
+    zero) it is ``rise_rate`` (both N m/s, positive). ``u`` is held constant during ``dt``.
+    """
+    return _ramp(float(y), float(u), float(dt), float(rise_rate), float(fall_rate))
+
+
+@njit(**JIT)
+def _ramp_in_place(y, u, dt, rise_rate, fall_rate):
+    """Every entry of ``y`` ramped toward the same entry of ``u`` (:meth:`TorqueRamp.step`)."""
+    for k in range(y.shape[0]):
+        y[k] = _ramp(y[k], u[k], dt, rise_rate, fall_rate)
 
 
 class TorqueRamp:
@@ -180,8 +228,9 @@ class TorqueRamp:
         dt = _finite("dt", dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
-        rise, fall = self.rise_rate, self.fall_rate
-        return np.array([ramp_scalar(a, b, dt, rise, fall) for a, b in zip(y, u)])
+        out = np.array(y, dtype=float)
+        _ramp_in_place(out, np.array(u, dtype=float), dt, self.rise_rate, self.fall_rate)
+        return out
 
 
 def _finite_list(name, values) -> list:
@@ -201,6 +250,68 @@ def _finite_list(name, values) -> list:
     return out
 
 
+def _finite_all(names, *values) -> list:
+    """``values`` as floats, ValueError naming the first that is not a finite number: the
+    checks of :func:`checks.finite` in order, preceded by one sum of them all (every step)."""
+    try:
+        out = [float(v) for v in values]
+        if math.isfinite(sum(out)):  # not finite: a non-finite value, or a sum that overflows
+            return out
+    except (TypeError, ValueError):
+        pass
+    return [_finite(name, v) for name, v in zip(names, values)]
+
+
+def _copy(state, entries) -> np.ndarray:
+    """A new float64 array of a checked state (``entries``: its values as a list)."""
+    return state.copy() if state.__class__ is np.ndarray and state.dtype is _FLOAT64 else np.array(entries)
+
+
+_FLOAT64 = np.dtype(float)
+
+
+@njit(**JIT)
+def _refusal(state, n_state, inputs, dt, torques):
+    """The status ``advance`` refuses a step with (0: none): shapes, inputs, dt, then state."""
+    if state.shape[0] != n_state or inputs.shape[0] != 7 or torques.shape[0] != 4:
+        return BAD_SHAPE
+    for k in range(7):
+        if not math.isfinite(inputs[k]):
+            return k + 1
+    if not (math.isfinite(dt) and dt >= 0.0):
+        return BAD_DT
+    for k in range(n_state):
+        if not math.isfinite(state[k]):
+            return BAD_STATE
+    return 0
+
+
+# the torque model's parameter array
+_TM_T_MAX, _TM_RISE, _TM_FALL = 0, 1, 2
+
+
+@njit(**JIT)
+def _torque_step(p, x, acc, lin, trn, dt):
+    """The torque model's step, state ``x`` (4,) in place: joystick map, then the ramp."""
+    t_right, t_left = _joystick(acc, lin, trn, p[_TM_T_MAX])
+    rise, fall = p[_TM_RISE], p[_TM_FALL]
+    x[0] = _ramp(x[0], t_right, dt, rise, fall)
+    x[1] = _ramp(x[1], t_right, dt, rise, fall)
+    x[2] = _ramp(x[2], t_left, dt, rise, fall)
+    x[3] = _ramp(x[3], t_left, dt, rise, fall)
+
+
+@njit(**JIT)
+def _torque_advance(p, x, inputs, dt, torques):
+    """:meth:`Drivetrain.advance`: status, ``x`` (4,) and ``torques`` (4,) in place."""
+    status = _refusal(x, 4, inputs, dt, torques)
+    if status == 0:
+        _torque_step(p, x, inputs[0], inputs[1], inputs[2], dt)
+        for k in range(4):
+            torques[k] = x[k]
+    return status
+
+
 class Drivetrain:
     """The thesis's torque model: joystick map followed by the torque ramp.
 
@@ -211,6 +322,7 @@ class Drivetrain:
     def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, full_scale=None):
         self.t_max = _positive("t_max", t_max)
         self.ramp = TorqueRamp(self.t_max if full_scale is None else full_scale, rise_time, fall_time)
+        self._params = _frozen([self.t_max, self.ramp.rise_rate, self.ramp.fall_rate])
 
     def initial_state(self) -> np.ndarray:
         return self.ramp.initial_state(len(WHEELS))
@@ -219,13 +331,42 @@ class Drivetrain:
         return wheel_commands(accelerator, linear, turn, self.t_max)
 
     def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
-        """The ramped torques after ``dt`` (``wheel_rates`` unused: a torque source)."""
-        t_right, t_left = joystick_torques(accelerator, linear, turn, self.t_max)
-        return self.ramp.step(state, (t_right, t_right, t_left, t_left), dt)
+        """The ramped torques after ``dt`` (``wheel_rates`` unused: a torque source).
+        ValueError naming a non-finite input or state entry, a state not of 4 entries, dt < 0."""
+        acc, lin, trn = _finite_all(("accelerator", "linear", "turn"), accelerator, linear, turn)
+        x = _finite_list("state", state)
+        if len(x) != len(WHEELS):
+            raise ValueError(f"command shape ({len(WHEELS)},) does not match state shape ({len(x)},)")
+        dt = _finite("dt", dt)
+        if dt < 0.0:
+            raise ValueError(f"dt must be non-negative, got {dt!r}")
+        out = _copy(state, x)
+        _torque_step(self._params, out, acc, lin, trn, dt)
+        return out
+
+    def advance(self, state, inputs, dt, torques) -> int:
+        """:meth:`step` in place, allocation-free: ``state`` (4,) and ``torques`` (4,, N m)
+        float64 arrays, updated; ``inputs`` float64 (7,) as :data:`INPUT_NAMES` (the wheel rates
+        are unused but must be finite, as every input of the FMU); dt in s. Returns 0, or the
+        status of a refused step (:func:`status_message`), ``state`` and ``torques`` unchanged."""
+        return _torque_advance(self._params, state, inputs, dt, torques)
 
     def torques(self, state) -> np.ndarray:
         """The four wheel torques (N m) of a state: the ramp state itself."""
         return np.asarray(state, dtype=float)
+
+
+@njit(**JIT)
+def _side_fractions(lin, trn, turn_gain):
+    """:func:`side_fractions` of finite inputs."""
+    lin = _clip(lin, -1.0, 1.0)
+    trn = _clip(trn, -1.0, 1.0)
+    s = abs(lin) + abs(trn)
+    if s > 1.0:
+        lin, trn = lin / s, trn / s
+    right, left = lin - turn_gain * trn, lin + turn_gain * trn
+    m = max(abs(right), abs(left))
+    return (right / m, left / m) if m > 1.0 else (right, left)
 
 
 def side_fractions(linear, turn, turn_gain) -> tuple[float, float]:
@@ -236,14 +377,68 @@ def side_fractions(linear, turn, turn_gain) -> tuple[float, float]:
     both divided by the larger magnitude if it exceeds 1 (the pump's full stroke). Positive turn
     drives the left side faster: a right turn, as in the torque map.
     """
-    lin = _clip(_finite("linear", linear), -1.0, 1.0)
-    trn = _clip(_finite("turn", turn), -1.0, 1.0)
-    s = abs(lin) + abs(trn)
-    if s > 1.0:
-        lin, trn = lin / s, trn / s
-    right, left = lin - turn_gain * trn, lin + turn_gain * trn
-    m = max(abs(right), abs(left))
-    return (right / m, left / m) if m > 1.0 else (right, left)
+    lin, trn = _finite("linear", linear), _finite("turn", turn)
+    return _side_fractions(lin, trn, float(turn_gain))
+
+
+@njit(**JIT)
+def _speed_scale(top_speed, wheel_radius, acc):
+    """Wheel speed command (rad/s) per unit speed fraction at accelerator ``acc``."""
+    return top_speed / wheel_radius * _clip(acc, 0.0, 1.0)
+
+
+# the hydrostatic drive's parameter array
+(_HD_T_MAX, _HD_RISE, _HD_FALL, _HD_TOP_SPEED, _HD_RADIUS, _HD_TURN_GAIN, _HD_SPEED_GAIN,
+ _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS) = range(10)
+
+
+@njit(**JIT)
+def _motor(p, integral, e, dt):
+    """One side's motor: (new integral, side torque) for the speed error ``e`` (rad/s)."""
+    t_max = p[_HD_T_MAX]
+    limit = 2.0 * t_max
+    i_new = _clip(integral + p[_HD_INTEGRAL_GAIN] * e * dt, -t_max, t_max)
+    u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new)
+    if abs(u) > limit and (u > 0) == (e > 0):  # saturated: do not wind up further
+        i_new = integral
+        u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new)
+    return i_new, _clip(u, -limit, limit)
+
+
+@njit(**JIT)
+def _side(p, integral, spring, command, w_front, w_rear, dt):
+    """One side's motor and chain: (integral, spring, front torque, rear torque)."""
+    integral, t_side = _motor(p, integral, command - 0.5 * (w_front + w_rear), dt)
+    slip = w_rear - w_front
+    t_max = p[_HD_T_MAX]
+    spring = _clip(spring + p[_HD_CHAIN_STIFFNESS] * slip * dt, -2 * t_max, 2 * t_max)
+    chain = p[_HD_CHAIN_GAIN] * slip + spring
+    return integral, spring, 0.5 * t_side + chain, 0.5 * t_side - chain
+
+
+@njit(**JIT)
+def _hydro_step(p, x, acc, lin, trn, w0, w1, w2, w3, dt):
+    """The hydrostatic drive's step, state ``x`` (10,) in place (layout: HydrostaticDrive)."""
+    right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])
+    f_right = _ramp(x[0], right, dt, p[_HD_RISE], p[_HD_FALL])
+    f_left = _ramp(x[1], left, dt, p[_HD_RISE], p[_HD_FALL])
+    scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
+    i_r, s_r, t0, t1 = _side(p, x[2], x[4], f_right * scale, w0, w1, dt)
+    i_l, s_l, t2, t3 = _side(p, x[3], x[5], f_left * scale, w2, w3, dt)
+    x[0], x[1], x[2], x[3], x[4], x[5] = f_right, f_left, i_r, i_l, s_r, s_l
+    x[6], x[7], x[8], x[9] = t0, t1, t2, t3
+
+
+@njit(**JIT)
+def _hydro_advance(p, x, inputs, dt, torques):
+    """:meth:`HydrostaticDrive.advance`: status, ``x`` (10,) and ``torques`` (4,) in place."""
+    status = _refusal(x, 10, inputs, dt, torques)
+    if status == 0:
+        _hydro_step(p, x, inputs[0], inputs[1], inputs[2], inputs[3], inputs[4], inputs[5],
+                    inputs[6], dt)
+        for k in range(4):
+            torques[k] = x[6 + k]
+    return status
 
 
 class HydrostaticDrive:
@@ -285,6 +480,9 @@ class HydrostaticDrive:
         self.integral_gain = _nonnegative("integral_gain", pick("integral_gain", integral_gain))
         self.chain_gain = _nonnegative("chain_gain", pick("chain_gain", chain_gain))
         self.chain_stiffness = _nonnegative("chain_stiffness", pick("chain_stiffness", chain_stiffness))
+        self._params = _frozen([self.t_max, self.rise_rate, self.fall_rate, self.top_speed,
+                                self.wheel_radius, self.turn_gain, self.speed_gain,
+                                self.integral_gain, self.chain_gain, self.chain_stiffness])
 
     def initial_state(self) -> np.ndarray:
         return np.zeros(6 + len(WHEELS))
@@ -294,7 +492,7 @@ class HydrostaticDrive:
 
     def speed_commands(self, state, accelerator) -> list:
         """Wheel speed commands (rad/s) of a state's ramped fractions at ``accelerator``."""
-        scale = self.top_speed / self.wheel_radius * _clip(_finite("accelerator", accelerator), 0.0, 1.0)
+        scale = _speed_scale(self.top_speed, self.wheel_radius, _finite("accelerator", accelerator))
         f_right, f_left = float(state[0]) * scale, float(state[1]) * scale
         return [f_right, f_right, f_left, f_left]
 
@@ -311,27 +509,24 @@ class HydrostaticDrive:
         dt = _finite("dt", dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
-        target = side_fractions(linear, turn, self.turn_gain)
-        fractions = [ramp_scalar(f, u, dt, self.rise_rate, self.fall_rate) for f, u in zip(x[:2], target)]
-        commands = self.speed_commands(fractions, accelerator)
-        integral, spring, torque = x[2:4], x[4:6], [0.0] * 4
-        for side, (front, rear) in enumerate((RIGHT, LEFT)):
-            integral[side], t_side = self._motor(integral[side], commands[front] - 0.5 * (w[front] + w[rear]), dt)
-            slip = w[rear] - w[front]
-            spring[side] = _clip(spring[side] + self.chain_stiffness * slip * dt, -2 * self.t_max, 2 * self.t_max)
-            chain = self.chain_gain * slip + spring[side]
-            torque[front], torque[rear] = 0.5 * t_side + chain, 0.5 * t_side - chain
-        return np.array(fractions + integral + spring + torque)
+        lin, trn, acc = _finite_all(("linear", "turn", "accelerator"), linear, turn, accelerator)
+        out = _copy(state, x)
+        _hydro_step(self._params, out, acc, lin, trn, w[0], w[1], w[2], w[3], dt)
+        return out
 
-    def _motor(self, integral, e, dt):
-        """One side's motor: (new integral, side torque) for the speed error ``e`` (rad/s)."""
-        limit = 2.0 * self.t_max
-        i_new = _clip(integral + self.integral_gain * e * dt, -self.t_max, self.t_max)
-        u = 2.0 * (self.speed_gain * e + i_new)
-        if abs(u) > limit and (u > 0) == (e > 0):  # saturated: do not wind up further
-            i_new = integral
-            u = 2.0 * (self.speed_gain * e + i_new)
-        return i_new, _clip(u, -limit, limit)
+    def advance(self, state, inputs, dt, torques) -> int:
+        """:meth:`step` in place, allocation-free: ``state`` (10,) and ``torques`` (4,, N m)
+        float64 arrays, updated; ``inputs`` float64 (7,) as :data:`INPUT_NAMES`; dt in s.
+        Returns 0, or the status of a refused step (:func:`status_message`), ``state`` and
+        ``torques`` unchanged."""
+        return _hydro_advance(self._params, state, inputs, dt, torques)
+
+
+def _frozen(values) -> np.ndarray:
+    """A model's parameters as the read-only float64 array its kernels take."""
+    p = np.array(values, dtype=float)
+    p.setflags(write=False)
+    return p
 
 
 def _file_default(name, value):
