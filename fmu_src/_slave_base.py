@@ -8,8 +8,13 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
   outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
   get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
-* ``get_real`` / ``set_real`` take a fast path (a read plan per list of value references, one
-  dict lookup per value) and run each ``on_set`` hook once per call, after all its values are in.
+* The Real variables live in one float64 buffer (:class:`Values`), which the FMU's native loader
+  (``native/fmi2_loader.c``) reads and writes without entering Python: once the slave has
+  registered it (:meth:`SsmmSlave.share_buffers`, at initialisation), an fmi2GetReal of values
+  that are up to date and an fmi2SetReal of inputs cost a memory copy. An input declared
+  ``marks_stale`` marks the ``lazy`` outputs out of date; those are recomputed by
+  :meth:`SsmmSlave.update_outputs` in Python when first read. ``get_real`` / ``set_real``
+  (pythonfmu's path, e.g. in a host without the loader) read and write the same buffer.
 * ``canGetAndSetFMUstate`` / ``canSerializeFMUstate`` cover the whole internal state: the
   subclass's :meth:`internal_state` / :meth:`restore_internal_state` (JSON-able data; Python's
   float repr round-trips exactly, so a restored FMU continues bit-identically).
@@ -21,26 +26,94 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import traceback
+from collections.abc import MutableMapping
+
+import numpy as np
 
 from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer,
                        Real, String)
 from pythonfmu.enums import Fmi2Status
 
 _INTERNAL = "__ssmm_internal_state__"
+#: the mode bits of the native loader's table, per value reference (``fmi2_loader.c``: FAST_*)
+FAST_GET, FAST_SET, FAST_MARKS_STALE, FAST_LAZY = 1, 2, 4, 8
+
+
+class Values(MutableMapping):
+    """The variables' values by name. The Real ones live in ``reals`` (one float64 slot each,
+    in the order they were declared; a list while variables are declared, a numpy array from
+    :meth:`freeze` on, so that its address stays fixed for the native loader); the others in a
+    dict. ``slot[name]`` is a Real's index in ``reals``."""
+
+    def __init__(self):
+        self.slot: dict = {}
+        self.reals = []
+        self._other: dict = {}
+
+    def declare(self, name, value, real):
+        if name in self.slot or name in self._other:
+            raise ValueError(f"variable {name!r} is declared twice")
+        if real:
+            if isinstance(self.reals, np.ndarray):
+                raise RuntimeError(f"variable {name!r} declared after the Real buffer was shared")
+            self.slot[name] = len(self.reals)
+            self.reals.append(float(value))
+        else:
+            self._other[name] = value
+
+    def freeze(self):
+        """Make ``reals`` a numpy array (idempotent); no Real can be declared afterwards."""
+        if not isinstance(self.reals, np.ndarray):
+            self.reals = np.array(self.reals, dtype=np.float64)
+        return self.reals
+
+    def view(self, names):
+        """The slice of ``reals`` (a numpy view, after :meth:`freeze`) holding the Reals
+        ``names``, which must have been declared one after the other."""
+        slots = [self.slot[n] for n in names]
+        if slots != list(range(slots[0], slots[0] + len(slots))):
+            raise ValueError(f"variables {list(names)} are not declared one after the other")
+        return self.freeze()[slots[0]:slots[0] + len(slots)]
+
+    def __getitem__(self, name):
+        slot = self.slot.get(name)
+        return self._other[name] if slot is None else float(self.reals[slot])
+
+    def __setitem__(self, name, value):
+        slot = self.slot.get(name)
+        if slot is None:
+            self._other[name] = value
+        else:
+            self.reals[slot] = float(value)
+
+    def __delitem__(self, name):
+        raise TypeError("variables cannot be removed")
+
+    def __iter__(self):
+        yield from self.slot
+        yield from self._other
+
+    def __len__(self):
+        return len(self.slot) + len(self._other)
 
 
 class SsmmSlave(Fmi2Slave):
-    """Base class: variables live in ``self.values`` (name -> value); subclasses register them
-    with :meth:`add`, implement :meth:`initialise` and :meth:`step`, and expose their internal
-    state through :meth:`internal_state` / :meth:`restore_internal_state`."""
+    """Base class: variables live in ``self.values`` (:class:`Values`, name -> value); subclasses
+    register them with :meth:`add`, implement :meth:`initialise`, :meth:`step` and, if they have
+    ``lazy`` outputs, :meth:`update_outputs`, and expose their internal state through
+    :meth:`internal_state` / :meth:`restore_internal_state`."""
 
     #: capability flags beyond pythonfmu's defaults (``harness.fmu.build`` passes them to pythonfmu)
     FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
     #: this FMU's ``ssmm_core.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
     UNITS = None
+    #: the path of this FMU's native loader (binaries/linux64/<model>.so), set by
+    #: ``_fmu_bundle.Bundle.slave_base`` when the FMU has one; None: no fast path
+    LOADER = None
     # model-description attributes pythonfmu's to_xml reads from the class
     author = "SSMM co-simulation developers"
     license = "BSD-3-Clause"
@@ -49,23 +122,26 @@ class SsmmSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.values: dict = {}
+        self.values = Values()
         self._declared: dict = {}  # name -> (unit, depends_on, initial_depends_on), for to_xml
         self.failure: str | None = None  # set when initialisation failed: steps are refused
-        # fast paths of get_real / set_real (called every communication step): value reference
-        # -> the name in self.values (plain variables) or the getter, and -> (name, on_set) for
-        # the settable Real variables; read plans per list of references asked for
-        self._real_getters: dict = {}
-        self._real_setters: dict = {}
+        self._modes: dict = {}  # value reference of a Real -> (slot, FAST_* bits)
+        self._setters: dict = {}  # value reference of a settable Real -> (slot, on_set or None)
+        self._lazy_vrs: set = set()  # value references of the outputs update_outputs computes
+        self._stale = np.ones(1, dtype=np.int32)  # [0] nonzero: the lazy outputs are out of date
         self._read_plans: dict = {}
+        self._shared = None  # the arrays registered with the native loader, kept alive
+        self._native = None  # the compiled model registered with it, kept alive
 
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
-            getter=None, unit=None, depends_on=None, initial_depends_on=None):
-        """Register a variable stored in ``self.values[name]`` and return its value reference;
-        ``on_set()`` runs after each set (e.g. to mark an output with direct feedthrough out of
-        date); ``getter`` replaces the plain read of ``self.values[name]`` (e.g. an output
-        computed only when asked for).
+            lazy=False, marks_stale=False, unit=None, depends_on=None, initial_depends_on=None):
+        """Register a variable stored in ``self.values[name]`` and return its value reference.
+
+        ``lazy`` (an output): computed by :meth:`update_outputs` when read while out of date;
+        ``marks_stale`` (an input): setting it puts the lazy outputs out of date (e.g. an output
+        with direct feedthrough); ``on_set()`` runs after each set through Python (such an input
+        is set through Python only).
 
         For the model description: ``unit`` (every Real; a name of ``ssmm_core.units``),
         ``depends_on`` (every output: the inputs it depends on at the same instant, [] for
@@ -73,20 +149,91 @@ class SsmmSlave(Fmi2Slave):
         initial value depends on; None: all of them)."""
         self._declared[name] = (unit, None if depends_on is None else tuple(depends_on),
                                 None if initial_depends_on is None else tuple(initial_depends_on))
-        self.values[name] = start
+        self.values.declare(name, start, kind is Real)
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
-        setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set)
-        read = getter or name  # a plain variable is read from self.values by name
+        setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set, marks_stale)
+        getter = self._lazy_getter(name) if lazy else (lambda: self.values[name])
         var = kind(name, causality=causality, variability=variability, description=description,
-                   getter=getter or (lambda: self.values[name]), setter=setter)
+                   getter=getter, setter=setter)
         self.register_variable(var, nested=False)
+        vr = var.value_reference
+        if lazy:
+            self._lazy_vrs.add(vr)
         if kind is Real:
-            self._real_getters[var.value_reference] = read
+            slot = self.values.slot[name]
+            mode = FAST_GET | (FAST_LAZY if lazy else 0) | (FAST_MARKS_STALE if marks_stale else 0)
+            if causality == Fmi2Causality.input and on_set is None:
+                mode |= FAST_SET  # parameters go through Python (checked at initialisation)
+            self._modes[vr] = (slot, mode)
             if setter is not None:
-                self._real_setters[var.value_reference] = (name, on_set)
-        return var.value_reference
+                self._setters[vr] = (slot, on_set, marks_stale)
+        return vr
+
+    def _lazy_getter(self, name):
+        def get():
+            self.refresh()
+            return self.values[name]
+        return get
+
+    def share_buffers(self):
+        """Register the Real buffer with the native loader (its fast path; a no-op without a
+        loader or outside a loader's call that accepts it). Called at initialisation, when every
+        variable is declared."""
+        reals = self.values.freeze()
+        if self._shared is not None or self.LOADER is None:
+            return
+        n_vr = max(self._modes, default=-1) + 1
+        slot = np.full(n_vr, -1, dtype=np.int32)
+        mode = np.zeros(n_vr, dtype=np.uint8)
+        for vr, (s, m) in self._modes.items():
+            slot[vr], mode[vr] = s, m
+        try:
+            register = ctypes.CDLL(str(self.LOADER)).ssmm_fast_register
+        except (OSError, AttributeError):
+            return  # an FMU without the loader's fast path: pythonfmu's path only
+        register.restype = ctypes.c_int
+        register.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_size_t]
+        if register(reals.ctypes.data, slot.ctypes.data, mode.ctypes.data, self._stale.ctypes.data, n_vr):
+            self._shared = (reals, slot, mode, self._stale)
+
+    def native_model(self):
+        """``(step, refresh, ctx)``: compiled code the native loader may run instead of Python
+        (``ssmm_core.native_step``): the addresses of a numba cfunc for fmi2DoStep and of one
+        that recomputes the lazy outputs (0: none) and the int64 context array both take, which
+        the subclass keeps alive and up to date; or None (every call through Python)."""
+        return None
+
+    def share_native_model(self):
+        """Register :meth:`native_model` with the native loader (after a successful
+        initialisation; a no-op without the loader's fast path)."""
+        model = self.native_model() if self._shared is not None else None
+        if model is None:
+            return
+        step, refresh, ctx = model
+        register = ctypes.CDLL(str(self.LOADER)).ssmm_native_register
+        register.restype = ctypes.c_int
+        register.argtypes = [ctypes.c_void_p] * 3
+        if register(step or None, refresh or None, ctx.ctypes.data):
+            self._native = model
+
+    @property
+    def stale(self) -> bool:
+        """Whether the lazy outputs are out of date."""
+        return bool(self._stale[0])
+
+    def mark_stale(self):
+        self._stale[0] = 1
+
+    def refresh(self):
+        """Bring the lazy outputs up to date (:meth:`update_outputs`) if they are out of date."""
+        if self._stale[0]:
+            self.update_outputs()
+            self._stale[0] = 0
+
+    def update_outputs(self):
+        """Compute the lazy outputs into ``self.values`` (subclasses that declare some)."""
 
     def to_xml(self, model_options=None):
         """pythonfmu's model description completed from the declarations of :meth:`add` (units,
@@ -101,11 +248,13 @@ class SsmmSlave(Fmi2Slave):
         return md.complete(root, self._declared, md.unit_definitions(self.UNITS),
                            md.manifest(self.resources))
 
-    def _setter(self, name, kind, on_set):
+    def _setter(self, name, kind, on_set, marks_stale):
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]
 
         def set_(value):
             self.values[name] = convert(value)
+            if marks_stale:
+                self._stale[0] = 1
             if on_set:
                 on_set()
         return set_
@@ -125,15 +274,20 @@ class SsmmSlave(Fmi2Slave):
             key = tuple(vrs)
             plan = self._read_plans.get(key)
             if plan is None:
-                plan = [self._real_getters[vr] for vr in vrs]
+                plan = (np.array([self._modes[vr][0] for vr in vrs], dtype=np.intp),
+                        not self._lazy_vrs.isdisjoint(vrs))
                 if len(self._read_plans) < 64:  # a master asks for the same few lists every step
                     self._read_plans[key] = plan
-            values = self.values
-            return [values[r] if r.__class__ is str else float(r()) for r in plan]  # stored as floats
+            slots, lazy = plan
+            if lazy and self._stale[0]:
+                self._guard("computing the outputs", self.refresh, None)
+            return np.asarray(self.values.reals)[slots].tolist()
         except Exception:  # noqa: BLE001 - the checked path below names the problem
             return self._guard("get_real", lambda: super(SsmmSlave, self).get_real(vrs), [math.nan] * len(vrs))
 
     def get_integer(self, vrs):
+        if not self._lazy_vrs.isdisjoint(vrs):
+            self._guard("computing the outputs", self.refresh, None)
         return self._guard("get_integer", lambda: super(SsmmSlave, self).get_integer(vrs), [0] * len(vrs))
 
     def get_boolean(self, vrs):
@@ -144,13 +298,16 @@ class SsmmSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         try:
-            targets = [self._real_setters[vr] for vr in vrs]
+            targets = [self._setters[vr] for vr in vrs]
         except (KeyError, TypeError):  # not a settable Real: the checked path names it
             self._guard("set_real", lambda: super(SsmmSlave, self).set_real(vrs, values), None)
             return
+        reals = self.values.reals
         callbacks = []  # each on_set once, after all the values are in (e.g. a PID's angle and rate)
-        for (name, on_set), value in zip(targets, values):
-            self.values[name] = float(value)
+        for (slot, on_set, marks_stale), value in zip(targets, values):
+            reals[slot] = float(value)
+            if marks_stale:
+                self._stale[0] = 1
             if on_set is not None and on_set not in callbacks:
                 callbacks.append(on_set)
         for on_set in callbacks:
@@ -174,10 +331,15 @@ class SsmmSlave(Fmi2Slave):
         return None
 
     # -- life cycle --------------------------------------------------------------------------
+    def enter_initialization_mode(self):
+        self._guard("sharing the variables with the native loader", self.share_buffers, None)
+
     def exit_initialization_mode(self):
+        self._guard("sharing the variables with the native loader", self.share_buffers, None)
         try:
             self.initialise()
             self.failure = None
+            self._guard("sharing the compiled model with the native loader", self.share_native_model, None)
         except Exception as exc:  # noqa: BLE001
             self.failure = f"initialisation failed: {exc}"
             self.error(f"{self.failure}; every step will be refused until the FMU is reset")
@@ -222,13 +384,10 @@ class SsmmSlave(Fmi2Slave):
         pass
 
     # -- FMU state ---------------------------------------------------------------------------
-    def refresh(self):
-        """Bring ``self.values`` up to date (outputs computed lazily) before a state is saved."""
-
     def _get_fmu_state(self):
         self._guard("refresh before saving the FMU state", self.refresh, None)
         return self._guard("get FMU state", lambda: {
-            "values": dict(self.values), "failure": self.failure, _INTERNAL: self.internal_state()}, {})
+            "values": dict(self.values), "stale": self.stale, "failure": self.failure, _INTERNAL: self.internal_state()}, {})
 
     def _set_fmu_state(self, state):
         def restore():
@@ -244,6 +403,7 @@ class SsmmSlave(Fmi2Slave):
                 self.values.update(old)
                 raise
             self.failure = state["failure"]
+            self._stale[0] = state.get("stale", True)
         self._guard("set FMU state (state unchanged)", restore, None)
 
     @staticmethod

@@ -11,6 +11,7 @@ and the FMU state come from ``_slave_base.SsmmSlave``: invalid parameters are re
 initialisation and every step is then refused; a non-finite input or step size discards the
 step (integral and torque kept).
 """
+import math
 import os
 import sys
 
@@ -19,9 +20,11 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
+import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality  # noqa: E402
 
 arm_pid = _bundle.core("arm_pid")
+native_step = _bundle.core("native_step")
 
 _INPUTS = {  # name -> (unit, description)
     "reference": ("rad", "Reference angle of the arm joint"),
@@ -47,13 +50,12 @@ class SsmmArmPid(SsmmSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._integral = None  # None until preset from initial_torque at initialisation
+        self._integral = None  # [integral], None until preset from initial_torque at initialisation
         self._ctrl = None  # the ArmPid of the (fixed) parameters, built at initialisation
-        self._stale = True  # the torque output is computed when first read after a change
-        for name, (unit, descr) in _INPUTS.items():
-            self.add(name, Fmi2Causality.input, descr, on_set=self._mark_stale, unit=unit)
+        for name, (unit, descr) in _INPUTS.items():  # setting one puts the torque out of date
+            self.add(name, Fmi2Causality.input, descr, marks_stale=True, unit=unit)
         self.add("torque", Fmi2Causality.output, "Arm joint torque command (saturated PID output)",
-                 getter=self._torque, unit="N.m", depends_on=_INPUTS,  # direct feedthrough
+                 lazy=True, unit="N.m", depends_on=_INPUTS,  # direct feedthrough
                  initial_depends_on=[*_INPUTS, "use_thesis_gains", *_PARAMETERS])
         self.add("use_thesis_gains", Fmi2Causality.parameter,
                  "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki parameters",
@@ -68,49 +70,51 @@ class SsmmArmPid(SsmmSlave):
     def _state(self, ctrl):
         if self._integral is None:
             return ctrl.initial_state(self.values["initial_torque"])
-        return [self._integral]
+        return self._integral
 
-    def _mark_stale(self):
-        self._stale = True
-
-    def _torque(self):
-        self.refresh()
-        return self.values["torque"]
-
-    def refresh(self):
-        """Recompute the output from the current inputs and integral if they changed since it
-        was last computed; keep the last value if impossible (non-finite inputs are reported
-        by the step, not by a read)."""
-        if not self._stale:
-            return
+    def update_outputs(self):
+        """The torque from the current inputs and integral; the last value is kept if that is
+        impossible (bad parameters before initialisation, non-finite inputs: the step reports
+        those, not a read)."""
         try:
             ctrl = self._ctrl or self._controller()
-            v = self.values
-            v["torque"] = float(ctrl.torque(self._state(ctrl), v["reference"], v["angle"], v["rate"]))
-            self._stale = False
+            torque = ctrl.output(self._state(ctrl), self.values.view(_INPUTS))
         except Exception:  # noqa: BLE001
-            pass
+            return
+        if math.isfinite(torque):
+            self.values["torque"] = torque
 
     def initialise(self):
         self._ctrl = self._controller()
-        self._integral = float(self._state(self._ctrl)[0])
-        self._stale = True
+        self._integral = self._state(self._ctrl)
+        self._bind()
+        self.mark_stale()
+
+    def _bind(self):
+        """The inputs [reference, angle, rate] as a view of the Real buffer (read in place) and
+        the context of the compiled step and torque update (native_step), updated in place."""
+        self._inputs = self.values.view(_INPUTS)
+        ctx = native_step.pid_context(self._ctrl, self._integral, self.values.freeze(), self._stale,
+                                      self.values.slot[next(iter(_INPUTS))], self.values.slot["torque"])
+        if getattr(self, "_ctx", None) is None:
+            self._ctx = ctx
+        else:
+            self._ctx[:] = ctx  # the native loader holds its address
+
+    def native_model(self):
+        return native_step.pid_step().address, native_step.pid_refresh().address, self._ctx
 
     def step(self, current_time, step_size):
-        problem = self.finite_inputs(_INPUTS)
-        if problem:
-            return problem
-        ctrl = self._ctrl
-        v = self.values
-        _, new = ctrl.step(self._state(ctrl), v["reference"], v["angle"], v["rate"], step_size)
-        self._integral = float(new[0])
-        self._stale = True
+        status = self._ctrl.advance(self._integral, self._inputs, step_size)
+        if status:  # integral unchanged
+            return self.finite_inputs(_INPUTS) or arm_pid.status_message(status)
+        self.mark_stale()
         return None
 
     def internal_state(self):
-        return self._integral
+        return None if self._integral is None else float(self._integral[0])
 
     def restore_internal_state(self, state):
-        self._integral = state
         self._ctrl = self._controller()  # the restored parameters
-        self._stale = False  # the restored torque was refreshed when the state was saved
+        self._integral = self._state(self._ctrl) if state is None else np.array([float(state)])
+        self._bind()

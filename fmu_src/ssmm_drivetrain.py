@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, String  # noqa: E402
 
 drivetrain = _bundle.core("drivetrain")
+native_step = _bundle.core("native_step")
 
 _WHEEL_NAMES = ("front-right", "rear-right", "front-left", "rear-left")
 _JOYSTICK = {
@@ -66,27 +67,34 @@ class SsmmDrivetrain(SsmmSlave):
     def initialise(self):
         self._drivetrain = self._drive()  # ValueError names a bad model or parameter
         self._state = self._drivetrain.initial_state()
-        self._settled = None  # torque model: joystick inputs whose command the ramp has reached
+        self._bind()
+
+    def _bind(self):
+        """The step's views of the Real buffer: inputs [accelerator, linear, turn, 4 wheel rates]
+        and the four torques (the kernel reads and writes them in place); the context of the
+        compiled step (native_step), updated in place."""
+        self._inputs, self._torques = self.values.view(_INPUTS), self.values.view(_WHEELS)
+        slot = self.values.slot
+        ctx = native_step.drivetrain_context(self._drivetrain, self._state, self.values.freeze(), self._stale,
+                                             slot[next(iter(_INPUTS))], slot[_WHEELS[0]])
+        if getattr(self, "_ctx", None) is None:
+            self._ctx = ctx
+        else:
+            self._ctx[:] = ctx  # in place: the native loader holds its address
+
+    def native_model(self):
+        return native_step.drivetrain_step().address, 0, self._ctx
 
     def internal_state(self):
         return None if self._state is None else self._state.tolist()
 
     def restore_internal_state(self, state):
         self._drivetrain = self._drive()  # the restored parameters
-        self._state = None if state is None else np.array(state, dtype=float)
-        self._settled = None
+        self._state = self._drivetrain.initial_state() if state is None else np.array(state, dtype=float)
+        self._bind()
 
     def step(self, current_time, step_size):
-        v = self.values
-        joystick = tuple(v[n] for n in _JOYSTICK)
-        if joystick == self._settled:
-            return None  # torque model on the command of unchanged inputs: outputs unchanged
-        problem = self.finite_inputs(_INPUTS)
-        if problem:
-            return problem
-        before = self._state
-        self._state = self._drivetrain.step(before, *joystick, step_size, [v[n] for n in _RATES])
-        v.update(zip(_WHEELS, self._drivetrain.torques(self._state).tolist()))
-        torque_model = isinstance(self._drivetrain, drivetrain.Drivetrain)
-        self._settled = joystick if torque_model and (self._state == before).all() else None
+        status = self._drivetrain.advance(self._state, self._inputs, step_size, self._torques)
+        if status:  # the first non-finite input: state and torques unchanged
+            return self.finite_inputs(_INPUTS) or drivetrain.status_message(status)
         return None

@@ -16,12 +16,14 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
+import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 
 plant = _bundle.core("plant")
 Terrain = _bundle.core("contact").Terrain
 cat262c = _bundle.core("model").cat262c
 _simulator = _bundle.core("simulator")
+native_step = _bundle.core("native_step")
 SimulationError = _simulator.SimulationError
 
 _MACHINE = cat262c()
@@ -49,12 +51,13 @@ class SsmmDynamics(SsmmSlave):
         self.sim = self._outputs = None  # built by initialise() from the parameters
         self._terrain_file = None
         self._plane, self._terrain = None, None  # last terrain inputs and the Terrain made of them
+        self._plane_built = np.full(4, np.nan)  # the same plane, where the compiled step reads it
         for name in _TORQUES:
             self.add(name, Fmi2Causality.input, f"Applied torque of joint {name.split('.')[0]}", unit="N.m")
-        for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):
+        for name, start in zip(_TERRAIN, (0.0, 0.0, 1.0, 0.0)):  # the contact outputs follow them
             what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
                 f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
-            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start, on_set=self._terrain_set,
+            self.add(name, Fmi2Causality.input, f"Terrain: {what}", start, marks_stale=True,
                      unit="m" if name.endswith("offset") else "1")
         self.add("contact_points_per_wheel", Fmi2Causality.parameter,
                  "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", 32, Integer)
@@ -73,21 +76,16 @@ class SsmmDynamics(SsmmSlave):
         self.add("terrain", Fmi2Causality.parameter,
                  "Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
                  "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", "", String)
-        self._stale = False  # outputs are computed when first asked for after a step
-        joints = plant.state_outputs(_MACHINE)  # output name -> index in y
-        self._lazy = set()  # value references of the outputs computed by refresh()
+        self._joints = plant.state_outputs(_MACHINE)  # output name -> index in y
         for o in _OUTPUTS:
-            # joint angles and rates are read from the state (the master asks for them every step);
-            # the others from self.values, brought up to date by get_real / get_integer (refresh)
-            getter = self._joint_getter(o.name, joints[o.name]) if o.name in joints else None
+            # joint angles and rates are copied from the state after each step (the master asks
+            # for them every step); the others are computed when first read (update_outputs)
             kind, start = (Integer, 0) if o.kind == "Integer" else (Real, 0.0)
             # step results, except that the contact forces (and the specific force they cause) at
             # an instant depend on the terrain plane given for that instant (direct feedthrough)
-            vr = self.add(o.name, Fmi2Causality.output, o.description, start, kind, getter=getter,
-                          unit=o.unit if kind is Real else None,
-                          depends_on=_TERRAIN if _ON_TERRAIN(o.name) else [])
-            if getter is None:
-                self._lazy.add(vr)
+            self.add(o.name, Fmi2Causality.output, o.description, start, kind, lazy=o.name not in self._joints,
+                     unit=o.unit if kind is Real else None,
+                     depends_on=_TERRAIN if _ON_TERRAIN(o.name) else [])
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):
@@ -99,35 +97,54 @@ class SsmmDynamics(SsmmSlave):
                              f"{len(sim.model.wheel_bodies)} wheels; this FMU has {_N_ARM} and 4")
         self.sim = sim
         self._outputs = plant.PlantOutputs(sim)
-        self._outputs.update(self.values)
+        self._bind()
+        self._write_joints()
+        self.mark_stale()
 
-    def _refresh_for(self, vrs):
-        """Compute the outputs once per get call, and only if one of them is asked for."""
-        if self._stale and not self._lazy.isdisjoint(vrs):
-            self._guard("computing the outputs", self.refresh, None)
+    def _bind(self):
+        """Where a step reads and writes the Real buffer: the torques (a view), the joint
+        outputs' slots and state indices, the other Real outputs' slots and their indices in
+        PlantOutputs.values(); and the context of the compiled step (native_step)."""
+        reals, slot = self.values.freeze(), self.values.slot
+        self._reals, self._tau = reals, self.values.view(_TORQUES)
+        self._joint_slots = np.array([slot[n] for n in self._joints], dtype=np.int64)  # also numpy indices
+        self._joint_y = np.array(list(self._joints.values()), dtype=np.int64)
+        lazy = [o for o in _OUTPUTS if o.name not in self._joints]
+        self._lazy_slots = np.array([slot[o.name] for o in lazy if o.kind != "Integer"], dtype=np.intp)
+        self._lazy_index = np.array([o.slot for o in lazy if o.kind != "Integer"], dtype=np.intp)
+        self._integers = [(o.name, o.slot) for o in lazy if o.kind == "Integer"]
+        self._clock = np.array([self.sim.t])  # the simulator's time, advanced by either path
+        ctx = native_step.simulator_context(
+            self.sim, reals, self._stale, slot[_TORQUES[0]], self._joint_slots, self._joint_y,
+            slot[_TERRAIN[0]], None if self._terrain_file is not None else self._plane_built, self._clock)
+        if getattr(self, "_ctx", None) is None:
+            self._ctx = ctx
+        else:
+            self._ctx[:] = ctx  # in place: the native loader holds its address
 
-    def get_real(self, vrs):
-        self._refresh_for(vrs)
-        return super().get_real(vrs)
+    def native_model(self):
+        return native_step.simulator_step().address, 0, self._ctx
 
-    def get_integer(self, vrs):
-        self._refresh_for(vrs)
-        return super().get_integer(vrs)
+    def _write_joints(self):
+        self._reals[self._joint_slots] = self.sim.y[self._joint_y]
 
-    def _joint_getter(self, name, index):
-        def get():
-            return float(self.sim.y[index]) if self.sim is not None else self.values[name]
-        return get
+    def _follow_terrain_inputs(self):
+        """Give the simulator the terrain of the inputs now (unless terrain_file fixes it)."""
+        if self._terrain_file is None:
+            terrain = self._input_terrain()
+            if terrain is not self.sim.terrain:
+                self.sim.set_terrain(terrain)
+                native_step.point_at_simulator(self._ctx, self.sim)
 
-    def _terrain_set(self):
-        self._stale = True  # the contact outputs at this instant follow the new plane (refresh)
-
-    def refresh(self):
-        if self._stale and self._outputs is not None:
-            if self._terrain_file is None:  # the plane the inputs give now
-                self.sim.set_terrain(self._input_terrain())
-            self._outputs.update(self.values)
-            self._stale = False
+    def update_outputs(self):
+        """The outputs at the current state and terrain (one compiled evaluation)."""
+        if self._outputs is None:
+            return  # before initialisation: the start values
+        self._follow_terrain_inputs()  # the plane the inputs give now
+        values = self._outputs.values()
+        self._reals[self._lazy_slots] = values[self._lazy_index]
+        for name, k in self._integers:
+            self.values[name] = int(values[k])
 
     def _input_terrain(self):
         plane = tuple(self.values[name] for name in _TERRAIN)
@@ -137,22 +154,23 @@ class SsmmDynamics(SsmmSlave):
             except ValueError as exc:
                 raise ValueError(f"input 'terrain.normal' {exc}") from None
             self._plane = plane
+            self._plane_built[:] = plane  # the compiled step takes over while the inputs stay
         return self._terrain
 
     def step(self, current_time, step_size):
-        v = self.values
-        tau = [v[n] for n in _TORQUES]
-        if not all(map(math.isfinite, tau)) or not all(math.isfinite(v[n]) for n in _TERRAIN):
-            return self.finite_inputs(_TORQUES + _TERRAIN)
+        """The step in Python: the compiled one (native_step.simulator_step, the same
+        computation) refused it, or the FMU runs without the native loader."""
         try:
-            self.sim.set_terrain(self._terrain_file or self._input_terrain())
-        except ValueError as exc:
-            return str(exc)
-        try:
-            self.sim.advance(step_size, tau)
+            self._follow_terrain_inputs()
+            self.sim.t = float(self._clock[0])
+            self.sim.advance(step_size, self._tau)
+        except ValueError as exc:  # a non-finite input: name it
+            return self.finite_inputs(_TORQUES + _TERRAIN) or str(exc)
         except SimulationError as exc:
             return f"plant {exc}"
-        self._stale = True
+        self._clock[0] = self.sim.t
+        self._write_joints()
+        self.mark_stale()
         return None
 
     def release(self):
@@ -162,6 +180,7 @@ class SsmmDynamics(SsmmSlave):
     def internal_state(self):
         if self.sim is None:
             return None
+        self.sim.t = float(self._clock[0])
         t, y, terrain = self.sim.get_state()
         return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist()}
 
@@ -169,4 +188,6 @@ class SsmmDynamics(SsmmSlave):
         if state is None:
             return
         self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))
-        self._stale = False  # the restored outputs were refreshed when the state was saved
+        self._plane = None  # the next step rebuilds the terrain if the inputs give another plane
+        self._plane_built[:] = np.nan
+        self._bind()

@@ -141,6 +141,11 @@ class Simulator:
     def set_terrain(self, terrain: Terrain):
         self.terrain = terrain
 
+    def native_buffers(self):
+        """(fb, ib): the packed buffers :func:`kernels.euler_advance_sim` and
+        :func:`kernels.rk4_advance_sim` advance ``y`` on (for compiled callers: ``native_step``)."""
+        return self._fb, self._ib
+
     # -- integration --------------------------------------------------------------------
     def advance(self, dt: float, tau) -> None:
         """Integrate ``dt`` seconds with joint torques ``tau`` (one per joint, N m) held constant.

@@ -1,0 +1,276 @@
+"""Steps callable from C: the simulator's advance as a numba ``cfunc`` over caller-owned buffers.
+
+The FMUs' native loader (``fmu_src/native/fmi2_loader.c``) calls these for fmi2DoStep without
+entering Python. The protocol, one C signature for every model::
+
+    int step(int64_t *ctx, double t, double h)
+
+and, for outputs computed on demand, ``int refresh(int64_t *ctx)`` (0: the outputs written).
+``ctx`` is an int64 array the caller owns and keeps up to date (addresses of numpy arrays and
+sizes, the ``CTX_*`` entries of each step below). A step reads its inputs from slots of a
+float64 array of values (``reals``), advances the model's state in place, writes its outputs to
+slots of ``reals`` and sets ``stale[0] = 1`` (the caller's outputs computed on demand are out of
+date). It returns 0, or nonzero having changed nothing (a non-finite input, a step size that is
+not positive, a state that would blow up, inputs the compiled path does not handle): the caller
+then takes its Python path, which does the same step with checks that say what is wrong.
+
+The compiled step is the same code as the Python API's (:func:`kernels.euler_advance_sim` and
+:func:`kernels.rk4_advance_sim` are ``Simulator.advance``): both paths give bit-identical states.
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numba import carray, cfunc, types
+from numba.extending import intrinsic
+
+from . import arm_pid, drivetrain, kernels
+
+#: the C signature of every step: int32 step(int64 *ctx, float64 t, float64 h)
+STEP_SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
+#: the C signature of an output update: int32 refresh(int64 *ctx)
+REFRESH_SIGNATURE = types.int32(types.CPointer(types.int64))
+
+
+@intrinsic
+def _f64_pointer(typingctx, address):
+    """The float64 pointer at an integer address (a numpy array's ``ctypes.data``)."""
+    if not isinstance(address, types.Integer):
+        return None
+    ptr = types.CPointer(types.float64)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptr))
+    return ptr(address), codegen
+
+
+@intrinsic
+def _i64_pointer(typingctx, address):
+    """The int64 pointer at an integer address."""
+    if not isinstance(address, types.Integer):
+        return None
+    ptr = types.CPointer(types.int64)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptr))
+    return ptr(address), codegen
+
+
+@intrinsic
+def _i32_pointer(typingctx, address):
+    """The int32 pointer at an integer address."""
+    if not isinstance(address, types.Integer):
+        return None
+    ptr = types.CPointer(types.int32)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptr))
+    return ptr(address), codegen
+
+
+def address(array: np.ndarray) -> int:
+    """The address of a C-contiguous array's data, for a ``ctx`` entry."""
+    if not array.flags.c_contiguous:
+        raise ValueError("a step's buffers must be C-contiguous")
+    return array.ctypes.data
+
+
+# -- the simulator ------------------------------------------------------------------------------
+#: ctx entries of :func:`simulator_step`
+(CTX_REALS, CTX_N_REALS, CTX_STALE, CTX_FB, CTX_N_FB, CTX_IB, CTX_N_IB, CTX_PLANES, CTX_N_PLANES,
+ CTX_Y, CTX_N_Y, CTX_TAU_SLOT, CTX_N_TAU, CTX_JOINT_SLOTS, CTX_JOINT_Y, CTX_N_JOINTS,
+ CTX_TERRAIN_SLOT, CTX_PLANE, CTX_RK4, CTX_CLOCK, SIMULATOR_CTX_SIZE) = range(21)
+
+
+@functools.lru_cache(maxsize=None)
+def simulator_step():
+    """The compiled step of a Simulator (compiled, or loaded from numba's cache, at the first
+    call: only the FMUs that use it pay for it). Its ``address`` is the C function."""
+
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        """Advance a Simulator's state by ``h`` s with the torques in ``reals[tau_slot:tau_slot + nj]``
+        and the terrain it was last given; copy the joint outputs ``reals[joint_slots] =
+        y[joint_y]``; add ``h`` to ``clock[0]``. Refused (1) unless 0 < h < inf, (2) if the terrain
+        inputs ``reals[terrain_slot:terrain_slot + 4]`` differ from the plane the terrain was built
+        from (``CTX_PLANE``, 0: a terrain that does not follow inputs), (3) if a torque is not finite
+        or the state would blow up."""
+        ctx = carray(ctx_ptr, (SIMULATOR_CTX_SIZE,))
+        if not (h > 0.0 and h < math.inf):
+            return 1
+        reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
+        if ctx[CTX_PLANE] != 0:
+            plane = carray(_f64_pointer(ctx[CTX_PLANE]), (4,))
+            for k in range(4):
+                if not reals[ctx[CTX_TERRAIN_SLOT] + k] == plane[k]:  # NaN differs from everything
+                    return 2
+        fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
+        ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
+        planes = carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))
+        y = carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],))
+        tau_in = kernels.sim_offsets(ib)[2]
+        for j in range(ctx[CTX_N_TAU]):
+            fb[tau_in + j] = reals[ctx[CTX_TAU_SLOT] + j]
+        if kernels._advance_sim(fb, ib, planes, y, h, ctx[CTX_RK4] != 0) != kernels.SIM_OK:
+            return 3
+        joint_slots = carray(_i64_pointer(ctx[CTX_JOINT_SLOTS]), (ctx[CTX_N_JOINTS],))
+        joint_y = carray(_i64_pointer(ctx[CTX_JOINT_Y]), (ctx[CTX_N_JOINTS],))
+        for k in range(ctx[CTX_N_JOINTS]):
+            reals[joint_slots[k]] = y[joint_y[k]]
+        clock = carray(_f64_pointer(ctx[CTX_CLOCK]), (1,))
+        clock[0] += h
+        stale = carray(_i32_pointer(ctx[CTX_STALE]), (1,))
+        stale[0] = 1
+        return 0
+    return step
+
+
+def simulator_context(sim, reals, stale, tau_slot, joint_slots, joint_y, terrain_slot, plane, clock):
+    """The ctx of :func:`simulator_step` for ``sim`` (a Simulator) and the caller's arrays:
+    ``reals`` (float64 values), ``stale`` (int32 (1,)), the first slot of the torques in
+    ``reals`` (one per joint, in joint order), ``joint_slots`` / ``joint_y`` (int64 arrays: the
+    slots of ``reals`` that receive ``y[joint_y]``), the first of the four terrain input slots
+    (nx, ny, nz, rho), ``plane`` (float64 (4,): the plane the simulator's terrain was built
+    from; None: a terrain that does not follow the inputs) and ``clock`` (float64 (1,), s).
+    The caller keeps every array alive and calls :func:`point_at_simulator` after replacing
+    the simulator's state or terrain."""
+    fb, ib = sim.native_buffers()
+    ctx = np.zeros(SIMULATOR_CTX_SIZE, dtype=np.int64)
+    _check_dtypes((reals, np.float64), (stale, np.int32), (joint_slots, np.int64), (joint_y, np.int64),
+                  (clock, np.float64))
+    if len(joint_slots) != len(joint_y):
+        raise ValueError("joint_slots and joint_y differ in length")
+    ctx[CTX_REALS], ctx[CTX_N_REALS], ctx[CTX_STALE] = address(reals), len(reals), address(stale)
+    ctx[CTX_FB], ctx[CTX_N_FB], ctx[CTX_IB], ctx[CTX_N_IB] = address(fb), len(fb), address(ib), len(ib)
+    ctx[CTX_TAU_SLOT], ctx[CTX_N_TAU] = tau_slot, sim.model.n_joints
+    ctx[CTX_JOINT_SLOTS], ctx[CTX_JOINT_Y], ctx[CTX_N_JOINTS] = address(joint_slots), address(joint_y), len(joint_y)
+    ctx[CTX_TERRAIN_SLOT] = terrain_slot
+    ctx[CTX_PLANE] = 0 if plane is None else address(plane)
+    ctx[CTX_RK4] = sim.integrator == "rk4"
+    ctx[CTX_CLOCK] = address(clock)
+    if max(tau_slot + sim.model.n_joints, terrain_slot + 4, *(joint_slots + 1)) > len(reals):
+        raise ValueError("a slot of the step lies outside reals")
+    point_at_simulator(ctx, sim)
+    return ctx
+
+
+def point_at_simulator(ctx, sim):
+    """Point ``ctx`` at the simulator's current state and terrain arrays (they are replaced by
+    ``set_state`` and ``set_terrain``)."""
+    planes = sim.terrain.planes
+    ctx[CTX_PLANES], ctx[CTX_N_PLANES] = address(planes), len(planes)
+    ctx[CTX_Y], ctx[CTX_N_Y] = address(sim.y), len(sim.y)
+
+
+# -- the arm PID -------------------------------------------------------------------------------
+#: ctx entries of :func:`pid_step` and :func:`pid_refresh`: the reals and stale arrays, the first
+#: of the three input slots (reference, angle, rate), the torque's slot, the state (float64 (1,))
+#: and the controller's parameter array (``ArmPid``'s, with its length)
+(PID_REALS, PID_N_REALS, PID_STALE, PID_IN_SLOT, PID_OUT_SLOT, PID_STATE, PID_PARAMS, PID_N_PARAMS,
+ PID_CTX_SIZE) = range(9)
+
+
+@functools.lru_cache(maxsize=None)
+def pid_step():
+    """The compiled step of an :class:`arm_pid.ArmPid` (``ArmPid.advance``): the integral over
+    ``h`` with the inputs held; refused (nonzero) unless 0 < h < inf and the inputs are finite."""
+
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        ctx = carray(ctx_ptr, (PID_CTX_SIZE,))
+        if not (h > 0.0 and h < math.inf):
+            return -1
+        reals = carray(_f64_pointer(ctx[PID_REALS]), (ctx[PID_N_REALS],))
+        p = carray(_f64_pointer(ctx[PID_PARAMS]), (ctx[PID_N_PARAMS],))
+        state = carray(_f64_pointer(ctx[PID_STATE]), (1,))
+        status = arm_pid._advance(p, state, reals[ctx[PID_IN_SLOT]:ctx[PID_IN_SLOT] + 3], h)
+        if status == 0:
+            carray(_i32_pointer(ctx[PID_STALE]), (1,))[0] = 1
+        return status
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def pid_refresh():
+    """The compiled output update of an ArmPid (``ArmPid.output``, direct feedthrough):
+    ``reals[out_slot]`` = the torque of the state and the inputs; refused (1) for a non-finite
+    input (the caller keeps the last torque)."""
+
+    @cfunc(REFRESH_SIGNATURE, cache=True, error_model="numpy")
+    def refresh(ctx_ptr):
+        ctx = carray(ctx_ptr, (PID_CTX_SIZE,))
+        reals = carray(_f64_pointer(ctx[PID_REALS]), (ctx[PID_N_REALS],))
+        p = carray(_f64_pointer(ctx[PID_PARAMS]), (ctx[PID_N_PARAMS],))
+        state = carray(_f64_pointer(ctx[PID_STATE]), (1,))
+        torque = arm_pid._output(p, state, reals[ctx[PID_IN_SLOT]:ctx[PID_IN_SLOT] + 3])
+        if not math.isfinite(torque):
+            return 1
+        reals[ctx[PID_OUT_SLOT]] = torque
+        return 0
+    return refresh
+
+
+def pid_context(ctrl, state, reals, stale, in_slot, out_slot):
+    """The ctx of :func:`pid_step` / :func:`pid_refresh` for the ArmPid ``ctrl``, its state
+    (float64 (1,), advanced in place) and the caller's ``reals`` / ``stale`` arrays (the caller
+    keeps all of them alive)."""
+    _check_dtypes((state, np.float64), (reals, np.float64), (stale, np.int32))
+    if state.shape != (1,) or max(in_slot + 3, out_slot + 1) > len(reals):
+        raise ValueError("a PID state has shape (1,) and its slots lie inside reals")
+    ctx = np.zeros(PID_CTX_SIZE, dtype=np.int64)
+    ctx[PID_REALS], ctx[PID_N_REALS], ctx[PID_STALE] = address(reals), len(reals), address(stale)
+    ctx[PID_IN_SLOT], ctx[PID_OUT_SLOT], ctx[PID_STATE] = in_slot, out_slot, address(state)
+    ctx[PID_PARAMS], ctx[PID_N_PARAMS] = address(ctrl._params), len(ctrl._params)
+    return ctx
+
+
+def _check_dtypes(*pairs):
+    for arr, dtype in pairs:
+        if arr.dtype != dtype:
+            raise TypeError(f"a step buffer has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+
+
+# -- the drivetrain ----------------------------------------------------------------------------
+#: ctx entries of :func:`drivetrain_step`: the reals and stale arrays, the first of the seven
+#: input slots (accelerator, linear, turn, four wheel rates), the first of the four torque
+#: slots, the model's state and parameter arrays (with their lengths), and which model
+(DT_REALS, DT_N_REALS, DT_STALE, DT_IN_SLOT, DT_OUT_SLOT, DT_STATE, DT_N_STATE, DT_PARAMS, DT_N_PARAMS,
+ DT_HYDROSTATIC, DT_CTX_SIZE) = range(11)
+
+
+@functools.lru_cache(maxsize=None)
+def drivetrain_step():
+    """The compiled step of a drivetrain (``HydrostaticDrive.advance`` or ``Drivetrain.advance``):
+    state and torques in place; refused (nonzero) unless 0 < h < inf and the inputs are finite."""
+
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        ctx = carray(ctx_ptr, (DT_CTX_SIZE,))
+        if not (h > 0.0 and h < math.inf):
+            return -1
+        reals = carray(_f64_pointer(ctx[DT_REALS]), (ctx[DT_N_REALS],))
+        p = carray(_f64_pointer(ctx[DT_PARAMS]), (ctx[DT_N_PARAMS],))
+        state = carray(_f64_pointer(ctx[DT_STATE]), (ctx[DT_N_STATE],))
+        inputs = reals[ctx[DT_IN_SLOT]:ctx[DT_IN_SLOT] + 7]
+        torques = reals[ctx[DT_OUT_SLOT]:ctx[DT_OUT_SLOT] + 4]
+        if ctx[DT_HYDROSTATIC]:
+            return drivetrain._hydro_advance(p, state, inputs, h, torques)
+        return drivetrain._torque_advance(p, state, inputs, h, torques)
+    return step
+
+
+def drivetrain_context(drive, state, reals, stale, in_slot, out_slot):
+    """The ctx of :func:`drivetrain_step` for a drivetrain model, its state (advanced in place)
+    and the caller's ``reals`` / ``stale`` arrays (the caller keeps all of them alive)."""
+    _check_dtypes((state, np.float64), (reals, np.float64), (stale, np.int32))
+    if max(in_slot + 7, out_slot + 4) > len(reals) or not state.flags.c_contiguous:
+        raise ValueError("a drivetrain's slots lie inside reals and its state is contiguous")
+    ctx = np.zeros(DT_CTX_SIZE, dtype=np.int64)
+    ctx[DT_REALS], ctx[DT_N_REALS], ctx[DT_STALE] = address(reals), len(reals), address(stale)
+    ctx[DT_IN_SLOT], ctx[DT_OUT_SLOT] = in_slot, out_slot
+    ctx[DT_STATE], ctx[DT_N_STATE] = address(state), len(state)
+    ctx[DT_PARAMS], ctx[DT_N_PARAMS] = address(drive._params), len(drive._params)
+    ctx[DT_HYDROSTATIC] = isinstance(drive, drivetrain.HydrostaticDrive)
+    return ctx
