@@ -69,8 +69,7 @@ class Bundle:
             f"{_private_package(self.here / 'ssmm_core', f'ssmm_core_{digest}', digest)}.{module}"))
 
     def slave_base(self):
-        """The bundled ``_slave_base`` module, its ``SsmmSlave.UNITS`` the bundled unit registry
-        and ``SsmmSlave.LOADER`` the FMU's native loader (None without one)."""
+        """The bundled ``_slave_base`` module, its ``SsmmSlave.UNITS`` the bundled unit registry."""
         if self.manifest is None:
             sys.path.insert(0, str(self.here))
             base = importlib.import_module("_slave_base")
@@ -78,9 +77,6 @@ class Bundle:
             name = f"_slave_base_{self.manifest['digest']}"
             base = self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
         base.SsmmSlave.UNITS = self.core("units")
-        if self.manifest is not None and self.manifest.get("loader"):  # its fast path (fmi2_loader.c)
-            base.SsmmSlave.LOADER = self.here.parent / "binaries" / "linux64" / \
-                f"{self.manifest['model_identifier']}.so"
         return base
 
     def _reporting(self, load):

@@ -8,7 +8,7 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
   outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
   get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
-* The Real variables live in one float64 buffer (:class:`Values`), which the FMU's native loader
+* The Real (and Integer) variables live in one float64 buffer (:class:`Values`), which the FMU's native loader
   (``native/fmi2_loader.c``) reads and writes without entering Python: once the slave has
   registered it (:meth:`SsmmSlave.share_buffers`, at initialisation), an fmi2GetReal of values
   that are up to date and an fmi2SetReal of inputs cost a memory copy. An input declared
@@ -31,6 +31,7 @@ import json
 import math
 import traceback
 from collections.abc import MutableMapping
+from pathlib import Path
 
 import numpy as np
 
@@ -44,26 +45,31 @@ FAST_GET, FAST_SET, FAST_MARKS_STALE, FAST_LAZY = 1, 2, 4, 8
 
 
 class Values(MutableMapping):
-    """The variables' values by name. The Real ones live in ``reals`` (one float64 slot each,
-    in the order they were declared; a list while variables are declared, a numpy array from
-    :meth:`freeze` on, so that its address stays fixed for the native loader); the others in a
-    dict. ``slot[name]`` is a Real's index in ``reals``."""
+    """The variables' values by name. The Real and Integer ones live in ``reals`` (one float64
+    slot each, in the order they were declared, an Integer exactly as long as |value| < 2**53;
+    a list while variables are declared, a numpy array from :meth:`freeze` on, so that its
+    address stays fixed for the native loader and compiled code); the others in a dict.
+    ``slot[name]`` is a variable's index in ``reals``."""
 
     def __init__(self):
         self.slot: dict = {}
         self.reals = []
+        self._integers: set = set()
         self._other: dict = {}
 
-    def declare(self, name, value, real):
+    def declare(self, name, value, kind):
+        """Declare a variable of ``kind`` "real", "integer" or "other" with its start value."""
         if name in self.slot or name in self._other:
             raise ValueError(f"variable {name!r} is declared twice")
-        if real:
-            if isinstance(self.reals, np.ndarray):
-                raise RuntimeError(f"variable {name!r} declared after the Real buffer was shared")
-            self.slot[name] = len(self.reals)
-            self.reals.append(float(value))
-        else:
+        if kind == "other":
             self._other[name] = value
+            return
+        if isinstance(self.reals, np.ndarray):
+            raise RuntimeError(f"variable {name!r} declared after the buffer was shared")
+        self.slot[name] = len(self.reals)
+        self.reals.append(float(value))
+        if kind == "integer":
+            self._integers.add(name)
 
     def freeze(self):
         """Make ``reals`` a numpy array (idempotent); no Real can be declared afterwards."""
@@ -81,7 +87,9 @@ class Values(MutableMapping):
 
     def __getitem__(self, name):
         slot = self.slot.get(name)
-        return self._other[name] if slot is None else float(self.reals[slot])
+        if slot is None:
+            return self._other[name]
+        return int(self.reals[slot]) if name in self._integers else float(self.reals[slot])
 
     def __setitem__(self, name, value):
         slot = self.slot.get(name)
@@ -111,9 +119,6 @@ class SsmmSlave(Fmi2Slave):
     FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
     #: this FMU's ``ssmm_core.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
     UNITS = None
-    #: the path of this FMU's native loader (binaries/linux64/<model>.so), set by
-    #: ``_fmu_bundle.Bundle.slave_base`` when the FMU has one; None: no fast path
-    LOADER = None
     # model-description attributes pythonfmu's to_xml reads from the class
     author = "SSMM co-simulation developers"
     license = "BSD-3-Clause"
@@ -149,7 +154,7 @@ class SsmmSlave(Fmi2Slave):
         initial value depends on; None: all of them)."""
         self._declared[name] = (unit, None if depends_on is None else tuple(depends_on),
                                 None if initial_depends_on is None else tuple(initial_depends_on))
-        self.values.declare(name, start, kind is Real)
+        self.values.declare(name, start, {Real: "real", Integer: "integer"}.get(kind, "other"))
         if variability is None:
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
@@ -177,12 +182,24 @@ class SsmmSlave(Fmi2Slave):
             return self.values[name]
         return get
 
+    def _loader(self):
+        """This instance's FMU binary (binaries/linux64/<model>.so beside its resources folder:
+        already loaded by the host, so ctypes gets the same library), or None (no FMU, or
+        another platform). Per instance: FMUs in one process share this module."""
+        if self.resources is None:
+            return None
+        path = Path(self.resources).parent / "binaries" / "linux64" / f"{type(self).__name__}.so"
+        try:
+            return ctypes.CDLL(str(path)) if path.is_file() else None
+        except OSError:
+            return None
+
     def share_buffers(self):
         """Register the Real buffer with the native loader (its fast path; a no-op without a
         loader or outside a loader's call that accepts it). Called at initialisation, when every
         variable is declared."""
         reals = self.values.freeze()
-        if self._shared is not None or self.LOADER is None:
+        if self._shared is not None or self._loader() is None:
             return
         n_vr = max(self._modes, default=-1) + 1
         slot = np.full(n_vr, -1, dtype=np.int32)
@@ -190,8 +207,8 @@ class SsmmSlave(Fmi2Slave):
         for vr, (s, m) in self._modes.items():
             slot[vr], mode[vr] = s, m
         try:
-            register = ctypes.CDLL(str(self.LOADER)).ssmm_fast_register
-        except (OSError, AttributeError):
+            register = self._loader().ssmm_fast_register
+        except AttributeError:
             return  # an FMU without the loader's fast path: pythonfmu's path only
         register.restype = ctypes.c_int
         register.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_size_t]
@@ -212,7 +229,7 @@ class SsmmSlave(Fmi2Slave):
         if model is None:
             return
         step, refresh, ctx = model
-        register = ctypes.CDLL(str(self.LOADER)).ssmm_native_register
+        register = self._loader().ssmm_native_register
         register.restype = ctypes.c_int
         register.argtypes = [ctypes.c_void_p] * 3
         if register(step or None, refresh or None, ctx.ctypes.data):

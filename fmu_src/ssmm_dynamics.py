@@ -102,28 +102,31 @@ class SsmmDynamics(SsmmSlave):
         self.mark_stale()
 
     def _bind(self):
-        """Where a step reads and writes the Real buffer: the torques (a view), the joint
-        outputs' slots and state indices, the other Real outputs' slots and their indices in
-        PlantOutputs.values(); and the context of the compiled step (native_step)."""
+        """Where a step reads and writes the buffer of values: the torques (a view), the joint
+        outputs' slots and state indices, the other outputs' slots and their indices in
+        PlantOutputs.values(); and the context of the compiled step and output update
+        (native_step), updated in place."""
         reals, slot = self.values.freeze(), self.values.slot
         self._reals, self._tau = reals, self.values.view(_TORQUES)
         self._joint_slots = np.array([slot[n] for n in self._joints], dtype=np.int64)  # also numpy indices
         self._joint_y = np.array(list(self._joints.values()), dtype=np.int64)
         lazy = [o for o in _OUTPUTS if o.name not in self._joints]
-        self._lazy_slots = np.array([slot[o.name] for o in lazy if o.kind != "Integer"], dtype=np.intp)
-        self._lazy_index = np.array([o.slot for o in lazy if o.kind != "Integer"], dtype=np.intp)
-        self._integers = [(o.name, o.slot) for o in lazy if o.kind == "Integer"]
         self._clock = np.array([self.sim.t])  # the simulator's time, advanced by either path
-        ctx = native_step.simulator_context(
-            self.sim, reals, self._stale, slot[_TORQUES[0]], self._joint_slots, self._joint_y,
-            slot[_TERRAIN[0]], None if self._terrain_file is not None else self._plane_built, self._clock)
+        self._out_slots = np.array([slot[o.name] for o in lazy], dtype=np.int64)
+        self._out_index = np.array([o.slot for o in lazy], dtype=np.int64)
+        self._out_integer = np.array([o.kind == "Integer" for o in lazy], dtype=np.int64)  # stored truncated
+        ctx = native_step.plant_context(
+            self.sim, self._outputs, self._out_slots, self._out_index, self._out_integer,
+            reals=reals, stale=self._stale, tau_slot=slot[_TORQUES[0]], joint_slots=self._joint_slots,
+            joint_y=self._joint_y, terrain_slot=slot[_TERRAIN[0]],
+            plane=None if self._terrain_file is not None else self._plane_built, clock=self._clock)
         if getattr(self, "_ctx", None) is None:
             self._ctx = ctx
         else:
             self._ctx[:] = ctx  # in place: the native loader holds its address
 
     def native_model(self):
-        return native_step.simulator_step().address, 0, self._ctx
+        return native_step.simulator_step().address, native_step.plant_outputs_refresh().address, self._ctx
 
     def _write_joints(self):
         self._reals[self._joint_slots] = self.sim.y[self._joint_y]
@@ -137,14 +140,14 @@ class SsmmDynamics(SsmmSlave):
                 native_step.point_at_simulator(self._ctx, self.sim)
 
     def update_outputs(self):
-        """The outputs at the current state and terrain (one compiled evaluation)."""
+        """The outputs at the current state and terrain (one compiled evaluation; the native
+        loader runs the same computation, native_step.plant_outputs_refresh, when it can)."""
         if self._outputs is None:
             return  # before initialisation: the start values
         self._follow_terrain_inputs()  # the plane the inputs give now
-        values = self._outputs.values()
-        self._reals[self._lazy_slots] = values[self._lazy_index]
-        for name, k in self._integers:
-            self.values[name] = int(values[k])
+        values = self._outputs.values()[self._out_index]
+        values[self._out_integer != 0] = np.trunc(values[self._out_integer != 0])
+        self._reals[self._out_slots] = values
 
     def _input_terrain(self):
         plane = tuple(self.values[name] for name in _TERRAIN)

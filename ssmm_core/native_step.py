@@ -23,10 +23,10 @@ import functools
 import math
 
 import numpy as np
-from numba import carray, cfunc, types
+from numba import carray, cfunc, njit, types
 from numba.extending import intrinsic
 
-from . import arm_pid, drivetrain, kernels
+from . import arm_pid, drivetrain, kernels, plant
 
 #: the C signature of every step: int32 step(int64 *ctx, float64 t, float64 h)
 STEP_SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
@@ -84,6 +84,17 @@ def address(array: np.ndarray) -> int:
  CTX_TERRAIN_SLOT, CTX_PLANE, CTX_RK4, CTX_CLOCK, SIMULATOR_CTX_SIZE) = range(21)
 
 
+@njit(inline="always", **kernels.JIT)
+def _terrain_follows_inputs(ctx, reals):
+    """Whether the simulator's terrain is the one the terrain inputs give (or follows none)."""
+    if ctx[CTX_PLANE] != 0:
+        plane = carray(_f64_pointer(ctx[CTX_PLANE]), (4,))
+        for k in range(4):
+            if not reals[ctx[CTX_TERRAIN_SLOT] + k] == plane[k]:  # NaN differs from everything
+                return False
+    return True
+
+
 @functools.lru_cache(maxsize=None)
 def simulator_step():
     """The compiled step of a Simulator (compiled, or loaded from numba's cache, at the first
@@ -101,11 +112,8 @@ def simulator_step():
         if not (h > 0.0 and h < math.inf):
             return 1
         reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
-        if ctx[CTX_PLANE] != 0:
-            plane = carray(_f64_pointer(ctx[CTX_PLANE]), (4,))
-            for k in range(4):
-                if not reals[ctx[CTX_TERRAIN_SLOT] + k] == plane[k]:  # NaN differs from everything
-                    return 2
+        if not _terrain_follows_inputs(ctx, reals):
+            return 2
         fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
         ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
         planes = carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))
@@ -125,6 +133,78 @@ def simulator_step():
         stale[0] = 1
         return 0
     return step
+
+
+# -- the plant's outputs ------------------------------------------------------------------------
+#: ctx entries of :func:`plant_outputs_refresh`, after those of :func:`simulator_step` (one ctx
+#: serves both): the packed buffers of ``plant.PlantOutputs``' kernel, its scratch ``values``,
+#: and where each output goes in ``reals`` (slots, indices in values, 1 for an Integer)
+(OUT_TF, OUT_N_TF, OUT_TI, OUT_N_TI, OUT_WF, OUT_N_WF, OUT_WI, OUT_N_WI, OUT_TAU, OUT_N_TAU, OUT_YDOT,
+ OUT_Q, OUT_QD, OUT_N_Q, OUT_N_WHEELS, OUT_RANGES, OUT_N_RANGES, OUT_STARTS, OUT_VALUES, OUT_N_VALUES,
+ OUT_SLOTS, OUT_INDEX, OUT_INTEGER, OUT_N_OUT, PLANT_CTX_SIZE) = range(SIMULATOR_CTX_SIZE, SIMULATOR_CTX_SIZE + 25)
+
+
+@functools.lru_cache(maxsize=None)
+def plant_outputs_refresh():
+    """The compiled update of the plant outputs (``plant.PlantOutputs.values``, one derivative
+    evaluation at the state) into ``reals``; refused (2) if the terrain inputs changed since the
+    terrain was built (Python builds it)."""
+
+    @cfunc(REFRESH_SIGNATURE, cache=True, error_model="numpy")
+    def refresh(ctx_ptr):
+        ctx = carray(ctx_ptr, (PLANT_CTX_SIZE,))
+        reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
+        if not _terrain_follows_inputs(ctx, reals):
+            return 2
+        s = carray(_i64_pointer(ctx[OUT_STARTS]), (15,))
+        out = carray(_f64_pointer(ctx[OUT_VALUES]), (ctx[OUT_N_VALUES],))
+        plant._outputs_kernel(
+            carray(_f64_pointer(ctx[OUT_TF]), (ctx[OUT_N_TF],)), carray(_i64_pointer(ctx[OUT_TI]), (ctx[OUT_N_TI],)),
+            carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)),
+            carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],)),
+            carray(_f64_pointer(ctx[OUT_TAU]), (ctx[OUT_N_TAU],)),
+            carray(_f64_pointer(ctx[OUT_WF]), (ctx[OUT_N_WF],)), carray(_i64_pointer(ctx[OUT_WI]), (ctx[OUT_N_WI],)),
+            carray(_f64_pointer(ctx[OUT_YDOT]), (ctx[CTX_N_Y],)),
+            carray(_i64_pointer(ctx[OUT_Q]), (ctx[OUT_N_Q],)), carray(_i64_pointer(ctx[OUT_QD]), (ctx[OUT_N_Q],)),
+            ctx[OUT_N_WHEELS], carray(_i64_pointer(ctx[OUT_RANGES]), (ctx[OUT_N_RANGES], 2)),
+            (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14]), out)
+        slots = carray(_i64_pointer(ctx[OUT_SLOTS]), (ctx[OUT_N_OUT],))
+        index = carray(_i64_pointer(ctx[OUT_INDEX]), (ctx[OUT_N_OUT],))
+        integer = carray(_i64_pointer(ctx[OUT_INTEGER]), (ctx[OUT_N_OUT],))
+        for k in range(ctx[OUT_N_OUT]):
+            v = out[index[k]]
+            reals[slots[k]] = float(int(v)) if integer[k] else v
+        return 0
+    return refresh
+
+
+def plant_context(sim, outputs, out_slots, out_index, out_integer, **simulator):
+    """The ctx of :func:`simulator_step` (``simulator``: the arguments of
+    :func:`simulator_context`) extended for :func:`plant_outputs_refresh`: ``outputs`` (the
+    ``plant.PlantOutputs`` of ``sim``) computes into its scratch array, entry ``out_index[k]``
+    of which goes to ``reals[out_slots[k]]`` (truncated to an integer where ``out_integer[k]``);
+    int64 arrays the caller keeps alive."""
+    _check_dtypes((out_slots, np.int64), (out_index, np.int64), (out_integer, np.int64))
+    if not len(out_slots) == len(out_index) == len(out_integer):
+        raise ValueError("out_slots, out_index and out_integer differ in length")
+    base = simulator_context(sim, **simulator)
+    ctx = np.zeros(PLANT_CTX_SIZE, dtype=np.int64)
+    ctx[:SIMULATOR_CTX_SIZE] = base
+    b, k = sim.packed, outputs.kernel_arrays()
+    for entry, count, arr in ((OUT_TF, OUT_N_TF, b.tree_f), (OUT_TI, OUT_N_TI, b.tree_i),
+                              (OUT_WF, OUT_N_WF, b.work_f), (OUT_WI, OUT_N_WI, b.work_i), (OUT_TAU, OUT_N_TAU, b.tau),
+                              (OUT_Q, OUT_N_Q, k["q_index"]), (OUT_RANGES, OUT_N_RANGES, k["ranges"]),
+                              (OUT_VALUES, OUT_N_VALUES, k["out"]), (OUT_SLOTS, OUT_N_OUT, out_slots)):
+        ctx[entry], ctx[count] = address(arr), len(arr)
+    ctx[OUT_YDOT], ctx[OUT_QD], ctx[OUT_N_WHEELS] = address(b.ydot), address(k["qd_index"]), k["n_wheels"]
+    ctx[OUT_STARTS], ctx[OUT_INDEX], ctx[OUT_INTEGER] = address(k["starts"]), address(out_index), address(out_integer)
+    if len(k["qd_index"]) != len(k["q_index"]):
+        raise ValueError("q_index and qd_index differ in length")
+    _check_dtypes((b.tree_i, np.int64), (b.work_i, np.int64), (k["q_index"], np.int64), (k["qd_index"], np.int64),
+                  (k["ranges"], np.int64), (k["starts"], np.int64), (k["out"], np.float64))
+    if len(b.ydot) != len(sim.y) or len(k["starts"]) != 15 or max(out_index, default=-1) >= len(k["out"]):
+        raise ValueError("the plant outputs' buffers do not match the simulator")
+    return ctx
 
 
 def simulator_context(sim, reals, stale, tau_slot, joint_slots, joint_y, terrain_slot, plane, clock):

@@ -254,6 +254,7 @@ class PlantOutputs:
             raise ValueError(f"output groups {sorted(set(starts) ^ set(_KERNEL_GROUPS))} are in the table "
                              "or in the kernel, not in both")
         self._starts = tuple(starts[g] for g in _KERNEL_GROUPS)
+        self._starts_array = np.array(self._starts, dtype=np.int64)
         self._integers = [o.name for o in self.table if o.kind == "Integer"]
         sets = [model.contact_sets[f"wheel[{n}]"] for n in range(1, len(model.wheel_bodies) + 1)]
         sets += [model.contact_sets["base"], model.contact_sets["arm_tip"]]
@@ -266,6 +267,13 @@ class PlantOutputs:
         self._qd = np.array([sim.layout.joint_rate(b) for b in bodies], dtype=np.int64)
         self._n_wheels = len(model.wheel_bodies)
         self._out = np.zeros(len(self.table))
+
+    def kernel_arrays(self) -> dict:
+        """The arrays the compiled outputs kernel takes besides the simulator's packed buffers
+        (for compiled callers, ``native_step``): joint indices, contact-set ranges, the
+        groups' first slots (int64) and the scratch ``out``; kept alive by this object."""
+        return {"q_index": self._q, "qd_index": self._qd, "n_wheels": self._n_wheels, "ranges": self._ranges,
+                "starts": self._starts_array, "out": self._out}
 
     def values(self) -> np.ndarray:
         """Outputs at the simulator's current state, in slot order (a view)."""

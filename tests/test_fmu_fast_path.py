@@ -23,14 +23,14 @@ RATES = ["wheel[1].rate", "wheel[2].rate", "wheel[3].rate", "wheel[4].rate", "ar
 
 
 def _slave_class(fmu, name):
-    """The FMU's slave class as its wrapper imported it in this process (from its unzip folder)."""
-    folder = Path(fmu["dir"]).resolve()
+    """The FMU's slave class as pythonfmu imported it in this process: from the resources folder
+    of the first copy of the FMU loaded (one module per process, shared by every copy)."""
     for module in list(sys.modules.values()):
         cls = getattr(module, name, None)
         path = getattr(module, "__file__", None)
-        if cls is not None and path and folder in Path(path).resolve().parents:
+        if isinstance(cls, type) and path and Path(path).parent.name == "resources":
             return cls
-    raise LookupError(f"{name} of {folder} is not imported")
+    raise LookupError(f"{name} is not imported")
 
 
 class _Counter:
@@ -61,9 +61,16 @@ def test_plant_steps_sets_and_reads_joints_without_python(fmus, monkeypatch):
         rates = inst.get(*RATES)
     assert count.calls == {"step": 0, "get_real": 0, "set_real": 0, "update_outputs": 0}
     assert all(math.isfinite(r) for r in rates) and rates[0] != 0.0
-    # an output computed on demand after a step is computed in Python, once
-    inst.get("wheel[1].normal_force", "contact.total_normal_force")
-    inst.get("wheel[1].normal_force")
+    # the outputs computed on demand after a step (contact forces, IMU, the Integer count of
+    # active points) are computed by compiled code at the first read, Integer ones included
+    for _ in range(400):  # on the ground
+        inst.step(1e-3)
+    forces = inst.get("wheel[1].normal_force", "contact.total_normal_force")
+    active = inst.f.getInteger([inst.vr["contact.active_points"]])
+    assert count.calls["update_outputs"] == 0 and forces[1] > 0.0 and active[0] > 0
+    inst.set("terrain.offset", 0.0)  # the same plane again: out of date, recomputed by Python
+    assert inst.f.getInteger([inst.vr["contact.active_points"]]) == active
+    assert inst.get("wheel[1].normal_force", "contact.total_normal_force") == forces
     assert count.calls["update_outputs"] == 1
     # a new terrain plane: that step runs in Python (it builds the terrain), the next ones not
     inst.set("terrain.offset", -0.01)
@@ -155,3 +162,22 @@ def test_drivetrain_steps_without_python(fmus, monkeypatch):
         assert inst.get(*[f"wheel[{j}].torque" for j in range(1, 5)]) == drive.torques(state).tolist()
     assert count.calls == {"step": 0, "get_real": 0, "set_real": 0}
     inst.close()
+
+
+def test_a_second_copy_of_an_fmu_in_the_process_takes_the_fast_path(fmus, monkeypatch, tmp_path):
+    """The FMUs' Python modules are imported once per process and shared by every copy of an FMU
+    (a master extracts each run's FMUs anew): each slave registers with its own copy's binary."""
+    import shutil
+
+    from fmpy import extract
+
+    for k in range(2):
+        folder = extract(str(fmus["dynamics"]["path"]), unzipdir=str(tmp_path / f"copy{k}"))
+        inst = Instance({**fmus["dynamics"], "dir": folder}, f"plant_copy{k}")
+        count = _Counter(monkeypatch, _slave_class(fmus["dynamics"], "SsmmDynamics"), ["step"])
+        inst.set("wheel[1].torque", 500.0)
+        for _ in range(5):
+            inst.step(1e-3)
+        assert count.calls["step"] == 0, f"copy {k}"
+        inst.close()
+        shutil.rmtree(folder)

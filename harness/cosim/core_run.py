@@ -66,7 +66,7 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     c = core_components(scenario, contact_points, step)
     sim, outputs, drive, drive_state, pid, pid_state = c.sim, c.outputs, c.drive, c.drive_state, c.pid, c.pid_state
     step = c.system.step
-    wheel_rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
+    wheel_rates = np.array([sim.layout.joint_rate(b) for b in sim.model.wheel_bodies])
     wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in range(1, 5)]
     n_steps = int(round(scenario.duration / step))
     every = max(1, int(round(scenario.record_interval / step)))
@@ -78,20 +78,27 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
                                                  "joystick.turn")]).tolist()
     arm = sim.model.arm_bodies[0]
     q_index, qd_index = sim.layout.joint(arm), sim.layout.joint_rate(arm)
+    # the in-place entry points (what the FMUs' compiled steps run): inputs packed once a step
+    drive_state, pid_state = np.array(drive_state, dtype=float), np.array(pid_state, dtype=float)
+    torques, drive_in, pid_in = drive.torques(drive_state).copy(), np.zeros(7), np.zeros(3)
     t0 = time.perf_counter()
     seen = (sim.y[q_index], sim.y[qd_index])  # the arm state the PID's inputs hold (master: set at t = 0)
     for k in range(n_steps):
         reference, accelerator, linear, turn = u_rows[k]
         y = sim.y  # the state at t feeds the controllers (Jacobi, as the FMU master)
-        tau[:4] = drive.torques(drive_state)  # computed by the last step: held over this one
+        tau[:4] = torques  # computed by the last step: held over this one
         # the master reads the PID's direct-feedthrough torque before it passes the new arm state
         # on: the torque applied over [t, t + step] sees the arm at t - step (at t = 0 it settles)
-        tau[4] = pid.torque(pid_state, reference, *seen)
+        pid_in[0], pid_in[1], pid_in[2] = reference, *seen
+        tau[4] = pid.output(pid_state, pid_in)
         seen = (y[q_index], y[qd_index])
-        _, pid_state = pid.step(pid_state, reference, *seen, step)
+        pid_in[1], pid_in[2] = seen
+        _check(pid.advance(pid_state, pid_in, step), arm_pid.status_message, k * step)
         if k % every == 0:
             pid_torque.append(tau[4])
-        drive_state = drive.step(drive_state, accelerator, linear, turn, step, y[wheel_rates])
+        drive_in[0], drive_in[1], drive_in[2] = accelerator, linear, turn
+        drive_in[3:] = y[wheel_rates]
+        _check(drive.advance(drive_state, drive_in, step, torques), drivetrain.status_message, k * step)
         sim.advance(step, tau)
         if (k + 1) % every == 0:
             rows.append(outputs.values().copy())
@@ -109,6 +116,12 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     if record_contacts:
         extra["contact_normal"] = np.array(contacts)
     return data, extra
+
+
+def _check(status, message, t):
+    """Raise ValueError for a refused controller step (a non-finite input: the scenario's)."""
+    if status:
+        raise ValueError(f"t = {t:.4f} s: {message(status)}")
 
 
 def save_contacts(path: Path, data, extra):

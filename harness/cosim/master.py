@@ -180,21 +180,23 @@ class Instance:
 
     def _raw_functions(self):
         """Own ctypes bindings of the three calls the master makes every step (fmpy's wrappers
-        allocate and check on each call); their status is checked by the caller."""
-        from ctypes import POINTER, c_double, c_int, c_size_t, c_uint, c_void_p
+        allocate and check on each call); their status is checked by the caller. Pointers are
+        passed as integer addresses (``c_void_p``): ctypes converts those fastest."""
+        from ctypes import c_double, c_int, c_size_t, c_void_p
 
         def bind(name, *argtypes):
             fn = self.fmu.dll[name]  # a new function object: fmpy's own binding is untouched
             fn.argtypes, fn.restype = argtypes, c_int
             return fn
 
-        self.raw_get_real = bind("fmi2GetReal", c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double))
-        self.raw_set_real = bind("fmi2SetReal", c_void_p, POINTER(c_uint), c_size_t, POINTER(c_double))
+        self.raw_get_real = bind("fmi2GetReal", c_void_p, c_void_p, c_size_t, c_void_p)
+        self.raw_set_real = bind("fmi2SetReal", c_void_p, c_void_p, c_size_t, c_void_p)
         self.raw_do_step = bind("fmi2DoStep", c_void_p, c_double, c_double, c_int)
+        self.component = self.fmu.component  # an int address (fmpy's handle)
 
     def do_step(self, t, step):
         """fmi2DoStep from ``t`` over ``step`` s; RunError with the FMU's messages if it fails."""
-        status = self.raw_do_step(self.fmu.component, t, step, 1)
+        status = self.raw_do_step(self.component, t, step, 1)
         if status > 1:  # fmi2Warning
             detail = "; ".join(self.errors()[-3:]) or f"fmi2DoStep returned status {status}"
             raise RunError(f"{self.name} failed at t = {t:.4f} s: {detail}", t)
@@ -221,15 +223,18 @@ class _RealPort:
     values, re-sending them only costs time."""
 
     def __init__(self, inst, vrs):
+        from ctypes import addressof
+
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
         self.inst, self.n = inst, len(vrs)
         self._vr = (fmi2ValueReference * self.n)(*vrs)
         self._val = (fmi2Real * self.n)()
+        self._args = (inst.component, addressof(self._vr), self.n, addressof(self._val))
         self._last = None
 
     def get(self) -> list:
-        status = self.inst.raw_get_real(self.inst.fmu.component, self._vr, self.n, self._val)
+        status = self.inst.raw_get_real(*self._args)
         if status > 1:  # fmi2Warning
             self.inst.fail("fmi2GetReal", status)
         return self._val[:]
@@ -238,7 +243,7 @@ class _RealPort:
         if values == self._last:
             return
         self._val[:] = values
-        status = self.inst.raw_set_real(self.inst.fmu.component, self._vr, self.n, self._val)
+        status = self.inst.raw_set_real(*self._args)
         if status > 1:
             self.inst.fail("fmi2SetReal", status)
         self._last = values

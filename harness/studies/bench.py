@@ -171,30 +171,35 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
 
 
 def _core_parts(c, inputs, n, settle) -> dict:
-    """µs per step of the same work in ssmm_core, timed inside complete steps as the FMUs'."""
+    """µs per step of the same work in ssmm_core, timed inside complete steps as the FMUs': the
+    in-place entry points a Python user would call (``ArmPid.output`` / ``advance``,
+    ``advance`` of the drivetrain, ``Simulator.advance``) and the plant's outputs the master
+    reads every step (the wheel rates, the arm angle and rate)."""
     sim, drive, pid, step = c.sim, c.drive, c.pid, c.system.step
     tau = np.zeros(sim.model.n_joints)
-    joystick = [float(inputs[k][0]) for k in ("joystick.accelerator", "joystick.linear", "joystick.turn")]
-    reference = float(inputs["arm.reference"][0])
-    rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
+    drive_in = np.zeros(7)
+    drive_in[:3] = [float(inputs[k][0]) for k in ("joystick.accelerator", "joystick.linear", "joystick.turn")]
+    pid_in = np.array([float(inputs["arm.reference"][0]), 0.0, 0.0])
     arm = sim.model.arm_bodies[0]
-    q_index, qd_index = sim.layout.joint(arm), sim.layout.joint_rate(arm)
-    state = {"drive": c.drive_state, "pid": c.pid_state}
+    read = np.array([sim.layout.joint_rate(b) for b in sim.model.wheel_bodies] +
+                    [sim.layout.joint(arm), sim.layout.joint_rate(arm)])
+    drive_state, pid_state = c.drive_state.copy(), np.array(c.pid_state, dtype=float)
+    torques = tau[:4]  # a view: the drivetrain writes the wheel torques in place
 
-    def drive_step():
-        state["drive"] = drive.step(state["drive"], *joystick, step, sim.y[rates])
-        tau[:4] = drive.torques(state["drive"])
+    def plant_outputs():
+        seen = sim.y[read]
+        drive_in[3:] = seen[:4]
+        pid_in[1:] = seen[4:]
 
     def pid_step():
-        angle, rate = sim.y[q_index], sim.y[qd_index]
-        tau[4] = pid.torque(state["pid"], reference, angle, rate)
-        state["pid"] = pid.step(state["pid"], reference, angle, rate, step)[1]
+        tau[4] = pid.output(pid_state, pid_in)
+        pid.advance(pid_state, pid_in, step)
 
     def full_step(parts):
-        _timed(parts, "pid: step", pid_step)
-        _timed(parts, "drivetrain: step", drive_step)
+        _timed(parts, "plant: outputs read (state)", plant_outputs)
+        _timed(parts, "pid: output + advance", pid_step)
+        _timed(parts, "drivetrain: advance", drive.advance, drive_state, drive_in, step, torques)
         _timed(parts, "plant: advance", sim.advance, step, tau)
-        _timed(parts, "plant: outputs", c.outputs.values)
 
     for _ in range(settle):
         full_step({})
