@@ -15,9 +15,11 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
+import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, String  # noqa: E402
 
 signals = _bundle.core("signals")
+native_step = _bundle.core("native_step")
 
 _OUTPUTS = {  # name -> (unit, start, description)
     "joystick.accelerator": ("1", 0.0, "Accelerator (throttle) of the joystick, 0..1"),
@@ -60,9 +62,24 @@ class SsmmSignals(SsmmSlave):
             raise ValueError(f"parameter 'signals' names {unknown}, which are not outputs of this FMU "
                              f"(outputs: {', '.join(_OUTPUTS)})")
         self.values.update(self._signals.at(self._start))
+        self._bind()
+
+    def _bind(self):
+        """The context of the compiled step (native_step.signals_step), updated in place."""
+        self._packed = self._signals.packed()
+        self._slots = np.array([self.values.slot[n] for n in self._signals.names], dtype=np.int64)
+        ctx = native_step.signals_context(self._packed, self._slots, self.values.freeze(), self._stale)
+        if getattr(self, "_ctx", None) is None:
+            self._ctx = ctx
+        else:
+            self._ctx[:] = ctx  # the native loader holds its address
+
+    def native_model(self):
+        return native_step.signals_step().address, 0, self._ctx
 
     def restore_internal_state(self, state):
         self._signals = signals.Signals.from_json(self.values["signals"])
+        self._bind()
 
     def step(self, current_time, step_size):
         self.values.update(self._signals.at(current_time + step_size))

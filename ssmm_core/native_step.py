@@ -354,3 +354,48 @@ def drivetrain_context(drive, state, reals, stale, in_slot, out_slot):
     ctx[DT_PARAMS], ctx[DT_N_PARAMS] = address(drive._params), len(drive._params)
     ctx[DT_HYDROSTATIC] = isinstance(drive, drivetrain.HydrostaticDrive)
     return ctx
+
+
+# -- the scenario signals ----------------------------------------------------------------------
+#: ctx entries of :func:`signals_step`: the reals and stale arrays, the breakpoints of
+#: ``signals.Signals.packed`` and each signal's slot in reals
+(SIG_REALS, SIG_N_REALS, SIG_STALE, SIG_TIMES, SIG_VALUES, SIG_OFFSETS, SIG_SLOTS, SIG_N, SIG_CTX_SIZE) = range(9)
+
+
+@functools.lru_cache(maxsize=None)
+def signals_step():
+    """The compiled step of scenario signals (``Signals.at(t + h)`` into their slots, with
+    ``np.interp`` as the Python side); refused unless 0 < h < inf."""
+
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        ctx = carray(ctx_ptr, (SIG_CTX_SIZE,))
+        if not (h > 0.0 and h < math.inf):
+            return -1
+        reals = carray(_f64_pointer(ctx[SIG_REALS]), (ctx[SIG_N_REALS],))
+        offsets = carray(_i64_pointer(ctx[SIG_OFFSETS]), (ctx[SIG_N] + 1,))
+        n_points = offsets[ctx[SIG_N]]
+        times = carray(_f64_pointer(ctx[SIG_TIMES]), (n_points,))
+        values = carray(_f64_pointer(ctx[SIG_VALUES]), (n_points,))
+        slots = carray(_i64_pointer(ctx[SIG_SLOTS]), (ctx[SIG_N],))
+        for k in range(ctx[SIG_N]):
+            a, b = offsets[k], offsets[k + 1]
+            reals[slots[k]] = np.interp(t + h, times[a:b], values[a:b])
+        carray(_i32_pointer(ctx[SIG_STALE]), (1,))[0] = 1
+        return 0
+    return step
+
+
+def signals_context(packed, slots, reals, stale):
+    """The ctx of :func:`signals_step` for ``Signals.packed()`` and the int64 slots of the
+    signals in ``reals`` (the caller keeps every array alive)."""
+    times, values, offsets = packed
+    _check_dtypes((times, np.float64), (values, np.float64), (offsets, np.int64), (slots, np.int64),
+                  (reals, np.float64), (stale, np.int32))
+    if len(offsets) != len(slots) + 1 or (len(slots) and max(slots) >= len(reals)):
+        raise ValueError("one slot in reals per signal")
+    ctx = np.zeros(SIG_CTX_SIZE, dtype=np.int64)
+    ctx[SIG_REALS], ctx[SIG_N_REALS], ctx[SIG_STALE] = address(reals), len(reals), address(stale)
+    ctx[SIG_TIMES], ctx[SIG_VALUES], ctx[SIG_OFFSETS] = address(times), address(values), address(offsets)
+    ctx[SIG_SLOTS], ctx[SIG_N] = address(slots), len(slots)
+    return ctx

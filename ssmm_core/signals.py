@@ -32,6 +32,16 @@ class Signals:
     def at(self, t: float) -> dict:
         return {name: float(np.interp(t, tv[0], tv[1])) for name, tv in self._tables.items()}
 
+    def packed(self):
+        """``(times, values, offsets)``: every signal's breakpoints end to end (float64; signal k
+        is ``times[offsets[k]:offsets[k + 1]]``), in the order of :attr:`names`, for compiled
+        code (``native_step.signals_step``, which evaluates them with ``np.interp`` too)."""
+        tables = list(self._tables.values())
+        offsets = np.cumsum([0] + [len(t) for t, _ in tables]).astype(np.int64)
+        if not tables:
+            return np.zeros(0), np.zeros(0), offsets
+        return np.concatenate([t for t, _ in tables]), np.concatenate([v for _, v in tables]), offsets
+
     def to_json(self) -> str:
         return json.dumps({n: [[float(a), float(b)] for a, b in zip(*tv)] for n, tv in self._tables.items()})
 

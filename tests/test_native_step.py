@@ -107,3 +107,20 @@ def test_drivetrain_step_equals_the_python_api(model):
         assert mine.tobytes() == state.tobytes() and reals[7:].tolist() == drive.torques(state).tolist()
     reals[4] = np.inf
     assert step(ctx.ctypes.data, 0.0, 1e-3) == 5 and mine.tobytes() == state.tobytes()
+
+
+def test_signals_step_equals_signals_at():
+    """Breakpoints with a jump (a repeated time), a single point, a ramp: np.interp compiled
+    and in numpy agree at and between the breakpoints."""
+    from ssmm_core.signals import Signals
+
+    sig = Signals({"a": [[0, 0], [2, 0], [2, 1], [2.4, -0.5]], "b": [[0, 0.3]], "c": [[1, 1], [3, 5]]})
+    reals, stale = np.zeros(5), np.zeros(1, dtype=np.int32)
+    slots = np.array([4, 0, 2], dtype=np.int64)
+    packed = sig.packed()
+    ctx = native_step.signals_context(packed, slots, reals, stale)
+    step = STEP(native_step.signals_step().address)
+    for t in np.r_[np.arange(0.0, 4.0, 0.0123), 1.999, 2.0, 2.4]:
+        assert step(ctx.ctypes.data, t - 1e-3, 1e-3) == 0  # evaluates at (t - 1e-3) + 1e-3
+        assert reals[slots].tolist() == list(sig.at((t - 1e-3) + 1e-3).values()), t
+    assert step(ctx.ctypes.data, 0.0, -1.0) != 0

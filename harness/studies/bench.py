@@ -4,7 +4,8 @@ Prints, measured side by side in one run (interleaved, best of ``--repeat``): wa
 real-time factor of a scenario at 32
 contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step or
 ``--step``; the plant sub-steps at 1 ms) for both plant integrators, and
-with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio, and
+with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio; the
+scenario as an SSP archive in the C++ masters Ecos and OSP libcosim (if installed); and
 the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
 compile cache.
 
@@ -27,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core.simulator import Simulator
-from harness.cosim import core_run, experiment
+from ssmm_core.simulator import DEFAULT_INTEGRATOR, Simulator
+from harness.cosim import core_run, experiment, ssp
 from harness.scenarios import load_scenario
 
 STARTUP = textwrap.dedent("""
@@ -124,8 +125,9 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
     at the scenario's joystick values at its mid-time. Every part is timed inside complete
     steps (an FMU computes some outputs only when they are read, so parts timed alone would
     miss that work): ``(fmu, core)``, dicts of part -> µs per step over ``n`` steps, and the
-    floor: one fmi2GetReal of a single variable (pythonfmu's C++ -> Python dispatch and fmpy's
-    ctypes call, paid by every fmi2 call whatever the model does) and a bare ctypes call."""
+    floor: one fmi2GetReal of a single output through the native loader's fast path (no Python
+    inside the FMU), one fmi2GetInteger through pythonfmu (its C++ -> Python dispatch, which
+    every call the fast path does not serve pays; fmpy's checked wrapper) and a bare ctypes call."""
     from harness.cosim.master import Instance, _ports
 
     c = core_run.core_components(scenario, contact_points)
@@ -159,11 +161,12 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
             for k in range(settle, settle + n):
                 full_step(k * step, fmu)
             fmu = {"whole step": time.perf_counter() - t0, **fmu}
-            probe = _ports([(system.components[-1].name, next(
-                v.name for v in inst[system.components[-1].name].md.modelVariables if v.causality == "output"))],
-                inst)[0][0]
-            floor["one fmi2GetReal of 1 variable"] = _us_per_call(probe.get, n)
-            floor["  of which a bare ctypes call into C"] = _us_per_call(_ctypes_call(), n)
+            plant = inst["plant"]
+            probe = _ports([("plant", "wheel[1].rate")], inst)[0][0]
+            floor["fmi2GetReal of 1 output (loader's fast path)"] = _us_per_call(probe.get, n)
+            integer = plant.fmu.getInteger, [plant.vr("contact_points_per_wheel")]
+            floor["fmi2GetInteger of 1 (pythonfmu, into Python)"] = _us_per_call(lambda: integer[0](integer[1]), n)
+            floor["a bare ctypes call into C"] = _us_per_call(_ctypes_call(), n)
         finally:
             for i in inst.values():
                 i.close()
@@ -221,9 +224,50 @@ def print_breakdown(scenario, fmu_dir, contact_points=32):
         print(f"    {'(timers and loop: whole step - parts)':<44} {parts['whole step'] - sum(list(parts.values())[1:]):8.1f}")
     print(f"  FMI layer: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
           f"({100 * (fmu['whole step'] / core['whole step'] - 1):+.0f} %)")
-    print("  floor of every fmi2 call:")
+    print("  the cost of one fmi2 call, by the path it takes:")
     for what, us in floor.items():
         print(f"    {what:<44} {us:8.1f}")
+
+
+def native_hosts(scenario, fmu_dir: Path, repeat=3):
+    """[(host, wall s)]: the scenario exported as an SSP (``ssmm export-ssp``: the three FMUs and
+    the signal FMU, default integrator) run by C++ masters, Ecos (``ecospy``) and OSP libcosim
+    (``libcosimpy``), those installed; best of ``repeat`` after a warm-up run, set-up excluded."""
+    hosts = []
+    with tempfile.TemporaryDirectory(prefix="ssmm_bench_ssp_") as tmp:
+        path = ssp.export_scenario_ssp(scenario, fmu_dir, Path(tmp) / f"{scenario.name}.ssp", 32)
+        for name, run in (("Ecos (C++ master, SSP)", _ecos_run), ("OSP libcosim (C++ master, SSP)", _libcosim_run)):
+            try:
+                walls = [run(path, scenario.duration, scenario.step) for _ in range(max(1, repeat) + 1)]
+            except ImportError:
+                continue
+            hosts.append((name, min(walls[1:])))
+    return hosts
+
+
+def _ecos_run(path, duration, step):
+    from ecospy import EcosSimulation
+
+    sim = EcosSimulation(step_size=step, ssp_path=str(path))
+    try:
+        sim.init(parameter_set=ssp.PARAMETER_SET)
+        t0 = time.perf_counter()
+        sim.step_until(duration)
+        return time.perf_counter() - t0
+    finally:
+        sim.terminate()
+        sim.free()
+
+
+def _libcosim_run(path, duration, step):
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+    log_output_level(CosimLogLevel.ERROR)  # its debug log goes to the terminal
+    execution = CosimExecution.from_ssp_file(str(path))  # the step from the archive's annotation
+    t0 = time.perf_counter()
+    execution.simulate_until(int(round(duration * 1e9)))
+    return time.perf_counter() - t0
 
 
 def main(argv=None):
@@ -264,6 +308,9 @@ def main(argv=None):
               f"{scenario.duration / fmi_wall:5.1f}x real time")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
               f"{scenario.duration / core_wall:5.1f}x real time; FMI layer +{100 * (fmi_wall / core_wall - 1):.0f} %")
+    scenario.plant["integrator"] = DEFAULT_INTEGRATOR
+    for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat):
+        print(f"  {DEFAULT_INTEGRATOR:5s} {host}: {wall:6.2f} s wall, {scenario.duration / wall:5.1f}x real time")
     if not args.no_startup:
         (cold, cold_step), (warm, warm_step) = startup(Path(args.fmus) / "SsmmDynamics.fmu")
         print(f"  dynamics FMU start-up, fresh process: cold cache {cold:.2f} s (+ first step {cold_step:.2f} s), "
