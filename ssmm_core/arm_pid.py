@@ -45,7 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .checks import finite as _finite, nonneg as _nonneg, positive as _positive
+from .checks import finite as _finite, finite_all, nonneg as _nonneg, positive as _positive
 
 #: gravity (m/s^2), docs/conventions.md
 G = 9.81
@@ -67,18 +67,6 @@ BAD_DT, BAD_STATE, BAD_SHAPE = -1, -2, -3
 # the parameter array of the kernels
 _I_KP, _I_KD, _I_KI, _I_C, _I_LIMIT = range(5)
 _FLOAT64 = np.dtype(float)
-
-
-def _finite_all(names, *values) -> list:
-    """``values`` as floats, ValueError naming the first that is not a finite number: the
-    checks of :func:`checks.finite` in order, preceded by one sum of them all (every step)."""
-    try:
-        out = [float(v) for v in values]
-        if math.isfinite(sum(out)):  # not finite: a non-finite value, or a sum that overflows
-            return out
-    except (TypeError, ValueError):
-        pass
-    return [_finite(name, v) for name, v in zip(names, values)]
 
 
 def status_message(status: int) -> str:
@@ -221,7 +209,7 @@ class ArmPid:
     def torque(self, state, q_ref, q, qd) -> float:
         """Saturated output torque (N m) for the current state and inputs (direct feedthrough)."""
         integral = self._check_state(state)
-        q_ref, q, qd = _finite_all(("q_ref", "q", "qd"), q_ref, q, qd)
+        q_ref, q, qd = finite_all(("q_ref", "q", "qd"), q_ref, q, qd)
         return _torque(self._params, integral, q_ref, q, qd)
 
     def step(self, state, q_ref, q, qd, dt):
@@ -233,7 +221,7 @@ class ArmPid:
         non-finite inputs/state or ``dt < 0``.
         """
         integral = self._check_state(state)
-        q_ref, q, qd, dt = _finite_all(("q_ref", "q", "qd", "dt"), q_ref, q, qd, dt)
+        q_ref, q, qd, dt = finite_all(("q_ref", "q", "qd", "dt"), q_ref, q, qd, dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
         tau, integral = _update(self._params, integral, q_ref, q, qd, dt)

@@ -27,3 +27,16 @@ def nonneg(name: str, value) -> float:
     if x < 0.0:
         raise ValueError(f"{name} must be non-negative, got {x!r}")
     return x
+
+
+def finite_all(names, *values) -> list:
+    """``values`` as floats, ValueError naming the first that is not a finite number: the
+    checks of :func:`finite` in order, preceded by one sum of them all (cheap on the path
+    taken every step)."""
+    try:
+        out = [float(v) for v in values]
+        if math.isfinite(sum(out)):  # not finite: a non-finite value, or a sum that overflows
+            return out
+    except (TypeError, ValueError):
+        pass
+    return [finite(name, v) for name, v in zip(names, values)]

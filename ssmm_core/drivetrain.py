@@ -41,7 +41,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .checks import finite as _finite, positive as _positive
+from .checks import finite as _finite, finite_all, positive as _positive
 from .model import load_parameters
 
 _PARAMS = load_parameters()  # read once: the drivetrain's defaults and the wheel radius
@@ -250,18 +250,6 @@ def _finite_list(name, values) -> list:
     return out
 
 
-def _finite_all(names, *values) -> list:
-    """``values`` as floats, ValueError naming the first that is not a finite number: the
-    checks of :func:`checks.finite` in order, preceded by one sum of them all (every step)."""
-    try:
-        out = [float(v) for v in values]
-        if math.isfinite(sum(out)):  # not finite: a non-finite value, or a sum that overflows
-            return out
-    except (TypeError, ValueError):
-        pass
-    return [_finite(name, v) for name, v in zip(names, values)]
-
-
 def _copy(state, entries) -> np.ndarray:
     """A new float64 array of a checked state (``entries``: its values as a list)."""
     return state.copy() if state.__class__ is np.ndarray and state.dtype is _FLOAT64 else np.array(entries)
@@ -333,7 +321,7 @@ class Drivetrain:
     def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
         """The ramped torques after ``dt`` (``wheel_rates`` unused: a torque source).
         ValueError naming a non-finite input or state entry, a state not of 4 entries, dt < 0."""
-        acc, lin, trn = _finite_all(("accelerator", "linear", "turn"), accelerator, linear, turn)
+        acc, lin, trn = finite_all(("accelerator", "linear", "turn"), accelerator, linear, turn)
         x = _finite_list("state", state)
         if len(x) != len(WHEELS):
             raise ValueError(f"command shape ({len(WHEELS)},) does not match state shape ({len(x)},)")
@@ -509,7 +497,7 @@ class HydrostaticDrive:
         dt = _finite("dt", dt)
         if dt < 0.0:
             raise ValueError(f"dt must be non-negative, got {dt!r}")
-        lin, trn, acc = _finite_all(("linear", "turn", "accelerator"), linear, turn, accelerator)
+        lin, trn, acc = finite_all(("linear", "turn", "accelerator"), linear, turn, accelerator)
         out = _copy(state, x)
         _hydro_step(self._params, out, acc, lin, trn, w[0], w[1], w[2], w[3], dt)
         return out

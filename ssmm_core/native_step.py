@@ -34,40 +34,22 @@ STEP_SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.f
 REFRESH_SIGNATURE = types.int32(types.CPointer(types.int64))
 
 
-@intrinsic
-def _f64_pointer(typingctx, address):
-    """The float64 pointer at an integer address (a numpy array's ``ctypes.data``)."""
-    if not isinstance(address, types.Integer):
-        return None
-    ptr = types.CPointer(types.float64)
+def _pointer_at(dtype):
+    """An intrinsic: the ``dtype`` pointer at an integer address (a numpy array's ``ctypes.data``)."""
+    ptr = types.CPointer(dtype)
 
-    def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptr))
-    return ptr(address), codegen
+    @intrinsic
+    def pointer(typingctx, address):
+        if not isinstance(address, types.Integer):
+            return None
 
-
-@intrinsic
-def _i64_pointer(typingctx, address):
-    """The int64 pointer at an integer address."""
-    if not isinstance(address, types.Integer):
-        return None
-    ptr = types.CPointer(types.int64)
-
-    def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptr))
-    return ptr(address), codegen
+        def codegen(context, builder, sig, args):
+            return builder.inttoptr(args[0], context.get_value_type(ptr))
+        return ptr(address), codegen
+    return pointer
 
 
-@intrinsic
-def _i32_pointer(typingctx, address):
-    """The int32 pointer at an integer address."""
-    if not isinstance(address, types.Integer):
-        return None
-    ptr = types.CPointer(types.int32)
-
-    def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], context.get_value_type(ptr))
-    return ptr(address), codegen
+_f64_pointer, _i64_pointer, _i32_pointer = (_pointer_at(t) for t in (types.float64, types.int64, types.int32))
 
 
 def address(array: np.ndarray) -> int:
