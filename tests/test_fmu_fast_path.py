@@ -181,3 +181,17 @@ def test_a_second_copy_of_an_fmu_in_the_process_takes_the_fast_path(fmus, monkey
         assert count.calls["step"] == 0, f"copy {k}"
         inst.close()
         shutil.rmtree(folder)
+
+
+def test_outputs_after_terminate(fmus):
+    """FMI 2.0 allows reading values after fmi2Terminate, when the plant has released its
+    simulator: the loader drops the compiled model there, and the values read are the last."""
+    inst = Instance(fmus["dynamics"], "plant_terminated")
+    inst.set("wheel[1].torque", 500.0)
+    for _ in range(10):
+        inst.step(1e-3)
+    rate = inst.get("wheel[1].rate")
+    inst.f.terminate()
+    assert inst.get("wheel[1].rate") == rate
+    assert all(math.isfinite(v) for v in inst.get("contact.total_normal_force", "imu.specific_force.z"))
+    inst.f.freeInstance()

@@ -292,6 +292,14 @@ fmi2Status fmi2Reset(fmi2Component c)
     return w.fmi2Reset(i->inner);
 }
 
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    if (!c || !loaded) return fmi2Error;
+    instance *i = c;
+    i->native = (native_model){0};  /* the slave releases its model: only the values remain */
+    return w.fmi2Terminate(i->inner);
+}
+
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
 {
     if (!c || !loaded) return fmi2Error;
@@ -324,7 +332,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
 FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (inner, on, n, cat))
 FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
                               fmi2Boolean stopDef, fmi2Real stop), (inner, tolDef, tol, start, stopDef, stop))
-FORWARD(fmi2Terminate, (fmi2Component c), (inner))
 FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), (inner, vr, n, v))
 FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), (inner, vr, n, v))
 FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]), (inner, vr, n, v))
