@@ -293,7 +293,7 @@ def rq_into(p, E):
     E[2, 2] = 2 * (p0 * p0 + p3 * p3) - 1
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _joint_rotation_times(axis, q, Et, out):
     """out = E_axis(q) @ Et for a coordinate rotation about x, y or z (table 2.5)."""
     c, s = math.cos(q), math.sin(q)
@@ -327,62 +327,106 @@ def _fill_X(E, r, X):
 def kinematics(tree, x, q, qd, w):
     """Forward kinematics and velocities: Xup (Eup, rup), world poses (E0, p0), body spatial
     velocities v and velocity-product accelerations c = v × S qd, all in body coordinates."""
-    rq_into(x[0:4], w.E0[0])
+    _kinematics(tree, x, q, qd, w)
+
+
+@njit(inline="always", **JIT)
+def _kinematics(tree, x, q, qd, w):
+    """:func:`kinematics`, inlined into the derivative (a call passes the ~40 arrays of the
+    two namedtuples one by one, with reference counting: ~0.3 µs).
+
+    Written on scalars (each body's rotations and velocities loaded once, the joint rotation
+    inlined): every array access costs index arithmetic and, the arrays possibly aliased, a
+    reload after each store; this form took a third of the time of the loops over 3x3
+    products, with the same operations in the same order (bit-identical results)."""
+    parent, jkind, jaxis, Etree, rtree = tree.parent, tree.jkind, tree.jaxis, tree.Etree, tree.rtree
+    Eup, rup, E0, p0, V, C = w.Eup, w.rup, w.E0, w.p0, w.v, w.c
+    rq_into(x[0:4], E0[0])
     for k in range(3):
-        w.p0[0, k] = x[4 + k]
-        w.rup[0, k] = x[4 + k]
+        p0[0, k] = x[4 + k]
+        rup[0, k] = x[4 + k]
         for j in range(3):
-            w.Eup[0, k, j] = w.E0[0, k, j]
+            Eup[0, k, j] = E0[0, k, j]
     for k in range(6):
-        w.v[0, k] = x[7 + k]
-        w.c[0, k] = 0.0
-    for i in range(1, tree.parent.shape[0]):
-        p = tree.parent[i]
-        qi, qdi, ax = q[i - 1], qd[i - 1], tree.jaxis[i]
-        Et, rt = tree.Etree[i], tree.rtree[i]
-        Eu, ru = w.Eup[i], w.rup[i]
-        if tree.jkind[i] == 0:
-            _joint_rotation_times(ax, qi, Et, Eu)
-            for k in range(3):
-                ru[k] = rt[k]
-        else:
-            for k in range(3):
-                ru[k] = rt[k] + Et[ax, k] * qi  # rt + Et^T (q e_ax)
-                for j in range(3):
-                    Eu[k, j] = Et[k, j]
-        # world pose
-        for k in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += w.E0[p, j, k] * ru[j]
-            w.p0[i, k] = w.p0[p, k] + acc
-            for j in range(3):
-                s = 0.0
-                for m in range(3):
-                    s += Eu[k, m] * w.E0[p, m, j]
-                w.E0[i, k, j] = s
+        V[0, k] = x[7 + k]
+        C[0, k] = 0.0
+    for i in range(1, parent.shape[0]):
+        p = parent[i]
+        qi, qdi, ax, kind = q[i - 1], qd[i - 1], jaxis[i], jkind[i]
+        e00, e01, e02 = Etree[i, 0, 0], Etree[i, 0, 1], Etree[i, 0, 2]
+        e10, e11, e12 = Etree[i, 1, 0], Etree[i, 1, 1], Etree[i, 1, 2]
+        e20, e21, e22 = Etree[i, 2, 0], Etree[i, 2, 1], Etree[i, 2, 2]
+        r0, r1, r2 = rtree[i, 0], rtree[i, 1], rtree[i, 2]
+        if kind == 0:  # Eup = E_axis(q) Etree (table 2.5), as _joint_rotation_times
+            c, s = math.cos(qi), math.sin(qi)
+            if ax == 0:
+                e10, e11, e12, e20, e21, e22 = (c * e10 + s * e20, c * e11 + s * e21, c * e12 + s * e22,
+                                                -s * e10 + c * e20, -s * e11 + c * e21, -s * e12 + c * e22)
+            elif ax == 1:
+                e20, e21, e22, e00, e01, e02 = (c * e20 + s * e00, c * e21 + s * e01, c * e22 + s * e02,
+                                                -s * e20 + c * e00, -s * e21 + c * e01, -s * e22 + c * e02)
+            else:
+                e00, e01, e02, e10, e11, e12 = (c * e00 + s * e10, c * e01 + s * e11, c * e02 + s * e12,
+                                                -s * e00 + c * e10, -s * e01 + c * e11, -s * e02 + c * e12)
+        else:  # rt + Et^T (q e_ax)
+            if ax == 0:
+                r0, r1, r2 = r0 + e00 * qi, r1 + e01 * qi, r2 + e02 * qi
+            elif ax == 1:
+                r0, r1, r2 = r0 + e10 * qi, r1 + e11 * qi, r2 + e12 * qi
+            else:
+                r0, r1, r2 = r0 + e20 * qi, r1 + e21 * qi, r2 + e22 * qi
+        Eup[i, 0, 0], Eup[i, 0, 1], Eup[i, 0, 2] = e00, e01, e02
+        Eup[i, 1, 0], Eup[i, 1, 1], Eup[i, 1, 2] = e10, e11, e12
+        Eup[i, 2, 0], Eup[i, 2, 1], Eup[i, 2, 2] = e20, e21, e22
+        rup[i, 0], rup[i, 1], rup[i, 2] = r0, r1, r2
+        a00, a01, a02 = E0[p, 0, 0], E0[p, 0, 1], E0[p, 0, 2]
+        a10, a11, a12 = E0[p, 1, 0], E0[p, 1, 1], E0[p, 1, 2]
+        a20, a21, a22 = E0[p, 2, 0], E0[p, 2, 1], E0[p, 2, 2]
+        # world pose: p0_i = p0_p + E0_p^T r, E0_i = Eup E0_p
+        p0[i, 0] = p0[p, 0] + (a00 * r0 + a10 * r1 + a20 * r2)
+        p0[i, 1] = p0[p, 1] + (a01 * r0 + a11 * r1 + a21 * r2)
+        p0[i, 2] = p0[p, 2] + (a02 * r0 + a12 * r1 + a22 * r2)
+        E0[i, 0, 0] = e00 * a00 + e01 * a10 + e02 * a20
+        E0[i, 0, 1] = e00 * a01 + e01 * a11 + e02 * a21
+        E0[i, 0, 2] = e00 * a02 + e01 * a12 + e02 * a22
+        E0[i, 1, 0] = e10 * a00 + e11 * a10 + e12 * a20
+        E0[i, 1, 1] = e10 * a01 + e11 * a11 + e12 * a21
+        E0[i, 1, 2] = e10 * a02 + e11 * a12 + e12 * a22
+        E0[i, 2, 0] = e20 * a00 + e21 * a10 + e22 * a20
+        E0[i, 2, 1] = e20 * a01 + e21 * a11 + e22 * a21
+        E0[i, 2, 2] = e20 * a02 + e21 * a12 + e22 * a22
         # velocity: v_i = Xup v_p + S qd
-        vp = w.v[p]
-        d0, d1, d2 = _cross(ru[0], ru[1], ru[2], vp[0], vp[1], vp[2])
-        l0, l1, l2 = vp[3] - d0, vp[4] - d1, vp[5] - d2
-        vi = w.v[i]
-        for k in range(3):
-            vi[k] = Eu[k, 0] * vp[0] + Eu[k, 1] * vp[1] + Eu[k, 2] * vp[2]
-            vi[k + 3] = Eu[k, 0] * l0 + Eu[k, 1] * l1 + Eu[k, 2] * l2
-        ci = w.c[i]
-        for k in range(6):
-            ci[k] = 0.0
-        if tree.jkind[i] == 0:
-            vi[ax] += qdi
-            # c = [w × e; vlin × e] qd
-            a0, a1, a2 = _unit_cross(vi[0], vi[1], vi[2], ax)
-            b0, b1, b2 = _unit_cross(vi[3], vi[4], vi[5], ax)
-            ci[0], ci[1], ci[2] = a0 * qdi, a1 * qdi, a2 * qdi
-            ci[3], ci[4], ci[5] = b0 * qdi, b1 * qdi, b2 * qdi
-        else:
-            vi[3 + ax] += qdi
-            a0, a1, a2 = _unit_cross(vi[0], vi[1], vi[2], ax)
-            ci[3], ci[4], ci[5] = a0 * qdi, a1 * qdi, a2 * qdi
+        w0, w1, w2 = V[p, 0], V[p, 1], V[p, 2]
+        d0, d1, d2 = _cross(r0, r1, r2, w0, w1, w2)
+        l0, l1, l2 = V[p, 3] - d0, V[p, 4] - d1, V[p, 5] - d2
+        v0 = e00 * w0 + e01 * w1 + e02 * w2
+        v1 = e10 * w0 + e11 * w1 + e12 * w2
+        v2 = e20 * w0 + e21 * w1 + e22 * w2
+        v3 = e00 * l0 + e01 * l1 + e02 * l2
+        v4 = e10 * l0 + e11 * l1 + e12 * l2
+        v5 = e20 * l0 + e21 * l1 + e22 * l2
+        if kind == 0:  # c = [w × e; vlin × e] qd
+            if ax == 0:
+                v0 += qdi
+            elif ax == 1:
+                v1 += qdi
+            else:
+                v2 += qdi
+            a0, a1, a2 = _unit_cross(v0, v1, v2, ax)
+            b0, b1, b2 = _unit_cross(v3, v4, v5, ax)
+            C[i, 0], C[i, 1], C[i, 2] = a0 * qdi, a1 * qdi, a2 * qdi
+            C[i, 3], C[i, 4], C[i, 5] = b0 * qdi, b1 * qdi, b2 * qdi
+        else:  # c = [0; w × e] qd
+            if ax == 0:
+                v3 += qdi
+            elif ax == 1:
+                v4 += qdi
+            else:
+                v5 += qdi
+            a0, a1, a2 = _unit_cross(v0, v1, v2, ax)
+            C[i, 0] = C[i, 1] = C[i, 2] = 0.0
+            C[i, 3], C[i, 4], C[i, 5] = a0 * qdi, a1 * qdi, a2 * qdi
+        V[i, 0], V[i, 1], V[i, 2], V[i, 3], V[i, 4], V[i, 5] = v0, v1, v2, v3, v4, v5
 
 
 @njit(inline="always", **JIT)
@@ -397,7 +441,7 @@ def _unit_cross(a0, a1, a2, ax):
 
 # ----------------------------------------------------------------------------- ABA
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _apply_XT_force(E, r, f, out):
     """out += X^T f for X = rot(E) xlt(r): a child-frame force expressed in the parent frame."""
     g0 = E[0, 0] * f[3] + E[1, 0] * f[4] + E[2, 0] * f[5]
@@ -412,7 +456,7 @@ def _apply_XT_force(E, r, f, out):
     out[5] += g2
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _apply_X_motion(E, r, m, out):
     """out = X m for X = rot(E) xlt(r)."""
     d0, d1, d2 = _cross(r[0], r[1], r[2], m[0], m[1], m[2])
@@ -422,7 +466,7 @@ def _apply_X_motion(E, r, m, out):
         out[k + 3] = E[k, 0] * l0 + E[k, 1] * l1 + E[k, 2] * l2
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _bias_force(I, v, fext, out):
     """out = v ×* (I v) - fext (velocity-product force minus external force)."""
     h0 = h1 = h2 = h3 = h4 = h5 = 0.0
@@ -446,7 +490,7 @@ def _bias_force(I, v, fext, out):
     out[5] = c2 - fext[5]
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _solve_spd6(A, b, L, out):
     """out = A^-1 b for a 6x6 symmetric positive-definite A (Cholesky, L scratch)."""
     for j in range(6):
@@ -523,6 +567,152 @@ def _add_congruence(E, r, I, T, S, IP):
         IP[a, 2] += T[a, 2] + S[3 + a, 2] + q2
 
 
+@njit(inline="always", **JIT)
+def _rot_congruence(e00, e01, e02, e10, e11, e12, e20, e21, e22, m00, m01, m02, m10, m11, m12, m20, m21, m22):
+    """E^T M E for 3x3 E and M given by their entries (row-major), as a 9-tuple: S = M E,
+    then E^T S, summed in the order of :func:`_add_congruence` (bit-identical)."""
+    s00 = m00 * e00 + m01 * e10 + m02 * e20
+    s01 = m00 * e01 + m01 * e11 + m02 * e21
+    s02 = m00 * e02 + m01 * e12 + m02 * e22
+    s10 = m10 * e00 + m11 * e10 + m12 * e20
+    s11 = m10 * e01 + m11 * e11 + m12 * e21
+    s12 = m10 * e02 + m11 * e12 + m12 * e22
+    s20 = m20 * e00 + m21 * e10 + m22 * e20
+    s21 = m20 * e01 + m21 * e11 + m22 * e21
+    s22 = m20 * e02 + m21 * e12 + m22 * e22
+    return (e00 * s00 + e10 * s10 + e20 * s20, e00 * s01 + e10 * s11 + e20 * s21, e00 * s02 + e10 * s12 + e20 * s22,
+            e01 * s00 + e11 * s10 + e21 * s20, e01 * s01 + e11 * s11 + e21 * s21, e01 * s02 + e11 * s12 + e21 * s22,
+            e02 * s00 + e12 * s10 + e22 * s20, e02 * s01 + e12 * s11 + e22 * s21, e02 * s02 + e12 * s12 + e22 * s22)
+
+
+@njit(inline="always", **JIT)
+def _add_congruence_upper(Eu, ru, i, ia, IP):
+    """IP += X^T Ia X for X = rot(Eu[i]) xlt(ru[i]) and the symmetric Ia given by its upper
+    triangle ``ia`` (21-tuple, row by row): :func:`_add_congruence` on scalars (the same
+    operations in the same order: bit-identical), Ia held in registers rather than in the
+    work buffer, whose every store would force the following loads to be redone."""
+    (i00, i01, i02, i03, i04, i05, i11, i12, i13, i14, i15, i22, i23, i24, i25,
+     i33, i34, i35, i44, i45, i55) = ia
+    e00, e01, e02 = Eu[i, 0, 0], Eu[i, 0, 1], Eu[i, 0, 2]
+    e10, e11, e12 = Eu[i, 1, 0], Eu[i, 1, 1], Eu[i, 1, 2]
+    e20, e21, e22 = Eu[i, 2, 0], Eu[i, 2, 1], Eu[i, 2, 2]
+    r0, r1, r2 = ru[i, 0], ru[i, 1], ru[i, 2]
+    A00, A01, A02, A10, A11, A12, A20, A21, A22 = _rot_congruence(
+        e00, e01, e02, e10, e11, e12, e20, e21, e22, i00, i01, i02, i01, i11, i12, i02, i12, i22)
+    B00, B01, B02, B10, B11, B12, B20, B21, B22 = _rot_congruence(
+        e00, e01, e02, e10, e11, e12, e20, e21, e22, i03, i04, i05, i13, i14, i15, i23, i24, i25)
+    M00, M01, M02, M10, M11, M12, M20, M21, M22 = _rot_congruence(
+        e00, e01, e02, e10, e11, e12, e20, e21, e22, i33, i34, i35, i34, i44, i45, i35, i45, i55)
+    # Y = B + r× M, by columns
+    x0, x1, x2 = _cross(r0, r1, r2, M00, M10, M20)
+    Y00, Y10, Y20 = B00 + x0, B10 + x1, B20 + x2
+    x0, x1, x2 = _cross(r0, r1, r2, M01, M11, M21)
+    Y01, Y11, Y21 = B01 + x0, B11 + x1, B21 + x2
+    x0, x1, x2 = _cross(r0, r1, r2, M02, M12, M22)
+    Y02, Y12, Y22 = B02 + x0, B12 + x1, B22 + x2
+    IP[0, 3] += Y00
+    IP[1, 3] += Y10
+    IP[2, 3] += Y20
+    IP[0, 4] += Y01
+    IP[1, 4] += Y11
+    IP[2, 4] += Y21
+    IP[0, 5] += Y02
+    IP[1, 5] += Y12
+    IP[2, 5] += Y22
+    IP[3, 0] += Y00
+    IP[3, 1] += Y10
+    IP[3, 2] += Y20
+    IP[4, 0] += Y01
+    IP[4, 1] += Y11
+    IP[4, 2] += Y21
+    IP[5, 0] += Y02
+    IP[5, 1] += Y12
+    IP[5, 2] += Y22
+    IP[3, 3] += M00
+    IP[3, 4] += M01
+    IP[3, 5] += M02
+    IP[4, 3] += M10
+    IP[4, 4] += M11
+    IP[4, 5] += M12
+    IP[5, 3] += M20
+    IP[5, 4] += M21
+    IP[5, 5] += M22
+    # P = r× Y^T (column c: r × row c of Y), q = rows of (r× B^T)^T
+    P00, P10, P20 = _cross(r0, r1, r2, Y00, Y01, Y02)
+    P01, P11, P21 = _cross(r0, r1, r2, Y10, Y11, Y12)
+    P02, P12, P22 = _cross(r0, r1, r2, Y20, Y21, Y22)
+    q0, q1, q2 = _cross(r0, r1, r2, B00, B01, B02)
+    IP[0, 0] += A00 + P00 + q0
+    IP[0, 1] += A01 + P01 + q1
+    IP[0, 2] += A02 + P02 + q2
+    q0, q1, q2 = _cross(r0, r1, r2, B10, B11, B12)
+    IP[1, 0] += A10 + P10 + q0
+    IP[1, 1] += A11 + P11 + q1
+    IP[1, 2] += A12 + P12 + q2
+    q0, q1, q2 = _cross(r0, r1, r2, B20, B21, B22)
+    IP[2, 0] += A20 + P20 + q0
+    IP[2, 1] += A21 + P21 + q1
+    IP[2, 2] += A22 + P22 + q2
+
+
+@njit(inline="always", **JIT)
+def _aba_backward_body(tree, tau, w, i):
+    """One body of the block-form ABA's backward pass on scalars: U, d, u of body i, its
+    articulated inertia Ia = IA - U U^T / d and bias pa = pA + Ia c + U u / d (written back to
+    w.IA[i], w.pA[i]), both passed to the parent. The operations of the array form of
+    :func:`_aba` in the same order (bit-identical)."""
+    IAw, pAw, Uw = w.IA, w.pA, w.U
+    p = tree.parent[i]
+    k = tree.jaxis[i] + 3 * tree.jkind[i]
+    U0, U1, U2, U3, U4, U5 = IAw[i, 0, k], IAw[i, 1, k], IAw[i, 2, k], IAw[i, 3, k], IAw[i, 4, k], IAw[i, 5, k]
+    d = IAw[i, k, k]
+    u = tau[i - 1] - pAw[i, k]
+    Uw[i, 0], Uw[i, 1], Uw[i, 2], Uw[i, 3], Uw[i, 4], Uw[i, 5] = U0, U1, U2, U3, U4, U5
+    w.d[i] = d
+    w.u[i] = u
+    dinv = 1.0 / d
+    V0, V1, V2, V3, V4 = U0 * dinv, U1 * dinv, U2 * dinv, U3 * dinv, U4 * dinv
+    V5 = U5 * dinv
+    i00, i01, i02 = IAw[i, 0, 0] - V0 * U0, IAw[i, 0, 1] - V0 * U1, IAw[i, 0, 2] - V0 * U2
+    i03, i04, i05 = IAw[i, 0, 3] - V0 * U3, IAw[i, 0, 4] - V0 * U4, IAw[i, 0, 5] - V0 * U5
+    i11, i12, i13 = IAw[i, 1, 1] - V1 * U1, IAw[i, 1, 2] - V1 * U2, IAw[i, 1, 3] - V1 * U3
+    i14, i15 = IAw[i, 1, 4] - V1 * U4, IAw[i, 1, 5] - V1 * U5
+    i22, i23, i24, i25 = IAw[i, 2, 2] - V2 * U2, IAw[i, 2, 3] - V2 * U3, IAw[i, 2, 4] - V2 * U4, IAw[i, 2, 5] - V2 * U5
+    i33, i34, i35 = IAw[i, 3, 3] - V3 * U3, IAw[i, 3, 4] - V3 * U4, IAw[i, 3, 5] - V3 * U5
+    i44, i45, i55 = IAw[i, 4, 4] - V4 * U4, IAw[i, 4, 5] - V4 * U5, IAw[i, 5, 5] - V5 * U5
+    ia = (i00, i01, i02, i03, i04, i05, i11, i12, i13, i14, i15, i22, i23, i24, i25,
+          i33, i34, i35, i44, i45, i55)
+    _store_symmetric(ia, IAw, i)
+    c0, c1, c2, c3, c4, c5 = w.c[i, 0], w.c[i, 1], w.c[i, 2], w.c[i, 3], w.c[i, 4], w.c[i, 5]
+    s0 = i00 * c0 + i01 * c1 + i02 * c2 + i03 * c3 + i04 * c4 + i05 * c5
+    s1 = i01 * c0 + i11 * c1 + i12 * c2 + i13 * c3 + i14 * c4 + i15 * c5
+    s2 = i02 * c0 + i12 * c1 + i22 * c2 + i23 * c3 + i24 * c4 + i25 * c5
+    s3 = i03 * c0 + i13 * c1 + i23 * c2 + i33 * c3 + i34 * c4 + i35 * c5
+    s4 = i04 * c0 + i14 * c1 + i24 * c2 + i34 * c3 + i44 * c4 + i45 * c5
+    s5 = i05 * c0 + i15 * c1 + i25 * c2 + i35 * c3 + i45 * c4 + i55 * c5
+    pAw[i, 0] += s0 + U0 * u / d
+    pAw[i, 1] += s1 + U1 * u / d
+    pAw[i, 2] += s2 + U2 * u / d
+    pAw[i, 3] += s3 + U3 * u / d
+    pAw[i, 4] += s4 + U4 * u / d
+    pAw[i, 5] += s5 + U5 * u / d
+    _add_congruence_upper(w.Eup, w.rup, i, ia, IAw[p])
+    _apply_XT_force(w.Eup[i], w.rup[i], pAw[i], pAw[p])
+
+
+@njit(inline="always", **JIT)
+def _store_symmetric(ia, IA, i):
+    """IA[i] = the symmetric 6x6 matrix of upper triangle ``ia`` (21-tuple, row by row)."""
+    (i00, i01, i02, i03, i04, i05, i11, i12, i13, i14, i15, i22, i23, i24, i25,
+     i33, i34, i35, i44, i45, i55) = ia
+    IA[i, 0, 0], IA[i, 0, 1], IA[i, 0, 2], IA[i, 0, 3], IA[i, 0, 4], IA[i, 0, 5] = i00, i01, i02, i03, i04, i05
+    IA[i, 1, 0], IA[i, 1, 1], IA[i, 1, 2], IA[i, 1, 3], IA[i, 1, 4], IA[i, 1, 5] = i01, i11, i12, i13, i14, i15
+    IA[i, 2, 0], IA[i, 2, 1], IA[i, 2, 2], IA[i, 2, 3], IA[i, 2, 4], IA[i, 2, 5] = i02, i12, i22, i23, i24, i25
+    IA[i, 3, 0], IA[i, 3, 1], IA[i, 3, 2], IA[i, 3, 3], IA[i, 3, 4], IA[i, 3, 5] = i03, i13, i23, i33, i34, i35
+    IA[i, 4, 0], IA[i, 4, 1], IA[i, 4, 2], IA[i, 4, 3], IA[i, 4, 4], IA[i, 4, 5] = i04, i14, i24, i34, i44, i45
+    IA[i, 5, 0], IA[i, 5, 1], IA[i, 5, 2], IA[i, 5, 3], IA[i, 5, 4], IA[i, 5, 5] = i05, i15, i25, i35, i45, i55
+
+
 @njit(**JIT)
 def aba(tree, tau, w, qdd, a_base):
     """Floating-base Articulated Body Algorithm (Featherstone ch. 9, thesis §2.5).
@@ -551,6 +741,9 @@ def _aba(tree, tau, w, qdd, a_base, blocked):
         _bias_force(tree.inertia[i], w.v[i], w.fext[i], w.pA[i])
     X, T = w.X, w.T
     for i in range(nb - 1, 0, -1):
+        if blocked:
+            _aba_backward_body(tree, tau, w, i)
+            continue
         p = tree.parent[i]
         k = tree.jaxis[i] + 3 * tree.jkind[i]
         IA, pA, U = w.IA[i], w.pA[i], w.U[i]
@@ -777,13 +970,18 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
 
 @njit(inline="always", **JIT)
 def _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, start, end):
-    """Outputs of points start..end-1, clear of the ground: no force; u relaxes."""
+    """Outputs of points start..end-1, clear of the ground: no force; u relaxes. One loop
+    over the points: two loops (outputs, then rates) cost ~4 times as much for the short
+    runs of one group, their set-up dominating."""
     for j in range(start, end):
-        cp_force[j, 0] = cp_force[j, 1] = cp_force[j, 2] = 0.0
+        cp_force[j, 0] = 0.0
+        cp_force[j, 1] = 0.0
+        cp_force[j, 2] = 0.0
         cp_normal[j] = 0.0
         cp_state[j] = 0
-    for k in range(3 * start, 3 * end):
-        u_dot[k] = -relax * u_def[k]
+        u_dot[3 * j] = -relax * u_def[3 * j]
+        u_dot[3 * j + 1] = -relax * u_def[3 * j + 1]
+        u_dot[3 * j + 2] = -relax * u_def[3 * j + 2]
 
 
 @njit(inline="always", **JIT)
@@ -823,14 +1021,14 @@ def _derivative(tree, terrain, y, tau, w, ydot, bounded, blocked):
     x = y[0:13]
     q = y[13:13 + nj]
     qd = y[13 + nj:13 + 2 * nj]
-    kinematics(tree, x, q, qd, w)
+    # the parts inlined, not called: a call passes the ~40 arrays of the two namedtuples one
+    # by one, with reference counting (~0.3 µs a call; a fifth of the derivative)
+    _kinematics(tree, x, q, qd, w)
+    fext = w.fext
     for i in range(nb):
         for k in range(6):
-            w.fext[i, k] = 0.0
-    if bounded:
-        contact_forces_bounded(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
-    else:
-        contact_forces(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
+            fext[i, k] = 0.0
+    _contact_forces(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], bounded)
     taueff = ydot[13:13 + nj]  # the q-rate slot holds the net joint torque until ABA is done
     for j in range(nj):
         taueff[j] = tau[j] - tree.friction[j] * qd[j]
