@@ -278,9 +278,11 @@ def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def rq_into(p, E):
-    """E = rq(p) (thesis eq. 2.4) written into ``E``."""
+    """E = rq(p) (thesis eq. 2.4) written into ``E``. Inlined, so that it is compiled with the
+    flags of each caller: a called function inherits the fastmath flags of whichever caller
+    compiled it first (:func:`derivative` contracts, :func:`derivative_full` must not)."""
     p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
     E[0, 0] = 2 * (p0 * p0 + p1 * p1) - 1
     E[0, 1] = 2 * (p1 * p2 + p0 * p3)
@@ -701,6 +703,34 @@ def _aba_backward_body(tree, tau, w, i):
 
 
 @njit(inline="always", **JIT)
+def _aba_forward_body(tree, w, qdd, i):
+    """One body of the ABA's forward pass on scalars: a_i = Xup a_p + c_i, then
+    qdd = (u - U·a_i) / d and a_i += S qdd (the array form's operations in the same order)."""
+    Eu, ru, A = w.Eup, w.rup, w.a
+    p = tree.parent[i]
+    k = tree.jaxis[i] + 3 * tree.jkind[i]
+    m0, m1, m2, m3, m4, m5 = A[p, 0], A[p, 1], A[p, 2], A[p, 3], A[p, 4], A[p, 5]
+    e00, e01, e02 = Eu[i, 0, 0], Eu[i, 0, 1], Eu[i, 0, 2]
+    e10, e11, e12 = Eu[i, 1, 0], Eu[i, 1, 1], Eu[i, 1, 2]
+    e20, e21, e22 = Eu[i, 2, 0], Eu[i, 2, 1], Eu[i, 2, 2]
+    d0, d1, d2 = _cross(ru[i, 0], ru[i, 1], ru[i, 2], m0, m1, m2)
+    l0, l1, l2 = m3 - d0, m4 - d1, m5 - d2
+    C = w.c
+    a0 = (e00 * m0 + e01 * m1 + e02 * m2) + C[i, 0]
+    a1 = (e10 * m0 + e11 * m1 + e12 * m2) + C[i, 1]
+    a2 = (e20 * m0 + e21 * m1 + e22 * m2) + C[i, 2]
+    a3 = (e00 * l0 + e01 * l1 + e02 * l2) + C[i, 3]
+    a4 = (e10 * l0 + e11 * l1 + e12 * l2) + C[i, 4]
+    a5 = (e20 * l0 + e21 * l1 + e22 * l2) + C[i, 5]
+    U = w.U
+    s = U[i, 0] * a0 + U[i, 1] * a1 + U[i, 2] * a2 + U[i, 3] * a3 + U[i, 4] * a4 + U[i, 5] * a5
+    qddi = (w.u[i] - s) / w.d[i]
+    qdd[i - 1] = qddi
+    A[i, 0], A[i, 1], A[i, 2], A[i, 3], A[i, 4], A[i, 5] = a0, a1, a2, a3, a4, a5
+    A[i, k] += qddi
+
+
+@njit(inline="always", **JIT)
 def _store_symmetric(ia, IA, i):
     """IA[i] = the symmetric 6x6 matrix of upper triangle ``ia`` (21-tuple, row by row)."""
     (i00, i01, i02, i03, i04, i05, i11, i12, i13, i14, i15, i22, i23, i24, i25,
@@ -782,6 +812,9 @@ def _aba(tree, tau, w, qdd, a_base, blocked):
         w.T[0, r_] = -w.pA[0, r_]
     _solve_spd6(w.IA[0], w.T[0], w.L, w.a[0])
     for i in range(1, nb):
+        if blocked:
+            _aba_forward_body(tree, w, qdd, i)
+            continue
         p = tree.parent[i]
         k = tree.jaxis[i] + 3 * tree.jkind[i]
         ai = w.a[i]
@@ -846,33 +879,45 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
     start = 0
+    free_from = 0  # the points free_from..start-1 are free, their outputs not yet written
+    bcur = -1  # the body whose pose and velocity are loaded below
+    e00 = e01 = e02 = e10 = e11 = e12 = e20 = e21 = e22 = 0.0
+    o0 = o1 = o2 = w0 = w1 = w2 = l0 = l1 = l2 = 0.0
     while start < nc:  # over the groups of points (bounded), or all points as one group
         end, n_planes = nc, -1
         if bounded:
             end = group_end[start]
             n_planes = _planes_near_group(E, p0, sphere, terrain, planes, cp_body[start], start)
-        if n_planes == 0:  # the whole group is clear of the ground
-            _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, start, end)
+        if n_planes == 0:  # the whole group is clear of the ground: written with the next run
             start = end
             continue
         for j in range(start, end):
             b = cp_body[j]
             if n_planes > 0 and _clear_of_planes(planes, n_planes, cp_pos, j):
-                _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, j, j + 1)
                 continue
+            # the free points before this one, in one loop (one per group cost ~50 ns each)
+            _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, free_from, j)
+            free_from = j + 1
+            if b != bcur:  # each body's pose and velocity loaded once, not once a point
+                bcur = b
+                e00, e01, e02 = E[b, 0, 0], E[b, 0, 1], E[b, 0, 2]
+                e10, e11, e12 = E[b, 1, 0], E[b, 1, 1], E[b, 1, 2]
+                e20, e21, e22 = E[b, 2, 0], E[b, 2, 1], E[b, 2, 2]
+                o0, o1, o2 = p0[b, 0], p0[b, 1], p0[b, 2]
+                w0, w1, w2, l0, l1, l2 = vb[b, 0], vb[b, 1], vb[b, 2], vb[b, 3], vb[b, 4], vb[b, 5]
             r0, r1, r2 = cp_pos[j, 0], cp_pos[j, 1], cp_pos[j, 2]
             # point velocity in body coordinates: v_O + w × r
-            c0, c1, c2 = _cross(vb[b, 0], vb[b, 1], vb[b, 2], r0, r1, r2)
-            b0, b1, b2 = vb[b, 3] + c0, vb[b, 4] + c1, vb[b, 5] + c2
-            P0 = p0[b, 0] + E[b, 0, 0] * r0 + E[b, 1, 0] * r1 + E[b, 2, 0] * r2
-            P1 = p0[b, 1] + E[b, 0, 1] * r0 + E[b, 1, 1] * r1 + E[b, 2, 1] * r2
-            P2 = p0[b, 2] + E[b, 0, 2] * r0 + E[b, 1, 2] * r1 + E[b, 2, 2] * r2
-            V0 = E[b, 0, 0] * b0 + E[b, 1, 0] * b1 + E[b, 2, 0] * b2
-            V1 = E[b, 0, 1] * b0 + E[b, 1, 1] * b1 + E[b, 2, 1] * b2
-            V2 = E[b, 0, 2] * b0 + E[b, 1, 2] * b1 + E[b, 2, 2] * b2
+            c0, c1, c2 = _cross(w0, w1, w2, r0, r1, r2)
+            b0, b1, b2 = l0 + c0, l1 + c1, l2 + c2
+            P0 = o0 + e00 * r0 + e10 * r1 + e20 * r2
+            P1 = o1 + e01 * r0 + e11 * r1 + e21 * r2
+            P2 = o2 + e02 * r0 + e12 * r1 + e22 * r2
+            V0 = e00 * b0 + e10 * b1 + e20 * b2
+            V1 = e01 * b0 + e11 * b1 + e21 * b2
+            V2 = e02 * b0 + e12 * b1 + e22 * b2
             cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
             cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
-            pl = select_plane(terrain, P0, P1)
+            pl = _select_plane(terrain, P0, P1)
             n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
             u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
             un = n0 * u0 + n1 * u1 + n2 * u2
@@ -895,30 +940,28 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
                     s = limit / fs
                     f0, f1, f2 = f0 * s, f1 * s, f2 * s
                     # rate that makes the spring-damper reproduce exactly the cone force
-                    u_dot[3 * j] = -(f0 / sq + Kt * t0) / Dt
-                    u_dot[3 * j + 1] = -(f1 / sq + Kt * t1) / Dt
-                    u_dot[3 * j + 2] = -(f2 / sq + Kt * t2) / Dt
+                    d0 = -(f0 / sq + Kt * t0) / Dt
+                    d1 = -(f1 / sq + Kt * t1) / Dt
+                    d2 = -(f2 / sq + Kt * t2) / Dt
                     cp_state[j] = 2
                 else:
-                    u_dot[3 * j], u_dot[3 * j + 1], u_dot[3 * j + 2] = vt0, vt1, vt2
+                    d0, d1, d2 = vt0, vt1, vt2
                     cp_state[j] = 1
                 F0, F1, F2 = N * n0 + f0, N * n1 + f1, N * n2 + f2
             else:
                 N = 0.0
-                u_dot[3 * j] = -relax * t0
-                u_dot[3 * j + 1] = -relax * t1
-                u_dot[3 * j + 2] = -relax * t2
+                d0, d1, d2 = -relax * t0, -relax * t1, -relax * t2
                 cp_state[j] = 0
             cp_force[j, 0], cp_force[j, 1], cp_force[j, 2] = F0, F1, F2
             # a normal component of u (left by a change of plane) relaxes too
-            u_dot[3 * j] -= relax * un * n0
-            u_dot[3 * j + 1] -= relax * un * n1
-            u_dot[3 * j + 2] -= relax * un * n2
+            u_dot[3 * j] = d0 - relax * un * n0
+            u_dot[3 * j + 1] = d1 - relax * un * n1
+            u_dot[3 * j + 2] = d2 - relax * un * n2
             cp_normal[j] = N
             if N > 0.0:
-                fb0 = E[b, 0, 0] * F0 + E[b, 0, 1] * F1 + E[b, 0, 2] * F2
-                fb1 = E[b, 1, 0] * F0 + E[b, 1, 1] * F1 + E[b, 1, 2] * F2
-                fb2 = E[b, 2, 0] * F0 + E[b, 2, 1] * F1 + E[b, 2, 2] * F2
+                fb0 = e00 * F0 + e01 * F1 + e02 * F2
+                fb1 = e10 * F0 + e11 * F1 + e12 * F2
+                fb2 = e20 * F0 + e21 * F1 + e22 * F2
                 m0, m1, m2 = _cross(r0, r1, r2, fb0, fb1, fb2)
                 fe[b, 0] += m0
                 fe[b, 1] += m1
@@ -927,6 +970,16 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
                 fe[b, 4] += fb1
                 fe[b, 5] += fb2
         start = end
+    _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, free_from, nc)
+
+
+@njit(inline="always", **JIT)
+def _select_plane(terrain, px, py):
+    """:func:`select_plane` inlined into the contact loop."""
+    for j in range(terrain.shape[0] - 1, 0, -1):
+        if terrain[j, 4] <= px < terrain[j, 5] and terrain[j, 6] <= py < terrain[j, 7]:
+            return j
+    return 0
 
 
 @njit(inline="always", **JIT)  # inlined: passing the namedtuples costs more than the body
@@ -995,13 +1048,15 @@ def _clear_of_planes(planes, n, r, j):
 
 # ----------------------------------------------------------------------------- derivative
 
-@njit(**JIT)
+@njit(fastmath={"contract"}, **JIT)
 def derivative(tree, terrain, y, tau, w, ydot):
     """ydot = f(y): rigid-body dynamics with joint viscous friction (eq. 3.1) and terrain contact.
 
     ``tau`` holds the applied joint torques (one per joint); friction ``-c qd`` is added here.
     Contact through :func:`contact_forces_bounded`: the points proved clear of the ground cost
-    almost nothing and keep their last ``w.cp_pos_world`` and ``w.cp_vel_world``."""
+    almost nothing and keep their last ``w.cp_pos_world`` and ``w.cp_vel_world``. Compiled with
+    contracted multiply-adds (fused, one rounding instead of two; a quarter of the time): the
+    results differ from :func:`derivative_full`'s by round-off (~1e-14 relative)."""
     _derivative(tree, terrain, y, tau, w, ydot, True, True)
 
 

@@ -5,6 +5,8 @@ Pinocchio). The bounded contact (:func:`kernels.contact_forces_bounded`, used by
 is checked against the path that evaluates the contact law at every point
 (:func:`kernels.derivative_full`), on states with wheels in, out of and just at contact, on
 flat and piecewise terrain."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -38,14 +40,16 @@ def _both(model, terrain, y, tau=None):
 
 
 def _assert_same(bounded, full):
+    """Equal to round-off: kernels.derivative contracts multiply-adds (fused, one rounding
+    instead of two), derivative_full does not."""
     yb, fb, nb, sb, _ = bounded
     yf, ff, nf, sf, skipped_full = full
     assert not skipped_full.any()
     scale = max(1.0, np.abs(yf).max())
-    np.testing.assert_allclose(yb, yf, rtol=1e-13, atol=1e-13 * scale)
+    np.testing.assert_allclose(yb, yf, rtol=1e-12, atol=1e-12 * scale)
     np.testing.assert_array_equal(sb, sf)
-    np.testing.assert_array_equal(nb, nf)
-    np.testing.assert_array_equal(fb, ff)
+    np.testing.assert_allclose(nb, nf, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(nf).max()))
+    np.testing.assert_allclose(fb, ff, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(ff).max()))
 
 
 def _state(model, rng, height, tilt, u_scale=1e-3):
@@ -196,3 +200,52 @@ def test_packed_views_are_the_reshaped_slices():
         np.testing.assert_array_equal(view, buf[o:o + int(np.prod(shape))].reshape(shape))
     with pytest.raises(IndexError):
         kernels._view(buf, 30, (3, 4))
+
+
+def test_plain_and_full_paths_are_bit_for_bit_those_before_the_speed_ups():
+    """Guards against change only: the plain path (every point, dense ABA) and
+    derivative_full give bit for bit the ydot that the kernels of commit 982523e (before the
+    scalar rewrite of kinematics, contact and ABA) gave at the same states
+    (tests/kernel_reference.npz: a Cat 262C with 16 points per wheel at rest, cruising and
+    turning, and perturbed states, on a tilted plane)."""
+    ref = np.load(Path(__file__).with_name("kernel_reference.npz"))
+    model = M.cat262c(n_contact_points=16)
+    tree = packed_tree(model)[2]
+    in_contact = 0
+    for y, tau, plain, full in zip(ref["y"], ref["tau"], ref["plain"], ref["full"]):
+        for expected, blocked in ((plain, False), (full, True)):
+            _, _, w = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
+            ydot = np.zeros_like(y)
+            if blocked:
+                kernels.derivative_full(tree, ref["terrain"], y, tau, w, ydot)
+            else:
+                kernels._derivative(tree, ref["terrain"], y, tau, w, ydot, False, False)
+            assert np.array_equal(ydot, expected)
+        in_contact += (w.cp_normal > 0).sum()
+    assert in_contact > 0
+
+
+@pytest.mark.parametrize("terrain", [Terrain.flat(), RAMP], ids=["flat", "piecewise"])
+def test_default_derivative_equals_the_full_one_along_runs(terrain):
+    """Independent reference: derivative_full (every point, no contracted multiply-adds) at
+    the states of runs at rest, driving straight and turning, and of those states perturbed
+    (points pushed in and out of contact): relative difference of ydot below 1e-12."""
+    model = M.cat262c()
+    tree = packed_tree(model)[2]
+    rng = np.random.default_rng(7)
+    worst, n = 0.0, 0
+    for tau in (np.r_[[0.0] * 4, 9000.0], np.r_[[593.0] * 4, 9000.0], np.r_[800.0, 800.0, -400.0, -400.0, 9000.0]):
+        sim = simulator.Simulator(model, terrain=terrain)
+        for step in range(8):
+            sim.advance(0.1, tau)
+            for k in range(3):
+                y = sim.y.copy()
+                if k:
+                    y[6] += rng.normal(scale=0.02)
+                    y[7:13] += rng.normal(scale=0.5, size=6)
+                    y[23:] += rng.normal(scale=1e-3, size=len(y) - 23)
+                bounded, full = _both(model, terrain, y, tau)
+                _assert_same(bounded, full)
+                worst = max(worst, np.abs(bounded[0] - full[0]).max() / np.abs(full[0]).max())
+                n += (full[3] > 0).sum()
+    assert worst < 1e-12 and n > 0
