@@ -14,6 +14,7 @@ import pytest
 from harness import cli
 from harness.cosim import master
 from harness.results import report
+from harness.scenarios import SCENARIO_DIR
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 
 pytest.importorskip("fmpy")
@@ -27,7 +28,12 @@ def _rows(csv_path):
 def test_sigint_stops_a_run_at_a_communication_point(fmu_dir, tmp_path):
     out = tmp_path / "run"
     csv_path = out / "results.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", "straight", "--no-plots",
+    # a long run: the co-simulation goes at tens of times real time, the 14 s scenario may end
+    # before the file is polled
+    scenario = tmp_path / "straight.toml"
+    scenario.write_text((SCENARIO_DIR / "straight.toml").read_text()
+                        .replace('duration = "14 s"', 'duration = "600 s"'))
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(scenario), "--no-plots",
                              "--fmus", str(fmu_dir), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -36,7 +42,7 @@ def test_sigint_stops_a_run_at_a_communication_point(fmu_dir, tmp_path):
         while time.monotonic() < deadline and proc.poll() is None:
             if csv_path.exists():
                 _, rows = _rows(csv_path)
-                if len(rows) > 250:  # over a second simulated: mid-run (the scenario is 14 s)
+                if len(rows) > 250:  # over a second simulated: mid-run (the scenario is 600 s)
                     seen = float(rows[-2][0])  # the last row may be half written
                     break
             time.sleep(0.2)
@@ -55,7 +61,7 @@ def test_sigint_stops_a_run_at_a_communication_point(fmu_dir, tmp_path):
     times = [float(row[0]) for row in rows]
     assert all(b > a for a, b in zip(times, times[1:]))
     step = 1e-3  # the straight scenario's communication step
-    assert seen <= times[-1] < 14.0
+    assert seen <= times[-1] < 600.0
     assert abs(times[-1] / step - round(times[-1] / step)) < 1e-6  # a communication point
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "interrupted" and meta["t_end"] == pytest.approx(times[-1], abs=1e-9)

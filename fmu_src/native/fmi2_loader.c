@@ -69,7 +69,7 @@ static struct {
 /* what ssmm_fast_register publishes, per value reference: the Real's slot in `reals` and its mode */
 enum { FAST_GET = 1, FAST_SET = 2, FAST_MARKS_STALE = 4, FAST_LAZY = 8 };
 typedef struct {
-    double *reals;        /* the values of the Real variables */
+    double *reals;        /* the values of the Real variables (and Integer ones, as doubles: not served here) */
     const int32_t *slot;  /* value reference -> slot in reals */
     const uint8_t *mode;  /* value reference -> FAST_* bits */
     int32_t *stale;       /* nonzero: the FAST_LAZY outputs wait for Python to recompute them */

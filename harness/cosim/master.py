@@ -14,14 +14,19 @@ Results stream to ``results.csv`` (fmi-cross-check style: ``"time"`` first, quot
 ``component.variable``, numbers with 12 significant digits) as the run goes, flushed every
 recorded second of simulated time, so a run that fails at t = 9 s keeps everything up to 9 s.
 
-The per-step calls (fmi2GetReal, fmi2SetReal, fmi2DoStep) go through ctypes bindings of our own
-on buffers allocated once (:class:`_RealPort`); the FMUs are still fmpy ``FMU2Slave`` instances.
+The FMUs are fmpy ``FMU2Slave`` instances, set up here in Python. The communication steps run
+compiled (:mod:`harness.cosim.loop`: the per-step fmi2GetReal, fmi2SetReal and fmi2DoStep are
+called through their addresses, a chunk of ``CHUNK_STEPS`` steps per call, without Python in
+between); the rows are formatted in a thread of their own meanwhile (:class:`_RowWriter`).
+``ssmm bench --breakdown`` prices the same calls made from Python, one ctypes call each
+(:meth:`Instance._raw_functions`).
 """
 from __future__ import annotations
 
 import csv
 import dataclasses
 import json
+import queue
 import shutil
 import signal
 import sys
@@ -33,7 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from harness.scenarios import Scenario
+from harness.cosim import loop
 from harness.cosim.system import System
+
+#: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
+#: progress line act between calls
+CHUNK_STEPS = 100
 
 
 class RunError(RuntimeError):
@@ -193,6 +203,7 @@ class Instance:
         self.raw_set_real = bind("fmi2SetReal", c_void_p, c_void_p, c_size_t, c_void_p)
         self.raw_do_step = bind("fmi2DoStep", c_void_p, c_double, c_double, c_int)
         self.component = self.fmu.component  # an int address (fmpy's handle)
+        self.addresses = loop.function_addresses(self.fmu.dll, self.component)
 
     def do_step(self, t, step):
         """fmi2DoStep from ``t`` over ``step`` s; RunError with the FMU's messages if it fails."""
@@ -215,48 +226,49 @@ class Instance:
             self.fmu.freeInstance()
 
 
-class _RealPort:
-    """A fixed list of Real variables of one component, read with one fmi2GetReal or written
-    with one fmi2SetReal on buffers allocated once (fmpy's ``getReal``/``setReal`` build ctypes
-    arrays on every call, and the master makes several such calls every communication step).
-    ``set`` skips a call whose values are exactly the last ones set: FMU inputs keep their
-    values, re-sending them only costs time."""
+class _RowWriter:
+    """Writes result rows (numbers with 12 significant digits) in a thread of its own: the
+    compiled steps release the GIL, so formatting (about 0.4 µs a number, as much as the steps
+    themselves at a 5 ms record interval) overlaps the next chunk of steps instead of following it.
+    Rows are written in the order given; :meth:`close` returns once all are on disk. What writing
+    raises (a full disk) is raised once, by the next :meth:`put` or by :meth:`close`, and the rows
+    after it are dropped."""
 
-    def __init__(self, inst, vrs):
-        from ctypes import addressof
+    def __init__(self, fh, n_columns):
+        # one format string: csv.writer's float formatting costs several times more
+        self.fh, self.row_format = fh, ",".join(["%.12g"] * n_columns) + "\n"
+        self.queue = queue.Queue(maxsize=16)  # bounded: a slow disk slows the run, not the memory
+        self.error, self.failed = None, False
+        self.thread = threading.Thread(target=self._write, name="ssmm-results-writer", daemon=True)
+        self.thread.start()
 
-        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+    def put(self, rows, flush=False):
+        """Queue a copy of ``rows`` (2-D); ``flush``: flush the file after them."""
+        self._raise()
+        self.queue.put((rows.tolist(), flush))
 
-        self.inst, self.n = inst, len(vrs)
-        self._vr = (fmi2ValueReference * self.n)(*vrs)
-        self._val = (fmi2Real * self.n)()
-        self._args = (inst.component, addressof(self._vr), self.n, addressof(self._val))
-        self._last = None
+    def _raise(self):
+        error, self.error = self.error, None
+        if error is not None:
+            self.failed = True
+            raise error
 
-    def get(self) -> list:
-        status = self.inst.raw_get_real(*self._args)
-        if status > 1:  # fmi2Warning
-            self.inst.fail("fmi2GetReal", status)
-        return self._val[:]
+    def _write(self):
+        while (item := self.queue.get()) is not None:
+            rows, flush = item
+            if self.error is not None or self.failed:
+                continue
+            try:
+                self.fh.write("".join([self.row_format % tuple(row) for row in rows]))
+                if flush:
+                    self.fh.flush()
+            except Exception as exc:  # noqa: BLE001 - re-raised in the run's thread
+                self.error = exc
 
-    def set(self, values: list):
-        if values == self._last:
-            return
-        self._val[:] = values
-        status = self.inst.raw_set_real(*self._args)
-        if status > 1:
-            self.inst.fail("fmi2SetReal", status)
-        self._last = values
-
-
-def _ports(pairs, instances):
-    """[(port, slots)] for a list of (component, variable) -> slot, one port per component."""
-    groups = {}
-    for slot, (comp, var) in enumerate(pairs):
-        vrs, slots = groups.setdefault(comp, ([], []))
-        vrs.append(instances[comp].vr(var))
-        slots.append(slot)
-    return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
+    def close(self):
+        self.queue.put(None)
+        self.thread.join()
+        self._raise()
 
 
 def csv_columns(system: System, descriptions: dict, record=None):
@@ -288,91 +300,53 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     try:
         for comp in system.components:
             instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
+        order = [instances[c.name] for c in system.components]
         for inst in instances.values():
             if inst.errors():
                 raise RunError(f"{inst.name}: " + "; ".join(inst.errors()))
-        input_targets = [(target, name) for name, (_, targets) in system.inputs.items() for target in targets]
-        inputs = _ports([tgt for tgt, _ in input_targets], instances)
-        sources = _ports([c.source for c in system.connections], instances)
-        targets = _ports([c.target for c in system.connections], instances)
-        # the connection values, in the order the source ports deliver them
-        source_order = [slot for _, slots in sources for slot in slots]
-        targets = [(port, [source_order.index(s) for s in slots]) for port, slots in targets]
-        record, header = csv_columns(system, {n: inst.md for n, inst in instances.items()}, record)
-        recorded = _ports(record, instances)
-        record_order = np.argsort([slot for _, slots in recorded for slot in slots]).tolist()
-
+        plan, record, header = _plan(system, instances, record)
         n_steps = int(round(scenario.duration / system.step))
         every = max(1, int(round(scenario.record_interval / system.step)))
         flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))
+        chunk = every * max(1, CHUNK_STEPS // every)  # steps per compiled call: Ctrl-C and progress between
         bar = Progress(scenario.duration, label or scenario.name, progress)
-        order = [instances[c.name] for c in system.components]
+        times = np.arange(n_steps + 1) * system.step
+        table = scenario.inputs_on(times)
+        inputs = (np.column_stack([table[name] for name in system.inputs]) if system.inputs
+                  else np.zeros((n_steps + 1, 0)))  # a self-contained system (an SSP archive)
+        inputs = np.ascontiguousarray(inputs, dtype=float)
+        changed = np.ones(n_steps + 1, dtype=np.uint8)
+        changed[1:] = np.any(inputs[1:] != inputs[:-1], axis=1)  # NaN != NaN: always set
+        rows = np.zeros((chunk // every + 1, len(header)))
+        step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
+        loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
         csv_path = out_dir / "results.csv"
         t0 = time.perf_counter()
         with open(csv_path, "w", newline="") as fh:
-            writer = csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC)
-            writer.writerow(header)
-
-            times = (np.arange(n_steps + 1) * system.step).tolist()
-            table = scenario.inputs_on(np.asarray(times))
-            input_rows = (np.column_stack([table[name] for name in system.inputs]).tolist() if system.inputs
-                          else [[]] * len(times))  # a self-contained system (an SSP archive)
-            in_columns = {name: k for k, name in enumerate(system.inputs)}
-            feeds = [(port, [in_columns[input_targets[s][1]] for s in slots]) for port, slots in inputs]
-
-            # numbers with 12 significant digits through one format string: csv.writer's
-            # float formatting costs several times more, and a row is written every few steps
-            row_format = ",".join(["%.12g"] * len(header)) + "\n"
-
-            def write_row(k):
-                values = [v for port, _ in recorded for v in port.get()]
-                fh.write(row_format % (times[k], *input_rows[k], *[values[i] for i in record_order]))
-
-            source_gets = [port.get for port, _ in sources]
-            target_sets = [(port.set, picks) for port, picks in targets]
-            steps = [inst.do_step for inst in order]
-            step = system.step
-
-            def exchange():
-                values = []
-                for get in source_gets:
-                    values += get()
-                for set_, picks in target_sets:
-                    set_([values[i] for i in picks])
-                return values
-
-            # the scenario's inputs are piecewise: set them only at the steps where they change
-            changed = [k == 0 or input_rows[k] != input_rows[k - 1] for k in range(n_steps)]
-            for k in range(n_steps):
-                t = times[k]
-                if changed[k]:
-                    row = input_rows[k]
-                    for port, columns in feeds:
-                        port.set([row[c] for c in columns])
-                values = exchange()
-                if k == 0:
-                    # consistent initial values: an output with direct feedthrough (the PID torque)
-                    # must see the other components' initial outputs, not the inputs' start values
-                    for _ in system.components:
-                        before, values = values, exchange()
-                        if values == before:
-                            break
-                    write_row(0)
-                for do_step in steps:
-                    do_step(t, step)
-                if (k + 1) % every == 0:
-                    write_row(k + 1)
-                    if (k + 1) % flush_every == 0:
-                        fh.flush()
-                    bar.update(times[k + 1])
-                if stop.requested:  # Ctrl-C: end on this communication point, its row written
-                    if (k + 1) % every:
-                        write_row(k + 1)
-                    stopped_at = k + 1
-                    break
+            csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
+            writer = _RowWriter(fh, len(header))
+            try:
+                k = 0
+                while k < n_steps:
+                    k_end = min(n_steps, k + chunk)
+                    n = loop.run_steps(k, k_end, *step_args, rows, plan.err)
+                    writer.put(rows[:n], flush=k_end // flush_every > k // flush_every)  # every recorded second
+                    if plan.err[0]:
+                        raise _call_error(plan, order, times)
+                    k = k_end
+                    bar.update(times[k])
+                    if stop.requested:  # Ctrl-C: end on this communication point, its row written
+                        if k % every:
+                            if not plan.record(times, inputs, k, rows[0]):
+                                raise _call_error(plan, order, times)
+                            writer.put(rows[:1])
+                        stopped_at = k
+                        break
+            finally:
+                writer.close()  # every row handed over is on disk, also after a failure
         wall = time.perf_counter() - t0
         if stopped_at is not None:
-            t_stop = times[stopped_at]
+            t_stop = float(times[stopped_at])
             bar.update(t_stop, final=True)
             result = RunResult(out_dir, csv_path, wall, t_stop / max(wall, 1e-9), stopped_at)
             _write_metadata(out_dir, system, scenario, result, status="interrupted", t_end=t_stop)
@@ -393,6 +367,45 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             except Exception:  # noqa: BLE001 - closing what is left of a failed run
                 pass
         shutil.rmtree(unzip_root, ignore_errors=True)
+
+
+def _plan(system: System, instances: dict, record=None):
+    """``(plan, record, header)``: the :class:`loop.Plan` of a run (its system inputs, connections
+    and recorded outputs as ports, one per component and kind), the recorded pairs and the
+    results.csv header (:func:`csv_columns`)."""
+    def groups(pairs):
+        """[(component, [value references])] and, for each pair, its slot in their concatenation."""
+        by_comp = {}
+        for slot, (comp, var) in enumerate(pairs):
+            by_comp.setdefault(comp, []).append((instances[comp].vr(var), slot))
+        ports = [(comp, [vr for vr, _ in refs]) for comp, refs in by_comp.items()]
+        return ports, [slot for refs in by_comp.values() for _, slot in refs]
+
+    input_targets = [(target, name) for name, (_, targets) in system.inputs.items() for target in targets]
+    feeds, feed_slots = groups([tgt for tgt, _ in input_targets])
+    in_columns = {name: k for k, name in enumerate(system.inputs)}
+    sources, source_order = groups([c.source for c in system.connections])
+    targets, target_slots = groups([c.target for c in system.connections])
+    record, header = csv_columns(system, {n: inst.md for n, inst in instances.items()}, record)
+    recorded, record_slots = groups(record)
+    plan = loop.Plan(
+        [c.name for c in system.components], [instances[c.name].addresses for c in system.components],
+        {"feeds": feeds, "sources": sources, "targets": targets, "recorded": recorded},
+        feed_col=[in_columns[input_targets[s][1]] for s in feed_slots],
+        target_pick=[source_order.index(s) for s in target_slots],  # connection s's value
+        record_order=np.argsort(record_slots))
+    return plan, record, header
+
+
+def _call_error(plan, order, times) -> RunError:
+    """The RunError of the call a chunk of steps stopped at (``plan.err``), with the FMU's messages."""
+    kind, component, status, k = (int(v) for v in plan.err)
+    inst = order[component]
+    detail = "; ".join(inst.errors()[-3:]) or f"{loop.CALL_NAMES[kind]} returned status {status}"
+    if kind == 3:  # fmi2DoStep
+        t = float(times[k])
+        return RunError(f"{inst.name} failed at t = {t:.4f} s: {detail}", t)
+    return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
 def _write_metadata(out_dir, system, scenario, result, status="complete", **extra):

@@ -94,6 +94,50 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
                   f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
 
 
+class _RealPort:
+    """A fixed list of Real variables of one component, read with one fmi2GetReal or written
+    with one fmi2SetReal from Python, on buffers allocated once: the cheapest a Python master
+    makes these calls (fmpy's ``getReal``/``setReal`` build ctypes arrays on every call), as the
+    master did before its steps were compiled (:mod:`harness.cosim.loop`). ``set`` skips a call
+    whose values are exactly the last ones set."""
+
+    def __init__(self, inst, vrs):
+        from ctypes import addressof
+
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self.inst, self.n = inst, len(vrs)
+        self._vr = (fmi2ValueReference * self.n)(*vrs)
+        self._val = (fmi2Real * self.n)()
+        self._args = (inst.component, addressof(self._vr), self.n, addressof(self._val))
+        self._last = None
+
+    def get(self) -> list:
+        status = self.inst.raw_get_real(*self._args)
+        if status > 1:  # fmi2Warning
+            self.inst.fail("fmi2GetReal", status)
+        return self._val[:]
+
+    def set(self, values: list):
+        if values == self._last:
+            return
+        self._val[:] = values
+        status = self.inst.raw_set_real(*self._args)
+        if status > 1:
+            self.inst.fail("fmi2SetReal", status)
+        self._last = values
+
+
+def _ports(pairs, instances):
+    """[(port, slots)] for a list of (component, variable) -> slot, one port per component."""
+    groups = {}
+    for slot, (comp, var) in enumerate(pairs):
+        vrs, slots = groups.setdefault(comp, ([], []))
+        vrs.append(instances[comp].vr(var))
+        slots.append(slot)
+    return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
+
+
 def _us_per_call(call, n) -> float:
     t0 = time.perf_counter()
     for _ in range(n):
@@ -128,7 +172,7 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
     floor: one fmi2GetReal of a single output through the native loader's fast path (no Python
     inside the FMU), one fmi2GetInteger through pythonfmu (its C++ -> Python dispatch, which
     every call the fast path does not serve pays; fmpy's checked wrapper) and a bare ctypes call."""
-    from harness.cosim.master import Instance, _ports
+    from harness.cosim.master import Instance
 
     c = core_run.core_components(scenario, contact_points)
     system, step = c.system, c.system.step

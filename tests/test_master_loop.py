@@ -1,0 +1,104 @@
+"""The master's compiled step loop (harness.cosim.loop) against a master written here in plain
+Python over fmpy's own FMU2Slave calls (getReal / setReal / doStep: fmpy's ctypes bindings, not
+our intrinsics), following the scheme harness.cosim.master documents. Kind: a cross-check of two
+implementations of one scheme, the one in the test written for it; both print with "%.12g", so
+their results files must be identical line for line. Also: a results writer that fails stops the
+run with its error."""
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+
+from harness.cosim import experiment, master  # noqa: E402
+from harness.scenarios import load_scenario  # noqa: E402
+from fmu_helpers import fmu_dir, fmus  # noqa: F401, E402 - session fixtures (FMUs built once)
+
+
+def _reference_run(system, scenario, fmu_dir, csv_path):
+    """The documented scheme, one fmpy call per variable group, values as Python floats."""
+    with tempfile.TemporaryDirectory() as unzip:
+        inst = {c.name: master.Instance(c, fmu_dir, Path(unzip), 0.0, scenario.duration) for c in system.components}
+        try:
+            record, header = master.csv_columns(system, {n: i.md for n, i in inst.items()})
+            get = lambda comp, var: inst[comp].fmu.getReal([inst[comp].vr(var)])[0]  # noqa: E731
+            n_steps = int(round(scenario.duration / system.step))
+            every = int(round(scenario.record_interval / system.step))
+            times = np.arange(n_steps + 1) * system.step
+            table = scenario.inputs_on(times)
+            last = {}
+
+            def put(comp, var, value):  # a set is skipped when the value is the last one set
+                if last.get((comp, var)) != value:
+                    inst[comp].fmu.setReal([inst[comp].vr(var)], [value])
+                    last[(comp, var)] = value
+
+            def exchange():
+                values = [get(*c.source) for c in system.connections]
+                for c, v in zip(system.connections, values):
+                    put(*c.target, v)
+                return values
+
+            lines = [",".join(f'"{h}"' for h in header)]
+
+            def row(k):
+                numbers = [times[k]] + [table[n][k] for n in system.inputs] + [get(c, v) for c, v in record]
+                lines.append(",".join("%.12g" % float(x) for x in numbers))
+
+            for k in range(n_steps):
+                for name, (_, targets) in system.inputs.items():
+                    for comp, var in targets:
+                        put(comp, var, float(table[name][k]))
+                values = exchange()
+                if k == 0:
+                    for _ in system.components:
+                        before, values = values, exchange()
+                        if values == before:
+                            break
+                    row(0)
+                for c in system.components:
+                    assert inst[c.name].fmu.doStep(float(times[k]), system.step) is None  # fmpy raises on error
+                if (k + 1) % every == 0:
+                    row(k + 1)
+            csv_path.write_text("\n".join(lines) + "\n")
+        finally:
+            for i in inst.values():
+                i.close()
+
+
+@pytest.mark.parametrize("name", ["turn", "step"])
+def test_compiled_loop_equals_a_python_master_over_fmpy(name, fmu_dir, tmp_path):
+    scenario = load_scenario(name)
+    scenario.duration = 1.5
+    run = experiment.run_scenario(scenario, tmp_path / "loop", fmu_dir, progress=False)
+    system = experiment.system_for(scenario, tmp_path)
+    _reference_run(system, scenario, fmu_dir, tmp_path / "reference.csv")
+    ours, reference = run.csv.read_text().splitlines(), (tmp_path / "reference.csv").read_text().splitlines()
+    assert len(ours) == len(reference) == 1 + 1 + int(round(1.5 / scenario.record_interval))
+    assert ours[0] == reference[0]
+    different = [(k, a, b) for k, (a, b) in enumerate(zip(ours, reference)) if a != b]
+    assert different == [], different[:2]
+
+
+def test_a_failing_results_writer_stops_the_run_with_its_error(fmu_dir, tmp_path, monkeypatch):
+    def broken(self, rows, flush=False):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(master._RowWriter, "put", broken)
+    scenario = load_scenario("straight")
+    scenario.duration = 0.5
+    with pytest.raises(OSError, match="No space left"):
+        experiment.run_scenario(scenario, tmp_path, fmu_dir, progress=False)
+
+
+def test_row_writer_reraises_in_the_run_thread(tmp_path):
+    with open(tmp_path / "x.csv", "w") as fh:
+        writer = master._RowWriter(fh, 2)
+        writer.put(np.array([[1.0, 2.0]]))
+        fh.close()  # the writes fail in the writer's thread; the next put or the close says so
+        with pytest.raises(ValueError, match="closed file"):
+            writer.put(np.array([[3.0, 4.0]]))
+            writer.close()
+        writer.close()  # raised once
