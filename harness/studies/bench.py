@@ -18,6 +18,7 @@ evaluations per simulated second and wall time).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import subprocess
 import sys
@@ -257,20 +258,90 @@ def _core_parts(c, inputs, n, settle) -> dict:
     return {k: v / n * 1e6 for k, v in {"whole step": time.perf_counter() - t0, **parts}.items()}
 
 
+@functools.lru_cache(maxsize=None)
+def _compiled_timers():
+    """(do_steps, advance_steps): numba loops of n fmi2DoStep calls through an FMU's function
+    address, and of n ``kernels.*_advance_sim`` calls on a Simulator's buffers (status OR-ed)."""
+    from numba import njit
+
+    from harness.cosim import loop
+    from ssmm_core import kernels
+
+    @njit
+    def do_steps(fn, component, h, n):
+        status = 0
+        for k in range(n):
+            status |= loop._fmi2_do_step(fn, component, k * h, h)
+        return status
+
+    @njit
+    def advance_steps(fb, ib, planes, y, h, n, rk4):
+        status = 0
+        for _ in range(n):
+            status |= kernels._advance_sim(fb, ib, planes, y, h, rk4)
+        return status
+    return do_steps, advance_steps
+
+
+def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
+    """µs per plant step from compiled code, best of ``repeat`` (interleaved): the plant FMU's
+    fmi2DoStep through its address (what the master's loop calls: the native loader, its fast
+    path and the compiled step) and ``kernels._advance_sim`` on a Simulator of the same system
+    (``Simulator.advance`` without Python), both ``n`` steps of the scenario's step from the
+    initial state with the inputs at their start values (no torque: the machine settles), and
+    whether both ended in the same state (base position, arm angle)."""
+    from harness.cosim.master import Instance
+
+    do_steps, advance_steps = _compiled_timers()
+    fmu_us, core_us, same = [], [], True
+    for _ in range(repeat):
+        c = core_run.core_components(scenario, contact_points)
+        comp, step = c.system.component("plant"), c.system.step
+        with tempfile.TemporaryDirectory(prefix="ssmm_bench_") as unzip:
+            plant = Instance(comp, fmu_dir, Path(unzip), 0.0, 1e9)
+            try:
+                component, fn = plant.addresses[:2]
+                do_steps(fn, component, step, 1)  # compiles, and the first step
+                t0 = time.perf_counter()
+                status = do_steps(fn, component, step, n - 1)
+                fmu_us.append((time.perf_counter() - t0) / (n - 1) * 1e6)
+                names = ["base.position.x", "base.position.z", "arm[1].angle"]
+                ends = plant.fmu.getReal([plant.vr(v) for v in names])
+            finally:
+                plant.close()
+        sim, rk4 = c.sim, c.sim.integrator == "rk4"
+        fb, ib = sim.native_buffers()
+        advance_steps(fb, ib, sim.terrain.planes, sim.y, step, 1, rk4)
+        t0 = time.perf_counter()
+        status |= advance_steps(fb, ib, sim.terrain.planes, sim.y, step, n - 1, rk4)
+        core_us.append((time.perf_counter() - t0) / (n - 1) * 1e6)
+        outputs = dict(zip(c.outputs.names, c.outputs.values()))
+        same &= status == 0 and ends == [outputs[v] for v in names]
+    return min(fmu_us), min(core_us), same
+
+
 def print_breakdown(scenario, fmu_dir, contact_points=32):
     fmu, core, floor = breakdown(scenario, fmu_dir, contact_points)
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
           "points per wheel, cruising), µs per step, each part timed inside complete steps:")
-    for title, parts in (("three-FMU co-simulation", fmu), ("ssmm_core alone, the same work", core)):
+    for title, parts in (("three-FMU co-simulation stepped from Python (one ctypes call per fmi2 call)", fmu),
+                         ("ssmm_core alone stepped from Python, the same work", core)):
         print(f"  {title}:")
         for what, us in parts.items():
             print(f"    {what:<44} {us:8.1f}")
         print(f"    {'(timers and loop: whole step - parts)':<44} {parts['whole step'] - sum(list(parts.values())[1:]):8.1f}")
-    print(f"  FMI layer: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
+    print(f"  FMI layer from Python: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
           f"({100 * (fmu['whole step'] / core['whole step'] - 1):+.0f} %)")
     print("  the cost of one fmi2 call, by the path it takes:")
     for what, us in floor.items():
         print(f"    {what:<44} {us:8.1f}")
+    fmu_us, core_us, same = compiled_plant_step(scenario, fmu_dir, contact_points)
+    print("  from compiled code (the master's steps, harness.cosim.loop), settling from the initial state, "
+          "best of 3:")
+    print(f"    {'plant fmi2DoStep through its address':<44} {fmu_us:8.2f}")
+    print(f"    {'the same step in ssmm_core (_advance_sim)':<44} {core_us:8.2f}")
+    print(f"    FMI layer of the plant step: {fmu_us - core_us:+.2f} µs ({100 * (fmu_us / core_us - 1):+.0f} %); "
+          f"same end state: {'yes' if same else 'NO'}")
 
 
 def native_hosts(scenario, fmu_dir: Path, repeat=3):
@@ -351,7 +422,7 @@ def main(argv=None):
         print(f"  {integrator:5s} three-FMU co-simulation: {fmi_wall:6.2f} s wall, "
               f"{scenario.duration / fmi_wall:5.1f}x real time")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
-              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer +{100 * (fmi_wall / core_wall - 1):.0f} %")
+              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} %")
     scenario.plant["integrator"] = DEFAULT_INTEGRATOR
     for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat):
         print(f"  {DEFAULT_INTEGRATOR:5s} {host}: {wall:6.2f} s wall, {scenario.duration / wall:5.1f}x real time")
