@@ -204,7 +204,7 @@ def simulator_context(sim, reals, stale, tau_slot, joint_slots, joint_y, terrain
                   (clock, np.float64))
     if len(joint_slots) != len(joint_y):
         raise ValueError("joint_slots and joint_y differ in length")
-    ctx[CTX_REALS], ctx[CTX_N_REALS], ctx[CTX_STALE] = address(reals), len(reals), address(stale)
+    _point_at_values(ctx, (CTX_REALS, CTX_N_REALS, CTX_STALE), reals, stale)
     ctx[CTX_FB], ctx[CTX_N_FB], ctx[CTX_IB], ctx[CTX_N_IB] = address(fb), len(fb), address(ib), len(ib)
     ctx[CTX_TAU_SLOT], ctx[CTX_N_TAU] = tau_slot, sim.model.n_joints
     ctx[CTX_JOINT_SLOTS], ctx[CTX_JOINT_Y], ctx[CTX_N_JOINTS] = address(joint_slots), address(joint_y), len(joint_y)
@@ -282,10 +282,15 @@ def pid_context(ctrl, state, reals, stale, in_slot, out_slot):
     if state.shape != (1,) or max(in_slot + 3, out_slot + 1) > len(reals):
         raise ValueError("a PID state has shape (1,) and its slots lie inside reals")
     ctx = np.zeros(PID_CTX_SIZE, dtype=np.int64)
-    ctx[PID_REALS], ctx[PID_N_REALS], ctx[PID_STALE] = address(reals), len(reals), address(stale)
+    _point_at_values(ctx, (PID_REALS, PID_N_REALS, PID_STALE), reals, stale)
     ctx[PID_IN_SLOT], ctx[PID_OUT_SLOT], ctx[PID_STATE] = in_slot, out_slot, address(state)
     ctx[PID_PARAMS], ctx[PID_N_PARAMS] = address(ctrl._params), len(ctrl._params)
     return ctx
+
+
+def _point_at_values(ctx, entries, reals, stale):
+    """Every step's first three ctx entries: the caller's ``reals`` (address, length) and ``stale``."""
+    ctx[entries[0]], ctx[entries[1]], ctx[entries[2]] = address(reals), len(reals), address(stale)
 
 
 def _check_dtypes(*pairs):
@@ -330,7 +335,7 @@ def drivetrain_context(drive, state, reals, stale, in_slot, out_slot):
     if max(in_slot + 7, out_slot + 4) > len(reals) or not state.flags.c_contiguous:
         raise ValueError("a drivetrain's slots lie inside reals and its state is contiguous")
     ctx = np.zeros(DT_CTX_SIZE, dtype=np.int64)
-    ctx[DT_REALS], ctx[DT_N_REALS], ctx[DT_STALE] = address(reals), len(reals), address(stale)
+    _point_at_values(ctx, (DT_REALS, DT_N_REALS, DT_STALE), reals, stale)
     ctx[DT_IN_SLOT], ctx[DT_OUT_SLOT] = in_slot, out_slot
     ctx[DT_STATE], ctx[DT_N_STATE] = address(state), len(state)
     ctx[DT_PARAMS], ctx[DT_N_PARAMS] = address(drive._params), len(drive._params)
@@ -377,7 +382,7 @@ def signals_context(packed, slots, reals, stale):
     if len(offsets) != len(slots) + 1 or (len(slots) and max(slots) >= len(reals)):
         raise ValueError("one slot in reals per signal")
     ctx = np.zeros(SIG_CTX_SIZE, dtype=np.int64)
-    ctx[SIG_REALS], ctx[SIG_N_REALS], ctx[SIG_STALE] = address(reals), len(reals), address(stale)
+    _point_at_values(ctx, (SIG_REALS, SIG_N_REALS, SIG_STALE), reals, stale)
     ctx[SIG_TIMES], ctx[SIG_VALUES], ctx[SIG_OFFSETS] = address(times), address(values), address(offsets)
     ctx[SIG_SLOTS], ctx[SIG_N] = address(slots), len(slots)
     return ctx
