@@ -102,3 +102,13 @@ def test_row_writer_reraises_in_the_run_thread(tmp_path):
             writer.put(np.array([[3.0, 4.0]]))
             writer.close()
         writer.close()  # raised once
+
+
+def test_a_slow_set_up_says_it_is_compiling(fmu_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(master, "SETUP_NOTICE_AFTER", 0.0)  # every set-up is "slow"
+    scenario = load_scenario("straight")
+    scenario.duration = 0.2
+    experiment.run_scenario(scenario, tmp_path, fmu_dir, progress=True)
+    err = capsys.readouterr().err
+    assert "setting up the FMUs; the first run on a machine compiles" in err
+    assert err.index("setting up") < err.index("real time")  # before the progress line

@@ -44,6 +44,8 @@ from harness.cosim.system import System
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
 #: progress line act between calls
 CHUNK_STEPS = 100
+#: s: a run's set-up that takes longer than this says it is compiling
+SETUP_NOTICE_AFTER = 5.0
 
 
 class RunError(RuntimeError):
@@ -105,8 +107,9 @@ class RunResult:
 class Progress:
     """One-line progress on stderr: simulated time and real-time factor."""
 
-    def __init__(self, total, label, enabled=True, stream=sys.stderr):
-        self.total, self.label, self.enabled, self.stream = total, label, enabled, stream
+    def __init__(self, total, label, enabled=True, stream=None):
+        self.total, self.label, self.enabled = total, label, enabled
+        self.stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
         self.t0 = time.perf_counter()
         self.last = -1.0
         self.tty = getattr(stream, "isatty", lambda: False)()
@@ -297,6 +300,13 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     instances = {}
     stop = _StopOnInterrupt().install()
     stopped_at = None  # the step index the run stopped at after Ctrl-C
+    # a set-up that lasts (numba compiles the models and this loop once per installation) says why
+    slow_setup = threading.Timer(SETUP_NOTICE_AFTER, print, (
+        f"{label or scenario.name}: setting up the FMUs; the first run on a machine compiles the models "
+        "and the master's steps (minutes; later runs load them from the cache) ...",), {"file": sys.stderr})
+    slow_setup.daemon = True
+    if progress:
+        slow_setup.start()
     try:
         for comp in system.components:
             instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
@@ -320,6 +330,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         rows = np.zeros((chunk // every + 1, len(header)))
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
+        slow_setup.cancel()
         csv_path = out_dir / "results.csv"
         t0 = time.perf_counter()
         with open(csv_path, "w", newline="") as fh:
@@ -360,6 +371,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         _write_metadata(out_dir, system, scenario, None, status="failed", error=str(exc), t_failed=exc.t_failed)
         raise
     finally:
+        slow_setup.cancel()
         stop.restore()
         for inst in instances.values():
             try:
