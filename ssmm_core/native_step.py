@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 from numba import carray, cfunc, njit, types
+from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 
 from . import arm_pid, drivetrain, kernels, plant
@@ -50,6 +51,19 @@ def _pointer_at(dtype):
 
 
 _f64_pointer, _i64_pointer, _i32_pointer = (_pointer_at(t) for t in (types.float64, types.int64, types.int32))
+
+
+@intrinsic
+def _readonly(typingctx, array):
+    """The same array typed read-only. The terrain planes reach the kernels read-only from
+    Python (``Terrain`` freezes them); typed so here too, the compiled steps call the kernels'
+    existing specialisations instead of compiling each again (the derivative takes a minute)."""
+    if not isinstance(array, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return impl_ret_borrowed(context, builder, sig.return_type, args[0])
+    return array.copy(readonly=True)(array), codegen
 
 
 def address(array: np.ndarray) -> int:
@@ -98,12 +112,16 @@ def simulator_step():
             return 2
         fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
         ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
-        planes = carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))
+        planes = _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)))
         y = carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],))
         tau_in = kernels.sim_offsets(ib)[2]
         for j in range(ctx[CTX_N_TAU]):
             fb[tau_in + j] = reals[ctx[CTX_TAU_SLOT] + j]
-        if kernels._advance_sim(fb, ib, planes, y, h, ctx[CTX_RK4] != 0) != kernels.SIM_OK:
+        if ctx[CTX_RK4]:  # the functions Simulator.advance calls, with the same argument types
+            status = kernels.rk4_advance_sim(fb, ib, planes, y, h)
+        else:
+            status = kernels.euler_advance_sim(fb, ib, planes, y, h)
+        if status != kernels.SIM_OK:
             return 3
         joint_slots = carray(_i64_pointer(ctx[CTX_JOINT_SLOTS]), (ctx[CTX_N_JOINTS],))
         joint_y = carray(_i64_pointer(ctx[CTX_JOINT_Y]), (ctx[CTX_N_JOINTS],))
@@ -142,7 +160,7 @@ def plant_outputs_refresh():
         out = carray(_f64_pointer(ctx[OUT_VALUES]), (ctx[OUT_N_VALUES],))
         plant._outputs_kernel(
             carray(_f64_pointer(ctx[OUT_TF]), (ctx[OUT_N_TF],)), carray(_i64_pointer(ctx[OUT_TI]), (ctx[OUT_N_TI],)),
-            carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)),
+            _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))),
             carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],)),
             carray(_f64_pointer(ctx[OUT_TAU]), (ctx[OUT_N_TAU],)),
             carray(_f64_pointer(ctx[OUT_WF]), (ctx[OUT_N_WF],)), carray(_i64_pointer(ctx[OUT_WI]), (ctx[OUT_N_WI],)),
