@@ -319,7 +319,6 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         every = max(1, int(round(scenario.record_interval / system.step)))
         flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))
         chunk = every * max(1, CHUNK_STEPS // every)  # steps per compiled call: Ctrl-C and progress between
-        bar = Progress(scenario.duration, label or scenario.name, progress)
         times = np.arange(n_steps + 1) * system.step
         table = scenario.inputs_on(times)
         inputs = (np.column_stack([table[name] for name in system.inputs]) if system.inputs
@@ -332,6 +331,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
         slow_setup.cancel()
         csv_path = out_dir / "results.csv"
+        bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
         with open(csv_path, "w", newline="") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
