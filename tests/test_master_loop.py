@@ -4,6 +4,8 @@ our intrinsics), following the scheme harness.cosim.master documents. Kind: a cr
 implementations of one scheme, the one in the test written for it; both print with "%.12g", so
 their results files must be identical line for line. Also: a results writer that fails stops the
 run with its error."""
+import io
+import sys
 import tempfile
 from pathlib import Path
 
@@ -112,3 +114,16 @@ def test_a_slow_set_up_says_it_is_compiling(fmu_dir, tmp_path, monkeypatch, caps
     err = capsys.readouterr().err
     assert "setting up the FMUs; the first run on a machine compiles" in err
     assert err.index("setting up") < err.index("real time")  # before the progress line
+
+
+def test_progress_redraws_one_line_on_a_terminal(monkeypatch):
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stderr", Terminal())  # looked up when the line is made
+    bar = master.Progress(10.0, "run")
+    bar.update(5.0)
+    bar.update(10.0, final=True)
+    out = sys.stderr.getvalue()
+    assert out.startswith("\rrun [") and out.count("\r") == 2 and out.endswith("\n")

@@ -112,7 +112,7 @@ class Progress:
         self.stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
         self.t0 = time.perf_counter()
         self.last = -1.0
-        self.tty = getattr(stream, "isatty", lambda: False)()
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
 
     def update(self, t, final=False):
         if not self.enabled:
