@@ -878,6 +878,11 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
     cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
+    # every point's deformation relaxes as if free, in one loop over the contiguous rates
+    # (per point inside the free runs, these stores were a third of the bounded contact's
+    # time); the points evaluated below overwrite theirs
+    for k in range(3 * nc):
+        u_dot[k] = -relax * u_def[k]
     start = 0
     free_from = 0  # the points free_from..start-1 are free, their outputs not yet written
     bcur = -1  # the body whose pose and velocity are loaded below
@@ -896,7 +901,7 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
             if n_planes > 0 and _clear_of_planes(planes, n_planes, cp_pos, j):
                 continue
             # the free points before this one, in one loop (one per group cost ~50 ns each)
-            _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, free_from, j)
+            _free_points(cp_force, cp_normal, cp_state, free_from, j)
             free_from = j + 1
             if b != bcur:  # each body's pose and velocity loaded once, not once a point
                 bcur = b
@@ -970,7 +975,7 @@ def _contact_forces(tree, terrain, u_def, w, u_dot, bounded):
                 fe[b, 4] += fb1
                 fe[b, 5] += fb2
         start = end
-    _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, free_from, nc)
+    _free_points(cp_force, cp_normal, cp_state, free_from, nc)
 
 
 @njit(inline="always", **JIT)
@@ -1022,19 +1027,17 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
 
 
 @njit(inline="always", **JIT)
-def _free_points(cp_force, cp_normal, cp_state, u_def, u_dot, relax, start, end):
-    """Outputs of points start..end-1, clear of the ground: no force; u relaxes. One loop
-    over the points: two loops (outputs, then rates) cost ~4 times as much for the short
-    runs of one group, their set-up dominating."""
+def _free_points(cp_force, cp_normal, cp_state, start, end):
+    """Outputs of points start..end-1, clear of the ground: no force, state 0 (their rates are
+    already written). Only the points that were in contact are written: state 0 is only ever
+    stored together with a zero force and normal force, so the others hold them already."""
     for j in range(start, end):
-        cp_force[j, 0] = 0.0
-        cp_force[j, 1] = 0.0
-        cp_force[j, 2] = 0.0
-        cp_normal[j] = 0.0
-        cp_state[j] = 0
-        u_dot[3 * j] = -relax * u_def[3 * j]
-        u_dot[3 * j + 1] = -relax * u_def[3 * j + 1]
-        u_dot[3 * j + 2] = -relax * u_def[3 * j + 2]
+        if cp_state[j] != 0:
+            cp_force[j, 0] = 0.0
+            cp_force[j, 1] = 0.0
+            cp_force[j, 2] = 0.0
+            cp_normal[j] = 0.0
+            cp_state[j] = 0
 
 
 @njit(inline="always", **JIT)
