@@ -18,8 +18,7 @@ The FMUs are fmpy ``FMU2Slave`` instances, set up here in Python. The communicat
 compiled (:mod:`harness.cosim.loop`: the per-step fmi2GetReal, fmi2SetReal and fmi2DoStep are
 called through their addresses, a chunk of ``CHUNK_STEPS`` steps per call, without Python in
 between); the rows are formatted in a thread of their own meanwhile (:class:`_RowWriter`).
-``ssmm bench --breakdown`` prices the same calls made from Python, one ctypes call each
-(:meth:`Instance._raw_functions`).
+``ssmm bench --breakdown`` prices the same calls made from Python, one ctypes call each.
 """
 from __future__ import annotations
 
@@ -171,7 +170,8 @@ class Instance:
         for name, value in component.parameters.items():
             self.set_value(name, value)
         self.fmu.exitInitializationMode()
-        self._raw_functions()
+        # what the compiled steps call: the fmi2 functions' addresses and the instance's handle
+        self.addresses = loop.function_addresses(self.fmu.dll, self.fmu.component)
 
     def _callbacks(self):
         self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
@@ -190,34 +190,6 @@ class Instance:
             raise RunError(f"component {self.name!r} has no variable {name!r}")
         convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind]
         setter([self.vr(name)], [convert(value)])
-
-    def _raw_functions(self):
-        """Own ctypes bindings of the three calls the master makes every step (fmpy's wrappers
-        allocate and check on each call); their status is checked by the caller. Pointers are
-        passed as integer addresses (``c_void_p``): ctypes converts those fastest."""
-        from ctypes import c_double, c_int, c_size_t, c_void_p
-
-        def bind(name, *argtypes):
-            fn = self.fmu.dll[name]  # a new function object: fmpy's own binding is untouched
-            fn.argtypes, fn.restype = argtypes, c_int
-            return fn
-
-        self.raw_get_real = bind("fmi2GetReal", c_void_p, c_void_p, c_size_t, c_void_p)
-        self.raw_set_real = bind("fmi2SetReal", c_void_p, c_void_p, c_size_t, c_void_p)
-        self.raw_do_step = bind("fmi2DoStep", c_void_p, c_double, c_double, c_int)
-        self.component = self.fmu.component  # an int address (fmpy's handle)
-        self.addresses = loop.function_addresses(self.fmu.dll, self.component)
-
-    def do_step(self, t, step):
-        """fmi2DoStep from ``t`` over ``step`` s; RunError with the FMU's messages if it fails."""
-        status = self.raw_do_step(self.component, t, step, 1)
-        if status > 1:  # fmi2Warning
-            detail = "; ".join(self.errors()[-3:]) or f"fmi2DoStep returned status {status}"
-            raise RunError(f"{self.name} failed at t = {t:.4f} s: {detail}", t)
-
-    def fail(self, call, status):
-        detail = "; ".join(self.errors()[-3:]) or f"status {status}"
-        raise RunError(f"{self.name}: {call} failed: {detail}")
 
     def errors(self):
         return [m for status, m in self.messages if status >= 2]

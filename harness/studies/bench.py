@@ -95,6 +95,37 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
                   f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
 
 
+class _RawCalls:
+    """Own ctypes bindings of the three calls a master makes every step, for one
+    :class:`~harness.cosim.master.Instance` (fmpy's wrappers allocate and check on each call);
+    pointers are passed as integer addresses (``c_void_p``): ctypes converts those fastest."""
+
+    def __init__(self, inst):
+        from ctypes import c_double, c_int, c_size_t, c_void_p
+
+        def bind(name, *argtypes):
+            fn = inst.fmu.dll[name]  # a new function object: fmpy's own binding is untouched
+            fn.argtypes, fn.restype = argtypes, c_int
+            return fn
+
+        self.inst, self.component = inst, inst.fmu.component  # an int address (fmpy's handle)
+        self.get_real = bind("fmi2GetReal", c_void_p, c_void_p, c_size_t, c_void_p)
+        self.set_real = bind("fmi2SetReal", c_void_p, c_void_p, c_size_t, c_void_p)
+        self._do_step = bind("fmi2DoStep", c_void_p, c_double, c_double, c_int)
+
+    def do_step(self, t, step):
+        """fmi2DoStep from ``t`` over ``step`` s; RunError with the FMU's messages if it fails."""
+        status = self._do_step(self.component, t, step, 1)
+        if status > 1:  # fmi2Warning
+            self.fail("fmi2DoStep", status)
+
+    def fail(self, call, status):
+        from harness.cosim.master import RunError
+
+        detail = "; ".join(self.inst.errors()[-3:]) or f"status {status}"
+        raise RunError(f"{self.inst.name}: {call} failed: {detail}")
+
+
 class _RealPort:
     """A fixed list of Real variables of one component, read with one fmi2GetReal or written
     with one fmi2SetReal from Python, on buffers allocated once: the cheapest a Python master
@@ -107,25 +138,25 @@ class _RealPort:
 
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
-        self.inst, self.n = inst, len(vrs)
+        self.inst, self.calls, self.n = inst, _RawCalls(inst), len(vrs)
         self._vr = (fmi2ValueReference * self.n)(*vrs)
         self._val = (fmi2Real * self.n)()
-        self._args = (inst.component, addressof(self._vr), self.n, addressof(self._val))
+        self._args = (self.calls.component, addressof(self._vr), self.n, addressof(self._val))
         self._last = None
 
     def get(self) -> list:
-        status = self.inst.raw_get_real(*self._args)
+        status = self.calls.get_real(*self._args)
         if status > 1:  # fmi2Warning
-            self.inst.fail("fmi2GetReal", status)
+            self.calls.fail("fmi2GetReal", status)
         return self._val[:]
 
     def set(self, values: list):
         if values == self._last:
             return
         self._val[:] = values
-        status = self.inst.raw_set_real(*self._args)
+        status = self.calls.set_real(*self._args)
         if status > 1:
-            self.inst.fail("fmi2SetReal", status)
+            self.calls.fail("fmi2SetReal", status)
         self._last = values
 
 
@@ -189,7 +220,7 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
             targets = _ports([cn.target for cn in system.connections], inst)
             order = [slot for _, slots in sources for slot in slots]
             picks = [(port, [order.index(s) for s in slots]) for port, slots in targets]
-            steps = [(comp.name, inst[comp.name].do_step) for comp in system.components]
+            steps = [(comp.name, _RawCalls(inst[comp.name]).do_step) for comp in system.components]
 
             def full_step(t, parts):
                 values = []
