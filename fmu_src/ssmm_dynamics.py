@@ -126,7 +126,8 @@ class SsmmDynamics(SsmmSlave):
             self._ctx[:] = ctx  # in place: the native loader holds its address
 
     def native_model(self):
-        return native_step.simulator_step().address, native_step.plant_outputs_refresh().address, self._ctx
+        return (native_step.simulator_step(self.sim.integrator).address,
+                native_step.plant_outputs_refresh().address, self._ctx)
 
     def _write_joints(self):
         self._reals[self._joint_slots] = self.sim.y[self._joint_y]

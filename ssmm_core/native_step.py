@@ -77,7 +77,7 @@ def address(array: np.ndarray) -> int:
 #: ctx entries of :func:`simulator_step`
 (CTX_REALS, CTX_N_REALS, CTX_STALE, CTX_FB, CTX_N_FB, CTX_IB, CTX_N_IB, CTX_PLANES, CTX_N_PLANES,
  CTX_Y, CTX_N_Y, CTX_TAU_SLOT, CTX_N_TAU, CTX_JOINT_SLOTS, CTX_JOINT_Y, CTX_N_JOINTS,
- CTX_TERRAIN_SLOT, CTX_PLANE, CTX_RK4, CTX_CLOCK, SIMULATOR_CTX_SIZE) = range(21)
+ CTX_TERRAIN_SLOT, CTX_PLANE, CTX_CLOCK, SIMULATOR_CTX_SIZE) = range(20)
 
 
 @njit(inline="always", **kernels.JIT)
@@ -91,47 +91,66 @@ def _terrain_follows_inputs(ctx, reals):
     return True
 
 
-@functools.lru_cache(maxsize=None)
-def simulator_step():
-    """The compiled step of a Simulator (compiled, or loaded from numba's cache, at the first
-    call: only the FMUs that use it pay for it). Its ``address`` is the C function."""
+def simulator_step(integrator: str):
+    """The compiled step of a Simulator whose integrator is ``integrator`` ("euler" or "rk4"),
+    compiled (or loaded from numba's cache) at the first call: only the FMUs that use it pay for
+    it, and only for their integrator. Its ``address`` is the C function."""
+    steps = {"euler": _euler_step, "rk4": _rk4_step}
+    if integrator not in steps:
+        raise ValueError(f"integrator must be one of {sorted(steps)}, got {integrator!r}")
+    return steps[integrator]()
 
+
+@njit(inline="always", **kernels.JIT)
+def _simulator_step(ctx_ptr, t, h, advance):
+    """Advance a Simulator's state by ``h`` s with ``advance`` (the kernel Simulator.advance
+    calls, given as a function so that each integrator's step compiles only its own), the
+    torques in ``reals[tau_slot:tau_slot + nj]`` and the terrain it was last given; copy the
+    joint outputs ``reals[joint_slots] = y[joint_y]``; add ``h`` to ``clock[0]``. Refused (1)
+    unless 0 < h < inf, (2) if the terrain inputs ``reals[terrain_slot:terrain_slot + 4]``
+    differ from the plane the terrain was built from (``CTX_PLANE``, 0: a terrain that does
+    not follow inputs), (3) if a torque is not finite or the state would blow up."""
+    ctx = carray(ctx_ptr, (SIMULATOR_CTX_SIZE,))
+    if not (h > 0.0 and h < math.inf):
+        return 1
+    reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
+    if not _terrain_follows_inputs(ctx, reals):
+        return 2
+    fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
+    ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
+    planes = _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)))
+    y = carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],))
+    tau_in = kernels.sim_offsets(ib)[2]
+    for j in range(ctx[CTX_N_TAU]):
+        fb[tau_in + j] = reals[ctx[CTX_TAU_SLOT] + j]
+    if advance(fb, ib, planes, y, h) != kernels.SIM_OK:  # the argument types of Simulator.advance
+        return 3
+    joint_slots = carray(_i64_pointer(ctx[CTX_JOINT_SLOTS]), (ctx[CTX_N_JOINTS],))
+    joint_y = carray(_i64_pointer(ctx[CTX_JOINT_Y]), (ctx[CTX_N_JOINTS],))
+    for k in range(ctx[CTX_N_JOINTS]):
+        reals[joint_slots[k]] = y[joint_y[k]]
+    clock = carray(_f64_pointer(ctx[CTX_CLOCK]), (1,))
+    clock[0] += h
+    stale = carray(_i32_pointer(ctx[CTX_STALE]), (1,))
+    stale[0] = 1
+    return 0
+
+
+# one cfunc per integrator, each defined in a function of its own: numba caches a cfunc by
+# the name of the function that defines it
+@functools.lru_cache(maxsize=None)
+def _euler_step():
     @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
     def step(ctx_ptr, t, h):
-        """Advance a Simulator's state by ``h`` s with the torques in ``reals[tau_slot:tau_slot + nj]``
-        and the terrain it was last given; copy the joint outputs ``reals[joint_slots] =
-        y[joint_y]``; add ``h`` to ``clock[0]``. Refused (1) unless 0 < h < inf, (2) if the terrain
-        inputs ``reals[terrain_slot:terrain_slot + 4]`` differ from the plane the terrain was built
-        from (``CTX_PLANE``, 0: a terrain that does not follow inputs), (3) if a torque is not finite
-        or the state would blow up."""
-        ctx = carray(ctx_ptr, (SIMULATOR_CTX_SIZE,))
-        if not (h > 0.0 and h < math.inf):
-            return 1
-        reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
-        if not _terrain_follows_inputs(ctx, reals):
-            return 2
-        fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
-        ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
-        planes = _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)))
-        y = carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],))
-        tau_in = kernels.sim_offsets(ib)[2]
-        for j in range(ctx[CTX_N_TAU]):
-            fb[tau_in + j] = reals[ctx[CTX_TAU_SLOT] + j]
-        if ctx[CTX_RK4]:  # the functions Simulator.advance calls, with the same argument types
-            status = kernels.rk4_advance_sim(fb, ib, planes, y, h)
-        else:
-            status = kernels.euler_advance_sim(fb, ib, planes, y, h)
-        if status != kernels.SIM_OK:
-            return 3
-        joint_slots = carray(_i64_pointer(ctx[CTX_JOINT_SLOTS]), (ctx[CTX_N_JOINTS],))
-        joint_y = carray(_i64_pointer(ctx[CTX_JOINT_Y]), (ctx[CTX_N_JOINTS],))
-        for k in range(ctx[CTX_N_JOINTS]):
-            reals[joint_slots[k]] = y[joint_y[k]]
-        clock = carray(_f64_pointer(ctx[CTX_CLOCK]), (1,))
-        clock[0] += h
-        stale = carray(_i32_pointer(ctx[CTX_STALE]), (1,))
-        stale[0] = 1
-        return 0
+        return _simulator_step(ctx_ptr, t, h, kernels.euler_advance_sim)
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def _rk4_step():
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        return _simulator_step(ctx_ptr, t, h, kernels.rk4_advance_sim)
     return step
 
 
@@ -228,7 +247,6 @@ def simulator_context(sim, reals, stale, tau_slot, joint_slots, joint_y, terrain
     ctx[CTX_JOINT_SLOTS], ctx[CTX_JOINT_Y], ctx[CTX_N_JOINTS] = address(joint_slots), address(joint_y), len(joint_y)
     ctx[CTX_TERRAIN_SLOT] = terrain_slot
     ctx[CTX_PLANE] = 0 if plane is None else address(plane)
-    ctx[CTX_RK4] = sim.integrator == "rk4"
     ctx[CTX_CLOCK] = address(clock)
     if max(tau_slot + sim.model.n_joints, terrain_slot + 4, *(joint_slots + 1)) > len(reals):
         raise ValueError("a slot of the step lies outside reals")

@@ -195,3 +195,27 @@ def test_outputs_after_terminate(fmus):
     assert inst.get("wheel[1].rate") == rate
     assert all(math.isfinite(v) for v in inst.get("contact.total_normal_force", "imu.specific_force.z"))
     inst.f.freeInstance()
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_each_integrator_steps_compiled_as_the_core_steps(fmus, monkeypatch, integrator):
+    """The plant's compiled step is the one of its integrator (one cfunc each): no step reaches
+    Python, and the joint rates equal a direct ssmm_core run's with that integrator, bit for bit
+    (a wrong integrator's step would differ from the first step on)."""
+    import numpy as np
+
+    from ssmm_core import plant
+
+    inst = Instance(fmus["dynamics"], f"plant_{integrator}", strings={"integrator": integrator})
+    count = _Counter(monkeypatch, _slave_class(fmus["dynamics"], "SsmmDynamics"), ["step"])
+    sim = plant.build_simulator(plant.PlantParameters(integrator=integrator))
+    tau = [900.0, 900.0, 400.0, 400.0, 0.0]
+    for name, value in zip(TORQUES, tau):
+        inst.set(name, value)
+    for _ in range(100):
+        inst.step(1e-3)
+        sim.advance(1e-3, tau)
+    assert count.calls["step"] == 0
+    joints = sim.qd
+    assert inst.get(*RATES[:4]) == joints[:4].tolist() and np.all(joints[:4] != 0.0)
+    inst.close()

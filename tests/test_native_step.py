@@ -42,7 +42,7 @@ def test_simulator_step_and_outputs_equal_the_python_api(integrator):
     a = plant.build_simulator(plant.PlantParameters(integrator=integrator))
     b = plant.build_simulator(plant.PlantParameters(integrator=integrator))
     reals, ctx, arrays, outputs, lazy = _plant(a)
-    step = STEP(native_step.simulator_step().address)
+    step = STEP(native_step.simulator_step(integrator).address)
     refresh = REFRESH(native_step.plant_outputs_refresh().address)
     tau = [900.0, 900.0, 400.0, 400.0, 0.0]
     reals[:5] = tau
@@ -61,7 +61,7 @@ def test_simulator_step_and_outputs_equal_the_python_api(integrator):
 def test_simulator_step_refusals_change_nothing():
     sim = plant.build_simulator(plant.PlantParameters())
     reals, ctx, arrays, _, _ = _plant(sim)
-    step = STEP(native_step.simulator_step().address)
+    step = STEP(native_step.simulator_step(sim.integrator).address)
     y0 = sim.y.copy()
     reals[1] = np.inf
     assert step(ctx.ctypes.data, 0.0, 1e-3) == 3  # a non-finite torque
