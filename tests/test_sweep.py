@@ -99,7 +99,9 @@ def test_default_metrics_on_a_synthetic_run():
 
 # --- on a LocalCluster ------------------------------------------------------------------------
 
-DURATION = 0.5  # s simulated per point: the tests are about the sweep, not the machine
+# s simulated per point: long enough that a point is still running when the killed-worker
+# test looks for one (0.5 s took 4 ms at 120x real time, and that test found none to kill)
+DURATION = 30.0
 GRID = {"plant.contact.mu": [0.6, 0.8]}
 
 
@@ -206,7 +208,7 @@ def _kill_a_busy_worker(client, pids, done, since):
             os.kill(pids[busy[0]], signal.SIGKILL)
             done.killed = busy[0]
             return
-        time.sleep(0.05)
+        time.sleep(0.01)
 
 
 def test_a_killed_worker_and_a_rerun_lose_nothing_and_recompute_nothing(calm, fmu_dir, tmp_path, monkeypatch):
