@@ -53,7 +53,7 @@ class Bundle:
     def __init__(self, script: str):
         self.here = Path(script).resolve().parent
         manifest = self.here / MANIFEST
-        self.manifest = json.loads(manifest.read_text()) if manifest.is_file() else None
+        self.manifest = json.loads(manifest.read_text(encoding="utf-8")) if manifest.is_file() else None
         if self.manifest is None:
             return
         _prepare_environment(self.manifest)

@@ -39,7 +39,7 @@ def manifest(resources) -> dict:
     from _fmu_bundle import MANIFEST
 
     path = Path(resources or "") / MANIFEST
-    return json.loads(path.read_text()) if resources and path.is_file() else {}
+    return json.loads(path.read_text(encoding="utf-8")) if resources and path.is_file() else {}
 
 
 def complete(root: Element, declared: dict, units: dict, info: dict) -> Element:

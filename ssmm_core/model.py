@@ -174,7 +174,7 @@ def _validate(m: Model):
 def load_parameters(path=None) -> dict:
     """The parameter dictionary of a machine file (TOML); default: the shipped Cat 262C file."""
     if path is None:
-        text = resources.files(__package__).joinpath("data/cat262c.toml").read_text()
+        text = resources.files(__package__).joinpath("data/cat262c.toml").read_text(encoding="utf-8")
     else:
         with open(path, "rb") as fh:
             return tomllib.load(fh)

@@ -32,14 +32,14 @@ def write_results(out, columns, meta, terrain_planes=None):
     plant's ``terrain`` text parameter for piecewise planes)."""
     out.mkdir(parents=True, exist_ok=True)
     names = list(columns)
-    with open(out / "results.csv", "w") as fh:
+    with open(out / "results.csv", "w", encoding="utf-8") as fh:
         fh.write(",".join(f'"{n}"' for n in names) + "\n")
         np.savetxt(fh, np.column_stack([columns[n] for n in names]), fmt="%.12g", delimiter=",")
     if terrain_planes:
         meta = json.loads(json.dumps(meta))
         plant = meta.setdefault("components", {}).setdefault("plant", {}).setdefault("parameters", {})
         plant["terrain"] = terrain_text(terrain_planes)
-    (out / "run.json").write_text(json.dumps(meta))
+    (out / "run.json").write_text(json.dumps(meta), encoding="utf-8")
     return out
 
 
@@ -181,10 +181,10 @@ def test_cli_animate_html_report_and_trajectory(step_run, tmp_path, capsys):
     0.05 s of the 5 s run, the poster linked from the report, the x-y trajectory figure among the
     run's plots; user mistakes give one-line errors and exit status 2 (bad input)."""
     assert cli.main(["animate", str(step_run), "--format", "html", "--fps", "20"]) == 0
-    page = (step_run / "animation.html").read_text()
+    page = (step_run / "animation.html").read_text(encoding="utf-8")
     assert not re.search(r"""<(script|link|img|iframe)[^>]+(src|href)=""", page)  # everything inline
     assert "OrbitControls" in page and len(_page_json(step_run / "animation.html")["frames"]["time"]) == 101
-    html = report.report_single_run(step_run).read_text()
+    html = report.report_single_run(step_run).read_text(encoding="utf-8")
     assert f'<a href="animation.html"><img src="{animate.POSTER}"' in html
     assert "trajectory_xy.png" in html and (step_run / "trajectory_xy.png").exists()
     capsys.readouterr()
@@ -197,7 +197,7 @@ def test_cli_animate_html_report_and_trajectory(step_run, tmp_path, capsys):
 
 
 def _page_json(path):
-    text = path.read_text()
+    text = path.read_text(encoding="utf-8")
     m = re.search(r'<script id="scene-data" type="application/json">(.*?)</script>', text, re.S)
     return json.loads(m.group(1))
 

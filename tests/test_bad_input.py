@@ -28,7 +28,7 @@ def _main(argv, capsys):
 def _no_success(out):
     """The results folder does not exist, or its run.json does not say complete."""
     meta = out / "run.json"
-    return not out.exists() or not meta.exists() or json.loads(meta.read_text()).get("status") != "complete"
+    return not out.exists() or not meta.exists() or json.loads(meta.read_text(encoding="utf-8")).get("status") != "complete"
 
 
 #: scenario text -> (line the error names, words of the message); each run as `ssmm run FILE`
@@ -82,7 +82,7 @@ FILE_CASES = {
 def test_bad_scenario_file(case, tmp_path, capsys):
     text, line, words = FILE_CASES[case]
     path = tmp_path / "bad.toml"
-    path.write_text(text)
+    path.write_text(text, encoding="utf-8")
     out = tmp_path / "out"
     code, err = _main(["run", path, "--out", out, "--fmus", tmp_path / "no_fmus"], capsys)
     assert code == 2, err
@@ -92,9 +92,9 @@ def test_bad_scenario_file(case, tmp_path, capsys):
 
 def test_zero_normal_plane_in_a_terrain_file(tmp_path, capsys):
     terrain = tmp_path / "ground.toml"
-    terrain.write_text("[[plane]]\nnormal = [0, 0, 0]\noffset = 0\n")
+    terrain.write_text("[[plane]]\nnormal = [0, 0, 0]\noffset = 0\n", encoding="utf-8")
     path = tmp_path / "bad.toml"
-    path.write_text(GOOD + '[plant]\nterrain_file = "ground.toml"\n')  # relative to the scenario's folder
+    path.write_text(GOOD + '[plant]\nterrain_file = "ground.toml"\n', encoding="utf-8")  # relative to the scenario's folder
     code, err = _main(["run", path, "--out", tmp_path / "out", "--fmus", tmp_path], capsys)
     assert code == 2 and f"{path}:7: plant.terrain_file: {terrain}" in err, err
 
@@ -190,7 +190,7 @@ def test_contact_point_bound_by_hand():
 def test_good_values_with_units_are_accepted(tmp_path):
     path = tmp_path / "ok.toml"
     path.write_text(GOOD + '[plant]\n"contact.mu" = 0.7\ncontact.K = "1000 kN/m1.5"\ncontact_points_per_wheel = 8\n'
-                    '[pid]\ndead_time = "1500 ms"\nuse_thesis_gains = true\n')
+                    '[pid]\ndead_time = "1500 ms"\nuse_thesis_gains = true\n', encoding="utf-8")
     s = load_scenario(path)
     assert s.plant == {"contact.mu": 0.7, "contact.K": 1e6, "contact_points_per_wheel": 8}
     assert s.pid == {"dead_time": 1.5, "use_thesis_gains": True}

@@ -38,7 +38,7 @@ def _step_run(tmp_path, linear=1.0, turn=0.0, on=1.0, off=6.5, duration=8.0, ext
     text = STEP_SCENARIO.format(duration=duration, on=on, on_end=on + 1e-3, off=off, off_end=off + 1e-3,
                                 linear=linear, turn=turn, extra=extra)
     path = tmp_path / f"step_{linear}_{turn}_{len(extra)}.toml"
-    path.write_text(text)
+    path.write_text(text, encoding="utf-8")
     sc = load_scenario(path)
     if drivetrain_model:
         sc.drivetrain["model"] = drivetrain_model

@@ -356,11 +356,11 @@ def test_build_errors_are_clear(tmp_path):
     with pytest.raises(build.BuildError, match="ssmm_nonexistent"):
         build.find_scripts(["nonexistent"])
     broken = tmp_path / "ssmm_broken.py"
-    broken.write_text("import this_module_does_not_exist\n")
+    broken.write_text("import this_module_does_not_exist\n", encoding="utf-8")
     with pytest.raises(build.BuildError, match="ssmm_broken.py.*this_module_does_not_exist"):
         build.build_fmu(broken, tmp_path)
     empty = tmp_path / "ssmm_empty.py"
-    empty.write_text("x = 1\n")
+    empty.write_text("x = 1\n", encoding="utf-8")
     with pytest.raises(build.BuildError, match="Fmi2Slave"):
         build.build_fmu(empty, tmp_path)
     plain = tmp_path / "ssmm_plain.py"
@@ -370,7 +370,7 @@ def test_build_errors_are_clear(tmp_path):
         class SsmmPlain(Fmi2Slave):
             def do_step(self, t, h):
                 return True
-    '''))
+    '''), encoding="utf-8")
     with pytest.raises(build.BuildError, match="SsmmPlain does not derive from SsmmSlave"):
         build.build_fmu(plain, tmp_path)
     # what the variables declare at registration (SsmmSlave.add) is checked by SsmmSlave.to_xml
@@ -395,7 +395,7 @@ def test_build_errors_are_clear(tmp_path):
 
             def step(self, t, h):
                 return None
-    '''))
+    '''), encoding="utf-8")
     with pytest.raises(build.BuildError) as err:
         build.build_fmu(undeclared, tmp_path)
     message = str(err.value)
@@ -419,7 +419,7 @@ def test_helper_modules_next_to_script_are_bundled(tmp_path):
     (src / "_ssmm_test_base.py").write_text(textwrap.dedent('''
         def advance(y, h):
             return y + h
-    '''))
+    '''), encoding="utf-8")
     (src / "ssmm_helper_user.py").write_text(textwrap.dedent('''
         import os
         import sys
@@ -437,7 +437,7 @@ def test_helper_modules_next_to_script_are_bundled(tmp_path):
 
             def step(self, t, h):
                 self.values["y"] = advance(self.values["y"], h)
-    '''))
+    '''), encoding="utf-8")
     fmu = build.build_fmu(src / "ssmm_helper_user.py", tmp_path / "out")
     with zipfile.ZipFile(fmu) as zf:
         assert "resources/_ssmm_test_base.py" in zf.namelist()

@@ -102,7 +102,7 @@ def _ecos_scenario(key, path):
         {rows}
           </ecos:action>
         </ecos:Scenario>
-        """))
+        """), encoding="utf-8")
 
 
 def _read_ecos_csv(path):
@@ -157,7 +157,7 @@ def test_twenty_plant_runs_exit_cleanly(fmus, host, request, tmp_path):  # noqa:
     """Exit: 20 processes that each run the plant FMU all exit 0 (none aborts in teardown)."""
     plant = str(fmus["dynamics"]["path"])
     if host == "fmpy":
-        (tmp_path / "run.py").write_text(_FMPY_RUN)
+        (tmp_path / "run.py").write_text(_FMPY_RUN, encoding="utf-8")
         cmd = [sys.executable, str(tmp_path / "run.py"), plant]
     elif host == "fmusim":
         cmd = [request.getfixturevalue("fmusim"), "--interface-type", "cs", "--stop-time", "0.05",
@@ -195,7 +195,7 @@ def test_host_ssmm_core_does_not_replace_the_bundled_one(fmus, tmp_path):  # noq
     stub = tmp_path / "stub" / "ssmm_core"
     stub.mkdir(parents=True)
     for name, text in _STUB_CORE.items():
-        (stub / name).write_text(text)
+        (stub / name).write_text(text, encoding="utf-8")
     script = textwrap.dedent(f"""
         import sys
         import ssmm_core, ssmm_core.drivetrain
@@ -222,7 +222,7 @@ def _broken_numba(folder):
     """A site-packages folder whose numba fails to import (its llvmlite is 'missing')."""
     (folder / "numba").mkdir(parents=True)
     (folder / "numba" / "__init__.py").write_text(
-        "raise ModuleNotFoundError(\"No module named 'llvmlite'\", name='llvmlite')\n")
+        "raise ModuleNotFoundError(\"No module named 'llvmlite'\", name='llvmlite')\n", encoding="utf-8")
     return folder
 
 
@@ -311,10 +311,10 @@ def test_bundle_digest_covers_the_parameter_file(tmp_path):
     pkg = tmp_path / "ssmm_core"
     (pkg / "data").mkdir(parents=True)
     (pkg / "__pycache__").mkdir()
-    (pkg / "model.py").write_text("X = 1\n")
-    (pkg / "data" / "cat262c.toml").write_text("mu = 0.55\n")
+    (pkg / "model.py").write_text("X = 1\n", encoding="utf-8")
+    (pkg / "data" / "cat262c.toml").write_text("mu = 0.55\n", encoding="utf-8")
     before = build._digest([pkg])
     (pkg / "__pycache__" / "model.cpython-311.pyc").write_bytes(b"\0")
     assert build._digest([pkg]) == before
-    (pkg / "data" / "cat262c.toml").write_text("mu = 0.65\n")
+    (pkg / "data" / "cat262c.toml").write_text("mu = 0.65\n", encoding="utf-8")
     assert build._digest([pkg]) != before

@@ -41,7 +41,7 @@ def test_shipped_scenarios_load():
 ])
 def test_scenario_errors_name_file_and_line(tmp_path, text, line, message):
     path = tmp_path / "bad.toml"
-    path.write_text(text)
+    path.write_text(text, encoding="utf-8")
     with pytest.raises(ScenarioError, match=message) as info:
         load_scenario(path)
     assert str(info.value).startswith(f"{path}:{line}:")
@@ -62,7 +62,7 @@ def test_master_streams_results(fmu_dir, tmp_path):
     v = data["plant.base.velocity_world.x"]
     assert v[-1] > 0.5  # it drives
     assert (tmp_path / "run.json").exists() and (tmp_path / "scenario.toml").exists()
-    lines = res.csv.read_text().splitlines()
+    lines = res.csv.read_text(encoding="utf-8").splitlines()
     assert lines[0].startswith('"time","joystick.accelerator"')
     assert {len(line.split(",")) for line in lines} == {len(lines[0].split(","))}
     # numbers carry 12 significant digits: the inputs come back as the scenario gave them
@@ -119,7 +119,7 @@ def test_piecewise_terrain_scenario_runs_through_the_fmus(fmu_dir, tmp_path):
     s.duration = 0.5
     res = experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)
     assert not (tmp_path / "terrain.toml").exists()
-    text = json.loads((tmp_path / "run.json").read_text())["components"]["plant"]["parameters"]["terrain"]
+    text = json.loads((tmp_path / "run.json").read_text(encoding="utf-8"))["components"]["plant"]["parameters"]["terrain"]
     planes = parse_terrain(text).planes
     assert len(planes) == len(s.terrain_planes) and planes[1, 3] == pytest.approx(0.05)  # offset 5 cm
     data = regress.read_csv(res.csv)

@@ -21,7 +21,7 @@ pytest.importorskip("fmpy")
 
 
 def _rows(csv_path):
-    lines = csv_path.read_text().splitlines() or [""]
+    lines = csv_path.read_text(encoding="utf-8").splitlines() or [""]
     return lines[0].split(","), [line.split(",") for line in lines[1:]]
 
 
@@ -31,8 +31,8 @@ def test_sigint_stops_a_run_at_a_communication_point(fmu_dir, tmp_path):
     # a long run: the co-simulation goes at tens of times real time, the 14 s scenario may end
     # before the file is polled
     scenario = tmp_path / "straight.toml"
-    scenario.write_text((SCENARIO_DIR / "straight.toml").read_text()
-                        .replace('duration = "14 s"', 'duration = "600 s"'))
+    scenario.write_text((SCENARIO_DIR / "straight.toml").read_text(encoding="utf-8")
+                        .replace('duration = "14 s"', 'duration = "600 s"'), encoding="utf-8")
     proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "run", str(scenario), "--no-plots",
                              "--fmus", str(fmu_dir), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -63,13 +63,13 @@ def test_sigint_stops_a_run_at_a_communication_point(fmu_dir, tmp_path):
     step = 1e-3  # the straight scenario's communication step
     assert seen <= times[-1] < 600.0
     assert abs(times[-1] / step - round(times[-1] / step)) < 1e-6  # a communication point
-    meta = json.loads((out / "run.json").read_text())
+    meta = json.loads((out / "run.json").read_text(encoding="utf-8"))
     assert meta["status"] == "interrupted" and meta["t_end"] == pytest.approx(times[-1], abs=1e-9)
 
 
 def test_ctrl_c_while_plotting_is_exit_130_without_a_traceback(tmp_path, capsys, monkeypatch):
     """Ctrl-C outside the co-simulation (here: while the report is drawn) ends the same way."""
-    (tmp_path / "results.csv").write_text('"time"\n0\n')
+    (tmp_path / "results.csv").write_text('"time"\n0\n', encoding="utf-8")
 
     def interrupted(run_dir):
         raise KeyboardInterrupt

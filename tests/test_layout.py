@@ -41,7 +41,7 @@ def _imports(path: Path, text=None):
     package = _module_name(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
-    for node in ast.walk(ast.parse(path.read_text() if text is None else text, str(path))):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8") if text is None else text, str(path))):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield node.lineno, alias.name

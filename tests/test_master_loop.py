@@ -64,7 +64,7 @@ def _reference_run(system, scenario, fmu_dir, csv_path):
                     assert inst[c.name].fmu.doStep(float(times[k]), system.step) is None  # fmpy raises on error
                 if (k + 1) % every == 0:
                     row(k + 1)
-            csv_path.write_text("\n".join(lines) + "\n")
+            csv_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
         finally:
             for i in inst.values():
                 i.close()
@@ -77,7 +77,7 @@ def test_compiled_loop_equals_a_python_master_over_fmpy(name, fmu_dir, tmp_path)
     run = experiment.run_scenario(scenario, tmp_path / "loop", fmu_dir, progress=False)
     system = experiment.system_for(scenario, tmp_path)
     _reference_run(system, scenario, fmu_dir, tmp_path / "reference.csv")
-    ours, reference = run.csv.read_text().splitlines(), (tmp_path / "reference.csv").read_text().splitlines()
+    ours, reference = run.csv.read_text(encoding="utf-8").splitlines(), (tmp_path / "reference.csv").read_text(encoding="utf-8").splitlines()
     assert len(ours) == len(reference) == 1 + 1 + int(round(1.5 / scenario.record_interval))
     assert ours[0] == reference[0]
     different = [(k, a, b) for k, (a, b) in enumerate(zip(ours, reference)) if a != b]
@@ -96,7 +96,7 @@ def test_a_failing_results_writer_stops_the_run_with_its_error(fmu_dir, tmp_path
 
 
 def test_row_writer_reraises_in_the_run_thread(tmp_path):
-    with open(tmp_path / "x.csv", "w") as fh:
+    with open(tmp_path / "x.csv", "w", encoding="utf-8") as fh:
         writer = master._RowWriter(fh, 2)
         writer.put(np.array([[1.0, 2.0]]))
         fh.close()  # the writes fail in the writer's thread; the next put or the close says so

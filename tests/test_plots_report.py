@@ -50,7 +50,7 @@ def write_run(run_dir, duration, values, scenario, n_cp=None, load=0.0, contacts
                 "pid.torque": -0.5 * 3.3 * math.cos(15 * DEG) * 1034 * G}
     for name, f in {**defaults, **values}.items():
         data[:, COLUMNS.index(name)] = f(t) if callable(f) else f
-    with open(run_dir / "results.csv", "w", newline="") as fh:
+    with open(run_dir / "results.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC)
         w.writerow(COLUMNS)
         w.writerows(data.tolist())
@@ -61,7 +61,7 @@ def write_run(run_dir, duration, values, scenario, n_cp=None, load=0.0, contacts
                            "pid": {"fmu": "SsmmArmPid.fmu", "parameters": {}},
                            "drivetrain": {"fmu": "SsmmDrivetrain.fmu", "parameters": {}}},
             "wall_time": 1.0, "real_time_factor": duration / 1.0}
-    (run_dir / "run.json").write_text(json.dumps(meta))
+    (run_dir / "run.json").write_text(json.dumps(meta), encoding="utf-8")
     if contacts:
         n = 32 if n_cp is None else n_cp
         cp = np.zeros((len(t), 4, n + 1))
@@ -253,7 +253,7 @@ def test_write_report_html(tmp_path):
     write_run(tmp_path / "turn", 13.0, turn_values(-37.0), "turn")
     out = report.write_report(tmp_path)
     assert out == tmp_path / "report.html"
-    text = out.read_text()
+    text = out.read_text(encoding="utf-8")
     for row in report.validation_rows(tmp_path):
         assert f"<td>{html.escape(row.what)}</td>" in text
     assert "run not present" in text and "straight_cp64" in text and "real-time factor" in text
@@ -265,7 +265,7 @@ def test_write_report_html(tmp_path):
 def test_report_single_run(tmp_path):
     run_dir = write_run(tmp_path / "r", 13.0, turn_values(-37.0), "turn")
     out = report.report_single_run(run_dir)
-    text = out.read_text()
+    text = out.read_text(encoding="utf-8")
     assert out == run_dir / "report.html"
     assert "in-place turn rate, unloaded" in text and "run not present" not in text
     assert '<img src="fig4_3_turn_rate.png"' in text and (run_dir / "fig4_3_turn_rate.png").exists()

@@ -123,7 +123,7 @@ def test_fmpys_simulate_ssp_fails_at_the_first_step(archives):
 
 def test_read_ssp_refuses_what_it_cannot_run(tmp_path, fmu_dir):
     bad = tmp_path / "bad.ssp"
-    bad.write_text("not a zip")
+    bad.write_text("not a zip", encoding="utf-8")
     with pytest.raises(ssp.SspError, match="not an SSP archive"):
         ssp.read_ssp(bad)
     from harness.cosim.system import ssmm_system
@@ -196,7 +196,7 @@ def _ecos_cli_run(ecos, path, stop, folder):
                    + "</ecos:component>" for c, vs in components.items())
     config.write_text('<?xml version="1.0" encoding="UTF-8"?><ecos:CsvConfig xmlns:ecos='
                       '"http://github.com/Ecos-platform/libecos/resources/schema/CsvConfig" decimationFactor='
-                      f'"{int(round(SAMPLE / 0.001))}"><ecos:components>{body}</ecos:components></ecos:CsvConfig>')
+                      f'"{int(round(SAMPLE / 0.001))}"><ecos:components>{body}</ecos:components></ecos:CsvConfig>', encoding="utf-8")
     run = subprocess.run([ecos, "simulate", "--path", str(path), "--stopTime", repr(stop), "--stepSize", "0.001",
                           "--parameterSet", ssp.PARAMETER_SET, "--csvConfig", str(config)],
                          capture_output=True, text=True, timeout=900, cwd=folder)

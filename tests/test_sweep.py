@@ -72,12 +72,12 @@ def test_apply_point_sets_the_fmu_overrides_and_the_load(tmp_path):
 def test_check_grid_sends_a_terrain_file_as_text(tmp_path):
     """Workers need not see the client's disk: the grid's scenarios carry the terrain itself."""
     ground = tmp_path / "ground.toml"
-    ground.write_text("[[plane]]\nnormal = [0, 0, 1]\noffset = 0.1\n")
+    ground.write_text("[[plane]]\nnormal = [0, 0, 1]\noffset = 0.1\n", encoding="utf-8")
     path = tmp_path / "s.toml"
-    path.write_text('duration = "1 s"\n[plant]\nterrain_file = "ground.toml"\n')
+    path.write_text('duration = "1 s"\n[plant]\nterrain_file = "ground.toml"\n', encoding="utf-8")
     scenarios = sweep.check_grid(path, {"load_mass": [0, "0.4 t"]}, duration="500 ms")
     assert [s.load_mass for s in scenarios] == [0.0, 400.0] and scenarios[0].duration == 0.5
-    assert scenarios[1].plant == {"terrain": ground.read_text()}
+    assert scenarios[1].plant == {"terrain": ground.read_text(encoding="utf-8")}
 
 
 def test_default_metrics_on_a_synthetic_run():

@@ -99,7 +99,7 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
         (out_dir / name).unlink(missing_ok=True)
     system = system_for(scenario, out_dir, contact_points, step)
     if scenario.text or scenario.source:
-        (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text())
+        (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
     n_cp = system.component("plant").parameters.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
     return run_system(system, scenario, fmu_dir, out_dir, progress=progress,
                       label=f"{scenario.name} ({n_cp} contact points/wheel)")

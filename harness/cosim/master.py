@@ -305,7 +305,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         csv_path = out_dir / "results.csv"
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
-        with open(csv_path, "w", newline="") as fh:
+        with open(csv_path, "w", newline="", encoding="utf-8") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
             writer = _RowWriter(fh, len(header))
             try:
@@ -405,4 +405,4 @@ def _write_metadata(out_dir, system, scenario, result, status="complete", **extr
         "wall_time": result.wall_time if result else None,
         "real_time_factor": result.real_time_factor if result else None,
     }
-    (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str))
+    (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")

@@ -83,7 +83,7 @@ def self_contained(system: System, scenario) -> System:
     for comp in system.components:
         params = dict(comp.parameters)
         if params.get("terrain_file"):
-            params["terrain"] = Path(params.pop("terrain_file")).read_text()
+            params["terrain"] = Path(params.pop("terrain_file")).read_text(encoding="utf-8")
         components.append(dataclasses.replace(comp, parameters=params))
     fed = tuple(Connection(("signals", name), target)
                 for name, (_, targets) in system.inputs.items() for target in targets)

@@ -127,9 +127,9 @@ def _stage(tmp: Path, script: Path, manifest: dict) -> list[Path]:
     shutil.copytree(CORE_DIR, core, ignore=shutil.ignore_patterns(
         "__pycache__", "*.pyc", "*.nbi", "*.nbc", "*.so.tmp"))
     req = tmp / "requirements.txt"
-    req.write_text("\n".join(REQUIREMENTS) + "\n")
+    req.write_text("\n".join(REQUIREMENTS) + "\n", encoding="utf-8")
     files = [core, req, *helper_modules(script)]
-    (tmp / MANIFEST).write_text(json.dumps({**manifest, "digest": _digest([script, *files])}, indent=1))
+    (tmp / MANIFEST).write_text(json.dumps({**manifest, "digest": _digest([script, *files])}, indent=1), encoding="utf-8")
     return [*files, tmp / MANIFEST]
 
 

@@ -33,7 +33,7 @@ def load_run(run_dir) -> dict:
     data = read_csv(run_dir / "results.csv")
     run = {name: data[name] for name in data.dtype.names}
     meta_path = run_dir / "run.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
     plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
     run.update(meta=meta, dir=run_dir, name=run_dir.name,
                n_cp=int(plant.get("contact_points_per_wheel", DEFAULT_CP)),

@@ -390,7 +390,7 @@ def write_report(set_dir, out=None) -> Path:
     images = [Path(p).resolve() for p in images]
     rows = rows_for(runs)
     out.write_text(_html("SSMM validation against the thesis (chapter 4)", rows, runs, images, base,
-                         _configurations_section(set_dir, rows)))
+                         _configurations_section(set_dir, rows)), encoding="utf-8")
     return out
 
 
@@ -431,5 +431,5 @@ def report_single_run(run_dir) -> Path:
     from harness.results.animate import report_section
 
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
-                         images, run_dir.resolve(), report_section(run_dir)))
+                         images, run_dir.resolve(), report_section(run_dir)), encoding="utf-8")
     return out

@@ -32,7 +32,7 @@ ABS_FLOOR = 1e-9  #: SI units: an excess below it is round-off, not a difference
 
 
 def _write_csv(path, columns: dict):
-    with open(path, "w", newline="") as fh:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC)
         writer.writerow(list(columns))
         writer.writerows(np.column_stack(list(columns.values())).tolist())
@@ -59,7 +59,7 @@ def update_references(fmu_dir, names=SCENARIOS, ref_dir=REFERENCE_DIR) -> list[P
         _write_csv(folder / f"{name}_in.csv", {"time": rows["time"], **{s: rows[s] for s in INPUT_SIGNALS}})
         (folder / f"{name}_ref.opt").write_text(
             f"StartTime, 0.0\nStopTime, {scenario.duration!r}\nStepSize, {scenario.step!r}\n"
-            f"RelTol, {BAND_HEIGHT!r}\n")
+            f"RelTol, {BAND_HEIGHT!r}\n", encoding="utf-8")
         written += [ref, folder / f"{name}_in.csv", folder / f"{name}_ref.opt"]
     return written
 

@@ -101,7 +101,7 @@ def check_grid(scenario_name, parameters: dict, duration=None) -> list:
     if duration is not None:
         set_value(base, "duration", duration, f"--duration {duration}")
     if base.plant.get("terrain_file"):
-        base.plant.setdefault("terrain", Path(base.plant.pop("terrain_file")).read_text())
+        base.plant.setdefault("terrain", Path(base.plant.pop("terrain_file")).read_text(encoding="utf-8"))
     scenarios = []
     for point in grid(parameters):
         scenario = apply_point(copy.deepcopy(base), point)
