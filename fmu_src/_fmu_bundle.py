@@ -6,20 +6,26 @@ be importable yet. :class:`Bundle` does three things, in this order:
 
 1. **Environment.** An FMU in a C/C++ host (fmusim, ecos, a Modelica or Simulink tool) runs in
    an interpreter the host's process embeds, which sees only its installation's own
-   site-packages, not the (virtual) environment the FMU was built in. The build environment's
-   site-packages folders (recorded in the manifest) are put first on ``sys.path`` when the
-   interpreter is embedded and of the recorded Python version, so the packages the FMU was
-   built with are found; ``$SSMM_FMU_SITE_PACKAGES`` (folders separated by ``os.pathsep``)
-   replaces the recorded list in any host. In a Python host the host's own environment is used,
-   with the recorded folders only as a fallback for a missing package. A package that still
-   cannot be imported is reported (stderr and the exception pythonfmu logs through the FMI
-   logger) naming the module, the interpreter and what to set.
+   site-packages, not the (virtual) environment the FMU was built in. The native loader
+   (``native/fmi2_loader.c``) chose that interpreter and says how (``ssmm_loader_resolution``).
+   Put first on ``sys.path``, in this order of precedence: ``$SSMM_FMU_SITE_PACKAGES`` (folders
+   separated by ``os.pathsep``, in any host); the site-packages of the Python the loader found on
+   PATH; the build environment's (recorded in the manifest) when the interpreter is embedded and
+   of the recorded Python version. In a Python host the host's own environment is used, with the
+   recorded folders only as a fallback for a missing package. What was chosen and why is
+   returned as a note the slave logs through the FMI logger. A package that still cannot be
+   imported is reported (stderr and the exception pythonfmu logs through the FMI logger) naming
+   the module, the interpreter and what to set.
 2. **Own code.** The bundled ``ssmm_core`` and ``_slave_base`` are imported under private names
    (``ssmm_core_<digest>``): an FMU always runs the physics it was built with, never a
    ``ssmm_core`` the host has imported, and two FMU versions can share a process. The package is
    first copied once per digest to ``$SSMM_CACHE_DIR`` (default ``~/.cache/ssmm``) so numba's
    compile cache, which is keyed on the source path, survives the FMU's extraction to a new
-   folder; if that folder is not writable the package is imported in place.
+   folder; if that folder is not writable the package is imported in place. The copy includes
+   the compiled code ``ssmm build`` shipped (``ssmm_core/__pycache__``, numba's cache of this very
+   code for the build machine's CPU, described by ``ssmm_compiled.json`` there): where it fits
+   this CPU the first instantiation loads it instead of compiling for minutes; where it does not
+   the note says so, with the time the compile took at build.
 3. **Exit.** In an FMU built without the native loader (no C compiler at build time; such an FMU
    loads only in Python hosts), pythonfmu 0.7's wrapper writes to freed memory at process exit
    (see ``native/fmi2_loader.c``, which fixes this in every host); here an ``atexit`` handler
@@ -42,8 +48,11 @@ import tempfile
 from pathlib import Path
 
 MANIFEST = "ssmm_fmu.json"
+#: what ``ssmm build`` writes beside the compiled code it ships (CPU, numba version, compile time)
+COMPILED = "ssmm_compiled.json"
 #: the packages the FMU scripts import (top-level module names)
 REQUIRED = ("numpy", "scipy", "numba")  # pythonfmu travels in the FMU's resources
+_code_notes: dict = {}  # private package name -> what its compiled code note said
 _finalizers: dict = {}  # wrapper binary path -> its finalizePythonInterpreter, registered at exit
 
 
@@ -54,9 +63,10 @@ class Bundle:
         self.here = Path(script).resolve().parent
         manifest = self.here / MANIFEST
         self.manifest = json.loads(manifest.read_text(encoding="utf-8")) if manifest.is_file() else None
+        self.notes: list[str] = []  # what was chosen and why, for the FMI log (SsmmSlave logs them)
         if self.manifest is None:
             return
-        _prepare_environment(self.manifest)
+        self.notes.append(_prepare_environment(self.manifest, _loader_resolution(self.here, self.manifest)))
         if not self.manifest.get("loader"):
             _finalize_at_exit(self.here, self.manifest.get("model_identifier", ""))
 
@@ -66,7 +76,7 @@ class Bundle:
             return importlib.import_module(f"ssmm_core.{module}")
         digest = self.manifest["digest"]
         return self._reporting(lambda: importlib.import_module(
-            f"{_private_package(self.here / 'ssmm_core', f'ssmm_core_{digest}', digest)}.{module}"))
+            f"{_private_package(self.here / 'ssmm_core', f'ssmm_core_{digest}', digest, self.notes)}.{module}"))
 
     def slave_base(self):
         """The bundled ``_slave_base`` module, its ``SsmmSlave.UNITS`` the bundled unit registry."""
@@ -77,6 +87,7 @@ class Bundle:
             name = f"_slave_base_{self.manifest['digest']}"
             base = self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
         base.SsmmSlave.UNITS = self.core("units")
+        base.SsmmSlave.ENVIRONMENT_NOTES = tuple(self.notes)
         return base
 
     def _reporting(self, load):
@@ -98,21 +109,56 @@ def _embedded() -> bool:
         return False
 
 
-def _prepare_environment(manifest: dict):
+def _loader_resolution(resources: Path, manifest: dict) -> dict:
+    """How the native loader chose this process's Python (``how``: python-host, SSMM_LIBPYTHON,
+    recorded, PATH; with executable, libpython, home, site_packages, tried), or {} without one."""
+    if not manifest.get("loader") or not sys.platform.startswith("linux"):
+        return {}
+    import ctypes
+
+    binary = resources.parent / "binaries" / "linux64" / f"{manifest.get('model_identifier', '')}.so"
+    try:
+        resolution = ctypes.CDLL(str(binary)).ssmm_loader_resolution  # the loaded one: same file
+    except (OSError, AttributeError):
+        return {}
+    resolution.restype = ctypes.c_char_p
+    return json.loads(resolution().decode("utf-8"))
+
+
+def _prepare_environment(manifest: dict, resolution: dict) -> str:
+    """Put the chosen site-packages first; return the note saying which Python and why."""
     python = manifest.get("python", {})
     chosen = os.environ.get("SSMM_FMU_SITE_PACKAGES")
     same_python = python.get("version") == f"{sys.version_info[0]}.{sys.version_info[1]}"
+    found_on_path = resolution.get("how") == "PATH"
     if chosen:
-        _put_first([d for d in chosen.split(os.pathsep) if d])
+        folders, why = [d for d in chosen.split(os.pathsep) if d], "SSMM_FMU_SITE_PACKAGES"
+    elif found_on_path:
+        folders = [d for d in resolution.get("site_packages", "").split(os.pathsep) if d]
+        why = f"those of {resolution.get('executable')}, found on PATH"
     elif same_python and _embedded():
-        _put_first(python.get("site_packages", []))
+        folders, why = python.get("site_packages", []), "the build environment's (resources/ssmm_fmu.json)"
+    else:
+        folders, why = [], "this Python host's own"
+    _put_first(folders)
     missing = [m for m in REQUIRED if importlib.util.find_spec(m) is None]
-    if missing and same_python and not chosen:  # a Python host without them: the build's as fallback
+    if missing and same_python and not (chosen or found_on_path):  # the build's as fallback
         sys.path.extend(d for d in python.get("site_packages", []) if d not in sys.path)
         importlib.invalidate_caches()
         missing = [m for m in REQUIRED if importlib.util.find_spec(m) is None]
     if missing:
         raise ImportError(_missing_message(manifest, missing[0]), name=missing[0])
+    return (f"Python {sys.version.split()[0]} from {sys.base_prefix}: {_how(resolution)}; packages from "
+            f"{', '.join(folders) or 'its own site-packages'} ({why})")
+
+
+def _how(resolution: dict) -> str:
+    how = resolution.get("how")
+    tried = f" (before it: {resolution['tried']})" if resolution.get("tried") else ""
+    return {"SSMM_LIBPYTHON": f"libpython {resolution.get('libpython')} from SSMM_LIBPYTHON",
+            "recorded": f"the build's Python {resolution.get('executable')}, still there",
+            "PATH": f"{resolution.get('executable')} found on PATH{tried}"}.get(
+        how, "the host process's own Python")
 
 
 def _put_first(folders):
@@ -150,13 +196,14 @@ def _cache_root() -> Path:
 
 
 def _cached_copy(src: Path, digest: str) -> Path:
-    """``src`` copied once per digest into the user cache (atomic rename); ``src`` if unwritable."""
+    """``src`` copied once per digest into the user cache (atomic rename), with the compiled code
+    shipped in its ``__pycache__``; ``src`` if unwritable."""
     try:
         target = _cache_root() / f"core-{digest}" / src.name
         if not target.is_dir():
             target.parent.parent.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(dir=target.parent.parent))
-            shutil.copytree(src, staging / src.name, ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(src, staging / src.name, ignore=shutil.ignore_patterns("*.pyc"))
             try:
                 staging.rename(target.parent)  # concurrent instances see all or nothing
             except OSError:
@@ -166,11 +213,55 @@ def _cached_copy(src: Path, digest: str) -> Path:
         return src
 
 
-def _private_package(src: Path, name: str, digest: str) -> str:
+def _compiled_code_note(folder: Path) -> str:
+    """Whether the compiled code shipped in ``folder/__pycache__`` fits this process; where numba's
+    cache goes elsewhere ($NUMBA_CACHE_DIR), the shipped files are put there first."""
+    shipped = folder / "__pycache__" / COMPILED
+    if not shipped.is_file():
+        return "no compiled code shipped with this FMU: the first instantiation compiles its kernels"
+    info = json.loads(shipped.read_text(encoding="utf-8"))
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        _seed_numba_cache_dir(folder, Path(os.environ["NUMBA_CACHE_DIR"]))
+    compiled = f"about {info.get('compile_seconds', 60):.0f} s at build"
+    try:
+        from llvmlite import binding
+        from importlib.metadata import version
+        here = binding.get_host_cpu_name(), binding.get_host_cpu_features().flatten(), version("numba")
+    except Exception as exc:  # noqa: BLE001 - numba is checked with a clear message elsewhere
+        return f"compiled code shipped, not checked ({exc!r})"
+    if os.environ.get("NUMBA_CPU_NAME") or here != (info.get("cpu"), info.get("cpu_features"), info.get("numba")):
+        return (f"the compiled code shipped is for CPU {info.get('cpu')} and numba {info.get('numba')}; this "
+                f"process has {os.environ.get('NUMBA_CPU_NAME') or here[0]} and numba {here[2]}: compiling the "
+                f"kernels once ({compiled}; cached afterwards)")
+    return f"compiled code shipped for this CPU ({here[0]}) and numba {here[2]}: loaded, not compiled"
+
+
+def _seed_numba_cache_dir(folder: Path, cache_dir: Path):
+    """Copy the shipped cache where numba looks with $NUMBA_CACHE_DIR set: a folder named after the
+    source folder and the SHA-1 of its path (numba.core.caching._CacheLocator.get_suitable_cache_subpath)."""
+    import hashlib
+
+    source_dir = os.path.abspath(folder)
+    target = cache_dir.absolute() / f"{os.path.basename(source_dir)}_{hashlib.sha1(source_dir.encode()).hexdigest()}"
+    if target.is_dir():
+        return
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        for f in (folder / "__pycache__").iterdir():
+            if f.suffix in (".nbi", ".nbc"):
+                shutil.copy2(f, target / f.name)
+    except OSError:
+        pass  # then numba compiles, as without a shipped cache
+
+
+def _private_package(src: Path, name: str, digest: str, notes: list) -> str:
     if name not in sys.modules:
         folder = _cached_copy(src, digest)
+        _code_notes[name] = _compiled_code_note(folder)
         _execute(importlib.util.spec_from_file_location(
             name, folder / "__init__.py", submodule_search_locations=[str(folder)]), name)
+    if _code_notes.get(name) and _code_notes[name] not in notes:  # pythonfmu runs a script twice
+        notes.append(_code_notes[name])
     return name
 
 

@@ -119,6 +119,8 @@ class SsmmSlave(Fmi2Slave):
     FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
     #: this FMU's ``ssmm_core.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
     UNITS = None
+    #: which Python, packages and compiled code this FMU runs with, and why (``_fmu_bundle``)
+    ENVIRONMENT_NOTES: tuple = ()
     # model-description attributes pythonfmu's to_xml reads from the class
     author = "SSMM co-simulation developers"
     license = "BSD-3-Clause"
@@ -137,6 +139,8 @@ class SsmmSlave(Fmi2Slave):
         self._read_plans: dict = {}
         self._shared = None  # the arrays registered with the native loader, kept alive
         self._native = None  # the compiled model registered with it, kept alive
+        if self.ENVIRONMENT_NOTES:  # one message: pythonfmu 0.7 passes on only the first of __init__'s
+            self.log("; ".join(self.ENVIRONMENT_NOTES))
 
     # -- variables ---------------------------------------------------------------------------
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,

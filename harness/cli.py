@@ -4,7 +4,7 @@
     ssmm list                        the shipped scenarios
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm validate                    all thesis experiments + the validation report
-    ssmm calibrate | bench | bench-core   the studies (each with its own --help)
+    ssmm calibrate | bench | bench-start | bench-core   the studies (each with its own --help)
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm animate RUN_DIR             watch a run: a 3-D page (three.js), or --format mp4|gif
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
@@ -279,6 +279,7 @@ def parser():
     for name, module, text in (
             ("calibrate", "harness.studies.calibrate", "scan the open parameters against the validation rows (ssmm_core alone)"),
             ("bench", "harness.studies.bench", "time the three-FMU co-simulation against ssmm_core alone"),
+            ("bench-start", "harness.studies.cold_start", "time the FMUs' first start in fmusim, cold and warm"),
             ("bench-core", "ssmm_core.bench", "time the physics core (derivative, aba, real-time factor; --peers)"),
             ("bench-symbolic", "ssmm_core.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.symbolic)")):
         c = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0",

@@ -4,9 +4,10 @@
  * not linked against libpython, and every Python extension module it imports needs Python's
  * symbols in the global scope. FMI hosts open an FMU with RTLD_LOCAL, so in a host that is not
  * a Python process neither holds. This loader, at the first fmi2Instantiate,
- *   1. opens libpython with RTLD_GLOBAL unless the process already has Python (a Python host):
- *      $SSMM_LIBPYTHON, else the path recorded at build time (SSMM_LIBPYTHON below), else the
- *      library's soname on the system search path;
+ *   1. unless the process already has Python (a Python host), chooses a Python (resolve_python
+ *      below: $SSMM_LIBPYTHON, the build's Python if it still exists, a python3.X on PATH),
+ *      opens its libpython with RTLD_GLOBAL and starts the interpreter with its home set
+ *      (start_python), so the standard library always matches the libpython;
  *   2. opens the wrapper beside this file and forwards every fmi2 function to it;
  *   3. registers an atexit handler that calls the wrapper's finalizePythonInterpreter while its
  *      interpreter state is still alive. Without it, pythonfmu 0.7's ELF destructor resets a
@@ -29,13 +30,21 @@
  * the same work with the checks that say what is wrong.
  */
 #define _GNU_SOURCE
+#ifdef SSMM_HAVE_PYTHON_H
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>  /* types and the PyConfig layout only: every call goes through dlsym */
+#endif
 #include <dlfcn.h>
+#include <errno.h>
+#include <fcntl.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include "fmi2Functions.h"
 
@@ -44,6 +53,12 @@
 #endif
 #ifndef SSMM_PYTHON_VERSION
 #define SSMM_PYTHON_VERSION "3"
+#endif
+#ifndef SSMM_PYTHON_HOME
+#define SSMM_PYTHON_HOME ""        /* the build's Python's base prefix (its standard library) */
+#endif
+#ifndef SSMM_PYTHON_EXECUTABLE
+#define SSMM_PYTHON_EXECUTABLE ""  /* the build's Python: its environment exists while this does */
 #endif
 #define WRAPPER_FILE "libpythonfmu-export.so"
 
@@ -179,28 +194,246 @@ static int python_in_process(void)
     return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
 }
 
-static int open_libpython(const fmi2CallbackFunctions *f, fmi2String instance)
+/* ---- which Python: resolved before the interpreter starts ----------------------------------
+ * In order: $SSMM_LIBPYTHON (home: $SSMM_PYTHONHOME, else found above the library); the build's
+ * Python recorded in the loader (SSMM_PYTHON_EXECUTABLE, SSMM_LIBPYTHON, SSMM_PYTHON_HOME) if its
+ * executable and libpython still exist; the first python3.X (then python3) on the host's PATH of
+ * the FMU's Python version whose environment has numpy, scipy and numba (asked for its libpython,
+ * home and site-packages). What was chosen and why is published to the Python side
+ * (ssmm_loader_resolution, read by fmu_src/_fmu_bundle.py, which logs it through the FMI logger). */
+#define PATH_MAX_ 4096
+static struct {
+    const char *how;                 /* "python-host", "SSMM_LIBPYTHON", "recorded", "PATH" */
+    char executable[PATH_MAX_];
+    char libpython[PATH_MAX_];
+    char home[PATH_MAX_];            /* the installation holding the standard library */
+    char site_packages[4 * PATH_MAX_];  /* the chosen Python's, ':'-separated ("PATH" only) */
+    char tried[4 * PATH_MAX_];       /* candidates refused, and why */
+} chosen = {"python-host"};
+static char resolution_json[16 * PATH_MAX_];
+
+static int exists(const char *path) { return path && *path && access(path, F_OK) == 0; }
+
+static void note_tried(const char *fmt, ...)
 {
-    const char *chosen = getenv("SSMM_LIBPYTHON");
-    const char *recorded = SSMM_LIBPYTHON;
-    if (chosen && *chosen) {
-        if (dlopen(chosen, RTLD_NOW | RTLD_GLOBAL)) return 1;
-        report(f, instance, "cannot load libpython from SSMM_LIBPYTHON=%s: %s", chosen, dlerror());
+    size_t used = strlen(chosen.tried);
+    if (used + 3 >= sizeof chosen.tried) return;
+    if (used) { strcat(chosen.tried, "; "); used += 2; }
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(chosen.tried + used, sizeof chosen.tried - used, fmt, ap);
+    va_end(ap);
+}
+
+/* The installation above libpython that holds lib/python3.X/os.py (up to three levels up). */
+static void home_above(const char *libpython, char *home, size_t n)
+{
+    char dir[PATH_MAX_], probe[PATH_MAX_ + 64];
+    snprintf(dir, sizeof dir, "%s", libpython);
+    for (int up = 0; up < 4; up++) {
+        char *slash = strrchr(dir, '/');
+        if (!slash || slash == dir) return;
+        *slash = '\0';
+        snprintf(probe, sizeof probe, "%s/lib/python" SSMM_PYTHON_VERSION "/os.py", dir);
+        if (exists(probe)) { snprintf(home, n, "%s", dir); return; }
+    }
+}
+
+/* What a candidate Python says of itself, one line each: version, libpython, base prefix,
+ * site-packages (':'-separated), missing requirements (','-separated). No single quotes. */
+static const char PROBE[] =
+    "import importlib.util as u, os, site, sys, sysconfig as c\n"
+    "v = c.get_config_var\n"
+    "n = v(\"INSTSONAME\") or v(\"LDLIBRARY\") or \"\"\n"
+    "lib = [os.path.join(d, n) for d in (v(\"LIBDIR\"), sys.base_prefix + \"/lib\")\n"
+    "       if v(\"Py_ENABLE_SHARED\") and d and n and os.path.isfile(os.path.join(d, n))]\n"
+    "sp = site.getsitepackages() + ([site.getusersitepackages()] if site.ENABLE_USER_SITE else [])\n"
+    "print(\"%d.%d\" % sys.version_info[:2]); print(lib[0] if lib else \"\"); print(sys.base_prefix)\n"
+    "print(os.pathsep.join(sp)); print(sys.executable)\n"
+    "print(\",\".join(m for m in (\"numpy\", \"scipy\", \"numba\") if u.find_spec(m) is None))\n";
+
+/* Run `exe -c PROBE`, its stdout into out; 1 if it exited 0. */
+static int ask_python(const char *exe, char *out, size_t n)
+{
+    int fd[2];
+    if (pipe(fd) != 0) return 0;
+    pid_t pid = fork();
+    if (pid < 0) { close(fd[0]); close(fd[1]); return 0; }
+    if (pid == 0) {  /* only async-signal-safe calls until exec */
+        int null = open("/dev/null", O_RDWR);
+        dup2(fd[1], 1);
+        if (null >= 0) { dup2(null, 0); dup2(null, 2); }
+        close(fd[0]);
+        char *argv[] = {(char *)exe, "-c", (char *)PROBE, NULL};
+        execv(exe, argv);
+        _exit(127);
+    }
+    close(fd[1]);
+    size_t used = 0;
+    ssize_t got;
+    while (used + 1 < n && (got = read(fd[0], out + used, n - 1 - used)) > 0) used += (size_t)got;
+    out[used] = '\0';
+    close(fd[0]);
+    int status = 0;
+    while (waitpid(pid, &status, 0) < 0 && errno == EINTR) {}
+    return WIFEXITED(status) && WEXITSTATUS(status) == 0;
+}
+
+static int take_candidate(const char *exe)
+{
+    char out[8 * PATH_MAX_];
+    if (!ask_python(exe, out, sizeof out)) { note_tried("%s: did not run", exe); return 0; }
+    char *line[6] = {0};
+    char *cursor = out;
+    for (int k = 0; k < 6; k++) {
+        line[k] = cursor;
+        char *nl = cursor ? strchr(cursor, '\n') : NULL;
+        if (!nl) { cursor = NULL; if (k < 5) line[k + 1] = NULL; break; }
+        *nl = '\0';
+        cursor = nl + 1;
+    }
+    for (int k = 0; k < 6; k++) if (!line[k]) { note_tried("%s: unreadable answer", exe); return 0; }
+    if (strcmp(line[0], SSMM_PYTHON_VERSION) != 0) {
+        note_tried("%s: Python %s, not " SSMM_PYTHON_VERSION, exe, line[0]);
         return 0;
     }
-    char first_error[1024] = "no libpython was recorded at build time";
-    if (*recorded) {
-        if (dlopen(recorded, RTLD_NOW | RTLD_GLOBAL)) return 1;
-        snprintf(first_error, sizeof first_error, "%s", dlerror());
-        const char *soname = strrchr(recorded, '/');  /* the same library elsewhere on this machine */
-        if (soname && dlopen(soname + 1, RTLD_NOW | RTLD_GLOBAL)) return 1;
+    if (!*line[1]) { note_tried("%s: no shared libpython", exe); return 0; }
+    if (*line[5]) { note_tried("%s: lacks %s", exe, line[5]); return 0; }
+    snprintf(chosen.libpython, sizeof chosen.libpython, "%s", line[1]);
+    snprintf(chosen.home, sizeof chosen.home, "%s", line[2]);
+    snprintf(chosen.site_packages, sizeof chosen.site_packages, "%s", line[3]);
+    snprintf(chosen.executable, sizeof chosen.executable, "%s", *line[4] ? line[4] : exe);
+    chosen.how = "PATH";
+    return 1;
+}
+
+static int search_path(void)
+{
+    const char *path = getenv("PATH");
+    if (!path || !*path) { note_tried("PATH is empty"); return 0; }
+    const char *names[] = {"python" SSMM_PYTHON_VERSION, "python3"};
+    for (int k = 0; k < 2; k++) {
+        for (const char *dir = path; *dir;) {
+            const char *colon = strchr(dir, ':');
+            size_t len = colon ? (size_t)(colon - dir) : strlen(dir);
+            char exe[PATH_MAX_];
+            snprintf(exe, sizeof exe, "%.*s/%s", (int)len, len ? dir : ".", names[k]);
+            if (access(exe, X_OK) == 0 && take_candidate(exe)) return 1;
+            dir += len + (colon ? 1 : 0);
+        }
     }
-    report(f, instance, "this FMU runs its model in Python " SSMM_PYTHON_VERSION " and cannot load "
-           "libpython (%s). Set SSMM_LIBPYTHON to the full path of libpython" SSMM_PYTHON_VERSION
-           ".so.1.0 of a Python " SSMM_PYTHON_VERSION " that has numpy, scipy, numba and pythonfmu "
-           "installed (python -c \"import sysconfig; print(sysconfig.get_config_var('LIBDIR'))\" "
-           "prints its folder)", first_error);
     return 0;
+}
+
+static int resolve_python(void)
+{
+    const char *lib = getenv("SSMM_LIBPYTHON"), *home = getenv("SSMM_PYTHONHOME");
+    if (lib && *lib) {
+        chosen.how = "SSMM_LIBPYTHON";
+        snprintf(chosen.libpython, sizeof chosen.libpython, "%s", lib);
+        if (home && *home) snprintf(chosen.home, sizeof chosen.home, "%s", home);
+        else home_above(lib, chosen.home, sizeof chosen.home);
+        return 1;
+    }
+    if (exists(SSMM_PYTHON_EXECUTABLE) && exists(SSMM_LIBPYTHON)) {
+        chosen.how = "recorded";
+        snprintf(chosen.executable, sizeof chosen.executable, "%s", SSMM_PYTHON_EXECUTABLE);
+        snprintf(chosen.libpython, sizeof chosen.libpython, "%s", SSMM_LIBPYTHON);
+        snprintf(chosen.home, sizeof chosen.home, "%s", SSMM_PYTHON_HOME);
+        if (home && *home) snprintf(chosen.home, sizeof chosen.home, "%s", home);
+        return 1;
+    }
+    note_tried("the build's Python %s: %s", *SSMM_PYTHON_EXECUTABLE ? SSMM_PYTHON_EXECUTABLE : "(none "
+               "recorded)", exists(SSMM_PYTHON_EXECUTABLE) ? "its libpython " SSMM_LIBPYTHON " is gone" : "gone");
+    return search_path();
+}
+
+static void json_string(char **out, char *end, const char *key, const char *value, int last)
+{
+    *out += snprintf(*out, (size_t)(end - *out), "\"%s\": \"", key);
+    for (const char *c = value; *c && *out < end - 8; c++) {
+        if (*c == '"' || *c == '\\') *(*out)++ = '\\';
+        if ((unsigned char)*c < 0x20) { *out += snprintf(*out, (size_t)(end - *out), "\\u%04x", *c); continue; }
+        *(*out)++ = *c;
+    }
+    *out += snprintf(*out, (size_t)(end - *out), "\"%s", last ? "}" : ", ");
+}
+
+/* JSON: how the loader chose the Python this process runs the FMU in (read by _fmu_bundle). */
+const char *ssmm_loader_resolution(void)
+{
+    char *out = resolution_json, *end = resolution_json + sizeof resolution_json;
+    out += snprintf(out, (size_t)(end - out), "{");
+    json_string(&out, end, "how", chosen.how, 0);
+    json_string(&out, end, "executable", chosen.executable, 0);
+    json_string(&out, end, "libpython", chosen.libpython, 0);
+    json_string(&out, end, "home", chosen.home, 0);
+    json_string(&out, end, "site_packages", chosen.site_packages, 0);
+    json_string(&out, end, "tried", chosen.tried, 1);
+    return resolution_json;
+}
+
+/* Start the interpreter with its home set, so the standard library and lib-dynload come from
+ * the installation of the libpython loaded, whatever python3 the host's PATH leads to (CPython
+ * otherwise derives its home from PATH). PyConfig.home, not PYTHONHOME: it applies to this
+ * embedded interpreter only, not to the host's environment and its child processes. pythonfmu's
+ * wrapper then finds Python initialised and uses it as it is. */
+static int start_python(void *lib, const fmi2CallbackFunctions *f, fmi2String instance)
+{
+    if (!*chosen.home) return 1;  /* unknown: pythonfmu's Py_Initialize computes it */
+#ifdef SSMM_HAVE_PYTHON_H
+    void (*init_config)(PyConfig *) = (void (*)(PyConfig *))dlsym(lib, "PyConfig_InitPythonConfig");
+    PyStatus (*set_string)(PyConfig *, wchar_t **, const char *) =
+        (PyStatus (*)(PyConfig *, wchar_t **, const char *))dlsym(lib, "PyConfig_SetBytesString");
+    PyStatus (*initialize)(const PyConfig *) = (PyStatus (*)(const PyConfig *))dlsym(lib, "Py_InitializeFromConfig");
+    void (*clear)(PyConfig *) = (void (*)(PyConfig *))dlsym(lib, "PyConfig_Clear");
+    int (*failed)(PyStatus) = (int (*)(PyStatus))dlsym(lib, "PyStatus_Exception");
+    void *(*save_thread)(void) = (void *(*)(void))dlsym(lib, "PyEval_SaveThread");
+    if (!init_config || !set_string || !initialize || !clear || !failed || !save_thread) {
+        report(f, instance, "%s lacks the PyConfig API of Python " SSMM_PYTHON_VERSION, chosen.libpython);
+        return 0;
+    }
+    PyConfig config;
+    init_config(&config);
+    config.install_signal_handlers = 0;  /* SIGINT and friends stay the host's */
+    config.parse_argv = 0;
+    PyStatus status = set_string(&config, &config.home, chosen.home);
+    if (!failed(status)) status = initialize(&config);
+    clear(&config);
+    if (failed(status)) {
+        report(f, instance, "Python " SSMM_PYTHON_VERSION " (home %s) failed to start: %s", chosen.home,
+               status.err_msg ? status.err_msg : "unknown error");
+        return 0;
+    }
+    save_thread();  /* release the GIL: pythonfmu takes it per call (PyGILState_Ensure) */
+#else  /* built without Python.h: the pre-3.8 API, deprecated but present */
+    void (*set_home)(const wchar_t *) = (void (*)(const wchar_t *))dlsym(lib, "Py_SetPythonHome");
+    wchar_t *(*decode)(const char *, size_t *) = (wchar_t *(*)(const char *, size_t *))dlsym(lib, "Py_DecodeLocale");
+    if (set_home && decode) set_home(decode(chosen.home, NULL));
+#endif
+    return 1;
+}
+
+static int open_libpython(const fmi2CallbackFunctions *f, fmi2String instance)
+{
+    if (!resolve_python()) {
+        report(f, instance, "this FMU runs its model in Python " SSMM_PYTHON_VERSION " with numpy, scipy "
+               "and numba, and found none: %s. Install them into a Python " SSMM_PYTHON_VERSION " on PATH "
+               "('pythonfmu deploy -f <fmu>' or pip), or set SSMM_LIBPYTHON to the full path of its "
+               "libpython" SSMM_PYTHON_VERSION ".so.1.0 (python -c \"import sysconfig; "
+               "print(sysconfig.get_config_var('LIBDIR'))\" prints its folder) and SSMM_FMU_SITE_PACKAGES "
+               "to its site-packages folder(s)", chosen.tried);
+        return 0;
+    }
+    void *lib = dlopen(chosen.libpython, RTLD_NOW | RTLD_GLOBAL);
+    if (!lib) {
+        const int by_variable = strcmp(chosen.how, "SSMM_LIBPYTHON") == 0;
+        report(f, instance, "cannot load libpython from %s%s: %s. Set SSMM_LIBPYTHON to the full path "
+               "of libpython" SSMM_PYTHON_VERSION ".so.1.0 of a Python " SSMM_PYTHON_VERSION " that has "
+               "numpy, scipy and numba", by_variable ? "SSMM_LIBPYTHON=" : "", chosen.libpython, dlerror());
+        return 0;
+    }
+    return start_python(lib, f, instance);
 }
 
 static int open_wrapper(const fmi2CallbackFunctions *f, fmi2String instance)
@@ -322,6 +555,18 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     return w.fmi2DoStep(i->inner, t, h, noSetPrior);
 }
 
+/* A String the wrapper could not produce (a failed Python call) is "" rather than NULL: some hosts
+ * read what they get whatever the status (the ecos CLI strlen()s it and dies with SIGSEGV). */
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[])
+{
+    if (!c || !loaded) return fmi2Error;
+    for (size_t k = 0; k < n; k++) v[k] = NULL;
+    fmi2Status s = w.fmi2GetString(((instance *)c)->inner, vr, n, v);
+    for (size_t k = 0; k < n; k++)
+        if (!v[k]) v[k] = "";
+    return s;
+}
+
 /* Every other function takes a component, which exists only once the wrapper is loaded. */
 #define FORWARD(name, params, args) \
     fmi2Status name params { \
@@ -334,7 +579,6 @@ FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
                               fmi2Boolean stopDef, fmi2Real stop), (inner, tolDef, tol, start, stopDef, stop))
 FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), (inner, vr, n, v))
 FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), (inner, vr, n, v))
-FORWARD(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]), (inner, vr, n, v))
 FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), (inner, vr, n, v))
 FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]), (inner, vr, n, v))
 FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]), (inner, vr, n, v))

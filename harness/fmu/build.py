@@ -18,7 +18,11 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
 4. builds the FMU with ``pythonfmu.builder.FmuBuilder.build_FMU`` (which writes the model
    description from the same ``to_xml``, and the slave's ``FMI_OPTIONS`` capability flags);
 5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too);
-6. runs ``fmpy.validation.validate_fmu`` and fails on any problem.
+6. runs ``fmpy.validation.validate_fmu`` and fails on any problem;
+7. ships the compiled code (:func:`ship_compiled_code`): a fresh process instantiates and steps
+   the FMU as a host would, which compiles its numba kernels into the per-user copy of its core,
+   and that cache goes into the FMU (``resources/ssmm_core/__pycache__``), so the FMU's first
+   instantiation on a machine with the build's CPU loads it instead of compiling for minutes.
 
 ``names`` on the command line select scripts: ``drivetrain``, ``ssmm_drivetrain`` or a path.
 """
@@ -29,9 +33,12 @@ import importlib.util
 import inspect
 import io
 import json
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 
@@ -46,6 +53,16 @@ DEFAULT_OUT = REPO / "build"
 #: runtime requirements written to resources/requirements.txt (read by ``pythonfmu deploy``)
 REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.58")
 MANIFEST = "ssmm_fmu.json"  # the name fmu_src/_fmu_bundle.py reads
+COMPILED = "ssmm_compiled.json"  # beside the shipped compiled code (fmu_src/_fmu_bundle.py reads it)
+#: a first instantiation, as a host makes it, in a fresh process: prints where the core was put
+_WARM_UP = """
+import sys
+from fmpy import simulate_fmu
+simulate_fmu(sys.argv[1], stop_time=0.004, step_size=0.001, output_interval=0.001)
+print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + sys.argv[2]))
+"""
+#: numba settings that would put the cache elsewhere or compile for another CPU
+_NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 
 __all__ = ["BuildError", "build_fmu", "build_all", "find_scripts", "helper_modules",
            "load_slave_class"]
@@ -133,8 +150,9 @@ def _stage(tmp: Path, script: Path, manifest: dict) -> list[Path]:
     return [*files, tmp / MANIFEST]
 
 
-def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True) -> Path:
-    """Build one FMU from ``script_path`` into ``out_dir``; return the .fmu path.
+def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True, compiled: bool = True) -> Path:
+    """Build one FMU from ``script_path`` into ``out_dir``; return the .fmu path. ``compiled``:
+    ship its compiled kernels (:func:`ship_compiled_code`).
 
     Raises :class:`BuildError` naming the script when it is missing, cannot be imported, has no
     unique slave class, declares incomplete FMI data, fails to build, or does not validate.
@@ -160,7 +178,50 @@ def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True) -> Path:
         if problems:
             raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  "
                              + "\n  ".join(problems))
+    if compiled:
+        ship_compiled_code(fmu)
     return fmu
+
+
+def ship_compiled_code(fmu: Path) -> int:
+    """Compile ``fmu``'s kernels as its first instantiation does, and pack numba's cache of them
+    into the FMU with a ``ssmm_compiled.json`` (CPU, numba version, compile time); return the
+    number of cache files shipped (0: the FMU has no compiled code, or the core was not cached).
+
+    The cache fits the same code only: numba keys it on the source file's contents (0.68+) and
+    the function's module, which is the FMU's private ``ssmm_core_<digest>`` in any host; and on
+    the CPU: another CPU compiles once (the FMU's log says so)."""
+    from importlib.metadata import version
+
+    from llvmlite import binding
+
+    with zipfile.ZipFile(fmu) as zf:
+        manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
+        if any(n.startswith("resources/ssmm_core/__pycache__/") for n in zf.namelist()):
+            return 0  # shipped already
+    with tempfile.TemporaryDirectory(prefix="ssmm_compile_") as tmp:
+        unzip = Path(tmp) / "fmu"
+        with zipfile.ZipFile(fmu) as zf:
+            zf.extractall(unzip)
+        env = {k: v for k, v in os.environ.items() if k not in _NUMBA_TARGET_VARIABLES}
+        started = time.perf_counter()
+        run = subprocess.run([sys.executable, "-c", _WARM_UP, str(unzip), manifest["digest"]],
+                             env=env, capture_output=True, text=True, encoding="utf-8")
+        seconds = time.perf_counter() - started
+        if run.returncode != 0:
+            raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels:\n"
+                             f"{run.stderr.strip()[-2000:]}")
+        cache = Path(run.stdout.strip().splitlines()[-1]) / "__pycache__"
+        files = sorted(f for f in cache.glob("*") if f.suffix in (".nbi", ".nbc")) if cache.is_dir() else []
+        if not files:
+            return 0
+        info = {"cpu": binding.get_host_cpu_name(), "cpu_features": binding.get_host_cpu_features().flatten(),
+                "numba": version("numba"), "compile_seconds": round(seconds, 1)}
+        with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as zf:
+            for f in files:
+                zf.write(f, f"resources/ssmm_core/__pycache__/{f.name}")
+            zf.writestr(f"resources/ssmm_core/__pycache__/{COMPILED}", json.dumps(info, indent=1))
+    return len(files)
 
 
 def _build(script: Path, out_dir: Path) -> Path:

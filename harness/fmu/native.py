@@ -37,7 +37,8 @@ def python_record() -> dict:
     if site.ENABLE_USER_SITE and os.path.isdir(site.getusersitepackages()):
         folders.append(site.getusersitepackages())
     return {"version": f"{sys.version_info[0]}.{sys.version_info[1]}", "prefix": sys.prefix,
-            "executable": sys.executable, "site_packages": folders, "libpython": libpython()}
+            "home": sys.base_prefix, "executable": sys.executable, "site_packages": folders,
+            "libpython": libpython()}
 
 
 def libpython() -> str:
@@ -83,15 +84,27 @@ def compile_loader(python: dict) -> bytes | None:
         return None
     with tempfile.TemporaryDirectory(prefix="ssmm_loader_") as tmp:
         out = Path(tmp) / "loader.so"
-        cmd = [*compiler, "-shared", "-fPIC", "-O2", "-Wall", f"-I{fmi2_headers()}",
+        cmd = [*compiler, "-shared", "-fPIC", "-O2", "-Wall", f"-I{fmi2_headers()}", *_python_h(python),
                f"-DSSMM_LIBPYTHON={_c_string(python['libpython'])}",
                f"-DSSMM_PYTHON_VERSION={_c_string(python['version'])}",
+               f"-DSSMM_PYTHON_HOME={_c_string(python.get('home', ''))}",
+               f"-DSSMM_PYTHON_EXECUTABLE={_c_string(python.get('executable', ''))}",
                "-o", str(out), str(LOADER_SOURCE), "-ldl", "-lpthread"]
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
             raise LoaderError(f"compiling {LOADER_SOURCE.name} failed ({shlex.join(cmd)}):\n"
                               f"{run.stderr.strip()}")
         return out.read_bytes()
+
+
+def _python_h(python: dict) -> list[str]:
+    """Compiler flags for Python.h of ``python`` (the loader reads PyConfig's layout from it), or
+    none when this Python has no headers (the loader then sets the home the pre-3.8 way)."""
+    include = sysconfig.get_paths().get("include", "")
+    if python["version"] != f"{sys.version_info[0]}.{sys.version_info[1]}" or \
+            not os.path.isfile(os.path.join(include, "Python.h")):
+        return []
+    return [f"-I{include}", "-DSSMM_HAVE_PYTHON_H"]
 
 
 def _c_string(text: str) -> str:

@@ -1,0 +1,212 @@
+"""The FMUs where users drop them: any locale, a bare environment, another Python environment,
+an empty cache, and a host that instantiates them hundreds of times.
+
+What is checked, and of which kind:
+
+* independent hosts: fmusim (the Modelica Association's reference C importer) runs the plant
+  with no ``LANG``, ``PATH=/usr/bin:/bin`` and a new, empty ``HOME``; with ``LC_ALL=C``; and
+  with a locale that is not installed. Its outputs equal those of fmusim in this process's
+  environment to 1e-9. The ecos CLI (C++) and fmpy do the same under ``LC_ALL=C``;
+* environment discovery: FMUs built in a virtual environment that is then moved away run in
+  fmusim with another environment's ``bin/`` first on PATH and no ``SSMM_*`` variable: the
+  loader finds that Python, and the FMI log says so;
+* compiled code shipped: a first instantiation with empty caches loads every numba kernel it
+  uses from the FMU's shipped cache (numba's own hit/miss counters: no kernel compiled), with
+  ``NUMBA_CACHE_DIR`` unset or set;
+* memory: 300 instantiate / 20 steps / terminate / free cycles of the plant in one fmpy process
+  grow its resident memory by less than 1 MiB (the growth is printed).
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv, write_csv
+
+from fmu_helpers import REPO, ecos, fmus, fmusim  # noqa: F401 - session fixtures
+
+pytestmark = pytest.mark.slow
+STOP = 0.05  # s: 50 plant steps
+TORQUES = {f"wheel[{k}].torque": 593.0 * (1 if k < 3 else -1) for k in range(1, 5)}
+
+
+def _inputs(tmp_path):
+    table = np.zeros(2, dtype=[("time", float)] + [(n, float) for n in TORQUES])
+    table["time"] = [0.0, STOP]
+    for name, value in TORQUES.items():
+        table[name] = value
+    write_csv(tmp_path / "in.csv", table)
+    return tmp_path / "in.csv"
+
+
+def _bare(home, **extra):
+    """A host started from a desktop menu or a service: no LANG, the system PATH, a new HOME."""
+    return {"HOME": str(home), "PATH": "/usr/bin:/bin", **extra}
+
+
+def _fmusim(fmusim, fmu, tmp_path, env, name):  # noqa: F811
+    out = tmp_path / f"{name}.csv"
+    run = subprocess.run([fmusim, "--interface-type", "cs", "--stop-time", str(STOP), "--output-interval",
+                          "0.01", "--input-file", str(_inputs(tmp_path)), "--output-file", str(out),
+                          "--logging-on", str(fmu)], capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, f"{name}: exit {run.returncode}\n{run.stdout[-3000:]}{run.stderr[-3000:]}"
+    return read_csv(out), run.stdout + run.stderr
+
+
+def _same(a, b, atol=1e-9):
+    assert a.dtype.names == b.dtype.names and len(a) == len(b)
+    for name in a.dtype.names:
+        np.testing.assert_allclose(b[name], a[name], atol=atol, rtol=atol, err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(fmus, fmusim, tmp_path_factory):  # noqa: F811
+    """The plant in fmusim, in this process's environment (its PATH leads to the build's Python)."""
+    tmp = tmp_path_factory.mktemp("reference")
+    return _fmusim(fmusim, fmus["dynamics"]["path"], tmp, dict(os.environ), "reference")[0]
+
+
+@pytest.mark.parametrize("locale", [{}, {"LC_ALL": "C"}, {"LANG": "en_US.UTF-8"}],
+                         ids=["no-LANG", "LC_ALL=C", "uninstalled-locale"])
+def test_fmusim_in_a_bare_environment(fmus, fmusim, reference, locale, tmp_path):  # noqa: F811
+    """No LANG (or LC_ALL=C, or a locale this machine lacks), PATH=/usr/bin:/bin, a new empty
+    HOME: the plant runs (the FMU reads its UTF-8 files as UTF-8 and starts its interpreter with
+    the home of its libpython, not the one PATH suggests) and gives the same numbers."""
+    home = tmp_path / "home"
+    home.mkdir()
+    ours, log = _fmusim(fmusim, fmus["dynamics"]["path"], tmp_path, _bare(home, **locale), "bare")
+    _same(reference, ours)
+    assert "the build's Python" in log and "loaded, not compiled" in log, log[-2000:]
+
+
+def test_ecos_and_fmpy_under_lc_all_c(fmus, ecos, tmp_path):  # noqa: F811
+    """LC_ALL=C in the ecos CLI (it died with SIGSEGV there) and in fmpy: exit 0, same numbers
+    as without it (ecos prints six decimals)."""
+    plant = str(fmus["dynamics"]["path"])
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "LANG", "LC_ALL")}
+    runs = {}
+    for name, extra in (("plain", {}), ("c", {"LC_ALL": "C"})):
+        folder = tmp_path / name
+        folder.mkdir()
+        run = subprocess.run([ecos, "simulate", "--path", plant, "--stopTime", "0.02", "--stepSize", "0.001"],
+                             capture_output=True, text=True, timeout=300, cwd=folder, env={**env, **extra})
+        assert run.returncode == 0, f"{name}: exit {run.returncode}: {run.stderr[-2000:]}"
+        runs[name] = (folder / "SsmmDynamics.csv").read_text(encoding="utf-8")
+    assert runs["c"] == runs["plain"]
+    code = textwrap.dedent(f"""
+        from fmpy import simulate_fmu
+        r = simulate_fmu({plant!r}, stop_time={STOP}, output_interval=0.01, start_values={TORQUES!r})
+        print(repr(float(r["base.position.x"][-1])), repr(float(r["contact.total_normal_force"][-1])))
+    """)
+    out = {name: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                                env={**env, **extra}, check=True).stdout.split()[-2:]
+           for name, extra in (("plain", {}), ("c", {"LC_ALL": "C"}))}
+    assert out["c"] == out["plain"]
+
+
+def test_moved_build_environment_finds_another_python(fmus, fmusim, reference, tmp_path):  # noqa: F811
+    """FMUs built in a virtual environment that is then moved away: fmusim, with another
+    environment's bin/ first on PATH and no SSMM_* variable, runs the plant in that Python
+    (found on PATH, asked for its libpython and site-packages) and gives the same numbers."""
+    built_in, other = tmp_path / "build-env", tmp_path / "other-env"
+    for venv in (built_in, other):
+        subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SSMM_")}
+    subprocess.run([str(built_in / "bin" / "python"), "-m", "harness.cli", "build", "--out", str(tmp_path / "fmus"),
+                    "dynamics"], check=True, capture_output=True, text=True, timeout=900, cwd=REPO,
+                   env={**env, "PYTHONPATH": str(REPO)})
+    built_in.rename(tmp_path / "moved-away")
+    home = tmp_path / "home"
+    home.mkdir()
+    bare = _bare(home, PATH=f"{other / 'bin'}:/usr/bin:/bin")
+    ours, log = _fmusim(fmusim, tmp_path / "fmus" / "SsmmDynamics.fmu", tmp_path, bare, "moved")
+    _same(reference, ours)
+    assert f"{other / 'bin'}/python3." in log and "found on PATH" in log, log[-2000:]
+    assert f"the build's Python {built_in / 'bin' / 'python'}: gone" in log, log[-2000:]
+
+
+_COLD_START = textwrap.dedent("""
+    import json, sys
+    from fmpy import simulate_fmu
+    simulate_fmu(sys.argv[1], stop_time=0.01, output_interval=0.001)
+    from numba.core.registry import CPUDispatcher
+    from numba.core.ccallback import CFunc
+    hits, compiled = 0, []
+    for name, module in list(sys.modules.items()):
+        if not name.startswith("ssmm_core_"):
+            continue
+        for attr, obj in vars(module).items():
+            if isinstance(obj, CPUDispatcher) and obj.signatures:
+                hits += sum(obj.stats.cache_hits.values())
+                compiled += [f"{name}.{attr}"] * sum(obj.stats.cache_misses.values())
+            elif isinstance(obj, CFunc):
+                hits += obj.cache_hits
+                compiled += [] if obj.cache_hits else [f"{name}.{attr}"]
+    print(json.dumps({"hits": hits, "compiled": sorted(set(compiled))}))
+""")
+
+
+@pytest.mark.parametrize("numba_cache_dir", [False, True], ids=["in-tree", "NUMBA_CACHE_DIR"])
+def test_first_instantiation_loads_the_shipped_compiled_code(fmus, numba_cache_dir, tmp_path):  # noqa: F811
+    """Empty caches (a new SSMM_CACHE_DIR, and NUMBA_CACHE_DIR unset or a new folder): the plant's
+    first instantiation and steps compile no numba kernel, they load the ones ssmm build shipped."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR")}
+    env["SSMM_CACHE_DIR"] = str(tmp_path / "ssmm-cache")
+    if numba_cache_dir:
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+    run = subprocess.run([sys.executable, "-c", _COLD_START, str(fmus["dynamics"]["path"])],
+                         capture_output=True, text=True, timeout=600, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    counts = json.loads(run.stdout.strip().splitlines()[-1])
+    assert counts["compiled"] == [] and counts["hits"] > 0, counts
+
+
+_CHURN = textwrap.dedent("""
+    import os, sys
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    path, cycles = sys.argv[1], int(sys.argv[2])
+    md = read_model_description(path)
+    unzip = extract(path)
+
+    def rss():
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    def cycle(i):
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=f"plant{i}")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        for k in range(20):
+            fmu.doStep(k * 1e-3, 1e-3)
+        fmu.terminate()
+        fmu.freeInstance()
+
+    for i in range(10):  # first use: imports, compiled code, allocator pools
+        cycle(i)
+    before = rss()
+    for i in range(cycles):
+        cycle(10 + i)
+    print(rss() - before)
+""")
+
+
+def test_instantiate_free_churn_does_not_leak(fmus):  # noqa: F811
+    """300 instantiate / 20 steps / terminate / free cycles in one fmpy process: the resident
+    memory grows by less than 1 MiB (a long calibration or sweep host re-instantiates)."""
+    cycles = 300
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    run = subprocess.run([sys.executable, "-c", _CHURN, str(fmus["dynamics"]["path"]), str(cycles)],
+                         capture_output=True, text=True, timeout=900, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    growth = int(run.stdout.strip().splitlines()[-1])
+    print(f"RSS growth over {cycles} cycles: {growth / 2**20:.3f} MiB ({growth / cycles / 1024:.2f} KiB a cycle)")
+    assert growth < 2**20, f"{growth / 2**20:.2f} MiB over {cycles} cycles"
