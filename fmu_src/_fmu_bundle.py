@@ -52,6 +52,7 @@ MANIFEST = "ssmm_fmu.json"
 COMPILED = "ssmm_compiled.json"
 #: the packages the FMU scripts import (top-level module names)
 REQUIRED = ("numpy", "scipy", "numba")  # pythonfmu travels in the FMU's resources
+_slaves: dict = {}  # (entry script, class name) -> the slave class (slave_class)
 _code_notes: dict = {}  # private package name -> what its compiled code note said
 _finalizers: dict = {}  # wrapper binary path -> its finalizePythonInterpreter, registered at exit
 
@@ -98,6 +99,38 @@ class Bundle:
             if not exc.name:
                 raise
             raise ImportError(_missing_message(self.manifest, exc.name), name=exc.name) from exc
+
+
+def slave_class(script: str, name: str):
+    """The slave class ``name`` of the FMU whose entry script is ``script``: defined in the FMU
+    script ``ssmm build`` bundled beside it as ``_slave_<script stem>.py``, imported once per
+    process and FMU version under a private name.
+
+    Why the indirection: pythonfmu 0.7's wrapper executes the entry script again at every
+    fmi2Instantiate to find the class (``findClass``), and leaks what that execution creates: a
+    whole new class, its functions and everything they hold, ~30 KB an instance. The entry
+    script ``ssmm build`` writes holds only this call, so an instantiation re-binds the same class.
+    ``findClass`` also releases a reference to the script's globals that it never took
+    (``Py_DECREF`` of ``PyModule_GetDict``'s borrowed result): the one taken here balances it."""
+    import ctypes
+
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(sys._getframe(1).f_globals))
+    script = Path(script).resolve()
+    _drop_repeated_path(str(script.parent))
+    key = (str(script), name)
+    if key not in _slaves:
+        manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
+        module = _private_module(script.parent / f"_slave_{script.stem}.py",
+                                 f"_slave_{script.stem}_{manifest['digest']}")
+        _slaves[key] = getattr(module, name)
+    return _slaves[key]
+
+
+def _drop_repeated_path(folder: str):
+    """Keep one ``folder`` on ``sys.path``: pythonfmu 0.7 inserts the resources folder again at
+    every fmi2Instantiate (300 instances: 300 entries, which every import then searches)."""
+    first = sys.path.index(folder) if folder in sys.path else -1
+    sys.path[:] = [p for i, p in enumerate(sys.path) if p != folder or i == first]
 
 
 # -- 1. environment --------------------------------------------------------------------------

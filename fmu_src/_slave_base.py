@@ -30,6 +30,7 @@ import ctypes
 import json
 import math
 import traceback
+import weakref
 from collections.abc import MutableMapping
 from pathlib import Path
 
@@ -42,6 +43,9 @@ from pythonfmu.enums import Fmi2Status
 _INTERNAL = "__ssmm_internal_state__"
 #: the mode bits of the native loader's table, per value reference (``fmi2_loader.c``: FAST_*)
 FAST_GET, FAST_SET, FAST_MARKS_STALE, FAST_LAZY = 1, 2, 4, 8
+
+
+_LOADERS: dict = {}  # FMU binary path -> its ctypes handle (one dlopen a process, not one an instance)
 
 
 class Values(MutableMapping):
@@ -121,6 +125,7 @@ class SsmmSlave(Fmi2Slave):
     UNITS = None
     #: which Python, packages and compiled code this FMU runs with, and why (``_fmu_bundle``)
     ENVIRONMENT_NOTES: tuple = ()
+    _notes_logged = False
     # model-description attributes pythonfmu's to_xml reads from the class
     author = "SSMM co-simulation developers"
     license = "BSD-3-Clause"
@@ -139,7 +144,10 @@ class SsmmSlave(Fmi2Slave):
         self._read_plans: dict = {}
         self._shared = None  # the arrays registered with the native loader, kept alive
         self._native = None  # the compiled model registered with it, kept alive
-        if self.ENVIRONMENT_NOTES:  # one message: pythonfmu 0.7 passes on only the first of __init__'s
+        if self.ENVIRONMENT_NOTES and not SsmmSlave._notes_logged:
+            # once a process, in one message: pythonfmu 0.7 passes on only the first message of
+            # __init__, and keeps every message's text alive (a leak at each instantiation)
+            SsmmSlave._notes_logged = True
             self.log("; ".join(self.ENVIRONMENT_NOTES))
 
     # -- variables ---------------------------------------------------------------------------
@@ -163,7 +171,8 @@ class SsmmSlave(Fmi2Slave):
             variability = {Fmi2Causality.parameter: Fmi2Variability.fixed}.get(
                 causality, Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete)
         setter = None if causality == Fmi2Causality.output else self._setter(name, kind, on_set, marks_stale)
-        getter = self._lazy_getter(name) if lazy else (lambda: self.values[name])
+        values = self.values  # the getters and setters hold no reference to self (see _setter)
+        getter = self._lazy_getter(name) if lazy else (lambda: values[name])
         var = kind(name, causality=causality, variability=variability, description=description,
                    getter=getter, setter=setter)
         self.register_variable(var, nested=False)
@@ -181,9 +190,11 @@ class SsmmSlave(Fmi2Slave):
         return vr
 
     def _lazy_getter(self, name):
+        slave = weakref.ref(self)
+
         def get():
-            self.refresh()
-            return self.values[name]
+            slave().refresh()
+            return slave().values[name]
         return get
 
     def _loader(self):
@@ -192,11 +203,13 @@ class SsmmSlave(Fmi2Slave):
         another platform). Per instance: FMUs in one process share this module."""
         if self.resources is None:
             return None
-        path = Path(self.resources).parent / "binaries" / "linux64" / f"{type(self).__name__}.so"
-        try:
-            return ctypes.CDLL(str(path)) if path.is_file() else None
-        except OSError:
-            return None
+        path = str(Path(self.resources).parent / "binaries" / "linux64" / f"{type(self).__name__}.so")
+        if path not in _LOADERS:
+            try:
+                _LOADERS[path] = ctypes.CDLL(path) if Path(path).is_file() else None
+            except OSError:
+                _LOADERS[path] = None
+        return _LOADERS[path]
 
     def share_buffers(self):
         """Register the Real buffer with the native loader (its fast path; a no-op without a
@@ -270,14 +283,21 @@ class SsmmSlave(Fmi2Slave):
                            md.manifest(self.resources))
 
     def _setter(self, name, kind, on_set, marks_stale):
+        """A variable's setter. It holds no strong reference to the slave (nor do the getters):
+        the variables the slave holds would otherwise make a reference cycle, and an instance
+        would be freed only by Python's cyclic collector, long after fmi2FreeInstance (a host
+        that re-instantiates would pile up instances)."""
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[kind]
+        values, stale = self.values, self._stale
+        on_set = weakref.WeakMethod(on_set) if getattr(on_set, "__self__", None) is self else (
+            on_set and (lambda f=on_set: f))
 
         def set_(value):
-            self.values[name] = convert(value)
+            values[name] = convert(value)
             if marks_stale:
-                self._stale[0] = 1
+                stale[0] = 1
             if on_set:
-                on_set()
+                on_set()()
         return set_
 
     def error(self, message):

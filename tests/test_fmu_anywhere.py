@@ -14,7 +14,8 @@ What is checked, and of which kind:
   uses from the FMU's shipped cache (numba's own hit/miss counters: no kernel compiled), with
   ``NUMBA_CACHE_DIR`` unset or set;
 * memory: 300 instantiate / 20 steps / terminate / free cycles of the plant in one fmpy process
-  grow its resident memory by less than 1 MiB (the growth is printed).
+  (after 50 that fill the allocator's pools) grow its resident memory, measured after
+  ``malloc_trim``, by less than 1 MiB (the growth is printed), and ``sys.path`` does not grow.
 """
 import json
 import os
@@ -167,14 +168,17 @@ def test_first_instantiation_loads_the_shipped_compiled_code(fmus, numba_cache_d
 
 
 _CHURN = textwrap.dedent("""
-    import os, sys
+    import ctypes, gc, os, sys
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     path, cycles = sys.argv[1], int(sys.argv[2])
     md = read_model_description(path)
     unzip = extract(path)
+    malloc_trim = ctypes.CDLL("libc.so.6").malloc_trim
 
     def rss():
+        gc.collect()
+        malloc_trim(0)  # memory in use, not what the allocator keeps cached for reuse
         with open("/proc/self/statm") as fh:
             return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
@@ -189,13 +193,15 @@ _CHURN = textwrap.dedent("""
             fmu.doStep(k * 1e-3, 1e-3)
         fmu.terminate()
         fmu.freeInstance()
+        del fmu
+        gc.collect()  # fmpy's FMU2Slave is freed only by the cyclic collector (our slave is not)
 
-    for i in range(10):  # first use: imports, compiled code, allocator pools
+    for i in range(50):  # first use: imports, compiled code, the allocator's pools filling up
         cycle(i)
     before = rss()
     for i in range(cycles):
-        cycle(10 + i)
-    print(rss() - before)
+        cycle(50 + i)
+    print(rss() - before, len(sys.path))
 """)
 
 
@@ -207,6 +213,7 @@ def test_instantiate_free_churn_does_not_leak(fmus):  # noqa: F811
     run = subprocess.run([sys.executable, "-c", _CHURN, str(fmus["dynamics"]["path"]), str(cycles)],
                          capture_output=True, text=True, timeout=900, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
-    growth = int(run.stdout.strip().splitlines()[-1])
+    growth, path_entries = map(int, run.stdout.strip().splitlines()[-1].split())
     print(f"RSS growth over {cycles} cycles: {growth / 2**20:.3f} MiB ({growth / cycles / 1024:.2f} KiB a cycle)")
     assert growth < 2**20, f"{growth / 2**20:.2f} MiB over {cycles} cycles"
+    assert path_entries < 30  # pythonfmu adds the resources folder at each instantiation; kept once

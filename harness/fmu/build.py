@@ -137,6 +137,32 @@ def helper_modules(script: Path) -> list[Path]:
                   if not p.name.startswith("__") and p.resolve() != Path(script).resolve())
 
 
+#: the FMU's entry script, in place of the script: it only binds the slave class defined in the
+#: script, bundled as ``_slave_<stem>.py`` (``_fmu_bundle.slave_class`` says why)
+_ENTRY_SCRIPT = '''{docstring}
+import os
+import sys
+
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:  # pythonfmu runs this at every instantiation
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _fmu_bundle import slave_class  # noqa: E402 - standard library only
+
+{name} = slave_class(__file__, {name!r})
+'''
+
+
+def _entry_script(tmp: Path, script: Path, cls, module_doc) -> tuple[Path, Path]:
+    """(entry script, the script as ``_slave_<stem>.py``) staged in ``tmp/entry``."""
+    folder = tmp / "entry"
+    folder.mkdir()
+    entry = folder / script.name
+    entry.write_text(_ENTRY_SCRIPT.format(docstring=repr(module_doc or cls.__doc__ or ""), name=cls.__name__),
+                     encoding="utf-8")
+    body = folder / f"_slave_{script.stem}.py"
+    shutil.copy2(script, body)
+    return entry, body
+
+
 def _stage(tmp: Path, script: Path, manifest: dict) -> list[Path]:
     """Stage the project files of ``script``'s FMU in ``tmp``; the manifest gets the digest of
     the others (the manifest itself is not part of it)."""
@@ -170,7 +196,7 @@ def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True, compiled:
         private = {script.stem, *(h.stem for h in helper_modules(script))}
         for name in set(sys.modules) - saved_modules:
             top = name.split(".")[0]
-            if top in private or top.startswith(("ssmm_core_", "_slave_base_")):
+            if top in private or top.startswith(("ssmm_core_", "_slave_base_", "_slave_")):
                 del sys.modules[name]
     if validate:
         from fmpy.validation import validate_fmu
@@ -251,8 +277,11 @@ def _build(script: Path, out_dir: Path) -> Path:
             raise BuildError(f"{script.name}: {exc}") from exc
         (docs / "index.html").write_text(description.documentation_html(
             xml, description.documentation_text(cls, module_doc)), encoding="utf-8")
+        entry, body = _entry_script(Path(tmp), script, cls, module_doc)
+        for f in project_files:  # the entry script imports what sits beside it
+            (shutil.copytree if f.is_dir() else shutil.copy2)(f, entry.parent / f.name)
         try:
-            fmu = Path(FmuBuilder.build_FMU(script, dest=out_dir, project_files=project_files,
+            fmu = Path(FmuBuilder.build_FMU(entry, dest=out_dir, project_files=[*project_files, body],
                                             documentation_folder=docs,
                                             **getattr(cls, "FMI_OPTIONS", {})))
         except Exception as exc:  # noqa: BLE001
