@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from harness.cosim.experiment import DEFAULT_FMU_DIR
-from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
+from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value, unknown_name
 
 DEFAULT_RESULTS = Path("results")
 
@@ -113,6 +113,10 @@ def cmd_animate(args):
 def cmd_regress(args):
     from harness.studies import regress
 
+    known = regress.reference_names()
+    for name in args.names or ():
+        if name not in known:
+            raise ScenarioError(unknown_name("regression reference", name, known))
     _ensure_fmus(Path(args.fmus), args.rebuild)
     if args.update:
         for path in regress.update_references(Path(args.fmus)):
@@ -286,12 +290,24 @@ def parser():
                            description=f"{text[0].upper()}{text[1:]}: the arguments go to {module} "
                            f"(ssmm {name} --help lists them).")
         c.add_argument("args", nargs=argparse.REMAINDER)
-        c.set_defaults(func=lambda a, module=module: importlib.import_module(module).main(a.args))
+        c.set_defaults(func=lambda a, module=module, name=name: _study(name, module, a.args))
     return p
 
 
+def _study(name, module, argv):
+    """Run a study's own main; its argparse names it 'ssmm NAME' in usage lines and errors."""
+    saved, sys.argv[0] = sys.argv[0], f"ssmm {name}"
+    try:
+        return importlib.import_module(module).main(argv)
+    finally:
+        sys.argv[0] = saved
+
+
 def main(argv=None):
-    args = parser().parse_args(argv)
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad command line (2): a code, not an exception
+        return exc.code if isinstance(exc.code, int) else 2
     code = 0
     try:
         args.func(args)

@@ -349,7 +349,7 @@ def print_derivative_costs(n):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, no compile-cost runs")
     parser.add_argument("--peers", action="store_true", help="only the comparison with MuJoCo and Pinocchio")
     parser.add_argument("--scaling", action="store_true", help="only the table against contact points per wheel")

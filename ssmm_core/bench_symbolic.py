@@ -202,7 +202,7 @@ def sizes(budget):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m ssmm_core.bench_symbolic", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("``", ""))
     parser.add_argument("--sizes", action="store_true", help="simplification time and expression size table")
     parser.add_argument("--budget", type=float, default=120.0, help="seconds per symbolic case (default 120)")
     args = parser.parse_args(argv)

@@ -332,18 +332,32 @@ def _digest(paths) -> str:
     return h.hexdigest()[:16]
 
 
+def _ship_or_error(fmu: Path):
+    try:
+        return ship_compiled_code(fmu)
+    except BuildError as exc:
+        return exc
+
+
 def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``); return the .fmu paths.
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
-    FMUs that did build are left in ``out_dir``).
+    FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
+    process per FMU and at most one per core.
     """
     built, errors = [], []
     for script in find_scripts(names):
         try:
-            built.append(build_fmu(script, out_dir, validate))
+            built.append(build_fmu(script, out_dir, validate, compiled=False))
         except BuildError as exc:
             errors.append(str(exc))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
+        for fmu, outcome in zip(built, pool.map(_ship_or_error, built)):
+            if isinstance(outcome, BuildError):
+                errors.append(str(outcome))
     if errors:
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))

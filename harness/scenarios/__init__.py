@@ -582,10 +582,17 @@ def find_scenario(name_or_path) -> Path:
     shipped = SCENARIO_DIR / f"{name_or_path}.toml"
     if p.suffix != ".toml" and shipped.exists():
         return shipped
-    what = "no such file" if p.suffix == ".toml" else "not a file, and not"
-    raise ScenarioError(f"no scenario {str(name_or_path)!r}: {what} one of {', '.join(list_scenarios())}"
-                        if p.suffix != ".toml" else f"no scenario {str(name_or_path)!r}: no such file "
-                        f"(shipped scenarios: {', '.join(list_scenarios())})")
+    if p.suffix == ".toml":
+        raise ScenarioError(f"no scenario {str(name_or_path)!r}: no such file "
+                            f"(shipped scenarios: {', '.join(list_scenarios())})")
+    raise ScenarioError(unknown_name("scenario", str(name_or_path), list_scenarios(), "not a file, and not"))
+
+
+def unknown_name(what: str, name: str, known, verb: str = "not") -> str:
+    """'no <what> <name>: did you mean X? <verb> one of ...' for a name that is not known."""
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"no {what} {name!r}{hint}: {verb} one of {', '.join(known)}"
 
 
 def list_scenarios() -> list[str]:

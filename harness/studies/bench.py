@@ -417,7 +417,7 @@ def _libcosim_run(path, duration, step):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("--scenario", default="straight")
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR))
     p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")

@@ -70,7 +70,7 @@ def scan_rows(setting: dict, integrator=None, configuration="default") -> list:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="ssmm calibrate", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="ssmm calibrate", description=__doc__.splitlines()[0].replace("``", ""),
                                 epilog="Example: ssmm calibrate '' 'mu=0.8,Kt=1e6,Dt=1000' 'T=1'")
     p.add_argument("settings", nargs="+",
                    help='one scan point each: comma-separated KEY=VALUE over the parameter file, KEY one of '

@@ -75,7 +75,7 @@ def measure(fmu_dir: Path, fmusim: str, compile_too: bool = False):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="ssmm bench-start", description=__doc__.split("\n\n")[0].split(": ", 1)[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].split(": ", 1)[0])
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR),
                    help="folder of the FMUs, built there if missing (default: %(default)s)")
     p.add_argument("--compile", action="store_true",

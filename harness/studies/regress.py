@@ -93,9 +93,14 @@ def check(name, fmu_dir, ref_dir=REFERENCE_DIR):
     return [row for row in compare(result, reference) if row[1] > 0]
 
 
+def reference_names(ref_dir=REFERENCE_DIR) -> list[str]:
+    """The scenarios that have a regression reference."""
+    return sorted(p.name for p in Path(ref_dir).iterdir() if (p / f"{p.name}_ref.csv").is_file())
+
+
 def check_all(fmu_dir, names=None, ref_dir=REFERENCE_DIR) -> dict:
     """Check every reference (or ``names``); print a line per scenario; return the failures."""
-    names = names or sorted(p.name for p in Path(ref_dir).iterdir() if p.is_dir())
+    names = names or reference_names(ref_dir)
     failures = {}
     for name in names:
         bad = check(name, fmu_dir, ref_dir)
