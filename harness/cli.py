@@ -171,12 +171,13 @@ def parser():
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    fmus = dict(default=str(DEFAULT_FMU_DIR), help="folder of the FMUs (default: the project's build/)")
+    fmus = dict(default=str(DEFAULT_FMU_DIR), help="folder of the FMUs, (re)built there when missing or out of "
+                f"date (default: {DEFAULT_FMU_DIR})")
 
     b = sub.add_parser("build", help="build the FMUs from fmu_src/ and validate them",
                        description="Build the plant, drivetrain, arm-PID and scenario-signal FMUs from fmu_src/ (pythonfmu, "
                        "with ssmm_core bundled) into OUT and validate each with fmpy.")
-    b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="output folder (default: build/)")
+    b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help=f"output folder (default: {DEFAULT_FMU_DIR})")
     b.add_argument("--no-validate", action="store_true", help="skip fmpy validation")
     b.add_argument("names", nargs="*", help="FMUs to build, e.g. dynamics (default: every fmu_src/ssmm_*.py)")
     b.set_defaults(func=cmd_build)

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -228,4 +229,6 @@ def test_fresh_process_imports_the_core_from_the_per_user_cache(fmus, tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     core_file = json.loads(out.stdout.strip().splitlines()[-1])
     assert core_file.startswith(str(cache))
-    assert list(cache.rglob("*.nbi")), "numba wrote no cache next to the copied core"
+    shipped = Path(core_file).parent / "__pycache__"
+    assert list(shipped.glob("*.nbi")) and (shipped / "ssmm_compiled.json").is_file(), \
+        "the copied core lacks the compiled code the FMU ships"

@@ -11,11 +11,12 @@ from ssmm_core import dynamics
 from ssmm_core.contact import terrain_text
 from ssmm_core.model import cat262c, load_parameters
 
+from harness.fmu import build
 from harness.cosim.master import RunResult, run_system
 from harness.cosim.system import FMU_FILES, System, ssmm_system
 from harness.scenarios import Scenario, ScenarioError, check_scenario, set_value
 
-DEFAULT_FMU_DIR = Path(__file__).resolve().parents[2] / "build"
+DEFAULT_FMU_DIR = build.default_fmu_dir()
 DEFAULT_CONTACT_POINTS = 32  # per wheel, the plant FMU's default (ssmm_core.plant.PlantParameters)
 
 
@@ -52,12 +53,13 @@ def with_configuration(scenario: Scenario, name: str) -> Scenario:
 
 
 def ensure_fmus(fmu_dir=DEFAULT_FMU_DIR, rebuild=False):
-    """Build the FMUs into ``fmu_dir`` if one is missing (or all, with ``rebuild``)."""
-    from harness.fmu import build
-
+    """Build the FMUs into ``fmu_dir`` if one is missing or out of date (built from other sources
+    than these: an edit, a pull), saying which and why; all of them with ``rebuild``."""
     fmu_dir = Path(fmu_dir)
-    if rebuild or not all((fmu_dir / f).exists() for f in FMU_FILES.values()):
-        print(f"building the FMUs into {fmu_dir} ...", file=sys.stderr)
+    reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values())
+    if reasons:
+        why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
+        print(f"building the FMUs into {fmu_dir} ({why}) ...", file=sys.stderr)
         build.build_all(fmu_dir)
 
 

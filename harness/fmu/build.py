@@ -46,10 +46,25 @@ import ssmm_core  # the repo's package: imported before any build puts a staging
 
 from harness.fmu import description, native
 
-REPO = Path(__file__).resolve().parents[2]
-FMU_SRC = REPO / "fmu_src"
+REPO = Path(__file__).resolve().parents[2]  # a checkout, or site-packages of an installed wheel
+FMU_SRC = REPO / "fmu_src"  # in the wheel too (pyproject.toml)
 CORE_DIR = Path(ssmm_core.__file__).resolve().parent
-DEFAULT_OUT = REPO / "build"
+
+
+def _cache_root() -> Path:
+    """The per-user cache: $SSMM_CACHE_DIR, else $XDG_CACHE_HOME/ssmm, else ~/.cache/ssmm (as the
+    FMUs' own copy of the core, fmu_src/_fmu_bundle.py)."""
+    if os.environ.get("SSMM_CACHE_DIR"):
+        return Path(os.environ["SSMM_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
+
+
+def default_fmu_dir() -> Path:
+    """Where the FMUs go by default: build/ of a checkout; for an installed package, a folder of
+    the per-user cache per ssmm version (never inside the Python installation)."""
+    if (REPO / "pyproject.toml").is_file() and (REPO / "fmu_src").is_dir():
+        return REPO / "build"
+    return _cache_root() / "fmus" / _project_version()
 #: runtime requirements written to resources/requirements.txt (read by ``pythonfmu deploy``)
 REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.58")
 MANIFEST = "ssmm_fmu.json"  # the name fmu_src/_fmu_bundle.py reads
@@ -73,6 +88,7 @@ class BuildError(RuntimeError):
 
 
 def _project_version() -> str:
+    """ssmm's version (the installed distribution's; 0.1.0 from a bare source tree)."""
     try:
         from importlib.metadata import version
         return version("ssmm")
@@ -172,11 +188,53 @@ def _stage(tmp: Path, script: Path, manifest: dict) -> list[Path]:
     req = tmp / "requirements.txt"
     req.write_text("\n".join(REQUIREMENTS) + "\n", encoding="utf-8")
     files = [core, req, *helper_modules(script)]
-    (tmp / MANIFEST).write_text(json.dumps({**manifest, "digest": _digest([script, *files])}, indent=1), encoding="utf-8")
+    digest = _digest([script, *files])
+    (tmp / MANIFEST).write_text(json.dumps({**manifest, "digest": digest, "script": script.stem,
+                                            "sources": _sources_digest(digest)}, indent=1), encoding="utf-8")
     return [*files, tmp / MANIFEST]
 
 
-def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True, compiled: bool = True) -> Path:
+def _sources_digest(bundle_digest: str) -> str:
+    """16 hex digits over everything an FMU is made of: its bundled code (``bundle_digest``), the
+    native loader's source and the build code itself. An FMU whose manifest has another value is
+    out of date (:func:`outdated`)."""
+    h = hashlib.sha256(bundle_digest.encode())
+    for path in (native.LOADER_SOURCE, Path(__file__), Path(native.__file__), Path(description.__file__)):
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def current_sources(script: Path) -> str:
+    """The sources digest an FMU built from ``script`` now would have."""
+    with tempfile.TemporaryDirectory(prefix="ssmm_digest_") as tmp:
+        _stage(Path(tmp), Path(script).resolve(), {})
+        return json.loads((Path(tmp) / MANIFEST).read_text(encoding="utf-8"))["sources"]
+
+
+def outdated(fmu_dir, fmu_names) -> dict:
+    """The FMUs of ``fmu_names`` in ``fmu_dir`` that must be (re)built, with the reason: missing,
+    unreadable, or built from other sources than those here (an edit, a pull, another version)."""
+    reasons = {}
+    for name in fmu_names:
+        path = Path(fmu_dir) / name
+        try:
+            with zipfile.ZipFile(path) as zf:
+                manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
+            script = FMU_SRC / f"{manifest['script']}.py"
+            if not script.is_file():
+                reasons[name] = f"its script {script.name} is gone"
+            elif manifest.get("sources") != current_sources(script):
+                reasons[name] = "built from other sources than these"
+        except FileNotFoundError:
+            reasons[name] = "missing"
+        except KeyError:
+            reasons[name] = "built by an earlier ssmm (no record of its sources)"
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            reasons[name] = f"unreadable ({exc.__class__.__name__})"
+    return reasons
+
+
+def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool = True) -> Path:
     """Build one FMU from ``script_path`` into ``out_dir``; return the .fmu path. ``compiled``:
     ship its compiled kernels (:func:`ship_compiled_code`).
 
@@ -184,6 +242,7 @@ def build_fmu(script_path, out_dir=DEFAULT_OUT, validate: bool = True, compiled:
     unique slave class, declares incomplete FMI data, fails to build, or does not validate.
     """
     script = Path(script_path).resolve()
+    out_dir = default_fmu_dir() if out_dir is None else out_dir
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
     try:
@@ -339,7 +398,7 @@ def _ship_or_error(fmu: Path):
         return exc
 
 
-def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Path]:
+def build_all(out_dir=None, names=None, validate: bool = True) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``); return the .fmu paths.
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
@@ -347,6 +406,7 @@ def build_all(out_dir=DEFAULT_OUT, names=None, validate: bool = True) -> list[Pa
     process per FMU and at most one per core.
     """
     built, errors = [], []
+    out_dir = default_fmu_dir() if out_dir is None else out_dir
     for script in find_scripts(names):
         try:
             built.append(build_fmu(script, out_dir, validate, compiled=False))
