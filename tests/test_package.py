@@ -34,7 +34,9 @@ def _seeded_cache(path: Path) -> Path:
 
 def test_wheel_runs_the_main_job_in_an_empty_folder(tmp_path):
     source, wheels = tmp_path / "source", tmp_path / "wheels"  # a copy: pip writes build/ into the tree
-    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(".git", "build", "results", "__pycache__", "*.egg-info"))
+    top_level = {".git", "build", "results"}
+    shutil.copytree(REPO, source, ignore=lambda folder, names: [
+        n for n in names if n == "__pycache__" or n.endswith(".egg-info") or (Path(folder) == REPO and n in top_level)])
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
                     str(wheels), str(source)], check=True, capture_output=True, text=True, timeout=600)
     venv = tmp_path / "venv"
