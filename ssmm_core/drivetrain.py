@@ -47,6 +47,18 @@ from .model import load_parameters
 _PARAMS = load_parameters()  # read once: the drivetrain's defaults and the wheel radius
 _FILE = _PARAMS["drivetrain"]
 _WHEEL_RADIUS = float(_PARAMS["wheels"]["radius"])
+
+
+def _wheel_model(wheels) -> dict:
+    """The plant's wheel as the hydrostatic drive models it: radius (m), inertia about its axle
+    (kg m^2: a solid cylinder of the file's radius, width and density) and joint friction."""
+    r, width, density = (float(wheels[k]) for k in ("radius", "width", "density"))
+    mass = math.pi * r * r * width * density
+    return {"wheel_radius": r, "wheel_inertia": 0.5 * mass * r * r,
+            "wheel_friction": float(wheels["viscous_friction"])}
+
+
+_WHEEL = _wheel_model(_PARAMS["wheels"])
 #: the drivetrain models: name -> what it is
 MODELS = {"hydrostatic": "speed-controlled hydraulic motors (joystick -> ramped wheel speed, PI, torque limit)",
           "torque": "the thesis's torque model (joystick -> ramped torque; viscous c in the wheel joints)"}
@@ -377,7 +389,11 @@ def _speed_scale(top_speed, wheel_radius, acc):
 
 # the hydrostatic drive's parameter array
 (_HD_T_MAX, _HD_RISE, _HD_FALL, _HD_TOP_SPEED, _HD_RADIUS, _HD_TURN_GAIN, _HD_SPEED_GAIN,
- _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS) = range(10)
+ _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS, _HD_WHEEL_INERTIA, _HD_WHEEL_FRICTION,
+ _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS) = range(14)
+#: the hydrostatic drive's state layout (HydrostaticDrive): its length and where each part starts
+HD_STATE_SIZE = 23
+_HD_TORQUE, _HD_TORQUE_PREV, _HD_RATE_PREV, _HD_LOAD, _HD_STEP_PREV = 6, 10, 14, 18, 22
 
 
 @njit(**JIT)
@@ -404,28 +420,89 @@ def _side(p, integral, spring, command, w_front, w_rear, dt):
     return integral, spring, 0.5 * t_side + chain, 0.5 * t_side - chain
 
 
+#: relative slack when a step is cut into internal steps: 1 ms / 0.25 ms is 4 steps, not 5
+_STEP_SLACK = 1e-9
+
+
+@njit(**JIT)
+def internal_steps(dt, internal_step):
+    """How many equal internal steps of at most ``internal_step`` make up a step ``dt`` > 0."""
+    return max(1, int(math.ceil(dt / internal_step * (1.0 - _STEP_SLACK))))
+
+
+@njit(**JIT)
+def _wheel_response(p, dt):
+    """(decay, gain) of the wheel model ``J dw/dt = T - c w - L`` over ``dt`` with T and L held:
+    ``w(dt) = decay * w(0) + gain * (T - L)`` (exact; gain -> dt / J as c -> 0)."""
+    j, c = p[_HD_WHEEL_INERTIA], p[_HD_WHEEL_FRICTION]
+    if c == 0.0:
+        return 1.0, dt / j
+    return math.exp(-c * dt / j), -math.expm1(-c * dt / j) / c
+
+
+@njit(**JIT)
+def _observe_loads(p, x, w, dt):
+    """Correct each wheel's load estimate (``x[_HD_LOAD:]``, N m) with the measured rates ``w``:
+    the load that makes the wheel model go from the last measured rate to ``w`` under the torque
+    applied over the last step, low-pass filtered over ``load_filter_steps`` steps; then predict the
+    rates at the end of this step (the plant applies ``x[_HD_TORQUE:]`` over it) into ``w``."""
+    h_prev = x[_HD_STEP_PREV]
+    if h_prev > 0.0:
+        decay, gain = _wheel_response(p, h_prev)
+        steps = p[_HD_LOAD_FILTER_STEPS]  # the filter's time constant, in steps
+        blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
+        for k in range(4):
+            raw = x[_HD_TORQUE_PREV + k] - (w[k] - decay * x[_HD_RATE_PREV + k]) / gain
+            x[_HD_LOAD + k] += blend * (raw - x[_HD_LOAD + k])
+    decay, gain = _wheel_response(p, dt)
+    for k in range(4):
+        x[_HD_RATE_PREV + k] = w[k]
+        w[k] = decay * w[k] + gain * (x[_HD_TORQUE + k] - x[_HD_LOAD + k])
+    x[_HD_STEP_PREV] = dt
+
+
+@njit(**JIT)
+def _loop_substep(p, x, w, acc, lin, trn, dt, total):
+    """One internal step of the motors' loop on the wheel model: ramp, motors and chains on the
+    model rates ``w`` (torques held over ``dt``), the model rates advanced, the torques added to
+    ``total``."""
+    right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])
+    x[0] = _ramp(x[0], right, dt, p[_HD_RISE], p[_HD_FALL])
+    x[1] = _ramp(x[1], left, dt, p[_HD_RISE], p[_HD_FALL])
+    scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
+    x[2], x[4], t0, t1 = _side(p, x[2], x[4], x[0] * scale, w[0], w[1], dt)
+    x[3], x[5], t2, t3 = _side(p, x[3], x[5], x[1] * scale, w[2], w[3], dt)
+    decay, gain = _wheel_response(p, dt)
+    for k, t in enumerate((t0, t1, t2, t3)):
+        w[k] = decay * w[k] + gain * (t - x[_HD_LOAD + k])
+        total[k] += t
+
+
 @njit(**JIT)
 def _hydro_step(p, x, acc, lin, trn, w0, w1, w2, w3, dt):
-    """The hydrostatic drive's step, state ``x`` (10,) in place (layout: HydrostaticDrive)."""
-    right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])
-    f_right = _ramp(x[0], right, dt, p[_HD_RISE], p[_HD_FALL])
-    f_left = _ramp(x[1], left, dt, p[_HD_RISE], p[_HD_FALL])
-    scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
-    i_r, s_r, t0, t1 = _side(p, x[2], x[4], f_right * scale, w0, w1, dt)
-    i_l, s_l, t2, t3 = _side(p, x[3], x[5], f_left * scale, w2, w3, dt)
-    x[0], x[1], x[2], x[3], x[4], x[5] = f_right, f_left, i_r, i_l, s_r, s_l
-    x[6], x[7], x[8], x[9] = t0, t1, t2, t3
+    """The hydrostatic drive's step, state ``x`` (HD_STATE_SIZE,) in place (HydrostaticDrive)."""
+    if dt == 0.0:
+        return
+    w = np.array([w0, w1, w2, w3])
+    _observe_loads(p, x, w, dt)
+    n = internal_steps(dt, p[_HD_INTERNAL_STEP])
+    total = np.zeros(4)
+    for _ in range(n):
+        _loop_substep(p, x, w, acc, lin, trn, dt / n, total)
+    for k in range(4):  # the mean torque of the internal steps: what the plant holds next step
+        x[_HD_TORQUE_PREV + k] = x[_HD_TORQUE + k]
+        x[_HD_TORQUE + k] = total[k] / n
 
 
 @njit(**JIT)
 def _hydro_advance(p, x, inputs, dt, torques):
-    """:meth:`HydrostaticDrive.advance`: status, ``x`` (10,) and ``torques`` (4,) in place."""
-    status = _refusal(x, 10, inputs, dt, torques)
+    """:meth:`HydrostaticDrive.advance`: status, ``x`` (HD_STATE_SIZE,) and ``torques`` (4,) in place."""
+    status = _refusal(x, HD_STATE_SIZE, inputs, dt, torques)
     if status == 0:
         _hydro_step(p, x, inputs[0], inputs[1], inputs[2], inputs[3], inputs[4], inputs[5],
                     inputs[6], dt)
         for k in range(4):
-            torques[k] = x[6 + k]
+            torques[k] = x[_HD_TORQUE + k]
     return status
 
 
@@ -444,19 +521,38 @@ class HydrostaticDrive:
     and the chain shares it between the wheels as a stiff, damped coupling of their rates,
     ``chain = chain_gain * (w_rear - w_front) + chain_spring``, ``d(chain_spring)/dt =
     chain_stiffness * (w_rear - w_front)``: front ``T_side / 2 + chain``, rear ``T_side / 2 - chain``.
-    A discrete controller sampled at the start of each step on the wheel rates ``w`` it is given
-    (in a co-simulation, the plant's outputs at that instant): the torques a step computes are
-    held over the next step, so each gain times the step over the wheel inertia (4.83 kg m^2)
-    must stay well below 1.
+    In a co-simulation the plant holds each step's torques constant and the drive sees the
+    wheel rates only at the communication points, one step late: sampled that way the loop is
+    stable only for ``speed_gain * step / J < 1`` (J the wheel inertia; 2.4 ms here) and the
+    chain's ``2 chain_gain * step / J < 1``. So a step does not sample the loop: it runs it
+    (docs/coupling.md). Each wheel is modelled as ``J dw/dt = T - c w - L`` (``wheel_inertia``,
+    ``wheel_friction``: the plant's wheel joint; L its load torque from the ground, held over a
+    step). A step from t to t + h, given the measured rates w(t):
 
-    State (plain array, 10 entries): [fraction right, fraction left, integral right, integral
-    left (N m), chain spring right, chain spring left (N m), torque x 4 (N m)], wheels in the
+    1. the load estimate of each wheel is corrected: the load that takes the model from the
+       last measured rate to w(t) under the torque applied meanwhile, low-pass filtered with a
+       time constant of ``load_filter_steps`` steps;
+    2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
+       step (the drive's current outputs);
+    3. ramp, motors and chains run in internal steps of at most ``internal_step`` on the model
+       rates from t + h to t + 2 h, and the new outputs are their mean torques, which the plant
+       holds over the next step.
+
+    With an exact model the plant's wheels then follow the internally integrated loop, whatever
+    the step; docs/coupling.md derives the bounds and checks the mismatched cases (wheels on
+    the ground) numerically.
+
+    State (plain array, :data:`HD_STATE_SIZE` entries): [fraction right, fraction left, integral
+    right, integral left (N m), chain spring right, chain spring left (N m), torque x 4 (N m,
+    the outputs), torque of the step before x 4 (N m), measured rate of the step before x 4
+    (rad/s), load estimate x 4 (N m), the step before (s; 0 before the first)], wheels in the
     order front-right, rear-right, front-left, rear-left.
     """
 
     def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, top_speed=None,
                  wheel_radius=None, turn_gain=None, speed_gain=None, integral_gain=None,
-                 chain_gain=None, chain_stiffness=None):
+                 chain_gain=None, chain_stiffness=None, wheel_inertia=None, wheel_friction=None,
+                 internal_step=None, load_filter_steps=None):
         pick = _file_default
         self.t_max = _positive("t_max", t_max)
         self.rise_rate = 1.0 / _positive("rise_time", rise_time)
@@ -468,15 +564,21 @@ class HydrostaticDrive:
         self.integral_gain = _nonnegative("integral_gain", pick("integral_gain", integral_gain))
         self.chain_gain = _nonnegative("chain_gain", pick("chain_gain", chain_gain))
         self.chain_stiffness = _nonnegative("chain_stiffness", pick("chain_stiffness", chain_stiffness))
+        self.wheel_inertia = _positive("wheel_inertia", pick("wheel_inertia", wheel_inertia))
+        self.wheel_friction = _nonnegative("wheel_friction", pick("wheel_friction", wheel_friction))
+        self.internal_step = _positive("internal_step", pick("internal_step", internal_step))
+        self.load_filter_steps = _nonnegative("load_filter_steps", pick("load_filter_steps", load_filter_steps))
         self._params = _frozen([self.t_max, self.rise_rate, self.fall_rate, self.top_speed,
                                 self.wheel_radius, self.turn_gain, self.speed_gain,
-                                self.integral_gain, self.chain_gain, self.chain_stiffness])
+                                self.integral_gain, self.chain_gain, self.chain_stiffness,
+                                self.wheel_inertia, self.wheel_friction, self.internal_step,
+                                self.load_filter_steps])
 
     def initial_state(self) -> np.ndarray:
-        return np.zeros(6 + len(WHEELS))
+        return np.zeros(HD_STATE_SIZE)
 
     def torques(self, state) -> np.ndarray:
-        return np.asarray(state, dtype=float)[6:10]
+        return np.asarray(state, dtype=float)[_HD_TORQUE:_HD_TORQUE + len(WHEELS)]
 
     def speed_commands(self, state, accelerator) -> list:
         """Wheel speed commands (rad/s) of a state's ramped fractions at ``accelerator``."""
@@ -487,8 +589,8 @@ class HydrostaticDrive:
     def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
         """The state after ``dt`` seconds: the loop sampled on ``wheel_rates`` (rad/s, 4)."""
         x = _finite_list("state", state)
-        if len(x) != 10:
-            raise ValueError(f"state must have 10 entries, got {len(x)}")
+        if len(x) != HD_STATE_SIZE:
+            raise ValueError(f"state must have {HD_STATE_SIZE} entries, got {len(x)}")
         if wheel_rates is None:
             raise ValueError("the hydrostatic drive needs the wheel rates (rad/s)")
         w = _finite_list("wheel_rates", wheel_rates)
@@ -503,7 +605,7 @@ class HydrostaticDrive:
         return out
 
     def advance(self, state, inputs, dt, torques) -> int:
-        """:meth:`step` in place, allocation-free: ``state`` (10,) and ``torques`` (4,, N m)
+        """:meth:`step` in place: ``state`` (HD_STATE_SIZE,) and ``torques`` (4,, N m)
         float64 arrays, updated; ``inputs`` float64 (7,) as :data:`INPUT_NAMES`; dt in s.
         Returns 0, or the status of a refused step (:func:`status_message`), ``state`` and
         ``torques`` unchanged."""
@@ -518,10 +620,11 @@ def _frozen(values) -> np.ndarray:
 
 
 def _file_default(name, value):
-    """``value``, or the parameter file's default of a drivetrain quantity."""
+    """``value``, or the parameter file's default of a drivetrain quantity (the wheel's radius,
+    inertia and joint friction: the machine's, ``[wheels]``)."""
     if value is not None:
         return value
-    return _WHEEL_RADIUS if name == "wheel_radius" else _FILE[name]
+    return _WHEEL.get(name, _FILE.get(name))
 
 
 def _nonnegative(name, value) -> float:
@@ -545,6 +648,10 @@ FMU_PARAMETERS = {
     "integral_gain": ("N.m/rad", float(_FILE["integral_gain"]), "Hydrostatic: integral gain of each motor's speed loop"),
     "chain_gain": ("N.m.s/rad", float(_FILE["chain_gain"]), "Hydrostatic: damping of the chain coupling a side's wheels"),
     "chain_stiffness": ("N.m/rad", float(_FILE["chain_stiffness"]), "Hydrostatic: stiffness of the chain coupling a side's wheels"),
+    "wheel_inertia": ("kg.m2", _WHEEL["wheel_inertia"], "Hydrostatic: inertia of a wheel about its axle in the drive's wheel model"),
+    "wheel_friction": ("N.m.s/rad", _WHEEL["wheel_friction"], "Hydrostatic: viscous friction of a wheel joint in the drive's wheel model (the plant's)"),
+    "internal_step": ("s", float(_FILE["internal_step"]), "Hydrostatic: longest internal step of the motors' loop within a communication step"),
+    "load_filter_steps": ("1", float(_FILE["load_filter_steps"]), "Hydrostatic: time constant of the low-pass filter of the wheel load estimates, in communication steps (0: none)"),
 }
 DEFAULT_MODEL = str(_FILE["model"])
 

@@ -53,8 +53,11 @@ FILE_CASES = {
     "nan duration": ("duration = nan\n", 1, "duration must be finite"),
     "infinite step": ('duration = 5\nstep = inf\n', 2, "step must be finite"),
     "step longer than the duration": ('duration = "2 s"\nstep = "3 s"\n', 2, "at most the duration"),
-    "record interval below the step": ('duration = 5\nstep = "2 ms"\nrecord_interval = "1 ms"\n', 2,
-                                       "at most the record_interval"),
+    # the plant's own limit (ssmm_core.simulator): refused before running, not when the plant starts
+    "plant internal step above its limit": (GOOD + '[plant]\ninternal_step = "6 ms"\n', 7,
+                                            "plant.internal_step: internal step h = 0.006 s is too large"),
+    "internal step above the limit of a soft ground": (
+        GOOD + '[plant]\ninternal_step = "2 ms"\n"contact.Dt" = 1000\n', 7, "use h <= 0.0009 s"),
     "wrong unit of a time": ('duration = "5 kg"\n', 1, "wrong unit 'kg'"),
     "a word for a number": ('duration = "five s"\n', 1, "expected a number or 'value unit'"),
     "boolean duration": ("duration = true\n", 1, "must be a number"),
@@ -115,7 +118,6 @@ FLAG_CASES = {
     "zero step": (["run", "straight", "--step", "0"], "--step 0", "step must be >="),
     "step with a wrong unit": (["run", "straight", "--step", "5 kg"], "--step 5 kg", "wrong unit 'kg'"),
     "nan step": (["run", "straight", "--step", "nan"], "--step nan", "finite"),
-    "step above the record interval": (["run", "straight", "--step", "10 ms"], "--step 10 ms", "record_interval"),
     "no contact points": (["run", "straight", "--contact-points", "0"], "--contact-points 0", "[8, 4096]"),
     "triangular wheels": (["run", "straight", "--contact-points", "3"], "--contact-points 3", "rocks from point"),
     "too many contact points": (["run", "straight", "--contact-points", "5000"], "--contact-points 5000",

@@ -91,20 +91,49 @@ def ref_motor(d, integral, e, dt_):
     return i_new, ref_clip(u, -limit, limit)
 
 
+def ref_wheel_response(d, dt_):
+    j, c = d.wheel_inertia, d.wheel_friction
+    if c == 0.0:
+        return 1.0, dt_ / j
+    return math.exp(-c * dt_ / j), -math.expm1(-c * dt_ / j) / c
+
+
 def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
+    """HydrostaticDrive's step as written in its docstring: load estimates corrected, rates
+    predicted to the step's end, the loop run on the wheel model over the next step."""
     x, w = [float(v) for v in state], [float(v) for v in wheel_rates]
+    if dt_ == 0.0:
+        return np.array(x)
+    torque, torque_prev, rate_prev, load, h_prev = x[6:10], x[10:14], x[14:18], x[18:22], x[22]
+    if h_prev > 0.0:
+        decay, gain = ref_wheel_response(d, h_prev)
+        blend = -math.expm1(-1.0 / d.load_filter_steps) if d.load_filter_steps > 0.0 else 1.0
+        for k in range(4):
+            load[k] += blend * (torque_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k])
+    decay, gain = ref_wheel_response(d, dt_)
+    rate_prev = list(w)
+    w = [decay * w[k] + gain * (torque[k] - load[k]) for k in range(4)]
+    n = max(1, int(math.ceil(dt_ / d.internal_step * (1.0 - 1e-9))))
+    sub = dt_ / n
+    fractions, integral, spring, total = x[:2], x[2:4], x[4:6], [0.0] * 4
     target = ref_side_fractions(linear, turn, d.turn_gain)
-    fractions = [ref_ramp_scalar(f, u, dt_, d.rise_rate, d.fall_rate) for f, u in zip(x[:2], target)]
     scale = d.top_speed / d.wheel_radius * ref_clip(float(accelerator), 0.0, 1.0)
-    commands = [fractions[0] * scale, fractions[0] * scale, fractions[1] * scale, fractions[1] * scale]
-    integral, spring, torque = x[2:4], x[4:6], [0.0] * 4
-    for side, (front, rear) in enumerate((dt.RIGHT, dt.LEFT)):
-        integral[side], t_side = ref_motor(d, integral[side], commands[front] - 0.5 * (w[front] + w[rear]), dt_)
-        slip = w[rear] - w[front]
-        spring[side] = ref_clip(spring[side] + d.chain_stiffness * slip * dt_, -2 * d.t_max, 2 * d.t_max)
-        chain = d.chain_gain * slip + spring[side]
-        torque[front], torque[rear] = 0.5 * t_side + chain, 0.5 * t_side - chain
-    return np.array(fractions + integral + spring + torque)
+    decay, gain = ref_wheel_response(d, sub)
+    for _ in range(n):
+        fractions = [ref_ramp_scalar(f, u, sub, d.rise_rate, d.fall_rate) for f, u in zip(fractions, target)]
+        t = [0.0] * 4
+        for side, (front, rear) in enumerate((dt.RIGHT, dt.LEFT)):
+            command = fractions[side] * scale
+            integral[side], t_side = ref_motor(d, integral[side], command - 0.5 * (w[front] + w[rear]), sub)
+            slip = w[rear] - w[front]
+            spring[side] = ref_clip(spring[side] + d.chain_stiffness * slip * sub, -2 * d.t_max, 2 * d.t_max)
+            chain = d.chain_gain * slip + spring[side]
+            t[front], t[rear] = 0.5 * t_side + chain, 0.5 * t_side - chain
+        for k in range(4):
+            w[k] = decay * w[k] + gain * (t[k] - load[k])
+            total[k] += t[k]
+    mean = [v / n for v in total]
+    return np.array(fractions + integral + spring + mean + torque + rate_prev + load + [dt_])
 
 
 # ---- random cases -------------------------------------------------------------------------------
@@ -115,16 +144,18 @@ def _joystick(rng):
             for v in rng.uniform([-0.2, -1.3, -1.3], [1.2, 1.3, 1.3])]
 
 
-def _dt(rng):
-    return float(rng.choice([0.0, 1e-3, 1e-3, 1e-2, 0.05, 0.3, 2.0]))
+def _dt(rng, longest=2.0):
+    return float(rng.choice([v for v in (0.0, 1e-4, 1e-3, 1e-3, 1e-2, 0.05, 0.3, 2.0) if v <= longest]))
 
 
 HYDRO_MODELS = [dt.HydrostaticDrive(),
                 dt.HydrostaticDrive(t_max=800.0, rise_time=0.3, fall_time=0.05, top_speed=2.0,
                                     wheel_radius=0.4, turn_gain=1.7, speed_gain=900.0,
-                                    integral_gain=5e4, chain_gain=2e3, chain_stiffness=3e5),
+                                    integral_gain=5e4, chain_gain=2e3, chain_stiffness=3e5,
+                                    wheel_inertia=2.0, wheel_friction=0.0, internal_step=1e-3,
+                                    load_filter_steps=0.0),
                 dt.HydrostaticDrive(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
-                                    chain_stiffness=0.0)]
+                                    chain_stiffness=0.0, load_filter_steps=3.0)]
 TORQUE_MODELS = [dt.Drivetrain(), dt.Drivetrain(t_max=1500.0, rise_time=0.5, fall_time=0.05),
                  dt.Drivetrain(full_scale=700.0)]
 
@@ -136,14 +167,15 @@ def _same(a, b):
 
 @pytest.mark.parametrize("k", range(len(HYDRO_MODELS)))
 def test_hydrostatic_step_and_advance_bit_identical_to_reference(k):
-    """Closed loops of 3000 steps on random inputs (wheel rates up to the motors' saturation
-    and beyond): step, advance and the reference agree to the bit at every step."""
+    """3000 steps on random inputs (wheel rates up to the motors' saturation and beyond, held
+    for 40 steps with noise): step, advance and the reference agree to the bit at every step."""
     d, rng = HYDRO_MODELS[k], np.random.default_rng(10 + k)
     ref, new, adv, torques = d.initial_state(), d.initial_state(), d.initial_state(), np.zeros(4)
     for i in range(3000):
         if i % 40 == 0:
-            joystick, step = _joystick(rng), _dt(rng)
-        rates = rng.normal(0.0, [1.0, 5.0, 40.0][i % 3], 4)
+            joystick, step = _joystick(rng), _dt(rng, 0.05)  # the reference runs its internal steps in Python
+            base = rng.normal(0.0, [1.0, 5.0, 40.0][i // 40 % 3], 4)
+        rates = base + rng.normal(0.0, 0.1, 4)  # piecewise steady: the load estimates stay finite
         ref = ref_hydro_step(d, ref, *joystick, step, rates)
         new = d.step(new, *joystick, step, rates)
         status = d.advance(adv, np.array([*joystick, *rates]), step, torques)
@@ -242,7 +274,8 @@ def test_step_still_names_the_first_bad_argument_in_the_old_order():
     assert _same(h.step(h.initial_state(), *big, 1e-3, rates), ref_hydro_step(h, h.initial_state(), *big, 1e-3, rates))
     assert _same(d.step(d.initial_state(), *big, 1e-3), ref_torque_step(d, d.initial_state(), *big, 1e-3))
     # a list state gives the same new array as the array state
-    assert _same(h.step([0.0] * 10, 0.5, 0.5, 0.5, 1e-3, rates), h.step(np.zeros(10), 0.5, 0.5, 0.5, 1e-3, rates))
+    n = dt.HD_STATE_SIZE
+    assert _same(h.step([0.0] * n, 0.5, 0.5, 0.5, 1e-3, rates), h.step(np.zeros(n), 0.5, 0.5, 0.5, 1e-3, rates))
 
 def test_models_parameters_frozen_and_jit_options_shared():
     for d in HYDRO_MODELS + TORQUE_MODELS:

@@ -103,12 +103,17 @@ def test_hydrostatic_ramp_and_speed_command():
     assert s[:2] == pytest.approx([0.25, 0.25])  # fall 0.1 s: 0.25 in 25 ms
 
 
+#: a drive whose wheel model does not move under its torques, in one internal step a step: each
+#: step then is the control law on the given rates (the drive predicts no change of them)
+_HELD_WHEELS = dict(wheel_inertia=1e15, internal_step=1e-3)
+
+
 def test_hydrostatic_loop_saturation_and_windup():
     """Equal wheel rates (no chain torque): each wheel gets clip(Kp e + I, +-t_max); I integrates
     Ki e but not while the side's torque saturates in e's direction; wheels at their command keep
     the integral's torque (hold a load)."""
     drive = drivetrain.HydrostaticDrive(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
-                                        integral_gain=1000.0, rise_time=1e-3)
+                                        integral_gain=1000.0, rise_time=1e-3, **_HELD_WHEELS)
     s = drive.initial_state()
     s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [0.0] * 4)  # fraction 1 in one step: command 4 rad/s
     assert drive.torques(s) == pytest.approx([100 * 4 + 1000 * 4 * 1e-3] * 4)
@@ -116,6 +121,7 @@ def test_hydrostatic_loop_saturation_and_windup():
         s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [0.0] * 4)
     assert drive.torques(s) == pytest.approx([1000.0] * 4)
     assert s[2:4] == pytest.approx([600.0] * 2, abs=5.0)  # 1000 - 100 * 4, not wound up
+    s[-1] = 0.0  # the step before forgotten: no load estimated from the jump of the rates to 4
     s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [4.0] * 4)  # at the command: e = 0
     assert drive.torques(s) == pytest.approx([s[2], s[2], s[3], s[3]])
     with pytest.raises(ValueError, match="wheel rates"):
@@ -126,7 +132,8 @@ def test_hydrostatic_chain_moves_torque_to_the_slower_wheel():
     """A side's two wheels at different rates: the chain torque Kc (w_rear - w_front) + spring
     goes to the slower wheel; the side's total is the motor's alone (analytic)."""
     drive = drivetrain.HydrostaticDrive(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
-                                        integral_gain=0.0, chain_gain=50.0, chain_stiffness=2000.0, rise_time=1e-3)
+                                        integral_gain=0.0, chain_gain=50.0, chain_stiffness=2000.0, rise_time=1e-3,
+                                        **_HELD_WHEELS)
     s = drive.initial_state()
     rates = [1.0, 3.0, 2.0, 2.0]  # right: front slower than rear; left: equal
     s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, rates)  # command 4 rad/s on both sides

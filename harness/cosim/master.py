@@ -288,7 +288,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                 raise RunError(f"{inst.name}: " + "; ".join(inst.errors()))
         plan, record, header = _plan(system, instances, record)
         n_steps = int(round(scenario.duration / system.step))
-        every = max(1, int(round(scenario.record_interval / system.step)))
+        every, _, _ = record_plan(system.step, scenario.record_interval)
         flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))
         chunk = every * max(1, CHUNK_STEPS // every)  # steps per compiled call: Ctrl-C and progress between
         times = np.arange(n_steps + 1) * system.step
@@ -353,6 +353,31 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         shutil.rmtree(unzip_root, ignore_errors=True)
 
 
+#: relative tolerance within which a record interval counts as a whole number of steps
+MULTIPLE_TOLERANCE = 1e-9
+
+
+def record_plan(step: float, record_interval: float):
+    """``(every, interval, note)``: a row every ``every``-th communication point, i.e. at the
+    exact multiples k * interval (s) of the interval used, and what was done, for run.json.
+    The rows lie on communication points: a record interval that is a whole number of steps is
+    kept; a step longer than the interval records at every step; any other interval becomes the
+    next whole number of steps above it (never more rows than asked for)."""
+    ratio = record_interval / step
+    if ratio <= 1.0 + MULTIPLE_TOLERANCE:
+        every = 1
+        note = "every step" if ratio > 1.0 - MULTIPLE_TOLERANCE else \
+            f"every step: the step ({step:g} s) is longer than the record interval ({record_interval:g} s)"
+    elif abs(ratio - round(ratio)) <= MULTIPLE_TOLERANCE * ratio:
+        every = int(round(ratio))
+        note = f"every {every} steps"
+    else:
+        every = int(ratio) + 1
+        note = (f"every {every} steps ({every * step:g} s): the record interval ({record_interval:g} s) "
+                f"is not a whole number of steps ({step:g} s)")
+    return every, every * step, note
+
+
 def _plan(system: System, instances: dict, record=None):
     """``(plan, record, header)``: the :class:`loop.Plan` of a run (its system inputs, connections
     and recorded outputs as ports, one per component and kind), the recorded pairs and the
@@ -395,12 +420,14 @@ def _call_error(plan, order, times) -> RunError:
 def _write_metadata(out_dir, system, scenario, result, status="complete", **extra):
     """run.json: the run's settings, its status ("complete", "interrupted", "failed") and
     timing (result None: a failed run)."""
+    every, interval, note = record_plan(system.step, scenario.record_interval)
     meta = {
         "status": status, **extra,
         "scenario": scenario.name, "description": scenario.description,
         "source": str(scenario.source) if scenario.source else None,
         "duration": scenario.duration, "communication_step": system.step,
-        "record_interval": scenario.record_interval, "load_mass": scenario.load_mass,
+        "record_interval": interval, "requested_record_interval": scenario.record_interval,
+        "recording": f"rows at t = k * {interval:g} s, {note}", "load_mass": scenario.load_mass,
         "components": {c.name: {"fmu": c.fmu, "parameters": c.parameters} for c in system.components},
         "wall_time": result.wall_time if result else None,
         "real_time_factor": result.real_time_factor if result else None,

@@ -114,6 +114,8 @@ PARAMETERS = {
         "turn_gain": Param(**_NONNEG), "speed_gain": Param(unit="N.m.s/rad", **_NONNEG),
         "integral_gain": Param(unit="N.m/rad", **_NONNEG), "chain_gain": Param(unit="N.m.s/rad", **_NONNEG),
         "chain_stiffness": Param(unit="N.m/rad", **_NONNEG),
+        "wheel_inertia": Param(unit="kg.m2", **_POSITIVE), "wheel_friction": Param(unit="N.m.s/rad", **_NONNEG),
+        "internal_step": Param(unit="s", lo=MIN_STEP), "load_filter_steps": Param(**_NONNEG),
     },
 }
 
@@ -317,8 +319,6 @@ def check_scenario(scenario) -> None:
 
     require(s.step <= s.duration, ("step", "duration"),
             f"step must be in [{_num(MIN_STEP)}, {_num(s.duration)}] s (at most the duration), got {_num(s.step)} s")
-    require(s.step <= s.record_interval, ("step", "record_interval"),
-            f"step must be at most the record_interval ({_num(s.record_interval)} s), got {_num(s.step)} s")
     require(s.record_interval <= s.duration, ("record_interval", "duration"),
             f"record_interval must be at most the duration ({_num(s.duration)} s), got {_num(s.record_interval)} s")
     require(s.duration / s.step <= MAX_STEPS, ("step", "duration"),
@@ -342,6 +342,7 @@ def check_scenario(scenario) -> None:
             f"K = {machine['K']:g} N/m^1.5), and the machine rocks from point to point instead of rolling"
             if n < n_min else f"contact points per wheel must be at most {MAX_CONTACT_POINTS} (the cost of a "
             f"step grows with N; the thesis uses 32-128), got {n}")
+    _check_internal_step(s, machine["model"], require)
     from ssmm_core import contact
 
     for key, parse in (("terrain_file", contact.load_terrain), ("terrain", contact.parse_terrain)):
@@ -350,6 +351,26 @@ def check_scenario(scenario) -> None:
                 parse(s.plant[key])
             except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
                 require(False, (f"plant.{key}",), f"plant.{key}: {exc}")
+
+
+def _check_internal_step(s, model, require) -> None:
+    """The plant's internal step within its integrator's limit for the scenario's ground (the
+    tangential relaxation rate Kt/Dt, :class:`ssmm_core.simulator.Simulator`): a step above it
+    cannot run (the plant refuses it when it starts), so it is refused before anything runs."""
+    import dataclasses as dc
+
+    from ssmm_core.plant import PlantParameters, contact_parameters
+    from ssmm_core.model import load_parameters
+    from ssmm_core.simulator import DEFAULT_INTEGRATOR
+
+    given = {name: s.plant[f"contact.{name}"] for name in ("K", "D", "mu", "Kt", "Dt") if f"contact.{name}" in s.plant}
+    file_contact = load_parameters(s.plant.get("parameter_file") or None).get("contact", {})
+    ground = contact_parameters(file_contact, dc.replace(PlantParameters(), **given))
+    try:
+        Simulator(dc.replace(model, contact=ground), h=s.plant.get("internal_step", PlantParameters().step),
+                  integrator=s.plant.get("integrator", DEFAULT_INTEGRATOR))
+    except ValueError as exc:
+        require(False, ("plant.internal_step", "plant.contact.Kt", "plant.contact.Dt"), f"plant.internal_step: {exc}")
 
 
 def _machine(s, require) -> dict:
@@ -363,7 +384,7 @@ def _machine(s, require) -> dict:
     except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
         require(False, ("plant.parameter_file",), f"plant.parameter_file: not a usable machine file: {exc}")
     g = float(np.linalg.norm(params.get("gravity", (0.0, 0.0, -9.81))))
-    return {"weight": model.total_mass * g, "radius": model.wheel_radius,
+    return {"weight": model.total_mass * g, "radius": model.wheel_radius, "model": model,
             "K": s.plant.get("contact.K", model.contact.K),
             "n_cp": int(params.get("contact", {}).get("contact_points_per_wheel", 32))}
 
