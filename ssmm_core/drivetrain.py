@@ -390,7 +390,7 @@ def _speed_scale(top_speed, wheel_radius, acc):
 # the hydrostatic drive's parameter array
 (_HD_T_MAX, _HD_RISE, _HD_FALL, _HD_TOP_SPEED, _HD_RADIUS, _HD_TURN_GAIN, _HD_SPEED_GAIN,
  _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS, _HD_WHEEL_INERTIA, _HD_WHEEL_FRICTION,
- _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS) = range(14)
+ _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS, _HD_LOAD_FILTER_FROM) = range(15)
 #: the hydrostatic drive's state layout (HydrostaticDrive): its length and where each part starts
 HD_STATE_SIZE = 23
 _HD_TORQUE, _HD_TORQUE_PREV, _HD_RATE_PREV, _HD_LOAD, _HD_STEP_PREV = 6, 10, 14, 18, 22
@@ -431,6 +431,13 @@ def internal_steps(dt, internal_step):
 
 
 @njit(**JIT)
+def load_filter_steps(steps, from_step, dt):
+    """The load filter's time constant in steps at the step ``dt``: ``steps`` from ``from_step``
+    on, proportionally fewer below (the filter is needed at long steps only, docs/coupling.md)."""
+    return steps * min(1.0, dt / from_step) if from_step > 0.0 else steps
+
+
+@njit(**JIT)
 def _wheel_response(p, dt):
     """(decay, gain) of the wheel model ``J dw/dt = T - c w - L`` over ``dt`` with T and L held:
     ``w(dt) = decay * w(0) + gain * (T - L)`` (exact; gain -> dt / J as c -> 0)."""
@@ -449,7 +456,7 @@ def _observe_loads(p, x, w, dt):
     h_prev = x[_HD_STEP_PREV]
     if h_prev > 0.0:
         decay, gain = _wheel_response(p, h_prev)
-        steps = p[_HD_LOAD_FILTER_STEPS]  # the filter's time constant, in steps
+        steps = load_filter_steps(p[_HD_LOAD_FILTER_STEPS], p[_HD_LOAD_FILTER_FROM], dt)
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
         for k in range(4):
             raw = x[_HD_TORQUE_PREV + k] - (w[k] - decay * x[_HD_RATE_PREV + k]) / gain
@@ -531,7 +538,8 @@ class HydrostaticDrive:
 
     1. the load estimate of each wheel is corrected: the load that takes the model from the
        last measured rate to w(t) under the torque applied meanwhile, low-pass filtered with a
-       time constant of ``load_filter_steps`` steps;
+       time constant of ``load_filter_steps`` steps at steps from ``load_filter_from`` on,
+       proportionally fewer below (:func:`load_filter_steps`);
     2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
        step (the drive's current outputs);
     3. ramp, motors and chains run in internal steps of at most ``internal_step`` on the model
@@ -552,7 +560,7 @@ class HydrostaticDrive:
     def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, top_speed=None,
                  wheel_radius=None, turn_gain=None, speed_gain=None, integral_gain=None,
                  chain_gain=None, chain_stiffness=None, wheel_inertia=None, wheel_friction=None,
-                 internal_step=None, load_filter_steps=None):
+                 internal_step=None, load_filter_steps=None, load_filter_from=None):
         pick = _file_default
         self.t_max = _positive("t_max", t_max)
         self.rise_rate = 1.0 / _positive("rise_time", rise_time)
@@ -568,11 +576,12 @@ class HydrostaticDrive:
         self.wheel_friction = _nonnegative("wheel_friction", pick("wheel_friction", wheel_friction))
         self.internal_step = _positive("internal_step", pick("internal_step", internal_step))
         self.load_filter_steps = _nonnegative("load_filter_steps", pick("load_filter_steps", load_filter_steps))
+        self.load_filter_from = _nonnegative("load_filter_from", pick("load_filter_from", load_filter_from))
         self._params = _frozen([self.t_max, self.rise_rate, self.fall_rate, self.top_speed,
                                 self.wheel_radius, self.turn_gain, self.speed_gain,
                                 self.integral_gain, self.chain_gain, self.chain_stiffness,
                                 self.wheel_inertia, self.wheel_friction, self.internal_step,
-                                self.load_filter_steps])
+                                self.load_filter_steps, self.load_filter_from])
 
     def initial_state(self) -> np.ndarray:
         return np.zeros(HD_STATE_SIZE)
@@ -651,7 +660,8 @@ FMU_PARAMETERS = {
     "wheel_inertia": ("kg.m2", _WHEEL["wheel_inertia"], "Hydrostatic: inertia of a wheel about its axle in the drive's wheel model"),
     "wheel_friction": ("N.m.s/rad", _WHEEL["wheel_friction"], "Hydrostatic: viscous friction of a wheel joint in the drive's wheel model (the plant's)"),
     "internal_step": ("s", float(_FILE["internal_step"]), "Hydrostatic: longest internal step of the motors' loop within a communication step"),
-    "load_filter_steps": ("1", float(_FILE["load_filter_steps"]), "Hydrostatic: time constant of the low-pass filter of the wheel load estimates, in communication steps (0: none)"),
+    "load_filter_steps": ("1", float(_FILE["load_filter_steps"]), "Hydrostatic: time constant of the low-pass filter of the wheel load estimates, in communication steps (0: none), at steps from load_filter_from on"),
+    "load_filter_from": ("s", float(_FILE["load_filter_from"]), "Hydrostatic: step from which the load filter spans load_filter_steps steps; below, proportionally fewer (0: always)"),
 }
 DEFAULT_MODEL = str(_FILE["model"])
 

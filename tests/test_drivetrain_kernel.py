@@ -107,7 +107,9 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     torque, torque_prev, rate_prev, load, h_prev = x[6:10], x[10:14], x[14:18], x[18:22], x[22]
     if h_prev > 0.0:
         decay, gain = ref_wheel_response(d, h_prev)
-        blend = -math.expm1(-1.0 / d.load_filter_steps) if d.load_filter_steps > 0.0 else 1.0
+        steps = d.load_filter_steps * min(1.0, dt_ / d.load_filter_from) if d.load_filter_from > 0.0 \
+            else d.load_filter_steps
+        blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
         for k in range(4):
             load[k] += blend * (torque_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k])
     decay, gain = ref_wheel_response(d, dt_)
@@ -155,7 +157,7 @@ HYDRO_MODELS = [dt.HydrostaticDrive(),
                                     wheel_inertia=2.0, wheel_friction=0.0, internal_step=1e-3,
                                     load_filter_steps=0.0),
                 dt.HydrostaticDrive(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
-                                    chain_stiffness=0.0, load_filter_steps=3.0)]
+                                    chain_stiffness=0.0, load_filter_steps=3.0, load_filter_from=0.0)]
 TORQUE_MODELS = [dt.Drivetrain(), dt.Drivetrain(t_max=1500.0, rise_time=0.5, fall_time=0.05),
                  dt.Drivetrain(full_scale=700.0)]
 
