@@ -152,6 +152,8 @@ def cmd_export_ssp(args):
     if args.contact_points is not None:
         set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
                   f"--contact-points {args.contact_points}")
+    if args.step is not None:
+        set_value(scenario, "step", args.step, f"--step {args.step}")
     check_scenario(scenario)
     fmu_dir = Path(args.fmus)
     _ensure_fmus(fmu_dir, args.rebuild)
@@ -252,6 +254,8 @@ def parser():
     e.add_argument("scenario", help="scenario name or .toml file")
     e.add_argument("--out", metavar="FILE", help="archive to write (default: <fmus>/<scenario>.ssp)")
     e.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default 32)")
+    e.add_argument("--step", metavar="S", help="communication step of the archive, s or with a unit "
+                   "(default: the scenario's, 1 ms)")
     e.add_argument("--fmus", **fmus)
     e.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     e.set_defaults(func=cmd_export_ssp)

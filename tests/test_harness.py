@@ -161,3 +161,62 @@ def test_calibrated_contact_reproduces_the_thesis_turn_rates():
     assert loaded.simulated == pytest.approx(27.0, abs=2.0)
     stiff = {r.what: r for r in calibrate.scan_rows(calibrate.parse_setting("mu=0.8,Kt=1e6,Dt=1000"))}
     assert stiff["in-place turn rate, 400 kg"].simulated < 5.0
+
+
+# ---- issue #25: the same machine at any communication step ---------------------------------------
+#: the steps the three-FMU system must run at and agree with the 1 ms run (docs/coupling.md)
+STEPS_AGAINST_1MS = (5e-4, 2e-3, 5e-3, 1e-2)
+
+
+def _cli_run(name, step, out, fmu_dir):
+    from harness import cli
+
+    code = cli.main(["run", name, "--step", f"{step * 1e3:g} ms", "--out", str(out), "--fmus", str(fmu_dir),
+                     "--no-plots"])
+    return code, regress.read_csv(out / "results.csv")
+
+
+def _end_x_and_heading(data):
+    return data["plant.base.position.x"][-1], np.unwrap(data["plant.base.yaw"])[-1]
+
+
+@pytest.mark.parametrize("name", ["straight", "turn"])
+def test_runs_at_every_step_agree_with_the_1ms_run(name, fmu_dir, tmp_path):
+    """Convergence (numerical, against the fine-step run): ``ssmm run`` exits 0 at 0.5, 2, 5 and
+    10 ms and the end x (straight) or heading (turn, yaw unwrapped: more than a revolution) is
+    within 3 % of the 1 ms run's. The other is checked absolutely: the straight does not yaw,
+    the in-place turn does not travel."""
+    code, ref = _cli_run(name, 1e-3, tmp_path / "1ms", fmu_dir)
+    assert code == 0
+    x_ref, heading_ref = _end_x_and_heading(ref)
+    for step in STEPS_AGAINST_1MS:
+        code, data = _cli_run(name, step, tmp_path / f"{step:g}", fmu_dir)
+        assert code == 0, step
+        x, heading = _end_x_and_heading(data)
+        # the last row: the last multiple of the record interval used (6 ms at a 2 ms step)
+        assert ref["time"][-1] - 6e-3 <= data["time"][-1] <= ref["time"][-1]
+        if name == "straight":
+            assert abs(x - x_ref) <= 0.03 * abs(x_ref), (step, x, x_ref)
+            assert abs(heading) < 1e-6
+        else:
+            assert abs(heading - heading_ref) <= 0.03 * abs(heading_ref), (step, heading, heading_ref)
+            assert abs(x - x_ref) < 0.05  # m: turning in place
+
+
+@pytest.mark.parametrize("step, interval, used", [(1e-3, 5e-3, 5e-3), (2e-3, 5e-3, 6e-3), (1e-2, 5e-3, 1e-2),
+                                                  (3e-4, 1e-3, 1.2e-3), (2.5e-4, 5e-3, 5e-3)])
+def test_rows_at_exact_multiples_of_the_record_interval(step, interval, used, fmu_dir, tmp_path):
+    """Row times are k * (the interval used) to 1e-12 s (not accumulated), the interval used is
+    a whole number of steps (the step itself when it is longer than the one asked for), and
+    run.json says what was done."""
+    s = _short(duration=0.5)
+    s.record_interval = interval
+    res = experiment.run_scenario(s, tmp_path, fmu_dir, step=step, progress=False)
+    t = regress.read_csv(res.csv)["time"]
+    k = np.arange(len(t))
+    assert np.abs(t - k * used).max() <= 1e-12
+    assert t[-1] == pytest.approx(0.5, abs=used)
+    meta = json.loads((tmp_path / "run.json").read_text(encoding="utf-8"))
+    assert meta["record_interval"] == pytest.approx(used, rel=1e-12)
+    assert meta["requested_record_interval"] == interval and meta["communication_step"] == step
+    assert meta["recording"].startswith(f"rows at t = k * {used:g} s")

@@ -127,3 +127,16 @@ def test_progress_redraws_one_line_on_a_terminal(monkeypatch):
     bar.update(10.0, final=True)
     out = sys.stderr.getvalue()
     assert out.startswith("\rrun [") and out.count("\r") == 2 and out.endswith("\n")
+
+
+@pytest.mark.parametrize("step, interval, every, words", [
+    (1e-3, 5e-3, 5, "every 5 steps"), (1e-4, 5e-3, 50, "every 50 steps"), (5e-3, 5e-3, 1, "every step"),
+    (1e-2, 5e-3, 1, "longer than the record interval"), (2e-3, 5e-3, 3, "not a whole number of steps"),
+    (7e-4, 5e-3, 8, "not a whole number of steps")])
+def test_record_plan(step, interval, every, words):
+    """The record points (logic): a whole number of steps, never more rows than asked for."""
+    from harness.cosim.master import record_plan
+
+    got, used, note = record_plan(step, interval)
+    assert got == every and used == every * step and words in note
+    assert used >= interval * (1 - 1e-9) or step > interval

@@ -168,17 +168,17 @@ def _libcosim_run(path, stop):
     return _table(times, columns)
 
 
-def _ecos_api_run(path, stop):
+def _ecos_api_run(path, stop, step=0.001):
     from ecospy import EcosSimulation
 
-    sim = EcosSimulation(step_size=0.001, ssp_path=str(path))
+    sim = EcosSimulation(step_size=step, ssp_path=str(path))
     try:
         sim.init(parameter_set=ssp.PARAMETER_SET)
         rows = []
         while sim.get_time() < stop - 1e-9:
             rows.append([sim.get_time()] + [sim.get_real("::".join(_component_variable(s)))
                                             for s in regress.KEY_SIGNALS])
-            sim.step(int(round(SAMPLE / 0.001)))
+            sim.step(int(round(SAMPLE / step)))
         sim.terminate()
     finally:
         sim.free()
@@ -227,3 +227,60 @@ def test_independent_tools_agree_with_our_master(tool, name, archives, master_ru
     assert result["time"][-1] >= stop - 2 * SAMPLE
     reference = reference[reference["time"] <= result["time"][-1] + 1e-9]
     assert not _band_failures(result, reference)
+
+
+#: the communication step of the archives the independent masters must reproduce exactly (#25)
+LONG_STEP = 0.01
+
+
+@pytest.fixture(scope="module")
+def long_step_archives(fmu_dir, tmp_path_factory):
+    """The straight and turn archives exported at a 10 ms step, with our master's run of each."""
+    out, runs = tmp_path_factory.mktemp("ssp_10ms"), {}
+    for name in ("straight", "turn"):
+        scenario = load_scenario(name)
+        scenario.step = LONG_STEP
+        path = ssp.export_scenario_ssp(scenario, fmu_dir, out / f"{name}.ssp")
+        ssp.run_ssp(path, out / name)
+        runs[name] = (path, regress.read_csv(out / name / "results.csv"))
+    return runs
+
+
+def _largest_relative_difference(result, reference, signals=regress.KEY_SIGNALS) -> float:
+    """max over the key signals of max |result - reference| at the common sample times, over
+    the signal's largest magnitude (ABS_FLOOR for a signal that stays at round-off, the
+    straight's y and yaw)."""
+    times = np.round(reference["time"] / LONG_STEP).astype(int)
+    at = {k: i for i, k in enumerate(times)}
+    rows = [at[k] for k in np.round(result["time"] / LONG_STEP).astype(int)]
+    worst = 0.0
+    for signal in signals:
+        ref = reference[signal][rows]
+        scale = max(np.abs(reference[signal]).max(), regress.ABS_FLOOR / 1e-6)
+        worst = max(worst, np.abs(result[signal] - ref).max() / scale)
+    return worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["straight", "turn"])
+@pytest.mark.parametrize("tool", ["libcosim", "ecos-api"])
+def test_independent_masters_reproduce_ours_at_a_10ms_step(tool, name, long_step_archives):
+    """Independent masters: the archive exported at 10 ms runs in libcosim and Ecos at its step
+    and every key signal equals our master's to 1e-6 of its magnitude over the whole run (the
+    drive's loop inside its step makes the result depend on the exchange only, which the three
+    masters make the same way). Ecos reads the PID's direct-feedthrough torque after passing the
+    plant's new arm state on (its value with the integral and the arm at t), ours and libcosim's
+    before (the torque applied over the step from t, on the arm at t - h): that signal is
+    compared with libcosim only; the plant's trajectory under it agrees in all three."""
+    path, ours = long_step_archives[name]
+    stop = load_scenario(name).duration
+    signals = regress.KEY_SIGNALS
+    if tool == "libcosim":
+        pytest.importorskip("libcosimpy")
+        result = _libcosim_run(path, stop)
+    else:
+        pytest.importorskip("ecospy")
+        result = _ecos_api_run(path, stop, LONG_STEP)
+        signals = tuple(s for s in signals if s != "pid.torque")
+    assert result["time"][-1] >= stop - 2 * SAMPLE
+    assert _largest_relative_difference(result, ours, signals) <= 1e-6

@@ -14,11 +14,17 @@ of the plant integrators, FMU-free (``harness.cosim.core_run.run_core``): for ea
 largest difference of base x, y (m) and yaw (rad) from a converged reference (RK4 at a 0.125 ms
 internal step) for each candidate (integrator, internal step), against its cost (derivative
 evaluations per simulated second and wall time).
+
+``ssmm bench --steps [NAME ...]`` prints the convergence of the three-FMU co-simulation in its
+communication step (docs/coupling.md): for each scenario (default straight and turn) and each
+step of :data:`CONVERGENCE_STEPS`, the end position, heading (unwrapped yaw) and peak wheel load
+and their errors from the 0.1 ms run, against the wall time.
 """
 from __future__ import annotations
 
 import argparse
 import functools
+import math
 import os
 import subprocess
 import sys
@@ -93,6 +99,61 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
             errors = [np.abs(outputs[s] - reference[s]).max() for s in STUDY_SIGNALS]
             print(f"{name:<16} {integrator:<10} {h * 1e3:>7g} {errors[0]:>10.2e} {errors[1]:>10.2e} "
                   f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
+
+
+#: communication steps (s) of the convergence study; the first is its reference
+CONVERGENCE_STEPS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
+CONVERGENCE_SCENARIOS = ("straight", "turn")
+#: below this magnitude (m or rad) an end value is too small for a relative error
+RELATIVE_FLOOR = 0.1
+
+
+def end_values(data) -> dict:
+    """End x, y (m), heading (rad, the yaw unwrapped over the run) and the peak normal force of
+    any wheel (N) of a run's results (``regress.read_csv``)."""
+    peak = max(float(np.max(data[f"plant.wheel[{k}].normal_force"])) for k in range(1, 5))
+    return {"x": float(data["plant.base.position.x"][-1]), "y": float(data["plant.base.position.y"][-1]),
+            "heading": float(np.unwrap(data["plant.base.yaw"])[-1]), "peak_load": peak}
+
+
+def relative_error(value, reference) -> float:
+    """|value - reference| / |reference| (nan where |reference| < RELATIVE_FLOOR)."""
+    return abs(value - reference) / abs(reference) if abs(reference) >= RELATIVE_FLOOR else math.nan
+
+
+def _stepped_run(name, step, fmu_dir, tmp):
+    """(end values, wall s) of scenario ``name`` through the FMUs at communication step ``step``,
+    recorded at every step."""
+    from harness.studies import regress
+
+    scenario = load_scenario(name)
+    scenario.record_interval = step
+    result = experiment.run_scenario(scenario, Path(tmp) / f"{name}_{step:g}", fmu_dir, step=step, progress=False)
+    return end_values(regress.read_csv(result.csv)), result.wall_time
+
+
+def step_study(names=CONVERGENCE_SCENARIOS, steps=CONVERGENCE_STEPS, fmu_dir=experiment.DEFAULT_FMU_DIR):
+    """Print, per scenario and step, the end values, their errors (%) from the first step's
+    run and the wall time; returns {name: [(step, values, wall)]}."""
+    experiment.ensure_fmus(fmu_dir)
+    print(f"Communication-step convergence: errors from the {steps[0] * 1e3:g} ms run (three-FMU co-simulation, "
+          "32 contact points per wheel, plant internal step 1 ms)")
+    print(f"{'scenario':<10} {'h (ms)':>7} {'end x (m)':>10} {'x err %':>8} {'heading':>9} {'head. %':>8} "
+          f"{'peak Fz (N)':>11} {'Fz err %':>8} {'wall (s)':>9}")
+    table = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            rows = table.setdefault(name, [])
+            for step in steps:
+                values, wall = _stepped_run(name, step, fmu_dir, tmp)
+                rows.append((step, values, wall))
+                ref = rows[0][1]
+                err = {k: 100 * relative_error(values[k], ref[k]) for k in ("x", "heading", "peak_load")}
+                pct = {k: "-" if math.isnan(v) else f"{v:.2f}" for k, v in err.items()}
+                print(f"{name:<10} {step * 1e3:>7g} {values['x']:>10.4f} {pct['x']:>8} {values['heading']:>9.4f} "
+                      f"{pct['heading']:>8} {values['peak_load']:>11.0f} {pct['peak_load']:>8} {wall:>9.2f}",
+                      flush=True)
+    return table
 
 
 class _RawCalls:
@@ -427,11 +488,17 @@ def main(argv=None):
     p.add_argument("--integrators", nargs="*", metavar="SCENARIO",
                    help="only the integrator accuracy study (FMU-free), on these scenarios "
                         f"(default: {' '.join(THESIS_SCENARIOS)})")
+    p.add_argument("--steps", nargs="*", metavar="SCENARIO",
+                   help="only the communication-step convergence study, on these scenarios "
+                        f"(default: {' '.join(CONVERGENCE_SCENARIOS)})")
     p.add_argument("--breakdown", action="store_true",
                    help="only where the µs of one communication step go, each FMU against ssmm_core alone")
     args = p.parse_args(argv)
     if args.integrators is not None:
         integrator_study(args.integrators or THESIS_SCENARIOS)
+        return
+    if args.steps is not None:
+        step_study(args.steps or CONVERGENCE_SCENARIOS, fmu_dir=Path(args.fmus))
         return
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
