@@ -42,7 +42,10 @@ class SsmmDrivetrain(SsmmSlave):
     Inputs joystick.accelerator (0..1), joystick.linear and joystick.turn (-1..1; finite values
     outside are saturated) and the four wheel rates (rad/s). Outputs the torque of the four
     wheels in the order front-right, rear-right, front-left, rear-left. The outputs are the
-    state after the last step (no direct feedthrough): a step samples the inputs at its start.
+    state after the last step (no direct feedthrough): a step takes the inputs at its start and
+    (hydrostatic model) runs the motors' loop internally on a model of the wheels, corrected by
+    the measured rates, over the next step, whose torques it outputs (docs/coupling.md): the
+    coupling with the plant is stable at any communication step.
     """
 
     description = "SSMM hydrostatic drivetrain: speed-controlled motors or the thesis's torque map (§3.2.1)"

@@ -2,14 +2,16 @@
 
 No FMI. Each model's step is one compiled kernel (numba, no fastmath: IEEE results, the same
 operations in the same order as the readable Python they replaced), reached either through
-``step`` (checks every argument, returns a new state) or through ``advance`` (allocation-free,
-for the FMU's 1 ms steps). The models (``[drivetrain] model`` in ``data/cat262c.toml``):
+``step`` (checks every argument, returns a new state) or through ``advance`` (in place,
+for the FMU's steps). The models (``[drivetrain] model`` in ``data/cat262c.toml``):
 
 * ``"hydrostatic"`` (default), :class:`HydrostaticDrive`: the joystick sets each side's wheel
   speed (:func:`side_fractions`, scaled by the accelerator and the top speed), ramped at the
   measured 0.2 s up / 0.1 s down of §3.2.1; each wheel's hydraulic motor tracks it with a
   speed loop (proportional + integral, torque limited to Tmax). It reaches its speed in about
   0.2 s, stops in 0.1-0.2 s and holds the machine on a slope at neutral, as the real drive does.
+  A step runs that loop internally on a model of the wheels corrected by the measured rates, so
+  that it couples stably to the plant at any communication step (docs/coupling.md).
 * ``"torque"``, :class:`Drivetrain`: the thesis's torque model. :func:`joystick_torques` maps the
   joystick to the torque of the right and left wheel pairs, exactly as the authors' follow-up
   model files do (``docs/conventions.md``, "Reference facts"), and :class:`TorqueRamp`
@@ -596,7 +598,8 @@ class HydrostaticDrive:
         return [f_right, f_right, f_left, f_left]
 
     def step(self, state, accelerator, linear, turn, dt, wheel_rates=None) -> np.ndarray:
-        """The state after ``dt`` seconds: the loop sampled on ``wheel_rates`` (rad/s, 4)."""
+        """The state after ``dt`` seconds, given the measured ``wheel_rates`` (rad/s, 4) at its
+        start: the loop run internally over the next step (class docstring)."""
         x = _finite_list("state", state)
         if len(x) != HD_STATE_SIZE:
             raise ValueError(f"state must have {HD_STATE_SIZE} entries, got {len(x)}")

@@ -102,8 +102,9 @@ def test_drivetrain_step_equals_the_python_api(model):
     for k in range(300):
         inputs = [0.6, 0.8, -0.3 if k > 150 else 0.2, 0.05 * k, 0.05 * k, 0.04 * k, 0.04 * k]
         reals[:7] = inputs
-        assert step(ctx.ctypes.data, 0.0, 1e-3) == 0
-        state = drive.step(state, *inputs[:3], 1e-3, inputs[3:])
+        h = (1e-3, 1e-2, 2e-2, 2.5e-4, 1e-4)[k % 5]  # the communication steps of issue #25
+        assert step(ctx.ctypes.data, 0.0, h) == 0
+        state = drive.step(state, *inputs[:3], h, inputs[3:])
         assert mine.tobytes() == state.tobytes() and reals[7:].tolist() == drive.torques(state).tolist()
     reals[4] = np.inf
     assert step(ctx.ctypes.data, 0.0, 1e-3) == 5 and mine.tobytes() == state.tobytes()
