@@ -118,3 +118,44 @@ if __name__ == "__main__":  # the table of docs/coupling.md
         for case, ground in GROUNDS.items():
             cells = [growth(drive, h * 1e-3, ground, J_WHEEL, C_WHEEL, sampled=sampled) for h in STEPS_MS]
             print(f"{label + ', ' + case:40.40s}" + "".join(f"{v:8.1e}" if v < 1e3 else f"{'grows':>8s}" for v in cells))
+
+
+# ---- the arm PID: its sampled loop, as the master runs it ----------------------------------------
+ARM_INERTIA, ARM_FRICTION = 3760.0, 500.0  # kg m^2 about the joint (unloaded), N m s/rad: docs/coupling.md
+
+
+def arm_growth(pid, h, J=ARM_INERTIA, c=ARM_FRICTION, simulated=60.0, x0=(0.01, 0.01)) -> float:
+    """max |q| + |qd| (rad, rad/s) over the last fifth of a run of the real ArmPid on a rigid arm
+    J qdd = tau - c qd (gravity left out: the integral holds it), exchanged as the master does
+    (the torque over [t, t + h] is read before the arm at t is passed on: it sees the arm at
+    t - h), over its start value. Without Kp the angle keeps its offset: pass x0 = (0, rate)."""
+    ad, bd = wheel_map(h, J, c, 0.0, 0.0)
+    x, state, inputs = np.array(x0, dtype=float), pid.initial_state(), np.zeros(3)
+    inputs[1], inputs[2] = x
+    n, tail = int(round(simulated / h)), []
+    for i in range(n):
+        tau = pid.output(state, inputs)
+        inputs[1], inputs[2] = x
+        assert pid.advance(state, inputs, h) == 0
+        x = ad @ x + bd * tau
+        if i >= 0.8 * n:
+            tail.append(abs(x).sum())
+        if not np.all(np.isfinite(x)) or abs(x).sum() > 1e6:
+            return math.inf
+    return max(tail) / abs(np.asarray(x0)).sum()
+
+
+def test_arm_pid_sampled_loop_bound():
+    """Analytic: the rate feedback Kd alone has the sampled bound h_max(Kd) (0.23 s unloaded),
+    checked on the ArmPid kernel at 0.9 and 1.1 of it; numerical: the thesis PID (T = 2 s) is
+    stable at every step of 0.1-20 ms with a wide margin and not at 0.3 s."""
+    from ssmm_core.arm_pid import ArmPid
+
+    thesis = ArmPid.from_thesis(torque_limit=math.inf)
+    rate_only = ArmPid(0.0, thesis.Kd, 0.0, torque_limit=math.inf)
+    bound = sampled_bound(ARM_INERTIA, ARM_FRICTION, thesis.Kd)
+    assert 0.2 < bound < 0.25
+    assert arm_growth(rate_only, 0.9 * bound, x0=(0.0, 0.01)) < 1.0 < arm_growth(rate_only, 1.1 * bound, x0=(0.0, 0.01))
+    for h_ms in STEPS_MS:
+        assert arm_growth(thesis, h_ms * 1e-3, simulated=10.0) < 0.5, h_ms
+    assert arm_growth(thesis, 0.3) > 10.0
