@@ -68,7 +68,8 @@ def cmd_run(args):
     out = Path(args.out) if args.out else DEFAULT_RESULTS / scenario.name
     fmu_dir = Path(args.fmus)
     _ensure_fmus(fmu_dir, args.rebuild)
-    result = experiment.run_scenario(scenario, out, fmu_dir)
+    result = experiment.run_scenario(scenario, out, fmu_dir, invocation={
+        "configuration": args.configuration, "step": args.step, "contact_points": args.contact_points})
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.1f} s "
           f"({result.real_time_factor:.1f}x real time) -> {result.csv}")
     if not args.no_plots:
@@ -77,6 +78,14 @@ def cmd_run(args):
         for png in plots.plot_run(out):
             print(png)
         print(report.report_single_run(out))
+
+
+def cmd_rerun(args):
+    from harness.studies import rerun
+
+    same, differences, out = rerun.rerun(Path(args.run_dir), args.out, Path(args.fmus))
+    print(rerun.summary(same, differences, out))
+    raise SystemExit(0 if same else 1)
 
 
 def cmd_validate(args):
@@ -204,6 +213,16 @@ def parser():
     r.add_argument("--fmus", **fmus)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     r.set_defaults(func=cmd_run)
+
+    rr = sub.add_parser("rerun", help="run a run folder again from its run.json and scenario.toml; say if it reproduced",
+                        description="Run RUN_DIR (a folder written by 'ssmm run') again from its run.json and "
+                        "scenario.toml alone, with this installation's FMUs, and report whether results.csv is "
+                        "bit-identical and which provenance entries (versions, digests, parameters) differ. Exit "
+                        "status 0 reproduced, 1 not.")
+    rr.add_argument("run_dir", metavar="RUN_DIR")
+    rr.add_argument("--out", help="folder of the new run (default: RUN_DIR-rerun)")
+    rr.add_argument("--fmus", **fmus)
+    rr.set_defaults(func=cmd_rerun)
 
     v = sub.add_parser("validate", help="run all thesis experiments and write the validation report",
                        description="Run the thesis's experiments (straight with 32, 64 and 128 contact points per "

@@ -84,7 +84,7 @@ STALE = ("run.json", "report.html", "results.csv", "terrain.toml")  # terrain.to
 
 
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,
-                 step=None, progress=True) -> RunResult:
+                 step=None, progress=True, invocation=None) -> RunResult:
     """Run one scenario through the three-FMU co-simulation into ``out_dir``. The values are
     checked first (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs);
     the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
@@ -103,5 +103,6 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
     n_cp = system.component("plant").parameters.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
+    invocation = {"contact_points": contact_points, "step": step, **(invocation or {})}
     return run_system(system, scenario, fmu_dir, out_dir, progress=progress,
-                      label=f"{scenario.name} ({n_cp} contact points/wheel)")
+                      label=f"{scenario.name} ({n_cp} contact points/wheel)", invocation=invocation)

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.scenarios import Scenario
-from harness.cosim import loop
+from harness.cosim import loop, provenance
 from harness.cosim.system import System
 
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
@@ -258,14 +258,18 @@ def csv_columns(system: System, descriptions: dict, record=None):
 
 
 def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True,
-               label=None) -> RunResult:
+               label=None, invocation=None) -> RunResult:
     """Co-simulate ``system`` under ``scenario``; write ``out_dir/results.csv`` and ``run.json``.
 
     record: (component, variable) pairs to record (default: every Real output, plus the
     system inputs). label: of the progress line (default: the scenario's name). Raises RunError
     (results so far kept, run.json "status": "failed") if a component fails, and Interrupted
     after Ctrl-C (the run stops at the next communication point, see :class:`_StopOnInterrupt`).
+    invocation: what the command line set (configuration, step, contact points), for run.json's
+    provenance (:mod:`harness.cosim.provenance`).
     """
+    started = time.perf_counter()
+    timing = {}  # setup_time: instantiation, initialisation, the loop's first call (compiles once)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     unzip_root = Path(tempfile.mkdtemp(prefix="ssmm_run_"))
@@ -305,6 +309,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         csv_path = out_dir / "results.csv"
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
+        timing["setup_time"] = t0 - started
         with open(csv_path, "w", newline="", encoding="utf-8") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
             writer = _RowWriter(fh, len(header))
@@ -332,15 +337,17 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             t_stop = float(times[stopped_at])
             bar.update(t_stop, final=True)
             result = RunResult(out_dir, csv_path, wall, t_stop / max(wall, 1e-9), stopped_at)
-            _write_metadata(out_dir, system, scenario, result, status="interrupted", t_end=t_stop)
+            _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="interrupted",
+                            t_end=t_stop, **timing)
             raise Interrupted(f"{scenario.name} stopped at t = {t_stop:.3f} s; {csv_path} is complete up to "
                               "then, run.json marked interrupted", t_stop, csv_path)
         bar.update(scenario.duration, final=True)
         result = RunResult(out_dir, csv_path, wall, scenario.duration / wall, n_steps)
-        _write_metadata(out_dir, system, scenario, result)
+        _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, **timing)
         return result
     except RunError as exc:
-        _write_metadata(out_dir, system, scenario, None, status="failed", error=str(exc), t_failed=exc.t_failed)
+        _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="failed", error=str(exc),
+                        t_failed=exc.t_failed)
         raise
     finally:
         slow_setup.cancel()
@@ -417,9 +424,10 @@ def _call_error(plan, order, times) -> RunError:
     return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
-def _write_metadata(out_dir, system, scenario, result, status="complete", **extra):
-    """run.json: the run's settings, its status ("complete", "interrupted", "failed") and
-    timing (result None: a failed run)."""
+def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete", **extra):
+    """run.json: the run's settings, its status ("complete", "interrupted", "failed"), timing
+    (result None: a failed run; ``setup_time`` before the first step, ``wall_time`` of the steps)
+    and provenance (:mod:`harness.cosim.provenance`)."""
     every, interval, note = record_plan(system.step, scenario.record_interval)
     meta = {
         "status": status, **extra,
@@ -431,5 +439,6 @@ def _write_metadata(out_dir, system, scenario, result, status="complete", **extr
         "components": {c.name: {"fmu": c.fmu, "parameters": c.parameters} for c in system.components},
         "wall_time": result.wall_time if result else None,
         "real_time_factor": result.real_time_factor if result else None,
+        "provenance": provenance.record(system, scenario, fmu_dir, invocation),
     }
     (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
