@@ -262,11 +262,18 @@ def _compiled_code_note(folder: Path) -> str:
         here = binding.get_host_cpu_name(), binding.get_host_cpu_features().flatten(), version("numba")
     except Exception as exc:  # noqa: BLE001 - numba is checked with a clear message elsewhere
         return f"compiled code shipped, not checked ({exc!r})"
-    if os.environ.get("NUMBA_CPU_NAME") or here != (info.get("cpu"), info.get("cpu_features"), info.get("numba")):
-        return (f"the compiled code shipped is for CPU {info.get('cpu')} and numba {info.get('numba')}; this "
-                f"process has {os.environ.get('NUMBA_CPU_NAME') or here[0]} and numba {here[2]}: compiling the "
-                f"kernels once ({compiled}; cached afterwards)")
-    return f"compiled code shipped for this CPU ({here[0]}) and numba {here[2]}: loaded, not compiled"
+    chosen_cpu = os.environ.get("NUMBA_CPU_NAME")
+    same_numba = here[2] == info.get("numba")
+    if not chosen_cpu and same_numba and here[:2] == (info.get("cpu"), info.get("cpu_features")):
+        return f"compiled code shipped for this CPU ({here[0]}) and numba {here[2]}: loaded, not compiled"
+    if info.get("generic") and same_numba and (chosen_cpu == "generic" or (not chosen_cpu and "numba" not in sys.modules)):
+        os.environ["NUMBA_CPU_NAME"] = "generic"  # read when numba is first imported, just after this
+        return (f"this CPU ({here[0]}) is not the build's ({info.get('cpu')}): the compiled code shipped for a "
+                f"generic x86-64 CPU is loaded (NUMBA_CPU_NAME=generic; slower than code for this CPU, which "
+                f"'ssmm build' on this machine makes)")
+    return (f"the compiled code shipped is for CPU {info.get('cpu')} and numba {info.get('numba')}; this "
+            f"process has {chosen_cpu or here[0]} and numba {here[2]}: compiling the kernels once "
+            f"({compiled}; cached afterwards)")
 
 
 def _seed_numba_cache_dir(folder: Path, cache_dir: Path):

@@ -34,7 +34,7 @@ def cmd_build(args):
     from harness.fmu import build
 
     try:
-        for fmu in build.build_all(args.out, args.names, validate=not args.no_validate):
+        for fmu in build.build_all(args.out, args.names, validate=not args.no_validate, portable=args.portable):
             print(fmu)
     except build.BuildError as exc:
         raise SystemExit(f"error: {exc}") from None
@@ -190,6 +190,9 @@ def parser():
                        "with ssmm_core bundled) into OUT and validate each with fmpy.")
     b.add_argument("--out", default=str(DEFAULT_FMU_DIR), help=f"output folder (default: {DEFAULT_FMU_DIR})")
     b.add_argument("--no-validate", action="store_true", help="skip fmpy validation")
+    b.add_argument("--portable", action="store_true",
+                   help="also ship the kernels compiled for a generic x86-64 CPU, which a machine with another "
+                        "CPU loads instead of compiling at its first instantiation (doubles the build's compile time)")
     b.add_argument("names", nargs="*", help="FMUs to build, e.g. dynamics (default: every fmu_src/ssmm_*.py)")
     b.set_defaults(func=cmd_build)
 

@@ -11,8 +11,10 @@ What is checked, and of which kind:
   fmusim with another environment's ``bin/`` first on PATH and no ``SSMM_*`` variable: the
   loader finds that Python, and the FMI log says so;
 * compiled code shipped: a first instantiation with empty caches loads every numba kernel it
-  uses from the FMU's shipped cache (numba's own hit/miss counters: no kernel compiled), with
-  ``NUMBA_CACHE_DIR`` unset or set;
+  uses from the FMU's shipped cache (numba writes every function it compiles to its cache: no
+  cache file written or changed beyond the shipped ones), with ``NUMBA_CACHE_DIR`` unset or set;
+  with ``ssmm build --portable``, an FMU whose code was made on another CPU loads the generic
+  x86-64 code, and compiles without it;
 * memory: 300 instantiate / 20 steps / terminate / free cycles of the plant in one fmpy process
   (after 50 that fill the allocator's pools) grow its resident memory, measured after
   ``malloc_trim``, by less than 1 MiB (the growth is printed), and ``sys.path`` does not grow.
@@ -131,25 +133,33 @@ def test_moved_build_environment_finds_another_python(fmus, fmusim, reference, t
     assert f"the build's Python {built_in / 'bin' / 'python'}: gone" in log, log[-2000:]
 
 
-_COLD_START = textwrap.dedent("""
-    import json, sys
+_FIRST_RUN = textwrap.dedent("""
+    import sys
     from fmpy import simulate_fmu
     simulate_fmu(sys.argv[1], stop_time=0.01, output_interval=0.001)
-    from numba.core.registry import CPUDispatcher
-    from numba.core.ccallback import CFunc
-    hits, compiled = 0, []
-    for name, module in list(sys.modules.items()):
-        if not name.startswith("ssmm_core_"):
-            continue
-        for attr, obj in vars(module).items():
-            if isinstance(obj, CPUDispatcher) and obj.signatures:
-                hits += sum(obj.stats.cache_hits.values())
-                compiled += [f"{name}.{attr}"] * sum(obj.stats.cache_misses.values())
-            elif isinstance(obj, CFunc):
-                hits += obj.cache_hits
-                compiled += [] if obj.cache_hits else [f"{name}.{attr}"]
-    print(json.dumps({"hits": hits, "compiled": sorted(set(compiled))}))
+    from numba.core import config
+    print(config.CPU_NAME)  # the CPU numba compiled or loaded code for (None: this one)
 """)
+
+
+def _compiled_in_first_run(fmu: Path, env: dict, numba_cache: Path | None = None, cpu=None) -> list[str]:
+    """The numba cache files a first run of ``fmu`` in a fresh process wrote or changed beyond
+    what the FMU shipped: none when every kernel was loaded, not compiled (numba writes each
+    function it compiles to its cache, and rewrites that function's index). ``cpu``: the CPU
+    name numba must have used (NUMBA_CPU_NAME; None: this machine's)."""
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as zf:
+        prefix = "resources/ssmm_core/__pycache__/"
+        shipped = {n[len(prefix):]: zf.read(n) for n in zf.namelist() if n.startswith(prefix) and n.endswith((".nbi", ".nbc"))}
+    assert shipped, f"{fmu.name} ships no compiled code"
+    run = subprocess.run([sys.executable, "-c", _FIRST_RUN, str(fmu)], capture_output=True, text=True, timeout=600, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.split()[-1] == str(cpu)
+    folders = [numba_cache] if numba_cache else list(Path(env["SSMM_CACHE_DIR"]).glob("core-*/ssmm_core/__pycache__"))
+    after = {f.name: f.read_bytes() for d in folders for f in d.rglob("*") if f.suffix in (".nbi", ".nbc")}
+    assert after, "the run left no numba cache where it was expected"
+    return sorted(name for name, data in after.items() if shipped.get(name) != data)
 
 
 @pytest.mark.parametrize("numba_cache_dir", [False, True], ids=["in-tree", "NUMBA_CACHE_DIR"])
@@ -160,11 +170,36 @@ def test_first_instantiation_loads_the_shipped_compiled_code(fmus, numba_cache_d
     env["SSMM_CACHE_DIR"] = str(tmp_path / "ssmm-cache")
     if numba_cache_dir:
         env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
-    run = subprocess.run([sys.executable, "-c", _COLD_START, str(fmus["dynamics"]["path"])],
-                         capture_output=True, text=True, timeout=600, env=env)
-    assert run.returncode == 0, run.stderr[-3000:]
-    counts = json.loads(run.stdout.strip().splitlines()[-1])
-    assert counts["compiled"] == [] and counts["hits"] > 0, counts
+    numba_cache = tmp_path / "numba-cache" if numba_cache_dir else None
+    assert _compiled_in_first_run(fmus["dynamics"]["path"], env, numba_cache) == []
+
+
+def _as_if_built_elsewhere(fmu: Path, out: Path) -> Path:
+    """A copy of ``fmu`` whose shipped compiled code says it was made on another CPU."""
+    import zipfile
+
+    name = "resources/ssmm_core/__pycache__/ssmm_compiled.json"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == name:
+                data = json.dumps({**json.loads(data), "cpu": "another-cpu"}).encode()
+            dst.writestr(info, data)
+    return out
+
+
+def test_another_cpu_loads_the_generic_code_of_a_portable_build(tmp_path):
+    """ssmm build --portable ships the kernels for a generic x86-64 CPU too: an FMU whose host
+    code was made on another CPU runs numba for the generic CPU and loads that code: nothing
+    compiled."""
+    from harness.fmu import build
+
+    portable = build.build_fmu(build.FMU_SRC / "ssmm_drivetrain.py", tmp_path / "portable", portable=True)
+    elsewhere = _as_if_built_elsewhere(portable, tmp_path / "elsewhere.fmu")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR", "NUMBA_CPU_NAME")}
+    env["SSMM_CACHE_DIR"] = str(tmp_path / "ssmm-cache")
+    # numba ran for the generic CPU (whose code only the generic entries fit) and compiled nothing
+    assert _compiled_in_first_run(elsewhere, env, cpu="generic") == []
 
 
 _CHURN = textwrap.dedent("""

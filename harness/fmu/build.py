@@ -234,9 +234,10 @@ def outdated(fmu_dir, fmu_names) -> dict:
     return reasons
 
 
-def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool = True) -> Path:
+def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool = True,
+              portable: bool = False) -> Path:
     """Build one FMU from ``script_path`` into ``out_dir``; return the .fmu path. ``compiled``:
-    ship its compiled kernels (:func:`ship_compiled_code`).
+    ship its compiled kernels (:func:`ship_compiled_code`; ``portable``: for a generic CPU too).
 
     Raises :class:`BuildError` naming the script when it is missing, cannot be imported, has no
     unique slave class, declares incomplete FMI data, fails to build, or does not validate.
@@ -264,18 +265,20 @@ def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool =
             raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  "
                              + "\n  ".join(problems))
     if compiled:
-        ship_compiled_code(fmu)
+        ship_compiled_code(fmu, portable)
     return fmu
 
 
-def ship_compiled_code(fmu: Path) -> int:
+def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
     """Compile ``fmu``'s kernels as its first instantiation does, and pack numba's cache of them
     into the FMU with a ``ssmm_compiled.json`` (CPU, numba version, compile time); return the
     number of cache files shipped (0: the FMU has no compiled code, or the core was not cached).
+    ``portable``: compile them a second time for a generic x86-64 CPU (``NUMBA_CPU_NAME=generic``),
+    which a machine with another CPU loads instead of compiling (``_fmu_bundle``).
 
     The cache fits the same code only: numba keys it on the source file's contents (0.68+) and
     the function's module, which is the FMU's private ``ssmm_core_<digest>`` in any host; and on
-    the CPU: another CPU compiles once (the FMU's log says so)."""
+    the CPU: another CPU without the generic code compiles once (the FMU's log says so)."""
     from importlib.metadata import version
 
     from llvmlite import binding
@@ -288,25 +291,37 @@ def ship_compiled_code(fmu: Path) -> int:
         unzip = Path(tmp) / "fmu"
         with zipfile.ZipFile(fmu) as zf:
             zf.extractall(unzip)
-        env = {k: v for k, v in os.environ.items() if k not in _NUMBA_TARGET_VARIABLES}
-        started = time.perf_counter()
-        run = subprocess.run([sys.executable, "-c", _WARM_UP, str(unzip), manifest["digest"]],
-                             env=env, capture_output=True, text=True, encoding="utf-8")
-        seconds = time.perf_counter() - started
-        if run.returncode != 0:
-            raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels:\n"
-                             f"{run.stderr.strip()[-2000:]}")
-        cache = Path(run.stdout.strip().splitlines()[-1]) / "__pycache__"
+        runs = {target: _first_instantiation(fmu, unzip, manifest["digest"], target)
+                for target in ("host", "generic")[:1 + portable]}
+        cache = runs["host"][1] / "__pycache__"
         files = sorted(f for f in cache.glob("*") if f.suffix in (".nbi", ".nbc")) if cache.is_dir() else []
         if not files:
             return 0
         info = {"cpu": binding.get_host_cpu_name(), "cpu_features": binding.get_host_cpu_features().flatten(),
-                "numba": version("numba"), "compile_seconds": round(seconds, 1)}
+                "numba": version("numba"), "compile_seconds": round(runs["host"][0], 1),
+                "generic": portable, "generic_compile_seconds": round(runs["generic"][0], 1) if portable else None}
         with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as zf:
             for f in files:
                 zf.write(f, f"resources/ssmm_core/__pycache__/{f.name}")
             zf.writestr(f"resources/ssmm_core/__pycache__/{COMPILED}", json.dumps(info, indent=1))
     return len(files)
+
+
+def _first_instantiation(fmu: Path, unzip: Path, digest: str, cpu_name: str) -> tuple[float, Path]:
+    """(seconds, folder of the core copy) of a first instantiation of the extracted FMU in a fresh
+    process, which compiles its kernels into that copy's numba cache, for this CPU ("host") or
+    for ``cpu_name`` (numba's NUMBA_CPU_NAME)."""
+    env = {k: v for k, v in os.environ.items() if k not in _NUMBA_TARGET_VARIABLES}
+    if cpu_name != "host":
+        env["NUMBA_CPU_NAME"] = cpu_name
+    started = time.perf_counter()
+    run = subprocess.run([sys.executable, "-c", _WARM_UP, str(unzip), digest],
+                         env=env, capture_output=True, text=True, encoding="utf-8")
+    seconds = time.perf_counter() - started
+    if run.returncode != 0:
+        raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels for the "
+                         f"{cpu_name} CPU:\n{run.stderr.strip()[-2000:]}")
+    return seconds, Path(run.stdout.strip().splitlines()[-1])
 
 
 def _build(script: Path, out_dir: Path) -> Path:
@@ -391,14 +406,14 @@ def _digest(paths) -> str:
     return h.hexdigest()[:16]
 
 
-def _ship_or_error(fmu: Path):
+def _ship_or_error(fmu: Path, portable: bool):
     try:
-        return ship_compiled_code(fmu)
+        return ship_compiled_code(fmu, portable)
     except BuildError as exc:
         return exc
 
 
-def build_all(out_dir=None, names=None, validate: bool = True) -> list[Path]:
+def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``); return the .fmu paths.
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
@@ -415,7 +430,7 @@ def build_all(out_dir=None, names=None, validate: bool = True) -> list[Path]:
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
-        for fmu, outcome in zip(built, pool.map(_ship_or_error, built)):
+        for fmu, outcome in zip(built, pool.map(_ship_or_error, built, [portable] * len(built))):
             if isinstance(outcome, BuildError):
                 errors.append(str(outcome))
     if errors:
