@@ -18,6 +18,7 @@ _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own 
 SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
+from pythonfmu.enums import Fmi2Status  # noqa: E402
 
 plant = _bundle.core("plant")
 Terrain = _bundle.core("contact").Terrain
@@ -49,6 +50,7 @@ class SsmmDynamics(SsmmSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.sim = self._outputs = None  # built by initialise() from the parameters
+        self.start = None  # the equilibrium the plant starts from (initialise; None: start = given)
         self._terrain_file = None
         self._plane, self._terrain = None, None  # last terrain inputs and the Terrain made of them
         self._plane_built = np.full(4, np.nan)  # the same plane, where the compiled step reads it
@@ -71,6 +73,11 @@ class SsmmDynamics(SsmmSlave):
                  "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "
                  "thesis-script (y = +w/2 on every wheel, as appendix A.3 writes it); empty: the parameter file's",
                  "", String)
+        self.add("start", Fmi2Causality.parameter,
+                 "Initial state: equilibrium (at rest on the terrain under the machine at initial.position.x/y "
+                 "and initial.yaw, solved at initialisation: height, roll, pitch, tyre deflections) or given "
+                 "(the initial.* pose with undeflected tyres: the thesis's drop from 0.95 m); empty: the "
+                 "parameter file's", "", String)
         self.add("terrain_file", Fmi2Causality.parameter,
                  "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", String)
         self.add("terrain", Fmi2Causality.parameter,
@@ -91,7 +98,13 @@ class SsmmDynamics(SsmmSlave):
     def initialise(self):
         p = plant.parameters_from_values(self.values, _MACHINE)
         self._terrain_file = plant.terrain_from_values(self.values)
-        sim = plant.build_simulator(p, self._terrain_file or self._input_terrain())
+        # the start is solved here, at fmi2ExitInitializationMode, on the terrain given by then
+        # (terrain or terrain_file, else the terrain inputs' values), before the compiled step
+        # is bound to the simulator's state
+        sim, start = plant.build_plant(p, self._terrain_file or self._input_terrain())
+        self.start = start
+        if start is not None and not start.found:
+            self.log(f"{self.instance_name}: {start.message}", Fmi2Status.warning)
         if len(sim.model.arm_bodies) != _N_ARM or len(sim.model.wheel_bodies) != 4:
             raise ValueError(f"parameter_file describes {len(sim.model.arm_bodies)} arm joints and "
                              f"{len(sim.model.wheel_bodies)} wheels; this FMU has {_N_ARM} and 4")

@@ -34,6 +34,10 @@ class PlantParameters:
     evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m), initial_rpy (rad), initial_arm_angles
     (rad, one per arm joint; None: from the file). parameter_file: machine TOML (None: built-in).
     contact_layout: "mid-plane" or "thesis-script" (``model.CONTACT_LAYOUTS``; None: the file's).
+    start: "equilibrium" (the machine at rest on the terrain under it at initial_position's x-y
+    and initial_rpy's yaw, ``ssmm_core.equilibrium``: height, roll, pitch and the tyre deflections
+    solved, initial_position's z and initial_rpy's roll and pitch unused) or "given" (the pose as
+    given, tyres undeflected: the thesis's drop from z = 0.95 m); None: the file's ``[initial] start``.
     """
 
     n_contact_points: int = 32
@@ -52,6 +56,11 @@ class PlantParameters:
     initial_arm_angles: tuple | None = None
     parameter_file: str | None = None
     contact_layout: str | None = None
+    start: str | None = None
+
+
+#: the plant's start modes (PlantParameters.start)
+START_MODES = ("equilibrium", "given")
 
 
 def fmu_parameters(machine) -> dict:
@@ -74,9 +83,10 @@ def fmu_parameters(machine) -> dict:
         "internal_step": ("s", 1e-3, "Internal fixed step of the plant's integrator", "step"),
         "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0", None),
         "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0", None),
-        "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95)", None),
-        "initial.roll": ("rad", 0.0, "Initial roll of the base", None),
-        "initial.pitch": ("rad", 0.0, "Initial pitch of the base", None),
+        "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95; "
+                               "start = given only)", None),
+        "initial.roll": ("rad", 0.0, "Initial roll of the base (start = given only)", None),
+        "initial.pitch": ("rad", 0.0, "Initial pitch of the base (start = given only)", None),
         "initial.yaw": ("rad", 0.0, "Initial yaw of the base", None),
     }
     for k, b in enumerate(machine.arm_bodies, 1):
@@ -96,7 +106,7 @@ def parameters_from_values(values: dict, machine) -> PlantParameters:
         initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
         initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
         parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", DEFAULT_INTEGRATOR),
-        contact_layout=values.get("contact_layout") or None)
+        contact_layout=values.get("contact_layout") or None, start=values.get("start") or None)
 
 
 def terrain_from_values(values: dict) -> Terrain | None:
@@ -111,22 +121,55 @@ def terrain_from_values(values: dict) -> Terrain | None:
     return None
 
 
-def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simulator:
-    """A simulator for the parameters; ValueError naming the parameter if one is invalid."""
+def build_model(p: PlantParameters):
+    """The machine model of the parameters (built once; ValueError naming a bad parameter)."""
     params = load_parameters(p.parameter_file or None)
     contact = contact_parameters(params["contact"], p)
-    model = from_parameters(params, p.n_contact_points, p.load_mass, contact=contact,
-                            wheel_friction=p.wheel_friction, arm_friction=p.arm_friction,
-                            contact_layout=p.contact_layout)
-    x = np.concatenate([_quat_from_rpy(np.asarray(p.initial_rpy, float)),
-                        np.asarray(p.initial_position, float), np.zeros(6)])
+    return from_parameters(params, p.n_contact_points, p.load_mass, contact=contact,
+                           wheel_friction=p.wheel_friction, arm_friction=p.arm_friction,
+                           contact_layout=p.contact_layout)
+
+
+def start_mode(p: PlantParameters) -> str:
+    """The start of the parameters: ``p.start``, else the parameter file's ``[initial] start``."""
+    mode = p.start or load_parameters(p.parameter_file or None)["initial"].get("start", "equilibrium")
+    if mode not in START_MODES:
+        raise ValueError(f"start must be one of {', '.join(map(repr, START_MODES))}, got {mode!r}")
+    return mode
+
+
+def initial_conditions(p: PlantParameters, model, terrain: Terrain | None = None):
+    """``(y0, start)``: the initial state of the plant and, for the "equilibrium" start, the
+    :class:`ssmm_core.equilibrium.Equilibrium` it comes from (None for "given")."""
     q = model.q0.copy()
     if p.initial_arm_angles is not None:
         arm = [b - 1 for b in model.arm_bodies]
         if len(p.initial_arm_angles) != len(arm):
             raise ValueError(f"initial_arm_angles needs {len(arm)} entries, got {len(p.initial_arm_angles)}")
         q[arm] = p.initial_arm_angles
-    return Simulator(model, terrain, p.step, initial_state(model, x, q), p.integrator)
+    if start_mode(p) == "given":
+        x = np.concatenate([_quat_from_rpy(np.asarray(p.initial_rpy, float)),
+                            np.asarray(p.initial_position, float), np.zeros(6)])
+        return initial_state(model, x, q), None
+    from . import equilibrium
+
+    start = equilibrium.solve(model, terrain, p.initial_position[:2], p.initial_rpy[2],
+                              q[[b - 1 for b in model.arm_bodies]])
+    return start.y.copy(), start
+
+
+def build_plant(p: PlantParameters, terrain: Terrain | None = None):
+    """``(simulator, start)``: the simulator of the parameters, started as :func:`initial_conditions`
+    says, and the equilibrium it starts from (None for start = "given")."""
+    model = build_model(p)
+    y0, start = initial_conditions(p, model, terrain)
+    return Simulator(model, terrain, p.step, y0, p.integrator), start
+
+
+def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simulator:
+    """A simulator for the parameters (:func:`build_plant`); ValueError naming the parameter if
+    one is invalid."""
+    return build_plant(p, terrain)[0]
 
 
 def contact_parameters(file_contact: dict, p: PlantParameters) -> ContactParams:

@@ -15,17 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from ssmm_core import arm_pid, drivetrain, plant
-from ssmm_core.contact import Terrain
 from ssmm_core.model import cat262c
 from ssmm_core.simulator import Simulator
 
-from harness.cosim.experiment import system_for
+from harness.cosim.experiment import scenario_terrain, system_for
 from harness.cosim.system import System
 from harness.scenarios import Scenario
-
-
-def _terrain(scenario: Scenario) -> Terrain:
-    return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
 
 
 @dataclasses.dataclass
@@ -40,6 +35,7 @@ class CoreComponents:
     drive_state: object
     pid: arm_pid.ArmPid
     pid_state: object
+    start: object = None
 
 
 def core_components(scenario: Scenario, contact_points=None, step=None) -> CoreComponents:
@@ -50,10 +46,10 @@ def core_components(scenario: Scenario, contact_points=None, step=None) -> CoreC
         system = system_for(scenario, tmp, contact_points, step)
     values = {c.name: dict(c.parameters) for c in system.components}
     params = plant.parameters_from_values(values["plant"], cat262c())
-    sim = plant.build_simulator(params, plant.terrain_from_values(values["plant"]) or _terrain(scenario))
+    sim, start = plant.build_plant(params, plant.terrain_from_values(values["plant"]) or scenario_terrain(scenario))
     drive = drivetrain.drivetrain_from_parameters(values["drivetrain"])
     pid, pid_state = arm_pid.pid_from_parameters(values["pid"])
-    return CoreComponents(system, sim, plant.PlantOutputs(sim), drive, drive.initial_state(), pid, pid_state)
+    return CoreComponents(system, sim, plant.PlantOutputs(sim), drive, drive.initial_state(), pid, pid_state, start)
 
 
 def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts=False):
@@ -112,7 +108,7 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     # inputs it was last given (as the master records it)
     pid_torque.append(pid.torque(pid_state, u_rows[-1][0], *seen))
     data["pid.torque"] = np.array(pid_torque[:len(times)])
-    extra = {"wall_time": wall}
+    extra = {"wall_time": wall, "start": c.start}
     if record_contacts:
         extra["contact_normal"] = np.array(contacts)
     return data, extra

@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import dynamics
-from ssmm_core.contact import terrain_text
+from ssmm_core import dynamics, plant as plant_core
+from ssmm_core.contact import Terrain, check_plane, terrain_text
 from ssmm_core.model import cat262c, load_parameters
 
 from harness.cosim.master import RunResult, run_system
@@ -61,19 +62,67 @@ def ensure_fmus(fmu_dir=DEFAULT_FMU_DIR, rebuild=False):
         build.build_all(fmu_dir)
 
 
+def scenario_terrain(scenario: Scenario) -> Terrain:
+    """The scenario's terrain: its [[terrain.plane]] tables, else its one plane (normalised)."""
+    if scenario.terrain_planes:
+        return Terrain.piecewise((scenario.terrain_planes[0][0], scenario.terrain_planes[0][1]),
+                                 [(r, n, o) for n, o, r in scenario.terrain_planes[1:]])
+    return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
+
+
+def plant_start(plant_values: dict, terrain: Terrain):
+    """The :class:`ssmm_core.equilibrium.Equilibrium` the plant FMU with these parameter values
+    starts from on ``terrain`` (the same solve its initialisation runs), or None for start =
+    "given"."""
+    p = plant_core.parameters_from_values(plant_values, cat262c())
+    if plant_core.start_mode(p) == "given":
+        return None
+    model = plant_core.build_model(p)
+    return plant_core.initial_conditions(p, model, plant_core.terrain_from_values(plant_values) or terrain)[1]
+
+
 def system_for(scenario: Scenario, out_dir, contact_points=None, step=None) -> System:
-    """The SSMM system configured for a scenario (load, terrain, arm start, overrides);
-    ``contact_points`` and ``step`` (a command line's) win over the scenario's."""
-    plant = {"load_mass": scenario.load_mass, "initial.arm[1].angle": scenario.arm_reference}
+    """The SSMM system configured for a scenario (load, terrain, start, arm start, overrides);
+    ``contact_points`` and ``step`` (a command line's) win over the scenario's.
+
+    The plant is given the terrain as its ``terrain`` parameter unless it is the default flat
+    ground z = 0 (then the terrain inputs, equal to it, define it), so that the plant FMU solves
+    its start on that terrain at initialisation, before the inputs of the first step arrive. The
+    arm PID's bumpless start is the arm's holding torque in that start (level ground for the
+    "given" start)."""
+    plant = {"load_mass": scenario.load_mass, "initial.arm[1].angle": scenario.arm_reference,
+             "initial.position.x": scenario.start_position[0], "initial.position.y": scenario.start_position[1],
+             "initial.yaw": scenario.start_heading}
     if scenario.terrain_planes:  # as text: the system (and an SSP of it) needs no file
         plant["terrain"] = terrain_text(scenario.terrain_planes)
+    elif (tuple(scenario.terrain_normal), scenario.terrain_offset) != ((0.0, 0.0, 1.0), 0.0):
+        normal, offset = check_plane(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
+        plant["terrain"] = terrain_text([(normal, offset, None)])
     plant.update(scenario.plant)
     if contact_points is not None:
         plant["contact_points_per_wheel"] = int(contact_points)
-    pid = {"load_mass": scenario.load_mass,
-           "initial_torque": arm_holding_torque(scenario.load_mass, scenario.arm_reference)}
+    start = plant_start(plant, scenario_terrain(scenario))
+    holding = (float(start.arm_torques[0]) if start is not None and start.found
+               else arm_holding_torque(scenario.load_mass, scenario.arm_reference))
+    pid = {"load_mass": scenario.load_mass, "initial_torque": holding}
     pid.update(scenario.pid)
     return ssmm_system(plant, dict(scenario.drivetrain), pid, step or scenario.step)
+
+
+def note_start(out_dir, system: System, scenario: Scenario):
+    """Add the run's start (``initial_state``: the equilibrium solved, or why there is none) to
+    ``out_dir/run.json`` and say on stderr when no equilibrium exists."""
+    start = plant_start(dict(system.component("plant").parameters), scenario_terrain(scenario))
+    info = {"start": "given", "message": "the pose given, tyres undeflected (dropped onto the terrain)"} \
+        if start is None else {"start": "equilibrium", **start.summary()}
+    if start is not None and not start.found:
+        print(f"{scenario.name}: warning: {start.message}", file=sys.stderr)
+    path = Path(out_dir) / "run.json"
+    if path.exists():
+        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta["initial_state"] = info
+        path.write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+    return info
 
 
 #: files of a run folder that a new run replaces: a failed or interrupted run must not leave
@@ -101,5 +150,8 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
     n_cp = system.component("plant").parameters.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
-    return run_system(system, scenario, fmu_dir, out_dir, progress=progress,
-                      label=f"{scenario.name} ({n_cp} contact points/wheel)")
+    try:
+        return run_system(system, scenario, fmu_dir, out_dir, progress=progress,
+                          label=f"{scenario.name} ({n_cp} contact points/wheel)")
+    finally:  # also for a failed or interrupted run: run.json says how it started
+        note_start(out_dir, system, scenario)

@@ -42,7 +42,7 @@ UNITS = {u: units.to_si_factor(u) for u in (*units.SI, *units.SCALED) if u != "1
 _TOP = {"name": str, "description": str, "duration": "s", "step": "s", "record_interval": "s"}
 _JOYSTICK = {"instants": "s", "offset": "s", "values": "1", "accelerator": "1", "linear": "1", "turn": "1"}
 _CHANNEL = {"instants": "s", "values": "1"}
-_TABLES = {"joystick", "arm", "load", "terrain", "plant", "pid", "drivetrain"}
+_TABLES = {"joystick", "arm", "load", "terrain", "start", "plant", "pid", "drivetrain"}
 COMPONENTS = ("plant", "pid", "drivetrain")
 
 MIN_STEP = 1e-5  # s: below, a run is only slower (the plant integrates internally at 1 ms)
@@ -97,6 +97,7 @@ PARAMETERS = {
         "integrator": Param("choice", choices=tuple(Simulator.INTEGRATORS)),
         "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
         "contact_layout": Param("choice", choices=tuple(CONTACT_LAYOUTS)),
+        "start": Param("choice", choices=("equilibrium", "given")),
     },
     "pid": {
         "arm_length": Param(unit="m", **_POSITIVE), "arm_mass": Param(unit="kg", **_POSITIVE),
@@ -261,6 +262,8 @@ class Scenario:
     plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked).
     where: value name ("step", "plant.contact.mu") -> where it was given ("file:line", "--step"),
     for the errors of :func:`check_scenario`. text: the scenario file's text.
+    start_position (x, y in m) and start_heading (rad): where the machine starts on the terrain
+    (``[start]``; the plant solves its height, roll and pitch there, ``ssmm_core.equilibrium``).
     """
 
     name: str
@@ -280,6 +283,8 @@ class Scenario:
     source: Path | None = None
     where: dict = dataclasses.field(default_factory=dict)
     text: str = ""
+    start_position: tuple = (0.0, 0.0)
+    start_heading: float = 0.0
 
     def inputs_at(self, t: float) -> dict:
         """System input values (harness.cosim.system.SSMM_INPUTS names) at time t."""
@@ -529,6 +534,13 @@ def load_scenario(path) -> Scenario:
     normal = r.normal("terrain", "normal", terrain.get("normal", [0.0, 0.0, 1.0]), "terrain normal")
     t_offset = r.quantity("terrain", "offset", terrain.get("offset", 0.0), "m")
     planes = _planes(r, terrain["plane"]) if "plane" in terrain else None
+    start = data.get("start", {})
+    r.check_keys("start", start, {"position", "heading"})
+    position = start.get("position", [0.0, 0.0])
+    r.require(isinstance(position, list) and len(position) == 2, "start", "position",
+              f"start position = [x, y] (two lengths), got {position!r}")
+    start_position = tuple(r.quantity("start", "position", v, "m") for v in position)
+    start_heading = r.quantity("start", "heading", start.get("heading", 0.0), "rad")
 
     sections = {}
     for table in COMPONENTS:
@@ -545,7 +557,8 @@ def load_scenario(path) -> Scenario:
     scenario = Scenario(name=data.get("name", path.stem), description=data.get("description", ""),
                         joystick=joystick, arm_reference=arm_reference, load_mass=load_mass,
                         terrain_normal=normal, terrain_offset=t_offset, terrain_planes=planes, source=path,
-                        where=where, text=text, **settings, **sections)
+                        where=where, text=text, start_position=start_position, start_heading=start_heading,
+                        **settings, **sections)
     check_scenario(scenario)
     return scenario
 

@@ -1,0 +1,288 @@
+"""Static equilibrium of a machine on its terrain, and its static limits (issue #24).
+
+:func:`solve` finds the state at rest of a machine standing on its wheels at a given x-y
+position and heading on a (piecewise planar) terrain: the base height, roll and pitch, the
+tyre deflections (normal penetration of every rim point and the tangential deformation ``u`` of
+the contact law), with the joints at their given angles, and returns it with the joint torques
+that hold it (the drive's holding torque at each wheel, the arm's holding torque). Every run
+starts from it unless the start is "given" (the thesis's drop from 0.95 m, the thesis-script
+configuration).
+
+The unknowns are the base height z, roll and pitch and a rigid tangential displacement of the
+tyres from where they touched down, ``u_j = d + psi z x (P_j - c)`` (d in the x-y plane, psi a
+twist about the vertical), projected by the contact law onto the tangent plane at each point:
+six unknowns for the six equations of the base's force and moment balance (RNEA at zero
+velocity and acceleration with the contact forces as external forces; ``scipy.optimize``
+least squares). The joint torques are then what the same RNEA gives for the wheel and arm
+joints. A point past the friction cone carries the cone's force (the contact law's clipping) and
+its deformation is stored on the cone, so the state is stationary: ``u_dot = 0`` everywhere.
+
+No equilibrium on the wheels exists beyond the friction limit (tan theta = mu) or the tipping
+limits (:func:`static_limits`); the solve then reports why and the start is the machine placed
+on the terrain with its tyres undeflected, at zero velocity.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy import optimize
+
+from .contact import Terrain, contact_forces
+from .dynamics import Data, kinematics, rnea
+from .model import Model, _quat_from_rpy
+
+#: accepted force/moment imbalance of the equilibrium, as a fraction of the weight (and of the
+#: weight times 1 m): 1e-7 W is 3.5 mN on the Cat 262C, far below anything a step resolves
+RESIDUAL_TOLERANCE = 1e-7
+
+
+@dataclasses.dataclass(frozen=True)
+class Equilibrium:
+    """The start of a run. ``y``: full state (docs/conventions.md "State layout"); ``found``:
+    whether it is a static equilibrium on the wheels; ``message``: what it is (for the run's
+    log and run.json); ``wheel_torques`` (N m, one per wheel) and ``arm_torques`` (N m, one per
+    arm joint): the joint torques that hold it; ``residual``: the largest base force (N) or
+    moment (N m) imbalance left; ``normal_force``: total contact normal force (N); ``pose``:
+    {"z" (m), "roll", "pitch", "yaw" (rad)}."""
+
+    y: np.ndarray
+    found: bool
+    message: str
+    wheel_torques: np.ndarray
+    arm_torques: np.ndarray
+    residual: float
+    normal_force: float
+    pose: dict
+
+    def summary(self) -> dict:
+        """JSON-ready description (run.json's ``initial_state``)."""
+        return {"equilibrium": self.found, "message": self.message,
+                "base_z": self.pose["z"], "roll_deg": math.degrees(self.pose["roll"]),
+                "pitch_deg": math.degrees(self.pose["pitch"]), "yaw_deg": math.degrees(self.pose["yaw"]),
+                "total_normal_force": self.normal_force, "residual": self.residual,
+                "wheel_holding_torques": self.wheel_torques.tolist(),
+                "arm_holding_torques": self.arm_torques.tolist()}
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticLimits:
+    """Static limits of a machine at rest on a uniform slope (rad): ``friction`` = atan(mu)
+    (sliding); tipping over the rear axle facing uphill (``tip_backward``), over the front axle
+    facing downhill (``tip_forward``) and over the downhill wheels standing across the slope
+    (``tip_sideways``, the weaker side); ``com`` (3,) the centre of mass in the base frame and
+    ``com_height`` its height above the ground under undeflected tyres (m)."""
+
+    friction: float
+    tip_backward: float
+    tip_forward: float
+    tip_sideways: float
+    com: np.ndarray
+    com_height: float
+
+    def degrees(self) -> dict:
+        return {k: math.degrees(getattr(self, k)) for k in ("friction", "tip_backward", "tip_forward", "tip_sideways")}
+
+
+def _rest_q(model: Model, arm_angles):
+    q = model.q0.copy()
+    q[:len(model.wheel_bodies)] = 0.0
+    if arm_angles is not None:
+        arm = [b - 1 for b in model.arm_bodies]
+        if len(arm_angles) != len(arm):
+            raise ValueError(f"arm_angles needs {len(arm)} entries, got {len(arm_angles)}")
+        q[arm] = arm_angles
+    return q
+
+
+def centre_of_mass(model: Model, x, q) -> np.ndarray:
+    """The machine's centre of mass in F0 (m) at base state ``x`` and joint angles ``q``."""
+    E0, p0, _ = kinematics(model, Data(model), x, q, np.zeros(model.n_joints))
+    total, moment = 0.0, np.zeros(3)
+    for i, I in enumerate(model.inertia):
+        m = I[3, 3]
+        # mcI: the upper-right block is m cx(c), c the body's centre of mass in its frame
+        c = np.array([I[2, 4], I[0, 5], I[1, 3]]) / m
+        moment += m * (p0[i] + E0[i].T @ c)
+        total += m
+    return moment / total
+
+
+def _lowest_rim_points(model: Model, x, q) -> np.ndarray:
+    """(n_wheels, 3): each wheel's lowest contact point in F0 at the state."""
+    contacts, _, _ = contact_forces(model, Data(model), x, q, np.zeros(model.n_joints),
+                                    np.zeros(3 * model.n_contact_points), Terrain.flat(offset=-1e3))
+    out = []
+    for k in range(1, len(model.wheel_bodies) + 1):
+        pts = contacts.position[model.contact_sets[f"wheel[{k}]"]]
+        out.append(pts[np.argmin(pts[:, 2])])
+    return np.array(out)
+
+
+def static_limits(model: Model, arm_angles=None) -> StaticLimits:
+    """The friction limit atan(mu) and the static tipping angles of ``model`` (the arm at
+    ``arm_angles``, default its initial angles), from its mass properties: the tipping angle
+    over an edge of the support polygon (the lines through the wheels' lowest rim points) is
+    atan(a / h), a the horizontal distance of the centre of mass from the edge and h its height
+    above the ground, the tyres undeflected (their static sinkage, a few cm, raises the angles
+    by well under a degree)."""
+    q = _rest_q(model, arm_angles)
+    x = np.r_[1.0, 0.0, 0.0, 0.0, np.zeros(9)]
+    com = centre_of_mass(model, x, q)
+    feet = _lowest_rim_points(model, x, q)
+    h = com[2] - feet[:, 2].mean()
+    xs, ys = feet[:, 0], feet[:, 1]
+    return StaticLimits(
+        friction=math.atan(model.contact.mu),
+        tip_backward=math.atan2(com[0] - xs.min(), h), tip_forward=math.atan2(xs.max() - com[0], h),
+        tip_sideways=math.atan2(min(ys.max() - com[1], com[1] - ys.min()), h), com=com, com_height=float(h))
+
+
+class _Problem:
+    """The residual of the base's balance for the unknowns s = [z, roll, pitch, dx, dy, psi]."""
+
+    def __init__(self, model: Model, terrain: Terrain, xy, yaw, q):
+        self.model, self.terrain, self.xy, self.yaw, self.q = model, terrain, np.asarray(xy, float), yaw, q
+        self.data = Data(model)
+        self.qd = np.zeros(model.n_joints)
+        self.zero6, self.zero_nj = np.zeros(6), np.zeros(model.n_joints)
+        self.u = np.zeros(3 * model.n_contact_points)
+        weight = model.total_mass * float(np.linalg.norm(model.gravity))
+        self.weight = weight
+        self.scale = np.full(6, weight)  # moments over W x 1 m, forces over W
+
+    def base_state(self, s):
+        z, roll, pitch = s[:3]
+        return np.concatenate([_quat_from_rpy([roll, pitch, self.yaw]), [*self.xy, z], np.zeros(6)])
+
+    def deformation(self, s, x):
+        """u of every point for the rigid tangential displacement (d, psi) at pose x."""
+        contacts, _, _ = contact_forces(self.model, self.data, x, self.q, self.qd, self.zero_u(), self.terrain)
+        r = contacts.position - x[4:7]
+        d = np.array([s[3], s[4], 0.0])
+        u = d + s[5] * np.column_stack([-r[:, 1], r[:, 0], np.zeros(len(r))])
+        return u.reshape(-1)
+
+    def zero_u(self):
+        self.u[:] = 0.0
+        return self.u
+
+    def evaluate(self, s):
+        """(residual / scale, contacts, f_ext, u) at the unknowns."""
+        x = self.base_state(s)
+        u = self.deformation(s, x)
+        contacts, fext, _ = contact_forces(self.model, self.data, x, self.q, self.qd, u, self.terrain)
+        fext = fext.copy()
+        f_base, _ = rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
+        return f_base / self.scale, contacts, fext, u
+
+    def residual(self, s):
+        return self.evaluate(s)[0]
+
+    def torques(self, s):
+        _, _, fext, _ = self.evaluate(s)
+        x = self.base_state(s)
+        f_base, tau = rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
+        return f_base.copy(), tau.copy()
+
+
+def _touchdown(problem: _Problem):
+    """[z, roll, pitch] of the pose with every wheel centre one radius from the terrain plane
+    under it (least squares over the wheels): the tyres just touch, undeflected."""
+    model, terrain = problem.model, problem.terrain
+    centres = [model.contact_sets[f"wheel[{k}]"][-1] for k in range(1, len(model.wheel_bodies) + 1)]
+    lowest = [model.contact_sets[f"wheel[{k}]"] for k in range(1, len(model.wheel_bodies) + 1)]
+    far = Terrain.flat(offset=-1e3)
+
+    def gap(p):
+        x = problem.base_state(np.r_[p, 0.0, 0.0, 0.0])
+        contacts, _, _ = contact_forces(model, problem.data, x, problem.q, problem.qd, problem.zero_u(), far)
+        out = []
+        for c, rim in zip(centres, lowest):
+            hub = contacts.position[c]
+            j = terrain_plane(terrain, hub[0], hub[1])
+            n, rho = terrain.planes[j, :3], terrain.planes[j, 3]
+            # the rim point deepest along n, from the wheel's own points
+            out.append(np.min(contacts.position[rim] @ n) - rho)
+        return np.array(out)
+
+    h0 = terrain.height(*problem.xy)
+    guess = np.array([h0 + model.wheel_radius + 0.5, 0.0, 0.0])
+    sol = optimize.least_squares(gap, guess, x_scale=[0.1, 0.05, 0.05], xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return sol.x
+
+
+def terrain_plane(terrain: Terrain, x, y) -> int:
+    from . import kernels
+
+    return int(kernels.select_plane(terrain.planes, float(x), float(y)))
+
+
+def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, arm_angles=None) -> Equilibrium:
+    """The machine at rest on ``terrain`` (default flat z = 0) with its base frame's x-y origin
+    at ``xy`` (m), heading ``yaw`` (rad) and the arm at ``arm_angles`` (rad; default the model's
+    q0): see the module's description. Never raises for a slope without equilibrium: the result
+    says so (``found`` False) and holds the undeflected touchdown pose at rest."""
+    terrain = Terrain.flat() if terrain is None else terrain
+    q = _rest_q(model, arm_angles)
+    problem = _Problem(model, terrain, xy, float(yaw), q)
+    touch = _touchdown(problem)
+    guess = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
+    sol = optimize.least_squares(problem.residual, guess, x_scale=[0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3],
+                                 xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=400)
+    res, contacts, fext, u = problem.evaluate(sol.x)
+    residual = float(np.abs(res).max() * problem.weight)
+    loads = [contacts.set_normal_force(f"wheel[{k}]") for k in range(1, len(model.wheel_bodies) + 1)]
+    others = sum(contacts.set_normal_force(n) for n in model.contact_sets if not n.startswith("wheel["))
+    slope, limits = _slope_text(model, terrain, problem, q)
+    why = []
+    if residual > RESIDUAL_TOLERANCE * problem.weight:
+        why.append(f"the base's balance leaves {residual:.3g} N (N m) unbalanced")
+    if min(loads) <= 0.0:
+        why.append(f"wheel {int(np.argmin(loads)) + 1} carries no load")
+    if others > 0.0:
+        why.append(f"the base or the arm touches the ground ({others:.0f} N)")
+    if abs(sol.x[1] - touch[1]) > 0.1 or abs(sol.x[2] - touch[2]) > 0.1:
+        why.append("the base turns away from the terrain under its wheels")
+    found = not why
+    s = sol.x if found else np.r_[touch, 0.0, 0.0, 0.0]
+    x = problem.base_state(s)
+    nc = model.n_contact_points
+    if found:
+        # each point in contact: the deformation that gives exactly its force (on the cone for
+        # a clipped point), tangential; the others undeformed (u_dot = 0 everywhere)
+        y_u = np.zeros((nc, 3))
+        for j in np.flatnonzero(contacts.in_contact):
+            pl = terrain_plane(terrain, *contacts.position[j, :2])
+            n, rho = terrain.planes[pl, :3], terrain.planes[pl, 3]
+            depth = rho - n @ contacts.position[j]
+            y_u[j] = -contacts.force[j] / (math.sqrt(depth) * model.contact.Kt)
+            y_u[j] -= (y_u[j] @ n) * n
+        _, tau = problem.torques(s)
+        message = (f"static equilibrium on the terrain ({slope}): base z {s[0]:.4f} m, roll "
+                   f"{math.degrees(s[1]):.3f} deg, pitch {math.degrees(s[2]):.3f} deg, normal force "
+                   f"{contacts.total_normal_force:.0f} N")
+        normal = contacts.total_normal_force
+    else:
+        y_u = np.zeros((nc, 3))
+        tau = np.zeros(model.n_joints)
+        message = (f"no static equilibrium on the wheels ({slope}; {limits}): " + "; ".join(why)
+                   + ". The run starts with the machine placed on the terrain, tyres undeflected, at rest")
+        normal = 0.0
+    y = np.concatenate([x, q, np.zeros(model.n_joints), y_u.reshape(-1)])
+    nw = len(model.wheel_bodies)
+    return Equilibrium(y=y, found=found, message=message, wheel_torques=np.asarray(tau[:nw], float),
+                       arm_torques=np.asarray(tau[nw:], float), residual=residual, normal_force=float(normal),
+                       pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)})
+
+
+def _slope_text(model, terrain, problem, q):
+    """A description of the ground under the machine and of its limits, for the messages."""
+    j = terrain_plane(terrain, *problem.xy)
+    n = terrain.planes[j, :3]
+    theta = math.degrees(math.acos(min(1.0, abs(n[2]))))
+    limits = static_limits(model, q[[b - 1 for b in model.arm_bodies]]).degrees()
+    return (f"ground slope {theta:.1f} deg under the base",
+            f"limits: friction {limits['friction']:.1f} deg, tipping backward {limits['tip_backward']:.1f}, "
+            f"forward {limits['tip_forward']:.1f}, sideways {limits['tip_sideways']:.1f} deg")
