@@ -51,10 +51,12 @@ def test_model_description(fmus):
 
 
 def test_settles_on_flat_ground_with_weight_as_normal_force(fmus):
+    """Dropped from z = 0.95 m (start = given, the thesis's start), the plant settles with the
+    weight as its normal force."""
     signals = np.array([(0.0, ARM_HOLD), (10.0, ARM_HOLD)], dtype=[("time", float), ("arm[1].torque", float)])
     # the arm is locked by a large joint friction and held by its static torque
     res = simulate_fmu(str(fmus["dynamics"]["path"]), stop_time=10.0, step_size=1e-3, output_interval=0.01,
-                       input=signals, start_values={"arm.friction": 1e6},
+                       input=signals, start_values={"arm.friction": 1e6, "start": "given"},
                        output=["contact.total_normal_force", "base.position.z", "contact.active_points"])
     t, normal = res["time"], res["contact.total_normal_force"]
     late, early = normal[t >= 8.0], normal[(t >= 2.0) & (t < 4.0)]

@@ -73,7 +73,8 @@ def test_fmu_model_description_is_the_table(fmus):  # noqa: F811
 def test_results_csv_header_is_the_table(fmu_dir, tmp_path):  # noqa: F811
     """Consistency: a short three-FMU run's results.csv names its plant columns
     ``plant.<name>`` for each Real output of the table, in slot order; the reader gives the same
-    names. Analytic: the first row holds the initial base position (0, 0, 0.95) m."""
+    names. The first row holds the initial base position: (0, 0) and the height of the
+    equilibrium on flat ground (ssmm_core.equilibrium, the default start)."""
     scenario = load_scenario("straight")
     scenario.duration = 0.05
     result = experiment.run_scenario(scenario, tmp_path, fmu_dir, progress=False)
@@ -83,7 +84,9 @@ def test_results_csv_header_is_the_table(fmu_dir, tmp_path):  # noqa: F811
     data = read_csv(result.csv)
     assert list(data.dtype.names) == header
     first = [data[f"plant.base.position.{a}"][0] for a in "xyz"]
-    assert first == pytest.approx([0.0, 0.0, 0.95], abs=1e-12)
+    from ssmm_core import equilibrium
+
+    assert first == pytest.approx([0.0, 0.0, equilibrium.solve(cat262c()).pose["z"]], abs=1e-12)
 
 
 def _outputs_at(sim):
@@ -102,7 +105,7 @@ def test_kernel_slots_hold_the_state_they_name():
     slot named in the table holds what the state says (rotations by rotz(yaw) by hand)."""
     yaw, wz, vx = 0.7, 0.3, 2.0
     sim = plant.build_simulator(plant.PlantParameters(initial_position=(1.5, -2.0, 3.0),
-                                                      initial_rpy=(0.0, 0.0, yaw)))
+                                                      initial_rpy=(0.0, 0.0, yaw), start="given"))
     t, y, terrain = sim.get_state()
     y = y.copy()
     y[sim.layout.omega] = (0.0, 0.0, wz)
