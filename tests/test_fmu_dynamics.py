@@ -60,7 +60,7 @@ def test_settles_on_flat_ground_with_weight_as_normal_force(fmus):
                        output=["contact.total_normal_force", "base.position.z", "contact.active_points"])
     t, normal = res["time"], res["contact.total_normal_force"]
     late, early = normal[t >= 8.0], normal[(t >= 2.0) & (t < 4.0)]
-    # the lightly damped contact (D = 1000) leaves a decaying ripple around the weight
+    # the contact's damping leaves a decaying ripple around the weight
     assert late.mean() == pytest.approx(WEIGHT, rel=3e-3)
     assert np.abs(late - WEIGHT).max() < 0.5 * np.abs(early - WEIGHT).max()
     assert 0.90 < res["base.position.z"][-1] < 0.95 and res["contact.active_points"][-1] >= 4
