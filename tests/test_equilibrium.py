@@ -354,3 +354,16 @@ def test_slides_above_the_friction_limit_with_coulomb_acceleration(tmp_path):
     a = -np.polyfit(t[sel], v[sel], 1)[0]
     assert a == pytest.approx(G * (math.sin(theta) - mu * math.cos(theta)), rel=0.15)
     assert abs(np.degrees(d["plant.base.roll"][-1])) < 30.0  # on its wheels, not rolled over
+
+
+def test_fmu_run_without_equilibrium_says_so(fmu_dir, tmp_path, capsys):
+    """Runs (three-FMU co-simulation): beyond the backward tipping limit the run starts on the
+    terrain at rest, warns on stderr and records it in run.json."""
+    theta = math.degrees(0.5 * (LIMITS.tip_backward + LIMITS.friction))
+    s = _scenario(tmp_path, _slope(theta), duration=0.05)
+    experiment.run_scenario(s, tmp_path / "fmu", fmu_dir, progress=False)
+    info = json.loads((tmp_path / "fmu" / "run.json").read_text(encoding="utf-8"))
+    assert info["status"] == "complete"
+    assert info["initial_state"]["equilibrium"] is False
+    assert "no static equilibrium" in info["initial_state"]["message"]
+    assert "no static equilibrium" in capsys.readouterr().err
