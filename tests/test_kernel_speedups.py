@@ -209,7 +209,8 @@ def test_plain_and_full_paths_are_bit_for_bit_those_before_the_speed_ups():
     (tests/kernel_reference.npz: a Cat 262C with 16 points per wheel at rest, cruising and
     turning, and perturbed states, on a tilted plane)."""
     ref = np.load(Path(__file__).with_name("kernel_reference.npz"))
-    model = M.cat262c(n_contact_points=16)
+    # the ground constants the reference was recorded with (the parameter file's D is now 5000)
+    model = M.cat262c(n_contact_points=16, contact=M.ContactParams(K=1.0e6, D=1000.0, mu=0.55, Kt=2.0e6, Dt=5.0e3))
     tree = packed_tree(model)[2]
     in_contact = 0
     for y, tau, plain, full in zip(ref["y"], ref["tau"], ref["plain"], ref["full"]):
