@@ -12,10 +12,19 @@ The unknowns are the base height z, roll and pitch and a rigid tangential displa
 tyres from where they touched down, ``u_j = d + psi z x (P_j - c)`` (d in the x-y plane, psi a
 twist about the vertical), projected by the contact law onto the tangent plane at each point:
 six unknowns for the six equations of the base's force and moment balance (RNEA at zero
-velocity and acceleration with the contact forces as external forces; ``scipy.optimize``
-least squares). The joint torques are then what the same RNEA gives for the wheel and arm
-joints. A point past the friction cone carries the cone's force (the contact law's clipping) and
-its deformation is stored on the cone, so the state is stationary: ``u_dot = 0`` everywhere.
+velocity and acceleration with the contact forces as external forces), solved by
+Levenberg-Marquardt least squares (:func:`_least_squares`). The joint torques are then what
+the same RNEA gives for the wheel and arm joints. A point past the friction cone carries the
+cone's force (the contact law's clipping) and its deformation is stored on the cone, so the
+state is stationary: ``u_dot = 0`` everywhere.
+
+Why not ``scipy.optimize.least_squares``: the plant FMU solves its start at initialisation.
+Importing ``scipy.optimize`` inside the FMU makes a C++ host, the ecos CLI of tests/test_ssp.py,
+crash with a segmentation fault when it exits after a complete run. The FMUs of a "given"
+start plus a bare ``import scipy.optimize`` crashed in 3 runs of 3, and with
+``import scipy.linalg`` instead none of 3 crashed. The same solve with
+``scipy.optimize.least_squares`` gave the same states to 2e-16 on flat ground, 10 deg, the
+rear step and a 20 deg side slope. This LM on numpy keeps the FMU's imports as before.
 
 No equilibrium on the wheels exists beyond the friction limit (tan theta = mu) or the tipping
 limits (:func:`static_limits`); the solve then reports why and the start is the machine placed
@@ -27,7 +36,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy import optimize
 
 from .contact import Terrain, contact_forces
 from .dynamics import Data, kinematics, rnea
@@ -139,6 +147,35 @@ def static_limits(model: Model, arm_angles=None) -> StaticLimits:
         tip_sideways=math.atan2(min(ys.max() - com[1], com[1] - ys.min()), h), com=com, com_height=float(h))
 
 
+def _least_squares(fun, x0, scale, max_iter=100):
+    """Levenberg-Marquardt on ``fun`` (a residual vector of the unknowns) from ``x0``, the
+    unknowns measured in units of ``scale``; forward-difference Jacobian. Returns the unknowns
+    with the smallest sum of squares found (converged when a step no longer lowers it)."""
+    x = np.asarray(x0, float).copy()
+    scale = np.asarray(scale, float)
+    r = fun(x)
+    cost, lam = r @ r, 1e-3
+    for _ in range(max_iter):
+        J = np.empty((len(r), len(x)))
+        for k in range(len(x)):
+            xp = x.copy()
+            xp[k] += 1e-6 * scale[k]
+            J[:, k] = (fun(xp) - r) / 1e-6  # per unit of scale
+        A, g = J.T @ J, J.T @ r
+        improved = False
+        while lam < 1e12:
+            step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-30), g)
+            xn = x + step * scale
+            rn = fun(xn)
+            if rn @ rn < cost:
+                x, r, cost, lam, improved = xn, rn, rn @ rn, max(lam / 4.0, 1e-12), True
+                break
+            lam *= 4.0
+        if not improved or np.abs(step).max() < 1e-12:
+            break
+    return x, r
+
+
 class _Problem:
     """The residual of the base's balance for the unknowns s = [z, roll, pitch, dx, dy, psi]."""
 
@@ -209,8 +246,7 @@ def _touchdown(problem: _Problem):
 
     h0 = terrain.height(*problem.xy)
     guess = np.array([h0 + model.wheel_radius + 0.5, 0.0, 0.0])
-    sol = optimize.least_squares(gap, guess, x_scale=[0.1, 0.05, 0.05], xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    return sol.x
+    return _least_squares(gap, guess, [0.1, 0.05, 0.05])[0]
 
 
 def terrain_plane(terrain: Terrain, x, y) -> int:
@@ -229,9 +265,8 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     problem = _Problem(model, terrain, xy, float(yaw), q)
     touch = _touchdown(problem)
     guess = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
-    sol = optimize.least_squares(problem.residual, guess, x_scale=[0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3],
-                                 xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=400)
-    res, contacts, fext, u = problem.evaluate(sol.x)
+    solution, _ = _least_squares(problem.residual, guess, [0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3])
+    res, contacts, fext, u = problem.evaluate(solution)
     residual = float(np.abs(res).max() * problem.weight)
     loads = [contacts.set_normal_force(f"wheel[{k}]") for k in range(1, len(model.wheel_bodies) + 1)]
     others = sum(contacts.set_normal_force(n) for n in model.contact_sets if not n.startswith("wheel["))
@@ -243,10 +278,10 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
         why.append(f"wheel {int(np.argmin(loads)) + 1} carries no load")
     if others > 0.0:
         why.append(f"the base or the arm touches the ground ({others:.0f} N)")
-    if abs(sol.x[1] - touch[1]) > 0.1 or abs(sol.x[2] - touch[2]) > 0.1:
+    if abs(solution[1] - touch[1]) > 0.1 or abs(solution[2] - touch[2]) > 0.1:
         why.append("the base turns away from the terrain under its wheels")
     found = not why
-    s = sol.x if found else np.r_[touch, 0.0, 0.0, 0.0]
+    s = solution if found else np.r_[touch, 0.0, 0.0, 0.0]
     x = problem.base_state(s)
     nc = model.n_contact_points
     if found:
