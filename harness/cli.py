@@ -151,7 +151,7 @@ def cmd_sweep(args):
     out = args.out or str(DEFAULT_RESULTS / f"{points[0].name}_sweep")
     _ensure_fmus(Path(args.fmus), args.rebuild)  # the client sends them to the workers
     rows = sweep.sweep(args.scenario, parameters, out, Path(args.fmus), scheduler=args.scheduler,
-                       n_workers=args.workers, duration=args.duration)
+                       n_workers=args.workers, duration=args.duration, clean=args.clean)
     failed = sum(1 for row in rows if row["error"])
     print(f"{len(rows)} points, {failed} failed -> {sweep.join(out, 'sweep.csv')}")
     if failed:
@@ -299,6 +299,9 @@ def parser():
                     help="a parameter and its values: component.variable (plant.contact.mu, pid.dead_time, "
                     "drivetrain.<var>) or load_mass; repeat for a grid")
     sw.add_argument("--out", help="results folder or fsspec URL (default: results/<scenario>_sweep)")
+    sw.add_argument("--clean", action="store_true",
+                    help="move point folders of --out that are not points of this grid to --out/stale/ "
+                         "(without it they are only reported)")
     sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a LocalCluster)")
     sw.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes (default 2)")
     sw.add_argument("--duration", metavar="S", help="override the scenario's duration (s, or with a unit)")

@@ -5,6 +5,7 @@ nothing and recomputing nothing finished."""
 import contextlib
 import glob
 import io
+import json
 import math
 import os
 import signal
@@ -252,3 +253,49 @@ def test_a_killed_worker_and_a_rerun_lose_nothing_and_recompute_nothing(calm, fm
     finally:
         client.close()
         cluster.close()
+
+
+def test_point_folders_not_in_the_grid_are_reported_and_moved_aside_with_clean(tmp_path):
+    """A re-sweep with a smaller or other grid: the folders of points it does not have are named
+    (an index beyond the grid, or a finished point of other values) and --clean moves them to stale/."""
+    import fsspec
+
+    fs = fsspec.filesystem("file")
+    keys = ["key-0", "key-1"]
+    for index, key in enumerate(["key-0", "other-values", "key-2", "key-3"]):
+        (tmp_path / str(index)).mkdir()
+        (tmp_path / str(index) / sweep.MARKER).write_text(json.dumps({"key": key, "row": {}}), encoding="utf-8")
+    (tmp_path / "sweep.csv").write_text("", encoding="utf-8")
+    assert sweep.stale_points(fs, str(tmp_path), keys) == ["1", "2", "3"]
+    said = []
+    sweep._set_aside(fs, str(tmp_path), ["1", "2", "3"], False, said.append)
+    assert "3 point folder(s)" in said[0] and "1, 2, 3" in said[0] and "--clean" in said[0]
+    assert (tmp_path / "3").is_dir()
+    sweep._set_aside(fs, str(tmp_path), ["1", "2", "3"], True, said.append)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0", "stale", "sweep.csv"]
+    assert sorted(p.name for p in (tmp_path / "stale").iterdir()) == ["1", "2", "3"]
+    assert sweep.stale_points(fs, str(tmp_path), keys) == []
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_a_sweep_without_dask_tracebacks(fmu_dir, tmp_path):
+    """Ctrl-C during a sweep: exit 130 with our one-line message, none of Dask's tracebacks,
+    CancelledError or 'Worker process still alive' warnings."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "sweep", "straight", "--set",
+                             "plant.contact.mu=0.5,0.6,0.7,0.8", "--duration", "300", "--out", str(tmp_path / "out"),
+                             "--fmus", str(fmu_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not list((tmp_path / "out").glob("sweep.csv")):
+        time.sleep(0.2)
+    time.sleep(8)  # the cluster is up and the points are running
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to every process of the group, workers too
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out[-2000:], err[-3000:])
+    assert "sweep stopped with" in err
+    for noise in ("Traceback", "CancelledError", "Worker process still alive", "distributed."):
+        assert noise not in err, err[-3000:]

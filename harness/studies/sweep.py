@@ -31,6 +31,7 @@ import hashlib
 import io
 import itertools
 import json
+import logging
 import math
 import shutil
 import sys
@@ -290,15 +291,66 @@ def _summary(row, names, metric_names):
     return f"{params} -> " + ", ".join(f"{m}={_fmt(row[m])}" for m in metric_names)
 
 
-def _close(client, cluster, timeout=20):
-    """Close the client and the cluster we made; never hang for long, never raise."""
-    for thing in (client, cluster):
-        if thing is None:
+def _close(client, cluster, timeout=20, quiet=False):
+    """Close the client and the cluster we made; never hang for long, never raise. ``quiet``
+    (after Ctrl-C): without Dask's log of the tasks it cancels and the workers it stops."""
+    import contextlib
+    import logging
+
+    with contextlib.ExitStack() as stack:
+        if quiet:
+            for name in ("distributed", "tornado", "asyncio"):
+                logger = logging.getLogger(name)
+                stack.callback(logger.setLevel, logger.level)
+                logger.setLevel(logging.CRITICAL + 1)
+            stack.enter_context(warnings.catch_warnings())
+            warnings.simplefilter("ignore")
+        for thing in (client, cluster):
+            if thing is None:
+                continue
+            try:
+                thing.close(timeout=timeout)
+            except Exception as exc:  # noqa: BLE001 - the results are written; shutdown is best effort
+                if not quiet:
+                    print(f"sweep: closing {type(thing).__name__}: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+
+def stale_points(fs, root, keys) -> list[str]:
+    """Point folders under ``root`` that are not points of this grid: an index beyond it, or a
+    finished point of other values or another scenario (left by an earlier, other sweep)."""
+    try:
+        names = [Path(p.rstrip("/")).name for p in fs.ls(root, detail=False)]
+    except (OSError, FileNotFoundError):
+        return []
+    stale = []
+    for name in sorted((n for n in names if n.isdigit()), key=int):
+        index = int(name)
+        if index >= len(keys):
+            stale.append(name)
             continue
+        marker = join(root, name, MARKER)
         try:
-            thing.close(timeout=timeout)
-        except Exception as exc:  # noqa: BLE001 - the results are written; shutdown is best effort
-            print(f"sweep: closing {type(thing).__name__}: {type(exc).__name__}: {exc}", file=sys.stderr)
+            if fs.exists(marker) and json.loads(fs.cat_file(marker)).get("key") != keys[index]:
+                stale.append(name)
+        except (OSError, ValueError):
+            pass
+    return stale
+
+
+def _set_aside(fs, root, stale, clean, say):
+    """Report the stale point folders; with ``clean``, move them to ``root/stale/`` first."""
+    if not stale:
+        return
+    if not clean:
+        say(f"sweep: {len(stale)} point folder(s) in {root} are not points of this grid ({', '.join(stale)}; "
+            "from an earlier sweep): --clean moves them to stale/")
+        return
+    for name in stale:
+        target = join(root, "stale", name)
+        if fs.exists(target):
+            fs.rm(target, recursive=True)
+        fs.mv(join(root, name), target, recursive=True)
+    say(f"sweep: moved {len(stale)} point folder(s) not in this grid to {join(root, 'stale')}")
 
 
 def _connect(scheduler, n_workers):
@@ -308,12 +360,15 @@ def _connect(scheduler, n_workers):
         return Client(scheduler), None
     with warnings.catch_warnings():  # the scheduler's HTTP port falls back to a free one
         warnings.filterwarnings("ignore", message="Port .* is already in use")
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # silence_logs: the workers' own warnings (a task cancelled by Ctrl-C, a worker stopped)
+        # are not the user's business; a failing point is reported as its row's error
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
 def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, scheduler=None, n_workers=2,
-          metrics=None, duration=None, progress=True) -> list[dict]:
+          metrics=None, duration=None, progress=True, clean=False) -> list[dict]:
     """Run the full grid of ``parameters`` (name -> list of values) of a scenario on Dask.
 
     scenario_name: a shipped scenario name or a .toml file. out_dir: a folder or an fsspec URL.
@@ -323,8 +378,9 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     Returns one dict per point in grid order: ``index``, the parameter values, the metrics (NaN
     on failure), ``wall_time`` (s, on the worker), ``run_dir`` and ``error`` ("" if the point
     ran); ``out_dir/sweep.csv`` is rewritten, in grid order, as each point finishes. Points
-    finished by an earlier call with the same scenario and values are reused, not run again.
-    ScenarioError (before any cluster starts) if a value is invalid; KeyboardInterrupt after
+    finished by an earlier call with the same scenario and values are reused, not run again;
+    point folders that are not points of this grid are reported (``clean``: moved to
+    ``out_dir/stale/``). ScenarioError (before any cluster starts) if a value is invalid; KeyboardInterrupt after
     Ctrl-C, with every finished point kept.
     """
     from concurrent.futures import CancelledError
@@ -343,6 +399,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     say = (lambda msg: print(msg, flush=True)) if progress else (lambda msg: None)
     keys = [_point_key(s, p, metric_names) for s, p in zip(scenarios, points)]
 
+    _set_aside(fs, root, stale_points(fs, root, keys), clean, say)
     rows = {}
     for i in range(n):
         row = _finished(fs, root, i, keys[i])
@@ -357,6 +414,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
 
     fmus = {c.fmu: (Path(fmu_dir) / c.fmu).read_bytes() for c in ssmm_system().components}  # what a point runs
     client = cluster = None
+    interrupted = False
     try:
         client, cluster = _connect(scheduler, n_workers)
         say(f"sweep {scenarios[0].name}: {len(pending)} point(s) to run on {client.scheduler.address}")
@@ -387,10 +445,11 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
             say(f"{len(rows)}/{n} done: {_summary(rows[i], names, metric_names)}")
             future.release()
     except KeyboardInterrupt:
+        interrupted = True
         raise KeyboardInterrupt(f"sweep stopped with {len(rows)} of {n} points done in {root}; "
                                 "the same command again runs the others") from None
     finally:
-        _close(client, cluster)
+        _close(client, cluster, quiet=interrupted)
     return [rows[i] for i in range(n)]
 
 
