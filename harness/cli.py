@@ -10,11 +10,13 @@
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
     ssmm sweep straight --set plant.contact.mu=0.6,0.8    a parameter grid on Dask
     ssmm export-ssp straight         a self-contained SSP archive of a scenario (libcosim, Ecos)
+    ssmm ecos-path                   the path of a runnable copy of the ecospy wheel's ecos executable
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.metadata
 import sys
 from pathlib import Path
 
@@ -174,6 +176,40 @@ def cmd_export_ssp(args):
     print(ssp.export_scenario_ssp(scenario, fmu_dir, out))
 
 
+def ecos_path() -> Path:
+    """A runnable copy of the ``ecos`` executable of the ecospy wheel, which ships it without its
+    executable bit: copied into the per-user cache (``<cache>/ecos/<ecospy version>/ecos``) and made
+    executable; copied again when the wheel's file differs."""
+    import shutil
+    import stat
+
+    from harness.fmu.build import _cache_root
+
+    try:
+        import ecospy
+    except ImportError:
+        raise SystemExit("error: ecospy is not installed (pip install ecospy)") from None
+    binary = Path(ecospy.__file__).resolve().parent / "binaries" / "ecos"
+    if not binary.is_file():
+        raise SystemExit(f"error: the ecospy package has no ecos executable ({binary.name} missing)")
+    try:
+        version = importlib.metadata.version("ecospy")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    exe = _cache_root() / "ecos" / version / "ecos"
+    if not exe.is_file() or exe.read_bytes() != binary.read_bytes():
+        exe.parent.mkdir(parents=True, exist_ok=True)
+        tmp = exe.with_name(f"ecos.{id(exe)}.tmp")
+        shutil.copyfile(binary, tmp)
+        tmp.replace(exe)
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    return exe
+
+
+def cmd_ecos_path(args):
+    print(ecos_path())
+
+
 def parser():
     p = argparse.ArgumentParser(prog="ssmm", description="SSMM co-simulation: skid-steer mobile manipulator "
                                 "FMUs (dynamics, drivetrain, arm PID) and the thesis's experiments.",
@@ -283,6 +319,13 @@ def parser():
     e.add_argument("--fmus", **fmus)
     e.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     e.set_defaults(func=cmd_export_ssp)
+
+    sub.add_parser("ecos-path", help="print the path of a runnable copy of the ecos executable of ecospy",
+                   description="Print the path of a runnable copy of the 'ecos' command-line SSP/FMI host that "
+                   "the ecospy wheel ships without its executable bit: copied to the per-user cache "
+                   "($SSMM_CACHE_DIR, else $XDG_CACHE_HOME/ssmm, else ~/.cache/ssmm) and made executable. "
+                   "Use: \"$(ssmm ecos-path)\" simulate --path straight.ssp ... (needs Debian libtbb12)."
+                   ).set_defaults(func=cmd_ecos_path)
 
     sw = sub.add_parser("sweep", help="run a parameter grid of a scenario on Dask (sweep.csv of metrics)",
                         description="Run every combination of the --set values of SCENARIO, one three-FMU run "
