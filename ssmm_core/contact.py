@@ -21,7 +21,7 @@ from . import data_kernels
 from .dynamics import Data, _as_input, _check_data, check_base_state
 from .model import Model
 
-#: tolerance on |n| - 1 accepted as a unit normal
+#: tolerance on ``|n| - 1`` accepted as a unit normal
 UNIT_TOLERANCE = 1e-6
 
 

@@ -132,13 +132,13 @@ def quat_from_axis_angle(axis, angle):
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
 
 
-#: gain (1/s per rad/s of |ω|) of the quaternion norm stabilisation in :func:`quat_rate`.
+#: gain (1/s per rad/s of ``|ω|``) of the quaternion norm stabilisation in :func:`quat_rate`.
 QUAT_STABILISATION = 0.1
 
 
 def quat_rate(p, w):
     """Time derivative of the quaternion ``p`` for angular velocity ``w`` (rad/s, body
-    coordinates), with spatial_v2's norm stabilisation term that pulls |p| back to 1."""
+    coordinates), with spatial_v2's norm stabilisation term that pulls ``|p|`` back to 1."""
     p0, p1, p2, p3 = p
     G = np.array([[-p1, -p2, -p3], [p0, -p3, p2], [p3, p0, -p1], [-p2, p1, p0]])
     stab = QUAT_STABILISATION * np.linalg.norm(w) * (1.0 - np.dot(p, p))

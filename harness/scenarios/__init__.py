@@ -79,7 +79,7 @@ _TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is 
 SETTINGS = {"duration": Param(unit="s", **_POSITIVE), "step": Param(unit="s", lo=MIN_STEP),
             "record_interval": Param(unit="s", **_POSITIVE), "load_mass": Param(unit="kg", **_NONNEG)}
 
-#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (fmu_src/*.py);
+#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (``fmu_src/*.py``);
 #: contact_points_per_wheel's range depends on the machine and the ground (check_scenario)
 PARAMETERS = {
     "plant": {
