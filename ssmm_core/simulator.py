@@ -25,7 +25,7 @@ from .spatial import rpy_from_E, rq
 
 
 #: The default integrator, chosen on accuracy against cost (``ssmm bench --integrators``, the
-#: README's "Benchmarks"): at a 1 ms step semi-implicit Euler stays within 8e-4 m and 1e-3 rad
+#: "Choosing the integrator" in ``docs/benchmarks.md``): at a 1 ms step semi-implicit Euler stays within 8e-4 m and 1e-3 rad
 #: of a converged RK4 (0.125 ms) on every thesis scenario, far inside the regression band, with
 #: a quarter of RK4's derivative evaluations; the thesis's validation rows agree to 3 digits.
 DEFAULT_INTEGRATOR = "euler"

@@ -1,7 +1,7 @@
 """Scenario files (the thesis's experiments, appendix A.3 examples 1-5, and user scenarios) and
 the one validation path of every value a user gives.
 
-A scenario is a TOML file (see ``harness/scenarios/*.toml`` and README "Writing a scenario").
+A scenario is a TOML file (see ``harness/scenarios/*.toml`` and "Writing a scenario" in ``docs/using.md``).
 Quantities are a number in SI units or a string ``"value unit"`` (``"-30 deg"``, ``"5 ms"``).
 
 Every value from a user goes through the same checks, before anything runs: scenario keys and
