@@ -1,7 +1,7 @@
 """Scenario files (the thesis's experiments, appendix A.3 examples 1-5, and user scenarios) and
 the one validation path of every value a user gives.
 
-A scenario is a TOML file (see ``harness/scenarios/*.toml`` and README "Writing a scenario").
+A scenario is a TOML file (see ``harness/scenarios/*.toml`` and "Writing a scenario" in ``docs/using.md``).
 Quantities are a number in SI units or a string ``"value unit"`` (``"-30 deg"``, ``"5 ms"``).
 
 Every value from a user goes through the same checks, before anything runs: scenario keys and
@@ -79,7 +79,7 @@ _TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is 
 SETTINGS = {"duration": Param(unit="s", **_POSITIVE), "step": Param(unit="s", lo=MIN_STEP),
             "record_interval": Param(unit="s", **_POSITIVE), "load_mass": Param(unit="kg", **_NONNEG)}
 
-#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (fmu_src/*.py);
+#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (``fmu_src/*.py``);
 #: contact_points_per_wheel's range depends on the machine and the ground (check_scenario)
 PARAMETERS = {
     "plant": {
