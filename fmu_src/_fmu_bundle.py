@@ -22,7 +22,7 @@ be importable yet. :class:`Bundle` does three things, in this order:
    first copied once per digest to ``$SSMM_CACHE_DIR`` (default ``~/.cache/ssmm``) so numba's
    compile cache, which is keyed on the source path, survives the FMU's extraction to a new
    folder; if that folder is not writable the package is imported in place. The copy includes
-   the compiled code ``ssmm build`` shipped (``ssmm_core/__pycache__``, numba's cache of this very
+   the compiled code ``ssmm build`` shipped (``resources/ssmm_compiled``, numba's cache of this very
    code for the build machine's CPU, described by ``ssmm_compiled.json`` there): where it fits
    this CPU the first instantiation loads it instead of compiling for minutes; where it does not
    the note says so, with the time the compile took at build.
@@ -50,6 +50,7 @@ from pathlib import Path
 MANIFEST = "ssmm_fmu.json"
 #: what ``ssmm build`` writes beside the compiled code it ships (CPU, numba version, compile time)
 COMPILED = "ssmm_compiled.json"
+SHIPPED = "ssmm_compiled"  # the resources folder that holds it
 #: the packages the FMU scripts import (top-level module names)
 REQUIRED = ("numpy", "scipy", "numba")  # pythonfmu travels in the FMU's resources
 _slaves: dict = {}  # (entry script, class name) -> the slave class (slave_class)
@@ -236,7 +237,9 @@ def _cached_copy(src: Path, digest: str) -> Path:
         if not target.is_dir():
             target.parent.parent.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(dir=target.parent.parent))
-            shutil.copytree(src, staging / src.name, ignore=shutil.ignore_patterns("*.pyc"))
+            shutil.copytree(src, staging / src.name, ignore=shutil.ignore_patterns("__pycache__"))
+            if (src.parent / SHIPPED).is_dir():  # the compiled code, where numba looks for it
+                shutil.copytree(src.parent / SHIPPED, staging / src.name / "__pycache__")
             try:
                 staging.rename(target.parent)  # concurrent instances see all or nothing
             except OSError:

@@ -150,7 +150,7 @@ def _compiled_in_first_run(fmu: Path, env: dict, numba_cache: Path | None = None
     import zipfile
 
     with zipfile.ZipFile(fmu) as zf:
-        prefix = "resources/ssmm_core/__pycache__/"
+        prefix = "resources/ssmm_compiled/"
         shipped = {n[len(prefix):]: zf.read(n) for n in zf.namelist() if n.startswith(prefix) and n.endswith((".nbi", ".nbc"))}
     assert shipped, f"{fmu.name} ships no compiled code"
     run = subprocess.run([sys.executable, "-c", _FIRST_RUN, str(fmu)], capture_output=True, text=True, timeout=600, env=env)
@@ -178,7 +178,7 @@ def _as_if_built_elsewhere(fmu: Path, out: Path) -> Path:
     """A copy of ``fmu`` whose shipped compiled code says it was made on another CPU."""
     import zipfile
 
-    name = "resources/ssmm_core/__pycache__/ssmm_compiled.json"
+    name = "resources/ssmm_compiled/ssmm_compiled.json"
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
             data = src.read(info)

@@ -52,8 +52,8 @@ def test_model_description_complete(fmus):
             assert "resources/ssmm_core/drivetrain.py" in names
             assert "resources/ssmm_core/arm_pid.py" in names
             assert not any(n.endswith(".pyc") for n in names)  # compiled code: numba's, shipped by the build
-            assert all(n.startswith("resources/ssmm_core/__pycache__/") for n in names if n.endswith((".nbi", ".nbc")))
-            assert "resources/ssmm_core/__pycache__/ssmm_compiled.json" in names
+            assert all(n.startswith("resources/ssmm_compiled/") for n in names if n.endswith((".nbi", ".nbc")))
+            assert "resources/ssmm_compiled/ssmm_compiled.json" in names
             req = zf.read("resources/requirements.txt").decode().split()
             assert {r.split(">")[0] for r in req} == {"numpy", "scipy", "numba"}
     nm = {u.name: u for u in fmus["pid"]["md"].unitDefinitions}

@@ -96,11 +96,13 @@ def record(system, scenario, fmu_dir, invocation: dict | None = None) -> dict:
     ``invocation``: what the command line set (configuration, step, contact points)."""
     components = {c.name: fmu_record(Path(fmu_dir) / c.fmu, dict(c.parameters)) for c in system.components}
     plant = components.get("plant", {}).get("parameters", {})
-    text = scenario.text or (Path(scenario.source).read_text(encoding="utf-8") if scenario.source else "")
+    source = Path(scenario.source) if scenario.source else None  # a .toml, or an SSP archive (bytes)
+    text = scenario.text.encode("utf-8") if scenario.text else (
+        source.read_bytes() if source is not None and source.is_file() else b"")
     return {
         **environment(),
         "invocation": dict(invocation or {}),
-        "scenario_sha256": sha256(text.encode("utf-8")),
+        "scenario_sha256": sha256(text),
         "machine_file": machine_file(plant),
         "integrator": plant.get("integrator"), "internal_step": plant.get("internal_step"),
         "contact_points_per_wheel": plant.get("contact_points_per_wheel"),

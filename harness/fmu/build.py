@@ -21,7 +21,7 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
 6. runs ``fmpy.validation.validate_fmu`` and fails on any problem;
 7. ships the compiled code (:func:`ship_compiled_code`): a fresh process instantiates and steps
    the FMU as a host would, which compiles its numba kernels into the per-user copy of its core,
-   and that cache goes into the FMU (``resources/ssmm_core/__pycache__``), so the FMU's first
+   and that cache goes into the FMU (``resources/ssmm_compiled/``), so the FMU's first
    instantiation on a machine with the build's CPU loads it instead of compiling for minutes.
 
 ``names`` on the command line select scripts: ``drivetrain``, ``ssmm_drivetrain`` or a path.
@@ -69,6 +69,10 @@ def default_fmu_dir() -> Path:
 REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.58")
 MANIFEST = "ssmm_fmu.json"  # the name fmu_src/_fmu_bundle.py reads
 COMPILED = "ssmm_compiled.json"  # beside the shipped compiled code (fmu_src/_fmu_bundle.py reads it)
+#: the folder of resources/ the compiled code is shipped in: not ssmm_core/__pycache__, where a
+#: plain "import ssmm_core" of the resources folder (pythonfmu puts it on a Python host's sys.path)
+#: would find numba's cache of the FMU's private ssmm_core_<digest> and fail to load it
+SHIPPED = "ssmm_compiled"
 #: a first instantiation, as a host makes it, in a fresh process: prints where the core was put
 _WARM_UP = """
 import sys
@@ -285,7 +289,7 @@ def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
 
     with zipfile.ZipFile(fmu) as zf:
         manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
-        if any(n.startswith("resources/ssmm_core/__pycache__/") for n in zf.namelist()):
+        if any(n.startswith(f"resources/{SHIPPED}/") for n in zf.namelist()):
             return 0  # shipped already
     with tempfile.TemporaryDirectory(prefix="ssmm_compile_") as tmp:
         unzip = Path(tmp) / "fmu"
@@ -302,8 +306,8 @@ def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
                 "generic": portable, "generic_compile_seconds": round(runs["generic"][0], 1) if portable else None}
         with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as zf:
             for f in files:
-                zf.write(f, f"resources/ssmm_core/__pycache__/{f.name}")
-            zf.writestr(f"resources/ssmm_core/__pycache__/{COMPILED}", json.dumps(info, indent=1))
+                zf.write(f, f"resources/{SHIPPED}/{f.name}")
+            zf.writestr(f"resources/{SHIPPED}/{COMPILED}", json.dumps(info, indent=1))
     return len(files)
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from harness.cosim import experiment
 
-SHIPPED = "resources/ssmm_core/__pycache__/"
+SHIPPED = "resources/ssmm_compiled/"
 
 
 def find_fmusim() -> str | None:

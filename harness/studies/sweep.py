@@ -25,6 +25,7 @@ and runs the others; a worker killed mid-run is replaced by Dask, which runs its
 from __future__ import annotations
 
 import atexit
+import contextlib
 import copy
 import csv
 import hashlib
@@ -33,6 +34,7 @@ import itertools
 import json
 import logging
 import math
+import os
 import shutil
 import sys
 import tempfile
@@ -353,13 +355,35 @@ def _set_aside(fs, root, stale, clean, say):
     say(f"sweep: moved {len(stale)} point folder(s) not in this grid to {join(root, 'stale')}")
 
 
+@contextlib.contextmanager
+def _worker_start_environment():
+    """What the LocalCluster's processes inherit while they start: SIGINT ignored (a terminal's
+    Ctrl-C goes to the whole process group; the client stops the sweep and closes the cluster,
+    and a worker interrupted on its own would print tracebacks; CPython keeps an inherited
+    SIG_IGN), and sys.path without the FMUs' resources folders (pythonfmu puts an FMU's first on
+    a Python host's sys.path, where its ssmm_core copy would shadow the installed one)."""
+    import signal
+    import threading
+
+    saved_path = list(sys.path)
+    sys.path[:] = [p for p in saved_path if not os.path.isfile(os.path.join(p, "slavemodule.txt"))]
+    main = threading.current_thread() is threading.main_thread()
+    saved_handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        yield
+    finally:
+        sys.path[:] = saved_path
+        if main:
+            signal.signal(signal.SIGINT, saved_handler)
+
+
 def _connect(scheduler, n_workers):
     from distributed import Client, LocalCluster
 
     if scheduler:
         return Client(scheduler), None
-    with warnings.catch_warnings():  # the scheduler's HTTP port falls back to a free one
-        warnings.filterwarnings("ignore", message="Port .* is already in use")
+    with warnings.catch_warnings(), _worker_start_environment():
+        warnings.filterwarnings("ignore", message="Port .* is already in use")  # falls back to a free one
         # silence_logs: the workers' own warnings (a task cancelled by Ctrl-C, a worker stopped)
         # are not the user's business; a failing point is reported as its row's error
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
