@@ -479,8 +479,9 @@ def _libcosim_run(path, duration, step):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
-    p.add_argument("--scenario", default="straight")
-    p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR))
+    p.add_argument("--scenario", default="straight", help="scenario to time (default: %(default)s)")
+    p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR),
+                   help="folder of the FMUs, built there if missing or out of date (default: %(default)s)")
     p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")
     p.add_argument("--repeat", type=int, default=3,
                    help="runs of each, interleaved; the best wall time of each is reported (default 3)")
@@ -520,7 +521,9 @@ def main(argv=None):
         print(f"  {integrator:5s} three-FMU co-simulation: {fmi_wall:6.2f} s wall, "
               f"{scenario.duration / fmi_wall:5.1f}x real time")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
-              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} %")
+              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} % "
+              "(co-simulation wall time over the core's, less one: negative when the compiled master "
+              "beats the core stepped from Python)")
     scenario.plant["integrator"] = DEFAULT_INTEGRATOR
     for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat):
         print(f"  {DEFAULT_INTEGRATOR:5s} {host}: {wall:6.2f} s wall, {scenario.duration / wall:5.1f}x real time")
