@@ -387,7 +387,7 @@ def _connect(scheduler, n_workers):
         # silence_logs: the workers' own warnings (a task cancelled by Ctrl-C, a worker stopped)
         # are not the user's business; a failing point is reported as its row's error
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 
