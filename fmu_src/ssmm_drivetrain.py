@@ -84,7 +84,7 @@ class SsmmDrivetrain(SsmmSlave):
             self._ctx[:] = ctx  # in place: the native loader holds its address
 
     def native_model(self):
-        return native_step.drivetrain_step().address, 0, self._ctx
+        return self._drivetrain.declaration.step_address, 0, self._ctx
 
     def internal_state(self):
         return None if self._state is None else self._state.tolist()

@@ -103,7 +103,7 @@ def cmd_run(args):
     from harness.cosim import experiment
 
     machine = _machine(args)
-    scenario = experiment.with_configuration(load_scenario(args.scenario), args.configuration, machine)
+    scenario = experiment.with_configuration(load_scenario(args.scenario, machine), args.configuration, machine)
     if args.step is not None:
         set_value(scenario, "step", args.step, f"--step {args.step}")
     if args.contact_points is not None:
@@ -211,14 +211,14 @@ def cmd_sweep(args):
 def cmd_export_ssp(args):
     from harness.cosim import ssp
 
-    scenario = load_scenario(args.scenario)
+    machine = _machine(args)
+    scenario = load_scenario(args.scenario, machine)
     if args.contact_points is not None:
         set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
                   f"--contact-points {args.contact_points}")
     if args.step is not None:
         set_value(scenario, "step", args.step, f"--step {args.step}")
     check_scenario(scenario)
-    machine = _machine(args)
     fmu_dir = _fmu_dir(args, machine)
     _ensure_fmus(fmu_dir, args.rebuild, machine)
     out = Path(args.out) if args.out else fmu_dir / f"{scenario.name}.ssp"

@@ -1,4 +1,4 @@
-"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling] [--overhead]``.
+"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling] [--overhead] [--machine NAME|FILE]``.
 
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
@@ -14,7 +14,7 @@ Prints, from one run on this machine (compare ratios, not absolute figures, acro
 * the real-time factor of a 10 s straight-line run with plain torques, stepping 1 ms and 10 ms.
 
 ``--peers`` runs instead the comparison with the peers, in one process: the straight job (2 s
-rest, 5 s at 593 N m per wheel, 1 s rest; 1 ms steps from a Python loop) with MuJoCo's
+rest, 5 s at 0.3 t_max per wheel, 593 N m on the Cat 262C, 1 s rest; 1 ms steps from a Python loop) with MuJoCo's
 ``mj_step`` on the machine written from the same parameter file (:mod:`ssmm_core.mujoco_model`)
 and with ``Simulator.advance(0.001)``, and Pinocchio's ``aba`` beside ``dynamics.aba``; each
 figure and the ratios (``pip install -e ".[bench]"`` for mujoco and pin). ``--scaling`` prints
@@ -37,20 +37,51 @@ import time
 import numpy as np
 from numba import njit
 
-from . import dynamics, kernels, reference
-from .model import cat262c, three_link_arm_machine
+from . import dynamics, kernels, machine as machines, reference
+from .model import three_link_arm_machine
 from .simulator import Simulator
 
 
 
-def straight_torques(model):
-    """593 N m per wheel (accelerator 0.3, straight) and the static arm-holding torques (RNEA)."""
+#: the wheel torque of the straight runs, as a fraction of the machine's t_max (the torque
+#: model at accelerator 0.3, straight: 593 N m on the Cat 262C)
+WHEEL_TORQUE_FRACTION = 0.3
+
+
+def reference_machine(machine=None):
+    """The machine timed (:func:`ssmm_core.machine.load`: a shipped name or a file; None: the
+    default, the Cat 262C)."""
+    return machines.load(machine)
+
+
+def wheel_torque(machine=None) -> float:
+    """N m per wheel of the straight runs: :data:`WHEEL_TORQUE_FRACTION` of the machine's t_max,
+    to three significant figures (593 N m on the Cat 262C)."""
+    return float(f"{WHEEL_TORQUE_FRACTION * float(reference_machine(machine).params['drivetrain']['t_max']):.3g}")
+
+
+#: c h / I of the stiff damper that holds the arm in the straight runs (c its joints' friction,
+#: I the lightest arm joint's inertia at the start, h = 1 ms): 1e6 N m s/rad on the Cat 262C,
+#: and still well inside the explicit integrators' stability limit (2 for Euler, 2.8 for RK4)
+ARM_LOCK = 0.266
+
+
+def locked_arm_model(machine=None):
+    """The machine's model with its arm held by a stiff joint damper (:data:`ARM_LOCK`, to two
+    significant figures), as the straight runs drive it."""
+    m = reference_machine(machine)
+    H = reference.mass_matrix(m.model, m.model.q0)
+    inertia = min((H[5 + b, 5 + b] for b in m.model.arm_bodies), default=0.0)
+    return m.model_with(arm_friction=float(f"{ARM_LOCK * inertia / 1e-3:.2g}")) if inertia else m.model
+
+
+def straight_torques(model, per_wheel=None):
+    """``per_wheel`` N m on each wheel (default :func:`wheel_torque` of the default machine) and
+    the static arm-holding torques (RNEA)."""
     nj = model.n_joints
     _, hold = reference.inverse_dynamics(model, model.x0, model.q0, np.zeros(nj), np.zeros(6), np.zeros(nj))
-    return np.r_[[593.0] * len(model.wheel_bodies), hold[len(model.wheel_bodies):]]
-
-
-STRAIGHT_TORQUES = straight_torques(cat262c())
+    per_wheel = wheel_torque() if per_wheel is None else per_wheel
+    return np.r_[[per_wheel] * len(model.wheel_bodies), hold[len(model.wheel_bodies):]]
 
 
 #: the parts of the derivative :func:`_repeat` times, by number
@@ -91,19 +122,23 @@ def _best_of(fn, repeats=5):
     return best
 
 
-def _settled_simulator(n_cp, machine=cat262c):
-    sim = Simulator(machine(n_contact_points=n_cp))
-    tau = straight_torques(sim.model)
+def _settled_simulator(n_cp, machine=None):
+    """``(simulator, torques)``: a simulator of ``machine`` (a name, file or Machine; or a
+    builder ``f(n_contact_points=)`` of the default machine's drive) after 1 s of the straight
+    torques, and those torques."""
+    model = machine(n_contact_points=n_cp) if callable(machine) else reference_machine(machine).model_with(n_cp)
+    sim = Simulator(model)
+    tau = straight_torques(sim.model, None if callable(machine) else wheel_torque(machine))
     for _ in range(100):
         sim.advance(0.01, tau)
-    return sim
+    return sim, tau
 
 
-def part_costs(sim, parts=range(len(PARTS)), n=20000, repeats=5):
+def part_costs(sim, tau, parts=range(len(PARTS)), n=20000, repeats=5):
     """µs per call of each part (index into PARTS) at the simulator's state, compiled loop;
     the parts are timed in turn within each repeat, the best of the repeats kept."""
     b = sim.packed
-    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, sim.terrain.planes, sim.y.copy(), straight_torques(sim.model),
+    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, sim.terrain.planes, sim.y.copy(), np.asarray(tau, dtype=float),
             np.zeros_like(sim.y))
     best = dict.fromkeys(parts, np.inf)
     for part in parts:
@@ -116,10 +151,10 @@ def part_costs(sim, parts=range(len(PARTS)), n=20000, repeats=5):
     return best
 
 
-def derivative_cost(n_cp, n=20000):
+def derivative_cost(n_cp, n=20000, machine=None):
     """(µs per part, µs per Python call of Simulator.derivative, active points, points)."""
-    sim = _settled_simulator(n_cp)
-    parts = part_costs(sim, n=n)
+    sim, tau = _settled_simulator(n_cp, machine)
+    parts = part_costs(sim, tau, n=n)
     python = _best_of(lambda: [sim.derivative() for _ in range(n // 10)]) / (n // 10) * 1e6
     return parts, python, int(sim.contacts().n_active), sim.model.n_contact_points
 
@@ -127,45 +162,46 @@ def derivative_cost(n_cp, n=20000):
 def scaling_table(n=5000, counts=(16, 32, 64, 128, 256)):
     """Rows (machine, N_cp per wheel, points, points in contact, µs plain, µs default)."""
     rows = []
-    for machine in (cat262c, three_link_arm_machine):
+    for machine in (None, three_link_arm_machine):
         for n_cp in counts:
-            sim = _settled_simulator(n_cp, machine)
-            cost = part_costs(sim, (5, 6), n=n)
+            sim, tau = _settled_simulator(n_cp, machine)
+            cost = part_costs(sim, tau, (5, 6), n=n)
             rows.append((sim.model.name, n_cp, sim.model.n_contact_points, int(sim.contacts().n_active),
                          cost[5], cost[6]))
     return rows
 
 
-def pinocchio_cost(n=20000):
-    """µs per ``pinocchio.aba`` call from Python on the Cat 262C tree, or None."""
+def pinocchio_cost(n=20000, machine=None):
+    """µs per ``pinocchio.aba`` call from Python on the machine's tree, or None."""
     try:
         import pinocchio as pin
     except ImportError:
         return None
     from .interop import pinocchio_state, to_pinocchio
 
-    model = cat262c()
+    model = reference_machine(machine).model
     pm = to_pinocchio(model)
     pd = pm.createData()
-    q, v = pinocchio_state(model.x0, model.q0, np.zeros(5))
+    q, v = pinocchio_state(model.x0, model.q0, np.zeros(model.n_joints))
     tau = np.zeros(pm.nv)
     return _best_of(lambda: [pin.aba(pm, pd, q, v, tau) for _ in range(n)]) / n * 1e6
 
 
-def model_data_aba_cost(n=20000):
-    """µs per ``dynamics.aba(model, data, x, q, qd, tau)`` call from Python (Cat 262C, the
+def model_data_aba_cost(n=20000, machine=None):
+    """µs per ``dynamics.aba(model, data, x, q, qd, tau)`` call from Python (the machine, the
     state of :func:`pinocchio_cost`): the Pinocchio-shaped API, one compiled dispatch a call."""
-    model = cat262c()
+    model = reference_machine(machine).model
     data = dynamics.Data(model)
-    x, q, qd, tau = model.x0.copy(), model.q0.copy(), np.zeros(5), np.zeros(5)
+    nj = model.n_joints
+    x, q, qd, tau = model.x0.copy(), model.q0.copy(), np.zeros(nj), np.zeros(nj)
     dynamics.aba(model, data, x, q, qd, tau)  # compile outside the timing
     return _best_of(lambda: [dynamics.aba(model, data, x, q, qd, tau) for _ in range(n)]) / n * 1e6
 
 
-def numpy_reference_cost(n=200):
+def numpy_reference_cost(n=200, machine=None):
     """µs per forward-dynamics solve with the numpy CRBA + RNEA references (no contact)."""
-    model = cat262c()
-    x, q, qd = model.x0, model.q0, np.zeros(5)
+    model = reference_machine(machine).model
+    x, q, qd = model.x0, model.q0, np.zeros(model.n_joints)
 
     def solve():
         H = reference.mass_matrix(model, q)
@@ -179,9 +215,9 @@ def compile_cost():
     """Seconds for import + first simulator step in a fresh process: (cold cache, warm cache)."""
     code = textwrap.dedent("""
         import time; t0 = time.perf_counter()
-        from ssmm_core.model import cat262c
-        from ssmm_core.simulator import Simulator
-        Simulator(cat262c()).advance(0.001, [0, 0, 0, 0, 0])
+        from ssmm_core import Simulator, load_machine
+        model = load_machine().model
+        Simulator(model).advance(0.001, [0.0] * model.n_joints)
         print(time.perf_counter() - t0)
     """)
     with tempfile.TemporaryDirectory() as cache:
@@ -191,15 +227,16 @@ def compile_cost():
         return run(), run()
 
 
-def real_time_factor(step, t_end=10.0, integrator="rk4"):
+def real_time_factor(step, t_end=10.0, integrator="rk4", machine=None):
     """Simulated seconds per wall second of a straight-line run, advancing ``step`` s a call
     (constant torques; the arm locked by a large joint friction so that it holds still)."""
-    sim = Simulator(cat262c(arm_friction=1e6), integrator=integrator)
-    sim.advance(step, STRAIGHT_TORQUES)  # compile outside the timing
+    sim = Simulator(locked_arm_model(machine), integrator=integrator)
+    tau = straight_torques(sim.model, wheel_torque(machine))
+    sim.advance(step, tau)  # compile outside the timing
     n = int(round(t_end / step))
     t0 = time.perf_counter()
     for _ in range(n):
-        sim.advance(step, STRAIGHT_TORQUES)
+        sim.advance(step, tau)
     wall = time.perf_counter() - t0
     return t_end / wall, float(np.hypot(*sim.y[4:6]))
 
@@ -208,17 +245,17 @@ def real_time_factor(step, t_end=10.0, integrator="rk4"):
 STRAIGHT_JOB = ((2.0, False), (5.0, True), (1.0, False))
 
 
-def _job_torques(model, step):
+def _job_torques(model, step, per_wheel=None):
     """The torques of each 1 ms step of STRAIGHT_JOB (rows), wheels then arm."""
-    drive, rest = straight_torques(model), straight_torques(model)
+    drive, rest = straight_torques(model, per_wheel), straight_torques(model, per_wheel)
     rest[:len(model.wheel_bodies)] = 0.0
     return np.vstack([np.tile(drive if on else rest, (int(round(t / step)), 1)) for t, on in STRAIGHT_JOB])
 
 
-def ours_straight_job(model, integrator=None, step=1e-3):
+def ours_straight_job(model, integrator=None, step=1e-3, per_wheel=None):
     """(real-time factor, distance m) of the straight job with Simulator.advance(step)."""
     sim = Simulator(model) if integrator is None else Simulator(model, integrator=integrator)
-    torques = [list(row) for row in _job_torques(model, step)]
+    torques = [list(row) for row in _job_torques(model, step, per_wheel)]
     Simulator(model, integrator=sim.integrator).advance(step, torques[0])  # compile outside the timing
     t0 = time.perf_counter()
     for tau in torques:
@@ -226,18 +263,19 @@ def ours_straight_job(model, integrator=None, step=1e-3):
     return sim.t / (time.perf_counter() - t0), float(np.hypot(*sim.y[4:6]))
 
 
-def mujoco_straight_job(model, step=1e-3):
-    """(real-time factor, distance m) of the straight job with mujoco.mj_step, or None."""
+def mujoco_straight_job(model, step=1e-3, per_wheel=None, params=None):
+    """(real-time factor, distance m) of the straight job with mujoco.mj_step, or None
+    (``params``: the parameter dictionary the model was built from; None: the default machine's)."""
     try:
         import mujoco
     except ImportError:
         return None
     from .mujoco_model import mjcf
 
-    m = mujoco.MjModel.from_xml_string(mjcf(model=model, timestep=step))
+    m = mujoco.MjModel.from_xml_string(mjcf(params, model=model, timestep=step))
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
-    torques = _job_torques(model, step)
+    torques = _job_torques(model, step, per_wheel)
     t0 = time.perf_counter()
     for tau in torques:
         d.ctrl[:] = tau
@@ -245,21 +283,24 @@ def mujoco_straight_job(model, step=1e-3):
     return d.time / (time.perf_counter() - t0), float(np.hypot(*d.qpos[:2]))
 
 
-def peers(n=20000, rounds=3):
-    """Print the comparison with MuJoCo and Pinocchio (see the module docstring). The runners
-    take turns over ``rounds`` rounds and each keeps its best run, so that a change of the
-    machine's load in the middle favours none of them."""
-    model = cat262c(arm_friction=1e6)  # the arm held by its static torque and a stiff damper
+def peers(n=20000, rounds=3, machine=None):
+    """Print the comparison with MuJoCo and Pinocchio on ``machine`` (None: the default; see the
+    module docstring). The runners take turns over ``rounds`` rounds and each keeps its best
+    run, so that a change of the machine's load in the middle favours none of them."""
+    m = reference_machine(machine)
+    model = locked_arm_model(m)  # the arm held by its static torque and a stiff damper
+    per_wheel = wheel_torque(machine)
     default = inspect.signature(Simulator).parameters["integrator"].default
     ours = [None] + sorted(set(Simulator.INTEGRATORS) - {default})
     best = {}
     for _ in range(rounds):
         for runner in ["mujoco"] + ours:
-            result = mujoco_straight_job(model) if runner == "mujoco" else ours_straight_job(model, runner)
+            result = mujoco_straight_job(model, per_wheel=per_wheel, params=m.params) if runner == "mujoco" \
+                else ours_straight_job(model, runner, per_wheel=per_wheel)
             if result is not None and result[0] > best.get(runner, (0.0,))[0]:
                 best[runner] = result
-    print(f"Straight job (2 s rest, 5 s at 593 N m per wheel, 1 s rest), 1 ms steps from a Python loop "
-          f"(best of {rounds} alternating runs)")
+    print(f"{m.name}: straight job (2 s rest, 5 s at {per_wheel:g} N m per wheel, 1 s rest), 1 ms steps "
+          f"from a Python loop (best of {rounds} alternating runs)")
     theirs = best.get("mujoco")
     if theirs is None:
         print("  MuJoCo: not installed (pip install mujoco)")
@@ -274,8 +315,8 @@ def peers(n=20000, rounds=3):
         ratio = f", ours / MuJoCo {rtf / theirs[0]:.2f}" if theirs else ""
         print(f"  ssmm_core Simulator.advance(0.001), {label:<15}: real-time factor {rtf:7.1f} "
               f"(distance {dist:.2f} m){ratio}")
-    aba, pin = model_data_aba_cost(n), pinocchio_cost(n)
-    print(f"Bare ABA from Python (Cat 262C, no contact): ssmm_core dynamics.aba {aba:.2f} µs, Pinocchio aba "
+    aba, pin = model_data_aba_cost(n, machine), pinocchio_cost(n, machine)
+    print(f"Bare ABA from Python ({m.name}, no contact): ssmm_core dynamics.aba {aba:.2f} µs, Pinocchio aba "
           + (f"{pin:.2f} µs, ours / Pinocchio {aba / pin:.2f}" if pin is not None else "not installed (pip install pin)"))
 
 
@@ -285,13 +326,13 @@ def _empty_entry(fb, ib, terrain, y, dt):
     return 0
 
 
-def advance_overhead(integrator, n=1000, repeats=25):
+def advance_overhead(integrator, n=1000, repeats=25, machine=None):
     """Where the µs of one ``Simulator.advance(0.001, tau)`` call go (tau a list, as the plant
-    FMU gives it), at a settled state of the Cat 262C, each call from that same state: dict of
+    FMU gives it), at a settled state of the machine, each call from that same state: dict of
     µs per call. The timers take turns within each repeat; the best of the repeats is kept."""
-    sim = _settled_simulator(32)
+    sim, tau = _settled_simulator(32, machine)
     sim = Simulator(sim.model, y0=sim.y, integrator=integrator)
-    tau, dt = list(straight_torques(sim.model)), 1e-3
+    tau, dt = list(tau), 1e-3
     sim.advance(dt, tau)
     y0, y = sim.y.copy(), sim.y
     args = (sim._fb, sim._ib, sim.terrain.planes, y, dt)
@@ -308,14 +349,15 @@ def advance_overhead(integrator, n=1000, repeats=25):
                 fn()
             best[key] = min(best[key], (time.perf_counter() - t0) / n * 1e6)
     cost = {key: best[key] - best["state reset"] for key in timers}
-    cost["derivatives"] = Simulator.INTEGRATORS[integrator][1] * part_costs(sim, (6,), n=5 * n)[6]
+    cost["derivatives"] = Simulator.INTEGRATORS[integrator][1] * part_costs(sim, tau, (6,), n=5 * n)[6]
     cost["integrator rest"] = cost["compiled entry"] - cost["dispatch"] - cost["derivatives"]
     cost["python side"] = cost["whole call"] - cost["compiled entry"]
     return cost
 
 
-def print_overhead(n):
-    print("One Simulator.advance(0.001, tau) call from Python (Cat 262C, 32 points per wheel, tau a list), µs")
+def print_overhead(n, machine=None):
+    print(f"One Simulator.advance(0.001, tau) call from Python ({reference_machine(machine).name}, "
+          "32 points per wheel, tau a list), µs")
     rows = (("whole call", "whole call"),
             ("compiled entry", "  compiled entry point (its dispatch and the integration)"),
             ("dispatch", "    dispatch: an empty compiled function of the same arguments"),
@@ -323,7 +365,8 @@ def print_overhead(n):
             ("integrator rest", "    the rest: views, state copies, integrator updates"),
             ("python side", "  Python side: step and torque checks, torque copy, t"),
             ("torque copy", "    of which the torque copy into the buffer"))
-    costs = {integrator: advance_overhead(integrator, max(100, n // 5)) for integrator in ("euler", "rk4")}
+    costs = {integrator: advance_overhead(integrator, max(100, n // 5), machine=machine)
+             for integrator in ("euler", "rk4")}
     print(f"{'':64} {'euler':>7} {'rk4':>7}")
     for key, label in rows:
         print(f"{label:<64} {costs['euler'][key]:>7.2f} {costs['rk4'][key]:>7.2f}")
@@ -337,13 +380,13 @@ def print_scaling(n):
               f"{plain / default:>6.1f}")
 
 
-def print_derivative_costs(n):
-    print("Derivative, compiled loop, µs: plain = every contact point + dense ABA (bit for bit the "
+def print_derivative_costs(n, machine=None):
+    print(f"{reference_machine(machine).name}: derivative, compiled loop, µs: plain = every contact point + dense ABA (bit for bit the "
           "results before the speed-ups), default = bounded contact + block ABA")
     print(f"{'N_cp':>6} {'points':>7} {'active':>7} {'kinem.':>7} {'contact all/bounded':>20} "
           f"{'ABA dense/blocks':>17} {'plain':>7} {'default':>8} {'ratio':>6} {'python call':>12}")
     for n_cp in (32, 64, 128):
-        c, python, active, total = derivative_cost(n_cp, n)
+        c, python, active, total = derivative_cost(n_cp, n, machine)
         print(f"{n_cp:>6} {total:>7} {active:>7} {c[0]:>7.2f} {c[1]:>10.2f} / {c[2]:<7.2f} "
               f"{c[3]:>8.2f} / {c[4]:<6.2f} {c[5]:>7.2f} {c[6]:>8.2f} {c[5] / c[6]:>6.1f} {python:>9.2f} µs")
 
@@ -355,30 +398,37 @@ def main(argv=None):
     parser.add_argument("--scaling", action="store_true", help="only the table against contact points per wheel")
     parser.add_argument("--overhead", action="store_true",
                         help="only where the µs of one Simulator.advance(0.001) call go")
+    parser.add_argument("--machine", metavar="NAME|FILE", default=None,
+                        help="the machine timed: a shipped name (ssmm machines) or a machine file "
+                             "(default: the Cat 262C; --scaling is always the Cat and its 3-link-arm variant)")
     args = parser.parse_args(argv)
     n = 2000 if args.quick else 20000
+    try:
+        machine = reference_machine(args.machine)
+    except machines.MachineError as exc:
+        parser.error(f"--machine: {exc}")
     print("SSMM core benchmark (one core; best of 5)")
     if args.peers or args.scaling or args.overhead:
         if args.peers:
-            peers(n)
+            peers(n, machine=machine)
         if args.overhead:
-            print_overhead(n // 4)
+            print_overhead(n // 4, machine)
         if args.scaling:
             print_scaling(n // 4)
         return
-    print_derivative_costs(n)
-    ours = model_data_aba_cost(n)
-    pin = pinocchio_cost(n)
+    print_derivative_costs(n, machine)
+    ours = model_data_aba_cost(n, machine)
+    pin = pinocchio_cost(n, machine)
     print(f"ssmm_core aba(model, data, ...) (bare ABA, no contact), python call: {ours:.2f} µs")
     print(f"Pinocchio aba (bare ABA, no contact), python call:                 "
           + (f"{pin:.2f} µs (ours / Pinocchio: {ours / pin:.2f})" if pin is not None else "not installed"))
-    print(f"numpy reference CRBA+RNEA solve (no contact):      {numpy_reference_cost():.1f} µs")
+    print(f"numpy reference CRBA+RNEA solve (no contact):      {numpy_reference_cost(machine=machine):.1f} µs")
     if not args.quick:
         cold, warm = compile_cost()
         print(f"import + first step, fresh process: cold cache {cold:.1f} s, warm cache {warm:.2f} s")
     for integrator in ("rk4", "euler"):
         for step in (1e-3, 1e-2):
-            rtf, dist = real_time_factor(step, 2.0 if args.quick else 10.0, integrator)
+            rtf, dist = real_time_factor(step, 2.0 if args.quick else 10.0, integrator, machine)
             print(f"straight run, {integrator} h = 1 ms, advance({step * 1e3:g} ms) per call: "
                   f"real-time factor {rtf:.1f} (distance {dist:.2f} m)")
 

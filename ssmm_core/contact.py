@@ -4,9 +4,11 @@ The ground is one plane ``n·P = ρ`` (unit normal n, offset ρ in m; eq. 2.8) o
 of planes over rectangular x-y regions, each contact point using the plane under it. The
 contact law itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
 
-* normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9);
+* normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9; the
+  default law, ``hunt_crossley``; :mod:`ssmm_core.contact_laws` lists the others, each with its
+  ``N`` and the depth factor ``g`` below, ``sqrt(-δ)`` here);
 * tangential force from a deformation state u per point (spatial_v2 semantics, docs/conventions.md):
-  sticking ``f_t = -sqrt(-δ)(Kt u + Dt u̇)`` with ``u̇`` the tangential point velocity; past
+  sticking ``f_t = -g (Kt u + Dt u̇)`` with ``u̇`` the tangential point velocity; past
   the friction cone ``|f_t| = μ N`` with ``u̇`` chosen so the spring-damper gives that force;
   out of contact ``u̇ = -(Kt/Dt) u``.
 """

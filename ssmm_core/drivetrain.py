@@ -18,9 +18,14 @@ for the FMU's steps). The models (``[drivetrain] model`` in ``data/cat262c.toml`
   rate-limits each wheel's torque; the viscous c of eq. 3.1 is the plant's wheel friction.
   At neutral the torque is zero: the machine coasts, and rolls down a slope.
 
-Both have the same interface: ``initial_state()``, ``step(state, accelerator, linear, turn, dt,
-wheel_rates)`` (a new state; the wheel rates at the start of the step, rad/s, are used by the
-hydrostatic drive only) and ``torques(state)`` (the four wheel torques, N m). The state is a plain
+Each model is declared once (:class:`DriveModel`, :func:`register`; the two at the end of this
+file): its parameters with their units, defaults and ranges, its kernel and its FMU step; the
+drivetrain FMU's parameters, :func:`drivetrain_from_parameters` and the scenarios' ranges read
+:data:`MODELS`.
+
+Both have the same interface: ``initial_state()``, ``step(state, accelerator, linear, turn,
+dt, wheel_rates)`` (a new state; the wheel rates at the start of the step, rad/s, are used by
+the hydrostatic drive only) and ``torques(state)`` (the four wheel torques, N m). The state is a plain
 numpy array that callers own, save and restore. ``advance(state, inputs, dt, torques)`` is the
 same step in place: ``inputs`` is a float64 array ordered as :data:`INPUT_NAMES`, ``torques`` a
 float64 array (4,) it writes; it returns a status (0: done; see :func:`status_message`). The
@@ -38,11 +43,15 @@ noisy co-simulation inputs (1.0000000001) usable.
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+from typing import Callable
 
 import numpy as np
-from numba import njit
+from numba import carray, cfunc, njit
 
+from .cabi import STEP_SIGNATURE, f64_pointer
 from .checks import finite as _finite, finite_all, positive as _positive
 from .model import load_parameters
 
@@ -61,9 +70,6 @@ def _wheel_model(wheels) -> dict:
 
 
 _WHEEL = _wheel_model(_PARAMS["wheels"])
-#: the drivetrain models: name -> what it is
-MODELS = {"hydrostatic": "speed-controlled hydraulic motors (joystick -> ramped wheel speed, PI, torque limit)",
-          "torque": "the thesis's torque model (joystick -> ramped torque; viscous c in the wheel joints)"}
 #: maximum torque per wheel (N m), authors' follow-up model files
 T_MAX = float(_FILE["t_max"])
 #: turn gain of the joystick torque map (85/30), authors' follow-up model files
@@ -319,6 +325,160 @@ def _refusal(state, n_state, inputs, dt, torques, n_wheels):
     return 0
 
 
+# -- the models' declarations ------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Parameter:
+    """A drivetrain FMU parameter: its unit, description and range (``lo``..``hi``; ``open``
+    names the excluded ends, "lo", "hi" or "both", as ``harness.scenarios.Param``). Its default
+    is the machine file's ``[drivetrain] key``, else ``fallback``: a number or a function of
+    the machine's parameter dictionary (a key without a fallback is required)."""
+
+    unit: str
+    description: str
+    lo: float = -math.inf
+    hi: float = math.inf
+    open: str = ""
+    key: str | None = None
+    fallback: float | Callable | None = None
+
+    def default(self, params: dict) -> float:
+        """The default for a machine's parameter dictionary (its ``[drivetrain]``, ``[wheels]``)."""
+        if self.key is not None and (self.key in params["drivetrain"] or self.fallback is None):
+            return float(params["drivetrain"][self.key])
+        return float(self.fallback(params) if callable(self.fallback) else self.fallback)
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveModel:
+    """A drivetrain model, declared once (:func:`register`): the machine file's ``[drivetrain]
+    model = name`` selects it.
+
+    * ``parameters``: its FMU parameters, name -> :class:`Parameter`; ``per_wheel``: those of
+      one per wheel, ``name[k]`` for wheel k = 1..n, whose description's ``{wheel}`` is the
+      wheel's name. A name two models share has one declaration (:data:`COMMON`).
+    * ``build(values, sides, axles)``: the drive (a :class:`KernelDrive`, which packs its
+      parameter array and gives its initial state) for the values of its parameters (a
+      per-wheel one a list in wheel order) and the machine's wheel sides and axles.
+    * ``advance(p, state, inputs, h, torques) -> status``: its kernel (numba), the step in place
+      on the packed parameters ``p`` (:meth:`KernelDrive.advance`).
+    * ``entry``: its FMU step ``entry(ctx_ptr, t, h)``, a module-level function ``return
+      fmu_step(ctx_ptr, h, advance)`` (:func:`fmu_step`), compiled by :attr:`step_address`.
+    """
+
+    name: str
+    description: str
+    parameters: dict
+    build: Callable
+    advance: Callable
+    entry: Callable
+    per_wheel: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def step_address(self) -> int:
+        """The C address of the FMU step, a numba ``cfunc`` of :data:`STEP_SIGNATURE` compiled
+        (or loaded from numba's cache) at the first call: only the FMUs that run the model pay."""
+        return _compiled(self.entry).address
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(entry):
+    # a module-level function, not a closure: numba caches it across processes
+    return cfunc(STEP_SIGNATURE, **JIT)(entry)
+
+
+#: the registered drivetrain models: name -> :class:`DriveModel` (:func:`register`)
+MODELS = {}
+
+
+def register(model: DriveModel) -> DriveModel:
+    """Add a drivetrain model to :data:`MODELS`: its parameters join the drivetrain FMU's
+    (:func:`fmu_parameters`) and the scenarios' ranges. ValueError for a name taken or a
+    parameter declared otherwise by another model."""
+    if model.name in MODELS:
+        raise ValueError(f"drivetrain model {model.name!r} is already registered")
+    known = _declarations()
+    for name, p in {**model.parameters, **model.per_wheel}.items():
+        if known.get(name, p) != p:
+            raise ValueError(f"parameter {name!r} of model {model.name!r} differs from its other declaration")
+    MODELS[model.name] = model
+    return model
+
+
+def _declarations() -> dict:
+    """Every registered model's parameter declarations, per-wheel ones by their base name."""
+    return {name: p for m in MODELS.values() for name, p in {**m.parameters, **m.per_wheel}.items()}
+
+
+def declarations(wheel_names) -> dict:
+    """The drivetrain FMU's parameters for wheels named ``wheel_names``: name -> :class:`Parameter`
+    (a per-wheel one's description naming its wheel), every registered model's in order."""
+    out = {}
+    for m in MODELS.values():
+        out.update(m.parameters)
+        for base, p in m.per_wheel.items():
+            out.update({name: dataclasses.replace(p, description=p.description.format(wheel=w.replace("_", "-")))
+                        for name, w in zip(wheel_parameter_names(base, len(wheel_names)), wheel_names)})
+    return out
+
+
+def per_wheel_parameters() -> dict:
+    """The per-wheel parameters of the registered models: base name (``initial_torque``) -> :class:`Parameter`."""
+    return {base: p for m in MODELS.values() for base, p in m.per_wheel.items()}
+
+
+def wheel_parameter_names(base: str, n_wheels: int) -> tuple:
+    """The FMU parameters ``base[1]`` .. ``base[n]`` of a per-wheel parameter, in wheel order."""
+    return tuple(f"{base}[{k}]" for k in range(1, n_wheels + 1))
+
+
+def file_keys() -> dict:
+    """The ``[drivetrain]`` keys the registered models read: key -> whether it is required."""
+    return {p.key: p.fallback is None for p in _declarations().values() if p.key is not None}
+
+
+class KernelDrive:
+    """A drivetrain whose step is its model's kernel on the parameter array it packs once
+    (``_params``): ``model`` names its :class:`DriveModel`; ``n_wheels``, ``initial_state()``
+    and ``torques(state)`` are the subclass's."""
+
+    model = ""
+
+    @property
+    def declaration(self) -> DriveModel:
+        return MODELS[self.model]
+
+    def advance(self, state, inputs, dt, torques) -> int:
+        """The step in place, allocation-free: ``state`` and ``torques`` (n_wheels,, N m) float64
+        arrays, updated; ``inputs`` float64 (3 + n_wheels,) as :func:`input_names`; dt in s.
+        Returns 0, or the status of a refused step (:func:`status_message`), ``state`` and
+        ``torques`` unchanged."""
+        return self.declaration.advance(self._params, state, inputs, dt, torques)
+
+
+#: ctx entries of a model's FMU step (``native_step.drivetrain_context``): the reals and stale
+#: arrays, the first of the 3 + n input slots (accelerator, linear, turn, n wheel rates), the
+#: first of the n torque slots, the model's state and parameter arrays (with their lengths) and n,
+#: the wheels: arrays only, so that one ctx layout serves every model
+(DT_REALS, DT_N_REALS, DT_STALE, DT_IN_SLOT, DT_OUT_SLOT, DT_STATE, DT_N_STATE, DT_PARAMS, DT_N_PARAMS,
+ DT_N_WHEELS, DT_CTX_SIZE) = range(11)
+
+
+@njit(inline="always", **JIT)
+def fmu_step(ctx_ptr, h, advance):
+    """A model's FMU step (``DriveModel.entry``): its kernel ``advance`` over ``h`` s on the
+    buffers the ctx points at, state and torques in place; refused (-1) unless 0 < h < inf,
+    else the kernel's status (nonzero: refused, nothing changed)."""
+    ctx = carray(ctx_ptr, (DT_CTX_SIZE,))
+    if not (h > 0.0 and h < math.inf):
+        return -1
+    reals = carray(f64_pointer(ctx[DT_REALS]), (ctx[DT_N_REALS],))
+    p = carray(f64_pointer(ctx[DT_PARAMS]), (ctx[DT_N_PARAMS],))
+    state = carray(f64_pointer(ctx[DT_STATE]), (ctx[DT_N_STATE],))
+    inputs = reals[ctx[DT_IN_SLOT]:ctx[DT_IN_SLOT] + 3 + ctx[DT_N_WHEELS]]
+    torques = reals[ctx[DT_OUT_SLOT]:ctx[DT_OUT_SLOT] + ctx[DT_N_WHEELS]]
+    return advance(p, state, inputs, h, torques)
+
+
 # the torque model's parameter array: then n_wheels and each wheel's side (0 right, 1 left)
 _TM_T_MAX, _TM_RISE, _TM_FALL, _TM_N = 0, 1, 2, 3
 
@@ -349,13 +509,16 @@ def _torque_advance(p, x, inputs, dt, torques):
     return status
 
 
-class Drivetrain:
+class Drivetrain(KernelDrive):
     """The thesis's torque model: joystick map followed by the torque ramp.
 
     ``step(state, accelerator, linear, turn, dt)`` returns the new ramped wheel torques
     (state = the ramp state, a plain array of one torque per wheel in wheel order).
     ``sides``: the side ("right"/"left") of each wheel (default: the Cat 262C's four).
+    ``advance`` ignores the wheel rates, but they must be finite, as every input of the FMU.
     """
+
+    model = "torque"
 
     def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, full_scale=None, sides=None):
         self.t_max = _positive("t_max", t_max)
@@ -385,13 +548,6 @@ class Drivetrain:
         out = _copy(state, x)
         _torque_step(self._params, out, acc, lin, trn, dt)
         return out
-
-    def advance(self, state, inputs, dt, torques) -> int:
-        """:meth:`step` in place, allocation-free: ``state`` (n,) and ``torques`` (n,, N m)
-        float64 arrays, updated; ``inputs`` float64 (3 + n,) as :func:`input_names` (the wheel rates
-        are unused but must be finite, as every input of the FMU); dt in s. Returns 0, or the
-        status of a refused step (:func:`status_message`), ``state`` and ``torques`` unchanged."""
-        return _torque_advance(self._params, state, inputs, dt, torques)
 
     def torques(self, state) -> np.ndarray:
         """The wheel torques (N m) of a state: the ramp state itself."""
@@ -626,7 +782,7 @@ def _hydro_advance(p, x, inputs, dt, torques):
     return status
 
 
-class HydrostaticDrive:
+class HydrostaticDrive(KernelDrive):
     """Speed-controlled hydraulic motors (thesis fig. 3.2: engine, pump, servovalves, motors),
     one per side, each driving its side's two wheels through chains (as on the Cat 262C).
 
@@ -682,6 +838,8 @@ class HydrostaticDrive:
     order front-right, rear-right, front-left, rear-left; for n wheels :func:`hd_state_layout`
     (n - 2 chain springs, the right side's first, and n entries of each per-wheel part).
     """
+
+    model = "hydrostatic"
 
     def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, top_speed=None,
                  wheel_radius=None, turn_gain=None, speed_gain=None, integral_gain=None,
@@ -778,13 +936,6 @@ class HydrostaticDrive:
         _hydro_step(self._params, out, acc, lin, trn, np.array(w, dtype=float), dt)
         return out
 
-    def advance(self, state, inputs, dt, torques) -> int:
-        """:meth:`step` in place: ``state`` (state size,) and ``torques`` (n_wheels,, N m)
-        float64 arrays, updated; ``inputs`` float64 (3 + n_wheels,) as :func:`input_names`; dt in s.
-        Returns 0, or the status of a refused step (:func:`status_message`), ``state`` and
-        ``torques`` unchanged."""
-        return _hydro_advance(self._params, state, inputs, dt, torques)
-
 
 def _frozen(values) -> np.ndarray:
     """A model's parameters as the read-only float64 array its kernels take."""
@@ -808,69 +959,111 @@ def _nonnegative(name, value) -> float:
     return value
 
 
+
+
+# -- the two models ------------------------------------------------------------------------------
+_POSITIVE, _NONNEG = dict(lo=0.0, open="lo"), dict(lo=0.0)
+
+
+def _wheel(name) -> Callable:
+    """The default of a quantity of the plant's wheel: :func:`_wheel_model` of the machine's ``[wheels]``."""
+    return lambda params: _wheel_model(params["wheels"])[name]
+
+
+#: the parameters both models have
+COMMON = {
+    "t_max": Parameter("N.m", "Maximum torque per wheel Tmax; also the torque ramp's full scale", key="t_max",
+                       **_POSITIVE),
+    "rise_time": Parameter("s", "Ramp time from 0 to full scale while the magnitude grows (thesis 0.2 s)",
+                           key="rise_time", **_POSITIVE),
+    "fall_time": Parameter("s", "Ramp time from full scale to 0 while the magnitude shrinks (thesis 0.1 s)",
+                           key="fall_time", **_POSITIVE),
+}
+
+
+def _hydro_entry(ctx_ptr, t, h):  # the FMU step (DriveModel.entry)
+    return fmu_step(ctx_ptr, h, _hydro_advance)
+
+
+register(DriveModel(
+    "hydrostatic", "speed-controlled hydraulic motors (joystick -> ramped wheel speed, PI, torque limit)",
+    parameters={
+        **COMMON,
+        "top_speed": Parameter("m/s", "Hydrostatic: ground speed at accelerator 1, straight", key="top_speed",
+                               **_POSITIVE),
+        "wheel_radius": Parameter("m", "Hydrostatic: wheel radius converting top_speed to a wheel speed",
+                                  fallback=_wheel("wheel_radius"), **_POSITIVE),
+        "turn_gain": Parameter("1", "Hydrostatic: side speed fraction per unit turn deflection", key="turn_gain",
+                               **_NONNEG),
+        "speed_gain": Parameter("N.m.s/rad", "Hydrostatic: proportional gain of each motor's speed loop, per wheel",
+                                key="speed_gain", **_NONNEG),
+        "integral_gain": Parameter("N.m/rad", "Hydrostatic: integral gain of each motor's speed loop",
+                                   key="integral_gain", **_NONNEG),
+        "chain_gain": Parameter("N.m.s/rad", "Hydrostatic: damping of the chain coupling a side's wheels",
+                                key="chain_gain", **_NONNEG),
+        "chain_stiffness": Parameter("N.m/rad", "Hydrostatic: stiffness of the chain coupling a side's wheels",
+                                     key="chain_stiffness", **_NONNEG),
+        "wheel_inertia": Parameter("kg.m2", "Hydrostatic: inertia of a wheel about its axle in the drive's wheel model",
+                                   fallback=_wheel("wheel_inertia"), **_POSITIVE),
+        "wheel_friction": Parameter("N.m.s/rad", "Hydrostatic: viscous friction of a wheel joint in the drive's "
+                                    "wheel model (the plant's)", fallback=_wheel("wheel_friction"), **_NONNEG),
+        # 1e-5 s: the scenarios' shortest step (harness.scenarios.MIN_STEP); below, only slower
+        "internal_step": Parameter("s", "Hydrostatic: longest internal step of the motors' loop within a "
+                                   "communication step", key="internal_step", lo=1e-5),
+        "load_filter_steps": Parameter("1", "Hydrostatic: time constant of the low-pass filter of the wheel load "
+                                       "estimates, in communication steps (0: none), at steps from load_filter_from on",
+                                       key="load_filter_steps", **_NONNEG),
+        "load_filter_from": Parameter("s", "Hydrostatic: step from which the load filter spans load_filter_steps "
+                                      "steps; below, proportionally fewer (0: always)", key="load_filter_from",
+                                      **_NONNEG),
+        "integral_band": Parameter("rad/s", "Hydrostatic: the speed loop's integral is held while the motor brakes "
+                                   "wheels running ahead of their command by more than this (a stop), so the drive "
+                                   "holds them where they stop", key="integral_band",
+                                   fallback=float(_FILE["integral_band"]), **_NONNEG),
+    },
+    per_wheel={"initial_torque": Parameter("N.m", "Hydrostatic: torque the drive holds the {wheel} wheel with at "
+                                           "the start (the equilibrium's holding torque; 0: none)", fallback=0.0)},
+    build=lambda v, sides, axles: HydrostaticDrive(**v, sides=sides, axles=axles),
+    advance=_hydro_advance, entry=_hydro_entry))
+
+
+def _torque_entry(ctx_ptr, t, h):  # the FMU step (DriveModel.entry)
+    return fmu_step(ctx_ptr, h, _torque_advance)
+
+
+register(DriveModel(
+    "torque", "the thesis's torque model (joystick -> ramped torque; viscous c in the wheel joints)",
+    parameters=COMMON, build=lambda v, sides, axles: Drivetrain(**v, sides=sides),
+    advance=_torque_advance, entry=_torque_entry))
+
+
+# -- a machine's drivetrain ----------------------------------------------------------------------
 def fmu_parameters(params: dict) -> dict:
     """The drivetrain FMU's Real parameters for a machine's parameter dictionary (its
-    ``[drivetrain]`` and ``[wheels]``), declared once: name -> (unit, default, description); the
-    String parameter ``model`` (:data:`MODELS`, default ``[drivetrain] model``) selects the model."""
-    f, wheel = params["drivetrain"], _wheel_model(params["wheels"])
-    return {
-        "t_max": ("N.m", float(f["t_max"]), "Maximum torque per wheel Tmax; also the torque ramp's full scale"),
-        "rise_time": ("s", float(f["rise_time"]), "Ramp time from 0 to full scale while the magnitude grows (thesis 0.2 s)"),
-        "fall_time": ("s", float(f["fall_time"]), "Ramp time from full scale to 0 while the magnitude shrinks (thesis 0.1 s)"),
-        "top_speed": ("m/s", float(f["top_speed"]), "Hydrostatic: ground speed at accelerator 1, straight"),
-        "wheel_radius": ("m", wheel["wheel_radius"],
-                         "Hydrostatic: wheel radius converting top_speed to a wheel speed"),
-        "turn_gain": ("1", float(f["turn_gain"]), "Hydrostatic: side speed fraction per unit turn deflection"),
-        "speed_gain": ("N.m.s/rad", float(f["speed_gain"]), "Hydrostatic: proportional gain of each motor's speed loop, per wheel"),
-        "integral_gain": ("N.m/rad", float(f["integral_gain"]), "Hydrostatic: integral gain of each motor's speed loop"),
-        "chain_gain": ("N.m.s/rad", float(f["chain_gain"]), "Hydrostatic: damping of the chain coupling a side's wheels"),
-        "chain_stiffness": ("N.m/rad", float(f["chain_stiffness"]), "Hydrostatic: stiffness of the chain coupling a side's wheels"),
-        "wheel_inertia": ("kg.m2", wheel["wheel_inertia"], "Hydrostatic: inertia of a wheel about its axle in the drive's wheel model"),
-        "wheel_friction": ("N.m.s/rad", wheel["wheel_friction"], "Hydrostatic: viscous friction of a wheel joint in the drive's wheel model (the plant's)"),
-        "internal_step": ("s", float(f["internal_step"]), "Hydrostatic: longest internal step of the motors' loop within a communication step"),
-        "load_filter_steps": ("1", float(f["load_filter_steps"]), "Hydrostatic: time constant of the low-pass filter of the wheel load estimates, in communication steps (0: none), at steps from load_filter_from on"),
-        "load_filter_from": ("s", float(f["load_filter_from"]), "Hydrostatic: step from which the load filter spans load_filter_steps steps; below, proportionally fewer (0: always)"),
-        "integral_band": ("rad/s", float(f.get("integral_band", _FILE["integral_band"])), "Hydrostatic: the speed loop's integral is held while the motor brakes wheels running ahead of their command by more than this (a stop), so the drive holds them where they stop"),
-        **{name: ("N.m", 0.0, f"Hydrostatic: torque the drive holds the {w.replace('_', '-')} wheel with at the start (the equilibrium's holding torque; 0: none)")
-           for name, w in zip(initial_torque_names(len(params["wheels"]["names"])), params["wheels"]["names"])},
-    }
-
-
-def fmu_parameters_keys() -> tuple:
-    """The ``[drivetrain]`` keys :func:`fmu_parameters` reads (numbers)."""
-    return ("t_max", "rise_time", "fall_time", "top_speed", "turn_gain", "speed_gain", "integral_gain",
-            "chain_gain", "chain_stiffness", "internal_step", "load_filter_steps", "load_filter_from")
-
-
-#: ``[drivetrain]`` keys a machine file may leave out: the default machine's value is used
-OPTIONAL_KEYS = ("integral_band",)
-
-
-def initial_torque_names(n_wheels: int = len(WHEELS)) -> tuple:
-    """The FMU parameters that make up ``HydrostaticDrive(initial_torque=...)``, in wheel order."""
-    return tuple(f"initial_torque[{k}]" for k in range(1, n_wheels + 1))
+    ``[drivetrain]`` and ``[wheels]``): name -> (unit, default, description), those of every
+    model (:func:`declarations`); the String parameter ``model`` (:data:`MODELS`, default
+    ``[drivetrain] model``) selects the model."""
+    return {name: (p.unit, p.default(params), p.description)
+            for name, p in declarations(params["wheels"]["names"]).items()}
 
 
 #: the default machine's drivetrain FMU parameters (:func:`fmu_parameters` of data/cat262c.toml)
 FMU_PARAMETERS = fmu_parameters(_PARAMS)
-#: the FMU parameters that make up ``HydrostaticDrive(initial_torque=...)`` of the default machine
-INITIAL_TORQUE = initial_torque_names(len(WHEELS))
 DEFAULT_MODEL = str(_FILE["model"])
 
 
 def drivetrain_from_parameters(values: dict, sides=None, axles=None, defaults=None, default_model=None):
-    """The drivetrain of FMU parameter values (names of :data:`FMU_PARAMETERS` and ``model``;
+    """The drivetrain of FMU parameter values (names of :func:`fmu_parameters` and ``model``;
     missing ones take their default: ``defaults``, a machine's :func:`fmu_parameters`, and
-    ``default_model``, else the Cat 262C's) for wheels on ``sides`` on ``axles`` (default: the Cat 262C's); ValueError
-    naming an unknown model or a bad value."""
-    table = FMU_PARAMETERS if defaults is None else defaults
-    v = {name: values.get(name, spec[1]) for name, spec in table.items()}
-    model = values.get("model") or default_model or DEFAULT_MODEL
-    if model == "torque":
-        return Drivetrain(v["t_max"], v["rise_time"], v["fall_time"], sides=sides)
-    if model == "hydrostatic":
-        names = initial_torque_names(len(SIDES if sides is None else sides))
-        tau = [v.pop(name) for name in names]
-        return HydrostaticDrive(**{k: val for k, val in v.items() if not k.startswith("initial_torque[")},
-                                initial_torque=tau, sides=sides, axles=axles)
-    raise ValueError(f"drivetrain model must be one of {', '.join(map(repr, MODELS))}, got {model!r}")
+    ``default_model``, else the Cat 262C's) for wheels on ``sides`` on ``axles`` (default: the
+    Cat 262C's); ValueError naming an unknown model or a bad value."""
+    name = values.get("model") or default_model or DEFAULT_MODEL
+    if name not in MODELS:
+        raise ValueError(f"drivetrain model must be one of {', '.join(map(repr, MODELS))}, got {name!r}")
+    model = MODELS[name]
+    table = fmu_parameters(_PARAMS) if defaults is None else defaults
+    v = {k: values.get(k, spec[1]) for k, spec in table.items()}
+    n = len(SIDES if sides is None else sides)
+    own = {k: v[k] for k in model.parameters}
+    own.update({base: [v[k] for k in wheel_parameter_names(base, n)] for base in model.per_wheel})
+    return model.build(own, sides, axles)

@@ -20,7 +20,7 @@ import weakref
 
 import numpy as np
 
-from . import kernels, spatial
+from . import contact_laws, kernels, spatial
 from .model import JOINT_TYPES, Model
 
 _ARRAYS: "weakref.WeakKeyDictionary[Model, kernels.TreeArrays]" = weakref.WeakKeyDictionary()
@@ -44,6 +44,7 @@ def tree_arrays(model: Model) -> kernels.TreeArrays:
             cp_body=np.ascontiguousarray(model.contact_body, dtype=np.int64),
             cp_pos=np.ascontiguousarray(model.contact_points, dtype=float),
             K=float(c.K), D=float(c.D), mu=float(c.mu), Kt=float(c.Kt), Dt=float(c.Dt),
+            law=contact_laws.law(c.law).number,
         )
         _ARRAYS[model] = arrays
     return arrays

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from . import contact_laws
 from .contact import Terrain, contact_forces
 from .dynamics import Data, kinematics, rnea
 from .model import Model, _quat_from_rpy
@@ -292,7 +293,7 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
             pl = terrain_plane(terrain, *contacts.position[j, :2])
             n, rho = terrain.planes[pl, :3], terrain.planes[pl, 3]
             depth = rho - n @ contacts.position[j]
-            y_u[j] = -contacts.force[j] / (math.sqrt(depth) * model.contact.Kt)
+            y_u[j] = -contacts.force[j] / (_depth_factor(model, depth) * model.contact.Kt)
             y_u[j] -= (y_u[j] @ n) * n
         _, tau = problem.torques(s)
         message = (f"static equilibrium on the terrain ({slope}): base z {s[0]:.4f} m, roll "
@@ -310,6 +311,13 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     return Equilibrium(y=y, found=found, message=message, wheel_torques=np.asarray(tau[:nw], float),
                        arm_torques=np.asarray(tau[nw:], float), residual=residual, normal_force=float(normal),
                        pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)})
+
+
+def _depth_factor(model: Model, depth: float) -> float:
+    """The factor g of the tangential spring-damper -g (Kt u + Dt u') of the model's contact
+    law at ``depth`` (m, positive; sqrt(depth) for the thesis law)."""
+    c = model.contact
+    return contact_laws.law(c.law).kernel(-depth, 0.0, c.K, c.D)[1]
 
 
 def _slope_text(model, terrain, problem, q):

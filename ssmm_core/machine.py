@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import arm_pid, drivetrain, plant
-from .model import Model, from_parameters
+from . import arm_pid, contact_laws, drivetrain, plant
+from .model import DEFAULT_CONTACT_POINTS, Model, from_parameters
 from .simulator import DEFAULT_INTEGRATOR, StateLayout
 
 #: the folder of the shipped machine files
@@ -267,14 +267,14 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
     if not (isinstance(pos, list) and len(pos) == 3 and all(map(_number, pos))):
         raise w.error("imu", "position", "must be [x, y, z] (m, in the body frame)")
     drive = params["drivetrain"]
-    for key in drivetrain.fmu_parameters_keys():
-        if not _number(drive.get(key)):
-            raise w.error("drivetrain", key, "must be a number")
-    for key in drivetrain.OPTIONAL_KEYS:
-        if key in drive and not _number(drive[key]):
+    for key, required in drivetrain.file_keys().items():
+        if (required or key in drive) and not _number(drive.get(key)):
             raise w.error("drivetrain", key, "must be a number")
     if drive.get("model", drivetrain.DEFAULT_MODEL) not in drivetrain.MODELS:
         raise w.error("drivetrain", "model", f"one of {', '.join(drivetrain.MODELS)}")
+    law = params["contact"].get("law", contact_laws.DEFAULT_LAW)
+    if law not in contact_laws.LAWS:
+        raise w.error("contact", "law", f"unknown contact law {law!r}; one of {', '.join(contact_laws.LAWS)}")
     return tuple(sides), tuple(axles)
 
 
@@ -396,7 +396,7 @@ class Machine:
     def plant_parameters(self) -> dict:
         """The plant FMU's Real parameters: name -> (unit, default, description, field)
         (:func:`ssmm_core.plant.fmu_parameters`, the defaults from the file)."""
-        return plant.fmu_parameters(self.model)
+        return plant.fmu_parameters(self.model, self.params["contact"])
 
     def plant_ports(self) -> list:
         """Every variable of the plant FMU (:class:`Port`), in declaration order: the torque
@@ -412,6 +412,9 @@ class Machine:
                           self.contact_points))
         for name, (unit, start, descr, _) in self.plant_parameters().items():
             ports.append(Port(name, "parameter", unit, descr, start=start))
+        ports.append(Port("contact_law", "parameter", None, "Contact law (its constants: contact.K, ... for "
+                          "hunt_crossley, contact.NAME.K, ... for another): " + "; ".join(
+                              f"{k}: {v.description}" for k, v in contact_laws.LAWS.items()), "String", self.model.contact.law))
         for name, (descr, start) in PLANT_STRINGS.items():
             ports.append(Port(name, "parameter", None, descr, "String", start))
         terrain = tuple(TERRAIN_INPUTS)
@@ -440,7 +443,7 @@ class Machine:
         ports += [Port(f"wheel[{k}].torque", "output", "N.m", f"Drive torque of the {self.wheel_label(k)} wheel",
                        start=0.0) for k in self.wheels]
         ports.append(Port("model", "parameter", None, "Drivetrain model: " + "; ".join(
-            f"{k}: {v}" for k, v in drivetrain.MODELS.items()), "String", self.drivetrain_model))
+            f"{k}: {m.description}" for k, m in drivetrain.MODELS.items()), "String", self.drivetrain_model))
         ports += [Port(name, "parameter", unit, descr, start=start)
                   for name, (unit, start, descr) in self.drivetrain_parameters().items()]
         return ports
@@ -546,8 +549,6 @@ PLANT_STRINGS = {
     "terrain": ("Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
                 "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", ""),
 }
-#: contact points per wheel rim when a machine file does not say
-DEFAULT_CONTACT_POINTS = 32
 
 
 def in_resources(resources) -> "Machine":

@@ -19,7 +19,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from . import checks, spatial
+from . import checks, contact_laws, spatial
 
 #: joint type names accepted in ``Model.joint_type`` for non-base bodies -> (kind, axis)
 JOINT_TYPES = {
@@ -30,10 +30,12 @@ JOINT_TYPES = {
 
 @dataclasses.dataclass(frozen=True)
 class ContactParams:
-    """Compliant-ground constants (thesis §2.3.1, eq. 2.9 and 2.12).
+    """Compliant-ground constants (thesis §2.3.1, eq. 2.9 and 2.12) of the contact law ``law``
+    (:data:`~ssmm_core.contact_laws.LAWS`; default the thesis's, ``hunt_crossley``).
 
-    K: normal stiffness (N/m^1.5); D: normal damping (N s/m^1.5); mu: Coulomb friction (-);
-    Kt, Dt: tangential stiffness and damping (same units; default K and D, as spatial_v2).
+    K: normal stiffness; D: normal damping; Kt, Dt: tangential stiffness and damping (default K
+    and D, as spatial_v2), in the law's units (hunt_crossley: N/m^1.5 and N s/m^1.5;
+    kelvin_voigt: N/m and N s/m); mu: Coulomb friction (-).
     """
 
     K: float = 1.0e6
@@ -41,8 +43,10 @@ class ContactParams:
     mu: float = 0.8
     Kt: float | None = None
     Dt: float | None = None
+    law: str = contact_laws.DEFAULT_LAW
 
     def __post_init__(self):
+        contact_laws.law(self.law)
         for name in ("K", "D", "mu", "Kt", "Dt"):
             value = getattr(self, name)
             if value is None:
@@ -202,6 +206,10 @@ def rim_offset(layout: str, width: float) -> float:
     return CONTACT_LAYOUTS[layout] * width
 
 
+#: contact points per wheel rim when a machine file does not say (``[contact] contact_points_per_wheel``)
+DEFAULT_CONTACT_POINTS = 32
+
+
 def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
                     contact=None, wheel_friction=None, arm_friction=None, contact_layout=None) -> Model:
     """Build a machine from a parameter dictionary (the layout of ``data/cat262c.toml``).
@@ -212,7 +220,7 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
     contact_layout: "mid-plane" or "thesis-script" (:data:`CONTACT_LAYOUTS`; None: the file's).
     """
     base, wheels, arm, cpar, init = (params[k] for k in ("base", "wheels", "arm", "contact", "initial"))
-    ncp = cpar.get("contact_points_per_wheel", 32) if n_contact_points is None else n_contact_points
+    ncp = cpar.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS) if n_contact_points is None else n_contact_points
     if int(ncp) != ncp or ncp < 3:
         raise ValueError(f"n_contact_points must be an integer >= 3, got {ncp!r}")
     ncp = int(ncp)
@@ -280,7 +288,7 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
     q0 = np.concatenate([np.zeros(n_wheels), np.radians(init["arm_angles"])])
 
     if contact is None:
-        contact = ContactParams(cpar["K"], cpar["D"], cpar["mu"], cpar.get("Kt"), cpar.get("Dt"))
+        contact = contact_from_table(cpar)
     return Model(
         name=params.get("name", "machine"),
         body_names=tuple(names), parent=np.array(parent, dtype=np.int64), joint_type=tuple(jtype),
@@ -291,6 +299,25 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
         wheel_bodies=tuple(range(1, 1 + n_wheels)), wheel_radius=R,
         arm_bodies=tuple(range(1 + n_wheels, nb)), x0=x0, q0=q0,
     )
+
+
+def law_constants(cpar: dict, law: contact_laws.ContactLaw) -> dict:
+    """Key -> value of the constants of ``law`` in a machine file's ``[contact]`` table (its
+    sub-table ``[contact.NAME]`` for a law with one), the law's defaults for those missing."""
+    table = cpar.get(law.table, {}) if law.table else cpar
+    return {c.key: table.get(c.key, c.default) for c in law.constants}
+
+
+def contact_from_table(cpar: dict, law: str | None = None, **given) -> ContactParams:
+    """The ContactParams of a machine file's ``[contact]`` table: the law ``law`` (None: the
+    table's ``law``, else the thesis's), ``mu`` and the law's constants (:func:`law_constants`),
+    those of ``given`` (K=..., mu=...; None: not given) replacing the table's. A tangential
+    constant of 0 means "equal to the normal one"."""
+    spec = contact_laws.law(law or cpar.get("law", contact_laws.DEFAULT_LAW))
+    values = {"mu": cpar["mu"], **law_constants(cpar, spec)}
+    values.update((k, v) for k, v in given.items() if v is not None)
+    return ContactParams(values["K"], values["D"], values["mu"], values["Kt"] or None, values["Dt"] or None,
+                         spec.name)
 
 
 def _quat_from_rpy(rpy):
@@ -307,10 +334,11 @@ def _quat_mul(a, b):
     return np.concatenate([[a0 * b0 - av @ bv], a0 * bv + b0 * av + np.cross(av, bv)])
 
 
-def cat262c(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
+def cat262c(n_contact_points=None, load_mass=0.0, **overrides) -> Model:
     """The Cat 262C of thesis table 3.1 / appendix A.3 (parameters in ``data/cat262c.toml``).
 
-    n_contact_points: contact points on each wheel rim (32, 64, 128 ...), plus one at the centre.
+    n_contact_points: contact points on each wheel rim (32, 64, 128 ...), plus one at the centre
+    (None: the file's, 32).
     load_mass: bucket load (kg) at the arm tip (the thesis's loaded case is 400 kg).
     overrides: ``contact=ContactParams(...)``, ``wheel_friction=``, ``arm_friction=`` (N m s/rad),
     ``contact_layout="thesis-script"`` (the appendix script's rim points at y = +w/2).
@@ -318,7 +346,7 @@ def cat262c(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
     return from_parameters(load_parameters(), n_contact_points, load_mass, **overrides)
 
 
-def three_link_arm_machine(n_contact_points=32, load_mass=0.0, **overrides) -> Model:
+def three_link_arm_machine(n_contact_points=None, load_mass=0.0, **overrides) -> Model:
     """The Cat 262C base with its 3.3 m arm split into three revolute-y links (table 2.5's N-DOF
     arm): shows that nothing in the core assumes a one-link arm."""
     return from_parameters(three_link_arm_parameters(), n_contact_points, load_mass, **overrides)

@@ -28,29 +28,8 @@ from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 
 from . import arm_pid, drivetrain, kernels, plant
-
-#: the C signature of every step: int32 step(int64 *ctx, float64 t, float64 h)
-STEP_SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
-#: the C signature of an output update: int32 refresh(int64 *ctx)
-REFRESH_SIGNATURE = types.int32(types.CPointer(types.int64))
-
-
-def _pointer_at(dtype):
-    """An intrinsic: the ``dtype`` pointer at an integer address (a numpy array's ``ctypes.data``)."""
-    ptr = types.CPointer(dtype)
-
-    @intrinsic
-    def pointer(typingctx, address):
-        if not isinstance(address, types.Integer):
-            return None
-
-        def codegen(context, builder, sig, args):
-            return builder.inttoptr(args[0], context.get_value_type(ptr))
-        return ptr(address), codegen
-    return pointer
-
-
-_f64_pointer, _i64_pointer, _i32_pointer = (_pointer_at(t) for t in (types.float64, types.int64, types.int32))
+from .cabi import REFRESH_SIGNATURE, STEP_SIGNATURE, f64_pointer as _f64_pointer, i32_pointer as _i32_pointer, \
+    i64_pointer as _i64_pointer
 
 
 @intrinsic
@@ -344,48 +323,21 @@ def _check_dtypes(*pairs):
 
 
 # -- the drivetrain ----------------------------------------------------------------------------
-#: ctx entries of :func:`drivetrain_step`: the reals and stale arrays, the first of the 3 + n
-#: input slots (accelerator, linear, turn, n wheel rates), the first of the n torque slots, the
-#: model's state and parameter arrays (with their lengths), which model and n (the wheels)
-(DT_REALS, DT_N_REALS, DT_STALE, DT_IN_SLOT, DT_OUT_SLOT, DT_STATE, DT_N_STATE, DT_PARAMS, DT_N_PARAMS,
- DT_HYDROSTATIC, DT_N_WHEELS, DT_CTX_SIZE) = range(12)
-
-
-@functools.lru_cache(maxsize=None)
-def drivetrain_step():
-    """The compiled step of a drivetrain (``HydrostaticDrive.advance`` or ``Drivetrain.advance``):
-    state and torques in place; refused (nonzero) unless 0 < h < inf and the inputs are finite."""
-
-    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
-    def step(ctx_ptr, t, h):
-        ctx = carray(ctx_ptr, (DT_CTX_SIZE,))
-        if not (h > 0.0 and h < math.inf):
-            return -1
-        reals = carray(_f64_pointer(ctx[DT_REALS]), (ctx[DT_N_REALS],))
-        p = carray(_f64_pointer(ctx[DT_PARAMS]), (ctx[DT_N_PARAMS],))
-        state = carray(_f64_pointer(ctx[DT_STATE]), (ctx[DT_N_STATE],))
-        inputs = reals[ctx[DT_IN_SLOT]:ctx[DT_IN_SLOT] + 3 + ctx[DT_N_WHEELS]]
-        torques = reals[ctx[DT_OUT_SLOT]:ctx[DT_OUT_SLOT] + ctx[DT_N_WHEELS]]
-        if ctx[DT_HYDROSTATIC]:
-            return drivetrain._hydro_advance(p, state, inputs, h, torques)
-        return drivetrain._torque_advance(p, state, inputs, h, torques)
-    return step
-
-
 def drivetrain_context(drive, state, reals, stale, in_slot, out_slot):
-    """The ctx of :func:`drivetrain_step` for a drivetrain model, its state (advanced in place)
-    and the caller's ``reals`` / ``stale`` arrays (the caller keeps all of them alive)."""
+    """The ctx of a drivetrain's FMU step (``drive.declaration.step_address``, the ``drivetrain.DT_*``
+    entries) for the drivetrain, its state (advanced in place) and the caller's ``reals`` /
+    ``stale`` arrays (the caller keeps all of them alive)."""
     _check_dtypes((state, np.float64), (reals, np.float64), (stale, np.int32))
     n = drive.n_wheels
     if max(in_slot + 3 + n, out_slot + n) > len(reals) or not state.flags.c_contiguous:
         raise ValueError("a drivetrain's slots lie inside reals and its state is contiguous")
-    ctx = np.zeros(DT_CTX_SIZE, dtype=np.int64)
-    _point_at_values(ctx, (DT_REALS, DT_N_REALS, DT_STALE), reals, stale)
-    ctx[DT_IN_SLOT], ctx[DT_OUT_SLOT] = in_slot, out_slot
-    ctx[DT_STATE], ctx[DT_N_STATE] = address(state), len(state)
-    ctx[DT_PARAMS], ctx[DT_N_PARAMS] = address(drive._params), len(drive._params)
-    ctx[DT_HYDROSTATIC] = isinstance(drive, drivetrain.HydrostaticDrive)
-    ctx[DT_N_WHEELS] = n
+    d = drivetrain
+    ctx = np.zeros(d.DT_CTX_SIZE, dtype=np.int64)
+    _point_at_values(ctx, (d.DT_REALS, d.DT_N_REALS, d.DT_STALE), reals, stale)
+    ctx[d.DT_IN_SLOT], ctx[d.DT_OUT_SLOT] = in_slot, out_slot
+    ctx[d.DT_STATE], ctx[d.DT_N_STATE] = address(state), len(state)
+    ctx[d.DT_PARAMS], ctx[d.DT_N_PARAMS] = address(drive._params), len(drive._params)
+    ctx[d.DT_N_WHEELS] = n
     return ctx
 
 

@@ -14,10 +14,11 @@ import math
 import numpy as np
 from numba import njit
 
-from . import kernels
+from . import contact_laws, kernels
 
 from .contact import Terrain
-from .model import ContactParams, _quat_from_rpy, from_parameters, load_parameters
+from .model import (DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy, contact_from_table, from_parameters,
+                    law_constants, load_parameters)
 from .simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initial_state
 
 
@@ -26,8 +27,10 @@ class PlantParameters:
     """Parameters of the plant (defaults: the Cat 262C of ``data/cat262c.toml``).
 
     n_contact_points: per wheel rim (>= 3). load_mass: bucket load (kg).
-    K (N/m^1.5), D (N s/m^1.5), mu (-), Kt, Dt: ground contact (None: the parameter file's
-    value; Kt or Dt = 0: equal to K or D, the spatial_v2 convention).
+    contact_law: the contact law (``contact_laws.LAWS``; None: the parameter file's).
+    K, D, mu (-), Kt, Dt: ground contact, K, D, Kt, Dt in the law's units (hunt_crossley:
+    N/m^1.5, N s/m^1.5; kelvin_voigt: N/m, N s/m) (None: the parameter file's value; Kt or
+    Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
     step: internal integration step (s); integrator: "euler" (semi-implicit, one derivative
     evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m), initial_rpy (rad), initial_arm_angles
@@ -39,8 +42,9 @@ class PlantParameters:
     given, tyres undeflected: the thesis's drop from z = 0.95 m); None: the file's ``[initial] start``.
     """
 
-    n_contact_points: int = 32
+    n_contact_points: int = DEFAULT_CONTACT_POINTS
     load_mass: float = 0.0
+    contact_law: str | None = None
     K: float | None = None
     D: float | None = None
     mu: float | None = None
@@ -62,19 +66,20 @@ class PlantParameters:
 START_MODES = ("equilibrium", "given")
 
 
-def fmu_parameters(machine) -> dict:
+def fmu_parameters(machine, file_contact: dict | None = None) -> dict:
     """The plant FMU's Real parameters for ``machine`` (its defaults), declared once:
     name -> (unit, default, description, PlantParameters field or None). The Integer
-    ``contact_points_per_wheel`` and the Strings ``integrator``, ``parameter_file``,
-    ``terrain_file``, ``terrain`` complete them (see :func:`parameters_from_values`)."""
+    ``contact_points_per_wheel`` and the Strings ``contact_law``, ``integrator``,
+    ``parameter_file``, ``terrain_file``, ``terrain`` complete them (see
+    :func:`parameters_from_values`). Every contact law's constants are parameters of their own
+    (their units differ; :func:`contact_fields` takes those of the law selected): the machine's
+    law's from ``machine.contact``, another law's from the machine file's ``[contact]`` table
+    ``file_contact`` (default: the law's defaults)."""
     c = machine.contact
     table = {
         "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
-        "contact.K": ("N/m1.5", c.K, "Ground normal stiffness K of eq. 2.9", "K"),
-        "contact.D": ("N.s/m1.5", c.D, "Ground normal damping D of eq. 2.9", "D"),
-        "contact.mu": ("1", c.mu, "Coulomb friction coefficient of the ground", "mu"),
-        "contact.Kt": ("N/m1.5", c.Kt, "Tangential stiffness Kt of eq. 2.12 (0: equal to K)", "Kt"),
-        "contact.Dt": ("N.s/m1.5", c.Dt, "Tangential damping Dt of eq. 2.12 (0: equal to D)", "Dt"),
+        **_law_parameters(c, file_contact or {}),
+        "contact.mu": ("1", c.mu, "Coulomb friction coefficient of the ground", None),
         "wheel.friction": ("N.m.s/rad", float(machine.joint_friction[0]),
                            "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
         "arm.friction": ("N.m.s/rad", float(machine.joint_friction[-1]),
@@ -93,10 +98,38 @@ def fmu_parameters(machine) -> dict:
     return table
 
 
+def _law_parameters(c: ContactParams, file_contact: dict) -> dict:
+    """The rows of :func:`fmu_parameters` of every contact law's constants."""
+    rows = {}
+    for law in contact_laws.LAWS.values():
+        values = vars(c) if law.name == c.law else law_constants(file_contact, law)
+        rows.update({law.parameter(k.key): (k.unit, float(values[k.key]), f"{k.description} ({law.name} law)", None)
+                     for k in law.constants})
+    return rows
+
+
+def contact_fields(values: dict, default_law: str) -> dict:
+    """The PlantParameters fields of the contact parameters in ``values`` (plant FMU parameter
+    name -> value): ``contact_law`` (empty or missing: ``default_law``), ``mu`` and the constants
+    of that law (K, D, Kt, Dt) that ``values`` holds."""
+    law = contact_laws.law(values.get("contact_law") or default_law)
+    fields = {k.key: values[law.parameter(k.key)] for k in law.constants if law.parameter(k.key) in values}
+    if "contact.mu" in values:
+        fields["mu"] = values["contact.mu"]
+    return {"contact_law": law.name, **fields}
+
+
+def contact_from_values(file_contact: dict, values: dict) -> ContactParams:
+    """The contact law and constants of plant FMU parameter values (name -> value; those
+    missing: the machine file's ``[contact]`` table ``file_contact``)."""
+    fields = contact_fields(values, file_contact.get("law", contact_laws.DEFAULT_LAW))
+    return contact_parameters(file_contact, PlantParameters(**fields))
+
+
 def default_contact_points(machine) -> int:
     """The contact points per wheel rim of a model (the parameter file's, when it was built
     without a choice): the points of wheel 1's rim set, less the one at its centre."""
-    return len(machine.contact_sets["wheel[1]"]) - 1 if machine.wheel_bodies else 32
+    return len(machine.contact_sets["wheel[1]"]) - 1 if machine.wheel_bodies else DEFAULT_CONTACT_POINTS
 
 
 def parameters_from_values(values: dict, machine, machine_file=None) -> PlantParameters:
@@ -109,6 +142,7 @@ def parameters_from_values(values: dict, machine, machine_file=None) -> PlantPar
     return PlantParameters(
         n_contact_points=int(values.get("contact_points_per_wheel", default_contact_points(machine))),
         **{spec[3]: v[name] for name, spec in table.items() if spec[3]},
+        **contact_fields({**v, "contact_law": values.get("contact_law")}, machine.contact.law),
         initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
         initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
         initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
@@ -180,13 +214,9 @@ def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simul
 
 
 def contact_parameters(file_contact: dict, p: PlantParameters) -> ContactParams:
-    """The contact constants: those set in ``p``, the others from the parameter file's
-    ``[contact]`` table; a tangential constant of 0 means "equal to the normal one"."""
-    def pick(name):
-        value = getattr(p, name)
-        return file_contact.get(name) if value is None else value
-    K, D, mu, Kt, Dt = (pick(n) for n in ("K", "D", "mu", "Kt", "Dt"))
-    return ContactParams(K, D, mu, Kt or None, Dt or None)
+    """The contact law and constants: those set in ``p``, the others from the parameter file's
+    ``[contact]`` table (:func:`ssmm_core.model.contact_from_table`)."""
+    return contact_from_table(file_contact, p.contact_law, **{k: getattr(p, k) for k in ("K", "D", "mu", "Kt", "Dt")})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,9 @@ without the compiled code's layout or shortcuts. The simulator never calls them.
 * :func:`mass_matrix` and :func:`bias_forces` — CRBA mass matrix H and bias C, so that
   ``H @ [a_base; qdd] = [0; tau] - C``;
 * :func:`link_transforms`, :func:`joint_transform`, :func:`motion_subspace` — the tree's
-  transforms (eq. 2.1, 2.3).
+  transforms (eq. 2.1, 2.3);
+* :func:`point_contact` — one contact point's force under each contact law (thesis §2.3.1;
+  :data:`NORMAL_LAWS`).
 
 Arguments as those of :mod:`ssmm_core.dynamics` (base state ``x`` (13), joint positions,
 velocities, torques, optional external forces ``f_ext`` ((n_bodies, 6), body coordinates)),
@@ -135,3 +137,35 @@ def bias_forces(model: Model, x, q, qd, f_ext=None):
     external forces), so that ``H @ [a_base; qdd] + C = [0; tau]``."""
     f0, tau = inverse_dynamics(model, x, q, qd, np.zeros(6), np.zeros(model.n_joints), f_ext)
     return np.concatenate([f0, tau])
+
+
+#: the normal force N and tangential depth factor g of each contact law at depth delta < 0 (m)
+#: and depth rate (m/s), written from the laws' equations (ssmm_core.kernels.laws)
+NORMAL_LAWS = {
+    "hunt_crossley": lambda delta, rate, K, D: (np.sqrt(-delta) * (-K * delta - D * rate), np.sqrt(-delta)),
+    "kelvin_voigt": lambda delta, rate, K, D: (-K * delta - D * rate, 1.0),
+}
+
+
+def point_contact(contact, n, rho, P, V, u):
+    """One point's contact under the plane ``n·P = rho``: ``(force (3,), N, u_dot (3,),
+    state)`` for the point at P (m) moving at V (m/s), both F0, with tangential deformation u
+    (m): the law's normal force (none while the point is above the plane or the law pulls), the
+    tangential spring-damper ``-g (Kt u + Dt u_dot)`` with u_dot the tangential velocity, clipped
+    to the cone mu N with u_dot that reproduces the clipped force (state 2; 1 sticking, 0
+    free), and the normal part of u relaxing at Kt/Dt. ``contact``: a ContactParams."""
+    n, P, V, u = (np.asarray(a, float) for a in (n, P, V, u))
+    un = u @ n
+    t = u - un * n
+    relax = contact.Kt / contact.Dt
+    delta, rate = n @ P - rho, n @ V
+    N, g = NORMAL_LAWS[contact.law](delta, rate, contact.K, contact.D) if delta < 0 else (0.0, 0.0)
+    if N <= 0.0:
+        return np.zeros(3), 0.0, -relax * u, 0
+    vt = V - rate * n
+    f = -g * (contact.Kt * t + contact.Dt * vt)
+    state, u_dot = 1, vt
+    if np.linalg.norm(f) > contact.mu * N:
+        f *= contact.mu * N / np.linalg.norm(f)
+        state, u_dot = 2, -(f / g + contact.Kt * t) / contact.Dt
+    return N * n + f, N, u_dot - relax * un * n, state

@@ -296,3 +296,37 @@ def test_page_plays_and_shows_the_machine_where_the_run_puts_it(step_run, tmp_pa
     # at t = 0 the machine stood elsewhere on the same (fixed) camera's image: the check can tell
     start = _project(_yellow_parts_world(step_run, 0.0), state)
     assert np.linalg.norm(start.mean(axis=0) - uv.mean(axis=0)) > 40
+
+
+@pytest.mark.parametrize("name", ["six_wheel_loader", "husky_a200"])
+def test_other_machines_are_drawn_from_their_files(name, tmp_path):
+    """Independent references: each wheel drawn at its machine file's joint position carried by
+    the recorded base pose, one tyre per wheel and one link per arm joint of the file, and the
+    scene's per-point forces (recomputed from the recorded state) summing to each wheel's
+    recorded normal force and, at rest, to the machine's weight. The page embeds every body."""
+    from ssmm_core import machine as machines
+
+    m = machines.load(name)
+    sc = load_scenario("straight", name)
+    sc.duration = 1.0
+    data, _ = run_core(sc, machine=name)
+    columns = {"time": data["time"], **{n: v for n, v in data.items() if n != "time"}}
+    run = write_results(tmp_path / name, columns, {"scenario": sc.name, "machine": name, "duration": 1.0})
+    scene = animate.load_scene(run, 0.25)
+    model = m.model
+    tyres = [p for p in scene.parts if p["kind"] == "cylinder" and p["axis"] == "y"]
+    links = [p for p in scene.parts if p["kind"] == "cylinder" and p["axis"] == "x"]
+    assert len(tyres) == m.n_wheels and len(links) == m.n_arm
+    R = scene.rotation[0, 0]
+    p0 = scene.position[0, 0]
+    np.testing.assert_allclose(scene.position[0, list(model.wheel_bodies)],
+                               p0 + np.array(m.params["wheels"]["positions"]) @ R.T, atol=1e-9)
+    rows = animate.frame_indices(data["time"], 0.25)
+    for k in m.wheels:
+        recorded = data[f"plant.wheel[{k}].normal_force"][rows]
+        np.testing.assert_allclose(scene.normal_force[:, model.contact_sets[f"wheel[{k}]"]].sum(axis=1),
+                                   recorded, rtol=1e-6, atol=1e-3 * m.mass)
+    weight = m.mass * float(np.linalg.norm(m.params["gravity"]))
+    assert scene.normal_force[0].sum() == pytest.approx(weight, rel=1e-3)  # the equilibrium start
+    page = _page_json(animate.write_page(scene, tmp_path / f"{name}.html"))
+    assert len(page["frames"]["position"][0]) == model.n_bodies

@@ -42,6 +42,9 @@ FILE_CASES = {
     "fractional contact points": (GOOD + "[plant]\ncontact_points_per_wheel = 32.5\n", 7, "whole number"),
     "unquoted dotted key": (GOOD + "[plant]\ncontact.mu = -1\n", 7, "contact.mu must be >= 0"),
     "zero ground stiffness": (GOOD + '[plant]\n"contact.K" = 0\n', 7, "contact.K must be positive"),
+    "unknown contact law": (GOOD + '[plant]\ncontact_law = "linear"\n', 7, "one of 'hunt_crossley', 'kelvin_voigt'"),
+    "linear stiffness in the thesis law's unit": (GOOD + '[plant]\n"contact.kelvin_voigt.K" = "1e6 N/m1.5"\n', 7,
+                                                  "wrong unit"),
     "tilted beyond 90 deg": (GOOD + '[plant]\n"initial.pitch" = "100 deg"\n', 7, "(-90 to 90 deg)"),
     "missing parameter file": (GOOD + '[plant]\nparameter_file = "no_such_machine.toml"\n', 7, "no such file"),
     "zero normal in a terrain text": (GOOD + '[plant]\nterrain = """\n[[plane]]\nnormal = [0, 0, 0]\noffset = 0\n"""\n', 7,
@@ -187,6 +190,73 @@ def test_contact_point_bound_by_hand():
     assert 0.45 * (1 - math.cos(math.pi / 7)) > sink > 0.45 * (1 - math.cos(math.pi / 8))
     # a stiffer ground sinks less and needs more points: K = 1e7 -> 9.2 mm -> N >= 16
     assert min_contact_points(1e7, 3613.85 * 9.81, 0.45)[0] == 16
+    # the linear law: one point sinks F/K = 8862.9 / 2e5 = 44.3 mm -> N >= 8; K = 1e6 N/m: 8.9 mm -> 16
+    n, sink = min_contact_points(2e5, 3613.85 * 9.81, 0.45, law="kelvin_voigt")
+    assert n == 8 and sink == pytest.approx(0.044314, abs=1e-5)
+    assert min_contact_points(1e6, 3613.85 * 9.81, 0.45, law="kelvin_voigt")[0] == 16
+
+
+def test_contact_point_bound_shares_the_weight_among_the_wheels():
+    """Analytic: the six-wheel loader's wheels each carry a sixth of its weight (the bound of
+    min_contact_points uses weight / n_wheels): 4343.7 kg * 9.81 / 6 = 7101.9 N sinks one rim
+    point (7101.9/1e6)^(2/3) = 36.9 mm, the sag at N = 8 is 34.3 mm: the bound is 8, where a
+    quarter of the weight (48.4 mm) would allow 7."""
+    six = 4343.68 * 9.81
+    n, sink = min_contact_points(1e6, six, 0.45, n_wheels=6)
+    assert n == 8 and sink == pytest.approx((six / 6 / 1e6) ** (2 / 3))
+    assert min_contact_points(1e6, six, 0.45)[0] == 7
+
+
+def test_scenario_checks_use_the_machine_it_runs_on(tmp_path):
+    """A per-wheel or per-joint value is checked against the machine the scenario runs on (its
+    file and line named); the contact-point bound is that machine's."""
+    path = tmp_path / "six.toml"
+    path.write_text(GOOD + '[drivetrain]\n"initial_torque[6]" = 10.0\n[plant]\n"initial.arm[2].angle" = 0.1\n',
+                    encoding="utf-8")
+    s = load_scenario(path, "six_wheel_loader")
+    assert s.drivetrain == {"initial_torque[6]": 10.0} and s.machine == "six_wheel_loader"
+    with pytest.raises(ScenarioError, match=r"six.toml:9: plant.initial.arm\[2\].angle: the machine Cat 262C "
+                                            r"has 1 arm joint \(1 to 1\), got arm joint 2"):
+        load_scenario(path)
+    path.write_text(GOOD + '[drivetrain]\n"initial_torque[6]" = 10.0\n', encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"six.toml:7: drivetrain.initial_torque\[6\]: the machine Cat 262C "
+                                            r"has 4 wheels \(1 to 4\), got wheel 6"):
+        load_scenario(path)
+    husky = load_scenario(_good(tmp_path), "husky_a200")
+    scenario.set_value(husky, "plant.initial.arm[3].angle", 0.1, "--set plant.initial.arm[3].angle=0.1")
+    with pytest.raises(ScenarioError, match=r"^--set plant.initial.arm\[3\].angle=0.1: .* has 2 arm joints"):
+        scenario.check_scenario(husky)
+    with pytest.raises(ValueError, match="no parameter 'initial_torque\\[0\\]'"):
+        scenario.parameter("drivetrain", "initial_torque[0]")
+
+
+def test_further_arm_joints_have_their_own_pid_tables(tmp_path):
+    """[pid] is arm joint 1's PID and [pid2] joint 2's (the system's component names): each
+    reaches its own PID in the system, and a table for a joint the machine lacks is refused
+    with its file and line."""
+    from harness.cosim.experiment import system_for
+
+    path = tmp_path / "two.toml"
+    path.write_text(GOOD + "[pid]\ndead_time = 1.2\n[pid2]\nuse_thesis_gains = false\nKp = 5000.0\n", encoding="utf-8")
+    s = load_scenario(path, "six_wheel_loader")
+    assert s.pid == {"dead_time": 1.2} and s.joint_pids == {"pid2": {"use_thesis_gains": False, "Kp": 5000.0}}
+    scenario.set_value(s, "pid2.Kd", 10.0, "--set pid2.Kd=10")
+    pids = {c.name: c.parameters for c in system_for(s, tmp_path, machine="six_wheel_loader").components
+            if c.name.startswith("pid")}
+    assert pids["pid"]["dead_time"] == 1.2 and "Kp" not in pids["pid"]
+    assert (pids["pid2"]["Kp"], pids["pid2"]["Kd"], pids["pid2"]["use_thesis_gains"]) == (5000.0, 10.0, False)
+    assert pids["pid2"]["dead_time"] != 1.2  # joint 2's own, from the machine file
+    with pytest.raises(ScenarioError, match=r"two.toml:\d+: \[pid2\] is the PID of arm joint 2, but the machine "
+                                            r"Cat 262C has 1 arm joint$"):
+        load_scenario(path)
+    with pytest.raises(ScenarioError, match="unknown component 'pid1'"):
+        scenario.set_value(s, "pid1.Kd", 1.0, "--set pid1.Kd=1")
+
+
+def _good(tmp_path):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD, encoding="utf-8")
+    return path
 
 
 def test_good_values_with_units_are_accepted(tmp_path):

@@ -3,9 +3,11 @@ import numpy as np
 import pytest
 
 from model_helpers import block_model, free_model
-from ssmm_core import Data, contact_forces, simulator
+from ssmm_core import Data, contact_forces, equilibrium, reference, simulator
 from ssmm_core.contact import Terrain, check_plane
-from ssmm_core.model import ContactParams
+from ssmm_core import contact_laws
+from ssmm_core.kernels import laws
+from ssmm_core.model import ContactParams, cat262c
 from ssmm_core.spatial import quat_from_axis_angle, rq
 
 K, D, MU = 1e6, 1000.0, 0.8
@@ -136,3 +138,86 @@ def test_bad_terrain_is_rejected(normal, offset, message):
 def test_non_unit_normal_can_be_normalised():
     n, rho = check_plane((0, 0, 2), 1.0, normalise=True)
     assert np.allclose(n, [0, 0, 1]) and rho == 0.5
+
+
+#: each law with constants of its own units: a few mm of sinkage under the block, well damped
+LAW_CONTACTS = {"hunt_crossley": ContactParams(K=1e6, D=1e4, mu=0.8, Kt=2e6, Dt=5e3),
+                "kelvin_voigt": ContactParams(K=2e5, D=2000.0, mu=0.8, Kt=4e5, Dt=1e3, law="kelvin_voigt")}
+
+
+def test_each_law_has_its_branch_in_the_kernel():
+    """The dispatch by number (the packed law) reaches each law's own kernel."""
+    for spec in contact_laws.LAWS.values():
+        for delta, rate in ((-0.01, 0.3), (-2e-3, -0.1)):
+            assert laws._normal_force(spec.number, delta, rate, 3e5, 700.0) == spec.kernel(delta, rate, 3e5, 700.0)
+    assert list(contact_laws.LAWS)[0] == contact_laws.DEFAULT_LAW
+
+
+@pytest.mark.parametrize("law", list(LAW_CONTACTS))
+def test_kernel_matches_the_numpy_reference_law(law):
+    """The compiled contact against ssmm_core.reference.point_contact (written from the laws'
+    equations) on a block tilted over a slope: free, sticking and slipping points."""
+    contact = LAW_CONTACTS[law]
+    block = block_model(contact=contact)
+    n, _ = check_plane((0.2, -0.1, 1.0), 0.0, normalise=True)
+    terrain = Terrain.flat(n, 0.0)
+    rng = np.random.default_rng(26)
+    states = set()
+    for _ in range(40):
+        q = quat_from_axis_angle(rng.normal(size=3), rng.uniform(0.0, 0.3))
+        p, w, v = n * rng.uniform(0.17, 0.21), rng.normal(scale=0.5, size=3), rng.normal(scale=2.0, size=3)
+        u = rng.normal(scale=2e-4, size=12)
+        cs, _, u_dot = evaluate_contacts(block, np.r_[q, p, w, v], [], [], u, terrain)
+        E = rq(q)
+        for j, r in enumerate(block.contact_points):
+            P, V = p + E.T @ r, E.T @ (v + np.cross(w, r))
+            f, N, ud, state = reference.point_contact(contact, n, 0.0, P, V, u[3 * j:3 * j + 3])
+            np.testing.assert_allclose(cs.force[j], f, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(u_dot[3 * j:3 * j + 3], ud, rtol=1e-9, atol=1e-9)
+            assert cs.normal_force[j] == pytest.approx(N, rel=1e-9, abs=1e-9)
+            assert (cs.in_contact[j], cs.slipping[j]) == (state > 0, state == 2)
+            states.add(state)
+    assert states == {0, 1, 2}
+
+
+#: the static sinkage of one point carrying F under each law: N(d) = F at rest (d' = 0)
+SINKAGE = {"hunt_crossley": lambda F, K: (F / K) ** (2.0 / 3.0),  # F = K d^1.5
+           "kelvin_voigt": lambda F, K: F / K}  # F = K d
+
+
+@pytest.mark.parametrize("law", list(LAW_CONTACTS))
+def test_block_settles_at_the_static_sinkage_of_its_law(law):
+    """Physics, independent of the kernel: a level block settles on its 4 corners, each
+    carrying a quarter of the weight, at the depth the law's equation gives at rest."""
+    contact = LAW_CONTACTS[law]
+    block = block_model(contact=contact)
+    weight = 100.0 * 9.81
+    x = np.r_[1.0, 0, 0, 0, 0, 0, 0.2, np.zeros(6)]
+    sim = simulator.Simulator(block, h=2e-4, y0=np.r_[x, np.zeros(12)])
+    sim.advance(6.0, [])
+    depth = 0.2 - sim.y[6]
+    assert depth == pytest.approx(SINKAGE[law](weight / 4, contact.K), rel=1e-4)
+    cs = sim.contacts()
+    assert cs.normal_force == pytest.approx(np.full(4, weight / 4), rel=1e-4)
+
+
+@pytest.mark.parametrize("law", list(contact_laws.LAWS))
+def test_machine_at_rest_under_each_law_carries_its_weight(law):
+    """The Cat 262C's static equilibrium under each law (its default constants): the wheel
+    loads sum to the weight, the state is at rest (tangential deformations included) and each
+    rim point's load is what its law gives at its depth."""
+    spec = contact_laws.law(law)
+    k = {c.key: c.default for c in spec.constants}
+    model = cat262c(contact=ContactParams(k["K"], k["D"], 0.55, k["Kt"] or None, k["Dt"] or None, law))
+    start = equilibrium.solve(model)
+    assert start.found, start.message
+    sim = simulator.Simulator(model, h=1e-3, y0=start.y)
+    ydot = sim.derivative(np.r_[start.wheel_torques, start.arm_torques])
+    assert np.abs(ydot).max() < 1e-6
+    cs = sim.contacts(refresh=False)
+    weight = model.total_mass * 9.81
+    loads = [cs.set_normal_force(f"wheel[{w}]") for w in range(1, 5)]
+    assert sum(loads) == pytest.approx(weight, rel=1e-6) and min(loads) > 0
+    on = cs.in_contact
+    depth = -cs.position[on, 2]
+    np.testing.assert_allclose(depth, SINKAGE[law](cs.normal_force[on], model.contact.K), rtol=1e-6)

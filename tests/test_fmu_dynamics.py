@@ -87,6 +87,28 @@ def test_outputs_equal_a_direct_core_run(fmus):
     assert got == list(expected.values())  # the adapter adds nothing: bit-identical
 
 
+def test_contact_law_parameter_selects_the_law(fmus):
+    """contact_law = kelvin_voigt with its own constants (N/m): the FMU's outputs equal a core
+    run of that law, bit for bit; an unknown law refuses every step, naming the laws."""
+    inst = Instance(fmus["dynamics"], "plant_linear", params={"contact.kelvin_voigt.K": 3e5,
+                                                              "contact.kelvin_voigt.D": 300.0},
+                    strings={"contact_law": "kelvin_voigt"})
+    _drive(inst, 300)
+    got = inst.get(*REAL_OUTPUTS)
+    inst.close()
+    sim = plant.build_simulator(plant.PlantParameters(contact_law="kelvin_voigt", K=3e5, D=300.0))
+    assert sim.model.contact.law == "kelvin_voigt" and sim.model.contact.Kt == 3e5
+    for _ in range(300):
+        sim.advance(1e-3, [900.0, 900.0, 400.0, 400.0, ARM_HOLD])
+    expected = plant.plant_outputs(sim)
+    expected.pop("contact.active_points")
+    assert got == list(expected.values())
+    inst = Instance(fmus["dynamics"], "plant_law", strings={"contact_law": "linear"})
+    assert _status_of_step(inst) != "ok"
+    assert any("'hunt_crossley', 'kelvin_voigt'" in m for m in inst.errors())
+    inst.close()
+
+
 def test_state_save_restore_and_serialise(fmus):
     a = Instance(fmus["dynamics"], "plant_a")
     _drive(a, 100)

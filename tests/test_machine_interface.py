@@ -179,6 +179,38 @@ def test_machine_file_errors_name_file_and_line(tmp_path):
         machines.load("nope")
 
 
+def _with_contact_law(lines: str) -> str:
+    """The Cat's machine file with ``lines`` at the top of its [contact] table."""
+    text = machines.resolve("cat262c").read_text(encoding="utf-8")
+    return text.replace("[contact]", "[contact]\n" + lines, 1)
+
+
+def test_contact_law_of_the_machine_file(tmp_path):
+    """``[contact] law`` selects the law (its constants from ``[contact.NAME]``, in its units):
+    the model's contact and the plant FMU's defaults follow; an unknown law names file and line."""
+    path = tmp_path / "linear.toml"
+    path.write_text(_with_contact_law('law = "kelvin_voigt"\nkelvin_voigt.K = 3e5\n'), encoding="utf-8")
+    m = machines.load(path)
+    c = m.model.contact
+    assert (c.law, c.K, c.D, c.Kt) == ("kelvin_voigt", 3e5, 150.0, 3e5)
+    ports = {p.name: p for p in m.plant_ports()}
+    assert ports["contact_law"].start == "kelvin_voigt" and ports["contact_law"].kind == "String"
+    assert (ports["contact.kelvin_voigt.K"].start, ports["contact.kelvin_voigt.K"].unit) == (3e5, "N/m")
+    assert (ports["contact.K"].start, ports["contact.K"].unit) == (1e6, "N/m1.5")  # the thesis law's defaults
+    cat = machines.load("cat262c")
+    assert cat.model.contact.law == "hunt_crossley"
+    # the plant's String parameter switches the law; the constants are that law's parameters
+    values = {p.name: p.start for p in cat.plant_ports() if p.causality == "parameter"}
+    values.update({"contact_law": "kelvin_voigt", "contact.kelvin_voigt.D": 400.0})
+    c = plant.build_model(plant.parameters_from_values(values, cat.model, cat.path)).contact
+    assert (c.law, c.K, c.D, c.mu) == ("kelvin_voigt", 2e5, 400.0, cat.model.contact.mu)
+    path.write_text(_with_contact_law('law = "linear"\n'), encoding="utf-8")
+    line = next(i for i, s in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if s.startswith("law ="))
+    with pytest.raises(machines.MachineError,
+                       match=rf"linear\.toml:{line}: \[contact\] law: unknown contact law 'linear'; one of hunt_crossley"):
+        machines.load(path)
+
+
 def test_cli_refuses_a_bad_machine(capsys):
     """``ssmm run --machine`` with an unknown machine: exit 2 and a one-line error naming the
     flag, before anything is built."""

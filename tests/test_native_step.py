@@ -98,7 +98,7 @@ def test_drivetrain_step_equals_the_python_api(model):
     mine = state.copy()
     reals, stale = np.zeros(11), np.zeros(1, dtype=np.int32)
     ctx = native_step.drivetrain_context(drive, mine, reals, stale, in_slot=0, out_slot=7)
-    step = STEP(native_step.drivetrain_step().address)
+    step = STEP(drive.declaration.step_address)
     for k in range(300):
         inputs = [0.6, 0.8, -0.3 if k > 150 else 0.2, 0.05 * k, 0.05 * k, 0.04 * k, 0.04 * k]
         reals[:7] = inputs

@@ -17,7 +17,6 @@ from harness.cosim.system import FMU_FILES, System, ssmm_system
 from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, set_value
 
 DEFAULT_FMU_DIR = build.default_fmu_dir()
-DEFAULT_CONTACT_POINTS = machines.load(None).contact_points  # per wheel: the default machine file's
 
 
 def arm_holding_torques(load_mass=0.0, arm_angle=None, machine=None) -> list:
@@ -56,7 +55,8 @@ def with_configuration(scenario: Scenario, name: str, machine=None) -> Scenario:
     if name not in table:
         raise ScenarioError(f"--configuration: unknown configuration {name!r}; one of {', '.join(table)}")
     out = dataclasses.replace(scenario, plant=dict(scenario.plant), pid=dict(scenario.pid),
-                              drivetrain=dict(scenario.drivetrain), where=dict(scenario.where))
+                              drivetrain=dict(scenario.drivetrain), where=dict(scenario.where), machine=machine,
+                              joint_pids={name: dict(values) for name, values in scenario.joint_pids.items()})
     for component, values in table[name].items():
         for variable, value in values.items():
             if variable not in getattr(out, component):
@@ -134,7 +134,7 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
             pid.update({name: spec[1] for name, spec in m.pid_parameters(j).items()
                         if name not in ("load_mass", "initial_torque")})
             pid["reference"] = float(plant.get(f"initial.arm[{j}].angle", initial[f"initial.arm[{j}].angle"][1]))
-        pid.update(scenario.pid)
+        pid.update(scenario.pid if j == 1 else scenario.joint_pids.get(m.pid_name(j), {}))
         pids[m.pid_name(j)] = pid
     # the drive's bumpless start: it holds the wheels with the equilibrium's torques
     drive = {} if start is None or not start.found else \
@@ -170,7 +170,8 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
     checked first (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs);
     the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
     run at the next communication point (:class:`harness.cosim.master.Interrupted`)."""
-    checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where))
+    machine = scenario.machine if machine is None else machine
+    checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where), machine=machine)
     if contact_points is not None:
         set_value(checked, "plant.contact_points_per_wheel", contact_points, "contact_points")
     if step is not None:
@@ -183,7 +184,7 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
     system = system_for(scenario, out_dir, contact_points, step, machine)
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
-    n_cp = system.component("plant").parameters.get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
+    n_cp = system.component("plant").parameters.get("contact_points_per_wheel", machines.load(system.machine).contact_points)
     invocation = {"contact_points": contact_points, "step": step, "machine": system.machine, **(invocation or {})}
     try:
         return run_system(system, scenario, fmu_dir, out_dir, progress=progress,

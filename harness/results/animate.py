@@ -28,7 +28,7 @@ from ssmm_core import dynamics, kernels
 from ssmm_core.contact import Terrain, load_terrain, parse_terrain
 from ssmm_core import machine as machines
 from ssmm_core.model import from_parameters
-from ssmm_core.plant import PlantParameters, contact_parameters
+from ssmm_core.plant import contact_from_values
 
 from harness.results import plots
 from harness.cosim.master import Progress
@@ -44,10 +44,15 @@ POSTER = "animation_poster.png"
 YELLOW, TYRE, SPOKE, STEEL = "#f2b705", "#262626", "#e8e8e8", "#4a4a4a"
 GROUND, GRID, WALL, SKY = "#a3ab95", "#7c8470", "#8a8f7e", "#dfe8f0"
 FORCE_COLORMAP = "cool"  #: normal force colours, cyan (small) to magenta (largest): no yellow
-BUCKET_SIZE = (0.4, 1.8, 0.4)  #: drawn bucket at the arm tip (m); appearance only, not in the model
+#: drawn bucket at the arm tip, in base widths (the Cat 262C's 1.6 m base: 0.4 x 1.8 x 0.4 m);
+#: appearance only, not in the model
+BUCKET_SIZE = (0.25, 1.125, 0.25)
 VIEW = (22.0, -60.0)  #: video camera elevation and azimuth (deg); it follows the base's x-y position
 HALF_WIDTH = 4.5  #: half the width of the ground area the video shows around the machine (m)
-TRAIL_DROP = 0.9  #: the trail of the base runs this far below it (m): just above level ground at rest
+#: the base length (m) the framing (HALF_WIDTH, the page's camera) was set for, the Cat 262C's:
+#: another machine's framing scales by its base length over this (:func:`view_scale`)
+REFERENCE_LENGTH = 3.0
+TRAIL_CLEARANCE = 0.03  #: the trail of the base runs this far above the ground at the start (m, scaled)
 
 
 @dataclasses.dataclass
@@ -89,14 +94,11 @@ def run_model(meta: dict):
     else the run's machine; contact points, load, contact constants of the plant's parameters;
     the machine file's defaults for what it does not say)."""
     given = meta.get("components", {}).get("plant", {}).get("parameters", {})
-    params = machines.load(given.get("parameter_file") or meta.get("machine") or None).params
-    p = PlantParameters(**{field: float(given[name]) for name, field in
-                           (("contact.K", "K"), ("contact.D", "D"), ("contact.mu", "mu"),
-                            ("contact.Kt", "Kt"), ("contact.Dt", "Dt")) if name in given})
-    n_cp = int(given.get("contact_points_per_wheel", params["contact"].get("contact_points_per_wheel",
-                                                                          machines.DEFAULT_CONTACT_POINTS)))
+    machine = machines.load(given.get("parameter_file") or meta.get("machine") or None)
+    params = machine.params
+    n_cp = int(given.get("contact_points_per_wheel", machine.contact_points))
     load = float(meta.get("load_mass", given.get("load_mass", 0.0)) or 0.0)
-    return params, from_parameters(params, n_cp, load, contact=contact_parameters(params["contact"], p))
+    return params, from_parameters(params, n_cp, load, contact=contact_from_values(params["contact"], given))
 
 
 def run_terrain(run: dict) -> Terrain:
@@ -208,7 +210,7 @@ def machine_parts(params: dict, model) -> list[dict]:
                           radius=sigma, length=float(length), color=YELLOW))
     if model.arm_bodies:
         parts.append(dict(body=model.arm_bodies[-1], kind="box", centre=np.array([lengths[-1], 0.0, 0.0]),
-                          size=np.array(BUCKET_SIZE), color=STEEL))
+                          size=np.array(BUCKET_SIZE) * (hi[1] - lo[1]), color=STEEL))
     return parts
 
 
@@ -272,6 +274,20 @@ def scene_window(scene, margin):
             float(xy[:, 1].min() - margin), float(xy[:, 1].max() + margin))
 
 
+def view_scale(scene) -> float:
+    """The machine's size relative to the one the framing was set for: its base box's longest
+    horizontal side over :data:`REFERENCE_LENGTH` (1 for the Cat 262C)."""
+    return float(max(scene.parts[0]["size"][:2])) / REFERENCE_LENGTH
+
+
+def trail_drop(scene) -> float:
+    """How far below the base origin its trail is drawn (m): its height above the ground under
+    it at the start, less :data:`TRAIL_CLEARANCE` (scaled), so that the trail runs just above it."""
+    x, y, z = scene.position[0, 0]
+    ground = _height(scene.planes[kernels.select_plane(scene.planes, x, y)], x, y)
+    return float(z - ground - TRAIL_CLEARANCE * view_scale(scene))
+
+
 def force_scale(scene) -> float:
     """The largest contact normal force of the run (N; 1 if none), the top of the colour scale."""
     return max(float(scene.normal_force.max()), 1.0)
@@ -328,6 +344,7 @@ class VideoView:
         from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
         self.scene, self.arrows = scene, arrows
+        self.scale, self.trail_drop = view_scale(scene), trail_drop(scene)
         w, h = size
         self.fig = plt.figure(figsize=(w / 100, h / 100), dpi=100, facecolor=SKY)
         ax = self.fig.add_axes((0, 0, 1, 1), projection="3d", facecolor=SKY)
@@ -375,13 +392,14 @@ class VideoView:
     def draw(self, f):
         """Draw frame f."""
         base = self.scene.position[f, 0]
-        z0 = float(base[2]) - 1.5
-        self.ax.set_xlim(base[0] - HALF_WIDTH, base[0] + HALF_WIDTH)
-        self.ax.set_ylim(base[1] - HALF_WIDTH, base[1] + HALF_WIDTH)
-        self.ax.set_zlim(z0, z0 + HALF_WIDTH)
+        half = HALF_WIDTH * self.scale
+        z0 = float(base[2]) - half / 3
+        self.ax.set_xlim(base[0] - half, base[0] + half)
+        self.ax.set_ylim(base[1] - half, base[1] + half)
+        self.ax.set_zlim(z0, z0 + half)
         self._draw_ground(base)
         upto = self.scene.position[: f + 1, 0]
-        self.trail.set_data_3d(upto[:, 0], upto[:, 1], upto[:, 2] - TRAIL_DROP)
+        self.trail.set_data_3d(upto[:, 0], upto[:, 1], upto[:, 2] - self.trail_drop)
         R, p = self.scene.rotation[f], self.scene.position[f]
         world = np.split(np.vstack([p[b] + v @ R[b].T for b, v in zip(self.bodies, self.local)]), self.splits)
         self.machine.set_verts(world)
@@ -394,7 +412,7 @@ class VideoView:
         less far towards the camera (never behind it)."""
         from matplotlib import colors
 
-        away, towards = 2.5 * HALF_WIDTH, 1.2 * HALF_WIDTH
+        away, towards = 2.5 * HALF_WIDTH * self.scale, 1.2 * HALF_WIDTH * self.scale
         az = np.radians(VIEW[1])
         sx, sy = np.sign(np.cos(az)), np.sign(np.sin(az))  # horizontal direction to the camera
         xs = sorted((base[0] - sx * away, base[0] + sx * towards))
@@ -506,7 +524,7 @@ def page_data(scene: Scene, speed=1.0) -> dict:
         "terrain": {"planes": np.round(planes, 9).tolist(), "quads": np.round(quads, 4).tolist(),
                     "walls": np.round(walls, 4).tolist(), "grid": np.round(grid, 4).tolist()},
         "colors": {"ground": GROUND, "wall": WALL, "grid": GRID, "sky": SKY, "force": ramp},
-        "force_scale": force_scale(scene), "trail_drop": TRAIL_DROP,
+        "force_scale": force_scale(scene), "trail_drop": trail_drop(scene), "view_scale": view_scale(scene),
         "frames": {"time": np.round(scene.time, 4).tolist(),
                    "position": np.round(scene.position, 4).tolist(),
                    "quaternion": np.round(_quaternions(scene.rotation), 6).tolist(),

@@ -20,7 +20,7 @@ def read_csv(path) -> np.ndarray:
     header; a last row without its newline (a run stopped mid-write) is left out. ValueError naming the
     file if it has no header or a malformed row."""
     path = Path(path)
-    with open(path, newline="") as fh:
+    with open(path, newline="", encoding="utf-8") as fh:
         names = next(csv.reader(fh), None)
         text = fh.read()
     if not names:

@@ -215,11 +215,12 @@ def _load_rows(runs):
         run = runs[name]
         win = plots.steady_window(run, settle=1.5)
         clockwise = np.mean(plots.yaw_rate(run)[plots.in_window(run, win)]) < 0  # turning right: left is outer
+        sides = plots.machine(ref=run.get("machine"))["side_wheels"]
 
         def outer_over_inner(window):
             sel = plots.in_window(run, window)
-            right = np.mean(run[P + "wheel[1].normal_force"][sel] + run[P + "wheel[2].normal_force"][sel])
-            left = np.mean(run[P + "wheel[3].normal_force"][sel] + run[P + "wheel[4].normal_force"][sel])
+            right, left = (np.mean(sum(run[P + f"wheel[{k}].normal_force"][sel] for k in sides[side]))
+                           for side in ("right", "left"))
             return float(left / right if clockwise else right / left)
 
         # judged in absolute terms (a symmetric machine has outer/inner = 1 at rest); the ratio
@@ -236,7 +237,8 @@ def _load_rows(runs):
                         turning, "-", turning - 1.0, bool(turning > 1.0) if arc else None,
                         f"outer/inner turning {turning:.4f}, at rest {rest:.4f} (ratio {turning / rest:.4f}); turning "
                         f"{'right' if clockwise else 'left'}: outer = "
-                        f"{'left (wheels 3, 4)' if clockwise else 'right (wheels 1, 2)'}, t = {win[0]:.2f}-{win[1]:.2f} s",
+                        f"{'left' if clockwise else 'right'} (wheels "
+                        f"{', '.join(map(str, sides['left' if clockwise else 'right']))}), t = {win[0]:.2f}-{win[1]:.2f} s",
                         why))
     return rows
 

@@ -16,6 +16,7 @@ that involve several values (step within the duration, enough contact points per
 """
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import difflib
 import math
@@ -27,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import machine as _machines, units
-from ssmm_core.drivetrain import MODELS as DRIVETRAIN_MODELS
-from ssmm_core.model import CONTACT_LAYOUTS, load_parameters
+from ssmm_core import drivetrain as _drivetrain, machine as _machines, units
+from ssmm_core.contact_laws import LAWS as CONTACT_LAWS
+from ssmm_core.model import CONTACT_LAYOUTS
 from ssmm_core.simulator import Simulator
 
 SCENARIO_DIR = Path(str(resources.files("harness.scenarios")))
@@ -43,7 +44,23 @@ _TOP = {"name": str, "description": str, "duration": "s", "step": "s", "record_i
 _JOYSTICK = {"instants": "s", "offset": "s", "values": "1", "accelerator": "1", "linear": "1", "turn": "1"}
 _CHANNEL = {"instants": "s", "values": "1"}
 _TABLES = {"joystick", "arm", "load", "terrain", "start", "plant", "pid", "drivetrain"}
+#: the system components whose FMU parameters a scenario sets ([plant], [pid]: arm joint 1's
+#: PID, [drivetrain]); the PIDs of further arm joints are ``pid2``, ``pid3`` ... (:func:`joint_pid`)
 COMPONENTS = ("plant", "pid", "drivetrain")
+_JOINT_PID = re.compile(r"pid([2-9]|[1-9]\d+)")
+
+
+def joint_pid(component: str) -> int | None:
+    """The arm joint (2, 3 ...) of a further joint's PID component (``"pid2"``), else None."""
+    m = _JOINT_PID.fullmatch(component)
+    return int(m.group(1)) if m else None
+
+
+def component_values(scenario, component: str) -> dict:
+    """The scenario's FMU parameter values of a component (its table; ``pid<j>``: that joint's)."""
+    if joint_pid(component):
+        return scenario.joint_pids.setdefault(component, {})
+    return getattr(scenario, component)
 
 MIN_STEP = 1e-5  # s: below, a run is only slower (the plant integrates internally at 1 ms)
 MAX_STEPS = 10_000_000  # communication steps of one run (the master tabulates the inputs)
@@ -80,14 +97,38 @@ SETTINGS = {"duration": Param(unit="s", **_POSITIVE), "step": Param(unit="s", lo
             "record_interval": Param(unit="s", **_POSITIVE), "load_mass": Param(unit="kg", **_NONNEG)}
 
 _DEFAULT_MACHINE = _machines.load(None)  # the FMUs' variables are its interface object's ports
+
+
+class _DrivetrainParameters(collections.abc.Mapping):
+    """``PARAMETERS["drivetrain"]``: ``model`` (a registered model's name) and the parameters of
+    the registered drivetrain models (``ssmm_core.drivetrain.MODELS``) with the ranges declared
+    with them, read at each look-up: a model registered after this import is in."""
+
+    def _table(self) -> dict:
+        table = {"model": Param("choice", choices=tuple(_drivetrain.MODELS))}
+        table.update({name: Param(unit=p.unit, lo=p.lo, hi=p.hi, open=p.open)
+                      for name, p in _drivetrain.declarations(_DEFAULT_MACHINE.params["wheels"]["names"]).items()})
+        return table
+
+    def __getitem__(self, name):
+        return self._table()[name]
+
+    def __iter__(self):
+        return iter(self._table())
+
+    def __len__(self):
+        return len(self._table())
+
+
 #: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (``fmu_src/*.py``);
 #: contact_points_per_wheel's range depends on the machine and the ground (check_scenario)
 PARAMETERS = {
     "plant": {
         "load_mass": Param(unit="kg", **_NONNEG),
-        "contact.K": Param(unit="N/m1.5", **_POSITIVE), "contact.D": Param(unit="N.s/m1.5", **_NONNEG),
+        "contact_law": Param("choice", choices=tuple(CONTACT_LAWS)),
+        **{law.parameter(c.key): Param(unit=c.unit, **(_POSITIVE if c.positive else _NONNEG))
+           for law in CONTACT_LAWS.values() for c in law.constants},
         "contact.mu": Param(**_NONNEG),
-        "contact.Kt": Param(unit="N/m1.5", **_NONNEG), "contact.Dt": Param(unit="N.s/m1.5", **_NONNEG),
         "wheel.friction": Param(unit="N.m.s/rad", **_NONNEG), "arm.friction": Param(unit="N.m.s/rad", **_NONNEG),
         "internal_step": Param(unit="s", lo=MIN_STEP),
         "initial.position.x": Param(unit="m"), "initial.position.y": Param(unit="m"),
@@ -109,19 +150,7 @@ PARAMETERS = {
         "friction": Param(unit="N.m.s/rad", **_NONNEG), "torque_limit": Param(unit="N.m", **_POSITIVE),
         "initial_torque": Param(unit="N.m"), "use_thesis_gains": Param("bool"),
     },
-    "drivetrain": {
-        "t_max": Param(unit="N.m", **_POSITIVE), "rise_time": Param(unit="s", **_POSITIVE),
-        "fall_time": Param(unit="s", **_POSITIVE),
-        "model": Param("choice", choices=tuple(DRIVETRAIN_MODELS)),
-        "top_speed": Param(unit="m/s", **_POSITIVE), "wheel_radius": Param(unit="m", **_POSITIVE),
-        "turn_gain": Param(**_NONNEG), "speed_gain": Param(unit="N.m.s/rad", **_NONNEG),
-        "integral_gain": Param(unit="N.m/rad", **_NONNEG), "chain_gain": Param(unit="N.m.s/rad", **_NONNEG),
-        "chain_stiffness": Param(unit="N.m/rad", **_NONNEG),
-        "wheel_inertia": Param(unit="kg.m2", **_POSITIVE), "wheel_friction": Param(unit="N.m.s/rad", **_NONNEG),
-        "internal_step": Param(unit="s", lo=MIN_STEP), "load_filter_steps": Param(**_NONNEG),
-        "load_filter_from": Param(unit="s", **_NONNEG), "integral_band": Param(unit="rad/s", **_NONNEG),
-        **{f"initial_torque[{k}]": Param(unit="N.m") for k in _DEFAULT_MACHINE.wheels},
-    },
+    "drivetrain": _DrivetrainParameters(),
 }
 
 
@@ -214,11 +243,37 @@ def _existing_file(label, value, base):
     return str(path.resolve())
 
 
+#: the parameters of a machine's arm joints and wheels, one per joint or wheel: component ->
+#: (what the index counts, the Machine property that counts them); their range of indices is
+#: the scenario's machine's (:func:`check_scenario`)
+INDEXED = {"plant": ("arm joint", "n_arm"), "drivetrain": ("wheel", "n_wheels")}
+_ARM_ANGLE = re.compile(r"initial\.arm\[(\d+)\]\.angle")
+_PER_WHEEL = re.compile(r"(.+)\[(\d+)\]")
+
+
+def _indexed(component: str, variable: str):
+    """(index, Param) if ``variable`` is a per-joint plant parameter (``initial.arm[j].angle``)
+    or a per-wheel parameter of a registered drivetrain model (``initial_torque[k]``), else None."""
+    if component == "plant" and (m := _ARM_ANGLE.fullmatch(variable)):
+        index, param = int(m.group(1)), Param(unit="rad")
+    elif component == "drivetrain" and (m := _PER_WHEEL.fullmatch(variable)) and \
+            (p := _drivetrain.per_wheel_parameters().get(m.group(1))):
+        index, param = int(m.group(2)), Param(unit=p.unit, lo=p.lo, hi=p.hi, open=p.open)
+    else:
+        return None
+    return (index, param) if index >= 1 else None
+
+
 def parameter(component: str, variable: str) -> Param:
-    """The Param of ``component.variable``; ValueError naming the allowed names otherwise."""
-    if component not in PARAMETERS:
-        raise ValueError(f"unknown component {component!r} (one of {', '.join(COMPONENTS)})")
-    table = PARAMETERS[component]
+    """The Param of ``component.variable``; ValueError naming the allowed names otherwise. A
+    per-joint or per-wheel parameter (:data:`INDEXED`) is accepted for any index here and
+    checked against the machine's joints and wheels by :func:`check_scenario`."""
+    if component not in PARAMETERS and not joint_pid(component):
+        raise ValueError(f"unknown component {component!r} (one of {', '.join(COMPONENTS)}, "
+                         "or pid2, pid3 ... for the PIDs of further arm joints)")
+    table = PARAMETERS["pid" if joint_pid(component) else component]
+    if variable not in table and _indexed(component, variable):
+        return _indexed(component, variable)[1]
     if variable not in table:
         close = difflib.get_close_matches(variable, table, n=3)
         hint = f" (did you mean {' or '.join(close)}?)" if close else ""
@@ -239,7 +294,7 @@ def set_value(scenario, name: str, value, where: str):
             if not dot:
                 raise ValueError(f"unknown setting {name!r}: expected component.variable with component one of "
                                  f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SETTINGS)}")
-            getattr(scenario, component)[variable] = check_value(name, value, parameter(component, variable))
+            component_values(scenario, component)[variable] = check_value(name, value, parameter(component, variable))
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
     scenario.where[name] = where
@@ -248,8 +303,10 @@ def set_value(scenario, name: str, value, where: str):
     return scenario
 
 
-#: how a run starts when neither the scenario nor a configuration sets plant.start
-DEFAULT_START = load_parameters()["initial"].get("start", "equilibrium")
+def default_start(machine=None) -> str:
+    """How a run of ``machine`` (a shipped name or a file; None: the default) starts when neither
+    the scenario nor a configuration sets plant.start: its file's ``[initial] start``."""
+    return _machines.load(machine).params["initial"].get("start", "equilibrium")
 
 
 def apply_settling(scenario):
@@ -257,7 +314,8 @@ def apply_settling(scenario):
     machine starts dropped (plant ``start = "given"``: it needs that time to land and settle, as
     the thesis's examples do); undo the shift when it starts at rest again. Idempotent; returns
     the scenario (changed in place)."""
-    dropped = scenario.plant.get("start", DEFAULT_START) == "given"
+    start = scenario.plant.get("start") or default_start(scenario.plant.get("parameter_file") or scenario.machine)
+    dropped = start == "given"
     if dropped != scenario.settled and scenario.settling > 0.0:
         shift = scenario.settling if dropped else -scenario.settling
         scenario.joystick = {ch: (t + shift, v) for ch, (t, v) in scenario.joystick.items()}
@@ -266,13 +324,15 @@ def apply_settling(scenario):
     return scenario
 
 
-def min_contact_points(K: float, weight: float, radius: float) -> tuple[int, float]:
+def min_contact_points(K: float, weight: float, radius: float, n_wheels: int = 4,
+                       law: str = "hunt_crossley") -> tuple[int, float]:
     """Fewest rim points per wheel (and the static sinkage, m) for which the polygonal wheel
     still rolls like a wheel: between two points the hub drops by the polygon's sag
-    R (1 - cos(pi/N)); that must not exceed the static sinkage d = (F/K)^(2/3) of one rim point
-    carrying a wheel's share F = weight/4 (eq. 2.9 at rest), or the machine rocks from point to
-    point instead of rolling (N = 3 sits on an edge, the base 0.26 m low, and does not move)."""
-    sink = (weight / 4.0 / K) ** (2.0 / 3.0)
+    R (1 - cos(pi/N)); that must not exceed the static sinkage of one rim point carrying a
+    wheel's share F = weight / n_wheels under the contact law (the thesis's: d = (F/K)^(2/3),
+    eq. 2.9 at rest), or the machine rocks from point to point instead of rolling (N = 3 sits on
+    an edge, the base 0.26 m low, and does not move)."""
+    sink = CONTACT_LAWS[law].sinkage(weight / n_wheels, K)
     if sink >= radius:
         return 3, sink
     return max(3, math.ceil(math.pi / math.acos(1.0 - sink / radius) - 1e-9)), sink
@@ -285,7 +345,8 @@ class Scenario:
     joystick: channel ("accelerator", "linear", "turn") -> (instants, values) breakpoints of a
     piecewise-linear signal (held constant outside). terrain_planes: None for one plane
     (terrain_normal, terrain_offset), else ``[(normal, offset, region or None), ...]``.
-    plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked).
+    plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked); pid is
+    arm joint 1's PID, joint_pids those of further joints (``"pid2"`` -> values, ``[pid2]``).
     where: value name ("step", "plant.contact.mu") -> where it was given ("file:line", "--step"),
     for the errors of :func:`check_scenario`. text: the scenario file's text.
     start_position (x, y in m) and start_heading (rad): where the machine starts on the terrain
@@ -293,6 +354,8 @@ class Scenario:
     settling (s, ``[start] settling``): the extra time at rest a dropped start (plant ``start =
     "given"``, the thesis-script configuration) needs before the manoeuvre; ``settled`` says
     whether the joystick instants and the duration include it now (:func:`apply_settling`).
+    machine: what it runs on, a shipped machine's name or a machine file (None: the default),
+    for the checks that depend on it (``harness.cosim.experiment.with_configuration`` sets it).
     """
 
     name: str
@@ -316,6 +379,8 @@ class Scenario:
     start_heading: float = 0.0
     settling: float = 0.0
     settled: bool = False
+    machine: str | None = None
+    joint_pids: dict = dataclasses.field(default_factory=dict)
 
     def inputs_at(self, t: float) -> dict:
         """System input values (harness.cosim.system.SSMM_INPUTS names) at time t."""
@@ -357,26 +422,29 @@ def check_scenario(scenario) -> None:
             f"record_interval must be at most the duration ({_num(s.duration)} s), got {_num(s.record_interval)} s")
     require(s.duration / s.step <= MAX_STEPS, ("step", "duration"),
             f"duration / step = {s.duration / s.step:.3g} communication steps; at most {MAX_STEPS:.0e} per run")
-    for component in COMPONENTS:  # again: a scenario may have been changed in code since
-        for key, value in getattr(s, component).items():
+    for component in (*COMPONENTS, *s.joint_pids):  # again: a scenario may have been changed in code since
+        for key, value in component_values(s, component).items():
             name = f"{component}.{key}"
             try:
                 check_value(name, value, parameter(component, key))
             except ValueError as exc:
                 require(False, (name,), str(exc))
     machine = _machine(s, require)
+    _check_indices(s, machine["machine"], require)
     n = s.plant.get("contact_points_per_wheel", machine["n_cp"])
-    n_min, sink = min_contact_points(machine["K"], machine["weight"], machine["radius"])
+    n_wheels, ground = machine["machine"].n_wheels, machine["ground"]
+    n_min, sink = min_contact_points(ground.K, machine["weight"], machine["radius"], n_wheels, ground.law)
     drop = f", {1e3 * machine['radius'] * (1 - math.cos(math.pi / n)):.0f} mm at N = {n}" if n >= 3 else ""
     require(n_min <= n <= MAX_CONTACT_POINTS, ("plant.contact_points_per_wheel",),
             f"contact points per wheel must be in [{n_min}, {MAX_CONTACT_POINTS}], got {n}: a wheel of N rim "
             f"points is a polygon whose hub drops by R(1 - cos(pi/N)) between points (R = {machine['radius']:g} m"
             f"{drop}); below N = {n_min} that exceeds the static sinkage of the ground under one wheel "
-            f"({1e3 * sink:.0f} mm: weight/4 = {machine['weight'] / 4:.0f} N on one point, "
-            f"K = {machine['K']:g} N/m^1.5), and the machine rocks from point to point instead of rolling"
+            f"({1e3 * sink:.0f} mm: weight/{n_wheels} = {machine['weight'] / n_wheels:.0f} N on one point, "
+            f"K = {ground.K:g} {CONTACT_LAWS[ground.law].constants[0].unit}, {ground.law} law), and the machine "
+            "rocks from point to point instead of rolling"
             if n < n_min else f"contact points per wheel must be at most {MAX_CONTACT_POINTS} (the cost of a "
             f"step grows with N; the thesis uses 32-128), got {n}")
-    _check_internal_step(s, machine["model"], require)
+    _check_internal_step(s, machine, require)
     from ssmm_core import contact
 
     for key, parse in (("terrain_file", contact.load_terrain), ("terrain", contact.parse_terrain)):
@@ -387,41 +455,57 @@ def check_scenario(scenario) -> None:
                 require(False, (f"plant.{key}",), f"plant.{key}: {exc}")
 
 
-def _check_internal_step(s, model, require) -> None:
+def _check_internal_step(s, machine, require) -> None:
     """The plant's internal step within its integrator's limit for the scenario's ground (the
     tangential relaxation rate Kt/Dt, :class:`ssmm_core.simulator.Simulator`): a step above it
     cannot run (the plant refuses it when it starts), so it is refused before anything runs."""
     import dataclasses as dc
 
-    from ssmm_core.plant import PlantParameters, contact_parameters
-    from ssmm_core.model import load_parameters
+    from ssmm_core.plant import PlantParameters
     from ssmm_core.simulator import DEFAULT_INTEGRATOR
 
-    given = {name: s.plant[f"contact.{name}"] for name in ("K", "D", "mu", "Kt", "Dt") if f"contact.{name}" in s.plant}
-    file_contact = load_parameters(s.plant.get("parameter_file") or None).get("contact", {})
-    ground = contact_parameters(file_contact, dc.replace(PlantParameters(), **given))
     try:
-        Simulator(dc.replace(model, contact=ground), h=s.plant.get("internal_step", PlantParameters().step),
+        Simulator(dc.replace(machine["model"], contact=machine["ground"]),
+                  h=s.plant.get("internal_step", PlantParameters().step),
                   integrator=s.plant.get("integrator", DEFAULT_INTEGRATOR))
     except ValueError as exc:
         require(False, ("plant.internal_step", "plant.contact.Kt", "plant.contact.Dt"), f"plant.internal_step: {exc}")
 
 
+def _check_indices(s, machine, require) -> None:
+    """Every per-joint and per-wheel parameter (:data:`INDEXED`) and every further joint's PID
+    table names a joint or wheel of the machine."""
+    n_arm = machine.n_arm
+    for component, values in s.joint_pids.items():
+        for key in values:
+            require(joint_pid(component) <= n_arm, (f"{component}.{key}",),
+                    f"[{component}] is the PID of arm joint {joint_pid(component)}, but the machine "
+                    f"{machine.name} has {n_arm} arm joint{'s' * (n_arm != 1)}")
+    for component, (what, count) in INDEXED.items():
+        n = getattr(machine, count)
+        for key in getattr(s, component):
+            index = (_indexed(component, key) or (0,))[0]
+            require(index <= n, (f"{component}.{key}",),
+                    f"{component}.{key}: the machine {machine.name} has {n} {what}{'s' * (n != 1)} (1 to {n}), "
+                    f"got {what} {index}")
+
+
 def _machine(s, require) -> dict:
-    """Weight (N), wheel radius (m), ground stiffness K and default contact points of the
-    scenario's machine (the built-in Cat 262C or plant.parameter_file, plus the load)."""
-    from ssmm_core.model import from_parameters, load_parameters
+    """The scenario's machine (:class:`ssmm_core.machine.Machine`: plant.parameter_file, else the
+    one it runs on, ``Scenario.machine``) with its weight (N, plus the load), wheel radius (m),
+    ground (the ContactParams of the file and the scenario's contact parameters) and default
+    contact points."""
+    from ssmm_core.plant import contact_from_values
 
     try:
-        params = load_parameters(s.plant.get("parameter_file") or None)
-        n_cp = int(params.get("contact", {}).get("contact_points_per_wheel", _machines.DEFAULT_CONTACT_POINTS))
-        model = from_parameters(params, n_cp, s.plant.get("load_mass", s.load_mass))
+        m = _machines.load(s.plant.get("parameter_file") or s.machine)
+        model = m.model_with(m.contact_points, s.plant.get("load_mass", s.load_mass))
     except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
-        require(False, ("plant.parameter_file",), f"plant.parameter_file: not a usable machine file: {exc}")
-    g = float(np.linalg.norm(params.get("gravity", (0.0, 0.0, -9.81))))
-    return {"weight": model.total_mass * g, "radius": model.wheel_radius, "model": model,
-            "K": s.plant.get("contact.K", model.contact.K),
-            "n_cp": n_cp}
+        where = "plant.parameter_file" if s.plant.get("parameter_file") else "machine"
+        require(False, ("plant.parameter_file",), f"{where}: not a usable machine file: {exc}")
+    g = float(np.linalg.norm(m.params.get("gravity", (0.0, 0.0, -9.81))))
+    return {"machine": m, "weight": model.total_mass * g, "radius": model.wheel_radius, "model": model,
+            "ground": contact_from_values(m.params["contact"], s.plant), "n_cp": m.contact_points}
 
 
 class _Reader:
@@ -539,12 +623,13 @@ def _read(path: Path) -> tuple[str, dict]:
     return text, data
 
 
-def load_scenario(path) -> Scenario:
-    """Load and validate a scenario file (a path, or the name of a shipped scenario)."""
+def load_scenario(path, machine=None) -> Scenario:
+    """Load and validate a scenario file (a path, or the name of a shipped scenario) for
+    ``machine`` (a shipped machine's name or a machine file; None: the default)."""
     path = find_scenario(path)
     text, data = _read(path)
     r = _Reader(path, text)
-    r.check_keys(None, data, set(_TOP) | _TABLES)
+    r.check_keys(None, data, set(_TOP) | _TABLES | {key for key in data if joint_pid(key)})
     for key, kind in _TOP.items():
         if kind is str and key in data and not isinstance(data[key], str):
             r.fail(None, key, f"{key} must be a string, got {data[key]!r}")
@@ -595,7 +680,7 @@ def load_scenario(path) -> Scenario:
     settling = r.checked("start", "settling", start.get("settling", 0.0), Param(unit="s", **_NONNEG))
 
     sections = {}
-    for table in COMPONENTS:
+    for table in (*COMPONENTS, *(key for key in data if joint_pid(key))):
         params = data.get(table, {})
         r.check_keys(table, params, set(params))  # a table, not a value
         sections[table] = {}
@@ -606,11 +691,12 @@ def load_scenario(path) -> Scenario:
                 r.fail(table, key, str(exc))
             sections[table][key] = r.checked(table, key, value, p)
             where[f"{table}.{key}"] = r.where(table, key)
+    sections["joint_pids"] = {table: sections.pop(table) for table in list(sections) if joint_pid(table)}
     scenario = Scenario(name=data.get("name", path.stem), description=data.get("description", ""),
                         joystick=joystick, arm_reference=arm_reference, load_mass=load_mass,
                         terrain_normal=normal, terrain_offset=t_offset, terrain_planes=planes, source=path,
                         where=where, text=text, start_position=start_position, start_heading=start_heading,
-                        settling=settling, **settings, **sections)
+                        settling=settling, machine=machine, **settings, **sections)
     apply_settling(scenario)
     check_scenario(scenario)
     return scenario

@@ -45,7 +45,7 @@ def rerun(run_dir, out_dir=None, fmu_dir=None) -> tuple[bool, list, Path]:
     except (ValueError, OSError) as exc:
         raise ScenarioError(f"{run_dir / 'run.json'}: the run's machine {machine!r}: {exc}") from None
     fmu_dir = build.default_fmu_dir(machine) if fmu_dir is None else fmu_dir
-    scenario = load_scenario(run_dir / "scenario.toml")
+    scenario = load_scenario(run_dir / "scenario.toml", machine)
     scenario = dataclasses.replace(scenario, name=meta.get("scenario", scenario.name))
     scenario = experiment.with_configuration(scenario, invocation.get("configuration") or "default", machine)
     if invocation.get("step") is not None:

@@ -45,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from harness.cosim.experiment import DEFAULT_FMU_DIR
-from harness.scenarios import COMPONENTS, ScenarioError, check_scenario, load_scenario, parameter, set_value
+from harness.scenarios import (COMPONENTS, ScenarioError, check_scenario, joint_pid, load_scenario, parameter,
+                               set_value)
 from harness.cosim.system import ssmm_system
 
 #: parameter names without a component that set a Scenario field instead
@@ -63,7 +64,7 @@ def parse_name(name: str) -> tuple[str | None, str]:
     if name in SCENARIO_FIELDS:
         return None, name
     component, dot, variable = name.partition(".")
-    if not dot or not variable or component not in COMPONENTS:
+    if not dot or not variable or not (component in COMPONENTS or joint_pid(component)):
         raise ScenarioError(f"--set {name}: expected component.variable with component one of "
                             f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SCENARIO_FIELDS)}")
     try:
@@ -95,12 +96,12 @@ def apply_point(scenario, point: dict):
     return scenario
 
 
-def check_grid(scenario_name, parameters: dict, duration=None) -> list:
-    """The scenario of every grid point, each value and each point's combination checked
-    (:func:`harness.scenarios.check_scenario`); ScenarioError before anything runs. A
+def check_grid(scenario_name, parameters: dict, duration=None, machine=None) -> list:
+    """The scenario of every grid point on ``machine`` (None: the default), each value and each
+    point's combination checked (:func:`harness.scenarios.check_scenario`); ScenarioError before anything runs. A
     ``plant.terrain_file`` travels as its text (``plant.terrain``): a worker may not see the
     client's files (``plant.parameter_file`` must exist on the workers at the same path)."""
-    base = load_scenario(scenario_name)
+    base = load_scenario(scenario_name, machine)
     if duration is not None:
         set_value(base, "duration", duration, f"--duration {duration}")
     if base.plant.get("terrain_file"):
@@ -415,7 +416,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
 
     from distributed import as_completed
 
-    scenarios = check_grid(scenario_name, parameters, duration)
+    scenarios = check_grid(scenario_name, parameters, duration, machine)
     points = grid(parameters)
     names = list(parameters)
     metrics = DEFAULT_METRICS if metrics is None else dict(metrics)
@@ -488,7 +489,7 @@ def read_sweep(path) -> list[dict]:
     import fsspec
 
     rows = []
-    with fsspec.open(str(path), "r", newline="") as fh:
+    with fsspec.open(str(path), "r", newline="", encoding="utf-8") as fh:
         for raw in csv.DictReader(fh):
             row = {}
             for key, value in raw.items():

@@ -6,6 +6,8 @@
 * :mod:`.poses` — :func:`tree_kinematics` (body poses and velocities);
 * :mod:`.articulated` — :func:`aba_blocks` (the block-form ABA) and :func:`aba_dense` (its dense
   reference), with the spatial transform and inertia helpers;
+* :mod:`.laws` — the contact laws' normal forces and their dispatch by the law's number (the
+  laws' schema: :mod:`ssmm_core.contact_laws`);
 * :mod:`.contact` — the contact law :func:`contact_law` (every point) and
   :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`;
 * :mod:`.integrators` — :func:`derivative`, :func:`derivative_full`, :func:`rk4_advance`,
@@ -37,6 +39,7 @@ from .buffers import (JIT, MAX_PLANES, TreeArrays, Work, _numpy_views, _view, co
                       tree_views, work_sizes, work_views)
 from .poses import rq_into, tree_kinematics
 from .articulated import _add_congruence, aba_blocks, aba_dense
+from . import laws
 from .contact import contact_law, contact_law_bounded, select_plane
 from .integrators import TINY, _derivative, derivative, derivative_full, euler_advance, rk4_advance
 from .entry import (SIM_BAD_TORQUE, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
@@ -52,5 +55,5 @@ __all__ = [
     "SIM_BAD_TORQUE", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
     "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
-    "rnea_data",
+    "rnea_data", "laws",
 ]

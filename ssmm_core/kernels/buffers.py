@@ -21,13 +21,14 @@ JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs
 _TreeFields = collections.namedtuple(
     "TreeArrays",
     "parent jkind jaxis Etree rtree inertia gravity friction cp_body cp_pos K D mu Kt Dt "
-    "cp_sphere cp_group_end",
+    "cp_sphere cp_group_end law",
 )
 
 
 class TreeArrays(_TreeFields):
     """Model data in numba-friendly form (see ssmm_core.dynamics.tree_arrays).
     jkind: -1 floating base, 0 revolute, 1 prismatic; jaxis: 0/1/2 for x/y/z.
+    K, D, mu, Kt, Dt: the constants of contact law number ``law`` (:mod:`.laws`; 0 the thesis's).
     cp_sphere (NC, 4), cp_group_end (NC,): the contact points in groups of consecutive points
     on one body; for point j, the sphere (centre in body coordinates, radius; m) that holds its
     group and the index after the group's last point (the bound of
@@ -36,11 +37,11 @@ class TreeArrays(_TreeFields):
     __slots__ = ()
 
     def __new__(cls, parent, jkind, jaxis, Etree, rtree, inertia, gravity, friction, cp_body, cp_pos,
-                K, D, mu, Kt, Dt, cp_sphere=None, cp_group_end=None):
+                K, D, mu, Kt, Dt, cp_sphere=None, cp_group_end=None, law=0):
         if cp_sphere is None or cp_group_end is None:
             cp_sphere, cp_group_end = contact_groups(cp_body, cp_pos)
         return super().__new__(cls, parent, jkind, jaxis, Etree, rtree, inertia, gravity, friction,
-                               cp_body, cp_pos, K, D, mu, Kt, Dt, cp_sphere, cp_group_end)
+                               cp_body, cp_pos, K, D, mu, Kt, Dt, cp_sphere, cp_group_end, law)
 
 
 def contact_groups(cp_body, cp_pos):
@@ -131,7 +132,7 @@ def _view(buf, o, shape):
 
 def tree_sizes(nb: int, nc: int):
     """(float, int) buffer lengths of a packed tree with nb bodies and nc contact points."""
-    return 8 + nb * 48 + (nb - 1) + nc * 7, 2 + 3 * nb + 2 * nc
+    return 8 + nb * 48 + (nb - 1) + nc * 7, 3 + 3 * nb + 2 * nc
 
 
 def work_sizes(nb: int, nc: int):
@@ -141,7 +142,7 @@ def work_sizes(nb: int, nc: int):
 
 @njit(inline="always", **JIT)  # inlined: the views then cost no reference counting
 def tree_views(tf, ti):
-    """TreeArrays of views into the packed buffers (layout: ti = [nb, nc, parent, jkind,
+    """TreeArrays of views into the packed buffers (layout: ti = [nb, nc, law, parent, jkind,
     jaxis, cp_body, cp_group_end]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia,
     friction, cp_pos, cp_sphere])."""
     nb, nc = ti[0], ti[1]
@@ -157,10 +158,10 @@ def tree_views(tf, ti):
     cp_pos = _view(tf, o, (nc, 3))
     o += 3 * nc
     cp_sphere = _view(tf, o, (nc, 4))
-    oi = 2 + 3 * nb
-    return TreeArrays(ti[2:2 + nb], ti[2 + nb:2 + 2 * nb], ti[2 + 2 * nb:oi], Etree, rtree,
+    oi = 3 + 3 * nb
+    return TreeArrays(ti[3:3 + nb], ti[3 + nb:3 + 2 * nb], ti[3 + 2 * nb:oi], Etree, rtree,
                       inertia, tf[5:8], friction, ti[oi:oi + nc], cp_pos,
-                      tf[0], tf[1], tf[2], tf[3], tf[4], cp_sphere, ti[oi + nc:oi + 2 * nc])
+                      tf[0], tf[1], tf[2], tf[3], tf[4], cp_sphere, ti[oi + nc:oi + 2 * nc], ti[2])
 
 
 @njit(inline="always", **JIT)
@@ -247,7 +248,7 @@ def pack_tree(tree: TreeArrays):
     nb, nc = tree.parent.shape[0], tree.cp_body.shape[0]
     nf, ni = tree_sizes(nb, nc)
     tf, ti = np.zeros(nf), np.zeros(ni, dtype=np.int64)
-    ti[0], ti[1] = nb, nc
+    ti[0], ti[1], ti[2] = nb, nc, tree.law
     tf[0:5] = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt
     for name, view in zip(TreeArrays._fields, packed_tree_views(tf, ti)):
         if isinstance(view, np.ndarray):

@@ -1,6 +1,6 @@
-"""The compliant wheel-ground contact law (compiled; thesis §2.3.1): every point
-(:func:`contact_law`) or bounded by group of points (:func:`contact_law_bounded`), and the plane
-under a point (:func:`select_plane`)."""
+"""The compliant wheel-ground contact (compiled; thesis §2.3.1): every point
+(:func:`contact_law`) or bounded by group of points (:func:`contact_law_bounded`), the normal
+force of the tree's contact law (:mod:`.laws`), and the plane under a point (:func:`select_plane`)."""
 from __future__ import annotations
 
 import math
@@ -8,6 +8,7 @@ import math
 from numba import njit
 
 from .buffers import JIT, MAX_PLANES
+from .laws import _normal_force
 from .poses import _cross
 
 
@@ -30,7 +31,8 @@ def select_plane(terrain, px, py):
 
 @njit(**JIT)
 def contact_law(tree, terrain, u_def, w, u_dot):
-    """Compliant terrain contact (thesis §2.3.1, spatial_v2 semantics) at every contact point.
+    """Compliant terrain contact (thesis §2.3.1, spatial_v2 semantics) at every contact point,
+    the normal force that of the tree's law (``tree.law``, :mod:`.laws`).
 
     Needs :func:`~.poses.tree_kinematics` first. Adds each point's force to ``w.fext``
     of its body (body coordinates), fills the per-point outputs of ``w`` and writes the
@@ -52,7 +54,7 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
-    K, D, mu, Kt, Dt = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt
+    K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
     relax = Kt / Dt
     # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
     # views): an array fetched or a view made inside the loop costs reference counting on
@@ -112,26 +114,25 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
             un = n0 * u0 + n1 * u1 + n2 * u2
             t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
             delta = n0 * P0 + n1 * P1 + n2 * P2 - rho
-            N = sq = ddelta = 0.0
+            N = g = ddelta = 0.0
             if delta < 0.0:
-                sq = math.sqrt(-delta)
                 ddelta = n0 * V0 + n1 * V1 + n2 * V2
-                N = sq * (-K * delta - D * ddelta)
+                N, g = _normal_force(law, delta, ddelta, K, D)  # g: the law's depth factor
             F0 = F1 = F2 = 0.0
             if N > 0.0:
                 vt0, vt1, vt2 = V0 - ddelta * n0, V1 - ddelta * n1, V2 - ddelta * n2
-                f0 = -sq * (Kt * t0 + Dt * vt0)
-                f1 = -sq * (Kt * t1 + Dt * vt1)
-                f2 = -sq * (Kt * t2 + Dt * vt2)
+                f0 = -g * (Kt * t0 + Dt * vt0)
+                f1 = -g * (Kt * t1 + Dt * vt1)
+                f2 = -g * (Kt * t2 + Dt * vt2)
                 fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
                 limit = mu * N
                 if fs > limit:
                     s = limit / fs
                     f0, f1, f2 = f0 * s, f1 * s, f2 * s
                     # rate that makes the spring-damper reproduce exactly the cone force
-                    d0 = -(f0 / sq + Kt * t0) / Dt
-                    d1 = -(f1 / sq + Kt * t1) / Dt
-                    d2 = -(f2 / sq + Kt * t2) / Dt
+                    d0 = -(f0 / g + Kt * t0) / Dt
+                    d1 = -(f1 / g + Kt * t1) / Dt
+                    d2 = -(f2 / g + Kt * t2) / Dt
                     cp_state[j] = 2
                 else:
                     d0, d1, d2 = vt0, vt1, vt2
