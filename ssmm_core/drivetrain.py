@@ -347,6 +347,17 @@ class Parameter:
             return float(params["drivetrain"][self.key])
         return float(self.fallback(params) if callable(self.fallback) else self.fallback)
 
+    def admits(self, value: float) -> bool:
+        """Whether ``value`` lies in the range (the open ends excluded)."""
+        lo_open, hi_open = self.open in ("lo", "both"), self.open in ("hi", "both")
+        return (value > self.lo if lo_open else value >= self.lo) and (value < self.hi if hi_open else value <= self.hi)
+
+    def range_text(self) -> str:
+        """The range in words: "> 0", "in [0, 1]"."""
+        lo = f"{'>' if self.open in ('lo', 'both') else '>='} {self.lo:g}"
+        hi = f"{'<' if self.open in ('hi', 'both') else '<='} {self.hi:g}"
+        return " and ".join(t for t, bound in ((lo, self.lo), (hi, self.hi)) if math.isfinite(bound)) or "finite"
+
 
 @dataclasses.dataclass(frozen=True)
 class DriveModel:
@@ -431,9 +442,14 @@ def wheel_parameter_names(base: str, n_wheels: int) -> tuple:
     return tuple(f"{base}[{k}]" for k in range(1, n_wheels + 1))
 
 
+def file_parameters() -> dict:
+    """The ``[drivetrain]`` keys the registered models read: key -> :class:`Parameter`."""
+    return {p.key: p for p in _declarations().values() if p.key is not None}
+
+
 def file_keys() -> dict:
     """The ``[drivetrain]`` keys the registered models read: key -> whether it is required."""
-    return {p.key: p.fallback is None for p in _declarations().values() if p.key is not None}
+    return {key: p.fallback is None for key, p in file_parameters().items()}
 
 
 class KernelDrive:

@@ -26,6 +26,7 @@ initial angle: the scenarios give one arm reference).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import math
 import re
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import arm_pid, contact_laws, drivetrain, plant
-from .model import DEFAULT_CONTACT_POINTS, Model, from_parameters
+from .model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, from_parameters
 from .simulator import DEFAULT_INTEGRATOR, StateLayout
 
 #: the folder of the shipped machine files
@@ -169,10 +170,19 @@ class _Where:
                 if header.match(line):
                     start = i
                     break
-            else:
-                return 1
+            else:  # a sub-table written as dotted keys of its parent ([contact] kelvin_voigt.K = ...)
+                if "." not in section:
+                    return 1
+                parent, sub = section.rsplit(".", 1)
+                return self.line(parent, sub if key is None else f"{sub}.{key}")
         if key is None:
             return start + 1
+        if not section:  # a table's header, or a key above the first table
+            table = re.compile(r"^\s*\[+\s*" + re.escape(key) + r"\s*[\].]")
+            first = next((i for i, line in enumerate(self.lines) if re.match(r"^\s*\[", line)), len(self.lines))
+            value = re.compile(r"^\s*" + re.escape(key) + r"\s*=")
+            return next((i + 1 for i, line in enumerate(self.lines)
+                         if table.match(line) or (i < first and value.match(line))), 1)
         pattern = re.compile(r"^\s*" + re.escape(key) + r"\s*=")
         for i in range(start + (1 if section else 0), len(self.lines)):
             if section and i > start and re.match(r"^\[+\s*[A-Za-z_\"]", self.lines[i]):  # the next table
@@ -198,6 +208,7 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
     for section in ("base", "wheels", "arm", "contact", "initial", "drivetrain"):
         if not isinstance(params.get(section), dict):
             raise w.error(None, section, f"the machine file needs a [{section}] table")
+    _check_schema(params, w)
     g = params.get("gravity")
     if not (isinstance(g, list) and len(g) == 3 and all(map(_number, g))):
         raise w.error(None, "gravity", "must be a list of 3 numbers (m/s^2)")
@@ -280,6 +291,89 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
 
 #: the keys an ``[arm_pid]`` table may set (each a number or one per joint)
 _PID_FILE_KEYS = ("dead_time", "torque_limit", "friction", "g")
+
+
+# What each table of a machine file may hold: key -> kind (:data:`_KINDS`); "any" for the keys
+# :func:`validate` checks itself. A key not listed is an error (a misspelt key would otherwise
+# leave its default in force without a word).
+_POSITIVE, _NONNEG = "positive", "non-negative"
+_KINDS = {
+    "any": (lambda v: True, ""),
+    "text": (lambda v: isinstance(v, str), "must be a string"),
+    "number": (_number, "must be a number"),
+    _POSITIVE: (lambda v: _number(v) and v > 0, "must be a positive number"),
+    _NONNEG: (lambda v: _number(v) and v >= 0, "must be a number >= 0"),
+    "xyz": (lambda v: isinstance(v, list) and len(v) == 3 and all(map(_number, v)), "must be [x, y, z] (numbers)"),
+    "sizes": (lambda v: isinstance(v, list) and len(v) == 3 and all(_number(x) and x > 0 for x in v),
+              "must be 3 positive numbers"),
+    "numbers": (lambda v: isinstance(v, list) and v and all(map(_number, v)), "must be a non-empty list of numbers"),
+    "positives": (lambda v: isinstance(v, list) and all(_number(x) and x > 0 for x in v),
+                  "must list positive numbers"),
+    "table": (lambda v: isinstance(v, dict), "must be a table"),
+}
+
+
+def _schema() -> dict:
+    """Table (None: the top level) -> key -> kind, from the declarations of the laws, the
+    drivetrain models and the contact layouts."""
+    constants = {law.name: {c.key: _POSITIVE if c.positive else _NONNEG for c in law.constants}
+                 for law in contact_laws.LAWS.values()}
+    contact = {"law": "any", "mu": _NONNEG, "contact_points_per_wheel": "any"}
+    for law in contact_laws.LAWS.values():
+        if law.table:
+            contact[law.table] = "table"
+        else:
+            contact.update(constants[law.name])
+    tables = {
+        None: {"name": "text", "gravity": "any", "base": "table", "wheels": "table", "arm": "table",
+               "arm_pid": "any", "imu": "any", "contact": "table", "initial": "table", "drivetrain": "table",
+               "configurations": "table"},
+        "base": {"size": "sizes", "mass": _POSITIVE, "com": "xyz", "contact_x": "numbers", "contact_y": "numbers",
+                 "contact_z": "numbers"},
+        "wheels": {**dict.fromkeys(("names", "positions", "sides", "axles"), "any"), "radius": _POSITIVE,
+                   "width": _POSITIVE, "density": _POSITIVE, "viscous_friction": _NONNEG, "contact_layout": "text"},
+        "arm": {"joint_position": "xyz", "joint_pitch": "number", "radius": _POSITIVE, "lengths": "positives",
+                "masses": "positives", "axes": "any", "viscous_friction": _NONNEG},
+        "contact": contact,
+        "initial": {"start": "text", "base_position": "xyz", "base_rpy": "xyz", "arm_angles": "any"},
+        "drivetrain": {"model": "any", **dict.fromkeys(drivetrain.file_keys(), "number")},
+        "arm_pid": dict.fromkeys(_PID_FILE_KEYS, "any"),
+        "imu": {"body": "any", "position": "any"},
+    }
+    tables.update({f"contact.{law.table}": constants[law.name] for law in contact_laws.LAWS.values() if law.table})
+    return tables
+
+
+def _check_schema(params: dict, w: _Where):
+    """MachineError for a key no table has, a value of the wrong kind, a contact layout, start
+    mode or drivetrain parameter out of its range."""
+    schema = _schema()
+    for section, keys in schema.items():
+        table = params if section is None else params.get(section.split(".")[0], {})
+        if section and "." in section:
+            table = table.get(section.split(".", 1)[1], {})
+        if not isinstance(table, dict):
+            continue
+        for key, value in table.items():
+            if key not in keys:
+                close = difflib.get_close_matches(key, keys, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; one of {', '.join(keys)}"
+                raise w.error(section, key, f"unknown {'table' if isinstance(value, dict) else 'key'}{hint}")
+            ok, message = _KINDS[keys[key]]
+            if not ok(value):
+                raise w.error(section, key, f"{message}, got {value!r}")
+    layout, start = params["wheels"].get("contact_layout"), params["initial"].get("start")
+    if layout is not None and layout not in CONTACT_LAYOUTS:
+        raise w.error("wheels", "contact_layout", f"one of {', '.join(map(repr, CONTACT_LAYOUTS))}, got {layout!r}")
+    if start is not None and start not in plant.START_MODES:
+        raise w.error("initial", "start", f"one of {', '.join(map(repr, plant.START_MODES))}, got {start!r}")
+    ncp = params["contact"].get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)
+    if not (isinstance(ncp, int) and not isinstance(ncp, bool) and ncp >= 3):
+        raise w.error("contact", "contact_points_per_wheel", f"must be a whole number >= 3, got {ncp!r}")
+    declared = drivetrain.file_parameters()
+    for key, value in params["drivetrain"].items():
+        if key in declared and not declared[key].admits(value):
+            raise w.error("drivetrain", key, f"must be {declared[key].range_text()}, got {value!r}")
 
 
 # --------------------------------------------------------------------------- the interface

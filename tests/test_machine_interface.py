@@ -179,6 +179,37 @@ def test_machine_file_errors_name_file_and_line(tmp_path):
         machines.load("nope")
 
 
+#: a change to the Cat's machine file -> (the line the error must name, a pattern of its message)
+_BAD_ENTRIES = {
+    "misspelt key": (("\nt_max =", "\nt_maxx ="), "t_maxx =", r"\[drivetrain\] t_maxx: unknown key; did you mean 't_max'\?"),
+    "misspelt table": (("[imu]", "[imus]"), "[imus]", r"imus: unknown table; did you mean 'imu'\?"),
+    "text for a number": (("\nmu = 0.55", '\nmu = "0.55"'), "mu =", r"\[contact\] mu: must be a number >= 0, got '0.55'"),
+    "negative arm radius": (("\nradius = 0.15", "\nradius = -0.15"), "radius = -0.15",
+                            r"\[arm\] radius: must be a positive number, got -0.15"),
+    "drivetrain range": (("\nt_max = 1976.4", "\nt_max = -1.0"), "t_max =", r"\[drivetrain\] t_max: must be > 0, got -1.0"),
+    "start mode": (('start = "equilibrium"', 'start = "drop"'), "start =", r"\[initial\] start: one of 'equilibrium'"),
+    "a law's dotted key": (("\nK = 1.0e6", "\nkelvin_voigt.K = -3e5\nK = 1.0e6"), "kelvin_voigt.K",
+                           r"\[contact.kelvin_voigt\] K: must be a positive number"),
+    "a law's sub-table key": (("[imu]", "[contact.kelvin_voigt]\nKk = 1.0\n\n[imu]"), "Kk =",
+                              r"\[contact.kelvin_voigt\] Kk: unknown key; did you mean 'K'\?"),
+}
+
+
+@pytest.mark.parametrize("case", _BAD_ENTRIES)
+def test_machine_file_entries_are_checked(case, tmp_path):
+    """A key no table has (a typo would leave its default in force), a value of the wrong kind
+    or out of its range: MachineError naming the file, the entry's line and the key."""
+    (old, new), marker, message = _BAD_ENTRIES[case]
+    text = machines.resolve("cat262c").read_text(encoding="utf-8")
+    assert text.count(old) == 1
+    text = text.replace(old, new)
+    path = tmp_path / "bad.toml"
+    path.write_text(text, encoding="utf-8")
+    line = next(i for i, s in enumerate(text.splitlines(), 1) if s.lstrip().startswith(marker))
+    with pytest.raises(machines.MachineError, match=rf"bad\.toml:{line}: {message}"):
+        machines.load(path)
+
+
 def _with_contact_law(lines: str) -> str:
     """The Cat's machine file with ``lines`` at the top of its [contact] table."""
     text = machines.resolve("cat262c").read_text(encoding="utf-8")
