@@ -326,7 +326,7 @@ def _schema() -> dict:
             contact.update(constants[law.name])
     tables = {
         None: {"name": "text", "gravity": "any", "base": "table", "wheels": "table", "arm": "table",
-               "arm_pid": "any", "imu": "any", "contact": "table", "initial": "table", "drivetrain": "table",
+               "arm_pid": "table", "imu": "table", "contact": "table", "initial": "table", "drivetrain": "table",
                "configurations": "table"},
         "base": {"size": "sizes", "mass": _POSITIVE, "com": "xyz", "contact_x": "numbers", "contact_y": "numbers",
                  "contact_z": "numbers"},
