@@ -23,7 +23,8 @@ CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "goog
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--enable-unsafe-swiftshader", "--force-device-scale-factor=1", "--hide-scrollbars",
-                  "--window-size=900,600", "--virtual-time-budget=3000"]
+                  "--window-size=900,600"]
+VIRTUAL_TIME_MS = 3000  #: Chromium's --virtual-time-budget: how long the page runs before the DOM is read
 CANVAS = (800, 450)  #: the page's canvas in the Chromium tests (its size= option), CSS px
 
 
@@ -202,15 +203,16 @@ def _page_json(path):
     return json.loads(m.group(1))
 
 
-def _chromium(page, options, tmp_path, *mode):
+def _chromium(page, options, tmp_path, *mode, budget_ms=VIRTUAL_TIME_MS):
     profile = tmp_path / f"profile{len(list(tmp_path.glob('profile*')))}"
-    done = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *mode,
+    done = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--virtual-time-budget={budget_ms}",
+                           f"--user-data-dir={profile}", *mode,
                            f"{page.as_uri()}#{options}"], capture_output=True, text=True, timeout=180)
     return done.stdout
 
 
-def _probe(page, options, tmp_path):
-    dom = _chromium(page, options + "&probe", tmp_path, "--dump-dom")
+def _probe(page, options, tmp_path, budget_ms=VIRTUAL_TIME_MS):
+    dom = _chromium(page, options + "&probe", tmp_path, "--dump-dom", budget_ms=budget_ms)
     m = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
     assert m and m.group(1), f"the page wrote no state; Chromium printed: {dom[:300]}"
     return json.loads(m.group(1))
@@ -269,8 +271,16 @@ def test_page_plays_and_shows_the_machine_where_the_run_puts_it(step_run, tmp_pa
 
     page = animate.write_page(animate.load_scene(step_run, 0.02), tmp_path / "page.html")
     size = f"size={CANVAS[0]}x{CANVAS[1]}&follow=0"
-    played = _probe(page, f"play&{size}", tmp_path)
-    assert played["time"] > 0.5 and played["frame"] > 0 and played["rendered"] >= 3
+    # the page's clock runs on requestAnimationFrame, which headless Chromium schedules loosely
+    # under load (one CI run read the DOM before a second frame came): a longer budget on retry
+    tries = []
+    for budget_ms in (VIRTUAL_TIME_MS, 3 * VIRTUAL_TIME_MS, 10 * VIRTUAL_TIME_MS):
+        played = _probe(page, f"play&{size}", tmp_path, budget_ms)
+        tries.append({k: played[k] for k in ("time", "frame", "rendered", "playing")})
+        if played["time"] > 0.5 and played["frame"] > 0 and played["rendered"] >= 3:
+            break
+    else:
+        pytest.fail(f"the page did not play: {tries}")
 
     t = 4.8
     state = _probe(page, f"t={t}&{size}", tmp_path)
