@@ -117,7 +117,7 @@ def cmd_run(args):
         "configuration": args.configuration, "step": args.step, "contact_points": args.contact_points},
         machine=machine)
     setup = json.loads((out / "run.json").read_text(encoding="utf-8")).get("setup_time") or 0.0
-    print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.1f} s "
+    print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.2f} s "
           f"({result.real_time_factor:.1f}x real time, after {setup:.1f} s of set-up) -> {result.csv}")
     if not args.no_plots:
         from harness.results import plots, report

@@ -75,6 +75,8 @@ FILE_CASES = {
     "zero normal of a plane": ('duration = 5\n[[terrain.plane]]\nnormal = [0, 0, 1]\n[[terrain.plane]]\n'
                                'normal = [0, 0, 0]\nregion = [0, 1, 0, 1]\n', 5, "normal must not be zero"),
     "profile without instants": ("duration = 5\n[joystick.linear]\nvalues = [0, 1]\n", 2, "needs both instants and values"),
+    "profile that nothing scales": ("duration = 5\n[joystick]\ninstants = [0, 1]\nvalues = [0, 1]\n"
+                                    "accelerator = 0.4\n", 4, "neither is given"),
     "joystick out of range": ("duration = 5\n[joystick]\naccelerator = 2.0\n", 3, "accelerator must stay within"),
     "joystick table as a number": ("duration = 5\njoystick = 3\n", 2, "joystick must be a table"),
     "TOML syntax: no value": ("duration = 5\nstep =\n", 2, "not valid TOML"),

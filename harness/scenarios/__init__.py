@@ -655,6 +655,10 @@ def load_scenario(path, machine=None) -> Scenario:
         vals = joystick[ch][1]
         r.require(np.all((vals >= lo) & (vals <= 1.0)), "joystick", ch,
                   f"joystick {ch} must stay within [{lo:g}, 1], got {vals.min():g} .. {vals.max():g}")
+    # linear and turn default to 0: a profile that neither scales would drive nothing, silently
+    r.require("instants" not in js or any(ch in js for ch in ("linear", "turn")), "joystick", "values",
+              "[joystick] instants and values are a profile that linear and turn scale, and neither is "
+              "given (both default to 0: the machine would not move); add linear = 1.0 or turn = ...")
 
     arm = data.get("arm", {})
     r.check_keys("arm", arm, {"reference"})
