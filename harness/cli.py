@@ -119,8 +119,13 @@ def cmd_run(args):
     setup = json.loads((out / "run.json").read_text(encoding="utf-8")).get("setup_time") or 0.0
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.2f} s "
           f"({result.real_time_factor:.1f}x real time, after {setup:.1f} s of set-up) -> {result.csv}")
+    from harness.results import plots
+
+    touched = plots.body_contact_text(plots.load_run(out))
+    if touched:
+        print(f"note: {touched}")
     if not args.no_plots:
-        from harness.results import plots, report
+        from harness.results import report
 
         for png in plots.plot_run(out):
             print(png)

@@ -18,6 +18,7 @@ import pytest
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 from harness.cosim import core_run, experiment
 from harness.cosim.core_run import run_core
+from harness.results import plots
 from harness.scenarios import load_scenario
 from ssmm_core import equilibrium, plant
 from ssmm_core.contact import Terrain
@@ -304,6 +305,7 @@ def test_holds_below_both_limits(tmp_path):
     t, x = d["time"], d["plant.base.position.x"]
     late = t >= 2.0
     assert abs(np.polyfit(t[late], x[late], 1)[0]) < 0.01
+    assert plots.body_contact({**d, "load_mass": 0.0, "machine": None}) == {}  # on its wheels only
 
 
 def test_tips_above_the_tipping_limit(tmp_path):
@@ -318,6 +320,25 @@ def test_tips_above_the_tipping_limit(tmp_path):
     front = d["plant.wheel[1].normal_force"] + d["plant.wheel[3].normal_force"]
     assert pitch[-1] - pitch[0] < -20.0 and front[-1] == 0.0
     assert d["plant.base_corners.force.z"][-1] > 0.0
+    touched = plots.body_contact({**d, "load_mass": 0.0, "machine": None})  # what ssmm run then says
+    assert list(touched) == ["base box corners"] and touched["base box corners"][0] < 1.0
+
+
+def test_ssmm_run_says_when_the_machine_stands_on_its_body(fmu_dir, tmp_path, capsys):
+    """Runs (three-FMU co-simulation), limits: beyond the backward tipping limit `ssmm run`
+    says that the base box corners touched the ground, and its report says it too; on the
+    shipped 5 deg slope scenario (below every limit, a gentle ramp) it says nothing."""
+    from harness import cli
+
+    theta = math.degrees(0.5 * (LIMITS.tip_backward + LIMITS.friction))
+    path = tmp_path / "tip.toml"
+    path.write_text(SCENARIO.format(duration=1.0, heading=0.0, terrain=_slope(theta)), encoding="utf-8")
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "tip"), "--fmus", str(fmu_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "touched the ground with more than its wheels: the base box corners from t = " in out
+    assert "touched the ground with more than its wheels" in (tmp_path / "tip" / "report.html").read_text(encoding="utf-8")
+    assert cli.main(["run", "slope", "--out", str(tmp_path / "slope"), "--no-plots", "--fmus", str(fmu_dir)]) == 0
+    assert "touched the ground" not in capsys.readouterr().out
 
 
 def test_slides_above_the_friction_limit_with_coulomb_acceleration(tmp_path):

@@ -162,6 +162,39 @@ def speed(run):
     return np.hypot(run[P + "base.velocity_world.x"], run[P + "base.velocity_world.y"])
 
 
+#: parts of the machine other than its wheels that carry contact points: results.csv prefix, name
+BODY_CONTACTS = (("base_corners", "base box corners"), ("arm_tip", "arm tip"))
+
+
+def body_contact(run, fraction=0.01):
+    """Where the machine stood on something other than its wheels (tipped over, bottomed out, the
+    arm tip on the ground): ``{part name: (first time (s), largest force (N))}`` of each part whose
+    contact force exceeded ``fraction`` of the machine's weight; empty if none did."""
+    limit = fraction * machine_of(run)["weight"]
+    out = {}
+    for prefix, name in BODY_CONTACTS:
+        axes = [f"{P}{prefix}.force.{a}" for a in "xyz"]
+        if not all(a in run for a in axes):
+            continue
+        force = np.sqrt(sum(run[a] ** 2 for a in axes))
+        hit = np.nonzero(force > limit)[0]
+        if len(hit):
+            out[name] = (float(run["time"][hit[0]]), float(force.max()))
+    return out
+
+
+def body_contact_text(run) -> str:
+    """One sentence on :func:`body_contact`, or "" when the machine stood on its wheels only."""
+    parts = body_contact(run)
+    if not parts:
+        return ""
+    weight = machine_of(run)["weight"]
+    said = "; ".join(f"the {name} from t = {t:.2f} s (up to {f / 1e3:.3g} kN, {100 * f / weight:.0f} % of "
+                     f"the weight)" for name, (t, f) in parts.items())
+    return f"the machine touched the ground with more than its wheels: {said}. It tipped, bottomed " \
+           "out or put its arm down: that is what the model does, not a failed run."
+
+
 def wheel_centre_velocities(run, r_wheels=None):
     """Velocity (n, wheels, 3) of each wheel centre in F1 from rigid-body kinematics, v + ω × r_k
     (thesis eqs. 2.24-2.25), from ``plant.base.velocity.*`` and ``plant.base.omega.*``."""
