@@ -21,6 +21,7 @@ import argparse
 import importlib
 import importlib.metadata
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -445,6 +446,22 @@ def _study(name, module, argv):
         sys.argv[0] = saved
 
 
+def _extra_of(module):
+    """The extra of ssmm's package metadata that brings ``module`` (a missing import), or None."""
+    dist = {"pinocchio": "pin", "distributed": "dask"}.get(module, module).lower().replace("-", "_")
+    try:
+        requires = importlib.metadata.requires("ssmm") or []
+    except importlib.metadata.PackageNotFoundError:  # run from a checkout on PYTHONPATH
+        return None
+    for req in requires:
+        name, _, marker = req.partition(";")
+        name = re.split(r"[\[<>=!~ ]", name.strip(), maxsplit=1)[0].lower().replace("-", "_")
+        extra = re.search(r"extra\s*==\s*['\"]([\w-]+)['\"]", marker)
+        if name == dist and extra and extra.group(1) != "test":
+            return extra.group(1)
+    return None
+
+
 def main(argv=None):
     try:
         args = parser().parse_args(argv)
@@ -455,6 +472,13 @@ def main(argv=None):
         args.func(args)
     except ScenarioError as exc:  # bad input: refused before anything ran
         print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except ModuleNotFoundError as exc:  # installed without the extra this command needs
+        extra = _extra_of((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"error: this command needs {exc.name}, which is not installed: pip install 'ssmm[{extra}]' "
+              f"(from a checkout: pip install -e '.[{extra}]')", file=sys.stderr)
         code = 2
     except KeyboardInterrupt as exc:  # Ctrl-C; a run stops at a communication point (master.Interrupted)
         print(f"interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)

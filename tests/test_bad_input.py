@@ -177,6 +177,19 @@ def test_exit_status_and_no_traceback_in_a_real_process(tmp_path):
     assert proc.returncode == 0 and proc.stdout.startswith("ssmm ")
 
 
+def test_a_missing_extra_is_named_with_its_install_command(tmp_path, monkeypatch, capsys):
+    """Installed without [harness] (pythonfmu missing here: None in sys.modules), `ssmm build`
+    says which extra to install, in one line with exit status 2, not a traceback; the extra comes
+    from the package metadata (pyproject.toml's optional-dependencies)."""
+    for name in ("pythonfmu", "pythonfmu.builder"):
+        monkeypatch.setitem(sys.modules, name, None)
+    assert cli.main(["build", "--out", str(tmp_path / "fmus"), "--no-validate"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: this command needs pythonfmu") and "pip install 'ssmm[harness]'" in err
+    assert err.count("\n") == 1
+    assert cli._extra_of("sympy") == "symbolic" and cli._extra_of("pinocchio") == "bench"
+
+
 def test_every_subcommand_has_a_description():
     sub = next(a for a in cli.parser()._actions if a.dest == "command")
     for name, p in sub.choices.items():
