@@ -1,4 +1,4 @@
-"""Worked example: the thesis's chapter-2 equations derived with ssmm_core.symbolic.
+"""Worked example: the thesis's chapter-2 equations derived with ssmm_core.tools.symbolic.
 
 Run ``python examples/symbolic_derivations.py`` (needs ``pip install -e ".[symbolic]"``; about
 half a minute). It follows the five sections of the thesis's Maple example (ch. 5): model
@@ -13,7 +13,7 @@ import numpy as np
 import sympy as sp
 
 from ssmm_core import Data, aba
-from ssmm_core import symbolic as S
+from ssmm_core.tools import symbolic as S
 
 
 def show(title, expr):

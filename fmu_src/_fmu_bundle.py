@@ -88,7 +88,7 @@ class Bundle:
         else:
             name = f"_slave_base_{self.manifest['digest']}"
             base = self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
-        base.SsmmSlave.UNITS = self.core("units")
+        base.SsmmSlave.UNITS = self.core("engine.units")
         base.SsmmSlave.ENVIRONMENT_NOTES = tuple(self.notes)
         return base
 

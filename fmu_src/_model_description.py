@@ -29,7 +29,7 @@ class DescriptionError(ValueError):
 
 def unit_definitions(units) -> dict[str, tuple[dict | None, dict[str, float]]]:
     """unit name -> (base-unit exponents or None for a name-only unit, display unit -> factor),
-    from a unit registry module (``ssmm_core.units``: ``SI`` and ``display_units``)."""
+    from a unit registry module (``ssmm_core.engine.units``: ``SI`` and ``display_units``)."""
     return {name: (base, units.display_units(name)) for name, base in units.SI.items()}
 
 
@@ -96,7 +96,7 @@ def _check(variables: dict, declared: dict, units: dict) -> list[str]:
         elif unit is not None and _kind(sv) != "Real":
             problems.append(f"{_kind(sv)} variable {name!r} has a unit; FMI 2.0 gives units to Reals only")
         elif unit is not None and unit not in units:
-            problems.append(f"unit {unit!r} of {name!r} is not in the unit registry (ssmm_core.units)")
+            problems.append(f"unit {unit!r} of {name!r} is not in the unit registry (ssmm_core.engine.units)")
         output = sv.get("causality") == "output"
         if output and depends_on is None:
             problems.append(f"output {name!r} declares no dependencies (add(..., depends_on=[...]), [] for none)")

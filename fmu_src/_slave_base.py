@@ -121,7 +121,7 @@ class SsmmSlave(Fmi2Slave):
 
     #: capability flags beyond pythonfmu's defaults (``harness.fmu.build`` passes them to pythonfmu)
     FMI_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
-    #: this FMU's ``ssmm_core.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
+    #: this FMU's ``ssmm_core.engine.units`` (the unit registry), set by ``_fmu_bundle.Bundle.slave_base``
     UNITS = None
     #: which Python, packages and compiled code this FMU runs with, and why (``_fmu_bundle``)
     ENVIRONMENT_NOTES: tuple = ()
@@ -160,7 +160,7 @@ class SsmmSlave(Fmi2Slave):
         with direct feedthrough); ``on_set()`` runs after each set through Python (such an input
         is set through Python only).
 
-        For the model description: ``unit`` (every Real; a name of ``ssmm_core.units``),
+        For the model description: ``unit`` (every Real; a name of ``ssmm_core.engine.units``),
         ``depends_on`` (every output: the inputs it depends on at the same instant, [] for
         none) and ``initial_depends_on`` (an initial unknown: the inputs and parameters its
         initial value depends on; None: all of them)."""
@@ -234,7 +234,7 @@ class SsmmSlave(Fmi2Slave):
 
     def native_model(self):
         """``(step, refresh, ctx)``: compiled code the native loader may run instead of Python
-        (``ssmm_core.native_step``): the addresses of a numba cfunc for fmi2DoStep and of one
+        (``ssmm_core.components.native_step``): the addresses of a numba cfunc for fmi2DoStep and of one
         that recomputes the lazy outputs (0: none) and the int64 context array both take, which
         the subclass keeps alive and up to date; or None (every call through Python)."""
         return None

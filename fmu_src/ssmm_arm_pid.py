@@ -1,6 +1,6 @@
 """FMU: arm joint PID controller of the SSMM (thesis §3.2.3, eq. 3.2).
 
-Thin pythonfmu wrapper: all computation is ``ssmm_core.arm_pid``. Built by
+Thin pythonfmu wrapper: all computation is ``ssmm_core.components.arm_pid``. Built by
 ``ssmm build``, which bundles ``ssmm_core`` into the FMU's resources folder; each variable's
 unit and dependencies are declared where it is registered (``SsmmSlave.add``).
 
@@ -23,9 +23,9 @@ SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality  # noqa: E402
 
-arm_pid = _bundle.core("arm_pid")
-native_step = _bundle.core("native_step")
-machine_interface = _bundle.core("machine")
+arm_pid = _bundle.core("components.arm_pid")
+native_step = _bundle.core("components.native_step")
+machine_interface = _bundle.core("parsers.machine")
 
 _INPUTS = machine_interface.PID_INPUTS  # name -> (unit, description)
 
@@ -39,9 +39,9 @@ class SsmmArmPid(SsmmSlave):
     +-torque_limit, with conditional-integration anti-windup. initial_torque presets the
     integral so that the controller starts holding that torque (bumpless start against gravity).
     The default dead time 2 s is calibrated on the arm sag of thesis fig. 4.14 and keeps the loop
-    on the rigid Cat 262C arm stable (0.1 s is not): see ssmm_core.arm_pid. The parameters'
+    on the rigid Cat 262C arm stable (0.1 s is not): see ssmm_core.components.arm_pid. The parameters'
     defaults are those of arm joint 1 of the machine the FMU was built for (its file's [arm] and
-    [arm_pid], ``ssmm_core.machine.Machine.pid_ports``); the system sets each joint's.
+    [arm_pid], ``ssmm_core.parsers.machine.Machine.pid_ports``); the system sets each joint's.
     """
 
     description = "SSMM arm joint PID controller (thesis §3.2.3, eq. 3.2)"

@@ -1,6 +1,6 @@
 """FMU: hydrostatic drivetrain of the SSMM (joystick and wheel speeds -> the wheel torques).
 
-Thin pythonfmu wrapper: all computation is ``ssmm_core.drivetrain``. The String parameter
+Thin pythonfmu wrapper: all computation is ``ssmm_core.components.drivetrain``. The String parameter
 ``model`` selects ``hydrostatic`` (default: speed-controlled motors, ramped speed command,
 torque limit; it reads the wheel rates) or ``torque`` (the thesis's joystick torque map and torque
 ramp; the wheel rates are not used). Built by ``ssmm build``, which bundles
@@ -9,7 +9,7 @@ declared where it is registered (``SsmmSlave.add``). Safe FMI calls, checked ste
 state come from ``_slave_base.SsmmSlave``: invalid parameters are reported at initialisation
 and every step is then refused; a non-finite input or step size discards the step (state kept).
 Every variable is a port of the machine's interface object
-(``ssmm_core.machine.Machine.drivetrain_ports``) of the machine file the FMU was built for
+(``ssmm_core.parsers.machine.Machine.drivetrain_ports``) of the machine file the FMU was built for
 (``resources/ssmm_machine.toml``): one wheel rate in and one torque out per wheel, each side's
 motor driving the wheels its ``[wheels] sides`` assigns it.
 """
@@ -24,9 +24,9 @@ SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, String  # noqa: E402
 
-drivetrain = _bundle.core("drivetrain")
-native_step = _bundle.core("native_step")
-machine_interface = _bundle.core("machine")
+drivetrain = _bundle.core("components.drivetrain")
+native_step = _bundle.core("components.native_step")
+machine_interface = _bundle.core("parsers.machine")
 
 
 class SsmmDrivetrain(SsmmSlave):

@@ -1,10 +1,10 @@
 """FMU: the SSMM plant (thesis ch. 2-3): floating-base ABA, compliant terrain contact, fixed-step integration.
 
-Thin pythonfmu wrapper around ``ssmm_core.plant``: inputs are the wheel and arm torques and the
+Thin pythonfmu wrapper around ``ssmm_core.components.plant``: inputs are the wheel and arm torques and the
 terrain plane, parameters configure the machine, outputs are those of
-``ssmm_core.plant.output_table`` (evaluated at the end of each step: no direct feedthrough
+``ssmm_core.components.plant.output_table`` (evaluated at the end of each step: no direct feedthrough
 except the contact forces' on the terrain inputs). Every variable is a port of the machine's
-interface object (``ssmm_core.machine.Machine.plant_ports``) of the machine file the FMU was
+interface object (``ssmm_core.parsers.machine.Machine.plant_ports``) of the machine file the FMU was
 built for (``resources/ssmm_machine.toml``, written by ``ssmm build --machine``).
 The plant integrates internally with fixed steps of ``internal_step`` (semi-implicit Euler, the
 default, or RK4: parameter ``integrator``; a communication step that is not a multiple is split into
@@ -23,11 +23,11 @@ import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 from pythonfmu.enums import Fmi2Status  # noqa: E402
 
-plant = _bundle.core("plant")
-Terrain = _bundle.core("contact").Terrain
-machine_interface = _bundle.core("machine")
-_simulator = _bundle.core("simulator")
-native_step = _bundle.core("native_step")
+plant = _bundle.core("components.plant")
+Terrain = _bundle.core("engine.contact").Terrain
+machine_interface = _bundle.core("parsers.machine")
+_simulator = _bundle.core("engine.simulator")
+native_step = _bundle.core("components.native_step")
 SimulationError = _simulator.SimulationError
 
 _TERRAIN = list(machine_interface.TERRAIN_INPUTS)
@@ -72,12 +72,14 @@ class SsmmDynamics(SsmmSlave):
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):
-        p = plant.parameters_from_values(self.values, self._model, self.machine.path)
+        p = plant.parameters_from_values(self.values, self._model)
         self._terrain_file = plant.terrain_from_values(self.values)
-        # the start is solved here, at fmi2ExitInitializationMode, on the terrain given by then
-        # (terrain or terrain_file, else the terrain inputs' values), before the compiled step
-        # is bound to the simulator's state
-        sim, start = plant.build_plant(p, self._terrain_file or self._input_terrain())
+        # the start is the host's (start_state, solved once before the run) or solved here, at
+        # fmi2ExitInitializationMode, on the terrain given by then (terrain or terrain_file, else
+        # the terrain inputs' values), before the compiled step is bound to the simulator's state
+        sim, start = plant.build_plant(p, self.machine.plant_machine(self.values),
+                                       self._terrain_file or self._input_terrain(),
+                                       plant.parse_start_state(self.values.get("start_state", "")))
         self.start = start
         if start is not None and not start.found:
             self.log(f"{self.instance_name}: {start.message}", Fmi2Status.warning)

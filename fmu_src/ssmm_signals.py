@@ -1,6 +1,6 @@
 """FMU: the scenario's signals (joystick, arm reference, terrain plane) for a self-contained system.
 
-Thin pythonfmu wrapper around ``ssmm_core.signals``: the String parameter ``signals`` holds every
+Thin pythonfmu wrapper around ``ssmm_core.components.signals``: the String parameter ``signals`` holds every
 signal as breakpoints (JSON ``{"joystick.linear": [[t, value], ...], ...}``, linear in between,
 constant outside); the outputs play them. An exported SSP (``ssmm export-ssp``) wires these
 outputs to the drivetrain, the PID and the plant, so the archive has no inputs left at the
@@ -18,8 +18,8 @@ SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
 from pythonfmu import Fmi2Causality, String  # noqa: E402
 
-signals = _bundle.core("signals")
-native_step = _bundle.core("native_step")
+signals = _bundle.core("components.signals")
+native_step = _bundle.core("components.native_step")
 
 _OUTPUTS = {  # name -> (unit, start, description)
     "joystick.accelerator": ("1", 0.0, "Accelerator (throttle) of the joystick, 0..1"),

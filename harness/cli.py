@@ -34,7 +34,7 @@ DEFAULT_RESULTS = Path("results")
 def _machine(args):
     """The machine of ``--machine`` (a shipped name or a TOML file; None: the default), checked:
     ScenarioError (exit 2) naming the flag or the file and line."""
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     try:
         return machines.load(getattr(args, "machine", None))
@@ -71,7 +71,7 @@ def cmd_build(args):
 
 
 def cmd_machines(args):
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     print(f"{'name':18s} {'wheels':>6s} {'per side':>8s} {'arm joints':>10s} {'mass (kg)':>10s}  description")
     for key in machines.shipped():
@@ -427,8 +427,8 @@ def parser():
             ("calibrate", "harness.studies.calibrate", "scan the open parameters against the validation rows (ssmm_core alone)"),
             ("bench", "harness.studies.bench", "time the three-FMU co-simulation against ssmm_core alone"),
             ("bench-start", "harness.studies.cold_start", "time the FMUs' first start in fmusim, cold and warm"),
-            ("bench-core", "ssmm_core.bench", "time the physics core (derivative, aba, real-time factor; --peers)"),
-            ("bench-symbolic", "ssmm_core.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.symbolic)")):
+            ("bench-core", "ssmm_core.tools.bench", "time the physics core (derivative, aba, real-time factor; --peers)"),
+            ("bench-symbolic", "ssmm_core.tools.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.tools.symbolic)")):
         c = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0",
                            description=f"{text[0].upper()}{text[1:]}: the arguments go to {module} "
                            f"(ssmm {name} --help lists them).")

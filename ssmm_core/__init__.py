@@ -10,13 +10,13 @@ Pinocchio's (a Model, a Data made once per model, then the algorithms on both)::
 * :func:`load_machine` — the Model of a machine file (a shipped name or a path);
 * :class:`Data` — the workspace of one model;
 * :func:`aba`, :func:`rnea`, :func:`crba`, :func:`kinematics` — forward and inverse dynamics,
-  joint-space inertia matrix, body poses (:mod:`ssmm_core.dynamics`);
+  joint-space inertia matrix, body poses (:mod:`ssmm_core.engine.dynamics`);
 * :func:`contact_forces` and :class:`Terrain` — the compliant ground contact
-  (:mod:`ssmm_core.contact`);
-* :class:`Simulator` — the integrated state (:mod:`ssmm_core.simulator`).
+  (:mod:`ssmm_core.engine.contact`);
+* :class:`Simulator` — the integrated state (:mod:`ssmm_core.engine.simulator`).
 
 All compiled (:mod:`ssmm_core.kernels`); the numpy references of the same algorithms, for
-tests, are :mod:`ssmm_core.reference`. The names are imported on first use, so that
+tests, are :mod:`ssmm_core.engine.reference`. The names are imported on first use, so that
 ``import ssmm_core.<module>`` of a module that needs no kernels (the drivetrain, the arm PID)
 does not import them.
 """
@@ -26,10 +26,11 @@ import importlib
 
 #: public name -> the module that defines it
 _EXPORTS = {
-    "Model": "model", "load_machine": "model",
-    "Data": "dynamics", "aba": "dynamics", "rnea": "dynamics", "crba": "dynamics", "kinematics": "dynamics",
-    "Terrain": "contact", "ContactState": "contact", "contact_forces": "contact",
-    "Simulator": "simulator",
+    "Model": "engine.model", "load_machine": "parsers.machine",
+    "Data": "engine.dynamics", "aba": "engine.dynamics", "rnea": "engine.dynamics", "crba": "engine.dynamics",
+    "kinematics": "engine.dynamics",
+    "Terrain": "engine.contact", "ContactState": "engine.contact", "contact_forces": "engine.contact",
+    "Simulator": "engine.simulator",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,7 +1,7 @@
 """Shared fixtures: models are built once per session (they are immutable)."""
 import pytest
 
-from ssmm_core import model as M
+from ssmm_core.engine import model as M
 
 
 @pytest.fixture(scope="session")

@@ -1,8 +1,8 @@
 """Small models and random states the physics tests share (a plain module: tests import it)."""
 import numpy as np
 
-from ssmm_core import model as M
-from ssmm_core.spatial import mcI
+from ssmm_core.engine import model as M
+from ssmm_core.engine.spatial import mcI
 
 
 def random_state(model, rng, scale=1.0):

@@ -13,10 +13,10 @@ import pytest
 from harness.results import animate, plots, report
 from harness import cli
 from harness.cosim.core_run import run_core
-from ssmm_core.contact import terrain_text
+from ssmm_core.engine.contact import terrain_text
 from harness.scenarios import load_scenario
-from ssmm_core import reference, spatial
-from ssmm_core.model import _quat_from_rpy, cat262c, load_parameters
+from ssmm_core.engine import reference, spatial
+from ssmm_core.engine.model import _quat_from_rpy, cat262c, load_parameters
 
 PARAMS = load_parameters()
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
@@ -220,7 +220,7 @@ def _probe(page, options, tmp_path, budget_ms=VIRTUAL_TIME_MS):
 
 def _yellow_parts_world(run_dir, t):
     """World points (n, 3) outlining the yellow parts (base box, arm cylinder) at the record
-    nearest t, by the numpy reference kinematics (ssmm_core.reference.link_transforms)."""
+    nearest t, by the numpy reference kinematics (ssmm_core.engine.reference.link_transforms)."""
     run = plots.load_run(run_dir)
     i = int(np.argmin(np.abs(run["time"] - t)))
     model = cat262c()
@@ -314,7 +314,7 @@ def test_other_machines_are_drawn_from_their_files(name, tmp_path):
     the recorded base pose, one tyre per wheel and one link per arm joint of the file, and the
     scene's per-point forces (recomputed from the recorded state) summing to each wheel's
     recorded normal force and, at rest, to the machine's weight. The page embeds every body."""
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     m = machines.load(name)
     sc = load_scenario("straight", name)

@@ -1,10 +1,10 @@
-"""Arm PID of thesis §3.2.3 (ssmm_core.arm_pid): gains, control law, holding the arm, anti-windup."""
+"""Arm PID of thesis §3.2.3 (ssmm_core.components.arm_pid): gains, control law, holding the arm, anti-windup."""
 import math
 
 import numpy as np
 import pytest
 
-from ssmm_core import arm_pid
+from ssmm_core.components import arm_pid
 
 G = 9.81
 L, M = 3.3, 1034.0
@@ -25,8 +25,8 @@ def test_thesis_gains_formula():
 def test_default_dead_time_is_stable_on_the_rigid_arm(load_mass):
     # Routh for J s^3 + (Kd + c) s^2 + Kp s + Ki with c = 0: stable iff Kp T^2 > J; J of the arm
     # (and load) about its joint from the Cat 262C model, not from the PID module
-    from ssmm_core.model import cat262c
-    from ssmm_core.reference import mass_matrix
+    from ssmm_core.engine.model import cat262c
+    from ssmm_core.engine.reference import mass_matrix
     model = cat262c(load_mass=load_mass)
     arm = model.arm_bodies[0] - 1
     J = mass_matrix(model, model.q0)[6 + arm, 6 + arm]

@@ -1,7 +1,7 @@
 """The compiled arm PID (``_update``, ``_torque``) and its in-place entry points ``advance`` and
 ``output``: bit-identical to the pure-Python implementation it replaced, and the statuses.
 
-``ref_torque`` and ``ref_step`` below are that Python code (ssmm_core.arm_pid before it was
+``ref_torque`` and ``ref_step`` below are that Python code (ssmm_core.components.arm_pid before it was
 compiled, validation left out), kept as the reference: the comparisons guard against change only
 (the control law itself is tested in test_arm_pid.py). Bit-identical means the same bytes.
 ``python tests/test_arm_pid_kernel.py`` prints µs per call of the reference and the new entry points.
@@ -12,10 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from ssmm_core import arm_pid, kernels
+from ssmm_core import kernels
 
 
 # ---- the reference: the Python implementation before the kernels ------------------------------
+from ssmm_core.components import arm_pid
 def ref_unclipped(pid, integral, q_ref, q, qd):
     e = q_ref - q
     return e, pid.Kp * e - (pid.Kd + pid.c) * qd + pid.Ki * integral

@@ -56,7 +56,7 @@ FILE_CASES = {
     "nan duration": ("duration = nan\n", 1, "duration must be finite"),
     "infinite step": ('duration = 5\nstep = inf\n', 2, "step must be finite"),
     "step longer than the duration": ('duration = "2 s"\nstep = "3 s"\n', 2, "at most the duration"),
-    # the plant's own limit (ssmm_core.simulator): refused before running, not when the plant starts
+    # the plant's own limit (ssmm_core.engine.simulator): refused before running, not when the plant starts
     "plant internal step above its limit": (GOOD + '[plant]\ninternal_step = "6 ms"\n', 7,
                                             "plant.internal_step: internal step h = 0.006 s is too large"),
     "internal step above the limit of a soft ground": (

@@ -3,12 +3,13 @@ import numpy as np
 import pytest
 
 from model_helpers import block_model, free_model
-from ssmm_core import Data, contact_forces, equilibrium, reference, simulator
-from ssmm_core.contact import Terrain, check_plane
-from ssmm_core import contact_laws
+from ssmm_core import Data, contact_forces
+from ssmm_core.engine import equilibrium, reference, simulator
+from ssmm_core.engine.contact import Terrain, check_plane
+from ssmm_core.engine import contact_laws
 from ssmm_core.kernels import laws
-from ssmm_core.model import ContactParams, cat262c
-from ssmm_core.spatial import quat_from_axis_angle, rq
+from ssmm_core.engine.model import ContactParams, cat262c
+from ssmm_core.engine.spatial import quat_from_axis_angle, rq
 
 K, D, MU = 1e6, 1000.0, 0.8
 
@@ -155,7 +156,7 @@ def test_each_law_has_its_branch_in_the_kernel():
 
 @pytest.mark.parametrize("law", list(LAW_CONTACTS))
 def test_kernel_matches_the_numpy_reference_law(law):
-    """The compiled contact against ssmm_core.reference.point_contact (written from the laws'
+    """The compiled contact against ssmm_core.engine.reference.point_contact (written from the laws'
     equations) on a block tilted over a slope: free, sticking and slipping points."""
     contact = LAW_CONTACTS[law]
     block = block_model(contact=contact)

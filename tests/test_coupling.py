@@ -1,5 +1,5 @@
 """The drive-plant coupling of docs/coupling.md: the real drivetrain kernel
-(``ssmm_core.drivetrain.HydrostaticDrive``) coupled, as the co-simulation master couples it, to an
+(``ssmm_core.components.drivetrain.HydrostaticDrive``) coupled, as the co-simulation master couples it, to an
 independent linear model of the wheels (each wheel ``J dw/dt = T - c w - k theta - g w``,
 integrated exactly over each communication step with the torques held).
 
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from ssmm_core import drivetrain
+from ssmm_core.components import drivetrain
 
 STEPS_MS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 #: wheels as the coupling sees them: (ground stiffness k, N m/rad; ground damping g, N m s/rad)
@@ -149,7 +149,7 @@ def test_arm_pid_sampled_loop_bound():
     """Analytic: the rate feedback Kd alone has the sampled bound h_max(Kd) (0.23 s unloaded),
     checked on the ArmPid kernel at 0.9 and 1.1 of it; numerical: the thesis PID (T = 2 s) is
     stable at every step of 0.1-20 ms with a wide margin and not at 0.3 s."""
-    from ssmm_core.arm_pid import ArmPid
+    from ssmm_core.components.arm_pid import ArmPid
 
     thesis = ArmPid.from_thesis(torque_limit=math.inf)
     rate_only = ArmPid(0.0, thesis.Kd, 0.0, torque_limit=math.inf)

@@ -82,7 +82,7 @@ def test_torques_csv_holds_plant_inputs():
     """examples/torques.csv: "time" first, then inputs of the plant FMU, times increasing."""
     import csv
 
-    from ssmm_core import machine
+    from ssmm_core.parsers import machine
 
     _TORQUES = machine.load(None).plant_torque_inputs()  # the default machine's plant FMU's
     with open(REPO / "examples" / "torques.csv", encoding="utf-8", newline="") as fh:

@@ -1,10 +1,10 @@
-"""Joystick map and torque ramp (ssmm_core.drivetrain) against the reference facts of docs/conventions.md."""
+"""Joystick map and torque ramp (ssmm_core.components.drivetrain) against the reference facts of docs/conventions.md."""
 import math
 
 import numpy as np
 import pytest
 
-from ssmm_core import drivetrain as dt
+from ssmm_core.components import drivetrain as dt
 
 TMAX = 1976.4
 

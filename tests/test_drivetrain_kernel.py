@@ -1,7 +1,7 @@
 """The compiled drivetrain step (``_torque_step``, ``_hydro_step``) and its in-place entry point
 ``advance``: bit-identical to the pure-Python implementation it replaced, and the statuses.
 
-The ``ref_*`` functions below are that Python code (ssmm_core.drivetrain before it was compiled,
+The ``ref_*`` functions below are that Python code (ssmm_core.components.drivetrain before it was compiled,
 validation left out), kept as the reference: the comparisons guard against change only (the
 physics itself is tested in test_drivetrain.py and test_fidelity.py). Bit-identical means the
 same bytes (``tobytes``), so a signed zero or a reordered sum would fail. ``python
@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from ssmm_core import drivetrain as dt
+from ssmm_core.components import drivetrain as dt
 from ssmm_core import kernels
 
 

@@ -11,7 +11,8 @@ from numba import njit
 
 from harness import scenarios
 from harness.scenarios import ScenarioError, load_scenario
-from ssmm_core import drivetrain, machine, native_step
+from ssmm_core.components import drivetrain, native_step
+from ssmm_core.parsers import machine
 
 STEP = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_void_p, ctypes.c_double, ctypes.c_double)
 

@@ -5,10 +5,10 @@ import pytest
 
 from model_helpers import free_model, random_state
 import ssmm_core
-from ssmm_core import dynamics as dyn
-from ssmm_core import reference
-from ssmm_core import spatial as sp
-from ssmm_core import simulator
+from ssmm_core.engine import dynamics as dyn
+from ssmm_core.engine import reference
+from ssmm_core.engine import spatial as sp
+from ssmm_core.engine import simulator
 
 MACHINES = ["cat", "three_link"]
 
@@ -21,7 +21,7 @@ def machine(request):
 def _with_pinocchio(machine):
     """(pinocchio, interop, its model and data, our Data) for one machine; skips without it."""
     pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
+    from ssmm_core.tools import interop
 
     pm = interop.to_pinocchio(machine)
     return pin, interop, pm, pm.createData(), dyn.Data(machine)
@@ -35,7 +35,7 @@ def _aba(machine, data, x, q, qd, tau, fext):
 @pytest.mark.parametrize("with_forces", [False, True])
 def test_aba_and_reference_rnea_round_trip(machine, with_forces):
     """Cross-check between two algorithms and two implementations: the compiled ABA's
-    accelerations, fed to the numpy reference RNEA (ssmm_core.reference.inverse_dynamics),
+    accelerations, fed to the numpy reference RNEA (ssmm_core.engine.reference.inverse_dynamics),
     give back the torques and no base force."""
     data = ssmm_core.Data(machine)
     rng = np.random.default_rng(11)
@@ -52,7 +52,7 @@ def test_aba_and_reference_rnea_round_trip(machine, with_forces):
 
 @pytest.mark.parametrize("with_forces", [False, True])
 def test_aba_matches_the_numpy_reference(machine, with_forces):
-    """Independent reference: the public aba against ssmm_core.reference.forward_dynamics, the
+    """Independent reference: the public aba against ssmm_core.engine.reference.forward_dynamics, the
     dense solve H [a_base; qdd] = [0; tau] - C of the numpy CRBA and RNEA (another algorithm,
     another implementation); H symmetric positive definite."""
     data = ssmm_core.Data(machine)
@@ -316,7 +316,7 @@ def test_model_data_contact_forces_reuse_data(cat):
     """contact_forces(model, data, ...) with one Data reused gives each state's own forces (a
     fresh Data's), and aba driven by its f_ext gives the accelerations of the simulator's
     compiled derivative (another code path: the integrators' kernel) on a machine in contact."""
-    from ssmm_core.contact import Terrain, contact_forces
+    from ssmm_core.engine.contact import Terrain, contact_forces
 
     data = dyn.Data(cat)
     sim = simulator.Simulator(cat, Terrain.flat(), h=1e-3)

@@ -20,10 +20,12 @@ from harness.cosim import core_run, experiment
 from harness.cosim.core_run import run_core
 from harness.results import plots
 from harness.scenarios import load_scenario
-from ssmm_core import equilibrium, plant
-from ssmm_core.contact import Terrain
-from ssmm_core.model import ContactParams, cat262c, load_parameters
-from ssmm_core.simulator import Simulator
+from ssmm_core.engine import equilibrium
+from ssmm_core.components import plant
+from ssmm_core.engine.contact import Terrain
+from ssmm_core.engine.model import ContactParams, cat262c, load_parameters
+from ssmm_core.engine.simulator import Simulator
+from ssmm_core.parsers import machine as machines
 
 MODEL = cat262c()
 G = 9.81
@@ -157,13 +159,13 @@ def test_no_equilibrium_beyond_the_limits():
 def test_start_modes_and_the_thesis_script_drop():
     """The default start is the equilibrium; start = "given" (the thesis-script configuration)
     keeps the script's initial condition, z = 0.95 m with undeflected tyres."""
-    y, start = plant.initial_conditions(plant.PlantParameters(), MODEL)
+    y, start = plant.initial_conditions(plant.PlantParameters(), MODEL, machines.load("cat262c"))
     assert start is not None and start.found and y[6] == pytest.approx(start.pose["z"])
-    y, start = plant.initial_conditions(plant.PlantParameters(start="given"), MODEL)
+    y, start = plant.initial_conditions(plant.PlantParameters(start="given"), MODEL, machines.load("cat262c"))
     assert start is None and y[6] == 0.95
     assert experiment.CONFIGURATIONS["thesis-script"]["plant"]["start"] == "given"
     with pytest.raises(ValueError, match="start must be one of"):
-        plant.start_mode(plant.PlantParameters(start="dropped"))
+        plant.start_mode(plant.PlantParameters(start="dropped"), machines.load("cat262c"))
 
 
 def test_start_keys_reach_the_plant(tmp_path):

@@ -14,8 +14,8 @@ import pytest
 
 from harness.cosim.core_run import run_core
 from harness.scenarios import load_scenario
-from ssmm_core import drivetrain
-from ssmm_core.model import cat262c, load_parameters
+from ssmm_core.components import drivetrain
+from ssmm_core.engine.model import cat262c, load_parameters
 
 STEP_SCENARIO = """
 duration = "{duration} s"

@@ -19,7 +19,7 @@ from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_helpers import Instance, fmus  # noqa: E402,F401 (fixture)
 from harness.fmu import build  # noqa: E402
-from ssmm_core import arm_pid, drivetrain  # noqa: E402
+from ssmm_core.components import arm_pid, drivetrain  # noqa: E402
 
 TMAX = 1976.4
 UP, DOWN = TMAX / 0.2, TMAX / 0.1
@@ -49,8 +49,8 @@ def test_model_description_complete(fmus):
         with zipfile.ZipFile(fmus[key]["path"]) as zf:
             names = set(zf.namelist())
             assert "documentation/index.html" in names
-            assert "resources/ssmm_core/drivetrain.py" in names
-            assert "resources/ssmm_core/arm_pid.py" in names
+            assert "resources/ssmm_core/components/drivetrain.py" in names
+            assert "resources/ssmm_core/components/arm_pid.py" in names
             assert not any(n.endswith(".pyc") for n in names)  # compiled code: numba's, shipped by the build
             assert all(n.startswith("resources/ssmm_compiled/") for n in names if n.endswith((".nbi", ".nbc")))
             assert "resources/ssmm_compiled/ssmm_compiled.json" in names
@@ -146,7 +146,7 @@ def test_both_fmus_and_two_instances_side_by_side(fmus):
 
 def test_hydrostatic_drivetrain_fmu_matches_core(fmus):
     """The default (hydrostatic) model: the FMU's torques after each step equal those of
-    ssmm_core.drivetrain.HydrostaticDrive fed the same joystick and wheel rates (self-consistency:
+    ssmm_core.components.drivetrain.HydrostaticDrive fed the same joystick and wheel rates (self-consistency:
     one code path with and without FMI); the outputs are the state after the step (no direct
     feedthrough: setting the rates changes nothing until the next step)."""
     inst = Instance(fmus["drivetrain"], "drive_hydro")

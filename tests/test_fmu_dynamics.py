@@ -17,8 +17,10 @@ from fmpy import simulate_fmu  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_helpers import Instance, fmus  # noqa: E402,F401 (fixture)
-from ssmm_core import plant, reference  # noqa: E402
-from ssmm_core.model import cat262c  # noqa: E402
+from ssmm_core.components import plant  # noqa: E402
+from ssmm_core.engine import reference
+from ssmm_core.engine.model import cat262c  # noqa: E402
+from ssmm_core.parsers import machine as machines
 
 MODEL = cat262c()
 WEIGHT = MODEL.total_mass * 9.81
@@ -79,7 +81,7 @@ def test_outputs_equal_a_direct_core_run(fmus):
     _drive(inst, 300)
     got = inst.get(*REAL_OUTPUTS)
     inst.close()
-    sim = plant.build_simulator(plant.PlantParameters(load_mass=400.0, mu=0.7))
+    sim = plant.build_simulator(plant.PlantParameters(load_mass=400.0, mu=0.7), machines.load("cat262c"))
     for _ in range(300):
         sim.advance(1e-3, [900.0, 900.0, 400.0, 400.0, ARM_HOLD])
     expected = plant.plant_outputs(sim)
@@ -96,7 +98,7 @@ def test_contact_law_parameter_selects_the_law(fmus):
     _drive(inst, 300)
     got = inst.get(*REAL_OUTPUTS)
     inst.close()
-    sim = plant.build_simulator(plant.PlantParameters(contact_law="kelvin_voigt", K=3e5, D=300.0))
+    sim = plant.build_simulator(plant.PlantParameters(contact_law="kelvin_voigt", K=3e5, D=300.0), machines.load("cat262c"))
     assert sim.model.contact.law == "kelvin_voigt" and sim.model.contact.Kt == 3e5
     for _ in range(300):
         sim.advance(1e-3, [900.0, 900.0, 400.0, 400.0, ARM_HOLD])

@@ -124,7 +124,7 @@ def test_reset_registers_the_new_slave(fmus, monkeypatch):
 def test_pid_torque_and_step_without_python(fmus, monkeypatch):
     """The torque has direct feedthrough: read after its inputs were set, it is recomputed by the
     compiled output update; the step is compiled too. Both agree with ssmm_core's ArmPid."""
-    from ssmm_core import arm_pid
+    from ssmm_core.components import arm_pid
 
     inst = Instance(fmus["pid"], "pid_fast", params={"initial_torque": 1000.0})
     count = _Counter(monkeypatch, _slave_class(fmus["pid"], "SsmmArmPid"),
@@ -146,7 +146,7 @@ def test_pid_torque_and_step_without_python(fmus, monkeypatch):
 
 
 def test_drivetrain_steps_without_python(fmus, monkeypatch):
-    from ssmm_core import drivetrain
+    from ssmm_core.components import drivetrain
 
     inst = Instance(fmus["drivetrain"], "drive_fast")
     count = _Counter(monkeypatch, _slave_class(fmus["drivetrain"], "SsmmDrivetrain"), ["step", "get_real", "set_real"])
@@ -204,11 +204,12 @@ def test_each_integrator_steps_compiled_as_the_core_steps(fmus, monkeypatch, int
     (a wrong integrator's step would differ from the first step on)."""
     import numpy as np
 
-    from ssmm_core import plant
+    from ssmm_core.components import plant
+    from ssmm_core.parsers import machine as machines
 
     inst = Instance(fmus["dynamics"], f"plant_{integrator}", strings={"integrator": integrator})
     count = _Counter(monkeypatch, _slave_class(fmus["dynamics"], "SsmmDynamics"), ["step"])
-    sim = plant.build_simulator(plant.PlantParameters(integrator=integrator))
+    sim = plant.build_simulator(plant.PlantParameters(integrator=integrator), machines.load("cat262c"))
     tau = [900.0, 900.0, 400.0, 400.0, 0.0]
     for name, value in zip(TORQUES, tau):
         inst.set(name, value)

@@ -198,7 +198,7 @@ def test_host_ssmm_core_does_not_replace_the_bundled_one(fmus, tmp_path):  # noq
         (stub / name).write_text(text, encoding="utf-8")
     script = textwrap.dedent(f"""
         import sys
-        import ssmm_core, ssmm_core.drivetrain
+        import ssmm_core, ssmm_core.components.drivetrain
         assert ssmm_core.STUB
         from fmpy import simulate_fmu
         d = simulate_fmu({str(fmus["drivetrain"]["path"])!r}, stop_time=0.1, output_interval=0.01,

@@ -14,7 +14,7 @@ from harness.cosim.master import RunError  # noqa: E402
 from harness.scenarios import ScenarioError, list_scenarios, load_scenario, set_value  # noqa: E402
 from harness.cosim.experiment import with_configuration  # noqa: E402
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
-from ssmm_core.contact import parse_terrain  # noqa: E402
+from ssmm_core.engine.contact import parse_terrain  # noqa: E402
 
 
 def test_shipped_scenarios_load():
@@ -123,7 +123,7 @@ def test_cli_help_and_list():
 
 def test_piecewise_terrain_scenario_runs_through_the_fmus(fmu_dir, tmp_path):
     """The step scenario passes its terrain to the plant as text (the String parameter
-    ``terrain``, one serialisation: ssmm_core.contact.terrain_text), no file."""
+    ``terrain``, one serialisation: ssmm_core.engine.contact.terrain_text), no file."""
     s = load_scenario("step")
     s.duration = 0.5
     res = experiment.run_scenario(s, tmp_path, fmu_dir, progress=False)

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmm_core import kernels, simulator, spatial
-from ssmm_core import model as M
-from ssmm_core.contact import Terrain
-from ssmm_core.dynamics import packed_tree
+from ssmm_core import kernels
+from ssmm_core.engine import simulator, spatial
+from ssmm_core.engine import model as M
+from ssmm_core.engine.contact import Terrain
+from ssmm_core.engine.dynamics import packed_tree
 from model_helpers import block_model, random_state
 
 RAMP = Terrain.piecewise(((0, 0, 1), 0.0), [((1.5, 6.0, -5.0, 5.0), (-np.sin(0.2), 0, np.cos(0.2)), -0.3),

@@ -26,7 +26,7 @@ from harness.cosim.experiment import run_scenario
 from harness.fmu import build
 from harness.scenarios import load_scenario
 from harness.studies import regress
-from ssmm_core import machine as machines
+from ssmm_core.parsers import machine as machines
 from test_ssp import SAMPLE, _band_failures, _libcosim_run
 
 MACHINES = ("six_wheel_loader", "husky_a200")

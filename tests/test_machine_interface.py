@@ -1,4 +1,4 @@
-"""A machine file is the whole machine: the interface object (``ssmm_core.machine.Machine``) of
+"""A machine file is the whole machine: the interface object (``ssmm_core.parsers.machine.Machine``) of
 each shipped machine, and of a synthetic six-wheel one, is the one source of the FMUs' model
 descriptions, the results.csv header and the outputs kernel's slots; machine-file errors name
 the file and line. The model descriptions are produced in this process the way pythonfmu does
@@ -19,8 +19,9 @@ from harness import cli  # noqa: E402
 from harness.cosim import master  # noqa: E402
 from harness.cosim.system import ssmm_system  # noqa: E402
 from harness.fmu import build  # noqa: E402
-from ssmm_core import drivetrain, machine as machines, plant  # noqa: E402
-from ssmm_core.simulator import Simulator  # noqa: E402
+from ssmm_core.components import drivetrain, plant  # noqa: E402
+from ssmm_core.parsers import machine as machines
+from ssmm_core.engine.simulator import Simulator  # noqa: E402
 
 SCRIPTS = {"plant": "ssmm_dynamics.py", "drivetrain": "ssmm_drivetrain.py", "pid": "ssmm_arm_pid.py"}
 
@@ -233,7 +234,7 @@ def test_contact_law_of_the_machine_file(tmp_path):
     # the plant's String parameter switches the law; the constants are that law's parameters
     values = {p.name: p.start for p in cat.plant_ports() if p.causality == "parameter"}
     values.update({"contact_law": "kelvin_voigt", "contact.kelvin_voigt.D": 400.0})
-    c = plant.build_model(plant.parameters_from_values(values, cat.model, cat.path)).contact
+    c = plant.build_model(plant.parameters_from_values(values, cat.model), cat).contact
     assert (c.law, c.K, c.D, c.mu) == ("kelvin_voigt", 2e5, 400.0, cat.model.contact.mu)
     path.write_text(_with_contact_law('law = "linear"\n'), encoding="utf-8")
     line = next(i for i, s in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if s.startswith("law ="))

@@ -19,11 +19,11 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from ssmm_core import dynamics as dyn
-from ssmm_core import equilibrium
-from ssmm_core.contact import Terrain, contact_forces
-from ssmm_core.model import from_parameters, load_parameters
-from ssmm_core.simulator import Simulator, StateLayout
+from ssmm_core.engine import dynamics as dyn
+from ssmm_core.engine import equilibrium
+from ssmm_core.engine.contact import Terrain, contact_forces
+from ssmm_core.engine.model import from_parameters, load_parameters
+from ssmm_core.engine.simulator import Simulator, StateLayout
 
 DATA = resources.files("ssmm_core").joinpath("data")
 FILES = ["cat262c.toml", "six_wheel_loader.toml", "husky_a200.toml"]
@@ -42,7 +42,7 @@ def _path(name):
 
 
 def _raw(name):
-    """The TOML as parsed here, independently of ssmm_core.model.load_parameters."""
+    """The TOML as parsed here, independently of ssmm_core.engine.model.load_parameters."""
     with open(_path(name), "rb") as fh:
         return tomllib.load(fh)
 
@@ -120,7 +120,7 @@ def test_new_schema_entries(name):
 # ------------------------------------------------------------------------------ ABA vs Pinocchio
 
 def _pinocchio_tree(raw, pin):
-    """A pinocchio.Model of the machine built from the raw TOML, not from ssmm_core.model: a
+    """A pinocchio.Model of the machine built from the raw TOML, not from ssmm_core.engine.model: a
     free-flyer base (uniform box inertia about its centre of mass), revolute-y wheels (solid
     cylinders: pin.Inertia.FromCylinder, axis turned from z to y) and the arm's revolute links
     (cylinders along x: axis turned from z to x, centre at l/2), with the file's placements (the

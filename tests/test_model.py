@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ssmm_core import model as M
+from ssmm_core.engine import model as M
 
 
 def test_cat262c_masses(cat):

@@ -1,4 +1,4 @@
-"""The MuJoCo model of the machine (ssmm_core.mujoco_model) is the same machine.
+"""The MuJoCo model of the machine (ssmm_core.tools.mujoco_model) is the same machine.
 
 MuJoCo is an independent implementation (its own dynamics and its own soft contact), so the
 static wheel loads at rest are an independent check of ours: on the left/right-symmetric
@@ -7,10 +7,10 @@ balance), whatever the contact law."""
 import numpy as np
 import pytest
 
-from ssmm_core import reference
-from ssmm_core import model as M
-from ssmm_core.mujoco_model import mjcf
-from ssmm_core.simulator import Simulator
+from ssmm_core.engine import reference
+from ssmm_core.engine import model as M
+from ssmm_core.tools.mujoco_model import mjcf
+from ssmm_core.engine.simulator import Simulator
 
 mujoco = pytest.importorskip("mujoco")
 

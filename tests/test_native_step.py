@@ -1,4 +1,4 @@
-"""ssmm_core.native_step: the C-callable steps give, bit for bit, what the Python API gives
+"""ssmm_core.components.native_step: the C-callable steps give, bit for bit, what the Python API gives
 (they run the same kernels: these tests guard the plumbing, the buffers and slots, not the
 physics, which test_simulator, test_drivetrain and test_arm_pid check), and refuse what they
 must, changing nothing."""
@@ -7,8 +7,9 @@ import ctypes
 import numpy as np
 import pytest
 
-from ssmm_core import arm_pid, drivetrain, native_step, plant
-from ssmm_core.model import cat262c
+from ssmm_core.components import arm_pid, drivetrain, native_step, plant
+from ssmm_core.engine.model import cat262c
+from ssmm_core.parsers import machine as machines
 
 pytestmark = pytest.mark.slow  # compiles the cfuncs on a cold cache
 
@@ -39,8 +40,8 @@ def _plant(sim):
 
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 def test_simulator_step_and_outputs_equal_the_python_api(integrator):
-    a = plant.build_simulator(plant.PlantParameters(integrator=integrator))
-    b = plant.build_simulator(plant.PlantParameters(integrator=integrator))
+    a = plant.build_simulator(plant.PlantParameters(integrator=integrator), machines.load("cat262c"))
+    b = plant.build_simulator(plant.PlantParameters(integrator=integrator), machines.load("cat262c"))
     reals, ctx, arrays, outputs, lazy = _plant(a)
     step = STEP(native_step.simulator_step(integrator).address)
     refresh = REFRESH(native_step.plant_outputs_refresh().address)
@@ -59,7 +60,7 @@ def test_simulator_step_and_outputs_equal_the_python_api(integrator):
 
 
 def test_simulator_step_refusals_change_nothing():
-    sim = plant.build_simulator(plant.PlantParameters())
+    sim = plant.build_simulator(plant.PlantParameters(), machines.load("cat262c"))
     reals, ctx, arrays, _, _ = _plant(sim)
     step = STEP(native_step.simulator_step(sim.integrator).address)
     y0 = sim.y.copy()
@@ -113,7 +114,7 @@ def test_drivetrain_step_equals_the_python_api(model):
 def test_signals_step_equals_signals_at():
     """Breakpoints with a jump (a repeated time), a single point, a ramp: np.interp compiled
     and in numpy agree at and between the breakpoints."""
-    from ssmm_core.signals import Signals
+    from ssmm_core.components.signals import Signals
 
     sig = Signals({"a": [[0, 0], [2, 0], [2, 1], [2.4, -0.5]], "b": [[0, 0.3]], "c": [[1, 1], [3, 5]]})
     reals, stale = np.zeros(5), np.zeros(1, dtype=np.int32)

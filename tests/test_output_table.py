@@ -1,4 +1,4 @@
-"""One plant output table (``ssmm_core.plant.output_table``) behind the plant FMU's model
+"""One plant output table (``ssmm_core.components.plant.output_table``) behind the plant FMU's model
 description, the results.csv header of a master run and the compiled output kernel.
 
 Kinds of check: the kernel tests are analytic (the expected values follow from the state set or
@@ -25,9 +25,11 @@ from harness.cosim import experiment, master  # noqa: E402
 from harness.results import read_csv  # noqa: E402
 from harness.scenarios import load_scenario  # noqa: E402
 from harness.cosim.system import ssmm_system  # noqa: E402
-from ssmm_core import machine as machines, model as core_model, plant, reference, units  # noqa: E402
-from ssmm_core.model import cat262c, three_link_arm_machine  # noqa: E402
-from ssmm_core.simulator import Simulator, initial_state  # noqa: E402
+from ssmm_core.parsers import machine as machines  # noqa: E402
+from ssmm_core.engine import model as core_model, reference, units
+from ssmm_core.components import plant
+from ssmm_core.engine.model import cat262c, three_link_arm_machine  # noqa: E402
+from ssmm_core.engine.simulator import Simulator, initial_state  # noqa: E402
 
 G = 9.81
 TABLE = plant.output_table(cat262c())
@@ -74,7 +76,7 @@ def test_results_csv_header_is_the_table(fmu_dir, tmp_path):  # noqa: F811
     """Consistency: a short three-FMU run's results.csv names its plant columns
     ``plant.<name>`` for each Real output of the table, in slot order; the reader gives the same
     names. The first row holds the initial base position: (0, 0) and the height of the
-    equilibrium on flat ground (ssmm_core.equilibrium, the default start)."""
+    equilibrium on flat ground (ssmm_core.engine.equilibrium, the default start)."""
     scenario = load_scenario("straight")
     scenario.duration = 0.05
     result = experiment.run_scenario(scenario, tmp_path, fmu_dir, progress=False)
@@ -84,7 +86,7 @@ def test_results_csv_header_is_the_table(fmu_dir, tmp_path):  # noqa: F811
     data = read_csv(result.csv)
     assert list(data.dtype.names) == header
     first = [data[f"plant.base.position.{a}"][0] for a in "xyz"]
-    from ssmm_core import equilibrium
+    from ssmm_core.engine import equilibrium
 
     assert first == pytest.approx([0.0, 0.0, equilibrium.solve(cat262c()).pose["z"]], abs=1e-12)
 
@@ -105,7 +107,7 @@ def test_kernel_slots_hold_the_state_they_name():
     slot named in the table holds what the state says (rotations by rotz(yaw) by hand)."""
     yaw, wz, vx = 0.7, 0.3, 2.0
     sim = plant.build_simulator(plant.PlantParameters(initial_position=(1.5, -2.0, 3.0),
-                                                      initial_rpy=(0.0, 0.0, yaw), start="given"))
+                                                      initial_rpy=(0.0, 0.0, yaw), start="given"), machines.load("cat262c"))
     t, y, terrain = sim.get_state()
     y = y.copy()
     y[sim.layout.omega] = (0.0, 0.0, wz)
@@ -135,7 +137,7 @@ def test_kernel_contact_slots_at_rest():
     settle in 1.5 s; the static equilibrium does not depend on D."""
     machine = cat262c()
     _, hold = reference.inverse_dynamics(machine, machine.x0, machine.q0, np.zeros(5), np.zeros(6), np.zeros(5))
-    sim = plant.build_simulator(plant.PlantParameters(D=6e4, arm_friction=1e6))
+    sim = plant.build_simulator(plant.PlantParameters(D=6e4, arm_friction=1e6), machines.load("cat262c"))
     for _ in range(1500):
         sim.advance(1e-3, [0.0, 0.0, 0.0, 0.0, float(hold[4])])
     out = _outputs_at(sim)

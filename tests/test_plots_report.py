@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from harness.results import plots, report
-from ssmm_core.model import cat262c
-from ssmm_core.plant import output_table
+from ssmm_core.engine.model import cat262c
+from ssmm_core.components.plant import output_table
 
 DT = 0.005
 G = 9.81

@@ -1,6 +1,6 @@
 """The public core API (``from ssmm_core import ...``, Pinocchio-shaped): what it exports, the
 machine loader, and the algorithms checked against each other and against the numpy references
-of ``ssmm_core.reference``. Each test says which kind of check it is: an independent reference
+of ``ssmm_core.engine.reference``. Each test says which kind of check it is: an independent reference
 (another algorithm or implementation) or self-consistency (identities between the public
 algorithms, which a shared error could satisfy)."""
 import subprocess
@@ -11,9 +11,9 @@ import pytest
 
 import ssmm_core
 from model_helpers import random_state
-from ssmm_core import (Data, Simulator, aba, contact_forces, crba, kernels, kinematics, load_machine, reference,
-                       rnea)
-from ssmm_core.model import cat262c, load_parameters
+from ssmm_core import Data, Simulator, aba, contact_forces, crba, kernels, kinematics, load_machine, rnea
+from ssmm_core.engine import reference
+from ssmm_core.engine.model import cat262c, load_parameters
 
 
 def test_public_names_resolve_and_do_not_collide_with_kernel_names():
@@ -23,13 +23,13 @@ def test_public_names_resolve_and_do_not_collide_with_kernel_names():
         assert getattr(ssmm_core, name) is not None
     kernel_names = {n for n in dir(kernels) if not n.startswith("_")} | set(kernels.__all__)
     assert not set(ssmm_core.__all__) & kernel_names
-    assert ssmm_core.aba.__module__ == "ssmm_core.dynamics"
-    assert ssmm_core.contact_forces.__module__ == "ssmm_core.contact"
+    assert ssmm_core.aba.__module__ == "ssmm_core.engine.dynamics"
+    assert ssmm_core.contact_forces.__module__ == "ssmm_core.engine.contact"
 
 
 def test_importing_a_module_without_kernels_does_not_import_them():
     """The exports are lazy: the drivetrain and arm PID FMUs import no dynamics kernels."""
-    code = ("import sys, ssmm_core, ssmm_core.drivetrain, ssmm_core.arm_pid; "
+    code = ("import sys, ssmm_core, ssmm_core.components.drivetrain, ssmm_core.components.arm_pid; "
             "print(any(m.startswith('ssmm_core.kernels') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -39,7 +39,7 @@ def test_load_machine_by_name_and_by_path(tmp_path):
     """load_machine("cat262c") and load_machine(<path of the same file>) build cat262c()."""
     ref = cat262c()
     path = tmp_path / "machine.toml"
-    path.write_bytes((ssmm_core.model.resources.files("ssmm_core") / "data/cat262c.toml").read_bytes())
+    path.write_bytes((ssmm_core.engine.model.resources.files("ssmm_core") / "data/cat262c.toml").read_bytes())
     for model in (load_machine("cat262c"), load_machine(path), load_machine(str(path))):
         assert model.name == ref.name and model.n_joints == ref.n_joints
         for field in ("parent", "inertia", "Xtree", "contact_points", "x0", "q0"):
@@ -52,12 +52,12 @@ def test_load_machine_by_name_and_by_path(tmp_path):
 
 def test_load_machine_builds_every_shipped_file():
     """Each data/<name>.toml loads by its name as from_parameters(load_parameters(path))."""
-    folder = ssmm_core.model.resources.files("ssmm_core") / "data"
+    folder = ssmm_core.engine.model.resources.files("ssmm_core") / "data"
     names = sorted(f.name[:-5] for f in folder.iterdir() if f.name.endswith(".toml"))
     assert "cat262c" in names
     for name in names:
         model = load_machine(name)
-        ref = ssmm_core.model.from_parameters(load_parameters(folder / f"{name}.toml"))
+        ref = ssmm_core.engine.model.from_parameters(load_parameters(folder / f"{name}.toml"))
         assert model.name == ref.name and np.array_equal(model.inertia, ref.inertia), name
 
 

@@ -3,10 +3,10 @@ bad input and blow-up handling."""
 import numpy as np
 import pytest
 
-from ssmm_core import model as M
-from ssmm_core import simulator
-from ssmm_core.contact import Terrain
-from ssmm_core.spatial import rq
+from ssmm_core.engine import model as M
+from ssmm_core.engine import simulator
+from ssmm_core.engine.contact import Terrain
+from ssmm_core.engine.spatial import rq
 
 G = 9.81
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ssmm_core import spatial as sp
+from ssmm_core.engine import spatial as sp
 
 
 @pytest.fixture
@@ -93,6 +93,6 @@ def test_mcI_is_momentum_of_a_point_mass(rng):
 
 
 def test_rpy_round_trip():
-    from ssmm_core.model import _quat_from_rpy
+    from ssmm_core.engine.model import _quat_from_rpy
     rpy = np.array([0.1, -0.2, 0.3])
     assert np.allclose(sp.rpy_from_E(sp.rq(_quat_from_rpy(rpy))), rpy)

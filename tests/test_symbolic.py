@@ -1,4 +1,4 @@
-"""ssmm_core.symbolic: SymPy spatial algebra and ABA against the numeric code and Pinocchio, the
+"""ssmm_core.tools.symbolic: SymPy spatial algebra and ABA against the numeric code and Pinocchio, the
 thesis's printed equations against their derivation, generated code against the numeric ABA."""
 import numpy as np
 import pytest
@@ -7,9 +7,9 @@ sp = pytest.importorskip("sympy")
 
 from model_helpers import random_state  # noqa: E402
 from ssmm_core import Data, aba  # noqa: E402
-from ssmm_core import model as M  # noqa: E402
-from ssmm_core import spatial as nsp  # noqa: E402
-from ssmm_core import symbolic as S  # noqa: E402
+from ssmm_core.engine import model as M  # noqa: E402
+from ssmm_core.engine import spatial as nsp  # noqa: E402
+from ssmm_core.tools import symbolic as S  # noqa: E402
 
 
 def _syms(name, n):
@@ -28,7 +28,7 @@ def _unit(rng, n=4):
 # ------------------------------------------------------------------------ spatial algebra
 
 def test_same_public_functions_as_numeric_module():
-    """Change-detector: every public function of ssmm_core.spatial has a symbolic twin."""
+    """Change-detector: every public function of ssmm_core.engine.spatial has a symbolic twin."""
     names = [n for n in dir(nsp) if not n.startswith("_") and callable(getattr(nsp, n)) and n != "annotations"]
     assert [n for n in names if not hasattr(S, n)] == []
 
@@ -59,7 +59,7 @@ def _cases(rng):
 
 def test_spatial_functions_match_numeric_at_random_numbers():
     """Independent reference: each symbolic function, evaluated at random numbers, equals its
-    numeric twin in ssmm_core.spatial (same argument order and convention) to 1e-12."""
+    numeric twin in ssmm_core.engine.spatial (same argument order and convention) to 1e-12."""
     rng = np.random.default_rng(21)
     for _ in range(3):
         cases, subs = _cases(rng)
@@ -99,7 +99,7 @@ def _random_parameters(model, rng):
 
 def _pinocchio_aba(model, x, q, qd, tau, fext):
     pin = pytest.importorskip("pinocchio")
-    from ssmm_core import interop
+    from ssmm_core.tools import interop
 
     pm = interop.to_pinocchio(model)
     q_pin, v_pin = interop.pinocchio_state(x, q, qd)

@@ -24,7 +24,7 @@
  * input) reads or writes that buffer here, without entering Python; every other call, and
  * every call before the registration or after fmi2Reset, goes through pythonfmu as before.
  * Once its model is built the slave may also register compiled code (ssmm_native_register,
- * from ssmm_core/native_step.py): fmi2DoStep then runs the model's step without Python, and a
+ * from ssmm_core/components/native_step.py): fmi2DoStep then runs the model's step without Python, and a
  * read of outputs waiting to be recomputed runs its compiled update; when either refuses
  * (nonzero: a non-finite input, say, with nothing changed), the call goes to Python, which does
  * the same work with the checks that say what is wrong.
@@ -91,7 +91,7 @@ typedef struct {
     size_t n_vr;          /* value references 0 .. n_vr - 1 are in the table */
 } fast_table;
 
-/* a compiled step and output update of the model (ssmm_core/native_step.py): 0 done, nonzero
+/* a compiled step and output update of the model (ssmm_core/components/native_step.py): 0 done, nonzero
  * refused with nothing changed (then the call goes through Python, which says why) */
 typedef int32_t (*native_step_fn)(int64_t *ctx, double t, double h);
 typedef int32_t (*native_refresh_fn)(int64_t *ctx);

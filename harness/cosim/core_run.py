@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import arm_pid, drivetrain, machine as machines, plant
-from ssmm_core.simulator import Simulator
+from ssmm_core.components import arm_pid, drivetrain, plant
+from ssmm_core.parsers import machine as machines
+from ssmm_core.engine.simulator import Simulator
 
 from harness.cosim.experiment import scenario_terrain, system_for
 from harness.cosim.system import System
@@ -48,8 +49,11 @@ def core_components(scenario: Scenario, contact_points=None, step=None, machine=
     with tempfile.TemporaryDirectory(prefix="ssmm_core_run_") as tmp:
         system = system_for(scenario, tmp, contact_points, step, m)
     values = {c.name: dict(c.parameters) for c in system.components}
-    params = plant.parameters_from_values(values["plant"], m.model, m.path)
-    sim, start = plant.build_plant(params, plant.terrain_from_values(values["plant"]) or scenario_terrain(scenario))
+    params = plant.parameters_from_values(values["plant"], m.model)
+    sim, start = plant.build_plant(params, m.plant_machine(values["plant"]),
+                                   plant.terrain_from_values(values["plant"]) or scenario_terrain(scenario),
+                                   plant.parse_start_state(values["plant"].get("start_state", "")))
+    start = system.start if start is None else start  # the host's solve, handed on
     drive = m.drivetrain(values["drivetrain"])
     pids = tuple(arm_pid.pid_from_parameters(values[m.pid_name(j)], m.pid_parameters(1)) for j in m.arm_joints)
     return CoreComponents(system, sim, m.plant_outputs_of(sim), drive, drive.initial_state(), *pids[0], start, pids)

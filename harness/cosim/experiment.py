@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import machine as machines, plant as plant_core, reference
-from ssmm_core.contact import Terrain, check_plane, terrain_text
+from ssmm_core.parsers import machine as machines
+from ssmm_core.components import plant as plant_core
+from ssmm_core.engine import reference
+from ssmm_core.engine.contact import Terrain, check_plane, terrain_text
 
 from harness.fmu import build
 from harness.cosim.master import RunResult, run_system
@@ -87,15 +89,16 @@ def scenario_terrain(scenario: Scenario) -> Terrain:
 
 
 def plant_start(plant_values: dict, terrain: Terrain, machine=None):
-    """The :class:`ssmm_core.equilibrium.Equilibrium` the plant FMU of ``machine`` with these
+    """The :class:`ssmm_core.engine.equilibrium.Equilibrium` the plant FMU of ``machine`` with these
     parameter values starts from on ``terrain`` (the same solve its initialisation runs), or
     None for start = "given"."""
     m = machines.load(machine)
-    p = plant_core.parameters_from_values(plant_values, m.model, m.path)
-    if plant_core.start_mode(p) == "given":
+    p = plant_core.parameters_from_values(plant_values, m.model)
+    runs = m.plant_machine(plant_values)
+    if plant_core.start_mode(p, runs) == "given":
         return None
-    model = plant_core.build_model(p)
-    return plant_core.initial_conditions(p, model, plant_core.terrain_from_values(plant_values) or terrain)[1]
+    model = plant_core.build_model(p, runs)
+    return plant_core.initial_conditions(p, model, runs, plant_core.terrain_from_values(plant_values) or terrain)[1]
 
 
 def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, machine=None) -> System:
@@ -140,13 +143,16 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
     drive = {} if start is None or not start.found else \
         {f"initial_torque[{k}]": float(t) for k, t in enumerate(start.wheel_torques, 1)}
     drive.update(scenario.drivetrain)
-    return ssmm_system(plant, drive, pids, step or scenario.step, m)
+    if start is not None:  # solved once, here: the plant FMU starts from it (and does not solve it again)
+        plant.setdefault("start_state", plant_core.format_start_state(start.y))
+    return dataclasses.replace(ssmm_system(plant, drive, pids, step or scenario.step, m), start=start)
 
 
 def note_start(out_dir, system: System, scenario: Scenario):
     """Add the run's start (``initial_state``: the equilibrium solved, or why there is none) to
     ``out_dir/run.json`` and say on stderr when no equilibrium exists."""
-    start = plant_start(dict(system.component("plant").parameters), scenario_terrain(scenario), system.machine)
+    start = system.start if system.start is not None else \
+        plant_start(dict(system.component("plant").parameters), scenario_terrain(scenario), system.machine)
     info = {"start": "given", "message": "the pose given, tyres undeflected (dropped onto the terrain)"} \
         if start is None else {"start": "equilibrium", **start.summary()}
     if start is not None and not start.found:

@@ -64,8 +64,8 @@ def _q(tag: str) -> str:
 
 # -- the self-contained system -----------------------------------------------------------------
 def scenario_signals(scenario):
-    """The scenario's system inputs as breakpoint signals (``ssmm_core.signals.Signals``)."""
-    from ssmm_core.signals import Signals
+    """The scenario's system inputs as breakpoint signals (``ssmm_core.components.signals.Signals``)."""
+    from ssmm_core.components.signals import Signals
 
     table = {f"joystick.{ch}": list(zip(*scenario.joystick[ch])) for ch in ("accelerator", "linear", "turn")}
     t0 = [0.0]

@@ -2,7 +2,7 @@
 
 One :class:`System` drives the fmpy master (:mod:`harness.cosim.master`) and is exported as an SSP
 archive (:mod:`harness.cosim.ssp`). :func:`ssmm_system` builds the thesis's system (fig. 3.3)
-for a machine (its interface object, ``ssmm_core.machine.Machine``: components, connections
+for a machine (its interface object, ``ssmm_core.parsers.machine.Machine``: components, connections
 and system inputs; the Cat 262C by default):
 
     joystick ──> drivetrain ──(n wheel torques)──> plant ──(n wheel rates)──> drivetrain
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ssmm_core import machine as machines
+from ssmm_core.parsers import machine as machines
 
 #: FMU file of each component kind (as written by ``ssmm build``)
 FMU_FILES = {"plant": "SsmmDynamics.fmu", "drivetrain": "SsmmDrivetrain.fmu", "pid": "SsmmArmPid.fmu",
@@ -48,6 +48,9 @@ class System:
     inputs: dict
     step: float = 1e-3
     machine: str = machines.DEFAULT  # the machine (Machine.ref: a shipped name or a file)
+    #: the plant's start as the host solved it (:class:`ssmm_core.engine.equilibrium.Equilibrium`;
+    #: None: not solved here, or start = "given"); its state is the plant's ``start_state``
+    start: object = dataclasses.field(default=None, compare=False, repr=False)
 
     def component(self, name) -> Component:
         for c in self.components:

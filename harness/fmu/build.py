@@ -60,7 +60,7 @@ def _cache_root() -> Path:
 
 
 def default_fmu_dir(machine=None) -> Path:
-    """Where the FMUs of ``machine`` (a name, a file, a ``ssmm_core.machine.Machine``; None:
+    """Where the FMUs of ``machine`` (a name, a file, a ``ssmm_core.parsers.machine.Machine``; None:
     the default Cat 262C) go by default: build/ of a checkout; for an installed package, a
     folder of the per-user cache per ssmm version (never inside the Python installation); the
     FMUs of another machine than the default in a subfolder named after its file
@@ -71,7 +71,7 @@ def default_fmu_dir(machine=None) -> Path:
         root = _cache_root() / "fmus" / _project_version()
     if machine is None:
         return root
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     m = machines.load(machine)
     return root if m.path == machines.resolve(None) else root / m.key
@@ -196,9 +196,9 @@ def _entry_script(tmp: Path, script: Path, cls, module_doc) -> tuple[Path, Path]
 def _stage(tmp: Path, script: Path, manifest: dict, machine=None) -> list[Path]:
     """Stage the project files of ``script``'s FMU for ``machine`` (None: the default) in
     ``tmp``: the bundled core and helpers and the machine file as ``ssmm_machine.toml`` (what
-    the FMU's variables are declared from, ``ssmm_core.machine.in_resources``); the manifest
+    the FMU's variables are declared from, ``ssmm_core.parsers.machine.in_resources``); the manifest
     gets the digest of the others (the manifest itself is not part of it) and the machine."""
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     m = machines.load(machine)
     core = tmp / "ssmm_core"
@@ -259,7 +259,7 @@ def outdated(fmu_dir, fmu_names, machine=None) -> dict:
 
 
 def _key(machine) -> str:
-    from ssmm_core import machine as machines
+    from ssmm_core.parsers import machine as machines
 
     return machines.load(machine).key
 

@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import dynamics, kernels
-from ssmm_core.contact import Terrain, load_terrain, parse_terrain
-from ssmm_core import machine as machines
-from ssmm_core.model import from_parameters
-from ssmm_core.plant import contact_from_values
+from ssmm_core import kernels
+from ssmm_core.engine import dynamics
+from ssmm_core.engine.contact import Terrain, load_terrain, parse_terrain
+from ssmm_core.parsers import machine as machines
+from ssmm_core.engine.model import from_parameters
+from ssmm_core.components.plant import contact_from_values
 
 from harness.results import plots
 from harness.cosim.master import Progress

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.results import read_csv
-from ssmm_core import machine as _machines
+from ssmm_core.parsers import machine as _machines
 
 P = "plant."  #: prefix of the plant outputs in results.csv
 #: contact points per wheel when run.json does not say: the default machine file's
@@ -53,11 +53,12 @@ def load_run(run_dir) -> dict:
 @lru_cache(maxsize=8)
 def machine(load_mass=0.0, ref=None) -> dict:
     """Geometry of a machine (``ref``: a shipped name or file, None: the default Cat 262C) from
-    its interface object (``ssmm_core.machine``): wheel joint positions in F1 (n, 3), wheel
+    its interface object (``ssmm_core.parsers.machine``): wheel joint positions in F1 (n, 3), wheel
     radius, total mass, g, weight, arm length and mass (first link), the wheel numbers
     ("wheels") and their names ("wheel_names", "front right"), and the results.csv prefix of the
     first arm joint ("arm": "arm[1]")."""
-    from ssmm_core import machine as machines, spatial
+    from ssmm_core.parsers import machine as machines
+    from ssmm_core.engine import spatial
 
     mach = machines.load(ref)
     m = mach.model_with(load_mass=load_mass)
@@ -83,8 +84,9 @@ def static_rear_front(arm_angle, load_mass=0.0, ref=None):
     simulation: the lever rule on the centres of mass (in F1) of the base and the arm (at
     ``arm_angle`` rad, with ``load_mass`` kg at its tip) between the front and rear wheel
     axles, plus each wheel's own weight on its axle."""
-    from ssmm_core import machine as machines, spatial
-    from ssmm_core.reference import link_transforms
+    from ssmm_core.parsers import machine as machines
+    from ssmm_core.engine import spatial
+    from ssmm_core.engine.reference import link_transforms
 
     m = machines.load(ref).model_with(load_mass=load_mass)
     q = m.q0.copy()

@@ -28,14 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core import drivetrain as _drivetrain, machine as _machines, units
-from ssmm_core.contact_laws import LAWS as CONTACT_LAWS
-from ssmm_core.model import CONTACT_LAYOUTS
-from ssmm_core.simulator import Simulator
+from ssmm_core.components import drivetrain as _drivetrain
+from ssmm_core.parsers import machine as _machines
+from ssmm_core.engine import units
+from ssmm_core.engine.contact_laws import LAWS as CONTACT_LAWS
+from ssmm_core.engine.model import CONTACT_LAYOUTS
+from ssmm_core.engine.simulator import Simulator
 
 SCENARIO_DIR = Path(str(resources.files("harness.scenarios")))
 
-#: unit name -> (SI unit, factor to SI): the registry's units (``ssmm_core.units``); "1" is not
+#: unit name -> (SI unit, factor to SI): the registry's units (``ssmm_core.engine.units``); "1" is not
 #: one (a dimensionless value is a plain number)
 UNITS = {u: units.to_si_factor(u) for u in (*units.SI, *units.SCALED) if u != "1"}
 
@@ -101,7 +103,7 @@ _DEFAULT_MACHINE = _machines.load(None)  # the FMUs' variables are its interface
 
 class _DrivetrainParameters(collections.abc.Mapping):
     """``PARAMETERS["drivetrain"]``: ``model`` (a registered model's name) and the parameters of
-    the registered drivetrain models (``ssmm_core.drivetrain.MODELS``) with the ranges declared
+    the registered drivetrain models (``ssmm_core.components.drivetrain.MODELS``) with the ranges declared
     with them, read at each look-up: a model registered after this import is in."""
 
     def _table(self) -> dict:
@@ -350,7 +352,7 @@ class Scenario:
     where: value name ("step", "plant.contact.mu") -> where it was given ("file:line", "--step"),
     for the errors of :func:`check_scenario`. text: the scenario file's text.
     start_position (x, y in m) and start_heading (rad): where the machine starts on the terrain
-    (``[start]``; the plant solves its height, roll and pitch there, ``ssmm_core.equilibrium``).
+    (``[start]``; the plant solves its height, roll and pitch there, ``ssmm_core.engine.equilibrium``).
     settling (s, ``[start] settling``): the extra time at rest a dropped start (plant ``start =
     "given"``, the thesis-script configuration) needs before the manoeuvre; ``settled`` says
     whether the joystick instants and the duration include it now (:func:`apply_settling`).
@@ -445,7 +447,7 @@ def check_scenario(scenario) -> None:
             if n < n_min else f"contact points per wheel must be at most {MAX_CONTACT_POINTS} (the cost of a "
             f"step grows with N; the thesis uses 32-128), got {n}")
     _check_internal_step(s, machine, require)
-    from ssmm_core import contact
+    from ssmm_core.engine import contact
 
     for key, parse in (("terrain_file", contact.load_terrain), ("terrain", contact.parse_terrain)):
         if s.plant.get(key):
@@ -457,12 +459,12 @@ def check_scenario(scenario) -> None:
 
 def _check_internal_step(s, machine, require) -> None:
     """The plant's internal step within its integrator's limit for the scenario's ground (the
-    tangential relaxation rate Kt/Dt, :class:`ssmm_core.simulator.Simulator`): a step above it
+    tangential relaxation rate Kt/Dt, :class:`ssmm_core.engine.simulator.Simulator`): a step above it
     cannot run (the plant refuses it when it starts), so it is refused before anything runs."""
     import dataclasses as dc
 
-    from ssmm_core.plant import PlantParameters
-    from ssmm_core.simulator import DEFAULT_INTEGRATOR
+    from ssmm_core.components.plant import PlantParameters
+    from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR
 
     try:
         Simulator(dc.replace(machine["model"], contact=machine["ground"]),
@@ -491,11 +493,11 @@ def _check_indices(s, machine, require) -> None:
 
 
 def _machine(s, require) -> dict:
-    """The scenario's machine (:class:`ssmm_core.machine.Machine`: plant.parameter_file, else the
+    """The scenario's machine (:class:`ssmm_core.parsers.machine.Machine`: plant.parameter_file, else the
     one it runs on, ``Scenario.machine``) with its weight (N, plus the load), wheel radius (m),
     ground (the ContactParams of the file and the scenario's contact parameters) and default
     contact points."""
-    from ssmm_core.plant import contact_from_values
+    from ssmm_core.components.plant import contact_from_values
 
     try:
         m = _machines.load(s.plant.get("parameter_file") or s.machine)

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core.simulator import DEFAULT_INTEGRATOR, Simulator
+from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
 from harness.cosim import core_run, experiment, ssp
 from harness.scenarios import load_scenario
 

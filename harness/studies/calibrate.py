@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from ssmm_core.simulator import DEFAULT_INTEGRATOR, Simulator
+from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
 
 from harness.cosim import core_run
 from harness.results import report

@@ -17,7 +17,7 @@ from pathlib import Path
 from harness.cosim import experiment, provenance
 from harness.fmu import build
 from harness.scenarios import ScenarioError, load_scenario, set_value
-from ssmm_core import machine as machines
+from ssmm_core.parsers import machine as machines
 
 
 def recorded_run(run_dir: Path):

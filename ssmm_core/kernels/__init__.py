@@ -7,7 +7,7 @@
 * :mod:`.articulated` — :func:`aba_blocks` (the block-form ABA) and :func:`aba_dense` (its dense
   reference), with the spatial transform and inertia helpers;
 * :mod:`.laws` — the contact laws' normal forces and their dispatch by the law's number (the
-  laws' schema: :mod:`ssmm_core.contact_laws`);
+  laws' schema: :mod:`ssmm_core.engine.contact_laws`);
 * :mod:`.contact` — the contact law :func:`contact_law` (every point) and
   :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`;
 * :mod:`.integrators` — :func:`derivative`, :func:`derivative_full`, :func:`rk4_advance`,
@@ -19,7 +19,7 @@
 
 The kernel names differ from those of the public API (``ssmm_core.aba`` and the others take a
 Model and a Data; the kernels take namedtuples or buffers). Transforms are kept as (E, r)
-pairs, ``X = rot(E) xlt(r)``, as in :mod:`ssmm_core.spatial`, whose numpy functions are the
+pairs, ``X = rot(E) xlt(r)``, as in :mod:`ssmm_core.engine.spatial`, whose numpy functions are the
 readable reference for each formula.
 
 Full state layout ``y`` (docs/conventions.md, "State layout"; ``simulator.StateLayout`` names the

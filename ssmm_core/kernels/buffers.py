@@ -26,7 +26,7 @@ _TreeFields = collections.namedtuple(
 
 
 class TreeArrays(_TreeFields):
-    """Model data in numba-friendly form (see ssmm_core.dynamics.tree_arrays).
+    """Model data in numba-friendly form (see ssmm_core.engine.dynamics.tree_arrays).
     jkind: -1 floating base, 0 revolute, 1 prismatic; jaxis: 0/1/2 for x/y/z.
     K, D, mu, Kt, Dt: the constants of contact law number ``law`` (:mod:`.laws`; 0 the thesis's).
     cp_sphere (NC, 4), cp_group_end (NC,): the contact points in groups of consecutive points

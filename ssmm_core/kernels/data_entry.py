@@ -1,7 +1,7 @@
 """Entry points on the buffers of one ``dynamics.Data``, one dispatch from Python each: ABA,
-RNEA, CRBA, kinematics and contact forces (:func:`ssmm_core.dynamics.aba`,
-:func:`~ssmm_core.dynamics.rnea`, :func:`~ssmm_core.dynamics.crba`,
-:func:`~ssmm_core.dynamics.kinematics`, :func:`ssmm_core.contact.contact_forces`).
+RNEA, CRBA, kinematics and contact forces (:func:`ssmm_core.engine.dynamics.aba`,
+:func:`~ssmm_core.engine.dynamics.rnea`, :func:`~ssmm_core.engine.dynamics.crba`,
+:func:`~ssmm_core.engine.dynamics.kinematics`, :func:`ssmm_core.engine.contact.contact_forces`).
 
 RNEA and CRBA are the algorithms of the numpy references ``reference.inverse_dynamics`` and
 ``reference.mass_matrix`` (Featherstone, RBDA §5.3 and §6.2), on the kinematics, transform and

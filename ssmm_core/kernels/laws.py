@@ -1,4 +1,4 @@
-"""The normal-force kernels of the contact laws (their schema: :mod:`ssmm_core.contact_laws`).
+"""The normal-force kernels of the contact laws (their schema: :mod:`ssmm_core.engine.contact_laws`).
 
 A law gives the normal force ``N`` of a contact point at depth ``δ < 0`` (m) and depth rate
 ``δ̇`` (m/s) and the depth factor ``g`` that scales the point's tangential spring-damper,

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import JOINT_TYPES, Model
-from .simulator import StateLayout
-from .spatial import plux_parts
+from ..engine.model import JOINT_TYPES, Model
+from ..engine.simulator import StateLayout
+from ..engine.spatial import plux_parts
 
 
 def to_pinocchio(model: Model):

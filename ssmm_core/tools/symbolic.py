@@ -4,7 +4,7 @@ The thesis derives the explicit equations of chapter 2 with a Maple package; thi
 same in Python (``pip install "ssmm[symbolic]"``, i.e. SymPy). Guide and results:
 ``docs/symbolic.md``; worked example: ``examples/symbolic_derivations.py``.
 
-Convention: exactly that of :mod:`ssmm_core.spatial` (the tests evaluate every function here
+Convention: exactly that of :mod:`ssmm_core.engine.spatial` (the tests evaluate every function here
 against its numeric twin). Motion vectors are ``[angular; linear]``, forces ``[moment; force]``,
 ``X = rot(E) xlt(r)`` maps motion coordinates from frame A to frame B (E rotates A coordinates
 into B coordinates, r is B's origin in A coordinates). Vectors are 6x1 / 3x1 SymPy matrices;
@@ -12,7 +12,7 @@ arguments may be lists, numpy arrays or matrices of numbers, symbols or expressi
 
 The symbolic ABA (:func:`aba`) runs over a :class:`SymbolicTree` — the numeric model's data
 (parent, joint_type, Xtree, inertia, gravity) as SymPy matrices — with the numeric ABA's
-arguments and results (:func:`ssmm_core.reference.forward_dynamics`): base state ``x`` (13:
+arguments and results (:func:`ssmm_core.engine.reference.forward_dynamics`): base state ``x`` (13:
 quaternion, assumed unit; position; F1 velocity), ``q``, ``qd``, ``tau``, ``f_ext`` rows per
 body; results ``a_base`` (F1, gravity included) and ``qdd``. Which quantities are symbols and
 which numbers is the caller's choice: :func:`from_model` turns chosen model data into symbols
@@ -26,8 +26,8 @@ import time
 import numpy as np
 import sympy as sp
 
-from . import spatial as numeric
-from .model import JOINT_TYPES, Model
+from ..engine import spatial as numeric
+from ..engine.model import JOINT_TYPES, Model
 
 # ----------------------------------------------------------------- spatial algebra (table 5.1)
 
@@ -168,7 +168,7 @@ def quat_from_axis_angle(axis, angle):
 def quat_rate(p, w, gain=None):
     """Time derivative of the quaternion ``p`` for body angular velocity ``w`` (rad/s), with the
     numeric code's norm stabilisation ``gain |w| (1 - |p|^2) p`` (gain default
-    :data:`ssmm_core.spatial.QUAT_STABILISATION`)."""
+    :data:`ssmm_core.engine.spatial.QUAT_STABILISATION`)."""
     p, w = _vec(p, 4), _vec(w, 3)
     gain = sp.nsimplify(numeric.QUAT_STABILISATION) if gain is None else gain
     p0, p1, p2, p3 = p
@@ -188,7 +188,7 @@ def rpy_from_E(E):
 
 @dataclasses.dataclass(frozen=True)
 class SymbolicTree:
-    """A kinematic tree with a floating base, as in :class:`ssmm_core.model.Model`.
+    """A kinematic tree with a floating base, as in :class:`ssmm_core.engine.model.Model`.
 
     parent: 0-based parents, -1 for body 0 (the floating base); joint_type: "floating" then
     names of ``JOINT_TYPES``; Xtree, inertia: one 6x6 SymPy matrix per body (symbols allowed);
@@ -774,7 +774,7 @@ def arm_1dof_model(model=None):
     with a machine's base and first arm link (default the Cat 262C): its wheels left out and
     the arm joint moved to the base origin (eq. 2.44), gravity zero (eq. 2.32); ``values`` maps
     the thesis's parameter symbols to that machine's numbers."""
-    from .model import cat262c
+    from ..engine.model import cat262c
 
     model = cat262c() if model is None else model
     if not model.arm_bodies:

@@ -43,7 +43,7 @@ class ContactLaw:
     def kernel(self):
         """The law's normal-force kernel, ``(N, g) = kernel(δ, δ̇, K, D)`` (compiled, callable
         from Python)."""
-        from .kernels import laws
+        from ..kernels import laws
 
         return getattr(laws, self.name)
 

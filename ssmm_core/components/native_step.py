@@ -27,7 +27,8 @@ from numba import carray, cfunc, njit, types
 from numba.core.imputils import impl_ret_borrowed
 from numba.extending import intrinsic
 
-from . import arm_pid, drivetrain, kernels, plant
+from .. import kernels
+from . import arm_pid, drivetrain, plant
 from .cabi import REFRESH_SIGNATURE, STEP_SIGNATURE, f64_pointer as _f64_pointer, i32_pointer as _i32_pointer, \
     i64_pointer as _i64_pointer
 

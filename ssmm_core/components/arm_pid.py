@@ -45,9 +45,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .checks import finite as _finite, finite_all, nonneg as _nonneg, positive as _positive
+from ..engine.checks import finite as _finite, finite_all, nonneg as _nonneg, positive as _positive
 
-from .model import load_parameters
+from ..engine.model import load_parameters
 
 _FILE = load_parameters()  # the default machine's file (data/cat262c.toml)
 #: gravity (m/s^2), the default machine's ``gravity`` (docs/conventions.md)
@@ -261,7 +261,7 @@ def fmu_parameters(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, dead_time=DEAD_TIME
                    torque_limit=TORQUE_LIMIT, friction=0.0) -> dict:
     """The PID FMU's Real parameters for one arm joint, declared once: name -> (unit, default,
     description); plus the Boolean ``use_thesis_gains`` (default true). The defaults are a
-    machine's (``ssmm_core.machine.Machine.pid_parameters``: its file's ``[arm]`` and
+    machine's (``ssmm_core.parsers.machine.Machine.pid_parameters``: its file's ``[arm]`` and
     ``[arm_pid]``); Kp, Kd, Ki default to the thesis rule's unloaded gains."""
     kp, kd, ki = pid_gains(arm_length, arm_mass, 0.0, dead_time, g)
     return {

@@ -4,7 +4,7 @@ A machine is one TOML file (``data/<name>.toml`` for the shipped ones, or any pa
 ``data/cat262c.toml``, docs/machines.md): body tree, wheels with their side and axle, the arm's
 joints, contact, the drivetrain (one motor per side), the arm PID, the IMU site. :func:`load`
 reads and validates it (:class:`MachineError` naming ``file:line``) and returns a
-:class:`Machine`: the built :class:`~ssmm_core.model.Model` and everything derived from it that
+:class:`Machine`: the built :class:`~ssmm_core.engine.model.Model` and everything derived from it that
 the FMUs' model descriptions, the system wiring, the SSP, the FMU-free run, the results.csv
 header, the plots, the report and the animation need:
 
@@ -30,17 +30,19 @@ import difflib
 import functools
 import math
 import re
+import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from . import arm_pid, contact_laws, drivetrain, plant
-from .model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, from_parameters
-from .simulator import DEFAULT_INTEGRATOR, StateLayout
+from ..components import arm_pid, drivetrain, plant
+from ..engine import contact_laws
+from ..engine.model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, contact_from_table, from_parameters
+from ..engine.simulator import DEFAULT_INTEGRATOR, StateLayout
 
 #: the folder of the shipped machine files
-DATA = Path(__file__).resolve().parent / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"
 #: the machine used when none is named
 DEFAULT = "cat262c"
 #: where a built FMU records the machine file it was built from (in its resources folder)
@@ -110,8 +112,8 @@ def resolve(machine=None) -> Path:
 
 
 def load(machine=None) -> "Machine":
-    """The :class:`Machine` of ``machine`` (see :func:`resolve`), validated; cached per file
-    and content."""
+    """The :class:`Machine` of ``machine`` (see :func:`resolve`), validated; one per file and
+    content in a process (the file's text is read each time: an edited file is parsed again)."""
     if isinstance(machine, Machine):
         return machine
     path = resolve(machine)
@@ -119,7 +121,17 @@ def load(machine=None) -> "Machine":
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise MachineError(f"{path}: cannot read the machine file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MachineError(f"{path}: not a text file (UTF-8): byte {exc.start} is 0x{exc.object[exc.start]:02x}") from None
     return _load(str(path), text)
+
+
+def load_machine(name_or_path=None, **options) -> Model:
+    """The Model of a machine file: a shipped machine by name (``"cat262c"``:
+    ``ssmm_core/data/cat262c.toml``; None: the default) or a TOML file of that layout by path,
+    validated by :func:`load` (errors name the file and line). ``options``: those of
+    :meth:`Machine.build` (``n_contact_points``, ``load_mass``, ...)."""
+    return load(name_or_path).build(**options)
 
 
 def from_text(text: str, path="<machine>") -> "Machine":
@@ -129,29 +141,79 @@ def from_text(text: str, path="<machine>") -> "Machine":
 
 def from_dict(params: dict, path="<machine>") -> "Machine":
     """The :class:`Machine` of a parameter dictionary (a machine file's tables; errors name
-    ``path``, without lines)."""
-    return _build(str(path), "", params)
+    ``path``, without lines). Not cached: each call compiles the machine again."""
+    return Machine(key=Path(path).stem, path=Path(path), text="", compiled=_compile(str(path), "", params))
 
 
 @functools.lru_cache(maxsize=16)
 def _load(path: str, text: str) -> "Machine":
-    try:
-        params = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        line = re.search(r"line (\d+)", str(exc))
-        raise MachineError(f"{path}:{line.group(1) if line else 1}: not valid TOML: {exc}") from None
-    return _build(path, text, params)
+    """The Machine of a file's path and text: its compiled part (:func:`_compiled`) is shared by
+    every path with the same text, so a machine file is parsed and built once per process
+    however many FMUs or routes name it."""
+    return Machine(key=Path(path).stem, path=Path(path), text=text, compiled=_compiled(path, text))
 
 
-def _build(path: str, text: str, params: dict) -> "Machine":
+#: machine file text -> its :class:`_Compiled` (bounded: the oldest is dropped past 16)
+_COMPILED: dict = {}
+
+
+def _compiled(path: str, text: str) -> "_Compiled":
+    hit = _COMPILED.get(text)
+    if hit is None:
+        sys.audit("ssmm.machine.parse", __name__, path)  # counted by tests (sys.addaudithook)
+        try:
+            params = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            line = re.search(r"line (\d+)", str(exc))
+            raise MachineError(f"{path}:{line.group(1) if line else 1}: not valid TOML: {exc}") from None
+        hit = _compile(path, text, params)
+        if len(_COMPILED) >= 16:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[text] = hit
+    return hit
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Compiled:
+    """What a machine file compiles to, shared by every :class:`Machine` of the same text: its
+    parsed tables, the wheels' sides and axles, and its Models, one per set of build options."""
+
+    params: dict
+    sides: tuple
+    axles: tuple
+    models: dict = dataclasses.field(default_factory=dict)  # build options -> Model
+
+
+def _compile(path: str, text: str, params: dict) -> _Compiled:
     sides, axles = validate(params, path, text)
-    where = _Where(path, text)
+    compiled = _Compiled(params, sides, axles)
     try:
-        model = from_parameters(params)
+        _build_model(compiled, _options(params))
     except (ValueError, KeyError, TypeError, IndexError) as exc:
+        where = _Where(path, text)
         raise MachineError(f"{path}:{where.line('wheels')}: the machine cannot be built: {exc}") from None
-    return Machine(key=Path(path).stem, path=Path(path), text=text, params=params, model=model,
-                   sides=sides, axles=axles)
+    return compiled
+
+
+def _options(params: dict, n_contact_points=None, load_mass=0.0, contact=None, wheel_friction=None,
+             arm_friction=None, contact_layout=None) -> tuple:
+    """The build options with every None replaced by the file's value: the key of one Model."""
+    wheels, arm = params["wheels"], params["arm"]
+    ncp = params["contact"].get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS) \
+        if n_contact_points is None else n_contact_points
+    return (("n_contact_points", ncp), ("load_mass", float(load_mass)),
+            ("contact", contact_from_table(params["contact"]) if contact is None else contact),
+            ("wheel_friction", float(wheels["viscous_friction"] if wheel_friction is None else wheel_friction)),
+            ("arm_friction", float(arm["viscous_friction"] if arm_friction is None else arm_friction)),
+            ("contact_layout", wheels.get("contact_layout", "mid-plane") if contact_layout is None else contact_layout))
+
+
+def _build_model(compiled: _Compiled, options: tuple) -> Model:
+    model = compiled.models.get(options)
+    if model is None:
+        model = from_parameters(compiled.params, **dict(options))
+        compiled.models[options] = model
+    return model
 
 
 # --------------------------------------------------------------------------- validation
@@ -382,17 +444,41 @@ def _check_schema(params: dict, w: _Where):
 class Machine:
     """A validated machine file and everything derived from it (module docstring).
 
-    key: the file's stem (``cat262c``); path, text: the file; params: its parsed tables;
-    model: the :class:`~ssmm_core.model.Model` it builds (the file's contact points, no load);
-    sides, axles: of each wheel."""
+    key: the file's stem (``cat262c``); path, text: the file; compiled: what the text compiles
+    to (shared by every Machine of the same text). :attr:`params`: its parsed tables;
+    :attr:`model`: the :class:`~ssmm_core.engine.model.Model` it builds (the file's contact
+    points, no load); :meth:`build`: the Model with other options; :attr:`sides`,
+    :attr:`axles`: of each wheel."""
 
     key: str
     path: Path
     text: str
-    params: dict
-    model: Model
-    sides: tuple
-    axles: tuple
+    compiled: _Compiled = dataclasses.field(repr=False)
+
+    @property
+    def params(self) -> dict:
+        return self.compiled.params
+
+    @property
+    def sides(self) -> tuple:
+        return self.compiled.sides
+
+    @property
+    def axles(self) -> tuple:
+        return self.compiled.axles
+
+    @property
+    def model(self) -> Model:
+        """The machine as its file gives it: the file's contact points and constants, no load."""
+        return self.build()
+
+    def build(self, n_contact_points=None, load_mass=0.0, **overrides) -> Model:
+        """The Model of this machine with ``n_contact_points`` per wheel rim (None: the file's),
+        a bucket load ``load_mass`` (kg) and the overrides of
+        :func:`~ssmm_core.engine.model.from_parameters` (``contact``, ``wheel_friction``,
+        ``arm_friction``, ``contact_layout``; None: the file's): built once per set of options in
+        a process, then shared (a Model is not changed after it is built)."""
+        return _build_model(self.compiled, _options(self.params, n_contact_points, load_mass, **overrides))
 
     # -- what the machine is -----------------------------------------------------------------
     @property
@@ -444,8 +530,14 @@ class Machine:
         """The IMU site (m, in F1: ``[imu] position``; the F1 origin when the file has no [imu])."""
         return tuple(float(v) for v in self.params.get("imu", {}).get("position", (0.0, 0.0, 0.0)))
 
+    def plant_machine(self, values: dict) -> "Machine":
+        """The machine a plant of this machine with FMU parameter ``values`` runs: the file its
+        ``parameter_file`` names (loaded once per process, :func:`load`), else this one."""
+        other = values.get("parameter_file")
+        return load(other) if other else self
+
     def plant_outputs_of(self, sim):
-        """The :class:`~ssmm_core.plant.PlantOutputs` of a simulator of this machine (its IMU site)."""
+        """The :class:`~ssmm_core.components.plant.PlantOutputs` of a simulator of this machine (its IMU site)."""
         return plant.PlantOutputs(sim, self.imu_position)
 
     @property
@@ -453,10 +545,8 @@ class Machine:
         return self.model.total_mass
 
     def model_with(self, n_contact_points=None, load_mass=0.0, **overrides) -> Model:
-        """The machine's model with other contact points, a load or model overrides."""
-        if n_contact_points is None and not load_mass and not overrides:
-            return self.model
-        return from_parameters(self.params, n_contact_points, load_mass, **overrides)
+        """:meth:`build` (the name the harness used before it)."""
+        return self.build(n_contact_points, load_mass, **overrides)
 
     def state_layout(self) -> dict:
         """Where each part of the plant's state y starts and ends: name -> (start, stop), with
@@ -474,7 +564,7 @@ class Machine:
 
     # -- the plant FMU -----------------------------------------------------------------------
     def plant_outputs(self) -> list:
-        """The plant's outputs (:func:`ssmm_core.plant.output_table`)."""
+        """The plant's outputs (:func:`ssmm_core.components.plant.output_table`)."""
         return plant.output_table(self.model)
 
     def kernel_slots(self) -> dict:
@@ -489,7 +579,7 @@ class Machine:
 
     def plant_parameters(self) -> dict:
         """The plant FMU's Real parameters: name -> (unit, default, description, field)
-        (:func:`ssmm_core.plant.fmu_parameters`, the defaults from the file)."""
+        (:func:`ssmm_core.components.plant.fmu_parameters`, the defaults from the file)."""
         return plant.fmu_parameters(self.model, self.params["contact"])
 
     def plant_ports(self) -> list:
@@ -639,6 +729,9 @@ PLANT_STRINGS = {
               "and initial.yaw, solved at initialisation: height, roll, pitch, tyre deflections) or given "
               "(the initial.* pose with undeflected tyres: the thesis's drop from 0.95 m); empty: the "
               "parameter file's", ""),
+    "start_state": ("Initial state y (values separated by spaces, the layout of docs/conventions.md, 'State "
+                    "layout'), solved by the host before the run (ssmm run solves the start once and hands it on); "
+                    "empty: solved at initialisation as start says", ""),
     "terrain_file": ("Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", ""),
     "terrain": ("Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
                 "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", ""),

@@ -1,4 +1,4 @@
-"""Benchmarks of ``ssmm_core.symbolic``: ``python -m ssmm_core.bench_symbolic [--sizes]
+"""Benchmarks of ``ssmm_core.tools.symbolic``: ``python -m ssmm_core.tools.bench_symbolic [--sizes]
 [--budget S]``.
 
 Default (code generation): derives the closed-form base + 1-DOF arm with the Cat 262C's numbers
@@ -23,9 +23,10 @@ import numpy as np
 import sympy as sp
 from numba import njit
 
-from . import dynamics, kernels, reference
+from .. import kernels
+from ..engine import dynamics, reference
 from . import symbolic as S
-from .model import cat262c
+from ..engine.model import cat262c
 
 
 def _timed(fn, n):

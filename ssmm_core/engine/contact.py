@@ -5,7 +5,7 @@ of planes over rectangular x-y regions, each contact point using the plane under
 contact law itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
 
 * normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9; the
-  default law, ``hunt_crossley``; :mod:`ssmm_core.contact_laws` lists the others, each with its
+  default law, ``hunt_crossley``; :mod:`ssmm_core.engine.contact_laws` lists the others, each with its
   ``N`` and the depth factor ``g`` below, ``sqrt(-δ)`` here);
 * tangential force from a deformation state u per point (spatial_v2 semantics, docs/conventions.md):
   sticking ``f_t = -g (Kt u + Dt u̇)`` with ``u̇`` the tangential point velocity; past
@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from . import kernels
+from .. import kernels
 from .dynamics import Data, _as_input, _check_data
 from .model import Model
 
@@ -123,9 +123,9 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     """Every contact point's force at a state, into ``data`` (as Pinocchio's algorithms: made
     once with ``Data(model)``, reused): returns ``(contacts, f_ext, u_dot)``, a
     :class:`ContactState` (copies), the contact forces per body ((nb, 6), body coordinates: the ``f_ext`` of
-    :func:`ssmm_core.dynamics.aba`) and the deformation rate (3 per point, m/s), the last two
+    :func:`ssmm_core.engine.dynamics.aba`) and the deformation rate (3 per point, m/s), the last two
     views of ``data`` overwritten by the next call. ``u``: the tangential deformations (3 per
-    point, F0, m). Checks as :func:`~ssmm_core.dynamics.aba`."""
+    point, F0, m). Checks as :func:`~ssmm_core.engine.dynamics.aba`."""
     _check_data(model, data)
     nj, nc = model.n_joints, model.n_contact_points
     x, q, qd, u = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(

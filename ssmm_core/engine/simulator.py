@@ -1,6 +1,6 @@
 """Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): semi-implicit Euler
 (the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order) or
-classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.bench``).
+classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.tools.bench``).
 
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
@@ -17,7 +17,7 @@ import struct
 
 import numpy as np
 
-from . import kernels
+from .. import kernels
 from .contact import ContactState, Terrain, contact_state_from_work
 from .dynamics import check_base_state, check_vector, packed_tree
 from .model import Model

@@ -1,4 +1,4 @@
-"""Benchmark of the physics core: ``python -m ssmm_core.bench [--quick] [--peers] [--scaling] [--overhead] [--machine NAME|FILE]``.
+"""Benchmark of the physics core: ``python -m ssmm_core.tools.bench [--quick] [--peers] [--scaling] [--overhead] [--machine NAME|FILE]``.
 
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
@@ -15,7 +15,7 @@ Prints, from one run on this machine (compare ratios, not absolute figures, acro
 
 ``--peers`` runs instead the comparison with the peers, in one process: the straight job (2 s
 rest, 5 s at 0.3 t_max per wheel, 593 N m on the Cat 262C, 1 s rest; 1 ms steps from a Python loop) with MuJoCo's
-``mj_step`` on the machine written from the same parameter file (:mod:`ssmm_core.mujoco_model`)
+``mj_step`` on the machine written from the same parameter file (:mod:`ssmm_core.tools.mujoco_model`)
 and with ``Simulator.advance(0.001)``, and Pinocchio's ``aba`` beside ``dynamics.aba``; each
 figure and the ratios (``pip install -e ".[bench]"`` for mujoco and pin). ``--scaling`` prints
 the cost per derivative against contact points per wheel (16 to 256) for the Cat 262C and the
@@ -37,9 +37,11 @@ import time
 import numpy as np
 from numba import njit
 
-from . import dynamics, kernels, machine as machines, reference
-from .model import three_link_arm_machine
-from .simulator import Simulator
+from .. import kernels
+from ..engine import dynamics, reference
+from ..parsers import machine as machines
+from ..engine.model import three_link_arm_machine
+from ..engine.simulator import Simulator
 
 
 
@@ -49,7 +51,7 @@ WHEEL_TORQUE_FRACTION = 0.3
 
 
 def reference_machine(machine=None):
-    """The machine timed (:func:`ssmm_core.machine.load`: a shipped name or a file; None: the
+    """The machine timed (:func:`ssmm_core.parsers.machine.load`: a shipped name or a file; None: the
     default, the Cat 262C)."""
     return machines.load(machine)
 

@@ -1,6 +1,6 @@
 """The machine as a MuJoCo model (MJCF text), for side-by-side benchmarks and cross-checks.
 
-:func:`mjcf` writes the kinematic tree of a :class:`~ssmm_core.model.Model` built from a
+:func:`mjcf` writes the kinematic tree of a :class:`~ssmm_core.engine.model.Model` built from a
 parameter file (``data/cat262c.toml`` by default): the same bodies, joint locations and axes,
 masses and rotational inertias, viscous joint friction (as MuJoCo joint damping) and gravity;
 collision shapes from the file: the base box spanned by its contact corners, the wheels as
@@ -9,7 +9,7 @@ MuJoCo's own soft contact replaces the compliant point contact (``solref``/``sol
 the file's Coulomb coefficient. One motor per joint (gear 1, N m), in joint order, and a
 keyframe ``initial`` holding the model's initial state.
 
-Only text is produced here: MuJoCo is imported by the code that loads it (``ssmm_core.bench
+Only text is produced here: MuJoCo is imported by the code that loads it (``ssmm_core.tools.bench
 --peers``, the tests), never by ``import ssmm_core``.
 """
 from __future__ import annotations
@@ -18,8 +18,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .model import JOINT_TYPES, Model, from_parameters, load_parameters
-from .spatial import plux_parts
+from ..engine.model import JOINT_TYPES, Model, from_parameters, load_parameters
+from ..engine.spatial import plux_parts
 
 
 def _num(values) -> str:

@@ -12,7 +12,7 @@ without the compiled code's layout or shortcuts. The simulator never calls them.
 * :func:`point_contact` — one contact point's force under each contact law (thesis §2.3.1;
   :data:`NORMAL_LAWS`).
 
-Arguments as those of :mod:`ssmm_core.dynamics` (base state ``x`` (13), joint positions,
+Arguments as those of :mod:`ssmm_core.engine.dynamics` (base state ``x`` (13), joint positions,
 velocities, torques, optional external forces ``f_ext`` ((n_bodies, 6), body coordinates)),
 without a Data; the results are new arrays.
 """

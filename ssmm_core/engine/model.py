@@ -12,6 +12,7 @@ Joint j (j = 0 .. n_joints-1) is the joint of body j + 1.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -31,7 +32,7 @@ JOINT_TYPES = {
 @dataclasses.dataclass(frozen=True)
 class ContactParams:
     """Compliant-ground constants (thesis §2.3.1, eq. 2.9 and 2.12) of the contact law ``law``
-    (:data:`~ssmm_core.contact_laws.LAWS`; default the thesis's, ``hunt_crossley``).
+    (:data:`~ssmm_core.engine.contact_laws.LAWS`; default the thesis's, ``hunt_crossley``).
 
     K: normal stiffness; D: normal damping; Kt, Dt: tangential stiffness and damping (default K
     and D, as spatial_v2), in the law's units (hunt_crossley: N/m^1.5 and N s/m^1.5;
@@ -177,9 +178,11 @@ def _validate(m: Model):
 # --------------------------------------------------------------------------- machine builders
 
 def load_parameters(path=None) -> dict:
-    """The parameter dictionary of a machine file (TOML); default: the shipped Cat 262C file."""
+    """The parameter dictionary of a machine file (TOML); default: the shipped Cat 262C file.
+    Not validated, not cached: :func:`ssmm_core.parsers.machine.load` is the machine's loader."""
+    sys.audit("ssmm.machine.parse", __name__, str(path or "cat262c"))  # counted by tests
     if path is None:
-        text = resources.files(__package__).joinpath("data/cat262c.toml").read_text(encoding="utf-8")
+        text = resources.files("ssmm_core").joinpath("data/cat262c.toml").read_text(encoding="utf-8")
     else:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -289,6 +292,9 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
 
     if contact is None:
         contact = contact_from_table(cpar)
+    # every Model build, with its resolved options (tests count them: sys.addaudithook)
+    sys.audit("ssmm.model.build", __name__, params.get("name", "machine"),
+              (ncp, float(load_mass), contact, float(wf), float(af), layout))
     return Model(
         name=params.get("name", "machine"),
         body_names=tuple(names), parent=np.array(parent, dtype=np.int64), joint_type=tuple(jtype),
@@ -361,12 +367,3 @@ def three_link_arm_parameters() -> dict:
     params["name"] = "Cat 262C base, 3-link arm"
     return params
 
-
-def load_machine(name_or_path=None, **options) -> Model:
-    """The Model of a machine file: a shipped machine by name (``"cat262c"``:
-    ``ssmm_core/data/cat262c.toml``; None: the default) or a TOML file of that layout by path,
-    validated as ``ssmm_core.machine.load`` validates it (errors name the file and line).
-    ``options``: those of :func:`from_parameters` (``n_contact_points``, ``load_mass``, ...)."""
-    from .machine import load  # the machine interface is built on this module
-
-    return load(name_or_path).model_with(**options)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 
@@ -251,7 +252,7 @@ def _touchdown(problem: _Problem):
 
 
 def terrain_plane(terrain: Terrain, x, y) -> int:
-    from . import kernels
+    from .. import kernels
 
     return int(kernels.select_plane(terrain.planes, float(x), float(y)))
 
@@ -261,6 +262,7 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     at ``xy`` (m), heading ``yaw`` (rad) and the arm at ``arm_angles`` (rad; default the model's
     q0): see the module's description. Never raises for a slope without equilibrium: the result
     says so (``found`` False) and holds the undeflected touchdown pose at rest."""
+    sys.audit("ssmm.equilibrium.solve", __name__, model.name)  # counted by tests (sys.addaudithook)
     terrain = Terrain.flat() if terrain is None else terrain
     q = _rest_q(model, arm_angles)
     problem = _Problem(model, terrain, xy, float(yaw), q)

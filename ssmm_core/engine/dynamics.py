@@ -12,7 +12,7 @@ positions, velocities, torques (one per non-base joint: wheels, then arm) and op
 spatial forces ``f_ext`` ((n_bodies, 6), ``[moment; force]`` per body in that body's
 coordinates, row 0 the base). The base acceleration is the spatial acceleration of the base in
 F1 coordinates with gravity included (the time derivative of ``x[7:13]``). The numpy versions
-of the same algorithms, for tests, are in :mod:`ssmm_core.reference`.
+of the same algorithms, for tests, are in :mod:`ssmm_core.engine.reference`.
 """
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ import weakref
 
 import numpy as np
 
-from . import contact_laws, kernels, spatial
+from .. import kernels
+from . import contact_laws, spatial
 from .model import JOINT_TYPES, Model
 
 _ARRAYS: "weakref.WeakKeyDictionary[Model, kernels.TreeArrays]" = weakref.WeakKeyDictionary()
@@ -90,7 +91,7 @@ class Data:
     :func:`rnea`; ``M`` ((6 + nj) square) of :func:`crba`; the workspace ``work`` (a
     ``kernels.Work`` of views: body poses ``E0``, ``p0``, velocities ``v`` after
     :func:`kinematics`; per-point contact outputs and ``fext`` after
-    :func:`ssmm_core.contact.contact_forces`, with ``u_dot``)."""
+    :func:`ssmm_core.engine.contact.contact_forces`, with ``u_dot``)."""
 
     def __init__(self, model: Model):
         tf, ti, _ = packed_tree(model)
@@ -171,7 +172,7 @@ def crba(model: Model, data: Data, q, check_finite=False):
     """CRBA into ``data`` (Pinocchio's ``crba(model, data, q)``): returns ``data.M``, the
     (6 + nj) square joint-space inertia matrix for the generalized accelerations
     ``[a_base (F1); qdd]`` (kg, kg m, kg m^2), so that ``M @ [a_base; qdd] + C = [0; tau]``
-    (:func:`ssmm_core.reference.bias_forces`). Overwritten by the next call."""
+    (:func:`ssmm_core.engine.reference.bias_forces`). Overwritten by the next call."""
     _check_data(model, data)
     q = _as_input("q", q, (model.n_joints,), check_finite)
     kernels.crba_data(data.fb, data.ib, q, data.M)

@@ -2,7 +2,7 @@
 
 Everything the dynamics FMU computes is here, so a direct ``ssmm_core`` run and the FMU give
 the same numbers. :class:`PlantParameters` holds the FMU parameters; :func:`build_simulator`
-turns them into a :class:`~ssmm_core.simulator.Simulator`; :func:`output_table` declares the
+turns them into a :class:`~ssmm_core.engine.simulator.Simulator`; :func:`output_table` declares the
 outputs (name, unit, description, slot, FMI type: the FMU's output variables and the results.csv
 columns) and :class:`PlantOutputs` computes them from the simulator's current state.
 """
@@ -14,17 +14,18 @@ import math
 import numpy as np
 from numba import njit
 
-from . import contact_laws, kernels
+from .. import kernels
+from ..engine import contact_laws
 
-from .contact import Terrain
-from .model import (DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy, contact_from_table, from_parameters,
-                    law_constants, load_parameters)
-from .simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initial_state
+from ..engine.contact import Terrain
+from ..engine.model import DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy, contact_from_table, law_constants
+from ..engine.spatial import rpy_from_E, rq
+from ..engine.simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initial_state
 
 
 @dataclasses.dataclass
 class PlantParameters:
-    """Parameters of the plant (defaults: the Cat 262C of ``data/cat262c.toml``).
+    """Parameters of the plant; None: the machine's (its file's) value.
 
     n_contact_points: per wheel rim (>= 3). load_mass: bucket load (kg).
     contact_law: the contact law (``contact_laws.LAWS``; None: the parameter file's).
@@ -33,13 +34,16 @@ class PlantParameters:
     Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
     step: internal integration step (s); integrator: "euler" (semi-implicit, one derivative
-    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m), initial_rpy (rad), initial_arm_angles
-    (rad, one per arm joint; None: from the file). parameter_file: machine TOML (None: built-in).
+    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m),
+    initial_rpy (rad), initial_arm_angles (rad, one per arm joint; None: the file's ``[initial]``).
+    parameter_file: another machine file than the plant's (None: the machine the plant is built
+    for; the caller resolves it, :func:`build_plant` takes the machine).
     contact_layout: "mid-plane" or "thesis-script" (``model.CONTACT_LAYOUTS``; None: the file's).
     start: "equilibrium" (the machine at rest on the terrain under it at initial_position's x-y
-    and initial_rpy's yaw, ``ssmm_core.equilibrium``: height, roll, pitch and the tyre deflections
+    and initial_rpy's yaw, ``ssmm_core.engine.equilibrium``: height, roll, pitch and the tyre deflections
     solved, initial_position's z and initial_rpy's roll and pitch unused) or "given" (the pose as
-    given, tyres undeflected: the thesis's drop from z = 0.95 m); None: the file's ``[initial] start``.
+    given, tyres undeflected: the thesis's drop from z = 0.95 m for the Cat 262C); None: the file's
+    ``[initial] start``.
     """
 
     n_contact_points: int = DEFAULT_CONTACT_POINTS
@@ -54,8 +58,8 @@ class PlantParameters:
     arm_friction: float | None = None
     step: float = 1e-3
     integrator: str = DEFAULT_INTEGRATOR
-    initial_position: tuple = (0.0, 0.0, 0.95)
-    initial_rpy: tuple = (0.0, 0.0, 0.0)
+    initial_position: tuple | None = None
+    initial_rpy: tuple | None = None
     initial_arm_angles: tuple | None = None
     parameter_file: str | None = None
     contact_layout: str | None = None
@@ -76,6 +80,7 @@ def fmu_parameters(machine, file_contact: dict | None = None) -> dict:
     law's from ``machine.contact``, another law's from the machine file's ``[contact]`` table
     ``file_contact`` (default: the law's defaults)."""
     c = machine.contact
+    position, rpy = initial_pose(machine)
     table = {
         "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
         **_law_parameters(c, file_contact or {}),
@@ -85,17 +90,25 @@ def fmu_parameters(machine, file_contact: dict | None = None) -> dict:
         "arm.friction": ("N.m.s/rad", float(machine.joint_friction[-1]),
                          "Viscous friction of the arm joints", "arm_friction"),
         "internal_step": ("s", 1e-3, "Internal fixed step of the plant's integrator", "step"),
-        "initial.position.x": ("m", 0.0, "Initial x of the base frame F1 origin in F0", None),
-        "initial.position.y": ("m", 0.0, "Initial y of the base frame F1 origin in F0", None),
-        "initial.position.z": ("m", 0.95, "Initial z of the base frame F1 origin in F0 (wheels touch at 0.95; "
-                               "start = given only)", None),
-        "initial.roll": ("rad", 0.0, "Initial roll of the base (start = given only)", None),
-        "initial.pitch": ("rad", 0.0, "Initial pitch of the base (start = given only)", None),
-        "initial.yaw": ("rad", 0.0, "Initial yaw of the base", None),
+        "initial.position.x": ("m", position[0], "Initial x of the base frame F1 origin in F0", None),
+        "initial.position.y": ("m", position[1], "Initial y of the base frame F1 origin in F0", None),
+        "initial.position.z": ("m", position[2], "Initial z of the base frame F1 origin in F0 (start = given "
+                               "only; the machine file's [initial] base_position)", None),
+        "initial.roll": ("rad", rpy[0], "Initial roll of the base (start = given only)", None),
+        "initial.pitch": ("rad", rpy[1], "Initial pitch of the base (start = given only)", None),
+        "initial.yaw": ("rad", rpy[2], "Initial yaw of the base", None),
     }
     for k, b in enumerate(machine.arm_bodies, 1):
         table[f"initial.arm[{k}].angle"] = ("rad", float(machine.q0[b - 1]), f"Initial angle of arm joint {k}", None)
     return table
+
+
+def initial_pose(model) -> tuple:
+    """``(position, rpy)``: the base's initial position (m) and roll, pitch, yaw (rad) of a
+    model (its ``x0``: the machine file's ``[initial] base_position`` and ``base_rpy``)."""
+    position = tuple(float(v) for v in model.x0[4:7])
+    rpy = tuple(0.0 if abs(a) < 1e-15 else float(a) for a in rpy_from_E(rq(model.x0[:4])))
+    return position, rpy
 
 
 def _law_parameters(c: ContactParams, file_contact: dict) -> dict:
@@ -132,13 +145,12 @@ def default_contact_points(machine) -> int:
     return len(machine.contact_sets["wheel[1]"]) - 1 if machine.wheel_bodies else DEFAULT_CONTACT_POINTS
 
 
-def parameters_from_values(values: dict, machine, machine_file=None) -> PlantParameters:
+def parameters_from_values(values: dict, machine) -> PlantParameters:
     """The PlantParameters of plant FMU parameter values (missing ones take the defaults of
-    :func:`fmu_parameters` for ``machine``; an empty ``parameter_file`` is ``machine_file``, the
-    file of the machine, None for the built-in default)."""
+    :func:`fmu_parameters` for the Model ``machine``; an empty ``parameter_file`` is None: the
+    machine the plant is built for)."""
     table = fmu_parameters(machine)
     v = {name: values.get(name, spec[1]) for name, spec in table.items()}
-    machine_file = None if machine_file is None else str(machine_file)
     return PlantParameters(
         n_contact_points=int(values.get("contact_points_per_wheel", default_contact_points(machine))),
         **{spec[3]: v[name] for name, spec in table.items() if spec[3]},
@@ -146,14 +158,14 @@ def parameters_from_values(values: dict, machine, machine_file=None) -> PlantPar
         initial_position=tuple(v[f"initial.position.{a}"] for a in "xyz"),
         initial_rpy=(v["initial.roll"], v["initial.pitch"], v["initial.yaw"]),
         initial_arm_angles=tuple(v[f"initial.arm[{k}].angle"] for k in range(1, len(machine.arm_bodies) + 1)),
-        parameter_file=values.get("parameter_file") or machine_file, integrator=values.get("integrator", DEFAULT_INTEGRATOR),
+        parameter_file=values.get("parameter_file") or None, integrator=values.get("integrator", DEFAULT_INTEGRATOR),
         contact_layout=values.get("contact_layout") or None, start=values.get("start") or None)
 
 
 def terrain_from_values(values: dict) -> Terrain | None:
     """The piecewise terrain the plant FMU parameters give (``terrain`` text, else
     ``terrain_file``), or None: the terrain inputs then define the plane."""
-    from .contact import load_terrain, parse_terrain
+    from ..engine.contact import load_terrain, parse_terrain
 
     if values.get("terrain"):
         return parse_terrain(values["terrain"], "parameter 'terrain'")
@@ -162,66 +174,101 @@ def terrain_from_values(values: dict) -> Terrain | None:
     return None
 
 
-def build_model(p: PlantParameters):
-    """The machine model of the parameters (built once; ValueError naming a bad parameter)."""
-    params = load_parameters(p.parameter_file or None)
-    contact = contact_parameters(params["contact"], p)
-    return from_parameters(params, p.n_contact_points, p.load_mass, contact=contact,
-                           wheel_friction=p.wheel_friction, arm_friction=p.arm_friction,
-                           contact_layout=p.contact_layout)
+def build_model(p: PlantParameters, machine):
+    """The Model of the parameters for ``machine`` (a :class:`ssmm_core.parsers.machine.Machine`:
+    its ``params`` and its ``build``, which builds each set of options once); ValueError naming a
+    bad parameter."""
+    contact = contact_parameters(machine.params["contact"], p)
+    return machine.build(p.n_contact_points, p.load_mass, contact=contact, wheel_friction=p.wheel_friction,
+                         arm_friction=p.arm_friction, contact_layout=p.contact_layout)
 
 
-def start_mode(p: PlantParameters) -> str:
-    """The start of the parameters: ``p.start``, else the parameter file's ``[initial] start``."""
-    mode = p.start or load_parameters(p.parameter_file or None)["initial"].get("start", "equilibrium")
+def start_mode(p: PlantParameters, machine) -> str:
+    """The start of the parameters: ``p.start``, else the machine file's ``[initial] start``."""
+    mode = p.start or machine.params["initial"].get("start", "equilibrium")
     if mode not in START_MODES:
         raise ValueError(f"start must be one of {', '.join(map(repr, START_MODES))}, got {mode!r}")
     return mode
 
 
-def initial_conditions(p: PlantParameters, model, terrain: Terrain | None = None):
+def initial_conditions(p: PlantParameters, model, machine, terrain: Terrain | None = None):
     """``(y0, start)``: the initial state of the plant and, for the "equilibrium" start, the
-    :class:`ssmm_core.equilibrium.Equilibrium` it comes from (None for "given")."""
+    :class:`ssmm_core.engine.equilibrium.Equilibrium` it comes from (None for "given")."""
     q = model.q0.copy()
     if p.initial_arm_angles is not None:
         arm = [b - 1 for b in model.arm_bodies]
         if len(p.initial_arm_angles) != len(arm):
             raise ValueError(f"initial_arm_angles needs {len(arm)} entries, got {len(p.initial_arm_angles)}")
         q[arm] = p.initial_arm_angles
-    if start_mode(p) == "given":
-        x = np.concatenate([_quat_from_rpy(np.asarray(p.initial_rpy, float)),
-                            np.asarray(p.initial_position, float), np.zeros(6)])
+    position, rpy = initial_pose(model)
+    position = position if p.initial_position is None else p.initial_position
+    rpy = rpy if p.initial_rpy is None else p.initial_rpy
+    if start_mode(p, machine) == "given":
+        x = np.concatenate([_quat_from_rpy(np.asarray(rpy, float)), np.asarray(position, float), np.zeros(6)])
         return initial_state(model, x, q), None
-    from . import equilibrium
+    from ..engine import equilibrium
 
-    start = equilibrium.solve(model, terrain, p.initial_position[:2], p.initial_rpy[2],
-                              q[[b - 1 for b in model.arm_bodies]])
+    start = equilibrium.solve(model, terrain, position[:2], rpy[2], q[[b - 1 for b in model.arm_bodies]])
     return start.y.copy(), start
 
 
-def build_plant(p: PlantParameters, terrain: Terrain | None = None):
-    """``(simulator, start)``: the simulator of the parameters, started as :func:`initial_conditions`
-    says, and the equilibrium it starts from (None for start = "given")."""
-    model = build_model(p)
-    y0, start = initial_conditions(p, model, terrain)
+def build_plant(p: PlantParameters, machine, terrain: Terrain | None = None, start_state=None):
+    """``(simulator, start)``: the simulator of the parameters for ``machine``, started as
+    :func:`initial_conditions` says, and the equilibrium it starts from (None for start =
+    "given"); or, given ``start_state`` (a state y solved before, by the host: the start is not
+    solved again), started there with start None."""
+    model = build_model(p, machine)
+    if start_state is None:
+        y0, start = initial_conditions(p, model, machine, terrain)
+    else:
+        y0, start = check_start_state(start_state, model), None
     return Simulator(model, terrain, p.step, y0, p.integrator), start
 
 
-def build_simulator(p: PlantParameters, terrain: Terrain | None = None) -> Simulator:
+def format_start_state(y) -> str:
+    """A state as the plant FMU's ``start_state`` String parameter: its values separated by
+    spaces, each as Python's shortest exact text (read back bit for bit)."""
+    return " ".join(repr(float(v)) for v in y)
+
+
+def parse_start_state(text: str):
+    """The state of a ``start_state`` parameter (None for an empty one); ValueError naming a
+    value that is not a number."""
+    if not text or not text.strip():
+        return None
+    try:
+        return np.array([float(v) for v in text.split()])
+    except ValueError as exc:
+        raise ValueError(f"start_state: {exc}") from None
+
+
+def check_start_state(y, model) -> np.ndarray:
+    """``y`` as the state of ``model`` (float64, its size, finite); ValueError saying what is wrong."""
+    y = np.asarray(y, dtype=float)
+    size = StateLayout(model).size
+    if y.shape != (size,):
+        raise ValueError(f"start_state has {y.size} values; this plant's state has {size} "
+                         "(docs/conventions.md, 'State layout')")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("start_state has a value that is not finite")
+    return y.copy()
+
+
+def build_simulator(p: PlantParameters, machine, terrain: Terrain | None = None) -> Simulator:
     """A simulator for the parameters (:func:`build_plant`); ValueError naming the parameter if
     one is invalid."""
-    return build_plant(p, terrain)[0]
+    return build_plant(p, machine, terrain)[0]
 
 
 def contact_parameters(file_contact: dict, p: PlantParameters) -> ContactParams:
     """The contact law and constants: those set in ``p``, the others from the parameter file's
-    ``[contact]`` table (:func:`ssmm_core.model.contact_from_table`)."""
+    ``[contact]`` table (:func:`ssmm_core.engine.model.contact_from_table`)."""
     return contact_from_table(file_contact, p.contact_law, **{k: getattr(p, k) for k in ("K", "D", "mu", "Kt", "Dt")})
 
 
 @dataclasses.dataclass(frozen=True)
 class Output:
-    """One plant output: FMU variable ``name``, ``unit`` (``ssmm_core.units``; an FMI 2.0 Integer
+    """One plant output: FMU variable ``name``, ``unit`` (``ssmm_core.engine.units``; an FMI 2.0 Integer
     carries none), ``description``, ``slot`` (its index in :meth:`PlantOutputs.values`), ``kind``
     (FMI type, "Real" or "Integer") and ``group`` (the :data:`OUTPUT_GROUPS` row it comes from)."""
 

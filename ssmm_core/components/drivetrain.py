@@ -52,8 +52,8 @@ import numpy as np
 from numba import carray, cfunc, njit
 
 from .cabi import STEP_SIGNATURE, f64_pointer
-from .checks import finite as _finite, finite_all, positive as _positive
-from .model import load_parameters
+from ..engine.checks import finite as _finite, finite_all, positive as _positive
+from ..engine.model import load_parameters
 
 _PARAMS = load_parameters()  # read once: the drivetrain's defaults and the wheel radius
 _FILE = _PARAMS["drivetrain"]

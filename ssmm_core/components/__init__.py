@@ -1,0 +1,1 @@
+"""The components the FMUs carry: the plant, the drivetrain, the arm PID, signals, native steps."""

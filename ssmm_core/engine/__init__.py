@@ -1,0 +1,1 @@
+"""The engine: spatial algebra, the model, dynamics, contact, integration, equilibrium."""

@@ -1,0 +1,1 @@
+"""Machine sources: the machine file (TOML) and what is derived from it."""

@@ -1,0 +1,1 @@
+"""Tooling above the machine: benchmarks, peers (MuJoCo, Pinocchio), the symbolic package."""
