@@ -25,7 +25,7 @@ def arm_holding_torques(load_mass=0.0, arm_angle=None, machine=None) -> list:
     """Static torques (N m, one per arm joint) that hold the arm of ``machine`` (None: the
     default) at rest on level ground (RNEA), its first joint at ``arm_angle``: the PIDs'
     bumpless start, so the arm does not drop while the integral builds up."""
-    model = machines.load(machine).model_with(load_mass=load_mass)
+    model = machines.load(machine).build(load_mass=load_mass)
     q = model.q0.copy()
     if arm_angle is not None:
         q[model.arm_bodies[0] - 1] = arm_angle

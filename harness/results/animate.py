@@ -28,7 +28,6 @@ from ssmm_core import kernels
 from ssmm_core.engine import dynamics
 from ssmm_core.engine.contact import Terrain, load_terrain, parse_terrain
 from ssmm_core.parsers import machine as machines
-from ssmm_core.engine.model import from_parameters
 from ssmm_core.components.plant import contact_from_values
 
 from harness.results import plots
@@ -99,7 +98,7 @@ def run_model(meta: dict):
     params = machine.params
     n_cp = int(given.get("contact_points_per_wheel", machine.contact_points))
     load = float(meta.get("load_mass", given.get("load_mass", 0.0)) or 0.0)
-    return params, from_parameters(params, n_cp, load, contact=contact_from_values(params["contact"], given))
+    return params, machine.build(n_cp, load, contact=contact_from_values(params["contact"], given))
 
 
 def run_terrain(run: dict) -> Terrain:

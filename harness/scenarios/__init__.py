@@ -461,13 +461,11 @@ def _check_internal_step(s, machine, require) -> None:
     """The plant's internal step within its integrator's limit for the scenario's ground (the
     tangential relaxation rate Kt/Dt, :class:`ssmm_core.engine.simulator.Simulator`): a step above it
     cannot run (the plant refuses it when it starts), so it is refused before anything runs."""
-    import dataclasses as dc
-
     from ssmm_core.components.plant import PlantParameters
     from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR
 
     try:
-        Simulator(dc.replace(machine["model"], contact=machine["ground"]),
+        Simulator(machine["machine"].build(machine["n_cp"], machine["load_mass"], contact=machine["ground"]),
                   h=s.plant.get("internal_step", PlantParameters().step),
                   integrator=s.plant.get("integrator", DEFAULT_INTEGRATOR))
     except ValueError as exc:
@@ -501,12 +499,14 @@ def _machine(s, require) -> dict:
 
     try:
         m = _machines.load(s.plant.get("parameter_file") or s.machine)
-        model = m.model_with(m.contact_points, s.plant.get("load_mass", s.load_mass))
+        load_mass = s.plant.get("load_mass", s.load_mass)
+        model = m.build(m.contact_points, load_mass)
     except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
         where = "plant.parameter_file" if s.plant.get("parameter_file") else "machine"
         require(False, ("plant.parameter_file",), f"{where}: not a usable machine file: {exc}")
     g = float(np.linalg.norm(m.params.get("gravity", (0.0, 0.0, -9.81))))
     return {"machine": m, "weight": model.total_mass * g, "radius": model.wheel_radius, "model": model,
+            "load_mass": load_mass,
             "ground": contact_from_values(m.params["contact"], s.plant), "n_cp": m.contact_points}
 
 

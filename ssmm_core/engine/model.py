@@ -180,7 +180,7 @@ def _validate(m: Model):
 def load_parameters(path=None) -> dict:
     """The parameter dictionary of a machine file (TOML); default: the shipped Cat 262C file.
     Not validated, not cached: :func:`ssmm_core.parsers.machine.load` is the machine's loader."""
-    sys.audit("ssmm.machine.parse", __name__, str(path or "cat262c"))  # counted by tests
+    sys.audit("ssmm.machine.parse", __name__, str(path or "data/cat262c.toml"))  # counted by tests
     if path is None:
         text = resources.files("ssmm_core").joinpath("data/cat262c.toml").read_text(encoding="utf-8")
     else:
