@@ -168,6 +168,31 @@ def test_start_modes_and_the_thesis_script_drop():
         plant.start_mode(plant.PlantParameters(start="dropped"), machines.load("cat262c"))
 
 
+def test_given_start_is_the_machine_files_initial_pose():
+    """A machine file of the user's own (the Cat's file with another [initial] pose): start =
+    "given" starts the base at that file's base_position and base_rpy, in the core and in the
+    plant FMU's declared defaults (the values the test wrote, read back; not the Cat's 0.95 m)."""
+    text = (machines.DATA / "cat262c.toml").read_text(encoding="utf-8")
+    old = "base_position = [0.0, 0.0, 0.95]"
+    assert old in text and "base_rpy = [0.0, 0.0, 0.0]" in text
+    text = text.replace(old, "base_position = [1.5, -2.0, 0.4]").replace(
+        "base_rpy = [0.0, 0.0, 0.0]", "base_rpy = [0.0, 0.0, 30.0]")
+    mine = machines.from_text(text, "my_robot.toml")
+    y, start = plant.initial_conditions(plant.PlantParameters(start="given"), mine.model, mine)
+    assert start is None
+    assert y[4:7].tolist() == [1.5, -2.0, 0.4]
+    half = math.radians(30.0) / 2  # a yaw of 30 deg: q = (cos, 0, 0, sin) of half the angle (world to body)
+    assert np.allclose(np.abs(y[:4]), [math.cos(half), 0.0, 0.0, math.sin(half)], atol=1e-15)
+    defaults = {p.name: p.start for p in mine.plant_ports() if p.causality == "parameter"}
+    assert [defaults[f"initial.position.{a}"] for a in "xyz"] == [1.5, -2.0, 0.4]
+    assert defaults["initial.yaw"] == pytest.approx(math.radians(30.0), abs=1e-15)
+    assert defaults["initial.roll"] == 0.0 and defaults["initial.pitch"] == 0.0
+    # the equilibrium start keeps the file's x, y and heading
+    y, start = plant.initial_conditions(plant.PlantParameters(), mine.model, mine)
+    assert start.found and y[4:6] == pytest.approx([1.5, -2.0], abs=1e-9)
+    assert start.pose["yaw"] == pytest.approx(math.radians(30.0), abs=1e-9)
+
+
 def test_start_keys_reach_the_plant(tmp_path):
     """[start] position and heading are the plant's initial x, y and yaw; the equilibrium keeps
     them."""
