@@ -255,6 +255,6 @@ def test_fresh_process_imports_the_core_from_the_per_user_cache(fmus, tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     core_file = json.loads(out.stdout.strip().splitlines()[-1])
     assert core_file.startswith(str(cache))
-    shipped = Path(core_file).parent / "__pycache__"
-    assert list(shipped.glob("*.nbi")) and (shipped / "ssmm_compiled.json").is_file(), \
+    core = Path(core_file).parent  # numba's caches are in each (sub)package's __pycache__
+    assert list(core.rglob("__pycache__/*.nbi")) and (core / "__pycache__" / "ssmm_compiled.json").is_file(), \
         "the copied core lacks the compiled code the FMU ships"

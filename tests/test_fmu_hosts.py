@@ -178,7 +178,8 @@ def test_twenty_plant_runs_exit_cleanly(fmus, host, request, tmp_path):  # noqa:
 
 _STUB_CORE = {  # a different ssmm_core a host may have imported: wrong numbers, or an error
     "__init__.py": "STUB = True\n",
-    "drivetrain.py": textwrap.dedent("""
+    "components/__init__.py": "",
+    "components/drivetrain.py": textwrap.dedent("""
         class Drivetrain:
             def __init__(self, *a):
                 pass
@@ -186,7 +187,7 @@ _STUB_CORE = {  # a different ssmm_core a host may have imported: wrong numbers,
                 import numpy as np
                 return np.full(4, -1.0)   # wrong numbers
     """),
-    "plant.py": "raise RuntimeError('the host\\'s ssmm_core must not be used by the FMU')\n",
+    "components/plant.py": "raise RuntimeError('the host\\'s ssmm_core must not be used by the FMU')\n",
 }
 
 
@@ -195,6 +196,7 @@ def test_host_ssmm_core_does_not_replace_the_bundled_one(fmus, tmp_path):  # noq
     stub = tmp_path / "stub" / "ssmm_core"
     stub.mkdir(parents=True)
     for name, text in _STUB_CORE.items():
+        (stub / name).parent.mkdir(parents=True, exist_ok=True)
         (stub / name).write_text(text, encoding="utf-8")
     script = textwrap.dedent(f"""
         import sys

@@ -182,7 +182,7 @@ def load_parameters(path=None) -> dict:
     Not validated, not cached: :func:`ssmm_core.parsers.machine.load` is the machine's loader."""
     sys.audit("ssmm.machine.parse", __name__, str(path or "data/cat262c.toml"))  # counted by tests
     if path is None:
-        text = resources.files("ssmm_core").joinpath("data/cat262c.toml").read_text(encoding="utf-8")
+        text = resources.files(__package__.rpartition(".")[0]).joinpath("data/cat262c.toml").read_text(encoding="utf-8")
     else:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
