@@ -79,16 +79,25 @@ def _start(variable):
         variable.type, str)(variable.start)
 
 
-def machine_file(plant_parameters: dict) -> dict:
-    """The plant's parameter file (the built-in Cat 262C when none is given) and its digest."""
+def machine_file(plant_parameters: dict, machine=None) -> dict:
+    """The machine file the run used and its digest: the plant's ``parameter_file`` when the run
+    sets one (the plant FMU reads that file), else the file of the run's machine (``machine``:
+    a shipped name, a file's path or a :class:`ssmm_core.machine.Machine`; None: the default).
+    ``path``: the resolved path of a user's file, ``ssmm_core/data/<name>.toml (built in)`` for a
+    shipped one; ``machine``: its shipped name, or None for a user's file; ``sha256``: of the
+    file's bytes (None when the file cannot be read)."""
+    from ssmm_core import machine as machines
+
     given = plant_parameters.get("parameter_file") or ""
     if given:
         path = Path(given)
-        return {"path": str(path), "sha256": sha256(path.read_bytes()) if path.is_file() else None}
-    from importlib import resources
-
-    text = resources.files("ssmm_core").joinpath("data/cat262c.toml").read_bytes()
-    return {"path": "ssmm_core/data/cat262c.toml (built in)", "sha256": sha256(text)}
+        return {"path": str(path), "machine": None,
+                "sha256": sha256(path.read_bytes()) if path.is_file() else None}
+    m = machines.load(machine)
+    shipped = machines.shipped().get(m.key) == m.path
+    data = m.path.read_bytes() if m.path.is_file() else m.text.encode("utf-8")
+    return {"path": f"ssmm_core/data/{m.path.name} (built in)" if shipped else str(m.path),
+            "machine": m.key if shipped else None, "sha256": sha256(data)}
 
 
 def record(system, scenario, fmu_dir, invocation: dict | None = None) -> dict:
@@ -103,7 +112,7 @@ def record(system, scenario, fmu_dir, invocation: dict | None = None) -> dict:
         **environment(),
         "invocation": dict(invocation or {}),
         "scenario_sha256": sha256(text),
-        "machine_file": machine_file(plant),
+        "machine_file": machine_file(plant, system.machine),
         "integrator": plant.get("integrator"), "internal_step": plant.get("internal_step"),
         "contact_points_per_wheel": plant.get("contact_points_per_wheel"),
         "communication_step": system.step, "record_interval": scenario.record_interval,

@@ -30,7 +30,8 @@ def load_run(run_dir) -> dict:
     (the folder name), ``"n_cp"`` (contact points per wheel), ``"load_mass"`` and ``"contacts"``
     (contact_points.npz as ``{"time", "normal_force"}`` or None), ``"contacts_left_turn"`` (the
     same of contact_points_left_turn.npz, the mirrored turn ``ssmm validate`` records, or None) and
-    ``"machine"`` (run.json's machine, None: the default; :func:`machine` describes it)."""
+    ``"machine"`` (the machine file the run used: the plant's ``parameter_file`` when the run
+    set one, else run.json's machine; None: the default; :func:`machine` describes it)."""
     run_dir = Path(run_dir)
     data = read_csv(run_dir / "results.csv")
     run = {name: data[name] for name in data.dtype.names}
@@ -40,7 +41,7 @@ def load_run(run_dir) -> dict:
     run.update(meta=meta, dir=run_dir, name=run_dir.name,
                n_cp=int(plant.get("contact_points_per_wheel", DEFAULT_CP)),
                load_mass=float(meta.get("load_mass", plant.get("load_mass", 0.0)) or 0.0),
-               machine=meta.get("machine") or None)
+               machine=plant.get("parameter_file") or meta.get("machine") or None)
     for key, file in (("contacts", "contact_points.npz"), ("contacts_left_turn", "contact_points_left_turn.npz")):
         run[key] = None
         if (run_dir / file).exists():
@@ -54,23 +55,66 @@ def load_run(run_dir) -> dict:
 def machine(load_mass=0.0, ref=None) -> dict:
     """Geometry of a machine (``ref``: a shipped name or file, None: the default Cat 262C) from
     its interface object (``ssmm_core.machine``): wheel joint positions in F1 (n, 3), wheel
-    radius, total mass, g, weight, arm length and mass (first link), the wheel numbers
-    ("wheels") and their names ("wheel_names", "front right"), and the results.csv prefix of the
-    first arm joint ("arm": "arm[1]")."""
+    radius, total mass, g, weight, the arm's links ("arm_lengths", "arm_masses", "arm_axes",
+    one per joint; "arm_length" and "arm_mass" of the first link), its joint pitch ("arm_pitch",
+    rad), the arm joints ("arm_joints": 1 .. N; "arm_columns": their results.csv prefixes
+    "arm[j]"; "pid_columns": their PID torque columns "pid.torque", "pid2.torque" ...), the
+    wheel numbers ("wheels") and their names ("wheel_names", "front right"), the results.csv
+    prefix of the first arm joint ("arm": "arm[1]"), the machine's "key", "name", "path" and
+    whether it is the thesis's Cat 262C ("thesis": :func:`is_thesis_machine`)."""
     from ssmm_core import machine as machines, spatial
 
     mach = machines.load(ref)
     m = mach.model_with(load_mass=load_mass)
     params = mach.params
-    g = float(-params["gravity"][2])
+    g = float(np.linalg.norm(params["gravity"]))
     r_wheels = np.array([spatial.plux_parts(m.Xtree[b])[1] for b in m.wheel_bodies])
+    arm = params["arm"]
     return {"r_wheels": r_wheels, "wheel_radius": float(m.wheel_radius), "total_mass": float(m.total_mass),
-            "g": g, "weight": float(m.total_mass) * g, "arm_length": float(params["arm"]["lengths"][0]),
-            "arm_mass": float(params["arm"]["masses"][0]), "arm_pitch": np.radians(params["arm"]["joint_pitch"]),
+            "g": g, "weight": float(m.total_mass) * g, "arm_length": float(arm["lengths"][0]),
+            "arm_mass": float(arm["masses"][0]), "arm_pitch": np.radians(arm["joint_pitch"]),
+            "arm_lengths": tuple(float(v) for v in arm["lengths"]),
+            "arm_masses": tuple(float(v) for v in arm["masses"]), "arm_axes": tuple(arm["axes"]),
+            "arm_joints": mach.arm_joints, "arm_columns": tuple(f"arm[{j}]" for j in mach.arm_joints),
+            "pid_columns": tuple(f"{mach.pid_name(j)}.torque" for j in mach.arm_joints),
             "wheels": mach.wheels, "wheel_names": tuple(mach.wheel_label(k).replace("-", " ") for k in mach.wheels),
             "arm": f"arm[{mach.arm_joints[0]}]", "ref": ref, "sides": mach.sides, "axles": mach.axles,
+            "key": mach.key, "name": mach.name, "path": str(mach.path), "thesis": is_thesis_machine(mach),
             "side_wheels": {side: tuple(sorted(mach.side_wheels(side), key=lambda k: mach.axles[k - 1]))
                             for side in ("right", "left")}}
+
+
+#: the shipped machine file the thesis's numbers are about (Aguilera-Marinovic 2014: the Cat 262C)
+THESIS_MACHINE = "cat262c"
+#: the tables of a machine file that make the machine's body (masses, geometry, wheels, arm):
+#: a file whose body tables equal the thesis machine's, value for value, is the Cat 262C (its
+#: ground, drive or PID tables may differ: a configuration of the same machine)
+BODY_TABLES = ("gravity", "base", "wheels", "arm")
+
+
+def is_thesis_machine(ref=None) -> bool:
+    """Whether ``ref`` (a shipped name, a file or a :class:`ssmm_core.machine.Machine`; None: the
+    default) is the thesis's Cat 262C: its body (:data:`BODY_TABLES`: gravity, base, wheels,
+    arm) equals that of the shipped ``cat262c.toml``, whatever the file's name, path or ``name``
+    key. A copy of the Cat's file with other masses, another wheel radius or another arm is
+    another machine; a copy with only its comments (or its ground, drive, PID tables) changed is
+    the Cat."""
+    from ssmm_core import machine as machines
+
+    mach, cat = machines.load(ref), machines.load(THESIS_MACHINE)
+    return all(_same(mach.params.get(t), cat.params.get(t)) for t in BODY_TABLES)
+
+
+def _same(a, b) -> bool:
+    """Equal values of TOML data (numbers compared as floats: 3 and 3.0 are the same length)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    number = (int, float)
+    if isinstance(a, number) and isinstance(b, number) and not isinstance(a, bool) and not isinstance(b, bool):
+        return float(a) == float(b)
+    return type(a) is type(b) and a == b
 
 
 def machine_of(run) -> dict:
@@ -106,6 +150,57 @@ def static_rear_front(arm_angle, load_mass=0.0, ref=None):
         front += mass * share
         rear += mass * (1.0 - share)
     return rear / front
+
+
+def static_arm_torques(ref=None, load_mass=0.0, arm_angles=None, quaternion=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """The static gravity torque (N m) that holds each arm joint of machine ``ref`` at rest, from
+    its masses and geometry alone (no dynamics, no controller): for joint j, the moment about its
+    axis of the weights of every body it carries (each link's own mass at its centre, the load
+    at the tip), ``|a_j . sum_i (c_i - o_j) x m_i g|``; the arm at ``arm_angles`` (rad, one per
+    joint; default the machine's initial angles), the base at ``quaternion`` (scalar first,
+    world to body, as ``plant.base.quaternion[*]``). For a planar arm of revolute-y links this is
+    g sum_i m_i x_i, x_i the horizontal distance of body i's centre of mass from the joint."""
+    from ssmm_core import machine as machines
+    from ssmm_core.dynamics import Data, kinematics
+
+    m = machines.load(ref).model_with(load_mass=load_mass)
+    q = m.q0.copy()
+    arm = [b - 1 for b in m.arm_bodies]
+    if arm_angles is not None:
+        q[arm] = arm_angles
+    p = np.asarray(quaternion, float)
+    x = np.r_[p / np.linalg.norm(p), np.zeros(9)]
+    E0, p0, _ = kinematics(m, Data(m), x, q, np.zeros(m.n_joints))
+    E0, p0 = np.array(E0), np.array(p0)
+    mass = m.inertia[:, 3, 3]
+    # mcI: the upper-right block is m cx(c), c the body's centre of mass in its frame
+    com = np.array([p0[i] + E0[i].T @ (np.array([I[2, 4], I[0, 5], I[1, 3]]) / I[3, 3])
+                    for i, I in enumerate(m.inertia)])
+    weight = mass[:, None] * np.asarray(m.gravity, float)[None, :]
+    out = []
+    for b in m.arm_bodies:
+        carried = [i for i in range(m.n_bodies) if _descends(m.parent, i, b)]
+        axis = E0[b].T @ np.eye(3)["xyz".index(m.joint_type[b - 1][-1])]
+        moment = sum(np.cross(com[i] - p0[b], weight[i]) for i in carried)
+        out.append(abs(float(axis @ moment)))
+    return np.array(out)
+
+
+def _descends(parent, i, b) -> bool:
+    """Whether body i is body b or one of its descendants."""
+    while i > b:
+        i = int(parent[i])
+    return i == b
+
+
+def run_rest_arm(run):
+    """(arm angles (rad, one per joint), base quaternion) of a run, their means over its rest
+    window (:func:`rest_window`)."""
+    sel = in_window(run, rest_window(run))
+    angles = [float(np.mean(run[P + f"{c}.angle"][sel])) for c in machine_of(run)["arm_columns"]]
+    quat = [float(np.mean(run[P + f"base.quaternion[{k}]"][sel])) if P + f"base.quaternion[{k}]" in run
+            else (1.0 if k == 1 else 0.0) for k in range(1, 5)]
+    return np.array(angles), np.array(quat)
 
 
 def held_segments(t, x, min_hold=0.0):
@@ -311,12 +406,20 @@ def _fig_left_turn_contacts(run, out, paths):
     while the machine turns left in place (the mirrored turn, recorded with ssmm_core)."""
     c = run["contacts_left_turn"]
     t, f = c["time"], c["normal_force"]
-    fig, axes = _plt().subplots(2, 2, sharex=True, sharey=True, figsize=(9, 6))
-    for k, ax in zip((3, 1, 4, 2), axes.flat):  # left wheels (the inner ones here) in the left column
-        ax.plot(t, f[:, k - 1, :-1], lw=0.5)
-        ax.set_title(_wheel_label(k), fontsize=9)
-        ax.grid(True, alpha=0.3)
-    for ax in axes[1]:
+    sides = machine_of(run)["side_wheels"]  # each side's wheels, front to rear
+    rows = max(len(sides["left"]), len(sides["right"]))
+    fig, axes = _plt().subplots(rows, 2, sharex=True, sharey=True, figsize=(9, 3 * rows), squeeze=False)
+    for col, side in enumerate(("left", "right")):  # left wheels (the inner ones here) in the left column
+        for row in range(rows):
+            ax = axes[row, col]
+            if row >= len(sides[side]):
+                ax.set_visible(False)
+                continue
+            k = sides[side][row]
+            ax.plot(t, f[:, k - 1, :-1], lw=0.5)
+            ax.set_title(_wheel_label(k, run), fontsize=9)
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     for ax in axes[:, 0]:
         ax.set_ylabel("contact point normal force (N)")
@@ -326,7 +429,7 @@ def _fig_left_turn_contacts(run, out, paths):
 
 def _fig_contact_points(run, out, paths):
     c = run["contacts"]
-    t, f = c["time"], c["normal_force"][:, 0, :]  # wheel 1: front right
+    t, f = c["time"], c["normal_force"][:, 0, :]  # wheel 1 (the Cat 262C's front right)
     win = steady_window(run)
     if win is not None:  # a 1 s segment of the steady motion, as in fig. 4.8
         sel = (t >= win[0]) & (t <= min(win[1], win[0] + 1.0))
@@ -335,7 +438,8 @@ def _fig_contact_points(run, out, paths):
     ax.plot(t, f[:, :-1], lw=0.7)
     ax.plot(t, f[:, -1], "k--", lw=0.8, label="wheel centre point")
     ax.set(xlabel="time (s)", ylabel="contact point normal force (N)",
-           title=f"Fig. 4.8: contact points of the front-right wheel ({f.shape[1] - 1} CPs, {run['name']})")
+           title=f"Fig. 4.8: contact points of the {machine_of(run)['wheel_names'][0]} wheel ({f.shape[1] - 1} CPs, "
+                 f"{run['name']})")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     _save(fig, out, "fig4_8_contact_points.png", paths)
@@ -392,32 +496,56 @@ def _fig_wheel_velocities(run, out, paths):
     _save(fig, out, "fig4_12_13_wheel_velocities.png", paths)
 
 
-def _fig_arm(run, out, paths):
-    """Fig. 4.14: the base velocity, the arm's elevation above the horizon (joint angle + joint
-    pitch + base pitch, the thesis's -14 -> -14.5 deg) and its joint angle, the joint rate and
-    the PID torque, from the joystick command."""
+def arm_figure(run):
+    """Fig. 4.14 of a run (a matplotlib figure): the base velocity; each arm joint's angle, with
+    joint 1's elevation above the horizon (its angle + the machine's joint pitch + base pitch: the
+    thesis's -14 -> -14.5 deg on the Cat 262C) and its reference; each joint's rate; each joint's
+    PID torque; from the joystick command. One line per arm joint in each of the last three
+    panels, labelled with the joint's number (and, for the joint-angle lines, ``joint j angle``)."""
     plt = _plt()
     t, xlabel = _command_time(run)
-    pitch, arm = machine_of(run)["arm_pitch"], machine_of(run)["arm"]
+    mach = machine_of(run)
+    pitch, columns = mach["arm_pitch"], mach["arm_columns"]
+    joints = [(j, c, pid) for j, c, pid in zip(mach["arm_joints"], columns, mach["pid_columns"]) if P + f"{c}.angle" in run]
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(7, 9))
     axes[0].plot(t, run[P + "base.velocity_world.x"], "r")
     axes[0].set_ylabel("base velocity x (m/s)")
-    q = run[P + f"{arm}.angle"]
-    elevation = q + pitch + run.get(P + "base.pitch", 0.0)
-    axes[1].plot(t, np.degrees(elevation), "r", label="elevation above the horizon (q + 15° + base pitch)")
-    axes[1].plot(t, np.degrees(q), "b", lw=0.8, label="joint angle q")
+    q1 = run[P + f"{columns[0]}.angle"]
+    elevation = q1 + pitch + run.get(P + "base.pitch", 0.0)
+    q_name = "q" if len(joints) == 1 else "q1"
+    axes[1].plot(t, np.degrees(elevation), "r",
+                 label=f"joint 1 elevation above the horizon ({q_name} + {np.degrees(pitch):g}° + base pitch)")
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, (j, c, _) in enumerate(joints):
+        axes[1].plot(t, np.degrees(run[P + f"{c}.angle"]), color=colours[n % len(colours)], lw=0.8,
+                     label=f"joint {j} angle q{j}" if len(joints) > 1 else "joint 1 angle q")
     if "arm.reference" in run:
-        axes[1].plot(t, np.degrees(run["arm.reference"]), "k--", lw=0.8, label="joint reference")
+        axes[1].plot(t, np.degrees(run["arm.reference"]), "k--", lw=0.8, label="joint 1 reference")
     axes[1].set_ylabel("arm (deg)")
     axes[1].legend(fontsize=7)
-    axes[2].plot(t, np.degrees(run[P + f"{arm}.rate"]), "r")
+    for n, (j, c, _) in enumerate(joints):
+        if P + f"{c}.rate" in run:
+            axes[2].plot(t, np.degrees(run[P + f"{c}.rate"]), color=colours[n % len(colours)], label=f"joint {j}")
     axes[2].set_ylabel("arm rate (deg/s)")
-    axes[3].plot(t, run["pid.torque"] / 1e3, "r")
-    axes[3].set(ylabel="arm torque (kN·m)", xlabel=xlabel)
-    axes[0].set_title(f"Fig. 4.14: arm closed-loop response ({run['name']})")
+    torques = [(j, pid) for j, _, pid in joints if pid in run]
+    big = max((float(np.max(np.abs(run[pid]))) for _, pid in torques), default=0.0) >= 1e3
+    scale, unit = (1e3, "kN·m") if big else (1.0, "N·m")
+    for n, (j, pid) in enumerate(torques):
+        axes[3].plot(t, run[pid] / scale, color=colours[n % len(colours)], label=f"joint {j} ({pid})")
+    axes[3].set(ylabel=f"arm torque ({unit})", xlabel=xlabel)
+    if len(joints) > 1:
+        axes[2].legend(fontsize=7)
+        axes[3].legend(fontsize=7)
+    axes[0].set_title(f"Fig. 4.14: arm closed-loop response ({run['name']}, {len(joints)} arm "
+                      f"joint{'s' if len(joints) != 1 else ''})")
     for a in axes:
         a.grid(True, alpha=0.3)
-    _save(fig, out, "fig4_14_arm.png", paths)
+    return fig
+
+
+def _fig_arm(run, out, paths):
+    """Fig. 4.14 (:func:`arm_figure`) into ``out/fig4_14_arm.png``."""
+    _save(arm_figure(run), out, "fig4_14_arm.png", paths)
 
 
 def _fig_trajectory(run, out, paths):
@@ -459,7 +587,7 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     if steady_window(run) is not None:
         _fig_total_normal(run, out, paths)
     _fig_wheel_velocities(run, out, paths)
-    if P + f"{machine_of(run)['arm']}.angle" in run and "pid.torque" in run:
+    if P + f"{machine_of(run)['arm']}.angle" in run:
         _fig_arm(run, out, paths)
     return paths
 

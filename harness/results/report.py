@@ -61,6 +61,9 @@ class Row:
     ok: bool | None = None
     note: str = ""
     why: str = ""  # why the row fails, when it does (the report shows it beside the row)
+    kind: str = "thesis"  # "thesis": against the thesis's number; "facts": against the run's own machine file
+    expected: float | None = None  # facts: the machine file's value (formula, statics) in ``unit``
+    section: str = ""  # facts: the machine (and run) the row is about, the heading of its table
 
 
 def _missing(what, key, unit, *runs):
@@ -173,9 +176,11 @@ def _bump_rows(runs):
         n = runs[name]["n_cp"]
         freq, amp = plots.spectrum(t, f)
         peak = plots.peak_frequency(freq, amp, (5.0, 60.0))
-        expected = plots.bump_frequency(v, n)
+        r = plots.machine_of(runs[name])["wheel_radius"]
+        expected = plots.bump_frequency(v, n, r)
         rows.append(Row(what, THESIS["bump"][0], peak, "Hz", f"{peak - expected:+.2f} Hz vs v·N/(2πr) = {expected:.2f} Hz",
-                        _within(peak, expected, TOLERANCE["bump"]), f"v = {v:.3f} m/s (mean in window), N = {n}"))
+                        _within(peak, expected, TOLERANCE["bump"]),
+                        f"v = {v:.3f} m/s (mean in window), N = {n}, r = {r:g} m"))
         if n_cp == 32:
             low = plots.peak_frequency(freq, amp, (1.0, 5.0))
             rows.append(Row("total normal force: low-frequency (arm) peak, 1-5 Hz", THESIS["arm_mode"][0], low,
@@ -260,17 +265,35 @@ def _arm_rows(runs):
     lo, hi = TOLERANCE["sag"]
     rows = [Row("arm sag while the base accelerates", THESIS["sag"][0], sag, "deg", sag - 0.5, bool(lo <= sag <= hi),
                 f"max |q − q_ref|, t = {t_on:.2f}-{t_reach:.2f} s (until 95 % of the steady speed)")]
-    rest = plots.in_window(run, plots.rest_window(run))
     mach = plots.machine_of(run)
-    theta = -(float(np.mean(q[rest])) + mach["arm_pitch"])
-    l, g = mach["arm_length"], mach["g"]
-    expected = np.cos(theta) * g * (0.5 * l * mach["arm_mass"] + l * run["load_mass"]) / 1e3
-    tau = float(np.mean(np.abs(run["pid.torque"][rest]))) / 1e3
-    rows.append(Row("arm holding torque at rest, mean |pid.torque|", THESIS["arm_torque"][0], tau, "kN·m",
-                    f"{100 * (tau - expected) / expected:+.2f} % vs formula",
-                    _within(tau, expected, TOLERANCE["arm_torque"]),
-                    f"formula at the run's elevation θ = {np.degrees(theta):.2f}°: {expected:.2f} kN·m"))
+    for j, (expected, tau, theta) in enumerate(_holding_torques(run), 1):
+        if tau is None:
+            continue
+        label = "mean |pid.torque|" if j == 1 else f"mean |{mach['pid_columns'][j - 1]}|, joint {j}"
+        rows.append(Row(f"arm holding torque at rest, {label}", THESIS["arm_torque"][0], tau / 1e3, "kN·m",
+                        f"{100 * (tau - expected) / expected:+.2f} % vs formula",
+                        _within(tau, expected, TOLERANCE["arm_torque"]),
+                        f"formula (static gravity torque of the arm's masses and geometry) at the run's elevation "
+                        f"θ = {np.degrees(theta):.2f}°: {expected / 1e3:.2f} kN·m"))
     return rows
+
+
+def _holding_torques(run) -> list:
+    """(static gravity torque (N m), simulated mean |PID torque| (N m, None without the column),
+    joint elevation above the horizon (rad)) of each arm joint over the run's rest window: the
+    statics of the run's machine (:func:`harness.results.plots.static_arm_torques`: every link's
+    mass and geometry, the load, the run's mean joint angles and base attitude at rest)."""
+    mach = plots.machine_of(run)
+    rest = plots.in_window(run, plots.rest_window(run))
+    angles, quat = plots.run_rest_arm(run)
+    statics = plots.static_arm_torques(run.get("machine"), run["load_mass"], angles, quat)
+    pitch = float(np.mean(run[P + "base.pitch"][rest])) if P + "base.pitch" in run else 0.0
+    out = []
+    for j, (expected, column) in enumerate(zip(statics, mach["pid_columns"])):
+        tau = float(np.mean(np.abs(run[column][rest]))) if column in run else None
+        theta = -(mach["arm_pitch"] + pitch + float(np.sum(angles[:j + 1])))
+        out.append((float(expected), tau, theta))
+    return out
 
 
 def _kinematics_rows(runs):
@@ -306,22 +329,217 @@ def _kinematics_rows(runs):
 ROW_GROUPS = (_straight_rows, _turn_rows, _normal_force_rows, _bump_rows, _load_rows, _arm_rows, _kinematics_rows)
 
 
+# ---------------------------------------------------------------------------------------------
+# another machine: its own facts (from its machine file), not judged against the thesis
+
+def _fact(section, what, expected, simulated, unit, note="", relative=True) -> Row:
+    """A facts row: the machine file's value, the run's, their difference (in % when ``relative``)."""
+    if expected is None or simulated is None:
+        difference = ""
+    elif relative and expected:
+        difference = f"{100 * (simulated - expected) / abs(expected):+.2f} %"
+    else:
+        difference = simulated - expected
+    return Row(what, "", simulated, unit, difference, None, note, kind="facts", expected=expected, section=section)
+
+
+def _run_values(run, component) -> dict:
+    """A component's parameter values in a run: run.json's provenance (every parameter, defaults
+    included) under what the system gave (``components``)."""
+    meta = run["meta"]
+    values = dict(meta.get("provenance", {}).get("components", {}).get(component, {}).get("parameters", {}) or {})
+    values.update(meta.get("components", {}).get(component, {}).get("parameters", {}) or {})
+    return values
+
+
+def _section(run) -> str:
+    mach = plots.machine_of(run)
+    where = f"shipped ssmm_core/data/{Path(mach['path']).name}" if mach["ref"] in (None, mach["key"]) \
+        else f"file {mach['path']}"
+    return f"{mach['name']} ({where}), run {run['name']}"
+
+
+def facts_rows(run) -> list[Row]:
+    """The facts of a run of a machine other than the thesis's Cat 262C, each computed from the
+    run's own machine file and compared with the run (no band: nothing here is the thesis's):
+    weight and static wheel loads (``ssmm_core.equilibrium.solve`` on the run's terrain), the
+    static limits (``ssmm_core.equilibrium.static_limits``), the top speed and the commanded
+    speed, the contact bumping frequency v·N/(2πr) with the machine's wheel radius against the
+    FFT peak, and the holding torque of every arm joint (static gravity torque of the machine's
+    masses and geometry against the mean |PID torque| at rest)."""
+    rows = []
+    for group in (_weight_facts, _limit_facts, _speed_facts, _bump_facts, _holding_facts):
+        try:
+            rows += group(run)
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            name = group.__name__.strip("_").replace("_facts", "")
+            rows.append(Row(f"{name} facts", "", None, "", "", None, f"could not compute: {type(exc).__name__}: {exc}",
+                            kind="facts", section=_section(run)))
+    return rows
+
+
+def _run_model(run):
+    from harness.results.animate import run_model
+
+    return run_model(run["meta"])[1]
+
+
+def _weight_facts(run):
+    from ssmm_core import equilibrium
+    from ssmm_core.contact import contact_forces
+    from ssmm_core.dynamics import Data
+    from harness.results.animate import run_terrain
+
+    section, mach = _section(run), plots.machine_of(run)
+    win = plots.rest_window(run)
+    sel = plots.in_window(run, win)
+    at_rest = f"mean over the rest window t = {win[0]:.2f}-{win[1]:.2f} s"
+    rows = [_fact(section, "weight m·g vs total normal force at rest", mach["weight"],
+                  float(np.mean(run[P + "contact.total_normal_force"][sel])), "N",
+                  f"m = {mach['total_mass']:.2f} kg (with {run['load_mass']:g} kg load), g = {mach['g']:g} m/s²; "
+                  f"simulated: {at_rest}")]
+    model, terrain = _run_model(run), run_terrain(run)
+    plant = _run_values(run, "plant")
+    angles, _ = plots.run_rest_arm(run)
+    eq = equilibrium.solve(model, terrain, (float(plant.get("initial.position.x", 0.0)),
+                                            float(plant.get("initial.position.y", 0.0))),
+                           float(plant.get("initial.yaw", 0.0)), angles)
+    nj, nc = model.n_joints, model.n_contact_points
+    y = eq.y
+    contacts, _, _ = contact_forces(model, Data(model), y[:13], y[13:13 + nj], np.zeros(nj), y[13 + 2 * nj:], terrain)
+    how = ("static equilibrium on the run's terrain (ssmm_core.equilibrium.solve: the compliant tyres share "
+           "the load), arm at its mean angles at rest" if eq.found else f"no static equilibrium: {eq.message}")
+    for k in mach["wheels"]:
+        column = P + f"wheel[{k}].normal_force"
+        rows.append(_fact(section, f"static wheel load, wheel {k} ({mach['wheel_names'][k - 1]})",
+                          float(contacts.set_normal_force(f"wheel[{k}]")) if eq.found else None,
+                          float(np.mean(run[column][sel])) if column in run else None, "N",
+                          f"{how}; simulated: {at_rest}"))
+    return rows
+
+
+def _limit_facts(run):
+    from ssmm_core import equilibrium
+
+    section = _section(run)
+    angles, _ = plots.run_rest_arm(run)
+    limits = equilibrium.static_limits(_run_model(run), angles).degrees()
+    what = {"friction": "static limit: sliding, atan(μ)", "tip_backward": "static limit: tipping backward (facing uphill)",
+            "tip_forward": "static limit: tipping forward (facing downhill)",
+            "tip_sideways": "static limit: tipping sideways (across the slope)"}
+    return [_fact(section, what[k], float(v), None, "deg",
+                  "ssmm_core.equilibrium.static_limits: the slope angle at which the machine at rest slides or "
+                  "tips (mass properties, arm at its mean angles at rest, the run's μ)") for k, v in limits.items()]
+
+
+def _speed_facts(run):
+    from ssmm_core import machine as machines
+
+    section = _section(run)
+    m = machines.load(run.get("machine"))
+    drive = {name: spec[1] for name, spec in m.drivetrain_parameters().items()}
+    drive.update({k: v for k, v in _run_values(run, "drivetrain").items() if v is not None})
+    model = str(drive.get("model") or m.drivetrain_model)
+    if model != "hydrostatic" or drive.get("top_speed") is None:
+        return [_fact(section, "top speed", None, None, "m/s", f"the {model} drivetrain sets torques, not a speed")]
+    top = float(drive["top_speed"])
+    rows = [_fact(section, "top speed (drivetrain top_speed, accelerator 1)", top, None, "m/s",
+                  "[drivetrain] top_speed of the machine file (or the run's override)")]
+    win = plots.steady_window(run, ("joystick.linear",))
+    if win is not None:
+        sel = plots.in_window(run, win)
+        acc = float(np.mean(run["joystick.accelerator"][sel])) if "joystick.accelerator" in run else 1.0
+        lin = float(np.mean(np.abs(run["joystick.linear"][sel])))
+        v = float(np.mean(plots.speed(run)[sel]))
+        rows.append(_fact(section, "steady speed vs top_speed × accelerator × |linear|", top * acc * lin, v, "m/s",
+                          f"accelerator {acc:g}, linear {lin:g}; simulated: mean horizontal speed, t = "
+                          f"{win[0]:.2f}-{win[1]:.2f} s"))
+    return rows
+
+
+def bump_window(run):
+    """(window, speed v (m/s), what v is) of a run's steady motion for the bumping frequency: the
+    held linear command (v the mean base speed), else a held turn (v the wheels' mean rim speed
+    r·|q̇|); None without either."""
+    mach = plots.machine_of(run)
+    win = plots.steady_window(run, ("joystick.linear",))
+    if win is not None:
+        return win, float(np.mean(plots.speed(run)[plots.in_window(run, win)])), "v"
+    win = plots.steady_window(run, ("joystick.turn",), settle=1.5)
+    if win is None:
+        return None
+    sel = plots.in_window(run, win)
+    rim = float(np.mean([np.mean(np.abs(run[P + f"wheel[{k}].rate"][sel])) for k in mach["wheels"]]))
+    return win, rim * mach["wheel_radius"], "r·|q̇|"
+
+
+def _bump_facts(run):
+    section, mach = _section(run), plots.machine_of(run)
+    found = bump_window(run)
+    r, n = mach["wheel_radius"], run["n_cp"]
+    if found is None or found[1] < 0.05:
+        return [_fact(section, "contact bumping frequency v·N/(2πr)", None, None, "Hz",
+                      f"no steady motion in this run (r = {r:g} m, N = {n})")]
+    win, v, what = found
+    sel = plots.in_window(run, win)
+    t, f = run["time"][sel], run[P + "contact.total_normal_force"][sel]
+    expected = plots.bump_frequency(v, n, r)
+    nyquist = 0.5 / float(np.median(np.diff(t)))
+    band = (0.5 * expected, min(1.9 * expected, nyquist))
+    freq, amp = plots.spectrum(t, f)
+    peak = plots.peak_frequency(freq, amp, band) if band[0] < band[1] else None
+    return [_fact(section, f"contact bumping frequency, {n} CPs: FFT peak vs {what}·N/(2πr)", expected, peak, "Hz",
+                  f"{what} = {v:.3f} m/s (mean, t = {win[0]:.2f}-{win[1]:.2f} s), N = {n}, r = {r:g} m (the machine "
+                  f"file's wheel radius); FFT of the total normal force, peak in {band[0]:.1f}-{band[1]:.1f} Hz")]
+
+
+def _holding_facts(run):
+    section, mach = _section(run), plots.machine_of(run)
+    torques = _holding_torques(run)
+    big = max(e for e, _, _ in torques) >= 1e3
+    scale, unit = (1e3, "kN·m") if big else (1.0, "N·m")
+    rows = []
+    for j, (expected, tau, theta) in enumerate(torques, 1):
+        rows.append(_fact(section, f"arm joint {j} holding torque at rest: mean |{mach['pid_columns'][j - 1]}| vs "
+                          f"static gravity torque", expected / scale, None if tau is None else tau / scale, unit,
+                          f"static torque of {'link' if j == len(torques) else 'links'} "
+                          f"{j if j == len(torques) else f'{j}-{len(torques)}'} (masses "
+                          f"{', '.join(f'{v:g}' for v in mach['arm_masses'][j - 1:])} kg, lengths "
+                          f"{', '.join(f'{v:g}' for v in mach['arm_lengths'][j - 1:])} m) and the "
+                          f"{run['load_mass']:g} kg load about joint {j}, at the run's mean angles and base attitude "
+                          f"at rest (link {j} elevation θ = {np.degrees(theta):.2f}°)"))
+    return rows
+
+
 def load_set(set_dir) -> dict:
     """{folder name: loaded run} for every run folder (with results.csv) in set_dir."""
     set_dir = Path(set_dir)
     return {d.name: plots.load_run(d) for d in sorted(set_dir.iterdir()) if (d / "results.csv").exists()}
 
 
+def is_thesis_run(run) -> bool:
+    """Whether a loaded run is of the thesis's Cat 262C (:func:`harness.results.plots.is_thesis_machine`)."""
+    return plots.machine_of(run)["thesis"]
+
+
 def rows_for(runs) -> list[Row]:
-    """The table rows for {validation name: loaded run}; a group that cannot be computed from its
-    runs (a run cut short, no steady motion) gives one row saying why."""
+    """The table rows for {validation name: loaded run}: the thesis's rows (``kind`` "thesis")
+    from the runs of the thesis's Cat 262C (all of them, "run not present", when there is no run
+    at all), and the facts rows (``kind`` "facts", :func:`facts_rows`) of every run of another
+    machine. A group that cannot be computed from its runs (a run cut short, no steady motion)
+    gives one row saying why."""
+    thesis = {name: run for name, run in runs.items() if is_thesis_run(run)}
     rows = []
-    for group in ROW_GROUPS:
-        try:
-            rows += group(runs)
-        except (KeyError, ValueError, TypeError, IndexError) as exc:
-            name = group.__name__.strip("_").replace("_rows", "")
-            rows.append(Row(f"{name} rows", "", None, "", "", None, f"could not compute: {type(exc).__name__}: {exc}"))
+    if thesis or not runs:
+        for group in ROW_GROUPS:
+            try:
+                rows += group(thesis)
+            except (KeyError, ValueError, TypeError, IndexError) as exc:
+                name = group.__name__.strip("_").replace("_rows", "")
+                rows.append(Row(f"{name} rows", "", None, "", "", None, f"could not compute: {type(exc).__name__}: {exc}"))
+    for name, run in runs.items():
+        if name not in thesis:
+            rows += facts_rows(run)
     return rows
 
 
@@ -381,18 +599,47 @@ STYLE = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-
          "img{max-width:48%;margin:2px}")
 
 
+def _facts_table(rows):
+    lines = ["<table><tr><th>what</th><th>from the machine file</th><th>simulated</th><th>unit</th>"
+             "<th>difference</th><th>note</th></tr>"]
+    for r in rows:
+        lines.append(f"<tr><td>{html.escape(r.what)}</td><td>{_fmt(r.expected)}</td><td>{_fmt(r.simulated)}</td>"
+                     f"<td>{html.escape(r.unit)}</td><td>{_fmt_difference(r)}</td><td>{html.escape(r.note)}</td></tr>")
+    return "\n".join(lines + ["</table>"])
+
+
+def _facts_sections(rows) -> str:
+    """One "Machine facts" section per machine and run (the facts rows, grouped by ``section``)."""
+    out = []
+    for section in dict.fromkeys(r.section for r in rows):
+        out.append(f"<h2>Machine facts: {html.escape(section)}</h2><p>This machine is not the thesis's Cat 262C "
+                   "(its body, the masses and geometry of its machine file, differs), so the run is not judged "
+                   "against the thesis's chapter-4 numbers. Each row compares the run with what its own machine "
+                   "file gives: its weight and static wheel loads, its static limits, its top speed, the contact "
+                   "bumping frequency from its wheel radius and the static holding torque of each of its arm "
+                   "joints. The rows are facts, not pass/fail judgements.</p>"
+                   + _facts_table([r for r in rows if r.section == section]))
+    return "".join(out)
+
+
 def _html(title, rows, runs, images, base, extra=""):
     imgs = "\n".join(f'<img src="{html.escape(Path(p).relative_to(base).as_posix())}" alt="{html.escape(Path(p).stem)}">'
                      for p in images)
-    n_ok = sum(r.ok is True for r in rows)
-    n_judged = sum(r.ok is not None for r in rows)
+    thesis = [r for r in rows if r.kind == "thesis"]
+    facts = [r for r in rows if r.kind == "facts"]
+    n_ok = sum(r.ok is True for r in thesis)
+    n_judged = sum(r.ok is not None for r in thesis)
+    intro = ("<p>Every simulated number is computed from the results.csv of the runs in this folder "
+             "(<code>harness.results.report</code>)")
+    if thesis or not facts:
+        intro += ("; the thesis column quotes Aguilera-Marinovic (2014), chapter 4, on the Cat 262C. "
+                  f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.results.report.TOLERANCE</code>.</p>"
+                  f"<h2>Thesis values and simulation</h2>{_table(thesis)}")
+    else:
+        intro += "; the machine's values are computed from its own machine file.</p>"
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>"
-            "<p>Every simulated number is computed from the results.csv of the runs in this folder "
-            "(<code>harness.results.report</code>); the thesis column quotes Aguilera-Marinovic (2014), chapter 4. "
-            f"{n_ok} of {n_judged} judged rows within the bands of <code>harness.results.report.TOLERANCE</code>.</p>"
-            f"<h2>Thesis values and simulation</h2>{_table(rows)}<h2>Runs</h2>{_meta_table(runs)}"
-            f"{extra}<h2>Figures</h2>{imgs}</body></html>")
+            f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>{intro}{_facts_sections(facts)}"
+            f"<h2>Runs</h2>{_meta_table(runs)}{extra}<h2>Figures</h2>{imgs}</body></html>")
 
 
 def write_report(set_dir, out=None) -> Path:
@@ -412,7 +659,9 @@ def write_report(set_dir, out=None) -> Path:
     base = out.parent.resolve()
     images = [Path(p).resolve() for p in images]
     rows = rows_for(runs)
-    out.write_text(_html("SSMM validation against the thesis (chapter 4)", rows, runs, images, base,
+    title = ("SSMM validation against the thesis (chapter 4)" if any(r.kind == "thesis" for r in rows)
+             else "SSMM runs: machine facts")
+    out.write_text(_html(title, rows, runs, images, base,
                          _configurations_section(set_dir, rows)), encoding="utf-8")
     return out
 
@@ -420,9 +669,10 @@ def write_report(set_dir, out=None) -> Path:
 def _configurations_section(set_dir, rows) -> str:
     """The rows of every configuration folder (``set_dir/<configuration>/<run>``, as ``ssmm
     validate`` writes them) beside the default's; "" if there is none."""
-    others = {d.name: rows_for(load_set(d)) for d in sorted(Path(set_dir).iterdir())
+    others = {d.name: [r for r in rows_for(load_set(d)) if r.kind == "thesis"] for d in sorted(Path(set_dir).iterdir())
               if d.is_dir() and any((d / run / "results.csv").exists() for run in PRODUCE)}
-    if not others:
+    rows = [r for r in rows if r.kind == "thesis"]
+    if not others or not rows:
         return ""
     ok = {True: "✓", False: "✗", None: "–"}
     head = "".join(f"<th>{html.escape(n)}</th><th>ok</th>" for n in others)
@@ -451,7 +701,7 @@ def report_single_run(run_dir) -> Path:
     run_dir = Path(run_dir)
     run = plots.load_run(run_dir)
     runs = {_validation_name(run): run}
-    rows = [r for r in rows_for(runs) if r.simulated is not None]
+    rows = [r for r in rows_for(runs) if r.simulated is not None or r.kind == "facts"]
     images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
     out = run_dir / "report.html"
     from harness.results.animate import report_section
