@@ -122,12 +122,15 @@ def cmd_run(args):
           f"({result.real_time_factor:.1f}x real time, after {setup:.1f} s of set-up) -> {result.csv}")
     from harness.results import plots
 
-    touched = plots.body_contact_text(plots.load_run(out))
+    from harness.results import report
+
+    loaded = plots.load_run(out)
+    for line in report.summary_lines(loaded):
+        print(line)
+    touched = plots.body_contact_text(loaded)
     if touched:
         print(f"note: {touched}")
     if not args.no_plots:
-        from harness.results import report
-
         for png in plots.plot_run(out):
             print(png)
         print(report.report_single_run(out))

@@ -62,7 +62,8 @@ class Scene:
     rotation (F, NB, 3, 3): body-to-world rotations; position (F, NB, 3): body frame origins;
     contact_position (F, NC, 3), normal_force (F, NC), contact_normal (F, NC, 3) the unit normal
     of the terrain plane under each point; speed (F,) forward speed (base x velocity, F1);
-    yaw_rate (F,) world z angular rate; arm_angle (F,) first arm joint angle; parts: the drawn
+    yaw_rate (F,) world z angular rate; arm_angle (F,) first arm joint angle, arm_angles (F, N)
+    every arm joint's (N joints of the run's machine); parts: the drawn
     shapes (see :func:`machine_parts`); planes: the terrain (``Terrain.planes`` rows).
     """
 
@@ -81,6 +82,7 @@ class Scene:
     arm_angle: np.ndarray
     parts: list
     planes: np.ndarray
+    arm_angles: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -188,7 +190,8 @@ def load_scene(run_dir, step) -> Scene:
                  contact_local=np.array(model.contact_points), contact_position=cpos, normal_force=force,
                  contact_normal=cnormal, speed=x[pick, 10], yaw_rate=omega_world[:, 2],
                  arm_angle=q[pick, arm] if arm is not None else np.zeros(len(pick)),
-                 parts=machine_parts(params, model), planes=np.array(terrain.planes))
+                 parts=machine_parts(params, model), planes=np.array(terrain.planes),
+                 arm_angles=q[np.ix_(pick, [b - 1 for b in model.arm_bodies])])
 
 
 def machine_parts(params: dict, model) -> list[dict]:
@@ -294,9 +297,13 @@ def force_scale(scene) -> float:
 
 
 def overlay_text(scene, f) -> str:
-    """The overlay line of frame f: time, forward speed, yaw rate, arm angle."""
+    """The overlay line of frame f: time, forward speed, yaw rate, arm angle (every arm joint's,
+    "arm 1 ... arm 2 ...", on a machine with more than one)."""
+    angles = scene.arm_angles[f] if scene.arm_angles is not None and scene.arm_angles.ndim == 2 else [scene.arm_angle[f]]
+    arm = (f"arm {np.degrees(angles[0]):6.1f} deg" if len(angles) <= 1 else
+           "   ".join(f"arm {j} {np.degrees(a):6.1f} deg" for j, a in enumerate(angles, 1)))
     return (f"t = {scene.time[f]:5.2f} s   speed {scene.speed[f]:5.2f} m/s   "
-            f"yaw rate {np.degrees(scene.yaw_rate[f]):6.1f} deg/s   arm {np.degrees(scene.arm_angle[f]):6.1f} deg")
+            f"yaw rate {np.degrees(scene.yaw_rate[f]):6.1f} deg/s   {arm}")
 
 
 # ------------------------------------------------------------------------------ video (matplotlib)

@@ -696,6 +696,28 @@ def _validation_name(run) -> str:
     return f"{name}_cp{run['n_cp']}" if name == "straight" and run["n_cp"] != 32 else name
 
 
+def summary_lines(run) -> list[str]:
+    """What ``ssmm run`` prints about a loaded run's machine and its numbers: for the thesis's
+    Cat 262C the thesis rows the run supports (how many within the bands); for another machine
+    its key facts (:func:`facts_rows`): steady speed, bumping frequency from its wheel radius,
+    holding torque of every arm joint."""
+    mach = plots.machine_of(run)
+    where = f"shipped {mach['key']}" if mach["ref"] in (None, mach["key"]) else f"file {mach['path']}"
+    rows = rows_for({_validation_name(run): run})
+    if mach["thesis"]:
+        judged = [r for r in rows if r.ok is not None]
+        return [f"machine: {mach['name']} ({where}), the thesis's machine: {sum(r.ok for r in judged)} of "
+                f"{len(judged)} thesis rows this run supports within the bands (report.html)"]
+    lines = [f"machine: {mach['name']} ({where}), not the thesis's Cat 262C: its facts from its machine file "
+             "(report.html), not judged against the thesis"]
+    for r in rows:
+        if r.expected is not None and r.simulated is not None and (
+                r.what.startswith(("contact bumping", "steady speed", "arm joint"))):
+            lines.append(f"  {r.what}: {r.simulated:.4g} {r.unit} (machine file: {r.expected:.4g} {r.unit}, "
+                         f"{_fmt_difference(r)})")
+    return lines
+
+
 def report_single_run(run_dir) -> Path:
     """Write run_dir/report.html for one run: its figures and the table rows it supports."""
     run_dir = Path(run_dir)
