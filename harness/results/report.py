@@ -353,7 +353,10 @@ def _run_values(run, component) -> dict:
 
 
 def _section(run) -> str:
-    mach = plots.machine_of(run)
+    try:
+        mach = plots.machine_of(run)
+    except (ValueError, OSError) as exc:  # the machine file is gone or broken: say which it was
+        return f"{run.get('machine')} (cannot be loaded: {exc}), run {run['name']}"
     where = f"shipped ssmm_core/data/{Path(mach['path']).name}" if mach["ref"] in (None, mach["key"]) \
         else f"file {mach['path']}"
     return f"{mach['name']} ({where}), run {run['name']}"
@@ -518,8 +521,12 @@ def load_set(set_dir) -> dict:
 
 
 def is_thesis_run(run) -> bool:
-    """Whether a loaded run is of the thesis's Cat 262C (:func:`harness.results.plots.is_thesis_machine`)."""
-    return plots.machine_of(run)["thesis"]
+    """Whether a loaded run is of the thesis's Cat 262C (:func:`harness.results.plots.is_thesis_machine`);
+    False when its machine file cannot be loaded (its facts rows then say why)."""
+    try:
+        return plots.machine_of(run)["thesis"]
+    except (ValueError, OSError):
+        return False
 
 
 def rows_for(runs) -> list[Row]:
