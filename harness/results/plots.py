@@ -320,7 +320,9 @@ def peak_frequency(freq, amp, band):
 
 
 def bump_frequency(v, n_cp, radius=None):
-    """Contact-point bumping frequency v·N_cp/(2πr) (Hz) of a wheel rolling at v (thesis §4.2)."""
+    """Contact-point bumping frequency v·N_cp/(2πr) (Hz) of a wheel of radius ``radius`` (m)
+    rolling at v (thesis §4.2); the report and the figures pass the run's machine's radius
+    (None: the default machine's, the Cat 262C's 0.45 m)."""
     return v * n_cp / (2 * np.pi * (machine()["wheel_radius"] if radius is None else radius))
 
 
