@@ -142,7 +142,7 @@ PARAMETERS = {
         "integrator": Param("choice", choices=tuple(Simulator.INTEGRATORS)),
         "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
         "contact_layout": Param("choice", choices=tuple(CONTACT_LAYOUTS)),
-        "start": Param("choice", choices=("equilibrium", "given")),
+        "start": Param("choice", choices=("equilibrium", "given")), "start_state": Param("text"),
     },
     "pid": {
         "arm_length": Param(unit="m", **_POSITIVE), "arm_mass": Param(unit="kg", **_POSITIVE),
