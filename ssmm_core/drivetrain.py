@@ -62,7 +62,13 @@ _WHEEL_RADIUS = float(_PARAMS["wheels"]["radius"])
 
 def _wheel_model(wheels) -> dict:
     """The plant's wheel as the hydrostatic drive models it: radius (m), inertia about its axle
-    (kg m^2: a solid cylinder of the file's radius, width and density) and joint friction."""
+    (kg m^2: the file's ``[wheels] inertia`` iyy or ``mass``, else a solid cylinder of its radius,
+    width and density) and joint friction."""
+    if "inertia" in wheels or "mass" in wheels:
+        from .inertia import wheel_spin_inertia
+
+        return {"wheel_radius": float(wheels["radius"]), "wheel_inertia": wheel_spin_inertia(wheels),
+                "wheel_friction": float(wheels["viscous_friction"])}
     r, width, density = (float(wheels[k]) for k in ("radius", "width", "density"))
     mass = math.pi * r * r * width * density
     return {"wheel_radius": r, "wheel_inertia": 0.5 * mass * r * r,

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import arm_pid, contact_laws, drivetrain, plant
+from . import arm_pid, contact_laws, drivetrain, inertia, plant
 from .model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, from_parameters
 from .simulator import DEFAULT_INTEGRATOR, StateLayout
 
@@ -244,6 +244,8 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
             isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in axles):
         raise w.error("wheels", "axles", f"must list one axle number >= 1 per wheel ({n} wheels)")
     for key in ("radius", "width", "density", "viscous_friction"):
+        if key == "density" and "mass" in wheels and key not in wheels:
+            continue  # [wheels] mass given: no density needed
         if not _number(wheels.get(key)):
             raise w.error("wheels", key, "must be a number")
     arm = params["arm"]
@@ -257,6 +259,7 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
     for k, ax in enumerate(arm["axes"]):
         if ax not in ("x", "y", "z"):
             raise w.error("arm", "axes", f"entry {k + 1} is {ax!r}: expected \"x\", \"y\" or \"z\"")
+    _check_inertias(params, n, w)
     angles = params["initial"].get("arm_angles")
     if not isinstance(angles, list) or len(angles) != len(lengths) or not all(map(_number, angles)):
         raise w.error("initial", "arm_angles", f"must give one angle (deg) per arm joint ({len(lengths)})")
@@ -287,6 +290,43 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
     if law not in contact_laws.LAWS:
         raise w.error("contact", "law", f"unknown contact law {law!r}; one of {', '.join(contact_laws.LAWS)}")
     return tuple(sides), tuple(axles)
+
+
+def _check_inertias(params: dict, n_wheels: int, w: "_Where"):
+    """The optional mass-property keys (ssmm_core.inertia): ``[base] inertia``, ``[wheels] mass``
+    and ``inertia`` (once, or one per wheel), ``[arm] inertias`` and ``coms`` (one per link): each
+    tensor symmetric positive definite with the triangle inequality; MachineError naming the key."""
+    base, wheels, arm = params["base"], params["wheels"], params["arm"]
+    if "inertia" in base and (why := inertia.problem(base["inertia"])):
+        raise w.error("base", "inertia", why)
+    if "mass" in wheels:
+        m = wheels["mass"]
+        if isinstance(m, list):
+            if len(m) != n_wheels or not all(_number(v) and v > 0 for v in m):
+                raise w.error("wheels", "mass", f"a list needs one positive mass (kg) per wheel ({n_wheels})")
+        elif not (_number(m) and m > 0):
+            raise w.error("wheels", "mass", f"must be a positive number (kg) or one per wheel, got {m!r}")
+    if "inertia" in wheels:
+        value = wheels["inertia"]
+        per_wheel = isinstance(value, list) and bool(value) and isinstance(value[0], list)
+        if per_wheel and len(value) != n_wheels:
+            raise w.error("wheels", "inertia", f"a list of tensors needs one per wheel ({n_wheels}), got {len(value)}")
+        for k, entry in enumerate(value if per_wheel else [value]):
+            if why := inertia.problem(entry):
+                raise w.error("wheels", "inertia", f"wheel {k + 1}: {why}" if per_wheel else why)
+        if "mass" not in wheels:
+            raise w.error("wheels", "inertia", "needs [wheels] mass (kg) beside it")
+    links = len(arm.get("lengths", []))
+    for key, check in (("inertias", inertia.problem),
+                       ("coms", lambda v: None if isinstance(v, list) and len(v) == 3 and all(map(_number, v))
+                        else f"must be [x, y, z] (m, in the link's frame), got {v!r}")):
+        if key not in arm:
+            continue
+        if not isinstance(arm[key], list) or len(arm[key]) != links:
+            raise w.error("arm", key, f"must have one entry per arm joint ({links})")
+        for k, entry in enumerate(arm[key]):
+            if why := check(entry):
+                raise w.error("arm", key, f"link {k + 1}: {why}")
 
 
 #: the keys an ``[arm_pid]`` table may set (each a number or one per joint)
@@ -329,11 +369,12 @@ def _schema() -> dict:
                "arm_pid": "table", "imu": "table", "contact": "table", "initial": "table", "drivetrain": "table",
                "configurations": "table"},
         "base": {"size": "sizes", "mass": _POSITIVE, "com": "xyz", "contact_x": "numbers", "contact_y": "numbers",
-                 "contact_z": "numbers"},
+                 "contact_z": "numbers", "inertia": "any"},
         "wheels": {**dict.fromkeys(("names", "positions", "sides", "axles"), "any"), "radius": _POSITIVE,
-                   "width": _POSITIVE, "density": _POSITIVE, "viscous_friction": _NONNEG, "contact_layout": "text"},
+                   "width": _POSITIVE, "density": _POSITIVE, "viscous_friction": _NONNEG, "contact_layout": "text",
+                   "mass": "any", "inertia": "any"},
         "arm": {"joint_position": "xyz", "joint_pitch": "number", "radius": _POSITIVE, "lengths": "positives",
-                "masses": "positives", "axes": "any", "viscous_friction": _NONNEG},
+                "masses": "positives", "axes": "any", "viscous_friction": _NONNEG, "inertias": "any", "coms": "any"},
         "contact": contact,
         "initial": {"start": "text", "base_position": "xyz", "base_rpy": "xyz", "arm_angles": "any"},
         "drivetrain": {"model": "any", **dict.fromkeys(drivetrain.file_keys(), "number")},

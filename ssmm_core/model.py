@@ -19,7 +19,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from . import checks, contact_laws, spatial
+from . import checks, contact_laws, inertia as _inertia, spatial
 
 #: joint type names accepted in ``Model.joint_type`` for non-base bodies -> (kind, axis)
 JOINT_TYPES = {
@@ -231,17 +231,27 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
     names, parent, jtype, Xtree, inertia = ["base"], [-1], ["floating"], [np.eye(6)], []
     a, b, c = base["size"]
     m1 = checks.positive("base.mass", base["mass"])
-    inertia.append(spatial.mcI(m1, base["com"], m1 * np.diag([b*b + c*c, a*a + c*c, a*a + b*b]) / 12.0))
+    if "inertia" in base:  # the full tensor about the centre of mass (ssmm_core.inertia)
+        inertia.append(spatial.mcI(m1, base["com"], _inertia.tensor(base["inertia"])))
+    else:
+        inertia.append(spatial.mcI(m1, base["com"], m1 * np.diag([b*b + c*c, a*a + c*c, a*a + b*b]) / 12.0))
 
     R = checks.positive("wheels.radius", wheels["radius"])
     w = checks.positive("wheels.width", wheels["width"])
-    mw = np.pi * R**2 * w * checks.positive("wheels.density", wheels["density"])
-    for wname, pos in zip(wheels["names"], wheels["positions"]):
+    given = "mass" in wheels or "inertia" in wheels  # [wheels] mass / inertia (ssmm_core.inertia)
+    if not given:
+        mw = np.pi * R**2 * w * checks.positive("wheels.density", wheels["density"])
+    for k, (wname, pos) in enumerate(zip(wheels["names"], wheels["positions"])):
         names.append(f"wheel_{wname}")
         parent.append(0)
         jtype.append("Ry")
         Xtree.append(spatial.xlt(pos))
-        inertia.append(spatial.mcI(mw, np.zeros(3), cylinder_inertia(mw, R, w, axis=1)))
+        if given:
+            mw = checks.positive(f"wheels.mass[{k}]", _inertia.wheel_masses(wheels)[k])
+            Iw = _inertia.wheel_tensor(wheels, k, mw, lambda m: cylinder_inertia(m, R, w, axis=1))
+            inertia.append(spatial.mcI(mw, np.zeros(3), Iw))
+        else:
+            inertia.append(spatial.mcI(mw, np.zeros(3), cylinder_inertia(mw, R, w, axis=1)))
 
     sigma = checks.positive("arm.radius", arm["radius"])
     lengths, masses, axes = arm["lengths"], arm["masses"], arm["axes"]
@@ -256,7 +266,9 @@ def from_parameters(params: dict, n_contact_points=None, load_mass=0.0, *,
             Xtree.append(spatial.roty(np.radians(arm["joint_pitch"])) @ spatial.xlt(arm["joint_position"]))
         else:
             Xtree.append(spatial.xlt([lengths[k - 1], 0.0, 0.0]))
-        I = spatial.mcI(m, [l / 2, 0.0, 0.0], cylinder_inertia(m, sigma, l, axis=0))
+        com = arm["coms"][k] if "coms" in arm else [l / 2, 0.0, 0.0]  # [arm] coms / inertias
+        Ic = _inertia.tensor(arm["inertias"][k]) if "inertias" in arm else cylinder_inertia(m, sigma, l, axis=0)
+        I = spatial.mcI(m, com, Ic)
         if k == len(lengths) - 1 and load_mass > 0:
             I = I + spatial.mcI(load_mass, [l, 0.0, 0.0], np.zeros((3, 3)))
         inertia.append(I)
