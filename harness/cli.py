@@ -4,6 +4,8 @@
     ssmm build --machine NAME        the FMUs of another machine, into build/NAME/
     ssmm list                        the shipped scenarios
     ssmm machines                    the shipped machine files (name, wheels, arm joints, mass)
+    ssmm machines FILE               check one machine file and print its facts (mass, wheels, loads)
+    ssmm import-urdf F.urdf -o M.toml  a machine file from a URDF or xacro file
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm run straight --machine FILE the same on another machine (a shipped name or a TOML file)
     ssmm validate                    all thesis experiments + the validation report
@@ -73,6 +75,13 @@ def cmd_build(args):
 def cmd_machines(args):
     from ssmm_core import machine as machines
 
+    if getattr(args, "file", None):  # one machine file: checked, its facts (ssmm_core.facts)
+        from ssmm_core import facts
+
+        machine = _machine(argparse.Namespace(machine=args.file))
+        for label, text in facts.facts(machine, loads=not args.no_loads):
+            print(f"{label + ':':20s} {text}")
+        return
     print(f"{'name':18s} {'wheels':>6s} {'per side':>8s} {'arm joints':>10s} {'mass (kg)':>10s}  description")
     for key in machines.shipped():
         try:
@@ -83,6 +92,21 @@ def cmd_machines(args):
         right, left = info["per_side"]
         print(f"{key:18s} {info['wheels']:6d} {f'{right}+{left}':>8s} {info['arm_joints']:10d} "
               f"{info['mass']:10.1f}  {info['name']}")
+
+
+def cmd_import_urdf(args):
+    from ssmm_core import machine as machines, urdf
+
+    command = "ssmm import-urdf " + " ".join(
+        Path(a).name if a == args.file else a for a in sys.argv[2:] if a not in ("-o", "--out") and a != args.out)
+    try:
+        xacro_args = dict(a.split("=", 1) for a in args.xacro_arg)
+        urdf.import_urdf(args.file, args.out, arm=args.arm, template=args.template, name=args.name,
+                         base_com=args.base_com, cite=args.cite, commit=args.commit, xacro_args=xacro_args,
+                         command=command)
+    except (urdf.UrdfError, machines.MachineError, OSError, ValueError) as exc:
+        raise ScenarioError(f"import-urdf: {exc}") from None
+    print(args.out)
 
 
 def cmd_list(args):
@@ -300,7 +324,33 @@ def parser():
                    description="List the shipped machine files of ssmm_core/data (name, wheels, wheels per "
                    "side, arm joints, mass, description); any of them, or a machine TOML file of your own "
                    "(docs/machines.md), is a --machine for 'ssmm run', 'ssmm build' and 'ssmm export-ssp'."
-                   ).set_defaults(func=cmd_machines)
+                   )
+    mach = sub.choices["machines"]
+    mach.add_argument("file", nargs="?", metavar="NAME|FILE", help="one machine (a shipped name or a machine TOML "
+                      "file): check it and print its facts (masses, centre of mass, inertia, wheels, arm, static "
+                      "wheel loads) without running anything")
+    mach.add_argument("--no-loads", action="store_true", help="skip the static wheel loads (the equilibrium solve)")
+    mach.set_defaults(func=cmd_machines)
+
+    iu = sub.add_parser("import-urdf", help="write a machine file from a URDF or xacro file",
+                        description="Read a URDF (a .xacro is expanded without ROS) and write a machine file: the "
+                        "root link with the links fixed to it as the base, the wheels, the arm; the tables a URDF "
+                        "cannot give scaled from --template (docs/machines.md, 'A machine from a URDF').")
+    iu.add_argument("file", help="the .urdf or .xacro file")
+    iu.add_argument("-o", "--out", required=True, help="the machine TOML file to write")
+    iu.add_argument("--arm", metavar="JOINT|MACHINE", help="the URDF joint the arm's chain starts at (when there are "
+                    "several), or, for a URDF without an arm, a machine (shipped name or TOML file) whose [arm], arm "
+                    "angles and [arm_pid] are appended")
+    iu.add_argument("--template", default="cat262c", metavar="MACHINE", help="the machine [contact], [drivetrain], "
+                    "[arm_pid] and the frictions are scaled from (default: cat262c)")
+    iu.add_argument("--name", help="the machine's name (default: the URDF robot's)")
+    iu.add_argument("--base-com", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                    help="replace the base's merged centre of mass (m, in the root link's frame): a correction of "
+                    "the source, written as such in the file")
+    iu.add_argument("--cite", help="the source's citation for the file's header (repository, files)")
+    iu.add_argument("--commit", help="the source's git commit (default: found when the file is in a git work tree)")
+    iu.add_argument("--xacro-arg", action="append", default=[], metavar="NAME=VALUE", help="a xacro argument")
+    iu.set_defaults(func=cmd_import_urdf)
 
     r = sub.add_parser("run", help="co-simulate a scenario through the three FMUs",
                        description="Run SCENARIO (a shipped name, see 'ssmm list', or a .toml file) through the "

@@ -64,6 +64,8 @@ def combine(parts):
     parts = [(float(m), np.asarray(c, float), np.asarray(I, float)) for m, c, I in parts if m > 0]
     if not parts:
         raise ValueError("no part has a mass")
+    if len(parts) == 1:  # one part: its numbers as they are
+        return parts[0]
     mass = sum(m for m, _, _ in parts)
     com = sum(m * c for m, c, _ in parts) / mass
     I = np.zeros((3, 3))
