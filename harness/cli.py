@@ -97,10 +97,13 @@ def cmd_machines(args):
 def cmd_import_urdf(args):
     from ssmm_core import machine as machines, urdf
 
-    command = "ssmm import-urdf " + " ".join(
-        Path(a).name if a == args.file else a for a in sys.argv[2:] if a not in ("-o", "--out") and a != args.out)
     try:
         xacro_args = dict(a.split("=", 1) for a in args.xacro_arg)
+        options = [("--arm", args.arm), ("--template", args.template), ("--name", args.name and repr(args.name)),
+                   ("--base-com", args.base_com and " ".join(f"{v:g}" for v in args.base_com)),
+                   ("--commit", args.commit)] + [("--xacro-arg", f"{k}={Path(v).name}") for k, v in xacro_args.items()]
+        command = " ".join(["ssmm import-urdf", Path(args.file).name, *(f"{k} {v}" for k, v in options if v),
+                            "-o", Path(args.out).name])  # file names only: no paths of this machine
         urdf.import_urdf(args.file, args.out, arm=args.arm, template=args.template, name=args.name,
                          base_com=args.base_com, cite=args.cite, commit=args.commit, xacro_args=xacro_args,
                          command=command)

@@ -4,7 +4,8 @@ A machine file gives a body's rotational inertia about its centre of mass, in th
 as six numbers ``[ixx, iyy, izz, ixy, ixz, iyz]`` (kg m^2; the order and the signs of URDF's
 ``<inertia>``: the products are the tensor's off-diagonal entries, ``I = [[ixx, ixy, ixz],
 [ixy, iyy, iyz], [ixz, iyz, izz]]``). The keys (docs/machines.md): ``[base] inertia``,
-``[wheels] inertia`` (one for every wheel, or a list of one per wheel) with ``[wheels] mass``,
+``[wheels] inertia`` (one for every wheel, or a list of one per wheel) and ``[wheels] mass``
+(else the mass of ``density``),
 ``[arm] inertias`` and ``[arm] coms`` (one per link). Missing keys keep the derived values of
 :mod:`ssmm_core.model` (a uniform box, solid cylinders), bit for bit.
 

@@ -314,8 +314,6 @@ def _check_inertias(params: dict, n_wheels: int, w: "_Where"):
         for k, entry in enumerate(value if per_wheel else [value]):
             if why := inertia.problem(entry):
                 raise w.error("wheels", "inertia", f"wheel {k + 1}: {why}" if per_wheel else why)
-        if "mass" not in wheels:
-            raise w.error("wheels", "inertia", "needs [wheels] mass (kg) beside it")
     links = len(arm.get("lengths", []))
     for key, check in (("inertias", inertia.problem),
                        ("coms", lambda v: None if isinstance(v, list) and len(v) == 3 and all(map(_number, v))

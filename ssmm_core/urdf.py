@@ -485,7 +485,16 @@ def scaled_tables(template, total_mass, n_wheels, radius, spin_inertia, arm=None
         notes["arm_pid"] = (f"dead_time x sqrt((J / Kp) / (J_t / Kp_t)), torque_limit x Kp / Kp_t, the arm's friction "
                             f"x J / J_t: J = {J:.6g} kg m^2 about joint 1 (template {J_a:.6g}), Kp = (L / 2) M = "
                             f"{Kp:.6g} kg m (template {Kp_a:.6g})")
-    return out, notes
+    return _rounded(out), notes
+
+
+def _rounded(value, digits=6):
+    """Scaled numbers to ``digits`` significant digits (they are estimates: 74400, not 74400.0013)."""
+    if isinstance(value, dict):
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}")
+    return value
 
 
 # ------------------------------------------------------------------------------ writing
@@ -631,7 +640,7 @@ def machine_text(robot: Robot, *, source: dict, template="cat262c", arm_from=Non
                "calibrated for this machine.")
     L += ["", f"name = {_value(name or robot.name)}", f"gravity = {_vec(tp['gravity'])}  # the template's", ""]
 
-    lo, hi = robot.box if robot.box is not None else (None, None)
+    lo, hi = (np.array([float(f"{v:.12g}") for v in b]) for b in robot.box) if robot.box is not None else (None, None)
     I = base.inertia
     if lo is None:  # no collision boxes: the box of the tensor's principal diagonal, about the centre of mass
         d = np.diag(I)
@@ -641,7 +650,7 @@ def machine_text(robot: Robot, *, source: dict, template="cat262c", arm_from=Non
                   f"com = {_vec(com)}  # m in F1" + ("" if base_com is None else
                                                     f": --base-com; the URDF's merged value is {_vec(base.com)}"),
                   f"inertia = {_vec(_inertia.six(I))}  # [ixx, iyy, izz, ixy, ixz, iyz] kg m^2 about com",
-                  f"size = {_vec(hi - lo)}  # m: the bounding box of the contact corners (drawing only)",
+                  f"size = {_vec([float(f'{v:.12g}') for v in hi - lo])}  # m: the bounding box of the contact corners (drawing only)",
                   f"contact_x = {_vec([lo[0], hi[0]])}  # the bounding box of the base's collision boxes" if robot.box
                   else f"contact_x = {_vec([lo[0], hi[0]])}  # no collision boxes: the inertia-equivalent box",
                   f"contact_y = {_vec([lo[1], hi[1]])}", f"contact_z = {_vec([lo[2], hi[2]])}"]

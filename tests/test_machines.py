@@ -77,7 +77,7 @@ def test_machine_file_builds_and_validates(name):
     assert model.n_bodies == 1 + n_wheels + n_links
     assert len(model.wheel_bodies) == n_wheels == len(w["names"])
     assert len(model.arm_bodies) == n_links == len(arm["masses"]) == len(arm["axes"])
-    mass = raw["base"]["mass"] + n_wheels * math.pi * w["radius"] ** 2 * w["width"] * w["density"] + sum(arm["masses"])
+    mass = raw["base"]["mass"] + n_wheels * _wheel_mass(w) + sum(arm["masses"])
     assert model.total_mass == pytest.approx(mass, rel=1e-12)
     assert model.wheel_radius == w["radius"]
     eq = equilibrium.solve(model)
@@ -117,6 +117,17 @@ def test_new_schema_entries(name):
             assert math.isfinite(raw["drivetrain"][key]) and raw["drivetrain"][key] >= 0, key
 
 
+def _wheel_mass(w):
+    """A wheel's mass from the raw [wheels]: ``mass`` when given (one for all), else pi r^2 w rho."""
+    return w["mass"] if "mass" in w else math.pi * w["radius"] ** 2 * w["width"] * w["density"]
+
+
+def _tensor(six):
+    """The 3x3 tensor of a machine file's [ixx, iyy, izz, ixy, ixz, iyz] (URDF's order)."""
+    ixx, iyy, izz, ixy, ixz, iyz = six
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], float)
+
+
 # ------------------------------------------------------------------------------ ABA vs Pinocchio
 
 def _pinocchio_tree(raw, pin):
@@ -132,12 +143,16 @@ def _pinocchio_tree(raw, pin):
     m = base["mass"]
     root = pm.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
     box = np.diag([b * b + c * c, a * a + c * c, a * a + b * b]) * m / 12.0
+    if "inertia" in base:  # the file's full tensor about com
+        box = _tensor(base["inertia"])
     pm.appendBodyToJoint(root, pin.Inertia(m, np.array(base["com"], float), box), pin.SE3.Identity())
     w = raw["wheels"]
     r, width = w["radius"], w["width"]
-    mw = math.pi * r * r * width * w["density"]
+    mw = _wheel_mass(w)
     z_to_y = pin.SE3(pin.utils.rotate("x", math.pi / 2), np.zeros(3))
     wheel_inertia = z_to_y.act(pin.Inertia.FromCylinder(mw, r, width))
+    if "inertia" in w:  # the file's tensor (one for all wheels)
+        wheel_inertia = pin.Inertia(mw, np.zeros(3), _tensor(w["inertia"]))
     for name, pos in zip(w["names"], w["positions"]):
         jid = pm.addJoint(root, pin.JointModelRY(), pin.SE3(np.eye(3), np.array(pos, float)), name)
         pm.appendBodyToJoint(jid, wheel_inertia, pin.SE3.Identity())
@@ -295,7 +310,7 @@ def test_husky_against_its_urdf_and_published_figures(capsys):
               f"arm {model.total_mass:.3f} kg; width track + tyre {width:.4f} m against {pub['width']} m "
               f"({100 * (width / pub['width'] - 1):+.1f} %), length {length:.4f} m against {pub['length']} m "
               f"({100 * (length / pub['length'] - 1):+.2f} %); top speed {raw['drivetrain']['top_speed']} m/s; "
-              f"right wheels carry {100 * right:.1f} % (the URDF's centre of mass 8.5 cm right of centre)")
+              f"right wheels carry {100 * right:.1f} % (the base's centre of mass on the centreline: docs/machines.md)")
 
 
 def test_husky_contact_scaling(capsys):
@@ -354,10 +369,10 @@ RUNS = {
 def test_equal_wheel_torques_drive_straight(name, capsys):
     """Self-consistency: the same constant torque on every wheel and the arm held
     (_equal_torque_run) drive a machine 4 m nearly straight. The six-wheel machine is left/right
-    symmetric: less than 1 cm of lateral drift and 0.1 deg of yaw (symmetry). The Husky's URDF
-    centre of mass lies 8.5 cm right of the centreline (62 % of the weight on the right wheels):
-    reported, with the looser < 2 cm and < 0.5 deg (equal torques, and the wheels of a side roll
-    at the same rate, so only the tyres' different deflections steer it)."""
+    symmetric: less than 1 cm of lateral drift and 0.1 deg of yaw (symmetry). The Husky's base
+    centre of mass lies 0.65 mm right of the centreline (the URDF's 8.5 cm lateral offset is read
+    as an x/y swap: docs/machines.md) and its inertia has products: reported, with the looser
+    < 2 cm and < 0.5 deg."""
     drive, kp, kd, dt, drift, yaw_limit = RUNS[name]
     model, sim, yaw = _equal_torque_run(name, drive, kp, kd, dt)
     assert abs(sim.y[5]) < drift
