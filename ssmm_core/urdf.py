@@ -36,6 +36,7 @@ import hashlib
 import io
 import math
 import re
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -81,6 +82,15 @@ def expand(path, xacro_args=None, stub_missing=True) -> tuple:
     from xacrodoc import XacroDoc, packages
 
     stubs, root = [], None
+    try:
+        return _expand(path, xacro_args, stub_missing, XacroDoc, packages, stubs, root_holder := [])
+    finally:
+        for folder in root_holder:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _expand(path, xacro_args, stub_missing, XacroDoc, packages, stubs, root_holder):
+    root = None
     for _ in range(200):
         try:
             doc = XacroDoc.from_file(str(path), resolve_packages=False, subargs=dict(xacro_args or {}))
@@ -90,7 +100,9 @@ def expand(path, xacro_args=None, stub_missing=True) -> tuple:
             missing = re.search(r"Package not found: (\S+)", message)
             absent = re.search(r"No such file or directory: (\S+)", message)
             if stub_missing and missing:
-                root = root or Path(tempfile.mkdtemp(prefix="ssmm-xacro-stubs-"))
+                if root is None:
+                    root = Path(tempfile.mkdtemp(prefix="ssmm-xacro-stubs-"))
+                    root_holder.append(root)
                 pkg = root / missing.group(1)
                 pkg.mkdir(parents=True, exist_ok=True)
                 (pkg / "package.xml").write_text(f"<package><name>{missing.group(1)}</name></package>")
