@@ -73,9 +73,11 @@ def _check(events, user_file=None):
     assert not rebuilt, f"the same Model built more than once in one copy of the code: {rebuilt}"
     assert len(solves) == 1, f"the start's equilibrium solved {len(solves)} times in one run: {solves}"
     if user_file is not None:  # nothing falls back to the default machine
-        cat = {k: n for k, n in parses.items() if k[1].startswith("cat262c")}
-        assert not cat, f"a run of {user_file.name} parsed the Cat 262C's file: {cat}"
-        assert (("host", user_file.name)) in parses
+        assert ("host", user_file.name) in parses
+        cat = {k: n for k, n in parses.items() if k[1].startswith("cat262c") and k[0] != "host"}
+        assert not cat, f"an FMU of {user_file.name} parsed the Cat 262C's file: {cat}"
+        cat_models = {k: n for k, n in builds.items() if k[1] == "Cat 262C"}
+        assert not cat_models, f"a run of {user_file.name} built the Cat 262C's Model: {cat_models}"
     return parses, builds
 
 
@@ -89,8 +91,9 @@ def test_a_cat_run_compiles_the_machine_once(tmp_path, fmu_dir):
 
 
 def test_a_users_machine_run_compiles_its_file_once(tmp_path):
-    """A machine file of the user's own (the Cat's with other masses, its own name): parsed once
-    per copy, and the Cat 262C's file not at all."""
+    """A machine file of the user's own (the Cat's with another base mass, its own name): parsed
+    once per copy; no FMU reads the Cat 262C's file and no copy builds its Model (the host may read
+    the Cat's file once, to tell whether the run's machine is the thesis's)."""
     text = (machines.DATA / "cat262c.toml").read_text(encoding="utf-8")
     text = text.replace('name = "Cat 262C"', 'name = "My loader"', 1)
     assert 'name = "My loader"' in text

@@ -27,7 +27,7 @@ from ..engine.simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initi
 class PlantParameters:
     """Parameters of the plant; None: the machine's (its file's) value.
 
-    n_contact_points: per wheel rim (>= 3). load_mass: bucket load (kg).
+    n_contact_points: per wheel rim (>= 3; None: the machine file's). load_mass: bucket load (kg).
     contact_law: the contact law (``contact_laws.LAWS``; None: the parameter file's).
     K, D, mu (-), Kt, Dt: ground contact, K, D, Kt, Dt in the law's units (hunt_crossley:
     N/m^1.5, N s/m^1.5; kelvin_voigt: N/m, N s/m) (None: the parameter file's value; Kt or
@@ -46,7 +46,7 @@ class PlantParameters:
     ``[initial] start``.
     """
 
-    n_contact_points: int = DEFAULT_CONTACT_POINTS
+    n_contact_points: int | None = None
     load_mass: float = 0.0
     contact_law: str | None = None
     K: float | None = None
