@@ -20,9 +20,13 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   float repr round-trips exactly, so a restored FMU continues bit-identically).
 * The FMU's environment and its own bundled ``ssmm_core`` are set up before this module is
   imported (``_fmu_bundle``).
-* Each variable declares its unit and, for an output, the inputs it depends on where it is
-  registered (:meth:`SsmmSlave.add`); :meth:`SsmmSlave.to_xml`, which pythonfmu calls when it
-  builds the FMU, writes them into modelDescription.xml (``_model_description``).
+* The variables are the component's ports (``ssmm_core.components.ports.Port``: name,
+  causality, FMI type, unit, start, dependencies), declared once in the component's module and
+  registered here in one loop (:meth:`SsmmSlave.add_ports`; a script adds only what is its own:
+  :meth:`SsmmSlave.port_options`). Each variable declares its unit and, for an output, the
+  inputs it depends on where it is registered (:meth:`SsmmSlave.add`); :meth:`SsmmSlave.to_xml`,
+  which pythonfmu calls when it builds the FMU, writes them into modelDescription.xml
+  (``_model_description``).
 """
 from __future__ import annotations
 
@@ -151,6 +155,29 @@ class SsmmSlave(Fmi2Slave):
             self.log("; ".join(self.ENVIRONMENT_NOTES))
 
     # -- variables ---------------------------------------------------------------------------
+    _KINDS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+    _CAUSALITIES = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
+                    "parameter": Fmi2Causality.parameter}
+
+    def add_ports(self, ports):
+        """Register every port of ``ports`` (``ssmm_core.components.ports.Port``, evaluated for
+        the machine) as a variable, in their order: name, causality, description, start, FMI type,
+        unit (Reals) and, for an output, ``depends_on``; :meth:`port_options` adds what the FMU
+        does with each (``lazy``, ``marks_stale``, ``initial_depends_on``, ``on_set``). Returns
+        the ports."""
+        for port in ports:
+            options = {"unit": port.unit if port.kind == "Real" else None}
+            if port.causality == "output":
+                options["depends_on"] = list(port.depends_on)
+            options.update(self.port_options(port))
+            self.add(port.name, self._CAUSALITIES[port.causality], port.description,
+                     0.0 if port.start is None else port.start, self._KINDS[port.kind], **options)
+        return ports
+
+    def port_options(self, port) -> dict:
+        """This FMU's options of :meth:`add` for ``port`` beyond its declaration (none by default)."""
+        return {}
+
     def add(self, name, causality, description, start=0.0, kind=Real, variability=None, on_set=None,
             lazy=False, marks_stale=False, unit=None, depends_on=None, initial_depends_on=None):
         """Register a variable stored in ``self.values[name]`` and return its value reference.

@@ -21,13 +21,12 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
-from pythonfmu import Boolean, Fmi2Causality  # noqa: E402
 
 arm_pid = _bundle.core("components.arm_pid")
 native_step = _bundle.core("components.native_step")
 machine_interface = _bundle.core("parsers.machine")
 
-_INPUTS = machine_interface.PID_INPUTS  # name -> (unit, description)
+_INPUTS = [p.name for p in arm_pid.INPUTS]  # reference, angle, rate: read as one array
 
 
 class SsmmArmPid(SsmmSlave):
@@ -52,19 +51,16 @@ class SsmmArmPid(SsmmSlave):
         self._ctrl = None  # the ArmPid of the (fixed) parameters, built at initialisation
         self.machine = machine_interface.in_resources(self.resources)
         ports = self.machine.pid_ports(1)
-        parameters = [p.name for p in ports if p.causality == "parameter"]
+        self._parameters = [p.name for p in ports if p.causality == "parameter"]
         self._defaults = self.machine.pid_parameters(1)
-        for port in ports:
-            if port.causality == "input":  # setting one puts the torque out of date
-                self.add(port.name, Fmi2Causality.input, port.description, marks_stale=True, unit=port.unit)
-            elif port.causality == "output":
-                self.add(port.name, Fmi2Causality.output, port.description,
-                         lazy=True, unit=port.unit, depends_on=list(port.depends_on),  # direct feedthrough
-                         initial_depends_on=[*port.depends_on, *parameters])
-            elif port.kind == "Boolean":
-                self.add(port.name, Fmi2Causality.parameter, port.description, port.start, Boolean)
-            else:
-                self.add(port.name, Fmi2Causality.parameter, port.description, port.start, unit=port.unit)
+        self.add_ports(ports)
+
+    def port_options(self, port):
+        if port.causality == "input":  # setting one puts the torque out of date
+            return {"marks_stale": True}
+        if port.causality == "output":  # direct feedthrough: computed when read
+            return {"lazy": True, "initial_depends_on": [*port.depends_on, *self._parameters]}
+        return {}
 
     def _controller(self):
         """The ArmPid for the current parameters; ValueError names the offending parameter."""

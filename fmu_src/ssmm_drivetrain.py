@@ -22,7 +22,6 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, String  # noqa: E402
 
 drivetrain = _bundle.core("components.drivetrain")
 native_step = _bundle.core("components.native_step")
@@ -46,20 +45,14 @@ class SsmmDrivetrain(SsmmSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.machine = machine_interface.in_resources(self.resources)
-        self._input_names, self._torque_names = [], []
-        for port in self.machine.drivetrain_ports():
-            if port.causality == "input":
-                self._input_names.append(port.name)
-                self.add(port.name, Fmi2Causality.input, port.description, unit=port.unit)
-            elif port.causality == "output":  # the state after a step; initially 0
-                self._torque_names.append(port.name)
-                self.add(port.name, Fmi2Causality.output, port.description, unit=port.unit,
-                         depends_on=[], initial_depends_on=[])
-            elif port.kind == "String":
-                self.add(port.name, Fmi2Causality.parameter, port.description, port.start, String)
-            else:
-                self.add(port.name, Fmi2Causality.parameter, port.description, port.start, unit=port.unit)
+        ports = self.add_ports(self.machine.drivetrain_ports())
+        self._input_names = [p.name for p in ports if p.causality == "input"]
+        self._torque_names = [p.name for p in ports if p.causality == "output"]
         self._state = None
+
+    def port_options(self, port):
+        # the outputs are the state after a step; initially 0
+        return {"initial_depends_on": []} if port.causality == "output" else {}
 
     def _drive(self):
         return self.machine.drivetrain(self.values)

@@ -20,7 +20,6 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, Integer, Real, String  # noqa: E402
 from pythonfmu.enums import Fmi2Status  # noqa: E402
 
 plant = _bundle.core("components.plant")
@@ -31,7 +30,6 @@ native_step = _bundle.core("components.native_step")
 SimulationError = _simulator.SimulationError
 
 _TERRAIN = list(machine_interface.TERRAIN_INPUTS)
-_KINDS = {"Real": Real, "Integer": Integer, "String": String}
 
 
 class SsmmDynamics(SsmmSlave):
@@ -53,22 +51,19 @@ class SsmmDynamics(SsmmSlave):
         self._outputs_table = self.machine.plant_outputs()  # name, unit, description, slot, FMI type
         self._torque_names = self.machine.plant_torque_inputs()
         self._joints = plant.state_outputs(self._model)  # output name -> index in y
-        for port in self.machine.plant_ports():
-            kind = _KINDS[port.kind]
-            unit = port.unit if port.kind == "Real" else None
-            if port.causality == "input":  # the contact outputs follow the terrain inputs
-                self.add(port.name, Fmi2Causality.input, port.description, port.start, unit=unit,
-                         marks_stale=port.name in _TERRAIN)
-            elif port.causality == "parameter":
-                self.add(port.name, Fmi2Causality.parameter, port.description, port.start, kind, unit=unit)
-            else:
-                # joint angles and rates are copied from the state after each step (the master
-                # asks for them every step); the others are computed when first read
-                # (update_outputs); step results, except that the contact forces (and the
-                # specific force they cause) at an instant depend on the terrain plane given for
-                # that instant (direct feedthrough, Port.depends_on)
-                self.add(port.name, Fmi2Causality.output, port.description, port.start, kind,
-                         lazy=port.name not in self._joints, unit=unit, depends_on=list(port.depends_on))
+        self.add_ports(self.machine.plant_ports())
+
+    def port_options(self, port):
+        if port.causality == "input":  # the contact outputs follow the terrain inputs
+            return {"marks_stale": port.name in _TERRAIN}
+        if port.causality == "output":
+            # joint angles and rates are copied from the state after each step (the master asks
+            # for them every step); the others are computed when first read (update_outputs);
+            # step results, except that the contact forces (and the specific force they cause) at
+            # an instant depend on the terrain plane given for that instant (direct feedthrough,
+            # Port.depends_on)
+            return {"lazy": port.name not in self._joints}
+        return {}
 
     # -- life cycle --------------------------------------------------------------------------
     def initialise(self):

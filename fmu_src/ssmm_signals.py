@@ -16,21 +16,11 @@ from _fmu_bundle import Bundle  # noqa: E402 - standard library only: runs befor
 _bundle = Bundle(__file__)  # the Python environment first, then this FMU's own code (_fmu_bundle)
 SsmmSlave = _bundle.slave_base().SsmmSlave
 import numpy as np  # noqa: E402
-from pythonfmu import Fmi2Causality, String  # noqa: E402
 
 signals = _bundle.core("components.signals")
 native_step = _bundle.core("components.native_step")
 
-_OUTPUTS = {  # name -> (unit, start, description)
-    "joystick.accelerator": ("1", 0.0, "Accelerator (throttle) of the joystick, 0..1"),
-    "joystick.linear": ("1", 0.0, "Forward/backward joystick deflection, -1..1"),
-    "joystick.turn": ("1", 0.0, "Turn joystick deflection, -1..1 (positive: left wheels forward)"),
-    "arm.reference": ("rad", 0.0, "Reference angle of the arm joint"),
-    "terrain.normal.x": ("1", 0.0, "x component of the ground plane normal"),
-    "terrain.normal.y": ("1", 0.0, "y component of the ground plane normal"),
-    "terrain.normal.z": ("1", 1.0, "z component of the ground plane normal"),
-    "terrain.offset": ("m", 0.0, "Offset rho of the ground plane n.P = rho"),
-}
+_OUTPUTS = [p.name for p in signals.OUTPUTS]
 
 
 class SsmmSignals(SsmmSlave):
@@ -43,14 +33,13 @@ class SsmmSignals(SsmmSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        for name, (unit, start, descr) in _OUTPUTS.items():  # no inputs; initially: the signals
-            self.add(name, Fmi2Causality.output, descr, start, unit=unit, depends_on=[],
-                     initial_depends_on=["signals"])
-        self.add("signals", Fmi2Causality.parameter,
-                 'Breakpoints of each output, JSON {"name": [[t, value], ...]} (s, output unit); '
-                 "linear in between, constant outside", "{}", String)
+        self.add_ports(signals.ports())  # no inputs
         self._signals = None
         self._start = 0.0
+
+    def port_options(self, port):
+        # initially: the signals at the start time
+        return {"initial_depends_on": ["signals"]} if port.causality == "output" else {}
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._start = float(start_time or 0.0)

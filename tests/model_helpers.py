@@ -31,3 +31,63 @@ def block_model(mass=100.0, size=(1.0, 0.6, 0.4), contact=None):
         gravity=np.array([0.0, 0.0, -9.81]), joint_friction=np.zeros(0),
         contact_body=np.zeros(4, np.int64), contact_points=corners, contact_sets={"base": np.arange(4)},
         contact=contact or M.ContactParams(), x0=np.r_[1.0, 0, 0, 0, 0, 0, c / 2, np.zeros(6)], q0=np.zeros(0))
+
+
+# -- the Cat 262C's component values (the components have no defaults of their own) ------------
+def cat262c():
+    """The Cat 262C's interface object (its machine file, ``data/cat262c.toml``)."""
+    from ssmm_core.parsers import machine
+
+    return machine.load("cat262c")
+
+
+def cat_pid_values(joint=1, **changes) -> dict:
+    """The gain rule's values of the Cat 262C's arm joint PID as ``ArmPid.from_thesis`` takes them
+    (its machine file's, ``Machine.pid_parameters``; no load), with ``changes``."""
+    p = cat262c().pid_parameters(joint)
+    values = {k: p[k][1] for k in ("arm_length", "arm_mass", "dead_time", "g", "torque_limit")}
+    return {**values, "load_mass": 0.0, **changes}
+
+
+def cat_pid(**changes):
+    """``ArmPid.from_thesis`` of :func:`cat_pid_values` (the Cat 262C's thesis-rule PID)."""
+    from ssmm_core.components.arm_pid import ArmPid
+
+    return ArmPid.from_thesis(**cat_pid_values(**changes))
+
+
+def cat_drive_values(model="hydrostatic", **changes) -> dict:
+    """The Cat 262C's parameters of drivetrain ``model`` as its class takes them (its machine
+    file's, ``Machine.drivetrain_parameters``), its wheels' ``sides`` (and ``axles`` for the
+    hydrostatic drive), with ``changes``."""
+    from ssmm_core.components import drivetrain
+
+    m = cat262c()
+    table = m.drivetrain_parameters()
+    values = {k: table[k][1] for k in drivetrain.MODELS[model].parameters}
+    values["sides"] = m.sides
+    if model == "hydrostatic":
+        values["axles"] = m.axles
+    return {**values, **changes}
+
+
+def cat_hydrostatic(**changes):
+    """The Cat 262C's hydrostatic drive (:func:`cat_drive_values`) with ``changes``."""
+    from ssmm_core.components.drivetrain import HydrostaticDrive
+
+    return HydrostaticDrive(**cat_drive_values("hydrostatic", **changes))
+
+
+def cat_torque_model(**changes):
+    """The Cat 262C's torque-model drivetrain (:func:`cat_drive_values`) with ``changes``."""
+    from ssmm_core.components.drivetrain import Drivetrain
+
+    return Drivetrain(**cat_drive_values("torque", **changes))
+
+
+def cat_ramp():
+    """The Cat 262C's torque ramp: full scale its t_max, its rise and fall times."""
+    from ssmm_core.components.drivetrain import TorqueRamp
+
+    v = cat_drive_values("torque")
+    return TorqueRamp(v["t_max"], v["rise_time"], v["fall_time"])

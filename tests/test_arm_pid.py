@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from model_helpers import cat_pid, cat_pid_values
 from ssmm_core.components import arm_pid
 
 G = 9.81
@@ -17,7 +18,7 @@ def test_thesis_gains_formula():
     assert kp == pytest.approx(29686.041, abs=1e-6) and kp == pytest.approx(kp_hand, rel=1e-15)
     assert kd == pytest.approx(0.5 * kp_hand * 0.25, rel=1e-15)
     assert ki == pytest.approx(kp_hand / (2 * 0.25), rel=1e-15)
-    kp0, kd0, ki0 = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0)
+    kp0, kd0, ki0 = arm_pid.pid_gains(3.3, 1034.0, 0.0, 1.0, 9.81)
     assert (kp0, kd0, ki0) == pytest.approx((16736.841, 8368.4205, 8368.4205))
 
 
@@ -30,9 +31,10 @@ def test_default_dead_time_is_stable_on_the_rigid_arm(load_mass):
     model = cat262c(load_mass=load_mass)
     arm = model.arm_bodies[0] - 1
     J = mass_matrix(model, model.q0)[6 + arm, 6 + arm]
-    kp, kd, ki = arm_pid.pid_gains(load_mass=load_mass)
+    v = cat_pid_values(load_mass=load_mass)
+    kp, kd, ki = arm_pid.pid_gains(v["arm_length"], v["arm_mass"], load_mass, v["dead_time"], v["g"])
     assert kd * kp > J * ki
-    assert kp * arm_pid.DEAD_TIME ** 2 > 2 * J  # with margin
+    assert kp * v["dead_time"] ** 2 > 2 * J  # with margin
     assert np.all(np.roots([J, kd, kp, ki]).real < 0)
 
 
@@ -43,7 +45,7 @@ def test_default_dead_time_is_stable_on_the_rigid_arm(load_mass):
     ({"arm_mass": 0.0, "load_mass": 0.0}, "arm_mass"),
 ])
 def test_gain_validation(kwargs, name):
-    args = {"arm_length": 3.3, "arm_mass": 1034.0, "load_mass": 0.0, "dead_time": 1.0, **kwargs}
+    args = {"arm_length": 3.3, "arm_mass": 1034.0, "load_mass": 0.0, "dead_time": 1.0, "g": 9.81, **kwargs}
     with pytest.raises(ValueError, match=name):
         arm_pid.pid_gains(**args)
 
@@ -59,7 +61,7 @@ def test_control_law_terms():
     assert s.tolist() == [0.3]                                  # input state not mutated
     assert pid.step(s, 0.7, 0.2, 0.2, 0.01)[1].tolist() == s2.tolist()  # deterministic
     # default c = 0 (the plant models joint friction)
-    assert arm_pid.ArmPid.from_thesis().c == 0.0
+    assert cat_pid().c == 0.0
 
 
 def test_saturation_and_input_validation():
@@ -75,11 +77,11 @@ def test_saturation_and_input_validation():
     with pytest.raises(ValueError, match="torque_limit"):
         arm_pid.ArmPid(1.0, 1.0, 1.0, torque_limit=0.0)
     with pytest.raises(ValueError, match="Kp"):
-        arm_pid.ArmPid(-1.0, 1.0, 1.0)
+        arm_pid.ArmPid(-1.0, 1.0, 1.0, torque_limit=1.0)
 
 
 def test_initial_state_presets_integral_torque():
-    pid = arm_pid.ArmPid.from_thesis()
+    pid = cat_pid()
     s = pid.initial_state(16000.0)
     assert pid.torque(s, 0.2, 0.2, 0.0) == pytest.approx(16000.0)
     with pytest.raises(ValueError, match="torque_limit"):
@@ -102,7 +104,7 @@ def _hold(pid, q_ref, q0, t_end, dt=1e-3, load=0.0):
 
 @pytest.mark.parametrize("load", [0.0, 400.0])
 def test_pid_holds_arm_at_reference(load):
-    pid = arm_pid.ArmPid.from_thesis(load_mass=load)
+    pid = cat_pid(load_mass=load)
     q_ref = math.radians(-14.5)
     # no integral preset: the integral builds the whole gravity torque (the error decays at ≈ 0.25 1/s
     # without joint friction at the default dead time), so give it 60 s
@@ -118,7 +120,7 @@ def test_pid_holds_arm_at_reference(load):
 
 def test_thesis_gains_with_short_dead_time_are_unstable_on_rigid_arm():
     # documents the choice of DEAD_TIME: T = 0.1 s violates Kp T^2 > J (Routh), oscillation grows
-    pid = arm_pid.ArmPid.from_thesis(dead_time=0.1, torque_limit=math.inf)
+    pid = cat_pid(dead_time=0.1, torque_limit=math.inf)
     q_ref = math.radians(-14.5)
     *_, qs = _hold(pid, q_ref, q_ref + 0.01, 8.0)
     err = np.abs(qs - q_ref)
@@ -127,7 +129,7 @@ def test_thesis_gains_with_short_dead_time_are_unstable_on_rigid_arm():
 
 def test_anti_windup_conditional_integration():
     lim = 20_000.0
-    pid = arm_pid.ArmPid.from_thesis(torque_limit=lim)  # Kp = 16737 < lim
+    pid = cat_pid(torque_limit=lim)  # Kp = 16737 < lim
     s = pid.initial_state()
     # arm blocked at 0, reference 1 rad, for 10 s: saturates once Ki*I > lim - Kp
     for _ in range(10_000):

@@ -16,7 +16,10 @@ from ssmm_core import kernels
 
 
 # ---- the reference: the Python implementation before the kernels ------------------------------
+from model_helpers import cat_pid
 from ssmm_core.components import arm_pid
+
+
 def ref_unclipped(pid, integral, q_ref, q, qd):
     e = q_ref - q
     return e, pid.Kp * e - (pid.Kd + pid.c) * qd + pid.Ki * integral
@@ -40,7 +43,7 @@ def ref_step(pid, state, q_ref, q, qd, dt):
     return tau, np.array([integral])
 
 
-PIDS = [arm_pid.ArmPid.from_thesis(), arm_pid.ArmPid.from_thesis(load_mass=400.0, torque_limit=20_000.0),
+PIDS = [cat_pid(), cat_pid(load_mass=400.0, torque_limit=20_000.0),
         arm_pid.ArmPid(Kp=1000.0, Kd=50.0, Ki=0.0, c=3.0, torque_limit=math.inf),
         arm_pid.ArmPid(Kp=0.0, Kd=0.0, Ki=10.0, torque_limit=100.0)]
 
@@ -117,8 +120,8 @@ def test_step_and_torque_still_name_the_first_bad_argument():
     assert _same(pid.step(s, 1e308, -1e308, 0.0, 1e-3)[0], ref_step(pid, s, 1e308, -1e308, 0.0, 1e-3)[0])
 
 def test_dataclass_equality_repr_and_frozen_parameters():
-    a, b = arm_pid.ArmPid(1.0, 2.0, 3.0), arm_pid.ArmPid(1.0, 2.0, 3.0)
-    assert a == b and hash(a) == hash(b) and a != arm_pid.ArmPid(1.0, 2.0, 4.0)
+    a, b = arm_pid.ArmPid(1.0, 2.0, 3.0, torque_limit=50000.0), arm_pid.ArmPid(1.0, 2.0, 3.0, torque_limit=50000.0)
+    assert a == b and hash(a) == hash(b) and a != arm_pid.ArmPid(1.0, 2.0, 4.0, torque_limit=50000.0)
     assert repr(a) == "ArmPid(Kp=1.0, Kd=2.0, Ki=3.0, c=0.0, torque_limit=50000.0)"
     c = dataclasses.replace(a, Ki=5.0)  # the parameter array follows the fields
     assert c._params.tolist() == [1.0, 2.0, 5.0, 0.0, 50000.0]

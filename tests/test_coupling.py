@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from model_helpers import cat262c, cat_hydrostatic
 from ssmm_core.components import drivetrain
 
 STEPS_MS = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
@@ -73,10 +74,10 @@ def sampled_drive(**kw):
     """The drive reduced to the sampled law of the master's plain Jacobi exchange (with
     ``growth(..., sampled=True)``): a wheel model that never moves, so no prediction, and one
     internal step a communication step."""
-    return drivetrain.HydrostaticDrive(wheel_inertia=1e15, internal_step=1.0, **kw)
+    return cat_hydrostatic(wheel_inertia=1e15, internal_step=1.0, **kw)
 
 
-J_WHEEL, C_WHEEL = drivetrain.FMU_PARAMETERS["wheel_inertia"][1], drivetrain.FMU_PARAMETERS["wheel_friction"][1]
+J_WHEEL, C_WHEEL = (cat262c().drivetrain_parameters()[k][1] for k in ("wheel_inertia", "wheel_friction"))
 
 
 def test_sampled_loop_is_unstable_above_the_derived_bound():
@@ -95,7 +96,7 @@ def test_sampled_loop_is_unstable_above_the_derived_bound():
 def test_coupling_stable_at_every_step_in_range(case):
     """Numerical: the default drive's perturbations die out at every step of 0.1-20 ms, free
     wheels (the drive's model exact) and wheels held by the ground (its model wrong)."""
-    drive = drivetrain.HydrostaticDrive()
+    drive = cat_hydrostatic()
     for h_ms in STEPS_MS:
         assert growth(drive, h_ms * 1e-3, GROUNDS[case], J_WHEEL, C_WHEEL) < 0.5, h_ms
 
@@ -103,7 +104,7 @@ def test_coupling_stable_at_every_step_in_range(case):
 def test_without_the_load_filter_stiff_ground_is_unstable_at_long_steps():
     """Numerical (why load_filter_steps exists): with the raw load estimate the drive that is
     stable at 1 ms on stiff ground is not at 20 ms."""
-    drive = drivetrain.HydrostaticDrive(load_filter_steps=0.0)
+    drive = cat_hydrostatic(load_filter_steps=0.0)
     ground = GROUNDS["stiff ground (3e5)"]
     assert growth(drive, 1e-3, ground, J_WHEEL, C_WHEEL) < 0.5
     assert growth(drive, 20e-3, ground, J_WHEEL, C_WHEEL) > 1.0
@@ -112,8 +113,8 @@ def test_without_the_load_filter_stiff_ground_is_unstable_at_long_steps():
 if __name__ == "__main__":  # the table of docs/coupling.md
     print("growth of a wheel-rate perturbation over 3 s (last 0.6 s), per step (ms):")
     print(f"{'':40s}" + "".join(f"{h:>8g}" for h in STEPS_MS))
-    for label, drive, sampled in (("default drive", drivetrain.HydrostaticDrive(), False),
-                                  ("no load filter", drivetrain.HydrostaticDrive(load_filter_steps=0.0), False),
+    for label, drive, sampled in (("default drive", cat_hydrostatic(), False),
+                                  ("no load filter", cat_hydrostatic(load_filter_steps=0.0), False),
                                   ("sampled (plain Jacobi)", sampled_drive(), True)):
         for case, ground in GROUNDS.items():
             cells = [growth(drive, h * 1e-3, ground, J_WHEEL, C_WHEEL, sampled=sampled) for h in STEPS_MS]
@@ -151,7 +152,9 @@ def test_arm_pid_sampled_loop_bound():
     stable at every step of 0.1-20 ms with a wide margin and not at 0.3 s."""
     from ssmm_core.components.arm_pid import ArmPid
 
-    thesis = ArmPid.from_thesis(torque_limit=math.inf)
+    from model_helpers import cat_pid
+
+    thesis = cat_pid(torque_limit=math.inf)
     rate_only = ArmPid(0.0, thesis.Kd, 0.0, torque_limit=math.inf)
     bound = sampled_bound(ARM_INERTIA, ARM_FRICTION, thesis.Kd)
     assert 0.2 < bound < 0.25

@@ -4,40 +4,53 @@ import math
 import numpy as np
 import pytest
 
+from model_helpers import cat262c, cat_drive_values, cat_ramp, cat_torque_model
 from ssmm_core.components import drivetrain as dt
 
-TMAX = 1976.4
+TMAX = 1976.4  # the Cat 262C's t_max (docs/conventions.md): its machine file's, checked below
+CAT_T_MAX = cat_drive_values("torque")["t_max"]
+
+
+def joystick_torques(*args, **kwargs):
+    """``dt.joystick_torques`` at the Cat 262C's t_max unless one is given."""
+    if len(args) < 4:
+        kwargs.setdefault("t_max", CAT_T_MAX)
+    return dt.joystick_torques(*args, **kwargs)
+
+
+def test_the_cat_file_has_the_documented_t_max():
+    assert CAT_T_MAX == TMAX
 
 
 # ---- joystick map: expected values computed by hand from the rule in docs/conventions.md ---------------
 def test_straight_accelerator_03_gives_592_92_per_wheel():
-    right, left = dt.joystick_torques(0.3, 1.0, 0.0)
+    right, left = joystick_torques(0.3, 1.0, 0.0)
     assert right == pytest.approx(592.92, abs=1e-9)
     assert left == pytest.approx(592.92, abs=1e-9)
-    np.testing.assert_allclose(dt.wheel_commands(0.3, 1.0, 0.0), [592.92] * 4, atol=1e-9)
+    np.testing.assert_allclose(dt.wheel_commands(0.3, 1.0, 0.0, CAT_T_MAX, cat262c().sides), [592.92] * 4, atol=1e-9)
 
 
 def test_reverse_is_negative():
-    right, left = dt.joystick_torques(0.4, -1.0, 0.0)
+    right, left = joystick_torques(0.4, -1.0, 0.0)
     assert right == pytest.approx(-1976.4 * 0.4) and left == pytest.approx(-1976.4 * 0.4)
 
 
 def test_in_place_turn_accelerator_03_uncapped():
     t_turn = min(1976.4 * 0.3 * 85 / 30, 1976.4)  # 1679.94 < Tmax: the cap is inactive
     assert t_turn == pytest.approx(1679.94)
-    right, left = dt.joystick_torques(0.3, 0.0, 1.0)
+    right, left = joystick_torques(0.3, 0.0, 1.0)
     assert right == pytest.approx(-t_turn, abs=1e-9)
     assert left == pytest.approx(+t_turn, abs=1e-9)
-    np.testing.assert_allclose(dt.wheel_commands(0.3, 0.0, 1.0), [-t_turn, -t_turn, t_turn, t_turn])
+    np.testing.assert_allclose(dt.wheel_commands(0.3, 0.0, 1.0, CAT_T_MAX, cat262c().sides), [-t_turn, -t_turn, t_turn, t_turn])
 
 
 def test_in_place_turn_accelerator_04_capped_at_tmax_turn():
     raw = 1976.4 * 0.4 * 85 / 30  # 2239.92 > Tmax * |turn| = 1976.4: capped
     assert raw > 1976.4
-    right, left = dt.joystick_torques(0.4, 0.0, 1.0)
+    right, left = joystick_torques(0.4, 0.0, 1.0)
     assert (right, left) == pytest.approx((-1976.4, 1976.4))
     # negative turn keeps its sign; half turn caps at Tmax * 0.5 = 988.2 (raw 1119.96)
-    right, left = dt.joystick_torques(0.4, 0.0, -0.5)
+    right, left = joystick_torques(0.4, 0.0, -0.5)
     assert (right, left) == pytest.approx((988.2, -988.2))
 
 
@@ -49,7 +62,7 @@ def test_combined_normalised_and_scaled_to_tmax():
     t_turn = min(1976.4 * acc * 85 / 30 * t, 1976.4 * t)  # capped at 847.03
     s = abs(t_lin) + abs(t_turn)                    # = Tmax exactly here -> no scaling
     k = min(1.0, 1976.4 / s)
-    right, left = dt.joystick_torques(acc, 0.8, 0.6)
+    right, left = joystick_torques(acc, 0.8, 0.6)
     assert right == pytest.approx(k * (t_lin - t_turn))
     assert left == pytest.approx(k * (t_lin + t_turn))
 
@@ -59,13 +72,13 @@ def test_mixed_commands():
     t_lin = 1976.4 * 0.9 * 0.6                                  # 1067.256
     t_turn = min(1976.4 * 0.9 * 85 / 30 * 0.4, 1976.4 * 0.4)    # min(2015.93, 790.56)
     assert t_lin + t_turn < 1976.4
-    assert dt.joystick_torques(0.9, 0.6, 0.4) == pytest.approx((t_lin - t_turn, t_lin + t_turn))
+    assert joystick_torques(0.9, 0.6, 0.4) == pytest.approx((t_lin - t_turn, t_lin + t_turn))
     # accelerator 0.3, linear 0.5, turn 0.5: cap inactive
     t_lin, t_turn = 1976.4 * 0.3 * 0.5, 1976.4 * 0.3 * 85 / 30 * 0.5   # 296.46, 839.97
     assert t_turn < 1976.4 * 0.5
-    assert dt.joystick_torques(0.3, 0.5, 0.5) == pytest.approx((t_lin - t_turn, t_lin + t_turn))
+    assert joystick_torques(0.3, 0.5, 0.5) == pytest.approx((t_lin - t_turn, t_lin + t_turn))
     # custom t_max = 100, accelerator 1, linear 0.9, turn 0.1: T_lin 90, T_turn min(28.3, 10)
-    assert dt.joystick_torques(1.0, 0.9, 0.1, t_max=100.0) == pytest.approx((80.0, 100.0))
+    assert joystick_torques(1.0, 0.9, 0.1, t_max=100.0) == pytest.approx((80.0, 100.0))
 
 
 def test_total_never_exceeds_tmax():
@@ -73,35 +86,35 @@ def test_total_never_exceeds_tmax():
     # final scaling rule is a guard: check the invariant over random (saturated) inputs
     rng = np.random.default_rng(1)
     for acc, l, t in rng.uniform([0, -1.5, -1.5], [1, 1.5, 1.5], size=(500, 3)):
-        r, left = dt.joystick_torques(acc, l, t)
+        r, left = joystick_torques(acc, l, t)
         t_lin, t_turn = (r + left) / 2, (left - r) / 2
         assert abs(t_lin) + abs(t_turn) <= 1976.4 * (1 + 1e-12)
         assert abs(r) <= 1976.4 * (1 + 1e-12) and abs(left) <= 1976.4 * (1 + 1e-12)
 
 
 def test_saturation_and_validation():
-    assert dt.joystick_torques(1.5, 1.0, 0.0) == dt.joystick_torques(1.0, 1.0, 0.0)
-    assert dt.joystick_torques(-0.2, 1.0, 0.0) == (0.0, 0.0)
-    assert dt.joystick_torques(0.3, 3.0, 0.0) == dt.joystick_torques(0.3, 1.0, 0.0)
+    assert joystick_torques(1.5, 1.0, 0.0) == joystick_torques(1.0, 1.0, 0.0)
+    assert joystick_torques(-0.2, 1.0, 0.0) == (0.0, 0.0)
+    assert joystick_torques(0.3, 3.0, 0.0) == joystick_torques(0.3, 1.0, 0.0)
     for kwargs, name in (({"accelerator": math.nan}, "accelerator"),
                          ({"linear": math.inf}, "linear"), ({"turn": -math.inf}, "turn")):
         args = {"accelerator": 0.3, "linear": 0.0, "turn": 0.0, **kwargs}
         with pytest.raises(ValueError, match=name):
-            dt.joystick_torques(**args)
+            joystick_torques(**args)
     with pytest.raises(ValueError, match="t_max"):
-        dt.joystick_torques(0.3, 1.0, 0.0, t_max=-1.0)
+        joystick_torques(0.3, 1.0, 0.0, t_max=-1.0)
 
 
 # ---- ramp ---------------------------------------------------------------------------------
 def test_ramp_rates_documented_values():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     assert r.rise_rate == pytest.approx(TMAX / 0.2) and r.fall_rate == pytest.approx(TMAX / 0.1)
 
 
 def test_ramp_zero_to_full_in_0_2_s_and_back_in_0_1_s_exact():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     full = np.full(4, TMAX)
-    s0 = r.initial_state()
+    s0 = r.initial_state(4)
     assert s0.tolist() == [0.0] * 4
     assert r.step(s0, full, 0.2).tolist() == full.tolist()              # exactly there at 0.2 s
     np.testing.assert_allclose(r.step(s0, full, 0.1), full / 2, rtol=1e-15)  # half way at 0.1 s
@@ -112,7 +125,7 @@ def test_ramp_zero_to_full_in_0_2_s_and_back_in_0_1_s_exact():
 
 
 def test_ramp_exact_for_any_step_split():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     cmd = np.array([592.92, -1679.94, 1679.94, 0.0])
     start = np.array([0.0, 1000.0, -300.0, -1976.4])  # includes sign reversals and a fall
     for n in (1, 3, 7, 50, 333):
@@ -129,14 +142,14 @@ def test_ramp_exact_for_any_step_split():
 
 
 def test_ramp_smaller_step_is_proportionally_shorter():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     s = r.step(np.zeros(4), np.full(4, 592.92), 0.03)
     np.testing.assert_allclose(s, 0.03 * TMAX / 0.2)
     assert r.step(np.zeros(4), np.full(4, 592.92), 592.92 / (TMAX / 0.2)).tolist() == [592.92] * 4
 
 
 def test_ramp_state_is_plain_array_not_mutated():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     s = np.array([1.0, 2.0, 3.0, 4.0])
     saved = s.copy()
     out = r.step(s, np.zeros(4), 1e-3)
@@ -147,7 +160,7 @@ def test_ramp_state_is_plain_array_not_mutated():
 
 
 def test_ramp_validation():
-    r = dt.TorqueRamp()
+    r = cat_ramp()
     with pytest.raises(ValueError, match="command"):
         r.step(np.zeros(4), [0, np.nan, 0, 0], 0.1)
     with pytest.raises(ValueError, match="state"):
@@ -157,11 +170,11 @@ def test_ramp_validation():
     with pytest.raises(ValueError, match="shape"):
         r.step(np.zeros(4), np.zeros(3), 0.1)
     with pytest.raises(ValueError, match="rise_time"):
-        dt.TorqueRamp(rise_time=0.0)
+        dt.TorqueRamp(TMAX, rise_time=0.0, fall_time=0.1)
 
 
 def test_drivetrain_combines_map_and_ramp():
-    d = dt.Drivetrain()
+    d = cat_torque_model()
     s = d.step(d.initial_state(), 0.3, 1.0, 0.0, 0.03)
     np.testing.assert_allclose(s, [0.03 * TMAX / 0.2] * 4)
     s = d.step(s, 0.3, 1.0, 0.0, 1.0)

@@ -12,8 +12,12 @@ import math
 import numpy as np
 import pytest
 
+from model_helpers import cat262c, cat_hydrostatic, cat_ramp, cat_torque_model
 from ssmm_core.components import drivetrain as dt
 from ssmm_core import kernels
+
+#: the Cat 262C's wheels of each side, front to rear
+RIGHT, LEFT = dt.side_order(cat262c().sides, cat262c().axles)
 
 
 # ---- the reference: the Python implementation before the kernels ------------------------------
@@ -136,7 +140,7 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
                 stopping[side] = 1.0
         fractions = [ref_ramp_scalar(f, u, sub, d.rise_rate, d.fall_rate) for f, u in zip(fractions, target)]
         t = [0.0] * 4
-        for side, (front, rear) in enumerate((dt.RIGHT, dt.LEFT)):
+        for side, (front, rear) in enumerate((RIGHT, LEFT)):
             command = fractions[side] * scale
             w_mean = 0.5 * (w[front] + w[rear])
             integral[side], stopping[side], t_side = ref_motor(d, integral[side], stopping[side],
@@ -164,18 +168,18 @@ def _dt(rng, longest=2.0):
     return float(rng.choice([v for v in (0.0, 1e-4, 1e-3, 1e-3, 1e-2, 0.05, 0.3, 2.0) if v <= longest]))
 
 
-HYDRO_MODELS = [dt.HydrostaticDrive(),
-                dt.HydrostaticDrive(t_max=800.0, rise_time=0.3, fall_time=0.05, top_speed=2.0,
+HYDRO_MODELS = [cat_hydrostatic(),
+                cat_hydrostatic(t_max=800.0, rise_time=0.3, fall_time=0.05, top_speed=2.0,
                                     wheel_radius=0.4, turn_gain=1.7, speed_gain=900.0,
                                     integral_gain=5e4, chain_gain=2e3, chain_stiffness=3e5,
                                     wheel_inertia=2.0, wheel_friction=0.0, internal_step=1e-3,
                                     load_filter_steps=0.0, integral_band=0.5,
                                     initial_torque=[300.0, -200.0, 790.0, 50.0]),
-                dt.HydrostaticDrive(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
+                cat_hydrostatic(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
                                     chain_stiffness=0.0, load_filter_steps=3.0, load_filter_from=0.0,
                                     integral_band=0.0)]
-TORQUE_MODELS = [dt.Drivetrain(), dt.Drivetrain(t_max=1500.0, rise_time=0.5, fall_time=0.05),
-                 dt.Drivetrain(full_scale=700.0)]
+TORQUE_MODELS = [cat_torque_model(), cat_torque_model(t_max=1500.0, rise_time=0.5, fall_time=0.05),
+                 cat_torque_model(full_scale=700.0)]
 
 
 def _same(a, b):
@@ -217,10 +221,10 @@ def test_torque_model_step_and_advance_bit_identical_to_reference(k):
 
 def test_public_functions_bit_identical_to_reference():
     rng = np.random.default_rng(3)
-    ramp = dt.TorqueRamp()
+    ramp = cat_ramp()
     for _ in range(3000):
         acc, lin, trn = _joystick(rng)
-        t_max = float(rng.choice([dt.T_MAX, 100.0, 5000.0]))
+        t_max = float(rng.choice([ramp.full_scale, 100.0, 5000.0]))
         assert _same(dt.joystick_torques(acc, lin, trn, t_max), ref_joystick_torques(acc, lin, trn, t_max))
         gain = float(rng.choice([0.0, 0.6, 1.0, 2.5]))
         assert _same(dt.side_fractions(lin, trn, gain), ref_side_fractions(lin, trn, gain))
@@ -243,9 +247,9 @@ def test_advance_refuses_a_non_finite_input_naming_it(d):
                 inputs[k + 1] = math.nan  # the first non-finite one is named
             assert d.advance(state, inputs, 1e-3, torques) == k + 1
             assert _same(state, state0) and torques.tolist() == [7.0] * 4
-            assert dt.status_message(k + 1) == f"input {dt.INPUT_NAMES[k]} is not finite"
-    assert dt.INPUT_NAMES[:3] == ("accelerator", "linear", "turn")
-    assert dt.INPUT_NAMES[3:] == tuple(f"wheel_rates[{i}]" for i in range(4))
+            assert dt.status_message(k + 1, 4) == f"input {dt.input_names(4)[k]} is not finite"
+    assert dt.input_names(4)[:3] == ("accelerator", "linear", "turn")
+    assert dt.input_names(4)[3:] == tuple(f"wheel_rates[{i}]" for i in range(4))
 
 
 @pytest.mark.parametrize("d", [HYDRO_MODELS[0], TORQUE_MODELS[0]], ids=["hydrostatic", "torque"])
@@ -267,7 +271,7 @@ def test_advance_refuses_bad_dt_state_and_shapes(d):
     assert d.advance(state, good, 0.0, torques) == 0
     assert _same(state, d.step(state0, *good[:3], 0.0, good[3:]))
     for status in (dt.BAD_DT, dt.BAD_STATE, dt.BAD_SHAPE):
-        assert "finite" in dt.status_message(status) or "shape" in dt.status_message(status)
+        assert "finite" in dt.status_message(status, 4) or "shape" in dt.status_message(status, 4)
 
 
 def test_step_still_names_the_first_bad_argument_in_the_old_order():
@@ -292,7 +296,7 @@ def test_step_still_names_the_first_bad_argument_in_the_old_order():
     assert _same(h.step(h.initial_state(), *big, 1e-3, rates), ref_hydro_step(h, h.initial_state(), *big, 1e-3, rates))
     assert _same(d.step(d.initial_state(), *big, 1e-3), ref_torque_step(d, d.initial_state(), *big, 1e-3))
     # a list state gives the same new array as the array state
-    n = dt.HD_STATE_SIZE
+    n = dt.hd_state_layout(4)["size"]
     assert _same(h.step([0.0] * n, 0.5, 0.5, 0.5, 1e-3, rates), h.step(np.zeros(n), 0.5, 0.5, 0.5, 1e-3, rates))
 
 def test_models_parameters_frozen_and_jit_options_shared():
@@ -346,14 +350,14 @@ def test_initial_torque_is_held_at_rest():
     """The drive started with holding torques outputs them at rest and keeps them (wheels at
     rest under the loads they hold): integrals, chain springs and load estimates set so."""
     tau = [276.0, 1088.0, 276.0, 1088.0]
-    d = dt.drivetrain_from_parameters({f"initial_torque[{k}]": t for k, t in enumerate(tau, 1)})
+    d = cat262c().drivetrain({f"initial_torque[{k}]": t for k, t in enumerate(tau, 1)})
     x = d.initial_state()
     assert list(d.torques(x)) == tau
     for _ in range(200):
         x = d.step(x, 0.3, 0.0, 0.0, 1e-3, [0.0] * 4)
     assert np.allclose(d.torques(x), tau, rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="initial_torque"):
-        dt.HydrostaticDrive(initial_torque=[0.0, 0.0, 0.0, 3000.0])
+        cat_hydrostatic(initial_torque=[0.0, 0.0, 0.0, 3000.0])
 
 
 def test_integral_held_while_braking_wheels_that_run_ahead():
@@ -361,7 +365,7 @@ def test_integral_held_while_braking_wheels_that_run_ahead():
     integral does not move; below the band (a creep) it integrates. Gains of their own (the logic
     under test, not the file's tuning): on these imposed rates the file's softer loop ends its
     cruise with the integral negative, the load estimate having taken the torque over."""
-    d = dt.HydrostaticDrive(speed_gain=2000.0, integral_gain=2.0e4)
+    d = cat_hydrostatic(speed_gain=2000.0, integral_gain=2.0e4)
     x = d.initial_state()
     for _ in range(600):  # cruise: the integral charges against the wheels' load
         x = d.step(x, 0.3, 1.0, 0.0, 1e-3, [2.0] * 4)

@@ -43,8 +43,8 @@ def _direct_entry(ctx_ptr, t, h):
 class DirectDrive(drivetrain.KernelDrive):
     model = "direct"
 
-    def __init__(self, t_max, direct_gain, wheel_share, sides=None):
-        self.sides = drivetrain.SIDES if sides is None else tuple(sides)
+    def __init__(self, t_max, direct_gain, wheel_share, sides):
+        self.sides = tuple(sides)
         self.n_wheels = len(self.sides)
         self._params = np.array([t_max, direct_gain, self.n_wheels,
                                  *(0.0 if side == "right" else 1.0 for side in self.sides), *wheel_share])
@@ -82,9 +82,10 @@ def _machine_file(tmp_path, extra):
 
 
 def test_built_from_fmu_parameters_and_from_a_machine_file(direct, tmp_path):
-    drive = drivetrain.drivetrain_from_parameters({"model": "direct", "direct_gain": 0.5})
+    cat = machine.load(None)
+    drive = cat.drivetrain({"model": "direct", "direct_gain": 0.5})
     assert isinstance(drive, DirectDrive) and drive.declaration is direct
-    assert drive._params[:2].tolist() == [drivetrain.T_MAX, 0.5]
+    assert drive._params[:2].tolist() == [cat.params["drivetrain"]["t_max"], 0.5]
     m = machine.load(_machine_file(tmp_path, "direct_gain = 0.25"))
     assert m.drivetrain_model == "direct" and m.drivetrain({})._params[_GAIN] == 0.25
     assert m.drivetrain({"model": "torque"}).declaration is drivetrain.MODELS["torque"]
@@ -94,7 +95,6 @@ def test_built_from_fmu_parameters_and_from_a_machine_file(direct, tmp_path):
 
 def test_listed_among_the_fmu_parameters_and_ports(direct):
     m = machine.load(None)
-    assert "direct_gain" not in drivetrain.FMU_PARAMETERS  # the default machine's, as imported
     assert m.drivetrain_parameters()["direct_gain"] == ("1", 1.0, "Direct: share of t_max at full deflection")
     ports = {p.name: p for p in m.drivetrain_ports()}
     assert ports["direct_gain"].start == 1.0 and ports["direct_gain"].unit == "1"
@@ -102,7 +102,7 @@ def test_listed_among_the_fmu_parameters_and_ports(direct):
 
 
 def test_unregistered_the_tables_are_the_two_models():
-    names = list(drivetrain.fmu_parameters(machine.load(None).params))
+    names = list(drivetrain.fmu_parameters(machine.load(None)))
     assert "direct_gain" not in names and names[:4] == ["t_max", "rise_time", "fall_time", "top_speed"]
     assert list(drivetrain.MODELS) == ["hydrostatic", "torque"]
 
@@ -135,7 +135,7 @@ def test_scenario_ranges_are_the_declared_ones():
 
 
 def test_compiled_step_equals_its_advance(direct):
-    drive = drivetrain.drivetrain_from_parameters({"model": "direct", "direct_gain": 0.8, "wheel_share[3]": 0.5})
+    drive = machine.load(None).drivetrain({"model": "direct", "direct_gain": 0.8, "wheel_share[3]": 0.5})
     assert drive._params[-4:].tolist() == [1.0, 1.0, 0.5, 1.0]
     state, mine = drive.initial_state(), drive.initial_state()
     torques = np.zeros(4)

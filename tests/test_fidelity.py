@@ -14,6 +14,7 @@ import pytest
 
 from harness.cosim.core_run import run_core
 from harness.scenarios import load_scenario
+from model_helpers import cat262c as cat_machine, cat_hydrostatic
 from ssmm_core.components import drivetrain
 from ssmm_core.engine.model import cat262c, load_parameters
 
@@ -92,7 +93,7 @@ def test_side_fractions():
 def test_hydrostatic_ramp_and_speed_command():
     """The speed fraction rises at 1/rise_time and falls at 1/fall_time; the wheel speed command
     is top_speed / r * accelerator * fraction."""
-    drive = drivetrain.HydrostaticDrive(top_speed=3.0, wheel_radius=0.5, speed_gain=0.0, integral_gain=0.0)
+    drive = cat_hydrostatic(top_speed=3.0, wheel_radius=0.5, speed_gain=0.0, integral_gain=0.0)
     s = drive.initial_state()
     for _ in range(100):  # 0.1 s of full forward at accelerator 0.5
         s = drive.step(s, 0.5, 1.0, 0.0, 1e-3, [0.0] * 4)
@@ -112,7 +113,7 @@ def test_hydrostatic_loop_saturation_and_windup():
     """Equal wheel rates (no chain torque): each wheel gets clip(Kp e + I, +-t_max); I integrates
     Ki e but not while the side's torque saturates in e's direction; wheels at their command keep
     the integral's torque (hold a load)."""
-    drive = drivetrain.HydrostaticDrive(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
+    drive = cat_hydrostatic(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
                                         integral_gain=1000.0, rise_time=1e-3, **_HELD_WHEELS)
     s = drive.initial_state()
     s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [0.0] * 4)  # fraction 1 in one step: command 4 rad/s
@@ -131,7 +132,7 @@ def test_hydrostatic_loop_saturation_and_windup():
 def test_hydrostatic_chain_moves_torque_to_the_slower_wheel():
     """A side's two wheels at different rates: the chain torque Kc (w_rear - w_front) + spring
     goes to the slower wheel; the side's total is the motor's alone (analytic)."""
-    drive = drivetrain.HydrostaticDrive(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
+    drive = cat_hydrostatic(t_max=1000.0, top_speed=2.0, wheel_radius=0.5, speed_gain=100.0,
                                         integral_gain=0.0, chain_gain=50.0, chain_stiffness=2000.0, rise_time=1e-3,
                                         **_HELD_WHEELS)
     s = drive.initial_state()
@@ -145,10 +146,10 @@ def test_hydrostatic_chain_moves_torque_to_the_slower_wheel():
 
 
 def test_drivetrain_models_selected_by_parameter():
-    assert isinstance(drivetrain.drivetrain_from_parameters({}), drivetrain.HydrostaticDrive)
-    assert isinstance(drivetrain.drivetrain_from_parameters({"model": "torque"}), drivetrain.Drivetrain)
+    assert isinstance(cat_machine().drivetrain({}), drivetrain.HydrostaticDrive)
+    assert isinstance(cat_machine().drivetrain({"model": "torque"}), drivetrain.Drivetrain)
     with pytest.raises(ValueError, match="drivetrain model must be one of"):
-        drivetrain.drivetrain_from_parameters({"model": "electric"})
+        cat_machine().drivetrain({"model": "electric"})
 
 
 # -- whole-machine behaviour (FMU-free runs of the co-simulated system) -----------------------------

@@ -19,12 +19,13 @@ from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_helpers import Instance, fmus  # noqa: E402,F401 (fixture)
 from harness.fmu import build  # noqa: E402
+from model_helpers import cat262c, cat_torque_model  # noqa: E402
 from ssmm_core.components import arm_pid, drivetrain  # noqa: E402
 
 TMAX = 1976.4
 UP, DOWN = TMAX / 0.2, TMAX / 0.1
 WHEELS = [f"wheel[{k}].torque" for k in range(1, 5)]
-KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, arm_pid.DEAD_TIME)  # the FMU default
+KP, KD, KI = arm_pid.pid_gains(3.3, 1034.0, 0.0, 2.0, 9.81)  # the FMU default: the Cat 262C's dead time, g
 
 
 # ---- model description ------------------------------------------------------------------
@@ -128,8 +129,8 @@ def test_both_fmus_and_two_instances_side_by_side(fmus):
         a.set("joystick.accelerator", 0.3); a.set("joystick.linear", 1.0)
         b.set("joystick.accelerator", 0.4); b.set("joystick.turn", -1.0)
         p.set("reference", 0.2)
-        core_a = drivetrain.Drivetrain()
-        core_b = drivetrain.Drivetrain(rise_time=0.4)
+        core_a = cat_torque_model()
+        core_b = cat_torque_model(rise_time=0.4)
         sa, sb = core_a.initial_state(), core_b.initial_state()
         for _ in range(30):
             a.step(0.005); b.step(0.005); p.step(0.005)
@@ -150,7 +151,7 @@ def test_hydrostatic_drivetrain_fmu_matches_core(fmus):
     one code path with and without FMI); the outputs are the state after the step (no direct
     feedthrough: setting the rates changes nothing until the next step)."""
     inst = Instance(fmus["drivetrain"], "drive_hydro")
-    core = drivetrain.drivetrain_from_parameters({})
+    core = cat262c().drivetrain({})
     assert isinstance(core, drivetrain.HydrostaticDrive)
     state = core.initial_state()
     rates = [0.0] * 4

@@ -129,7 +129,9 @@ def test_pid_torque_and_step_without_python(fmus, monkeypatch):
     inst = Instance(fmus["pid"], "pid_fast", params={"initial_torque": 1000.0})
     count = _Counter(monkeypatch, _slave_class(fmus["pid"], "SsmmArmPid"),
                      ["step", "get_real", "set_real", "update_outputs"])
-    ctrl, state = arm_pid.pid_from_parameters({"initial_torque": 1000.0})
+    from ssmm_core.parsers import machine
+
+    ctrl, state = arm_pid.pid_from_parameters({"initial_torque": 1000.0}, machine.load(None).pid_parameters(1))
     for k in range(30):
         inputs = (0.1, 0.1 - 0.002 * k, 0.01 * k)
         for name, value in zip(("reference", "angle", "rate"), inputs):
@@ -150,7 +152,9 @@ def test_drivetrain_steps_without_python(fmus, monkeypatch):
 
     inst = Instance(fmus["drivetrain"], "drive_fast")
     count = _Counter(monkeypatch, _slave_class(fmus["drivetrain"], "SsmmDrivetrain"), ["step", "get_real", "set_real"])
-    drive = drivetrain.drivetrain_from_parameters({})
+    from ssmm_core.parsers import machine
+
+    drive = machine.load(None).drivetrain({})
     state = drive.initial_state()
     names = ["joystick.accelerator", "joystick.linear", "joystick.turn"] + [f"wheel[{k}].rate" for k in range(1, 5)]
     for k in range(40):

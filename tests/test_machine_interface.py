@@ -19,6 +19,7 @@ from harness import cli  # noqa: E402
 from harness.cosim import master  # noqa: E402
 from harness.cosim.system import ssmm_system  # noqa: E402
 from harness.fmu import build  # noqa: E402
+from model_helpers import cat_hydrostatic, cat_torque_model  # noqa: E402
 from ssmm_core.components import drivetrain, plant  # noqa: E402
 from ssmm_core.parsers import machine as machines
 from ssmm_core.engine.simulator import Simulator  # noqa: E402
@@ -145,7 +146,7 @@ def test_six_wheel_drive_drives_each_side():
     """The hydrostatic drive of six wheels: straight ahead every wheel gets the same torque; in a
     turn the left side's three wheels get more than the right side's."""
     sides = ("right",) * 3 + ("left",) * 3
-    drive = drivetrain.HydrostaticDrive(sides=sides, axles=(1, 2, 3, 1, 2, 3))
+    drive = cat_hydrostatic(sides=sides, axles=(1, 2, 3, 1, 2, 3))
     state = drive.initial_state()
     assert len(state) == drivetrain.hd_state_layout(6)["size"] == 35
     inputs, torques = np.zeros(9), np.zeros(6)
@@ -157,7 +158,7 @@ def test_six_wheel_drive_drives_each_side():
     for _ in range(50):
         assert drive.advance(state, inputs, 1e-3, torques) == 0
     assert np.all(torques[3:] > 0) and np.all(torques[:3] < 0)
-    torque_model = drivetrain.Drivetrain(sides=sides)
+    torque_model = cat_torque_model(sides=sides)
     assert torque_model.command(0.5, 0.0, 1.0).tolist()[:3] == [torque_model.command(0.5, 0.0, 1.0)[0]] * 3
 
 
@@ -280,8 +281,7 @@ def test_six_wheel_drive_holds_its_initial_torques():
     """Started with holding torques, the six-wheel drive outputs them at rest and keeps them
     (each side's integral the mean, its two chain springs what moves the shares to them)."""
     tau = [300.0, 700.0, 1100.0, 250.0, 650.0, 1050.0]
-    drive = drivetrain.HydrostaticDrive(sides=("right",) * 3 + ("left",) * 3, axles=(1, 2, 3, 1, 2, 3),
-                                        initial_torque=tau)
+    drive = cat_hydrostatic(sides=("right",) * 3 + ("left",) * 3, axles=(1, 2, 3, 1, 2, 3), initial_torque=tau)
     x = drive.initial_state()
     assert drive.torques(x).tolist() == tau
     for _ in range(200):

@@ -75,7 +75,7 @@ def test_simulator_step_refusals_change_nothing():
 
 
 def test_pid_step_and_output_equal_the_python_api():
-    ctrl, state = arm_pid.pid_from_parameters({"initial_torque": 2000.0})
+    ctrl, state = arm_pid.pid_from_parameters({"initial_torque": 2000.0}, machines.load(None).pid_parameters(1))
     mine = state.copy()
     reals, stale = np.zeros(4), np.zeros(1, dtype=np.int32)
     ctx = native_step.pid_context(ctrl, mine, reals, stale, in_slot=0, out_slot=3)
@@ -94,7 +94,7 @@ def test_pid_step_and_output_equal_the_python_api():
 
 @pytest.mark.parametrize("model", ["hydrostatic", "torque"])
 def test_drivetrain_step_equals_the_python_api(model):
-    drive = drivetrain.drivetrain_from_parameters({"model": model})
+    drive = machines.load(None).drivetrain({"model": model})
     state = drive.initial_state()
     mine = state.copy()
     reals, stale = np.zeros(11), np.zeros(1, dtype=np.int32)

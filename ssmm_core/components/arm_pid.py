@@ -45,21 +45,12 @@ import math
 import numpy as np
 from numba import njit
 
+from .ports import NONNEG, POSITIVE, Port, parameter, tables
 from ..engine.checks import finite as _finite, finite_all, nonneg as _nonneg, positive as _positive
 
-from ..engine.model import load_parameters
-
-_FILE = load_parameters()  # the default machine's file (data/cat262c.toml)
-#: gravity (m/s^2), the default machine's ``gravity`` (docs/conventions.md)
-G = float(np.linalg.norm(_FILE["gravity"]))
-#: default dead time T of the gain rule (s), ``[arm_pid] dead_time``: see module docstring
-DEAD_TIME = float(_FILE.get("arm_pid", {}).get("dead_time", 2.0))
-#: default symmetric torque limit (N m), ``[arm_pid] torque_limit``: about 1.7 x the torque
-#: holding the loaded arm horizontal
-TORQUE_LIMIT = float(_FILE.get("arm_pid", {}).get("torque_limit", 50_000.0))
-#: the default machine's arm (thesis Table 3.1, appendix A.3): its links' total length and mass
-ARM_LENGTH = float(sum(_FILE["arm"]["lengths"]))
-ARM_MASS = float(sum(_FILE["arm"]["masses"]))
+#: the defaults of the ``[arm_pid]`` keys a machine file leaves out (the dead time: see the
+#: module docstring; the Cat 262C's torque limit; no friction term)
+FILE_DEFAULTS = {"dead_time": 2.0, "torque_limit": 50_000.0, "friction": 0.0}
 #: numba options of the kernels: those of ``kernels.JIT`` (a test checks they agree), not
 #: imported from there because the PID FMU does not need the dynamics kernels' import
 JIT = dict(cache=True, error_model="numpy")
@@ -82,7 +73,7 @@ def status_message(status: int) -> str:
             0: "done"}.get(status, f"unknown status {status}")
 
 
-def pid_gains(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0, dead_time=DEAD_TIME, g=G):
+def pid_gains(arm_length, arm_mass, load_mass, dead_time, g):
     """Thesis gains ``(Kp, Kd, Ki)`` of §3.2.3.
 
     ``Kp = (l/2) m_arm g + l m_load g`` (N m/rad), ``Kd = 0.5 Kp T`` (N m s/rad),
@@ -171,14 +162,14 @@ class ArmPid:
     """PID of eq. 3.2 with output saturation and conditional-integration anti-windup.
 
     Kp (N m/rad), Kd (N m s/rad), Ki (N m/(rad s)), c (N m s/rad, eq. 3.2 friction term, default
-    0: see module docstring), torque_limit (N m, symmetric, > 0, ``math.inf`` for none).
+    0: see module docstring), torque_limit (keyword; N m, symmetric, > 0, ``math.inf`` for none).
     """
 
     Kp: float
     Kd: float
     Ki: float
     c: float = 0.0
-    torque_limit: float = TORQUE_LIMIT
+    torque_limit: float = dataclasses.field(kw_only=True)
     #: the gains and limit as the read-only float64 array of the kernels (derived: not compared)
     _params: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
 
@@ -194,11 +185,10 @@ class ArmPid:
         object.__setattr__(self, "_params", params)
 
     @classmethod
-    def from_thesis(cls, arm_length=ARM_LENGTH, arm_mass=ARM_MASS, load_mass=0.0,
-                    dead_time=DEAD_TIME, g=G, c=0.0, torque_limit=TORQUE_LIMIT) -> "ArmPid":
+    def from_thesis(cls, arm_length, arm_mass, load_mass, dead_time, g, c=0.0, *, torque_limit) -> "ArmPid":
         """Controller with the thesis gains :func:`pid_gains`."""
         kp, kd, ki = pid_gains(arm_length, arm_mass, load_mass, dead_time, g)
-        return cls(kp, kd, ki, c, torque_limit)
+        return cls(kp, kd, ki, c, torque_limit=torque_limit)
 
     def initial_state(self, torque=0.0) -> np.ndarray:
         """State ``[integral]`` whose integral term alone gives ``torque`` (bumpless start).
@@ -257,38 +247,63 @@ class ArmPid:
         return _finite("state[0] (integral)", integral)
 
 
-def fmu_parameters(arm_length=ARM_LENGTH, arm_mass=ARM_MASS, dead_time=DEAD_TIME, g=G,
-                   torque_limit=TORQUE_LIMIT, friction=0.0) -> dict:
-    """The PID FMU's Real parameters for one arm joint, declared once: name -> (unit, default,
-    description); plus the Boolean ``use_thesis_gains`` (default true). The defaults are a
-    machine's (``ssmm_core.parsers.machine.Machine.pid_parameters``: its file's ``[arm]`` and
-    ``[arm_pid]``); Kp, Kd, Ki default to the thesis rule's unloaded gains."""
+#: the PID's inputs, in the order of :data:`INPUT_NAMES` (the FMU reads them as one array)
+INPUTS = (
+    Port("reference", "input", "rad", "Reference angle of the arm joint", start=0.0),
+    Port("angle", "input", "rad", "Measured angle of the arm joint", start=0.0),
+    Port("rate", "input", "rad/s", "Measured angular rate of the arm joint", start=0.0),
+)
+
+
+def ports(machine, joint: int = 1) -> list:
+    """Every variable of the PID FMU of arm joint ``joint`` (1-based) of ``machine`` (a Machine or
+    its parameter dictionary), declared once: the inputs, the torque output (direct feedthrough
+    from the inputs), the Boolean ``use_thesis_gains`` and the Real parameters. The defaults are
+    the machine's: the gain rule's length and mass those of the links the joint carries (from it
+    to the tip), dead time, torque limit, friction and g from its ``[arm_pid]`` (a number, or a
+    list with one value per joint; g: the file's gravity, dead time, torque limit and friction:
+    :data:`FILE_DEFAULTS` when the file has none); Kp, Kd, Ki the thesis rule's unloaded gains."""
+    params = tables(machine)
+    arm, cfg = params["arm"], params.get("arm_pid", {})
+    j = joint - 1
+
+    def pick(key, default):
+        value = cfg.get(key, default)
+        return float(value[j] if isinstance(value, list) else value)
+
+    arm_length, arm_mass = float(sum(arm["lengths"][j:])), float(sum(arm["masses"][j:]))
+    dead_time, g = pick("dead_time", FILE_DEFAULTS["dead_time"]), pick("g", float(np.linalg.norm(params["gravity"])))
     kp, kd, ki = pid_gains(arm_length, arm_mass, 0.0, dead_time, g)
-    return {
-        "arm_length": ("m", arm_length, "Arm length l (thesis gain rule)"),
-        "arm_mass": ("kg", arm_mass, "Arm mass m_arm (thesis gain rule)"),
-        "load_mass": ("kg", 0.0, "Load mass at the arm tip m_load (thesis gain rule; 400 kg in the loaded tests)"),
-        "dead_time": ("s", dead_time, "Dead time T of the gain rule Kd = 0.5 Kp T, Ki = Kp/(2T); must be positive"),
-        "g": ("m/s2", g, "Gravitational acceleration (thesis gain rule)"),
-        "Kp": ("N.m/rad", kp, "Proportional gain, used only when use_thesis_gains is false"),
-        "Kd": ("N.m.s/rad", kd, "Derivative gain, used only when use_thesis_gains is false"),
-        "Ki": ("N.m/(rad.s)", ki, "Integral gain, used only when use_thesis_gains is false"),
-        "friction": ("N.m.s/rad", friction, "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)"),
-        "torque_limit": ("N.m", torque_limit, "Symmetric limit of the output torque"),
-        "initial_torque": ("N.m", 0.0, "Torque the integral term holds at the start (integral preset)"),
-    }
+    return [
+        *INPUTS,
+        Port("torque", "output", "N.m", "Arm joint torque command (saturated PID output)", start=0.0,
+             depends_on=tuple(p.name for p in INPUTS)),
+        parameter("use_thesis_gains", None, "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki "
+                  "parameters", True, "Boolean"),
+        parameter("arm_length", "m", "Arm length l (thesis gain rule)", arm_length, **POSITIVE),
+        parameter("arm_mass", "kg", "Arm mass m_arm (thesis gain rule)", arm_mass, **POSITIVE),
+        parameter("load_mass", "kg", "Load mass at the arm tip m_load (thesis gain rule; 400 kg in the loaded tests)",
+                  0.0, **NONNEG),
+        parameter("dead_time", "s", "Dead time T of the gain rule Kd = 0.5 Kp T, Ki = Kp/(2T); must be positive",
+                  dead_time, **POSITIVE),
+        parameter("g", "m/s2", "Gravitational acceleration (thesis gain rule)", g, **POSITIVE),
+        parameter("Kp", "N.m/rad", "Proportional gain, used only when use_thesis_gains is false", kp, **NONNEG),
+        parameter("Kd", "N.m.s/rad", "Derivative gain, used only when use_thesis_gains is false", kd, **NONNEG),
+        parameter("Ki", "N.m/(rad.s)", "Integral gain, used only when use_thesis_gains is false", ki, **NONNEG),
+        parameter("friction", "N.m.s/rad", "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)",
+                  pick("friction", FILE_DEFAULTS["friction"]), **NONNEG),
+        parameter("torque_limit", "N.m", "Symmetric limit of the output torque",
+                  pick("torque_limit", FILE_DEFAULTS["torque_limit"]), **POSITIVE),
+        parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset)", 0.0),
+    ]
 
 
-#: the PID FMU's Real parameters of the default machine's arm joint (:func:`fmu_parameters`)
-FMU_PARAMETERS = fmu_parameters()
-
-
-def pid_from_parameters(values: dict, defaults=None):
-    """``(ArmPid, initial state)`` of FMU parameter values (names of :data:`FMU_PARAMETERS` and
-    ``use_thesis_gains``; missing ones take their default: ``defaults``, a machine's
-    :func:`fmu_parameters` of the joint, else the default machine's); ValueError naming a bad one."""
-    table = FMU_PARAMETERS if defaults is None else defaults
-    v = {name: values.get(name, default) for name, (_, default, _) in table.items()}
+def pid_from_parameters(values: dict, defaults: dict):
+    """``(ArmPid, initial state)`` of FMU parameter values (the Real parameters of :func:`ports`
+    and ``use_thesis_gains``; missing ones take their default: ``defaults``, name -> (unit,
+    default, description) of a machine's joint, ``Machine.pid_parameters``); ValueError naming a
+    bad one."""
+    v = {name: values.get(name, default) for name, (_, default, _) in defaults.items()}
     for name, value in v.items():  # also those the chosen gain rule ignores
         if not math.isfinite(value):
             raise ValueError(f"parameter '{name}' must be finite, got {value!r}")
@@ -298,5 +313,5 @@ def pid_from_parameters(values: dict, defaults=None):
         ctrl = ArmPid.from_thesis(v["arm_length"], v["arm_mass"], v["load_mass"], v["dead_time"], v["g"],
                                   c=v["friction"], torque_limit=v["torque_limit"])
     else:
-        ctrl = ArmPid(v["Kp"], v["Kd"], v["Ki"], v["friction"], v["torque_limit"])
+        ctrl = ArmPid(v["Kp"], v["Kd"], v["Ki"], v["friction"], torque_limit=v["torque_limit"])
     return ctrl, ctrl.initial_state(v["initial_torque"])

@@ -19,21 +19,24 @@ for the FMU's steps). The models (``[drivetrain] model`` in ``data/cat262c.toml`
   At neutral the torque is zero: the machine coasts, and rolls down a slope.
 
 Each model is declared once (:class:`DriveModel`, :func:`register`; the two at the end of this
-file): its parameters with their units, defaults and ranges, its kernel and its FMU step; the
-drivetrain FMU's parameters, :func:`drivetrain_from_parameters` and the scenarios' ranges read
-:data:`MODELS`.
+file): its parameters (ports, ``ssmm_core.components.ports``) with their units, defaults and
+ranges, its kernel and its FMU step; the drivetrain FMU's variables (:func:`ports`),
+:func:`drivetrain_from_parameters` and the scenarios' ranges read :data:`MODELS`. No machine
+file is read here: the defaults are functions of the machine the caller passes (a
+``ssmm_core.parsers.machine.Machine``, or its parameter dictionary), and the classes take
+every value explicitly.
 
 Both have the same interface: ``initial_state()``, ``step(state, accelerator, linear, turn,
 dt, wheel_rates)`` (a new state; the wheel rates at the start of the step, rad/s, are used by
-the hydrostatic drive only) and ``torques(state)`` (the four wheel torques, N m). The state is a plain
+the hydrostatic drive only) and ``torques(state)`` (one torque per wheel, N m). The state is a plain
 numpy array that callers own, save and restore. ``advance(state, inputs, dt, torques)`` is the
-same step in place: ``inputs`` is a float64 array ordered as :data:`INPUT_NAMES`, ``torques`` a
-float64 array (4,) it writes; it returns a status (0: done; see :func:`status_message`). The
+same step in place: ``inputs`` is a float64 array ordered as :func:`input_names`, ``torques`` a
+float64 array (n_wheels,) it writes; it returns a status (0: done; see :func:`status_message`). The
 models are immutable after construction: their parameters are packed once into a float64 array
 for the kernels.
 
-Wheel order (fixed convention): front-right, rear-right, front-left, rear-left. The right pair
-gets ``T_right``, the left pair ``T_left``.
+Wheel order: the machine file's (the Cat 262C's front-right, rear-right, front-left,
+rear-left). The wheels on the right side get ``T_right``, those on the left ``T_left``.
 
 Input policy (chosen and fixed): a non-finite input raises :class:`ValueError` naming the
 variable (``advance`` refuses the step instead, with a status naming it); finite inputs outside
@@ -52,12 +55,8 @@ import numpy as np
 from numba import carray, cfunc, njit
 
 from .cabi import STEP_SIGNATURE, f64_pointer
+from .ports import NONNEG, POSITIVE, FromFile, Port, tables
 from ..engine.checks import finite as _finite, finite_all, positive as _positive
-from ..engine.model import load_parameters
-
-_PARAMS = load_parameters()  # read once: the drivetrain's defaults and the wheel radius
-_FILE = _PARAMS["drivetrain"]
-_WHEEL_RADIUS = float(_PARAMS["wheels"]["radius"])
 
 
 def _wheel_model(wheels) -> dict:
@@ -69,25 +68,16 @@ def _wheel_model(wheels) -> dict:
             "wheel_friction": float(wheels["viscous_friction"])}
 
 
-_WHEEL = _wheel_model(_PARAMS["wheels"])
-#: maximum torque per wheel (N m), authors' follow-up model files
-T_MAX = float(_FILE["t_max"])
 #: turn gain of the joystick torque map (85/30), authors' follow-up model files
 TURN_GAIN = 85.0 / 30.0
-#: time to ramp from 0 to full scale when the magnitude rises (s), thesis §3.2.1
-RISE_TIME = float(_FILE["rise_time"])
-#: time to ramp from full scale to 0 when the magnitude falls (s), thesis §3.2.1
-FALL_TIME = float(_FILE["fall_time"])
-#: the default machine's wheels and their order (``[wheels] names`` of data/cat262c.toml)
-WHEELS = tuple(_PARAMS["wheels"]["names"])
-#: the default machine's side of each wheel (``[wheels] sides``): "right" or "left"
-SIDES = tuple(_PARAMS["wheels"].get("sides") or
-              ["right" if pos[1] < 0 else "left" for pos in _PARAMS["wheels"]["positions"]])
-#: the default machine's axle of each wheel (``[wheels] axles``, 1 = front-most)
-AXLES = tuple(int(a) for a in _PARAMS["wheels"].get("axles") or range(1, len(WHEELS) + 1))
-#: index of the wheels driven by T_right and by T_left (the default machine's)
-RIGHT = tuple(k for k, side in enumerate(SIDES) if side == "right")
-LEFT = tuple(k for k, side in enumerate(SIDES) if side == "left")
+#: the model of a machine file whose ``[drivetrain]`` names none
+DEFAULT_MODEL = "hydrostatic"
+#: the drivetrain's joystick inputs (unit 1): name -> description
+JOYSTICK = {
+    "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque or speed",
+    "joystick.linear": "Forward/backward joystick deflection, -1..1 (positive forward)",
+    "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward)",
+}
 
 
 def side_order(sides, axles=None) -> tuple[tuple, tuple]:
@@ -109,7 +99,7 @@ def side_order(sides, axles=None) -> tuple[tuple, tuple]:
     return order[0], order[1]
 
 
-def input_names(n_wheels: int = len(WHEELS)) -> tuple:
+def input_names(n_wheels: int) -> tuple:
     """The entries of ``advance``'s ``inputs`` array for ``n_wheels`` wheels, in order."""
     return ("accelerator", "linear", "turn") + tuple(f"wheel_rates[{k}]" for k in range(n_wheels))
 
@@ -117,14 +107,13 @@ def input_names(n_wheels: int = len(WHEELS)) -> tuple:
 #: numba options of every kernel here: those of ``kernels.JIT`` (a test checks they agree), not
 #: imported from there because the drivetrain FMU does not need the dynamics kernels' import
 JIT = dict(cache=True, error_model="numpy")
-#: the entries of ``advance``'s ``inputs`` array, in order: status k + 1 names entry k
-INPUT_NAMES = input_names(len(WHEELS))
 #: ``advance`` statuses other than 0 (done) and k + 1 (``inputs[k]`` is not finite)
 BAD_DT, BAD_STATE, BAD_SHAPE = -1, -2, -3
 
 
-def status_message(status: int, n_wheels: int = len(WHEELS)) -> str:
-    """What a nonzero status of ``advance`` means, naming the input (:func:`input_names`)."""
+def status_message(status: int, n_wheels: int) -> str:
+    """What a nonzero status of ``advance`` for ``n_wheels`` wheels means, naming the input
+    (:func:`input_names`: status k + 1 names entry k)."""
     names = input_names(n_wheels)
     if 1 <= status <= len(names):
         return f"input {names[status - 1]} is not finite"
@@ -161,7 +150,7 @@ def _joystick(acc, lin, trn, t_max):
     return t_lin - t_turn, t_lin + t_turn
 
 
-def joystick_torques(accelerator, linear, turn, t_max=T_MAX) -> tuple[float, float]:
+def joystick_torques(accelerator, linear, turn, t_max) -> tuple[float, float]:
     """Joystick to wheel-pair torque command ``(T_right, T_left)`` in N m.
 
     The rule (authors' follow-up model files, docs/conventions.md):
@@ -183,10 +172,9 @@ def joystick_torques(accelerator, linear, turn, t_max=T_MAX) -> tuple[float, flo
     return _joystick(acc, lin, trn, t_max)
 
 
-def wheel_commands(accelerator, linear, turn, t_max=T_MAX, sides=SIDES) -> np.ndarray:
+def wheel_commands(accelerator, linear, turn, t_max, sides) -> np.ndarray:
     """The wheel torque commands (N m) in wheel order: T_right on the wheels whose side is
-    "right", T_left on the others (default: the Cat 262C's front-right, rear-right, front-left,
-    rear-left)."""
+    "right", T_left on the others (``sides``: each wheel's, a machine's ``[wheels] sides``)."""
     t_right, t_left = joystick_torques(accelerator, linear, turn, t_max)
     return np.array([t_right if side == "right" else t_left for side in sides], dtype=float)
 
@@ -236,9 +224,9 @@ class TorqueRamp:
     Definition (chosen, fixed): the ramped torque ``y`` of each wheel follows its command ``u``
     with a constant slope,
 
-    * ``rise_rate = full_scale / rise_time`` (default 1976.4 N m / 0.2 s = 9882 N m/s) while the
-      torque magnitude ``|y|`` grows (y moves away from zero),
-    * ``fall_rate = full_scale / fall_time`` (default 1976.4 N m / 0.1 s = 19764 N m/s) while
+    * ``rise_rate = full_scale / rise_time`` (the Cat 262C's 1976.4 N m / 0.2 s = 9882 N m/s) while
+      the torque magnitude ``|y|`` grows (y moves away from zero),
+    * ``fall_rate = full_scale / fall_time`` (the Cat 262C's 1976.4 N m / 0.1 s = 19764 N m/s) while
       ``|y|`` shrinks (y moves toward zero; a sign reversal first falls to zero, then rises).
 
     So a step from 0 to the full-scale torque ``Tmax`` takes exactly 0.2 s, from ``Tmax`` back to
@@ -256,14 +244,14 @@ class TorqueRamp:
     (:meth:`initial_state`); :meth:`step` returns a new array and never mutates its input.
     """
 
-    def __init__(self, full_scale=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME):
+    def __init__(self, full_scale, rise_time, fall_time):
         self.full_scale = _positive("full_scale", full_scale)
         self.rise_time = _positive("rise_time", rise_time)
         self.fall_time = _positive("fall_time", fall_time)
         self.rise_rate = self.full_scale / self.rise_time
         self.fall_rate = self.full_scale / self.fall_time
 
-    def initial_state(self, n: int = len(WHEELS), value=0.0) -> np.ndarray:
+    def initial_state(self, n: int, value=0.0) -> np.ndarray:
         """State of ``n`` wheels all at torque ``value`` (default 0: machine at rest)."""
         return np.full(int(n), _finite("value", value), dtype=float)
 
@@ -326,37 +314,14 @@ def _refusal(state, n_state, inputs, dt, torques, n_wheels):
 
 
 # -- the models' declarations ------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class Parameter:
-    """A drivetrain FMU parameter: its unit, description and range (``lo``..``hi``; ``open``
-    names the excluded ends, "lo", "hi" or "both", as ``harness.scenarios.Param``). Its default
-    is the machine file's ``[drivetrain] key``, else ``fallback``: a number or a function of
-    the machine's parameter dictionary (a key without a fallback is required)."""
-
-    unit: str
-    description: str
-    lo: float = -math.inf
-    hi: float = math.inf
-    open: str = ""
-    key: str | None = None
-    fallback: float | Callable | None = None
-
-    def default(self, params: dict) -> float:
-        """The default for a machine's parameter dictionary (its ``[drivetrain]``, ``[wheels]``)."""
-        if self.key is not None and (self.key in params["drivetrain"] or self.fallback is None):
-            return float(params["drivetrain"][self.key])
-        return float(self.fallback(params) if callable(self.fallback) else self.fallback)
-
-    def admits(self, value: float) -> bool:
-        """Whether ``value`` lies in the range (the open ends excluded)."""
-        lo_open, hi_open = self.open in ("lo", "both"), self.open in ("hi", "both")
-        return (value > self.lo if lo_open else value >= self.lo) and (value < self.hi if hi_open else value <= self.hi)
-
-    def range_text(self) -> str:
-        """The range in words: "> 0", "in [0, 1]"."""
-        lo = f"{'>' if self.open in ('lo', 'both') else '>='} {self.lo:g}"
-        hi = f"{'<' if self.open in ('hi', 'both') else '<='} {self.hi:g}"
-        return " and ".join(t for t, bound in ((lo, self.lo), (hi, self.hi)) if math.isfinite(bound)) or "finite"
+def Parameter(unit, description, lo=-math.inf, hi=math.inf, open="", key=None, fallback=None) -> Port:
+    """A drivetrain FMU parameter (a :class:`~ssmm_core.components.ports.Port`, named by its
+    model's ``parameters`` key): its unit, description and range (``lo``..``hi``; ``open``
+    names the excluded ends, "lo", "hi" or "both"). Its default is the machine file's
+    ``[drivetrain] key``, else ``fallback``: a number or a function of the machine (a key
+    without a fallback is required)."""
+    start = fallback if key is None else FromFile("drivetrain", key, fallback)
+    return Port("", "parameter", unit, description, "Real", start, lo=lo, hi=hi, open=open)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -364,7 +329,7 @@ class DriveModel:
     """A drivetrain model, declared once (:func:`register`): the machine file's ``[drivetrain]
     model = name`` selects it.
 
-    * ``parameters``: its FMU parameters, name -> :class:`Parameter`; ``per_wheel``: those of
+    * ``parameters``: its FMU parameters, name -> :class:`Parameter` (a port); ``per_wheel``: those of
       one per wheel, ``name[k]`` for wheel k = 1..n, whose description's ``{wheel}`` is the
       wheel's name. A name two models share has one declaration (:data:`COMMON`).
     * ``build(values, sides, axles)``: the drive (a :class:`KernelDrive`, which packs its
@@ -422,14 +387,33 @@ def _declarations() -> dict:
 
 def declarations(wheel_names) -> dict:
     """The drivetrain FMU's parameters for wheels named ``wheel_names``: name -> :class:`Parameter`
-    (a per-wheel one's description naming its wheel), every registered model's in order."""
+    (a port named so; a per-wheel one's description naming its wheel), every registered model's
+    in order."""
     out = {}
     for m in MODELS.values():
-        out.update(m.parameters)
+        out.update({name: dataclasses.replace(p, name=name) for name, p in m.parameters.items()})
         for base, p in m.per_wheel.items():
-            out.update({name: dataclasses.replace(p, description=p.description.format(wheel=w.replace("_", "-")))
+            out.update({name: dataclasses.replace(p, name=name, description=p.description.format(wheel=w.replace("_", "-")))
                         for name, w in zip(wheel_parameter_names(base, len(wheel_names)), wheel_names)})
     return out
+
+
+def ports(machine) -> list:
+    """Every variable of the drivetrain FMU of ``machine`` (its ``[wheels] names`` and
+    ``[drivetrain]``), declared once: the joystick and wheel-rate inputs, the wheel torque
+    outputs (no feedthrough), the String ``model`` and the parameters of every registered model
+    (:func:`declarations`; their defaults functions of the machine: :meth:`Port.evaluate`)."""
+    names = tables(machine)["wheels"]["names"]
+    labels = [w.replace("_", "-") for w in names]
+    out = [Port(name, "input", "1", descr, start=0.0) for name, descr in JOYSTICK.items()]
+    out += [Port(f"wheel[{k}].rate", "input", "rad/s", f"Angular velocity of the {label} wheel joint (the plant's "
+                 "output; hydrostatic model)", start=0.0) for k, label in enumerate(labels, 1)]
+    out += [Port(f"wheel[{k}].torque", "output", "N.m", f"Drive torque of the {label} wheel", start=0.0)
+            for k, label in enumerate(labels, 1)]
+    out.append(Port("model", "parameter", None, "Drivetrain model: " + "; ".join(
+        f"{k}: {m.description}" for k, m in MODELS.items()), "String", FromFile("drivetrain", "model", DEFAULT_MODEL),
+        choices=tuple(MODELS)))
+    return out + list(declarations(names).values())
 
 
 def per_wheel_parameters() -> dict:
@@ -449,7 +433,7 @@ def file_parameters() -> dict:
 
 def file_keys() -> dict:
     """The ``[drivetrain]`` keys the registered models read: key -> whether it is required."""
-    return {key: p.fallback is None for key, p in file_parameters().items()}
+    return {key: p.start.required for key, p in file_parameters().items()}
 
 
 class KernelDrive:
@@ -530,16 +514,16 @@ class Drivetrain(KernelDrive):
 
     ``step(state, accelerator, linear, turn, dt)`` returns the new ramped wheel torques
     (state = the ramp state, a plain array of one torque per wheel in wheel order).
-    ``sides``: the side ("right"/"left") of each wheel (default: the Cat 262C's four).
+    ``sides``: the side ("right"/"left") of each wheel (a machine's ``[wheels] sides``).
     ``advance`` ignores the wheel rates, but they must be finite, as every input of the FMU.
     """
 
     model = "torque"
 
-    def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, full_scale=None, sides=None):
+    def __init__(self, t_max, rise_time, fall_time, full_scale=None, *, sides):
         self.t_max = _positive("t_max", t_max)
         self.ramp = TorqueRamp(self.t_max if full_scale is None else full_scale, rise_time, fall_time)
-        self.sides = SIDES if sides is None else tuple(sides)
+        self.sides = tuple(sides)
         side_order(self.sides)  # ValueError for a bad side or a side without wheels
         self.n_wheels = len(self.sides)
         self._params = _frozen([self.t_max, self.ramp.rise_rate, self.ramp.fall_rate, self.n_wheels,
@@ -620,11 +604,6 @@ def hd_state_layout(n_wheels: int) -> dict:
             "stopping": 5 * n + 2, "step_prev": 5 * n + 4, "size": 5 * n + 5}
 
 
-#: the hydrostatic drive's state layout (HydrostaticDrive) of the default machine: its length
-#: and where each part starts (:func:`hd_state_layout`)
-HD_STATE_SIZE = hd_state_layout(len(WHEELS))["size"]
-_HD_TORQUE, _HD_TORQUE_PREV, _HD_RATE_PREV, _HD_LOAD, _HD_STOPPING, _HD_STEP_PREV = (
-    hd_state_layout(len(WHEELS))[k] for k in ("torque", "torque_prev", "rate_prev", "load", "stopping", "step_prev"))
 
 
 @njit(**JIT)
@@ -719,10 +698,10 @@ def _wheel_response(p, dt):
 
 @njit(**JIT)
 def _observe_loads(p, x, w, dt):
-    """Correct each wheel's load estimate (``x[_HD_LOAD:]``, N m) with the measured rates ``w``:
+    """Correct each wheel's load estimate (``x[load:]``, N m) with the measured rates ``w``:
     the load that makes the wheel model go from the last measured rate to ``w`` under the torque
     applied over the last step, low-pass filtered over ``load_filter_steps`` steps; then predict the
-    rates at the end of this step (the plant applies ``x[_HD_TORQUE:]`` over it) into ``w``."""
+    rates at the end of this step (the plant applies ``x[torque:]`` over it) into ``w``."""
     n = _hd_n(p)
     torque, torque_prev, rate_prev, load, step_prev = n + 2, 2 * n + 2, 3 * n + 2, 4 * n + 2, 5 * n + 4
     h_prev = x[step_prev]
@@ -803,7 +782,7 @@ class HydrostaticDrive(KernelDrive):
     one per side, each driving its side's two wheels through chains (as on the Cat 262C).
 
     Any number of wheels: ``sides`` gives each wheel's side ("right"/"left") and ``axles`` its
-    axle (1 = front-most; default: the Cat 262C's ``[wheels]``). A side of m wheels: its motor
+    axle (1 = front-most; default: 1, 2, ... in wheel order), a machine's ``[wheels]``. A side of m wheels: its motor
     tracks their mean rate with m times a wheel's torque and limit (the formulas below are for
     m = 2), shared equally, and a chain couples each pair of neighbouring wheels (front to rear)
     as below; for m = 2 it is exactly the two-wheel drive described here.
@@ -845,7 +824,7 @@ class HydrostaticDrive(KernelDrive):
     the step; docs/coupling.md derives the bounds and checks the mismatched cases (wheels on
     the ground) numerically.
 
-    State (plain array, :data:`HD_STATE_SIZE` entries): [fraction right, fraction left, integral
+    State (plain array, ``hd_state_layout(n)["size"]`` entries): [fraction right, fraction left, integral
     right, integral left (N m), chain spring right, chain spring left (N m), torque x 4 (N m,
     the outputs), torque of the step before x 4 (N m), measured rate of the step before x 4
     (rad/s), load estimate x 4 (N m), stopping right, stopping left (1.0 from the ramp slowing
@@ -857,34 +836,30 @@ class HydrostaticDrive(KernelDrive):
 
     model = "hydrostatic"
 
-    def __init__(self, t_max=T_MAX, rise_time=RISE_TIME, fall_time=FALL_TIME, top_speed=None,
-                 wheel_radius=None, turn_gain=None, speed_gain=None, integral_gain=None,
-                 chain_gain=None, chain_stiffness=None, wheel_inertia=None, wheel_friction=None,
-                 internal_step=None, load_filter_steps=None, load_filter_from=None,
-                 integral_band=None, initial_torque=None, sides=None, axles=None):
-        pick = _file_default
-        self.sides = SIDES if sides is None else tuple(sides)
-        self.axles = (AXLES if sides is None else tuple(range(1, len(self.sides) + 1))) if axles is None \
-            else tuple(int(a) for a in axles)
+    def __init__(self, t_max, rise_time, fall_time, top_speed, wheel_radius, turn_gain, speed_gain,
+                 integral_gain, chain_gain, chain_stiffness, wheel_inertia, wheel_friction, internal_step,
+                 load_filter_steps, load_filter_from, integral_band, initial_torque=None, *, sides, axles=None):
+        self.sides = tuple(sides)
+        self.axles = tuple(range(1, len(self.sides) + 1)) if axles is None else tuple(int(a) for a in axles)
         right, left = side_order(self.sides, self.axles)  # ValueError for a bad side
         self.n_wheels = len(self.sides)
         self.layout = hd_state_layout(self.n_wheels)
         self.t_max = _positive("t_max", t_max)
         self.rise_rate = 1.0 / _positive("rise_time", rise_time)
         self.fall_rate = 1.0 / _positive("fall_time", fall_time)
-        self.top_speed = _positive("top_speed", pick("top_speed", top_speed))
-        self.wheel_radius = _positive("wheel_radius", pick("wheel_radius", wheel_radius))
-        self.turn_gain = _nonnegative("turn_gain", pick("turn_gain", turn_gain))
-        self.speed_gain = _nonnegative("speed_gain", pick("speed_gain", speed_gain))
-        self.integral_gain = _nonnegative("integral_gain", pick("integral_gain", integral_gain))
-        self.chain_gain = _nonnegative("chain_gain", pick("chain_gain", chain_gain))
-        self.chain_stiffness = _nonnegative("chain_stiffness", pick("chain_stiffness", chain_stiffness))
-        self.wheel_inertia = _positive("wheel_inertia", pick("wheel_inertia", wheel_inertia))
-        self.wheel_friction = _nonnegative("wheel_friction", pick("wheel_friction", wheel_friction))
-        self.internal_step = _positive("internal_step", pick("internal_step", internal_step))
-        self.load_filter_steps = _nonnegative("load_filter_steps", pick("load_filter_steps", load_filter_steps))
-        self.load_filter_from = _nonnegative("load_filter_from", pick("load_filter_from", load_filter_from))
-        self.integral_band = _nonnegative("integral_band", pick("integral_band", integral_band))
+        self.top_speed = _positive("top_speed", top_speed)
+        self.wheel_radius = _positive("wheel_radius", wheel_radius)
+        self.turn_gain = _nonnegative("turn_gain", turn_gain)
+        self.speed_gain = _nonnegative("speed_gain", speed_gain)
+        self.integral_gain = _nonnegative("integral_gain", integral_gain)
+        self.chain_gain = _nonnegative("chain_gain", chain_gain)
+        self.chain_stiffness = _nonnegative("chain_stiffness", chain_stiffness)
+        self.wheel_inertia = _positive("wheel_inertia", wheel_inertia)
+        self.wheel_friction = _nonnegative("wheel_friction", wheel_friction)
+        self.internal_step = _positive("internal_step", internal_step)
+        self.load_filter_steps = _nonnegative("load_filter_steps", load_filter_steps)
+        self.load_filter_from = _nonnegative("load_filter_from", load_filter_from)
+        self.integral_band = _nonnegative("integral_band", integral_band)
         n = self.n_wheels
         tau = [0.0] * n if initial_torque is None else _finite_list("initial_torque", initial_torque)
         if len(tau) != n or max(abs(v) for v in tau) > self.t_max:
@@ -960,14 +935,6 @@ def _frozen(values) -> np.ndarray:
     return p
 
 
-def _file_default(name, value):
-    """``value``, or the parameter file's default of a drivetrain quantity (the wheel's radius,
-    inertia and joint friction: the machine's, ``[wheels]``)."""
-    if value is not None:
-        return value
-    return _WHEEL.get(name, _FILE.get(name))
-
-
 def _nonnegative(name, value) -> float:
     value = _finite(name, value)
     if value < 0.0:
@@ -978,12 +945,15 @@ def _nonnegative(name, value) -> float:
 
 
 # -- the two models ------------------------------------------------------------------------------
-_POSITIVE, _NONNEG = dict(lo=0.0, open="lo"), dict(lo=0.0)
+_POSITIVE, _NONNEG = POSITIVE, NONNEG
+#: the default of ``integral_band`` when the machine file has none (rad/s; the value the shipped
+#: machines calibrate, data/cat262c.toml)
+INTEGRAL_BAND = 0.1
 
 
 def _wheel(name) -> Callable:
     """The default of a quantity of the plant's wheel: :func:`_wheel_model` of the machine's ``[wheels]``."""
-    return lambda params: _wheel_model(params["wheels"])[name]
+    return lambda machine: _wheel_model(tables(machine)["wheels"])[name]
 
 
 #: the parameters both models have
@@ -1035,7 +1005,7 @@ register(DriveModel(
         "integral_band": Parameter("rad/s", "Hydrostatic: the speed loop's integral is held while the motor brakes "
                                    "wheels running ahead of their command by more than this (a stop), so the drive "
                                    "holds them where they stop", key="integral_band",
-                                   fallback=float(_FILE["integral_band"]), **_NONNEG),
+                                   fallback=INTEGRAL_BAND, **_NONNEG),
     },
     per_wheel={"initial_torque": Parameter("N.m", "Hydrostatic: torque the drive holds the {wheel} wheel with at "
                                            "the start (the equilibrium's holding torque; 0: none)", fallback=0.0)},
@@ -1054,32 +1024,27 @@ register(DriveModel(
 
 
 # -- a machine's drivetrain ----------------------------------------------------------------------
-def fmu_parameters(params: dict) -> dict:
-    """The drivetrain FMU's Real parameters for a machine's parameter dictionary (its
-    ``[drivetrain]`` and ``[wheels]``): name -> (unit, default, description), those of every
+def fmu_parameters(machine) -> dict:
+    """The drivetrain FMU's Real parameters for a machine (a Machine, or its parameter dictionary:
+    its ``[drivetrain]`` and ``[wheels]``): name -> (unit, default, description), those of every
     model (:func:`declarations`); the String parameter ``model`` (:data:`MODELS`, default
     ``[drivetrain] model``) selects the model."""
-    return {name: (p.unit, p.default(params), p.description)
-            for name, p in declarations(params["wheels"]["names"]).items()}
+    return {name: (p.unit, p.default(machine), p.description)
+            for name, p in declarations(tables(machine)["wheels"]["names"]).items()}
 
 
-#: the default machine's drivetrain FMU parameters (:func:`fmu_parameters` of data/cat262c.toml)
-FMU_PARAMETERS = fmu_parameters(_PARAMS)
-DEFAULT_MODEL = str(_FILE["model"])
-
-
-def drivetrain_from_parameters(values: dict, sides=None, axles=None, defaults=None, default_model=None):
+def drivetrain_from_parameters(values: dict, sides, axles, defaults: dict, default_model: str):
     """The drivetrain of FMU parameter values (names of :func:`fmu_parameters` and ``model``;
     missing ones take their default: ``defaults``, a machine's :func:`fmu_parameters`, and
-    ``default_model``, else the Cat 262C's) for wheels on ``sides`` on ``axles`` (default: the
-    Cat 262C's); ValueError naming an unknown model or a bad value."""
-    name = values.get("model") or default_model or DEFAULT_MODEL
+    ``default_model``, its ``[drivetrain] model``) for wheels on ``sides`` on ``axles`` (a
+    machine's: ``ssmm_core.parsers.machine.Machine.drivetrain`` passes them); ValueError naming
+    an unknown model or a bad value."""
+    name = values.get("model") or default_model
     if name not in MODELS:
         raise ValueError(f"drivetrain model must be one of {', '.join(map(repr, MODELS))}, got {name!r}")
     model = MODELS[name]
-    table = fmu_parameters(_PARAMS) if defaults is None else defaults
-    v = {k: values.get(k, spec[1]) for k, spec in table.items()}
-    n = len(SIDES if sides is None else sides)
+    v = {k: values.get(k, spec[1]) for k, spec in defaults.items()}
+    n = len(sides)
     own = {k: v[k] for k in model.parameters}
     own.update({base: [v[k] for k in wheel_parameter_names(base, n)] for base in model.per_wheel})
     return model.build(own, sides, axles)

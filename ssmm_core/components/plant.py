@@ -15,10 +15,12 @@ import numpy as np
 from numba import njit
 
 from .. import kernels
+from .ports import NONNEG, POSITIVE, Port, parameter
 from ..engine import contact_laws
 
 from ..engine.contact import Terrain
-from ..engine.model import DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy, contact_from_table, law_constants
+from ..engine.model import (CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy,
+                            contact_from_table, law_constants)
 from ..engine.spatial import rpy_from_E, rq
 from ..engine.simulator import DEFAULT_INTEGRATOR, Simulator, StateLayout, initial_state
 
@@ -70,37 +72,109 @@ class PlantParameters:
 START_MODES = ("equilibrium", "given")
 
 
-def fmu_parameters(machine, file_contact: dict | None = None) -> dict:
-    """The plant FMU's Real parameters for ``machine`` (its defaults), declared once:
-    name -> (unit, default, description, PlantParameters field or None). The Integer
-    ``contact_points_per_wheel`` and the Strings ``contact_law``, ``integrator``,
-    ``parameter_file``, ``terrain_file``, ``terrain`` complete them (see
-    :func:`parameters_from_values`). Every contact law's constants are parameters of their own
-    (their units differ; :func:`contact_fields` takes those of the law selected): the machine's
-    law's from ``machine.contact``, another law's from the machine file's ``[contact]`` table
+#: the terrain inputs and their start values
+TERRAIN_INPUTS = {"terrain.normal.x": 0.0, "terrain.normal.y": 0.0, "terrain.normal.z": 1.0, "terrain.offset": 0.0}
+#: the output groups that depend on the terrain inputs at the same instant (the contact forces
+#: and the specific force they cause): direct feedthrough from the terrain inputs
+TERRAIN_FEEDTHROUGH = frozenset({"wheel_force", "contact", "base_force", "tip_force", "imu_force"})
+#: the shortest internal step a scenario may set (s; harness.scenarios.MIN_STEP)
+MIN_STEP = 1e-5
+#: the PlantParameters field of each Real parameter that is one (the others: :func:`parameters_from_values`)
+FIELDS = {"load_mass": "load_mass", "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
+          "internal_step": "step"}
+_TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is singular at +-90 deg
+
+
+def real_parameters(model, file_contact: dict | None = None) -> list:
+    """The plant FMU's Real parameters for the Model ``model`` (ports with its defaults). Every
+    contact law's constants are parameters of their own (their units differ;
+    :func:`contact_fields` takes those of the law selected): the model's law's from
+    ``model.contact``, another law's from the machine file's ``[contact]`` table
     ``file_contact`` (default: the law's defaults)."""
-    c = machine.contact
-    position, rpy = initial_pose(machine)
-    table = {
-        "load_mass": ("kg", 0.0, "Bucket load at the arm tip (thesis: 0 or 400 kg)", "load_mass"),
-        **_law_parameters(c, file_contact or {}),
-        "contact.mu": ("1", c.mu, "Coulomb friction coefficient of the ground", None),
-        "wheel.friction": ("N.m.s/rad", float(machine.joint_friction[0]),
-                           "Viscous friction c of the wheel joints (eq. 3.1)", "wheel_friction"),
-        "arm.friction": ("N.m.s/rad", float(machine.joint_friction[-1]),
-                         "Viscous friction of the arm joints", "arm_friction"),
-        "internal_step": ("s", 1e-3, "Internal fixed step of the plant's integrator", "step"),
-        "initial.position.x": ("m", position[0], "Initial x of the base frame F1 origin in F0", None),
-        "initial.position.y": ("m", position[1], "Initial y of the base frame F1 origin in F0", None),
-        "initial.position.z": ("m", position[2], "Initial z of the base frame F1 origin in F0 (start = given "
-                               "only; the machine file's [initial] base_position)", None),
-        "initial.roll": ("rad", rpy[0], "Initial roll of the base (start = given only)", None),
-        "initial.pitch": ("rad", rpy[1], "Initial pitch of the base (start = given only)", None),
-        "initial.yaw": ("rad", rpy[2], "Initial yaw of the base", None),
-    }
-    for k, b in enumerate(machine.arm_bodies, 1):
-        table[f"initial.arm[{k}].angle"] = ("rad", float(machine.q0[b - 1]), f"Initial angle of arm joint {k}", None)
-    return table
+    c = model.contact
+    position, rpy = initial_pose(model)
+    out = [parameter("load_mass", "kg", "Bucket load at the arm tip (thesis: 0 or 400 kg)", 0.0, **NONNEG)]
+    for law in contact_laws.LAWS.values():
+        values = vars(c) if law.name == c.law else law_constants(file_contact or {}, law)
+        out += [parameter(law.parameter(k.key), k.unit, f"{k.description} ({law.name} law)", float(values[k.key]),
+                          **(POSITIVE if k.positive else NONNEG)) for k in law.constants]
+    out += [
+        parameter("contact.mu", "1", "Coulomb friction coefficient of the ground", c.mu, **NONNEG),
+        parameter("wheel.friction", "N.m.s/rad", "Viscous friction c of the wheel joints (eq. 3.1)",
+                  float(model.joint_friction[0]), **NONNEG),
+        parameter("arm.friction", "N.m.s/rad", "Viscous friction of the arm joints", float(model.joint_friction[-1]),
+                  **NONNEG),
+        parameter("internal_step", "s", "Internal fixed step of the plant's integrator", 1e-3, lo=MIN_STEP),
+        parameter("initial.position.x", "m", "Initial x of the base frame F1 origin in F0", position[0]),
+        parameter("initial.position.y", "m", "Initial y of the base frame F1 origin in F0", position[1]),
+        parameter("initial.position.z", "m", "Initial z of the base frame F1 origin in F0 (start = given only; the "
+                  "machine file's [initial] base_position)", position[2]),
+        parameter("initial.roll", "rad", "Initial roll of the base (start = given only)", rpy[0], **_TILT),
+        parameter("initial.pitch", "rad", "Initial pitch of the base (start = given only)", rpy[1], **_TILT),
+        parameter("initial.yaw", "rad", "Initial yaw of the base", rpy[2]),
+    ]
+    out += [parameter(f"initial.arm[{k}].angle", "rad", f"Initial angle of arm joint {k}", float(model.q0[b - 1]))
+            for k, b in enumerate(model.arm_bodies, 1)]
+    return out
+
+
+#: the plant FMU's String parameters after ``contact_law``: (name, description, default, checks)
+STRINGS = (
+    ("integrator", "Internal integrator: euler (semi-implicit Euler, 1 evaluation a step, first order; the "
+     "default) or rk4 (classical Runge-Kutta, 4 evaluations a step)", DEFAULT_INTEGRATOR,
+     dict(choices=tuple(Simulator.INTEGRATORS))),
+    ("parameter_file", "Machine parameter file (TOML); empty: the machine the FMU was built for", "", dict(file=True)),
+    ("contact_layout", "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "
+     "thesis-script (y = +w/2 on every wheel, as appendix A.3 writes it); empty: the parameter file's", "",
+     dict(choices=tuple(CONTACT_LAYOUTS))),
+    ("start", "Initial state: equilibrium (at rest on the terrain under the machine at initial.position.x/y "
+     "and initial.yaw, solved at initialisation: height, roll, pitch, tyre deflections) or given "
+     "(the initial.* pose with undeflected tyres: the thesis's drop from 0.95 m); empty: the "
+     "parameter file's", "", dict(choices=START_MODES)),
+    ("start_state", "Initial state y (values separated by spaces, the layout of docs/conventions.md, 'State "
+     "layout'), solved by the host before the run (ssmm run solves the start once and hands it on); "
+     "empty: solved at initialisation as start says", "", {}),
+    ("terrain_file", "Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", "", dict(file=True)),
+    ("terrain", "Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
+     "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", "", {}),
+)
+
+
+def ports(machine) -> list:
+    """Every variable of the plant FMU of ``machine`` (a Machine: its ``model``, the Model of its
+    file, and ``params``, its tables), declared once, in this order: the torque inputs (one per
+    wheel, one per arm joint), the terrain inputs, the parameters (the Integer
+    ``contact_points_per_wheel``, the Reals of :func:`real_parameters`, the Strings
+    ``contact_law`` and :data:`STRINGS`), the outputs (:func:`output_table`; those of
+    :data:`TERRAIN_FEEDTHROUGH` depend on the terrain inputs)."""
+    model, params = machine.model, machine.params
+    torques = [f"wheel[{k}].torque" for k in range(1, len(model.wheel_bodies) + 1)]
+    torques += [f"arm[{j}].torque" for j in range(1, len(model.arm_bodies) + 1)]
+    out = [Port(name, "input", "N.m", f"Applied torque of joint {name.split('.')[0]}", start=0.0) for name in torques]
+    for name, start in TERRAIN_INPUTS.items():
+        what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
+            f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
+        out.append(Port(name, "input", "m" if name.endswith("offset") else "1", f"Terrain: {what}", start=start))
+    out.append(parameter("contact_points_per_wheel", None, "Contact points on each wheel rim N_cp (>= 3), plus one at "
+                         "the centre", int(params["contact"].get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)),
+                         "Integer"))
+    out += real_parameters(model, params["contact"])
+    out.append(parameter("contact_law", None, "Contact law (its constants: contact.K, ... for hunt_crossley, "
+                         "contact.NAME.K, ... for another): " + "; ".join(
+                             f"{k}: {v.description}" for k, v in contact_laws.LAWS.items()), model.contact.law,
+                         "String", choices=tuple(contact_laws.LAWS)))
+    out += [parameter(name, None, descr, start, "String", **checks) for name, descr, start, checks in STRINGS]
+    terrain = tuple(TERRAIN_INPUTS)
+    out += [Port(o.name, "output", o.unit if o.kind == "Real" else None, o.description, o.kind,
+                 0.0 if o.kind == "Real" else 0, terrain if o.group in TERRAIN_FEEDTHROUGH else ())
+            for o in output_table(model)]
+    return out
+
+
+def fmu_parameters(machine, file_contact: dict | None = None) -> dict:
+    """The plant FMU's Real parameters of the Model ``machine`` (:func:`real_parameters`): name ->
+    (unit, default, description, PlantParameters field or None)."""
+    return {p.name: (p.unit, p.start, p.description, FIELDS.get(p.name)) for p in real_parameters(machine, file_contact)}
 
 
 def initial_pose(model) -> tuple:
@@ -109,16 +183,6 @@ def initial_pose(model) -> tuple:
     position = tuple(float(v) for v in model.x0[4:7])
     rpy = tuple(0.0 if abs(a) < 1e-15 else float(a) for a in rpy_from_E(rq(model.x0[:4])))
     return position, rpy
-
-
-def _law_parameters(c: ContactParams, file_contact: dict) -> dict:
-    """The rows of :func:`fmu_parameters` of every contact law's constants."""
-    rows = {}
-    for law in contact_laws.LAWS.values():
-        values = vars(c) if law.name == c.law else law_constants(file_contact, law)
-        rows.update({law.parameter(k.key): (k.unit, float(values[k.key]), f"{k.description} ({law.name} law)", None)
-                     for k in law.constants})
-    return rows
 
 
 def contact_fields(values: dict, default_law: str) -> dict:

@@ -15,6 +15,27 @@ import math
 
 import numpy as np
 
+from .ports import Port, parameter
+
+#: the signal FMU's outputs (no inputs): what a scenario feeds the machine
+OUTPUTS = (
+    Port("joystick.accelerator", "output", "1", "Accelerator (throttle) of the joystick, 0..1", start=0.0),
+    Port("joystick.linear", "output", "1", "Forward/backward joystick deflection, -1..1", start=0.0),
+    Port("joystick.turn", "output", "1", "Turn joystick deflection, -1..1 (positive: left wheels forward)", start=0.0),
+    Port("arm.reference", "output", "rad", "Reference angle of the arm joint", start=0.0),
+    Port("terrain.normal.x", "output", "1", "x component of the ground plane normal", start=0.0),
+    Port("terrain.normal.y", "output", "1", "y component of the ground plane normal", start=0.0),
+    Port("terrain.normal.z", "output", "1", "z component of the ground plane normal", start=1.0),
+    Port("terrain.offset", "output", "m", "Offset rho of the ground plane n.P = rho", start=0.0),
+)
+
+
+def ports(machine=None) -> list:
+    """Every variable of the signal FMU (the same for every machine): the :data:`OUTPUTS` and
+    the String parameter ``signals``."""
+    return [*OUTPUTS, parameter("signals", None, 'Breakpoints of each output, JSON {"name": [[t, value], ...]} '
+                                "(s, output unit); linear in between, constant outside", "{}", "String")]
+
 
 class Signals:
     """Named breakpoint signals; ``at(t)`` gives every value at time t (s)."""

@@ -11,9 +11,11 @@ header, the plots, the report and the animation need:
 * the wheels (names, sides, axles) and the arm joints;
 * the state layout (:meth:`Machine.state_layout`);
 * the IMU site of the plant's ``imu.*`` outputs (:attr:`Machine.imu_position`, on the base);
-* the ports of each FMU (:class:`Port`: name, causality, unit, description, feedthrough) and its
-  parameters with their defaults from the file (:meth:`Machine.plant_ports`,
-  :meth:`Machine.drivetrain_ports`, :meth:`Machine.pid_ports`);
+* the ports of each FMU (:class:`~ssmm_core.components.ports.Port`: name, causality, unit,
+  description, feedthrough, range) and its parameters with their defaults from the file
+  (:meth:`Machine.plant_ports`, :meth:`Machine.drivetrain_ports`, :meth:`Machine.pid_ports`:
+  the declarations of the components, ``plant.ports``, ``drivetrain.ports``, ``arm_pid.ports``,
+  evaluated for the machine);
 * the system: components, connections and system inputs (:meth:`Machine.components`,
   :meth:`Machine.connections`, :meth:`Machine.system_inputs`) and the results.csv columns
   (:meth:`Machine.csv_columns`).
@@ -36,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..components import arm_pid, drivetrain, plant
+from ..components import arm_pid, drivetrain, plant, ports as _ports
 from ..engine import contact_laws
 from ..engine.model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, contact_from_table, from_parameters
 from ..engine.simulator import DEFAULT_INTEGRATOR, StateLayout
@@ -47,42 +49,16 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 DEFAULT = "cat262c"
 #: where a built FMU records the machine file it was built from (in its resources folder)
 RESOURCE_NAME = "ssmm_machine.toml"
-#: the plant's terrain inputs and their start values
-TERRAIN_INPUTS = {"terrain.normal.x": 0.0, "terrain.normal.y": 0.0, "terrain.normal.z": 1.0, "terrain.offset": 0.0}
-#: the drivetrain's joystick inputs (unit 1): name -> description
-JOYSTICK = {
-    "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque or speed",
-    "joystick.linear": "Forward/backward joystick deflection, -1..1 (positive forward)",
-    "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward)",
-}
-#: the PID's inputs: name -> (unit, description)
-PID_INPUTS = {
-    "reference": ("rad", "Reference angle of the arm joint"),
-    "angle": ("rad", "Measured angle of the arm joint"),
-    "rate": ("rad/s", "Measured angular rate of the arm joint"),
-}
-#: the plant output groups that depend on the terrain inputs at the same instant (the contact
-#: forces and the specific force they cause): direct feedthrough from the terrain inputs
-TERRAIN_FEEDTHROUGH = frozenset({"wheel_force", "contact", "base_force", "tip_force", "imu_force"})
+#: the plant's terrain inputs and their start values (declared with the plant)
+TERRAIN_INPUTS = plant.TERRAIN_INPUTS
+#: the drivetrain's joystick inputs (unit 1): name -> description (declared with the drivetrain)
+JOYSTICK = drivetrain.JOYSTICK
+#: one FMU variable (the components declare theirs: ``ssmm_core.components.ports``)
+Port = _ports.Port
 
 
 class MachineError(ValueError):
     """A machine file that cannot be used; the message names the file and line."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Port:
-    """One FMU variable: ``name``, ``causality`` ("input", "output", "parameter"), ``unit``
-    (None for Integer/String/Boolean), ``description``, ``kind`` (FMI type), ``start`` and, for
-    outputs, ``depends_on`` (the inputs it depends on at the same instant: () for none)."""
-
-    name: str
-    causality: str
-    unit: str | None
-    description: str
-    kind: str = "Real"
-    start: object = None
-    depends_on: tuple = ()
 
 
 # --------------------------------------------------------------------------- finding files
@@ -584,34 +560,13 @@ class Machine:
 
     def plant_ports(self) -> list:
         """Every variable of the plant FMU (:class:`Port`), in declaration order: the torque
-        inputs, the terrain inputs, the parameters, the outputs."""
-        ports = [Port(name, "input", "N.m", f"Applied torque of joint {name.split('.')[0]}", start=0.0)
-                 for name in self.plant_torque_inputs()]
-        for name, start in TERRAIN_INPUTS.items():
-            what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
-                f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
-            ports.append(Port(name, "input", "m" if name.endswith("offset") else "1", f"Terrain: {what}", start=start))
-        ports.append(Port("contact_points_per_wheel", "parameter", None,
-                          "Contact points on each wheel rim N_cp (>= 3), plus one at the centre", "Integer",
-                          self.contact_points))
-        for name, (unit, start, descr, _) in self.plant_parameters().items():
-            ports.append(Port(name, "parameter", unit, descr, start=start))
-        ports.append(Port("contact_law", "parameter", None, "Contact law (its constants: contact.K, ... for "
-                          "hunt_crossley, contact.NAME.K, ... for another): " + "; ".join(
-                              f"{k}: {v.description}" for k, v in contact_laws.LAWS.items()), "String", self.model.contact.law))
-        for name, (descr, start) in PLANT_STRINGS.items():
-            ports.append(Port(name, "parameter", None, descr, "String", start))
-        terrain = tuple(TERRAIN_INPUTS)
-        for o in self.plant_outputs():
-            ports.append(Port(o.name, "output", o.unit if o.kind == "Real" else None, o.description, o.kind,
-                              0.0 if o.kind == "Real" else 0,
-                              terrain if o.group in TERRAIN_FEEDTHROUGH else ()))
-        return ports
+        inputs, the terrain inputs, the parameters, the outputs (:func:`ssmm_core.components.plant.ports`)."""
+        return _ports.evaluate(plant.ports(self), self)
 
     # -- the drivetrain FMU ------------------------------------------------------------------
     def drivetrain_parameters(self) -> dict:
         """The drivetrain FMU's Real parameters: name -> (unit, default, description)."""
-        return drivetrain.fmu_parameters(self.params)
+        return drivetrain.fmu_parameters(self)
 
     @property
     def drivetrain_model(self) -> str:
@@ -619,18 +574,8 @@ class Machine:
 
     def drivetrain_ports(self) -> list:
         """Every variable of the drivetrain FMU: the joystick and wheel-rate inputs, the wheel
-        torque outputs (no feedthrough), the parameters."""
-        ports = [Port(name, "input", "1", descr, start=0.0) for name, descr in JOYSTICK.items()]
-        ports += [Port(f"wheel[{k}].rate", "input", "rad/s",
-                       f"Angular velocity of the {self.wheel_label(k)} wheel joint (the plant's output; "
-                       "hydrostatic model)", start=0.0) for k in self.wheels]
-        ports += [Port(f"wheel[{k}].torque", "output", "N.m", f"Drive torque of the {self.wheel_label(k)} wheel",
-                       start=0.0) for k in self.wheels]
-        ports.append(Port("model", "parameter", None, "Drivetrain model: " + "; ".join(
-            f"{k}: {m.description}" for k, m in drivetrain.MODELS.items()), "String", self.drivetrain_model))
-        ports += [Port(name, "parameter", unit, descr, start=start)
-                  for name, (unit, start, descr) in self.drivetrain_parameters().items()]
-        return ports
+        torque outputs (no feedthrough), the parameters (:func:`ssmm_core.components.drivetrain.ports`)."""
+        return _ports.evaluate(drivetrain.ports(self), self)
 
     def drivetrain(self, values: dict):
         """The drivetrain of FMU parameter values (missing ones: the file's)."""
@@ -644,33 +589,15 @@ class Machine:
 
     def pid_parameters(self, joint: int = 1) -> dict:
         """The PID FMU's Real parameters for arm joint ``joint``: name -> (unit, default,
-        description), the gain rule's link length and mass those the joint carries (the links
-        from it to the tip), dead time, torque limit and g from the file's ``[arm_pid]``."""
-        arm, cfg = self.params["arm"], self.params.get("arm_pid", {})
-        j = joint - 1
-
-        def pick(key, default):
-            value = cfg.get(key, default)
-            return float(value[j] if isinstance(value, list) else value)
-
-        g = float(np.linalg.norm(self.params["gravity"]))
-        return arm_pid.fmu_parameters(
-            arm_length=float(sum(arm["lengths"][j:])), arm_mass=float(sum(arm["masses"][j:])),
-            dead_time=pick("dead_time", arm_pid.DEAD_TIME), g=pick("g", g),
-            torque_limit=pick("torque_limit", arm_pid.TORQUE_LIMIT), friction=pick("friction", 0.0))
+        description) (:meth:`pid_ports`)."""
+        return _ports.table(self.pid_ports(joint))
 
     def pid_ports(self, joint: int = 1) -> list:
         """Every variable of the PID FMU of arm joint ``joint``: inputs, the torque output
-        (direct feedthrough from the inputs), the parameters."""
-        ports = [Port(name, "input", unit, descr, start=0.0) for name, (unit, descr) in PID_INPUTS.items()]
-        ports.append(Port("torque", "output", "N.m", "Arm joint torque command (saturated PID output)",
-                          start=0.0, depends_on=tuple(PID_INPUTS)))
-        ports.append(Port("use_thesis_gains", "parameter", None,
-                          "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki parameters",
-                          "Boolean", True))
-        ports += [Port(name, "parameter", unit, descr, start=start)
-                  for name, (unit, start, descr) in self.pid_parameters(joint).items()]
-        return ports
+        (direct feedthrough from the inputs), the parameters (:func:`ssmm_core.components.arm_pid.ports`:
+        the gain rule's link length and mass those the joint carries, the links from it to the
+        tip; dead time, torque limit and g from the file's ``[arm_pid]``)."""
+        return _ports.evaluate(arm_pid.ports(self, joint), self)
 
     # -- the system --------------------------------------------------------------------------
     def components(self) -> dict:
@@ -715,27 +642,6 @@ class Machine:
         return {"key": self.key, "name": self.name, "wheels": self.n_wheels,
                 "per_side": (len(self.side_wheels("right")), len(self.side_wheels("left"))),
                 "arm_joints": self.n_arm, "mass": self.mass, "path": str(self.path)}
-
-
-#: the plant FMU's String parameters: name -> (description, default)
-PLANT_STRINGS = {
-    "integrator": ("Internal integrator: euler (semi-implicit Euler, 1 evaluation a step, first order; the "
-                   "default) or rk4 (classical Runge-Kutta, 4 evaluations a step)", DEFAULT_INTEGRATOR),
-    "parameter_file": ("Machine parameter file (TOML); empty: the machine the FMU was built for", ""),
-    "contact_layout": ("Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "
-                       "thesis-script (y = +w/2 on every wheel, as appendix A.3 writes it); empty: the parameter file's",
-                       ""),
-    "start": ("Initial state: equilibrium (at rest on the terrain under the machine at initial.position.x/y "
-              "and initial.yaw, solved at initialisation: height, roll, pitch, tyre deflections) or given "
-              "(the initial.* pose with undeflected tyres: the thesis's drop from 0.95 m); empty: the "
-              "parameter file's", ""),
-    "start_state": ("Initial state y (values separated by spaces, the layout of docs/conventions.md, 'State "
-                    "layout'), solved by the host before the run (ssmm run solves the start once and hands it on); "
-                    "empty: solved at initialisation as start says", ""),
-    "terrain_file": ("Piecewise terrain file (TOML [[plane]] tables); empty: the terrain inputs", ""),
-    "terrain": ("Piecewise terrain as text, the terrain_file format (TOML [[plane]] tables); "
-                "takes precedence over terrain_file; empty: terrain_file or the terrain inputs", ""),
-}
 
 
 def in_resources(resources) -> "Machine":
