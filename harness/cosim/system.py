@@ -65,11 +65,6 @@ class System:
         return dataclasses.replace(self, components=comps)
 
 
-#: system inputs of the SSMM system of the default machine: name -> (unit, [(component, variable), ...])
-#: (``Machine.system_inputs``)
-SSMM_INPUTS = machines.load(None).system_inputs()
-
-
 def ssmm_system(plant=None, drivetrain=None, pid=None, step=1e-3, machine=None) -> System:
     """The thesis's system for ``machine`` (a name, a file or a Machine; None: the default);
     ``plant``, ``drivetrain``, ``pid`` are parameter dicts of the FMUs (``pid``: of every arm

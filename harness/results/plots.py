@@ -17,8 +17,17 @@ from harness.results import read_csv
 from ssmm_core.parsers import machine as _machines
 
 P = "plant."  #: prefix of the plant outputs in results.csv
-#: contact points per wheel when run.json does not say: the default machine file's
-DEFAULT_CP = _machines.load(None).contact_points
+
+
+def _contact_points(plant: dict, ref) -> int:
+    """The run's contact points per wheel: run.json's plant parameter, else its machine file's
+    (``ref``: run.json's machine; None: the default)."""
+    if "contact_points_per_wheel" in plant:
+        return int(plant["contact_points_per_wheel"])
+    try:
+        return _machines.load(ref).contact_points
+    except ValueError:  # a machine file that has gone: the default machine's
+        return _machines.load(None).contact_points
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,7 +47,7 @@ def load_run(run_dir) -> dict:
     meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
     plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
     run.update(meta=meta, dir=run_dir, name=run_dir.name,
-               n_cp=int(plant.get("contact_points_per_wheel", DEFAULT_CP)),
+               n_cp=_contact_points(plant, meta.get("machine") or None),
                load_mass=float(meta.get("load_mass", plant.get("load_mass", 0.0)) or 0.0),
                machine=meta.get("machine") or None)
     for key, file in (("contacts", "contact_points.npz"), ("contacts_left_turn", "contact_points_left_turn.npz")):

@@ -8,8 +8,10 @@ Every value from a user goes through the same checks, before anything runs: scen
 ``[plant]`` / ``[pid]`` / ``[drivetrain]`` parameters (:func:`load_scenario`), command-line flags
 (``ssmm run --step``, ``--contact-points``, ``ssmm sweep --duration``) and sweep grid values
 (``--set``), through :func:`set_value`. Units are read by :func:`to_si`; the type and range of
-each value come from :data:`SETTINGS` and :data:`PARAMETERS` (the FMU parameters, declared once
-here; ``tests/test_bad_input.py`` checks them against the FMUs' model descriptions); the checks
+each value come from :data:`SETTINGS` and :func:`parameters` (the FMU parameters of the
+scenario's machine: the components' own declarations, ``ssmm_core.components.ports.Port``, with
+their units, ranges and choices; ``tests/test_bad_input.py`` checks them against the FMUs' model
+descriptions); the checks
 that involve several values (step within the duration, enough contact points per wheel) are
 :func:`check_scenario`. Every error raises :class:`ScenarioError` ``"where: message"``, where is
 ``file:line`` or the flag, and the message gives the allowed range.
@@ -28,11 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ssmm_core.components import drivetrain as _drivetrain
+from ssmm_core.components.ports import Port
 from ssmm_core.parsers import machine as _machines
 from ssmm_core.engine import units
 from ssmm_core.engine.contact_laws import LAWS as CONTACT_LAWS
-from ssmm_core.engine.model import CONTACT_LAYOUTS
 from ssmm_core.engine.simulator import Simulator
 
 SCENARIO_DIR = Path(str(resources.files("harness.scenarios")))
@@ -74,86 +75,60 @@ class ScenarioError(ValueError):
     ``str()`` is ``where: message`` (where: ``file:line`` or the flag)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Param:
-    """What a value may be. kind: "real" (a quantity in SI ``unit``; "1": a plain number),
-    "int", "bool", "choice" (one of ``choices``), "file" (an existing file; "" for none) or
-    "text" (a string, checked by :func:`check_scenario` where it has a format).
-    Reals and ints lie within ``lo``..``hi``; ``open`` names the excluded ends ("lo", "hi",
-    "both")."""
-
-    kind: str = "real"
-    unit: str = "1"
-    lo: float = -math.inf
-    hi: float = math.inf
-    open: str = ""
-    choices: tuple = ()
+def Param(kind: str = "real", unit: str = "1", lo: float = -math.inf, hi: float = math.inf, open: str = "",
+          choices: tuple = ()) -> Port:
+    """What a scenario setting may be, as the port that declares it (the FMU parameters'
+    are the components' own ports, :func:`parameters`). kind: "real" (a quantity in SI ``unit``;
+    "1": a plain number), "int", "bool", "choice" (one of ``choices``), "file" (an existing
+    file; "" for none) or "text" (a string, checked by :func:`check_scenario` where it has a
+    format) (``Port.check``). Reals and ints lie within ``lo``..``hi``; ``open`` names the
+    excluded ends ("lo", "hi", "both")."""
+    fmi = {"real": "Real", "int": "Integer", "bool": "Boolean"}.get(kind, "String")
+    return Port("", "parameter", unit if fmi == "Real" else None, "", fmi, lo=lo, hi=hi, open=open,
+                choices=tuple(choices), file=kind == "file")
 
 
 _POSITIVE = dict(lo=0.0, open="lo")
 _NONNEG = dict(lo=0.0)
-_TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is singular at +-90 deg
 
 #: scenario settings that flags and sweeps can override (Scenario field -> Param)
 SETTINGS = {"duration": Param(unit="s", **_POSITIVE), "step": Param(unit="s", lo=MIN_STEP),
             "record_interval": Param(unit="s", **_POSITIVE), "load_mass": Param(unit="kg", **_NONNEG)}
 
-_DEFAULT_MACHINE = _machines.load(None)  # the FMUs' variables are its interface object's ports
+
+def parameters(machine=None) -> dict:
+    """The FMU parameters a scenario's [plant], [pid] (and [pid2] ...), [drivetrain] tables may
+    set on ``machine`` (a shipped machine's name, a machine file or a Machine; None: the
+    default): component -> name -> :class:`~ssmm_core.components.ports.Port`, the parameters
+    among the ports the components declare (``Machine.plant_ports``, ``pid_ports(1)``,
+    ``drivetrain_ports``: the drivetrain models registered now), with their units, ranges and
+    choices. A machine that cannot be loaded gives the default machine's (:func:`check_scenario`
+    reports it). contact_points_per_wheel's range depends on the machine and the ground
+    (:func:`check_scenario`)."""
+    try:
+        m = _machines.load(machine)
+    except ValueError:
+        m = _machines.load(None)
+    ports = {"plant": m.plant_ports(), "pid": m.pid_ports(1), "drivetrain": m.drivetrain_ports()}
+    return {c: {p.name: p for p in table if p.causality == "parameter"} for c, table in ports.items()}
 
 
-class _DrivetrainParameters(collections.abc.Mapping):
-    """``PARAMETERS["drivetrain"]``: ``model`` (a registered model's name) and the parameters of
-    the registered drivetrain models (``ssmm_core.components.drivetrain.MODELS``) with the ranges declared
-    with them, read at each look-up: a model registered after this import is in."""
+class _DefaultParameters(collections.abc.Mapping):
+    """:data:`PARAMETERS`: :func:`parameters` of the default machine, read at each look-up (a
+    drivetrain model registered after this import is in)."""
 
-    def _table(self) -> dict:
-        table = {"model": Param("choice", choices=tuple(_drivetrain.MODELS))}
-        table.update({name: Param(unit=p.unit, lo=p.lo, hi=p.hi, open=p.open)
-                      for name, p in _drivetrain.declarations(_DEFAULT_MACHINE.params["wheels"]["names"]).items()})
-        return table
-
-    def __getitem__(self, name):
-        return self._table()[name]
+    def __getitem__(self, component):
+        return parameters(None)[component]
 
     def __iter__(self):
-        return iter(self._table())
+        return iter(COMPONENTS)
 
     def __len__(self):
-        return len(self._table())
+        return len(COMPONENTS)
 
 
-#: the FMU parameters a scenario's [plant], [pid], [drivetrain] tables may set (``fmu_src/*.py``);
-#: contact_points_per_wheel's range depends on the machine and the ground (check_scenario)
-PARAMETERS = {
-    "plant": {
-        "load_mass": Param(unit="kg", **_NONNEG),
-        "contact_law": Param("choice", choices=tuple(CONTACT_LAWS)),
-        **{law.parameter(c.key): Param(unit=c.unit, **(_POSITIVE if c.positive else _NONNEG))
-           for law in CONTACT_LAWS.values() for c in law.constants},
-        "contact.mu": Param(**_NONNEG),
-        "wheel.friction": Param(unit="N.m.s/rad", **_NONNEG), "arm.friction": Param(unit="N.m.s/rad", **_NONNEG),
-        "internal_step": Param(unit="s", lo=MIN_STEP),
-        "initial.position.x": Param(unit="m"), "initial.position.y": Param(unit="m"),
-        "initial.position.z": Param(unit="m"),
-        "initial.roll": Param(unit="rad", **_TILT), "initial.pitch": Param(unit="rad", **_TILT),
-        "initial.yaw": Param(unit="rad"),
-        **{f"initial.arm[{j}].angle": Param(unit="rad") for j in _DEFAULT_MACHINE.arm_joints},
-        "contact_points_per_wheel": Param("int"),
-        "integrator": Param("choice", choices=tuple(Simulator.INTEGRATORS)),
-        "parameter_file": Param("file"), "terrain_file": Param("file"), "terrain": Param("text"),
-        "contact_layout": Param("choice", choices=tuple(CONTACT_LAYOUTS)),
-        "start": Param("choice", choices=("equilibrium", "given")),
-    },
-    "pid": {
-        "arm_length": Param(unit="m", **_POSITIVE), "arm_mass": Param(unit="kg", **_POSITIVE),
-        "load_mass": Param(unit="kg", **_NONNEG), "dead_time": Param(unit="s", **_POSITIVE),
-        "g": Param(unit="m/s2", **_POSITIVE), "Kp": Param(unit="N.m/rad", **_NONNEG),
-        "Kd": Param(unit="N.m.s/rad", **_NONNEG), "Ki": Param(unit="N.m/(rad.s)", **_NONNEG),
-        "friction": Param(unit="N.m.s/rad", **_NONNEG), "torque_limit": Param(unit="N.m", **_POSITIVE),
-        "initial_torque": Param(unit="N.m"), "use_thesis_gains": Param("bool"),
-    },
-    "drivetrain": _DrivetrainParameters(),
-}
+#: the FMU parameters of the default machine (:func:`parameters`); a scenario's are those of its machine
+PARAMETERS = _DefaultParameters()
 
 
 def to_si(value, unit: str, label: str) -> float:
@@ -184,9 +159,9 @@ def _num(x) -> str:
     return f"{x:.6g}"
 
 
-def range_text(p: Param) -> str:
+def range_text(p: Port) -> str:
     """The allowed range of a real or int parameter, in words ("positive", "in [0, 1] m")."""
-    unit = "" if p.unit == "1" or p.kind != "real" else f" {p.unit}"
+    unit = "" if p.unit == "1" or p.check != "real" else f" {p.unit}"
     lo_open, hi_open = p.open in ("lo", "both"), p.open in ("hi", "both")
     if math.isinf(p.hi):
         if math.isinf(p.lo):
@@ -200,34 +175,34 @@ def range_text(p: Param) -> str:
     return text
 
 
-def check_value(label: str, value, p: Param, base: Path | None = None):
-    """``value`` converted as ``p`` says (float, int, bool, str); ValueError naming ``label``
-    and the allowed values otherwise. base: the folder relative file names are looked up in
-    first (the scenario file's)."""
-    if p.kind == "bool":
+def check_value(label: str, value, p: Port, base: Path | None = None):
+    """``value`` converted as the port ``p`` says (``Port.check``: float, int, bool, str);
+    ValueError naming ``label`` and the allowed values otherwise. base: the folder relative file
+    names are looked up in first (the scenario file's)."""
+    if p.check == "bool":
         if isinstance(value, str) and value.strip().lower() in ("true", "false"):
             return value.strip().lower() == "true"
         if not isinstance(value, bool):
             raise ValueError(f"{label} must be true or false, got {value!r}")
         return value
-    if p.kind == "choice":
+    if p.check == "choice":
         if value not in p.choices:
             raise ValueError(f"{label} must be one of {', '.join(map(repr, p.choices))}, got {value!r}")
         return value
-    if p.kind == "file":
+    if p.check == "file":
         return _existing_file(label, value, base)
-    if p.kind == "text":
+    if p.check == "text":
         if not isinstance(value, str):
             raise ValueError(f"{label} must be a string, got {value!r}")
         return value
-    x = to_si(value, p.unit, label)
-    if p.kind == "int":
+    x = to_si(value, p.unit or "1", label)
+    if p.check == "int":
         if x != int(x):
             raise ValueError(f"{label} must be a whole number, got {value!r}")
         x = int(x)
     lo_open, hi_open = p.open in ("lo", "both"), p.open in ("hi", "both")
     if x < p.lo or x > p.hi or (lo_open and x == p.lo) or (hi_open and x == p.hi):
-        unit = "" if p.unit == "1" or p.kind != "real" else f" {p.unit}"
+        unit = "" if p.unit == "1" or p.check != "real" else f" {p.unit}"
         raise ValueError(f"{label} must be {range_text(p)}, got {_num(x)}{unit}")
     return x
 
@@ -245,37 +220,35 @@ def _existing_file(label, value, base):
     return str(path.resolve())
 
 
-#: the parameters of a machine's arm joints and wheels, one per joint or wheel: component ->
-#: (what the index counts, the Machine property that counts them); their range of indices is
-#: the scenario's machine's (:func:`check_scenario`)
+#: the parameters of a machine's arm joints and wheels, one per joint or wheel (``name[k]``):
+#: component -> (what the index counts, the Machine property that counts them); their range of
+#: indices is the scenario's machine's (:func:`check_scenario`)
 INDEXED = {"plant": ("arm joint", "n_arm"), "drivetrain": ("wheel", "n_wheels")}
-_ARM_ANGLE = re.compile(r"initial\.arm\[(\d+)\]\.angle")
-_PER_WHEEL = re.compile(r"(.+)\[(\d+)\]")
+_INDEX = re.compile(r"(.+)\[(\d+)\](.*)")
 
 
-def _indexed(component: str, variable: str):
-    """(index, Param) if ``variable`` is a per-joint plant parameter (``initial.arm[j].angle``)
-    or a per-wheel parameter of a registered drivetrain model (``initial_torque[k]``), else None."""
-    if component == "plant" and (m := _ARM_ANGLE.fullmatch(variable)):
-        index, param = int(m.group(1)), Param(unit="rad")
-    elif component == "drivetrain" and (m := _PER_WHEEL.fullmatch(variable)) and \
-            (p := _drivetrain.per_wheel_parameters().get(m.group(1))):
-        index, param = int(m.group(2)), Param(unit=p.unit, lo=p.lo, hi=p.hi, open=p.open)
-    else:
+def _indexed(component: str, variable: str, machine=None):
+    """(index, Port) if ``variable`` is a per-joint plant parameter (``initial.arm[j].angle``) or
+    a per-wheel drivetrain parameter (``initial_torque[k]``): the parameter of index 1 with its
+    name (:func:`parameters` of ``machine``), for any index >= 1; else None."""
+    m = _INDEX.fullmatch(variable) if component in INDEXED else None
+    if m is None or int(m.group(2)) < 1:
         return None
-    return (index, param) if index >= 1 else None
+    first = parameters(machine)[component].get(f"{m.group(1)}[1]{m.group(3)}")
+    return None if first is None else (int(m.group(2)), first)
 
 
-def parameter(component: str, variable: str) -> Param:
-    """The Param of ``component.variable``; ValueError naming the allowed names otherwise. A
-    per-joint or per-wheel parameter (:data:`INDEXED`) is accepted for any index here and
-    checked against the machine's joints and wheels by :func:`check_scenario`."""
-    if component not in PARAMETERS and not joint_pid(component):
+def parameter(component: str, variable: str, machine=None) -> Port:
+    """The declared port of ``component.variable`` on ``machine`` (None: the default;
+    :func:`parameters`); ValueError naming the allowed names otherwise. A per-joint or per-wheel
+    parameter (:data:`INDEXED`) is accepted for any index here and checked against the machine's
+    joints and wheels by :func:`check_scenario`."""
+    if component not in COMPONENTS and not joint_pid(component):
         raise ValueError(f"unknown component {component!r} (one of {', '.join(COMPONENTS)}, "
                          "or pid2, pid3 ... for the PIDs of further arm joints)")
-    table = PARAMETERS["pid" if joint_pid(component) else component]
-    if variable not in table and _indexed(component, variable):
-        return _indexed(component, variable)[1]
+    table = parameters(machine)["pid" if joint_pid(component) else component]
+    if variable not in table and (found := _indexed(component, variable, machine)):
+        return found[1]
     if variable not in table:
         close = difflib.get_close_matches(variable, table, n=3)
         hint = f" (did you mean {' or '.join(close)}?)" if close else ""
@@ -296,7 +269,8 @@ def set_value(scenario, name: str, value, where: str):
             if not dot:
                 raise ValueError(f"unknown setting {name!r}: expected component.variable with component one of "
                                  f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SETTINGS)}")
-            component_values(scenario, component)[variable] = check_value(name, value, parameter(component, variable))
+            component_values(scenario, component)[variable] = check_value(
+                name, value, parameter(component, variable, scenario.machine))
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
     scenario.where[name] = where
@@ -385,7 +359,7 @@ class Scenario:
     joint_pids: dict = dataclasses.field(default_factory=dict)
 
     def inputs_at(self, t: float) -> dict:
-        """System input values (harness.cosim.system.SSMM_INPUTS names) at time t."""
+        """System input values (the names of ``Machine.system_inputs``) at time t."""
         return {name: float(values[0]) for name, values in self.inputs_on(np.array([t])).items()}
 
     def inputs_on(self, times) -> dict:
@@ -428,7 +402,7 @@ def check_scenario(scenario) -> None:
         for key, value in component_values(s, component).items():
             name = f"{component}.{key}"
             try:
-                check_value(name, value, parameter(component, key))
+                check_value(name, value, parameter(component, key, s.machine))
             except ValueError as exc:
                 require(False, (name,), str(exc))
     machine = _machine(s, require)
@@ -486,7 +460,7 @@ def _check_indices(s, machine, require) -> None:
     for component, (what, count) in INDEXED.items():
         n = getattr(machine, count)
         for key in getattr(s, component):
-            index = (_indexed(component, key) or (0,))[0]
+            index = (_indexed(component, key, s.machine) or (0,))[0]
             require(index <= n, (f"{component}.{key}",),
                     f"{component}.{key}: the machine {machine.name} has {n} {what}{'s' * (n != 1)} (1 to {n}), "
                     f"got {what} {index}")
@@ -555,7 +529,7 @@ class _Reader:
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 self.fail(table, key, f"unknown key {key!r} in {where}{hint} (allowed: {', '.join(sorted(allowed))})")
 
-    def checked(self, table, key, value, p: Param, label=None):
+    def checked(self, table, key, value, p: Port, label=None):
         """``value`` through :func:`check_value`, errors at the key's line."""
         try:
             return check_value(label or (f"{table}.{key}" if table else key), value, p, self.path.parent)
@@ -692,7 +666,7 @@ def load_scenario(path, machine=None) -> Scenario:
         sections[table] = {}
         for key, value in _flatten(params).items():
             try:
-                p = parameter(table, key)
+                p = parameter(table, key, machine)
             except ValueError as exc:
                 r.fail(table, key, str(exc))
             sections[table][key] = r.checked(table, key, value, p)
