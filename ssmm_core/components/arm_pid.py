@@ -48,9 +48,10 @@ from numba import njit
 from .ports import NONNEG, POSITIVE, Port, parameter, tables
 from ..engine.checks import finite as _finite, finite_all, nonneg as _nonneg, positive as _positive
 
-#: the defaults of the ``[arm_pid]`` keys a machine file leaves out (the dead time: see the
-#: module docstring; the Cat 262C's torque limit; no friction term)
-FILE_DEFAULTS = {"dead_time": 2.0, "torque_limit": 50_000.0, "friction": 0.0}
+#: the ``[arm_pid]`` keys of a machine file (each a number, or a list of one per joint) and
+#: their defaults when the file leaves them out (the dead time: see the module docstring; the
+#: Cat 262C's torque limit; no friction term; g: None, the file's gravity)
+FILE_DEFAULTS = {"dead_time": 2.0, "torque_limit": 50_000.0, "friction": 0.0, "g": None}
 #: numba options of the kernels: those of ``kernels.JIT`` (a test checks they agree), not
 #: imported from there because the PID FMU does not need the dynamics kernels' import
 JIT = dict(cache=True, error_model="numpy")
@@ -267,12 +268,13 @@ def ports(machine, joint: int = 1) -> list:
     arm, cfg = params["arm"], params.get("arm_pid", {})
     j = joint - 1
 
-    def pick(key, default):
-        value = cfg.get(key, default)
+    def pick(key):
+        default = FILE_DEFAULTS[key]
+        value = cfg.get(key, float(np.linalg.norm(params["gravity"])) if key == "g" else default)
         return float(value[j] if isinstance(value, list) else value)
 
     arm_length, arm_mass = float(sum(arm["lengths"][j:])), float(sum(arm["masses"][j:]))
-    dead_time, g = pick("dead_time", FILE_DEFAULTS["dead_time"]), pick("g", float(np.linalg.norm(params["gravity"])))
+    dead_time, g = pick("dead_time"), pick("g")
     kp, kd, ki = pid_gains(arm_length, arm_mass, 0.0, dead_time, g)
     return [
         *INPUTS,
@@ -291,9 +293,9 @@ def ports(machine, joint: int = 1) -> list:
         parameter("Kd", "N.m.s/rad", "Derivative gain, used only when use_thesis_gains is false", kd, **NONNEG),
         parameter("Ki", "N.m/(rad.s)", "Integral gain, used only when use_thesis_gains is false", ki, **NONNEG),
         parameter("friction", "N.m.s/rad", "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)",
-                  pick("friction", FILE_DEFAULTS["friction"]), **NONNEG),
+                  pick("friction"), **NONNEG),
         parameter("torque_limit", "N.m", "Symmetric limit of the output torque",
-                  pick("torque_limit", FILE_DEFAULTS["torque_limit"]), **POSITIVE),
+                  pick("torque_limit"), **POSITIVE),
         parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset)", 0.0),
     ]
 

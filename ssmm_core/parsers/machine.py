@@ -327,8 +327,8 @@ def validate(params: dict, path="<machine>", text="") -> tuple:
     return tuple(sides), tuple(axles)
 
 
-#: the keys an ``[arm_pid]`` table may set (each a number or one per joint)
-_PID_FILE_KEYS = ("dead_time", "torque_limit", "friction", "g")
+#: the keys an ``[arm_pid]`` table may set (each a number or one per joint; declared with the PID)
+_PID_FILE_KEYS = tuple(arm_pid.FILE_DEFAULTS)
 
 
 # What each table of a machine file may hold: key -> kind (:data:`_KINDS`); "any" for the keys
