@@ -290,7 +290,8 @@ def test_good_values_with_units_are_accepted(tmp_path):
 
 def test_parameter_table_matches_the_fmus(fmu_dir):
     """Change-detector against the FMUs: every parameter of each model description is in
-    harness.scenarios.PARAMETERS with the same unit and type, and nothing else is."""
+    harness.scenarios.PARAMETERS (the components' declared ports) with the same unit and FMI type,
+    checked as that type, and nothing else is."""
     from fmpy import read_model_description
 
     from harness.cosim.system import FMU_FILES
@@ -302,6 +303,6 @@ def test_parameter_table_matches_the_fmus(fmu_dir):
         table = scenario.PARAMETERS[component]
         assert set(params) == set(table), component
         for name, v in params.items():
-            assert table[name].kind in kinds[v.type], (component, name)
+            assert table[name].kind == v.type and table[name].check in kinds[v.type], (component, name)
             if v.type == "Real":
                 assert (v.unit or "1") == table[name].unit, (component, name, v.unit)

@@ -111,7 +111,7 @@ def test_simulate_pid_alone(fmus):
     # e = 0.1 held: tau(t) = Kp e + Ki e t (the integral of the held error is exact)
     np.testing.assert_allclose(res["torque"], KP * 0.1 + KI * 0.1 * res["time"], rtol=1e-9)
     # loaded, with the derivative term: tau = Kp e - Kd rate + Ki e t
-    kp, kd, ki = arm_pid.pid_gains(3.3, 1034.0, 400.0, 0.5)
+    kp, kd, ki = arm_pid.pid_gains(3.3, 1034.0, 400.0, 0.5, 9.81)
     signals = np.array([(0.0, 0.0, -0.05, 0.2), (2.0, 0.0, -0.05, 0.2)], dtype=[(n, float) for n in names])
     res = simulate_fmu(str(fmus["pid"]["path"]), start_time=0.0, stop_time=0.5, output_interval=0.05,
                        input=signals, output=["torque"],
