@@ -176,7 +176,7 @@ def cmd_validate(args):
 
     out = Path(args.out)
     _ensure_fmus(Path(args.fmus), args.rebuild)
-    configurations = args.configuration or list(validation.experiment.CONFIGURATIONS)
+    configurations = args.configuration or list(validation.experiment.configurations())
     print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
 
 

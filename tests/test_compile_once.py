@@ -76,8 +76,8 @@ def _check(events, user_file=None):
         assert ("host", user_file.name) in parses
         cat = {k: n for k, n in parses.items() if k[1].startswith("cat262c") and k[0] != "host"}
         assert not cat, f"an FMU of {user_file.name} parsed the Cat 262C's file: {cat}"
-        cat_models = {k: n for k, n in builds.items() if k[1] == "Cat 262C"}
-        assert not cat_models, f"a run of {user_file.name} built the Cat 262C's Model: {cat_models}"
+        cat_models = {k: n for k, n in builds.items() if k[1] == "Cat 262C" and k[0] != "host"}
+        assert not cat_models, f"an FMU of {user_file.name} built the Cat 262C's Model: {cat_models}"
     return parses, builds
 
 
@@ -92,13 +92,18 @@ def test_a_cat_run_compiles_the_machine_once(tmp_path, fmu_dir):
 
 def test_a_users_machine_run_compiles_its_file_once(tmp_path):
     """A machine file of the user's own (the Cat's with another base mass, its own name): parsed
-    once per copy; no FMU reads the Cat 262C's file and no copy builds its Model (the host may read
-    the Cat's file once, to tell whether the run's machine is the thesis's)."""
+    once per copy; no FMU reads the Cat 262C's file or builds its Model (the host may load the
+    Cat once, to tell whether the run's machine is the thesis's: the report's thesis rows)."""
     text = (machines.DATA / "cat262c.toml").read_text(encoding="utf-8")
     text = text.replace('name = "Cat 262C"', 'name = "My loader"', 1)
     assert 'name = "My loader"' in text
     mine = tmp_path / "my_loader.toml"
     mine.write_text(_scaled_base_mass(text, 1.1), encoding="utf-8")
+    # the FMUs first, in their own process: a build imports each FMU's staged copy of the code
+    # and drops it when done, so a run that builds its FMUs parses the file once more, there
+    build = subprocess.run([sys.executable, "-m", "harness.cli", "build", "--machine", str(mine), "--out",
+                            str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path, timeout=1500)
+    assert build.returncode == 0, build.stderr[-3000:]
     events = _counted_run(tmp_path, "run", "straight", "--no-plots", "--machine", str(mine),
                           "--out", str(tmp_path / "mine"), "--fmus", str(tmp_path / "fmus"))
     _check(events, user_file=mine)

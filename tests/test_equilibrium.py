@@ -163,7 +163,7 @@ def test_start_modes_and_the_thesis_script_drop():
     assert start is not None and start.found and y[6] == pytest.approx(start.pose["z"])
     y, start = plant.initial_conditions(plant.PlantParameters(start="given"), MODEL, machines.load("cat262c"))
     assert start is None and y[6] == 0.95
-    assert experiment.CONFIGURATIONS["thesis-script"]["plant"]["start"] == "given"
+    assert experiment.configurations()["thesis-script"]["plant"]["start"] == "given"
     with pytest.raises(ValueError, match="start must be one of"):
         plant.start_mode(plant.PlantParameters(start="dropped"), machines.load("cat262c"))
 

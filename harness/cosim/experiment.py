@@ -45,10 +45,6 @@ def configurations(machine=None) -> dict:
     return {"default": {}, **machines.load(machine).params.get("configurations", {})}
 
 
-#: named configurations of the default machine (:func:`configurations`)
-CONFIGURATIONS = configurations()
-
-
 def with_configuration(scenario: Scenario, name: str, machine=None) -> Scenario:
     """A copy of the scenario under a named configuration of ``machine``: its overrides fill
     the component tables where the scenario sets nothing (the scenario's own values win);

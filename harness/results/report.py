@@ -388,11 +388,6 @@ def _run_model(run):
 
 
 def _weight_facts(run):
-    from ssmm_core.engine import equilibrium
-    from ssmm_core.engine.contact import contact_forces
-    from ssmm_core.engine.dynamics import Data
-    from harness.results.animate import run_terrain
-
     section, mach = _section(run), plots.machine_of(run)
     win = plots.rest_window(run)
     sel = plots.in_window(run, win)
@@ -401,24 +396,46 @@ def _weight_facts(run):
                   float(np.mean(run[P + "contact.total_normal_force"][sel])), "N",
                   f"m = {mach['total_mass']:.2f} kg (with {run['load_mass']:g} kg load), g = {mach['g']:g} m/s²; "
                   f"simulated: {at_rest}")]
+    loads, how = _static_wheel_loads(run)
+    for k in mach["wheels"]:
+        column = P + f"wheel[{k}].normal_force"
+        rows.append(_fact(section, f"static wheel load, wheel {k} ({mach['wheel_names'][k - 1]})",
+                          None if loads is None else float(loads[k - 1]),
+                          float(np.mean(run[column][sel])) if column in run else None, "N",
+                          f"{how}; simulated: {at_rest}"))
+    return rows
+
+
+def _static_wheel_loads(run):
+    """``(loads, how)``: each wheel's static load (N; None without an equilibrium) and where it
+    comes from: the run's start as run.json records it (the equilibrium solved once, before the
+    run), else (a run recorded before the start carried its wheel loads) solved here on the run's
+    terrain with the arm at its mean angles at rest."""
+    from ssmm_core.engine import equilibrium
+    from ssmm_core.engine.contact import contact_forces
+    from ssmm_core.engine.dynamics import Data
+    from harness.results.animate import run_terrain
+
+    start = run["meta"].get("initial_state", {})
+    if start.get("equilibrium") and start.get("wheel_loads"):
+        return start["wheel_loads"], ("the run's start: its static equilibrium on the run's terrain "
+                                      "(ssmm_core.engine.equilibrium.solve: the compliant tyres share the load)")
+    if start.get("start") == "equilibrium" and start.get("equilibrium") is False:
+        return None, f"no static equilibrium: {start.get('message', '')}"
     model, terrain = _run_model(run), run_terrain(run)
     plant = _run_values(run, "plant")
     angles, _ = plots.run_rest_arm(run)
     eq = equilibrium.solve(model, terrain, (float(plant.get("initial.position.x", 0.0)),
                                             float(plant.get("initial.position.y", 0.0))),
                            float(plant.get("initial.yaw", 0.0)), angles)
-    nj, nc = model.n_joints, model.n_contact_points
+    if not eq.found:
+        return None, f"no static equilibrium: {eq.message}"
+    nj = model.n_joints
     y = eq.y
     contacts, _, _ = contact_forces(model, Data(model), y[:13], y[13:13 + nj], np.zeros(nj), y[13 + 2 * nj:], terrain)
-    how = ("static equilibrium on the run's terrain (ssmm_core.engine.equilibrium.solve: the compliant tyres share "
-           "the load), arm at its mean angles at rest" if eq.found else f"no static equilibrium: {eq.message}")
-    for k in mach["wheels"]:
-        column = P + f"wheel[{k}].normal_force"
-        rows.append(_fact(section, f"static wheel load, wheel {k} ({mach['wheel_names'][k - 1]})",
-                          float(contacts.set_normal_force(f"wheel[{k}]")) if eq.found else None,
-                          float(np.mean(run[column][sel])) if column in run else None, "N",
-                          f"{how}; simulated: {at_rest}"))
-    return rows
+    loads = [float(contacts.set_normal_force(f"wheel[{k}]")) for k in range(1, len(model.wheel_bodies) + 1)]
+    return loads, ("static equilibrium on the run's terrain (ssmm_core.engine.equilibrium.solve: the compliant "
+                   "tyres share the load), arm at its mean angles at rest")
 
 
 def _limit_facts(run):

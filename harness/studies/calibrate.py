@@ -16,7 +16,7 @@ from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
 
 from harness.cosim import core_run
 from harness.results import report
-from harness.cosim.experiment import CONFIGURATIONS, with_configuration
+from harness.cosim.experiment import configurations, with_configuration
 from harness.scenarios import load_scenario
 
 #: setting key -> (scenario table, FMU parameter name)
@@ -77,7 +77,7 @@ def main(argv=None):
                         f'{", ".join(KEYS)} (e.g. "mu=1.0,Kt=6e4,Dt=1.5e4"; "" for the file as it is)')
     p.add_argument("--integrator", default=DEFAULT_INTEGRATOR, choices=tuple(Simulator.INTEGRATORS),
                    help=f"plant integrator (default {DEFAULT_INTEGRATOR}, as the FMU)")
-    p.add_argument("--configuration", default="default", choices=tuple(CONFIGURATIONS),
+    p.add_argument("--configuration", default="default", choices=tuple(configurations()),
                    help="named configuration of the parameter file the settings apply over")
     args = p.parse_args(argv)
     try:

@@ -24,13 +24,14 @@ def left_turn(scenario):
 
 
 def run_validation(out_dir, fmu_dir=experiment.DEFAULT_FMU_DIR, progress=True,
-                   configurations=tuple(experiment.CONFIGURATIONS)) -> Path:
+                   configurations=None) -> Path:
     """Run every validation experiment into ``out_dir/<run>`` (the default configuration) and
-    ``out_dir/<configuration>/<run>`` (each other named configuration), and write
-    ``out_dir/report.html`` with the configurations side by side. The straight run also records
-    per-contact-point forces with ssmm_core (fig. 4.8: the FMU outputs wheel sums only)."""
+    ``out_dir/<configuration>/<run>`` (each other named configuration; None: every one of the Cat
+    262C's file), and write ``out_dir/report.html`` with the configurations side by side. The
+    straight run also records per-contact-point forces with ssmm_core (fig. 4.8: the FMU outputs
+    wheel sums only)."""
     out_dir = Path(out_dir)
-    for config in configurations:
+    for config in (tuple(experiment.configurations()) if configurations is None else configurations):
         set_dir = out_dir if config == "default" else out_dir / config
         for run, (name, n_cp) in VALIDATION_RUNS.items():
             scenario = experiment.with_configuration(load_scenario(name), config)

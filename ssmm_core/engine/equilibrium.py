@@ -54,7 +54,8 @@ class Equilibrium:
     whether it is a static equilibrium on the wheels; ``message``: what it is (for the run's
     log and run.json); ``wheel_torques`` (N m, one per wheel) and ``arm_torques`` (N m, one per
     arm joint): the joint torques that hold it; ``residual``: the largest base force (N) or
-    moment (N m) imbalance left; ``normal_force``: total contact normal force (N); ``pose``:
+    moment (N m) imbalance left; ``normal_force``: total contact normal force (N);
+    ``wheel_loads``: each wheel's normal force (N; zeros where there is no equilibrium); ``pose``:
     {"z" (m), "roll", "pitch", "yaw" (rad)}."""
 
     y: np.ndarray
@@ -65,6 +66,7 @@ class Equilibrium:
     residual: float
     normal_force: float
     pose: dict
+    wheel_loads: np.ndarray = None
 
     def summary(self) -> dict:
         """JSON-ready description (run.json's ``initial_state``)."""
@@ -73,6 +75,7 @@ class Equilibrium:
                 "pitch_deg": math.degrees(self.pose["pitch"]), "yaw_deg": math.degrees(self.pose["yaw"]),
                 "total_normal_force": self.normal_force, "residual": self.residual,
                 "wheel_holding_torques": self.wheel_torques.tolist(),
+                "wheel_loads": [] if self.wheel_loads is None else self.wheel_loads.tolist(),
                 "arm_holding_torques": self.arm_torques.tolist()}
 
 
@@ -312,7 +315,8 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     nw = len(model.wheel_bodies)
     return Equilibrium(y=y, found=found, message=message, wheel_torques=np.asarray(tau[:nw], float),
                        arm_torques=np.asarray(tau[nw:], float), residual=residual, normal_force=float(normal),
-                       pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)})
+                       pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
+                       wheel_loads=np.asarray(loads if found else np.zeros(nw), float))
 
 
 def _depth_factor(model: Model, depth: float) -> float:
