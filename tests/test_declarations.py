@@ -37,7 +37,7 @@ EDITS = {
             '        parameter("test_gain", "N.m/rad", "A gain added by tests/test_declarations.py", 7.5, '
             "lo=0.0, hi=10.0),\n",
             "ssmm_arm_pid.py", "pid"),
-    "drivetrain": ("ssmm_core/components/drivetrain.py",
+    "drivetrain": ("ssmm_core/components/drivetrain/hydrostatic.py",
                    '        "top_speed": Parameter("m/s", "Hydrostatic: ground speed at accelerator 1',
                    '        "test_gain": Parameter("N.m/rad", "A gain added by tests/test_declarations.py", '
                    "lo=0.0, hi=10.0, fallback=7.5),\n",

@@ -50,7 +50,7 @@ def test_model_description_complete(fmus):
         with zipfile.ZipFile(fmus[key]["path"]) as zf:
             names = set(zf.namelist())
             assert "documentation/index.html" in names
-            assert "resources/ssmm_core/components/drivetrain.py" in names
+            assert "resources/ssmm_core/components/drivetrain/hydrostatic.py" in names
             assert "resources/ssmm_core/components/arm_pid.py" in names
             assert not any(n.endswith(".pyc") for n in names)  # compiled code: numba's, shipped by the build
             assert all(n.startswith("resources/ssmm_compiled/") for n in names if n.endswith((".nbi", ".nbc")))

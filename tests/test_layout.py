@@ -94,6 +94,28 @@ def test_imports_point_down_the_layers(path):
     assert not upward, f"{own} (layer {LAYERS[own]}) imports from its own layer or above: {upward}"
 
 
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(REPO)))
+def test_every_import_of_our_packages_resolves(path):
+    """Every module this file imports from ssmm_core, fmu_src or harness exists (a relative
+    import inside a function is only run when the function is: a moved module breaks it
+    silently)."""
+    missing = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            package = _module_name(path).split(".")
+            if path.name != "__init__.py":
+                package = package[:-1]
+            base = package[:len(package) - node.level + 1] if node.level else []
+            module = ".".join([*base, *(node.module.split(".") if node.module else [])])
+        elif isinstance(node, ast.Import):
+            module = node.names[0].name
+        else:
+            continue
+        if module.split(".")[0] in ("ssmm_core", "fmu_src", "harness") and not _is_module(module):
+            missing.append(f"line {node.lineno}: {module}")
+    assert not missing, f"imports of modules that do not exist: {missing}"
+
+
 def test_the_check_sees_an_upward_import():
     """The check itself: a co-simulation module importing a study, relatively or not, is upward."""
     probe = REPO / "harness" / "cosim" / "probe.py"
