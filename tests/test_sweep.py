@@ -285,8 +285,16 @@ def test_ctrl_c_ends_a_sweep_without_dask_tracebacks(fmu_dir, tmp_path):
     import subprocess
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "sweep", "straight", "--set",
-                             "plant.contact.mu=0.5,0.6,0.7,0.8", "--duration", "300", "--out", str(tmp_path / "out"),
+    # points long enough (6000 s at rest, 30 s or more of wall time each) that the second pair is
+    # running 8 s after the first pair wrote sweep.csv, however fast the machine; few records
+    from harness.scenarios import SCENARIO_DIR
+    text = (SCENARIO_DIR / "straight.toml").read_text(encoding="utf-8").replace(
+        'duration = "8 s"', 'duration = "6000 s"\nrecord_interval = "1 s"', 1)
+    assert 'duration = "6000 s"' in text
+    long = tmp_path / "long_straight.toml"
+    long.write_text(text, encoding="utf-8")
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "sweep", str(long), "--set",
+                             "plant.contact.mu=0.5,0.6,0.7,0.8", "--out", str(tmp_path / "out"),
                              "--fmus", str(fmu_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.time() + 300
