@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..components import arm_pid, drivetrain, plant, ports as _ports
-from ..engine import contact_laws, inertia
+from ..engine import contact_laws, inertia, spatial
 from ..engine.model import CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, Model, contact_from_table, from_parameters
 from ..engine.simulator import DEFAULT_INTEGRATOR, StateLayout
 
@@ -163,12 +163,77 @@ class _Compiled:
 def _compile(path: str, text: str, params: dict) -> _Compiled:
     sides, axles = validate(params, path, text)
     compiled = _Compiled(params, sides, axles)
+    where = _Where(path, text)
     try:
-        _build_model(compiled, _options(params))
+        model = _build_model(compiled, _options(params))
     except (ValueError, KeyError, TypeError, IndexError) as exc:
-        where = _Where(path, text)
         raise MachineError(f"{path}:{where.line('wheels')}: the machine cannot be built: {exc}") from None
+    check_physics(params, model, where)
     return compiled
+
+
+#: the largest static sinkage of one rim point carrying a wheel's share of the weight, as a
+#: fraction of the wheel radius (the shipped machines: 8 to 10 %)
+MAX_SINKAGE = 0.25
+#: how far the lowest wheel of a given start ([initial] start = "given") may be from the ground
+#: z = 0: below it, by MAX_SINKAGE of the radius; above it, by one radius (the drop it lands from)
+MAX_DROP = 1.0
+
+
+def check_physics(params: dict, model: Model, where) -> None:
+    """MachineError (``file:line``, one line) for a machine that parses but cannot stand: gravity
+    not pointing down; a wheel above the base's centre of mass; tyres so soft (or wheels so
+    heavy) that one rim point carrying a wheel's share of the weight sinks more than
+    :data:`MAX_SINKAGE` of the radius; an arm joint whose static holding torque exceeds its PID's
+    torque limit; a given start whose lowest wheel is far from the ground (in this order: the first
+    found is said)."""
+    g = np.asarray(params["gravity"], dtype=float)
+    norm = float(np.linalg.norm(g))
+    if not norm > 0.0 or not g[2] < -norm / math.sqrt(2.0):
+        raise where.error(None, "gravity", f"must point down (z negative, within 45 deg of -z; a slope is the "
+                          f"terrain's, not gravity's) and be non-zero, got {params['gravity']!r}")
+    base_com_z = float(params["base"]["com"][2])
+    for k, (name, pos) in enumerate(zip(params["wheels"]["names"], params["wheels"]["positions"]), 1):
+        if not float(pos[2]) < base_com_z:
+            raise where.error("wheels", "positions", f"wheel {k} ({name}) is at z = {pos[2]:g} m, not below the "
+                              f"base's centre of mass (z = {base_com_z:g} m in F1): the machine would stand on its head")
+    _check_holding_torques(params, model, where)
+    radius, n_wheels = model.wheel_radius, len(model.wheel_bodies)
+    weight = model.total_mass * norm
+    law = contact_laws.law(model.contact.law)
+    sink = law.sinkage(weight / n_wheels, model.contact.K)
+    if not sink <= MAX_SINKAGE * radius:
+        section = "contact" if not law.table else f"contact.{law.table}"
+        raise where.error(section, "K", f"one rim point carrying a wheel's share of the weight "
+                          f"({weight / n_wheels:.4g} N of the machine's {model.total_mass:.4g} kg) sinks {sink:.3g} m "
+                          f"under K = {model.contact.K:g} ({law.name}), more than {MAX_SINKAGE:g} of the wheel radius "
+                          f"{radius:g} m: stiffer ground, or lighter wheels and body")
+    if params["initial"].get("start") == "given":
+        x0 = model.x0
+        E = spatial.rq(x0[:4])
+        heights = [float(x0[6] + (E.T @ np.asarray(pos, float))[2]) - radius for pos in params["wheels"]["positions"]]
+        low = min(heights)
+        if not -MAX_SINKAGE * radius <= low <= MAX_DROP * radius:
+            raise where.error("initial", "base_position", f"the given start puts the lowest wheel's rim at z = "
+                              f"{low:.4g} m; it must be within {-MAX_SINKAGE * radius:.3g} .. {MAX_DROP * radius:.3g} m "
+                              "of the ground z = 0 (the wheels touch it at rest)")
+
+
+def _check_holding_torques(params: dict, model: Model, where) -> None:
+    """Each arm joint's static holding torque at its initial angle (RNEA at rest on level ground)
+    within its PID's torque limit (``[arm_pid] torque_limit``, else the PID's default)."""
+    from ..engine import reference
+
+    n = model.n_joints
+    _, tau = reference.inverse_dynamics(model, model.x0, model.q0, np.zeros(n), np.zeros(6), np.zeros(n))
+    given = "torque_limit" in params.get("arm_pid", {})
+    limit = params["arm_pid"]["torque_limit"] if given else arm_pid.FILE_DEFAULTS["torque_limit"]
+    blame = ("arm_pid", "torque_limit") if given else ("arm", "masses")  # the line to point at
+    for j, b in enumerate(model.arm_bodies):
+        lim = float(limit[j] if isinstance(limit, list) else limit)
+        if abs(tau[b - 1]) > lim:
+            raise where.error(*blame, f"arm joint {j + 1} needs {abs(tau[b - 1]):.4g} N.m to hold its initial "
+                              f"angle at rest, more than its PID's torque limit {lim:.4g} N.m: the arm would fall")
 
 
 def _options(params: dict, n_contact_points=None, load_mass=0.0, contact=None, wheel_friction=None,
