@@ -134,3 +134,25 @@ def test_ssmm_run_refuses_it_before_building_anything(tmp_path, name):
     lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and f"{path}:{line}:" in lines[0], run.stderr
     assert not (tmp_path / "fmus").exists()  # refused before the FMU build
+
+
+@pytest.mark.parametrize("mass, expected", [("1e308 kg", "the machine cannot be built with it: inertia must be finite"),
+                                            ("20000 kg", "arm joint 1 needs")])
+def test_a_load_the_machine_cannot_carry_is_refused_at_its_line(tmp_path, mass, expected):
+    """A scenario's load is checked like the machine (with the load at the arm tip): one line at
+    the scenario's [load] mass, no array dump, exit 2, nothing built. 20 t on the Cat's 3.3 m arm:
+    about m g l cos(15 deg) = 640 kN.m, beyond its PID's 50 kN.m."""
+    from harness.scenarios import SCENARIO_DIR
+
+    text = (SCENARIO_DIR / "straight.toml").read_text(encoding="utf-8")
+    assert 'mass = "0 kg"' in text
+    text = text.replace('mass = "0 kg"', f'mass = "{mass}"')
+    line = next(i for i, ln in enumerate(text.splitlines(), 1) if ln.startswith("mass = "))
+    path = tmp_path / "loaded.toml"
+    path.write_text(text, encoding="utf-8")
+    run = subprocess.run([sys.executable, "-m", "harness.cli", "run", str(path), "--out", str(tmp_path / "out"),
+                          "--fmus", str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode == 2, run.stderr[-2000:]
+    lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {path}:{line}: ") and expected in lines[0], run.stderr
+    assert not (tmp_path / "fmus").exists()

@@ -126,11 +126,20 @@ def _machine(s, require) -> dict:
 
     try:
         m = _machines.load(s.plant.get("parameter_file") or s.machine)
-        load_mass = s.plant.get("load_mass", s.load_mass)
-        model = m.build(m.contact_points, load_mass)
     except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError) as exc:
         where = "plant.parameter_file" if s.plant.get("parameter_file") else "machine"
         require(False, ("plant.parameter_file",), f"{where}: not a usable machine file: {exc}")
+    load_mass = s.plant.get("load_mass", s.load_mass)
+    loaded = ("plant.load_mass", "load_mass")
+    try:
+        with np.errstate(all="ignore"):  # an absurd load overflows: said below, not as a warning
+            model = m.build(m.contact_points, load_mass)
+    except ValueError as exc:
+        require(False, loaded, f"load mass {_num(load_mass)} kg: the machine cannot be built with it: {exc}")
+    if load_mass:  # the unloaded machine was checked when its file was loaded
+        problem = _machines.physics_problem(m.params, model)
+        require(problem is None, loaded, f"load mass {_num(load_mass)} kg at the arm tip: "
+                f"{problem[2] if problem else ''}")
     g = float(np.linalg.norm(m.params.get("gravity", (0.0, 0.0, -9.81))))
     return {"machine": m, "weight": model.total_mass * g, "radius": model.wheel_radius, "model": model,
             "load_mass": load_mass,

@@ -131,7 +131,8 @@ class Model:
 def _check_finite(name, value):
     arr = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        what = repr(value) if arr.size <= 3 else f"{np.count_nonzero(~np.isfinite(arr))} of its {arr.size} values are not"
+        raise ValueError(f"{name} must be finite, got {what}")
 
 
 def _validate(m: Model):

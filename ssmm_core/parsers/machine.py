@@ -181,47 +181,58 @@ MAX_DROP = 1.0
 
 
 def check_physics(params: dict, model: Model, where) -> None:
-    """MachineError (``file:line``, one line) for a machine that parses but cannot stand: gravity
-    not pointing down; a wheel above the base's centre of mass; tyres so soft (or wheels so
-    heavy) that one rim point carrying a wheel's share of the weight sinks more than
-    :data:`MAX_SINKAGE` of the radius; an arm joint whose static holding torque exceeds its PID's
-    torque limit; a given start whose lowest wheel is far from the ground (in this order: the first
-    found is said)."""
+    """MachineError (``file:line``, one line) for a machine that parses but cannot stand
+    (:func:`physics_problem`)."""
+    problem = physics_problem(params, model)
+    if problem is not None:
+        raise where.error(*problem)
+
+
+def physics_problem(params: dict, model: Model):
+    """``(section, key, message)`` of the first reason a machine (its file's tables and a Model
+    of it, with a load or not) cannot stand, or None: gravity not pointing down; a wheel above
+    the base's centre of mass; an arm joint whose static holding torque exceeds its PID's torque
+    limit; tyres so soft (or a machine so heavy) that one rim point carrying a wheel's share of
+    the weight sinks more than :data:`MAX_SINKAGE` of the radius; a given start whose lowest
+    wheel is far from the ground."""
     g = np.asarray(params["gravity"], dtype=float)
     norm = float(np.linalg.norm(g))
     if not norm > 0.0 or not g[2] < -norm / math.sqrt(2.0):
-        raise where.error(None, "gravity", f"must point down (z negative, within 45 deg of -z; a slope is the "
-                          f"terrain's, not gravity's) and be non-zero, got {params['gravity']!r}")
+        return (None, "gravity", f"must point down (z negative, within 45 deg of -z; a slope is the terrain's, "
+                f"not gravity's) and be non-zero, got {params['gravity']!r}")
     base_com_z = float(params["base"]["com"][2])
     for k, (name, pos) in enumerate(zip(params["wheels"]["names"], params["wheels"]["positions"]), 1):
         if not float(pos[2]) < base_com_z:
-            raise where.error("wheels", "positions", f"wheel {k} ({name}) is at z = {pos[2]:g} m, not below the "
-                              f"base's centre of mass (z = {base_com_z:g} m in F1): the machine would stand on its head")
-    _check_holding_torques(params, model, where)
+            return ("wheels", "positions", f"wheel {k} ({name}) is at z = {pos[2]:g} m, not below the base's "
+                    f"centre of mass (z = {base_com_z:g} m in F1): the machine would stand on its head")
+    problem = _holding_torque_problem(params, model)
+    if problem is not None:
+        return problem
     radius, n_wheels = model.wheel_radius, len(model.wheel_bodies)
     weight = model.total_mass * norm
     law = contact_laws.law(model.contact.law)
     sink = law.sinkage(weight / n_wheels, model.contact.K)
     if not sink <= MAX_SINKAGE * radius:
-        section = "contact" if not law.table else f"contact.{law.table}"
-        raise where.error(section, "K", f"one rim point carrying a wheel's share of the weight "
-                          f"({weight / n_wheels:.4g} N of the machine's {model.total_mass:.4g} kg) sinks {sink:.3g} m "
-                          f"under K = {model.contact.K:g} ({law.name}), more than {MAX_SINKAGE:g} of the wheel radius "
-                          f"{radius:g} m: stiffer ground, or lighter wheels and body")
+        return ("contact" if not law.table else f"contact.{law.table}", "K",
+                f"one rim point carrying a wheel's share of the weight ({weight / n_wheels:.4g} N of the machine's "
+                f"{model.total_mass:.4g} kg) sinks {sink:.3g} m under K = {model.contact.K:g} ({law.name}), more "
+                f"than {MAX_SINKAGE:g} of the wheel radius {radius:g} m: stiffer ground, or lighter wheels and body")
     if params["initial"].get("start") == "given":
         x0 = model.x0
         E = spatial.rq(x0[:4])
         heights = [float(x0[6] + (E.T @ np.asarray(pos, float))[2]) - radius for pos in params["wheels"]["positions"]]
         low = min(heights)
         if not -MAX_SINKAGE * radius <= low <= MAX_DROP * radius:
-            raise where.error("initial", "base_position", f"the given start puts the lowest wheel's rim at z = "
-                              f"{low:.4g} m; it must be within {-MAX_SINKAGE * radius:.3g} .. {MAX_DROP * radius:.3g} m "
-                              "of the ground z = 0 (the wheels touch it at rest)")
+            return ("initial", "base_position", f"the given start puts the lowest wheel's rim at z = {low:.4g} m; "
+                    f"it must be within {-MAX_SINKAGE * radius:.3g} .. {MAX_DROP * radius:.3g} m of the ground "
+                    "z = 0 (the wheels touch it at rest)")
+    return None
 
 
-def _check_holding_torques(params: dict, model: Model, where) -> None:
-    """Each arm joint's static holding torque at its initial angle (RNEA at rest on level ground)
-    within its PID's torque limit (``[arm_pid] torque_limit``, else the PID's default)."""
+def _holding_torque_problem(params: dict, model: Model):
+    """Each arm joint's static holding torque at its initial angle (RNEA at rest on level ground,
+    the model's load included) within its PID's torque limit (``[arm_pid] torque_limit``, else
+    the PID's default)."""
     from ..engine import reference
 
     n = model.n_joints
@@ -232,8 +243,9 @@ def _check_holding_torques(params: dict, model: Model, where) -> None:
     for j, b in enumerate(model.arm_bodies):
         lim = float(limit[j] if isinstance(limit, list) else limit)
         if abs(tau[b - 1]) > lim:
-            raise where.error(*blame, f"arm joint {j + 1} needs {abs(tau[b - 1]):.4g} N.m to hold its initial "
-                              f"angle at rest, more than its PID's torque limit {lim:.4g} N.m: the arm would fall")
+            return (*blame, f"arm joint {j + 1} needs {abs(tau[b - 1]):.4g} N.m to hold its initial angle at rest, "
+                    f"more than its PID's torque limit {lim:.4g} N.m: the arm would fall")
+    return None
 
 
 def _options(params: dict, n_contact_points=None, load_mass=0.0, contact=None, wheel_friction=None,
