@@ -45,6 +45,8 @@ CASES = {
     # said at the PID's torque limit the file sets (the limit the torque is held against)
     "an arm of 1e7 kg": (("masses = [1034.0]", "masses = [1.0e7]"), r"\[arm_pid\] torque_limit: arm joint 1 needs"),
     "a given start 3 m up": (("start = ", 'start = "given"\nbase_position = [0.0, 0.0, 3.0]'), None),
+    "wheels above the base": (("    [1.0, -0.7375, -0.5],", "    [1.0, -0.7375, 0.6],"),
+                              r"\[wheels\] positions: wheel 1 \(front_right\) is at z = 0\.6 m, not below"),
 }
 
 
@@ -55,7 +57,8 @@ def _case(name):
         text, line = _edit_text(text, "base_position = ", "base_position = [0.0, 0.0, 3.0]")
         return text, line, r"\[initial\] base_position: the given start puts the lowest wheel's rim at z = 2\.05 m"
     text, line = _edit(old, new)
-    blamed = {"wheels of density 1e9": "K = ", "an arm of 1e7 kg": "torque_limit = "}.get(name)
+    blamed = {"wheels of density 1e9": "K = ", "an arm of 1e7 kg": "torque_limit = ",
+              "wheels above the base": "positions = "}.get(name)
     if blamed:  # the line the message names is another than the edited one
         line = next(i for i, ln in enumerate(text.splitlines(), 1) if ln.startswith(blamed))
     return text, line, pattern
