@@ -247,9 +247,9 @@ def test_bad_inertia_is_refused_with_file_and_line(husky, tmp_path, table, key, 
     """Change guard of the schema: a bad inertia key (not positive definite, against the
     triangle inequality, the wrong length, a tensor without its mass) is a MachineError naming
     the file, the key's line and the key."""
-    text, line = _with(husky.path.read_text(), table, key, value, delete)
+    text, line = _with(husky.path.read_text(encoding="utf-8"), table, key, value, delete)
     bad = tmp_path / "bad.toml"
-    bad.write_text(text)
+    bad.write_text(text, encoding="utf-8")
     with pytest.raises(machines.MachineError) as info:
         machines.load(bad)
     where = f"[{table}] density" if delete == "mass" else f"[{table}] {key}"  # no mass: density needed

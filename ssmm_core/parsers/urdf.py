@@ -112,7 +112,7 @@ def _expand(path, xacro_args, stub_missing, XacroDoc, packages, stubs, root_hold
             if stub_missing and absent and root and absent.group(1).startswith(str(root)):
                 stub = Path(absent.group(1))
                 stub.parent.mkdir(parents=True, exist_ok=True)
-                stub.write_text('<robot xmlns:xacro="http://www.ros.org/wiki/xacro"/>')
+                stub.write_text('<robot xmlns:xacro="http://www.ros.org/wiki/xacro"/>', encoding="utf-8")
                 continue
             raise UrdfError(f"{path.name}: xacro expansion failed: {message.splitlines()[0] if message else exc}") from None
     raise UrdfError(f"{path.name}: xacro expansion did not settle")
