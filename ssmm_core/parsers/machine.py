@@ -124,8 +124,8 @@ def from_dict(params: dict, path="<machine>") -> "Machine":
 @functools.lru_cache(maxsize=16)
 def _load(path: str, text: str) -> "Machine":
     """The Machine of a file's path and text: its compiled part (:func:`_compiled`) is shared by
-    every path with the same text, so a machine file is parsed and built once per process
-    however many FMUs or routes name it."""
+    every path with the same text, so a machine file is parsed and built once per process (per
+    copy of this code: each FMU runs its own) however many FMUs or routes name it."""
     return Machine(key=Path(path).stem, path=Path(path), text=text, compiled=_compiled(path, text))
 
 
@@ -261,10 +261,17 @@ def _options(params: dict, n_contact_points=None, load_mass=0.0, contact=None, w
             ("contact_layout", wheels.get("contact_layout", "mid-plane") if contact_layout is None else contact_layout))
 
 
+#: Models kept per machine (a sweep over loads or contact points builds one per point: the
+#: oldest is dropped past this, and built again if asked for)
+MODELS_KEPT = 32
+
+
 def _build_model(compiled: _Compiled, options: tuple) -> Model:
     model = compiled.models.get(options)
     if model is None:
         model = from_parameters(compiled.params, **dict(options))
+        if len(compiled.models) >= MODELS_KEPT:
+            compiled.models.pop(next(iter(compiled.models)))
         compiled.models[options] = model
     return model
 
