@@ -13,6 +13,8 @@
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm animate RUN_DIR             watch a run: a 3-D page (three.js), or --format mp4|gif
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
+    ssmm regress --references DIR    the same for a suite of your own (--update records it)
+    ssmm regress-fmu F.fmu --references DIR   one FMU (any vendor's) against its reference
     ssmm sweep straight --set plant.contact.mu=0.6,0.8    a parameter grid on Dask
     ssmm export-ssp straight         a self-contained SSP archive of a scenario (libcosim, Ecos)
     ssmm ecos-path                   the path of a runnable copy of the ecospy wheel's ecos executable
@@ -28,7 +30,7 @@ import sys
 from pathlib import Path
 
 from harness.cosim.experiment import DEFAULT_FMU_DIR
-from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value, unknown_name
+from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
 
 DEFAULT_RESULTS = Path("results")
 
@@ -203,19 +205,50 @@ def cmd_animate(args):
 
 
 def cmd_regress(args):
+    from harness.cosim.master import RunError
     from harness.studies import regress
 
-    known = regress.reference_names()
-    for name in args.names or ():
-        if name not in known:
-            raise ScenarioError(unknown_name("regression reference", name, known))
-    _ensure_fmus(Path(args.fmus), args.rebuild)
+    refs = Path(args.references) if args.references else regress.REFERENCE_DIR
+    suite = regress.load_suite(refs)
+    machine = _machine(argparse.Namespace(machine=args.machine or suite.machine))
+    sources = regress.scenario_sources(args.names, refs, recording=args.update)  # exit 2 before any build
+    fmu_dir = _fmu_dir(args, machine)
+    _ensure_fmus(fmu_dir, args.rebuild, machine)
+    try:
+        if args.update:
+            for path in regress.update_references(fmu_dir, args.names or list(sources), refs, machine):
+                print(path)
+            return
+        checks = regress.check_suite(fmu_dir, args.names or None, refs, machine)
+    except (RunError, OSError, ValueError) as exc:  # could not run: exit 2, not a failed check
+        raise ScenarioError(str(exc).splitlines()[0]) from None
+    _regress_outputs(args, checks, "regress")
+
+
+def _regress_outputs(args, checks, suite):
+    """--junit and --report of a regression check, then exit 1 if a signal left its band."""
+    from harness.results import regress_report
+
+    if args.junit:
+        print(regress_report.write_junit(checks, args.junit, suite))
+    if args.report:
+        print(regress_report.write_html(checks, args.report, f"ssmm {suite}: regression check"))
+    raise SystemExit(1 if any(not c.passed for c in checks) else 0)
+
+
+def cmd_regress_fmu(args):
+    from harness.studies import regress_fmu
+
+    values = regress_fmu.parse_set(args.set)
     if args.update:
-        for path in regress.update_references(Path(args.fmus)):
+        for path in regress_fmu.update(args.fmu, args.references, values, args.stop, args.step):
             print(path)
         return
-    failures = regress.check_all(Path(args.fmus), names=args.names or None)
-    raise SystemExit(1 if failures else 0)
+    checks = regress_fmu.check(args.fmu, args.references, values)
+    from harness.studies import regress
+
+    regress.print_checks(Path(args.fmu).stem, checks)
+    _regress_outputs(args, checks, "regress-fmu")
 
 
 def cmd_sweep(args):
@@ -423,15 +456,42 @@ def parser():
     a.add_argument("--out", metavar="FILE", help="output file (default: RUN_DIR/animation.<format>)")
     a.set_defaults(func=cmd_animate)
 
-    g = sub.add_parser("regress", help="compare fresh FMU runs with the reference results in tests/reference",
-                       description="Run the reference scenarios through the FMUs and compare their key signals "
-                       "with tests/reference (fmi-cross-check style); exit 1 if one differs. --update "
-                       "regenerates the references.")
-    g.add_argument("names", nargs="*", help="scenarios to check (default: all references)")
-    g.add_argument("--update", action="store_true", help="regenerate the reference results instead")
-    g.add_argument("--fmus", **fmus)
+    g = sub.add_parser("regress", help="compare fresh FMU runs with a reference suite (default: tests/reference)",
+                       description="Run each scenario of a reference suite (DIR/<scenario>/, fmi-cross-check "
+                       "layout; docs/regression.md) on the machine and check every recorded signal against a "
+                       "band around its reference. --update records the references instead. Exit 0: every "
+                       "signal within its band; 1: one left it; 2: could not run (bad input, a missing "
+                       "reference).")
+    g.add_argument("names", nargs="*", metavar="SCENARIO", help="scenarios: a reference's name, a shipped "
+                   "scenario or a scenario file (default: every reference of the suite)")
+    g.add_argument("--references", metavar="DIR", help="the reference suite (default: the project's own, "
+                   "tests/reference)")
+    g.add_argument("--update", action="store_true", help="record the references instead of checking them")
+    g.add_argument("--machine", **machine)
+    g.add_argument("--junit", metavar="FILE", help="write JUnit XML: a test case per scenario and signal")
+    g.add_argument("--report", metavar="DIR", help="write DIR/index.html: the band and the run of every signal "
+                   "that left its band, and a table of all signals")
+    g.add_argument("--fmus", **machine_fmus)
     g.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     g.set_defaults(func=cmd_regress)
+
+    gf = sub.add_parser("regress-fmu", help="check one FMU (FMI 2.0 co-simulation, any vendor's) against a reference",
+                        description="Run FMU in fmpy with DIR/<model>_in.csv and the time grid of "
+                        "DIR/<model>_ref.opt (<model>: the FMU file's name without .fmu) and check every signal "
+                        "of DIR/<model>_ref.csv against a band around it, as 'ssmm regress' does; --update "
+                        "records _ref.csv and _ref.opt from the FMU's run instead. Exit 0, 1, 2 as 'ssmm regress'.")
+    gf.add_argument("fmu", metavar="FMU", help="the FMU file")
+    gf.add_argument("--references", metavar="DIR", required=True, help="the folder of the cross-check files")
+    gf.add_argument("--update", action="store_true", help="record _ref.csv and _ref.opt from this run")
+    gf.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="a start value of an FMU variable (a parameter), repeatable; over DIR/regress.toml's")
+    gf.add_argument("--stop", type=float, metavar="S", help="--update without a _ref.opt: stop time (default: "
+                    "the last time of _in.csv)")
+    gf.add_argument("--step", type=float, metavar="S", help="--update without a _ref.opt: communication step "
+                    "(default 1 ms)")
+    gf.add_argument("--junit", metavar="FILE", help="write JUnit XML: a test case per signal")
+    gf.add_argument("--report", metavar="DIR", help="write DIR/index.html (band and run of every failing signal)")
+    gf.set_defaults(func=cmd_regress_fmu)
 
     e = sub.add_parser("export-ssp", help="write a self-contained SSP archive of a scenario",
                        description="Write SCENARIO as one SSP 1.0 archive: the plant, drivetrain, arm-PID and "
