@@ -105,10 +105,18 @@ def test_communication_step_convergence(fmu_dir, tmp_path):
     assert [row for row in regress.compare(a, ref) if row[1] > 0] == []
 
 
-def test_fmu_outputs_match_the_references(fmu_dir):
-    """`ssmm regress`: the thesis scenarios against tests/reference (see harness/studies/regress.py)."""
+def test_fmu_outputs_match_the_references(fmu_dir, tmp_path):
+    """`ssmm regress` with no arguments: the thesis scenarios against tests/reference (see
+    harness/studies/regress.py), exit 0, a passed JUnit case for each scenario and key signal."""
+    import xml.etree.ElementTree as ET
+
+    from harness.cli import main
+
     assert regress.REFERENCE_DIR.is_dir(), "no references: run `ssmm regress --update`"
-    assert regress.check_all(fmu_dir) == {}
+    assert main(["regress", "--fmus", str(fmu_dir), "--junit", str(tmp_path / "regress.xml")]) == 0
+    cases = ET.parse(tmp_path / "regress.xml").getroot().findall(".//testcase")
+    assert len(cases) == len(regress.SCENARIOS) * len(regress.KEY_SIGNALS)
+    assert not [c for c in cases if c.find("failure") is not None]
 
 
 def test_cli_help_and_list():

@@ -317,14 +317,16 @@ def reference_folders(ref_dir=REFERENCE_DIR) -> list[str]:
 
 
 def _recorded_source(folder: Path, name: str) -> str:
-    """What a reference's scenario is run from: the file it was recorded from (``record.json``,
-    relative to the suite) if it is still there, else the copy beside the reference, else the
-    shipped scenario of that name."""
+    """What a reference's scenario is run from: the file it was recorded from (``record.json``:
+    relative to the suite, or a shipped scenario) if it is still there, else the copy beside the
+    reference, else the shipped scenario of that name."""
     record = folder / name / RECORD_FILE
     if record.is_file():
         given = json.loads(record.read_text(encoding="utf-8")).get("scenario_file")
         if given and (folder / given).is_file():
             return str(folder / given)
+        if given is None and (SCENARIO_DIR / f"{name}.toml").is_file():  # recorded from a shipped one
+            return name
     copy = folder / name / SCENARIO_COPY
     return str(copy) if copy.is_file() else name
 
