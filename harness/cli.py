@@ -237,16 +237,17 @@ def _regress_outputs(args, checks, suite):
 
 
 def cmd_regress_fmu(args):
-    from harness.studies import regress_fmu
+    from harness.studies import regress, regress_fmu
 
     values = regress_fmu.parse_set(args.set)
-    if args.update:
-        for path in regress_fmu.update(args.fmu, args.references, values, args.stop, args.step):
-            print(path)
-        return
-    checks = regress_fmu.check(args.fmu, args.references, values)
-    from harness.studies import regress
-
+    try:
+        if args.update:
+            for path in regress_fmu.update(args.fmu, args.references, values, args.stop, args.step):
+                print(path)
+            return
+        checks = regress_fmu.check(args.fmu, args.references, values)
+    except (OSError, ValueError) as exc:  # an unreadable _in.csv or _ref.csv: could not run, exit 2
+        raise ScenarioError(str(exc).splitlines()[0]) from None
     regress.print_checks(Path(args.fmu).stem, checks)
     _regress_outputs(args, checks, "regress-fmu")
 

@@ -117,6 +117,9 @@ def test_suite_file_bands_and_errors(tmp_path):
     (tmp_path / "regress.toml").write_text('signals = ["a"]\nband_hieght = 0.05\n', encoding="utf-8")
     with pytest.raises(ScenarioError, match=r"regress\.toml:2: unknown key 'band_hieght'"):
         regress.load_suite(tmp_path)
+    (tmp_path / "regress.toml").write_text('\nmachine = "../nowhere.toml"\n', encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"regress\.toml:2: machine '../nowhere.toml' is neither a file"):
+        regress.load_suite(tmp_path)
     (tmp_path / "regress.toml").write_text('band_height = -1\n', encoding="utf-8")
     with pytest.raises(ScenarioError, match=r"regress\.toml:1: band_height must be a number >= 0"):
         regress.load_suite(tmp_path)

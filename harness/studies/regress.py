@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import re
 import shutil
 import tempfile
 import tomllib
@@ -113,7 +114,9 @@ def load_suite(folder) -> Suite:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        m = re.search(r"\(at line (\d+)", str(exc))
+        message = re.sub(r"\s*\(at .*\)$", "", str(exc))
+        raise ScenarioError(f"{path}:{m.group(1) if m else 1}: not valid TOML: {message}") from None
     known = {"machine", "signals", "signal", "start_values", *_BAND_KEYS}
     for key in data:
         if key not in known:
@@ -130,7 +133,13 @@ def load_suite(folder) -> Suite:
         raise ScenarioError(f"{path}:{_line(text, 'signals')}: signals must be a list of names (\"plant.base.yaw\")")
     machine = data.get("machine")
     if machine is not None:  # a file relative to the suite, or a shipped name
-        machine = str(folder / machine) if (folder / machine).is_file() else str(machine)
+        from ssmm_core.parsers import machine as machines
+
+        if (folder / str(machine)).is_file():
+            machine = str(folder / machine)
+        elif machine not in machines.shipped():
+            raise ScenarioError(f"{path}:{_line(text, 'machine')}: machine {machine!r} is neither a file (relative "
+                                f"to {folder}) nor a shipped machine ({', '.join(machines.shipped())})")
     start_values = data.get("start_values", {})
     return Suite(folder, machine, tuple(signals) if signals is not None else None, band, bands, dict(start_values))
 
