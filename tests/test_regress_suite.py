@@ -166,6 +166,10 @@ def test_junit_and_report_say_which_signal_left_its_band(tmp_path):
     assert len(failures) == 1 and failures[0].get("message").startswith("y:")
     page = regress_report.write_html(checks, tmp_path / "rep").read_text(encoding="utf-8")
     assert page.count("<img") == 1 and "a: y" in page and page.count("<tr>") == 1 + len(checks)
+    # a run equal to its reference uses none of its band; one shifted by 0.1 (the band is 0.04
+    # above a sine of range 2) uses 250 % of it at the peaks
+    assert regress_report.band_used(checks[0]) == 0.0
+    assert regress_report.band_used(checks[1]) == pytest.approx(250.0, rel=0.05)
 
 
 def test_bad_input_is_exit_2_with_one_line(tmp_path, capsys):

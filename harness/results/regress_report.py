@@ -5,8 +5,8 @@ Both take the signal checks of :mod:`harness.studies.regress` (objects with ``sc
 ``reference``, ``value``, ``lower``, ``upper``). :func:`write_junit`: one ``<testsuite>`` per
 scenario, one ``<testcase>`` per signal, a ``<failure>`` saying where the signal left its band and
 how far. :func:`write_html`: for every signal that left its band, the reference band and the new
-signal overlaid (a PNG embedded in the page), then a table of every signal and its largest
-excursion.
+signal overlaid (a PNG embedded in the page), then a table of every signal, its largest
+excursion and how much of its band it uses.
 """
 from __future__ import annotations
 
@@ -62,6 +62,17 @@ def overlay_png(check) -> bytes:
     return buf.getvalue()
 
 
+def band_used(check) -> float:
+    """How much of its band the run uses at most, in % (100: on the band's edge; above: outside):
+    the run's distance from the reference over the band's distance from it, on that side."""
+    import numpy as np
+
+    up, down = check.upper - check.reference, check.reference - check.lower
+    above = np.divide(check.value - check.reference, up, out=np.zeros_like(up), where=up > 0)
+    below = np.divide(check.reference - check.value, down, out=np.zeros_like(down), where=down > 0)
+    return 100.0 * float(max(above.max(initial=0.0), below.max(initial=0.0)))
+
+
 def write_html(checks, out_dir, title="Regression check") -> Path:
     """``out_dir/index.html``: the overlays of the signals that left their band, then the table."""
     out_dir = Path(out_dir)
@@ -80,13 +91,13 @@ def write_html(checks, out_dir, title="Regression check") -> Path:
                   f"{html.escape(c.signal)}</h3>", f"<p>{html.escape(c.message())}</p>",
                   f"<img alt='{html.escape(c.signal)}: band and run' src='data:image/png;base64,{png}'>"]
     parts += ["<h2>All signals</h2><table><tr><th>scenario</th><th>signal</th><th>result</th>"
-              "<th>samples outside (%)</th><th>largest excursion</th><th>at t (s)</th></tr>"]
+              "<th>samples outside (%)</th><th>largest excursion</th><th>at t (s)</th><th>band used (%)</th></tr>"]
     for c in checks:
         at = "" if c.t_worst is None else f"{c.t_worst:.3f}"
         parts.append(f"<tr><td>{html.escape(c.scenario)}</td><td>{html.escape(c.signal)}</td>"
                      f"<td class='{'ok' if c.passed else 'fail'}'>{'ok' if c.passed else 'FAIL'}</td>"
                      f"<td class='num'>{100 * c.fraction:.1f}</td><td class='num'>{c.excess:.4g}</td>"
-                     f"<td class='num'>{at}</td></tr>")
+                     f"<td class='num'>{at}</td><td class='num'>{band_used(c):.0f}</td></tr>")
     parts.append("</table></body></html>\n")
     path = out_dir / "index.html"
     path.write_text("\n".join(parts), encoding="utf-8")

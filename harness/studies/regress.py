@@ -267,12 +267,13 @@ def _record(folder: Path, source: Path, scenario, machine, fmu_dir, signals) -> 
     shipped = machines.shipped().get(m.key) == m.path
     fmus = {f: provenance.sha256((Path(fmu_dir) / f).read_bytes()) for f in sorted(set(FMU_FILES.values()))
             if (Path(fmu_dir) / f).is_file()}
+    env = provenance.environment()
     return {"scenario": scenario.name,
             "scenario_file": None if source.parent == SCENARIO_DIR else _relative(source, folder),
             "scenario_sha256": provenance.sha256(source.read_bytes()),
             "machine": m.key if shipped else _relative(m.path, folder),
             "machine_sha256": provenance.machine_file({}, m)["sha256"],
-            "ssmm": provenance.environment()["ssmm"], "fmus": fmus, "signals": list(signals)}
+            "ssmm": env["ssmm"], "git_commit": env["git_commit"], "fmus": fmus, "signals": list(signals)}
 
 
 def update_references(fmu_dir, names=SCENARIOS, ref_dir=REFERENCE_DIR, machine=None) -> list[Path]:
