@@ -23,6 +23,7 @@ import argparse
 import importlib
 import importlib.metadata
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -110,6 +111,22 @@ def cmd_import_urdf(args):
     except (urdf.UrdfError, machines.MachineError, OSError, ValueError) as exc:
         raise ScenarioError(f"import-urdf: {exc}") from None
     print(args.out)
+
+
+def cmd_stability(args):
+    """The stability table and polar diagram of a machine (harness.results.stability)."""
+    from harness.results import stability
+
+    machine = _machine(args)
+    if args.load < 0:
+        raise ScenarioError(f"--load must be non-negative, got {args.load:g} kg")
+    step = args.heading_step
+    if not 0 < step <= 360:
+        raise ScenarioError(f"--heading-step must be in (0, 360] deg, got {step:g}")
+    text, table, figure = stability.write(machine.ref, args.load, args.out,
+                                          [k * step for k in range(int(math.ceil(360.0 / step - 1e-9)))])
+    print(text)
+    print(f"wrote {table} and {figure}")
 
 
 def cmd_list(args):
@@ -325,6 +342,17 @@ def parser():
     sub.add_parser("list", help="list the shipped scenarios",
                    description="List the shipped scenarios (name, duration, description); any of them, or a "
                    ".toml file of your own, is a SCENARIO for 'ssmm run' and 'ssmm sweep'.").set_defaults(func=cmd_list)
+
+    st = sub.add_parser("stability", help="a machine's limits on slopes at every heading: table and polar diagram",
+                        description="At each heading (where the slope rises, seen from the machine: 0 facing "
+                        "uphill, 90 rising to its left), the slope at which the first wheel unloads, tips and "
+                        "slides, with the compliant tyres (the equilibrium continued over the slope angle) and "
+                        "the rigid-geometry tipping limit; writes stability.csv and stability.png.")
+    st.add_argument("--machine", **machine)
+    st.add_argument("--load", type=float, default=0.0, metavar="KG", help="load in the bucket (kg; default 0)")
+    st.add_argument("--heading-step", type=float, default=15.0, metavar="DEG", help="heading step (deg; default 15)")
+    st.add_argument("--out", default=".", metavar="DIR", help="folder of stability.csv and stability.png (default .)")
+    st.set_defaults(func=cmd_stability)
 
     sub.add_parser("machines", help="list the shipped machine files",
                    description="List the shipped machine files of ssmm_core/data (name, wheels, wheels per "

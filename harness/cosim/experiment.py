@@ -135,8 +135,9 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
             pid["reference"] = float(plant.get(f"initial.arm[{j}].angle", initial[f"initial.arm[{j}].angle"][1]))
         pid.update(scenario.pid if j == 1 else scenario.joint_pids.get(m.pid_name(j), {}))
         pids[m.pid_name(j)] = pid
-    # the drive's bumpless start: it holds the wheels with the equilibrium's torques
-    drive = {} if start is None or not start.found else \
+    # the drive's bumpless start: it holds the wheels with the start's torques (the equilibrium's, or the
+    # quasi-static state's beyond the limits)
+    drive = {} if start is None else \
         {f"initial_torque[{k}]": float(t) for k, t in enumerate(start.wheel_torques, 1)}
     drive.update(scenario.drivetrain)
     if start is not None:  # solved once, here: the plant FMU starts from it (and does not solve it again)

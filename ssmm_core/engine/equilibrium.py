@@ -67,6 +67,7 @@ class Equilibrium:
     normal_force: float
     pose: dict
     wheel_loads: np.ndarray = None
+    wheels_off: tuple = ()
 
     def summary(self) -> dict:
         """JSON-ready description (run.json's ``initial_state``)."""
@@ -76,6 +77,7 @@ class Equilibrium:
                 "total_normal_force": self.normal_force, "residual": self.residual,
                 "wheel_holding_torques": self.wheel_torques.tolist(),
                 "wheel_loads": [] if self.wheel_loads is None else self.wheel_loads.tolist(),
+                "wheels_off": list(self.wheels_off),
                 "arm_holding_torques": self.arm_torques.tolist()}
 
 
@@ -260,63 +262,130 @@ def terrain_plane(terrain: Terrain, x, y) -> int:
     return int(kernels.select_plane(terrain.planes, float(x), float(y)))
 
 
+def _balance(problem: _Problem, guess) -> "_Balance":
+    """The base's balance solved from ``guess`` (s = [z, roll, pitch, dx, dy, psi]), with what
+    it leaves: the residual (N, N m), each wheel's load (N), the load on the body and the arm."""
+    model = problem.model
+    solution, _ = _least_squares(problem.residual, guess, [0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3])
+    res, contacts, _, _ = problem.evaluate(solution)
+    loads = np.array([contacts.set_normal_force(f"wheel[{k}]") for k in range(1, len(model.wheel_bodies) + 1)])
+    others = sum(contacts.set_normal_force(n) for n in model.contact_sets if not n.startswith("wheel["))
+    return _Balance(solution, float(np.abs(res).max() * problem.weight), loads, float(others), contacts)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Balance:
+    s: np.ndarray
+    residual: float
+    loads: np.ndarray
+    others: float
+    contacts: object
+
+    def why(self, problem: _Problem, touch=None) -> list:
+        """Why this is not a static equilibrium on the wheels (empty: it is one). A wheel that
+        carries no load is no reason: the machine stands on the others while its centre of mass
+        is over their support (the balance says so)."""
+        out = []
+        if self.residual > RESIDUAL_TOLERANCE * problem.weight:
+            out.append(f"the base's balance leaves {self.residual:.3g} N (N m) unbalanced")
+        if self.others > 0.0:
+            out.append(f"the base or the arm touches the ground ({self.others:.0f} N)")
+        if np.count_nonzero(self.loads > 0.0) < 2:
+            out.append("fewer than two wheels carry load")
+        if touch is not None and (abs(self.s[1] - touch[1]) > 0.1 or abs(self.s[2] - touch[2]) > 0.1):
+            out.append("the base turns away from the terrain under its wheels")
+        return out
+
+    @property
+    def wheels_off(self) -> tuple:
+        """The wheels (1-based) that carry no load."""
+        return tuple(int(k) + 1 for k in np.flatnonzero(self.loads <= 0.0))
+
+
 def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, arm_angles=None) -> Equilibrium:
     """The machine at rest on ``terrain`` (default flat z = 0) with its base frame's x-y origin
     at ``xy`` (m), heading ``yaw`` (rad) and the arm at ``arm_angles`` (rad; default the model's
-    q0): see the module's description. Never raises for a slope without equilibrium: the result
-    says so (``found`` False) and holds the undeflected touchdown pose at rest."""
+    q0): see the module's description. An equilibrium in which some wheels carry no load (a
+    stance on three or two wheels) is one; ``wheels_off`` names them. Where the solve from the
+    touchdown pose finds none, the equilibrium is continued over the slope angle from level
+    ground (:func:`ssmm_core.engine.stability.continue_to`): it either reaches the terrain (an
+    equilibrium) or stops at the last one, and the start is that quasi-static state laid onto
+    the terrain with its tyre deflections (:func:`ssmm_core.engine.stability.quasi_static_start`).
+    Never raises for a slope without equilibrium: the result says so (``found`` False)."""
     sys.audit("ssmm.equilibrium.solve", __name__, model.name)  # counted by tests (sys.addaudithook)
     terrain = Terrain.flat() if terrain is None else terrain
     q = _rest_q(model, arm_angles)
     problem = _Problem(model, terrain, xy, float(yaw), q)
     touch = _touchdown(problem)
-    guess = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
-    solution, _ = _least_squares(problem.residual, guess, [0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3])
-    res, contacts, fext, u = problem.evaluate(solution)
-    residual = float(np.abs(res).max() * problem.weight)
-    loads = [contacts.set_normal_force(f"wheel[{k}]") for k in range(1, len(model.wheel_bodies) + 1)]
-    others = sum(contacts.set_normal_force(n) for n in model.contact_sets if not n.startswith("wheel["))
+    balance = _balance(problem, np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0])
+    why = balance.why(problem, touch)
     slope, limits = _slope_text(model, terrain, problem, q)
-    why = []
-    if residual > RESIDUAL_TOLERANCE * problem.weight:
-        why.append(f"the base's balance leaves {residual:.3g} N (N m) unbalanced")
-    if min(loads) <= 0.0:
-        why.append(f"wheel {int(np.argmin(loads)) + 1} carries no load")
-    if others > 0.0:
-        why.append(f"the base or the arm touches the ground ({others:.0f} N)")
-    if abs(solution[1] - touch[1]) > 0.1 or abs(solution[2] - touch[2]) > 0.1:
-        why.append("the base turns away from the terrain under its wheels")
-    found = not why
-    s = solution if found else np.r_[touch, 0.0, 0.0, 0.0]
+    if not why:
+        return _equilibrium(problem, balance, f"static equilibrium on the terrain ({slope})")
+    from . import stability
+
+    reached = stability.continue_to(model, terrain, xy, float(yaw), q)
+    if reached is not None and reached.found:
+        return _equilibrium(problem, reached.balance_on(problem), f"static equilibrium on the terrain ({slope})")
+    n = terrain.planes[terrain_plane(terrain, *problem.xy), :3]
+    try:
+        limits = stability.limits_text(stability.heading_limits(
+            model, stability.run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
+    except ValueError:
+        pass  # no equilibrium on level ground either: the rigid limits only
+    text = f"no static equilibrium on the wheels ({slope}; {limits}): " + "; ".join(why)
+    if reached is None:  # not one plane under the machine: the undeflected touchdown, at rest
+        s = np.r_[touch, 0.0, 0.0, 0.0]
+        y = np.concatenate([problem.base_state(s), q, np.zeros(model.n_joints), np.zeros(3 * model.n_contact_points)])
+        nw = len(model.wheel_bodies)
+        return Equilibrium(y=y, found=False, message=text + ". The run starts with the machine placed on the "
+                           "terrain, tyres undeflected, at rest", wheel_torques=np.zeros(nw),
+                           arm_torques=np.zeros(model.n_joints - nw), residual=balance.residual, normal_force=0.0,
+                           pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
+                           wheel_loads=np.zeros(nw))
+    return stability.quasi_static_start(problem, reached, text)
+
+
+def _equilibrium(problem: _Problem, balance: _Balance, where: str, found=True, message=None) -> Equilibrium:
+    """The Equilibrium of a solved balance: the state with every contact point's deformation
+    the one that gives its force (stationary), the holding torques, the loads."""
+    model, s, contacts = problem.model, balance.s, balance.contacts
     x = problem.base_state(s)
-    nc = model.n_contact_points
-    if found:
-        # each point in contact: the deformation that gives exactly its force (on the cone for
-        # a clipped point), tangential; the others undeformed (u_dot = 0 everywhere)
-        y_u = np.zeros((nc, 3))
-        for j in np.flatnonzero(contacts.in_contact):
-            pl = terrain_plane(terrain, *contacts.position[j, :2])
-            n, rho = terrain.planes[pl, :3], terrain.planes[pl, 3]
-            depth = rho - n @ contacts.position[j]
-            y_u[j] = -contacts.force[j] / (_depth_factor(model, depth) * model.contact.Kt)
-            y_u[j] -= (y_u[j] @ n) * n
-        _, tau = problem.torques(s)
-        message = (f"static equilibrium on the terrain ({slope}): base z {s[0]:.4f} m, roll "
-                   f"{math.degrees(s[1]):.3f} deg, pitch {math.degrees(s[2]):.3f} deg, normal force "
-                   f"{contacts.total_normal_force:.0f} N")
-        normal = contacts.total_normal_force
-    else:
-        y_u = np.zeros((nc, 3))
-        tau = np.zeros(model.n_joints)
-        message = (f"no static equilibrium on the wheels ({slope}; {limits}): " + "; ".join(why)
-                   + ". The run starts with the machine placed on the terrain, tyres undeflected, at rest")
-        normal = 0.0
+    y_u = stationary_deformation(model, problem.terrain, contacts)
+    _, tau = problem.torques(s)
+    off = balance.wheels_off
+    stance = "" if not off else (f" on {len(balance.loads) - len(off)} wheels (wheel{'s' * (len(off) > 1)} "
+                                 f"{', '.join(map(str, off))} off the ground)")
+    text = message or (f"{where}{stance}: base z {s[0]:.4f} m, roll {math.degrees(s[1]):.3f} deg, pitch "
+                       f"{math.degrees(s[2]):.3f} deg, normal force {contacts.total_normal_force:.0f} N")
+    q = problem.q
     y = np.concatenate([x, q, np.zeros(model.n_joints), y_u.reshape(-1)])
     nw = len(model.wheel_bodies)
-    return Equilibrium(y=y, found=found, message=message, wheel_torques=np.asarray(tau[:nw], float),
-                       arm_torques=np.asarray(tau[nw:], float), residual=residual, normal_force=float(normal),
-                       pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
-                       wheel_loads=np.asarray(loads if found else np.zeros(nw), float))
+    rpy = _rpy_of(x)
+    return Equilibrium(y=y, found=found, message=text, wheel_torques=np.asarray(tau[:nw], float),
+                       arm_torques=np.asarray(tau[nw:], float), residual=balance.residual,
+                       normal_force=float(contacts.total_normal_force),
+                       pose={"z": float(x[6]), "roll": float(rpy[0]), "pitch": float(rpy[1]), "yaw": float(rpy[2])},
+                       wheel_loads=np.asarray(balance.loads, float), wheels_off=off)
+
+
+def _rpy_of(x) -> np.ndarray:
+    from .spatial import rpy_from_E, rq
+
+    return rpy_from_E(rq(x[:4]))
+
+
+def stationary_deformation(model: Model, terrain: Terrain, contacts) -> np.ndarray:
+    """(NC, 3): each point in contact, the tangential deformation that gives exactly its force
+    (on the cone for a clipped point); the others undeformed (u_dot = 0 everywhere)."""
+    y_u = np.zeros((model.n_contact_points, 3))
+    for j in np.flatnonzero(contacts.in_contact):
+        pl = terrain_plane(terrain, *contacts.position[j, :2])
+        n, rho = terrain.planes[pl, :3], terrain.planes[pl, 3]
+        depth = rho - n @ contacts.position[j]
+        y_u[j] = -contacts.force[j] / (_depth_factor(model, depth) * model.contact.Kt)
+        y_u[j] -= (y_u[j] @ n) * n
+    return y_u
 
 
 def _depth_factor(model: Model, depth: float) -> float:
