@@ -138,11 +138,19 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
     # the drive's bumpless start: it holds the wheels with the start's torques (the equilibrium's, or the
     # quasi-static state's beyond the limits)
     drive = {} if start is None else \
-        {f"initial_torque[{k}]": float(t) for k, t in enumerate(start.wheel_torques, 1)}
+        {f"initial_torque[{k}]": _within_t_max(float(t), m) for k, t in enumerate(start.wheel_torques, 1)}
     drive.update(scenario.drivetrain)
     if start is not None:  # solved once, here: the plant FMU starts from it (and does not solve it again)
         plant.setdefault("start_state", plant_core.format_start_state(start.y))
     return dataclasses.replace(ssmm_system(plant, drive, pids, step or scenario.step, m), start=start)
+
+
+def _within_t_max(torque, machine) -> float:
+    """A wheel's holding torque (N m) clipped to the drive's +-t_max (a steep three-wheel stance
+    asks one wheel for more than its motor gives; the drive then holds what it can)."""
+    spec = machine.drivetrain_parameters().get("t_max")
+    t_max = None if spec is None else spec[1]
+    return torque if t_max is None else max(-float(t_max), min(float(t_max), torque))
 
 
 def note_start(out_dir, system: System, scenario: Scenario):

@@ -314,10 +314,19 @@ def heading_limits(model: Model, heading_deg: float, arm_angles=None) -> Heading
     states = [t for t, _ in off]
 
     def slides(t):
+        """No equilibrium with the model's mu at t, and the held one there asks the ground for
+        more tangential force than mu times its normal force (not a solve failing for another
+        reason: the clipped cones make the balance stiff, above all with stiff tyres)."""
         k = max(i for i, s in enumerate(states) if s <= t)
         problem = equilibrium._Problem(model, terrain_at(t), xy, 0.0, q)
         b = equilibrium._balance(problem, off[k][1].s)
-        return bool(b.why(problem))
+        if not b.why(problem):
+            return False
+        hp = equilibrium._Problem(held(model), terrain_at(t), xy, 0.0, q)
+        c = equilibrium._balance(hp, off[k][1].s).contacts
+        n = hp.terrain.planes[0, :3]
+        f = c.force.sum(axis=0)
+        return bool(np.linalg.norm(f - (f @ n) * n) > model.contact.mu * (f @ n))
 
     below = tip - SLIDE_MARGIN  # at the fold itself the solve is ill-conditioned
     if below > 0.0 and slides(below):
