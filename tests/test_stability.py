@@ -88,12 +88,31 @@ def test_three_wheel_equilibrium_is_accepted_and_stationary():
     theta = math.radians(0.5 * (L.wheel_off + min(L.friction, L.tip)))
     start = equilibrium.solve(MODEL, stability.uphill_terrain(math.pi / 2, theta))
     assert start.found, start.message
+    assert stability.start(MODEL, stability.uphill_terrain(math.pi / 2, theta)).y.tolist() == start.y.tolist()
     assert start.wheels_off == (L.wheel,) and start.wheel_loads[L.wheel - 1] == 0.0
     assert f"wheel {L.wheel} off the ground" in start.message
     sim = Simulator(MODEL, stability.uphill_terrain(math.pi / 2, theta), 1e-3, start.y)
     assert np.abs(sim.derivative(np.r_[start.wheel_torques, start.arm_torques])).max() < 1e-6
     assert sim.contacts(refresh=False).total_normal_force == pytest.approx(
         MODEL.total_mass * G * math.cos(theta), rel=1e-6)
+
+
+def test_start_beyond_the_limits_is_the_quasi_static_state():
+    """Physics: beyond the tipping limit facing uphill the solve finds no equilibrium (and
+    equilibrium.solve alone still gives the undeflected touchdown); the run's start is at rest
+    with its tyres deflected, the normal forces carrying W cos theta within 2 %, the message
+    giving the compliant limits at the heading."""
+    L = limits(0.0)
+    theta = math.radians(L.tip + 2.0)
+    terrain = stability.uphill_terrain(0.0, theta)
+    bare = equilibrium.solve(MODEL, terrain)
+    assert not bare.found and bare.normal_force == 0.0
+    start = stability.start(MODEL, terrain)
+    assert not start.found and np.all(start.y[7:13] == 0.0)
+    nj = MODEL.n_joints
+    assert np.all(start.y[13 + nj:13 + 2 * nj] == 0.0) and np.abs(start.y[13 + 2 * nj:]).max() > 0.0
+    assert start.normal_force == pytest.approx(MODEL.total_mass * G * math.cos(theta), rel=0.02)
+    assert f"tipping {L.tip:.1f} deg" in start.message and "nothing dropped" in start.message
 
 
 def test_friction_limit_by_continuation_is_atan_mu():

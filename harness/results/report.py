@@ -752,8 +752,11 @@ def report_single_run(run_dir) -> Path:
     out = run_dir / "report.html"
     from harness.results.animate import report_section
 
+    from harness.results.stability import run_section
+
     touched = plots.body_contact_text(run)
     note = f"<p><b>Note:</b> {html.escape(touched)}</p>\n" if touched else ""
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
-                         images, run_dir.resolve(), note + report_section(run_dir)), encoding="utf-8")
+                         images, run_dir.resolve(), note + run_section(run, run_dir) + report_section(run_dir)),
+                   encoding="utf-8")
     return out

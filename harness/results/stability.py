@@ -21,16 +21,22 @@ COLUMNS = ("heading_deg", "first_wheel_off_deg", "wheel", "tip_deg", "slide_deg"
 COLOURS = {"holds": "#4caf50", "wheel off": "#ffc107", "slides": "#2196f3", "tips": "#e53935"}
 
 
-def compute(machine=None, load_mass=0.0, headings=None):
+#: the slope (deg) from which a run's report shows it on the diagram, and the diagram's heading
+#: step there (deg; coarser than the command's: the report is written after every run)
+REPORT_SLOPE, REPORT_HEADING_STEP = 1.0, 30.0
+
+
+def compute(machine=None, load_mass=0.0, headings=None, arm_angles=None):
     """``(machine, rows)``: the machine (ssmm_core.parsers.machine) and its
     :class:`~ssmm_core.engine.stability.HeadingLimits` at each heading (deg; None: every 15 deg),
-    with ``load_mass`` (kg) in the bucket and the arm at its initial angles."""
+    with ``load_mass`` (kg) in the bucket and the arm at ``arm_angles`` (rad; None: its initial
+    angles)."""
     from ssmm_core.engine import stability
     from ssmm_core.parsers import machine as machines
 
     m = machines.load(machine)
     model = m.build(load_mass=load_mass)
-    return m, stability.stability_table(model, stability.HEADINGS if headings is None else headings)
+    return m, stability.stability_table(model, stability.HEADINGS if headings is None else headings, arm_angles)
 
 
 def _cell(v, fmt="{:.2f}"):
@@ -124,3 +130,39 @@ def write(machine=None, load_mass=0.0, out_dir=".", headings=None, point=None):
     title = f"{m.name}, load {load_mass:g} kg, arm at its initial angles"
     return (table_text(rows, title), write_table(rows, out / "stability.csv"),
             draw(rows, out / "stability.png", title, point))
+
+
+def run_section(run, run_dir) -> str:
+    """The report's section of a run on a slope (:data:`REPORT_SLOPE` or steeper under its
+    start): the diagram of its machine with its load and start arm angles, the run's slope and
+    heading marked on it (written as run_dir/stability.png), and which region it falls in; ""
+    on level ground."""
+    import html
+
+    from harness.results import plots
+    from harness.results.animate import run_terrain
+    from ssmm_core.engine import equilibrium, stability
+
+    meta = run.get("meta", {})
+    plant = meta.get("components", {}).get("plant", {}).get("parameters", {})
+    xy = (float(plant.get("initial.position.x", 0.0)), float(plant.get("initial.position.y", 0.0)))
+    terrain = run_terrain(run)
+    n = terrain.planes[equilibrium.terrain_plane(terrain, *xy), :3]
+    slope = math.degrees(math.acos(min(1.0, abs(float(n[2])))))
+    if slope < REPORT_SLOPE:
+        return ""
+    heading = stability.run_heading(float(plant.get("initial.yaw", 0.0)), n)
+    arm = [float(run[plots.P + f"{c}.angle"][0]) for c in plots.machine_of(run)["arm_columns"]]
+    load = float(run.get("load_mass", 0.0))
+    m, rows = compute(run.get("machine"), load, [k * REPORT_HEADING_STEP for k in range(int(360 / REPORT_HEADING_STEP))],
+                      arm)
+    path = draw(rows, Path(run_dir) / "stability.png", f"{m.name}, load {load:g} kg", (heading, slope))
+    near = stability.heading_limits(m.build(load_mass=load), heading, arm)
+    region = ("tips (no equilibrium)" if slope > near.tip else "slides" if near.friction is not None and slope > near.friction
+              else "stands with a wheel off" if near.wheel_off is not None and slope > near.wheel_off
+              else "holds on all wheels")
+    return (f"<h2>Stability on the slope</h2><p>This run starts on a {slope:.1f}° slope at heading {heading:.0f}° "
+            f"(where the slope rises, seen from the machine; 0 facing uphill): it {html.escape(region)} by the "
+            f"limits at that heading ({html.escape(stability.limits_text(near))}). "
+            f"<code>ssmm stability</code> gives the full table.</p>"
+            f'<img src="{html.escape(path.name)}" alt="stability diagram">\n')

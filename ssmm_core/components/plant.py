@@ -270,9 +270,9 @@ def initial_conditions(p: PlantParameters, model, machine, terrain: Terrain | No
     if start_mode(p, machine) == "given":
         x = np.concatenate([_quat_from_rpy(np.asarray(rpy, float)), np.asarray(position, float), np.zeros(6)])
         return initial_state(model, x, q), None
-    from ..engine import equilibrium
+    from ..engine import stability
 
-    start = equilibrium.solve(model, terrain, position[:2], rpy[2], q[[b - 1 for b in model.arm_bodies]])
+    start = stability.start(model, terrain, position[:2], rpy[2], q[[b - 1 for b in model.arm_bodies]])
     return start.y.copy(), start
 
 

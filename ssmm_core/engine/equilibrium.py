@@ -305,13 +305,12 @@ class _Balance:
 def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, arm_angles=None) -> Equilibrium:
     """The machine at rest on ``terrain`` (default flat z = 0) with its base frame's x-y origin
     at ``xy`` (m), heading ``yaw`` (rad) and the arm at ``arm_angles`` (rad; default the model's
-    q0): see the module's description. An equilibrium in which some wheels carry no load (a
-    stance on three or two wheels) is one; ``wheels_off`` names them. Where the solve from the
-    touchdown pose finds none, the equilibrium is continued over the slope angle from level
-    ground (:func:`ssmm_core.engine.stability.continue_to`): it either reaches the terrain (an
-    equilibrium) or stops at the last one, and the start is that quasi-static state laid onto
-    the terrain with its tyre deflections (:func:`ssmm_core.engine.stability.quasi_static_start`).
-    Never raises for a slope without equilibrium: the result says so (``found`` False)."""
+    q0), solved from the touchdown pose: see the module's description. An equilibrium in which
+    some wheels carry no load (a stance on three or two wheels) is one; ``wheels_off`` names
+    them. Never raises for a slope without equilibrium: the result says so (``found`` False)
+    and holds the undeflected touchdown pose at rest. A run's start is
+    :func:`ssmm_core.engine.stability.start`: this solve, else the continuation over the slope
+    angle and, beyond the limits, the nearest quasi-static state."""
     sys.audit("ssmm.equilibrium.solve", __name__, model.name)  # counted by tests (sys.addaudithook)
     terrain = Terrain.flat() if terrain is None else terrain
     q = _rest_q(model, arm_angles)
@@ -322,28 +321,15 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     slope, limits = _slope_text(model, terrain, problem, q)
     if not why:
         return _equilibrium(problem, balance, f"static equilibrium on the terrain ({slope})")
-    from . import stability
-
-    reached = stability.continue_to(model, terrain, xy, float(yaw), q)
-    if reached is not None and reached.found:
-        return _equilibrium(problem, reached.balance_on(problem), f"static equilibrium on the terrain ({slope})")
-    n = terrain.planes[terrain_plane(terrain, *problem.xy), :3]
-    try:
-        limits = stability.limits_text(stability.heading_limits(
-            model, stability.run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
-    except ValueError:
-        pass  # no equilibrium on level ground either: the rigid limits only
-    text = f"no static equilibrium on the wheels ({slope}; {limits}): " + "; ".join(why)
-    if reached is None:  # not one plane under the machine: the undeflected touchdown, at rest
-        s = np.r_[touch, 0.0, 0.0, 0.0]
-        y = np.concatenate([problem.base_state(s), q, np.zeros(model.n_joints), np.zeros(3 * model.n_contact_points)])
-        nw = len(model.wheel_bodies)
-        return Equilibrium(y=y, found=False, message=text + ". The run starts with the machine placed on the "
-                           "terrain, tyres undeflected, at rest", wheel_torques=np.zeros(nw),
-                           arm_torques=np.zeros(model.n_joints - nw), residual=balance.residual, normal_force=0.0,
-                           pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
-                           wheel_loads=np.zeros(nw))
-    return stability.quasi_static_start(problem, reached, text)
+    s = np.r_[touch, 0.0, 0.0, 0.0]
+    y = np.concatenate([problem.base_state(s), q, np.zeros(model.n_joints), np.zeros(3 * model.n_contact_points)])
+    nw = len(model.wheel_bodies)
+    return Equilibrium(y=y, found=False, message=f"no static equilibrium on the wheels ({slope}; {limits}): "
+                       + "; ".join(why) + ". The run starts with the machine placed on the terrain, tyres "
+                       "undeflected, at rest", wheel_torques=np.zeros(nw), arm_torques=np.zeros(model.n_joints - nw),
+                       residual=balance.residual, normal_force=0.0,
+                       pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
+                       wheel_loads=np.zeros(nw))
 
 
 def _equilibrium(problem: _Problem, balance: _Balance, where: str, found=True, message=None) -> Equilibrium:

@@ -148,6 +148,32 @@ def _march(model, q, xy, yaw, terrain_at, target, record=None):
     return _Path(last[0], last[2], last[1], True)
 
 
+def start(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, arm_angles=None):
+    """The start of a run (arguments as :func:`ssmm_core.engine.equilibrium.solve`): the
+    equilibrium that solve finds from the touchdown pose; else the equilibrium continued from
+    level ground to the terrain's plane (:func:`continue_to`) if it gets there; else the
+    nearest quasi-static state (:func:`quasi_static_start`), its message with the compliant
+    limits at the machine's heading. Where the wheels stand on different planes, the solve's
+    own result (the undeflected touchdown pose)."""
+    terrain = Terrain.flat() if terrain is None else terrain
+    eq = equilibrium.solve(model, terrain, xy, yaw, arm_angles)
+    if eq.found:
+        return eq
+    q = equilibrium._rest_q(model, arm_angles)
+    problem = equilibrium._Problem(model, terrain, xy, float(yaw), q)
+    path = continue_to(model, terrain, xy, float(yaw), q)
+    if path is None:
+        return eq
+    slope = equilibrium._slope_text(model, terrain, problem, q)[0]
+    if path.found:
+        return equilibrium._equilibrium(problem, path.balance_on(problem), f"static equilibrium on the terrain ({slope})")
+    n = terrain.planes[equilibrium.terrain_plane(terrain, *problem.xy), :3]
+    limits = limits_text(heading_limits(model, run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
+    touch = equilibrium._touchdown(problem)
+    why = "; ".join(equilibrium._balance(problem, np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]).why(problem, touch))
+    return quasi_static_start(problem, path, f"no static equilibrium on the wheels ({slope}; {limits}): {why}")
+
+
 def continue_to(model: Model, terrain: Terrain, xy, yaw, q):
     """The continuation from level ground to the plane of ``terrain`` under the machine at
     ``xy``: planes through the point of the terrain under ``xy``, rising the same way, at
