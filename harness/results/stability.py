@@ -75,10 +75,12 @@ def table_text(rows, title: str) -> str:
 
 
 def _closed(rows, key):
-    """Headings (rad, closed round) and the values of ``key`` (deg; the tipping limit where None)."""
+    """Headings (rad, every degree round the circle) and the values of ``key`` (deg; the
+    tipping limit where None) interpolated linearly between the table's headings."""
     h = [math.radians(r.heading) for r in rows]
     v = [getattr(r, key) if getattr(r, key) is not None else r.tip for r in rows]
-    return np.r_[h, h[0] + 2 * math.pi], np.r_[v, v[0]]
+    fine = np.radians(np.arange(0.0, 361.0))
+    return fine, np.interp(fine, np.r_[h, h[0] + 2 * math.pi], np.r_[v, v[0]], period=2 * math.pi)
 
 
 def draw(rows, path, title: str, point=None) -> Path:
