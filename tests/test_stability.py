@@ -37,11 +37,12 @@ def limits(heading, model=MODEL):
 
 
 def _scenario(tmp_path, theta_deg, heading_deg, duration, mu=None):
-    """The Cat on a plane through the origin at ``theta_deg`` rising towards ``heading_deg``
-    (the machine at yaw 0, so that is the heading seen from it), neutral joystick."""
-    t, b = math.radians(theta_deg), math.radians(heading_deg)
-    n = [-math.sin(t) * math.cos(b), -math.sin(t) * math.sin(b), math.cos(t)]
-    text = (f'duration = "{duration} s"\n[arm]\nreference = "-30 deg"\n[start]\nheading = "0 deg"\n'
+    """The Cat on a plane through the origin at ``theta_deg`` rising towards +x, turned so that
+    the slope rises at ``heading_deg`` seen from it (measured in the plane), neutral joystick."""
+    t = math.radians(theta_deg)
+    n = [-math.sin(t), 0.0, math.cos(t)]
+    yaw = math.degrees(stability.machine_yaw(math.radians(heading_deg), t))
+    text = (f'duration = "{duration} s"\n[arm]\nreference = "-30 deg"\n[start]\nheading = "{yaw!r} deg"\n'
             f'[terrain]\nnormal = [{n[0]!r}, {n[1]!r}, {n[2]!r}]\noffset = "0 m"\n')
     if mu is not None:
         text += f'[plant]\n"contact.mu" = {mu!r}\n'
@@ -50,9 +51,7 @@ def _scenario(tmp_path, theta_deg, heading_deg, duration, mu=None):
     return load_scenario(path)
 
 
-def _downhill(heading_deg):
-    b = math.radians(heading_deg)
-    return np.array([-math.cos(b), -math.sin(b)])
+DOWNHILL = np.array([-1.0, 0.0])  # the fall line of _scenario's planes, world x-y
 
 
 def _speed_along(d, direction):
@@ -86,12 +85,13 @@ def test_three_wheel_equilibrium_is_accepted_and_stationary():
 
     L = limits(90.0)
     theta = math.radians(0.5 * (L.wheel_off + min(L.friction, L.tip)))
-    start = equilibrium.solve(MODEL, stability.uphill_terrain(math.pi / 2, theta))
+    terrain, yaw = stability.uphill_terrain(0.0, theta), stability.machine_yaw(math.pi / 2, theta)
+    start = equilibrium.solve(MODEL, terrain, yaw=yaw)
     assert start.found, start.message
-    assert stability.start(MODEL, stability.uphill_terrain(math.pi / 2, theta)).y.tolist() == start.y.tolist()
+    assert stability.start(MODEL, terrain, yaw=yaw).y.tolist() == start.y.tolist()
     assert start.wheels_off == (L.wheel,) and start.wheel_loads[L.wheel - 1] == 0.0
     assert f"wheel {L.wheel} off the ground" in start.message
-    sim = Simulator(MODEL, stability.uphill_terrain(math.pi / 2, theta), 1e-3, start.y)
+    sim = Simulator(MODEL, terrain, 1e-3, start.y)
     assert np.abs(sim.derivative(np.r_[start.wheel_torques, start.arm_torques])).max() < 1e-6
     assert sim.contacts(refresh=False).total_normal_force == pytest.approx(
         MODEL.total_mass * G * math.cos(theta), rel=1e-6)
@@ -126,21 +126,28 @@ def test_compliant_limits_approach_the_rigid_ones():
     """Analytic (cross-check): the compliant tipping limits lie below the rigid-geometry ones
     (the tyres let the machine lean) and, with the tyres 100x stiffer (K and Kt), come within
     0.2 deg of them facing uphill, downhill and across the slope (the rigid ones being
-    static_limits', hand-checked in test_equilibrium)."""
+    static_limits', hand-checked in test_equilibrium). At the diagonal, where the machine
+    tips from a stance on three wheels, 100x closes most of the gap and 1000x brings it within
+    0.2 deg of stability.rigid_tip (over the support polygon)."""
     c = MODEL.contact
-    stiff = MODEL.replace(contact=dataclasses.replace(c, K=100 * c.K, Kt=100 * c.Kt))
+
+    def stiff(factor):
+        return MODEL.replace(contact=dataclasses.replace(c, K=factor * c.K, Kt=factor * c.Kt))
+
     rigid = equilibrium.static_limits(MODEL).degrees()
     for heading, key in ((0.0, "tip_backward"), (180.0, "tip_forward"), (90.0, "tip_sideways")):
         soft = limits(heading)
         assert soft.rigid == pytest.approx(rigid[key], abs=1e-9)
         assert soft.tip < rigid[key]
-        hard = stability.heading_limits(stiff, heading)
+        hard = stability.heading_limits(stiff(100.0), heading)
         assert abs(hard.tip - rigid[key]) < 0.2, (heading, hard.tip, rigid[key])
+    soft = limits(45.0)
+    gaps = [soft.rigid - stability.heading_limits(stiff(f), 45.0).tip for f in (1.0, 100.0, 1000.0)]
+    assert gaps[0] > gaps[1] > gaps[2] >= 0.0 and gaps[2] < 0.2, gaps
 
 
 # -- runs on the slopes (core, neutral joystick) -------------------------------------------------
 
-@pytest.mark.slow
 @pytest.mark.parametrize("heading", HEADINGS)
 def test_holds_below_the_first_limit(tmp_path, heading):
     """Physics (runs): 1 deg below the lowest compliant limit at the heading the machine holds:
@@ -189,7 +196,7 @@ def test_slides_above_the_friction_limit(tmp_path, heading):
     theta = 0.75 * tip
     d, extra = run_core(_scenario(tmp_path, theta, heading, 2.5, mu=mu))
     assert not extra["start"].found
-    t, v = d["time"], _speed_along(d, _downhill(heading))
+    t, v = d["time"], _speed_along(d, DOWNHILL)
     sel = (t >= 1.0) & (t <= 2.5)
     a = np.polyfit(t[sel], v[sel], 1)[0]
     th = math.radians(theta)

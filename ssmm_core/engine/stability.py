@@ -15,8 +15,9 @@ the last equilibrium), and each limit is bisected to :data:`TOLERANCE`. Along th
   W cos theta and the friction they allow to mu W cos theta.
 
 A heading is where the slope rises as seen from the machine, counter-clockwise from its
-forward x axis (deg): 0 facing uphill, 90 the slope rising to its left, 180 facing downhill,
-270 rising to its right. The rigid-geometry limit at a heading (:func:`rigid_tip`) is the
+forward x axis and measured in the slope's plane (deg): 0 facing uphill, 90 the slope rising
+to its left, 180 facing downhill, 270 rising to its right (:func:`machine_yaw` gives the yaw
+of the z-y-x angles that stands the machine there). The rigid-geometry limit at a heading (:func:`rigid_tip`) is the
 cross-check: atan(a / h), a the distance from the centre of mass to the edge of the support
 polygon down the slope, h its height; the compliant limits approach it as the tyres stiffen.
 
@@ -104,14 +105,14 @@ class _Path:
 
 def _march(model, q, xy, yaw, terrain_at, target, record=None):
     """Continue the equilibrium from theta = 0 towards ``target`` (rad); ``terrain_at(theta)``
-    the terrain. Returns the :class:`_Path` (None if level ground has no equilibrium);
-    ``record(theta, balance)`` is called at every equilibrium found."""
+    the terrain, ``yaw`` (rad) the machine's, or a function of theta giving it. Returns the
+    :class:`_Path` (None if level ground has no equilibrium); ``record(theta, balance)`` is called at every equilibrium found."""
 
     def attempt(theta, last):
         """Solve at theta from the last equilibrium ``(theta, problem, balance, touch)``, its
         offsets from its touchdown pose carried onto the new one (the predictor), else from the
         touchdown pose alone (the solve's own guess)."""
-        problem = equilibrium._Problem(model, terrain_at(theta), xy, yaw, q)
+        problem = equilibrium._Problem(model, terrain_at(theta), xy, yaw(theta) if callable(yaw) else yaw, q)
         touch = equilibrium._touchdown(problem)
         fresh = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
         for guess in (() if last is None else (np.r_[touch + last[2].s[:3] - last[3], last[2].s[3:]],)) + (fresh,):
@@ -314,12 +315,15 @@ def heading_limits(model: Model, heading_deg: float, arm_angles=None) -> Heading
     off = []  # (theta, balance) along the held continuation
 
     def terrain_at(t):
-        return uphill_terrain(heading, t)
+        return uphill_terrain(0.0, t)
+
+    def yaw(t):
+        return machine_yaw(heading, t)
 
     def record(t, b):
         off.append((t, b))
 
-    path = _march(held(model), q, xy, 0.0, terrain_at, MAX_SLOPE, record)
+    path = _march(held(model), q, xy, yaw, terrain_at, MAX_SLOPE, record)
     if path is None:
         raise ValueError(f"{model.name}: no static equilibrium on level ground")
     tip = path.theta
@@ -330,7 +334,7 @@ def heading_limits(model: Model, heading_deg: float, arm_angles=None) -> Heading
         guess = off[first - 1][1].s
         while hi - lo > TOLERANCE:
             mid = 0.5 * (lo + hi)
-            problem = equilibrium._Problem(held(model), terrain_at(mid), xy, 0.0, q)
+            problem = equilibrium._Problem(held(model), terrain_at(mid), xy, yaw(mid), q)
             b = equilibrium._balance(problem, guess)
             lo, hi = (lo, mid) if b.wheels_off else (mid, hi)
         wheel_off = hi
@@ -344,11 +348,11 @@ def heading_limits(model: Model, heading_deg: float, arm_angles=None) -> Heading
         more tangential force than mu times its normal force (not a solve failing for another
         reason: the clipped cones make the balance stiff, above all with stiff tyres)."""
         k = max(i for i, s in enumerate(states) if s <= t)
-        problem = equilibrium._Problem(model, terrain_at(t), xy, 0.0, q)
+        problem = equilibrium._Problem(model, terrain_at(t), xy, yaw(t), q)
         b = equilibrium._balance(problem, off[k][1].s)
         if not b.why(problem):
             return False
-        hp = equilibrium._Problem(held(model), terrain_at(t), xy, 0.0, q)
+        hp = equilibrium._Problem(held(model), terrain_at(t), xy, yaw(t), q)
         c = equilibrium._balance(hp, off[k][1].s).contacts
         n = hp.terrain.planes[0, :3]
         f = c.force.sum(axis=0)
@@ -371,13 +375,23 @@ def stability_table(model: Model, headings=HEADINGS, arm_angles=None) -> list:
     return [heading_limits(model, h, arm_angles) for h in headings]
 
 
+def machine_yaw(heading, theta) -> float:
+    """The yaw (rad, z-y-x angles: the heading of the forward axis's horizontal projection,
+    from the uphill direction) of a machine standing at ``heading`` (rad, measured in the plane:
+    see the module) on a slope ``theta`` (rad). An in-plane angle b between the forward axis and
+    the fall line projects to atan2(sin b, cos b cos theta)."""
+    return math.atan2(-math.sin(heading), math.cos(heading) * math.cos(theta))
+
+
 def run_heading(yaw, normal) -> float:
-    """The heading (deg, see the module) of a machine at ``yaw`` (rad) on a plane of unit
-    ``normal``: where the plane rises, seen from the machine (0 on level ground)."""
+    """The heading (deg, measured in the plane, see the module) of a machine at ``yaw`` (rad)
+    on a plane of unit ``normal``: where the plane rises, seen from the machine (0 on level
+    ground); the inverse of :func:`machine_yaw`."""
     n = np.asarray(normal, float)
     if math.hypot(n[0], n[1]) < 1e-12:
         return 0.0
-    return math.degrees(math.atan2(-n[1], -n[0]) - yaw) % 360.0
+    alpha = yaw - math.atan2(-n[1], -n[0])  # forward's horizontal angle from uphill
+    return math.degrees(-math.atan2(math.sin(alpha), math.cos(alpha) / abs(n[2]))) % 360.0
 
 
 def limits_text(limits: HeadingLimits) -> str:
