@@ -26,9 +26,14 @@ start plus a bare ``import scipy.optimize`` crashed in 3 runs of 3, and with
 ``scipy.optimize.least_squares`` gave the same states to 2e-16 on flat ground, 10 deg, the
 rear step and a 20 deg side slope. This LM on numpy keeps the FMU's imports as before.
 
-No equilibrium on the wheels exists beyond the friction limit (tan theta = mu) or the tipping
-limits (:func:`static_limits`); the solve then reports why and the start is the machine placed
-on the terrain with its tyres undeflected, at zero velocity.
+An equilibrium in which some wheels carry no load is one (a stance on three or two wheels,
+the centre of mass over the support of the loaded ones): the balance decides, and
+``wheels_off`` names them. No equilibrium on the wheels exists beyond the friction limit
+(tan theta = mu) or the tipping limits (the rigid ones: :func:`static_limits`; with the
+compliant tyres, at every heading: :mod:`ssmm_core.engine.stability`); :func:`solve` then
+reports why and holds the machine placed on the terrain with its tyres undeflected, at zero
+velocity. A run's start is :func:`ssmm_core.engine.stability.start`: there, beyond the limits,
+the nearest quasi-static state instead (nothing dropped).
 """
 from __future__ import annotations
 
@@ -55,8 +60,10 @@ class Equilibrium:
     log and run.json); ``wheel_torques`` (N m, one per wheel) and ``arm_torques`` (N m, one per
     arm joint): the joint torques that hold it; ``residual``: the largest base force (N) or
     moment (N m) imbalance left; ``normal_force``: total contact normal force (N);
-    ``wheel_loads``: each wheel's normal force (N; zeros where there is no equilibrium); ``pose``:
-    {"z" (m), "roll", "pitch", "yaw" (rad)}."""
+    ``wheel_loads``: each wheel's normal force (N; zeros for the undeflected touchdown without
+    equilibrium); ``pose``:
+    {"z" (m), "roll", "pitch", "yaw" (rad)}; ``wheels_off``: the wheels (1-based) that carry no
+    load."""
 
     y: np.ndarray
     found: bool
