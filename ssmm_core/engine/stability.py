@@ -103,30 +103,35 @@ class _Path:
         return equilibrium._balance(problem, self.balance.s)
 
 
+def _attempt(model, q, xy, yaw, terrain, last):
+    """``(problem, balance, ok, touch)``: the balance on ``terrain`` solved from the last
+    equilibrium ``last = (theta, problem, balance, touch)`` (None: none), its offsets from its
+    touchdown pose carried onto the new one (the predictor), else from the touchdown pose
+    alone (the solve's own guess); ``ok`` whether it is an equilibrium."""
+    problem = equilibrium._Problem(model, terrain, xy, yaw, q)
+    touch = equilibrium._touchdown(problem)
+    fresh = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
+    for guess in (() if last is None else (np.r_[touch + last[2].s[:3] - last[3], last[2].s[3:]],)) + (fresh,):
+        b = equilibrium._balance(problem, guess)
+        if not b.why(problem):
+            return problem, b, True, touch
+    return problem, b, False, touch
+
+
 def _march(model, q, xy, yaw, terrain_at, target, record=None):
     """Continue the equilibrium from theta = 0 towards ``target`` (rad); ``terrain_at(theta)``
     the terrain, ``yaw`` (rad) the machine's, or a function of theta giving it. Returns the
     :class:`_Path` (None if level ground has no equilibrium); ``record(theta, balance)`` is called at every equilibrium found."""
 
     def attempt(theta, last):
-        """Solve at theta from the last equilibrium ``(theta, problem, balance, touch)``, its
-        offsets from its touchdown pose carried onto the new one (the predictor), else from the
-        touchdown pose alone (the solve's own guess)."""
-        problem = equilibrium._Problem(model, terrain_at(theta), xy, yaw(theta) if callable(yaw) else yaw, q)
-        touch = equilibrium._touchdown(problem)
-        fresh = np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]
-        for guess in (() if last is None else (np.r_[touch + last[2].s[:3] - last[3], last[2].s[3:]],)) + (fresh,):
-            b = equilibrium._balance(problem, guess)
-            if not b.why(problem):
-                return problem, b, True, touch
-        return problem, b, False, touch
+        return _attempt(model, q, xy, yaw(theta) if callable(yaw) else yaw, terrain_at(theta), last)
 
     problem, b, ok, touch = attempt(0.0, None)
     if not ok:
         return None
     last = (0.0, problem, b, touch)
     if record:
-        record(0.0, b)
+        record(0.0, b, last)
     theta = 0.0
     while theta < target:
         nxt = min(theta + STEP, target)
@@ -139,13 +144,13 @@ def _march(model, q, xy, yaw, terrain_at, target, record=None):
                 if ok:
                     lo, last = mid, (mid, problem, b, touch)
                     if record:
-                        record(mid, b)
+                        record(mid, b, last)
                 else:
                     hi = mid
             return _Path(last[0], last[2], last[1], False)
         theta, last = nxt, (nxt, problem, b, touch)
         if record:
-            record(nxt, b)
+            record(nxt, b, last)
     return _Path(last[0], last[2], last[1], True)
 
 
@@ -320,43 +325,38 @@ def heading_limits(model: Model, heading_deg: float, arm_angles=None) -> Heading
     def yaw(t):
         return machine_yaw(heading, t)
 
-    def record(t, b):
-        off.append((t, b))
+    def record(t, b, last):
+        off.append((t, b, last))
 
     path = _march(held(model), q, xy, yaw, terrain_at, MAX_SLOPE, record)
     if path is None:
         raise ValueError(f"{model.name}: no static equilibrium on level ground")
     tip = path.theta
     wheel_off = wheel = None
-    first = next((i for i, (_, b) in enumerate(off) if b.wheels_off), None)
+    first = next((i for i, (_, b, _) in enumerate(off) if b.wheels_off), None)
     if first is not None and first > 0:
         lo, hi = off[first - 1][0], off[first][0]
-        guess = off[first - 1][1].s
         while hi - lo > TOLERANCE:
             mid = 0.5 * (lo + hi)
-            problem = equilibrium._Problem(held(model), terrain_at(mid), xy, yaw(mid), q)
-            b = equilibrium._balance(problem, guess)
-            lo, hi = (lo, mid) if b.wheels_off else (mid, hi)
+            _, b, ok, _ = _attempt(held(model), q, xy, yaw(mid), terrain_at(mid), off[first - 1][2])
+            lo, hi = (lo, mid) if (b.wheels_off or not ok) else (mid, hi)
         wheel_off = hi
         wheel = off[first][1].wheels_off[0]
     # friction: the model's own mu, bisected below the tipping limit from the held branch
     friction = None
-    states = [t for t, _ in off]
+    states = [t for t, _, _ in off]
 
     def slides(t):
         """No equilibrium with the model's mu at t, and the held one there asks the ground for
         more tangential force than mu times its normal force (not a solve failing for another
         reason: the clipped cones make the balance stiff, above all with stiff tyres)."""
-        k = max(i for i, s in enumerate(states) if s <= t)
-        problem = equilibrium._Problem(model, terrain_at(t), xy, yaw(t), q)
-        b = equilibrium._balance(problem, off[k][1].s)
-        if not b.why(problem):
+        last = off[max(i for i, s in enumerate(states) if s <= t)][2]
+        if _attempt(model, q, xy, yaw(t), terrain_at(t), last)[2]:
             return False
-        hp = equilibrium._Problem(held(model), terrain_at(t), xy, yaw(t), q)
-        c = equilibrium._balance(hp, off[k][1].s).contacts
+        hp, hb, ok, _ = _attempt(held(model), q, xy, yaw(t), terrain_at(t), last)
         n = hp.terrain.planes[0, :3]
-        f = c.force.sum(axis=0)
-        return bool(np.linalg.norm(f - (f @ n) * n) > model.contact.mu * (f @ n))
+        f = hb.contacts.force.sum(axis=0)
+        return ok and bool(np.linalg.norm(f - (f @ n) * n) > model.contact.mu * (f @ n))
 
     below = tip - SLIDE_MARGIN  # at the fold itself the solve is ill-conditioned
     if below > 0.0 and slides(below):
