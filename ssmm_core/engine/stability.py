@@ -174,7 +174,10 @@ def start(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     if path.found:
         return equilibrium._equilibrium(problem, path.balance_on(problem), f"static equilibrium on the terrain ({slope})")
     n = terrain.planes[equilibrium.terrain_plane(terrain, *problem.xy), :3]
-    limits = limits_text(heading_limits(model, run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
+    try:
+        limits = limits_text(heading_limits(model, run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
+    except ValueError:  # no equilibrium held from sliding on level ground: the rigid limits
+        limits = equilibrium._slope_text(model, terrain, problem, q)[1]
     touch = equilibrium._touchdown(problem)
     why = "; ".join(equilibrium._balance(problem, np.r_[touch[0] - 0.02, touch[1:], 0.0, 0.0, 0.0]).why(problem, touch))
     return quasi_static_start(problem, path, f"no static equilibrium on the wheels ({slope}; {limits}): {why}")
