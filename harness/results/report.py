@@ -751,7 +751,6 @@ def report_single_run(run_dir) -> Path:
     images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
     out = run_dir / "report.html"
     from harness.results.animate import report_section
-
     from harness.results.stability import run_section
 
     touched = plots.body_contact_text(run)
