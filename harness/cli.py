@@ -351,7 +351,8 @@ def parser():
     st.add_argument("--machine", **machine)
     st.add_argument("--load", type=float, default=0.0, metavar="KG", help="load in the bucket (kg; default 0)")
     st.add_argument("--heading-step", type=float, default=15.0, metavar="DEG", help="heading step (deg; default 15)")
-    st.add_argument("--out", default=".", metavar="DIR", help="folder of stability.csv and stability.png (default .)")
+    st.add_argument("--out", default=".", metavar="DIR",
+                    help="folder of stability.csv and stability.png (default .)")
     st.set_defaults(func=cmd_stability)
 
     sub.add_parser("machines", help="list the shipped machine files",

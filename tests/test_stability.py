@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 from harness import cli
 from harness.cosim.core_run import run_core
 from harness.results import stability as table
@@ -260,3 +261,22 @@ def test_ssmm_stability_refuses_a_bad_load(tmp_path, capsys):
     assert cli.main(["stability", "--load", "-5", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --load") and len(err.strip().splitlines()) == 1
+
+
+def test_slope_run_report_marks_the_run_on_the_diagram(fmu_dir, tmp_path, capsys):
+    """Behaviour (three-FMU run): `ssmm run` on the side slope between the first-wheel-off and
+    the sliding limits starts on three wheels (run.json's wheels_off) and its report shows the
+    stability diagram with the run's slope and heading, in the region "stands with a wheel
+    off"."""
+    import json
+
+    L = limits(90.0)
+    theta = 0.5 * (L.wheel_off + L.friction)
+    scenario = _scenario(tmp_path, theta, 90.0, 0.5)
+    out = tmp_path / "run"
+    assert cli.main(["run", str(scenario.source), "--out", str(out), "--fmus", str(fmu_dir)]) == 0
+    info = json.loads((out / "run.json").read_text(encoding="utf-8"))["initial_state"]
+    assert info["equilibrium"] is True and info["wheels_off"] == [L.wheel]
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert f"starts on a {theta:.1f}° slope at heading 90°" in page and "stands with a wheel off" in page
+    assert (out / "stability.png").read_bytes()[:4] == b"\x89PNG"

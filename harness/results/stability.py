@@ -156,13 +156,18 @@ def run_section(run, run_dir) -> str:
     heading = stability.run_heading(float(plant.get("initial.yaw", 0.0)), n)
     arm = [float(run[plots.P + f"{c}.angle"][0]) for c in plots.machine_of(run)["arm_columns"]]
     load = float(run.get("load_mass", 0.0))
-    m, rows = compute(run.get("machine"), load, [k * REPORT_HEADING_STEP for k in range(int(360 / REPORT_HEADING_STEP))],
-                      arm)
+    headings = [k * REPORT_HEADING_STEP for k in range(int(360 / REPORT_HEADING_STEP))]
+    m, rows = compute(run.get("machine"), load, headings, arm)
     path = draw(rows, Path(run_dir) / "stability.png", f"{m.name}, load {load:g} kg", (heading, slope))
     near = stability.heading_limits(m.build(load_mass=load), heading, arm)
-    region = ("tips (no equilibrium)" if slope > near.tip else "slides" if near.friction is not None and slope > near.friction
-              else "stands with a wheel off" if near.wheel_off is not None and slope > near.wheel_off
-              else "holds on all wheels")
+    if slope > near.tip:
+        region = "tips (no equilibrium)"
+    elif near.friction is not None and slope > near.friction:
+        region = "slides"
+    elif near.wheel_off is not None and slope > near.wheel_off:
+        region = "stands with a wheel off"
+    else:
+        region = "holds on all wheels"
     return (f"<h2>Stability on the slope</h2><p>This run starts on a {slope:.1f}° slope at heading {heading:.0f}° "
             f"(where the slope rises, seen from the machine; 0 facing uphill): it {html.escape(region)} by the "
             f"limits at that heading ({html.escape(stability.limits_text(near))}). "

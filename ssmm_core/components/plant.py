@@ -44,8 +44,8 @@ class PlantParameters:
     start: "equilibrium" (the machine at rest on the terrain under it at initial_position's x-y
     and initial_rpy's yaw, ``ssmm_core.engine.stability.start``: height, roll, pitch and the tyre deflections
     solved, beyond the limits the nearest quasi-static state; initial_position's z and
-    initial_rpy's roll and pitch unused) or "given" (the pose as given, tyres undeflected: the thesis's drop from z = 0.95 m for the Cat 262C); None: the file's
-    ``[initial] start``.
+    initial_rpy's roll and pitch unused) or "given" (the pose as given, tyres undeflected: the
+    thesis's drop from z = 0.95 m for the Cat 262C); None: the file's ``[initial] start``.
     """
 
     n_contact_points: int | None = None

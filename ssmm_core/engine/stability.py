@@ -121,7 +121,8 @@ def _attempt(model, q, xy, yaw, terrain, last):
 def _march(model, q, xy, yaw, terrain_at, target, record=None):
     """Continue the equilibrium from theta = 0 towards ``target`` (rad); ``terrain_at(theta)``
     the terrain, ``yaw`` (rad) the machine's, or a function of theta giving it. Returns the
-    :class:`_Path` (None if level ground has no equilibrium); ``record(theta, balance)`` is called at every equilibrium found."""
+    :class:`_Path` (None if level ground has no equilibrium); ``record(theta, balance, last)``
+    is called at every equilibrium found, ``last`` the predictor's tuple of :func:`_attempt`."""
 
     def attempt(theta, last):
         return _attempt(model, q, xy, yaw(theta) if callable(yaw) else yaw, terrain_at(theta), last)
@@ -172,7 +173,8 @@ def start(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
         return eq
     slope = equilibrium._slope_text(model, terrain, problem, q)[0]
     if path.found:
-        return equilibrium._equilibrium(problem, path.balance_on(problem), f"static equilibrium on the terrain ({slope})")
+        return equilibrium._equilibrium(problem, path.balance_on(problem),
+                                        f"static equilibrium on the terrain ({slope})")
     n = terrain.planes[equilibrium.terrain_plane(terrain, *problem.xy), :3]
     try:
         limits = limits_text(heading_limits(model, run_heading(yaw, n), q[[b - 1 for b in model.arm_bodies]]))
