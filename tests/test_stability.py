@@ -116,6 +116,29 @@ def test_start_beyond_the_limits_is_the_quasi_static_state():
     assert f"tipping {L.tip:.1f} deg" in start.message and "nothing dropped" in start.message
 
 
+def test_start_on_two_planes_beyond_the_limits_is_not_dropped(tmp_path):
+    """Physics: across a slope 3 deg beyond the sideways tipping limit, the rear axle on a
+    parallel plane 1 cm higher (no continuation: the wheels stand on two planes), the start
+    is the equilibrium of the normal forces alone: at rest, the normal forces carrying
+    W cos theta within 2 %; in a run from it the centre of mass never rises in the first 0.2 s."""
+    L = limits(90.0)
+    t = math.radians(L.tip + 3.0)
+    n = [-math.sin(t), 0.0, math.cos(t)]
+    yaw = stability.machine_yaw(math.pi / 2, t)  # forward towards -y: the rear axle at y > 0
+    text = (f'duration = "0.3 s"\n[arm]\nreference = "-30 deg"\n[start]\nheading = "{math.degrees(yaw)!r} deg"\n'
+            f'[[terrain.plane]]\nnormal = [{n[0]!r}, 0.0, {n[2]!r}]\noffset = "0 m"\n'
+            f'[[terrain.plane]]\nnormal = [{n[0]!r}, 0.0, {n[2]!r}]\noffset = "1 cm"\n'
+            'region = ["-1000 m", "1000 m", "0.1 m", "1000 m"]\n')
+    path = tmp_path / "two_planes.toml"
+    path.write_text(text, encoding="utf-8")
+    d, extra = run_core(load_scenario(path))
+    start = extra["start"]
+    assert not start.found and "normal forces alone" in start.message and np.all(start.y[7:13] == 0.0)
+    assert start.normal_force == pytest.approx(MODEL.total_mass * G * math.cos(t), rel=0.02)
+    early = np.flatnonzero(d["time"] <= 0.2)
+    assert max(_com_height(d, k, start) for k in early) <= _com_height(d, 0, start) + 1e-9
+
+
 def test_friction_limit_by_continuation_is_atan_mu():
     """Analytic: where sliding comes before tipping, the continuation's sliding limit is
     atan(mu) (the normal forces sum to W cos theta) within 0.05 deg."""

@@ -51,6 +51,8 @@ from .model import Model, _quat_from_rpy
 #: accepted force/moment imbalance of the equilibrium, as a fraction of the weight (and of the
 #: weight times 1 m): 1e-7 W is 3.5 mN on the Cat 262C, far below anything a step resolves
 RESIDUAL_TOLERANCE = 1e-7
+#: how the message of :func:`solve` without equilibrium ends
+UNDEFLECTED = ". The run starts with the machine placed on the terrain, tyres undeflected, at rest"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,8 +334,7 @@ def solve(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     y = np.concatenate([problem.base_state(s), q, np.zeros(model.n_joints), np.zeros(3 * model.n_contact_points)])
     nw = len(model.wheel_bodies)
     return Equilibrium(y=y, found=False, message=f"no static equilibrium on the wheels ({slope}; {limits}): "
-                       + "; ".join(why) + ". The run starts with the machine placed on the terrain, tyres "
-                       "undeflected, at rest", wheel_torques=np.zeros(nw), arm_torques=np.zeros(model.n_joints - nw),
+                       + "; ".join(why) + UNDEFLECTED, wheel_torques=np.zeros(nw), arm_torques=np.zeros(model.n_joints - nw),
                        residual=balance.residual, normal_force=0.0,
                        pose={"z": float(s[0]), "roll": float(s[1]), "pitch": float(s[2]), "yaw": float(yaw)},
                        wheel_loads=np.zeros(nw))

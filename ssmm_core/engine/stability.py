@@ -23,7 +23,8 @@ polygon down the slope, h its height; the compliant limits approach it as the ty
 
 Beyond the limits a run starts from the nearest quasi-static state (:func:`quasi_static_start`):
 the last equilibrium of the continuation towards the run's terrain, laid onto it with its tyre
-deflections, at rest (no drop into undeflected tyres, so no energy injected).
+deflections, at rest (no drop into undeflected tyres, so no energy injected); where the wheels
+stand on different planes, the equilibrium of the normal forces alone (:func:`normal_start`).
 """
 from __future__ import annotations
 
@@ -160,8 +161,8 @@ def start(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     equilibrium that solve finds from the touchdown pose; else the equilibrium continued from
     level ground to the terrain's plane (:func:`continue_to`) if it gets there; else the
     nearest quasi-static state (:func:`quasi_static_start`), its message with the compliant
-    limits at the machine's heading. Where the wheels stand on different planes, the solve's
-    own result (the undeflected touchdown pose)."""
+    limits at the machine's heading. Where the wheels stand on different planes (no
+    continuation), :func:`normal_start`."""
     terrain = Terrain.flat() if terrain is None else terrain
     eq = equilibrium.solve(model, terrain, xy, yaw, arm_angles)
     if eq.found:
@@ -169,8 +170,8 @@ def start(model: Model, terrain: Terrain | None = None, xy=(0.0, 0.0), yaw=0.0, 
     q = equilibrium._rest_q(model, arm_angles)
     problem = equilibrium._Problem(model, terrain, xy, float(yaw), q)
     path = continue_to(model, terrain, xy, float(yaw), q)
-    if path is None:
-        return eq
+    if path is None:  # wheels on different planes: the message as the solve gave it
+        return normal_start(problem, eq.message.removesuffix(equilibrium.UNDEFLECTED))
     slope = equilibrium._slope_text(model, terrain, problem, q)[0]
     if path.found:
         return equilibrium._equilibrium(problem, path.balance_on(problem),
@@ -233,6 +234,33 @@ def quasi_static_start(problem, path: _Path, text: str) -> equilibrium.Equilibri
     rpy = rpy_from_E(Rb.T)
     u = (R @ u_last.T).T
     u -= np.outer(u @ n, n)
+    how = (f"from the last equilibrium of the continuation over the slope angle ({math.degrees(path.theta):.1f} "
+           "deg), laid onto the terrain with its tyre deflections")
+    return _at_rest(problem, rpy, p, n, u, f"{text}. The run starts at rest {how} (nothing dropped): it slides or "
+                    "tips from there as the physics says")
+
+
+def normal_start(problem, text: str) -> equilibrium.Equilibrium:
+    """The start without equilibrium where no continuation reaches the terrain (the wheels on
+    different planes): the undeflected touchdown pose pressed into the ground along the normal
+    of the plane under the machine until the normal forces carry the weight's component along
+    it (the equilibrium of the normal forces alone), tangential deformations zero, at rest."""
+    terrain, touch = problem.terrain, equilibrium._touchdown(problem)
+    x = problem.base_state(np.r_[touch, 0.0, 0.0, 0.0])
+    n = terrain.planes[equilibrium.terrain_plane(terrain, *problem.xy), :3]
+    u = np.zeros((problem.model.n_contact_points, 3))
+    return _at_rest(problem, rpy_from_E(rq(x[:4])), x[4:7], n, u,
+                    f"{text}. The run starts at rest, its tyres pressed in until they carry the weight (the "
+                    "equilibrium of the normal forces alone; nothing dropped): it slides or tips from there")
+
+
+def _at_rest(problem, rpy, p, n, u, message) -> equilibrium.Equilibrium:
+    """The machine at orientation ``rpy`` (rad) and base origin ``p`` (m) moved along the unit
+    normal ``n`` until its normal forces sum to the weight's component along n (bisection over
+    +-5 cm), tangential deformations ``u`` (NC, 3), at rest, with the joint torques that hold
+    the wheels and the arm there."""
+    model, terrain, q = problem.model, problem.terrain, problem.q
+    nj = model.n_joints
     data, zero = Data(model), np.zeros(nj)
     weight_n = model.total_mass * float(np.linalg.norm(model.gravity)) * abs(n[2])
 
@@ -254,9 +282,6 @@ def quasi_static_start(problem, path: _Path, text: str) -> equilibrium.Equilibri
     y_u = equilibrium.stationary_deformation(model, terrain, contacts)
     nw = len(model.wheel_bodies)
     loads = np.array([contacts.set_normal_force(f"wheel[{k}]") for k in range(1, nw + 1)])
-    message = (f"{text}. The run starts at rest from the last equilibrium of the continuation over the slope "
-               f"angle ({math.degrees(path.theta):.1f} deg), laid onto the terrain with its tyre deflections "
-               "(nothing dropped): it slides or tips from there as the physics says")
     y = np.concatenate([x, q, zero, y_u.reshape(-1)])
     return equilibrium.Equilibrium(
         y=y, found=False, message=message, wheel_torques=np.asarray(tau[:nw], float).copy(),
