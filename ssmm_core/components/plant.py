@@ -42,10 +42,10 @@ class PlantParameters:
     for; the caller resolves it, :func:`build_plant` takes the machine).
     contact_layout: "mid-plane" or "thesis-script" (``model.CONTACT_LAYOUTS``; None: the file's).
     start: "equilibrium" (the machine at rest on the terrain under it at initial_position's x-y
-    and initial_rpy's yaw, ``ssmm_core.engine.equilibrium``: height, roll, pitch and the tyre deflections
-    solved, initial_position's z and initial_rpy's roll and pitch unused) or "given" (the pose as
-    given, tyres undeflected: the thesis's drop from z = 0.95 m for the Cat 262C); None: the file's
-    ``[initial] start``.
+    and initial_rpy's yaw, ``ssmm_core.engine.stability.start``: height, roll, pitch and the tyre deflections
+    solved, beyond the limits the nearest quasi-static state; initial_position's z and
+    initial_rpy's roll and pitch unused) or "given" (the pose as given, tyres undeflected: the
+    thesis's drop from z = 0.95 m for the Cat 262C); None: the file's ``[initial] start``.
     """
 
     n_contact_points: int | None = None
@@ -270,9 +270,9 @@ def initial_conditions(p: PlantParameters, model, machine, terrain: Terrain | No
     if start_mode(p, machine) == "given":
         x = np.concatenate([_quat_from_rpy(np.asarray(rpy, float)), np.asarray(position, float), np.zeros(6)])
         return initial_state(model, x, q), None
-    from ..engine import equilibrium
+    from ..engine import stability
 
-    start = equilibrium.solve(model, terrain, position[:2], rpy[2], q[[b - 1 for b in model.arm_bodies]])
+    start = stability.start(model, terrain, position[:2], rpy[2], q[[b - 1 for b in model.arm_bodies]])
     return start.y.copy(), start
 
 
