@@ -25,12 +25,18 @@ import argparse
 import importlib
 import importlib.metadata
 import json
+import os
 import re
+import signal
 import sys
 from pathlib import Path
 
-from harness.cosim.experiment import DEFAULT_FMU_DIR
-from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
+try:  # numpy, numba, the core: Ctrl-C while they load (a second or more) is one line, exit 130
+    from harness.cosim.experiment import DEFAULT_FMU_DIR
+    from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
+except KeyboardInterrupt:
+    print("interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 DEFAULT_RESULTS = Path("results")
 
@@ -130,7 +136,8 @@ def _version():
 
 
 def cmd_run(args):
-    from harness.cosim import experiment
+    from harness.cosim import experiment, folder
+    from harness.cosim.master import Interrupted, mark_interrupted
 
     machine = _machine(args)
     scenario = experiment.with_configuration(load_scenario(args.scenario, machine), args.configuration, machine)
@@ -140,12 +147,25 @@ def cmd_run(args):
         set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
                   f"--contact-points {args.contact_points}")
     check_scenario(scenario)  # everything before a folder is made or an FMU built
-    out = Path(args.out) if args.out else DEFAULT_RESULTS / scenario.name
+    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
     fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)
+    with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
+        _ensure_fmus(fmu_dir, args.rebuild, machine)
+        try:
+            _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
+        except KeyboardInterrupt as exc:  # after the co-simulation: run.json agrees with exit 130
+            if isinstance(exc, Interrupted):
+                raise
+            mark_interrupted(out, "figures and report")
+            raise type(exc)(f"{out}: results.csv is complete, its figures and report are not; run.json "
+                            "marked interrupted") from None  # the same type: SIGTERM's exit status
+
+
+def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
+    """The run of ``ssmm run`` into its held folder, its summary, figures and report."""
     result = experiment.run_scenario(scenario, out, fmu_dir, invocation={
         "configuration": args.configuration, "step": args.step, "contact_points": args.contact_points},
-        machine=machine)
+        machine=machine, force=args.force)
     setup = json.loads((out / "run.json").read_text(encoding="utf-8")).get("setup_time") or 0.0
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.2f} s "
           f"({result.real_time_factor:.1f}x real time, after {setup:.1f} s of set-up) -> {result.csv}")
@@ -168,7 +188,8 @@ def cmd_run(args):
 def cmd_rerun(args):
     from harness.studies import rerun
 
-    same, differences, out = rerun.rerun(Path(args.run_dir), args.out, None if args.fmus is None else Path(args.fmus))
+    same, differences, out = rerun.rerun(Path(args.run_dir), args.out, None if args.fmus is None else Path(args.fmus),
+                                         force=args.force)
     print(rerun.summary(same, differences, out))
     raise SystemExit(0 if same else 1)
 
@@ -176,10 +197,13 @@ def cmd_rerun(args):
 def cmd_validate(args):
     from harness.studies import validation
 
+    from harness.cosim import folder
+
     out = Path(args.out)
-    _ensure_fmus(Path(args.fmus), args.rebuild)
-    configurations = args.configuration or list(validation.experiment.configurations())
-    print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
+    with folder.claim(out, args.force, depth=2):  # its runs in out/<run>, out/<configuration>/<run>
+        _ensure_fmus(Path(args.fmus), args.rebuild)
+        configurations = args.configuration or list(validation.experiment.configurations())
+        print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
 
 
 def cmd_report(args):
@@ -266,7 +290,9 @@ def cmd_sweep(args):
     # every point checked before the FMUs are built or a Dask cluster starts
     points = sweep.check_grid(args.scenario, parameters, args.duration)
     machine = _machine(args)
-    out = args.out or str(DEFAULT_RESULTS / f"{points[0].name}_sweep")
+    from harness.cosim import folder
+
+    out = args.out or str(folder.default_folder(DEFAULT_RESULTS, points[0].name, machine)) + "_sweep"
     fmu_dir = _fmu_dir(args, machine)
     _ensure_fmus(fmu_dir, args.rebuild, machine)  # the client sends them to the workers
     rows = sweep.sweep(args.scenario, parameters, out, fmu_dir, scheduler=args.scheduler,
@@ -396,7 +422,8 @@ def parser():
                        description="Run SCENARIO (a shipped name, see 'ssmm list', or a .toml file) through the "
                        "three-FMU co-simulation; write results.csv, run.json, PNG plots and report.html.")
     r.add_argument("scenario", help="scenario name or .toml file")
-    r.add_argument("--out", help="results folder (default: results/<scenario>)")
+    r.add_argument("--out", help="results folder (default: results/<scenario>, results/<scenario>-<machine> "
+                   "for another machine than cat262c)")
     r.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default: the machine file's, 32 for cat262c; at least 8 "
                    "for the Cat 262C: fewer make a polygon the machine rocks on)")
     r.add_argument("--step", metavar="S", help="communication step, s or with a unit ('0.5 ms') "
@@ -408,6 +435,8 @@ def parser():
     r.add_argument("--machine", **machine)
     r.add_argument("--fmus", **machine_fmus)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    r.add_argument("--force", action="store_true", help="replace an earlier run in the folder (its files, "
+                   "figures and report included); without it such a folder is refused")
     r.set_defaults(func=cmd_run)
 
     rr = sub.add_parser("rerun", help="run a run folder again from its run.json and scenario.toml; say if it reproduced",
@@ -419,6 +448,7 @@ def parser():
     rr.add_argument("--out", help="folder of the new run (default: RUN_DIR-rerun)")
     rr.add_argument("--fmus", default=None, help="folder of the FMUs, (re)built there when missing or out of date "
                     f"(default: {DEFAULT_FMU_DIR}, or its subfolder named after the run's machine)")
+    rr.add_argument("--force", action="store_true", help="replace an earlier run in the --out folder")
     rr.set_defaults(func=cmd_rerun)
 
     v = sub.add_parser("validate", help="run all thesis experiments and write the validation report",
@@ -431,6 +461,7 @@ def parser():
                    help="run only this configuration (repeatable; default: all of them)")
     v.add_argument("--fmus", **fmus)
     v.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    v.add_argument("--force", action="store_true", help="replace an earlier validation in the folder")
     v.set_defaults(func=cmd_validate)
 
     rp = sub.add_parser("report", help="write report.html for a run folder or a validation folder",
@@ -579,12 +610,36 @@ def _extra_of(module):
     return None
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM outside a run (a run stops at a communication point, as for Ctrl-C)."""
+
+    signum = signal.SIGTERM
+
+
+def _terminate(signum, frame):
+    raise _Terminated("terminated (SIGTERM)")
+
+
+def _exit_now(code):
+    """A signal handler for after the command: the work is done, exit with its code at once
+    (the interpreter's shutdown would turn a late Ctrl-C into a traceback)."""
+    def handler(signum, frame):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return handler
+
+
 def main(argv=None):
     try:
         args = parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a bad command line (2): a code, not an exception
         return exc.code if isinstance(exc.code, int) else 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     code = 0
+    old_term = signal.signal(signal.SIGTERM, _terminate) if _handles(signal.SIGTERM) else None
     try:
         args.func(args)
     except ScenarioError as exc:  # bad input: refused before anything ran
@@ -598,8 +653,9 @@ def main(argv=None):
               f"(from a checkout: pip install -e '.[{extra}]')", file=sys.stderr)
         code = 2
     except KeyboardInterrupt as exc:  # Ctrl-C; a run stops at a communication point (master.Interrupted)
+        code = 128 + int(getattr(exc, "signum", signal.SIGINT))  # 130 Ctrl-C, 143 SIGTERM
+        _exit_at_signal(argv, code)  # a further Ctrl-C while this is said
         print(f"interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
-        code = 130
     except SystemExit as exc:
         if isinstance(exc.code, str):
             print(exc.code, file=sys.stderr)
@@ -610,7 +666,27 @@ def main(argv=None):
             raise
         print(f"error: {exc}", file=sys.stderr)
         code = 1
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    _exit_at_signal(argv, code)  # nothing is left to interrupt
     return code
+
+
+def _exit_at_signal(argv, code):
+    """For the ssmm command (``argv`` None), from now on: exit with ``code`` at Ctrl-C or SIGTERM."""
+    if argv is None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            if _handles(signum):
+                signal.signal(signum, _exit_now(code))
+
+
+def _handles(signum) -> bool:
+    """Whether this process may handle ``signum``: in the main thread, and not ignored (a
+    command started in the background ignores Ctrl-C)."""
+    import threading
+
+    return threading.current_thread() is threading.main_thread() and signal.getsignal(signum) is not signal.SIG_IGN
 
 
 if __name__ == "__main__":

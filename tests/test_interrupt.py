@@ -98,4 +98,4 @@ def test_stop_flag_is_only_installed_in_the_main_thread():
     thread = threading.Thread(target=lambda: other.append(master._StopOnInterrupt().install()))
     thread.start()
     thread.join()
-    assert other[0]._old is None and signal.getsignal(signal.SIGINT) == before
+    assert not other[0]._old and signal.getsignal(signal.SIGINT) == before

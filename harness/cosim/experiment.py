@@ -14,7 +14,8 @@ from ssmm_core.engine import reference
 from ssmm_core.engine.contact import Terrain, check_plane, terrain_text
 
 from harness.fmu import build
-from harness.cosim.master import RunResult, run_system
+from harness.cosim import folder
+from harness.cosim.master import RunResult, run_system, write_json
 from harness.cosim.system import FMU_FILES, System, ssmm_system
 from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, set_value
 
@@ -157,21 +158,20 @@ def note_start(out_dir, system: System, scenario: Scenario):
     if path.exists():
         meta = json.loads(path.read_text(encoding="utf-8"))
         meta["initial_state"] = info
-        path.write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+        write_json(path, meta)
     return info
 
 
-#: files of a run folder that a new run replaces: a failed or interrupted run must not leave
-#: an earlier run's run.json or report claiming success next to its results.csv
-STALE = ("run.json", "report.html", "results.csv", "terrain.toml")  # terrain.toml: earlier versions
-
-
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,
-                 step=None, progress=True, invocation=None, machine=None) -> RunResult:
+                 step=None, progress=True, invocation=None, machine=None, force=True) -> RunResult:
     """Run one scenario through the three-FMU co-simulation into ``out_dir``. The values are
     checked first (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs);
     the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
-    run at the next communication point (:class:`harness.cosim.master.Interrupted`)."""
+    run at the next communication point (:class:`harness.cosim.master.Interrupted`).
+
+    The run holds ``out_dir`` (:func:`harness.cosim.folder.claim`): another run into it meanwhile
+    is refused (FolderBusy), and an earlier run's files there are removed (``force``, the default
+    of this function: the commands pass their ``--force``) or refused (EarlierRun)."""
     machine = scenario.machine if machine is None else machine
     checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where), machine=machine)
     if contact_points is not None:
@@ -180,9 +180,12 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
         set_value(checked, "step", step, "step")
     check_scenario(checked)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for name in STALE:
-        (out_dir / name).unlink(missing_ok=True)
+    with folder.claim(out_dir, force):
+        return _run_checked(scenario, out_dir, fmu_dir, contact_points, step, progress, invocation, machine)
+
+
+def _run_checked(scenario, out_dir, fmu_dir, contact_points, step, progress, invocation, machine) -> RunResult:
+    """:func:`run_scenario` of a checked scenario into a folder held for it."""
     system = system_for(scenario, out_dir, contact_points, step, machine)
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")

@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
 import queue
 import shutil
 import signal
@@ -38,6 +39,7 @@ import numpy as np
 
 from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
+from harness.cosim.folder import now_text
 from harness.cosim.system import System
 
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
@@ -56,40 +58,53 @@ class RunError(RuntimeError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C stopped a run at the communication point ``t_stopped`` (s); results.csv holds
-    every row up to it and run.json says ``"status": "interrupted"``."""
+    """Ctrl-C (or SIGTERM, ``signum``) stopped a run at ``t_stopped`` (s; None: before its first
+    row); results.csv holds every row up to it and run.json says ``"status": "interrupted"``."""
 
-    def __init__(self, message, t_stopped, csv_path):
+    def __init__(self, message, t_stopped, csv_path, signum=signal.SIGINT):
         super().__init__(message)
-        self.t_stopped, self.csv = t_stopped, csv_path
+        self.t_stopped, self.csv, self.signum = t_stopped, csv_path, signum
 
 
 class _StopOnInterrupt:
-    """While installed, Ctrl-C (SIGINT) asks the run to stop at the next communication point
-    instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
-    (pythonfmu turns it into fmi2Fatal and the run fails). A second Ctrl-C interrupts at once.
-    Signal handlers live in the main thread: elsewhere (a Dask worker thread) it does nothing."""
+    """While installed, Ctrl-C (SIGINT) or SIGTERM asks the run to stop at the next communication
+    point instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
+    (pythonfmu turns it into fmi2Fatal and the run fails). A second one interrupts at once
+    (KeyboardInterrupt), and so does the first one before the steps start (``stepping`` False:
+    the set-up, which may compile for minutes, has no results to keep); signals after that are
+    ignored while the run writes its run.json. ``signum``: the first signal's number. Signal handlers live in the main thread: elsewhere (a
+    Dask worker thread) it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.requested = False
-        self._old = None
+        self.aborted = False
+        self.stepping = False
+        self.signum = None
+        self._old = {}
 
     def install(self):
         if threading.current_thread() is threading.main_thread() and \
                 signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # e.g. started in the background
-            self._old = signal.signal(signal.SIGINT, self._handle) or signal.default_int_handler
+            for signum in self.SIGNALS:
+                self._old[signum] = signal.signal(signum, self._handle) or signal.SIG_DFL
         return self
 
     def _handle(self, signum, frame):
-        if self.requested:
-            self.restore()
-            raise KeyboardInterrupt
-        self.requested = True
+        if self.aborted:
+            return
+        if not self.requested:
+            self.requested, self.signum = True, signum
+            if self.stepping:
+                return
+        self.aborted = True
+        raise KeyboardInterrupt
 
     def restore(self):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-            self._old = None
+        for signum, old in self._old.items():
+            signal.signal(signum, old)
+        self._old = {}
 
 
 @dataclasses.dataclass
@@ -269,12 +284,14 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     provenance (:mod:`harness.cosim.provenance`).
     """
     started = time.perf_counter()
-    timing = {}  # setup_time: instantiation, initialisation, the loop's first call (compiles once)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # setup_time: instantiation, initialisation, the loop's first call (compiles once); started:
+    # the wall-clock time; the provenance, recorded once (every later run.json reuses it)
+    timing = {"started": now_text()}
     unzip_root = Path(tempfile.mkdtemp(prefix="ssmm_run_"))
     instances = {}
-    stop = _StopOnInterrupt().install()
+    csv_path = out_dir / "results.csv"
     stopped_at = None  # the step index the run stopped at after Ctrl-C
     # a set-up that lasts (numba compiles the models and this loop once per installation) says why
     slow_setup = threading.Timer(SETUP_NOTICE_AFTER, print, (
@@ -283,7 +300,10 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     slow_setup.daemon = True
     if progress:
         slow_setup.start()
+    stop = _StopOnInterrupt().install()
     try:
+        timing["provenance_record"] = _provenance_or_none(system, scenario, fmu_dir, invocation)
+        _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="running", **timing)
         for comp in system.components:
             instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
         order = [instances[c.name] for c in system.components]
@@ -306,10 +326,10 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
         slow_setup.cancel()
-        csv_path = out_dir / "results.csv"
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
         timing["setup_time"] = t0 - started
+        stop.stepping = True
         with open(csv_path, "w", newline="", encoding="utf-8") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
             writer = _RowWriter(fh, len(header))
@@ -340,14 +360,19 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="interrupted",
                             t_end=t_stop, **timing)
             raise Interrupted(f"{scenario.name} stopped at t = {t_stop:.3f} s; {csv_path} is complete up to "
-                              "then, run.json marked interrupted", t_stop, csv_path)
+                              "then, run.json marked interrupted", t_stop, csv_path, stop.signum)
         bar.update(scenario.duration, final=True)
         result = RunResult(out_dir, csv_path, wall, scenario.duration / wall, n_steps)
         _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, **timing)
         return result
-    except RunError as exc:
+    except Interrupted:
+        raise
+    except (KeyboardInterrupt, Exception) as exc:  # noqa: BLE001 - run.json says how the run ended
+        stop.aborted = True  # from here on a signal does not cut the bookkeeping short
+        if stop.requested or isinstance(exc, KeyboardInterrupt):  # an FMU may turn Ctrl-C into an error
+            raise _interrupted(out_dir, system, scenario, fmu_dir, invocation, timing, stop.signum) from None
         _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="failed", error=str(exc),
-                        t_failed=exc.t_failed)
+                        t_failed=getattr(exc, "t_failed", None), **timing)
         raise
     finally:
         slow_setup.cancel()
@@ -424,10 +449,78 @@ def _call_error(plan, order, times) -> RunError:
     return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
-def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete", **extra):
-    """run.json: the run's settings, its status ("complete", "interrupted", "failed"), timing
-    (result None: a failed run; ``setup_time`` before the first step, ``wall_time`` of the steps)
-    and provenance (:mod:`harness.cosim.provenance`)."""
+def _provenance_or_none(system, scenario, fmu_dir, invocation):
+    """The run's provenance, or None when it cannot be recorded yet (a missing FMU: the run
+    then fails with its own message, and run.json records the provenance again)."""
+    try:
+        return provenance.record(system, scenario, fmu_dir, invocation)
+    except Exception:  # noqa: BLE001 - the run's set-up names what is wrong
+        return None
+
+
+def complete_until(csv_path, n_tail=1 << 20):
+    """The time (s) of the last complete row of results.csv, after cutting off a row left half
+    written by an abrupt stop; None: no row (or no file). Reads the last ``n_tail`` bytes."""
+    path = Path(csv_path)
+    if not path.is_file():
+        return None
+    with open(path, "rb+") as fh:
+        size = fh.seek(0, 2)
+        fh.seek(max(0, size - n_tail))
+        tail = fh.read()
+        end = tail.rfind(b"\n") + 1
+        if end < len(tail):  # a row cut short: the file ends at the last whole row
+            fh.truncate(size - len(tail) + end)
+        lines = tail[:end].splitlines()
+    last = lines[-1].split(b",", 1)[0] if lines else b""
+    try:
+        return float(last)
+    except ValueError:  # the header: no row yet
+        return None
+
+
+def _interrupted(out_dir, system, scenario, fmu_dir, invocation, timing, signum) -> Interrupted:
+    """run.json marked interrupted, up to the last whole row of results.csv, and the exception
+    that says so: a run stopped at once (a second Ctrl-C) or during its set-up."""
+    csv_path = Path(out_dir) / "results.csv"
+    t_end = complete_until(csv_path)
+    _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="interrupted", t_end=t_end,
+                    **timing)
+    where = "during its set-up" if t_end is None else f"at t = {t_end:.3f} s; {csv_path} is complete up to then"
+    return Interrupted(f"{scenario.name} stopped {where}, run.json marked interrupted", t_end, csv_path,
+                       signum or signal.SIGINT)
+
+
+def write_json(path, data):
+    """Write ``data`` as JSON to ``path`` atomically: a temporary file beside it, then a rename,
+    so that a reader, or a run killed while writing, finds the old file or the new one, never
+    half of one."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def mark_interrupted(out_dir, during: str, signum=signal.SIGINT):
+    """Mark a run's run.json interrupted after its co-simulation ended (``during``: what was cut
+    short, e.g. "figures"), so that run.json and the exit status (130) agree; results.csv is
+    complete up to ``t_end``."""
+    path = Path(out_dir) / "run.json"
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    if meta.get("status") == "complete":
+        meta.update(status="interrupted", interrupted_during=during, t_end=meta.get("duration"))
+        write_json(path, meta)
+
+
+def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete",
+                    provenance_record=None, **extra):
+    """run.json: the run's settings, its status ("running", "complete", "interrupted", "failed"),
+    timing (result None: no steps were timed; ``setup_time`` before the first step, ``wall_time``
+    of the steps) and provenance (:mod:`harness.cosim.provenance`; ``provenance_record``: the
+    one recorded at the start). Written atomically (:func:`write_json`)."""
     every, interval, note = record_plan(system.step, scenario.record_interval)
     meta = {
         "status": status, **extra,
@@ -439,6 +532,6 @@ def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, stat
         "components": {c.name: {"fmu": c.fmu, "parameters": c.parameters} for c in system.components},
         "wall_time": result.wall_time if result else None,
         "real_time_factor": result.real_time_factor if result else None,
-        "provenance": provenance.record(system, scenario, fmu_dir, invocation),
+        "provenance": provenance_record or _provenance_or_none(system, scenario, fmu_dir, invocation),
     }
-    (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+    write_json(Path(out_dir) / "run.json", meta)

@@ -28,6 +28,7 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import inspect
@@ -274,8 +275,56 @@ def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool =
     Raises :class:`BuildError` naming the script when it is missing, cannot be imported, has no
     unique slave class, declares incomplete FMI data, fails to build, or does not validate.
     """
+    out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
+    with _staging(out_dir) as stage:
+        fmu = _build_validated(script_path, stage, validate, machine)
+        if compiled:
+            ship_compiled_code(fmu, portable)
+        return _publish(fmu, out_dir)
+
+
+#: the prefix of a build's staging folder inside the FMU folder (``.building-<pid>-<random>``)
+STAGING_PREFIX = ".building-"
+
+
+@contextlib.contextmanager
+def _staging(out_dir: Path):
+    """A folder inside ``out_dir`` (same file system: the rename is atomic) where FMUs are built,
+    removed afterwards; staging folders of builds whose process is gone (killed) are removed first."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for old in out_dir.glob(f"{STAGING_PREFIX}*"):
+        pid = old.name[len(STAGING_PREFIX):].split("-")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+    stage = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
+    try:
+        yield stage
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's
+        return True
+    return True
+
+
+def _publish(fmu: Path, out_dir: Path) -> Path:
+    """Move a complete FMU (built, validated, its compiled code packed) from its staging folder
+    to ``out_dir`` under its own name, in one rename: an FMU in the folder is always complete,
+    so a build killed before the end leaves none that :func:`outdated` would take as up to date."""
+    target = out_dir / fmu.name
+    os.replace(fmu, target)
+    return target
+
+
+def _build_validated(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
+    """Build one FMU into ``out_dir`` (a staging folder) and validate it; no compiled code yet."""
     script = Path(script_path).resolve()
-    out_dir = default_fmu_dir(machine) if out_dir is None else out_dir
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
     try:
@@ -296,8 +345,6 @@ def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool =
         if problems:
             raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  "
                              + "\n  ".join(problems))
-    if compiled:
-        ship_compiled_code(fmu, portable)
     return fmu
 
 
@@ -452,21 +499,25 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
     FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
-    process per FMU and at most one per core.
+    process per FMU and at most one per core. Each FMU is built in a staging folder and moved
+    into ``out_dir`` once complete (:func:`_publish`).
     """
-    built, errors = [], []
-    out_dir = default_fmu_dir(machine) if out_dir is None else out_dir
-    for script in find_scripts(names):
-        try:
-            built.append(build_fmu(script, out_dir, validate, compiled=False, machine=machine))
-        except BuildError as exc:
-            errors.append(str(exc))
-    from concurrent.futures import ThreadPoolExecutor
+    staged, built, errors = [], [], []
+    out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
+    with _staging(out_dir) as stage:
+        for script in find_scripts(names):
+            try:
+                staged.append(_build_validated(script, stage, validate, machine))
+            except BuildError as exc:
+                errors.append(str(exc))
+        from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
-        for fmu, outcome in zip(built, pool.map(_ship_or_error, built, [portable] * len(built))):
-            if isinstance(outcome, BuildError):
-                errors.append(str(outcome))
+        with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
+            for fmu, outcome in zip(staged, pool.map(_ship_or_error, staged, [portable] * len(staged))):
+                if isinstance(outcome, BuildError):
+                    errors.append(str(outcome))
+                else:
+                    built.append(_publish(fmu, out_dir))
     if errors:
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))

@@ -3,7 +3,9 @@
 
 The scenario text, the machine, the configuration and the command-line overrides come from
 the folder (the provenance ``run.json`` records, :mod:`harness.cosim.provenance`); the FMUs are
-those of this installation, for that machine (built or rebuilt as for ``ssmm run``). Reproduced means ``results.csv`` is
+those of this installation, for that machine (built or rebuilt as for ``ssmm run``). Before
+anything runs, the folder's files are checked (each missing or unreadable one, and each entry
+in which run.json's top level disagrees with its provenance, is one line). Reproduced means ``results.csv`` is
 byte-for-byte the same. Either way, every provenance entry that differs between the recorded
 run and the new one is listed (a dependency's version, the machine file's digest, a parameter):
 where the results differ, that list is where to look.
@@ -14,36 +16,114 @@ import dataclasses
 import json
 from pathlib import Path
 
-from harness.cosim import experiment, provenance
+from harness.cosim import experiment, folder, provenance
 from harness.fmu import build
 from harness.scenarios import ScenarioError, load_scenario, set_value
 from ssmm_core.parsers import machine as machines
 
 
-def recorded_run(run_dir: Path):
-    """(run.json, the provenance it records) of a run folder; ScenarioError if it cannot be re-run."""
-    meta_path, scenario_path = run_dir / "run.json", run_dir / "scenario.toml"
-    for path in (meta_path, scenario_path):
-        if not path.is_file():
-            raise ScenarioError(f"{run_dir}: no {path.name} (give a folder written by 'ssmm run')")
-    meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    if "provenance" not in meta:
-        raise ScenarioError(f"{meta_path}: records no provenance (written by an earlier ssmm): cannot re-run it")
-    return meta, meta["provenance"]
-
-
-def rerun(run_dir, out_dir=None, fmu_dir=None) -> tuple[bool, list, Path]:
-    """Re-run ``run_dir`` into ``out_dir`` (default ``<run_dir>-rerun``) on the machine it
-    records, with the FMUs in ``fmu_dir`` (default: that machine's folder); return (reproduced
-    bit-identically, the provenance differences, the new folder)."""
-    run_dir = Path(run_dir)
-    meta, recorded = recorded_run(run_dir)
-    invocation = recorded.get("invocation", {})
-    machine = invocation.get("machine") or meta.get("machine")  # a shipped name or a file's path
+def _read_json(path: Path, problems: list):
+    """The object in ``path``, or None with the reason in ``problems`` (one line naming the file)."""
     try:
-        machines.load(machine)
-    except (ValueError, OSError) as exc:
-        raise ScenarioError(f"{run_dir / 'run.json'}: the run's machine {machine!r}: {exc}") from None
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        problems.append(f"{path}: missing (give a folder written by 'ssmm run')")
+    except json.JSONDecodeError as exc:
+        problems.append(f"{path}:{exc.lineno}: not valid JSON ({exc.msg}; cut short?)")
+    except (OSError, UnicodeDecodeError) as exc:
+        problems.append(f"{path}: unreadable ({exc.__class__.__name__}: {exc})")
+    else:
+        if isinstance(meta, dict) and isinstance(meta.get("provenance"), dict):
+            return meta
+        problems.append(f"{path}: records no provenance (written by an earlier ssmm): cannot re-run it")
+    return None
+
+
+def _check_results(path: Path, problems: list):
+    """A line in ``problems`` if the recorded results.csv is missing or unreadable."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            fh.readline()
+    except FileNotFoundError:
+        problems.append(f"{path}: missing (the recorded results the new run is compared with)")
+    except (OSError, UnicodeDecodeError) as exc:
+        problems.append(f"{path}: unreadable ({exc.__class__.__name__}: {exc})")
+
+
+def disagreements(meta: dict, scenario_text: bytes | None = None) -> list[str]:
+    """Where run.json's top level disagrees with the provenance it records (an edited run.json:
+    which of the two was run is then unknown): one line per entry. The top level's components
+    (FMU, every parameter given), machine, communication step and record interval, and the
+    digest of ``scenario_text`` (the folder's scenario.toml), against the provenance's."""
+    recorded = meta["provenance"]
+    lines = []
+
+    def differ(entry, top, prov):
+        if top != prov:
+            lines.append(f"{entry}: top level {top!r}, provenance {prov!r}")
+
+    machine = recorded.get("invocation", {}).get("machine")
+    if machine is not None:
+        differ("machine", meta.get("machine"), machine)
+    differ("communication_step", meta.get("communication_step"), recorded.get("communication_step"))
+    differ("requested_record_interval", meta.get("requested_record_interval"), recorded.get("record_interval"))
+    top, prov = meta.get("components") or {}, recorded.get("components") or {}
+    differ("components (names)", sorted(top), sorted(prov))
+    for name in sorted(set(top) & set(prov)):
+        differ(f"components.{name}.fmu", top[name].get("fmu"), prov[name].get("fmu"))
+        given, full = top[name].get("parameters") or {}, prov[name].get("parameters") or {}
+        for key in sorted(given):
+            differ(f"components.{name}.parameters.{key}", given[key], full.get(key))
+    if scenario_text is not None:
+        differ("scenario.toml (SHA-256)", provenance.sha256(scenario_text), recorded.get("scenario_sha256"))
+    return lines
+
+
+def recorded_run(run_dir: Path):
+    """(run.json, the provenance it records, the run's machine) of a run folder, checked before
+    anything runs: ScenarioError with one line per problem (a missing or unreadable run.json,
+    scenario.toml or results.csv; a machine that cannot be loaded; a top level that disagrees
+    with the provenance, :func:`disagreements`), each naming its file."""
+    meta_path, scenario_path = run_dir / "run.json", run_dir / "scenario.toml"
+    problems = []
+    if not run_dir.is_dir():
+        raise ScenarioError(f"{run_dir}: no such folder (give a folder written by 'ssmm run')")
+    meta = _read_json(meta_path, problems)
+    try:
+        text = scenario_path.read_bytes()
+    except FileNotFoundError:
+        text = None
+        problems.append(f"{scenario_path}: missing (give a folder written by 'ssmm run')")
+    except OSError as exc:
+        text = None
+        problems.append(f"{scenario_path}: unreadable ({exc.__class__.__name__}: {exc})")
+    _check_results(run_dir / "results.csv", problems)
+    machine = None
+    if meta is not None:
+        problems += [f"{meta_path}: {line}" for line in disagreements(meta, text)]
+        machine = meta["provenance"].get("invocation", {}).get("machine") or meta.get("machine")
+        try:  # a shipped name or a file's path
+            machines.load(machine)
+        except (ValueError, OSError) as exc:
+            problems.append(f"{meta_path}: the run's machine {machine!r}: {exc}")
+    if text is not None and not problems:
+        try:
+            load_scenario(scenario_path, machine)
+        except ScenarioError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise ScenarioError("\n".join(problems))
+    return meta, meta["provenance"], machine
+
+
+def rerun(run_dir, out_dir=None, fmu_dir=None, force=False) -> tuple[bool, list, Path]:
+    """Re-run ``run_dir`` into ``out_dir`` (default ``<run_dir>-rerun``; an earlier run there is
+    replaced only with ``force``) on the machine it records, with the FMUs in ``fmu_dir``
+    (default: that machine's folder); return (reproduced bit-identically, the provenance
+    differences, the new folder). Everything is checked (:func:`recorded_run`) before anything runs."""
+    run_dir = Path(run_dir)
+    meta, recorded, machine = recorded_run(run_dir)
+    invocation = recorded.get("invocation", {})
     fmu_dir = build.default_fmu_dir(machine) if fmu_dir is None else fmu_dir
     scenario = load_scenario(run_dir / "scenario.toml", machine)
     scenario = dataclasses.replace(scenario, name=meta.get("scenario", scenario.name))
@@ -56,8 +136,9 @@ def rerun(run_dir, out_dir=None, fmu_dir=None) -> tuple[bool, list, Path]:
     out_dir = Path(out_dir) if out_dir else run_dir.with_name(f"{run_dir.name}-rerun")
     if out_dir.resolve() == run_dir.resolve():
         raise ScenarioError(f"--out {out_dir}: the run folder itself (give another folder)")
-    experiment.ensure_fmus(fmu_dir, machine=machine)
-    experiment.run_scenario(scenario, out_dir, fmu_dir, invocation=invocation, machine=machine)
+    with folder.claim(out_dir, force):  # refused before the FMUs are built
+        experiment.ensure_fmus(fmu_dir, machine=machine)
+        experiment.run_scenario(scenario, out_dir, fmu_dir, invocation=invocation, machine=machine, force=force)
     now = json.loads((out_dir / "run.json").read_text(encoding="utf-8"))["provenance"]
     same = (run_dir / "results.csv").read_bytes() == (out_dir / "results.csv").read_bytes()
     return same, provenance.differences(recorded, now), out_dir
