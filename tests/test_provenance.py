@@ -3,7 +3,9 @@
 Checks of the harness's bookkeeping, not of physics: run.json of a default run records every
 entry a colleague needs to reproduce it; ``ssmm rerun`` on the folder reproduces results.csv
 bit for bit; an entry changed in a copied run.json (a dependency's version) is reported as the
-difference."""
+difference; a copied run.json whose top level was edited (a component's parameter, the machine),
+or a folder without its results.csv, is refused before anything runs (exit 2, one line naming
+the file); a second rerun into the same folder needs --force."""
 import json
 import re
 import shutil
@@ -73,3 +75,37 @@ def test_rerun_refuses_a_folder_without_provenance(tmp_path, capsys):
     (tmp_path / "scenario.toml").write_text("", encoding="utf-8")
     assert cli.main(["rerun", str(tmp_path)]) == 2
     assert "records no provenance" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("edit, entry", [
+    (lambda m: m["components"]["plant"]["parameters"].update(load_mass=400.0), "components.plant.parameters.load_mass"),
+    (lambda m: m.update(machine="husky_a200"), "machine"),
+])
+def test_rerun_refuses_an_edited_top_level(run_dir, fmu_dir, tmp_path, capsys, edit, entry):  # noqa: F811
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    meta = json.loads((copy / "run.json").read_text(encoding="utf-8"))
+    edit(meta)
+    (copy / "run.json").write_text(json.dumps(meta), encoding="utf-8")
+    assert cli.main(["rerun", str(copy), "--out", str(tmp_path / "again"), "--fmus", str(fmu_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {copy / 'run.json'}: {entry}: top level ") and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "again").exists()  # nothing ran
+
+
+def test_rerun_without_results_csv_runs_nothing(run_dir, fmu_dir, tmp_path, capsys):  # noqa: F811
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    (copy / "results.csv").unlink()
+    assert cli.main(["rerun", str(copy), "--out", str(tmp_path / "again"), "--fmus", str(fmu_dir)]) == 2
+    assert capsys.readouterr().err == f"error: {copy / 'results.csv'}: missing (the recorded results the new run is compared with)\n"
+    assert not (tmp_path / "again").exists()
+
+
+def test_a_second_rerun_into_its_folder_needs_force(run_dir, fmu_dir, tmp_path, capsys):  # noqa: F811
+    argv = ["rerun", str(run_dir), "--out", str(tmp_path / "again"), "--fmus", str(fmu_dir)]
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    assert cli.main(argv) == 2
+    assert "holds an earlier run (short, complete" in capsys.readouterr().err
+    assert cli.main(argv + ["--force"]) == 0
