@@ -21,22 +21,42 @@
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import importlib.metadata
-import json
-import os
-import re
 import signal
 import sys
-from pathlib import Path
 
-try:  # numpy, numba, the core: Ctrl-C while they load (a second or more) is one line, exit 130
-    from harness.cosim.experiment import DEFAULT_FMU_DIR
-    from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
-except KeyboardInterrupt:
+
+def _interrupted_while_loading(signum, frame):
+    """Ctrl-C while the modules below load (numpy, numba, the core: a second or more): one line,
+    exit 130 (also if a module's import swallows the SystemExit in a bare ``except``: see below)."""
+    global _LOADING
+    if _LOADING == "interrupted":
+        return
+    _LOADING = "interrupted"
     print("interrupted", file=sys.stderr)
-    raise SystemExit(130) from None
+    raise SystemExit(130)
+
+
+_LOADING = signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not ignored, not a host's own
+if _LOADING:
+    try:
+        signal.signal(signal.SIGINT, _interrupted_while_loading)
+    except ValueError:  # imported in another thread than the main one
+        _LOADING = False
+
+import argparse  # noqa: E402 - after the handler: these imports are the start-up Ctrl-C may interrupt
+import importlib  # noqa: E402
+import importlib.metadata  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from harness.cosim.experiment import DEFAULT_FMU_DIR  # noqa: E402
+from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value  # noqa: E402
+
+if _LOADING:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+if _LOADING == "interrupted":
+    raise SystemExit(130)
 
 DEFAULT_RESULTS = Path("results")
 
@@ -137,8 +157,26 @@ def _version():
 
 def cmd_run(args):
     from harness.cosim import experiment, folder
-    from harness.cosim.master import Interrupted, mark_interrupted
+    from harness.cosim.master import Interrupted, interrupts_deferred, mark_interrupted
 
+    with interrupts_deferred():  # the checks load numba's compiled code (the machine's Model)
+        scenario, machine = _checked_run_scenario(args, experiment)
+    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
+    fmu_dir = _fmu_dir(args, machine)
+    with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
+        _ensure_fmus(fmu_dir, args.rebuild, machine)
+        try:
+            _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
+            _raise_if_signal_seen()
+        except KeyboardInterrupt as exc:  # after the co-simulation: run.json agrees with exit 130
+            if isinstance(exc, Interrupted) or not mark_interrupted(out, "figures and report"):
+                raise
+            raise type(exc)(f"{out}: results.csv is complete, its figures and report are not; run.json "
+                            "marked interrupted") from None  # the same type: SIGTERM's exit status
+
+
+def _checked_run_scenario(args, experiment):
+    """(scenario, machine) of ``ssmm run``, checked before a folder is made or an FMU built."""
     machine = _machine(args)
     scenario = experiment.with_configuration(load_scenario(args.scenario, machine), args.configuration, machine)
     if args.step is not None:
@@ -146,19 +184,8 @@ def cmd_run(args):
     if args.contact_points is not None:
         set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
                   f"--contact-points {args.contact_points}")
-    check_scenario(scenario)  # everything before a folder is made or an FMU built
-    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
-    fmu_dir = _fmu_dir(args, machine)
-    with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
-        _ensure_fmus(fmu_dir, args.rebuild, machine)
-        try:
-            _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
-        except KeyboardInterrupt as exc:  # after the co-simulation: run.json agrees with exit 130
-            if isinstance(exc, Interrupted):
-                raise
-            mark_interrupted(out, "figures and report")
-            raise type(exc)(f"{out}: results.csv is complete, its figures and report are not; run.json "
-                            "marked interrupted") from None  # the same type: SIGTERM's exit status
+    check_scenario(scenario)
+    return scenario, machine
 
 
 def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
@@ -616,18 +643,24 @@ class _Terminated(KeyboardInterrupt):
     signum = signal.SIGTERM
 
 
-def _terminate(signum, frame):
-    raise _Terminated("terminated (SIGTERM)")
+def _on_signal(signum, frame):
+    """Ctrl-C or SIGTERM during a command: noted (a KeyboardInterrupt raised inside a ctypes
+    callback, as numba's compiler makes, is only printed: the command then ends interrupted all
+    the same, :func:`_raise_if_signal_seen`), then raised."""
+    from harness.cosim import master
+
+    master.note_signal(signum)
+    raise _Terminated("terminated (SIGTERM)") if signum == signal.SIGTERM else KeyboardInterrupt
 
 
-def _exit_now(code):
-    """A signal handler for after the command: the work is done, exit with its code at once
-    (the interpreter's shutdown would turn a late Ctrl-C into a traceback)."""
-    def handler(signum, frame):
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    return handler
+def _raise_if_signal_seen():
+    """Raise the interruption of a signal seen during this command whose exception was lost."""
+    from harness.cosim import master
+
+    if master.signal_seen() == signal.SIGTERM:
+        raise _Terminated("terminated (SIGTERM)")
+    if master.signal_seen() is not None:
+        raise KeyboardInterrupt
 
 
 def main(argv=None):
@@ -639,9 +672,14 @@ def main(argv=None):
         print("interrupted", file=sys.stderr)
         return 130
     code = 0
-    old_term = signal.signal(signal.SIGTERM, _terminate) if _handles(signal.SIGTERM) else None
+    from harness.cosim import master
+
+    master.note_signal(None)
+    old = {signum: signal.signal(signum, _on_signal) for signum in (signal.SIGINT, signal.SIGTERM)
+           if _handles(signum) and signal.getsignal(signum) in (signal.SIG_DFL, signal.default_int_handler)}
     try:
         args.func(args)
+        _raise_if_signal_seen()
     except ScenarioError as exc:  # bad input: refused before anything ran
         print(f"error: {exc}", file=sys.stderr)
         code = 2
@@ -654,7 +692,8 @@ def main(argv=None):
         code = 2
     except KeyboardInterrupt as exc:  # Ctrl-C; a run stops at a communication point (master.Interrupted)
         code = 128 + int(getattr(exc, "signum", signal.SIGINT))  # 130 Ctrl-C, 143 SIGTERM
-        _exit_at_signal(argv, code)  # a further Ctrl-C while this is said
+        _ignore_late_interrupts(argv)  # a further Ctrl-C while this is said
+        _forget_interrupt()
         print(f"interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
     except SystemExit as exc:
         if isinstance(exc.code, str):
@@ -667,18 +706,30 @@ def main(argv=None):
         print(f"error: {exc}", file=sys.stderr)
         code = 1
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-    _exit_at_signal(argv, code)  # nothing is left to interrupt
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+    _ignore_late_interrupts(argv)  # nothing is left to interrupt
     return code
 
 
-def _exit_at_signal(argv, code):
-    """For the ssmm command (``argv`` None), from now on: exit with ``code`` at Ctrl-C or SIGTERM."""
-    if argv is None:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            if _handles(signum):
-                signal.signal(signum, _exit_now(code))
+def _forget_interrupt():
+    """CPython (3.11) marks a KeyboardInterrupt that passed through an ``exec`` of a string (scipy
+    runs one while it is imported) as unhandled, and then kills itself with SIGINT at exit (status
+    -2, not ssmm's 130) although ssmm handled it; an empty ``PyRun_SimpleString`` clears the mark."""
+    import ctypes
+
+    try:
+        ctypes.pythonapi.PyRun_SimpleString(b"")
+    except (AttributeError, OSError):  # another Python implementation
+        pass
+
+
+def _ignore_late_interrupts(argv):
+    """For the ssmm command (``argv`` None), once its outcome is decided: ignore Ctrl-C, which
+    during the interpreter's shutdown (a second or so, with the FMUs' libraries) would end it with
+    a traceback or killed by SIGINT instead of the command's own status."""
+    if argv is None and _handles(signal.SIGINT):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _handles(signum) -> bool:

@@ -174,8 +174,7 @@ def test_stop_flag_is_only_installed_in_the_main_thread():
     before = signal.getsignal(signal.SIGINT)
     stop = master._StopOnInterrupt().install()
     assert signal.getsignal(signal.SIGINT) == stop._handle
-    stop.stepping = True
-    os.kill(os.getpid(), signal.SIGINT)  # while the steps run, the first Ctrl-C only asks to stop
+    os.kill(os.getpid(), signal.SIGINT)  # the first Ctrl-C only asks to stop
     time.sleep(0.05)
     assert stop.requested
     with pytest.raises(KeyboardInterrupt):  # the second one stops at once

@@ -15,7 +15,7 @@ from ssmm_core.engine.contact import Terrain, check_plane, terrain_text
 
 from harness.fmu import build
 from harness.cosim import folder
-from harness.cosim.master import RunResult, run_system, write_json
+from harness.cosim.master import RunResult, interrupts_deferred, run_system, write_json
 from harness.cosim.system import FMU_FILES, System, ssmm_system
 from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, set_value
 
@@ -178,7 +178,8 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
         set_value(checked, "plant.contact_points_per_wheel", contact_points, "contact_points")
     if step is not None:
         set_value(checked, "step", step, "step")
-    check_scenario(checked)
+    with interrupts_deferred():
+        check_scenario(checked)
     out_dir = Path(out_dir)
     with folder.claim(out_dir, force):
         return _run_checked(scenario, out_dir, fmu_dir, contact_points, step, progress, invocation, machine)
@@ -186,7 +187,8 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
 
 def _run_checked(scenario, out_dir, fmu_dir, contact_points, step, progress, invocation, machine) -> RunResult:
     """:func:`run_scenario` of a checked scenario into a folder held for it."""
-    system = system_for(scenario, out_dir, contact_points, step, machine)
+    with interrupts_deferred():  # numba's compiled code loads here
+        system = system_for(scenario, out_dir, contact_points, step, machine)
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
     n_cp = system.component("plant").parameters.get("contact_points_per_wheel", machines.load(system.machine).contact_points)

@@ -22,6 +22,7 @@ between); the rows are formatted in a thread of their own meanwhile (:class:`_Ro
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -66,21 +67,52 @@ class Interrupted(KeyboardInterrupt):
         self.t_stopped, self.csv, self.signum = t_stopped, csv_path, signum
 
 
+#: the signal (SIGINT, SIGTERM) that the command's own handler saw (``harness.cli.main``), or None
+_SIGNAL_SEEN = [None]
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Inside: Ctrl-C or SIGTERM is noted and raised on leaving (as :class:`Interrupted`, no
+    results), for work that loads numba's compiled code (a machine's Model, the start's
+    equilibrium), where a KeyboardInterrupt raised at once is lost or crashes the process; a
+    second one raises at once."""
+    stop = _StopOnInterrupt().install()
+    try:
+        yield stop
+    finally:
+        stop.restore()
+    if stop.requested:
+        raise Interrupted("", None, None, stop.signum)
+
+
+def note_signal(signum):
+    """Note a signal seen outside a run (None: forget it). Its KeyboardInterrupt may have been
+    lost (raised inside a ctypes callback, as numba's compiler makes, it is only printed): a run
+    set up after it stops at once."""
+    _SIGNAL_SEEN[0] = signum
+
+
+def signal_seen():
+    """The signal :func:`note_signal` noted, or None."""
+    return _SIGNAL_SEEN[0]
+
+
 class _StopOnInterrupt:
     """While installed, Ctrl-C (SIGINT) or SIGTERM asks the run to stop at the next communication
     point instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
-    (pythonfmu turns it into fmi2Fatal and the run fails). A second one interrupts at once
-    (KeyboardInterrupt), and so does the first one before the steps start (``stepping`` False:
-    the set-up, which may compile for minutes, has no results to keep); signals after that are
-    ignored while the run writes its run.json. ``signum``: the first signal's number. Signal handlers live in the main thread: elsewhere (a
-    Dask worker thread) it does nothing."""
+    (pythonfmu turns it into fmi2Fatal and the run fails) or inside numba's loading of compiled
+    code (ctypes callbacks of llvmlite, where a KeyboardInterrupt is lost or crashes the process).
+    During the set-up the run checks for it after each step of it (:meth:`checkpoint`). A second
+    one interrupts at once (KeyboardInterrupt); signals after that are ignored while the run
+    writes its run.json. ``signum``: the first signal's number. Signal handlers live in the main
+    thread: elsewhere (a Dask worker thread) it does nothing."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.requested = False
         self.aborted = False
-        self.stepping = False
         self.signum = None
         self._old = {}
 
@@ -96,10 +128,14 @@ class _StopOnInterrupt:
             return
         if not self.requested:
             self.requested, self.signum = True, signum
-            if self.stepping:
-                return
+            return
         self.aborted = True
         raise KeyboardInterrupt
+
+    def checkpoint(self):
+        """Raise KeyboardInterrupt if a signal asked to stop (a safe point of the set-up)."""
+        if self.requested:
+            raise KeyboardInterrupt
 
     def restore(self):
         for signum, old in self._old.items():
@@ -302,10 +338,14 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         slow_setup.start()
     stop = _StopOnInterrupt().install()
     try:
+        if signal_seen() is not None:  # a Ctrl-C before this run whose KeyboardInterrupt was lost
+            stop.requested, stop.signum = True, signal_seen()
+        stop.checkpoint()
         timing["provenance_record"] = _provenance_or_none(system, scenario, fmu_dir, invocation)
         _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="running", **timing)
         for comp in system.components:
             instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
+            stop.checkpoint()
         order = [instances[c.name] for c in system.components]
         for inst in instances.values():
             if inst.errors():
@@ -325,11 +365,11 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         rows = np.zeros((chunk // every + 1, len(header)))
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
+        stop.checkpoint()
         slow_setup.cancel()
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
         timing["setup_time"] = t0 - started
-        stop.stepping = True
         with open(csv_path, "w", newline="", encoding="utf-8") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
             writer = _RowWriter(fh, len(header))
@@ -504,15 +544,17 @@ def write_json(path, data):
 def mark_interrupted(out_dir, during: str, signum=signal.SIGINT):
     """Mark a run's run.json interrupted after its co-simulation ended (``during``: what was cut
     short, e.g. "figures"), so that run.json and the exit status (130) agree; results.csv is
-    complete up to ``t_end``."""
+    complete up to ``t_end``. Returns whether it did (False: no run.json saying "complete")."""
     path = Path(out_dir) / "run.json"
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return
-    if meta.get("status") == "complete":
-        meta.update(status="interrupted", interrupted_during=during, t_end=meta.get("duration"))
-        write_json(path, meta)
+        return False
+    if meta.get("status") != "complete":
+        return False
+    meta.update(status="interrupted", interrupted_during=during, t_end=meta.get("duration"))
+    write_json(path, meta)
+    return True
 
 
 def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete",
