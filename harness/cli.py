@@ -44,6 +44,7 @@ if _LOADING:
         _LOADING = False
 
 import argparse  # noqa: E402 - after the handler: these imports are the start-up Ctrl-C may interrupt
+import contextlib  # noqa: E402
 import importlib  # noqa: E402
 import importlib.metadata  # noqa: E402
 import json  # noqa: E402
@@ -321,10 +322,11 @@ def cmd_sweep(args):
 
     out = args.out or str(folder.default_folder(DEFAULT_RESULTS, points[0].name, machine)) + "_sweep"
     fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)  # the client sends them to the workers
-    rows = sweep.sweep(args.scenario, parameters, out, fmu_dir, scheduler=args.scheduler,
-                       n_workers=args.workers, duration=args.duration, clean=args.clean,
-                       machine=None if args.machine is None else machine.ref)
+    with folder.locked(out) if "://" not in out else contextlib.nullcontext():  # one sweep at a time
+        _ensure_fmus(fmu_dir, args.rebuild, machine)  # the client sends them to the workers
+        rows = sweep.sweep(args.scenario, parameters, out, fmu_dir, scheduler=args.scheduler,
+                           n_workers=args.workers, duration=args.duration, clean=args.clean,
+                           machine=None if args.machine is None else machine.ref)
     failed = sum(1 for row in rows if row["error"])
     print(f"{len(rows)} points, {failed} failed -> {sweep.join(out, 'sweep.csv')}")
     if failed:

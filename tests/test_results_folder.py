@@ -55,6 +55,19 @@ def test_a_run_into_a_folder_another_run_holds_is_refused_naming_it(tmp_path, ca
     assert not (out / folder.LOCK_NAME).exists()  # the holder removed its lock when it ended
 
 
+def test_a_sweep_into_a_folder_another_sweep_holds_is_refused(tmp_path, capsys):
+    """Behaviour: a sweep resumes its folder (no --force), but not while another one writes it."""
+    out = tmp_path / "sweep"
+    proc = _holder(out)
+    try:
+        code, err = _main(["sweep", "straight", "--set", "plant.contact.mu=0.6", "--out", out, "--fmus",
+                           tmp_path / "fmus"], capsys)
+    finally:
+        proc.communicate("\n", timeout=30)
+    assert code == 2 and f"{out} is in use by another run (pid {proc.pid} on " in err, err
+    assert not (tmp_path / "fmus").exists()
+
+
 def test_the_lock_of_a_dead_process_is_taken_over_with_a_note(tmp_path, capsys):
     """Behaviour: a lock file left by a killed run (its pid gone) does not block the folder."""
     dead = subprocess.Popen([sys.executable, "-c", "pass"])

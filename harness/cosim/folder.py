@@ -12,6 +12,9 @@
   (:class:`EarlierRun`, exit 2) unless ``force``; with ``force`` every one of those files is
   removed before the run starts (results, run.json, figures, report, animation), so the folder
   holds this run's files only. Files that no run writes are left alone.
+
+``ssmm sweep`` takes the lock alone (:func:`locked`): it resumes its own folder on purpose.
+:func:`default_folder` names a run's folder when none is given.
 """
 from __future__ import annotations
 
@@ -154,11 +157,11 @@ _HELD: dict = {}
 
 
 @contextlib.contextmanager
-def claim(folder, force: bool = False, command: str | None = None, option: str = "--force", depth: int = 0):
-    """Hold ``folder`` (made if missing) for one run: its lock, then the earlier run's files
-    refused or, with ``force``, removed (:func:`check_earlier`; ``depth``: in subfolders that
-    deep too, for a folder of runs). ``command``: what the lock records (default: this process's
-    command line). Claiming a folder this thread holds already does nothing more."""
+def locked(folder, command: str | None = None):
+    """Hold ``folder``'s lock (the folder made if missing) inside the block; FolderBusy if another
+    run holds it. ``command``: what the lock records (default: this process's command line).
+    Locking a folder this thread holds already does nothing more. Alone (without :func:`claim`)
+    for a folder that a second command reuses on purpose: a sweep resumes its own."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     key = str(folder.resolve())
@@ -170,8 +173,21 @@ def claim(folder, force: bool = False, command: str | None = None, option: str =
     fd = _acquire(folder, command if command is not None else " ".join(["ssmm", *sys.argv[1:]]))
     _HELD[key] = threading.get_ident()
     try:
-        check_earlier(folder, force, option, depth)
         yield folder
     finally:
         del _HELD[key]
         _release(folder, fd)
+
+
+@contextlib.contextmanager
+def claim(folder, force: bool = False, command: str | None = None, option: str = "--force", depth: int = 0):
+    """Hold ``folder`` (made if missing) for one run: its lock (:func:`locked`), then the earlier
+    run's files refused or, with ``force``, removed (:func:`check_earlier`; ``depth``: in
+    subfolders that deep too, for a folder of runs). Claiming a folder this thread holds
+    already does nothing more."""
+    key = str(Path(folder).resolve())
+    nested = _HELD.get(key) == threading.get_ident()
+    with locked(folder, command) as held:
+        if not nested:
+            check_earlier(held, force, option, depth)
+        yield held
