@@ -21,17 +21,44 @@
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import importlib.metadata
-import json
-import math
-import re
+import signal
 import sys
-from pathlib import Path
 
-from harness.cosim.experiment import DEFAULT_FMU_DIR
-from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value
+
+def _interrupted_while_loading(signum, frame):
+    """Ctrl-C while the modules below load (numpy, numba, the core: a second or more): one line,
+    exit 130 (also if a module's import swallows the SystemExit in a bare ``except``: see below)."""
+    global _LOADING
+    if _LOADING == "interrupted":
+        return
+    _LOADING = "interrupted"
+    print("interrupted", file=sys.stderr)
+    raise SystemExit(130)
+
+
+_LOADING = signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not ignored, not a host's own
+if _LOADING:
+    try:
+        signal.signal(signal.SIGINT, _interrupted_while_loading)
+    except ValueError:  # imported in another thread than the main one
+        _LOADING = False
+
+import argparse  # noqa: E402 - after the handler: these imports are the start-up Ctrl-C may interrupt
+import contextlib  # noqa: E402
+import importlib  # noqa: E402
+import importlib.metadata  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import re  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from harness.cosim.experiment import DEFAULT_FMU_DIR  # noqa: E402
+from harness.scenarios import ScenarioError, check_scenario, list_scenarios, load_scenario, set_value  # noqa: E402
+
+if _LOADING:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+if _LOADING == "interrupted":
+    raise SystemExit(130)
 
 DEFAULT_RESULTS = Path("results")
 
@@ -147,8 +174,27 @@ def _version():
 
 
 def cmd_run(args):
-    from harness.cosim import experiment
+    from harness.cosim import experiment, folder
+    from harness.cosim.master import Interrupted, interrupts_deferred, mark_interrupted
 
+    with interrupts_deferred():  # the checks load numba's compiled code (the machine's Model)
+        scenario, machine = _checked_run_scenario(args, experiment)
+    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
+    fmu_dir = _fmu_dir(args, machine)
+    with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
+        _ensure_fmus(fmu_dir, args.rebuild, machine)
+        try:
+            _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
+            _raise_if_signal_seen()
+        except KeyboardInterrupt as exc:  # after the co-simulation: run.json agrees with exit 130
+            if isinstance(exc, Interrupted) or not mark_interrupted(out, "figures and report"):
+                raise
+            raise type(exc)(f"{out}: results.csv is complete, its figures and report are not; run.json "
+                            "marked interrupted") from None  # the same type: SIGTERM's exit status
+
+
+def _checked_run_scenario(args, experiment):
+    """(scenario, machine) of ``ssmm run``, checked before a folder is made or an FMU built."""
     machine = _machine(args)
     scenario = experiment.with_configuration(load_scenario(args.scenario, machine), args.configuration, machine)
     if args.step is not None:
@@ -156,13 +202,15 @@ def cmd_run(args):
     if args.contact_points is not None:
         set_value(scenario, "plant.contact_points_per_wheel", args.contact_points,
                   f"--contact-points {args.contact_points}")
-    check_scenario(scenario)  # everything before a folder is made or an FMU built
-    out = Path(args.out) if args.out else DEFAULT_RESULTS / scenario.name
-    fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)
+    check_scenario(scenario)
+    return scenario, machine
+
+
+def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
+    """The run of ``ssmm run`` into its held folder, its summary, figures and report."""
     result = experiment.run_scenario(scenario, out, fmu_dir, invocation={
         "configuration": args.configuration, "step": args.step, "contact_points": args.contact_points},
-        machine=machine)
+        machine=machine, force=args.force)
     setup = json.loads((out / "run.json").read_text(encoding="utf-8")).get("setup_time") or 0.0
     print(f"{scenario.name}: {scenario.duration:g} s simulated in {result.wall_time:.2f} s "
           f"({result.real_time_factor:.1f}x real time, after {setup:.1f} s of set-up) -> {result.csv}")
@@ -185,7 +233,8 @@ def cmd_run(args):
 def cmd_rerun(args):
     from harness.studies import rerun
 
-    same, differences, out = rerun.rerun(Path(args.run_dir), args.out, None if args.fmus is None else Path(args.fmus))
+    same, differences, out = rerun.rerun(Path(args.run_dir), args.out, None if args.fmus is None else Path(args.fmus),
+                                         force=args.force)
     print(rerun.summary(same, differences, out))
     raise SystemExit(0 if same else 1)
 
@@ -193,10 +242,13 @@ def cmd_rerun(args):
 def cmd_validate(args):
     from harness.studies import validation
 
+    from harness.cosim import folder
+
     out = Path(args.out)
-    _ensure_fmus(Path(args.fmus), args.rebuild)
-    configurations = args.configuration or list(validation.experiment.configurations())
-    print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
+    with folder.claim(out, args.force, depth=2):  # its runs in out/<run>, out/<configuration>/<run>
+        _ensure_fmus(Path(args.fmus), args.rebuild)
+        configurations = args.configuration or list(validation.experiment.configurations())
+        print(validation.run_validation(out, Path(args.fmus), configurations=configurations))
 
 
 def cmd_report(args):
@@ -283,12 +335,15 @@ def cmd_sweep(args):
     # every point checked before the FMUs are built or a Dask cluster starts
     points = sweep.check_grid(args.scenario, parameters, args.duration)
     machine = _machine(args)
-    out = args.out or str(DEFAULT_RESULTS / f"{points[0].name}_sweep")
+    from harness.cosim import folder
+
+    out = args.out or str(folder.default_folder(DEFAULT_RESULTS, points[0].name, machine)) + "_sweep"
     fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)  # the client sends them to the workers
-    rows = sweep.sweep(args.scenario, parameters, out, fmu_dir, scheduler=args.scheduler,
-                       n_workers=args.workers, duration=args.duration, clean=args.clean,
-                       machine=None if args.machine is None else machine.ref)
+    with folder.locked(out) if "://" not in out else contextlib.nullcontext():  # one sweep at a time
+        _ensure_fmus(fmu_dir, args.rebuild, machine)  # the client sends them to the workers
+        rows = sweep.sweep(args.scenario, parameters, out, fmu_dir, scheduler=args.scheduler,
+                           n_workers=args.workers, duration=args.duration, clean=args.clean,
+                           machine=None if args.machine is None else machine.ref)
     failed = sum(1 for row in rows if row["error"])
     print(f"{len(rows)} points, {failed} failed -> {sweep.join(out, 'sweep.csv')}")
     if failed:
@@ -425,7 +480,8 @@ def parser():
                        description="Run SCENARIO (a shipped name, see 'ssmm list', or a .toml file) through the "
                        "three-FMU co-simulation; write results.csv, run.json, PNG plots and report.html.")
     r.add_argument("scenario", help="scenario name or .toml file")
-    r.add_argument("--out", help="results folder (default: results/<scenario>)")
+    r.add_argument("--out", help="results folder (default: results/<scenario>, results/<scenario>-<machine> "
+                   "for another machine than cat262c)")
     r.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default: the machine file's, 32 for cat262c; at least 8 "
                    "for the Cat 262C: fewer make a polygon the machine rocks on)")
     r.add_argument("--step", metavar="S", help="communication step, s or with a unit ('0.5 ms') "
@@ -437,6 +493,8 @@ def parser():
     r.add_argument("--machine", **machine)
     r.add_argument("--fmus", **machine_fmus)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    r.add_argument("--force", action="store_true", help="replace an earlier run in the folder (its files, "
+                   "figures and report included); without it such a folder is refused")
     r.set_defaults(func=cmd_run)
 
     rr = sub.add_parser("rerun", help="run a run folder again from its run.json and scenario.toml; say if it reproduced",
@@ -448,6 +506,7 @@ def parser():
     rr.add_argument("--out", help="folder of the new run (default: RUN_DIR-rerun)")
     rr.add_argument("--fmus", default=None, help="folder of the FMUs, (re)built there when missing or out of date "
                     f"(default: {DEFAULT_FMU_DIR}, or its subfolder named after the run's machine)")
+    rr.add_argument("--force", action="store_true", help="replace an earlier run in the --out folder")
     rr.set_defaults(func=cmd_rerun)
 
     v = sub.add_parser("validate", help="run all thesis experiments and write the validation report",
@@ -460,6 +519,7 @@ def parser():
                    help="run only this configuration (repeatable; default: all of them)")
     v.add_argument("--fmus", **fmus)
     v.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    v.add_argument("--force", action="store_true", help="replace an earlier validation in the folder")
     v.set_defaults(func=cmd_validate)
 
     rp = sub.add_parser("report", help="write report.html for a run folder or a validation folder",
@@ -608,14 +668,49 @@ def _extra_of(module):
     return None
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM outside a run (a run stops at a communication point, as for Ctrl-C)."""
+
+    signum = signal.SIGTERM
+
+
+def _on_signal(signum, frame):
+    """Ctrl-C or SIGTERM during a command: noted (a KeyboardInterrupt raised inside a ctypes
+    callback, as numba's compiler makes, is only printed: the command then ends interrupted all
+    the same, :func:`_raise_if_signal_seen`), then raised."""
+    from harness.cosim import master
+
+    master.note_signal(signum)
+    raise _Terminated("terminated (SIGTERM)") if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def _raise_if_signal_seen():
+    """Raise the interruption of a signal seen during this command whose exception was lost."""
+    from harness.cosim import master
+
+    if master.signal_seen() == signal.SIGTERM:
+        raise _Terminated("terminated (SIGTERM)")
+    if master.signal_seen() is not None:
+        raise KeyboardInterrupt
+
+
 def main(argv=None):
     try:
         args = parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a bad command line (2): a code, not an exception
         return exc.code if isinstance(exc.code, int) else 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     code = 0
+    from harness.cosim import master
+
+    master.note_signal(None)
+    old = {signum: signal.signal(signum, _on_signal) for signum in (signal.SIGINT, signal.SIGTERM)
+           if _handles(signum) and signal.getsignal(signum) in (signal.SIG_DFL, signal.default_int_handler)}
     try:
         args.func(args)
+        _raise_if_signal_seen()
     except ScenarioError as exc:  # bad input: refused before anything ran
         print(f"error: {exc}", file=sys.stderr)
         code = 2
@@ -627,8 +722,10 @@ def main(argv=None):
               f"(from a checkout: pip install -e '.[{extra}]')", file=sys.stderr)
         code = 2
     except KeyboardInterrupt as exc:  # Ctrl-C; a run stops at a communication point (master.Interrupted)
+        code = 128 + int(getattr(exc, "signum", signal.SIGINT))  # 130 Ctrl-C, 143 SIGTERM
+        _ignore_late_interrupts(argv)  # a further Ctrl-C while this is said
+        _forget_interrupt()
         print(f"interrupted{': ' + str(exc) if str(exc) else ''}", file=sys.stderr)
-        code = 130
     except SystemExit as exc:
         if isinstance(exc.code, str):
             print(exc.code, file=sys.stderr)
@@ -639,7 +736,39 @@ def main(argv=None):
             raise
         print(f"error: {exc}", file=sys.stderr)
         code = 1
+    finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+    _ignore_late_interrupts(argv)  # nothing is left to interrupt
     return code
+
+
+def _forget_interrupt():
+    """CPython (3.11) marks a KeyboardInterrupt that passed through an ``exec`` of a string (scipy
+    runs one while it is imported) as unhandled, and then kills itself with SIGINT at exit (status
+    -2, not ssmm's 130) although ssmm handled it; an empty ``PyRun_SimpleString`` clears the mark."""
+    import ctypes
+
+    try:
+        ctypes.pythonapi.PyRun_SimpleString(b"")
+    except (AttributeError, OSError):  # another Python implementation
+        pass
+
+
+def _ignore_late_interrupts(argv):
+    """For the ssmm command (``argv`` None), once its outcome is decided: ignore Ctrl-C, which
+    during the interpreter's shutdown (a second or so, with the FMUs' libraries) would end it with
+    a traceback or killed by SIGINT instead of the command's own status."""
+    if argv is None and _handles(signal.SIGINT):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _handles(signum) -> bool:
+    """Whether this process may handle ``signum``: in the main thread, and not ignored (a
+    command started in the background ignores Ctrl-C)."""
+    import threading
+
+    return threading.current_thread() is threading.main_thread() and signal.getsignal(signum) is not signal.SIG_IGN
 
 
 if __name__ == "__main__":

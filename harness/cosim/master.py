@@ -22,9 +22,11 @@ between); the rows are formatted in a thread of their own meanwhile (:class:`_Ro
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
+import os
 import queue
 import shutil
 import signal
@@ -38,6 +40,7 @@ import numpy as np
 
 from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
+from harness.cosim.folder import now_text
 from harness.cosim.system import System
 
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
@@ -56,40 +59,88 @@ class RunError(RuntimeError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C stopped a run at the communication point ``t_stopped`` (s); results.csv holds
-    every row up to it and run.json says ``"status": "interrupted"``."""
+    """Ctrl-C (or SIGTERM, ``signum``) stopped a run at ``t_stopped`` (s; None: before its first
+    row); results.csv holds every row up to it and run.json says ``"status": "interrupted"``."""
 
-    def __init__(self, message, t_stopped, csv_path):
+    def __init__(self, message, t_stopped, csv_path, signum=signal.SIGINT):
         super().__init__(message)
-        self.t_stopped, self.csv = t_stopped, csv_path
+        self.t_stopped, self.csv, self.signum = t_stopped, csv_path, signum
+
+
+#: the signal (SIGINT, SIGTERM) that the command's own handler saw (``harness.cli.main``), or None
+_SIGNAL_SEEN = [None]
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Inside: Ctrl-C or SIGTERM is noted and raised on leaving (as :class:`Interrupted`, no
+    results), for work that loads numba's compiled code (a machine's Model, the start's
+    equilibrium), where a KeyboardInterrupt raised at once is lost or crashes the process; a
+    second one raises at once."""
+    stop = _StopOnInterrupt().install()
+    try:
+        yield stop
+    finally:
+        stop.restore()
+    if stop.requested:
+        raise Interrupted("", None, None, stop.signum)
+
+
+def note_signal(signum):
+    """Note a signal seen outside a run (None: forget it). Its KeyboardInterrupt may have been
+    lost (raised inside a ctypes callback, as numba's compiler makes, it is only printed): a run
+    set up after it stops at once."""
+    _SIGNAL_SEEN[0] = signum
+
+
+def signal_seen():
+    """The signal :func:`note_signal` noted, or None."""
+    return _SIGNAL_SEEN[0]
 
 
 class _StopOnInterrupt:
-    """While installed, Ctrl-C (SIGINT) asks the run to stop at the next communication point
-    instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
-    (pythonfmu turns it into fmi2Fatal and the run fails). A second Ctrl-C interrupts at once.
-    Signal handlers live in the main thread: elsewhere (a Dask worker thread) it does nothing."""
+    """While installed, Ctrl-C (SIGINT) or SIGTERM asks the run to stop at the next communication
+    point instead of raising KeyboardInterrupt wherever Python is, which may be inside an FMU
+    (pythonfmu turns it into fmi2Fatal and the run fails) or inside numba's loading of compiled
+    code (ctypes callbacks of llvmlite, where a KeyboardInterrupt is lost or crashes the process).
+    During the set-up the run checks for it after each step of it (:meth:`checkpoint`). A second
+    one interrupts at once (KeyboardInterrupt); signals after that are ignored while the run
+    writes its run.json. ``signum``: the first signal's number. Signal handlers live in the main
+    thread: elsewhere (a Dask worker thread) it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.requested = False
-        self._old = None
+        self.aborted = False
+        self.signum = None
+        self._old = {}
 
     def install(self):
         if threading.current_thread() is threading.main_thread() and \
                 signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:  # e.g. started in the background
-            self._old = signal.signal(signal.SIGINT, self._handle) or signal.default_int_handler
+            for signum in self.SIGNALS:
+                self._old[signum] = signal.signal(signum, self._handle) or signal.SIG_DFL
         return self
 
     def _handle(self, signum, frame):
+        if self.aborted:
+            return
+        if not self.requested:
+            self.requested, self.signum = True, signum
+            return
+        self.aborted = True
+        raise KeyboardInterrupt
+
+    def checkpoint(self):
+        """Raise KeyboardInterrupt if a signal asked to stop (a safe point of the set-up)."""
         if self.requested:
-            self.restore()
             raise KeyboardInterrupt
-        self.requested = True
 
     def restore(self):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-            self._old = None
+        for signum, old in self._old.items():
+            signal.signal(signum, old)
+        self._old = {}
 
 
 @dataclasses.dataclass
@@ -269,12 +320,14 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     provenance (:mod:`harness.cosim.provenance`).
     """
     started = time.perf_counter()
-    timing = {}  # setup_time: instantiation, initialisation, the loop's first call (compiles once)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # setup_time: instantiation, initialisation, the loop's first call (compiles once); started:
+    # the wall-clock time; the provenance, recorded once (every later run.json reuses it)
+    timing = {"started": now_text()}
     unzip_root = Path(tempfile.mkdtemp(prefix="ssmm_run_"))
     instances = {}
-    stop = _StopOnInterrupt().install()
+    csv_path = out_dir / "results.csv"
     stopped_at = None  # the step index the run stopped at after Ctrl-C
     # a set-up that lasts (numba compiles the models and this loop once per installation) says why
     slow_setup = threading.Timer(SETUP_NOTICE_AFTER, print, (
@@ -283,9 +336,16 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
     slow_setup.daemon = True
     if progress:
         slow_setup.start()
+    stop = _StopOnInterrupt().install()
     try:
+        if signal_seen() is not None:  # a Ctrl-C before this run whose KeyboardInterrupt was lost
+            stop.requested, stop.signum = True, signal_seen()
+        stop.checkpoint()
+        timing["provenance_record"] = _provenance_or_none(system, scenario, fmu_dir, invocation)
+        _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="running", **timing)
         for comp in system.components:
             instances[comp.name] = Instance(comp, fmu_dir, unzip_root, 0.0, scenario.duration)
+            stop.checkpoint()
         order = [instances[c.name] for c in system.components]
         for inst in instances.values():
             if inst.errors():
@@ -305,8 +365,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         rows = np.zeros((chunk // every + 1, len(header)))
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
+        stop.checkpoint()
         slow_setup.cancel()
-        csv_path = out_dir / "results.csv"
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
         t0 = time.perf_counter()
         timing["setup_time"] = t0 - started
@@ -340,14 +400,19 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="interrupted",
                             t_end=t_stop, **timing)
             raise Interrupted(f"{scenario.name} stopped at t = {t_stop:.3f} s; {csv_path} is complete up to "
-                              "then, run.json marked interrupted", t_stop, csv_path)
+                              "then, run.json marked interrupted", t_stop, csv_path, stop.signum)
         bar.update(scenario.duration, final=True)
         result = RunResult(out_dir, csv_path, wall, scenario.duration / wall, n_steps)
         _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, **timing)
         return result
-    except RunError as exc:
+    except Interrupted:
+        raise
+    except (KeyboardInterrupt, Exception) as exc:  # noqa: BLE001 - run.json says how the run ended
+        stop.aborted = True  # from here on a signal does not cut the bookkeeping short
+        if stop.requested or isinstance(exc, KeyboardInterrupt):  # an FMU may turn Ctrl-C into an error
+            raise _interrupted(out_dir, system, scenario, fmu_dir, invocation, timing, stop.signum) from None
         _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="failed", error=str(exc),
-                        t_failed=exc.t_failed)
+                        t_failed=getattr(exc, "t_failed", None), **timing)
         raise
     finally:
         slow_setup.cancel()
@@ -424,10 +489,80 @@ def _call_error(plan, order, times) -> RunError:
     return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
-def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete", **extra):
-    """run.json: the run's settings, its status ("complete", "interrupted", "failed"), timing
-    (result None: a failed run; ``setup_time`` before the first step, ``wall_time`` of the steps)
-    and provenance (:mod:`harness.cosim.provenance`)."""
+def _provenance_or_none(system, scenario, fmu_dir, invocation):
+    """The run's provenance, or None when it cannot be recorded yet (a missing FMU: the run
+    then fails with its own message, and run.json records the provenance again)."""
+    try:
+        return provenance.record(system, scenario, fmu_dir, invocation)
+    except Exception:  # noqa: BLE001 - the run's set-up names what is wrong
+        return None
+
+
+def complete_until(csv_path, n_tail=1 << 20):
+    """The time (s) of the last complete row of results.csv, after cutting off a row left half
+    written by an abrupt stop; None: no row (or no file). Reads the last ``n_tail`` bytes."""
+    path = Path(csv_path)
+    if not path.is_file():
+        return None
+    with open(path, "rb+") as fh:
+        size = fh.seek(0, 2)
+        fh.seek(max(0, size - n_tail))
+        tail = fh.read()
+        end = tail.rfind(b"\n") + 1
+        if end < len(tail):  # a row cut short: the file ends at the last whole row
+            fh.truncate(size - len(tail) + end)
+        lines = tail[:end].splitlines()
+    last = lines[-1].split(b",", 1)[0] if lines else b""
+    try:
+        return float(last)
+    except ValueError:  # the header: no row yet
+        return None
+
+
+def _interrupted(out_dir, system, scenario, fmu_dir, invocation, timing, signum) -> Interrupted:
+    """run.json marked interrupted, up to the last whole row of results.csv, and the exception
+    that says so: a run stopped at once (a second Ctrl-C) or during its set-up."""
+    csv_path = Path(out_dir) / "results.csv"
+    t_end = complete_until(csv_path)
+    _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="interrupted", t_end=t_end,
+                    **timing)
+    where = "during its set-up" if t_end is None else f"at t = {t_end:.3f} s; {csv_path} is complete up to then"
+    return Interrupted(f"{scenario.name} stopped {where}, run.json marked interrupted", t_end, csv_path,
+                       signum or signal.SIGINT)
+
+
+def write_json(path, data):
+    """Write ``data`` as JSON to ``path`` atomically: a temporary file beside it, then a rename,
+    so that a reader, or a run killed while writing, finds the old file or the new one, never
+    half of one."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def mark_interrupted(out_dir, during: str, signum=signal.SIGINT):
+    """Mark a run's run.json interrupted after its co-simulation ended (``during``: what was cut
+    short, e.g. "figures"), so that run.json and the exit status (130) agree; results.csv is
+    complete up to ``t_end``. Returns whether it did (False: no run.json saying "complete")."""
+    path = Path(out_dir) / "run.json"
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    if meta.get("status") != "complete":
+        return False
+    meta.update(status="interrupted", interrupted_during=during, t_end=meta.get("duration"))
+    write_json(path, meta)
+    return True
+
+
+def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete",
+                    provenance_record=None, **extra):
+    """run.json: the run's settings, its status ("running", "complete", "interrupted", "failed"),
+    timing (result None: no steps were timed; ``setup_time`` before the first step, ``wall_time``
+    of the steps) and provenance (:mod:`harness.cosim.provenance`; ``provenance_record``: the
+    one recorded at the start). Written atomically (:func:`write_json`)."""
     every, interval, note = record_plan(system.step, scenario.record_interval)
     meta = {
         "status": status, **extra,
@@ -439,6 +574,6 @@ def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, stat
         "components": {c.name: {"fmu": c.fmu, "parameters": c.parameters} for c in system.components},
         "wall_time": result.wall_time if result else None,
         "real_time_factor": result.real_time_factor if result else None,
-        "provenance": provenance.record(system, scenario, fmu_dir, invocation),
+        "provenance": provenance_record or _provenance_or_none(system, scenario, fmu_dir, invocation),
     }
-    (Path(out_dir) / "run.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+    write_json(Path(out_dir) / "run.json", meta)
