@@ -37,6 +37,7 @@
 #include <dlfcn.h>
 #include <errno.h>
 #include <fcntl.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -101,23 +102,39 @@ typedef struct {
     int64_t *ctx;               /* the caller-owned context both take */
 } native_model;
 
+/* the FMI 2.0 co-simulation states a call may be made in (FMI 2.0 section 4.2.4), as bits */
+typedef enum { INSTANTIATED, INITIALIZATION_MODE, INITIALIZED, TERMINATED } phase;
+static const char *const PHASE_NAME[] = {"instantiated (fmi2EnterInitializationMode not called yet)",
+                                         "in initialization mode (fmi2ExitInitializationMode not called yet)",
+                                         "initialized", "terminated (fmi2Terminate was called)"};
+#define IN(p) (1u << (p))
+
 typedef struct {
     fmi2Component inner;  /* the wrapper's component */
     fast_table fast;      /* fast.reals == NULL: no fast path */
     native_model native;  /* native.ctx == NULL: none */
+    phase phase;          /* where the instance is in the state machine; a refused call leaves it */
+    double time;          /* the FMU's current time (s), where the next fmi2DoStep starts; NaN: not known yet */
+    double max_step;      /* the largest communication step a call may take (s; ssmm_step_bound) */
+    char max_step_why[160];
+    int refused;          /* the slave refused the call being forwarded (ssmm_refuse): fmi2Error */
+    fmi2CallbackFunctions callbacks;  /* the host's (copied): the logger of this loader's messages */
+    char name[160];
 } instance;
 
-/* the instance whose Python slave may register now (set around the calls that may register) */
-static __thread instance *registering;
+/* the instance whose call is being forwarded to the Python slave (set around each forwarded call):
+ * the one the slave's ssmm_* calls below act on */
+static __thread instance *calling;
 
-/* Called by the Python slave (through ctypes) while this loader forwards a call that may
- * register; returns 1 if the table was taken. The buffers stay owned by the slave, which keeps
- * them alive (and in place) until fmi2Reset or fmi2FreeInstance. */
+/* Called by the Python slave (through ctypes) while this loader forwards a call (it does so in
+ * fmi2EnterInitializationMode and fmi2ExitInitializationMode); returns 1 if the table was taken.
+ * The buffers stay owned by the slave, which keeps them alive (and in place) until fmi2Reset or
+ * fmi2FreeInstance. */
 int ssmm_fast_register(double *reals, const int32_t *slot, const uint8_t *mode, int32_t *stale,
                        size_t n_vr)
 {
-    if (!registering || !reals || !slot || !mode || !stale) return 0;
-    registering->fast = (fast_table){reals, slot, mode, stale, n_vr};
+    if (!calling || !reals || !slot || !mode || !stale) return 0;
+    calling->fast = (fast_table){reals, slot, mode, stale, n_vr};
     return 1;
 }
 
@@ -125,8 +142,39 @@ int ssmm_fast_register(double *reals, const int32_t *slot, const uint8_t *mode, 
  * returns 1 if taken. ctx stays owned (alive, in place, up to date) by the slave. */
 int ssmm_native_register(native_step_fn step, native_refresh_fn refresh, int64_t *ctx)
 {
-    if (!registering || !registering->fast.reals || !ctx) return 0;
-    registering->native = (native_model){step, refresh, ctx};
+    if (!calling || !calling->fast.reals || !ctx) return 0;
+    calling->native = (native_model){step, refresh, ctx};
+    return 1;
+}
+
+/* Called by the Python slave when it refuses the call being forwarded (it has logged why): the
+ * call returns fmi2Error (pythonfmu 0.7 has no way to say so itself). */
+void ssmm_refuse(void)
+{
+    if (calling) calling->refused = 1;
+}
+
+/* Called by the Python slave at fmi2ExitInitializationMode: fmi2DoStep refuses a communication
+ * step longer than max_step (s); `why` says where the bound comes from. Returns 1 if taken. */
+int ssmm_step_bound(double max_step, const char *why)
+{
+    if (!calling || !(max_step > 0)) return 0;
+    calling->max_step = max_step;
+    snprintf(calling->max_step_why, sizeof calling->max_step_why, "%s", why ? why : "");
+    return 1;
+}
+
+/* The FMU's current time, for the Python slave's FMU state (NaN outside a forwarded call). */
+double ssmm_time(void)
+{
+    return calling ? calling->time : NAN;
+}
+
+/* Called by the Python slave when it restores an FMU state (fmi2SetFMUstate): its time. */
+int ssmm_set_time(double t)
+{
+    if (!calling) return 0;
+    calling->time = t;
     return 1;
 }
 
@@ -164,15 +212,14 @@ static int fast_set(const instance *c, const fmi2ValueReference vr[], size_t n, 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static int loaded;
 
-static void report(const fmi2CallbackFunctions *f, fmi2String instance, const char *fmt, ...)
+/* msg to the host's FMI logger (status fmi2Error), else (or also: to_stderr) on stderr */
+static void log_error(const fmi2CallbackFunctions *f, fmi2String instance, int to_stderr, const char *msg)
 {
-    char msg[4096], escaped[8192];
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    fprintf(stderr, "%s: %s\n", instance ? instance : "SSMM FMU", msg);
-    fflush(stderr);
+    char escaped[8192];
+    if (to_stderr || !f || !f->logger) {
+        fprintf(stderr, "%s: %s\n", instance ? instance : "SSMM FMU", msg);
+        fflush(stderr);
+    }
     if (f && f->logger) {  /* the message is a printf format for the host: escape '%' */
         size_t j = 0;
         for (size_t i = 0; msg[i] && j < sizeof escaped - 2; i++) {
@@ -182,6 +229,29 @@ static void report(const fmi2CallbackFunctions *f, fmi2String instance, const ch
         escaped[j] = '\0';
         f->logger(f->componentEnvironment, instance, fmi2Error, "logStatusError", escaped);
     }
+}
+
+/* a failure to load: on stderr and through the host's logger */
+static void report(const fmi2CallbackFunctions *f, fmi2String instance, const char *fmt, ...)
+{
+    char msg[4096];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    log_error(f, instance, 1, msg);
+}
+
+/* a call refused: one line through the instance's logger (stderr without one); fmi2Error */
+static fmi2Status refuse(const instance *i, const char *fmt, ...)
+{
+    char msg[4096];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    log_error(&i->callbacks, i->name, 0, msg);
+    return fmi2Error;
 }
 
 static void finalize_python(void)
@@ -471,6 +541,113 @@ static int ensure_loaded(const fmi2CallbackFunctions *f, fmi2String instance)
     return loaded;
 }
 
+/* ---- the registry of live instances ---------------------------------------------------------
+ * A host holds this loader's `instance` pointers. Every call looks its pointer up among the live
+ * ones before touching it: a freed or unknown pointer is compared, never dereferenced, and the
+ * call refused (a second fmi2FreeInstance is ignored), with a line on stderr (the host's logger
+ * belongs to an instance that is gone). The last FREED_KEPT freed instances stay allocated, so
+ * that a new instance does not get a freed one's address and a late call with it is recognised
+ * as a call on a freed instance (an older address may have been reused by then). */
+#define FREED_KEPT 1024
+static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
+static instance **live;
+static size_t n_live, live_capacity;
+static instance *freed[FREED_KEPT];
+static size_t n_freed;  /* freed[n_freed % FREED_KEPT] is the next to reuse */
+
+static int enlist(instance *i)
+{
+    int ok = 1;
+    pthread_mutex_lock(&registry_lock);
+    if (n_live == live_capacity) {
+        size_t capacity = live_capacity ? 2 * live_capacity : 16;
+        instance **grown = realloc(live, capacity * sizeof *grown);
+        if (grown) { live = grown; live_capacity = capacity; } else ok = 0;
+    }
+    if (ok) live[n_live++] = i;
+    pthread_mutex_unlock(&registry_lock);
+    return ok;
+}
+
+/* lock held: the index of c among the live instances, or -1 */
+static long live_index(const void *c)
+{
+    for (size_t k = 0; k < n_live; k++)
+        if (live[k] == c) return (long)k;
+    return -1;
+}
+
+/* the message for a pointer that is not a live instance */
+static void not_live(const void *c, const char *call, const char *what)
+{
+    char name[sizeof ((instance *)0)->name] = "";
+    int was_freed = 0;
+    pthread_mutex_lock(&registry_lock);
+    for (size_t k = 0; k < FREED_KEPT && !was_freed; k++)
+        if (freed[k] && freed[k] == c) {
+            was_freed = 1;
+            snprintf(name, sizeof name, "%s", freed[k]->name);
+        }
+    pthread_mutex_unlock(&registry_lock);
+    if (was_freed)
+        fprintf(stderr, "%s: %s on an instance that fmi2FreeInstance freed: %s\n", name, call, what);
+    else
+        fprintf(stderr, "SSMM FMU: %s on %p, which is not an instance of this FMU (never instantiated, or "
+                "freed): %s\n", call, c, what);
+    fflush(stderr);
+}
+
+/* the live instance c, or NULL (the call is refused: it says so on stderr) */
+static instance *live_instance(fmi2Component c, const char *call)
+{
+    pthread_mutex_lock(&registry_lock);
+    long k = live_index(c);
+    instance *i = k >= 0 ? live[k] : NULL;
+    pthread_mutex_unlock(&registry_lock);
+    if (!i) not_live(c, call, "refused (fmi2Error)");
+    return i;
+}
+
+/* c taken off the live instances (NULL if it is not one): no other call finds it any more */
+static instance *delist(fmi2Component c)
+{
+    pthread_mutex_lock(&registry_lock);
+    long k = live_index(c);
+    instance *i = k >= 0 ? live[k] : NULL;
+    if (i) live[k] = live[--n_live];
+    pthread_mutex_unlock(&registry_lock);
+    return i;
+}
+
+/* i, freed by the wrapper, kept among the last FREED_KEPT freed instances */
+static void retire(instance *i)
+{
+    pthread_mutex_lock(&registry_lock);
+    instance *oldest = freed[n_freed % FREED_KEPT];
+    freed[n_freed++ % FREED_KEPT] = i;
+    pthread_mutex_unlock(&registry_lock);
+    free(oldest);
+}
+
+/* i in one of the phases `allowed` (IN bits), else the call is refused: one log line */
+static int in_phase(const instance *i, unsigned allowed, const char *call, const char *when)
+{
+    if (allowed & IN(i->phase)) return 1;
+    refuse(i, "%s refused: the instance is %s; FMI 2.0 allows it %s", call, PHASE_NAME[i->phase], when);
+    return 0;
+}
+
+/* `status = expr`, a call forwarded to the wrapper with `calling` set (the slave's ssmm_* calls
+ * act on i); fmi2Error if the slave refused it (ssmm_refuse) */
+#define FORWARDED(i, status, expr) do { \
+        instance *outer_ = calling; \
+        calling = (i); \
+        (i)->refused = 0; \
+        status = (expr); \
+        calling = outer_; \
+        if ((i)->refused && status < fmi2Error) status = fmi2Error; \
+    } while (0)
+
 /* ---- the FMI 2.0 API --------------------------------------------------------------------- */
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -486,9 +663,18 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         report(functions, instanceName, "out of memory");
         return NULL;
     }
+    c->phase = INSTANTIATED;
+    c->time = NAN;
+    c->max_step = INFINITY;
+    if (functions) c->callbacks = *functions;
+    snprintf(c->name, sizeof c->name, "%s", instanceName ? instanceName : "SSMM FMU");
     c->inner = w.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions,
                                  visible, loggingOn);
-    if (!c->inner) {
+    if (!c->inner || !enlist(c)) {
+        if (c->inner) {
+            w.fmi2FreeInstance(c->inner);
+            report(functions, instanceName, "out of memory");
+        }
         free(c);
         return NULL;
     }
@@ -498,106 +684,176 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c)
 {
     if (!c) return;
-    if (loaded) w.fmi2FreeInstance(((instance *)c)->inner);
-    free(c);
-}
-
-/* the calls during which the Python slave may register its buffers (a reset drops them: the
- * wrapper builds a new Python slave) */
-#define REGISTERING(name) \
-    fmi2Status name(fmi2Component c) { \
-        if (!c || !loaded) return fmi2Error; \
-        instance *i = c; \
-        registering = i; \
-        fmi2Status s = w.name(i->inner); \
-        registering = NULL; \
-        return s; }
-REGISTERING(fmi2EnterInitializationMode)
-REGISTERING(fmi2ExitInitializationMode)
-#undef REGISTERING
-
-fmi2Status fmi2Reset(fmi2Component c)
-{
-    if (!c || !loaded) return fmi2Error;
-    instance *i = c;
+    instance *i = delist(c);
+    if (!i) {
+        not_live(c, "fmi2FreeInstance", "ignored");
+        return;
+    }
+    w.fmi2FreeInstance(i->inner);
+    i->inner = NULL;
     i->fast = (fast_table){0};
     i->native = (native_model){0};
-    return w.fmi2Reset(i->inner);
+    retire(i);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
+                               fmi2Boolean stopDef, fmi2Real stop)
+{
+    instance *i = live_instance(c, "fmi2SetupExperiment");
+    if (!i || !in_phase(i, IN(INSTANTIATED), "fmi2SetupExperiment", "before fmi2EnterInitializationMode"))
+        return fmi2Error;
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2SetupExperiment(i->inner, tolDef, tol, start, stopDef, stop));
+    if (s <= fmi2Warning) i->time = start;
+    return s;
+}
+
+/* a call that moves the instance from phase `from` to `to` when it succeeds */
+static fmi2Status transition(fmi2Component c, fmi2Status (*call)(fmi2Component), const char *name,
+                             phase from, phase to, const char *when)
+{
+    instance *i = live_instance(c, name);
+    if (!i || !in_phase(i, IN(from), name, when)) return fmi2Error;
+    fmi2Status s;
+    FORWARDED(i, s, call(i->inner));
+    if (s <= fmi2Warning) i->phase = to;
+    return s;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    return transition(c, w.fmi2EnterInitializationMode, "fmi2EnterInitializationMode", INSTANTIATED,
+                      INITIALIZATION_MODE, "once after fmi2Instantiate or fmi2Reset");
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    return transition(c, w.fmi2ExitInitializationMode, "fmi2ExitInitializationMode", INITIALIZATION_MODE,
+                      INITIALIZED, "after fmi2EnterInitializationMode, once");
 }
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    if (!c || !loaded) return fmi2Error;
-    instance *i = c;
+    instance *i = live_instance(c, "fmi2Terminate");
+    if (!i || !in_phase(i, IN(INITIALIZED), "fmi2Terminate", "after fmi2ExitInitializationMode, once"))
+        return fmi2Error;
     i->native = (native_model){0};  /* the slave releases its model: only the values remain */
-    return w.fmi2Terminate(i->inner);
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2Terminate(i->inner));
+    if (s <= fmi2Warning) i->phase = TERMINATED;
+    return s;
+}
+
+/* a reset drops the registered buffers: the wrapper builds a new Python slave */
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    instance *i = live_instance(c, "fmi2Reset");
+    if (!i) return fmi2Error;
+    i->fast = (fast_table){0};
+    i->native = (native_model){0};
+    i->phase = INSTANTIATED;
+    i->time = NAN;
+    i->max_step = INFINITY;
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2Reset(i->inner));
+    return s;
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
 {
-    if (!c || !loaded) return fmi2Error;
-    if (fast_get(c, vr, n, v)) return fmi2OK;
-    return w.fmi2GetReal(((instance *)c)->inner, vr, n, v);
+    instance *i = live_instance(c, "fmi2GetReal");
+    if (!i) return fmi2Error;
+    if (fast_get(i, vr, n, v)) return fmi2OK;
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2GetReal(i->inner, vr, n, v));
+    return s;
 }
+
+#define SETTABLE (IN(INSTANTIATED) | IN(INITIALIZATION_MODE) | IN(INITIALIZED))
+#define SETTABLE_WHEN "before fmi2Terminate (fmi2Reset starts over)"
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
 {
-    if (!c || !loaded) return fmi2Error;
-    if (fast_set(c, vr, n, v)) return fmi2OK;
-    return w.fmi2SetReal(((instance *)c)->inner, vr, n, v);
+    instance *i = live_instance(c, "fmi2SetReal");
+    if (!i || !in_phase(i, SETTABLE, "fmi2SetReal", SETTABLE_WHEN)) return fmi2Error;
+    if (fast_set(i, vr, n, v)) return fmi2OK;
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2SetReal(i->inner, vr, n, v));
+    return s;
 }
+
+/* The bound on one call's communication step, and where a step must start (FMI 2.0 section 4.2.2:
+ * the communication point is the FMU's current time, the end of the last step, or the time of a
+ * restored FMU state). TIME_TOLERANCE is relative: a host that computes t = n h rather than
+ * summing the steps differs from the sum by a few ulps, a deliberate jump by much more. */
+#define TIME_TOLERANCE 1e-9
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
 {
-    if (!c || !loaded) return fmi2Error;
-    instance *i = c;
-    if (i->native.step && i->native.step(i->native.ctx, t, h) == 0) return fmi2OK;
-    return w.fmi2DoStep(i->inner, t, h, noSetPrior);
+    instance *i = live_instance(c, "fmi2DoStep");
+    if (!i || !in_phase(i, IN(INITIALIZED), "fmi2DoStep", "between fmi2ExitInitializationMode and fmi2Terminate"))
+        return fmi2Error;
+    if (h > i->max_step)
+        return refuse(i, "fmi2DoStep(t = %.17g s, h = %g s) refused: a communication step of this FMU is at "
+                      "most %g s (%s); take shorter steps", t, h, i->max_step, i->max_step_why);
+    if (!isfinite(t) || (!isnan(i->time) && !(fabs(t - i->time) <= TIME_TOLERANCE * fmax(fabs(i->time), h))))
+        return refuse(i, "fmi2DoStep(t = %.17g s) refused: the FMU's current time is %.17g s, and a step "
+                      "starts there (FMI 2.0, 4.2.2: the end of the last step; fmi2SetFMUstate goes back "
+                      "to a saved one)", t, i->time);
+    fmi2Status s;
+    if (i->native.step && i->native.step(i->native.ctx, t, h) == 0) s = fmi2OK;
+    else FORWARDED(i, s, w.fmi2DoStep(i->inner, t, h, noSetPrior));
+    if (s <= fmi2Warning) i->time = t + h;
+    return s;
 }
 
 /* A String the wrapper could not produce (a failed Python call) is "" rather than NULL: some hosts
  * read what they get whatever the status (the ecos CLI strlen()s it and dies with SIGSEGV). */
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[])
 {
-    if (!c || !loaded) return fmi2Error;
+    instance *i = live_instance(c, "fmi2GetString");
+    if (!i) return fmi2Error;
     for (size_t k = 0; k < n; k++) v[k] = NULL;
-    fmi2Status s = w.fmi2GetString(((instance *)c)->inner, vr, n, v);
+    fmi2Status s;
+    FORWARDED(i, s, w.fmi2GetString(i->inner, vr, n, v));
     for (size_t k = 0; k < n; k++)
         if (!v[k]) v[k] = "";
     return s;
 }
 
-/* Every other function takes a component, which exists only once the wrapper is loaded. */
-#define FORWARD(name, params, args) \
+/* Every other function: forwarded to the live instance, in the phases `allowed`. */
+#define FORWARD(name, allowed, when, params, args) \
     fmi2Status name params { \
-        if (!c || !loaded) return fmi2Error; \
-        fmi2Component inner = ((instance *)c)->inner; \
-        return w.name args; }
+        instance *i = live_instance(c, #name); \
+        if (!i || !in_phase(i, allowed, #name, when)) return fmi2Error; \
+        fmi2Component inner = i->inner; \
+        fmi2Status status_; \
+        FORWARDED(i, status_, w.name args); \
+        return status_; }
+#define ANY (IN(INSTANTIATED) | IN(INITIALIZATION_MODE) | IN(INITIALIZED) | IN(TERMINATED))
 
-FORWARD(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (inner, on, n, cat))
-FORWARD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
-                              fmi2Boolean stopDef, fmi2Real stop), (inner, tolDef, tol, start, stopDef, stop))
-FORWARD(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), (inner, vr, n, v))
-FORWARD(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), (inner, vr, n, v))
-FORWARD(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), (inner, vr, n, v))
-FORWARD(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]), (inner, vr, n, v))
-FORWARD(fmi2SetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]), (inner, vr, n, v))
-FORWARD(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (inner, s))
-FORWARD(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (inner, s))
-FORWARD(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (inner, s))
-FORWARD(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *size), (inner, s, size))
-FORWARD(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (inner, s, b, size))
-FORWARD(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (inner, b, size, s))
-FORWARD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu,
+FORWARD(fmi2SetDebugLogging, ANY, "", (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (inner, on, n, cat))
+FORWARD(fmi2GetInteger, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), (inner, vr, n, v))
+FORWARD(fmi2GetBoolean, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), (inner, vr, n, v))
+FORWARD(fmi2SetInteger, SETTABLE, SETTABLE_WHEN, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), (inner, vr, n, v))
+FORWARD(fmi2SetBoolean, SETTABLE, SETTABLE_WHEN, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]), (inner, vr, n, v))
+FORWARD(fmi2SetString, SETTABLE, SETTABLE_WHEN, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]), (inner, vr, n, v))
+FORWARD(fmi2GetFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate *s), (inner, s))
+FORWARD(fmi2SetFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate s), (inner, s))
+FORWARD(fmi2FreeFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate *s), (inner, s))
+FORWARD(fmi2SerializedFMUstateSize, ANY, "", (fmi2Component c, fmi2FMUstate s, size_t *size), (inner, s, size))
+FORWARD(fmi2SerializeFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (inner, s, b, size))
+FORWARD(fmi2DeSerializeFMUstate, ANY, "", (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (inner, b, size, s))
+FORWARD(fmi2GetDirectionalDerivative, ANY, "", (fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                        const fmi2ValueReference z[], size_t nz, const fmi2Real dv[],
                                        fmi2Real dz[]), (inner, u, nu, z, nz, dv, dz))
-FORWARD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+FORWARD(fmi2SetRealInputDerivatives, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                       const fmi2Integer order[], const fmi2Real v[]), (inner, vr, n, order, v))
-FORWARD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+FORWARD(fmi2GetRealOutputDerivatives, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer order[], fmi2Real v[]), (inner, vr, n, order, v))
-FORWARD(fmi2CancelStep, (fmi2Component c), (inner))
-FORWARD(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (inner, k, v))
-FORWARD(fmi2GetRealStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (inner, k, v))
-FORWARD(fmi2GetIntegerStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (inner, k, v))
-FORWARD(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (inner, k, v))
-FORWARD(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (inner, k, v))
+FORWARD(fmi2CancelStep, ANY, "", (fmi2Component c), (inner))
+FORWARD(fmi2GetStatus, ANY, "", (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (inner, k, v))
+FORWARD(fmi2GetRealStatus, ANY, "", (fmi2Component c, const fmi2StatusKind k, fmi2Real *v), (inner, k, v))
+FORWARD(fmi2GetIntegerStatus, ANY, "", (fmi2Component c, const fmi2StatusKind k, fmi2Integer *v), (inner, k, v))
+FORWARD(fmi2GetBooleanStatus, ANY, "", (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (inner, k, v))
+FORWARD(fmi2GetStringStatus, ANY, "", (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (inner, k, v))

@@ -89,7 +89,7 @@ def compile_loader(python: dict) -> bytes | None:
                f"-DSSMM_PYTHON_VERSION={_c_string(python['version'])}",
                f"-DSSMM_PYTHON_HOME={_c_string(python.get('home', ''))}",
                f"-DSSMM_PYTHON_EXECUTABLE={_c_string(python.get('executable', ''))}",
-               "-o", str(out), str(LOADER_SOURCE), "-ldl", "-lpthread"]
+               "-o", str(out), str(LOADER_SOURCE), "-ldl", "-lpthread", "-lm"]
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
             raise LoaderError(f"compiling {LOADER_SOURCE.name} failed ({shlex.join(cmd)}):\n"

@@ -9,6 +9,7 @@ import numbers
 import re
 from pathlib import Path
 
+from ssmm_core.components.plant import MAX_CONTACT_POINTS  # noqa: F401 - per wheel: re-exported
 from ssmm_core.components.ports import Port
 from ssmm_core.parsers import machine as _machines
 from ssmm_core.engine import units
@@ -37,7 +38,6 @@ def component_values(scenario, component: str) -> dict:
 
 MIN_STEP = 1e-5  # s: below, a run is only slower (the plant integrates internally at 1 ms)
 MAX_STEPS = 10_000_000  # communication steps of one run (the master tabulates the inputs)
-MAX_CONTACT_POINTS = 4096  # per wheel: the contact cost grows with N; the thesis uses 32-128
 
 
 class ScenarioError(ValueError):

@@ -79,6 +79,9 @@ TERRAIN_INPUTS = {"terrain.normal.x": 0.0, "terrain.normal.y": 0.0, "terrain.nor
 TERRAIN_FEEDTHROUGH = frozenset({"wheel_force", "contact", "base_force", "tip_force", "imu_force"})
 #: the shortest internal step a scenario may set (s; harness.scenarios.MIN_STEP)
 MIN_STEP = 1e-5
+#: the most contact points per wheel rim: the contact cost (time and memory) of a step grows with
+#: N; the thesis uses 32-128 (checked, with the minimum 3, before a model is built)
+MAX_CONTACT_POINTS = 4096
 #: the PlantParameters field of each Real parameter that is one (the others: :func:`parameters_from_values`)
 FIELDS = {"load_mass": "load_mass", "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
           "internal_step": "step"}
@@ -157,7 +160,7 @@ def ports(machine) -> list:
         out.append(Port(name, "input", "m" if name.endswith("offset") else "1", f"Terrain: {what}", start=start))
     out.append(parameter("contact_points_per_wheel", None, "Contact points on each wheel rim N_cp (>= 3), plus one at "
                          "the centre", int(params["contact"].get("contact_points_per_wheel", DEFAULT_CONTACT_POINTS)),
-                         "Integer"))
+                         "Integer", lo=3, hi=MAX_CONTACT_POINTS))
     out += real_parameters(model, params["contact"])
     out.append(parameter("contact_law", None, "Contact law (its constants: contact.K, ... for hunt_crossley, "
                          "contact.NAME.K, ... for another): " + "; ".join(
