@@ -244,9 +244,40 @@ def _cached_copy(src: Path, digest: str) -> Path:
                 staging.rename(target.parent)  # concurrent instances see all or nothing
             except OSError:
                 shutil.rmtree(staging, ignore_errors=True)  # another instance won the race
+        elif (src.parent / SHIPPED / COMPILED).is_file() and not (target / "__pycache__" / COMPILED).is_file():
+            try:
+                _complete_shipped(src.parent / SHIPPED, target)
+            except OSError:
+                pass  # a read-only copy: used as it is (the note says so)
         return target if target.is_dir() else src
     except OSError:
         return src
+
+
+def _complete_shipped(shipped: Path, package: Path):
+    """A copy made before this FMU's compiled code was shipped (by ``ssmm build``'s own first
+    instantiation, whose cache is what it ships, or by an FMU of the same code without it): add
+    the shipped files it lacks, and the shipped ``ssmm_compiled.json`` if every file it has of
+    the same name is the shipped one (then it holds the shipped code). Never overwrites a file
+    (another process may be loading it); each new file appears whole (written beside, renamed)."""
+    same = True
+    for f in sorted(shipped.rglob("*")):
+        rel = f.relative_to(shipped)
+        target = package / rel.parent / "__pycache__" / rel.name
+        if not f.is_file() or f.name == COMPILED:
+            continue
+        if target.is_file():
+            same = same and target.read_bytes() == f.read_bytes()
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_name(f"{target.name}.{os.getpid()}.tmp")
+        shutil.copy2(f, partial)
+        os.replace(partial, target)
+    if same:
+        partial = package / "__pycache__" / f"{COMPILED}.{os.getpid()}.tmp"
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(shipped / COMPILED, partial)
+        os.replace(partial, package / "__pycache__" / COMPILED)
 
 
 def _place_shipped(shipped: Path, package: Path):
@@ -261,12 +292,21 @@ def _place_shipped(shipped: Path, package: Path):
             shutil.copy2(f, target)
 
 
-def _compiled_code_note(folder: Path) -> str:
-    """Whether the compiled code shipped in ``folder/__pycache__`` fits this process; where numba's
-    cache goes elsewhere ($NUMBA_CACHE_DIR), the shipped files are put there first."""
+def _compiled_code_note(folder: Path, src: Path) -> str:
+    """Whether the compiled code shipped with the FMU (``src``: its bundled ``ssmm_core``, the
+    code in ``resources/ssmm_compiled``), placed in ``folder/__pycache__`` (the copy imported),
+    fits this process; where numba's cache goes elsewhere ($NUMBA_CACHE_DIR), the shipped files
+    are put there first."""
     shipped = folder / "__pycache__" / COMPILED
-    if not shipped.is_file():
+    if not (src.parent / SHIPPED / COMPILED).is_file():
         return "no compiled code shipped with this FMU: the first instantiation compiles its kernels"
+    if folder == src:
+        return (f"compiled code shipped with this FMU, not used: the per-user cache {_cache_root()} is not "
+                "writable, so the code is imported in place and its kernels compiled at the first instantiation")
+    if not shipped.is_file():
+        return (f"compiled code shipped with this FMU, not used: the per-user copy of its code ({folder}) holds "
+                "numba's cache of an earlier instantiation of the same code, which numba uses as it is "
+                "(compiling what it lacks)")
     info = json.loads(shipped.read_text(encoding="utf-8"))
     if os.environ.get("NUMBA_CACHE_DIR"):
         _seed_numba_cache_dir(folder, Path(os.environ["NUMBA_CACHE_DIR"]))
@@ -313,7 +353,7 @@ def _seed_numba_cache_dir(folder: Path, cache_dir: Path):
 def _private_package(src: Path, name: str, digest: str, notes: list) -> str:
     if name not in sys.modules:
         folder = _cached_copy(src, digest)
-        _code_notes[name] = _compiled_code_note(folder)
+        _code_notes[name] = _compiled_code_note(folder, src)
         _execute(importlib.util.spec_from_file_location(
             name, folder / "__init__.py", submodule_search_locations=[str(folder)]), name)
     if _code_notes.get(name) and _code_notes[name] not in notes:  # pythonfmu runs a script twice

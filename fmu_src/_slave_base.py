@@ -33,7 +33,6 @@ from __future__ import annotations
 import ctypes
 import json
 import math
-import traceback
 import weakref
 from collections.abc import MutableMapping
 from pathlib import Path
@@ -135,6 +134,10 @@ class SsmmSlave(Fmi2Slave):
     license = "BSD-3-Clause"
     copyright = "Copyright (c) SSMM co-simulation developers"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    #: the most internal steps one fmi2DoStep may take (the FMUs that sub-step: :meth:`max_step`).
+    #: The plant takes about 10 us an internal step here, so a call lasts at most about a second;
+    #: a step of h = 1e6 s at 1 ms (1e9 internal steps, hours) is refused instead of blocking the host
+    MAX_INTERNAL_STEPS = 100_000
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -148,6 +151,9 @@ class SsmmSlave(Fmi2Slave):
         self._read_plans: dict = {}
         self._shared = None  # the arrays registered with the native loader, kept alive
         self._native = None  # the compiled model registered with it, kept alive
+        self._parameter_ports: list = []  # the parameter ports (add_ports): their ranges, checked
+        self._fixed: dict = {}  # value reference of a fixed parameter -> its name
+        self._initialised = self._terminated = False  # fmi2ExitInitializationMode, fmi2Terminate called
         if self.ENVIRONMENT_NOTES and not SsmmSlave._notes_logged:
             # once a process, in one message: pythonfmu 0.7 passes on only the first message of
             # __init__, and keeps every message's text alive (a leak at each instantiation)
@@ -165,6 +171,7 @@ class SsmmSlave(Fmi2Slave):
         unit (Reals) and, for an output, ``depends_on``; :meth:`port_options` adds what the FMU
         does with each (``lazy``, ``marks_stale``, ``initial_depends_on``, ``on_set``). Returns
         the ports."""
+        self._parameter_ports += [p for p in ports if p.causality == "parameter"]
         for port in ports:
             options = {"unit": port.unit if port.kind == "Real" else None}
             if port.causality == "output":
@@ -204,6 +211,8 @@ class SsmmSlave(Fmi2Slave):
                    getter=getter, setter=setter)
         self.register_variable(var, nested=False)
         vr = var.value_reference
+        if variability == Fmi2Variability.fixed:
+            self._fixed[vr] = name
         if lazy:
             self._lazy_vrs.add(vr)
         if kind is Real:
@@ -258,6 +267,57 @@ class SsmmSlave(Fmi2Slave):
         register.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_size_t]
         if register(reals.ctypes.data, slot.ctypes.data, mode.ctypes.data, self._stale.ctypes.data, n_vr):
             self._shared = (reals, slot, mode, self._stale)
+
+    def _loader_function(self, name, restype, argtypes):
+        """The native loader's function ``name`` (ctypes, typed), or None (no loader, or one
+        without it)."""
+        loader = self._loader()
+        function = getattr(loader, name, None) if loader is not None else None
+        if function is not None:
+            function.restype, function.argtypes = restype, argtypes
+        return function
+
+    def refuse(self, message):
+        """Log ``message`` (one line) and make the FMI call being served return fmi2Error (through
+        the native loader's ``ssmm_refuse``: pythonfmu 0.7 has no non-fatal error status; without
+        the loader the call returns what pythonfmu returns: fmi2OK for a set, fmi2Discard for a step)."""
+        self.error(message)
+        refuse = self._loader_function("ssmm_refuse", None, [])
+        if refuse is not None:
+            refuse()
+
+    def max_step(self):
+        """``(seconds, why)``: the longest communication step one fmi2DoStep may take and where
+        that bound comes from, or None (no bound: a step costs the same whatever its length).
+        Read once initialised."""
+        return None
+
+    def internal_step_bound(self, internal_step: float):
+        """:meth:`max_step` of an FMU that takes internal steps of ``internal_step`` s:
+        :data:`MAX_INTERNAL_STEPS` of them."""
+        return (self.MAX_INTERNAL_STEPS * internal_step,
+                f"{self.MAX_INTERNAL_STEPS} internal steps of internal_step = {internal_step:g} s")
+
+    def share_step_bound(self):
+        """Give :meth:`max_step` to the native loader, which refuses longer steps before they
+        reach Python or the compiled step (a no-op without the loader)."""
+        bound = self.max_step()
+        publish = self._loader_function("ssmm_step_bound", ctypes.c_int, [ctypes.c_double, ctypes.c_char_p])
+        if bound is not None and publish is not None:
+            publish(bound[0], bound[1].encode("utf-8"))
+
+    def parameter_problem(self):
+        """The first parameter whose value its port does not admit, as a message naming it, or
+        None: a Real or Integer finite and in the port's range (``Port.lo`` .. ``hi``), a String
+        with choices one of them (or empty: the default). Checked before :meth:`initialise`
+        builds anything (contact_points_per_wheel = 2**31 - 1 would allocate 22 GB)."""
+        for port in self._parameter_ports:
+            value = self.values[port.name]
+            if port.kind in ("Real", "Integer") and not (math.isfinite(value) and port.admits(value)):
+                return f"parameter '{port.name}' must be {port.range_text()}, got {value!r}"
+            if port.kind == "String" and port.choices and value and value not in port.choices:
+                return f"parameter '{port.name}' must be one of {', '.join(map(repr, port.choices))}, got {value!r}"
+        return None
 
     def native_model(self):
         """``(step, refresh, ctx)``: compiled code the native loader may run instead of Python
@@ -364,7 +424,24 @@ class SsmmSlave(Fmi2Slave):
     def get_string(self, vrs):
         return self._guard("get_string", lambda: super(SsmmSlave, self).get_string(vrs), [""] * len(vrs))
 
+    def _fixed_set(self, vrs, call) -> bool:
+        """Refuse (True) a set of fixed parameters once initialised (FMI 2.0: a fixed parameter is
+        set before fmi2ExitInitializationMode); nothing is set then."""
+        if not self._initialised:
+            return False
+        try:
+            names = [self._fixed[vr] for vr in vrs if vr in self._fixed]
+        except TypeError:  # not value references: the checked path names the problem
+            return False
+        if names:
+            self.refuse(f"{call} refused: {', '.join(map(repr, names))} {'is a' if len(names) == 1 else 'are'} "
+                        f"fixed parameter{'s' * (len(names) > 1)}, set before fmi2ExitInitializationMode "
+                        "(fmi2Reset starts over); nothing set")
+        return bool(names)
+
     def set_real(self, vrs, values):
+        if self._fixed_set(vrs, "fmi2SetReal"):
+            return
         try:
             targets = [self._setters[vr] for vr in vrs]
         except (KeyError, TypeError):  # not a settable Real: the checked path names it
@@ -382,12 +459,18 @@ class SsmmSlave(Fmi2Slave):
             self._guard("set_real", on_set, None)
 
     def set_integer(self, vrs, values):
+        if self._fixed_set(vrs, "fmi2SetInteger"):
+            return
         self._guard("set_integer", lambda: super(SsmmSlave, self).set_integer(vrs, values), None)
 
     def set_boolean(self, vrs, values):
+        if self._fixed_set(vrs, "fmi2SetBoolean"):
+            return
         self._guard("set_boolean", lambda: super(SsmmSlave, self).set_boolean(vrs, values), None)
 
     def set_string(self, vrs, values):
+        if self._fixed_set(vrs, "fmi2SetString"):
+            return
         self._guard("set_string", lambda: super(SsmmSlave, self).set_string(vrs, values), None)
 
     def finite_inputs(self, names):
@@ -404,16 +487,26 @@ class SsmmSlave(Fmi2Slave):
 
     def exit_initialization_mode(self):
         self._guard("sharing the variables with the native loader", self.share_buffers, None)
+        self._initialised = True
         try:
+            problem = self.parameter_problem()  # before anything is built from the parameters
+            if problem:
+                raise ValueError(problem)
             self.initialise()
             self.failure = None
             self._guard("sharing the compiled model with the native loader", self.share_native_model, None)
+            self._guard("sharing the step bound with the native loader", self.share_step_bound, None)
         except Exception as exc:  # noqa: BLE001
             self.failure = f"initialisation failed: {exc}"
             self.error(f"{self.failure}; every step will be refused until the FMU is reset")
 
     def do_step(self, current_time, step_size):
         try:
+            if self._terminated or not self._initialised:  # the native loader refuses these first
+                self.refuse(f"do_step(t={current_time!r}) refused: the instance is "
+                            f"{'terminated' if self._terminated else 'not initialised'}; FMI 2.0 allows "
+                            "fmi2DoStep between fmi2ExitInitializationMode and fmi2Terminate")
+                return False
             if self.failure:
                 self.error(f"do_step(t={current_time!r}) refused: {self.failure}")
                 return False
@@ -421,16 +514,22 @@ class SsmmSlave(Fmi2Slave):
                 self.error(f"do_step(t={current_time!r}): communication step size must be positive "
                            f"and finite, got {step_size!r}; step discarded, state kept")
                 return False
+            bound = self.max_step()
+            if bound is not None and step_size > bound[0]:
+                self.refuse(f"do_step(t={current_time!r}, h={step_size!r}) refused: a communication step of "
+                            f"this FMU is at most {bound[0]:g} s ({bound[1]}); take shorter steps")
+                return False
             problem = self.step(current_time, step_size)
             if problem:
                 self.error(f"do_step(t={current_time!r}): {problem}; step discarded, state kept")
                 return False
             return True
-        except Exception as exc:  # noqa: BLE001
-            self.error(f"do_step(t={current_time!r}) failed: {exc}\n{traceback.format_exc()}")
+        except Exception as exc:  # noqa: BLE001 - one line: the host's log is no debugger
+            self.error(f"do_step(t={current_time!r}) failed: {type(exc).__name__}: {exc}; step discarded")
             return False
 
     def terminate(self):
+        self._terminated = True
         self._guard("terminate", self.release, None)
 
     def release(self):
@@ -455,7 +554,14 @@ class SsmmSlave(Fmi2Slave):
     def _get_fmu_state(self):
         self._guard("refresh before saving the FMU state", self.refresh, None)
         return self._guard("get FMU state", lambda: {
-            "values": dict(self.values), "stale": self.stale, "failure": self.failure, _INTERNAL: self.internal_state()}, {})
+            "values": dict(self.values), "stale": self.stale, "failure": self.failure, "time": self._loader_time(),
+            _INTERNAL: self.internal_state()}, {})
+
+    def _loader_time(self):
+        """The FMU's current time as the native loader keeps it (s), or None (no loader)."""
+        time = self._loader_function("ssmm_time", ctypes.c_double, [])
+        t = time() if time is not None else math.nan
+        return t if math.isfinite(t) else None
 
     def _set_fmu_state(self, state):
         def restore():
@@ -472,6 +578,9 @@ class SsmmSlave(Fmi2Slave):
                 raise
             self.failure = state["failure"]
             self._stale[0] = state.get("stale", True)
+            set_time = self._loader_function("ssmm_set_time", ctypes.c_int, [ctypes.c_double])
+            if set_time is not None and state.get("time") is not None:
+                set_time(state["time"])  # the next step starts at the state's time
         self._guard("set FMU state (state unchanged)", restore, None)
 
     @staticmethod

@@ -76,6 +76,10 @@ class SsmmDrivetrain(SsmmSlave):
         else:
             self._ctx[:] = ctx  # in place: the native loader holds its address
 
+    def max_step(self):
+        internal_step = self.values.get("internal_step")  # the hydrostatic model's (torque: none, one ramp)
+        return None if internal_step is None else self.internal_step_bound(internal_step)
+
     def native_model(self):
         return self._drivetrain.declaration.step_address, 0, self._ctx
 

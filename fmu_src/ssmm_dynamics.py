@@ -113,6 +113,9 @@ class SsmmDynamics(SsmmSlave):
         else:
             self._ctx[:] = ctx  # in place: the native loader holds its address
 
+    def max_step(self):
+        return self.internal_step_bound(self.values["internal_step"])  # a step is split into these
+
     def native_model(self):
         return (native_step.simulator_step(self.sim.integrator).address,
                 native_step.plant_outputs_refresh().address, self._ctx)

@@ -794,10 +794,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     if (!i || !in_phase(i, IN(INITIALIZED), "fmi2DoStep", "between fmi2ExitInitializationMode and fmi2Terminate"))
         return fmi2Error;
     if (h > i->max_step)
-        return refuse(i, "fmi2DoStep(t = %.17g s, h = %g s) refused: a communication step of this FMU is at "
+        return refuse(i, "fmi2DoStep(t = %.15g s, h = %g s) refused: a communication step of this FMU is at "
                       "most %g s (%s); take shorter steps", t, h, i->max_step, i->max_step_why);
     if (!isfinite(t) || (!isnan(i->time) && !(fabs(t - i->time) <= TIME_TOLERANCE * fmax(fabs(i->time), h))))
-        return refuse(i, "fmi2DoStep(t = %.17g s) refused: the FMU's current time is %.17g s, and a step "
+        return refuse(i, "fmi2DoStep(t = %.15g s) refused: the FMU's current time is %.15g s, and a step "
                       "starts there (FMI 2.0, 4.2.2: the end of the last step; fmi2SetFMUstate goes back "
                       "to a saved one)", t, i->time);
     fmi2Status s;
