@@ -8,6 +8,13 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
   outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
   get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
+* No call can crash or hang the host (docs/fmu-guide.md, "Calls refused"): every parameter is
+  checked against its port's range before :meth:`SsmmSlave.initialise` builds anything
+  (:meth:`SsmmSlave.parameter_problem`); a step longer than :meth:`SsmmSlave.max_step` (the FMUs
+  that sub-step: :data:`SsmmSlave.MAX_INTERNAL_STEPS`), a step before initialisation or after
+  terminate and a fixed parameter set once initialised are refused with one log line and, through
+  the native loader (:meth:`SsmmSlave.refuse`), fmi2Error. The loader itself checks the instance,
+  the FMI 2.0 state machine and the communication point before a call reaches Python.
 * The Real (and Integer) variables live in one float64 buffer (:class:`Values`), which the FMU's native loader
   (``native/fmi2_loader.c``) reads and writes without entering Python: once the slave has
   registered it (:meth:`SsmmSlave.share_buffers`, at initialisation), an fmi2GetReal of values
@@ -135,8 +142,8 @@ class SsmmSlave(Fmi2Slave):
     copyright = "Copyright (c) SSMM co-simulation developers"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
     #: the most internal steps one fmi2DoStep may take (the FMUs that sub-step: :meth:`max_step`).
-    #: The plant takes about 10 us an internal step here, so a call lasts at most about a second;
-    #: a step of h = 1e6 s at 1 ms (1e9 internal steps, hours) is refused instead of blocking the host
+    #: The plant takes 2-11 us an internal step here, so a call lasts at most about a second; a
+    #: step of h = 1e6 s at 1 ms (1e9 internal steps, hours) is refused instead of blocking the host
     MAX_INTERNAL_STEPS = 100_000
 
     def __init__(self, **kwargs):

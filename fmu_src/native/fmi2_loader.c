@@ -28,6 +28,19 @@
  * read of outputs waiting to be recomputed runs its compiled update; when either refuses
  * (nonzero: a non-finite input, say, with nothing changed), the call goes to Python, which does
  * the same work with the checks that say what is wrong.
+ *
+ * Calls no FMU may crash or hang on (docs/fmu-guide.md, "Calls refused"). Every call first looks
+ * its component up in a registry of live instances (below): a freed or unknown pointer is
+ * compared, never dereferenced, and the call returns fmi2Error; a second fmi2FreeInstance is
+ * ignored, with a line on stderr. Each instance tracks the FMI 2.0 co-simulation state machine
+ * (instantiated, initialization mode, initialized, terminated): a call outside the states that
+ * allow it (fmi2DoStep before fmi2ExitInitializationMode or after fmi2Terminate, a set after
+ * fmi2Terminate, ...) returns fmi2Error with one line through the host's logger, and changes
+ * nothing. fmi2DoStep also refuses a communication point that is not the FMU's current time (the
+ * end of the last step, or the time of a restored FMU state: FMI 2.0 section 4.2.2) and a
+ * step longer than the slave's bound (ssmm_step_bound: the plant and the drivetrain sub-step,
+ * so a huge step would block the host for hours). The Python slave refuses what only it can
+ * judge (a fixed parameter set once initialised) through ssmm_refuse: the call returns fmi2Error.
  */
 #define _GNU_SOURCE
 #ifdef SSMM_HAVE_PYTHON_H
