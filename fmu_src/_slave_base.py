@@ -314,16 +314,14 @@ class SsmmSlave(Fmi2Slave):
             publish(bound[0], bound[1].encode("utf-8"))
 
     def parameter_problem(self):
-        """The first parameter whose value its port does not admit, as a message naming it, or
-        None: a Real or Integer finite and in the port's range (``Port.lo`` .. ``hi``), a String
-        with choices one of them (or empty: the default). Checked before :meth:`initialise`
-        builds anything (contact_points_per_wheel = 2**31 - 1 would allocate 22 GB)."""
+        """The first numeric parameter whose value its port does not admit, as a message naming
+        it, or None: a Real or Integer finite and in the port's range (``Port.lo`` .. ``hi``).
+        Checked before :meth:`initialise` builds anything (contact_points_per_wheel = 2**31 - 1
+        would allocate 22 GB); the Strings' choices are the component's to check (they size nothing)."""
         for port in self._parameter_ports:
             value = self.values[port.name]
             if port.kind in ("Real", "Integer") and not (math.isfinite(value) and port.admits(value)):
                 return f"parameter '{port.name}' must be {port.range_text()}, got {value!r}"
-            if port.kind == "String" and port.choices and value and value not in port.choices:
-                return f"parameter '{port.name}' must be one of {', '.join(map(repr, port.choices))}, got {value!r}"
         return None
 
     def native_model(self):

@@ -138,8 +138,7 @@ def _status_of_step(inst, h=1e-3):
     try:
         inst.step(h)
         return "ok"
-    except FMICallException as exc:
-        inst.t += h
+    except FMICallException as exc:  # refused: the FMU is still at inst.t, where the next step starts
         return str(exc)
 
 
@@ -182,7 +181,7 @@ def test_terrain_normal_zero_refused_non_unit_normalised(fmus):
 @pytest.mark.parametrize("params, message", [
     ({"contact.K": -1.0}, "K"),
     ({"load_mass": -10.0}, "load_mass"),
-    ({"internal_step": 0.0}, "internal step"),
+    ({"internal_step": 0.0}, "internal_step"),
 ])
 def test_absurd_parameters_refuse_every_step(fmus, params, message):
     inst = Instance(fmus["dynamics"], "plant_param", params=params)
@@ -196,7 +195,7 @@ def test_too_few_contact_points_refused(fmus):
     inst.close()
     inst = Instance(fmus["dynamics"], "plant_ncp2", integers={"contact_points_per_wheel": 2})
     assert _status_of_step(inst) != "ok"
-    assert any("n_contact_points" in m for m in inst.errors())
+    assert any("contact_points_per_wheel" in m for m in inst.errors())
     inst.close()
 
 

@@ -362,10 +362,10 @@ def _compiled_timers():
     from ssmm_core import kernels
 
     @njit
-    def do_steps(fn, component, h, n):
+    def do_steps(fn, component, t0, h, n):
         status = 0
         for k in range(n):
-            status |= loop._fmi2_do_step(fn, component, k * h, h)
+            status |= loop._fmi2_do_step(fn, component, t0 + k * h, h)  # from the FMU's current time
         return status
 
     @njit
@@ -395,9 +395,9 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
             plant = Instance(comp, fmu_dir, Path(unzip), 0.0, 1e9)
             try:
                 component, fn = plant.addresses[:2]
-                do_steps(fn, component, step, 1)  # compiles, and the first step
+                do_steps(fn, component, 0.0, step, 1)  # compiles, and the first step
                 t0 = time.perf_counter()
-                status = do_steps(fn, component, step, n - 1)
+                status = do_steps(fn, component, step, step, n - 1)
                 fmu_us.append((time.perf_counter() - t0) / (n - 1) * 1e6)
                 names = ["base.position.x", "base.position.z", "arm[1].angle"]
                 ends = plant.fmu.getReal([plant.vr(v) for v in names])
