@@ -299,7 +299,8 @@ def parser():
     p = argparse.ArgumentParser(prog="ssmm", description="SSMM co-simulation: skid-steer mobile manipulator "
                                 "FMUs (dynamics, drivetrain, arm PID) and the thesis's experiments.",
                                 epilog="Start with: ssmm run straight   (builds the FMUs if needed). Exit status: "
-                                "0 done, 1 a run failed, 2 bad input, 130 interrupted (Ctrl-C).",
+                                "0 done, 1 a run failed, 2 bad input, 3 a run diverged (run.json: reason, last good state), "
+                                "130 interrupted (Ctrl-C).",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -548,8 +549,18 @@ def main(argv=None):
         if not isinstance(exc, (RunError, OSError, ValueError)):
             raise
         print(f"error: {exc}", file=sys.stderr)
-        code = 1
+        code = _failure_code(exc)
     return code
+
+
+#: exit status of a run whose plant diverged (master.Diverged; docs/using.md, "When a run diverges")
+EXIT_DIVERGED = 3
+
+
+def _failure_code(exc) -> int:
+    """The exit status of a failed command: EXIT_DIVERGED for a diverged run, else 1."""
+    from harness.cosim.master import Diverged
+    return EXIT_DIVERGED if isinstance(exc, Diverged) else 1
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import numpy as np
 
 from ssmm_core.components import arm_pid, drivetrain, plant
 from ssmm_core.parsers import machine as machines
-from ssmm_core.engine.simulator import Simulator
+from ssmm_core.engine.simulator import DivergenceError, Simulator
 
 from harness.cosim.experiment import scenario_terrain, system_for
 from harness.cosim.system import System
@@ -66,7 +66,8 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     step that starts at each record time; "pid<j>.torque" for a further arm joint j) to arrays at
     the record interval; ``extra`` holds "wall_time" (s) and, with ``record_contacts``,
     "contact_normal" (n_records, n wheels, N_cp + 1) in N, at the record times. The components
-    are those of :func:`core_components`."""
+    are those of :func:`core_components`. A step of the plant that diverges raises
+    ``harness.cosim.master.Diverged`` (its reason and last good state), as in the FMU run."""
     c = core_components(scenario, contact_points, step, machine)
     m = machines.load(machine)
     sim, outputs, drive, drive_state = c.sim, c.outputs, c.drive, c.drive_state
@@ -114,7 +115,7 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
         drive_in[3:] = y[wheel_rates]
         _check(drive.advance(drive_state, drive_in, step, torques),
                lambda status: drivetrain.status_message(status, n_wheels), k * step)
-        sim.advance(step, tau)
+        _advance_plant(sim, step, tau, k * step)
         if (k + 1) % every == 0:
             rows.append(outputs.values().copy())
             times.append((k + 1) * step)
@@ -132,6 +133,15 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     if record_contacts:
         extra["contact_normal"] = np.array(contacts)
     return data, extra
+
+
+def _advance_plant(sim, step, tau, t):
+    """The plant's step from ``t``; a diverged one raises ``master.Diverged``, as the FMU run does."""
+    try:
+        sim.advance(step, tau)
+    except DivergenceError as exc:
+        from harness.cosim.master import diverged_or_failed
+        raise diverged_or_failed("plant", str(exc), t, [str(exc)]) from None
 
 
 def _check(status, message, t):

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ssmm_core.engine import guard
+
 from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
 from harness.cosim.system import System
@@ -50,9 +52,44 @@ SETUP_NOTICE_AFTER = 5.0
 class RunError(RuntimeError):
     """A co-simulation stopped early; the results up to ``t_failed`` are on disk."""
 
+    status = "failed"  # run.json's
+
     def __init__(self, message, t_failed=None):
         super().__init__(message)
         self.t_failed = t_failed
+
+    def details(self) -> dict:
+        """What run.json says about the failure beyond the message."""
+        return {"t_failed": self.t_failed}
+
+
+class Diverged(RunError):
+    """A component's step diverged (the plant's guard, :mod:`ssmm_core.engine.guard`): refused,
+    its state kept at the last good one. run.json: ``"status": "diverged"``, the ``reason``, the
+    time the bound was broken (``t_diverged``) and the ``last_good_state`` (t, x, y, z, speed,
+    spin); results.csv ends at or before that state."""
+
+    status = "diverged"
+
+    def __init__(self, message, t_failed, reason, t_diverged, last_good):
+        super().__init__(message, t_failed)
+        self.reason, self.t_diverged, self.last_good = reason, t_diverged, last_good
+
+    def details(self) -> dict:
+        return {"t_failed": self.t_failed, "reason": self.reason, "t_diverged": self.t_diverged,
+                "last_good_state": self.last_good}
+
+
+def diverged_or_failed(name, message, t_failed, log) -> RunError:
+    """:class:`Diverged` if one of component ``name``'s ``log`` messages is a guard's verdict
+    (its step from ``t_failed`` refused), else RunError(``message``)."""
+    for text in log:
+        verdict = guard.parse_message(text)
+        if verdict is not None:
+            reason, t_diverged, last_good, summary = verdict
+            return Diverged(f"{name} diverged at t = {t_diverged:.6g} s: {reason}; last good state {summary}",
+                            t_failed, reason, t_diverged, last_good)
+    return RunError(message, t_failed)
 
 
 class Interrupted(KeyboardInterrupt):
@@ -263,7 +300,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
 
     record: (component, variable) pairs to record (default: every Real output, plus the
     system inputs). label: of the progress line (default: the scenario's name). Raises RunError
-    (results so far kept, run.json "status": "failed") if a component fails, and Interrupted
+    (results so far kept, run.json "status": "failed") if a component fails, :class:`Diverged`
+    ("status": "diverged") if its step diverged, and Interrupted
     after Ctrl-C (the run stops at the next communication point, see :class:`_StopOnInterrupt`).
     invocation: what the command line set (configuration, step, contact points), for run.json's
     provenance (:mod:`harness.cosim.provenance`).
@@ -346,8 +384,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, **timing)
         return result
     except RunError as exc:
-        _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status="failed", error=str(exc),
-                        t_failed=exc.t_failed)
+        _write_metadata(out_dir, system, scenario, None, fmu_dir, invocation, status=exc.status, error=str(exc),
+                        **exc.details())
         raise
     finally:
         slow_setup.cancel()
@@ -420,12 +458,12 @@ def _call_error(plan, order, times) -> RunError:
     detail = "; ".join(inst.errors()[-3:]) or f"{loop.CALL_NAMES[kind]} returned status {status}"
     if kind == 3:  # fmi2DoStep
         t = float(times[k])
-        return RunError(f"{inst.name} failed at t = {t:.4f} s: {detail}", t)
+        return diverged_or_failed(inst.name, f"{inst.name} failed at t = {t:.4f} s: {detail}", t, inst.errors())
     return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
 def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete", **extra):
-    """run.json: the run's settings, its status ("complete", "interrupted", "failed"), timing
+    """run.json: the run's settings, its status ("complete", "interrupted", "failed", "diverged"), timing
     (result None: a failed run; ``setup_time`` before the first step, ``wall_time`` of the steps)
     and provenance (:mod:`harness.cosim.provenance`)."""
     every, interval, note = record_plan(system.step, scenario.record_interval)

@@ -74,6 +74,7 @@ def check_scenario(scenario) -> None:
             if n < n_min else f"contact points per wheel must be at most {MAX_CONTACT_POINTS} (the cost of a "
             f"step grows with N; the thesis uses 32-128), got {n}")
     _check_internal_step(s, machine, require)
+    _check_arm_loops(s, machine, require)
     from ssmm_core.engine import contact
 
     for key, parse in (("terrain_file", contact.load_terrain), ("terrain", contact.parse_terrain)):
@@ -97,6 +98,47 @@ def _check_internal_step(s, machine, require) -> None:
                   integrator=s.plant.get("integrator", DEFAULT_INTEGRATOR))
     except ValueError as exc:
         require(False, ("plant.internal_step", "plant.contact.Kt", "plant.contact.Dt"), f"plant.internal_step: {exc}")
+
+
+#: the longest communication step allowed, as a fraction of the arm PID's sampled rate-loop bound
+#: h_max(Kd): above h_max the rate feedback alone is unstable; the proportional and integral
+#: terms bring the thesis PID's limit to about 0.87 h_max (docs/coupling.md, section 1)
+ARM_STEP_FRACTION = 0.8
+
+
+def sampled_step_limit(J: float, c: float, gain: float) -> float:
+    """h_max (s): the longest step at which a rate feedback ``gain`` (N m s/rad), sampled one
+    communication step late and held, keeps a joint of inertia ``J`` (kg m^2) and viscous
+    friction ``c`` (N m s/rad) stable: -(J/c) ln(1 - c/gain), J/gain for c = 0 (docs/coupling.md)."""
+    if gain <= 0.0:
+        return math.inf
+    return -J / c * math.log(1.0 - c / gain) if c > 0.0 else J / gain
+
+
+def _check_arm_loops(s, machine, require) -> None:
+    """The communication step within ARM_STEP_FRACTION of each arm PID's sampled bound, the arm's
+    inertia about its joint (the links beyond it and the load, at the start's arm angle) with
+    the plant's joint friction, and the PID's rate gain Kd + c (its gains as the run computes them)."""
+    from ssmm_core.components import arm_pid
+    from ssmm_core.engine.dynamics import Data, crba
+
+    m, model = machine["machine"], machine["model"]
+    M = crba(model, Data(model), model.q0)
+    for j in m.arm_joints:
+        values = {"load_mass": s.load_mass, **(s.pid if j == 1 else s.joint_pids.get(m.pid_name(j), {}))}
+        try:
+            ctrl, _ = arm_pid.pid_from_parameters(values, m.pid_parameters(j))
+        except ValueError:
+            continue  # said by the parameter checks
+        body = model.arm_bodies[j - 1]
+        J, c = float(M[6 + body - 1, 6 + body - 1]), float(model.joint_friction[body - 1])
+        h_max = sampled_step_limit(J, c, ctrl.Kd + ctrl.c)
+        require(s.step <= ARM_STEP_FRACTION * h_max, ("step",),
+                f"step {_num(s.step)} s: arm joint {j}'s PID loop, sampled at the communication step, is unstable "
+                f"there: its rate loop (Kd + c = {ctrl.Kd + ctrl.c:.4g} N m s/rad on J = {J:.4g} kg m^2, joint "
+                f"friction {c:.4g} N m s/rad) is stable only below h_max = {h_max:.3g} s, and with its P and I "
+                f"terms below about {ARM_STEP_FRACTION:g} h_max = {ARM_STEP_FRACTION * h_max:.3g} s "
+                "(docs/coupling.md, section 1)")
 
 
 def _check_indices(s, machine, require) -> None:

@@ -16,7 +16,7 @@ from numba import njit
 
 from .. import kernels
 from .ports import NONNEG, POSITIVE, Port, parameter
-from ..engine import contact_laws
+from ..engine import contact_laws, guard
 
 from ..engine.contact import Terrain
 from ..engine.model import (CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy,
@@ -286,7 +286,9 @@ def build_plant(p: PlantParameters, machine, terrain: Terrain | None = None, sta
         y0, start = initial_conditions(p, model, machine, terrain)
     else:
         y0, start = check_start_state(start_state, model), None
-    return Simulator(model, terrain, p.step, y0, p.integrator), start
+    sim = Simulator(model, terrain, p.step, y0, p.integrator)
+    sim.set_guard(guard.bounds(model, guard.machine_drive_speed(model, machine.params)))  # docs/using.md
+    return sim, start
 
 
 def format_start_state(y) -> str:

@@ -18,6 +18,7 @@ import struct
 import numpy as np
 
 from .. import kernels
+from . import guard
 from .contact import ContactState, Terrain, contact_state_from_work
 from .dynamics import check_base_state, check_vector, packed_tree
 from .model import Model
@@ -39,6 +40,16 @@ PackedBuffers = collections.namedtuple("PackedBuffers", "tree_f tree_i work_f wo
 
 class SimulationError(RuntimeError):
     """The state became non-finite; the simulator keeps the state from before the call."""
+
+
+class DivergenceError(SimulationError):
+    """A step diverged: its state broke a bound of the guard (:mod:`ssmm_core.engine.guard`) or
+    became non-finite; the simulator keeps the last good state. ``reason`` says which bound,
+    ``t`` (s) is the last good state's time, ``state`` its summary (``guard.state_summary``)."""
+
+    def __init__(self, message, reason, t, state):
+        super().__init__(message)
+        self.reason, self.t, self.state = reason, t, state
 
 
 def _step_size(dt) -> float:
@@ -126,6 +137,8 @@ class Simulator:
         self._pack_tau = struct.Struct(f"{nj}d").pack_into
         self._ydot = np.zeros(n)
         self.packed = PackedBuffers(self._tf, self._ti, self._wf, self._wi, self._tau, self._ydot, self._work)
+        self._guard = self._fb[kernels.guard_offset(self._ib):]
+        self.set_guard(guard.bounds(model))
         self.t = 0.0
         self.y = initial_state(model) if y0 is None else check_vector("y0", y0, n).copy()
 
@@ -137,6 +150,12 @@ class Simulator:
     def set_state(self, state):
         t, y, terrain = state
         self.t, self.y, self.terrain = float(t), check_vector("y", y, len(self.y)).copy(), terrain
+        self._guard[kernels.guard.G_SET] = 0.0  # the guard's energy and height references: this state
+
+    def set_guard(self, bounds: guard.Bounds) -> None:
+        """Check every step against ``bounds`` (:func:`guard.bounds`; the default: the model's,
+        without a speed bound), from the next step's start state on."""
+        bounds.write(self._guard)
 
     def set_terrain(self, terrain: Terrain):
         self.terrain = terrain
@@ -176,10 +195,15 @@ class Simulator:
         if status == kernels.SIM_BAD_TORQUE:
             check_vector("tau", tau, self.model.n_joints)  # raises, naming the entry
             raise ValueError(f"tau must be finite, got {tau!r}")
-        done, steps = self._fb[-2:]
-        raise SimulationError(
-            f"state became non-finite at t = {self.t + done * dt / steps:.6g} s "
-            f"(internal step {dt / steps:.3g} s): reduce the step or check the inputs")
+        if status == kernels.SIM_DIVERGED:
+            why = guard.reason(self._guard, self.model)
+            t_failed = self.t + dt
+        else:
+            done, steps = self._fb[kernels.sim_offsets(self._ib)[4] + 1:][:2]
+            t_failed = self.t + done * dt / steps
+            why = f"state became non-finite (internal step {dt / steps:.3g} s: reduce the step or check the inputs)"
+        summary = guard.state_summary(self.t, self.y)
+        raise DivergenceError(guard.message(why, t_failed, summary), why, self.t, summary)
 
     def derivative(self, tau=None, y=None) -> np.ndarray:
         """ydot at the current (or given) state; also refreshes :meth:`contacts`."""

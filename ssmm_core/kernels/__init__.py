@@ -12,6 +12,7 @@
   :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`;
 * :mod:`.integrators` — :func:`derivative`, :func:`derivative_full`, :func:`rk4_advance`,
   :func:`euler_advance`;
+* :mod:`.guard` — the divergence guard: a step's end state against physical bounds;
 * :mod:`.entry` — entry points on packed buffers (``*_packed``, ``Simulator.advance``'s
   ``*_advance_sim``);
 * :mod:`.data_entry` — entry points on the buffers of a ``dynamics.Data`` (ABA, RNEA, CRBA,
@@ -42,9 +43,10 @@ from .articulated import _add_congruence, aba_blocks, aba_dense
 from . import laws
 from .contact import contact_law, contact_law_bounded, select_plane
 from .integrators import TINY, _derivative, derivative, derivative_full, euler_advance, rk4_advance
-from .entry import (SIM_BAD_TORQUE, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
-                    derivative_packed, euler_advance_packed, euler_advance_sim, make_sim_buffers,
-                    rk4_advance_packed, rk4_advance_sim, sim_offsets)
+from . import guard
+from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
+                    derivative_packed, euler_advance_packed, euler_advance_sim, guard_offset,
+                    make_sim_buffers, rk4_advance_packed, rk4_advance_sim, sim_offsets)
 from .data_entry import aba_data, contact_data, crba_data, kinematics_data, rnea_data
 
 __all__ = [
@@ -52,8 +54,8 @@ __all__ = [
     "pack_tree", "packed_tree_views", "tree_sizes", "tree_views", "work_sizes", "work_views",
     "rq_into", "tree_kinematics", "aba_blocks", "aba_dense", "contact_law", "contact_law_bounded",
     "select_plane", "TINY", "derivative", "derivative_full", "euler_advance", "rk4_advance",
-    "SIM_BAD_TORQUE", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
+    "SIM_BAD_TORQUE", "SIM_DIVERGED", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
     "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
-    "rnea_data", "laws",
+    "rnea_data", "laws", "guard", "guard_offset",
 ]

@@ -8,6 +8,7 @@ import math
 import numpy as np
 from numba import njit
 
+from . import guard as _guard
 from .buffers import JIT, _view, tree_views, work_sizes, work_views
 from .integrators import derivative_full, euler_advance, rk4_advance
 
@@ -45,8 +46,9 @@ def euler_advance_packed(tf, ti, terrain, y, tau, h, n_steps, wf, wi, scratch):
 
 #: ib = [len(tree floats), len(tree ints), len(work floats), len(y), n_joints, tree ints, work ints]
 SIM_HEADER = 5
-#: status codes of :func:`rk4_advance_sim` / :func:`euler_advance_sim`
-SIM_OK, SIM_BAD_TORQUE, SIM_NOT_FINITE = 0, 1, 2
+#: status codes of :func:`rk4_advance_sim` / :func:`euler_advance_sim` (SIM_DIVERGED: the end
+#: state broke a bound of the guard, :mod:`.guard`; its verdict is in the guard block)
+SIM_OK, SIM_BAD_TORQUE, SIM_NOT_FINITE, SIM_DIVERGED = 0, 1, 2, 3
 
 
 @njit(**JIT)
@@ -61,6 +63,12 @@ def sim_offsets(ib):
     return work, scratch, tau_in, tau, tau + nj
 
 
+@njit(**JIT)
+def guard_offset(ib):
+    """Offset in ``fb`` of the guard block (:mod:`.guard`), after the tail's three entries."""
+    return sim_offsets(ib)[4] + 3
+
+
 def make_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
     """(fb, ib) of a Simulator: the packed tree (tf, ti) copied in, zeroed work and scratch, the
     internal step ``h`` (s) stored; ``n`` is the state size."""
@@ -68,16 +76,17 @@ def make_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
     ib = np.zeros(SIM_HEADER + len(ti) + nwi, dtype=np.int64)
     ib[:SIM_HEADER] = len(tf), len(ti), nwf, n, nb - 1
     ib[SIM_HEADER:SIM_HEADER + len(ti)] = ti
-    fb = np.zeros(sim_offsets(ib)[-1] + 3)
+    fb = np.zeros(guard_offset(ib) + _guard.GUARD_SIZE)
     fb[:len(tf)] = tf
-    fb[-3] = h
+    fb[sim_offsets(ib)[4]] = h
     return fb, ib
 
 
 @njit(inline="always", **JIT)
 def _advance_sim(fb, ib, terrain, y, dt, rk4):
     """Hold the torques given (fb) if all finite, advance a copy of ``y`` by ``dt`` s in
-    ceil(dt/h) equal steps and write it back only if it stayed finite. Returns a status code."""
+    ceil(dt/h) equal steps and write it back only if it stayed finite and within the guard's
+    bounds (:func:`.guard.check`). Returns a status code."""
     ntf, nti, n, nj = ib[0], ib[1], ib[3], ib[4]
     o_work, o_scratch, o_tau_in, o_tau, o_tail = sim_offsets(ib)
     for j in range(nj):
@@ -102,6 +111,8 @@ def _advance_sim(fb, ib, terrain, y, dt, rk4):
     if done < steps:
         fb[o_tail + 1], fb[o_tail + 2] = done, steps
         return SIM_NOT_FINITE
+    if _guard.check(tree, terrain, y, yw, tau, w, fb[o_tail + 3:o_tail + 3 + _guard.GUARD_SIZE]) != _guard.GUARD_OK:
+        return SIM_DIVERGED
     for i in range(n):
         y[i] = yw[i]
     return SIM_OK
