@@ -163,9 +163,8 @@ def test_a_communication_step_of_2_s_is_refused_before_the_run(tmp_path):
     line = run.stderr.strip()
     assert "\n" not in line and "step_2s.toml" in line and "unstable" in line and "h_max" in line
     assert not (tmp_path / "out" / "results.csv").exists()
-    scenario = load_scenario(path)
-    scenario.step = 1e-3  # the shipped step passes
-    checks.check_scenario(scenario)
+    for step in ("1 ms", "20 ms", "0.15 s"):  # below 0.8 h_max = 0.18 s: accepted
+        load_scenario(_case(tmp_path, "ok", "straight", ('duration = "8 s"', f'duration = "8 s"\nstep = "{step}"')))
 
 
 # -- through the FMUs (slow: they are built for the session) -----------------------------------

@@ -212,7 +212,7 @@ def test_non_positive_step_and_blow_up(fmus):
         if status != "ok":
             break
     assert status != "ok"
-    assert any("non-finite" in m for m in inst.errors())
+    assert any("diverged" in m for m in inst.errors())  # the guard's verdict, or a non-finite state
     assert inst.get("base.position.z") == before  # the refused step kept the state
     inst.close()
 

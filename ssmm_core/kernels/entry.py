@@ -8,8 +8,8 @@ import math
 import numpy as np
 from numba import njit
 
-from . import guard as _guard
 from .buffers import JIT, _view, tree_views, work_sizes, work_views
+from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
 from .integrators import derivative_full, euler_advance, rk4_advance
 
 @njit(**JIT)
@@ -76,7 +76,7 @@ def make_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
     ib = np.zeros(SIM_HEADER + len(ti) + nwi, dtype=np.int64)
     ib[:SIM_HEADER] = len(tf), len(ti), nwf, n, nb - 1
     ib[SIM_HEADER:SIM_HEADER + len(ti)] = ti
-    fb = np.zeros(guard_offset(ib) + _guard.GUARD_SIZE)
+    fb = np.zeros(guard_offset(ib) + GUARD_SIZE)
     fb[:len(tf)] = tf
     fb[sim_offsets(ib)[4]] = h
     return fb, ib
@@ -111,7 +111,7 @@ def _advance_sim(fb, ib, terrain, y, dt, rk4):
     if done < steps:
         fb[o_tail + 1], fb[o_tail + 2] = done, steps
         return SIM_NOT_FINITE
-    if _guard.check(tree, terrain, y, yw, tau, w, fb[o_tail + 3:o_tail + 3 + _guard.GUARD_SIZE]) != _guard.GUARD_OK:
+    if _guard_check(tree, terrain, y, yw, tau, w, fb[o_tail + 3:o_tail + 3 + GUARD_SIZE]) != GUARD_OK:
         return SIM_DIVERGED
     for i in range(n):
         y[i] = yw[i]
