@@ -158,12 +158,20 @@ class SsmmDynamics(SsmmSlave):
             self.sim.advance(step_size, self._tau)
         except ValueError as exc:  # a non-finite input: name it
             return self.finite_inputs(self._torque_names + _TERRAIN) or str(exc)
-        except SimulationError as exc:
+        except SimulationError as exc:  # diverged (docs/using.md): fmi2Error, the state kept
+            self._step_is_error()
             return f"plant {exc}"
         self._clock[0] = self.sim.t
         self._write_joints()
         self.mark_stale()
         return None
+
+    def _step_is_error(self):
+        """Make the refused step fmi2Error, not pythonfmu's fmi2Discard (the native loader's
+        ssmm_native_step_error; without the loader, a host sees fmi2Discard)."""
+        loader = self._loader()
+        if loader is not None and hasattr(loader, "ssmm_native_step_error"):
+            loader.ssmm_native_step_error()
 
     def release(self):
         self.sim = self._outputs = None

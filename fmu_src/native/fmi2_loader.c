@@ -547,12 +547,22 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     return w.fmi2SetReal(((instance *)c)->inner, vr, n, v);
 }
 
+/* Set by the slave (ssmm_native_step_error, from Python, in the thread of the fmi2DoStep it runs
+ * in): the step it refuses is an error (a diverged plant cannot go on), which pythonfmu can only
+ * return as fmi2Discard. */
+static __thread int step_error;
+void ssmm_native_step_error(void) { step_error = 1; }
+
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
 {
     if (!c || !loaded) return fmi2Error;
     instance *i = c;
     if (i->native.step && i->native.step(i->native.ctx, t, h) == 0) return fmi2OK;
-    return w.fmi2DoStep(i->inner, t, h, noSetPrior);
+    step_error = 0;
+    fmi2Status s = w.fmi2DoStep(i->inner, t, h, noSetPrior);
+    if (step_error && s == fmi2Discard) s = fmi2Error;
+    step_error = 0;
+    return s;
 }
 
 /* A String the wrapper could not produce (a failed Python call) is "" rather than NULL: some hosts

@@ -11,8 +11,9 @@ sizes, the ``CTX_*`` entries of each step below). A step reads its inputs from s
 float64 array of values (``reals``), advances the model's state in place, writes its outputs to
 slots of ``reals`` and sets ``stale[0] = 1`` (the caller's outputs computed on demand are out of
 date). It returns 0, or nonzero having changed nothing (a non-finite input, a step size that is
-not positive, a state that would blow up, inputs the compiled path does not handle): the caller
-then takes its Python path, which does the same step with checks that say what is wrong.
+not positive, a state that would blow up or break a bound of the divergence guard,
+``ssmm_core.engine.guard``, inputs the compiled path does not handle): the caller then takes its
+Python path, which does the same step with checks that say what is wrong.
 
 The compiled step is the same code as the Python API's (:func:`kernels.euler_advance_sim` and
 :func:`kernels.rk4_advance_sim` are ``Simulator.advance``): both paths give bit-identical states.
@@ -89,7 +90,8 @@ def _simulator_step(ctx_ptr, t, h, advance):
     joint outputs ``reals[joint_slots] = y[joint_y]``; add ``h`` to ``clock[0]``. Refused (1)
     unless 0 < h < inf, (2) if the terrain inputs ``reals[terrain_slot:terrain_slot + 4]``
     differ from the plane the terrain was built from (``CTX_PLANE``, 0: a terrain that does
-    not follow inputs), (3) if a torque is not finite or the state would blow up."""
+    not follow inputs), (3) if a torque is not finite, the state would blow up or break a bound
+    of the guard (the state and the guard's sums unchanged)."""
     ctx = carray(ctx_ptr, (SIMULATOR_CTX_SIZE,))
     if not (h > 0.0 and h < math.inf):
         return 1

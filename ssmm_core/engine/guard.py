@@ -19,6 +19,10 @@ good one). The bounds (docs/using.md, "When a run diverges"):
   of the gross work (the integrator's error and the springs' energy at the start): joint
   friction, contact damping and Coulomb friction only take energy out;
 - **finite**: every state value finite (the integrators' own check).
+
+The energy and height references are taken at the first step's start, and again after
+``Simulator.set_state`` (an FMU state restored): the guard never changes an accepted state, so
+a restored run continues bit-identically.
 """
 from __future__ import annotations
 

@@ -7,7 +7,8 @@ classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.too
 ``dt`` in equal internal steps no longer than ``h``: a ``dt`` that is not a multiple of ``h`` is
 split into ``ceil(dt/h)`` equal steps. The whole loop runs compiled, in one call on two
 buffers (:func:`kernels.make_sim_buffers`); ``y`` is updated in place, and only if the new
-state is finite.
+state is finite and within the bounds of the divergence guard (:mod:`ssmm_core.engine.guard`;
+else :class:`DivergenceError`).
 """
 from __future__ import annotations
 
