@@ -299,8 +299,8 @@ def parser():
     p = argparse.ArgumentParser(prog="ssmm", description="SSMM co-simulation: skid-steer mobile manipulator "
                                 "FMUs (dynamics, drivetrain, arm PID) and the thesis's experiments.",
                                 epilog="Start with: ssmm run straight   (builds the FMUs if needed). Exit status: "
-                                "0 done, 1 a run failed, 2 bad input, 3 a run diverged (run.json: reason, last good state), "
-                                "130 interrupted (Ctrl-C).",
+                                "0 done, 1 a run failed, 2 bad input, 3 a run diverged (run.json: reason, last "
+                                "good state), 130 interrupted (Ctrl-C).",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

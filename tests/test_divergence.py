@@ -99,8 +99,8 @@ def test_torque_of_1e30_is_refused_at_the_first_step(cat):
 
 def test_hand_built_model_on_ground_too_soft_sinks_and_is_stopped(cat):
     """Physics: on ground of K = 1 N/m^1.5 (a rim point carrying a wheel's share of the weight,
-    9 kN, would sink (F/K)^(2/3) = 430 m) a machine built by hand in Python sinks; the guard of its Model (no drive known) stops it
-    before a contact point is a wheel radius deep, and every accepted state is within that."""
+    9 kN, would sink (F/K)^(2/3) = 430 m) a machine built by hand in Python sinks; the guard of
+    its Model (no drive known) stops it when a contact point is a wheel radius deep."""
     model = cat.replace(contact=ContactParams(K=1.0, D=1.0, mu=0.5, Kt=1.0, Dt=1.0))
     sim = simulator.Simulator(model, h=1e-3)
     depth_bound = guard.PENETRATION_FRACTION * model.wheel_radius
@@ -201,7 +201,7 @@ def test_plant_fmu_refuses_a_torque_of_1e30_with_the_reason_in_its_log(fmus):  #
     before = inst.get("base.position.x", "wheel[1].rate")
     inst.set("wheel[1].torque", 1e30)
     from fmpy.fmi1 import FMICallException
-    with pytest.raises(FMICallException, match="fmi2Error"):
+    with pytest.raises(FMICallException, match=r"status 3 \(error\)"):  # fmi2Error
         inst.step(1e-3)
     log = " ".join(inst.errors())
     assert "diverged at t = " in log and ("spinning" in log or "speed" in log or "energy" in log)
