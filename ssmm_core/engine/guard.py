@@ -16,7 +16,8 @@ good one). The bounds (docs/using.md, "When a run diverges"):
 - **energy**: the kinetic plus gravitational energy no more than at the start plus the work
   the joint torques put in (tau times the joint's travel over each step, the torque held) plus
   ``ENERGY_MARGIN_RADII`` times the weight times the wheel radius plus ``ENERGY_WORK_FRACTION``
-  of the gross work (the integrator's error and the springs' energy at the start): joint
+  of the gross work plus ``ENERGY_RELATIVE`` of the energy (the integrator's error and the
+  springs' energy at the start): joint
   friction, contact damping and Coulomb friction only take energy out;
 - **finite**: every state value finite (the integrators' own check).
 
@@ -43,6 +44,9 @@ SPEED_MULTIPLE = 3.0
 ENERGY_MARGIN_RADII = 1.0
 #: and as a fraction of the gross work put in (|tau dq| summed)
 ENERGY_WORK_FRACTION = 0.25
+#: and as a fraction of the energy's magnitude (the integrators' round-off and drift where there
+#: is no weight: a free-floating body)
+ENERGY_RELATIVE = 0.01
 #: the word a refused step's message starts its verdict with (the harness looks for it)
 DIVERGED = "diverged"
 
@@ -51,7 +55,8 @@ DIVERGED = "diverged"
 class Bounds:
     """The guard's bounds: ``depth`` (m), ``speed`` (m/s, what the drive can give times
     SPEED_MULTIPLE; inf: speed and spin not checked), ``margin`` (J), ``work_fraction`` (-),
-    ``radius`` (m), ``gravity`` (m/s^2, F0); ``enabled`` False: nothing checked."""
+    ``radius`` (m), ``gravity`` (m/s^2, F0), ``relative`` (-, of the energy); ``enabled``
+    False: nothing checked."""
 
     depth: float
     speed: float
@@ -59,6 +64,7 @@ class Bounds:
     work_fraction: float
     radius: float
     gravity: tuple
+    relative: float = ENERGY_RELATIVE
     enabled: bool = True
 
     def write(self, block: np.ndarray) -> None:
@@ -70,6 +76,7 @@ class Bounds:
         block[_k.G_DEPTH], block[_k.G_SPEED], block[_k.G_MARGIN] = self.depth, self.speed, self.margin
         block[_k.G_WORK_FRACTION], block[_k.G_RADIUS], block[_k.G_GRAVITY] = self.work_fraction, self.radius, norm
         block[_k.G_UP:_k.G_UP + 3] = -g / norm if norm > 0 else (0.0, 0.0, 1.0)
+        block[_k.G_RELATIVE] = self.relative
 
 
 def drive_speed(model, t_max: float | None, top_speed: float | None = None) -> float | None:

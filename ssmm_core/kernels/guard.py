@@ -6,6 +6,10 @@ tail, :func:`~.entry.guard_offset`): the bounds (written by Python), its running
 energy reference, the work of the joint torques, the highest base height) and its verdict. A
 step whose end state breaks a bound is refused like a non-finite one: the state and the sums
 stay those of the last good state, and the verdict says which bound, by how much, where.
+
+:func:`check` is inlined into the advance of :mod:`.entry`, whose numba cache keys on
+``entry.py`` alone: after editing this file, delete the compile caches
+(``find ssmm_core -name '*.nb[ic]' -delete``) or the old check keeps running.
 """
 from __future__ import annotations
 
@@ -19,11 +23,11 @@ from .poses import _kinematics
 
 #: the guard block: bounds (enabled, depth m, drive speed m/s, energy margin J, work fraction,
 #: wheel radius m, |g| m/s^2, unit up vector (3)), sums (set, energy reference J, work J, gross
-#: work J, top height m) and verdict (code, value, bound, where)
+#: work J, top height m), verdict (code, value, bound, where) and the energy's relative tolerance
 (G_ENABLED, G_DEPTH, G_SPEED, G_MARGIN, G_WORK_FRACTION, G_RADIUS, G_GRAVITY, G_UP,
- G_SET, G_ENERGY, G_WORK, G_GROSS, G_TOP, G_CODE, G_VALUE, G_BOUND, G_WHERE) = (
-    0, 1, 2, 3, 4, 5, 6, 7, 10, 11, 12, 13, 14, 15, 16, 17, 18)
-GUARD_SIZE = 19
+ G_SET, G_ENERGY, G_WORK, G_GROSS, G_TOP, G_CODE, G_VALUE, G_BOUND, G_WHERE, G_RELATIVE) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
+GUARD_SIZE = 20
 
 #: verdicts (``G_CODE``): within bounds, a contact point deeper than the bound (where: the
 #: point), the base faster than the bound, a body spinning faster (where: the body, 0 the
@@ -121,7 +125,8 @@ def check(tree, terrain, y0, y, tau, w, gb):
             if rate > bound:
                 return _verdict(gb, GUARD_SPIN, rate, bound, j + 1)
     energy = _energy(tree, w, tree.gravity)
-    allowed_energy = gb[G_ENERGY] + work + gb[G_MARGIN] + gb[G_WORK_FRACTION] * gross
+    allowed_energy = (gb[G_ENERGY] + work + gb[G_MARGIN] + gb[G_WORK_FRACTION] * gross
+                      + gb[G_RELATIVE] * (abs(gb[G_ENERGY]) + abs(energy)))
     if energy > allowed_energy:
         return _verdict(gb, GUARD_ENERGY, energy - gb[G_ENERGY] - work, allowed_energy - gb[G_ENERGY] - work, 0)
     gb[G_WORK], gb[G_GROSS], gb[G_TOP] = work, gross, top
