@@ -161,12 +161,20 @@ class SsmmDynamics(SsmmSlave):
             self.sim.advance(step_size, self._tau)
         except ValueError as exc:  # a non-finite input: name it
             return self.finite_inputs(self._torque_names + _TERRAIN) or str(exc)
-        except SimulationError as exc:
+        except SimulationError as exc:  # diverged (docs/using.md): fmi2Error, the state kept
+            self._step_is_error()
             return f"plant {exc}"
         self._clock[0] = self.sim.t
         self._write_joints()
         self.mark_stale()
         return None
+
+    def _step_is_error(self):
+        """Make the refused step fmi2Error, not pythonfmu's fmi2Discard (the native loader's
+        ``ssmm_refuse``; without the loader, a host sees fmi2Discard)."""
+        refuse = self._loader_function("ssmm_refuse", None, [])
+        if refuse is not None:
+            refuse()
 
     def release(self):
         self.sim = self._outputs = None
