@@ -528,7 +528,6 @@ def _call_error(plan, order, times) -> RunError:
     return RunError(f"{inst.name}: {loop.CALL_NAMES[kind]} failed: {detail}")
 
 
-<<<<<<< HEAD
 def _provenance_or_none(system, scenario, fmu_dir, invocation):
     """The run's provenance, or None when it cannot be recorded yet (a missing FMU: the run
     then fails with its own message, and run.json records the provenance again)."""
@@ -599,16 +598,11 @@ def mark_interrupted(out_dir, during: str, signum=signal.SIGINT):
 
 def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete",
                     provenance_record=None, **extra):
-    """run.json: the run's settings, its status ("running", "complete", "interrupted", "failed"),
+    """run.json: the run's settings, its status ("running", "complete", "interrupted", "failed",
+    "diverged"),
     timing (result None: no steps were timed; ``setup_time`` before the first step, ``wall_time``
     of the steps) and provenance (:mod:`harness.cosim.provenance`; ``provenance_record``: the
     one recorded at the start). Written atomically (:func:`write_json`)."""
-=======
-def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete", **extra):
-    """run.json: the run's settings, its status ("complete", "interrupted", "failed", "diverged"), timing
-    (result None: a failed run; ``setup_time`` before the first step, ``wall_time`` of the steps)
-    and provenance (:mod:`harness.cosim.provenance`)."""
->>>>>>> issue-33-divergence
     every, interval, note = record_plan(system.step, scenario.record_interval)
     meta = {
         "status": status, **extra,
