@@ -599,8 +599,7 @@ def mark_interrupted(out_dir, during: str, signum=signal.SIGINT):
 def _write_metadata(out_dir, system, scenario, result, fmu_dir, invocation, status="complete",
                     provenance_record=None, **extra):
     """run.json: the run's settings, its status ("running", "complete", "interrupted", "failed",
-    "diverged"),
-    timing (result None: no steps were timed; ``setup_time`` before the first step, ``wall_time``
+    "diverged"), timing (result None: no steps were timed; ``setup_time`` before the first step, ``wall_time``
     of the steps) and provenance (:mod:`harness.cosim.provenance`; ``provenance_record``: the
     one recorded at the start). Written atomically (:func:`write_json`)."""
     every, interval, note = record_plan(system.step, scenario.record_interval)
