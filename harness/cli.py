@@ -11,6 +11,7 @@
     ssmm validate                    all thesis experiments + the validation report
     ssmm calibrate | bench | bench-start | bench-core   the studies (each with its own --help)
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
+    ssmm plot RUN_DIR.. VARIABLE..   overlay chosen columns of runs, with their units (--format png|svg|pdf)
     ssmm animate RUN_DIR             watch a run: a 3-D page (three.js), or --format mp4|gif
     ssmm regress                     compare fresh runs with tests/reference (fmi-cross-check)
     ssmm regress --references DIR    the same for a suite of your own (--update records it)
@@ -259,6 +260,17 @@ def cmd_report(args):
         raise ScenarioError(f"{run_dir}: no such folder (give a folder written by 'ssmm run' or 'ssmm validate')")
     single = (run_dir / "results.csv").exists()
     print(report.report_single_run(run_dir) if single else report.write_report(run_dir))
+
+
+def cmd_plot(args):
+    from harness.results import plot_cli
+
+    run_dirs, variables = plot_cli.split_arguments(args.items)
+    fmu_dir = Path(args.fmus) if args.fmus else DEFAULT_FMU_DIR  # units of runs without run.json's column table
+    if not variables:  # the columns one can plot, with their units
+        print(plot_cli.list_columns(plot_cli.load(run_dirs[0], fmu_dir)))
+        return
+    print(plot_cli.plot(run_dirs, variables, args.out, args.format, fmu_dir))
 
 
 def cmd_animate(args):
@@ -528,6 +540,19 @@ def parser():
                         "folder of runs such as 'ssmm validate' writes.")
     rp.add_argument("run_dir", help="a folder written by 'ssmm run' or 'ssmm validate'")
     rp.set_defaults(func=cmd_report)
+
+    pl = sub.add_parser("plot", help="plot chosen variables of one or more runs, with their units",
+                        description="Overlay VARIABLEs (results.csv column names; '*' for any text, as in "
+                        "'plant.wheel[*].normal_force') of the runs in RUN_DIRs: one axis per variable against "
+                        "time, its unit on the axis (from run.json's column table), a line per run named by its "
+                        "folder. Without VARIABLEs: list the columns of the first run with their units.")
+    pl.add_argument("items", nargs="+", metavar="RUN_DIR [RUN_DIR ...] VARIABLE",
+                    help="run folders, then variables")
+    pl.add_argument("--out", metavar="FILE", help="output file (default: plot.<format> in the current folder)")
+    pl.add_argument("--format", choices=("png", "svg", "pdf"), help="default: the suffix of --out, else png")
+    pl.add_argument("--fmus", metavar="DIR", help="FMU folder whose model descriptions give the units of a run "
+                    "written before run.json had its column table (default: build/)")
+    pl.set_defaults(func=cmd_plot)
 
     a = sub.add_parser("animate", help="watch a run: a 3-D interactive page, or an mp4 / gif video",
                        description="Draw the run in RUN_DIR in 3-D: the machine (base, wheels with a spoke, arm, "

@@ -345,6 +345,27 @@ def csv_columns(system: System, descriptions: dict, record=None):
     return record, ["time"] + list(system.inputs) + [f"{c}.{v}" for c, v in record]
 
 
+def column_table(system: System, descriptions: dict, record) -> list:
+    """run.json's "columns": one entry per results.csv column, in its order, with the name, unit
+    ("" where the model description gives none), description and causality of the variable
+    (the recorded outputs from their FMUs' model descriptions, the system inputs from the
+    machine's system inputs). results.csv itself keeps its one header row, which fmpy and pandas read.
+    descriptions: component name -> its fmpy ModelDescription; record: the recorded pairs."""
+    def entry(name, unit, description, causality):
+        return {"name": name, "unit": unit or "", "description": description or "", "causality": causality}
+
+    columns = [entry("time", "s", "simulated time", "independent")]
+    for name, (unit, targets) in system.inputs.items():
+        comp, var = targets[0]
+        v = next((v for v in descriptions[comp].modelVariables if v.name == var), None)
+        columns.append(entry(name, unit, v.description if v else "", "input"))
+    for comp, var in record:
+        v = next(v for v in descriptions[comp].modelVariables if v.name == var)
+        columns.append(entry(f"{comp}.{var}", v.unit or (v.declaredType.unit if v.declaredType else ""),
+                             v.description, v.causality))
+    return columns
+
+
 def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None, progress=True,
                label=None, invocation=None) -> RunResult:
     """Co-simulate ``system`` under ``scenario``; write ``out_dir/results.csv`` and ``run.json``.
@@ -389,6 +410,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             if inst.errors():
                 raise RunError(f"{inst.name}: " + "; ".join(inst.errors()))
         plan, record, header = _plan(system, instances, record)
+        timing["columns"] = column_table(system, {n: inst.md for n, inst in instances.items()}, record)
         n_steps = int(round(scenario.duration / system.step))
         every, _, _ = record_plan(system.step, scenario.record_interval)
         flush_every = every * max(1, int(round(1.0 / scenario.record_interval)))

@@ -1,7 +1,8 @@
 """Reading the results CSV files: ``results.csv`` of a run (:mod:`harness.cosim.master`) and the
 regression references (:mod:`harness.studies.regress`), both in the fmi-cross-check layout: a header of
 quoted names (``"time"``, ``"plant.base.position.x"``, ...), then one row of numbers per
-recorded instant.
+recorded instant. The units and descriptions of the columns are in run.json's "columns"
+(:func:`column_table`): results.csv keeps one header row, so that fmpy and pandas read it unchanged.
 
 ``fmpy.util.read_csv`` reads that layout too, but fails on a file that ends in a partial row
 (a run killed while writing) and on a header without rows; this reader keeps the complete rows.
@@ -9,6 +10,7 @@ recorded instant.
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -36,3 +38,41 @@ def read_csv(path) -> np.ndarray:
     if rows.shape[1] != len(names):
         raise ValueError(f"{path}: {rows.shape[1]} values a row for {len(names)} columns")
     return recfunctions.unstructured_to_structured(rows, dtype)
+
+
+#: the unit shown for a column whose unit neither run.json nor a model description gives
+UNIT_UNKNOWN = "unit unknown"
+
+
+def column_table(run_dir, fmu_dir=None) -> dict:
+    """``{column name: {"unit", "description", "causality"}}`` of a run folder's results.csv:
+    run.json's "columns" (written by :func:`harness.cosim.master.column_table`), else (a run from
+    before that table) the model descriptions of the FMUs run.json names, looked up in ``fmu_dir``
+    (variables "component.variable"; "time" in s). {} when neither is there. Units as the model
+    descriptions spell them ("" for a dimensionless or undeclared one)."""
+    run_dir = Path(run_dir)
+    try:
+        meta = json.loads((run_dir / "run.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        meta = {}
+    if meta.get("columns"):
+        return {c["name"]: {k: c.get(k, "") for k in ("unit", "description", "causality")} for c in meta["columns"]}
+    table = {}
+    if fmu_dir is None:
+        return table
+    from fmpy import read_model_description
+
+    for comp, entry in meta.get("components", {}).items():
+        path = Path(fmu_dir) / entry.get("fmu", "")
+        if not path.is_file():
+            continue
+        try:
+            md = read_model_description(str(path))
+        except Exception:  # noqa: BLE001 - not an FMU: its columns stay without units
+            continue
+        for v in md.modelVariables:
+            unit = v.unit or (v.declaredType.unit if v.declaredType else "") or ""
+            table[f"{comp}.{v.name}"] = {"unit": unit, "description": v.description or "", "causality": v.causality}
+    if table:
+        table["time"] = {"unit": "s", "description": "simulated time", "causality": "independent"}
+    return table
