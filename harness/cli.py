@@ -259,7 +259,8 @@ def cmd_report(args):
     if not run_dir.is_dir():
         raise ScenarioError(f"{run_dir}: no such folder (give a folder written by 'ssmm run' or 'ssmm validate')")
     single = (run_dir / "results.csv").exists()
-    print(report.report_single_run(run_dir) if single else report.write_report(run_dir))
+    formats = args.figure_format or ()
+    print(report.report_single_run(run_dir, formats) if single else report.write_report(run_dir, None, formats))
 
 
 def cmd_plot(args):
@@ -539,6 +540,8 @@ def parser():
                         description="(Re)write report.html of RUN_DIR: one run (a folder with results.csv) or a "
                         "folder of runs such as 'ssmm validate' writes.")
     rp.add_argument("run_dir", help="a folder written by 'ssmm run' or 'ssmm validate'")
+    rp.add_argument("--figure-format", action="append", choices=("svg", "pdf"), metavar="svg|pdf",
+                    help="write every figure also in this format, beside its PNG (repeatable)")
     rp.set_defaults(func=cmd_report)
 
     pl = sub.add_parser("plot", help="plot chosen variables of one or more runs, with their units",

@@ -154,3 +154,59 @@ def test_a_real_run_records_a_unit_for_every_column(fmu_dir, tmp_path):  # noqa:
     (out / "run.json").write_text(json.dumps(meta), encoding="utf-8")
     fallback = column_table(out, fmu_dir)
     assert all(fallback[n]["unit"] == units[n] for n in header if n.startswith("plant."))
+
+
+# --- the report's figures -------------------------------------------------------------------------
+
+def _drawn(monkeypatch, run_dir):
+    """{file name: figure} of plots.plot_run, the figures kept open to be read."""
+    from harness.results import plots
+
+    figures = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, out, name, paths: figures.setdefault(name, fig))
+    plots.plot_run(run_dir)
+    return figures
+
+
+def test_the_figures_share_one_time_axis_and_note_overlapping_wheels(tmp_path, monkeypatch):
+    """Behaviour: every time axis of a run's figures counts from the joystick command (7.5 s in
+    the synthetic straight run); fig. 4.9 names the wheels whose lines hide another (front
+    left = front right, rear left = rear right in a symmetric straight run) and keeps its legend
+    beside the axes; fig. 4.13's lateral velocities, round-off noise here, are not stretched to fill
+    the axis."""
+    from test_plots_report import straight_values, write_run
+
+    values = straight_values()
+    values["plant.base.velocity.y"] = lambda t: 1e-15 * np.sin(40 * t)  # noise, as a symmetric run's drift
+    run = write_run(tmp_path / "straight", 14.0, values, "straight")
+    figures = _drawn(monkeypatch, run)
+    for name in ("fig4_2_position_velocity.png", "fig4_9_wheel_normal_forces.png",
+                 "fig4_12_13_wheel_velocities.png", "fig4_14_arm.png"):
+        assert figures[name].axes[-1].get_xlabel().startswith("time from the joystick command"), name
+    ax = figures["fig4_9_wheel_normal_forces.png"].axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[2].endswith("= wheel 1 (overlaps it, dashed)") and labels[3].endswith("= wheel 2 (overlaps it, dashed)")
+    assert "overlaps" not in labels[0] + labels[1]
+    assert ax.get_legend().get_bbox_to_anchor().x0 >= ax.get_window_extent().x1  # right of the data
+    lo, hi = figures["fig4_12_13_wheel_velocities.png"].axes[1].get_ylim()
+    assert hi - lo >= 0.05 * 1.0  # a share of the 1 m/s the run drives at, not 1e-15 m/s
+
+
+def test_report_writes_every_figure_also_as_svg(tmp_path, capsys):
+    """Behaviour: ``ssmm report RUN_DIR --figure-format svg`` writes an SVG beside every PNG."""
+    from test_plots_report import turn_values, write_run
+
+    run = write_run(tmp_path / "turn", 13.0, turn_values(-37.0), "turn")
+    assert main(["report", str(run), "--figure-format", "svg"]) == 0
+    pngs = sorted(run.glob("*.png"))
+    assert pngs and all(p.with_suffix(".svg").is_file() for p in pngs)
+    assert "<svg" in pngs[0].with_suffix(".svg").read_text(encoding="utf-8")[:400]
+
+
+def test_sweep_metrics_are_named_for_their_window():
+    """Guard: the mean metrics over the last WINDOW of the run say so in their sweep.csv name."""
+    from harness.studies import sweep
+
+    assert sweep.WINDOW == pytest.approx(0.2)
+    windowed = [name for name, f in sweep.DEFAULT_METRICS.items() if f in (sweep.mean_vx, sweep.mean_abs_yaw_rate)]
+    assert windowed == ["mean_vx_last20pct", "mean_abs_yaw_rate_last20pct_deg_s"]

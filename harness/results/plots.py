@@ -7,6 +7,7 @@ with :mod:`harness.results.report`, so the figures and the validation table use 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 from functools import lru_cache
 from pathlib import Path
@@ -349,10 +350,32 @@ def _plt():
     return plt
 
 
+#: the vector formats a figure can be written in too (beside its PNG, which the report embeds)
+VECTOR_FORMATS = ("svg", "pdf")
+_also = ()  # the formats the figures being drawn are written in besides PNG (:func:`also_writing`)
+
+
+@contextlib.contextmanager
+def also_writing(formats=()):
+    """While inside: every figure is written also as ``<name>.<format>`` for each of ``formats``
+    (of VECTOR_FORMATS), beside its PNG. ValueError for another format."""
+    global _also
+    bad = [f for f in formats if f not in VECTOR_FORMATS]
+    if bad:
+        raise ValueError(f"figure format {bad[0]!r}: not one of {', '.join(VECTOR_FORMATS)} (PNG is always written)")
+    before, _also = _also, tuple(formats)
+    try:
+        yield
+    finally:
+        _also = before
+
+
 def _save(fig, out_dir, name, paths):
     path = Path(out_dir) / name
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")  # "tight": a legend beside the axes is kept whole
+    for fmt in _also:
+        fig.savefig(path.with_suffix(f".{fmt}"), format=fmt, bbox_inches="tight")
     _plt().close(fig)
     paths.append(path)
 
@@ -361,13 +384,42 @@ def _loaded(run):
     return run["load_mass"] > 0
 
 
-def _command_time(run):
-    """(t - t_command, x label): times from the joystick command, as the thesis's figures start
-    at the manoeuvre; plain time if the run has no command."""
+def _command_time(run, t=None):
+    """(t - t_command, x label) of the run's times (or of ``t``, s, on the run's clock): every
+    time axis of a run's figures counts from the joystick command, as the thesis's figures start
+    at the manoeuvre (t < 0: the settling before it); plain time if the run has no command."""
+    t = run["time"] if t is None else t
     t0 = motion_start(run)
     if t0 is None:
-        return run["time"], "time (s)"
-    return run["time"] - t0, f"time from the joystick command (s; command at t = {t0:.2f} s)"
+        return t, "time (s)"
+    return t - t0, f"time from the joystick command (s; command at t = {t0:.2f} s)"
+
+
+#: the smallest span of a velocity axis, as a fraction of the run's largest speed (m/s): noise
+#: at round-off (a symmetric machine's sideways drift, 1e-15 m/s) stays a flat line, not a signal
+MIN_SPAN_OF_SPEED = 0.05
+#: the smallest span of a velocity axis of a run that does not move (m/s)
+MIN_SPAN_VELOCITY = 0.01
+
+
+def _min_span(ax, span):
+    """Widen ``ax``'s y range to at least ``span`` about its middle (its data's units)."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - span / 2, mid + span / 2)
+
+
+def _overlaps(series, rel=1e-3):
+    """{k: j} for each series k equal to an earlier series j within ``rel`` of the largest value:
+    the lines that hide each other (the left/right wheel pairs of a symmetric straight run)."""
+    scale = max((float(np.max(np.abs(x))) for x in series.values()), default=0.0) or 1.0
+    same, keys = {}, list(series)
+    for n, k in enumerate(keys):
+        j = next((j for j in keys[:n] if j not in same and np.max(np.abs(series[k] - series[j])) <= rel * scale), None)
+        if j is not None:
+            same[k] = j
+    return same
 
 
 def _wheel_label(k, run=None):
@@ -405,11 +457,15 @@ def _fig_turn_rate(run, out, paths):
 
 
 def _fig_wheel_normals(run, out, paths):
-    fig, ax = _plt().subplots(figsize=(7, 4))
-    for k in machine_of(run)["wheels"]:
-        ax.plot(run["time"], run[P + f"wheel[{k}].normal_force"], label=_wheel_label(k, run), lw=0.8)
-    ax.set(xlabel="time (s)", ylabel="normal force (N)", title=f"Fig. 4.9: wheel normal forces ({run['name']})")
-    ax.legend(fontsize=8)
+    fig, ax = _plt().subplots(figsize=(9, 4))
+    t, xlabel = _command_time(run)
+    forces = {k: run[P + f"wheel[{k}].normal_force"] for k in machine_of(run)["wheels"]}
+    same = _overlaps(forces)
+    for k, f in forces.items():
+        hidden = f" = wheel {same[k]} (overlaps it, dashed)" if k in same else ""
+        ax.plot(t, f, label=_wheel_label(k, run) + hidden, lw=0.8, ls="--" if k in same else "-")
+    ax.set(xlabel=xlabel, ylabel="normal force (N)", title=f"Fig. 4.9: wheel normal forces ({run['name']})")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)  # off the data
     ax.grid(True, alpha=0.3)
     _save(fig, out, "fig4_9_wheel_normal_forces.png", paths)
 
@@ -418,7 +474,8 @@ def _fig_left_turn_contacts(run, out, paths):
     """Fig. 4.9 as the thesis draws it: the normal force of every contact point of each wheel
     while the machine turns left in place (the mirrored turn, recorded with ssmm_core)."""
     c = run["contacts_left_turn"]
-    t, f = c["time"], c["normal_force"]
+    f = c["normal_force"]
+    t, xlabel = _command_time(run, c["time"])  # the mirrored turn has the run's joystick timing
     sides = machine_of(run)["side_wheels"]  # each side's wheels, front to rear
     rows = max(len(sides["left"]), len(sides["right"]))
     fig, axes = _plt().subplots(rows, 2, sharex=True, sharey=True, figsize=(9, 3 * rows), squeeze=False)
@@ -433,7 +490,7 @@ def _fig_left_turn_contacts(run, out, paths):
             ax.set_title(_wheel_label(k, run), fontsize=9)
             ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
+        ax.set_xlabel(xlabel)
     for ax in axes[:, 0]:
         ax.set_ylabel("contact point normal force (N)")
     fig.suptitle(f"Fig. 4.9: contact-point normal forces, in-place turn to the left ({f.shape[2] - 1} CPs/wheel)")
@@ -448,9 +505,10 @@ def _fig_contact_points(run, out, paths):
         sel = (t >= win[0]) & (t <= min(win[1], win[0] + 1.0))
         t, f = t[sel], f[sel]
     fig, ax = _plt().subplots(figsize=(7, 4))
+    t, xlabel = _command_time(run, t)
     ax.plot(t, f[:, :-1], lw=0.7)
     ax.plot(t, f[:, -1], "k--", lw=0.8, label="wheel centre point")
-    ax.set(xlabel="time (s)", ylabel="contact point normal force (N)",
+    ax.set(xlabel=xlabel, ylabel="contact point normal force (N)",
            title=f"Fig. 4.8: contact points of the {machine_of(run)['wheel_names'][0]} wheel ({f.shape[1] - 1} CPs, "
                  f"{run['name']})")
     ax.legend(fontsize=8)
@@ -496,14 +554,17 @@ def _fig_wheel_velocities(run, out, paths):
     vel = wheel_centre_velocities(run)
     r = machine_of(run)["wheel_radius"]
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    t, xlabel = _command_time(run)
     for k in range(len(machine_of(run)["wheels"])):
-        line, = a1.plot(run["time"], vel[:, k, 0], lw=1, label=f"{_wheel_label(k + 1, run)}: centre")
-        a1.plot(run["time"], r * run[P + f"wheel[{k + 1}].rate"], ls=":", lw=0.8, color=line.get_color())
-        a2.plot(run["time"], vel[:, k, 1], lw=1, label=_wheel_label(k + 1, run))
+        line, = a1.plot(t, vel[:, k, 0], lw=1, label=f"{_wheel_label(k + 1, run)}: centre")
+        a1.plot(t, r * run[P + f"wheel[{k + 1}].rate"], ls=":", lw=0.8, color=line.get_color())
+        a2.plot(t, vel[:, k, 1], lw=1, label=_wheel_label(k + 1, run))
     a1.plot([], [], "k:", label="rim speed r·q̇ (dotted)")
     a1.set(ylabel="longitudinal velocity (m/s)", title=f"Fig. 4.12: wheel longitudinal velocities in F1 ({run['name']})")
-    a2.set(xlabel="time (s)", ylabel="lateral velocity (m/s)", title="Fig. 4.13: wheel lateral velocities in F1")
-    for a in (a1, a2):
+    a2.set(xlabel=xlabel, ylabel="lateral velocity (m/s)", title="Fig. 4.13: wheel lateral velocities in F1")
+    speed_scale = float(np.max(np.abs(vel))) if vel.size else 0.0
+    for a in (a1, a2):  # noise is not stretched into a signal: each axis spans a share of the speed
+        _min_span(a, max(MIN_SPAN_OF_SPEED * speed_scale, MIN_SPAN_VELOCITY))
         a.legend(fontsize=7, ncol=2)
         a.grid(True, alpha=0.3)
     _save(fig, out, "fig4_12_13_wheel_velocities.png", paths)
@@ -611,10 +672,14 @@ def _runs_present(set_dir, names):
 
 def _fig_compare(runs, column, scale, ylabel, title, out, name, paths):
     fig, ax = _plt().subplots(figsize=(7, 3.5))
+    xlabel = "time (s)"
     for run in runs:
-        ax.plot(run["time"], scale(run[column] if isinstance(column, str) else column(run)), lw=1,
+        t, xlabel = _command_time(run)
+        ax.plot(t, scale(run[column] if isinstance(column, str) else column(run)), lw=1,
                 label=f"{run['name']} ({run['load_mass']:g} kg)")
-    ax.set(xlabel="time (s)", ylabel=ylabel, title=title)
+    if len({motion_start(r) for r in runs}) > 1:  # commands at different instants: each from its own
+        xlabel = "time from each run's joystick command (s)"
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     _save(fig, out, name, paths)

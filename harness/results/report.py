@@ -666,9 +666,10 @@ def _html(title, rows, runs, images, base, extra=""):
             f"<h2>Runs</h2>{_meta_table(runs)}{extra}<h2>Figures</h2>{imgs}</body></html>")
 
 
-def write_report(set_dir, out=None) -> Path:
+def write_report(set_dir, out=None, figure_formats=()) -> Path:
     """Write the validation report of a folder of runs (default: set_dir/report.html), with the
-    figures in set_dir/plots/. Works with any subset of the runs."""
+    figures in set_dir/plots/ (PNG, and also each of ``figure_formats``: svg, pdf). Works with any
+    subset of the runs."""
     set_dir = Path(set_dir)
     out = Path(out) if out is not None else set_dir / "report.html"
     runs = load_set(set_dir)
@@ -677,9 +678,10 @@ def write_report(set_dir, out=None) -> Path:
         raise ScenarioError(f"{set_dir}: no runs in this folder (no results.csv in it or in its sub-folders); "
                             "give a folder written by 'ssmm run' or 'ssmm validate'")
     plot_dir = set_dir / "plots"
-    images = plots.plot_validation(set_dir, plot_dir) if runs else []
-    for name in runs:
-        images += plots.plot_run(set_dir / name, plot_dir / name)
+    with plots.also_writing(figure_formats):
+        images = plots.plot_validation(set_dir, plot_dir) if runs else []
+        for name in runs:
+            images += plots.plot_run(set_dir / name, plot_dir / name)
     base = out.parent.resolve()
     images = [Path(p).resolve() for p in images]
     rows = rows_for(runs)
@@ -742,13 +744,15 @@ def summary_lines(run) -> list[str]:
     return lines
 
 
-def report_single_run(run_dir) -> Path:
-    """Write run_dir/report.html for one run: its figures and the table rows it supports."""
+def report_single_run(run_dir, figure_formats=()) -> Path:
+    """Write run_dir/report.html for one run: its figures (PNG, and also each of
+    ``figure_formats``: svg, pdf) and the table rows it supports."""
     run_dir = Path(run_dir)
     run = plots.load_run(run_dir)
     runs = {_validation_name(run): run}
     rows = [r for r in rows_for(runs) if r.simulated is not None or r.kind == "facts"]
-    images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
+    with plots.also_writing(figure_formats):
+        images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
     out = run_dir / "report.html"
     from harness.results.animate import report_section
     from harness.results.stability import run_section

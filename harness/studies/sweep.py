@@ -51,7 +51,7 @@ from harness.cosim.system import ssmm_system
 
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
-WINDOW = 0.2  # the last fraction of the run that the mean metrics average over
+WINDOW = 0.2  # the last fraction of the run that the "_last20pct" metrics average over
 RUN_FILES = ("results.csv", "run.json", "scenario.toml")  # what a point sends back
 MARKER = "point.json"
 
@@ -172,9 +172,10 @@ def mean_normal_force(data) -> float:
     return float(np.mean(data["plant.contact.total_normal_force"]))
 
 
-#: metric name -> function of the results.csv structured array (harness.studies.regress.read_csv)
-DEFAULT_METRICS = {"final_x": final_x, "mean_vx": mean_vx, "mean_abs_yaw_rate_deg_s": mean_abs_yaw_rate,
-                   "mean_normal_force": mean_normal_force}
+#: metric name (sweep.csv's column: what it averages over, its unit if not SI) -> function of the
+#: results.csv structured array (harness.studies.regress.read_csv); "last20pct": the last WINDOW of the run
+DEFAULT_METRICS = {"final_x": final_x, "mean_vx_last20pct": mean_vx,
+                   "mean_abs_yaw_rate_last20pct_deg_s": mean_abs_yaw_rate, "mean_normal_force": mean_normal_force}
 
 
 # --- one point (runs on a worker) ---------------------------------------------------------------
