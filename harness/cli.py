@@ -545,12 +545,13 @@ def parser():
     rp.set_defaults(func=cmd_report)
 
     pl = sub.add_parser("plot", help="plot chosen variables of one or more runs, with their units",
+                        usage="ssmm plot [-h] RUN_DIR [RUN_DIR ...] [VARIABLE ...] [--out FILE] "
+                        "[--format png|svg|pdf] [--fmus DIR]",
                         description="Overlay VARIABLEs (results.csv column names; '*' for any text, as in "
                         "'plant.wheel[*].normal_force') of the runs in RUN_DIRs: one axis per variable against "
                         "time, its unit on the axis (from run.json's column table), a line per run named by its "
                         "folder. Without VARIABLEs: list the columns of the first run with their units.")
-    pl.add_argument("items", nargs="+", metavar="RUN_DIR [RUN_DIR ...] VARIABLE",
-                    help="run folders, then variables")
+    pl.add_argument("items", nargs="+", metavar="RUN_DIR|VARIABLE", help="run folders, then variables")
     pl.add_argument("--out", metavar="FILE", help="output file (default: plot.<format> in the current folder)")
     pl.add_argument("--format", choices=("png", "svg", "pdf"), help="default: the suffix of --out, else png")
     pl.add_argument("--fmus", metavar="DIR", help="FMU folder whose model descriptions give the units of a run "

@@ -181,8 +181,8 @@ def test_the_figures_share_one_time_axis_and_note_overlapping_wheels(tmp_path, m
     run = write_run(tmp_path / "straight", 14.0, values, "straight")
     figures = _drawn(monkeypatch, run)
     for name in ("fig4_2_position_velocity.png", "fig4_9_wheel_normal_forces.png",
-                 "fig4_12_13_wheel_velocities.png", "fig4_14_arm.png"):
-        assert figures[name].axes[-1].get_xlabel().startswith("time from the joystick command"), name
+                 "fig4_12_13_wheel_velocities.png", "fig4_14_arm.png", "fig4_10_11_total_normal_force.png"):
+        assert figures[name].axes[0 if "4_10" in name else -1].get_xlabel().startswith("time from the joystick command"), name
     ax = figures["fig4_9_wheel_normal_forces.png"].axes[0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels[2].endswith("= wheel 1 (overlaps it, dashed)") and labels[3].endswith("= wheel 2 (overlaps it, dashed)")

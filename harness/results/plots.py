@@ -524,7 +524,8 @@ def _normal_force_axes(runs, window_of):
         sel = in_window(run, window_of(run))
         t, f = run["time"][sel], run[P + "contact.total_normal_force"][sel]
         label = f"{run['n_cp']} CPs"
-        a1.plot(t, f, lw=0.8, label=label)
+        t_axis, xlabel = _command_time(run, t)
+        a1.plot(t_axis, f, lw=0.8, label=label)
         freq, amp = spectrum(t, f)
         line, = a2.plot(freq, amp, lw=0.8, label=label)
         v, what = float(np.mean(speed(run)[sel])), "v"
@@ -536,7 +537,9 @@ def _normal_force_axes(runs, window_of):
         a2.annotate(f"{what}·N/(2πr) = {fb:.1f} Hz", (fb, 0.9), xycoords=("data", "axes fraction"), fontsize=7,
                     rotation=90, ha="right", va="top", color=line.get_color())
     a1.axhline(machine_of(runs[0])["weight"], color="k", ls="--", lw=1, label="weight m·g")
-    a1.set(xlabel="time (s)", ylabel="total normal force (N)", title="Fig. 4.10: total normal force (steady motion)")
+    if len({motion_start(r) for r in runs}) > 1:  # commands at different instants: each from its own
+        xlabel = "time from each run's joystick command (s)"
+    a1.set(xlabel=xlabel, ylabel="total normal force (N)", title="Fig. 4.10: total normal force (steady motion)")
     a2.set(xlabel="frequency (Hz)", ylabel="amplitude (N)", xlim=(0, 60), title="Fig. 4.11: total normal force FFT")
     for a in (a1, a2):
         a.legend(fontsize=8)
