@@ -259,8 +259,8 @@ def cmd_report(args):
     if not run_dir.is_dir():
         raise ScenarioError(f"{run_dir}: no such folder (give a folder written by 'ssmm run' or 'ssmm validate')")
     single = (run_dir / "results.csv").exists()
-    formats = args.figure_format or ()
-    print(report.report_single_run(run_dir, formats) if single else report.write_report(run_dir, None, formats))
+    also = {"figure_formats": args.figure_format} if args.figure_format else {}  # SVG/PDF beside the PNGs
+    print(report.report_single_run(run_dir, **also) if single else report.write_report(run_dir, **also))
 
 
 def cmd_plot(args):
