@@ -20,13 +20,21 @@ import multiprocessing as mp
 import time
 
 import numpy as np
-import sympy as sp
 from numba import njit
 
 from .. import kernels
 from ..engine import dynamics, reference
-from . import symbolic as S
 from ..engine.model import cat262c
+
+#: SymPy and ssmm_core.tools.symbolic, imported by :func:`_load_symbolic` once the arguments are
+#: parsed, so that ``--help`` works without SymPy (the ``symbolic`` extra)
+sp = S = None
+
+
+def _load_symbolic():
+    global sp, S
+    import sympy as sp
+    from . import symbolic as S
 
 
 def _timed(fn, n):
@@ -91,6 +99,7 @@ def _compare(label, model, f_python, f_numba, rng, n=2000):
 
 
 def codegen(budget):
+    _load_symbolic()
     rng = np.random.default_rng(1)
     model, values = S.arm_1dof_model()
     t0 = time.perf_counter()
@@ -121,6 +130,7 @@ def codegen(budget):
 
 
 def _symbolic_closed_form():
+    _load_symbolic()  # also in a child process
     t0 = time.perf_counter()
     a1, qdd, _, _ = S.closed_form_1dof()
     return f"derived and simplified in {time.perf_counter() - t0:.1f} s, {S.count_ops([*a1, *qdd])} operations"
@@ -138,6 +148,7 @@ SIZE_SYMBOLS = ("mass", "inertia")
 
 def _size_case(bodies, queue):
     """Child process: program form, then explicit simplified form, reporting as it goes."""
+    _load_symbolic()
     report = lambda text: queue.put("progress " + text)  # noqa: E731
     if bodies is None:
         t0 = time.perf_counter()
@@ -209,6 +220,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.budget <= 0:
         parser.error("--budget must be positive")
+    _load_symbolic()
     (sizes if args.sizes else codegen)(args.budget)
 
 
