@@ -4,7 +4,8 @@ pythonfmu 0.7's ``Fmi2Slave.to_xml`` writes no units, no unit definitions, no ou
 dependencies, no InitialUnknowns and leaves the version to class attributes.
 :func:`complete` adds them to its element tree in place, from what each variable declared when
 it was registered (``SsmmSlave.add(..., unit=, depends_on=, initial_depends_on=)``) and from the
-FMU's manifest (version, generation tool). Called by ``SsmmSlave.to_xml`` when an FMU is built,
+FMU's manifest (version, generation tool, and the sources digest the GUID is derived from, so
+that identical sources give an identical model description: :func:`reproducible`). Called by ``SsmmSlave.to_xml`` when an FMU is built,
 never while it runs. Standard library only (bundled in every FMU's ``resources`` folder).
 
 Strict: a variable without description, a Real variable without unit (or a unit the registry
@@ -14,11 +15,17 @@ parameter) raises :class:`DescriptionError` naming every such variable.
 """
 from __future__ import annotations
 
+import datetime
 import json
+import os
+import uuid
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
-__all__ = ["DescriptionError", "unit_definitions", "complete", "manifest"]
+__all__ = ["DescriptionError", "unit_definitions", "complete", "manifest", "guid"]
+
+#: the uuid5 namespace of the GUIDs derived from an FMU's sources digest (any fixed UUID would do)
+GUID_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://ssmm/fmu-guid")
 
 _BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")  # FMI 2.0 BaseUnit exponents, schema order
 
@@ -56,6 +63,8 @@ def complete(root: Element, declared: dict, units: dict, info: dict) -> Element:
         root.set("version", info["version"])
     if info.get("generation_tool"):
         root.set("generationTool", f"{info['generation_tool']} ({root.get('generationTool')})")
+    if info.get("sources"):
+        reproducible(root, info)
     used = set()
     for name, sv in variables.items():
         unit = declared[name][0]
@@ -67,6 +76,25 @@ def complete(root: Element, declared: dict, units: dict, info: dict) -> Element:
         position = list(root).index(root.find("CoSimulation")) + 1  # the schema's place
         root.insert(position, _unit_definitions(sorted(used), units))
     return root
+
+
+def guid(model_identifier: str, sources: str) -> str:
+    """The GUID of the FMU ``model_identifier`` built from sources of digest ``sources``: the same
+    sources give the same GUID (pythonfmu's is a new uuid1 at every build)."""
+    return str(uuid.uuid5(GUID_NAMESPACE, f"{model_identifier}:{sources}"))
+
+
+def reproducible(root: Element, info: dict):
+    """Make ``root`` a function of the sources alone: the GUID from the manifest's sources digest;
+    generationDateAndTime (optional in FMI 2.0) from ``$SOURCE_DATE_EPOCH`` (s since 1970 UTC)
+    when it is set, else left out (pythonfmu writes the build's wall-clock time)."""
+    root.set("guid", guid(info.get("model_identifier") or root.get("modelName"), info["sources"]))
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch.isdigit():
+        when = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc)
+        root.set("generationDateAndTime", when.isoformat(timespec="seconds").replace("+00:00", "Z"))
+    elif "generationDateAndTime" in root.attrib:
+        del root.attrib["generationDateAndTime"]
 
 
 def _kind(sv: Element) -> str:

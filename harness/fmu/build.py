@@ -17,7 +17,10 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
    incomplete variable (a :class:`BuildError` here);
 4. builds the FMU with ``pythonfmu.builder.FmuBuilder.build_FMU`` (which writes the model
    description from the same ``to_xml``, and the slave's ``FMI_OPTIONS`` capability flags);
-5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too);
+5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too),
+   dating every entry :data:`ZIP_DATE`: with the GUID derived from the sources digest and no
+   build time in the model description (``fmu_src/_model_description.py``), identical sources
+   give a byte-identical archive up to this step;
 6. runs ``fmpy.validation.validate_fmu`` and fails on any problem;
 7. ships the compiled code (:func:`ship_compiled_code`): a fresh process instantiates and steps
    the FMU as a host would, which compiles its numba kernels into the per-user copy of its core,
@@ -451,10 +454,15 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
     return fmu
 
 
+#: the date of every entry of a built FMU's archive (zip's earliest): not the build's time
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
 def _install_loader(fmu: Path, identifier: str, loader: bytes):
     """Put the native loader where pythonfmu put its wrapper binary, and the wrapper beside it
     under the name the loader opens. The one edit of the finished archive: pythonfmu has no
-    hook to choose the binary it packs."""
+    hook to choose the binary it packs. Every entry gets the same date (:data:`ZIP_DATE`), so that
+    identical sources give an identical archive until compiled code is packed into it."""
     binary = f"binaries/linux64/{identifier}.so"
     with zipfile.ZipFile(fmu) as zf:
         entries = [(info, zf.read(info)) for info in zf.infolist()]
@@ -464,8 +472,11 @@ def _install_loader(fmu: Path, identifier: str, loader: bytes):
             if info.filename == binary:
                 info.filename = f"binaries/linux64/{native.WRAPPER_NAME}"
             info.compress_type = zipfile.ZIP_DEFLATED  # pythonfmu stores its entries uncompressed
+            info.date_time = ZIP_DATE  # pythonfmu stamps the build's time
             out.writestr(info, data)
-        out.writestr(binary, loader)
+        loader_info = zipfile.ZipInfo(binary, ZIP_DATE)
+        loader_info.compress_type, loader_info.external_attr = zipfile.ZIP_DEFLATED, 0o600 << 16  # as writestr(name)
+        out.writestr(loader_info, loader)
     fmu.write_bytes(buf.getvalue())
 
 

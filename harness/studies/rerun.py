@@ -144,9 +144,31 @@ def rerun(run_dir, out_dir=None, fmu_dir=None, force=False) -> tuple[bool, list,
     return same, provenance.differences(recorded, now), out_dir
 
 
+#: the provenance entries of a component's FMU that say which sources it was built from
+FMU_IDENTITY = ("fmu", "guid", "bundle_digest", "sources_digest")
+
+
+def fmu_sameness(differences: list) -> tuple[str, list]:
+    """(a sentence saying whether the FMUs are the same, ``differences`` without the archive
+    digests when they are). The same FMUs: every component's name, GUID, bundle and sources
+    digests agree. Their ``fmu_sha256`` may still differ: it also covers the compiled code packed
+    at build time (its compile time, numba's index), which changes with every build."""
+    def part(key):
+        parts = key.split(".")
+        return parts[2] if len(parts) == 3 and parts[0] == "components" else None
+
+    changed = sorted({key.split(".")[1] for key, _, _ in differences if part(key) in FMU_IDENTITY})
+    if changed:
+        return f"different FMUs: {', '.join(changed)} (built from other sources)", differences
+    kept = [d for d in differences if part(d[0]) != "fmu_sha256"]
+    return "same FMUs (built from the same sources: GUIDs and sources digests equal)", kept
+
+
 def summary(same: bool, differences: list, out_dir: Path) -> str:
     head = (f"reproduced bit-identically: {out_dir / 'results.csv'} equals the recorded results.csv" if same
             else f"NOT reproduced: {out_dir / 'results.csv'} differs from the recorded results.csv")
+    fmus, differences = fmu_sameness(differences)
+    head = f"{head}; {fmus}"
     if not differences:
         return head + "; the provenance is the same" + ("" if same else " (so is everything it records)")
     lines = [f"  {key}: recorded {old!r}, now {new!r}" for key, old, new in differences]

@@ -21,7 +21,7 @@ from .ports import Port, parameter
 OUTPUTS = (
     Port("joystick.accelerator", "output", "1", "Accelerator (throttle) of the joystick, 0..1", start=0.0),
     Port("joystick.linear", "output", "1", "Forward/backward joystick deflection, -1..1", start=0.0),
-    Port("joystick.turn", "output", "1", "Turn joystick deflection, -1..1 (positive: left wheels forward)", start=0.0),
+    Port("joystick.turn", "output", "1", "Turn joystick deflection, -1..1 (positive: left wheels forward, a clockwise turn seen from above)", start=0.0),
     Port("arm.reference", "output", "rad", "Reference angle of the arm joint", start=0.0),
     Port("terrain.normal.x", "output", "1", "x component of the ground plane normal", start=0.0),
     Port("terrain.normal.y", "output", "1", "y component of the ground plane normal", start=0.0),

@@ -34,7 +34,7 @@ DEFAULT_MODEL = "hydrostatic"
 JOYSTICK = {
     "joystick.accelerator": "Accelerator (throttle) of the joystick, 0..1, scales the torque or speed",
     "joystick.linear": "Forward/backward joystick deflection, -1..1 (positive forward)",
-    "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward)",
+    "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward: clockwise seen from above)",
 }
 
 
