@@ -113,7 +113,7 @@ def test_a_slow_set_up_says_it_is_compiling(fmu_dir, tmp_path, monkeypatch, caps
     experiment.run_scenario(scenario, tmp_path, fmu_dir, progress=True)
     err = capsys.readouterr().err
     assert "setting up the FMUs; the first run on a machine compiles" in err
-    assert err.index("setting up") < err.index("real time")  # before the progress line
+    assert "real time" not in err  # no progress bar: stderr is not a terminal (tests/test_progress.py)
 
 
 def test_progress_redraws_one_line_on_a_terminal(monkeypatch):
@@ -126,7 +126,8 @@ def test_progress_redraws_one_line_on_a_terminal(monkeypatch):
     bar.update(5.0)
     bar.update(10.0, final=True)
     out = sys.stderr.getvalue()
-    assert out.startswith("\rrun [") and out.count("\r") == 2 and out.endswith("\n")
+    assert out.startswith("\rrun ") and out.endswith("\n") and out.count("\n") == 1  # one line, redrawn
+    assert "t = 10.00 / 10.00 s" in out and "x real time" in out
 
 
 @pytest.mark.parametrize("step, interval, every, words", [

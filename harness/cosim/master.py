@@ -191,31 +191,40 @@ class RunResult:
     steps: int
 
 
+def terminal_size(stream) -> dict:
+    """tqdm's ``ncols``, ``nrows`` for ``stream``: a terminal that reports no size (a bare
+    pseudo-terminal) as 80 x 24, where tqdm would draw nothing; {} (tqdm's own) otherwise."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (AttributeError, OSError, ValueError):
+        return {}
+    return {"ncols": size.columns or 80, "nrows": size.lines or 24}
+
+
 class Progress:
-    """One-line progress on stderr: simulated time and real-time factor."""
+    """A tqdm bar on stderr: simulated time, real-time factor and ETA (``label``, ``total`` in
+    simulated s). Only on a terminal (tqdm's ``disable=None``): a redirected stderr, a pipe or
+    pytest's capture shows nothing."""
 
     def __init__(self, total, label, enabled=True, stream=None):
+        from tqdm import tqdm
+
         self.total, self.label, self.enabled = total, label, enabled
-        self.stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
         self.t0 = time.perf_counter()
-        self.last = -1.0
-        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
+        self.bar = tqdm(total=total, desc=label, file=stream, disable=None if enabled else True, leave=None,
+                        mininterval=0.25, **terminal_size(stream),
+                        bar_format="{desc} {bar} t = {n:.2f} / {total:.2f} s{postfix} [ETA {remaining}]")
 
     def update(self, t, final=False):
-        if not self.enabled:
+        """Show simulated time ``t`` (s); ``final``: the last call, the bar ends its line."""
+        if self.bar.disable:
             return
-        now = time.perf_counter()
-        if not final and now - self.last < (0.25 if self.tty else 5.0):
-            return
-        self.last = now
-        wall = max(now - self.t0, 1e-9)
-        frac = min(t / self.total, 1.0)
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        line = f"{self.label} [{bar}] t = {t:6.2f} / {self.total:.2f} s, {t / wall:5.1f}x real time"
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        if final and self.tty:
-            self.stream.write("\n")
-        self.stream.flush()
+        wall = max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.set_postfix_str(f"{t / wall:5.1f}x real time", refresh=False)
+        self.bar.update(min(t, self.total) - self.bar.n)
+        if final:
+            self.bar.close()
 
 
 def capturing_callbacks(messages: list):
