@@ -44,6 +44,7 @@ from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
 from harness.cosim.folder import now_text
 from harness.cosim.system import System
+from harness.fmu.progress import terminal_size
 
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
 #: progress line act between calls
@@ -189,16 +190,6 @@ class RunResult:
     wall_time: float
     real_time_factor: float
     steps: int
-
-
-def terminal_size(stream) -> dict:
-    """tqdm's ``ncols``, ``nrows`` for ``stream``: a terminal that reports no size (a bare
-    pseudo-terminal) as 80 x 24, where tqdm would draw nothing; {} (tqdm's own) otherwise."""
-    try:
-        size = os.get_terminal_size(stream.fileno())
-    except (AttributeError, OSError, ValueError):
-        return {}
-    return {"ncols": size.columns or 80, "nrows": size.lines or 24}
 
 
 class Progress:

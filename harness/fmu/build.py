@@ -42,6 +42,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -49,6 +50,7 @@ from pathlib import Path
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
 from harness.fmu import description, native
+from harness.fmu.progress import terminal_size
 
 REPO = Path(__file__).resolve().parents[2]  # a checkout, or site-packages of an installed wheel
 FMU_SRC = REPO / "fmu_src"  # in the wheel too (pyproject.toml)
@@ -504,32 +506,135 @@ def _ship_or_error(fmu: Path, portable: bool):
 
 
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
-              machine=None) -> list[Path]:
+              machine=None, progress: bool = True) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``) for ``machine`` (None: the
     default; :func:`default_fmu_dir` of it when ``out_dir`` is None); return the .fmu paths.
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
     FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
     process per FMU and at most one per core. Each FMU is built in a staging folder and moved
-    into ``out_dir`` once complete (:func:`_publish`).
+    into ``out_dir`` once complete (:func:`_publish`). ``progress``: a bar on stderr (on a
+    terminal only) against the estimate from the last build's times (:class:`BuildProgress`).
     """
-    staged, built, errors = [], [], []
+    staged, built, errors, script_of = [], [], [], {}
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
-    with _staging(out_dir) as stage:
-        for script in find_scripts(names):
-            try:
-                staged.append(_build_validated(script, stage, validate, machine))
-            except BuildError as exc:
-                errors.append(str(exc))
-        from concurrent.futures import ThreadPoolExecutor
+    scripts = find_scripts(names)
+    bar = BuildProgress([s.stem for s in scripts], enabled=progress)
+    try:
+        with _staging(out_dir) as stage:
+            for script in scripts:
+                try:
+                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine))
+                    script_of[staged[-1].name] = script.stem
+                except BuildError as exc:
+                    errors.append(str(exc))
+            from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
-            for fmu, outcome in zip(staged, pool.map(_ship_or_error, staged, [portable] * len(staged))):
-                if isinstance(outcome, BuildError):
-                    errors.append(str(outcome))
-                else:
-                    built.append(_publish(fmu, out_dir))
+            def ship(fmu):
+                return bar.timed(script_of[fmu.name], "compile", _ship_or_error, fmu, portable)
+
+            with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
+                for fmu, outcome in zip(staged, pool.map(ship, staged)):
+                    if isinstance(outcome, BuildError):
+                        errors.append(str(outcome))
+                    else:
+                        built.append(_publish(fmu, out_dir))
+    finally:
+        bar.close(ok={script_of[p.name] for p in built})
     if errors:
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))
     return built
+
+
+#: the per-user record of the last build's seconds per FMU (build, compile), in the cache folder
+BUILD_TIMES = "build_times.json"
+#: s between redraws of the build's progress bar
+BUILD_TICK = 1.0
+
+
+def recorded_build_times() -> dict:
+    """{FMU script stem: {"build": s, "compile": s}} of the last builds ({} before the first)."""
+    try:
+        return json.loads((_cache_root() / BUILD_TIMES).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def build_estimate(stems, times=None, workers=None) -> float | None:
+    """Wall seconds a build of the FMUs ``stems`` should take from the recorded ``times`` (None:
+    :func:`recorded_build_times`): their builds one after the other, then their compiles in
+    parallel on ``workers`` (None: the cores); None if one of them was never built here."""
+    times = recorded_build_times() if times is None else times
+    if not stems or any(s not in times for s in stems):
+        return None
+    compiles = [times[s].get("compile", 0.0) for s in stems]
+    workers = min(len(stems), workers or os.cpu_count() or 1)
+    return sum(times[s].get("build", 0.0) for s in stems) + max(max(compiles), sum(compiles) / workers)
+
+
+class BuildProgress:
+    """A build's progress on stderr (a tqdm bar, on a terminal only): wall seconds against the
+    estimate of :func:`build_estimate`, the FMUs being built or compiled and their last times;
+    "first build: a few minutes" with no record. Records the times of this build on close."""
+
+    def __init__(self, stems, enabled=True, stream=None):
+        from tqdm import tqdm
+
+        self.stems, self.last, self.times = list(stems), recorded_build_times(), {}
+        self.active, self.lock, self.t0 = {}, threading.Lock(), time.perf_counter()
+        self.estimate = build_estimate(self.stems, self.last)
+        stream = sys.stderr if stream is None else stream
+        desc = f"building {len(self.stems)} FMU(s)" + ("" if self.estimate else " (first build: a few minutes)")
+        self.bar = tqdm(total=round(self.estimate) if self.estimate else None, desc=desc, file=stream,
+                        disable=None if enabled else True, leave=True, **terminal_size(stream),
+                        bar_format=("{desc} {bar} {n:.0f} / {total:.0f} s, ETA {remaining}{postfix}" if self.estimate
+                                    else "{desc} {elapsed}{postfix}"))
+        self.done = threading.Event()
+        self.ticker = threading.Thread(target=self._tick, daemon=True)
+        if not self.bar.disable:
+            self.ticker.start()
+
+    def timed(self, stem, phase, func, *args):
+        """``func(*args)``, shown as ``phase`` ("build" or "compile") of FMU ``stem`` and timed."""
+        with self.lock:
+            self.active[stem] = phase
+        started = time.perf_counter()
+        try:
+            return func(*args)
+        finally:
+            with self.lock:
+                self.times.setdefault(stem, {})[phase] = round(time.perf_counter() - started, 1)
+                self.active.pop(stem, None)
+
+    def _state(self) -> str:
+        with self.lock:
+            busy = [f"{phase} {stem}" + (f" (last {self.last[stem][phase]:.0f} s)"
+                                         if phase in self.last.get(stem, {}) else "")
+                    for stem, phase in self.active.items()]
+        return ", " + ", ".join(busy) if busy else ""
+
+    def _tick(self):
+        while not self.done.wait(BUILD_TICK):
+            elapsed = time.perf_counter() - self.t0
+            self.bar.n = min(elapsed, 0.99 * self.bar.total) if self.bar.total else elapsed
+            self.bar.set_postfix_str(self._state()[2:], refresh=True)
+
+    def close(self, ok=()):
+        """End the bar at the build's wall time; record the times of the FMUs in ``ok`` (built)."""
+        self.done.set()
+        if self.ticker.is_alive():
+            self.ticker.join()
+        elapsed = time.perf_counter() - self.t0
+        if not self.bar.disable:
+            self.bar.total = max(self.bar.total or 0, round(elapsed))
+            self.bar.n = round(elapsed)
+            self.bar.set_postfix_str("done", refresh=False)
+        self.bar.close()
+        record = {**self.last, **{s: t for s, t in self.times.items() if s in ok and "compile" in t}}
+        try:
+            path = _cache_root() / BUILD_TIMES
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(record, indent=1, sort_keys=True), encoding="utf-8")
+        except OSError:
+            pass  # an estimate less next time, not a failed build
