@@ -426,7 +426,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     fs, root = _storage(out_dir)
     fs.makedirs(root, exist_ok=True)
     n = len(points)
-    say = (lambda msg: print(msg, flush=True)) if progress else (lambda msg: None)
+    say = _say if progress else (lambda msg: None)
     keys = [_point_key(s, p, metric_names, machine) for s, p in zip(scenarios, points)]
 
     _set_aside(fs, root, stale_points(fs, root, keys), clean, say)
@@ -445,6 +445,7 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
     fmus = {c.fmu: (Path(fmu_dir) / c.fmu).read_bytes() for c in ssmm_system(machine=machine).components}
     client = cluster = None
     interrupted = False
+    bar = _points_bar(scenarios[0].name, n, len(rows), progress)
     try:
         client, cluster = _connect(scheduler, n_workers)
         say(f"sweep {scenarios[0].name}: {len(pending)} point(s) to run on {client.scheduler.address}")
@@ -474,14 +475,35 @@ def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, sch
             rows[i] = {**result["row"], **points[i], "index": i, "run_dir": join(root, i)}
             _write_table(fs, root, rows, columns)
             say(f"{len(rows)}/{n} done: {_summary(rows[i], names, metric_names)}")
+            bar.update()
             future.release()
     except KeyboardInterrupt:
         interrupted = True
         raise KeyboardInterrupt(f"sweep stopped with {len(rows)} of {n} points done in {root}; "
                                 "the same command again runs the others") from None
     finally:
+        bar.close()
         _close(client, cluster, quiet=interrupted)
     return [rows[i] for i in range(n)]
+
+
+def _say(msg):
+    """A sweep's message on stdout, above its progress bar (stderr) if one is drawn."""
+    from tqdm import tqdm
+
+    tqdm.write(msg, file=sys.stdout)
+    sys.stdout.flush()
+
+
+def _points_bar(name, n, done, progress):
+    """The sweep's points done of ``n`` with its ETA on stderr (a tqdm bar, on a terminal only)."""
+    from tqdm import tqdm
+
+    from harness.fmu.progress import terminal_size
+
+    return tqdm(total=n, initial=done, desc=f"sweep {name}", unit="point", leave=True,
+                disable=None if progress else True, **terminal_size(sys.stderr),
+                bar_format="{desc}: {n_fmt}/{total_fmt} points {bar} [{elapsed}<{remaining}]")
 
 
 def read_sweep(path) -> list[dict]:
