@@ -70,7 +70,7 @@ def test_a_first_build_says_a_few_minutes_and_records_its_times(tmp_path):
     """Behaviour: with no record the bar says "first build", and the build's times are recorded."""
     out, shown = _on_a_terminal([sys.executable, "-c", FAKE_BUILD], _env(tmp_path))
     assert out == "built\n"
-    assert "first build: a few minutes" in shown and "compile ssmm_fake" in shown
+    assert "first build: a few minutes" in shown and "compile fake" in shown
     times = json.loads((tmp_path / build.BUILD_TIMES).read_text(encoding="utf-8"))["ssmm_fake"]
     assert times["build"] == pytest.approx(0.5, abs=0.4) and times["compile"] == pytest.approx(1.5, abs=0.6)
 
@@ -81,7 +81,7 @@ def test_a_build_shows_its_estimate_from_the_last_one(tmp_path):
                                               encoding="utf-8")
     _, shown = _on_a_terminal([sys.executable, "-c", FAKE_BUILD], _env(tmp_path))
     assert "first build" not in shown
-    assert "/ 43 s, ETA" in shown and "compile ssmm_fake (last 40 s)" in shown
+    assert "/43 s, ETA" in shown and "compile fake ~40 s" in shown
 
 
 def test_no_progress_when_stderr_is_not_a_terminal(tmp_path):

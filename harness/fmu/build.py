@@ -588,7 +588,7 @@ class BuildProgress:
         desc = f"building {len(self.stems)} FMU(s)" + ("" if self.estimate else " (first build: a few minutes)")
         self.bar = tqdm(total=round(self.estimate) if self.estimate else None, desc=desc, file=stream,
                         disable=None if enabled else True, leave=True, **terminal_size(stream),
-                        bar_format=("{desc} {bar} {n:.0f} / {total:.0f} s, ETA {remaining}{postfix}" if self.estimate
+                        bar_format=("{desc} {bar:20} {n:.0f}/{total:.0f} s, ETA {remaining}{postfix}" if self.estimate
                                     else "{desc} {elapsed}{postfix}"))
         self.done = threading.Event()
         self.ticker = threading.Thread(target=self._tick, daemon=True)
@@ -608,17 +608,18 @@ class BuildProgress:
                 self.active.pop(stem, None)
 
     def _state(self) -> str:
+        """What is being built or compiled now, each with its last time: "compile plant ~74 s"."""
         with self.lock:
-            busy = [f"{phase} {stem}" + (f" (last {self.last[stem][phase]:.0f} s)"
-                                         if phase in self.last.get(stem, {}) else "")
+            busy = [f"{phase} {stem.removeprefix('ssmm_')}" + (f" ~{self.last[stem][phase]:.0f} s"
+                                                               if phase in self.last.get(stem, {}) else "")
                     for stem, phase in self.active.items()]
-        return ", " + ", ".join(busy) if busy else ""
+        return ", ".join(busy)
 
     def _tick(self):
         while not self.done.wait(BUILD_TICK):
             elapsed = time.perf_counter() - self.t0
             self.bar.n = min(elapsed, 0.99 * self.bar.total) if self.bar.total else elapsed
-            self.bar.set_postfix_str(self._state()[2:], refresh=True)
+            self.bar.set_postfix_str(self._state(), refresh=True)
 
     def close(self, ok=()):
         """End the bar at the build's wall time; record the times of the FMUs in ``ok`` (built)."""
@@ -627,7 +628,7 @@ class BuildProgress:
             self.ticker.join()
         elapsed = time.perf_counter() - self.t0
         if not self.bar.disable:
-            self.bar.total = max(self.bar.total or 0, round(elapsed))
+            self.bar.total = self.bar.total and round(elapsed)  # a full bar: the build's time
             self.bar.n = round(elapsed)
             self.bar.set_postfix_str("done", refresh=False)
         self.bar.close()
