@@ -100,7 +100,7 @@ print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + 
 _NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 
 __all__ = ["BuildError", "build_fmu", "build_all", "find_scripts", "helper_modules",
-           "load_slave_class"]
+           "load_slave_class", "BuildProgress", "build_estimate", "recorded_build_times"]
 
 
 class BuildError(RuntimeError):
