@@ -44,6 +44,7 @@ from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
 from harness.cosim.folder import now_text
 from harness.cosim.system import System
+from harness.fmu.progress import terminal_size
 
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
 #: progress line act between calls
@@ -192,30 +193,29 @@ class RunResult:
 
 
 class Progress:
-    """One-line progress on stderr: simulated time and real-time factor."""
+    """A tqdm bar on stderr: simulated time, real-time factor and ETA (``label``, ``total`` in
+    simulated s). Only on a terminal (tqdm's ``disable=None``): a redirected stderr, a pipe or
+    pytest's capture shows nothing."""
 
     def __init__(self, total, label, enabled=True, stream=None):
+        from tqdm import tqdm
+
         self.total, self.label, self.enabled = total, label, enabled
-        self.stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
         self.t0 = time.perf_counter()
-        self.last = -1.0
-        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        stream = sys.stderr if stream is None else stream  # at run time: a redirected stderr too
+        self.bar = tqdm(total=total, desc=label, file=stream, disable=None if enabled else True, leave=None,
+                        mininterval=0.25, **terminal_size(stream),
+                        bar_format="{desc} {bar} t = {n:.2f} / {total:.2f} s{postfix} [ETA {remaining}]")
 
     def update(self, t, final=False):
-        if not self.enabled:
+        """Show simulated time ``t`` (s); ``final``: the last call, the bar ends its line."""
+        if self.bar.disable:
             return
-        now = time.perf_counter()
-        if not final and now - self.last < (0.25 if self.tty else 5.0):
-            return
-        self.last = now
-        wall = max(now - self.t0, 1e-9)
-        frac = min(t / self.total, 1.0)
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        line = f"{self.label} [{bar}] t = {t:6.2f} / {self.total:.2f} s, {t / wall:5.1f}x real time"
-        self.stream.write(("\r" + line) if self.tty else line + "\n")
-        if final and self.tty:
-            self.stream.write("\n")
-        self.stream.flush()
+        wall = max(time.perf_counter() - self.t0, 1e-9)
+        self.bar.set_postfix_str(f"{t / wall:5.1f}x real time", refresh=False)
+        self.bar.update(min(t, self.total) - self.bar.n)
+        if final:
+            self.bar.close()
 
 
 def capturing_callbacks(messages: list):
