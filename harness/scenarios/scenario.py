@@ -63,8 +63,8 @@ class Scenario:
     (terrain_normal, terrain_offset), else ``[(normal, offset, region or None), ...]``.
     plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked); pid is
     arm joint 1's PID, joint_pids those of further joints (``"pid2"`` -> values, ``[pid2]``).
-    where: value name ("step", "plant.contact.mu") -> where it was given ("file:line", "--step"),
-    for the errors of :func:`check_scenario`. text: the scenario file's text.
+    where: value name ("step", "plant.contact.mu") -> where it was given (``"file:line"``,
+    ``"--step"``), for the errors of :func:`check_scenario`. text: the scenario file's text.
     start_position (x, y in m) and start_heading (rad): where the machine starts on the terrain
     (``[start]``; the plant solves its height, roll and pitch there, ``ssmm_core.engine.equilibrium``).
     settling (s, ``[start] settling``): the extra time at rest a dropped start (plant ``start =

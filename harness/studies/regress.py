@@ -105,7 +105,7 @@ def load_suite(folder) -> Suite:
     """The suite of ``folder``: its ``regress.toml`` if there is one (top level: ``machine``,
     ``signals``, ``band_height``, ``band_samples``, ``abs_floor``; ``[signal."NAME"]`` tables of
     those band keys for one signal; ``[start_values]`` for ``ssmm regress-fmu``), else the
-    defaults. ScenarioError with file:line for a bad entry."""
+    defaults. ScenarioError with ``file:line`` for a bad entry."""
     folder = Path(folder)
     path = folder / SUITE_FILE
     if not path.is_file():

@@ -10,7 +10,7 @@ good one). The bounds (docs/using.md, "When a run diverges"):
 - **speed**: the base no faster than ``SPEED_MULTIPLE`` times what the drive can give (its top
   speed, or the free wheel's rate under its torque limit against its joint friction, Tmax / c,
   times the radius: the larger) plus what falling from the highest point reached gives,
-  sqrt(2 |g| dz); **spin**: the base's angular speed and every revolute joint's rate no more
+  ``sqrt(2 |g| dz)``; **spin**: the base's angular speed and every revolute joint's rate no more
   than that speed over the wheel radius (a prismatic joint's rate: the speed). Checked only
   when the drive is known (the plant: the machine file's ``[drivetrain]``);
 - **energy**: the kinetic plus gravitational energy no more than at the start plus the work
@@ -42,7 +42,7 @@ PENETRATION_FRACTION = 1.0
 SPEED_MULTIPLE = 3.0
 #: energy the guard allows beyond the start's and the work put in, in weight x wheel radii
 ENERGY_MARGIN_RADII = 1.0
-#: and as a fraction of the gross work put in (|tau dq| summed)
+#: and as a fraction of the gross work put in (``|tau dq|`` summed)
 ENERGY_WORK_FRACTION = 0.25
 #: and as a fraction of the energy's magnitude (the integrators' round-off and drift where there
 #: is no weight: a free-floating body)
