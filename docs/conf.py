@@ -1,6 +1,6 @@
 """Sphinx configuration of the SSMM documentation site.
 
-Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (warnings are errors).
+Build (theme: furo, from the ``docs`` extra): ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (warnings are errors).
 The Markdown pages are read by myst-parser, the API reference is autodoc on the docstrings."""
 import sys
 from pathlib import Path
@@ -16,6 +16,7 @@ try:
     release = _version("ssmm")
 except Exception:  # noqa: BLE001 - not installed: the docs still build
     release = ""
+version = ".".join(release.split(".")[:2])
 
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
@@ -30,5 +31,8 @@ autodoc_typehints = "none"  # signatures as written; no cross-reference warnings
 napoleon_google_docstring = False
 napoleon_numpy_docstring = False
 
-html_theme = "alabaster"
-html_title = "SSMM co-simulation"
+# furo: a maintained theme; its code blocks scroll sideways instead of cutting long lines
+html_theme = "furo"
+html_title = f"SSMM co-simulation {release}".strip()  # the version in the sidebar and the tab
+html_static_path = ["_static"]
+html_css_files = ["ssmm.css"]
