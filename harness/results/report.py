@@ -279,7 +279,7 @@ def _arm_rows(runs):
 
 
 def _holding_torques(run) -> list:
-    """(static gravity torque (N m), simulated mean |PID torque| (N m, None without the column),
+    """(static gravity torque (N m), simulated mean ``|PID torque|`` (N m, None without the column),
     joint elevation above the horizon (rad)) of each arm joint over the run's rest window: the
     statics of the run's machine (:func:`harness.results.plots.static_arm_torques`: every link's
     mass and geometry, the load, the run's mean joint angles and base attitude at rest)."""
@@ -369,7 +369,7 @@ def facts_rows(run) -> list[Row]:
     static limits (``ssmm_core.engine.equilibrium.static_limits``), the top speed and the commanded
     speed, the contact bumping frequency v·N/(2πr) with the machine's wheel radius against the
     FFT peak, and the holding torque of every arm joint (static gravity torque of the machine's
-    masses and geometry against the mean |PID torque| at rest)."""
+    masses and geometry against the mean ``|PID torque|`` at rest)."""
     rows = []
     for group in (_weight_facts, _limit_facts, _speed_facts, _bump_facts, _holding_facts):
         try:
@@ -480,7 +480,7 @@ def _speed_facts(run):
 def bump_window(run):
     """(window, speed v (m/s), what v is) of a run's steady motion for the bumping frequency: the
     held linear command (v the mean base speed), else a held turn (v the wheels' mean rim speed
-    r·|q̇|); None without either."""
+    ``r·|q̇|``); None without either."""
     mach = plots.machine_of(run)
     win = plots.steady_window(run, ("joystick.linear",))
     if win is not None:

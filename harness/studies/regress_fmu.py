@@ -32,7 +32,7 @@ def files(fmu, folder) -> dict:
 
 
 def read_opt(path) -> dict:
-    """A ``_ref.opt`` file: ``Key, value`` lines -> {key: float}; ScenarioError with file:line."""
+    """A ``_ref.opt`` file: ``Key, value`` lines -> {key: float}; ScenarioError with ``file:line``."""
     path = Path(path)
     out = {}
     for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):

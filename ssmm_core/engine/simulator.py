@@ -104,7 +104,10 @@ class Simulator:
     where what is: ``layout``, a :class:`StateLayout`), ``h`` (internal step, s), ``packed``
     (:data:`PackedBuffers`, for compiled code evaluating at the state, e.g. the plant outputs)."""
 
-    #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step)
+    #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step):
+    #: ``"rk4"`` (4 per step) and ``"euler"`` (1)
+    #:
+    #: :meta hide-value:
     INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1)}
 
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,

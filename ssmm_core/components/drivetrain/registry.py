@@ -65,6 +65,8 @@ def _compiled(entry):
 
 
 #: the registered drivetrain models: name -> :class:`DriveModel` (:func:`register`)
+#:
+#: :meta hide-value:
 MODELS = {}
 
 
