@@ -36,3 +36,29 @@ html_theme = "furo"
 html_title = f"SSMM co-simulation {release}".strip()  # the version in the sidebar and the tab
 html_static_path = ["_static"]
 html_css_files = ["ssmm.css"]
+
+
+#: modules whose docstrings hold plain-text tables, shown as literal blocks as ``--help`` and
+#: ``pydoc`` show them: "body" (the CLI's command list: all after the summary line) or "indented"
+#: (the kernels' state layout: each block indented under a line not a list item)
+PLAIN_TEXT_DOCSTRINGS = {"harness.cli": "body", "ssmm_core.kernels": "indented"}
+
+
+def _literal_blocks(app, what, name, obj, options, lines):
+    """Mark the plain-text tables of the docstrings above as literal blocks (in place)."""
+    mode = PLAIN_TEXT_DOCSTRINGS.get(name) if what == "module" else None
+    if mode == "body":
+        lines[:] = lines[:1] + ["", "::", ""] + ["    " + line for line in lines[1:]]
+    elif mode == "indented":
+        out, text = [], ""  # text: the last non-blank line
+        for line in lines:
+            if line[:1].isspace() and line.strip() and text and not text[:1].isspace() \
+                    and not text.startswith(("- ", "* ")) and not text.rstrip().endswith("::"):
+                out += ["", "::", ""]
+            out.append(line)
+            text = line if line.strip() else text
+        lines[:] = out
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _literal_blocks)
