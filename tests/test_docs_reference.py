@@ -132,3 +132,24 @@ def test_checker_rejects_what_is_missing():
     without = {m: v for m, v in modules.items() if m != "ssmm_core.engine.dynamics"}
     assert documented("ssmm_core.engine.dynamics.aba", without)
     assert documented("ssmm_core.engine.dynamics", without)
+
+
+def test_layers_figure_is_its_script_output():
+    """Guards against change: docs/figures/layers.svg is what docs/figures/layers.py writes (the
+    diagram is edited in the script's table, and a hand edit of the SVG would be lost)."""
+    import runpy
+    svg = runpy.run_path(str(DOCS / "figures" / "layers.py"))["svg"]()
+    assert (DOCS / "figures" / "layers.svg").read_text(encoding="utf-8") == svg, \
+        "docs/figures/layers.svg is stale: run python docs/figures/layers.py"
+
+
+def test_layers_figure_matches_the_enforced_layers():
+    """Behaviour: the diagram shows the packages tests/test_layout.py enforces, in its order
+    (a package drawn above another is in the same or a higher layer)."""
+    import runpy
+    drawn = [name for _, boxes in runpy.run_path(str(DOCS / "figures" / "layers.py"))["LAYERS"]
+             for name, _ in boxes]
+    enforced = runpy.run_path(str(REPO / "tests" / "test_layout.py"))["LAYERS"]
+    assert sorted(drawn) == sorted(enforced)
+    levels = [enforced[name] for name in drawn]
+    assert levels == sorted(levels, reverse=True), list(zip(drawn, levels))
