@@ -29,7 +29,8 @@ autodoc_default_options = {"members": True, "undoc-members": False, "show-inheri
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # signatures as written; no cross-reference warnings from annotations
 napoleon_google_docstring = False
-napoleon_numpy_docstring = False
+napoleon_numpy_docstring = True  # Parameters/Returns sections (numpydoc style)
+napoleon_use_rtype = False  # the return type beside each returned name
 
 # furo: a maintained theme; its code blocks scroll sideways instead of cutting long lines
 html_theme = "furo"

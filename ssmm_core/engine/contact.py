@@ -121,11 +121,29 @@ def contact_state_from_work(model: Model, work: kernels.Work) -> ContactState:
 
 def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, check_finite=False):
     """Every contact point's force at a state, into ``data`` (as Pinocchio's algorithms: made
-    once with ``Data(model)``, reused): returns ``(contacts, f_ext, u_dot)``, a
-    :class:`ContactState` (copies), the contact forces per body ((nb, 6), body coordinates: the ``f_ext`` of
-    :func:`ssmm_core.engine.dynamics.aba`) and the deformation rate (3 per point, m/s), the last two
-    views of ``data`` overwritten by the next call. ``u``: the tangential deformations (3 per
-    point, F0, m). Checks as :func:`~ssmm_core.engine.dynamics.aba`."""
+    once with ``Data(model)``, reused).
+
+    Parameters
+    ----------
+    model, data, x, q, qd, check_finite
+        As for :func:`~ssmm_core.engine.dynamics.aba`.
+    u : array_like, shape (3 NC,)
+        Tangential ground deformation at each of the NC contact points, F0 (m).
+    terrain : Terrain
+        The ground: its planes.
+
+    Returns
+    -------
+    contacts : ContactState
+        Each point's position, force, normal force and flags (copies).
+    f_ext : ndarray, shape (nb, 6)
+        The contact forces per body, body coordinates, ``[N m; N]``: the ``f_ext`` of
+        :func:`ssmm_core.engine.dynamics.aba`.
+    u_dot : ndarray, shape (3 NC,)
+        Rate of the tangential deformation (m/s).
+
+    ``f_ext`` and ``u_dot`` are views of ``data``, overwritten by the next call with it.
+    """
     _check_data(model, data)
     nj, nc = model.n_joints, model.n_contact_points
     x, q, qd, u = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(

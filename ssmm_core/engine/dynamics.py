@@ -123,13 +123,41 @@ def _as_input(name, value, shape, check_finite):
 
 
 def aba(model: Model, data: Data, x, q, qd, tau, f_ext=None, check_finite=False):
-    """Floating-base ABA into ``data``, Pinocchio's ``aba(model, data, q, v, tau)`` shape:
-    returns ``(data.a_base, data.qdd)`` for the base state ``x`` (13; the quaternion is
-    normalised), joint positions, velocities and applied torques (nj each: wheels, then arm)
-    and optional external forces ``f_ext`` ((n_bodies, 6), body coordinates). No friction and
-    no contact (the simulator adds those). Shapes are always checked (a wrong one would make
-    the compiled code read past an array); finiteness on request (``check_finite``). The
-    returned arrays are overwritten by the next call with ``data``."""
+    """Floating-base ABA into ``data``, Pinocchio's ``aba(model, data, q, v, tau)`` shape.
+
+    No friction and no contact (the simulator adds those). Shapes are always checked (a wrong
+    one would make the compiled code read past an array); finiteness on request.
+
+    Parameters
+    ----------
+    model : Model
+        The machine's kinematic tree.
+    data : Data
+        Work space made once with ``Data(model)`` and reused.
+    x : array_like, shape (13,)
+        Base state: quaternion (scalar first; normalised here), F1 origin in F0 (m), angular
+        velocity in F1 (rad/s), linear velocity of the F1 origin in F1 (m/s).
+    q : array_like, shape (nj,)
+        Joint positions (rad or m), wheels then arm (docs/conventions.md, joint order).
+    qd : array_like, shape (nj,)
+        Joint velocities (rad/s or m/s).
+    tau : array_like, shape (nj,)
+        Applied joint torques (N m, or N for a prismatic joint).
+    f_ext : array_like, shape (nb, 6), optional
+        External spatial force on each of the nb bodies, body coordinates, ``[torque (N m); force (N)]``.
+    check_finite : bool, optional
+        Also refuse non-finite inputs (ValueError).
+
+    Returns
+    -------
+    a_base : ndarray, shape (6,)
+        Base spatial acceleration in F1, ``[angular (rad/s^2); linear (m/s^2)]``, gravity
+        included (``data.a_base``).
+    qdd : ndarray, shape (nj,)
+        Joint accelerations (rad/s^2 or m/s^2; ``data.qdd``).
+
+    Both are views of ``data``, overwritten by the next call with it.
+    """
     _check_data(model, data)
     s, nj = data.shapes[0], data.shapes[1]
     # the fast path: arrays of the right shapes (numba itself checks type and dtype)
@@ -151,12 +179,27 @@ def _check_data(model, data):
 
 
 def rnea(model: Model, data: Data, x, q, qd, a_base, qdd, f_ext=None, check_finite=False):
-    """Floating-base RNEA into ``data`` (Pinocchio's ``rnea(model, data, q, v, a)``): returns
-    ``(data.f_base, data.tau)``, the spatial force on the base (F1; zero for an acceleration
-    the free base can have) and the joint torques that give the base acceleration ``a_base``
-    (6, F1, gravity included, as :func:`aba` returns it) and joint accelerations ``qdd`` at
-    ``x``, ``q``, ``qd``, with external forces ``f_ext`` ((n_bodies, 6), body coordinates).
-    Checks as :func:`aba`; the returned arrays are overwritten by the next call."""
+    """Floating-base RNEA into ``data`` (Pinocchio's ``rnea(model, data, q, v, a)``).
+
+    Parameters
+    ----------
+    model, data, x, q, qd, f_ext, check_finite
+        As for :func:`aba`.
+    a_base : array_like, shape (6,)
+        Base spatial acceleration in F1, gravity included, as :func:`aba` returns it.
+    qdd : array_like, shape (nj,)
+        Joint accelerations (rad/s^2 or m/s^2).
+
+    Returns
+    -------
+    f_base : ndarray, shape (6,)
+        Spatial force the base needs, F1, ``[N m; N]`` (zero for an acceleration the free base
+        can have; ``data.f_base``).
+    tau : ndarray, shape (nj,)
+        Joint torques that give these accelerations (N m or N; ``data.tau``).
+
+    Both are views of ``data``, overwritten by the next call with it.
+    """
     _check_data(model, data)
     nj = model.n_joints
     x, q, qd, a_base, qdd = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(
@@ -169,10 +212,23 @@ def rnea(model: Model, data: Data, x, q, qd, a_base, qdd, f_ext=None, check_fini
 
 
 def crba(model: Model, data: Data, q, check_finite=False):
-    """CRBA into ``data`` (Pinocchio's ``crba(model, data, q)``): returns ``data.M``, the
-    (6 + nj) square joint-space inertia matrix for the generalized accelerations
-    ``[a_base (F1); qdd]`` (kg, kg m, kg m^2), so that ``M @ [a_base; qdd] + C = [0; tau]``
-    (:func:`ssmm_core.engine.reference.bias_forces`). Overwritten by the next call."""
+    """CRBA into ``data`` (Pinocchio's ``crba(model, data, q)``).
+
+    Parameters
+    ----------
+    model, data, check_finite
+        As for :func:`aba`.
+    q : array_like, shape (nj,)
+        Joint positions (rad or m).
+
+    Returns
+    -------
+    M : ndarray, shape (6 + nj, 6 + nj)
+        Joint-space inertia matrix for the generalized accelerations ``[a_base (F1); qdd]``
+        (kg, kg m, kg m^2), so that ``M @ [a_base; qdd] + C = [0; tau]``
+        (:func:`ssmm_core.engine.reference.bias_forces`); ``data.M``, overwritten by the next
+        call.
+    """
     _check_data(model, data)
     q = _as_input("q", q, (model.n_joints,), check_finite)
     kernels.crba_data(data.fb, data.ib, q, data.M)
@@ -180,10 +236,24 @@ def crba(model: Model, data: Data, q, check_finite=False):
 
 
 def kinematics(model: Model, data: Data, x, q, qd, check_finite=False):
-    """Forward kinematics into ``data`` (Pinocchio's ``forwardKinematics(model, data, q, v)``):
-    returns ``(E0, p0, v)``, views of ``data.work``: each body's rotation (nb, 3, 3; maps F0 to
-    body coordinates), origin in F0 (nb, 3; m) and spatial velocity in body coordinates (nb, 6;
-    rad/s, m/s). Checks as :func:`aba`; overwritten by the next call with ``data``."""
+    """Forward kinematics into ``data`` (Pinocchio's ``forwardKinematics(model, data, q, v)``).
+
+    Parameters
+    ----------
+    model, data, x, q, qd, check_finite
+        As for :func:`aba`.
+
+    Returns
+    -------
+    E0 : ndarray, shape (nb, 3, 3)
+        Each body's rotation, mapping F0 to body coordinates.
+    p0 : ndarray, shape (nb, 3)
+        Each body's origin in F0 (m).
+    v : ndarray, shape (nb, 6)
+        Each body's spatial velocity in body coordinates, ``[rad/s; m/s]``.
+
+    All three are views of ``data.work``, overwritten by the next call with ``data``.
+    """
     _check_data(model, data)
     nj = model.n_joints
     x, q, qd = (_as_input(n, a, shape, check_finite)
