@@ -7,6 +7,7 @@ a documented name has no docstring (autodoc, ``undoc-members`` off, would skip i
 import ast
 import importlib
 import inspect
+import os
 import re
 from pathlib import Path
 
@@ -153,3 +154,18 @@ def test_layers_figure_matches_the_enforced_layers():
     assert sorted(drawn) == sorted(enforced)
     levels = [enforced[name] for name in drawn]
     assert levels == sorted(levels, reverse=True), list(zip(drawn, levels))
+
+
+def test_figures_exist_and_are_small():
+    """Behaviour: every figure a page shows is in docs/ and under 100 kB (committed images are
+    small; larger ones are made, not committed), and each is made by a script in docs/figures."""
+    shown = {m for page in DOCS.glob("*.md")
+             for m in re.findall(r"^```\{figure\} (\S+)", page.read_text(encoding="utf-8"), re.M)}
+    assert shown, "no figures found in docs/*.md"
+    scripts = "".join(p.read_text(encoding="utf-8") for p in (DOCS / "figures").glob("*.py"))
+    for name in shown:
+        path = DOCS / name
+        assert path.is_file(), f"{name}: missing"
+        assert path.stat().st_size < 100_000, f"{name}: {path.stat().st_size} bytes"
+        assert path.name in scripts or path.stem + ".py" in os.listdir(path.parent), \
+            f"{name}: no script in docs/figures makes it"
