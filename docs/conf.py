@@ -1,6 +1,7 @@
 """Sphinx configuration of the SSMM documentation site.
 
-Build (theme: furo, from the ``docs`` extra): ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (warnings are errors).
+Build (theme: furo, from the ``docs`` extra; warnings are errors):
+``python -m sphinx -W --keep-going -b html docs docs/_build/html``.
 The Markdown pages are read by myst-parser, the API reference is autodoc on the docstrings."""
 import sys
 from pathlib import Path

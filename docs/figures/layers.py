@@ -13,12 +13,15 @@ LAYERS = [
     ("harness", [("harness.studies", "validation, regression, calibration, sweeps, benchmarks")]),
     ("harness", [("harness.results", "CSV reader, figures, reports, animations")]),
     ("harness", [("harness.cosim", "system as data, fmpy master, experiment, SSP")]),
-    ("harness", [("harness.fmu", "building the FMUs"), ("harness.scenarios", "scenario files, checks")]),
-    ("FMUs", [("fmu_src", "pythonfmu slaves: plant, drivetrain, arm PID, signals; native loader")]),
+    ("harness", [("harness.fmu", "building the FMUs"),
+                 ("harness.scenarios", "scenario files, checks")]),
+    ("FMUs", [("fmu_src",
+               "pythonfmu slaves: plant, drivetrain, arm PID, signals; native loader")]),
     ("core", [("ssmm_core", "the facade: aba, rnea, crba, kinematics, Simulator, load_machine")]),
     ("core", [("ssmm_core.tools", "benchmarks, MuJoCo and Pinocchio peers, symbolic (SymPy)")]),
     ("core", [("ssmm_core.parsers", "machine sources: the machine file (TOML), URDF")]),
-    ("core", [("ssmm_core.components", "what the FMUs carry: plant, drivetrain, arm PID, signals")]),
+    ("core", [("ssmm_core.components",
+               "what the FMUs carry: plant, drivetrain, arm PID, signals")]),
     ("core", [("ssmm_core.engine", "spatial algebra, Model/Data, dynamics, contact, integrators")]),
     ("core", [("ssmm_core.kernels", "compiled hot path (numba): buffers in, buffers out")]),
 ]
@@ -35,7 +38,8 @@ def svg():
            f'width="{WIDTH}" height="{height}" font-family="sans-serif" font-size="12">',
            "<title>SSMM layers: each package imports only the ones below it</title>",
            '<defs><marker id="arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="7" '
-           'markerHeight="7" orient="auto"><path d="M0,0 L10,5 L0,10 z" fill="#555"/></marker></defs>']
+           'markerHeight="7" orient="auto"><path d="M0,0 L10,5 L0,10 z" fill="#555"/>'
+           '</marker></defs>']
     spans = {}
     for i, (group, boxes) in enumerate(LAYERS):
         y = TOP + i * (ROW + GAP)

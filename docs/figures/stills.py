@@ -34,12 +34,14 @@ def main(argv=None):
     from PIL import Image
     with tempfile.TemporaryDirectory(prefix="ssmm-stills-") as tmp:
         folders = {"run": Path(tmp) / "straight", "stability": Path(tmp) / "stability"}
-        ssmm("run", "straight", "--out", folders["run"], *(["--fmus", args.fmus] if args.fmus else []))
+        fmus = ["--fmus", args.fmus] if args.fmus else []
+        ssmm("run", "straight", "--out", folders["run"], *fmus)
         ssmm("animate", folders["run"])
         ssmm("stability", "--out", folders["stability"])
         for name, (key, made) in STILLS.items():
             image = Image.open(folders[key] / made).convert("RGB")
-            image.quantize(colors=COLOURS, method=Image.Quantize.MEDIANCUT).save(HERE / name, optimize=True)
+            palette = image.quantize(colors=COLOURS, method=Image.Quantize.MEDIANCUT)
+            palette.save(HERE / name, optimize=True)
             print(f"wrote {HERE / name} ({(HERE / name).stat().st_size / 1e3:.0f} kB)")
 
 
