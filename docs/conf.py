@@ -1,6 +1,7 @@
 """Sphinx configuration of the SSMM documentation site.
 
-Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (warnings are errors).
+Build (theme: furo, from the ``docs`` extra; warnings are errors):
+``python -m sphinx -W --keep-going -b html docs docs/_build/html``.
 The Markdown pages are read by myst-parser, the API reference is autodoc on the docstrings."""
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ try:
     release = _version("ssmm")
 except Exception:  # noqa: BLE001 - not installed: the docs still build
     release = ""
+version = ".".join(release.split(".")[:2])
 
 extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
@@ -28,7 +30,37 @@ autodoc_default_options = {"members": True, "undoc-members": False, "show-inheri
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # signatures as written; no cross-reference warnings from annotations
 napoleon_google_docstring = False
-napoleon_numpy_docstring = False
+napoleon_numpy_docstring = True  # Parameters/Returns sections (numpydoc style)
+napoleon_use_rtype = False  # the return type beside each returned name
 
-html_theme = "alabaster"
-html_title = "SSMM co-simulation"
+# furo: a maintained theme; its code blocks scroll sideways instead of cutting long lines
+html_theme = "furo"
+html_title = f"SSMM co-simulation {release}".strip()  # the version in the sidebar and the tab
+html_static_path = ["_static"]
+html_css_files = ["ssmm.css"]
+
+
+#: modules whose docstrings hold plain-text tables, shown as literal blocks as ``--help`` and
+#: ``pydoc`` show them: "body" (the CLI's command list: all after the summary line) or "indented"
+#: (the kernels' state layout: each block indented under a line not a list item)
+PLAIN_TEXT_DOCSTRINGS = {"harness.cli": "body", "ssmm_core.kernels": "indented"}
+
+
+def _literal_blocks(app, what, name, obj, options, lines):
+    """Mark the plain-text tables of the docstrings above as literal blocks (in place)."""
+    mode = PLAIN_TEXT_DOCSTRINGS.get(name) if what == "module" else None
+    if mode == "body":
+        lines[:] = lines[:1] + ["", "::", ""] + ["    " + line for line in lines[1:]]
+    elif mode == "indented":
+        out, text = [], ""  # text: the last non-blank line
+        for line in lines:
+            if line[:1].isspace() and line.strip() and text and not text[:1].isspace() \
+                    and not text.startswith(("- ", "* ")) and not text.rstrip().endswith("::"):
+                out += ["", "::", ""]
+            out.append(line)
+            text = line if line.strip() else text
+        lines[:] = out
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _literal_blocks)
