@@ -173,7 +173,7 @@ def plant_outputs_refresh():
             carray(_f64_pointer(ctx[OUT_YDOT]), (ctx[CTX_N_Y],)),
             carray(_i64_pointer(ctx[OUT_Q]), (ctx[OUT_N_Q],)), carray(_i64_pointer(ctx[OUT_QD]), (ctx[OUT_N_Q],)),
             ctx[OUT_N_WHEELS], carray(_i64_pointer(ctx[OUT_RANGES]), (ctx[OUT_N_RANGES], 2)),
-            _readonly(carray(_f64_pointer(ctx[OUT_IMU]), (3,))),
+            carray(_f64_pointer(ctx[OUT_IMU]), (3,)),  # writable, as PlantOutputs passes it: one specialisation
             (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14]), out)
         slots = carray(_i64_pointer(ctx[OUT_SLOTS]), (ctx[OUT_N_OUT],))
         index = carray(_i64_pointer(ctx[OUT_INDEX]), (ctx[OUT_N_OUT],))
