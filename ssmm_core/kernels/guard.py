@@ -19,7 +19,7 @@ from numba import njit
 
 from .buffers import JIT
 from .contact import _select_plane
-from .poses import tree_kinematics
+from .poses import _kinematics, tree_kinematics
 
 #: the guard block: bounds (enabled, depth m, drive speed m/s, energy margin J, work fraction,
 #: wheel radius m, |g| m/s^2, unit up vector (3)), sums (set, energy reference J, work J, gross
@@ -35,7 +35,7 @@ GUARD_SIZE = 20
 GUARD_OK, GUARD_DEPTH, GUARD_SPEED, GUARD_SPIN, GUARD_ENERGY = 0, 1, 2, 3, 4
 
 
-@njit(**JIT)  # called, not inlined: compiled once for its two calls
+@njit(inline="always", **JIT)
 def _energy(tree, w, g):
     """Kinetic plus gravitational energy (J) of the poses and velocities in ``w``:
     sum of v_i^T I_i v_i / 2 - m_i g . c_i (c_i the centre of mass in F0)."""
@@ -55,6 +55,12 @@ def _energy(tree, w, g):
     return e
 
 
+@njit(**JIT)
+def energy(tree, w, g):
+    """:func:`_energy` called, for the guard's start (once per reset: not worth an inlined copy)."""
+    return _energy(tree, w, g)
+
+
 @njit(inline="always", **JIT)
 def _height(gb, y):
     """The base origin's height (m) along the unit up vector."""
@@ -69,11 +75,13 @@ def _verdict(gb, code, value, bound, where):
 
 @njit(inline="always", **JIT)
 def _start(tree, terrain, y, w, gb):
-    """Take the guard's references at state ``y`` (the first step after the guard was (re)set)."""
+    """Take the guard's references at state ``y`` (the first step after the guard was (re)set).
+    The kinematics and the energy called, not inlined: this runs once per reset, and an inlined
+    copy of the kinematics costs ~10 s of the advance's first compile."""
     nj = tree.parent.shape[0] - 1
     g = tree.gravity
     tree_kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
-    gb[G_ENERGY] = _energy(tree, w, g)
+    gb[G_ENERGY] = energy(tree, w, g)
     gb[G_WORK] = gb[G_GROSS] = 0.0
     gb[G_TOP] = _height(gb, y)
     gb[G_SET] = 1.0
@@ -95,7 +103,7 @@ def check(tree, terrain, y0, y, tau, w, gb):
         work += dw
         gross += abs(dw)
     top = max(gb[G_TOP], _height(gb, y))
-    tree_kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     # depth of the points the last evaluation had in contact, at the end state's poses
     nc = tree.cp_body.shape[0]
     for j in range(nc):
