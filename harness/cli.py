@@ -710,6 +710,8 @@ def _on_signal(signum, frame):
     the same, :func:`_raise_if_signal_seen`), then raised."""
     from harness.cosim import master
 
+    if master.interruption_ending():  # a run already stops on a signal: its message must not be lost
+        return
     master.note_signal(signum)
     raise _Terminated("terminated (SIGTERM)") if signum == signal.SIGTERM else KeyboardInterrupt
 

@@ -124,11 +124,24 @@ def interrupts_deferred():
         raise Interrupted("", None, None, stop.signum)
 
 
+#: whether a run is ending on an interruption (its run.json written or being written): a further
+#: signal then leaves the command's own handler nothing to cut short (``harness.cli``)
+_ENDING = [False]
+
+
+def interruption_ending() -> bool:
+    """Whether a run is ending on an interruption (set by :func:`run_system`, cleared by
+    :func:`note_signal` at a command's start)."""
+    return _ENDING[0]
+
+
 def note_signal(signum):
     """Note a signal seen outside a run (None: forget it). Its KeyboardInterrupt may have been
     lost (raised inside a ctypes callback, as numba's compiler makes, it is only printed): a run
     set up after it stops at once."""
     _SIGNAL_SEEN[0] = signum
+    if signum is None:
+        _ENDING[0] = False
 
 
 def signal_seen():
@@ -476,14 +489,16 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
                         error=str(exc), **details, **timing)
         raise
     finally:
+        if stop.requested:  # ending on a signal: a further one must not cut the clean-up (or its message) short
+            stop.aborted = _ENDING[0] = True
         slow_setup.cancel()
-        stop.restore()
         for inst in instances.values():
             try:
                 inst.close()
             except Exception:  # noqa: BLE001 - closing what is left of a failed run
                 pass
         shutil.rmtree(unzip_root, ignore_errors=True)
+        stop.restore()
 
 
 #: relative tolerance within which a record interval counts as a whole number of steps
