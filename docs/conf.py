@@ -2,7 +2,10 @@
 
 Build (theme: furo, from the ``docs`` extra; warnings are errors):
 ``python -m sphinx -W --keep-going -b html docs docs/_build/html``.
-The Markdown pages are read by myst-parser, the API reference is autodoc on the docstrings."""
+The Markdown pages are read by myst-parser, the API reference is autodoc on the docstrings, the
+examples gallery is sphinx-gallery's: it runs every script of ``examples/`` (but those of
+``GALLERY_NOT_RUN``) and writes its pages into ``docs/examples/`` (generated, not committed)."""
+import os
 import sys
 from pathlib import Path
 
@@ -19,10 +22,27 @@ except Exception:  # noqa: BLE001 - not installed: the docs still build
     release = ""
 version = ".".join(release.split(".")[:2])
 
-extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
+extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx_gallery.gen_gallery"]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 exclude_patterns = ["_build"]
+
+#: examples shown but not run when the docs are built: too slow for CI's docs build (~30 s) or
+#: needing an extra the docs do not install (SymPy)
+GALLERY_NOT_RUN = ("symbolic_derivations.py",)
+# the sweep example's local Dask cluster: its scheduler's INFO log (workers joining and leaving)
+# would go to the build's output; read when distributed is first imported, by that example
+os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
+sphinx_gallery_conf = {
+    "examples_dirs": "../examples",  # one place per example: the scripts users run
+    "gallery_dirs": "examples",  # docs/examples/: generated pages, downloads, thumbnails
+    "filename_pattern": r"/(?!(%s)$)[^/]+\.py$" % "|".join(n.replace(".", r"\.") for n in GALLERY_NOT_RUN),
+    "abort_on_example_error": True,  # a failing example fails the build (CI runs it with -W)
+    "within_subsection_order": "FileNameSortKey",  # the file names order the examples
+    "download_all_examples": False,
+    "remove_config_comments": True,
+    "matplotlib_animations": False,
+}
 myst_enable_extensions = ["dollarmath"]
 myst_heading_anchors = 3
 

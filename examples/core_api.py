@@ -1,9 +1,12 @@
-"""ssmm_core from Python, without FMUs: the Model/Data dynamics functions and a simulation.
+"""
+The core API: dynamics functions and a simulation
+=================================================
 
-    python examples/core_api.py
-
-Prints the forward and inverse dynamics of the Cat 262C at rest, then drives it straight for
-three seconds on flat ground and prints where it went and what the wheels carry.
+ssmm_core from Python, without FMUs (docs/python.md): the Model/Data functions
+:func:`ssmm_core.rnea`, :func:`ssmm_core.aba` and :func:`ssmm_core.crba`, then a
+:class:`ssmm_core.Simulator` (``python examples/core_api.py``; ``tests/test_examples.py`` checks
+what it prints). It prints the forward and inverse dynamics of the Cat 262C at rest, then drives
+it straight for three seconds on flat ground and prints where it went and what the wheels carry.
 """
 import numpy as np
 

@@ -1,11 +1,15 @@
-"""Worked example: the thesis's chapter-2 equations derived with ssmm_core.tools.symbolic.
+"""
+The thesis's chapter-2 equations, derived symbolically
+======================================================
 
-Run ``python examples/symbolic_derivations.py`` (needs ``pip install -e ".[symbolic]"``; about
-half a minute). It follows the five sections of the thesis's Maple example (ch. 5): model
-variables and parameters, body velocities, external forces, inertial and force reactions, body
-accelerations; prints each derived equation, and checks it against the thesis's printed form
-(or the corrected form, where the print is wrong; see docs/symbolic.md) and against the numeric
-ABA. Every check prints "ok" or raises.
+A worked example of :mod:`ssmm_core.tools.symbolic` (docs/symbolic.md), not run when the docs
+are built (it takes about half a minute and needs SymPy): run
+``python examples/symbolic_derivations.py`` (after ``pip install -e ".[symbolic]"``). It follows
+the five sections of the thesis's Maple example (ch. 5): model variables and parameters, body
+velocities, external forces, inertial and force reactions, body accelerations; prints each
+derived equation, and checks it against the thesis's printed form (or the corrected form, where
+the print is wrong; see docs/symbolic.md) and against the numeric ABA. Every check prints "ok"
+or raises.
 """
 import time
 
