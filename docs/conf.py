@@ -52,6 +52,9 @@ autodoc_typehints = "none"  # signatures as written; no cross-reference warnings
 napoleon_google_docstring = False
 napoleon_numpy_docstring = True  # Parameters/Returns sections (numpydoc style)
 napoleon_use_rtype = False  # the return type beside each returned name
+# Attributes sections as fields of their class: as directives, a dataclass's would be described
+# twice (autodoc lists its fields too)
+napoleon_use_ivar = True
 
 # furo: a maintained theme; its code blocks scroll sideways instead of cutting long lines
 html_theme = "furo"

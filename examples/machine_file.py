@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from harness.cosim.core_run import run_core
-from harness.scenarios import find_scenario, load_scenario
+from harness.scenarios import find_scenario, load_scenario, set_value
 from ssmm_core import load_machine
 
 MACHINE = '''
@@ -109,7 +109,7 @@ except ValueError as exc:
 # %%
 # The shipped ``straight`` scenario on this machine, 4 s, in the core alone.
 scenario = load_scenario(find_scenario("straight"), machine=str(path))
-scenario.duration = 4.0
+set_value(scenario, "duration", "4 s", "machine_file.py")  # checked as the file's values are
 outputs, extra = run_core(scenario, machine=str(path))
 t, x = outputs["time"], outputs["plant.base.position.x"]
 print(f"after {t[-1]:.1f} s: x = {x[-1]:.2f} m (simulated in {extra['wall_time']:.1f} s)")

@@ -60,14 +60,39 @@ def core_components(scenario: Scenario, contact_points=None, step=None, machine=
 
 
 def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts=False, machine=None):
-    """Run the scenario on ``machine`` (None: the default); returns ``(outputs, extra)``:
-    ``outputs`` maps "time", the plant outputs under their column names in the FMU run's
-    results.csv ("plant.base.position.x", ...) and "pid.torque" (N m, the torque applied over the
-    step that starts at each record time; "pid<j>.torque" for a further arm joint j) to arrays at
-    the record interval; ``extra`` holds "wall_time" (s) and, with ``record_contacts``,
-    "contact_normal" (n_records, n wheels, N_cp + 1) in N, at the record times. The components
-    are those of :func:`core_components`. A step of the plant that diverges raises
-    ``harness.cosim.master.Diverged`` (its reason and last good state), as in the FMU run."""
+    """Run the scenario in the core alone, without FMI: the components of
+    :func:`core_components` (the plant, the drivetrain and arm-PID models the FMUs carry),
+    stepped as the FMU run steps them.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (:func:`harness.scenarios.load_scenario`).
+    contact_points : int, optional
+        Contact points per wheel rim (None: the scenario's or the machine file's).
+    step : float, optional
+        The communication step (s; None: the scenario's).
+    record_contacts : bool, optional
+        Also record every wheel's contact normal forces (``extra["contact_normal"]``).
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the default).
+
+    Returns
+    -------
+    outputs : dict of str to ndarray
+        "time" (s), the plant outputs under their column names in the FMU run's results.csv
+        ("plant.base.position.x", ...) and "pid.torque" (N m, the torque applied over the step
+        that starts at each record time; "pid<j>.torque" for a further arm joint j), each of
+        shape (n_records,), at the scenario's record interval.
+    extra : dict
+        "wall_time" (s) and, with ``record_contacts``, "contact_normal" of shape
+        (n_records, n_wheels, N_cp + 1) in N, at the record times.
+
+    Raises
+    ------
+    harness.cosim.master.Diverged
+        A step of the plant diverged (its reason and last good state), as in the FMU run.
+    """
     c = core_components(scenario, contact_points, step, machine)
     m = machines.load(machine)
     sim, outputs, drive, drive_state = c.sim, c.outputs, c.drive, c.drive_state

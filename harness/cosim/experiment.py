@@ -36,7 +36,23 @@ def arm_holding_torques(load_mass=0.0, arm_angle=None, machine=None) -> list:
 
 
 def arm_holding_torque(load_mass=0.0, arm_angle=None, machine=None) -> float:
-    """The holding torque of the last arm joint (:func:`arm_holding_torques`; the Cat 262C's one)."""
+    """The static torque that holds the last arm joint at rest on level ground (RNEA; the
+    Cat 262C's one joint): the last of :func:`arm_holding_torques`.
+
+    Parameters
+    ----------
+    load_mass : float, optional
+        The bucket load at the arm tip (kg).
+    arm_angle : float, optional
+        The first arm joint's angle (rad; None: the machine's initial angle).
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the default).
+
+    Returns
+    -------
+    float
+        The torque (N m).
+    """
     return arm_holding_torques(load_mass, arm_angle, machine)[-1]
 
 
@@ -64,10 +80,24 @@ def with_configuration(scenario: Scenario, name: str, machine=None) -> Scenario:
 
 
 def ensure_fmus(fmu_dir=None, rebuild=False, machine=None):
-    """Build the FMUs of ``machine`` (None: the default) into ``fmu_dir`` (None: its folder,
-    ``build.default_fmu_dir``) if one is missing or out of date (built from other sources than
-    these: an edit, a pull, another machine file), saying which and why; all of them with
-    ``rebuild``. Returns the folder."""
+    """Build the FMUs of a machine if one is missing or out of date (built from other sources
+    than these: an edit, a pull, another machine file), saying which and why on stderr.
+
+    Parameters
+    ----------
+    fmu_dir : str or path-like, optional
+        Their folder (None: the machine's, :func:`harness.fmu.build.default_fmu_dir`: the
+        checkout's ``build/``, or the per-user cache for an installed package).
+    rebuild : bool, optional
+        Build all of them, whatever their state.
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the default).
+
+    Returns
+    -------
+    Path
+        The folder of the FMUs, up to date.
+    """
     fmu_dir = Path(build.default_fmu_dir(machine) if fmu_dir is None else fmu_dir)
     reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values(), machine)
     if reasons:
@@ -173,14 +203,41 @@ def note_start(out_dir, system: System, scenario: Scenario):
 
 def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_points=None,
                  step=None, progress=True, invocation=None, machine=None, force=True) -> RunResult:
-    """Run one scenario through the three-FMU co-simulation into ``out_dir``. The values are
-    checked first (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs);
-    the progress label names the contact points per wheel. KeyboardInterrupt (Ctrl-C) stops the
-    run at the next communication point (:class:`harness.cosim.master.Interrupted`).
+    """Run one scenario through the three-FMU co-simulation (fmpy) into ``out_dir``: its
+    ``results.csv``, ``run.json`` and ``scenario.toml``. The values are checked first
+    (:func:`harness.scenarios.check_scenario`, ScenarioError before anything runs).
+    KeyboardInterrupt (Ctrl-C) stops the run at the next communication point
+    (:class:`harness.cosim.master.Interrupted`).
 
-    The run holds ``out_dir`` (:func:`harness.cosim.folder.claim`): another run into it meanwhile
-    is refused (FolderBusy), and an earlier run's files there are removed (``force``, the default
-    of this function: the commands pass their ``--force``) or refused (EarlierRun)."""
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (:func:`harness.scenarios.load_scenario`); not changed.
+    out_dir : str or path-like
+        The run's folder. The run holds it (:func:`harness.cosim.folder.claim`): another run
+        into it meanwhile is refused (FolderBusy).
+    fmu_dir : str or path-like, optional
+        The folder of the FMUs, built for the machine (:func:`ensure_fmus`; default: the
+        default machine's).
+    contact_points : int, optional
+        Contact points per wheel rim (None: the scenario's or the machine file's).
+    step : float or str, optional
+        The communication step (s, or ``"value unit"``; None: the scenario's).
+    progress : bool, optional
+        A progress bar with its ETA on stderr (on a terminal only).
+    invocation : dict, optional
+        What the command line set (configuration, ...), recorded in run.json's provenance.
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the scenario's, else the default).
+    force : bool, optional
+        Remove an earlier run's files in ``out_dir`` (the default of this function: the
+        commands pass their ``--force``); False: refuse them (EarlierRun).
+
+    Returns
+    -------
+    RunResult
+        ``out_dir``, the ``csv`` path, ``wall_time`` (s), ``real_time_factor`` and ``steps``.
+    """
     machine = scenario.machine if machine is None else machine
     checked = dataclasses.replace(scenario, plant=dict(scenario.plant), where=dict(scenario.where), machine=machine)
     if contact_points is not None:

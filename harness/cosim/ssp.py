@@ -158,8 +158,29 @@ def _parse_bool(text) -> bool:
 
 
 def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, name="ssmm") -> Path:
-    """Write ``system`` (no system inputs: see :func:`self_contained`) as an SSP 1.0 archive at
-    ``path``, the FMUs copied from ``fmu_dir``; validated (:func:`validate_ssd`). Returns path."""
+    """Write a system as an SSP 1.0 archive, the FMUs copied in; validated (:func:`validate_ssd`).
+
+    Parameters
+    ----------
+    system : System
+        The connected FMUs, without system inputs (:func:`self_contained` makes a scenario's
+        system so: the scenario-signal FMU drives the inputs).
+    fmu_dir : str or path-like
+        The folder of the FMUs the system names.
+    path : str or path-like
+        The archive to write (``.ssp``).
+    stop_time : float, optional
+        The default experiment's stop time (s; None: none written).
+    start_time : float, optional
+        Its start time (s).
+    name : str, optional
+        The system's name in the SSD.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     from fmpy import read_model_description
     from lxml import etree
 
@@ -346,8 +367,26 @@ def read_ssp(path, parameter_set=PARAMETER_SET):
 
 
 def run_ssp(path, out_dir, stop_time=None, progress=False, parameter_set=PARAMETER_SET):
-    """Run an archive with :mod:`harness.cosim.master` into ``out_dir`` (results.csv, run.json);
-    stop time: the archive's unless given. Returns the master's RunResult."""
+    """Run an SSP archive with :mod:`harness.cosim.master` (fmpy) into ``out_dir``.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The archive (``.ssp``, e.g. of :func:`export_ssp`).
+    out_dir : str or path-like
+        The run's folder: results.csv, run.json.
+    stop_time : float, optional
+        The stop time (s; None: the archive's default experiment's).
+    progress : bool, optional
+        A progress bar on stderr (on a terminal only).
+    parameter_set : str, optional
+        The archive's parameter set to apply.
+
+    Returns
+    -------
+    RunResult
+        The master's: folder, results.csv path, wall time (s), real-time factor, steps.
+    """
     from harness.cosim.master import run_system
     from harness.scenarios import Scenario
 

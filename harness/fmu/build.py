@@ -507,14 +507,39 @@ def _ship_or_error(fmu: Path, portable: bool):
 
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
               machine=None, progress: bool = True) -> list[Path]:
-    """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``) for ``machine`` (None: the
-    default; :func:`default_fmu_dir` of it when ``out_dir`` is None); return the .fmu paths.
+    """Build every ``fmu_src/ssmm_*.py`` (or the selected ones) for a machine, as ``ssmm build``.
 
-    All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
-    FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
-    process per FMU and at most one per core. Each FMU is built in a staging folder and moved
-    into ``out_dir`` once complete (:func:`_publish`). ``progress``: a bar on stderr (on a
-    terminal only) against the estimate from the last build's times (:class:`BuildProgress`).
+    All scripts are attempted. Their compiled code is made in parallel, one process per FMU
+    and at most one per core. Each FMU is built in a staging folder and moved into ``out_dir``
+    once complete (:func:`_publish`).
+
+    Parameters
+    ----------
+    out_dir : str or path-like, optional
+        Where the FMUs go (None: :func:`default_fmu_dir` of the machine).
+    names : list of str, optional
+        The FMUs to build, e.g. ``["dynamics"]`` (None: all).
+    validate : bool, optional
+        Validate each built FMU with fmpy.
+    portable : bool, optional
+        Also ship the kernels compiled for a generic x86-64 CPU, which a machine with another
+        CPU loads instead of compiling at its first instantiation (doubles the compile time).
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the default).
+    progress : bool, optional
+        A bar on stderr (on a terminal only) against the estimate from the last build's times
+        (:class:`BuildProgress`).
+
+    Returns
+    -------
+    list of Path
+        The built ``.fmu`` files.
+
+    Raises
+    ------
+    BuildError
+        One or more FMUs failed; it lists every failure (those that did build are left in
+        ``out_dir``).
     """
     staged, built, errors, script_of = [], [], [], {}
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)

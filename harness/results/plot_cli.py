@@ -113,8 +113,32 @@ def split_arguments(items) -> tuple:
 
 
 def plot(run_dirs, variables, out=None, fmt=None, fmu_dir=None) -> Path:
-    """Write the figure of ``variables`` of the runs in ``run_dirs`` to ``out`` (default:
-    ``plot.<fmt>`` in the current folder) in ``fmt`` (default: out's suffix, else png)."""
+    """Write the figure of chosen variables of one or more runs, overlaid, with their units on
+    the axes (``ssmm plot``).
+
+    Parameters
+    ----------
+    run_dirs : list of str or path-like
+        The runs' folders (each with results.csv and run.json).
+    variables : list of str
+        Column names (``"plant.base.velocity.x"``), or patterns with ``*`` as any text.
+    out : str or path-like, optional
+        The figure's file (default: ``plot.<fmt>`` in the current folder).
+    fmt : str, optional
+        One of :data:`FORMATS` (default: out's suffix, else png).
+    fmu_dir : str or path-like, optional
+        Where to find the FMUs for the units of a run without run.json's column table.
+
+    Returns
+    -------
+    Path
+        The file written.
+
+    Raises
+    ------
+    ScenarioError
+        An unknown format or a variable a run does not have (one line, with close matches).
+    """
     if fmt is None:
         fmt = Path(out).suffix.lstrip(".").lower() if out and Path(out).suffix else "png"
     if fmt not in FORMATS:

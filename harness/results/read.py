@@ -18,9 +18,25 @@ from numpy.lib import recfunctions
 
 
 def read_csv(path) -> np.ndarray:
-    """A results CSV as a structured array, one float field per column named exactly as in the
-    header; a last row without its newline (a run stopped mid-write) is left out. ValueError naming the
-    file if it has no header or a malformed row."""
+    """A results CSV as a structured array.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A run's ``results.csv`` (or a regression reference in that layout).
+
+    Returns
+    -------
+    ndarray, structured, shape (n_rows,)
+        One float field per column, named exactly as in the header (``"time"`` in s,
+        ``"plant.base.position.x"``, ...; the units are :func:`column_table`'s); a last row
+        without its newline (a run stopped mid-write) is left out.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, if it has no header or a malformed row.
+    """
     path = Path(path)
     with open(path, newline="", encoding="utf-8") as fh:
         names = next(csv.reader(fh), None)
@@ -45,11 +61,24 @@ UNIT_UNKNOWN = "unit unknown"
 
 
 def column_table(run_dir, fmu_dir=None) -> dict:
-    """``{column name: {"unit", "description", "causality"}}`` of a run folder's results.csv:
-    run.json's "columns" (written by :func:`harness.cosim.master.column_table`), else (a run from
-    before that table) the model descriptions of the FMUs run.json names, looked up in ``fmu_dir``
-    (variables "component.variable"; "time" in s). {} when neither is there. Units as the model
-    descriptions spell them ("" for a dimensionless or undeclared one)."""
+    """The units and descriptions of a run folder's results.csv columns: run.json's "columns"
+    (written by :func:`harness.cosim.master.column_table`), else (a run from before that table)
+    the model descriptions of the FMUs run.json names.
+
+    Parameters
+    ----------
+    run_dir : str or path-like
+        The run's folder (with run.json).
+    fmu_dir : str or path-like, optional
+        Where to look for the FMUs run.json names, for a run without the table.
+
+    Returns
+    -------
+    dict
+        ``{column name: {"unit", "description", "causality"}}`` (variables
+        "component.variable"; "time" in s); {} when neither source is there. Units as the
+        model descriptions spell them ("" for a dimensionless or undeclared one).
+    """
     run_dir = Path(run_dir)
     try:
         meta = json.loads((run_dir / "run.json").read_text(encoding="utf-8"))

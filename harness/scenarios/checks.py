@@ -38,7 +38,17 @@ def check_scenario(scenario) -> None:
     """The checks that involve several values of a scenario (with its command-line and sweep
     values set): the step within the duration and the record interval, the number of steps,
     the machine and terrain files, and enough contact points per wheel (:func:`min_contact_points`).
-    ScenarioError naming where the offending value was given."""
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario, every value set.
+
+    Raises
+    ------
+    ScenarioError
+        The first check that fails, naming where the offending value was given.
+    """
     s = scenario
 
     def require(cond, names, message):

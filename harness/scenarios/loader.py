@@ -141,8 +141,27 @@ def _read(path: Path) -> tuple[str, dict]:
 
 
 def load_scenario(path, machine=None) -> Scenario:
-    """Load and validate a scenario file (a path, or the name of a shipped scenario) for
-    ``machine`` (a shipped machine's name or a machine file; None: the default)."""
+    """Load and validate a scenario file: every key, unit and range, and the checks across
+    values (:func:`harness.scenarios.check_scenario`).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A scenario's TOML file, or the name of a shipped scenario (:func:`list_scenarios`).
+    machine : str or path-like, optional
+        What it runs on, for the checks that depend on it: a shipped machine's name or a
+        machine file (None: the default).
+
+    Returns
+    -------
+    Scenario
+        The scenario, in SI units (s, rad, kg, m).
+
+    Raises
+    ------
+    ScenarioError
+        A bad key or value, in one line naming the file and line and the allowed range.
+    """
     path = find_scenario(path)
     text, data = _read(path)
     r = _Reader(path, text)
@@ -246,7 +265,23 @@ def _planes(r, tables) -> list:
 
 
 def find_scenario(name_or_path) -> Path:
-    """The file of a scenario given as a path or as the name of a shipped scenario."""
+    """The file of a scenario given as a path or as the name of a shipped scenario.
+
+    Parameters
+    ----------
+    name_or_path : str or path-like
+        A ``.toml`` file, or a shipped scenario's name (``"straight"``).
+
+    Returns
+    -------
+    Path
+        The scenario's file.
+
+    Raises
+    ------
+    ScenarioError
+        No such file or shipped scenario (the message lists the shipped ones).
+    """
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.is_file():
         return p
@@ -269,5 +304,11 @@ def unknown_name(what: str, name: str, known, verb: str = "not") -> str:
 
 
 def list_scenarios() -> list[str]:
-    """Names of the shipped scenarios."""
+    """The shipped scenarios.
+
+    Returns
+    -------
+    list of str
+        Their names (``harness/scenarios/*.toml`` without the suffix), sorted.
+    """
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))

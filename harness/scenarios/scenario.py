@@ -11,10 +11,31 @@ from .schema import COMPONENTS, SETTINGS, ScenarioError, check_value, component_
 
 
 def set_value(scenario, name: str, value, where: str):
-    """Check one value given for a loaded scenario and set it: a :data:`SETTINGS` name
-    (duration, step, record_interval, load_mass) or ``component.variable`` (plant.contact.mu).
-    ``where`` names the place in errors ("--step", "--set plant.contact.mu=0.7"); the cross
-    checks of :func:`check_scenario` are left to the caller (once every value is in)."""
+    """Check one value given for a loaded scenario and set it, in place; the cross checks of
+    :func:`check_scenario` are left to the caller (once every value is in).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario to change.
+    name : str
+        A :data:`SETTINGS` name (``duration``, ``step``, ``record_interval``, ``load_mass``) or
+        ``component.variable`` (``plant.contact.mu``, ``pid.dead_time``).
+    value : float or str
+        The value, in SI units or as ``"value unit"`` (``"500 ms"``).
+    where : str
+        Where it was given, for the errors (``"--step"``, ``"--set plant.contact.mu=0.7"``).
+
+    Returns
+    -------
+    Scenario
+        ``scenario`` itself.
+
+    Raises
+    ------
+    ScenarioError
+        ``"where: message"`` for an unknown name or a value out of its range.
+    """
     try:
         if name in SETTINGS:
             setattr(scenario, name, check_value(name, value, SETTINGS[name]))

@@ -117,10 +117,29 @@ def recorded_run(run_dir: Path):
 
 
 def rerun(run_dir, out_dir=None, fmu_dir=None, force=False) -> tuple[bool, list, Path]:
-    """Re-run ``run_dir`` into ``out_dir`` (default ``<run_dir>-rerun``; an earlier run there is
-    replaced only with ``force``) on the machine it records, with the FMUs in ``fmu_dir``
-    (default: that machine's folder); return (reproduced bit-identically, the provenance
-    differences, the new folder). Everything is checked (:func:`recorded_run`) before anything runs."""
+    """Run a recorded run again, on the machine and scenario it records (``ssmm rerun``).
+    Everything is checked (:func:`recorded_run`) before anything runs.
+
+    Parameters
+    ----------
+    run_dir : str or path-like
+        The recorded run's folder (run.json, scenario.toml, results.csv).
+    out_dir : str or path-like, optional
+        Where the new run goes (default ``<run_dir>-rerun``).
+    fmu_dir : str or path-like, optional
+        The FMUs to run (default: the recorded machine's folder).
+    force : bool, optional
+        Replace an earlier run in ``out_dir`` (else refused).
+
+    Returns
+    -------
+    reproduced : bool
+        Whether the new results.csv is bit-identical to the recorded one.
+    differences : list of tuple
+        ``(entry, recorded value, value now)`` of every provenance entry that differs.
+    out_dir : Path
+        The new run's folder.
+    """
     run_dir = Path(run_dir)
     meta, recorded, machine = recorded_run(run_dir)
     invocation = recorded.get("invocation", {})

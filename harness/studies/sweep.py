@@ -163,7 +163,7 @@ def mean_vx(data) -> float:
 
 
 def mean_abs_yaw_rate(data) -> float:
-    """Mean |yaw rate| (world omega z) over the last 20 % of the run (deg/s)."""
+    """Mean absolute yaw rate (world omega z) over the last 20 % of the run (deg/s)."""
     return float(np.degrees(np.mean(np.abs(data["plant.base.omega_world.z"][_window(data)]))))
 
 
@@ -397,21 +397,53 @@ def _connect(scheduler, n_workers):
 
 def sweep(scenario_name, parameters: dict, out_dir, fmu_dir=DEFAULT_FMU_DIR, scheduler=None, n_workers=2,
           metrics=None, duration=None, progress=True, clean=False, machine=None) -> list[dict]:
-    """Run the full grid of ``parameters`` (name -> list of values) of a scenario on Dask.
+    """Run the full grid of parameter values of a scenario on Dask, one three-FMU run per point
+    (``ssmm sweep``). ``out_dir/sweep.csv`` is rewritten, in grid order, as each point
+    finishes. Points finished by an earlier call with the same scenario and values are reused,
+    not run again.
 
-    scenario_name: a shipped scenario name or a .toml file. out_dir: a folder or an fsspec URL.
-    metrics: name -> function of the results.csv array (default :data:`DEFAULT_METRICS`).
-    duration: override of the scenario's duration (s, or "value unit"). scheduler: a Dask
-    scheduler address (else a LocalCluster of ``n_workers`` processes, one thread each).
-    machine: a shipped machine's name or a machine file's path (None: the default; a file must
-    exist on the workers at the same path), the FMUs in ``fmu_dir`` built for it.
-    Returns one dict per point in grid order: ``index``, the parameter values, the metrics (NaN
-    on failure), ``wall_time`` (s, on the worker), ``run_dir`` and ``error`` ("" if the point
-    ran); ``out_dir/sweep.csv`` is rewritten, in grid order, as each point finishes. Points
-    finished by an earlier call with the same scenario and values are reused, not run again;
-    point folders that are not points of this grid are reported (``clean``: moved to
-    ``out_dir/stale/``). ScenarioError (before any cluster starts) if a value is invalid; KeyboardInterrupt after
-    Ctrl-C, with every finished point kept.
+    Parameters
+    ----------
+    scenario_name : str or path-like
+        A shipped scenario's name or a .toml file.
+    parameters : dict
+        Name -> list of values: ``component.variable`` (``plant.contact.mu``) or ``load_mass``,
+        values in SI units or ``"value unit"``; the grid is their product.
+    out_dir : str or path-like
+        A folder or an fsspec URL: ``<index>/`` per point, ``sweep.csv``.
+    fmu_dir : str or path-like, optional
+        The FMUs, built for ``machine``.
+    scheduler : str, optional
+        A Dask scheduler's address (None: a LocalCluster of ``n_workers``).
+    n_workers : int, optional
+        The LocalCluster's worker processes, one thread each.
+    metrics : dict, optional
+        Name -> function of the results.csv array returning a float (default
+        :data:`DEFAULT_METRICS`).
+    duration : float or str, optional
+        The scenario's duration instead of its own (s, or ``"value unit"``).
+    progress : bool, optional
+        Messages on stdout and a bar with the ETA on stderr (on a terminal only).
+    clean : bool, optional
+        Move the point folders in ``out_dir`` that are not points of this grid to
+        ``out_dir/stale/`` (else only reported).
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file's path (None: the default; a file must
+        exist on the workers at the same path).
+
+    Returns
+    -------
+    list of dict
+        One per point in grid order: ``index``, the parameter values, the metrics (NaN on
+        failure), ``wall_time`` (s, on the worker), ``run_dir`` and ``error`` ("" if the
+        point ran).
+
+    Raises
+    ------
+    ScenarioError
+        A value is invalid (before any cluster starts).
+    KeyboardInterrupt
+        After Ctrl-C, with every finished point kept.
     """
     from concurrent.futures import CancelledError
 
@@ -507,8 +539,19 @@ def _points_bar(name, n, done, progress):
 
 
 def read_sweep(path) -> list[dict]:
-    """``sweep.csv`` (a path or fsspec URL) back as a list of dicts (numbers as float, ``error``
-    and ``run_dir`` as str)."""
+    """A sweep's table, read back.
+
+    Parameters
+    ----------
+    path : str
+        ``sweep.csv``, a path or an fsspec URL.
+
+    Returns
+    -------
+    list of dict
+        One per row, column -> value: ``index`` as int, ``error`` and ``run_dir`` as str, the
+        rest as float (NaN where empty; str where not a number).
+    """
     import fsspec
 
     rows = []

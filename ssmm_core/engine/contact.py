@@ -44,21 +44,58 @@ def check_plane(normal, offset, normalise=False):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
-    """Ground made of planes. ``planes`` rows: ``nx ny nz rho xmin xmax ymin ymax`` (m); row 0 is
-    the default plane (its region is ignored); a later row applies where its region contains the
-    point's x-y position, the last such row winning."""
+    """Ground made of planes ``n·P = rho`` (F0), made with :meth:`flat` or :meth:`piecewise`.
+
+    Parameters
+    ----------
+    planes : array_like, shape (n, 8)
+        One plane a row: ``nx ny nz rho xmin xmax ymin ymax`` (unit normal; rho and the region
+        in m). Row 0 is the default plane (its region is ignored); a later row applies where
+        its region contains the point's x-y position, the last such row winning. Stored
+        read-only; ValueError for another shape.
+    """
 
     planes: np.ndarray
 
     @classmethod
     def flat(cls, normal=(0.0, 0.0, 1.0), offset=0.0, normalise=False) -> "Terrain":
-        """One plane everywhere: ``n·P = offset``."""
+        """One plane everywhere: ``n·P = offset``.
+
+        Parameters
+        ----------
+        normal : array_like, shape (3,)
+            The plane's normal in F0, pointing out of the ground (unit unless ``normalise``).
+        offset : float
+            The plane's offset (m): the height at x = y = 0 of a level plane.
+        normalise : bool, optional
+            Rescale a non-unit normal and the offset to a unit normal instead of refusing it
+            (ValueError).
+
+        Returns
+        -------
+        Terrain
+            A terrain of one row.
+        """
         n, rho = check_plane(normal, offset, normalise)
         return cls(np.array([[*n, rho, -np.inf, np.inf, -np.inf, np.inf]]))
 
     @classmethod
     def piecewise(cls, default, regions=()) -> "Terrain":
-        """``default = (normal, offset)``; ``regions = [((xmin, xmax, ymin, ymax), normal, offset), ...]``."""
+        """Planes by region of the x-y plane.
+
+        Parameters
+        ----------
+        default : tuple
+            ``(normal, offset)`` of the plane outside every region (unit normal, offset in m).
+        regions : sequence of tuple, optional
+            ``((xmin, xmax, ymin, ymax), normal, offset)`` each (m): the plane within that box
+            of F0's x-y plane; where boxes overlap, the last one applies.
+
+        Returns
+        -------
+        Terrain
+            A terrain of ``1 + len(regions)`` rows.
+        """
         rows = [[*check_plane(*default)[0], check_plane(*default)[1], -np.inf, np.inf, -np.inf, np.inf]]
         for box, normal, offset in regions:
             xmin, xmax, ymin, ymax = (float(v) for v in box)
@@ -76,7 +113,18 @@ class Terrain:
         object.__setattr__(self, "planes", planes)
 
     def height(self, x, y):
-        """Ground height (m) under (x, y), for planes that are not vertical."""
+        """Ground height under a point, for planes that are not vertical.
+
+        Parameters
+        ----------
+        x, y : float
+            The point's position in F0 (m).
+
+        Returns
+        -------
+        float
+            The height z (m) of the plane that applies at (x, y).
+        """
         j = kernels.select_plane(self.planes, float(x), float(y))
         nx, ny, nz, rho = self.planes[j, :4]
         return (rho - nx * x - ny * y) / nz
@@ -84,9 +132,23 @@ class Terrain:
 
 @dataclasses.dataclass(frozen=True)
 class ContactState:
-    """Contact outputs at one instant, all in F0: ``position`` (NC, 3) m, ``force`` (NC, 3) N,
-    ``normal_force`` (NC,) N, ``in_contact`` and ``slipping`` (NC,) bool; ``sets`` maps a contact
-    set name (``"base"``, ``"wheel[1]"`` ... , ``"arm_tip"``) to its point indices."""
+    """Contact outputs at one instant, for the NC contact points of a model, all in F0.
+
+    Attributes
+    ----------
+    position : ndarray, shape (NC, 3)
+        Each point's position (m).
+    force : ndarray, shape (NC, 3)
+        The ground's force on each point (N).
+    normal_force : ndarray, shape (NC,)
+        Its normal component (N).
+    in_contact : ndarray of bool, shape (NC,)
+        Whether the point touches the ground.
+    slipping : ndarray of bool, shape (NC,)
+        Whether it slides (its tangential force at the friction limit).
+    sets : dict
+        Contact set name (``"base"``, ``"wheel[1]"`` ... , ``"arm_tip"``) -> its point indices.
+    """
 
     position: np.ndarray
     force: np.ndarray
@@ -96,19 +158,44 @@ class ContactState:
     sets: dict
 
     def set_force(self, name):
-        """Summed force (3,) N of one contact set, F0."""
+        """The summed force of one contact set.
+
+        Parameters
+        ----------
+        name : str
+            A contact set (a key of ``sets``, e.g. ``"wheel[1]"``).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            The force (N, F0).
+        """
         return self.force[self.sets[name]].sum(axis=0)
 
     def set_normal_force(self, name):
-        """Summed normal force (N) of one contact set."""
+        """The summed normal force of one contact set.
+
+        Parameters
+        ----------
+        name : str
+            A contact set (a key of ``sets``, e.g. ``"wheel[1]"``).
+
+        Returns
+        -------
+        float
+            The normal force (N): a wheel's load.
+        """
         return float(self.normal_force[self.sets[name]].sum())
 
     @property
     def total_normal_force(self):
+        """float: the summed normal force of every point (N); at rest on level ground, the
+        machine's weight."""
         return float(self.normal_force.sum())
 
     @property
     def n_active(self):
+        """int: how many points touch the ground."""
         return int(self.in_contact.sum())
 
 

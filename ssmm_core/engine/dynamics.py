@@ -85,13 +85,30 @@ def check_base_state(x):
 class Data:
     """The workspace of one model, as Pinocchio's ``Data``: ``data = Data(model)`` once, then
     :func:`aba`, :func:`rnea`, :func:`crba` (model, data, ...) as often as needed, without
-    allocation. Holds the packed buffers of the compiled kernels and the results of the last
-    call of each: ``a_base`` (6, base spatial acceleration in F1, gravity included) and ``qdd``
-    (nj, rad/s^2) of :func:`aba`; ``f_base`` (6, N m and N, F1) and ``tau`` (nj) of
-    :func:`rnea`; ``M`` ((6 + nj) square) of :func:`crba`; the workspace ``work`` (a
-    ``kernels.Work`` of views: body poses ``E0``, ``p0``, velocities ``v`` after
-    :func:`kinematics`; per-point contact outputs and ``fext`` after
-    :func:`ssmm_core.engine.contact.contact_forces`, with ``u_dot``)."""
+    allocation.
+
+    Parameters
+    ----------
+    model : Model
+        The model it serves (a Data is refused with another model).
+
+    Attributes
+    ----------
+    a_base : ndarray, shape (6,)
+        The last :func:`aba`'s base spatial acceleration (F1, gravity included; rad/s^2, m/s^2).
+    qdd : ndarray, shape (nj,)
+        The last :func:`aba`'s joint accelerations (rad/s^2 or m/s^2).
+    f_base : ndarray, shape (6,)
+        The last :func:`rnea`'s base force (F1; N m, N).
+    tau : ndarray, shape (nj,)
+        The last :func:`rnea`'s joint torques (N m or N).
+    M : ndarray, shape (6 + nj, 6 + nj)
+        The last :func:`crba`'s joint-space inertia matrix.
+    work : kernels.Work
+        The compiled kernels' workspace, as views: body poses ``E0``, ``p0`` and velocities
+        ``v`` after :func:`kinematics`; per-point contact outputs and ``fext`` after
+        :func:`ssmm_core.engine.contact.contact_forces`, with ``u_dot``.
+    """
 
     def __init__(self, model: Model):
         tf, ti, _ = packed_tree(model)

@@ -62,24 +62,46 @@ class ContactParams:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Model:
-    """A kinematic tree with a floating base and contact points.
+    """A kinematic tree with a floating base and contact points, of NB bodies (NB - 1 joints)
+    and NC contact points: built by :func:`ssmm_core.load_machine`, validated, never changed
+    (its arrays are read-only; :meth:`replace` makes another).
 
-    Attributes (NB bodies, NC contact points):
-        name: machine name.
-        body_names: (NB,) names.
-        parent: (NB,) int, 0-based parent body, -1 for the base.
-        joint_type: (NB,) str, "floating" for body 0, one of JOINT_TYPES otherwise.
-        Xtree: (NB, 6, 6) joint-location Plücker transforms X_T(i) from parent to joint frame.
-        inertia: (NB, 6, 6) spatial inertias in body coordinates (kg, kg m, kg m^2).
-        gravity: (3,) gravitational acceleration in F0 (m/s^2).
-        joint_friction: (NB-1,) viscous friction c of eq. 3.1 per joint (N m s/rad or N s/m).
-        contact_body: (NC,) int body of each contact point.
-        contact_points: (NC, 3) contact point positions in their body's coordinates (m).
-        contact_sets: name -> index array into the contact points (e.g. "base", "wheel[1]").
-        contact: ContactParams.
-        wheel_bodies: body indices of the wheels (joint order), wheel_radius in m.
-        arm_bodies: body indices of the arm links.
-        x0, q0: default initial base state (13) and joint positions (NB-1).
+    Attributes
+    ----------
+    name : str
+        The machine's name.
+    body_names : tuple of str, length NB
+        The bodies' names, base first.
+    parent : ndarray of int, shape (NB,)
+        Each body's 0-based parent body, -1 for the base.
+    joint_type : tuple of str, length NB
+        ``"floating"`` for body 0, one of ``JOINT_TYPES`` otherwise.
+    Xtree : ndarray, shape (NB, 6, 6)
+        Joint-location Plücker transforms X_T(i) from the parent's to the joint's frame.
+    inertia : ndarray, shape (NB, 6, 6)
+        Spatial inertias in body coordinates (kg, kg m, kg m^2).
+    gravity : ndarray, shape (3,)
+        Gravitational acceleration in F0 (m/s^2).
+    joint_friction : ndarray, shape (NB - 1,)
+        Viscous friction c of eq. 3.1 per joint (N m s/rad, or N s/m for a prismatic joint).
+    contact_body : ndarray of int, shape (NC,)
+        The body of each contact point.
+    contact_points : ndarray, shape (NC, 3)
+        Contact point positions in their body's coordinates (m).
+    contact_sets : mapping
+        Contact set name (``"base"``, ``"wheel[1]"``, ...) -> index array into the contact points.
+    contact : ContactParams
+        The contact law and its constants.
+    wheel_bodies : tuple of int
+        Body indices of the wheels, in joint order.
+    wheel_radius : float
+        The wheels' radius (m).
+    arm_bodies : tuple of int
+        Body indices of the arm links.
+    x0 : ndarray, shape (13,)
+        Default initial base state (docs/conventions.md, "State layout").
+    q0 : ndarray, shape (NB - 1,)
+        Default initial joint positions (rad, or m for a prismatic joint).
     """
 
     name: str
@@ -109,22 +131,38 @@ class Model:
 
     @property
     def n_bodies(self) -> int:
+        """int: NB, the number of bodies (the base included)."""
         return len(self.parent)
 
     @property
     def n_joints(self) -> int:
+        """int: NB - 1, the number of joints (wheels, then arm)."""
         return len(self.parent) - 1
 
     @property
     def n_contact_points(self) -> int:
+        """int: NC, the number of contact points (of every body)."""
         return len(self.contact_body)
 
     @property
     def total_mass(self) -> float:
+        """float: the summed mass of every body (kg)."""
         return float(sum(I[3, 3] for I in self.inertia))
 
     def replace(self, **changes) -> "Model":
-        """A new validated model with some fields changed (the model itself is immutable)."""
+        """A new validated model with some fields changed (the model itself is immutable).
+
+        Parameters
+        ----------
+        **changes
+            Field name -> new value (the attributes above); ValueError if the result is not a
+            valid model.
+
+        Returns
+        -------
+        Model
+            The new model.
+        """
         return dataclasses.replace(self, **changes)
 
 

@@ -99,10 +99,36 @@ def initial_state(model: Model, x=None, q=None, qd=None) -> np.ndarray:
 
 
 class Simulator:
-    """Integrates one machine on one terrain. Attributes: ``t`` (s), ``y`` (state, updated in
-    place by :meth:`advance`: read it, copy it to keep it, set it through :meth:`set_state`;
-    where what is: ``layout``, a :class:`StateLayout`), ``h`` (internal step, s), ``packed``
-    (:data:`PackedBuffers`, for compiled code evaluating at the state, e.g. the plant outputs)."""
+    """Integrates one machine on one terrain, the full state (docs/conventions.md, "State
+    layout") in fixed internal steps.
+
+    Parameters
+    ----------
+    model : Model
+        The machine.
+    terrain : Terrain, optional
+        The ground (default: flat, z = 0).
+    h : float, optional
+        The internal step (s); ValueError unless positive and small enough for the ground's
+        tangential relaxation (h Kt/Dt below 1.8 with Euler, 2.5 with RK4).
+    y0 : array_like, shape (n,), optional
+        The initial full state (default: the model's ``x0``, ``q0``, at rest, no ground
+        deformation; :func:`initial_state`).
+    integrator : str, optional
+        ``"euler"`` (semi-implicit Euler, the default) or ``"rk4"`` (:attr:`INTEGRATORS`).
+
+    Attributes
+    ----------
+    t : float
+        The time (s).
+    y : ndarray, shape (n,)
+        The full state, updated in place by :meth:`advance`: read it, copy it to keep it, set it
+        through :meth:`set_state`; ``layout`` (a :class:`StateLayout`) says where what is.
+    h : float
+        The internal step (s).
+    packed : PackedBuffers
+        The packed buffers, for compiled code evaluating at the state (the plant outputs).
+    """
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step):
     #: ``"rk4"`` (4 per step) and ``"euler"`` (1)
@@ -148,36 +174,93 @@ class Simulator:
 
     # -- state --------------------------------------------------------------------------
     def get_state(self):
-        """A copy of everything needed to continue bit-identically: (t, y, terrain planes)."""
+        """A copy of everything needed to continue bit-identically.
+
+        Returns
+        -------
+        t : float
+            The time (s).
+        y : ndarray, shape (n,)
+            A copy of the full state.
+        terrain : Terrain
+            The ground (immutable, so not copied).
+        """
         return self.t, self.y.copy(), self.terrain
 
     def set_state(self, state):
+        """Continue from a state of :meth:`get_state`; the guard's energy and height references
+        become this state's.
+
+        Parameters
+        ----------
+        state : tuple
+            ``(t, y, terrain)``: time (s), full state (n,) (copied; ValueError for another
+            length), ground.
+        """
         t, y, terrain = state
         self.t, self.y, self.terrain = float(t), check_vector("y", y, len(self.y)).copy(), terrain
         self._guard[kernels.guard.G_SET] = 0.0  # the guard's energy and height references: this state
 
     def set_guard(self, bounds: guard.Bounds) -> None:
-        """Check every step against ``bounds`` (:func:`guard.bounds`; the default: the model's,
-        without a speed bound), from the next step's start state on."""
+        """Check every step against ``bounds``, from the next step's start state on.
+
+        Parameters
+        ----------
+        bounds : guard.Bounds
+            The bounds, from :func:`ssmm_core.engine.guard.bounds` (the default: the model's,
+            without a speed bound; with the drive's top speed, also the speed bounds).
+        """
         bounds.write(self._guard)
 
     def set_terrain(self, terrain: Terrain):
+        """Continue on another ground, from the current state.
+
+        Parameters
+        ----------
+        terrain : Terrain
+            The new ground.
+        """
         self.terrain = terrain
 
     def native_buffers(self):
-        """(fb, ib): the packed buffers :func:`kernels.euler_advance_sim` and
-        :func:`kernels.rk4_advance_sim` advance ``y`` on (for compiled callers: ``native_step``)."""
+        """The packed buffers the compiled integrators advance ``y`` on, for compiled callers
+        (``ssmm_core.components.native_step``).
+
+        Returns
+        -------
+        fb : ndarray of float
+            The float buffer (tree, workspace, torques, guard) of
+            :func:`ssmm_core.kernels.euler_advance_sim` and :func:`ssmm_core.kernels.rk4_advance_sim`.
+        ib : ndarray of int64
+            The integer buffer (header, tree indices, workspace).
+        """
         return self._fb, self._ib
 
     # -- integration --------------------------------------------------------------------
     def advance(self, dt: float, tau) -> None:
-        """Integrate ``dt`` seconds with joint torques ``tau`` (one per joint, N m) held constant.
-        ``y`` is updated in place (copy it to keep a state). Raises ValueError for a bad step or
-        torque (the state and the held torques unchanged), SimulationError if the state blows
-        up (the state from before the call kept).
+        """Integrate ``dt`` seconds with the joint torques held constant; ``y`` is updated in
+        place (copy it to keep a state), ``t`` advanced.
 
+        Parameters
+        ----------
+        dt : float
+            The time to advance (s), positive: ``ceil(dt / h)`` equal internal steps.
+        tau : list or array_like, shape (nj,)
+            One torque per joint, wheels then arm (N m, or N for a prismatic joint).
+
+        Raises
+        ------
+        ValueError
+            A bad step or torque (the state and the held torques unchanged).
+        DivergenceError
+            The state broke a bound of the guard or became non-finite (the state from before
+            the call kept; a :class:`SimulationError`).
+
+        Notes
+        -----
         The fast path (a float ``dt``, a list or array ``tau`` of finite numbers) is one
-        compiled call; the checks with messages run only when it refuses its inputs."""
+        compiled call; the checks with messages run only when it refuses its inputs.
+        """
         if type(dt) is not float or not 0.0 < dt < math.inf:
             dt = _step_size(dt)
         try:
@@ -210,7 +293,21 @@ class Simulator:
         raise DivergenceError(guard.message(why, t_failed, summary), why, self.t, summary)
 
     def derivative(self, tau=None, y=None) -> np.ndarray:
-        """ydot at the current (or given) state; also refreshes :meth:`contacts`."""
+        """The derivative of the full state; also refreshes :meth:`contacts`.
+
+        Parameters
+        ----------
+        tau : array_like, shape (nj,), optional
+            Joint torques (N m or N; default: those held by the last :meth:`advance`).
+        y : array_like, shape (n,), optional
+            The full state (default: the current one).
+
+        Returns
+        -------
+        ydot : ndarray, shape (n,)
+            A copy of dy/dt, in the layout of ``y`` (quaternion rate, velocities, accelerations,
+            deformation rates).
+        """
         tau = self._tau if tau is None else check_vector("tau", tau, self.model.n_joints)
         y = self.y if y is None else check_vector("y", y, len(self.y))
         kernels.derivative_packed(self._tf, self._ti, self.terrain.planes, y, tau, self._wf, self._wi,
@@ -219,26 +316,51 @@ class Simulator:
 
     # -- outputs ------------------------------------------------------------------------
     def contacts(self, refresh: bool = True) -> ContactState:
-        """Contact forces at the current state (evaluates the derivative once; with
-        ``refresh=False`` those of the last :meth:`derivative` call)."""
+        """Contact forces at the current state.
+
+        Parameters
+        ----------
+        refresh : bool, optional
+            Evaluate the derivative once at the current state (default); False: the forces of
+            the last :meth:`derivative` or step.
+
+        Returns
+        -------
+        ContactState
+            Each contact point's position, force and flags (copies, F0).
+        """
         if refresh:
             self.derivative()
         return contact_state_from_work(self.model, self._work)
 
     @property
     def x(self):
+        """ndarray, shape (13,): the base state, a view of ``y`` (quaternion, F1 origin in F0 (m),
+        angular velocity (rad/s) and velocity (m/s) in F1)."""
         return self.y[self.layout.base]
 
     @property
     def q(self):
+        """ndarray, shape (nj,): the joint positions (rad or m), a view of ``y``."""
         return self.y[self.layout.q]
 
     @property
     def qd(self):
+        """ndarray, shape (nj,): the joint velocities (rad/s or m/s), a view of ``y``."""
         return self.y[self.layout.qd]
 
     def base_pose(self):
-        """(E, position, roll-pitch-yaw): world-to-base rotation, F1 origin in F0 (m), rad."""
+        """The base's pose.
+
+        Returns
+        -------
+        E : ndarray, shape (3, 3)
+            The rotation from F0 (world) to F1 (base) coordinates.
+        position : ndarray, shape (3,)
+            The F1 origin in F0 (m), a copy.
+        rpy : ndarray, shape (3,)
+            Roll, pitch and yaw (rad).
+        """
         E = rq(self.y[self.layout.quaternion])
         return E, self.y[self.layout.position].copy(), rpy_from_E(E)
 

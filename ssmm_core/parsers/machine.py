@@ -103,10 +103,30 @@ def load(machine=None) -> "Machine":
 
 
 def load_machine(name_or_path=None, **options) -> Model:
-    """The Model of a machine file: a shipped machine by name (``"cat262c"``:
-    ``ssmm_core/data/cat262c.toml``; None: the default) or a TOML file of that layout by path,
-    validated by :func:`load` (errors name the file and line). ``options``: those of
-    :meth:`Machine.build` (``n_contact_points``, ``load_mass``, ...)."""
+    """The Model of a machine file, checked when it is loaded (:func:`load`).
+
+    Parameters
+    ----------
+    name_or_path : str or path-like, optional
+        A shipped machine's name (``"cat262c"``: ``ssmm_core/data/cat262c.toml``; ``ssmm
+        machines`` lists them) or the path of a TOML file of that layout (docs/machines.md);
+        None: the default, the Cat 262C.
+    **options
+        Those of :meth:`Machine.build`: ``n_contact_points`` (per wheel rim; default the
+        file's), ``load_mass`` (kg at the arm tip), and the model overrides.
+
+    Returns
+    -------
+    Model
+        The machine's model, built once per file and set of options in a process and shared
+        (a Model is never changed).
+
+    Raises
+    ------
+    MachineError
+        A file that is missing, malformed or describes a machine that cannot stand, in one
+        line naming the file, the line and the key (a ValueError).
+    """
     return load(name_or_path).build(**options)
 
 
