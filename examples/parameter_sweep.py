@@ -25,13 +25,15 @@ from harness.studies.sweep import read_sweep, sweep
 # %%
 # The points run in worker processes, which start by importing this file as a module when it
 # is run as a script (``python examples/parameter_sweep.py``): hence the ``__main__`` guard.
+# One worker: a second one's start (seconds) would cost more than it saves on two short points;
+# ``n_workers`` (``ssmm sweep --workers``) sets how many.
 if __name__ == "__main__":
     out = Path(tempfile.mkdtemp(prefix="ssmm-gallery-sweep-"))
-    rows = sweep("turn", {"load_mass": [0, 400]}, out, fmu_dir=ensure_fmus(), n_workers=2,
+    rows = sweep("turn", {"load_mass": [0, 400]}, out, fmu_dir=ensure_fmus(), n_workers=1,
                  duration="4 s", progress=False)
     for row in read_sweep(out / "sweep.csv"):
         print(f"load {row['load_mass']:g} kg: mean |yaw rate| {row['mean_abs_yaw_rate_last20pct_deg_s']:.1f} "
-              f"deg/s over the last 20 % of the run {row['error']}")
+              f"deg/s over the last 20 % of the run" + (f" ({row['error']})" if row["error"] else ""))
 
     # the yaw rate of each point's run (its results.csv)
     fig, ax = plt.subplots(figsize=(6, 3.4), layout="constrained")
