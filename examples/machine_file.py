@@ -107,7 +107,9 @@ except ValueError as exc:
     print(f"{bad.name}: refused: {str(exc).replace(str(folder) + '/', '')}")
 
 # %%
-# The shipped ``straight`` scenario on this machine, 4 s, in the core alone.
+# The shipped ``straight`` scenario on this machine, 4 s, in the core alone: from 1.5 s the
+# joystick asks for accelerator 0.3 of the drive's ``top_speed`` (1 m/s), and the speed loop
+# holds the wheels there: 0.3 m/s.
 scenario = load_scenario(find_scenario("straight"), machine=str(path))
 set_value(scenario, "duration", "4 s", "machine_file.py")  # checked as the file's values are
 outputs, extra = run_core(scenario, machine=str(path))
