@@ -9,6 +9,7 @@
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm run straight --machine FILE the same on another machine (a shipped name or a TOML file)
     ssmm validate                    all thesis experiments + the validation report
+    ssmm linearize straight --at 3   A, B, C, D at an operating point (.npz, .mat), the modes named
     ssmm calibrate | bench | bench-start | bench-core   the studies (each with its own --help)
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm plot RUN_DIR.. VARIABLE..   overlay chosen columns of runs, with their units (--format png|svg|pdf)
@@ -229,6 +230,31 @@ def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
         for png in plots.plot_run(out):
             print(png)
         print(report.report_single_run(out))
+
+
+def cmd_linearize(args):
+    """The linear models of a scenario at an operating point and the eigen tables
+    (harness.studies.linearize)."""
+    from harness.cosim import experiment, folder
+    from harness.scenarios.schema import to_si
+    from harness.studies import linearize
+
+    scenario, machine = _checked_run_scenario(args, experiment)
+    try:
+        at = None if args.at is None else to_si(args.at, "s", "--at")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    if at is not None and not 0.0 <= at <= scenario.duration:
+        raise ScenarioError(f"--at {at:g} s is outside the scenario's 0 .. {scenario.duration:g} s")
+    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
+    plant, closed, plant_modes, closed_modes, files = linearize.linearize(scenario, at, out, args.machine)
+    where = "the static equilibrium at the start" if at is None else f"t = {at:g} s"
+    print(linearize.format_table(plant_modes, f"{scenario.name} at {where}: plant (open loop, holding torques)"))
+    print()
+    print(linearize.format_table(closed_modes, f"closed loop (drivetrain and arm PID, communication step "
+                                                f"{closed.dt * 1e3:g} ms)"))
+    for path in files:
+        print(path)
 
 
 def cmd_rerun(args):
@@ -510,6 +536,23 @@ def parser():
     r.add_argument("--force", action="store_true", help="replace an earlier run in the folder (its files, "
                    "figures and report included); without it such a folder is refused")
     r.set_defaults(func=cmd_run)
+
+    ln = sub.add_parser("linearize", help="A, B, C, D of the plant and the closed loop at an operating point; the "
+                        "modes named", description="Linearize a scenario's machine at --at TIME (default: the static "
+                        "equilibrium at its start): the plant's A, B, C, D (inputs: wheel and arm torques, terrain; "
+                        "outputs: the plant's) and the closed loop with the drivetrain and the arm PID, written to "
+                        ".npz and MATLAB .mat with named rows and columns, and the table of the eigenvalues with "
+                        "frequency, damping ratio and the mode's name (docs/linear-models.md).")
+    ln.add_argument("scenario", help="a shipped scenario (ssmm list) or a scenario .toml file")
+    ln.add_argument("--at", metavar="TIME", help="time into the scenario, s or with a unit ('2.5 s'; default: the "
+                    "static equilibrium at the start)")
+    ln.add_argument("--out", metavar="DIR", help="folder of linear_SCENARIO[_tTIME].npz and .mat (default: "
+                    "results/SCENARIO)")
+    ln.add_argument("--machine", **machine)
+    ln.add_argument("--configuration", default="default", help="a named configuration of the machine file")
+    ln.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default: the machine file's)")
+    ln.add_argument("--step", metavar="S", help="communication step, s or with a unit (default: the scenario's)")
+    ln.set_defaults(func=cmd_linearize)
 
     rr = sub.add_parser("rerun", help="run a run folder again from its run.json and scenario.toml; say if it reproduced",
                         description="Run RUN_DIR (a folder written by 'ssmm run') again from its run.json and "
