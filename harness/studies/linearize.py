@@ -48,9 +48,13 @@ from ssmm_core.engine.dynamics import Data
 from ssmm_core.engine.simulator import Simulator, StateLayout
 from ssmm_core.parsers import machine as machines
 
-#: central-difference step of a quantity x: FD_STEP * max(1, |x|) in its own unit (m, rad, m/s,
-#: N m, ...); the contact law is smooth at this scale away from the surface (docs/linear-models.md)
-FD_STEP = 1e-7
+#: central-difference step of a quantity x: FD_STEP * max(scale, |x|) in its own unit (m, rad,
+#: m/s, ...; scale 1, and TORQUE_SCALE for a torque); the contact law is smooth at this scale
+#: away from the surface (docs/linear-models.md)
+FD_STEP = 1e-6
+#: the scale of a torque's difference step (N m): the derivative is affine in the torques, so a
+#: larger step only lowers the round-off
+TORQUE_SCALE = 1e3
 #: an eigenvalue below this magnitude (1/s) is neutral (rolling, heading, a deformation's drift)
 NEUTRAL = 1e-4
 #: a discrete eigenvalue below this magnitude is an instant one (a pure delay of the co-simulation)
@@ -88,10 +92,12 @@ def _jacobians_fd(model, data, y, tau, terrain):
     """Stand-in for ``ssmm_core.derivative_jacobians`` (the exact Jacobians of issue 35, item 1,
     written on another branch; at the merge ``getattr`` in :func:`derivative_jacobians` picks
     that one and this goes unused): ``(A, B)``, A = ∂ẏ/∂y (n, n; the quaternion as 4 entries),
-    B = ∂ẏ/∂τ (n, n_joints), by central differences of the compiled derivative, step
-    :data:`FD_STEP` · max(1, |entry|). ``data`` is unused (the exact one works in it)."""
+    B = ∂ẏ/∂τ (n, n_joints), by central differences of the compiled derivative (:func:`_central`;
+    a torque's step at the scale :data:`TORQUE_SCALE`). ``data`` is unused (the exact one works
+    in it)."""
     sim = _simulator(model, terrain, y)
-    return _central(lambda v: sim.derivative(tau, v), y), _central(lambda v: sim.derivative(v, y), tau)
+    return (_central(lambda v: sim.derivative(tau, v), y),
+            _central(lambda v: sim.derivative(v, y), tau, scale=TORQUE_SCALE))
 
 
 def derivative_jacobians(model, data, y, tau, terrain):
@@ -105,16 +111,16 @@ def _simulator(model, terrain, y):
     return Simulator(model, terrain, h=1e-6, y0=y)
 
 
-def _central(f, x0, directions=None):
+def _central(f, x0, directions=None, scale=1.0):
     """Jacobian of ``f`` (array -> array) at ``x0`` by central differences: along the unit
-    vectors (None) or the columns of ``directions`` (step FD_STEP, or FD_STEP · max(1, |x_i|)
-    along unit vector i)."""
+    vectors (None; step FD_STEP · max(scale, |x_i|) along unit vector i) or the columns of
+    ``directions`` (step FD_STEP)."""
     x0 = np.asarray(x0, dtype=float)
     n = x0.size if directions is None else directions.shape[1]
     cols = []
     for i in range(n):
         if directions is None:
-            h = FD_STEP * max(1.0, abs(x0[i]))
+            h = FD_STEP * max(scale, abs(x0[i]))
             d = np.zeros_like(x0)
             d[i] = h
         else:
@@ -332,7 +338,7 @@ def plant_model(op: OperatingPoint) -> LinearModel:
 
     B_terrain = _central(ydot_terrain, t0)
     C = _central(lambda v: out(yy=v), y, P)
-    D = np.hstack([_central(lambda v: out(tt=v), tau), _central(lambda v: out(tv=v), t0)])
+    D = np.hstack([_central(lambda v: out(tt=v), tau, scale=TORQUE_SCALE), _central(lambda v: out(tv=v), t0)])
     return LinearModel(T @ A_y @ P, T @ np.hstack([B_y, B_terrain]), C, D, plant_state_names(model),
                        plant_input_names(model), list(outputs.names))
 
@@ -432,8 +438,8 @@ def closed_loop_model(op: OperatingPoint, plant: LinearModel) -> LinearModel:
 class Mode:
     """A mode: eigenvalue ``s`` (1/s; for a discrete model ln(z)/dt), damped frequency
     ``frequency`` (Hz, |Im s| / 2π), ``damping`` ratio (−Re s / |s|), ``name`` (the dominant
-    group, :data:`GROUPS`), ``shares`` (group -> participation, summing to 1) and ``count`` (the
-    modes a grouped line stands for)."""
+    group, :data:`GROUPS`), ``shares`` (group -> participation, summing to 1), ``count`` (the
+    modes a grouped line stands for) and ``fastest`` (1/s: the largest |s| among them)."""
 
     s: complex
     frequency: float
@@ -441,6 +447,7 @@ class Mode:
     name: str
     shares: dict
     count: int = 1
+    fastest: float = 0.0
 
 
 def _group_of(state) -> str:
@@ -503,8 +510,9 @@ def mode_table(found: list[Mode]) -> list[Mode]:
         if key is not None:
             if key in seen:
                 seen[key].count += 1
+                seen[key].fastest = max(seen[key].fastest, abs(m.s))
                 continue
-            seen[key] = m = dataclasses.replace(m, name=key, count=1)
+            seen[key] = m = dataclasses.replace(m, name=key, count=1, fastest=abs(m.s))
         rows.append(m)
     return rows
 
@@ -515,7 +523,10 @@ def format_table(found: list[Mode], title: str) -> str:
     for m in mode_table(found):
         lead = ", ".join(f"{g} {100 * v:.0f} %" for g, v in sorted(m.shares.items(), key=lambda kv: -kv[1])[:2]
                          if v >= 0.05)
-        what = f"{m.name} ({m.count} modes)" if m.count > 1 else m.name
+        what = m.name
+        if m.count > 1:
+            span = f", to |s| = {m.fastest:.3g} 1/s" if math.isfinite(m.fastest) and m.fastest > abs(m.s) else ""
+            what = f"{m.name} ({m.count} modes{span})"
         re = "-inf" if not math.isfinite(m.s.real) else f"{m.s.real:.4g}"
         lines.append(f"{re:>12} {m.s.imag:11.4g} {m.frequency:8.3f} {m.damping:8.3f}  {what}"
                      + (f"  [{lead}]" if lead and m.count == 1 else ""))
