@@ -525,7 +525,8 @@ def format_table(found: list[Mode], title: str) -> str:
                          if v >= 0.05)
         what = m.name
         if m.count > 1:
-            span = f", to |s| = {m.fastest:.3g} 1/s" if math.isfinite(m.fastest) and m.fastest > abs(m.s) else ""
+            span = (f", to |s| = {m.fastest:.3g} 1/s" if m.name != "neutral" and math.isfinite(m.fastest)
+                    and m.fastest > abs(m.s) else "")
             what = f"{m.name} ({m.count} modes{span})"
         re = "-inf" if not math.isfinite(m.s.real) else f"{m.s.real:.4g}"
         lines.append(f"{re:>12} {m.s.imag:11.4g} {m.frequency:8.3f} {m.damping:8.3f}  {what}"
