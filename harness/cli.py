@@ -247,12 +247,8 @@ def cmd_linearize(args):
     if at is not None and not 0.0 <= at <= scenario.duration:
         raise ScenarioError(f"--at {at:g} s is outside the scenario's 0 .. {scenario.duration:g} s")
     out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
-    plant, closed, plant_modes, closed_modes, files = linearize.linearize(scenario, at, out, args.machine)
-    where = "the static equilibrium at the start" if at is None else f"t = {at:g} s"
-    print(linearize.format_table(plant_modes, f"{scenario.name} at {where}: plant (open loop, holding torques)"))
-    print()
-    print(linearize.format_table(closed_modes, f"closed loop (drivetrain and arm PID, communication step "
-                                                f"{closed.dt * 1e3:g} ms)"))
+    _, _, (plant_table, closed_table), files = linearize.linearize(scenario, at, out, args.machine)
+    print(f"{plant_table}\n\n{closed_table}")
     for path in files:
         print(path)
 

@@ -206,3 +206,21 @@ def test_arm_modes_are_the_rigid_arm_pid_loop(rest):
     slow = min((s for s in arm_modes if s.frequency > 0), key=lambda s: abs(s.s))
     assert abs(slow.s) == pytest.approx(abs(pair), rel=0.05)
     assert not [s for s in closed_modes if s.name == "arm" and 1.0 <= s.frequency <= 5.0]
+
+
+def test_report_shows_the_eigen_tables(rest, tmp_path):
+    """Behaviour: a run folder's report shows the eigen tables of the linear models written into
+    it (``linear_*.npz``), none when there are none; a time with a decimal point stays in the
+    file's name."""
+    from harness.results import report
+
+    op, plant, closed, found, closed_found = rest
+    assert report.linear_section(tmp_path) == ""
+    texts = L.tables("straight", 2.5, found, closed_found, closed.dt)
+    files = L.save(tmp_path / "linear_straight_t2.5", plant, closed, op, found, closed_found, texts)
+    assert [f.name for f in files] == ["linear_straight_t2.5.npz", "linear_straight_t2.5.mat"]
+    section = report.linear_section(tmp_path)
+    assert "<h2>Linear models</h2>" in section and "linear_straight_t2.5.npz" in section
+    assert section.count("bounce") >= 2 and "t = 2.5 s" in section
+    lin = np.load(files[0])
+    assert set(lin["modes_name"]) >= {"bounce", "pitch"} and lin["closed_modes_s"].dtype == complex

@@ -744,6 +744,23 @@ def summary_lines(run) -> list[str]:
     return lines
 
 
+def linear_section(run_dir) -> str:
+    """The eigen tables of the linear models ``ssmm linearize`` wrote into ``run_dir``
+    (``linear_*.npz``; docs/linear-models.md), or "" when there are none."""
+    parts = []
+    for path in sorted(Path(run_dir).glob("linear_*.npz")):
+        with np.load(path) as lin:
+            if "plant_table" not in lin:
+                continue
+            texts = [str(lin[k]) for k in ("plant_table", "closed_table")]
+        parts.append(f"<h3>{html.escape(path.name)}</h3>"
+                     + "".join(f"<pre>{html.escape(t)}</pre>" for t in texts))
+    if not parts:
+        return ""
+    return ("<h2>Linear models</h2><p>The modes of the linear models <code>ssmm linearize</code> wrote into "
+            "this folder (from the scenario, at their operating points; docs/linear-models.md).</p>" + "".join(parts))
+
+
 def report_single_run(run_dir, figure_formats=()) -> Path:
     """Write run_dir/report.html for one run: its figures (PNG, and also each of
     ``figure_formats``: svg, pdf) and the table rows it supports."""
@@ -760,6 +777,7 @@ def report_single_run(run_dir, figure_formats=()) -> Path:
     touched = plots.body_contact_text(run)
     note = f"<p><b>Note:</b> {html.escape(touched)}</p>\n" if touched else ""
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
-                         images, run_dir.resolve(), note + run_section(run, run_dir) + report_section(run_dir)),
+                         images, run_dir.resolve(), note + run_section(run, run_dir) + report_section(run_dir)
+                         + linear_section(run_dir)),
                    encoding="utf-8")
     return out

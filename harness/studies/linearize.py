@@ -48,7 +48,7 @@ from ssmm_core.engine.dynamics import Data
 from ssmm_core.engine.simulator import Simulator, StateLayout
 from ssmm_core.parsers import machine as machines
 
-#: central-difference step of a quantity x: FD_STEP * max(scale, |x|) in its own unit (m, rad,
+#: central-difference step of a quantity x: ``FD_STEP * max(scale, abs(x))`` in its own unit (m, rad,
 #: m/s, ...; scale 1, and TORQUE_SCALE for a torque); the contact law is smooth at this scale
 #: away from the surface (docs/linear-models.md)
 FD_STEP = 1e-6
@@ -113,7 +113,7 @@ def _simulator(model, terrain, y):
 
 def _central(f, x0, directions=None, scale=1.0):
     """Jacobian of ``f`` (array -> array) at ``x0`` by central differences: along the unit
-    vectors (None; step FD_STEP · max(scale, |x_i|) along unit vector i) or the columns of
+    vectors (None; step ``FD_STEP * max(scale, abs(x[i]))`` along unit vector i) or the columns of
     ``directions`` (step FD_STEP)."""
     x0 = np.asarray(x0, dtype=float)
     n = x0.size if directions is None else directions.shape[1]
@@ -437,9 +437,9 @@ def closed_loop_model(op: OperatingPoint, plant: LinearModel) -> LinearModel:
 @dataclasses.dataclass
 class Mode:
     """A mode: eigenvalue ``s`` (1/s; for a discrete model ln(z)/dt), damped frequency
-    ``frequency`` (Hz, |Im s| / 2π), ``damping`` ratio (−Re s / |s|), ``name`` (the dominant
+    ``frequency`` (Hz, ``abs(s.imag) / 2π``), ``damping`` ratio (``-s.real / abs(s)``), ``name`` (the dominant
     group, :data:`GROUPS`), ``shares`` (group -> participation, summing to 1), ``count`` (the
-    modes a grouped line stands for) and ``fastest`` (1/s: the largest |s| among them)."""
+    modes a grouped line stands for) and ``fastest`` (1/s: the largest ``abs(s)`` among them)."""
 
     s: complex
     frequency: float
@@ -542,11 +542,31 @@ def named(found: list[Mode], name: str) -> list[Mode]:
 # -- files ------------------------------------------------------------------------------
 
 
-def save(stem: Path, plant: LinearModel, closed: LinearModel, op: OperatingPoint) -> list[Path]:
+def tables(name, at, plant_modes, closed_modes, dt) -> tuple[str, str]:
+    """The eigen tables (:func:`format_table`) of the plant and of the closed loop, titled with
+    the scenario ``name``, the time ``at`` (s; None: the start) and the communication step (s)."""
+    where = "the static equilibrium at the start" if at is None else f"t = {at:g} s"
+    return (format_table(plant_modes, f"{name} at {where}: plant (open loop, holding torques)"),
+            format_table(closed_modes, f"{name} at {where}: closed loop (drivetrain and arm PID, "
+                                       f"communication step {dt * 1e3:g} ms)"))
+
+
+def _mode_arrays(prefix, found) -> dict:
+    """Every mode as arrays: eigenvalue s (1/s), frequency (Hz), damping ratio, name."""
+    return {f"{prefix}modes_s": np.array([m.s for m in found], dtype=complex),
+            f"{prefix}modes_frequency": np.array([m.frequency for m in found]),
+            f"{prefix}modes_damping": np.array([m.damping for m in found]),
+            f"{prefix}modes_name": np.array([m.name for m in found])}
+
+
+def save(stem: Path, plant: LinearModel, closed: LinearModel, op: OperatingPoint, found=(), closed_found=(),
+         texts=("", "")) -> list[Path]:
     """Write both models to ``stem.npz`` and ``stem.mat`` (MATLAB, scipy.io.savemat): A, B, C, D
     (plant) and Ad, Bd, Cd, Dd, dt (closed loop), with their rows' and columns' names
     (``states``, ``inputs``, ``outputs``; ``closed_states``, ``closed_inputs``,
-    ``closed_outputs``), the time ``t`` and the operating point (``y``, ``tau``)."""
+    ``closed_outputs``), the time ``t``, the operating point (``y``, ``tau``), the modes
+    (``modes_s``, ``modes_frequency``, ``modes_damping``, ``modes_name``; ``closed_modes_*``) and
+    the eigen tables as text (``plant_table``, ``closed_table``: what a run's report shows)."""
     from scipy.io import savemat
 
     arrays = {"A": plant.A, "B": plant.B, "C": plant.C, "D": plant.D,
@@ -555,23 +575,27 @@ def save(stem: Path, plant: LinearModel, closed: LinearModel, op: OperatingPoint
               "Ad": closed.A, "Bd": closed.B, "Cd": closed.C, "Dd": closed.D, "dt": np.float64(closed.dt),
               "closed_states": np.array(closed.states), "closed_inputs": np.array(closed.inputs),
               "closed_outputs": np.array(closed.outputs),
-              "t": np.float64(op.t), "y": op.y, "tau": op.tau}
+              "t": np.float64(op.t), "y": op.y, "tau": op.tau,
+              **_mode_arrays("", found), **_mode_arrays("closed_", closed_found),
+              "plant_table": np.array(texts[0]), "closed_table": np.array(texts[1])}
     stem.parent.mkdir(parents=True, exist_ok=True)
-    npz, mat = stem.with_suffix(".npz"), stem.with_suffix(".mat")
+    npz, mat = stem.parent / f"{stem.name}.npz", stem.parent / f"{stem.name}.mat"
     np.savez(npz, **arrays)
-    savemat(mat, {k: (np.array(v, dtype=object) if v.dtype.kind == "U" else v) for k, v in arrays.items()},
-            do_compression=True)
+    savemat(mat, {k: (np.array(v, dtype=object) if v.dtype.kind == "U" and v.ndim else v)
+                  for k, v in arrays.items()}, do_compression=True)
     return [npz, mat]
 
 
 def linearize(scenario, at=None, out=None, machine=None, contact_points=None):
     """Linearize ``scenario`` at ``at`` s (None: its static equilibrium start); write the files
-    to ``out`` (a folder; None: none). Returns (plant, closed loop, their modes, files)."""
+    to ``out`` (a folder; None: none). Returns (plant, closed loop, the two eigen tables, files)."""
     op = operating_point(scenario, at, machine, contact_points)
     plant = plant_model(op)
     closed = closed_loop_model(op, plant)
+    found, closed_found = modes(plant), modes(closed)
+    texts = tables(scenario.name, at, found, closed_found, closed.dt)
     files = []
     if out is not None:
         stem = Path(out) / (f"linear_{scenario.name}" + ("" if at is None else f"_t{at:g}"))
-        files = save(stem, plant, closed, op)
-    return plant, closed, modes(plant), modes(closed), files
+        files = save(stem, plant, closed, op, found, closed_found, texts)
+    return plant, closed, texts, files
