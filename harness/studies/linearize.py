@@ -174,6 +174,13 @@ class OperatingPoint:
     def step(self) -> float:
         return self.parts.system.step
 
+    def acceleration(self) -> float:
+        """The largest acceleration of the plant at the operating point (m/s², rad/s²: the base's
+        spatial acceleration and the joints'); about 0 at an equilibrium."""
+        ydot = _simulator(self.model, self.parts.sim.terrain, self.y).derivative(self.tau, self.y)
+        nj = self.model.n_joints
+        return float(np.abs(np.r_[ydot[7:13], ydot[13 + nj:13 + 2 * nj]]).max())
+
 
 def operating_point(scenario, at=None, machine=None, contact_points=None) -> OperatingPoint:
     """The system at ``at`` seconds into ``scenario`` (None: at its start, the static equilibrium
@@ -542,10 +549,19 @@ def named(found: list[Mode], name: str) -> list[Mode]:
 # -- files ------------------------------------------------------------------------------
 
 
-def tables(name, at, plant_modes, closed_modes, dt) -> tuple[str, str]:
+#: the largest acceleration (m/s², rad/s²) at which the start is called an equilibrium
+AT_REST = 1e-3
+
+
+def tables(name, at, plant_modes, closed_modes, dt, acceleration=0.0) -> tuple[str, str]:
     """The eigen tables (:func:`format_table`) of the plant and of the closed loop, titled with
-    the scenario ``name``, the time ``at`` (s; None: the start) and the communication step (s)."""
+    the scenario ``name``, the time ``at`` (s; None: the start), the communication step (s) and,
+    for a start that is not at rest (``acceleration`` above :data:`AT_REST`: a dropped start),
+    that it is not."""
     where = "the static equilibrium at the start" if at is None else f"t = {at:g} s"
+    if at is None and acceleration > AT_REST:
+        where = (f"the start, not at rest (acceleration up to {acceleration:.3g}: a dropped start; "
+                 "use --at after the settling)")
     return (format_table(plant_modes, f"{name} at {where}: plant (open loop, holding torques)"),
             format_table(closed_modes, f"{name} at {where}: closed loop (drivetrain and arm PID, "
                                        f"communication step {dt * 1e3:g} ms)"))
@@ -593,7 +609,7 @@ def linearize(scenario, at=None, out=None, machine=None, contact_points=None):
     plant = plant_model(op)
     closed = closed_loop_model(op, plant)
     found, closed_found = modes(plant), modes(closed)
-    texts = tables(scenario.name, at, found, closed_found, closed.dt)
+    texts = tables(scenario.name, at, found, closed_found, closed.dt, op.acceleration())
     files = []
     if out is not None:
         stem = Path(out) / (f"linear_{scenario.name}" + ("" if at is None else f"_t{at:g}"))
