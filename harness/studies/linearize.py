@@ -42,10 +42,11 @@ from pathlib import Path
 import numpy as np
 
 import ssmm_core
+from ssmm_core.components import arm_pid, drivetrain
 from ssmm_core.components import plant as plant_component
 from ssmm_core.engine.contact import Terrain
 from ssmm_core.engine.dynamics import Data
-from ssmm_core.engine.simulator import Simulator, StateLayout
+from ssmm_core.engine.simulator import DivergenceError, Simulator, StateLayout
 from ssmm_core.parsers import machine as machines
 
 #: central-difference step of a quantity x: ``FD_STEP * max(scale, abs(x))`` in its own unit (m, rad,
@@ -238,16 +239,23 @@ def _cosim_step(op, inputs):
     for (pid, _), s, ref, body in zip(op.parts.pids, op.pids, _references(op, inputs), model.arm_bodies):
         q, qd = y[sim.layout.joint(body)], y[sim.layout.joint_rate(body)]
         integral = np.array([s[0]])
-        pid.advance(integral, np.array([ref, q, qd]), step)
+        status = pid.advance(integral, np.array([ref, q, qd]), step)
+        if status:
+            raise ValueError(f"t = {op.t:.4f} s: the arm PID refused its step: {arm_pid.status_message(status)}")
         s[:] = integral[0], q, qd
     rates = y[[sim.layout.joint_rate(b) for b in model.wheel_bodies]]
     drive_in = np.array([inputs["joystick.accelerator"], inputs["joystick.linear"], inputs["joystick.turn"], *rates])
     torques = np.zeros(len(model.wheel_bodies))
     status = op.parts.drive.advance(op.drive, drive_in, step, torques)
     if status:
-        raise ValueError(f"t = {op.t:.4f} s: the drivetrain refused its step (status {status})")
+        raise ValueError(f"t = {op.t:.4f} s: the drivetrain refused its step: "
+                         f"{drivetrain.status_message(status, len(torques))}")
     sim.set_state((op.t, y, sim.terrain))
-    sim.advance(step, tau)
+    try:
+        sim.advance(step, tau)
+    except DivergenceError as exc:  # as the run would: Diverged, one line, exit 3
+        from harness.cosim.master import diverged_or_failed
+        raise diverged_or_failed("plant", str(exc), op.t, [str(exc)]) from None
     op.y, op.t = sim.y.copy(), op.t + step
 
 
