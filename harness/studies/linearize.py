@@ -369,81 +369,111 @@ def _zoh(A, B, dt):
     return E[:n, :n], E[:n, n:]
 
 
-def closed_loop_model(op: OperatingPoint, plant: LinearModel) -> LinearModel:
-    """The discrete-time closed loop of one communication step (module docstring): states the
-    plant's, the drivetrain's (:func:`drive_state_names`) and each arm PID's integral and the
-    arm angle and rate it last saw; inputs the system inputs; outputs the plant's and the torques."""
-    model, step, lay = op.model, op.step, StateLayout(op.model)
-    n_p, n_j, n_w = len(plant.states), model.n_joints, len(model.wheel_bodies)
-    drive, ctrl = op.parts.drive, op.drive.copy()
-    at = getattr(drive, "layout", {}).get("step_prev")
-    if at is not None and ctrl[at] == 0.0:  # before its first step: linearize the running drive
-        ctrl[at] = step
-    d_names, d_idx = drive_state_names(drive)
-    refs = _references(op, op.inputs)
-    joy = [op.inputs[f"joystick.{ch}"] for ch in ("accelerator", "linear", "turn")]
-    wheel_rates = [lay.joint_rate(b) - 1 for b in model.wheel_bodies]  # in ξ: one entry fewer
-    arm_q = [lay.joint(b) - 1 for b in model.arm_bodies]
-    arm_qd = [lay.joint_rate(b) - 1 for b in model.arm_bodies]
-    n_d, n_a = len(d_idx), 3 * len(op.pids)
-    n = n_p + n_d + n_a
-    sys_inputs = ["joystick.accelerator", "joystick.linear", "joystick.turn"]
-    sys_inputs += [f"{op.machine.pid_name(j)}.reference" for j in op.machine.arm_joints] + list(TERRAIN)
-    n_u = len(sys_inputs)
-    A, B = np.zeros((n, n)), np.zeros((n, n_u))
-    # torques of the controllers' states: d tau / d (drive states, pid states, references)
+def _running_drive(op) -> np.ndarray:
+    """The drivetrain's state at the operating point, as after a step (the hydrostatic drive's
+    "step before" set: at the start it has not stepped yet, and its first step differs)."""
+    ctrl = op.drive.copy()
+    at = getattr(op.parts.drive, "layout", {}).get("step_prev")
+    if at is not None and ctrl[at] == 0.0:
+        ctrl[at] = op.step
+    return ctrl
+
+
+def _torque_jacobians(op, ctrl, d_idx, n_p, n, n_u):
+    """(∂τ/∂z, ∂τ/∂u): the joint torques held over a step as the controllers' states z (the
+    drive's entries ``d_idx`` at ``n_p``, each PID's three after them) and the references give them."""
+    model, drive = op.model, op.parts.drive
+    n_j, n_w, n_d = model.n_joints, len(model.wheel_bodies), len(d_idx)
     tau_z, tau_u = np.zeros((n_j, n)), np.zeros((n_j, n_u))
     sel = np.zeros((len(ctrl), n_d))
     sel[d_idx, np.arange(n_d)] = 1.0
     tau_z[:n_w, n_p:n_p + n_d] = _central(lambda v: drive.torques(ctrl + sel @ (v - ctrl[d_idx])).copy(),
                                           ctrl[d_idx])
-    for j, ((pid, _), s, ref, body) in enumerate(zip(op.parts.pids, op.pids, refs, model.arm_bodies)):
-        cols = slice(n_p + n_d + 3 * j, n_p + n_d + 3 * j + 3)
-        f = (lambda v, pid=pid: [pid.output(np.array([v[0]]), np.array([v[3], v[1], v[2]]))])
-        J = _central(f, np.array([s[0], s[1], s[2], ref]))
-        tau_z[body - 1, cols], tau_u[body - 1, 3 + j] = J[0, :3], J[0, 3]
-    # the plant over the step: Φ, Γ (torques, terrain)
-    Phi, Gamma = _zoh(plant.A, plant.B, step)
+    for j, ((pid, _), s, ref, body) in enumerate(zip(op.parts.pids, op.pids, _references(op, op.inputs),
+                                                     model.arm_bodies)):
+        def torque(v, pid=pid):
+            return [pid.output(np.array([v[0]]), np.array([v[3], v[1], v[2]]))]
+
+        J = _central(torque, np.array([s[0], s[1], s[2], ref]))
+        col = n_p + n_d + 3 * j
+        tau_z[body - 1, col:col + 3], tau_u[body - 1, 3 + j] = J[0, :3], J[0, 3]
+    return tau_z, tau_u
+
+
+def _drive_step_jacobian(op, ctrl, d_idx) -> np.ndarray:
+    """∂x_d[k+1]/∂(x_d, joystick accelerator, linear, turn, wheel rates at t) of the drivetrain's
+    step, over its states ``d_idx``."""
+    drive, n_d, n_w = op.parts.drive, len(d_idx), len(op.model.wheel_bodies)
+
+    def step(v):
+        x = ctrl.copy()
+        x[d_idx] = v[:n_d]
+        status = drive.advance(x, np.array(v[n_d:]), op.step, np.zeros(n_w))
+        if status:
+            raise ValueError(f"the drivetrain refused a step of its linearization: "
+                             f"{drivetrain.status_message(status, n_w)}")
+        return x[d_idx]
+
+    lay = op.parts.sim.layout
+    rates = op.y[[lay.joint_rate(b) for b in op.model.wheel_bodies]]
+    joy = [op.inputs[f"joystick.{ch}"] for ch in ("accelerator", "linear", "turn")]
+    return _central(step, np.concatenate([ctrl[d_idx], joy, rates]))
+
+
+def _pid_step_jacobian(op, j) -> np.ndarray:
+    """∂integral[k+1]/∂(integral, arm angle, arm rate at t, reference) of arm PID ``j`` (0-based)."""
+    (pid, _), s = op.parts.pids[j], op.pids[j]
+    lay, body = op.parts.sim.layout, op.model.arm_bodies[j]
+
+    def step(v):
+        integral = np.array([v[0]])
+        pid.advance(integral, np.array([v[3], v[1], v[2]]), op.step)
+        return integral
+
+    ref = _references(op, op.inputs)[j]
+    return _central(step, np.array([s[0], op.y[lay.joint(body)], op.y[lay.joint_rate(body)], ref]))[0]
+
+
+def closed_loop_model(op: OperatingPoint, plant: LinearModel) -> LinearModel:
+    """The discrete-time closed loop of one communication step (module docstring): states the
+    plant's, the drivetrain's (:func:`drive_state_names`) and each arm PID's integral and the
+    arm angle and rate it last saw; inputs the system inputs; outputs the plant's and the torques."""
+    model, lay = op.model, StateLayout(op.model)
+    n_p, n_j, n_t = len(plant.states), model.n_joints, len(TERRAIN)
+    ctrl = _running_drive(op)
+    d_names, d_idx = drive_state_names(op.parts.drive)
+    n_d = len(d_idx)
+    n = n_p + n_d + 3 * len(op.pids)
+    inputs = ["joystick.accelerator", "joystick.linear", "joystick.turn"]
+    inputs += [f"{op.machine.pid_name(j)}.reference" for j in op.machine.arm_joints] + list(TERRAIN)
+    n_u = len(inputs)
+    A, B = np.zeros((n, n)), np.zeros((n, n_u))
+    tau_z, tau_u = _torque_jacobians(op, ctrl, d_idx, n_p, n, n_u)
+    # the plant over the step, the torques held: Φ, Γ (torques, terrain)
+    Phi, Gamma = _zoh(plant.A, plant.B, op.step)
     A[:n_p, :n_p] = Phi
     A[:n_p] += Gamma[:, :n_j] @ tau_z
     B[:n_p] += Gamma[:, :n_j] @ tau_u
-    B[:n_p, n_u - len(TERRAIN):] += Gamma[:, n_j:]
-    # the drivetrain's step on the wheel rates at t
-    def drive_next(v):
-        x = ctrl.copy()
-        x[d_idx] = v[:n_d]
-        status = drive.advance(x, np.array(v[n_d:]), step, np.zeros(n_w))
-        if status:
-            raise ValueError(f"the drivetrain refused a step of its linearization (status {status})")
-        return x[d_idx]
-
-    rates = op.y[[i + 1 for i in wheel_rates]]
-    J = _central(drive_next, np.concatenate([ctrl[d_idx], joy, rates]))
+    B[:n_p, n_u - n_t:] += Gamma[:, n_j:]
+    # the drivetrain's step on the wheel rates at t (their indices in ξ: one fewer than in y)
+    J = _drive_step_jacobian(op, ctrl, d_idx)
     rows = slice(n_p, n_p + n_d)
-    A[rows, n_p:n_p + n_d] = J[:, :n_d]
-    B[rows, :3] = J[:, n_d:n_d + 3]
-    A[rows, wheel_rates] = J[:, n_d + 3:]
-    # each PID's step: its integral on the arm state at t; the arm state it sees next
-    for j, ((pid, _), s, ref) in enumerate(zip(op.parts.pids, op.pids, refs)):
-        def pid_next(v, pid=pid):
-            integral = np.array([v[0]])
-            pid.advance(integral, np.array([v[3], v[1], v[2]]), step)
-            return integral
-
-        r = n_p + n_d + 3 * j
-        J = _central(pid_next, np.array([s[0], op.y[arm_q[j] + 1], op.y[arm_qd[j] + 1], ref]))
-        A[r, r], A[r, arm_q[j]], A[r, arm_qd[j]], B[r, 3 + j] = J[0, 0], J[0, 1], J[0, 2], J[0, 3]
-        A[r + 1, arm_q[j]], A[r + 2, arm_qd[j]] = 1.0, 1.0
+    A[rows, n_p:n_p + n_d], B[rows, :3] = J[:, :n_d], J[:, n_d:n_d + 3]
+    A[rows, [lay.joint_rate(b) - 1 for b in model.wheel_bodies]] = J[:, n_d + 3:]
+    # each PID's step: its integral on the arm state at t; the arm state it sees next step
+    for j, body in enumerate(model.arm_bodies[:len(op.pids)]):
+        r, q, qd = n_p + n_d + 3 * j, lay.joint(body) - 1, lay.joint_rate(body) - 1
+        A[r, r], A[r, q], A[r, qd], B[r, 3 + j] = _pid_step_jacobian(op, j)
+        A[r + 1, q], A[r + 2, qd] = 1.0, 1.0
     pid_names = [f"{op.machine.pid_name(j)}.{part}" for j in op.machine.arm_joints
                  for part in ("integral", "angle_seen", "rate_seen")]
     # outputs: the plant's (its torque feedthrough through the controllers), then the torques
-    n_t = len(TERRAIN)
     C = np.vstack([np.hstack([plant.C, np.zeros((len(plant.outputs), n - n_p))]) + plant.D[:, :n_j] @ tau_z,
                    tau_z])
     D = np.vstack([plant.D[:, :n_j] @ tau_u, tau_u])
     D[:len(plant.outputs), n_u - n_t:] += plant.D[:, n_j:]
-    return LinearModel(A, B, C, D, plant.states + d_names + pid_names, sys_inputs,
-                       plant.outputs + plant.inputs[:n_j], step)
+    return LinearModel(A, B, C, D, plant.states + d_names + pid_names, inputs,
+                       plant.outputs + plant.inputs[:n_j], op.step)
 
 
 # -- modes --------------------------------------------------------------------------------
