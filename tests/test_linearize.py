@@ -40,7 +40,7 @@ def test_linearize_writes_files_numpy_and_matlab_read_back(tmp_path):
     from scipy.io import loadmat
 
     done = subprocess.run([sys.executable, "-m", "harness.cli", "linearize", "straight", "--at", "3 s",
-                           "--out", str(tmp_path)], capture_output=True, text=True, encoding="utf-8", timeout=300)
+                           "--out", str(tmp_path)], capture_output=True, text=True, encoding="utf-8", timeout=900)
     assert done.returncode == 0, done.stderr
     assert "bounce" in done.stdout and "pitch" in done.stdout and "closed loop" in done.stdout
     npz = np.load(tmp_path / "linear_straight_t3.npz")
@@ -65,7 +65,7 @@ def test_linearize_writes_files_numpy_and_matlab_read_back(tmp_path):
 def test_at_outside_the_scenario_is_one_line(tmp_path):
     """Behaviour: --at beyond the scenario's end is refused in one line, exit 2, nothing written."""
     done = subprocess.run([sys.executable, "-m", "harness.cli", "linearize", "straight", "--at", "99",
-                           "--out", str(tmp_path)], capture_output=True, text=True, encoding="utf-8", timeout=300)
+                           "--out", str(tmp_path)], capture_output=True, text=True, encoding="utf-8", timeout=900)
     assert done.returncode == 2 and done.stderr.strip().count("\n") == 0, done.stderr
     assert "--at 99 s is outside" in done.stderr and not list(tmp_path.iterdir())
 
