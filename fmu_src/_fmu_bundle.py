@@ -90,6 +90,8 @@ class Bundle:
             base = self._reporting(lambda: _private_module(self.here / "_slave_base.py", name))
         base.SsmmSlave.UNITS = self.core("engine.units")
         base.SsmmSlave.ENVIRONMENT_NOTES = tuple(self.notes)
+        if fmi_version(self.manifest) == 3:  # the same slave under pythonfmu3's names
+            return _private_module(self.here / "_slave_base3.py", f"_slave_base3_{self.manifest['digest']}")
         return base
 
     def _reporting(self, load):
@@ -115,16 +117,30 @@ def slave_class(script: str, name: str):
     (``Py_DECREF`` of ``PyModule_GetDict``'s borrowed result): the one taken here balances it."""
     import ctypes
 
-    ctypes.pythonapi.Py_IncRef(ctypes.py_object(sys._getframe(1).f_globals))
     script = Path(script).resolve()
+    manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
+    if fmi_version(manifest) == 2:  # pythonfmu3 imports the entry script once, and releases nothing
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(sys._getframe(1).f_globals))
     _drop_repeated_path(str(script.parent))
     key = (str(script), name)
     if key not in _slaves:
-        manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
+        suffix = "" if fmi_version(manifest) == 2 else "_fmi3"  # its own class: another base
         module = _private_module(script.parent / f"_slave_{script.stem}.py",
-                                 f"_slave_{script.stem}_{manifest['digest']}")
+                                 f"_slave_{script.stem}_{manifest['digest']}{suffix}")
         _slaves[key] = getattr(module, name)
     return _slaves[key]
+
+
+def fmi_version(manifest) -> int:
+    """The FMI version (2 or 3) of the FMU of ``manifest`` (2: built before there was a choice)."""
+    return int((manifest or {}).get("fmi", 2))
+
+
+def binary(resources: Path, manifest: dict) -> Path:
+    """The FMU's own binary for this platform (the native loader, or pythonfmu's wrapper without
+    one): ``binaries/linux64`` in FMI 2.0, ``binaries/x86_64-linux`` in FMI 3.0."""
+    folder = "linux64" if fmi_version(manifest) == 2 else "x86_64-linux"
+    return resources.parent / "binaries" / folder / f"{manifest.get('model_identifier', '')}.so"
 
 
 def _drop_repeated_path(folder: str):
@@ -150,9 +166,8 @@ def _loader_resolution(resources: Path, manifest: dict) -> dict:
         return {}
     import ctypes
 
-    binary = resources.parent / "binaries" / "linux64" / f"{manifest.get('model_identifier', '')}.so"
     try:
-        resolution = ctypes.CDLL(str(binary)).ssmm_loader_resolution  # the loaded one: same file
+        resolution = ctypes.CDLL(str(binary(resources, manifest))).ssmm_loader_resolution  # the loaded one: same file
     except (OSError, AttributeError):
         return {}
     resolution.restype = ctypes.c_char_p

@@ -81,13 +81,13 @@ def _fmu_dir(args, machine=None) -> Path:
 
     if getattr(args, "fmus", None):
         return Path(args.fmus)
-    return build.default_fmu_dir(machine)
+    return build.fmi_dir(build.default_fmu_dir(machine), getattr(args, "fmi", 2))
 
 
-def _ensure_fmus(fmu_dir, rebuild=False, machine=None):
+def _ensure_fmus(fmu_dir, rebuild=False, machine=None, fmi=2):
     from harness.cosim.experiment import ensure_fmus
 
-    ensure_fmus(fmu_dir, rebuild, machine)
+    ensure_fmus(fmu_dir, rebuild, machine, fmi)
 
 
 def cmd_build(args):
@@ -97,7 +97,7 @@ def cmd_build(args):
     out = args.out or _fmu_dir(args, machine)
     try:
         for fmu in build.build_all(out, args.names, validate=not args.no_validate, portable=args.portable,
-                                   machine=machine):
+                                   machine=machine, fmi=args.fmi):
             print(fmu)
     except build.BuildError as exc:
         raise SystemExit(f"error: {exc}") from None
@@ -183,7 +183,7 @@ def cmd_run(args):
     out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
     fmu_dir = _fmu_dir(args, machine)
     with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
-        _ensure_fmus(fmu_dir, args.rebuild, machine)
+        _ensure_fmus(fmu_dir, args.rebuild, machine, args.fmi)
         try:
             _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
             _raise_if_signal_seen()
@@ -427,6 +427,8 @@ def parser():
                 f"date (default: {DEFAULT_FMU_DIR})")
     machine_fmus = dict(default=None, help="folder of the FMUs, (re)built there when missing or out of "
                         f"date (default: {DEFAULT_FMU_DIR}, or its subfolder named after --machine)")
+    fmi = dict(type=int, choices=(2, 3), default=2, help="FMI version of the FMUs: 2 (default) or 3 (FMI 3.0 "
+               "co-simulation, in the fmi3/ subfolder of the default FMU folder)")
     machine = dict(metavar="NAME|FILE", help="the machine: a shipped machine file's name (see 'ssmm machines') "
                    "or a machine TOML file (default: cat262c)")
 
@@ -439,6 +441,7 @@ def parser():
     b.add_argument("--portable", action="store_true",
                    help="also ship the kernels compiled for a generic x86-64 CPU, which a machine with another "
                         "CPU loads instead of compiling at its first instantiation (doubles the build's compile time)")
+    b.add_argument("--fmi", **fmi)
     b.add_argument("names", nargs="*", help="FMUs to build, e.g. dynamics (default: every fmu_src/ssmm_*.py)")
     b.set_defaults(func=cmd_build)
 
@@ -506,6 +509,7 @@ def parser():
     r.add_argument("--no-plots", action="store_true", help="write only the CSV and run.json")
     r.add_argument("--machine", **machine)
     r.add_argument("--fmus", **machine_fmus)
+    r.add_argument("--fmi", **fmi)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     r.add_argument("--force", action="store_true", help="replace an earlier run in the folder (its files, "
                    "figures and report included); without it such a folder is refused")

@@ -15,9 +15,9 @@ def three_link():
 
 
 def pytest_collection_modifyitems(items):
-    """A test that needs the FMUs (the session fixtures ``fmus``, ``fmu_dir`` of fmu_helpers)
+    """A test that needs the FMUs (the session fixtures ``fmus``, ``fmu_dir``, ``fmus3`` of fmu_helpers)
     is slow: building them takes tens of seconds before the first such test runs. So
     ``-m "not slow"`` is the physics and the harness logic alone."""
     for item in items:
-        if {"fmus", "fmu_dir"} & set(getattr(item, "fixturenames", ())):
+        if {"fmus", "fmu_dir", "fmus3"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)

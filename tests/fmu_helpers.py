@@ -33,6 +33,20 @@ def fmus(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def fmus3(fmu_dir):
+    """The FMI 3.0 FMUs of every fmu_src/ssmm_*.py, built fresh once per session into the fmi3/
+    subfolder of the session's FMI 2.0 FMUs (``ssmm build --fmi 3``): key -> path, md, dir, vr."""
+    out = build.fmi_dir(fmu_dir, 3)
+    info = {}
+    for key, script in SCRIPTS.items():
+        path = build.build_fmu(build.FMU_SRC / script, out, fmi=3)
+        md = read_model_description(str(path))
+        info[key] = {"path": path, "md": md, "dir": extract(str(path), unzipdir=str(out / f"{key}_x")),
+                     "vr": {v.name: v.valueReference for v in md.modelVariables}}
+    return info
+
+
+@pytest.fixture(scope="session")
 def fmu_dir(fmus):
     """The folder of the session's freshly built FMUs (every fmu_src/ssmm_*.py)."""
     return fmus["dynamics"]["path"].parent

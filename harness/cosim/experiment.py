@@ -63,17 +63,17 @@ def with_configuration(scenario: Scenario, name: str, machine=None) -> Scenario:
     return apply_settling(out)
 
 
-def ensure_fmus(fmu_dir=None, rebuild=False, machine=None):
-    """Build the FMUs of ``machine`` (None: the default) into ``fmu_dir`` (None: its folder,
-    ``build.default_fmu_dir``) if one is missing or out of date (built from other sources than
-    these: an edit, a pull, another machine file), saying which and why; all of them with
-    ``rebuild``. Returns the folder."""
-    fmu_dir = Path(build.default_fmu_dir(machine) if fmu_dir is None else fmu_dir)
-    reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values(), machine)
+def ensure_fmus(fmu_dir=None, rebuild=False, machine=None, fmi=2):
+    """Build the FMI ``fmi`` FMUs of ``machine`` (None: the default) into ``fmu_dir`` (None: its
+    folder, ``build.default_fmu_dir``, or its ``fmi3/`` subfolder) if one is missing or out of date
+    (built from other sources than these: an edit, a pull, another machine file), saying which and
+    why; all of them with ``rebuild``. Returns the folder."""
+    fmu_dir = Path(build.fmi_dir(build.default_fmu_dir(machine), fmi) if fmu_dir is None else fmu_dir)
+    reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values(), machine, fmi)
     if reasons:
         why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
         print(f"building the FMUs into {fmu_dir} ({why}) ...", file=sys.stderr)
-        build.build_all(fmu_dir, machine=machine)
+        build.build_all(fmu_dir, machine=machine, fmi=fmi)
     return fmu_dir
 
 

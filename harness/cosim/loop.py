@@ -178,11 +178,21 @@ def run_steps(k0, k1, step, every, settle_rounds, times, inputs, changed, fns, p
     return n_rows
 
 
-def function_addresses(dll, component) -> list:
+#: the functions of a row of ``fns`` per FMI version: an SSMM FMI 3.0 FMU's native loader exports
+#: fmi3DoStep / fmi3GetFloat64 / fmi3SetFloat64 with the FMI 2.0 argument lists (fmu_src/native/fmi3_loader.c)
+STEP_FUNCTIONS = {2: ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal"),
+                  3: ("ssmm_loop_do_step", "ssmm_loop_get_float64", "ssmm_loop_set_float64")}
+
+
+def function_addresses(dll, component, fmi: int = 2) -> list:
     """[component, fmi2DoStep, fmi2GetReal, fmi2SetReal] of an FMU's loaded shared library, as
-    integers (one row of ``fns``)."""
-    return [component] + [ctypes.cast(dll[name], ctypes.c_void_p).value
-                          for name in ("fmi2DoStep", "fmi2GetReal", "fmi2SetReal")]
+    integers (one row of ``fns``); for FMI 3.0 (``fmi`` = 3) their FMI 2.0-shaped equivalents of
+    an SSMM FMU (:data:`STEP_FUNCTIONS`)."""
+    try:
+        return [component] + [ctypes.cast(dll[name], ctypes.c_void_p).value for name in STEP_FUNCTIONS[fmi]]
+    except AttributeError:
+        raise ValueError(f"the FMI {fmi} FMU's binary lacks {', '.join(STEP_FUNCTIONS[fmi])}: the compiled "
+                         "steps run only SSMM FMI 3.0 FMUs (ssmm build --fmi 3)") from None
 
 
 class Plan:

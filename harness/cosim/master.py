@@ -248,8 +248,28 @@ def capturing_callbacks(messages: list):
     return cb
 
 
+#: FMI 3.0 variable types -> the FMI 2.0 ones of the same values (the SSMM FMUs use these)
+_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer"}
+
+
+def _fmi3_instance(md, unzip, name, messages, start, stop):
+    """An fmpy FMU3Slave of ``md`` in initialization mode, its log appended to ``messages`` as
+    ``(status, message)`` (FMI 3.0 numbers the statuses as FMI 2.0)."""
+    from fmpy.fmi3 import FMU3Slave
+
+    def log(env, status, category, message):
+        messages.append((status, message.decode("utf-8", "replace")))
+
+    fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName=name)
+    fmu.instantiate(loggingOn=True, logMessage=log)
+    fmu.enterInitializationMode(startTime=start, stopTime=stop)
+    return fmu
+
+
 class Instance:
-    """One component: an instantiated FMU2Slave with its variables and captured log."""
+    """One component: an instantiated FMU2Slave (an FMU3Slave for an FMI 3.0 FMU) with its
+    variables and captured log."""
 
     def __init__(self, component, fmu_dir: Path, unzip_root: Path, start, stop):
         from fmpy import extract, read_model_description
@@ -263,16 +283,21 @@ class Instance:
         self.vars = {v.name: v for v in self.md.modelVariables}
         unzip = extract(str(path), unzipdir=str(unzip_root / component.name))
         self.messages = []
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=component.name)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks())
-        self.fmu.setupExperiment(startTime=start, stopTime=stop)
-        self.fmu.enterInitializationMode()
+        self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
+        if self.fmi == 3:
+            self.fmu = _fmi3_instance(self.md, unzip, component.name, self.messages, start, stop)
+        else:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzip,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=component.name)
+            self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks())
+            self.fmu.setupExperiment(startTime=start, stopTime=stop)
+            self.fmu.enterInitializationMode()
         for name, value in component.parameters.items():
             self.set_value(name, value)
         self.fmu.exitInitializationMode()
         # what the compiled steps call: the fmi2 functions' addresses and the instance's handle
-        self.addresses = loop.function_addresses(self.fmu.dll, self.fmu.component)
+        # (FMI 3.0: the loader's FMI 2.0-shaped entry points, harness.cosim.loop.function_addresses)
+        self.addresses = loop.function_addresses(self.fmu.dll, self.fmu.component, self.fmi)
 
     def _callbacks(self):
         self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
@@ -285,8 +310,10 @@ class Instance:
 
     def set_value(self, name, value):
         kind = self.vars[name].type if name in self.vars else None
-        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-                  "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}.get(kind)
+        kind = _FMI2_TYPES.get(kind, kind)
+        setter = ({"Real": self.fmu.setFloat64, "Integer": self.fmu.setInt32} if self.fmi == 3 else
+                  {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger}).get(kind) or \
+            {"Boolean": self.fmu.setBoolean, "String": self.fmu.setString}.get(kind)
         if setter is None:
             raise RunError(f"component {self.name!r} has no variable {name!r}")
         convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind]
@@ -354,7 +381,7 @@ def csv_columns(system: System, descriptions: dict, record=None):
     descriptions: component name -> its fmpy ModelDescription."""
     if record is None:
         record = [(c.name, v.name) for c in system.components for v in descriptions[c.name].modelVariables
-                  if v.causality == "output" and v.type == "Real"]
+                  if v.causality == "output" and v.type in ("Real", "Float64")]
     return record, ["time"] + list(system.inputs) + [f"{c}.{v}" for c, v in record]
 
 

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
-from harness.fmu import description, native
+from harness.fmu import description, fmi3, native
 from harness.fmu.progress import terminal_size
 
 REPO = Path(__file__).resolve().parents[2]  # a checkout, or site-packages of an installed wheel
@@ -63,6 +63,12 @@ def _cache_root() -> Path:
     if os.environ.get("SSMM_CACHE_DIR"):
         return Path(os.environ["SSMM_CACHE_DIR"])
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
+
+
+def fmi_dir(fmu_dir, fmi: int = 2) -> Path:
+    """The folder of the FMI ``fmi`` FMUs of the FMU folder ``fmu_dir``: itself for FMI 2.0, its
+    subfolder ``fmi3/`` for FMI 3.0 (the FMUs have the same names in both versions)."""
+    return Path(fmu_dir) if fmi == 2 else Path(fmu_dir) / fmi3.SUBFOLDER
 
 
 def default_fmu_dir(machine=None) -> Path:
@@ -239,10 +245,10 @@ def current_sources(script: Path, machine=None) -> str:
         return json.loads((Path(tmp) / MANIFEST).read_text(encoding="utf-8"))["sources"]
 
 
-def outdated(fmu_dir, fmu_names, machine=None) -> dict:
+def outdated(fmu_dir, fmu_names, machine=None, fmi: int = 2) -> dict:
     """The FMUs of ``fmu_names`` in ``fmu_dir`` that must be (re)built for ``machine`` (None: the
-    default), with the reason: missing, unreadable, or built from other sources than those here
-    (an edit, a pull, another version, another machine file)."""
+    default) in FMI version ``fmi``, with the reason: missing, unreadable, of the other FMI version,
+    or built from other sources than those here (an edit, a pull, another version, another machine file)."""
     reasons = {}
     for name in fmu_names:
         path = Path(fmu_dir) / name
@@ -252,7 +258,9 @@ def outdated(fmu_dir, fmu_names, machine=None) -> dict:
             script = FMU_SRC / f"{manifest['script']}.py"
             if not script.is_file():
                 reasons[name] = f"its script {script.name} is gone"
-            elif manifest.get("sources") != current_sources(script, machine):
+            elif int(manifest.get("fmi", 2)) != fmi:
+                reasons[name] = f"an FMI {manifest.get('fmi', 2)} FMU, not FMI {fmi}"
+            elif manifest.get("sources") != _expected_sources(script, machine, fmi):
                 reasons[name] = ("built for another machine" if manifest.get("machine") not in (None, _key(machine))
                                  else "built from other sources than these")
         except FileNotFoundError:
@@ -264,6 +272,11 @@ def outdated(fmu_dir, fmu_names, machine=None) -> dict:
     return reasons
 
 
+def _expected_sources(script, machine, fmi: int) -> str:
+    sources = current_sources(script, machine)
+    return sources if fmi == 2 else fmi3.sources(sources)
+
+
 def _key(machine) -> str:
     from ssmm_core.parsers import machine as machines
 
@@ -271,9 +284,10 @@ def _key(machine) -> str:
 
 
 def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool = True,
-              portable: bool = False, machine=None) -> Path:
-    """Build one FMU from ``script_path`` for ``machine`` (a name or file; None: the default)
-    into ``out_dir`` (default: :func:`default_fmu_dir` of the machine); return the .fmu path.
+              portable: bool = False, machine=None, fmi: int = 2) -> Path:
+    """Build one FMU of FMI version ``fmi`` from ``script_path`` for ``machine`` (a name or file;
+    None: the default) into ``out_dir`` (default: :func:`default_fmu_dir` of the machine); return
+    the .fmu path.
     ``compiled``: ship its compiled kernels (:func:`ship_compiled_code`; ``portable``: for a
     generic CPU too).
 
@@ -282,7 +296,7 @@ def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool =
     """
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
     with _staging(out_dir) as stage:
-        fmu = _build_validated(script_path, stage, validate, machine)
+        fmu = _build_validated(script_path, stage, validate, machine, fmi)
         if compiled:
             ship_compiled_code(fmu, portable)
         return _publish(fmu, out_dir)
@@ -327,8 +341,30 @@ def _publish(fmu: Path, out_dir: Path) -> Path:
     return target
 
 
-def _build_validated(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
-    """Build one FMU into ``out_dir`` (a staging folder) and validate it; no compiled code yet."""
+def _build_validated(script_path, out_dir: Path, validate: bool, machine=None, fmi: int = 2) -> Path:
+    """Build one FMU of FMI version ``fmi`` into ``out_dir`` (a staging folder) and validate it; no
+    compiled code yet. An FMI 3.0 FMU is made from the validated FMI 2.0 one (:mod:`harness.fmu.fmi3`)."""
+    fmu2 = _build_validated2(script_path, out_dir, validate, machine)
+    if fmi == 2:
+        return fmu2
+    try:
+        fmu = fmi3.convert(fmu2, out_dir / fmi3.SUBFOLDER, ZIP_DATE)
+    except (fmi3.Fmi3Error, native.LoaderError) as exc:
+        raise BuildError(f"{Path(script_path).name}: FMI 3.0: {exc}") from exc
+    if validate:
+        _validate(Path(script_path), fmu)
+    return fmu
+
+
+def _validate(script: Path, fmu: Path):
+    from fmpy.validation import validate_fmu
+
+    problems = validate_fmu(str(fmu))
+    if problems:
+        raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  " + "\n  ".join(problems))
+
+
+def _build_validated2(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
     script = Path(script_path).resolve()
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
@@ -345,11 +381,7 @@ def _build_validated(script_path, out_dir: Path, validate: bool, machine=None) -
             if top in private or top.startswith(("ssmm_core_", "_slave_base_", "_slave_")):
                 del sys.modules[name]
     if validate:
-        from fmpy.validation import validate_fmu
-        problems = validate_fmu(str(fmu))
-        if problems:
-            raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  "
-                             + "\n  ".join(problems))
+        _validate(script, fmu)
     return fmu
 
 
@@ -506,9 +538,10 @@ def _ship_or_error(fmu: Path, portable: bool):
 
 
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
-              machine=None, progress: bool = True) -> list[Path]:
+              machine=None, progress: bool = True, fmi: int = 2) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``) for ``machine`` (None: the
-    default; :func:`default_fmu_dir` of it when ``out_dir`` is None); return the .fmu paths.
+    default; :func:`default_fmu_dir` of it when ``out_dir`` is None) in FMI version ``fmi`` (2 or
+    3); return the .fmu paths.
 
     All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
     FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
@@ -524,7 +557,8 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         with _staging(out_dir) as stage:
             for script in scripts:
                 try:
-                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine))
+                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine,
+                                            fmi))
                     script_of[staged[-1].name] = script.stem
                 except BuildError as exc:
                     errors.append(str(exc))

@@ -27,6 +27,10 @@ import tempfile
 from pathlib import Path
 
 LOADER_SOURCE = Path(__file__).resolve().parents[2] / "fmu_src" / "native" / "fmi2_loader.c"
+#: the FMI 3.0 loader: it includes the FMI 2.0 one (same Python resolution, registry, fast path)
+LOADER3_SOURCE = LOADER_SOURCE.with_name("fmi3_loader.c")
+#: what the FMI 3.0 loader exports (the included FMI 2.0 functions stay hidden): a linker version script
+_FMI3_EXPORTS = "{ global: fmi3*; ssmm_*; local: *; };\n"
 #: the name pythonfmu's own binary gets inside the FMU (the loader opens it by this name)
 WRAPPER_NAME = "libpythonfmu-export.so"
 
@@ -75,8 +79,15 @@ class LoaderError(RuntimeError):
     """The loader could not be compiled; the message has the compiler's output."""
 
 
-def compile_loader(python: dict) -> bytes | None:
-    """The loader shared library for ``python`` (a :func:`python_record`), or None (no compiler)."""
+def loader_sources(fmi: int = 2) -> list[Path]:
+    """The C files of the loader of an FMI ``fmi`` (2 or 3) FMU (the FMI 3.0 one includes the other)."""
+    return [LOADER_SOURCE] if fmi == 2 else [LOADER_SOURCE, LOADER3_SOURCE]
+
+
+def compile_loader(python: dict, fmi: int = 2) -> bytes | None:
+    """The loader shared library for ``python`` (a :func:`python_record`) and FMI version ``fmi``
+    (2: fmi2_loader.c; 3: fmi3_loader.c, exporting only its fmi3* and ssmm_* functions), or None
+    (no compiler)."""
     if not sys.platform.startswith("linux"):
         return None  # pythonfmu's Windows binary links python3.dll itself; macOS is not supported
     compiler = find_compiler()
@@ -84,15 +95,20 @@ def compile_loader(python: dict) -> bytes | None:
         return None
     with tempfile.TemporaryDirectory(prefix="ssmm_loader_") as tmp:
         out = Path(tmp) / "loader.so"
+        source, exports = LOADER_SOURCE, []
+        if fmi == 3:
+            source = LOADER3_SOURCE
+            (Path(tmp) / "exports.map").write_text(_FMI3_EXPORTS, encoding="utf-8")
+            exports = [f"-Wl,--version-script={Path(tmp) / 'exports.map'}"]
         cmd = [*compiler, "-shared", "-fPIC", "-O2", "-Wall", f"-I{fmi2_headers()}", *_python_h(python),
                f"-DSSMM_LIBPYTHON={_c_string(python['libpython'])}",
                f"-DSSMM_PYTHON_VERSION={_c_string(python['version'])}",
                f"-DSSMM_PYTHON_HOME={_c_string(python.get('home', ''))}",
                f"-DSSMM_PYTHON_EXECUTABLE={_c_string(python.get('executable', ''))}",
-               "-o", str(out), str(LOADER_SOURCE), "-ldl", "-lpthread", "-lm"]
+               *exports, "-o", str(out), str(source), "-ldl", "-lpthread", "-lm"]
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
-            raise LoaderError(f"compiling {LOADER_SOURCE.name} failed ({shlex.join(cmd)}):\n"
+            raise LoaderError(f"compiling {source.name} failed ({shlex.join(cmd)}):\n"
                               f"{run.stderr.strip()}")
         return out.read_bytes()
 

@@ -1,4 +1,4 @@
-"""First-start benchmark of the FMUs in a C host: ``ssmm bench-start [--fmus DIR] [--compile]``.
+"""First-start benchmark of the FMUs in a C host: ``ssmm bench-start [--fmus DIR] [--fmi 2|3] [--compile]``.
 
 For each FMU, fmusim (the reference C importer; ``$SSMM_FMUSIM``, on PATH, or
 ``../shared/tools/fmusim/fmusim`` beside a checkout) runs it for one 1 ms step in the environment
@@ -12,6 +12,8 @@ a host started from a desktop menu has (``env -i HOME=<new empty folder> PATH=/u
 out, which compiles every kernel at its first instantiation (minutes: what a first start cost
 before the code was shipped). Each line gives the wall time of the whole fmusim process
 (instantiate, initialise, one step, terminate) and the FMU's size with and without the shipped code.
+By default the FMI 3.0 FMUs (the ``fmi3/`` subfolder, built there if missing) are timed beside
+the FMI 2.0 ones, one line each; ``--fmi 2`` or ``--fmi 3`` times one version.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import zipfile
 from pathlib import Path
 
 from harness.cosim import experiment
+from harness.fmu import build
 
 SHIPPED = "resources/ssmm_compiled/"
 
@@ -58,16 +61,18 @@ def first_step(fmusim: str, fmu: Path, home: Path) -> float:
     return time.perf_counter() - started
 
 
-def measure(fmu_dir: Path, fmusim: str, compile_too: bool = False):
-    """Print, per FMU, its cold and warm first start (and without shipped code)."""
+def measure(fmu_dir: Path, fmusim: str, compile_too: bool = False, versions=(2,)):
+    """Print, per FMU and FMI version of ``versions``, its cold and warm first start (and without
+    shipped code); the FMI 3.0 FMUs are those of ``fmu_dir``'s fmi3/ subfolder."""
     print("FMU first start in fmusim, bare environment (env -i HOME=<new> PATH=/usr/bin:/bin): "
           "instantiate, initialise, one 1 ms step, terminate (whole process, wall time)")
     with tempfile.TemporaryDirectory(prefix="ssmm_start_") as tmp:
-        for fmu in sorted(fmu_dir.glob("Ssmm*.fmu")):
+        for fmu, fmi in sorted((f, fmi) for fmi in versions for f in build.fmi_dir(fmu_dir, fmi).glob("Ssmm*.fmu")):
             home = Path(tempfile.mkdtemp(dir=tmp))
             cold, warm = first_step(fmusim, fmu, home), first_step(fmusim, fmu, home)
-            stripped = without_shipped_code(fmu, Path(tmp) / fmu.name)
-            line = (f"  {fmu.stem:15s} cold {cold:6.2f} s   warm {warm:5.2f} s   size {fmu.stat().st_size / 1e6:.2f} MB"
+            stripped = without_shipped_code(fmu, Path(tmp) / f"{fmi}-{fmu.name}")
+            line = (f"  {fmu.stem:15s} FMI {fmi}.0  cold {cold:6.2f} s   warm {warm:5.2f} s   "
+                    f"size {fmu.stat().st_size / 1e6:.2f} MB"
                     f" ({stripped.stat().st_size / 1e6:.2f} MB without the shipped compiled code)")
             if compile_too:
                 line += f"   cold, nothing shipped: {first_step(fmusim, stripped, Path(tempfile.mkdtemp(dir=tmp))):.1f} s"
@@ -78,14 +83,18 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].split(": ", 1)[0])
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR),
                    help="folder of the FMUs, built there if missing (default: %(default)s)")
+    p.add_argument("--fmi", type=int, choices=(2, 3), help="time only the FMUs of this FMI version "
+                   "(default: both, FMI 3.0's from the fmi3/ subfolder of --fmus)")
     p.add_argument("--compile", action="store_true",
                    help="also time a first start with the shipped compiled code taken out (minutes)")
     args = p.parse_args(argv)
     fmusim = find_fmusim()
     if fmusim is None:
         p.error("fmusim not found: put it on PATH or set SSMM_FMUSIM to its path")
-    experiment.ensure_fmus(args.fmus)
-    measure(Path(args.fmus), fmusim, args.compile)
+    versions = (args.fmi,) if args.fmi else (2, 3)
+    for fmi in versions:
+        experiment.ensure_fmus(build.fmi_dir(args.fmus, fmi), fmi=fmi)
+    measure(Path(args.fmus), fmusim, args.compile, versions)
 
 
 if __name__ == "__main__":
