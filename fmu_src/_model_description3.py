@@ -3,7 +3,7 @@
 The FMI 2.0 description (``SsmmSlave.to_xml``: pythonfmu's, completed by ``_model_description``
 from what each port declared: units, unit definitions, dependencies, and whatever else is added
 there later, such as ranges) is the one place the variables are described. :func:`from_fmi2`
-rewrites it for FMI 3.0 (FMI 3.0 sections 2.4.4-2.4.8): one element per variable named after its
+rewrites it for FMI 3.0: one element per variable named after its
 type (Real -> Float64, Integer -> Int32; Boolean and String keep their names) carrying the type
 element's attributes (unit, start, and min / max / nominal once declared: every attribute is
 copied, so a range added to the FMI 2.0 description appears here unchanged); the String start as

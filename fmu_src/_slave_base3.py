@@ -20,7 +20,7 @@ _base = sys.modules.get(__name__.replace("_slave_base3", "_slave_base"))  # the 
 if _base is None:
     _base = importlib.import_module("_slave_base")
 
-#: the folder of an FMI 3.0 FMU's binary for this platform (FMI 3.0 section 2.5.1.1)
+#: the folder of an FMI 3.0 FMU's binary for this platform
 BINARIES = "x86_64-linux"
 #: FMI 2.0 call names in the slave's messages -> their FMI 3.0 names
 _CALLS = {"fmi2SetReal": "fmi3SetFloat64", "fmi2SetInteger": "fmi3SetInt32", "fmi2SetBoolean": "fmi3SetBoolean",
@@ -34,6 +34,7 @@ class SsmmSlave(_base.SsmmSlave):
     def __init__(self, **kwargs):
         kwargs.pop("logger", None)  # pythonfmu3 passes its C++ logger's address: the log queue is used
         super().__init__(**kwargs)
+        self._time = 0.0  # the FMU's time where the native loader does not keep it (s)
         if self.resources:  # pythonfmu3 inserts the resources folder at every instantiation
             _drop_repeated_path(self.resources)
 
@@ -70,7 +71,21 @@ class SsmmSlave(_base.SsmmSlave):
 
     # -- pythonfmu3's names ------------------------------------------------------------------
     def get_float64(self, vrs):
-        return self.get_real(vrs)
+        """The Float64 values of ``vrs``; the independent variable ``time`` (FMI 3.0 requires it;
+        its value reference follows the others', ``_model_description3``) is the FMU's current time."""
+        time_vr = len(self.vars)
+        if time_vr not in vrs:
+            return self.get_real(vrs)
+        others = self.get_real([vr for vr in vrs if vr != time_vr])
+        now = self._loader_time()
+        now = self._time if now is None else now
+        return [now if vr == time_vr else others.pop(0) for vr in vrs]
+
+    def do_step(self, current_time, step_size):
+        ok = super().do_step(current_time, step_size)
+        if ok:  # the time without the native loader (which keeps it itself)
+            self._time = current_time + step_size
+        return ok
 
     def set_float64(self, vrs, values):
         return self.set_real(vrs, values)

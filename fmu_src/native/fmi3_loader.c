@@ -9,7 +9,7 @@
  * version script that exports only the fmi3* and ssmm_* functions: the FMI 2.0 functions of the
  * included file are compiled but hidden (this binary is no FMI 2.0 FMU).
  *
- * What differs from FMI 2.0 (FMI 3.0 sections 2.3 and 4.2):
+ * What differs from FMI 2.0:
  *   - the experiment (start time) comes with fmi3EnterInitializationMode (no SetupExperiment);
  *   - the logger is fmi3LogMessageCallback: the included file's messages reach it through an
  *     fmi2-shaped adapter (log_adapter);
@@ -52,7 +52,17 @@ typedef struct {
 typedef struct {
     instance base;  /* first: an instance3 * is an instance * (the registry frees it as one) */
     host_logger host;
+    int logging_on;  /* fmi3Instantiate's loggingOn, then fmi3SetDebugLogging's */
 } instance3;
+
+/* The wrapper's messages to the host, as FMI 2.0 hosts see them from the FMI 2.0 FMUs: status OK
+ * ones (the note on which Python runs the FMU) only with logging on; every other status always. */
+static void wrapper_log(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
+{
+    const instance3 *c = env;
+    if (c && c->host.log && (status != fmi3OK || c->logging_on))
+        c->host.log(c->host.env, status, category, message);
+}
 
 /* the included file's fmi2-shaped logging, to the FMI 3.0 logger: `fmt` is escaped ('%%') */
 static void log_adapter(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
@@ -143,6 +153,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
         return NULL;
     }
     c->host = host;
+    c->logging_on = loggingOn;
     c->base.phase = INSTANTIATED;
     c->base.time = NAN;
     c->base.max_step = INFINITY;
@@ -150,8 +161,8 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String tok
     snprintf(c->base.name, sizeof c->base.name, "%s", instanceName ? instanceName : "SSMM FMU");
     /* no event mode, no intermediate update (the model description declares neither) */
     c->base.inner = w3.fmi3InstantiateCoSimulation(instanceName, token, resourcePath, visible, loggingOn,
-                                                   fmi3False, fmi3False, required, nRequired, env,
-                                                   logMessage, NULL);
+                                                   fmi3False, fmi3False, required, nRequired, c,
+                                                   wrapper_log, NULL);
     (void)eventModeUsed, (void)earlyReturnAllowed, (void)intermediateUpdate;
     if (!c->base.inner || !enlist(&c->base)) {
         if (c->base.inner) {
@@ -271,11 +282,11 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
     if (!i || !in_phase3(i, IN(INITIALIZED), "fmi3DoStep", "between fmi3ExitInitializationMode and fmi3Terminate"))
         return fmi3Error;
     if (h > i->max_step)
-        return refuse(i, "fmi3DoStep(t = %.15g s, h = %g s) refused: a communication step of this FMU is at "
+        return (fmi3Status)refuse(i, "fmi3DoStep(t = %.15g s, h = %g s) refused: a communication step of this FMU is at "
                       "most %g s (%s); take shorter steps", t, h, i->max_step, i->max_step_why);
     if (!isfinite(t) || (!isnan(i->time) && !(fabs(t - i->time) <= TIME_TOLERANCE * fmax(fabs(i->time), h))))
-        return refuse(i, "fmi3DoStep(t = %.15g s) refused: the FMU's current time is %.15g s, and a step "
-                      "starts there (FMI 3.0, 4.2.1: the end of the last step; fmi3SetFMUState goes back "
+        return (fmi3Status)refuse(i, "fmi3DoStep(t = %.15g s) refused: the FMU's current time is %.15g s, and a step "
+                      "starts there (FMI 3.0: the end of the last step; fmi3SetFMUState goes back "
                       "to a saved one)", t, i->time);
     fmi3Status s;
     if (i->native.step && i->native.step(i->native.ctx, t, h) == 0) s = fmi3OK;
@@ -314,7 +325,15 @@ fmi3Status fmi3GetString(fmi3Instance c, const fmi3ValueReference vr[], size_t n
         FORWARDED(i, status_, w3.name args); \
         return status_; }
 
-FORWARD3(fmi3SetDebugLogging, ANY, "", (fmi3Instance c, fmi3Boolean on, size_t n, const fmi3String cat[]), (inner, on, n, cat))
+fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n, const fmi3String cat[])
+{
+    instance *i = live_instance(c, "fmi3SetDebugLogging");
+    if (!i) return fmi3Error;
+    ((instance3 *)i)->logging_on = on;
+    fmi3Status s;
+    FORWARDED(i, s, w3.fmi3SetDebugLogging(i->inner, on, n, cat));
+    return s;
+}
 FORWARD3(fmi3GetInt32, ANY, "", (fmi3Instance c, const fmi3ValueReference vr[], size_t n, fmi3Int32 v[], size_t nv), (inner, vr, n, v, nv))
 FORWARD3(fmi3GetBoolean, ANY, "", (fmi3Instance c, const fmi3ValueReference vr[], size_t n, fmi3Boolean v[], size_t nv), (inner, vr, n, v, nv))
 FORWARD3(fmi3SetInt32, SETTABLE, SETTABLE3_WHEN, (fmi3Instance c, const fmi3ValueReference vr[], size_t n, const fmi3Int32 v[], size_t nv), (inner, vr, n, v, nv))

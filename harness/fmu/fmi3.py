@@ -32,7 +32,7 @@ from xml.etree.ElementTree import fromstring, indent, tostring
 from harness.fmu import native
 
 FMU_SRC = Path(__file__).resolve().parents[2] / "fmu_src"
-#: the platform folder of an FMI 3.0 FMU's binaries here (FMI 3.0 section 2.5.1.1)
+#: the platform folder of an FMI 3.0 FMU's binaries here
 PLATFORM = "x86_64-linux"
 #: the subfolder of an FMU folder the FMI 3.0 FMUs go to by default (their names are the FMI 2.0 ones)
 SUBFOLDER = "fmi3"
