@@ -82,7 +82,7 @@ def test_every_fmi3_fmu_validates_and_keeps_the_fmi2_variables(fmus, fmus3):
         path = fmus3[key]["path"]
         assert validate_fmu(str(path)) == [], key
         md2, md3_ = fmus[key]["md"], fmus3[key]["md"]
-        assert md3_.fmiVersion == "3.0" and md3_.coSimulation.canGetAndSetFMUState
+        assert md3_.fmiVersion == "3.0" and md3_.coSimulation.canGetAndSetFMUstate  # fmpy's spelling
         three = {v.name: v for v in md3_.modelVariables}
         for v in md2.modelVariables:
             w = three[v.name]
