@@ -67,7 +67,8 @@ def measure(fmu_dir: Path, fmusim: str, compile_too: bool = False, versions=(2,)
     print("FMU first start in fmusim, bare environment (env -i HOME=<new> PATH=/usr/bin:/bin): "
           "instantiate, initialise, one 1 ms step, terminate (whole process, wall time)")
     with tempfile.TemporaryDirectory(prefix="ssmm_start_") as tmp:
-        for fmu, fmi in sorted((f, fmi) for fmi in versions for f in build.fmi_dir(fmu_dir, fmi).glob("Ssmm*.fmu")):
+        found = [(f, fmi) for fmi in versions for f in build.fmi_dir(fmu_dir, fmi).glob("Ssmm*.fmu")]
+        for fmu, fmi in sorted(found, key=lambda pair: (pair[0].stem, pair[1])):  # each FMU's versions together
             home = Path(tempfile.mkdtemp(dir=tmp))
             cold, warm = first_step(fmusim, fmu, home), first_step(fmusim, fmu, home)
             stripped = without_shipped_code(fmu, Path(tmp) / f"{fmi}-{fmu.name}")
