@@ -71,6 +71,30 @@ def test_description_rewrite_maps_types_and_value_references():
     assert order == ["CoSimulation", "UnitDefinitions", "TypeDefinitions", "ModelVariables", "ModelStructure"]
 
 
+def test_an_fmu_of_the_other_fmi_version_is_out_of_date(tmp_path):
+    """Behaviour: ``ssmm run --fmi 3`` on a folder of FMI 2.0 FMUs (or the reverse) rebuilds them,
+    saying why, rather than running the other version."""
+    import json
+    import zipfile
+
+    from harness.fmu import build
+
+    with zipfile.ZipFile(tmp_path / "SsmmSignals.fmu", "w") as zf:
+        zf.writestr("resources/ssmm_fmu.json", json.dumps({"script": "ssmm_signals", "fmi": 2, "sources": "x"}))
+    assert build.outdated(tmp_path, ["SsmmSignals.fmu"], fmi=3) == {"SsmmSignals.fmu": "an FMI 2 FMU, not FMI 3"}
+    assert build.fmi_dir(tmp_path, 3) == tmp_path / "fmi3" and build.fmi_dir(tmp_path, 2) == tmp_path
+
+
+def test_compiled_steps_refuse_an_fmi3_binary_without_the_ssmm_entry_points():
+    """Behaviour: the master's compiled loop calls FMI 2.0-shaped functions; an FMI 3.0 binary
+    that does not export them (not an SSMM FMU) is refused with a message, not called."""
+    from harness.cosim import loop
+
+    libc = ctypes.CDLL("libc.so.6")
+    with pytest.raises(ValueError, match="ssmm_loop_do_step"):
+        loop.function_addresses(libc, 0, fmi=3)
+
+
 # -- the built FMUs (slow: the session builds them) ---------------------------------------------
 def test_every_fmi3_fmu_validates_and_keeps_the_fmi2_variables(fmus, fmus3):
     """Behaviour: fmpy's validation finds nothing; every FMI 2.0 variable is there with its value
