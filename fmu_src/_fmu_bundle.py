@@ -104,7 +104,7 @@ class Bundle:
             raise ImportError(_missing_message(self.manifest, exc.name), name=exc.name) from exc
 
 
-def slave_class(script: str, name: str):
+def slave_class(script: str, name: str, fmi: int = 2):
     """The slave class ``name`` of the FMU whose entry script is ``script``: defined in the FMU
     script ``ssmm build`` bundled beside it as ``_slave_<script stem>.py``, imported once per
     process and FMU version under a private name.
@@ -117,14 +117,14 @@ def slave_class(script: str, name: str):
     (``Py_DECREF`` of ``PyModule_GetDict``'s borrowed result): the one taken here balances it."""
     import ctypes
 
-    script = Path(script).resolve()
-    manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
-    if fmi_version(manifest) == 2:  # pythonfmu3 imports the entry script once, and releases nothing
+    if fmi == 2:  # pythonfmu3 (fmi = 3) imports the entry script once, and releases nothing
         ctypes.pythonapi.Py_IncRef(ctypes.py_object(sys._getframe(1).f_globals))
+    script = Path(script).resolve()
     _drop_repeated_path(str(script.parent))
     key = (str(script), name)
     if key not in _slaves:
-        suffix = "" if fmi_version(manifest) == 2 else "_fmi3"  # its own class: another base
+        manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
+        suffix = "" if fmi == 2 else "_fmi3"  # its own class: another base (_slave_base3)
         module = _private_module(script.parent / f"_slave_{script.stem}.py",
                                  f"_slave_{script.stem}_{manifest['digest']}{suffix}")
         _slaves[key] = getattr(module, name)

@@ -46,7 +46,7 @@ if os.path.dirname(os.path.abspath(__file__)) not in sys.path:
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _fmu_bundle import slave_class  # noqa: E402 - standard library only
 
-Fmi3Slave = slave_class(__file__, {name!r})  # pythonfmu3's wrapper looks for 'class X(Fmi3Slave):'
+Fmi3Slave = slave_class(__file__, {name!r}, fmi=3)  # pythonfmu3's wrapper looks for 'class X(Fmi3Slave):'
 
 
 class {name}(Fmi3Slave):
