@@ -297,7 +297,11 @@ class Instance:
         self.fmu.exitInitializationMode()
         # what the compiled steps call: the fmi2 functions' addresses and the instance's handle
         # (FMI 3.0: the loader's FMI 2.0-shaped entry points, harness.cosim.loop.function_addresses)
-        self.addresses = loop.function_addresses(self.fmu.dll, self.fmu.component, self.fmi)
+        try:
+            self.addresses = loop.function_addresses(self.fmu.dll, self.fmu.component, self.fmi)
+        except ValueError as exc:  # an FMI 3.0 FMU that is not one of ours
+            self.close()
+            raise RunError(f"{path}: {exc}") from None
 
     def _callbacks(self):
         self._cb = capturing_callbacks(self.messages)  # kept alive as long as the FMU
