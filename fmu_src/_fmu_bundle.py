@@ -125,8 +125,8 @@ def slave_class(script: str, name: str, fmi: int = 2):
     if key not in _slaves:
         manifest = json.loads((script.parent / MANIFEST).read_text(encoding="utf-8"))
         suffix = "" if fmi == 2 else "_fmi3"  # its own class: another base (_slave_base3)
-        module = _private_module(script.parent / f"_slave_{script.stem}.py",
-                                 f"_slave_{script.stem}_{manifest['digest']}{suffix}")
+        stem = manifest["script"]  # the FMI 3.0 entry script is <stem>_fmi3.py (harness.fmu.fmi3)
+        module = _private_module(script.parent / f"_slave_{stem}.py", f"_slave_{stem}_{manifest['digest']}{suffix}")
         _slaves[key] = getattr(module, name)
     return _slaves[key]
 

@@ -192,6 +192,33 @@ def test_plant_state_round_trip_is_bit_identical(fmus3):
         fmu.freeInstance()
 
 
+def test_fmi2_and_fmi3_plants_share_a_process(fmus, fmus3):
+    """Behaviour: an FMI 2.0 and an FMI 3.0 plant in one process each run their own slave class
+    (both wrappers import the entry script by module name: the FMI 3.0 one is <script>_fmi3) and
+    give the same outputs under the same inputs."""
+    from fmu_helpers import Instance
+
+    messages = []
+    three, two = _plant3(fmus3["dynamics"], messages), Instance(fmus["dynamics"], "plant2")
+    names = ["wheel[1].rate", "base.position.x", "base.position.z", "arm[1].angle"]
+    try:
+        t = 0.0
+        for _ in range(30):
+            for fmu_set in (lambda n, v: three.setFloat64([fmus3["dynamics"]["vr"][n]], [v]), two.set):
+                fmu_set("wheel[1].torque", 500.0)
+            three.doStep(t, 1e-3)
+            two.step(1e-3)
+            t += 1e-3
+        assert three.getFloat64([fmus3["dynamics"]["vr"][n] for n in names]) == two.get(*names)
+        assert sys.modules["ssmm_dynamics_fmi3"].SsmmDynamics is not sys.modules["ssmm_dynamics"].SsmmDynamics
+        assert not hasattr(sys.modules["ssmm_dynamics"].SsmmDynamics, "get_float64")
+        assert not [m for s, m in messages if s >= 2] and not two.errors()
+    finally:
+        three.terminate()
+        three.freeInstance()
+        two.close()
+
+
 def test_out_of_order_call_is_refused_with_fmi3_names(fmus3):
     """Behaviour: the FMI 3.0 loader keeps the state machine: a step before
     fmi3ExitInitializationMode returns fmi3Error with one log line in FMI 3.0 terms."""

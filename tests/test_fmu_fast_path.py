@@ -24,8 +24,9 @@ RATES = ["wheel[1].rate", "wheel[2].rate", "wheel[3].rate", "wheel[4].rate", "ar
 
 def _slave_class(fmu, name):
     """The FMU's slave class as pythonfmu imported it in this process: from the resources folder
-    of the first copy of the FMU loaded (one module per process, shared by every copy)."""
-    for module in list(sys.modules.values()):
+    of the first copy of the FMU loaded (one module per process, shared by every copy); not the
+    FMI 3.0 FMU's (its own modules, named ..._fmi3)."""
+    for module in [m for m in list(sys.modules.values()) if not getattr(m, "__name__", "").endswith("_fmi3")]:
         cls = getattr(module, name, None)
         path = getattr(module, "__file__", None)
         if isinstance(cls, type) and path and Path(path).parent.name == "resources":

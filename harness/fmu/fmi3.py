@@ -10,9 +10,11 @@ rewrites its archive:
 - ``binaries/x86_64-linux/``: the FMI 3.0 native loader (``fmu_src/native/fmi3_loader.c``) as
   ``<model>.so`` and pythonfmu3's FMI 3.0 wrapper beside it as ``libpythonfmu-export.so`` (the one
   of the ``pythonfmu3`` package installed here); no other platform (only Linux is built and run);
-- the entry script: pythonfmu3's wrapper finds the slave class by a line ``class X(Fmi3Slave):``
-  of it (``findClassName``), so the class bound by ``_fmu_bundle.slave_class`` is named
-  ``Fmi3Slave`` there and subclassed once;
+- the entry script, as ``resources/<script>_fmi3.py`` (``slavemodule.txt`` names it): both
+  wrappers import the entry script by its module name, so an FMI 2.0 and an FMI 3.0 FMU of the
+  same script in one process would otherwise share one module, and one slave class. pythonfmu3's
+  wrapper finds the class by a line ``class X(Fmi3Slave):`` of it (``findClassName``), so the class
+  bound by ``_fmu_bundle.slave_class`` is named ``Fmi3Slave`` there and subclassed once;
 - ``resources/ssmm_fmu.json``: ``"fmi": 3`` (``_fmu_bundle`` then serves the slave through
   ``_slave_base3``) and the FMI 3.0 sources digest (:func:`sources`).
 
@@ -111,12 +113,13 @@ def convert(fmu2: Path, out_dir: Path, zip_date) -> Path:
     manifest = json.loads(entries[MANIFEST])
     identifier = manifest["model_identifier"]
     manifest.update(fmi=3, sources=sources(manifest["sources"]))
-    script = f"resources/{manifest['script']}.py"
-    docstring = _docstring(entries[script].decode("utf-8"))
+    script, module = f"resources/{manifest['script']}.py", f"{manifest['script']}_fmi3"
+    docstring = _docstring(entries.pop(script).decode("utf-8"))
     replaced = {
         "modelDescription.xml": model_description(entries["modelDescription.xml"], identifier, manifest["sources"]),
         MANIFEST: json.dumps(manifest, indent=1).encode("utf-8"),
-        script: _ENTRY_SCRIPT.format(docstring=docstring, name=identifier).encode("utf-8"),
+        f"resources/{module}.py": _ENTRY_SCRIPT.format(docstring=docstring, name=identifier).encode("utf-8"),
+        "resources/slavemodule.txt": module.encode("utf-8"),
         f"binaries/{PLATFORM}/{identifier}.so": loader,
         f"binaries/{PLATFORM}/{native.WRAPPER_NAME}": wrapper_binary().read_bytes(),
     }
