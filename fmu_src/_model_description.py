@@ -3,7 +3,8 @@
 pythonfmu 0.7's ``Fmi2Slave.to_xml`` writes no units, no unit definitions, no output
 dependencies, no InitialUnknowns and leaves the version to class attributes.
 :func:`complete` adds them to its element tree in place, from what each variable declared when
-it was registered (``SsmmSlave.add(..., unit=, depends_on=, initial_depends_on=)``) and from the
+it was registered (``SsmmSlave.add(..., unit=, depends_on=, initial_depends_on=)``; the ranges
+and nominals of its port: ``Port.fmi_range``, :func:`write_ranges`) and from the
 FMU's manifest (version, generation tool, and the sources digest the GUID is derived from, so
 that identical sources give an identical model description: :func:`reproducible`). Called by ``SsmmSlave.to_xml`` when an FMU is built,
 never while it runs. Standard library only (bundled in every FMU's ``resources`` folder).
@@ -22,7 +23,7 @@ import uuid
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement
 
-__all__ = ["DescriptionError", "unit_definitions", "complete", "manifest", "guid"]
+__all__ = ["DescriptionError", "unit_definitions", "complete", "manifest", "guid", "write_ranges"]
 
 #: the uuid5 namespace of the GUIDs derived from an FMU's sources digest (any fixed UUID would do)
 GUID_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://ssmm/fmu-guid")
@@ -49,11 +50,12 @@ def manifest(resources) -> dict:
     return json.loads(path.read_text(encoding="utf-8")) if resources and path.is_file() else {}
 
 
-def complete(root: Element, declared: dict, units: dict, info: dict) -> Element:
+def complete(root: Element, declared: dict, units: dict, info: dict, bounds: dict | None = None) -> Element:
     """Complete pythonfmu's ``fmiModelDescription`` element ``root`` in place and return it.
 
     declared: variable name -> (unit, depends_on, initial_depends_on) as registered;
-    units: :func:`unit_definitions`; info: the manifest (``version``, ``generation_tool``)."""
+    units: :func:`unit_definitions`; info: the manifest (``version``, ``generation_tool``);
+    bounds: variable name -> (min, max, nominal), None where not written (:func:`write_ranges`)."""
     variables = {sv.get("name"): sv for sv in root.find("ModelVariables").findall("ScalarVariable")}
     index = {name: str(i) for i, name in enumerate(variables, 1)}
     problems = _check(variables, declared, units)
@@ -71,11 +73,26 @@ def complete(root: Element, declared: dict, units: dict, info: dict) -> Element:
         if unit is not None:
             sv.find("Real").set("unit", unit)
             used.add(unit)
+    write_ranges(variables, bounds or {})
     _model_structure(root, variables, declared, index)
     if used:
         position = list(root).index(root.find("CoSimulation")) + 1  # the schema's place
         root.insert(position, _unit_definitions(sorted(used), units))
     return root
+
+
+def write_ranges(variables: dict, bounds: dict):
+    """Give each ScalarVariable of ``variables`` (name -> element) its ``min``, ``max`` and ``nominal``
+    (on its <Real> or <Integer>) from ``bounds`` (name -> (min, max, nominal), None: not
+    written; ``Port.fmi_range``: an open end written as its closed bound, the FMU refusing the
+    bound itself at the set). A Real's as Python's float repr (round-trips exactly)."""
+    for name, (lo, hi, nominal) in bounds.items():
+        sv = variables.get(name)
+        if sv is None or _kind(sv) not in ("Real", "Integer"):
+            continue
+        for key, value in (("min", lo), ("max", hi), ("nominal", nominal)):
+            if value is not None:
+                sv[0].set(key, repr(float(value)) if _kind(sv) == "Real" else str(int(value)))
 
 
 def guid(model_identifier: str, sources: str) -> str:

@@ -52,7 +52,7 @@ from pythonfmu.enums import Fmi2Status
 
 _INTERNAL = "__ssmm_internal_state__"
 #: the mode bits of the native loader's table, per value reference (``fmi2_loader.c``: FAST_*)
-FAST_GET, FAST_SET, FAST_MARKS_STALE, FAST_LAZY = 1, 2, 4, 8
+FAST_GET, FAST_SET, FAST_MARKS_STALE, FAST_LAZY, FAST_RANGED = 1, 2, 4, 8, 16
 
 
 _LOADERS: dict = {}  # FMU binary path -> its ctypes handle (one dlopen a process, not one an instance)
@@ -159,6 +159,8 @@ class SsmmSlave(Fmi2Slave):
         self._shared = None  # the arrays registered with the native loader, kept alive
         self._native = None  # the compiled model registered with it, kept alive
         self._parameter_ports: list = []  # the parameter ports (add_ports): their ranges, checked
+        self._ranges: dict = {}  # value reference of a settable Real or Integer with a range -> its port
+        self._bounds: dict = {}  # name -> (min, max, nominal) of the model description (Port.fmi_range)
         self._fixed: dict = {}  # value reference of a fixed parameter -> its name
         self._initialised = self._terminated = False  # fmi2ExitInitializationMode, fmi2Terminate called
         if self.ENVIRONMENT_NOTES and not SsmmSlave._notes_logged:
@@ -184,9 +186,37 @@ class SsmmSlave(Fmi2Slave):
             if port.causality == "output":
                 options["depends_on"] = list(port.depends_on)
             options.update(self.port_options(port))
-            self.add(port.name, self._CAUSALITIES[port.causality], port.description,
-                     0.0 if port.start is None else port.start, self._KINDS[port.kind], **options)
+            vr = self.add(port.name, self._CAUSALITIES[port.causality], port.description,
+                          0.0 if port.start is None else port.start, self._KINDS[port.kind], **options)
+            self._add_range(vr, port)
         return ports
+
+    def _add_range(self, vr, port):
+        """Record ``port``'s range: for the model description (:meth:`to_xml`) and, for a settable
+        variable that has one, for the checks at each set (:meth:`range_problem`; an input's also in
+        the native loader's table: ``FAST_RANGED``)."""
+        self._bounds[port.name] = port.fmi_range()
+        if not port.ranged or port.causality == "output":
+            return
+        self._ranges[vr] = port
+        if vr in self._modes:
+            slot, mode = self._modes[vr]
+            self._modes[vr] = (slot, mode | FAST_RANGED)
+
+    def range_problem(self, call, vrs, values):
+        """The message refusing ``call`` (fmi2SetReal, fmi2SetInteger) if a value is outside the range
+        of its variable (``Port.admits``: open ends excluded, NaN in no range), else None."""
+        if not self._ranges:
+            return None
+        try:
+            pairs = [(self._ranges.get(vr), value) for vr, value in zip(vrs, values)]
+        except TypeError:  # not value references: the checked path names the problem
+            return None
+        for port, value in pairs:
+            if port is not None and not port.admits(value):
+                return (f"{call} refused: '{port.name}' must be {port.range_text()}, got {value!r} "
+                        "(the range of its modelDescription.xml min/max); nothing set")
+        return None
 
     def port_options(self, port) -> dict:
         """This FMU's options of :meth:`add` for ``port`` beyond its declaration (none by default)."""
@@ -272,8 +302,28 @@ class SsmmSlave(Fmi2Slave):
             return  # an FMU without the loader's fast path: pythonfmu's path only
         register.restype = ctypes.c_int
         register.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_size_t]
+        ranges = self._range_table(n_vr, mode)
         if register(reals.ctypes.data, slot.ctypes.data, mode.ctypes.data, self._stale.ctypes.data, n_vr):
-            self._shared = (reals, slot, mode, self._stale)
+            self._shared = (reals, slot, mode, self._stale, ranges)
+            if ranges is not None:
+                self._loader().ssmm_fast_ranges(ranges[0].ctypes.data_as(ctypes.c_void_p),
+                                                ranges[1].ctypes.data_as(ctypes.c_void_p))
+
+    def _range_table(self, n_vr, mode):
+        """``(lo, hi)``: float64 arrays by value reference of the closed ranges the native loader
+        checks a FAST_RANGED input's set against (an open end one float64 inside: ``v > 0`` is
+        ``v >= 5e-324``, so the check is the same as ``Port.admits``); None if no input has one.
+        A loader without ``ssmm_fast_ranges`` gets those inputs out of its fast path instead."""
+        ranged = [vr for vr in self._ranges if vr < n_vr and mode[vr] & FAST_RANGED]
+        if not ranged:
+            return None
+        if not hasattr(self._loader(), "ssmm_fast_ranges"):
+            mode[ranged] &= ~np.uint8(FAST_SET | FAST_RANGED)
+            return None
+        lo, hi = np.full(n_vr, -np.inf), np.full(n_vr, np.inf)
+        for vr in ranged:
+            lo[vr], hi[vr] = self._ranges[vr].set_bounds()
+        return lo, hi
 
     def _loader_function(self, name, restype, argtypes):
         """The native loader's function ``name`` (ctypes, typed), or None (no loader, or one
@@ -372,7 +422,7 @@ class SsmmSlave(Fmi2Slave):
                                       "set by _fmu_bundle.Bundle.slave_base)")
         root = super().to_xml({**self.FMI_OPTIONS, **(model_options or {})})
         return md.complete(root, self._declared, md.unit_definitions(self.UNITS),
-                           md.manifest(self.resources))
+                           md.manifest(self.resources), self._bounds)
 
     def _setter(self, name, kind, on_set, marks_stale):
         """A variable's setter. It holds no strong reference to the slave (nor do the getters):
@@ -447,6 +497,10 @@ class SsmmSlave(Fmi2Slave):
     def set_real(self, vrs, values):
         if self._fixed_set(vrs, "fmi2SetReal"):
             return
+        problem = self.range_problem("fmi2SetReal", vrs, values)
+        if problem:
+            self.refuse(problem)
+            return
         try:
             targets = [self._setters[vr] for vr in vrs]
         except (KeyError, TypeError):  # not a settable Real: the checked path names it
@@ -465,6 +519,10 @@ class SsmmSlave(Fmi2Slave):
 
     def set_integer(self, vrs, values):
         if self._fixed_set(vrs, "fmi2SetInteger"):
+            return
+        problem = self.range_problem("fmi2SetInteger", vrs, values)  # before anything is sized from it
+        if problem:
+            self.refuse(problem)
             return
         self._guard("set_integer", lambda: super(SsmmSlave, self).set_integer(vrs, values), None)
 

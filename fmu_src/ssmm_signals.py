@@ -50,6 +50,7 @@ class SsmmSignals(SsmmSlave):
         if unknown:
             raise ValueError(f"parameter 'signals' names {unknown}, which are not outputs of this FMU "
                              f"(outputs: {', '.join(_OUTPUTS)})")
+        self._signals.check(signals.OUTPUTS)
         self.values.update(self._signals.at(self._start))
         self._bind()
 

@@ -22,8 +22,10 @@
  * ssmm_fast_register with the buffer its Real variables live in: then a get or set of Real
  * variables the table marks readable (not an output waiting to be recomputed) or settable (an
  * input) reads or writes that buffer here, without entering Python; every other call, and
- * every call before the registration or after fmi2Reset, goes through pythonfmu as before.
- * Once its model is built the slave may also register compiled code (ssmm_native_register,
+ * every call before the registration or after fmi2Reset, goes through pythonfmu as before. An
+ * input with a declared range (FAST_RANGED, bounds from ssmm_fast_ranges) is written here only
+ * when the value lies in it; otherwise the call goes to Python, which refuses it with fmi2Error,
+ * naming the variable and its range, and nothing is set. Once its model is built the slave may also register compiled code (ssmm_native_register,
  * from ssmm_core/components/native_step.py): fmi2DoStep then runs the model's step without Python, and a
  * read of outputs waiting to be recomputed runs its compiled update; when either refuses
  * (nonzero: a non-finite input, say, with nothing changed), the call goes to Python, which does
@@ -95,14 +97,16 @@ static struct {
     void (*finalize)(void);
 } w;
 
-/* what ssmm_fast_register publishes, per value reference: the Real's slot in `reals` and its mode */
-enum { FAST_GET = 1, FAST_SET = 2, FAST_MARKS_STALE = 4, FAST_LAZY = 8 };
+/* what ssmm_fast_register publishes, per value reference: the Real's slot in `reals` and its mode;
+ * FAST_RANGED: a set must lie in [lo, hi] of ssmm_fast_ranges (else Python refuses it, naming it) */
+enum { FAST_GET = 1, FAST_SET = 2, FAST_MARKS_STALE = 4, FAST_LAZY = 8, FAST_RANGED = 16 };
 typedef struct {
     double *reals;        /* the values of the Real variables (and Integer ones, as doubles: not served here) */
     const int32_t *slot;  /* value reference -> slot in reals */
     const uint8_t *mode;  /* value reference -> FAST_* bits */
     int32_t *stale;       /* nonzero: the FAST_LAZY outputs wait for Python to recompute them */
     size_t n_vr;          /* value references 0 .. n_vr - 1 are in the table */
+    const double *lo, *hi;  /* value reference -> the closed range a FAST_RANGED set admits, or NULL */
 } fast_table;
 
 /* a compiled step and output update of the model (ssmm_core/components/native_step.py): 0 done, nonzero
@@ -147,7 +151,18 @@ int ssmm_fast_register(double *reals, const int32_t *slot, const uint8_t *mode, 
                        size_t n_vr)
 {
     if (!calling || !reals || !slot || !mode || !stale) return 0;
-    calling->fast = (fast_table){reals, slot, mode, stale, n_vr};
+    calling->fast = (fast_table){reals, slot, mode, stale, n_vr, NULL, NULL};
+    return 1;
+}
+
+/* Called by the Python slave right after ssmm_fast_register: per value reference, the closed
+ * range [lo, hi] a FAST_RANGED input admits (an open end already moved one float64 inside, so
+ * NaN and every value outside fail `lo <= v && v <= hi`). Owned and kept alive by the slave. */
+int ssmm_fast_ranges(const double *lo, const double *hi)
+{
+    if (!calling || !calling->fast.reals || !lo || !hi) return 0;
+    calling->fast.lo = lo;
+    calling->fast.hi = hi;
     return 1;
 }
 
@@ -215,6 +230,7 @@ static int fast_set(const instance *c, const fmi2ValueReference vr[], size_t n, 
     int marks = 0;
     for (size_t k = 0; k < n; k++) {  /* all or nothing: Python names a variable it refuses */
         if (vr[k] >= f->n_vr || !(f->mode[vr[k]] & FAST_SET)) return 0;
+        if ((f->mode[vr[k]] & FAST_RANGED) && !(f->lo && f->lo[vr[k]] <= v[k] && v[k] <= f->hi[vr[k]])) return 0;
         marks |= f->mode[vr[k]] & FAST_MARKS_STALE;
     }
     for (size_t k = 0; k < n; k++) f->reals[f->slot[vr[k]]] = v[k];

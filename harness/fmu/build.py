@@ -17,7 +17,8 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
    incomplete variable (a :class:`BuildError` here);
 4. builds the FMU with ``pythonfmu.builder.FmuBuilder.build_FMU`` (which writes the model
    description from the same ``to_xml``, and the slave's ``FMI_OPTIONS`` capability flags);
-5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too),
+5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too)
+   and drops the binaries of platforms the tests do not run (:data:`TESTED_PLATFORMS`),
    dating every entry :data:`ZIP_DATE`: with the GUID derived from the sources digest and no
    build time in the model description (``fmu_src/_model_description.py``), identical sources
    give a byte-identical archive up to this step;
@@ -444,9 +445,8 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
                                             **getattr(cls, "FMI_OPTIONS", {})))
         except Exception as exc:  # noqa: BLE001
             raise BuildError(f"{script.name}: pythonfmu build failed: {exc!r}") from exc
-    if loader is not None:
-        _install_loader(fmu, cls.__name__, loader)
-    else:
+    _install_loader(fmu, cls.__name__, loader)
+    if loader is None:
         print(f"warning: {script.name}: no C compiler (cc, gcc, clang, $CC or 'pip install ziglang'): "
               f"{fmu.name} keeps pythonfmu's binary and loads only in Python hosts such as fmpy",
               file=sys.stderr)
@@ -458,27 +458,39 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
 
 #: the date of every entry of a built FMU's archive (zip's earliest): not the build's time
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+#: the FMI platforms whose binary the test suite builds and runs (docs/fmu-guide.md, "Platforms"):
+#: the archive keeps these binaries/ folders only (pythonfmu also packs a win64 wrapper, never run
+#: here, which made every tool list win64 as supported)
+TESTED_PLATFORMS = ("linux64",)
 
 
-def _install_loader(fmu: Path, identifier: str, loader: bytes):
-    """Put the native loader where pythonfmu put its wrapper binary, and the wrapper beside it
-    under the name the loader opens. The one edit of the finished archive: pythonfmu has no
-    hook to choose the binary it packs. Every entry gets the same date (:data:`ZIP_DATE`), so that
+def _tested_platform(filename: str) -> bool:
+    """Whether an archive entry is outside binaries/ or in a :data:`TESTED_PLATFORMS` folder."""
+    parts = filename.split("/")
+    return parts[0] != "binaries" or len(parts) < 3 or parts[1] in TESTED_PLATFORMS
+
+
+def _install_loader(fmu: Path, identifier: str, loader: bytes | None):
+    """Put the native loader (None: no C compiler, none) where pythonfmu put its wrapper binary,
+    and the wrapper beside it under the name the loader opens; drop the binaries of platforms
+    not in :data:`TESTED_PLATFORMS`. The one edit of the finished archive: pythonfmu has no
+    hook to choose the binaries it packs. Every entry gets the same date (:data:`ZIP_DATE`), so that
     identical sources give an identical archive until compiled code is packed into it."""
     binary = f"binaries/linux64/{identifier}.so"
     with zipfile.ZipFile(fmu) as zf:
-        entries = [(info, zf.read(info)) for info in zf.infolist()]
+        entries = [(info, zf.read(info)) for info in zf.infolist() if _tested_platform(info.filename)]
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
         for info, data in entries:
-            if info.filename == binary:
+            if info.filename == binary and loader is not None:
                 info.filename = f"binaries/linux64/{native.WRAPPER_NAME}"
             info.compress_type = zipfile.ZIP_DEFLATED  # pythonfmu stores its entries uncompressed
             info.date_time = ZIP_DATE  # pythonfmu stamps the build's time
             out.writestr(info, data)
-        loader_info = zipfile.ZipInfo(binary, ZIP_DATE)
-        loader_info.compress_type, loader_info.external_attr = zipfile.ZIP_DEFLATED, 0o600 << 16  # as writestr(name)
-        out.writestr(loader_info, loader)
+        if loader is not None:
+            loader_info = zipfile.ZipInfo(binary, ZIP_DATE)
+            loader_info.compress_type, loader_info.external_attr = zipfile.ZIP_DEFLATED, 0o600 << 16  # as writestr(name)
+            out.writestr(loader_info, loader)
     fmu.write_bytes(buf.getvalue())
 
 

@@ -276,10 +276,11 @@ def ports(machine, joint: int = 1) -> list:
     arm_length, arm_mass = float(sum(arm["lengths"][j:])), float(sum(arm["masses"][j:]))
     dead_time, g = pick("dead_time"), pick("g")
     kp, kd, ki = pid_gains(arm_length, arm_mass, 0.0, dead_time, g)
+    limit = pick("torque_limit")
     return [
         *INPUTS,
         Port("torque", "output", "N.m", "Arm joint torque command (saturated PID output)", start=0.0,
-             depends_on=tuple(p.name for p in INPUTS)),
+             depends_on=tuple(p.name for p in INPUTS), nominal=limit),
         parameter("use_thesis_gains", None, "Compute Kp, Kd, Ki from the thesis rule (true) or use the Kp, Kd, Ki "
                   "parameters", True, "Boolean"),
         parameter("arm_length", "m", "Arm length l (thesis gain rule)", arm_length, **POSITIVE),
@@ -294,9 +295,9 @@ def ports(machine, joint: int = 1) -> list:
         parameter("Ki", "N.m/(rad.s)", "Integral gain, used only when use_thesis_gains is false", ki, **NONNEG),
         parameter("friction", "N.m.s/rad", "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)",
                   pick("friction"), **NONNEG),
-        parameter("torque_limit", "N.m", "Symmetric limit of the output torque",
-                  pick("torque_limit"), **POSITIVE),
-        parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset)", 0.0),
+        parameter("torque_limit", "N.m", "Symmetric limit of the output torque", limit, **POSITIVE),
+        parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset), within "
+                  "the machine file's torque limit", 0.0, lo=-limit, hi=limit),
     ]
 
 

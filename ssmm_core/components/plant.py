@@ -86,6 +86,12 @@ MAX_CONTACT_POINTS = 4096
 FIELDS = {"load_mass": "load_mass", "wheel.friction": "wheel_friction", "arm.friction": "arm_friction",
           "internal_step": "step"}
 _TILT = dict(lo=-math.pi / 2, hi=math.pi / 2, open="both")  # roll-pitch-yaw is singular at +-90 deg
+#: the largest Coulomb friction coefficient ``contact.mu`` admits: tyre on dry ground is 0.6-1.0,
+#: racing rubber on asphalt about 1.7; above 2 a value is a typo (10 for 1.0), not a ground
+MAX_MU = 2.0
+#: the plant outputs with a range (rad): the roll-pitch-yaw angles' (atan2, and asin for a pitch)
+OUTPUT_RANGES = {name: dict(lo=-bound, hi=bound) for names, bound in (
+    (("base.roll", "base.yaw", "imu.roll"), math.pi), (("base.pitch", "imu.pitch"), math.pi / 2)) for name in names}
 
 
 def real_parameters(model, file_contact: dict | None = None) -> list:
@@ -102,7 +108,7 @@ def real_parameters(model, file_contact: dict | None = None) -> list:
         out += [parameter(law.parameter(k.key), k.unit, f"{k.description} ({law.name} law)", float(values[k.key]),
                           **(POSITIVE if k.positive else NONNEG)) for k in law.constants]
     out += [
-        parameter("contact.mu", "1", "Coulomb friction coefficient of the ground", c.mu, **NONNEG),
+        parameter("contact.mu", "1", "Coulomb friction coefficient of the ground", c.mu, lo=0.0, hi=MAX_MU),
         parameter("wheel.friction", "N.m.s/rad", "Viscous friction c of the wheel joints (eq. 3.1)",
                   float(model.joint_friction[0]), **NONNEG),
         parameter("arm.friction", "N.m.s/rad", "Viscous friction of the arm joints", float(model.joint_friction[-1]),
@@ -153,7 +159,9 @@ def ports(machine) -> list:
     model, params = machine.model, machine.params
     torques = [f"wheel[{k}].torque" for k in range(1, len(model.wheel_bodies) + 1)]
     torques += [f"arm[{j}].torque" for j in range(1, len(model.arm_bodies) + 1)]
-    out = [Port(name, "input", "N.m", f"Applied torque of joint {name.split('.')[0]}", start=0.0) for name in torques]
+    nominal = nominals(params)
+    out = [Port(name, "input", "N.m", f"Applied torque of joint {name.split('.')[0]}", start=0.0,
+                nominal=nominal.get(name.split("[")[0] + ".torque")) for name in torques]
     for name, start in TERRAIN_INPUTS.items():
         what = "offset rho of the ground plane n.P = rho" if name.endswith("offset") else \
             f"{name[-1]} component of the ground plane normal (normalised if not unit, zero refused)"
@@ -169,9 +177,28 @@ def ports(machine) -> list:
     out += [parameter(name, None, descr, start, "String", **checks) for name, descr, start, checks in STRINGS]
     terrain = tuple(TERRAIN_INPUTS)
     out += [Port(o.name, "output", o.unit if o.kind == "Real" else None, o.description, o.kind,
-                 0.0 if o.kind == "Real" else 0, terrain if o.group in TERRAIN_FEEDTHROUGH else ())
+                 0.0 if o.kind == "Real" else 0, terrain if o.group in TERRAIN_FEEDTHROUGH else (),
+                 **OUTPUT_RANGES.get(o.name, dict(lo=0) if o.kind == "Integer" else {}),
+                 nominal=nominal.get(o.group + o.name[o.name.rfind("."):]) if o.kind == "Real" else None)
             for o in output_table(model)]
     return out
+
+
+def nominals(params) -> dict:
+    """The nominal magnitudes of the plant's state-like variables from a machine's tables (the
+    drive's and the arm's limits; a key the file lacks: none): "<output group>.<quantity>" ->
+    value, "wheel.torque" and "arm.torque" for the torque inputs. Ground speed (m/s) is the
+    hydrostatic drive's ``top_speed``, a wheel's rate ``top_speed`` / wheel radius (rad/s), a
+    torque the drive's ``t_max`` or the arm PID's ``torque_limit`` (N m)."""
+    drive, arm = params.get("drivetrain", {}), params.get("arm_pid", {})
+    speed, radius = drive.get("top_speed"), params.get("wheels", {}).get("radius")
+    limit = arm.get("torque_limit")
+    out = {"wheel.torque": drive.get("t_max"), "arm.torque": max(limit) if isinstance(limit, list) else limit}
+    if speed:
+        out.update({f"{group}.{a}": speed for group in ("velocity", "velocity_world") for a in "xyz"})
+        if radius:
+            out["wheel_joint.rate"] = speed / radius
+    return {k: float(v) for k, v in out.items() if v}
 
 
 def fmu_parameters(machine, file_contact: dict | None = None) -> dict:

@@ -59,9 +59,13 @@ class Port:
     * ``start``: the start value (a parameter's default): a value, or a function of the machine
       (:class:`FromFile` for a machine file's key), :meth:`evaluate` turns it into the value;
     * ``depends_on``: an output's inputs at the same instant (direct feedthrough; () for none);
-    * the values a parameter admits (the scenarios check them): ``lo``..``hi`` for a Real or an
-      Integer, ``open`` naming the excluded ends ("lo", "hi", "both"); ``choices`` for a String
-      that is one of a list; ``file`` for a String naming a file (checked to exist; "" for none).
+    * the values it admits: ``lo``..``hi`` for a Real or an Integer, ``open`` naming the excluded
+      ends ("lo", "hi", "both"); ``choices`` for a String that is one of a list; ``file`` for a
+      String naming a file (checked to exist; "" for none). The scenarios check a parameter's,
+      the FMUs refuse a set of an input or parameter outside them, and an output's is the range
+      its values lie in (an angle's); the model descriptions write them (:func:`fmi_range`);
+    * ``nominal``: a Real's typical magnitude (in ``unit``, > 0), for a tool's scaling of a
+      state-like output (None: not stated; FMI's default is 1).
     """
 
     name: str
@@ -76,6 +80,7 @@ class Port:
     open: str = ""
     choices: tuple = ()
     file: bool = False
+    nominal: float | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -84,6 +89,8 @@ class Port:
             raise ValueError(f"port {self.name!r}: causality must be one of {CAUSALITIES}, got {self.causality!r}")
         if self.kind == "Real" and self.unit is None:
             object.__setattr__(self, "unit", "1")
+        if self.nominal is not None and not (self.kind == "Real" and math.isfinite(self.nominal) and self.nominal > 0):
+            raise ValueError(f"port {self.name!r}: a nominal is a finite positive number of a Real, got {self.nominal!r}")
 
     # -- the default -----------------------------------------------------------------------
     @property
@@ -102,8 +109,11 @@ class Port:
         return float(value) if self.kind == "Real" and value is not None else value
 
     def evaluate(self, machine=None, **changes) -> "Port":
-        """This port for ``machine``: its start the value (:meth:`default`); ``changes`` replace fields."""
-        return dataclasses.replace(self, start=self.default(machine), **changes)
+        """This port for ``machine``: its start the value (:meth:`default`), a range end that is a
+        function of the machine (a limit of its file: :class:`FromFile`) its value; ``changes``
+        replace fields."""
+        ends = {k: float(getattr(self, k)(machine)) for k in ("lo", "hi") if callable(getattr(self, k))}
+        return dataclasses.replace(self, start=self.default(machine), **{**ends, **changes})
 
     # -- the values it admits ----------------------------------------------------------------
     @property
@@ -118,11 +128,52 @@ class Port:
         lo_open, hi_open = self.open in ("lo", "both"), self.open in ("hi", "both")
         return (value > self.lo if lo_open else value >= self.lo) and (value < self.hi if hi_open else value <= self.hi)
 
+    @property
+    def ranged(self) -> bool:
+        """Whether it is a Real or an Integer with a range (a finite end) (:func:`ranged`)."""
+        return ranged(self)
+
+    def fmi_range(self) -> tuple:
+        """``(min, max, nominal)`` as a model description writes them (:func:`fmi_range`)."""
+        return fmi_range(self)
+
+    def set_bounds(self) -> tuple:
+        """The closed float64 interval a set admits (:func:`set_bounds`)."""
+        return set_bounds(self)
+
     def range_text(self) -> str:
         """The range in words: "> 0", "in [0, 1]" (the machine file's messages)."""
         lo = f"{'>' if self.open in ('lo', 'both') else '>='} {self.lo:g}"
         hi = f"{'<' if self.open in ('hi', 'both') else '<='} {self.hi:g}"
         return " and ".join(t for t, bound in ((lo, self.lo), (hi, self.hi)) if math.isfinite(bound)) or "finite"
+
+
+def fmi_range(port: Port) -> tuple:
+    """``(min, max, nominal)`` of ``port`` as a model description writes them (FMI 2.0 and 3.0
+    attributes; None: not written). An infinite end is not written; an open end is written as
+    its closed bound (min = 0 for "> 0": a model description has no strict bounds), and the FMU
+    refuses the bound itself at the set (:meth:`Port.admits`). An Integer's bounds are ints and
+    it has no nominal; a String or a Boolean has none of them."""
+    if port.kind not in ("Real", "Integer"):
+        return None, None, None
+    number = int if port.kind == "Integer" else float
+    lo, hi = (number(b) if math.isfinite(b) else None for b in (port.lo, port.hi))
+    return lo, hi, port.nominal if port.kind == "Real" else None
+
+
+def set_bounds(port: Port) -> tuple:
+    """``(lo, hi)``: the closed float64 interval of the values a set of ``port`` admits, the same
+    as :meth:`Port.admits` for every float64 (an open end moved to the next float64 inside: "> 0"
+    is ">= 5e-324"), for a check without the open flags (the native loader's). NaN is in none."""
+    lo_open, hi_open = port.open in ("lo", "both"), port.open in ("hi", "both")
+    lo = math.nextafter(port.lo, math.inf) if lo_open else float(port.lo)
+    hi = math.nextafter(port.hi, -math.inf) if hi_open else float(port.hi)
+    return lo, hi
+
+
+def ranged(port: Port) -> bool:
+    """Whether ``port`` (a Real or an Integer) declares a range (a finite end)."""
+    return port.kind in ("Real", "Integer") and (math.isfinite(port.lo) or math.isfinite(port.hi))
 
 
 POSITIVE = dict(lo=0.0, open="lo")

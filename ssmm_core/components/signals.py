@@ -15,13 +15,19 @@ import math
 
 import numpy as np
 
+from .drivetrain.common import JOYSTICK_RANGES as _JOYSTICK
 from .ports import Port, parameter
 
-#: the signal FMU's outputs (no inputs): what a scenario feeds the machine
+#: the signal FMU's outputs (no inputs): what a scenario feeds the machine. The joystick's have
+#: the drive's input ranges: breakpoints outside them are refused (:meth:`Signals.check`), so
+#: the outputs, linear in between, stay inside
 OUTPUTS = (
-    Port("joystick.accelerator", "output", "1", "Accelerator (throttle) of the joystick, 0..1", start=0.0),
-    Port("joystick.linear", "output", "1", "Forward/backward joystick deflection, -1..1", start=0.0),
-    Port("joystick.turn", "output", "1", "Turn joystick deflection, -1..1 (positive: left wheels forward, a clockwise turn seen from above)", start=0.0),
+    Port("joystick.accelerator", "output", "1", "Accelerator (throttle) of the joystick, 0..1", start=0.0,
+         **_JOYSTICK["joystick.accelerator"]),
+    Port("joystick.linear", "output", "1", "Forward/backward joystick deflection, -1..1", start=0.0,
+         **_JOYSTICK["joystick.linear"]),
+    Port("joystick.turn", "output", "1", "Turn joystick deflection, -1..1 (positive: left wheels forward, a clockwise turn seen from above)", start=0.0,
+         **_JOYSTICK["joystick.turn"]),
     Port("arm.reference", "output", "rad", "Reference angle of the arm joint", start=0.0),
     Port("terrain.normal.x", "output", "1", "x component of the ground plane normal", start=0.0),
     Port("terrain.normal.y", "output", "1", "y component of the ground plane normal", start=0.0),
@@ -49,6 +55,16 @@ class Signals:
     @property
     def names(self) -> list:
         return list(self._tables)
+
+    def check(self, ports) -> None:
+        """ValueError naming the first signal with a breakpoint value outside the range of its
+        port among ``ports`` (:data:`OUTPUTS`): the values between breakpoints then stay inside."""
+        by_name = {p.name: p for p in ports}
+        for name, (_, values) in self._tables.items():
+            port = by_name.get(name)
+            bad = [v for v in values if port is not None and not port.admits(v)]
+            if bad:
+                raise ValueError(f"signal {name!r} must be {port.range_text()}, got {float(bad[0])!r}")
 
     def at(self, t: float) -> dict:
         return {name: float(np.interp(t, tv[0], tv[1])) for name, tv in self._tables.items()}

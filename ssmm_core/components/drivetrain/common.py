@@ -36,6 +36,10 @@ JOYSTICK = {
     "joystick.linear": "Forward/backward joystick deflection, -1..1 (positive forward)",
     "joystick.turn": "Turn joystick deflection, -1..1 (positive: left wheels forward, right backward: clockwise seen from above)",
 }
+#: the joystick's ranges (the ports' ``lo``/``hi``): what a drive refuses outside them (the
+#: drives' kernels clip to them too)
+JOYSTICK_RANGES = {"joystick.accelerator": dict(lo=0.0, hi=1.0), "joystick.linear": dict(lo=-1.0, hi=1.0),
+                   "joystick.turn": dict(lo=-1.0, hi=1.0)}
 
 
 def side_order(sides, axles=None) -> tuple[tuple, tuple]:

@@ -12,7 +12,7 @@ from ..ports import tables
 from ...engine.checks import finite as _finite, finite_all, positive as _positive
 from .common import (JIT, _clip, _copy, _finite_list, _frozen, _nonnegative, _ramp, _refusal, _wheel_model, fmu_step,
                      side_order)
-from .registry import COMMON, DriveModel, KernelDrive, Parameter, _NONNEG, _POSITIVE, register
+from .registry import COMMON, WITHIN_T_MAX, DriveModel, KernelDrive, Parameter, _NONNEG, _POSITIVE, register
 
 
 @njit(**JIT)
@@ -438,6 +438,7 @@ register(DriveModel(
                                    fallback=INTEGRAL_BAND, **_NONNEG),
     },
     per_wheel={"initial_torque": Parameter("N.m", "Hydrostatic: torque the drive holds the {wheel} wheel with at "
-                                           "the start (the equilibrium's holding torque; 0: none)", fallback=0.0)},
+                                           "the start (the equilibrium's holding torque; 0: none)", fallback=0.0,
+                                           **WITHIN_T_MAX)},
     build=lambda v, sides, axles: HydrostaticDrive(**v, sides=sides, axles=axles),
     advance=_hydro_advance, entry=_hydro_entry))

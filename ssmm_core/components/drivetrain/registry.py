@@ -12,14 +12,15 @@ from numba import cfunc
 
 from ..cabi import STEP_SIGNATURE
 from ..ports import NONNEG, POSITIVE, FromFile, Port, tables
-from .common import DEFAULT_MODEL, JIT, JOYSTICK
+from .common import DEFAULT_MODEL, JIT, JOYSTICK, JOYSTICK_RANGES
 
 
 # -- the models' declarations ------------------------------------------------------------------
 def Parameter(unit, description, lo=-math.inf, hi=math.inf, open="", key=None, fallback=None) -> Port:
     """A drivetrain FMU parameter (a :class:`~ssmm_core.components.ports.Port`, named by its
     model's ``parameters`` key): its unit, description and range (``lo``..``hi``; ``open``
-    names the excluded ends, "lo", "hi" or "both"). Its default is the machine file's
+    names the excluded ends, "lo", "hi" or "both"; an end may be a function of the machine, as
+    :data:`WITHIN_T_MAX`). Its default is the machine file's
     ``[drivetrain] key``, else ``fallback``: a number or a function of the machine (a key
     without a fallback is required)."""
     start = fallback if key is None else FromFile("drivetrain", key, fallback)
@@ -109,15 +110,33 @@ def ports(machine) -> list:
     (:func:`declarations`; their defaults functions of the machine: :meth:`Port.evaluate`)."""
     names = tables(machine)["wheels"]["names"]
     labels = [w.replace("_", "-") for w in names]
-    out = [Port(name, "input", "1", descr, start=0.0) for name, descr in JOYSTICK.items()]
+    torque, rate = _nominals(tables(machine))
+    out = [Port(name, "input", "1", descr, start=0.0, **JOYSTICK_RANGES[name]) for name, descr in JOYSTICK.items()]
     out += [Port(f"wheel[{k}].rate", "input", "rad/s", f"Angular velocity of the {label} wheel joint (the plant's "
-                 "output; hydrostatic model)", start=0.0) for k, label in enumerate(labels, 1)]
-    out += [Port(f"wheel[{k}].torque", "output", "N.m", f"Drive torque of the {label} wheel", start=0.0)
-            for k, label in enumerate(labels, 1)]
+                 "output; hydrostatic model)", start=0.0, nominal=rate) for k, label in enumerate(labels, 1)]
+    out += [Port(f"wheel[{k}].torque", "output", "N.m", f"Drive torque of the {label} wheel", start=0.0,
+                 nominal=torque) for k, label in enumerate(labels, 1)]
     out.append(Port("model", "parameter", None, "Drivetrain model: " + "; ".join(
         f"{k}: {m.description}" for k, m in MODELS.items()), "String", FromFile("drivetrain", "model", DEFAULT_MODEL),
         choices=tuple(MODELS)))
     return out + list(declarations(names).values())
+
+
+def _nominals(params) -> tuple:
+    """``(torque, rate)``: the nominal wheel torque (N m, the file's ``t_max``) and wheel rate (rad/s,
+    ``top_speed`` / wheel radius) of a machine's tables, None where the file has no value."""
+    drive, radius = params.get("drivetrain", {}), params["wheels"].get("radius")
+    t_max, speed = drive.get("t_max"), drive.get("top_speed")
+    return (float(t_max) if t_max else None), (float(speed) / radius if speed and radius else None)
+
+
+def _minus_t_max(machine) -> float:
+    """-t_max of the machine file (N m): the lower end of a torque within the drive's limit."""
+    return -float(tables(machine)["drivetrain"]["t_max"])
+
+
+#: a torque within the drive's limit, +-``[drivetrain] t_max`` (:meth:`Port.evaluate` reads it)
+WITHIN_T_MAX = dict(lo=_minus_t_max, hi=FromFile("drivetrain", "t_max"))
 
 
 def per_wheel_parameters() -> dict:
