@@ -13,7 +13,8 @@ for each of the four FMUs where the case applies:
   the drivetrain, which sub-step: ``SsmmSlave.MAX_INTERNAL_STEPS``), a communication point that
   is not the FMU's current time, and a call before initialisation or after fmi2Terminate;
 * a fixed parameter set after initialisation returns fmi2Error and leaves the value;
-* a parameter outside its port's range is refused before anything is allocated;
+* a parameter outside its port's range is refused at its set (fmi2Error), before anything is
+  allocated;
 * the log's note on the compiled code shipped with the FMU tells what is used.
 """
 import json
@@ -249,12 +250,12 @@ def test_a_fixed_parameter_set_after_initialisation(fmus, key):  # noqa: F811
 @pytest.mark.parametrize("key", sorted(OUT_OF_RANGE))
 def test_a_parameter_out_of_range_is_refused_before_allocation(fmus, key):  # noqa: F811
     """Behaviour: a parameter outside its port's range (contact_points_per_wheel = 2**31 - 1,
-    which once allocated 22 GB) is named at initialisation, nothing is built from it (the
-    process stays under 2 GB), and every step is refused (fmi2Discard)."""
+    which once allocated 22 GB) is refused at its set with fmi2Error, naming it; nothing is built
+    from it (the process stays under 2 GB), and the FMU initialises and steps with its default."""
     name, kind, value = OUT_OF_RANGE[key]
     out, _ = _run(fmus[key], "range", bad=OUT_OF_RANGE[key])
-    assert out["sets"] == [OK] and out["exit"] == OK and out["step"] == DISCARD, out
-    assert any(f"parameter '{name}' must be" in m for m in _errors(out)), _errors(out)
+    assert out["sets"] == [ERROR] and out["exit"] == OK and out["step"] == OK, out
+    assert any(f"'{name}' must be" in m and "refused" in m for m in _errors(out)), _errors(out)
     assert out["max_rss_mb"] < 2048, out["max_rss_mb"]
     _one_line_each(_errors(out))
 

@@ -246,17 +246,36 @@ def _expect_rejected(inst, h, word):
     assert new and word in new[-1], new
 
 
+class RefusingInstance(Instance):
+    """An Instance whose parameter sets are all expected to be refused (fmi2Error: outside the
+    port's range, docs/fmu-guide.md "Ranges"); the FMU then keeps its default."""
+
+    def set(self, name, value):
+        with pytest.raises(FMICallException) as exc:
+            super().set(name, value)
+        assert exc.value.status == 3, exc.value.status
+
+
+def _expect_refused_set(inst, name, value):
+    """A set outside the input's range: fmi2Error, one line naming it, the value kept."""
+    before, kept = inst.errors(), inst.get(name)
+    with pytest.raises(FMICallException) as exc:
+        inst.set(name, value)
+    assert exc.value.status == 3
+    new = inst.errors()[len(before):]
+    assert len(new) == 1 and f"'{name}' must be" in new[0], new
+    assert inst.get(name) == kept
+
+
 def test_bad_inputs_drivetrain(fmus):
     inst = Instance(fmus["drivetrain"], "drive_bad", strings={"model": "torque"})
     try:
         inst.set("joystick.accelerator", 0.3); inst.set("joystick.linear", 1.0)
         inst.step(0.01)
         good = inst.get(*WHEELS)
-        inst.set("joystick.turn", math.nan)
-        _expect_rejected(inst, 0.01, "joystick.turn")
+        _expect_refused_set(inst, "joystick.turn", math.nan)  # outside [-1, 1]: refused at the set
         assert inst.get(*WHEELS) == good
-        inst.set("joystick.turn", math.inf)
-        _expect_rejected(inst, 0.01, "joystick.turn")
+        _expect_refused_set(inst, "joystick.turn", math.inf)
         inst.set("joystick.turn", 0.0)
         _expect_rejected(inst, 0.0, "step size")
         _expect_rejected(inst, -0.01, "step size")
@@ -265,10 +284,10 @@ def test_bad_inputs_drivetrain(fmus):
         assert inst.get("wheel[1].torque")[0] == pytest.approx(0.02 * UP)
     finally:
         inst.close()
-    bad = Instance(fmus["drivetrain"], "drive_badparam", params={"fall_time": -0.1})
+    bad = RefusingInstance(fmus["drivetrain"], "drive_badparam", params={"fall_time": -0.1})
     try:
-        assert any("fall_time" in m for m in bad.errors())   # reported at initialisation
-        _expect_rejected(bad, 0.01, "fall_time")
+        assert any("'fall_time' must be > 0" in m for m in bad.errors())   # refused at the set
+        bad.step(0.01)                                                      # with the file's fall_time
         assert bad.get(*WHEELS) == [0.0] * 4
     finally:
         bad.close()
@@ -291,10 +310,11 @@ def test_bad_inputs_pid(fmus):
         assert inst.get("torque")[0] == pytest.approx(KP * 0.1 + KI * 0.1 * 0.2, rel=1e-9)
     finally:
         inst.close()
-    bad = Instance(fmus["pid"], "pid_badparam", params={"dead_time": -0.5, "reference": 0.1})
+    bad = RefusingInstance(fmus["pid"], "pid_badparam", params={"dead_time": -0.5})
     try:
-        assert any("dead_time" in m for m in bad.errors())
-        _expect_rejected(bad, 0.01, "dead_time")
+        assert any("'dead_time' must be > 0" in m for m in bad.errors())   # refused at the set
+        Instance.set(bad, "reference", 0.1)
+        bad.step(0.01)                                                      # with the file's dead time
         assert math.isfinite(bad.get("torque")[0])
     finally:
         bad.close()
