@@ -178,25 +178,43 @@ def test_terrain_normal_zero_refused_non_unit_normalised(fmus):
     b.close()
 
 
-@pytest.mark.parametrize("params, message", [
-    ({"contact.K": -1.0}, "K"),
-    ({"load_mass": -10.0}, "load_mass"),
-    ({"internal_step": 0.0}, "internal_step"),
-])
-def test_absurd_parameters_refuse_every_step(fmus, params, message):
-    inst = Instance(fmus["dynamics"], "plant_param", params=params)
-    assert _status_of_step(inst) != "ok"
-    assert any(message in m for m in inst.errors())
-    inst.close()
+def _refused_then_default(fmu, name, value, integer=False):
+    """Set parameter ``name`` to ``value`` before initialisation: assert fmi2Error (outside its
+    port's range, refused at the set), then that the plant initialises and steps with its
+    default; the error lines logged."""
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+    from harness.cosim.master import capturing_callbacks
+
+    md, messages = fmu["md"], []
+    cb = capturing_callbacks(messages)
+    f = FMU2Slave(guid=md.guid, unzipDirectory=fmu["dir"], modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=f"plant_{name}")
+    f.instantiate(callbacks=cb, loggingOn=True)
+    f.setupExperiment(startTime=0.0)
+    f.enterInitializationMode()
+    with pytest.raises(FMICallException) as exc:
+        (f.setInteger if integer else f.setReal)([fmu["vr"][name]], [value])
+    assert exc.value.status == 3  # fmi2Error
+    f.exitInitializationMode()
+    f.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)  # raises unless fmi2OK
+    f.terminate()
+    f.freeInstance()
+    return [m for s, m in messages if s >= 2]
+
+
+@pytest.mark.parametrize("name, value", [("contact.K", -1.0), ("load_mass", -10.0), ("internal_step", 0.0)])
+def test_absurd_parameters_are_refused_at_the_set(fmus, name, value):
+    """Behaviour: a parameter outside its range is refused when set (fmi2Error, named); the plant
+    keeps its default and runs."""
+    errors = _refused_then_default(fmus["dynamics"], name, value)
+    assert len(errors) == 1 and f"'{name}' must be" in errors[0], errors
 
 
 def test_too_few_contact_points_refused(fmus):
-    inst = Instance(fmus["dynamics"], "plant_ncp")
-    inst.close()
-    inst = Instance(fmus["dynamics"], "plant_ncp2", integers={"contact_points_per_wheel": 2})
-    assert _status_of_step(inst) != "ok"
-    assert any("contact_points_per_wheel" in m for m in inst.errors())
-    inst.close()
+    """Behaviour: fewer than 3 contact points per wheel are refused at fmi2SetInteger."""
+    errors = _refused_then_default(fmus["dynamics"], "contact_points_per_wheel", 2, integer=True)
+    assert len(errors) == 1 and "'contact_points_per_wheel' must be >= 3" in errors[0], errors
 
 
 def test_non_positive_step_and_blow_up(fmus):
