@@ -8,9 +8,12 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   fmi2Error) naming the variable. A failed ``do_step`` returns fmi2Discard: the state and the
   outputs of the previous step are kept. pythonfmu 0.7 has no non-fatal error status for the
   get/set calls, so those return fmi2OK after logging; a failed getter reads NaN.
-* No call can crash or hang the host (docs/fmu-guide.md, "Calls refused"): every parameter is
-  checked against its port's range before :meth:`SsmmSlave.initialise` builds anything
-  (:meth:`SsmmSlave.parameter_problem`); a step longer than :meth:`SsmmSlave.max_step` (the FMUs
+* No call can crash or hang the host (docs/fmu-guide.md, "Calls refused"): a set of a parameter
+  or input outside its port's range is refused (:meth:`SsmmSlave.range_problem`, fmi2Error, nothing
+  set; the native loader checks a ranged input's fast-path set against the same range, an open
+  end one float64 inside), and every parameter is checked again before
+  :meth:`SsmmSlave.initialise` builds anything (:meth:`SsmmSlave.parameter_problem`: a host
+  without the loader, whose sets cannot fail); a step longer than :meth:`SsmmSlave.max_step` (the FMUs
   that sub-step: :data:`SsmmSlave.MAX_INTERNAL_STEPS`), a step before initialisation or after
   terminate and a fixed parameter set once initialised are refused with one log line and, through
   the native loader (:meth:`SsmmSlave.refuse`), fmi2Error. The loader itself checks the instance,
@@ -30,7 +33,7 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
 * The variables are the component's ports (``ssmm_core.components.ports.Port``: name,
   causality, FMI type, unit, start, dependencies), declared once in the component's module and
   registered here in one loop (:meth:`SsmmSlave.add_ports`; a script adds only what is its own:
-  :meth:`SsmmSlave.port_options`). Each variable declares its unit and, for an output, the
+  :meth:`SsmmSlave.port_options`), with their ranges and nominals (``Port.fmi_range``). Each variable declares its unit and, for an output, the
   inputs it depends on where it is registered (:meth:`SsmmSlave.add`); :meth:`SsmmSlave.to_xml`,
   which pythonfmu calls when it builds the FMU, writes them into modelDescription.xml
   (``_model_description``).

@@ -59,8 +59,9 @@ class Port:
     * ``start``: the start value (a parameter's default): a value, or a function of the machine
       (:class:`FromFile` for a machine file's key), :meth:`evaluate` turns it into the value;
     * ``depends_on``: an output's inputs at the same instant (direct feedthrough; () for none);
-    * the values it admits: ``lo``..``hi`` for a Real or an Integer, ``open`` naming the excluded
-      ends ("lo", "hi", "both"); ``choices`` for a String that is one of a list; ``file`` for a
+    * the values it admits: ``lo``..``hi`` for a Real or an Integer (an end may be a function of
+      the machine, a limit of its file, which :meth:`evaluate` turns into its value), ``open``
+      naming the excluded ends ("lo", "hi", "both"); ``choices`` for a String that is one of a list; ``file`` for a
       String naming a file (checked to exist; "" for none). The scenarios check a parameter's,
       the FMUs refuse a set of an input or parameter outside them, and an output's is the range
       its values lie in (an angle's); the model descriptions write them (:func:`fmi_range`);
