@@ -100,7 +100,8 @@ def test_the_physical_limits_are_declared(fmus):  # noqa: F811
     """Physics: stiffness, damping, mass and friction are non-negative, 0 <= mu <= MAX_MU, the
     contact points per wheel within the kernel's range [3, MAX_CONTACT_POINTS], the joystick
     within its travel, the tilt angles and the attitude outputs within their angle ranges, the
-    torque presets within the machine file's limits (read here from the file)."""
+    drive's torque presets within the machine file's t_max, the torques' nominals the file's
+    limits (read here from the file)."""
     file = tomllib.loads(MACHINE_FILE.read_text(encoding="utf-8"))
     t_max, arm_limit = file["drivetrain"]["t_max"], file["arm_pid"]["torque_limit"]
     v = {k: {x.name: x for x in fmus[k]["md"].modelVariables} for k in KEYS}
@@ -122,7 +123,8 @@ def test_the_physical_limits_are_declared(fmus):  # noqa: F811
     for name, bound in (("initial.pitch", math.pi / 2), ("base.pitch", math.pi / 2), ("base.yaw", math.pi)):
         assert (float(v["dynamics"][name].min), float(v["dynamics"][name].max)) == (-bound, bound), name
     assert float(v["drivetrain"]["initial_torque[1]"].max) == t_max
-    assert float(v["pid"]["initial_torque"].max) == arm_limit
+    assert v["pid"]["initial_torque"].max is None  # a preset beyond the limit saturates: no range
+    assert float(v["pid"]["torque"].nominal) == arm_limit
     assert float(v["drivetrain"]["wheel[1].torque"].nominal) == t_max
     assert float(v["dynamics"]["wheel[1].rate"].nominal) == pytest.approx(
         file["drivetrain"]["top_speed"] / file["wheels"]["radius"])
@@ -238,9 +240,9 @@ def test_out_of_range_refused_drivetrain(fmus):  # noqa: F811
 
 
 def test_out_of_range_refused_arm_pid(fmus):  # noqa: F811
-    """Behaviour: the arm PID refuses a dead time of 0, negative gains and an integral preset
-    beyond the torque limit, with fmi2Error and nothing changed."""
-    _check_component(fmus["pid"], "pid", "dead_time", [("Kp", -1.0), ("initial_torque", 1e9)])
+    """Behaviour: the arm PID refuses a dead time of 0, negative gains and a negative mass, with
+    fmi2Error and nothing changed."""
+    _check_component(fmus["pid"], "pid", "dead_time", [("Kp", -1.0), ("arm_mass", -5.0)])
 
 
 def test_out_of_range_refused_signals(fmus):  # noqa: F811

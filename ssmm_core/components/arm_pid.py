@@ -296,8 +296,7 @@ def ports(machine, joint: int = 1) -> list:
         parameter("friction", "N.m.s/rad", "Viscous friction term c of eq. 3.2 (0: the plant models joint friction)",
                   pick("friction"), **NONNEG),
         parameter("torque_limit", "N.m", "Symmetric limit of the output torque", limit, **POSITIVE),
-        parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset), within "
-                  "the machine file's torque limit", 0.0, lo=-limit, hi=limit),
+        parameter("initial_torque", "N.m", "Torque the integral term holds at the start (integral preset)", 0.0),
     ]
 
 
