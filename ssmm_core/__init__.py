@@ -13,7 +13,9 @@ Pinocchio's (a Model, a Data made once per model, then the algorithms on both)::
   joint-space inertia matrix, body poses (:mod:`ssmm_core.engine.dynamics`);
 * :func:`contact_forces` and :class:`Terrain` — the compliant ground contact
   (:mod:`ssmm_core.engine.contact`);
-* :class:`Simulator` — the integrated state (:mod:`ssmm_core.engine.simulator`).
+* :class:`Simulator` — the integrated state (:mod:`ssmm_core.engine.simulator`);
+* :func:`derivative_jacobians`, :func:`aba_derivatives` — the exact Jacobians of the state
+  derivative and of the ABA (:mod:`ssmm_core.engine.derivatives`).
 
 All compiled (:mod:`ssmm_core.kernels`); the numpy references of the same algorithms, for
 tests, are :mod:`ssmm_core.engine.reference`. The names are imported on first use, so that
@@ -31,6 +33,7 @@ _EXPORTS = {
     "kinematics": "engine.dynamics",
     "Terrain": "engine.contact", "ContactState": "engine.contact", "contact_forces": "engine.contact",
     "Simulator": "engine.simulator",
+    "derivative_jacobians": "engine.derivatives", "aba_derivatives": "engine.derivatives",
 }
 
 __all__ = sorted(_EXPORTS)

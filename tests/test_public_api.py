@@ -25,6 +25,8 @@ def test_public_names_resolve_and_do_not_collide_with_kernel_names():
     assert not set(ssmm_core.__all__) & kernel_names
     assert ssmm_core.aba.__module__ == "ssmm_core.engine.dynamics"
     assert ssmm_core.contact_forces.__module__ == "ssmm_core.engine.contact"
+    for name in ("derivative_jacobians", "aba_derivatives"):
+        assert getattr(ssmm_core, name).__module__ == "ssmm_core.engine.derivatives", name
 
 
 def test_importing_a_module_without_kernels_does_not_import_them():
