@@ -87,6 +87,14 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     return tangent_form(model, y, A, B) if tangent else (A, B)
 
 
+def _pose_map(y):
+    """(Q, R0): d quaternion/d dtheta (4, 3; G(p)/2, the quaternion rate's matrix) and
+    d position/d dp (3, 3; R0 = rq(p0)^T) of the chart of :func:`tangent_map`."""
+    p0, p1, p2, p3 = y[0:4]
+    Q = 0.5 * np.array([[-p1, -p2, -p3], [p0, -p3, p2], [p3, p0, -p1], [-p2, p1, p0]])
+    return Q, rq(y[0:4]).T
+
+
 def tangent_map(y) -> np.ndarray:
     """T (n, n - 1) = dy/dz: the state's change for a change z of the tangent-space state
     ``[dtheta, dp, omega, v, q, qd, u]``, where the base pose is ``R = R0 exp(dtheta x)``,
@@ -94,10 +102,8 @@ def tangent_map(y) -> np.ndarray:
     the quaternion moves by ``G(p) dtheta / 2`` (its rate's matrix), the position by R0 dp."""
     y = np.asarray(y, float)
     n = len(y)
-    p0, p1, p2, p3 = y[0:4]
     T = np.zeros((n, n - 1))
-    T[0:4, 0:3] = 0.5 * np.array([[-p1, -p2, -p3], [p0, -p3, p2], [p3, p0, -p1], [-p2, p1, p0]])
-    T[4:7, 3:6] = rq(y[0:4]).T
+    T[0:4, 0:3], T[4:7, 3:6] = _pose_map(y)
     T[7:, 6:] = np.eye(n - 7)
     return T
 
@@ -110,9 +116,12 @@ def tangent_form(model: Model, y, A, B):
     by T (exact: the chain rule)."""
     y = np.asarray(y, float)
     n = len(y)
-    T = tangent_map(y)
-    At = np.zeros((n - 1, n - 1))
-    At[6:, :] = np.hstack([A[7:, 0:7] @ T[0:7, 0:6], A[7:, 7:]])
+    Q, R0 = _pose_map(y)
+    At = np.empty((n - 1, n - 1))
+    At[6:, 0:3] = A[7:, 0:4] @ Q
+    At[6:, 3:6] = A[7:, 4:7] @ R0
+    At[6:, 6:] = A[7:, 7:]
+    At[0:6] = 0.0
     w, v = y[7:10], y[10:13]
     At[0:3, 0:3] = -0.5 * _skew(w)
     At[0:3, 6:9] = np.eye(3)
@@ -159,10 +168,11 @@ def aba_derivatives(model: Model, data: Data, x, q, qd, tau, check_finite: bool 
     y = np.concatenate([x[:4] / nrm, x[4:], q, qd])
     _, A, _, M = _evaluate(model, data, y, tau, Terrain.flat().planes, False)
     rows = np.r_[7:13, 13 + nj:13 + 2 * nj]
-    T = tangent_map(y)  # columns of the pose: T's first 6; q's: identity
+    Q, R0 = _pose_map(y)
     if getattr(data, "ddq_dq", None) is None:
         data.ddq_dq, data.ddq_dv = np.zeros((6 + nj, 6 + nj)), np.zeros((6 + nj, 6 + nj))
-    data.ddq_dq[:, :6] = A[rows, 0:7] @ T[0:7, 0:6]
+    data.ddq_dq[:, 0:3] = A[rows, 0:4] @ Q
+    data.ddq_dq[:, 3:6] = A[rows, 4:7] @ R0
     data.ddq_dq[:, 6:] = A[rows, 13:13 + nj]
     data.ddq_dv[:] = A[rows][:, rows]
     data.Minv = np.linalg.inv(M)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, aba_blocks
+from .articulated import aba_blocks
 from .buffers import JIT
 from .contact import _select_plane
 from .data_entry import _views, crba_data
@@ -138,55 +138,151 @@ def _rq_complex(p0, p1, p2, p3, E):
     E[2, 2] = 2 * (p0 * p0 + p3 * p3) - 1
 
 
-@njit(**JIT)
-def _complex_kinematics(tree, x, q, qd, Eup, rup, E0, p0, v, c):
+@njit(inline="always", **JIT)
+def _row6(I, i, r, x0, x1, x2, x3, x4, x5):
+    """Row r of I[i] times the 6-vector x."""
+    return (I[i, r, 0] * x0 + I[i, r, 1] * x1 + I[i, r, 2] * x2
+            + I[i, r, 3] * x3 + I[i, r, 4] * x4 + I[i, r, 5] * x5)
+
+
+@njit(inline="always", **JIT)
+def _x_motion(Eu, ru, i, m, p, out):
+    """out[i] = X_i m[p] for X_i = rot(Eu[i]) xlt(ru[i]) (:func:`~.articulated._apply_X_motion`
+    on indices: a view made in a loop costs reference counting, ~0.3 µs a direction here)."""
+    m0, m1, m2, m3, m4, m5 = m[p, 0], m[p, 1], m[p, 2], m[p, 3], m[p, 4], m[p, 5]
+    d0, d1, d2 = _cross(ru[i, 0], ru[i, 1], ru[i, 2], m0, m1, m2)
+    l0, l1, l2 = m3 - d0, m4 - d1, m5 - d2
+    for k in range(3):
+        out[i, k] = Eu[i, k, 0] * m0 + Eu[i, k, 1] * m1 + Eu[i, k, 2] * m2
+        out[i, k + 3] = Eu[i, k, 0] * l0 + Eu[i, k, 1] * l1 + Eu[i, k, 2] * l2
+
+
+@njit(inline="always", **JIT)
+def _xt_force(Eu, ru, i, f, p):
+    """f[p] += X_i^T f[i] (:func:`~.articulated._apply_XT_force` on indices)."""
+    f0, f1, f2, f3, f4, f5 = f[i, 0], f[i, 1], f[i, 2], f[i, 3], f[i, 4], f[i, 5]
+    g0 = Eu[i, 0, 0] * f3 + Eu[i, 1, 0] * f4 + Eu[i, 2, 0] * f5
+    g1 = Eu[i, 0, 1] * f3 + Eu[i, 1, 1] * f4 + Eu[i, 2, 1] * f5
+    g2 = Eu[i, 0, 2] * f3 + Eu[i, 1, 2] * f4 + Eu[i, 2, 2] * f5
+    m0, m1, m2 = _cross(ru[i, 0], ru[i, 1], ru[i, 2], g0, g1, g2)
+    f[p, 0] += Eu[i, 0, 0] * f0 + Eu[i, 1, 0] * f1 + Eu[i, 2, 0] * f2 + m0
+    f[p, 1] += Eu[i, 0, 1] * f0 + Eu[i, 1, 1] * f1 + Eu[i, 2, 1] * f2 + m1
+    f[p, 2] += Eu[i, 0, 2] * f0 + Eu[i, 1, 2] * f1 + Eu[i, 2, 2] * f2 + m2
+    f[p, 3] += g0
+    f[p, 4] += g1
+    f[p, 5] += g2
+
+
+@njit(inline="always", **JIT)  # inlined: a call passes the tree's arrays one by one (~0.3 µs)
+def _complex_kinematics(tree, x, q, qd, cos_q, sin_q, poses, Eup, rup, E0, p0, v, c):
     """The kinematics of :func:`~.poses.tree_kinematics` on complex states (the same formulas:
     Eup = E_axis(q) Etree, E0_i = Eup E0_p, p0_i = p0_p + E0_p^T r, v_i = X v_p + S qd,
-    c_i = v_i x S qd), arrays in place of the kernel's scalars."""
-    _rq_complex(x[0], x[1], x[2], x[3], E0[0])
-    for k in range(3):
-        p0[0, k] = x[4 + k]
-        rup[0, k] = x[4 + k]
-        for m in range(3):
-            Eup[0, k, m] = E0[0, k, m]
+    c_i = v_i x S qd), arrays in place of the kernel's scalars. ``poses`` False: the poses
+    (Eup, rup, E0, p0) are kept (a velocity direction leaves them real). cos_q, sin_q: of the
+    real joint positions; cos(q + i h) = cos q - i h sin q exactly in double precision for the
+    complex step's h (cosh h = 1, sinh h = h)."""
+    if poses:
+        _rq_complex(x[0], x[1], x[2], x[3], E0[0])
+        for k in range(3):
+            p0[0, k] = x[4 + k]
+            rup[0, k] = x[4 + k]
+            for m in range(3):
+                Eup[0, k, m] = E0[0, k, m]
     for k in range(6):
         v[0, k] = x[7 + k]
         c[0, k] = 0.0
     for i in range(1, tree.parent.shape[0]):
         p, ax, kind, qi, qdi = tree.parent[i], tree.jaxis[i], tree.jkind[i], q[i - 1], qd[i - 1]
-        for a in range(3):
-            rup[i, a] = tree.rtree[i, a]
-            for b in range(3):
-                Eup[i, a, b] = tree.Etree[i, a, b]
-        if kind == 0:  # rows a1, a2 of Etree rotated about axis ax
-            a1, a2 = (ax + 1) % 3, (ax + 2) % 3
-            cq, sq = cmath.cos(qi), cmath.sin(qi)
-            for b in range(3):
-                e1, e2 = Eup[i, a1, b], Eup[i, a2, b]
-                Eup[i, a1, b] = cq * e1 + sq * e2
-                Eup[i, a2, b] = -sq * e1 + cq * e2
-        else:
+        if poses:
             for a in range(3):
-                rup[i, a] += tree.Etree[i, ax, a] * qi
-        for a in range(3):
-            p0[i, a] = p0[p, a] + E0[p, 0, a] * rup[i, 0] + E0[p, 1, a] * rup[i, 1] + E0[p, 2, a] * rup[i, 2]
-            for b in range(3):
-                E0[i, a, b] = Eup[i, a, 0] * E0[p, 0, b] + Eup[i, a, 1] * E0[p, 1, b] + Eup[i, a, 2] * E0[p, 2, b]
-        _apply_X_motion(Eup[i], rup[i], v[p], v[i])
+                rup[i, a] = tree.rtree[i, a]
+                for b in range(3):
+                    Eup[i, a, b] = tree.Etree[i, a, b]
+            if kind == 0:  # rows a1, a2 of Etree rotated about axis ax
+                a1, a2 = (ax + 1) % 3, (ax + 2) % 3
+                cr, sr = cos_q[i - 1], sin_q[i - 1]
+                cq, sq = cr - 1j * (sr * qi.imag), sr + 1j * (cr * qi.imag)
+                for b in range(3):
+                    e1, e2 = Eup[i, a1, b], Eup[i, a2, b]
+                    Eup[i, a1, b] = cq * e1 + sq * e2
+                    Eup[i, a2, b] = -sq * e1 + cq * e2
+            else:
+                for a in range(3):
+                    rup[i, a] += tree.Etree[i, ax, a] * qi
+            for a in range(3):
+                p0[i, a] = p0[p, a] + E0[p, 0, a] * rup[i, 0] + E0[p, 1, a] * rup[i, 1] + E0[p, 2, a] * rup[i, 2]
+                for b in range(3):
+                    E0[i, a, b] = Eup[i, a, 0] * E0[p, 0, b] + Eup[i, a, 1] * E0[p, 1, b] + Eup[i, a, 2] * E0[p, 2, b]
+        _x_motion(Eup, rup, i, v, p, v)
         k = ax + 3 * kind
         v[i, k] += qdi
         for a in range(6):
             c[i, a] = 0.0
+        e0, e1, e2 = 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2)
+        c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], e0, e1, e2)
         if kind == 0:  # c = [w x e; vlin x e] qd
-            c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2))
-            d0, d1, d2 = _cross(v[i, 3], v[i, 4], v[i, 5], 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2))
+            d0, d1, d2 = _cross(v[i, 3], v[i, 4], v[i, 5], e0, e1, e2)
             c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5] = c0 * qdi, c1 * qdi, c2 * qdi, d0 * qdi, d1 * qdi, d2 * qdi
         else:  # c = [0; w x e] qd
-            c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2))
             c[i, 3], c[i, 4], c[i, 5] = c0 * qdi, c1 * qdi, c2 * qdi
 
 
-@njit(**JIT)
+#: the 18 coordinates of a body's motion the contact forces depend on: its rotation E0 (9,
+#: row-major), origin p0 (3, F0), angular and linear velocity (3 + 3, body coordinates)
+NZ = 18
+
+
+@njit(inline="always", **JIT)
+def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV):
+    """One point's contact, linearised in its body's motion z (:data:`NZ` coordinates): adds
+    d(wrench on the body, body coordinates)/dz to Kb (6, NZ), writes d(u_dot)/dz into PU and
+    dV/dz into DV (3, NZ). ``lj``: the point's law Jacobian (:func:`point_jacobian`); E, p, v
+    the body's pose and velocity, r the point (body coordinates), F its force (F0)."""
+    c0, c1, c2 = _cross(v[0], v[1], v[2], r[0], r[1], r[2])
+    vb = (v[3] + c0, v[4] + c1, v[5] + c2)  # point velocity, body coordinates
+    rx = ((0.0, -r[2], r[1]), (r[2], 0.0, -r[0]), (-r[1], r[0], 0.0))
+    DP = np.zeros((3, NZ))
+    for m in range(3):
+        for z in range(NZ):
+            DV[m, z] = 0.0
+        for a in range(3):  # P = p + E^T r, V = E^T vb
+            DP[m, 3 * a + m] = r[a]
+            DV[m, 3 * a + m] = vb[a]
+        DP[m, 9 + m] = 1.0
+        for s in range(3):
+            DV[m, 12 + s] = -(E[0, m] * rx[0][s] + E[1, m] * rx[1][s] + E[2, m] * rx[2][s])
+            DV[m, 15 + s] = E[s, m]
+    dF = np.empty((3, NZ))
+    for m in range(3):
+        for z in range(NZ):
+            sf = su = 0.0
+            for s in range(3):
+                sf += lj[m, s] * DP[s, z] + lj[m, 3 + s] * DV[s, z]
+                su += lj[3 + m, s] * DP[s, z] + lj[3 + m, 3 + s] * DV[s, z]
+            dF[m, z] = sf
+            PU[m, z] = su
+    for z in range(NZ):  # fb = E F: dfb = dE F + E dF, the wrench [r x fb; fb]
+        f0 = E[0, 0] * dF[0, z] + E[0, 1] * dF[1, z] + E[0, 2] * dF[2, z]
+        f1 = E[1, 0] * dF[0, z] + E[1, 1] * dF[1, z] + E[1, 2] * dF[2, z]
+        f2 = E[2, 0] * dF[0, z] + E[2, 1] * dF[1, z] + E[2, 2] * dF[2, z]
+        if z < 9:
+            a, cc = z // 3, z % 3
+            if a == 0:
+                f0 += F[cc]
+            elif a == 1:
+                f1 += F[cc]
+            else:
+                f2 += F[cc]
+        m0, m1, m2 = _cross(r[0], r[1], r[2], f0, f1, f2)
+        Kb[0, z] += m0
+        Kb[1, z] += m1
+        Kb[2, z] += m2
+        Kb[3, z] += f0
+        Kb[4, z] += f1
+        Kb[5, z] += f2
+
+
+@njit(inline="always", **JIT)
 def _complex_residual(tree, ydot, tau, qd, friction, Eup, rup, E0, v, c, fext, a, f, res):
     """res = ID(q, nu, nu_dot) - [0; tau - c qd] on the complex kinematics (the RNEA of
     :func:`~.data_entry.rnea_data`; nu_dot real, from ``ydot``; ``fext`` the complex contact
@@ -197,23 +293,41 @@ def _complex_residual(tree, ydot, tau, qd, friction, Eup, rup, E0, v, c, fext, a
     for k in range(3):  # a_0 = a_base - [0; E g]
         a[0, k] = ydot[7 + k]
         a[0, 3 + k] = ydot[10 + k] - (E0[0, k, 0] * g[0] + E0[0, k, 1] * g[1] + E0[0, k, 2] * g[2])
+    inertia, parent, jaxis, jkind = tree.inertia, tree.parent, tree.jaxis, tree.jkind
     for i in range(1, nb):
-        _apply_X_motion(Eup[i], rup[i], a[tree.parent[i]], a[i])
-        a[i, tree.jaxis[i] + 3 * tree.jkind[i]] += ydot[13 + nj + i - 1]
+        _x_motion(Eup, rup, i, a, parent[i], a)
+        a[i, jaxis[i] + 3 * jkind[i]] += ydot[13 + nj + i - 1]
         for k in range(6):
             a[i, k] += c[i, k]
-    for i in range(nb):  # f_i = I a + v x* I v - f_ext
-        _bias_force(tree.inertia[i], v[i], fext[i], f[i])
-        for r in range(6):
-            s = 0.0j
-            for m in range(6):
-                s += tree.inertia[i, r, m] * a[i, m]
-            f[i, r] += s
+    for i in range(nb):  # f_i = I a + v x* (I v) - f_ext
+        v0, v1, v2, v3, v4, v5 = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
+        e0, e1, e2, e3, e4, e5 = a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], a[i, 5]
+        f[i, 0] = _row6(inertia, i, 0, e0, e1, e2, e3, e4, e5) - fext[i, 0]
+        f[i, 1] = _row6(inertia, i, 1, e0, e1, e2, e3, e4, e5) - fext[i, 1]
+        f[i, 2] = _row6(inertia, i, 2, e0, e1, e2, e3, e4, e5) - fext[i, 2]
+        f[i, 3] = _row6(inertia, i, 3, e0, e1, e2, e3, e4, e5) - fext[i, 3]
+        f[i, 4] = _row6(inertia, i, 4, e0, e1, e2, e3, e4, e5) - fext[i, 4]
+        f[i, 5] = _row6(inertia, i, 5, e0, e1, e2, e3, e4, e5) - fext[i, 5]
+        h0 = _row6(inertia, i, 0, v0, v1, v2, v3, v4, v5)
+        h1 = _row6(inertia, i, 1, v0, v1, v2, v3, v4, v5)
+        h2 = _row6(inertia, i, 2, v0, v1, v2, v3, v4, v5)
+        h3 = _row6(inertia, i, 3, v0, v1, v2, v3, v4, v5)
+        h4 = _row6(inertia, i, 4, v0, v1, v2, v3, v4, v5)
+        h5 = _row6(inertia, i, 5, v0, v1, v2, v3, v4, v5)
+        a0, a1, a2 = _cross(v[i, 0], v[i, 1], v[i, 2], h0, h1, h2)
+        b0, b1, b2 = _cross(v[i, 3], v[i, 4], v[i, 5], h3, h4, h5)
+        c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], h3, h4, h5)
+        f[i, 0] += a0 + b0
+        f[i, 1] += a1 + b1
+        f[i, 2] += a2 + b2
+        f[i, 3] += c0
+        f[i, 4] += c1
+        f[i, 5] += c2
     for i in range(nb - 1, 0, -1):
-        res[5 + i] = f[i, tree.jaxis[i] + 3 * tree.jkind[i]] - tau[i - 1]
+        res[5 + i] = f[i, jaxis[i] + 3 * jkind[i]] - tau[i - 1]
         if friction:
             res[5 + i] += tree.friction[i - 1] * qd[i - 1]
-        _apply_XT_force(Eup[i], rup[i], f[i], f[tree.parent[i]])
+        _xt_force(Eup, rup, i, f, parent[i])
     for k in range(6):
         res[k] = f[0, k]
 
@@ -281,13 +395,20 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
     fx = np.empty((4, 9))
     active = np.empty(max(nc, 1), np.int64)
     na = 0
+    relax = tree.Kt / tree.Dt
+    for r in range(nv):  # row by row: a column of A spans its rows' cache lines
+        for b in range(nr, nr + 3 * nc):
+            A[_acc_index(r, nj), b] = 0.0
     for j in range(nc):
         row = nr + 3 * j
         for a in range(3):
             for b in range(nr):
                 A[row + a, b] = 0.0
-            for r in range(nv):
-                A[_acc_index(r, nj), row + a] = 0.0
+        if w.cp_state[j] == 0:  # free, as the derivative found it: u_dot = -(Kt/Dt) u
+            for a in range(3):
+                for b in range(3):
+                    A[row + a, row + b] = -relax if a == b else 0.0
+            continue
         P, V = w.cp_pos_world[j], w.cp_vel_world[j]
         pl = _select_plane(terrain, P[0], P[1])
         state = point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, V,
@@ -298,9 +419,30 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         if state != 0:
             active[na] = j
             na += 1
-    Jp = np.zeros((max(na, 1), 3, nv))  # d V_j / d nu of the points in contact
-    # one complex-step direction per rigid-body state
+    # the points' contact linearised in their body's motion, summed per body
+    cb_of = np.full(nb, -1, np.int64)  # body -> its index among the bodies in contact
+    bodies = np.empty(nb, np.int64)
+    nbc = 0
+    for a_ in range(na):
+        b = tree.cp_body[active[a_]]
+        if cb_of[b] < 0:
+            cb_of[b] = nbc
+            bodies[nbc] = b
+            nbc += 1
+    Kb = np.zeros((max(nbc, 1), 6, NZ))
+    PU, DV = np.empty((max(na, 1), 3, NZ)), np.empty((max(na, 1), 3, NZ))
+    for a_ in range(na):
+        j = active[a_]
+        b = tree.cp_body[j]
+        _point_sensitivity(w.E0[b], w.p0[b], w.v[b], tree.cp_pos[j], w.cp_force[j], law_jac[a_],
+                           Kb[cb_of[b]], PU[a_], DV[a_])
+    Z = np.empty((max(nbc, 1), NZ, nr))  # each contact body's motion, per direction
+    # one complex-step direction per rigid-body state: the poses' first, then the velocities'
+    # (those leave the poses real: computed once, between the two)
     xc, qc, qdc = np.empty(13, np.complex128), np.empty(nj, np.complex128), np.empty(nj, np.complex128)
+    cos_q, sin_q = np.empty(nj), np.empty(nj)
+    for i in range(nj):
+        cos_q[i], sin_q[i] = math.cos(y[13 + i]), math.sin(y[13 + i])
     Eup, E0 = np.empty((nb, 3, 3), np.complex128), np.empty((nb, 3, 3), np.complex128)
     rup, p0 = np.empty((nb, 3), np.complex128), np.empty((nb, 3), np.complex128)
     v, c = np.empty((nb, 6), np.complex128), np.empty((nb, 6), np.complex128)
@@ -308,85 +450,99 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
                       np.empty((nb, 6), np.complex128))
     res = np.empty(nv, np.complex128)
     dres = np.empty(nv)
-    dP, dV, Fc = np.empty(3), np.empty(3), np.empty(3, np.complex128)  # one point's images
-    h = H_STEP
+    order = np.empty(nr + 1, np.int64)  # -1: the real poses, before the velocity directions
+    o = 0
     for k in range(nr):
+        if k < 7 or 13 <= k < 13 + nj:
+            order[o] = k
+            o += 1
+    order[o] = -1
+    o += 1
+    for k in range(nr):
+        if 7 <= k < 13 or k >= 13 + nj:
+            order[o] = k
+            o += 1
+    h = H_STEP
+    Ar = np.zeros((nr, nr))  # A's rigid-body block, written by columns here (small: in cache)
+    for k in order:
         for i in range(13):
             xc[i] = y[i]
         for i in range(nj):
             qc[i] = y[13 + i]
             qdc[i] = y[13 + nj + i]
+        if k < 0:
+            _complex_kinematics(tree, xc, qc, qdc, cos_q, sin_q, True, Eup, rup, E0, p0, v, c)
+            continue
         if k < 13:
             xc[k] += 1j * h
         elif k < 13 + nj:
             qc[k - 13] += 1j * h
         else:
             qdc[k - 13 - nj] += 1j * h
-        vel = k - 7 if 7 <= k < 13 else (k - 13 - nj + 6 if k >= 13 + nj else -1)  # nu direction
-        _complex_kinematics(tree, xc, qc, qdc, Eup, rup, E0, p0, v, c)
+        poses = k < 7 or 13 <= k < 13 + nj
+        _complex_kinematics(tree, xc, qc, qdc, cos_q, sin_q, poses, Eup, rup, E0, p0, v, c)
         for i in range(nb):
             for m in range(6):
-                fext[i, m] = 0.0
-        for a_ in range(na):
-            j = active[a_]
-            b = tree.cp_body[j]
-            r0, r1, r2 = tree.cp_pos[j, 0], tree.cp_pos[j, 1], tree.cp_pos[j, 2]
-            c0, c1, c2 = _cross(v[b, 0], v[b, 1], v[b, 2], r0, r1, r2)
-            vb = (v[b, 3] + c0, v[b, 4] + c1, v[b, 5] + c2)
-            for m in range(3):
-                dP[m] = (p0[b, m] + E0[b, 0, m] * r0 + E0[b, 1, m] * r1 + E0[b, 2, m] * r2).imag
-                dV[m] = (E0[b, 0, m] * vb[0] + E0[b, 1, m] * vb[1] + E0[b, 2, m] * vb[2]).imag
-                if vel >= 0:
-                    Jp[a_, m, vel] = dV[m] / h
-            lj = law_jac[a_]
-            row = nr + 3 * j
-            for m in range(3):
-                dF = du = 0.0
-                for s in range(3):
-                    dF += lj[m, s] * dP[s] + lj[m, 3 + s] * dV[s]
-                    du += lj[3 + m, s] * dP[s] + lj[3 + m, 3 + s] * dV[s]
-                A[row + m, k] = du / h
-                Fc[m] = w.cp_force[j, m] + 1j * dF
-            f0 = E0[b, 0, 0] * Fc[0] + E0[b, 0, 1] * Fc[1] + E0[b, 0, 2] * Fc[2]
-            f1 = E0[b, 1, 0] * Fc[0] + E0[b, 1, 1] * Fc[1] + E0[b, 1, 2] * Fc[2]
-            f2 = E0[b, 2, 0] * Fc[0] + E0[b, 2, 1] * Fc[1] + E0[b, 2, 2] * Fc[2]
-            m0, m1, m2 = _cross(r0, r1, r2, f0, f1, f2)
-            fext[b, 0] += m0
-            fext[b, 1] += m1
-            fext[b, 2] += m2
-            fext[b, 3] += f0
-            fext[b, 4] += f1
-            fext[b, 5] += f2
+                fext[i, m] = w.fext[i, m]
+        for cb in range(nbc):
+            b = bodies[cb]
+            for a in range(3):
+                for m in range(3):
+                    Z[cb, 3 * a + m, k] = E0[b, a, m].imag / h
+                Z[cb, 9 + a, k] = p0[b, a].imag / h
+            for m in range(6):
+                Z[cb, 12 + m, k] = v[b, m].imag / h
+            for m in range(6):
+                s = 0.0
+                for z in range(NZ):
+                    s += Kb[cb, m, z] * Z[cb, z, k]
+                fext[b, m] += 1j * (h * s)
         _complex_residual(tree, ydot, tau, qdc, full, Eup, rup, E0, v, c, fext, acc, frc, res)
         for r in range(nv):
             dres[r] = -res[r].imag / h
         _solve(L, dres, dres)
         for r in range(nv):
-            A[_acc_index(r, nj), k] = dres[r]
+            Ar[_acc_index(r, nj), k] = dres[r]
         # kinematic rows: quaternion rate with its norm stabilisation, E^T v, q rates
         p0_, p1_, p2_, p3_ = xc[0], xc[1], xc[2], xc[3]
         w0, w1, w2 = xc[7], xc[8], xc[9]
         stab = 0.1 * cmath.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * (1.0 - (p0_ * p0_ + p1_ * p1_ + p2_ * p2_ + p3_ * p3_))
-        A[0, k] = (0.5 * (-p1_ * w0 - p2_ * w1 - p3_ * w2) + stab * p0_).imag / h
-        A[1, k] = (0.5 * (p0_ * w0 - p3_ * w1 + p2_ * w2) + stab * p1_).imag / h
-        A[2, k] = (0.5 * (p3_ * w0 + p0_ * w1 - p1_ * w2) + stab * p2_).imag / h
-        A[3, k] = (0.5 * (-p2_ * w0 + p1_ * w1 + p0_ * w2) + stab * p3_).imag / h
+        Ar[0, k] = (0.5 * (-p1_ * w0 - p2_ * w1 - p3_ * w2) + stab * p0_).imag / h
+        Ar[1, k] = (0.5 * (p0_ * w0 - p3_ * w1 + p2_ * w2) + stab * p1_).imag / h
+        Ar[2, k] = (0.5 * (p3_ * w0 + p0_ * w1 - p1_ * w2) + stab * p2_).imag / h
+        Ar[3, k] = (0.5 * (-p2_ * w0 + p1_ * w1 + p0_ * w2) + stab * p3_).imag / h
         for m in range(3):
-            A[4 + m, k] = (E0[0, 0, m] * xc[10] + E0[0, 1, m] * xc[11] + E0[0, 2, m] * xc[12]).imag / h
+            Ar[4 + m, k] = (E0[0, 0, m] * xc[10] + E0[0, 1, m] * xc[11] + E0[0, 2, m] * xc[12]).imag / h
         for i in range(nj):
-            A[13 + i, k] = 1.0 if k == 13 + nj + i else 0.0
-    # deformation columns: M^-1 J_j^T dF_j/du_j
+            Ar[13 + i, k] = 1.0 if k == 13 + nj + i else 0.0
+    for i in range(nr):
+        for k in range(nr):
+            A[i, k] = Ar[i, k]
+    # deformation rows d u_dot/d(rigid-body state), and columns M^-1 J_j^T dF_j/du_j
+    Jp = np.empty((3, nv))
     col = np.empty(nv)
     for a_ in range(na):
         j = active[a_]
+        cb = cb_of[tree.cp_body[j]]
         row = nr + 3 * j
-        for s in range(3):
+        for m in range(3):
+            for k in range(nr):
+                s = 0.0
+                for z in range(NZ):
+                    s += PU[a_, m, z] * Z[cb, z, k]
+                A[row + m, k] = s
+            for r in range(nv):  # J_j: dV_j/d nu
+                k = _acc_index(r, nj)
+                s = 0.0
+                for z in range(NZ):
+                    s += DV[a_, m, z] * Z[cb, z, k]
+                Jp[m, r] = s
+        for s_ in range(3):
             for r in range(nv):
-                col[r] = (Jp[a_, 0, r] * law_jac[a_, 0, 6 + s] + Jp[a_, 1, r] * law_jac[a_, 1, 6 + s]
-                          + Jp[a_, 2, r] * law_jac[a_, 2, 6 + s])
+                col[r] = Jp[0, r] * law_jac[a_, 0, 6 + s_] + Jp[1, r] * law_jac[a_, 1, 6 + s_] + Jp[2, r] * law_jac[a_, 2, 6 + s_]
             _solve(L, col, col)
             for r in range(nv):
-                A[_acc_index(r, nj), row + s] = col[r]
+                A[_acc_index(r, nj), row + s_] = col[r]
     # B: M^-1 [0; 1]
     for i in range(nj):
         for r in range(nv):
