@@ -22,6 +22,10 @@ the cost per derivative against contact points per wheel (16 to 256) for the Cat
 3-link-arm machine. ``--overhead`` prints where the µs of one ``Simulator.advance(0.001, tau)``
 call go: the compiled entry point (its dispatch, timed as an empty compiled function of the
 same arguments; the derivative evaluations; the rest of the step) and the Python side.
+``--jacobians`` prints only the cost of the exact Jacobians A and B
+(:mod:`ssmm_core.engine.derivatives`) at 32 points per wheel, beside one derivative, central
+finite differences of it (compiled) and Pinocchio's ``computeABADerivatives`` on the tree
+without contact (also part of the default run).
 """
 from __future__ import annotations
 
@@ -38,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from .. import kernels
-from ..engine import dynamics, reference
+from ..engine import derivatives, dynamics, reference
 from ..parsers import machine as machines
 from ..engine.model import three_link_arm_machine
 from ..engine.simulator import Simulator
@@ -115,12 +119,12 @@ def _repeat(n, part, tf, ti, wf, wi, terrain, y, tau, ydot):
             kernels._derivative(tree, terrain, y, tau, w, ydot, part == 6, part == 6)
 
 
-def _best_of(fn, repeats=5):
+def _best_of(fn, repeats=5, clock=time.perf_counter):
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 
@@ -393,6 +397,83 @@ def print_derivative_costs(n, machine=None):
               f"{c[3]:>8.2f} / {c[4]:<6.2f} {c[5]:>7.2f} {c[6]:>8.2f} {c[5] / c[6]:>6.1f} {python:>9.2f} µs")
 
 
+def _cpu(fn, repeats=5):
+    """Best of ``repeats`` runs of fn, in this thread's CPU seconds."""
+    return _best_of(fn, repeats, time.thread_time)
+
+
+@njit(**kernels.JIT)
+def _central_differences(n, tf, ti, wf, wi, terrain, y, tau, steps, A, fp, fm):
+    """n times: A by central differences of the derivative, one step per state (compiled: the
+    cost a user's own finite differences would have at best)."""
+    tree = kernels.tree_views(tf, ti)
+    w = kernels.work_views(wf, wi, ti[0], ti[1])
+    for _ in range(n):
+        for k in range(y.shape[0]):
+            yk = y[k]
+            y[k] = yk + steps[k]
+            kernels.derivative(tree, terrain, y, tau, w, fp)
+            y[k] = yk - steps[k]
+            kernels.derivative(tree, terrain, y, tau, w, fm)
+            y[k] = yk
+            for i in range(y.shape[0]):
+                A[i, k] = (fp[i] - fm[i]) / (2.0 * steps[k])
+
+
+def jacobian_costs(n=2000, machine=None):
+    """µs of the exact A and B at a settled state of the machine with 32 points per wheel, in
+    this thread's CPU time (other processes' load left out; the derivative: wall time, compiled
+    loop): dict of figures (see :func:`print_jacobians`), and (states, points in contact)."""
+    sim, tau = _settled_simulator(32, machine)
+    model, y = sim.model, sim.y.copy()
+    data = dynamics.Data(model)
+    derivatives.derivative_jacobians(model, data, y, tau)  # compile outside the timing
+    ydot, A, B, M, L = derivatives._buffers(data, True)
+    planes = sim.terrain.planes
+    kernel = lambda: derivatives.kd.jacobians_data(data.fb, data.ib, planes, y, tau, True, ydot, A, B, M, L)
+    m = max(20, n // 20)
+    b = sim.packed
+    cost = {"one derivative (compiled loop)": part_costs(sim, tau, (6,), n=10 * n)[6],
+            "A, B (compiled)": _cpu(lambda: [kernel() for _ in range(m)]) / m * 1e6,
+            "A, B (Python call)": _cpu(lambda: [derivatives.derivative_jacobians(model, data, y, tau)
+                                                    for _ in range(m)]) / m * 1e6,
+            "A, B tangent form (Python call)": _cpu(lambda: [derivatives.derivative_jacobians(
+                model, data, y, tau, tangent=True) for _ in range(m // 4)]) / (m // 4) * 1e6}
+    steps = 1e-6 * np.maximum(np.abs(y), 1.0)
+    fd = (b.tree_f, b.tree_i, b.work_f, b.work_i, planes, y.copy(), np.asarray(tau, float), steps,
+          np.zeros((len(y), len(y))), np.zeros(len(y)), np.zeros(len(y)))
+    _central_differences(1, *fd)
+    cost["central differences (compiled)"] = _cpu(lambda: _central_differences(5, *fd), 3) / 5 * 1e6
+    free = dynamics.Data(model)
+    x, q, qd = y[0:13], y[13:13 + model.n_joints], y[13 + model.n_joints:13 + 2 * model.n_joints]
+    derivatives.aba_derivatives(model, free, x, q, qd, tau)
+    cost["aba_derivatives (no contact, Python call)"] = _cpu(
+        lambda: [derivatives.aba_derivatives(model, free, x, q, qd, tau) for _ in range(m)]) / m * 1e6
+    try:
+        import pinocchio as pin
+        from .interop import pinocchio_state, to_pinocchio
+
+        pm = to_pinocchio(model)
+        pd = pm.createData()
+        qp, vp = pinocchio_state(x, q, qd)
+        tp = np.r_[np.zeros(6), tau]
+        cost["Pinocchio computeABADerivatives (no contact, Python call)"] = _cpu(
+            lambda: [pin.computeABADerivatives(pm, pd, qp, vp, tp) for _ in range(m)]) / m * 1e6
+    except ImportError:
+        pass
+    return cost, (len(y), int(sim.contacts().n_active))
+
+
+def print_jacobians(n, machine=None):
+    cost, (states, active) = jacobian_costs(n, machine)
+    print(f"Exact Jacobians A = d ydot/d y, B = d ydot/d tau ({reference_machine(machine).name}, 32 points per "
+          f"wheel: {states} states, {active} points in contact), µs")
+    for key, value in cost.items():
+        print(f"  {key:<58} {value:>9.2f}")
+    if "Pinocchio computeABADerivatives (no contact, Python call)" not in cost:
+        print("  Pinocchio computeABADerivatives: not installed (pip install pin)")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, no compile-cost runs")
@@ -400,6 +481,8 @@ def main(argv=None):
     parser.add_argument("--scaling", action="store_true", help="only the table against contact points per wheel")
     parser.add_argument("--overhead", action="store_true",
                         help="only where the µs of one Simulator.advance(0.001) call go")
+    parser.add_argument("--jacobians", action="store_true",
+                        help="only the cost of the exact Jacobians A and B beside finite differences and Pinocchio")
     parser.add_argument("--machine", metavar="NAME|FILE", default=None,
                         help="the machine timed: a shipped name (ssmm machines) or a machine file "
                              "(default: the Cat 262C; --scaling is always the Cat and its 3-link-arm variant)")
@@ -410,7 +493,9 @@ def main(argv=None):
     except machines.MachineError as exc:
         parser.error(f"--machine: {exc}")
     print("SSMM core benchmark (one core; best of 5)")
-    if args.peers or args.scaling or args.overhead:
+    if args.peers or args.scaling or args.overhead or args.jacobians:
+        if args.jacobians:
+            print_jacobians(n, machine)
         if args.peers:
             peers(n, machine=machine)
         if args.overhead:
@@ -425,6 +510,7 @@ def main(argv=None):
     print(f"Pinocchio aba (bare ABA, no contact), python call:                 "
           + (f"{pin:.2f} µs (ours / Pinocchio: {ours / pin:.2f})" if pin is not None else "not installed"))
     print(f"numpy reference CRBA+RNEA solve (no contact):      {numpy_reference_cost(machine=machine):.1f} µs")
+    print_jacobians(n, machine)
     if not args.quick:
         cold, warm = compile_cost()
         print(f"import + first step, fresh process: cold cache {cold:.1f} s, warm cache {warm:.2f} s")
