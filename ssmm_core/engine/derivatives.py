@@ -26,6 +26,10 @@ from .simulator import StateLayout
 from .spatial import rq
 
 
+#: the default ground's planes (flat, z = 0), made once
+_FLAT = Terrain.flat().planes
+
+
 def _buffers(data: Data, full: bool):
     """The Jacobian buffers of ``data`` (made on first use; zero where structurally zero)."""
     key = "_jacobians_full" if full else "_jacobians_aba"
@@ -81,7 +85,7 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     n = StateLayout(model).size
     y = _as_input("y", y, (n,), check_finite)
     tau = _as_input("tau", tau, (model.n_joints,), check_finite)
-    planes = (Terrain.flat() if terrain is None else terrain).planes
+    planes = _FLAT if terrain is None else terrain.planes
     _, A, B, _ = _evaluate(model, data, y, tau, planes, True)
     data.A, data.B = A, B
     return tangent_form(model, y, A, B) if tangent else (A, B)
@@ -166,7 +170,7 @@ def aba_derivatives(model: Model, data: Data, x, q, qd, tau, check_finite: bool 
     if nrm < 1e-9:
         raise ValueError("x[0:4] (base quaternion) is zero")
     y = np.concatenate([x[:4] / nrm, x[4:], q, qd])
-    _, A, _, M = _evaluate(model, data, y, tau, Terrain.flat().planes, False)
+    _, A, _, M = _evaluate(model, data, y, tau, _FLAT, False)
     rows = np.r_[7:13, 13 + nj:13 + 2 * nj]
     Q, R0 = _pose_map(y)
     if getattr(data, "ddq_dq", None) is None:

@@ -7,14 +7,17 @@ the rigid-body state alone. So:
 
 * per contact point, the law's Jacobians dF_j/d(P, V, u_j) and dg_j/d(P, V, u_j) are closed
   form (:func:`point_jacobian`: normal law, tangential spring-damper, friction-cone scaling);
-* the rigid-body part (M, C, the point kinematics, J_j^T) is complex-step differentiated, one
-  direction per rigid-body state (13 + 2 nj), through a complex copy of the kinematics and the
-  RNEA written here (the hot kernels stay real): with ``x + i h e_k`` and h = :data:`H_STEP`,
-  Im f / h is df/dx_k to round-off (no subtraction, so no cancellation); the points' forces
-  follow their images through the law's Jacobians, and nu_dot's column is
-  ``-M^-1 d(ID(q, nu, nu_dot) - sum J^T F - tau_eff)/dx_k`` at the fixed nu_dot;
+* the points' blocks are summed per body into the derivative of the body's contact wrench with
+  respect to the body's motion (:func:`_point_sensitivity`: rotation, origin, velocity);
+* the rigid-body part (M, C, the point kinematics, J_j^T) is differentiated in forward mode,
+  one direction per rigid-body state (13 + 2 nj): the tangents of the kinematics and of the
+  RNEA (:func:`_tangent_kinematics`, :func:`_tangent_rnea`: each step of the recursions
+  differentiated by hand, on the real values of one pass; the analytic RNEA derivatives of
+  Carpentier & Mansard 2018, in forward form); a body the direction does not move is skipped.
+  nu_dot's column is ``-M^-1 d(ID(q, nu, nu_dot) - sum J^T F - tau_eff)/dx_k`` at the fixed
+  nu_dot (M from the CRBA, factored once);
 * a deformation column is one point's: ``M^-1 J_j^T dF_j/du_j`` (J_j from the velocity
-  directions, whose images of V_j are its columns) and the point's 3x3 block dg_j/du_j.
+  directions) and the point's 3x3 block dg_j/du_j.
 
 At the non-smooth points the branch the contact kernel takes is differentiated: a point at the
 surface (delta = 0) or where the law pulls (N <= 0) is free; at the cone's edge (|f_t| = mu N
@@ -22,7 +25,6 @@ exactly) the kernel sticks. The plane under a point is held (its choice is piece
 """
 from __future__ import annotations
 
-import cmath
 import math
 
 import numpy as np
@@ -34,12 +36,6 @@ from .contact import _select_plane
 from .data_entry import _views, crba_data
 from .integrators import derivative_full
 from .poses import _cross, tree_kinematics
-
-#: the complex step (dimensionless multiple of each state's unit): small enough that the
-#: second-order terms (h^2 ~ 1e-40) vanish against the first in double precision, large enough
-#: that no product of two images (h^2 times the state's scales) is subnormal
-H_STEP = 1e-20
-
 
 @njit(inline="always", **JIT)
 def _law_rates(law, delta, ddelta, K, D):
@@ -125,20 +121,6 @@ def _acc_index(r, nj):
 
 
 @njit(inline="always", **JIT)
-def _rq_complex(p0, p1, p2, p3, E):
-    """E = rq(p) (as :func:`~.poses.rq_into`) of a complex quaternion."""
-    E[0, 0] = 2 * (p0 * p0 + p1 * p1) - 1
-    E[0, 1] = 2 * (p1 * p2 + p0 * p3)
-    E[0, 2] = 2 * (p1 * p3 - p0 * p2)
-    E[1, 0] = 2 * (p1 * p2 - p0 * p3)
-    E[1, 1] = 2 * (p0 * p0 + p2 * p2) - 1
-    E[1, 2] = 2 * (p2 * p3 + p0 * p1)
-    E[2, 0] = 2 * (p1 * p3 + p0 * p2)
-    E[2, 1] = 2 * (p2 * p3 - p0 * p1)
-    E[2, 2] = 2 * (p0 * p0 + p3 * p3) - 1
-
-
-@njit(inline="always", **JIT)
 def _row6(I, i, r, x0, x1, x2, x3, x4, x5):
     """Row r of I[i] times the 6-vector x."""
     return (I[i, r, 0] * x0 + I[i, r, 1] * x1 + I[i, r, 2] * x2
@@ -173,58 +155,233 @@ def _xt_force(Eu, ru, i, f, p):
     f[p, 5] += g2
 
 
-@njit(inline="always", **JIT)  # inlined: a call passes the tree's arrays one by one (~0.3 µs)
-def _complex_kinematics(tree, x, q, qd, cos_q, sin_q, poses, Eup, rup, E0, p0, v, c):
-    """The kinematics of :func:`~.poses.tree_kinematics` on complex states (the same formulas:
-    Eup = E_axis(q) Etree, E0_i = Eup E0_p, p0_i = p0_p + E0_p^T r, v_i = X v_p + S qd,
-    c_i = v_i x S qd), arrays in place of the kernel's scalars. ``poses`` False: the poses
-    (Eup, rup, E0, p0) are kept (a velocity direction leaves them real). cos_q, sin_q: of the
-    real joint positions; cos(q + i h) = cos q - i h sin q exactly in double precision for the
-    complex step's h (cosh h = 1, sinh h = h)."""
-    if poses:
-        _rq_complex(x[0], x[1], x[2], x[3], E0[0])
+@njit(inline="always", **JIT)
+def _drq(p, k, D):
+    """D[0] = d rq(p)/d p_k (3x3): the derivative of :func:`~.poses.rq_into`'s quadratic forms."""
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    if k == 0:
+        d = (4 * p0, 2 * p3, -2 * p2, -2 * p3, 4 * p0, 2 * p1, 2 * p2, -2 * p1, 4 * p0)
+    elif k == 1:
+        d = (4 * p1, 2 * p2, 2 * p3, 2 * p2, 0.0, 2 * p0, 2 * p3, -2 * p0, 0.0)
+    elif k == 2:
+        d = (0.0, 2 * p1, -2 * p0, 2 * p1, 4 * p2, 2 * p3, 2 * p0, 2 * p3, 0.0)
+    else:
+        d = (0.0, 2 * p0, 2 * p1, -2 * p0, 0.0, 2 * p2, 2 * p1, 2 * p2, 4 * p3)
+    for a in range(3):
+        for b in range(3):
+            D[0, a, b] = d[3 * a + b]
+
+
+@njit(inline="always", **JIT)
+def _dx_motion(Eu, ru, dEu, dru, moved, i, m, dm, p, out):
+    """out[i] = d(X_i m[p]) = dX_i m[p] + X_i dm[p] for X_i = rot(Eu[i]) xlt(ru[i]) (the
+    tangent of :func:`_x_motion`; dX_i from dEu[i], dru[i], only if ``moved``)."""
+    w0, w1, w2, l0, l1, l2 = m[p, 0], m[p, 1], m[p, 2], m[p, 3], m[p, 4], m[p, 5]
+    dw0, dw1, dw2, dl0, dl1, dl2 = dm[p, 0], dm[p, 1], dm[p, 2], dm[p, 3], dm[p, 4], dm[p, 5]
+    r0, r1, r2 = ru[i, 0], ru[i, 1], ru[i, 2]
+    c0, c1, c2 = _cross(r0, r1, r2, dw0, dw1, dw2)
+    t0, t1, t2 = dl0 - c0, dl1 - c1, dl2 - c2  # d(l - r x w), the dr part below
+    if moved:
+        e0, e1, e2 = _cross(dru[i, 0], dru[i, 1], dru[i, 2], w0, w1, w2)
+        t0, t1, t2 = t0 - e0, t1 - e1, t2 - e2
+    for k in range(3):
+        out[i, k] = Eu[i, k, 0] * dw0 + Eu[i, k, 1] * dw1 + Eu[i, k, 2] * dw2
+        out[i, k + 3] = Eu[i, k, 0] * t0 + Eu[i, k, 1] * t1 + Eu[i, k, 2] * t2
+    if moved:
+        c0, c1, c2 = _cross(r0, r1, r2, w0, w1, w2)
+        s0, s1, s2 = l0 - c0, l1 - c1, l2 - c2
         for k in range(3):
-            p0[0, k] = x[4 + k]
-            rup[0, k] = x[4 + k]
-            for m in range(3):
-                Eup[0, k, m] = E0[0, k, m]
-    for k in range(6):
-        v[0, k] = x[7 + k]
-        c[0, k] = 0.0
-    for i in range(1, tree.parent.shape[0]):
-        p, ax, kind, qi, qdi = tree.parent[i], tree.jaxis[i], tree.jkind[i], q[i - 1], qd[i - 1]
+            out[i, k] += dEu[i, k, 0] * w0 + dEu[i, k, 1] * w1 + dEu[i, k, 2] * w2
+            out[i, k + 3] += dEu[i, k, 0] * s0 + dEu[i, k, 1] * s1 + dEu[i, k, 2] * s2
+
+
+@njit(inline="always", **JIT)
+def _dxt_force(Eu, ru, dEu, dru, moved, i, f, df, p):
+    """df[p] += d(X_i^T f[i]) = dX_i^T f[i] + X_i^T df[i] (the tangent of :func:`_xt_force`)."""
+    n0, n1, n2, f3, f4, f5 = df[i, 0], df[i, 1], df[i, 2], df[i, 3], df[i, 4], df[i, 5]
+    g0 = Eu[i, 0, 0] * f3 + Eu[i, 1, 0] * f4 + Eu[i, 2, 0] * f5
+    g1 = Eu[i, 0, 1] * f3 + Eu[i, 1, 1] * f4 + Eu[i, 2, 1] * f5
+    g2 = Eu[i, 0, 2] * f3 + Eu[i, 1, 2] * f4 + Eu[i, 2, 2] * f5
+    n0_ = Eu[i, 0, 0] * n0 + Eu[i, 1, 0] * n1 + Eu[i, 2, 0] * n2
+    n1_ = Eu[i, 0, 1] * n0 + Eu[i, 1, 1] * n1 + Eu[i, 2, 1] * n2
+    n2_ = Eu[i, 0, 2] * n0 + Eu[i, 1, 2] * n1 + Eu[i, 2, 2] * n2
+    if moved:  # + dE^T [n; fl] of the real force, and dr x (E^T fl)
+        F0, F1, F2, F3, F4, F5 = f[i, 0], f[i, 1], f[i, 2], f[i, 3], f[i, 4], f[i, 5]
+        g0 += dEu[i, 0, 0] * F3 + dEu[i, 1, 0] * F4 + dEu[i, 2, 0] * F5
+        g1 += dEu[i, 0, 1] * F3 + dEu[i, 1, 1] * F4 + dEu[i, 2, 1] * F5
+        g2 += dEu[i, 0, 2] * F3 + dEu[i, 1, 2] * F4 + dEu[i, 2, 2] * F5
+        n0_ += dEu[i, 0, 0] * F0 + dEu[i, 1, 0] * F1 + dEu[i, 2, 0] * F2
+        n1_ += dEu[i, 0, 1] * F0 + dEu[i, 1, 1] * F1 + dEu[i, 2, 1] * F2
+        n2_ += dEu[i, 0, 2] * F0 + dEu[i, 1, 2] * F1 + dEu[i, 2, 2] * F2
+        G0 = Eu[i, 0, 0] * F3 + Eu[i, 1, 0] * F4 + Eu[i, 2, 0] * F5
+        G1 = Eu[i, 0, 1] * F3 + Eu[i, 1, 1] * F4 + Eu[i, 2, 1] * F5
+        G2 = Eu[i, 0, 2] * F3 + Eu[i, 1, 2] * F4 + Eu[i, 2, 2] * F5
+        e0, e1, e2 = _cross(dru[i, 0], dru[i, 1], dru[i, 2], G0, G1, G2)
+        n0_, n1_, n2_ = n0_ + e0, n1_ + e1, n2_ + e2
+    m0, m1, m2 = _cross(ru[i, 0], ru[i, 1], ru[i, 2], g0, g1, g2)
+    df[p, 0] += n0_ + m0
+    df[p, 1] += n1_ + m1
+    df[p, 2] += n2_ + m2
+    df[p, 3] += g0
+    df[p, 4] += g1
+    df[p, 5] += g2
+
+
+@njit(inline="always", **JIT)
+def _add_crf(v, i, hh, out):
+    """out[i] += v[i] x* hh[i], crf(v) [n; f] = [w x n + vl x f; w x f] (hh a momentum)."""
+    a0, a1, a2 = _cross(v[i, 0], v[i, 1], v[i, 2], hh[i, 0], hh[i, 1], hh[i, 2])
+    b0, b1, b2 = _cross(v[i, 3], v[i, 4], v[i, 5], hh[i, 3], hh[i, 4], hh[i, 5])
+    c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], hh[i, 3], hh[i, 4], hh[i, 5])
+    out[i, 0] += a0 + b0
+    out[i, 1] += a1 + b1
+    out[i, 2] += a2 + b2
+    out[i, 3] += c0
+    out[i, 4] += c1
+    out[i, 5] += c2
+
+
+@njit(inline="always", **JIT)
+def _rnea_forces(tree, w, ydot, a, h, f):
+    """The RNEA's real pass at the derivative's accelerations (the kinematics and the contact
+    forces ``w.fext`` of the last derivative): body accelerations a, momenta h = I v and the
+    body forces f after the backward pass (each the force its joint transmits)."""
+    nb = tree.parent.shape[0]
+    nj = nb - 1
+    E0, g, inertia, v = w.E0, tree.gravity, tree.inertia, w.v
+    for k in range(3):
+        a[0, k] = ydot[7 + k]
+        a[0, 3 + k] = ydot[10 + k] - (E0[0, k, 0] * g[0] + E0[0, k, 1] * g[1] + E0[0, k, 2] * g[2])
+    for i in range(1, nb):
+        _x_motion(w.Eup, w.rup, i, a, tree.parent[i], a)
+        a[i, tree.jaxis[i] + 3 * tree.jkind[i]] += ydot[13 + nj + i - 1]
+        for k in range(6):
+            a[i, k] += w.c[i, k]
+    for i in range(nb):
+        for r in range(6):
+            h[i, r] = _row6(inertia, i, r, v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5])
+            f[i, r] = _row6(inertia, i, r, a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], a[i, 5]) - w.fext[i, r]
+        _add_crf(v, i, h, f)
+    for i in range(nb - 1, 0, -1):
+        _xt_force(w.Eup, w.rup, i, f, tree.parent[i])
+
+
+@njit(inline="always", **JIT)
+def _moved(dv, dE0, dp0, p, poses):
+    """True if body p's motion has a non-zero tangent (its children are then computed)."""
+    for m in range(6):
+        if dv[p, m] != 0.0:
+            return True
+    if poses:
+        for a in range(3):
+            if dp0[p, a] != 0.0:
+                return True
+            for b in range(3):
+                if dE0[p, a, b] != 0.0:
+                    return True
+    return False
+
+
+@njit(inline="always", **JIT)
+def _tangent_kinematics(tree, w, y, k, poses, dEup, drup, dE0, dp0, dv, dc):
+    """Forward-mode derivative of the kinematics (:func:`~.poses.tree_kinematics`) for a unit
+    change of rigid-body state k: dEup, drup (non-zero at the joint of q_k only), dE0, dp0, dv,
+    dc of every body. ``poses`` False (a velocity direction): the pose tangents are zero and
+    not touched. A body the direction does not move gets zeros, not the recursion."""
+    nb = tree.parent.shape[0]
+    nj = nb - 1
+    Eup, rup, E0, V = w.Eup, w.rup, w.E0, w.v
+    if poses:
+        for a in range(3):
+            dp0[0, a] = 0.0
+            for b in range(3):
+                dE0[0, a, b] = 0.0
+        if k < 4:
+            _drq(y, k, dE0)
+        elif k < 7:
+            dp0[0, k - 4] = 1.0
+    for m in range(6):
+        dv[0, m] = 0.0
+        dc[0, m] = 0.0
+    if 7 <= k < 13:
+        dv[0, k - 7] = 1.0
+    base = k < 13
+    for i in range(1, nb):
+        p, ax, kind = tree.parent[i], tree.jaxis[i], tree.jkind[i]
+        jq, jqd = k == 13 + i - 1, k == 13 + nj + i - 1
+        if not (base or jq or jqd or _moved(dv, dE0, dp0, p, poses)):
+            for m in range(6):
+                dv[i, m] = 0.0
+                dc[i, m] = 0.0
+            if poses:
+                for a in range(3):
+                    dp0[i, a] = 0.0
+                    for b in range(3):
+                        dE0[i, a, b] = 0.0
+            continue
         if poses:
             for a in range(3):
-                rup[i, a] = tree.rtree[i, a]
+                drup[i, a] = 0.0
                 for b in range(3):
-                    Eup[i, a, b] = tree.Etree[i, a, b]
-            if kind == 0:  # rows a1, a2 of Etree rotated about axis ax
-                a1, a2 = (ax + 1) % 3, (ax + 2) % 3
-                cr, sr = cos_q[i - 1], sin_q[i - 1]
-                cq, sq = cr - 1j * (sr * qi.imag), sr + 1j * (cr * qi.imag)
+                    dEup[i, a, b] = 0.0
+            if jq:
+                if kind == 0:  # d(E_axis(q) Etree)/dq: rows a1, a2 rotated a quarter turn
+                    a1, a2 = (ax + 1) % 3, (ax + 2) % 3
+                    for b in range(3):
+                        dEup[i, a1, b] = Eup[i, a2, b]
+                        dEup[i, a2, b] = -Eup[i, a1, b]
+                else:
+                    for a in range(3):
+                        drup[i, a] = tree.Etree[i, ax, a]
+            for a in range(3):  # dE0 = dEup E0_p + Eup dE0_p, dp0 = dp0_p + dE0_p^T r + E0_p^T dr
+                dp0[i, a] = (dp0[p, a] + dE0[p, 0, a] * rup[i, 0] + dE0[p, 1, a] * rup[i, 1] + dE0[p, 2, a] * rup[i, 2]
+                             + E0[p, 0, a] * drup[i, 0] + E0[p, 1, a] * drup[i, 1] + E0[p, 2, a] * drup[i, 2])
                 for b in range(3):
-                    e1, e2 = Eup[i, a1, b], Eup[i, a2, b]
-                    Eup[i, a1, b] = cq * e1 + sq * e2
-                    Eup[i, a2, b] = -sq * e1 + cq * e2
-            else:
-                for a in range(3):
-                    rup[i, a] += tree.Etree[i, ax, a] * qi
-            for a in range(3):
-                p0[i, a] = p0[p, a] + E0[p, 0, a] * rup[i, 0] + E0[p, 1, a] * rup[i, 1] + E0[p, 2, a] * rup[i, 2]
-                for b in range(3):
-                    E0[i, a, b] = Eup[i, a, 0] * E0[p, 0, b] + Eup[i, a, 1] * E0[p, 1, b] + Eup[i, a, 2] * E0[p, 2, b]
-        _x_motion(Eup, rup, i, v, p, v)
-        k = ax + 3 * kind
-        v[i, k] += qdi
-        for a in range(6):
-            c[i, a] = 0.0
+                    dE0[i, a, b] = (dEup[i, a, 0] * E0[p, 0, b] + dEup[i, a, 1] * E0[p, 1, b] + dEup[i, a, 2] * E0[p, 2, b]
+                                    + Eup[i, a, 0] * dE0[p, 0, b] + Eup[i, a, 1] * dE0[p, 1, b] + Eup[i, a, 2] * dE0[p, 2, b])
+        _dx_motion(Eup, rup, dEup, drup, poses and jq, i, V, dv, p, dv)
+        if jqd:
+            dv[i, ax + 3 * kind] += 1.0
+        qdi, dqd = y[13 + nj + i - 1], 1.0 if jqd else 0.0
         e0, e1, e2 = 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2)
-        c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], e0, e1, e2)
+        a0, a1, a2 = _cross(dv[i, 0], dv[i, 1], dv[i, 2], e0, e1, e2)
+        b0, b1, b2 = _cross(V[i, 0], V[i, 1], V[i, 2], e0, e1, e2)
         if kind == 0:  # c = [w x e; vlin x e] qd
-            d0, d1, d2 = _cross(v[i, 3], v[i, 4], v[i, 5], e0, e1, e2)
-            c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5] = c0 * qdi, c1 * qdi, c2 * qdi, d0 * qdi, d1 * qdi, d2 * qdi
+            c0, c1, c2 = _cross(dv[i, 3], dv[i, 4], dv[i, 5], e0, e1, e2)
+            d0, d1, d2 = _cross(V[i, 3], V[i, 4], V[i, 5], e0, e1, e2)
+            dc[i, 0], dc[i, 1], dc[i, 2] = a0 * qdi + b0 * dqd, a1 * qdi + b1 * dqd, a2 * qdi + b2 * dqd
+            dc[i, 3], dc[i, 4], dc[i, 5] = c0 * qdi + d0 * dqd, c1 * qdi + d1 * dqd, c2 * qdi + d2 * dqd
         else:  # c = [0; w x e] qd
-            c[i, 3], c[i, 4], c[i, 5] = c0 * qdi, c1 * qdi, c2 * qdi
+            dc[i, 0] = dc[i, 1] = dc[i, 2] = 0.0
+            dc[i, 3], dc[i, 4], dc[i, 5] = a0 * qdi + b0 * dqd, a1 * qdi + b1 * dqd, a2 * qdi + b2 * dqd
+
+
+@njit(inline="always", **JIT)
+def _tangent_rnea(tree, w, k, poses, ar, hr, fr, dEup, drup, dE0, dv, dc, dfext, dh, da, df, dres):
+    """Forward-mode derivative of the RNEA (:func:`_rnea_forces`) for a unit change of
+    rigid-body state k, at the fixed accelerations: dres = d[f_0; f_i[axis]] (the residual's
+    derivative without the joint friction's term), ``dfext`` the derivative of the contact
+    wrenches, after :func:`_tangent_kinematics`."""
+    nb = tree.parent.shape[0]
+    g, inertia, V, Eup, rup = tree.gravity, tree.inertia, w.v, w.Eup, w.rup
+    for m in range(3):
+        da[0, m] = 0.0
+        da[0, 3 + m] = -(dE0[0, m, 0] * g[0] + dE0[0, m, 1] * g[1] + dE0[0, m, 2] * g[2]) if poses else 0.0
+    for i in range(1, nb):
+        _dx_motion(Eup, rup, dEup, drup, poses and k == 13 + i - 1, i, ar, da, tree.parent[i], da)
+        for m in range(6):
+            da[i, m] += dc[i, m]
+    for i in range(nb):  # df = I da + dv x* (I v) + v x* (I dv) - dfext
+        for r in range(6):
+            dh[i, r] = _row6(inertia, i, r, dv[i, 0], dv[i, 1], dv[i, 2], dv[i, 3], dv[i, 4], dv[i, 5])
+            df[i, r] = _row6(inertia, i, r, da[i, 0], da[i, 1], da[i, 2], da[i, 3], da[i, 4], da[i, 5]) - dfext[i, r]
+        _add_crf(dv, i, hr, df)
+        _add_crf(V, i, dh, df)
+    for i in range(nb - 1, 0, -1):
+        dres[5 + i] = df[i, tree.jaxis[i] + 3 * tree.jkind[i]]
+        _dxt_force(Eup, rup, dEup, drup, poses and k == 13 + i - 1, i, fr, df, tree.parent[i])
+    for m in range(6):
+        dres[m] = df[0, m]
 
 
 #: the 18 coordinates of a body's motion the contact forces depend on: its rotation E0 (9,
@@ -233,18 +390,30 @@ NZ = 18
 
 
 @njit(inline="always", **JIT)
-def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV):
+def _z_range(k, nj):
+    """The range of a body's NZ motion coordinates that rigid-body state k can change: a
+    position only the origin, a velocity only the velocities."""
+    if 4 <= k < 7:
+        return 9, 12
+    if 7 <= k < 13 or k >= 13 + nj:
+        return 12, NZ
+    return 0, NZ
+
+
+@njit(inline="always", **JIT)
+def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV, DP, dF):
     """One point's contact, linearised in its body's motion z (:data:`NZ` coordinates): adds
     d(wrench on the body, body coordinates)/dz to Kb (6, NZ), writes d(u_dot)/dz into PU and
     dV/dz into DV (3, NZ). ``lj``: the point's law Jacobian (:func:`point_jacobian`); E, p, v
-    the body's pose and velocity, r the point (body coordinates), F its force (F0)."""
+    the body's pose and velocity, r the point (body coordinates), F its force (F0); DP, dF:
+    (3, NZ) scratch."""
     c0, c1, c2 = _cross(v[0], v[1], v[2], r[0], r[1], r[2])
     vb = (v[3] + c0, v[4] + c1, v[5] + c2)  # point velocity, body coordinates
     rx = ((0.0, -r[2], r[1]), (r[2], 0.0, -r[0]), (-r[1], r[0], 0.0))
-    DP = np.zeros((3, NZ))
     for m in range(3):
         for z in range(NZ):
             DV[m, z] = 0.0
+            DP[m, z] = 0.0
         for a in range(3):  # P = p + E^T r, V = E^T vb
             DP[m, 3 * a + m] = r[a]
             DV[m, 3 * a + m] = vb[a]
@@ -252,7 +421,6 @@ def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV):
         for s in range(3):
             DV[m, 12 + s] = -(E[0, m] * rx[0][s] + E[1, m] * rx[1][s] + E[2, m] * rx[2][s])
             DV[m, 15 + s] = E[s, m]
-    dF = np.empty((3, NZ))
     for m in range(3):
         for z in range(NZ):
             sf = su = 0.0
@@ -280,56 +448,6 @@ def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV):
         Kb[3, z] += f0
         Kb[4, z] += f1
         Kb[5, z] += f2
-
-
-@njit(inline="always", **JIT)
-def _complex_residual(tree, ydot, tau, qd, friction, Eup, rup, E0, v, c, fext, a, f, res):
-    """res = ID(q, nu, nu_dot) - [0; tau - c qd] on the complex kinematics (the RNEA of
-    :func:`~.data_entry.rnea_data`; nu_dot real, from ``ydot``; ``fext`` the complex contact
-    forces per body). Zero in its real part at a consistent nu_dot."""
-    nb = tree.parent.shape[0]
-    nj = nb - 1
-    g = tree.gravity
-    for k in range(3):  # a_0 = a_base - [0; E g]
-        a[0, k] = ydot[7 + k]
-        a[0, 3 + k] = ydot[10 + k] - (E0[0, k, 0] * g[0] + E0[0, k, 1] * g[1] + E0[0, k, 2] * g[2])
-    inertia, parent, jaxis, jkind = tree.inertia, tree.parent, tree.jaxis, tree.jkind
-    for i in range(1, nb):
-        _x_motion(Eup, rup, i, a, parent[i], a)
-        a[i, jaxis[i] + 3 * jkind[i]] += ydot[13 + nj + i - 1]
-        for k in range(6):
-            a[i, k] += c[i, k]
-    for i in range(nb):  # f_i = I a + v x* (I v) - f_ext
-        v0, v1, v2, v3, v4, v5 = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
-        e0, e1, e2, e3, e4, e5 = a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4], a[i, 5]
-        f[i, 0] = _row6(inertia, i, 0, e0, e1, e2, e3, e4, e5) - fext[i, 0]
-        f[i, 1] = _row6(inertia, i, 1, e0, e1, e2, e3, e4, e5) - fext[i, 1]
-        f[i, 2] = _row6(inertia, i, 2, e0, e1, e2, e3, e4, e5) - fext[i, 2]
-        f[i, 3] = _row6(inertia, i, 3, e0, e1, e2, e3, e4, e5) - fext[i, 3]
-        f[i, 4] = _row6(inertia, i, 4, e0, e1, e2, e3, e4, e5) - fext[i, 4]
-        f[i, 5] = _row6(inertia, i, 5, e0, e1, e2, e3, e4, e5) - fext[i, 5]
-        h0 = _row6(inertia, i, 0, v0, v1, v2, v3, v4, v5)
-        h1 = _row6(inertia, i, 1, v0, v1, v2, v3, v4, v5)
-        h2 = _row6(inertia, i, 2, v0, v1, v2, v3, v4, v5)
-        h3 = _row6(inertia, i, 3, v0, v1, v2, v3, v4, v5)
-        h4 = _row6(inertia, i, 4, v0, v1, v2, v3, v4, v5)
-        h5 = _row6(inertia, i, 5, v0, v1, v2, v3, v4, v5)
-        a0, a1, a2 = _cross(v[i, 0], v[i, 1], v[i, 2], h0, h1, h2)
-        b0, b1, b2 = _cross(v[i, 3], v[i, 4], v[i, 5], h3, h4, h5)
-        c0, c1, c2 = _cross(v[i, 0], v[i, 1], v[i, 2], h3, h4, h5)
-        f[i, 0] += a0 + b0
-        f[i, 1] += a1 + b1
-        f[i, 2] += a2 + b2
-        f[i, 3] += c0
-        f[i, 4] += c1
-        f[i, 5] += c2
-    for i in range(nb - 1, 0, -1):
-        res[5 + i] = f[i, jaxis[i] + 3 * jkind[i]] - tau[i - 1]
-        if friction:
-            res[5 + i] += tree.friction[i - 1] * qd[i - 1]
-        _xt_force(Eup, rup, i, f, parent[i])
-    for k in range(6):
-        res[k] = f[0, k]
 
 
 @njit(**JIT)
@@ -431,26 +549,23 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
             nbc += 1
     Kb = np.zeros((max(nbc, 1), 6, NZ))
     PU, DV = np.empty((max(na, 1), 3, NZ)), np.empty((max(na, 1), 3, NZ))
+    DP, dF = np.empty((3, NZ)), np.empty((3, NZ))
     for a_ in range(na):
         j = active[a_]
         b = tree.cp_body[j]
         _point_sensitivity(w.E0[b], w.p0[b], w.v[b], tree.cp_pos[j], w.cp_force[j], law_jac[a_],
-                           Kb[cb_of[b]], PU[a_], DV[a_])
+                           Kb[cb_of[b]], PU[a_], DV[a_], DP, dF)
     Z = np.empty((max(nbc, 1), NZ, nr))  # each contact body's motion, per direction
-    # one complex-step direction per rigid-body state: the poses' first, then the velocities'
-    # (those leave the poses real: computed once, between the two)
-    xc, qc, qdc = np.empty(13, np.complex128), np.empty(nj, np.complex128), np.empty(nj, np.complex128)
-    cos_q, sin_q = np.empty(nj), np.empty(nj)
-    for i in range(nj):
-        cos_q[i], sin_q[i] = math.cos(y[13 + i]), math.sin(y[13 + i])
-    Eup, E0 = np.empty((nb, 3, 3), np.complex128), np.empty((nb, 3, 3), np.complex128)
-    rup, p0 = np.empty((nb, 3), np.complex128), np.empty((nb, 3), np.complex128)
-    v, c = np.empty((nb, 6), np.complex128), np.empty((nb, 6), np.complex128)
-    fext, acc, frc = (np.empty((nb, 6), np.complex128), np.empty((nb, 6), np.complex128),
-                      np.empty((nb, 6), np.complex128))
-    res = np.empty(nv, np.complex128)
+    # one forward-mode direction per rigid-body state: the poses' first, then the velocities'
+    # (whose pose tangents are zero: set once, between the two)
+    ar, hr, fr = np.empty((nb, 6)), np.empty((nb, 6)), np.empty((nb, 6))
+    _rnea_forces(tree, w, ydot, ar, hr, fr)
+    dEup, dE0 = np.zeros((nb, 3, 3)), np.zeros((nb, 3, 3))
+    drup, dp0 = np.zeros((nb, 3)), np.zeros((nb, 3))
+    dv, dc, dh, da, df, dfext = (np.zeros((nb, 6)), np.zeros((nb, 6)), np.zeros((nb, 6)),
+                                 np.zeros((nb, 6)), np.zeros((nb, 6)), np.zeros((nb, 6)))
     dres = np.empty(nv)
-    order = np.empty(nr + 1, np.int64)  # -1: the real poses, before the velocity directions
+    order = np.empty(nr + 1, np.int64)  # -1: the pose tangents set to zero
     o = 0
     for k in range(nr):
         if k < 7 or 13 <= k < 13 + nj:
@@ -462,57 +577,55 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         if 7 <= k < 13 or k >= 13 + nj:
             order[o] = k
             o += 1
-    h = H_STEP
     Ar = np.zeros((nr, nr))  # A's rigid-body block, written by columns here (small: in cache)
+    p_0, p_1, p_2, p_3 = y[0], y[1], y[2], y[3]
+    w_0, w_1, w_2 = y[7], y[8], y[9]
+    wn = math.sqrt(w_0 * w_0 + w_1 * w_1 + w_2 * w_2)
+    pn = 1.0 - (p_0 * p_0 + p_1 * p_1 + p_2 * p_2 + p_3 * p_3)
+    stab = 0.1 * wn * pn  # the quaternion rate's norm stabilisation, as the derivative's
     for k in order:
-        for i in range(13):
-            xc[i] = y[i]
-        for i in range(nj):
-            qc[i] = y[13 + i]
-            qdc[i] = y[13 + nj + i]
         if k < 0:
-            _complex_kinematics(tree, xc, qc, qdc, cos_q, sin_q, True, Eup, rup, E0, p0, v, c)
+            dE0[:] = 0.0
+            dp0[:] = 0.0
             continue
-        if k < 13:
-            xc[k] += 1j * h
-        elif k < 13 + nj:
-            qc[k - 13] += 1j * h
-        else:
-            qdc[k - 13 - nj] += 1j * h
         poses = k < 7 or 13 <= k < 13 + nj
-        _complex_kinematics(tree, xc, qc, qdc, cos_q, sin_q, poses, Eup, rup, E0, p0, v, c)
-        for i in range(nb):
-            for m in range(6):
-                fext[i, m] = w.fext[i, m]
+        _tangent_kinematics(tree, w, y, k, poses, dEup, drup, dE0, dp0, dv, dc)
+        zlo, zhi = _z_range(k, nj)
         for cb in range(nbc):
             b = bodies[cb]
             for a in range(3):
                 for m in range(3):
-                    Z[cb, 3 * a + m, k] = E0[b, a, m].imag / h
-                Z[cb, 9 + a, k] = p0[b, a].imag / h
+                    Z[cb, 3 * a + m, k] = dE0[b, a, m]
+                Z[cb, 9 + a, k] = dp0[b, a]
             for m in range(6):
-                Z[cb, 12 + m, k] = v[b, m].imag / h
+                Z[cb, 12 + m, k] = dv[b, m]
             for m in range(6):
                 s = 0.0
-                for z in range(NZ):
+                for z in range(zlo, zhi):
                     s += Kb[cb, m, z] * Z[cb, z, k]
-                fext[b, m] += 1j * (h * s)
-        _complex_residual(tree, ydot, tau, qdc, full, Eup, rup, E0, v, c, fext, acc, frc, res)
+                dfext[b, m] = s
+        _tangent_rnea(tree, w, k, poses, ar, hr, fr, dEup, drup, dE0, dv, dc, dfext, dh, da, df, dres)
+        if full and k >= 13 + nj:
+            dres[k - 13 - nj + 6] += tree.friction[k - 13 - nj]
         for r in range(nv):
-            dres[r] = -res[r].imag / h
+            dres[r] = -dres[r]
         _solve(L, dres, dres)
         for r in range(nv):
             Ar[_acc_index(r, nj), k] = dres[r]
-        # kinematic rows: quaternion rate with its norm stabilisation, E^T v, q rates
-        p0_, p1_, p2_, p3_ = xc[0], xc[1], xc[2], xc[3]
-        w0, w1, w2 = xc[7], xc[8], xc[9]
-        stab = 0.1 * cmath.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * (1.0 - (p0_ * p0_ + p1_ * p1_ + p2_ * p2_ + p3_ * p3_))
-        Ar[0, k] = (0.5 * (-p1_ * w0 - p2_ * w1 - p3_ * w2) + stab * p0_).imag / h
-        Ar[1, k] = (0.5 * (p0_ * w0 - p3_ * w1 + p2_ * w2) + stab * p1_).imag / h
-        Ar[2, k] = (0.5 * (p3_ * w0 + p0_ * w1 - p1_ * w2) + stab * p2_).imag / h
-        Ar[3, k] = (0.5 * (-p2_ * w0 + p1_ * w1 + p0_ * w2) + stab * p3_).imag / h
+        # kinematic rows: the quaternion rate 1/2 G(p) w + stab p, E^T v, q rates
+        if k < 4:  # d/dp_k: 1/2 Q(w) e_k + stab e_k - 0.2 |w| p_k p
+            Qk = ((0.0, w_0, w_1, w_2), (-w_0, 0.0, -w_2, w_1), (-w_1, w_2, 0.0, -w_0), (-w_2, -w_1, w_0, 0.0))[k]
+            pk = y[k]
+            for m in range(4):
+                Ar[m, k] = 0.5 * Qk[m] + (stab if m == k else 0.0) - 0.2 * wn * pk * y[m]
+        elif 7 <= k < 10:  # d/dw: 1/2 G(p) e + p 0.1 (1 - |p|^2) w/|w|
+            Gk = ((-p_1, p_0, p_3, -p_2), (-p_2, -p_3, p_0, p_1), (-p_3, p_2, -p_1, p_0))[k - 7]
+            dn = 0.1 * pn * y[k] / wn if wn > 0.0 else 0.0
+            for m in range(4):
+                Ar[m, k] = 0.5 * Gk[m] + dn * y[m]
         for m in range(3):
-            Ar[4 + m, k] = (E0[0, 0, m] * xc[10] + E0[0, 1, m] * xc[11] + E0[0, 2, m] * xc[12]).imag / h
+            Ar[4 + m, k] = (dE0[0, 0, m] * y[10] + dE0[0, 1, m] * y[11] + dE0[0, 2, m] * y[12]
+                            + w.E0[0, 0, m] * dv[0, 3] + w.E0[0, 1, m] * dv[0, 4] + w.E0[0, 2, m] * dv[0, 5])
         for i in range(nj):
             Ar[13 + i, k] = 1.0 if k == 13 + nj + i else 0.0
     for i in range(nr):
@@ -527,14 +640,15 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         row = nr + 3 * j
         for m in range(3):
             for k in range(nr):
+                zlo, zhi = _z_range(k, nj)
                 s = 0.0
-                for z in range(NZ):
+                for z in range(zlo, zhi):
                     s += PU[a_, m, z] * Z[cb, z, k]
                 A[row + m, k] = s
             for r in range(nv):  # J_j: dV_j/d nu
                 k = _acc_index(r, nj)
                 s = 0.0
-                for z in range(NZ):
+                for z in range(12, NZ):  # a velocity moves only the velocities
                     s += DV[a_, m, z] * Z[cb, z, k]
                 Jp[m, r] = s
         for s_ in range(3):
