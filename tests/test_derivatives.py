@@ -88,9 +88,11 @@ def _assert_close(model, exact, fd, h, ydot, what, blocks=None):
                            f"{exact[tuple(np.argwhere(bad)[0])]!r} vs {fd[tuple(np.argwhere(bad)[0])]!r}")
 
 
-def _random_smooth_state(sim, rng, tries=20):
+def _random_smooth_state(sim, rng, tries=20, unit=True):
     """A state near the settled one, with random velocities (base sideways, so that some points
-    slide) and deformations, in a smooth region; and its FD Jacobians."""
+    slide) and deformations, in a smooth region; and its FD Jacobians. ``unit`` False: the
+    quaternion's norm off 1 by ~1e-3 (as the integrator's steps leave it between
+    renormalisations), so that its rate's stabilisation term counts."""
     model = sim.model
     nj, nr = model.n_joints, 13 + 2 * model.n_joints
     for _ in range(tries):
@@ -99,6 +101,8 @@ def _random_smooth_state(sim, rng, tries=20):
         y[13 + nj:nr] += rng.normal(scale=0.3, size=nj)
         y[nr:] += rng.normal(scale=2e-3, size=len(y) - nr)
         tau = rng.normal(scale=200.0, size=nj)
+        if not unit:
+            y[0:4] *= 1.0 + 1e-3 * rng.normal()
         fd = _smooth_fd(sim, y, tau)
         if fd is not None:
             return y, tau, fd
@@ -109,20 +113,21 @@ def _random_smooth_state(sim, rng, tries=20):
 def test_jacobians_equal_central_differences_on_every_machine(name):
     """Physics, independent: A and B equal central finite differences of Simulator.derivative
     (step per state) to 1e-6 relative, at random states with points free, sticking and
-    sliding, every point's branch the same at every evaluation (a smooth region)."""
+    sliding, every point's branch the same at every evaluation (a smooth region), the
+    quaternion of unit norm and not."""
     model = machines.load(name).model
     sim = _settled(model)
     data = Data(model)
     rng = np.random.default_rng(35)
     seen = set()
-    for _ in range(2):
-        y, tau, (A_fd, B_fd, states) = _random_smooth_state(sim, rng)
+    for unit in (True, False):
+        y, tau, (A_fd, B_fd, states) = _random_smooth_state(sim, rng, unit=unit)
         seen |= set(states.tolist())
         A, B = derivative_jacobians(model, data, y, tau)
         ydot = sim.derivative(tau, y)
         _assert_close(model, A, A_fd, _fd_steps(model, y)[None, :], ydot, f"{name} A")
         _assert_close(model, B, B_fd, FD_STEP * np.maximum(1.0, np.abs(tau))[None, :], ydot, f"{name} B")
-    assert {0, 1} <= seen, "the states had no point in contact"
+    assert {0, 1, 2} <= seen, "the states lacked a free, a sticking or a sliding point"
 
 
 def test_jacobians_with_the_kelvin_voigt_law():

@@ -9,7 +9,7 @@ derivative_jacobians, aba_derivatives``; method and conventions: docs/linear-mod
   friction), as Pinocchio's ``computeABADerivatives`` returns them.
 
 Computed by :func:`ssmm_core.kernels.derivatives.jacobians_data` (closed-form contact-law
-derivatives per point, complex-step differentiation of the kinematics and the RNEA), exact to
+derivatives per point, forward-mode derivatives of the kinematics and the RNEA), exact to
 round-off; not finite differences. The results are views of buffers kept in the ``Data``
 (``data.A``, ``data.B``, ``data.ddq_dq``, ``data.ddq_dv``, ``data.Minv``), overwritten by the
 next call with it.
