@@ -35,7 +35,7 @@ from .buffers import JIT
 from .contact import _select_plane
 from .data_entry import _views, crba_data
 from .integrators import derivative_full
-from .poses import _cross, tree_kinematics
+from .poses import _cross, _unit_cross, tree_kinematics
 
 @njit(inline="always", **JIT)
 def _law_rates(law, delta, ddelta, K, D):
@@ -384,6 +384,215 @@ def _tangent_rnea(tree, w, k, poses, ar, hr, fr, dEup, drup, dE0, dv, dc, dfext,
         dres[m] = df[0, m]
 
 
+@njit(inline="always", **JIT)
+def _joint_motion(kind, ax, x0, x1, x2, x3, x4, x5):
+    """-crm(S) x for the joint's motion subspace S (unit axis ax; kind 0 revolute, 1
+    prismatic): d(X_i m)/dq_i = -crm(S) X_i m (Featherstone's dX/dq)."""
+    a0, a1, a2 = _unit_cross(x0, x1, x2, ax)
+    if kind == 0:
+        b0, b1, b2 = _unit_cross(x3, x4, x5, ax)
+        return a0, a1, a2, b0, b1, b2
+    return 0.0, 0.0, 0.0, a0, a1, a2
+
+
+@njit(inline="always", **JIT)
+def _joint_force(kind, ax, f0, f1, f2, f3, f4, f5):
+    """crf(S) f: d(X_i^T f)/dq_i = X_i^T crf(S) f."""
+    a0, a1, a2 = _unit_cross(f0, f1, f2, ax)
+    b0, b1, b2 = _unit_cross(f3, f4, f5, ax)
+    if kind == 0:  # [e x n; e x f]
+        return -a0, -a1, -a2, -b0, -b1, -b2
+    return -b0, -b1, -b2, 0.0, 0.0, 0.0  # [e x f; 0]
+
+
+@njit(inline="always", **JIT)
+def _rigid_tangents(tree, w, y, ar, hr, fr, Kb, bodies, nbc, Z, dE0, dp0, dv, dc, da, dh, df, dfext, dres):
+    """Forward-mode derivatives of the kinematics and the RNEA in every rigid-body direction at
+    once (vector mode: the direction the innermost index, k = 0 .. nd-1 = y's rigid-body
+    entries): the tangents dE0, dp0, dv of every body, the contact bodies' motion Z and wrench
+    derivative dfext (Kb Z), and dres (nv, nd) = d[f_0; f_i[axis]]/dy_k at the fixed
+    accelerations (the joint friction's term not included). ar, hr, fr: the real pass
+    (:func:`_rnea_forces`). Each step of the recursions differentiated by hand; the joint's own
+    direction adds Featherstone's dX/dq = -crm(S) X."""
+    nb = tree.parent.shape[0]
+    nj = nb - 1
+    nd = 13 + 2 * nj
+    Eup, rup, E0, V, C = w.Eup, w.rup, w.E0, w.v, w.c
+    inertia, g = tree.inertia, tree.gravity
+    for i in range(nb):  # seeds: only the base's own states move the base
+        for a in range(3):
+            for k in range(nd):
+                dp0[i, a, k] = 0.0
+            for b in range(3):
+                for k in range(nd):
+                    dE0[i, a, b, k] = 0.0
+        for m in range(6):
+            for k in range(nd):
+                dv[i, m, k] = 0.0
+                dc[i, m, k] = 0.0
+    for k in range(4):
+        D = _drq_tuple(y, k)
+        for a in range(3):
+            for b in range(3):
+                dE0[0, a, b, k] = D[3 * a + b]
+    for a in range(3):
+        dp0[0, a, 4 + a] = 1.0
+    for m in range(6):
+        dv[0, m, 7 + m] = 1.0
+    for i in range(1, nb):
+        p, ax, kind = tree.parent[i], tree.jaxis[i], tree.jkind[i]
+        kq, kqd = 13 + i - 1, 13 + nj + i - 1
+        r0, r1, r2 = rup[i, 0], rup[i, 1], rup[i, 2]
+        for a in range(3):  # dE0 = Eup dE0_p, dp0 = dp0_p + dE0_p^T r
+            e0, e1, e2 = Eup[i, a, 0], Eup[i, a, 1], Eup[i, a, 2]
+            for b in range(3):
+                for k in range(nd):
+                    dE0[i, a, b, k] = e0 * dE0[p, 0, b, k] + e1 * dE0[p, 1, b, k] + e2 * dE0[p, 2, b, k]
+            for k in range(nd):
+                dp0[i, a, k] = dp0[p, a, k] + r0 * dE0[p, 0, a, k] + r1 * dE0[p, 1, a, k] + r2 * dE0[p, 2, a, k]
+        if kind == 0:  # the joint's own direction: dEup E0_p (rows a1, a2 of E0_i turned)
+            a1, a2 = (ax + 1) % 3, (ax + 2) % 3
+            for b in range(3):
+                dE0[i, a1, b, kq] += E0[i, a2, b]
+                dE0[i, a2, b, kq] -= E0[i, a1, b]
+        else:  # E0_p^T dr = row ax of E0_i
+            for a in range(3):
+                dp0[i, a, kq] += E0[i, ax, a]
+        e00, e01, e02 = Eup[i, 0, 0], Eup[i, 0, 1], Eup[i, 0, 2]
+        e10, e11, e12 = Eup[i, 1, 0], Eup[i, 1, 1], Eup[i, 1, 2]
+        e20, e21, e22 = Eup[i, 2, 0], Eup[i, 2, 1], Eup[i, 2, 2]
+        for k in range(nd):  # dv = X dv_p
+            w0, w1, w2 = dv[p, 0, k], dv[p, 1, k], dv[p, 2, k]
+            c0, c1, c2 = _cross(r0, r1, r2, w0, w1, w2)
+            t0, t1, t2 = dv[p, 3, k] - c0, dv[p, 4, k] - c1, dv[p, 5, k] - c2
+            dv[i, 0, k] = e00 * w0 + e01 * w1 + e02 * w2
+            dv[i, 1, k] = e10 * w0 + e11 * w1 + e12 * w2
+            dv[i, 2, k] = e20 * w0 + e21 * w1 + e22 * w2
+            dv[i, 3, k] = e00 * t0 + e01 * t1 + e02 * t2
+            dv[i, 4, k] = e10 * t0 + e11 * t1 + e12 * t2
+            dv[i, 5, k] = e20 * t0 + e21 * t1 + e22 * t2
+        jv = _joint_motion(kind, ax, V[i, 0], V[i, 1], V[i, 2], V[i, 3], V[i, 4], V[i, 5])
+        for m in range(6):
+            dv[i, m, kq] += jv[m]
+        dv[i, ax + 3 * kind, kqd] += 1.0
+        qdi = y[13 + nj + i - 1]
+        for k in range(nd):  # c = -crm(S) v qd: dc = -crm(S) dv qd (+ -crm(S) v at qd's own)
+            jc = _joint_motion(kind, ax, dv[i, 0, k], dv[i, 1, k], dv[i, 2, k], dv[i, 3, k], dv[i, 4, k], dv[i, 5, k])
+            for m in range(6):
+                dc[i, m, k] = jc[m] * qdi
+        for m in range(6):
+            dc[i, m, kqd] += jv[m]
+    # the contact bodies' motion and their wrenches' derivative
+    for cb in range(nbc):
+        b = bodies[cb]
+        for k in range(nd):
+            for a in range(3):
+                for m in range(3):
+                    Z[cb, 3 * a + m, k] = dE0[b, a, m, k]
+                Z[cb, 9 + a, k] = dp0[b, a, k]
+            for m in range(6):
+                Z[cb, 12 + m, k] = dv[b, m, k]
+        for m in range(6):
+            for k in range(nd):
+                dfext[b, m, k] = 0.0
+            for z in range(NZ):
+                kz = Kb[cb, m, z]
+                for k in range(nd):
+                    dfext[b, m, k] += kz * Z[cb, z, k]
+    # the RNEA's tangent at the fixed accelerations
+    for k in range(nd):
+        for m in range(3):
+            da[0, m, k] = 0.0
+            da[0, 3 + m, k] = -(dE0[0, m, 0, k] * g[0] + dE0[0, m, 1, k] * g[1] + dE0[0, m, 2, k] * g[2])
+    for i in range(1, nb):
+        p, ax, kind = tree.parent[i], tree.jaxis[i], tree.jkind[i]
+        r0, r1, r2 = rup[i, 0], rup[i, 1], rup[i, 2]
+        e00, e01, e02 = Eup[i, 0, 0], Eup[i, 0, 1], Eup[i, 0, 2]
+        e10, e11, e12 = Eup[i, 1, 0], Eup[i, 1, 1], Eup[i, 1, 2]
+        e20, e21, e22 = Eup[i, 2, 0], Eup[i, 2, 1], Eup[i, 2, 2]
+        for k in range(nd):  # da = X da_p + dc
+            w0, w1, w2 = da[p, 0, k], da[p, 1, k], da[p, 2, k]
+            c0, c1, c2 = _cross(r0, r1, r2, w0, w1, w2)
+            t0, t1, t2 = da[p, 3, k] - c0, da[p, 4, k] - c1, da[p, 5, k] - c2
+            da[i, 0, k] = e00 * w0 + e01 * w1 + e02 * w2 + dc[i, 0, k]
+            da[i, 1, k] = e10 * w0 + e11 * w1 + e12 * w2 + dc[i, 1, k]
+            da[i, 2, k] = e20 * w0 + e21 * w1 + e22 * w2 + dc[i, 2, k]
+            da[i, 3, k] = e00 * t0 + e01 * t1 + e02 * t2 + dc[i, 3, k]
+            da[i, 4, k] = e10 * t0 + e11 * t1 + e12 * t2 + dc[i, 4, k]
+            da[i, 5, k] = e20 * t0 + e21 * t1 + e22 * t2 + dc[i, 5, k]
+        ja = _joint_motion(kind, ax, ar[i, 0] - C[i, 0], ar[i, 1] - C[i, 1], ar[i, 2] - C[i, 2],
+                           ar[i, 3] - C[i, 3], ar[i, 4] - C[i, 4], ar[i, 5] - C[i, 5])
+        for m in range(6):  # X a_p = a_i - S qdd - c_i, and crm(S) S = 0
+            da[i, m, 13 + i - 1] += ja[m]
+    for i in range(nb):  # df = I da - dfext + dv x* (I v) + v x* (I dv)
+        for r in range(6):
+            i0, i1, i2, i3, i4, i5 = (inertia[i, r, 0], inertia[i, r, 1], inertia[i, r, 2],
+                                      inertia[i, r, 3], inertia[i, r, 4], inertia[i, r, 5])
+            for k in range(nd):
+                dh[i, r, k] = (i0 * dv[i, 0, k] + i1 * dv[i, 1, k] + i2 * dv[i, 2, k]
+                               + i3 * dv[i, 3, k] + i4 * dv[i, 4, k] + i5 * dv[i, 5, k])
+                df[i, r, k] = (i0 * da[i, 0, k] + i1 * da[i, 1, k] + i2 * da[i, 2, k]
+                               + i3 * da[i, 3, k] + i4 * da[i, 4, k] + i5 * da[i, 5, k]) - dfext[i, r, k]
+        v0, v1, v2, v3, v4, v5 = V[i, 0], V[i, 1], V[i, 2], V[i, 3], V[i, 4], V[i, 5]
+        h0, h1, h2, h3, h4, h5 = hr[i, 0], hr[i, 1], hr[i, 2], hr[i, 3], hr[i, 4], hr[i, 5]
+        for k in range(nd):
+            x0, x1, x2, x3, x4, x5 = dv[i, 0, k], dv[i, 1, k], dv[i, 2, k], dv[i, 3, k], dv[i, 4, k], dv[i, 5, k]
+            y0, y1, y2, y3, y4, y5 = dh[i, 0, k], dh[i, 1, k], dh[i, 2, k], dh[i, 3, k], dh[i, 4, k], dh[i, 5, k]
+            a0, a1, a2 = _cross(x0, x1, x2, h0, h1, h2)
+            b0, b1, b2 = _cross(x3, x4, x5, h3, h4, h5)
+            c0, c1, c2 = _cross(x0, x1, x2, h3, h4, h5)
+            a3, a4, a5 = _cross(v0, v1, v2, y0, y1, y2)
+            b3, b4, b5 = _cross(v3, v4, v5, y3, y4, y5)
+            c3, c4, c5 = _cross(v0, v1, v2, y3, y4, y5)
+            df[i, 0, k] += a0 + b0 + a3 + b3
+            df[i, 1, k] += a1 + b1 + a4 + b4
+            df[i, 2, k] += a2 + b2 + a5 + b5
+            df[i, 3, k] += c0 + c3
+            df[i, 4, k] += c1 + c4
+            df[i, 5, k] += c2 + c5
+    for i in range(nb - 1, 0, -1):  # df_p += X^T df_i (+ X^T crf(S) f_i at the joint's own)
+        p, ax, kind = tree.parent[i], tree.jaxis[i], tree.jkind[i]
+        axis = ax + 3 * kind
+        for k in range(nd):
+            dres[5 + i, k] = df[i, axis, k]
+        jf = _joint_force(kind, ax, fr[i, 0], fr[i, 1], fr[i, 2], fr[i, 3], fr[i, 4], fr[i, 5])
+        kq = 13 + i - 1
+        for m in range(6):
+            df[i, m, kq] += jf[m]  # after dres: the joint's torque is S^T f, S^T crf(S) f = 0
+        r0, r1, r2 = rup[i, 0], rup[i, 1], rup[i, 2]
+        e00, e01, e02 = Eup[i, 0, 0], Eup[i, 0, 1], Eup[i, 0, 2]
+        e10, e11, e12 = Eup[i, 1, 0], Eup[i, 1, 1], Eup[i, 1, 2]
+        e20, e21, e22 = Eup[i, 2, 0], Eup[i, 2, 1], Eup[i, 2, 2]
+        for k in range(nd):
+            f0, f1, f2, f3, f4, f5 = df[i, 0, k], df[i, 1, k], df[i, 2, k], df[i, 3, k], df[i, 4, k], df[i, 5, k]
+            g0 = e00 * f3 + e10 * f4 + e20 * f5
+            g1 = e01 * f3 + e11 * f4 + e21 * f5
+            g2 = e02 * f3 + e12 * f4 + e22 * f5
+            m0, m1, m2 = _cross(r0, r1, r2, g0, g1, g2)
+            df[p, 0, k] += e00 * f0 + e10 * f1 + e20 * f2 + m0
+            df[p, 1, k] += e01 * f0 + e11 * f1 + e21 * f2 + m1
+            df[p, 2, k] += e02 * f0 + e12 * f1 + e22 * f2 + m2
+            df[p, 3, k] += g0
+            df[p, 4, k] += g1
+            df[p, 5, k] += g2
+    for m in range(6):
+        for k in range(nd):
+            dres[m, k] = df[0, m, k]
+
+
+@njit(inline="always", **JIT)
+def _drq_tuple(p, k):
+    """d rq(p)/d p_k as 9 entries, row-major (the derivative of :func:`~.poses.rq_into`)."""
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    if k == 0:
+        return (4 * p0, 2 * p3, -2 * p2, -2 * p3, 4 * p0, 2 * p1, 2 * p2, -2 * p1, 4 * p0)
+    if k == 1:
+        return (4 * p1, 2 * p2, 2 * p3, 2 * p2, 0.0, 2 * p0, 2 * p3, -2 * p0, 0.0)
+    if k == 2:
+        return (0.0, 2 * p1, -2 * p0, 2 * p1, 4 * p2, 2 * p3, 2 * p0, 2 * p3, 0.0)
+    return (0.0, 2 * p0, 2 * p1, -2 * p0, 0.0, 2 * p2, 2 * p1, 2 * p2, 4 * p3)
+
+
 #: the 18 coordinates of a body's motion the contact forces depend on: its rotation E0 (9,
 #: row-major), origin p0 (3, F0), angular and linear velocity (3 + 3, body coordinates)
 NZ = 18
@@ -556,84 +765,51 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         _point_sensitivity(w.E0[b], w.p0[b], w.v[b], tree.cp_pos[j], w.cp_force[j], law_jac[a_],
                            Kb[cb_of[b]], PU[a_], DV[a_], DP, dF)
     Z = np.empty((max(nbc, 1), NZ, nr))  # each contact body's motion, per direction
-    # one forward-mode direction per rigid-body state: the poses' first, then the velocities'
-    # (whose pose tangents are zero: set once, between the two)
+    # every rigid-body direction at once (vector mode), on the real values of one RNEA pass
     ar, hr, fr = np.empty((nb, 6)), np.empty((nb, 6)), np.empty((nb, 6))
     _rnea_forces(tree, w, ydot, ar, hr, fr)
-    dEup, dE0 = np.zeros((nb, 3, 3)), np.zeros((nb, 3, 3))
-    drup, dp0 = np.zeros((nb, 3)), np.zeros((nb, 3))
-    dv, dc, dh, da, df, dfext = (np.zeros((nb, 6)), np.zeros((nb, 6)), np.zeros((nb, 6)),
-                                 np.zeros((nb, 6)), np.zeros((nb, 6)), np.zeros((nb, 6)))
-    dres = np.empty(nv)
-    order = np.empty(nr + 1, np.int64)  # -1: the pose tangents set to zero
-    o = 0
-    for k in range(nr):
-        if k < 7 or 13 <= k < 13 + nj:
-            order[o] = k
-            o += 1
-    order[o] = -1
-    o += 1
-    for k in range(nr):
-        if 7 <= k < 13 or k >= 13 + nj:
-            order[o] = k
-            o += 1
+    dE0, dp0 = np.empty((nb, 3, 3, nr)), np.empty((nb, 3, nr))
+    dv, dc, da, dh, df, dfext = (np.empty((nb, 6, nr)), np.empty((nb, 6, nr)), np.empty((nb, 6, nr)),
+                                 np.empty((nb, 6, nr)), np.empty((nb, 6, nr)), np.zeros((nb, 6, nr)))
+    dres = np.empty((nv, nr))
+    _rigid_tangents(tree, w, y, ar, hr, fr, Kb, bodies, nbc, Z, dE0, dp0, dv, dc, da, dh, df, dfext, dres)
+    if full:  # the joint friction's term of the residual, -(tau - c qd)
+        for j in range(nj):
+            dres[6 + j, 13 + nj + j] += tree.friction[j]
     Ar = np.zeros((nr, nr))  # A's rigid-body block, written by columns here (small: in cache)
+    col = np.empty(nv)
+    for k in range(nr):
+        for r in range(nv):
+            col[r] = -dres[r, k]
+        _solve(L, col, col)
+        for r in range(nv):
+            Ar[_acc_index(r, nj), k] = col[r]
+    # kinematic rows: the quaternion rate 1/2 G(p) w + stab p, E^T v, q rates
     p_0, p_1, p_2, p_3 = y[0], y[1], y[2], y[3]
     w_0, w_1, w_2 = y[7], y[8], y[9]
     wn = math.sqrt(w_0 * w_0 + w_1 * w_1 + w_2 * w_2)
     pn = 1.0 - (p_0 * p_0 + p_1 * p_1 + p_2 * p_2 + p_3 * p_3)
     stab = 0.1 * wn * pn  # the quaternion rate's norm stabilisation, as the derivative's
-    for k in order:
-        if k < 0:
-            dE0[:] = 0.0
-            dp0[:] = 0.0
-            continue
-        poses = k < 7 or 13 <= k < 13 + nj
-        _tangent_kinematics(tree, w, y, k, poses, dEup, drup, dE0, dp0, dv, dc)
-        zlo, zhi = _z_range(k, nj)
-        for cb in range(nbc):
-            b = bodies[cb]
-            for a in range(3):
-                for m in range(3):
-                    Z[cb, 3 * a + m, k] = dE0[b, a, m]
-                Z[cb, 9 + a, k] = dp0[b, a]
-            for m in range(6):
-                Z[cb, 12 + m, k] = dv[b, m]
-            for m in range(6):
-                s = 0.0
-                for z in range(zlo, zhi):
-                    s += Kb[cb, m, z] * Z[cb, z, k]
-                dfext[b, m] = s
-        _tangent_rnea(tree, w, k, poses, ar, hr, fr, dEup, drup, dE0, dv, dc, dfext, dh, da, df, dres)
-        if full and k >= 13 + nj:
-            dres[k - 13 - nj + 6] += tree.friction[k - 13 - nj]
-        for r in range(nv):
-            dres[r] = -dres[r]
-        _solve(L, dres, dres)
-        for r in range(nv):
-            Ar[_acc_index(r, nj), k] = dres[r]
-        # kinematic rows: the quaternion rate 1/2 G(p) w + stab p, E^T v, q rates
-        if k < 4:  # d/dp_k: 1/2 Q(w) e_k + stab e_k - 0.2 |w| p_k p
-            Qk = ((0.0, w_0, w_1, w_2), (-w_0, 0.0, -w_2, w_1), (-w_1, w_2, 0.0, -w_0), (-w_2, -w_1, w_0, 0.0))[k]
-            pk = y[k]
-            for m in range(4):
-                Ar[m, k] = 0.5 * Qk[m] + (stab if m == k else 0.0) - 0.2 * wn * pk * y[m]
-        elif 7 <= k < 10:  # d/dw: 1/2 G(p) e + p 0.1 (1 - |p|^2) w/|w|
-            Gk = ((-p_1, p_0, p_3, -p_2), (-p_2, -p_3, p_0, p_1), (-p_3, p_2, -p_1, p_0))[k - 7]
-            dn = 0.1 * pn * y[k] / wn if wn > 0.0 else 0.0
-            for m in range(4):
-                Ar[m, k] = 0.5 * Gk[m] + dn * y[m]
+    for k in range(4):  # d/dp_k: 1/2 Q(w) e_k + stab e_k - 0.2 |w| p_k p
+        Qk = ((0.0, w_0, w_1, w_2), (-w_0, 0.0, -w_2, w_1), (-w_1, w_2, 0.0, -w_0), (-w_2, -w_1, w_0, 0.0))[k]
+        for m in range(4):
+            Ar[m, k] = 0.5 * Qk[m] + (stab if m == k else 0.0) - 0.2 * wn * y[k] * y[m]
+    for k in range(7, 10):  # d/dw: 1/2 G(p) e + p 0.1 (1 - |p|^2) w/|w|
+        Gk = ((-p_1, p_0, p_3, -p_2), (-p_2, -p_3, p_0, p_1), (-p_3, p_2, -p_1, p_0))[k - 7]
+        dn = 0.1 * pn * y[k] / wn if wn > 0.0 else 0.0
+        for m in range(4):
+            Ar[m, k] = 0.5 * Gk[m] + dn * y[m]
+    for k in range(nr):
         for m in range(3):
-            Ar[4 + m, k] = (dE0[0, 0, m] * y[10] + dE0[0, 1, m] * y[11] + dE0[0, 2, m] * y[12]
-                            + w.E0[0, 0, m] * dv[0, 3] + w.E0[0, 1, m] * dv[0, 4] + w.E0[0, 2, m] * dv[0, 5])
-        for i in range(nj):
-            Ar[13 + i, k] = 1.0 if k == 13 + nj + i else 0.0
+            Ar[4 + m, k] = (dE0[0, 0, m, k] * y[10] + dE0[0, 1, m, k] * y[11] + dE0[0, 2, m, k] * y[12]
+                            + w.E0[0, 0, m] * dv[0, 3, k] + w.E0[0, 1, m] * dv[0, 4, k] + w.E0[0, 2, m] * dv[0, 5, k])
+    for i in range(nj):
+        Ar[13 + i, 13 + nj + i] = 1.0
     for i in range(nr):
         for k in range(nr):
             A[i, k] = Ar[i, k]
     # deformation rows d u_dot/d(rigid-body state), and columns M^-1 J_j^T dF_j/du_j
     Jp = np.empty((3, nv))
-    col = np.empty(nv)
     for a_ in range(na):
         j = active[a_]
         cb = cb_of[tree.cp_body[j]]
