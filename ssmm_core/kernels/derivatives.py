@@ -10,10 +10,10 @@ the rigid-body state alone. So:
 * the points' blocks are summed per body into the derivative of the body's contact wrench with
   respect to the body's motion (:func:`_point_sensitivity`: rotation, origin, velocity);
 * the rigid-body part (M, C, the point kinematics, J_j^T) is differentiated in forward mode,
-  one direction per rigid-body state (13 + 2 nj): the tangents of the kinematics and of the
-  RNEA (:func:`_tangent_kinematics`, :func:`_tangent_rnea`: each step of the recursions
-  differentiated by hand, on the real values of one pass; the analytic RNEA derivatives of
-  Carpentier & Mansard 2018, in forward form); a body the direction does not move is skipped.
+  one direction per rigid-body state (13 + 2 nj), all at once (:func:`_rigid_tangents`: the
+  tangents of the kinematics and of the RNEA, each step of the recursions differentiated by
+  hand, on the real values of one pass, the direction the innermost index; the analytic RNEA
+  derivatives of Carpentier & Mansard 2018, in forward form).
   nu_dot's column is ``-M^-1 d(ID(q, nu, nu_dot) - sum J^T F - tau_eff)/dx_k`` at the fixed
   nu_dot (M from the CRBA, factored once);
 * a deformation column is one point's: ``M^-1 J_j^T dF_j/du_j`` (J_j from the velocity
@@ -49,7 +49,7 @@ def _law_rates(law, delta, ddelta, K, D):
     return g * s, g, -s / (2.0 * g) - K * g, -D * g, -1.0 / (2.0 * g)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
 def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
     """The contact law at one point, differentiated: J (6, 9) = d(F, u_dot)/d(P, V, u) for the
     point at P (m) moving at V (m/s), both F0, deformation u (m), under ``plane`` (a terrain
@@ -156,78 +156,6 @@ def _xt_force(Eu, ru, i, f, p):
 
 
 @njit(inline="always", **JIT)
-def _drq(p, k, D):
-    """D[0] = d rq(p)/d p_k (3x3): the derivative of :func:`~.poses.rq_into`'s quadratic forms."""
-    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
-    if k == 0:
-        d = (4 * p0, 2 * p3, -2 * p2, -2 * p3, 4 * p0, 2 * p1, 2 * p2, -2 * p1, 4 * p0)
-    elif k == 1:
-        d = (4 * p1, 2 * p2, 2 * p3, 2 * p2, 0.0, 2 * p0, 2 * p3, -2 * p0, 0.0)
-    elif k == 2:
-        d = (0.0, 2 * p1, -2 * p0, 2 * p1, 4 * p2, 2 * p3, 2 * p0, 2 * p3, 0.0)
-    else:
-        d = (0.0, 2 * p0, 2 * p1, -2 * p0, 0.0, 2 * p2, 2 * p1, 2 * p2, 4 * p3)
-    for a in range(3):
-        for b in range(3):
-            D[0, a, b] = d[3 * a + b]
-
-
-@njit(inline="always", **JIT)
-def _dx_motion(Eu, ru, dEu, dru, moved, i, m, dm, p, out):
-    """out[i] = d(X_i m[p]) = dX_i m[p] + X_i dm[p] for X_i = rot(Eu[i]) xlt(ru[i]) (the
-    tangent of :func:`_x_motion`; dX_i from dEu[i], dru[i], only if ``moved``)."""
-    w0, w1, w2, l0, l1, l2 = m[p, 0], m[p, 1], m[p, 2], m[p, 3], m[p, 4], m[p, 5]
-    dw0, dw1, dw2, dl0, dl1, dl2 = dm[p, 0], dm[p, 1], dm[p, 2], dm[p, 3], dm[p, 4], dm[p, 5]
-    r0, r1, r2 = ru[i, 0], ru[i, 1], ru[i, 2]
-    c0, c1, c2 = _cross(r0, r1, r2, dw0, dw1, dw2)
-    t0, t1, t2 = dl0 - c0, dl1 - c1, dl2 - c2  # d(l - r x w), the dr part below
-    if moved:
-        e0, e1, e2 = _cross(dru[i, 0], dru[i, 1], dru[i, 2], w0, w1, w2)
-        t0, t1, t2 = t0 - e0, t1 - e1, t2 - e2
-    for k in range(3):
-        out[i, k] = Eu[i, k, 0] * dw0 + Eu[i, k, 1] * dw1 + Eu[i, k, 2] * dw2
-        out[i, k + 3] = Eu[i, k, 0] * t0 + Eu[i, k, 1] * t1 + Eu[i, k, 2] * t2
-    if moved:
-        c0, c1, c2 = _cross(r0, r1, r2, w0, w1, w2)
-        s0, s1, s2 = l0 - c0, l1 - c1, l2 - c2
-        for k in range(3):
-            out[i, k] += dEu[i, k, 0] * w0 + dEu[i, k, 1] * w1 + dEu[i, k, 2] * w2
-            out[i, k + 3] += dEu[i, k, 0] * s0 + dEu[i, k, 1] * s1 + dEu[i, k, 2] * s2
-
-
-@njit(inline="always", **JIT)
-def _dxt_force(Eu, ru, dEu, dru, moved, i, f, df, p):
-    """df[p] += d(X_i^T f[i]) = dX_i^T f[i] + X_i^T df[i] (the tangent of :func:`_xt_force`)."""
-    n0, n1, n2, f3, f4, f5 = df[i, 0], df[i, 1], df[i, 2], df[i, 3], df[i, 4], df[i, 5]
-    g0 = Eu[i, 0, 0] * f3 + Eu[i, 1, 0] * f4 + Eu[i, 2, 0] * f5
-    g1 = Eu[i, 0, 1] * f3 + Eu[i, 1, 1] * f4 + Eu[i, 2, 1] * f5
-    g2 = Eu[i, 0, 2] * f3 + Eu[i, 1, 2] * f4 + Eu[i, 2, 2] * f5
-    n0_ = Eu[i, 0, 0] * n0 + Eu[i, 1, 0] * n1 + Eu[i, 2, 0] * n2
-    n1_ = Eu[i, 0, 1] * n0 + Eu[i, 1, 1] * n1 + Eu[i, 2, 1] * n2
-    n2_ = Eu[i, 0, 2] * n0 + Eu[i, 1, 2] * n1 + Eu[i, 2, 2] * n2
-    if moved:  # + dE^T [n; fl] of the real force, and dr x (E^T fl)
-        F0, F1, F2, F3, F4, F5 = f[i, 0], f[i, 1], f[i, 2], f[i, 3], f[i, 4], f[i, 5]
-        g0 += dEu[i, 0, 0] * F3 + dEu[i, 1, 0] * F4 + dEu[i, 2, 0] * F5
-        g1 += dEu[i, 0, 1] * F3 + dEu[i, 1, 1] * F4 + dEu[i, 2, 1] * F5
-        g2 += dEu[i, 0, 2] * F3 + dEu[i, 1, 2] * F4 + dEu[i, 2, 2] * F5
-        n0_ += dEu[i, 0, 0] * F0 + dEu[i, 1, 0] * F1 + dEu[i, 2, 0] * F2
-        n1_ += dEu[i, 0, 1] * F0 + dEu[i, 1, 1] * F1 + dEu[i, 2, 1] * F2
-        n2_ += dEu[i, 0, 2] * F0 + dEu[i, 1, 2] * F1 + dEu[i, 2, 2] * F2
-        G0 = Eu[i, 0, 0] * F3 + Eu[i, 1, 0] * F4 + Eu[i, 2, 0] * F5
-        G1 = Eu[i, 0, 1] * F3 + Eu[i, 1, 1] * F4 + Eu[i, 2, 1] * F5
-        G2 = Eu[i, 0, 2] * F3 + Eu[i, 1, 2] * F4 + Eu[i, 2, 2] * F5
-        e0, e1, e2 = _cross(dru[i, 0], dru[i, 1], dru[i, 2], G0, G1, G2)
-        n0_, n1_, n2_ = n0_ + e0, n1_ + e1, n2_ + e2
-    m0, m1, m2 = _cross(ru[i, 0], ru[i, 1], ru[i, 2], g0, g1, g2)
-    df[p, 0] += n0_ + m0
-    df[p, 1] += n1_ + m1
-    df[p, 2] += n2_ + m2
-    df[p, 3] += g0
-    df[p, 4] += g1
-    df[p, 5] += g2
-
-
-@njit(inline="always", **JIT)
 def _add_crf(v, i, hh, out):
     """out[i] += v[i] x* hh[i], crf(v) [n; f] = [w x n + vl x f; w x f] (hh a momentum)."""
     a0, a1, a2 = _cross(v[i, 0], v[i, 1], v[i, 2], hh[i, 0], hh[i, 1], hh[i, 2])
@@ -264,124 +192,6 @@ def _rnea_forces(tree, w, ydot, a, h, f):
         _add_crf(v, i, h, f)
     for i in range(nb - 1, 0, -1):
         _xt_force(w.Eup, w.rup, i, f, tree.parent[i])
-
-
-@njit(inline="always", **JIT)
-def _moved(dv, dE0, dp0, p, poses):
-    """True if body p's motion has a non-zero tangent (its children are then computed)."""
-    for m in range(6):
-        if dv[p, m] != 0.0:
-            return True
-    if poses:
-        for a in range(3):
-            if dp0[p, a] != 0.0:
-                return True
-            for b in range(3):
-                if dE0[p, a, b] != 0.0:
-                    return True
-    return False
-
-
-@njit(inline="always", **JIT)
-def _tangent_kinematics(tree, w, y, k, poses, dEup, drup, dE0, dp0, dv, dc):
-    """Forward-mode derivative of the kinematics (:func:`~.poses.tree_kinematics`) for a unit
-    change of rigid-body state k: dEup, drup (non-zero at the joint of q_k only), dE0, dp0, dv,
-    dc of every body. ``poses`` False (a velocity direction): the pose tangents are zero and
-    not touched. A body the direction does not move gets zeros, not the recursion."""
-    nb = tree.parent.shape[0]
-    nj = nb - 1
-    Eup, rup, E0, V = w.Eup, w.rup, w.E0, w.v
-    if poses:
-        for a in range(3):
-            dp0[0, a] = 0.0
-            for b in range(3):
-                dE0[0, a, b] = 0.0
-        if k < 4:
-            _drq(y, k, dE0)
-        elif k < 7:
-            dp0[0, k - 4] = 1.0
-    for m in range(6):
-        dv[0, m] = 0.0
-        dc[0, m] = 0.0
-    if 7 <= k < 13:
-        dv[0, k - 7] = 1.0
-    base = k < 13
-    for i in range(1, nb):
-        p, ax, kind = tree.parent[i], tree.jaxis[i], tree.jkind[i]
-        jq, jqd = k == 13 + i - 1, k == 13 + nj + i - 1
-        if not (base or jq or jqd or _moved(dv, dE0, dp0, p, poses)):
-            for m in range(6):
-                dv[i, m] = 0.0
-                dc[i, m] = 0.0
-            if poses:
-                for a in range(3):
-                    dp0[i, a] = 0.0
-                    for b in range(3):
-                        dE0[i, a, b] = 0.0
-            continue
-        if poses:
-            for a in range(3):
-                drup[i, a] = 0.0
-                for b in range(3):
-                    dEup[i, a, b] = 0.0
-            if jq:
-                if kind == 0:  # d(E_axis(q) Etree)/dq: rows a1, a2 rotated a quarter turn
-                    a1, a2 = (ax + 1) % 3, (ax + 2) % 3
-                    for b in range(3):
-                        dEup[i, a1, b] = Eup[i, a2, b]
-                        dEup[i, a2, b] = -Eup[i, a1, b]
-                else:
-                    for a in range(3):
-                        drup[i, a] = tree.Etree[i, ax, a]
-            for a in range(3):  # dE0 = dEup E0_p + Eup dE0_p, dp0 = dp0_p + dE0_p^T r + E0_p^T dr
-                dp0[i, a] = (dp0[p, a] + dE0[p, 0, a] * rup[i, 0] + dE0[p, 1, a] * rup[i, 1] + dE0[p, 2, a] * rup[i, 2]
-                             + E0[p, 0, a] * drup[i, 0] + E0[p, 1, a] * drup[i, 1] + E0[p, 2, a] * drup[i, 2])
-                for b in range(3):
-                    dE0[i, a, b] = (dEup[i, a, 0] * E0[p, 0, b] + dEup[i, a, 1] * E0[p, 1, b] + dEup[i, a, 2] * E0[p, 2, b]
-                                    + Eup[i, a, 0] * dE0[p, 0, b] + Eup[i, a, 1] * dE0[p, 1, b] + Eup[i, a, 2] * dE0[p, 2, b])
-        _dx_motion(Eup, rup, dEup, drup, poses and jq, i, V, dv, p, dv)
-        if jqd:
-            dv[i, ax + 3 * kind] += 1.0
-        qdi, dqd = y[13 + nj + i - 1], 1.0 if jqd else 0.0
-        e0, e1, e2 = 1.0 * (ax == 0), 1.0 * (ax == 1), 1.0 * (ax == 2)
-        a0, a1, a2 = _cross(dv[i, 0], dv[i, 1], dv[i, 2], e0, e1, e2)
-        b0, b1, b2 = _cross(V[i, 0], V[i, 1], V[i, 2], e0, e1, e2)
-        if kind == 0:  # c = [w x e; vlin x e] qd
-            c0, c1, c2 = _cross(dv[i, 3], dv[i, 4], dv[i, 5], e0, e1, e2)
-            d0, d1, d2 = _cross(V[i, 3], V[i, 4], V[i, 5], e0, e1, e2)
-            dc[i, 0], dc[i, 1], dc[i, 2] = a0 * qdi + b0 * dqd, a1 * qdi + b1 * dqd, a2 * qdi + b2 * dqd
-            dc[i, 3], dc[i, 4], dc[i, 5] = c0 * qdi + d0 * dqd, c1 * qdi + d1 * dqd, c2 * qdi + d2 * dqd
-        else:  # c = [0; w x e] qd
-            dc[i, 0] = dc[i, 1] = dc[i, 2] = 0.0
-            dc[i, 3], dc[i, 4], dc[i, 5] = a0 * qdi + b0 * dqd, a1 * qdi + b1 * dqd, a2 * qdi + b2 * dqd
-
-
-@njit(inline="always", **JIT)
-def _tangent_rnea(tree, w, k, poses, ar, hr, fr, dEup, drup, dE0, dv, dc, dfext, dh, da, df, dres):
-    """Forward-mode derivative of the RNEA (:func:`_rnea_forces`) for a unit change of
-    rigid-body state k, at the fixed accelerations: dres = d[f_0; f_i[axis]] (the residual's
-    derivative without the joint friction's term), ``dfext`` the derivative of the contact
-    wrenches, after :func:`_tangent_kinematics`."""
-    nb = tree.parent.shape[0]
-    g, inertia, V, Eup, rup = tree.gravity, tree.inertia, w.v, w.Eup, w.rup
-    for m in range(3):
-        da[0, m] = 0.0
-        da[0, 3 + m] = -(dE0[0, m, 0] * g[0] + dE0[0, m, 1] * g[1] + dE0[0, m, 2] * g[2]) if poses else 0.0
-    for i in range(1, nb):
-        _dx_motion(Eup, rup, dEup, drup, poses and k == 13 + i - 1, i, ar, da, tree.parent[i], da)
-        for m in range(6):
-            da[i, m] += dc[i, m]
-    for i in range(nb):  # df = I da + dv x* (I v) + v x* (I dv) - dfext
-        for r in range(6):
-            dh[i, r] = _row6(inertia, i, r, dv[i, 0], dv[i, 1], dv[i, 2], dv[i, 3], dv[i, 4], dv[i, 5])
-            df[i, r] = _row6(inertia, i, r, da[i, 0], da[i, 1], da[i, 2], da[i, 3], da[i, 4], da[i, 5]) - dfext[i, r]
-        _add_crf(dv, i, hr, df)
-        _add_crf(V, i, dh, df)
-    for i in range(nb - 1, 0, -1):
-        dres[5 + i] = df[i, tree.jaxis[i] + 3 * tree.jkind[i]]
-        _dxt_force(Eup, rup, dEup, drup, poses and k == 13 + i - 1, i, fr, df, tree.parent[i])
-    for m in range(6):
-        dres[m] = df[0, m]
 
 
 @njit(inline="always", **JIT)
@@ -599,17 +409,6 @@ NZ = 18
 
 
 @njit(inline="always", **JIT)
-def _z_range(k, nj):
-    """The range of a body's NZ motion coordinates that rigid-body state k can change: a
-    position only the origin, a velocity only the velocities."""
-    if 4 <= k < 7:
-        return 9, 12
-    if 7 <= k < 13 or k >= 13 + nj:
-        return 12, NZ
-    return 0, NZ
-
-
-@njit(inline="always", **JIT)
 def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV, DP, dF):
     """One point's contact, linearised in its body's motion z (:data:`NZ` coordinates): adds
     d(wrench on the body, body coordinates)/dz to Kb (6, NZ), writes d(u_dot)/dz into PU and
@@ -816,11 +615,11 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         row = nr + 3 * j
         for m in range(3):
             for k in range(nr):
-                zlo, zhi = _z_range(k, nj)
-                s = 0.0
-                for z in range(zlo, zhi):
-                    s += PU[a_, m, z] * Z[cb, z, k]
-                A[row + m, k] = s
+                A[row + m, k] = 0.0
+            for z in range(NZ):  # the direction innermost (contiguous in A's row and in Z)
+                pz = PU[a_, m, z]
+                for k in range(nr):
+                    A[row + m, k] += pz * Z[cb, z, k]
             for r in range(nv):  # J_j: dV_j/d nu
                 k = _acc_index(r, nj)
                 s = 0.0
