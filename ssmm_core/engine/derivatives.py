@@ -11,8 +11,8 @@ derivative_jacobians, aba_derivatives``; method and conventions: docs/linear-mod
 Computed by :func:`ssmm_core.kernels.derivatives.jacobians_data` (closed-form contact-law
 derivatives per point, forward-mode derivatives of the kinematics and the RNEA), exact to
 round-off; not finite differences. The results are views of buffers kept in the ``Data``
-(``data.A``, ``data.B``, ``data.ddq_dq``, ``data.ddq_dv``, ``data.Minv``), overwritten by the
-next call with it.
+(``data.A``, ``data.B``, ``data.At``, ``data.Bt``, ``data.ddq_dq``, ``data.ddq_dv``,
+``data.Minv``), overwritten by the next call with it.
 """
 from __future__ import annotations
 
@@ -78,8 +78,8 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     B : ndarray, shape (n, nj) or (n - 1, nj)
         d ydot/d tau (only the generalized accelerations' rows are non-zero).
 
-    In the state's coordinates both are views of ``data`` (``data.A``, ``data.B``), overwritten
-    by the next call; the tangent form is new arrays.
+    Both are views of ``data`` (``data.A``, ``data.B``; the tangent form ``data.At``,
+    ``data.Bt``), overwritten by the next call.
     """
     _check_data(model, data)
     n = StateLayout(model).size
@@ -88,7 +88,11 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     planes = _FLAT if terrain is None else terrain.planes
     _, A, B, _ = _evaluate(model, data, y, tau, planes, True)
     data.A, data.B = A, B
-    return tangent_form(model, y, A, B) if tangent else (A, B)
+    if not tangent:
+        return A, B
+    if getattr(data, "At", None) is None:  # kept: a new 1 MB array a call costs its page faults
+        data.At, data.Bt = np.zeros((n - 1, n - 1)), np.zeros((n - 1, model.n_joints))
+    return tangent_form(model, y, A, B, (data.At, data.Bt))
 
 
 def _pose_map(y):
@@ -112,16 +116,16 @@ def tangent_map(y) -> np.ndarray:
     return T
 
 
-def tangent_form(model: Model, y, A, B):
+def tangent_form(model: Model, y, A, B, out=None):
     """(A_t, B_t) (n - 1 rows and columns): A and B of :func:`derivative_jacobians` in the
     tangent-space state of :func:`tangent_map`. Its pose rows are the chart's:
     ``dtheta_dot = omega - omega x dtheta / 2``, ``dp_dot = v - v x dtheta`` at dtheta = 0
     (the increment's rate for a fixed R0), the other rows those of A with the columns mapped
-    by T (exact: the chain rule)."""
+    by T (exact: the chain rule). ``out``: (A_t, B_t) arrays to write (else new ones)."""
     y = np.asarray(y, float)
     n = len(y)
     Q, R0 = _pose_map(y)
-    At = np.empty((n - 1, n - 1))
+    At, Bt = (np.empty((n - 1, n - 1)), np.zeros((n - 1, B.shape[1]))) if out is None else out
     At[6:, 0:3] = A[7:, 0:4] @ Q
     At[6:, 3:6] = A[7:, 4:7] @ R0
     At[6:, 6:] = A[7:, 7:]
@@ -131,7 +135,7 @@ def tangent_form(model: Model, y, A, B):
     At[0:3, 6:9] = np.eye(3)
     At[3:6, 0:3] = -_skew(v)
     At[3:6, 9:12] = np.eye(3)
-    Bt = np.zeros((n - 1, B.shape[1]))
+    Bt[:6] = 0.0
     Bt[6:] = B[7:]
     return At, Bt
 
