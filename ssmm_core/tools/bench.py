@@ -1,4 +1,4 @@
-"""Benchmark of the physics core: ``python -m ssmm_core.tools.bench [--quick] [--peers] [--scaling] [--overhead] [--machine NAME|FILE]``.
+"""Benchmark of the physics core: ``python -m ssmm_core.tools.bench [--quick] [--peers] [--scaling] [--overhead] [--jacobians] [--machine NAME|FILE]``.
 
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
@@ -11,7 +11,8 @@ Prints, from one run on this machine (compare ratios, not absolute figures, acro
   side by side with their ratio (the baseline; skipped if Pinocchio is not installed), and the
   numpy reference (CRBA + RNEA + solve);
 * numba's first-call cost with an empty compile cache and with a warm one (fresh processes);
-* the real-time factor of a 10 s straight-line run with plain torques, stepping 1 ms and 10 ms.
+* the real-time factor of a 10 s straight-line run with plain torques, stepping 1 ms and 10 ms;
+* the exact Jacobians A and B (:func:`print_jacobians`).
 
 ``--peers`` runs instead the comparison with the peers, in one process: the straight job (2 s
 rest, 5 s at 0.3 t_max per wheel, 593 N m on the Cat 262C, 1 s rest; 1 ms steps from a Python loop) with MuJoCo's
@@ -422,8 +423,8 @@ def _central_differences(n, tf, ti, wf, wi, terrain, y, tau, steps, A, fp, fm):
 
 def jacobian_costs(n=2000, machine=None):
     """µs of the exact A and B at a settled state of the machine with 32 points per wheel, in
-    this thread's CPU time (other processes' load left out; the derivative: wall time, compiled
-    loop): dict of figures (see :func:`print_jacobians`), and (states, points in contact)."""
+    this thread's CPU time (other processes' load left out), beside the other figures of
+    :func:`print_jacobians`: dict of figures, and (states, points in contact)."""
     sim, tau = _settled_simulator(32, machine)
     model, y = sim.model, sim.y.copy()
     data = dynamics.Data(model)
@@ -433,7 +434,9 @@ def jacobian_costs(n=2000, machine=None):
     kernel = lambda: derivatives.kd.jacobians_data(data.fb, data.ib, planes, y, tau, True, ydot, A, B, M, L)
     m = max(20, n // 20)
     b = sim.packed
-    cost = {"one derivative (compiled loop)": part_costs(sim, tau, (6,), n=10 * n)[6],
+    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, planes, y.copy(), np.asarray(tau, dtype=float), np.zeros_like(y))
+    _repeat(1, 6, *args)
+    cost = {"one derivative (compiled loop)": _cpu(lambda: _repeat(50 * m, 6, *args)) / (50 * m) * 1e6,
             "A, B (compiled)": _cpu(lambda: [kernel() for _ in range(m)]) / m * 1e6,
             "A, B (Python call)": _cpu(lambda: [derivatives.derivative_jacobians(model, data, y, tau)
                                                     for _ in range(m)]) / m * 1e6,
@@ -465,9 +468,10 @@ def jacobian_costs(n=2000, machine=None):
 
 
 def print_jacobians(n, machine=None):
+    """Print the figures of :func:`jacobian_costs`, one a line."""
     cost, (states, active) = jacobian_costs(n, machine)
     print(f"Exact Jacobians A = d ydot/d y, B = d ydot/d tau ({reference_machine(machine).name}, 32 points per "
-          f"wheel: {states} states, {active} points in contact), µs")
+          f"wheel: {states} states, {active} points in contact), µs of this thread's CPU time")
     for key, value in cost.items():
         print(f"  {key:<58} {value:>9.2f}")
     if "Pinocchio computeABADerivatives (no contact, Python call)" not in cost:
