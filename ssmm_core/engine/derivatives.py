@@ -44,9 +44,9 @@ def _buffers(data: Data, full: bool):
 
 
 def _evaluate(model, data, y, tau, planes, full):
-    ydot, A, B, M, L = _buffers(data, full)
-    kd.jacobians_data(data.fb, data.ib, planes, y, tau, full, ydot, A, B, M, L)
-    return ydot, A, B, M
+    ydot, A, B, M, Minv = _buffers(data, full)
+    kd.jacobians_data(data.fb, data.ib, planes, y, tau, full, ydot, A, B, M, Minv)
+    return ydot, A, B, Minv
 
 
 def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = None,
@@ -174,7 +174,7 @@ def aba_derivatives(model: Model, data: Data, x, q, qd, tau, check_finite: bool 
     if nrm < 1e-9:
         raise ValueError("x[0:4] (base quaternion) is zero")
     y = np.concatenate([x[:4] / nrm, x[4:], q, qd])
-    _, A, _, M = _evaluate(model, data, y, tau, _FLAT, False)
+    _, A, _, Minv = _evaluate(model, data, y, tau, _FLAT, False)
     rows = np.r_[7:13, 13 + nj:13 + 2 * nj]
     Q, R0 = _pose_map(y)
     if getattr(data, "ddq_dq", None) is None:
@@ -183,5 +183,5 @@ def aba_derivatives(model: Model, data: Data, x, q, qd, tau, check_finite: bool 
     data.ddq_dq[:, 3:6] = A[rows, 4:7] @ R0
     data.ddq_dq[:, 6:] = A[rows, 13:13 + nj]
     data.ddq_dv[:] = A[rows][:, rows]
-    data.Minv = np.linalg.inv(M)
+    data.Minv = Minv
     return data.ddq_dq, data.ddq_dv, data.Minv

@@ -491,15 +491,16 @@ def _solve(L, b, out):
 
 
 @njit(**JIT)
-def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
+def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
     """A = d ydot/d y and B = d ydot/d tau on the buffers of one ``dynamics.Data``.
 
     ``full``: the simulator's derivative (:func:`~.integrators.derivative_full`: contact,
     joint friction; y the full state); else the bare ABA (no contact, no friction; y = [x, q,
     qd]). A (len(y) square) and B (len(y), nj) must hold zeros where they are structurally zero
-    (they are allocated so once): every other entry is written. Also writes ydot, M (the
-    joint-space inertia) and L (its Cholesky factor). Kinematic rows (quaternion rate, E^T v,
-    q rates) included; y's quaternion as given (not normalised, as the derivative takes it)."""
+    (they are allocated so once): every other entry is written. Also writes ydot and M (the
+    joint-space inertia). Kinematic rows (quaternion rate, E^T v,
+    q rates) included; y's quaternion as given (not normalised, as the derivative takes it).
+    Also writes Minv, the inverse of M (applied to every column below, once computed)."""
     tree, w, _ = _views(fb, ib)
     nb = tree.parent.shape[0]
     nj = nb - 1
@@ -515,7 +516,15 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
             for k in range(6):
                 w.fext[i, k] = 0.0
         aba_blocks(tree, tau, w, ydot[13 + nj:nr], ydot[7:13])
+    L = np.empty((nv, nv))
     _cholesky(M, L)
+    col = np.empty(nv)
+    for c in range(nv):  # M^-1 by columns: each later column of A is one product with it
+        for r in range(nv):
+            col[r] = 1.0 if r == c else 0.0
+        _solve(L, col, col)
+        for r in range(nv):
+            Minv[r, c] = col[r]
     # the contact law's Jacobians of the points in contact
     law_jac = np.empty((max(nc, 1), 6, 9))
     fx = np.empty((4, 9))
@@ -575,14 +584,13 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
     if full:  # the joint friction's term of the residual, -(tau - c qd)
         for j in range(nj):
             dres[6 + j, 13 + nj + j] += tree.friction[j]
-    Ar = np.zeros((nr, nr))  # A's rigid-body block, written by columns here (small: in cache)
-    col = np.empty(nv)
-    for k in range(nr):
-        for r in range(nv):
-            col[r] = -dres[r, k]
-        _solve(L, col, col)
-        for r in range(nv):
-            Ar[_acc_index(r, nj), k] = col[r]
+    Ar = np.zeros((nr, nr))  # A's rigid-body block (small: in cache)
+    for r in range(nv):  # the accelerations' rows: -M^-1 dres
+        row = _acc_index(r, nj)
+        for c in range(nv):
+            mrc = -Minv[r, c]
+            for k in range(nr):
+                Ar[row, k] += mrc * dres[c, k]
     # kinematic rows: the quaternion rate 1/2 G(p) w + stab p, E^T v, q rates
     p_0, p_1, p_2, p_3 = y[0], y[1], y[2], y[3]
     w_0, w_1, w_2 = y[7], y[8], y[9]
@@ -629,13 +637,12 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, L):
         for s_ in range(3):
             for r in range(nv):
                 col[r] = Jp[0, r] * law_jac[a_, 0, 6 + s_] + Jp[1, r] * law_jac[a_, 1, 6 + s_] + Jp[2, r] * law_jac[a_, 2, 6 + s_]
-            _solve(L, col, col)
             for r in range(nv):
-                A[_acc_index(r, nj), row + s_] = col[r]
+                s = 0.0
+                for c in range(nv):
+                    s += Minv[r, c] * col[c]
+                A[_acc_index(r, nj), row + s_] = s
     # B: M^-1 [0; 1]
     for i in range(nj):
         for r in range(nv):
-            col[r] = 1.0 if r == 6 + i else 0.0
-        _solve(L, col, col)
-        for r in range(nv):
-            B[_acc_index(r, nj), i] = col[r]
+            B[_acc_index(r, nj), i] = Minv[r, 6 + i]

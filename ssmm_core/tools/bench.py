@@ -429,9 +429,9 @@ def jacobian_costs(n=2000, machine=None):
     model, y = sim.model, sim.y.copy()
     data = dynamics.Data(model)
     derivatives.derivative_jacobians(model, data, y, tau)  # compile outside the timing
-    ydot, A, B, M, L = derivatives._buffers(data, True)
+    ydot, A, B, M, Minv = derivatives._buffers(data, True)
     planes = sim.terrain.planes
-    kernel = lambda: derivatives.kd.jacobians_data(data.fb, data.ib, planes, y, tau, True, ydot, A, B, M, L)
+    kernel = lambda: derivatives.kd.jacobians_data(data.fb, data.ib, planes, y, tau, True, ydot, A, B, M, Minv)
     m = max(20, n // 20)
     b = sim.packed
     args = (b.tree_f, b.tree_i, b.work_f, b.work_i, planes, y.copy(), np.asarray(tau, dtype=float), np.zeros_like(y))
