@@ -178,7 +178,15 @@ def test_point_law_jacobian_equals_differences_of_the_numpy_reference(law):
         assert np.abs(J - J_fd).max() <= 1e-6 * scale, (law, want)
 
 
-@pytest.mark.parametrize("name", MACHINES)
+def _with_prismatic_joints(model):
+    """The Cat 262C's tree with its first wheel and its arm joint made prismatic (along y and
+    z): the prismatic joints' branch of the derivatives, which no shipped machine has."""
+    kinds = list(model.joint_type)
+    kinds[1], kinds[-1] = "Py", "Pz"
+    return model.replace(joint_type=tuple(kinds))
+
+
+@pytest.mark.parametrize("name", MACHINES + ("cat262c, prismatic joints",))
 def test_aba_derivatives_equal_pinocchio(name):
     """Physics, independent implementation: on the tree without contact (and without friction),
     d qdd/d q, d qdd/d qd and M^-1 equal Pinocchio's computeABADerivatives on the same tree
@@ -187,7 +195,8 @@ def test_aba_derivatives_equal_pinocchio(name):
     pin = pytest.importorskip("pinocchio")
     from ssmm_core.tools.interop import pinocchio_state, to_pinocchio
 
-    model = free_model(machines.load(name).model, gravity=(0.0, 0.0, -9.81))
+    model = machines.load(name.split(",")[0]).model
+    model = free_model(_with_prismatic_joints(model) if "prismatic" in name else model, gravity=(0.0, 0.0, -9.81))
     data, pm = Data(model), to_pinocchio(model)
     pd = pm.createData()
     nj = model.n_joints
