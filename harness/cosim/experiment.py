@@ -79,31 +79,34 @@ def with_configuration(scenario: Scenario, name: str, machine=None) -> Scenario:
     return apply_settling(out)
 
 
-def ensure_fmus(fmu_dir=None, rebuild=False, machine=None):
-    """Build the FMUs of a machine if one is missing or out of date (built from other sources
-    than these: an edit, a pull, another machine file), saying which and why on stderr.
+def ensure_fmus(fmu_dir=None, rebuild=False, machine=None, fmi=2):
+    """Build the FMI ``fmi`` FMUs of a machine if one is missing or out of date (built from other
+    sources than these: an edit, a pull, another machine file), saying which and why on stderr.
 
     Parameters
     ----------
     fmu_dir : str or path-like, optional
         Their folder (None: the machine's, :func:`harness.fmu.build.default_fmu_dir`: the
-        checkout's ``build/``, or the per-user cache for an installed package).
+        checkout's ``build/``, or the per-user cache for an installed package; its ``fmi3/``
+        subfolder for FMI 3.0).
     rebuild : bool, optional
         Build all of them, whatever their state.
     machine : str or path-like, optional
         A shipped machine's name or a machine file (None: the default).
+    fmi : int, optional
+        The FMI version, 2 or 3.
 
     Returns
     -------
     Path
         The folder of the FMUs, up to date.
     """
-    fmu_dir = Path(build.default_fmu_dir(machine) if fmu_dir is None else fmu_dir)
-    reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values(), machine)
+    fmu_dir = Path(build.fmi_dir(build.default_fmu_dir(machine), fmi) if fmu_dir is None else fmu_dir)
+    reasons = {"all": "--rebuild"} if rebuild else build.outdated(fmu_dir, FMU_FILES.values(), machine, fmi)
     if reasons:
         why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
         print(f"building the FMUs into {fmu_dir} ({why}) ...", file=sys.stderr)
-        build.build_all(fmu_dir, machine=machine)
+        build.build_all(fmu_dir, machine=machine, fmi=fmi)
     return fmu_dir
 
 
