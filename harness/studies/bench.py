@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
+from ssmm_core.parsers import machine as machines
 from harness.cosim import core_run, experiment, ssp
 from harness.scenarios import load_scenario
 
@@ -316,31 +317,47 @@ def _core_parts(c, inputs, n, settle) -> dict:
     """µs per step of the same work in ssmm_core, timed inside complete steps as the FMUs': the
     in-place entry points a Python user would call (``ArmPid.output`` / ``advance``,
     ``advance`` of the drivetrain, ``Simulator.advance``) and the plant's outputs the master
-    reads every step (the wheel rates, the arm angle and rate)."""
-    sim, drive, pid, step = c.sim, c.drive, c.pid, c.system.step
+    reads every step (the wheel rates, the arm angles and rates). The loop is held as the
+    co-simulation (and :func:`harness.cosim.core_run.run_core`) holds it: every component sees
+    the plant at the step's start, and the plant holds over a step the drivetrain's torques of
+    the step before (the drive predicts the wheels under them), each PID's output on the arm
+    state it was last given."""
+    sim, drive, step = c.sim, c.drive, c.system.step
+    n_wheels = len(sim.model.wheel_bodies)
     tau = np.zeros(sim.model.n_joints)
-    drive_in = np.zeros(7)
+    drive_in = np.zeros(3 + n_wheels)
     drive_in[:3] = [float(inputs[k][0]) for k in ("joystick.accelerator", "joystick.linear", "joystick.turn")]
-    pid_in = np.array([float(inputs["arm.reference"][0]), 0.0, 0.0])
-    arm = sim.model.arm_bodies[0]
-    read = np.array([sim.layout.joint_rate(b) for b in sim.model.wheel_bodies] +
-                    [sim.layout.joint(arm), sim.layout.joint_rate(arm)])
-    drive_state, pid_state = c.drive_state.copy(), np.array(c.pid_state, dtype=float)
-    torques = tau[:4]  # a view: the drivetrain writes the wheel torques in place
+    m = machines.load(None)  # core_components' default machine
+    references = [float(inputs["arm.reference"][0]) if j == 1 else
+                  float(c.system.component(m.pid_name(j)).parameters["reference"]) for j in m.arm_joints]
+    wheel_rates = [sim.layout.joint_rate(b) for b in sim.model.wheel_bodies]
+    arms = [sim.model.arm_bodies[j - 1] for j in m.arm_joints]
+    read = np.array(wheel_rates + [i for b in arms for i in (sim.layout.joint(b), sim.layout.joint_rate(b))])
+    drive_state, torques = np.array(c.drive_state, dtype=float), np.zeros(n_wheels)
+    torques[:] = drive.torques(drive_state)
+    # per PID: controller, state, inputs (reference, the arm state last given), torque's slot
+    pids = [(pid, np.array(state, dtype=float), np.array([ref, *sim.y[read[n_wheels + 2 * j:][:2]]]), b - 1)
+            for j, ((pid, state), ref, b) in enumerate(zip(c.pids, references, arms))]
+    seen = np.zeros(len(read))
 
     def plant_outputs():
-        seen = sim.y[read]
-        drive_in[3:] = seen[:4]
-        pid_in[1:] = seen[4:]
+        seen[:] = sim.y[read]
 
     def pid_step():
-        tau[4] = pid.output(pid_state, pid_in)
-        pid.advance(pid_state, pid_in, step)
+        for j, (pid, state, pid_in, slot) in enumerate(pids):
+            tau[slot] = pid.output(state, pid_in)  # on the arm state of the step before
+            pid_in[1:] = seen[n_wheels + 2 * j:][:2]
+            pid.advance(state, pid_in, step)
+
+    def drive_step():
+        tau[:n_wheels] = torques  # the last step's outputs: held over this one
+        drive_in[3:] = seen[:n_wheels]
+        drive.advance(drive_state, drive_in, step, torques)
 
     def full_step(parts):
         _timed(parts, "plant: outputs read (state)", plant_outputs)
         _timed(parts, "pid: output + advance", pid_step)
-        _timed(parts, "drivetrain: advance", drive.advance, drive_state, drive_in, step, torques)
+        _timed(parts, "drivetrain: advance", drive_step)
         _timed(parts, "plant: advance", sim.advance, step, tau)
 
     for _ in range(settle):
@@ -414,8 +431,14 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
     return min(fmu_us), min(core_us), same
 
 
-def print_breakdown(scenario, fmu_dir, contact_points=32):
-    fmu, core, floor = breakdown(scenario, fmu_dir, contact_points)
+#: communication steps (s) of ``ssmm bench --breakdown`` without ``--step``
+BREAKDOWN_STEPS = (1e-3, 1e-2)
+
+
+def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
+    """Print :func:`breakdown` and :func:`compiled_plant_step` at the scenario's step, ``n``
+    steps timed of each."""
+    fmu, core, floor = breakdown(scenario, fmu_dir, contact_points, n=n)
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
           "points per wheel, cruising), µs per step, each part timed inside complete steps:")
     for title, parts in (("three-FMU co-simulation stepped from Python (one ctypes call per fmi2 call)", fmu),
@@ -429,7 +452,7 @@ def print_breakdown(scenario, fmu_dir, contact_points=32):
     print("  the cost of one fmi2 call, by the path it takes:")
     for what, us in floor.items():
         print(f"    {what:<44} {us:8.1f}")
-    fmu_us, core_us, same = compiled_plant_step(scenario, fmu_dir, contact_points)
+    fmu_us, core_us, same = compiled_plant_step(scenario, fmu_dir, contact_points, n=n)
     print("  from compiled code (the master's steps, harness.cosim.loop), settling from the initial state, "
           "best of 3:")
     print(f"    {'plant fmi2DoStep through its address':<44} {fmu_us:8.2f}")
@@ -484,7 +507,8 @@ def main(argv=None):
     p.add_argument("--scenario", default="straight", help="scenario to time (default: %(default)s)")
     p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR),
                    help="folder of the FMUs, built there if missing or out of date (default: %(default)s)")
-    p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")
+    p.add_argument("--step", type=float, help="communication step in s (default 1 ms; with --breakdown: "
+                                               f"{' and '.join(f'{h * 1e3:g}' for h in BREAKDOWN_STEPS)} ms)")
     p.add_argument("--repeat", type=int, default=3,
                    help="runs of each, interleaved; the best wall time of each is reported (default 3)")
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
@@ -504,11 +528,14 @@ def main(argv=None):
         step_study(args.steps or CONVERGENCE_SCENARIOS, fmu_dir=Path(args.fmus))
         return
     scenario = load_scenario(args.scenario)
-    scenario.step = args.step
     experiment.ensure_fmus(args.fmus)  # as 'ssmm run': build the FMUs that are missing
     if args.breakdown:
-        print_breakdown(scenario, Path(args.fmus))
+        for step in BREAKDOWN_STEPS if args.step is None else (args.step,):
+            scenario.step = step
+            print_breakdown(scenario, Path(args.fmus))
         return
+    args.step = 1e-3 if args.step is None else args.step
+    scenario.step = args.step
     print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
     for integrator in Simulator.INTEGRATORS:
