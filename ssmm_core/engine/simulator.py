@@ -19,7 +19,7 @@ import struct
 import numpy as np
 
 from .. import kernels
-from . import guard
+from . import contact_laws, guard
 from .contact import ContactState, Terrain, contact_state_from_work
 from .dynamics import check_base_state, check_vector, packed_tree
 from .model import Model
@@ -37,6 +37,89 @@ DEFAULT_INTEGRATOR = "euler"
 #: the packed tree (tree_f, tree_i) and workspace (work_f, work_i) of ``kernels``, the held
 #: torques ``tau`` (N m), the last derivative ``ydot`` and the workspace as a ``kernels.Work``.
 PackedBuffers = collections.namedtuple("PackedBuffers", "tree_f tree_i work_f work_i tau ydot work")
+
+
+#: an internal step may reach this fraction of an integrator's stability limit on a linearised
+#: contact mode (room for the nonlinear contact around it; 0.9 keeps Euler's limit on the
+#: tangential relaxation at 1.8 Dt/Kt, the bound checked since the contact model was written)
+STABILITY_MARGIN = 0.9
+
+
+def _one_step(integrator: str, A: np.ndarray, h: float) -> np.ndarray:
+    """The map of one internal step of ``integrator`` on the linear mode ``ẋ = A x``: RK4's
+    4th-order Taylor polynomial of ``h A``; Euler as :func:`kernels.euler_advance` takes it, a
+    1-state mode (a ground deformation) explicitly, a 2-state (position, velocity) one
+    semi-implicitly (the velocity first, the position with the new velocity)."""
+    n = len(A)
+    if integrator == "rk4":
+        hA, term, step = h * A, np.eye(n), np.eye(n)
+        for k in range(1, 5):
+            term = term @ hA / k
+            step = step + term
+        return step
+    if n == 1:
+        return np.eye(1) + h * A
+    (_, _), (a, b) = A  # x' = v, v' = a x + b v
+    v = np.array([h * a, 1.0 + h * b])
+    return np.array([np.array([1.0, 0.0]) + h * v, v])
+
+
+def _mode_limit(integrator: str, A: np.ndarray) -> float:
+    """The longest step (s) at which ``integrator`` keeps the mode ``ẋ = A x`` from growing
+    (spectral radius of :func:`_one_step` at most 1), bisected past the first growing step of
+    a doubling scan from a tenth of the mode's time constant; inf for a mode that never grows."""
+    rate = max(abs(np.linalg.eigvals(A)))
+    grows = lambda h: max(abs(np.linalg.eigvals(_one_step(integrator, A, h)))) > 1.0 + 1e-12
+    lo = 0.1 / rate
+    if grows(lo):
+        raise ValueError(f"mode {A.tolist()!r} grows at every step")
+    for _ in range(60):
+        hi = 2.0 * lo
+        if grows(hi):
+            break
+        lo = hi
+    else:
+        return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if grows(mid) else (mid, hi)
+    return lo
+
+
+def contact_modes(model: Model) -> list:
+    """[(what, A)]: the linearised modes of the compliant contact of ``model`` that limit an
+    explicit step, from its constants and masses alone (no Jacobian): the tangential relaxation
+    of a point's ground deformation out of contact or sliding, ``u' = -(Kt/Dt) u`` (1/s), and a
+    wheel's vertical bounce on one contact point carrying its share of the weight (the law's
+    tangent stiffness and damping at that point's static sinkage; the machine's mass over its
+    wheels)."""
+    c, law = model.contact, contact_laws.law(model.contact.law)
+    modes = [(f"the ground's tangential relaxation rate Kt/Dt = {c.Kt / c.Dt:g} 1/s", np.array([[-c.Kt / c.Dt]]))]
+    n_wheels = len(model.wheel_bodies)
+    if n_wheels:
+        mass = model.total_mass / n_wheels
+        depth = law.sinkage(mass * float(np.linalg.norm(model.gravity)), c.K)
+        if depth > 0.0:
+            eps = 1e-6 * depth
+            force = lambda d, dd: law.kernel(-d, -dd, c.K, c.D)[0]
+            k = (force(depth + eps, 0.0) - force(depth - eps, 0.0)) / (2 * eps)  # N/m
+            damping = (force(depth, eps) - force(depth, -eps)) / (2 * eps)  # N s/m
+            modes.append((f"a wheel's bounce on one contact point ({k:.3g} N/m, {damping:.3g} N s/m under "
+                          f"{mass:.4g} kg)", np.array([[0.0, 1.0], [-k / mass, -damping / mass]])))
+    return modes
+
+
+def step_limit(model: Model, integrator: str = DEFAULT_INTEGRATOR) -> tuple[float, str]:
+    """(h_max s, the mode that sets it): the longest internal step ``integrator`` may take on
+    ``model``, :data:`STABILITY_MARGIN` of its stability limit on the stiffest of
+    :func:`contact_modes` (computed from the integrator's step map, :func:`_one_step`); inf and
+    "" without contact points."""
+    if integrator not in Simulator.INTEGRATORS:
+        raise ValueError(f"integrator must be one of {sorted(Simulator.INTEGRATORS)}, got {integrator!r}")
+    if not model.n_contact_points:
+        return math.inf, ""
+    h, what = min((_mode_limit(integrator, A), what) for what, A in contact_modes(model))
+    return STABILITY_MARGIN * float(h), what
 
 
 class SimulationError(RuntimeError):
@@ -118,11 +201,10 @@ class Simulator:
         self._advance = self.INTEGRATORS[integrator][0]
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"internal step h must be a positive number of seconds, got {h!r}")
-        # the tangential relaxation u' = -(Kt/Dt) u is stable only while h Kt/Dt < 2.78 (RK4), 2 (Euler)
-        rate, limit = model.contact.Kt / model.contact.Dt, {"rk4": 2.5, "euler": 1.8}[integrator]
-        if model.n_contact_points and h * rate > limit:
-            raise ValueError(f"internal step h = {h:g} s is too large for the ground's tangential relaxation "
-                             f"rate Kt/Dt = {rate:g} 1/s: use h <= {limit / rate:.3g} s (or a larger Dt)")
+        limit, mode = step_limit(model, integrator)
+        if h > limit:
+            raise ValueError(f"internal step h = {h:g} s is too large for {integrator} on {mode}: "
+                             f"use h <= {limit:.3g} s (its stability limit x {STABILITY_MARGIN:g}; or a softer ground)")
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain
