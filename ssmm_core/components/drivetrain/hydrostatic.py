@@ -72,7 +72,7 @@ def _hd_n(p):
     return int(p[_HD_N])
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _motor(p, integral, stopping, e, w, dt):
     """One side's motor: (new integral, stopping, side torque) for the speed error ``e``
     (rad/s) of its wheels' mean rate ``w``. ``stopping`` (1.0: set while the ramp slows the
@@ -99,7 +99,7 @@ def _motor(p, integral, stopping, e, w, dt):
     return i_new, stopping, _clip(u, -limit, limit)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_out):
     """One side's motor and chains: its wheels ``p[first:first + m]`` (front to rear); the
     integral ``x[i_integral]``, the stopping flag ``x[i_stopping]`` and the springs
@@ -180,24 +180,24 @@ def _observe_loads(p, x, w, dt):
     x[step_prev] = dt
 
 
-@njit(**JIT)
-def _loop_substep(p, x, w, acc, lin, trn, dt, total, t):
+@njit(inline="always", **JIT)
+def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t):
     """One internal step of the motors' loop on the wheel model: ramp, motors and chains on the
     model rates ``w`` (torques held over ``dt``, into the scratch ``t``), the model rates
-    advanced, the torques added to ``total``."""
+    advanced, the torques added to ``total``. What the joystick and ``dt`` fix for the whole
+    communication step is given: the side fractions ``right``, ``left`` (:func:`_side_fractions`),
+    the speed ``scale`` (:func:`_speed_scale`) and the wheel model's ``decay``, ``gain`` over
+    ``dt`` (:func:`_wheel_response`)."""
     n = _hd_n(p)
     n_right = int(p[_HD_N + 1 + n])
     stopping = 5 * n + 2
-    right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])
     for side, target in ((0, right), (1, left)):  # a stop: the ramp slows the side (the motor ends it)
         if x[side] != 0.0 and (target * x[side] < 0.0 or abs(target) < abs(x[side])):
             x[stopping + side] = 1.0
     x[0] = _ramp(x[0], right, dt, p[_HD_RISE], p[_HD_FALL])
     x[1] = _ramp(x[1], left, dt, p[_HD_RISE], p[_HD_FALL])
-    scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
     _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t)
     _side(p, x, 3, stopping + 1, 4 + n_right - 1, x[1] * scale, w, _HD_N + 1 + n_right, n - n_right, dt, t)
-    decay, gain = _wheel_response(p, dt)
     load = 4 * n + 2
     for k in range(n):
         w[k] = decay * w[k] + gain * (t[k] - x[load + k])
@@ -218,8 +218,12 @@ def _hydro_step(p, x, acc, lin, trn, rates, dt):
     n = internal_steps(dt, p[_HD_INTERNAL_STEP])
     total = np.zeros(n_w)
     t = np.zeros(n_w)
+    h = dt / n
+    right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])  # fixed over the step: computed once
+    scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
+    decay, gain = _wheel_response(p, h)
     for _ in range(n):
-        _loop_substep(p, x, w, acc, lin, trn, dt / n, total, t)
+        _loop_substep(p, x, w, right, left, scale, decay, gain, h, total, t)
     torque, torque_prev = n_w + 2, 2 * n_w + 2
     for k in range(n_w):  # the mean torque of the internal steps: what the plant holds next step
         x[torque_prev + k] = x[torque + k]
