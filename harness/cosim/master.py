@@ -302,6 +302,12 @@ class Instance:
             self.fmu.freeInstance()
 
 
+def row_format(n_columns: int) -> str:
+    """The %-format of one results.csv row of ``n_columns`` numbers (12 significant digits):
+    one format string, csv.writer's float formatting costs several times more."""
+    return ",".join(["%.12g"] * n_columns) + "\n"
+
+
 class _RowWriter:
     """Writes result rows (numbers with 12 significant digits) in a thread of its own: the
     compiled steps release the GIL, so formatting (about 0.4 µs a number, as much as the steps
@@ -311,8 +317,7 @@ class _RowWriter:
     after it are dropped."""
 
     def __init__(self, fh, n_columns):
-        # one format string: csv.writer's float formatting costs several times more
-        self.fh, self.row_format = fh, ",".join(["%.12g"] * n_columns) + "\n"
+        self.fh, self.row_format = fh, row_format(n_columns)
         self.queue = queue.Queue(maxsize=16)  # bounded: a slow disk slows the run, not the memory
         self.error, self.failed = None, False
         self.thread = threading.Thread(target=self._write, name="ssmm-results-writer", daemon=True)

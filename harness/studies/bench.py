@@ -301,6 +301,7 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
             for k in range(settle, settle + n):
                 full_step(k * step, fmu)
             fmu = {"whole step": time.perf_counter() - t0, **fmu}
+            record = _record_parts(system, inst, n, (settle + n) * step)
             plant = inst["plant"]
             probe = _ports([("plant", "wheel[1].rate")], inst)[0][0]
             floor["fmi2GetReal of 1 output (loader's fast path)"] = _us_per_call(probe.get, n)
@@ -310,7 +311,31 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
         finally:
             for i in inst.values():
                 i.close()
-    return ({k: v / n * 1e6 for k, v in fmu.items()}, _core_parts(c, inputs, n, settle), floor)
+    return ({k: v / n * 1e6 for k, v in fmu.items()}, _core_parts(c, inputs, n, settle), floor, record)
+
+
+def _record_parts(system, inst, n, t) -> dict:
+    """µs per results row the master records (:func:`harness.cosim.loop.record_row`, written by
+    ``master._RowWriter``), after a step: one fmi2GetReal of every Real output of each component
+    (the plant computes its outputs there, once per step: the loader's lazy outputs) and the
+    row's formatting; each of ``n`` rows after a step of its own, the first from ``t`` (s)."""
+    from harness.cosim import master
+
+    ports = [(name, _RealPort(i, [v.valueReference for v in i.md.modelVariables
+                                   if v.causality == "output" and v.type == "Real"]))
+             for name, i in inst.items()]
+    steps = [_RawCalls(inst[comp.name]).do_step for comp in system.components]
+    fmt = master.row_format(1 + len(system.inputs) + sum(port.n for _, port in ports))
+    parts = {}
+    for _ in range(n):
+        for do_step in steps:
+            do_step(t, system.step)
+        t += system.step
+        row = [t, *([0.0] * len(system.inputs))]
+        for name, port in ports:
+            row += _timed(parts, f"{name}: fmi2GetReal (every output, {port.n})", port.get)
+        _timed(parts, f"row formatted ({len(row)} numbers, %.12g)", fmt.__mod__, tuple(row))
+    return {k: v / n * 1e6 for k, v in parts.items()}
 
 
 def _core_parts(c, inputs, n, settle) -> dict:
@@ -438,7 +463,7 @@ BREAKDOWN_STEPS = (1e-3, 1e-2)
 def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
     """Print :func:`breakdown` and :func:`compiled_plant_step` at the scenario's step, ``n``
     steps timed of each."""
-    fmu, core, floor = breakdown(scenario, fmu_dir, contact_points, n=n)
+    fmu, core, floor, record = breakdown(scenario, fmu_dir, contact_points, n=n)
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
           "points per wheel, cruising), µs per step, each part timed inside complete steps:")
     for title, parts in (("three-FMU co-simulation stepped from Python (one ctypes call per fmi2 call)", fmu),
@@ -449,6 +474,12 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
         print(f"    {'(timers and loop: whole step - parts)':<44} {parts['whole step'] - sum(list(parts.values())[1:]):8.1f}")
     print(f"  FMI layer from Python: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
           f"({100 * (fmu['whole step'] / core['whole step'] - 1):+.0f} %)")
+    every = max(1, round(scenario.record_interval / scenario.step))
+    print(f"  a results row (recorded every {every} step{'s' if every > 1 else ''} at the scenario's "
+          f"{scenario.record_interval * 1e3:g} ms record interval), µs per row:")
+    for what, us in record.items():
+        print(f"    {what:<44} {us:8.1f}")
+    print(f"    {'per step, at that interval':<44} {sum(record.values()) / every:8.1f}")
     print("  the cost of one fmi2 call, by the path it takes:")
     for what, us in floor.items():
         print(f"    {what:<44} {us:8.1f}")
