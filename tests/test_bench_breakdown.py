@@ -51,5 +51,8 @@ def test_breakdown_runs_to_the_end_at_1_and_10_ms(tmp_path, fmu_dir, capsys):
             assert all(math.isfinite(v) and v >= 0 for k, v in table.items() if not k.startswith("(")), table
             assert table["whole step"] >= max(v for k, v in table.items() if k != "whole step")
         assert "same end state: yes" in chunk
-        parts[step] = fmu["plant: fmi2DoStep"], core["plant: advance"]
-    assert parts["10"][0] > parts["1"][0] and parts["10"][1] > parts["1"][1]
+        compiled = _table(chunk, "from compiled code (the master's steps, harness.cosim.loop), settling from "
+                                 "the initial state, best of 3")
+        parts[step] = compiled["plant fmi2DoStep through its address"], compiled["the same step in ssmm_core (_advance_sim)"]
+    # best of 3 runs of 2000 steps each: robust to a busy machine, where single parts are not
+    assert parts["10"][0] > 2 * parts["1"][0] and parts["10"][1] > 2 * parts["1"][1], parts

@@ -474,8 +474,10 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
         print(f"    {'(timers and loop: whole step - parts)':<44} {parts['whole step'] - sum(list(parts.values())[1:]):8.1f}")
     print(f"  FMI layer from Python: {fmu['whole step'] - core['whole step']:+.1f} µs a step "
           f"({100 * (fmu['whole step'] / core['whole step'] - 1):+.0f} %)")
-    every = max(1, round(scenario.record_interval / scenario.step))
-    print(f"  a results row (recorded every {every} step{'s' if every > 1 else ''} at the scenario's "
+    from harness.cosim.master import record_plan
+
+    every = record_plan(scenario.step, scenario.record_interval)[0]
+    print(f"  a results row (recorded every {f'{every} steps' if every > 1 else 'step'} at the scenario's "
           f"{scenario.record_interval * 1e3:g} ms record interval), µs per row:")
     for what, us in record.items():
         print(f"    {what:<44} {us:8.1f}")
