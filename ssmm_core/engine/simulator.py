@@ -204,7 +204,7 @@ class Simulator:
         limit, mode = step_limit(model, integrator)
         if h > limit:
             raise ValueError(f"internal step h = {h:g} s is too large for {integrator} on {mode}: "
-                             f"use h <= {limit:.3g} s (its stability limit x {STABILITY_MARGIN:g}; or a softer ground)")
+                             f"use h <= {limit:.3g} s ({STABILITY_MARGIN:g} of its stability limit on that mode)")
         self.model = model
         self.h = float(h)
         self.terrain = Terrain.flat() if terrain is None else terrain
