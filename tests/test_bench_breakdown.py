@@ -3,6 +3,7 @@ for a 1 and a 10 ms communication step, where the time of one step goes per FMU.
 import math
 import re
 
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 - session fixtures (FMUs built once)
 from harness.studies import bench
 
 #: a short cruise: the breakdown holds the joystick at the scenario's mid-time values
