@@ -397,7 +397,7 @@ def cmd_export_ssp(args):
         set_value(scenario, "step", args.step, f"--step {args.step}")
     check_scenario(scenario)
     fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)
+    _ensure_fmus(fmu_dir, args.rebuild, machine, args.fmi)
     out = Path(args.out) if args.out else fmu_dir / f"{scenario.name}.ssp"
     print(ssp.export_scenario_ssp(scenario, fmu_dir, out, machine=machine))
 
@@ -669,6 +669,7 @@ def parser():
     e.add_argument("--machine", **machine)
     e.add_argument("--fmus", **machine_fmus)
     e.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    e.add_argument("--fmi", **fmi)
     e.set_defaults(func=cmd_export_ssp)
 
     sub.add_parser("ecos-path", help="print the path of a runnable copy of the ecos executable of ecospy",

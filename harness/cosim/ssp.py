@@ -132,18 +132,28 @@ def _units_element(parent, prefix, units: dict, names):
             etree.SubElement(unit, _q("ssc:BaseUnit"), **units[name])
 
 
+#: SSP 1.0 connector and parameter type of an FMI 3.0 variable type (FMI 2.0's are SSP's own)
+SSP_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer"}
+
+
+def _ssp_type(var) -> str:
+    """The SSP 1.0 type (Real, Integer, Boolean, String, Enumeration) of an FMI 2.0 or 3.0 variable."""
+    return SSP_TYPES.get(var.type, var.type)
+
+
 def _parameter_value(var, value):
     """(ssv element name, attributes) of one parameter value, typed as in the FMU."""
-    if var.type == "Real":
+    kind = _ssp_type(var)
+    if kind == "Real":
         return "ssv:Real", {"value": _real(value)}
-    if var.type in ("Integer", "Enumeration"):
+    if kind in ("Integer", "Enumeration"):
         if isinstance(value, float) and not value.is_integer():
             raise SspError(f"parameter {var.name!r} is an Integer, got {value!r}")
         return "ssv:Integer", {"value": str(int(value))}
-    if var.type == "Boolean":
+    if kind == "Boolean":
         value = _parse_bool(value) if isinstance(value, str) else bool(value)
         return "ssv:Boolean", {"value": "true" if value else "false"}
-    if var.type == "String":
+    if kind == "String":
         return "ssv:String", {"value": str(value)}
     raise SspError(f"parameter {var.name!r} has the unsupported type {var.type}")
 
@@ -230,9 +240,9 @@ def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, na
             if v.name not in used[comp.name]:
                 continue
             connector = etree.SubElement(connectors, _q("ssd:Connector"), name=v.name, kind=v.causality)
-            unit = {"unit": v.unit} if v.type == "Real" and v.unit in units else {}
+            unit = {"unit": v.unit} if _ssp_type(v) == "Real" and v.unit in units else {}
             used_units.update(unit.values())
-            etree.SubElement(connector, _q(f"ssc:{v.type}"), **unit)
+            etree.SubElement(connector, _q(f"ssc:{_ssp_type(v)}"), **unit)
         if comp.parameters:
             _parameter_binding(element, comp, variables[comp.name], units)
     connections = etree.SubElement(ssd_system, _q("ssd:Connections"))
@@ -267,7 +277,7 @@ def _parameter_binding(element, comp, variables, units):
         if v is None or v.causality not in ("parameter", "input"):
             raise SspError(f"component {comp.name!r} has no parameter {pname!r}")
         tag, attrs = _parameter_value(v, value)
-        if v.type == "Real" and v.unit in units:
+        if _ssp_type(v) == "Real" and v.unit in units:
             attrs["unit"] = v.unit
             p_units.add(v.unit)
         etree.SubElement(etree.SubElement(parameters, _q("ssv:Parameter"), name=pname), _q(tag), **attrs)
