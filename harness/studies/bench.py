@@ -438,7 +438,7 @@ def print_breakdown(scenario, fmu_dir, contact_points=32):
           f"same end state: {'yes' if same else 'NO'}")
 
 
-def native_hosts(scenario, fmu_dir: Path, repeat=3):
+def native_hosts(scenario, fmu_dir: Path, repeat=3, fmi=2):
     """[(host, wall s)]: the scenario exported as an SSP (``ssmm export-ssp``: the three FMUs and
     the signal FMU, default integrator) run by C++ masters, Ecos (``ecospy``) and OSP libcosim
     (``libcosimpy``), those installed; best of ``repeat`` after a warm-up run, set-up excluded."""
@@ -446,6 +446,8 @@ def native_hosts(scenario, fmu_dir: Path, repeat=3):
     with tempfile.TemporaryDirectory(prefix="ssmm_bench_ssp_") as tmp:
         path = ssp.export_scenario_ssp(scenario, fmu_dir, Path(tmp) / f"{scenario.name}.ssp", 32)
         for name, run in (("Ecos (C++ master, SSP)", _ecos_run), ("OSP libcosim (C++ master, SSP)", _libcosim_run)):
+            if fmi == 3 and run is _libcosim_run:
+                continue  # libcosimpy 0.0.6 crashes (SIGSEGV) loading an FMI 3.0 FMU (docs/fmu-guide.md)
             try:
                 walls = [run(path, scenario.duration, scenario.step) for _ in range(max(1, repeat) + 1)]
             except ImportError:
@@ -479,11 +481,33 @@ def _libcosim_run(path, duration, step):
     return time.perf_counter() - t0
 
 
+def fmu_folder(fmus, fmi=None):
+    """(folder, FMI version) of the FMUs to bench: ``--fmus`` (None: the default folder, its
+    ``fmi3/`` for ``--fmi 3``) and ``--fmi``, else the version of the plant FMU found there
+    (its build manifest), else 2 -- so a folder of FMI 3.0 FMUs is benched, not rebuilt as 2.0."""
+    import json
+    import zipfile
+
+    from harness.cosim.system import FMU_FILES
+    from harness.fmu import build
+
+    folder = Path(build.fmi_dir(experiment.DEFAULT_FMU_DIR, fmi or 2) if fmus is None else fmus)
+    if fmi is None:
+        try:
+            with zipfile.ZipFile(folder / FMU_FILES["plant"]) as zf:
+                fmi = int(json.loads(zf.read(f"resources/{build.MANIFEST}")).get("fmi", 2))
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+            fmi = 2  # missing or unreadable: built as FMI 2.0
+    return folder, fmi
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
     p.add_argument("--scenario", default="straight", help="scenario to time (default: %(default)s)")
-    p.add_argument("--fmus", default=str(experiment.DEFAULT_FMU_DIR),
-                   help="folder of the FMUs, built there if missing or out of date (default: %(default)s)")
+    p.add_argument("--fmus", help="folder of the FMUs, built there if missing or out of date "
+                   f"(default: {experiment.DEFAULT_FMU_DIR}, its fmi3/ for --fmi 3)")
+    p.add_argument("--fmi", type=int, choices=(2, 3),
+                   help="FMI version of the FMUs (default: that of the FMUs in --fmus, else 2)")
     p.add_argument("--step", type=float, default=1e-3, help="communication step in s (default 1 ms)")
     p.add_argument("--repeat", type=int, default=3,
                    help="runs of each, interleaved; the best wall time of each is reported (default 3)")
@@ -497,6 +521,8 @@ def main(argv=None):
     p.add_argument("--breakdown", action="store_true",
                    help="only where the µs of one communication step go, each FMU against ssmm_core alone")
     args = p.parse_args(argv)
+    fmu_dir, fmi = fmu_folder(args.fmus, args.fmi)
+    args.fmus = str(fmu_dir)
     if args.integrators is not None:
         integrator_study(args.integrators or THESIS_SCENARIOS)
         return
@@ -505,11 +531,11 @@ def main(argv=None):
         return
     scenario = load_scenario(args.scenario)
     scenario.step = args.step
-    experiment.ensure_fmus(args.fmus)  # as 'ssmm run': build the FMUs that are missing
+    experiment.ensure_fmus(args.fmus, fmi=fmi)  # as 'ssmm run': build the FMUs that are missing
     if args.breakdown:
         print_breakdown(scenario, Path(args.fmus))
         return
-    print(f"{scenario.name}: {scenario.duration:g} s simulated, 32 contact points per wheel, "
+    print(f"{scenario.name}: FMI {fmi}.0 FMUs, {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
     for integrator in Simulator.INTEGRATORS:
         scenario.plant["integrator"] = integrator
@@ -527,9 +553,11 @@ def main(argv=None):
               "(co-simulation wall time over the core's, less one: negative when the compiled master "
               "beats the core stepped from Python)")
     scenario.plant["integrator"] = DEFAULT_INTEGRATOR
-    for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat):
+    for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat, fmi):
         print(f"  {DEFAULT_INTEGRATOR:5s} {host}: {wall:6.2f} s wall, {scenario.duration / wall:5.1f}x real time")
-    if not args.no_startup:
+    if not args.no_startup and fmi == 3:
+        print("  start-up of the FMI 3.0 FMUs: see 'ssmm bench-start'")
+    elif not args.no_startup:
         (cold, cold_step), (warm, warm_step) = startup(Path(args.fmus) / "SsmmDynamics.fmu")
         print(f"  dynamics FMU start-up, fresh process: cold cache {cold:.2f} s (+ first step {cold_step:.2f} s), "
               f"warm cache {warm:.2f} s (+ first step {warm_step:.3f} s)")
