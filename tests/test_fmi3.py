@@ -85,6 +85,30 @@ def test_an_fmu_of_the_other_fmi_version_is_out_of_date(tmp_path):
     assert build.fmi_dir(tmp_path, 3) == tmp_path / "fmi3" and build.fmi_dir(tmp_path, 2) == tmp_path
 
 
+def test_bench_benches_the_fmi_version_of_the_folder_given(tmp_path):
+    """Behaviour: ``ssmm bench --fmus DIR`` takes the FMI version of the plant FMU in DIR (its
+    build manifest), so a folder of FMI 3.0 FMUs is benched, not rebuilt as FMI 2.0; ``--fmi``
+    overrides it and picks the fmi3/ subfolder when no folder is given; an empty folder is 2."""
+    import json
+    import zipfile
+
+    from harness.cosim import experiment
+    from harness.fmu import build
+    from harness.studies import bench
+
+    def plant(folder, fmi):
+        folder.mkdir()
+        with zipfile.ZipFile(folder / "SsmmDynamics.fmu", "w") as zf:
+            zf.writestr(f"resources/{build.MANIFEST}", json.dumps({"script": "ssmm_dynamics", "fmi": fmi}))
+        return folder
+
+    three, two = plant(tmp_path / "three", 3), plant(tmp_path / "two", 2)
+    assert bench.fmu_folder(str(three)) == (three, 3) and bench.fmu_folder(str(two)) == (two, 2)
+    assert bench.fmu_folder(str(three), 2) == (three, 2)
+    assert bench.fmu_folder(str(tmp_path / "empty")) == (tmp_path / "empty", 2)
+    assert bench.fmu_folder(None, 3) == (build.fmi_dir(experiment.DEFAULT_FMU_DIR, 3), 3)
+
+
 def test_compiled_steps_refuse_an_fmi3_binary_without_the_ssmm_entry_points():
     """Behaviour: the master's compiled loop calls FMI 2.0-shaped functions; an FMI 3.0 binary
     that does not export them (not an SSMM FMU) is refused with a message, not called."""
