@@ -10,17 +10,23 @@ Kinds of check:
 * self-consistency (guards against change): our master on the archive gives the numbers of the
   ordinary run with system inputs (the signal FMU plays exactly the scenario's inputs);
 * the archive holds no absolute path and runs after being copied elsewhere; fmpy's own
-  ``simulate_ssp`` fails at the first step for the reason the module documents.
+  ``simulate_ssp`` fails at the first step for the reason the module documents;
+* FMI 3.0 (``ssmm export-ssp --fmi 3``): Ecos runs the archive of the FMI 3.0 FMUs and gives the
+  FMI 2.0 archive's key signals within the same regression band; libcosimpy cannot load an
+  FMI 3.0 FMU (it dies in a subprocess; the docs say so).
 """
 import csv
 import shutil
+import signal
 import subprocess
+import sys
+import textwrap
 import zipfile
 
 import numpy as np
 import pytest
 
-from fmu_helpers import ecos, fmu_dir, fmus  # noqa: F401 - session fixtures
+from fmu_helpers import ecos, fmu_dir, fmus, fmus3  # noqa: F401 - session fixtures
 from harness import cli
 from harness.studies import regress
 from harness.cosim import ssp
@@ -284,3 +290,76 @@ def test_independent_masters_reproduce_ours_at_a_10ms_step(tool, name, long_step
         signals = tuple(s for s in signals if s != "pid.torque")
     assert result["time"][-1] >= stop - 2 * SAMPLE
     assert _largest_relative_difference(result, ours, signals) <= 1e-6
+
+
+# -- FMI 3.0 ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def archive3(fmus3, tmp_path_factory):  # noqa: F811
+    """The straight scenario's archive of the FMI 3.0 FMUs, written by ``ssmm export-ssp --fmi 3``."""
+    out = tmp_path_factory.mktemp("ssp3") / "straight.ssp"
+    folder = fmus3["dynamics"]["path"].parent
+    assert cli.main(["export-ssp", "straight", "--fmi", "3", "--fmus", str(folder), "--out", str(out)]) == 0
+    return out
+
+
+def test_fmi3_archive_is_valid_and_holds_fmi3_fmus(archive3, archives, tmp_path):
+    """Behaviour: the FMI 3.0 archive validates against the SSP 1.0 schemas (Float64 and Int32
+    written as SSP's Real and Integer), every FMU in it is an FMI 3.0 FMU, and our master on it
+    gives the FMI 2.0 archive's results.csv to 1e-12 (0.2 s)."""
+    from fmpy import read_model_description
+
+    ssp.validate_ssd(archive3)
+    root = ssp._ssd_root(archive3)
+    kinds = {c.find("*").tag.split("}")[1] for c in root.iterfind(".//ssd:Connector", ssp.NS)}
+    assert kinds <= {"Real", "Integer", "Boolean", "String"} and "Real" in kinds
+    with zipfile.ZipFile(archive3) as zf:
+        fmus_in = [n for n in zf.namelist() if n.endswith(".fmu")]
+        folder = archive3.parent / "x"
+        zf.extractall(folder)
+    assert len(fmus_in) == 4
+    assert {read_model_description(str(folder / n)).fmiVersion for n in fmus_in} == {"3.0"}
+    for version, path in (("2", archives["straight"]), ("3", archive3)):
+        ssp.run_ssp(path, tmp_path / version, stop_time=0.2)
+    two, three = (regress.read_csv(tmp_path / v / "results.csv") for v in "23")
+    assert two.dtype.names == three.dtype.names and len(two) == len(three) > 10
+    for name in two.dtype.names:
+        np.testing.assert_allclose(three[name], two[name], rtol=0, atol=1e-12, err_msg=name)
+
+
+@pytest.mark.slow
+def test_ecos_on_the_fmi3_archive_equals_the_fmi2_archive(archive3, archives, master_runs):
+    """Independent master: Ecos runs the FMI 3.0 archive; its key signals lie within the
+    regression band of Ecos on the FMI 2.0 archive and of our master's run (the band the FMI 2.0
+    tool checks use; the same compiled model, so the difference measured is 0)."""
+    pytest.importorskip("ecospy")
+    stop = load_scenario("straight").duration
+    three, two = _ecos_api_run(archive3, stop), _ecos_api_run(archives["straight"], stop)
+    assert three["time"][-1] >= stop - 2 * SAMPLE and len(three) == len(two)
+    assert not _band_failures(three, two)
+    reference = master_runs["straight"]
+    assert not _band_failures(three, reference[reference["time"] <= three["time"][-1] + 1e-9])
+
+
+LIBCOSIM_LOAD = textwrap.dedent("""
+    import os, sys
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimSlave import CosimLocalSlave
+    log_output_level(CosimLogLevel.ERROR)
+    execution = CosimExecution.from_step_size(step_size=10**6)
+    slave = CosimLocalSlave(fmu_path=sys.argv[1], instance_name="x")
+    print("loaded", execution.add_local_slave(local_slave=slave), flush=True)
+    os._exit(0)  # libcosimpy 0.0.6 also crashes tearing down an execution that never ran
+""")
+
+
+def test_libcosim_cannot_load_an_fmi3_fmu(fmus, fmus3):  # noqa: F811
+    """Behaviour of a host (what docs/fmu-guide.md states): libcosimpy loads the FMI 2.0 signals
+    FMU but dies loading the FMI 3.0 one (libcosimpy 0.0.6: SIGSEGV), in a subprocess. Fails once
+    a libcosimpy loads FMI 3.0: then the docs and ``ssmm bench`` must change."""
+    pytest.importorskip("libcosimpy")
+    runs = {v: subprocess.run([sys.executable, "-c", LIBCOSIM_LOAD, str(f["signals"]["path"])],
+                              capture_output=True, text=True, timeout=300)
+            for v, f in (("2", fmus), ("3", fmus3))}
+    assert runs["2"].returncode == 0 and "loaded" in runs["2"].stdout, runs["2"].stderr[-500:]
+    assert runs["3"].returncode == -signal.SIGSEGV and "loaded" not in runs["3"].stdout, runs["3"].returncode
