@@ -20,7 +20,7 @@ the rigid-body state alone. So:
   directions) and the point's 3x3 block dg_j/du_j.
 
 At the non-smooth points the branch the contact kernel takes is differentiated: a point at the
-surface (delta = 0) or where the law pulls (N <= 0) is free; at the cone's edge (|f_t| = mu N
+surface (delta = 0) or where the law pulls (N <= 0) is free; at the cone's edge (``|f_t| = mu N``
 exactly) the kernel sticks. The plane under a point is held (its choice is piecewise constant).
 """
 from __future__ import annotations
