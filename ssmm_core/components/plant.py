@@ -19,6 +19,8 @@ from .ports import NONNEG, POSITIVE, Port, parameter
 from ..engine import contact_laws, guard
 
 from ..engine.contact import Terrain
+from ..engine.derivatives import plane_jacobians
+from ..engine.dynamics import Data
 from ..engine.model import (CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy,
                             contact_from_table, law_constants)
 from ..engine.spatial import rpy_from_E, rq
@@ -606,3 +608,126 @@ def terrain_from_inputs(normal, offset) -> Terrain:
     """A flat terrain from the FMU's terrain inputs: a non-unit normal is normalised (with its
     offset, so the plane stays the same), a zero or non-finite one raises ValueError."""
     return Terrain.flat(normal, offset, normalise=True)
+
+
+# -- the outputs' Jacobians (docs/linear-models.md, "C and D"; the FMU's directional derivatives) --
+
+#: the output groups whose state columns (C) are central differences of the compiled outputs:
+#: sums of the points' contact forces, whose derivatives by the state the compiled Jacobian
+#: kernel forms per body inside A but does not return
+FD_GROUPS = frozenset({"wheel_force", "contact", "base_force", "tip_force"})
+#: central-difference step of those columns: ``OUTPUT_FD_STEP * max(1, |y_i|)`` in y_i's unit
+#: (the contact law is smooth at this scale away from the surface)
+OUTPUT_FD_STEP = 1e-6
+
+
+def output_jacobians(outputs: PlantOutputs, scale: float = 1.0, states: bool = True):
+    """(C, D) of the plant outputs ``outputs.values()`` at its simulator's state y, held torques
+    tau (``sim.packed.tau``, N m) and terrain: C = d out/d y (n_out, len(y); None unless
+    ``states``), D = d out/d [tau, terrain inputs] (n_out, nj + 4; the terrain inputs
+    :data:`TERRAIN_INPUTS`, the normal of length ``scale``: :func:`terrain_from_inputs`).
+
+    Exact (closed form, and the core's exact A, B and :func:`plane_jacobians`) except C's rows
+    of :data:`FD_GROUPS` (central differences). The Integer output's rows are zero."""
+    sim = outputs.sim
+    model, y, tau = sim.model, sim.y.copy(), sim.packed.tau.copy()
+    data = getattr(outputs, "_jacobian_data", None)
+    if data is None:
+        data = outputs._jacobian_data = Data(model)
+    ydot_plane, force_plane, normal_plane = plane_jacobians(model, data, y, tau, sim.terrain, scale)
+    A, B = data.A, data.B  # d ydot/d y, d ydot/d tau at (y, tau): plane_jacobians computed them
+    slots = {}
+    for o in outputs.table:
+        slots.setdefault(o.group, o.slot)
+    D = np.zeros((len(outputs.table), model.n_joints + 4))
+    _force_rows(outputs, slots, D[:, model.n_joints:], force_plane, normal_plane, rq(y[0:4]))
+    r = outputs._imu
+    rows = slice(slots["imu_force"], slots["imu_force"] + 3)
+    D[rows] = np.hstack([B[10:13] + np.cross(B[7:10].T, r).T,
+                         ydot_plane[10:13] + np.cross(ydot_plane[7:10].T, r).T])  # v_dot + omega_dot x r
+    if not states:
+        return None, D
+    return _state_jacobian(outputs, slots, A, y), D
+
+
+def _force_rows(outputs, slots, D, force_plane, normal_plane, E):
+    """The contact outputs' rows of D's terrain columns: sums of the points' derivatives."""
+    n_wheels = outputs._n_wheels
+    for s, (c0, c1) in enumerate(outputs._ranges):
+        dF, dN = force_plane[c0:c1].sum(axis=0), normal_plane[c0:c1].sum(axis=0)
+        if s < n_wheels:
+            i = slots["wheel_force"] + 3 * s
+            D[i], D[i + 1:i + 3] = dN, (E @ dF)[:2]
+        else:
+            i = slots["base_force"] if s == n_wheels else slots["tip_force"]
+            D[i:i + 3] = dF
+    D[slots["contact"]] = normal_plane.sum(axis=0)
+
+
+def _rotation_derivatives(p):
+    """dE/dp_k (4, 3, 3) of E = rq(p): exact by polarization (E is a quadratic polynomial of
+    p, so the central difference with a unit step is its derivative)."""
+    return np.array([(rq(p + e) - rq(p - e)) / 2.0 for e in np.eye(4)])
+
+
+def _rpy_rows(E, dE):
+    """d(roll, pitch, yaw)/dp (3, 4) of the outputs kernel's roll-pitch-yaw of E."""
+    roll = (E[2, 2] * dE[:, 1, 2] - E[1, 2] * dE[:, 2, 2]) / (E[1, 2] ** 2 + E[2, 2] ** 2)
+    pitch = -dE[:, 0, 2] / math.sqrt(max(1.0 - E[0, 2] ** 2, 1e-300))
+    yaw = (E[0, 0] * dE[:, 0, 1] - E[0, 1] * dE[:, 0, 0]) / (E[0, 0] ** 2 + E[0, 1] ** 2)
+    return np.array([roll, pitch, yaw])
+
+
+def _skew(a):
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _state_jacobian(outputs, slots, A, y):
+    """C = d out/d y: closed form for the pose, velocity and joint outputs, the specific force from
+    A, central differences for :data:`FD_GROUPS` (:func:`output_jacobians`)."""
+    C = np.zeros((len(outputs.table), len(y)))
+    p, w, v = y[0:4], y[7:10], y[10:13]
+    E, dE = rq(p), _rotation_derivatives(p)
+    eye3 = np.eye(3)
+    C[slots["quaternion"]:slots["quaternion"] + 4, 0:4] = np.eye(4)
+    for group, col in (("position", 4), ("omega", 7), ("velocity", 10)):
+        C[slots[group]:slots[group] + 3, col:col + 3] = eye3
+    for group, vec, col in (("omega_world", w, 7), ("velocity_world", v, 10)):  # E^T w, E^T v
+        C[slots[group]:slots[group] + 3, 0:4] = np.einsum("kba,b->ak", dE, vec)
+        C[slots[group]:slots[group] + 3, col:col + 3] = E.T
+    rpy = _rpy_rows(E, dE)
+    C[slots["rpy"]:slots["rpy"] + 3, 0:4] = rpy
+    C[slots["imu"], 9] = 1.0  # yaw rate: omega z
+    C[slots["imu"] + 1:slots["imu"] + 3, 0:4] = rpy[:2]
+    for n, (qi, qdi) in enumerate(zip(outputs._q, outputs._qd)):
+        i = slots["wheel_joint"] + 2 * n if n < outputs._n_wheels else slots["arm_joint"] + 2 * (n - outputs._n_wheels)
+        C[i, qi], C[i + 1, qdi] = 1.0, 1.0
+    # specific force: v_dot + w x v + w_dot x r + w x (w x r) - E g
+    r, g = outputs._imu, outputs.sim.model.gravity
+    rows = slice(slots["imu_force"], slots["imu_force"] + 3)
+    C[rows] = A[10:13] - _skew(r) @ A[7:10]
+    C[rows, 7:10] += -_skew(v) + np.outer(w, r) + (w @ r) * eye3 - 2.0 * np.outer(r, w)
+    C[rows, 10:13] += _skew(w)
+    C[rows, 0:4] -= np.einsum("kab,b->ak", dE, g)
+    fd_rows = [o.slot for o in outputs.table if o.group in FD_GROUPS and o.kind == "Real"]
+    C[fd_rows] = _central_outputs(outputs, y)[fd_rows]
+    return C
+
+
+def _central_outputs(outputs, y):
+    """d out/d y by central differences of the compiled outputs (step :data:`OUTPUT_FD_STEP`);
+    the simulator's state is restored."""
+    sim = outputs.sim
+    cols = np.empty((len(outputs.table), len(y)))
+    try:
+        for i in range(len(y)):
+            h = OUTPUT_FD_STEP * max(1.0, abs(y[i]))
+            sim.y[i] = y[i] + h
+            up = outputs.values().copy()
+            sim.y[i] = y[i] - h
+            cols[:, i] = (up - outputs.values()) / (2.0 * h)
+            sim.y[i] = y[i]
+    finally:
+        sim.y[:] = y
+        outputs.values()
+    return cols

@@ -6,7 +6,10 @@ derivative_jacobians, aba_derivatives``; method and conventions: docs/linear-mod
   state and torques: in the state's own coordinates (the quaternion's 4 entries) or, with
   ``tangent=True``, in the minimal tangent-space form (:func:`tangent_form`);
 * :func:`aba_derivatives` — d qdd/d q, d qdd/d qd and M^-1 of the bare ABA (no contact, no
-  friction), as Pinocchio's ``computeABADerivatives`` returns them.
+  friction), as Pinocchio's ``computeABADerivatives`` returns them;
+* :func:`plane_jacobians` — the derivatives of the state derivative and of every contact
+  point's force by the default ground plane's inputs (normal and offset), from the same
+  per-point law Jacobians and the rotation invariance of the contact law.
 
 Computed by :func:`ssmm_core.kernels.derivatives.jacobians_data` (closed-form contact-law
 derivatives per point, forward-mode derivatives of the kinematics and the RNEA), exact to
@@ -19,8 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels import derivatives as kd
+from ..kernels.contact import select_plane
+from . import contact_laws
 from .contact import Terrain
-from .dynamics import Data, _as_input, _check_data
+from .dynamics import Data, _as_input, _check_data, rnea, tree_arrays
 from .model import Model
 from .simulator import StateLayout
 from .spatial import rq
@@ -185,3 +190,104 @@ def aba_derivatives(model: Model, data: Data, x, q, qd, tau, check_finite: bool 
     data.ddq_dv[:] = A[rows][:, rows]
     data.Minv = Minv
     return data.ddq_dq, data.ddq_dv, data.Minv
+
+
+#: the plane inputs :func:`plane_jacobians` differentiates by: the default plane's normal
+#: (x, y, z; normalised, with its offset, as ``Terrain.flat(normalise=True)``) and offset
+PLANE_INPUTS = ("normal.x", "normal.y", "normal.z", "offset")
+
+
+def plane_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = None, scale: float = 1.0):
+    """Exact derivatives by the inputs of the terrain's default plane (row 0, ``n.P = rho``):
+    columns :data:`PLANE_INPUTS`, the normal given as a vector of length ``scale`` (so that
+    ``n = v / scale``, ``rho = offset / scale``; 1 for a unit normal). docs/linear-models.md.
+
+    Per contact point in contact on row 0, the law's Jacobian J = d(F, u_dot)/d(P, V, u)
+    (:func:`ssmm_core.kernels.derivatives.point_jacobian`, the one of :func:`derivative_jacobians`)
+    gives the plane's derivatives without another differentiation: the offset moves the
+    depth as the point's position along -n does (``dF/drho = -J_P n``); the law is invariant
+    under a rotation R of everything (``F(Rn, rho, RP, RV, Ru) = R F``), so a turn phi of the
+    normal (``dn = phi x n``) is ``dF = phi x F - J (phi x P, phi x V, phi x u)``, and likewise
+    for u_dot. The state derivative follows through the equations of motion:
+    ``d nu_dot = M^-1 sum_j J_j^T dF_j`` (the generalized force of the points' forces, from the
+    RNEA with those forces as external ones), the deformation rows from the points' u_dot.
+    A point on another plane, or free, does not depend on row 0.
+
+    Returns
+    -------
+    ydot_plane : ndarray, shape (n, 4)
+        d ydot/d (normal.x, normal.y, normal.z, offset) (quaternion rate and position rate
+        rows zero: kinematic).
+    force_plane : ndarray, shape (n_contact_points, 3, 4)
+        d F_j/d (the same), F_j the point's contact force (N, F0).
+    normal_plane : ndarray, shape (n_contact_points, 4)
+        d N_j/d (the same), N_j = n.F_j the point's normal force (N).
+    """
+    A, B = derivative_jacobians(model, data, y, tau, terrain)  # fills data.work at (y, tau)
+    ydot, Minv = _buffers(data, True)[0], _buffers(data, True)[4]
+    planes = _FLAT if terrain is None else terrain.planes
+    nj, nc = model.n_joints, model.n_contact_points
+    nr = 13 + 2 * nj
+    w, tree = data.work, tree_arrays(model)
+    n, rho = planes[0, :3], planes[0, 3]
+    dn, drho, phi = _plane_directions(n, rho, scale)
+    force, normal = np.zeros((nc, 3, 4)), np.zeros((nc, 4))
+    ydot_plane = np.zeros((len(y), 4))
+    wrench = np.zeros((4, model.n_bodies, 6))  # d(contact wrench on each body, body coordinates)
+    law = contact_laws.law(model.contact.law).number
+    c = model.contact
+    lj, fx = np.empty((6, 9)), np.empty((4, 9))
+    for j in range(nc):
+        P, V = w.cp_pos_world[j], w.cp_vel_world[j]
+        if w.cp_state[j] == 0 or select_plane(planes, P[0], P[1]) != 0:
+            continue
+        u = y[nr + 3 * j:nr + 3 * j + 3]
+        kd.point_jacobian(law, c.K, c.D, c.mu, c.Kt, c.Dt, planes[0], P, V, u, lj, fx)
+        F, u_dot = w.cp_force[j], ydot[nr + 3 * j:nr + 3 * j + 3]
+        for k in range(4):
+            turn = [np.cross(phi[k], a) for a in (P, V, u)]
+            moved = np.concatenate(turn) + np.r_[drho[k] * n, np.zeros(6)]  # the machine moved instead
+            dF = np.cross(phi[k], F) - lj[:3] @ moved
+            ydot_plane[nr + 3 * j:nr + 3 * j + 3, k] = np.cross(phi[k], u_dot) - lj[3:] @ moved
+            force[j, :, k] = dF
+            normal[j, k] = dn[k] @ F + n @ dF
+            b = tree.cp_body[j]
+            fb = w.E0[b] @ dF
+            wrench[k, b, :3] += np.cross(tree.cp_pos[j], fb)
+            wrench[k, b, 3:] += fb
+    ydot_plane[_acceleration_rows(nj)] = Minv @ _generalized_forces(model, y, wrench)
+    return ydot_plane, force, normal
+
+
+def _plane_directions(n, rho, scale):
+    """(dn, drho, phi) per plane input (:data:`PLANE_INPUTS`): the change of the unit normal and
+    of rho, and the turn phi (``dn = phi x n``) of a unit change of the input."""
+    dn, drho, phi = np.zeros((4, 3)), np.zeros(4), np.zeros((4, 3))
+    for k in range(3):  # v = scale n: dn = (I - n n^T) e_k / scale, rho = offset / scale
+        e = np.eye(3)[k]
+        dn[k] = (e - n * n[k]) / scale
+        drho[k] = -rho * n[k] / scale
+        phi[k] = np.cross(n, e) / scale
+    drho[3] = 1.0 / scale
+    return dn, drho, phi
+
+
+def _acceleration_rows(nj):
+    """The rows of y's derivative that are the generalized accelerations [a_base; qdd]."""
+    return np.r_[7:13, 13 + nj:13 + 2 * nj]
+
+
+def _generalized_forces(model, y, wrench):
+    """J^T f (6 + nj, one column per entry of ``wrench``): the generalized forces of the body
+    wrenches ``wrench[k]`` (n_bodies, 6; body coordinates), the difference of the RNEA with
+    and without them (it is affine in them: exact to round-off)."""
+    nj = model.n_joints
+    work = Data(model)
+    x, q, qd = y[:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj]
+    zero6, zero = np.zeros(6), np.zeros(nj)
+    f0, t0 = (a.copy() for a in rnea(model, work, x, q, qd, zero6, zero))
+    out = np.zeros((6 + nj, len(wrench)))
+    for k, f_ext in enumerate(wrench):
+        f, t = rnea(model, work, x, q, qd, zero6, zero, f_ext)
+        out[:6, k], out[6:, k] = f0 - f, t0 - t
+    return out
