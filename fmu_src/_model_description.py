@@ -168,14 +168,27 @@ def _model_structure(root: Element, variables: dict, declared: dict, index: dict
     if outputs:
         node = SubElement(structure, "Outputs")
         for n in outputs:
-            SubElement(node, "Unknown", index=index[n], dependencies=_dependencies(declared[n][1], index))
+            SubElement(node, "Unknown", _unknown(index[n], declared[n][1], index))
     initial_unknowns = [n for n, sv in variables.items() if _initial_unknown(sv)]
     if initial_unknowns:
         node = SubElement(structure, "InitialUnknowns")
         for n in initial_unknowns:
             initial = declared[n][2]  # None: depends on all knowns (no attribute)
-            SubElement(node, "Unknown", {"index": index[n]} if initial is None else
-                       {"index": index[n], "dependencies": _dependencies(initial, index)})
+            SubElement(node, "Unknown", {"index": index[n]} if initial is None else _unknown(index[n], initial, index))
+
+
+#: the dependenciesKind of every declared dependency: "dependent" (FMI 2.0 section 2.2.8: no
+#: particular structure; the contact forces are nonlinear in the terrain plane, and a kind other
+#: than "dependent" is for Real knowns in Real unknowns only)
+DEPENDENCY_KIND = "dependent"
+
+
+def _unknown(i: str, names, index) -> dict:
+    """An <Unknown>'s attributes: its index, its dependencies and, if it has some, their kinds."""
+    attributes = {"index": i, "dependencies": _dependencies(names, index)}
+    if names:
+        attributes["dependenciesKind"] = " ".join([DEPENDENCY_KIND] * len(names))
+    return attributes
 
 
 def _unit_definitions(names, units: dict) -> Element:

@@ -27,7 +27,7 @@ TYPE_NAMES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "Stri
 _CAPABILITIES = {"modelIdentifier": "modelIdentifier", "needsExecutionTool": "needsExecutionTool",
                  "canBeInstantiatedOnlyOncePerProcess": "canBeInstantiatedOnlyOncePerProcess",
                  "canGetAndSetFMUstate": "canGetAndSetFMUState", "canSerializeFMUstate": "canSerializeFMUState",
-                 "providesDirectionalDerivative": "providesDirectionalDerivative",
+                 "providesDirectionalDerivative": "providesDirectionalDerivatives",
                  "canHandleVariableCommunicationStepSize": "canHandleVariableCommunicationStepSize"}
 #: what an SSMM FMI 3.0 FMU does not do: step mode only (no event mode, no intermediate update)
 CO_SIMULATION = {"hasEventMode": "false", "providesIntermediateUpdate": "false",

@@ -377,6 +377,47 @@ class SsmmSlave(Fmi2Slave):
                 return f"parameter '{port.name}' must be {port.range_text()}, got {value!r}"
         return None
 
+    #: whether this FMU answers fmi2GetDirectionalDerivative (:meth:`output_jacobian`; the model
+    #: description's providesDirectionalDerivative, docs/fmu-guide.md "Directional derivatives")
+    PROVIDES_DIRECTIONAL_DERIVATIVE = False
+
+    def output_jacobian(self, outputs, inputs):
+        """d outputs/d inputs (names of Real outputs and inputs; an array (len(outputs),
+        len(inputs))) at the current communication point: the subclasses that provide
+        directional derivatives."""
+        raise NotImplementedError
+
+    def directional_derivative(self, unknowns, knowns, seed):
+        """``J @ seed``, J = d unknowns/d knowns (value references of Real outputs and Real inputs)
+        at the current communication point; ValueError naming what is refused."""
+        if self.failure:
+            raise ValueError(self.failure)
+        names = []
+        for vrs, causality in ((unknowns, Fmi2Causality.output), (knowns, Fmi2Causality.input)):
+            found = []
+            for vr in vrs:
+                var = self.vars.get(vr)
+                if var is None or var.causality != causality or not isinstance(var, Real):
+                    what = "no variable" if var is None else f"{var.name!r} (not a Real {causality.name})"
+                    raise ValueError(f"value reference {vr} is {what}: the unknowns are Real outputs, "
+                                     "the knowns Real inputs")
+                found.append(var.name)
+            names.append(found)
+        if not names[0]:
+            return np.zeros(0)
+        return self.output_jacobian(*names) @ np.asarray(seed, dtype=float)
+
+    def share_directional(self):
+        """Give the native loader the callback that answers fmi2GetDirectionalDerivative
+        (:meth:`directional_derivative`; a no-op for an FMU that provides none, or without the
+        loader). The callback holds the slave weakly (no reference cycle)."""
+        register = self._loader_function("ssmm_directional_register", ctypes.c_int, [ctypes.c_void_p])
+        if not self.PROVIDES_DIRECTIONAL_DERIVATIVE or register is None:
+            return
+        if getattr(self, "_directional", None) is None:
+            self._directional = _DIRECTIONAL(_directional_callback(weakref.ref(self)))
+        register(ctypes.cast(self._directional, ctypes.c_void_p))
+
     def native_model(self):
         """``(step, refresh, ctx)``: compiled code the native loader may run instead of Python
         (``ssmm_core.components.native_step``): the addresses of a numba cfunc for fmi2DoStep and of one
@@ -424,6 +465,8 @@ class SsmmSlave(Fmi2Slave):
             raise md.DescriptionError(f"{type(self).__name__}: no unit registry (SsmmSlave.UNITS is "
                                       "set by _fmu_bundle.Bundle.slave_base)")
         root = super().to_xml({**self.FMI_OPTIONS, **(model_options or {})})
+        if self.PROVIDES_DIRECTIONAL_DERIVATIVE:  # not one of pythonfmu's options
+            root.find("CoSimulation").set("providesDirectionalDerivative", "true")
         return md.complete(root, self._declared, md.unit_definitions(self.UNITS),
                            md.manifest(self.resources), self._bounds)
 
@@ -562,6 +605,7 @@ class SsmmSlave(Fmi2Slave):
             self.failure = None
             self._guard("sharing the compiled model with the native loader", self.share_native_model, None)
             self._guard("sharing the step bound with the native loader", self.share_step_bound, None)
+            self._guard("sharing the directional derivatives with the native loader", self.share_directional, None)
         except Exception as exc:  # noqa: BLE001
             self.failure = f"initialisation failed: {exc}"
             self.error(f"{self.failure}; every step will be refused until the FMU is reset")
@@ -656,3 +700,30 @@ class SsmmSlave(Fmi2Slave):
     @staticmethod
     def _fmu_state_from_bytes(state):
         return json.loads(state.decode("utf-8"))
+
+
+#: the C signature of the native loader's directional-derivative callback (fmi2_loader.c: directional_fn)
+_DIRECTIONAL = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_size_t, ctypes.POINTER(ctypes.c_uint32), ctypes.c_size_t,
+                                ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_double),
+                                ctypes.POINTER(ctypes.c_double), ctypes.c_void_p, ctypes.c_size_t)
+
+
+def _directional_callback(slave):
+    """The function behind :data:`_DIRECTIONAL` for the slave ``slave`` (a weak reference): 0 and
+    the sensitivities written, or 1 and the reason in ``msg`` (nothing may raise into C)."""
+    def call(n_unknown, unknown, n_known, known, seed, dz, msg, msg_size):
+        try:
+            me = slave()
+            if me is None:
+                raise ValueError("the instance is gone")
+            out = me.directional_derivative([unknown[k] for k in range(n_unknown)],
+                                            [known[k] for k in range(n_known)], [seed[k] for k in range(n_known)])
+            for k in range(n_unknown):
+                dz[k] = float(out[k])
+            return 0
+        except Exception as exc:  # noqa: BLE001 - one line for the host's log
+            text = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc)
+            data = text.encode("utf-8")[:max(0, msg_size - 1)] + b"\0"
+            ctypes.memmove(msg, data, len(data))
+            return 1
+    return call

@@ -3,7 +3,8 @@
 Thin pythonfmu wrapper around ``ssmm_core.components.plant``: inputs are the wheel and arm torques and the
 terrain plane, parameters configure the machine, outputs are those of
 ``ssmm_core.components.plant.output_table`` (evaluated at the end of each step: no direct feedthrough
-except the contact forces' on the terrain inputs). Every variable is a port of the machine's
+except the contact forces' on the terrain inputs), with their directional derivatives by the
+inputs (fmi2GetDirectionalDerivative: :meth:`SsmmDynamics.output_jacobian`). Every variable is a port of the machine's
 interface object (``ssmm_core.parsers.machine.Machine.plant_ports``) of the machine file the FMU was
 built for (``resources/ssmm_machine.toml``, written by ``ssmm build --machine``).
 The plant integrates internally with fixed steps of ``internal_step`` (semi-implicit Euler, the
@@ -37,6 +38,7 @@ class SsmmDynamics(SsmmSlave):
     the Cat 262C by default)."""
 
     description = "SSMM plant: spatial-vector floating-base dynamics with compliant terrain contact"
+    PROVIDES_DIRECTIONAL_DERIVATIVE = True  # output_jacobian: docs/fmu-guide.md, "Directional derivatives"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -51,18 +53,24 @@ class SsmmDynamics(SsmmSlave):
         self._outputs_table = self.machine.plant_outputs()  # name, unit, description, slot, FMI type
         self._torque_names = self.machine.plant_torque_inputs()
         self._joints = plant.state_outputs(self._model)  # output name -> index in y
+        self._parameter_names = []  # filled by port_options: what the initial outputs depend on
         self.add_ports(self.machine.plant_ports())
 
     def port_options(self, port):
         if port.causality == "input":  # the contact outputs follow the terrain inputs
             return {"marks_stale": port.name in _TERRAIN}
+        if port.causality == "parameter":
+            self._parameter_names.append(port.name)
         if port.causality == "output":
+            # initially: the start solved on the terrain inputs from the parameters; not the
+            # torques (the outputs hold the step's torques, none before the first step)
+            initial = {"initial_depends_on": [*_TERRAIN, *self._parameter_names]}
             # joint angles and rates are copied from the state after each step (the master asks
             # for them every step); the others are computed when first read (update_outputs);
             # step results, except that the contact forces (and the specific force they cause) at
             # an instant depend on the terrain plane given for that instant (direct feedthrough,
             # Port.depends_on)
-            return {"lazy": port.name not in self._joints}
+            return {"lazy": port.name not in self._joints, **initial}
         return {}
 
     # -- life cycle --------------------------------------------------------------------------
@@ -140,6 +148,28 @@ class SsmmDynamics(SsmmSlave):
         values = self._outputs.values()[self._out_index]
         values[self._out_integer != 0] = np.trunc(values[self._out_integer != 0])
         self._reals[self._out_slots] = values
+
+    def output_jacobian(self, outputs, inputs):
+        """d outputs/d inputs at the current communication point (docs/fmu-guide.md, "Directional
+        derivatives"): the terrain inputs' columns from ``plant.output_jacobians`` (exact: the
+        contact forces and the specific force; zero while ``terrain_file`` fixes the terrain);
+        the torques' columns zero (the outputs hold the torques of the step they end, so a
+        torque set now changes none of them: no direct feedthrough), as are the joint outputs'
+        rows (states)."""
+        if self.sim is None:
+            raise ValueError("the plant is not built (fmi2ExitInitializationMode failed or fmi2Terminate was called)")
+        self._follow_terrain_inputs()
+        row = {o.name: o.slot for o in self._outputs_table}
+        J = np.zeros((len(outputs), len(inputs)))
+        terrain = [k for k, name in enumerate(inputs) if name in _TERRAIN]
+        if not terrain or self._terrain_file is not None:
+            return J
+        scale = math.sqrt(sum(self.values[name] ** 2 for name in _TERRAIN[:3]))
+        _, D = plant.output_jacobians(self._outputs, scale=scale, states=False)
+        n_tau = self._model.n_joints
+        cols = [n_tau + _TERRAIN.index(inputs[k]) for k in terrain]
+        J[:, terrain] = D[np.ix_([row[name] for name in outputs], cols)]
+        return J
 
     def _input_terrain(self):
         plane = tuple(self.values[name] for name in _TERRAIN)

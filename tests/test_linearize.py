@@ -224,3 +224,49 @@ def test_report_shows_the_eigen_tables(rest, tmp_path):
     assert section.count("bounce") >= 2 and "t = 2.5 s" in section
     lin = np.load(files[0])
     assert set(lin["modes_name"]) >= {"bounce", "pitch"} and lin["closed_modes_s"].dtype == complex
+
+
+def test_output_and_terrain_jacobians_equal_finite_differences(rest):
+    """Physics: the plant's C, D (plant.output_jacobians, the plant FMU's directional derivatives)
+    and B's terrain columns (engine.derivatives.plane_jacobians), as plant_model assembles them,
+    equal central differences of the compiled outputs and derivative at a generic point (driven on
+    a tilted plane: every group of outputs moves, contact points stick and slide) to 1e-6 of each
+    row's largest entry. C's contact-force rows are differences on both sides: those rows only
+    guard against change."""
+    op, *_ = rest
+    model = op.model
+    terrain = L._terrain_of([0.04, -0.03, 1.0, 0.002], op.parts.sim.terrain.planes)
+    sim = Simulator(model, terrain, h=1e-3, y0=op.y)
+    tau = op.tau + np.r_[900.0, 700.0, 900.0, 700.0, 0.0]
+    for _ in range(300):
+        sim.advance(1e-3, tau)
+    y = sim.y.copy()
+    C_y, D_exact = L.plant_outputs_jacobians(op, y, tau, terrain)  # what plant_model assembles
+    B_exact = L.plane_jacobians(model, Data(model), y, tau, terrain)[0]
+    # the same, by differences (in the plant's minimal state: dy = P dξ)
+    sim = Simulator(model, terrain, h=1e-3, y0=y)
+    outputs = op.machine.plant_outputs_of(sim)
+    t0 = np.r_[terrain.planes[0, :4]]
+
+    def out(yy=y, tt=tau, tv=t0):
+        sim.y[:] = yy
+        sim.packed.tau[:] = tt
+        sim.set_terrain(L._terrain_of(tv, terrain.planes))
+        return outputs.values().copy()
+
+    def ydot(tv):
+        sim.set_terrain(L._terrain_of(tv, terrain.planes))
+        return sim.derivative(tau, y)
+
+    P, T = L.tangent_maps(y)
+    C = L._central(lambda v: out(yy=v), y, P)
+    D = np.hstack([L._central(lambda v: out(tt=v), tau, scale=L.TORQUE_SCALE), L._central(lambda v: out(tv=v), t0)])
+    B_terrain = T @ L._central(ydot, t0)
+    nj = model.n_joints
+    real = [o.kind == "Real" for o in op.machine.plant_outputs()]  # a count jumps where a point crosses the ground
+    for name, exact, fd in (("C", (C_y @ P)[real], C[real]), ("D", D_exact[real], D[real]),
+                            ("B terrain", T @ B_exact, B_terrain)):
+        scale = np.abs(fd).max(axis=1, keepdims=True) + 1e-9
+        err = np.abs(exact - fd) / scale
+        assert err.max() < 1e-6, (name, err.max(), np.unravel_index(err.argmax(), err.shape))
+    assert np.abs(D[:, nj:]).max() > 1e3 and np.abs(B_terrain).max() > 1e3  # the terrain does act

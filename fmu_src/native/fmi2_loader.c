@@ -113,10 +113,16 @@ typedef struct {
  * refused with nothing changed (then the call goes through Python, which says why) */
 typedef int32_t (*native_step_fn)(int64_t *ctx, double t, double h);
 typedef int32_t (*native_refresh_fn)(int64_t *ctx);
+/* the slave's directional derivative (ssmm_directional_register): dz = J seed for the unknowns'
+ * and knowns' value references; 0 done, nonzero refused with the reason in msg */
+typedef int32_t (*directional_fn)(size_t n_unknown, const fmi2ValueReference *unknown, size_t n_known,
+                                  const fmi2ValueReference *known, const double *seed, double *dz,
+                                  char *msg, size_t msg_size);
 typedef struct {
     native_step_fn step;        /* fmi2DoStep, or NULL */
     native_refresh_fn refresh;  /* recomputes the FAST_LAZY outputs, or NULL */
     int64_t *ctx;               /* the caller-owned context both take */
+    directional_fn directional; /* fmi2GetDirectionalDerivative, or NULL (dropped with the model) */
 } native_model;
 
 /* the FMI 2.0 co-simulation states a call may be made in (FMI 2.0 section 4.2.4), as bits */
@@ -172,6 +178,16 @@ int ssmm_native_register(native_step_fn step, native_refresh_fn refresh, int64_t
 {
     if (!calling || !calling->fast.reals || !ctx) return 0;
     calling->native = (native_model){step, refresh, ctx};
+    return 1;
+}
+
+/* Called by the Python slave once its model is built (during fmi2ExitInitializationMode, after
+ * ssmm_native_register): fmi2GetDirectionalDerivative calls f (a ctypes callback the slave keeps
+ * alive until fmi2Terminate, fmi2Reset or fmi2FreeInstance, which drop it). Returns 1 if taken. */
+int ssmm_directional_register(directional_fn f)
+{
+    if (!calling || !f) return 0;
+    calling->native.directional = f;
     return 1;
 }
 
@@ -873,9 +889,33 @@ FORWARD(fmi2FreeFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate *s), (inner, s
 FORWARD(fmi2SerializedFMUstateSize, ANY, "", (fmi2Component c, fmi2FMUstate s, size_t *size), (inner, s, size))
 FORWARD(fmi2SerializeFMUstate, ANY, "", (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t size), (inner, s, b, size))
 FORWARD(fmi2DeSerializeFMUstate, ANY, "", (fmi2Component c, const fmi2Byte b[], size_t size, fmi2FMUstate *s), (inner, b, size, s))
-FORWARD(fmi2GetDirectionalDerivative, ANY, "", (fmi2Component c, const fmi2ValueReference u[], size_t nu,
-                                       const fmi2ValueReference z[], size_t nz, const fmi2Real dv[],
-                                       fmi2Real dz[]), (inner, u, nu, z, nz, dv, dz))
+
+/* The outputs' derivatives by the inputs at the current communication point (FMI 2.0 section
+ * 2.1.9: in a co-simulation FMU, once initialized, the unknowns are outputs and the knowns
+ * inputs), answered by the slave's callback (pythonfmu 0.7's wrapper has none: it returns
+ * fmi2Error). Refused with one line before fmi2ExitInitializationMode (the model is built then),
+ * after fmi2Terminate, and for an FMU that does not provide them. */
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    instance *i = live_instance(c, "fmi2GetDirectionalDerivative");
+    if (!i || !in_phase(i, IN(INITIALIZED), "fmi2GetDirectionalDerivative",
+                        "between fmi2ExitInitializationMode and fmi2Terminate (the model is built at "
+                        "fmi2ExitInitializationMode)"))
+        return fmi2Error;
+    if (!i->native.directional)
+        return refuse(i, "fmi2GetDirectionalDerivative refused: this FMU provides no directional derivatives "
+                         "(modelDescription.xml: providesDirectionalDerivative)");
+    if ((nUnknown && (!vUnknown || !dvUnknown)) || (nKnown && (!vKnown || !dvKnown)))
+        return refuse(i, "fmi2GetDirectionalDerivative refused: a NULL array with a nonzero count");
+    char msg[1024] = "";
+    instance *outer = calling;
+    calling = i;
+    int32_t rc = i->native.directional(nUnknown, vUnknown, nKnown, vKnown, dvKnown, dvUnknown, msg, sizeof msg);
+    calling = outer;
+    return rc ? refuse(i, "fmi2GetDirectionalDerivative refused: %s", msg) : fmi2OK;
+}
 FORWARD(fmi2SetRealInputDerivatives, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                       const fmi2Integer order[], const fmi2Real v[]), (inner, vr, n, order, v))
 FORWARD(fmi2GetRealOutputDerivatives, ANY, "", (fmi2Component c, const fmi2ValueReference vr[], size_t n,

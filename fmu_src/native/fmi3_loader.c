@@ -15,8 +15,9 @@
  *     fmi2-shaped adapter (log_adapter);
  *   - co-simulation only, in step mode: no event mode, no intermediate update, no early return
  *     (the model description says hasEventMode = providesIntermediateUpdate = false); every
- *     Model Exchange, Scheduled Execution, clock, configuration-mode and derivative function
- *     returns fmi3Error with one log line;
+ *     Model Exchange, Scheduled Execution, clock, configuration-mode and adjoint or output
+ *     derivative function returns fmi3Error with one log line (the directional derivatives
+ *     are the slave's, as in FMI 2.0: fmi3GetDirectionalDerivative);
  *   - fmi3DoStep's output arguments: no event, no termination request, no early return, and
  *     lastSuccessfulTime the end of the step (its start when the step was refused).
  * For the master's compiled loop (harness/cosim/loop.py), which calls FMI 2.0-shaped functions,
@@ -395,8 +396,36 @@ UNSUPPORTED(fmi3SetClock, (fmi3Instance c, VRS, const fmi3Clock v[]))
 UNSUPPORTED(fmi3GetNumberOfVariableDependencies, (fmi3Instance c, fmi3ValueReference vr, size_t *n))
 UNSUPPORTED(fmi3GetVariableDependencies, (fmi3Instance c, fmi3ValueReference d, size_t a[], fmi3ValueReference b[],
                                           size_t e[], fmi3DependencyKind k[], size_t n))
-UNSUPPORTED(fmi3GetDirectionalDerivative, (fmi3Instance c, VRS, const fmi3ValueReference k[], size_t nk,
-                                           const fmi3Float64 seed[], size_t ns, fmi3Float64 s[], size_t nss))
+
+/* fmi2GetDirectionalDerivative's twin (FMI 3.0 section 2.2.11: in step mode the unknowns are
+ * outputs, the knowns inputs), through the same slave callback; one seed per known and one
+ * sensitivity per unknown (scalars only). */
+fmi3Status fmi3GetDirectionalDerivative(fmi3Instance c, const fmi3ValueReference unknowns[], size_t nUnknowns,
+                                        const fmi3ValueReference knowns[], size_t nKnowns,
+                                        const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[],
+                                        size_t nSensitivity)
+{
+    instance *i = live_instance(c, "fmi3GetDirectionalDerivative");
+    if (!i || !in_phase3(i, IN(INITIALIZED), "fmi3GetDirectionalDerivative",
+                         "between fmi3ExitInitializationMode and fmi3Terminate (the model is built at "
+                         "fmi3ExitInitializationMode)"))
+        return fmi3Error;
+    if (nSeed != nKnowns || nSensitivity != nUnknowns)
+        return (fmi3Status)refuse(i, "fmi3GetDirectionalDerivative refused: nSeed (%zu) must equal nKnowns (%zu) "
+                                     "and nSensitivity (%zu) nUnknowns (%zu): the variables are scalars",
+                                  nSeed, nKnowns, nSensitivity, nUnknowns);
+    if (!i->native.directional)
+        return (fmi3Status)refuse(i, "fmi3GetDirectionalDerivative refused: this FMU provides no directional "
+                                     "derivatives (modelDescription.xml: providesDirectionalDerivatives)");
+    if ((nUnknowns && (!unknowns || !sensitivity)) || (nKnowns && (!knowns || !seed)))
+        return (fmi3Status)refuse(i, "fmi3GetDirectionalDerivative refused: a NULL array with a nonzero count");
+    char msg[1024] = "";
+    instance *outer = calling;
+    calling = i;
+    int32_t rc = i->native.directional(nUnknowns, unknowns, nKnowns, knowns, seed, sensitivity, msg, sizeof msg);
+    calling = outer;
+    return rc ? (fmi3Status)refuse(i, "fmi3GetDirectionalDerivative refused: %s", msg) : fmi3OK;
+}
 UNSUPPORTED(fmi3GetAdjointDerivative, (fmi3Instance c, VRS, const fmi3ValueReference k[], size_t nk,
                                        const fmi3Float64 seed[], size_t ns, fmi3Float64 s[], size_t nss))
 UNSUPPORTED(fmi3GetIntervalDecimal, (fmi3Instance c, VRS, fmi3Float64 v[], fmi3IntervalQualifier q[]))

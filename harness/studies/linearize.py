@@ -21,11 +21,13 @@ diag(2 G(p0)ᵀ, I)`` (``Gᵀ G = I``, ``Gᵀ p0 = 0`` for a unit p0): the norm 
 the derivative's norm stabilisation would add a spurious mode, is dropped; to first order this
 is the exponential map's chart (``ṗ`` along it gives ``δθ̇ = ω + ½ δθ × ω``).
 
-The plant's Jacobians come from ``ssmm_core.derivative_jacobians`` (exact; another branch of
-issue 35); until it is there, :func:`_jacobians_fd` (central differences of the compiled
-derivative) stands in. The outputs' C and D, the terrain columns of B, and the drivetrain's and
-the PIDs' steps are central differences of their compiled functions (small and smooth: a first
-version). At a non-smooth point (a rate limiter at its target, a contact point at the surface)
+The plant's Jacobians come from ``ssmm_core.derivative_jacobians`` (exact; where it is missing,
+:func:`_jacobians_fd`, central differences of the compiled derivative, stands in), the terrain
+columns of B from ``ssmm_core.engine.derivatives.plane_jacobians`` (exact), the outputs' C and D
+from ``ssmm_core.components.plant.output_jacobians`` (the plant FMU's directional derivatives: exact
+but for the state columns of the contact-force outputs, central differences; docs/linear-models.md,
+"C and D"). The drivetrain's and the PIDs' steps are central differences of their compiled
+functions (small and smooth: a first version). At a non-smooth point (a rate limiter at its target, a contact point at the surface)
 the differences give one side's slope or the mean of both: the ramp of the hydrostatic drive at
 its target follows small changes of the joystick at once.
 
@@ -45,6 +47,7 @@ import ssmm_core
 from ssmm_core.components import arm_pid, drivetrain
 from ssmm_core.components import plant as plant_component
 from ssmm_core.engine.contact import Terrain
+from ssmm_core.engine.derivatives import plane_jacobians
 from ssmm_core.engine.dynamics import Data
 from ssmm_core.engine.simulator import DivergenceError, Simulator, StateLayout
 from ssmm_core.parsers import machine as machines
@@ -337,25 +340,19 @@ def plant_model(op: OperatingPoint) -> LinearModel:
     terrain = op.parts.sim.terrain
     A_y, B_y = derivative_jacobians(model, Data(model), y, tau, terrain)
     P, T = tangent_maps(y)
-    sim = _simulator(model, terrain, y)
-    outputs = op.machine.plant_outputs_of(sim)
-    t0 = np.array([*terrain.planes[0, :3], terrain.planes[0, 3]])
+    B_terrain = plane_jacobians(model, Data(model), y, tau, terrain)[0]  # the plane's normal is unit
+    C, D = plant_outputs_jacobians(op, y, tau, terrain)
+    return LinearModel(T @ A_y @ P, T @ np.hstack([B_y, B_terrain]), C @ P, D, plant_state_names(model),
+                       plant_input_names(model), plant_component.output_names(model))
 
-    def out(yy=y, tt=tau, tv=t0):
-        sim.y[:] = yy
-        sim.packed.tau[:] = tt
-        sim.set_terrain(_terrain_of(tv, terrain.planes))
-        return outputs.values().copy()
 
-    def ydot_terrain(tv):
-        sim.set_terrain(_terrain_of(tv, terrain.planes))
-        return sim.derivative(tau, y)
-
-    B_terrain = _central(ydot_terrain, t0)
-    C = _central(lambda v: out(yy=v), y, P)
-    D = np.hstack([_central(lambda v: out(tt=v), tau, scale=TORQUE_SCALE), _central(lambda v: out(tv=v), t0)])
-    return LinearModel(T @ A_y @ P, T @ np.hstack([B_y, B_terrain]), C, D, plant_state_names(model),
-                       plant_input_names(model), list(outputs.names))
+def plant_outputs_jacobians(op: OperatingPoint, y, tau, terrain) -> tuple[np.ndarray, np.ndarray]:
+    """(C_y, D): the plant outputs' d/d y (the full state, quaternion as 4 entries) and d/d [tau,
+    terrain inputs] at (y, tau) on ``terrain``, from ``plant.output_jacobians`` (the one the plant
+    FMU's directional derivatives use: exact, but for the contact forces' state columns)."""
+    sim = _simulator(op.model, terrain, y)
+    sim.packed.tau[:] = tau
+    return plant_component.output_jacobians(op.machine.plant_outputs_of(sim))
 
 
 def _zoh(A, B, dt):
