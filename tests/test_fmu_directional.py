@@ -3,6 +3,8 @@ docs/fmu-guide.md, "Directional derivatives") and its declared output dependenci
 against the core's output Jacobian, against finite differences of the FMU's own outputs, and against
 a numerical sparsity check of the declared ModelStructure."""
 import json
+import zipfile
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -222,7 +224,10 @@ def test_fmi3_directional_derivatives_equal_fmi2(fmus, fmus3):
     point gives what fmi2GetDirectionalDerivative gives (the same slave)."""
     info3 = fmus3["dynamics"]
     md3 = info3["md"]
-    assert getattr(md3.coSimulation, "providesDirectionalDerivatives", None) in (True, "true")
+    with zipfile.ZipFile(info3["path"]) as zf:  # fmpy 0.3 reads only FMI 2.0's spelling of the flag
+        cs = ElementTree.fromstring(zf.read("modelDescription.xml")).find("CoSimulation")
+    assert cs.get("providesDirectionalDerivatives") == "true" and cs.get("providesDirectionalDerivative") is None
+    assert validate_fmu(str(info3["path"])) == []
     deps3 = {u.variable.name: sorted(v.name for v in u.dependencies) for u in md3.outputs}
     deps2 = {u.variable.name: sorted(v.name for v in u.dependencies) for u in fmus["dynamics"]["md"].outputs}
     assert deps3 == deps2
