@@ -12,6 +12,8 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from ssmm_core.components import plant
+from ssmm_core.engine import reference
+from ssmm_core.engine.model import cat262c
 from ssmm_core.engine.contact import Terrain
 from ssmm_core.engine.simulator import Simulator, StateLayout
 from ssmm_core.parsers import machine as machines
@@ -19,10 +21,13 @@ from ssmm_core.parsers import machine as machines
 from fmu_helpers import Instance, fmus, fmu_dir, fmus3  # noqa: F401 - session fixtures
 
 TERRAIN = list(plant.TERRAIN_INPUTS)
-#: a generic point: a tilted plane below the start (m), driving torques (N m) for STEPS steps
+_MODEL = cat262c()
+#: a generic point: a tilted plane below the start (m), driving torques (N m; the arm's the static
+#: hold at the start angle) for STEPS steps: every wheel in contact, the machine moving
 PLANE = {"terrain.normal.x": 0.04, "terrain.normal.y": -0.03, "terrain.normal.z": 1.0, "terrain.offset": 0.003}
-TORQUES = {"wheel[1].torque": 900.0, "wheel[2].torque": 700.0, "wheel[3].torque": 900.0, "wheel[4].torque": 700.0,
-           "arm[1].torque": 9000.0}
+TORQUES = {"wheel[1].torque": 400.0, "wheel[2].torque": 300.0, "wheel[3].torque": 400.0, "wheel[4].torque": 300.0,
+           "arm[1].torque": float(reference.inverse_dynamics(_MODEL, _MODEL.x0, _MODEL.q0, np.zeros(5), np.zeros(6),
+                                                             np.zeros(5))[1][4])}
 STEPS, H = 300, 1e-3
 #: finite-difference steps of the inputs (the plane: 1e-6 of its unit scale; a torque, N m)
 FD_STEP = {**{n: 1e-6 for n in TERRAIN}, **{n: 1e-2 for n in TORQUES}}
@@ -87,8 +92,11 @@ def test_description_declares_directional_derivatives_and_exact_dependencies(fmu
 @pytest.mark.slow
 def test_dependencies_match_a_numerical_sparsity_check(fmus):
     """Behaviour (independent of the declaration): at a generic point, an output's finite difference
-    by an input (set, get, no step) is non-zero exactly where the ModelStructure declares the
-    dependency; the directional derivatives are zero where it declares none."""
+    by an input (set, get, no step) is non-zero only where the ModelStructure declares the
+    dependency, and wherever it declares one for an output that is non-zero there (every wheel's
+    forces, the total, the specific force; the base corners and the arm tip are clear of the
+    ground when driving: their forces are zero whatever the plane near the point); the directional
+    derivatives are zero where it declares none."""
     info = fmus["dynamics"]
     md = info["md"]
     outputs, inputs = _real(md, "output"), _real(md, "input")
@@ -96,6 +104,7 @@ def test_dependencies_match_a_numerical_sparsity_check(fmus):
     try:
         fd = _fd(inst, outputs, inputs)
         dd = _jacobian(inst, outputs, inputs)
+        acting = np.array(inst.get(*outputs)) != 0.0
     finally:
         inst.close()
     declared = np.zeros_like(fd, dtype=bool)
@@ -106,9 +115,13 @@ def test_dependencies_match_a_numerical_sparsity_check(fmus):
                 declared[row[unknown.variable.name], inputs.index(v.name)] = True
     scale = np.abs(fd).max(axis=1, keepdims=True) + 1.0
     numerical = np.abs(fd) > 1e-9 * scale
-    wrong = [(outputs[i], inputs[j]) for i, j in zip(*np.nonzero(numerical != declared))]
-    assert not wrong, wrong[:10]
-    assert declared.any() and not dd[~declared].any()
+    undeclared = [(outputs[i], inputs[j]) for i, j in zip(*np.nonzero(numerical & ~declared))]
+    assert not undeclared, undeclared[:10]
+    unseen = [(outputs[i], inputs[j]) for i, j in zip(*np.nonzero(declared & ~numerical)) if acting[i]]
+    assert not unseen, unseen[:10]
+    checked = {outputs[i] for i in np.nonzero((declared & numerical).any(axis=1))[0]}
+    assert {f"wheel[{k}].normal_force" for k in range(1, 5)} | {"imu.specific_force.z"} <= checked
+    assert not dd[~declared].any()
 
 
 @pytest.mark.slow
