@@ -30,6 +30,10 @@ on ``sys.path``). What it guarantees for every SSMM FMU:
   float repr round-trips exactly, so a restored FMU continues bit-identically).
 * The FMU's environment and its own bundled ``ssmm_core`` are set up before this module is
   imported (``_fmu_bundle``).
+* An FMU that declares :data:`SsmmSlave.PROVIDES_DIRECTIONAL_DERIVATIVE` answers
+  fmi2GetDirectionalDerivative (the outputs' derivatives by the inputs at the current
+  communication point: :meth:`SsmmSlave.output_jacobian`) through a callback the native loader
+  calls (:meth:`SsmmSlave.share_directional`; pythonfmu's wrapper has none).
 * The variables are the component's ports (``ssmm_core.components.ports.Port``: name,
   causality, FMI type, unit, start, dependencies), declared once in the component's module and
   registered here in one loop (:meth:`SsmmSlave.add_ports`; a script adds only what is its own:
