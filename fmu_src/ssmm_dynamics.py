@@ -7,7 +7,7 @@ except the contact forces' on the terrain inputs). Every variable is a port of t
 interface object (``ssmm_core.parsers.machine.Machine.plant_ports``) of the machine file the FMU was
 built for (``resources/ssmm_machine.toml``, written by ``ssmm build --machine``).
 The plant integrates internally with fixed steps of ``internal_step`` (semi-implicit Euler, the
-default, or RK4: parameter ``integrator``; a communication step that is not a multiple is split into
+default, RK4 or the linearly implicit Euler: parameter ``integrator``; a communication step that is not a multiple is split into
 equal steps no longer than it).
 """
 import math

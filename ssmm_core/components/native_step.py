@@ -73,10 +73,11 @@ def _terrain_follows_inputs(ctx, reals):
 
 
 def simulator_step(integrator: str):
-    """The compiled step of a Simulator whose integrator is ``integrator`` ("euler" or "rk4"),
+    """The compiled step of a Simulator whose integrator is ``integrator`` ("euler", "rk4" or
+    "implicit_euler"),
     compiled (or loaded from numba's cache) at the first call: only the FMUs that use it pay for
     it, and only for their integrator. Its ``address`` is the C function."""
-    steps = {"euler": _euler_step, "rk4": _rk4_step}
+    steps = {"euler": _euler_step, "rk4": _rk4_step, "implicit_euler": _implicit_euler_step}
     if integrator not in steps:
         raise ValueError(f"integrator must be one of {sorted(steps)}, got {integrator!r}")
     return steps[integrator]()
@@ -133,6 +134,14 @@ def _rk4_step():
     @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
     def step(ctx_ptr, t, h):
         return _simulator_step(ctx_ptr, t, h, kernels.rk4_advance_sim)
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def _implicit_euler_step():
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        return _simulator_step(ctx_ptr, t, h, kernels.implicit_euler_advance_sim)
     return step
 
 

@@ -36,7 +36,8 @@ class PlantParameters:
     Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
     step: internal integration step (s); integrator: "euler" (semi-implicit, one derivative
-    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m),
+    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``), "rk4" or "implicit_euler"
+    (``ssmm_core.kernels.implicit``). initial_position (m),
     initial_rpy (rad), initial_arm_angles (rad, one per arm joint; None: the file's ``[initial]``).
     parameter_file: another machine file than the plant's (None: the machine the plant is built
     for; the caller resolves it, :func:`build_plant` takes the machine).
@@ -130,7 +131,8 @@ def real_parameters(model, file_contact: dict | None = None) -> list:
 #: the plant FMU's String parameters after ``contact_law``: (name, description, default, checks)
 STRINGS = (
     ("integrator", "Internal integrator: euler (semi-implicit Euler, 1 evaluation a step, first order; the "
-     "default) or rk4 (classical Runge-Kutta, 4 evaluations a step)", DEFAULT_INTEGRATOR,
+     "default), rk4 (classical Runge-Kutta, 4 evaluations a step) or implicit_euler (linearly implicit "
+     "Euler, the contact damping and tangential spring implicit: steps to 10 ms)", DEFAULT_INTEGRATOR,
      dict(choices=tuple(Simulator.INTEGRATORS))),
     ("parameter_file", "Machine parameter file (TOML); empty: the machine the FMU was built for", "", dict(file=True)),
     ("contact_layout", "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "

@@ -51,6 +51,12 @@ def _one_step(integrator: str, A: np.ndarray, h: float) -> np.ndarray:
     1-state mode (a ground deformation) explicitly, a 2-state (position, velocity) one
     semi-implicitly (the velocity first, the position with the new velocity)."""
     n = len(A)
+    if integrator == "implicit_euler":  # kernels.implicit: damping implicit, stiffness explicit
+        if n == 1:
+            return np.eye(1) / (1.0 - h * A)
+        (_, _), (a, b) = A
+        v = np.array([h * a, 1.0]) / (1.0 - h * b)
+        return np.array([np.array([1.0, 0.0]) + h * v, v])
     if integrator == "rk4":
         hA, term, step = h * A, np.eye(n), np.eye(n)
         for k in range(1, 5):
@@ -217,7 +223,8 @@ class Simulator:
     #: ``"rk4"`` (4 per step) and ``"euler"`` (1)
     #:
     #: :meta hide-value:
-    INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1)}
+    INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1),
+                   "implicit_euler": (kernels.implicit_euler_advance_sim, 1)}
 
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,
                  integrator: str = DEFAULT_INTEGRATOR):
@@ -237,7 +244,8 @@ class Simulator:
         self.layout = StateLayout(model)
         n, nj, nb, nc = self.layout.size, model.n_joints, model.n_bodies, model.n_contact_points
         tf, ti, _ = packed_tree(model)
-        self._fb, self._ib = kernels.make_sim_buffers(tf, ti, nb, nc, n, self.h)
+        make = kernels.make_implicit_sim_buffers if integrator == "implicit_euler" else kernels.make_sim_buffers
+        self._fb, self._ib = make(tf, ti, nb, nc, n, self.h)
         # plain numpy views of the buffers, for the Python side and the other kernels
         work, scratch, tau_in, tau, _ = kernels.sim_offsets(self._ib)
         self._tf, self._wf = self._fb[:len(tf)], self._fb[work:scratch]

@@ -12,6 +12,8 @@
   :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`;
 * :mod:`.integrators` — :func:`derivative`, :func:`derivative_full`, :func:`rk4_advance`,
   :func:`euler_advance`;
+* :mod:`.implicit` — :func:`implicit_euler_advance` (linearly implicit Euler, the contact and
+  joint friction implicit) and its ``Simulator.advance`` entry :func:`implicit_euler_advance_sim`;
 * :mod:`.guard` — the divergence guard: a step's end state against physical bounds;
 * :mod:`.entry` — entry points on packed buffers (``*_packed``, ``Simulator.advance``'s
   ``*_advance_sim``);
@@ -47,6 +49,8 @@ from . import guard
 from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
                     derivative_packed, euler_advance_packed, euler_advance_sim, guard_offset,
                     make_sim_buffers, rk4_advance_packed, rk4_advance_sim, sim_offsets)
+from .implicit import (implicit_euler_advance, implicit_euler_advance_sim, implicit_scratch_size,
+                       make_implicit_sim_buffers)
 from .data_entry import aba_data, contact_data, crba_data, kinematics_data, rnea_data
 
 __all__ = [
@@ -57,5 +61,6 @@ __all__ = [
     "SIM_BAD_TORQUE", "SIM_DIVERGED", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
     "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
-    "rnea_data", "laws", "guard", "guard_offset",
+    "rnea_data", "laws", "guard", "guard_offset", "implicit_euler_advance", "implicit_euler_advance_sim",
+    "implicit_scratch_size", "make_implicit_sim_buffers",
 ]
