@@ -103,6 +103,10 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
                   f"{errors[2]:>10.2e} {evaluations[integrator] / h:>9.0f} {wall:>9.2f}", flush=True)
 
 
+#: the plant's internal step (s) per integrator in ``ssmm bench`` (at most the communication
+#: step; 1 ms for the others): the implicit one's proposed step
+BENCH_INTERNAL_STEP = {"implicit_euler": 1e-2}
+
 #: communication steps (s) of the convergence study; the first is its reference
 CONVERGENCE_STEPS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
 CONVERGENCE_SCENARIOS = ("straight", "turn")
@@ -111,12 +115,35 @@ RELATIVE_FLOOR = 0.1
 
 
 def end_values(data) -> dict:
-    """End x, y (m), heading (rad, the yaw unwrapped over the run) and the peak normal force of
-    any wheel (N) of a run's results (``regress.read_csv``)."""
+    """End x, y (m), heading (rad, the yaw unwrapped over the run), the peak normal force of
+    any wheel (N) and the contact bumping frequency (Hz, :func:`bump_peak`) of a run's results
+    (``regress.read_csv``)."""
     wheels = [name for name in data.dtype.names if re.fullmatch(r"plant\.wheel\[\d+\]\.normal_force", name)]
     peak = max(float(np.max(data[name])) for name in wheels)
     return {"x": float(data["plant.base.position.x"][-1]), "y": float(data["plant.base.position.y"][-1]),
-            "heading": float(np.unwrap(data["plant.base.yaw"])[-1]), "peak_load": peak}
+            "heading": float(np.unwrap(data["plant.base.yaw"])[-1]), "peak_load": peak, "bump": bump_peak(data)}
+
+
+#: the band (Hz) of the contact bumping's FFT peak, as ``ssmm validate``'s rows
+BUMP_BAND = (5.0, 60.0)
+
+
+def bump_peak(data) -> float:
+    """FFT peak (Hz) of the total normal force while the linear command is held (the steady
+    window of ``ssmm validate``'s bumping rows), in :data:`BUMP_BAND` below the Nyquist
+    frequency of the records; nan without a held linear command."""
+    from harness.results import plots
+
+    run = {name: data[name] for name in data.dtype.names}
+    win = plots.steady_window(run, ("joystick.linear",))
+    if win is None:
+        return math.nan
+    sel = plots.in_window(run, win)
+    t = run["time"][sel]
+    freq, amp = plots.spectrum(t, run["plant.contact.total_normal_force"][sel])
+    top = min(BUMP_BAND[1], 0.5 / float(np.median(np.diff(t))))
+    found = plots.peak_frequency(freq, amp, (BUMP_BAND[0], top))
+    return math.nan if found is None else found
 
 
 def relative_error(value, reference) -> float:
@@ -124,37 +151,52 @@ def relative_error(value, reference) -> float:
     return abs(value - reference) / abs(reference) if abs(reference) >= RELATIVE_FLOOR else math.nan
 
 
-def _stepped_run(name, step, fmu_dir, tmp):
+def _stepped_run(name, step, fmu_dir, tmp, integrator=None):
     """(end values, wall s) of scenario ``name`` through the FMUs at communication step ``step``,
-    recorded at every step."""
+    recorded at every step; with ``integrator``, the plant's, at an internal step of ``step``."""
     from harness.studies import regress
 
     scenario = load_scenario(name)
     scenario.record_interval = step
+    if integrator is not None:
+        scenario.plant["integrator"], scenario.plant["internal_step"] = integrator, step
     result = experiment.run_scenario(scenario, Path(tmp) / f"{name}_{step:g}", fmu_dir, step=step, progress=False)
     return end_values(regress.read_csv(result.csv)), result.wall_time
 
 
-def step_study(names=CONVERGENCE_SCENARIOS, steps=CONVERGENCE_STEPS, fmu_dir=experiment.DEFAULT_FMU_DIR):
+#: internal steps (s) of the convergence study of a plant integrator (``--steps --plant-integrator``):
+#: each run at a communication step equal to its internal step, against the first of
+#: :data:`CONVERGENCE_STEPS` with the default integrator
+INTEGRATOR_STEPS = (1e-3, 2e-3, 5e-3, 1e-2)
+
+
+def step_study(names=CONVERGENCE_SCENARIOS, steps=CONVERGENCE_STEPS, fmu_dir=experiment.DEFAULT_FMU_DIR,
+               integrator=None):
     """Print, per scenario and step, the end values, their errors (%) from the first step's
-    run and the wall time; returns {name: [(step, values, wall)]}."""
+    run and the wall time; returns {name: [(step, values, wall)]}. With ``integrator``: the
+    reference is the default integrator at ``steps[0]``, then ``integrator`` at each of
+    :data:`INTEGRATOR_STEPS` as internal and communication step."""
     experiment.ensure_fmus(fmu_dir)
+    runs = [(steps[0], None)] + [(h, integrator) for h in INTEGRATOR_STEPS] if integrator else [(h, None) for h in steps]
+    internal = f"{integrator} at the step" if integrator else "1 ms"
     print(f"Communication-step convergence: errors from the {steps[0] * 1e3:g} ms run (three-FMU co-simulation, "
-          "32 contact points per wheel, plant internal step 1 ms)")
+          f"32 contact points per wheel, plant internal step {internal}; the bumping frequency: FFT peak of the "
+          f"total normal force while the linear command is held, {BUMP_BAND[0]:g}-{BUMP_BAND[1]:g} Hz)")
     print(f"{'scenario':<10} {'h (ms)':>7} {'end x (m)':>10} {'x err %':>8} {'heading':>9} {'head. %':>8} "
-          f"{'peak Fz (N)':>11} {'Fz err %':>8} {'wall (s)':>9}")
+          f"{'peak Fz (N)':>11} {'Fz err %':>8} {'bump (Hz)':>9} {'wall (s)':>9}")
     table = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             rows = table.setdefault(name, [])
-            for step in steps:
-                values, wall = _stepped_run(name, step, fmu_dir, tmp)
+            for step, plant_integrator in runs:
+                values, wall = _stepped_run(name, step, fmu_dir, tmp, plant_integrator)
                 rows.append((step, values, wall))
                 ref = rows[0][1]
                 err = {k: 100 * relative_error(values[k], ref[k]) for k in ("x", "heading", "peak_load")}
                 pct = {k: "-" if math.isnan(v) else f"{v:.2f}" for k, v in err.items()}
+                bump = "-" if math.isnan(values["bump"]) else f"{values['bump']:.2f}"
                 print(f"{name:<10} {step * 1e3:>7g} {values['x']:>10.4f} {pct['x']:>8} {values['heading']:>9.4f} "
-                      f"{pct['heading']:>8} {values['peak_load']:>11.0f} {pct['peak_load']:>8} {wall:>9.2f}",
+                      f"{pct['heading']:>8} {values['peak_load']:>11.0f} {pct['peak_load']:>8} {bump:>9} {wall:>9.2f}",
                       flush=True)
     return table
 
@@ -575,6 +617,10 @@ def main(argv=None):
     p.add_argument("--steps", nargs="*", metavar="SCENARIO",
                    help="only the communication-step convergence study, on these scenarios "
                         f"(default: {' '.join(CONVERGENCE_SCENARIOS)})")
+    p.add_argument("--plant-integrator", choices=tuple(Simulator.INTEGRATORS), metavar="NAME",
+                   help="with --steps: this plant integrator at internal (and communication) steps of "
+                        f"{', '.join(f'{h * 1e3:g}' for h in INTEGRATOR_STEPS)} ms against the default one's "
+                        f"{CONVERGENCE_STEPS[0] * 1e3:g} ms run")
     p.add_argument("--breakdown", action="store_true",
                    help="only where the µs of one communication step go, each FMU against ssmm_core alone")
     args = p.parse_args(argv)
@@ -584,7 +630,7 @@ def main(argv=None):
         integrator_study(args.integrators or THESIS_SCENARIOS)
         return
     if args.steps is not None:
-        step_study(args.steps or CONVERGENCE_SCENARIOS, fmu_dir=Path(args.fmus))
+        step_study(args.steps or CONVERGENCE_SCENARIOS, fmu_dir=Path(args.fmus), integrator=args.plant_integrator)
         return
     scenario = load_scenario(args.scenario)
     experiment.ensure_fmus(args.fmus, fmi=fmi)  # as 'ssmm run': build the FMUs that are missing
@@ -596,9 +642,12 @@ def main(argv=None):
     args.step = 1e-3 if args.step is None else args.step
     scenario.step = args.step
     print(f"{scenario.name}: FMI {fmi}.0 FMUs, {scenario.duration:g} s simulated, 32 contact points per wheel, "
-          f"{args.step * 1e3:g} ms communication step, 1 ms internal step, best of {args.repeat}")
+          f"{args.step * 1e3:g} ms communication step, internal step 1 ms (implicit_euler: the communication step "
+          f"up to {BENCH_INTERNAL_STEP['implicit_euler'] * 1e3:g} ms), best of {args.repeat}")
+    plant = dict(scenario.plant)
     for integrator in Simulator.INTEGRATORS:
         scenario.plant["integrator"] = integrator
+        scenario.plant["internal_step"] = min(args.step, BENCH_INTERNAL_STEP.get(integrator, 1e-3))
         fmi_walls, core_walls = [], []
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
@@ -612,7 +661,8 @@ def main(argv=None):
               f"{scenario.duration / core_wall:5.1f}x real time; FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} % "
               "(co-simulation wall time over the core's, less one: negative when the compiled master "
               "beats the core stepped from Python)")
-    scenario.plant["integrator"] = DEFAULT_INTEGRATOR
+    scenario.plant.clear()
+    scenario.plant.update(plant)
     for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat, fmi):
         print(f"  {DEFAULT_INTEGRATOR:5s} {host}: {wall:6.2f} s wall, {scenario.duration / wall:5.1f}x real time")
     if not args.no_startup and fmi == 3:

@@ -319,8 +319,24 @@ def build_plant(p: PlantParameters, machine, terrain: Terrain | None = None, sta
     else:
         y0, start = check_start_state(start_state, model), None
     sim = Simulator(model, terrain, p.step, y0, p.integrator)
-    sim.set_guard(guard.bounds(model, guard.machine_drive_speed(model, machine.params)))  # docs/using.md
+    speed = guard.machine_drive_speed(model, machine.params)
+    sim.set_guard(guard.bounds(model, speed))  # docs/using.md
+    _warn_unresolved_bumping(model, p.step, speed)
     return sim, start
+
+
+def _warn_unresolved_bumping(model, step: float, speed: float | None) -> None:
+    """Warn (one line) when the internal step is too long to resolve the contact bumping at the
+    drive's top speed (``simulator.contact_event_step``): only an implicit integrator's
+    stability allows such steps."""
+    from ..engine.simulator import contact_event_step
+
+    limit = contact_event_step(model, speed)
+    if step > limit:
+        import warnings
+
+        warnings.warn(f"internal_step {step:g} s does not resolve the contact bumping at the drive's top speed "
+                      f"{speed:.3g} m/s (needs <= {limit:.3g} s: two steps per rim contact point)", stacklevel=3)
 
 
 def format_start_state(y) -> str:

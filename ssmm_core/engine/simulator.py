@@ -128,6 +128,20 @@ def step_limit(model: Model, integrator: str = DEFAULT_INTEGRATOR) -> tuple[floa
     return STABILITY_MARGIN * float(h), what
 
 
+def contact_event_step(model: Model, speed: float | None) -> float:
+    """The longest internal step (s) that resolves the contact bumping of wheels rolling at
+    ``speed`` (m/s): a rim contact point reaches the ground every 2 pi R / (N v) s (the bumping
+    frequency v N / (2 pi R), thesis §4.2; N rim points per wheel, one more at its centre), and
+    two steps per passage put that frequency at the step's Nyquist frequency 1 / (2 h):
+    ``h <= pi R / (N v)``. An integrator whose stability allows longer steps
+    (``"implicit_euler"``) no longer resolves the bumping beyond it (``ssmm bench --steps
+    --plant-integrator implicit_euler``); inf without wheels or speed."""
+    if not speed or not model.wheel_bodies:
+        return math.inf
+    rim = min(int(np.count_nonzero(model.contact_body == b)) for b in model.wheel_bodies) - 1
+    return math.pi * model.wheel_radius / (rim * speed) if rim > 0 else math.inf
+
+
 class SimulationError(RuntimeError):
     """The state became non-finite; the simulator keeps the state from before the call."""
 
