@@ -105,16 +105,15 @@ def _crba_from_transforms(tree, w, M, Ic, F, G):
 
 
 @njit(inline="always", **JIT)
-def _point_velocity_jacobian(tree, w, b, P, Jv, cols):
+def _point_velocity_jacobian(parent, jaxis, jkind, E0, p0, b, P0, P1, P2, Jv, cols):
     """Jv[:, k] (3, ncols): dV/dnu_cols[k] of a point at world position P on body b, in F0
     coordinates (V = v_O + omega x (P - p_O) of the base, plus each ancestor joint's axis
     (x (P - p_i)) times its rate); ``cols`` (floats) gets the columns that can be non-zero (the
-    base's 6, then the joints from b up). Returns ncols."""
-    E = w.E0[0]
-    p = w.p0[0]
-    d0, d1, d2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
+    base's 6, then the joints from b up). Returns ncols. Indexes the arrays (no views: a view
+    made per point costs its reference counting)."""
+    d0, d1, d2 = P0 - p0[0, 0], P1 - p0[0, 1], P2 - p0[0, 2]
     for k in range(3):  # base rate k: omega_world = row k of E0 (F1 to F0: E0^T e_k)
-        a0, a1, a2 = E[k, 0], E[k, 1], E[k, 2]
+        a0, a1, a2 = E0[0, k, 0], E0[0, k, 1], E0[0, k, 2]
         Jv[0, k] = a1 * d2 - a2 * d1
         Jv[1, k] = a2 * d0 - a0 * d2
         Jv[2, k] = a0 * d1 - a1 * d0
@@ -123,16 +122,16 @@ def _point_velocity_jacobian(tree, w, b, P, Jv, cols):
     n = 6
     i = b
     while i > 0:
-        Ei, pi, ax = w.E0[i], w.p0[i], tree.jaxis[i]
-        a0, a1, a2 = Ei[ax, 0], Ei[ax, 1], Ei[ax, 2]  # the joint axis in F0
-        if tree.jkind[i] == 0:
-            e0, e1, e2 = P[0] - pi[0], P[1] - pi[1], P[2] - pi[2]
+        ax = jaxis[i]
+        a0, a1, a2 = E0[i, ax, 0], E0[i, ax, 1], E0[i, ax, 2]  # the joint axis in F0
+        if jkind[i] == 0:
+            e0, e1, e2 = P0 - p0[i, 0], P1 - p0[i, 1], P2 - p0[i, 2]
             Jv[0, n], Jv[1, n], Jv[2, n] = a1 * e2 - a2 * e1, a2 * e0 - a0 * e2, a0 * e1 - a1 * e0
         else:
             Jv[0, n], Jv[1, n], Jv[2, n] = a0, a1, a2
         cols[n] = 5 + i
         n += 1
-        i = tree.parent[i]
+        i = parent[i]
     return n
 
 
@@ -248,8 +247,11 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
     o += 7 * nv
     Kp, W = _view(scratch, o, (3, 3)), _view(scratch, o + 9, (3, 3))
     fp = scratch[o + 18:o + 21]
-    relax = tree.Kt / tree.Dt
+    free = h / (1.0 + h * tree.Kt / tree.Dt)  # a free point: u+ = u + free u' (backward Euler)
     nr = 13 + 2 * nj
+    # the arrays taken out of the namedtuples once (a fetch inside the loops costs reference counting)
+    parent, jaxis, jkind, cp_body, friction = tree.parent, tree.jaxis, tree.jkind, tree.cp_body, tree.friction
+    E0, p0, cp_state, cp_pos_world, cp_vel_world = w.E0, w.p0, w.cp_state, w.cp_pos_world, w.cp_vel_world
     for step in range(n_steps):
         derivative(tree, terrain, y, tau, w, ydot)
         for r in range(nv):  # the CRBA writes only the entries of a body and its ancestors
@@ -262,17 +264,17 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
                 s += S[r, c] * (ydot[7 + c] if c < 6 else ydot[13 + nj + c - 6])
             rhs[r] = h * s
         for j in range(nj):  # the joint friction -c qd implicit
-            S[6 + j, 6 + j] += h * tree.friction[j]
+            S[6 + j, 6 + j] += h * friction[j]
         for j in range(nc):
-            if w.cp_state[j] == 0:
+            if cp_state[j] == 0:
                 continue
-            P = w.cp_pos_world[j]
+            P = cp_pos_world[j]
             row = nr + 3 * j
             pl = _select_plane(terrain, P[0], P[1])
-            point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, w.cp_vel_world[j],
+            point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, cp_vel_world[j],
                            y[row:row + 3], LJ[j], fx)
             _point_terms(LJ[j], h, ydot[row:row + 3], Kp, fp, W)
-            m = _point_velocity_jacobian(tree, w, tree.cp_body[j], P, Jv, colv)
+            m = _point_velocity_jacobian(parent, jaxis, jkind, E0, p0, cp_body[j], P[0], P[1], P[2], Jv, colv)
             for a in range(3):  # KJ = K Jv over the point's columns
                 for k in range(m):
                     KJ[a, k] = Kp[a, 0] * Jv[0, k] + Kp[a, 1] * Jv[1, k] + Kp[a, 2] * Jv[2, k]
@@ -289,12 +291,13 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
         # the deformation: implicit, each point on its own
         for j in range(nc):
             row = nr + 3 * j
-            if w.cp_state[j] == 0:
+            if cp_state[j] == 0:
                 for a in range(3):
-                    y[row + a] += h * ydot[row + a] / (1.0 + h * relax)
+                    y[row + a] += free * ydot[row + a]
                 continue
             lj = LJ[j]
-            m = _point_velocity_jacobian(tree, w, tree.cp_body[j], w.cp_pos_world[j], Jv, colv)
+            m = _point_velocity_jacobian(parent, jaxis, jkind, E0, p0, cp_body[j], cp_pos_world[j, 0],
+                                         cp_pos_world[j, 1], cp_pos_world[j, 2], Jv, colv)
             dV0 = dV1 = dV2 = 0.0
             for k in range(m):
                 dk = dnu[int(colv[k])]
@@ -311,9 +314,8 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
         for j in range(nj):
             y[13 + nj + j] += dnu[6 + j]
             y[13 + j] += h * y[13 + nj + j]
-        E = w.E0[0]
         for k in range(3):
-            y[4 + k] += h * (E[0, k] * y[10] + E[1, k] * y[11] + E[2, k] * y[12])
+            y[4 + k] += h * (E0[0, 0, k] * y[10] + E0[0, 1, k] * y[11] + E0[0, 2, k] * y[12])
         _rotate_quaternion(y, h)
         if not _finite_flushed(y):
             return step
