@@ -202,7 +202,7 @@ def test_outputs_after_terminate(fmus):
     inst.f.freeInstance()
 
 
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+@pytest.mark.parametrize("integrator", ["euler", "rk4", "implicit_euler"])
 def test_each_integrator_steps_compiled_as_the_core_steps(fmus, monkeypatch, integrator):
     """The plant's compiled step is the one of its integrator (one cfunc each): no step reaches
     Python, and the joint rates equal a direct ssmm_core run's with that integrator, bit for bit

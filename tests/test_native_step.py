@@ -38,7 +38,7 @@ def _plant(sim):
     return reals, ctx, arrays, outputs, lazy
 
 
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+@pytest.mark.parametrize("integrator", ["euler", "rk4", "implicit_euler"])
 def test_simulator_step_and_outputs_equal_the_python_api(integrator):
     a = plant.build_simulator(plant.PlantParameters(integrator=integrator), machines.load("cat262c"))
     b = plant.build_simulator(plant.PlantParameters(integrator=integrator), machines.load("cat262c"))
