@@ -3,7 +3,8 @@
 Prints, measured side by side in one run (interleaved, best of ``--repeat``): wall time and
 real-time factor of a scenario at 32
 contact points through the three-FMU co-simulation (fmpy master, 1 ms communication step or
-``--step``; the plant sub-steps at 1 ms) for both plant integrators, and
+``--step``; the plant sub-steps at 1 ms, ``implicit_euler`` at the communication step up to
+10 ms: :data:`BENCH_INTERNAL_STEP`) for each plant integrator, and
 with ``ssmm_core`` alone (same drivetrain, PID, plant, step and update order), their ratio; the
 scenario as an SSP archive in the C++ masters Ecos and OSP libcosim (if installed); and
 the dynamics FMU's start-up (instantiate + initialise, fresh process) with a cold and a warm
@@ -18,7 +19,9 @@ evaluations per simulated second and wall time).
 ``ssmm bench --steps [NAME ...]`` prints the convergence of the three-FMU co-simulation in its
 communication step (docs/coupling.md): for each scenario (default straight and turn) and each
 step of :data:`CONVERGENCE_STEPS`, the end position, heading (unwrapped yaw) and peak wheel load
-and their errors from the 0.1 ms run, against the wall time.
+and their errors from the 0.1 ms run, the bumping frequency, against the wall time; with
+``--plant-integrator NAME``, that integrator at internal (= communication) steps of
+:data:`INTEGRATOR_STEPS` against the default integrator's 0.1 ms run.
 """
 from __future__ import annotations
 

@@ -1,6 +1,9 @@
 """Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): semi-implicit Euler
-(the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order) or
-classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.tools.bench``).
+(the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order),
+classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.tools.bench``) or
+the linearly implicit Euler ``"implicit_euler"`` (:mod:`ssmm_core.kernels.implicit`: one
+evaluation and an implicit solve of the contact's stiff part a step; first order, steps to
+10 ms on the compliant contact).
 
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
@@ -212,13 +215,15 @@ class Simulator:
     terrain : Terrain, optional
         The ground (default: flat, z = 0).
     h : float, optional
-        The internal step (s); ValueError unless positive and small enough for the ground's
-        tangential relaxation (h Kt/Dt below 1.8 with Euler, 2.5 with RK4).
+        The internal step (s); ValueError unless positive and at most :func:`step_limit` of
+        the integrator (Euler and RK4: the ground's tangential relaxation, h Kt/Dt below 1.8 and
+        2.5; implicit_euler: a wheel's bounce).
     y0 : array_like, shape (n,), optional
         The initial full state (default: the model's ``x0``, ``q0``, at rest, no ground
         deformation; :func:`initial_state`).
     integrator : str, optional
-        ``"euler"`` (semi-implicit Euler, the default) or ``"rk4"`` (:attr:`INTEGRATORS`).
+        ``"euler"`` (semi-implicit Euler, the default), ``"rk4"`` or ``"implicit_euler"``
+        (:attr:`INTEGRATORS`).
 
     Attributes
     ----------
@@ -234,7 +239,8 @@ class Simulator:
     """
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step):
-    #: ``"rk4"`` (4 per step) and ``"euler"`` (1)
+    #: ``"rk4"`` (4 per step), ``"euler"`` (1) and ``"implicit_euler"`` (1, and a solve in the
+    #: generalized velocities; its scratch after the guard: ``kernels.make_implicit_sim_buffers``)
     #:
     #: :meta hide-value:
     INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1),
