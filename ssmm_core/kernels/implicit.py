@@ -26,12 +26,14 @@ round wheel exactly), which this step does not linearise; taken alone they would
 wheel. The normal stiffness is soft next to the damping and the tangential spring (the bounce
 mode's limit is ~0.1 s: ``simulator.step_limit``). On a linear spring-damper in the
 tangential direction (u' = v) the step is backward Euler exactly; on the normal one it is
-symplectic Euler with implicit damping (``tests/test_implicit.py``). First order. Non-smooth points: each point's branch (free, sticking, sliding) is the one the
-derivative at the step's start takes (:func:`~.derivatives.point_jacobian`'s convention at the
-branch edges); a point that enters or leaves contact during a step does so at the next step's
-start (the accuracy of the contact events sets the step, not stability:
-``simulator.step_limit``). The guard is the explicit integrators': a non-finite state stops the
-advance, the end state is checked (:func:`~.guard.check`).
+symplectic Euler with implicit damping (``tests/test_implicit.py``). First order.
+
+Non-smooth points: each point's branch (free, sticking, sliding) is the one the derivative at
+the step's start takes (:func:`~.derivatives.point_jacobian`'s convention at the branch
+edges); a point that enters or leaves contact during a step does so at the next step's start,
+so the contact events, not stability, bound the useful step
+(``simulator.contact_event_step``). The guard is the explicit integrators': a non-finite state
+(or a singular system) stops the advance, the end state is checked (:func:`~.guard.check`).
 
 The scratch lives after the guard block of the simulator's float buffer
 (:func:`make_implicit_sim_buffers`), so ``Simulator.advance`` and the FMU's compiled step call
@@ -58,7 +60,7 @@ def implicit_scratch_size(nb: int, nc: int) -> int:
     matrix and its right side (nv = 5 + nb generalized velocities), the CRBA's composite
     inertias and forces, each point's law Jacobian (6 x 9) and a point's velocity Jacobian."""
     nv = 5 + nb
-    return nv * nv + 3 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21
+    return nv * nv + 2 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21
 
 
 def make_implicit_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
@@ -232,8 +234,8 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
     o = 0
     S = _view(scratch, o, (nv, nv))
     o += nv * nv
-    rhs, Mnu, dnu = scratch[o:o + nv], scratch[o + nv:o + 2 * nv], scratch[o + 2 * nv:o + 3 * nv]
-    o += 3 * nv
+    rhs, dnu = scratch[o:o + nv], scratch[o + nv:o + 2 * nv]
+    o += 2 * nv
     Ic = _view(scratch, o, (nb, 6, 6))
     F = _view(scratch, o + 36 * nb, (nb, 6))
     G = _view(scratch, o + 42 * nb, (nb, 6))
