@@ -38,7 +38,8 @@ class PlantParameters:
     Dt = 0: equal to K or D, the spatial_v2 convention).
     wheel_friction, arm_friction: viscous joint friction (N m s/rad; None: from the file).
     step: internal integration step (s); integrator: "euler" (semi-implicit, one derivative
-    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``) or "rk4". initial_position (m),
+    evaluation a step; the default, ``simulator.DEFAULT_INTEGRATOR``), "rk4" or "implicit_euler"
+    (``ssmm_core.kernels.implicit``). initial_position (m),
     initial_rpy (rad), initial_arm_angles (rad, one per arm joint; None: the file's ``[initial]``).
     parameter_file: another machine file than the plant's (None: the machine the plant is built
     for; the caller resolves it, :func:`build_plant` takes the machine).
@@ -132,7 +133,8 @@ def real_parameters(model, file_contact: dict | None = None) -> list:
 #: the plant FMU's String parameters after ``contact_law``: (name, description, default, checks)
 STRINGS = (
     ("integrator", "Internal integrator: euler (semi-implicit Euler, 1 evaluation a step, first order; the "
-     "default) or rk4 (classical Runge-Kutta, 4 evaluations a step)", DEFAULT_INTEGRATOR,
+     "default), rk4 (classical Runge-Kutta, 4 evaluations a step) or implicit_euler (linearly implicit "
+     "Euler, the contact damping and tangential spring implicit: steps to 10 ms)", DEFAULT_INTEGRATOR,
      dict(choices=tuple(Simulator.INTEGRATORS))),
     ("parameter_file", "Machine parameter file (TOML); empty: the machine the FMU was built for", "", dict(file=True)),
     ("contact_layout", "Rim contact points across the tyre: mid-plane (y = 0, left/right symmetric) or "
@@ -319,8 +321,24 @@ def build_plant(p: PlantParameters, machine, terrain: Terrain | None = None, sta
     else:
         y0, start = check_start_state(start_state, model), None
     sim = Simulator(model, terrain, p.step, y0, p.integrator)
-    sim.set_guard(guard.bounds(model, guard.machine_drive_speed(model, machine.params)))  # docs/using.md
+    speed = guard.machine_drive_speed(model, machine.params)
+    sim.set_guard(guard.bounds(model, speed))  # docs/using.md
+    _warn_unresolved_bumping(model, p.step, speed)
     return sim, start
+
+
+def _warn_unresolved_bumping(model, step: float, speed: float | None) -> None:
+    """Warn (one line) when the internal step is too long to resolve the contact bumping at the
+    drive's top speed (``simulator.contact_event_step``): only an implicit integrator's
+    stability allows such steps."""
+    from ..engine.simulator import contact_event_step
+
+    limit = contact_event_step(model, speed)
+    if step > limit:
+        import warnings
+
+        warnings.warn(f"internal_step {step:g} s does not resolve the contact bumping at the drive's top speed "
+                      f"{speed:.3g} m/s (needs <= {limit:.3g} s: two steps per rim contact point)", stacklevel=3)
 
 
 def format_start_state(y) -> str:

@@ -1,6 +1,9 @@
 """Fixed-step integration of the full SSMM state (thesis §3.3 flowchart): semi-implicit Euler
-(the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order) or
-classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.tools.bench``).
+(the default, :data:`DEFAULT_INTEGRATOR`: one derivative evaluation a step, first order),
+classical RK4 (four evaluations a step; for speed, see ``python -m ssmm_core.tools.bench``) or
+the linearly implicit Euler ``"implicit_euler"`` (:mod:`ssmm_core.kernels.implicit`: one
+evaluation and an implicit solve of the contact's stiff part a step; first order, steps to
+10 ms on the compliant contact).
 
 :class:`Simulator` owns a model (never mutated), a terrain and the state array ``y`` (layout in
 :mod:`ssmm_core.kernels`). ``advance(dt, tau)`` integrates with zero-order-hold torques over
@@ -51,6 +54,12 @@ def _one_step(integrator: str, A: np.ndarray, h: float) -> np.ndarray:
     1-state mode (a ground deformation) explicitly, a 2-state (position, velocity) one
     semi-implicitly (the velocity first, the position with the new velocity)."""
     n = len(A)
+    if integrator == "implicit_euler":  # kernels.implicit: damping implicit, stiffness explicit
+        if n == 1:
+            return np.eye(1) / (1.0 - h * A)
+        (_, _), (a, b) = A
+        v = np.array([h * a, 1.0]) / (1.0 - h * b)
+        return np.array([np.array([1.0, 0.0]) + h * v, v])
     if integrator == "rk4":
         hA, term, step = h * A, np.eye(n), np.eye(n)
         for k in range(1, 5):
@@ -120,6 +129,20 @@ def step_limit(model: Model, integrator: str = DEFAULT_INTEGRATOR) -> tuple[floa
         return math.inf, ""
     h, what = min((_mode_limit(integrator, A), what) for what, A in contact_modes(model))
     return STABILITY_MARGIN * float(h), what
+
+
+def contact_event_step(model: Model, speed: float | None) -> float:
+    """The longest internal step (s) that resolves the contact bumping of wheels rolling at
+    ``speed`` (m/s): a rim contact point reaches the ground every 2 pi R / (N v) s (the bumping
+    frequency v N / (2 pi R), thesis §4.2; N rim points per wheel, one more at its centre), and
+    two steps per passage put that frequency at the step's Nyquist frequency 1 / (2 h):
+    ``h <= pi R / (N v)``. An integrator whose stability allows longer steps
+    (``"implicit_euler"``) no longer resolves the bumping beyond it (``ssmm bench --steps
+    --plant-integrator implicit_euler``); inf without wheels or speed."""
+    if not speed or not model.wheel_bodies:
+        return math.inf
+    rim = min(int(np.count_nonzero(model.contact_body == b)) for b in model.wheel_bodies) - 1
+    return math.pi * model.wheel_radius / (rim * speed) if rim > 0 else math.inf
 
 
 class SimulationError(RuntimeError):
@@ -192,13 +215,15 @@ class Simulator:
     terrain : Terrain, optional
         The ground (default: flat, z = 0).
     h : float, optional
-        The internal step (s); ValueError unless positive and small enough for the ground's
-        tangential relaxation (h Kt/Dt below 1.8 with Euler, 2.5 with RK4).
+        The internal step (s); ValueError unless positive and at most :func:`step_limit` of
+        the integrator (Euler and RK4: the ground's tangential relaxation, h Kt/Dt below 1.8 and
+        2.5; implicit_euler: a wheel's bounce).
     y0 : array_like, shape (n,), optional
         The initial full state (default: the model's ``x0``, ``q0``, at rest, no ground
         deformation; :func:`initial_state`).
     integrator : str, optional
-        ``"euler"`` (semi-implicit Euler, the default) or ``"rk4"`` (:attr:`INTEGRATORS`).
+        ``"euler"`` (semi-implicit Euler, the default), ``"rk4"`` or ``"implicit_euler"``
+        (:attr:`INTEGRATORS`).
 
     Attributes
     ----------
@@ -214,10 +239,12 @@ class Simulator:
     """
 
     #: integrators: name -> (compiled advance on packed buffers, derivative evaluations per step):
-    #: ``"rk4"`` (4 per step) and ``"euler"`` (1)
+    #: ``"rk4"`` (4 per step), ``"euler"`` (1) and ``"implicit_euler"`` (1, and a solve in the
+    #: generalized velocities; its scratch after the guard: ``kernels.make_implicit_sim_buffers``)
     #:
     #: :meta hide-value:
-    INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1)}
+    INTEGRATORS = {"rk4": (kernels.rk4_advance_sim, 4), "euler": (kernels.euler_advance_sim, 1),
+                   "implicit_euler": (kernels.implicit_euler_advance_sim, 1)}
 
     def __init__(self, model: Model, terrain: Terrain | None = None, h: float = 1e-3, y0=None,
                  integrator: str = DEFAULT_INTEGRATOR):
@@ -237,7 +264,8 @@ class Simulator:
         self.layout = StateLayout(model)
         n, nj, nb, nc = self.layout.size, model.n_joints, model.n_bodies, model.n_contact_points
         tf, ti, _ = packed_tree(model)
-        self._fb, self._ib = kernels.make_sim_buffers(tf, ti, nb, nc, n, self.h)
+        make = kernels.make_implicit_sim_buffers if integrator == "implicit_euler" else kernels.make_sim_buffers
+        self._fb, self._ib = make(tf, ti, nb, nc, n, self.h)
         # plain numpy views of the buffers, for the Python side and the other kernels
         work, scratch, tau_in, tau, _ = kernels.sim_offsets(self._ib)
         self._tf, self._wf = self._fb[:len(tf)], self._fb[work:scratch]
