@@ -42,6 +42,7 @@ from ssmm_core.engine import guard
 
 from harness.scenarios import Scenario
 from harness.cosim import loop, provenance
+from harness.cosim import rows as rows_text
 from harness.cosim.folder import now_text
 from harness.cosim.system import System
 from harness.fmu.progress import terminal_size
@@ -333,22 +334,21 @@ class Instance:
             self.fmu.freeInstance()
 
 
-def row_format(n_columns: int) -> str:
-    """The %-format of one results.csv row of ``n_columns`` numbers (12 significant digits):
-    one format string, csv.writer's float formatting costs several times more."""
-    return ",".join(["%.12g"] * n_columns) + "\n"
+#: the %-format of one results.csv row of n numbers (what :mod:`harness.cosim.rows` writes)
+row_format = rows_text.row_format
 
 
 class _RowWriter:
     """Writes result rows (numbers with 12 significant digits) in a thread of its own: the
-    compiled steps release the GIL, so formatting (about 0.4 µs a number, as much as the steps
-    themselves at a 5 ms record interval) overlaps the next chunk of steps instead of following it.
+    compiled steps release the GIL, and so does the rows' compiled formatting
+    (:class:`harness.cosim.rows.RowFormatter`, the bytes of ``"%.12g"``, about 2 µs a row of 71
+    numbers), which overlaps the next chunk of steps instead of following it.
     Rows are written in the order given; :meth:`close` returns once all are on disk. What writing
     raises (a full disk) is raised once, by the next :meth:`put` or by :meth:`close`, and the rows
     after it are dropped."""
 
     def __init__(self, fh, n_columns):
-        self.fh, self.row_format = fh, row_format(n_columns)
+        self.fh, self.formatter = fh, rows_text.RowFormatter(n_columns)
         self.queue = queue.Queue(maxsize=16)  # bounded: a slow disk slows the run, not the memory
         self.error, self.failed = None, False
         self.thread = threading.Thread(target=self._write, name="ssmm-results-writer", daemon=True)
@@ -357,7 +357,7 @@ class _RowWriter:
     def put(self, rows, flush=False):
         """Queue a copy of ``rows`` (2-D); ``flush``: flush the file after them."""
         self._raise()
-        self.queue.put((rows.tolist(), flush))
+        self.queue.put((np.array(rows, dtype=float), flush))
 
     def _raise(self):
         error, self.error = self.error, None
@@ -371,7 +371,7 @@ class _RowWriter:
             if self.error is not None or self.failed:
                 continue
             try:
-                self.fh.write("".join([self.row_format % tuple(row) for row in rows]))
+                self.fh.write(self.formatter.text(rows))
                 if flush:
                     self.fh.flush()
             except Exception as exc:  # noqa: BLE001 - re-raised in the run's thread
@@ -474,6 +474,7 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         rows = np.zeros((chunk // every + 1, len(header)))
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
+        rows_text.RowFormatter(len(header))  # and the rows' formatter, so the steps' wall time holds neither
         stop.checkpoint()
         slow_setup.cancel()
         bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
