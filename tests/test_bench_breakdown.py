@@ -55,5 +55,7 @@ def test_breakdown_runs_to_the_end_at_1_and_10_ms(tmp_path, fmu_dir, capsys):
         compiled = _table(chunk, "from compiled code (the master's steps, harness.cosim.loop), settling from "
                                  "the initial state, best of 3")
         parts[step] = compiled["plant fmi2DoStep through its address"], compiled["the same step in ssmm_core (_advance_sim)"]
+        assert "pid fmi2DoStep through its address" in compiled and "internal steps of its loop" in chunk
+        assert "rows formatted (" in chunk and "(the same rows formatted by Python's %)" in chunk
     # best of 3 runs of 2000 steps each: robust to a busy machine, where single parts are not
     assert parts["10"][0] > 2 * parts["1"][0] and parts["10"][1] > 2 * parts["1"][1], parts

@@ -38,7 +38,7 @@ import numpy as np
 
 from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
 from ssmm_core.parsers import machine as machines
-from harness.cosim import core_run, experiment, ssp
+from harness.cosim import core_run, experiment, rows, ssp
 from harness.scenarios import load_scenario
 
 STARTUP = textwrap.dedent("""
@@ -234,11 +234,16 @@ def _ports(pairs, instances):
     return [(_RealPort(instances[comp], vrs), slots) for comp, (vrs, slots) in groups.items()]
 
 
+#: the clock of ``--breakdown``: the calling thread's CPU time, which the other work of a shared
+#: machine does not inflate as it does the wall time (every timed call runs in this thread)
+BREAKDOWN_CLOCK = time.thread_time
+
+
 def _us_per_call(call, n) -> float:
-    t0 = time.perf_counter()
+    t0 = BREAKDOWN_CLOCK()
     for _ in range(n):
         call()
-    return (time.perf_counter() - t0) / n * 1e6
+    return (BREAKDOWN_CLOCK() - t0) / n * 1e6
 
 
 def _ctypes_call():
@@ -254,9 +259,9 @@ def _ctypes_call():
 
 def _timed(parts: dict, key, call, *args):
     """call(*args), adding its wall time (s) to parts[key]."""
-    t0 = time.perf_counter()
+    t0 = BREAKDOWN_CLOCK()
     out = call(*args)
-    parts[key] = parts.get(key, 0.0) + time.perf_counter() - t0
+    parts[key] = parts.get(key, 0.0) + BREAKDOWN_CLOCK() - t0
     return out
 
 
@@ -297,10 +302,10 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
 
             for k in range(settle):
                 full_step(k * step, {})
-            t0 = time.perf_counter()
+            t0 = BREAKDOWN_CLOCK()
             for k in range(settle, settle + n):
                 full_step(k * step, fmu)
-            fmu = {"whole step": time.perf_counter() - t0, **fmu}
+            fmu = {"whole step": BREAKDOWN_CLOCK() - t0, **fmu}
             record = _record_parts(system, inst, n, (settle + n) * step)
             plant = inst["plant"]
             probe = _ports([("plant", "wheel[1].rate")], inst)[0][0]
@@ -317,16 +322,16 @@ def breakdown(scenario, fmu_dir, contact_points=32, n=2000, settle=300):
 def _record_parts(system, inst, n, t) -> dict:
     """µs per results row the master records (:func:`harness.cosim.loop.record_row`, written by
     ``master._RowWriter``), after a step: one fmi2GetReal of every Real output of each component
-    (the plant computes its outputs there, once per step: the loader's lazy outputs) and the
-    row's formatting; each of ``n`` rows after a step of its own, the first from ``t`` (s)."""
-    from harness.cosim import master
-
+    (the plant computes its outputs there, once per step: the loader's lazy outputs), each of
+    ``n`` rows after a step of its own, the first from ``t`` (s); then the rows' formatting as
+    the writer makes it, one chunk a call (:class:`harness.cosim.rows.RowFormatter`), and, in
+    parentheses, by Python's ``%`` (what it cost before)."""
     ports = [(name, _RealPort(i, [v.valueReference for v in i.md.modelVariables
                                    if v.causality == "output" and v.type == "Real"]))
              for name, i in inst.items()]
     steps = [_RawCalls(inst[comp.name]).do_step for comp in system.components]
-    fmt = master.row_format(1 + len(system.inputs) + sum(port.n for _, port in ports))
-    parts = {}
+    n_columns = 1 + len(system.inputs) + sum(port.n for _, port in ports)
+    parts, table = {}, []
     for _ in range(n):
         for do_step in steps:
             do_step(t, system.step)
@@ -334,8 +339,15 @@ def _record_parts(system, inst, n, t) -> dict:
         row = [t, *([0.0] * len(system.inputs))]
         for name, port in ports:
             row += _timed(parts, f"{name}: fmi2GetReal (every output, {port.n})", port.get)
-        _timed(parts, f"row formatted ({len(row)} numbers, %.12g)", fmt.__mod__, tuple(row))
-    return {k: v / n * 1e6 for k, v in parts.items()}
+        table.append(row)
+    table = np.array(table)
+    formatter = rows.RowFormatter(n_columns)  # as master._RowWriter: a chunk of rows a call
+    _timed(parts, f"rows formatted ({n_columns} numbers, compiled)", formatter.text, table)
+    python = {}
+    _timed(python, "%", lambda: "".join([formatter.row_format % tuple(r) for r in table.tolist()]))
+    out = {k: v / n * 1e6 for k, v in parts.items()}
+    out["(the same rows formatted by Python's %)"] = python["%"] / n * 1e6  # before harness.cosim.rows
+    return out
 
 
 def _core_parts(c, inputs, n, settle) -> dict:
@@ -388,10 +400,10 @@ def _core_parts(c, inputs, n, settle) -> dict:
     for _ in range(settle):
         full_step({})
     parts = {}
-    t0 = time.perf_counter()
+    t0 = BREAKDOWN_CLOCK()
     for _ in range(n):
         full_step(parts)
-    return {k: v / n * 1e6 for k, v in {"whole step": time.perf_counter() - t0, **parts}.items()}
+    return {k: v / n * 1e6 for k, v in {"whole step": BREAKDOWN_CLOCK() - t0, **parts}.items()}
 
 
 @functools.lru_cache(maxsize=None)
@@ -438,9 +450,9 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
             try:
                 component, fn = plant.addresses[:2]
                 do_steps(fn, component, 0.0, step, 1)  # compiles, and the first step
-                t0 = time.perf_counter()
+                t0 = BREAKDOWN_CLOCK()
                 status = do_steps(fn, component, step, step, n - 1)
-                fmu_us.append((time.perf_counter() - t0) / (n - 1) * 1e6)
+                fmu_us.append((BREAKDOWN_CLOCK() - t0) / (n - 1) * 1e6)
                 names = ["base.position.x", "base.position.z", "arm[1].angle"]
                 ends = plant.fmu.getReal([plant.vr(v) for v in names])
             finally:
@@ -448,12 +460,52 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
         sim, rk4 = c.sim, c.sim.integrator == "rk4"
         fb, ib = sim.native_buffers()
         advance_steps(fb, ib, sim.terrain.planes, sim.y, step, 1, rk4)
-        t0 = time.perf_counter()
+        t0 = BREAKDOWN_CLOCK()
         status |= advance_steps(fb, ib, sim.terrain.planes, sim.y, step, n - 1, rk4)
-        core_us.append((time.perf_counter() - t0) / (n - 1) * 1e6)
+        core_us.append((BREAKDOWN_CLOCK() - t0) / (n - 1) * 1e6)
         outputs = dict(zip(c.outputs.names, c.outputs.values()))
         same &= status == 0 and ends == [outputs[v] for v in names]
     return min(fmu_us), min(core_us), same
+
+
+def drive_internal_steps(drive, step) -> int:
+    """Internal steps of a hydrostatic drive's loop in a communication step of ``step`` s."""
+    from ssmm_core.components.drivetrain import hydrostatic
+
+    return hydrostatic.internal_steps(step, drive.internal_step, hydrostatic.LOOP_STEP_MARGIN * drive.loop_step_limit)
+
+
+def compiled_controller_steps(scenario, fmu_dir, contact_points=32, n=2000, repeat=3) -> dict:
+    """µs per fmi2DoStep of the drivetrain and the PID FMUs through their addresses (as the
+    master's loop calls them), best of ``repeat`` runs of ``n`` steps, the joystick at the
+    scenario's mid-time values (the drive's loop runs its internal steps whatever its inputs)."""
+    from harness.cosim.master import Instance
+
+    do_steps, _ = _compiled_timers()
+    c = core_run.core_components(scenario, contact_points)
+    step, mid = c.system.step, scenario.inputs_on(np.array([scenario.duration / 2]))
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="ssmm_bench_") as unzip:
+        for comp in c.system.components:
+            if comp.name == "plant":
+                continue
+            inst = Instance(comp, fmu_dir, Path(unzip), 0.0, 1e9)
+            try:
+                for name, (_, targets) in c.system.inputs.items():
+                    for target, var in targets:
+                        if target == comp.name:
+                            inst.set_value(var, float(mid[name][0]))
+                component, fn = inst.addresses[:2]
+                do_steps(fn, component, 0.0, step, 1)
+                times = []
+                for k in range(repeat):
+                    t0 = BREAKDOWN_CLOCK()
+                    do_steps(fn, component, step * (1 + k * n), step, n)
+                    times.append((BREAKDOWN_CLOCK() - t0) / n * 1e6)
+                out[comp.name] = min(times)
+            finally:
+                inst.close()
+    return out
 
 
 #: communication steps (s) of ``ssmm bench --breakdown`` without ``--step``
@@ -481,7 +533,7 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
           f"{scenario.record_interval * 1e3:g} ms record interval), µs per row:")
     for what, us in record.items():
         print(f"    {what:<44} {us:8.1f}")
-    print(f"    {'per step, at that interval':<44} {sum(record.values()) / every:8.1f}")
+    print(f"    {'per step, at that interval':<44} {sum(v for k, v in record.items() if k[0] != '(') / every:8.1f}")
     print("  the cost of one fmi2 call, by the path it takes:")
     for what, us in floor.items():
         print(f"    {what:<44} {us:8.1f}")
@@ -492,6 +544,16 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
     print(f"    {'the same step in ssmm_core (_advance_sim)':<44} {core_us:8.2f}")
     print(f"    FMI layer of the plant step: {fmu_us - core_us:+.2f} µs ({100 * (fmu_us / core_us - 1):+.0f} %); "
           f"same end state: {'yes' if same else 'NO'}")
+    controllers = compiled_controller_steps(scenario, fmu_dir, contact_points, n=n)
+    drive = core_run.core_components(scenario, contact_points).drive
+    loop_steps = (f", {drive_internal_steps(drive, scenario.step)} internal steps of its loop"
+                  if hasattr(drive, "loop_step_limit") else "")
+    for name, us in controllers.items():
+        print(f"    {name + ' fmi2DoStep through its address':<44} {us:8.2f}{loop_steps if name == 'drivetrain' else ''}")
+    formatted = next(v for k, v in record.items() if k.startswith("rows formatted"))
+    rest = sum(controllers.values()) + formatted / every
+    print(f"    besides the plant's step and outputs (the controllers' steps, the rows' formatting at the record "
+          f"interval): {rest:.2f} µs, {rest / scenario.step * 1e-3:.2f} ms per simulated second")
 
 
 def native_hosts(scenario, fmu_dir: Path, repeat=3, fmi=2):
