@@ -180,7 +180,7 @@ _LONGEST_STEP = 1e3
 
 def loop_step_limit(p) -> float:
     """The longest internal step (s) at which the motors' loop on the wheel model is stable
-    (the spectral radius of :func:`_substep_map` at most 1), for the parameter array ``p`` of a
+    (the spectral radius of :func:`_substep_map` at most 1, to 1e-6), for the parameter array ``p`` of a
     :class:`HydrostaticDrive`; inf when no step up to 1000 s is unstable (no gains, no
     friction). Computed from the kernel's own step, so it follows its control law: for a
     motor alone (no integral, no chains) it is ``2 J / speed_gain`` at c = 0 (each wheel's
