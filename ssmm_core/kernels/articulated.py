@@ -336,31 +336,57 @@ def aba_blocks(tree, tau, w, qdd, a_base):
     coordinates, gravity included). Gravity enters as a fictitious acceleration of the world,
     so the recursion itself runs without it (spatial_v2's FDfb does the same). The articulated
     inertias pass to the parents by 3x3 blocks (:func:`_add_congruence_upper`)."""
-    _aba(tree, tau, w, qdd, a_base, True)
+    _aba_blocked(tree, tau, w, qdd, a_base)
 
 
 @njit(**JIT)
 def aba_dense(tree, tau, w, qdd, a_base):
     """:func:`aba_blocks` with dense 6x6 transform products: the reference of the block form."""
-    _aba(tree, tau, w, qdd, a_base, False)
+    _aba_dense(tree, tau, w, qdd, a_base)
 
 
 @njit(inline="always", **JIT)
 def _aba(tree, tau, w, qdd, a_base, blocked):
-    """The ABA of :func:`aba_blocks` (``blocked``: each body's passes on scalars,
-    :func:`_aba_backward_body` and :func:`_aba_forward_body`) or of :func:`aba_dense` (arrays
-    and dense 6x6 products), inlined into the derivative."""
-    nb = tree.parent.shape[0]
-    for i in range(nb):
+    """The ABA of :func:`aba_blocks` (``blocked``) or of :func:`aba_dense`, for the plain path
+    of the benchmark; the derivatives inline :func:`_aba_blocked` or :func:`_aba_dense` alone
+    (an inlined callee costs numba's compile in proportion to its size: not both forms)."""
+    if blocked:
+        _aba_blocked(tree, tau, w, qdd, a_base)
+    else:
+        _aba_dense(tree, tau, w, qdd, a_base)
+
+
+@njit(inline="always", **JIT)
+def _bias_forces(tree, w):
+    """The ABA's start: IA = I and pA = v ×* (I v) - fext of every body."""
+    for i in range(tree.parent.shape[0]):
         for r_ in range(6):
             for c_ in range(6):
                 w.IA[i, r_, c_] = tree.inertia[i, r_, c_]
         _bias_force(tree.inertia[i], w.v[i], w.fext[i], w.pA[i])
+
+
+@njit(inline="always", **JIT)
+def _aba_blocked(tree, tau, w, qdd, a_base):
+    """The ABA of :func:`aba_blocks`: each body's passes on scalars (:func:`_aba_backward_body`
+    and :func:`_aba_forward_body`), inlined into the derivative."""
+    nb = tree.parent.shape[0]
+    _bias_forces(tree, w)
+    for i in range(nb - 1, 0, -1):
+        _aba_backward_body(tree, tau, w, i)
+    _base_acceleration_solve(w)
+    for i in range(1, nb):
+        _aba_forward_body(tree, w, qdd, i)
+    _base_acceleration_out(tree, w, a_base)
+
+
+@njit(inline="always", **JIT)
+def _aba_dense(tree, tau, w, qdd, a_base):
+    """The ABA of :func:`aba_dense`: arrays and dense 6x6 products."""
+    nb = tree.parent.shape[0]
+    _bias_forces(tree, w)
     X, T = w.X, w.T
     for i in range(nb - 1, 0, -1):
-        if blocked:
-            _aba_backward_body(tree, tau, w, i)
-            continue
         p = tree.parent[i]
         k = tree.jaxis[i] + 3 * tree.jkind[i]
         IA, pA, U = w.IA[i], w.pA[i], w.U[i]
@@ -383,14 +409,8 @@ def _aba(tree, tau, w, qdd, a_base, blocked):
             pA[r_] += s + U[r_] * u / d
         _add_congruence_dense(w.Eup[i], w.rup[i], IA, X, T, w.IA[p])
         _apply_XT_force(w.Eup[i], w.rup[i], pA, w.pA[p])
-    # base: IA a = -pA
-    for r_ in range(6):
-        w.T[0, r_] = -w.pA[0, r_]
-    _solve_spd6(w.IA[0], w.T[0], w.L, w.a[0])
+    _base_acceleration_solve(w)
     for i in range(1, nb):
-        if blocked:
-            _aba_forward_body(tree, w, qdd, i)
-            continue
         p = tree.parent[i]
         k = tree.jaxis[i] + 3 * tree.jkind[i]
         ai = w.a[i]
@@ -402,6 +422,20 @@ def _aba(tree, tau, w, qdd, a_base, blocked):
         qddi = (w.u[i] - s) / w.d[i]
         qdd[i - 1] = qddi
         ai[k] += qddi
+    _base_acceleration_out(tree, w, a_base)
+
+
+@njit(inline="always", **JIT)
+def _base_acceleration_solve(w):
+    """The base's spatial acceleration without gravity: IA a = -pA."""
+    for r_ in range(6):
+        w.T[0, r_] = -w.pA[0, r_]
+    _solve_spd6(w.IA[0], w.T[0], w.L, w.a[0])
+
+
+@njit(inline="always", **JIT)
+def _base_acceleration_out(tree, w, a_base):
+    """a_base = the base's acceleration plus the fictitious acceleration of gravity (F1 coordinates)."""
     E = w.E0[0]
     g = tree.gravity
     for r_ in range(3):

@@ -119,15 +119,23 @@ def _as_shape(typingctx, buf, shape):
     return result(buf, shape), codegen
 
 
-@njit(inline="always", **JIT)
-def _view(buf, o, shape):
-    """buf[o:o + prod(shape)] as an array of ``shape`` (C order)."""
+@njit(**JIT)
+def _view_size(length, o, shape):
+    """prod(shape), checked to fit in a buffer of ``length`` from offset ``o`` (IndexError if not).
+    Called, not inlined: its loop and raise would add blocks to every entry that inlines the
+    views, and numba's inlining copies a callee once per block (compile time ~ blocks x variables)."""
     n = 1
     for s in shape:
         n *= s
-    if o < 0 or o + n > buf.shape[0]:
+    if o < 0 or o + n > length:
         raise IndexError("packed view outside its buffer")
-    return _as_shape(buf[o:o + n], shape)
+    return n
+
+
+@njit(inline="always", **JIT)
+def _view(buf, o, shape):
+    """buf[o:o + prod(shape)] as an array of ``shape`` (C order)."""
+    return _as_shape(buf[o:o + _view_size(buf.shape[0], o, shape)], shape)
 
 
 def tree_sizes(nb: int, nc: int):

@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-from .articulated import _aba
+from .articulated import _aba, _aba_blocked
 from .buffers import JIT
 from .contact import _contact_law
 from .poses import _kinematics
@@ -20,40 +20,72 @@ def derivative(tree, terrain, y, tau, w, ydot):
     almost nothing and keep their last ``w.cp_pos_world`` and ``w.cp_vel_world``. Compiled with
     contracted multiply-adds (fused, one rounding instead of two; a quarter of the time): the
     results differ from :func:`derivative_full`'s by round-off (~1e-14 relative)."""
-    _derivative(tree, terrain, y, tau, w, ydot, True, True)
+    # the parts of _derivative inlined here one by one, not through _derivative: numba's
+    # inlining copies a callee once per block of it, so one large inlined body cost ~10 s of
+    # compile where its parts cost ~2 s (docs/benchmarks.md, "The first run's compile")
+    nj = tree.parent.shape[0] - 1
+    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    _clear_forces(w.fext)
+    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], True)
+    _net_torques(tree, y, tau, ydot)
+    _aba_blocked(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    _pose_rates(tree, y, w, ydot)
 
 
 @njit(**JIT)
 def derivative_full(tree, terrain, y, tau, w, ydot):
     """:func:`derivative` evaluating the contact law at every point (:func:`contact_law`):
     the same ydot to round-off, and the world position and velocity of every point in ``w``."""
-    _derivative(tree, terrain, y, tau, w, ydot, False, True)
+    nj = tree.parent.shape[0] - 1
+    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    _clear_forces(w.fext)
+    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], False)
+    _net_torques(tree, y, tau, ydot)
+    _aba_blocked(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    _pose_rates(tree, y, w, ydot)
 
 
 @njit(inline="always", **JIT)
 def _derivative(tree, terrain, y, tau, w, ydot, bounded, blocked):
     """The derivative; ``bounded``: contact_law_bounded (else every point), ``blocked``:
-    the block-form ABA (else aba_dense). Both False: the plain path, for the benchmark."""
-    nb = tree.parent.shape[0]
-    nj = nb - 1
-    x = y[0:13]
-    q = y[13:13 + nj]
-    qd = y[13 + nj:13 + 2 * nj]
+    the block-form ABA (else aba_dense). Both False: the plain path, for the benchmark.
+    :func:`derivative` and :func:`derivative_full` are its two other forms, written out."""
+    nj = tree.parent.shape[0] - 1
     # the parts inlined, not called: a call passes the ~40 arrays of the two namedtuples one
     # by one, with reference counting (~0.3 µs a call; a fifth of the derivative)
-    _kinematics(tree, x, q, qd, w)
-    fext = w.fext
-    for i in range(nb):
+    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    _clear_forces(w.fext)
+    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], bounded)
+    _net_torques(tree, y, tau, ydot)
+    _aba(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13], blocked)
+    _pose_rates(tree, y, w, ydot)
+
+
+@njit(inline="always", **JIT)
+def _clear_forces(fext):
+    """fext = 0 (the contact law adds the points' forces)."""
+    for i in range(fext.shape[0]):
         for k in range(6):
             fext[i, k] = 0.0
-    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], bounded)
-    taueff = ydot[13:13 + nj]  # the q-rate slot holds the net joint torque until ABA is done
+
+
+@njit(inline="always", **JIT)
+def _net_torques(tree, y, tau, ydot):
+    """The net joint torques tau - c qd (N m or N), held in the q-rate slot of ``ydot`` until
+    the ABA is done (:func:`_pose_rates` then writes the q rates there)."""
+    nj = tree.parent.shape[0] - 1
     for j in range(nj):
-        taueff[j] = tau[j] - tree.friction[j] * qd[j]
-    _aba(tree, taueff, w, ydot[13 + nj:13 + 2 * nj], ydot[7:13], blocked)
+        ydot[13 + j] = tau[j] - tree.friction[j] * y[13 + nj + j]
+
+
+@njit(inline="always", **JIT)
+def _pose_rates(tree, y, w, ydot):
+    """The pose's rates: q rates = qd, the quaternion rate with norm stabilisation
+    (spatial.quat_rate) and the position rate E^T v (v: linear velocity of the F1 origin, F1
+    coordinates)."""
+    nj = tree.parent.shape[0] - 1
     for j in range(nj):
-        ydot[13 + j] = qd[j]
-    # quaternion rate with norm stabilisation (spatial.quat_rate)
+        ydot[13 + j] = y[13 + nj + j]
     p0, p1, p2, p3 = y[0], y[1], y[2], y[3]
     w0, w1, w2 = y[7], y[8], y[9]
     stab = 0.1 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * (1.0 - (p0 * p0 + p1 * p1 + p2 * p2 + p3 * p3))
@@ -61,7 +93,6 @@ def _derivative(tree, terrain, y, tau, w, ydot, bounded, blocked):
     ydot[1] = 0.5 * (p0 * w0 - p3 * w1 + p2 * w2) + stab * p1
     ydot[2] = 0.5 * (p3 * w0 + p0 * w1 - p1 * w2) + stab * p2
     ydot[3] = 0.5 * (-p2 * w0 + p1 * w1 + p0 * w2) + stab * p3
-    # position rate: E^T v (v = linear velocity of the F1 origin, F1 coordinates)
     E = w.E0[0]
     for k in range(3):
         ydot[4 + k] = E[0, k] * y[10] + E[1, k] * y[11] + E[2, k] * y[12]
