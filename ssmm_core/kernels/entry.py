@@ -83,20 +83,25 @@ def make_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
 
 
 @njit(inline="always", **JIT)
-def _advance_sim(fb, ib, terrain, y, dt, rk4):
-    """Hold the torques given (fb) if all finite, advance a copy of ``y`` by ``dt`` s in
-    ceil(dt/h) equal steps and write it back only if it stayed finite and within the guard's
-    bounds (:func:`.guard.check`). Returns a status code."""
-    ntf, nti, n, nj = ib[0], ib[1], ib[3], ib[4]
-    o_work, o_scratch, o_tau_in, o_tau, o_tail = sim_offsets(ib)
+def _held_torques(fb, ib):
+    """Hold the torques given (fb) if all finite: True, else False (the held ones unchanged)."""
+    nj = ib[4]
+    o_tau_in, o_tau = sim_offsets(ib)[2:4]
     for j in range(nj):
         if not math.isfinite(fb[o_tau_in + j]):
-            return SIM_BAD_TORQUE
-    tau = fb[o_tau:o_tau + nj]
+            return False
     for j in range(nj):
-        tau[j] = fb[o_tau_in + j]
+        fb[o_tau + j] = fb[o_tau_in + j]
+    return True
+
+
+@njit(inline="always", **JIT)
+def _sim_views(fb, ib, y, dt):
+    """(tree, work, scratch (6, len(y)), held torques, h, steps) of an advance by ``dt`` s in
+    ceil(dt/h) equal steps; scratch[5] holds a copy of ``y``, the state advanced."""
+    ntf, nti, n, nj = ib[0], ib[1], ib[3], ib[4]
+    o_work, o_scratch, o_tau_in, o_tau, o_tail = sim_offsets(ib)
     steps = max(1, math.ceil(dt / fb[o_tail] - 1e-9))
-    h = dt / steps
     ti = ib[SIM_HEADER:SIM_HEADER + nti]
     tree = tree_views(fb[:ntf], ti)
     w = work_views(fb[o_work:o_scratch], ib[SIM_HEADER + nti:], ti[0], ti[1])
@@ -104,27 +109,75 @@ def _advance_sim(fb, ib, terrain, y, dt, rk4):
     yw = s[5]
     for i in range(n):
         yw[i] = y[i]
-    if rk4:
-        done = rk4_advance(tree, terrain, yw, tau, h, steps, w, s[0], s[1], s[2], s[3], s[4])
-    else:
-        done = euler_advance(tree, terrain, yw, tau, h, steps, w, s[0])
+    return tree, w, s, fb[o_tau:o_tau + nj], dt / steps, steps
+
+
+@njit(inline="always", **JIT)
+def _not_finite(fb, ib, done, steps):
+    """SIM_NOT_FINITE, with the steps done and asked written in the tail."""
+    o_tail = sim_offsets(ib)[4]
+    fb[o_tail + 1], fb[o_tail + 2] = done, steps
+    return SIM_NOT_FINITE
+
+
+@njit(inline="always", **JIT)
+def _copy(src, dst):
+    """dst = src, element by element (no overlap check, no allocation)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(inline="always", **JIT)
+def _guard_block(fb, ib):
+    """The guard block of ``fb`` (:mod:`.guard`)."""
+    o = guard_offset(ib)
+    return fb[o:o + GUARD_SIZE]
+
+
+# Each entry below inlines the parts of an advance (hold the torques given if all finite,
+# advance a copy of y, write it back only if it stayed finite and within the guard's bounds)
+# itself, the guard's check (:func:`.guard.check`) among them, rather than one inlined advance of
+# both integrators: numba's inlining copies a callee once per block of it (and again at each
+# level it is inlined through), and that one large body cost ~7 s of each entry's compile.
+
+@njit(**JIT)
+def rk4_advance_sim(fb, ib, terrain, y, dt):
+    """Simulator.advance with RK4 on the buffers of :func:`make_sim_buffers`: hold the torques
+    given (fb) if all finite, advance a copy of ``y`` by ``dt`` s in ceil(dt/h) equal steps and
+    write it back only if it stayed finite and within the guard's bounds (:func:`.guard.check`).
+    Returns a status code."""
+    if not _held_torques(fb, ib):
+        return SIM_BAD_TORQUE
+    tree, w, s, tau, h, steps = _sim_views(fb, ib, y, dt)
+    done = rk4_advance(tree, terrain, s[5], tau, h, steps, w, s[0], s[1], s[2], s[3], s[4])
     if done < steps:
-        fb[o_tail + 1], fb[o_tail + 2] = done, steps
-        return SIM_NOT_FINITE
-    if _guard_check(tree, terrain, y, yw, tau, w, fb[o_tail + 3:o_tail + 3 + GUARD_SIZE]) != GUARD_OK:
+        return _not_finite(fb, ib, done, steps)
+    if _guard_check(tree, terrain, y, s[5], tau, w, _guard_block(fb, ib)) != GUARD_OK:
         return SIM_DIVERGED
-    for i in range(n):
-        y[i] = yw[i]
+    _copy(s[5], y)
     return SIM_OK
 
 
 @njit(**JIT)
-def rk4_advance_sim(fb, ib, terrain, y, dt):
-    """Simulator.advance with RK4 on the buffers of :func:`make_sim_buffers`."""
-    return _advance_sim(fb, ib, terrain, y, dt, True)
-
-
-@njit(**JIT)
 def euler_advance_sim(fb, ib, terrain, y, dt):
-    """Simulator.advance with semi-implicit Euler on the buffers of :func:`make_sim_buffers`."""
-    return _advance_sim(fb, ib, terrain, y, dt, False)
+    """Simulator.advance with semi-implicit Euler on the buffers of :func:`make_sim_buffers`
+    (as :func:`rk4_advance_sim`)."""
+    if not _held_torques(fb, ib):
+        return SIM_BAD_TORQUE
+    tree, w, s, tau, h, steps = _sim_views(fb, ib, y, dt)
+    done = euler_advance(tree, terrain, s[5], tau, h, steps, w, s[0])
+    if done < steps:
+        return _not_finite(fb, ib, done, steps)
+    if _guard_check(tree, terrain, y, s[5], tau, w, _guard_block(fb, ib)) != GUARD_OK:
+        return SIM_DIVERGED
+    _copy(s[5], y)
+    return SIM_OK
+
+
+@njit(inline="always", **JIT)
+def _advance_sim(fb, ib, terrain, y, dt, rk4):
+    """:func:`rk4_advance_sim` (``rk4``) or :func:`euler_advance_sim`, for compiled callers that
+    choose the integrator at run time (the harness's benchmark of the step)."""
+    if rk4:
+        return rk4_advance_sim(fb, ib, terrain, y, dt)
+    return euler_advance_sim(fb, ib, terrain, y, dt)
