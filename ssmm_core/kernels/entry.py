@@ -9,8 +9,9 @@ import numpy as np
 from numba import njit
 
 from .buffers import JIT, _view, tree_views, work_sizes, work_views
-from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
+from .guard import GUARD_OK, GUARD_SIZE, ready as _guard_ready, verdict as _guard_verdict
 from .integrators import derivative_full, euler_advance, rk4_advance
+from .poses import _kinematics
 
 @njit(**JIT)
 def derivative_packed(tf, ti, terrain, y, tau, wf, wi, ydot):
@@ -152,8 +153,12 @@ def rk4_advance_sim(fb, ib, terrain, y, dt):
     done = rk4_advance(tree, terrain, s[5], tau, h, steps, w, s[0], s[1], s[2], s[3], s[4])
     if done < steps:
         return _not_finite(fb, ib, done, steps)
-    if _guard_check(tree, terrain, y, s[5], tau, w, _guard_block(fb, ib)) != GUARD_OK:
-        return SIM_DIVERGED
+    gb = _guard_block(fb, ib)
+    if _guard_ready(tree, terrain, y, w, gb):  # guard.check, its parts inlined here
+        nj = ib[4]
+        _kinematics(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
+        if _guard_verdict(tree, terrain, y, s[5], tau, w, gb) != GUARD_OK:
+            return SIM_DIVERGED
     _copy(s[5], y)
     return SIM_OK
 
@@ -168,8 +173,12 @@ def euler_advance_sim(fb, ib, terrain, y, dt):
     done = euler_advance(tree, terrain, s[5], tau, h, steps, w, s[0])
     if done < steps:
         return _not_finite(fb, ib, done, steps)
-    if _guard_check(tree, terrain, y, s[5], tau, w, _guard_block(fb, ib)) != GUARD_OK:
-        return SIM_DIVERGED
+    gb = _guard_block(fb, ib)
+    if _guard_ready(tree, terrain, y, w, gb):  # guard.check, its parts inlined here
+        nj = ib[4]
+        _kinematics(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
+        if _guard_verdict(tree, terrain, y, s[5], tau, w, gb) != GUARD_OK:
+            return SIM_DIVERGED
     _copy(s[5], y)
     return SIM_OK
 

@@ -7,7 +7,7 @@ energy reference, the work of the joint torques, the highest base height) and it
 step whose end state breaks a bound is refused like a non-finite one: the state and the sums
 stay those of the last good state, and the verdict says which bound, by how much, where.
 
-:func:`check` is inlined into the advance of :mod:`.entry`, whose numba cache keys on
+:func:`check`'s parts are inlined into the advance of :mod:`.entry`, whose numba cache keys on
 ``entry.py`` alone: after editing this file, delete the compile caches
 (``find ssmm_core -name '*.nb[ic]' -delete``) or the old check keeps running.
 """
@@ -91,11 +91,29 @@ def _start(tree, terrain, y, w, gb):
 def check(tree, terrain, y0, y, tau, w, gb):
     """The verdict on the step from ``y0`` to ``y`` (torques ``tau`` held): GUARD_OK and the
     sums advanced, or a code with the verdict written and the sums unchanged. Leaves ``w``'s
-    kinematics at ``y`` (the next derivative recomputes them)."""
-    if gb[G_ENABLED] == 0.0:
+    kinematics at ``y`` (the next derivative recomputes them). The advance entries inline its
+    three parts themselves (:func:`ready`, the kinematics at ``y``, :func:`verdict`): inlined
+    through this function, the kinematics would be copied twice by numba's inliner."""
+    if not ready(tree, terrain, y0, w, gb):
         return GUARD_OK
+    nj = tree.parent.shape[0] - 1
+    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    return verdict(tree, terrain, y0, y, tau, w, gb)
+
+
+@njit(inline="always", **JIT)
+def ready(tree, terrain, y0, w, gb):
+    """False if the guard is off; else True, its references taken at ``y0`` first if it was (re)set."""
+    if gb[G_ENABLED] == 0.0:
+        return False
     if gb[G_SET] == 0.0:
         _start(tree, terrain, y0, w, gb)
+    return True
+
+
+@njit(inline="always", **JIT)
+def verdict(tree, terrain, y0, y, tau, w, gb):
+    """:func:`check`'s verdict, ``w``'s kinematics at ``y``."""
     nj = tree.parent.shape[0] - 1
     work, gross = gb[G_WORK], gb[G_GROSS]
     for j in range(nj):  # the torque is held over the step: its work is tau (q1 - q0)
@@ -103,7 +121,6 @@ def check(tree, terrain, y0, y, tau, w, gb):
         work += dw
         gross += abs(dw)
     top = max(gb[G_TOP], _height(gb, y))
-    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     # depth of the points the last evaluation had in contact, at the end state's poses
     nc = tree.cp_body.shape[0]
     for j in range(nc):
