@@ -141,7 +141,10 @@ def crba_data(fb, ib, q, M):
     zero = w.d  # nb zeros: the joint rates (the transforms need only q)
     for i in range(nb):
         zero[i] = 0.0
-    tree_kinematics(tree, xs, q, zero[:nb - 1], w)
+    qw = w.u[:nb - 1]  # q copied to the workspace: a read-only q (as callers often pass) would
+    for j in range(nb - 1):  # compile a second specialisation of the kinematics (~2-3 s)
+        qw[j] = q[j]
+    tree_kinematics(tree, xs, qw, zero[:nb - 1], w)
     Ic, F, G = w.IA, w.U, w.pA
     for i in range(nb):
         for r in range(6):
