@@ -441,3 +441,40 @@ def _base_acceleration_out(tree, w, a_base):
     for r_ in range(3):
         a_base[r_] = w.a[0, r_]
         a_base[r_ + 3] = w.a[0, r_ + 3] + E[r_, 0] * g[0] + E[r_, 1] * g[1] + E[r_, 2] * g[2]
+
+
+@njit(inline="always", **JIT)
+def _crba_from_transforms(tree, w, M, Ic, F, G):
+    """CRBA: M = H(q) (nv = 5 + nb square, generalized accelerations [a_base (F1); qdd]) from
+    the transforms Eup, rup in ``w`` (they depend on q alone: the caller's kinematics, or the
+    last derivative's); Ic (nb, 6, 6), F, G (nb, 6): scratch (the composite inertias, the
+    forces Ic_i S_i carried to the root)."""
+    nb = tree.parent.shape[0]
+    for i in range(nb):
+        for r in range(6):
+            for c in range(6):
+                Ic[i, r, c] = tree.inertia[i, r, c]
+    for i in range(nb - 1, 0, -1):
+        _add_congruence(w.Eup[i], w.rup[i], Ic[i], w.T, w.L, Ic[tree.parent[i]])
+    for r in range(6):
+        for c in range(6):
+            M[r, c] = Ic[0, r, c]
+    for i in range(1, nb):
+        si = tree.jaxis[i] + 3 * tree.jkind[i]
+        for k in range(6):
+            F[i, k] = Ic[i, k, si]
+        M[5 + i, 5 + i] = F[i, si]
+        j = i
+        while True:
+            for k in range(6):
+                G[i, k] = 0.0
+            _apply_XT_force(w.Eup[j], w.rup[j], F[i], G[i])
+            for k in range(6):
+                F[i, k] = G[i, k]
+            j = tree.parent[j]
+            if j == 0:
+                break
+            sj = tree.jaxis[j] + 3 * tree.jkind[j]
+            M[5 + i, 5 + j] = M[5 + j, 5 + i] = F[i, sj]
+        for k in range(6):
+            M[k, 5 + i] = M[5 + i, k] = F[i, k]

@@ -14,7 +14,7 @@ import math
 
 from numba import njit
 
-from .articulated import _add_congruence, _apply_X_motion, _apply_XT_force, _bias_force, aba_blocks
+from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, _crba_from_transforms, aba_blocks
 from .buffers import JIT, tree_views, work_views
 from .contact import contact_law
 from .poses import tree_kinematics
@@ -145,31 +145,4 @@ def crba_data(fb, ib, q, M):
     for j in range(nb - 1):  # compile a second specialisation of the kinematics (~2-3 s)
         qw[j] = q[j]
     tree_kinematics(tree, xs, qw, zero[:nb - 1], w)
-    Ic, F, G = w.IA, w.U, w.pA
-    for i in range(nb):
-        for r in range(6):
-            for c in range(6):
-                Ic[i, r, c] = tree.inertia[i, r, c]
-    for i in range(nb - 1, 0, -1):
-        _add_congruence(w.Eup[i], w.rup[i], Ic[i], w.T, w.L, Ic[tree.parent[i]])
-    for r in range(6):
-        for c in range(6):
-            M[r, c] = Ic[0, r, c]
-    for i in range(1, nb):
-        si = _axis(tree, i)
-        for k in range(6):  # F = Ic_i S_i
-            F[i, k] = Ic[i, k, si]
-        M[5 + i, 5 + i] = F[i, si]
-        j = i
-        while True:
-            for k in range(6):
-                G[i, k] = 0.0
-            _apply_XT_force(w.Eup[j], w.rup[j], F[i], G[i])  # F = X_j^T F
-            for k in range(6):
-                F[i, k] = G[i, k]
-            j = tree.parent[j]
-            if j == 0:
-                break
-            M[5 + i, 5 + j] = M[5 + j, 5 + i] = F[i, _axis(tree, j)]
-        for k in range(6):
-            M[k, 5 + i] = M[5 + i, k] = F[i, k]
+    _crba_from_transforms(tree, w, M, w.IA, w.U, w.pA)

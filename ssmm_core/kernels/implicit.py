@@ -46,13 +46,13 @@ import math
 import numpy as np
 from numba import njit
 
-from .articulated import _add_congruence, _apply_XT_force
+from .articulated import _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
 from .contact import _select_plane
 from .derivatives import point_jacobian
 from .entry import SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, guard_offset, make_sim_buffers, sim_offsets
 from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
-from .integrators import TINY, derivative
+from .integrators import _finite_flushed, derivative
 
 
 def implicit_scratch_size(nb: int, nc: int) -> int:
@@ -68,42 +68,6 @@ def make_implicit_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
     (after the guard block)."""
     fb, ib = make_sim_buffers(tf, ti, nb, nc, n, h)
     return np.concatenate([fb, np.zeros(implicit_scratch_size(nb, nc))]), ib
-
-
-@njit(inline="always", **JIT)
-def _crba_from_transforms(tree, w, M, Ic, F, G):
-    """M = H(q) (nv square, generalized accelerations [a_base (F1); qdd]) from the transforms
-    the last derivative left in ``w`` (Eup, rup depend on q alone: no kinematics again, so the
-    world poses in ``w`` stay the step's); Ic (nb, 6, 6), F, G (nb, 6): scratch."""
-    nb = tree.parent.shape[0]
-    for i in range(nb):
-        for r in range(6):
-            for c in range(6):
-                Ic[i, r, c] = tree.inertia[i, r, c]
-    for i in range(nb - 1, 0, -1):
-        _add_congruence(w.Eup[i], w.rup[i], Ic[i], w.T, w.L, Ic[tree.parent[i]])
-    for r in range(6):
-        for c in range(6):
-            M[r, c] = Ic[0, r, c]
-    for i in range(1, nb):
-        si = tree.jaxis[i] + 3 * tree.jkind[i]
-        for k in range(6):
-            F[i, k] = Ic[i, k, si]
-        M[5 + i, 5 + i] = F[i, si]
-        j = i
-        while True:
-            for k in range(6):
-                G[i, k] = 0.0
-            _apply_XT_force(w.Eup[j], w.rup[j], F[i], G[i])
-            for k in range(6):
-                F[i, k] = G[i, k]
-            j = tree.parent[j]
-            if j == 0:
-                break
-            sj = tree.jaxis[j] + 3 * tree.jkind[j]
-            M[5 + i, 5 + j] = M[5 + j, 5 + i] = F[i, sj]
-        for k in range(6):
-            M[k, 5 + i] = M[5 + i, k] = F[i, k]
 
 
 @njit(inline="always", **JIT)
@@ -208,20 +172,6 @@ def _lu_solve(S, b, n):
     return True
 
 
-@njit(inline="always", **JIT)
-def _finite_flushed(y):
-    """True if every entry of ``y`` is finite; entries below TINY set to zero (as the explicit
-    integrators do: a relaxing deformation must not end subnormal)."""
-    finite = True
-    for i in range(y.shape[0]):
-        v = y[i]
-        if not math.isfinite(v):
-            finite = False
-        elif abs(v) < TINY:
-            y[i] = 0.0
-    return finite
-
-
 @njit(**JIT)
 def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
     """Advance ``y`` in place by ``n_steps`` linearly implicit Euler steps of ``h`` s (module
@@ -230,7 +180,6 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
     singular; ``y`` then holds the last finite state)."""
     nb = tree.parent.shape[0]
     nj, nv, nc = nb - 1, nb + 5, tree.cp_body.shape[0]
-    n = y.shape[0]
     o = 0
     S = _view(scratch, o, (nv, nv))
     o += nv * nv
