@@ -130,6 +130,43 @@ def test_jacobians_equal_central_differences_on_every_machine(name):
     assert {0, 1, 2} <= seen, "the states lacked a free, a sticking or a sliding point"
 
 
+@pytest.mark.parametrize("name", MACHINES)
+def test_contact_force_jacobians_equal_central_differences(name):
+    """Physics, independent: every point's d F_j/d y and d N_j/d y
+    (engine.derivatives.contact_force_jacobians: the plant outputs' contact rows of C) equal
+    central differences of the derivative's contact forces (step per state) to 1e-6 of each
+    point's largest entry, at random smooth states with points free, sticking and sliding."""
+    model = machines.load(name).model
+    sim, data = _settled(model), Data(model)
+    rng = np.random.default_rng(35)  # the states of the A, B test above
+    seen = set()
+    for unit in (True, False):
+        y, tau, (_, _, states) = _random_smooth_state(sim, rng, unit=unit)
+        seen |= set(states.tolist())
+        dF, dN = derivatives.contact_force_jacobians(model, data, y, tau)
+        _assert_force_jacobians(sim, y, tau, dF, dN)
+    assert {0, 1, 2} <= seen, "the states lacked a free, a sticking or a sliding point"
+
+
+def _assert_force_jacobians(sim, y, tau, dF, dN):
+    """dF, dN against central differences of the derivative's cp_force and cp_normal."""
+    steps = _fd_steps(sim.model, y)
+    dF_fd, dN_fd = np.zeros_like(dF), np.zeros_like(dN)
+    for k, h in enumerate(steps):
+        e = np.zeros(len(y))
+        e[k] = h
+        sim.derivative(tau, y + e)
+        Fp, Np = sim._work.cp_force.copy(), sim._work.cp_normal.copy()
+        sim.derivative(tau, y - e)
+        dF_fd[:, :, k] = (Fp - sim._work.cp_force) / (2 * h)
+        dN_fd[:, k] = (Np - sim._work.cp_normal) / (2 * h)
+    atol = 100 * np.finfo(float).eps * np.abs(sim._work.cp_force).max() / steps.min()
+    for what, exact, fd in (("force", dF.reshape(len(dN), -1), dF_fd.reshape(len(dN), -1)), ("normal", dN, dN_fd)):
+        bad = np.abs(exact - fd) > RTOL * np.abs(exact).max(axis=1, keepdims=True) + atol
+        assert not bad.any(), (what, np.argwhere(bad)[0], exact[tuple(np.argwhere(bad)[0])])
+    assert np.abs(dN).max() > 1e3  # the contact acts
+
+
 def test_jacobians_with_the_kelvin_voigt_law():
     """Physics, independent: the same agreement with the linear law (its own N and g)."""
     m = machines.load("cat262c").model

@@ -231,8 +231,7 @@ def test_output_and_terrain_jacobians_equal_finite_differences(rest):
     and B's terrain columns (engine.derivatives.plane_jacobians), as plant_model assembles them,
     equal central differences of the compiled outputs and derivative at a generic point (driven on
     a tilted plane: every group of outputs moves, contact points stick and slide) to 1e-6 of each
-    row's largest entry. C's contact-force rows are differences on both sides: those rows only
-    guard against change."""
+    row's largest entry (C's contact-force rows from engine.derivatives.contact_force_jacobians)."""
     op, *_ = rest
     model = op.model
     terrain = L._terrain_of([0.04, -0.03, 1.0, 0.002], op.parts.sim.terrain.planes)

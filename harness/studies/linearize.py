@@ -24,9 +24,8 @@ is the exponential map's chart (``ṗ`` along it gives ``δθ̇ = ω + ½ δθ �
 The plant's Jacobians come from ``ssmm_core.derivative_jacobians`` (exact; where it is missing,
 :func:`_jacobians_fd`, central differences of the compiled derivative, stands in), the terrain
 columns of B from ``ssmm_core.engine.derivatives.plane_jacobians`` (exact), the outputs' C and D
-from ``ssmm_core.components.plant.output_jacobians`` (the plant FMU's directional derivatives: exact
-but for the state columns of the contact-force outputs, central differences; docs/linear-models.md,
-"C and D"). The drivetrain's and the PIDs' steps are central differences of their compiled
+from ``ssmm_core.components.plant.output_jacobians`` (the plant FMU's directional derivatives,
+exact; docs/linear-models.md, "C and D"). The drivetrain's and the PIDs' steps are central differences of their compiled
 functions (small and smooth: a first version). At a non-smooth point (a rate limiter at its target, a contact point at the surface)
 the differences give one side's slope or the mean of both: the ramp of the hydrostatic drive at
 its target follows small changes of the joystick at once.

@@ -19,7 +19,7 @@ from .ports import NONNEG, POSITIVE, Port, parameter
 from ..engine import contact_laws, guard
 
 from ..engine.contact import Terrain
-from ..engine.derivatives import plane_jacobians
+from ..engine.derivatives import contact_force_jacobians, plane_jacobians
 from ..engine.dynamics import Data
 from ..engine.model import (CONTACT_LAYOUTS, DEFAULT_CONTACT_POINTS, ContactParams, _quat_from_rpy,
                             contact_from_table, law_constants)
@@ -630,23 +630,14 @@ def terrain_from_inputs(normal, offset) -> Terrain:
 
 # -- the outputs' Jacobians (docs/linear-models.md, "C and D"; the FMU's directional derivatives) --
 
-#: the output groups whose state columns (C) are central differences of the compiled outputs:
-#: sums of the points' contact forces, whose derivatives by the state the compiled Jacobian
-#: kernel forms per body inside A but does not return
-FD_GROUPS = frozenset({"wheel_force", "contact", "base_force", "tip_force"})
-#: central-difference step of those columns: ``OUTPUT_FD_STEP * max(1, |y_i|)`` in y_i's unit
-#: (the contact law is smooth at this scale away from the surface)
-OUTPUT_FD_STEP = 1e-6
-
-
 def output_jacobians(outputs: PlantOutputs, scale: float = 1.0, states: bool = True):
     """(C, D) of the plant outputs ``outputs.values()`` at its simulator's state y, held torques
     tau (``sim.packed.tau``, N m) and terrain: C = d out/d y (n_out, len(y); None unless
     ``states``), D = d out/d [tau, terrain inputs] (n_out, nj + 4; the terrain inputs
     :data:`TERRAIN_INPUTS`, the normal of length ``scale``: :func:`terrain_from_inputs`).
 
-    Exact (closed form, and the core's exact A, B and :func:`plane_jacobians`) except C's rows
-    of :data:`FD_GROUPS` (central differences). The Integer output's rows are zero."""
+    Exact: closed form, and the core's exact A, B, :func:`plane_jacobians` and
+    :func:`contact_force_jacobians`. The Integer output's rows are zero."""
     sim = outputs.sim
     model, y, tau = sim.model, sim.y.copy(), sim.packed.tau.copy()
     data = getattr(outputs, "_jacobian_data", None)
@@ -665,7 +656,7 @@ def output_jacobians(outputs: PlantOutputs, scale: float = 1.0, states: bool = T
                          ydot_plane[10:13] + np.cross(ydot_plane[7:10].T, r).T])  # v_dot + omega_dot x r
     if not states:
         return None, D
-    return _state_jacobian(outputs, slots, A, y), D
+    return _state_jacobian(outputs, slots, A, y, tau, data), D
 
 
 def _force_rows(outputs, slots, D, force_plane, normal_plane, E):
@@ -700,9 +691,9 @@ def _skew(a):
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
-def _state_jacobian(outputs, slots, A, y):
+def _state_jacobian(outputs, slots, A, y, tau, data):
     """C = d out/d y: closed form for the pose, velocity and joint outputs, the specific force from
-    A, central differences for :data:`FD_GROUPS` (:func:`output_jacobians`)."""
+    A, the contact outputs from the points' exact force derivatives (:func:`_force_state_rows`)."""
     C = np.zeros((len(outputs.table), len(y)))
     p, w, v = y[0:4], y[7:10], y[10:13]
     E, dE = rq(p), _rotation_derivatives(p)
@@ -727,25 +718,27 @@ def _state_jacobian(outputs, slots, A, y):
     C[rows, 7:10] += -_skew(v) + np.outer(w, r) + (w @ r) * eye3 - 2.0 * np.outer(r, w)
     C[rows, 10:13] += _skew(w)
     C[rows, 0:4] -= np.einsum("kab,b->ak", dE, g)
-    fd_rows = [o.slot for o in outputs.table if o.group in FD_GROUPS and o.kind == "Real"]
-    C[fd_rows] = _central_outputs(outputs, y)[fd_rows]
+    _force_state_rows(outputs, slots, C, y, tau, data, E, dE)
     return C
 
 
-def _central_outputs(outputs, y):
-    """d out/d y by central differences of the compiled outputs (step :data:`OUTPUT_FD_STEP`);
-    the simulator's state is restored."""
-    sim = outputs.sim
-    cols = np.empty((len(outputs.table), len(y)))
-    try:
-        for i in range(len(y)):
-            h = OUTPUT_FD_STEP * max(1.0, abs(y[i]))
-            sim.y[i] = y[i] + h
-            up = outputs.values().copy()
-            sim.y[i] = y[i] - h
-            cols[:, i] = (up - outputs.values()) / (2.0 * h)
-            sim.y[i] = y[i]
-    finally:
-        sim.y[:] = y
-        outputs.values()
-    return cols
+def _force_state_rows(outputs, slots, C, y, tau, data, E, dE):
+    """The contact outputs' rows of C: sums of the points' d F_j/d y and d N_j/d y
+    (:func:`contact_force_jacobians`); a wheel's tangential force E f is in F1, so its
+    quaternion columns add dE/dp_k f."""
+    model = outputs.sim.model
+    dF, dN = contact_force_jacobians(model, data, y, tau, outputs.sim.terrain)
+    forces = data.work.cp_force  # at (y, tau): the call above evaluated them
+    n_wheels = outputs._n_wheels
+    for s, (c0, c1) in enumerate(outputs._ranges):
+        dF_sum = dF[c0:c1].sum(axis=0)
+        if s < n_wheels:
+            i = slots["wheel_force"] + 3 * s
+            f = forces[c0:c1].sum(axis=0)
+            C[i] = dN[c0:c1].sum(axis=0)
+            C[i + 1:i + 3] = (E @ dF_sum)[:2]
+            C[i + 1:i + 3, 0:4] += np.einsum("kab,b->ak", dE, f)[:2]
+        else:
+            i = slots["base_force"] if s == n_wheels else slots["tip_force"]
+            C[i:i + 3] = dF_sum
+    C[slots["contact"]] = dN.sum(axis=0)

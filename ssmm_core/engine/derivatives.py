@@ -9,7 +9,9 @@ derivative_jacobians, aba_derivatives``; method and conventions: docs/linear-mod
   friction), as Pinocchio's ``computeABADerivatives`` returns them;
 * :func:`plane_jacobians` — the derivatives of the state derivative and of every contact
   point's force by the default ground plane's inputs (normal and offset), from the same
-  per-point law Jacobians and the rotation invariance of the contact law.
+  per-point law Jacobians and the rotation invariance of the contact law;
+* :func:`contact_force_jacobians` — the derivatives of every contact point's force by the
+  state (the plant outputs' C rows of the contact forces).
 
 Computed by :func:`ssmm_core.kernels.derivatives.jacobians_data` (closed-form contact-law
 derivatives per point, forward-mode derivatives of the kinematics and the RNEA), exact to
@@ -257,6 +259,39 @@ def plane_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = 
             wrench[k, b, 3:] += fb
     ydot_plane[_acceleration_rows(nj)] = Minv @ _generalized_forces(model, y, wrench)
     return ydot_plane, force, normal
+
+
+def contact_force_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = None):
+    """Exact derivatives of every contact point's force by the state: the state columns of
+    the plant's contact outputs (docs/linear-models.md, "C and D").
+
+    Per point in contact, the law's Jacobian d F_j/d(P, V, u_j)
+    (:func:`ssmm_core.kernels.derivatives.point_jacobian`) times the point's motion by the
+    rigid-body state (the forward-mode kinematic tangents of :func:`derivative_jacobians`);
+    the point's own deformation u_j enters through the law alone. The conventions at the
+    non-smooth points are :func:`derivative_jacobians`' (a free point's rows are zero).
+
+    Parameters
+    ----------
+    model, data, y, tau, terrain
+        As for :func:`derivative_jacobians`.
+
+    Returns
+    -------
+    force_state : ndarray, shape (n_contact_points, 3, n)
+        d F_j/d y, F_j the point's contact force (N, F0).
+    normal_state : ndarray, shape (n_contact_points, n)
+        d N_j/d y, N_j the point's normal force (N).
+    """
+    _check_data(model, data)
+    n = StateLayout(model).size
+    y = _as_input("y", y, (n,), False)
+    tau = _as_input("tau", tau, (model.n_joints,), False)
+    planes = _FLAT if terrain is None else terrain.planes
+    nc = model.n_contact_points
+    force, normal = np.zeros((nc, 3, n)), np.zeros((nc, n))
+    kd.contact_force_jacobians(data.fb, data.ib, planes, y, tau, np.empty(n), force, normal)
+    return force, normal
 
 
 def _plane_directions(n, rho, scale):

@@ -646,3 +646,83 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
     for i in range(nj):
         for r in range(nv):
             B[_acc_index(r, nj), i] = Minv[r, 6 + i]
+
+
+@njit(**JIT)
+def contact_force_jacobians(fb, ib, terrain, y, tau, ydot, dF, dN):
+    """dF (nc, 3, len(y)) = dF_j/dy of every contact point's force F_j (N, F0) and dN (nc,
+    len(y)) = dN_j/dy of its normal force N_j (N), at state y and torques tau: the state
+    columns (C) of the plant's contact outputs (docs/linear-models.md, "C and D").
+
+    The same pieces as :func:`jacobians_data`: the law's Jacobian per point
+    (:func:`point_jacobian`), the point's motion in its body's (:func:`_point_sensitivity`)
+    and the body's motion by the rigid-body state (:func:`_rigid_tangents`' Z); a point's own
+    deformation u_j enters through the law alone. dF and dN must be zero on entry; a free
+    point's rows stay zero. Also writes ydot (the derivative at y)."""
+    tree, w, _ = _views(fb, ib)
+    nb = tree.parent.shape[0]
+    nj = nb - 1
+    nr = 13 + 2 * nj
+    nc = tree.cp_body.shape[0]
+    derivative_full(tree, terrain, y, tau, w, ydot)
+    law_jac = np.empty((max(nc, 1), 6, 9))
+    normal_jac = np.empty((max(nc, 1), 9))  # dN/d(P, V, u): fx's row 3
+    fx = np.empty((4, 9))
+    active = np.empty(max(nc, 1), np.int64)
+    na = 0
+    for j in range(nc):
+        if w.cp_state[j] == 0:
+            continue
+        P, V = w.cp_pos_world[j], w.cp_vel_world[j]
+        pl = _select_plane(terrain, P[0], P[1])
+        if point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, V,
+                          y[nr + 3 * j:nr + 3 * j + 3], law_jac[na], fx) != 0:
+            normal_jac[na] = fx[3]
+            active[na] = j
+            na += 1
+    cb_of = np.full(nb, -1, np.int64)
+    bodies = np.empty(nb, np.int64)
+    nbc = 0
+    for a_ in range(na):
+        b = tree.cp_body[active[a_]]
+        if cb_of[b] < 0:
+            cb_of[b] = nbc
+            bodies[nbc] = b
+            nbc += 1
+    if na == 0:
+        return
+    # Z, each contact body's motion by the rigid-body state (its wrench derivative Kb unused)
+    Kb = np.zeros((nbc, 6, NZ))
+    Z = np.empty((nbc, NZ, nr))
+    ar, hr, fr = np.empty((nb, 6)), np.empty((nb, 6)), np.empty((nb, 6))
+    _rnea_forces(tree, w, ydot, ar, hr, fr)
+    dE0, dp0 = np.empty((nb, 3, 3, nr)), np.empty((nb, 3, nr))
+    dv, dc, da, dh, df, dfext = (np.empty((nb, 6, nr)), np.empty((nb, 6, nr)), np.empty((nb, 6, nr)),
+                                 np.empty((nb, 6, nr)), np.empty((nb, 6, nr)), np.zeros((nb, 6, nr)))
+    dres = np.empty((6 + nj, nr))
+    _rigid_tangents(tree, w, y, ar, hr, fr, Kb, bodies, nbc, Z, dE0, dp0, dv, dc, da, dh, df, dfext, dres)
+    PU, DV, DP, dFz = np.empty((3, NZ)), np.empty((3, NZ)), np.empty((3, NZ)), np.empty((3, NZ))
+    Kscratch = np.zeros((6, NZ))
+    for a_ in range(na):
+        j = active[a_]
+        b = tree.cp_body[j]
+        cb = cb_of[b]
+        _point_sensitivity(w.E0[b], w.p0[b], w.v[b], tree.cp_pos[j], w.cp_force[j], law_jac[a_],
+                           Kscratch, PU, DV, DP, dFz)
+        nz = np.zeros(NZ)  # dN/dz = dN/dP DP + dN/dV DV
+        for z in range(NZ):
+            s = 0.0
+            for s_ in range(3):
+                s += normal_jac[a_, s_] * DP[s_, z] + normal_jac[a_, 3 + s_] * DV[s_, z]
+            nz[z] = s
+        for z in range(NZ):
+            for k in range(nr):
+                zk = Z[cb, z, k]
+                dN[j, k] += nz[z] * zk
+                for m in range(3):
+                    dF[j, m, k] += dFz[m, z] * zk
+        row = nr + 3 * j
+        for s_ in range(3):
+            dN[j, row + s_] = normal_jac[a_, 6 + s_]
+            for m in range(3):
+                dF[j, m, row + s_] = law_jac[a_, m, 6 + s_]
