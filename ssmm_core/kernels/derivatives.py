@@ -458,6 +458,23 @@ def _point_sensitivity(E, p, v, r, F, lj, Kb, PU, DV, DP, dF):
         Kb[5, z] += f2
 
 
+@njit(inline="always", **JIT)
+def _contact_bodies(cp_body, active, na, nb):
+    """(cb_of, bodies, nbc): the bodies of the ``na`` active points ``active``, in order of
+    first appearance (``bodies[:nbc]``), and each body's index among them (``cb_of``, -1 for a
+    body without one)."""
+    cb_of = np.full(nb, -1, np.int64)
+    bodies = np.empty(nb, np.int64)
+    nbc = 0
+    for a_ in range(na):
+        b = cp_body[active[a_]]
+        if cb_of[b] < 0:
+            cb_of[b] = nbc
+            bodies[nbc] = b
+            nbc += 1
+    return cb_of, bodies, nbc
+
+
 @njit(**JIT)
 def _cholesky(M, L):
     """L L^T = M (lower L) of a symmetric positive-definite M."""
@@ -555,15 +572,7 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
             active[na] = j
             na += 1
     # the points' contact linearised in their body's motion, summed per body
-    cb_of = np.full(nb, -1, np.int64)  # body -> its index among the bodies in contact
-    bodies = np.empty(nb, np.int64)
-    nbc = 0
-    for a_ in range(na):
-        b = tree.cp_body[active[a_]]
-        if cb_of[b] < 0:
-            cb_of[b] = nbc
-            bodies[nbc] = b
-            nbc += 1
+    cb_of, bodies, nbc = _contact_bodies(tree.cp_body, active, na, nb)
     Kb = np.zeros((max(nbc, 1), 6, NZ))
     PU, DV = np.empty((max(na, 1), 3, NZ)), np.empty((max(na, 1), 3, NZ))
     DP, dF = np.empty((3, NZ)), np.empty((3, NZ))
@@ -680,15 +689,7 @@ def contact_force_jacobians(fb, ib, terrain, y, tau, ydot, dF, dN):
             normal_jac[na] = fx[3]
             active[na] = j
             na += 1
-    cb_of = np.full(nb, -1, np.int64)
-    bodies = np.empty(nb, np.int64)
-    nbc = 0
-    for a_ in range(na):
-        b = tree.cp_body[active[a_]]
-        if cb_of[b] < 0:
-            cb_of[b] = nbc
-            bodies[nbc] = b
-            nbc += 1
+    cb_of, bodies, nbc = _contact_bodies(tree.cp_body, active, na, nb)
     if na == 0:
         return
     # Z, each contact body's motion by the rigid-body state (its wrench derivative Kb unused)
