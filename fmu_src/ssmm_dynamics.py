@@ -31,6 +31,10 @@ native_step = _bundle.core("components.native_step")
 SimulationError = _simulator.SimulationError
 
 _TERRAIN = list(machine_interface.TERRAIN_INPUTS)
+#: the integrators whose compiled step runs faster on the advance kernel's own code than on the
+#: cfunc's copy of it (measured: Euler's 10 ms step 24 -> 15 us; RK4's and implicit_euler's run
+#: faster on their copies: 61 against 67 us, 5.0 against 5.9 us; docs/benchmarks.md)
+KERNEL_FIRST = ("euler",)
 
 
 class SsmmDynamics(SsmmSlave):
@@ -125,8 +129,20 @@ class SsmmDynamics(SsmmSlave):
         return self.internal_step_bound(self.values["internal_step"])  # a step is split into these
 
     def native_model(self):
+        self._load_kernels()
         return (native_step.simulator_step(self.sim.integrator).address,
                 native_step.plant_outputs_refresh().address, self._ctx)
+
+    def _load_kernels(self):
+        """Load the advance kernel (numba's cache) before the compiled step that calls it, for
+        the integrators of :data:`KERNEL_FIRST`. A cached cfunc holds its own copy of each
+        kernel it calls, and numba's copies of one kernel are the same operations (the same
+        results to the bit) but not the same speed: loaded first, the kernel's own code is the
+        one the step runs (docs/benchmarks.md, "Where a communication step goes"). The kernel
+        runs once on copies of the buffers it advances: nothing of the plant changes."""
+        if self.sim.integrator in KERNEL_FIRST:
+            fb, ib = self.sim.native_buffers()
+            self.sim._advance(fb.copy(), ib, self.sim.terrain.planes, self.sim.y.copy(), self.sim.h)
 
     def _write_joints(self):
         self._reals[self._joint_slots] = self.sim.y[self._joint_y]

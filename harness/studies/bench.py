@@ -41,7 +41,7 @@ import numpy as np
 
 from ssmm_core.engine.simulator import DEFAULT_INTEGRATOR, Simulator
 from ssmm_core.parsers import machine as machines
-from harness.cosim import core_run, experiment, rows, ssp
+from harness.cosim import core_run, experiment, loop, rows, ssp
 from harness.scenarios import load_scenario
 
 STARTUP = textwrap.dedent("""
@@ -109,6 +109,13 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
 #: the plant's internal step (s) per integrator in ``ssmm bench`` (at most the communication
 #: step; 1 ms for the others): the implicit one's proposed step
 BENCH_INTERNAL_STEP = {"implicit_euler": 1e-2}
+
+def set_bench_integrator(scenario, integrator, step):
+    """The scenario's plant on ``integrator`` at the bench's internal step for a communication
+    step of ``step`` s (:data:`BENCH_INTERNAL_STEP`, at most ``step``)."""
+    scenario.plant["integrator"] = integrator
+    scenario.plant["internal_step"] = min(step, BENCH_INTERNAL_STEP.get(integrator, 1e-3))
+
 
 #: communication steps (s) of the convergence study; the first is its reference
 CONVERGENCE_STEPS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2)
@@ -453,12 +460,11 @@ def _core_parts(c, inputs, n, settle) -> dict:
 
 @functools.lru_cache(maxsize=None)
 def _compiled_timers():
-    """(do_steps, advance_steps): numba loops of n fmi2DoStep calls through an FMU's function
-    address, and of n ``kernels.*_advance_sim`` calls on a Simulator's buffers (status OR-ed)."""
+    """do_steps: a numba loop of n fmi2DoStep calls through an FMU's function address (status
+    OR-ed)."""
     from numba import njit
 
     from harness.cosim import loop
-    from ssmm_core import kernels
 
     @njit
     def do_steps(fn, component, t0, h, n):
@@ -466,26 +472,37 @@ def _compiled_timers():
         for k in range(n):
             status |= loop._fmi2_do_step(fn, component, t0 + k * h, h)  # from the FMU's current time
         return status
+    return do_steps
+
+
+@functools.lru_cache(maxsize=None)
+def advance_timer(integrator: str):
+    """A numba loop of n calls of ``integrator``'s advance kernel (what ``Simulator.advance``
+    calls, ``Simulator.INTEGRATORS``) on a Simulator's buffers, the status OR-ed:
+    ``advance_steps(fb, ib, planes, y, h, n)``."""
+    from numba import njit
+
+    kernel = Simulator.INTEGRATORS[integrator][0]
 
     @njit
-    def advance_steps(fb, ib, planes, y, h, n, rk4):
+    def advance_steps(fb, ib, planes, y, h, n):
         status = 0
         for _ in range(n):
-            status |= kernels._advance_sim(fb, ib, planes, y, h, rk4)
+            status |= kernel(fb, ib, planes, y, h)
         return status
-    return do_steps, advance_steps
+    return advance_steps
 
 
 def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
     """µs per plant step from compiled code, best of ``repeat`` (interleaved): the plant FMU's
     fmi2DoStep through its address (what the master's loop calls: the native loader, its fast
-    path and the compiled step) and ``kernels._advance_sim`` on a Simulator of the same system
-    (``Simulator.advance`` without Python), both ``n`` steps of the scenario's step from the
-    initial state with the inputs at their start values (no torque: the machine settles), and
+    path and the compiled step) and the plant integrator's advance kernel on a Simulator of the
+    same system (``Simulator.advance`` without Python, :func:`advance_timer`), both ``n``
+    steps of the scenario's step from the initial state with the inputs at their start values (no torque: the machine settles), and
     whether both ended in the same state (base position, arm angle)."""
     from harness.cosim.master import Instance
 
-    do_steps, advance_steps = _compiled_timers()
+    do_steps = _compiled_timers()
     fmu_us, core_us, same = [], [], True
     for _ in range(repeat):
         c = core_run.core_components(scenario, contact_points)
@@ -502,11 +519,12 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
                 ends = plant.fmu.getReal([plant.vr(v) for v in names])
             finally:
                 plant.close()
-        sim, rk4 = c.sim, c.sim.integrator == "rk4"
+        sim = c.sim
         fb, ib = sim.native_buffers()
-        advance_steps(fb, ib, sim.terrain.planes, sim.y, step, 1, rk4)
+        advance_steps = advance_timer(sim.integrator)
+        advance_steps(fb, ib, sim.terrain.planes, sim.y, step, 1)
         t0 = BREAKDOWN_CLOCK()
-        status |= advance_steps(fb, ib, sim.terrain.planes, sim.y, step, n - 1, rk4)
+        status |= advance_steps(fb, ib, sim.terrain.planes, sim.y, step, n - 1)
         core_us.append((BREAKDOWN_CLOCK() - t0) / (n - 1) * 1e6)
         outputs = dict(zip(c.outputs.names, c.outputs.values()))
         same &= status == 0 and ends == [outputs[v] for v in names]
@@ -526,7 +544,7 @@ def compiled_controller_steps(scenario, fmu_dir, contact_points=32, n=2000, repe
     scenario's mid-time values (the drive's loop runs its internal steps whatever its inputs)."""
     from harness.cosim.master import Instance
 
-    do_steps, _ = _compiled_timers()
+    do_steps = _compiled_timers()
     c = core_run.core_components(scenario, contact_points)
     step, mid = c.system.step, scenario.inputs_on(np.array([scenario.duration / 2]))
     out = {}
@@ -553,16 +571,127 @@ def compiled_controller_steps(scenario, fmu_dir, contact_points=32, n=2000, repe
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _loop_timer():
+    """A copy of :func:`harness.cosim.loop.run_steps` (the same calls in the same order, the
+    settling at t = 0 left to the master's own) that writes the cycle counter's ticks of each
+    part of step k into ``ticks[k]`` (:data:`LOOP_PARTS`; the record's gets per component
+    from column 5 on)."""
+    from llvmlite import ir
+    from numba import njit, types
+    from numba.extending import intrinsic
+
+    from harness.cosim import loop
+
+    @intrinsic
+    def cycles(typingctx):
+        def codegen(context, builder, sig, args):
+            fn = builder.module.declare_intrinsic("llvm.readcyclecounter", fnty=ir.FunctionType(ir.IntType(64), []))
+            return builder.call(fn, [])
+        return types.int64(), codegen
+
+    @njit
+    def now():
+        return cycles()
+
+    @njit
+    def timed_steps(k0, k1, step, every, times, inputs, changed, fns, ports, addr, val, last, has_last, feeds,
+                    feed_col, sources, conn_src, targets, target_pick, recorded, record_src, conn, row, err, ticks):
+        for k in range(k0, k1):
+            t0 = cycles()
+            if changed[k]:
+                for p in feeds:
+                    s, n = ports[p, 1], ports[p, 2]
+                    for j in range(s, s + n):
+                        val[j] = inputs[k, feed_col[j]]
+                    loop._set_port(fns, ports, addr, val, last, has_last, p)
+            loop._exchange(fns, ports, addr, val, last, has_last, sources, conn_src, targets, target_pick, conn,
+                           err, k)
+            t1 = cycles()
+            ticks[k, 1] = t1 - t0
+            for c in range(fns.shape[0]):
+                loop._fmi2_do_step(fns[c, 1], fns[c, 0], times[k], step)
+                t2 = cycles()
+                ticks[k, 5 + 2 * c] = t2 - t1
+                t1 = t2
+            if (k + 1) % every == 0:
+                for p in recorded:  # record_row's gets, each timed
+                    loop._port_call(fns, ports, addr, p, 2)
+                    t2 = cycles()
+                    ticks[k, 6 + 2 * ports[p, 0]] += t2 - t1
+                    t1 = t2
+                loop.record_row(fns, ports, addr, val, recorded[:0], record_src, times, inputs, k + 1, row, err)
+            t2 = cycles()
+            ticks[k, 2] = t2 - t1
+            ticks[k, 0] = t2 - t0
+        return now()
+    return now, timed_steps
+
+
+#: the parts of :func:`loop_parts`, in the columns of its ticks (then, per component c, its
+#: fmi2DoStep in column 5 + 2c and its outputs' fmi2GetReal for the row in 6 + 2c)
+LOOP_PARTS = ("whole step", "exchange (inputs' and connections' get/set)", "the row's copy, the loop's own work")
+
+
+def loop_parts(scenario, fmu_dir, contact_points=32) -> dict:
+    """Median µs per communication step of each part of the master's compiled loop over a whole
+    run of ``scenario`` (the FMUs of ``fmu_dir``, the ports and rows of ``ssmm run``): the
+    exchange, each component's fmi2DoStep, each one's fmi2GetReal of its recorded outputs (the
+    plant computes its outputs there), the rest. Wall time by the cycle counter (scaled by
+    ``time.perf_counter`` over the run); the median keeps a busy machine's preemptions out."""
+    from harness.cosim import master
+
+    now, timed_steps = _loop_timer()
+    with tempfile.TemporaryDirectory(prefix="ssmm_bench_") as unzip:
+        system = experiment.system_for(scenario, Path(unzip) / "run", contact_points, None, None)
+        inst = {c.name: master.Instance(c, fmu_dir, Path(unzip), 0.0, scenario.duration) for c in system.components}
+        try:
+            plan, _, header = master._plan(system, inst)
+            n_steps = int(round(scenario.duration / system.step))
+            every = master.record_plan(system.step, scenario.record_interval)[0]
+            times = np.arange(n_steps + 1) * system.step
+            table = scenario.inputs_on(times)
+            inputs = np.ascontiguousarray(np.column_stack([table[name] for name in system.inputs]), dtype=float)
+            changed = np.ones(n_steps + 1, dtype=np.uint8)
+            changed[1:] = np.any(inputs[1:] != inputs[:-1], axis=1)
+            rows = np.zeros((2, len(header)))
+            arrays = plan.port_arrays()
+            loop.run_steps(0, 1, system.step, every, len(system.components), times, inputs, changed, *arrays, rows,
+                           plan.err)  # the settling and the first step, as the master makes them
+            ticks = np.zeros((n_steps, 5 + 2 * len(system.components)), dtype=np.int64)
+            timed_steps(1, 1, system.step, every, times, inputs, changed, *arrays[:-1], rows[1], plan.err, ticks)
+            t0, c0 = time.perf_counter(), now()
+            c1 = timed_steps(1, n_steps, system.step, every, times, inputs, changed, *arrays[:-1], rows[1], plan.err,
+                             ticks)
+            us_per_tick = (time.perf_counter() - t0) / (c1 - c0) * 1e6
+            if plan.err[0]:
+                raise RuntimeError(f"the timed loop stopped at step {plan.err[3]} ({loop.CALL_NAMES[plan.err[0]]})")
+        finally:
+            for i in inst.values():
+                i.close()
+    median = np.median(ticks[1:], axis=0) * us_per_tick
+    parts = {LOOP_PARTS[0]: median[0], LOOP_PARTS[1]: median[1]}
+    for c, comp in enumerate(system.components):
+        parts[f"{comp.name}: fmi2DoStep"] = median[5 + 2 * c]
+    for c, comp in enumerate(system.components):
+        parts[f"{comp.name}: fmi2GetReal of the row's outputs"] = median[6 + 2 * c]
+    parts[LOOP_PARTS[2]] = median[2]
+    return parts
+
+
 #: communication steps (s) of ``ssmm bench --breakdown`` without ``--step``
 BREAKDOWN_STEPS = (1e-3, 1e-2)
 
 
 def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
-    """Print :func:`breakdown` and :func:`compiled_plant_step` at the scenario's step, ``n``
-    steps timed of each."""
+    """Print :func:`breakdown`, :func:`compiled_plant_step`, :func:`compiled_controller_steps`
+    and :func:`loop_parts` at the scenario's step (and plant integrator), ``n`` steps timed of
+    each."""
     fmu, core, floor, record = breakdown(scenario, fmu_dir, contact_points, n=n)
+    plant = scenario.plant.get("integrator", DEFAULT_INTEGRATOR), scenario.plant.get("internal_step", 1e-3)
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
-          "points per wheel, cruising), µs per step, each part timed inside complete steps:")
+          f"points per wheel, the plant on {plant[0]} at {1e3 * float(plant[1]):g} ms, cruising), µs per step, each "
+          "part timed inside complete steps:")
     for title, parts in (("three-FMU co-simulation stepped from Python (one ctypes call per fmi2 call)", fmu),
                          ("ssmm_core alone stepped from Python, the same work", core)):
         print(f"  {title}:")
@@ -586,7 +715,7 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
     print("  from compiled code (the master's steps, harness.cosim.loop), settling from the initial state, "
           "best of 3:")
     print(f"    {'plant fmi2DoStep through its address':<44} {fmu_us:8.2f}")
-    print(f"    {'the same step in ssmm_core (_advance_sim)':<44} {core_us:8.2f}")
+    print(f"    {'the same step in ssmm_core (advance kernel)':<44} {core_us:8.2f}")
     print(f"    FMI layer of the plant step: {fmu_us - core_us:+.2f} µs ({100 * (fmu_us / core_us - 1):+.0f} %); "
           f"same end state: {'yes' if same else 'NO'}")
     controllers = compiled_controller_steps(scenario, fmu_dir, contact_points, n=n)
@@ -595,6 +724,11 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
                   if hasattr(drive, "loop_step_limit") else "")
     for name, us in controllers.items():
         print(f"    {name + ' fmi2DoStep through its address':<44} {us:8.2f}{loop_steps if name == 'drivetrain' else ''}")
+    parts = loop_parts(scenario, fmu_dir, contact_points)
+    print(f"  the master's compiled loop over the whole run (what 'ssmm run' runs; wall time, median of the steps, "
+          f"a row every {f'{every} steps' if every > 1 else 'step'}), µs per step:")
+    for what, us in parts.items():
+        print(f"    {what:<44} {us:8.2f}")
     formatted = next(v for k, v in record.items() if k.startswith("rows formatted"))
     rest = sum(controllers.values()) + formatted / every
     print(f"    besides the plant's step and outputs (the controllers' steps, the rows' formatting at the record "
@@ -685,7 +819,8 @@ def main(argv=None):
     p.add_argument("--plant-integrator", choices=tuple(Simulator.INTEGRATORS), metavar="NAME",
                    help="with --steps: this plant integrator at internal (and communication) steps of "
                         f"{', '.join(f'{h * 1e3:g}' for h in INTEGRATOR_STEPS)} ms against the default one's "
-                        f"{CONVERGENCE_STEPS[0] * 1e3:g} ms run")
+                        f"{CONVERGENCE_STEPS[0] * 1e3:g} ms run; with --breakdown: the plant on it (at the "
+                        "internal step of the bench's rows)")
     p.add_argument("--breakdown", action="store_true",
                    help="only where the µs of one communication step go, each FMU against ssmm_core alone")
     args = p.parse_args(argv)
@@ -702,6 +837,8 @@ def main(argv=None):
     if args.breakdown:
         for step in BREAKDOWN_STEPS if args.step is None else (args.step,):
             scenario.step = step
+            if args.plant_integrator:
+                set_bench_integrator(scenario, args.plant_integrator, step)
             print_breakdown(scenario, Path(args.fmus))
         return
     args.step = 1e-3 if args.step is None else args.step
@@ -711,8 +848,7 @@ def main(argv=None):
           f"up to {BENCH_INTERNAL_STEP['implicit_euler'] * 1e3:g} ms), best of {args.repeat}")
     plant = dict(scenario.plant)
     for integrator in Simulator.INTEGRATORS:
-        scenario.plant["integrator"] = integrator
-        scenario.plant["internal_step"] = min(args.step, BENCH_INTERNAL_STEP.get(integrator, 1e-3))
+        set_bench_integrator(scenario, integrator, args.step)
         fmi_walls, core_walls = [], []
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
