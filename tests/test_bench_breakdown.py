@@ -54,8 +54,28 @@ def test_breakdown_runs_to_the_end_at_1_and_10_ms(tmp_path, fmu_dir, capsys):
         assert "same end state: yes" in chunk
         compiled = _table(chunk, "from compiled code (the master's steps, harness.cosim.loop), settling from "
                                  "the initial state, best of 3")
-        parts[step] = compiled["plant fmi2DoStep through its address"], compiled["the same step in ssmm_core (_advance_sim)"]
+        looped = _table(chunk, "the master's compiled loop over the whole run (what 'ssmm run' runs; wall time, "
+                               f"median of the steps, a row every {'5 steps' if step == '1' else 'step'}), µs per step")
+        for comp in ("plant", "drivetrain", "pid"):
+            assert {f"{comp}: fmi2DoStep", f"{comp}: fmi2GetReal of the row's outputs"} <= set(looped), looped
+        assert all(math.isfinite(v) and v >= 0 for v in looped.values()), looped
+        assert looped["whole step"] >= looped["plant: fmi2DoStep"], looped
+        parts[step] = (compiled["plant fmi2DoStep through its address"],
+                       compiled["the same step in ssmm_core (advance kernel)"], looped["plant: fmi2DoStep"])
         assert "pid fmi2DoStep through its address" in compiled and "internal steps of its loop" in chunk
         assert "rows formatted (" in chunk and "(the same rows formatted by Python's %)" in chunk
     # best of 3 runs of 2000 steps each: robust to a busy machine, where single parts are not
-    assert parts["10"][0] > 2 * parts["1"][0] and parts["10"][1] > 2 * parts["1"][1], parts
+    assert all(parts["10"][k] > 2 * parts["1"][k] for k in range(3)), parts
+
+
+def test_compiled_plant_step_replays_each_integrator(tmp_path, fmu_dir):
+    """Behaviour: the breakdown's FMU-free replay of the plant's compiled step advances with the
+    plant's own integrator (it advanced implicit_euler's plant with Euler's kernel, a state the
+    FMU's step never reaches), so the FMU's step and the core's end in the same state."""
+    path = tmp_path / "cruise.toml"
+    path.write_text(SCENARIO, encoding="utf-8")
+    scenario = bench.load_scenario(str(path))
+    scenario.step = 0.01
+    bench.set_bench_integrator(scenario, "implicit_euler", scenario.step)
+    fmu_us, core_us, same = bench.compiled_plant_step(scenario, fmu_dir, n=50, repeat=1)
+    assert same and fmu_us > 0 and core_us > 0
