@@ -74,3 +74,15 @@ def test_writer_chunks_equal_rows_formatted_one_by_one():
         k += n
     writer.close()
     assert fh.getvalue() == "".join(rows.row_format(9) % tuple(r) for r in table.tolist())
+
+
+def test_undecided_rows_anywhere_in_a_chunk_keep_their_places():
+    """Behaviour: a chunk whose undecided rows (ties of the 12th digit) lie first, last, side by
+    side or alone among decided ones is the rows formatted one by one by Python, in order."""
+    rng = np.random.default_rng(11)
+    table = rng.normal(size=(40, 5))
+    for i in (0, 7, 8, 9, 20, 39):  # first, a run of three, one alone, last
+        table[i, int(rng.integers(0, 5))] = 1234567890125.0
+    f = rows.RowFormatter(5)
+    assert f.text(table) == "".join(f.row_format % tuple(r) for r in table.tolist())
+    assert np.flatnonzero(f.undecided[:40]).tolist() == [0, 7, 8, 9, 20, 39]

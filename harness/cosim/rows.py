@@ -210,11 +210,16 @@ class RowFormatter:
         if rows.shape[0] > self.ends.size:
             self._size(rows.shape[0])
         n = format_rows(rows, self.out, self.ends, self.undecided)
-        if not self.undecided[:rows.shape[0]].any():
-            return self.out[:n].tobytes().decode("ascii")
+        text = self.out[:n].tobytes().decode("ascii")
+        undecided = np.flatnonzero(self.undecided[:rows.shape[0]])
+        if not undecided.size:
+            return text
+        # an undecided row is left out where the row before it ends (ends[i]): Python's row goes
+        # there, the decided text around it stays in one piece (a split per row cost 1 µs a row)
         parts, start = [], 0
-        for i, end in enumerate(self.ends[:rows.shape[0]]):
-            parts.append(self.row_format % tuple(rows[i].tolist()) if self.undecided[i] else
-                         self.out[start:end].tobytes().decode("ascii"))
+        for i in undecided.tolist():
+            end = int(self.ends[i])
+            parts += [text[start:end], self.row_format % tuple(rows[i].tolist())]
             start = end
+        parts.append(text[start:])
         return "".join(parts)
