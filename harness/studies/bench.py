@@ -110,6 +110,7 @@ def integrator_study(names=THESIS_SCENARIOS, candidates=CANDIDATES):
 #: step; 1 ms for the others): the implicit one's proposed step
 BENCH_INTERNAL_STEP = {"implicit_euler": 1e-2}
 
+
 def set_bench_integrator(scenario, integrator, step):
     """The scenario's plant on ``integrator`` at the bench's internal step for a communication
     step of ``step`` s (:data:`BENCH_INTERNAL_STEP`, at most ``step``)."""
@@ -464,8 +465,6 @@ def _compiled_timers():
     OR-ed)."""
     from numba import njit
 
-    from harness.cosim import loop
-
     @njit
     def do_steps(fn, component, t0, h, n):
         status = 0
@@ -498,8 +497,9 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
     fmi2DoStep through its address (what the master's loop calls: the native loader, its fast
     path and the compiled step) and the plant integrator's advance kernel on a Simulator of the
     same system (``Simulator.advance`` without Python, :func:`advance_timer`), both ``n``
-    steps of the scenario's step from the initial state with the inputs at their start values (no torque: the machine settles), and
-    whether both ended in the same state (base position, arm angle)."""
+    steps of the scenario's step from the initial state with the inputs at their start values
+    (no torque: the machine settles), and whether both ended in the same state (base position,
+    arm angle)."""
     from harness.cosim.master import Instance
 
     do_steps = _compiled_timers()
@@ -581,8 +581,6 @@ def _loop_timer():
     from numba import njit, types
     from numba.extending import intrinsic
 
-    from harness.cosim import loop
-
     @intrinsic
     def cycles(typingctx):
         def codegen(context, builder, sig, args):
@@ -633,6 +631,20 @@ def _loop_timer():
 LOOP_PARTS = ("whole step", "exchange (inputs' and connections' get/set)", "the row's copy, the loop's own work")
 
 
+def _run_arrays(system, scenario):
+    """(steps, record every, times, inputs, changed) of a run, as ``master.run_system`` makes them."""
+    from harness.cosim import master
+
+    n_steps = int(round(scenario.duration / system.step))
+    every = master.record_plan(system.step, scenario.record_interval)[0]
+    times = np.arange(n_steps + 1) * system.step
+    table = scenario.inputs_on(times)
+    inputs = np.ascontiguousarray(np.column_stack([table[name] for name in system.inputs]), dtype=float)
+    changed = np.ones(n_steps + 1, dtype=np.uint8)
+    changed[1:] = np.any(inputs[1:] != inputs[:-1], axis=1)  # NaN != NaN: always set
+    return n_steps, every, times, inputs, changed
+
+
 def loop_parts(scenario, fmu_dir, contact_points=32) -> dict:
     """Median µs per communication step of each part of the master's compiled loop over a whole
     run of ``scenario`` (the FMUs of ``fmu_dir``, the ports and rows of ``ssmm run``): the
@@ -647,13 +659,7 @@ def loop_parts(scenario, fmu_dir, contact_points=32) -> dict:
         inst = {c.name: master.Instance(c, fmu_dir, Path(unzip), 0.0, scenario.duration) for c in system.components}
         try:
             plan, _, header = master._plan(system, inst)
-            n_steps = int(round(scenario.duration / system.step))
-            every = master.record_plan(system.step, scenario.record_interval)[0]
-            times = np.arange(n_steps + 1) * system.step
-            table = scenario.inputs_on(times)
-            inputs = np.ascontiguousarray(np.column_stack([table[name] for name in system.inputs]), dtype=float)
-            changed = np.ones(n_steps + 1, dtype=np.uint8)
-            changed[1:] = np.any(inputs[1:] != inputs[:-1], axis=1)
+            n_steps, every, times, inputs, changed = _run_arrays(system, scenario)
             rows = np.zeros((2, len(header)))
             arrays = plan.port_arrays()
             loop.run_steps(0, 1, system.step, every, len(system.components), times, inputs, changed, *arrays, rows,
@@ -688,9 +694,9 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
     and :func:`loop_parts` at the scenario's step (and plant integrator), ``n`` steps timed of
     each."""
     fmu, core, floor, record = breakdown(scenario, fmu_dir, contact_points, n=n)
-    plant = scenario.plant.get("integrator", DEFAULT_INTEGRATOR), scenario.plant.get("internal_step", 1e-3)
+    sim = core_run.core_components(scenario, contact_points).sim
     print(f"where a {1e3 * scenario.step:g} ms communication step goes ({scenario.name}, {contact_points} contact "
-          f"points per wheel, the plant on {plant[0]} at {1e3 * float(plant[1]):g} ms, cruising), µs per step, each "
+          f"points per wheel, the plant on {sim.integrator} at {1e3 * sim.h:g} ms, cruising), µs per step, each "
           "part timed inside complete steps:")
     for title, parts in (("three-FMU co-simulation stepped from Python (one ctypes call per fmi2 call)", fmu),
                          ("ssmm_core alone stepped from Python, the same work", core)):
