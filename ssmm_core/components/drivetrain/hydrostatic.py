@@ -49,10 +49,11 @@ def _speed_scale(top_speed, wheel_radius, acc):
 # the hydrostatic drive's parameter array
 (_HD_T_MAX, _HD_RISE, _HD_FALL, _HD_TOP_SPEED, _HD_RADIUS, _HD_TURN_GAIN, _HD_SPEED_GAIN,
  _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS, _HD_WHEEL_INERTIA, _HD_WHEEL_FRICTION,
- _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS, _HD_LOAD_FILTER_FROM, _HD_INTEGRAL_BAND) = range(16)
+ _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS, _HD_LOAD_FILTER_FROM, _HD_INTEGRAL_BAND, _HD_ACC_LIMIT,
+ _HD_ACC_FEEDFORWARD) = range(18)
 # then the wheel layout: n_wheels, the right side's wheels front to rear, the left side's, and
 # the number of right wheels (HydrostaticDrive._params)
-_HD_N = 16
+_HD_N = 18
 
 
 def hd_state_layout(n_wheels: int) -> dict:
@@ -73,9 +74,11 @@ def _hd_n(p):
 
 
 @njit(inline="always", **JIT)
-def _motor(p, integral, stopping, e, w, dt):
+def _motor(p, integral, stopping, e, w, dt, command_rate):
     """One side's motor: (new integral, stopping, side torque) for the speed error ``e``
-    (rad/s) of its wheels' mean rate ``w``. ``stopping`` (1.0: set while the ramp slows the
+    (rad/s) of its wheels' mean rate ``w`` and the command's rate ``command_rate`` (rad/s^2),
+    which the acceleration feedforward turns into the torque that acceleration needs, so that
+    the integral is not charged by the wheels' lag behind a ramp (and pays it back as overshoot). ``stopping`` (1.0: set while the ramp slows the
     side, toward neutral or a lower speed) lasts until the wheels have slowed to within ``integral_band`` of
     their command; meanwhile the integral (the oil's hold) does not integrate the lag of the
     torque-limited wheels behind the stop ramp: it is held, and one that drives the wheels on
@@ -92,15 +95,16 @@ def _motor(p, integral, stopping, e, w, dt):
     else:
         stopping = 0.0
         i_new = _clip(integral + p[_HD_INTEGRAL_GAIN] * e * dt, -t_max, t_max)
-    u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new)
+    feedforward = p[_HD_ACC_FEEDFORWARD] * command_rate
+    u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new + feedforward)
     if abs(u) > limit and (u > 0) == (e > 0):  # saturated: do not wind up further
         i_new = integral
-        u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new)
+        u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new + feedforward)
     return i_new, stopping, _clip(u, -limit, limit)
 
 
 @njit(inline="always", **JIT)
-def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_out):
+def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_out, command_rate):
     """One side's motor and chains: its wheels ``p[first:first + m]`` (front to rear); the
     integral ``x[i_integral]``, the stopping flag ``x[i_stopping]`` and the springs
     ``x[i_spring:i_spring + m - 1]`` (one per pair of
@@ -112,7 +116,8 @@ def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_ou
     for k in range(1, m):
         mean += w[int(p[first + k])]
     w_mean = (1.0 / m) * mean
-    integral, stopping, t_side = _motor(p, x[i_integral], x[i_stopping], command - w_mean, w_mean, dt)
+    integral, stopping, t_side = _motor(p, x[i_integral], x[i_stopping], command - w_mean, w_mean, dt,
+                                        command_rate)
     x[i_integral], x[i_stopping] = integral, stopping
     if m != 2:
         t_side *= 0.5 * m  # _motor's torque and limit are for a side of two wheels
@@ -128,6 +133,17 @@ def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_ou
         chain = p[_HD_CHAIN_GAIN] * slip + spring
         t_out[front] += chain
         t_out[rear] -= chain
+
+
+@njit(inline="always", **JIT)
+def _rise_rate(p, scale):
+    """The stroke's rise rate (speed fraction per s) at the speed ``scale`` (rad/s per unit
+    fraction): ``1 / rise_time``, or slower where ``acceleration_limit`` (m/s^2 at the ground,
+    0: none) caps the command's acceleration ``scale * rate * wheel_radius``."""
+    rise, a_max = p[_HD_RISE], p[_HD_ACC_LIMIT]
+    if a_max > 0.0 and scale > 0.0:
+        rise = min(rise, a_max / (scale * p[_HD_RADIUS]))
+    return rise
 
 
 #: relative slack when a step is cut into internal steps: 1 ms / 0.25 ms is 4 steps, not 5
@@ -194,10 +210,14 @@ def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t):
     for side, target in ((0, right), (1, left)):  # a stop: the ramp slows the side (the motor ends it)
         if x[side] != 0.0 and (target * x[side] < 0.0 or abs(target) < abs(x[side])):
             x[stopping + side] = 1.0
-    x[0] = _ramp(x[0], right, dt, p[_HD_RISE], p[_HD_FALL])
-    x[1] = _ramp(x[1], left, dt, p[_HD_RISE], p[_HD_FALL])
-    _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t)
-    _side(p, x, 3, stopping + 1, 4 + n_right - 1, x[1] * scale, w, _HD_N + 1 + n_right, n - n_right, dt, t)
+    rise = _rise_rate(p, scale)
+    before = (x[0], x[1])
+    x[0] = _ramp(x[0], right, dt, rise, p[_HD_FALL])
+    x[1] = _ramp(x[1], left, dt, rise, p[_HD_FALL])
+    rate_right, rate_left = (x[0] - before[0]) * scale / dt, (x[1] - before[1]) * scale / dt
+    _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t, rate_right)
+    _side(p, x, 3, stopping + 1, 4 + n_right - 1, x[1] * scale, w, _HD_N + 1 + n_right, n - n_right, dt, t,
+          rate_left)
     load = 4 * n + 2
     for k in range(n):
         w[k] = decay * w[k] + gain * (t[k] - x[load + k])
@@ -303,7 +323,8 @@ class HydrostaticDrive(KernelDrive):
 
     def __init__(self, t_max, rise_time, fall_time, top_speed, wheel_radius, turn_gain, speed_gain,
                  integral_gain, chain_gain, chain_stiffness, wheel_inertia, wheel_friction, internal_step,
-                 load_filter_steps, load_filter_from, integral_band, initial_torque=None, *, sides, axles=None):
+                 load_filter_steps, load_filter_from, integral_band, initial_torque=None, *, sides, axles=None,
+                 acceleration_limit=0.0, acceleration_feedforward=0.0):
         self.sides = tuple(sides)
         self.axles = tuple(range(1, len(self.sides) + 1)) if axles is None else tuple(int(a) for a in axles)
         right, left = side_order(self.sides, self.axles)  # ValueError for a bad side
@@ -325,6 +346,8 @@ class HydrostaticDrive(KernelDrive):
         self.load_filter_steps = _nonnegative("load_filter_steps", load_filter_steps)
         self.load_filter_from = _nonnegative("load_filter_from", load_filter_from)
         self.integral_band = _nonnegative("integral_band", integral_band)
+        self.acceleration_limit = _nonnegative("acceleration_limit", acceleration_limit)
+        self.acceleration_feedforward = _nonnegative("acceleration_feedforward", acceleration_feedforward)
         n = self.n_wheels
         tau = [0.0] * n if initial_torque is None else _finite_list("initial_torque", initial_torque)
         if len(tau) != n or max(abs(v) for v in tau) > self.t_max:
@@ -336,7 +359,7 @@ class HydrostaticDrive(KernelDrive):
                                 self.integral_gain, self.chain_gain, self.chain_stiffness,
                                 self.wheel_inertia, self.wheel_friction, self.internal_step,
                                 self.load_filter_steps, self.load_filter_from, self.integral_band,
-                                self.n_wheels, *right, *left, len(right)])
+                                self.acceleration_limit, self.acceleration_feedforward, self.n_wheels, *right, *left, len(right)])
 
     def initial_state(self) -> np.ndarray:
         """At rest, holding ``initial_torque`` (the equilibrium's wheel holding torques; zeros by
@@ -440,6 +463,13 @@ register(DriveModel(
                                    "wheels running ahead of their command by more than this (a stop), so the drive "
                                    "holds them where they stop", key="integral_band",
                                    fallback=INTEGRAL_BAND, **_NONNEG),
+        "acceleration_limit": Parameter("m/s2", "Hydrostatic: largest ground acceleration the wheel speed command "
+                                        "rises at (the pump's stroke rate slowed where 1/rise_time would exceed "
+                                        "it); 0: none", key="acceleration_limit", fallback=0.0, **_NONNEG),
+        "acceleration_feedforward": Parameter("kg.m2", "Hydrostatic: inertia per wheel the speed loop's acceleration "
+                                              "feedforward multiplies the command's rate by (the machine's mass "
+                                              "referred to a wheel); 0: none", key="acceleration_feedforward",
+                                              fallback=0.0, **_NONNEG),
     },
     per_wheel={"initial_torque": Parameter("N.m", "Hydrostatic: torque the drive holds the {wheel} wheel with at "
                                            "the start (the equilibrium's holding torque; 0: none)", fallback=0.0,
