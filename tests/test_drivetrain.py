@@ -179,3 +179,57 @@ def test_drivetrain_combines_map_and_ramp():
     np.testing.assert_allclose(s, [0.03 * TMAX / 0.2] * 4)
     s = d.step(s, 0.3, 1.0, 0.0, 1.0)
     np.testing.assert_allclose(s, [592.92] * 4)
+
+
+# ---- the hydrostatic drive's speed command and feedforward (issue #35 item 5) ----------------------------
+def _hydrostatic(**changes):
+    from model_helpers import cat_hydrostatic
+    return cat_hydrostatic(**changes)
+
+
+def _command_after(drive, accelerator, seconds, step=1e-3):
+    """The right side's wheel speed command (rad/s) ``seconds`` after a full linear joystick step
+    from rest, the wheels held at rest."""
+    x = drive.initial_state()
+    for _ in range(round(seconds / step)):
+        x = drive.step(x, accelerator, 1.0, 0.0, step, [0.0] * drive.n_wheels)
+    return drive.speed_commands(x, accelerator)[0]
+
+
+@pytest.mark.parametrize("accelerator", [0.3, 1.0])
+def test_speed_command_rises_at_the_acceleration_limit(accelerator):
+    """Behaviour: with acceleration_limit the command rises at that ground acceleration whatever
+    the accelerator (the pump's stroke slowed), a trapezoid; 1/rise_time alone would reach the
+    top in 0.2 s."""
+    a_max, r = 0.7, 0.45
+    drive = _hydrostatic(acceleration_limit=a_max, wheel_radius=r)
+    top = drive.top_speed / r * accelerator
+    assert _command_after(drive, accelerator, 0.5) == pytest.approx(a_max / r * 0.5, rel=1e-9)
+    assert _command_after(drive, accelerator, 0.2) < 0.5 * top
+    assert _command_after(_hydrostatic(acceleration_limit=0.0), accelerator, 0.2) == pytest.approx(top)
+
+
+def test_small_speed_change_keeps_the_rise_time():
+    """Behaviour: where 1/rise_time is the slower rate (a small accelerator: 0.02 of 3.33 m/s in
+    0.2 s is 0.33 m/s^2 < 0.7), the stroke still reaches its target in rise_time = 0.2 s."""
+    drive = _hydrostatic(acceleration_limit=0.7)
+    top = drive.top_speed / drive.wheel_radius * 0.02
+    assert _command_after(drive, 0.02, 0.1) == pytest.approx(0.5 * top, rel=1e-9)
+    assert _command_after(drive, 0.02, 0.2) == pytest.approx(top, rel=1e-9)
+
+
+def test_feedforward_adds_the_torque_the_commands_acceleration_needs():
+    """Behaviour: on the first step of a ramp (one internal step, so both drives see the same
+    wheel rates) the feedforward adds acceleration_feedforward * dw_cmd/dt to each wheel's
+    torque, dw_cmd/dt = acceleration_limit / r here; nothing at a steady command."""
+    j_ff, a_max, step = 187.8, 0.7, 1e-3
+    with_ff, without = (_hydrostatic(acceleration_limit=a_max, acceleration_feedforward=j, internal_step=step)
+                        for j in (j_ff, 0.0))
+    rates = [0.0] * 4
+    x1 = with_ff.step(with_ff.initial_state(), 0.3, 1.0, 0.0, step, rates)
+    x0 = without.step(without.initial_state(), 0.3, 1.0, 0.0, step, rates)
+    np.testing.assert_allclose(with_ff.torques(x1) - without.torques(x0), j_ff * a_max / 0.45, rtol=1e-9)
+    steady = without.initial_state()
+    steady[0] = steady[1] = 1.0  # the stroke at its target: a steady command
+    np.testing.assert_array_equal(with_ff.torques(with_ff.step(steady, 0.3, 1.0, 0.0, step, rates)),
+                                  without.torques(without.step(steady, 0.3, 1.0, 0.0, step, rates)))

@@ -85,8 +85,9 @@ def ref_side_fractions(linear, turn, turn_gain):
     return (right / m, left / m) if m > 1.0 else (right, left)
 
 
-def ref_motor(d, integral, stopping, e, w, dt_):
+def ref_motor(d, integral, stopping, e, w, dt_, command_rate):
     limit = 2.0 * d.t_max
+    feedforward = d.acceleration_feedforward * command_rate  # the torque the command's acceleration needs
     if stopping != 0.0 and e * w < 0.0 and abs(e) > d.integral_band:  # a stop, wheels ahead: held
         i_new = integral
         if integral * e < 0.0:  # unless it drives them on: then it discharges, to 0 at most
@@ -96,10 +97,10 @@ def ref_motor(d, integral, stopping, e, w, dt_):
     else:
         stopping = 0.0
         i_new = ref_clip(integral + d.integral_gain * e * dt_, -d.t_max, d.t_max)
-    u = 2.0 * (d.speed_gain * e + i_new)
+    u = 2.0 * (d.speed_gain * e + i_new + feedforward)
     if abs(u) > limit and (u > 0) == (e > 0):
         i_new = integral
-        u = 2.0 * (d.speed_gain * e + i_new)
+        u = 2.0 * (d.speed_gain * e + i_new + feedforward)
     return i_new, stopping, ref_clip(u, -limit, limit)
 
 
@@ -133,18 +134,23 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     target = ref_side_fractions(linear, turn, d.turn_gain)
     scale = d.top_speed / d.wheel_radius * ref_clip(float(accelerator), 0.0, 1.0)
     decay, gain = ref_wheel_response(d, sub)
+    rise = d.rise_rate  # the stroke's rate, slower where the command's acceleration would exceed the limit
+    if d.acceleration_limit > 0.0 and scale > 0.0:
+        rise = min(rise, d.acceleration_limit / (scale * d.wheel_radius))
     for _ in range(n):
         for side in range(2):  # the ramp slows the side: a stop starts
             if fractions[side] != 0.0 and (target[side] * fractions[side] < 0.0
                                            or abs(target[side]) < abs(fractions[side])):
                 stopping[side] = 1.0
-        fractions = [ref_ramp_scalar(f, u, sub, d.rise_rate, d.fall_rate) for f, u in zip(fractions, target)]
+        before = fractions
+        fractions = [ref_ramp_scalar(f, u, sub, rise, d.fall_rate) for f, u in zip(fractions, target)]
         t = [0.0] * 4
         for side, (front, rear) in enumerate((RIGHT, LEFT)):
             command = fractions[side] * scale
             w_mean = 0.5 * (w[front] + w[rear])
+            command_rate = (fractions[side] - before[side]) * scale / sub
             integral[side], stopping[side], t_side = ref_motor(d, integral[side], stopping[side],
-                                                               command - w_mean, w_mean, sub)
+                                                               command - w_mean, w_mean, sub, command_rate)
             slip = w[rear] - w[front]
             spring[side] = ref_clip(spring[side] + d.chain_stiffness * slip * sub, -2 * d.t_max, 2 * d.t_max)
             chain = d.chain_gain * slip + spring[side]
@@ -177,7 +183,9 @@ HYDRO_MODELS = [cat_hydrostatic(),
                                     initial_torque=[300.0, -200.0, 790.0, 50.0]),
                 cat_hydrostatic(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
                                     chain_stiffness=0.0, load_filter_steps=3.0, load_filter_from=0.0,
-                                    integral_band=0.0)]
+                                    integral_band=0.0),
+                cat_hydrostatic(acceleration_limit=0.0, acceleration_feedforward=0.0),  # the drive before issue #35
+                cat_hydrostatic(acceleration_limit=3.0, acceleration_feedforward=50.0, t_max=800.0)]
 TORQUE_MODELS = [cat_torque_model(), cat_torque_model(t_max=1500.0, rise_time=0.5, fall_time=0.05),
                  cat_torque_model(full_scale=700.0)]
 
@@ -364,8 +372,9 @@ def test_integral_held_while_braking_wheels_that_run_ahead():
     """Anti-windup during a stop: command 0, wheels still turning faster than the band: the
     integral does not move; below the band (a creep) it integrates. Gains of their own (the logic
     under test, not the file's tuning): on these imposed rates the file's softer loop ends its
-    cruise with the integral negative, the load estimate having taken the torque over."""
-    d = cat_hydrostatic(speed_gain=2000.0, integral_gain=2.0e4)
+    cruise with the integral negative, the load estimate having taken the torque over; without the
+    command's acceleration limit and feedforward, which change what the integral holds at the cruise."""
+    d = cat_hydrostatic(speed_gain=2000.0, integral_gain=2.0e4, acceleration_limit=0.0, acceleration_feedforward=0.0)
     x = d.initial_state()
     for _ in range(600):  # cruise: the integral charges against the wheels' load
         x = d.step(x, 0.3, 1.0, 0.0, 1e-3, [2.0] * 4)
