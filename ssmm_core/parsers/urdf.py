@@ -437,7 +437,9 @@ def scaled_tables(template, total_mass, n_wheels, radius, spin_inertia, arm=None
       in the template's ratios to K; mu and the law the template's;
     * drivetrain: t_max per wheel in the template's ratio to wheel load x radius; the loop gains
       times J / J_t (the wheels' spin inertia: the loop's time constants stay the template's);
-      the rest (top speed, ramps, turn gain, steps) the template's, as they are;
+      the acceleration feedforward times (m r^2 / n + J) / (m_t r_t^2 / n_t + J_t) (the machine's
+      inertia referred to a wheel); the rest (top speed, ramps, turn gain, acceleration limit,
+      steps) the template's, as they are;
     * wheel viscous friction: c_t t_max r / (t_max_t r_t) (the same free-rolling top speed);
     * arm (when the URDF gives it): the PID's dead time in the template arm's ratio to its time
       scale sqrt(J / Kp), the torque limit in its ratio to Kp, the joint friction times J / J_t.
@@ -477,9 +479,13 @@ def scaled_tables(template, total_mass, n_wheels, radius, spin_inertia, arm=None
     for key in _PER_INERTIA:
         if key in drive:
             drive[key] = float(drive[key]) * spin_inertia / J_t
+    if "acceleration_feedforward" in drive:  # the machine's inertia referred to a wheel
+        drive["acceleration_feedforward"] = float(drive["acceleration_feedforward"]) * (
+            total_mass * radius ** 2 / n_wheels + spin_inertia) / (m_t * r_t ** 2 / n_t + J_t)
     notes["drivetrain"] = (f"t_max x (W r) / (W_t r_t) = x {ratio_t:.6g}; {', '.join(k for k in _PER_INERTIA if k in drive)} "
                            f"x J / J_t = x {spin_inertia / J_t:.6g} (wheel spin inertia {spin_inertia:.6g} against "
-                           f"{J_t:.6g} kg m^2); the rest (top_speed, ramps, turn_gain, steps) the template's as they are: "
+                           f"{J_t:.6g} kg m^2); acceleration_feedforward x (m r^2 / n + J) / (m_t r_t^2 / n_t + J_t); "
+                           "the rest (top_speed, ramps, turn_gain, acceleration_limit, steps) the template's as they are: "
                            "check them against the machine's own figures")
     wheel_friction = float(tp["wheels"]["viscous_friction"]) * ratio_t
     out = {"contact": contact, "drivetrain": drive, "wheel_friction": wheel_friction}

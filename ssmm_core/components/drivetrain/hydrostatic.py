@@ -274,16 +274,24 @@ class HydrostaticDrive(KernelDrive):
 
     Per side, the joystick sets a speed fraction (:func:`side_fractions`) that the pump's stroke
     follows at a limited rate: 0 to full in ``rise_time``, full to 0 in ``fall_time`` (the
-    velocity ramping of §3.2.1). The wheel speed command is ``w_cmd = top_speed / wheel_radius *
-    accelerator * fraction`` (rad/s). The side's motor tracks it on the mean rate of its wheels,
+    velocity ramping of §3.2.1), and while it rises no faster than makes the command accelerate
+    at ``acceleration_limit`` (m/s^2 at the ground; 0: no limit): the trapezoidal velocity
+    profile of §4.4 at a slope the machine follows with its front wheels on the ground. The wheel
+    speed command is ``w_cmd = top_speed / wheel_radius * accelerator * fraction`` (rad/s). The
+    side's motor tracks it on the mean rate of its wheels,
 
-        T_side = clip(2 (speed_gain * e + integral), -2 t_max, 2 t_max),  e = w_cmd - mean(w),
+        T_side = clip(2 (speed_gain * e + integral + acceleration_feedforward * dw_cmd/dt),
+                      -2 t_max, 2 t_max),  e = w_cmd - mean(w),
         d(integral)/dt = integral_gain * e  (held while T_side saturates in e's direction, and
         in a stop: from the ramp slowing the side until its wheels, running ahead of the command,
         have slowed to within integral_band of it, held, and discharged to 0 at most if it drives them on;
         so the drive holds the wheels where they stop, as a hydrostatic motor at neutral holds
         its wheel on the oil's stiffness, not where the stop ramp went),
 
+    the feedforward giving the torque the command's acceleration needs (``acceleration_feedforward``
+    the machine's inertia referred to a wheel, kg m^2; 0: none), so that the integral is not
+    charged by the wheels' lag behind a ramp and pays nothing back as overshoot; neither part
+    changes the loop's poles nor its hold (docs/linear-models.md, the worked example);
     and the chain shares it between the wheels as a stiff, damped coupling of their rates,
     ``chain = chain_gain * (w_rear - w_front) + chain_spring``, ``d(chain_spring)/dt =
     chain_stiffness * (w_rear - w_front)``: front ``T_side / 2 + chain``, rear ``T_side / 2 - chain``.
