@@ -14,7 +14,7 @@ import pytest
 
 from harness.cosim.core_run import run_core
 from harness.scenarios import load_scenario
-from model_helpers import cat262c as cat_machine, cat_hydrostatic
+from model_helpers import cat262c as cat_machine, cat_drive_values, cat_hydrostatic
 from ssmm_core.components import drivetrain
 from ssmm_core.engine.model import cat262c, load_parameters
 
@@ -92,8 +92,9 @@ def test_side_fractions():
 
 def test_hydrostatic_ramp_and_speed_command():
     """The speed fraction rises at 1/rise_time and falls at 1/fall_time; the wheel speed command
-    is top_speed / r * accelerator * fraction."""
-    drive = cat_hydrostatic(top_speed=3.0, wheel_radius=0.5, speed_gain=0.0, integral_gain=0.0)
+    is top_speed / r * accelerator * fraction (no acceleration limit: test_drivetrain.py has it)."""
+    drive = cat_hydrostatic(top_speed=3.0, wheel_radius=0.5, speed_gain=0.0, integral_gain=0.0,
+                            acceleration_limit=0.0)
     s = drive.initial_state()
     for _ in range(100):  # 0.1 s of full forward at accelerator 0.5
         s = drive.step(s, 0.5, 1.0, 0.0, 1e-3, [0.0] * 4)
@@ -105,8 +106,9 @@ def test_hydrostatic_ramp_and_speed_command():
 
 
 #: a drive whose wheel model does not move under its torques, in one internal step a step: each
-#: step then is the control law on the given rates (the drive predicts no change of them)
-_HELD_WHEELS = dict(wheel_inertia=1e15, internal_step=1e-3)
+#: step then is the control law on the given rates (the drive predicts no change of them); the PI
+#: law alone (the command's acceleration limit and feedforward: tests/test_drivetrain.py)
+_HELD_WHEELS = dict(wheel_inertia=1e15, internal_step=1e-3, acceleration_limit=0.0, acceleration_feedforward=0.0)
 
 
 def test_hydrostatic_loop_saturation_and_windup():
@@ -167,15 +169,17 @@ def _speed_metrics(d, on, off):
 @pytest.mark.slow
 def test_straight_run_goes_straight_ramps_and_stops(tmp_path):
     """Default machine, straight at accelerator 0.3 for 5.5 s: < 1 cm sideways and < 0.1 deg of
-    yaw over more than 4 m; 90 % of the steady speed within 0.5 s of the command; after neutral
+    yaw over more than 4 m; 90 % of the steady speed within 0.15 s of the speed command's own time
+    to it at the drive's acceleration limit (0.9 v / 0.7 m/s^2 = 1.26 s; measured 1.35 s); after neutral
     the wheels stopped (mean surface speed r q̇ < 0.02 m/s) within 0.5 s, less than 0.25 m
     travelled (at 1 m/s the torque model coasts 0.75 m), and the machine does not roll away: its
     mean position over the last second within 10 cm of where the wheels stopped.
 
-    Why 0.5 s and not the issue's 0.3 s: measured about 0.4 s, the 0.2 s of the speed command's ramp
-    plus the machine's lag behind it. When it accelerates the rear-heavy machine lifts its front
-    wheels (a front wheel carries 3.8 kN at rest), so all the traction comes from the rear wheels'
-    compliant contact, which needs slip to build up force, under the drive's torque limit.
+    Why not the 0.2 s of §3.2.1 (measured 0.4 s before issue #35): 1 m/s in 0.2 s is 5 m/s^2,
+    above the 2.7 m/s^2 at which the rear-heavy machine lifts its front wheels on flat ground; the
+    drive's acceleration limit keeps them loaded and the arm's sag within the validation's 1 deg
+    (docs/linear-models.md, the worked example); the acceleration feedforward keeps the machine
+    on the command (0.15 s: the loop's lag and the contact's slip).
     Why the wheels' stop within 0.5 s and not the earlier 0.3 s (a trade-off, issue #24): in a
     stop the speed loop's integral is now held (integral_band) instead of integrating the wheels'
     lag behind the 0.1 s stop ramp, so only the proportional term brakes the wheels the sliding
@@ -191,7 +195,7 @@ def test_straight_run_goes_straight_ramps_and_stops(tmp_path):
     assert abs(d["plant.base.position.y"][-1]) < 0.01
     assert abs(np.degrees(d["plant.base.yaw"][-1])) < 0.1
     assert 0.9 < v_ss < 1.1  # fig. 4.2: about 1 m/s
-    assert t90 <= 0.5
+    assert t90 <= 0.9 * v_ss / cat_drive_values()["acceleration_limit"] + 0.15
     after = t >= off
     t_stop = t[after][np.argmax(np.abs(surface[after]) < 0.02)] - off
     assert t_stop <= 0.5
