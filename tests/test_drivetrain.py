@@ -233,3 +233,28 @@ def test_feedforward_adds_the_torque_the_commands_acceleration_needs():
     steady[0] = steady[1] = 1.0  # the stroke at its target: a steady command
     np.testing.assert_array_equal(with_ff.torques(with_ff.step(steady, 0.3, 1.0, 0.0, step, rates)),
                                   without.torques(without.step(steady, 0.3, 1.0, 0.0, step, rates)))
+
+
+def test_limited_command_approaches_its_target_continuously():
+    """Behaviour: with approach_time the limited command's acceleration falls continuously to 0
+    (its rate is clip((target - command) / approach_time, +-limit): within acceleration_limit *
+    approach_time of the target it is the gap over approach_time), so the feedforward's torque has
+    no step where the command arrives; without it the acceleration jumps from the limit to 0."""
+    a_max, tau, step, accelerator = 0.7, 0.1, 1e-3, 0.3
+    for approach, biggest_jump in ((tau, 0.02 * a_max), (0.0, 0.5 * a_max)):  # a step ends mid-step
+        drive = _hydrostatic(acceleration_limit=a_max, approach_time=approach)
+        top = drive.top_speed * accelerator  # m/s at the ground
+        x, v = drive.initial_state(), [0.0]
+        for _ in range(round((top / a_max + 1.0) / step)):
+            x = drive.step(x, accelerator, 1.0, 0.0, step, [0.0] * 4)
+            v.append(drive.speed_commands(x, accelerator)[0] * drive.wheel_radius)
+        acc = np.diff(v) / step
+        jumps = np.abs(np.diff(acc))
+        if approach:
+            assert jumps.max() < biggest_jump
+            gap = top - np.asarray(v[1:])
+            zone = gap < 0.5 * a_max * tau  # inside the proportional zone: the gap over approach_time
+            np.testing.assert_allclose(acc[zone], gap[zone] / tau, rtol=0.02, atol=1e-6)
+        else:
+            assert jumps.max() > biggest_jump
+        assert abs(v[-1] - top) < 1e-3 * top

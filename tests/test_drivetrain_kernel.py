@@ -64,6 +64,26 @@ def ref_ramp_scalar(y, u, dt_, rise_rate, fall_rate):
     return u
 
 
+def ref_stroke(y, u, dt_, rise, fall, tau):
+    """The stroke's move: ref_ramp_scalar, its rise at clip((u - y) / tau, -rise, rise) when tau > 0
+    (linear until within rise * tau of u, then exponential)."""
+    if tau <= 0.0 or y == u or dt_ <= 0.0 or (y * u >= 0.0 and abs(u) < abs(y)):
+        return ref_ramp_scalar(y, u, dt_, rise, fall)
+    if y * u < 0.0:  # a sign reversal: the fall to zero, then the rise
+        if dt_ < abs(y) / fall:
+            return ref_ramp_scalar(y, u, dt_, rise, fall)
+        dt_ -= abs(y) / fall
+        y = 0.0
+    zone = rise * tau
+    if abs(u - y) > zone:
+        t_lin = (abs(u - y) - zone) / rise
+        if dt_ <= t_lin:
+            return y + math.copysign(rise * dt_, u - y)
+        dt_ -= t_lin
+        y = u - math.copysign(zone, u - y)
+    return u - (u - y) * math.exp(-dt_ / tau)
+
+
 def ref_ramp_step(ramp, state, command, dt_):
     return np.array([ref_ramp_scalar(a, b, dt_, ramp.rise_rate, ramp.fall_rate)
                      for a, b in zip(list(map(float, state)), list(map(float, command)))])
@@ -137,13 +157,14 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     rise = d.rise_rate  # the stroke's rate, slower where the command's acceleration would exceed the limit
     if d.acceleration_limit > 0.0 and scale > 0.0:
         rise = min(rise, d.acceleration_limit / (scale * d.wheel_radius))
+    tau = d.approach_time if rise < d.rise_rate else 0.0  # the proportional zone of a limited rise only
     for _ in range(n):
         for side in range(2):  # the ramp slows the side: a stop starts
             if fractions[side] != 0.0 and (target[side] * fractions[side] < 0.0
                                            or abs(target[side]) < abs(fractions[side])):
                 stopping[side] = 1.0
         before = fractions
-        fractions = [ref_ramp_scalar(f, u, sub, rise, d.fall_rate) for f, u in zip(fractions, target)]
+        fractions = [ref_stroke(f, u, sub, rise, d.fall_rate, tau) for f, u in zip(fractions, target)]
         t = [0.0] * 4
         for side, (front, rear) in enumerate((RIGHT, LEFT)):
             command = fractions[side] * scale
@@ -185,7 +206,9 @@ HYDRO_MODELS = [cat_hydrostatic(),
                                     chain_stiffness=0.0, load_filter_steps=3.0, load_filter_from=0.0,
                                     integral_band=0.0),
                 cat_hydrostatic(acceleration_limit=0.0, acceleration_feedforward=0.0),  # the drive before issue #35
-                cat_hydrostatic(acceleration_limit=3.0, acceleration_feedforward=50.0, t_max=800.0)]
+                cat_hydrostatic(approach_time=0.0),  # the limit and feedforward without the proportional zone
+                cat_hydrostatic(acceleration_limit=3.0, acceleration_feedforward=50.0, t_max=800.0, approach_time=0.02),
+                cat_hydrostatic(acceleration_limit=6.0, approach_time=0.5)]  # the limit caps only high accelerators
 TORQUE_MODELS = [cat_torque_model(), cat_torque_model(t_max=1500.0, rise_time=0.5, fall_time=0.05),
                  cat_torque_model(full_scale=700.0)]
 

@@ -485,7 +485,7 @@ def scaled_tables(template, total_mass, n_wheels, radius, spin_inertia, arm=None
     notes["drivetrain"] = (f"t_max x (W r) / (W_t r_t) = x {ratio_t:.6g}; {', '.join(k for k in _PER_INERTIA if k in drive)} "
                            f"x J / J_t = x {spin_inertia / J_t:.6g} (wheel spin inertia {spin_inertia:.6g} against "
                            f"{J_t:.6g} kg m^2); acceleration_feedforward x (m r^2 / n + J) / (m_t r_t^2 / n_t + J_t); "
-                           "the rest (top_speed, ramps, turn_gain, acceleration_limit, steps) the template's as they are: "
+                           "the rest (top_speed, ramps, turn_gain, acceleration_limit, approach_time, steps) the template's as they are: "
                            "check them against the machine's own figures")
     wheel_friction = float(tp["wheels"]["viscous_friction"]) * ratio_t
     out = {"contact": contact, "drivetrain": drive, "wheel_friction": wheel_friction}

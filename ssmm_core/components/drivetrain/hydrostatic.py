@@ -50,10 +50,10 @@ def _speed_scale(top_speed, wheel_radius, acc):
 (_HD_T_MAX, _HD_RISE, _HD_FALL, _HD_TOP_SPEED, _HD_RADIUS, _HD_TURN_GAIN, _HD_SPEED_GAIN,
  _HD_INTEGRAL_GAIN, _HD_CHAIN_GAIN, _HD_CHAIN_STIFFNESS, _HD_WHEEL_INERTIA, _HD_WHEEL_FRICTION,
  _HD_INTERNAL_STEP, _HD_LOAD_FILTER_STEPS, _HD_LOAD_FILTER_FROM, _HD_INTEGRAL_BAND, _HD_ACC_LIMIT,
- _HD_ACC_FEEDFORWARD) = range(18)
+ _HD_ACC_FEEDFORWARD, _HD_APPROACH) = range(19)
 # then the wheel layout: n_wheels, the right side's wheels front to rear, the left side's, and
 # the number of right wheels (HydrostaticDrive._params)
-_HD_N = 18
+_HD_N = 19
 
 
 def hd_state_layout(n_wheels: int) -> dict:
@@ -146,6 +146,41 @@ def _rise_rate(p, scale):
     return rise
 
 
+@njit(inline="always", **JIT)
+def _approach(y, u, dt, rise, tau):
+    """Exact move of the stroke ``y`` toward ``u`` over ``dt`` (s) at the rate
+    ``clip((u - y) / tau, -rise, rise)``: at ``rise`` until within ``rise * tau`` of ``u``, then
+    exponentially with the time constant ``tau`` (s), so the rate, and with it the acceleration
+    feedforward's torque, falls continuously to 0."""
+    zone = rise * tau
+    gap = abs(u - y)
+    if gap > zone:
+        t_lin = (gap - zone) / rise
+        if dt <= t_lin:
+            return y + math.copysign(rise * dt, u - y)
+        dt -= t_lin
+        y = u - math.copysign(zone, u - y)
+    return u - (u - y) * math.exp(-dt / tau)
+
+
+@njit(inline="always", **JIT)
+def _stroke(y, u, dt, rise, fall, tau):
+    """The pump's stroke ``y`` moved toward the side fraction ``u`` over ``dt`` (s): as
+    :func:`_ramp` (``fall`` while its magnitude falls, ``rise`` while it rises), the rise ending
+    in :func:`_approach`'s proportional zone of time constant ``tau`` (s; 0: none)."""
+    if tau <= 0.0 or y == u or dt <= 0.0:
+        return _ramp(y, u, dt, rise, fall)
+    if y * u < 0.0 or abs(u) < abs(y):  # the magnitude falls first: to u, or to 0 and then rises
+        if y * u >= 0.0:
+            return _ramp(y, u, dt, rise, fall)
+        t_fall = abs(y) / fall
+        if dt < t_fall:
+            return _ramp(y, u, dt, rise, fall)
+        dt -= t_fall
+        y = 0.0
+    return _approach(y, u, dt, rise, tau)
+
+
 #: relative slack when a step is cut into internal steps: 1 ms / 0.25 ms is 4 steps, not 5
 _STEP_SLACK = 1e-9
 
@@ -212,8 +247,9 @@ def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t):
             x[stopping + side] = 1.0
     rise = _rise_rate(p, scale)
     before = (x[0], x[1])
-    x[0] = _ramp(x[0], right, dt, rise, p[_HD_FALL])
-    x[1] = _ramp(x[1], left, dt, rise, p[_HD_FALL])
+    tau = p[_HD_APPROACH] if rise < p[_HD_RISE] else 0.0  # where the limit caps the rise (small changes: rise_time)
+    x[0] = _stroke(x[0], right, dt, rise, p[_HD_FALL], tau)
+    x[1] = _stroke(x[1], left, dt, rise, p[_HD_FALL], tau)
     rate_right, rate_left = (x[0] - before[0]) * scale / dt, (x[1] - before[1]) * scale / dt
     _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t, rate_right)
     _side(p, x, 3, stopping + 1, 4 + n_right - 1, x[1] * scale, w, _HD_N + 1 + n_right, n - n_right, dt, t,
@@ -276,7 +312,11 @@ class HydrostaticDrive(KernelDrive):
     follows at a limited rate: 0 to full in ``rise_time``, full to 0 in ``fall_time`` (the
     velocity ramping of §3.2.1), and while it rises no faster than makes the command accelerate
     at ``acceleration_limit`` (m/s^2 at the ground; 0: no limit): the trapezoidal velocity
-    profile of §4.4 at a slope the machine follows with its front wheels on the ground. The wheel
+    profile of §4.4 at a slope the machine follows with its front wheels on the ground. Such a
+    limited rise ends in a proportional zone: the stroke's rate is ``clip((fraction_target -
+    fraction) / approach_time, -rise, rise)`` (s; 0: none), so the command's acceleration, and with
+    it the feedforward's torque, falls continuously to 0 where it reaches its target (a rise at
+    1 / rise_time keeps its rise_time). The wheel
     speed command is ``w_cmd = top_speed / wheel_radius * accelerator * fraction`` (rad/s). The
     side's motor tracks it on the mean rate of its wheels,
 
@@ -332,7 +372,7 @@ class HydrostaticDrive(KernelDrive):
     def __init__(self, t_max, rise_time, fall_time, top_speed, wheel_radius, turn_gain, speed_gain,
                  integral_gain, chain_gain, chain_stiffness, wheel_inertia, wheel_friction, internal_step,
                  load_filter_steps, load_filter_from, integral_band, initial_torque=None, *, sides, axles=None,
-                 acceleration_limit=0.0, acceleration_feedforward=0.0):
+                 acceleration_limit=0.0, acceleration_feedforward=0.0, approach_time=0.0):
         self.sides = tuple(sides)
         self.axles = tuple(range(1, len(self.sides) + 1)) if axles is None else tuple(int(a) for a in axles)
         right, left = side_order(self.sides, self.axles)  # ValueError for a bad side
@@ -356,6 +396,7 @@ class HydrostaticDrive(KernelDrive):
         self.integral_band = _nonnegative("integral_band", integral_band)
         self.acceleration_limit = _nonnegative("acceleration_limit", acceleration_limit)
         self.acceleration_feedforward = _nonnegative("acceleration_feedforward", acceleration_feedforward)
+        self.approach_time = _nonnegative("approach_time", approach_time)
         n = self.n_wheels
         tau = [0.0] * n if initial_torque is None else _finite_list("initial_torque", initial_torque)
         if len(tau) != n or max(abs(v) for v in tau) > self.t_max:
@@ -367,7 +408,8 @@ class HydrostaticDrive(KernelDrive):
                                 self.integral_gain, self.chain_gain, self.chain_stiffness,
                                 self.wheel_inertia, self.wheel_friction, self.internal_step,
                                 self.load_filter_steps, self.load_filter_from, self.integral_band,
-                                self.acceleration_limit, self.acceleration_feedforward, self.n_wheels, *right, *left, len(right)])
+                                self.acceleration_limit, self.acceleration_feedforward, self.approach_time,
+                                self.n_wheels, *right, *left, len(right)])
 
     def initial_state(self) -> np.ndarray:
         """At rest, holding ``initial_torque`` (the equilibrium's wheel holding torques; zeros by
@@ -478,6 +520,11 @@ register(DriveModel(
                                               "feedforward multiplies the command's rate by (the machine's mass "
                                               "referred to a wheel); 0: none", key="acceleration_feedforward",
                                               fallback=0.0, **_NONNEG),
+        "approach_time": Parameter("s", "Hydrostatic: time constant of the speed command's approach to its target "
+                                   "where acceleration_limit caps its rise: the stroke rises at clip((target - "
+                                   "stroke) / approach_time, rise rate), so the command's acceleration and the "
+                                   "feedforward fall continuously to 0; 0: none",
+                                   key="approach_time", fallback=0.0, **_NONNEG),
     },
     per_wheel={"initial_torque": Parameter("N.m", "Hydrostatic: torque the drive holds the {wheel} wheel with at "
                                            "the start (the equilibrium's holding torque; 0: none)", fallback=0.0,
