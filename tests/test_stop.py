@@ -6,8 +6,9 @@ peak-to-peak from 1.5 s after it, no roll-back beyond 2 cm behind where the whee
 Kind: physical requirements on FMU-free runs of the system the FMUs run (harness.cosim.core_run).
 
 Measured with the parameter file's drive (speed_gain 1200, integral_gain 5e3, the anti-windup
-of integral_band; the scan is in ssmm_core/data/cat262c.toml, [drivetrain]): unloaded / loaded
-0.24 / 0.54 cm/s, 0.002 / 0.003 deg, roll-back 0.8 / 0.8 cm. Before (2000, 2e4, no anti-windup):
+of integral_band, the acceleration limit, feedforward and approach_time of issue #35; the scan is
+in ssmm_core/data/cat262c.toml, [drivetrain]): unloaded / loaded 0.27 / 0.62 cm/s, 0.002 / 0.007
+deg, roll-back 0.4 / 0.5 cm (0.24 / 0.54 cm/s, 0.002 / 0.003 deg, 0.8 / 0.8 cm before #35). Before (2000, 2e4, no anti-windup):
 16.7 / 13.2 cm/s, 0.42 / 0.40 deg, 10.3 / 11.1 cm: the speed loop's integral, charged while the
 wheels lagged the stop ramp, drove the machine back, and a 1.3 Hz fore-aft mode on the drive's
 hold followed. The same checks on that drive fail (test_the_old_drive_fails_the_checks), which
@@ -47,8 +48,8 @@ def _stop_run(name, drivetrain=None):
 
 @pytest.mark.parametrize("name", ["straight", "straight_loaded"])
 def test_pitch_settles_after_a_stop(name):
-    """Pitch oscillation below 0.5 deg peak-to-peak from 1.5 s after neutral (measured 0.21 deg
-    unloaded, 0.15 deg loaded; 0.44 / 0.40 deg before the drive's anti-windup)."""
+    """Pitch oscillation below 0.5 deg peak-to-peak from 1.5 s after neutral (measured 0.002 deg
+    unloaded, 0.007 deg loaded; 0.44 / 0.40 deg before the drive's anti-windup)."""
     assert _stop_run(name)["pitch_pp_after_1.5s"] < 0.5
 
 
