@@ -138,10 +138,13 @@ def test_each_part_is_needed(part):
 @pytest.mark.slow
 def test_the_design_leaves_the_closed_loops_poles():
     """Physics of the design, on the linear model (``ssmm linearize straight --at 4``'s closed
-    loop): the feedforward and the command's limit act on the command path only, so the closed
-    loop's eigenvalues with the drive before are the same at the same operating point (1e-8 of
-    their unit circle), the fore-aft pair on the drive among them; the hold on a slope and the
-    disturbance rejection (the loop's poles and its integral) are as they were."""
+    loop): the feedforward and the command's limit act on the command path only: the stroke
+    (the two fraction states) does not depend on the rest of the state, and the eigenvalues of
+    the rest with the drive before are the same at the same operating point (1e-7 of their unit
+    circle: finite differences, the entries agree to 1e-10 of their scale), the fore-aft pair on
+    the drive among them; the hold on a slope and the disturbance rejection (the loop's poles and
+    its integral) are as they were. The stroke's own two modes differ: the new one sits in its
+    approach zone, the old one at its rate limiter's target, where the linearization sees a kink."""
     from harness.studies import linearize as lin
     from ssmm_core.components.drivetrain import HydrostaticDrive
 
@@ -157,6 +160,12 @@ def test_the_design_leaves_the_closed_loops_poles():
     op.parts.drive = HydrostaticDrive(**values, rise_time=1.0 / d.rise_rate, fall_time=1.0 / d.fall_rate,
                                       sides=d.sides, axles=d.axles)
     before = lin.closed_loop_model(op, plant)
-    z_after, z_before = (np.sort_complex(np.linalg.eigvals(m.A)) for m in (after, before))
-    assert np.abs(z_after - z_before).max() < 1e-8
+    stroke = [after.states.index(f"drivetrain.fraction.{side}") for side in ("right", "left")]
+    rest = [k for k in range(len(after.states)) if k not in stroke]
+    assert list(before.states) == list(after.states)
+    for m in (after, before):
+        assert not np.asarray(m.A)[np.ix_(stroke, rest)].any()  # the command path only
+    z_after, z_before = (np.sort_complex(np.linalg.eigvals(np.asarray(m.A)[np.ix_(rest, rest)]))
+                         for m in (after, before))
+    assert np.abs(z_after - z_before).max() < 1e-7
     assert any(m.name == "fore-aft on the drive" and m.s.imag != 0.0 for m in lin.modes(after))
