@@ -221,7 +221,9 @@ def test_bumping_frequency_uses_the_machines_radius(user_run):
     (what, (machine_value, fft, unit)), = [(w, f) for w, f in facts_of(
         (run_dir / "report.html").read_text(encoding="utf-8")).items() if w.startswith("contact bumping")]
     assert unit == "Hz" and f"{n} CPs" in what
-    assert machine_value == pytest.approx(expected, rel=1e-4)
+    # 1e-3: the report's window (from the recorded joystick) may start one output sample later
+    # than this one (from the scenario's profile), where the base is still reaching its speed
+    assert machine_value == pytest.approx(expected, rel=1e-3)
     assert abs(machine_value - v * n / (2 * math.pi * 0.45)) > 2.0  # not the Cat's radius
     assert fft == pytest.approx(expected, rel=0.10)  # the FFT finds the bumping where r says
 
