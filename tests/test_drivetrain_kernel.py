@@ -65,6 +65,26 @@ def ref_ramp_scalar(y, u, dt_, rise_rate, fall_rate):
     return u
 
 
+def ref_stroke(y, u, dt_, rise, fall, tau):
+    """The stroke's move: ref_ramp_scalar, its rise at clip((u - y) / tau, -rise, rise) when tau > 0
+    (linear until within rise * tau of u, then exponential)."""
+    if tau <= 0.0 or y == u or dt_ <= 0.0 or (y * u >= 0.0 and abs(u) < abs(y)):
+        return ref_ramp_scalar(y, u, dt_, rise, fall)
+    if y * u < 0.0:  # a sign reversal: the fall to zero, then the rise
+        if dt_ < abs(y) / fall:
+            return ref_ramp_scalar(y, u, dt_, rise, fall)
+        dt_ -= abs(y) / fall
+        y = 0.0
+    zone = rise * tau
+    if abs(u - y) > zone:
+        t_lin = (abs(u - y) - zone) / rise
+        if dt_ <= t_lin:
+            return y + math.copysign(rise * dt_, u - y)
+        dt_ -= t_lin
+        y = u - math.copysign(zone, u - y)
+    return u - (u - y) * math.exp(-dt_ / tau)
+
+
 def ref_ramp_step(ramp, state, command, dt_):
     return np.array([ref_ramp_scalar(a, b, dt_, ramp.rise_rate, ramp.fall_rate)
                      for a, b in zip(list(map(float, state)), list(map(float, command)))])
@@ -86,8 +106,9 @@ def ref_side_fractions(linear, turn, turn_gain):
     return (right / m, left / m) if m > 1.0 else (right, left)
 
 
-def ref_motor(d, integral, stopping, e, w, dt_):
+def ref_motor(d, integral, stopping, e, w, dt_, command_rate):
     limit = 2.0 * d.t_max
+    feedforward = d.acceleration_feedforward * command_rate  # the torque the command's acceleration needs
     if stopping != 0.0 and e * w < 0.0 and abs(e) > d.integral_band:  # a stop, wheels ahead: held
         i_new = integral
         if integral * e < 0.0:  # unless it drives them on: then it discharges, to 0 at most
@@ -97,10 +118,10 @@ def ref_motor(d, integral, stopping, e, w, dt_):
     else:
         stopping = 0.0
         i_new = ref_clip(integral + d.integral_gain * e * dt_, -d.t_max, d.t_max)
-    u = 2.0 * (d.speed_gain * e + i_new)
+    u = 2.0 * (d.speed_gain * e + i_new + feedforward)
     if abs(u) > limit and (u > 0) == (e > 0):
         i_new = integral
-        u = 2.0 * (d.speed_gain * e + i_new)
+        u = 2.0 * (d.speed_gain * e + i_new + feedforward)
     return i_new, stopping, ref_clip(u, -limit, limit)
 
 
@@ -136,18 +157,24 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     target = ref_side_fractions(linear, turn, d.turn_gain)
     scale = d.top_speed / d.wheel_radius * ref_clip(float(accelerator), 0.0, 1.0)
     decay, gain = ref_wheel_response(d, sub)
+    rise = d.rise_rate  # the stroke's rate, slower where the command's acceleration would exceed the limit
+    if d.acceleration_limit > 0.0 and scale > 0.0:
+        rise = min(rise, d.acceleration_limit / (scale * d.wheel_radius))
+    tau = d.approach_time if rise < d.rise_rate else 0.0  # the proportional zone of a limited rise only
     for _ in range(n):
         for side in range(2):  # the ramp slows the side: a stop starts
             if fractions[side] != 0.0 and (target[side] * fractions[side] < 0.0
                                            or abs(target[side]) < abs(fractions[side])):
                 stopping[side] = 1.0
-        fractions = [ref_ramp_scalar(f, u, sub, d.rise_rate, d.fall_rate) for f, u in zip(fractions, target)]
+        before = fractions
+        fractions = [ref_stroke(f, u, sub, rise, d.fall_rate, tau) for f, u in zip(fractions, target)]
         t = [0.0] * 4
         for side, (front, rear) in enumerate((RIGHT, LEFT)):
             command = fractions[side] * scale
             w_mean = 0.5 * (w[front] + w[rear])
+            command_rate = (fractions[side] - before[side]) * scale / sub
             integral[side], stopping[side], t_side = ref_motor(d, integral[side], stopping[side],
-                                                               command - w_mean, w_mean, sub)
+                                                               command - w_mean, w_mean, sub, command_rate)
             slip = w[rear] - w[front]
             spring[side] = ref_clip(spring[side] + d.chain_stiffness * slip * sub, -2 * d.t_max, 2 * d.t_max)
             chain = d.chain_gain * slip + spring[side]
@@ -180,7 +207,11 @@ HYDRO_MODELS = [cat_hydrostatic(),
                                     initial_torque=[300.0, -200.0, 790.0, 50.0]),
                 cat_hydrostatic(turn_gain=0.0, speed_gain=0.0, integral_gain=0.0, chain_gain=0.0,
                                     chain_stiffness=0.0, load_filter_steps=3.0, load_filter_from=0.0,
-                                    integral_band=0.0)]
+                                    integral_band=0.0),
+                cat_hydrostatic(acceleration_limit=0.0, acceleration_feedforward=0.0),  # the drive before issue #35
+                cat_hydrostatic(approach_time=0.0),  # the limit and feedforward without the proportional zone
+                cat_hydrostatic(acceleration_limit=3.0, acceleration_feedforward=50.0, t_max=800.0, approach_time=0.02),
+                cat_hydrostatic(acceleration_limit=6.0, approach_time=0.5)]  # the limit caps only high accelerators
 TORQUE_MODELS = [cat_torque_model(), cat_torque_model(t_max=1500.0, rise_time=0.5, fall_time=0.05),
                  cat_torque_model(full_scale=700.0)]
 
@@ -369,8 +400,9 @@ def test_integral_held_while_braking_wheels_that_run_ahead():
     """Anti-windup during a stop: command 0, wheels still turning faster than the band: the
     integral does not move; below the band (a creep) it integrates. Gains of their own (the logic
     under test, not the file's tuning): on these imposed rates the file's softer loop ends its
-    cruise with the integral negative, the load estimate having taken the torque over."""
-    d = cat_hydrostatic(speed_gain=2000.0, integral_gain=2.0e4)
+    cruise with the integral negative, the load estimate having taken the torque over; without the
+    command's acceleration limit and feedforward, which change what the integral holds at the cruise."""
+    d = cat_hydrostatic(speed_gain=2000.0, integral_gain=2.0e4, acceleration_limit=0.0, acceleration_feedforward=0.0)
     x = d.initial_state()
     for _ in range(600):  # cruise: the integral charges against the wheels' load
         x = d.step(x, 0.3, 1.0, 0.0, 1e-3, [2.0] * 4)
