@@ -318,7 +318,7 @@ class HydrostaticDrive(KernelDrive):
     it the feedforward's torque, falls continuously to 0 where it reaches its target (a rise at
     1 / rise_time keeps its rise_time). The wheel
     speed command is ``w_cmd = top_speed / wheel_radius * accelerator * fraction`` (rad/s). The
-    side's motor tracks it on the mean rate of its wheels,
+    side's motor tracks it on the mean rate of its wheels::
 
         T_side = clip(2 (speed_gain * e + integral + acceleration_feedforward * dw_cmd/dt),
                       -2 t_max, 2 t_max),  e = w_cmd - mean(w),
