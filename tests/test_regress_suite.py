@@ -9,8 +9,9 @@
   _ref.opt are the independent record of them);
 * the signals derived from a machine follow its file (six wheels, two arm joints);
 * a user suite in a temporary folder (a machine file written here, two scenario files): --update
-  records it, a re-run passes, a faster accelerator (0.30 -> 0.33, physics: the machine goes
-  faster) fails on the speed with the JUnit failure and the report's overlay naming it, a deleted
+  records it, a re-run passes, a lower accelerator (0.30 -> 0.20, physics: the drive's command
+  rises at its acceleration limit to the lower target and holds there, so the machine ends
+  slower) fails on the speed with the JUnit failure and the report's overlay naming it, a deleted
   reference is exit 2 with one line;
 * our plant FMU alone (regress-fmu) against a reference recorded from it passes, and a heavier
   load (a start value) fails on the wheels' normal forces (physics: more weight on them);
@@ -201,7 +202,8 @@ def user_fmus(tmp_path_factory):
 def test_a_user_suite_records_passes_fails_and_says_why(tmp_path, user_fmus, capsys):
     """Behaviour and physics: a user suite (machine file, two scenarios) recorded with --update
     passes a re-run (exit 0, every JUnit case passed); the forward scenario's accelerator 0.30 ->
-    0.33 makes the machine faster: exit 1, the speed named in the JUnit failure and overlaid in
+    0.20 makes the machine slower once its acceleration-limited command reaches the lower target
+    (0.33 would still be on the same 0.7 m/s^2 ramp at 1.5 s): exit 1, the speed named in the JUnit failure and overlaid in
     the report, the unchanged spin scenario still passing; a deleted reference: exit 2, one line."""
     repo = write_user_repository(tmp_path / "repo")
     refs, fmus_arg = repo / "references", ["--fmus", str(user_fmus)]
@@ -219,7 +221,7 @@ def test_a_user_suite_records_passes_fails_and_says_why(tmp_path, user_fmus, cap
     assert len(root.findall(".//testcase")) == 2 * len(signals) and not root.findall(".//failure")
 
     forward = repo / "scenarios" / "forward.toml"
-    forward.write_text(forward.read_text(encoding="utf-8").replace("accelerator = 0.30", "accelerator = 0.33"),
+    forward.write_text(forward.read_text(encoding="utf-8").replace("accelerator = 0.30", "accelerator = 0.20"),
                        encoding="utf-8")
     capsys.readouterr()
     assert main(["regress", "--references", str(refs), "--junit", str(junit), "--report", str(tmp_path / "rep"),
