@@ -14,6 +14,7 @@ import pytest
 
 from model_helpers import cat262c, cat_hydrostatic, cat_ramp, cat_torque_model
 from ssmm_core.components import drivetrain as dt
+from ssmm_core.components.drivetrain import hydrostatic
 from ssmm_core import kernels
 
 #: the Cat 262C's wheels of each side, front to rear
@@ -148,7 +149,9 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     decay, gain = ref_wheel_response(d, dt_)
     rate_prev = list(w)
     w = [decay * w[k] + gain * (torque[k] - load[k]) for k in range(4)]
-    n = max(1, int(math.ceil(dt_ / d.internal_step * (1.0 - 1e-9))))
+    # internal steps of internal_step, of dt / STEP_SUBSTEPS where longer, at most the stable step
+    longest = min(hydrostatic.LOOP_STEP_MARGIN * d.loop_step_limit, max(d.internal_step, dt_ / hydrostatic.STEP_SUBSTEPS))
+    n = max(1, int(math.ceil(dt_ / longest * (1.0 - 1e-9))))
     sub = dt_ / n
     fractions, integral, spring, total = x[:2], x[2:4], x[4:6], [0.0] * 4
     target = ref_side_fractions(linear, turn, d.turn_gain)
@@ -228,7 +231,9 @@ def test_hydrostatic_step_and_advance_bit_identical_to_reference(k):
         if i % 40 == 0:
             joystick, step = _joystick(rng), _dt(rng, 0.05)  # the reference runs its internal steps in Python
             base = rng.normal(0.0, [1.0, 5.0, 40.0][i // 40 % 3], 4)
-        rates = base + rng.normal(0.0, 0.1, 4)  # piecewise steady: the load estimates stay finite
+            if np.abs(ref).max() > 1e100:  # rates that never answer the torques: the load estimates
+                ref, new, adv = d.initial_state(), d.initial_state(), d.initial_state()  # grow; restart
+        rates = base + rng.normal(0.0, 0.1, 4)  # piecewise steady
         ref = ref_hydro_step(d, ref, *joystick, step, rates)
         new = d.step(new, *joystick, step, rates)
         status = d.advance(adv, np.array([*joystick, *rates]), step, torques)

@@ -517,7 +517,7 @@ def drive_internal_steps(drive, step) -> int:
     """Internal steps of a hydrostatic drive's loop in a communication step of ``step`` s."""
     from ssmm_core.components.drivetrain import hydrostatic
 
-    return hydrostatic.internal_steps(step, drive.internal_step)
+    return hydrostatic.internal_steps(step, drive.internal_step, hydrostatic.LOOP_STEP_MARGIN * drive.loop_step_limit)
 
 
 def compiled_controller_steps(scenario, fmu_dir, contact_points=32, n=2000, repeat=3) -> dict:
@@ -592,7 +592,7 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
     controllers = compiled_controller_steps(scenario, fmu_dir, contact_points, n=n)
     drive = core_run.core_components(scenario, contact_points).drive
     loop_steps = (f", {drive_internal_steps(drive, scenario.step)} internal steps of its loop"
-                  if hasattr(drive, "internal_step") else "")
+                  if hasattr(drive, "loop_step_limit") else "")
     for name, us in controllers.items():
         print(f"    {name + ' fmi2DoStep through its address':<44} {us:8.2f}{loop_steps if name == 'drivetrain' else ''}")
     formatted = next(v for k, v in record.items() if k.startswith("rows formatted"))

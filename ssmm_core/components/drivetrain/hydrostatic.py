@@ -183,12 +183,71 @@ def _stroke(y, u, dt, rise, fall, tau):
 
 #: relative slack when a step is cut into internal steps: 1 ms / 0.25 ms is 4 steps, not 5
 _STEP_SLACK = 1e-9
+#: the loop's internal step is at most this fraction of its stability limit (:func:`loop_step_limit`):
+#: headroom for what the linearisation at neutral leaves out (the torque limits, a stop's held
+#: integral, the wheels' ground contact the load estimate stands for)
+LOOP_STEP_MARGIN = 0.5
+#: internal steps a communication step is resolved in at least, once it is longer than that many
+#: ``internal_step``: the plant holds the mean torque over the whole step, whose own coupling
+#: error then dominates the loop's (docs/benchmarks.md, "The drive's internal step")
+STEP_SUBSTEPS = 4
 
 
 @njit(**JIT)
-def internal_steps(dt, internal_step):
-    """How many equal internal steps of at most ``internal_step`` make up a step ``dt`` > 0."""
-    return max(1, int(math.ceil(dt / internal_step * (1.0 - _STEP_SLACK))))
+def internal_steps(dt, internal_step, stable_step=math.inf):
+    """How many equal internal steps make up a step ``dt`` > 0: steps of ``internal_step``, or of
+    ``dt / STEP_SUBSTEPS`` where that is longer, but never longer than ``stable_step``
+    (:data:`LOOP_STEP_MARGIN` of the loop's stability limit). Up to ``STEP_SUBSTEPS`` internal
+    steps (1 ms at the Cat 262C's 0.25 ms) the count is ``ceil(dt / internal_step)``."""
+    longest = min(stable_step, max(internal_step, dt / STEP_SUBSTEPS))
+    return max(1, int(math.ceil(dt / longest * (1.0 - _STEP_SLACK))))
+
+
+def _substep_map(p, dt) -> np.ndarray:
+    """The linear map of one internal step ``dt`` of the loop (:func:`_loop_substep`, the kernel
+    itself) on its dynamic states, the side integrals, chain springs and model wheel rates,
+    at neutral (no command, no load, no stop): finite differences small enough that no limit
+    clips (the map is then exactly linear, so they are exact to round-off)."""
+    n = _hd_n(p)
+    dynamic = np.arange(2, n + 2)  # the integrals and springs (hd_state_layout), then the n rates
+    decay, gain = _wheel_response(p, dt)
+    gains = 1.0 + p[_HD_SPEED_GAIN] + p[_HD_CHAIN_GAIN] + (p[_HD_CHAIN_STIFFNESS] + p[_HD_INTEGRAL_GAIN]) * dt
+    eps = 1e-6 * p[_HD_T_MAX] / gains  # every torque it makes stays far below t_max
+    columns = []
+    for k in range(2 * n):
+        x, w = np.zeros(hd_state_layout(n)["size"]), np.zeros(n)
+        if k < n:
+            x[dynamic[k]] = eps
+        else:
+            w[k - n] = eps
+        _loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, dt, np.zeros(n), np.zeros(n))
+        columns.append(np.concatenate([x[dynamic], w]) / eps)
+    return np.column_stack(columns)
+
+
+#: s: a loop stable at every internal step up to this has no stability limit (:func:`loop_step_limit`)
+_LONGEST_STEP = 1e3
+
+
+def loop_step_limit(p) -> float:
+    """The longest internal step (s) at which the motors' loop on the wheel model is stable
+    (the spectral radius of :func:`_substep_map` at most 1, to 1e-6), for the parameter array ``p`` of a
+    :class:`HydrostaticDrive`; inf when no step up to 1000 s is unstable (no gains, no
+    friction). Computed from the kernel's own step, so it follows its control law: for a
+    motor alone (no integral, no chains) it is ``2 J / speed_gain`` at c = 0 (each wheel's
+    rate w' = (1 - speed_gain dt / J) w), for a chain alone ``J / chain_gain``."""
+    def stable(dt):
+        return np.abs(np.linalg.eigvals(_substep_map(p, dt))).max() <= 1.0 + 1e-12
+
+    lo, hi = 0.0, 1e-6
+    while stable(hi):  # the first unstable step, doubling
+        lo, hi = hi, 2.0 * hi
+        if hi > _LONGEST_STEP:
+            return math.inf
+    while hi - lo > 1e-9 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
 
 
 @njit(**JIT)
@@ -271,7 +330,7 @@ def _hydro_step(p, x, acc, lin, trn, rates, dt):
     for k in range(n_w):
         w[k] = rates[k]
     _observe_loads(p, x, w, dt)
-    n = internal_steps(dt, p[_HD_INTERNAL_STEP])
+    n = internal_steps(dt, p[_HD_INTERNAL_STEP], p[_HD_N + 2 + n_w])  # the stable step: HydrostaticDrive
     total = np.zeros(n_w)
     t = np.zeros(n_w)
     h = dt / n
@@ -349,9 +408,11 @@ class HydrostaticDrive(KernelDrive):
        proportionally fewer below (:func:`load_filter_steps`);
     2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
        step (the drive's current outputs);
-    3. ramp, motors and chains run in internal steps of at most ``internal_step`` on the model
-       rates from t + h to t + 2 h, and the new outputs are their mean torques, which the plant
-       holds over the next step.
+    3. ramp, motors and chains run in internal steps on the model rates from t + h to t + 2 h
+       (:func:`internal_steps`: of ``internal_step`` up to ``STEP_SUBSTEPS`` of them, then
+       ``STEP_SUBSTEPS`` or more, each within ``LOOP_STEP_MARGIN`` of the loop's stability
+       limit, :func:`loop_step_limit`), and the new outputs are their mean torques, which the
+       plant holds over the next step.
 
     With an exact model the plant's wheels then follow the internally integrated loop, whatever
     the step; docs/coupling.md derives the bounds and checks the mismatched cases (wheels on
@@ -410,6 +471,9 @@ class HydrostaticDrive(KernelDrive):
                                 self.load_filter_steps, self.load_filter_from, self.integral_band,
                                 self.acceleration_limit, self.acceleration_feedforward, self.approach_time,
                                 self.n_wheels, *right, *left, len(right)])
+        # the loop's stability limit (s) and, last in the parameters, the longest internal step it allows
+        self.loop_step_limit = loop_step_limit(self._params)
+        self._params = _frozen([*self._params, LOOP_STEP_MARGIN * self.loop_step_limit])
 
     def initial_state(self) -> np.ndarray:
         """At rest, holding ``initial_torque`` (the equilibrium's wheel holding torques; zeros by
@@ -501,8 +565,9 @@ register(DriveModel(
         "wheel_friction": Parameter("N.m.s/rad", "Hydrostatic: viscous friction of a wheel joint in the drive's "
                                     "wheel model (the plant's)", fallback=_wheel("wheel_friction"), **_NONNEG),
         # 1e-5 s: the scenarios' shortest step (harness.scenarios.MIN_STEP); below, only slower
-        "internal_step": Parameter("s", "Hydrostatic: longest internal step of the motors' loop within a "
-                                   "communication step", key="internal_step", lo=1e-5),
+        "internal_step": Parameter("s", "Hydrostatic: internal step of the motors' loop within a communication "
+                                   "step of up to 4 of them (longer steps: 4 or more internal steps, within half "
+                                   "the loop's stability limit)", key="internal_step", lo=1e-5),
         "load_filter_steps": Parameter("1", "Hydrostatic: time constant of the low-pass filter of the wheel load "
                                        "estimates, in communication steps (0: none), at steps from load_filter_from on",
                                        key="load_filter_steps", **_NONNEG),
