@@ -21,22 +21,28 @@ def test_motor_alone_has_the_textbook_limit():
     over the internal step h (w' = a w - K b w, a = exp(-c h / J), b = (1 - a) / c) is stable
     while K b < 1 + a: h < 2 J / K without friction, h < J / c ln((K + c) / (K - c)) with it."""
     d = cat_hydrostatic(wheel_friction=0.0, **NO_LOOP)
-    assert d.loop_step_limit == pytest.approx(2.0 * d.wheel_inertia / d.speed_gain, rel=1e-6)
+    assert d.loop_step_limit == pytest.approx(2.0 * d.wheel_inertia / d.speed_gain, rel=1e-5)
     d = cat_hydrostatic(**NO_LOOP)
     J, K, c = d.wheel_inertia, d.speed_gain, d.wheel_friction
-    assert d.loop_step_limit == pytest.approx(J / c * math.log((K + c) / (K - c)), rel=1e-6)
+    assert d.loop_step_limit == pytest.approx(J / c * math.log((K + c) / (K - c)), rel=1e-5)
 
 
 def test_chain_alone_has_the_textbook_limit():
     """Physics: the chain's damper couples a side's wheels' relative rate s with gain 2 c_g
     (each wheel gets c_g s): s' = (1 - 2 c_g h / J) s, stable while h < J / c_g (no friction)."""
     d = cat_hydrostatic(wheel_friction=0.0, speed_gain=0.0, integral_gain=0.0, chain_stiffness=0.0)
-    assert d.loop_step_limit == pytest.approx(d.wheel_inertia / d.chain_gain, rel=1e-6)
+    assert d.loop_step_limit == pytest.approx(d.wheel_inertia / d.chain_gain, rel=1e-5)
 
 
 def test_no_gains_no_limit():
     d = cat_hydrostatic(speed_gain=0.0, turn_gain=0.0, **NO_LOOP)
     assert d.loop_step_limit == math.inf
+
+
+def test_held_wheels_have_no_limit():
+    """Behaviour: wheels of huge inertia (tests/test_fidelity.py's held wheels) leave the chain
+    springs' modes neutral, eigenvalues 1 to round-off: no step up to 1000 s is unstable."""
+    assert cat_hydrostatic(wheel_inertia=1e15, speed_gain=100.0, integral_gain=1000.0).loop_step_limit == math.inf
 
 
 def _grows(d, h, n=400):

@@ -236,8 +236,8 @@ def loop_step_limit(p) -> float:
     friction). Computed from the kernel's own step, so it follows its control law: for a
     motor alone (no integral, no chains) it is ``2 J / speed_gain`` at c = 0 (each wheel's
     rate w' = (1 - speed_gain dt / J) w), for a chain alone ``J / chain_gain``."""
-    def stable(dt):
-        return np.abs(np.linalg.eigvals(_substep_map(p, dt))).max() <= 1.0 + 1e-12
+    def stable(dt):  # 1e-6: above the round-off of a neutral mode's eigenvalues (a held wheel's chain spring)
+        return np.abs(np.linalg.eigvals(_substep_map(p, dt))).max() <= 1.0 + 1e-6
 
     lo, hi = 0.0, 1e-6
     while stable(hi):  # the first unstable step, doubling
