@@ -52,7 +52,7 @@ def growth(drive, h, ground, J, c, simulated=SIMULATED, w0=(0.1, -0.05, 0.03, 0.
         inputs[3:] = x[:, 1]
         held[:] = torques  # the drive's outputs at t: what the plant holds over this step
         if sampled:
-            state[-1] = 0.0  # the step before forgotten: no load estimated
+            state[drive.layout["step_prev"]] = 0.0  # the step before forgotten: no load estimated
         assert drive.advance(state, inputs, h, torques) == 0
         for j, (ad, bd) in enumerate(maps):
             x[j] = ad @ x[j] + bd * held[j]

@@ -122,7 +122,16 @@ def ref_motor(d, integral, stopping, e, w, dt_, command_rate):
     if abs(u) > limit and (u > 0) == (e > 0):
         i_new = integral
         u = 2.0 * (d.speed_gain * e + i_new + feedforward)
-    return i_new, stopping, ref_clip(u, -limit, limit)
+    torque = ref_clip(u, -limit, limit)  # and the feedforward's part of it: less the torque without it
+    return i_new, stopping, torque, torque - ref_clip(2.0 * (d.speed_gain * e + i_new), -limit, limit)
+
+
+def ref_reaction(d, feedforward):
+    """The machine's load on a wheel its feedforward torque accelerates: the share of
+    acceleration_feedforward beyond the wheel model's inertia."""
+    if d.acceleration_feedforward <= d.wheel_inertia:
+        return 0.0
+    return (1.0 - d.wheel_inertia / d.acceleration_feedforward) * feedforward
 
 
 def ref_wheel_response(d, dt_):
@@ -139,21 +148,22 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
     if dt_ == 0.0:
         return np.array(x)
     torque, torque_prev, rate_prev, load, h_prev, stopping = x[6:10], x[10:14], x[14:18], x[18:22], x[24], x[22:24]
+    reaction, reaction_prev = x[25:29], x[29:33]
     if h_prev > 0.0:
         decay, gain = ref_wheel_response(d, h_prev)
         steps = d.load_filter_steps * min(1.0, dt_ / d.load_filter_from) if d.load_filter_from > 0.0 \
             else d.load_filter_steps
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
         for k in range(4):
-            load[k] += blend * (torque_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k])
+            load[k] += blend * (torque_prev[k] - reaction_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k])
     decay, gain = ref_wheel_response(d, dt_)
     rate_prev = list(w)
-    w = [decay * w[k] + gain * (torque[k] - load[k]) for k in range(4)]
+    w = [decay * w[k] + gain * (torque[k] - reaction[k] - load[k]) for k in range(4)]
     # internal steps of internal_step, of dt / STEP_SUBSTEPS where longer, at most the stable step
     longest = min(hydrostatic.LOOP_STEP_MARGIN * d.loop_step_limit, max(d.internal_step, dt_ / hydrostatic.STEP_SUBSTEPS))
     n = max(1, int(math.ceil(dt_ / longest * (1.0 - 1e-9))))
     sub = dt_ / n
-    fractions, integral, spring, total = x[:2], x[2:4], x[4:6], [0.0] * 4
+    fractions, integral, spring, total, reaction_total = x[:2], x[2:4], x[4:6], [0.0] * 4, [0.0] * 4
     target = ref_side_fractions(linear, turn, d.turn_gain)
     scale = d.top_speed / d.wheel_radius * ref_clip(float(accelerator), 0.0, 1.0)
     decay, gain = ref_wheel_response(d, sub)
@@ -168,22 +178,27 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
                 stopping[side] = 1.0
         before = fractions
         fractions = [ref_stroke(f, u, sub, rise, d.fall_rate, tau) for f, u in zip(fractions, target)]
-        t = [0.0] * 4
+        t, r = [0.0] * 4, [0.0] * 4
         for side, (front, rear) in enumerate((RIGHT, LEFT)):
             command = fractions[side] * scale
             w_mean = 0.5 * (w[front] + w[rear])
-            command_rate = (fractions[side] - before[side]) * scale / sub
-            integral[side], stopping[side], t_side = ref_motor(d, integral[side], stopping[side],
-                                                               command - w_mean, w_mean, sub, command_rate)
+            command_rate = (fractions[side] - before[side]) * scale / sub  # the feedforward's: rises only
+            if abs(fractions[side]) <= abs(before[side]):
+                command_rate = 0.0
+            integral[side], stopping[side], t_side, ff_side = ref_motor(d, integral[side], stopping[side],
+                                                                        command - w_mean, w_mean, sub, command_rate)
+            r[front] = r[rear] = ref_reaction(d, 0.5 * ff_side)
             slip = w[rear] - w[front]
             spring[side] = ref_clip(spring[side] + d.chain_stiffness * slip * sub, -2 * d.t_max, 2 * d.t_max)
             chain = d.chain_gain * slip + spring[side]
             t[front], t[rear] = 0.5 * t_side + chain, 0.5 * t_side - chain
         for k in range(4):
-            w[k] = decay * w[k] + gain * (t[k] - load[k])
+            w[k] = decay * w[k] + gain * (t[k] - r[k] - load[k])
             total[k] += t[k]
+            reaction_total[k] += r[k]
     mean = [v / n for v in total]
-    return np.array(fractions + integral + spring + mean + torque + rate_prev + load + stopping + [dt_])
+    return np.array(fractions + integral + spring + mean + torque + rate_prev + load + stopping + [dt_]
+                    + [v / n for v in reaction_total] + reaction)
 
 
 # ---- random cases -------------------------------------------------------------------------------

@@ -54,7 +54,7 @@ def _grows(d, h, n=400):
     decay, gain = hydrostatic._wheel_response(p, h)
     start = np.abs(w).max()
     for _ in range(n):
-        hydrostatic._loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, h, np.zeros(d.n_wheels), np.zeros(d.n_wheels))
+        hydrostatic._loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, h, *(np.zeros(d.n_wheels) for _ in range(4)))
     return np.abs(w).max() > start
 
 

@@ -124,7 +124,7 @@ def test_hydrostatic_loop_saturation_and_windup():
         s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [0.0] * 4)
     assert drive.torques(s) == pytest.approx([1000.0] * 4)
     assert s[2:4] == pytest.approx([600.0] * 2, abs=5.0)  # 1000 - 100 * 4, not wound up
-    s[-1] = 0.0  # the step before forgotten: no load estimated from the jump of the rates to 4
+    s[drive.layout["step_prev"]] = 0.0  # the step before forgotten: no load estimated from the jump of the rates to 4
     s = drive.step(s, 1.0, 1.0, 0.0, 1e-3, [4.0] * 4)  # at the command: e = 0
     assert drive.torques(s) == pytest.approx([s[2], s[2], s[3], s[3]])
     with pytest.raises(ValueError, match="wheel rates"):

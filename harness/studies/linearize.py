@@ -291,7 +291,8 @@ def plant_input_names(model) -> list[str]:
 def drive_state_names(drive) -> tuple[list[str], list[int]]:
     """(names, indices) of the drivetrain's states in the linear model: the hydrostatic drive's
     (hydrostatic.hd_state_layout) without its stopping flags and the step before (a mode and a
-    constant, not states of the dynamics); another model's state entries by index."""
+    constant, not states of the dynamics) and the machine's reactions to the feedforward (of
+    the command's rise only: nothing feeds back into them); another model's state entries by index."""
     lay = getattr(drive, "layout", None)
     n = getattr(drive, "n_wheels", 0)
     size = len(drive.initial_state())

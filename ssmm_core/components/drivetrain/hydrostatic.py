@@ -60,10 +60,13 @@ def hd_state_layout(n_wheels: int) -> dict:
     """The hydrostatic drive's state layout for ``n_wheels`` wheels: where each part starts and
     the length ("size"): fractions (2), integrals (2), chain springs (one per pair of neighbouring
     wheels of a side: n - 2), torques, torques of the step before, measured rates of the step
-    before, load estimates (n each), stopping flags (2), the step before (1)."""
+    before, load estimates (n each), stopping flags (2), the step before (1), the machine's
+    reactions to the feedforward with the torques and with the torques of the step before (n
+    each, :func:`_observe_loads`)."""
     n = int(n_wheels)
     return {"torque": n + 2, "torque_prev": 2 * n + 2, "rate_prev": 3 * n + 2, "load": 4 * n + 2,
-            "stopping": 5 * n + 2, "step_prev": 5 * n + 4, "size": 5 * n + 5}
+            "stopping": 5 * n + 2, "step_prev": 5 * n + 4, "reaction": 5 * n + 5, "reaction_prev": 6 * n + 5,
+            "size": 7 * n + 5}
 
 
 
@@ -83,7 +86,9 @@ def _motor(p, integral, stopping, e, w, dt, command_rate):
     their command; meanwhile the integral (the oil's hold) does not integrate the lag of the
     torque-limited wheels behind the stop ramp: it is held, and one that drives the wheels on
     (a cruise's, against rolling resistance) discharges to 0 at most. So the drive holds the
-    wheels where they stop, not where the ramp went."""
+    wheels where they stop, not where the ramp went. Last, the part of the side torque the
+    feedforward makes (N m, for two wheels: the clipped torque less the clipped torque without
+    it), which accelerates the machine along the command (:func:`_machine_reaction`)."""
     t_max = p[_HD_T_MAX]
     limit = 2.0 * t_max
     if stopping != 0.0 and e * w < 0.0 and abs(e) > p[_HD_INTEGRAL_BAND]:
@@ -100,15 +105,33 @@ def _motor(p, integral, stopping, e, w, dt, command_rate):
     if abs(u) > limit and (u > 0) == (e > 0):  # saturated: do not wind up further
         i_new = integral
         u = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new + feedforward)
-    return i_new, stopping, _clip(u, -limit, limit)
+    u_loop = 2.0 * (p[_HD_SPEED_GAIN] * e + i_new)
+    torque = _clip(u, -limit, limit)
+    return i_new, stopping, torque, torque - _clip(u_loop, -limit, limit)
 
 
 @njit(inline="always", **JIT)
-def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_out, command_rate):
+def _machine_reaction(p, feedforward):
+    """The load torque (N m) the machine puts on a wheel while the ``feedforward`` torque (N m,
+    its part of the wheel's torque) accelerates it along the command: the share of
+    ``acceleration_feedforward`` (the machine's inertia referred to the wheel plus the wheel's
+    own) beyond the wheel model's ``wheel_inertia``. The wheel model is loaded by it, so that the
+    feedforward accelerates the model wheel as it does the machine's, instead of spinning a
+    lone wheel up until the filtered load estimate has learnt the machine (a lag of the
+    filter's time constant, which grows with the communication step)."""
+    j_ff = p[_HD_ACC_FEEDFORWARD]
+    if j_ff <= p[_HD_WHEEL_INERTIA]:
+        return 0.0
+    return (1.0 - p[_HD_WHEEL_INERTIA] / j_ff) * feedforward
+
+
+@njit(inline="always", **JIT)
+def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_out, command_rate, r_out):
     """One side's motor and chains: its wheels ``p[first:first + m]`` (front to rear); the
     integral ``x[i_integral]``, the stopping flag ``x[i_stopping]`` and the springs
     ``x[i_spring:i_spring + m - 1]`` (one per pair of
-    neighbouring wheels) in place, the wheels' torques into ``t_out``. The motor drives the mean
+    neighbouring wheels) in place, the wheels' torques into ``t_out`` and the machine's
+    reactions to their feedforward into ``r_out`` (:func:`_machine_reaction`). The motor drives the mean
     rate of the side's wheels; its torque (m times a wheel's share, :func:`_motor` gives it for
     two) is shared equally, and each chain moves torque from the faster wheel of its pair to the
     slower (for two wheels: front T_side / 2 + chain, rear T_side / 2 - chain)."""
@@ -116,14 +139,17 @@ def _side(p, x, i_integral, i_stopping, i_spring, command, w, first, m, dt, t_ou
     for k in range(1, m):
         mean += w[int(p[first + k])]
     w_mean = (1.0 / m) * mean
-    integral, stopping, t_side = _motor(p, x[i_integral], x[i_stopping], command - w_mean, w_mean, dt,
-                                        command_rate)
+    integral, stopping, t_side, ff_side = _motor(p, x[i_integral], x[i_stopping], command - w_mean, w_mean, dt,
+                                                 command_rate)
     x[i_integral], x[i_stopping] = integral, stopping
     if m != 2:
         t_side *= 0.5 * m  # _motor's torque and limit are for a side of two wheels
+        ff_side *= 0.5 * m
     share = (1.0 / m) * t_side
+    reaction = _machine_reaction(p, (1.0 / m) * ff_side)
     for k in range(m):
         t_out[int(p[first + k])] = share
+        r_out[int(p[first + k])] = reaction
     t_max = p[_HD_T_MAX]
     for k in range(m - 1):
         front, rear = int(p[first + k]), int(p[first + k + 1])
@@ -220,7 +246,7 @@ def _substep_map(p, dt) -> np.ndarray:
             x[dynamic[k]] = eps
         else:
             w[k - n] = eps
-        _loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, dt, np.zeros(n), np.zeros(n))
+        _loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, dt, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
         columns.append(np.concatenate([x[dynamic], w]) / eps)
     return np.column_stack(columns)
 
@@ -272,29 +298,47 @@ def _observe_loads(p, x, w, dt):
     """Correct each wheel's load estimate (``x[load:]``, N m) with the measured rates ``w``:
     the load that makes the wheel model go from the last measured rate to ``w`` under the torque
     applied over the last step, low-pass filtered over ``load_filter_steps`` steps; then predict the
-    rates at the end of this step (the plant applies ``x[torque:]`` over it) into ``w``."""
+    rates at the end of this step (the plant applies ``x[torque:]`` over it) into ``w``. The
+    load is the estimate plus the machine's reaction to the feedforward (``x[reaction:]``, the
+    mean of the internal steps that made the torques; :func:`_machine_reaction`), which the
+    estimate therefore leaves out: only what the feedforward does not foresee passes the filter."""
     n = _hd_n(p)
     torque, torque_prev, rate_prev, load, step_prev = n + 2, 2 * n + 2, 3 * n + 2, 4 * n + 2, 5 * n + 4
+    reaction, reaction_prev = 5 * n + 5, 6 * n + 5
     h_prev = x[step_prev]
     if h_prev > 0.0:
         decay, gain = _wheel_response(p, h_prev)
         steps = load_filter_steps(p[_HD_LOAD_FILTER_STEPS], p[_HD_LOAD_FILTER_FROM], dt)
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
         for k in range(n):
-            raw = x[torque_prev + k] - (w[k] - decay * x[rate_prev + k]) / gain
+            raw = x[torque_prev + k] - x[reaction_prev + k] - (w[k] - decay * x[rate_prev + k]) / gain
             x[load + k] += blend * (raw - x[load + k])
     decay, gain = _wheel_response(p, dt)
     for k in range(n):
         x[rate_prev + k] = w[k]
-        w[k] = decay * w[k] + gain * (x[torque + k] - x[load + k])
+        w[k] = decay * w[k] + gain * (x[torque + k] - x[reaction + k] - x[load + k])
     x[step_prev] = dt
 
 
 @njit(inline="always", **JIT)
-def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t):
+def _rising_rate(before, after, scale, dt):
+    """The speed command's rate (rad/s^2) the feedforward answers, of the stroke moved from
+    ``before`` to ``after`` over ``dt`` at the speed ``scale``: while its magnitude rises only.
+    A falling one is a stop or a slow-down, which the motor's stopping logic ends and holds
+    (:func:`_motor`); its ramp asks more deceleration than the torque limit gives, and a
+    feedforward there only stepped the torque by its ramp's rate where the ramp ended."""
+    if abs(after) <= abs(before):
+        return 0.0
+    return (after - before) * scale / dt
+
+
+@njit(inline="always", **JIT)
+def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t, reaction_total, reaction):
     """One internal step of the motors' loop on the wheel model: ramp, motors and chains on the
-    model rates ``w`` (torques held over ``dt``, into the scratch ``t``), the model rates
-    advanced, the torques added to ``total``. What the joystick and ``dt`` fix for the whole
+    model rates ``w`` (torques held over ``dt``, into the scratch ``t``; the machine's reactions
+    to their feedforward, :func:`_machine_reaction`, into the scratch ``reaction``), the model
+    rates advanced under the torques less the reactions and the load estimates, the torques
+    added to ``total`` and the reactions to ``reaction_total``. What the joystick and ``dt`` fix for the whole
     communication step is given: the side fractions ``right``, ``left`` (:func:`_side_fractions`),
     the speed ``scale`` (:func:`_speed_scale`) and the wheel model's ``decay``, ``gain`` over
     ``dt`` (:func:`_wheel_response`)."""
@@ -309,14 +353,15 @@ def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t):
     tau = p[_HD_APPROACH] if rise < p[_HD_RISE] else 0.0  # where the limit caps the rise (small changes: rise_time)
     x[0] = _stroke(x[0], right, dt, rise, p[_HD_FALL], tau)
     x[1] = _stroke(x[1], left, dt, rise, p[_HD_FALL], tau)
-    rate_right, rate_left = (x[0] - before[0]) * scale / dt, (x[1] - before[1]) * scale / dt
-    _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t, rate_right)
+    rate_right, rate_left = _rising_rate(before[0], x[0], scale, dt), _rising_rate(before[1], x[1], scale, dt)
+    _side(p, x, 2, stopping, 4, x[0] * scale, w, _HD_N + 1, n_right, dt, t, rate_right, reaction)
     _side(p, x, 3, stopping + 1, 4 + n_right - 1, x[1] * scale, w, _HD_N + 1 + n_right, n - n_right, dt, t,
-          rate_left)
+          rate_left, reaction)
     load = 4 * n + 2
     for k in range(n):
-        w[k] = decay * w[k] + gain * (t[k] - x[load + k])
+        w[k] = decay * w[k] + gain * (t[k] - reaction[k] - x[load + k])
         total[k] += t[k]
+        reaction_total[k] += reaction[k]
 
 
 @njit(**JIT)
@@ -331,25 +376,26 @@ def _hydro_step(p, x, acc, lin, trn, rates, dt):
         w[k] = rates[k]
     _observe_loads(p, x, w, dt)
     n = internal_steps(dt, p[_HD_INTERNAL_STEP], p[_HD_N + 2 + n_w])  # the stable step: HydrostaticDrive
-    total = np.zeros(n_w)
-    t = np.zeros(n_w)
+    total, t, reaction_total, reaction = np.zeros(n_w), np.zeros(n_w), np.zeros(n_w), np.zeros(n_w)
     h = dt / n
     right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])  # fixed over the step: computed once
     scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
     decay, gain = _wheel_response(p, h)
     for _ in range(n):
-        _loop_substep(p, x, w, right, left, scale, decay, gain, h, total, t)
-    torque, torque_prev = n_w + 2, 2 * n_w + 2
+        _loop_substep(p, x, w, right, left, scale, decay, gain, h, total, t, reaction_total, reaction)
+    torque, torque_prev, now, before = n_w + 2, 2 * n_w + 2, 5 * n_w + 5, 6 * n_w + 5
     for k in range(n_w):  # the mean torque of the internal steps: what the plant holds next step
         x[torque_prev + k] = x[torque + k]
         x[torque + k] = total[k] / n
+        x[before + k] = x[now + k]  # and the machine's mean reaction to its feedforward
+        x[now + k] = reaction_total[k] / n
 
 
 @njit(**JIT)
 def _hydro_advance(p, x, inputs, dt, torques):
     """:meth:`HydrostaticDrive.advance`: status, ``x`` (state size,) and ``torques`` (n_wheels,) in place."""
     n = _hd_n(p)
-    status = _refusal(x, 5 * n + 5, inputs, dt, torques, n)
+    status = _refusal(x, 7 * n + 5, inputs, dt, torques, n)
     if status == 0:
         _hydro_step(p, x, inputs[0], inputs[1], inputs[2], inputs[3:], dt)
         for k in range(n):
@@ -380,7 +426,7 @@ class HydrostaticDrive(KernelDrive):
     side's motor tracks it on the mean rate of its wheels::
 
         T_side = clip(2 (speed_gain * e + integral + acceleration_feedforward * dw_cmd/dt),
-                      -2 t_max, 2 t_max),  e = w_cmd - mean(w),
+                      -2 t_max, 2 t_max),  e = w_cmd - mean(w)  (dw_cmd/dt: while |w_cmd| rises),
         d(integral)/dt = integral_gain * e  (held while T_side saturates in e's direction, and
         in a stop: from the ramp slowing the side until its wheels, running ahead of the command,
         have slowed to within integral_band of it, held, and discharged to 0 at most if it drives them on;
@@ -390,7 +436,9 @@ class HydrostaticDrive(KernelDrive):
     the feedforward giving the torque the command's acceleration needs (``acceleration_feedforward``
     the machine's inertia referred to a wheel, kg m^2; 0: none), so that the integral is not
     charged by the wheels' lag behind a ramp and pays nothing back as overshoot; neither part
-    changes the loop's poles nor its hold (docs/linear-models.md, the worked example);
+    changes the loop's poles nor its hold (docs/linear-models.md, the worked example). It acts
+    while the command's magnitude rises: a stop's ramp asks more deceleration than t_max gives,
+    and the stopping logic above ends it;
     and the chain shares it between the wheels as a stiff, damped coupling of their rates,
     ``chain = chain_gain * (w_rear - w_front) + chain_spring``, ``d(chain_spring)/dt =
     chain_stiffness * (w_rear - w_front)``: front ``T_side / 2 + chain``, rear ``T_side / 2 - chain``.
@@ -398,16 +446,20 @@ class HydrostaticDrive(KernelDrive):
     wheel rates only at the communication points, one step late: sampled that way the loop is
     stable only for ``speed_gain * step / J < 1`` (J the wheel inertia; 2.4 ms here) and the
     chain's ``2 chain_gain * step / J < 1``. So a step does not sample the loop: it runs it
-    (docs/coupling.md). Each wheel is modelled as ``J dw/dt = T - c w - L`` (``wheel_inertia``,
+    (docs/coupling.md). Each wheel is modelled as ``J dw/dt = T - c w - L - R`` (``wheel_inertia``,
     ``wheel_friction``: the plant's wheel joint; L its load torque from the ground, held over a
-    step). A step from t to t + h, given the measured rates w(t):
+    step; R the machine's reaction to the feedforward, ``(1 - J / acceleration_feedforward)``
+    times the feedforward's part of T, :func:`_machine_reaction`: the load of the machine the
+    feedforward accelerates along the command, known in advance, so that the feedforward does
+    not spin a lone model wheel up until the filtered L has learnt the machine, a lag that grew
+    with the communication step). A step from t to t + h, given the measured rates w(t):
 
     1. the load estimate of each wheel is corrected: the load that takes the model from the
-       last measured rate to w(t) under the torque applied meanwhile, low-pass filtered with a
+       last measured rate to w(t) under the torque applied meanwhile (less its R), low-pass filtered with a
        time constant of ``load_filter_steps`` steps at steps from ``load_filter_from`` on,
        proportionally fewer below (:func:`load_filter_steps`);
     2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
-       step (the drive's current outputs);
+       step (the drive's current outputs, with their R);
     3. ramp, motors and chains run in internal steps on the model rates from t + h to t + 2 h
        (:func:`internal_steps`: of ``internal_step`` up to ``STEP_SUBSTEPS`` of them, then
        ``STEP_SUBSTEPS`` or more, each within ``LOOP_STEP_MARGIN`` of the loop's stability
@@ -423,7 +475,8 @@ class HydrostaticDrive(KernelDrive):
     the outputs), torque of the step before x 4 (N m), measured rate of the step before x 4
     (rad/s), load estimate x 4 (N m), stopping right, stopping left (1.0 from the ramp slowing
     the side until its wheels have slowed to within integral_band of the command; else 0.0),
-    the step before (s; 0 before the first)], wheels in the
+    the step before (s; 0 before the first), R x 4 (N m, the mean of the internal steps that
+    made the outputs), R of the step before x 4 (N m)], wheels in the
     order front-right, rear-right, front-left, rear-left; for n wheels :func:`hd_state_layout`
     (n - 2 chain springs, the right side's first, and n entries of each per-wheel part).
     """
