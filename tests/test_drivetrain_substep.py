@@ -2,8 +2,11 @@
 (ssmm_core.components.drivetrain.hydrostatic.loop_step_limit), the internal-step count that keeps
 LOOP_STEP_MARGIN of it, and what the longer internal steps of long communication steps change.
 Kinds: physics (textbook limits of the motor's and the chain's loop, a mode growing just above
-the limit), behaviour (the count at the default step unchanged, the margin kept), and accuracy
-against the 0.25 ms internal step at a 10 ms communication step."""
+the limit), behaviour (the count at the default step unchanged, the margin kept), accuracy
+against the 0.25 ms internal step at a 10 ms communication step, and the acceleration
+feedforward's independence of the communication step (issue 35: the wheel model carries the
+machine's reaction to it) with the stop's robustness to a round-off of the joystick."""
+
 import math
 
 import numpy as np
@@ -115,3 +118,48 @@ def test_long_internal_steps_change_a_10_ms_run_far_less_than_the_step_does(monk
     for run, fine in ((straight, straight_fine), (turn, turn_fine)):
         assert run[2] == pytest.approx(fine[2], rel=5e-3)
     assert straight[0] != straight_fine[0]  # the internal steps did change
+
+
+def _straight(step, linear=None):
+    """FMU-free ``straight`` at the communication ``step`` (its joystick's linear channel
+    replaced by ``linear``, (times, values)): the run's outputs."""
+    from harness.cosim import core_run
+    from harness.scenarios import load_scenario
+
+    scenario = load_scenario("straight")
+    scenario.step = scenario.record_interval = step
+    if linear is not None:
+        scenario.joystick["linear"] = linear
+    return core_run.run_core(scenario, 32)[0]
+
+
+def test_a_10_ms_step_ends_straight_where_a_1_ms_step_does():
+    """Behaviour (issue 35): the speed loop's acceleration feedforward passes the drive's wheel
+    model as the machine's known load, not through the load filter whose time constant grows
+    with the step (0.1 s at 10 ms), so the 10 ms run ends within 0.2 % of the 1 ms run (1 ms and
+    0.5 ms: 0.005 % apart; before, +0.77 % with 8 internal steps, -0.86 % with 40), and overshoots
+    the steady speed by at most 2 % (about 6 % before)."""
+    fine, coarse = _straight(1e-3), _straight(1e-2)
+    assert coarse["plant.base.position.x"][-1] == pytest.approx(fine["plant.base.position.x"][-1], rel=2e-3)
+    t, v = coarse["time"], coarse["plant.base.velocity_world.x"]
+    assert v.max() < 1.02 * v[(t > 4.5) & (t < 6.0)].mean()
+
+
+def test_a_stop_does_not_turn_on_a_round_off_of_the_joystick():
+    """Behaviour (the cause of Ecos's 18 % at a 10 ms step, tests/test_ssp.py): Ecos's
+    accumulated time leaves the joystick at 4.5e-13 instead of 0 where the stop's ramp ends
+    (6.3 s); a run whose linear command keeps such a remnant past the ramp's end gives the same
+    run to round-off (the feedforward in the stop swung the model wheel across the stopping
+    logic's band, and the remnant's extra "stop" held the integral 0.2 s: 0.18 of the torque;
+    with that drive this run ends 6 cm apart)."""
+    from harness.scenarios import load_scenario
+
+    t, v = load_scenario("straight").joystick["linear"]
+    end = int(np.argmax((t > 6.0) & (v == 0.0)))  # the stop ramp's end, at neutral
+    times, values = np.insert(t, end + 1, t[end] + 0.02), np.insert(v, end + 1, 0.0)
+    values[end] = 4.5e-13  # then 0 two steps later
+    remnant = (times, values)
+    a, b = _straight(1e-2), _straight(1e-2, remnant)
+    for key in ("plant.base.position.x", "plant.base.velocity_world.x", "plant.wheel[1].normal_force"):
+        worst = float(np.abs(a[key] - b[key]).max() / np.abs(a[key]).max())
+        assert worst <= 1e-9, f"{key}: {worst:.3g} of its magnitude"
