@@ -148,7 +148,7 @@ def test_six_wheel_drive_drives_each_side():
     sides = ("right",) * 3 + ("left",) * 3
     drive = cat_hydrostatic(sides=sides, axles=(1, 2, 3, 1, 2, 3))
     state = drive.initial_state()
-    assert len(state) == drivetrain.hd_state_layout(6)["size"] == 35
+    assert len(state) == drivetrain.hd_state_layout(6)["size"] == 47  # 7 n + 5: per wheel 7 parts
     inputs, torques = np.zeros(9), np.zeros(6)
     inputs[:3] = 0.5, 1.0, 0.0
     for _ in range(50):
