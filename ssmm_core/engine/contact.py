@@ -1,8 +1,10 @@
 """Terrain and the compliant wheel-ground contact model (thesis §2.3).
 
 The ground is one plane ``n·P = ρ`` (unit normal n, offset ρ in m; eq. 2.8) or a piecewise set
-of planes over rectangular x-y regions, each contact point using the plane under it. The
-contact law itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
+of planes over rectangular x-y regions, each contact point using the plane under it, and
+optionally a heightfield over them (:mod:`ssmm_core.engine.heightfield`): on its grid, the
+tangent plane of its bilinear patch at the point takes the plane's place. The contact law
+itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
 
 * normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9; the
   default law, ``hunt_crossley``; :mod:`ssmm_core.engine.contact_laws` lists the others, each with its
@@ -44,9 +46,13 @@ def check_plane(normal, offset, normalise=False):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
-    """Ground made of planes. ``planes`` rows: ``nx ny nz rho xmin xmax ymin ymax`` (m); row 0 is
-    the default plane (its region is ignored); a later row applies where its region contains the
-    point's x-y position, the last such row winning."""
+    """Ground made of planes, and optionally a heightfield. ``planes`` (the array the kernels
+    take) rows: ``nx ny nz rho xmin xmax ymin ymax`` (m); row 0 is the default plane (its region
+    is ignored); a later row applies where its region contains the point's x-y position, the
+    last such row winning. With a heightfield (:meth:`with_heightfield`), ``planes[0, 4]`` (the
+    default plane's unused xmin, else -inf) is the number of plane rows, and the heightfield's
+    rows (:meth:`~ssmm_core.engine.heightfield.Heightfield.terrain_rows`) follow them; on its
+    grid it wins over every plane."""
 
     planes: np.ndarray
 
@@ -72,13 +78,43 @@ class Terrain:
         planes = np.ascontiguousarray(self.planes, dtype=float)
         if planes.ndim != 2 or planes.shape[1] != 8 or len(planes) == 0:
             raise ValueError("Terrain.planes must have shape (n, 8)")
+        if planes[0, 4] >= 1.0:  # a heightfield's header row: its grid must fit the array
+            r = int(planes[0, 4])
+            if r != planes[0, 4] or r >= len(planes) or (r + 1) * 8 + planes[r, 3] * planes[r, 4] > planes.size:
+                raise ValueError("Terrain.planes: row 0's xmin names no heightfield header (-inf for planes only)")
         planes.setflags(write=False)
         object.__setattr__(self, "planes", planes)
 
+    def with_heightfield(self, heightfield) -> "Terrain":
+        """This terrain's planes with ``heightfield`` (a
+        :class:`~ssmm_core.engine.heightfield.Heightfield`) over them: on its grid it is the
+        ground, off it the planes are (its fallback)."""
+        rows = self.planes[:self.n_planes].copy()
+        rows[0, 4] = len(rows)
+        return Terrain(np.vstack([rows, heightfield.terrain_rows()]))
+
+    @property
+    def n_planes(self) -> int:
+        """The number of plane rows (the default plane and the regions)."""
+        return int(self.planes[0, 4]) if self.planes[0, 4] >= 1.0 else len(self.planes)
+
+    @property
+    def heightfield(self):
+        """The heightfield over the planes, or None."""
+        from .heightfield import Heightfield
+
+        r = self.n_planes
+        return None if r == len(self.planes) else Heightfield.from_terrain_rows(self.planes[r:])
+
+    def plane_at(self, x, y):
+        """``(n, rho)``: the ground's plane n·P = rho under (x, y) (m): the heightfield's tangent
+        plane on its grid, else the plane of the region (or default) under the point."""
+        n0, n1, n2, rho = kernels.surface_plane(self.planes, float(x), float(y))
+        return np.array([n0, n1, n2]), float(rho)
+
     def height(self, x, y):
         """Ground height (m) under (x, y), for planes that are not vertical."""
-        j = kernels.select_plane(self.planes, float(x), float(y))
-        nx, ny, nz, rho = self.planes[j, :4]
+        (nx, ny, nz), rho = self.plane_at(x, y)
         return (rho - nx * x - ny * y) / nz
 
 
@@ -130,7 +166,7 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     u : array_like, shape (3 NC,)
         Tangential ground deformation at each of the NC contact points, F0 (m).
     terrain : Terrain
-        The ground: its planes.
+        The ground: its planes (and heightfield).
 
     Returns
     -------

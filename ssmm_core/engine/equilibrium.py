@@ -1,7 +1,8 @@
 """Static equilibrium of a machine on its terrain, and its static limits (issue #24).
 
 :func:`solve` finds the state at rest of a machine standing on its wheels at a given x-y
-position and heading on a (piecewise planar) terrain: the base height, roll and pitch, the
+position and heading on a terrain (piecewise planar, or a heightfield: the plane under a
+point is then the bilinear patch's tangent plane there): the base height, roll and pitch, the
 tyre deflections (normal penetration of every rim point and the tangential deformation ``u`` of
 the contact law), with the joints at their given angles, and returns it with the joint torques
 that hold it (the drive's holding torque at each wheel, the arm's holding torque). Every run
@@ -254,8 +255,7 @@ def _touchdown(problem: _Problem):
         out = []
         for c, rim in zip(centres, lowest):
             hub = contacts.position[c]
-            j = terrain_plane(terrain, hub[0], hub[1])
-            n, rho = terrain.planes[j, :3], terrain.planes[j, 3]
+            n, rho = terrain.plane_at(hub[0], hub[1])  # a heightfield's tangent plane there
             # the rim point deepest along n, from the wheel's own points
             out.append(np.min(contacts.position[rim] @ n) - rho)
         return np.array(out)
@@ -266,6 +266,8 @@ def _touchdown(problem: _Problem):
 
 
 def terrain_plane(terrain: Terrain, x, y) -> int:
+    """The row of the plane under (x, y) among the terrain's planes (a heightfield's grid
+    aside: :meth:`Terrain.plane_at` gives the ground there)."""
     from .. import kernels
 
     return int(kernels.select_plane(terrain.planes, float(x), float(y)))
@@ -374,8 +376,7 @@ def stationary_deformation(model: Model, terrain: Terrain, contacts) -> np.ndarr
     (on the cone for a clipped point); the others undeformed (u_dot = 0 everywhere)."""
     y_u = np.zeros((model.n_contact_points, 3))
     for j in np.flatnonzero(contacts.in_contact):
-        pl = terrain_plane(terrain, *contacts.position[j, :2])
-        n, rho = terrain.planes[pl, :3], terrain.planes[pl, 3]
+        n, rho = terrain.plane_at(*contacts.position[j, :2])
         depth = rho - n @ contacts.position[j]
         y_u[j] = -contacts.force[j] / (_depth_factor(model, depth) * model.contact.Kt)
         y_u[j] -= (y_u[j] @ n) * n
@@ -391,8 +392,7 @@ def _depth_factor(model: Model, depth: float) -> float:
 
 def _slope_text(model, terrain, problem, q):
     """A description of the ground under the machine and of its limits, for the messages."""
-    j = terrain_plane(terrain, *problem.xy)
-    n = terrain.planes[j, :3]
+    n = terrain.plane_at(*problem.xy)[0]
     theta = math.degrees(math.acos(min(1.0, abs(n[2]))))
     limits = static_limits(model, q[[b - 1 for b in model.arm_bodies]]).degrees()
     return (f"ground slope {theta:.1f} deg under the base",

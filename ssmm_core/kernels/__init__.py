@@ -9,7 +9,7 @@
 * :mod:`.laws` — the contact laws' normal forces and their dispatch by the law's number (the
   laws' schema: :mod:`ssmm_core.engine.contact_laws`);
 * :mod:`.contact` — the contact law :func:`contact_law` (every point) and
-  :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`;
+  :func:`contact_law_bounded` (points near the ground only), :func:`select_plane`, :func:`surface_plane` (the ground under a point: planes or heightfield);
 * :mod:`.integrators` — :func:`derivative`, :func:`derivative_full`, :func:`rk4_advance`,
   :func:`euler_advance`;
 * :mod:`.guard` — the divergence guard: a step's end state against physical bounds;
@@ -41,7 +41,7 @@ from .buffers import (JIT, MAX_PLANES, TreeArrays, Work, _numpy_views, _view, co
 from .poses import rq_into, tree_kinematics
 from .articulated import _add_congruence, aba_blocks, aba_dense
 from . import laws
-from .contact import contact_law, contact_law_bounded, select_plane
+from .contact import contact_law, contact_law_bounded, select_plane, surface_plane
 from .integrators import TINY, _derivative, derivative, derivative_full, euler_advance, rk4_advance
 from . import guard
 from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
@@ -53,7 +53,7 @@ __all__ = [
     "JIT", "MAX_PLANES", "TreeArrays", "Work", "contact_groups", "make_packed_work", "make_work",
     "pack_tree", "packed_tree_views", "tree_sizes", "tree_views", "work_sizes", "work_views",
     "rq_into", "tree_kinematics", "aba_blocks", "aba_dense", "contact_law", "contact_law_bounded",
-    "select_plane", "TINY", "derivative", "derivative_full", "euler_advance", "rk4_advance",
+    "select_plane", "surface_plane", "TINY", "derivative", "derivative_full", "euler_advance", "rk4_advance",
     "SIM_BAD_TORQUE", "SIM_DIVERGED", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
     "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",

@@ -18,7 +18,7 @@ import math
 from numba import njit
 
 from .buffers import JIT
-from .contact import _select_plane
+from .contact import _heightfield_row, _surface
 from .poses import _kinematics, tree_kinematics
 
 #: the guard block: bounds (enabled, depth m, drive speed m/s, energy margin J, work fraction,
@@ -113,8 +113,8 @@ def check(tree, terrain, y0, y, tau, w, gb):
             P0 = p[0] + E[0, 0] * r[0] + E[1, 0] * r[1] + E[2, 0] * r[2]
             P1 = p[1] + E[0, 1] * r[0] + E[1, 1] * r[1] + E[2, 1] * r[2]
             P2 = p[2] + E[0, 2] * r[0] + E[1, 2] * r[1] + E[2, 2] * r[2]
-            pl = _select_plane(terrain, P0, P1)
-            depth = terrain[pl, 3] - (terrain[pl, 0] * P0 + terrain[pl, 1] * P1 + terrain[pl, 2] * P2)
+            n0, n1, n2, rho = _surface(terrain, _heightfield_row(terrain), P0, P1)
+            depth = rho - (n0 * P0 + n1 * P1 + n2 * P2)
             if depth > gb[G_DEPTH]:
                 return _verdict(gb, GUARD_DEPTH, depth, gb[G_DEPTH], j)
     # speed and spin: the drive's bound plus what falling from the highest point gives
