@@ -48,10 +48,11 @@ def core_components(scenario: Scenario, contact_points=None, step=None, machine=
     m = machines.load(machine)
     with tempfile.TemporaryDirectory(prefix="ssmm_core_run_") as tmp:
         system = system_for(scenario, tmp, contact_points, step, m)
-    values = {c.name: dict(c.parameters) for c in system.components}
+        values = {c.name: dict(c.parameters) for c in system.components}
+        # read in here: a heightfield's grid is a file in tmp
+        terrain = plant.terrain_from_values(values["plant"]) or scenario_terrain(scenario)
     params = plant.parameters_from_values(values["plant"], m.model)
-    sim, start = plant.build_plant(params, m.plant_machine(values["plant"]),
-                                   plant.terrain_from_values(values["plant"]) or scenario_terrain(scenario),
+    sim, start = plant.build_plant(params, m.plant_machine(values["plant"]), terrain,
                                    plant.parse_start_state(values["plant"].get("start_state", "")))
     start = system.start if start is None else start  # the host's solve, handed on
     drive = m.drivetrain(values["drivetrain"])

@@ -17,7 +17,7 @@ from harness.fmu import build
 from harness.cosim import folder
 from harness.cosim.master import RunResult, interrupts_deferred, run_system, write_json
 from harness.cosim.system import FMU_FILES, System, ssmm_system
-from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, set_value
+from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, scenario_heightfield, set_value
 
 DEFAULT_FMU_DIR = build.default_fmu_dir()
 
@@ -78,11 +78,31 @@ def ensure_fmus(fmu_dir=None, rebuild=False, machine=None):
 
 
 def scenario_terrain(scenario: Scenario) -> Terrain:
-    """The scenario's terrain: its [[terrain.plane]] tables, else its one plane (normalised)."""
+    """The scenario's terrain: its [[terrain.plane]] tables, else its one plane (normalised),
+    with its heightfield over them if it has one."""
     if scenario.terrain_planes:
-        return Terrain.piecewise((scenario.terrain_planes[0][0], scenario.terrain_planes[0][1]),
-                                 [(r, n, o) for n, o, r in scenario.terrain_planes[1:]])
-    return Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
+        terrain = Terrain.piecewise((scenario.terrain_planes[0][0], scenario.terrain_planes[0][1]),
+                                    [(r, n, o) for n, o, r in scenario.terrain_planes[1:]])
+    else:
+        terrain = Terrain.flat(scenario.terrain_normal, scenario.terrain_offset, normalise=True)
+    if scenario.terrain_heightfield:
+        terrain = terrain.with_heightfield(scenario_heightfield(scenario.terrain_heightfield))
+    return terrain
+
+
+#: the file of a scenario's heightfield in the run folder (the grid the run drove on)
+HEIGHTFIELD_FILE = "heightfield.npy"
+
+
+def heightfield_terrain_text(scenario: Scenario, out_dir) -> str:
+    """The plant's ``terrain`` text of a scenario with a heightfield: its planes (or one plane)
+    and a [heightfield] table naming the grid, saved as ``out_dir/HEIGHTFIELD_FILE``."""
+    grid = scenario_heightfield(scenario.terrain_heightfield)
+    path = Path(out_dir) / HEIGHTFIELD_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    grid.save(path)
+    planes = scenario.terrain_planes or [(*check_plane(scenario.terrain_normal, scenario.terrain_offset, normalise=True), None)]
+    return terrain_text(planes, (path.resolve(), grid.cell, grid.origin))
 
 
 def plant_start(plant_values: dict, terrain: Terrain, machine=None):
@@ -115,7 +135,9 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
     plant = {"load_mass": scenario.load_mass, first: scenario.arm_reference,
              "initial.position.x": scenario.start_position[0], "initial.position.y": scenario.start_position[1],
              "initial.yaw": scenario.start_heading}
-    if scenario.terrain_planes:  # as text: the system (and an SSP of it) needs no file
+    if scenario.terrain_heightfield:  # the grid saved in the run folder, named by the text
+        plant["terrain"] = heightfield_terrain_text(scenario, out_dir)
+    elif scenario.terrain_planes:  # as text: the system (and an SSP of it) needs no file
         plant["terrain"] = terrain_text(scenario.terrain_planes)
     elif (tuple(scenario.terrain_normal), scenario.terrain_offset) != ((0.0, 0.0, 1.0), 0.0):
         normal, offset = check_plane(scenario.terrain_normal, scenario.terrain_offset, normalise=True)

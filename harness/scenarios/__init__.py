@@ -27,11 +27,12 @@ from .schema import (COMPONENTS, INDEXED, MAX_CONTACT_POINTS, MAX_STEPS, MIN_STE
                      to_si)
 from .scenario import Scenario, apply_settling, default_start, set_value
 from .checks import check_scenario, min_contact_points
-from .loader import SCENARIO_DIR, find_scenario, list_scenarios, load_scenario, unknown_name
+from .loader import SCENARIO_DIR, find_scenario, list_scenarios, load_scenario, scenario_heightfield, unknown_name
 
 __all__ = [
     'COMPONENTS', 'INDEXED', 'MAX_CONTACT_POINTS', 'MAX_STEPS', 'MIN_STEP', 'PARAMETERS', 'Param', 'SCENARIO_DIR',
     'SETTINGS', 'Scenario', 'ScenarioError', 'UNITS', 'apply_settling', 'check_scenario', 'check_value',
     'component_values', 'default_start', 'find_scenario', 'joint_pid', 'list_scenarios', 'load_scenario',
-    'min_contact_points', 'parameter', 'parameters', 'range_text', 'set_value', 'to_si', 'unknown_name'
+    'min_contact_points', 'parameter', 'parameters', 'range_text', 'scenario_heightfield', 'set_value', 'to_si',
+    'unknown_name'
 ]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ssmm_core.components.ports import Port
-from .schema import COMPONENTS, Param, SETTINGS, ScenarioError, _NONNEG, check_value, joint_pid, parameter
+from .schema import COMPONENTS, Param, SETTINGS, ScenarioError, _NONNEG, _POSITIVE, check_value, joint_pid, parameter
 from .scenario import Scenario, apply_settling
 from .checks import check_scenario
 
@@ -187,10 +187,11 @@ def load_scenario(path, machine=None) -> Scenario:
         where["load_mass"] = r.where("load", "mass")
 
     terrain = data.get("terrain", {})
-    r.check_keys("terrain", terrain, {"normal", "offset", "plane"})
+    r.check_keys("terrain", terrain, {"normal", "offset", "plane", *_GRID_KEYS})
     normal = r.normal("terrain", "normal", terrain.get("normal", [0.0, 0.0, 1.0]), "terrain normal")
     t_offset = r.quantity("terrain", "offset", terrain.get("offset", 0.0), "m")
     planes = _planes(r, terrain["plane"]) if "plane" in terrain else None
+    grid = _heightfield(r, terrain, path)
     start = data.get("start", {})
     r.check_keys("start", start, {"position", "heading", "settling"})
     position = start.get("position", [0.0, 0.0])
@@ -215,12 +216,81 @@ def load_scenario(path, machine=None) -> Scenario:
     sections["joint_pids"] = {table: sections.pop(table) for table in list(sections) if joint_pid(table)}
     scenario = Scenario(name=data.get("name", path.stem), description=data.get("description", ""),
                         joystick=joystick, arm_reference=arm_reference, load_mass=load_mass,
-                        terrain_normal=normal, terrain_offset=t_offset, terrain_planes=planes, source=path,
+                        terrain_normal=normal, terrain_offset=t_offset, terrain_planes=planes, terrain_heightfield=grid, source=path,
                         where=where, text=text, start_position=start_position, start_heading=start_heading,
                         settling=settling, machine=machine, **settings, **sections)
     apply_settling(scenario)
     check_scenario(scenario)
     return scenario
+
+
+#: the [terrain] keys of a heightfield (a file, or an ISO 8608 road generated)
+_GRID_KEYS = {"heightfield", "iso8608", "length", "width", "cell", "seed", "tracks", "track", "origin"}
+
+
+def _heightfield(r, terrain, path) -> dict | None:
+    """The [terrain] heightfield keys, checked, as the spec :func:`scenario_heightfield` makes
+    the grid from: ``{"file", "cell", "origin"}`` or ``{"iso8608", "length", "width", "cell",
+    "seed", "tracks", "track", "origin"}`` (lengths in m; origin None: centred on x = y = 0)."""
+    from ssmm_core.engine import heightfield as hf
+
+    given = _GRID_KEYS & set(terrain)
+    if not given:
+        return None
+    kind = [k for k in ("heightfield", "iso8608") if k in terrain]
+    r.require(len(kind) == 1, "terrain", sorted(given)[0],
+              "[terrain] heightfield keys need exactly one of heightfield = FILE or iso8608 = CLASS")
+    allowed = {"heightfield", "cell", "origin"} if kind == ["heightfield"] else _GRID_KEYS - {"heightfield"}
+    for key in sorted(given - allowed):
+        r.fail("terrain", key, f"[terrain] {key} does not go with {kind[0]} (allowed: {', '.join(sorted(allowed))})")
+    r.require("cell" in terrain, "terrain", kind[0], f"[terrain] {kind[0]} needs cell (the node spacing)")
+    spec = {"cell": r.checked("terrain", "cell", terrain["cell"], Param(unit="m", **_POSITIVE))}
+    origin = terrain.get("origin")
+    if origin is not None:
+        r.require(isinstance(origin, list) and len(origin) == 2, "terrain", "origin",
+                  f"[terrain] origin = [x0, y0] (two lengths), got {origin!r}")
+        origin = tuple(r.quantity("terrain", "origin", v, "m") for v in origin)
+    spec["origin"] = origin
+    if kind == ["heightfield"]:
+        file = terrain["heightfield"]
+        r.require(isinstance(file, str) and file, "terrain", "heightfield", "[terrain] heightfield = FILE (.npy or .csv)")
+        spec["file"] = str((path.parent / file) if not Path(file).is_absolute() else Path(file))
+        try:
+            hf.load_heightfield(spec["file"], spec["cell"], origin)
+        except ValueError as exc:
+            r.fail("terrain", "heightfield", str(exc))
+        return spec
+    road = terrain["iso8608"]
+    try:
+        hf.iso8608_level(road if isinstance(road, str) else float(road))
+    except (ValueError, TypeError) as exc:
+        r.fail("terrain", "iso8608", str(exc))
+    for key in ("length", "width"):
+        r.require(key in terrain, "terrain", "iso8608", f"[terrain] iso8608 needs {key}")
+        spec[key] = r.checked("terrain", key, terrain[key], Param(unit="m", **_POSITIVE))
+    seed = terrain.get("seed", 0)
+    r.require(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0, "terrain", "seed",
+              f"[terrain] seed must be a non-negative integer, got {seed!r}")
+    tracks = terrain.get("tracks", "correlated")
+    r.require(tracks in hf.TRACKS, "terrain", "tracks", f"[terrain] tracks must be one of {', '.join(hf.TRACKS)}, got {tracks!r}")
+    track = terrain.get("track")
+    spec.update(iso8608=road, seed=seed, tracks=tracks,
+                track=None if track is None else r.checked("terrain", "track", track, Param(unit="m", **_POSITIVE)))
+    try:
+        scenario_heightfield(spec)
+    except ValueError as exc:
+        r.fail("terrain", "iso8608", str(exc))
+    return spec
+
+
+def scenario_heightfield(spec):
+    """The Heightfield of a scenario's heightfield spec (:func:`_heightfield`)."""
+    from ssmm_core.engine import heightfield as hf
+
+    if "file" in spec:
+        return hf.load_heightfield(spec["file"], spec["cell"], spec["origin"])
+    return hf.iso8608_heightfield(spec["iso8608"], spec["length"], spec["width"], spec["cell"], spec["seed"],
+                                  spec["tracks"], spec["track"], spec["origin"])
 
 
 def _planes(r, tables) -> list:

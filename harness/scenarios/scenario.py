@@ -61,6 +61,8 @@ class Scenario:
     joystick: channel ("accelerator", "linear", "turn") -> (instants, values) breakpoints of a
     piecewise-linear signal (held constant outside). terrain_planes: None for one plane
     (terrain_normal, terrain_offset), else ``[(normal, offset, region or None), ...]``.
+    terrain_heightfield: None, or the [terrain] heightfield keys checked (a file's, or an ISO
+    8608 road's: ``harness.scenarios.loader.scenario_heightfield`` makes the grid), over the planes.
     plant, pid, drivetrain: FMU parameter overrides (variable name -> value, checked); pid is
     arm joint 1's PID, joint_pids those of further joints (``"pid2"`` -> values, ``[pid2]``).
     where: value name ("step", "plant.contact.mu") -> where it was given (``"file:line"``,
@@ -97,6 +99,7 @@ class Scenario:
     settled: bool = False
     machine: str | None = None
     joint_pids: dict = dataclasses.field(default_factory=dict)
+    terrain_heightfield: dict | None = None
 
     def inputs_at(self, t: float) -> dict:
         """System input values (the names of ``Machine.system_inputs``) at time t."""

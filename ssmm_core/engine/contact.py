@@ -189,10 +189,11 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
 
 
-def terrain_text(planes) -> str:
+def terrain_text(planes, heightfield=None) -> str:
     """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
-    (the first is the default plane): one serialisation of a terrain, for a file or the plant
-    FMU's String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
+    (the first is the default plane) and ``heightfield = (file, cell, origin)`` or None: one
+    serialisation of a terrain, for a file or the plant FMU's String parameter ``terrain``.
+    Floats are written with ``repr`` (exact round trip)."""
     lines = []
     for normal, offset, region in planes:
         lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
@@ -200,19 +201,33 @@ def terrain_text(planes) -> str:
         if region is not None:
             lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
         lines.append("")
+    if heightfield is not None:
+        file, cell, origin = heightfield
+        lines += ["[heightfield]", f"file = {_toml_string(str(file))}", f"cell = {float(cell)!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in origin)}]", ""]
     return "\n".join(lines)
 
 
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def load_terrain(path) -> Terrain:
-    """A piecewise terrain from a TOML file (the format of :func:`parse_terrain`)."""
+    """A terrain from a TOML file (the format of :func:`parse_terrain`; a heightfield's file
+    relative to the terrain file's folder)."""
+    from pathlib import Path
+
     with open(path, "rb") as fh:
-        return parse_terrain(fh.read().decode("utf-8"), str(path))
+        return parse_terrain(fh.read().decode("utf-8"), str(path), Path(path).parent)
 
 
-def parse_terrain(text: str, source: str = "terrain") -> Terrain:
-    """A piecewise terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
+def parse_terrain(text: str, source: str = "terrain", base=None) -> Terrain:
+    """A terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
-    ymin, ymax]`` (m). Errors name ``source`` and the plane."""
+    ymin, ymax]`` (m); and optionally a ``[heightfield]`` table: ``file`` (``.npy`` or
+    ``.csv``, relative to ``base``, default the working folder), ``cell`` (m) and ``origin``
+    (m, [x0, y0]; default the grid centred on x = y = 0), over the planes (no ``[[plane]]``:
+    the plane z = 0 off the grid). Errors name ``source`` and the entry."""
     import tomllib
 
     try:
@@ -220,11 +235,33 @@ def parse_terrain(text: str, source: str = "terrain") -> Terrain:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{source}: not TOML ({exc})") from exc
     planes = data.get("plane")
-    if not planes:
+    grid = data.get("heightfield")
+    if not planes and grid is None:
         raise ValueError(f"{source}: no [[plane]] tables")
     try:
+        planes = planes or [{"normal": [0.0, 0.0, 1.0], "offset": 0.0}]
         default = (planes[0]["normal"], planes[0]["offset"])
         regions = [(p["region"], p["normal"], p["offset"]) for p in planes[1:]]
-        return Terrain.piecewise(default, regions)
+        terrain = Terrain.piecewise(default, regions)
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{source}: bad [[plane]] entry: {exc}") from exc
+    return terrain if grid is None else terrain.with_heightfield(_heightfield_table(grid, source, base))
+
+
+def _heightfield_table(grid, source, base):
+    """The Heightfield of a ``[heightfield]`` table."""
+    from pathlib import Path
+
+    from .heightfield import load_heightfield
+
+    try:
+        unknown = set(grid) - {"file", "cell", "origin"}
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, origin)")
+        path = Path(grid["file"])
+        if base is not None and not path.is_absolute():
+            path = Path(base) / path
+        origin = grid.get("origin")
+        return load_heightfield(path, float(grid["cell"]), None if origin is None else tuple(map(float, origin)))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{source}: bad [heightfield] table: {exc}") from None

@@ -179,12 +179,15 @@ def load_heightfield(path, cell, origin=None) -> Heightfield:
 
 def iso8608_level(road) -> float:
     """Gd(n0) (m³) of an ISO 8608 class letter ("A" to "H") or of a number (itself)."""
-    if isinstance(road, str):
+    if isinstance(road, str) and road.strip().isalpha():
         key = road.strip().upper()
         if key not in ISO8608_CLASSES:
             raise ValueError(f"ISO 8608 class must be one of {', '.join(ISO8608_CLASSES)}, got {road!r}")
         return ISO8608_CLASSES[key]
-    level = float(road)
+    try:
+        level = float(road)
+    except (TypeError, ValueError):
+        raise ValueError(f"ISO 8608 road must be a class A-H or Gd(n0) in m^3, got {road!r}") from None
     if not (math.isfinite(level) and level > 0.0):
         raise ValueError(f"ISO 8608 level Gd(n0) must be a positive number (m^3), got {road!r}")
     return level
