@@ -31,8 +31,12 @@ def _select_plane(terrain, px, py):
     Inlined into the contact loop; :func:`select_plane` is the same as a function of its own.
     The heightfield's rows, if any, are not planes and are not searched."""
     top = _heightfield_row(terrain)
-    if top == 0:
-        top = terrain.shape[0]
+    return _select_below(terrain, top if top > 0 else terrain.shape[0], px, py)
+
+
+@njit(inline="always", **JIT)
+def _select_below(terrain, top, px, py):
+    """:func:`_select_plane` among the rows below ``top`` (the plane rows)."""
     for j in range(top - 1, 0, -1):
         if terrain[j, 4] <= px < terrain[j, 5] and terrain[j, 6] <= py < terrain[j, 7]:
             return j
@@ -83,7 +87,9 @@ def _surface(terrain, hf, px, py):
         n0, n1, n2, rho, inside = _heightfield_plane(terrain, hf, px, py)
         if inside:
             return n0, n1, n2, rho
-    pl = _select_plane(terrain, px, py)
+        pl = _select_below(terrain, hf, px, py)
+    else:
+        pl = _select_below(terrain, terrain.shape[0], px, py)
     return terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
 
 
@@ -145,6 +151,16 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
+    # two copies of the loop: with the heightfield's query in it, the planes' loop ran several
+    # times slower (measured), so the planes keep a loop without it
+    if _heightfield_row(terrain) > 0:
+        _contact_loop(tree, terrain, u_def, w, u_dot, bounded, True)
+    else:
+        _contact_loop(tree, terrain, u_def, w, u_dot, bounded, False)
+
+
+@njit(inline="always", **JIT)
+def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
     relax = Kt / Dt
     # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
@@ -156,6 +172,7 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
     hf = _heightfield_row(terrain)
+    top = terrain.shape[0]
     # every point's deformation relaxes as if free, in one loop over the contiguous rates
     # (per point inside the free runs, these stores were a third of the bounded contact's
     # time); the points evaluated below overwrite theirs
@@ -170,7 +187,7 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
         end, n_planes = nc, -1
         if bounded:
             end = group_end[start]
-            n_planes = _planes_near_group(E, p0, sphere, terrain, hf, planes, cp_body[start], start)
+            n_planes = _planes_near_group(E, p0, sphere, terrain, hf, grid, planes, cp_body[start], start)
         if n_planes == 0:  # the whole group is clear of the ground: written with the next run
             start = end
             continue
@@ -200,7 +217,11 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
             V2 = e02 * b0 + e12 * b1 + e22 * b2
             cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
             cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
-            n0, n1, n2, rho = _surface(terrain, hf, P0, P1)
+            if grid:
+                n0, n1, n2, rho = _surface(terrain, hf, P0, P1)
+            else:  # planes only: the plane loop alone in the hot path
+                pl = _select_below(terrain, top, P0, P1)
+                n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
             u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
             un = n0 * u0 + n1 * u1 + n2 * u2
             t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
@@ -255,7 +276,7 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
 
 
 @njit(inline="always", **JIT)  # inlined: passing the namedtuples costs more than the body
-def _planes_near_group(E0, p0, cp_sphere, terrain, hf, planes, b, j):
+def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
     """Write into ``planes`` the terrain planes that may touch a point of the group of point
     ``j`` (on body ``b``), as rows (m, s) in body coordinates: a point r is clear of the plane
     if m·r + s > 0 (s includes the round-off margin). Returns their number, or -1 if there are
@@ -264,7 +285,7 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, hf, planes, b, j):
     A point's plane is row 0 or a region holding the point (:func:`select_plane`), so only
     row 0 and the regions that overlap the x-y box of the group's sphere are candidates; of
     those, the planes the sphere is clear of are dropped. Where the box overlaps the
-    heightfield (header row ``hf`` > 0), the level plane at the grid's highest point under the
+    heightfield (``grid``, header row ``hf``), the level plane at the grid's highest point under the
     box stands for it (:func:`_heightfield_bound`); a box inside the grid needs no other."""
     E, p = E0[b], p0[b]  # (E0, p0 of the Work, cp_sphere of the TreeArrays)
     c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
@@ -276,7 +297,7 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, hf, planes, b, j):
     reach = R + 1e-9 * scale
     n = 0
     top = terrain.shape[0]
-    if hf > 0:
+    if grid:
         top = hf
         zmax, overlap, inside = _heightfield_bound(terrain, hf, C0, C1, reach)
         if overlap:

@@ -3,7 +3,8 @@
 Prints, from one run on this machine (compare ratios, not absolute figures, across runs):
 
 * µs per derivative evaluation for N_cp = 32, 64, 128 in a compiled loop (as the integrator
-  calls it), side by side: the plain path (every contact point evaluated, dense 6x6 ABA: bit
+  calls it) and, at 32, on a heightfield beside the plane (the flat ground as a grid, an ISO
+  8608 class C road), side by side: the plain path (every contact point evaluated, dense 6x6 ABA: bit
   for bit the results of the code before the speed-ups) and the default one (contact bounded
   per group of points, block ABA), with kinematics, contact and ABA timed alone; and once per
   Python call;
@@ -124,12 +125,12 @@ def _best_of(fn, repeats=5):
     return best
 
 
-def _settled_simulator(n_cp, machine=None):
+def _settled_simulator(n_cp, machine=None, terrain=None):
     """``(simulator, torques)``: a simulator of ``machine`` (a name, file or Machine; or a
-    builder ``f(n_contact_points=)`` of the default machine's drive) after 1 s of the straight
-    torques, and those torques."""
+    builder ``f(n_contact_points=)`` of the default machine's drive) on ``terrain`` (None:
+    flat) after 1 s of the straight torques, and those torques."""
     model = machine(n_contact_points=n_cp) if callable(machine) else reference_machine(machine).model_with(n_cp)
-    sim = Simulator(model)
+    sim = Simulator(model, terrain)
     tau = straight_torques(sim.model, None if callable(machine) else wheel_torque(machine))
     for _ in range(100):
         sim.advance(0.01, tau)
@@ -159,6 +160,38 @@ def derivative_cost(n_cp, n=20000, machine=None):
     parts = part_costs(sim, tau, n=n)
     python = _best_of(lambda: [sim.derivative() for _ in range(n // 10)]) / (n // 10) * 1e6
     return parts, python, int(sim.contacts().n_active), sim.model.n_contact_points
+
+
+def heightfield_terrains():
+    """(label, Terrain) of the heightfield rows: the flat ground sampled as a grid and an ISO
+    8608 class C road (40 m x 6 m, 5 cm cells, seed 0), over the plane z = 0."""
+    from ..engine.contact import Terrain
+    from ..engine import heightfield as hf
+
+    flat = hf.Heightfield(np.zeros((121, 801)), 0.05, (-20.0, -3.0))
+    road = hf.iso8608_heightfield("C", 40.0, 6.0, 0.05, seed=0)
+    return (("flat, as a 5 cm grid", Terrain.flat().with_heightfield(flat)),
+            ("ISO 8608 C, 5 cm grid", Terrain.flat().with_heightfield(road)))
+
+
+def heightfield_costs(n_cp=32, n=20000, machine=None):
+    """Rows (terrain, active points, µs plain, µs default) of the derivative at ``n_cp`` points
+    per wheel on the plane and on :func:`heightfield_terrains`."""
+    rows = []
+    for label, terrain in (("plane", None), *heightfield_terrains()):
+        sim, tau = _settled_simulator(n_cp, machine, terrain)
+        cost = part_costs(sim, tau, (5, 6), n=n)
+        rows.append((label, int(sim.contacts().n_active), cost[5], cost[6]))
+    return rows
+
+
+def print_heightfield_costs(n, machine=None, n_cp=32):
+    print(f"derivative on a heightfield, {n_cp} contact points per wheel, compiled loop, µs (ratio to the plane's)")
+    rows = heightfield_costs(n_cp, n, machine)
+    base = rows[0]
+    for label, active, plain, default in rows:
+        print(f"  {label:<24} active {active:>4}  plain {plain:>7.2f} ({plain / base[2]:.2f})  "
+              f"default {default:>7.2f} ({default / base[3]:.2f})")
 
 
 def scaling_table(n=5000, counts=(16, 32, 64, 128, 256)):
@@ -419,6 +452,7 @@ def main(argv=None):
             print_scaling(n // 4)
         return
     print_derivative_costs(n, machine)
+    print_heightfield_costs(n, machine)
     ours = model_data_aba_cost(n, machine)
     pin = pinocchio_cost(n, machine)
     print(f"ssmm_core aba(model, data, ...) (bare ABA, no contact), python call: {ours:.2f} µs")
