@@ -190,7 +190,7 @@ def load_scene(run_dir, step) -> Scene:
                  contact_local=np.array(model.contact_points), contact_position=cpos, normal_force=force,
                  contact_normal=cnormal, speed=x[pick, 10], yaw_rate=omega_world[:, 2],
                  arm_angle=q[pick, arm] if arm is not None else np.zeros(len(pick)),
-                 parts=machine_parts(params, model), planes=np.array(terrain.planes),
+                 parts=machine_parts(params, model), planes=np.array(terrain.planes[:terrain.n_planes]),  # a heightfield is not drawn yet
                  arm_angles=q[np.ix_(pick, [b - 1 for b in model.arm_bodies])])
 
 
