@@ -217,3 +217,19 @@ def test_bad_scenario_heightfield_keys_name_the_line(tmp_path, keys, message):
         _scenario(tmp_path, keys)
     text = str(err.value)
     assert message in text and "\n" not in text and f"{tmp_path / 's.toml'}:" in text
+
+
+def test_core_run_of_a_heightfield_scenario_drives_on_the_grid(tmp_path):
+    """Behaviour: the plant's constructors (the FMU's, through its terrain text) build the
+    heightfield; the run starts at rest on the ISO 8608 road and its wheels follow the grid (the
+    contact points' depth measured from the numpy bilinear height)."""
+    from harness.cosim.core_run import core_components
+
+    s = _scenario(tmp_path, 'iso8608 = "B"\nlength = "20 m"\nwidth = "4 m"\ncell = "5 cm"\nseed = 2')
+    c = core_components(s)
+    grid = c.sim.terrain.heightfield
+    np.testing.assert_array_equal(grid.heights, hf.iso8608_heightfield("B", 20.0, 4.0, 0.05, 2).heights)
+    contacts = c.sim.contacts()
+    assert c.start.found and contacts.n_active > 0
+    for p in contacts.position[contacts.in_contact]:
+        assert -0.05 < p[2] - grid.height(p[0], p[1]) < 0.0  # pressed in, a few cm at most
