@@ -151,12 +151,22 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
-    # two copies of the loop: with the heightfield's query in it, the planes' loop ran several
-    # times slower (measured), so the planes keep a loop without it
+    # the planes keep their loop without the heightfield's query, inlined as before: with the
+    # query in it, or the grid's copy of the loop inlined beside it, the planes' bounded contact
+    # ran 2-4 times slower (measured); a heightfield's loop is one call away
     if _heightfield_row(terrain) > 0:
-        _contact_loop(tree, terrain, u_def, w, u_dot, bounded, True)
+        _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded)
     else:
         _contact_loop(tree, terrain, u_def, w, u_dot, bounded, False)
+
+
+@njit(**JIT)  # not inlined: the planes' loop stays as it was, the grid's is a call away
+def _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded):
+    """:func:`_contact_loop` on a terrain with a heightfield."""
+    if bounded:
+        _contact_loop(tree, terrain, u_def, w, u_dot, True, True)
+    else:
+        _contact_loop(tree, terrain, u_def, w, u_dot, False, True)
 
 
 @njit(inline="always", **JIT)
@@ -171,7 +181,7 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
-    hf = _heightfield_row(terrain)
+    hf = _heightfield_row(terrain) if grid else 0
     top = terrain.shape[0]
     # every point's deformation relaxes as if free, in one loop over the contiguous rates
     # (per point inside the free runs, these stores were a third of the bounded contact's
