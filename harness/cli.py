@@ -9,6 +9,7 @@
     ssmm run straight                co-simulate a scenario: results.csv, plots, report.html
     ssmm run straight --machine FILE the same on another machine (a shipped name or a TOML file)
     ssmm validate                    all thesis experiments + the validation report
+    ssmm linearize straight --at 3   A, B, C, D at an operating point (.npz, .mat), the modes named
     ssmm calibrate | bench | bench-start | bench-core   the studies (each with its own --help)
     ssmm report RUN_DIR              (re)write the HTML report of a run or validation folder
     ssmm plot RUN_DIR.. VARIABLE..   overlay chosen columns of runs, with their units (--format png|svg|pdf)
@@ -81,13 +82,13 @@ def _fmu_dir(args, machine=None) -> Path:
 
     if getattr(args, "fmus", None):
         return Path(args.fmus)
-    return build.default_fmu_dir(machine)
+    return build.fmi_dir(build.default_fmu_dir(machine), getattr(args, "fmi", 2))
 
 
-def _ensure_fmus(fmu_dir, rebuild=False, machine=None):
+def _ensure_fmus(fmu_dir, rebuild=False, machine=None, fmi=2):
     from harness.cosim.experiment import ensure_fmus
 
-    ensure_fmus(fmu_dir, rebuild, machine)
+    ensure_fmus(fmu_dir, rebuild, machine, fmi)
 
 
 def cmd_build(args):
@@ -97,7 +98,7 @@ def cmd_build(args):
     out = args.out or _fmu_dir(args, machine)
     try:
         for fmu in build.build_all(out, args.names, validate=not args.no_validate, portable=args.portable,
-                                   machine=machine):
+                                   machine=machine, fmi=args.fmi):
             print(fmu)
     except build.BuildError as exc:
         raise SystemExit(f"error: {exc}") from None
@@ -183,7 +184,7 @@ def cmd_run(args):
     out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
     fmu_dir = _fmu_dir(args, machine)
     with folder.claim(out, args.force):  # a busy folder or an earlier run: refused before the FMUs are built
-        _ensure_fmus(fmu_dir, args.rebuild, machine)
+        _ensure_fmus(fmu_dir, args.rebuild, machine, args.fmi)
         try:
             _run_and_draw(args, experiment, scenario, out, fmu_dir, machine)
             _raise_if_signal_seen()
@@ -229,6 +230,27 @@ def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
         for png in plots.plot_run(out):
             print(png)
         print(report.report_single_run(out))
+
+
+def cmd_linearize(args):
+    """The linear models of a scenario at an operating point and the eigen tables
+    (harness.studies.linearize)."""
+    from harness.cosim import experiment, folder
+    from harness.scenarios.schema import to_si
+    from harness.studies import linearize
+
+    scenario, machine = _checked_run_scenario(args, experiment)
+    try:
+        at = None if args.at is None else to_si(args.at, "s", "--at")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    if at is not None and not 0.0 <= at <= scenario.duration:
+        raise ScenarioError(f"--at {at:g} s is outside the scenario's 0 .. {scenario.duration:g} s")
+    out = Path(args.out) if args.out else folder.default_folder(DEFAULT_RESULTS, scenario.name, machine)
+    _, _, (plant_table, closed_table), files = linearize.linearize(scenario, at, out, args.machine)
+    print(f"{plant_table}\n\n{closed_table}")
+    for path in files:
+        print(path)
 
 
 def cmd_rerun(args):
@@ -375,7 +397,7 @@ def cmd_export_ssp(args):
         set_value(scenario, "step", args.step, f"--step {args.step}")
     check_scenario(scenario)
     fmu_dir = _fmu_dir(args, machine)
-    _ensure_fmus(fmu_dir, args.rebuild, machine)
+    _ensure_fmus(fmu_dir, args.rebuild, machine, args.fmi)
     out = Path(args.out) if args.out else fmu_dir / f"{scenario.name}.ssp"
     print(ssp.export_scenario_ssp(scenario, fmu_dir, out, machine=machine))
 
@@ -427,6 +449,8 @@ def parser():
                 f"date (default: {DEFAULT_FMU_DIR})")
     machine_fmus = dict(default=None, help="folder of the FMUs, (re)built there when missing or out of "
                         f"date (default: {DEFAULT_FMU_DIR}, or its subfolder named after --machine)")
+    fmi = dict(type=int, choices=(2, 3), default=2, help="FMI version of the FMUs: 2 (default) or 3 (FMI 3.0 "
+               "co-simulation, in the fmi3/ subfolder of the default FMU folder)")
     machine = dict(metavar="NAME|FILE", help="the machine: a shipped machine file's name (see 'ssmm machines') "
                    "or a machine TOML file (default: cat262c)")
 
@@ -439,6 +463,7 @@ def parser():
     b.add_argument("--portable", action="store_true",
                    help="also ship the kernels compiled for a generic x86-64 CPU, which a machine with another "
                         "CPU loads instead of compiling at its first instantiation (doubles the build's compile time)")
+    b.add_argument("--fmi", **fmi)
     b.add_argument("names", nargs="*", help="FMUs to build, e.g. dynamics (default: every fmu_src/ssmm_*.py)")
     b.set_defaults(func=cmd_build)
 
@@ -506,10 +531,28 @@ def parser():
     r.add_argument("--no-plots", action="store_true", help="write only the CSV and run.json")
     r.add_argument("--machine", **machine)
     r.add_argument("--fmus", **machine_fmus)
+    r.add_argument("--fmi", **fmi)
     r.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
     r.add_argument("--force", action="store_true", help="replace an earlier run in the folder (its files, "
                    "figures and report included); without it such a folder is refused")
     r.set_defaults(func=cmd_run)
+
+    ln = sub.add_parser("linearize", help="A, B, C, D of the plant and the closed loop at an operating point; the "
+                        "modes named", description="Linearize a scenario's machine at --at TIME (default: the static "
+                        "equilibrium at its start): the plant's A, B, C, D (inputs: wheel and arm torques, terrain; "
+                        "outputs: the plant's) and the closed loop with the drivetrain and the arm PID, written to "
+                        ".npz and MATLAB .mat with named rows and columns, and the table of the eigenvalues with "
+                        "frequency, damping ratio and the mode's name (docs/linear-models.md).")
+    ln.add_argument("scenario", help="a shipped scenario (ssmm list) or a scenario .toml file")
+    ln.add_argument("--at", metavar="TIME", help="time into the scenario, s or with a unit ('2.5 s'; default: the "
+                    "static equilibrium at the start)")
+    ln.add_argument("--out", metavar="DIR", help="folder of linear_SCENARIO[_tTIME].npz and .mat (default: "
+                    "results/SCENARIO)")
+    ln.add_argument("--machine", **machine)
+    ln.add_argument("--configuration", default="default", help="a named configuration of the machine file")
+    ln.add_argument("--contact-points", metavar="N", help="contact points per wheel rim (default: the machine file's)")
+    ln.add_argument("--step", metavar="S", help="communication step, s or with a unit (default: the scenario's)")
+    ln.set_defaults(func=cmd_linearize)
 
     rr = sub.add_parser("rerun", help="run a run folder again from its run.json and scenario.toml; say if it reproduced",
                         description="Run RUN_DIR (a folder written by 'ssmm run') again from its run.json and "
@@ -626,6 +669,7 @@ def parser():
     e.add_argument("--machine", **machine)
     e.add_argument("--fmus", **machine_fmus)
     e.add_argument("--rebuild", action="store_true", help="rebuild the FMUs first")
+    e.add_argument("--fmi", **fmi)
     e.set_defaults(func=cmd_export_ssp)
 
     sub.add_parser("ecos-path", help="print the path of a runnable copy of the ecos executable of ecospy",

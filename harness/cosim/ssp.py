@@ -132,18 +132,28 @@ def _units_element(parent, prefix, units: dict, names):
             etree.SubElement(unit, _q("ssc:BaseUnit"), **units[name])
 
 
+#: SSP 1.0 connector and parameter type of an FMI 3.0 variable type (FMI 2.0's are SSP's own)
+SSP_TYPES = {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer"}
+
+
+def _ssp_type(var) -> str:
+    """The SSP 1.0 type (Real, Integer, Boolean, String, Enumeration) of an FMI 2.0 or 3.0 variable."""
+    return SSP_TYPES.get(var.type, var.type)
+
+
 def _parameter_value(var, value):
     """(ssv element name, attributes) of one parameter value, typed as in the FMU."""
-    if var.type == "Real":
+    kind = _ssp_type(var)
+    if kind == "Real":
         return "ssv:Real", {"value": _real(value)}
-    if var.type in ("Integer", "Enumeration"):
+    if kind in ("Integer", "Enumeration"):
         if isinstance(value, float) and not value.is_integer():
             raise SspError(f"parameter {var.name!r} is an Integer, got {value!r}")
         return "ssv:Integer", {"value": str(int(value))}
-    if var.type == "Boolean":
+    if kind == "Boolean":
         value = _parse_bool(value) if isinstance(value, str) else bool(value)
         return "ssv:Boolean", {"value": "true" if value else "false"}
-    if var.type == "String":
+    if kind == "String":
         return "ssv:String", {"value": str(value)}
     raise SspError(f"parameter {var.name!r} has the unsupported type {var.type}")
 
@@ -158,8 +168,29 @@ def _parse_bool(text) -> bool:
 
 
 def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, name="ssmm") -> Path:
-    """Write ``system`` (no system inputs: see :func:`self_contained`) as an SSP 1.0 archive at
-    ``path``, the FMUs copied from ``fmu_dir``; validated (:func:`validate_ssd`). Returns path."""
+    """Write a system as an SSP 1.0 archive, the FMUs copied in; validated (:func:`validate_ssd`).
+
+    Parameters
+    ----------
+    system : System
+        The connected FMUs, without system inputs (:func:`self_contained` makes a scenario's
+        system so: the scenario-signal FMU drives the inputs).
+    fmu_dir : str or path-like
+        The folder of the FMUs the system names.
+    path : str or path-like
+        The archive to write (``.ssp``).
+    stop_time : float, optional
+        The default experiment's stop time (s; None: none written).
+    start_time : float, optional
+        Its start time (s).
+    name : str, optional
+        The system's name in the SSD.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     from fmpy import read_model_description
     from lxml import etree
 
@@ -209,9 +240,9 @@ def export_ssp(system: System, fmu_dir, path, stop_time=None, start_time=0.0, na
             if v.name not in used[comp.name]:
                 continue
             connector = etree.SubElement(connectors, _q("ssd:Connector"), name=v.name, kind=v.causality)
-            unit = {"unit": v.unit} if v.type == "Real" and v.unit in units else {}
+            unit = {"unit": v.unit} if _ssp_type(v) == "Real" and v.unit in units else {}
             used_units.update(unit.values())
-            etree.SubElement(connector, _q(f"ssc:{v.type}"), **unit)
+            etree.SubElement(connector, _q(f"ssc:{_ssp_type(v)}"), **unit)
         if comp.parameters:
             _parameter_binding(element, comp, variables[comp.name], units)
     connections = etree.SubElement(ssd_system, _q("ssd:Connections"))
@@ -246,7 +277,7 @@ def _parameter_binding(element, comp, variables, units):
         if v is None or v.causality not in ("parameter", "input"):
             raise SspError(f"component {comp.name!r} has no parameter {pname!r}")
         tag, attrs = _parameter_value(v, value)
-        if v.type == "Real" and v.unit in units:
+        if _ssp_type(v) == "Real" and v.unit in units:
             attrs["unit"] = v.unit
             p_units.add(v.unit)
         etree.SubElement(etree.SubElement(parameters, _q("ssv:Parameter"), name=pname), _q(tag), **attrs)
@@ -346,8 +377,26 @@ def read_ssp(path, parameter_set=PARAMETER_SET):
 
 
 def run_ssp(path, out_dir, stop_time=None, progress=False, parameter_set=PARAMETER_SET):
-    """Run an archive with :mod:`harness.cosim.master` into ``out_dir`` (results.csv, run.json);
-    stop time: the archive's unless given. Returns the master's RunResult."""
+    """Run an SSP archive with :mod:`harness.cosim.master` (fmpy) into ``out_dir``.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The archive (``.ssp``, e.g. of :func:`export_ssp`).
+    out_dir : str or path-like
+        The run's folder: results.csv, run.json.
+    stop_time : float, optional
+        The stop time (s; None: the archive's default experiment's).
+    progress : bool, optional
+        A progress bar on stderr (on a terminal only).
+    parameter_set : str, optional
+        The archive's parameter set to apply.
+
+    Returns
+    -------
+    RunResult
+        The master's: folder, results.csv path, wall time (s), real-time factor, steps.
+    """
     from harness.cosim.master import run_system
     from harness.scenarios import Scenario
 

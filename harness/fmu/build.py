@@ -17,7 +17,8 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
    incomplete variable (a :class:`BuildError` here);
 4. builds the FMU with ``pythonfmu.builder.FmuBuilder.build_FMU`` (which writes the model
    description from the same ``to_xml``, and the slave's ``FMI_OPTIONS`` capability flags);
-5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too),
+5. installs the native loader (:mod:`harness.fmu.native`: the FMU then loads in C/C++ hosts too)
+   and drops the binaries of platforms the tests do not run (:data:`TESTED_PLATFORMS`),
    dating every entry :data:`ZIP_DATE`: with the GUID derived from the sources digest and no
    build time in the model description (``fmu_src/_model_description.py``), identical sources
    give a byte-identical archive up to this step;
@@ -49,7 +50,7 @@ from pathlib import Path
 
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
-from harness.fmu import description, native
+from harness.fmu import description, fmi3, native
 from harness.fmu.progress import terminal_size
 
 REPO = Path(__file__).resolve().parents[2]  # a checkout, or site-packages of an installed wheel
@@ -63,6 +64,12 @@ def _cache_root() -> Path:
     if os.environ.get("SSMM_CACHE_DIR"):
         return Path(os.environ["SSMM_CACHE_DIR"])
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ssmm"
+
+
+def fmi_dir(fmu_dir, fmi: int = 2) -> Path:
+    """The folder of the FMI ``fmi`` FMUs of the FMU folder ``fmu_dir``: itself for FMI 2.0, its
+    subfolder ``fmi3/`` for FMI 3.0 (the FMUs have the same names in both versions)."""
+    return Path(fmu_dir) if fmi == 2 else Path(fmu_dir) / fmi3.SUBFOLDER
 
 
 def default_fmu_dir(machine=None) -> Path:
@@ -239,10 +246,10 @@ def current_sources(script: Path, machine=None) -> str:
         return json.loads((Path(tmp) / MANIFEST).read_text(encoding="utf-8"))["sources"]
 
 
-def outdated(fmu_dir, fmu_names, machine=None) -> dict:
+def outdated(fmu_dir, fmu_names, machine=None, fmi: int = 2) -> dict:
     """The FMUs of ``fmu_names`` in ``fmu_dir`` that must be (re)built for ``machine`` (None: the
-    default), with the reason: missing, unreadable, or built from other sources than those here
-    (an edit, a pull, another version, another machine file)."""
+    default) in FMI version ``fmi``, with the reason: missing, unreadable, of the other FMI version,
+    or built from other sources than those here (an edit, a pull, another version, another machine file)."""
     reasons = {}
     for name in fmu_names:
         path = Path(fmu_dir) / name
@@ -252,7 +259,9 @@ def outdated(fmu_dir, fmu_names, machine=None) -> dict:
             script = FMU_SRC / f"{manifest['script']}.py"
             if not script.is_file():
                 reasons[name] = f"its script {script.name} is gone"
-            elif manifest.get("sources") != current_sources(script, machine):
+            elif int(manifest.get("fmi", 2)) != fmi:
+                reasons[name] = f"an FMI {manifest.get('fmi', 2)} FMU, not FMI {fmi}"
+            elif manifest.get("sources") != _expected_sources(script, machine, fmi):
                 reasons[name] = ("built for another machine" if manifest.get("machine") not in (None, _key(machine))
                                  else "built from other sources than these")
         except FileNotFoundError:
@@ -264,6 +273,11 @@ def outdated(fmu_dir, fmu_names, machine=None) -> dict:
     return reasons
 
 
+def _expected_sources(script, machine, fmi: int) -> str:
+    sources = current_sources(script, machine)
+    return sources if fmi == 2 else fmi3.sources(sources)
+
+
 def _key(machine) -> str:
     from ssmm_core.parsers import machine as machines
 
@@ -271,9 +285,10 @@ def _key(machine) -> str:
 
 
 def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool = True,
-              portable: bool = False, machine=None) -> Path:
-    """Build one FMU from ``script_path`` for ``machine`` (a name or file; None: the default)
-    into ``out_dir`` (default: :func:`default_fmu_dir` of the machine); return the .fmu path.
+              portable: bool = False, machine=None, fmi: int = 2) -> Path:
+    """Build one FMU of FMI version ``fmi`` from ``script_path`` for ``machine`` (a name or file;
+    None: the default) into ``out_dir`` (default: :func:`default_fmu_dir` of the machine); return
+    the .fmu path.
     ``compiled``: ship its compiled kernels (:func:`ship_compiled_code`; ``portable``: for a
     generic CPU too).
 
@@ -282,7 +297,7 @@ def build_fmu(script_path, out_dir=None, validate: bool = True, compiled: bool =
     """
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
     with _staging(out_dir) as stage:
-        fmu = _build_validated(script_path, stage, validate, machine)
+        fmu = _build_validated(script_path, stage, validate, machine, fmi)
         if compiled:
             ship_compiled_code(fmu, portable)
         return _publish(fmu, out_dir)
@@ -327,8 +342,30 @@ def _publish(fmu: Path, out_dir: Path) -> Path:
     return target
 
 
-def _build_validated(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
-    """Build one FMU into ``out_dir`` (a staging folder) and validate it; no compiled code yet."""
+def _build_validated(script_path, out_dir: Path, validate: bool, machine=None, fmi: int = 2) -> Path:
+    """Build one FMU of FMI version ``fmi`` into ``out_dir`` (a staging folder) and validate it; no
+    compiled code yet. An FMI 3.0 FMU is made from the validated FMI 2.0 one (:mod:`harness.fmu.fmi3`)."""
+    fmu2 = _build_validated2(script_path, out_dir, validate, machine)
+    if fmi == 2:
+        return fmu2
+    try:
+        fmu = fmi3.convert(fmu2, out_dir / fmi3.SUBFOLDER, ZIP_DATE)
+    except (fmi3.Fmi3Error, native.LoaderError) as exc:
+        raise BuildError(f"{Path(script_path).name}: FMI 3.0: {exc}") from exc
+    if validate:
+        _validate(Path(script_path), fmu)
+    return fmu
+
+
+def _validate(script: Path, fmu: Path):
+    from fmpy.validation import validate_fmu
+
+    problems = validate_fmu(str(fmu))
+    if problems:
+        raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  " + "\n  ".join(problems))
+
+
+def _build_validated2(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
     script = Path(script_path).resolve()
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
@@ -345,11 +382,7 @@ def _build_validated(script_path, out_dir: Path, validate: bool, machine=None) -
             if top in private or top.startswith(("ssmm_core_", "_slave_base_", "_slave_")):
                 del sys.modules[name]
     if validate:
-        from fmpy.validation import validate_fmu
-        problems = validate_fmu(str(fmu))
-        if problems:
-            raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  "
-                             + "\n  ".join(problems))
+        _validate(script, fmu)
     return fmu
 
 
@@ -444,9 +477,8 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
                                             **getattr(cls, "FMI_OPTIONS", {})))
         except Exception as exc:  # noqa: BLE001
             raise BuildError(f"{script.name}: pythonfmu build failed: {exc!r}") from exc
-    if loader is not None:
-        _install_loader(fmu, cls.__name__, loader)
-    else:
+    _install_loader(fmu, cls.__name__, loader)
+    if loader is None:
         print(f"warning: {script.name}: no C compiler (cc, gcc, clang, $CC or 'pip install ziglang'): "
               f"{fmu.name} keeps pythonfmu's binary and loads only in Python hosts such as fmpy",
               file=sys.stderr)
@@ -458,27 +490,39 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
 
 #: the date of every entry of a built FMU's archive (zip's earliest): not the build's time
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+#: the FMI platforms whose binary the test suite builds and runs (docs/fmu-guide.md, "Platforms"):
+#: the archive keeps these binaries/ folders only (pythonfmu also packs a win64 wrapper, never run
+#: here, which made every tool list win64 as supported)
+TESTED_PLATFORMS = ("linux64",)
 
 
-def _install_loader(fmu: Path, identifier: str, loader: bytes):
-    """Put the native loader where pythonfmu put its wrapper binary, and the wrapper beside it
-    under the name the loader opens. The one edit of the finished archive: pythonfmu has no
-    hook to choose the binary it packs. Every entry gets the same date (:data:`ZIP_DATE`), so that
+def _tested_platform(filename: str) -> bool:
+    """Whether an archive entry is outside binaries/ or in a :data:`TESTED_PLATFORMS` folder."""
+    parts = filename.split("/")
+    return parts[0] != "binaries" or len(parts) < 3 or parts[1] in TESTED_PLATFORMS
+
+
+def _install_loader(fmu: Path, identifier: str, loader: bytes | None):
+    """Put the native loader (None: no C compiler, none) where pythonfmu put its wrapper binary,
+    and the wrapper beside it under the name the loader opens; drop the binaries of platforms
+    not in :data:`TESTED_PLATFORMS`. The one edit of the finished archive: pythonfmu has no
+    hook to choose the binaries it packs. Every entry gets the same date (:data:`ZIP_DATE`), so that
     identical sources give an identical archive until compiled code is packed into it."""
     binary = f"binaries/linux64/{identifier}.so"
     with zipfile.ZipFile(fmu) as zf:
-        entries = [(info, zf.read(info)) for info in zf.infolist()]
+        entries = [(info, zf.read(info)) for info in zf.infolist() if _tested_platform(info.filename)]
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
         for info, data in entries:
-            if info.filename == binary:
+            if info.filename == binary and loader is not None:
                 info.filename = f"binaries/linux64/{native.WRAPPER_NAME}"
             info.compress_type = zipfile.ZIP_DEFLATED  # pythonfmu stores its entries uncompressed
             info.date_time = ZIP_DATE  # pythonfmu stamps the build's time
             out.writestr(info, data)
-        loader_info = zipfile.ZipInfo(binary, ZIP_DATE)
-        loader_info.compress_type, loader_info.external_attr = zipfile.ZIP_DEFLATED, 0o600 << 16  # as writestr(name)
-        out.writestr(loader_info, loader)
+        if loader is not None:
+            loader_info = zipfile.ZipInfo(binary, ZIP_DATE)
+            loader_info.compress_type, loader_info.external_attr = zipfile.ZIP_DEFLATED, 0o600 << 16  # as writestr(name)
+            out.writestr(loader_info, loader)
     fmu.write_bytes(buf.getvalue())
 
 
@@ -506,15 +550,43 @@ def _ship_or_error(fmu: Path, portable: bool):
 
 
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
-              machine=None, progress: bool = True) -> list[Path]:
-    """Build every ``fmu_src/ssmm_*.py`` (or the selected ``names``) for ``machine`` (None: the
-    default; :func:`default_fmu_dir` of it when ``out_dir`` is None); return the .fmu paths.
+              machine=None, progress: bool = True, fmi: int = 2) -> list[Path]:
+    """Build every ``fmu_src/ssmm_*.py`` (or the selected ones) for a machine, as ``ssmm build``,
+    in FMI version ``fmi``.
 
-    All scripts are attempted; if any fails a :class:`BuildError` lists every failure (the
-    FMUs that did build are left in ``out_dir``). Their compiled code is made in parallel, one
-    process per FMU and at most one per core. Each FMU is built in a staging folder and moved
-    into ``out_dir`` once complete (:func:`_publish`). ``progress``: a bar on stderr (on a
-    terminal only) against the estimate from the last build's times (:class:`BuildProgress`).
+    All scripts are attempted. Their compiled code is made in parallel, one process per FMU
+    and at most one per core. Each FMU is built in a staging folder and moved into ``out_dir``
+    once complete (:func:`_publish`).
+
+    Parameters
+    ----------
+    out_dir : str or path-like, optional
+        Where the FMUs go (None: :func:`default_fmu_dir` of the machine).
+    names : list of str, optional
+        The FMUs to build, e.g. ``["dynamics"]`` (None: all).
+    validate : bool, optional
+        Validate each built FMU with fmpy.
+    portable : bool, optional
+        Also ship the kernels compiled for a generic x86-64 CPU, which a machine with another
+        CPU loads instead of compiling at its first instantiation (doubles the compile time).
+    machine : str or path-like, optional
+        A shipped machine's name or a machine file (None: the default).
+    progress : bool, optional
+        A bar on stderr (on a terminal only) against the estimate from the last build's times
+        (:class:`BuildProgress`).
+    fmi : int, optional
+        The FMI version, 2 or 3 (3: the FMI 2.0 FMU rewritten, :mod:`harness.fmu.fmi3`).
+
+    Returns
+    -------
+    list of Path
+        The built ``.fmu`` files.
+
+    Raises
+    ------
+    BuildError
+        One or more FMUs failed; it lists every failure (those that did build are left in
+        ``out_dir``).
     """
     staged, built, errors, script_of = [], [], [], {}
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
@@ -524,7 +596,8 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         with _staging(out_dir) as stage:
             for script in scripts:
                 try:
-                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine))
+                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine,
+                                            fmi))
                     script_of[staged[-1].name] = script.stem
                 except BuildError as exc:
                     errors.append(str(exc))
