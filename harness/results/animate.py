@@ -26,7 +26,6 @@ import numpy as np
 
 from ssmm_core import kernels
 from ssmm_core.engine import dynamics
-from ssmm_core.engine.contact import Terrain, load_terrain, parse_terrain
 from ssmm_core.parsers import machine as machines
 from ssmm_core.components.plant import contact_from_values
 
@@ -53,6 +52,13 @@ HALF_WIDTH = 4.5  #: half the width of the ground area the video shows around th
 #: another machine's framing scales by its base length over this (:func:`view_scale`)
 REFERENCE_LENGTH = 3.0
 TRAIL_CLEARANCE = 0.03  #: the trail of the base runs this far above the ground at the start (m, scaled)
+#: a heightfield's shading: the colours of its lowest and highest node (blue-grey to sand: no
+#: Cat yellow, so the machine stays the only yellow in a frame)
+HEIGHT_COLORS = ("#46628c", "#d9c9a8")
+#: the most heightfield nodes the page carries (about 1 MB of JSON): a larger grid is drawn
+#: every k-th node (k the smallest that fits)
+PAGE_NODES = 120_000
+VIDEO_CELL = 0.2  #: the video draws a heightfield's cells merged to at least this size (m)
 
 
 @dataclasses.dataclass
@@ -64,7 +70,9 @@ class Scene:
     of the terrain plane under each point; speed (F,) forward speed (base x velocity, F1);
     yaw_rate (F,) world z angular rate; arm_angle (F,) first arm joint angle, arm_angles (F, N)
     every arm joint's (N joints of the run's machine); parts: the drawn
-    shapes (see :func:`machine_parts`); planes: the terrain (``Terrain.planes`` rows).
+    shapes (see :func:`machine_parts`); planes: the terrain's plane rows (``Terrain.planes[:n_planes]``);
+    heightfield: the :class:`~ssmm_core.engine.heightfield.Heightfield` over them, or None;
+    terrain: the whole ``Terrain.planes`` array (planes and heightfield: the ground's height).
     """
 
     name: str
@@ -83,6 +91,8 @@ class Scene:
     parts: list
     planes: np.ndarray
     arm_angles: np.ndarray | None = None
+    heightfield: object = None
+    terrain: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -103,20 +113,7 @@ def run_model(meta: dict):
     return params, machine.build(n_cp, load, contact=contact_from_values(params["contact"], given))
 
 
-def run_terrain(run: dict) -> Terrain:
-    """The run's terrain: the plant's ``terrain`` text (run.json) or ``terrain_file``, else a
-    terrain.toml beside the results (runs of earlier versions), else the plane of the terrain
-    inputs in results.csv (first row), else level ground z = 0."""
-    plant = run.get("meta", {}).get("components", {}).get("plant", {}).get("parameters", {})
-    if plant.get("terrain"):
-        return parse_terrain(plant["terrain"], f"{run['dir'] / 'run.json'}: plant parameter 'terrain'")
-    path = Path(plant["terrain_file"]) if plant.get("terrain_file") else run["dir"] / "terrain.toml"
-    if path.exists():
-        return load_terrain(path)
-    normal = [run.get(f"terrain.normal.{a}") for a in "xyz"]
-    if all(n is not None for n in normal) and "terrain.offset" in run:
-        return Terrain.flat([float(n[0]) for n in normal], float(run["terrain.offset"][0]), normalise=True)
-    return Terrain.flat()
+run_terrain = plots.run_terrain  #: the run's terrain (its heightfield found in the run folder)
 
 
 def _columns(run, model):
@@ -180,9 +177,8 @@ def load_scene(run_dir, step) -> Scene:
     pick = frame_indices(run["time"], step)
     rot, pos, cpos, force = _kinematics(model, terrain, x[pick], q[pick], qd[pick])
     cnormal = np.zeros_like(cpos)
-    for c in range(model.n_contact_points):  # the plane under each point, as the contact law selects it
-        rows = [kernels.select_plane(terrain.planes, px, py) for px, py in cpos[:, c, :2]]
-        cnormal[:, c] = terrain.planes[rows, :3]
+    for c in range(model.n_contact_points):  # the ground's normal under each point, as the contact law takes it
+        cnormal[:, c] = [kernels.surface_plane(terrain.planes, px, py)[:3] for px, py in cpos[:, c, :2]]
     omega_world = np.einsum("fij,fj->fi", rot[:, 0], x[pick, 7:10])
     arm = model.arm_bodies[0] - 1 if model.arm_bodies else None
     return Scene(name=run["meta"].get("scenario", run["name"]), description=run["meta"].get("description", ""),
@@ -190,8 +186,9 @@ def load_scene(run_dir, step) -> Scene:
                  contact_local=np.array(model.contact_points), contact_position=cpos, normal_force=force,
                  contact_normal=cnormal, speed=x[pick, 10], yaw_rate=omega_world[:, 2],
                  arm_angle=q[pick, arm] if arm is not None else np.zeros(len(pick)),
-                 parts=machine_parts(params, model), planes=np.array(terrain.planes[:terrain.n_planes]),  # a heightfield is not drawn yet
-                 arm_angles=q[np.ix_(pick, [b - 1 for b in model.arm_bodies])])
+                 parts=machine_parts(params, model), planes=np.array(terrain.planes[:terrain.n_planes]),
+                 arm_angles=q[np.ix_(pick, [b - 1 for b in model.arm_bodies])],
+                 heightfield=terrain.heightfield, terrain=np.array(terrain.planes))
 
 
 def machine_parts(params: dict, model) -> list[dict]:
@@ -219,16 +216,19 @@ def machine_parts(params: dict, model) -> list[dict]:
 
 # ------------------------------------------------------------------------------ terrain drawing
 
-def terrain_cells(planes, window):
+def terrain_cells(planes, window, hole=None):
     """The ground inside ``window = (xmin, xmax, ymin, ymax)`` (m) as rectangles, each on the plane
     the contact law uses there (region edges split the window; the plane is picked at each cell's
-    centre): a list of ``(xmin, xmax, ymin, ymax, plane row)``."""
+    centre): a list of ``(xmin, xmax, ymin, ymax, plane row)``. ``hole`` (xmin, xmax, ymin, ymax):
+    a heightfield's extent, left out (the heightfield is the ground there)."""
     x0, x1, y0, y1 = window
-    xs = {x0, x1} | {float(v) for v in planes[1:, 4:6].ravel() if x0 < v < x1}
-    ys = {y0, y1} | {float(v) for v in planes[1:, 6:8].ravel() if y0 < v < y1}
+    edges = [] if hole is None else [hole]
+    xs = {x0, x1} | {float(v) for v in [*planes[1:, 4:6].ravel(), *(e for h in edges for e in h[:2])] if x0 < v < x1}
+    ys = {y0, y1} | {float(v) for v in [*planes[1:, 6:8].ravel(), *(e for h in edges for e in h[2:])] if y0 < v < y1}
     xs, ys = sorted(xs), sorted(ys)
+    inside = lambda a, b, c, d: hole is not None and hole[0] <= a and b <= hole[1] and hole[2] <= c and d <= hole[3]  # noqa: E731
     return [(a, b, c, d, kernels.select_plane(planes, (a + b) / 2, (c + d) / 2))
-            for a, b in zip(xs, xs[1:]) for c, d in zip(ys, ys[1:])]
+            for a, b in zip(xs, xs[1:]) for c, d in zip(ys, ys[1:]) if not inside(a, b, c, d)]
 
 
 def _height(row, x, y):
@@ -236,12 +236,13 @@ def _height(row, x, y):
     return (rho - nx * x - ny * y) / nz
 
 
-def terrain_geometry(planes, window, spacing=1.0):
-    """(quads, walls, grid) of the ground in ``window``: quads and walls are (n, 4, 3) corner
-    arrays (walls: the vertical faces of steps between cells), grid (m, 2, 3) line segments every
-    ``spacing`` m on the ground. Vertical planes (nz = 0) cannot be drawn as ground and are left out."""
+def terrain_geometry(planes, window, spacing=1.0, hole=None):
+    """(quads, walls, grid) of the planes' ground in ``window`` (without ``hole``, a heightfield's
+    extent: :func:`terrain_cells`): quads and walls are (n, 4, 3) corner arrays (walls: the
+    vertical faces of steps between cells), grid (m, 2, 3) line segments every ``spacing`` m on
+    the ground. Vertical planes (nz = 0) cannot be drawn as ground and are left out."""
     quads, walls, grid = [], [], []
-    cells = [c for c in terrain_cells(planes, window) if abs(planes[c[4], 2]) > 1e-9]
+    cells = [c for c in terrain_cells(planes, window, hole) if abs(planes[c[4], 2]) > 1e-9]
     for a, b, c, d, j in cells:
         row = planes[j]
         quads.append([(x, y, _height(row, x, y)) for x, y in ((a, c), (b, c), (b, d), (a, d))])
@@ -270,6 +271,45 @@ def terrain_geometry(planes, window, spacing=1.0):
     return as_array(quads, 4), as_array(walls, 4), as_array(grid, 2)
 
 
+def heightfield_stride(heightfield, max_nodes) -> int:
+    """The smallest k for which every k-th node of the grid, both ways, is at most ``max_nodes``."""
+    ny, nx = heightfield.shape
+    k = 1
+    while (-(-nx // k) + 1) * (-(-ny // k) + 1) > max_nodes:
+        k += 1
+    return k
+
+
+def heightfield_nodes(heightfield, stride=1):
+    """``(xs, ys, heights)`` (m) of every ``stride``-th node of the grid (its last row and
+    column kept, so the drawn grid covers the whole extent): heights (len(ys), len(xs))."""
+    ny, nx = heightfield.shape
+    ix = np.unique(np.r_[np.arange(0, nx, stride), nx - 1])
+    iy = np.unique(np.r_[np.arange(0, ny, stride), ny - 1])
+    x0, y0 = heightfield.origin
+    return x0 + ix * heightfield.cell, y0 + iy * heightfield.cell, heightfield.heights[np.ix_(iy, ix)]
+
+
+def height_colors(z, low, high):
+    """RGB (n, 3) of heights ``z`` (m) on the ramp :data:`HEIGHT_COLORS` from ``low`` to ``high`` m."""
+    from matplotlib import colors
+
+    a, b = (np.array(colors.to_rgb(c)) for c in HEIGHT_COLORS)
+    s = np.clip((np.asarray(z, float) - low) / max(high - low, 1e-12), 0.0, 1.0)[..., None]
+    return (1.0 - s) * a + s * b
+
+
+def heightfield_quads(heightfield, stride=1):
+    """``(quads (n, 4, 3), rgb (n, 3))``: the cells of every ``stride``-th node (m), each
+    coloured by its mean height on the grid's height range (:func:`height_colors`)."""
+    xs, ys, h = heightfield_nodes(heightfield, stride)
+    X, Y = np.meshgrid(xs, ys)
+    P = np.stack([X, Y, h], axis=-1)
+    quads = np.stack([P[:-1, :-1], P[:-1, 1:], P[1:, 1:], P[1:, :-1]], axis=2).reshape(-1, 4, 3)
+    z = heightfield.heights
+    return quads, height_colors(quads[:, :, 2].mean(axis=1), float(z.min()), float(z.max()))
+
+
 def scene_window(scene, margin):
     """x-y window (m) around the whole trajectory of the base, ``margin`` m on each side."""
     xy = scene.position[:, 0, :2]
@@ -287,7 +327,7 @@ def trail_drop(scene) -> float:
     """How far below the base origin its trail is drawn (m): its height above the ground under
     it at the start, less :data:`TRAIL_CLEARANCE` (scaled), so that the trail runs just above it."""
     x, y, z = scene.position[0, 0]
-    ground = _height(scene.planes[kernels.select_plane(scene.planes, x, y)], x, y)
+    ground = _height(kernels.surface_plane(scene.planes if scene.terrain is None else scene.terrain, x, y), x, y)
     return float(z - ground - TRAIL_CLEARANCE * view_scale(scene))
 
 
@@ -377,6 +417,8 @@ class VideoView:
             collection.set_clip_on(False)
             return ax.add_collection3d(collection, autolim=False)
 
+        hf = scene.heightfield
+        self.hf_quads, self.hf_rgb = heightfield_quads(hf, max(1, round(VIDEO_CELL / hf.cell))) if hf else (None, None)
         self.ground = add(Poly3DCollection([], zorder=1, edgecolor="none"))
         self.grid = add(Line3DCollection([], colors=GRID, linewidths=0.6, zorder=2))
         (self.trail,) = ax.plot([], [], [], color="#3060c0", lw=1.2, zorder=2, clip_on=False)
@@ -424,9 +466,15 @@ class VideoView:
         sx, sy = np.sign(np.cos(az)), np.sign(np.sin(az))  # horizontal direction to the camera
         xs = sorted((base[0] - sx * away, base[0] + sx * towards))
         ys = sorted((base[1] - sy * away, base[1] + sy * towards))
-        quads, walls, grid = terrain_geometry(self.scene.planes, (*xs, *ys))
+        hf = self.scene.heightfield
+        quads, walls, grid = terrain_geometry(self.scene.planes, (*xs, *ys), hole=hf.extent if hf else None)
         faces = list(quads) + list(walls)
         rgb = np.array([colors.to_rgb(GROUND)] * len(quads) + [colors.to_rgb(WALL)] * len(walls)).reshape(-1, 3)
+        if hf is not None:  # its cells in the window, shaded by height
+            centre = self.hf_quads[:, :, :2].mean(axis=1)
+            near = (centre[:, 0] >= xs[0]) & (centre[:, 0] <= xs[1]) & (centre[:, 1] >= ys[0]) & (centre[:, 1] <= ys[1])
+            faces += list(self.hf_quads[near])
+            rgb = np.vstack([rgb, self.hf_rgb[near]])
         self.ground.set_verts(faces)
         self.ground.set_facecolor(self._shade(faces, rgb) if faces else rgb)
         self.grid.set_segments(list(grid + np.array([0, 0, 0.003])))
@@ -519,7 +567,8 @@ def page_data(scene: Scene, speed=1.0) -> dict:
     """Everything the page draws, as JSON-ready lists (m, s, N; positions to 0.1 mm)."""
     from matplotlib import colormaps, colors
 
-    quads, walls, grid = terrain_geometry(scene.planes, scene_window(scene, 15.0))
+    hf = scene.heightfield
+    quads, walls, grid = terrain_geometry(scene.planes, scene_window(scene, 15.0), hole=hf.extent if hf else None)
     planes = np.nan_to_num(scene.planes, posinf=1e9, neginf=-1e9)  # JSON has no infinity
     parts = [{k: (np.round(np.asarray(v, float), 6).tolist() if k in ("centre", "size") else v)
               for k, v in part.items()} for part in scene.parts]
@@ -529,8 +578,10 @@ def page_data(scene: Scene, speed=1.0) -> dict:
         "parts": parts, "n_bodies": int(scene.position.shape[1]),
         "contact": {"body": scene.contact_body.tolist(), "local": np.round(scene.contact_local, 6).tolist()},
         "terrain": {"planes": np.round(planes, 9).tolist(), "quads": np.round(quads, 4).tolist(),
-                    "walls": np.round(walls, 4).tolist(), "grid": np.round(grid, 4).tolist()},
-        "colors": {"ground": GROUND, "wall": WALL, "grid": GRID, "sky": SKY, "force": ramp},
+                    "walls": np.round(walls, 4).tolist(), "grid": np.round(grid, 4).tolist(),
+                    "heightfield": page_heightfield(hf)},
+        "colors": {"ground": GROUND, "wall": WALL, "grid": GRID, "sky": SKY, "force": ramp,
+                   "height": list(HEIGHT_COLORS)},
         "force_scale": force_scale(scene), "trail_drop": trail_drop(scene), "view_scale": view_scale(scene),
         "frames": {"time": np.round(scene.time, 4).tolist(),
                    "position": np.round(scene.position, 4).tolist(),
@@ -538,6 +589,18 @@ def page_data(scene: Scene, speed=1.0) -> dict:
                    "normal_force": np.round(scene.normal_force).astype(int).tolist(),
                    "overlay": [overlay_text(scene, f) for f in range(len(scene.time))]},
     }
+
+
+def page_heightfield(heightfield):
+    """The heightfield as the page draws it (None without one): node coordinates ``x``, ``y``
+    (m, every k-th node: :data:`PAGE_NODES`), ``heights`` (m, rows over y, to 0.1 mm) and the
+    grid's height ``range`` (m) its colours span."""
+    if heightfield is None:
+        return None
+    xs, ys, h = heightfield_nodes(heightfield, heightfield_stride(heightfield, PAGE_NODES))
+    z = heightfield.heights
+    return {"x": np.round(xs, 4).tolist(), "y": np.round(ys, 4).tolist(), "heights": np.round(h, 4).tolist(),
+            "range": [float(z.min()), float(z.max())]}
 
 
 def asset_text(name) -> str:

@@ -61,6 +61,49 @@ def load_run(run_dir) -> dict:
     return run
 
 
+#: the file of a run's heightfield in its folder (``harness.cosim.experiment.HEIGHTFIELD_FILE``)
+HEIGHTFIELD_FILE = "heightfield.npy"
+
+
+def run_terrain(run):
+    """The run's terrain (:class:`ssmm_core.engine.contact.Terrain`): the plant's ``terrain``
+    text (run.json) or ``terrain_file``, else a terrain.toml beside the results (runs of earlier
+    versions), else the plane of the terrain inputs in results.csv (first row), else level
+    ground z = 0. A heightfield the text names by a path that has gone (a moved folder, a sweep
+    point run in a worker's temporary folder) is the run folder's :data:`HEIGHTFIELD_FILE`."""
+    from ssmm_core.engine.contact import Terrain, load_terrain, parse_terrain
+
+    plant = run.get("meta", {}).get("components", {}).get("plant", {}).get("parameters", {})
+    if plant.get("terrain"):
+        return _terrain_of_text(plant["terrain"], run["dir"], f"{run['dir'] / 'run.json'}: plant parameter 'terrain'")
+    path = Path(plant["terrain_file"]) if plant.get("terrain_file") else run["dir"] / "terrain.toml"
+    if path.exists():
+        return load_terrain(path)
+    normal = [run.get(f"terrain.normal.{a}") for a in "xyz"]
+    if all(n is not None for n in normal) and "terrain.offset" in run:
+        return Terrain.flat([float(n[0]) for n in normal], float(run["terrain.offset"][0]), normalise=True)
+    return Terrain.flat()
+
+
+def _terrain_of_text(text, run_dir, source):
+    """:func:`ssmm_core.engine.contact.parse_terrain` of a run's terrain text, its heightfield
+    file looked for in ``run_dir`` when the path named has gone."""
+    import tomllib
+
+    from ssmm_core.engine.contact import parse_terrain, terrain_text
+    from ssmm_core.engine.heightfield import load_heightfield
+
+    grid = tomllib.loads(text).get("heightfield")
+    here = Path(run_dir) / HEIGHTFIELD_FILE
+    if not grid or Path(grid.get("file", "")).exists() or not here.exists():
+        return parse_terrain(text, source)
+    tables = tomllib.loads(text).get("plane") or [{"normal": [0.0, 0.0, 1.0], "offset": 0.0}]
+    planes = [(t["normal"], t["offset"], t.get("region")) for t in tables]
+    origin = grid.get("origin")
+    return parse_terrain(terrain_text(planes), source).with_heightfield(
+        load_heightfield(here, float(grid["cell"]), None if origin is None else tuple(origin)))
+
+
 @lru_cache(maxsize=8)
 def machine(load_mass=0.0, ref=None) -> dict:
     """Geometry of a machine (``ref``: a shipped name or file, None: the default Cat 262C) from
@@ -644,6 +687,90 @@ def _fig_trajectory(run, out, paths):
     _save(fig, out, "trajectory_xy.png", paths)
 
 
+# ---------------------------------------------------------------------------------------------
+# a run on a heightfield: the ground under the wheel tracks, the ride's spectra
+
+def wheel_tracks(run):
+    """``(s, xy, ground)`` of a run: the distance the base's origin has travelled over the ground
+    (m, (n,)), each wheel centre's x-y in F0 (m, (n, wheels, 2): the base pose carrying the
+    wheel joint's position in F1) and the ground's height under it (m, (n, wheels):
+    :meth:`ssmm_core.engine.contact.Terrain.height`, the heightfield's bilinear height on its grid)."""
+    from ssmm_core.engine import spatial
+
+    terrain = run_terrain(run)
+    r = machine_of(run)["r_wheels"]
+    quat = np.stack([run[P + f"base.quaternion[{k}]"] for k in range(1, 5)], axis=1)
+    p = np.stack([run[P + f"base.position.{a}"] for a in "xyz"], axis=1)
+    centres = np.array([p[i] + r @ spatial.rq(quat[i]) for i in range(len(p))])  # r E: F1 to F0
+    ground = np.array([[terrain.height(x, y) for x, y in row[:, :2]] for row in centres])
+    s = np.r_[0.0, np.cumsum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1])))]
+    return s, centres[:, :, :2], ground
+
+
+def _fig_track_profiles(run, out, paths):
+    """The ground's height under each wheel along the path (one panel per side: left, right
+    track), against the distance the base has travelled."""
+    s, _, ground = wheel_tracks(run)
+    mach = machine_of(run)
+    fig, axes = _plt().subplots(2, 1, sharex=True, sharey=True, figsize=(8, 5))
+    for ax, side in zip(axes, ("left", "right")):
+        for k in mach["side_wheels"][side]:
+            ax.plot(s, 1e3 * ground[:, k - 1], lw=1, label=_wheel_label(k, run))
+        ax.set(ylabel="ground height (mm)", title=f"{side} track")
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("distance travelled by the base (m)")
+    fig.suptitle(f"Terrain profile under the wheel tracks ({run['name']})")
+    _save(fig, out, "track_profiles.png", paths)
+
+
+#: the IMU's vertical specific force (F1 z, m/s²): about its mean, the base's vertical
+#: acceleration as an accelerometer on the base measures it
+VERTICAL_ACCELERATION = P + "imu.specific_force.z"
+
+
+def ride_window(run):
+    """The stretch of a run the ride's figures and metrics cover: its steady driving
+    (:func:`steady_window`), else the whole run."""
+    window = steady_window(run)
+    return window if window is not None else (float(run["time"][0]), float(run["time"][-1]))
+
+
+def welch_psd(t, x, segment=2.56):
+    """``(f, psd)``: Welch's estimate (``scipy.signal.welch``, Hann segments of ``segment`` s or
+    the whole record if shorter, half overlapping, mean removed) of the one-sided PSD of x
+    sampled at the times t (s): f in Hz, psd in x's unit² per Hz."""
+    from scipy.signal import welch
+
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    return welch(np.asarray(x, float), fs=fs, nperseg=min(len(x), int(round(segment * fs))), detrend="constant")
+
+
+def _fig_ride_psd(run, out, paths):
+    """The PSDs of the base's vertical acceleration (:data:`VERTICAL_ACCELERATION`) and of arm
+    joint 1's angle over the ride's window (:func:`ride_window`)."""
+    sel = in_window(run, ride_window(run))
+    t = run["time"][sel]
+    arm = P + f"{machine_of(run)['arm']}.angle"
+    panels = [(VERTICAL_ACCELERATION, 1.0, "base vertical acceleration ((m/s²)²/Hz)"),
+              (arm, np.degrees(1.0), "arm joint 1 angle (deg²/Hz)")]
+    panels = [pn for pn in panels if pn[0] in run]
+    fig, axes = _plt().subplots(len(panels), 1, sharex=True, figsize=(7, 2.5 + 2 * len(panels)), squeeze=False)
+    for ax, (column, scale, label) in zip(axes[:, 0], panels):
+        f, psd = welch_psd(t, scale * run[column][sel])
+        ax.semilogy(f[1:], psd[1:], "r", lw=1)
+        ax.set(ylabel=label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[-1, 0].set_xlabel("frequency (Hz)")
+    axes[0, 0].set_title(f"PSD (Welch) from t = {t[0]:.2f} to {t[-1]:.2f} s ({run['name']})")
+    _save(fig, out, "ride_psd.png", paths)
+
+
+def on_heightfield(run) -> bool:
+    """Whether the run's terrain has a heightfield."""
+    return run_terrain(run).heightfield is not None
+
+
 def plot_run(run_dir, out_dir=None) -> list[Path]:
     """Write the PNG figures that fit one run into out_dir (default: the run folder)."""
     run = load_run(run_dir)
@@ -666,6 +793,9 @@ def plot_run(run_dir, out_dir=None) -> list[Path]:
     _fig_wheel_velocities(run, out, paths)
     if P + f"{machine_of(run)['arm']}.angle" in run:
         _fig_arm(run, out, paths)
+    if on_heightfield(run):  # a plane run's ground and spectra say nothing new
+        _fig_track_profiles(run, out, paths)
+        _fig_ride_psd(run, out, paths)
     return paths
 
 
