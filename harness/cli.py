@@ -689,7 +689,7 @@ def parser():
     sw.add_argument("scenario", help="scenario name or .toml file")
     sw.add_argument("--set", action="append", required=True, metavar="NAME=V1,V2,...",
                     help="a parameter and its values: component.variable (plant.contact.mu, pid.dead_time, "
-                    "drivetrain.<var>) or load_mass; repeat for a grid")
+                    "drivetrain.<var>), load_mass, terrain.iso8608 or joystick.accelerator; repeat for a grid")
     sw.add_argument("--out", help="results folder or fsspec URL (default: results/<scenario>_sweep)")
     sw.add_argument("--clean", action="store_true",
                     help="move point folders of --out that are not points of this grid to --out/stale/ "
@@ -708,7 +708,8 @@ def parser():
             ("bench", "harness.studies.bench", "time the three-FMU co-simulation against ssmm_core alone"),
             ("bench-start", "harness.studies.cold_start", "time the FMUs' first start in fmusim, cold and warm"),
             ("bench-core", "ssmm_core.tools.bench", "time the physics core (derivative, aba, real-time factor; --peers)"),
-            ("bench-symbolic", "ssmm_core.tools.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.tools.symbolic)")):
+            ("bench-symbolic", "ssmm_core.tools.bench_symbolic", "time the code generated from the symbolic ABA (ssmm_core.tools.symbolic)"),
+            ("iso8608", "harness.studies.iso8608", "ride on ISO 8608 roads: RMS vertical acceleration, pitch rate, arm error per class and speed (Dask)")):
         c = sub.add_parser(name, help=text, add_help=False, prefix_chars="\0",
                            description=f"{text[0].upper()}{text[1:]}: the arguments go to {module} "
                            f"(ssmm {name} --help lists them).")

@@ -736,6 +736,33 @@ def ride_window(run):
     return window if window is not None else (float(run["time"][0]), float(run["time"][-1]))
 
 
+#: the ride's RMS values (:func:`ride_rms`): key -> (what, unit)
+RIDE_RMS = {"rms_vertical_acceleration": ("base vertical acceleration (IMU specific force z about its mean)", "m/s²"),
+            "rms_pitch_rate": ("base pitch rate (omega y, F1)", "deg/s"),
+            "rms_arm_angle_error": ("arm joint 1 angle error (reference - angle)", "deg")}
+
+
+def ride_rms(run) -> dict:
+    """The RMS values of :data:`RIDE_RMS` over the ride's window (:func:`ride_window`), the mean
+    horizontal speed there (``"mean_speed"``, m/s) and the arm error's mean (its static part,
+    ``"mean_arm_angle_error"``, deg); NaN for a column the run lacks. ``run``:
+    a loaded run, or any mapping of results.csv columns by name."""
+    t = run["time"]
+    window = ride_window(run)
+    sel = (t >= window[0]) & (t <= window[1])
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x[sel]))))  # noqa: E731
+    has = lambda *names: all(n in run for n in names)  # noqa: E731
+    arm = P + f"{machine_of(run)['arm']}.angle" if "meta" in run else P + "arm[1].angle"
+    out = {"rms_vertical_acceleration": (rms(run[VERTICAL_ACCELERATION] - np.mean(run[VERTICAL_ACCELERATION][sel]))
+                                         if has(VERTICAL_ACCELERATION) else np.nan),
+           "rms_pitch_rate": rms(np.degrees(run[P + "base.omega.y"])) if has(P + "base.omega.y") else np.nan,
+           "rms_arm_angle_error": rms(np.degrees(run["arm.reference"] - run[arm])) if has("arm.reference", arm) else np.nan,
+           "mean_speed": float(np.mean(speed(run)[sel])) if has(P + "base.velocity_world.x") else np.nan,
+           "mean_arm_angle_error": (float(np.degrees(np.mean((run["arm.reference"] - run[arm])[sel])))
+                                    if has("arm.reference", arm) else np.nan)}
+    return out
+
+
 def welch_psd(t, x, segment=2.56):
     """``(f, psd)``: Welch's estimate (``scipy.signal.welch``, Hann segments of ``segment`` s or
     the whole record if shorter, half overlapping, mean removed) of the one-sided PSD of x
@@ -744,6 +771,9 @@ def welch_psd(t, x, segment=2.56):
 
     fs = (len(t) - 1) / (t[-1] - t[0])
     return welch(np.asarray(x, float), fs=fs, nperseg=min(len(x), int(round(segment * fs))), detrend="constant")
+
+
+PSD_MAX_FREQUENCY = 50.0  #: Hz, the PSD figure's range: the body modes and the contact bumping at 1-2 m/s
 
 
 def _fig_ride_psd(run, out, paths):
@@ -759,7 +789,7 @@ def _fig_ride_psd(run, out, paths):
     for ax, (column, scale, label) in zip(axes[:, 0], panels):
         f, psd = welch_psd(t, scale * run[column][sel])
         ax.semilogy(f[1:], psd[1:], "r", lw=1)
-        ax.set(ylabel=label)
+        ax.set(ylabel=label, xlim=(0, min(PSD_MAX_FREQUENCY, f[-1])))
         ax.grid(True, which="both", alpha=0.3)
     axes[-1, 0].set_xlabel("frequency (Hz)")
     axes[0, 0].set_title(f"PSD (Welch) from t = {t[0]:.2f} to {t[-1]:.2f} s ({run['name']})")

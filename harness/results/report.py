@@ -761,6 +761,25 @@ def linear_section(run_dir) -> str:
             "this folder (from the scenario, at their operating points; docs/linear-models.md).</p>" + "".join(parts))
 
 
+def ride_section(run) -> str:
+    """For a run on a heightfield: its grid and the ride's RMS values over the ride's window
+    (:func:`harness.results.plots.ride_rms`); "" for a run on planes."""
+    grid = plots.run_terrain(run).heightfield
+    if grid is None:
+        return ""
+    ny, nx = grid.shape
+    x0, x1, y0, y1 = grid.extent
+    window = plots.ride_window(run)
+    values = plots.ride_rms(run)
+    rows = "".join(f"<tr><td>RMS {html.escape(what)}</td><td>{_fmt(values[key])}</td><td>{html.escape(unit)}</td></tr>"
+                   for key, (what, unit) in plots.RIDE_RMS.items())
+    return (f"<h2>Ride on the heightfield</h2><p>The ground is a heightfield of {nx} × {ny} nodes every "
+            f"{grid.cell:g} m over x = {x0:g} … {x1:g} m, y = {y0:g} … {y1:g} m (heights {1e3 * grid.heights.min():.1f} "
+            f"… {1e3 * grid.heights.max():.1f} mm; the planes off it). From t = {window[0]:.2f} to {window[1]:.2f} s "
+            f"(steady driving, mean speed {_fmt(values['mean_speed'])} m/s; figures track_profiles.png and "
+            f"ride_psd.png):</p><table><tr><th>what</th><th>value</th><th>unit</th></tr>{rows}</table>")
+
+
 def report_single_run(run_dir, figure_formats=()) -> Path:
     """Write run_dir/report.html for one run: its figures (PNG, and also each of
     ``figure_formats``: svg, pdf) and the table rows it supports."""
@@ -777,7 +796,8 @@ def report_single_run(run_dir, figure_formats=()) -> Path:
     touched = plots.body_contact_text(run)
     note = f"<p><b>Note:</b> {html.escape(touched)}</p>\n" if touched else ""
     out.write_text(_html(f"SSMM run {run['name']}: {run['meta'].get('description', '')}", rows, {run["name"]: run},
-                         images, run_dir.resolve(), note + run_section(run, run_dir) + report_section(run_dir)
+                         images, run_dir.resolve(), note + run_section(run, run_dir) + ride_section(run)
+                         + report_section(run_dir)
                          + linear_section(run_dir)),
                    encoding="utf-8")
     return out

@@ -7,7 +7,10 @@ run's results.csv, run.json, scenario.toml and ``point.json``) and ``results/mu/
 row per point, in grid order). A parameter name is ``component.variable``: split on the first dot
 into the component (``plant``, ``pid``, ``drivetrain``) and the FMU parameter (``plant.contact.mu``,
 ``pid.dead_time``, ``plant.wheel.friction``); the special name ``load_mass`` sets the scenario's
-load, and thus both the plant's and the PID's. Values may carry units (``pid.dead_time=500 ms``).
+load, and thus both the plant's and the PID's; ``terrain.iso8608`` the class (A-H, or Gd(n0) in
+m³) of a scenario's generated road (its ``[terrain] iso8608`` and the keys with it) and
+``joystick.accelerator`` its constant accelerator (0..1): :data:`SCENARIO_KEYS`. Values may carry
+units (``pid.dead_time=500 ms``).
 
 Every point is checked (:func:`check_grid`, the checks of :mod:`harness.scenarios`) before a Dask
 cluster starts. The points run on a ``LocalCluster`` of ``n_workers`` single-threaded worker
@@ -52,21 +55,65 @@ from harness.cosim.system import ssmm_system
 #: parameter names without a component that set a Scenario field instead
 SCENARIO_FIELDS = ("load_mass",)
 WINDOW = 0.2  # the last fraction of the run that the "_last20pct" metrics average over
-RUN_FILES = ("results.csv", "run.json", "scenario.toml")  # what a point sends back
+RUN_FILES = ("results.csv", "run.json", "scenario.toml", "heightfield.npy")  # what a point sends back (a grid's, if any)
 MARKER = "point.json"
 
 
 # --- parameters and the grid -------------------------------------------------------------------
 
+def _set_iso8608(scenario, value, where):
+    """The ISO 8608 class (a letter, or Gd(n0) in m³) of the scenario's generated road."""
+    from ssmm_core.engine.heightfield import iso8608_level
+
+    spec = scenario.terrain_heightfield
+    if not spec or "iso8608" not in spec:
+        raise ScenarioError(f"{where}: the scenario has no ISO 8608 road ([terrain] iso8608 = CLASS, length, "
+                            "width, cell) whose class to set")
+    try:
+        iso8608_level(value)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    scenario.terrain_heightfield = {**spec, "iso8608": value}
+    _set_text(scenario, "iso8608", json.dumps(value))
+
+
+def _set_accelerator(scenario, value, where):
+    """The scenario's accelerator, constant (0..1)."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where}: the accelerator is a number in [0, 1], got {value!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise ScenarioError(f"{where}: the accelerator must be within [0, 1], got {value:g}")
+    scenario.joystick = {**scenario.joystick, "accelerator": (np.array([0.0]), np.array([value]))}
+    _set_text(scenario, "accelerator", repr(value))
+
+
+def _set_text(scenario, key, toml_value):
+    """The scenario's text with its one ``key = ...`` line set to ``toml_value``, so that the
+    point's scenario.toml is the point (``ssmm rerun`` runs it again); unchanged if the text has
+    no such line or several."""
+    import re
+
+    pattern = re.compile(rf"^(\s*{key}\s*=\s*)[^#\n]*", re.M)
+    if len(pattern.findall(scenario.text)) == 1:
+        scenario.text = pattern.sub(lambda m: m.group(1) + toml_value + " ", scenario.text)
+
+
+#: scenario keys (not FMU parameters) a sweep may set: name -> setter(scenario, value, where)
+SCENARIO_KEYS = {"terrain.iso8608": _set_iso8608, "joystick.accelerator": _set_accelerator}
+
+
 def parse_name(name: str) -> tuple[str | None, str]:
     """``"plant.contact.mu"`` -> ``("plant", "contact.mu")``; ``"load_mass"`` -> ``(None, "load_mass")``.
     ScenarioError if the name is not a parameter of :data:`harness.scenarios.PARAMETERS`."""
-    if name in SCENARIO_FIELDS:
+    if name in SCENARIO_FIELDS or name in SCENARIO_KEYS:
         return None, name
     component, dot, variable = name.partition(".")
     if not dot or not variable or not (component in COMPONENTS or joint_pid(component)):
         raise ScenarioError(f"--set {name}: expected component.variable with component one of "
-                            f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of {', '.join(SCENARIO_FIELDS)}")
+                            f"{', '.join(COMPONENTS)} (e.g. plant.contact.mu), or one of "
+                            f"{', '.join([*SCENARIO_FIELDS, *SCENARIO_KEYS])}")
     try:
         parameter(component, variable)
     except ValueError as exc:
@@ -92,7 +139,10 @@ def apply_point(scenario, point: dict):
     scenario. ScenarioError names the ``--set`` value."""
     for name, value in point.items():
         parse_name(name)
-        set_value(scenario, name, value, f"--set {name}={value}")
+        if name in SCENARIO_KEYS:
+            SCENARIO_KEYS[name](scenario, value, f"--set {name}={value}")
+        else:
+            set_value(scenario, name, value, f"--set {name}={value}")
     return scenario
 
 
