@@ -7,7 +7,7 @@ road, :func:`scenario_text`) and runs it through :func:`harness.studies.sweep.sw
 ``terrain.iso8608`` (the classes) and ``joystick.accelerator`` (the speeds over the drive's top
 speed): one three-FMU run per point on Dask, the points in ``OUT/<index>/``. The RMS values are
 those of :func:`harness.results.plots.ride_rms` (over the steady driving, from 1 s after the
-joystick is full to the end). The table goes to ``OUT/iso8608.csv``, ``OUT/iso8608.md`` and
+joystick is full to the end; it ramps up at 1 m/s², :data:`ACCELERATION`). The table goes to ``OUT/iso8608.csv``, ``OUT/iso8608.md`` and
 ``OUT/report.html`` (with ``iso8608.png``). Every class's road is drawn from the same seed, so
 the classes differ by their level only (each 4 times the one before in PSD: twice in height).
 """
@@ -28,11 +28,17 @@ from harness.scenarios import ScenarioError
 #: the study's defaults: classes, speeds (m/s), run length (s), the road's seed
 CLASSES = ("A", "B", "C", "D", "E")
 SPEEDS = (1.0, 2.0)
-DURATION = 6.0
+DURATION = 8.0
 SEED = 1
-#: the road and the drive: the grid's width (m) and cell (m), the road behind the start and
-#: ahead of the last point reached (m), the joystick's instant at full (s, after 0.5 s at rest)
-ROAD = {"width": 4.0, "cell": 0.05, "behind": 4.0, "beyond": 4.0, "full_at": 0.9}
+#: the road: the grid's width (m) and cell (m), the road behind the start and ahead of the last
+#: point reached (m)
+ROAD = {"width": 4.0, "cell": 0.05, "behind": 4.0, "beyond": 4.0}
+REST = 0.5  #: s at rest before the joystick moves
+#: m/s², the joystick's ramp to the fastest speed: gentle, since this rear-heavy machine lifts
+#: its front wheels when it accelerates hard (0 to 2 m/s in the drive's own 0.2 s ramp: a
+#: wheelie of 2.5 s, which is not the ride)
+ACCELERATION = 1.0
+SETTLE = 1.0  #: s after the joystick is full before the ride's window (plots.steady_window)
 OUT = "results/iso8608"
 TABLE = "iso8608"  #: the table's file name (.csv, .md) in OUT; the figure's (.png)
 #: the table's columns: key -> heading (unit)
@@ -42,11 +48,17 @@ COLUMNS = {"class": "class", "gd_n0": "Gd(n0) (1e-6 m³)", "speed": "speed (m/s)
            "mean_arm_angle_error": "mean arm joint 1 angle error (deg)"}
 
 
+def full_at(speeds) -> float:
+    """The instant (s) the joystick is full: after :data:`REST`, ramped at :data:`ACCELERATION`
+    to the fastest of ``speeds`` (m/s)."""
+    return REST + max(speeds) / ACCELERATION
+
+
 def scenario_text(speeds, duration, seed, machine=None) -> str:
-    """The study's scenario: the machine at rest on the road for 0.5 s, the joystick full ahead
-    from ``ROAD["full_at"]`` s, class A (each point sets its own) with the tracks independent at
-    the machine's track width; the road long enough for the fastest of ``speeds`` (m/s) over
-    ``duration`` (s)."""
+    """The study's scenario: the machine at rest on the road for :data:`REST` s, the joystick
+    ramped to full ahead by :func:`full_at`, class A (each point sets its own) with the tracks
+    independent at the machine's track width; the road long enough for the fastest of
+    ``speeds`` (m/s) over ``duration`` (s)."""
     mach = plots.machine(0.0, machine)
     track = float(np.ptp(mach["r_wheels"][:, 1]))
     length = ROAD["behind"] + max(speeds) * duration + ROAD["beyond"]
@@ -54,7 +66,7 @@ def scenario_text(speeds, duration, seed, machine=None) -> str:
 duration = "{duration:g} s"
 
 [joystick]
-instants = [0, 0.5, {ROAD["full_at"]:g}, {duration + 1.0:g}]
+instants = [0, {REST:g}, {full_at(speeds):g}, {duration + 1.0:g}]
 values = [0, 0, 1, 1]
 accelerator = 0.3
 linear = 1.0
@@ -173,6 +185,10 @@ def study(out=OUT, classes=CLASSES, speeds=SPEEDS, duration=DURATION, seed=SEED,
     from harness.studies import sweep
 
     accels = accelerators(speeds)
+    if duration < full_at(speeds) + SETTLE + 1.0:
+        raise ScenarioError(f"--duration {duration:g}: the ride needs at least {full_at(speeds) + SETTLE + 1.0:g} s "
+                            f"at these speeds ({REST:g} s at rest, the ramp at {ACCELERATION:g} m/s², {SETTLE:g} s "
+                            "to settle, 1 s of ride)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / f"{TABLE}.toml"
@@ -213,8 +229,8 @@ def main(argv=None):
     try:
         classes = [c.upper() for c in _list(args.classes, str)]
         speeds = _list(args.speeds, float)
-        if args.duration <= ROAD["full_at"] + 1.0 or args.workers < 1:
-            raise ScenarioError(f"--duration must exceed {ROAD['full_at'] + 1.0:g} s and --workers be at least 1")
+        if args.workers < 1:
+            raise ScenarioError(f"--workers {args.workers}: must be at least 1")
         table = study(args.out, classes, speeds, args.duration, args.seed, args.fmus, args.scheduler, args.workers,
                       command=" ".join(["ssmm iso8608", *(argv if argv is not None else sys.argv[1:])]))
     except ScenarioError as exc:
