@@ -67,7 +67,8 @@ class Scene:
 
     rotation (F, NB, 3, 3): body-to-world rotations; position (F, NB, 3): body frame origins;
     contact_position (F, NC, 3), normal_force (F, NC), contact_normal (F, NC, 3) the unit normal
-    of the terrain plane under each point; speed (F,) forward speed (base x velocity, F1);
+    of the ground under each point (a heightfield's patch on its grid); speed (F,) forward speed
+    (base x velocity, F1);
     yaw_rate (F,) world z angular rate; arm_angle (F,) first arm joint angle, arm_angles (F, N)
     every arm joint's (N joints of the run's machine); parts: the drawn
     shapes (see :func:`machine_parts`); planes: the terrain's plane rows (``Terrain.planes[:n_planes]``);
@@ -222,13 +223,14 @@ def terrain_cells(planes, window, hole=None):
     centre): a list of ``(xmin, xmax, ymin, ymax, plane row)``. ``hole`` (xmin, xmax, ymin, ymax):
     a heightfield's extent, left out (the heightfield is the ground there)."""
     x0, x1, y0, y1 = window
-    edges = [] if hole is None else [hole]
-    xs = {x0, x1} | {float(v) for v in [*planes[1:, 4:6].ravel(), *(e for h in edges for e in h[:2])] if x0 < v < x1}
-    ys = {y0, y1} | {float(v) for v in [*planes[1:, 6:8].ravel(), *(e for h in edges for e in h[2:])] if y0 < v < y1}
-    xs, ys = sorted(xs), sorted(ys)
-    inside = lambda a, b, c, d: hole is not None and hole[0] <= a and b <= hole[1] and hole[2] <= c and d <= hole[3]  # noqa: E731
-    return [(a, b, c, d, kernels.select_plane(planes, (a + b) / 2, (c + d) / 2))
-            for a, b in zip(xs, xs[1:]) for c, d in zip(ys, ys[1:]) if not inside(a, b, c, d)]
+    boxes = planes[1:, 4:8] if hole is None else np.vstack([planes[1:, 4:8], hole])  # the edges that split
+    xs = sorted({x0, x1} | {float(v) for v in boxes[:, 0:2].ravel() if x0 < v < x1})
+    ys = sorted({y0, y1} | {float(v) for v in boxes[:, 2:4].ravel() if y0 < v < y1})
+    cells = [(a, b, c, d) for a, b in zip(xs, xs[1:]) for c, d in zip(ys, ys[1:])]
+    if hole is not None:
+        cells = [(a, b, c, d) for a, b, c, d in cells
+                 if not (hole[0] <= a and b <= hole[1] and hole[2] <= c and d <= hole[3])]
+    return [(a, b, c, d, kernels.select_plane(planes, (a + b) / 2, (c + d) / 2)) for a, b, c, d in cells]
 
 
 def _height(row, x, y):
@@ -418,7 +420,7 @@ class VideoView:
             return ax.add_collection3d(collection, autolim=False)
 
         hf = scene.heightfield
-        self.hf_quads, self.hf_rgb = heightfield_quads(hf, max(1, round(VIDEO_CELL / hf.cell))) if hf else (None, None)
+        self.hf_quads, self.hf_rgb = heightfield_quads(hf, max(1, round(VIDEO_CELL / hf.cell))) if hf is not None else (None, None)
         self.ground = add(Poly3DCollection([], zorder=1, edgecolor="none"))
         self.grid = add(Line3DCollection([], colors=GRID, linewidths=0.6, zorder=2))
         (self.trail,) = ax.plot([], [], [], color="#3060c0", lw=1.2, zorder=2, clip_on=False)
@@ -467,7 +469,7 @@ class VideoView:
         xs = sorted((base[0] - sx * away, base[0] + sx * towards))
         ys = sorted((base[1] - sy * away, base[1] + sy * towards))
         hf = self.scene.heightfield
-        quads, walls, grid = terrain_geometry(self.scene.planes, (*xs, *ys), hole=hf.extent if hf else None)
+        quads, walls, grid = terrain_geometry(self.scene.planes, (*xs, *ys), hole=None if hf is None else hf.extent)
         faces = list(quads) + list(walls)
         rgb = np.array([colors.to_rgb(GROUND)] * len(quads) + [colors.to_rgb(WALL)] * len(walls)).reshape(-1, 3)
         if hf is not None:  # its cells in the window, shaded by height
@@ -568,7 +570,7 @@ def page_data(scene: Scene, speed=1.0) -> dict:
     from matplotlib import colormaps, colors
 
     hf = scene.heightfield
-    quads, walls, grid = terrain_geometry(scene.planes, scene_window(scene, 15.0), hole=hf.extent if hf else None)
+    quads, walls, grid = terrain_geometry(scene.planes, scene_window(scene, 15.0), hole=None if hf is None else hf.extent)
     planes = np.nan_to_num(scene.planes, posinf=1e9, neginf=-1e9)  # JSON has no infinity
     parts = [{k: (np.round(np.asarray(v, float), 6).tolist() if k in ("centre", "size") else v)
               for k, v in part.items()} for part in scene.parts]

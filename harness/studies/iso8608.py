@@ -7,8 +7,8 @@ road, :func:`scenario_text`) and runs it through :func:`harness.studies.sweep.sw
 ``terrain.iso8608`` (the classes) and ``joystick.accelerator`` (the speeds over the drive's top
 speed): one three-FMU run per point on Dask, the points in ``OUT/<index>/``. The RMS values are
 those of :func:`harness.results.plots.ride_rms` (over the steady driving, from 1 s after the
-joystick is full to the end; it ramps up at 1 m/s², :data:`ACCELERATION`). The table goes to ``OUT/iso8608.csv``, ``OUT/iso8608.md`` and
-``OUT/report.html`` (with ``iso8608.png``). Every class's road is drawn from the same seed, so
+joystick is full to the end; it ramps up at 1 m/s², :data:`ACCELERATION`). The table goes to
+``OUT/iso8608.csv``, ``OUT/iso8608.md`` and ``OUT/report.html`` (with ``iso8608.png``). Every class's road is drawn from the same seed, so
 the classes differ by their level only (each 4 times the one before in PSD: twice in height).
 """
 from __future__ import annotations
