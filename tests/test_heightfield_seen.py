@@ -277,6 +277,19 @@ def test_study_speeds_are_within_the_drive():
         iso8608.accelerators([5.0])
 
 
+@pytest.mark.parametrize("argv, message", [(["--classes", "A,Z"], "--classes Z"), (["--speeds", "5"], "top speed"),
+                                           (["--duration", "2"], "--duration 2")])
+def test_study_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
+    """Behaviour: a bad class, speed or run length is refused in one line, exit status 2, before
+    anything is written or run."""
+    from harness import cli
+
+    assert cli.main(["iso8608", *argv, "--out", str(tmp_path / "study")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "study").exists()
+
+
 @pytest.mark.slow
 def test_the_study_on_a_tiny_grid_writes_its_table(fmu_dir, tmp_path):
     """Physics and behaviour: two classes at 1 m/s through the FMUs on Dask: the table (CSV,

@@ -227,18 +227,31 @@ def main(argv=None):
     p.add_argument("--workers", type=int, default=2, metavar="N", help="LocalCluster worker processes (default 2)")
     args = p.parse_args(argv)
     try:
-        classes = [c.upper() for c in _list(args.classes, str)]
+        classes = [_road_class(c) for c in _list(args.classes, str)]
         speeds = _list(args.speeds, float)
         if args.workers < 1:
             raise ScenarioError(f"--workers {args.workers}: must be at least 1")
         table = study(args.out, classes, speeds, args.duration, args.seed, args.fmus, args.scheduler, args.workers,
                       command=" ".join(["ssmm iso8608", *(argv if argv is not None else sys.argv[1:])]))
-    except ScenarioError as exc:
+    except ScenarioError as exc:  # bad input: one line, exit status 2 (as every ssmm command)
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise SystemExit(2) from None
     print((Path(args.out) / f"{TABLE}.md").read_text(encoding="utf-8"), end="")
     print(f"-> {Path(args.out) / f'{TABLE}.csv'}, {Path(args.out) / 'report.html'}")
-    return 1 if any(r["error"] for r in table) else 0
+    if any(r["error"] for r in table):
+        raise SystemExit(1)
+    return 0
+
+
+def _road_class(text) -> str:
+    """A --classes entry: an ISO 8608 class letter (upper case), checked."""
+    from ssmm_core.engine.heightfield import iso8608_level
+
+    try:
+        iso8608_level(text)
+    except ValueError as exc:
+        raise ScenarioError(f"--classes {text}: {exc}") from None
+    return text.upper()
 
 
 if __name__ == "__main__":
