@@ -1,8 +1,10 @@
 """Terrain and the compliant wheel-ground contact model (thesis §2.3).
 
 The ground is one plane ``n·P = ρ`` (unit normal n, offset ρ in m; eq. 2.8) or a piecewise set
-of planes over rectangular x-y regions, each contact point using the plane under it. The
-contact law itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
+of planes over rectangular x-y regions, each contact point using the plane under it, and
+optionally a heightfield over them (:mod:`ssmm_core.engine.heightfield`): on its grid, the
+tangent plane of its bilinear patch at the point takes the plane's place. The contact law
+itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
 
 * normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9; the
   default law, ``hunt_crossley``; :mod:`ssmm_core.engine.contact_laws` lists the others, each with its
@@ -44,7 +46,8 @@ def check_plane(normal, offset, normalise=False):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
-    """Ground made of planes ``n·P = rho`` (F0), made with :meth:`flat` or :meth:`piecewise`.
+    """Ground made of planes ``n·P = rho`` (F0), made with :meth:`flat` or :meth:`piecewise`,
+    and optionally a heightfield over them (:meth:`with_heightfield`).
 
     Parameters
     ----------
@@ -52,7 +55,10 @@ class Terrain:
         One plane a row: ``nx ny nz rho xmin xmax ymin ymax`` (unit normal; rho and the region
         in m). Row 0 is the default plane (its region is ignored); a later row applies where
         its region contains the point's x-y position, the last such row winning. Stored
-        read-only; ValueError for another shape.
+        read-only; ValueError for another shape. With a heightfield, ``planes[0, 4]`` (the
+        default plane's unused xmin, else -inf) is the number of plane rows, and the
+        heightfield's rows (:meth:`~ssmm_core.engine.heightfield.Heightfield.terrain_rows`)
+        follow them; on its grid it wins over every plane.
     """
 
     planes: np.ndarray
@@ -109,8 +115,39 @@ class Terrain:
         planes = np.ascontiguousarray(self.planes, dtype=float)
         if planes.ndim != 2 or planes.shape[1] != 8 or len(planes) == 0:
             raise ValueError("Terrain.planes must have shape (n, 8)")
+        if planes[0, 4] >= 1.0:  # a heightfield's header row: its grid must fit the array
+            r = int(planes[0, 4])
+            if r != planes[0, 4] or r >= len(planes) or (r + 1) * 8 + planes[r, 3] * planes[r, 4] > planes.size:
+                raise ValueError("Terrain.planes: row 0's xmin names no heightfield header (-inf for planes only)")
         planes.setflags(write=False)
         object.__setattr__(self, "planes", planes)
+
+    def with_heightfield(self, heightfield) -> "Terrain":
+        """This terrain's planes with ``heightfield`` (a
+        :class:`~ssmm_core.engine.heightfield.Heightfield`) over them: on its grid it is the
+        ground, off it the planes are (its fallback)."""
+        rows = self.planes[:self.n_planes].copy()
+        rows[0, 4] = len(rows)
+        return Terrain(np.vstack([rows, heightfield.terrain_rows()]))
+
+    @property
+    def n_planes(self) -> int:
+        """The number of plane rows (the default plane and the regions)."""
+        return int(self.planes[0, 4]) if self.planes[0, 4] >= 1.0 else len(self.planes)
+
+    @property
+    def heightfield(self):
+        """The heightfield over the planes, or None."""
+        from .heightfield import Heightfield
+
+        r = self.n_planes
+        return None if r == len(self.planes) else Heightfield.from_terrain_rows(self.planes[r:])
+
+    def plane_at(self, x, y):
+        """``(n, rho)``: the ground's plane n·P = rho under (x, y) (m): the heightfield's tangent
+        plane on its grid, else the plane of the region (or default) under the point."""
+        n0, n1, n2, rho = kernels.surface_plane(self.planes, float(x), float(y))
+        return np.array([n0, n1, n2]), float(rho)
 
     def height(self, x, y):
         """Ground height under a point, for planes that are not vertical.
@@ -123,10 +160,10 @@ class Terrain:
         Returns
         -------
         float
-            The height z (m) of the plane that applies at (x, y).
+            The height z (m) of the ground at (x, y): the heightfield's tangent plane on its
+            grid, else the plane of the region (or default) under the point.
         """
-        j = kernels.select_plane(self.planes, float(x), float(y))
-        nx, ny, nz, rho = self.planes[j, :4]
+        (nx, ny, nz), rho = self.plane_at(x, y)
         return (rho - nx * x - ny * y) / nz
 
 
@@ -217,7 +254,7 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     u : array_like, shape (3 NC,)
         Tangential ground deformation at each of the NC contact points, F0 (m).
     terrain : Terrain
-        The ground: its planes.
+        The ground: its planes (and heightfield).
 
     Returns
     -------
@@ -240,10 +277,11 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
 
 
-def terrain_text(planes) -> str:
+def terrain_text(planes, heightfield=None) -> str:
     """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
-    (the first is the default plane): one serialisation of a terrain, for a file or the plant
-    FMU's String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
+    (the first is the default plane) and ``heightfield = (file, cell, origin)`` or None: one
+    serialisation of a terrain, for a file or the plant FMU's String parameter ``terrain``.
+    Floats are written with ``repr`` (exact round trip)."""
     lines = []
     for normal, offset, region in planes:
         lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
@@ -251,19 +289,33 @@ def terrain_text(planes) -> str:
         if region is not None:
             lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
         lines.append("")
+    if heightfield is not None:
+        file, cell, origin = heightfield
+        lines += ["[heightfield]", f"file = {_toml_string(str(file))}", f"cell = {float(cell)!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in origin)}]", ""]
     return "\n".join(lines)
 
 
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def load_terrain(path) -> Terrain:
-    """A piecewise terrain from a TOML file (the format of :func:`parse_terrain`)."""
+    """A terrain from a TOML file (the format of :func:`parse_terrain`; a heightfield's file
+    relative to the terrain file's folder)."""
+    from pathlib import Path
+
     with open(path, "rb") as fh:
-        return parse_terrain(fh.read().decode("utf-8"), str(path))
+        return parse_terrain(fh.read().decode("utf-8"), str(path), Path(path).parent)
 
 
-def parse_terrain(text: str, source: str = "terrain") -> Terrain:
-    """A piecewise terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
+def parse_terrain(text: str, source: str = "terrain", base=None) -> Terrain:
+    """A terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
-    ymin, ymax]`` (m). Errors name ``source`` and the plane."""
+    ymin, ymax]`` (m); and optionally a ``[heightfield]`` table: ``file`` (``.npy`` or
+    ``.csv``, relative to ``base``, default the working folder), ``cell`` (m) and ``origin``
+    (m, [x0, y0]; default the grid centred on x = y = 0), over the planes (no ``[[plane]]``:
+    the plane z = 0 off the grid). Errors name ``source`` and the entry."""
     import tomllib
 
     try:
@@ -271,11 +323,33 @@ def parse_terrain(text: str, source: str = "terrain") -> Terrain:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{source}: not TOML ({exc})") from exc
     planes = data.get("plane")
-    if not planes:
+    grid = data.get("heightfield")
+    if not planes and grid is None:
         raise ValueError(f"{source}: no [[plane]] tables")
     try:
+        planes = planes or [{"normal": [0.0, 0.0, 1.0], "offset": 0.0}]
         default = (planes[0]["normal"], planes[0]["offset"])
         regions = [(p["region"], p["normal"], p["offset"]) for p in planes[1:]]
-        return Terrain.piecewise(default, regions)
+        terrain = Terrain.piecewise(default, regions)
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{source}: bad [[plane]] entry: {exc}") from exc
+    return terrain if grid is None else terrain.with_heightfield(_heightfield_table(grid, source, base))
+
+
+def _heightfield_table(grid, source, base):
+    """The Heightfield of a ``[heightfield]`` table."""
+    from pathlib import Path
+
+    from .heightfield import load_heightfield
+
+    try:
+        unknown = set(grid) - {"file", "cell", "origin"}
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, origin)")
+        path = Path(grid["file"])
+        if base is not None and not path.is_absolute():
+            path = Path(base) / path
+        origin = grid.get("origin")
+        return load_heightfield(path, float(grid["cell"]), None if origin is None else tuple(map(float, origin)))
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{source}: bad [heightfield] table: {exc}") from None
