@@ -125,8 +125,9 @@ class SsmmDynamics(SsmmSlave):
         return self.internal_step_bound(self.values["internal_step"])  # a step is split into these
 
     def native_model(self):
-        return (native_step.simulator_step(self.sim.integrator).address,
-                native_step.plant_outputs_refresh().address, self._ctx)
+        grid = self.sim.terrain.grid is not None  # a heightfield: the kernels' other specialisation
+        return (native_step.simulator_step(self.sim.integrator, grid).address,
+                native_step.plant_outputs_refresh(grid).address, self._ctx)
 
     def _write_joints(self):
         self._reals[self._joint_slots] = self.sim.y[self._joint_y]
@@ -215,12 +216,13 @@ class SsmmDynamics(SsmmSlave):
             return None
         self.sim.t = float(self._clock[0])
         t, y, terrain = self.sim.get_state()
-        return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist()}
+        return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist(),
+                "grid": None if terrain.grid is None else terrain.grid.tolist()}
 
     def restore_internal_state(self, state):
         if state is None:
             return
-        self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))
+        self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"], state.get("grid"))))
         self._plane = None  # the next step rebuilds the terrain if the inputs give another plane
         self._plane_built[:] = np.nan
         self._bind()

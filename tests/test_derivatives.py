@@ -163,7 +163,7 @@ def test_point_law_jacobian_equals_differences_of_the_numpy_reference(law):
                 break
         J, fx = np.zeros((6, 9)), np.zeros((4, 9))
         state = kd.point_jacobian(number, contact.K, contact.D, contact.mu, contact.Kt, contact.Dt,
-                                  plane, P, V, u, J, fx)
+                                  *plane[:4], P, V, u, J, fx)
         assert state == want, law
         z = np.r_[P, V, u]
         out = lambda z: np.r_[reference.point_contact(contact, plane[:3], plane[3], z[:3], z[3:6], z[6:])[0],

@@ -24,11 +24,11 @@ def _sampled(normal, offset=0.0, cell=0.1, extent=(-6.0, 6.0, -4.0, 4.0)):
     return Terrain.flat(normal, offset), Terrain.flat(offset=-50.0).with_heightfield(grid)
 
 
-def _run(model, terrain, seconds=1.0):
+def _run(model, terrain, seconds=1.0, integrator="rk4"):
     """The base position and every contact point's position every 10 ms of a run from the
     start on ``terrain``, the wheels driven 200 N m above their holding torques."""
     start = stability.start(model, terrain)
-    sim = Simulator(model, terrain, 1e-3, start.y)
+    sim = Simulator(model, terrain, 1e-3, start.y, integrator)
     tau = np.r_[start.wheel_torques + 200.0, start.arm_torques]
     out = []
     for _ in range(int(round(seconds / 0.01))):
@@ -47,6 +47,40 @@ def test_a_heightfield_sampling_a_plane_gives_the_plane_run(name):
     a, b = _run(model, plane), _run(model, grid)
     assert np.abs(a[-1, 0] - a[0, 0]).max() > 0.05  # it drove
     assert np.abs(a - b).max() < 1e-9
+
+
+def test_the_implicit_step_on_a_heightfield_sampling_a_plane_gives_the_plane_run():
+    """Physics: the implicit step linearises each point on the patch's tangent plane, which for
+    a sampled plane is the plane: 0.5 s of implicit_euler on the 10 deg slope's grid equals the
+    plane's to 1e-9 m."""
+    model = M.cat262c(n_contact_points=8)
+    plane, grid = _sampled(PLANES["10 deg slope"])
+    a, b = (_run(model, t, 0.5, "implicit_euler") for t in (plane, grid))
+    assert np.abs(a[-1, 0] - a[0, 0]).max() > 0.01  # it moved
+    assert np.abs(a - b).max() < 1e-9
+
+
+def test_exact_jacobians_refuse_a_heightfield_in_one_line():
+    """Behaviour: the closed-form Jacobians hold each point's plane fixed; on a heightfield they
+    are refused with a one-line ValueError, not computed wrong."""
+    from ssmm_core.engine import derivatives
+    from ssmm_core.engine.dynamics import Data
+
+    model = M.cat262c(n_contact_points=4)
+    _, grid = _sampled(PLANES["flat"])
+    sim = Simulator(model, grid, 1e-3, stability.start(model, grid).y)
+    with pytest.raises(ValueError, match="heightfield") as err:
+        derivatives.derivative_jacobians(model, Data(model), sim.y, np.zeros(model.n_joints), grid)
+    assert "\n" not in str(err.value)
+
+
+def test_the_kernel_terrain_is_the_planes_alone_without_a_heightfield():
+    """Behaviour: a planes terrain reaches the kernels as its (n, 8) array, a heightfield's as
+    (planes, grid): two numba types, so the planes' kernels hold no heightfield code."""
+    plane, grid = _sampled(PLANES["flat"])
+    assert plane.kernel_terrain is plane.planes and plane.grid is None
+    assert grid.kernel_terrain[0] is grid.planes and grid.kernel_terrain[1] is grid.grid
+    assert not grid.grid.flags.writeable and grid.n_planes == 1
 
 
 def test_the_kernels_query_is_the_bilinear_patch():
@@ -197,6 +231,7 @@ def test_scenario_iso8608_keys_reach_the_system_and_the_run_folder(tmp_path):
     np.testing.assert_array_equal(saved, grid.heights)
     plant_terrain = parse_terrain(system.component("plant").parameters["terrain"])
     np.testing.assert_array_equal(plant_terrain.planes, terrain.planes)
+    np.testing.assert_array_equal(plant_terrain.grid, terrain.grid)
     assert system.start.found
 
 
@@ -233,3 +268,34 @@ def test_core_run_of_a_heightfield_scenario_drives_on_the_grid(tmp_path):
     assert c.start.found and contacts.n_active > 0
     for p in contacts.position[contacts.in_contact]:
         assert -0.05 < p[2] - grid.height(p[0], p[1]) < 0.0  # pressed in, a few cm at most
+
+
+@pytest.mark.slow  # compiles the heightfield's cfuncs (the outputs kernel on (planes, grid))
+def test_native_step_on_a_heightfield_equals_the_python_api():
+    """Behaviour (plumbing): the C-callable step and outputs of a heightfield's kind give, bit for
+    bit, Simulator.advance and PlantOutputs on the grid; a step of the other kind refuses the
+    ctx (2), changing nothing."""
+
+    from ssmm_core.components import native_step, plant
+    from ssmm_core.parsers import machine as machines
+    from test_native_step import REFRESH, STEP, _plant
+
+    road = hf.iso8608_heightfield("C", 12.0, 4.0, 0.05, seed=1)
+    terrain = Terrain.flat().with_heightfield(road)
+    a, b = (plant.build_simulator(plant.PlantParameters(), machines.load("cat262c"), terrain) for _ in range(2))
+    reals, ctx, arrays, outputs, lazy = _plant(a)
+    ctx[native_step.CTX_PLANE] = 0  # the terrain is the grid's, not the terrain inputs'
+    tau = [900.0, 900.0, 400.0, 400.0, 0.0]
+    reals[:5] = tau
+    before = a.y.copy()
+    assert STEP(native_step.simulator_step("euler").address)(ctx.ctypes.data, 0.0, 1e-3) == 2
+    assert a.y.tobytes() == before.tobytes()
+    step = STEP(native_step.simulator_step("euler", heightfield=True).address)
+    for k in range(200):
+        assert step(ctx.ctypes.data, k * 1e-3, 1e-3) == 0
+        b.advance(1e-3, tau)
+    assert a.y.tobytes() == b.y.tobytes()
+    assert REFRESH(native_step.plant_outputs_refresh(heightfield=True).address)(ctx.ctypes.data) == 0
+    expected = plant.PlantOutputs(b).values()
+    assert reals[arrays["out_slots"]].tolist() == [
+        float(int(expected[o.slot])) if o.kind == "Integer" else expected[o.slot] for o in lazy]

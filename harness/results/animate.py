@@ -71,9 +71,10 @@ class Scene:
     (base x velocity, F1);
     yaw_rate (F,) world z angular rate; arm_angle (F,) first arm joint angle, arm_angles (F, N)
     every arm joint's (N joints of the run's machine); parts: the drawn
-    shapes (see :func:`machine_parts`); planes: the terrain's plane rows (``Terrain.planes[:n_planes]``);
+    shapes (see :func:`machine_parts`); planes: the terrain's plane rows (``Terrain.planes``);
     heightfield: the :class:`~ssmm_core.engine.heightfield.Heightfield` over them, or None;
-    terrain: the whole ``Terrain.planes`` array (planes and heightfield: the ground's height).
+    terrain: the ground as the kernels take it (``Terrain.kernel_terrain``: planes, or planes
+    and heightfield), for the ground's height.
     """
 
     name: str
@@ -93,7 +94,7 @@ class Scene:
     planes: np.ndarray
     arm_angles: np.ndarray | None = None
     heightfield: object = None
-    terrain: np.ndarray | None = None
+    terrain: object = None
 
     @property
     def duration(self) -> float:
@@ -158,7 +159,7 @@ def _kinematics(model, terrain, x, q, qd):
     u_zero, u_dot = np.zeros(3 * nc), np.zeros(3 * nc)
     for f in range(n):
         kernels.tree_kinematics(tree, x[f], q[f], qd[f], work)
-        kernels.contact_law(tree, terrain.planes, u_zero, work, u_dot)
+        kernels.contact_law(tree, terrain.kernel_terrain, u_zero, work, u_dot)
         rot[f] = work.E0.transpose(0, 2, 1)
         pos[f], cpos[f], force[f] = work.p0, work.cp_pos_world, work.cp_normal
     return rot, pos, cpos, force
@@ -179,7 +180,7 @@ def load_scene(run_dir, step) -> Scene:
     rot, pos, cpos, force = _kinematics(model, terrain, x[pick], q[pick], qd[pick])
     cnormal = np.zeros_like(cpos)
     for c in range(model.n_contact_points):  # the ground's normal under each point, as the contact law takes it
-        cnormal[:, c] = [kernels.surface_plane(terrain.planes, px, py)[:3] for px, py in cpos[:, c, :2]]
+        cnormal[:, c] = [kernels.surface_plane(terrain.kernel_terrain, px, py)[:3] for px, py in cpos[:, c, :2]]
     omega_world = np.einsum("fij,fj->fi", rot[:, 0], x[pick, 7:10])
     arm = model.arm_bodies[0] - 1 if model.arm_bodies else None
     return Scene(name=run["meta"].get("scenario", run["name"]), description=run["meta"].get("description", ""),
@@ -187,9 +188,9 @@ def load_scene(run_dir, step) -> Scene:
                  contact_local=np.array(model.contact_points), contact_position=cpos, normal_force=force,
                  contact_normal=cnormal, speed=x[pick, 10], yaw_rate=omega_world[:, 2],
                  arm_angle=q[pick, arm] if arm is not None else np.zeros(len(pick)),
-                 parts=machine_parts(params, model), planes=np.array(terrain.planes[:terrain.n_planes]),
+                 parts=machine_parts(params, model), planes=np.array(terrain.planes),
                  arm_angles=q[np.ix_(pick, [b - 1 for b in model.arm_bodies])],
-                 heightfield=terrain.heightfield, terrain=np.array(terrain.planes))
+                 heightfield=terrain.heightfield, terrain=terrain.kernel_terrain)
 
 
 def machine_parts(params: dict, model) -> list[dict]:

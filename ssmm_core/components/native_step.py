@@ -58,7 +58,21 @@ def address(array: np.ndarray) -> int:
 #: ctx entries of :func:`simulator_step`
 (CTX_REALS, CTX_N_REALS, CTX_STALE, CTX_FB, CTX_N_FB, CTX_IB, CTX_N_IB, CTX_PLANES, CTX_N_PLANES,
  CTX_Y, CTX_N_Y, CTX_TAU_SLOT, CTX_N_TAU, CTX_JOINT_SLOTS, CTX_JOINT_Y, CTX_N_JOINTS,
- CTX_TERRAIN_SLOT, CTX_PLANE, CTX_CLOCK, SIMULATOR_CTX_SIZE) = range(20)
+ CTX_TERRAIN_SLOT, CTX_PLANE, CTX_CLOCK, CTX_GRID, CTX_N_GRID, SIMULATOR_CTX_SIZE) = range(22)
+
+
+@njit(**kernels.JIT)
+def _planes_terrain(ctx):
+    """(the terrain of a ctx without a heightfield, as the kernels take it:
+    ``Terrain.kernel_terrain``; whether the ctx has none)."""
+    return _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))), ctx[CTX_GRID] == 0
+
+
+@njit(**kernels.JIT)
+def _grid_terrain(ctx):
+    """(the terrain of a ctx with a heightfield, ``(planes, grid)``; whether the ctx has one)."""
+    planes = _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)))
+    return (planes, _readonly(carray(_f64_pointer(ctx[CTX_GRID]), (max(ctx[CTX_N_GRID], 1), 8)))), ctx[CTX_GRID] != 0
 
 
 @njit(inline="always", **kernels.JIT)
@@ -72,41 +86,45 @@ def _terrain_follows_inputs(ctx, reals):
     return True
 
 
-def simulator_step(integrator: str):
+def simulator_step(integrator: str, heightfield: bool = False):
     """The compiled step of a Simulator whose integrator is ``integrator`` ("euler", "rk4" or
-    "implicit_euler"),
+    "implicit_euler"), on a terrain with a heightfield or without (``heightfield``: the
+    kernels' other specialisation; each step refuses (2) a ctx of the other kind),
     compiled (or loaded from numba's cache) at the first call: only the FMUs that use it pay for
     it, and only for their integrator. Its ``address`` is the C function."""
-    steps = {"euler": _euler_step, "rk4": _rk4_step, "implicit_euler": _implicit_euler_step}
+    steps = {"euler": (_euler_step, _euler_grid_step), "rk4": (_rk4_step, _rk4_grid_step),
+             "implicit_euler": (_implicit_euler_step, _implicit_euler_grid_step)}
     if integrator not in steps:
         raise ValueError(f"integrator must be one of {sorted(steps)}, got {integrator!r}")
-    return steps[integrator]()
+    return steps[integrator][bool(heightfield)]()
 
 
 @njit(inline="always", **kernels.JIT)
-def _simulator_step(ctx_ptr, t, h, advance):
+def _simulator_step(ctx_ptr, t, h, advance, terrain_of):
     """Advance a Simulator's state by ``h`` s with ``advance`` (the kernel Simulator.advance
     calls, given as a function so that each integrator's step compiles only its own), the
     torques in ``reals[tau_slot:tau_slot + nj]`` and the terrain it was last given; copy the
     joint outputs ``reals[joint_slots] = y[joint_y]``; add ``h`` to ``clock[0]``. Refused (1)
     unless 0 < h < inf, (2) if the terrain inputs ``reals[terrain_slot:terrain_slot + 4]``
     differ from the plane the terrain was built from (``CTX_PLANE``, 0: a terrain that does
-    not follow inputs), (3) if a torque is not finite, the state would blow up or break a bound
-    of the guard (the state and the guard's sums unchanged)."""
+    not follow inputs) or the ctx's terrain is not of ``terrain_of``'s kind (a heightfield's or
+    planes only, :func:`_grid_terrain`, :func:`_planes_terrain`), (3) if a torque is not
+    finite, the state would blow up or break a bound of the guard (the state and the guard's
+    sums unchanged)."""
     ctx = carray(ctx_ptr, (SIMULATOR_CTX_SIZE,))
     if not (h > 0.0 and h < math.inf):
         return 1
     reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
-    if not _terrain_follows_inputs(ctx, reals):
+    if not _terrain_follows_inputs(ctx, reals) or not terrain_of(ctx)[1]:
         return 2
     fb = carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],))
     ib = carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],))
-    planes = _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8)))
+    terrain = terrain_of(ctx)[0]
     y = carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],))
     tau_in = kernels.sim_offsets(ib)[2]
     for j in range(ctx[CTX_N_TAU]):
         fb[tau_in + j] = reals[ctx[CTX_TAU_SLOT] + j]
-    if advance(fb, ib, planes, y, h) != kernels.SIM_OK:  # the argument types of Simulator.advance
+    if advance(fb, ib, terrain, y, h) != kernels.SIM_OK:  # the argument types of Simulator.advance
         return 3
     joint_slots = carray(_i64_pointer(ctx[CTX_JOINT_SLOTS]), (ctx[CTX_N_JOINTS],))
     joint_y = carray(_i64_pointer(ctx[CTX_JOINT_Y]), (ctx[CTX_N_JOINTS],))
@@ -125,7 +143,15 @@ def _simulator_step(ctx_ptr, t, h, advance):
 def _euler_step():
     @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
     def step(ctx_ptr, t, h):
-        return _simulator_step(ctx_ptr, t, h, kernels.euler_advance_sim)
+        return _simulator_step(ctx_ptr, t, h, kernels.euler_advance_sim, _planes_terrain)
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def _euler_grid_step():
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        return _simulator_step(ctx_ptr, t, h, kernels.euler_advance_sim, _grid_terrain)
     return step
 
 
@@ -133,7 +159,15 @@ def _euler_step():
 def _rk4_step():
     @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
     def step(ctx_ptr, t, h):
-        return _simulator_step(ctx_ptr, t, h, kernels.rk4_advance_sim)
+        return _simulator_step(ctx_ptr, t, h, kernels.rk4_advance_sim, _planes_terrain)
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def _rk4_grid_step():
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        return _simulator_step(ctx_ptr, t, h, kernels.rk4_advance_sim, _grid_terrain)
     return step
 
 
@@ -141,7 +175,15 @@ def _rk4_step():
 def _implicit_euler_step():
     @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
     def step(ctx_ptr, t, h):
-        return _simulator_step(ctx_ptr, t, h, kernels.implicit_euler_advance_sim)
+        return _simulator_step(ctx_ptr, t, h, kernels.implicit_euler_advance_sim, _planes_terrain)
+    return step
+
+
+@functools.lru_cache(maxsize=None)
+def _implicit_euler_grid_step():
+    @cfunc(STEP_SIGNATURE, cache=True, error_model="numpy")
+    def step(ctx_ptr, t, h):
+        return _simulator_step(ctx_ptr, t, h, kernels.implicit_euler_advance_sim, _grid_terrain)
     return step
 
 
@@ -159,39 +201,57 @@ def _implicit_euler_step():
 N_OUTPUT_GROUPS = len(plant._KERNEL_GROUPS)
 
 
-@functools.lru_cache(maxsize=None)
-def plant_outputs_refresh():
+def plant_outputs_refresh(heightfield: bool = False):
     """The compiled update of the plant outputs (``plant.PlantOutputs.values``, one derivative
-    evaluation at the state) into ``reals``; refused (2) if the terrain inputs changed since the
-    terrain was built (Python builds it)."""
+    evaluation at the state) into ``reals``, on a terrain with a heightfield or without (as
+    :func:`simulator_step`); refused (2) if the terrain inputs changed since the terrain was
+    built (Python builds it) or the ctx's terrain is of the other kind."""
+    return (_grid_refresh if heightfield else _planes_refresh)()
 
+
+@functools.lru_cache(maxsize=None)
+def _planes_refresh():
     @cfunc(REFRESH_SIGNATURE, cache=True, error_model="numpy")
     def refresh(ctx_ptr):
-        ctx = carray(ctx_ptr, (PLANT_CTX_SIZE,))
-        reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
-        if not _terrain_follows_inputs(ctx, reals):
-            return 2
-        s = carray(_i64_pointer(ctx[OUT_STARTS]), (N_OUTPUT_GROUPS,))
-        out = carray(_f64_pointer(ctx[OUT_VALUES]), (ctx[OUT_N_VALUES],))
-        plant._outputs_kernel(
-            carray(_f64_pointer(ctx[OUT_TF]), (ctx[OUT_N_TF],)), carray(_i64_pointer(ctx[OUT_TI]), (ctx[OUT_N_TI],)),
-            _readonly(carray(_f64_pointer(ctx[CTX_PLANES]), (ctx[CTX_N_PLANES], 8))),
-            carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],)),
-            carray(_f64_pointer(ctx[OUT_TAU]), (ctx[OUT_N_TAU],)),
-            carray(_f64_pointer(ctx[OUT_WF]), (ctx[OUT_N_WF],)), carray(_i64_pointer(ctx[OUT_WI]), (ctx[OUT_N_WI],)),
-            carray(_f64_pointer(ctx[OUT_YDOT]), (ctx[CTX_N_Y],)),
-            carray(_i64_pointer(ctx[OUT_Q]), (ctx[OUT_N_Q],)), carray(_i64_pointer(ctx[OUT_QD]), (ctx[OUT_N_Q],)),
-            ctx[OUT_N_WHEELS], carray(_i64_pointer(ctx[OUT_RANGES]), (ctx[OUT_N_RANGES], 2)),
-            carray(_f64_pointer(ctx[OUT_IMU]), (3,)),  # writable, as PlantOutputs passes it: one specialisation
-            (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14]), out)
-        slots = carray(_i64_pointer(ctx[OUT_SLOTS]), (ctx[OUT_N_OUT],))
-        index = carray(_i64_pointer(ctx[OUT_INDEX]), (ctx[OUT_N_OUT],))
-        integer = carray(_i64_pointer(ctx[OUT_INTEGER]), (ctx[OUT_N_OUT],))
-        for k in range(ctx[OUT_N_OUT]):
-            v = out[index[k]]
-            reals[slots[k]] = float(int(v)) if integer[k] else v
-        return 0
+        return _plant_refresh(ctx_ptr, _planes_terrain)
     return refresh
+
+
+@functools.lru_cache(maxsize=None)
+def _grid_refresh():
+    @cfunc(REFRESH_SIGNATURE, cache=True, error_model="numpy")
+    def refresh(ctx_ptr):
+        return _plant_refresh(ctx_ptr, _grid_terrain)
+    return refresh
+
+
+@njit(inline="always", **kernels.JIT)
+def _plant_refresh(ctx_ptr, terrain_of):
+    """The body of :func:`plant_outputs_refresh`'s cfuncs (``terrain_of``: the ctx's terrain)."""
+    ctx = carray(ctx_ptr, (PLANT_CTX_SIZE,))
+    reals = carray(_f64_pointer(ctx[CTX_REALS]), (ctx[CTX_N_REALS],))
+    if not _terrain_follows_inputs(ctx, reals) or not terrain_of(ctx)[1]:
+        return 2
+    s = carray(_i64_pointer(ctx[OUT_STARTS]), (N_OUTPUT_GROUPS,))
+    out = carray(_f64_pointer(ctx[OUT_VALUES]), (ctx[OUT_N_VALUES],))
+    plant._outputs_kernel(
+        carray(_f64_pointer(ctx[OUT_TF]), (ctx[OUT_N_TF],)), carray(_i64_pointer(ctx[OUT_TI]), (ctx[OUT_N_TI],)),
+        terrain_of(ctx)[0],
+        carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],)),
+        carray(_f64_pointer(ctx[OUT_TAU]), (ctx[OUT_N_TAU],)),
+        carray(_f64_pointer(ctx[OUT_WF]), (ctx[OUT_N_WF],)), carray(_i64_pointer(ctx[OUT_WI]), (ctx[OUT_N_WI],)),
+        carray(_f64_pointer(ctx[OUT_YDOT]), (ctx[CTX_N_Y],)),
+        carray(_i64_pointer(ctx[OUT_Q]), (ctx[OUT_N_Q],)), carray(_i64_pointer(ctx[OUT_QD]), (ctx[OUT_N_Q],)),
+        ctx[OUT_N_WHEELS], carray(_i64_pointer(ctx[OUT_RANGES]), (ctx[OUT_N_RANGES], 2)),
+        carray(_f64_pointer(ctx[OUT_IMU]), (3,)),  # writable, as PlantOutputs passes it: one specialisation
+        (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14]), out)
+    slots = carray(_i64_pointer(ctx[OUT_SLOTS]), (ctx[OUT_N_OUT],))
+    index = carray(_i64_pointer(ctx[OUT_INDEX]), (ctx[OUT_N_OUT],))
+    integer = carray(_i64_pointer(ctx[OUT_INTEGER]), (ctx[OUT_N_OUT],))
+    for k in range(ctx[OUT_N_OUT]):
+        v = out[index[k]]
+        reals[slots[k]] = float(int(v)) if integer[k] else v
+    return 0
 
 
 def plant_context(sim, outputs, out_slots, out_index, out_integer, **simulator):
@@ -256,8 +316,9 @@ def simulator_context(sim, reals, stale, tau_slot, joint_slots, joint_y, terrain
 def point_at_simulator(ctx, sim):
     """Point ``ctx`` at the simulator's current state and terrain arrays (they are replaced by
     ``set_state`` and ``set_terrain``)."""
-    planes = sim.terrain.planes
+    planes, grid = sim.terrain.planes, sim.terrain.grid
     ctx[CTX_PLANES], ctx[CTX_N_PLANES] = address(planes), len(planes)
+    ctx[CTX_GRID], ctx[CTX_N_GRID] = (0, 0) if grid is None else (address(grid), len(grid))
     ctx[CTX_Y], ctx[CTX_N_Y] = address(sim.y), len(sim.y)
 
 

@@ -528,7 +528,7 @@ class PlantOutputs:
     def values(self) -> np.ndarray:
         """Outputs at the simulator's current state, in slot order (a view)."""
         sim, b = self.sim, self.sim.packed
-        _outputs_kernel(b.tree_f, b.tree_i, sim.terrain.planes, sim.y, b.tau, b.work_f, b.work_i,
+        _outputs_kernel(b.tree_f, b.tree_i, sim.terrain.kernel_terrain, sim.y, b.tau, b.work_f, b.work_i,
                         b.ydot, self._q, self._qd, self._n_wheels, self._ranges, self._imu, self._starts, self._out)
         return self._out
 

@@ -55,13 +55,15 @@ class Terrain:
         One plane a row: ``nx ny nz rho xmin xmax ymin ymax`` (unit normal; rho and the region
         in m). Row 0 is the default plane (its region is ignored); a later row applies where
         its region contains the point's x-y position, the last such row winning. Stored
-        read-only; ValueError for another shape. With a heightfield, ``planes[0, 4]`` (the
-        default plane's unused xmin, else -inf) is the number of plane rows, and the
-        heightfield's rows (:meth:`~ssmm_core.engine.heightfield.Heightfield.terrain_rows`)
-        follow them; on its grid it wins over every plane.
+        read-only; ValueError for another shape.
+    grid : ndarray, shape (k, 8), optional
+        A heightfield over the planes, packed as
+        :meth:`~ssmm_core.engine.heightfield.Heightfield.terrain_rows` (made by
+        :meth:`with_heightfield`): on its grid it wins over every plane. None: planes only.
     """
 
     planes: np.ndarray
+    grid: np.ndarray | None = None
 
     @classmethod
     def flat(cls, normal=(0.0, 0.0, 1.0), offset=0.0, normalise=False) -> "Terrain":
@@ -115,38 +117,43 @@ class Terrain:
         planes = np.ascontiguousarray(self.planes, dtype=float)
         if planes.ndim != 2 or planes.shape[1] != 8 or len(planes) == 0:
             raise ValueError("Terrain.planes must have shape (n, 8)")
-        if planes[0, 4] >= 1.0:  # a heightfield's header row: its grid must fit the array
-            r = int(planes[0, 4])
-            if r != planes[0, 4] or r >= len(planes) or (r + 1) * 8 + planes[r, 3] * planes[r, 4] > planes.size:
-                raise ValueError("Terrain.planes: row 0's xmin names no heightfield header (-inf for planes only)")
         planes.setflags(write=False)
         object.__setattr__(self, "planes", planes)
+        if self.grid is not None:
+            grid = np.ascontiguousarray(self.grid, dtype=float)
+            if grid.ndim != 2 or grid.shape[1] != 8 or len(grid) < 2 or 8 + grid[0, 3] * grid[0, 4] > grid.size:
+                raise ValueError("Terrain.grid must be a heightfield's rows (Heightfield.terrain_rows)")
+            grid.setflags(write=False)
+            object.__setattr__(self, "grid", grid)
 
     def with_heightfield(self, heightfield) -> "Terrain":
         """This terrain's planes with ``heightfield`` (a
         :class:`~ssmm_core.engine.heightfield.Heightfield`) over them: on its grid it is the
         ground, off it the planes are (its fallback)."""
-        rows = self.planes[:self.n_planes].copy()
-        rows[0, 4] = len(rows)
-        return Terrain(np.vstack([rows, heightfield.terrain_rows()]))
+        return Terrain(self.planes, heightfield.terrain_rows())
+
+    @property
+    def kernel_terrain(self):
+        """The terrain as the compiled kernels take it: the planes, or ``(planes, grid)`` with
+        a heightfield (another numba type: the kernels compile a specialisation for each)."""
+        return self.planes if self.grid is None else (self.planes, self.grid)
 
     @property
     def n_planes(self) -> int:
         """The number of plane rows (the default plane and the regions)."""
-        return int(self.planes[0, 4]) if self.planes[0, 4] >= 1.0 else len(self.planes)
+        return len(self.planes)
 
     @property
     def heightfield(self):
         """The heightfield over the planes, or None."""
         from .heightfield import Heightfield
 
-        r = self.n_planes
-        return None if r == len(self.planes) else Heightfield.from_terrain_rows(self.planes[r:])
+        return None if self.grid is None else Heightfield.from_terrain_rows(self.grid)
 
     def plane_at(self, x, y):
         """``(n, rho)``: the ground's plane n·P = rho under (x, y) (m): the heightfield's tangent
         plane on its grid, else the plane of the region (or default) under the point."""
-        n0, n1, n2, rho = kernels.surface_plane(self.planes, float(x), float(y))
+        n0, n1, n2, rho = kernels.surface_plane(self.kernel_terrain, float(x), float(y))
         return np.array([n0, n1, n2]), float(rho)
 
     def height(self, x, y):
@@ -272,7 +279,7 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     nj, nc = model.n_joints, model.n_contact_points
     x, q, qd, u = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(
         ("x", "q", "qd", "u"), (x, q, qd, np.reshape(u, -1)), ((13,), (nj,), (nj,), (3 * nc,))))
-    if not kernels.contact_data(data.fb, data.ib, terrain.planes, x, q, qd, u, data.u_dot):
+    if not kernels.contact_data(data.fb, data.ib, terrain.kernel_terrain, x, q, qd, u, data.u_dot):
         raise ValueError("x[0:4] (base quaternion) is zero")
     return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
 

@@ -48,6 +48,17 @@ def _buffers(data: Data, full: bool):
     return bufs
 
 
+def _planes_of(terrain: Terrain | None):
+    """The planes the Jacobians take; ValueError (one line) on a heightfield: the closed form
+    holds the plane under each point fixed, and a heightfield's patches curve."""
+    if terrain is None:
+        return _FLAT
+    if terrain.grid is not None:
+        raise ValueError("exact Jacobians are for plane terrains only: this terrain has a heightfield "
+                         "(its patches' curvature is not in the closed form)")
+    return terrain.planes
+
+
 def _evaluate(model, data, y, tau, planes, full):
     ydot, A, B, M, Minv = _buffers(data, full)
     kd.jacobians_data(data.fb, data.ib, planes, y, tau, full, ydot, A, B, M, Minv)
@@ -90,7 +101,7 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     n = StateLayout(model).size
     y = _as_input("y", y, (n,), check_finite)
     tau = _as_input("tau", tau, (model.n_joints,), check_finite)
-    planes = _FLAT if terrain is None else terrain.planes
+    planes = _planes_of(terrain)
     _, A, B, _ = _evaluate(model, data, y, tau, planes, True)
     data.A, data.B = A, B
     if not tangent:
@@ -225,7 +236,7 @@ def plane_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = 
     """
     A, B = derivative_jacobians(model, data, y, tau, terrain)  # fills data.work at (y, tau)
     ydot, Minv = _buffers(data, True)[0], _buffers(data, True)[4]
-    planes = _FLAT if terrain is None else terrain.planes
+    planes = _planes_of(terrain)
     nj, nc = model.n_joints, model.n_contact_points
     nr = 13 + 2 * nj
     w, tree = data.work, tree_arrays(model)
@@ -242,7 +253,7 @@ def plane_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = 
         if w.cp_state[j] == 0 or select_plane(planes, P[0], P[1]) != 0:
             continue
         u = y[nr + 3 * j:nr + 3 * j + 3]
-        kd.point_jacobian(law, c.K, c.D, c.mu, c.Kt, c.Dt, planes[0], P, V, u, lj, fx)
+        kd.point_jacobian(law, c.K, c.D, c.mu, c.Kt, c.Dt, *planes[0, :4], P, V, u, lj, fx)
         F, u_dot = w.cp_force[j], ydot[nr + 3 * j:nr + 3 * j + 3]
         for k in range(4):
             turn = [np.cross(phi[k], a) for a in (P, V, u)]

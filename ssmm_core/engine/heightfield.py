@@ -6,8 +6,8 @@ A :class:`Heightfield` is ``heights[iy, ix]`` (m) at ``x = x0 + ix cell``, ``y =
 Between the nodes the ground is the bilinear patch of the cell's four corners, its normal the
 patch's at the point (:func:`ssmm_core.kernels.surface_plane`); off the grid, the terrain's
 planes (its default plane and regions) hold. :meth:`Terrain.with_heightfield
-<ssmm_core.engine.contact.Terrain.with_heightfield>` packs it into the terrain array the kernels
-take (:meth:`Heightfield.terrain_rows`, layout in docs/conventions.md "Terrain").
+<ssmm_core.engine.contact.Terrain.with_heightfield>` packs it into the array the kernels take
+beside the planes (:meth:`Heightfield.terrain_rows`, layout in docs/conventions.md "Terrain").
 
 Files: ``.npy`` (numpy's own format) and ``.csv`` (comma-separated, one line per row of
 ``heights``), :func:`load_heightfield`. Raster formats (GeoTIFF ...) need GDAL through rasterio,
@@ -128,7 +128,7 @@ class Heightfield:
         return out
 
     def terrain_rows(self) -> np.ndarray:
-        """The rows (k, 8) the terrain array carries after its planes: the header ``x0 y0 cell
+        """The rows (k, 8) the kernels take beside the planes (``Terrain.grid``): the header ``x0 y0 cell
         nx ny block nbx nby``, then the heights (row-major) and the block maxima, 8 a row."""
         ny, nx = self.heights.shape
         maxima = self.block_maxima()

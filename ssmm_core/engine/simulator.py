@@ -382,7 +382,7 @@ class Simulator:
                 raise ValueError
         except (struct.error, TypeError, ValueError, OverflowError):
             self._tau_in[:] = check_vector("tau", tau, self.model.n_joints)
-        status = self._advance(self._fb, self._ib, self.terrain.planes, self.y, dt)
+        status = self._advance(self._fb, self._ib, self.terrain.kernel_terrain, self.y, dt)
         if status:
             self._refused(status, dt, tau)
         self.t += dt
@@ -420,7 +420,7 @@ class Simulator:
         """
         tau = self._tau if tau is None else check_vector("tau", tau, self.model.n_joints)
         y = self.y if y is None else check_vector("y", y, len(self.y))
-        kernels.derivative_packed(self._tf, self._ti, self.terrain.planes, y, tau, self._wf, self._wi,
+        kernels.derivative_packed(self._tf, self._ti, self.terrain.kernel_terrain, y, tau, self._wf, self._wi,
                                   self._ydot)
         return self._ydot.copy()
 

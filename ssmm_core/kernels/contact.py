@@ -1,11 +1,18 @@
 """The compliant wheel-ground contact (compiled; thesis §2.3.1): every point
 (:func:`contact_law`) or bounded by group of points (:func:`contact_law_bounded`), the normal
-force of the tree's contact law (:mod:`.laws`), and the plane under a point (:func:`select_plane`)."""
+force of the tree's contact law (:mod:`.laws`), and the plane under a point (:func:`select_plane`).
+
+A kernel's ``terrain`` is the planes, an (n, 8) array, or for a heightfield the pair
+``(planes, grid)`` (``Terrain.kernel_terrain``): two numba types, so each kernel compiles one
+specialisation for each and the planes' has the planes' code alone (:func:`_ground` and
+:func:`_near_group` choose by type at compile time; a test per call kept numba's reference
+counting in the planes' hot loop: bounded contact +40 %, measured)."""
 from __future__ import annotations
 
 import math
 
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from .buffers import JIT, MAX_PLANES
 from .laws import _normal_force
@@ -13,31 +20,11 @@ from .poses import _cross
 
 
 @njit(inline="always", **JIT)
-def _heightfield_row(terrain):
-    """The row of the heightfield's header in ``terrain``, 0 for planes only. It is kept in
-    the default plane's xmin (``terrain[0, 4]``, a region row 0 never uses: -inf for planes
-    only); the rows before it are planes, the ones after it the grid
-    (:func:`_heightfield_plane`)."""
-    r = terrain[0, 4]
-    if r >= 1.0 and r < terrain.shape[0]:  # false for -inf and NaN
-        return int(r)
-    return 0
-
-
-@njit(inline="always", **JIT)
 def _select_plane(terrain, px, py):
     """Index of the terrain plane under (px, py): the last region that contains the point,
     row 0 (the default plane, unbounded) if none. terrain rows: nx ny nz rho xmin xmax ymin ymax.
-    Inlined into the contact loop; :func:`select_plane` is the same as a function of its own.
-    The heightfield's rows, if any, are not planes and are not searched."""
-    top = _heightfield_row(terrain)
-    return _select_below(terrain, top if top > 0 else terrain.shape[0], px, py)
-
-
-@njit(inline="always", **JIT)
-def _select_below(terrain, top, px, py):
-    """:func:`_select_plane` among the rows below ``top`` (the plane rows)."""
-    for j in range(top - 1, 0, -1):
+    Inlined into the contact loop; :func:`select_plane` is the same as a function of its own."""
+    for j in range(terrain.shape[0] - 1, 0, -1):
         if terrain[j, 4] <= px < terrain[j, 5] and terrain[j, 6] <= py < terrain[j, 7]:
             return j
     return 0
@@ -49,28 +36,63 @@ def select_plane(terrain, px, py):
     return _select_plane(terrain, px, py)
 
 
-@njit(inline="always", **JIT)
-def _grid(terrain, f):
-    """Value ``f`` of the heightfield's flat data (8 per row of ``terrain``)."""
-    return terrain[f >> 3, f & 7]
+def _ground(terrain, px, py):
+    """``(n0, n1, n2, rho)``: the ground's plane n·P = rho under (px, py) (m), chosen by the
+    terrain's type when a kernel compiles: planes (an (n, 8) array): the plane
+    :func:`_select_plane` picks; ``(planes, grid)``: the heightfield's tangent plane on its
+    grid (:func:`_heightfield_plane`), else the planes'. Compiled only (:func:`surface_plane`
+    is the same from Python)."""
+    raise NotImplementedError("compiled only: ssmm_core.kernels.surface_plane")
+
+
+@overload(_ground, inline="always")
+def _ground_of_type(terrain, px, py):
+    if isinstance(terrain, types.Array):  # planes: main's code, no test per call
+        def planes_ground(terrain, px, py):
+            pl = _select_plane(terrain, px, py)
+            return terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+        return planes_ground
+    if isinstance(terrain, types.BaseTuple):
+        def grid_ground(terrain, px, py):
+            planes, grid = terrain
+            n0, n1, n2, rho, inside = _heightfield_plane(grid, px, py)
+            if inside:
+                return n0, n1, n2, rho
+            pl = _select_plane(planes, px, py)
+            return planes[pl, 0], planes[pl, 1], planes[pl, 2], planes[pl, 3]
+        return grid_ground
+    return None
+
+
+@njit(**JIT)
+def surface_plane(terrain, px, py):
+    """:func:`_ground` callable from Python: ``(nx, ny, nz, rho)`` of the ground under
+    (px, py) (m), planes or ``(planes, grid)`` (``Terrain.plane_at``, the equilibrium)."""
+    return _ground(terrain, px, py)
 
 
 @njit(inline="always", **JIT)
-def _heightfield_plane(terrain, r, px, py):
+def _grid(grid, f):
+    """Value ``f`` of the heightfield's flat data (8 per row of ``grid``)."""
+    return grid[f >> 3, f & 7]
+
+
+@njit(inline="always", **JIT)
+def _heightfield_plane(grid, px, py):
     """``(n0, n1, n2, rho, inside)``: the tangent plane n·P = rho of the bilinear patch of the
-    heightfield (header row ``r``) at (px, py) (m), n its unit upward normal; ``inside`` False
-    (and zeros) off the grid. Header: x0 y0 cell nx ny block nbx nby (m, m, m, counts); the
-    heights follow row-major over y then x (``h[iy, ix]`` at x0 + ix cell, y0 + iy cell), then
-    the block maxima (:func:`_heightfield_bound`)."""
-    x0, y0, h = terrain[r, 0], terrain[r, 1], terrain[r, 2]
-    nx, ny = int(terrain[r, 3]), int(terrain[r, 4])
+    heightfield ``grid`` at (px, py) (m), n its unit upward normal; ``inside`` False (and
+    zeros) off the grid. Row 0: x0 y0 cell nx ny block nbx nby (m, m, m, counts); the heights
+    follow row-major over y then x (``h[iy, ix]`` at x0 + ix cell, y0 + iy cell), then the
+    block maxima (:func:`_heightfield_bound`)."""
+    x0, y0, h = grid[0, 0], grid[0, 1], grid[0, 2]
+    nx, ny = int(grid[0, 3]), int(grid[0, 4])
     sx, sy = (px - x0) / h, (py - y0) / h
     if not (0.0 <= sx <= nx - 1 and 0.0 <= sy <= ny - 1):  # false for NaN too
         return 0.0, 0.0, 0.0, 0.0, False
     ix, iy = min(int(sx), nx - 2), min(int(sy), ny - 2)
     s, t = sx - ix, sy - iy
-    f = 8 * (r + 1) + iy * nx + ix
-    h00, h10, h01, h11 = _grid(terrain, f), _grid(terrain, f + 1), _grid(terrain, f + nx), _grid(terrain, f + nx + 1)
+    f = 8 + iy * nx + ix
+    h00, h10, h01, h11 = _grid(grid, f), _grid(grid, f + 1), _grid(grid, f + nx), _grid(grid, f + nx + 1)
     z = (h00 * (1.0 - s) + h10 * s) * (1.0 - t) + (h01 * (1.0 - s) + h11 * s) * t
     gx = ((h10 - h00) * (1.0 - t) + (h11 - h01) * t) / h  # dz/dx, dz/dy of the patch
     gy = ((h01 - h00) * (1.0 - s) + (h11 - h10) * s) / h
@@ -80,35 +102,14 @@ def _heightfield_plane(terrain, r, px, py):
 
 
 @njit(inline="always", **JIT)
-def _surface(terrain, hf, px, py):
-    """``(n0, n1, n2, rho)``: the ground's plane under (px, py): the heightfield's tangent
-    plane on its grid (header row ``hf`` > 0), else the plane :func:`_select_plane` picks."""
-    if hf > 0:
-        n0, n1, n2, rho, inside = _heightfield_plane(terrain, hf, px, py)
-        if inside:
-            return n0, n1, n2, rho
-        pl = _select_below(terrain, hf, px, py)
-    else:
-        pl = _select_below(terrain, terrain.shape[0], px, py)
-    return terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
-
-
-@njit(**JIT)
-def surface_plane(terrain, px, py):
-    """:func:`_surface` callable from Python: ``(nx, ny, nz, rho)`` of the ground under
-    (px, py) (m), heightfield or planes (``Terrain.plane_at``, the equilibrium)."""
-    return _surface(terrain, _heightfield_row(terrain), px, py)
-
-
-@njit(inline="always", **JIT)
-def _heightfield_bound(terrain, r, cx, cy, reach):
+def _heightfield_bound(grid, cx, cy, reach):
     """``(zmax, overlap, inside)`` for the x-y box of half-width ``reach`` about (cx, cy) (m):
     whether it overlaps the heightfield's grid, whether it lies inside it, and a height (m)
     no bilinear patch under the box exceeds: the largest of the precomputed maxima of the
     blocks of ``block`` x ``block`` cells that the box touches (a bilinear patch lies below
     its highest corner)."""
-    x0, y0, h = terrain[r, 0], terrain[r, 1], terrain[r, 2]
-    nx, ny, bk, nbx = int(terrain[r, 3]), int(terrain[r, 4]), int(terrain[r, 5]), int(terrain[r, 6])
+    x0, y0, h = grid[0, 0], grid[0, 1], grid[0, 2]
+    nx, ny, bk, nbx = int(grid[0, 3]), int(grid[0, 4]), int(grid[0, 5]), int(grid[0, 6])
     x1, y1 = x0 + (nx - 1) * h, y0 + (ny - 1) * h
     if not (cx + reach >= x0 and cx - reach <= x1 and cy + reach >= y0 and cy - reach <= y1):
         return 0.0, False, False
@@ -118,11 +119,11 @@ def _heightfield_bound(terrain, r, cx, cy, reach):
     ihi = min(max(int(math.floor((cx + reach - x0) / h)), 0), nx - 2)
     jlo = min(max(int(math.floor((cy - reach - y0) / h)), 0), ny - 2)
     jhi = min(max(int(math.floor((cy + reach - y0) / h)), 0), ny - 2)
-    f = 8 * (r + 1) + nx * ny
+    f = 8 + nx * ny
     zmax = -math.inf
     for by in range(jlo // bk, jhi // bk + 1):
         for bx in range(ilo // bk, ihi // bk + 1):
-            zmax = max(zmax, _grid(terrain, f + by * nbx + bx))
+            zmax = max(zmax, _grid(grid, f + by * nbx + bx))
     return zmax, True, inside
 
 
@@ -151,26 +152,6 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
-    # the planes keep their loop without the heightfield's query, inlined as before: with the
-    # query in it, or the grid's copy of the loop inlined beside it, the planes' bounded contact
-    # ran 2-4 times slower (measured); a heightfield's loop is one call away
-    if _heightfield_row(terrain) > 0:
-        _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded)
-    else:
-        _contact_loop(tree, terrain, u_def, w, u_dot, bounded, False)
-
-
-@njit(**JIT)  # not inlined: the planes' loop stays as it was, the grid's is a call away
-def _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded):
-    """:func:`_contact_loop` on a terrain with a heightfield."""
-    if bounded:
-        _contact_loop(tree, terrain, u_def, w, u_dot, True, True)
-    else:
-        _contact_loop(tree, terrain, u_def, w, u_dot, False, True)
-
-
-@njit(inline="always", **JIT)
-def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
     relax = Kt / Dt
     # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
@@ -181,8 +162,6 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
-    hf = _heightfield_row(terrain) if grid else 0
-    top = terrain.shape[0]
     # every point's deformation relaxes as if free, in one loop over the contiguous rates
     # (per point inside the free runs, these stores were a third of the bounded contact's
     # time); the points evaluated below overwrite theirs
@@ -197,7 +176,7 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
         end, n_planes = nc, -1
         if bounded:
             end = group_end[start]
-            n_planes = _planes_near_group(E, p0, sphere, terrain, hf, grid, planes, cp_body[start], start)
+            n_planes = _near_group(E, p0, sphere, terrain, planes, cp_body[start], start)
         if n_planes == 0:  # the whole group is clear of the ground: written with the next run
             start = end
             continue
@@ -227,11 +206,7 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
             V2 = e02 * b0 + e12 * b1 + e22 * b2
             cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
             cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
-            if grid:
-                n0, n1, n2, rho = _surface(terrain, hf, P0, P1)
-            else:  # planes only: the plane loop alone in the hot path
-                pl = _select_below(terrain, top, P0, P1)
-                n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+            n0, n1, n2, rho = _ground(terrain, P0, P1)  # by the terrain's type, at compile time
             u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
             un = n0 * u0 + n1 * u1 + n2 * u2
             t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
@@ -285,8 +260,27 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     _free_points(cp_force, cp_normal, cp_state, free_from, nc)
 
 
+def _near_group(E0, p0, cp_sphere, terrain, planes, b, j):
+    """:func:`_planes_near_group` on planes, :func:`_grid_near_group` on ``(planes, grid)``:
+    chosen by the terrain's type when a kernel compiles. Compiled only."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(_near_group, inline="always")
+def _near_group_of_type(E0, p0, cp_sphere, terrain, planes, b, j):
+    if isinstance(terrain, types.Array):
+        def planes_near(E0, p0, cp_sphere, terrain, planes, b, j):
+            return _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j)
+        return planes_near
+    if isinstance(terrain, types.BaseTuple):
+        def grid_near(E0, p0, cp_sphere, terrain, planes, b, j):
+            return _grid_near_group(E0, p0, cp_sphere, terrain, planes, b, j)
+        return grid_near
+    return None
+
+
 @njit(inline="always", **JIT)  # inlined: passing the namedtuples costs more than the body
-def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
+def _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
     """Write into ``planes`` the terrain planes that may touch a point of the group of point
     ``j`` (on body ``b``), as rows (m, s) in body coordinates: a point r is clear of the plane
     if m·r + s > 0 (s includes the round-off margin). Returns their number, or -1 if there are
@@ -294,31 +288,48 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
 
     A point's plane is row 0 or a region holding the point (:func:`select_plane`), so only
     row 0 and the regions that overlap the x-y box of the group's sphere are candidates; of
-    those, the planes the sphere is clear of are dropped. Where the box overlaps the
-    heightfield (``grid``, header row ``hf``), the level plane at the grid's highest point under the
-    box stands for it (:func:`_heightfield_bound`); a box inside the grid needs no other."""
+    those, the planes the sphere is clear of are dropped."""
     E, p = E0[b], p0[b]  # (E0, p0 of the Work, cp_sphere of the TreeArrays)
     c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
     C0 = p[0] + E[0, 0] * c0 + E[1, 0] * c1 + E[2, 0] * c2
     C1 = p[1] + E[0, 1] * c0 + E[1, 1] * c1 + E[2, 1] * c2
-    C2 = p[2] + E[0, 2] * c0 + E[1, 2] * c1 + E[2, 2] * c2
     # round-off of a point's distance, computed as in _contact_law, is far below this (m)
     scale = 1.0 + abs(p[0]) + abs(p[1]) + abs(p[2]) + R
     reach = R + 1e-9 * scale
+    return _planes_from(terrain, E, p, c0, c1, c2, R, C0, C1, scale, reach, planes, 0)
+
+
+@njit(inline="always", **JIT)
+def _grid_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
+    """:func:`_planes_near_group` on ``(planes, grid)``: where the group's x-y box overlaps
+    the heightfield, the level plane at the grid's highest point under the box stands for it
+    (:func:`_heightfield_bound`); a box inside the grid needs no other."""
+    rows, grid = terrain
+    E, p = E0[b], p0[b]
+    c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
+    C0 = p[0] + E[0, 0] * c0 + E[1, 0] * c1 + E[2, 0] * c2
+    C1 = p[1] + E[0, 1] * c0 + E[1, 1] * c1 + E[2, 1] * c2
+    scale = 1.0 + abs(p[0]) + abs(p[1]) + abs(p[2]) + R
+    reach = R + 1e-9 * scale
     n = 0
-    top = terrain.shape[0]
-    if grid:
-        top = hf
-        zmax, overlap, inside = _heightfield_bound(terrain, hf, C0, C1, reach)
-        if overlap:
-            s = p[2] - zmax - 2e-9 * (scale + abs(zmax))  # the plane z = zmax, with its margin
-            m0, m1, m2 = E[0, 2], E[1, 2], E[2, 2]
-            if not m0 * c0 + m1 * c1 + m2 * c2 + s - R > 0.0:
-                planes[0, 0], planes[0, 1], planes[0, 2], planes[0, 3] = m0, m1, m2, s
-                n = 1
-        if inside:
-            return n
-    for pl in range(top):
+    zmax, overlap, inside = _heightfield_bound(grid, C0, C1, reach)
+    if overlap:
+        s = p[2] - zmax - 2e-9 * (scale + abs(zmax))  # the plane z = zmax, with its margin
+        m0, m1, m2 = E[0, 2], E[1, 2], E[2, 2]
+        if not m0 * c0 + m1 * c1 + m2 * c2 + s - R > 0.0:
+            planes[0, 0], planes[0, 1], planes[0, 2], planes[0, 3] = m0, m1, m2, s
+            n = 1
+    if inside:
+        return n
+    return _planes_from(rows, E, p, c0, c1, c2, R, C0, C1, scale, reach, planes, n)
+
+
+@njit(inline="always", **JIT)
+def _planes_from(terrain, E, p, c0, c1, c2, R, C0, C1, scale, reach, planes, n):
+    """The planes of ``terrain`` (rows) the group's sphere (centre c in body coordinates,
+    radius R; x-y of its centre C0, C1 in F0) may reach, written into ``planes`` from row
+    ``n`` on (:func:`_planes_near_group`); their number, -1 past MAX_PLANES."""
+    for pl in range(terrain.shape[0]):
         if pl > 0 and not (C0 + reach >= terrain[pl, 4] and C0 - reach < terrain[pl, 5]
                            and C1 + reach >= terrain[pl, 6] and C1 - reach < terrain[pl, 7]):
             continue

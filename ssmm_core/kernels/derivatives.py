@@ -32,7 +32,7 @@ from numba import njit
 
 from .articulated import aba_blocks
 from .buffers import JIT
-from .contact import _select_plane
+from .contact import _ground
 from .data_entry import _views, crba_data
 from .integrators import derivative_full
 from .poses import _cross, _unit_cross, tree_kinematics
@@ -50,12 +50,12 @@ def _law_rates(law, delta, ddelta, K, D):
 
 
 @njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
-def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
+def point_jacobian(law, K, D, mu, Kt, Dt, n0, n1, n2, rho, P, V, u, J, fx):
     """The contact law at one point, differentiated: J (6, 9) = d(F, u_dot)/d(P, V, u) for the
-    point at P (m) moving at V (m/s), both F0, deformation u (m), under ``plane`` (a terrain
-    row: n, rho); rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9) scratch. Returns the
-    branch the contact kernel takes: 0 free, 1 sticking, 2 sliding."""
-    n0, n1, n2, rho = plane[0], plane[1], plane[2], plane[3]
+    point at P (m) moving at V (m/s), both F0, deformation u (m), under the plane n·P = rho
+    (unit n, rho in m); rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9) scratch.
+    Returns the branch the contact kernel takes: 0 free, 1 sticking, 2 sliding. The plane is
+    held fixed: on a heightfield (its tangent plane at P) the patch's curvature is left out."""
     n = (n0, n1, n2)
     relax = Kt / Dt
     for a in range(6):
@@ -545,8 +545,8 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
                     A[row + a, row + b] = -relax if a == b else 0.0
             continue
         P, V = w.cp_pos_world[j], w.cp_vel_world[j]
-        pl = _select_plane(terrain, P[0], P[1])
-        state = point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, V,
+        n0, n1, n2, rho = _ground(terrain, P[0], P[1])
+        state = point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, n0, n1, n2, rho, P, V,
                                y[row:row + 3], law_jac[na], fx)
         for a in range(3):
             for b in range(3):

@@ -18,7 +18,7 @@ import math
 from numba import njit
 
 from .buffers import JIT
-from .contact import _heightfield_row, _surface
+from .contact import _ground
 from .poses import _kinematics, tree_kinematics
 
 #: the guard block: bounds (enabled, depth m, drive speed m/s, energy margin J, work fraction,
@@ -130,7 +130,7 @@ def verdict(tree, terrain, y0, y, tau, w, gb):
             P0 = p[0] + E[0, 0] * r[0] + E[1, 0] * r[1] + E[2, 0] * r[2]
             P1 = p[1] + E[0, 1] * r[0] + E[1, 1] * r[1] + E[2, 1] * r[2]
             P2 = p[2] + E[0, 2] * r[0] + E[1, 2] * r[1] + E[2, 2] * r[2]
-            n0, n1, n2, rho = _surface(terrain, _heightfield_row(terrain), P0, P1)
+            n0, n1, n2, rho = _ground(terrain, P0, P1)
             depth = rho - (n0 * P0 + n1 * P1 + n2 * P2)
             if depth > gb[G_DEPTH]:
                 return _verdict(gb, GUARD_DEPTH, depth, gb[G_DEPTH], j)

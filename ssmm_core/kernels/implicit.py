@@ -48,7 +48,7 @@ from numba import njit
 
 from .articulated import _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
-from .contact import _select_plane
+from .contact import _ground
 from .derivatives import point_jacobian
 from .entry import SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, guard_offset, make_sim_buffers, sim_offsets
 from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
@@ -221,8 +221,8 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
                 continue
             P = cp_pos_world[j]
             row = nr + 3 * j
-            pl = _select_plane(terrain, P[0], P[1])
-            point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, cp_vel_world[j],
+            n0, n1, n2, rho = _ground(terrain, P[0], P[1])  # a heightfield's tangent plane there
+            point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, n0, n1, n2, rho, P, cp_vel_world[j],
                            y[row:row + 3], LJ[j], fx)
             _point_terms(LJ[j], h, ydot[row:row + 3], Kp, fp, W)
             m = _point_velocity_jacobian(parent, jaxis, jkind, E0, p0, cp_body[j], P[0], P[1], P[2], Jv, colv)

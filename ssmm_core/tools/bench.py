@@ -146,7 +146,7 @@ def part_costs(sim, tau, parts=range(len(PARTS)), n=20000, repeats=5):
     """µs per call of each part (index into PARTS) at the simulator's state, compiled loop;
     the parts are timed in turn within each repeat, the best of the repeats kept."""
     b = sim.packed
-    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, sim.terrain.planes, sim.y.copy(), np.asarray(tau, dtype=float),
+    args = (b.tree_f, b.tree_i, b.work_f, b.work_i, sim.terrain.kernel_terrain, sim.y.copy(), np.asarray(tau, dtype=float),
             np.zeros_like(sim.y))
     best = dict.fromkeys(parts, np.inf)
     for part in parts:
