@@ -93,6 +93,43 @@ def _surface(terrain, hf, px, py):
     return terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
 
 
+@njit(inline="always", **JIT)
+def _surface_slope(terrain, hf, px, py, out):
+    """:func:`_surface` and its normal's derivative along x and y, for the exact Jacobians:
+    ``out[0:4]`` = (n0, n1, n2, rho), ``out[4 + 2 a + b]`` = d n_a / d P_b (1/m; b = 0 x,
+    1 y); zero on a plane (held fixed). The patch's slopes gx (along x) vary with y only and
+    gy with x only, both by the cell's twist (h00 - h10 - h01 + h11) / cell²."""
+    n0, n1, n2, rho = _surface(terrain, hf, px, py)
+    out[0], out[1], out[2], out[3] = n0, n1, n2, rho
+    for k in range(4, 10):
+        out[k] = 0.0
+    if hf == 0:
+        return
+    x0, y0, h = terrain[hf, 0], terrain[hf, 1], terrain[hf, 2]
+    nx, ny = int(terrain[hf, 3]), int(terrain[hf, 4])
+    sx, sy = (px - x0) / h, (py - y0) / h
+    if not (0.0 <= sx <= nx - 1 and 0.0 <= sy <= ny - 1):  # off the grid: a plane
+        return
+    ix, iy = min(int(sx), nx - 2), min(int(sy), ny - 2)
+    f = 8 * (hf + 1) + iy * nx + ix
+    twist = (_grid(terrain, f) - _grid(terrain, f + 1) - _grid(terrain, f + nx)
+             + _grid(terrain, f + nx + 1)) / (h * h)
+    gx, gy = -n0 / n2, -n1 / n2
+    c3 = n2 * n2 * n2
+    # n = (-gx, -gy, 1) n2, n2 = (1 + gx² + gy²)^-1/2; d/dx acts through gy, d/dy through gx
+    dn_dgx = (-n2 + gx * gx * c3, gx * gy * c3, -gx * c3)
+    dn_dgy = (gx * gy * c3, -n2 + gy * gy * c3, -gy * c3)
+    for a in range(3):
+        out[4 + 2 * a] = dn_dgy[a] * twist
+        out[5 + 2 * a] = dn_dgx[a] * twist
+
+
+@njit(**JIT)
+def surface_slope(terrain, px, py, out):
+    """:func:`_surface_slope` callable from Python (tests)."""
+    _surface_slope(terrain, _heightfield_row(terrain), px, py, out)
+
+
 @njit(**JIT)
 def surface_plane(terrain, px, py):
     """:func:`_surface` callable from Python: ``(nx, ny, nz, rho)`` of the ground under

@@ -32,7 +32,7 @@ from numba import njit
 
 from .articulated import aba_blocks
 from .buffers import JIT
-from .contact import _select_plane
+from .contact import _heightfield_row, _surface_slope
 from .data_entry import _views, crba_data
 from .integrators import derivative_full
 from .poses import _cross, _unit_cross, tree_kinematics
@@ -49,12 +49,20 @@ def _law_rates(law, delta, ddelta, K, D):
     return g * s, g, -s / (2.0 * g) - K * g, -D * g, -1.0 / (2.0 * g)
 
 
-@njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
+@njit(**JIT)
 def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
     """The contact law at one point, differentiated: J (6, 9) = d(F, u_dot)/d(P, V, u) for the
     point at P (m) moving at V (m/s), both F0, deformation u (m), under ``plane`` (a terrain
-    row: n, rho); rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9) scratch. Returns the
-    branch the contact kernel takes: 0 free, 1 sticking, 2 sliding."""
+    row: n, rho), held fixed; rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9)
+    scratch. Returns the branch the contact kernel takes: 0 free, 1 sticking, 2 sliding."""
+    return _point_jacobian(law, K, D, mu, Kt, Dt, plane, np.zeros(6), P, V, u, J, fx)
+
+
+@njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
+def _point_jacobian(law, K, D, mu, Kt, Dt, plane, dn, P, V, u, J, fx):
+    """:func:`point_jacobian` under a ground whose normal moves with the point: ``dn[2 a + b]``
+    = d n_a / d P_b (1/m, b = x, y; a heightfield's patch, :func:`~.contact._surface_slope`),
+    the plane the tangent plane at P (so d delta/d P = n + (delta / n2) d n2/d P)."""
     n0, n1, n2, rho = plane[0], plane[1], plane[2], plane[3]
     n = (n0, n1, n2)
     relax = Kt / Dt
@@ -71,6 +79,15 @@ def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
             J[3 + a, 6 + a] = -relax
         return 0
     un = n0 * u[0] + n1 * u[1] + n2 * u[2]
+    # the moving normal: dN[a][b] = d n_a/d P_b, and d delta, d ddelta, d un along P_b
+    dN = np.zeros((3, 3))
+    for a in range(3):
+        dN[a, 0], dN[a, 1] = dn[2 * a], dn[2 * a + 1]
+    dd, dr, du = np.empty(3), np.empty(3), np.empty(3)
+    for b in range(3):
+        dd[b] = n[b] + delta / n2 * dN[2, b]
+        dr[b] = V[0] * dN[0, b] + V[1] * dN[1, b] + V[2] * dN[2, b]
+        du[b] = u[0] * dN[0, b] + u[1] * dN[1, b] + u[2] * dN[2, b]
     f = np.empty(3)
     for a in range(3):  # f = -g (Kt t + Dt vt), t and vt the tangential parts of u and V
         f[a] = -g * (Kt * (u[a] - un * n[a]) + Dt * (V[a] - ddelta * n[a]))
@@ -78,11 +95,12 @@ def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
     for a in range(3):
         for b in range(3):
             pi = (1.0 if a == b else 0.0) - n[a] * n[b]
-            fx[a, b] = f[a] / g * g_d * n[b]
+            fx[a, b] = (f[a] / g * g_d * dd[b]
+                        + g * (Kt * (du[b] * n[a] + un * dN[a, b]) + Dt * (dr[b] * n[a] + ddelta * dN[a, b])))
             fx[a, 3 + b] = -g * Dt * pi
             fx[a, 6 + b] = -g * Kt * pi
     for b in range(3):
-        fx[3, b], fx[3, 3 + b], fx[3, 6 + b] = N_d * n[b], N_r * n[b], 0.0
+        fx[3, b], fx[3, 3 + b], fx[3, 6 + b] = N_d * dd[b] + N_r * dr[b], N_r * n[b], 0.0
     fs = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
     limit = mu * N
     state = 1
@@ -96,8 +114,10 @@ def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
         for a in range(3):
             fa = s * f[a]
             for b in range(9):
-                gb = g_d * n[b] if b < 3 else 0.0
+                gb = g_d * dd[b] if b < 3 else 0.0
                 tb = Kt * ((1.0 if a == b - 6 else 0.0) - n[a] * n[b - 6]) if b >= 6 else 0.0
+                if b < 3:  # t = u - un n along the moving normal
+                    tb = -Kt * (du[b] * n[a] + un * dN[a, b])
                 J[3 + a, b] = -(J[a, b] / g - fa * gb / (g * g) + tb) / Dt
     else:  # sticking: f' = f, u_dot = vt
         for a in range(3):
@@ -105,11 +125,14 @@ def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
                 J[a, b] = fx[a, b]
             for b in range(3):
                 J[3 + a, 3 + b] = (1.0 if a == b else 0.0) - n[a] * n[b]
+                J[3 + a, b] = -(dr[b] * n[a] + ddelta * dN[a, b])
     for a in range(3):  # F = N n + f'; the normal part of u relaxes
         for b in range(9):
             J[a, b] += n[a] * fx[3, b]
         for b in range(3):
+            J[a, b] += N * dN[a, b]
             J[3 + a, 6 + b] -= relax * n[a] * n[b]
+            J[3 + a, b] -= relax * (du[b] * n[a] + un * dN[a, b])
     return state
 
 
@@ -531,6 +554,7 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
     active = np.empty(max(nc, 1), np.int64)
     na = 0
     relax = tree.Kt / tree.Dt
+    hf, surf = _heightfield_row(terrain), np.empty(10)  # the ground under a point, its slope
     for r in range(nv):  # row by row: a column of A spans its rows' cache lines
         for b in range(nr, nr + 3 * nc):
             A[_acc_index(r, nj), b] = 0.0
@@ -545,9 +569,9 @@ def jacobians_data(fb, ib, terrain, y, tau, full, ydot, A, B, M, Minv):
                     A[row + a, row + b] = -relax if a == b else 0.0
             continue
         P, V = w.cp_pos_world[j], w.cp_vel_world[j]
-        pl = _select_plane(terrain, P[0], P[1])
-        state = point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, terrain[pl], P, V,
-                               y[row:row + 3], law_jac[na], fx)
+        _surface_slope(terrain, hf, P[0], P[1], surf)
+        state = _point_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, surf[0:4], surf[4:10],
+                                P, V, y[row:row + 3], law_jac[na], fx)
         for a in range(3):
             for b in range(3):
                 A[row + a, row + b] = law_jac[na, 3 + a, 6 + b]
