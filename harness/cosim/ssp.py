@@ -10,7 +10,8 @@ whole scenario and runs unchanged in SSP tools (checked with OSP libcosim, Ecos 
 * ``SystemStructure.ssd``: the components, their connectors (every connected input and, for
   recording, every output), the connections, and per component an inline parameter set named
   :data:`PARAMETER_SET` with the scenario's parameter values (units on every Real). A terrain
-  of several planes travels as the plant's String parameter ``terrain`` (text), never a path;
+  of several planes travels as the plant's String parameter ``terrain`` (text), never a path,
+  and so does a heightfield: its heights inline in that text (``[heightfield] heights``);
 * ``ssd:DefaultExperiment`` with start and stop time, the communication step in the annotation
   libcosim reads (``com.opensimulationplatform``: ``osp:FixedStepAlgorithm baseStepSize``, its
   namespace declared on the root element) and in our own (:data:`ANNOTATION_TYPE`).
@@ -37,6 +38,7 @@ import zipfile
 from pathlib import Path
 
 from harness.cosim.system import FMU_FILES, Component, Connection, System
+from ssmm_core.engine.contact import inline_terrain_text
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -83,7 +85,10 @@ def self_contained(system: System, scenario) -> System:
     for comp in system.components:
         params = dict(comp.parameters)
         if params.get("terrain_file"):
-            params["terrain"] = Path(params.pop("terrain_file")).read_text(encoding="utf-8")
+            path = Path(params.pop("terrain_file"))
+            params["terrain"] = inline_terrain_text(path.read_text(encoding="utf-8"), str(path), path.parent)
+        elif params.get("terrain"):  # a heightfield's grid inline: the archive needs no file
+            params["terrain"] = inline_terrain_text(params["terrain"], "parameter 'terrain'")
         components.append(dataclasses.replace(comp, parameters=params))
     fed = tuple(Connection(("signals", name), target)
                 for name, (_, targets) in system.inputs.items() for target in targets)

@@ -279,9 +279,10 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
 
 def terrain_text(planes, heightfield=None) -> str:
     """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
-    (the first is the default plane) and ``heightfield = (file, cell, origin)`` or None: one
-    serialisation of a terrain, for a file or the plant FMU's String parameter ``terrain``.
-    Floats are written with ``repr`` (exact round trip)."""
+    (the first is the default plane) and ``heightfield = (file, cell, origin)``, a
+    :class:`~.heightfield.Heightfield` (its heights written inline: text that needs no file, as
+    an SSP carries it) or None: one serialisation of a terrain, for a file or the plant FMU's
+    String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
     lines = []
     for normal, offset, region in planes:
         lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
@@ -289,11 +290,29 @@ def terrain_text(planes, heightfield=None) -> str:
         if region is not None:
             lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
         lines.append("")
-    if heightfield is not None:
+    if isinstance(heightfield, tuple):
         file, cell, origin = heightfield
         lines += ["[heightfield]", f"file = {_toml_string(str(file))}", f"cell = {float(cell)!r}",
                   f"origin = [{', '.join(repr(float(v)) for v in origin)}]", ""]
+    elif heightfield is not None:
+        rows = ",\n  ".join("[" + ", ".join(map(repr, map(float, r))) + "]" for r in heightfield.heights)
+        lines += ["[heightfield]", f"cell = {heightfield.cell!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in heightfield.origin)}]",
+                  f"heights = [\n  {rows}]", ""]
     return "\n".join(lines)
+
+
+def inline_terrain_text(text: str, source: str = "terrain", base=None) -> str:
+    """``text`` (the :func:`parse_terrain` format) with a heightfield's ``file`` replaced by its
+    heights inline: the same terrain, needing no file (an SSP's plant parameter)."""
+    import tomllib
+
+    terrain = parse_terrain(text, source, base)
+    grid = terrain.heightfield
+    if grid is None or "file" not in tomllib.loads(text).get("heightfield", {}):
+        return text
+    planes = terrain.planes[:terrain.n_planes]
+    return terrain_text([(r[:3], r[3], None if j == 0 else r[4:8]) for j, r in enumerate(planes)], grid)
 
 
 def _toml_string(text: str) -> str:
@@ -313,7 +332,8 @@ def parse_terrain(text: str, source: str = "terrain", base=None) -> Terrain:
     """A terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
     ymin, ymax]`` (m); and optionally a ``[heightfield]`` table: ``file`` (``.npy`` or
-    ``.csv``, relative to ``base``, default the working folder), ``cell`` (m) and ``origin``
+    ``.csv``, relative to ``base``, default the working folder) or ``heights`` (the grid inline,
+    a list of rows over y, m), ``cell`` (m) and ``origin``
     (m, [x0, y0]; default the grid centred on x = y = 0), over the planes (no ``[[plane]]``:
     the plane z = 0 off the grid). Errors name ``source`` and the entry."""
     import tomllib
@@ -340,16 +360,21 @@ def _heightfield_table(grid, source, base):
     """The Heightfield of a ``[heightfield]`` table."""
     from pathlib import Path
 
-    from .heightfield import load_heightfield
+    from .heightfield import Heightfield, load_heightfield
 
     try:
-        unknown = set(grid) - {"file", "cell", "origin"}
+        unknown = set(grid) - {"file", "heights", "cell", "origin"}
         if unknown:
-            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, origin)")
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, heights, origin)")
+        if ("file" in grid) == ("heights" in grid):
+            raise ValueError("needs exactly one of file and heights")
+        origin = grid.get("origin")
+        origin = None if origin is None else tuple(map(float, origin))
+        if "heights" in grid:
+            return Heightfield.centred(np.array(grid["heights"], dtype=float), float(grid["cell"]), origin)
         path = Path(grid["file"])
         if base is not None and not path.is_absolute():
             path = Path(base) / path
-        origin = grid.get("origin")
-        return load_heightfield(path, float(grid["cell"]), None if origin is None else tuple(map(float, origin)))
+        return load_heightfield(path, float(grid["cell"]), origin)
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{source}: bad [heightfield] table: {exc}") from None
