@@ -103,3 +103,19 @@ def test_fmusim_bare_on_a_heightfield_equals_the_core(fmus, fmusim, tmp_path):  
     table = np.array(rows[1:], dtype=float)
     got = table[1:, [rows[0].index(f'"{s}"') if f'"{s}"' in rows[0] else rows[0].index(s) for s in SIGNALS]]
     np.testing.assert_allclose(got, _core(load_terrain(path)), rtol=0, atol=1e-9)
+
+
+def test_the_ssp_carries_the_grid_in_the_plant_parameter(tmp_path):
+    """Behaviour: the self-contained system an SSP is written from has the scenario's grid
+    inline in the plant's ``terrain`` text: with the run folder's file gone, it is still the
+    scenario's terrain."""
+    import shutil
+
+    from harness.cosim import experiment, ssp
+    from test_heightfield import _scenario
+
+    s = _scenario(tmp_path, 'iso8608 = "C"\nlength = "8 m"\nwidth = "3 m"\ncell = "10 cm"\nseed = 5')
+    system = experiment.system_for(s, tmp_path / "run")
+    text = ssp.self_contained(system, s).component("plant").parameters["terrain"]
+    shutil.rmtree(tmp_path / "run")
+    assert np.array_equal(parse_terrain(text).planes, experiment.scenario_terrain(s).planes)
