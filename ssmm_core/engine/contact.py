@@ -123,9 +123,19 @@ class Terrain:
         object.__setattr__(self, "planes", planes)
 
     def with_heightfield(self, heightfield) -> "Terrain":
-        """This terrain's planes with ``heightfield`` (a
-        :class:`~ssmm_core.engine.heightfield.Heightfield`) over them: on its grid it is the
-        ground, off it the planes are (its fallback)."""
+        """This terrain's planes with a heightfield over them.
+
+        Parameters
+        ----------
+        heightfield : Heightfield
+            The grid (:class:`~ssmm_core.engine.heightfield.Heightfield`): on it, it is the
+            ground; off it, the planes are (its fallback).
+
+        Returns
+        -------
+        Terrain
+            A new terrain (a heightfield this one had is replaced).
+        """
         rows = self.planes[:self.n_planes].copy()
         rows[0, 4] = len(rows)
         return Terrain(np.vstack([rows, heightfield.terrain_rows()]))
@@ -144,8 +154,21 @@ class Terrain:
         return None if r == len(self.planes) else Heightfield.from_terrain_rows(self.planes[r:])
 
     def plane_at(self, x, y):
-        """``(n, rho)``: the ground's plane n·P = rho under (x, y) (m): the heightfield's tangent
-        plane on its grid, else the plane of the region (or default) under the point."""
+        """The ground's plane n·P = rho under a point.
+
+        Parameters
+        ----------
+        x, y : float
+            The point's position in F0 (m).
+
+        Returns
+        -------
+        n : ndarray, shape (3,)
+            The unit normal: the heightfield's bilinear patch's at (x, y) on its grid, else the
+            plane's of the region (or default) under the point.
+        rho : float
+            The plane's offset (m).
+        """
         n0, n1, n2, rho = kernels.surface_plane(self.planes, float(x), float(y))
         return np.array([n0, n1, n2]), float(rho)
 
