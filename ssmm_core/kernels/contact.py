@@ -28,16 +28,8 @@ def _heightfield_row(terrain):
 def _select_plane(terrain, px, py):
     """Index of the terrain plane under (px, py): the last region that contains the point,
     row 0 (the default plane, unbounded) if none. terrain rows: nx ny nz rho xmin xmax ymin ymax.
-    Inlined into the contact loop; :func:`select_plane` is the same as a function of its own.
-    The heightfield's rows, if any, are not planes and are not searched."""
-    top = _heightfield_row(terrain)
-    return _select_below(terrain, top if top > 0 else terrain.shape[0], px, py)
-
-
-@njit(inline="always", **JIT)
-def _select_below(terrain, top, px, py):
-    """:func:`_select_plane` among the rows below ``top`` (the plane rows)."""
-    for j in range(top - 1, 0, -1):
+    Inlined into the contact loop; :func:`select_plane` is the same as a function of its own."""
+    for j in range(terrain.shape[0] - 1, 0, -1):
         if terrain[j, 4] <= px < terrain[j, 5] and terrain[j, 6] <= py < terrain[j, 7]:
             return j
     return 0
@@ -45,8 +37,22 @@ def _select_below(terrain, top, px, py):
 
 @njit(**JIT)
 def select_plane(terrain, px, py):
-    """:func:`_select_plane`, callable from Python (``Terrain.height``, the equilibrium)."""
+    """:func:`_select_plane`, callable from Python (``Terrain.height``, the equilibrium). The
+    heightfield's rows, if any, are not planes and are not searched."""
+    top = _heightfield_row(terrain)
+    if top > 0:
+        return _select_below(terrain, top, px, py)
     return _select_plane(terrain, px, py)
+
+
+@njit(inline="always", **JIT)
+def _select_below(terrain, top, px, py):
+    """:func:`_select_plane` among the rows below ``top`` (the plane rows under a heightfield's
+    header)."""
+    for j in range(top - 1, 0, -1):
+        if terrain[j, 4] <= px < terrain[j, 5] and terrain[j, 6] <= py < terrain[j, 7]:
+            return j
+    return 0
 
 
 @njit(inline="always", **JIT)
@@ -89,7 +95,7 @@ def _surface(terrain, hf, px, py):
             return n0, n1, n2, rho
         pl = _select_below(terrain, hf, px, py)
     else:
-        pl = _select_below(terrain, terrain.shape[0], px, py)
+        pl = _select_plane(terrain, px, py)
     return terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
 
 
@@ -188,26 +194,19 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
-    # the planes keep their loop without the heightfield's query, inlined as before: with the
-    # query in it, or the grid's copy of the loop inlined beside it, the planes' bounded contact
-    # ran 2-4 times slower (measured); a heightfield's loop is one call away
+    """:func:`_contact_planes` (inlined), or :func:`_contact_heightfield` (a call) past a
+    heightfield's marker: one branch a contact call, none in the loop over the points."""
     if _heightfield_row(terrain) > 0:
-        _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded)
+        _contact_heightfield(tree, terrain, u_def, w, u_dot, bounded)
     else:
-        _contact_loop(tree, terrain, u_def, w, u_dot, bounded, False)
-
-
-@njit(**JIT)  # not inlined: the planes' loop stays as it was, the grid's is a call away
-def _contact_law_grid(tree, terrain, u_def, w, u_dot, bounded):
-    """:func:`_contact_loop` on a terrain with a heightfield."""
-    if bounded:
-        _contact_loop(tree, terrain, u_def, w, u_dot, True, True)
-    else:
-        _contact_loop(tree, terrain, u_def, w, u_dot, False, True)
+        _contact_planes(tree, terrain, u_def, w, u_dot, bounded)
 
 
 @njit(inline="always", **JIT)
-def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
+def _contact_planes(tree, terrain, u_def, w, u_dot, bounded):
+    """The contact loop on planes only (:func:`contact_law`, :func:`contact_law_bounded`).
+    :func:`_heightfield_loop` is a copy of it on a heightfield: the planes' loop is kept free
+    of the grid's queries and arguments, which made it up to a third slower (measured)."""
     K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
     relax = Kt / Dt
     # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
@@ -218,8 +217,6 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
     cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
         w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
     nc = cp_body.shape[0]
-    hf = _heightfield_row(terrain) if grid else 0
-    top = terrain.shape[0]
     # every point's deformation relaxes as if free, in one loop over the contiguous rates
     # (per point inside the free runs, these stores were a third of the bounded contact's
     # time); the points evaluated below overwrite theirs
@@ -234,7 +231,7 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
         end, n_planes = nc, -1
         if bounded:
             end = group_end[start]
-            n_planes = _planes_near_group(E, p0, sphere, terrain, hf, grid, planes, cp_body[start], start)
+            n_planes = _planes_near_group(E, p0, sphere, terrain, planes, cp_body[start], start)
         if n_planes == 0:  # the whole group is clear of the ground: written with the next run
             start = end
             continue
@@ -264,11 +261,8 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
             V2 = e02 * b0 + e12 * b1 + e22 * b2
             cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
             cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
-            if grid:
-                n0, n1, n2, rho = _surface(terrain, hf, P0, P1)
-            else:  # planes only: the plane loop alone in the hot path
-                pl = _select_below(terrain, top, P0, P1)
-                n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+            pl = _select_plane(terrain, P0, P1)
+            n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
             u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
             un = n0 * u0 + n1 * u1 + n2 * u2
             t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
@@ -323,7 +317,7 @@ def _contact_loop(tree, terrain, u_def, w, u_dot, bounded, grid):
 
 
 @njit(inline="always", **JIT)  # inlined: passing the namedtuples costs more than the body
-def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
+def _planes_near_group(E0, p0, cp_sphere, terrain, planes, b, j):
     """Write into ``planes`` the terrain planes that may touch a point of the group of point
     ``j`` (on body ``b``), as rows (m, s) in body coordinates: a point r is clear of the plane
     if m·r + s > 0 (s includes the round-off margin). Returns their number, or -1 if there are
@@ -331,9 +325,7 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
 
     A point's plane is row 0 or a region holding the point (:func:`select_plane`), so only
     row 0 and the regions that overlap the x-y box of the group's sphere are candidates; of
-    those, the planes the sphere is clear of are dropped. Where the box overlaps the
-    heightfield (``grid``, header row ``hf``), the level plane at the grid's highest point under the
-    box stands for it (:func:`_heightfield_bound`); a box inside the grid needs no other."""
+    those, the planes the sphere is clear of are dropped."""
     E, p = E0[b], p0[b]  # (E0, p0 of the Work, cp_sphere of the TreeArrays)
     c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
     C0 = p[0] + E[0, 0] * c0 + E[1, 0] * c1 + E[2, 0] * c2
@@ -343,19 +335,174 @@ def _planes_near_group(E0, p0, cp_sphere, terrain, hf, grid, planes, b, j):
     scale = 1.0 + abs(p[0]) + abs(p[1]) + abs(p[2]) + R
     reach = R + 1e-9 * scale
     n = 0
-    top = terrain.shape[0]
-    if grid:
-        top = hf
-        zmax, overlap, inside = _heightfield_bound(terrain, hf, C0, C1, reach)
-        if overlap:
-            s = p[2] - zmax - 2e-9 * (scale + abs(zmax))  # the plane z = zmax, with its margin
-            m0, m1, m2 = E[0, 2], E[1, 2], E[2, 2]
-            if not m0 * c0 + m1 * c1 + m2 * c2 + s - R > 0.0:
-                planes[0, 0], planes[0, 1], planes[0, 2], planes[0, 3] = m0, m1, m2, s
-                n = 1
-        if inside:
-            return n
-    for pl in range(top):
+    for pl in range(terrain.shape[0]):
+        if pl > 0 and not (C0 + reach >= terrain[pl, 4] and C0 - reach < terrain[pl, 5]
+                           and C1 + reach >= terrain[pl, 6] and C1 - reach < terrain[pl, 7]):
+            continue
+        n0, n1, n2, rho = terrain[pl, 0], terrain[pl, 1], terrain[pl, 2], terrain[pl, 3]
+        norm = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        margin = 1e-9 * (scale + abs(rho)) * (1.0 + norm)
+        s = n0 * p[0] + n1 * p[1] + n2 * p[2] - rho - margin
+        m0 = E[0, 0] * n0 + E[0, 1] * n1 + E[0, 2] * n2  # E n: the normal in body coordinates
+        m1 = E[1, 0] * n0 + E[1, 1] * n1 + E[1, 2] * n2
+        m2 = E[2, 0] * n0 + E[2, 1] * n1 + E[2, 2] * n2
+        if m0 * c0 + m1 * c1 + m2 * c2 + s - norm * R > 0.0:
+            continue  # the whole sphere is above this plane (false for NaN: kept)
+        if n == MAX_PLANES:
+            return -1
+        planes[n, 0], planes[n, 1], planes[n, 2], planes[n, 3] = m0, m1, m2, s
+        n += 1
+    return n
+
+
+@njit(**JIT)  # not inlined: the planes' contact keeps its code, a heightfield's is one call away
+def _contact_heightfield(tree, terrain, u_def, w, u_dot, bounded):
+    """:func:`_heightfield_loop`, specialised on ``bounded``."""
+    if bounded:
+        _heightfield_loop(tree, terrain, u_def, w, u_dot, True)
+    else:
+        _heightfield_loop(tree, terrain, u_def, w, u_dot, False)
+
+
+@njit(inline="always", **JIT)
+def _heightfield_loop(tree, terrain, u_def, w, u_dot, bounded):
+    """:func:`_contact_planes` on a terrain with a heightfield: the ground under a point is
+    :func:`_surface`, a group's candidates :func:`_planes_near_heightfield`. A copy of the
+    planes' loop but for those two lines (kept apart for the planes' loop's speed)."""
+    K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
+    relax = Kt / Dt
+    # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
+    # views): an array fetched or a view made inside the loop costs reference counting on
+    # every iteration, evaluated point or not
+    E, vb, p0, planes, fe = w.E0, w.v, w.p0, w.planes, w.fext
+    cp_body, cp_pos, sphere, group_end = tree.cp_body, tree.cp_pos, tree.cp_sphere, tree.cp_group_end
+    cp_pos_world, cp_vel_world, cp_force, cp_normal, cp_state = (
+        w.cp_pos_world, w.cp_vel_world, w.cp_force, w.cp_normal, w.cp_state)
+    nc = cp_body.shape[0]
+    hf = _heightfield_row(terrain)
+    # every point's deformation relaxes as if free, in one loop over the contiguous rates
+    # (per point inside the free runs, these stores were a third of the bounded contact's
+    # time); the points evaluated below overwrite theirs
+    for k in range(3 * nc):
+        u_dot[k] = -relax * u_def[k]
+    start = 0
+    free_from = 0  # the points free_from..start-1 are free, their outputs not yet written
+    bcur = -1  # the body whose pose and velocity are loaded below
+    e00 = e01 = e02 = e10 = e11 = e12 = e20 = e21 = e22 = 0.0
+    o0 = o1 = o2 = w0 = w1 = w2 = l0 = l1 = l2 = 0.0
+    while start < nc:  # over the groups of points (bounded), or all points as one group
+        end, n_planes = nc, -1
+        if bounded:
+            end = group_end[start]
+            n_planes = _planes_near_heightfield(E, p0, sphere, terrain, hf, planes, cp_body[start], start)
+        if n_planes == 0:  # the whole group is clear of the ground: written with the next run
+            start = end
+            continue
+        for j in range(start, end):
+            b = cp_body[j]
+            if n_planes > 0 and _clear_of_planes(planes, n_planes, cp_pos, j):
+                continue
+            # the free points before this one, in one loop (one per group cost ~50 ns each)
+            _free_points(cp_force, cp_normal, cp_state, free_from, j)
+            free_from = j + 1
+            if b != bcur:  # each body's pose and velocity loaded once, not once a point
+                bcur = b
+                e00, e01, e02 = E[b, 0, 0], E[b, 0, 1], E[b, 0, 2]
+                e10, e11, e12 = E[b, 1, 0], E[b, 1, 1], E[b, 1, 2]
+                e20, e21, e22 = E[b, 2, 0], E[b, 2, 1], E[b, 2, 2]
+                o0, o1, o2 = p0[b, 0], p0[b, 1], p0[b, 2]
+                w0, w1, w2, l0, l1, l2 = vb[b, 0], vb[b, 1], vb[b, 2], vb[b, 3], vb[b, 4], vb[b, 5]
+            r0, r1, r2 = cp_pos[j, 0], cp_pos[j, 1], cp_pos[j, 2]
+            # point velocity in body coordinates: v_O + w × r
+            c0, c1, c2 = _cross(w0, w1, w2, r0, r1, r2)
+            b0, b1, b2 = l0 + c0, l1 + c1, l2 + c2
+            P0 = o0 + e00 * r0 + e10 * r1 + e20 * r2
+            P1 = o1 + e01 * r0 + e11 * r1 + e21 * r2
+            P2 = o2 + e02 * r0 + e12 * r1 + e22 * r2
+            V0 = e00 * b0 + e10 * b1 + e20 * b2
+            V1 = e01 * b0 + e11 * b1 + e21 * b2
+            V2 = e02 * b0 + e12 * b1 + e22 * b2
+            cp_pos_world[j, 0], cp_pos_world[j, 1], cp_pos_world[j, 2] = P0, P1, P2
+            cp_vel_world[j, 0], cp_vel_world[j, 1], cp_vel_world[j, 2] = V0, V1, V2
+            n0, n1, n2, rho = _surface(terrain, hf, P0, P1)
+            u0, u1, u2 = u_def[3 * j], u_def[3 * j + 1], u_def[3 * j + 2]
+            un = n0 * u0 + n1 * u1 + n2 * u2
+            t0, t1, t2 = u0 - un * n0, u1 - un * n1, u2 - un * n2  # tangential part
+            delta = n0 * P0 + n1 * P1 + n2 * P2 - rho
+            N = g = ddelta = 0.0
+            if delta < 0.0:
+                ddelta = n0 * V0 + n1 * V1 + n2 * V2
+                N, g = _normal_force(law, delta, ddelta, K, D)  # g: the law's depth factor
+            F0 = F1 = F2 = 0.0
+            if N > 0.0:
+                vt0, vt1, vt2 = V0 - ddelta * n0, V1 - ddelta * n1, V2 - ddelta * n2
+                f0 = -g * (Kt * t0 + Dt * vt0)
+                f1 = -g * (Kt * t1 + Dt * vt1)
+                f2 = -g * (Kt * t2 + Dt * vt2)
+                fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+                limit = mu * N
+                if fs > limit:
+                    s = limit / fs
+                    f0, f1, f2 = f0 * s, f1 * s, f2 * s
+                    # rate that makes the spring-damper reproduce exactly the cone force
+                    d0 = -(f0 / g + Kt * t0) / Dt
+                    d1 = -(f1 / g + Kt * t1) / Dt
+                    d2 = -(f2 / g + Kt * t2) / Dt
+                    cp_state[j] = 2
+                else:
+                    d0, d1, d2 = vt0, vt1, vt2
+                    cp_state[j] = 1
+                F0, F1, F2 = N * n0 + f0, N * n1 + f1, N * n2 + f2
+            else:
+                N = 0.0
+                d0, d1, d2 = -relax * t0, -relax * t1, -relax * t2
+                cp_state[j] = 0
+            cp_force[j, 0], cp_force[j, 1], cp_force[j, 2] = F0, F1, F2
+            # a normal component of u (left by a change of plane) relaxes too
+            u_dot[3 * j] = d0 - relax * un * n0
+            u_dot[3 * j + 1] = d1 - relax * un * n1
+            u_dot[3 * j + 2] = d2 - relax * un * n2
+            cp_normal[j] = N
+            if N > 0.0:
+                fb0 = e00 * F0 + e01 * F1 + e02 * F2
+                fb1 = e10 * F0 + e11 * F1 + e12 * F2
+                fb2 = e20 * F0 + e21 * F1 + e22 * F2
+                m0, m1, m2 = _cross(r0, r1, r2, fb0, fb1, fb2)
+                fe[b, 0] += m0
+                fe[b, 1] += m1
+                fe[b, 2] += m2
+                fe[b, 3] += fb0
+                fe[b, 4] += fb1
+                fe[b, 5] += fb2
+        start = end
+    _free_points(cp_force, cp_normal, cp_state, free_from, nc)
+
+
+@njit(inline="always", **JIT)
+def _planes_near_heightfield(E0, p0, cp_sphere, terrain, hf, planes, b, j):
+    """:func:`_planes_near_group` on a terrain with a heightfield (header row ``hf``): where the
+    x-y box of the group's sphere overlaps the grid, the level plane at the grid's highest point
+    under the box stands for it (:func:`_heightfield_bound`); a box inside the grid needs no
+    other. A copy of :func:`_planes_near_group` but for that (the planes' loop's speed)."""
+    E, p = E0[b], p0[b]  # (E0, p0 of the Work, cp_sphere of the TreeArrays)
+    c0, c1, c2, R = cp_sphere[j, 0], cp_sphere[j, 1], cp_sphere[j, 2], cp_sphere[j, 3]
+    C0 = p[0] + E[0, 0] * c0 + E[1, 0] * c1 + E[2, 0] * c2
+    C1 = p[1] + E[0, 1] * c0 + E[1, 1] * c1 + E[2, 1] * c2
+    C2 = p[2] + E[0, 2] * c0 + E[1, 2] * c1 + E[2, 2] * c2
+    # round-off of a point's distance, computed as in _contact_law, is far below this (m)
+    scale = 1.0 + abs(p[0]) + abs(p[1]) + abs(p[2]) + R
+    reach = R + 1e-9 * scale
+    n = 0
+    zmax, overlap, inside = _heightfield_bound(terrain, hf, C0, C1, reach)
+    if overlap:
+        s = p[2] - zmax - 2e-9 * (scale + abs(zmax))  # the plane z = zmax, with its margin
+        m0, m1, m2 = E[0, 2], E[1, 2], E[2, 2]
+        if not m0 * c0 + m1 * c1 + m2 * c2 + s - R > 0.0:
+            planes[0, 0], planes[0, 1], planes[0, 2], planes[0, 3] = m0, m1, m2, s
+            n = 1
+    if inside:
+        return n
+    for pl in range(hf):  # the plane rows, below the header
         if pl > 0 and not (C0 + reach >= terrain[pl, 4] and C0 - reach < terrain[pl, 5]
                            and C1 + reach >= terrain[pl, 6] and C1 - reach < terrain[pl, 7]):
             continue
