@@ -195,7 +195,10 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
 @njit(inline="always", **JIT)
 def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
     """:func:`_contact_planes` (inlined), or :func:`_contact_heightfield` (a call) past a
-    heightfield's marker: one branch a contact call, none in the loop over the points."""
+    heightfield's marker: one branch a contact call, none in the loop over the points. The
+    branch still costs the planes' contact ~0.2 µs (measured): with it, numba no longer prunes
+    the reference counts of the namedtuples' arrays at entry (so for a called, an inlined or a
+    sequenced heightfield loop alike)."""
     if _heightfield_row(terrain) > 0:
         _contact_heightfield(tree, terrain, u_def, w, u_dot, bounded)
     else:
@@ -205,8 +208,8 @@ def _contact_law(tree, terrain, u_def, w, u_dot, bounded):
 @njit(inline="always", **JIT)
 def _contact_planes(tree, terrain, u_def, w, u_dot, bounded):
     """The contact loop on planes only (:func:`contact_law`, :func:`contact_law_bounded`).
-    :func:`_heightfield_loop` is a copy of it on a heightfield: the planes' loop is kept free
-    of the grid's queries and arguments, which made it up to a third slower (measured)."""
+    :func:`_heightfield_loop` is a copy of it on a heightfield, so that this one stays the
+    planes-only loop it was, free of the grid's queries and arguments."""
     K, D, mu, Kt, Dt, law = tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, tree.law
     relax = Kt / Dt
     # the arrays taken out of the namedtuples once, and scalars and 2-d indexing below (no
