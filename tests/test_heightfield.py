@@ -24,10 +24,10 @@ def _sampled(normal, offset=0.0, cell=0.1, extent=(-6.0, 6.0, -4.0, 4.0)):
     return Terrain.flat(normal, offset), Terrain.flat(offset=-50.0).with_heightfield(grid)
 
 
-def _run(model, terrain, seconds=1.0, integrator="rk4"):
+def _run(model, terrain, seconds=1.0, integrator="rk4", start=None):
     """The base position and every contact point's position every 10 ms of a run from the
-    start on ``terrain``, the wheels driven 200 N m above their holding torques."""
-    start = stability.start(model, terrain)
+    start on ``terrain`` (or ``start``), the wheels driven 200 N m above their holding torques."""
+    start = stability.start(model, terrain) if start is None else start
     sim = Simulator(model, terrain, 1e-3, start.y, integrator)
     tau = np.r_[start.wheel_torques + 200.0, start.arm_torques]
     out = []
@@ -50,19 +50,22 @@ def test_a_heightfield_sampling_a_plane_gives_the_plane_run(name):
 
 
 def test_the_implicit_step_on_a_heightfield_sampling_a_plane_gives_the_plane_run():
-    """Physics: the implicit step linearises each point on the patch's tangent plane, which for
-    a sampled plane is the plane: 0.5 s of implicit_euler on the 10 deg slope's grid equals the
-    plane's to 1e-9 m."""
+    """Physics: the implicit step linearises each point on the patch under it, which for a
+    sampled plane is the plane (no twist): 0.5 s of implicit_euler on the 10 deg slope's grid
+    equals the plane's to 1e-9 m, from the same start (the starts differ by round-off, which
+    can flip a point's sticking/sliding branch of the linearisation at rest: an O(h) change of
+    the step, not of the physics; the starts' equality is the RK4 test's)."""
     model = M.cat262c(n_contact_points=8)
     plane, grid = _sampled(PLANES["10 deg slope"])
-    a, b = (_run(model, t, 0.5, "implicit_euler") for t in (plane, grid))
+    start = stability.start(model, plane)
+    a, b = (_run(model, t, 0.5, "implicit_euler", start) for t in (plane, grid))
     assert np.abs(a[-1, 0] - a[0, 0]).max() > 0.01  # it moved
     assert np.abs(a - b).max() < 1e-9
 
 
-def test_exact_jacobians_refuse_a_heightfield_in_one_line():
-    """Behaviour: the closed-form Jacobians hold each point's plane fixed; on a heightfield they
-    are refused with a one-line ValueError, not computed wrong."""
+def test_plane_jacobians_refuse_a_heightfield_in_one_line():
+    """Behaviour: the derivative in the terrain inputs' plane does not apply to a heightfield
+    (the plane does not move it): a one-line ValueError, not a wrong matrix."""
     from ssmm_core.engine import derivatives
     from ssmm_core.engine.dynamics import Data
 
@@ -70,7 +73,7 @@ def test_exact_jacobians_refuse_a_heightfield_in_one_line():
     _, grid = _sampled(PLANES["flat"])
     sim = Simulator(model, grid, 1e-3, stability.start(model, grid).y)
     with pytest.raises(ValueError, match="heightfield") as err:
-        derivatives.derivative_jacobians(model, Data(model), sim.y, np.zeros(model.n_joints), grid)
+        derivatives.plane_jacobians(model, Data(model), sim.y, np.zeros(model.n_joints), grid)
     assert "\n" not in str(err.value)
 
 

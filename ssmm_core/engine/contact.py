@@ -127,9 +127,19 @@ class Terrain:
             object.__setattr__(self, "grid", grid)
 
     def with_heightfield(self, heightfield) -> "Terrain":
-        """This terrain's planes with ``heightfield`` (a
-        :class:`~ssmm_core.engine.heightfield.Heightfield`) over them: on its grid it is the
-        ground, off it the planes are (its fallback)."""
+        """This terrain's planes with a heightfield over them.
+
+        Parameters
+        ----------
+        heightfield : Heightfield
+            The grid (:class:`~ssmm_core.engine.heightfield.Heightfield`): on it, it is the
+            ground; off it, the planes are (its fallback).
+
+        Returns
+        -------
+        Terrain
+            A new terrain (a heightfield this one had is replaced).
+        """
         return Terrain(self.planes, heightfield.terrain_rows())
 
     @property
@@ -151,8 +161,21 @@ class Terrain:
         return None if self.grid is None else Heightfield.from_terrain_rows(self.grid)
 
     def plane_at(self, x, y):
-        """``(n, rho)``: the ground's plane n·P = rho under (x, y) (m): the heightfield's tangent
-        plane on its grid, else the plane of the region (or default) under the point."""
+        """The ground's plane n·P = rho under a point.
+
+        Parameters
+        ----------
+        x, y : float
+            The point's position in F0 (m).
+
+        Returns
+        -------
+        n : ndarray, shape (3,)
+            The unit normal: the heightfield's bilinear patch's at (x, y) on its grid, else the
+            plane's of the region (or default) under the point.
+        rho : float
+            The plane's offset (m).
+        """
         n0, n1, n2, rho = kernels.surface_plane(self.kernel_terrain, float(x), float(y))
         return np.array([n0, n1, n2]), float(rho)
 
@@ -286,9 +309,10 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
 
 def terrain_text(planes, heightfield=None) -> str:
     """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
-    (the first is the default plane) and ``heightfield = (file, cell, origin)`` or None: one
-    serialisation of a terrain, for a file or the plant FMU's String parameter ``terrain``.
-    Floats are written with ``repr`` (exact round trip)."""
+    (the first is the default plane) and ``heightfield = (file, cell, origin)``, a
+    :class:`~.heightfield.Heightfield` (its heights written inline: text that needs no file, as
+    an SSP carries it) or None: one serialisation of a terrain, for a file or the plant FMU's
+    String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
     lines = []
     for normal, offset, region in planes:
         lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
@@ -296,11 +320,29 @@ def terrain_text(planes, heightfield=None) -> str:
         if region is not None:
             lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
         lines.append("")
-    if heightfield is not None:
+    if isinstance(heightfield, tuple):
         file, cell, origin = heightfield
         lines += ["[heightfield]", f"file = {_toml_string(str(file))}", f"cell = {float(cell)!r}",
                   f"origin = [{', '.join(repr(float(v)) for v in origin)}]", ""]
+    elif heightfield is not None:
+        rows = ",\n  ".join("[" + ", ".join(map(repr, map(float, r))) + "]" for r in heightfield.heights)
+        lines += ["[heightfield]", f"cell = {heightfield.cell!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in heightfield.origin)}]",
+                  f"heights = [\n  {rows}]", ""]
     return "\n".join(lines)
+
+
+def inline_terrain_text(text: str, source: str = "terrain", base=None) -> str:
+    """``text`` (the :func:`parse_terrain` format) with a heightfield's ``file`` replaced by its
+    heights inline: the same terrain, needing no file (an SSP's plant parameter)."""
+    import tomllib
+
+    terrain = parse_terrain(text, source, base)
+    grid = terrain.heightfield
+    if grid is None or "file" not in tomllib.loads(text).get("heightfield", {}):
+        return text
+    planes = terrain.planes
+    return terrain_text([(r[:3], r[3], None if j == 0 else r[4:8]) for j, r in enumerate(planes)], grid)
 
 
 def _toml_string(text: str) -> str:
@@ -320,7 +362,8 @@ def parse_terrain(text: str, source: str = "terrain", base=None) -> Terrain:
     """A terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
     ymin, ymax]`` (m); and optionally a ``[heightfield]`` table: ``file`` (``.npy`` or
-    ``.csv``, relative to ``base``, default the working folder), ``cell`` (m) and ``origin``
+    ``.csv``, relative to ``base``, default the working folder) or ``heights`` (the grid inline,
+    a list of rows over y, m), ``cell`` (m) and ``origin``
     (m, [x0, y0]; default the grid centred on x = y = 0), over the planes (no ``[[plane]]``:
     the plane z = 0 off the grid). Errors name ``source`` and the entry."""
     import tomllib
@@ -347,16 +390,21 @@ def _heightfield_table(grid, source, base):
     """The Heightfield of a ``[heightfield]`` table."""
     from pathlib import Path
 
-    from .heightfield import load_heightfield
+    from .heightfield import Heightfield, load_heightfield
 
     try:
-        unknown = set(grid) - {"file", "cell", "origin"}
+        unknown = set(grid) - {"file", "heights", "cell", "origin"}
         if unknown:
-            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, origin)")
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, heights, origin)")
+        if ("file" in grid) == ("heights" in grid):
+            raise ValueError("needs exactly one of file and heights")
+        origin = grid.get("origin")
+        origin = None if origin is None else tuple(map(float, origin))
+        if "heights" in grid:
+            return Heightfield.centred(np.array(grid["heights"], dtype=float), float(grid["cell"]), origin)
         path = Path(grid["file"])
         if base is not None and not path.is_absolute():
             path = Path(base) / path
-        origin = grid.get("origin")
-        return load_heightfield(path, float(grid["cell"]), None if origin is None else tuple(map(float, origin)))
+        return load_heightfield(path, float(grid["cell"]), origin)
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{source}: bad [heightfield] table: {exc}") from None

@@ -71,6 +71,62 @@ def surface_plane(terrain, px, py):
     return _ground(terrain, px, py)
 
 
+def _ground_slope(terrain, px, py, out):
+    """:func:`_ground` and its normal's derivative along x and y, for the exact Jacobians:
+    ``out[0:4]`` = (n0, n1, n2, rho), ``out[4 + 2 a + b]`` = d n_a / d P_b (1/m; b = 0 x,
+    1 y); zero on a plane (held fixed). By the terrain's type, as :func:`_ground`. Compiled
+    only (:func:`surface_slope` is the same from Python)."""
+    raise NotImplementedError("compiled only: ssmm_core.kernels.contact.surface_slope")
+
+
+@overload(_ground_slope, inline="always")
+def _ground_slope_of_type(terrain, px, py, out):
+    if isinstance(terrain, types.Array):
+        def planes_slope(terrain, px, py, out):
+            out[0], out[1], out[2], out[3] = _ground(terrain, px, py)
+            for k in range(4, 10):
+                out[k] = 0.0
+        return planes_slope
+    if isinstance(terrain, types.BaseTuple):
+        def grid_slope(terrain, px, py, out):
+            n0, n1, n2, rho = _ground(terrain, px, py)
+            out[0], out[1], out[2], out[3] = n0, n1, n2, rho
+            for k in range(4, 10):
+                out[k] = 0.0
+            _patch_slope(terrain[1], px, py, n0, n1, n2, out)
+        return grid_slope
+    return None
+
+
+@njit(inline="always", **JIT)
+def _patch_slope(grid, px, py, n0, n1, n2, out):
+    """``out[4:10]`` (:func:`_ground_slope`) of the bilinear patch under (px, py) whose unit
+    normal there is n; unchanged off the grid (a plane). The patch's slopes gx (along x) vary
+    with y only and gy with x only, both by the cell's twist (h00 - h10 - h01 + h11) / cell²."""
+    x0, y0, h = grid[0, 0], grid[0, 1], grid[0, 2]
+    nx, ny = int(grid[0, 3]), int(grid[0, 4])
+    sx, sy = (px - x0) / h, (py - y0) / h
+    if not (0.0 <= sx <= nx - 1 and 0.0 <= sy <= ny - 1):  # off the grid: a plane
+        return
+    ix, iy = min(int(sx), nx - 2), min(int(sy), ny - 2)
+    f = 8 + iy * nx + ix
+    twist = (_grid(grid, f) - _grid(grid, f + 1) - _grid(grid, f + nx) + _grid(grid, f + nx + 1)) / (h * h)
+    gx, gy = -n0 / n2, -n1 / n2
+    c3 = n2 * n2 * n2
+    # n = (-gx, -gy, 1) n2, n2 = (1 + gx² + gy²)^-1/2; d/dx acts through gy, d/dy through gx
+    dn_dgx = (-n2 + gx * gx * c3, gx * gy * c3, -gx * c3)
+    dn_dgy = (gx * gy * c3, -n2 + gy * gy * c3, -gy * c3)
+    for a in range(3):
+        out[4 + 2 * a] = dn_dgy[a] * twist
+        out[5 + 2 * a] = dn_dgx[a] * twist
+
+
+@njit(**JIT)
+def surface_slope(terrain, px, py, out):
+    """:func:`_ground_slope` callable from Python (tests)."""
+    _ground_slope(terrain, px, py, out)
+
+
 @njit(inline="always", **JIT)
 def _grid(grid, f):
     """Value ``f`` of the heightfield's flat data (8 per row of ``grid``)."""
