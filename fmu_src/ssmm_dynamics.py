@@ -130,8 +130,9 @@ class SsmmDynamics(SsmmSlave):
 
     def native_model(self):
         self._load_kernels()
-        return (native_step.simulator_step(self.sim.integrator).address,
-                native_step.plant_outputs_refresh().address, self._ctx)
+        grid = self.sim.terrain.grid is not None  # a heightfield: the kernels' other specialisation
+        return (native_step.simulator_step(self.sim.integrator, grid).address,
+                native_step.plant_outputs_refresh(grid).address, self._ctx)
 
     def _load_kernels(self):
         """Load the advance kernel (numba's cache) before the compiled step that calls it, for
@@ -142,7 +143,7 @@ class SsmmDynamics(SsmmSlave):
         runs once on copies of the buffers it advances: nothing of the plant changes."""
         if self.sim.integrator in KERNEL_FIRST:
             fb, ib = self.sim.native_buffers()
-            self.sim._advance(fb.copy(), ib, self.sim.terrain.planes, self.sim.y.copy(), self.sim.h)
+            self.sim._advance(fb.copy(), ib, self.sim.terrain.kernel_terrain, self.sim.y.copy(), self.sim.h)
 
     def _write_joints(self):
         self._reals[self._joint_slots] = self.sim.y[self._joint_y]
@@ -231,12 +232,13 @@ class SsmmDynamics(SsmmSlave):
             return None
         self.sim.t = float(self._clock[0])
         t, y, terrain = self.sim.get_state()
-        return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist()}
+        return {"t": t, "y": y.tolist(), "terrain": terrain.planes.tolist(),
+                "grid": None if terrain.grid is None else terrain.grid.tolist()}
 
     def restore_internal_state(self, state):
         if state is None:
             return
-        self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"])))
+        self.sim.set_state((state["t"], state["y"], Terrain(state["terrain"], state.get("grid"))))
         self._plane = None  # the next step rebuilds the terrain if the inputs give another plane
         self._plane_built[:] = np.nan
         self._bind()

@@ -522,9 +522,9 @@ def compiled_plant_step(scenario, fmu_dir, contact_points=32, n=2000, repeat=3):
         sim = c.sim
         fb, ib = sim.native_buffers()
         advance_steps = advance_timer(sim.integrator)
-        advance_steps(fb, ib, sim.terrain.planes, sim.y, step, 1)
+        advance_steps(fb, ib, sim.terrain.kernel_terrain, sim.y, step, 1)
         t0 = BREAKDOWN_CLOCK()
-        status |= advance_steps(fb, ib, sim.terrain.planes, sim.y, step, n - 1)
+        status |= advance_steps(fb, ib, sim.terrain.kernel_terrain, sim.y, step, n - 1)
         core_us.append((BREAKDOWN_CLOCK() - t0) / (n - 1) * 1e6)
         outputs = dict(zip(c.outputs.names, c.outputs.values()))
         same &= status == 0 and ends == [outputs[v] for v in names]

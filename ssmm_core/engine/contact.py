@@ -1,8 +1,10 @@
 """Terrain and the compliant wheel-ground contact model (thesis §2.3).
 
 The ground is one plane ``n·P = ρ`` (unit normal n, offset ρ in m; eq. 2.8) or a piecewise set
-of planes over rectangular x-y regions, each contact point using the plane under it. The
-contact law itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
+of planes over rectangular x-y regions, each contact point using the plane under it, and
+optionally a heightfield over them (:mod:`ssmm_core.engine.heightfield`): on its grid, the
+tangent plane of its bilinear patch at the point takes the plane's place. The contact law
+itself runs compiled in :func:`ssmm_core.kernels.contact_law`:
 
 * normal force ``N = sqrt(-δ) (-K δ - D δ̇)`` when δ < 0 and that is positive (eq. 2.9; the
   default law, ``hunt_crossley``; :mod:`ssmm_core.engine.contact_laws` lists the others, each with its
@@ -44,7 +46,8 @@ def check_plane(normal, offset, normalise=False):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Terrain:
-    """Ground made of planes ``n·P = rho`` (F0), made with :meth:`flat` or :meth:`piecewise`.
+    """Ground made of planes ``n·P = rho`` (F0), made with :meth:`flat` or :meth:`piecewise`,
+    and optionally a heightfield over them (:meth:`with_heightfield`).
 
     Parameters
     ----------
@@ -53,9 +56,14 @@ class Terrain:
         in m). Row 0 is the default plane (its region is ignored); a later row applies where
         its region contains the point's x-y position, the last such row winning. Stored
         read-only; ValueError for another shape.
+    grid : ndarray, shape (k, 8), optional
+        A heightfield over the planes, packed as
+        :meth:`~ssmm_core.engine.heightfield.Heightfield.terrain_rows` (made by
+        :meth:`with_heightfield`): on its grid it wins over every plane. None: planes only.
     """
 
     planes: np.ndarray
+    grid: np.ndarray | None = None
 
     @classmethod
     def flat(cls, normal=(0.0, 0.0, 1.0), offset=0.0, normalise=False) -> "Terrain":
@@ -111,6 +119,65 @@ class Terrain:
             raise ValueError("Terrain.planes must have shape (n, 8)")
         planes.setflags(write=False)
         object.__setattr__(self, "planes", planes)
+        if self.grid is not None:
+            grid = np.ascontiguousarray(self.grid, dtype=float)
+            if grid.ndim != 2 or grid.shape[1] != 8 or len(grid) < 2 or 8 + grid[0, 3] * grid[0, 4] > grid.size:
+                raise ValueError("Terrain.grid must be a heightfield's rows (Heightfield.terrain_rows)")
+            grid.setflags(write=False)
+            object.__setattr__(self, "grid", grid)
+
+    def with_heightfield(self, heightfield) -> "Terrain":
+        """This terrain's planes with a heightfield over them.
+
+        Parameters
+        ----------
+        heightfield : Heightfield
+            The grid (:class:`~ssmm_core.engine.heightfield.Heightfield`): on it, it is the
+            ground; off it, the planes are (its fallback).
+
+        Returns
+        -------
+        Terrain
+            A new terrain (a heightfield this one had is replaced).
+        """
+        return Terrain(self.planes, heightfield.terrain_rows())
+
+    @property
+    def kernel_terrain(self):
+        """The terrain as the compiled kernels take it: the planes, or ``(planes, grid)`` with
+        a heightfield (another numba type: the kernels compile a specialisation for each)."""
+        return self.planes if self.grid is None else (self.planes, self.grid)
+
+    @property
+    def n_planes(self) -> int:
+        """The number of plane rows (the default plane and the regions)."""
+        return len(self.planes)
+
+    @property
+    def heightfield(self):
+        """The heightfield over the planes, or None."""
+        from .heightfield import Heightfield
+
+        return None if self.grid is None else Heightfield.from_terrain_rows(self.grid)
+
+    def plane_at(self, x, y):
+        """The ground's plane n·P = rho under a point.
+
+        Parameters
+        ----------
+        x, y : float
+            The point's position in F0 (m).
+
+        Returns
+        -------
+        n : ndarray, shape (3,)
+            The unit normal: the heightfield's bilinear patch's at (x, y) on its grid, else the
+            plane's of the region (or default) under the point.
+        rho : float
+            The plane's offset (m).
+        """
+        n0, n1, n2, rho = kernels.surface_plane(self.kernel_terrain, float(x), float(y))
+        return np.array([n0, n1, n2]), float(rho)
 
     def height(self, x, y):
         """Ground height under a point, for planes that are not vertical.
@@ -123,10 +190,10 @@ class Terrain:
         Returns
         -------
         float
-            The height z (m) of the plane that applies at (x, y).
+            The height z (m) of the ground at (x, y): the heightfield's tangent plane on its
+            grid, else the plane of the region (or default) under the point.
         """
-        j = kernels.select_plane(self.planes, float(x), float(y))
-        nx, ny, nz, rho = self.planes[j, :4]
+        (nx, ny, nz), rho = self.plane_at(x, y)
         return (rho - nx * x - ny * y) / nz
 
 
@@ -217,7 +284,7 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     u : array_like, shape (3 NC,)
         Tangential ground deformation at each of the NC contact points, F0 (m).
     terrain : Terrain
-        The ground: its planes.
+        The ground: its planes (and heightfield).
 
     Returns
     -------
@@ -235,15 +302,17 @@ def contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain, chec
     nj, nc = model.n_joints, model.n_contact_points
     x, q, qd, u = (_as_input(n, a, shape, check_finite) for n, a, shape in zip(
         ("x", "q", "qd", "u"), (x, q, qd, np.reshape(u, -1)), ((13,), (nj,), (nj,), (3 * nc,))))
-    if not kernels.contact_data(data.fb, data.ib, terrain.planes, x, q, qd, u, data.u_dot):
+    if not kernels.contact_data(data.fb, data.ib, terrain.kernel_terrain, x, q, qd, u, data.u_dot):
         raise ValueError("x[0:4] (base quaternion) is zero")
     return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
 
 
-def terrain_text(planes) -> str:
+def terrain_text(planes, heightfield=None) -> str:
     """The text :func:`parse_terrain` reads, of ``planes = [(normal, offset, region or None), ...]``
-    (the first is the default plane): one serialisation of a terrain, for a file or the plant
-    FMU's String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
+    (the first is the default plane) and ``heightfield = (file, cell, origin)``, a
+    :class:`~.heightfield.Heightfield` (its heights written inline: text that needs no file, as
+    an SSP carries it) or None: one serialisation of a terrain, for a file or the plant FMU's
+    String parameter ``terrain``. Floats are written with ``repr`` (exact round trip)."""
     lines = []
     for normal, offset, region in planes:
         lines += ["[[plane]]", f"normal = [{', '.join(repr(float(v)) for v in normal)}]",
@@ -251,19 +320,52 @@ def terrain_text(planes) -> str:
         if region is not None:
             lines.append(f"region = [{', '.join(repr(float(v)) for v in region)}]")
         lines.append("")
+    if isinstance(heightfield, tuple):
+        file, cell, origin = heightfield
+        lines += ["[heightfield]", f"file = {_toml_string(str(file))}", f"cell = {float(cell)!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in origin)}]", ""]
+    elif heightfield is not None:
+        rows = ",\n  ".join("[" + ", ".join(map(repr, map(float, r))) + "]" for r in heightfield.heights)
+        lines += ["[heightfield]", f"cell = {heightfield.cell!r}",
+                  f"origin = [{', '.join(repr(float(v)) for v in heightfield.origin)}]",
+                  f"heights = [\n  {rows}]", ""]
     return "\n".join(lines)
 
 
+def inline_terrain_text(text: str, source: str = "terrain", base=None) -> str:
+    """``text`` (the :func:`parse_terrain` format) with a heightfield's ``file`` replaced by its
+    heights inline: the same terrain, needing no file (an SSP's plant parameter)."""
+    import tomllib
+
+    terrain = parse_terrain(text, source, base)
+    grid = terrain.heightfield
+    if grid is None or "file" not in tomllib.loads(text).get("heightfield", {}):
+        return text
+    planes = terrain.planes
+    return terrain_text([(r[:3], r[3], None if j == 0 else r[4:8]) for j, r in enumerate(planes)], grid)
+
+
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def load_terrain(path) -> Terrain:
-    """A piecewise terrain from a TOML file (the format of :func:`parse_terrain`)."""
+    """A terrain from a TOML file (the format of :func:`parse_terrain`; a heightfield's file
+    relative to the terrain file's folder)."""
+    from pathlib import Path
+
     with open(path, "rb") as fh:
-        return parse_terrain(fh.read().decode("utf-8"), str(path))
+        return parse_terrain(fh.read().decode("utf-8"), str(path), Path(path).parent)
 
 
-def parse_terrain(text: str, source: str = "terrain") -> Terrain:
-    """A piecewise terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
+def parse_terrain(text: str, source: str = "terrain", base=None) -> Terrain:
+    """A terrain from TOML text: ``[[plane]]`` tables with ``normal`` (3 numbers),
     ``offset`` (m) and, for all but the first (the default plane), ``region = [xmin, xmax,
-    ymin, ymax]`` (m). Errors name ``source`` and the plane."""
+    ymin, ymax]`` (m); and optionally a ``[heightfield]`` table: ``file`` (``.npy`` or
+    ``.csv``, relative to ``base``, default the working folder) or ``heights`` (the grid inline,
+    a list of rows over y, m), ``cell`` (m) and ``origin``
+    (m, [x0, y0]; default the grid centred on x = y = 0), over the planes (no ``[[plane]]``:
+    the plane z = 0 off the grid). Errors name ``source`` and the entry."""
     import tomllib
 
     try:
@@ -271,11 +373,38 @@ def parse_terrain(text: str, source: str = "terrain") -> Terrain:
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{source}: not TOML ({exc})") from exc
     planes = data.get("plane")
-    if not planes:
+    grid = data.get("heightfield")
+    if not planes and grid is None:
         raise ValueError(f"{source}: no [[plane]] tables")
     try:
+        planes = planes or [{"normal": [0.0, 0.0, 1.0], "offset": 0.0}]
         default = (planes[0]["normal"], planes[0]["offset"])
         regions = [(p["region"], p["normal"], p["offset"]) for p in planes[1:]]
-        return Terrain.piecewise(default, regions)
+        terrain = Terrain.piecewise(default, regions)
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{source}: bad [[plane]] entry: {exc}") from exc
+    return terrain if grid is None else terrain.with_heightfield(_heightfield_table(grid, source, base))
+
+
+def _heightfield_table(grid, source, base):
+    """The Heightfield of a ``[heightfield]`` table."""
+    from pathlib import Path
+
+    from .heightfield import Heightfield, load_heightfield
+
+    try:
+        unknown = set(grid) - {"file", "heights", "cell", "origin"}
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r} (allowed: cell, file, heights, origin)")
+        if ("file" in grid) == ("heights" in grid):
+            raise ValueError("needs exactly one of file and heights")
+        origin = grid.get("origin")
+        origin = None if origin is None else tuple(map(float, origin))
+        if "heights" in grid:
+            return Heightfield.centred(np.array(grid["heights"], dtype=float), float(grid["cell"]), origin)
+        path = Path(grid["file"])
+        if base is not None and not path.is_absolute():
+            path = Path(base) / path
+        return load_heightfield(path, float(grid["cell"]), origin)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"{source}: bad [heightfield] table: {exc}") from None

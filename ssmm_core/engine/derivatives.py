@@ -50,6 +50,17 @@ def _buffers(data: Data, full: bool):
     return bufs
 
 
+def _planes_of(terrain: Terrain | None):
+    """The planes whose default plane :func:`plane_jacobians` moves; ValueError (one line) on a
+    heightfield, which does not follow the plane (the terrain inputs)."""
+    if terrain is None:
+        return _FLAT
+    if terrain.grid is not None:
+        raise ValueError("plane_jacobians: this terrain has a heightfield, which the plane (the "
+                         "terrain inputs) does not move")
+    return terrain.planes
+
+
 def _evaluate(model, data, y, tau, planes, full):
     ydot, A, B, M, Minv = _buffers(data, full)
     kd.jacobians_data(data.fb, data.ib, planes, y, tau, full, ydot, A, B, M, Minv)
@@ -92,8 +103,7 @@ def derivative_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | No
     n = StateLayout(model).size
     y = _as_input("y", y, (n,), check_finite)
     tau = _as_input("tau", tau, (model.n_joints,), check_finite)
-    planes = _FLAT if terrain is None else terrain.planes
-    _, A, B, _ = _evaluate(model, data, y, tau, planes, True)
+    _, A, B, _ = _evaluate(model, data, y, tau, _FLAT if terrain is None else terrain.kernel_terrain, True)
     data.A, data.B = A, B
     if not tangent:
         return A, B
@@ -227,7 +237,7 @@ def plane_jacobians(model: Model, data: Data, y, tau, terrain: Terrain | None = 
     """
     A, B = derivative_jacobians(model, data, y, tau, terrain)  # fills data.work at (y, tau)
     ydot, Minv = _buffers(data, True)[0], _buffers(data, True)[4]
-    planes = _FLAT if terrain is None else terrain.planes
+    planes = _planes_of(terrain)
     nj, nc = model.n_joints, model.n_contact_points
     nr = 13 + 2 * nj
     w, tree = data.work, tree_arrays(model)
