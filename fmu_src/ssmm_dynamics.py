@@ -39,6 +39,9 @@ class SsmmDynamics(SsmmSlave):
 
     description = "SSMM plant: spatial-vector floating-base dynamics with compliant terrain contact"
     PROVIDES_DIRECTIONAL_DERIVATIVE = True  # output_jacobian: docs/fmu-guide.md, "Directional derivatives"
+    #: ``ssmm build`` compiles the steps (started as given: no solve) and the start solve (an
+    #: initialisation alone) in two processes at once (harness.fmu.build._first_instantiations)
+    SPLIT_FIRST_INSTANTIATION = {"start": "given"}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -14,7 +14,7 @@ from ssmm_core.engine import reference
 from ssmm_core.engine.contact import Terrain, check_plane, terrain_text
 
 from harness.fmu import build
-from harness.cosim import folder
+from harness.cosim import folder, warm
 from harness.cosim.master import RunResult, interrupts_deferred, run_system, write_json
 from harness.cosim.system import FMU_FILES, System, ssmm_system
 from harness.scenarios import Scenario, ScenarioError, apply_settling, check_scenario, set_value
@@ -106,7 +106,8 @@ def ensure_fmus(fmu_dir=None, rebuild=False, machine=None, fmi=2):
     if reasons:
         why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
         print(f"building the FMUs into {fmu_dir} ({why}) ...", file=sys.stderr)
-        build.build_all(fmu_dir, machine=machine, fmi=fmi)
+        with warm.compiling_host_code(machine):  # on the core the build leaves idle
+            build.build_all(fmu_dir, machine=machine, fmi=fmi)
     return fmu_dir
 
 

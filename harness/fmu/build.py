@@ -96,13 +96,33 @@ COMPILED = "ssmm_compiled.json"  # beside the shipped compiled code (fmu_src/_fm
 #: plain "import ssmm_core" of the resources folder (pythonfmu puts it on a Python host's sys.path)
 #: would find numba's cache of the FMU's private ssmm_core_<digest> and fail to load it
 SHIPPED = "ssmm_compiled"
-#: a first instantiation, as a host makes it, in a fresh process: prints where the core was put
+#: a first instantiation, as a host makes it, in a fresh process, with the start values argv[3]
+#: (JSON): prints where the core was put
 _WARM_UP = """
-import sys
+import json, sys
 from fmpy import simulate_fmu
-simulate_fmu(sys.argv[1], stop_time=0.004, step_size=0.001, output_interval=0.001)
+simulate_fmu(sys.argv[1], stop_time=0.004, step_size=0.001, output_interval=0.001, start_values=json.loads(sys.argv[3]))
 print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + sys.argv[2]))
 """
+#: the plant's start solve alone, in the FMU's own copy of the core (``_fmu_bundle``), as its
+#: initialisation runs it with the defaults on the terrain inputs' level ground: what its steps
+#: do not compile (argv[1]: the extracted FMU)
+_START_SOLVE = """
+import sys
+from pathlib import Path
+resources = Path(sys.argv[1]) / "resources"
+sys.path.insert(0, str(resources))
+from _fmu_bundle import Bundle
+bundle = Bundle(str(resources / "entry.py"))  # its folder: the manifest, the bundled core
+plant, machine = bundle.core("components.plant"), bundle.core("parsers.machine").in_resources(resources)
+p = plant.parameters_from_values({}, machine.model)
+runs = machine.plant_machine({})
+plant.initial_conditions(p, plant.build_model(p, runs), runs, plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0))
+print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + sys.argv[2]))
+"""
+#: the manifest's key of the start values of the first instantiation's steps, whose start solve
+#: is compiled apart, in parallel (the slave class's ``SPLIT_FIRST_INSTANTIATION``; the plant's)
+SPLIT = "split_first_instantiation"
 #: numba settings that would put the cache elsewhere or compile for another CPU
 _NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 
@@ -408,7 +428,7 @@ def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
         unzip = Path(tmp) / "fmu"
         with zipfile.ZipFile(fmu) as zf:
             zf.extractall(unzip)
-        runs = {target: _first_instantiation(fmu, unzip, manifest["digest"], target)
+        runs = {target: _first_instantiations(fmu, unzip, manifest, target)
                 for target in ("host", "generic")[:1 + portable]}
         core = runs["host"][1]  # numba caches each module's functions in its folder's __pycache__
         files = sorted(f for f in core.rglob("__pycache__/*") if f.suffix in (".nbi", ".nbc"))
@@ -424,21 +444,31 @@ def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
     return len(files)
 
 
-def _first_instantiation(fmu: Path, unzip: Path, digest: str, cpu_name: str) -> tuple[float, Path]:
-    """(seconds, folder of the core copy) of a first instantiation of the extracted FMU in a fresh
-    process, which compiles its kernels into that copy's numba cache, for this CPU ("host") or
-    for ``cpu_name`` (numba's NUMBA_CPU_NAME)."""
+def _first_instantiations(fmu: Path, unzip: Path, manifest: dict, cpu_name: str) -> tuple[float, Path]:
+    """(wall seconds, folder of the core copy) of the first instantiation of the extracted FMU in
+    fresh processes, which compile its kernels into that copy's numba cache, for this CPU
+    ("host") or for ``cpu_name`` (numba's NUMBA_CPU_NAME). The plant's (an FMI 2.0 FMU whose
+    manifest has :data:`SPLIT` start values) is compiled by two processes at once, on two
+    cores: its steps, started with those values (a start given: no solve), and its start solve
+    alone (:data:`_START_SOLVE`, for hosts that let the plant solve it; ``ssmm run`` solves it in
+    the host and hands it on); numba caches each function in files of its own, so the two
+    caches add up in the one copy."""
     env = {k: v for k, v in os.environ.items() if k not in _NUMBA_TARGET_VARIABLES}
     if cpu_name != "host":
         env["NUMBA_CPU_NAME"] = cpu_name
+    split = manifest.get(SPLIT) if int(manifest.get("fmi", 2)) == 2 else None
+    scripts = [(_WARM_UP, split or {}), *([(_START_SOLVE, {})] if split else [])]
     started = time.perf_counter()
-    run = subprocess.run([sys.executable, "-c", _WARM_UP, str(unzip), digest],
-                         env=env, capture_output=True, text=True, encoding="utf-8")
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(unzip), manifest["digest"], json.dumps(values)],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, encoding="utf-8")
+             for script, values in scripts]
+    outputs = [proc.communicate() for proc in procs]
     seconds = time.perf_counter() - started
-    if run.returncode != 0:
-        raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels for the "
-                         f"{cpu_name} CPU:\n{run.stderr.strip()[-2000:]}")
-    return seconds, Path(run.stdout.strip().splitlines()[-1])
+    for proc, (_, stderr) in zip(procs, outputs):
+        if proc.returncode != 0:
+            raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels for the "
+                             f"{cpu_name} CPU:\n{stderr.strip()[-2000:]}")
+    return seconds, Path(outputs[0][0].strip().splitlines()[-1])
 
 
 def _build(script: Path, out_dir: Path, machine=None) -> Path:
@@ -456,7 +486,8 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
         raise BuildError(f"{script.name}: {exc}") from exc
     manifest = {"model_identifier": cls.__name__,  # pythonfmu's modelIdentifier is the class name
                 "loader": loader is not None, "python": python, "version": version,
-                "generation_tool": f"ssmm harness.fmu.build {version}"}
+                "generation_tool": f"ssmm harness.fmu.build {version}",
+                SPLIT: getattr(cls, "SPLIT_FIRST_INSTANTIATION", None)}
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="ssmm_fmu_") as tmp:
         project_files = _stage(Path(tmp), script, manifest, machine)
@@ -606,18 +637,30 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
             def ship(fmu):
                 return bar.timed(script_of[fmu.name], "compile", _ship_or_error, fmu, portable)
 
+            order = _longest_first(staged, {f.name: bar.last.get(script_of[f.name], {}) for f in staged})
             with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
-                for fmu, outcome in zip(staged, pool.map(ship, staged)):
-                    if isinstance(outcome, BuildError):
-                        errors.append(str(outcome))
-                    else:
-                        built.append(_publish(fmu, out_dir))
+                outcomes = dict(zip(order, pool.map(ship, order)))
+            for fmu in staged:
+                if isinstance(outcomes[fmu], BuildError):
+                    errors.append(str(outcomes[fmu]))
+                else:
+                    built.append(_publish(fmu, out_dir))
     finally:
         bar.close(ok={script_of[p.name] for p in built})
     if errors:
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))
     return built
+
+
+def _longest_first(fmus, times) -> list:
+    """``fmus`` in the order their compiles should start on the cores: the longest first, by
+    their recorded ``times`` ({FMU name: {"compile": s}}); without a record, those whose first
+    instantiation is split (the plant's, the longest) first."""
+    def split(fmu):
+        with zipfile.ZipFile(fmu) as zf:
+            return bool(json.loads(zf.read(f"resources/{MANIFEST}")).get(SPLIT))
+    return sorted(fmus, key=lambda f: (-times[f.name].get("compile", 0.0), not split(f)))
 
 
 #: the per-user record of the last build's seconds per FMU (build, compile), in the cache folder
