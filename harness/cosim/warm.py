@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 
@@ -24,17 +25,21 @@ _COMPILE = "import sys; from harness.cosim import warm; warm.compile_host_code(s
 
 def compile_host_code(machine=None) -> None:
     """Compile (or load from numba's cache) the host's code of a run of ``machine`` (a name or
-    file; None: the default): the start solve on flat ground, the master's loop and the rows'
-    formatter, called as a run calls them, with the same argument types and no step."""
-    from ssmm_core.engine.contact import Terrain
+    file; None: the default), as ``ssmm run straight`` calls it: the scenario's checks, the
+    system's set-up (its start solve), the master's loop (no step: no FMU is called) and the
+    rows' formatter. Other scenarios call the same compiled code (the same argument types)."""
+    from harness.scenarios import check_scenario, load_scenario
 
     from . import experiment, loop, rows
 
-    experiment.plant_start({}, Terrain.flat((0.0, 0.0, 1.0), 0.0, normalise=True), machine)
+    scenario = load_scenario("straight", machine)
+    check_scenario(scenario)
+    with tempfile.TemporaryDirectory(prefix="ssmm_host_code_") as tmp:
+        experiment.system_for(scenario, tmp, machine=machine)
     plan = loop.Plan(["none"], [[0, 0, 0, 0]], {"feeds": [], "sources": [], "targets": [], "recorded": []},
                      feed_col=[], target_pick=[], record_order=[])
     loop.run_steps(0, 0, 0.01, 1, 1, np.zeros(1), np.zeros((1, 0)), np.ones(1, dtype=np.uint8),
-                   *plan.port_arrays(), np.zeros((1, 1)), plan.err)  # no step: nothing is called
+                   *plan.port_arrays(), np.zeros((1, 1)), plan.err)
     rows.RowFormatter(1)
 
 

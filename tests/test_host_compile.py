@@ -1,0 +1,94 @@
+"""Where a first run's compile goes: the host's compiled code compiled in a process of its own
+while the FMUs build (``harness.cosim.warm``), and the build's compiles started longest first
+(``harness.fmu.build``). Behaviour checks of the mechanism (which process compiles what, what a
+later process finds in numba's cache), not of the physics, which the compiled code is the same for.
+The split of the plant's first instantiation (its steps and its start solve compiled apart) is
+checked by tests/test_fmu_anywhere.py: an FMU instantiation after the build compiles nothing.
+"""
+import json
+import os
+import subprocess
+import sys
+import zipfile
+
+import pytest
+
+from fmu_helpers import fmu_dir, fmus  # noqa: F401 (fixtures)
+from harness.cosim import warm
+from harness.fmu import build
+
+
+def test_the_host_code_process_is_waited_for(monkeypatch):
+    """The block's end waits for the process (the run's process then loads what it compiled)."""
+    monkeypatch.setattr(warm, "_COMPILE", "import time; time.sleep(0.5)")
+    with warm.compiling_host_code() as proc:
+        assert proc.returncode is None
+    assert proc.returncode == 0
+
+
+def test_the_host_code_process_is_stopped_when_the_build_fails(monkeypatch):
+    """A failed (or interrupted) build stops the process at once instead of waiting for its compile."""
+    monkeypatch.setattr(warm, "_COMPILE", "import time; time.sleep(120)")
+    with pytest.raises(RuntimeError, match="the build failed"):
+        with warm.compiling_host_code() as proc:
+            raise RuntimeError("the build failed")
+    assert proc.returncode is not None and proc.returncode < 0  # killed, not waited for 120 s
+
+
+def _fake_fmu(path, split):
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr(f"resources/{build.MANIFEST}", json.dumps({build.SPLIT: {"start": "given"} if split else None}))
+    return path
+
+
+def test_compiles_start_longest_first(tmp_path):
+    """By the last build's recorded compile times; without a record, the FMU whose first
+    instantiation is split (the plant's, the longest) first, the others in their order."""
+    a, b, c = (_fake_fmu(tmp_path / f"{n}.fmu", n == "b") for n in "abc")
+    assert build._longest_first([a, b, c], {f.name: {} for f in (a, b, c)}) == [b, a, c]
+    times = {"a.fmu": {"compile": 3.0}, "b.fmu": {"compile": 1.0}, "c.fmu": {"compile": 9.0}}
+    assert build._longest_first([a, b, c], times) == [c, a, b]
+
+
+#: ``ssmm ARGS`` in this process, writing the functions numba compiled (module.qualname) as JSON
+_COUNTED_RUN = r"""
+import json, sys
+from numba.core import event
+compiled = []
+
+class Listener(event.Listener):
+    def on_start(self, ev):
+        f = ev.data["dispatcher"].py_func
+        compiled.append(f"{f.__module__}.{f.__qualname__}")
+
+    def on_end(self, ev):
+        pass
+
+event.register("numba:compile", Listener())
+from harness import cli
+rc = cli.main(sys.argv[2:])
+with open(sys.argv[1], "w", encoding="utf-8") as fh:
+    json.dump({"rc": rc, "compiled": compiled}, fh)
+"""
+
+
+@pytest.mark.slow
+def test_a_run_after_the_host_code_was_compiled_aside_compiles_none_of_it(tmp_path, fmu_dir):  # noqa: F811
+    """With an empty numba cache, the process of :func:`warm.compiling_host_code` compiles the
+    host's code; a ``ssmm run straight`` in another process afterwards finds all of it in the
+    cache: numba compiles nothing of the host's (``ssmm_core``, ``harness``; the FMUs' private
+    copies load their shipped code)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    from ssmm_core.parsers import machine as machines
+
+    subprocess.run([sys.executable, "-c", warm._COMPILE, str(machines.load(None).path)], env=env, check=True,
+                   timeout=1500)
+    out = tmp_path / "compiled.json"
+    run = subprocess.run([sys.executable, "-c", _COUNTED_RUN, str(out), "run", "straight", "--no-plots", "--out",
+                          str(tmp_path / "straight"), "--fmus", str(fmu_dir)],
+                         env=env, capture_output=True, text=True, cwd=tmp_path, timeout=1500)
+    assert run.returncode == 0 and out.is_file(), run.stderr[-3000:]
+    record = json.loads(out.read_text(encoding="utf-8"))
+    assert record["rc"] == 0, run.stderr[-3000:]
+    host = [name for name in record["compiled"] if name.startswith(("ssmm_core.", "harness."))]
+    assert host == [], f"the run compiled host code the process beside the build had compiled: {host}"
