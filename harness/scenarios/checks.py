@@ -130,10 +130,10 @@ def _check_arm_loops(s, machine, require) -> None:
     inertia about its joint (the links beyond it and the load, at the start's arm angle) with
     the plant's joint friction, and the PID's rate gain Kd + c (its gains as the run computes them)."""
     from ssmm_core.components import arm_pid
-    from ssmm_core.engine.dynamics import Data, crba
+    from ssmm_core.engine.reference import mass_matrix
 
     m, model = machine["machine"], machine["model"]
-    M = crba(model, Data(model), model.q0)
+    M = mass_matrix(model, model.q0)  # the numpy CRBA: a run's checks, before the FMUs build, compile nothing
     for j in m.arm_joints:
         values = {"load_mass": s.load_mass, **(s.pid if j == 1 else s.joint_pids.get(m.pid_name(j), {}))}
         try:
