@@ -227,9 +227,10 @@ def _run_and_draw(args, experiment, scenario, out, fmu_dir, machine):
     if touched:
         print(f"note: {touched}")
     if not args.no_plots:
-        for png in plots.plot_run(out):
+        figures = plots.plot_run(out)
+        for png in figures:
             print(png)
-        print(report.report_single_run(out))
+        print(report.report_single_run(out, images=figures))  # drawn once
 
 
 def cmd_linearize(args):

@@ -9,7 +9,6 @@ import json
 import os
 import subprocess
 import sys
-import zipfile
 
 import pytest
 
@@ -35,19 +34,21 @@ def test_the_host_code_process_is_stopped_when_the_build_fails(monkeypatch):
     assert proc.returncode is not None and proc.returncode < 0  # killed, not waited for 120 s
 
 
-def _fake_fmu(path, split):
-    with zipfile.ZipFile(path, "w") as zf:
-        zf.writestr(f"resources/{build.MANIFEST}", json.dumps({build.SPLIT: {"start": "given"} if split else None}))
+def _fake_script(path, split):
+    path.write_text("class Slave:\n    SPLIT_FIRST_INSTANTIATION = " + ('{"start": "given"}' if split else "None") + "\n",
+                    encoding="utf-8")
     return path
 
 
-def test_compiles_start_longest_first(tmp_path):
-    """By the last build's recorded compile times; without a record, the FMU whose first
-    instantiation is split (the plant's, the longest) first, the others in their order."""
-    a, b, c = (_fake_fmu(tmp_path / f"{n}.fmu", n == "b") for n in "abc")
-    assert build._longest_first([a, b, c], {f.name: {} for f in (a, b, c)}) == [b, a, c]
-    times = {"a.fmu": {"compile": 3.0}, "b.fmu": {"compile": 1.0}, "c.fmu": {"compile": 9.0}}
-    assert build._longest_first([a, b, c], times) == [c, a, b]
+def test_builds_start_with_the_longest_compile(tmp_path):
+    """By the last build's recorded compile times; without a record, the script whose first
+    instantiation is split (the plant's, the longest) first, the others in their order: its
+    compile then runs while the others are built."""
+    a, b, c = (_fake_script(tmp_path / f"{n}.py", n == "b") for n in "abc")
+    assert build._build_order([a, b, c], {}) == [b, a, c]
+    times = {"a": {"compile": 3.0}, "b": {"compile": 1.0}, "c": {"compile": 9.0}}
+    assert build._build_order([a, b, c], times) == [c, a, b]
+    assert build._splits(build.FMU_SRC / "ssmm_dynamics.py") and not build._splits(build.FMU_SRC / "ssmm_signals.py")
 
 
 #: ``ssmm ARGS`` in this process, writing the functions numba compiled (module.qualname) as JSON

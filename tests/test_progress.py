@@ -101,10 +101,15 @@ def test_a_run_shows_its_real_time_factor_and_eta_on_a_terminal(tmp_path):
 
 
 def test_the_estimate_of_a_build():
-    """Logic: builds one after the other, compiles in parallel; none without a record of every FMU."""
-    times = {"a": {"build": 2.0, "compile": 70.0}, "b": {"build": 1.0, "compile": 10.0}}
-    assert build.build_estimate(["a", "b"], times, workers=2) == pytest.approx(3.0 + 70.0)
-    assert build.build_estimate(["a", "b"], times, workers=1) == pytest.approx(3.0 + 80.0)
+    """Logic: the longest compile from its FMU's build on, on a core of its own; the other builds,
+    validations and compiles on the other cores; one core: all one after the other; none without
+    a record of every FMU."""
+    times = {"a": {"build": 2.0, "compile": 70.0}, "b": {"build": 1.0, "validate": 0.5, "compile": 10.0}}
+    assert build.build_estimate(["a", "b"], times, workers=2) == pytest.approx(2.0 + 70.0)
+    assert build.build_estimate(["a", "b"], times, workers=1) == pytest.approx(3.5 + 80.0)
+    many = {"a": {"build": 2.0, "compile": 30.0}, "b": {"build": 1.0, "compile": 20.0},
+            "c": {"build": 1.0, "compile": 20.0}}  # the others' work is the longer
+    assert build.build_estimate(["a", "b", "c"], many, workers=2) == pytest.approx(4.0 + 40.0)
     assert build.build_estimate(["a", "c"], times) is None
 
 

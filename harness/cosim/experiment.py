@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -13,7 +14,7 @@ from ssmm_core.components import plant as plant_core
 from ssmm_core.engine import reference
 from ssmm_core.engine.contact import Terrain, check_plane, terrain_text
 
-from harness.fmu import build
+from harness.fmu import build, bundled
 from harness.cosim import folder, warm
 from harness.cosim.master import RunResult, interrupts_deferred, run_system, write_json
 from harness.cosim.system import FMU_FILES, System, ssmm_system
@@ -139,20 +140,27 @@ def heightfield_terrain_text(scenario: Scenario, out_dir) -> str:
     return terrain_text(planes, (path.resolve(), grid.cell, grid.origin))
 
 
-def plant_start(plant_values: dict, terrain: Terrain, machine=None):
+def plant_start(plant_values: dict, terrain: Terrain, machine=None, core=None):
     """The :class:`ssmm_core.engine.equilibrium.Equilibrium` the plant FMU of ``machine`` with these
     parameter values starts from on ``terrain`` (the same solve its initialisation runs), or
-    None for start = "given"."""
+    None for start = "given". ``core``: the ``ssmm_core`` package that solves it (None: this
+    one); the plant FMU's own copy (:func:`harness.fmu.bundled.core`) solves it on the terrain
+    the plant itself takes at its initialisation: its ``terrain`` parameter, else its terrain
+    inputs' level ground z = 0 (:func:`system_for` sets the parameter for any other)."""
     m = machines.load(machine)
-    p = plant_core.parameters_from_values(plant_values, m.model)
+    plant = plant_core if core is None else importlib.import_module(f"{core.__name__}.components.plant")
+    if core is not None:  # the same machine file's text, in that copy (parsed once there)
+        m = importlib.import_module(f"{core.__name__}.parsers.machine").from_text(m.text, m.path)
+        terrain = plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0)
+    p = plant.parameters_from_values(plant_values, m.model)
     runs = m.plant_machine(plant_values)
-    if plant_core.start_mode(p, runs) == "given":
+    if plant.start_mode(p, runs) == "given":
         return None
-    model = plant_core.build_model(p, runs)
-    return plant_core.initial_conditions(p, model, runs, plant_core.terrain_from_values(plant_values) or terrain)[1]
+    model = plant.build_model(p, runs)
+    return plant.initial_conditions(p, model, runs, plant.terrain_from_values(plant_values) or terrain)[1]
 
 
-def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, machine=None) -> System:
+def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, machine=None, core=None) -> System:
     """The SSMM system of ``machine`` (None: the default) configured for a scenario (load,
     terrain, start, arm start, overrides); ``contact_points`` and ``step`` (a command line's)
     win over the scenario's. The scenario's arm reference is arm joint 1's; the PIDs of further
@@ -163,7 +171,8 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
     its start on that terrain at initialisation, before the inputs of the first step arrive. The
     arm PID's bumpless start is the arm's holding torque in that start (level ground for the
     "given" start) for joint 1, and for a further joint its holding torque there; the
-    drivetrain's, the wheels' holding torques of the equilibrium."""
+    drivetrain's, the wheels' holding torques of the equilibrium. ``core``: the ``ssmm_core``
+    that solves the start (:func:`plant_start`; None: this one)."""
     m = machines.load(machine)
     first = f"initial.arm[{m.arm_joints[0]}].angle"
     plant = {"load_mass": scenario.load_mass, first: scenario.arm_reference,
@@ -179,7 +188,7 @@ def system_for(scenario: Scenario, out_dir, contact_points=None, step=None, mach
     plant.update(scenario.plant)
     if contact_points is not None:
         plant["contact_points_per_wheel"] = int(contact_points)
-    start = plant_start(plant, scenario_terrain(scenario), m)
+    start = plant_start(plant, scenario_terrain(scenario), m, core)
     holding = ([float(t) for t in start.arm_torques] if start is not None and start.found
                else arm_holding_torques(scenario.load_mass, scenario.arm_reference, m))
     initial = m.plant_parameters()
@@ -208,6 +217,13 @@ def _within_t_max(torque, machine) -> float:
     spec = machine.drivetrain_parameters().get("t_max")
     t_max = None if spec is None else spec[1]
     return torque if t_max is None else max(-float(t_max), min(float(t_max), torque))
+
+
+def _plant_core(fmu_dir):
+    """The plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which solves the start
+    of a run of these FMUs: the build compiled it (and shipped it), so it loads; None without
+    the FMU."""
+    return bundled.core(Path(fmu_dir) / FMU_FILES["plant"])
 
 
 def note_start(out_dir, system: System, scenario: Scenario):
@@ -280,7 +296,7 @@ def run_scenario(scenario: Scenario, out_dir, fmu_dir=DEFAULT_FMU_DIR, contact_p
 def _run_checked(scenario, out_dir, fmu_dir, contact_points, step, progress, invocation, machine) -> RunResult:
     """:func:`run_scenario` of a checked scenario into a folder held for it."""
     with interrupts_deferred():  # numba's compiled code loads here
-        system = system_for(scenario, out_dir, contact_points, step, machine)
+        system = system_for(scenario, out_dir, contact_points, step, machine, _plant_core(fmu_dir))
     if scenario.text or scenario.source:
         (out_dir / "scenario.toml").write_text(scenario.text or Path(scenario.source).read_text(encoding="utf-8"), encoding="utf-8")
     n_cp = system.component("plant").parameters.get("contact_points_per_wheel", machines.load(system.machine).contact_points)

@@ -1,21 +1,20 @@
 """The host's compiled code, compiled on a core of its own while the FMUs are built.
 
 A first ``ssmm run`` (a fresh clone, empty caches) builds the FMUs, whose first instantiations
-compile their kernels (:func:`harness.fmu.build.ship_compiled_code`), and then compiles the
-host's own code: the start solve (:func:`harness.cosim.experiment.plant_start`), the master's
-compiled loop (:func:`harness.cosim.loop.run_steps`) and the rows' formatter
-(:mod:`harness.cosim.rows`). The plant's compile is the build's longest, so a core is idle for
-most of it; :func:`compiling_host_code` compiles the host's code there meanwhile, in a process of
-its own (numba's compile holds the interpreter's lock: a thread would stall the build). numba
-caches compiled code on disk beside each source file, so the run's own process then loads it
-instead of compiling.
+compile their kernels (:func:`harness.fmu.build.build_all`), and then runs the host's own
+compiled code: the scenario's checks, the master's compiled loop
+(:func:`harness.cosim.loop.run_steps`) and the rows' formatter (:mod:`harness.cosim.rows`); the
+start solve is the plant FMU's own code (:func:`harness.cosim.experiment.plant_start` with the
+plant's copy of the core), which the build compiles. :func:`compiling_host_code` compiles the
+host's code meanwhile, in a process of its own (numba's compile holds the interpreter's lock: a
+thread would stall the build). numba caches compiled code on disk beside each source file, so
+the run's own process then loads it instead of compiling.
 """
 from __future__ import annotations
 
 import contextlib
 import subprocess
 import sys
-import tempfile
 
 import numpy as np
 
@@ -26,16 +25,13 @@ _COMPILE = "import sys; from harness.cosim import warm; warm.compile_host_code(s
 def compile_host_code(machine=None) -> None:
     """Compile (or load from numba's cache) the host's code of a run of ``machine`` (a name or
     file; None: the default), as ``ssmm run straight`` calls it: the scenario's checks, the
-    system's set-up (its start solve), the master's loop (no step: no FMU is called) and the
-    rows' formatter. Other scenarios call the same compiled code (the same argument types)."""
+    master's loop (no step: no FMU is called) and the rows' formatter. Other scenarios call the
+    same compiled code (the same argument types)."""
     from harness.scenarios import check_scenario, load_scenario
 
-    from . import experiment, loop, rows
+    from . import loop, rows
 
-    scenario = load_scenario("straight", machine)
-    check_scenario(scenario)
-    with tempfile.TemporaryDirectory(prefix="ssmm_host_code_") as tmp:
-        experiment.system_for(scenario, tmp, machine=machine)
+    check_scenario(load_scenario("straight", machine))
     plan = loop.Plan(["none"], [[0, 0, 0, 0]], {"feeds": [], "sources": [], "targets": [], "recorded": []},
                      feed_col=[], target_pick=[], record_order=[])
     loop.run_steps(0, 0, 0.01, 1, 1, np.zeros(1), np.zeros((1, 0)), np.ones(1, dtype=np.uint8),

@@ -40,7 +40,6 @@ import io
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -50,7 +49,7 @@ from pathlib import Path
 
 import ssmm_core  # the repo's package: imported before any build puts a staging copy on sys.path
 
-from harness.fmu import description, fmi3, native
+from harness.fmu import compiles, description, fmi3, native
 from harness.fmu.progress import terminal_size
 
 REPO = Path(__file__).resolve().parents[2]  # a checkout, or site-packages of an installed wheel
@@ -96,35 +95,8 @@ COMPILED = "ssmm_compiled.json"  # beside the shipped compiled code (fmu_src/_fm
 #: plain "import ssmm_core" of the resources folder (pythonfmu puts it on a Python host's sys.path)
 #: would find numba's cache of the FMU's private ssmm_core_<digest> and fail to load it
 SHIPPED = "ssmm_compiled"
-#: a first instantiation, as a host makes it, in a fresh process, with the start values argv[3]
-#: (JSON): prints where the core was put
-_WARM_UP = """
-import json, sys
-from fmpy import simulate_fmu
-simulate_fmu(sys.argv[1], stop_time=0.004, step_size=0.001, output_interval=0.001, start_values=json.loads(sys.argv[3]))
-print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + sys.argv[2]))
-"""
-#: the plant's start solve alone, in the FMU's own copy of the core (``_fmu_bundle``), as its
-#: initialisation runs it with the defaults on the terrain inputs' level ground: what its steps
-#: do not compile (argv[1]: the extracted FMU)
-_START_SOLVE = """
-import sys
-from pathlib import Path
-resources = Path(sys.argv[1]) / "resources"
-sys.path.insert(0, str(resources))
-from _fmu_bundle import Bundle
-bundle = Bundle(str(resources / "entry.py"))  # its folder: the manifest, the bundled core
-plant, machine = bundle.core("components.plant"), bundle.core("parsers.machine").in_resources(resources)
-p = plant.parameters_from_values({}, machine.model)
-runs = machine.plant_machine({})
-plant.initial_conditions(p, plant.build_model(p, runs), runs, plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0))
-print(next(m.__path__[0] for n, m in sys.modules.items() if n == "ssmm_core_" + sys.argv[2]))
-"""
-#: the manifest's key of the start values of the first instantiation's steps, whose start solve
-#: is compiled apart, in parallel (the slave class's ``SPLIT_FIRST_INSTANTIATION``; the plant's)
-SPLIT = "split_first_instantiation"
-#: numba settings that would put the cache elsewhere or compile for another CPU
-_NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
+#: the manifest's key of the start values of the first instantiation's split (harness.fmu.compiles)
+SPLIT = compiles.SPLIT
 
 __all__ = ["BuildError", "build_fmu", "build_all", "find_scripts", "helper_modules",
            "load_slave_class", "BuildProgress", "build_estimate", "recorded_build_times"]
@@ -362,10 +334,11 @@ def _publish(fmu: Path, out_dir: Path) -> Path:
     return target
 
 
-def _build_validated(script_path, out_dir: Path, validate: bool, machine=None, fmi: int = 2) -> Path:
+def _build_validated(script_path, out_dir: Path, validate: bool, machine=None, fmi: int = 2, loaders=None) -> Path:
     """Build one FMU of FMI version ``fmi`` into ``out_dir`` (a staging folder) and validate it; no
-    compiled code yet. An FMI 3.0 FMU is made from the validated FMI 2.0 one (:mod:`harness.fmu.fmi3`)."""
-    fmu2 = _build_validated2(script_path, out_dir, validate, machine)
+    compiled code yet. An FMI 3.0 FMU is made from the validated FMI 2.0 one (:mod:`harness.fmu.fmi3`).
+    ``loaders``: the native loaders compiled so far in this build (:func:`_loader`)."""
+    fmu2 = _build_validated2(script_path, out_dir, validate, machine, loaders)
     if fmi == 2:
         return fmu2
     try:
@@ -385,12 +358,19 @@ def _validate(script: Path, fmu: Path):
         raise BuildError(f"{script.name}: fmpy validation of {fmu.name} failed:\n  " + "\n  ".join(problems))
 
 
-def _build_validated2(script_path, out_dir: Path, validate: bool, machine=None) -> Path:
+def _validate_built(script_path, fmu: Path, out_dir: Path, fmi: int = 2):
+    """Validate ``fmu``, built by :func:`_build_validated` into ``out_dir`` without validation (for
+    FMI 3.0, the FMI 2.0 FMU it was made from too)."""
+    for built in ([out_dir / fmu.name] if fmi == 3 else []) + [fmu]:
+        _validate(Path(script_path), built)
+
+
+def _build_validated2(script_path, out_dir: Path, validate: bool, machine=None, loaders=None) -> Path:
     script = Path(script_path).resolve()
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
     try:
-        fmu = _build(script, Path(out_dir), machine)
+        fmu = _build(script, Path(out_dir), machine, loaders)
     finally:
         # pythonfmu imports the script by its bare name and prepends paths: undo both (and drop
         # helper modules and the staged copy's private ssmm_core_<digest>, _slave_base_<digest>
@@ -416,62 +396,62 @@ def ship_compiled_code(fmu: Path, portable: bool = False) -> int:
     The cache fits the same code only: numba keys it on the source file's contents (0.68+) and
     the function's module, which is the FMU's private ``ssmm_core_<digest>`` in any host; and on
     the CPU: another CPU without the generic code compiles once (the FMU's log says so)."""
-    from importlib.metadata import version
-
-    from llvmlite import binding
-
     with zipfile.ZipFile(fmu) as zf:
         manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
         if any(n.startswith(f"resources/{SHIPPED}/") for n in zf.namelist()):
             return 0  # shipped already
     with tempfile.TemporaryDirectory(prefix="ssmm_compile_") as tmp:
-        unzip = Path(tmp) / "fmu"
-        with zipfile.ZipFile(fmu) as zf:
-            zf.extractall(unzip)
+        unzip = _extracted(fmu, Path(tmp) / "fmu")
         runs = {target: _first_instantiations(fmu, unzip, manifest, target)
                 for target in ("host", "generic")[:1 + portable]}
-        core = runs["host"][1]  # numba caches each module's functions in its folder's __pycache__
-        files = sorted(f for f in core.rglob("__pycache__/*") if f.suffix in (".nbi", ".nbc"))
-        if not files:
-            return 0
-        info = {"cpu": binding.get_host_cpu_name(), "cpu_features": binding.get_host_cpu_features().flatten(),
-                "numba": version("numba"), "compile_seconds": round(runs["host"][0], 1),
-                "generic": portable, "generic_compile_seconds": round(runs["generic"][0], 1) if portable else None}
-        with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as zf:
-            for f in files:  # a subpackage's (ssmm_core/kernels/) in a folder of its name
-                zf.write(f, f"resources/{SHIPPED}/{(f.parent.parent.relative_to(core) / f.name).as_posix()}")
-            zf.writestr(f"resources/{SHIPPED}/{COMPILED}", json.dumps(info, indent=1))
+        return _pack(fmu, runs)
+
+
+def _extracted(fmu: Path, unzip: Path) -> Path:
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(unzip)
+    return unzip
+
+
+def _pack(fmu: Path, runs: dict) -> int:
+    """Pack numba's cache of the core copy the first instantiations ``runs`` compiled ({"host":
+    (wall seconds, folder of the core copy)}, and "generic" the same for a portable build) into
+    ``fmu``, with its ``ssmm_compiled.json``; the number of cache files (0: none)."""
+    from importlib.metadata import version
+
+    from llvmlite import binding
+
+    core = runs["host"][1]  # numba caches each module's functions in its folder's __pycache__
+    files = sorted(f for f in core.rglob("__pycache__/*") if f.suffix in (".nbi", ".nbc"))
+    if not files:
+        return 0
+    portable = "generic" in runs
+    info = {"cpu": binding.get_host_cpu_name(), "cpu_features": binding.get_host_cpu_features().flatten(),
+            "numba": version("numba"), "compile_seconds": round(runs["host"][0], 1),
+            "generic": portable, "generic_compile_seconds": round(runs["generic"][0], 1) if portable else None}
+    with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as zf:
+        for f in files:  # a subpackage's (ssmm_core/kernels/) in a folder of its name
+            zf.write(f, f"resources/{SHIPPED}/{(f.parent.parent.relative_to(core) / f.name).as_posix()}")
+        zf.writestr(f"resources/{SHIPPED}/{COMPILED}", json.dumps(info, indent=1))
     return len(files)
 
 
 def _first_instantiations(fmu: Path, unzip: Path, manifest: dict, cpu_name: str) -> tuple[float, Path]:
     """(wall seconds, folder of the core copy) of the first instantiation of the extracted FMU in
     fresh processes, which compile its kernels into that copy's numba cache, for this CPU
-    ("host") or for ``cpu_name`` (numba's NUMBA_CPU_NAME). The plant's (an FMI 2.0 FMU whose
-    manifest has :data:`SPLIT` start values) is compiled by two processes at once, on two
-    cores: its steps, started with those values (a start given: no solve), and its start solve
-    alone (:data:`_START_SOLVE`, for hosts that let the plant solve it; ``ssmm run`` solves it in
-    the host and hands it on); numba caches each function in files of its own, so the two
-    caches add up in the one copy."""
-    env = {k: v for k, v in os.environ.items() if k not in _NUMBA_TARGET_VARIABLES}
-    if cpu_name != "host":
-        env["NUMBA_CPU_NAME"] = cpu_name
-    split = manifest.get(SPLIT) if int(manifest.get("fmi", 2)) == 2 else None
-    scripts = [(_WARM_UP, split or {}), *([(_START_SOLVE, {})] if split else [])]
-    started = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-c", script, str(unzip), manifest["digest"], json.dumps(values)],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, encoding="utf-8")
-             for script, values in scripts]
-    outputs = [proc.communicate() for proc in procs]
-    seconds = time.perf_counter() - started
-    for proc, (_, stderr) in zip(procs, outputs):
-        if proc.returncode != 0:
-            raise BuildError(f"{fmu.name}: its first instantiation failed while compiling its kernels for the "
-                             f"{cpu_name} CPU:\n{stderr.strip()[-2000:]}")
-    return seconds, Path(outputs[0][0].strip().splitlines()[-1])
+    ("host") or for ``cpu_name`` (numba's NUMBA_CPU_NAME): its jobs (:func:`harness.fmu.
+    compiles.jobs`; the plant's steps and its start solve apart, in two processes at once)."""
+    try:
+        return compiles.run(compiles.jobs(unzip, manifest), cpu_name)
+    except compiles.CompileError as exc:
+        raise BuildError(_compile_failed(fmu, cpu_name, exc)) from None
 
 
-def _build(script: Path, out_dir: Path, machine=None) -> Path:
+def _compile_failed(fmu: Path, cpu_name: str, exc) -> str:
+    return f"{fmu.name}: its first instantiation failed while compiling its kernels for the {cpu_name} CPU:\n{exc}"
+
+
+def _build(script: Path, out_dir: Path, machine=None, loaders=None) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     cls, module_doc = load_slave_class(script)
@@ -481,7 +461,7 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
     version = _project_version()
     python = native.python_record()
     try:
-        loader = native.compile_loader(python)
+        loader = _loader(python, {} if loaders is None else loaders)
     except native.LoaderError as exc:
         raise BuildError(f"{script.name}: {exc}") from exc
     manifest = {"model_identifier": cls.__name__,  # pythonfmu's modelIdentifier is the class name
@@ -517,6 +497,15 @@ def _build(script: Path, out_dir: Path, machine=None) -> Path:
         print(f"warning: this Python has no shared libpython: {fmu.name} runs in C/C++ hosts only "
               "with SSMM_LIBPYTHON set to a libpython of the same version", file=sys.stderr)
     return fmu
+
+
+def _loader(python: dict, loaders: dict) -> bytes | None:
+    """The native loader for ``python`` (:func:`harness.fmu.native.compile_loader`), compiled once
+    per build: ``loaders`` keeps it ({python record as JSON: loader}) for the build's other FMUs."""
+    key = json.dumps(python, sort_keys=True)
+    if key not in loaders:
+        loaders[key] = native.compile_loader(python)
+    return loaders[key]
 
 
 #: the date of every entry of a built FMU's archive (zip's earliest): not the build's time
@@ -573,21 +562,16 @@ def _digest(paths) -> str:
     return h.hexdigest()[:16]
 
 
-def _ship_or_error(fmu: Path, portable: bool):
-    try:
-        return ship_compiled_code(fmu, portable)
-    except BuildError as exc:
-        return exc
-
-
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
               machine=None, progress: bool = True, fmi: int = 2) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ones) for a machine, as ``ssmm build``,
     in FMI version ``fmi``.
 
-    All scripts are attempted. Their compiled code is made in parallel, one process per FMU
-    and at most one per core. Each FMU is built in a staging folder and moved into ``out_dir``
-    once complete (:func:`_publish`).
+    All scripts are attempted, the one whose compile is the longest first (:func:`_build_order`):
+    each FMU's compile starts as soon as it is built, in worker processes (:mod:`harness.fmu.
+    compiles`: the longest on a core of its own), while the next ones are built; the FMUs are
+    validated while they compile. Each FMU is built in a staging folder and moved into
+    ``out_dir`` once complete (:func:`_publish`).
 
     Parameters
     ----------
@@ -619,48 +603,126 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         One or more FMUs failed; it lists every failure (those that did build are left in
         ``out_dir``).
     """
-    staged, built, errors, script_of = [], [], [], {}
     out_dir = Path(default_fmu_dir(machine) if out_dir is None else out_dir)
-    scripts = find_scripts(names)
-    bar = BuildProgress([s.stem for s in scripts], enabled=progress)
+    listed = find_scripts(names)
+    scripts = _build_order(listed, recorded_build_times())
+    bar = BuildProgress([s.stem for s in listed], enabled=progress)
+    built, errors, loaders, staged = [], [], {}, {}  # loaders: the native loader, compiled once (_loader)
     try:
-        with _staging(out_dir) as stage:
-            for script in scripts:
-                try:
-                    staged.append(bar.timed(script.stem, "build", _build_validated, script, stage, validate, machine,
-                                            fmi))
-                    script_of[staged[-1].name] = script.stem
-                except BuildError as exc:
-                    errors.append(str(exc))
-            from concurrent.futures import ThreadPoolExecutor
-
-            def ship(fmu):
-                return bar.timed(script_of[fmu.name], "compile", _ship_or_error, fmu, portable)
-
-            order = _longest_first(staged, {f.name: bar.last.get(script_of[f.name], {}) for f in staged})
-            with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # each compiles in a process of its own
-                outcomes = dict(zip(order, pool.map(ship, order)))
-            for fmu in staged:
-                if isinstance(outcomes[fmu], BuildError):
-                    errors.append(str(outcomes[fmu]))
-                else:
-                    built.append(_publish(fmu, out_dir))
+        with _staging(out_dir) as stage, tempfile.TemporaryDirectory(prefix="ssmm_compile_") as tmp:
+            pipeline = _Pipeline(bar, Path(tmp), portable)
+            try:
+                for script in scripts:
+                    try:
+                        staged[script] = bar.timed(script.stem, "build", _build_validated, script, stage, False,
+                                                   machine, fmi, loaders)
+                    except BuildError as exc:
+                        errors.append(str(exc))
+                        continue
+                    pipeline.start(script.stem, staged[script])
+                pipeline.close()
+                for script, fmu in list(staged.items()):  # while they compile
+                    try:
+                        if validate:
+                            bar.timed(script.stem, "validate", _validate_built, script, fmu, stage, fmi)
+                        pipeline.finish(fmu)
+                    except BuildError as exc:
+                        errors.append(str(exc))
+                        del staged[script]
+                built = [_publish(staged[s], out_dir) for s in listed if s in staged]
+            finally:
+                pipeline.stop()
     finally:
-        bar.close(ok={script_of[p.name] for p in built})
+        bar.close(ok={s.stem for s in listed if s in staged and (out_dir / staged[s].name) in built})
     if errors:
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))
     return built
 
 
-def _longest_first(fmus, times) -> list:
-    """``fmus`` in the order their compiles should start on the cores: the longest first, by
-    their recorded ``times`` ({FMU name: {"compile": s}}); without a record, those whose first
-    instantiation is split (the plant's, the longest) first."""
-    def split(fmu):
+def _build_order(scripts, times) -> list:
+    """``scripts`` in the order to build them in, the longest compile first (it then runs while
+    the others are built), by their recorded ``times`` ({script stem: {"compile": s}}); without
+    a record, those whose first instantiation is split (the plant's, the longest) first."""
+    return sorted(scripts, key=lambda s: (-times.get(s.stem, {}).get("compile", 0.0), not _splits(s)))
+
+
+def _splits(script: Path) -> bool:
+    """Whether the slave class of ``script`` splits its first instantiation (a class attribute
+    ``SPLIT_FIRST_INSTANTIATION`` other than None: the plant's), read from its source: the
+    build imports the script only when it builds it."""
+    import ast
+
+    for node in ast.walk(ast.parse(Path(script).read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ClassDef):
+            for item in node.body:
+                if (isinstance(item, ast.Assign) and any(getattr(t, "id", None) == "SPLIT_FIRST_INSTANTIATION"
+                                                         for t in item.targets)
+                        and not (isinstance(item.value, ast.Constant) and item.value.value is None)):
+                    return True
+    return False
+
+
+class _Pipeline:
+    """The compiles of :func:`build_all`'s FMUs (:class:`harness.fmu.compiles.Compiles`), each
+    started as soon as its FMU is built, from a copy extracted into ``tmp``; then packed into it
+    (:meth:`finish`). The bar shows an FMU's compile from its first job's start to its last's end."""
+
+    def __init__(self, bar, tmp: Path, portable: bool):
+        self.bar, self.tmp, self.portable = bar, tmp, portable
+        self.compiles = compiles.Compiles(on_start=self._started)
+        self.fmus, self.lock = {}, threading.Lock()  # FMU path -> what its compile is
+
+    def start(self, stem: str, fmu: Path):
         with zipfile.ZipFile(fmu) as zf:
-            return bool(json.loads(zf.read(f"resources/{MANIFEST}")).get(SPLIT))
-    return sorted(fmus, key=lambda f: (-times[f.name].get("compile", 0.0), not split(f)))
+            manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
+        unzip = _extracted(fmu, self.tmp / stem)
+        entry = self.fmus[str(fmu)] = {"stem": stem, "manifest": manifest, "unzip": unzip, "started": None,
+                                       "ended": None}
+        job_list = compiles.jobs(unzip, manifest)
+        entry["left"] = len(job_list)  # before any can end
+        entry["futures"] = [self.compiles.submit({**job, "build_fmu": str(fmu)}) for job in job_list]
+        for future in entry["futures"]:
+            future.add_done_callback(lambda _, e=entry: self._ended(e))
+
+    def close(self):
+        """No more FMUs."""
+        self.compiles.close()
+
+    def finish(self, fmu: Path):
+        """Wait for ``fmu``'s compiles and pack their code into it (a portable build: compiled for
+        the generic CPU then, apart); BuildError if one failed."""
+        entry = self.fmus[str(fmu)]
+        try:
+            results = [f.result() for f in entry["futures"]]
+        except compiles.CompileError as exc:
+            raise BuildError(_compile_failed(fmu, "host", exc)) from None
+        runs = {"host": (entry["ended"] - entry["started"], results[0][1])}
+        if self.portable:
+            runs["generic"] = self.bar.timed(entry["stem"], "compile", _first_instantiations, fmu, entry["unzip"],
+                                             entry["manifest"], "generic")
+        _pack(fmu, runs)
+
+    def stop(self):
+        """End the workers (at once, if a build failed or was interrupted)."""
+        self.compiles.stop()
+
+    def _started(self, job):
+        entry = self.fmus[job["build_fmu"]]
+        with self.lock:
+            first, entry["started"] = entry["started"] is None, entry["started"] or time.perf_counter()
+        if first:
+            self.bar.begin(entry["stem"], "compile")
+
+    def _ended(self, entry):
+        with self.lock:
+            entry["left"] -= 1
+            last = entry["left"] == 0
+            if last:
+                entry["ended"] = time.perf_counter()
+                entry["started"] = entry["started"] or entry["ended"]  # a worker that died before starting
+        if last:
+            self.bar.end(entry["stem"], "compile", entry["ended"] - entry["started"])
 
 
 #: the per-user record of the last build's seconds per FMU (build, compile), in the cache folder
@@ -679,14 +741,20 @@ def recorded_build_times() -> dict:
 
 def build_estimate(stems, times=None, workers=None) -> float | None:
     """Wall seconds a build of the FMUs ``stems`` should take from the recorded ``times`` (None:
-    :func:`recorded_build_times`): their builds one after the other, then their compiles in
-    parallel on ``workers`` (None: the cores); None if one of them was never built here."""
+    :func:`recorded_build_times`), as :func:`build_all` runs it on ``workers`` cores (None: this
+    machine's): the longest compile starts after its FMU's build, on a core of its own, while the
+    others' builds and validations, then the rest of the compiles, share the other cores (one
+    core: all of it one after the other); None if one of them was never built here."""
     times = recorded_build_times() if times is None else times
     if not stems or any(s not in times for s in stems):
         return None
-    compiles = [times[s].get("compile", 0.0) for s in stems]
-    workers = min(len(stems), workers or os.cpu_count() or 1)
-    return sum(times[s].get("build", 0.0) for s in stems) + max(max(compiles), sum(compiles) / workers)
+    first, *rest = sorted(stems, key=lambda s: -times[s].get("compile", 0.0))
+    before = {s: times[s].get("build", 0.0) + times[s].get("validate", 0.0) for s in stems}
+    others = sum(before[s] for s in stems) + sum(times[s].get("compile", 0.0) for s in rest)
+    workers = workers or os.cpu_count() or 1
+    if workers == 1:
+        return others + times[first].get("compile", 0.0)
+    return max(times[first].get("build", 0.0) + times[first].get("compile", 0.0), others / (workers - 1))
 
 
 class BuildProgress:
@@ -712,23 +780,33 @@ class BuildProgress:
             self.ticker.start()
 
     def timed(self, stem, phase, func, *args):
-        """``func(*args)``, shown as ``phase`` ("build" or "compile") of FMU ``stem`` and timed."""
-        with self.lock:
-            self.active[stem] = phase
+        """``func(*args)``, shown as ``phase`` ("build", "validate" or "compile") of FMU ``stem``
+        and timed (added to the phase's earlier time in this build)."""
+        self.begin(stem, phase)
         started = time.perf_counter()
         try:
             return func(*args)
         finally:
-            with self.lock:
-                self.times.setdefault(stem, {})[phase] = round(time.perf_counter() - started, 1)
-                self.active.pop(stem, None)
+            self.end(stem, phase, time.perf_counter() - started)
+
+    def begin(self, stem, phase):
+        """Show ``phase`` of FMU ``stem`` as under way (:meth:`end` ends it)."""
+        with self.lock:
+            self.active[(stem, phase)] = True
+
+    def end(self, stem, phase, seconds: float):
+        """``phase`` of ``stem`` is over; it took ``seconds`` (wall, added to its time)."""
+        with self.lock:
+            record = self.times.setdefault(stem, {})
+            record[phase] = round(record.get(phase, 0.0) + seconds, 1)
+            self.active.pop((stem, phase), None)
 
     def _state(self) -> str:
         """What is being built or compiled now, each with its last time: "compile plant ~74 s"."""
         with self.lock:
             busy = [f"{phase} {stem.removeprefix('ssmm_')}" + (f" ~{self.last[stem][phase]:.0f} s"
                                                                if phase in self.last.get(stem, {}) else "")
-                    for stem, phase in self.active.items()]
+                    for stem, phase in self.active]
         return ", ".join(busy)
 
     def _tick(self):

@@ -216,7 +216,6 @@ def static_arm_torques(ref=None, load_mass=0.0, arm_angles=None, quaternion=(1.0
     world to body, as ``plant.base.quaternion[*]``). For a planar arm of revolute-y links this is
     g sum_i m_i x_i, x_i the horizontal distance of body i's centre of mass from the joint."""
     from ssmm_core.parsers import machine as machines
-    from ssmm_core.engine.dynamics import Data, kinematics
 
     m = machines.load(ref).model_with(load_mass=load_mass)
     q = m.q0.copy()
@@ -225,8 +224,7 @@ def static_arm_torques(ref=None, load_mass=0.0, arm_angles=None, quaternion=(1.0
         q[arm] = arm_angles
     p = np.asarray(quaternion, float)
     x = np.r_[p / np.linalg.norm(p), np.zeros(9)]
-    E0, p0, _ = kinematics(m, Data(m), x, q, np.zeros(m.n_joints))
-    E0, p0 = np.array(E0), np.array(p0)
+    E0, p0 = _world_poses(m, x, q)
     mass = m.inertia[:, 3, 3]
     # mcI: the upper-right block is m cx(c), c the body's centre of mass in its frame
     com = np.array([p0[i] + E0[i].T @ (np.array([I[2, 4], I[0, 5], I[1, 3]]) / I[3, 3])
@@ -239,6 +237,20 @@ def static_arm_torques(ref=None, load_mass=0.0, arm_angles=None, quaternion=(1.0
         moment = sum(np.cross(com[i] - p0[b], weight[i]) for i in carried)
         out.append(abs(float(axis @ moment)))
     return np.array(out)
+
+
+def _world_poses(model, x, q):
+    """(E0, p0): each body's rotation (nb, 3, 3; F0 to body coordinates) and origin in F0 (nb, 3;
+    m) at base pose ``x`` and joint angles ``q``, as the compiled forward kinematics gives them,
+    from the numpy reference's link transforms (``ssmm_core.engine.reference``): a report needs
+    one pose, not a compile of the kinematics (several CPU seconds at a first run)."""
+    from ssmm_core.engine import reference, spatial
+
+    X0 = []
+    for i, Xup in enumerate(reference.link_transforms(model, x, q)):
+        X0.append(Xup if model.parent[i] < 0 else Xup @ X0[int(model.parent[i])])
+    parts = [spatial.plux_parts(X) for X in X0]
+    return np.array([E for E, _ in parts]), np.array([r for _, r in parts])
 
 
 def _descends(parent, i, b) -> bool:

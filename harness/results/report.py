@@ -780,15 +780,18 @@ def ride_section(run) -> str:
             f"ride_psd.png):</p><table><tr><th>what</th><th>value</th><th>unit</th></tr>{rows}</table>")
 
 
-def report_single_run(run_dir, figure_formats=()) -> Path:
+def report_single_run(run_dir, figure_formats=(), images=None) -> Path:
     """Write run_dir/report.html for one run: its figures (PNG, and also each of
-    ``figure_formats``: svg, pdf) and the table rows it supports."""
+    ``figure_formats``: svg, pdf) and the table rows it supports. ``images``: the PNG figures
+    :func:`harness.results.plots.plot_run` has just written for it (None: draw them here)."""
     run_dir = Path(run_dir)
     run = plots.load_run(run_dir)
     runs = {_validation_name(run): run}
     rows = [r for r in rows_for(runs) if r.simulated is not None or r.kind == "facts"]
-    with plots.also_writing(figure_formats):
-        images = [Path(p).resolve() for p in plots.plot_run(run_dir)]
+    if images is None:
+        with plots.also_writing(figure_formats):
+            images = plots.plot_run(run_dir)
+    images = [Path(p).resolve() for p in images]
     out = run_dir / "report.html"
     from harness.results.animate import report_section
     from harness.results.stability import run_section

@@ -1,0 +1,209 @@
+"""The compiles of ``ssmm build``: the FMUs' first instantiations in worker processes.
+
+An FMU's compiled code is numba's cache of its first instantiation (:func:`harness.fmu.build.
+ship_compiled_code`). Each first instantiation is one or more *jobs* (:func:`jobs`): the
+instantiation and a few steps, as a host makes them; for the plant (an FMI 2.0 FMU whose
+manifest names the start values of its split, ``SPLIT``) its steps, started with those values
+(a start given: no solve), and apart from them its start solve alone, as its initialisation runs
+it with the defaults (for hosts that let the plant solve it; ``ssmm run`` solves it in the
+plant's own copy of the core too, :mod:`harness.fmu.bundled`, and loads this compile). numba
+caches each function in files of its own, so jobs of one FMU in two processes add up in its
+one copy of the core.
+
+A :class:`Compiles` runs the jobs in *workers*: fresh processes that run the jobs they are sent
+one after the other (:data:`WORKER`). The first job sent, the longest (the build sends the FMU
+whose compile is the longest first), gets a worker of its own; every other job goes to a
+shared worker (one per further core), so that the longest compile has a core to itself while
+the others, which add up to about as much, share the rest, and few processes import numpy,
+scipy, numba and fmpy. A job starts as soon as its FMU is built: the longest compile starts
+while the other FMUs are still being built.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+
+#: the manifest's key of the start values of the first instantiation's steps, whose start solve
+#: is compiled apart, in parallel (the slave class's ``SPLIT_FIRST_INSTANTIATION``; the plant's)
+SPLIT = "split_first_instantiation"
+#: numba settings that would put the cache elsewhere or compile for another CPU
+NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
+#: the prefix of a worker's lines on stdout (an FMU may print there too)
+MARK = "ssmm-compile "
+#: a worker: runs the jobs it reads from stdin (JSON lines: id, kind, the extracted FMU, its
+#: digest, start values) one after the other; says on stdout when each starts and ends, with the
+#: folder of the FMU's copy of the core that numba cached its code in, or the error
+WORKER = r"""
+import json, sys, time, traceback
+from pathlib import Path
+
+
+def instantiate(job):  # a host's first instantiation and steps
+    from fmpy import simulate_fmu
+    simulate_fmu(job["fmu"], stop_time=0.004, step_size=0.001, output_interval=0.001, start_values=job["values"])
+
+
+def start_solve(job):  # the plant's initialisation's solve alone, in the FMU's own copy of the core
+    resources = Path(job["fmu"]) / "resources"
+    sys.path.insert(0, str(resources))
+    from _fmu_bundle import Bundle
+    bundle = Bundle(str(resources / "entry.py"))  # its folder: the manifest, the bundled core
+    plant, machine = bundle.core("components.plant"), bundle.core("parsers.machine").in_resources(resources)
+    p = plant.parameters_from_values({}, machine.model)
+    runs = machine.plant_machine({})
+    plant.initial_conditions(p, plant.build_model(p, runs), runs, plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0))
+
+
+def say(**what):
+    print("MARK" + json.dumps(what), flush=True)
+
+
+for line in sys.stdin:
+    job = json.loads(line)
+    say(id=job["id"], started=True)
+    started = time.perf_counter()
+    try:
+        {"instantiate": instantiate, "start_solve": start_solve}[job["kind"]](job)
+        say(id=job["id"], core=sys.modules["ssmm_core_" + job["digest"]].__path__[0],
+            seconds=time.perf_counter() - started)
+    except Exception:
+        say(id=job["id"], error=traceback.format_exc()[-2000:])
+""".replace("MARK", MARK)
+
+
+class CompileError(RuntimeError):
+    """A job failed: the message has the tail of its traceback or of the worker's stderr."""
+
+
+def jobs(unzip: Path, manifest: dict) -> list[dict]:
+    """The jobs of the first instantiation of the FMU extracted in ``unzip`` (its ``manifest``):
+    one instantiation; for an FMI 2.0 FMU with :data:`SPLIT` start values, its steps started
+    with those and its start solve apart."""
+    split = manifest.get(SPLIT) if int(manifest.get("fmi", 2)) == 2 else None
+    job = {"fmu": str(unzip), "digest": manifest["digest"]}
+    return [{**job, "kind": "instantiate", "values": split or {}},
+            *([{**job, "kind": "start_solve", "values": {}}] if split else [])]
+
+
+class Worker:
+    """A worker process (:data:`WORKER`) and the :class:`concurrent.futures.Future` of each job
+    sent to it: its result is ``(seconds, folder of the core copy)``, or a :class:`CompileError`."""
+
+    def __init__(self, env: dict, on_start=None):
+        self.on_start = on_start or (lambda job: None)
+        self.stderr = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
+        self.proc = subprocess.Popen([sys.executable, "-c", WORKER], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self.stderr, text=True, encoding="utf-8")
+        self.pending: dict = {}  # job id -> (job, Future)
+        self.lock = threading.Lock()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def submit(self, job: dict) -> Future:
+        future = Future()
+        with self.lock:
+            self.pending[job["id"]] = (job, future)
+        try:
+            self.proc.stdin.write(json.dumps(job) + "\n")
+            self.proc.stdin.flush()
+        except OSError:  # the worker died: _read fails the job with its stderr
+            pass
+        return future
+
+    def close(self):
+        """No more jobs: the worker ends once those sent are done."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+
+    def stop(self):
+        """End the worker now (a failed or interrupted build)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self.reader.join()
+        self.stderr.close()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            if not line.startswith(MARK):
+                continue
+            said = json.loads(line[len(MARK):])
+            with self.lock:
+                job, future = self.pending[said["id"]] if "started" in said else self.pending.pop(said["id"])
+            if "started" in said:
+                self.on_start(job)
+            elif "error" in said:
+                future.set_exception(CompileError(said["error"].strip()))
+            else:
+                future.set_result((said["seconds"], Path(said["core"])))
+        self.proc.wait()
+        with self.lock:
+            left, self.pending = list(self.pending.values()), {}
+        if left:
+            self.stderr.seek(0)
+            tail = self.stderr.read().strip()[-2000:] or f"the worker ended with status {self.proc.returncode}"
+            for _, future in left:
+                future.set_exception(CompileError(tail))
+
+
+class Compiles:
+    """The compile jobs of a build for this CPU (``cpu_name`` "host") or another (numba's
+    NUMBA_CPU_NAME, e.g. "generic"): the first job sent in a worker of its own, the others in
+    ``shared`` workers (None: one per further core; each job to the one with the fewest jobs
+    pending). ``on_start(job)`` is called when a job starts (from a reader thread)."""
+
+    def __init__(self, cpu_name: str = "host", shared: int | None = None, on_start=None):
+        self.env = {k: v for k, v in os.environ.items() if k not in NUMBA_TARGET_VARIABLES}
+        if cpu_name != "host":
+            self.env["NUMBA_CPU_NAME"] = cpu_name
+        self.n_shared = max(1, (os.cpu_count() or 1) - 1) if shared is None else shared
+        self.on_start, self.own, self.shared, self.count = on_start, None, [], 0
+
+    def submit(self, job: dict) -> Future:
+        """Start ``job`` (a dict of :func:`jobs`) as soon as a worker is free; its Future."""
+        self.count += 1
+        job = {**job, "id": self.count}
+        if self.own is None:
+            self.own = Worker(self.env, self.on_start)
+            worker = self.own
+        else:
+            if len(self.shared) < self.n_shared:
+                self.shared.append(Worker(self.env, self.on_start))
+            worker = min(self.shared, key=lambda w: len(w.pending))
+        return worker.submit(job)
+
+    def close(self):
+        """No more jobs: the workers end once theirs are done."""
+        for worker in self._workers():
+            worker.close()
+
+    def stop(self):
+        """End every worker now (after :meth:`close` and the jobs' results: waits for their exit)."""
+        for worker in self._workers():
+            worker.stop()
+
+    def _workers(self):
+        return [w for w in (self.own, *self.shared) if w is not None]
+
+
+def run(job_list, cpu_name: str = "host") -> tuple[float, Path]:
+    """Run ``job_list`` (one FMU's, :func:`jobs`) as :class:`Compiles` does, and wait: (wall
+    seconds, folder of the core copy); CompileError if one failed."""
+    compiles = Compiles(cpu_name)
+    started = time.perf_counter()
+    try:
+        futures = [compiles.submit(job) for job in job_list]
+        compiles.close()
+        results = [f.result() for f in futures]
+    finally:
+        compiles.stop()
+    return time.perf_counter() - started, results[0][1]
