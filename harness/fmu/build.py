@@ -670,7 +670,7 @@ class _Pipeline:
 
     def __init__(self, bar, tmp: Path, portable: bool):
         self.bar, self.tmp, self.portable = bar, tmp, portable
-        self.compiles = compiles.Compiles(on_start=self._started)
+        self.compiles = compiles.Compiles(on_start=self._started, eager=True)
         self.fmus, self.lock = {}, threading.Lock()  # FMU path -> what its compile is
 
     def start(self, stem: str, fmu: Path):

@@ -37,12 +37,19 @@ SPLIT = "split_first_instantiation"
 NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 #: the prefix of a worker's lines on stdout (an FMU may print there too)
 MARK = "ssmm-compile "
+#: the niceness of the compiles off the critical path (the shared workers; the host's code,
+#: harness.cosim.warm): beside them the longest compile keeps a core to itself
+BACKGROUND_NICENESS = 5
 #: a worker: runs the jobs it reads from stdin (JSON lines: id, kind, the extracted FMU, its
 #: digest, start values) one after the other; says on stdout when each starts and ends, with the
 #: folder of the FMU's copy of the core that numba cached its code in, or the error
 WORKER = r"""
-import json, sys, time, traceback
+import json, os, sys, time, traceback
 from pathlib import Path
+
+if hasattr(os, "nice"):
+    os.nice(int(sys.argv[1]))
+import fmpy.fmi2, numba, numpy, scipy  # noqa: E401 - what every job needs, while it waits for its first
 
 
 def instantiate(job):  # a host's first instantiation and steps
@@ -96,12 +103,14 @@ class Worker:
     """A worker process (:data:`WORKER`) and the :class:`concurrent.futures.Future` of each job
     sent to it: its result is ``(seconds, folder of the core copy)``, or a :class:`CompileError`."""
 
-    def __init__(self, env: dict, on_start=None):
+    def __init__(self, env: dict, on_start=None, niceness: int = 0):
         self.on_start = on_start or (lambda job: None)
         self.stderr = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-        self.proc = subprocess.Popen([sys.executable, "-c", WORKER], env=env, stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-c", WORKER, str(niceness)], env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.stderr, text=True, encoding="utf-8")
         self.pending: dict = {}  # job id -> (job, Future)
+        self.sent: list = []  # the ids of the jobs sent, in order
+        self.ended = None  # once the worker has exited: why its jobs failed
         self.lock = threading.Lock()
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
@@ -109,6 +118,10 @@ class Worker:
     def submit(self, job: dict) -> Future:
         future = Future()
         with self.lock:
+            self.sent.append(job["id"])
+            if self.ended is not None:
+                future.set_exception(CompileError(self.ended))
+                return future
             self.pending[job["id"]] = (job, future)
         try:
             self.proc.stdin.write(json.dumps(job) + "\n")
@@ -146,40 +159,41 @@ class Worker:
             else:
                 future.set_result((said["seconds"], Path(said["core"])))
         self.proc.wait()
+        self.stderr.seek(0)
+        tail = self.stderr.read().strip()[-2000:] or f"the compile worker ended with status {self.proc.returncode}"
         with self.lock:
-            left, self.pending = list(self.pending.values()), {}
-        if left:
-            self.stderr.seek(0)
-            tail = self.stderr.read().strip()[-2000:] or f"the worker ended with status {self.proc.returncode}"
-            for _, future in left:
-                future.set_exception(CompileError(tail))
+            left, self.pending, self.ended = list(self.pending.values()), {}, tail
+        for _, future in left:
+            future.set_exception(CompileError(tail))
 
 
 class Compiles:
     """The compile jobs of a build for this CPU (``cpu_name`` "host") or another (numba's
     NUMBA_CPU_NAME, e.g. "generic"): the first job sent in a worker of its own, the others in
     ``shared`` workers (None: one per further core; each job to the one with the fewest jobs
-    pending). ``on_start(job)`` is called when a job starts (from a reader thread)."""
+    pending), at :data:`BACKGROUND_NICENESS`. The first worker starts at once (``eager``: its
+    imports then overlap the first FMU's build), the others with their first job.
+    ``on_start(job)`` is called when a job starts (from a reader thread)."""
 
-    def __init__(self, cpu_name: str = "host", shared: int | None = None, on_start=None):
+    def __init__(self, cpu_name: str = "host", shared: int | None = None, on_start=None, eager: bool = False):
         self.env = {k: v for k, v in os.environ.items() if k not in NUMBA_TARGET_VARIABLES}
         if cpu_name != "host":
             self.env["NUMBA_CPU_NAME"] = cpu_name
         self.n_shared = max(1, (os.cpu_count() or 1) - 1) if shared is None else shared
-        self.on_start, self.own, self.shared, self.count = on_start, None, [], 0
+        self.on_start, self.shared, self.count, self.first = on_start, [], 0, True
+        self.own = Worker(self.env, on_start) if eager else None
 
     def submit(self, job: dict) -> Future:
         """Start ``job`` (a dict of :func:`jobs`) as soon as a worker is free; its Future."""
         self.count += 1
         job = {**job, "id": self.count}
-        if self.own is None:
-            self.own = Worker(self.env, self.on_start)
-            worker = self.own
-        else:
-            if len(self.shared) < self.n_shared:
-                self.shared.append(Worker(self.env, self.on_start))
-            worker = min(self.shared, key=lambda w: len(w.pending))
-        return worker.submit(job)
+        if self.first:
+            self.first = False
+            self.own = self.own or Worker(self.env, self.on_start)
+            return self.own.submit(job)
+        if len(self.shared) < self.n_shared:
+            self.shared.append(Worker(self.env, self.on_start, BACKGROUND_NICENESS))
+        return min(self.shared, key=lambda w: len(w.pending)).submit(job)
 
     def close(self):
         """No more jobs: the workers end once theirs are done."""
