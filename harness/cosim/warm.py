@@ -18,11 +18,8 @@ import sys
 
 import numpy as np
 
-#: the command of the process that compiles the host's code for a machine (argv[1]: its file),
-#: off the critical path (the plant's compile is the longest: harness.fmu.compiles)
-_COMPILE = ("import os, sys; from harness.fmu.compiles import BACKGROUND_NICENESS; "
-            "hasattr(os, 'nice') and os.nice(BACKGROUND_NICENESS); "
-            "from harness.cosim import warm; warm.compile_host_code(sys.argv[1])")
+#: the command of the process that compiles the host's code for a machine (argv[1]: its file)
+_COMPILE = "import sys; from harness.cosim import warm; warm.compile_host_code(sys.argv[1])"
 
 
 def compile_host_code(machine=None) -> None:

@@ -11,12 +11,14 @@ caches each function in files of its own, so jobs of one FMU in two processes ad
 one copy of the core.
 
 A :class:`Compiles` runs the jobs in *workers*: fresh processes that run the jobs they are sent
-one after the other (:data:`WORKER`). The first job sent, the longest (the build sends the FMU
-whose compile is the longest first), gets a worker of its own; every other job goes to a
-shared worker (one per further core), so that the longest compile has a core to itself while
-the others, which add up to about as much, share the rest, and few processes import numpy,
-scipy, numba and fmpy. A job starts as soon as its FMU is built: the longest compile starts
-while the other FMUs are still being built.
+one after the other (``_WORKER``). The first job sent, the longest (the build sends the FMU
+whose compile is the longest first), gets a worker of its own, started with the build (its
+imports, numpy, scipy, numba and fmpy, while the first FMU is built); every other job goes to
+a shared worker (one per further core): the longest compile runs from its start to its end
+beside the others, which add up to about as much (on two cores: the plant's steps beside the
+plant's start solve and the three other FMUs, then the host's code, ``harness.cosim.warm``),
+and few processes import those packages. A job starts as soon as its FMU is built: the longest
+compile starts while the other FMUs are still being built.
 """
 from __future__ import annotations
 
@@ -36,19 +38,14 @@ SPLIT = "split_first_instantiation"
 #: numba settings that would put the cache elsewhere or compile for another CPU
 NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 #: the prefix of a worker's lines on stdout (an FMU may print there too)
-MARK = "ssmm-compile "
-#: the niceness of the compiles off the critical path (the shared workers; the host's code,
-#: harness.cosim.warm): beside them the longest compile keeps a core to itself
-BACKGROUND_NICENESS = 5
+_MARK = "ssmm-compile "
 #: a worker: runs the jobs it reads from stdin (JSON lines: id, kind, the extracted FMU, its
 #: digest, start values) one after the other; says on stdout when each starts and ends, with the
 #: folder of the FMU's copy of the core that numba cached its code in, or the error
-WORKER = r"""
-import json, os, sys, time, traceback
+_WORKER = r"""
+import json, sys, time, traceback
 from pathlib import Path
 
-if hasattr(os, "nice"):
-    os.nice(int(sys.argv[1]))
 import fmpy.fmi2, numba, numpy, scipy  # noqa: E401 - what every job needs, while it waits for its first
 
 
@@ -69,7 +66,7 @@ def start_solve(job):  # the plant's initialisation's solve alone, in the FMU's 
 
 
 def say(**what):
-    print("MARK" + json.dumps(what), flush=True)
+    print("_MARK" + json.dumps(what), flush=True)
 
 
 for line in sys.stdin:
@@ -82,7 +79,7 @@ for line in sys.stdin:
             seconds=time.perf_counter() - started)
     except Exception:
         say(id=job["id"], error=traceback.format_exc()[-2000:])
-""".replace("MARK", MARK)
+""".replace("_MARK", _MARK)
 
 
 class CompileError(RuntimeError):
@@ -100,13 +97,13 @@ def jobs(unzip: Path, manifest: dict) -> list[dict]:
 
 
 class Worker:
-    """A worker process (:data:`WORKER`) and the :class:`concurrent.futures.Future` of each job
+    """A worker process (``_WORKER``) and the :class:`concurrent.futures.Future` of each job
     sent to it: its result is ``(seconds, folder of the core copy)``, or a :class:`CompileError`."""
 
-    def __init__(self, env: dict, on_start=None, niceness: int = 0):
+    def __init__(self, env: dict, on_start=None):
         self.on_start = on_start or (lambda job: None)
         self.stderr = tempfile.TemporaryFile(mode="w+", encoding="utf-8")
-        self.proc = subprocess.Popen([sys.executable, "-c", WORKER, str(niceness)], env=env, stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-c", _WORKER], env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.stderr, text=True, encoding="utf-8")
         self.pending: dict = {}  # job id -> (job, Future)
         self.sent: list = []  # the ids of the jobs sent, in order
@@ -147,9 +144,9 @@ class Worker:
 
     def _read(self):
         for line in self.proc.stdout:
-            if not line.startswith(MARK):
+            if not line.startswith(_MARK):
                 continue
-            said = json.loads(line[len(MARK):])
+            said = json.loads(line[len(_MARK):])
             with self.lock:
                 job, future = self.pending[said["id"]] if "started" in said else self.pending.pop(said["id"])
             if "started" in said:
@@ -171,7 +168,7 @@ class Compiles:
     """The compile jobs of a build for this CPU (``cpu_name`` "host") or another (numba's
     NUMBA_CPU_NAME, e.g. "generic"): the first job sent in a worker of its own, the others in
     ``shared`` workers (None: one per further core; each job to the one with the fewest jobs
-    pending), at :data:`BACKGROUND_NICENESS`. The first worker starts at once (``eager``: its
+    pending). The first worker starts at once (``eager``: its
     imports then overlap the first FMU's build), the others with their first job.
     ``on_start(job)`` is called when a job starts (from a reader thread)."""
 
@@ -192,7 +189,7 @@ class Compiles:
             self.own = self.own or Worker(self.env, self.on_start)
             return self.own.submit(job)
         if len(self.shared) < self.n_shared:
-            self.shared.append(Worker(self.env, self.on_start, BACKGROUND_NICENESS))
+            self.shared.append(Worker(self.env, self.on_start))
         return min(self.shared, key=lambda w: len(w.pending)).submit(job)
 
     def close(self):
