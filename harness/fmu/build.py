@@ -501,11 +501,28 @@ def _build(script: Path, out_dir: Path, machine=None, loaders=None) -> Path:
 
 def _loader(python: dict, loaders: dict) -> bytes | None:
     """The native loader for ``python`` (:func:`harness.fmu.native.compile_loader`), compiled once
-    per build: ``loaders`` keeps it ({python record as JSON: loader}) for the build's other FMUs."""
+    per build: ``loaders`` keeps it ({python record as JSON: its Future}) for the build's other
+    FMUs (:func:`_compiling_loader`)."""
     key = json.dumps(python, sort_keys=True)
     if key not in loaders:
-        loaders[key] = native.compile_loader(python)
-    return loaders[key]
+        loaders[key] = _compiling_loader(python)
+    return loaders[key].result()
+
+
+def _compiling_loader(python: dict):
+    """A Future of :func:`harness.fmu.native.compile_loader` of ``python``, compiled in a thread:
+    the C compiler, a process of its own, runs while the first FMU's script is imported."""
+    from concurrent.futures import Future
+
+    future = Future()
+
+    def run():
+        try:
+            future.set_result(native.compile_loader(python))
+        except BaseException as exc:  # noqa: BLE001 - the build raises it (a LoaderError)
+            future.set_exception(exc)
+    threading.Thread(target=run, daemon=True).start()
+    return future
 
 
 #: the date of every entry of a built FMU's archive (zip's earliest): not the build's time
@@ -607,7 +624,8 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
     listed = find_scripts(names)
     scripts = _build_order(listed, recorded_build_times())
     bar = BuildProgress([s.stem for s in listed], enabled=progress)
-    built, errors, loaders, staged = [], [], {}, {}  # loaders: the native loader, compiled once (_loader)
+    python = native.python_record()  # the native loader's, compiled once for the build (_loader)
+    built, errors, staged, loaders = [], [], {}, {json.dumps(python, sort_keys=True): _compiling_loader(python)}
     try:
         with _staging(out_dir) as stage, tempfile.TemporaryDirectory(prefix="ssmm_compile_") as tmp:
             pipeline = _Pipeline(bar, Path(tmp), portable)
