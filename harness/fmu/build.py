@@ -639,14 +639,10 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
                         continue
                     pipeline.start(script.stem, staged[script])
                 pipeline.close()
-                for script, fmu in list(staged.items()):  # while they compile
-                    try:
-                        if validate:
-                            bar.timed(script.stem, "validate", _validate_built, script, fmu, stage, fmi)
-                        pipeline.finish(fmu)
-                    except BuildError as exc:
-                        errors.append(str(exc))
-                        del staged[script]
+                if validate:  # all of them while they compile
+                    _each(staged, errors, lambda script, fmu: bar.timed(script.stem, "validate", _validate_built,
+                                                                        script, fmu, stage, fmi))
+                _each(staged, errors, lambda script, fmu: pipeline.finish(fmu))
                 built = [_publish(staged[s], out_dir) for s in listed if s in staged]
             finally:
                 pipeline.stop()
@@ -656,6 +652,17 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         raise BuildError("FMU build failed:\n" + "\n".join(errors)
                          + (f"\nbuilt: {', '.join(p.name for p in built)}" if built else ""))
     return built
+
+
+def _each(staged: dict, errors: list, step):
+    """``step(script, fmu)`` for each of the ``staged`` FMUs ({script: FMU}); one that fails
+    (BuildError) is dropped from ``staged``, its error added to ``errors``."""
+    for script, fmu in list(staged.items()):
+        try:
+            step(script, fmu)
+        except BuildError as exc:
+            errors.append(str(exc))
+            del staged[script]
 
 
 def _build_order(scripts, times) -> list:
