@@ -28,6 +28,10 @@ Every ``fmu_src/ssmm_*.py`` script holds one pythonfmu ``Fmi2Slave`` class. For 
    and that cache goes into the FMU (``resources/ssmm_compiled/``), so the FMU's first
    instantiation on a machine with the build's CPU loads it instead of compiling for minutes.
 
+:func:`build_all` (``ssmm build``) starts step 7 of each FMU as soon as it is built, in worker
+processes (:mod:`harness.fmu.compiles`), the longest first, and validates the FMUs while they
+compile.
+
 ``names`` on the command line select scripts: ``drivetrain``, ``ssmm_drivetrain`` or a path.
 """
 from __future__ import annotations
