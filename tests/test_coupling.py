@@ -162,3 +162,30 @@ def test_arm_pid_sampled_loop_bound():
     for h_ms in STEPS_MS:
         assert arm_growth(thesis, h_ms * 1e-3, simulated=10.0) < 0.5, h_ms
     assert arm_growth(thesis, 0.3) > 10.0
+
+
+def _end_values(name, step, integrator):
+    """End x (m) of ``straight`` or heading (rad, yaw unwrapped) of ``turn``: FMU-free run
+    (harness.cosim.core_run), 32 points a wheel, the plant at ``integrator`` with its internal
+    step the communication step (at most 1 ms for Euler)."""
+    from harness.cosim import core_run
+    from harness.scenarios import load_scenario
+
+    scenario = load_scenario(name)
+    scenario.plant["integrator"] = integrator
+    scenario.plant["internal_step"] = step if integrator == "implicit_euler" else min(step, 1e-3)
+    out, _ = core_run.run_core(scenario, 32, step=step)
+    return float(np.unwrap(out["plant.base.yaw"])[-1] if name == "turn" else out["plant.base.position.x"][-1])
+
+
+@pytest.mark.parametrize("name", ["turn", "straight"])
+def test_ten_ms_coupling_within_one_percent(name):
+    """Physics/behaviour: at a 10 ms communication step (implicit_euler at 10 ms, the issue-38
+    goal's configuration) the turn's heading and the straight's end x are within 1 % of the
+    fine run's (Euler at 1 ms and a 1 ms step, within 0.01 % of the 0.1 ms run:
+    docs/benchmarks.md). With one filter for every wheel's load estimate the turn missed by
+    1.36 % (the estimate of the rear wheels' share of the scrub trailed as the turn starts:
+    docs/coupling.md, "Where the 10 ms error comes from")."""
+    fine = _end_values(name, 1e-3, "euler")
+    coarse = _end_values(name, 1e-2, "implicit_euler")
+    assert abs(coarse - fine) < 0.01 * abs(fine)

@@ -154,8 +154,17 @@ def ref_hydro_step(d, state, accelerator, linear, turn, dt_, wheel_rates):
         steps = d.load_filter_steps * min(1.0, dt_ / d.load_filter_from) if d.load_filter_from > 0.0 \
             else d.load_filter_steps
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
-        for k in range(4):
-            load[k] += blend * (torque_prev[k] - reaction_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k])
+        innovation = [torque_prev[k] - reaction_prev[k] - (w[k] - decay * rate_prev[k]) / gain - load[k]
+                      for k in range(4)]
+        # each side's mean innovation at blend, the wheels' differences from it faster
+        blend_difference = -math.expm1(-1.0 / (hydrostatic.LOAD_DIFFERENCE_FILTER * steps)) if steps > 0.0 else 1.0
+        for side in (RIGHT, LEFT):
+            mean = 0.0
+            for k in side:
+                mean += innovation[k]
+            mean *= 1.0 / len(side)
+            for k in side:
+                load[k] += blend * mean + blend_difference * (innovation[k] - mean)
     decay, gain = ref_wheel_response(d, dt_)
     rate_prev = list(w)
     w = [decay * w[k] + gain * (torque[k] - reaction[k] - load[k]) for k in range(4)]

@@ -293,11 +293,35 @@ def _wheel_response(p, dt):
     return math.exp(-c * dt / j), -math.expm1(-c * dt / j) / c
 
 
+#: the time constant of the load filter for the differences of a side's wheel loads from their
+#: mean, as a fraction of the mean's (:func:`_observe_loads`): the chain's damping holds that
+#: mode, so its estimate can follow faster, as the ground's scrub moves to the rear wheels
+#: when an in-place turn starts (docs/coupling.md, "Where the 10 ms error comes from")
+LOAD_DIFFERENCE_FILTER = 0.5
+
+
+@njit(inline="always", **JIT)
+def _filter_side_loads(p, x, innovation, first, m, blend, blend_difference):
+    """One side's load estimates (wheels ``p[first:first + m]``) moved by their ``innovation``
+    (N m, the raw estimate less the estimate): its mean across the side by ``blend``, each
+    wheel's difference from it by ``blend_difference`` (:data:`LOAD_DIFFERENCE_FILTER`)."""
+    mean = 0.0
+    for j in range(m):
+        mean += innovation[int(p[first + j])]
+    mean *= 1.0 / m
+    load = 4 * _hd_n(p) + 2
+    for j in range(m):
+        k = int(p[first + j])
+        x[load + k] += blend * mean + blend_difference * (innovation[k] - mean)
+
+
 @njit(**JIT)
 def _observe_loads(p, x, w, dt):
     """Correct each wheel's load estimate (``x[load:]``, N m) with the measured rates ``w``:
     the load that makes the wheel model go from the last measured rate to ``w`` under the torque
-    applied over the last step, low-pass filtered over ``load_filter_steps`` steps; then predict the
+    applied over the last step, low-pass filtered over ``load_filter_steps`` steps (each side's
+    mean; the wheels' differences from it over :data:`LOAD_DIFFERENCE_FILTER` of that,
+    :func:`_filter_side_loads`); then predict the
     rates at the end of this step (the plant applies ``x[torque:]`` over it) into ``w``. The
     load is the estimate plus the machine's reaction to the feedforward (``x[reaction:]``, the
     mean of the internal steps that made the torques; :func:`_machine_reaction`), which the
@@ -310,9 +334,14 @@ def _observe_loads(p, x, w, dt):
         decay, gain = _wheel_response(p, h_prev)
         steps = load_filter_steps(p[_HD_LOAD_FILTER_STEPS], p[_HD_LOAD_FILTER_FROM], dt)
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
+        innovation = np.empty(n)
         for k in range(n):
             raw = x[torque_prev + k] - x[reaction_prev + k] - (w[k] - decay * x[rate_prev + k]) / gain
-            x[load + k] += blend * (raw - x[load + k])
+            innovation[k] = raw - x[load + k]
+        blend_difference = -math.expm1(-1.0 / (LOAD_DIFFERENCE_FILTER * steps)) if steps > 0.0 else 1.0
+        n_right = int(p[_HD_N + 1 + n])
+        _filter_side_loads(p, x, innovation, _HD_N + 1, n_right, blend, blend_difference)
+        _filter_side_loads(p, x, innovation, _HD_N + 1 + n_right, n - n_right, blend, blend_difference)
     decay, gain = _wheel_response(p, dt)
     for k in range(n):
         x[rate_prev + k] = w[k]
