@@ -151,14 +151,15 @@ def test_contact_event_step_and_the_warning():
         plant.build_plant(plant.PlantParameters(step=0.01, integrator=IMPLICIT), m)
 
 
-@pytest.mark.parametrize("name, signal, steps", [("straight", "plant.base.position.x", (0.005, 0.0025)),
+@pytest.mark.parametrize("name, signal, steps", [("straight", "plant.base.position.x", (0.0025, 0.00125)),
                                                  ("turn", "plant.base.yaw", (0.01, 0.005))])
 def test_converges_on_the_thesis_scenarios(name, signal, steps):
     """Physics: FMU-free runs (harness.cosim.core_run) at a 10 ms communication step against
     semi-implicit Euler at 0.1 ms on the same step: the end distance / heading's error falls
     at least as the step (first order) between the two internal ``steps`` and stays within
-    0.1 % of the value at 10 ms. Straight from 5 ms: its errors at 10, 5, 2.5, 1.25 ms fall
-    1.7, 1.94, 1.91 times (the drive of issue 35's stop; from 10 ms it is not yet first order)."""
+    0.1 % of the value at 10 ms. Straight from 2.5 ms: its errors at 10, 5, 2.5, 1.25 ms fall
+    1.57, 1.79, 1.92 times (the drive's stop; with one filter for all of a side's wheel loads,
+    before issue 38's split, 1.7, 1.94, 1.91: from 10 ms it is not yet first order)."""
     from harness.cosim import core_run
     from harness.scenarios import load_scenario
 

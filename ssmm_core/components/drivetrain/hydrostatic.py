@@ -486,7 +486,8 @@ class HydrostaticDrive(KernelDrive):
     1. the load estimate of each wheel is corrected: the load that takes the model from the
        last measured rate to w(t) under the torque applied meanwhile (less its R), low-pass filtered with a
        time constant of ``load_filter_steps`` steps at steps from ``load_filter_from`` on,
-       proportionally fewer below (:func:`load_filter_steps`);
+       proportionally fewer below (:func:`load_filter_steps`): each side's mean load so, each
+       wheel's difference from it at :data:`LOAD_DIFFERENCE_FILTER` of that time constant;
     2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
        step (the drive's current outputs, with their R);
     3. ramp, motors and chains run in internal steps on the model rates from t + h to t + 2 h
