@@ -301,18 +301,27 @@ LOAD_DIFFERENCE_FILTER = 0.5
 
 
 @njit(inline="always", **JIT)
-def _filter_side_loads(p, x, innovation, first, m, blend, blend_difference):
-    """One side's load estimates (wheels ``p[first:first + m]``) moved by their ``innovation``
-    (N m, the raw estimate less the estimate): its mean across the side by ``blend``, each
-    wheel's difference from it by ``blend_difference`` (:data:`LOAD_DIFFERENCE_FILTER`)."""
+def _load_innovation(p, x, w, k, decay, gain):
+    """Wheel ``k``'s raw load estimate (N m: the load that takes the wheel model from the last
+    measured rate to ``w[k]`` under the torque applied meanwhile, less its reaction) less its
+    estimate; ``decay``, ``gain``: the model's response over the last step."""
+    n = _hd_n(p)
+    return x[2 * n + 2 + k] - x[6 * n + 5 + k] - (w[k] - decay * x[3 * n + 2 + k]) / gain - x[4 * n + 2 + k]
+
+
+@njit(inline="always", **JIT)
+def _filter_side_loads(p, x, w, first, m, decay, gain, blend, blend_difference):
+    """One side's load estimates (wheels ``p[first:first + m]``) moved by their innovations
+    (:func:`_load_innovation`): its mean across the side by ``blend``, each wheel's difference
+    from it by ``blend_difference`` (:data:`LOAD_DIFFERENCE_FILTER`)."""
     mean = 0.0
     for j in range(m):
-        mean += innovation[int(p[first + j])]
+        mean += _load_innovation(p, x, w, int(p[first + j]), decay, gain)
     mean *= 1.0 / m
     load = 4 * _hd_n(p) + 2
     for j in range(m):
         k = int(p[first + j])
-        x[load + k] += blend * mean + blend_difference * (innovation[k] - mean)
+        x[load + k] += blend * mean + blend_difference * (_load_innovation(p, x, w, k, decay, gain) - mean)
 
 
 @njit(**JIT)
@@ -334,14 +343,10 @@ def _observe_loads(p, x, w, dt):
         decay, gain = _wheel_response(p, h_prev)
         steps = load_filter_steps(p[_HD_LOAD_FILTER_STEPS], p[_HD_LOAD_FILTER_FROM], dt)
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
-        innovation = np.empty(n)
-        for k in range(n):
-            raw = x[torque_prev + k] - x[reaction_prev + k] - (w[k] - decay * x[rate_prev + k]) / gain
-            innovation[k] = raw - x[load + k]
         blend_difference = -math.expm1(-1.0 / (LOAD_DIFFERENCE_FILTER * steps)) if steps > 0.0 else 1.0
         n_right = int(p[_HD_N + 1 + n])
-        _filter_side_loads(p, x, innovation, _HD_N + 1, n_right, blend, blend_difference)
-        _filter_side_loads(p, x, innovation, _HD_N + 1 + n_right, n - n_right, blend, blend_difference)
+        _filter_side_loads(p, x, w, _HD_N + 1, n_right, decay, gain, blend, blend_difference)
+        _filter_side_loads(p, x, w, _HD_N + 1 + n_right, n - n_right, decay, gain, blend, blend_difference)
     decay, gain = _wheel_response(p, dt)
     for k in range(n):
         x[rate_prev + k] = w[k]
