@@ -293,11 +293,44 @@ def _wheel_response(p, dt):
     return math.exp(-c * dt / j), -math.expm1(-c * dt / j) / c
 
 
+#: the time constant of the load filter for the differences of a side's wheel loads from their
+#: mean, as a fraction of the mean's (:func:`_observe_loads`): the chain's damping holds that
+#: mode, so its estimate can follow faster, as the ground's scrub moves to the rear wheels
+#: when an in-place turn starts (docs/coupling.md, "Where the 10 ms error comes from")
+LOAD_DIFFERENCE_FILTER = 0.5
+
+
+@njit(inline="always", **JIT)
+def _load_innovation(p, x, w, k, decay, gain):
+    """Wheel ``k``'s raw load estimate (N m: the load that takes the wheel model from the last
+    measured rate to ``w[k]`` under the torque applied meanwhile, less its reaction) less its
+    estimate; ``decay``, ``gain``: the model's response over the last step."""
+    n = _hd_n(p)
+    return x[2 * n + 2 + k] - x[6 * n + 5 + k] - (w[k] - decay * x[3 * n + 2 + k]) / gain - x[4 * n + 2 + k]
+
+
+@njit(inline="always", **JIT)
+def _filter_side_loads(p, x, w, first, m, decay, gain, blend, blend_difference):
+    """One side's load estimates (wheels ``p[first:first + m]``) moved by their innovations
+    (:func:`_load_innovation`): its mean across the side by ``blend``, each wheel's difference
+    from it by ``blend_difference`` (:data:`LOAD_DIFFERENCE_FILTER`)."""
+    mean = 0.0
+    for j in range(m):
+        mean += _load_innovation(p, x, w, int(p[first + j]), decay, gain)
+    mean *= 1.0 / m
+    load = 4 * _hd_n(p) + 2
+    for j in range(m):
+        k = int(p[first + j])
+        x[load + k] += blend * mean + blend_difference * (_load_innovation(p, x, w, k, decay, gain) - mean)
+
+
 @njit(**JIT)
 def _observe_loads(p, x, w, dt):
     """Correct each wheel's load estimate (``x[load:]``, N m) with the measured rates ``w``:
     the load that makes the wheel model go from the last measured rate to ``w`` under the torque
-    applied over the last step, low-pass filtered over ``load_filter_steps`` steps; then predict the
+    applied over the last step, low-pass filtered over ``load_filter_steps`` steps (each side's
+    mean; the wheels' differences from it over :data:`LOAD_DIFFERENCE_FILTER` of that,
+    :func:`_filter_side_loads`); then predict the
     rates at the end of this step (the plant applies ``x[torque:]`` over it) into ``w``. The
     load is the estimate plus the machine's reaction to the feedforward (``x[reaction:]``, the
     mean of the internal steps that made the torques; :func:`_machine_reaction`), which the
@@ -310,9 +343,10 @@ def _observe_loads(p, x, w, dt):
         decay, gain = _wheel_response(p, h_prev)
         steps = load_filter_steps(p[_HD_LOAD_FILTER_STEPS], p[_HD_LOAD_FILTER_FROM], dt)
         blend = -math.expm1(-1.0 / steps) if steps > 0.0 else 1.0
-        for k in range(n):
-            raw = x[torque_prev + k] - x[reaction_prev + k] - (w[k] - decay * x[rate_prev + k]) / gain
-            x[load + k] += blend * (raw - x[load + k])
+        blend_difference = -math.expm1(-1.0 / (LOAD_DIFFERENCE_FILTER * steps)) if steps > 0.0 else 1.0
+        n_right = int(p[_HD_N + 1 + n])
+        _filter_side_loads(p, x, w, _HD_N + 1, n_right, decay, gain, blend, blend_difference)
+        _filter_side_loads(p, x, w, _HD_N + 1 + n_right, n - n_right, decay, gain, blend, blend_difference)
     decay, gain = _wheel_response(p, dt)
     for k in range(n):
         x[rate_prev + k] = w[k]
@@ -457,7 +491,8 @@ class HydrostaticDrive(KernelDrive):
     1. the load estimate of each wheel is corrected: the load that takes the model from the
        last measured rate to w(t) under the torque applied meanwhile (less its R), low-pass filtered with a
        time constant of ``load_filter_steps`` steps at steps from ``load_filter_from`` on,
-       proportionally fewer below (:func:`load_filter_steps`);
+       proportionally fewer below (:func:`load_filter_steps`): each side's mean load so, each
+       wheel's difference from it at :data:`LOAD_DIFFERENCE_FILTER` of that time constant;
     2. the rates at t + h are predicted from w(t) under the torques the plant holds over this
        step (the drive's current outputs, with their R);
     3. ramp, motors and chains run in internal steps on the model rates from t + h to t + 2 h
