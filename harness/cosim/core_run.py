@@ -18,6 +18,7 @@ from ssmm_core.components import arm_pid, drivetrain, plant
 from ssmm_core.parsers import machine as machines
 from ssmm_core.engine.simulator import DivergenceError, Simulator
 
+from harness.cosim import core_loop
 from harness.cosim.experiment import scenario_terrain, system_for
 from harness.cosim.system import System
 from harness.scenarios import Scenario
@@ -103,11 +104,9 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
     wheel_sets = [sim.model.contact_sets[f"wheel[{k}]"] for k in m.wheels]
     n_steps = int(round(scenario.duration / step))
     every = max(1, int(round(scenario.record_interval / step)))
-    rows, contacts, times = [outputs.values().copy()], [], [0.0]
-    tau = np.zeros(sim.model.n_joints)
     table = scenario.inputs_on(np.arange(n_steps) * step)
     u_rows = np.column_stack([table[n] for n in ("arm.reference", "joystick.accelerator", "joystick.linear",
-                                                 "joystick.turn")]).tolist()
+                                                 "joystick.turn")])
     # each arm joint's PID: its controller, state (in place), input array, the arm state its
     # inputs hold (master: set at t = 0), its torque's index in tau and its recorded torques
     joints = []
@@ -117,10 +116,37 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
         reference = None if j == 1 else float(c.system.component(m.pid_name(j)).parameters["reference"])
         joints.append([pid, np.array(pid_state, dtype=float), np.zeros(3), q_index, qd_index, arm - 1,
                        reference, (sim.y[q_index], sim.y[qd_index]), []])
-    # the in-place entry points (what the FMUs' compiled steps run): inputs packed once a step
     drive_state = np.array(drive_state, dtype=float)
+    if record_contacts:  # sim.contacts() at each record: the Python loop
+        t0 = time.perf_counter()
+        rows, contacts, times = _python_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every,
+                                              wheel_rates, n_steps, wheel_sets, n_wheels)
+    else:
+        t0 = time.perf_counter()
+        rows, times = _compiled_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every, wheel_rates,
+                                      n_steps, n_wheels)
+    wall = time.perf_counter() - t0
+    data = {"time": np.array(times), **dict(zip((f"plant.{n}" for n in outputs.names), np.array(rows).T))}
+    # the last record time starts no step: its torque is the controller's output there, on the
+    # inputs it was last given (as the master records it)
+    for j, (pid, pid_state, _, _, _, _, fixed, seen, recorded) in zip(m.arm_joints, joints):
+        recorded.append(pid.torque(pid_state, float(u_rows[-1][0]) if fixed is None else fixed, *seen))
+        data[f"{m.pid_name(j)}.torque"] = np.array(recorded[:len(times)])
+    extra = {"wall_time": wall, "start": c.start}
+    if record_contacts:
+        extra["contact_normal"] = np.array(contacts)
+    return data, extra
+
+
+def _python_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every, wheel_rates, n_steps, wheel_sets,
+                  n_wheels):
+    """The communication steps from Python (each component's in-place entry point, what the
+    FMUs' compiled steps run), with each wheel's contact normal forces at the record times:
+    (rows, contacts, times)."""
+    rows, contacts, times = [outputs.values().copy()], [], [0.0]
+    tau = np.zeros(sim.model.n_joints)
+    u_rows = u_rows.tolist()
     torques, drive_in = drive.torques(drive_state).copy(), np.zeros(3 + n_wheels)
-    t0 = time.perf_counter()
     for k in range(n_steps):
         reference, accelerator, linear, turn = u_rows[k]
         y = sim.y  # the state at t feeds the controllers (Jacobi, as the FMU master)
@@ -145,20 +171,68 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
         if (k + 1) % every == 0:
             rows.append(outputs.values().copy())
             times.append((k + 1) * step)
-            if record_contacts:
-                normal = sim.contacts().normal_force  # at the recorded state
-                contacts.append([normal[idx] for idx in wheel_sets])
-    wall = time.perf_counter() - t0
-    data = {"time": np.array(times), **dict(zip((f"plant.{n}" for n in outputs.names), np.array(rows).T))}
-    # the last record time starts no step: its torque is the controller's output there, on the
-    # inputs it was last given (as the master records it)
-    for j, (pid, pid_state, _, _, _, _, fixed, seen, recorded) in zip(m.arm_joints, joints):
-        recorded.append(pid.torque(pid_state, u_rows[-1][0] if fixed is None else fixed, *seen))
-        data[f"{m.pid_name(j)}.torque"] = np.array(recorded[:len(times)])
-    extra = {"wall_time": wall, "start": c.start}
-    if record_contacts:
-        extra["contact_normal"] = np.array(contacts)
-    return data, extra
+            normal = sim.contacts().normal_force  # at the recorded state
+            contacts.append([normal[idx] for idx in wheel_sets])
+    return rows, contacts, times
+
+
+def _compiled_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every, wheel_rates, n_steps, n_wheels):
+    """The communication steps as :func:`harness.cosim.core_loop.run_steps` (the components'
+    compiled steps, the same kernels on the same buffers as :func:`_python_steps`): (rows,
+    times); each joint's recorded torques and last seen arm state are left in ``joints``."""
+    from ssmm_core.components import native_step
+    slots = core_loop.Slots(sim.model.n_joints, n_wheels, len(joints))
+    reals, stale, clock = np.zeros(slots.size), np.zeros(1, dtype=np.int32), np.array([sim.t])
+    reals[slots.drive_out:slots.drive_out + n_wheels] = drive.torques(drive_state)
+    none = np.zeros(0, dtype=np.int64)
+    grid = sim.terrain.grid is not None
+    plant_ctx = native_step.plant_context(sim, outputs, none, none, none, reals=reals, stale=stale, tau_slot=slots.tau,
+                                          joint_slots=none, joint_y=none, terrain_slot=slots.terrain, plane=None,
+                                          clock=clock)
+    drive_ctx = native_step.drivetrain_context(drive, drive_state, reals, stale, slots.drive_in, slots.drive_out)
+    pids, pid_ctxs = [], []
+    for joint, pin in zip(joints, slots.pid_in):
+        pid, pid_state, _, q_index, qd_index, slot, fixed, seen, _ = joint
+        reals[pin:pin + 3] = 0.0 if fixed is None else fixed, *seen
+        pid_ctxs.append(native_step.pid_context(pid, pid_state, reals, stale, pin, slots.tau + slot))
+        pids.append([pin, slots.tau + slot, -1 if fixed is not None else 0, q_index, qd_index])
+    fns = np.array([native_step.simulator_step(sim.integrator, grid).address, native_step.plant_outputs_refresh(grid).address,
+                    drive.declaration.step_address, native_step.pid_step().address, native_step.pid_refresh().address],
+                   dtype=np.int64)
+    ctxs = core_loop.addresses(plant_ctx, drive_ctx, *pid_ctxs)
+    n_rows = n_steps // every + 1
+    rows, torques, err = np.empty((n_rows, len(outputs.names))), np.empty((n_rows, len(joints))), np.zeros(4, np.int64)
+    rows[0] = outputs.values()
+    inputs = np.ascontiguousarray(u_rows, dtype=float)
+    done = core_loop.run_steps(n_steps, step, every, inputs, sim.y, reals, np.array(
+        [slots.tau, slots.drive_in, slots.drive_out, n_wheels], dtype=np.int64), fns, ctxs,
+        np.array(pids, dtype=np.int64).reshape(len(joints), 5), wheel_rates.astype(np.int64), outputs._out, rows,
+        torques, err)
+    sim.t = float(clock[0])
+    if done < n_steps:
+        _refused(sim, drive, drive_state, joints, reals, slots, err, step, n_wheels)
+    for j, (joint, pin) in enumerate(zip(joints, slots.pid_in)):
+        joint[7] = (float(reals[pin + 1]), float(reals[pin + 2]))
+        joint[8] += torques[:(n_steps - 1) // every + 1, j].tolist()
+    return rows, (np.arange(n_rows) * every * step).tolist()
+
+
+def _refused(sim, drive, drive_state, joints, reals, slots, err, step, n_wheels):
+    """Raise the error of the step ``err`` (:func:`harness.cosim.core_loop.run_steps`) says a
+    component refused, by the Python call of :func:`_python_steps` (it refuses it the same way)."""
+    which, index, status, k = (int(v) for v in err)
+    if which == core_loop.PLANT:
+        _advance_plant(sim, step, reals[slots.tau:slots.tau + sim.model.n_joints].copy(), k * step)
+    elif which == core_loop.PID_TORQUE:  # a non-finite input: the PID's step refuses it too
+        pid, pid_state, _, q_index, qd_index = joints[index][:5]
+        pin = slots.pid_in[index]
+        inputs = np.array([reals[pin], sim.y[q_index], sim.y[qd_index]])
+        _check(pid.advance(pid_state.copy(), inputs, step), arm_pid.status_message, k * step)
+    elif which == core_loop.PID_STEP:
+        _check(status, arm_pid.status_message, k * step)
+    elif which == core_loop.DRIVE:
+        _check(status, lambda s: drivetrain.status_message(s, n_wheels), k * step)
+    raise RuntimeError(f"t = {k * step:.4f} s: a compiled step refused the step (component {which}, status {status})")
 
 
 def _advance_plant(sim, step, tau, t):
