@@ -29,6 +29,7 @@ from ssmm_core.parsers import machine as machines  # noqa: E402
 from ssmm_core.engine import model as core_model, reference, units
 from ssmm_core.components import plant
 from ssmm_core.engine.model import cat262c, three_link_arm_machine  # noqa: E402
+from ssmm_core.engine.spatial import rq  # noqa: E402
 from ssmm_core.engine.simulator import Simulator, initial_state  # noqa: E402
 
 G = 9.81
@@ -188,3 +189,37 @@ def test_more_arm_links_change_only_what_the_table_expands(fmus, monkeypatch, tm
     descriptions = {"plant": md, "drivetrain": fmus["drivetrain"]["md"], "pid": fmus["pid"]["md"]}
     _, header = master.csv_columns(ssmm_system(), descriptions)
     assert [c for c in header if c.startswith("plant.")] == _plant_columns(three)
+
+
+def test_kernel_forces_and_imu_are_the_derivatives_at_the_state():
+    """Behaviour (the outputs' meaning, recomputed in numpy): driving, at an IMU site off the F1
+    origin, each wheel's summed normal force and its force along the base's x and y axes, the
+    total normal force and active points are those of ``Simulator.contacts`` at the state, and
+    the specific force is the IMU site's acceleration minus gravity from ``Simulator.derivative``
+    with the held torques, to 1e-12 relative (the kernel inlines the derivative's parts)."""
+    sim = plant.build_simulator(plant.PlantParameters(), machines.load("cat262c"))
+    tau = [3000.0, 3000.0, 2500.0, 2500.0, 0.0]
+    for _ in range(400):
+        sim.advance(1e-3, tau)
+    r = np.array([0.4, -0.2, 0.3])
+    outputs = plant.PlantOutputs(sim, imu_position=r)
+    out = {o.name: v for o, v in zip(outputs.table, outputs.values().copy())}
+    ydot = sim.derivative(tau)
+    c = sim.contacts(refresh=False)  # of that derivative
+    y = sim.y
+    E = rq(y[sim.layout.quaternion])  # F0 to F1
+    scale = max(abs(c.normal_force).max(), 1.0)
+    for k in range(1, 5):
+        idx = c.sets[f"wheel[{k}]"]
+        f = c.force[idx].sum(axis=0)
+        assert abs(out[f"wheel[{k}].normal_force"] - c.normal_force[idx].sum()) <= 1e-12 * scale * len(idx)
+        assert abs(out[f"wheel[{k}].longitudinal_force"] - (E @ f)[0]) <= 1e-12 * scale * len(idx)
+        assert abs(out[f"wheel[{k}].lateral_force"] - (E @ f)[1]) <= 1e-12 * scale * len(idx)
+    assert out["contact.total_normal_force"] == pytest.approx(c.normal_force.sum(), rel=1e-12)
+    assert out["contact.active_points"] == c.in_contact.sum() > 0
+    omega, v = y[sim.layout.omega], y[sim.layout.velocity]
+    alpha, a = ydot[sim.layout.omega], ydot[sim.layout.velocity]
+    accel = a + np.cross(omega, v) + np.cross(alpha, r) + np.cross(omega, np.cross(omega, r))
+    specific = accel - E @ sim.model.gravity
+    for k, axis in enumerate("xyz"):
+        assert out[f"imu.specific_force.{axis}"] == pytest.approx(specific[k], rel=1e-12, abs=1e-9)
