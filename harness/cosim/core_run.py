@@ -87,7 +87,7 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
         that starts at each record time; "pid<j>.torque" for a further arm joint j), each of
         shape (n_records,), at the scenario's record interval.
     extra : dict
-        "wall_time" (s) and, with ``record_contacts``, "contact_normal" of shape
+        "wall_time" and "cpu_time" (s, of the steps: the process's CPU time) and, with ``record_contacts``, "contact_normal" of shape
         (n_records, n_wheels, N_cp + 1) in N, at the record times.
 
     Raises
@@ -117,22 +117,21 @@ def run_core(scenario: Scenario, contact_points=None, step=None, record_contacts
         joints.append([pid, np.array(pid_state, dtype=float), np.zeros(3), q_index, qd_index, arm - 1,
                        reference, (sim.y[q_index], sim.y[qd_index]), []])
     drive_state = np.array(drive_state, dtype=float)
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if record_contacts:  # sim.contacts() at each record: the Python loop
-        t0 = time.perf_counter()
         rows, contacts, times = _python_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every,
                                               wheel_rates, n_steps, wheel_sets, n_wheels)
     else:
-        t0 = time.perf_counter()
         rows, times = _compiled_steps(sim, outputs, drive, drive_state, joints, u_rows, step, every, wheel_rates,
                                       n_steps, n_wheels)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     data = {"time": np.array(times), **dict(zip((f"plant.{n}" for n in outputs.names), np.array(rows).T))}
     # the last record time starts no step: its torque is the controller's output there, on the
     # inputs it was last given (as the master records it)
     for j, (pid, pid_state, _, _, _, _, fixed, seen, recorded) in zip(m.arm_joints, joints):
         recorded.append(pid.torque(pid_state, float(u_rows[-1][0]) if fixed is None else fixed, *seen))
         data[f"{m.pid_name(j)}.torque"] = np.array(recorded[:len(times)])
-    extra = {"wall_time": wall, "start": c.start}
+    extra = {"wall_time": wall, "cpu_time": cpu, "start": c.start}
     if record_contacts:
         extra["contact_normal"] = np.array(contacts)
     return data, extra

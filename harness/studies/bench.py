@@ -855,19 +855,20 @@ def main(argv=None):
     plant = dict(scenario.plant)
     for integrator in Simulator.INTEGRATORS:
         set_bench_integrator(scenario, integrator, args.step)
-        fmi_walls, core_walls = [], []
+        fmi_walls, core_walls, core_cpus = [], [], []
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
             for _ in range(max(1, args.repeat)):  # interleaved: both see the same machine load
                 fmi_walls.append(experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False).wall_time)
-                core_walls.append(core_run.run_core(scenario, 32, step=args.step)[1]["wall_time"])
+                extra = core_run.run_core(scenario, 32, step=args.step)[1]
+                core_walls.append(extra["wall_time"])
+                core_cpus.append(extra["cpu_time"])
         fmi_wall, core_wall = min(fmi_walls), min(core_walls)
         print(f"  {integrator:5s} three-FMU co-simulation: {fmi_wall:6.2f} s wall, "
               f"{scenario.duration / fmi_wall:5.1f}x real time")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
-              f"{scenario.duration / core_wall:5.1f}x real time; FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} % "
-              "(co-simulation wall time over the core's, less one: negative when the compiled master "
-              "beats the core stepped from Python)")
+              f"{scenario.duration / core_wall:5.1f}x real time ({min(core_cpus):.3f} s CPU); FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} % "
+              "(co-simulation wall time over the core's, less one; both stepped from compiled loops)")
     scenario.plant.clear()
     scenario.plant.update(plant)
     for host, wall in native_hosts(scenario, Path(args.fmus), args.repeat, fmi):
