@@ -59,3 +59,14 @@ def test_a_refused_step_says_the_same_in_both_loops(tmp_path):
             core_run.run_core(scenario, record_contacts=record_contacts)
         errors.append((str(info.value), info.value.t_diverged, info.value.last_good))
     assert errors[0] == errors[1]
+
+
+def test_kernel_first_is_the_plant_fmus():
+    """Change-detector: the core run loads first the advance kernels the plant FMU loads first
+    (the same copies of the compiled code run in both: docs/benchmarks.md)."""
+    import ast
+
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "fmu_src" / "ssmm_dynamics.py").read_text(encoding="utf-8"))
+    fmu = [ast.literal_eval(node.value) for node in tree.body if isinstance(node, ast.Assign)
+           and any(getattr(t, "id", None) == "KERNEL_FIRST" for t in node.targets)]
+    assert fmu == [core_run.KERNEL_FIRST]

@@ -3,7 +3,10 @@ communication step and Jacobi update order as the FMU master (each controller se
 one communication step late, exactly as there), without the FMI layer.
 
 Used as the speed baseline of the co-simulation (``ssmm bench``) and to record what
-the FMUs do not output (per-contact-point normal forces, fig. 4.8).
+the FMUs do not output (per-contact-point normal forces, fig. 4.8). The steps run in one
+compiled loop over the components' compiled steps (:mod:`harness.cosim.core_loop`); with
+``record_contacts`` (the contact forces read at each record) from Python, the same results to
+the bit.
 """
 from __future__ import annotations
 
@@ -22,6 +25,11 @@ from harness.cosim import core_loop
 from harness.cosim.experiment import scenario_terrain, system_for
 from harness.cosim.system import System
 from harness.scenarios import Scenario
+
+
+#: the integrators whose advance kernel is loaded before the compiled step that calls it: the
+#: plant FMU's ``KERNEL_FIRST`` (fmu_src/ssmm_dynamics.py; ``tests/test_core_loop.py`` keeps the two equal)
+KERNEL_FIRST = ("euler",)
 
 
 @dataclasses.dataclass
@@ -195,6 +203,7 @@ def _compiled_steps(sim, outputs, drive, drive_state, joints, u_rows, step, ever
         reals[pin:pin + 3] = 0.0 if fixed is None else fixed, *seen
         pid_ctxs.append(native_step.pid_context(pid, pid_state, reals, stale, pin, slots.tau + slot))
         pids.append([pin, slots.tau + slot, -1 if fixed is not None else 0, q_index, qd_index])
+    _load_kernel_first(sim)
     fns = np.array([native_step.simulator_step(sim.integrator, grid).address, native_step.plant_outputs_refresh(grid).address,
                     drive.declaration.step_address, native_step.pid_step().address, native_step.pid_refresh().address],
                    dtype=np.int64)
@@ -214,6 +223,16 @@ def _compiled_steps(sim, outputs, drive, drive_state, joints, u_rows, step, ever
         joint[7] = (float(reals[pin + 1]), float(reals[pin + 2]))
         joint[8] += torques[:(n_steps - 1) // every + 1, j].tolist()
     return rows, (np.arange(n_rows) * every * step).tolist()
+
+
+def _load_kernel_first(sim):
+    """Load the plant's advance kernel before its compiled step, for the integrators of
+    :data:`KERNEL_FIRST`, as the plant FMU does: the step then runs the kernel's own code, not
+    the cfunc's copy (docs/benchmarks.md, "The plant FMU's step"). One step on copies of the
+    buffers: nothing of the plant changes."""
+    if sim.integrator in KERNEL_FIRST:
+        fb, ib = sim.native_buffers()
+        sim._advance(fb.copy(), ib, sim.terrain.kernel_terrain, sim.y.copy(), sim.h)
 
 
 def _refused(sim, drive, drive_state, joints, reals, slots, err, step, n_wheels):
