@@ -7,7 +7,7 @@ import math
 
 from numba import njit
 
-from .buffers import JIT
+from .buffers import CONTRACTED, JIT, PART
 from .poses import _cross
 
 @njit(**JIT)
@@ -327,7 +327,7 @@ def _store_symmetric(ia, IA, i):
     IA[i, 5, 0], IA[i, 5, 1], IA[i, 5, 2], IA[i, 5, 3], IA[i, 5, 4], IA[i, 5, 5] = i05, i15, i25, i35, i45, i55
 
 
-@njit(**JIT)
+@njit(**PART)
 def aba_blocks(tree, tau, w, qdd, a_base):
     """Floating-base Articulated Body Algorithm (Featherstone ch. 9, thesis §2.5).
 
@@ -339,7 +339,13 @@ def aba_blocks(tree, tau, w, qdd, a_base):
     _aba_blocked(tree, tau, w, qdd, a_base)
 
 
-@njit(**JIT)
+@njit(**CONTRACTED)
+def aba_blocked_contracted(tree, tau, w, qdd, a_base):
+    """:func:`aba_blocks` with contracted multiply-adds (the derivative's)."""
+    _aba_blocked(tree, tau, w, qdd, a_base)
+
+
+@njit(**PART)
 def aba_dense(tree, tau, w, qdd, a_base):
     """:func:`aba_blocks` with dense 6x6 transform products: the reference of the block form."""
     _aba_dense(tree, tau, w, qdd, a_base)

@@ -17,6 +17,13 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
 JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
+#: a part of the kernels (kinematics, contact law, ABA) that numba types and lowers once and LLVM
+#: splices into each compiled caller at link time (``forceinline``: no call at run time, where
+#: ``inline="always"`` would make numba retype each copy: docs/benchmarks.md, "One compile per
+#: part"); its fastmath set, since a called function takes the caller's flags when it has none
+PART = dict(JIT, fastmath=False, forceinline=True)
+#: a part with contracted multiply-adds (fused, one rounding instead of two): the derivative's
+CONTRACTED = dict(PART, fastmath={"contract"})
 
 _TreeFields = collections.namedtuple(
     "TreeArrays",

@@ -14,7 +14,7 @@ import math
 from numba import njit, types
 from numba.extending import overload
 
-from .buffers import JIT, MAX_PLANES
+from .buffers import CONTRACTED, JIT, MAX_PLANES, PART
 from .laws import _normal_force
 from .poses import _cross
 
@@ -183,7 +183,7 @@ def _heightfield_bound(grid, cx, cy, reach):
     return zmax, True, inside
 
 
-@njit(**JIT)
+@njit(**PART)
 def contact_law(tree, terrain, u_def, w, u_dot):
     """Compliant terrain contact (thesis §2.3.1, spatial_v2 semantics) at every contact point,
     the normal force that of the tree's law (``tree.law``, :mod:`.laws`).
@@ -194,7 +194,7 @@ def contact_law(tree, terrain, u_def, w, u_dot):
     _contact_law(tree, terrain, u_def, w, u_dot, False)
 
 
-@njit(**JIT)
+@njit(**PART)
 def contact_law_bounded(tree, terrain, u_def, w, u_dot):
     """:func:`contact_law` with a cost that grows with the points near the ground.
 
@@ -203,6 +203,12 @@ def contact_law_bounded(tree, terrain, u_def, w, u_dot):
     margin is free (its force is exactly zero): only its outputs and deformation rate are
     written, not its position and velocity. The results equal those of :func:`contact_law`
     to round-off (the free rate ``-(Kt/Dt) u`` is summed in one term instead of two)."""
+    _contact_law(tree, terrain, u_def, w, u_dot, True)
+
+
+@njit(**CONTRACTED)
+def contact_bounded_contracted(tree, terrain, u_def, w, u_dot):
+    """:func:`contact_law_bounded` with contracted multiply-adds (the derivative's)."""
     _contact_law(tree, terrain, u_def, w, u_dot, True)
 
 

@@ -11,7 +11,7 @@ from numba import njit
 from .buffers import JIT, _view, tree_views, work_sizes, work_views
 from .guard import GUARD_OK, GUARD_SIZE, ready as _guard_ready, verdict as _guard_verdict
 from .integrators import derivative_full, euler_advance, rk4_advance
-from .poses import _kinematics
+from .poses import kinematics_contracted
 
 @njit(**JIT)
 def derivative_packed(tf, ti, terrain, y, tau, wf, wi, ydot):
@@ -139,7 +139,8 @@ def _guard_block(fb, ib):
 # advance a copy of y, write it back only if it stayed finite and within the guard's bounds)
 # itself, the guard's check (:func:`.guard.check`) among them, rather than one inlined advance of
 # both integrators: numba's inlining copies a callee once per block of it (and again at each
-# level it is inlined through), and that one large body cost ~7 s of each entry's compile.
+# level it is inlined through), and that one large body cost ~7 s of each entry's compile. The
+# kinematics are a part (:data:`.buffers.PART`): compiled once, spliced in by LLVM.
 
 @njit(**JIT)
 def rk4_advance_sim(fb, ib, terrain, y, dt):
@@ -156,7 +157,7 @@ def rk4_advance_sim(fb, ib, terrain, y, dt):
     gb = _guard_block(fb, ib)
     if _guard_ready(tree, terrain, y, w, gb):  # guard.check, its parts inlined here
         nj = ib[4]
-        _kinematics(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
+        kinematics_contracted(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
         if _guard_verdict(tree, terrain, y, s[5], tau, w, gb) != GUARD_OK:
             return SIM_DIVERGED
     _copy(s[5], y)
@@ -176,7 +177,7 @@ def euler_advance_sim(fb, ib, terrain, y, dt):
     gb = _guard_block(fb, ib)
     if _guard_ready(tree, terrain, y, w, gb):  # guard.check, its parts inlined here
         nj = ib[4]
-        _kinematics(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
+        kinematics_contracted(tree, s[5][0:13], s[5][13:13 + nj], s[5][13 + nj:13 + 2 * nj], w)
         if _guard_verdict(tree, terrain, y, s[5], tau, w, gb) != GUARD_OK:
             return SIM_DIVERGED
     _copy(s[5], y)

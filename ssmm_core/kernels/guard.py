@@ -19,7 +19,7 @@ from numba import njit
 
 from .buffers import JIT
 from .contact import _ground
-from .poses import _kinematics, tree_kinematics
+from .poses import kinematics_contracted
 
 #: the guard block: bounds (enabled, depth m, drive speed m/s, energy margin J, work fraction,
 #: wheel radius m, |g| m/s^2, unit up vector (3)), sums (set, energy reference J, work J, gross
@@ -76,11 +76,11 @@ def _verdict(gb, code, value, bound, where):
 @njit(inline="always", **JIT)
 def _start(tree, terrain, y, w, gb):
     """Take the guard's references at state ``y`` (the first step after the guard was (re)set).
-    The kinematics and the energy called, not inlined: this runs once per reset, and an inlined
-    copy of the kinematics costs ~10 s of the advance's first compile."""
+    The kinematics and the energy called, not inlined by numba: this runs once per reset, and a
+    copy of the kinematics inlined by numba costs seconds of the advance's first compile."""
     nj = tree.parent.shape[0] - 1
     g = tree.gravity
-    tree_kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    kinematics_contracted(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     gb[G_ENERGY] = energy(tree, w, g)
     gb[G_WORK] = gb[G_GROSS] = 0.0
     gb[G_TOP] = _height(gb, y)
@@ -91,13 +91,13 @@ def _start(tree, terrain, y, w, gb):
 def check(tree, terrain, y0, y, tau, w, gb):
     """The verdict on the step from ``y0`` to ``y`` (torques ``tau`` held): GUARD_OK and the
     sums advanced, or a code with the verdict written and the sums unchanged. Leaves ``w``'s
-    kinematics at ``y`` (the next derivative recomputes them). The advance entries inline its
-    three parts themselves (:func:`ready`, the kinematics at ``y``, :func:`verdict`): inlined
-    through this function, the kinematics would be copied twice by numba's inliner."""
+    kinematics at ``y`` (the next derivative recomputes them), those of the derivative
+    (:func:`~.poses.kinematics_contracted`: compiled once for both). The advance entries inline
+    its three parts themselves (:func:`ready`, the kinematics at ``y``, :func:`verdict`)."""
     if not ready(tree, terrain, y0, w, gb):
         return GUARD_OK
     nj = tree.parent.shape[0] - 1
-    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    kinematics_contracted(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     return verdict(tree, terrain, y0, y, tau, w, gb)
 
 

@@ -6,10 +6,10 @@ import math
 
 from numba import njit
 
-from .articulated import _aba, _aba_blocked
+from .articulated import _aba, aba_blocked_contracted, aba_blocks
 from .buffers import JIT
-from .contact import _contact_law
-from .poses import _kinematics
+from .contact import _contact_law, contact_bounded_contracted, contact_law
+from .poses import _kinematics, kinematics_contracted, tree_kinematics
 
 @njit(fastmath={"contract"}, **JIT)
 def derivative(tree, terrain, y, tau, w, ydot):
@@ -19,16 +19,16 @@ def derivative(tree, terrain, y, tau, w, ydot):
     Contact through :func:`contact_law_bounded`: the points proved clear of the ground cost
     almost nothing and keep their last ``w.cp_pos_world`` and ``w.cp_vel_world``. Compiled with
     contracted multiply-adds (fused, one rounding instead of two; a quarter of the time): the
-    results differ from :func:`derivative_full`'s by round-off (~1e-14 relative)."""
-    # the parts of _derivative inlined here one by one, not through _derivative: numba's
-    # inlining copies a callee once per block of it, so one large inlined body cost ~10 s of
-    # compile where its parts cost ~2 s (docs/benchmarks.md, "The first run's compile")
+    results differ from :func:`derivative_full`'s by round-off (~1e-14 relative).
+
+    Its parts are called, not inlined by numba: each is compiled once (also for the other
+    callers of the part) and LLVM inlines it here (``forceinline``), as fast as one body."""
     nj = tree.parent.shape[0] - 1
-    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    kinematics_contracted(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     _clear_forces(w.fext)
-    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], True)
+    contact_bounded_contracted(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
     _net_torques(tree, y, tau, ydot)
-    _aba_blocked(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    aba_blocked_contracted(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
     _pose_rates(tree, y, w, ydot)
 
 
@@ -37,11 +37,11 @@ def derivative_full(tree, terrain, y, tau, w, ydot):
     """:func:`derivative` evaluating the contact law at every point (:func:`contact_law`):
     the same ydot to round-off, and the world position and velocity of every point in ``w``."""
     nj = tree.parent.shape[0] - 1
-    _kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+    tree_kinematics(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
     _clear_forces(w.fext)
-    _contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:], False)
+    contact_law(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
     _net_torques(tree, y, tau, ydot)
-    _aba_blocked(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    aba_blocks(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
     _pose_rates(tree, y, w, ydot)
 
 

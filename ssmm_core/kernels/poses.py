@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-from .buffers import JIT
+from .buffers import CONTRACTED, JIT, PART
 
 # ----------------------------------------------------------------------------- 3D helpers
 
@@ -34,17 +34,25 @@ def rq_into(p, E):
 
 # ----------------------------------------------------------------------------- kinematics
 
-@njit(**JIT)
+@njit(**PART)
 def tree_kinematics(tree, x, q, qd, w):
     """Forward kinematics and velocities: Xup (Eup, rup), world poses (E0, p0), body spatial
     velocities v and velocity-product accelerations c = v × S qd, all in body coordinates."""
     _kinematics(tree, x, q, qd, w)
 
 
+@njit(**CONTRACTED)
+def kinematics_contracted(tree, x, q, qd, w):
+    """:func:`tree_kinematics` with contracted multiply-adds: the derivative's, and the
+    divergence guard's (its bounds need no last bit; one compile of the kinematics less)."""
+    _kinematics(tree, x, q, qd, w)
+
+
 @njit(inline="always", **JIT)
 def _kinematics(tree, x, q, qd, w):
-    """:func:`tree_kinematics`, inlined into the derivative (a call passes the ~40 arrays of the
-    two namedtuples one by one, with reference counting: ~0.3 µs).
+    """The body of :func:`tree_kinematics` and :func:`kinematics_contracted` (parts, which LLVM
+    inlines into their callers: a real call passes the ~40 arrays of the two namedtuples one by
+    one, with reference counting, ~0.3 µs).
 
     Written on scalars (each body's rotations and velocities loaded once, the joint rotation
     inlined): every array access costs index arithmetic and, the arrays possibly aliased, a
