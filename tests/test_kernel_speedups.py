@@ -251,3 +251,22 @@ def test_default_derivative_equals_the_full_one_along_runs(terrain):
                 worst = max(worst, np.abs(bounded[0] - full[0]).max() / np.abs(full[0]).max())
                 n += (full[3] > 0).sum()
     assert worst < 1e-12 and n > 0
+
+
+PARTS = {"tree_kinematics": False, "contact_law": False, "contact_law_bounded": False, "aba_blocks": False,
+         "aba_dense": False, "kinematics_contracted": True, "contact_bounded_contracted": True,
+         "aba_blocked_contracted": True}
+
+
+@pytest.mark.parametrize("name", sorted(PARTS))
+def test_parts_are_spliced_by_llvm_with_flags_of_their_own(name):
+    """Guards against change only (docs/benchmarks.md, "One compile per part"): each large part
+    is compiled once and inlined by LLVM (numba's ``forceinline``), and sets its fastmath itself:
+    a called numba function without flags takes those of whichever caller compiles it first, so
+    the full derivative's bits (test above) would depend on the order of the first calls."""
+    import ssmm_core.kernels.articulated, ssmm_core.kernels.contact, ssmm_core.kernels.poses  # noqa: E401
+    modules = (ssmm_core.kernels.poses, ssmm_core.kernels.contact, ssmm_core.kernels.articulated)
+    part = next(getattr(m, name) for m in modules if hasattr(m, name))
+    options = part.targetoptions
+    assert options.get("forceinline") is True and "fastmath" in options
+    assert (options["fastmath"] == {"contract"}) == PARTS[name]
