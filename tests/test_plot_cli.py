@@ -81,7 +81,7 @@ def test_results_csv_reads_back_with_fmpy(tmp_path):
 
 
 def test_results_csv_reads_back_with_pandas(tmp_path):
-    """Behaviour: the same with pandas (not a dependency of ssmm: skipped without it)."""
+    """Behaviour: the same with pandas (a test dependency only, not one of ssmm)."""
     pd = pytest.importorskip("pandas")
     run = _run_folder(tmp_path / "a", speed=0.5)
     by_pandas = pd.read_csv(run / "results.csv")
