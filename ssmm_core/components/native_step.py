@@ -245,6 +245,11 @@ def _plant_refresh(ctx_ptr, terrain_of):
         ctx[OUT_N_WHEELS], carray(_i64_pointer(ctx[OUT_RANGES]), (ctx[OUT_N_RANGES], 2)),
         carray(_f64_pointer(ctx[OUT_IMU]), (3,)),  # writable, as PlantOutputs passes it: one specialisation
         (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14]), out)
+    # the next implicit step starts from this contact (kernels.implicit; nothing for the others)
+    kernels.remember_contact(carray(_f64_pointer(ctx[CTX_FB]), (ctx[CTX_N_FB],)),
+                             carray(_i64_pointer(ctx[CTX_IB]), (ctx[CTX_N_IB],)), terrain_of(ctx)[0],
+                             carray(_f64_pointer(ctx[CTX_Y]), (ctx[CTX_N_Y],)),
+                             carray(_f64_pointer(ctx[OUT_YDOT]), (ctx[CTX_N_Y],)))
     slots = carray(_i64_pointer(ctx[OUT_SLOTS]), (ctx[OUT_N_OUT],))
     index = carray(_i64_pointer(ctx[OUT_INDEX]), (ctx[OUT_N_OUT],))
     integer = carray(_i64_pointer(ctx[OUT_INTEGER]), (ctx[OUT_N_OUT],))

@@ -530,6 +530,8 @@ class PlantOutputs:
         sim, b = self.sim, self.sim.packed
         _outputs_kernel(b.tree_f, b.tree_i, sim.terrain.kernel_terrain, sim.y, b.tau, b.work_f, b.work_i,
                         b.ydot, self._q, self._qd, self._n_wheels, self._ranges, self._imu, self._starts, self._out)
+        if sim.integrator == "implicit_euler":  # the next step starts from this contact (kernels.implicit)
+            kernels.remember_contact(*sim.native_buffers(), sim.terrain.kernel_terrain, sim.y, b.ydot)
         return self._out
 
     def update(self, target: dict) -> dict:

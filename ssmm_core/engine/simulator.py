@@ -422,6 +422,8 @@ class Simulator:
         y = self.y if y is None else check_vector("y", y, len(self.y))
         kernels.derivative_packed(self._tf, self._ti, self.terrain.kernel_terrain, y, tau, self._wf, self._wi,
                                   self._ydot)
+        if self.integrator == "implicit_euler":  # the work is no longer the outputs' (kernels.implicit)
+            kernels.forget_contact(self._fb, self._ib)
         return self._ydot.copy()
 
     # -- outputs ------------------------------------------------------------------------

@@ -49,8 +49,8 @@ from . import guard
 from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, _advance_sim,
                     derivative_packed, euler_advance_packed, euler_advance_sim, guard_offset,
                     make_sim_buffers, rk4_advance_packed, rk4_advance_sim, sim_offsets)
-from .implicit import (implicit_euler_advance, implicit_euler_advance_sim, implicit_scratch_size,
-                       make_implicit_sim_buffers)
+from .implicit import (forget_contact, implicit_euler_advance, implicit_euler_advance_sim, implicit_scratch_size,
+                       make_implicit_sim_buffers, remember_contact)
 from .data_entry import aba_data, contact_data, crba_data, kinematics_data, rnea_data
 
 __all__ = [
@@ -62,5 +62,5 @@ __all__ = [
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
     "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
     "rnea_data", "laws", "guard", "guard_offset", "implicit_euler_advance", "implicit_euler_advance_sim",
-    "implicit_scratch_size", "make_implicit_sim_buffers",
+    "implicit_scratch_size", "make_implicit_sim_buffers", "remember_contact", "forget_contact",
 ]

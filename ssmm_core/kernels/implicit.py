@@ -39,29 +39,58 @@ so the contact events, not stability, bound the useful step
 The scratch lives after the guard block of the simulator's float buffer
 (:func:`make_implicit_sim_buffers`), so ``Simulator.advance`` and the FMU's compiled step call
 :func:`implicit_euler_advance_sim` on the same two buffers as the explicit integrators.
+
+The contact at the step's start, reused: the plant's outputs after a step evaluate the
+derivative at the end state (the held torques), and the next step's first evaluation is at that
+same state with the new torques. The kinematics and the contact forces and deformation rates
+depend on the state and the terrain alone, not on the torques, so the outputs record what they
+computed (:func:`remember_contact`: a copy of the state and of the terrain's planes as the key,
+the deformation rates) and the next advance, if its state and planes are the key's, evaluates
+only the torques' part (:func:`~.integrators.derivative_dynamics`: the net torques, the ABA, the
+pose rates) on the work the outputs left: the same numbers as a whole derivative, to the bit.
+Any advance forgets the record (its steps overwrite the work), as does any other evaluation on
+the simulator's work from Python (``Simulator.derivative``: :func:`forget_contact`); a terrain
+with a heightfield, or more than :data:`KEY_PLANES` planes, is not recorded.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from .articulated import _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
 from .derivatives import _law_jacobian
 from .entry import SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, guard_offset, make_sim_buffers, sim_offsets
 from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
-from .integrators import _finite_flushed, derivative
+from .integrators import _finite_flushed, derivative, derivative_dynamics
+
+#: plane rows of a terrain the contact record keys on (the default terrain has one; more: not recorded)
+KEY_PLANES = 4
+
+
+@njit(**JIT)
+def _step_scratch_size(nb, nc):
+    """Floats of one step's scratch (:func:`implicit_euler_advance`), where the contact record
+    starts: the system matrix and its right side (nv = 5 + nb generalized velocities), the
+    CRBA's composite inertias and forces, each point's law Jacobian (6 x 9), a point's velocity
+    Jacobian and a heightfield's ground under a point (10)."""
+    nv = 5 + nb
+    return nv * nv + 2 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21 + 10
+
+
+def _record_size(nb: int, nc: int) -> int:
+    """Floats of the contact record (:func:`remember_contact`): its flag and plane count, the
+    state (13 + 2 (nb - 1) + 3 nc) and planes (KEY_PLANES x 8) it is of, the 3 nc deformation rates."""
+    return 2 + 13 + 2 * (nb - 1) + 3 * nc + 8 * KEY_PLANES + 3 * nc
 
 
 def implicit_scratch_size(nb: int, nc: int) -> int:
-    """Floats of the implicit step's scratch for nb bodies and nc contact points: the system
-    matrix and its right side (nv = 5 + nb generalized velocities), the CRBA's composite
-    inertias and forces, each point's law Jacobian (6 x 9), a point's velocity Jacobian and a
-    heightfield's ground under a point (10)."""
-    nv = 5 + nb
-    return nv * nv + 2 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21 + 10
+    """Floats of the implicit integrator's scratch for nb bodies and nc contact points: a step's
+    (:func:`_step_scratch_size`), then the contact record (:func:`_record_size`)."""
+    return int(_step_scratch_size(nb, nc)) + _record_size(nb, nc)
 
 
 def make_implicit_sim_buffers(tf, ti, nb: int, nc: int, n: int, h: float):
@@ -174,10 +203,12 @@ def _lu_solve(S, b, n):
 
 
 @njit(**JIT)
-def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
+def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch, reuse=False):
     """Advance ``y`` in place by ``n_steps`` linearly implicit Euler steps of ``h`` s (module
     docstring) with the torques ``tau`` held; ``scratch``: :func:`implicit_scratch_size`
-    floats. Returns the steps done (fewer if the state became non-finite or the system
+    floats. ``reuse``: ``w`` holds the kinematics and contact at ``y`` and ``ydot`` its
+    deformation rates (the contact record's), so the first step evaluates only the torques'
+    part. Returns the steps done (fewer if the state became non-finite or the system
     singular; ``y`` then holds the last finite state)."""
     nb = tree.parent.shape[0]
     nj, nv, nc = nb - 1, nb + 5, tree.cp_body.shape[0]
@@ -206,7 +237,10 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch):
     parent, jaxis, jkind, cp_body, friction = tree.parent, tree.jaxis, tree.jkind, tree.cp_body, tree.friction
     E0, p0, cp_state, cp_pos_world, cp_vel_world = w.E0, w.p0, w.cp_state, w.cp_pos_world, w.cp_vel_world
     for step in range(n_steps):
-        derivative(tree, terrain, y, tau, w, ydot)
+        if step == 0 and reuse:
+            derivative_dynamics(tree, y, tau, w, ydot)
+        else:
+            derivative(tree, terrain, y, tau, w, ydot)
         for r in range(nv):  # the CRBA writes only the entries of a body and its ancestors
             for c in range(nv):
                 S[r, c] = 0.0
@@ -317,7 +351,8 @@ def implicit_euler_advance_sim(fb, ib, terrain, y, dt):
     for i in range(n):
         yw[i] = y[i]
     o_implicit = guard_offset(ib) + GUARD_SIZE
-    done = implicit_euler_advance(tree, terrain, yw, tau, h, steps, w, s[0], fb[o_implicit:])
+    reuse = _recalled(fb[o_implicit + _step_scratch_size(ti[0], ti[1]):], terrain, y, s[0])
+    done = implicit_euler_advance(tree, terrain, yw, tau, h, steps, w, s[0], fb[o_implicit:], reuse)
     if done < steps:
         fb[o_tail + 1], fb[o_tail + 2] = done, steps
         return SIM_NOT_FINITE
@@ -326,3 +361,92 @@ def implicit_euler_advance_sim(fb, ib, terrain, y, dt):
     for i in range(n):
         y[i] = yw[i]
     return SIM_OK
+
+
+# -- the contact record (module docstring, "The contact at the step's start, reused") ------------
+
+def _key_planes(terrain):
+    """(the planes a contact record keys on, whether the terrain can be recorded): compiled only."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(_key_planes, inline="always")
+def _key_planes_of_type(terrain):
+    if isinstance(terrain, types.Array):
+        return lambda terrain: (terrain, terrain.shape[0] <= KEY_PLANES)
+    if isinstance(terrain, types.BaseTuple):  # a heightfield: its grid is not keyed
+        return lambda terrain: (terrain[0], False)
+    return None
+
+
+@njit(inline="always", **JIT)
+def _record(fb, ib):
+    """The contact record of a simulator's buffers, and whether they have one (an implicit
+    simulator's: :func:`make_implicit_sim_buffers`)."""
+    ti = ib[SIM_HEADER:]
+    nb, nc = ti[0], ti[1]
+    o = guard_offset(ib) + GUARD_SIZE
+    start = o + _step_scratch_size(nb, nc)
+    size = 2 + ib[3] + 8 * KEY_PLANES + 3 * nc
+    return fb[start:start + size], fb.shape[0] == start + size
+
+
+@njit(**JIT)
+def remember_contact(fb, ib, terrain, y, ydot):
+    """Record that the simulator's work (in ``fb``) holds the kinematics and contact at ``y``
+    on ``terrain``, ``ydot`` the derivative there (its deformation rates kept): called after a
+    derivative evaluation at ``y`` on that work (the plant outputs'). Nothing for a simulator
+    that is not implicit, a heightfield or more than KEY_PLANES planes (the record forgotten)."""
+    rec, ok = _record(fb, ib)
+    if not ok:
+        return
+    planes, keyed = _key_planes(terrain)
+    if not keyed:
+        rec[0] = 0.0
+        return
+    n = y.shape[0]
+    nu = n - 3 * ib[SIM_HEADER + 1]
+    for i in range(n):
+        rec[2 + i] = y[i]
+    for r in range(planes.shape[0]):
+        for k in range(8):
+            rec[2 + n + 8 * r + k] = planes[r, k]
+    o = 2 + n + 8 * KEY_PLANES
+    for i in range(nu, n):
+        rec[o + i - nu] = ydot[i]
+    rec[1] = planes.shape[0]
+    rec[0] = 1.0
+
+
+@njit(**JIT)
+def forget_contact(fb, ib):
+    """Forget the contact record (the work evaluated elsewhere); nothing without one."""
+    rec, ok = _record(fb, ib)
+    if ok:
+        rec[0] = 0.0
+
+
+@njit(inline="always", **JIT)
+def _recalled(rec, terrain, y, ydot):
+    """Whether the record ``rec`` is of ``y`` and ``terrain``'s planes (then its deformation
+    rates are written into ``ydot``); the record forgotten either way (the advance overwrites
+    the work)."""
+    if rec[0] != 1.0:
+        return False
+    rec[0] = 0.0
+    planes, keyed = _key_planes(terrain)
+    n = y.shape[0]
+    if not keyed or rec[1] != planes.shape[0]:
+        return False
+    for i in range(n):
+        if rec[2 + i] != y[i]:
+            return False
+    for r in range(planes.shape[0]):
+        for k in range(8):
+            if rec[2 + n + 8 * r + k] != planes[r, k]:
+                return False
+    o = 2 + n + 8 * KEY_PLANES
+    nu = n - (rec.shape[0] - o)
+    for i in range(nu, n):
+        ydot[i] = rec[o + i - nu]
+    return True
