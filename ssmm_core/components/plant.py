@@ -589,23 +589,21 @@ def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, q_index, qd_index, n_
         total += work.cp_normal[c]
         active += work.cp_state[c] > 0
     out[contact], out[contact + 1] = total, active
-    f = np.zeros(3)
     for s in range(ranges.shape[0]):  # the wheels' contact sets, then the base's, the arm tip's
-        f[:] = 0.0
-        normal = 0.0
+        f0 = f1 = f2 = normal = 0.0  # scalars: an array here was an allocation per call
         for c in range(ranges[s, 0], ranges[s, 1]):
             normal += work.cp_normal[c]
-            for k in range(3):
-                f[k] += work.cp_force[c, k]
+            f0 += work.cp_force[c, 0]
+            f1 += work.cp_force[c, 1]
+            f2 += work.cp_force[c, 2]
         if s < n_wheels:
             i = wheel_force + 3 * s
             out[i] = normal
-            out[i + 1] = _rotate(E, f, False, 0)
-            out[i + 2] = _rotate(E, f, False, 1)
+            out[i + 1] = E[0, 0] * f0 + E[0, 1] * f1 + E[0, 2] * f2  # _rotate(E, f, False, k)
+            out[i + 2] = E[1, 0] * f0 + E[1, 1] * f1 + E[1, 2] * f2
         else:
             i = base_force if s == n_wheels else tip_force
-            for k in range(3):
-                out[i + k] = f[k]
+            out[i], out[i + 1], out[i + 2] = f0, f1, f2
     # accelerometer: classical acceleration of the IMU site minus gravity, in F1 (the F1 origin's,
     # plus alpha x r + omega x (omega x r) at a site r off it)
     c0 = omega[1] * vel[2] - omega[2] * vel[1]

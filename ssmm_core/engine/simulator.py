@@ -275,7 +275,9 @@ class Simulator:
         self._work = kernels._numpy_views(kernels.work_views(self._wf, self._wi, nb, nc), (self._wf, self._wi))
         self._tau_in, self._tau = self._fb[tau_in:tau_in + nj], self._fb[tau:tau + nj]
         self._pack_tau = struct.Struct(f"{nj}d").pack_into
-        self._ydot = np.zeros(n)
+        # implicit: the advance's own derivative row, where the outputs' evaluation leaves the
+        # contact its next step starts from (kernels.implicit, "The contact at the step's start")
+        self._ydot = self._fb[scratch:scratch + n] if integrator == "implicit_euler" else np.zeros(n)
         self.packed = PackedBuffers(self._tf, self._ti, self._wf, self._wi, self._tau, self._ydot, self._work)
         self._guard = self._fb[kernels.guard_offset(self._ib):]
         self.set_guard(guard.bounds(model))

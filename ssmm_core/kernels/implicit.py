@@ -44,8 +44,9 @@ The contact at the step's start, reused: the plant's outputs after a step evalua
 derivative at the end state (the held torques), and the next step's first evaluation is at that
 same state with the new torques. The kinematics and the contact forces and deformation rates
 depend on the state and the terrain alone, not on the torques, so the outputs record what they
-computed (:func:`remember_contact`: a copy of the state and of the terrain's planes as the key,
-the deformation rates) and the next advance, if its state and planes are the key's, evaluates
+computed (:func:`remember_contact`: a copy of the state and of the terrain's planes as the key;
+their derivative is in the advance's own ``ydot`` row, an implicit Simulator's ``packed.ydot``)
+and the next advance, if its state and planes are the key's, evaluates
 only the torques' part (:func:`~.integrators.derivative_dynamics`: the net torques, the ABA, the
 pose rates) on the work the outputs left: the same numbers as a whole derivative, to the bit.
 Any advance forgets the record (its steps overwrite the work), as does any other evaluation on
@@ -83,8 +84,8 @@ def _step_scratch_size(nb, nc):
 
 def _record_size(nb: int, nc: int) -> int:
     """Floats of the contact record (:func:`remember_contact`): its flag and plane count, the
-    state (13 + 2 (nb - 1) + 3 nc) and planes (KEY_PLANES x 8) it is of, the 3 nc deformation rates."""
-    return 2 + 13 + 2 * (nb - 1) + 3 * nc + 8 * KEY_PLANES + 3 * nc
+    state (13 + 2 (nb - 1) + 3 nc) and planes (KEY_PLANES x 8) it is of."""
+    return 2 + 13 + 2 * (nb - 1) + 3 * nc + 8 * KEY_PLANES
 
 
 def implicit_scratch_size(nb: int, nc: int) -> int:
@@ -351,7 +352,7 @@ def implicit_euler_advance_sim(fb, ib, terrain, y, dt):
     for i in range(n):
         yw[i] = y[i]
     o_implicit = guard_offset(ib) + GUARD_SIZE
-    reuse = _recalled(fb[o_implicit + _step_scratch_size(ti[0], ti[1]):], terrain, y, s[0])
+    reuse = _recalled(fb[o_implicit + _step_scratch_size(ti[0], ti[1]):], terrain, y)
     done = implicit_euler_advance(tree, terrain, yw, tau, h, steps, w, s[0], fb[o_implicit:], reuse)
     if done < steps:
         fb[o_tail + 1], fb[o_tail + 2] = done, steps
@@ -384,36 +385,37 @@ def _record(fb, ib):
     """The contact record of a simulator's buffers, and whether they have one (an implicit
     simulator's: :func:`make_implicit_sim_buffers`)."""
     ti = ib[SIM_HEADER:]
-    nb, nc = ti[0], ti[1]
-    o = guard_offset(ib) + GUARD_SIZE
-    start = o + _step_scratch_size(nb, nc)
-    size = 2 + ib[3] + 8 * KEY_PLANES + 3 * nc
+    start = guard_offset(ib) + GUARD_SIZE + _step_scratch_size(ti[0], ti[1])
+    size = 2 + ib[3] + 8 * KEY_PLANES
     return fb[start:start + size], fb.shape[0] == start + size
+
+
+@njit(inline="always", **JIT)
+def _step_ydot(fb, ib):
+    """The row of the advance's scratch its derivative evaluations write (``ydot``)."""
+    o = sim_offsets(ib)[1]
+    return fb[o:o + ib[3]]
 
 
 @njit(**JIT)
 def remember_contact(fb, ib, terrain, y, ydot):
     """Record that the simulator's work (in ``fb``) holds the kinematics and contact at ``y``
-    on ``terrain``, ``ydot`` the derivative there (its deformation rates kept): called after a
-    derivative evaluation at ``y`` on that work (the plant outputs'). Nothing for a simulator
-    that is not implicit, a heightfield or more than KEY_PLANES planes (the record forgotten)."""
+    on ``terrain`` and ``ydot`` the derivative there, its deformation rates: called after a
+    derivative evaluation at ``y`` on that work (the plant outputs'). ``ydot`` must be the
+    advance's own row (an implicit Simulator's ``packed.ydot``). Nothing for a simulator that is
+    not implicit; the record forgotten for another ``ydot``, a heightfield or more than
+    KEY_PLANES planes."""
     rec, ok = _record(fb, ib)
     if not ok:
         return
     planes, keyed = _key_planes(terrain)
-    if not keyed:
+    if not keyed or ydot.ctypes.data != _step_ydot(fb, ib).ctypes.data:
         rec[0] = 0.0
         return
     n = y.shape[0]
-    nu = n - 3 * ib[SIM_HEADER + 1]
-    for i in range(n):
-        rec[2 + i] = y[i]
+    rec[2:2 + n] = y
     for r in range(planes.shape[0]):
-        for k in range(8):
-            rec[2 + n + 8 * r + k] = planes[r, k]
-    o = 2 + n + 8 * KEY_PLANES
-    for i in range(nu, n):
-        rec[o + i - nu] = ydot[i]
+        rec[2 + n + 8 * r:2 + n + 8 * r + 8] = planes[r]
     rec[1] = planes.shape[0]
     rec[0] = 1.0
 
@@ -427,9 +429,9 @@ def forget_contact(fb, ib):
 
 
 @njit(inline="always", **JIT)
-def _recalled(rec, terrain, y, ydot):
-    """Whether the record ``rec`` is of ``y`` and ``terrain``'s planes (then its deformation
-    rates are written into ``ydot``); the record forgotten either way (the advance overwrites
+def _recalled(rec, terrain, y):
+    """Whether the record ``rec`` is of ``y`` and ``terrain``'s planes (the work and the step's
+    ``ydot`` then hold their contact); the record forgotten either way (the advance overwrites
     the work)."""
     if rec[0] != 1.0:
         return False
@@ -445,8 +447,4 @@ def _recalled(rec, terrain, y, ydot):
         for k in range(8):
             if rec[2 + n + 8 * r + k] != planes[r, k]:
                 return False
-    o = 2 + n + 8 * KEY_PLANES
-    nu = n - (rec.shape[0] - o)
-    for i in range(nu, n):
-        ydot[i] = rec[o + i - nu]
     return True
