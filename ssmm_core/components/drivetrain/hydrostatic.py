@@ -405,13 +405,12 @@ def _hydro_step(p, x, acc, lin, trn, rates, dt):
     if dt == 0.0:
         return
     n_w = _hd_n(p)
-    scratch = np.zeros(5 * n_w)  # one allocation, not five: each costs about as much as a wheel's sub-step
-    w, total, t = scratch[:n_w], scratch[n_w:2 * n_w], scratch[2 * n_w:3 * n_w]
-    reaction_total, reaction = scratch[3 * n_w:4 * n_w], scratch[4 * n_w:]
+    w = np.empty(n_w)
     for k in range(n_w):
         w[k] = rates[k]
     _observe_loads(p, x, w, dt)
     n = internal_steps(dt, p[_HD_INTERNAL_STEP], p[_HD_N + 2 + n_w])  # the stable step: HydrostaticDrive
+    total, t, reaction_total, reaction = np.zeros(n_w), np.zeros(n_w), np.zeros(n_w), np.zeros(n_w)
     h = dt / n
     right, left = _side_fractions(lin, trn, p[_HD_TURN_GAIN])  # fixed over the step: computed once
     scale = _speed_scale(p[_HD_TOP_SPEED], p[_HD_RADIUS], acc)
