@@ -105,3 +105,27 @@ def test_explicit_plants_have_no_record(plants):
     before = fb.copy()
     kernels.remember_contact(fb, ib, explicit.terrain.kernel_terrain, explicit.y, np.zeros_like(explicit.y))
     np.testing.assert_array_equal(fb, before)
+
+
+def test_a_heightfield_is_not_recorded_and_its_steps_are_unchanged():
+    """Behaviour: on a heightfield (its grid is not keyed) the outputs leave no record, and a
+    run that reads them after each step equals one that does not, to the bit."""
+    from ssmm_core.components.plant import PlantOutputs
+    from ssmm_core.engine import heightfield as hf
+    from ssmm_core.engine import model as M
+    from ssmm_core.engine import stability
+    from ssmm_core.engine.simulator import Simulator
+
+    model = M.cat262c(n_contact_points=8)
+    grid = Terrain.flat(offset=-50.0).with_heightfield(
+        hf.Heightfield.from_plane((0.0, 0.0, 1.0), 0.0, 0.1, (-6.0, 6.0, -4.0, 4.0)))
+    start = stability.start(model, grid)
+    sims = [Simulator(model, grid, STEP, start.y, "implicit_euler") for _ in range(2)]
+    outputs = PlantOutputs(sims[0])
+    tau = np.r_[start.wheel_torques + 200.0, start.arm_torques]
+    for _ in range(20):
+        for sim in sims:
+            sim.advance(STEP, tau)
+        outputs.values()
+        assert not _recorded(sims[0])
+        np.testing.assert_array_equal(sims[0].y, sims[1].y)
