@@ -103,9 +103,9 @@ class _FakeCompiles:
 
 
 def test_each_fmu_compiles_once_built_the_plant_first_and_validation_follows(tmp_path, monkeypatch):
-    """Behaviour: the plant (the split first instantiation) is built first and its two jobs (its
-    steps, its start solve) are sent before the next FMU is built; every FMU is validated after
-    all compiles were sent; all are published."""
+    """Behaviour: the plant (the split first instantiation) is built first and its job (its
+    steps; the start solve compiles nothing) is sent before the next FMU is built; every FMU is
+    validated after all compiles were sent; all are published."""
     log = []
     monkeypatch.setenv("SSMM_CACHE_DIR", str(tmp_path / "cache"))  # the build times' record
     monkeypatch.setattr(build, "recorded_build_times", lambda: {})
@@ -119,10 +119,9 @@ def test_each_fmu_compiles_once_built_the_plant_first_and_validation_follows(tmp
     monkeypatch.setattr(build, "_validate_built", lambda script, fmu, stage, fmi: log.append(("validate", script.stem)))
     built = build.build_all(tmp_path / "out", progress=False)
     assert [p.name for p in built] == [f"{s.stem}.fmu" for s in build.find_scripts()]
-    assert log[:3] == [("build", "ssmm_dynamics"), ("compile", "ssmm_dynamics", "instantiate"),
-                       ("compile", "ssmm_dynamics", "start_solve")]
+    assert log[:3] == [("build", "ssmm_dynamics"), ("compile", "ssmm_dynamics", "instantiate"), ("build", log[2][1])]
     close = log.index(("close",))
-    assert all(e[0] in ("build", "compile") for e in log[:close]) and len(log[:close]) == 3 + 2 * 3
+    assert all(e[0] in ("build", "compile") for e in log[:close]) and len(log[:close]) == 2 * 4
     assert [e[0] for e in log[close + 1:]] == ["validate"] * 4
 
 

@@ -1,22 +1,20 @@
 """The compiles of ``ssmm build``: the FMUs' first instantiations in worker processes.
 
 An FMU's compiled code is numba's cache of its first instantiation (:func:`harness.fmu.build.
-ship_compiled_code`). Each first instantiation is one or more *jobs* (:func:`jobs`): the
-instantiation and a few steps, as a host makes them; for the plant (an FMI 2.0 FMU whose
-manifest names the start values of its split, ``SPLIT``) its steps, started with those values
-(a start given: no solve), and apart from them its start solve alone, as its initialisation runs
-it with the defaults (for hosts that let the plant solve it; ``ssmm run`` solves it in the
-plant's own copy of the core too, :mod:`harness.fmu.bundled`, and loads this compile). numba
-caches each function in files of its own, so jobs of one FMU in two processes add up in its
-one copy of the core.
+ship_compiled_code`). Each first instantiation is a *job* (:func:`jobs`): the instantiation and
+a few steps, as a host makes them; for the plant (an FMI 2.0 FMU whose manifest names the start
+values of its split, ``SPLIT``) started with those values (a start given: no solve). The start
+solve compiles nothing (``ssmm_core.engine.equilibrium`` runs a process's first kernel calls
+interpreted), so no job compiles it: a host that lets the plant solve, and ``ssmm run``, which
+solves it in the plant's own copy of the core (:mod:`harness.fmu.bundled`), run it as it is.
 
 A :class:`Compiles` runs the jobs in *workers*: fresh processes that run the jobs they are sent
 one after the other (``_WORKER``). The first job sent, the longest (the build sends the FMU
 whose compile is the longest first), gets a worker of its own, started with the build (its
 imports, numpy, scipy, numba and fmpy, while the first FMU is built); every other job goes to
 a shared worker (one per further core): the longest compile runs from its start to its end
-beside the others, which add up to about as much (on two cores: the plant's steps beside the
-plant's start solve and the three other FMUs, then the host's code, ``harness.cosim.warm``),
+beside the others (on two cores: the plant's steps beside the three other FMUs and the host's
+code, ``harness.cosim.warm``),
 and few processes import those packages. A job starts as soon as its FMU is built: the longest
 compile starts while the other FMUs are still being built.
 """
@@ -32,8 +30,8 @@ import time
 from concurrent.futures import Future
 from pathlib import Path
 
-#: the manifest's key of the start values of the first instantiation's steps, whose start solve
-#: is compiled apart, in parallel (the slave class's ``SPLIT_FIRST_INSTANTIATION``; the plant's)
+#: the manifest's key of the start values of the first instantiation's steps (the slave class's
+#: ``SPLIT_FIRST_INSTANTIATION``; the plant's: its start given, no solve)
 SPLIT = "split_first_instantiation"
 #: numba settings that would put the cache elsewhere or compile for another CPU
 NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
@@ -44,7 +42,6 @@ _MARK = "ssmm-compile "
 #: folder of the FMU's copy of the core that numba cached its code in, or the error
 _WORKER = r"""
 import json, sys, time, traceback
-from pathlib import Path
 
 import fmpy.fmi2, numba, numpy, scipy  # noqa: E401 - what every job needs, while it waits for its first
 
@@ -52,17 +49,6 @@ import fmpy.fmi2, numba, numpy, scipy  # noqa: E401 - what every job needs, whil
 def instantiate(job):  # a host's first instantiation and steps
     from fmpy import simulate_fmu
     simulate_fmu(job["fmu"], stop_time=0.004, step_size=0.001, output_interval=0.001, start_values=job["values"])
-
-
-def start_solve(job):  # the plant's initialisation's solve alone, in the FMU's own copy of the core
-    resources = Path(job["fmu"]) / "resources"
-    sys.path.insert(0, str(resources))
-    from _fmu_bundle import Bundle
-    bundle = Bundle(str(resources / "entry.py"))  # its folder: the manifest, the bundled core
-    plant, machine = bundle.core("components.plant"), bundle.core("parsers.machine").in_resources(resources)
-    p = plant.parameters_from_values({}, machine.model)
-    runs = machine.plant_machine({})
-    plant.initial_conditions(p, plant.build_model(p, runs), runs, plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0))
 
 
 def say(**what):
@@ -74,7 +60,7 @@ for line in sys.stdin:
     say(id=job["id"], started=True)
     started = time.perf_counter()
     try:
-        {"instantiate": instantiate, "start_solve": start_solve}[job["kind"]](job)
+        {"instantiate": instantiate}[job["kind"]](job)
         say(id=job["id"], core=sys.modules["ssmm_core_" + job["digest"]].__path__[0],
             seconds=time.perf_counter() - started)
     except Exception:
@@ -88,12 +74,9 @@ class CompileError(RuntimeError):
 
 def jobs(unzip: Path, manifest: dict) -> list[dict]:
     """The jobs of the first instantiation of the FMU extracted in ``unzip`` (its ``manifest``):
-    one instantiation; for an FMI 2.0 FMU with :data:`SPLIT` start values, its steps started
-    with those and its start solve apart."""
+    one instantiation, for an FMI 2.0 FMU with :data:`SPLIT` start values started with those."""
     split = manifest.get(SPLIT) if int(manifest.get("fmi", 2)) == 2 else None
-    job = {"fmu": str(unzip), "digest": manifest["digest"]}
-    return [{**job, "kind": "instantiate", "values": split or {}},
-            *([{**job, "kind": "start_solve", "values": {}}] if split else [])]
+    return [{"fmu": str(unzip), "digest": manifest["digest"], "kind": "instantiate", "values": split or {}}]
 
 
 class Worker:

@@ -123,8 +123,8 @@ class Data:
         self.M = np.zeros((6 + model.n_joints, 6 + model.n_joints))  # crba
         # the workspace as numpy views (kinematics, contact_forces read their results there)
         ntf, nti = tf.size, ti.size
-        self.work = kernels._numpy_views(kernels.work_views(self.fb[ntf:ntf + nf], self.ib[2 + nti:],
-                                                            model.n_bodies, model.n_contact_points), (self.fb, self.ib))
+        self.work = kernels.packed_work_views(self.fb[ntf:ntf + nf], self.ib[2 + nti:], model.n_bodies,
+                                              model.n_contact_points)
         self.u_dot = np.zeros(3 * model.n_contact_points)  # contact_forces
         self.shapes = ((13,), (model.n_joints,), (model.n_joints,), (model.n_joints,))
 

@@ -44,9 +44,10 @@ import sys
 
 import numpy as np
 
+from .. import kernels
 from . import contact_laws
-from .contact import Terrain, contact_forces
-from .dynamics import Data, kinematics, rnea
+from .contact import Terrain, contact_state_from_work
+from .dynamics import Data
 from .model import Model, _quat_from_rpy
 
 #: accepted force/moment imbalance of the equilibrium, as a fraction of the weight (and of the
@@ -54,6 +55,50 @@ from .model import Model, _quat_from_rpy
 RESIDUAL_TOLERANCE = 1e-7
 #: how the message of :func:`solve` without equilibrium ends
 UNDEFLECTED = ". The run starts with the machine placed on the terrain, tyres undeflected, at rest"
+#: the kernel calls of a process that run interpreted (``kernels.INTERPRETED``: the same
+#: operations, bit-identical results, ~2 ms a contact evaluation of the Cat 262C); the later
+#: ones run compiled. A run's start solve makes ~170 (~0.3 s), numba's compile of the same
+#: kernels costs ~10-15 CPU s (and loading it from the cache ~0.4 s), so a run's start compiles
+#: nothing; a study of many solves (:mod:`.stability`) compiles once these are spent
+INTERPRETED_CALLS = 600
+_calls = 0
+
+
+def _entries():
+    """The kernels' entries for the next call: interpreted for the first
+    :data:`INTERPRETED_CALLS` of the process, compiled after."""
+    global _calls
+    _calls += 1
+    return kernels.INTERPRETED if _calls <= INTERPRETED_CALLS else kernels
+
+
+def _contact_forces(model: Model, data: Data, x, q, qd, u, terrain: Terrain):
+    """:func:`ssmm_core.engine.contact.contact_forces` through :func:`_entries` (arguments
+    of the right sizes)."""
+    x, q, qd, u = (np.ascontiguousarray(np.reshape(a, -1), dtype=float) for a in (x, q, qd, u))
+    if not _entries().contact_data(data.fb, data.ib, terrain.kernel_terrain, x, q, qd, u, data.u_dot):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    return contact_state_from_work(model, data.work), data.work.fext, data.u_dot
+
+
+def _rnea(model: Model, data: Data, x, q, qd, a_base, qdd, f_ext):
+    """:func:`ssmm_core.engine.dynamics.rnea` through :func:`_entries`: (f_base, tau), views."""
+    x, q, qd, a_base, qdd = (np.ascontiguousarray(a, dtype=float) for a in (x, q, qd, a_base, qdd))
+    if not _entries().rnea_data(data.fb, data.ib, x, q, qd, a_base, qdd, f_ext, data.id_out):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    return data.f_base, data.tau
+
+
+def _plane_at(terrain: Terrain, x, y):
+    """:meth:`Terrain.plane_at` through :func:`_entries`: (n (3,), rho)."""
+    n0, n1, n2, rho = _entries().surface_plane(terrain.kernel_terrain, float(x), float(y))
+    return np.array([n0, n1, n2]), float(rho)
+
+
+def _height(terrain: Terrain, x, y) -> float:
+    """:meth:`Terrain.height` through :func:`_entries` (m)."""
+    (nx, ny, nz), rho = _plane_at(terrain, x, y)
+    return (rho - nx * x - ny * y) / nz
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +168,10 @@ def _rest_q(model: Model, arm_angles):
 
 def centre_of_mass(model: Model, x, q) -> np.ndarray:
     """The machine's centre of mass in F0 (m) at base state ``x`` and joint angles ``q``."""
-    E0, p0, _ = kinematics(model, Data(model), x, q, np.zeros(model.n_joints))
+    data, x, q = Data(model), np.ascontiguousarray(x, float), np.ascontiguousarray(q, float)
+    if not _entries().kinematics_data(data.fb, data.ib, x, q, np.zeros(model.n_joints)):
+        raise ValueError("x[0:4] (base quaternion) is zero")
+    E0, p0 = data.work.E0, data.work.p0
     total, moment = 0.0, np.zeros(3)
     for i, I in enumerate(model.inertia):
         m = I[3, 3]
@@ -136,8 +184,8 @@ def centre_of_mass(model: Model, x, q) -> np.ndarray:
 
 def _lowest_rim_points(model: Model, x, q) -> np.ndarray:
     """(n_wheels, 3): each wheel's lowest contact point in F0 at the state."""
-    contacts, _, _ = contact_forces(model, Data(model), x, q, np.zeros(model.n_joints),
-                                    np.zeros(3 * model.n_contact_points), Terrain.flat(offset=-1e3))
+    contacts, _, _ = _contact_forces(model, Data(model), x, q, np.zeros(model.n_joints),
+                                     np.zeros(3 * model.n_contact_points), Terrain.flat(offset=-1e3))
     out = []
     for k in range(1, len(model.wheel_bodies) + 1):
         pts = contacts.position[model.contact_sets[f"wheel[{k}]"]]
@@ -212,7 +260,7 @@ class _Problem:
 
     def deformation(self, s, x):
         """u of every point for the rigid tangential displacement (d, psi) at pose x."""
-        contacts, _, _ = contact_forces(self.model, self.data, x, self.q, self.qd, self.zero_u(), self.terrain)
+        contacts, _, _ = _contact_forces(self.model, self.data, x, self.q, self.qd, self.zero_u(), self.terrain)
         r = contacts.position - x[4:7]
         d = np.array([s[3], s[4], 0.0])
         u = d + s[5] * np.column_stack([-r[:, 1], r[:, 0], np.zeros(len(r))])
@@ -226,9 +274,9 @@ class _Problem:
         """(residual / scale, contacts, f_ext, u) at the unknowns."""
         x = self.base_state(s)
         u = self.deformation(s, x)
-        contacts, fext, _ = contact_forces(self.model, self.data, x, self.q, self.qd, u, self.terrain)
+        contacts, fext, _ = _contact_forces(self.model, self.data, x, self.q, self.qd, u, self.terrain)
         fext = fext.copy()
-        f_base, _ = rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
+        f_base, _ = _rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
         return f_base / self.scale, contacts, fext, u
 
     def residual(self, s):
@@ -237,7 +285,7 @@ class _Problem:
     def torques(self, s):
         _, _, fext, _ = self.evaluate(s)
         x = self.base_state(s)
-        f_base, tau = rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
+        f_base, tau = _rnea(self.model, self.data, x, self.q, self.qd, self.zero6, self.zero_nj, fext)
         return f_base.copy(), tau.copy()
 
 
@@ -251,16 +299,16 @@ def _touchdown(problem: _Problem):
 
     def gap(p):
         x = problem.base_state(np.r_[p, 0.0, 0.0, 0.0])
-        contacts, _, _ = contact_forces(model, problem.data, x, problem.q, problem.qd, problem.zero_u(), far)
+        contacts, _, _ = _contact_forces(model, problem.data, x, problem.q, problem.qd, problem.zero_u(), far)
         out = []
         for c, rim in zip(centres, lowest):
             hub = contacts.position[c]
-            n, rho = terrain.plane_at(hub[0], hub[1])  # a heightfield's tangent plane there
+            n, rho = _plane_at(terrain, hub[0], hub[1])  # a heightfield's tangent plane there
             # the rim point deepest along n, from the wheel's own points
             out.append(np.min(contacts.position[rim] @ n) - rho)
         return np.array(out)
 
-    h0 = terrain.height(*problem.xy)
+    h0 = _height(terrain, *problem.xy)
     guess = np.array([h0 + model.wheel_radius + 0.5, 0.0, 0.0])
     return _least_squares(gap, guess, [0.1, 0.05, 0.05])[0]
 
@@ -268,9 +316,7 @@ def _touchdown(problem: _Problem):
 def terrain_plane(terrain: Terrain, x, y) -> int:
     """The row of the plane under (x, y) among the terrain's planes (a heightfield's grid
     aside: :meth:`Terrain.plane_at` gives the ground there)."""
-    from .. import kernels
-
-    return int(kernels.select_plane(terrain.planes, float(x), float(y)))
+    return int(_entries().select_plane(terrain.planes, float(x), float(y)))
 
 
 def _balance(problem: _Problem, guess) -> "_Balance":
@@ -376,7 +422,7 @@ def stationary_deformation(model: Model, terrain: Terrain, contacts) -> np.ndarr
     (on the cone for a clipped point); the others undeformed (u_dot = 0 everywhere)."""
     y_u = np.zeros((model.n_contact_points, 3))
     for j in np.flatnonzero(contacts.in_contact):
-        n, rho = terrain.plane_at(*contacts.position[j, :2])
+        n, rho = _plane_at(terrain, *contacts.position[j, :2])
         depth = rho - n @ contacts.position[j]
         y_u[j] = -contacts.force[j] / (_depth_factor(model, depth) * model.contact.Kt)
         y_u[j] -= (y_u[j] @ n) * n
@@ -387,12 +433,16 @@ def _depth_factor(model: Model, depth: float) -> float:
     """The factor g of the tangential spring-damper -g (Kt u + Dt u') of the model's contact
     law at ``depth`` (m, positive; sqrt(depth) for the thesis law)."""
     c = model.contact
-    return contact_laws.law(c.law).kernel(-depth, 0.0, c.K, c.D)[1]
+    return _LAW_KERNELS[contact_laws.law(c.law).name](-depth, 0.0, c.K, c.D)[1]
+
+
+#: each contact law's kernel, interpreted (a few calls per solve)
+_LAW_KERNELS = {name: kernels.interpreted(law.kernel) for name, law in contact_laws.LAWS.items()}
 
 
 def _slope_text(model, terrain, problem, q):
     """A description of the ground under the machine and of its limits, for the messages."""
-    n = terrain.plane_at(*problem.xy)[0]
+    n = _plane_at(terrain, *problem.xy)[0]
     theta = math.degrees(math.acos(min(1.0, abs(n[2]))))
     limits = static_limits(model, q[[b - 1 for b in model.arm_bodies]]).degrees()
     return (f"ground slope {theta:.1f} deg under the base",

@@ -272,7 +272,7 @@ class Simulator:
         ints = kernels.SIM_HEADER + len(ti)
         self._ti, self._wi = self._ib[kernels.SIM_HEADER:ints], self._ib[ints:]
         self._tree = kernels.packed_tree_views(self._tf, self._ti)
-        self._work = kernels._numpy_views(kernels.work_views(self._wf, self._wi, nb, nc), (self._wf, self._wi))
+        self._work = kernels.packed_work_views(self._wf, self._wi, nb, nc)
         self._tau_in, self._tau = self._fb[tau_in:tau_in + nj], self._fb[tau:tau + nj]
         self._pack_tau = struct.Struct(f"{nj}d").pack_into
         self._ydot = np.zeros(n)

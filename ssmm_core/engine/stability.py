@@ -34,8 +34,8 @@ import math
 import numpy as np
 
 from . import equilibrium
-from .contact import Terrain, contact_forces
-from .dynamics import Data, rnea
+from .contact import Terrain
+from .dynamics import Data
 from .model import Model, _quat_from_rpy
 from .spatial import rpy_from_E, rq
 
@@ -190,21 +190,19 @@ def continue_to(model: Model, terrain: Terrain, xy, yaw, q):
     """The continuation from level ground to the plane of ``terrain`` under the machine at
     ``xy``: planes through the point of the terrain under ``xy``, rising the same way, at
     growing slope. None when the wheels do not all stand on that one plane."""
-    from .. import kernels
-
     x = np.asarray(xy, float)
     j = equilibrium.terrain_plane(terrain, *x)
     c, s = math.cos(yaw), math.sin(yaw)
     feet = equilibrium._lowest_rim_points(model, np.r_[1.0, 0.0, 0.0, 0.0, np.zeros(9)], q)[:, :2]
     for f in feet:
         w = x + np.array([c * f[0] - s * f[1], s * f[0] + c * f[1]])
-        k = int(kernels.select_plane(terrain.planes, float(w[0]), float(w[1])))
+        k = equilibrium.terrain_plane(terrain, *w)
         if not np.array_equal(terrain.planes[k, :4], terrain.planes[j, :4]):
             return None
     n = terrain.planes[j, :3]
     theta = math.acos(min(1.0, abs(n[2])))
     direction = math.atan2(-n[1], -n[0]) if theta > 0.0 else 0.0
-    point = np.r_[x, terrain.height(*x)]
+    point = np.r_[x, equilibrium._height(terrain, *x)]
     path = _march(model, q, x, yaw, lambda t: uphill_terrain(direction, t, point), theta)
     if path is not None:
         path.direction, path.point = direction, point
@@ -268,7 +266,7 @@ def _at_rest(problem, rpy, p, n, u, message) -> equilibrium.Equilibrium:
         return np.concatenate([_quat_from_rpy(rpy), p + offset * n, np.zeros(6)])
 
     def excess(offset):
-        contacts, _, _ = contact_forces(model, data, state(offset), q, zero, u, terrain)
+        contacts, _, _ = equilibrium._contact_forces(model, data, state(offset), q, zero, u, terrain)
         return contacts.total_normal_force - weight_n
 
     lo, hi = -0.05, 0.05  # excess falls as the machine is lifted along n
@@ -276,9 +274,9 @@ def _at_rest(problem, rpy, p, n, u, message) -> equilibrium.Equilibrium:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if excess(mid) > 0.0 else (lo, mid)
     x = state(0.5 * (lo + hi))
-    contacts, fext, _ = contact_forces(model, data, x, q, zero, u, terrain)
+    contacts, fext, _ = equilibrium._contact_forces(model, data, x, q, zero, u, terrain)
     fext = fext.copy()
-    f_base, tau = rnea(model, data, x, q, zero, np.zeros(6), zero, fext)
+    f_base, tau = equilibrium._rnea(model, data, x, q, zero, np.zeros(6), zero, fext)
     y_u = equilibrium.stationary_deformation(model, terrain, contacts)
     nw = len(model.wheel_bodies)
     loads = np.array([contacts.set_normal_force(f"wheel[{k}]") for k in range(1, nw + 1)])

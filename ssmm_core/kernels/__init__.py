@@ -38,8 +38,8 @@ slices for Python code, the kernels index them directly):
 from __future__ import annotations
 
 from .buffers import (JIT, MAX_PLANES, TreeArrays, Work, _numpy_views, _view, contact_groups,
-                      make_packed_work, make_work, pack_tree, packed_tree_views, tree_sizes,
-                      tree_views, work_sizes, work_views)
+                      interpreted, make_packed_work, make_work, pack_tree, packed_tree_views,
+                      packed_work_views, tree_sizes, tree_views, work_sizes, work_views)
 from .poses import rq_into, tree_kinematics
 from .articulated import _add_congruence, aba_blocks, aba_dense
 from . import laws
@@ -51,16 +51,16 @@ from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SI
                     make_sim_buffers, rk4_advance_packed, rk4_advance_sim, sim_offsets)
 from .implicit import (implicit_euler_advance, implicit_euler_advance_sim, implicit_scratch_size,
                        make_implicit_sim_buffers)
-from .data_entry import aba_data, contact_data, crba_data, kinematics_data, rnea_data
+from .data_entry import INTERPRETED, aba_data, contact_data, crba_data, kinematics_data, rnea_data
 
 __all__ = [
     "JIT", "MAX_PLANES", "TreeArrays", "Work", "contact_groups", "make_packed_work", "make_work",
-    "pack_tree", "packed_tree_views", "tree_sizes", "tree_views", "work_sizes", "work_views",
+    "pack_tree", "packed_tree_views", "packed_work_views", "interpreted", "tree_sizes", "tree_views", "work_sizes", "work_views",
     "rq_into", "tree_kinematics", "aba_blocks", "aba_dense", "contact_law", "contact_law_bounded",
     "select_plane", "surface_plane", "TINY", "derivative", "derivative_full", "euler_advance", "rk4_advance",
     "SIM_BAD_TORQUE", "SIM_DIVERGED", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
-    "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
+    "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data", "INTERPRETED",
     "rnea_data", "laws", "guard", "guard_offset", "implicit_euler_advance", "implicit_euler_advance_sim",
     "implicit_scratch_size", "make_implicit_sim_buffers",
 ]

@@ -8,11 +8,13 @@ on ``numba.np.arrayobj.make_array``/``populate_array``; README, "Upgrading numba
 from __future__ import annotations
 
 import collections
+import types as pytypes
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 from numba.core import cgutils, types
 from numba.core.imputils import impl_ret_borrowed
+from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
@@ -223,6 +225,72 @@ def work_views(wf, wi, nb, nc):
                 cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc], planes)
 
 
+def interpreted(function, overloads=None):
+    """The Python function of the compiled ``function`` (an ``njit`` dispatcher) that calls,
+    recursively, the interpreted versions of the compiled functions it calls: the same
+    operations in the same order, run by the interpreter, so nothing is compiled (numba's
+    compile of a call tree costs seconds; a one-off caller such as the start solve makes a
+    few hundred calls of ~2 ms each: docs/benchmarks.md, "The first run's CPU").
+
+    ``overloads`` maps a compiled-only stub (an ``@overload`` target) to its overload
+    function, which is asked for the implementation of the arguments' numba types at each
+    call. :func:`_as_shape` becomes a numpy reshape (a view of the same memory). The results
+    equal the compiled ones bit for bit where numba compiles plain IEEE operations (no
+    ``fastmath``: the data entries and the views; tests/test_equilibrium.py)."""
+    return _Interpreter(overloads or {}).convert(function)
+
+
+class _Interpreter:
+    """The conversion of :func:`interpreted`, memoised per compiled function."""
+
+    def __init__(self, overloads):
+        self.overloads, self.memo = overloads, {id(_as_shape): _reshaped}
+
+    def convert(self, obj):
+        """``obj`` as the interpreted code calls it: a compiled function as its interpreted
+        version, an overload's stub as its resolver, anything else as it is."""
+        key = id(obj)
+        if key not in self.memo:
+            if isinstance(obj, CPUDispatcher):
+                self._function(obj.py_func, key)
+            elif any(obj is stub for stub in self.overloads):
+                self.memo[key] = self._resolver(self.overloads[obj])
+            else:
+                return obj
+        return self.memo[key]
+
+    def _function(self, py, key):
+        """``py`` with its globals and closure converted (memoised first: a callee that calls
+        back finds it)."""
+        scope = dict(py.__globals__)
+        cells = py.__closure__ and tuple(pytypes.CellType(self.convert(c.cell_contents)) for c in py.__closure__)
+        out = self.memo[key] = pytypes.FunctionType(py.__code__, scope, py.__name__, py.__defaults__, cells)
+        for name in py.__code__.co_names:
+            if name in scope:
+                scope[name] = self.convert(scope[name])
+        return out
+
+    def _resolver(self, overload):
+        """A stub's stand-in: the interpreted implementation ``overload`` gives for the numba
+        types of the arguments (converted once per types)."""
+        implementations = {}
+
+        def call(*args):
+            kinds = tuple(typeof(a) for a in args)
+            f = implementations.get(kinds)
+            if f is None:
+                impl = overload(*kinds)
+                f = implementations[kinds] = self._function(impl, ("impl", id(impl)))
+            return f(*args)
+
+        return call
+
+
+def _reshaped(buf, shape):
+    """:func:`_as_shape` in Python: a numpy view of ``buf`` in ``shape``."""
+    return buf.reshape(shape)
+
+
 def _numpy_views(views, buffers):
     """The same views as plain numpy views of ``buffers``.
 
@@ -250,7 +318,7 @@ def make_packed_work(nb: int, nc: int):
     """(wf, wi, work): zeroed workspace buffers and the Work of views into them."""
     nf, ni = work_sizes(nb, nc)
     wf, wi = np.zeros(nf), np.zeros(ni, dtype=np.int64)
-    return wf, wi, _numpy_views(work_views(wf, wi, nb, nc), (wf, wi))
+    return wf, wi, packed_work_views(wf, wi, nb, nc)
 
 
 def make_work(nb: int, nc: int) -> Work:
@@ -272,5 +340,19 @@ def pack_tree(tree: TreeArrays):
 
 
 def packed_tree_views(tf, ti) -> TreeArrays:
-    """TreeArrays of plain numpy views into packed tree buffers (see :func:`_numpy_views`)."""
-    return _numpy_views(tree_views(tf, ti), (tf, ti))
+    """TreeArrays of plain numpy views into packed tree buffers: :func:`tree_views` interpreted
+    (the one layout; nothing compiled in a process that only makes buffers)."""
+    return _python_scalars(_TREE_VIEWS(tf, ti))
+
+
+def packed_work_views(wf, wi, nb: int, nc: int) -> Work:
+    """Work of plain numpy views into packed workspace buffers (:func:`work_views` interpreted)."""
+    return _WORK_VIEWS(wf, wi, nb, nc)
+
+
+def _python_scalars(views):
+    """``views`` with numpy scalars as Python's, as the compiled views return them."""
+    return type(views)(*(v.item() if isinstance(v, np.generic) else v for v in views))
+
+
+_TREE_VIEWS, _WORK_VIEWS = interpreted(tree_views), interpreted(work_views)

@@ -11,12 +11,14 @@ coordinates).
 from __future__ import annotations
 
 import math
+import types
 
 from numba import njit
 
 from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, _crba_from_transforms, aba_blocks
-from .buffers import JIT, tree_views, work_views
-from .contact import contact_law
+from .buffers import JIT, interpreted, tree_views, work_views
+from .contact import (_ground, _ground_of_type, _near_group, _near_group_of_type, contact_law, select_plane,
+                      surface_plane)
 from .poses import tree_kinematics
 
 @njit(**JIT)
@@ -146,3 +148,14 @@ def crba_data(fb, ib, q, M):
         qw[j] = q[j]
     tree_kinematics(tree, xs, qw, zero[:nb - 1], w)
     _crba_from_transforms(tree, w, M, w.IA, w.U, w.pA)
+
+
+#: the compiled-only stubs the entries' call trees reach, and the overloads that implement them
+_OVERLOADS = {_ground: _ground_of_type, _near_group: _near_group_of_type}
+
+#: the entries above and the terrain queries (:func:`~.contact.select_plane`,
+#: :func:`~.contact.surface_plane`), interpreted (:func:`.buffers.interpreted`: the same
+#: operations, nothing compiled), for callers that make a few hundred calls in a process (a
+#: run's start solve: ~170 calls of ~2 ms, against ~10-15 CPU s of numba's compile for them)
+INTERPRETED = types.SimpleNamespace(**{f.__name__: interpreted(f, _OVERLOADS) for f in (
+    aba_data, rnea_data, crba_data, kinematics_data, contact_data, select_plane, surface_plane)})
