@@ -43,8 +43,8 @@ class SsmmDynamics(SsmmSlave):
 
     description = "SSMM plant: spatial-vector floating-base dynamics with compliant terrain contact"
     PROVIDES_DIRECTIONAL_DERIVATIVE = True  # output_jacobian: docs/fmu-guide.md, "Directional derivatives"
-    #: ``ssmm build`` compiles the steps (started as given: no solve) and the start solve (an
-    #: initialisation alone) in two processes at once (harness.fmu.build._first_instantiations)
+    #: ``ssmm build`` compiles the steps started as given (no solve; the start solve compiles
+    #: nothing: its first kernel calls run interpreted, ssmm_core.engine.equilibrium)
     SPLIT_FIRST_INSTANTIATION = {"start": "given"}
 
     def __init__(self, **kwargs):

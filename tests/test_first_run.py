@@ -2,8 +2,8 @@
 
 Behaviour checks of the orchestration: each FMU's compile starts as soon as it is built, the
 longest first, in worker processes (:mod:`harness.fmu.compiles`); ``ssmm run`` solves the start
-in the plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which loads the code the
-build compiled instead of compiling it again in the host's copy; the report's arm statics take
+in the plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which compiles nothing for
+it (the solve's first kernel calls run interpreted); the report's arm statics take
 their poses from the numpy reference (a physics check: the same poses as the compiled
 kinematics), so the report compiles nothing.
 """
@@ -128,9 +128,9 @@ def test_each_fmu_compiles_once_built_the_plant_first_and_validation_follows(tmp
 @pytest.mark.slow
 def test_the_host_solves_the_start_with_the_plants_compiled_copy(fmus, tmp_path):  # noqa: F811
     """Behaviour: with an empty per-user cache, ``plant_start`` with the plant FMU's own copy of
-    the core (:func:`harness.fmu.bundled.core`) compiles nothing (it loads what the build
-    shipped), and the plant FMU's instance in the same process runs that same copy (one
-    module); physics: the start equals the host's own copy's solve."""
+    the core (:func:`harness.fmu.bundled.core`) compiles nothing (its kernels run interpreted
+    for a process's first calls), and the plant FMU's instance in the same process runs that
+    same copy (one module); physics: the start equals the host's own copy's solve."""
     out = tmp_path / "result.json"
     code = f"""
 import json, sys

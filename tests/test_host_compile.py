@@ -2,8 +2,9 @@
 while the FMUs build (``harness.cosim.warm``), and the build's compiles started longest first
 (``harness.fmu.build``). Behaviour checks of the mechanism (which process compiles what, what a
 later process finds in numba's cache), not of the physics, which the compiled code is the same for.
-The split of the plant's first instantiation (its steps and its start solve compiled apart) is
-checked by tests/test_fmu_anywhere.py: an FMU instantiation after the build compiles nothing.
+The plant's first instantiation is compiled with its start given (the start solve compiles
+nothing: tests/test_start_interpreted.py); tests/test_fmu_anywhere.py checks that an FMU
+instantiation with the default start after the build compiles nothing.
 """
 import json
 import os

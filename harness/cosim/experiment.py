@@ -221,8 +221,7 @@ def _within_t_max(torque, machine) -> float:
 
 def _plant_core(fmu_dir):
     """The plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which solves the start
-    of a run of these FMUs: the build compiled it (and shipped it), so it loads; None without
-    the FMU."""
+    of a run of these FMUs (interpreted: nothing to compile); None without the FMU."""
     return bundled.core(Path(fmu_dir) / FMU_FILES["plant"])
 
 

@@ -5,7 +5,7 @@ compile their kernels (:func:`harness.fmu.build.build_all`), and then runs the h
 compiled code: the scenario's checks, the master's compiled loop
 (:func:`harness.cosim.loop.run_steps`) and the rows' formatter (:mod:`harness.cosim.rows`); the
 start solve is the plant FMU's own code (:func:`harness.cosim.experiment.plant_start` with the
-plant's copy of the core), which the build compiles. :func:`compiling_host_code` compiles the
+plant's copy of the core), which compiles nothing for it. :func:`compiling_host_code` compiles the
 host's code meanwhile, in a process of its own (numba's compile holds the interpreter's lock: a
 thread would stall the build). numba caches compiled code on disk beside each source file, so
 the run's own process then loads it instead of compiling.

@@ -444,7 +444,7 @@ def _first_instantiations(fmu: Path, unzip: Path, manifest: dict, cpu_name: str)
     """(wall seconds, folder of the core copy) of the first instantiation of the extracted FMU in
     fresh processes, which compile its kernels into that copy's numba cache, for this CPU
     ("host") or for ``cpu_name`` (numba's NUMBA_CPU_NAME): its jobs (:func:`harness.fmu.
-    compiles.jobs`; the plant's steps and its start solve apart, in two processes at once)."""
+    compiles.jobs`; the plant's steps started with its split's start values)."""
     try:
         return compiles.run(compiles.jobs(unzip, manifest), cpu_name)
     except compiles.CompileError as exc:

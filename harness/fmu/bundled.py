@@ -6,8 +6,8 @@ shipped. :func:`core` imports that copy here, through the FMU's own ``_fmu_bundl
 plain name, as the FMU's first instantiation in a process would): the FMU's instances in this
 process then find it imported, and what the host computes with it is the FMU's physics, loaded
 from the code the build compiled. ``ssmm run`` solves the plant's start with it
-(:func:`harness.cosim.experiment.plant_start`): compiled once, by the build, not a second time
-in the host's own copy.
+(:func:`harness.cosim.experiment.plant_start`): the plant's own physics (its solve's first
+kernel calls run interpreted: nothing is compiled for it, in either copy).
 """
 from __future__ import annotations
 

@@ -18,7 +18,8 @@
 * :mod:`.entry` — entry points on packed buffers (``*_packed``, ``Simulator.advance``'s
   ``*_advance_sim``);
 * :mod:`.data_entry` — entry points on the buffers of a ``dynamics.Data`` (ABA, RNEA, CRBA,
-  kinematics, contact).
+  kinematics, contact), and :data:`INTERPRETED`, the same entries run by the interpreter
+  (:func:`interpreted`: nothing compiled, for a one-off caller such as the start solve).
 
 The kernel names differ from those of the public API (``ssmm_core.aba`` and the others take a
 Model and a Data; the kernels take namedtuples or buffers). Transforms are kept as (E, r)
