@@ -63,7 +63,8 @@ def test_the_interpreted_start_is_the_compiled_one_bit_for_bit(ground, monkeypat
 
 def test_the_data_entries_interpreted_are_the_compiled_ones():
     """Behaviour: every interpreted data entry writes what the compiled one writes (the ABA and
-    CRBA too, which the start does not call), at a random state in contact with the ground."""
+    CRBA too, which the start does not call), at a random state in contact with the ground,
+    on planes, then a heightfield, then planes again (each terrain type its implementation)."""
     from ssmm_core.engine.dynamics import Data
 
     rng = np.random.default_rng(5)
@@ -71,19 +72,20 @@ def test_the_data_entries_interpreted_are_the_compiled_ones():
     x = np.r_[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.88, rng.normal(0.0, 0.3, 6)]
     q, qd, tau = MODEL.q0 + rng.normal(0.0, 0.2, nj), rng.normal(0.0, 1.0, nj), rng.normal(0.0, 100.0, nj)
     u = rng.normal(0.0, 1e-3, 3 * nc)
-    terrain = Terrain.flat().kernel_terrain
-    out = []
-    for entries in (kernels.INTERPRETED, kernels):
-        d = Data(MODEL)
-        assert entries.contact_data(d.fb, d.ib, terrain, x, q, qd, u, d.u_dot)
-        fext = d.work.fext.copy()
-        assert entries.aba_data(d.fb, d.ib, x, q, qd, tau, fext, d.out)
-        assert entries.rnea_data(d.fb, d.ib, x, q, qd, d.out[:6].copy(), d.out[6:].copy(), fext, d.id_out)
-        entries.crba_data(d.fb, d.ib, q, d.M)
-        out.append([fext, d.u_dot.copy(), d.work.cp_force.copy(), d.out.copy(), d.id_out.copy(), d.M.copy()])
-    assert np.count_nonzero(out[0][2]) > 0  # some points carry a force
-    for a, b in zip(*out):
-        assert np.array_equal(a, b)
+    road = Terrain.flat().with_heightfield(iso8608_heightfield("C", 8.0, 4.0, 0.05, seed=3))
+    for terrain in (Terrain.flat().kernel_terrain, road.kernel_terrain, Terrain.flat(offset=0.01).kernel_terrain):
+        out = []
+        for entries in (kernels.INTERPRETED, kernels):
+            d = Data(MODEL)
+            assert entries.contact_data(d.fb, d.ib, terrain, x, q, qd, u, d.u_dot)
+            fext = d.work.fext.copy()
+            assert entries.aba_data(d.fb, d.ib, x, q, qd, tau, fext, d.out)
+            assert entries.rnea_data(d.fb, d.ib, x, q, qd, d.out[:6].copy(), d.out[6:].copy(), fext, d.id_out)
+            entries.crba_data(d.fb, d.ib, q, d.M)
+            out.append([fext, d.u_dot.copy(), d.work.cp_force.copy(), d.out.copy(), d.id_out.copy(), d.M.copy()])
+        assert np.count_nonzero(out[0][2]) > 0  # some points carry a force
+        for a, b in zip(*out):
+            assert np.array_equal(a, b)
 
 
 _COUNTED_START = r"""
@@ -106,7 +108,8 @@ from ssmm_core.parsers import machine as machines
 m = machines.load(None)
 p = plant.parameters_from_values({}, m.model)
 runs = m.plant_machine({})
-y, start = plant.initial_conditions(p, plant.build_model(p, runs), runs, plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0))
+level = plant.terrain_from_inputs((0.0, 0.0, 1.0), 0.0)
+y, start = plant.initial_conditions(p, plant.build_model(p, runs), runs, level)
 json.dump({"compiled": compiled, "found": start.found}, sys.stdout)
 """
 

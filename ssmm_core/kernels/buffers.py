@@ -236,7 +236,7 @@ def interpreted(function, overloads=None):
     function, which is asked for the implementation of the arguments' numba types at each
     call. :func:`_as_shape` becomes a numpy reshape (a view of the same memory). The results
     equal the compiled ones bit for bit where numba compiles plain IEEE operations (no
-    ``fastmath``: the data entries and the views; tests/test_equilibrium.py)."""
+    ``fastmath``: the data entries and the views; tests/test_start_interpreted.py)."""
     return _Interpreter(overloads or {}).convert(function)
 
 
@@ -259,12 +259,14 @@ class _Interpreter:
                 return obj
         return self.memo[key]
 
-    def _function(self, py, key):
-        """``py`` with its globals and closure converted (memoised first: a callee that calls
-        back finds it)."""
+    def _function(self, py, key=None):
+        """``py`` with its globals and closure converted (memoised under ``key`` first: a callee
+        that calls back finds it)."""
         scope = dict(py.__globals__)
         cells = py.__closure__ and tuple(pytypes.CellType(self.convert(c.cell_contents)) for c in py.__closure__)
-        out = self.memo[key] = pytypes.FunctionType(py.__code__, scope, py.__name__, py.__defaults__, cells)
+        out = pytypes.FunctionType(py.__code__, scope, py.__name__, py.__defaults__, cells)
+        if key is not None:
+            self.memo[key] = out
         for name in py.__code__.co_names:
             if name in scope:
                 scope[name] = self.convert(scope[name])
@@ -272,15 +274,15 @@ class _Interpreter:
 
     def _resolver(self, overload):
         """A stub's stand-in: the interpreted implementation ``overload`` gives for the numba
-        types of the arguments (converted once per types)."""
+        types of the arguments (converted once per types; not memoised by ``id``: each is a new
+        function, whose ``id`` a later one may reuse)."""
         implementations = {}
 
         def call(*args):
             kinds = tuple(typeof(a) for a in args)
             f = implementations.get(kinds)
             if f is None:
-                impl = overload(*kinds)
-                f = implementations[kinds] = self._function(impl, ("impl", id(impl)))
+                f = implementations[kinds] = self._function(overload(*kinds))
             return f(*args)
 
         return call
