@@ -2,8 +2,8 @@
 
 Behaviour checks of the orchestration: each FMU's compile starts as soon as it is built, the
 longest first, in worker processes (:mod:`harness.fmu.compiles`); ``ssmm run`` solves the start
-in the plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which loads the code the
-build compiled instead of compiling it again in the host's copy; the report's arm statics take
+in the plant FMU's own copy of the core (:mod:`harness.fmu.bundled`), which compiles nothing for
+it (the solve's first kernel calls run interpreted); the report's arm statics take
 their poses from the numpy reference (a physics check: the same poses as the compiled
 kinematics), so the report compiles nothing.
 """
@@ -103,9 +103,9 @@ class _FakeCompiles:
 
 
 def test_each_fmu_compiles_once_built_the_plant_first_and_validation_follows(tmp_path, monkeypatch):
-    """Behaviour: the plant (the split first instantiation) is built first and its two jobs (its
-    steps, its start solve) are sent before the next FMU is built; every FMU is validated after
-    all compiles were sent; all are published."""
+    """Behaviour: the plant (the split first instantiation) is built first and its job (its
+    steps; the start solve compiles nothing) is sent before the next FMU is built; every FMU is
+    validated after all compiles were sent; all are published."""
     log = []
     monkeypatch.setenv("SSMM_CACHE_DIR", str(tmp_path / "cache"))  # the build times' record
     monkeypatch.setattr(build, "recorded_build_times", lambda: {})
@@ -119,19 +119,18 @@ def test_each_fmu_compiles_once_built_the_plant_first_and_validation_follows(tmp
     monkeypatch.setattr(build, "_validate_built", lambda script, fmu, stage, fmi: log.append(("validate", script.stem)))
     built = build.build_all(tmp_path / "out", progress=False)
     assert [p.name for p in built] == [f"{s.stem}.fmu" for s in build.find_scripts()]
-    assert log[:3] == [("build", "ssmm_dynamics"), ("compile", "ssmm_dynamics", "instantiate"),
-                       ("compile", "ssmm_dynamics", "start_solve")]
+    assert log[:3] == [("build", "ssmm_dynamics"), ("compile", "ssmm_dynamics", "instantiate"), ("build", log[2][1])]
     close = log.index(("close",))
-    assert all(e[0] in ("build", "compile") for e in log[:close]) and len(log[:close]) == 3 + 2 * 3
+    assert all(e[0] in ("build", "compile") for e in log[:close]) and len(log[:close]) == 2 * 4
     assert [e[0] for e in log[close + 1:]] == ["validate"] * 4
 
 
 @pytest.mark.slow
 def test_the_host_solves_the_start_with_the_plants_compiled_copy(fmus, tmp_path):  # noqa: F811
     """Behaviour: with an empty per-user cache, ``plant_start`` with the plant FMU's own copy of
-    the core (:func:`harness.fmu.bundled.core`) compiles nothing (it loads what the build
-    shipped), and the plant FMU's instance in the same process runs that same copy (one
-    module); physics: the start equals the host's own copy's solve."""
+    the core (:func:`harness.fmu.bundled.core`) compiles nothing (its kernels run interpreted
+    for a process's first calls), and the plant FMU's instance in the same process runs that
+    same copy (one module); physics: the start equals the host's own copy's solve."""
     out = tmp_path / "result.json"
     code = f"""
 import json, sys

@@ -18,7 +18,8 @@
 * :mod:`.entry` — entry points on packed buffers (``*_packed``, ``Simulator.advance``'s
   ``*_advance_sim``);
 * :mod:`.data_entry` — entry points on the buffers of a ``dynamics.Data`` (ABA, RNEA, CRBA,
-  kinematics, contact).
+  kinematics, contact), and :data:`INTERPRETED`, the same entries run by the interpreter
+  (:func:`interpreted`: nothing compiled, for a one-off caller such as the start solve).
 
 The kernel names differ from those of the public API (``ssmm_core.aba`` and the others take a
 Model and a Data; the kernels take namedtuples or buffers). Transforms are kept as (E, r)
@@ -38,8 +39,8 @@ slices for Python code, the kernels index them directly):
 from __future__ import annotations
 
 from .buffers import (JIT, MAX_PLANES, TreeArrays, Work, _numpy_views, _view, contact_groups,
-                      make_packed_work, make_work, pack_tree, packed_tree_views, tree_sizes,
-                      tree_views, work_sizes, work_views)
+                      interpreted, make_packed_work, make_work, pack_tree, packed_tree_views,
+                      packed_work_views, tree_sizes, tree_views, work_sizes, work_views)
 from .poses import rq_into, tree_kinematics
 from .articulated import _add_congruence, aba_blocks, aba_dense
 from . import laws
@@ -51,16 +52,16 @@ from .entry import (SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SI
                     make_sim_buffers, rk4_advance_packed, rk4_advance_sim, sim_offsets)
 from .implicit import (forget_contact, implicit_euler_advance, implicit_euler_advance_sim, implicit_scratch_size,
                        make_implicit_sim_buffers, remember_contact)
-from .data_entry import aba_data, contact_data, crba_data, kinematics_data, rnea_data
+from .data_entry import INTERPRETED, aba_data, contact_data, crba_data, kinematics_data, rnea_data
 
 __all__ = [
     "JIT", "MAX_PLANES", "TreeArrays", "Work", "contact_groups", "make_packed_work", "make_work",
-    "pack_tree", "packed_tree_views", "tree_sizes", "tree_views", "work_sizes", "work_views",
+    "pack_tree", "packed_tree_views", "packed_work_views", "interpreted", "tree_sizes", "tree_views", "work_sizes", "work_views",
     "rq_into", "tree_kinematics", "aba_blocks", "aba_dense", "contact_law", "contact_law_bounded",
     "select_plane", "surface_plane", "TINY", "derivative", "derivative_full", "euler_advance", "rk4_advance",
     "SIM_BAD_TORQUE", "SIM_DIVERGED", "SIM_HEADER", "SIM_NOT_FINITE", "SIM_OK", "derivative_packed",
     "euler_advance_packed", "euler_advance_sim", "make_sim_buffers", "rk4_advance_packed",
-    "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data",
+    "rk4_advance_sim", "sim_offsets", "aba_data", "contact_data", "crba_data", "kinematics_data", "INTERPRETED",
     "rnea_data", "laws", "guard", "guard_offset", "implicit_euler_advance", "implicit_euler_advance_sim",
     "implicit_scratch_size", "make_implicit_sim_buffers", "remember_contact", "forget_contact",
 ]
