@@ -169,7 +169,7 @@ def _pinocchio_tree(raw, pin):
 
 
 @pytest.mark.parametrize("name", FILES)
-def test_aba_matches_pinocchio_built_from_the_toml(name, capsys):
+def test_aba_matches_pinocchio_built_from_the_toml(name):
     """Independent reference: ssmm_core's ABA (the public aba, floating base, gravity) equals
     Pinocchio's aba on a tree built here from the same TOML by another path (see
     _pinocchio_tree), at 20 random states, joint torques and base poses, to 1e-9 relative."""
@@ -201,14 +201,13 @@ def test_aba_matches_pinocchio_built_from_the_toml(name, capsys):
         err = np.abs(ours - ddq).max() / max(1.0, np.abs(ddq).max())
         worst = max(worst, err)
         assert err < 1e-9
-    with capsys.disabled():
-        print(f"\n{model.name}: ABA vs Pinocchio, largest relative difference {worst:.2e}")
+    print(f"\n{model.name}: ABA vs Pinocchio, largest relative difference {worst:.2e}")
 
 
 # -------------------------------------------------------------------------------- at rest
 
 @pytest.mark.parametrize("name", FILES)
-def test_wheel_loads_at_rest_balance_the_weight(name, capsys):
+def test_wheel_loads_at_rest_balance_the_weight(name):
     """Independent reference (the statics of a body at rest): on flat ground the wheels' normal
     loads (from the equilibrium state, the contact law evaluated afresh) sum to the weight
     m g within 0.1 % (nothing else touches the ground), every wheel carries a positive load, and
@@ -226,13 +225,12 @@ def test_wheel_loads_at_rest_balance_the_weight(name, capsys):
     s = StateLayout(model)
     com = equilibrium.centre_of_mass(model, eq.y[s.base], eq.y[s.q])
     assert np.abs(cop - com[:2]).max() < 1e-3
-    with capsys.disabled():
-        print(f"\n{model.name}: weight {weight:.2f} N, wheel loads sum {loads.sum():.2f} N "
-              f"({loads.sum() / weight - 1:+.1e}); loads " + ", ".join(f"{v:.1f}" for v in loads)
-              + f" N; centre of pressure - centre of mass {np.abs(cop - com[:2]).max() * 1e3:.3f} mm")
+    print(f"\n{model.name}: weight {weight:.2f} N, wheel loads sum {loads.sum():.2f} N "
+          f"({loads.sum() / weight - 1:+.1e}); loads " + ", ".join(f"{v:.1f}" for v in loads)
+          + f" N; centre of pressure - centre of mass {np.abs(cop - com[:2]).max() * 1e3:.3f} mm")
 
 
-def test_six_wheel_axle_load_sharing(capsys):
+def test_six_wheel_axle_load_sharing():
     """Self-consistency (reported, not a reference): the three axles' shares of the weight at
     rest on flat ground. A rigid body on three axles is statically indeterminate (two equations,
     vertical force and pitch moment, for three axle loads); here the tyres' compliance decides.
@@ -257,15 +255,14 @@ def test_six_wheel_axle_load_sharing(capsys):
     pitch = math.cos(eq.pose["pitch"])
     moment = (per_axle * (x_axle * pitch + eq.y[4] - com[0])).sum()
     assert abs(moment) < 2e-3 * loads.sum() * 1.0  # 2 mm of lever (rim points lie off the axle's x)
-    with capsys.disabled():
-        print(f"\n{model.name}: axle loads front/middle/rear " + " / ".join(f"{v:.0f}" for v in per_axle)
-              + " N, shares " + " / ".join(f"{100 * v:.1f} %" for v in shares)
-              + f"; centre of mass x = {com[0] - eq.y[4]:.4f} m in F1 (axles at " + ", ".join(f"{v:g}" for v in x_axle) + ")")
+    print(f"\n{model.name}: axle loads front/middle/rear " + " / ".join(f"{v:.0f}" for v in per_axle)
+          + " N, shares " + " / ".join(f"{100 * v:.1f} %" for v in shares)
+          + f"; centre of mass x = {com[0] - eq.y[4]:.4f} m in F1 (axles at " + ", ".join(f"{v:g}" for v in x_axle) + ")")
 
 
 # ------------------------------------------------------------------------------------ Husky
 
-def test_husky_against_its_urdf_and_published_figures(capsys):
+def test_husky_against_its_urdf_and_published_figures():
     """Independent reference: the Husky file against the URDF's numbers (husky_description @
     dff7c81: inertial_link mass 46.034, wheel mass 2.637, wheel_radius, wheel_length, track,
     wheelbase, base_x/y_size) and the published A200 figures.
@@ -304,16 +301,15 @@ def test_husky_against_its_urdf_and_published_figures(capsys):
     assert raw["drivetrain"]["top_speed"] == pub["top_speed"]
     _, loads, _ = _rest(model)
     right = loads[[s == "right" for s in w["sides"]]].sum() / loads.sum()
-    with capsys.disabled():
-        print(f"\nHusky A200: URDF total {urdf_total:.3f} kg (model base + wheels {vehicle:.3f} kg, "
-              f"{100 * (vehicle / pub['mass'] - 1):+.1f} % against the published {pub['mass']:g} kg), with the "
-              f"arm {model.total_mass:.3f} kg; width track + tyre {width:.4f} m against {pub['width']} m "
-              f"({100 * (width / pub['width'] - 1):+.1f} %), length {length:.4f} m against {pub['length']} m "
-              f"({100 * (length / pub['length'] - 1):+.2f} %); top speed {raw['drivetrain']['top_speed']} m/s; "
-              f"right wheels carry {100 * right:.1f} % (the base's centre of mass on the centreline: docs/machines.md)")
+    print(f"\nHusky A200: URDF total {urdf_total:.3f} kg (model base + wheels {vehicle:.3f} kg, "
+          f"{100 * (vehicle / pub['mass'] - 1):+.1f} % against the published {pub['mass']:g} kg), with the "
+          f"arm {model.total_mass:.3f} kg; width track + tyre {width:.4f} m against {pub['width']} m "
+          f"({100 * (width / pub['width'] - 1):+.1f} %), length {length:.4f} m against {pub['length']} m "
+          f"({100 * (length / pub['length'] - 1):+.2f} %); top speed {raw['drivetrain']['top_speed']} m/s; "
+          f"right wheels carry {100 * right:.1f} % (the base's centre of mass on the centreline: docs/machines.md)")
 
 
-def test_husky_contact_scaling(capsys):
+def test_husky_contact_scaling():
     """Self-consistency of the contact scaling the Husky file explains: at rest its tyres deflect
     by the same fraction of the radius as the Cat's (largest deflection / r within 25 % of the
     Cat's) and the bounce on the tyres has a damping ratio D sum(sqrt d) / (2 sqrt(1.5 K sum(sqrt d)
@@ -330,10 +326,9 @@ def test_husky_contact_scaling(capsys):
     (cat_d, cat_z, *_), (hus_d, hus_z, *_) = figures.values()
     assert abs(hus_d / cat_d - 1) < 0.25
     assert abs(hus_z / cat_z - 1) < 0.25
-    with capsys.disabled():
-        for name, (dr, z, f, dmin, dmax) in figures.items():
-            print(f"\n{name}: deflections {dmin * 1e3:.1f}-{dmax * 1e3:.1f} mm (max {100 * dr:.1f} % of r), "
-                  f"bounce {f:.2f} Hz, damping ratio {100 * z:.1f} %")
+    for name, (dr, z, f, dmin, dmax) in figures.items():
+        print(f"\n{name}: deflections {dmin * 1e3:.1f}-{dmax * 1e3:.1f} mm (max {100 * dr:.1f} % of r), "
+              f"bounce {f:.2f} Hz, damping ratio {100 * z:.1f} %")
 
 
 # ------------------------------------------------------------------------------- straight run
@@ -366,7 +361,7 @@ RUNS = {
 
 
 @pytest.mark.parametrize("name", RUNS)
-def test_equal_wheel_torques_drive_straight(name, capsys):
+def test_equal_wheel_torques_drive_straight(name):
     """Self-consistency: the same constant torque on every wheel and the arm held
     (_equal_torque_run) drive a machine 4 m nearly straight. The six-wheel machine is left/right
     symmetric: less than 1 cm of lateral drift and 0.1 deg of yaw (symmetry). The Husky's base
@@ -377,6 +372,5 @@ def test_equal_wheel_torques_drive_straight(name, capsys):
     model, sim, yaw = _equal_torque_run(name, drive, kp, kd, dt)
     assert abs(sim.y[5]) < drift
     assert abs(math.degrees(yaw)) < yaw_limit
-    with capsys.disabled():
-        print(f"\n{model.name}: equal wheel torques, x {sim.y[4]:.3f} m in {sim.t:.2f} s, lateral drift "
-              f"{sim.y[5] * 1e3:.3g} mm, yaw {math.degrees(yaw):.3g} deg")
+    print(f"\n{model.name}: equal wheel torques, x {sim.y[4]:.3f} m in {sim.t:.2f} s, lateral drift "
+          f"{sim.y[5] * 1e3:.3g} mm, yaw {math.degrees(yaw):.3g} deg")

@@ -109,7 +109,7 @@ def _compare_aba(machine, pm, pin, layout, seed):
     return worst
 
 
-def test_imported_husky_aba_matches_pinocchio(husky, capsys):
+def test_imported_husky_aba_matches_pinocchio(husky):
     """Independent reference: the ABA of the imported Husky equals Pinocchio's ABA of the same
     URDF (buildModelFromUrdf with a free flyer; its continuous wheel joints as cos/sin; the
     appended arm added to Pinocchio from the machine file's [arm] as the schema defines it), with
@@ -120,8 +120,7 @@ def test_imported_husky_aba_matches_pinocchio(husky, capsys):
     pm = _append_arm(pin, pm, husky.params["arm"])
     layout = _pinocchio_layout(pm, husky, lambda n: f"{n}_wheel")
     worst = _compare_aba(husky, pm, pin, layout, seed=32)
-    with capsys.disabled():
-        print(f"\nimported Husky: ABA against Pinocchio, max relative difference {worst:.2e}")
+    print(f"\nimported Husky: ABA against Pinocchio, max relative difference {worst:.2e}")
     assert worst < 1e-12
 
 
@@ -164,7 +163,7 @@ WHEEL = """
     <origin xyz="{x} {y} 0.05"/><axis xyz="0 1 0"/></joint>"""
 
 
-def test_urdf_arm_and_merged_base_match_pinocchio(tmp_path, capsys):
+def test_urdf_arm_and_merged_base_match_pinocchio(tmp_path):
     """Independent reference: a URDF written here with a base of two links (a fixed battery
     offset and rotated, inertial frames rotated: the merge by the parallel-axis theorem), four
     wheels and a two-joint arm (pitched first joint, a z joint, a tool frame for the tip) imports
@@ -186,8 +185,7 @@ def test_urdf_arm_and_merged_base_match_pinocchio(tmp_path, capsys):
             pm.names[jid] = names[name]
     layout = _pinocchio_layout(pm, machine, lambda n: f"{n}_wheel")
     worst = _compare_aba(machine, pm, pin, layout, seed=33)
-    with capsys.disabled():
-        print(f"\nURDF with an arm and a merged base: ABA against Pinocchio, max relative difference {worst:.2e}")
+    print(f"\nURDF with an arm and a merged base: ABA against Pinocchio, max relative difference {worst:.2e}")
     assert worst < 1e-12
 
 
