@@ -59,7 +59,7 @@ UNDEFLECTED = ". The run starts with the machine placed on the terrain, tyres un
 #: operations, bit-identical results, ~2 ms a contact evaluation of the Cat 262C); the later
 #: ones run compiled. A run's start solve makes ~170 (~0.3 s), numba's compile of the same
 #: kernels costs ~10-15 CPU s (and loading it from the cache ~0.4 s), so a run's start compiles
-#: nothing; a study of many solves (:mod:`.stability`) compiles once these are spent
+#: nothing; a study of many solves (:mod:`ssmm_core.engine.stability`) compiles once these are spent
 INTERPRETED_CALLS = 600
 _calls = 0
 
