@@ -18,6 +18,10 @@ from ssmm_core import kernels
 from ssmm_core.engine.contact import Terrain
 from ssmm_core.kernels import implicit
 
+# slow: with empty caches the implicit plant's outputs and steps compile for ~3 min (the fast
+# suite's empty-cache run in CI); tests/test_core_loop.py checks the reuse in the fast suite too
+pytestmark = pytest.mark.slow
+
 STEP = 0.01
 
 

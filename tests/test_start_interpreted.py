@@ -61,6 +61,7 @@ def test_the_interpreted_start_is_the_compiled_one_bit_for_bit(ground, monkeypat
     assert np.array_equal(a.wheel_loads, b.wheel_loads) and a.message == b.message
 
 
+@pytest.mark.slow  # ~25 s with empty caches: every data entry compiled for the comparison
 def test_the_data_entries_interpreted_are_the_compiled_ones():
     """Behaviour: every interpreted data entry writes what the compiled one writes (the ABA and
     CRBA too, which the start does not call), at a random state in contact with the ground,
