@@ -46,6 +46,9 @@ class SsmmDynamics(SsmmSlave):
     #: ``ssmm build`` compiles the steps started as given (no solve; the start solve compiles
     #: nothing: its first kernel calls run interpreted, ssmm_core.engine.equilibrium)
     SPLIT_FIRST_INSTANTIATION = {"start": "given"}
+    #: kernel parts ``ssmm build`` compiles in another worker while the first instantiation
+    #: compiles the rest (``ssmm_core.kernels.ahead``: the same machine code, a shorter build)
+    COMPILED_AHEAD = ("aba_blocked_contracted", "remember_contact")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -471,7 +471,8 @@ def _build(script: Path, out_dir: Path, machine=None, loaders=None) -> Path:
     manifest = {"model_identifier": cls.__name__,  # pythonfmu's modelIdentifier is the class name
                 "loader": loader is not None, "python": python, "version": version,
                 "generation_tool": f"ssmm harness.fmu.build {version}",
-                SPLIT: getattr(cls, "SPLIT_FIRST_INSTANTIATION", None)}
+                SPLIT: getattr(cls, "SPLIT_FIRST_INSTANTIATION", None),
+                compiles.AHEAD: list(getattr(cls, "COMPILED_AHEAD", ()))}
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="ssmm_fmu_") as tmp:
         project_files = _stage(Path(tmp), script, manifest, machine)

@@ -7,6 +7,9 @@ values of its split, ``SPLIT``) started with those values (a start given: no sol
 solve compiles nothing (``ssmm_core.engine.equilibrium`` runs a process's first kernel calls
 interpreted), so no job compiles it: a host that lets the plant solve, and ``ssmm run``, which
 solves it in the plant's own copy of the core (:mod:`harness.fmu.bundled`), run it as it is.
+The plant has a second job: the kernel parts its slave class compiles ahead (``COMPILED_AHEAD``,
+:mod:`ssmm_core.kernels.ahead`), which another worker compiles into the same cache while the
+first instantiation compiles the rest; it then loads them (the same machine code).
 
 A :class:`Compiles` runs the jobs in *workers*: fresh processes that run the jobs they are sent
 one after the other (``_WORKER``). The first job sent, the longest (the build sends the FMU
@@ -33,6 +36,9 @@ from pathlib import Path
 #: the manifest's key of the start values of the first instantiation's steps (the slave class's
 #: ``SPLIT_FIRST_INSTANTIATION``; the plant's: its start given, no solve)
 SPLIT = "split_first_instantiation"
+#: the manifest's key of the kernel parts compiled ahead in another worker, beside the first
+#: instantiation (the slave class's ``COMPILED_AHEAD``: ``ssmm_core.kernels.ahead``)
+AHEAD = "compiled_ahead"
 #: numba settings that would put the cache elsewhere or compile for another CPU
 NUMBA_TARGET_VARIABLES = ("NUMBA_CACHE_DIR", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_DISABLE_JIT")
 #: the prefix of a worker's lines on stdout (an FMU may print there too)
@@ -51,6 +57,16 @@ def instantiate(job):  # a host's first instantiation and steps
     simulate_fmu(job["fmu"], stop_time=0.004, step_size=0.001, output_interval=0.001, start_values=job["values"])
 
 
+def ahead(job):  # kernel parts compiled into the FMU's core copy, beside its first instantiation
+    import importlib, importlib.util, os
+    resources = os.path.join(job["fmu"], "resources")
+    spec = importlib.util.spec_from_file_location("_fmu_bundle_ahead", os.path.join(resources, "_fmu_bundle.py"))
+    bundle = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bundle)
+    core = bundle._private_package(bundle.Path(resources, "ssmm_core"), "ssmm_core_" + job["digest"], job["digest"], [])
+    importlib.import_module(core + ".kernels.ahead").compile_ahead(job["parts"])
+
+
 def say(**what):
     print("_MARK" + json.dumps(what), flush=True)
 
@@ -60,7 +76,7 @@ for line in sys.stdin:
     say(id=job["id"], started=True)
     started = time.perf_counter()
     try:
-        {"instantiate": instantiate}[job["kind"]](job)
+        {"instantiate": instantiate, "ahead": ahead}[job["kind"]](job)
         say(id=job["id"], core=sys.modules["ssmm_core_" + job["digest"]].__path__[0],
             seconds=time.perf_counter() - started)
     except Exception:
@@ -74,9 +90,14 @@ class CompileError(RuntimeError):
 
 def jobs(unzip: Path, manifest: dict) -> list[dict]:
     """The jobs of the first instantiation of the FMU extracted in ``unzip`` (its ``manifest``):
-    one instantiation, for an FMI 2.0 FMU with :data:`SPLIT` start values started with those."""
+    one instantiation, for an FMI 2.0 FMU with :data:`SPLIT` start values started with those;
+    then, if the manifest names kernel parts to compile ahead (:data:`AHEAD`), a job that
+    compiles those (:class:`Compiles` runs it in another worker, at the same time)."""
     split = manifest.get(SPLIT) if int(manifest.get("fmi", 2)) == 2 else None
-    return [{"fmu": str(unzip), "digest": manifest["digest"], "kind": "instantiate", "values": split or {}}]
+    found = [{"fmu": str(unzip), "digest": manifest["digest"], "kind": "instantiate", "values": split or {}}]
+    if manifest.get(AHEAD):
+        found.append({"fmu": str(unzip), "digest": manifest["digest"], "kind": "ahead", "parts": list(manifest[AHEAD])})
+    return found
 
 
 class Worker:
