@@ -85,9 +85,19 @@ def _set_port(fns, ports, addr, val, last, has_last, p):
             return 0
     status = _port_call(fns, ports, addr, p, 3)
     if status <= 1:
-        last[s:s + n] = val[s:s + n]
+        for j in range(s, s + n):  # element loops: a slice assignment compiles numba's shape messages
+            last[j] = val[j]
         has_last[p] = 1
     return status
+
+
+@njit(inline="always", **JIT)
+def _same(a, b):
+    """Whether ``a`` and ``b`` hold the same values (NaN differs from everything)."""
+    for i in range(a.size):
+        if not a[i] == b[i]:
+            return False
+    return True
 
 
 @njit(inline="always", **JIT)
@@ -127,7 +137,8 @@ def record_row(fns, ports, addr, val, recorded, record_src, times, inputs, k, ro
             return False
     row[0] = times[k]
     n_in = inputs.shape[1]
-    row[1:1 + n_in] = inputs[k]
+    for j in range(n_in):
+        row[1 + j] = inputs[k, j]
     for i in range(record_src.size):
         row[1 + n_in + i] = val[record_src[i]]
     return True
@@ -157,11 +168,12 @@ def run_steps(k0, k1, step, every, settle_rounds, times, inputs, changed, fns, p
             # consistent initial values: an output with direct feedthrough (the PID torque) must
             # see the other components' initial outputs, not the inputs' start values
             for _ in range(settle_rounds):
-                before[:] = conn
+                for i in range(conn.size):
+                    before[i] = conn[i]
                 if not _exchange(fns, ports, addr, val, last, has_last, sources, conn_src, targets, target_pick,
                                  conn, err, k):
                     return n_rows
-                if np.all(conn == before):
+                if _same(conn, before):
                     break
             if not record_row(fns, ports, addr, val, recorded, record_src, times, inputs, 0, rows[n_rows], err):
                 return n_rows
