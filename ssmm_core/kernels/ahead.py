@@ -9,8 +9,8 @@ as that of a part compiled in the caller's process: the callers' machine code, a
 results, are the same bit for bit (tests/test_ahead.py).
 
 A part is listed here only if the plant's compile reaches it late enough for the other worker
-to have compiled it first (the ABA after the kinematics and the contact law; the contact record
-after the whole step).
+to have compiled it first (the ABA after the kinematics and the contact law; the guard's energy
+after the derivative; the contact record after the whole step).
 """
 from __future__ import annotations
 
@@ -19,21 +19,32 @@ from numba import typeof
 
 from .articulated import aba_blocked_contracted
 from .buffers import make_packed_work, packed_tree_views, tree_sizes
+from .guard import energy
 from .implicit import remember_contact
 
 # the smallest tree: the types do not depend on the sizes
 _NB, _NC = 2, 1
 
 
-def _aba_arguments():
-    """:func:`aba_blocked_contracted`'s arguments as :func:`.integrators.derivative` passes them:
-    the packed views of a tree and of its work, and slices of the state rate."""
+def _views():
+    """The packed views of a tree and of its work, as the entry points make them."""
     tf, ti = np.zeros(tree_sizes(_NB, _NC)[0]), np.zeros(tree_sizes(_NB, _NC)[1], dtype=np.int64)
     ti[0], ti[1] = _NB, _NC
-    nj = _NB - 1
+    return packed_tree_views(tf, ti), make_packed_work(_NB, _NC)[2]
+
+
+def _aba_arguments():
+    """:func:`aba_blocked_contracted`'s arguments as :func:`.integrators.derivative` passes them:
+    the views, and slices of the state rate."""
+    (tree, work), nj = _views(), _NB - 1
     ydot = np.zeros(13 + 2 * nj + 3 * _NC)
-    return (packed_tree_views(tf, ti), ydot[13:13 + nj], make_packed_work(_NB, _NC)[2],
-            ydot[13 + nj:13 + 2 * nj], ydot[7:13])
+    return tree, ydot[13:13 + nj], work, ydot[13 + nj:13 + 2 * nj], ydot[7:13]
+
+
+def _energy_arguments():
+    """:func:`.guard.energy`'s arguments as the guard's start passes them: the views, gravity."""
+    tree, work = _views()
+    return tree, work, tree.gravity
 
 
 def _remember_arguments():
@@ -48,6 +59,7 @@ def _remember_arguments():
 
 #: name -> (the compiled function, its arguments as its compiled callers type them)
 PARTS = {"aba_blocked_contracted": (aba_blocked_contracted, _aba_arguments),
+         "energy": (energy, _energy_arguments),
          "remember_contact": (remember_contact, _remember_arguments)}
 
 
