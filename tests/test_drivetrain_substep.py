@@ -163,3 +163,18 @@ def test_a_stop_does_not_turn_on_a_round_off_of_the_joystick():
     for key in ("plant.base.position.x", "plant.base.velocity_world.x", "plant.wheel[1].normal_force"):
         worst = float(np.abs(a[key] - b[key]).max() / np.abs(a[key]).max())
         assert worst <= 1e-9, f"{key}: {worst:.3g} of its magnitude"
+
+
+@pytest.mark.parametrize("changes", [{}, NO_LOOP, {"wheel_friction": 0.0}])
+def test_the_interpreted_substep_map_is_the_compiled_kernels(changes, monkeypatch):
+    """Behaviour: the loop's map (and so its stability limit), computed on the kernel run by the
+    interpreter (``hydrostatic._LOOP_SUBSTEP``, nothing compiled for a drive's construction),
+    is the compiled kernel's bit for bit (the same operations; no ``fastmath``): a check that
+    could fail if numba compiled an operation otherwise than the interpreter runs it."""
+    d = cat_hydrostatic(**changes)
+    p = np.asarray(d._params)
+    interpreted = [hydrostatic._substep_map(p, h) for h in (1e-4, 2.5e-4, 1e-3, 1e-2)]
+    monkeypatch.setattr(hydrostatic, "_LOOP_SUBSTEP", hydrostatic._loop_substep)
+    compiled = [hydrostatic._substep_map(p, h) for h in (1e-4, 2.5e-4, 1e-3, 1e-2)]
+    assert all(np.array_equal(a, b) for a, b in zip(interpreted, compiled))
+    assert np.count_nonzero(interpreted[0] - np.eye(len(interpreted[0]))) > 0  # a map, not the identity

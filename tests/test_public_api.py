@@ -30,7 +30,9 @@ def test_public_names_resolve_and_do_not_collide_with_kernel_names():
 
 
 def test_importing_a_module_without_kernels_does_not_import_them():
-    """The exports are lazy: the drivetrain and arm PID FMUs import no dynamics kernels."""
+    """The exports are lazy: importing the drivetrain and arm PID modules imports no dynamics
+    kernels (a hydrostatic drive's construction imports them, ~0.1 s, for the interpreter its
+    loop's stability limit runs the loop's kernel in)."""
     code = ("import sys, ssmm_core, ssmm_core.components.drivetrain, ssmm_core.components.arm_pid; "
             "print(any(m.startswith('ssmm_core.kernels') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -233,12 +233,19 @@ def _substep_map(p, dt) -> np.ndarray:
     """The linear map of one internal step ``dt`` of the loop (:func:`_loop_substep`, the kernel
     itself) on its dynamic states, the side integrals, chain springs and model wheel rates,
     at neutral (no command, no load, no stop): finite differences small enough that no limit
-    clips (the map is then exactly linear, so they are exact to round-off)."""
+    clips (the map is then exactly linear, so they are exact to round-off). The kernel runs
+    interpreted (:func:`ssmm_core.kernels.interpreted`: the same operations, no ``fastmath``,
+    so the same numbers): a drive's ~400 calls take ~10 ms, its compile for Python callers ~2 s
+    in every process that builds a drive."""
     n = _hd_n(p)
     dynamic = np.arange(2, n + 2)  # the integrals and springs (hd_state_layout), then the n rates
     decay, gain = _wheel_response(p, dt)
     gains = 1.0 + p[_HD_SPEED_GAIN] + p[_HD_CHAIN_GAIN] + (p[_HD_CHAIN_STIFFNESS] + p[_HD_INTEGRAL_GAIN]) * dt
     eps = 1e-6 * p[_HD_T_MAX] / gains  # every torque it makes stays far below t_max
+    global _LOOP_SUBSTEP
+    if _LOOP_SUBSTEP is None:  # imported here: importing the drive's module imports no kernels
+        from ...kernels import interpreted
+        _LOOP_SUBSTEP = interpreted(_loop_substep)
     columns = []
     for k in range(2 * n):
         x, w = np.zeros(hd_state_layout(n)["size"]), np.zeros(n)
@@ -246,7 +253,7 @@ def _substep_map(p, dt) -> np.ndarray:
             x[dynamic[k]] = eps
         else:
             w[k - n] = eps
-        _loop_substep(p, x, w, 0.0, 0.0, 0.0, decay, gain, dt, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+        _LOOP_SUBSTEP(p, x, w, 0.0, 0.0, 0.0, decay, gain, dt, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
         columns.append(np.concatenate([x[dynamic], w]) / eps)
     return np.column_stack(columns)
 
@@ -396,6 +403,10 @@ def _loop_substep(p, x, w, right, left, scale, decay, gain, dt, total, t, reacti
         w[k] = decay * w[k] + gain * (t[k] - reaction[k] - x[load + k])
         total[k] += t[k]
         reaction_total[k] += reaction[k]
+
+
+#: :func:`_loop_substep` run by the interpreter, for :func:`_substep_map` (made at its first call)
+_LOOP_SUBSTEP = None
 
 
 @njit(**JIT)
