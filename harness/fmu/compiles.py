@@ -172,8 +172,9 @@ class Compiles:
     """The compile jobs of a build for this CPU (``cpu_name`` "host") or another (numba's
     NUMBA_CPU_NAME, e.g. "generic"): the first job sent in a worker of its own, the others in
     ``shared`` workers (None: one per further core; each job to the one with the fewest jobs
-    pending). The first worker starts at once (``eager``: its
-    imports then overlap the first FMU's build), the others with their first job.
+    pending). With ``eager`` the first worker and the first shared one start at once (their
+    imports then overlap the first FMU's build: the plant's parts compiled ahead start with
+    its first instantiation), the others with their first job.
     ``on_start(job)`` is called when a job starts (from a reader thread)."""
 
     def __init__(self, cpu_name: str = "host", shared: int | None = None, on_start=None, eager: bool = False):
@@ -183,6 +184,8 @@ class Compiles:
         self.n_shared = max(1, (os.cpu_count() or 1) - 1) if shared is None else shared
         self.on_start, self.shared, self.count, self.first = on_start, [], 0, True
         self.own = Worker(self.env, on_start) if eager else None
+        if eager:
+            self.shared.append(Worker(self.env, on_start))
 
     def submit(self, job: dict) -> Future:
         """Start ``job`` (a dict of :func:`jobs`) as soon as a worker is free; its Future."""

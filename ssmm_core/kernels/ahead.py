@@ -9,8 +9,10 @@ as that of a part compiled in the caller's process: the callers' machine code, a
 results, are the same bit for bit (tests/test_ahead.py).
 
 A part is listed here only if the plant's compile reaches it late enough for the other worker
-to have compiled it first (the ABA after the kinematics and the contact law; the guard's energy
-after the derivative; the contact record after the whole step).
+to have compiled it first (the kinematics after the step's own start, ~4 s; the ABA after the
+kinematics and the contact law; the guard's energy after the derivative; the contact record
+after the whole step). Where the other worker is late, the plant compiles the part itself:
+the same code, only the time is not saved.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from .articulated import aba_blocked_contracted
 from .buffers import make_packed_work, packed_tree_views, tree_sizes
 from .guard import energy
 from .implicit import remember_contact
+from .poses import kinematics_contracted
 
 # the smallest tree: the types do not depend on the sizes
 _NB, _NC = 2, 1
@@ -41,6 +44,14 @@ def _aba_arguments():
     return tree, ydot[13:13 + nj], work, ydot[13 + nj:13 + 2 * nj], ydot[7:13]
 
 
+def _kinematics_arguments():
+    """:func:`kinematics_contracted`'s arguments as :func:`.integrators.derivative` passes them:
+    the tree's views, slices of the state (base, joint positions, joint rates), the work."""
+    (tree, work), nj = _views(), _NB - 1
+    y = np.zeros(13 + 2 * nj + 3 * _NC)
+    return tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], work
+
+
 def _energy_arguments():
     """:func:`.guard.energy`'s arguments as the guard's start passes them: the views, gravity."""
     tree, work = _views()
@@ -58,7 +69,8 @@ def _remember_arguments():
 
 
 #: name -> (the compiled function, its arguments as its compiled callers type them)
-PARTS = {"aba_blocked_contracted": (aba_blocked_contracted, _aba_arguments),
+PARTS = {"kinematics_contracted": (kinematics_contracted, _kinematics_arguments),
+         "aba_blocked_contracted": (aba_blocked_contracted, _aba_arguments),
          "energy": (energy, _energy_arguments),
          "remember_contact": (remember_contact, _remember_arguments)}
 
