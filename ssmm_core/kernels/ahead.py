@@ -9,10 +9,11 @@ as that of a part compiled in the caller's process: the callers' machine code, a
 results, are the same bit for bit (tests/test_ahead.py).
 
 A part is listed here only if the plant's compile reaches it late enough for the other worker
-to have compiled it first (the kinematics after the step's own start, ~4 s; the ABA after the
-kinematics and the contact law; the guard's energy after the derivative; the contact record
-after the whole step). Where the other worker is late, the plant compiles the part itself:
-the same code, only the time is not saved.
+to have compiled it first (the ABA after the kinematics and the contact law; the guard's energy
+after the derivative; the contact record after the whole step). Where the other worker is late,
+the plant compiles the part itself: the same code, only the time is not saved. So the
+kinematics, which the plant reaches ~4 s into its compile, is not listed (tried: the other
+worker ended it 0.3 s after the plant had started on it), though :data:`PARTS` has it.
 """
 from __future__ import annotations
 
