@@ -1,7 +1,7 @@
 """Kernel parts compiled ahead in another process (issue 37: the first result sooner).
 
-``ssmm build`` compiles the plant's ABA and contact record in its shared worker while the
-plant's own worker compiles the rest (``ssmm_core.kernels.ahead``, ``harness.fmu.compiles``).
+``ssmm build`` compiles the plant's ABA, the guard's energy and the contact record in its shared
+worker while the plant's own worker compiles the rest (``ssmm_core.kernels.ahead``, ``harness.fmu.compiles``).
 Behaviour checks: a part compiled ahead has the argument types its callers compile it with
 (the later process loads it: numba's compile events name it nowhere), and the callers
 compiled on a part loaded from the cache give the results of callers compiled in one
