@@ -266,3 +266,21 @@ def test_decayed_deformations_flush_to_zero_not_to_subnormals(integrator):
         sim.advance(0.1, tau)
     tiny = np.finfo(float).tiny
     assert not np.any((sim.y != 0.0) & (np.abs(sim.y) < tiny))
+
+
+@pytest.mark.parametrize("bad", [None, np.nan, np.inf, -np.inf])
+def test_finite_flushed_matches_its_specification(bad):
+    """Specification, by numpy: the step's check (branch-free, ``kernels.integrators``) says
+    whether every entry is finite, sets the entries below TINY in magnitude (subnormals, -0.0
+    too) to +0.0 and leaves every other entry, a non-finite one too, as it was."""
+    from ssmm_core.kernels import integrators
+    rng = np.random.default_rng(5)
+    y = rng.normal(size=407) * 10.0 ** rng.integers(-320, 5, size=407)
+    y[:4] = 5e-324, -1e-151, -0.0, 1e-150
+    if bad is not None:
+        y[rng.integers(0, 407, size=3)] = bad
+    want = np.where(np.abs(y) < integrators.TINY, 0.0, y)
+    got = y.copy()
+    assert integrators._finite_flushed(got) == bool(np.isfinite(y).all())
+    assert np.array_equal(got, want, equal_nan=True)
+    assert not np.signbit(got[np.abs(y) < integrators.TINY]).any()

@@ -114,6 +114,69 @@ def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
     return state
 
 
+@njit(inline="always", **JIT)
+def point_rate_jacobian(law, K, D, mu, Kt, Dt, n0, n1, n2, rho, P, V, u, J, fx):
+    """:func:`point_jacobian`'s velocity and deformation columns alone, J[:, 3:9] = d(F,
+    u_dot)/d(V, u) (columns 0:3 not written), under the plane n·P = rho: the same expressions
+    in the same order, so the same numbers to the bit, without the position columns or a heap
+    array (the implicit step's, which keeps the position terms explicit; the ground's normal
+    moving with P enters only the position columns, so a heightfield's tangent plane gives its
+    columns too). ``fx``: (4, 9) scratch. Returns the branch (0 free, 1 sticking, 2 sliding)."""
+    relax = Kt / Dt
+    for a in range(6):
+        for b in range(3, 9):
+            J[a, b] = 0.0
+    delta = n0 * P[0] + n1 * P[1] + n2 * P[2] - rho
+    N = g = ddelta = N_r = 0.0
+    if delta < 0.0:
+        ddelta = n0 * V[0] + n1 * V[1] + n2 * V[2]
+        N, g, _, N_r, _ = _law_rates(law, delta, ddelta, K, D)
+    if not N > 0.0:  # free: u_dot = -(Kt/Dt) u
+        for a in range(3):
+            J[3 + a, 6 + a] = -relax
+        return 0
+    n = (n0, n1, n2)
+    un = n0 * u[0] + n1 * u[1] + n2 * u[2]
+    f0 = -g * (Kt * (u[0] - un * n0) + Dt * (V[0] - ddelta * n0))
+    f1 = -g * (Kt * (u[1] - un * n1) + Dt * (V[1] - ddelta * n1))
+    f2 = -g * (Kt * (u[2] - un * n2) + Dt * (V[2] - ddelta * n2))
+    f = (f0, f1, f2)
+    for a in range(3):
+        for b in range(3):
+            pi = (1.0 if a == b else 0.0) - n[a] * n[b]
+            fx[a, 3 + b] = -g * Dt * pi
+            fx[a, 6 + b] = -g * Kt * pi
+    for b in range(3):
+        fx[3, 3 + b], fx[3, 6 + b] = N_r * n[b], 0.0
+    fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    limit = mu * N
+    state = 1
+    if fs > limit:  # sliding: f' = mu N f/|f|, u_dot = -(f'/g + Kt t)/Dt
+        state = 2
+        s = limit / fs
+        for b in range(3, 9):
+            proj = (f0 * fx[0, b] + f1 * fx[1, b] + f2 * fx[2, b]) / fs
+            for a in range(3):  # df' = mu f^ dN + s (1 - f^ f^T) df
+                J[a, b] = mu * f[a] / fs * fx[3, b] + s * (fx[a, b] - f[a] / fs * proj)
+        for a in range(3):
+            fa = s * f[a]
+            for b in range(3, 9):
+                tb = Kt * ((1.0 if a == b - 6 else 0.0) - n[a] * n[b - 6]) if b >= 6 else 0.0
+                J[3 + a, b] = -(J[a, b] / g - fa * 0.0 / (g * g) + tb) / Dt
+    else:  # sticking: f' = f, u_dot = vt
+        for a in range(3):
+            for b in range(3, 9):
+                J[a, b] = fx[a, b]
+            for b in range(3):
+                J[3 + a, 3 + b] = (1.0 if a == b else 0.0) - n[a] * n[b]
+    for a in range(3):  # F = N n + f'; the normal part of u relaxes
+        for b in range(3, 9):
+            J[a, b] += n[a] * fx[3, b]
+        for b in range(3):
+            J[3 + a, 6 + b] -= relax * n[a] * n[b]
+    return state
+
+
 @njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
 def _point_jacobian(law, K, D, mu, Kt, Dt, plane, dn, P, V, u, J, fx):
     """:func:`point_jacobian` under a ground whose normal moves with the point: ``dn[2 a + b]``

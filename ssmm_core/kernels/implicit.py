@@ -6,10 +6,10 @@ One step of h seconds from the state (pose, generalized velocity nu, ground defo
 * one derivative evaluation (:func:`~.integrators.derivative`) gives the explicit rates: the
   accelerations ``nu'`` of ``M nu' = tau - c qd + sum_j J_j^T F_j - C`` and each point's
   deformation rate ``g_j``;
-* each point in contact is linearised in its own branch (:func:`~.derivatives.point_jacobian`,
-  on a heightfield with the patch's moving normal: :func:`~.derivatives._law_jacobian`;
-  dF_j, dg_j over the point's world velocity V and deformation u; the position terms stay
-  explicit, below), the deformation implicit, ``(1 - h dg/du) du = h (g + dg/dV dV)``, which
+* each point in contact is linearised in its own branch
+  (:func:`~.derivatives.point_rate_jacobian`: dF_j, dg_j over the point's world velocity V
+  and deformation u, on the ground's plane under the point, a heightfield's tangent plane; the
+  position terms stay explicit, below), the deformation implicit, ``(1 - h dg/du) du = h (g + dg/dV dV)``, which
   gives the point's force change ``dF = Kv J dnu + f0`` (``Kv = dF/dV + h dF/du W dg/dV``,
   ``W = (1 - h dg/du)^-1``: the normal and tangential damping and, through u' = v_t of a
   sticking point, the tangential spring); J the point's world velocity Jacobian in nu;
@@ -63,7 +63,8 @@ from numba.extending import overload
 
 from .articulated import _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
-from .derivatives import _law_jacobian
+from .contact import _ground
+from .derivatives import point_rate_jacobian
 from .entry import SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, guard_offset, make_sim_buffers, sim_offsets
 from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
 from .integrators import _finite_flushed, derivative, derivative_dynamics
@@ -77,9 +78,9 @@ def _step_scratch_size(nb, nc):
     """Floats of one step's scratch (:func:`implicit_euler_advance`), where the contact record
     starts: the system matrix and its right side (nv = 5 + nb generalized velocities), the
     CRBA's composite inertias and forces, each point's law Jacobian (6 x 9), a point's velocity
-    Jacobian and a heightfield's ground under a point (10)."""
+    Jacobian."""
     nv = 5 + nb
-    return nv * nv + 2 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21 + 10
+    return nv * nv + 2 * nv + nb * (36 + 12) + max(nc, 1) * 54 + 36 + 7 * nv + 21
 
 
 def _record_size(nb: int, nc: int) -> int:
@@ -231,7 +232,6 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch, 
     o += 7 * nv
     Kp, W = _view(scratch, o, (3, 3)), _view(scratch, o + 9, (3, 3))
     fp = scratch[o + 18:o + 21]
-    surf = scratch[o + 21:o + 31]  # a heightfield's ground under a point and its slope
     free = h / (1.0 + h * tree.Kt / tree.Dt)  # a free point: u+ = u + free u' (backward Euler)
     nr = 13 + 2 * nj
     # the arrays taken out of the namedtuples once (a fetch inside the loops costs reference counting)
@@ -258,8 +258,9 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch, 
                 continue
             P = cp_pos_world[j]
             row = nr + 3 * j
-            _law_jacobian(terrain, tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, P, cp_vel_world[j],
-                          y[row:row + 3], LJ[j], fx, surf)  # by the terrain's type
+            n0, n1, n2, rho = _ground(terrain, P[0], P[1])  # a heightfield's tangent plane
+            point_rate_jacobian(tree.law, tree.K, tree.D, tree.mu, tree.Kt, tree.Dt, n0, n1, n2, rho, P,
+                                cp_vel_world[j], y[row:row + 3], LJ[j], fx)
             _point_terms(LJ[j], h, ydot[row:row + 3], Kp, fp, W)
             m = _point_velocity_jacobian(parent, jaxis, jkind, E0, p0, cp_body[j], P[0], P[1], P[2], Jv, colv)
             for a in range(3):  # KJ = K Jv over the point's columns
