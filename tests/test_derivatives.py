@@ -216,30 +216,36 @@ def test_point_law_jacobian_equals_differences_of_the_numpy_reference(law):
 
 
 @pytest.mark.parametrize("law", ["hunt_crossley", "kelvin_voigt"])
-def test_point_rate_jacobian_is_the_law_jacobians_velocity_columns(law):
-    """Against the law's full Jacobian (itself checked against the numpy reference above): the
-    implicit step's velocity-level Jacobian (``point_rate_jacobian``, no position columns)
-    gives the branch and the columns d/dV, d/du of ``point_jacobian`` to the bit, in every
-    branch, and leaves the position columns alone."""
+def test_point_rate_jacobian_equals_differences_of_the_numpy_reference(law):
+    """Physics, independent: the implicit step's velocity-level law Jacobian
+    (``point_rate_jacobian``: the columns d/dV, d/du alone) equals central differences of
+    ``reference.point_contact`` in V and u, in every branch (the reference's), and leaves the
+    position columns alone."""
     contact = dataclasses.replace(machines.load("cat262c").model.contact, law=law)
     number = {"hunt_crossley": 0, "kelvin_voigt": 1}[law]
     plane = np.array([0.1, -0.2, 1.0, 0.05])
     plane[:3] /= np.linalg.norm(plane[:3])
+    n, rho = plane[:3], plane[3]
     rng = np.random.default_rng(11)
     seen = set()
-    for depth, speed, u_size in [(0.02, 0.1, 0.0), (-0.01, 0.01, 1e-4), (-0.01, 1.0, 3e-3)] * 20:
+    for depth, speed, u_size in [(0.02, 0.1, 0.0), (-0.01, 0.01, 1e-4), (-0.01, 1.0, 3e-3)] * 4:
         P = rng.normal(scale=0.05, size=3) * [1, 1, 0]
-        P += plane[:3] * (plane[3] + depth - plane[:3] @ P)
-        V, u = rng.normal(scale=speed, size=3), rng.normal(scale=u_size, size=3)
-        J, fx = np.zeros((6, 9)), np.zeros((4, 9))
-        state = kd.point_jacobian(number, contact.K, contact.D, contact.mu, contact.Kt, contact.Dt, plane, P, V, u,
-                                  J, fx)
-        Jr, fxr = np.full((6, 9), np.nan), np.zeros((4, 9))
-        state_r = kd.point_rate_jacobian(number, contact.K, contact.D, contact.mu, contact.Kt, contact.Dt, *plane,
-                                         P, V, u, Jr, fxr)
-        assert state_r == state
-        assert np.array_equal(Jr[:, 3:], J[:, 3:]), (law, state)
-        assert np.isnan(Jr[:, :3]).all()
+        P += n * (rho + depth - n @ P)
+        V, u = rng.normal(scale=speed, size=3) - n * 0.001, rng.normal(scale=u_size, size=3)
+        J, fx = np.full((6, 9), np.nan), np.zeros((4, 9))
+        state = kd.point_rate_jacobian(number, contact.K, contact.D, contact.mu, contact.Kt, contact.Dt, *plane,
+                                       P, V, u, J, fx)
+        assert state == reference.point_contact(contact, n, rho, P, V, u)[3]
+        assert np.isnan(J[:, :3]).all()
+        z = np.r_[V, u]
+        out = lambda z: np.r_[reference.point_contact(contact, n, rho, P, z[:3], z[3:])[0],
+                              reference.point_contact(contact, n, rho, P, z[:3], z[3:])[2]]
+        J_fd = np.zeros((6, 6))
+        for k in range(6):
+            e = np.zeros(6)
+            e[k] = 1e-7 * max(abs(z[k]), 1e-3)
+            J_fd[:, k] = (out(z + e) - out(z - e)) / (2 * e[k])
+        assert np.abs(J[:, 3:] - J_fd).max() <= 1e-6 * np.abs(J[:, 3:]).max(), (law, state)
         seen.add(state)
     assert seen == {0, 1, 2}
 

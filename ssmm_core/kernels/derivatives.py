@@ -50,68 +50,14 @@ def _law_rates(law, delta, ddelta, K, D):
     return g * s, g, -s / (2.0 * g) - K * g, -D * g, -1.0 / (2.0 * g)
 
 
-@njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
-def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
-    """The contact law at one point, differentiated: J (6, 9) = d(F, u_dot)/d(P, V, u) for the
-    point at P (m) moving at V (m/s), both F0, deformation u (m), under ``plane`` (a terrain
-    row: n, rho); rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9) scratch. Returns the
-    branch the contact kernel takes: 0 free, 1 sticking, 2 sliding."""
-    n0, n1, n2, rho = plane[0], plane[1], plane[2], plane[3]
-    n = (n0, n1, n2)
-    relax = Kt / Dt
-    for a in range(6):
-        for b in range(9):
-            J[a, b] = 0.0
-    delta = n0 * P[0] + n1 * P[1] + n2 * P[2] - rho
-    N = g = ddelta = N_d = N_r = g_d = 0.0
-    if delta < 0.0:
-        ddelta = n0 * V[0] + n1 * V[1] + n2 * V[2]
-        N, g, N_d, N_r, g_d = _law_rates(law, delta, ddelta, K, D)
-    if not N > 0.0:  # free: u_dot = -(Kt/Dt) u
-        for a in range(3):
-            J[3 + a, 6 + a] = -relax
-        return 0
+@njit(inline="always", **JIT)
+def _tangential_force(g, Kt, Dt, n0, n1, n2, ddelta, V, u):
+    """The tangential force before the cone, f = -g (Kt t + Dt vt) (N): t and vt the tangential
+    parts of u (m) and V (m/s), ``ddelta`` = n·V."""
     un = n0 * u[0] + n1 * u[1] + n2 * u[2]
-    f = np.empty(3)
-    for a in range(3):  # f = -g (Kt t + Dt vt), t and vt the tangential parts of u and V
-        f[a] = -g * (Kt * (u[a] - un * n[a]) + Dt * (V[a] - ddelta * n[a]))
-    # fx rows 0-2: df/d(P, V, u); row 3: dN/d(P, V, u) (g depends on P through delta only)
-    for a in range(3):
-        for b in range(3):
-            pi = (1.0 if a == b else 0.0) - n[a] * n[b]
-            fx[a, b] = f[a] / g * g_d * n[b]
-            fx[a, 3 + b] = -g * Dt * pi
-            fx[a, 6 + b] = -g * Kt * pi
-    for b in range(3):
-        fx[3, b], fx[3, 3 + b], fx[3, 6 + b] = N_d * n[b], N_r * n[b], 0.0
-    fs = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-    limit = mu * N
-    state = 1
-    if fs > limit:  # sliding: f' = mu N f/|f|, u_dot = -(f'/g + Kt t)/Dt
-        state = 2
-        s = limit / fs
-        for b in range(9):
-            proj = (f[0] * fx[0, b] + f[1] * fx[1, b] + f[2] * fx[2, b]) / fs
-            for a in range(3):  # df' = mu f^ dN + s (1 - f^ f^T) df
-                J[a, b] = mu * f[a] / fs * fx[3, b] + s * (fx[a, b] - f[a] / fs * proj)
-        for a in range(3):
-            fa = s * f[a]
-            for b in range(9):
-                gb = g_d * n[b] if b < 3 else 0.0
-                tb = Kt * ((1.0 if a == b - 6 else 0.0) - n[a] * n[b - 6]) if b >= 6 else 0.0
-                J[3 + a, b] = -(J[a, b] / g - fa * gb / (g * g) + tb) / Dt
-    else:  # sticking: f' = f, u_dot = vt
-        for a in range(3):
-            for b in range(9):
-                J[a, b] = fx[a, b]
-            for b in range(3):
-                J[3 + a, 3 + b] = (1.0 if a == b else 0.0) - n[a] * n[b]
-    for a in range(3):  # F = N n + f'; the normal part of u relaxes
-        for b in range(9):
-            J[a, b] += n[a] * fx[3, b]
-        for b in range(3):
-            J[3 + a, 6 + b] -= relax * n[a] * n[b]
-    return state
+    return (-g * (Kt * (u[0] - un * n0) + Dt * (V[0] - ddelta * n0)),
+            -g * (Kt * (u[1] - un * n1) + Dt * (V[1] - ddelta * n1)),
+            -g * (Kt * (u[2] - un * n2) + Dt * (V[2] - ddelta * n2)))
 
 
 @njit(inline="always", **JIT)
@@ -136,10 +82,7 @@ def point_rate_jacobian(law, K, D, mu, Kt, Dt, n0, n1, n2, rho, P, V, u, J, fx):
             J[3 + a, 6 + a] = -relax
         return 0
     n = (n0, n1, n2)
-    un = n0 * u[0] + n1 * u[1] + n2 * u[2]
-    f0 = -g * (Kt * (u[0] - un * n0) + Dt * (V[0] - ddelta * n0))
-    f1 = -g * (Kt * (u[1] - un * n1) + Dt * (V[1] - ddelta * n1))
-    f2 = -g * (Kt * (u[2] - un * n2) + Dt * (V[2] - ddelta * n2))
+    f0, f1, f2 = _tangential_force(g, Kt, Dt, n0, n1, n2, ddelta, V, u)
     f = (f0, f1, f2)
     for a in range(3):
         for b in range(3):
@@ -174,6 +117,53 @@ def point_rate_jacobian(law, K, D, mu, Kt, Dt, n0, n1, n2, rho, P, V, u, J, fx):
             J[a, b] += n[a] * fx[3, b]
         for b in range(3):
             J[3 + a, 6 + b] -= relax * n[a] * n[b]
+    return state
+
+
+@njit(inline="always", **JIT)  # inlined into the Jacobian loop: a call passes 6 array views
+def point_jacobian(law, K, D, mu, Kt, Dt, plane, P, V, u, J, fx):
+    """The contact law at one point, differentiated: J (6, 9) = d(F, u_dot)/d(P, V, u) for the
+    point at P (m) moving at V (m/s), both F0, deformation u (m), under ``plane`` (a terrain
+    row: n, rho); rows F (N), u_dot (m/s); columns P, V, u. ``fx``: (4, 9) scratch. Returns the
+    branch the contact kernel takes: 0 free, 1 sticking, 2 sliding. The V and u columns are
+    :func:`point_rate_jacobian`'s; the P columns (through the depth) are added here."""
+    n0, n1, n2, rho = plane[0], plane[1], plane[2], plane[3]
+    state = point_rate_jacobian(law, K, D, mu, Kt, Dt, n0, n1, n2, rho, P, V, u, J, fx)
+    for a in range(6):
+        for b in range(3):
+            J[a, b] = 0.0
+    if state == 0:
+        return 0
+    n = (n0, n1, n2)
+    delta = n0 * P[0] + n1 * P[1] + n2 * P[2] - rho
+    ddelta = n0 * V[0] + n1 * V[1] + n2 * V[2]
+    N, g, N_d, _, g_d = _law_rates(law, delta, ddelta, K, D)
+    f0, f1, f2 = _tangential_force(g, Kt, Dt, n0, n1, n2, ddelta, V, u)
+    f = (f0, f1, f2)
+    # fx rows 0-2: df/dP; row 3: dN/dP (g depends on P through delta only)
+    for a in range(3):
+        for b in range(3):
+            fx[a, b] = f[a] / g * g_d * n[b]
+    for b in range(3):
+        fx[3, b] = N_d * n[b]
+    if state == 2:  # sliding: f' = mu N f/|f|, u_dot = -(f'/g + Kt t)/Dt
+        fs = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        s = mu * N / fs
+        for b in range(3):
+            proj = (f0 * fx[0, b] + f1 * fx[1, b] + f2 * fx[2, b]) / fs
+            for a in range(3):  # df' = mu f^ dN + s (1 - f^ f^T) df
+                J[a, b] = mu * f[a] / fs * fx[3, b] + s * (fx[a, b] - f[a] / fs * proj)
+        for a in range(3):
+            fa = s * f[a]
+            for b in range(3):
+                J[3 + a, b] = -(J[a, b] / g - fa * (g_d * n[b]) / (g * g) + 0.0) / Dt
+    else:  # sticking: f' = f, u_dot = vt
+        for a in range(3):
+            for b in range(3):
+                J[a, b] = fx[a, b]
+    for a in range(3):  # F = N n + f'
+        for b in range(3):
+            J[a, b] += n[a] * fx[3, b]
     return state
 
 
