@@ -2,7 +2,8 @@
 
 * :mod:`.buffers` — the buffer ABI: the model as a :class:`TreeArrays` namedtuple, scratch
   space as a :class:`Work` namedtuple, and their packed form (views into one float and one int
-  buffer) that the entry points take; the only numba internals of the package are here;
+  buffer) that the entry points take; the only numba internals of the package are here and in
+  :mod:`.inliner` (numba's inliner copying a callee's scope once: a compile-time fix);
 * :mod:`.poses` — :func:`tree_kinematics` (body poses and velocities);
 * :mod:`.articulated` — :func:`aba_blocks` (the block-form ABA) and :func:`aba_dense` (its dense
   reference), with the spatial transform and inertia helpers;

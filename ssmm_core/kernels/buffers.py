@@ -2,8 +2,9 @@
 scratch space as a :class:`Work` namedtuple, and their packed form (one float and one int
 buffer each, :func:`tree_views`, :func:`work_views`) that the entry points take.
 
-The only module of the package that uses numba internals (:func:`_as_shape`, an ``intrinsic``
-on ``numba.np.arrayobj.make_array``/``populate_array``; README, "Upgrading numba").
+With :mod:`.inliner` (installed here, before anything compiles), the only module of the
+kernels that uses numba internals (:func:`_as_shape`, an ``intrinsic`` on
+``numba.np.arrayobj.make_array``/``populate_array``; README, "Upgrading numba").
 """
 from __future__ import annotations
 
@@ -17,6 +18,10 @@ from numba.core.imputils import impl_ret_borrowed
 from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
+
+from . import inliner
+
+inliner.install()
 
 JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
 #: a part of the kernels (kinematics, contact law, ABA) that numba types and lowers once and LLVM
