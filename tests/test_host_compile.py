@@ -1,5 +1,5 @@
-"""Where a first run's compile goes: the host's compiled code compiled in a process of its own
-while the FMUs build (``harness.cosim.warm``), and the build's compiles started longest first
+"""Where a first run's compile goes: the host's compiled code compiled in a build's worker
+while the plant's compile runs (``harness.cosim.warm``, ``harness.fmu.compiles.call_job``), and the build's compiles started longest first
 (``harness.fmu.build``). Behaviour checks of the mechanism (which process compiles what, what a
 later process finds in numba's cache), not of the physics, which the compiled code is the same for.
 The plant's first instantiation is compiled with its start given (the start solve compiles
@@ -14,25 +14,40 @@ import sys
 import pytest
 
 from fmu_helpers import fmu_dir, fmus  # noqa: F401 (fixtures)
-from harness.cosim import warm
-from harness.fmu import build
+from harness.cosim import experiment, warm
+from harness.fmu import build, compiles
 
 
-def test_the_host_code_process_is_waited_for(monkeypatch):
-    """The block's end waits for the process (the run's process then loads what it compiled)."""
-    monkeypatch.setattr(warm, "_COMPILE", "import time; time.sleep(0.5)")
-    with warm.compiling_host_code() as proc:
-        assert proc.returncode is None
-    assert proc.returncode == 0
+def test_a_call_job_runs_in_a_compile_worker(tmp_path):
+    """A :func:`compiles.call_job` runs its function in the worker (no FMU: no core folder); a
+    failure comes back as a CompileError with the function's error."""
+    source, copy = tmp_path / "source.txt", tmp_path / "copy.txt"
+    source.write_text("compiled", encoding="utf-8")
+    seconds, core = compiles.run([compiles.call_job("shutil", "copyfile", [str(source), str(copy)])])
+    assert core is None and seconds >= 0.0 and copy.read_text(encoding="utf-8") == "compiled"
+    with pytest.raises(compiles.CompileError, match="math domain error"):
+        compiles.run([compiles.call_job("math", "sqrt", [-1.0])])
 
 
-def test_the_host_code_process_is_stopped_when_the_build_fails(monkeypatch):
-    """A failed (or interrupted) build stops the process at once instead of waiting for its compile."""
-    monkeypatch.setattr(warm, "_COMPILE", "import time; time.sleep(120)")
-    with pytest.raises(RuntimeError, match="the build failed"):
-        with warm.compiling_host_code() as proc:
-            raise RuntimeError("the build failed")
-    assert proc.returncode is not None and proc.returncode < 0  # killed, not waited for 120 s
+def test_a_run_s_build_compiles_the_host_code_in_its_workers(monkeypatch, tmp_path):
+    """``ssmm run`` (:func:`experiment.ensure_fmus`) hands the host's compile to the build, after
+    the FMUs' jobs, for the run's machine."""
+    seen = {}
+    monkeypatch.setattr(build, "build_all", lambda out, **kw: seen.update(kw))
+    experiment.ensure_fmus(tmp_path / "fmus", rebuild=True, machine="cat262c")
+    assert seen["also"] == [warm.host_code_call("cat262c")]
+    assert seen["also"][0]["call"][:2] == ["harness.cosim.warm", "compile_host_code"]
+
+
+@pytest.mark.slow
+def test_the_build_waits_for_its_calls(tmp_path):
+    """``build_all(also=...)`` returns once its call jobs have run (the run's process then loads
+    what they compiled)."""
+    source, copy = tmp_path / "source.txt", tmp_path / "copy.txt"
+    source.write_text("compiled", encoding="utf-8")
+    build.build_all(tmp_path / "fmus", names=["signals"], validate=False, progress=False,
+                    also=[compiles.call_job("shutil", "copyfile", [str(source), str(copy)])])
+    assert copy.read_text(encoding="utf-8") == "compiled"
 
 
 def _fake_script(path, split):
@@ -76,14 +91,15 @@ with open(sys.argv[1], "w", encoding="utf-8") as fh:
 
 @pytest.mark.slow
 def test_a_run_after_the_host_code_was_compiled_aside_compiles_none_of_it(tmp_path, fmu_dir):  # noqa: F811
-    """With an empty numba cache, the process of :func:`warm.compiling_host_code` compiles the
-    host's code; a ``ssmm run straight`` in another process afterwards finds all of it in the
-    cache: numba compiles nothing of the host's (``ssmm_core``, ``harness``; the FMUs' private
-    copies load their shipped code)."""
+    """With an empty numba cache, :func:`warm.compile_host_code` in a process of its own (as the
+    build's worker runs it) compiles the host's code; a ``ssmm run straight`` in another process
+    afterwards finds all of it in the cache: numba compiles nothing of the host's
+    (``ssmm_core``, ``harness``; the FMUs' private copies load their shipped code)."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
     from ssmm_core.parsers import machine as machines
 
-    subprocess.run([sys.executable, "-c", warm._COMPILE, str(machines.load(None).path)], env=env, check=True,
+    compile_host_code = "import sys; from harness.cosim import warm; warm.compile_host_code(sys.argv[1])"
+    subprocess.run([sys.executable, "-c", compile_host_code, str(machines.load(None).path)], env=env, check=True,
                    timeout=1500)
     out = tmp_path / "compiled.json"
     run = subprocess.run([sys.executable, "-c", _COUNTED_RUN, str(out), "run", "straight", "--no-plots", "--out",

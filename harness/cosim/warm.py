@@ -1,26 +1,21 @@
-"""The host's compiled code, compiled on a core of its own while the FMUs are built.
+"""The host's compiled code, compiled in a build's worker while the plant's compile runs.
 
 A first ``ssmm run`` (a fresh clone, empty caches) builds the FMUs, whose first instantiations
 compile their kernels (:func:`harness.fmu.build.build_all`), and then runs the host's own
 compiled code: the scenario's checks, the master's compiled loop
 (:func:`harness.cosim.loop.run_steps`) and the rows' formatter (:mod:`harness.cosim.rows`); the
 start solve is the plant FMU's own code (:func:`harness.cosim.experiment.plant_start` with the
-plant's copy of the core), which compiles nothing for it. :func:`compiling_host_code` compiles the
-host's code meanwhile, in a process of its own (numba's compile holds the interpreter's lock: a
-thread would stall the build). numba caches compiled code on disk beside each source file, so
+plant's copy of the core), which compiles nothing for it. :func:`host_code_call` is the build's
+job that compiles the host's code meanwhile, in the compile worker beside the plant's, after the
+other FMUs' compiles (not in the build's process: numba's compile holds the interpreter's lock, a
+thread would stall the build; not in a process of its own: on two cores it slowed the plant's
+compile, the critical path). numba caches compiled code on disk beside each source file (or in
+``NUMBA_CACHE_DIR``, which the build's workers do not take: then the run compiles it itself), so
 the run's own process then loads it instead of compiling.
 """
 from __future__ import annotations
 
-import contextlib
-import subprocess
-import sys
-
 import numpy as np
-
-#: the command of the process that compiles the host's code for a machine (argv[1]: its file)
-_COMPILE = "import sys; from harness.cosim import warm; warm.compile_host_code(sys.argv[1])"
-
 
 def compile_host_code(machine=None) -> None:
     """Compile (or load from numba's cache) the host's code of a run of ``machine`` (a name or
@@ -39,20 +34,10 @@ def compile_host_code(machine=None) -> None:
     rows.RowFormatter(1)
 
 
-@contextlib.contextmanager
-def compiling_host_code(machine=None):
-    """While the block runs (the FMUs' build), :func:`compile_host_code` of ``machine`` (None:
-    the default) in a process of its own; waited for at the end of the block (the run's process
-    then loads what it compiled), stopped if the block fails. A failure of that process is
-    not reported: the run's process then compiles the code itself, as without it."""
+def host_code_call(machine=None) -> dict:
+    """The job of a build's compile worker (:func:`harness.fmu.compiles.call_job`) that runs
+    :func:`compile_host_code` for ``machine`` (None: the default), after the FMUs' compiles."""
+    from harness.fmu import compiles
     from ssmm_core.parsers import machine as machines
 
-    proc = subprocess.Popen([sys.executable, "-c", _COMPILE, str(machines.load(machine).path)],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        yield proc
-    except BaseException:
-        proc.kill()
-        raise
-    finally:
-        proc.wait()
+    return compiles.call_job(__name__, compile_host_code.__name__, [str(machines.load(machine).path)])

@@ -585,7 +585,7 @@ def _digest(paths) -> str:
 
 
 def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = False,
-              machine=None, progress: bool = True, fmi: int = 2) -> list[Path]:
+              machine=None, progress: bool = True, fmi: int = 2, also=()) -> list[Path]:
     """Build every ``fmu_src/ssmm_*.py`` (or the selected ones) for a machine, as ``ssmm build``,
     in FMI version ``fmi``.
 
@@ -613,6 +613,12 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         (:class:`BuildProgress`).
     fmi : int, optional
         The FMI version, 2 or 3 (3: the FMI 2.0 FMU rewritten, :mod:`harness.fmu.fmi3`).
+    also : list of dict, optional
+        :func:`harness.fmu.compiles.call_job` jobs run after the FMUs' compiles, in the workers
+        (with one core to spare, in the worker beside the plant's: ``ssmm run`` compiles the
+        host's code there, :func:`harness.cosim.warm.host_code_call`); the build waits for
+        them. Their failures are not reported: they compile what a later process would
+        otherwise compile itself.
 
     Returns
     -------
@@ -643,12 +649,15 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
                         errors.append(str(exc))
                         continue
                     pipeline.start(script.stem, staged[script])
+                calls = [pipeline.compiles.submit(job) for job in also]
                 pipeline.close()
                 if validate:  # all of them while they compile
                     _each(staged, errors, lambda script, fmu: bar.timed(script.stem, "validate", _validate_built,
                                                                         script, fmu, stage, fmi))
                 _each(staged, errors, lambda script, fmu: pipeline.finish(fmu))
                 built = [_publish(staged[s], out_dir) for s in listed if s in staged]
+                for call in calls:
+                    call.exception()  # waited for; a failure only costs its compile later
             finally:
                 pipeline.stop()
     finally:
@@ -738,6 +747,8 @@ class _Pipeline:
         self.compiles.stop()
 
     def _started(self, job):
+        if "build_fmu" not in job:  # a call job (build_all's ``also``)
+            return
         entry = self.fmus[job["build_fmu"]]
         with self.lock:
             first, entry["started"] = entry["started"] is None, entry["started"] or time.perf_counter()

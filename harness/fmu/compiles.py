@@ -16,9 +16,8 @@ one after the other (``_WORKER``). The first job sent, the longest (the build se
 whose compile is the longest first), gets a worker of its own, started with the build (its
 imports, numpy, scipy, numba and fmpy, while the first FMU is built); every other job goes to
 a shared worker (one per further core): the longest compile runs from its start to its end
-beside the others (on two cores: the plant's steps beside the three other FMUs and the host's
-code, ``harness.cosim.warm``),
-and few processes import those packages. A job starts as soon as its FMU is built: the longest
+beside the others (on two cores: the plant's steps beside the three other FMUs and then the
+host's code, ``harness.cosim.warm``, a :func:`call_job`), and few processes import those packages. A job starts as soon as its FMU is built: the longest
 compile starts while the other FMUs are still being built.
 """
 from __future__ import annotations
@@ -67,6 +66,12 @@ def ahead(job):  # kernel parts compiled into the FMU's core copy, beside its fi
     importlib.import_module(core + ".kernels.ahead").compile_ahead(job["parts"])
 
 
+def call(job):  # a function of the host's, e.g. its own code's compile (harness.cosim.warm)
+    import importlib
+    module, function, args = job["call"]
+    getattr(importlib.import_module(module), function)(*args)
+
+
 def say(**what):
     print("_MARK" + json.dumps(what), flush=True)
 
@@ -76,9 +81,9 @@ for line in sys.stdin:
     say(id=job["id"], started=True)
     started = time.perf_counter()
     try:
-        {"instantiate": instantiate, "ahead": ahead}[job["kind"]](job)
-        say(id=job["id"], core=sys.modules["ssmm_core_" + job["digest"]].__path__[0],
-            seconds=time.perf_counter() - started)
+        {"instantiate": instantiate, "ahead": ahead, "call": call}[job["kind"]](job)
+        core = sys.modules.get("ssmm_core_" + job.get("digest", ""))
+        say(id=job["id"], core=core.__path__[0] if core else None, seconds=time.perf_counter() - started)
     except Exception:
         say(id=job["id"], error=traceback.format_exc()[-2000:])
 """.replace("_MARK", _MARK)
@@ -98,6 +103,12 @@ def jobs(unzip: Path, manifest: dict) -> list[dict]:
     if manifest.get(AHEAD):
         found.append({"fmu": str(unzip), "digest": manifest["digest"], "kind": "ahead", "parts": list(manifest[AHEAD])})
     return found
+
+
+def call_job(module: str, function: str, args=()) -> dict:
+    """A job that calls ``module.function(*args)`` in a worker (JSON arguments), e.g. the host's
+    own compile (:func:`harness.cosim.warm.host_code_call`); its result's folder is None."""
+    return {"kind": "call", "call": [module, function, list(args)]}
 
 
 class Worker:
@@ -158,7 +169,7 @@ class Worker:
             elif "error" in said:
                 future.set_exception(CompileError(said["error"].strip()))
             else:
-                future.set_result((said["seconds"], Path(said["core"])))
+                future.set_result((said["seconds"], Path(said["core"]) if said["core"] else None))
         self.proc.wait()
         self.stderr.seek(0)
         tail = self.stderr.read().strip()[-2000:] or f"the compile worker ended with status {self.proc.returncode}"

@@ -551,10 +551,12 @@ def plant_outputs(sim: Simulator) -> dict:
 
 
 @njit(**kernels.JIT)
-def _rotate(E, v, transpose, k):
+def _rotate(E, v0, v1, v2, transpose, k):
+    """Component k of E^T v (``transpose``) or of E v. Scalars, not the vector: one compile for
+    every caller's kind of array (~0.4 s each)."""
     if transpose:
-        return E[0, k] * v[0] + E[1, k] * v[1] + E[2, k] * v[2]
-    return E[k, 0] * v[0] + E[k, 1] * v[1] + E[k, 2] * v[2]
+        return E[0, k] * v0 + E[1, k] * v1 + E[2, k] * v2
+    return E[k, 0] * v0 + E[k, 1] * v1 + E[k, 2] * v2
 
 
 @njit(**kernels.JIT)
@@ -578,8 +580,8 @@ def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, q_index, qd_index, n_
         out[position + k] = y[4 + k]
         out[omega_b + k] = omega[k]
         out[velocity_b + k] = vel[k]
-        out[omega_w + k] = _rotate(E, omega, True, k)
-        out[velocity_w + k] = _rotate(E, vel, True, k)
+        out[omega_w + k] = _rotate(E, omega[0], omega[1], omega[2], True, k)
+        out[velocity_w + k] = _rotate(E, vel[0], vel[1], vel[2], True, k)
     for n in range(q_index.shape[0]):  # wheel joints, then arm joints: (angle, rate) each
         i = wheel_joint + 2 * n if n < n_wheels else arm_joint + 2 * (n - n_wheels)
         out[i] = y[q_index[n]]
@@ -599,7 +601,7 @@ def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, q_index, qd_index, n_
         if s < n_wheels:
             i = wheel_force + 3 * s
             out[i] = normal
-            out[i + 1] = E[0, 0] * f0 + E[0, 1] * f1 + E[0, 2] * f2  # _rotate(E, f, False, k)
+            out[i + 1] = E[0, 0] * f0 + E[0, 1] * f1 + E[0, 2] * f2  # _rotate(E, f0, f1, f2, False, k)
             out[i + 2] = E[1, 0] * f0 + E[1, 1] * f1 + E[1, 2] * f2
         else:
             i = base_force if s == n_wheels else tip_force
@@ -616,9 +618,10 @@ def _outputs_kernel(tf, ti, terrain, y, tau, wf, wi, ydot, q_index, qd_index, n_
         c0 += ydot[8] * r[2] - ydot[9] * r[1] + omega[1] * w2 - omega[2] * w1
         c1 += ydot[9] * r[0] - ydot[7] * r[2] + omega[2] * w0 - omega[0] * w2
         c2 += ydot[7] * r[1] - ydot[8] * r[0] + omega[0] * w1 - omega[1] * w0
-    out[imu_force] = ydot[10] + c0 - _rotate(E, gravity, False, 0)
-    out[imu_force + 1] = ydot[11] + c1 - _rotate(E, gravity, False, 1)
-    out[imu_force + 2] = ydot[12] + c2 - _rotate(E, gravity, False, 2)
+    g0, g1, g2 = gravity[0], gravity[1], gravity[2]
+    out[imu_force] = ydot[10] + c0 - _rotate(E, g0, g1, g2, False, 0)
+    out[imu_force + 1] = ydot[11] + c1 - _rotate(E, g0, g1, g2, False, 1)
+    out[imu_force + 2] = ydot[12] + c2 - _rotate(E, g0, g1, g2, False, 2)
     out[imu], out[imu + 1], out[imu + 2] = omega[2], roll, pitch
 
 
