@@ -550,10 +550,11 @@ def plant_outputs(sim: Simulator) -> dict:
     return PlantOutputs(sim).as_dict()
 
 
-@njit(**kernels.JIT)
+@njit(inline="always", **kernels.JIT)
 def _rotate(E, v0, v1, v2, transpose, k):
-    """Component k of E^T v (``transpose``) or of E v. Scalars, not the vector: one compile for
-    every caller's kind of array (~0.4 s each)."""
+    """Component k of E^T v (``transpose``) or of E v. Spliced into its caller: a called
+    function was compiled once per kind of vector and literal ``transpose`` and ``k`` (~0.3 s
+    each)."""
     if transpose:
         return E[0, k] * v0 + E[1, k] * v1 + E[2, k] * v2
     return E[k, 0] * v0 + E[k, 1] * v1 + E[k, 2] * v2
