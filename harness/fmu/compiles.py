@@ -17,8 +17,9 @@ whose compile is the longest first), gets a worker of its own, started with the 
 imports, numpy, scipy, numba and fmpy, while the first FMU is built); every other job goes to
 a shared worker (one per further core): the longest compile runs from its start to its end
 beside the others (on two cores: the plant's steps beside the three other FMUs and then the
-host's code, ``harness.cosim.warm``, a :func:`call_job`), and few processes import those packages. A job starts as soon as its FMU is built: the longest
-compile starts while the other FMUs are still being built.
+host's code, ``harness.cosim.warm``, a :func:`call_job`), and few processes import those
+packages. A job starts as soon as its FMU is built: the longest compile starts while the other
+FMUs are still being built.
 """
 from __future__ import annotations
 
