@@ -19,9 +19,9 @@ from numba.core.registry import CPUDispatcher
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-from . import inliner
+from .inliner import install as _install_inliner
 
-inliner.install()
+_install_inliner()  # before anything compiles
 
 JIT = dict(cache=True, error_model="numpy")  # no nogil: releasing the GIL costs inside FMU hosts
 #: a part of the kernels (kinematics, contact law, ABA) that numba types and lowers once and LLVM
