@@ -175,7 +175,8 @@ def run_steps(k0, k1, step, every, settle_rounds, times, inputs, changed, fns, p
                     return n_rows
                 if _same(conn, before):
                     break
-            if not record_row(fns, ports, addr, val, recorded, record_src, times, inputs, 0, rows[n_rows], err):
+            # k, not 0: a literal 0 compiles record_row a second time (numba specialises on literals)
+            if not record_row(fns, ports, addr, val, recorded, record_src, times, inputs, k, rows[n_rows], err):
                 return n_rows
             n_rows += 1
         for c in range(fns.shape[0]):

@@ -404,19 +404,21 @@ def remember_contact(fb, ib, terrain, y, ydot):
     on ``terrain`` and ``ydot`` the derivative there, its deformation rates: called after a
     derivative evaluation at ``y`` on that work (the plant outputs'). ``ydot`` must be the
     advance's own row (an implicit Simulator's ``packed.ydot``). Nothing for a simulator that is
-    not implicit; the record forgotten for another ``ydot``, a heightfield or more than
-    KEY_PLANES planes."""
+    not implicit; the record forgotten for another ``ydot``, a ``y`` not of the simulator's
+    length, a heightfield or more than KEY_PLANES planes."""
     rec, ok = _record(fb, ib)
     if not ok:
         return
     planes, keyed = _key_planes(terrain)
-    if not keyed or ydot.ctypes.data != _step_ydot(fb, ib).ctypes.data:
+    n = y.shape[0]
+    if not keyed or ydot.ctypes.data != _step_ydot(fb, ib).ctypes.data or n != ib[3]:
         rec[0] = 0.0
         return
-    n = y.shape[0]
-    rec[2:2 + n] = y
+    for i in range(n):  # element loops: a slice assignment compiles numba's string formatting for its error
+        rec[2 + i] = y[i]
     for r in range(planes.shape[0]):
-        rec[2 + n + 8 * r:2 + n + 8 * r + 8] = planes[r]
+        for k in range(8):
+            rec[2 + n + 8 * r + k] = planes[r, k]
     rec[1] = planes.shape[0]
     rec[0] = 1.0
 
