@@ -50,6 +50,48 @@ def test_the_build_waits_for_its_calls(tmp_path):
     assert copy.read_text(encoding="utf-8") == "compiled"
 
 
+#: compiles what the code after it names, with an empty numba cache (``NUMBA_CACHE_DIR``), and
+#: prints how often numba compiled each function (``numba:compile`` events, by qualified name)
+_COUNTED_COMPILE = r"""
+import collections, json, sys
+from numba.core import event
+seen = collections.Counter()
+
+class Counter(event.Listener):
+    def on_start(self, e):
+        seen[e.data["dispatcher"].py_func.__qualname__] += 1
+
+    def on_end(self, e):
+        pass
+
+event.register("numba:compile", Counter())
+exec(sys.argv[1])
+print(json.dumps(seen))
+"""
+
+
+def _compiled(tmp_path, code) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    proc = subprocess.run([sys.executable, "-c", _COUNTED_COMPILE, code], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_the_host_code_and_the_contact_record_compile_no_more_than_they_run(tmp_path):
+    """What numba compiles with empty caches (counted, not timed): the master's row recorder
+    once (a literal 0 as its point had compiled it a second time), and the implicit plant's
+    contact record without numba's string formatting (a slice assignment's error message
+    compiled ~2 CPU s of it)."""
+    host = _compiled(tmp_path, "from harness.cosim import warm; warm.compile_host_code()")
+    assert host["record_row"] == 1 and host["run_steps"] == 1
+    record = _compiled(tmp_path, "from ssmm_core import Simulator, kernels, load_machine\n"
+                       "sim = Simulator(load_machine(), integrator='implicit_euler')\n"
+                       "kernels.remember_contact(*sim.native_buffers(), sim.terrain.kernel_terrain, sim.y, sim.packed.ydot)")
+    assert record["remember_contact"] == 1
+    assert not [name for name in record if "str" in name or "repr" in name or "unicode" in name], record
+
+
 def _fake_script(path, split):
     path.write_text("class Slave:\n    SPLIT_FIRST_INSTANTIATION = " + ('{"start": "given"}' if split else "None") + "\n",
                     encoding="utf-8")

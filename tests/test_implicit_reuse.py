@@ -133,3 +133,20 @@ def test_a_heightfield_is_not_recorded_and_its_steps_are_unchanged():
         outputs.values()
         assert not _recorded(sims[0])
         np.testing.assert_array_equal(sims[0].y, sims[1].y)
+
+
+def test_a_state_of_another_length_is_not_recorded(plants):
+    """Behaviour: ``remember_contact`` with a state longer than the simulator's forgets the
+    record and writes nothing past it (its copy is an element loop: no slice assignment's
+    shape check, so it checks the length itself)."""
+    sim = plants[0].sim
+    plants[0].outputs.values()
+    assert _recorded(sim)
+    fb, ib = sim.native_buffers()
+    before = fb.copy()
+    kernels.remember_contact(fb, ib, sim.terrain.kernel_terrain, np.ones(len(sim.y) + 40), sim.packed.ydot)
+    assert not _recorded(sim)
+    changed = np.flatnonzero(fb != before)
+    flag = kernels.guard_offset(ib) + kernels.guard.GUARD_SIZE + implicit._step_scratch_size(
+        ib[kernels.SIM_HEADER], ib[kernels.SIM_HEADER + 1])
+    assert changed.tolist() == [flag]
