@@ -48,7 +48,7 @@ class SsmmDynamics(SsmmSlave):
     SPLIT_FIRST_INSTANTIATION = {"start": "given"}
     #: kernel parts ``ssmm build`` compiles in another worker while the first instantiation
     #: compiles the rest (``ssmm_core.kernels.ahead``: the same machine code, a shorter build)
-    COMPILED_AHEAD = ("aba_blocked_contracted", "energy", "remember_contact")
+    COMPILED_AHEAD = ("aba_blocked_contracted", "energy", "remember_contact", "plant_readings")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -21,8 +21,9 @@
 * :mod:`.data_entry` — entry points on the buffers of a ``dynamics.Data`` (ABA, RNEA, CRBA,
   kinematics, contact), and :data:`INTERPRETED`, the same entries run by the interpreter
   (:func:`interpreted`: nothing compiled, for a one-off caller such as the start solve).
+* :mod:`.readings` — :func:`plant_readings`, the plant outputs read from a derivative's work;
 * :mod:`.ahead` — parts compiled ahead in another process for a compile that runs beside it
-  (``ssmm build``: the plant's ABA, the guard's energy, the contact record).
+  (``ssmm build``: the plant's ABA, the guard's energy, the contact record, the outputs' readings).
 
 The kernel names differ from those of the public API (``ssmm_core.aba`` and the others take a
 Model and a Data; the kernels take namedtuples or buffers). Transforms are kept as (E, r)

@@ -10,7 +10,7 @@ results, are the same bit for bit (tests/test_ahead.py).
 
 A part is listed here only if the plant's compile reaches it late enough for the other worker
 to have compiled it first (the ABA after the kinematics and the contact law; the guard's energy
-after the derivative; the contact record after the whole step). Where the other worker is late,
+after the derivative; the contact record and the outputs' readings after the whole step). Where the other worker is late,
 the plant compiles the part itself: the same code, only the time is not saved. So the
 kinematics, which the plant reaches ~4 s into its compile, is not listed (tried: the other
 worker ended it 0.3 s after the plant had started on it), though :data:`PARTS` has it.
@@ -25,6 +25,7 @@ from .buffers import make_packed_work, packed_tree_views, tree_sizes
 from .guard import energy
 from .implicit import remember_contact
 from .poses import kinematics_contracted
+from .readings import READING_GROUPS, plant_readings
 
 # the smallest tree: the types do not depend on the sizes
 _NB, _NC = 2, 1
@@ -69,11 +70,23 @@ def _remember_arguments():
     return np.zeros(4), np.zeros(4, dtype=np.int64), planes, y, np.zeros_like(y)
 
 
+def _readings_arguments():
+    """:func:`.readings.plant_readings`'s arguments as the plant's outputs kernel passes them:
+    the views, the state and its rate, the joints' indices (int64), the wheel count, the
+    contact sets' ranges, the IMU site, the groups' first slots (a tuple of ints), the outputs."""
+    (tree, work), nj = _views(), _NB - 1
+    y = np.zeros(13 + 2 * nj + 3 * _NC)
+    index = np.zeros(nj, dtype=np.int64)
+    return (tree, work, y, np.zeros_like(y), index, index.copy(), 1, np.zeros((3, 2), dtype=np.int64),
+            np.zeros(3), tuple(range(len(READING_GROUPS))), np.zeros(len(READING_GROUPS)))
+
+
 #: name -> (the compiled function, its arguments as its compiled callers type them)
 PARTS = {"kinematics_contracted": (kinematics_contracted, _kinematics_arguments),
          "aba_blocked_contracted": (aba_blocked_contracted, _aba_arguments),
          "energy": (energy, _energy_arguments),
-         "remember_contact": (remember_contact, _remember_arguments)}
+         "remember_contact": (remember_contact, _remember_arguments),
+         "plant_readings": (plant_readings, _readings_arguments)}
 
 
 def compile_ahead(names) -> None:
