@@ -152,6 +152,50 @@ def _view(buf, o, shape):
     return _as_shape(buf[o:o + _view_size(buf.shape[0], o, shape)], shape)
 
 
+@intrinsic
+def _as_shape_at(typingctx, buf, o, shape):
+    """:func:`_as_shape` of ``buf[o:o + prod(shape)]``, without the slice: its bounds' clamping
+    (blocks and branches in every entry that inlines the views, ~45 of them a packed call) is
+    replaced by one check of the whole layout per buffer pair (:func:`_layout_fits`). Unchecked:
+    the caller makes sure the view fits."""
+    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C" and isinstance(o, types.Integer)
+            and isinstance(shape, types.BaseTuple) and len(shape) > 0
+            and all(isinstance(t, types.Integer) for t in shape)):
+        return None
+    result = buf.copy(ndim=len(shape), layout="C")
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, args[0])
+        start = context.cast(builder, args[1], sig.args[1], types.intp)
+        dims = [context.cast(builder, d, t, types.intp)
+                for d, t in zip(cgutils.unpack_tuple(builder, args[2]), sig.args[2])]
+        strides = [src.itemsize]
+        for d in dims[:0:-1]:
+            strides.insert(0, builder.mul(strides[0], d))
+        out = make_array(result)(context, builder)
+        populate_array(out, data=builder.gep(src.data, [start], inbounds=True), shape=dims, strides=strides,
+                       itemsize=src.itemsize, meminfo=None, parent=src.parent)
+        return impl_ret_borrowed(context, builder, result, out._getvalue())
+
+    return result(buf, o, shape), codegen
+
+
+@njit(**JIT)
+def _layout_fits(nf, ni, end_f, end_i, nb, nc):
+    """Check that a packed layout for nb >= 1 bodies and nc >= 0 contact points, ending at
+    ``end_f`` / ``end_i``, fits float and int buffers of ``nf`` / ``ni`` entries (IndexError
+    if not). Called, not inlined (its raise would add blocks to every entry), once per buffer
+    pair: the views after it are taken unchecked (:func:`_as_shape_at`)."""
+    if nb < 1 or nc < 0 or end_f > nf or end_i > ni:
+        raise IndexError("packed views outside their buffers")
+
+
+@njit(inline="always", **JIT)
+def _at(buf, o, n):
+    """buf[o:o + n], unchecked (:func:`_layout_fits` checked the layout)."""
+    return _as_shape_at(buf, o, (n,))
+
+
 def tree_sizes(nb: int, nc: int):
     """(float, int) buffer lengths of a packed tree with nb bodies and nc contact points."""
     return 8 + nb * 48 + (nb - 1) + nc * 7, 3 + 3 * nb + 2 * nc
@@ -168,66 +212,50 @@ def tree_views(tf, ti):
     jaxis, cp_body, cp_group_end]; tf = [K, D, mu, Kt, Dt, gravity(3), Etree, rtree, inertia,
     friction, cp_pos, cp_sphere])."""
     nb, nc = ti[0], ti[1]
-    o = 8
-    Etree = _view(tf, o, (nb, 3, 3))
-    o += 9 * nb
-    rtree = _view(tf, o, (nb, 3))
-    o += 3 * nb
-    inertia = _view(tf, o, (nb, 6, 6))
-    o += 36 * nb
-    friction = tf[o:o + nb - 1]
-    o += nb - 1
-    cp_pos = _view(tf, o, (nc, 3))
-    o += 3 * nc
-    cp_sphere = _view(tf, o, (nc, 4))
+    o_E = 8
+    o_r = o_E + 9 * nb
+    o_I = o_r + 3 * nb
+    o_f = o_I + 36 * nb
+    o_p = o_f + nb - 1
+    o_s = o_p + 3 * nc
     oi = 3 + 3 * nb
-    return TreeArrays(ti[3:3 + nb], ti[3 + nb:3 + 2 * nb], ti[3 + 2 * nb:oi], Etree, rtree,
-                      inertia, tf[5:8], friction, ti[oi:oi + nc], cp_pos,
-                      tf[0], tf[1], tf[2], tf[3], tf[4], cp_sphere, ti[oi + nc:oi + 2 * nc], ti[2])
+    _layout_fits(tf.shape[0], ti.shape[0], o_s + 4 * nc, oi + 2 * nc, nb, nc)
+    return TreeArrays(_at(ti, 3, nb), _at(ti, 3 + nb, nb), _at(ti, 3 + 2 * nb, nb),
+                      _as_shape_at(tf, o_E, (nb, 3, 3)), _as_shape_at(tf, o_r, (nb, 3)),
+                      _as_shape_at(tf, o_I, (nb, 6, 6)), _at(tf, 5, 3), _at(tf, o_f, nb - 1), _at(ti, oi, nc),
+                      _as_shape_at(tf, o_p, (nc, 3)),
+                      tf[0], tf[1], tf[2], tf[3], tf[4], _as_shape_at(tf, o_s, (nc, 4)), _at(ti, oi + nc, nc), ti[2])
 
 
 @njit(inline="always", **JIT)
 def work_views(wf, wi, nb, nc):
     """Work of views into the packed workspace buffers."""
-    o = 0
-    Eup = _view(wf, o, (nb, 3, 3))
-    o += 9 * nb
-    rup = _view(wf, o, (nb, 3))
-    o += 3 * nb
-    E0 = _view(wf, o, (nb, 3, 3))
-    o += 9 * nb
-    p0 = _view(wf, o, (nb, 3))
-    o += 3 * nb
-    v = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    c = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    IA = _view(wf, o, (nb, 6, 6))
-    o += 36 * nb
-    pA = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    a = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    U = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    d = wf[o:o + nb]
-    o += nb
-    u = wf[o:o + nb]
-    o += nb
-    fext = _view(wf, o, (nb, 6))
-    o += 6 * nb
-    X = _view(wf, o, (6, 6))
-    T = _view(wf, o + 36, (6, 6))
-    L = _view(wf, o + 72, (6, 6))
-    o += 108
-    cp_pos_world = _view(wf, o, (nc, 3))
-    cp_vel_world = _view(wf, o + 3 * nc, (nc, 3))
-    cp_force = _view(wf, o + 6 * nc, (nc, 3))
-    cp_normal = wf[o + 9 * nc:o + 10 * nc]
-    o += 10 * nc
-    planes = _view(wf, o, (MAX_PLANES, 4))
-    return Work(Eup, rup, E0, p0, v, c, IA, pA, a, U, d, u, fext, X, T, L,
-                cp_pos_world, cp_vel_world, cp_force, cp_normal, wi[:nc], planes)
+    o_Eup = 0
+    o_rup = o_Eup + 9 * nb
+    o_E0 = o_rup + 3 * nb
+    o_p0 = o_E0 + 9 * nb
+    o_v = o_p0 + 3 * nb
+    o_c = o_v + 6 * nb
+    o_IA = o_c + 6 * nb
+    o_pA = o_IA + 36 * nb
+    o_a = o_pA + 6 * nb
+    o_U = o_a + 6 * nb
+    o_d = o_U + 6 * nb
+    o_u = o_d + nb
+    o_fext = o_u + nb
+    o_X = o_fext + 6 * nb
+    o_cp = o_X + 108
+    o_planes = o_cp + 10 * nc
+    _layout_fits(wf.shape[0], wi.shape[0], o_planes + 4 * MAX_PLANES, nc, nb, nc)
+    return Work(_as_shape_at(wf, o_Eup, (nb, 3, 3)), _as_shape_at(wf, o_rup, (nb, 3)),
+                _as_shape_at(wf, o_E0, (nb, 3, 3)), _as_shape_at(wf, o_p0, (nb, 3)),
+                _as_shape_at(wf, o_v, (nb, 6)), _as_shape_at(wf, o_c, (nb, 6)), _as_shape_at(wf, o_IA, (nb, 6, 6)),
+                _as_shape_at(wf, o_pA, (nb, 6)), _as_shape_at(wf, o_a, (nb, 6)), _as_shape_at(wf, o_U, (nb, 6)),
+                _at(wf, o_d, nb), _at(wf, o_u, nb), _as_shape_at(wf, o_fext, (nb, 6)),
+                _as_shape_at(wf, o_X, (6, 6)), _as_shape_at(wf, o_X + 36, (6, 6)), _as_shape_at(wf, o_X + 72, (6, 6)),
+                _as_shape_at(wf, o_cp, (nc, 3)), _as_shape_at(wf, o_cp + 3 * nc, (nc, 3)),
+                _as_shape_at(wf, o_cp + 6 * nc, (nc, 3)), _at(wf, o_cp + 9 * nc, nc), _at(wi, 0, nc),
+                _as_shape_at(wf, o_planes, (MAX_PLANES, 4)))
 
 
 def interpreted(function, overloads=None):
@@ -239,7 +267,7 @@ def interpreted(function, overloads=None):
 
     ``overloads`` maps a compiled-only stub (an ``@overload`` target) to its overload
     function, which is asked for the implementation of the arguments' numba types at each
-    call. :func:`_as_shape` becomes a numpy reshape (a view of the same memory). The results
+    call. :func:`_as_shape` and :func:`_as_shape_at` become numpy reshapes (views of the same memory). The results
     equal the compiled ones bit for bit where numba compiles plain IEEE operations (no
     ``fastmath``: the data entries and the views; tests/test_start_interpreted.py)."""
     return _Interpreter(overloads or {}).convert(function)
@@ -249,7 +277,7 @@ class _Interpreter:
     """The conversion of :func:`interpreted`, memoised per compiled function."""
 
     def __init__(self, overloads):
-        self.overloads, self.memo = overloads, {id(_as_shape): _reshaped}
+        self.overloads, self.memo = overloads, {id(_as_shape): _reshaped, id(_as_shape_at): _reshaped_at}
 
     def convert(self, obj):
         """``obj`` as the interpreted code calls it: a compiled function as its interpreted
@@ -296,6 +324,14 @@ class _Interpreter:
 def _reshaped(buf, shape):
     """:func:`_as_shape` in Python: a numpy view of ``buf`` in ``shape``."""
     return buf.reshape(shape)
+
+
+def _reshaped_at(buf, o, shape):
+    """:func:`_as_shape_at` in Python: a numpy view of ``buf[o:]`` in ``shape``."""
+    n = 1
+    for d in shape:
+        n *= int(d)
+    return buf[o:o + n].reshape(shape)
 
 
 def _numpy_views(views, buffers):
