@@ -203,6 +203,28 @@ def test_packed_views_are_the_reshaped_slices():
         kernels._view(buf, 30, (3, 4))
 
 
+@pytest.mark.parametrize("short", ["tf", "ti", "wf", "wi"])
+def test_packed_calls_refuse_buffers_shorter_than_their_layout(short):
+    """Behaviour: the compiled tree and workspace views (taken unchecked at their offsets after
+    one check of each buffer pair's layout) refuse a buffer one entry shorter than the layout
+    of its body and point counts, with IndexError, instead of reading past it; the full
+    buffers give, bit for bit, the derivative on the tree's own views (numpy views of the same
+    buffers)."""
+    model = M.cat262c(n_contact_points=4)
+    tf, ti, tree = packed_tree(model)
+    wf, wi, w = kernels.make_packed_work(model.n_bodies, model.n_contact_points)
+    y, tau = simulator.initial_state(model), np.zeros(model.n_joints)
+    ydot, expected = np.zeros_like(y), np.zeros_like(y)
+    kernels.derivative_full(tree, Terrain.flat().planes, y, tau, w, expected)
+    kernels.derivative_packed(tf, ti, Terrain.flat().planes, y, tau, wf, wi, ydot)
+    np.testing.assert_array_equal(ydot, expected)
+    buffers = {"tf": tf, "ti": ti, "wf": wf, "wi": wi}
+    buffers[short] = buffers[short][:-1].copy()
+    with pytest.raises(IndexError, match="outside their buffers"):
+        kernels.derivative_packed(buffers["tf"], buffers["ti"], Terrain.flat().planes, y, tau, buffers["wf"],
+                                  buffers["wi"], ydot)
+
+
 def test_plain_and_full_paths_are_bit_for_bit_those_before_the_speed_ups():
     """Guards against change only: the plain path (every point, dense ABA) and
     derivative_full give bit for bit the ydot that the kernels of commit 982523e (before the
