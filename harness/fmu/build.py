@@ -717,7 +717,7 @@ class _Pipeline:
             manifest = json.loads(zf.read(f"resources/{MANIFEST}"))
         unzip = _extracted(fmu, self.tmp / stem)
         entry = self.fmus[str(fmu)] = {"stem": stem, "manifest": manifest, "unzip": unzip, "started": None,
-                                       "ended": None}
+                                       "ended": None, "done": threading.Event()}
         job_list = compiles.jobs(unzip, manifest)
         entry["left"] = len(job_list)  # before any can end
         entry["futures"] = [self.compiles.submit({**job, "build_fmu": str(fmu)}) for job in job_list]
@@ -736,6 +736,7 @@ class _Pipeline:
             results = [f.result() for f in entry["futures"]]
         except compiles.CompileError as exc:
             raise BuildError(_compile_failed(fmu, "host", exc)) from None
+        entry["done"].wait()  # a Future's waiters wake before its callbacks (_ended) have run
         runs = {"host": (entry["ended"] - entry["started"], results[0][1])}
         if self.portable:
             runs["generic"] = self.bar.timed(entry["stem"], "compile", _first_instantiations, fmu, entry["unzip"],
@@ -763,7 +764,10 @@ class _Pipeline:
                 entry["ended"] = time.perf_counter()
                 entry["started"] = entry["started"] or entry["ended"]  # a worker that died before starting
         if last:
-            self.bar.end(entry["stem"], "compile", entry["ended"] - entry["started"])
+            try:
+                self.bar.end(entry["stem"], "compile", entry["ended"] - entry["started"])
+            finally:
+                entry["done"].set()
 
 
 #: the per-user record of the last build's seconds per FMU (build, compile), in the cache folder
