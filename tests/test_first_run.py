@@ -42,8 +42,8 @@ def test_the_reports_poses_are_the_compiled_kinematics(key):
 
 def test_the_first_job_has_a_worker_of_its_own_and_failures_name_their_cause(tmp_path):
     """Behaviour: the first job sent (the build sends the longest first) runs in a worker of its
-    own, the next in the shared one, a third in the first of them that is free; each job is said
-    to start; one that fails gives a CompileError with the end of its traceback."""
+    own, the others share one; each job is said to start; one that fails gives a CompileError
+    with the end of its traceback."""
     jobs = [{"fmu": str(tmp_path / f"missing{k}.fmu"), "digest": "0", "kind": "instantiate", "values": {}}
             for k in range(3)]
     started = []
@@ -56,49 +56,8 @@ def test_the_first_job_has_a_worker_of_its_own_and_failures_name_their_cause(tmp
                 future.result(timeout=300)
     finally:
         pool.stop()
-    assert pool.own.sent[0] == 1 and len(pool.shared) == 1 and pool.shared[0].sent[0] == 2
-    assert sorted(pool.own.sent + pool.shared[0].sent) == [1, 2, 3]
+    assert pool.own.sent == [1] and [w.sent for w in pool.shared] == [[2, 3]]
     assert sorted(j["id"] for j in started) == [1, 2, 3]
-
-
-def test_a_queued_job_goes_to_the_first_worker_free_the_first_jobs_included():
-    """Behaviour: with the shared worker busy, a job waits in the queue and goes to the first
-    job's worker once that job has ended (the host's code then runs in whichever worker ends
-    first), and the Futures give each job's result."""
-    pool = compiles.Compiles(shared=1)
-    try:
-        futures = [pool.submit(compiles.call_job("time", "sleep", [s])) for s in (0.0, 8.0, 0.0)]
-        pool.close()
-        assert all(f.result(timeout=300)[1] is None for f in futures)
-    finally:
-        pool.stop()
-    assert pool.own.sent == [1, 3] and pool.shared[0].sent == [2]
-
-
-def test_queued_jobs_fail_once_every_worker_has_died():
-    """Behaviour: when the workers have exited, the jobs waiting for one fail with what the
-    last one wrote on stderr (or its exit status) instead of waiting for ever."""
-    pool = compiles.Compiles(shared=1)
-    try:
-        futures = [pool.submit(compiles.call_job("os", "_exit", [3])) for _ in range(4)]
-        for future in futures:
-            with pytest.raises(compiles.CompileError, match="status 3"):
-                future.result(timeout=120)
-    finally:
-        pool.stop()
-
-
-def test_a_stopped_build_fails_its_queued_jobs():
-    """Behaviour: jobs still queued when the build stops fail with a CompileError (none waits
-    for ever)."""
-    pool = compiles.Compiles(shared=1)
-    try:
-        futures = [pool.submit(compiles.call_job("time", "sleep", [s])) for s in (30.0, 30.0, 0.0)]
-    finally:
-        pool.stop()
-    for future in futures:
-        with pytest.raises(compiles.CompileError):
-            future.result(timeout=60)
 
 
 def test_a_dead_workers_jobs_fail_with_its_stderr(tmp_path):

@@ -35,9 +35,8 @@ def test_a_run_s_build_compiles_the_host_code_in_its_workers(monkeypatch, tmp_pa
     seen = {}
     monkeypatch.setattr(build, "build_all", lambda out, **kw: seen.update(kw))
     experiment.ensure_fmus(tmp_path / "fmus", rebuild=True, machine="cat262c")
-    assert seen["also"] == warm.host_code_calls("cat262c")
-    assert [job["call"][:2] for job in seen["also"]] == [["harness.cosim.warm", "compile_host_loop"],
-                                                         ["harness.cosim.warm", "compile_host_rows"]]
+    assert seen["also"] == [warm.host_code_call("cat262c")]
+    assert seen["also"][0]["call"][:2] == ["harness.cosim.warm", "compile_host_code"]
 
 
 @pytest.mark.slow

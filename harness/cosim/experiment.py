@@ -107,7 +107,7 @@ def ensure_fmus(fmu_dir=None, rebuild=False, machine=None, fmi=2):
     if reasons:
         why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
         print(f"building the FMUs into {fmu_dir} ({why}) ...", file=sys.stderr)
-        build.build_all(fmu_dir, machine=machine, fmi=fmi, also=warm.host_code_calls(machine))
+        build.build_all(fmu_dir, machine=machine, fmi=fmi, also=[warm.host_code_call(machine)])
     return fmu_dir
 
 

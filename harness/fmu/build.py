@@ -615,8 +615,8 @@ def build_all(out_dir=None, names=None, validate: bool = True, portable: bool = 
         The FMI version, 2 or 3 (3: the FMI 2.0 FMU rewritten, :mod:`harness.fmu.fmi3`).
     also : list of dict, optional
         :func:`harness.fmu.compiles.call_job` jobs run after the FMUs' compiles, in the workers
-        (in the first worker free: ``ssmm run`` compiles the host's code so,
-        :func:`harness.cosim.warm.host_code_calls`); the build waits for
+        (with one core to spare, in the worker beside the plant's: ``ssmm run`` compiles the
+        host's code there, :func:`harness.cosim.warm.host_code_call`); the build waits for
         them. Their failures are not reported: they compile what a later process would
         otherwise compile itself.
 

@@ -15,12 +15,11 @@ A :class:`Compiles` runs the jobs in *workers*: fresh processes that run the job
 one after the other (``_WORKER``). The first job sent, the longest (the build sends the FMU
 whose compile is the longest first), gets a worker of its own, started with the build (its
 imports, numpy, scipy, numba and fmpy, while the first FMU is built); every other job goes to
-the first free worker: a shared one (one per further core), or the first job's once that job
-has ended. The longest compile runs from its start to its end beside the others (on two cores:
-the plant's steps beside its parts compiled ahead, the three other FMUs and then the host's
-code, ``harness.cosim.warm``, two :func:`call_job` jobs, of which the worker that ends first
-takes one), and few processes import those packages. A job starts as soon as its FMU is built
-and a worker is free: the longest compile starts while the other FMUs are still being built.
+a shared worker (one per further core): the longest compile runs from its start to its end
+beside the others (on two cores: the plant's steps beside the three other FMUs and then the
+host's code, ``harness.cosim.warm``, a :func:`call_job`), and few processes import those
+packages. A job starts as soon as its FMU is built: the longest compile starts while the other
+FMUs are still being built.
 """
 from __future__ import annotations
 
@@ -109,7 +108,7 @@ def jobs(unzip: Path, manifest: dict) -> list[dict]:
 
 def call_job(module: str, function: str, args=()) -> dict:
     """A job that calls ``module.function(*args)`` in a worker (JSON arguments), e.g. the host's
-    own compile (:func:`harness.cosim.warm.host_code_calls`); its result's folder is None."""
+    own compile (:func:`harness.cosim.warm.host_code_call`); its result's folder is None."""
     return {"kind": "call", "call": [module, function, list(args)]}
 
 
@@ -184,12 +183,10 @@ class Worker:
 class Compiles:
     """The compile jobs of a build for this CPU (``cpu_name`` "host") or another (numba's
     NUMBA_CPU_NAME, e.g. "generic"): the first job sent in a worker of its own, the others in
-    ``shared`` workers (None: one per further core). A job waits in the build's queue until a
-    worker is free, then goes to it (each worker runs one job at a time): a shared worker, or
-    the first job's worker once that job has ended, so the last jobs (the host's code) go to
-    whichever worker ends first. With ``eager`` the first worker and the first shared one start
-    at once (their imports then overlap the first FMU's build: the plant's parts compiled ahead
-    start with its first instantiation), the others with their first job.
+    ``shared`` workers (None: one per further core; each job to the one with the fewest jobs
+    pending). With ``eager`` the first worker and the first shared one start at once (their
+    imports then overlap the first FMU's build: the plant's parts compiled ahead start with
+    its first instantiation), the others with their first job.
     ``on_start(job)`` is called when a job starts (from a reader thread)."""
 
     def __init__(self, cpu_name: str = "host", shared: int | None = None, on_start=None, eager: bool = False):
@@ -198,76 +195,29 @@ class Compiles:
             self.env["NUMBA_CPU_NAME"] = cpu_name
         self.n_shared = max(1, (os.cpu_count() or 1) - 1) if shared is None else shared
         self.on_start, self.shared, self.count, self.first = on_start, [], 0, True
-        self.queue: list = []  # (job, Future) not yet sent, in the order submitted
-        self.closing, self.lock = False, threading.RLock()
         self.own = Worker(self.env, on_start) if eager else None
         if eager:
             self.shared.append(Worker(self.env, on_start))
 
     def submit(self, job: dict) -> Future:
         """Start ``job`` (a dict of :func:`jobs`) as soon as a worker is free; its Future."""
-        with self.lock:
-            self.count += 1
-            job = {**job, "id": self.count}
-            if self.first:
-                self.first = False
-                self.own = self.own or Worker(self.env, self.on_start)
-                sent = self.own.submit(job)
-                sent.add_done_callback(lambda _: self._dispatch())  # its worker is free then
-                return sent
-            future = Future()
-            self.queue.append((job, future))
-            self._dispatch()
-            return future
-
-    def _free(self):
-        """A live worker with no job, or None (a new shared one while there are fewer than
-        ``n_shared``)."""
-        for worker in (*self.shared, self.own):
-            if worker is not None and worker.ended is None and not worker.pending:
-                return worker
+        self.count += 1
+        job = {**job, "id": self.count}
+        if self.first:
+            self.first = False
+            self.own = self.own or Worker(self.env, self.on_start)
+            return self.own.submit(job)
         if len(self.shared) < self.n_shared:
             self.shared.append(Worker(self.env, self.on_start))
-            return self.shared[-1]
-        return None
-
-    def _dispatch(self):
-        """Send queued jobs to the free workers; once closed and the queue is empty, close them."""
-        with self.lock:
-            while self.queue and (worker := self._free()) is not None:
-                job, future = self.queue.pop(0)
-                sent = worker.submit(job)
-                sent.add_done_callback(lambda done, f=future: self._relay(done, f))
-            workers = self._workers()
-            if self.queue and len(self.shared) >= self.n_shared and all(w.ended is not None for w in workers):
-                left, self.queue = self.queue, []  # no worker is left to take them
-                for _, future in left:
-                    future.set_exception(CompileError(workers[-1].ended))
-            if self.closing and not self.queue:
-                for worker in self._workers():
-                    worker.close()
-
-    def _relay(self, done: Future, future: Future):
-        """A sent job's result to its Future, then the next queued job to the freed worker."""
-        if done.exception() is not None:
-            future.set_exception(done.exception())
-        else:
-            future.set_result(done.result())
-        self._dispatch()
+        return min(self.shared, key=lambda w: len(w.pending)).submit(job)
 
     def close(self):
-        """No more jobs: the workers end once the queued jobs and theirs are done."""
-        with self.lock:
-            self.closing = True
-            self._dispatch()
+        """No more jobs: the workers end once theirs are done."""
+        for worker in self._workers():
+            worker.close()
 
     def stop(self):
-        """End every worker now (after :meth:`close` and the jobs' results: waits for their
-        exit); jobs still queued fail."""
-        with self.lock:
-            left, self.queue = self.queue, []
-        for _, future in left:
-            future.set_exception(CompileError("the build stopped before this job started"))
+        """End every worker now (after :meth:`close` and the jobs' results: waits for their exit)."""
         for worker in self._workers():
             worker.stop()
 
