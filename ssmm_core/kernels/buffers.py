@@ -103,6 +103,29 @@ MAX_PLANES = 8
 # The view functions below are the single definition of both layouts; Python fills and reads
 # the buffers through the same views, made plain numpy views by :func:`_numpy_views`.
 
+def _viewable(buf, shape) -> bool:
+    """Whether the numba types ``buf`` (1-d, C-contiguous) and ``shape`` (a tuple of ints) make a
+    view (:func:`_as_shape`, :func:`_as_shape_at`)."""
+    return (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
+            and isinstance(shape, types.BaseTuple) and len(shape) > 0
+            and all(isinstance(t, types.Integer) for t in shape))
+
+
+def _emit_view(context, builder, result, buf_type, buf, shape_type, shape, start=None):
+    """The LLVM of a C-order view of type ``result`` on ``buf``'s memory from element ``start``
+    (an intp value; None: its first), in ``shape``: no reference to the memory (no meminfo)."""
+    src = make_array(buf_type)(context, builder, buf)
+    dims = [context.cast(builder, d, t, types.intp) for d, t in zip(cgutils.unpack_tuple(builder, shape), shape_type)]
+    strides = [src.itemsize]
+    for d in dims[:0:-1]:
+        strides.insert(0, builder.mul(strides[0], d))
+    data = src.data if start is None else builder.gep(src.data, [start], inbounds=True)
+    out = make_array(result)(context, builder)
+    populate_array(out, data=data, shape=dims, strides=strides, itemsize=src.itemsize, meminfo=None,
+                   parent=src.parent)
+    return impl_ret_borrowed(context, builder, result, out._getvalue())
+
+
 @intrinsic
 def _as_shape(typingctx, buf, shape):
     """``buf`` (1-d, C-contiguous) as an array of ``shape`` (a tuple of ints whose product is
@@ -112,23 +135,12 @@ def _as_shape(typingctx, buf, shape):
     each, hundreds per derivative). Such a view is valid while ``buf`` lives: for the duration
     of the compiled call that received ``buf``. Returned to Python, it owns nothing: Python
     code takes its views of the buffers with :func:`_numpy_views`."""
-    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
-            and isinstance(shape, types.BaseTuple) and len(shape) > 0
-            and all(isinstance(t, types.Integer) for t in shape)):
+    if not _viewable(buf, shape):
         return None
     result = buf.copy(ndim=len(shape), layout="C")
 
     def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, args[0])
-        dims = [context.cast(builder, d, t, types.intp)
-                for d, t in zip(cgutils.unpack_tuple(builder, args[1]), sig.args[1])]
-        strides = [src.itemsize]
-        for d in dims[:0:-1]:
-            strides.insert(0, builder.mul(strides[0], d))
-        out = make_array(result)(context, builder)
-        populate_array(out, data=src.data, shape=dims, strides=strides, itemsize=src.itemsize,
-                       meminfo=None, parent=src.parent)
-        return impl_ret_borrowed(context, builder, result, out._getvalue())
+        return _emit_view(context, builder, result, sig.args[0], args[0], sig.args[1], args[1])
 
     return result(buf, shape), codegen
 
@@ -158,24 +170,13 @@ def _as_shape_at(typingctx, buf, o, shape):
     (blocks and branches in every entry that inlines the views, ~45 of them a packed call) is
     replaced by one check of the whole layout per buffer pair (:func:`_layout_fits`). Unchecked:
     the caller makes sure the view fits."""
-    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C" and isinstance(o, types.Integer)
-            and isinstance(shape, types.BaseTuple) and len(shape) > 0
-            and all(isinstance(t, types.Integer) for t in shape)):
+    if not (_viewable(buf, shape) and isinstance(o, types.Integer)):
         return None
     result = buf.copy(ndim=len(shape), layout="C")
 
     def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, args[0])
         start = context.cast(builder, args[1], sig.args[1], types.intp)
-        dims = [context.cast(builder, d, t, types.intp)
-                for d, t in zip(cgutils.unpack_tuple(builder, args[2]), sig.args[2])]
-        strides = [src.itemsize]
-        for d in dims[:0:-1]:
-            strides.insert(0, builder.mul(strides[0], d))
-        out = make_array(result)(context, builder)
-        populate_array(out, data=builder.gep(src.data, [start], inbounds=True), shape=dims, strides=strides,
-                       itemsize=src.itemsize, meminfo=None, parent=src.parent)
-        return impl_ret_borrowed(context, builder, result, out._getvalue())
+        return _emit_view(context, builder, result, sig.args[0], args[0], sig.args[2], args[2], start)
 
     return result(buf, o, shape), codegen
 
