@@ -141,3 +141,23 @@ def test_record_plan(step, interval, every, words):
     got, used, note = record_plan(step, interval)
     assert got == every and used == every * step and words in note
     assert used >= interval * (1 - 1e-9) or step > interval
+
+
+@pytest.mark.parametrize("n_steps, every, chunk", [(800, 1, 100), (8000, 5, 100), (37, 1, 100), (803, 5, 100),
+                                                    (1000, 50, 100), (3, 1, 100), (1, 1, 100)])
+def test_chunks_cover_the_run_in_record_intervals_and_shorten_at_its_end(n_steps, every, chunk):
+    """The compiled calls' steps (logic, master.chunk_end): every step once, in order; each call
+    whole record intervals (but the run's last) and at most ``chunk``; toward the end each at most
+    half of what is left, so the last call is a few steps, not a chunk of rows to format."""
+    ends, k = [], 0
+    while k < n_steps:
+        k_end = master.chunk_end(k, n_steps, every, chunk)
+        assert k < k_end <= min(n_steps, k + chunk)
+        assert (k_end - k) % every == 0 or k_end == n_steps
+        ends.append(k_end)
+        k = k_end
+    assert ends[-1] == n_steps and len(ends) <= n_steps // chunk + 1 + int(np.log2(chunk)) + 2
+    sizes = np.diff([0] + ends)
+    assert sizes[-1] <= max(master.TAIL_STEPS, every)
+    if n_steps >= 2 * chunk:
+        assert max(sizes) == chunk  # the bulk of the run in whole chunks

@@ -16,8 +16,8 @@ recorded second of simulated time, so a run that fails at t = 9 s keeps everythi
 
 The FMUs are fmpy ``FMU2Slave`` instances, set up here in Python. The communication steps run
 compiled (:mod:`harness.cosim.loop`: the per-step fmi2GetReal, fmi2SetReal and fmi2DoStep are
-called through their addresses, a chunk of ``CHUNK_STEPS`` steps per call, without Python in
-between); the rows are formatted in a thread of their own meanwhile (:class:`_RowWriter`).
+called through their addresses, a chunk of ``CHUNK_STEPS`` steps per call, shorter toward the
+run's end (:func:`chunk_end`), without Python in between); the rows are formatted in a thread of their own meanwhile (:class:`_RowWriter`).
 ``ssmm bench --breakdown`` prices the same calls made from Python, one ctypes call each.
 """
 from __future__ import annotations
@@ -50,6 +50,8 @@ from harness.fmu.progress import terminal_size
 #: communication steps per compiled call (rounded to whole record intervals): Ctrl-C and the
 #: progress line act between calls
 CHUNK_STEPS = 100
+#: steps of the shortest compiled call at a run's end (:func:`chunk_end`)
+TAIL_STEPS = 4
 #: s: a run's set-up that takes longer than this says it is compiling
 SETUP_NOTICE_AFTER = 5.0
 
@@ -197,7 +199,9 @@ class _StopOnInterrupt:
 
 @dataclasses.dataclass
 class RunResult:
-    """Where a run wrote its results and how long it took (wall s, real-time factor)."""
+    """Where a run wrote its results and how long it took: ``wall_time`` (s) of the steps and
+    the rows' writing (the set-up, the results file's creation included, is not in it), the
+    real-time factor over it."""
 
     out_dir: Path
     csv: Path
@@ -383,6 +387,16 @@ class _RowWriter:
         self._raise()
 
 
+def chunk_end(k: int, n_steps: int, every: int, chunk: int) -> int:
+    """The end of the compiled call that starts at step ``k`` of ``n_steps``: ``chunk`` steps,
+    but at most half of the steps left (at least :data:`TAIL_STEPS`), in whole record intervals
+    of ``every`` steps. The calls shorten toward the run's end, so the writer formats each
+    call's rows while the next, shorter one steps, and the end of the run waits for the rows of
+    a few steps, not of a whole chunk (~0.5 ms at 100 rows)."""
+    size = min(chunk, max(TAIL_STEPS, (n_steps - k + 1) // 2))
+    return min(n_steps, k + every * max(1, -(-size // every)))
+
+
 def csv_columns(system: System, descriptions: dict, record=None):
     """``(record, header)``: the (component, variable) pairs a run records (default: every Real
     output of each component, in its model description's order) and the results.csv header:
@@ -474,19 +488,20 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
         rows = np.zeros((chunk // every + 1, len(header)))
         step_args = (system.step, every, len(system.components), times, inputs, changed, *plan.port_arrays())
         loop.run_steps(0, 0, *step_args, rows, plan.err)  # no step: compiles (first run) or loads the loop
-        rows_text.RowFormatter(len(header))  # and the rows' formatter, so the steps' wall time holds neither
         stop.checkpoint()
         slow_setup.cancel()
-        bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
-        t0 = time.perf_counter()
-        timing["setup_time"] = t0 - started
         with open(csv_path, "w", newline="", encoding="utf-8") as fh:
             csv.writer(fh, quoting=csv.QUOTE_NONNUMERIC).writerow(header)
+            # set-up too, outside the steps' wall time: the file, the rows' formatter (compiled or
+            # loaded) and the writer's thread (~0.4 ms)
             writer = _RowWriter(fh, len(header))
             try:
+                bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
+                t0 = time.perf_counter()
+                timing["setup_time"] = t0 - started
                 k = 0
                 while k < n_steps:
-                    k_end = min(n_steps, k + chunk)
+                    k_end = chunk_end(k, n_steps, every, chunk)
                     n = loop.run_steps(k, k_end, *step_args, rows, plan.err)
                     writer.put(rows[:n], flush=k_end // flush_every > k // flush_every)  # every recorded second
                     if plan.err[0]:
