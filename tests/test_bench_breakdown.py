@@ -79,3 +79,14 @@ def test_compiled_plant_step_replays_each_integrator(tmp_path, fmu_dir):
     bench.set_bench_integrator(scenario, "implicit_euler", scenario.step)
     fmu_us, core_us, same = bench.compiled_plant_step(scenario, fmu_dir, n=50, repeat=1)
     assert same and fmu_us > 0 and core_us > 0
+
+
+def test_bench_rows_run_until_their_count_and_their_time():
+    """Logic of ``ssmm bench``'s repeats (bench.more_runs): at least ``--repeat`` pairs of runs,
+    then more while either side's runs total less than ``--min-time`` s, never more than
+    ``MAX_REPEAT``."""
+    assert bench.more_runs([], [], 3, 0.25) and bench.more_runs([], [], 0, 0.0)  # one at least
+    assert bench.more_runs([1.0, 1.0], [1.0, 1.0], 3, 0.25)  # the count first
+    assert not bench.more_runs([0.1] * 3, [0.1] * 3, 3, 0.25)  # 0.3 s each: enough
+    assert bench.more_runs([0.1] * 3, [0.05] * 3, 3, 0.25)  # the core's 0.15 s: not yet
+    assert not bench.more_runs([0.001] * bench.MAX_REPEAT, [0.001] * bench.MAX_REPEAT, 3, 0.25)  # the cap

@@ -741,6 +741,20 @@ def print_breakdown(scenario, fmu_dir, contact_points=32, n=2000):
           f"interval): {rest:.2f} µs, {rest / scenario.step * 1e-3:.2f} ms per simulated second")
 
 
+#: s of steps a row of ``ssmm bench`` is run for at least (``--min-time``), in at most
+#: :data:`MAX_REPEAT` runs: a best of three 10 ms runs swung by 1.6x on a shared machine
+MIN_TIME, MAX_REPEAT = 0.25, 30
+
+
+def more_runs(fmi_walls, core_walls, repeat, min_time) -> bool:
+    """Whether a row of ``ssmm bench`` wants another pair of runs: fewer than ``repeat`` (at
+    least 1), or, below :data:`MAX_REPEAT`, less than ``min_time`` s of steps in either's runs."""
+    n = len(fmi_walls)
+    if n < max(1, repeat):
+        return True
+    return n < MAX_REPEAT and min(sum(fmi_walls), sum(core_walls)) < min_time
+
+
 def native_hosts(scenario, fmu_dir: Path, repeat=3, fmi=2):
     """[(host, wall s)]: the scenario exported as an SSP (``ssmm export-ssp``: the three FMUs and
     the signal FMU, default integrator) run by C++ masters, Ecos (``ecospy``) and OSP libcosim
@@ -814,7 +828,11 @@ def main(argv=None):
     p.add_argument("--step", type=float, help="communication step in s (default 1 ms; with --breakdown: "
                                                f"{' and '.join(f'{h * 1e3:g}' for h in BREAKDOWN_STEPS)} ms)")
     p.add_argument("--repeat", type=int, default=3,
-                   help="runs of each, interleaved; the best wall time of each is reported (default 3)")
+                   help="runs of each at least, interleaved; the best wall time of each is reported (default 3)")
+    p.add_argument("--min-time", type=float, default=MIN_TIME,
+                   help="s: more runs (up to %d) while a row's runs total less than this of steps (default "
+                        "%%(default)g; a 10 ms step's run lasts ~10 ms, and one run of a busy machine's is "
+                        "off by 2x)" % MAX_REPEAT)
     p.add_argument("--no-startup", action="store_true", help="skip the start-up measurement")
     p.add_argument("--integrators", nargs="*", metavar="SCENARIO",
                    help="only the integrator accuracy study (FMU-free), on these scenarios "
@@ -851,21 +869,22 @@ def main(argv=None):
     scenario.step = args.step
     print(f"{scenario.name}: FMI {fmi}.0 FMUs, {scenario.duration:g} s simulated, 32 contact points per wheel, "
           f"{args.step * 1e3:g} ms communication step, internal step 1 ms (implicit_euler: the communication step "
-          f"up to {BENCH_INTERNAL_STEP['implicit_euler'] * 1e3:g} ms), best of {args.repeat}")
+          f"up to {BENCH_INTERNAL_STEP['implicit_euler'] * 1e3:g} ms), best of {args.repeat} runs or more (up to "
+          f"{MAX_REPEAT}, until a row's runs total {args.min_time:g} s of steps)")
     plant = dict(scenario.plant)
     for integrator in Simulator.INTEGRATORS:
         set_bench_integrator(scenario, integrator, args.step)
         fmi_walls, core_walls, core_cpus = [], [], []
         with tempfile.TemporaryDirectory() as tmp:
             experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False)  # warm-up (compile)
-            for _ in range(max(1, args.repeat)):  # interleaved: both see the same machine load
+            while more_runs(fmi_walls, core_walls, args.repeat, args.min_time):  # interleaved: both see the same load
                 fmi_walls.append(experiment.run_scenario(scenario, tmp, args.fmus, 32, progress=False).wall_time)
                 extra = core_run.run_core(scenario, 32, step=args.step)[1]
                 core_walls.append(extra["wall_time"])
                 core_cpus.append(extra["cpu_time"])
         fmi_wall, core_wall = min(fmi_walls), min(core_walls)
         print(f"  {integrator:5s} three-FMU co-simulation: {fmi_wall:6.2f} s wall, "
-              f"{scenario.duration / fmi_wall:5.1f}x real time")
+              f"{scenario.duration / fmi_wall:5.1f}x real time (best of {len(fmi_walls)})")
         print(f"  {integrator:5s} ssmm_core alone:         {core_wall:6.2f} s wall, "
               f"{scenario.duration / core_wall:5.1f}x real time ({min(core_cpus):.3f} s CPU); FMI layer {100 * (fmi_wall / core_wall - 1):+.0f} % "
               "(co-simulation wall time over the core's, less one; both stepped from compiled loops)")
