@@ -2,7 +2,8 @@
 "The contact at the step's start, reused").
 
 Behaviour: a run that reads the outputs after every step (each next step then starts from the
-outputs' kinematics and contact forces, evaluating only the torques' part) ends in the same
+outputs' kinematics and contact forces, evaluating only the momentum rate, which the torques
+change) ends in the same
 states and outputs, to the bit, as the same run with the record forgotten before each step (the
 whole derivative evaluated); a record is not used for another state, after an evaluation at
 another state, or on another terrain.
@@ -41,8 +42,8 @@ def _recorded(sim) -> bool:
 
 
 def _torques(sim, k):
-    """Wheel torques that drive the machine off and vary each step (so the torques' part
-    of the first evaluation differs from the outputs'), the arm held by its first torque."""
+    """Wheel torques that drive the machine off and vary each step (so the step's momentum
+    rate differs from the outputs' evaluation at the torques before), the arm held by its first torque."""
     tau = np.zeros(sim.model.n_joints)
     tau[:len(sim.model.wheel_bodies)] = 900.0 * (1.0 + 0.3 * np.sin(0.7 * k))
     return tau

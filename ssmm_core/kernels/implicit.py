@@ -3,9 +3,10 @@
 
 One step of h seconds from the state (pose, generalized velocity nu, ground deformation u):
 
-* one derivative evaluation (:func:`~.integrators.derivative`) gives the explicit rates: the
-  accelerations ``nu'`` of ``M nu' = tau - c qd + sum_j J_j^T F_j - C`` and each point's
-  deformation rate ``g_j``;
+* the derivative's kinematics and contact (its parts, :func:`~.integrators.derivative`'s) give
+  each point's force ``F_j`` and deformation rate ``g_j``, and the RNEA at zero accelerations
+  on them the explicit momentum rate ``M nu' = tau - c qd + sum_j J_j^T F_j - C`` (the step
+  needs ``M nu'``, not ``nu'``: no ABA, and no product with M; :func:`_momentum_rate`);
 * each point in contact is linearised in its own branch
   (:func:`~.derivatives.point_rate_jacobian`: dF_j, dg_j over the point's world velocity V
   and deformation u, on the ground's plane under the point, a heightfield's tangent plane; the
@@ -46,9 +47,9 @@ same state with the new torques. The kinematics and the contact forces and defor
 depend on the state and the terrain alone, not on the torques, so the outputs record what they
 computed (:func:`remember_contact`: a copy of the state and of the terrain's planes as the key;
 their derivative is in the advance's own ``ydot`` row, an implicit Simulator's ``packed.ydot``)
-and the next advance, if its state and planes are the key's, evaluates
-only the torques' part (:func:`~.integrators.derivative_dynamics`: the net torques, the ABA, the
-pose rates) on the work the outputs left: the same numbers as a whole derivative, to the bit.
+and the next advance, if its state and planes are the key's, goes straight to the momentum rate
+(which depends on the torques) on the work the outputs left: the same numbers as from its own
+kinematics and contact, to the bit.
 Any advance forgets the record (its steps overwrite the work), as does any other evaluation on
 the simulator's work from Python (``Simulator.derivative``: :func:`forget_contact`); a terrain
 with a heightfield, or more than :data:`KEY_PLANES` planes, is not recorded.
@@ -61,13 +62,14 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
-from .articulated import _crba_from_transforms
+from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
-from .contact import _ground
+from .contact import _ground, contact_bounded_contracted
 from .derivatives import point_rate_jacobian
 from .entry import SIM_BAD_TORQUE, SIM_DIVERGED, SIM_HEADER, SIM_NOT_FINITE, SIM_OK, guard_offset, make_sim_buffers, sim_offsets
 from .guard import GUARD_OK, GUARD_SIZE, check as _guard_check
-from .integrators import _finite_flushed, derivative, derivative_dynamics
+from .integrators import _clear_forces, _finite_flushed
+from .poses import kinematics_contracted
 
 #: plane rows of a terrain the contact record keys on (the default terrain has one; more: not recorded)
 KEY_PLANES = 4
@@ -238,19 +240,15 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch, 
     parent, jaxis, jkind, cp_body, friction = tree.parent, tree.jaxis, tree.jkind, tree.cp_body, tree.friction
     E0, p0, cp_state, cp_pos_world, cp_vel_world = w.E0, w.p0, w.cp_state, w.cp_pos_world, w.cp_vel_world
     for step in range(n_steps):
-        if step == 0 and reuse:
-            derivative_dynamics(tree, y, tau, w, ydot)
-        else:
-            derivative(tree, terrain, y, tau, w, ydot)
+        if not (step == 0 and reuse):  # the derivative's kinematics and contact, its parts
+            kinematics_contracted(tree, y[0:13], y[13:13 + nj], y[13 + nj:13 + 2 * nj], w)
+            _clear_forces(w.fext)
+            contact_bounded_contracted(tree, terrain, y[13 + 2 * nj:], w, ydot[13 + 2 * nj:])
         for r in range(nv):  # the CRBA writes only the entries of a body and its ancestors
             for c in range(nv):
                 S[r, c] = 0.0
         _crba_from_transforms(tree, w, S, Ic, F, G)
-        for r in range(nv):  # h M nu'
-            s = 0.0
-            for c in range(nv):
-                s += S[r, c] * (ydot[7 + c] if c < 6 else ydot[13 + nj + c - 6])
-            rhs[r] = h * s
+        _momentum_rate(tree, w, y, tau, h, rhs)
         for j in range(nj):  # the joint friction -c qd implicit
             S[6 + j, 6 + j] += h * friction[j]
         for j in range(nc):
@@ -308,6 +306,37 @@ def implicit_euler_advance(tree, terrain, y, tau, h, n_steps, w, ydot, scratch, 
         if not _finite_flushed(y):
             return step
     return n_steps
+
+
+@njit(inline="always", **JIT)
+def _momentum_rate(tree, w, y, tau, h, rhs):
+    """rhs = h M nu' = h (tau - c qd - ID(q, qd, 0)) (base rows first, its force 0): the RNEA at
+    zero accelerations (gravity, the velocity products, the contact forces ``w.fext``) on the
+    kinematics in ``w``, in place of the ABA's nu' times M: the step needs M nu', not nu'.
+    Scratch: ``w.a``, ``w.pA`` (the ABA's)."""
+    nb = tree.parent.shape[0]
+    nj = nb - 1
+    a, f, E, g = w.a, w.pA, w.E0[0], tree.gravity
+    for k in range(3):  # a_0 = 0 - a_gravity, a_gravity = [0; E g]
+        a[0, k] = 0.0
+        a[0, 3 + k] = -(E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2])
+    for i in range(1, nb):
+        _apply_X_motion(w.Eup[i], w.rup[i], a[tree.parent[i]], a[i])
+        for k in range(6):
+            a[i, k] += w.c[i, k]
+    for i in range(nb):  # f_i = I a + v x* I v - f_ext
+        _bias_force(tree.inertia[i], w.v[i], w.fext[i], f[i])
+        for r in range(6):
+            s = 0.0
+            for m in range(6):
+                s += tree.inertia[i, r, m] * a[i, m]
+            f[i, r] += s
+    for i in range(nb - 1, 0, -1):
+        j = i - 1
+        rhs[6 + j] = h * (tau[j] - tree.friction[j] * y[13 + nj + j] - f[i, tree.jaxis[i] + 3 * tree.jkind[i]])
+        _apply_XT_force(w.Eup[i], w.rup[i], f[i], f[tree.parent[i]])
+    for k in range(6):
+        rhs[k] = -h * f[0, k]
 
 
 @njit(inline="always", **JIT)

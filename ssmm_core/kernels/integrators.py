@@ -32,18 +32,6 @@ def derivative(tree, terrain, y, tau, w, ydot):
     _pose_rates(tree, y, w, ydot)
 
 
-@njit(fastmath={"contract"}, **JIT)
-def derivative_dynamics(tree, y, tau, w, ydot):
-    """:func:`derivative`'s torque-dependent part alone: the net torques, the ABA and the pose
-    rates, on a ``w`` that holds the kinematics and contact forces at ``y`` (an evaluation at
-    ``y`` on the same terrain left them; ``ydot``'s deformation rates are not written). The same
-    numbers as :func:`derivative` (the same parts, compiled alike)."""
-    nj = tree.parent.shape[0] - 1
-    _net_torques(tree, y, tau, ydot)
-    aba_blocked_contracted(tree, ydot[13:13 + nj], w, ydot[13 + nj:13 + 2 * nj], ydot[7:13])
-    _pose_rates(tree, y, w, ydot)
-
-
 @njit(**JIT)
 def derivative_full(tree, terrain, y, tau, w, ydot):
     """:func:`derivative` evaluating the contact law at every point (:func:`contact_law`):
