@@ -77,6 +77,18 @@ def _bias_force(I, v, fext, out):
 
 
 @njit(inline="always", **JIT)
+def _body_force(I, v, a, fext, out):
+    """out = I a + v ×* (I v) - fext: a body's force in the RNEA (its inertia I, velocity v,
+    acceleration a, external force fext; body coordinates)."""
+    _bias_force(I, v, fext, out)
+    for r in range(6):
+        s = 0.0
+        for m in range(6):
+            s += I[r, m] * a[m]
+        out[r] += s
+
+
+@njit(inline="always", **JIT)
 def _solve_spd6(A, b, L, out):
     """out = A^-1 b for a 6x6 symmetric positive-definite A (Cholesky, L scratch)."""
     for j in range(6):

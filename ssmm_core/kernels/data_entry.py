@@ -15,7 +15,7 @@ import types
 
 from numba import njit
 
-from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, _crba_from_transforms, aba_blocks
+from .articulated import _apply_X_motion, _apply_XT_force, _body_force, _crba_from_transforms, aba_blocks
 from .buffers import JIT, interpreted, tree_views, work_views
 from .contact import (_ground, _ground_of_type, _near_group, _near_group_of_type, contact_law, select_plane,
                       surface_plane)
@@ -118,12 +118,7 @@ def rnea_data(fb, ib, x, q, qd, a_base, qdd, f_ext, out):
     for i in range(nb):  # f_i = I a + v x* I v - f_ext
         for k in range(6):
             w.fext[i, k] = 0.0 if f_ext is None else f_ext[i, k]
-        _bias_force(tree.inertia[i], w.v[i], w.fext[i], f[i])
-        for r in range(6):
-            s = 0.0
-            for m in range(6):
-                s += tree.inertia[i, r, m] * a[i, m]
-            f[i, r] += s
+        _body_force(tree.inertia[i], w.v[i], a[i], w.fext[i], f[i])
     for i in range(nb - 1, 0, -1):
         out[5 + i] = f[i, _axis(tree, i)]
         _apply_XT_force(w.Eup[i], w.rup[i], f[i], f[tree.parent[i]])

@@ -62,7 +62,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
-from .articulated import _apply_X_motion, _apply_XT_force, _bias_force, _crba_from_transforms
+from .articulated import _apply_X_motion, _apply_XT_force, _body_force, _crba_from_transforms
 from .buffers import JIT, _view, tree_views, work_views
 from .contact import _ground, contact_bounded_contracted
 from .derivatives import point_rate_jacobian
@@ -324,13 +324,8 @@ def _momentum_rate(tree, w, y, tau, h, rhs):
         _apply_X_motion(w.Eup[i], w.rup[i], a[tree.parent[i]], a[i])
         for k in range(6):
             a[i, k] += w.c[i, k]
-    for i in range(nb):  # f_i = I a + v x* I v - f_ext
-        _bias_force(tree.inertia[i], w.v[i], w.fext[i], f[i])
-        for r in range(6):
-            s = 0.0
-            for m in range(6):
-                s += tree.inertia[i, r, m] * a[i, m]
-            f[i, r] += s
+    for i in range(nb):
+        _body_force(tree.inertia[i], w.v[i], a[i], w.fext[i], f[i])
     for i in range(nb - 1, 0, -1):
         j = i - 1
         rhs[6 + j] = h * (tau[j] - tree.friction[j] * y[13 + nj + j] - f[i, tree.jaxis[i] + 3 * tree.jkind[i]])
