@@ -17,7 +17,8 @@ recorded second of simulated time, so a run that fails at t = 9 s keeps everythi
 The FMUs are fmpy ``FMU2Slave`` instances, set up here in Python. The communication steps run
 compiled (:mod:`harness.cosim.loop`: the per-step fmi2GetReal, fmi2SetReal and fmi2DoStep are
 called through their addresses, a chunk of ``CHUNK_STEPS`` steps per call, shorter toward the
-run's end (:func:`chunk_end`), without Python in between); the rows are formatted in a thread of their own meanwhile (:class:`_RowWriter`).
+run's end (:func:`chunk_end`), without Python in between); the rows are formatted in a thread
+of their own meanwhile (:class:`_RowWriter`).
 ``ssmm bench --breakdown`` prices the same calls made from Python, one ctypes call each.
 """
 from __future__ import annotations
@@ -496,7 +497,8 @@ def run_system(system: System, scenario: Scenario, fmu_dir, out_dir, record=None
             # loaded) and the writer's thread (~0.4 ms)
             writer = _RowWriter(fh, len(header))
             try:
-                bar = Progress(scenario.duration, label or scenario.name, progress)  # after the set-up: its RTF is the run's
+                # after the set-up: the progress line's real-time factor is the run's
+                bar = Progress(scenario.duration, label or scenario.name, progress)
                 t0 = time.perf_counter()
                 timing["setup_time"] = t0 - started
                 k = 0
