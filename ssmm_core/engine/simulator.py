@@ -38,7 +38,9 @@ DEFAULT_INTEGRATOR = "euler"
 
 #: What compiled code that evaluates at a simulator's state reads (``Simulator.packed``, views):
 #: the packed tree (tree_f, tree_i) and workspace (work_f, work_i) of ``kernels``, the held
-#: torques ``tau`` (N m), the last derivative ``ydot`` and the workspace as a ``kernels.Work``.
+#: torques ``tau`` (N m), the last derivative ``ydot`` (an implicit advance writes only its
+#: deformation rates there: its step takes ``M nu'`` from the RNEA, not ``nu'``) and the
+#: workspace as a ``kernels.Work``.
 PackedBuffers = collections.namedtuple("PackedBuffers", "tree_f tree_i work_f work_i tau ydot work")
 
 
